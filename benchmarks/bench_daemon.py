@@ -7,8 +7,11 @@ fsynced journal append, the EXIF check and the atomic manifest rewrite. The
 camera there is a stand-in whose "download" is exactly that 25 MB handover.
 
 Reference = ``SimCamera.capture`` at 6240x4160 (render at the actual pose,
-sensor noise, JPEG encode, its own handover), median of 5, measured first in
-the same process.
+sensor noise, JPEG encode, its own handover), median over the same rounds:
+each round is one sim shot, then one timed daemon capture, as in operation
+(the disk writes the previous file back during the camera's time). Medians,
+not minima. Back-to-back handovers, with no camera time between them, are
+reported too: they measure the disk, not the daemon.
 
 Target: ratio < 0.05. Run: ``pytest benchmarks/bench_daemon.py -s``.
 """
@@ -74,18 +77,17 @@ def _workspace(root: Path) -> Workspace:
 
 
 def test_daemon_overhead_vs_sim_camera(benchmark, tmp_path):
-    # reference: the sim camera's own per-shot time at full size
     cam = SimCamera(SimCameraOptions())
     cam.open()
     cam.apply_settings(CameraSettings())
     view = ShotView(1, 1, NOMINAL, ACTUAL)
     cam.capture(tmp_path / "warm", "w", view=view)  # first shot builds the surface texture
-    ref = []
-    for i in range(5):
+    ref: list[float] = []
+
+    def sim_shot() -> None:
         t = time.perf_counter()
-        cam.capture(tmp_path / "ref", f"r{i}", view=view)
+        cam.capture(tmp_path / "ref", f"r{len(ref)}", view=view)
         ref.append(time.perf_counter() - t)
-    ref_s = statistics.median(ref)
 
     ws = _workspace(tmp_path / "ws")
     d = CaptureDaemon(ws, camera=HandoverCamera(), port=0, log=lambda m: None)
@@ -96,21 +98,32 @@ def test_daemon_overhead_vs_sim_camera(benchmark, tmp_path):
     def one() -> None:
         d.capture(parse_request(line))
 
-    benchmark.pedantic(one, rounds=12, iterations=1, warmup_rounds=1)
+    # As in operation, every handover follows a camera shot (timed as the reference in the
+    # same rounds), so the disk has the camera's time to write back the previous file.
+    benchmark.pedantic(one, setup=sim_shot, rounds=15, iterations=1, warmup_rounds=1)
+    ref_s = statistics.median(ref[1:])
     over_s = benchmark.stats.stats.median
     ratio = over_s / ref_s
+    # Back to back, no camera time between handovers: bounded by the disk's write speed.
+    b2b_s = _median(lambda i: one())
     # The floor under the overhead, same run: hashing 25 MB, and writing + fsyncing it.
     data = d.camera.data
     sha_s = _median(lambda i: hashlib.sha256(data).hexdigest())
-    write_s = _median(lambda i: atomic_write_bytes(tmp_path / "floor" / f"w{i}.bin", data))
+    writes = []
+    for i in range(3):
+        sim_shot()  # the same duty cycle as above
+        t = time.perf_counter()
+        atomic_write_bytes(tmp_path / "floor" / f"w{i}.bin", data)
+        writes.append(time.perf_counter() - t)
+    write_s = statistics.median(writes)
     benchmark.extra_info.update(
         {"sim_shot_s": round(ref_s, 4), "daemon_overhead_s": round(over_s, 4), "ratio": round(ratio, 4),
-         "target_ratio": 0.05, "file_bytes": FILE_BYTES, "size": "6240x4160",
+         "target_ratio": 0.05, "file_bytes": FILE_BYTES, "size": "6240x4160", "back_to_back_s": round(b2b_s, 4),
          "sha256_alone_s": round(sha_s, 4), "write_fsync_alone_s": round(write_s, 4)}
     )
     print(f"\nsim camera shot {ref_s * 1000:.0f} ms, daemon overhead {over_s * 1000:.1f} ms per shot "
-          f"(25 MB file), ratio {ratio:.3f} (target < 0.05); floor: sha256 {sha_s * 1000:.1f} ms, "
-          f"write+fsync {write_s * 1000:.1f} ms")
+          f"(25 MB file), ratio {ratio:.3f} (target < 0.05); back to back without camera time "
+          f"{b2b_s * 1000:.0f} ms; floor: sha256 {sha_s * 1000:.1f} ms, write+fsync {write_s * 1000:.1f} ms")
 
 
 def _median(fn, n: int = 5) -> float:
@@ -120,3 +133,25 @@ def _median(fn, n: int = 5) -> float:
         fn(i)
         ts.append(time.perf_counter() - t)
     return statistics.median(ts)
+
+
+class InstantCamera(HandoverCamera):
+    """A camera whose shot is a 64 KB file: what is left is the daemon's own bookkeeping."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.data = self.data[:65534] + b"\xff\xd9"
+
+
+def test_daemon_bookkeeping_per_shot(benchmark, tmp_path):
+    """Parsing, part lookup, file naming, the fsynced journal append, the EXIF check and the
+    manifest, without the file handover: the part of the overhead that is the daemon's design."""
+    ws = _workspace(tmp_path / "ws")
+    d = CaptureDaemon(ws, camera=InstantCamera(), port=0, log=lambda m: None)
+    d.camera.open()
+    line = b"CAPTURE 1 1 bench actual=0.4015,-0.099,0.3003,0.001,3.141,0.004 nominal=0.4,-0.1,0.3,0,3.1416,0\n"
+    d.capture(parse_request(line))
+    benchmark.pedantic(lambda: d.capture(parse_request(line)), rounds=23, iterations=1, warmup_rounds=2)
+    med = benchmark.stats.stats.median
+    benchmark.extra_info.update({"bookkeeping_s": round(med, 5), "shots_in_journal": d.stats["shots"]})
+    print(f"\ndaemon bookkeeping per shot (no file handover): {med * 1000:.2f} ms median over a 26-shot run")

@@ -7,9 +7,11 @@ reimplementation of the thesis method (``--method thesis``) at 4,000 points.
 The sphere has the thesis's 3,000,000 mm^2; the point count is set by the
 area per sample. ``plan`` = candidates + selection (what the thesis timed as
 segmentation); ``total`` adds Poisson-disk sampling and the scene set-up.
+Both are medians over 5 rounds after a warm-up.
 Nothing here asserts a timing.
 """
 
+import statistics
 import time
 
 import pytest
@@ -34,15 +36,16 @@ def thesis_reimpl_4000(sphere):
 
 @pytest.mark.parametrize("points", sorted(THESIS_S))
 def test_cover_speed_vs_thesis(benchmark, sphere, points, thesis_reimpl_4000):
-    out = {}
+    out, plans = {}, []
 
     def run():
         out["res"] = plan_mesh(sphere, area_per_sample_mm2=sphere.area / points, order=False)
+        plans.append(out["res"].timings["plan_s"])
 
-    benchmark.pedantic(run, rounds=3, warmup_rounds=1)
+    benchmark.pedantic(run, rounds=5, warmup_rounds=1)
     res = out["res"]
     total = benchmark.stats.stats.median
-    plan = res.timings["plan_s"]
+    plan = statistics.median(plans[1:])  # the warm-up round is not counted
     ratio = report(benchmark, f"cover_total_{points}", total, THESIS_S[points], "thesis_published")
     benchmark.extra_info.update(
         {
@@ -71,15 +74,16 @@ def test_cover_speed_at_the_thesis_density(benchmark, points):
     stand for parts of that many times 100 mm^2. Here the sphere is sized so that
     the same density gives the same point count (4,000 points: 400,000 mm^2)."""
     mesh = shapes.sphere(area_mm2=points * 100.0)
-    out = {}
+    out, plans = {}, []
 
     def run():
         out["res"] = plan_mesh(mesh, area_per_sample_mm2=100.0, order=False)
+        plans.append(out["res"].timings["plan_s"])
 
-    benchmark.pedantic(run, rounds=3, warmup_rounds=1)
+    benchmark.pedantic(run, rounds=5, warmup_rounds=1)
     res = out["res"]
     ratio = report(benchmark, f"cover_total_{points}_at_100mm2", benchmark.stats.stats.median, THESIS_S[points], "thesis_published")
-    plan = res.timings["plan_s"]
+    plan = statistics.median(plans[1:])
     benchmark.extra_info.update({"points": len(res.samples), "views": res.n_views, "coverage": res.coverage,
                                  "plan_only_s": plan, "plan_only_ratio": plan / THESIS_S[points], "target_ratio": 0.01})
     print(f"  {len(res.samples)} points, {res.n_views} views ({res.n_views / res.lower_bound:.3f}x bound), "

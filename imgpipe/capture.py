@@ -21,6 +21,8 @@ import concurrent.futures as cf
 import contextlib
 import multiprocessing
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -592,6 +594,7 @@ class Runner:
         self._sleep = sleep
         self.journal = None
         self._current: Optional[Step] = None
+        self._terminated = threading.Event()
 
     # -- small helpers
     def _emit(self, event: str, **kw: Any) -> None:
@@ -613,6 +616,15 @@ class Runner:
         arm = getattr(self.robot, "arm", None)
         if callable(arm):
             arm()
+
+    def _catch_sigterm(self) -> Callable[[], None]:
+        """Until the returned function is called, SIGTERM lets the step in flight finish, then
+        stops the run as an interrupt (journaled, resumable). Main thread only."""
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+        prev = signal.getsignal(signal.SIGTERM)
+        signal.signal(signal.SIGTERM, lambda *_: self._terminated.set())
+        return lambda: signal.signal(signal.SIGTERM, prev)
 
     # -- one step
     def _do_step(self, step: Step) -> StepResult:
@@ -693,6 +705,7 @@ class Runner:
             )
         pending: dict[cf.Future, StepResult] = {}
         unexpected: Optional[BaseException] = None
+        restore = self._catch_sigterm()
         try:
             self._apply_settings()
             queue = list(plan.steps)
@@ -700,6 +713,8 @@ class Runner:
             bad: list[StepResult] = []
             while queue:
                 for i, step in enumerate(queue):
+                    if self._terminated.is_set():
+                        raise KeyboardInterrupt("SIGTERM: stopped after the step in flight")
                     self._current = step
                     sr = self._do_step(step)
                     result.steps.append(sr)
@@ -735,6 +750,7 @@ class Runner:
             if type(e).__name__ != "DaemonError":
                 unexpected = e
         finally:
+            restore()
             try:
                 if pending:
                     self._collect(pending)

@@ -28,6 +28,7 @@ __all__ = [
     "Region",
     "Part",
     "PartPose",
+    "read_part_pose",
     "Cell",
     "load_part",
     "load_cell",
@@ -306,6 +307,9 @@ class Cell(_Model):
     ur_rtde: URRtdeOptions = URRtdeOptions()
     motion: MotionOptions = MotionOptions()
     daemon: DaemonOptions = DaemonOptions()
+    #: Where the cell's fixture puts a part, robot base frame (``imgpipe plan``'s reachability);
+    #: a part's own ``[part.pose]`` in part.toml wins.
+    part_pose: Optional[PartPose] = None
     source: Optional[Path] = None
 
     @model_validator(mode="after")
@@ -712,6 +716,35 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
             f"expected id = {folder.removeprefix('part_')} (or rename the folder to part_{p.id})"
         )
     return p
+
+
+class _PartPoseOnly(_Model):
+    model_config = ConfigDict(extra="ignore", frozen=True)
+    pose: Optional[PartPose] = None
+
+
+def read_part_pose(path: Path | str) -> Optional[PartPose]:
+    """``[part.pose]`` of a part.toml, validated; None when it has none.
+
+    Unlike :func:`load_part` this accepts a part.toml without regions yet
+    (``imgpipe plan --part N`` is about to write them).
+
+    Raises
+    ------
+    ConfigError : one line naming the file and the key.
+    """
+    path = Path(path)
+    doc = _read_toml(path, "part definition")
+    part = doc.get("part")
+    if not isinstance(part, dict) or "pose" not in part:
+        return None
+    data = {"pose": part["pose"]}
+    _reject_bools(path, _PartPoseOnly, data, doc)
+    try:
+        return _PartPoseOnly.model_validate(data).pose
+    except ValidationError as e:
+        _raise_validation(path, e, doc)
+        raise  # unreachable
 
 
 def load_cell(path: Path | str) -> Cell:

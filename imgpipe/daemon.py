@@ -254,6 +254,7 @@ class CaptureDaemon:
         self._threads: list[threading.Thread] = []
         self._sock: Optional[socket.socket] = None
         self._parts: dict[int, tuple[float, Part]] = {}
+        self._journals: dict[Path, Journal] = {}
         self._applied: Optional[tuple[Any, ...]] = None
         self._in_flight: Optional[dict[str, Any]] = None
         self.stats = {"shots": 0, "errors": 0, "requests": 0}
@@ -508,7 +509,11 @@ class CaptureDaemon:
 
     def _shoot(self, part: Part, req: Request, run: str, peer: str) -> tuple[str, str]:
         run_dir = self.ws.capture_dir(part.id) / run
-        journal = Journal(run_dir)
+        journal = self._journals.get(run_dir)
+        if journal is None:  # kept per run: each shot then reads only the journal's new lines
+            if len(self._journals) >= 8:
+                self._journals.pop(next(iter(self._journals)))
+            journal = self._journals[run_dir] = Journal(run_dir)
         base = {"run": run, "part": part.id, "region": req.region}
         if self._applied != (part.id, run):
             # Before each run: apply and prove the part's exposure again.
@@ -561,7 +566,7 @@ class CaptureDaemon:
         if problems:
             journal.append({"event": "reject", **base, "file": prim.path.name, "reason": "exposure: " + "; ".join(problems),
                             "source": "daemon"})
-        write_manifest(run_dir, part=part.id, run=run)
+        write_manifest(run_dir, part=part.id, run=run, journal=journal)
         self.stats["shots"] += 1
         rel = prim.path.relative_to(self.ws.root).as_posix()
         self._log(f"{peer}: shot part {part.id} region {req.region} run {run} -> {rel} "

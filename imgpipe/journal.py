@@ -42,6 +42,10 @@ class Journal:
         self.path = self.run_dir / JOURNAL_NAME
         #: Lines that were not valid JSON in the last :meth:`records` call (torn writes).
         self.skipped = 0
+        self._ident: Optional[tuple[int, int]] = None
+        self._offset = 0
+        self._cache: list[dict[str, Any]] = []
+        self._cache_skipped = 0
 
     def append(self, record: dict[str, Any]) -> dict[str, Any]:
         """Append one record; returns it with ``time`` filled in.
@@ -74,26 +78,49 @@ class Journal:
         return rec
 
     def records(self, event: Optional[str] = None) -> list[dict[str, Any]]:
-        """Every readable record in order (optionally only one ``event``); torn lines are skipped."""
-        self.skipped = 0
+        """Every readable record in order (optionally only one ``event``); torn lines are skipped.
+
+        Complete lines already read are kept, so a long-lived reader (the
+        daemon, once per shot) reads only what was appended since. A file
+        that was replaced or shrank is read again from the start. The
+        records are shared with that cache: treat them as read-only.
+        """
         try:
             with open(self.path, "rb") as f:
                 fcntl.flock(f.fileno(), fcntl.LOCK_SH)
+                st = os.fstat(f.fileno())
+                ident = (st.st_dev, st.st_ino)
+                if ident != self._ident or st.st_size < self._offset:
+                    self._ident, self._offset, self._cache, self._cache_skipped = ident, 0, [], 0
+                f.seek(self._offset)
                 data = f.read()
         except FileNotFoundError:
+            self._ident, self._offset, self._cache, self._cache_skipped = None, 0, [], 0
+            self.skipped = 0
             return []
-        out = []
-        for raw in data.split(b"\n"):
-            if not raw.strip():
-                continue
-            try:
-                rec = json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                self.skipped += 1
-                continue
-            if isinstance(rec, dict) and (event is None or rec.get("event") == event):
-                out.append(rec)
-        return out
+        # Only whole lines are kept: a trailing fragment (a torn append) is parsed again next time.
+        end = data.rfind(b"\n") + 1
+        for raw in data[:end].split(b"\n"):
+            if raw.strip():
+                rec = _parse_line(raw)
+                if rec is None:
+                    self._cache_skipped += 1
+                else:
+                    self._cache.append(rec)
+        self._offset += end
+        tail = _parse_line(data[end:]) if data[end:].strip() else None
+        self.skipped = self._cache_skipped + (1 if data[end:].strip() and tail is None else 0)
+        out = self._cache + ([tail] if tail is not None else [])
+        return out if event is None else [r for r in out if r.get("event") == event]
+
+
+def _parse_line(raw: bytes) -> Optional[dict[str, Any]]:
+    """One journal line as a dict, or None when it is not a JSON object (a torn write)."""
+    try:
+        rec = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    return rec if isinstance(rec, dict) else None
 
 
 def _fsync_dir(path: Path) -> None:
@@ -134,15 +161,18 @@ def select_shots(records: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
     return out
 
 
-def write_manifest(run_dir: Path | str, *, part: int, run: str) -> dict[str, Any]:
+def write_manifest(run_dir: Path | str, *, part: int, run: str, journal: Optional[Journal] = None) -> dict[str, Any]:
     """Derive ``run_dir/manifest.json`` from the journal (atomic write) and return it.
+
+    ``journal``: an open :class:`Journal` of ``run_dir`` whose read cache to use.
 
     One entry per region, sorted by region: region, file, sha256, attempt,
     joints, tcp_pose, nominal_tcp, plus files, settings, exif, retries, time
     and rejected.
     """
     run_dir = Path(run_dir)
-    records = [r for r in Journal(run_dir).records() if r.get("run", run) == run and r.get("part", part) == part]
+    journal = journal if journal is not None else Journal(run_dir)
+    records = [r for r in journal.records() if r.get("run", run) == run and r.get("part", part) == part]
     chosen = select_shots(records)
     shots = []
     for region in sorted(chosen):

@@ -272,3 +272,35 @@ def test_cli_refuses_to_move_a_real_robot_without_a_terminal_or_yes(tmp_path, mo
     r = CliRunner().invoke(app, ["capture", "--part", "1", "--yes", "-w", str(ws.root)])
     assert r.exit_code == 0, r.output
     assert made[1].moves == 2 and made[1].armed
+
+
+def test_sigterm_finishes_the_step_in_flight_then_stops_resumably(tmp_path):
+    import signal
+
+    ws = tiny_ws(tmp_path, 4)
+    cell, robot, cam = devices(ws)
+    plan = cap.plan_capture(ws, 1, cell=cell, run="t")
+
+    def progress(ev):
+        if ev["event"] == "move" and ev["region"] == 2:  # mid-step: the move to region 2 is under way
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    outside = []
+
+    def handler(*_):  # stands in for the default (which would kill pytest) if the runner installs none
+        outside.append(1)
+
+    before = signal.signal(signal.SIGTERM, handler)
+    try:
+        res = cap.Runner(plan, robot=robot, camera=cam, workspace=ws, progress=progress).run()
+        assert signal.getsignal(signal.SIGTERM) is handler and not outside  # the runner's own, then restored
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    assert res.fault["kind"] == "interrupted" and "SIGTERM" in res.fault["message"]
+    recs = Journal(plan.run_dir).records()
+    assert [r["region"] for r in recs if r["event"] == "shot"] == [1, 2]  # region 2 was finished, not cut off
+    assert any(r["event"] == "fault" and r["kind"] == "interrupted" for r in recs)
+    assert res.missing == [3, 4]
+    cell, robot, cam = devices(ws)
+    res2 = cap.Runner(cap.plan_capture(ws, 1, cell=cell, resume="t"), robot=robot, camera=cam, workspace=ws).run()
+    assert res2.ok and [m["region"] for m in res2.manifest["shots"]] == [1, 2, 3, 4]

@@ -540,6 +540,22 @@ def test_disk_full_mid_write_leaves_old_file(tmp_path, monkeypatch):
     assert os.listdir(tmp_path) == ["region_01.png"]
 
 
+def test_large_file_flushed_behind_is_intact_and_a_failure_mid_write_leaves_the_old_file(tmp_path, monkeypatch):
+    from imgpipe.imageio import FLUSH_BEHIND_BYTES
+
+    data = np.random.default_rng(3).integers(0, 256, FLUSH_BEHIND_BYTES + 123_457, dtype=np.uint8).tobytes()
+    syncs = []
+    real_sync = os.fdatasync
+    monkeypatch.setattr(os, "fdatasync", lambda fd: (syncs.append(fd), real_sync(fd))[1])
+    p = tmp_path / "region_01.cr2"
+    atomic_write_bytes(p, data)
+    assert p.read_bytes() == data and len(syncs) >= 1  # flushed while writing, not only at the end
+    _fail_writes_to_temp(monkeypatch, OSError(errno.ENOSPC, "No space left on device"), after_bytes=3 << 20)
+    with pytest.raises(OutputError, match="disk full"):
+        atomic_write_bytes(p, data[::-1])
+    assert p.read_bytes() == data and os.listdir(tmp_path) == ["region_01.cr2"]
+
+
 def test_interrupted_write_leaves_old_file(tmp_path, monkeypatch):
     p = tmp_path / "manifest.csv"
     p.write_bytes(b"old")

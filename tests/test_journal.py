@@ -107,3 +107,25 @@ def test_reject_before_reshoot_does_not_hit_the_reshoot(tmp_path):
     j.append(_shot(1, "region_01_a2.jpg", "b" * 64, attempt=2))
     m = write_manifest(tmp_path, part=1, run="r1")
     assert [(s["file"], s["rejected"]) for s in m["shots"]] == [("region_01_a2.jpg", False)]
+
+
+def test_long_lived_reader_sees_other_writers_and_a_replaced_file(tmp_path):
+    reader, writer = Journal(tmp_path), Journal(tmp_path)
+    a = writer.append(_shot(1, "region_01.jpg", "1" * 64))
+    assert reader.records() == [a]
+    b = writer.append(_shot(2, "region_02.jpg", "2" * 64))
+    assert reader.records() == [a, b]  # the appended line, after the cached one
+    assert reader.records("shot") == [a, b] and reader.records("pose") == []
+    # a torn tail is skipped until the next append finishes it off as its own bad line
+    with open(writer.path, "ab") as f:
+        f.write(b'{"event":"pose"')
+    assert reader.records() == [a, b] and reader.skipped == 1
+    c = writer.append(_shot(3, "region_03.jpg", "3" * 64))
+    assert reader.records() == [a, b, c] and reader.skipped == 1
+    # replaced (restored from a backup, say): read from the start again
+    tmp = tmp_path / "new.jsonl"
+    tmp.write_text(json.dumps(c) + "\n")
+    tmp.replace(writer.path)
+    assert reader.records() == [c] and reader.skipped == 0
+    writer.path.unlink()
+    assert reader.records() == []

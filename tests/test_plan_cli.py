@@ -3,21 +3,12 @@
 import json
 
 import numpy as np
-import pytest
 from typer.testing import CliRunner
 
 from imgpipe.cli import app
 from imgpipe.config import load_part
-from imgpipe.plan import shapes
 
 runner = CliRunner()
-
-
-@pytest.fixture(scope="module")
-def disc_stl(tmp_path_factory):
-    p = tmp_path_factory.mktemp("mesh") / "disc.stl"
-    shapes.disc(6.0, radius_mm=80.0).export(p)
-    return p
 
 
 def test_json_is_written_and_deterministic(disc_stl, tmp_path):

@@ -168,3 +168,55 @@ def test_table_plane_excludes_samples_and_views(slab):
     assert ins[_top(s)].all()
     rej = sc.view_rejections(np.array([[0, 0, 400.0], [0, 0, 20.0], [0, 0, -300.0]]))
     assert rej[0] is None and rej[1] and rej[2]
+
+
+# ----------------------------------------------------------------- fast paths agree with the slow references
+
+def _convex_test_meshes():
+    inverted = trimesh.creation.icosphere(2)
+    inverted.invert()
+    opened = trimesh.creation.icosphere(2)
+    opened.update_faces(np.arange(1, len(opened.faces)))
+    two = trimesh.util.concatenate([trimesh.creation.box(), trimesh.creation.box().apply_translation((3, 0, 0))])
+    dented = trimesh.creation.icosphere(2)
+    v = dented.vertices.copy()
+    v[0] *= 0.8  # one vertex pushed in: locally concave
+    dented = trimesh.Trimesh(v, dented.faces, process=False)
+    return {
+        "sphere": trimesh.creation.icosphere(3),
+        "box": trimesh.creation.box(extents=(3, 2, 1)),
+        "cylinder": trimesh.creation.cylinder(radius=5, height=1, sections=64),
+        "capsule": trimesh.creation.capsule(),
+        "torus": trimesh.creation.torus(10, 3),
+        "annulus": trimesh.creation.annulus(5, 10, 3),
+        "inverted": inverted,
+        "open": opened,
+        "two boxes": two,
+        "dented": dented,
+    }
+
+
+def test_convexity_shortcut_agrees_with_trimesh():
+    from imgpipe.plan.coverage import _closed_convex
+
+    for name, m in _convex_test_meshes().items():
+        assert _closed_convex(m.copy()) == bool(m.is_watertight and m.is_convex), name
+
+
+def test_nearest_centre_tracking_is_exact():
+    """The bounded search returns the KD-tree's nearest centre at every call while the centres move."""
+    from scipy.spatial import cKDTree
+
+    from imgpipe.plan.cover import _NearestCentre
+
+    rng = np.random.default_rng(5)
+    X = rng.uniform(0, 1000, (6000, 6))
+    for k in (1, 5, 300):
+        cen = X[rng.choice(len(X), k, replace=False)].copy()
+        near = _NearestCentre(X)
+        for step in (0.0, 40.0, 40.0, 5.0, 1.0, 80.0, 0.0, 2.0):
+            cen += rng.normal(scale=step, size=cen.shape) * (rng.random((k, 1)) < 0.5)
+            dist, lab = near(cen)
+            d_ref, l_ref = cKDTree(cen).query(X)
+            assert np.array_equal(lab, l_ref), (k, step)
+            assert np.allclose(dist, d_ref, rtol=0, atol=1e-9)

@@ -88,3 +88,22 @@ def test_too_big_for_memory(tmp_path, monkeypatch):
     # Too many samples for the planner: one line with what to change.
     with pytest.raises(MeshError, match="--sample-area"):
         plan_mesh(tmp_path / "b.stl", area_per_sample_mm2=1e-5)
+
+
+def test_fast_topology_check_agrees_with_trimesh():
+    from imgpipe.plan.mesh import _closed_and_consistent
+
+    box = trimesh.creation.box()
+    flipped = trimesh.creation.icosphere(2)
+    f = flipped.faces.copy()
+    f[3] = f[3][::-1]
+    meshes = {
+        "sphere": trimesh.creation.icosphere(3),
+        "torus": trimesh.creation.torus(10, 3),
+        "open": trimesh.Trimesh(box.vertices, box.faces[1:], process=False),
+        "one face flipped": trimesh.Trimesh(flipped.vertices, f, process=False),
+        "unmerged": trimesh.Trimesh(box.vertices[box.faces].reshape(-1, 3), np.arange(36).reshape(-1, 3), process=False),
+        "duplicate face": trimesh.Trimesh(box.vertices, np.vstack([box.faces, box.faces[:1]]), process=False),
+    }
+    for name, m in meshes.items():
+        assert _closed_and_consistent(m) == bool(m.is_watertight and m.is_winding_consistent), name

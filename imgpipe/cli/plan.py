@@ -69,6 +69,36 @@ def _camera(spec: Optional[str]):
         raise fail(f"--camera: {e}") from None
 
 
+#: Camera optical centre in the tool0 frame when cell.toml sets no [motion] tcp_offset (m, rad).
+DEFAULT_TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
+
+
+def _part_pose(w, toml_path: Optional[Path], cli: Optional[str]) -> tuple[Optional[tuple], str]:
+    """The part pose for reachability and where it came from: --part-pose, part.toml, cell.toml."""
+    from imgpipe.config import read_part_pose
+
+    if cli:
+        v = _floats(cli, 6, "--part-pose")
+        return (v[:3], v[3:]), "--part-pose"
+    if toml_path is not None and toml_path.is_file():
+        pp = read_part_pose(toml_path)
+        if pp is not None:
+            return (pp.position_mm, pp.rotvec_rad), str(toml_path)
+    if w.cell_toml.is_file():
+        cp = w.load_cell().part_pose
+        if cp is not None:
+            return (cp.position_mm, cp.rotvec_rad), f"{w.cell_toml} [part_pose]"
+    return None, ""
+
+
+def _cell_tool(w) -> tuple[float, ...]:
+    if w.cell_toml.is_file():
+        off = w.load_cell().motion.tcp_offset
+        if off is not None:
+            return tuple(off)
+    return DEFAULT_TOOL
+
+
 def plan_cmd(
     mesh: Path = typer.Argument(..., help="Part mesh: STL, PLY or OBJ (mm unless --units)."),
     camera: Optional[str] = typer.Option(
@@ -89,9 +119,11 @@ def plan_cmd(
     fixture: Optional[List[str]] = typer.Option(None, "--fixture", help="Fixture box in the mesh frame: x0,y0,z0,x1,y1,z1 (mm). Repeatable."),
     clearance: float = typer.Option(50.0, "--clearance", min=0.0, help="Camera clearance above the table plane, mm."),
     part_pose: Optional[str] = typer.Option(
-        None, "--part-pose", help="Part pose in the robot base frame: x,y,z (mm), rx,ry,rz (rotation vector, rad). Default: part.pose in part.toml."
+        None, "--part-pose", help="Part pose in the robot base frame: x,y,z (mm), rx,ry,rz (rotation vector, rad). Default: [part.pose] in part.toml, else [part_pose] in cell.toml."
     ),
-    tool: str = typer.Option("0,0,0.15,0,0,0", "--tool", help="tool0 -> camera optical centre: x,y,z (m), rx,ry,rz (rad)."),
+    tool: Optional[str] = typer.Option(
+        None, "--tool", help="tool0 -> camera optical centre: x,y,z (m), rx,ry,rz (rad). Default: cell.toml [motion] tcp_offset, else 0,0,0.15,0,0,0."
+    ),
     table_z: float = typer.Option(0.0, "--robot-table-z", help="Table height in the robot base frame, m."),
     no_reach: bool = typer.Option(False, "--no-reach", help="Skip the UR5e reachability check even with a part pose."),
     figure: Optional[Path] = typer.Option(None, "--figure", help="Draw the mesh, patches and views to this PNG."),
@@ -123,32 +155,18 @@ def plan_cmd(
         boxes.append(Box(tuple(map(min, v[:3], v[3:])), tuple(map(max, v[:3], v[3:]))))
     w = workspace(ws)
     toml_path = w.part_toml(part) if part is not None else None
-    pose = None
-    if part_pose:
-        v = _floats(part_pose, 6, "--part-pose")
-        pose = (v[:3], v[3:])
-    elif toml_path is not None and toml_path.is_file():
-        try:
-            p = w.load_part(part)
-            if p.pose is not None:
-                pose = (p.pose.position_mm, p.pose.rotvec_rad)
-        except ConfigError:
-            # A part.toml with no regions yet is fine here; read the pose directly.
-            import tomllib
-
-            try:
-                d = tomllib.loads(toml_path.read_text(encoding="utf-8")).get("part", {}).get("pose")
-            except (OSError, tomllib.TOMLDecodeError) as e:
-                raise fail(f"{toml_path}: cannot read ({e})") from None
-            if d:
-                pose = (tuple(d.get("position_mm", (0, 0, 0))), tuple(d.get("rotvec_rad", (0, 0, 0))))
+    try:
+        pose, pose_from = _part_pose(w, toml_path, part_pose)
+        tool_v = _floats(tool, 6, "--tool") if tool else _cell_tool(w)
+    except ConfigError as e:
+        raise fail(str(e)) from None
     reach = None
     if pose is not None and not no_reach:
-        reach = ReachConfig(part_position_mm=pose[0], part_rotvec_rad=pose[1], tool=_floats(tool, 6, "--tool"), table_z_m=table_z)
+        reach = ReachConfig(part_position_mm=pose[0], part_rotvec_rad=pose[1], tool=tool_v, table_z_m=table_z)
     if part is not None and reach is None:
         raise fail(
             f"{toml_path}: --part needs the part pose in the robot frame (for TCP poses): pass --part-pose x,y,z,rx,ry,rz "
-            "or set [part.pose] in part.toml (and do not pass --no-reach)"
+            "or set [part.pose] in part.toml or [part_pose] in cell.toml (and do not pass --no-reach)"
         )
     if part is not None and toml_path.is_file() and not force:
         import tomllib
@@ -170,6 +188,8 @@ def plan_cmd(
         raise fail(f"{mesh}: out of memory while planning; raise --sample-area or decimate the mesh") from None
     for n in res.notes:
         console.print(f"[yellow]note:[/] {escape(n)}")
+    if reach is not None:
+        console.print(f"part pose from {escape(pose_from)}: {list(pose[0])} mm, {list(pose[1])} rad; tool {list(tool_v)}")
     ratio = res.n_views / res.lower_bound if res.lower_bound else float("nan")
     console.print(
         f"[bold]{res.method}[/]: {res.n_views} views, area bound {res.lower_bound:.1f} ({ratio:.2f}x), "
@@ -207,7 +227,8 @@ def plan_cmd(
         if part is not None:
             from imgpipe.plan.export import write_part_regions
 
-            info = write_part_regions(res, toml_path, part, force=force, pose=pose if part_pose else None)
+            # The pose the TCP poses were computed with goes into part.toml unless it came from there.
+            info = write_part_regions(res, toml_path, part, force=force, pose=None if pose_from == str(toml_path) else pose)
             console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
     except (ConfigError, OutputError) as e:
         raise fail(str(e)) from None

@@ -202,13 +202,101 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
     return keep
 
 
-def lattice_views(samples: Samples, camera: CameraModel, k: int, *, seed: int, iters: int, subset: np.ndarray):
+class _NearestCentre:
+    """Exact nearest centre (distance, index) for each row of ``X``, for centres that move between calls.
+
+    A KD-tree query per Lloyd or push round cost as much as the rest of the
+    lattice, yet most points keep their centre. ``lo`` is a lower bound on a
+    point's distance to every centre but its own, lowered by the largest
+    centre move each call (Hamerly's k-means bound): a point still nearer its
+    own centre than ``lo`` keeps it. The others compare the ``K`` centres that
+    were nearest their old centre ``a`` when the neighbour lists were made:
+    every other centre ``j`` was at least ``D_a`` (the (K+1)-th distance)
+    from it, so now ``|x - c_j| >= D_a - 2 * shift - |x - c_a|`` (``shift``:
+    the largest move since). Points whose best candidate is not nearer than
+    that are queried in a tree; when over 1 % of the points needed it, the
+    lists are renewed for the next call. Distances are in the units of ``X``.
+    """
+
+    K = 8
+
+    def __init__(self, X: np.ndarray):
+        self.X = X
+        self.cols = [np.ascontiguousarray(X[:, j]) for j in range(X.shape[1])]
+        self.lab: np.ndarray | None = None
+        self.ref: np.ndarray | None = None  # centres when the neighbour lists were made
+
+    def _lists(self, cen: np.ndarray) -> None:
+        dc, nc = cKDTree(cen).query(cen, k=self.K + 1)
+        self.ref, self.nc, self.dk = cen.copy(), nc[:, : self.K], dc[:, self.K]
+
+    def __call__(self, cen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        X = self.X
+        if self.lab is None:
+            ask = np.arange(len(X))
+            dist, lab, lo = np.empty(len(X)), np.empty(len(X), np.int64), np.empty(len(X))
+        else:
+            lab, lo = self.lab.copy(), self.lo.copy()
+            move = cen - self.cen
+            lo -= math.sqrt(np.einsum("ij,ij->i", move, move).max())
+            diff = X - cen[lab]
+            dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+            ask = np.flatnonzero(~(dist < lo))
+            if len(ask) and len(cen) > self.K + 1:
+                if self.ref is None:
+                    self._lists(cen)
+                move = cen - self.ref
+                shift = math.sqrt(np.einsum("ij,ij->i", move, move).max())
+                a = lab[ask]
+                # (K, points) layout: the reductions over candidates run along contiguous rows.
+                cand = np.ascontiguousarray(self.nc[a].T)
+                ct = np.ascontiguousarray(cen.T)
+                d2 = np.zeros(cand.shape)
+                for j, col in enumerate(self.cols):  # coordinate by coordinate: no (K, n, dims) temporary
+                    g = ct[j][cand]
+                    g -= col[ask]
+                    g *= g
+                    d2 += g
+                r = np.arange(len(ask))
+                best = d2.argmin(axis=0)
+                b1 = d2[best, r]
+                d2[best, r] = np.inf
+                b1, b2 = np.sqrt(b1), np.sqrt(d2.min(axis=0))
+                bound = self.dk[a] - 2 * shift - dist[ask]
+                ok = b1 < bound
+                done = ask[ok]
+                dist[done], lab[done], lo[done] = b1[ok], cand[best[ok], r[ok]], np.minimum(b2[ok], bound[ok])
+                ask = ask[~ok]
+                if len(ask) > 0.01 * len(X):
+                    self.ref = None  # the lists went stale: renew them next call
+        if len(ask):
+            # k=2 with a single centre gives an infinite second distance: a valid bound.
+            d, j = cKDTree(cen).query(X[ask], k=2, workers=_workers(len(ask)))
+            dist[ask], lab[ask], lo[ask] = d[:, 0], j[:, 0], d[:, 1]
+        self.lab, self.lo, self.cen = lab, lo, cen.copy()
+        return dist, lab
+
+
+def _farthest_per_cell(dist: np.ndarray, lab: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Occupied cells (ascending) and, per cell, its farthest point (ties: the last index)."""
+    top = np.full(k, -np.inf)
+    np.maximum.at(top, lab, dist)
+    at_top = np.flatnonzero(dist == top[lab])
+    far = np.full(k, -1)
+    np.maximum.at(far, lab[at_top], at_top)
+    cells = np.flatnonzero(far >= 0)
+    return cells, far[cells]
+
+
+def lattice_views(
+    samples: Samples, camera: CameraModel, k: int, *, seed: int, iters: int, subset: np.ndarray, tree: cKDTree | None = None
+):
     """``k`` views from a centroidal Voronoi tessellation of the samples (Lloyd).
 
     Features are [position, R * normal] so that cells do not wrap around sharp
     edges or across thin walls; CVT cells are close to hexagons, the best
     shape for covering with circles. Returns positions, directions and the
-    sample nearest to each cell centre.
+    sample nearest to each cell centre. ``tree``: a cKDTree over all sample points to reuse.
     """
     R = camera.usable_radius_mm
     rng = np.random.default_rng(seed)
@@ -226,24 +314,24 @@ def lattice_views(samples: Samples, camera: CameraModel, k: int, *, seed: int, i
     cen = X[np.sort(init[:k])].copy()
     # Lloyd on a random subset (LLOYD_PTS per cell are plenty for the centroids).
     sub = X if len(X) <= LLOYD_PTS * k else X[np.sort(rng.choice(len(X), LLOYD_PTS * k, replace=False))]
+    near_sub = _NearestCentre(sub)
     # With few samples per cell Lloyd settles within a few rounds.
     for _ in range(iters if len(sub) >= 30 * k else max(4, iters // 3)):
-        _, lab = cKDTree(cen).query(sub, workers=_workers(len(sub)))
+        _, lab = near_sub(cen)
         cnt = np.bincount(lab, minlength=k).astype(float)
         new = np.stack([np.bincount(lab, sub[:, j], minlength=k) for j in range(6)], axis=1)
         live = cnt > 0
         cen[live] = new[live] / cnt[live, None]
     # Minimax pushes: a cell whose farthest sample lies beyond the target radius moves its
     # centre toward that sample, which evens out cell radii (covering needs max, not mean).
+    near = near_sub if sub is X else _NearestCentre(X)
     rt = PUSH_R * R
     for _ in range(PUSH_IT):
-        dist, lab = cKDTree(cen).query(X, workers=_workers(len(X)))
-        o = np.lexsort((dist, lab))
-        last = np.r_[np.flatnonzero(np.diff(lab[o])), len(o) - 1]
-        cells, far = lab[o][last], o[last]
+        dist, lab = near(cen)
+        cells, far = _farthest_per_cell(dist, lab, k)
         step = PUSH_A * np.clip(1 - rt / np.maximum(dist[far], 1e-9), 0, None)
         cen[cells] += step[:, None] * (X[far] - cen[cells])
-    _, lab = cKDTree(cen).query(X, workers=_workers(len(X)))
+    _, lab = near(cen)
     live = np.bincount(lab, minlength=k) > 0
     nb = np.stack([np.bincount(lab, samples.normals[idx][:, j], minlength=k) for j in range(3)], axis=1)[live]
     nb /= np.linalg.norm(nb, axis=1, keepdims=True)
@@ -254,8 +342,11 @@ def lattice_views(samples: Samples, camera: CameraModel, k: int, *, seed: int, i
     h = np.einsum("ij,ij->i", samples.points[idx] - c[li], nb[li])
     cnt = np.bincount(li, minlength=len(c))
     off = np.bincount(li, h, minlength=len(c)) / np.maximum(cnt, 1)
-    _, near = cKDTree(samples.points[idx]).query(c)
-    return c + (camera.focus_mm + off)[:, None] * nb, -nb, idx[near]
+    if tree is not None and len(idx) == len(samples):  # idx is every sample: reuse the caller's tree
+        src = tree.query(c)[1]
+    else:
+        src = idx[cKDTree(samples.points[idx]).query(c)[1]]
+    return c + (camera.focus_mm + off)[:, None] * nb, -nb, src
 
 
 def _min_rect_frame(p2: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -370,14 +461,15 @@ def _targeted(samples: Samples, camera: CameraModel, miss: np.ndarray, tree: cKD
     sel = miss[greedy_independent(samples.points[miss], 0.3 * R, samples.normals[miss])]
     is_miss = np.zeros(len(samples), bool)
     is_miss[miss] = True
-    cen, nrm = [], []
-    for u, lst in zip(sel, tree.query_ball_point(samples.points[sel], 0.8 * R)):
-        lst = np.asarray(lst)
-        lst = lst[is_miss[lst] & (samples.normals[lst] @ samples.normals[u] > 0.7)]
-        cen.append(samples.points[lst].mean(axis=0))
-        v = samples.normals[lst].sum(axis=0)
-        nrm.append(v / np.linalg.norm(v))
-    cen, nrm = np.asarray(cen), np.asarray(nrm)
+    # Each clump: the missed samples within 0.8 R of its seed whose normals are within ~45 deg.
+    pairs = cKDTree(samples.points[sel]).sparse_distance_matrix(tree, 0.8 * R, output_type="ndarray")
+    i, j = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    ok = is_miss[j] & (np.einsum("ij,ij->i", samples.normals[j], samples.normals[sel[i]]) > 0.7)
+    i, j = i[ok], j[ok]
+    cnt = np.bincount(i, minlength=len(sel))
+    cen = np.stack([np.bincount(i, samples.points[j, c], minlength=len(sel)) for c in range(3)], axis=1) / cnt[:, None]
+    v = np.stack([np.bincount(i, samples.normals[j, c], minlength=len(sel)) for c in range(3)], axis=1)
+    nrm = v / np.linalg.norm(v, axis=1, keepdims=True)
     tp, td, ts = _tilted(cen, nrm, (0.0, params.tilts_deg[0]), params.n_azimuth // 2, camera.focus_mm)
     pos = np.vstack([cen + camera.focus_mm * nrm, tp])
     dirs = np.vstack([-nrm, td])
@@ -421,7 +513,7 @@ def _plan_budget(samples, camera, scene, seed, params, max_incidence_deg, tree, 
     pos, dirs, src, cov = cands
     full, fcov = plan_cover(samples, camera, scene, seed=seed, params=replace(params, max_views=None),
                             max_incidence_deg=max_incidence_deg, tree=tree, labels=lab)
-    lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target))
+    lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
     # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
     from imgpipe.plan.thesis import plan_thesis
 
@@ -478,8 +570,14 @@ def _prune(cov: sp.csr_matrix, rows: list[int], target: np.ndarray, need: int) -
     count = np.asarray(c.sum(axis=0)).ravel().astype(np.int64)
     covered = int((count > 0).sum())
     sizes = np.diff(c.indptr)
+    # Counts only fall as rows are dropped, so a row's loss only grows: rows that would lose
+    # more than the initial slack can never be dropped, and need no visit.
+    lost0 = np.bincount(np.repeat(np.arange(len(rows)), sizes), count[c.indices] == 1, minlength=len(rows))
+    slack = covered - need
     drop = set()
     for i in np.lexsort((np.arange(len(rows)), sizes)):
+        if lost0[i] > slack:
+            continue
         cols = c.indices[c.indptr[i] : c.indptr[i + 1]]
         lost = int((count[cols] == 1).sum())
         if covered - lost >= need:
@@ -569,7 +667,7 @@ def plan_cover(
             lb_rest = rest.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2
             if lb_rest >= 2:
                 k = int(math.ceil(params.lattice_factors[0] * lb_rest))
-                cp, cd, cs = lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=rest)
+                cp, cd, cs = lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=rest, tree=tree)
                 fp, fd, fs = np.vstack([fp, cp]), np.vstack([fd, cd]), np.concatenate([fs, cs])
             best = complete(*allowed(fp, fd, fs))
     # Mostly flat parts (boxes, plates, brackets) keep the flat-lattice plan; else CVT lattices compete.
@@ -579,7 +677,7 @@ def plan_cover(
         f = factors.pop(0)
         tried += 1
         k = int(math.ceil(f * lb))
-        cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target)))
+        cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree)))
         if best is None or len(cand[4]) < len(best[4]):
             improved = best is not None
             best = cand

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 import trimesh
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from imgpipe.plan.camera import CameraModel
@@ -105,7 +106,7 @@ class Scene:
         if getattr(self, "_on_hull", None) is None:
             m = self.mesh
             on = np.zeros(len(m.faces), bool)
-            if not self.fixtures and m.is_watertight and m.is_convex:
+            if not self.fixtures and _closed_convex(m):
                 on[:] = True  # every face of a closed convex mesh supports its hull
             elif not self.fixtures:
                 try:
@@ -122,6 +123,16 @@ class Scene:
                         on[a : a + step] = sup <= d[a : a + step] + tol
             self._on_hull = on
         return self._on_hull
+
+    def face_frame(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(first vertex (faces, 3) mm, unit normal (faces, 3), mesh scale mm), as plain cached arrays.
+
+        Reading them from trimesh's cache re-verifies a hash of the mesh on every call.
+        """
+        if getattr(self, "_frame", None) is None:
+            m = self.mesh
+            self._frame = (np.asarray(m.triangles[:, 0]).copy(), np.asarray(m.face_normals).copy(), float(m.scale))
+        return self._frame
 
     def inspectable(self, points: np.ndarray) -> np.ndarray:
         """(n,) bool: samples not resting on the table and not inside a fixture."""
@@ -160,6 +171,50 @@ class Scene:
         return ok
 
 
+def _closed_convex(mesh: trimesh.Trimesh) -> bool:
+    """One closed, edge-connected surface, convex at every edge: then it bounds a convex solid.
+
+    The test of trimesh's ``is_convex`` (the vertex of each face off an edge lies behind
+    the plane of the face across it, within ``tol.planar`` x scale), from one sort of
+    the edges instead of trimesh's adjacency properties (several times dearer).
+    False is always safe: it only disables the no-ray shortcut.
+    """
+    F = np.asarray(mesh.faces, np.int64)
+    if len(F) < 4:
+        return False
+    # Edge 3 f + i runs from corner i to corner i + 1; corner i + 2 is off it.
+    u, v, off = F.ravel(), F[:, [1, 2, 0]].ravel(), F[:, [2, 0, 1]].ravel()
+    key = np.minimum(u, v) * len(mesh.vertices) + np.maximum(u, v)
+    o = np.argsort(key)
+    ks = key[o]
+    # Closed: every edge in exactly two faces.
+    if len(ks) % 2 or np.any(ks[0::2] != ks[1::2]) or np.any(ks[1:-1:2] == ks[2::2]):
+        return False
+    ea, eb = o[0::2], o[1::2]
+    fa, fb = ea // 3, eb // 3
+    if np.any(fa == fb):
+        return False
+    twin = np.empty(len(o), np.int64)
+    twin[ea], twin[eb] = eb, ea
+    # Face adjacency as CSR straight away: three neighbours per face, in face order.
+    adj = sp.csr_matrix((np.ones(len(twin), np.int8), twin // 3, np.arange(0, len(twin) + 1, 3)), shape=(len(F), len(F)))
+    if connected_components(adj, directed=False)[0] != 1:
+        return False
+    low = fa < fb  # as trimesh: the lower face's plane, the higher face's off-edge vertex
+    f0, e1 = np.where(low, fa, fb), np.where(low, eb, ea)
+    f1 = e1 // 3
+    other, origin = off[e1], np.minimum(u[e1], v[e1])
+    area = np.asarray(mesh.area_faces)
+    live = (area[f0] > trimesh.tol.zero) & (area[f1] > trimesh.tol.zero)
+    if not live.any():
+        return False
+    other, origin, f0 = other[live], origin[live], f0[live]
+    Vt = np.ascontiguousarray(np.asarray(mesh.vertices, np.float64).T)
+    Nt = np.ascontiguousarray(np.asarray(mesh.face_normals).T)
+    proj = sum((Vt[c][other] - Vt[c][origin]) * Nt[c][f0] for c in range(3))
+    return bool(proj.max() < trimesh.tol.planar * float(mesh.scale))
+
+
 def coverage_matrix(
     samples: Samples,
     positions: np.ndarray,
@@ -195,31 +250,32 @@ def coverage_matrix(
     rq = max(math.hypot(far - s, far * tan_a), math.hypot(s - near, near * tan_a)) + 1e-6
     tree = tree or cKDTree(samples.points)
     targets = positions + s * directions
-    nb = tree.query_ball_point(targets, rq, return_sorted=False)
-    counts = np.fromiter((len(x) for x in nb), np.int64, count=m)
-    if counts.sum() == 0:
+    # One dual-tree search returns the pairs as arrays (a ball query per view builds Python lists).
+    pairs = cKDTree(targets, balanced_tree=False).sparse_distance_matrix(tree, rq, output_type="ndarray")
+    if len(pairs) == 0:
         return sp.csr_matrix((m, n), dtype=bool)
-    vi = np.repeat(np.arange(m), counts)
-    si = np.concatenate([np.asarray(x, np.int64) for x in nb if len(x)])
-    v = samples.points[si] - positions[vi]
-    z = np.einsum("ij,ij->i", v, directions[vi])
-    r2 = np.einsum("ij,ij->i", v, v)
+    vi, si = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    # By coordinate: 1-D gathers cost far less than gathering (pairs, 3) rows.
+    P, N, Q, D = samples.points, samples.normals, positions, directions
+    vx, vy, vz = (P[:, c][si] - Q[:, c][vi] for c in range(3))
+    z = vx * D[:, 0][vi] + vy * D[:, 1][vi] + vz * D[:, 2][vi]
+    r2 = vx * vx + vy * vy + vz * vz
     keep = (z >= near) & (z <= far)
     keep &= r2 - z * z <= (z * tan_a) ** 2
-    cos_inc = -np.einsum("ij,ij->i", samples.normals[si], v) / np.sqrt(r2)
+    cos_inc = -(N[:, 0][si] * vx + N[:, 1][si] * vy + N[:, 2][si] * vz) / np.sqrt(r2)
     keep &= cos_inc >= math.cos(math.radians(max_incidence_deg))
     vi, si = vi[keep], si[keep]
     if len(si):
-        eps = 1e-4 * float(scene.mesh.scale)
+        p0, fn, scale = scene.face_frame()
+        eps = 1e-4 * scale
         # Pairs whose sample lies on a hull-supporting face, seen from its outer side, need no ray.
         f = samples.faces[si]
         on = scene.face_on_hull()[f]
         need = np.ones(len(si), bool)
         if on.any():
-            pm = scene.mesh
             k = np.flatnonzero(on)
-            fk = f[k]
-            side = np.einsum("ij,ij->i", positions[vi[k]] - pm.triangles[fk, 0], pm.face_normals[fk])
+            fk, vk = f[k], vi[k]
+            side = sum((Q[:, c][vk] - p0[:, c][fk]) * fn[:, c][fk] for c in range(3))
             need[k[side > 0]] = False
         vis = np.ones(len(si), bool)
         if need.any():

@@ -95,25 +95,48 @@ def check_mesh(mesh: trimesh.Trimesh, source: str = "<mesh>", *, repair: bool = 
         mesh.remove_unreferenced_vertices()
         if len(mesh.faces) == 0:
             raise MeshError(f"{source}: every face has zero area ({n0} faces); the export is degenerate")
-        if not mesh.is_watertight:
-            before = len(mesh.faces)
-            trimesh.repair.fill_holes(mesh)
-            if len(mesh.faces) > before:
-                notes.append(f"filled holes with {len(mesh.faces) - before} face(s)")
-        if not mesh.is_winding_consistent or (mesh.is_watertight and _signed_volume(mesh) < 0):
-            trimesh.repair.fix_normals(mesh)
-            notes.append("fixed inconsistent face winding / inward normals")
-        if not mesh.is_watertight:
-            open_edges = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
-            notes.append(
-                f"WARNING: not watertight ({open_edges} open edge(s) after repair): outward normals cannot be verified, "
-                "back faces are covered as seen; export a closed solid for best results"
-            )
+        if _closed_and_consistent(mesh):  # the usual case, without trimesh's dearer edge grouping
+            if _signed_volume(mesh) < 0:
+                trimesh.repair.fix_normals(mesh)
+                notes.append("fixed inconsistent face winding / inward normals")
+        else:
+            _repair_topology(mesh, notes)
     if check_units:
         msg = plausible_size(float(mesh.extents.max()))
         if msg:
             raise MeshError(f"{source}: {msg}")
     return LoadedMesh(mesh=mesh, source=source, notes=notes)
+
+
+def _closed_and_consistent(mesh: trimesh.Trimesh) -> bool:
+    """Every edge in exactly two faces, traversed in opposite directions (trimesh's
+    ``is_watertight`` and ``is_winding_consistent``), from one sort of the edge keys."""
+    F = np.asarray(mesh.faces, np.int64)
+    u, v = F.ravel(), F[:, [1, 2, 0]].ravel()
+    key = np.minimum(u, v) * max(1, len(mesh.vertices)) + np.maximum(u, v)
+    o = np.argsort(key)
+    ks = key[o]
+    if len(ks) == 0 or len(ks) % 2 or np.any(ks[0::2] != ks[1::2]) or np.any(ks[1:-1:2] == ks[2::2]):
+        return False
+    return bool(np.all(v[o[0::2]] == u[o[1::2]]))
+
+
+def _repair_topology(mesh: trimesh.Trimesh, notes: list[str]) -> None:
+    """Fill holes and fix the winding where trimesh can; note what is left open."""
+    if not mesh.is_watertight:
+        before = len(mesh.faces)
+        trimesh.repair.fill_holes(mesh)
+        if len(mesh.faces) > before:
+            notes.append(f"filled holes with {len(mesh.faces) - before} face(s)")
+    if not mesh.is_winding_consistent or (mesh.is_watertight and _signed_volume(mesh) < 0):
+        trimesh.repair.fix_normals(mesh)
+        notes.append("fixed inconsistent face winding / inward normals")
+    if not mesh.is_watertight:
+        open_edges = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
+        notes.append(
+            f"WARNING: not watertight ({open_edges} open edge(s) after repair): outward normals cannot be verified, "
+            "back faces are covered as seen; export a closed solid for best results"
+        )
 
 
 def load_mesh(

@@ -54,13 +54,17 @@ def greedy_independent(points: np.ndarray, radius: float, normals: np.ndarray | 
     so the two faces of a thin plate are sampled independently.
     """
     n = len(points)
-    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    # The sliding-midpoint tree builds faster and finds the same pairs, each once with i < j.
+    pairs = cKDTree(points, balanced_tree=False).query_pairs(radius, output_type="ndarray")
+    i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
     if normals is not None and len(pairs):
-        pairs = pairs[np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]]) > 0]
+        # asarray: a trimesh TrackedArray makes every operation slow.
+        nx, ny, nz = (np.ascontiguousarray(np.asarray(normals)[:, c]) for c in range(3))
+        same = nx[i] * nx[j] + ny[i] * ny[j] + nz[i] * nz[j] > 0  # by column: far cheaper than row gathers
+        i, j = i[same], j[same]
     state = np.zeros(n, np.int8)  # 0 undecided, 1 kept, -1 rejected
-    if len(pairs) == 0:
+    if len(i) == 0:
         return np.arange(n)
-    i, j = pairs.min(axis=1), pairs.max(axis=1)
     while True:
         und = state == 0
         if not und.any():
@@ -91,9 +95,10 @@ def poisson_disk(mesh: trimesh.Trimesh, area_per_point_mm2: float = 100.0, *, se
     radius = math.sqrt(_DENSITY_COEF * area_per_point_mm2)
     rng = np.random.default_rng(seed)
     pts, fidx = trimesh.sample.sample_surface(mesh, target * _OVERSAMPLE, seed=rng)
-    keep = greedy_independent(pts, radius, mesh.face_normals[fidx])
+    fn = np.asarray(mesh.face_normals)
+    keep = greedy_independent(pts, radius, fn[fidx])
     pts, fidx = pts[keep], fidx[keep]
-    normals = mesh.face_normals[fidx]
+    normals = fn[fidx]
     return Samples(
         points=np.ascontiguousarray(pts, dtype=np.float64),
         normals=np.ascontiguousarray(normals, dtype=np.float64),
