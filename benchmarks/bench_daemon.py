@@ -116,14 +116,49 @@ def test_daemon_overhead_vs_sim_camera(benchmark, tmp_path):
         atomic_write_bytes(tmp_path / "floor" / f"w{i}.bin", data)
         writes.append(time.perf_counter() - t)
     write_s = statistics.median(writes)
+    direct_s = _direct_write_s(tmp_path / "floor", data)
     benchmark.extra_info.update(
         {"sim_shot_s": round(ref_s, 4), "daemon_overhead_s": round(over_s, 4), "ratio": round(ratio, 4),
          "target_ratio": 0.05, "file_bytes": FILE_BYTES, "size": "6240x4160", "back_to_back_s": round(b2b_s, 4),
-         "sha256_alone_s": round(sha_s, 4), "write_fsync_alone_s": round(write_s, 4)}
+         "sha256_alone_s": round(sha_s, 4), "write_fsync_alone_s": round(write_s, 4),
+         "o_direct_write_s": None if direct_s is None else round(direct_s, 4)}
     )
     print(f"\nsim camera shot {ref_s * 1000:.0f} ms, daemon overhead {over_s * 1000:.1f} ms per shot "
           f"(25 MB file), ratio {ratio:.3f} (target < 0.05); back to back without camera time "
-          f"{b2b_s * 1000:.0f} ms; floor: sha256 {sha_s * 1000:.1f} ms, write+fsync {write_s * 1000:.1f} ms")
+          f"{b2b_s * 1000:.0f} ms; floor: sha256 {sha_s * 1000:.1f} ms, write+fsync {write_s * 1000:.1f} ms"
+          + ("" if direct_s is None else f", the disk itself (O_DIRECT) {direct_s * 1000:.1f} ms"))
+
+
+def _direct_write_s(folder: Path, data: bytes, n: int = 3) -> float | None:
+    """Median seconds to write ``data`` with O_DIRECT (no page cache: what the device sustains),
+    or None where the file system refuses O_DIRECT (tmpfs)."""
+    import mmap
+
+    size = -(-len(data) // 4096) * 4096
+    buf = mmap.mmap(-1, size)  # page-aligned, as O_DIRECT needs
+    buf[: len(data)] = data
+    view = memoryview(buf)
+    ts = []
+    try:
+        for i in range(n):
+            try:
+                fd = os.open(folder / f"direct{i}.bin", os.O_WRONLY | os.O_CREAT | getattr(os, "O_DIRECT", 0), 0o644)
+            except OSError:
+                return None
+            try:
+                t = time.perf_counter()
+                for off in range(0, size, 1 << 20):
+                    os.write(fd, view[off : off + (1 << 20)])
+                os.fsync(fd)
+                ts.append(time.perf_counter() - t)
+            except OSError:
+                return None
+            finally:
+                os.close(fd)
+    finally:
+        view.release()
+        buf.close()
+    return statistics.median(ts)
 
 
 def _median(fn, n: int = 5) -> float:
