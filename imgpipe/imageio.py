@@ -30,6 +30,7 @@ __all__ = [
     "image_size",
     "sha256_file",
     "atomic_write_bytes",
+    "fsync_dir",
     "write_png",
     "encode_png",
 ]
@@ -562,7 +563,7 @@ def atomic_write_bytes(path: Path | str, data: bytes, *, fsync: bool = True, mod
         os.replace(tmp, path)
         tmp = None
         if fsync:
-            _fsync_dir(path.parent)
+            fsync_dir(path.parent)
     except OSError as e:
         if isinstance(e, OutputError):
             raise
@@ -591,7 +592,8 @@ def _read_umask() -> int:
 _UMASK = _read_umask()
 
 
-def _fsync_dir(folder: Path) -> None:
+def fsync_dir(folder: Path) -> None:
+    """Flush a folder's entries (a new or renamed file in it) to disk; a no-op where the file system cannot."""
     try:
         dfd = os.open(folder, os.O_RDONLY)
     except OSError:

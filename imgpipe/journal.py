@@ -20,7 +20,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Optional
 
-from imgpipe.imageio import atomic_write_bytes
+from imgpipe.imageio import atomic_write_bytes, fsync_dir
 
 __all__ = ["Journal", "JOURNAL_NAME", "MANIFEST_NAME", "utc_now", "write_manifest", "select_shots"]
 
@@ -74,7 +74,7 @@ class Journal:
         finally:
             os.close(fd)  # releases the flock
         if new:
-            _fsync_dir(self.run_dir)
+            fsync_dir(self.run_dir)
         return rec
 
     def records(self, event: Optional[str] = None) -> list[dict[str, Any]]:
@@ -121,19 +121,6 @@ def _parse_line(raw: bytes) -> Optional[dict[str, Any]]:
     except (json.JSONDecodeError, UnicodeDecodeError):
         return None
     return rec if isinstance(rec, dict) else None
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def select_shots(records: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
