@@ -25,6 +25,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from imgpipe.plan.camera import CameraModel
+from imgpipe.plan.mesh import edge_twins, half_edges
 from imgpipe.plan.sample import Samples
 
 __all__ = ["Plane", "Box", "Scene", "coverage_matrix", "coverage_fraction", "coverage_curve"]
@@ -182,19 +183,16 @@ def _closed_convex(mesh: trimesh.Trimesh) -> bool:
     F = np.asarray(mesh.faces, np.int64)
     if len(F) < 4:
         return False
-    # Edge 3 f + i runs from corner i to corner i + 1; corner i + 2 is off it.
-    u, v, off = F.ravel(), F[:, [1, 2, 0]].ravel(), F[:, [2, 0, 1]].ravel()
-    key = np.minimum(u, v) * len(mesh.vertices) + np.maximum(u, v)
-    o = np.argsort(key)
-    ks = key[o]
-    # Closed: every edge in exactly two faces.
-    if len(ks) % 2 or np.any(ks[0::2] != ks[1::2]) or np.any(ks[1:-1:2] == ks[2::2]):
+    twins = edge_twins(F, len(mesh.vertices))  # closed: every edge in exactly two faces
+    if twins is None:
         return False
-    ea, eb = o[0::2], o[1::2]
+    ea, eb = twins
+    u, v = half_edges(F)
+    off = F[:, [2, 0, 1]].ravel()  # the corner off each half-edge
     fa, fb = ea // 3, eb // 3
     if np.any(fa == fb):
         return False
-    twin = np.empty(len(o), np.int64)
+    twin = np.empty(len(u), np.int64)
     twin[ea], twin[eb] = eb, ea
     # Face adjacency as CSR straight away: three neighbours per face, in face order.
     adj = sp.csr_matrix((np.ones(len(twin), np.int8), twin // 3, np.arange(0, len(twin) + 1, 3)), shape=(len(F), len(F)))

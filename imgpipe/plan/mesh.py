@@ -108,17 +108,32 @@ def check_mesh(mesh: trimesh.Trimesh, source: str = "<mesh>", *, repair: bool = 
     return LoadedMesh(mesh=mesh, source=source, notes=notes)
 
 
-def _closed_and_consistent(mesh: trimesh.Trimesh) -> bool:
-    """Every edge in exactly two faces, traversed in opposite directions (trimesh's
-    ``is_watertight`` and ``is_winding_consistent``), from one sort of the edge keys."""
-    F = np.asarray(mesh.faces, np.int64)
-    u, v = F.ravel(), F[:, [1, 2, 0]].ravel()
-    key = np.minimum(u, v) * max(1, len(mesh.vertices)) + np.maximum(u, v)
+def half_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Half-edge ``3 f + i`` of face ``f`` runs from vertex ``u`` to ``v``: corner ``i`` to corner ``i + 1``."""
+    F = np.asarray(faces, np.int64)
+    return F.ravel(), F[:, [1, 2, 0]].ravel()
+
+
+def edge_twins(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """For a closed surface (every edge in exactly two faces) the two half-edges of each
+    edge (indices as :func:`half_edges`), from one sort of the edge keys; else None."""
+    u, v = half_edges(faces)
+    key = np.minimum(u, v) * max(1, n_vertices) + np.maximum(u, v)
     o = np.argsort(key)
     ks = key[o]
     if len(ks) == 0 or len(ks) % 2 or np.any(ks[0::2] != ks[1::2]) or np.any(ks[1:-1:2] == ks[2::2]):
+        return None
+    return o[0::2], o[1::2]
+
+
+def _closed_and_consistent(mesh: trimesh.Trimesh) -> bool:
+    """Every edge in exactly two faces, traversed in opposite directions (trimesh's
+    ``is_watertight`` and ``is_winding_consistent``), without trimesh's edge grouping."""
+    twins = edge_twins(mesh.faces, len(mesh.vertices))
+    if twins is None:
         return False
-    return bool(np.all(v[o[0::2]] == u[o[1::2]]))
+    u, v = half_edges(mesh.faces)
+    return bool(np.all(v[twins[0]] == u[twins[1]]))
 
 
 def _repair_topology(mesh: trimesh.Trimesh, notes: list[str]) -> None:
