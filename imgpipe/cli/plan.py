@@ -73,7 +73,7 @@ def _camera(spec: Optional[str]):
 DEFAULT_TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
 
 
-def _part_pose(w, toml_path: Optional[Path], cli: Optional[str]) -> tuple[Optional[tuple], str]:
+def _part_pose(cell, cell_toml: Path, toml_path: Optional[Path], cli: Optional[str]) -> tuple[Optional[tuple], str]:
     """The part pose for reachability and where it came from: --part-pose, part.toml, cell.toml."""
     from imgpipe.config import read_part_pose
 
@@ -84,19 +84,9 @@ def _part_pose(w, toml_path: Optional[Path], cli: Optional[str]) -> tuple[Option
         pp = read_part_pose(toml_path)
         if pp is not None:
             return (pp.position_mm, pp.rotvec_rad), str(toml_path)
-    if w.cell_toml.is_file():
-        cp = w.load_cell().part_pose
-        if cp is not None:
-            return (cp.position_mm, cp.rotvec_rad), f"{w.cell_toml} [part_pose]"
+    if cell is not None and cell.part_pose is not None:
+        return (cell.part_pose.position_mm, cell.part_pose.rotvec_rad), f"{cell_toml} [part_pose]"
     return None, ""
-
-
-def _cell_tool(w) -> tuple[float, ...]:
-    if w.cell_toml.is_file():
-        off = w.load_cell().motion.tcp_offset
-        if off is not None:
-            return tuple(off)
-    return DEFAULT_TOOL
 
 
 def plan_cmd(
@@ -156,8 +146,12 @@ def plan_cmd(
     w = workspace(ws)
     toml_path = w.part_toml(part) if part is not None else None
     try:
-        pose, pose_from = _part_pose(w, toml_path, part_pose)
-        tool_v = _floats(tool, 6, "--tool") if tool else _cell_tool(w)
+        cell = w.load_cell() if w.cell_toml.is_file() else None
+        pose, pose_from = _part_pose(cell, w.cell_toml, toml_path, part_pose)
+        if tool:
+            tool_v = _floats(tool, 6, "--tool")
+        else:
+            tool_v = tuple(cell.motion.tcp_offset) if cell is not None and cell.motion.tcp_offset is not None else DEFAULT_TOOL
     except ConfigError as e:
         raise fail(str(e)) from None
     reach = None
