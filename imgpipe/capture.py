@@ -72,10 +72,6 @@ def default_run_name(now: Optional[datetime] = None) -> str:
     return now.astimezone(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
 
 
-def _now_iso() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
-
-
 def shot_stem(region: int, attempt: int = 1) -> str:
     """``region_01`` for the first attempt, ``region_01_a2`` for the second, ..."""
     return f"region_{region:02d}" if attempt <= 1 else f"region_{region:02d}_a{attempt}"
@@ -601,7 +597,9 @@ class Runner:
         self.progress({"event": event, "run": self.plan.run, "part": self.plan.part.id, **kw})
 
     def _record(self, event: str, **kw: Any) -> dict:
-        rec = {"event": event, "time": _now_iso(), "run": self.plan.run, "part": self.plan.part.id, **kw}
+        from imgpipe.journal import utc_now
+
+        rec = {"event": event, "time": utc_now(), "run": self.plan.run, "part": self.plan.part.id, **kw}
         self.journal.append(rec)
         return rec
 
