@@ -827,29 +827,6 @@ class Runner:
                 bad.append(sr)
         return bad
 
-    def _merge_poses(self, manifest: dict) -> None:
-        """Fill the joints (and poses) of daemon shots from this runner's "pose" records.
-
-        write_manifest reads poses from "shot" records only; the daemon's shot
-        record cannot know the joint angles, the runner's "pose" record does.
-        """
-        poses = {r.get("file"): r for r in self.journal.records("pose")}
-        changed = False
-        for s in manifest.get("shots", []):
-            p = poses.get(s.get("file"))
-            if p is None:
-                continue
-            for k in ("joints", "tcp_pose", "nominal_tcp"):
-                if s.get(k) is None and p.get(k) is not None:
-                    s[k] = p[k]
-                    changed = True
-        if changed:
-            import json
-
-            from imgpipe.imageio import atomic_write_bytes
-
-            atomic_write_bytes(self.plan.run_dir / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode("utf-8"))
-
     def _fault(self, e: BaseException) -> dict:
         try:
             self.robot.stop()
@@ -882,8 +859,7 @@ class Runner:
         if plan.kind == "capture":
             from imgpipe.journal import write_manifest
 
-            result.manifest = write_manifest(plan.run_dir, part=plan.part.id, run=plan.run)
-            self._merge_poses(result.manifest)
+            result.manifest = write_manifest(plan.run_dir, part=plan.part.id, run=plan.run, journal=self.journal)
         self._record(
             "run_end", region=None, status="fault" if result.fault else "ok", missing=result.missing,
             quarantined=result.quarantined, shots=len(result.steps),

@@ -155,24 +155,27 @@ def write_manifest(run_dir: Path | str, *, part: int, run: str, journal: Optiona
 
     One entry per region, sorted by region: region, file, sha256, attempt,
     joints, tcp_pose, nominal_tcp, plus files, settings, exif, retries, time
-    and rejected.
+    and rejected. A pose the shot record lacks comes from the "pose" record of
+    the same file (a daemon shot: the capture runner knows the joint angles).
     """
     run_dir = Path(run_dir)
     journal = journal if journal is not None else Journal(run_dir)
     records = [r for r in journal.records() if r.get("run", run) == run and r.get("part", part) == part]
     chosen = select_shots(records)
+    poses = {r["file"]: r for r in records if r.get("event") == "pose" and r.get("file")}
     shots = []
     for region in sorted(chosen):
         r = chosen[region]
+        pose = poses.get(r["file"], {})
         shots.append(
             {
                 "region": region,
                 "file": r["file"],
                 "sha256": r.get("sha256"),
                 "attempt": r.get("attempt", 1),
-                "joints": r.get("joints"),
-                "tcp_pose": r.get("tcp_pose"),
-                "nominal_tcp": r.get("nominal_tcp"),
+                "joints": r.get("joints") if r.get("joints") is not None else pose.get("joints"),
+                "tcp_pose": r.get("tcp_pose") if r.get("tcp_pose") is not None else pose.get("tcp_pose"),
+                "nominal_tcp": r.get("nominal_tcp") if r.get("nominal_tcp") is not None else pose.get("nominal_tcp"),
                 "files": r.get("files", []),
                 "settings": r.get("settings", {}),
                 "exif": r.get("exif", {}),

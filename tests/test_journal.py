@@ -129,3 +129,17 @@ def test_long_lived_reader_sees_other_writers_and_a_replaced_file(tmp_path):
     assert reader.records() == [c] and reader.skipped == 0
     writer.path.unlink()
     assert reader.records() == []
+
+
+def test_manifest_takes_a_daemon_shots_pose_from_the_runners_pose_record(tmp_path):
+    j = Journal(tmp_path)
+    j.append(_shot(1, "region_01.jpg", "1" * 64, source="daemon"))  # the daemon cannot know the joints
+    j.append({"event": "pose", "run": "r1", "part": 1, "region": 1, "file": "region_01.jpg",
+              "joints": [0.1] * 6, "tcp_pose": [0.4, 0, 0.3, 0, 3.14, 0], "nominal_tcp": [0.4, 0, 0.3, 0, 3.14, 0]})
+    j.append(_shot(2, "region_02.jpg", "2" * 64, joints=[0.2] * 6))
+    j.append({"event": "pose", "run": "r1", "part": 1, "region": 2, "file": "region_02.jpg", "joints": [9.0] * 6})
+    m = write_manifest(tmp_path, part=1, run="r1")
+    s1, s2 = m["shots"]
+    assert s1["joints"] == [0.1] * 6 and s1["tcp_pose"] == [0.4, 0, 0.3, 0, 3.14, 0]
+    assert s2["joints"] == [0.2] * 6  # the shot's own record wins
+    assert json.loads((tmp_path / "manifest.json").read_text()) == m
