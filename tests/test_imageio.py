@@ -544,12 +544,29 @@ def test_large_file_flushed_behind_is_intact_and_a_failure_mid_write_leaves_the_
     from imgpipe.imageio import FLUSH_BEHIND_BYTES
 
     data = np.random.default_rng(3).integers(0, 256, FLUSH_BEHIND_BYTES + 123_457, dtype=np.uint8).tobytes()
-    syncs = []
-    real_sync = os.fdatasync
-    monkeypatch.setattr(os, "fdatasync", lambda fd: (syncs.append(fd), real_sync(fd))[1])
+    import threading
+
+    import imgpipe.imageio as io_mod
+
+    synced = threading.Event()
+    real_sync, real_write = os.fdatasync, io_mod._write_all
+    monkeypatch.setattr(os, "fdatasync", lambda fd: (real_sync(fd), synced.set())[0])
+    chunks = []
+
+    def write(fd, chunk):
+        # Before its last chunk the writer waits for the flusher: on a fast disk the whole
+        # file can be copied before that thread first runs, and then no sync would be seen.
+        if len(chunks) == len(data) // (1 << 20):
+            chunks.append(synced.wait(10))
+        else:
+            chunks.append(None)
+        real_write(fd, chunk)
+
+    monkeypatch.setattr(io_mod, "_write_all", write)
     p = tmp_path / "region_01.cr2"
     atomic_write_bytes(p, data)
-    assert p.read_bytes() == data and len(syncs) >= 1  # flushed while writing, not only at the end
+    assert p.read_bytes() == data and chunks[-1] is True  # flushed while writing, not only at the end
+    monkeypatch.setattr(io_mod, "_write_all", real_write)
     _fail_writes_to_temp(monkeypatch, OSError(errno.ENOSPC, "No space left on device"), after_bytes=3 << 20)
     with pytest.raises(OutputError, match="disk full"):
         atomic_write_bytes(p, data[::-1])
