@@ -95,6 +95,10 @@ def _read_bytes(path: Path) -> bytes:
         raise ImageError(f"{path}: is a folder, not an image file; check the path") from None
     except OSError as e:
         raise ImageError(f"{path}: cannot read ({e.strerror}); check the file's permissions and the disk") from None
+    return _nonempty(path, data)
+
+
+def _nonempty(path: Path, data: bytes) -> bytes:
     if not data:
         raise ImageError(f"{path}: empty file (0 bytes); re-shoot or re-copy it")
     return data
@@ -370,7 +374,7 @@ def _to_bgr8(img: np.ndarray, path: Path) -> np.ndarray:
     return img
 
 
-def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False) -> Decoded:
+def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False, data: bytes | None = None) -> Decoded:
     """Decode an image file once.
 
     Parameters
@@ -382,6 +386,8 @@ def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False
         down. Either way the result is (ceil(h / reduction), ceil(w / reduction)).
     allow_gray : accept a single-channel image (returned as 3 equal channels).
         When False a grayscale image is an :class:`ImageError`.
+    data : the file's bytes, when the caller has read them already (to hash
+        exactly what is decoded); ``path`` still names it and its extension.
 
     Returns
     -------
@@ -397,7 +403,7 @@ def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False
     path = Path(path)
     if reduction not in _REDUCED:
         raise ValueError("reduction must be 1, 2, 4 or 8")
-    data = _read_bytes(path)
+    data = _read_bytes(path) if data is None else _nonempty(path, data)
     ext = path.suffix.lower()
     if ext in RAW_EXTS and data[:3] != b"\xff\xd8\xff":
         img, gray, red = read_raw(path, data), False, 1

@@ -317,7 +317,9 @@ def process_shot(
         return row
 
     try:
-        row["sha256"] = sha256_file(path)
+        with open(path, "rb") as f:  # read once: the hash is of exactly the bytes decoded below
+            data = f.read()
+        row["sha256"] = hashlib.sha256(data).hexdigest()
     except OSError as e:
         return done("quarantined", f"{path}: cannot read ({e.strerror})")
     try:
@@ -330,9 +332,10 @@ def process_shot(
         return done("quarantined", str(e))
     row["params"] = ctx.params
     try:
-        dec = read_image(path, reduction=ctx.reduction)
+        dec = read_image(path, reduction=ctx.reduction, data=data)
     except ImageError as e:
         return done("quarantined", str(e))
+    del data  # 11 MB per worker, not needed past the decode
     if dec.full_size != ctx.size:
         w, h = dec.full_size
         return done(
