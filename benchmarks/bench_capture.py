@@ -21,6 +21,7 @@ import pytest
 
 from imgpipe import calibrate, capture, demo
 from imgpipe.config import edit_toml
+from imgpipe.config import load_workspace_cell
 
 #: s per shot of a Canon EOS 6D Mark II over USB: exposure, card/RAM write, JPEG download.
 REALISTIC_DELAY_S = 1.5
@@ -31,7 +32,7 @@ OVERHEAD_TARGET_S = 0.050
 @pytest.fixture(scope="module")
 def full_ws(tmp_path_factory):
     ws = demo.write_workspace(tmp_path_factory.mktemp("cell"), delay_s=0.0)
-    cell = ws.load_cell()
+    cell = load_workspace_cell(ws)
     with capture.devices(cell, ws, use_daemon=False) as dev:
         calibrate.run_calibration(ws, 1, robot=dev.robot, camera=dev.camera, cell=cell)
     with edit_toml(ws.cell_toml) as doc:
@@ -41,7 +42,7 @@ def full_ws(tmp_path_factory):
 
 def test_process_lag_after_last_shot(benchmark, full_ws):
     ws = full_ws
-    cell = ws.load_cell()
+    cell = load_workspace_cell(ws)
     out = {}
 
     def run():
@@ -67,7 +68,7 @@ def test_runner_overhead_per_waypoint(benchmark, tmp_path):
     from imgpipe.journal import Journal
 
     ws = demo.write_workspace(tmp_path / "small", size=(390, 260))
-    cell = ws.load_cell()
+    cell = load_workspace_cell(ws)
     # Reference: one fsynced journal append on the same disk.
     j = Journal(tmp_path / "ref")
     t = []

@@ -23,6 +23,7 @@ from typing import Any, Callable, Optional, Sequence
 from imgpipe.capture import Plan, Runner, RunResult, Step, default_run_name, journal_state
 from imgpipe.config import Cell, ConfigError, edit_toml
 from imgpipe.workspace import Workspace
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 __all__ = ["CalibrationResult", "plan_calibration", "run_calibration", "missing_calibration", "install"]
 
@@ -52,7 +53,7 @@ class CalibrationResult:
 
 def missing_calibration(ws: Workspace, part_id: int) -> list[int]:
     """Regions whose calibration image file does not exist."""
-    part = ws.load_part(part_id)
+    part = load_workspace_part(ws, part_id)
     return [r.id for r in part.regions if not Path(r.calibration).is_file()]
 
 
@@ -76,8 +77,8 @@ def plan_calibration(
     """
     from imgpipe import waypoints
 
-    cell = cell or ws.load_cell()
-    part = ws.load_part(part_id)
+    cell = cell or load_workspace_cell(ws)
+    part = load_workspace_part(ws, part_id)
     waypoints.check(part)
     wanted = [r.id for r in part.regions]
     if regions is not None:
@@ -140,7 +141,7 @@ def run_calibration(
     Returns None when ``only_missing`` and every calibration image exists.
     On a fault the staging folder stays; the next call resumes it.
     """
-    cell = cell or ws.load_cell()
+    cell = cell or load_workspace_cell(ws)
     plan = plan or plan_calibration(ws, part_id, cell=cell, only_missing=only_missing, regions=regions)
     if plan is None:
         return None

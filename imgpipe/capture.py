@@ -34,7 +34,8 @@ import numpy as np
 from imgpipe.camera.base import CameraError, ShotView
 from imgpipe.config import Cell, ConfigError, MotionOptions, Part
 from imgpipe.robot.base import RobotFault
-from imgpipe.workspace import Workspace
+from imgpipe.workspace import RunRef, Workspace, check_run_name, set_latest, shot_stem, output_name, DATASET_MANIFEST_NAME
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 __all__ = [
     "Step",
@@ -44,11 +45,8 @@ __all__ = [
     "NotConfirmed",
     "Runner",
     "default_run_name",
-    "resolve_run",
-    "set_latest",
     "plan_capture",
     "journal_state",
-    "shot_stem",
     "nominal_tcp_for",
     "Devices",
     "devices",
@@ -70,48 +68,6 @@ def default_run_name(now: Optional[datetime] = None) -> str:
     """A run name that sorts by time: UTC ``YYYYMMDDTHHMMSSZ``."""
     now = now or datetime.now(timezone.utc)
     return now.astimezone(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-
-
-def shot_stem(region: int, attempt: int = 1) -> str:
-    """``region_01`` for the first attempt, ``region_01_a2`` for the second, ..."""
-    return f"region_{region:02d}" if attempt <= 1 else f"region_{region:02d}_a{attempt}"
-
-
-def set_latest(capture_dir: Path, run: str) -> Path:
-    """Point ``capture_dir/latest`` at ``run``: a relative symlink, else a text file holding the name."""
-    link = capture_dir / "latest"
-    tmp = capture_dir / f".latest.{os.getpid()}.tmp"
-    try:
-        if tmp.is_symlink() or tmp.exists():
-            tmp.unlink()
-        os.symlink(run, tmp, target_is_directory=True)
-        if link.is_dir() and not link.is_symlink():
-            raise OSError("latest is a real folder")
-        os.replace(tmp, link)
-    except OSError:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        if link.is_symlink():
-            link.unlink()
-        from imgpipe.imageio import atomic_write_bytes
-
-        atomic_write_bytes(link, (run + "\n").encode())
-    return link
-
-
-def resolve_run(ws: Workspace, part: int, run: str) -> str:
-    """A run name, with ``latest`` resolved to the run it points at."""
-    if run == "latest":
-        link = ws.capture_dir(part) / "latest"
-        if link.is_symlink():
-            run = Path(os.readlink(link)).name
-        elif link.is_file():
-            run = link.read_text(encoding="utf-8").strip()
-        else:
-            raise ConfigError(f"{link}: no latest run for part {part}; run 'imgpipe capture --part {part}' first")
-    return ws.check_run_name(run)
 
 
 # --------------------------------------------------------------------------- plan
@@ -219,22 +175,22 @@ def plan_capture(
     """
     from imgpipe import waypoints
 
-    cell = cell or ws.load_cell()
-    part = ws.load_part(part_id)
+    cell = cell or load_workspace_cell(ws)
+    part = load_workspace_part(ws, part_id)
     waypoints.check(part)
     if run and resume:
         raise ConfigError("give either --run NAME (a new run) or --resume RUN (an existing one), not both")
     done: list[int] = []
     if resume:
-        name = resolve_run(ws, part_id, resume)
-        run_dir = ws.capture_dir(part_id) / name
-        if not (run_dir / "journal.jsonl").is_file():
-            raise ConfigError(f"{run_dir}: no journal.jsonl, nothing to resume; start a new run without --resume")
+        ref = ws.run(part_id, resume)
+        name, run_dir = ref.name, ref.capture_dir
+        if not ref.journal_path.is_file():
+            raise ConfigError(f"{run_dir}: no {ref.journal_path.name}, nothing to resume; start a new run without --resume")
         state = journal_state(_journal(run_dir).records())
     else:
-        name = ws.check_run_name(run) if run else default_run_name()
-        run_dir = ws.capture_dir(part_id) / name
-        if (run_dir / "journal.jsonl").exists():
+        ref = ws.run(part_id, check_run_name(run) if run else default_run_name())
+        name, run_dir = ref.name, ref.capture_dir
+        if ref.journal_path.exists():
             raise ConfigError(f"{run_dir}: run {name!r} already exists; use --resume {name} or choose another --run")
         state = {}
     wanted = set(regions) if regions is not None else None
@@ -453,7 +409,7 @@ class ShotProcessor:
 
     def submit(self, path: Path, region: int, prefetch: Optional[int] = None) -> cf.Future:
         """Process one shot of ``region``; then prepare region ``prefetch`` (the next one)."""
-        out = str(self.out_dir / f"region_{region:02d}.png") if self.out_dir is not None else None
+        out = str(self.out_dir / output_name(region)) if self.out_dir is not None else None
         return self.pool.submit(self.fn, str(path), self.part, region, self.cache_dir, out, prefetch)
 
     def close(self) -> None:
@@ -696,7 +652,7 @@ class Runner:
         processor = self._processor
         own_processor: Optional[ShotProcessor] = None
         if self.process and processor is None and plan.steps:
-            ws = self.ws or Workspace(plan.run_dir.parent.parent.parent)
+            ws = self.ws or RunRef.from_folder(plan.run_dir).workspace
             processor = own_processor = ShotProcessor(
                 plan.part, out_dir=ws.dataset_dir(plan.part.id, plan.run), cache_dir=ws.cache / "features",
                 prepare=plan.regions[:1],
@@ -785,15 +741,15 @@ class Runner:
         process_run check it (it reuses every finished row) and process anything left."""
         from imgpipe import process
 
-        ws = self.ws or Workspace(self.plan.run_dir.parent.parent.parent)
+        ws = self.ws or RunRef.from_folder(self.plan.run_dir).workspace
         out_dir = ws.dataset_dir(self.plan.part.id, self.plan.run)
         chosen = {s["file"] for s in (result.manifest or {}).get("shots", [])}
-        rows = {r["file"]: r for r in process.read_manifest_csv(out_dir / "manifest.csv")}
+        rows = {r["file"]: r for r in process.read_manifest_csv(out_dir / DATASET_MANIFEST_NAME)}
         for s in result.steps:
             if s.row and s.file in chosen and s.row.get("status") in ("ok", "flagged", "quarantined"):
                 rows[s.file] = s.row
         if rows:
-            process.write_manifest_csv(out_dir / "manifest.csv", rows.values())
+            process.write_manifest_csv(out_dir / DATASET_MANIFEST_NAME, rows.values())
         return process.process_run(self.plan.run_dir, workspace=ws, workers=1, report=False)
 
     def _write_report(self, result: RunResult) -> None:

@@ -18,6 +18,9 @@ from typing import Any, Iterator, Literal, Optional, Union, get_args, get_origin
 import tomlkit
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from imgpipe.errors import ConfigError
+from imgpipe.workspace import Workspace, parse_part_folder, part_folder
+
 __all__ = [
     "ConfigError",
     "CameraSettings",
@@ -38,10 +41,6 @@ __all__ = [
 
 #: UR5e joint limits, rad: every joint is +-360 deg.
 UR5E_JOINT_LIMIT_RAD = 2 * math.pi
-
-
-class ConfigError(ValueError):
-    """A part or cell definition is missing or invalid. The message is one line."""
 
 
 class _Model(BaseModel):
@@ -662,7 +661,7 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
             raise _unknown(path, f"part.{k}", _PART_KEYS)
     pid = part.get("id")
     cal_dir = path.parent
-    mdir = Path(masks_dir) if masks_dir is not None else cal_dir.parent.parent / "masks" / f"part_{pid}"
+    mdir = Path(masks_dir) if masks_dir is not None else Workspace(cal_dir.parent.parent).masks_dir(pid)
     regions_raw = doc.get("region", [])
     if not isinstance(regions_raw, list) or not regions_raw:
         raise ConfigError(f"{path}: key 'region': expected one or more [[region]] tables (id, calibration, mask)")
@@ -710,10 +709,11 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
             )
         first[r.id] = idx
     folder = path.parent.name
-    if folder.startswith("part_") and folder != f"part_{p.id}":
+    folder_id = parse_part_folder(folder)
+    if folder_id is not None and folder != part_folder(p.id):
         raise ConfigError(
             f"{path}: key 'part.id': {p.id} does not match the folder {folder}; "
-            f"expected id = {folder.removeprefix('part_')} (or rename the folder to part_{p.id})"
+            f"expected id = {folder_id} (or rename the folder to {part_folder(p.id)})"
         )
     return p
 
@@ -798,3 +798,13 @@ def edit_toml(path: Path | str) -> Iterator[tomlkit.TOMLDocument]:
     new = tomlkit.dumps(doc)
     if new != text:
         atomic_write_bytes(path, new.encode("utf-8"))
+
+
+def load_workspace_part(ws: Workspace, part: int) -> Part:
+    """Part ``part`` of workspace ``ws``: its ``calibration/part_<N>/part.toml`` with masks from ``masks/part_<N>/``."""
+    return load_part(ws.part_toml(part), masks_dir=ws.masks_dir(part))
+
+
+def load_workspace_cell(ws: Workspace) -> Cell:
+    """The cell definition of workspace ``ws`` (its ``cell.toml``)."""
+    return load_cell(ws.cell_toml)

@@ -50,7 +50,8 @@ from imgpipe.camera.exif import exposure_problems
 from imgpipe.config import CameraSettings, Cell, ConfigError, Part
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.journal import Journal, write_manifest
-from imgpipe.workspace import RUN_RE, Workspace
+from imgpipe.workspace import RUN_RE, RESERVED_RUN_NAMES, Workspace, shot_stem
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 __all__ = [
     "MAX_LINE",
@@ -171,7 +172,7 @@ def parse_request(line: bytes) -> Request:
     run = None
     if len(args) == 3:
         run = args[2]
-        if not RUN_RE.match(run) or run in (".", ".."):
+        if not RUN_RE.match(run) or run in (".", "..") or run in RESERVED_RUN_NAMES:
             raise ProtocolError("bad_run", f"run name {run[:70]!r}: letters, digits, '_', '-', '.' only (max 64), "
                                            "starting with a letter or digit; a client never names a path")
     nominal = _pose(poses["nominal"], "nominal") if "nominal" in poses else None
@@ -226,7 +227,7 @@ class CaptureDaemon:
         log: Optional[Callable[[str], None]] = None,
     ):
         self.ws = workspace
-        self.cell = cell or workspace.load_cell()
+        self.cell = cell or load_workspace_cell(workspace)
         opts = self.cell.daemon
         if host is None and not is_loopback(opts.host):
             # Listening beyond this machine is a decision made on the command line, each time.
@@ -484,7 +485,7 @@ class CaptureDaemon:
         if cached and cached[0] == mtime:
             return cached[1]
         try:
-            part = self.ws.load_part(pid)
+            part = load_workspace_part(self.ws, pid)
         except ConfigError as e:
             raise ProtocolError("unknown_part", f"part {pid}: {e}") from None
         self._parts[pid] = (mtime, part)
@@ -530,7 +531,7 @@ class CaptureDaemon:
         records = journal.records("shot")
         attempt = 1 + sum(1 for r in records if r.get("region") == req.region)
         while True:
-            stem = f"region_{req.region:02d}" + ("" if attempt == 1 else f"_a{attempt}")
+            stem = shot_stem(req.region, attempt)
             if not any(run_dir.glob(stem + ".*")):
                 break
             attempt += 1  # a file the journal does not know (crash before journaling): never overwrite
@@ -728,7 +729,7 @@ def running(workspace: Workspace, *, token: Optional[str] = None, timeout: float
         pass
     if st.get("token_required") and token is None:
         try:
-            token = workspace.load_cell().daemon.token
+            token = load_workspace_cell(workspace).daemon.token
         except ConfigError:
             token = None
     try:

@@ -27,7 +27,8 @@ from typing import Any, Callable, Optional, Sequence
 import cv2
 import numpy as np
 
-from imgpipe.workspace import Workspace
+from imgpipe.workspace import Workspace, calibration_name, mask_name, DATASET_MANIFEST_NAME
+from imgpipe.config import load_workspace_cell
 
 __all__ = ["PART_CENTRE_M", "demo_waypoints", "write_workspace", "DemoResult", "run_demo", "ground_truth_errors"]
 
@@ -80,7 +81,7 @@ def _mask_for(region: int, size: tuple[int, int]) -> tuple[str, Any]:
         # A vane edge crossing the frame: everything on one side of a slanted line, corners cut.
         pts = [(0.05, 0.10), (0.70, 0.05), (0.95, 0.40), (0.85, 0.92), (0.20, 0.95), (0.04, 0.60)]
         return "polygon", [[round(x * w), round(y * h)] for x, y in pts]
-    return "image", f"region_{region:02d}.png"
+    return "image", mask_name(region)
 
 
 def _mask_image(region: int, size: tuple[int, int]) -> np.ndarray:
@@ -198,7 +199,7 @@ port = 5077
         part_lines += [
             "[[region]]",
             f"id = {rid}",
-            f'calibration = "region_{rid:02d}.jpg"',
+            f'calibration = "{calibration_name(rid)}"',
             f"mask = {mask}",
             f"waypoint = {_fmt(q)}",
             f"tcp_pose = {_fmt(pose)}",
@@ -228,7 +229,7 @@ def ground_truth_errors(ws: Workspace, part: int, run: str) -> dict[int, float]:
 
     run_dir = ws.capture_dir(part) / run
     chosen = select_shots(Journal(run_dir).records())
-    rows = {r["file"]: r for r in read_manifest_csv(ws.dataset_dir(part, run) / "manifest.csv")}
+    rows = {r["file"]: r for r in read_manifest_csv(ws.dataset_dir(part, run) / DATASET_MANIFEST_NAME)}
     out = {}
     for region, rec in chosen.items():
         row = rows.get(rec["file"])
@@ -281,7 +282,7 @@ def run_demo(
         write_workspace(ws.root)
         created = True
     res = DemoResult(workspace=ws.root, created=created)
-    cell = ws.load_cell()
+    cell = load_workspace_cell(ws)
     t0 = time.perf_counter()
     with capture.devices(cell, ws, on_open=(lambda d: on_open(cell, d)) if on_open else None) as dev:
         res.calibration = calibrate.run_calibration(

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Iterable, Literal, Optional
 
 from imgpipe.config import ConfigError
+from imgpipe.workspace import Workspace, part_folder, region_stem
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.report.manifest import MANIFEST, output_path, read_manifest, region_of
 
@@ -134,17 +135,10 @@ def _runs(dataset: Path, parts: Optional[Iterable[int]], runs: Optional[Iterable
         raise ConfigError(f"{dataset}: no dataset folder; process a run first (imgpipe process)")
     want_parts = set(parts) if parts else None
     want_runs = set(runs) if runs else None
-    found = []
-    for pdir in sorted(dataset.iterdir()):
-        m = re.fullmatch(r"part_(\d+)", pdir.name)
-        if not m or not pdir.is_dir():
-            continue
-        pid = int(m.group(1))
-        if want_parts is not None and pid not in want_parts:
-            continue
-        for rdir in sorted(pdir.iterdir()):
-            if (rdir / MANIFEST).is_file() and (want_runs is None or rdir.name in want_runs):
-                found.append((pid, rdir.name, rdir))
+    found = [
+        (pid, run, rdir) for pid, run, rdir in Workspace(dataset.parent).dataset_runs(dataset)
+        if (want_parts is None or pid in want_parts) and (want_runs is None or run in want_runs)
+    ]
     if not found:
         what = " matching the --part/--run filter" if (want_parts or want_runs) else ""
         raise ConfigError(f"{dataset}: no processed runs (part_<N>/<run>/manifest.csv){what}")
@@ -255,7 +249,7 @@ def export_dataset(
             sha = (row.get("sha256") or "").strip().lower()
             label = labels.get(pid, run, k, sha)
             sub = _folder_for(format, label, normal_label)
-            rel = f"{sub}/part_{pid}_{run}_region_{k:02d}{src.suffix.lower()}"
+            rel = f"{sub}/{part_folder(pid)}_{run}_{region_stem(k)}{src.suffix.lower()}"
             atomic_write_bytes(out / rel, src.read_bytes(), fsync=False)
             rows.append({"image": rel, "part": str(pid), "run": run, "region": str(k), "sha256": sha, "label": label or ""})
             counts[label or UNLABELLED] = counts.get(label or UNLABELLED, 0) + 1
@@ -269,6 +263,6 @@ def export_dataset(
         abnormal = sorted({r["image"].rsplit("/", 1)[0] for r in rows if r["image"].startswith("abnormal/")})
         with_normal = any(r["image"].startswith("normal/") for r in rows)
         pids = sorted({pid for pid, _, _ in found})
-        name = "imgpipe_" + "_".join(f"part_{p}" for p in pids)
+        name = "imgpipe_" + "_".join(part_folder(p) for p in pids)
         atomic_write_bytes(out / "folder_datamodule.yaml", _datamodule_yaml(out, name, abnormal, with_normal).encode("utf-8"))
     return ExportResult(out=out, format=format, rows=rows, counts=counts, skipped=skipped, errors=errors)

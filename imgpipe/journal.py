@@ -21,11 +21,10 @@ from pathlib import Path
 from typing import Any, Optional
 
 from imgpipe.imageio import atomic_write_bytes, fsync_dir
+from imgpipe.workspace import JOURNAL_NAME, RUN_MANIFEST_NAME
 
-__all__ = ["Journal", "JOURNAL_NAME", "MANIFEST_NAME", "utc_now", "write_manifest", "select_shots"]
+__all__ = ["Journal", "utc_now", "write_manifest", "select_shots"]
 
-JOURNAL_NAME = "journal.jsonl"
-MANIFEST_NAME = "manifest.json"
 EVENTS = ("shot", "pose", "reject", "fault", "run_start", "run_end")
 
 
@@ -186,5 +185,5 @@ def write_manifest(run_dir: Path | str, *, part: int, run: str, journal: Optiona
         )
     manifest = {"part": part, "run": run, "shots": shots}
     # Atomic (rename) but not fsynced: the fsynced journal is the record, and the manifest is re-derived from it.
-    atomic_write_bytes(run_dir / MANIFEST_NAME, (json.dumps(manifest, indent=1) + "\n").encode("utf-8"), fsync=False)
+    atomic_write_bytes(run_dir / RUN_MANIFEST_NAME, (json.dumps(manifest, indent=1) + "\n").encode("utf-8"), fsync=False)
     return manifest

@@ -17,7 +17,8 @@ import cv2
 import numpy as np
 
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image
-from imgpipe.workspace import Workspace
+from imgpipe.workspace import Workspace, region_stem
+from imgpipe.config import load_workspace_part
 
 __all__ = ["PreviewRow", "overlay", "preview_masks"]
 
@@ -73,7 +74,7 @@ def preview_masks(
     """Write one preview per region; return a row per region (with ``problem`` set where a mask is unusable)."""
     from imgpipe.masks import MaskError, bounding_box, rasterize
 
-    part = ws.load_part(part_id)
+    part = load_workspace_part(ws, part_id)
     out_dir = Path(out) if out is not None else ws.masks_dir(part_id) / "preview"
     rows = []
     for r in part.regions:
@@ -102,6 +103,6 @@ def preview_masks(
         cv2.putText(vis, label, (12, 32), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 0), 4, cv2.LINE_AA)
         cv2.putText(vis, label, (12, 32), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 1, cv2.LINE_AA)
         ok, buf = cv2.imencode(".jpg", vis, [cv2.IMWRITE_JPEG_QUALITY, quality])
-        row.output = out_dir / f"region_{r.id:02d}.jpg"
+        row.output = out_dir / (region_stem(r.id) + ".jpg")
         atomic_write_bytes(row.output, buf.tobytes())
     return rows

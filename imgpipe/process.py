@@ -18,7 +18,6 @@ import io
 import json
 import multiprocessing as mp
 import os
-import re
 import time
 import zipfile
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -33,7 +32,16 @@ from imgpipe.config import ConfigError, Part, Region, load_part
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image, sha256_file, write_png
 from imgpipe.masks import MaskError, rasterize
 from imgpipe.output import OutputGeometry, choose_reduction, output_geometry, render_output
-from imgpipe.workspace import SHOT_RE, Workspace
+from imgpipe.workspace import (
+    DATASET_MANIFEST_NAME,
+    RUN_MANIFEST_NAME,
+    Workspace,
+    dataset_run_dir,
+    output_name,
+    parse_part_folder,
+    parse_shot_name,
+)
+from imgpipe.config import load_workspace_part
 
 __all__ = [
     "COLUMNS",
@@ -73,7 +81,6 @@ COLUMNS = [
     "seconds",
 ]
 _PREFERRED_EXT = {".jpg": 0, ".jpeg": 0, ".tif": 1, ".tiff": 1, ".png": 2}
-_ATTEMPT_RE = re.compile(r"_a(\d+)$")
 
 
 @dataclass(frozen=True)
@@ -106,11 +113,6 @@ class RunResult:
 # --------------------------------------------------------------------------- discovery
 
 
-def _part_from_path(run_dir: Path) -> Optional[int]:
-    m = re.fullmatch(r"part_(\d+)", run_dir.parent.name)
-    return int(m.group(1)) if m else None
-
-
 def discover_shots(run_dir: Path, *, part: Optional[int] = None) -> tuple[int, str, list[ShotInput]]:
     """Find a run's part, name and shots.
 
@@ -128,7 +130,7 @@ def discover_shots(run_dir: Path, *, part: Optional[int] = None) -> tuple[int, s
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir}: capture run folder not found; expected capture/part_<N>/<run>/")
-    mpath = run_dir / "manifest.json"
+    mpath = run_dir / RUN_MANIFEST_NAME
     if mpath.is_file():
         try:
             man = json.loads(mpath.read_text(encoding="utf-8"))
@@ -142,7 +144,7 @@ def discover_shots(run_dir: Path, *, part: Optional[int] = None) -> tuple[int, s
             if s.path.parent != run_dir:
                 raise ConfigError(f"{mpath}: key 'shots': file {s.path.name!r} must be a plain file name inside the run folder")
         return mpart, str(man.get("run", run_dir.name)), shots
-    pid = part if part is not None else _part_from_path(run_dir)
+    pid = part if part is not None else parse_part_folder(run_dir.parent.name)
     if pid is None:
         raise ConfigError(f"{run_dir}: cannot tell the part: no manifest.json and the parent folder is not part_<N>; pass --part N")
     by_region: dict[int, list[Path]] = {}
@@ -150,16 +152,15 @@ def discover_shots(run_dir: Path, *, part: Optional[int] = None) -> tuple[int, s
     for f in sorted(run_dir.iterdir()):
         if not f.is_file() or f.name.startswith("."):
             continue
-        m = SHOT_RE.match(f.name)
-        if m:
-            by_region.setdefault(int(m.group(1)), []).append(f)
+        named = parse_shot_name(f.name)
+        if named:
+            by_region.setdefault(named[0], []).append(f)
         elif f.suffix.lower() in (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".cr2", ".dng"):
             out.append(ShotInput(None, f, f"file name does not name a region; rename it region_<kk>{f.suffix}"))
     for region, files in sorted(by_region.items()):
 
         def key(p: Path) -> tuple[int, int]:
-            a = _ATTEMPT_RE.search(p.stem)
-            return (-(int(a.group(1)) if a else 1), _PREFERRED_EXT.get(p.suffix.lower(), 3))
+            return (-parse_shot_name(p.name)[1], _PREFERRED_EXT.get(p.suffix.lower(), 3))
 
         files.sort(key=key)
         out.append(ShotInput(region, files[0]))
@@ -551,12 +552,11 @@ def process_run(
     t0 = time.perf_counter()
     run_dir = Path(run_dir).resolve()
     if workspace is None:
-        guess = run_dir.parent.parent.parent
-        workspace = Workspace(guess) if (guess / "calibration").is_dir() else Workspace.find()
+        workspace = Workspace.of_run_folder(run_dir) or Workspace.find()
     pid, run, shots = discover_shots(run_dir, part=part)
-    p = workspace.load_part(pid)
+    p = load_workspace_part(workspace, pid)
     out_root = Path(out) if out is not None else workspace.dataset
-    out_dir = out_root / f"part_{pid}" / run
+    out_dir = dataset_run_dir(out_root, pid, run)
     _check_writable(out_dir)
     k = workers or os.cpu_count() or 1
     pool = _get_pool(k) if k > 1 and len(shots) > 1 else None  # starts the workers while this process hashes
@@ -565,7 +565,7 @@ def process_run(
         cache_dir.mkdir(parents=True, exist_ok=True)
     except OSError:
         cache_dir = None
-    manifest_path = out_dir / "manifest.csv"
+    manifest_path = out_dir / DATASET_MANIFEST_NAME
     previous = {r["file"]: r for r in read_manifest_csv(manifest_path)}
     result = RunResult(part=pid, run=run, out_dir=out_dir)
     rows: dict[str, dict] = {}
@@ -590,7 +590,7 @@ def process_run(
             rows[s.path.name] = prev
             result.reused += 1
             continue
-        out_path = out_dir / f"region_{s.region:02d}.png"
+        out_path = out_dir / output_name(s.region)
         tasks.append((str(p.source), str(p.masks_dir), s.region, str(s.path), str(out_path), str(cache_dir) if cache_dir else "", strict))
     total = len(rows) + len(tasks)
     done_n = len(rows)

@@ -40,6 +40,7 @@ import numpy as np
 from imgpipe.config import ConfigError
 from imgpipe.imageio import ImageError, atomic_write_bytes, read_image
 from imgpipe.qa import METRICS
+from imgpipe.workspace import Workspace, output_name, part_folder
 
 __all__ = [
     "DEFAULT_TOLERANCES",
@@ -142,7 +143,6 @@ def run_pipeline(fx: Fixtures, out_root: Path, *, workers: Optional[int] = None,
     (manifest rows, run output folder)
     """
     from imgpipe.process import process_run
-    from imgpipe.workspace import Workspace
 
     ws = Path(out_root) / "workspace"
     src = fx.workspace.resolve()
@@ -159,7 +159,7 @@ def run_pipeline(fx: Fixtures, out_root: Path, *, workers: Optional[int] = None,
             shutil.copytree(fx.workspace / name, ws / name)
     if (fx.workspace / "cell.toml").is_file():
         shutil.copy2(fx.workspace / "cell.toml", ws / "cell.toml")
-    run_dir = ws / "capture" / f"part_{fx.part}" / fx.run
+    run_dir = Workspace(ws).capture_dir(fx.part) / fx.run
     res = process_run(run_dir, workspace=Workspace(ws), workers=workers, force=True, report=False)
     if report:
         from imgpipe.report import write_report
@@ -237,7 +237,7 @@ def _output_file(row: dict, out_dir: Path) -> Optional[Path]:
 
 
 def _golden_name(region: int) -> str:
-    return f"region_{region:02d}.png"
+    return output_name(region)
 
 
 def _psnr_ssim(golden: np.ndarray, out: np.ndarray) -> tuple[float, float]:
@@ -448,7 +448,7 @@ def write_junit(result: RegressionResult, path: Path | str) -> Path:
     suite = ET.SubElement(
         suites,
         "testsuite",
-        name=f"imgpipe.regress.part_{fx.part}.{fx.run}",
+        name=f"imgpipe.regress.{part_folder(fx.part)}.{fx.run}",
         tests=str(len(result.shots)),
         failures=str(sum(1 for s in result.shots if not s.passed)),
         errors="0",
@@ -461,7 +461,7 @@ def write_junit(result: RegressionResult, path: Path | str) -> Path:
     ET.SubElement(props, "property", name="fixtures", value=str(fx.root))
     for s in result.shots:
         tc = ET.SubElement(
-            suite, "testcase", classname=f"regress.part_{fx.part}.{fx.run}", name=s.file, time=f"{s.seconds:.3f}"
+            suite, "testcase", classname=f"regress.{part_folder(fx.part)}.{fx.run}", name=s.file, time=f"{s.seconds:.3f}"
         )
         for check, msg in s.failures:
             f = ET.SubElement(tc, "failure", type=check, message=msg)

@@ -1,8 +1,20 @@
-"""Where things live in a workspace: calibration/, masks/, capture/, dataset/.
+"""The workspace layout: the one module that knows where things live and what they are called.
 
-A workspace is a folder holding ``calibration/``, ``masks/`` and ``capture/``
-(and ``cell.toml``). It is chosen by ``--workspace``, else the
-``IMGPIPE_WORKSPACE`` variable, else the current directory.
+A workspace is a folder holding::
+
+    cell.toml                                  the cell's devices
+    calibration/part_<N>/part.toml             a part's definition, calibration images beside it
+    masks/part_<N>/region_<kk>.png             image masks
+    capture/part_<N>/<run>/region_<kk>.jpg     shots (re-shoots: region_<kk>_a<attempt>.jpg)
+    capture/part_<N>/<run>/journal.jsonl       the run's append-only journal
+    capture/part_<N>/<run>/manifest.json       the run's shot list, derived from the journal
+    capture/part_<N>/latest                    points at the newest run
+    dataset/part_<N>/<run>/region_<kk>.png     500x500 outputs, manifest.csv, report.html
+    .imgpipe-cache/                            feature cache, daemon state
+
+It is chosen by ``--workspace``, else the ``IMGPIPE_WORKSPACE`` variable, else
+the current directory. Every other module asks this one for a name or a path,
+and for the way back from a path to (part, run, region).
 """
 
 from __future__ import annotations
@@ -11,14 +23,161 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator, Optional
 
-from imgpipe.config import Cell, ConfigError, Part, load_cell, load_part
+from imgpipe.errors import ConfigError
+from imgpipe.imageio import atomic_write_bytes
 
-__all__ = ["Workspace", "RUN_RE", "SHOT_RE"]
+__all__ = [
+    "Workspace",
+    "RunRef",
+    "RUN_RE",
+    "SHOT_RE",
+    "JOURNAL_NAME",
+    "RUN_MANIFEST_NAME",
+    "DATASET_MANIFEST_NAME",
+    "REPORT_NAME",
+    "LATEST",
+    "RESERVED_RUN_NAMES",
+    "part_folder",
+    "parse_part_folder",
+    "region_stem",
+    "shot_stem",
+    "parse_shot_name",
+    "calibration_name",
+    "mask_name",
+    "output_name",
+    "check_run_name",
+    "dataset_run_dir",
+    "set_latest",
+    "read_latest",
+]
+
+JOURNAL_NAME = "journal.jsonl"
+RUN_MANIFEST_NAME = "manifest.json"
+DATASET_MANIFEST_NAME = "manifest.csv"
+REPORT_NAME = "report.html"
+PART_TOML = "part.toml"
+CELL_TOML = "cell.toml"
+LATEST = "latest"
+#: Names a run may not take: ``latest`` is the pointer to the newest run.
+RESERVED_RUN_NAMES = frozenset({LATEST})
 
 # \Z, not $: "$" also matches before a trailing newline.
 RUN_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}\Z")
 SHOT_RE = re.compile(r"^region_(\d{1,3})(?:[._-].*)?\.(jpe?g|png|tiff?|cr2|cr3|nef|arw|dng|raw)\Z", re.IGNORECASE)
+_PART_RE = re.compile(r"part_(\d+)")
+_ATTEMPT_RE = re.compile(r"_a(\d+)$")
+
+
+# --------------------------------------------------------------------------- names
+
+
+def part_folder(part: int) -> str:
+    """``part_<N>``: the folder name of part N under calibration/, masks/, capture/ and dataset/."""
+    return f"part_{part}"
+
+
+def parse_part_folder(name: str, *, canonical: bool = False) -> Optional[int]:
+    """N of a ``part_<N>`` folder name, else None (``canonical``: ``part_01`` is not part 1)."""
+    m = _PART_RE.fullmatch(name)
+    if not m:
+        return None
+    n = int(m.group(1))
+    return n if not canonical or name == part_folder(n) else None
+
+
+def region_stem(region: int) -> str:
+    """``region_<kk>``: the stem of a region's calibration image, mask, shot and output."""
+    return f"region_{region:02d}"
+
+
+def shot_stem(region: int, attempt: int = 1) -> str:
+    """``region_01`` for the first attempt, ``region_01_a2`` for the second, ..."""
+    return region_stem(region) if attempt <= 1 else f"{region_stem(region)}_a{attempt}"
+
+
+def parse_shot_name(name: str) -> Optional[tuple[int, int]]:
+    """(region, attempt) of a shot file name such as ``region_03_a2.jpg``; None if it names no region."""
+    m = SHOT_RE.match(name)
+    if not m:
+        return None
+    a = _ATTEMPT_RE.search(Path(name).stem)
+    return int(m.group(1)), int(a.group(1)) if a else 1
+
+
+def calibration_name(region: int, ext: str = ".jpg") -> str:
+    """The default calibration image name of a region, relative to calibration/part_<N>/."""
+    return region_stem(region) + ext
+
+
+def mask_name(region: int) -> str:
+    """The default image-mask name of a region, relative to masks/part_<N>/."""
+    return region_stem(region) + ".png"
+
+
+def output_name(region: int) -> str:
+    """The processed 500x500 output of a region in a dataset run folder."""
+    return region_stem(region) + ".png"
+
+
+def check_run_name(run: object) -> str:
+    """``run`` if it is a safe run folder name, else :class:`ConfigError`.
+
+    1..64 letters, digits, ``_ - .``, starting with a letter or digit (a folder
+    name, not a path), and not a reserved name (``latest``).
+    """
+    if not isinstance(run, str) or not RUN_RE.fullmatch(run):
+        raise ConfigError(
+            f"run name {run!r}: expected 1-64 letters, digits, '_', '-' or '.', starting with a letter or digit "
+            "(a folder name, not a path)"
+        )
+    if run in RESERVED_RUN_NAMES:
+        raise ConfigError(f"run name {run!r}: reserved (it points at the newest run); choose another name")
+    return run
+
+
+def dataset_run_dir(root: Path | str, part: int, run: str) -> Path:
+    """``<root>/part_<N>/<run>``: where a run's outputs go under a dataset root (the workspace's or ``--out``)."""
+    return Path(root) / part_folder(part) / run
+
+
+# --------------------------------------------------------------------------- latest pointer
+
+
+def set_latest(capture_part_dir: Path, run: str) -> Path:
+    """Point ``capture/part_<N>/latest`` at ``run``: a relative symlink, else a text file holding the name."""
+    link = capture_part_dir / LATEST
+    tmp = capture_part_dir / f".{LATEST}.{os.getpid()}.tmp"
+    try:
+        if tmp.is_symlink() or tmp.exists():
+            tmp.unlink()
+        os.symlink(run, tmp, target_is_directory=True)
+        if link.is_dir() and not link.is_symlink():
+            raise OSError("latest is a real folder")
+        os.replace(tmp, link)
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        if link.is_symlink():
+            link.unlink()
+        atomic_write_bytes(link, (run + "\n").encode())
+    return link
+
+
+def read_latest(capture_part_dir: Path) -> Optional[str]:
+    """The run ``capture/part_<N>/latest`` points at, or None when there is none."""
+    link = capture_part_dir / LATEST
+    if link.is_symlink():
+        return Path(os.readlink(link)).name
+    if link.is_file():
+        return link.read_text(encoding="utf-8").strip()
+    return None
+
+
+# --------------------------------------------------------------------------- the workspace
 
 
 @dataclass(frozen=True)
@@ -34,6 +193,18 @@ class Workspace:
         """
         root = (str(explicit) if explicit is not None else "") or os.environ.get("IMGPIPE_WORKSPACE", "") or os.getcwd()
         return cls(Path(root).expanduser().resolve())
+
+    @classmethod
+    def of_run_folder(cls, run_dir: Path | str, *, need_calibration: bool = True) -> Optional["Workspace"]:
+        """The workspace holding ``<ws>/capture/part_<N>/<run>`` or ``<ws>/dataset/part_<N>/<run>``, if it is one.
+
+        With ``need_calibration`` the folder counts only when it has a ``calibration/``.
+        """
+        run_dir = Path(run_dir).resolve()
+        if parse_part_folder(run_dir.parent.name) is None:
+            return None
+        root = run_dir.parent.parent.parent
+        return cls(root) if not need_calibration or (root / "calibration").is_dir() else None
 
     # -- folders
     @property
@@ -58,30 +229,36 @@ class Workspace:
 
     @property
     def cell_toml(self) -> Path:
-        return self.root / "cell.toml"
+        return self.root / CELL_TOML
 
     def part_dir(self, part: int) -> Path:
-        return self.calibration / f"part_{part}"
+        return self.calibration / part_folder(part)
 
     def part_toml(self, part: int) -> Path:
-        return self.part_dir(part) / "part.toml"
+        return self.part_dir(part) / PART_TOML
 
     def masks_dir(self, part: int) -> Path:
-        return self.masks / f"part_{part}"
+        return self.masks / part_folder(part)
 
     def capture_dir(self, part: int) -> Path:
-        return self.capture / f"part_{part}"
+        return self.capture / part_folder(part)
 
     def dataset_dir(self, part: int, run: str) -> Path:
-        return self.dataset / f"part_{part}" / run
+        return dataset_run_dir(self.dataset, part, run)
 
-    # -- definitions
-    def load_part(self, part: int) -> Part:
-        return load_part(self.part_toml(part), masks_dir=self.masks_dir(part))
+    def run(self, part: int, name: str) -> "RunRef":
+        """The run ``name`` of ``part`` (``latest`` resolved); the name is checked, the folder need not exist."""
+        if name == LATEST:
+            found = read_latest(self.capture_dir(part))
+            if found is None:
+                raise ConfigError(
+                    f"{self.capture_dir(part) / LATEST}: no latest run for part {part}; "
+                    f"run 'imgpipe capture --part {part}' first"
+                )
+            name = found
+        return RunRef(self, part, check_run_name(name))
 
-    def load_cell(self) -> Cell:
-        return load_cell(self.cell_toml)
-
+    # -- listing
     def parts(self) -> list[int]:
         """Part numbers N with a ``calibration/part_<N>/part.toml``, ascending.
 
@@ -91,16 +268,72 @@ class Workspace:
         out = []
         if self.calibration.is_dir():
             for d in self.calibration.iterdir():
-                m = re.fullmatch(r"part_([1-9][0-9]*)", d.name)
-                if m and (d / "part.toml").is_file():
-                    out.append(int(m.group(1)))
+                n = parse_part_folder(d.name, canonical=True)
+                if n and (d / PART_TOML).is_file():
+                    out.append(n)
         return sorted(out)
 
-    def check_run_name(self, run: str) -> str:
-        """``run`` if it is a safe folder name (1..64 of letters, digits, ``_ - .``, not starting with ``.``/``-``/``_``)."""
-        if not isinstance(run, str) or not RUN_RE.fullmatch(run):
-            raise ConfigError(
-                f"run name {run!r}: expected 1-64 letters, digits, '_', '-' or '.', starting with a letter or digit "
-                "(a folder name, not a path)"
-            )
-        return run
+    def dataset_runs(self, root: Optional[Path] = None) -> Iterator[tuple[int, str, Path]]:
+        """(part, run, folder) of every processed run (a folder with manifest.csv) under the dataset root, sorted."""
+        root = self.dataset if root is None else Path(root)
+        for pdir in sorted(root.iterdir()) if root.is_dir() else ():
+            pid = parse_part_folder(pdir.name)
+            if pid is None or not pdir.is_dir():
+                continue
+            for rdir in sorted(pdir.iterdir()):
+                if (rdir / DATASET_MANIFEST_NAME).is_file():
+                    yield pid, rdir.name, rdir
+
+
+@dataclass(frozen=True)
+class RunRef:
+    """One capture run of one part: every path and name of it, both in capture/ and in dataset/."""
+
+    workspace: Workspace
+    part: int
+    name: str
+
+    @classmethod
+    def from_folder(cls, run_dir: Path | str, *, part: Optional[int] = None,
+                    workspace: Optional[Workspace] = None) -> "RunRef":
+        """The run a ``capture/part_<N>/<run>`` or ``dataset/part_<N>/<run>`` folder is.
+
+        ``part`` and ``workspace`` fill in what the path does not tell; the
+        workspace defaults to the one the folder sits in, else :meth:`Workspace.find`.
+        Raises ConfigError when the part cannot be told.
+        """
+        run_dir = Path(run_dir).resolve()
+        if part is None:
+            part = parse_part_folder(run_dir.parent.name)
+        if part is None:
+            raise ConfigError(f"{run_dir}: cannot tell the part: the parent folder is not part_<N>; pass --part N")
+        ws = workspace or Workspace.of_run_folder(run_dir) or Workspace.find()
+        return cls(ws, part, run_dir.name)
+
+    @property
+    def capture_dir(self) -> Path:
+        """``capture/part_<N>/<run>``: the shots, journal and manifest.json."""
+        return self.workspace.capture_dir(self.part) / self.name
+
+    @property
+    def journal_path(self) -> Path:
+        return self.capture_dir / JOURNAL_NAME
+
+    @property
+    def run_manifest_path(self) -> Path:
+        return self.capture_dir / RUN_MANIFEST_NAME
+
+    @property
+    def dataset_dir(self) -> Path:
+        """``dataset/part_<N>/<run>``: the outputs, manifest.csv and report.html."""
+        return self.workspace.dataset_dir(self.part, self.name)
+
+    def shot_path(self, region: int, attempt: int = 1, ext: str = ".jpg") -> Path:
+        return self.capture_dir / (shot_stem(region, attempt) + ext)
+
+    def output_path(self, region: int) -> Path:
+        return self.dataset_dir / output_name(region)
+
+    def set_latest(self) -> Path:
+        """Make ``capture/part_<N>/latest`` point at this run."""
+        return set_latest(self.workspace.capture_dir(self.part), self.name)

@@ -13,6 +13,7 @@ from imgpipe import demo, preview
 from imgpipe.camera.sim import SimCamera
 from imgpipe.imageio import read_image, sha256_file
 from imgpipe.robot.sim import SimRobot
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 SIZE = (390, 260)
 
@@ -22,7 +23,7 @@ def tiny_ws(root, n=3):
 
 
 def devices(ws, robot_faults=None):
-    cell = ws.load_cell()
+    cell = load_workspace_cell(ws)
     robot = SimRobot(cell.sim_robot.model_copy(update={"faults": robot_faults or {}}))
     robot.connect()
     cam = SimCamera(cell.sim_camera)
@@ -35,7 +36,7 @@ def test_calibration_installs_the_nominal_views_and_records_them(tmp_path):
     cell, robot, cam = devices(ws)
     res = cal.run_calibration(ws, 1, robot=robot, camera=cam, cell=cell)
     assert res.installed == [1, 2, 3] and res.backup_dir is None and not res.fault
-    part = ws.load_part(1)
+    part = load_workspace_part(ws, 1)
     run_dir = ws.part_dir(1) / "runs" / res.run.plan.run
     recs = [r for r in (run_dir / "journal.jsonl").read_text().splitlines()]
     shots = [json.loads(r) for r in recs if '"event":"shot"' in r]
@@ -113,7 +114,7 @@ def test_masks_preview_outlines_each_mask(tmp_path):
     assert [r.kind for r in rows] == ["rect", "circle", "polygon", "image"]
     assert rows[3].problem and "mask image is 10x10 px" in rows[3].problem and rows[3].output is None
     r1 = rows[0]
-    x, y, w, h = (int(v) for v in ws.load_part(1).region(1).mask.rect)
+    x, y, w, h = (int(v) for v in load_workspace_part(ws, 1).region(1).mask.rect)
     assert r1.bbox == (x, y, w, h) and r1.coverage == pytest.approx(w * h / (SIZE[0] * SIZE[1]))
     img = read_image(r1.output).image
     src = read_image(ws.part_dir(1) / "region_01.jpg").image

@@ -16,8 +16,10 @@ from imgpipe import demo
 from imgpipe.camera.sim import SimCamera
 from imgpipe.config import ConfigError, edit_toml
 from imgpipe.journal import Journal
+from imgpipe.workspace import set_latest
 from imgpipe.robot import kinematics as K
 from imgpipe.robot.sim import SimRobot
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 SIZE = (390, 260)
 
@@ -32,7 +34,7 @@ def tiny_ws(root: Path, n: int = 3, **sim_robot):
 
 
 def devices(ws):
-    cell = ws.load_cell()
+    cell = load_workspace_cell(ws)
     robot = SimRobot(cell.sim_robot)
     robot.connect()
     cam = SimCamera(cell.sim_camera)
@@ -75,12 +77,12 @@ def test_run_names_sort_by_time_and_latest_points_at_the_run(tmp_path, monkeypat
     ws = tiny_ws(tmp_path)
     d = ws.capture_dir(1)
     d.mkdir(parents=True)
-    cap.set_latest(d, a)
-    assert (d / "latest").is_symlink() and cap.resolve_run(ws, 1, "latest") == a
+    set_latest(d, a)
+    assert (d / "latest").is_symlink() and ws.run(1, "latest").name == a
     # No symlinks (e.g. some network shares): a text file holding the name.
     monkeypatch.setattr(os, "symlink", lambda *a, **k: (_ for _ in ()).throw(OSError("no symlinks")))
-    cap.set_latest(d, b)
-    assert not (d / "latest").is_symlink() and cap.resolve_run(ws, 1, "latest") == b
+    set_latest(d, b)
+    assert not (d / "latest").is_symlink() and ws.run(1, "latest").name == b
     with pytest.raises(ConfigError, match="run name"):
         cap.plan_capture(ws, 1, run="../evil")
 
@@ -93,7 +95,7 @@ def test_capture_records_the_actual_pose_at_each_shot(tmp_path):
     res = cap.Runner(plan, robot=spy, camera=cam, workspace=ws).run()
     assert res.ok and res.missing == [] and spy.moves == 3
     shots = Journal(plan.run_dir).records("shot")
-    part = ws.load_part(1)
+    part = load_workspace_part(ws, 1)
     assert [s["region"] for s in shots] == [1, 2, 3]
     for s, q_seen in zip(shots, spy.reported):
         wp = np.array(part.region(s["region"]).waypoint)
@@ -112,7 +114,7 @@ def test_capture_records_the_actual_pose_at_each_shot(tmp_path):
         assert (plan.run_dir / s["file"]).is_file()
     man = json.loads((plan.run_dir / "manifest.json").read_text())
     assert [m["region"] for m in man["shots"]] == [1, 2, 3] and all(m["joints"] for m in man["shots"])
-    assert cap.resolve_run(ws, 1, "latest") == "r1"
+    assert ws.run(1, "latest").name == "r1"
     with pytest.raises(ConfigError, match="already exists"):
         cap.plan_capture(ws, 1, cell=cell, run="r1")
 

@@ -20,6 +20,7 @@ from imgpipe.cli import app
 from imgpipe.config import edit_toml
 from imgpipe.journal import Journal
 from imgpipe.robot.sim import SimRobot
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 SIZE = (780, 520)
 N = 4
@@ -61,7 +62,7 @@ def test_whole_flow_on_the_sim_cell(flow_ws):
     assert cli("waypoints", "validate", "--part", 1, *w).exit_code == 2
 
     # 1. Record: the operator pushes the arm to each region and presses Enter.
-    cell = ws.load_cell()
+    cell = load_workspace_cell(ws)
     robot = SimRobot(cell.sim_robot)
     robot.connect()
     targets = [q for q, _ in demo.demo_waypoints()[:N]]
@@ -74,7 +75,7 @@ def test_whole_flow_on_the_sim_cell(flow_ws):
         robot.push_to(k)
         return ""
 
-    wp.record(ws.load_part(1), robot, read=read, say=lambda s: None)
+    wp.record(load_workspace_part(ws, 1), robot, read=read, say=lambda s: None)
     assert cli("waypoints", "validate", "--part", 1, *w).exit_code == 0
 
     # 2. Calibrate.
@@ -116,7 +117,7 @@ def test_capture_through_the_daemon_then_process(flow_ws):
     ws = flow_ws
     w = ("-w", ws.root)
     # Waypoints from the demo part; calibration first (in-process camera).
-    wp.write(ws.load_part(1), [wp.Waypoint(tuple(q), tuple(p)) for q, p in demo.demo_waypoints()[:N]])
+    wp.write(load_workspace_part(ws, 1), [wp.Waypoint(tuple(q), tuple(p)) for q, p in demo.demo_waypoints()[:N]])
     assert cli("calibrate", "--part", 1, *w).exit_code == 0
     d = CaptureDaemon(ws, port=0, log=lambda m: None)
     d.start()

@@ -17,6 +17,7 @@ from imgpipe.output import reference_output
 from imgpipe.process import COLUMNS, process_run, read_manifest_csv
 from imgpipe.synth import corner_error
 from imgpipe.workspace import Workspace
+from imgpipe.config import load_workspace_part
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
 
@@ -44,7 +45,7 @@ def test_fixture_run_recovers_ground_truth_and_matches_the_plain_path(ws):
     assert res.count("ok") + res.count("flagged") == len(truth["shots"]), [(r["file"], r["reason"]) for r in res.rows]
     rows = {r["file"]: r for r in read_manifest_csv(res.out_dir / "manifest.csv")}
     assert set(rows) == set(truth["shots"])
-    part = ws.load_part(1)
+    part = load_workspace_part(ws, 1)
     for name, t in truth["shots"].items():
         r = rows[name]
         H = np.array(json.loads(r["matrix"]))

@@ -10,6 +10,7 @@ import pytest
 
 from imgpipe import qa, synth
 from imgpipe.config import QAThresholds, load_part
+from imgpipe.config import load_workspace_part
 
 SIZE = (640, 480)
 
@@ -188,7 +189,7 @@ def test_pipeline_flags_known_defects_and_strict_quarantines(fixture_ws, tmp_pat
     # per-part override: this part wants a brighter median than the default 25
     toml.write_text(text.replace("[processing]", "[qa]\nmin_median_luma = 60.0\n\n[processing]", 1))
     try:
-        part = Workspace(root).load_part(1)
+        part = load_workspace_part(Workspace(root), 1)
     finally:
         toml.write_text(text)
     H = np.asarray(truth["shots"]["region_01.jpg"]["H"])

@@ -23,6 +23,7 @@ from imgpipe.masks import rasterize
 from imgpipe.report import REPORT, mask_outline_in_shot, write_report
 from imgpipe.report.manifest import read_manifest, run_info, sibling_runs
 from imgpipe.workspace import Workspace
+from imgpipe.config import load_workspace_part
 
 SIZE = (780, 520)
 COLUMNS = [
@@ -46,7 +47,7 @@ def fake_processed_run(root: Path) -> tuple[Path, dict]:
     """
     truth = synth.make_fixture_set(root, size=SIZE, seed=0)
     ws = Workspace(root)
-    part = ws.load_part(1)
+    part = load_workspace_part(ws, 1)
     out = ws.dataset_dir(1, "fixture")
     out.mkdir(parents=True)
     rows = []

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from imgpipe import synth
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 SMALL = (780, 520)
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
@@ -139,8 +140,8 @@ def test_committed_fixture_set_matches_its_truth():
     from imgpipe.workspace import Workspace
 
     ws = Workspace(FIXTURES)
-    part = ws.load_part(1)
-    assert ws.load_cell().camera == "sim"
+    part = load_workspace_part(ws, 1)
+    assert load_workspace_cell(ws).camera == "sim"
     kinds = {r.mask.kind for r in part.regions}
     assert kinds == {"rect", "circle", "polygon", "image"}
     masks = [cv2.imread(str(r.mask.path), cv2.IMREAD_UNCHANGED) for r in part.regions if r.mask.kind == "image"]

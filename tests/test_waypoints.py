@@ -14,6 +14,7 @@ from imgpipe.cli import app
 from imgpipe.config import ConfigError, SimRobotOptions, edit_toml
 from imgpipe.robot import kinematics as K
 from imgpipe.robot.sim import SimRobot
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 
 def tiny_ws(root, n=3):
@@ -39,10 +40,10 @@ def test_record_in_freedrive_with_undo_writes_part_toml_and_keeps_the_rest(tmp_p
             robot.push_to(q)
         return key
 
-    got = wp.record(ws.load_part(1), robot, read=read, say=said.append)
+    got = wp.record(load_workspace_part(ws, 1), robot, read=read, say=said.append)
     assert not robot.state().message == "freedrive"  # freedrive off again
     assert len(got) == 3 and any("undone" in s for s in said) and any("unknown key" in s for s in said)
-    part = ws.load_part(1)
+    part = load_workspace_part(ws, 1)
     for r, q in zip(part.regions, targets):
         np.testing.assert_allclose(r.waypoint, q, atol=1e-7)
         np.testing.assert_allclose(K.pose_to_matrix(r.tcp_pose), K.fk(q), atol=1e-6)
@@ -62,7 +63,7 @@ def test_record_ends_freedrive_even_when_interrupted(tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        wp.record(ws.load_part(1), robot, read=read, say=lambda s: None)
+        wp.record(load_workspace_part(ws, 1), robot, read=read, say=lambda s: None)
     robot.move_joints(demo.demo_waypoints()[0][0], speed=1, accel=1)  # would raise in freedrive
 
 
@@ -91,8 +92,8 @@ def test_import_urscript_reads_movej_movel_targets(tmp_path):
     poses = [K.matrix_to_pose(K.fk(q, tool=tool)) for q in qs]
     path = tmp_path / "prog.script"
     path.write_text(SCRIPT.format(p1=_csv(poses[0]), q1=_csv(qs[0]), q2=_csv(qs[1]), p3=_csv(poses[2])))
-    got = wp.import_urscript(path, ws.load_part(1))
-    part = ws.load_part(1)
+    got = wp.import_urscript(path, load_workspace_part(ws, 1))
+    part = load_workspace_part(ws, 1)
     for r, q, pose in zip(part.regions, qs, poses):
         # Pose targets: IK with the program's TCP offset, nearest the previous waypoint, gives back the joints.
         np.testing.assert_allclose(r.waypoint, q, atol=1e-6)
@@ -106,16 +107,16 @@ def test_import_count_mismatch_and_unresolvable_targets_are_clear_errors(tmp_pat
     path = tmp_path / "short.script"
     path.write_text(f"movej([{_csv(q)}])\nmovej([{_csv(q + 0.1)}])\n")
     with pytest.raises(ConfigError, match="2 movej/movel targets but .* 3 regions"):
-        wp.import_urscript(path, ws.load_part(1))
+        wp.import_urscript(path, load_workspace_part(ws, 1))
     path.write_text("movej(home_q)\n")
     with pytest.raises(ConfigError, match="line 1: cannot resolve target 'home_q'"):
-        wp.import_urscript(path, ws.load_part(1))
-    assert ws.load_part(1).regions[0].waypoint == tuple(round(v, 7) for v in demo.demo_waypoints()[0][0])
+        wp.import_urscript(path, load_workspace_part(ws, 1))
+    assert load_workspace_part(ws, 1).regions[0].waypoint == tuple(round(v, 7) for v in demo.demo_waypoints()[0][0])
 
 
 def test_validation_joint_limits_missing_and_duplicates(tmp_path):
     ws = tiny_ws(tmp_path, 3)
-    part = ws.load_part(1)
+    part = load_workspace_part(ws, 1)
     assert wp.problems(part) == []
     q = list(part.regions[0].waypoint)
     with pytest.raises(ConfigError, match="joint 2 = 7.0000 rad"):
@@ -123,7 +124,7 @@ def test_validation_joint_limits_missing_and_duplicates(tmp_path):
     with edit_toml(ws.part_toml(1)) as doc:
         del doc["region"][1]["waypoint"]
         doc["region"][2]["waypoint"] = doc["region"][0]["waypoint"]
-    part = ws.load_part(1)
+    part = load_workspace_part(ws, 1)
     probs = wp.problems(part)
     assert any("1 of 3 regions have no waypoint (regions 2)" in p for p in probs)
     assert any("region 3: same waypoint as region 1" in p for p in probs)
@@ -140,7 +141,7 @@ def test_validation_joint_limits_missing_and_duplicates(tmp_path):
 
 def test_show_table_in_degrees_and_mm(tmp_path):
     ws = tiny_ws(tmp_path, 2)
-    rows = wp.table_rows(ws.load_part(1))
+    rows = wp.table_rows(load_workspace_part(ws, 1))
     q, pose = demo.demo_waypoints()[1]
     assert rows[1]["joints_deg"] == [round(math.degrees(v), 2) for v in q]
     assert rows[1]["tcp_mm"] == [round(1000 * v, 1) for v in pose[:3]]
@@ -155,9 +156,9 @@ def test_the_shipped_demo_part_is_what_the_generator_makes_and_is_replayable():
     from imgpipe.workspace import Workspace
 
     ws = Workspace(Path(__file__).resolve().parent.parent)
-    cell = ws.load_cell()
+    cell = load_workspace_cell(ws)
     assert (cell.camera, cell.robot) == ("sim", "sim")
-    part = ws.load_part(1)
+    part = load_workspace_part(ws, 1)
     assert len(part.regions) == 23 and wp.problems(part) == []
     assert {r.mask.kind for r in part.regions} == {"rect", "circle", "polygon", "image"}
     centre = np.array(demo.PART_CENTRE_M)

@@ -4,8 +4,17 @@ from __future__ import annotations
 
 import pytest
 
-from imgpipe.config import ConfigError
-from imgpipe.workspace import RUN_RE, SHOT_RE, Workspace
+from imgpipe.config import ConfigError, load_workspace_part
+from imgpipe.workspace import (
+    RUN_RE,
+    SHOT_RE,
+    RunRef,
+    Workspace,
+    check_run_name,
+    parse_part_folder,
+    parse_shot_name,
+    shot_stem,
+)
 
 PART = """\
 [part]
@@ -74,21 +83,21 @@ def test_parts_lists_only_defined_parts(tmp_path):
     (ws.calibration / "notes.txt").write_text("x")
     assert ws.parts() == [1, 2, 10]
     for n in ws.parts():
-        assert ws.load_part(n).id == n
+        assert load_workspace_part(ws, n).id == n
 
 
 def test_load_part_uses_workspace_masks(tmp_path):
     ws = Workspace(tmp_path)
     ws.part_dir(2).mkdir(parents=True)
     ws.part_toml(2).write_text(PART.format(n=2).replace("{rect = [0, 0, 10, 10]}", '"m.png"'))
-    assert ws.load_part(2).regions[0].mask.path == tmp_path / "masks" / "part_2" / "m.png"
+    assert load_workspace_part(ws, 2).regions[0].mask.path == tmp_path / "masks" / "part_2" / "m.png"
     with pytest.raises(ConfigError, match="part definition not found"):
-        ws.load_part(5)
+        load_workspace_part(ws, 5)
 
 
 @pytest.mark.parametrize("name", ["run1", "2026-12-13_a", "A.b-c_d", "x" * 64, "7"])
 def test_run_names_accepted(tmp_path, name):
-    assert Workspace(tmp_path).check_run_name(name) == name
+    assert check_run_name(name) == name
 
 
 @pytest.mark.parametrize(
@@ -97,7 +106,7 @@ def test_run_names_accepted(tmp_path, name):
 )
 def test_run_names_rejected(tmp_path, name):
     with pytest.raises(ConfigError) as e:
-        Workspace(tmp_path).check_run_name(name)
+        check_run_name(name)
     msg = str(e.value)
     assert repr(name) in msg and "not a path" in msg and "\n" not in msg
 
@@ -108,3 +117,37 @@ def test_regexes_do_not_match_before_a_newline():
     assert SHOT_RE.match("region_01.jpg") and not SHOT_RE.match("region_01.jpg\n")
     assert SHOT_RE.match("region_03_retry1.CR2").group(1) == "03"
     assert not SHOT_RE.match(".region_01.jpg.abc.tmp")
+
+
+def test_latest_is_reserved(tmp_path):
+    with pytest.raises(ConfigError, match="reserved"):
+        check_run_name("latest")
+    with pytest.raises(ConfigError, match="no latest run"):
+        Workspace(tmp_path).run(1, "latest")
+
+
+def test_names_round_trip(tmp_path):
+    for region, attempt in [(1, 1), (7, 2), (23, 11), (120, 1)]:
+        for ext in (".jpg", ".CR2", ".png"):
+            assert parse_shot_name(shot_stem(region, attempt) + ext) == (region, attempt)
+    assert parse_shot_name("notes.jpg") is None
+    assert [parse_part_folder(n) for n in ("part_3", "part_03", "part_x", "part_")] == [3, 3, None, None]
+    assert parse_part_folder("part_03", canonical=True) is None
+
+
+def test_run_ref_from_folder_both_ways(tmp_path):
+    ws = Workspace(tmp_path)
+    ws.calibration.mkdir()
+    ref = ws.run(4, "r1")
+    assert ref.capture_dir == tmp_path / "capture" / "part_4" / "r1"
+    assert ref.journal_path.name == "journal.jsonl" and ref.run_manifest_path.name == "manifest.json"
+    assert ref.shot_path(3, 2) == ref.capture_dir / "region_03_a2.jpg"
+    assert ref.output_path(3) == tmp_path / "dataset" / "part_4" / "r1" / "region_03.png"
+    for folder in (ref.capture_dir, ref.dataset_dir):
+        assert RunRef.from_folder(folder) == ref
+    with pytest.raises(ConfigError, match="cannot tell the part"):
+        RunRef.from_folder(tmp_path / "elsewhere" / "r1")
+    assert RunRef.from_folder(tmp_path / "elsewhere" / "r1", part=2, workspace=ws) == ws.run(2, "r1")
+    ref.capture_dir.mkdir(parents=True)
+    ref.set_latest()
+    assert ws.run(4, "latest") == ref

@@ -20,6 +20,7 @@ from imgpipe.cli._common import (
 )
 from imgpipe.cli._common import fail as _fail
 from imgpipe.config import ConfigError
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
@@ -54,7 +55,7 @@ def _settings(ws, part: Optional[int]):
         parts = ws.parts()
         if len(parts) == 1:
             part = parts[0]
-    return (ws.load_part(part).camera, part) if part is not None else (CameraSettings(), None)
+    return (load_workspace_part(ws, part).camera, part) if part is not None else (CameraSettings(), None)
 
 
 def _refuse_if_daemon(ws, backend: str) -> None:
@@ -76,7 +77,7 @@ def list_cmd(ws_path: Optional[Path] = WorkspaceOpt, as_json: bool = JsonOpt) ->
     backend = None
     with _bad_input():
         if ws.cell_toml.is_file():
-            backend = ws.load_cell().camera
+            backend = load_workspace_cell(ws).camera
     try:
         cams = list_cameras()
     except CameraError as e:
@@ -98,7 +99,7 @@ def config_cmd(ws_path: Optional[Path] = WorkspaceOpt, part: Optional[int] = Par
 
     ws = workspace(ws_path)
     with _bad_input():
-        cell = ws.load_cell()
+        cell = load_workspace_cell(ws)
         want, pid = _settings(ws, part)
     cam = make_camera(cell, workspace=ws)
     _refuse_if_daemon(ws, cam.backend)
@@ -138,7 +139,7 @@ def shoot_cmd(
 
     ws = workspace(ws_path)
     with _bad_input():
-        cell = ws.load_cell()
+        cell = load_workspace_cell(ws)
         want, pid = _settings(ws, part)
     if out.suffix.lower() not in (".jpg", ".jpeg"):
         raise fail(f"{out}: expected a .jpg output name", EXIT_BAD_INPUT)

@@ -28,6 +28,7 @@ from imgpipe.cli._common import (
     print_json,
     workspace,
 )
+from imgpipe.config import load_workspace_part, load_workspace_cell
 
 PartOpt = typer.Option(..., "--part", "-p", help="Part number N (calibration/part_<N>/part.toml).", show_default=False)
 YesOpt = typer.Option(False, "--yes", "-y", help="Do not ask before a real robot moves (you confirm the cell is clear).")
@@ -151,7 +152,7 @@ def capture_cmd(
 
     ws = workspace(ws_path)
     with bad_input_exits():
-        cell = ws.load_cell()
+        cell = load_workspace_cell(ws)
         plan = cap.plan_capture(ws, part, cell=cell, run=run, resume=resume)
         if dry_run:
             console.print(_plan_table(plan))
@@ -191,7 +192,7 @@ def calibrate_cmd(
 
     ws = workspace(ws_path)
     with bad_input_exits():
-        cell = ws.load_cell()
+        cell = load_workspace_cell(ws)
         plan = cal.plan_calibration(ws, part, cell=cell, only_missing=only_missing, regions=region)
         if plan is None:
             console.print(f"part {part}: every calibration image exists; nothing to do")
@@ -234,8 +235,8 @@ def wp_record(part: int = PartOpt, ws_path: Optional[Path] = WorkspaceOpt) -> No
 
     ws = workspace(ws_path)
     with bad_input_exits():
-        cell = ws.load_cell()
-        p = ws.load_part(part)
+        cell = load_workspace_cell(ws)
+        p = load_workspace_part(ws, part)
         try:
             robot = make_robot(cell)
         except RobotFault as e:
@@ -262,7 +263,7 @@ def wp_import(
 
     ws = workspace(ws_path)
     with bad_input_exits():
-        p = ws.load_part(part)
+        p = load_workspace_part(ws, part)
         got = wp.import_urscript(script, p)
     console.print(f"{len(got)} waypoints from {script} written to {p.source}")
 
@@ -274,7 +275,7 @@ def wp_show(part: int = PartOpt, json_out: bool = JsonOpt, ws_path: Optional[Pat
 
     ws = workspace(ws_path)
     with bad_input_exits():
-        p = ws.load_part(part)
+        p = load_workspace_part(ws, part)
         rows = wp.table_rows(p)
     if json_out:
         print_json(rows)
@@ -297,7 +298,7 @@ def wp_validate(part: int = PartOpt, ws_path: Optional[Path] = WorkspaceOpt) -> 
 
     ws = workspace(ws_path)
     with bad_input_exits():
-        p = ws.load_part(part)
+        p = load_workspace_part(ws, part)
     probs = wp.problems(p)
     for s in probs:
         console.print(f"[red]{escape(str(p.source))}:[/] {escape(s)}", soft_wrap=True)

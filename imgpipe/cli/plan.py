@@ -12,6 +12,7 @@ from rich.markup import escape
 
 from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, console, workspace
 from imgpipe.cli._common import fail as _fail
+from imgpipe.config import load_workspace_cell
 
 
 def fail(message: str, code: int = 2):
@@ -146,7 +147,7 @@ def plan_cmd(
     w = workspace(ws)
     toml_path = w.part_toml(part) if part is not None else None
     try:
-        cell = w.load_cell() if w.cell_toml.is_file() else None
+        cell = load_workspace_cell(w) if w.cell_toml.is_file() else None
         pose, pose_from = _part_pose(cell, w.cell_toml, toml_path, part_pose)
         if tool:
             tool_v = _floats(tool, 6, "--tool")

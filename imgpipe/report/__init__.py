@@ -34,6 +34,8 @@ from imgpipe.report.manifest import (
     run_info,
     sibling_runs,
 )
+from imgpipe.config import load_workspace_part
+from imgpipe.workspace import part_folder
 
 __all__ = ["REPORT", "write_report", "build_report", "mask_outline_in_shot"]
 
@@ -107,7 +109,7 @@ def _load_part(info: RunInfo) -> Optional[Part]:
     from imgpipe.workspace import Workspace
 
     try:
-        return Workspace(info.workspace).load_part(info.part)
+        return load_workspace_part(Workspace(info.workspace), info.part)
     except (ConfigError, OSError):
         return None
 
@@ -202,7 +204,7 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
             figs.append((title, make()))
         except Exception as e:  # a plot is an extra: the report (and the process run that writes it) goes on
             notes.append(f"plot '{title}' failed: {type(e).__name__}: {e}")
-    title = f"imgpipe run report: {f'part_{info.part}/' if info.part is not None else ''}{info.run}"
+    title = f"imgpipe run report: {part_folder(info.part) + '/' if info.part is not None else ''}{info.run}"
     return ReportData(
         title=title,
         part=info.part,

@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -18,10 +17,11 @@ from typing import Optional
 import numpy as np
 
 from imgpipe.config import ConfigError
+from imgpipe.workspace import DATASET_MANIFEST_NAME, JOURNAL_NAME, Workspace, output_name, parse_part_folder
 
 __all__ = ["MANIFEST", "RunInfo", "read_manifest", "run_info", "output_path", "input_path", "matrix", "num", "sibling_runs"]
 
-MANIFEST = "manifest.csv"
+MANIFEST = DATASET_MANIFEST_NAME
 
 
 def read_manifest(path: Path | str) -> list[dict[str, str]]:
@@ -96,11 +96,11 @@ class RunInfo:
 def run_info(out_dir: Path | str, *, part: Optional[int] = None, workspace: Path | str | None = None) -> RunInfo:
     """Infer part and workspace from ``<workspace>/dataset/part_<N>/<run>/`` when not given."""
     out_dir = Path(out_dir).resolve()
-    m = re.fullmatch(r"part_(\d+)", out_dir.parent.name)
-    if part is None and m:
-        part = int(m.group(1))
-    if workspace is None and m and out_dir.parent.parent.name == "dataset":
-        workspace = out_dir.parent.parent.parent
+    if part is None:
+        part = parse_part_folder(out_dir.parent.name)
+    if workspace is None and part is not None and out_dir.parent.parent.name == "dataset":
+        found = Workspace.of_run_folder(out_dir, need_calibration=False)
+        workspace = found.root if found else None
     return RunInfo(out_dir, part, out_dir.name, Path(workspace) if workspace is not None else None)
 
 
@@ -113,7 +113,7 @@ def output_path(row: dict, out_dir: Path) -> Optional[Path]:
         cands += [p] if p.is_absolute() else [out_dir / p, out_dir.parent / p]
     k = region_of(row)
     if k:
-        cands.append(out_dir / f"region_{k:02d}.png")
+        cands.append(out_dir / output_name(k))
     for c in cands:
         if c.is_file():
             return c
@@ -131,8 +131,9 @@ def input_path(row: dict, info: RunInfo) -> Optional[Path]:
         ws = info.workspace
         cands.append(ws / p)
         if info.part is not None:
-            cands.append(ws / "capture" / f"part_{info.part}" / info.run / p)
-            cands.append(ws / "capture" / f"part_{info.part}" / info.run / p.name)
+            run_dir = Workspace(ws).capture_dir(info.part) / info.run
+            cands.append(run_dir / p)
+            cands.append(run_dir / p.name)
     for c in cands:
         if c.is_file():
             return c
@@ -143,7 +144,7 @@ def _capture_time(info: RunInfo, run: Path) -> Optional[str]:
     """ISO time of the capture run's first journal record, if the capture folder is at hand."""
     if info.workspace is None or info.part is None:
         return None
-    journal = info.workspace / "capture" / f"part_{info.part}" / run.name / "journal.jsonl"
+    journal = Workspace(info.workspace).capture_dir(info.part) / run.name / JOURNAL_NAME
     try:
         with open(journal, encoding="utf-8") as f:
             first = f.readline()
