@@ -19,7 +19,9 @@ import time
 
 import pytest
 
-from imgpipe import calibrate, capture, demo
+from imgpipe import demo
+from imgpipe.capture import calibrate
+from imgpipe.capture import runner as capture
 from imgpipe.config import edit_toml
 from imgpipe.config import load_workspace_cell
 
@@ -65,7 +67,7 @@ def test_process_lag_after_last_shot(benchmark, full_ws):
 
 
 def test_runner_overhead_per_waypoint(benchmark, tmp_path):
-    from imgpipe.journal import Journal
+    from imgpipe.capture.journal import Journal
 
     ws = demo.write_workspace(tmp_path / "small", size=(390, 260))
     cell = load_workspace_cell(ws)

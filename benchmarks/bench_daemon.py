@@ -28,7 +28,7 @@ from imgpipe.camera import Shot, ShotView, save_file
 from imgpipe.camera.exif import exif_app1
 from imgpipe.camera.sim import SimCamera
 from imgpipe.config import CameraSettings, SimCameraOptions
-from imgpipe.daemon import CaptureDaemon, parse_request
+from imgpipe.capture.daemon import CaptureDaemon, parse_request
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.workspace import Workspace
 

@@ -13,7 +13,7 @@ import pytest
 
 from benchmarks.conftest import interleaved, report
 from imgpipe.config import MaskSpec
-from imgpipe.masks import rasterize
+from imgpipe.core.masks import rasterize
 
 
 def _one_core():
@@ -29,7 +29,7 @@ def _part_toml(n_regions, mask="{ circle = [3120, 2080, 1500] }"):
 
 def test_one_shot_end_to_end_vs_decode(benchmark, full_size_pair, tmp_path):
     from imgpipe.config import load_part
-    from imgpipe.process import load_region, process_shot
+    from imgpipe.dataset.process import load_region, process_shot
 
     _one_core()
     cal, shot, _ = full_size_pair
@@ -56,7 +56,7 @@ def test_naive_recipe_vs_decode(benchmark, full_size_pair):
     """The original cell's recipe done plainly: register both images afresh at 0.1
     scale (SIFT, FLANN, ratio 0.7, RANSAC 5 px), then warp, mask, crop and
     resize at full size."""
-    from imgpipe.output import reference_output
+    from imgpipe.core.output import reference_output
 
     _one_core()
     cal, shot, _ = full_size_pair
@@ -107,7 +107,7 @@ def batch_workspace(tmp_path_factory):
 
 def test_batch_throughput_two_workers_vs_one(benchmark, batch_workspace, tmp_path):
     """23 full-size shots, 1 worker and 2 workers timed alternately (3 rounds each)."""
-    from imgpipe.process import process_run
+    from imgpipe.dataset.process import process_run
     from imgpipe.workspace import Workspace
 
     ws = Workspace(batch_workspace)

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from imgpipe import synth
-from imgpipe.register import corner_error, plain_recipe, prepare_reference, register
+from imgpipe.core.register import corner_error, plain_recipe, prepare_reference, register
 
 cv2.setNumThreads(1)
 SIZE = synth.FULL_SIZE

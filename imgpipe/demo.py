@@ -224,8 +224,8 @@ def ground_truth_errors(ws: Workspace, part: int, run: str) -> dict[int, float]:
 
     from imgpipe import synth
     from imgpipe.imageio import image_size
-    from imgpipe.journal import Journal, select_shots
-    from imgpipe.process import read_manifest_csv
+    from imgpipe.capture.journal import Journal, select_shots
+    from imgpipe.dataset.process import read_manifest_csv
 
     run_dir = ws.capture_dir(part) / run
     chosen = select_shots(Journal(run_dir).records())
@@ -268,8 +268,8 @@ def run_demo(
 
     An empty (or new) workspace folder gets the demo workspace written first.
     """
-    from imgpipe import calibrate, capture
-
+    from imgpipe.capture import calibrate
+    from imgpipe.capture import runner as capture
     from imgpipe.config import ConfigError
 
     created = False

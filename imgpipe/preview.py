@@ -72,7 +72,7 @@ def preview_masks(
     ws: Workspace, part_id: int, *, out: Optional[Path] = None, max_width: int = 1600, quality: int = 85
 ) -> list[PreviewRow]:
     """Write one preview per region; return a row per region (with ``problem`` set where a mask is unusable)."""
-    from imgpipe.masks import MaskError, bounding_box, rasterize
+    from imgpipe.core.masks import MaskError, bounding_box, rasterize
 
     part = load_workspace_part(ws, part_id)
     out_dir = Path(out) if out is not None else ws.masks_dir(part_id) / "preview"

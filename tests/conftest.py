@@ -14,7 +14,7 @@ FIXTURE_WORKSPACE = Path(__file__).resolve().parent.parent / "fixtures" / "works
 def warm_fixture_workspace(tmp_path_factory):
     """A copy of the committed fixture workspace whose calibration features are
     already cached (.imgpipe-cache/), as after a first run. Copy it, don't change it."""
-    from imgpipe.process import process_run
+    from imgpipe.dataset.process import process_run
     from imgpipe.workspace import Workspace
 
     root = tmp_path_factory.mktemp("warm") / "ws"

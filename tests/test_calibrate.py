@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from imgpipe import calibrate as cal
+from imgpipe.capture import calibrate as cal
 from imgpipe import demo, preview
 from imgpipe.camera.sim import SimCamera
 from imgpipe.imageio import read_image, sha256_file

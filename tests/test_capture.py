@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from imgpipe import capture as cap
+from imgpipe.capture import runner as cap
 from imgpipe import demo
 from imgpipe.camera.sim import SimCamera
 from imgpipe.config import ConfigError, edit_toml
-from imgpipe.journal import Journal
+from imgpipe.capture.journal import Journal
 from imgpipe.workspace import set_latest
 from imgpipe.robot import kinematics as K
 from imgpipe.robot.sim import SimRobot

@@ -20,8 +20,8 @@ import pytest
 
 from imgpipe import synth
 from imgpipe.config import ConfigError
-from imgpipe.daemon import MAX_LINE, CaptureDaemon, DaemonClient, DaemonError, parse_request, running, ProtocolError
-from imgpipe.journal import Journal, write_manifest
+from imgpipe.capture.daemon import MAX_LINE, CaptureDaemon, DaemonClient, DaemonError, parse_request, running, ProtocolError
+from imgpipe.capture.journal import Journal, write_manifest
 from imgpipe.workspace import Workspace
 
 NOMINAL = [0.40, -0.10, 0.30, 0.0, 3.1416, 0.0]
@@ -323,7 +323,7 @@ def test_non_loopback_needs_a_token(tmp_path):
 
 
 def spawn_daemon(ws):
-    p = subprocess.Popen([sys.executable, "-m", "imgpipe.daemon", "-w", str(ws.root), "--port", "0"],
+    p = subprocess.Popen([sys.executable, "-m", "imgpipe.capture.daemon", "-w", str(ws.root), "--port", "0"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -348,7 +348,7 @@ def wait_status(port, pred, timeout=30.0):
     raise AssertionError(f"status never matched: {st}")
 
 
-CLIENT = "import sys; from imgpipe.daemon import DaemonClient; print(DaemonClient('127.0.0.1', int(sys.argv[1])).capture(1, 2, 'k1'))"
+CLIENT = "import sys; from imgpipe.capture.daemon import DaemonClient; print(DaemonClient('127.0.0.1', int(sys.argv[1])).capture(1, 2, 'k1'))"
 
 
 def test_client_killed_mid_shot_loses_nothing(tmp_path):

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from imgpipe.cli import app
 from imgpipe.config import ConfigError
-from imgpipe.export import INDEX, INDEX_COLUMNS, export_dataset, load_labels
+from imgpipe.dataset.export import INDEX, INDEX_COLUMNS, export_dataset, load_labels
 from imgpipe.imageio import write_png
 
 # (part, run, region, status); outputs exist for ok and flagged shots

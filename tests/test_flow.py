@@ -15,10 +15,10 @@ import pytest
 from typer.testing import CliRunner
 
 from imgpipe import demo
-from imgpipe import waypoints as wp
+from imgpipe.capture import waypoints as wp
 from imgpipe.cli import app
 from imgpipe.config import edit_toml
-from imgpipe.journal import Journal
+from imgpipe.capture.journal import Journal
 from imgpipe.robot.sim import SimRobot
 from imgpipe.config import load_workspace_part, load_workspace_cell
 
@@ -106,13 +106,13 @@ def test_whole_flow_on_the_sim_cell(flow_ws):
 
 
 def _rows(ws, run):
-    from imgpipe.process import read_manifest_csv
+    from imgpipe.dataset.process import read_manifest_csv
 
     return read_manifest_csv(ws.dataset_dir(1, run) / "manifest.csv")
 
 
 def test_capture_through_the_daemon_then_process(flow_ws):
-    from imgpipe.daemon import CaptureDaemon
+    from imgpipe.capture.daemon import CaptureDaemon
 
     ws = flow_ws
     w = ("-w", ws.root)

@@ -6,7 +6,7 @@ from datetime import datetime
 
 import pytest
 
-from imgpipe.journal import Journal, write_manifest
+from imgpipe.capture.journal import Journal, write_manifest
 
 
 def _shot(region, file, sha, **kw):

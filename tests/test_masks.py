@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from imgpipe.config import MaskSpec
-from imgpipe.masks import MaskError, bounding_box, mask_from_image, outline, rasterize
+from imgpipe.core.masks import MaskError, bounding_box, mask_from_image, outline, rasterize
 
 SIZE = (400, 300)
 

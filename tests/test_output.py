@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from imgpipe.config import MaskSpec
-from imgpipe.masks import rasterize
-from imgpipe.output import choose_reduction, output_geometry, reference_output, render_output, scale_matrix
+from imgpipe.core.masks import rasterize
+from imgpipe.core.output import choose_reduction, output_geometry, reference_output, render_output, scale_matrix
 
 # Stated tolerance of the composed path against the plain path (grey levels, 0..255),
 # on a texture with pixel-level noise, the hardest case for resampling.

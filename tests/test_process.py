@@ -12,9 +12,9 @@ import pytest
 
 from imgpipe import imageio
 from imgpipe.config import ConfigError
-from imgpipe.masks import rasterize
-from imgpipe.output import reference_output
-from imgpipe.process import COLUMNS, process_run, read_manifest_csv
+from imgpipe.core.masks import rasterize
+from imgpipe.core.output import reference_output
+from imgpipe.dataset.process import COLUMNS, process_run, read_manifest_csv
 from imgpipe.synth import corner_error
 from imgpipe.workspace import Workspace
 from imgpipe.config import load_workspace_part
@@ -235,7 +235,7 @@ def test_unwritable_output_folder_is_a_clear_error(ws, tmp_path):
 
 
 def test_full_disk_fails_each_write_clearly_and_keeps_going(ws, monkeypatch):
-    import imgpipe.process as proc
+    import imgpipe.dataset.process as proc
 
     def full(path, image, **kw):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))

@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from imgpipe import qa, synth
+from imgpipe import synth
+from imgpipe.core import qa
 from imgpipe.config import QAThresholds, load_part
 from imgpipe.config import load_workspace_part
 
@@ -179,8 +180,8 @@ def fixture_ws(tmp_path_factory):
 
 
 def test_pipeline_flags_known_defects_and_strict_quarantines(fixture_ws, tmp_path):
-    """Shots of region 1 made on purpose: sharp, defocused, with glare, dark; processed by imgpipe.process."""
-    from imgpipe import process
+    """Shots of region 1 made on purpose: sharp, defocused, with glare, dark; processed by imgpipe.dataset.process."""
+    from imgpipe.dataset import process
     from imgpipe.workspace import Workspace
 
     root, truth = fixture_ws

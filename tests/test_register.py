@@ -1,4 +1,4 @@
-"""imgpipe.register: recovered transforms against ground truth, model choice, rejection, caching."""
+"""imgpipe.core.register: recovered transforms against ground truth, model choice, rejection, caching."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 
 from imgpipe import synth
 from imgpipe.config import Limits
-from imgpipe.register import Reference, corner_error, decompose, plain_recipe, prepare_reference, register
+from imgpipe.core.register import Reference, corner_error, decompose, plain_recipe, prepare_reference, register
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
 TRUTH = json.loads((FIXTURES / "truth.json").read_text())
@@ -220,7 +220,7 @@ def test_low_texture_beats_plain_recipe():
 def test_fine_retry_rescues_a_shot_the_coarse_stage_cannot_fit(monkeypatch):
     """Cripple the coarse stage (30 shot features): the finer-feature retry, guided
     by the coarse estimate, must still deliver a sub-pixel fit."""
-    import imgpipe.register as reg
+    import imgpipe.core.register as reg
 
     size = (3120, 2080)
     half = lambda x: cv2.resize(x, (size[0] // 2, size[1] // 2), interpolation=cv2.INTER_AREA)

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from imgpipe import regress as rg
+from imgpipe.dataset import regress as rg
 from imgpipe.cli import app
 from imgpipe.imageio import read_image, write_png
-from imgpipe.report.manifest import read_manifest
+from imgpipe.dataset.report.manifest import read_manifest
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 
@@ -145,7 +145,7 @@ def test_update_golden_shows_what_changed(committed, tmp_path):
 
 def test_cli_fails_when_the_code_changes_the_outputs(tmp_path, monkeypatch):
     """A 'code change' (the output warp moved by 2 px) must not pass silently."""
-    import imgpipe.process as process
+    import imgpipe.dataset.process as process
 
     real = process.render_output
 

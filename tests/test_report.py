@@ -16,12 +16,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from imgpipe import output, qa, synth
+from imgpipe import synth
+from imgpipe.core import output
+from imgpipe.core import qa
 from imgpipe.cli import app
 from imgpipe.imageio import read_image, sha256_file, write_png
-from imgpipe.masks import rasterize
-from imgpipe.report import REPORT, mask_outline_in_shot, write_report
-from imgpipe.report.manifest import read_manifest, run_info, sibling_runs
+from imgpipe.core.masks import rasterize
+from imgpipe.dataset.report import REPORT, mask_outline_in_shot, write_report
+from imgpipe.dataset.report.manifest import read_manifest, run_info, sibling_runs
 from imgpipe.workspace import Workspace
 from imgpipe.config import load_workspace_part
 
@@ -202,7 +204,7 @@ def test_drift_gathers_sibling_runs(run, tmp_path):
     path = write_report(base.parent / "night_b")
     runs_line = re.search(r'<p class="meta" id="runs">(.*?)</p>', path.read_text()).group(1)
     assert runs_line.split(": ")[1] == "night_a, night_b, fixture"
-    from imgpipe.report.plots import drift_trends
+    from imgpipe.dataset.report.plots import drift_trends
 
     trends = drift_trends([(d.name, read_manifest(d)) for d in sibling_runs(info)])
     assert len(trends) == len(read_manifest(base))

@@ -126,7 +126,7 @@ def test_camera_homography_geometry():
     Hk = K @ Rx @ np.linalg.inv(K)
     assert np.allclose(H, Hk / Hk[2, 2], rtol=1e-9, atol=1e-9)
     # after removing the best similarity, the perspective part at the corners is a few px
-    from imgpipe.register import decompose
+    from imgpipe.core.register import decompose
 
     assert 1.0 < decompose(H, size)["nonaffine_px"] < 10.0
 

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from imgpipe import demo
-from imgpipe import waypoints as wp
+from imgpipe.capture import waypoints as wp
 from imgpipe.cli import app
 from imgpipe.config import ConfigError, SimRobotOptions, edit_toml
 from imgpipe.robot import kinematics as K
@@ -133,7 +133,7 @@ def test_validation_joint_limits_missing_and_duplicates(tmp_path):
     r = CliRunner().invoke(app, ["waypoints", "validate", "--part", "1", "-w", str(ws.root)])
     assert r.exit_code == 2
     # The capture planner refuses the same part.
-    from imgpipe import capture
+    from imgpipe.capture import runner as capture
 
     with pytest.raises(ConfigError, match="no waypoint"):
         capture.plan_capture(ws, 1)

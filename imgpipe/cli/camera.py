@@ -59,7 +59,7 @@ def _settings(ws, part: Optional[int]):
 
 
 def _refuse_if_daemon(ws, backend: str) -> None:
-    from imgpipe import daemon
+    from imgpipe.capture import daemon
 
     up = daemon.running(ws)
     if up and backend == "gphoto2":
@@ -180,7 +180,7 @@ def daemon_cmd(
     part: Optional[int] = PartOpt,
 ) -> None:
     """Own the camera and serve capture requests over TCP until SIGTERM / Ctrl-C (protocol: see README)."""
-    from imgpipe import daemon
+    from imgpipe.capture import daemon
     from imgpipe.camera import CameraError
 
     ws = workspace(ws_path)

@@ -17,7 +17,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from imgpipe.camera.base import CameraError
-from imgpipe.waypoints import format_ranges
+from imgpipe.capture.waypoints import format_ranges
 from imgpipe.cli._common import (
     EXIT_PROBLEM,
     WorkspaceOpt,
@@ -122,7 +122,7 @@ def _summary_table(rows: list[dict], title: str) -> Table:
 @contextmanager
 def _device_errors() -> Iterator[None]:
     """A refused confirmation or a device fault ends the command with exit 1 and one line."""
-    from imgpipe import capture as cap
+    from imgpipe.capture import runner as cap
     from imgpipe.robot.base import RobotFault
 
     try:
@@ -148,7 +148,7 @@ def capture_cmd(
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Replay part N's waypoints: move, settle, check arrival, shoot, record; one shot per region."""
-    from imgpipe import capture as cap
+    from imgpipe.capture import runner as cap
 
     ws = workspace(ws_path)
     with bad_input_exits():
@@ -187,8 +187,8 @@ def calibrate_cmd(
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Shoot the calibration images of part N into calibration/part_<N>/ (previous images go to backup-<time>/)."""
-    from imgpipe import calibrate as cal
-    from imgpipe import capture as cap
+    from imgpipe.capture import calibrate as cal
+    from imgpipe.capture import runner as cap
 
     ws = workspace(ws_path)
     with bad_input_exits():
@@ -229,7 +229,7 @@ masks_app = typer.Typer(help="Region masks.", no_args_is_help=True)
 @wp_app.command("record")
 def wp_record(part: int = PartOpt, ws_path: Optional[Path] = WorkspaceOpt) -> None:
     """Freedrive the arm to each region: Enter stores the pose as the next region's waypoint, u undoes, q finishes."""
-    from imgpipe import waypoints as wp
+    from imgpipe.capture import waypoints as wp
     from imgpipe.robot import make_robot
     from imgpipe.robot.base import RobotFault
 
@@ -259,7 +259,7 @@ def wp_import(
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Read a pendant-exported URScript program's movej/movel targets as part N's waypoints (one per region, in order)."""
-    from imgpipe import waypoints as wp
+    from imgpipe.capture import waypoints as wp
 
     ws = workspace(ws_path)
     with bad_input_exits():
@@ -271,7 +271,7 @@ def wp_import(
 @wp_app.command("show")
 def wp_show(part: int = PartOpt, json_out: bool = JsonOpt, ws_path: Optional[Path] = WorkspaceOpt) -> None:
     """Print part N's waypoints: joint angles (deg), TCP position (mm) and rotation vector (rad)."""
-    from imgpipe import waypoints as wp
+    from imgpipe.capture import waypoints as wp
 
     ws = workspace(ws_path)
     with bad_input_exits():
@@ -294,7 +294,7 @@ def wp_show(part: int = PartOpt, json_out: bool = JsonOpt, ws_path: Optional[Pat
 @wp_app.command("validate")
 def wp_validate(part: int = PartOpt, ws_path: Optional[Path] = WorkspaceOpt) -> None:
     """Check part N's waypoints: one per region, within the UR5e joint limits. Exit 2 when not."""
-    from imgpipe import waypoints as wp
+    from imgpipe.capture import waypoints as wp
 
     ws = workspace(ws_path)
     with bad_input_exits():
@@ -338,7 +338,7 @@ def demo_cmd(
     Run it in the repository root (the shipped demo workspace), or point --workspace at an
     empty folder to have the demo workspace written there first.
     """
-    from imgpipe import capture as cap
+    from imgpipe.capture import runner as cap
     from imgpipe import demo
     from imgpipe.robot.base import RobotFault
 

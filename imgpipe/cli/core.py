@@ -29,7 +29,7 @@ def register_cmd(
     resolution. Exit 0 when the fit is accepted, 1 when it was rejected, 2 on
     bad input.
     """
-    from imgpipe.process import register_pair
+    from imgpipe.dataset.process import register_pair
 
     if model not in MODELS:
         raise fail(f"--model {model!r}: expected one of {', '.join(MODELS)}")
@@ -80,7 +80,7 @@ def process_cmd(
     input). Re-runs resume. Exit 0 when every shot is ok or flagged, 1 when
     any was quarantined or failed, 2 on bad input.
     """
-    from imgpipe.process import process_run
+    from imgpipe.dataset.process import process_run
 
     w = workspace(ws) if ws is not None else None
     with Progress(

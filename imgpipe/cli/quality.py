@@ -35,7 +35,7 @@ def regress_cmd(
     its QA metrics and status against the recorded ones, with the tolerances
     in truth.json. Exit 0 when all pass, 1 on any regression, 2 on bad input.
     """
-    from imgpipe import regress as rg
+    from imgpipe.dataset import regress as rg
 
     with bad_input_exits():
         res = rg.regress(fixtures, update=update_golden, out=out, workers=workers, report=out is not None)
@@ -102,7 +102,7 @@ def report_cmd(
 
     One self-contained file (images embedded, no network) to open in a browser.
     """
-    from imgpipe.report import write_report
+    from imgpipe.dataset.report import write_report
 
     with bad_input_exits():
         if not run_out_dir.is_dir():
@@ -130,7 +130,7 @@ def export_cmd(
     Flagged and quarantined shots are not exported. Exit 0 on success, 1 when
     an ok shot's output was missing, 2 on bad input.
     """
-    from imgpipe.export import export_dataset, load_labels
+    from imgpipe.dataset.export import export_dataset, load_labels
 
     if fmt not in ("folder", "anomalib"):
         console.print(f"[bold red]error:[/] --format {fmt!r}: expected folder or anomalib")

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from imgpipe.masks import bounding_box
+from imgpipe.core.masks import bounding_box
 
 __all__ = ["OutputGeometry", "output_geometry", "render_output", "reference_output", "choose_reduction", "scale_matrix"]
 

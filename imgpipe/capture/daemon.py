@@ -49,7 +49,7 @@ from imgpipe.camera import Camera, CameraError, ShotView, capture_with_retries, 
 from imgpipe.camera.exif import exposure_problems
 from imgpipe.config import CameraSettings, Cell, ConfigError, Part
 from imgpipe.imageio import atomic_write_bytes
-from imgpipe.journal import Journal, write_manifest
+from imgpipe.capture.journal import Journal, write_manifest
 from imgpipe.workspace import RUN_RE, RESERVED_RUN_NAMES, Workspace, shot_stem
 from imgpipe.config import load_workspace_part, load_workspace_cell
 
@@ -766,10 +766,10 @@ def serve(
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-    """``python -m imgpipe.daemon`` (same as ``imgpipe daemon``, without the rest of the CLI)."""
+    """``python -m imgpipe.capture.daemon`` (same as ``imgpipe daemon``, without the rest of the CLI)."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m imgpipe.daemon", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m imgpipe.capture.daemon", description=__doc__.split("\n")[0])
     ap.add_argument("--workspace", "-w", default=None)
     ap.add_argument("--host", default=None)
     ap.add_argument("--port", type=int, default=None)

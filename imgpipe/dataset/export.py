@@ -40,7 +40,7 @@ from typing import Iterable, Literal, Optional
 from imgpipe.config import ConfigError
 from imgpipe.workspace import Workspace, part_folder, region_stem
 from imgpipe.imageio import atomic_write_bytes
-from imgpipe.report.manifest import MANIFEST, output_path, read_manifest, region_of
+from imgpipe.dataset.report.manifest import MANIFEST, output_path, read_manifest, region_of
 
 __all__ = ["INDEX", "INDEX_COLUMNS", "UNLABELLED", "ExportResult", "Labels", "load_labels", "export_dataset"]
 

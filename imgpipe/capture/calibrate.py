@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
-from imgpipe.capture import Plan, Runner, RunResult, Step, default_run_name, journal_state
+from imgpipe.capture.runner import Plan, Runner, RunResult, Step, default_run_name, journal_state
 from imgpipe.config import Cell, ConfigError, edit_toml
 from imgpipe.workspace import Workspace
 from imgpipe.config import load_workspace_part, load_workspace_cell
@@ -75,7 +75,7 @@ def plan_calibration(
     An unfinished calibration (a staging folder) is resumed: its regions already
     shot are not shot again.
     """
-    from imgpipe import waypoints
+    from imgpipe.capture import waypoints
 
     cell = cell or load_workspace_cell(ws)
     part = load_workspace_part(ws, part_id)
@@ -116,7 +116,7 @@ def plan_calibration(
 
 
 def _records(run_dir: Path) -> list[dict]:
-    from imgpipe.journal import Journal
+    from imgpipe.capture.journal import Journal
 
     return Journal(run_dir).records()
 
@@ -173,7 +173,7 @@ def run_calibration(
 
 def install(ws: Workspace, plan: Plan, res: CalibrationResult) -> None:
     """Move the staged calibration images into place (backing up what they replace) and record them in part.toml."""
-    from imgpipe.journal import select_shots
+    from imgpipe.capture.journal import select_shots
 
     part = plan.part
     part_dir = ws.part_dir(part.id)

@@ -23,8 +23,8 @@ import numpy as np
 
 from imgpipe.config import ConfigError, Part, QAThresholds
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image
-from imgpipe.report.html import ReportData, Shot, render
-from imgpipe.report.manifest import (
+from imgpipe.dataset.report.html import ReportData, Shot, render
+from imgpipe.dataset.report.manifest import (
     RunInfo,
     input_path,
     matrix,
@@ -90,7 +90,7 @@ def _densify(c: np.ndarray, step: float = 8.0) -> np.ndarray:
 
 
 def _region_contours(part: Part, region_id: int) -> list[np.ndarray]:
-    from imgpipe.masks import mask_from_image, rasterize
+    from imgpipe.core.masks import mask_from_image, rasterize
 
     region = part.region(region_id)
     spec = region.mask
@@ -193,7 +193,7 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
             notes.append(str(e))
     if not runs:
         runs = [(info.run, rows)]
-    from imgpipe.report import plots  # matplotlib only when a report is made
+    from imgpipe.dataset.report import plots  # matplotlib only when a report is made
 
     figs = []
     for title, make in (

@@ -138,8 +138,8 @@ class Plan:
 
 def journal_state(records: Sequence[dict]) -> dict[int, dict]:
     """Per region: ``attempts`` (shots taken) and ``kept`` (the file the manifest uses, None when
-    every shot of the region was rejected). Same rule as :func:`imgpipe.journal.select_shots`."""
-    from imgpipe.journal import select_shots
+    every shot of the region was rejected). Same rule as :func:`imgpipe.capture.journal.select_shots`."""
+    from imgpipe.capture.journal import select_shots
 
     state: dict[int, dict] = {}
     for r in records:
@@ -173,7 +173,7 @@ def plan_capture(
     ------
     ConfigError : bad run name, missing/invalid waypoints, run exists / does not exist.
     """
-    from imgpipe import waypoints
+    from imgpipe.capture import waypoints
 
     cell = cell or load_workspace_cell(ws)
     part = load_workspace_part(ws, part_id)
@@ -292,7 +292,7 @@ class RunResult:
 
 
 def _journal(run_dir: Path):
-    from imgpipe.journal import Journal
+    from imgpipe.capture.journal import Journal
 
     return Journal(run_dir)
 
@@ -351,7 +351,7 @@ class _DaemonShooter:
 
 
 def _context(part: Part, region: int, cache_dir: Optional[str]) -> Any:
-    from imgpipe.process import cached_region
+    from imgpipe.dataset.process import cached_region
 
     return cached_region(part, region, cache_dir=Path(cache_dir) if cache_dir else None)
 
@@ -360,7 +360,7 @@ def _process_one(path: str, part: Part, region: int, cache_dir: Optional[str], o
                  prefetch: Optional[int] = None) -> dict:
     # Runs in the worker process; keeps each region's prepared calibration features between shots,
     # and prepares the next region's while the robot moves there.
-    from imgpipe.process import process_shot
+    from imgpipe.dataset.process import process_shot
 
     row = process_shot(Path(path), part, region, out_path=Path(out_path) if out_path else None,
                        cache_dir=Path(cache_dir) if cache_dir else None, context=_context(part, region, cache_dir))
@@ -371,7 +371,7 @@ def _process_one(path: str, part: Part, region: int, cache_dir: Optional[str], o
 
 def _warm(part: Optional[Part] = None, regions: Sequence[int] = (), cache_dir: Optional[str] = None) -> int:
     # Import cv2 and friends, and prepare the first regions' features, while the robot makes its first move.
-    import imgpipe.process  # noqa: F401
+    import imgpipe.dataset.process  # noqa: F401
 
     for r in regions:
         _context(part, r, cache_dir)
@@ -397,7 +397,7 @@ class ShotProcessor:
     ):
         if "forkserver" in multiprocessing.get_all_start_methods():
             ctx = multiprocessing.get_context("forkserver")
-            ctx.set_forkserver_preload(["imgpipe.process", "imgpipe.register"])
+            ctx.set_forkserver_preload(["imgpipe.dataset.process", "imgpipe.core.register"])
         else:
             ctx = multiprocessing.get_context("spawn")
         self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
@@ -435,7 +435,7 @@ class Devices:
 def daemon_client(cell: Cell, ws: Optional[Workspace] = None) -> Any:
     """A client for the capture daemon serving this workspace when one is running, else None."""
     try:
-        from imgpipe import daemon as d
+        from imgpipe.capture import daemon as d
     except ImportError:
         return None
     ws = ws or Workspace.find(cell.source.parent if cell.source else None)
@@ -553,7 +553,7 @@ class Runner:
         self.progress({"event": event, "run": self.plan.run, "part": self.plan.part.id, **kw})
 
     def _record(self, event: str, **kw: Any) -> dict:
-        from imgpipe.journal import utc_now
+        from imgpipe.capture.journal import utc_now
 
         rec = {"event": event, "time": utc_now(), "run": self.plan.run, "part": self.plan.part.id, **kw}
         self.journal.append(rec)
@@ -739,7 +739,7 @@ class Runner:
     def _finalize_dataset(self, result: RunResult):
         """Write the dataset's manifest.csv from the rows the worker produced, then let
         process_run check it (it reuses every finished row) and process anything left."""
-        from imgpipe import process
+        from imgpipe.dataset import process
 
         ws = self.ws or RunRef.from_folder(self.plan.run_dir).workspace
         out_dir = ws.dataset_dir(self.plan.part.id, self.plan.run)
@@ -755,7 +755,7 @@ class Runner:
     def _write_report(self, result: RunResult) -> None:
         # After the dataset is complete: the HTML report takes seconds and nothing waits on it.
         try:
-            from imgpipe.report import write_report
+            from imgpipe.dataset.report import write_report
         except ImportError:
             return
         t = time.perf_counter()
@@ -813,7 +813,7 @@ class Runner:
         # A quarantined region with no reshoot left keeps its last shot: the manifest points at it.
         result.missing = [i for i in result.missing if i not in result.quarantined]
         if plan.kind == "capture":
-            from imgpipe.journal import write_manifest
+            from imgpipe.capture.journal import write_manifest
 
             result.manifest = write_manifest(plan.run_dir, part=plan.part.id, run=plan.run, journal=self.journal)
         self._record(

@@ -14,7 +14,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from imgpipe.config import QAThresholds
-from imgpipe.report.manifest import num, region_of
+from imgpipe.dataset.report.manifest import num, region_of
 
 __all__ = ["drift_plot", "drift_trends", "qa_plot", "STATUS_COLOURS"]
 

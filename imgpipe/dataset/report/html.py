@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
-from imgpipe.report.manifest import num, region_of
+from imgpipe.dataset.report.manifest import num, region_of
 
 __all__ = ["Shot", "ReportData", "render", "data_uri"]
 
@@ -44,7 +44,7 @@ class ReportData:
     notes: list[str] = field(default_factory=list)
     #: Names of the runs of this part in the drift plot, oldest first.
     runs: list[str] = field(default_factory=list)
-    #: Per-region drift trends (see :func:`imgpipe.report.plots.drift_trends`).
+    #: Per-region drift trends (see :func:`imgpipe.dataset.report.plots.drift_trends`).
     trends: list[dict] = field(default_factory=list)
 
 

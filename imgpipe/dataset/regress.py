@@ -39,7 +39,7 @@ import numpy as np
 
 from imgpipe.config import ConfigError
 from imgpipe.imageio import ImageError, atomic_write_bytes, read_image
-from imgpipe.qa import METRICS
+from imgpipe.core.qa import METRICS
 from imgpipe.workspace import Workspace, output_name, part_folder
 
 __all__ = [
@@ -135,14 +135,14 @@ def run_pipeline(fx: Fixtures, out_root: Path, *, workers: Optional[int] = None,
     ----------
     fx : from :func:`locate`.
     out_root : a folder for the copy and the outputs (``out_root/dataset/part_<N>/<run>/``).
-    workers : worker processes for :func:`imgpipe.process.process_run`.
+    workers : worker processes for :func:`imgpipe.dataset.process.process_run`.
     report : also write the HTML run report next to the outputs.
 
     Returns
     -------
     (manifest rows, run output folder)
     """
-    from imgpipe.process import process_run
+    from imgpipe.dataset.process import process_run
 
     ws = Path(out_root) / "workspace"
     src = fx.workspace.resolve()
@@ -162,7 +162,7 @@ def run_pipeline(fx: Fixtures, out_root: Path, *, workers: Optional[int] = None,
     run_dir = Workspace(ws).capture_dir(fx.part) / fx.run
     res = process_run(run_dir, workspace=Workspace(ws), workers=workers, force=True, report=False)
     if report:
-        from imgpipe.report import write_report
+        from imgpipe.dataset.report import write_report
 
         write_report(res.out_dir, workspace=ws, part=fx.part)
     return res.rows, res.out_dir
@@ -448,7 +448,7 @@ def write_junit(result: RegressionResult, path: Path | str) -> Path:
     suite = ET.SubElement(
         suites,
         "testsuite",
-        name=f"imgpipe.regress.{part_folder(fx.part)}.{fx.run}",
+        name=f"imgpipe.dataset.regress.{part_folder(fx.part)}.{fx.run}",
         tests=str(len(result.shots)),
         failures=str(sum(1 for s in result.shots if not s.passed)),
         errors="0",

@@ -27,11 +27,12 @@ from typing import Callable, Iterable, Optional
 
 import numpy as np
 
-from imgpipe import __version__, qa
+from imgpipe import __version__
+from imgpipe.core import qa
 from imgpipe.config import ConfigError, Part, Region, load_part
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image, sha256_file, write_png
-from imgpipe.masks import MaskError, rasterize
-from imgpipe.output import OutputGeometry, choose_reduction, output_geometry, render_output
+from imgpipe.core.masks import MaskError, rasterize
+from imgpipe.core.output import OutputGeometry, choose_reduction, output_geometry, render_output
 from imgpipe.workspace import (
     DATASET_MANIFEST_NAME,
     RUN_MANIFEST_NAME,
@@ -209,7 +210,7 @@ def load_region(part: Part, region_id: int, *, cache_dir: Optional[Path] = None)
     ------
     ImageError : missing or unusable calibration image or mask (messages name the file).
     """
-    from imgpipe import register as reg
+    from imgpipe.core import register as reg
 
     region = part.region(region_id)
     cal = region.calibration
@@ -307,7 +308,7 @@ def process_shot(
     ``flagged`` (written, but QA failed), ``quarantined`` (not written) or
     ``failed`` (the output could not be written).
     """
-    from imgpipe import register as reg
+    from imgpipe.core import register as reg
 
     t0 = time.perf_counter()
     path = Path(path)
@@ -458,7 +459,7 @@ def _get_pool(k: int) -> ProcessPoolExecutor:
     if _pool is None or _pool_size != k or getattr(_pool, "_broken", False):
         _close_pool()
         ctx = mp.get_context("forkserver")  # fork is unsafe with OpenCV's and BLAS's threads
-        ctx.set_forkserver_preload(["imgpipe.process", "imgpipe.register"])
+        ctx.set_forkserver_preload(["imgpipe.dataset.process", "imgpipe.core.register"])
         _pool, _pool_size = ProcessPoolExecutor(max_workers=k, mp_context=ctx, initializer=_worker_init), k
         _pool.submit(int)  # start the workers now, not at the first shot
     return _pool
@@ -631,7 +632,7 @@ def process_run(
     result.rows = sorted(rows.values(), key=_row_order)
     result.seconds = time.perf_counter() - t0
     if report:
-        from imgpipe.report import write_report
+        from imgpipe.dataset.report import write_report
 
         write_report(out_dir, workspace=workspace.root, part=pid)
     return result
@@ -657,14 +658,14 @@ def _is_done(prev: dict, shot: Path, out_dir: Path, params: Optional[str]) -> bo
 def register_pair(calibration: Path | str, image: Path | str, *, model: str = "auto", limits=None):
     """Register one shot to one calibration image, both read from files.
 
-    Returns the :class:`imgpipe.register.Registration` (matrix: IMAGE px ->
+    Returns the :class:`imgpipe.core.register.Registration` (matrix: IMAGE px ->
     CALIB px, full resolution).
 
     Raises
     ------
     ImageError : an unreadable file, or the two sizes differ.
     """
-    from imgpipe import register as reg
+    from imgpipe.core import register as reg
     from imgpipe.config import Limits
 
     size = image_size(calibration)
