@@ -1,9 +1,14 @@
 """Read shots once, in the format they come in; write outputs atomically.
 
-JPEG is decoded by libjpeg-turbo through OpenCV, optionally at 1/2, 1/4 or
-1/8 scale (DCT-domain downscaling: anti-aliased and much faster than a full
-decode). PNG goes through OpenCV, TIFF through tifffile (OpenCV as fallback). Camera
-raw files go through rawpy with one fixed development, see :func:`read_raw`.
+JPEG is decoded by libjpeg-turbo through simplejpeg, optionally at 1/2, 1/4
+or 1/8 scale (DCT-domain downscaling: anti-aliased and much faster than a full
+decode), in strict mode: every libjpeg warning ("premature end of data
+segment", "bad Huffman code", ...) refuses the file, where OpenCV would return
+an image with grey rows. PNG goes through OpenCV, TIFF through tifffile (OpenCV
+as fallback). Camera raw files go through rawpy with one fixed development, see
+:func:`read_raw`. Every format's size is read from its header before decoding
+and checked against :data:`MAX_PIXELS` and, when given, the expected size, so a
+decompression bomb is refused before it allocates anything.
 """
 
 from __future__ import annotations
@@ -19,12 +24,14 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import simplejpeg
 
 __all__ = [
     "ImageError",
     "OutputError",
     "Decoded",
     "RAW_EXTS",
+    "MAX_PIXELS",
     "read_image",
     "read_raw",
     "image_size",
@@ -47,6 +54,9 @@ _REDUCED = {
     4: cv2.IMREAD_REDUCED_COLOR_4 | _JPEG_FLAGS,
     8: cv2.IMREAD_REDUCED_COLOR_8 | _JPEG_FLAGS,
 }
+#: Largest image decoded unless a caller allows more, px (w x h): about 4x the
+#: 6D Mark II's 26 Mpx, above every current full-frame body; 300 MB as BGR.
+MAX_PIXELS = 100_000_000
 # Frame headers (SOF0..SOF15 without DHT, JPG, DAC).
 _SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 
@@ -219,26 +229,43 @@ def _jpeg_problem(data: bytes) -> str | None:
             return f"corrupt JPEG (invalid marker 0x{nxt:02X} inside the image data at byte {j})"
 
 
-def _decode_jpeg(path: Path, data: bytes, reduction: int) -> tuple[np.ndarray, tuple[int, int], bool]:
-    info = _jpeg_header(data)
-    if info is None:
-        raise ImageError(f"{path}: corrupt JPEG (no valid frame header); re-shoot or re-copy it")
+def _decode_jpeg(path: Path, data: bytes, info: _JpegInfo, reduction: int) -> np.ndarray:
     problem = _jpeg_problem(data)
     if problem is not None:
         what = "re-copy it from the camera" if problem.startswith("truncated") else "re-shoot or re-copy it"
         raise ImageError(f"{path}: {problem}; {what}")
-    try:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), _REDUCED[reduction])
-    except cv2.error:
-        img = None
     w, h = info.size
     expect = (-(-h // reduction), -(-w // reduction))
-    if img is None or img.shape[:2] != expect:
+    try:
+        # strict: libjpeg's warnings raise. The scale is exactly 1/reduction (the
+        # smallest TurboJPEG factor >= min_factor whose size is >= min_height/width).
+        img = simplejpeg.decode_jpeg(
+            data, colorspace="BGR", min_factor=reduction, min_height=expect[0], min_width=expect[1], strict=True
+        )
+    except ValueError as e:
+        raise ImageError(f"{path}: {_libjpeg_reason(e)}; re-copy it from the camera or re-shoot it") from None
+    if img.shape[:2] != expect:
         raise ImageError(f"{path}: corrupt JPEG (decoder failed); re-shoot or re-copy it")
-    return img, info.size, info.components == 1
+    return img
 
 
-def read_raw(path: Path | str, data: bytes | None = None) -> np.ndarray:
+def _libjpeg_reason(e: ValueError) -> str:
+    msg = " ".join(str(e).split()).rstrip(".")
+    low = msg.lower()
+    if "premature end of data segment" in low:
+        return "corrupt JPEG (image data ends early: cut short and closed, or damaged; libjpeg: premature end of data segment)"
+    if low.startswith("corrupt jpeg data: "):
+        msg = msg[len("corrupt jpeg data: ") :]
+    return f"corrupt JPEG (libjpeg: {msg})"
+
+
+def read_raw(
+    path: Path | str,
+    data: bytes | None = None,
+    *,
+    expect_size: tuple[int, int] | None = None,
+    max_pixels: int = MAX_PIXELS,
+) -> np.ndarray:
     """Develop a camera raw file (CR2, DNG, ...) to BGR uint8, the same way every time.
 
     Fixed development, independent of the picture content: AHD demosaic; the
@@ -256,16 +283,23 @@ def read_raw(path: Path | str, data: bytes | None = None) -> np.ndarray:
     ----------
     path : the raw file (named in errors).
     data : its bytes when already read; else the file is read here.
+    expect_size, max_pixels : as for :func:`read_image`, checked on LibRaw's
+        header parse before the sensor data is unpacked.
     """
     import io
 
-    import rawpy
+    import rawpy  # heavy optional-format library: imported where raw files are read
 
     path = Path(path)
     if data is None:
         data = _read_bytes(path)
     try:
         with rawpy.imread(io.BytesIO(data)) as raw:
+            s = raw.sizes
+            # unpack() allocates the whole sensor: check it as well as the developed size
+            _check_size(path, (s.raw_width, s.raw_height), None, max_pixels)
+            if s.pixel_aspect == 1.0:
+                _check_size(path, (s.width, s.height), expect_size, max_pixels)
             # LibRaw silently falls back to grey-world auto white balance (content
             # dependent) when use_camera_wb is set but the file has no usable as-shot
             # multipliers; ask for the daylight ones explicitly instead.
@@ -283,23 +317,120 @@ def read_raw(path: Path | str, data: bytes | None = None) -> np.ndarray:
                 gamma=(2.222, 4.5),
                 user_flip=0,
             )
+    except ImageError:
+        raise
     except (rawpy.LibRawError, OSError, ValueError) as e:
         raise ImageError(
             f"{path}: not a readable camera raw file ({type(e).__name__}); re-download it from the camera"
         ) from None
+    if expect_size is not None:  # non-square pixels: the developed size is known only now
+        _check_size(path, (rgb.shape[1], rgb.shape[0]), expect_size, max_pixels)
     return np.ascontiguousarray(rgb[..., ::-1])
+
+
+def _check_size(path: Path, size: tuple[int, int], expect_size: tuple[int, int] | None, max_pixels: int) -> None:
+    """Refuse a header size over ``max_pixels`` or other than ``expect_size``, before anything is allocated."""
+    w, h = size
+    if w <= 0 or h <= 0 or w * h > max_pixels:
+        raise ImageError(
+            f"{path}: header says {w}x{h} px ({w * h / 1e6:.0f} Mpx), over the {max_pixels / 1e6:.0f} Mpx limit "
+            "(a damaged file or a decompression bomb); not decoded, re-shoot or re-copy it"
+        )
+    if expect_size is not None and (w, h) != tuple(expect_size):
+        raise ImageError(
+            f"{path}: size {w}x{h} px differs from the calibration image {expect_size[0]}x{expect_size[1]} px; "
+            "check the camera's image size setting"
+        )
+
+
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_size(data: bytes) -> tuple[int, int] | None:
+    if data[:8] == _PNG_MAGIC and len(data) >= 24 and data[12:16] == b"IHDR":
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    return None
+
+
+def _is_tiff(data: bytes) -> bool:
+    return data[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")  # classic and BigTIFF
+
+
+def _tiff_size(data: bytes) -> tuple[int, int] | None:
+    """(w, h) px of the first page, from its IFD (no pixel data read), or None."""
+    import io
+
+    import tifffile  # optional-format library: imported where TIFFs are read
+
+    try:
+        with tifffile.TiffFile(io.BytesIO(data)) as tf:
+            page = tf.pages[0]
+            return int(page.imagewidth), int(page.imagelength)
+    except Exception:  # tifffile raises many types on bad input
+        return None
+
+
+def _pillow_size(path: Path, data: bytes, max_pixels: int) -> tuple[int, int] | None:
+    """(w, h) px of another format (BMP, WebP, ...) from Pillow's header parse (no decode), or None."""
+    import io
+    import warnings
+
+    from PIL import Image  # imported only for the rare formats it identifies
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(io.BytesIO(data)) as im:
+                return im.size
+    except Image.DecompressionBombError:  # over Pillow's own limit, far above ours
+        raise ImageError(
+            f"{path}: header says over {2 * Image.MAX_IMAGE_PIXELS / 1e6:.0f} Mpx, over the {max_pixels / 1e6:.0f} Mpx "
+            "limit (a damaged file or a decompression bomb); not decoded, re-shoot or re-copy it"
+        ) from None
+    except Exception:  # not an image Pillow knows
+        return None
+    return None
 
 
 def _png_is_gray(data: bytes) -> bool:
     # IHDR colour type: 0 gray, 4 gray + alpha (OpenCV returns the latter as BGRA).
-    return data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 25 and data[25] in (0, 4)
+    return data[:8] == _PNG_MAGIC and len(data) > 25 and data[25] in (0, 4)
 
 
-def _decode_other(path: Path, data: bytes, ext: str) -> tuple[np.ndarray, bool]:
+def _not_an_image(path: Path, data: bytes) -> ImageError:
+    head = data[:12].decode("latin-1").encode("unicode_escape").decode()
+    return ImageError(
+        f"{path}: not an image (starts with '{head}'); expected JPEG, PNG, TIFF or camera raw, check what wrote this file"
+    )
+
+
+def _other_size(path: Path, data: bytes, max_pixels: int) -> tuple[int, int]:
+    """Header size (w, h) px of a PNG, TIFF, BMP, ...; ImageError when there is none."""
+    if data[:8] == _PNG_MAGIC:
+        size = _png_size(data)
+        if size is None:
+            raise ImageError(f"{path}: corrupt or truncated PNG (no image header); re-export or re-copy it")
+        return size
+    if _is_tiff(data):
+        size = _tiff_size(data)
+        if size is None:
+            raise ImageError(f"{path}: corrupt or unsupported TIFF (unreadable header); re-export it as 8- or 16-bit RGB")
+        return size
+    size = _pillow_size(path, data, max_pixels)
+    if size is None:
+        raise _not_an_image(path, data)
+    return size
+
+
+def _decode_other(
+    path: Path, data: bytes, ext: str, expect_size: tuple[int, int] | None, max_pixels: int
+) -> tuple[np.ndarray, bool]:
     """PNG, TIFF, BMP, ... at full size: (BGR or gray uint8 image, was_gray)."""
+    size = _other_size(path, data, max_pixels)
+    _check_size(path, size, expect_size, max_pixels)
     img = None
     gray_hint = False
-    is_tiff = data[:4] in (b"II*\x00", b"MM\x00*")
+    is_tiff = _is_tiff(data)
     if is_tiff:
         img, gray_hint = _read_tiff(data)
     if img is None:
@@ -309,13 +440,15 @@ def _decode_other(path: Path, data: bytes, ext: str) -> tuple[np.ndarray, bool]:
             img = None
         gray_hint = _png_is_gray(data)
     if img is None:
-        if data[:8] == b"\x89PNG\r\n\x1a\n":
+        if data[:8] == _PNG_MAGIC:
             raise ImageError(f"{path}: corrupt or truncated PNG; re-export or re-copy it")
         if is_tiff:
             raise ImageError(f"{path}: corrupt or unsupported TIFF; re-export it as 8- or 16-bit RGB")
-        head = data[:12].decode("latin-1").encode("unicode_escape").decode()
+        raise _not_an_image(path, data)
+    if (img.shape[1], img.shape[0]) != size:
         raise ImageError(
-            f"{path}: not an image (starts with '{head}'); expected JPEG, PNG, TIFF or camera raw, check what wrote this file"
+            f"{path}: decoded size {img.shape[1]}x{img.shape[0]} px differs from its header's {size[0]}x{size[1]} px; "
+            "re-export or re-copy it"
         )
     gray = gray_hint or img.ndim == 2 or img.shape[2] == 1
     img = _to_bgr8(img, path)
@@ -334,7 +467,7 @@ def _read_tiff(data: bytes) -> tuple[np.ndarray | None, bool]:
     """
     import io
 
-    import tifffile
+    import tifffile  # optional-format library: imported where TIFFs are read
 
     try:
         with tifffile.TiffFile(io.BytesIO(data)) as tf:
@@ -374,7 +507,15 @@ def _to_bgr8(img: np.ndarray, path: Path) -> np.ndarray:
     return img
 
 
-def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False, data: bytes | None = None) -> Decoded:
+def read_image(
+    path: Path | str,
+    *,
+    reduction: int = 1,
+    allow_gray: bool = False,
+    data: bytes | None = None,
+    expect_size: tuple[int, int] | None = None,
+    max_pixels: int = MAX_PIXELS,
+) -> Decoded:
     """Decode an image file once.
 
     Parameters
@@ -388,6 +529,12 @@ def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False
         When False a grayscale image is an :class:`ImageError`.
     data : the file's bytes, when the caller has read them already (to hash
         exactly what is decoded); ``path`` still names it and its extension.
+    expect_size : (width, height) px the image must have at full resolution,
+        e.g. its region's calibration image's. Checked on the file's header,
+        before decoding.
+    max_pixels : refuse a header claiming more than this many pixels (w x h)
+        before decoding: a damaged file or a decompression bomb (a 700-byte
+        JPEG can claim 60000x60000 px). Default :data:`MAX_PIXELS`.
 
     Returns
     -------
@@ -396,9 +543,11 @@ def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False
 
     Raises
     ------
-    ImageError : missing, a folder, unreadable, zero-byte, truncated, corrupt,
-        not an image, or grayscale (unless ``allow_gray``). One line naming
-        the file and what to do.
+    ImageError : missing, a folder, unreadable, zero-byte, truncated, corrupt
+        (any libjpeg warning, e.g. image data cut short and closed with an
+        end-of-image marker), not an image, too large or not ``expect_size``,
+        or grayscale (unless ``allow_gray``). One line naming the file and
+        what to do.
     """
     path = Path(path)
     if reduction not in _REDUCED:
@@ -406,13 +555,17 @@ def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False
     data = _read_bytes(path) if data is None else _nonempty(path, data)
     ext = path.suffix.lower()
     if ext in RAW_EXTS and data[:3] != b"\xff\xd8\xff":
-        img, gray, red = read_raw(path, data), False, 1
+        img, gray, red = read_raw(path, data, expect_size=expect_size, max_pixels=max_pixels), False, 1
         full = (img.shape[1], img.shape[0])
     elif data[:3] == b"\xff\xd8\xff":
-        img, full, gray = _decode_jpeg(path, data, reduction)
+        info = _jpeg_header(data)
+        if info is None:
+            raise ImageError(f"{path}: corrupt JPEG (no valid frame header); re-shoot or re-copy it")
+        _check_size(path, info.size, expect_size, max_pixels)
+        img, full, gray = _decode_jpeg(path, data, info, reduction), info.size, info.components == 1
         red = reduction
     else:
-        img, gray = _decode_other(path, data, ext)
+        img, gray = _decode_other(path, data, ext, expect_size, max_pixels)
         full, red = (img.shape[1], img.shape[0]), 1
     if gray and not allow_gray:
         raise ImageError(
@@ -426,29 +579,36 @@ def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False
     return Decoded(image=img, full_size=full, reduction=reduction, was_gray=gray)
 
 
-def image_size(path: Path | str) -> tuple[int, int]:
-    """Full-resolution (width, height) px, from the header where the format allows (JPEG, PNG)."""
+def image_size(path: Path | str, *, max_pixels: int = MAX_PIXELS) -> tuple[int, int]:
+    """Full-resolution (width, height) px, from the header where the format allows (JPEG, PNG, TIFF, raw).
+
+    Raises :class:`ImageError` when the header claims more than ``max_pixels``
+    (a caller would otherwise allocate masks of that size), as :func:`read_image` does.
+    """
     path = Path(path)
     data = _read_bytes(path)
-    if data[:3] == b"\xff\xd8\xff" and path.suffix.lower() not in RAW_EXTS:
+    ext = path.suffix.lower()
+    size = None
+    if data[:3] == b"\xff\xd8\xff" and ext not in RAW_EXTS:
         info = _jpeg_header(data)
         if info is None:
             raise ImageError(f"{path}: corrupt JPEG (no valid frame header); re-shoot or re-copy it")
-        return info.size
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR":
-        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-    if path.suffix.lower() in RAW_EXTS:
+        size = info.size
+    elif ext in RAW_EXTS:
         size = _raw_size(data)
-        if size is not None:
-            return size
-    return read_image(path, allow_gray=True).full_size
+    elif data[:8] == _PNG_MAGIC or _is_tiff(data):
+        size = _other_size(path, data, max_pixels)
+    if size is not None:
+        _check_size(path, size, None, max_pixels)
+        return size
+    return read_image(path, allow_gray=True, data=data, max_pixels=max_pixels).full_size
 
 
 def _raw_size(data: bytes) -> tuple[int, int] | None:
     """(w, h) read_raw will produce, from LibRaw's header parse (no demosaic), or None."""
     import io
 
-    import rawpy
+    import rawpy  # heavy optional-format library: imported where raw files are read
 
     try:
         with rawpy.imread(io.BytesIO(data)) as raw:

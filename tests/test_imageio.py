@@ -415,6 +415,171 @@ def test_bad_files_give_one_line_error(tmp_path, jpeg_bytes, name):
     assert words in _one_line(e, p)
 
 
+# A cut inside the image data closed with an end-of-image marker keeps the marker
+# structure intact; only the decoder sees that rows are missing (libjpeg warns
+# "premature end of data segment" and OpenCV returns the image with grey rows).
+@pytest.mark.parametrize("cut", [50, 80, 90, 95, 97])
+@pytest.mark.parametrize("reduction", [1, 2, 8])
+def test_jpeg_cut_short_and_closed_with_an_end_marker_is_refused(tmp_path, jpeg_bytes, cut, reduction):
+    p = tmp_path / f"cut{cut}-eoi.jpg"
+    p.write_bytes(jpeg_bytes[: len(jpeg_bytes) * cut // 100] + b"\xff\xd9")
+    with pytest.raises(ImageError) as e:
+        read_image(p, reduction=reduction)
+    msg = _one_line(e, p)
+    assert "corrupt JPEG" in msg and "ends early" in msg, msg
+
+
+@pytest.mark.parametrize(
+    "params",
+    [(cv2.IMWRITE_JPEG_PROGRESSIVE, 1), (cv2.IMWRITE_JPEG_RST_INTERVAL, 3)],
+    ids=["progressive", "restart-markers"],
+)
+def test_jpeg_variants_cut_short_and_closed_are_refused(tmp_path, odd_img, params):
+    data = _jpeg(odd_img, params=params)
+    p = tmp_path / "cut.jpg"
+    p.write_bytes(data[: len(data) * 9 // 10] + b"\xff\xd9")
+    with pytest.raises(ImageError) as e:
+        read_image(p, reduction=2)
+    assert "corrupt JPEG" in _one_line(e, p)
+
+
+@pytest.mark.parametrize("n, seed", [(300, 1), (2000, 2)])
+def test_jpeg_garbage_without_any_ff_byte_is_refused(tmp_path, jpeg_bytes, n, seed):
+    # No 0xFF byte: no stray marker for the structure check to find; the entropy decoder must see it.
+    b = bytearray(jpeg_bytes)
+    m = len(b) // 2
+    b[m : m + n] = np.random.default_rng(seed).integers(0, 255, n, dtype=np.uint8).tobytes()
+    assert 0xFF not in b[m : m + n]
+    p = tmp_path / "garbage.jpg"
+    p.write_bytes(bytes(b))
+    with pytest.raises(ImageError) as e:
+        read_image(p, reduction=2)
+    assert "corrupt JPEG (libjpeg:" in _one_line(e, p)
+
+
+@pytest.mark.parametrize("reduction", [1, 2, 4, 8])
+@pytest.mark.parametrize(
+    "kind", ["420", "444", "progressive", "restart", "gray"]
+)
+def test_jpeg_decode_is_pixel_identical_to_opencv(tmp_path, odd_img, kind, reduction):
+    # The regression goldens were made through cv2.imdecode: the decoder must give the same pixels.
+    img = cv2.cvtColor(odd_img, cv2.COLOR_BGR2GRAY) if kind == "gray" else odd_img
+    params = {
+        "420": (),
+        "444": (cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444),
+        "progressive": (cv2.IMWRITE_JPEG_PROGRESSIVE, 1),
+        "restart": (cv2.IMWRITE_JPEG_RST_INTERVAL, 2),
+        "gray": (),
+    }[kind]
+    data = _jpeg(img, params=params)
+    p = tmp_path / "v.jpg"
+    p.write_bytes(data)
+    d = read_image(p, reduction=reduction, allow_gray=True)
+    ref = cv2.imdecode(np.frombuffer(data, np.uint8), imageio._REDUCED[reduction])
+    assert d.image.shape == ref.shape and np.array_equal(d.image, ref)
+
+
+def _with_sof_size(data: bytes, w: int, h: int) -> bytes:
+    i = data.index(b"\xff\xc0")  # OpenCV writes baseline SOF0
+    return data[: i + 5] + struct.pack(">HH", h, w) + data[i + 9 :]
+
+
+def _png_claiming(w: int, h: int) -> bytes:
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    rows = zlib.compress(b"\x00" * (1 + 3 * w) * 4, 9)  # a few rows: a tiny file
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)) + chunk(b"IDAT", rows)
+
+
+def _tiff_claiming(w: int, h: int) -> bytes:
+    data = bytearray(_tiff_bytes(_texture(16, 16), photometric="rgb"))
+    with tifffile.TiffFile(io.BytesIO(bytes(data))) as tf:
+        tags = tf.pages[0].tags
+        spots = [(tags["ImageWidth"], w), (tags["ImageLength"], h)]
+        for tag, v in spots:
+            fmt = "<H" if tag.dtype == 3 else "<I"
+            data[tag.valueoffset : tag.valueoffset + struct.calcsize(fmt)] = struct.pack(fmt, v)
+    return bytes(data)
+
+
+def _peak_bytes(fn) -> int:
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()
+    except ImageError:
+        pass
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    return peak
+
+
+@pytest.mark.parametrize(
+    "name, make",
+    [
+        ("bomb60k.jpg", lambda j: _with_sof_size(j, 60000, 60000)),  # 689 bytes claimed 3.6 Gpx in the issue
+        ("bomb120m.jpg", lambda j: _with_sof_size(j, 12000, 10000)),
+        ("bomb.png", lambda j: _png_claiming(12000, 10000)),
+        ("bomb.tif", lambda j: _tiff_claiming(12000, 10000)),
+    ],
+)
+def test_oversized_headers_are_refused_before_decoding(tmp_path, jpeg_bytes, name, make):
+    p = tmp_path / name
+    p.write_bytes(make(jpeg_bytes))
+    assert p.stat().st_size < 1_000_000
+    with pytest.raises(ImageError) as e:
+        read_image(p, reduction=8)
+    msg = _one_line(e, p)
+    assert "Mpx limit" in msg and "decompression bomb" in msg, msg
+    with pytest.raises(ImageError, match="Mpx limit"):
+        image_size(p)  # callers size masks from it: refused there too
+    # Refused from the header: nothing near the claimed size is allocated.
+    assert _peak_bytes(lambda: read_image(p, reduction=8)) < 20_000_000
+
+
+def test_max_pixels_and_expect_size(tmp_path, jpeg_file, jpeg_bytes):
+    w, h = 641, 483
+    assert read_image(jpeg_file, expect_size=(w, h), max_pixels=w * h).full_size == (w, h)
+    with pytest.raises(ImageError) as e:
+        read_image(jpeg_file, max_pixels=w * h - 1)
+    assert "Mpx limit" in _one_line(e, jpeg_file)
+    with pytest.raises(ImageError) as e:
+        read_image(jpeg_file, reduction=2, expect_size=(6240, 4160))
+    msg = _one_line(e, jpeg_file)
+    assert "641x483 px differs from the calibration image 6240x4160 px" in msg, msg
+    png = tmp_path / "a.png"
+    cv2.imwrite(str(png), _texture(30, 40))
+    assert read_image(png, expect_size=(40, 30)).full_size == (40, 30)
+    with pytest.raises(ImageError, match="differs from the calibration image 41x30"):
+        read_image(png, expect_size=(41, 30))
+    tif = tmp_path / "a.tif"
+    tif.write_bytes(_tiff_bytes(_texture(30, 40), photometric="rgb"))
+    with pytest.raises(ImageError, match="differs from the calibration image"):
+        read_image(tif, expect_size=(30, 40))
+    with pytest.raises(ImageError, match="Mpx limit"):
+        image_size(tif, max_pixels=100)
+
+
+def test_raw_size_is_checked_on_the_header(tmp_path):
+    p = tmp_path / "a.dng"
+    _dng(p, _patch_scene())
+    w, h = _PW * len(_PATCHES), 32
+    assert read_image(p, expect_size=(w, h)).full_size == (w, h)
+    with pytest.raises(ImageError) as e:
+        read_image(p, max_pixels=w * h - 1)
+    assert "Mpx limit" in _one_line(e, p)
+    with pytest.raises(ImageError) as e:
+        read_image(p, expect_size=(w + 2, h))
+    assert "differs from the calibration image" in _one_line(e, p)
+    with pytest.raises(ImageError, match="Mpx limit"):
+        image_size(p, max_pixels=100)
+
+
 def test_truncated_dng(tmp_path):
     p = tmp_path / "cut.dng"
     _dng(p, _patch_scene())

@@ -334,7 +334,7 @@ def process_shot(
         return done("quarantined", str(e))
     row["params"] = ctx.params
     try:
-        dec = read_image(path, reduction=ctx.reduction, data=data)
+        dec = read_image(path, reduction=ctx.reduction, data=data, expect_size=ctx.size)  # checked on the header
     except ImageError as e:
         return done("quarantined", str(e))
     del data  # 11 MB per worker, not needed past the decode
@@ -672,7 +672,7 @@ def register_pair(calibration: Path | str, image: Path | str, *, model: str = "a
     # Register from a half-size decode where the image is large: the fit is refined to sub-pixel there.
     r = 2 if max(size) >= 2000 else 1
     cal = read_image(calibration, reduction=r)
-    shot = read_image(image, reduction=r)
+    shot = read_image(image, reduction=r, expect_size=cal.full_size)
     if shot.full_size != cal.full_size:
         raise ImageError(
             f"{image}: size {shot.full_size[0]}x{shot.full_size[1]} px differs from the calibration image "
