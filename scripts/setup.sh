@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up imgpipe on a fresh machine: a virtual environment in .venv with the
-# package and its dev extras. With --test, also Chromium (Debian's package) for
+# package and its dev extras (every optional extra plus the test tools), at the
+# versions in constraints.txt. With --test, also Chromium (Debian's package) for
 # the report's browser test, when run as root on Debian/Ubuntu.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -9,7 +10,14 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[dev]"
+# constraints.txt pins the whole dependency tree (OpenCV's SIFT decides the
+# regression goldens) on the Python it was frozen with; other versions resolve freely.
+# IMGPIPE_EXTRAS=all (or camera,robot,...) installs a cell PC without the test tools.
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[${IMGPIPE_EXTRAS:-dev}]"
+pinned=$(.venv/bin/python -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')
+if ! grep -q "python_version == \"$pinned\"" constraints.txt; then
+  echo "setup: note: constraints.txt has no pins for Python $pinned; dependencies resolved unpinned (goldens may differ)"
+fi
 if [ "${1:-}" = "--test" ]; then
   if ! command -v chromium >/dev/null 2>&1; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then

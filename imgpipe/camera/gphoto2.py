@@ -46,6 +46,7 @@ from typing import Any, Callable, Optional
 from imgpipe.camera.base import CameraError, Shot, ShotFile, ShotView
 from imgpipe.camera.exif import read_exposure
 from imgpipe.config import CameraSettings, Gphoto2Options
+from imgpipe.extras import missing_extra
 
 __all__ = ["Gphoto2Camera", "WIDGETS", "MODE_WIDGET", "CLAIM_HELP", "list_cameras", "load_gphoto2"]
 
@@ -85,8 +86,8 @@ CLAIM_HELP = (
 def load_gphoto2() -> Any:
     try:
         import gphoto2 as gp
-    except ImportError as e:  # pragma: no cover - gphoto2 is a dependency
-        raise CameraError("not_found", f"the gphoto2 Python package is not importable ({e}); pip install gphoto2") from None
+    except ImportError as e:  # the 'camera' extra is not installed
+        raise CameraError("not_found", str(missing_extra("camera", e, what="the gphoto2 camera backend"))) from None
     return gp
 
 

@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from imgpipe.config import ConfigError
+from imgpipe.extras import MissingExtraError
 from imgpipe.imageio import ImageError, OutputError
 from imgpipe.workspace import Workspace
 
@@ -47,7 +48,7 @@ def bad_input_exits() -> Iterator[None]:
         yield
     except OutputError as e:  # a full disk or unwritable folder: the input was fine
         raise fail(str(e), EXIT_PROBLEM) from None
-    except (ConfigError, ImageError, FileNotFoundError) as e:
+    except (ConfigError, ImageError, FileNotFoundError, MissingExtraError) as e:
         raise fail(str(e)) from None
 
 

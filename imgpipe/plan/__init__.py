@@ -17,8 +17,15 @@ from typing import Any, Optional
 
 import numpy as np
 import scipy.sparse as sp
-import trimesh
 from scipy.spatial import cKDTree
+
+from imgpipe.extras import missing_extra
+
+try:
+    import sklearn  # noqa: F401  (imgpipe.plan.thesis), checked here so the error names the extra
+    import trimesh
+except ImportError as _e:  # the 'plan' extra is not installed
+    raise missing_extra("plan", _e, what="imgpipe plan (views from a CAD mesh)") from None
 
 from imgpipe.plan.camera import CameraModel
 from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover

@@ -31,6 +31,7 @@ from typing import Any, Callable, Optional, Sequence
 import numpy as np
 
 from imgpipe.config import MotionOptions, URRtdeOptions
+from imgpipe.extras import missing_extra
 from imgpipe.robot import kinematics as K
 from imgpipe.robot.base import RobotFault, RobotState
 
@@ -77,19 +78,28 @@ class _RealRtde:
 
     @property
     def RTDEControlInterface(self) -> Any:  # noqa: N802 (ur_rtde's names)
-        import rtde_control
+        try:
+            import rtde_control
+        except ImportError as e:  # the 'robot' extra is not installed
+            raise missing_extra("robot", e, what="the ur_rtde robot backend") from None
 
         return rtde_control.RTDEControlInterface
 
     @property
     def RTDEReceiveInterface(self) -> Any:  # noqa: N802
-        import rtde_receive
+        try:
+            import rtde_receive
+        except ImportError as e:  # the 'robot' extra is not installed
+            raise missing_extra("robot", e, what="the ur_rtde robot backend") from None
 
         return rtde_receive.RTDEReceiveInterface
 
     @property
     def DashboardClient(self) -> Any:  # noqa: N802
-        import dashboard_client
+        try:
+            import dashboard_client
+        except ImportError as e:  # the 'robot' extra is not installed
+            raise missing_extra("robot", e, what="the ur_rtde robot backend") from None
 
         return dashboard_client.DashboardClient
 

@@ -1,0 +1,97 @@
+"""Optional extras: pyproject.toml and imgpipe.extras agree, and a missing extra is one line naming it."""
+
+from __future__ import annotations
+
+import importlib
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from imgpipe.camera.base import CameraError
+from imgpipe.camera.gphoto2 import load_gphoto2
+from imgpipe.extras import EXTRAS, MissingExtraError, missing_extra
+from imgpipe.robot.ur import _RealRtde
+
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _name(req: str) -> str:
+    return re.split(r"[<>=!~;\[ ]", req, maxsplit=1)[0].lower()
+
+
+@pytest.fixture(scope="module")
+def project() -> dict:
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+
+
+def test_pyproject_extras_match_imgpipe_extras(project):
+    opt = project["optional-dependencies"]
+    for extra, dists in EXTRAS.items():
+        assert sorted(_name(r) for r in opt[extra]) == sorted(dists), extra
+    core = {_name(r) for r in project["dependencies"]}
+    optional = {d for dists in EXTRAS.values() for d in dists}
+    assert not core & optional, core & optional  # a processing PC installs none of them
+    assert {"gphoto2", "ur-rtde", "trimesh"} <= optional
+    (all_,) = opt["all"]
+    assert sorted(all_[all_.index("[") + 1 : -1].split(",")) == sorted(EXTRAS)
+    assert "imgpipe[all]" in opt["dev"]
+
+
+def _one_line(msg: str, extra: str) -> None:
+    assert "\n" not in msg, msg
+    assert f"needs the '{extra}' extra" in msg and f"pip install 'imgpipe[{extra}]'" in msg, msg
+
+
+def test_missing_gphoto2_names_the_camera_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "gphoto2", None)  # import gphoto2 -> ImportError
+    with pytest.raises(CameraError) as e:
+        load_gphoto2()
+    _one_line(str(e.value), "camera")
+    assert "gphoto2" in str(e.value)
+
+
+@pytest.mark.parametrize("attr, module", [("RTDEReceiveInterface", "rtde_receive"), ("RTDEControlInterface", "rtde_control"), ("DashboardClient", "dashboard_client")])
+def test_missing_ur_rtde_names_the_robot_extra(monkeypatch, attr, module):
+    monkeypatch.setitem(sys.modules, module, None)
+    with pytest.raises(MissingExtraError) as e:
+        getattr(_RealRtde(), attr)
+    assert e.value.extra == "robot"
+    _one_line(str(e.value), "robot")
+
+
+@pytest.mark.parametrize("module", ["trimesh", "sklearn"])
+def test_missing_planner_libraries_name_the_plan_extra(monkeypatch, module):
+    for name in [m for m in sys.modules if m == "imgpipe.plan" or m.startswith("imgpipe.plan.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, module, None)
+    with pytest.raises(MissingExtraError) as e:
+        importlib.import_module("imgpipe.plan")
+    assert e.value.extra == "plan" and module in str(e.value)
+    _one_line(str(e.value), "plan")
+
+
+def test_cli_without_the_plan_extra_says_what_to_install(tmp_path):
+    code = (
+        "import sys; sys.modules['trimesh'] = None; "
+        f"sys.argv = ['imgpipe', 'plan', {str(tmp_path / 'part.stl')!r}]; "
+        "from imgpipe.cli import main; main()"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    _one_line(lines[0], "plan")
+    assert "Traceback" not in r.stderr
+
+
+def test_missing_extra_rejects_an_unknown_extra():
+    with pytest.raises(ValueError, match="unknown extra"):
+        missing_extra("nope", ImportError("x"), what="something")
