@@ -167,8 +167,10 @@ def _jpeg_problem(data: bytes) -> str | None:
     must end with EOI. This catches a file cut short (a decoder would fill
     the missing part with grey and only warn) and garbage spliced into the
     middle (stray markers), which libjpeg also only warns about. Bytes after
-    EOI (some cameras append data) are allowed. Corruption that contains no
-    0xFF byte at all cannot be seen without decoding.
+    EOI (some cameras append data) are allowed. A cut closed with an EOI, or
+    corruption that contains no 0xFF byte at all, keeps this structure: the
+    strict decode in :func:`_decode_jpeg` refuses those. This check stays for
+    its more precise messages ("truncated": re-copy from the camera).
     """
     n = len(data)
     arr = np.frombuffer(data, np.uint8)
