@@ -79,19 +79,19 @@ def test_missing_planner_libraries_name_the_plan_extra(monkeypatch, module):
 
 
 @pytest.mark.parametrize(
-    "blocked, argv, extra, code",
+    "blocked, argv, extra, exit_code",
     # plan: exit 2 (a missing extra is bad input to the command); camera list: a camera error, exit 1
     [("trimesh", ["plan", "part.stl"], "plan", 2), ("gphoto2", ["camera", "list"], "camera", 1)],
     ids=["plan", "camera"],
 )
-def test_cli_without_an_extra_says_what_to_install(tmp_path, blocked, argv, extra, code):
+def test_cli_without_an_extra_says_what_to_install(tmp_path, blocked, argv, extra, exit_code):
     code = (
         f"import sys; sys.modules[{blocked!r}] = None; "
         f"sys.argv = ['imgpipe', *{argv!r}]; "
         "from imgpipe.cli import main; main()"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert r.returncode == code, (r.returncode, r.stderr)
+    assert r.returncode == exit_code, (r.returncode, r.stderr)
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, r.stderr
     _one_line(lines[0], extra)  # the pip command exactly, with no markup escape left in it
