@@ -101,3 +101,25 @@ def test_cli_without_an_extra_says_what_to_install(tmp_path, blocked, argv, extr
 def test_missing_extra_rejects_an_unknown_extra():
     with pytest.raises(ValueError, match="unknown extra"):
         missing_extra("nope", ImportError("x"), what="something")
+
+
+#: Every module an extra brings (import names), blocked below to stand for a PC without any extra.
+_EXTRA_MODULES = ["gphoto2", "rtde_control", "rtde_receive", "dashboard_client", "trimesh", "embreex", "rtree", "sklearn"]
+
+
+def test_a_processing_pc_needs_no_extra(tmp_path):
+    cal = ROOT / "fixtures" / "workspace" / "calibration" / "part_1" / "region_01.jpg"
+    shot = ROOT / "fixtures" / "workspace" / "capture" / "part_1" / "fixture" / "region_01.jpg"
+    code = (
+        f"import sys\nfor m in {_EXTRA_MODULES!r}: sys.modules[m] = None\n"
+        "import imgpipe.cli, imgpipe.dataset.process, imgpipe.dataset.regress, imgpipe.dataset.export, imgpipe.dataset.report\n"
+        "import imgpipe.camera.gphoto2, imgpipe.robot.ur  # importable; they need their extra only when used\n"
+        f"sys.argv = ['imgpipe', 'register', {str(cal)!r}, {str(shot)!r}, '--json']\n"
+        "from imgpipe.cli import main; main()\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    fit = json.loads(r.stdout)
+    assert fit["ok"] and fit["inliers"] >= 25, fit
