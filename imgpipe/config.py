@@ -152,8 +152,9 @@ class Region(_Model):
     """One subregion of the part: its calibration image, mask and waypoint."""
 
     id: int = Field(ge=1)
-    calibration: Path
-    mask: MaskSpec
+    #: None only in a draft part (``load_part(draft=True)``): "no image yet".
+    calibration: Optional[Path] = None
+    mask: Optional[MaskSpec] = None
     #: Joint angles q1..q6, rad.
     waypoint: Optional[tuple[float, float, float, float, float, float]] = None
     #: TCP pose [x, y, z, rx, ry, rz] in the robot base frame: m and axis-angle rad (UR convention).
@@ -186,7 +187,10 @@ class Part(_Model):
     processing: Processing = Processing()
     qa: QAThresholds = QAThresholds()
     pose: Optional[PartPose] = None
-    regions: tuple[Region, ...]
+    #: CAD mesh file, relative to calibration/part_<N>/, mm; and the saved surface selection (JSON) beside it.
+    mesh: Optional[str] = None
+    selection: Optional[str] = None
+    regions: tuple[Region, ...] = ()
     #: The part.toml this was read from.
     source: Path
     #: calibration/part_<N>/ and masks/part_<N>/.
@@ -343,7 +347,7 @@ def _read_toml(path: Path, what: str) -> dict[str, Any]:
 #: Fields filled in by the loader, never written by users.
 _INTERNAL = frozenset({"source", "calibration_dir", "masks_dir"})
 #: Part fields that live in the [part] table.
-_PART_KEYS = ("id", "name", "pose")
+_PART_KEYS = ("id", "name", "pose", "mesh", "selection")
 _MASK_EXPECTED = "expected a file name or {rect|circle|polygon = ...}"
 
 #: What a key expects, in words, where the type alone says too little.
@@ -632,7 +636,7 @@ def _unknown(path: Path, key: str, known: tuple[str, ...], what: str = "key") ->
     return ConfigError(f"{path}: key '{key}': unknown {what}; {hint}expected one of {', '.join(known)}")
 
 
-def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
+def load_part(path: Path | str, *, masks_dir: Path | str | None = None, draft: bool = False) -> Part:
     """Read and validate ``part.toml``.
 
     Parameters
@@ -643,6 +647,9 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
 
     A region's ``limits = {...}`` overrides single keys of ``[processing.limits]``;
     the keys it leaves out come from there (not from the defaults).
+
+    ``draft=True`` (the workbench, a part built step by step) also accepts no
+    regions yet and regions without ``calibration`` or ``mask`` (None).
 
     Raises
     ------
@@ -664,7 +671,7 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
     cal_dir = path.parent
     mdir = Path(masks_dir) if masks_dir is not None else cal_dir.parent.parent / "masks" / f"part_{pid}"
     regions_raw = doc.get("region", [])
-    if not isinstance(regions_raw, list) or not regions_raw:
+    if not isinstance(regions_raw, list) or not (regions_raw or draft):
         raise ConfigError(f"{path}: key 'region': expected one or more [[region]] tables (id, calibration, mask)")
     proc = doc.get("processing")
     part_limits = proc.get("limits") if isinstance(proc, dict) else None
@@ -701,6 +708,10 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
         p = Part.model_validate(data)
     except ValidationError as e:
         _raise_validation(path, e, doc)
+    for idx, r in enumerate(() if draft else p.regions):
+        for k in ("calibration", "mask"):
+            if getattr(r, k) is None:
+                raise ConfigError(f"{path}: key '{_loc(('regions', idx, k), doc)}': missing; expected {_EXPECT[('Region', k)]}")
     first: dict[int, int] = {}
     for idx, r in enumerate(p.regions):
         if r.id in first:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import typer
 
-from imgpipe.cli import camera, capture, core, plan, quality
+from imgpipe.cli import camera, capture, core, part, plan, quality, ui
 
 app = typer.Typer(
     name="imgpipe",
@@ -19,7 +19,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for _mod in (core, camera, capture, quality, plan):
+for _mod in (core, camera, capture, quality, plan, part, ui):
     _mod.register(app)
 
 

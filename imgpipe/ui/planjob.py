@@ -1,0 +1,249 @@
+"""Planning from the workbench: the planner on a part's selected surfaces, as a background job.
+
+Each job runs :func:`imgpipe.plan.plan_mesh` in a worker thread and reports
+its stage and progress; its result is kept in memory so the page can show it
+and the user can write its regions into part.toml
+(:func:`imgpipe.plan.export.write_part_regions`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from imgpipe.config import ConfigError, load_cell, read_part_pose
+from imgpipe.plan import CameraModel, CoverParams, MeshError, PlanResult, ReachConfig, plan_mesh
+from imgpipe.plan.export import write_part_regions
+from imgpipe.ui.parts import UIError, NotFound, file_etag, part_mesh, read_selection, conditional_edit
+from imgpipe.workspace import Workspace
+
+__all__ = ["PlanOptions", "Job", "Jobs", "plan_selection", "result_view", "write_regions"]
+
+#: Camera optical centre in the tool0 frame when cell.toml sets no [motion] tcp_offset (m, rad);
+#: the same default as ``imgpipe plan --tool``.
+DEFAULT_TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """What the page may set: area per coverage sample (mm^2), a view budget, the seed."""
+
+    sample_area_mm2: float = 100.0
+    max_views: Optional[int] = None
+    seed: int = 0
+
+    @classmethod
+    def parse(cls, d: Any) -> "PlanOptions":
+        d = d or {}
+        if not isinstance(d, dict) or set(d) - {"sample_area_mm2", "max_views", "seed"}:
+            raise UIError("plan options: expected {sample_area_mm2, max_views, seed}")
+        sa = d.get("sample_area_mm2", 100.0)
+        if isinstance(sa, bool) or not isinstance(sa, (int, float)) or not 1 <= sa <= 1e6:
+            raise UIError(f"sample_area_mm2 {sa!r}: expected a number 1..1e6 (mm^2 per coverage sample)")
+        mv = d.get("max_views")
+        if mv is not None and (isinstance(mv, bool) or not isinstance(mv, int) or not 1 <= mv <= 10000):
+            raise UIError(f"max_views {mv!r}: expected an integer 1..10000 or null")
+        seed = d.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+            raise UIError(f"seed {seed!r}: expected an integer 0..2^32-1")
+        return cls(float(sa), mv, seed)
+
+
+def _selected_faces(n_faces: int, selection: dict[str, list[int]]) -> np.ndarray:
+    """Face indices to inspect: the chosen faces (all when none are chosen) minus the excluded ones."""
+    faces = np.asarray(selection.get("faces") or np.arange(n_faces), dtype=np.int64)
+    return np.setdiff1d(faces, np.asarray(selection.get("exclude", []), dtype=np.int64))
+
+
+# ---------------------------------------------------------------- ADAPTER (merge point)
+def plan_selection(mesh: trimesh.Trimesh, faces: np.ndarray, **kw: Any) -> PlanResult:
+    """ADAPTER: plan only the faces ``faces`` of ``mesh`` (indices into mesh.faces).
+
+    The planner on this branch has no face-selection argument yet, so this
+    plans the sub-mesh of the selected faces. Limitation: unselected faces
+    then neither need covering nor occlude views. When ``plan_mesh`` gains
+    ``select=`` (face indices), replace the body with
+    ``return plan_mesh(mesh, select=faces, **kw)``.
+    """
+    if len(faces) == 0:
+        raise UIError("selection: no faces left to inspect (everything is excluded); select a surface")
+    sub = mesh if len(faces) == len(mesh.faces) else mesh.submesh([faces], append=True)
+    return plan_mesh(sub, **kw)
+# ---------------------------------------------------------------- end ADAPTER
+
+
+def _reach(ws: Workspace, part_id: int) -> tuple[Optional[ReachConfig], str]:
+    """ReachConfig from [part.pose] (part.toml), else cell.toml [part_pose]; tool from [motion] tcp_offset."""
+    cell = load_cell(ws.cell_toml) if ws.cell_toml.is_file() else None
+    pp = read_part_pose(ws.part_toml(part_id))
+    src = "part.toml [part.pose]"
+    if pp is None and cell is not None and cell.part_pose is not None:
+        pp, src = cell.part_pose, "cell.toml [part_pose]"
+    if pp is None:
+        return None, ""
+    tool = tuple(cell.motion.tcp_offset) if cell is not None and cell.motion.tcp_offset is not None else DEFAULT_TOOL
+    return ReachConfig(part_position_mm=pp.position_mm, part_rotvec_rad=pp.rotvec_rad, tool=tool), src
+
+
+@dataclass
+class Job:
+    id: str
+    part: int
+    state: str = "queued"  # queued, running, done, failed
+    stage: str = "queued"
+    progress: float = 0.0
+    started: float = field(default_factory=time.monotonic)
+    error: str = ""
+    result: Optional[PlanResult] = None
+    view: Optional[dict[str, Any]] = None
+    mesh_key: Any = None
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "job": self.id,
+            "part": self.part,
+            "state": self.state,
+            "stage": self.stage,
+            "progress": round(self.progress, 3),
+            "elapsed_s": round(time.monotonic() - self.started, 2),
+            "error": self.error,
+        }
+
+
+class Jobs:
+    """Planning jobs of one server: one worker thread each, results kept for the last few jobs."""
+
+    KEEP = 8
+
+    def __init__(self, ws: Workspace):
+        self.ws = ws
+        self._jobs: dict[str, Job] = {}
+        self._ids = itertools.count(1)
+        self._lock = threading.Lock()
+
+    def start(self, part_id: int, options: PlanOptions) -> Job:
+        """Start planning part ``part_id``'s saved selection (validated now, planned in the background)."""
+        mc = part_mesh(self.ws, part_id)  # raises for a wrong part / no mesh before the job exists
+        sel = read_selection(self.ws, part_id)
+        try:
+            reach, _src = _reach(self.ws, part_id)
+        except ConfigError as e:
+            raise UIError(str(e)) from None
+        faces = _selected_faces(len(mc.mesh.faces), sel)
+        if len(faces) == 0:
+            raise UIError("selection: no faces left to inspect (everything is excluded); select a surface")
+        with self._lock:
+            job = Job(f"plan-{next(self._ids)}", part_id, mesh_key=mc.key)
+            self._jobs[job.id] = job
+            for old in list(self._jobs)[: -self.KEEP]:
+                del self._jobs[old]
+        t = threading.Thread(target=self._run, args=(job, mc.mesh, faces, options, reach), daemon=True, name=job.id)
+        t.start()
+        return job
+
+    def get(self, job_id: str) -> Job:
+        job = self._jobs.get(job_id)
+        if job is None:
+            raise NotFound(f"job {job_id!r}: no such planning job (finished jobs are kept for the last {self.KEEP})")
+        return job
+
+    def _run(self, job: Job, mesh: trimesh.Trimesh, faces: np.ndarray, opt: PlanOptions, reach: Optional[ReachConfig]) -> None:
+        job.state, job.stage, job.progress = "running", "planning views", 0.1
+        try:
+            res = plan_selection(
+                mesh, faces, camera=CameraModel(), seed=opt.seed, area_per_sample_mm2=opt.sample_area_mm2,
+                params=CoverParams(max_views=opt.max_views), reach=reach,
+            )
+            job.stage, job.progress = "coverage map", 0.9
+            job.result = res
+            job.view = result_view(res, mesh, faces)
+            job.stage, job.progress, job.state = "done", 1.0, "done"
+        except (UIError, MeshError, ValueError) as e:
+            job.error, job.state, job.stage = " ".join(str(e).split()), "failed", "failed"
+        except Exception as e:  # a planner bug must still end the job with a reason
+            job.error = f"planner failed: {type(e).__name__}: {e}"
+            job.state, job.stage = "failed", "failed"
+            traceback.print_exc()
+
+
+def _r(a: np.ndarray, nd: int = 2) -> list:
+    return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
+
+
+def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> dict[str, Any]:
+    """A plan as the page draws it (mesh frame, mm).
+
+    ``views``: position, unit direction, standoff, footprint radius, reachable
+    and the reason; ``order``: view indices in visiting order; ``samples``:
+    points with how many views cover each (0 = uncovered); ``face_coverage``:
+    per mesh face (full mesh indices), the cover count of its nearest sample,
+    -1 for faces not planned.
+    """
+    cam = res.camera
+    cover = np.asarray(res.cov.sum(axis=0)).ravel().astype(np.int64)
+    cover[~res.inspectable] = -1
+    face_cov = np.full(len(mesh.faces), -1, np.int64)
+    if len(faces):
+        tree = cKDTree(res.samples.points)
+        _, nn = tree.query(mesh.triangles_center[faces])
+        face_cov[faces] = cover[nn]
+    views = []
+    reach = res.reach
+    for i in range(res.n_views):
+        v: dict[str, Any] = {
+            "index": i,
+            "position": _r(res.views.positions[i]),
+            "direction": _r(res.views.directions[i], 5),
+            "reachable": True if reach is None else bool(reach[i].reachable),
+            "reason": "" if reach is None or reach[i].reachable else str(reach[i].reason),
+        }
+        views.append(v)
+    return {
+        "views": views,
+        "view_count": res.n_views,
+        "order": [int(i) for i in res.visit_order()],
+        "standoff_mm": cam.focus_mm,
+        "footprint_radius_mm": round(cam.usable_radius_mm, 2),
+        "fov_deg": [round(float(np.degrees(a)), 3) for a in cam.fov_rad],
+        "coverage": round(res.coverage, 4),
+        "reach_checked": reach is not None,
+        "samples": {"points": _r(res.samples.points, 1), "cover": cover.tolist()},
+        "face_coverage": face_cov.tolist(),
+        "notes": list(res.notes),
+        "lower_bound": round(res.lower_bound, 2),
+    }
+
+
+def write_regions(ws: Workspace, jobs: Jobs, part_id: int, job_id: str, etag: Optional[str], *, force: bool = False) -> dict[str, Any]:
+    """Write a finished plan's reachable views as [[region]] tables (waypoints, circular masks) into part.toml.
+
+    Conditional on ``etag`` like every save; refused when the mesh changed since the plan.
+    """
+    job = jobs.get(job_id)
+    if job.part != part_id:
+        raise UIError(f"job {job_id}: planned part {job.part}, not part {part_id}")
+    if job.state != "done" or job.result is None:
+        raise UIError(f"job {job_id}: is {job.state}; wait for it to finish", status=409)
+    if part_mesh(ws, part_id).key != job.mesh_key:
+        raise UIError(f"job {job_id}: the part's mesh changed since this plan; plan again", status=409)
+    if job.result.reach is None:
+        raise UIError(
+            "writing regions needs TCP poses: set [part.pose] in part.toml or [part_pose] in cell.toml, then plan again"
+        )
+    path = ws.part_toml(part_id)
+    # The outer edit only holds the precondition and the lock; write_part_regions makes the (atomic,
+    # comment-keeping) edit, and the outer one then finds its own copy unchanged and writes nothing.
+    with conditional_edit(path, etag):
+        try:
+            info = write_part_regions(job.result, path, part_id, force=force)
+        except ConfigError as e:
+            raise UIError(str(e), status=409) from None
+    return {**info, "etag": file_etag(path)}

@@ -1,0 +1,142 @@
+"""Capture runs as the workbench lists and follows them.
+
+A run's status counts come from its dataset ``manifest.csv`` once processed
+(ok, flagged, quarantined, failed, skipped), and from its capture journal
+before (shots, rejects, faults). A capture in progress is followed by tailing
+its ``journal.jsonl``: complete lines only, a torn last line waits for its end.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any, Iterator, Optional
+
+from imgpipe.journal import JOURNAL_NAME
+from imgpipe.report import REPORT
+from imgpipe.ui.parts import NotFound, UIError
+from imgpipe.workspace import Workspace
+
+__all__ = ["list_runs", "run_dir", "report_path", "JournalTail"]
+
+MANIFEST_CSV = "manifest.csv"
+
+
+def _check_part(ws: Workspace, part_id: int) -> None:
+    if not ws.part_toml(part_id).is_file():
+        raise NotFound(f"part {part_id}: no such part; known parts: {', '.join(map(str, ws.parts())) or 'none'}")
+
+
+def run_dir(ws: Workspace, part_id: int, run: str) -> Path:
+    """The capture run folder, after checking the part and the run name (never a path)."""
+    _check_part(ws, part_id)
+    try:
+        ws.check_run_name(run)
+    except ValueError as e:
+        raise UIError(str(e)) from None
+    d = ws.capture_dir(part_id) / run
+    if not d.is_dir():
+        raise NotFound(f"run {run!r}: no capture/part_{part_id}/{run}/")
+    return d
+
+
+def report_path(ws: Workspace, part_id: int, run: str) -> Path:
+    run_dir(ws, part_id, run)
+    p = ws.dataset_dir(part_id, run) / REPORT
+    if not p.is_file():
+        raise NotFound(f"run {run}: no report yet (imgpipe process capture/part_{part_id}/{run}/ writes it)")
+    return p
+
+
+def _journal_counts(path: Path) -> tuple[Counter, bool]:
+    c: Counter = Counter()
+    ended = False
+    try:
+        with open(path, "rb") as f:
+            for line in f:
+                try:
+                    rec = json.loads(line)
+                except ValueError:
+                    continue  # a torn last line
+                ev = rec.get("event")
+                if ev in ("shot", "reject", "fault"):
+                    c[ev + "s"] += 1
+                ended |= ev == "run_end"
+    except OSError:
+        pass
+    return c, ended
+
+
+def list_runs(ws: Workspace, part_id: int) -> list[dict[str, Any]]:
+    """Runs of a part, newest first: ``{run, captured: {shots, rejects, faults}, ended, status: {ok: n, ...}, report}``.
+
+    ``report`` is True when dataset/part_<N>/<run>/report.html exists.
+    """
+    _check_part(ws, part_id)
+    base = ws.capture_dir(part_id)
+    out = []
+    if base.is_dir():
+        for d in base.iterdir():
+            if not d.is_dir():
+                continue
+            try:
+                ws.check_run_name(d.name)
+            except ValueError:
+                continue
+            journal, ended = _journal_counts(d / JOURNAL_NAME)
+            status: Counter = Counter()
+            man = ws.dataset_dir(part_id, d.name) / MANIFEST_CSV
+            if man.is_file():
+                try:
+                    with open(man, newline="", encoding="utf-8") as f:
+                        for row in csv.DictReader(f):
+                            status[row.get("status") or "?"] += 1
+                except (OSError, csv.Error, UnicodeDecodeError):
+                    status["unreadable manifest"] += 1
+            out.append(
+                {
+                    "run": d.name,
+                    "mtime": d.stat().st_mtime,
+                    "captured": {k: journal.get(k, 0) for k in ("shots", "rejects", "faults")},
+                    "ended": ended,
+                    "status": dict(sorted(status.items())),
+                    "report": (ws.dataset_dir(part_id, d.name) / REPORT).is_file(),
+                }
+            )
+    out.sort(key=lambda r: (-r["mtime"], r["run"]))
+    return out
+
+
+class JournalTail:
+    """New complete records of a run's journal.jsonl since the last :meth:`poll` (the file may not exist yet)."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / JOURNAL_NAME
+        self.offset = 0
+        self._partial = b""
+
+    def poll(self, limit: int = 1 << 20) -> Iterator[dict[str, Any]]:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.offset)
+                data = f.read(limit)
+        except FileNotFoundError:
+            return
+        self.offset += len(data)
+        data = self._partial + data
+        lines = data.split(b"\n")
+        self._partial = lines.pop()  # incomplete (or empty) tail
+        for line in lines:
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                continue  # a torn line from a crash: the journal skips it too
+            if isinstance(rec, dict):
+                yield rec
+
+    def ended(self, rec: Optional[dict[str, Any]]) -> bool:
+        return bool(rec) and rec.get("event") == "run_end"

@@ -1,0 +1,255 @@
+"""The workbench's web server: FastAPI routes over :mod:`imgpipe.ui.parts`, planning jobs and runs.
+
+Binds to loopback by default; any other address needs a token (as the
+capture daemon: :func:`imgpipe.daemon.is_loopback`). With a token every
+``/api`` request carries ``Authorization: Bearer <token>`` (or ``?token=``
+for server-sent events and links). Bad input gets a 4xx with a one-line
+``{"error": "..."}`` and writes nothing; saves that edit part.toml need
+``If-Match: <etag>`` and get 409 "changed on disk, reload" when the file
+changed since.
+
+FastAPI and uvicorn are the optional ``[ui]`` extra: they are imported when
+the app is made (see :func:`require_extra`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import json
+from pathlib import Path
+from typing import Any, Optional
+
+from imgpipe.config import ConfigError
+from imgpipe.daemon import is_loopback
+from imgpipe.imageio import OutputError
+from imgpipe.ui import parts as P
+from imgpipe.ui.planjob import Jobs, PlanOptions, write_regions
+from imgpipe.ui.runs import JournalTail, list_runs, report_path, run_dir
+from imgpipe.workspace import Workspace
+
+__all__ = ["ExtraMissing", "require_extra", "check_bind", "create_app", "serve", "STATIC"]
+
+STATIC = Path(__file__).parent / "static"
+INSTALL_HINT = "pip install 'imgpipe[ui]'"
+
+
+class ExtraMissing(RuntimeError):
+    """FastAPI/uvicorn are not installed."""
+
+
+def require_extra() -> None:
+    """Raise :class:`ExtraMissing` naming the extra to install when the web stack is absent."""
+    try:
+        import fastapi  # noqa: F401  (optional extra)
+        import uvicorn  # noqa: F401
+        import multipart  # noqa: F401
+    except ImportError as e:
+        raise ExtraMissing(f"imgpipe ui needs the web stack ({e.name} is missing): {INSTALL_HINT}") from None
+
+
+def check_bind(host: str, token: Optional[str]) -> None:
+    """Loopback, or a token: raise ConfigError otherwise (and for a malformed token)."""
+    if token is not None and (not token or any(c.isspace() for c in token) or len(token) > 200):
+        raise ConfigError("ui: token must be 1..200 characters without spaces")
+    if not is_loopback(host) and not token:
+        raise ConfigError(
+            f"ui: listening on {host} (not loopback) needs a token: pass --token T; the page is then opened "
+            "as http://HOST:PORT/?token=T"
+        )
+
+
+def create_app(ws: Workspace, *, token: Optional[str] = None) -> Any:
+    """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request)."""
+    require_extra()
+    # Optional extra, imported here so the rest of imgpipe runs without it.
+    from fastapi import FastAPI, File, Form, Request, UploadFile
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+    from fastapi.staticfiles import StaticFiles
+
+    app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
+    jobs = Jobs(ws)
+    app.state.jobs = jobs
+    app.state.workspace = ws
+
+    @app.middleware("http")
+    async def _auth(request: Request, call_next):
+        if token and request.url.path.startswith("/api/"):
+            given = request.headers.get("authorization", "").removeprefix("Bearer ").strip() or request.query_params.get("token", "")
+            if not hmac.compare_digest(given.encode(), token.encode()):
+                return JSONResponse({"error": "missing or wrong token; open the page as /?token=<token>"}, status_code=401)
+        return await call_next(request)
+
+    @app.exception_handler(P.UIError)
+    async def _ui_error(_req: Request, e: P.UIError):
+        return JSONResponse({"error": str(e)}, status_code=e.status)
+
+    @app.exception_handler(ConfigError)
+    async def _config_error(_req: Request, e: ConfigError):
+        return JSONResponse({"error": " ".join(str(e).split())}, status_code=400)
+
+    @app.exception_handler(OutputError)
+    async def _output_error(_req: Request, e: OutputError):
+        return JSONResponse({"error": " ".join(str(e).split())}, status_code=507)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_req: Request, e: RequestValidationError):
+        err = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid request"}
+        where = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body", "path", "query"))
+        return JSONResponse({"error": f"{where or 'request'}: {err.get('msg', 'invalid')}"}, status_code=422)
+
+    async def _json(request: Request) -> Any:
+        try:
+            return json.loads(await request.body() or b"null")
+        except ValueError:
+            raise P.UIError("request body: not valid JSON") from None
+
+    def _etag(request: Request) -> Optional[str]:
+        return request.headers.get("if-match")
+
+    def _saved(etag: str, **extra: Any) -> Any:
+        return JSONResponse({"ok": True, "etag": etag, **extra}, headers={"ETag": f'"{etag}"'})
+
+    # ------------------------------------------------------------------ page
+    @app.get("/", include_in_schema=False)
+    async def index():
+        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+
+    # ------------------------------------------------------------------ parts
+    @app.get("/api/parts")
+    async def parts_list():
+        return P.list_parts(ws)
+
+    @app.post("/api/parts", status_code=201)
+    async def parts_new(request: Request):
+        d = await _json(request)
+        if not isinstance(d, dict) or set(d) - {"id", "name", "camera"}:
+            raise P.UIError('new part: expected {"id": N, "name": "...", "camera": {aperture, shutterspeed, iso}}')
+        cam = d.get("camera")
+        if cam is not None and not isinstance(cam, dict):
+            raise P.UIError("camera: expected {aperture, shutterspeed, iso}")
+        P.new_part(ws, d.get("id"), d.get("name"), cam)
+        return P.part_state(ws, d["id"])
+
+    @app.get("/api/parts/{part_id}")
+    async def part_get(part_id: int):
+        st = P.part_state(ws, part_id)
+        return JSONResponse(st, headers={"ETag": f'"{st["etag"]}"'})
+
+    @app.post("/api/parts/{part_id}/mesh")
+    async def mesh_upload(part_id: int, request: Request, file: UploadFile = File(...)):
+        data = await file.read(P.MAX_UPLOAD + 1)
+        etag = await asyncio.to_thread(P.save_mesh, ws, part_id, file.filename or "", data, _etag(request))
+        return _saved(etag)
+
+    @app.get("/api/parts/{part_id}/mesh.glb")
+    async def mesh_glb(part_id: int):
+        glb = await asyncio.to_thread(P.mesh_glb, ws, part_id)
+        n = len(P.part_mesh(ws, part_id).mesh.faces)
+        return Response(glb, media_type="model/gltf-binary", headers={"X-Faces": str(n), "Cache-Control": "no-cache"})
+
+    @app.get("/api/parts/{part_id}/selection")
+    async def selection_get(part_id: int):
+        return await asyncio.to_thread(P.read_selection, ws, part_id)
+
+    @app.put("/api/parts/{part_id}/selection")
+    async def selection_put(part_id: int, request: Request):
+        d = await _json(request)
+        return _saved(await asyncio.to_thread(P.save_selection, ws, part_id, d, _etag(request)))
+
+    @app.post("/api/parts/{part_id}/grow")
+    async def grow(part_id: int, request: Request):
+        d = await _json(request)
+        if not isinstance(d, dict):
+            raise P.UIError('grow: expected {"face": i, "tolerance_deg": deg}')
+        faces = await asyncio.to_thread(P.grow_region, ws, part_id, d.get("face"), d.get("tolerance_deg", 10.0))
+        return {"faces": faces}
+
+    # ------------------------------------------------------------------ planning
+    @app.post("/api/parts/{part_id}/plan", status_code=202)
+    async def plan_start(part_id: int, request: Request):
+        opt = PlanOptions.parse(await _json(request))
+        job = await asyncio.to_thread(jobs.start, part_id, opt)
+        return job.status()
+
+    @app.get("/api/jobs/{job_id}")
+    async def job_get(job_id: str):
+        job = jobs.get(job_id)
+        out = job.status()
+        if job.state == "done":
+            out["plan"] = job.view
+        return out
+
+    @app.post("/api/parts/{part_id}/regions")
+    async def regions_write(part_id: int, request: Request):
+        d = await _json(request)
+        if not isinstance(d, dict) or not isinstance(d.get("job"), str):
+            raise P.UIError('write regions: expected {"job": "plan-N", "force": false}')
+        info = await asyncio.to_thread(write_regions, ws, jobs, part_id, d["job"], _etag(request), force=bool(d.get("force")))
+        return _saved(info.pop("etag"), **info)
+
+    # ------------------------------------------------------------------ regions and masks
+    @app.get("/api/parts/{part_id}/regions/{region_id}/image")
+    async def region_image(part_id: int, region_id: int):
+        jpg = await asyncio.to_thread(P.region_image_jpeg, ws, part_id, region_id)
+        return Response(jpg, media_type="image/jpeg", headers={"Cache-Control": "no-cache"})
+
+    @app.put("/api/parts/{part_id}/regions/{region_id}/mask")
+    async def mask_put(part_id: int, region_id: int, request: Request):
+        d = await _json(request)
+        mask = d.get("mask") if isinstance(d, dict) else None
+        return _saved(await asyncio.to_thread(P.save_mask, ws, part_id, region_id, mask, _etag(request)))
+
+    @app.post("/api/parts/{part_id}/regions/{region_id}/mask-image")
+    async def mask_image(part_id: int, region_id: int, request: Request, file: UploadFile = File(...)):
+        data = await file.read(P.MAX_UPLOAD + 1)
+        return _saved(await asyncio.to_thread(P.save_mask_image, ws, part_id, region_id, data, _etag(request)))
+
+    # ------------------------------------------------------------------ runs
+    @app.get("/api/parts/{part_id}/runs")
+    async def runs(part_id: int):
+        return await asyncio.to_thread(list_runs, ws, part_id)
+
+    @app.get("/api/parts/{part_id}/runs/{run}/report")
+    async def run_report(part_id: int, run: str):
+        return FileResponse(report_path(ws, part_id, run), media_type="text/html")
+
+    @app.get("/api/parts/{part_id}/runs/{run}/events")
+    async def run_events(part_id: int, run: str, request: Request):
+        """Server-sent events: one ``record`` event per journal line, from the start; ``end`` after run_end."""
+        tail = JournalTail(run_dir(ws, part_id, run))
+
+        async def stream():
+            yield "retry: 2000\n\n"
+            idle = 0.0
+            while True:
+                ended = False
+                for rec in tail.poll():
+                    yield f"event: record\ndata: {json.dumps(rec, separators=(',', ':'))}\n\n"
+                    ended |= tail.ended(rec)
+                if ended:
+                    yield "event: end\ndata: {}\n\n"
+                    return
+                if await request.is_disconnected():
+                    return
+                await asyncio.sleep(0.25)
+                idle += 0.25
+                if idle >= 15:
+                    idle = 0.0
+                    yield ": keep-alive\n\n"
+
+        return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
+
+    return app
+
+
+def serve(ws: Workspace, *, host: str = "127.0.0.1", port: int = 8765, token: Optional[str] = None) -> None:
+    """Serve the workbench until Ctrl-C / SIGTERM (blocking)."""
+    check_bind(host, token)
+    require_extra()
+    import uvicorn  # optional extra
+
+    uvicorn.run(create_app(ws, token=token), host=host, port=port, log_level="warning")
