@@ -12,7 +12,6 @@ FastAPI and uvicorn are the optional ``[ui]`` extra: they are imported when
 the app is made (see :func:`require_extra`).
 """
 
-from __future__ import annotations
 
 import asyncio
 import hmac
@@ -63,7 +62,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None) -> Any:
     """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request)."""
     require_extra()
     # Optional extra, imported here so the rest of imgpipe runs without it.
-    from fastapi import FastAPI, File, Form, Request, UploadFile
+    from fastapi import FastAPI, File, Request, UploadFile
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
     from fastapi.staticfiles import StaticFiles

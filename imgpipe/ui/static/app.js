@@ -1,0 +1,593 @@
+// imgpipe workbench page: plain ES modules, three.js vendored (no build step, no CDN).
+// Mesh frame: mm, z up. Mask coordinates: calibration-image px (x right, y down).
+import * as THREE from 'three';
+import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
+import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import { computeBoundsTree, acceleratedRaycast } from 'three-mesh-bvh';
+
+THREE.BufferGeometry.prototype.computeBoundsTree = computeBoundsTree;
+THREE.Mesh.prototype.raycast = acceleratedRaycast;
+
+const $ = (s) => document.querySelector(s);
+const token = new URLSearchParams(location.search).get('token') || '';
+const withToken = (url) => token ? url + (url.includes('?') ? '&' : '?') + 'token=' + encodeURIComponent(token) : url;
+
+// Everything a test (or a curious user in the console) may want to inspect.
+const wb = window.wb = { part: null, etag: '', faces: 0, sel: null, plan: null, job: null, ready: false, lastPickMs: NaN };
+
+function say(text, error = false) {
+  const m = $('#msg');
+  m.textContent = text;
+  m.className = error ? 'error' : '';
+}
+
+async function api(method, url, body, { etag = false, raw = false } = {}) {
+  const headers = {};
+  if (token) headers['Authorization'] = 'Bearer ' + token;
+  if (etag) headers['If-Match'] = wb.etag;
+  let data = body;
+  if (body !== undefined && !(body instanceof FormData)) {
+    headers['Content-Type'] = 'application/json';
+    data = JSON.stringify(body);
+  }
+  const r = await fetch(url, { method, headers, body: data });
+  if (!r.ok) {
+    let reason = r.status + ' ' + r.statusText;
+    try { reason = (await r.json()).error || reason; } catch (e) { /* not JSON */ }
+    throw new Error(reason);
+  }
+  if (raw) return r;
+  const out = await r.json();
+  if (out && out.etag) wb.etag = out.etag;
+  return out;
+}
+
+async function guarded(fn) {
+  try { return await fn(); } catch (e) { say(e.message, true); wb.lastError = e.message; return undefined; }
+}
+
+// ------------------------------------------------------------------ parts
+async function loadParts() {
+  const parts = await api('GET', '/api/parts');
+  const ul = $('#parts');
+  ul.innerHTML = '';
+  for (const p of parts) {
+    const li = document.createElement('li');
+    li.textContent = `${p.id}: ${p.name || '(no name)'}`;
+    li.dataset.id = p.id;
+    li.onclick = () => guarded(() => openPart(p.id));
+    ul.appendChild(li);
+  }
+  if (!parts.length) ul.innerHTML = '<li class="noimage">no parts yet: create one below</li>';
+  return parts;
+}
+
+$('#new-part').addEventListener('submit', (ev) => {
+  ev.preventDefault();
+  const f = new FormData(ev.target);
+  guarded(async () => {
+    const st = await api('POST', '/api/parts', {
+      id: Number(f.get('id')), name: f.get('name'),
+      camera: { aperture: f.get('aperture'), shutterspeed: f.get('shutterspeed'), iso: f.get('iso') },
+    });
+    await loadParts();
+    await openPart(st.id);
+    say(`created part ${st.id}`);
+  });
+});
+
+async function refreshState() {
+  const st = await api('GET', `/api/parts/${wb.part}`);
+  wb.state = st;
+  wb.etag = st.etag;
+  $('#part-title').textContent = `Part ${st.id}: ${st.name}`;
+  const err = $('#part-error');
+  err.hidden = !st.error;
+  err.textContent = st.error;
+  $('#mesh-info').textContent = st.mesh ? `mesh: ${st.mesh}${st.has_mesh ? '' : ' (missing)'}${st.selection ? ', selection: ' + st.selection : ''}` : 'no mesh (a manual part, or upload one)';
+  const ul = $('#regions');
+  ul.innerHTML = '';
+  const sel = $('#region-select');
+  const keep = sel.value;
+  sel.innerHTML = '';
+  for (const r of st.regions) {
+    const li = document.createElement('li');
+    const mask = r.mask == null ? 'no mask yet' : (typeof r.mask === 'string' ? r.mask : Object.keys(r.mask)[0]);
+    li.innerHTML = `region ${r.id}: ` + (r.has_image ? `${r.image}` : `<span class="noimage">no image yet</span>`) + `, ${mask}`;
+    li.onclick = () => { sel.value = String(r.id); showTab('mask'); guarded(openRegion); };
+    ul.appendChild(li);
+    const o = document.createElement('option');
+    o.value = r.id;
+    o.textContent = `region ${r.id}` + (r.has_image ? '' : ' (no image yet)');
+    sel.appendChild(o);
+  }
+  if (!st.regions.length) ul.innerHTML = '<li class="noimage">no regions yet</li>';
+  if (keep && [...sel.options].some((o) => o.value === keep)) sel.value = keep;
+  return st;
+}
+
+async function openPart(id) {
+  wb.part = id;
+  wb.ready = false;
+  for (const li of document.querySelectorAll('#parts li')) li.classList.toggle('active', li.dataset.id === String(id));
+  $('#part-box').hidden = false;
+  const st = await refreshState();
+  clearPlan();
+  if (st.has_mesh) await loadMesh(); else clearMesh();
+  await loadRuns();
+  if (st.regions.length) await openRegion();
+  wb.ready = true;
+  say(`part ${id} open`);
+}
+
+$('#mesh-file').addEventListener('change', (ev) => guarded(async () => {
+  const f = ev.target.files[0];
+  if (!f) return;
+  const fd = new FormData();
+  fd.append('file', f, f.name);
+  await api('POST', `/api/parts/${wb.part}/mesh`, fd, { etag: true });
+  ev.target.value = '';
+  await openPart(wb.part);
+  say(`mesh ${f.name} saved`);
+}));
+
+// ------------------------------------------------------------------ 3D view
+const wrap = $('#canvas-wrap');
+const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
+wrap.appendChild(renderer.domElement);
+const scene = new THREE.Scene();
+scene.background = new THREE.Color(0xeef1f4);
+const camera = new THREE.PerspectiveCamera(40, 1, 1, 1e5);
+camera.up.set(0, 0, 1);
+camera.position.set(400, -400, 300);
+const controls = new OrbitControls(camera, renderer.domElement);
+scene.add(new THREE.HemisphereLight(0xffffff, 0x667788, 2.2));
+const sun = new THREE.DirectionalLight(0xffffff, 1.6);
+sun.position.set(1, -1, 2);
+scene.add(sun);
+wb.scene = scene;
+
+let partMesh = null;       // THREE.Mesh, non-indexed: triangle i = mesh face i
+let centroids = null;      // Float32Array (faces * 3), mm
+const viewGroup = new THREE.Group();
+viewGroup.name = 'views';
+const planGroup = new THREE.Group();
+planGroup.name = 'plan';
+scene.add(viewGroup, planGroup);
+wb.viewGroup = viewGroup;
+
+function resize() {
+  const w = wrap.clientWidth, h = Math.max(wrap.clientHeight, 300);
+  renderer.setSize(w, h, false);
+  camera.aspect = w / h;
+  camera.updateProjectionMatrix();
+}
+new ResizeObserver(resize).observe(wrap);
+resize();
+let frames = 0;
+renderer.setAnimationLoop(() => { controls.update(); renderer.render(scene, camera); frames++; wb.frames = frames; });
+
+const COLORS = { 0: [0.72, 0.74, 0.76], 1: [0.2, 0.72, 0.35], 2: [0.42, 0.25, 0.55] };
+
+function heat(c) {
+  // cover count -> colour: uncovered red, 1 view yellow, more views towards green; -1 (not planned) grey.
+  if (c < 0) return [0.55, 0.56, 0.58];
+  if (c === 0) return [0.85, 0.12, 0.1];
+  const t = Math.min((c - 1) / 3, 1);
+  return [0.95 - 0.75 * t, 0.8, 0.15 + 0.2 * t];
+}
+
+function paintFaces() {
+  if (!partMesh) return;
+  const col = partMesh.geometry.getAttribute('color');
+  const showHeat = wb.plan && $('#plan-info').dataset.heat !== 'off';
+  for (let f = 0; f < wb.faces; f++) {
+    const c = showHeat ? (wb.sel[f] === 2 ? COLORS[2] : heat(wb.plan.face_coverage[f])) : COLORS[wb.sel[f]];
+    for (let k = 0; k < 3; k++) col.setXYZ(3 * f + k, c[0], c[1], c[2]);
+  }
+  col.needsUpdate = true;
+  const n1 = wb.sel.reduce((a, v) => a + (v === 1), 0), n2 = wb.sel.reduce((a, v) => a + (v === 2), 0);
+  $('#sel-info').textContent = `${wb.faces} faces: ${n1} to inspect${n1 ? '' : ' (none chosen: all)'}, ${n2} excluded`;
+}
+
+function clearMesh() {
+  if (partMesh) { scene.remove(partMesh); partMesh.geometry.dispose(); }
+  partMesh = null;
+  wb.faces = 0;
+  $('#sel-info').textContent = 'no mesh';
+}
+
+async function loadMesh() {
+  const t0 = performance.now();
+  const r = await api('GET', `/api/parts/${wb.part}/mesh.glb`, undefined, { raw: true });
+  const buf = await r.arrayBuffer();
+  const gltf = await new GLTFLoader().parseAsync(buf, '');
+  let src = null;
+  gltf.scene.traverse((o) => { if (o.isMesh && !src) src = o; });
+  src.updateMatrixWorld(true);
+  let geom = src.geometry.index ? src.geometry.toNonIndexed() : src.geometry.clone();
+  geom.applyMatrix4(src.matrixWorld); // glTF is y-up: trimesh's exporter adds the z-up -> y-up node transform
+  geom.deleteAttribute('normal');
+  geom.computeVertexNormals();
+  const n = geom.getAttribute('position').count / 3;
+  geom.setAttribute('color', new THREE.BufferAttribute(new Float32Array(n * 9), 3));
+  geom.computeBoundsTree({ indirect: true }); // indirect: keeps triangle order = mesh face order
+  clearMesh();
+  partMesh = new THREE.Mesh(geom, new THREE.MeshStandardMaterial({ vertexColors: true, roughness: 0.6, metalness: 0.1, side: THREE.DoubleSide }));
+  scene.add(partMesh);
+  wb.faces = n;
+  const pos = geom.getAttribute('position').array;
+  centroids = new Float32Array(n * 3);
+  for (let f = 0; f < n; f++) for (let k = 0; k < 3; k++) centroids[3 * f + k] = (pos[9 * f + k] + pos[9 * f + 3 + k] + pos[9 * f + 6 + k]) / 3;
+  const saved = await api('GET', `/api/parts/${wb.part}/selection`);
+  wb.sel = new Uint8Array(n);
+  for (const f of saved.faces) wb.sel[f] = 1;
+  for (const f of saved.exclude) wb.sel[f] = 2;
+  paintFaces();
+  geom.computeBoundingSphere();
+  const s = geom.boundingSphere;
+  controls.target.copy(s.center);
+  camera.position.copy(s.center).add(new THREE.Vector3(1.6, -1.6, 1.2).multiplyScalar(s.radius * 1.4));
+  camera.near = s.radius / 100; camera.far = s.radius * 100 + 2000;
+  camera.updateProjectionMatrix();
+  wb.meshLoadMs = performance.now() - t0;
+}
+
+const ray = new THREE.Raycaster();
+ray.firstHitOnly = true;
+function pick(ev) {
+  const r = renderer.domElement.getBoundingClientRect();
+  const p = new THREE.Vector2(((ev.clientX - r.left) / r.width) * 2 - 1, -((ev.clientY - r.top) / r.height) * 2 + 1);
+  ray.setFromCamera(p, camera);
+  const t0 = performance.now();
+  const hit = partMesh ? ray.intersectObject(partMesh, false)[0] : undefined;
+  wb.lastPickMs = performance.now() - t0;
+  return hit;
+}
+wb.pickAt = (x, y) => { const r = renderer.domElement.getBoundingClientRect(); const h = pick({ clientX: r.left + x, clientY: r.top + y }); return h ? h.faceIndex : -1; };
+
+const mark = () => Number(document.querySelector('input[name=mark]:checked').value);
+const tool = () => document.querySelector('input[name=tool]:checked').value;
+$('#tol').oninput = () => { $('#tol-out').textContent = $('#tol').value; };
+$('#brush').oninput = () => { $('#brush-out').textContent = $('#brush').value; };
+
+function brushAt(point) {
+  const r2 = Number($('#brush').value) ** 2, m = mark();
+  for (let f = 0; f < wb.faces; f++) {
+    const dx = centroids[3 * f] - point.x, dy = centroids[3 * f + 1] - point.y, dz = centroids[3 * f + 2] - point.z;
+    if (dx * dx + dy * dy + dz * dz <= r2) wb.sel[f] = m;
+  }
+  paintFaces();
+}
+
+let down = null, painting = false;
+renderer.domElement.addEventListener('pointerdown', (ev) => {
+  down = { x: ev.clientX, y: ev.clientY };
+  if (tool() === 'brush' && partMesh) {
+    const hit = pick(ev);
+    if (hit) { painting = true; controls.enabled = false; brushAt(hit.point); }
+  }
+});
+renderer.domElement.addEventListener('pointermove', (ev) => {
+  if (painting) { const hit = pick(ev); if (hit) brushAt(hit.point); return; }
+  hover(ev);
+});
+renderer.domElement.addEventListener('pointerup', (ev) => {
+  if (painting) { painting = false; controls.enabled = true; return; }
+  if (!down || Math.hypot(ev.clientX - down.x, ev.clientY - down.y) > 4 || tool() !== 'grow' || !partMesh) return;
+  const hit = pick(ev);
+  if (!hit) return;
+  const m = mark();
+  guarded(async () => {
+    const r = await api('POST', `/api/parts/${wb.part}/grow`, { face: hit.faceIndex, tolerance_deg: Number($('#tol').value) });
+    for (const f of r.faces) wb.sel[f] = m;
+    $('#plan-info').dataset.heat = 'off';
+    paintFaces();
+    say(`face ${hit.faceIndex}: ${r.faces.length} faces within ${$('#tol').value}° ${m === 1 ? 'to inspect' : m === 2 ? 'excluded' : 'cleared'}`);
+  });
+});
+
+$('#save-sel').onclick = () => guarded(async () => {
+  const faces = [], exclude = [];
+  wb.sel.forEach((v, i) => { if (v === 1) faces.push(i); else if (v === 2) exclude.push(i); });
+  await api('PUT', `/api/parts/${wb.part}/selection`, { faces, exclude }, { etag: true });
+  say(`selection saved: ${faces.length} faces to inspect, ${exclude.length} excluded`);
+  await refreshState();
+});
+
+// ------------------------------------------------------------------ planning
+function clearPlan() {
+  for (const g of [viewGroup, planGroup]) {
+    while (g.children.length) g.remove(g.children[0]);
+  }
+  wb.plan = null;
+  $('#plan-info').textContent = '';
+  $('#write-regions').disabled = true;
+  paintFaces();
+}
+
+function label(text, color) {
+  const c = document.createElement('canvas');
+  c.width = 64; c.height = 32;
+  const g = c.getContext('2d');
+  g.fillStyle = color; g.font = 'bold 24px sans-serif'; g.textAlign = 'center'; g.textBaseline = 'middle';
+  g.fillText(text, 32, 16);
+  const s = new THREE.Sprite(new THREE.SpriteMaterial({ map: new THREE.CanvasTexture(c), depthTest: false }));
+  s.userData.text = text;
+  return s;
+}
+
+function drawPlan(plan) {
+  clearPlan();
+  wb.plan = plan;
+  const order = new Map(plan.order.map((v, k) => [v, k + 1]));
+  const [fx, fy] = plan.fov_deg.map((d) => Math.tan((d * Math.PI) / 360) * plan.standoff_mm);
+  const scale = plan.footprint_radius_mm;
+  for (const v of plan.views) {
+    const g = new THREE.Group();
+    g.userData = v;
+    const color = v.reachable ? 0x1565c0 : 0xd50000;
+    const P = new THREE.Vector3(...v.position), D = new THREE.Vector3(...v.direction).normalize();
+    const q = new THREE.Quaternion().setFromUnitVectors(new THREE.Vector3(0, 0, 1), D);
+    const corner = (sx, sy) => new THREE.Vector3(sx * fx, sy * fy, plan.standoff_mm).applyQuaternion(q).add(P);
+    const c = [corner(-1, -1), corner(1, -1), corner(1, 1), corner(-1, 1)];
+    const pts = [];
+    for (let i = 0; i < 4; i++) pts.push(P, c[i], c[i], c[(i + 1) % 4]);
+    const fr = new THREE.LineSegments(new THREE.BufferGeometry().setFromPoints(pts), new THREE.LineBasicMaterial({ color, transparent: true, opacity: 0.55 }));
+    fr.name = 'frustum';
+    g.add(fr);
+    const ring = [];
+    for (let i = 0; i < 64; i++) {
+      const a = (i / 64) * 2 * Math.PI;
+      ring.push(new THREE.Vector3(Math.cos(a) * scale, Math.sin(a) * scale, plan.standoff_mm).applyQuaternion(q).add(P));
+    }
+    const circle = new THREE.LineLoop(new THREE.BufferGeometry().setFromPoints(ring), new THREE.LineBasicMaterial({ color: v.reachable ? 0x00897b : 0xd50000 }));
+    circle.name = 'footprint';
+    g.add(circle);
+    const lab = label(order.has(v.index) ? String(order.get(v.index)) : '×' + v.index, v.reachable ? '#0d47a1' : '#d50000');
+    lab.position.copy(P);
+    lab.scale.set(scale * 0.5, scale * 0.25, 1);
+    g.add(lab);
+    viewGroup.add(g);
+  }
+  if (plan.order.length > 1) {
+    const path = plan.order.map((i) => new THREE.Vector3(...plan.views[i].position));
+    const line = new THREE.Line(new THREE.BufferGeometry().setFromPoints(path), new THREE.LineBasicMaterial({ color: 0xff6f00 }));
+    line.name = 'order';
+    planGroup.add(line);
+  }
+  const unc = [];
+  plan.samples.cover.forEach((c, i) => { if (c === 0) unc.push(...plan.samples.points[i]); });
+  const pg = new THREE.BufferGeometry();
+  pg.setAttribute('position', new THREE.Float32BufferAttribute(unc, 3));
+  const pts = new THREE.Points(pg, new THREE.PointsMaterial({ color: 0xd50000, size: 6, sizeAttenuation: false }));
+  pts.name = 'uncovered';
+  planGroup.add(pts);
+  $('#plan-info').dataset.heat = 'on';
+  paintFaces();
+  const bad = plan.views.filter((v) => !v.reachable).length;
+  $('#plan-info').textContent = `${plan.view_count} views (${bad} unreachable${plan.reach_checked ? '' : ': no part pose, reach not checked'}), coverage ${(100 * plan.coverage).toFixed(1)}%, ${unc.length / 3} uncovered samples; area bound ${plan.lower_bound}` + (plan.notes.length ? ' — ' + plan.notes.join('; ') : '');
+  $('#write-regions').disabled = !plan.reach_checked;
+}
+
+$('#plan').onclick = () => guarded(async () => {
+  const job = await api('POST', `/api/parts/${wb.part}/plan`, {});
+  wb.job = job.job;
+  const bar = $('#plan-progress');
+  bar.hidden = false;
+  for (;;) {
+    const st = await api('GET', `/api/jobs/${job.job}`);
+    bar.value = st.progress;
+    say(`planning: ${st.stage} (${st.elapsed_s} s)`);
+    if (st.state === 'done') { drawPlan(st.plan); say(`planned in ${st.elapsed_s} s`); break; }
+    if (st.state === 'failed') throw new Error(st.error);
+    await new Promise((r) => setTimeout(r, 250));
+  }
+  bar.hidden = true;
+});
+
+$('#write-regions').onclick = () => guarded(async () => {
+  const force = wb.state.regions.length > 0;
+  if (force && !confirm(`Replace the ${wb.state.regions.length} existing region(s) in part.toml?`)) return;
+  const r = await api('POST', `/api/parts/${wb.part}/regions`, { job: wb.job, force }, { etag: true });
+  say(`wrote ${r.regions} region(s) to part.toml (${r.skipped_unreachable} unreachable left out)`);
+  await refreshState();
+});
+
+const tip = $('#tooltip');
+function hover(ev) {
+  if (!wb.plan || !viewGroup.children.length) { tip.hidden = true; return; }
+  const r = renderer.domElement.getBoundingClientRect();
+  let best = null, bestD = 14;
+  for (const g of viewGroup.children) {
+    const p = new THREE.Vector3(...g.userData.position).project(camera);
+    const x = ((p.x + 1) / 2) * r.width, y = ((1 - p.y) / 2) * r.height;
+    const d = Math.hypot(x - (ev.clientX - r.left), y - (ev.clientY - r.top));
+    if (d < bestD && p.z < 1) { bestD = d; best = g.userData; }
+  }
+  if (!best) { tip.hidden = true; return; }
+  tip.hidden = false;
+  tip.style.left = ev.clientX - r.left + 12 + 'px';
+  tip.style.top = ev.clientY - r.top + 12 + 'px';
+  tip.textContent = `view ${best.index}` + (best.reachable ? '' : ` unreachable: ${best.reason}`);
+}
+
+// ------------------------------------------------------------------ masks
+const cv = $('#mask-canvas'), ctx = cv.getContext('2d');
+const mk = { img: null, size: null, scale: 1, mask: null, drag: null, poly: [] };
+wb.mk = mk;
+
+function currentRegion() {
+  const id = Number($('#region-select').value);
+  return wb.state && wb.state.regions.find((r) => r.id === id);
+}
+$('#region-select').onchange = () => guarded(openRegion);
+
+async function openRegion() {
+  const r = currentRegion();
+  if (!r) return;
+  mk.mask = r.mask && typeof r.mask === 'object' ? r.mask : null;
+  mk.poly = [];
+  mk.img = null;
+  mk.size = r.size || [6240, 4160];
+  $('#mask-info').textContent = r.has_image ? `${r.image}, ${mk.size[0]}x${mk.size[1]} px` : 'no image yet: draw on the sensor frame (6240x4160 px)';
+  mk.scale = Math.min(960 / mk.size[0], 640 / mk.size[1]);
+  cv.width = Math.round(mk.size[0] * mk.scale);
+  cv.height = Math.round(mk.size[1] * mk.scale);
+  if (r.has_image) {
+    const resp = await api('GET', `/api/parts/${wb.part}/regions/${r.id}/image`, undefined, { raw: true });
+    mk.img = await createImageBitmap(await resp.blob());
+  }
+  drawMask();
+}
+
+function shapePath(m) {
+  const s = mk.scale;
+  ctx.beginPath();
+  if (m.rect) { const [x, y, w, h] = m.rect; ctx.rect(x * s, y * s, w * s, h * s); }
+  else if (m.circle) { const [x, y, r] = m.circle; ctx.arc(x * s, y * s, r * s, 0, 2 * Math.PI); }
+  else if (m.polygon) { m.polygon.forEach(([x, y], i) => (i ? ctx.lineTo(x * s, y * s) : ctx.moveTo(x * s, y * s))); ctx.closePath(); }
+}
+
+function drawMask() {
+  ctx.clearRect(0, 0, cv.width, cv.height);
+  if (mk.img) ctx.drawImage(mk.img, 0, 0, cv.width, cv.height);
+  const m = mk.drag ? mk.drag.mask : mk.poly.length ? null : mk.mask;
+  if (m) {
+    // Preview: what the mask drops is dimmed, what it keeps stays bright.
+    ctx.save();
+    ctx.fillStyle = 'rgba(0, 0, 0, 0.6)';
+    ctx.beginPath();
+    ctx.rect(0, 0, cv.width, cv.height);
+    shapePath(m);
+    ctx.fill('evenodd');
+    ctx.restore();
+    shapePath(m);
+    ctx.strokeStyle = '#00e676'; ctx.lineWidth = 2; ctx.stroke();
+  }
+  if (mk.poly.length) {
+    const s = mk.scale;
+    ctx.beginPath();
+    mk.poly.forEach(([x, y], i) => (i ? ctx.lineTo(x * s, y * s) : ctx.moveTo(x * s, y * s)));
+    if (mk.hover) ctx.lineTo(mk.hover[0] * s, mk.hover[1] * s);
+    ctx.strokeStyle = '#ffea00'; ctx.lineWidth = 2; ctx.stroke();
+    for (const [x, y] of mk.poly) { ctx.fillStyle = '#ffea00'; ctx.fillRect(x * s - 3, y * s - 3, 6, 6); }
+  }
+}
+
+const shape = () => document.querySelector('input[name=shape]:checked').value;
+const toPx = (ev) => { const r = cv.getBoundingClientRect(); return [((ev.clientX - r.left) / r.width) * mk.size[0], ((ev.clientY - r.top) / r.height) * mk.size[1]]; };
+const r1 = (v) => Math.round(v * 10) / 10;
+
+cv.addEventListener('pointerdown', (ev) => {
+  const p = toPx(ev);
+  if (shape() === 'polygon') { mk.poly.push([r1(p[0]), r1(p[1])]); drawMask(); return; }
+  mk.drag = { start: p, mask: null };
+  cv.setPointerCapture(ev.pointerId);
+});
+cv.addEventListener('pointermove', (ev) => {
+  const p = toPx(ev);
+  if (mk.poly.length) { mk.hover = p; drawMask(); return; }
+  if (!mk.drag) return;
+  const [x0, y0] = mk.drag.start;
+  mk.drag.mask = shape() === 'rect'
+    ? { rect: [r1(Math.min(x0, p[0])), r1(Math.min(y0, p[1])), r1(Math.abs(p[0] - x0)), r1(Math.abs(p[1] - y0))] }
+    : { circle: [r1(x0), r1(y0), r1(Math.hypot(p[0] - x0, p[1] - y0))] };
+  drawMask();
+});
+cv.addEventListener('pointerup', () => {
+  if (!mk.drag) return;
+  if (mk.drag.mask) mk.mask = mk.drag.mask;
+  mk.drag = null;
+  drawMask();
+});
+function closePolygon() {
+  if (mk.poly.length) { mk.mask = { polygon: mk.poly }; mk.poly = []; mk.hover = null; drawMask(); }
+}
+cv.addEventListener('dblclick', closePolygon);
+$('#poly-close').onclick = closePolygon;
+window.addEventListener('keydown', (ev) => {
+  if (ev.key === 'Enter' && mk.poly.length) closePolygon();
+  if (ev.key === 'Escape') { mk.poly = []; mk.drag = null; drawMask(); }
+});
+
+$('#save-mask').onclick = () => guarded(async () => {
+  const r = currentRegion();
+  if (!r) throw new Error('no region to save a mask for');
+  if (mk.poly.length) closePolygon();
+  if (!mk.mask) throw new Error('draw a mask first (rectangle, circle or polygon)');
+  await api('PUT', `/api/parts/${wb.part}/regions/${r.id}/mask`, { mask: mk.mask }, { etag: true });
+  say(`region ${r.id}: mask saved (${Object.keys(mk.mask)[0]})`);
+  await refreshState();
+});
+
+$('#mask-file').addEventListener('change', (ev) => guarded(async () => {
+  const f = ev.target.files[0], r = currentRegion();
+  if (!f || !r) return;
+  const fd = new FormData();
+  fd.append('file', f, f.name);
+  await api('POST', `/api/parts/${wb.part}/regions/${r.id}/mask-image`, fd, { etag: true });
+  ev.target.value = '';
+  say(`region ${r.id}: mask image saved`);
+  await refreshState();
+  await openRegion();
+}));
+
+// ------------------------------------------------------------------ runs
+async function loadRuns() {
+  const runs = await api('GET', `/api/parts/${wb.part}/runs`);
+  const ul = $('#runs');
+  ul.innerHTML = runs.length ? '' : '<li class="noimage">no runs yet</li>';
+  for (const r of runs) {
+    const li = document.createElement('li');
+    const counts = Object.entries(r.status).map(([k, v]) => `${v} ${k}`).join(', ') || `${r.captured.shots} shots, ${r.captured.rejects} rejected, ${r.captured.faults} faults`;
+    li.innerHTML = `<b></b> ${counts}${r.ended ? '' : ' <i>(in progress?)</i>'} `;
+    li.querySelector('b').textContent = r.run;
+    if (r.report) {
+      const a = document.createElement('a');
+      a.href = withToken(`/api/parts/${wb.part}/runs/${encodeURIComponent(r.run)}/report`);
+      a.target = '_blank';
+      a.textContent = 'report';
+      li.appendChild(a);
+    }
+    const b = document.createElement('button');
+    b.textContent = 'follow';
+    b.onclick = () => follow(r.run);
+    li.appendChild(b);
+    ul.appendChild(li);
+  }
+}
+
+let source = null;
+function follow(run) {
+  if (source) source.close();
+  const live = $('#live');
+  live.innerHTML = '';
+  source = new EventSource(withToken(`/api/parts/${wb.part}/runs/${encodeURIComponent(run)}/events`));
+  source.addEventListener('record', (ev) => {
+    const rec = JSON.parse(ev.data);
+    if (!['shot', 'reject', 'fault', 'run_start', 'run_end'].includes(rec.event)) return;
+    const li = document.createElement('li');
+    li.textContent = rec.event === 'shot' ? `region ${rec.region}: shot ${rec.file || ''}` : rec.event === 'reject' ? `rejected ${rec.file}: ${rec.reason || ''}` : rec.event === 'fault' ? `fault: ${rec.message || rec.kind || ''}` : rec.event.replace('_', ' ');
+    li.className = rec.event;
+    live.appendChild(li);
+  });
+  source.addEventListener('end', () => { source.close(); guarded(loadRuns); });
+  say(`following run ${run}`);
+}
+
+// ------------------------------------------------------------------ tabs and start
+function showTab(name) {
+  for (const b of document.querySelectorAll('#tabs button')) b.classList.toggle('active', b.dataset.tab === name);
+  for (const t of document.querySelectorAll('.tab')) t.hidden = t.id !== name;
+  if (name === 'view3d') resize();
+}
+for (const b of document.querySelectorAll('#tabs button')) b.onclick = () => showTab(b.dataset.tab);
+
+guarded(async () => {
+  const parts = await loadParts();
+  const want = Number(new URLSearchParams(location.search).get('part')) || (parts[0] && parts[0].id);
+  if (want) await openPart(want);
+  wb.ready = true;
+});

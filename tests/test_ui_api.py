@@ -1,0 +1,284 @@
+"""The workbench's JSON API, driven directly (FastAPI TestClient): parts, saves, bad input, stale saves."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import tomlkit
+import trimesh
+
+pytest.importorskip("fastapi")
+pytest.importorskip("httpx")
+
+from fastapi.testclient import TestClient  # noqa: E402
+
+from imgpipe.config import load_part  # noqa: E402
+from imgpipe.ui import parts as P  # noqa: E402
+from imgpipe.ui.server import create_app  # noqa: E402
+from imgpipe.workspace import Workspace  # noqa: E402
+
+CELL = """camera = "sim"
+robot = "sim"
+
+[part_pose]
+position_mm = [500.0, 0.0, 100.0]
+rotvec_rad = [0.0, 0.0, 0.0]
+"""
+
+MANUAL_REGIONS = """
+# the first region: shot from the left
+[[region]]
+id = 1
+calibration = "region_01.jpg"
+mask = { rect = [10, 10, 100, 80] }
+
+# not shot yet
+[[region]]
+id = 2
+"""
+
+#: The CAD part: a 120 x 80 x 30 mm box (768 faces), centred on the origin, z up.
+BOX = (120.0, 80.0, 30.0)
+
+
+def box_mesh() -> trimesh.Trimesh:
+    return trimesh.creation.box(extents=BOX).subdivide().subdivide().subdivide()
+
+
+def make_workspace(root: Path) -> Path:
+    """A workspace with a CAD part 1 (box mesh, no regions) and a manual part 2 (2 regions, one without an image)."""
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "cell.toml").write_text(CELL)
+    ws = Workspace(root)
+    P.new_part(ws, 1, "box plate")
+    data = box_mesh().export(file_type="stl")
+    P.save_mesh(ws, 1, "box.stl", data, P.file_etag(ws.part_toml(1)))
+    P.new_part(ws, 2, "manual vane")
+    with open(ws.part_toml(2), "a") as f:
+        f.write(MANUAL_REGIONS)
+    img = np.full((480, 640, 3), 90, np.uint8)
+    cv2.circle(img, (320, 240), 150, (200, 180, 160), -1)
+    cv2.imwrite(str(ws.part_dir(2) / "region_01.jpg"), img)
+    return root
+
+
+@pytest.fixture
+def ws(tmp_path) -> Workspace:
+    return Workspace(make_workspace(tmp_path / "ws"))
+
+
+@pytest.fixture
+def client(ws):
+    with TestClient(create_app(ws)) as c:
+        yield c
+
+
+def _snapshot(ws: Workspace) -> dict[str, bytes]:
+    return {str(p.relative_to(ws.root)): p.read_bytes() for p in sorted(ws.root.rglob("*")) if p.is_file()}
+
+
+def _etag(client, pid: int) -> str:
+    return client.get(f"/api/parts/{pid}").json()["etag"]
+
+
+def test_parts_list_and_state(client, ws):
+    r = client.get("/api/parts")
+    assert r.status_code == 200
+    assert r.json() == [{"id": 1, "name": "box plate"}, {"id": 2, "name": "manual vane"}]
+    st = client.get("/api/parts/2").json()
+    assert st["error"] == ""  # a draft part (region 2 has no image yet) validates
+    assert [(x["id"], x["has_image"], x["size"]) for x in st["regions"]] == [(1, True, [640, 480]), (2, False, None)]
+    st1 = client.get("/api/parts/1").json()
+    assert st1["mesh"] == "mesh.stl" and st1["has_mesh"] and st1["regions"] == []
+
+
+def test_new_part_via_api_and_its_file(client, ws):
+    r = client.post("/api/parts", json={"id": 7, "name": "stator 7", "camera": {"aperture": "16", "shutterspeed": "1/200", "iso": "800"}})
+    assert r.status_code == 201, r.text
+    p = load_part(ws.part_toml(7), draft=True)
+    assert (p.id, p.name, p.camera.aperture, p.camera.shutterspeed, p.camera.iso, p.regions) == (7, "stator 7", "16", "1/200", "800", ())
+    assert client.post("/api/parts", json={"id": 7, "name": "again"}).status_code == 409
+
+
+def test_validation_error_shows_keyed_message(client, ws):
+    with open(ws.part_toml(2), "a") as f:
+        f.write('\n[[region]]\nid = 3\nmask = { rect = [1, 2] }\n')
+    st = client.get("/api/parts/2").json()
+    assert "part.toml: key 'region[3] (id 3).mask" in st["error"], st["error"]
+    assert "\n" not in st["error"]
+
+
+BAD = [
+    ("get", "/api/parts/99", None, 404, "part 99"),
+    ("get", "/api/parts/0", None, 400, "part id 0"),
+    ("put", "/api/parts/2/regions/1/mask", {"mask": {"polygon": [[0, 0], [10, 10]]}}, 400, "at least 3"),
+    ("put", "/api/parts/2/regions/9/mask", {"mask": {"rect": [0, 0, 5, 5]}}, 404, "no [[region]] with id = 9"),
+    ("put", "/api/parts/2/regions/1/mask", {"mask": {"rect": [0, 0, -5, 5]}}, 400, "w > 0"),
+    ("put", "/api/parts/2/regions/1/mask", {"mask": {"circle": [5000, 5000, 10]}}, 400, "outside the 640x480"),
+    ("put", "/api/parts/2/regions/1/mask", {"mask": {"polygon": [[0, 0], [10, 10], [20, 20]]}}, 400, "no area"),
+    ("put", "/api/parts/2/regions/1/mask", {"mask": {"star": [1]}}, 400, "expected one of"),
+    ("put", "/api/parts/1/selection", {"faces": [0, 100000]}, 400, "face 100000"),
+    ("post", "/api/parts/1/grow", {"face": -1, "tolerance_deg": 10}, 400, "face -1"),
+    ("post", "/api/parts", {"id": 5, "name": ""}, 400, "part name"),
+    ("post", "/api/parts", {"id": 5, "name": "x", "camera": {"fstop": "8"}}, 400, "unknown key 'fstop'"),
+]
+
+
+@pytest.mark.parametrize("method,url,body,status,reason", BAD, ids=[f"{m} {u} {s}" for m, u, _, s, _ in BAD])
+def test_bad_input_is_a_4xx_with_one_line_and_writes_nothing(client, ws, method, url, body, status, reason):
+    before = _snapshot(ws)
+    pid = int(url.split("/")[3]) if url.count("/") > 3 and url.split("/")[3].isdigit() else 2
+    headers = {"If-Match": _etag(client, pid)} if ws.part_toml(pid).is_file() else {}
+    r = getattr(client, method)(url, json=body, headers=headers) if body is not None else getattr(client, method)(url, headers=headers)
+    assert r.status_code == status, r.text
+    err = r.json()["error"]
+    assert reason in err and "\n" not in err, err
+    assert _snapshot(ws) == before
+
+
+def test_non_mesh_upload_is_refused_and_writes_nothing(client, ws):
+    before = _snapshot(ws)
+    e = _etag(client, 1)
+    r = client.post("/api/parts/1/mesh", files={"file": ("notes.txt", b"hello", "text/plain")}, headers={"If-Match": e})
+    assert r.status_code == 400 and "not a mesh file" in r.json()["error"]
+    r = client.post("/api/parts/1/mesh", files={"file": ("broken.stl", b"solid x\nfacet nonsense\n", "model/stl")}, headers={"If-Match": e})
+    assert r.status_code == 400 and "broken.stl" in r.json()["error"], r.text
+    r = client.post("/api/parts/2/regions/1/mask-image", files={"file": ("m.png", b"\x89PNG garbage", "image/png")}, headers={"If-Match": _etag(client, 2)})
+    assert r.status_code == 400 and "not a PNG/JPEG/TIFF" in r.json()["error"]
+    assert _snapshot(ws) == before
+
+
+def test_polygon_mask_saved_keeps_comments_and_validates(client, ws):
+    e = _etag(client, 2)
+    poly = [[100, 100], [500, 120], [300, 400]]
+    r = client.put("/api/parts/2/regions/1/mask", json={"mask": {"polygon": poly}}, headers={"If-Match": e})
+    assert r.status_code == 200, r.text
+    text = ws.part_toml(2).read_text()
+    assert "# the first region: shot from the left" in text and "# not shot yet" in text
+    p = load_part(ws.part_toml(2), draft=True)
+    assert p.region(1).mask.kind == "polygon" and [list(x) for x in p.region(1).mask.polygon] == poly
+    assert r.json()["etag"] == P.file_etag(ws.part_toml(2)) != e
+
+
+def test_second_tab_save_is_refused_changed_on_disk(client, ws):
+    e = _etag(client, 2)  # both tabs loaded this version
+    ok = client.put("/api/parts/2/regions/1/mask", json={"mask": {"circle": [320, 240, 100]}}, headers={"If-Match": e})
+    assert ok.status_code == 200
+    after_first = ws.part_toml(2).read_bytes()
+    stale = client.put("/api/parts/2/regions/1/mask", json={"mask": {"rect": [0, 0, 50, 50]}}, headers={"If-Match": e})
+    assert stale.status_code == 409 and "changed on disk, reload" in stale.json()["error"]
+    assert ws.part_toml(2).read_bytes() == after_first
+    # An edit outside the workbench counts too.
+    e2 = _etag(client, 2)
+    ws.part_toml(2).write_text(ws.part_toml(2).read_text() + "\n# edited by hand\n")
+    assert client.put("/api/parts/2/regions/1/mask", json={"mask": {"rect": [0, 0, 50, 50]}}, headers={"If-Match": e2}).status_code == 409
+    # No precondition at all is refused as well.
+    r = client.put("/api/parts/2/regions/1/mask", json={"mask": {"rect": [0, 0, 50, 50]}})
+    assert r.status_code == 428 and "If-Match" in r.json()["error"]
+
+
+def test_mask_image_upload(client, ws):
+    m = np.zeros((480, 640), np.uint8)
+    m[100:200, 50:150] = 255
+    ok, png = cv2.imencode(".png", m)
+    r = client.post("/api/parts/2/regions/1/mask-image", files={"file": ("m.png", png.tobytes(), "image/png")}, headers={"If-Match": _etag(client, 2)})
+    assert r.status_code == 200, r.text
+    p = load_part(ws.part_toml(2), draft=True)
+    assert p.region(1).mask.kind == "image"
+    got = cv2.imread(str(p.region(1).mask.path), cv2.IMREAD_GRAYSCALE)
+    assert np.array_equal(got > 0, m > 0)
+    wrong = np.full((100, 100), 255, np.uint8)
+    r = client.post("/api/parts/2/regions/1/mask-image", files={"file": ("w.png", cv2.imencode(".png", wrong)[1].tobytes(), "image/png")}, headers={"If-Match": _etag(client, 2)})
+    assert r.status_code == 400 and "100x100 px, but the calibration image is 640x480" in r.json()["error"]
+
+
+def test_grow_by_normal_angle_on_the_box(client, ws):
+    m = P.part_mesh(ws, 1).mesh
+    top = int(np.flatnonzero(m.face_normals[:, 2] > 0.99)[0])
+    faces = client.post("/api/parts/1/grow", json={"face": top, "tolerance_deg": 10}).json()["faces"]
+    # Exactly the top face of the box: every face with normal +z, nothing else.
+    assert faces == sorted(np.flatnonzero(m.face_normals[:, 2] > 0.99).tolist())
+    # 90 deg + a little reaches the four sides too, never the bottom.
+    wide = set(client.post("/api/parts/1/grow", json={"face": top, "tolerance_deg": 91}).json()["faces"])
+    assert wide == set(np.flatnonzero(m.face_normals[:, 2] > -0.01).tolist())
+
+
+def _plan(client, pid=1):
+    job = client.post(f"/api/parts/{pid}/plan", json={}).json()
+    for _ in range(600):
+        st = client.get(f"/api/jobs/{job['job']}").json()
+        if st["state"] in ("done", "failed"):
+            return st
+        time.sleep(0.05)
+    raise AssertionError("plan did not finish in 30 s")
+
+
+def test_plan_selection_and_write_regions(client, ws):
+    m = P.part_mesh(ws, 1).mesh
+    top = np.flatnonzero(m.face_normals[:, 2] > 0.99).tolist()
+    r = client.put("/api/parts/1/selection", json={"faces": top, "exclude": []}, headers={"If-Match": _etag(client, 1)})
+    assert r.status_code == 200, r.text
+    assert json.loads((ws.part_dir(1) / "selection.json").read_text()) == {"faces": top, "exclude": []}
+    st = _plan(client)
+    assert st["state"] == "done", st
+    plan = st["plan"]
+    assert plan["view_count"] == len(plan["views"]) >= 1
+    # Only the top (120 x 80 mm) was planned: every view looks down (-z) onto it.
+    for v in plan["views"]:
+        assert v["direction"][2] < -0.9
+    # Faces outside the selection are not planned (-1); the selected ones carry cover counts.
+    fc = np.array(plan["face_coverage"])
+    assert (fc[top] >= 0).all() and (np.delete(fc, top) == -1).all()
+    r = client.post("/api/parts/1/regions", json={"job": st["job"]}, headers={"If-Match": _etag(client, 1)})
+    assert r.status_code == 200, r.text
+    p = load_part(ws.part_toml(1), draft=True)
+    reachable = [v for v in plan["views"] if v["reachable"]]
+    assert len(p.regions) == r.json()["regions"] == len(reachable)
+    assert all(x.mask.kind == "circle" and x.waypoint is not None for x in p.regions)
+    assert p.mesh == "mesh.stl" and p.selection == "selection.json"
+
+
+def test_token_required_off_loopback(ws):
+    with TestClient(create_app(ws, token="s3cret")) as c:
+        assert c.get("/api/parts").status_code == 401
+        assert c.get("/api/parts", headers={"Authorization": "Bearer wrong"}).status_code == 401
+        assert c.get("/api/parts", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+        assert c.get("/api/parts?token=s3cret").status_code == 200
+        assert c.get("/").status_code == 200  # the page itself; it then sends the token
+
+
+def test_bind_needs_token_off_loopback():
+    from imgpipe.config import ConfigError
+    from imgpipe.ui.server import check_bind
+
+    check_bind("127.0.0.1", None)
+    check_bind("::1", None)
+    with pytest.raises(ConfigError, match="needs a token"):
+        check_bind("0.0.0.0", None)
+    check_bind("0.0.0.0", "tok")
+    with pytest.raises(ConfigError, match="without spaces"):
+        check_bind("0.0.0.0", "a b")
+
+
+def test_runs_list_and_live_events(client, ws):
+    from imgpipe.journal import Journal
+
+    run = ws.capture_dir(2) / "r1"
+    j = Journal(run)
+    j.append({"event": "run_start", "part": 2, "run": "r1"})
+    j.append({"event": "shot", "part": 2, "run": "r1", "region": 1, "file": "region_01.jpg"})
+    runs = client.get("/api/parts/2/runs").json()
+    assert runs[0]["run"] == "r1" and runs[0]["captured"] == {"shots": 1, "rejects": 0, "faults": 0} and not runs[0]["ended"]
+    assert client.get("/api/parts/2/runs/r1/report").status_code == 404
+    assert client.get("/api/parts/2/runs/..%2Fx/events").status_code in (400, 404)
+    j.append({"event": "run_end", "part": 2, "run": "r1"})
+    with client.stream("GET", "/api/parts/2/runs/r1/events") as r:
+        body = "".join(r.iter_text())
+    events = [json.loads(line[6:]) for line in body.splitlines() if line.startswith("data: {\"")]
+    assert [e["event"] for e in events] == ["run_start", "shot", "run_end"]
+    assert "event: end" in body
