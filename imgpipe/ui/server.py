@@ -14,10 +14,14 @@ the app is made (see :func:`require_extra`).
 
 
 import asyncio
+import contextlib
 import hmac
 import json
+import socket
+import threading
+import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Iterator, Optional
 
 from imgpipe.config import ConfigError
 from imgpipe.daemon import is_loopback
@@ -27,7 +31,7 @@ from imgpipe.ui.planjob import Jobs, PlanOptions, write_regions
 from imgpipe.ui.runs import JournalTail, list_runs, report_path, run_dir
 from imgpipe.workspace import Workspace
 
-__all__ = ["ExtraMissing", "require_extra", "check_bind", "create_app", "serve", "STATIC"]
+__all__ = ["ExtraMissing", "require_extra", "check_bind", "create_app", "serve", "background_server", "STATIC"]
 
 STATIC = Path(__file__).parent / "static"
 INSTALL_HINT = "pip install 'imgpipe[ui]'"
@@ -252,3 +256,35 @@ def serve(ws: Workspace, *, host: str = "127.0.0.1", port: int = 8765, token: Op
     import uvicorn  # optional extra
 
     uvicorn.run(create_app(ws, token=token), host=host, port=port, log_level="warning")
+
+
+@contextlib.contextmanager
+def background_server(ws: Workspace, *, host: str = "127.0.0.1", port: int = 0, token: Optional[str] = None) -> Iterator[str]:
+    """Serve the workbench in a thread for the block; yields its base URL (``port=0``: a free port).
+
+    For tests and benchmarks: the server stops (and its thread ends) when the block exits.
+    """
+    check_bind(host, token)
+    require_extra()
+    import uvicorn  # optional extra
+
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((host, port))
+    server = uvicorn.Server(uvicorn.Config(create_app(ws, token=token), log_level="warning", lifespan="off"))
+    server.install_signal_handlers = lambda: None  # not the main thread
+    t = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True, name="imgpipe-ui")
+    t.start()
+    try:
+        for _ in range(400):
+            if server.started:
+                break
+            time.sleep(0.025)
+        else:
+            raise RuntimeError("ui: the server did not start within 10 s")
+        h = f"[{host}]" if ":" in host else host
+        yield f"http://{h}:{sock.getsockname()[1]}"
+    finally:
+        server.should_exit = True
+        t.join(10)
+        sock.close()

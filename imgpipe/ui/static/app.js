@@ -346,7 +346,8 @@ function drawPlan(plan) {
     circle.name = 'footprint';
     g.add(circle);
     const lab = label(order.has(v.index) ? String(order.get(v.index)) : '×' + v.index, v.reachable ? '#0d47a1' : '#d50000');
-    lab.position.copy(P);
+    // On the surface side of the footprint centre, where the user looks.
+    lab.position.copy(P).addScaledVector(D, plan.standoff_mm - 0.15 * scale);
     lab.scale.set(scale * 0.5, scale * 0.25, 1);
     g.add(lab);
     viewGroup.add(g);
@@ -367,6 +368,7 @@ function drawPlan(plan) {
   $('#plan-info').dataset.heat = 'on';
   paintFaces();
   const bad = plan.views.filter((v) => !v.reachable).length;
+  $('#plan-info').title = plan.notes.join('\n');
   $('#plan-info').textContent = `${plan.view_count} views (${bad} unreachable${plan.reach_checked ? '' : ': no part pose, reach not checked'}), coverage ${(100 * plan.coverage).toFixed(1)}%, ${unc.length / 3} uncovered samples; area bound ${plan.lower_bound}` + (plan.notes.length ? ' — ' + plan.notes.join('; ') : '');
   $('#write-regions').disabled = !plan.reach_checked;
 }
@@ -442,11 +444,11 @@ async function openRegion() {
   drawMask();
 }
 
-function shapePath(m) {
+function shapePath(m, begin = true) {
   const s = mk.scale;
-  ctx.beginPath();
+  if (begin) ctx.beginPath();
   if (m.rect) { const [x, y, w, h] = m.rect; ctx.rect(x * s, y * s, w * s, h * s); }
-  else if (m.circle) { const [x, y, r] = m.circle; ctx.arc(x * s, y * s, r * s, 0, 2 * Math.PI); }
+  else if (m.circle) { const [x, y, r] = m.circle; ctx.moveTo((x + r) * s, y * s); ctx.arc(x * s, y * s, r * s, 0, 2 * Math.PI); ctx.closePath(); }
   else if (m.polygon) { m.polygon.forEach(([x, y], i) => (i ? ctx.lineTo(x * s, y * s) : ctx.moveTo(x * s, y * s))); ctx.closePath(); }
 }
 
@@ -460,7 +462,7 @@ function drawMask() {
     ctx.fillStyle = 'rgba(0, 0, 0, 0.6)';
     ctx.beginPath();
     ctx.rect(0, 0, cv.width, cv.height);
-    shapePath(m);
+    shapePath(m, false);
     ctx.fill('evenodd');
     ctx.restore();
     shapePath(m);

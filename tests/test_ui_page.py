@@ -1,0 +1,162 @@
+"""The workbench page as a person meets it: headless Chromium (Debian's) driven by Playwright.
+
+Select a surface by clicking it, save, plan, count the frusta drawn against
+the plan's view count, check the 3D canvas is not blank, draw a polygon mask
+and save it, and see the second tab's save refused.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi")
+sync_api = pytest.importorskip("playwright.sync_api")
+
+from test_ui_api import make_workspace  # noqa: E402
+
+from imgpipe.config import load_part  # noqa: E402
+from imgpipe.ui import parts as P  # noqa: E402
+from imgpipe.ui.planjob import CameraModel, CoverParams, _reach, _selected_faces, plan_selection  # noqa: E402
+from imgpipe.ui.server import background_server  # noqa: E402
+from imgpipe.workspace import Workspace  # noqa: E402
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run"]
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists() and shutil.which("chromium") is None, reason="chromium not installed (apt-get install chromium)"),
+]
+
+
+@pytest.fixture
+def ws(tmp_path):
+    return Workspace(make_workspace(tmp_path / "ws"))
+
+
+@pytest.fixture
+def browser(tmp_path):
+    with sync_api.sync_playwright() as p:
+        exe = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
+        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=exe, args=ARGS, headless=True,
+                                                   viewport={"width": 1280, "height": 800})
+        try:
+            yield ctx
+        finally:
+            ctx.close()
+
+
+def _open(ctx, url: str, errors: list):
+    pg = ctx.new_page()
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(url)
+    pg.wait_for_function("window.wb && window.wb.ready", timeout=30000)
+    return pg
+
+
+def _canvas_pixels(locator) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(locator.screenshot(), np.uint8), cv2.IMREAD_COLOR)
+
+
+def test_select_plan_frusta_and_canvas(ws, browser):
+    errors: list = []
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=1", errors)
+        assert pg.evaluate("wb.faces") == len(P.part_mesh(ws, 1).mesh.faces)
+        canvas = pg.locator("#canvas-wrap canvas")
+        before = _canvas_pixels(canvas)
+        box = canvas.bounding_box()
+        # The camera looks down on the box from above: the middle of the canvas is its top face.
+        face = pg.evaluate(f"wb.pickAt({box['width'] / 2}, {box['height'] / 2})")
+        normals = P.part_mesh(ws, 1).mesh.face_normals
+        assert face >= 0 and normals[face][2] > 0.99
+        pg.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        pg.wait_for_function("wb.sel.some(v => v === 1)", timeout=10000)
+        top = np.flatnonzero(normals[:, 2] > 0.99)
+        chosen = np.flatnonzero(np.array(pg.evaluate("Array.from(wb.sel)")) == 1)
+        assert np.array_equal(chosen, top)  # grow at 15 deg: the whole top, no side
+        pg.click("#save-sel")
+        pg.wait_for_function("document.querySelector('#msg').textContent.startsWith('selection saved')", timeout=10000)
+        assert json.loads((ws.part_dir(1) / "selection.json").read_text())["faces"] == top.tolist()
+        pg.click("#plan")
+        pg.wait_for_function("wb.plan !== null", timeout=60000)
+        drawn = pg.evaluate("(() => { let n = 0; wb.viewGroup.traverse(o => { if (o.name === 'frustum') n++; }); return n; })()")
+        rings = pg.evaluate("(() => { let n = 0; wb.viewGroup.traverse(o => { if (o.name === 'footprint') n++; }); return n; })()")
+        # The plan's view count, recomputed here from the saved selection with the same planner call.
+        mesh = P.part_mesh(ws, 1).mesh
+        faces = _selected_faces(len(mesh.faces), P.read_selection(ws, 1))
+        ref = plan_selection(mesh, faces, camera=CameraModel(), seed=0, area_per_sample_mm2=100.0, params=CoverParams(), reach=_reach(ws, 1)[0])
+        assert drawn == rings == ref.n_views == pg.evaluate("wb.plan.view_count") >= 1
+        pg.wait_for_timeout(300)
+        after = _canvas_pixels(canvas)
+        # Not blank: the mesh and frusta give real contrast, and the picture changed with the plan.
+        assert after.std() > 15, after.std()
+        h, w = min(after.shape[0], before.shape[0]), min(after.shape[1], before.shape[1])
+        assert np.abs(after[:h, :w].astype(int) - before[:h, :w].astype(int)).mean() > 1.0
+        # Write the regions from the page and find them in part.toml.
+        pg.once("dialog", lambda d: d.accept())
+        pg.click("#write-regions")
+        pg.wait_for_function("document.querySelector('#msg').textContent.startsWith('wrote')", timeout=10000)
+        p = load_part(ws.part_toml(1), draft=True)
+        assert len(p.regions) == sum(r.reachable for r in ref.reach)
+    assert errors == []
+
+
+def _click_image_px(pg, x: float, y: float, size=(640, 480)):
+    b = pg.locator("#mask-canvas").bounding_box()
+    pg.mouse.click(b["x"] + x / size[0] * b["width"], b["y"] + y / size[1] * b["height"])
+
+
+def test_draw_polygon_mask_and_save(ws, browser):
+    errors: list = []
+    comment = "# the first region: shot from the left"
+    assert comment in ws.part_toml(2).read_text()
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=2", errors)
+        pg.click("#tabs button[data-tab=mask]")
+        pg.wait_for_function("wb.mk.img !== null", timeout=10000)
+        assert "no image yet" in pg.inner_text("#regions")  # region 2
+        pg.check("input[name=shape][value=polygon]")
+        pts = [(100, 100), (500, 120), (420, 400), (150, 380)]
+        for x, y in pts:
+            _click_image_px(pg, x, y)
+        # The preview follows the pointer while drawing (dimmed outside, outline of the points so far).
+        pix = _canvas_pixels(pg.locator("#mask-canvas"))
+        assert (pix[:, :, 2].astype(int) - pix[:, :, 0]).max() > 100  # the yellow polyline is drawn
+        pg.click("#poly-close")
+        pg.click("#save-mask")
+        pg.wait_for_function("document.querySelector('#msg').textContent.includes('mask saved')", timeout=10000)
+        p = load_part(ws.part_toml(2), draft=True)
+        got = np.array(p.region(1).mask.polygon)
+        assert p.region(1).mask.kind == "polygon" and got.shape == (4, 2)
+        assert np.abs(got - np.array(pts)).max() <= 1.0  # within a pixel of where it was clicked
+        assert comment in ws.part_toml(2).read_text()
+    assert errors == []
+
+
+def test_second_tab_is_refused(ws, browser):
+    errors: list = []
+    with background_server(ws) as url:
+        tabs = [_open(browser, f"{url}/?part=2", errors) for _ in range(2)]
+        for pg in tabs:
+            pg.click("#tabs button[data-tab=mask]")
+            pg.wait_for_function("wb.mk.img !== null", timeout=10000)
+        tabs[0].evaluate("wb.mk.mask = {rect: [20, 20, 200, 100]}")
+        tabs[0].click("#save-mask")
+        tabs[0].wait_for_function("document.querySelector('#msg').textContent.includes('mask saved')", timeout=10000)
+        saved = ws.part_toml(2).read_bytes()
+        tabs[1].evaluate("wb.mk.mask = {circle: [300, 200, 50]}")
+        tabs[1].click("#save-mask")
+        tabs[1].wait_for_function("document.querySelector('#msg').classList.contains('error')", timeout=10000)
+        assert "changed on disk, reload" in tabs[1].inner_text("#msg")
+        assert ws.part_toml(2).read_bytes() == saved
+        assert load_part(ws.part_toml(2), draft=True).region(1).mask.rect == (20, 20, 200, 100)
+    assert errors == []
