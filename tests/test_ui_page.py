@@ -160,3 +160,46 @@ def test_second_tab_is_refused(ws, browser):
         assert ws.part_toml(2).read_bytes() == saved
         assert load_part(ws.part_toml(2), draft=True).region(1).mask.rect == (20, 20, 200, 100)
     assert errors == []
+
+
+def test_unreachable_view_reason_on_hover_and_live_run(ws, browser):
+    """The whole box: the planner puts views under and beside it that the arm cannot reach."""
+    from imgpipe.journal import Journal
+
+    errors: list = []
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=1", errors)
+        pg.click("#plan")
+        pg.wait_for_function("wb.plan !== null", timeout=60000)
+        plan = pg.evaluate("wb.plan")
+        bad = [v for v in plan["views"] if not v["reachable"]]
+        assert bad and all(v["reason"] for v in bad)
+        box = pg.locator("#canvas-wrap canvas").bounding_box()
+        shown = 0
+        for v in bad:
+            x, y, z = pg.evaluate(f"wb.screenOf({v['index']})")
+            if 0 < x < box["width"] and 0 < y < box["height"] and z < 1:
+                pg.mouse.move(box["x"] + x, box["y"] + y)
+                pg.wait_for_function("!document.querySelector('#tooltip').hidden", timeout=5000)
+                text = pg.inner_text("#tooltip")
+                if text.startswith(f"view {v['index']}"):  # (another label may lie closer)
+                    assert f"unreachable: {v['reason']}" in text
+                    shown += 1
+        assert shown >= 1
+        # The visiting order is drawn as one path through the reachable views.
+        n_path = pg.evaluate("wb.scene.getObjectByName('order').geometry.getAttribute('position').count")
+        assert n_path == len(plan["order"]) == len(plan["views"]) - len(bad)
+
+        # A capture in progress on part 2: shots appear as the journal grows.
+        j = Journal(ws.capture_dir(2) / "live1")
+        j.append({"event": "run_start", "part": 2, "run": "live1"})
+        pg.goto(f"{url}/?part=2")
+        pg.wait_for_function("window.wb && window.wb.ready", timeout=30000)
+        pg.click("#runs button")
+        pg.wait_for_function("document.querySelectorAll('#live li').length === 1", timeout=10000)
+        j.append({"event": "shot", "part": 2, "run": "live1", "region": 1, "file": "region_01.jpg"})
+        pg.wait_for_function("document.querySelectorAll('#live li').length === 2", timeout=10000)
+        assert "region 1: shot region_01.jpg" in pg.inner_text("#live")
+        j.append({"event": "run_end", "part": 2, "run": "live1"})
+        pg.wait_for_function("document.querySelectorAll('#live li').length === 3", timeout=10000)
+    assert errors == []

@@ -181,14 +181,21 @@ def _r(a: np.ndarray, nd: int = 2) -> list:
 def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> dict[str, Any]:
     """A plan as the page draws it (mesh frame, mm).
 
-    ``views``: position, unit direction, standoff, footprint radius, reachable
-    and the reason; ``order``: view indices in visiting order; ``samples``:
-    points with how many views cover each (0 = uncovered); ``face_coverage``:
+    ``views``: position, unit direction, reachable and the reason; ``order``:
+    view indices in visiting order; ``samples``: points with how many
+    reachable views cover each (0 = uncovered, -1 = not inspectable);
+    ``coverage`` is the planner's, ``coverage_reachable`` that of the
+    reachable views only; ``face_coverage``:
     per mesh face (full mesh indices), the cover count of its nearest sample,
     -1 for faces not planned.
     """
     cam = res.camera
-    cover = np.asarray(res.cov.sum(axis=0)).ravel().astype(np.int64)
+    reach = res.reach
+    # What will really be shot: unreachable views cover nothing.
+    rows = np.arange(res.n_views) if reach is None else np.flatnonzero([r.reachable for r in reach])
+    cov = res.cov.tocsr()[rows]
+    cover = np.asarray(cov.sum(axis=0)).ravel().astype(np.int64)
+    shot = float((cover[res.inspectable] > 0).mean()) if res.inspectable.any() else 0.0
     cover[~res.inspectable] = -1
     face_cov = np.full(len(mesh.faces), -1, np.int64)
     if len(faces):
@@ -196,7 +203,6 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> di
         _, nn = tree.query(mesh.triangles_center[faces])
         face_cov[faces] = cover[nn]
     views = []
-    reach = res.reach
     for i in range(res.n_views):
         v: dict[str, Any] = {
             "index": i,
@@ -214,6 +220,7 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> di
         "footprint_radius_mm": round(cam.usable_radius_mm, 2),
         "fov_deg": [round(float(np.degrees(a)), 3) for a in cam.fov_rad],
         "coverage": round(res.coverage, 4),
+        "coverage_reachable": round(shot, 4),
         "reach_checked": reach is not None,
         "samples": {"points": _r(res.samples.points, 1), "cover": cover.tolist()},
         "face_coverage": face_cov.tolist(),

@@ -334,7 +334,7 @@ function drawPlan(plan) {
     const c = [corner(-1, -1), corner(1, -1), corner(1, 1), corner(-1, 1)];
     const pts = [];
     for (let i = 0; i < 4; i++) pts.push(P, c[i], c[i], c[(i + 1) % 4]);
-    const fr = new THREE.LineSegments(new THREE.BufferGeometry().setFromPoints(pts), new THREE.LineBasicMaterial({ color, transparent: true, opacity: 0.55 }));
+    const fr = new THREE.LineSegments(new THREE.BufferGeometry().setFromPoints(pts), new THREE.LineBasicMaterial({ color, transparent: true, opacity: 0.4 }));
     fr.name = 'frustum';
     g.add(fr);
     const ring = [];
@@ -369,7 +369,7 @@ function drawPlan(plan) {
   paintFaces();
   const bad = plan.views.filter((v) => !v.reachable).length;
   $('#plan-info').title = plan.notes.join('\n');
-  $('#plan-info').textContent = `${plan.view_count} views (${bad} unreachable${plan.reach_checked ? '' : ': no part pose, reach not checked'}), coverage ${(100 * plan.coverage).toFixed(1)}%, ${unc.length / 3} uncovered samples; area bound ${plan.lower_bound}` + (plan.notes.length ? ' — ' + plan.notes.join('; ') : '');
+  $('#plan-info').textContent = `${plan.view_count} views (${bad} unreachable${plan.reach_checked ? '' : ': no part pose, reach not checked'}), coverage ${(100 * plan.coverage).toFixed(1)}% (reachable views: ${(100 * plan.coverage_reachable).toFixed(1)}%), ${unc.length / 3} uncovered samples; area bound ${plan.lower_bound}` + (plan.notes.length ? ' — ' + plan.notes.join('; ') : '');
   $('#write-regions').disabled = !plan.reach_checked;
 }
 
@@ -398,12 +398,20 @@ $('#write-regions').onclick = () => guarded(async () => {
 });
 
 const tip = $('#tooltip');
+// Where a view's number is drawn: its footprint centre on the surface, mm.
+const labelAt = (v) => new THREE.Vector3(...v.direction).multiplyScalar(wb.plan.standoff_mm).add(new THREE.Vector3(...v.position));
+// Canvas px of view i's number (for tests: hover there to read its tooltip).
+wb.screenOf = (i) => {
+  const r = renderer.domElement.getBoundingClientRect();
+  const p = labelAt(wb.plan.views[i]).project(camera);
+  return [((p.x + 1) / 2) * r.width, ((1 - p.y) / 2) * r.height, p.z];
+};
 function hover(ev) {
   if (!wb.plan || !viewGroup.children.length) { tip.hidden = true; return; }
   const r = renderer.domElement.getBoundingClientRect();
   let best = null, bestD = 14;
   for (const g of viewGroup.children) {
-    const p = new THREE.Vector3(...g.userData.position).project(camera);
+    const p = labelAt(g.userData).project(camera);
     const x = ((p.x + 1) / 2) * r.width, y = ((1 - p.y) / 2) * r.height;
     const d = Math.hypot(x - (ev.clientX - r.left), y - (ev.clientY - r.top));
     if (d < bestD && p.z < 1) { bestD = d; best = g.userData; }
@@ -412,7 +420,8 @@ function hover(ev) {
   tip.hidden = false;
   tip.style.left = ev.clientX - r.left + 12 + 'px';
   tip.style.top = ev.clientY - r.top + 12 + 'px';
-  tip.textContent = `view ${best.index}` + (best.reachable ? '' : ` unreachable: ${best.reason}`);
+  const k = wb.plan.order.indexOf(best.index);
+  tip.textContent = `view ${best.index}` + (k >= 0 ? `, visited ${k + 1} of ${wb.plan.order.length}` : '') + (best.reachable ? '' : `: unreachable: ${best.reason}`);
 }
 
 // ------------------------------------------------------------------ masks
