@@ -74,7 +74,7 @@ def ws(tmp_path) -> Workspace:
 
 @pytest.fixture
 def client(ws):
-    with TestClient(create_app(ws)) as c:
+    with TestClient(create_app(ws), base_url="http://127.0.0.1:8765") as c:
         yield c
 
 
@@ -244,12 +244,49 @@ def test_plan_selection_and_write_regions(client, ws):
 
 
 def test_token_required_off_loopback(ws):
-    with TestClient(create_app(ws, token="s3cret")) as c:
+    with TestClient(create_app(ws, token="s3cret"), base_url="http://192.0.2.1:8765") as c:
         assert c.get("/api/parts").status_code == 401
         assert c.get("/api/parts", headers={"Authorization": "Bearer wrong"}).status_code == 401
         assert c.get("/api/parts", headers={"Authorization": "Bearer s3cret"}).status_code == 200
         assert c.get("/api/parts?token=s3cret").status_code == 200
         assert c.get("/").status_code == 200  # the page itself; it then sends the token
+
+
+def test_loopback_server_refuses_other_host_names_and_non_json(client, ws):
+    before = _snapshot(ws)
+    r = client.get("/api/parts", headers={"Host": "evil.example:8765"})
+    assert r.status_code == 403 and "not a loopback name" in r.json()["error"]
+    assert client.get("/api/parts", headers={"Host": "localhost:8765"}).status_code == 200
+    assert client.get("/api/parts", headers={"Host": "[::1]:8765"}).status_code == 200
+    # A cross-site form post (text/plain) cannot create a part.
+    r = client.post("/api/parts", content=b'{"id": 9, "name": "x"}', headers={"Content-Type": "text/plain"})
+    assert r.status_code == 415
+    assert _snapshot(ws) == before
+
+
+def test_ui_without_the_extra_names_it(monkeypatch):
+    import sys
+
+    from imgpipe.ui.server import ExtraMissing, require_extra
+
+    monkeypatch.setitem(sys.modules, "fastapi", None)  # import fastapi now raises ImportError
+    with pytest.raises(ExtraMissing, match=r"pip install 'imgpipe\[ui\]'"):
+        require_extra()
+
+
+def test_part_new_cli(tmp_path):
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    r = CliRunner().invoke(app, ["part", "new", "4", "--name", "blade 4", "--iso", "800", "-w", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    p = load_part(Workspace(tmp_path).part_toml(4), draft=True)
+    assert (p.id, p.name, p.camera.iso, p.regions) == (4, "blade 4", "800", ())
+    before = Workspace(tmp_path).part_toml(4).read_bytes()
+    r = CliRunner().invoke(app, ["part", "new", "4", "--name", "again", "-w", str(tmp_path)])
+    assert r.exit_code == 2 and "already exists" in r.output
+    assert Workspace(tmp_path).part_toml(4).read_bytes() == before
 
 
 def test_bind_needs_token_off_loopback():

@@ -55,6 +55,7 @@ __all__ = [
     "read_selection",
     "save_selection",
     "grow_region",
+    "warm_meshes",
     "region_image_jpeg",
 ]
 
@@ -516,6 +517,26 @@ def save_selection(ws: Workspace, part_id: int, selection: Any, etag: Optional[s
     return file_etag(path)
 
 
+def _adjacency(c: _MeshCache) -> Any:
+    if c.adjacency is None:
+        n = len(c.mesh.faces)
+        a = c.mesh.face_adjacency
+        m = sp.coo_matrix((np.ones(len(a), bool), (a[:, 0], a[:, 1])), shape=(n, n)).tocsr()
+        c.adjacency = m + m.T
+    return c.adjacency
+
+
+def warm_meshes(ws: Workspace) -> None:
+    """Read, check and index every part's mesh now (GLB, face adjacency), so the first page open is fast."""
+    for pid in ws.parts():
+        try:
+            c = part_mesh(ws, pid)
+            mesh_glb(ws, pid)
+            _adjacency(c)
+        except UIError:
+            continue  # no mesh, or a bad one: the page reports it when the part is opened
+
+
 def grow_region(ws: Workspace, part_id: int, face: Any, tolerance_deg: Any) -> list[int]:
     """Faces reachable from ``face`` across shared edges whose normal is within ``tolerance_deg`` of the seed's."""
     c = part_mesh(ws, part_id)
@@ -525,14 +546,11 @@ def grow_region(ws: Workspace, part_id: int, face: Any, tolerance_deg: Any) -> l
     tol = _finite(tolerance_deg, "tolerance_deg")
     if not 0 <= tol <= 180:
         raise UIError(f"tolerance_deg {tol}: expected 0..180 degrees")
-    if c.adjacency is None:
-        a = c.mesh.face_adjacency
-        c.adjacency = sp.coo_matrix((np.ones(len(a), bool), (a[:, 0], a[:, 1])), shape=(n, n)).tocsr()
-        c.adjacency = c.adjacency + c.adjacency.T
+    adj = _adjacency(c)
     normals = c.mesh.face_normals
     ok = normals @ normals[face] >= math.cos(math.radians(tol)) - 1e-9
     keep = np.flatnonzero(ok)
-    sub = c.adjacency[keep][:, keep]
+    sub = adj[keep][:, keep]
     start = int(np.searchsorted(keep, face))
     order = breadth_first_order(sub, start, directed=False, return_predecessors=False)
     return sorted(int(x) for x in keep[order])

@@ -62,8 +62,11 @@ def check_bind(host: str, token: Optional[str]) -> None:
         )
 
 
-def create_app(ws: Workspace, *, token: Optional[str] = None) -> Any:
-    """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request)."""
+def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True) -> Any:
+    """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request).
+
+    ``warm``: read and index the parts' meshes in a background thread now, so first opens are fast.
+    """
     require_extra()
     # Optional extra, imported here so the rest of imgpipe runs without it.
     from fastapi import FastAPI, File, Request, UploadFile
@@ -72,12 +75,21 @@ def create_app(ws: Workspace, *, token: Optional[str] = None) -> Any:
     from fastapi.staticfiles import StaticFiles
 
     app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
+    if warm:
+        threading.Thread(target=P.warm_meshes, args=(ws,), daemon=True, name="imgpipe-ui-warm").start()
     jobs = Jobs(ws)
     app.state.jobs = jobs
     app.state.workspace = ws
 
     @app.middleware("http")
     async def _auth(request: Request, call_next):
+        if not token:
+            # Without a token only loopback names may address us: a web page elsewhere that re-points
+            # its own host name at 127.0.0.1 (DNS rebinding) gets nothing.
+            h = request.headers.get("host", "")
+            name = h[1:].split("]", 1)[0] if h.startswith("[") else h.split(":", 1)[0]
+            if not is_loopback(name):
+                return JSONResponse({"error": f"Host {name!r} is not a loopback name; open http://127.0.0.1:PORT/"}, status_code=403)
         if token and request.url.path.startswith("/api/"):
             given = request.headers.get("authorization", "").removeprefix("Bearer ").strip() or request.query_params.get("token", "")
             if not hmac.compare_digest(given.encode(), token.encode()):
@@ -103,6 +115,10 @@ def create_app(ws: Workspace, *, token: Optional[str] = None) -> Any:
         return JSONResponse({"error": f"{where or 'request'}: {err.get('msg', 'invalid')}"}, status_code=422)
 
     async def _json(request: Request) -> Any:
+        body = await request.body()
+        # JSON only: a cross-site form cannot send application/json without a CORS preflight, which we never grant.
+        if body and request.headers.get("content-type", "").split(";")[0].strip() != "application/json":
+            raise P.UIError("request body: expected Content-Type: application/json", status=415)
         try:
             return json.loads(await request.body() or b"null")
         except ValueError:

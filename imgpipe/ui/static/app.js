@@ -133,7 +133,7 @@ $('#mesh-file').addEventListener('change', (ev) => guarded(async () => {
 
 // ------------------------------------------------------------------ 3D view
 const wrap = $('#canvas-wrap');
-const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+const renderer = new THREE.WebGLRenderer({ antialias: false, preserveDrawingBuffer: true });
 renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
 wrap.appendChild(renderer.domElement);
 const scene = new THREE.Scene();
@@ -157,16 +157,24 @@ planGroup.name = 'plan';
 scene.add(viewGroup, planGroup);
 wb.viewGroup = viewGroup;
 
+// Render on demand, not in a loop: software GL (no GPU) on a shared machine makes every frame count.
+let frames = 0, pending = false;
+function requestRender() {
+  if (pending) return;
+  pending = true;
+  requestAnimationFrame(() => { pending = false; renderer.render(scene, camera); wb.frames = ++frames; });
+}
+controls.addEventListener('change', requestRender);
+
 function resize() {
   const w = wrap.clientWidth, h = Math.max(wrap.clientHeight, 300);
   renderer.setSize(w, h, false);
   camera.aspect = w / h;
   camera.updateProjectionMatrix();
+  requestRender();
 }
 new ResizeObserver(resize).observe(wrap);
 resize();
-let frames = 0;
-renderer.setAnimationLoop(() => { controls.update(); renderer.render(scene, camera); frames++; wb.frames = frames; });
 
 const COLORS = { 0: [0.72, 0.74, 0.76], 1: [0.2, 0.72, 0.35], 2: [0.42, 0.25, 0.55] };
 
@@ -187,6 +195,7 @@ function paintFaces() {
     for (let k = 0; k < 3; k++) col.setXYZ(3 * f + k, c[0], c[1], c[2]);
   }
   col.needsUpdate = true;
+  requestRender();
   const n1 = wb.sel.reduce((a, v) => a + (v === 1), 0), n2 = wb.sel.reduce((a, v) => a + (v === 2), 0);
   $('#sel-info').textContent = `${wb.faces} faces: ${n1} to inspect${n1 ? '' : ' (none chosen: all)'}, ${n2} excluded`;
 }
@@ -200,9 +209,13 @@ function clearMesh() {
 
 async function loadMesh() {
   const t0 = performance.now();
+  const T = wb.timings = {};
+  const mark = (k) => { T[k] = Math.round(performance.now() - t0); };
   const r = await api('GET', `/api/parts/${wb.part}/mesh.glb`, undefined, { raw: true });
   const buf = await r.arrayBuffer();
+  mark('fetch');
   const gltf = await new GLTFLoader().parseAsync(buf, '');
+  mark('parse');
   let src = null;
   gltf.scene.traverse((o) => { if (o.isMesh && !src) src = o; });
   src.updateMatrixWorld(true);
@@ -210,28 +223,43 @@ async function loadMesh() {
   geom.applyMatrix4(src.matrixWorld); // glTF is y-up: trimesh's exporter adds the z-up -> y-up node transform
   geom.deleteAttribute('normal');
   geom.computeVertexNormals();
+  mark('nonindexed');
   const n = geom.getAttribute('position').count / 3;
   geom.setAttribute('color', new THREE.BufferAttribute(new Float32Array(n * 9), 3));
-  geom.computeBoundsTree({ indirect: true }); // indirect: keeps triangle order = mesh face order
   clearMesh();
-  partMesh = new THREE.Mesh(geom, new THREE.MeshStandardMaterial({ vertexColors: true, roughness: 0.6, metalness: 0.1, side: THREE.DoubleSide }));
+  partMesh = new THREE.Mesh(geom, new THREE.MeshLambertMaterial({ vertexColors: true, side: THREE.DoubleSide }));
   scene.add(partMesh);
+  wb.mesh = partMesh;
   wb.faces = n;
   const pos = geom.getAttribute('position').array;
   centroids = new Float32Array(n * 3);
   for (let f = 0; f < n; f++) for (let k = 0; k < 3; k++) centroids[3 * f + k] = (pos[9 * f + k] + pos[9 * f + 3 + k] + pos[9 * f + 6 + k]) / 3;
+  mark('centroids');
   const saved = await api('GET', `/api/parts/${wb.part}/selection`);
+  mark('selection');
   wb.sel = new Uint8Array(n);
   for (const f of saved.faces) wb.sel[f] = 1;
   for (const f of saved.exclude) wb.sel[f] = 2;
   paintFaces();
+  mark('paint');
   geom.computeBoundingSphere();
   const s = geom.boundingSphere;
   controls.target.copy(s.center);
   camera.position.copy(s.center).add(new THREE.Vector3(1.6, -1.6, 1.2).multiplyScalar(s.radius * 1.4));
   camera.near = s.radius / 100; camera.far = s.radius * 100 + 2000;
   camera.updateProjectionMatrix();
+  controls.update();
+  requestRender();
   wb.meshLoadMs = performance.now() - t0;
+  requestRender();
+  // The BVH (fast picking) is built once the mesh is on screen: a click before that still picks, by brute force.
+  requestAnimationFrame(() => requestAnimationFrame(() => {
+    mark('frame');
+    setTimeout(() => {
+      if (partMesh && partMesh.geometry === geom) geom.computeBoundsTree({ indirect: true }); // indirect: triangle order = face order
+      mark('bvh');
+    }, 0);
+  }));
 }
 
 const ray = new THREE.Raycaster();
@@ -371,6 +399,7 @@ function drawPlan(plan) {
   $('#plan-info').title = plan.notes.join('\n');
   $('#plan-info').textContent = `${plan.view_count} views (${bad} unreachable${plan.reach_checked ? '' : ': no part pose, reach not checked'}), coverage ${(100 * plan.coverage).toFixed(1)}% (reachable views: ${(100 * plan.coverage_reachable).toFixed(1)}%), ${unc.length / 3} uncovered samples; area bound ${plan.lower_bound}` + (plan.notes.length ? ' — ' + plan.notes.join('; ') : '');
   $('#write-regions').disabled = !plan.reach_checked;
+  requestRender();
 }
 
 $('#plan').onclick = () => guarded(async () => {
