@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from pathlib import Path
 
 import cv2
@@ -15,7 +16,10 @@ import trimesh
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 
-from fastapi.testclient import TestClient  # noqa: E402
+with warnings.catch_warnings():
+    # Starlette asks for httpx2 over httpx; both work, httpx is the one installed.
+    warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
+    from fastapi.testclient import TestClient  # noqa: E402
 
 from imgpipe.config import load_part  # noqa: E402
 from imgpipe.ui import parts as P  # noqa: E402

@@ -139,6 +139,19 @@ def test_draw_polygon_mask_and_save(ws, browser):
         assert p.region(1).mask.kind == "polygon" and got.shape == (4, 2)
         assert np.abs(got - np.array(pts)).max() <= 1.0  # within a pixel of where it was clicked
         assert comment in ws.part_toml(2).read_text()
+        # Edit it: drag the third corner elsewhere, save again.
+        b = pg.locator("#mask-canvas").bounding_box()
+        sx, sy = b["width"] / 640, b["height"] / 480
+        pg.mouse.move(b["x"] + 420 * sx, b["y"] + 400 * sy)
+        pg.mouse.down()
+        pg.mouse.move(b["x"] + 460 * sx, b["y"] + 300 * sy, steps=4)
+        pg.mouse.up()
+        pg.evaluate("document.querySelector('#msg').textContent = ''")
+        pg.click("#save-mask")
+        pg.wait_for_function("document.querySelector('#msg').textContent.includes('mask saved')", timeout=10000)
+        got = np.array(load_part(ws.part_toml(2), draft=True).region(1).mask.polygon)
+        want = np.array([pts[0], pts[1], (460, 300), pts[3]])
+        assert np.abs(got - want).max() <= 1.0, got
     assert errors == []
 
 

@@ -46,7 +46,7 @@ def require_extra() -> None:
     try:
         import fastapi  # noqa: F401  (optional extra)
         import uvicorn  # noqa: F401
-        import multipart  # noqa: F401
+        import python_multipart  # noqa: F401
     except ImportError as e:
         raise ExtraMissing(f"imgpipe ui needs the web stack ({e.name} is missing): {INSTALL_HINT}") from None
 

@@ -505,6 +505,8 @@ function drawMask() {
     ctx.restore();
     shapePath(m);
     ctx.strokeStyle = '#00e676'; ctx.lineWidth = 2; ctx.stroke();
+    ctx.fillStyle = '#00e676';
+    for (const [x, y] of handles(m)) ctx.fillRect(x * mk.scale - 4, y * mk.scale - 4, 8, 8);
   }
   if (mk.poly.length) {
     const s = mk.scale;
@@ -520,8 +522,35 @@ const shape = () => document.querySelector('input[name=shape]:checked').value;
 const toPx = (ev) => { const r = cv.getBoundingClientRect(); return [((ev.clientX - r.left) / r.width) * mk.size[0], ((ev.clientY - r.top) / r.height) * mk.size[1]]; };
 const r1 = (v) => Math.round(v * 10) / 10;
 
+// Edit handles of the current mask (calibration px): polygon corners, rect corners, circle centre and rim.
+function handles(m) {
+  if (!m) return [];
+  if (m.polygon) return m.polygon.map((q) => [q[0], q[1]]);
+  if (m.rect) { const [x, y, w, h] = m.rect; return [[x, y], [x + w, y], [x + w, y + h], [x, y + h]]; }
+  if (m.circle) { const [x, y, r] = m.circle; return [[x, y], [x + r, y]]; }
+  return [];
+}
+function moveHandle(m, i, p) {
+  const q = [r1(p[0]), r1(p[1])];
+  if (m.polygon) { const poly = m.polygon.map((v) => v.slice()); poly[i] = q; return { polygon: poly }; }
+  if (m.rect) {
+    const c = handles(m), o = c[(i + 2) % 4];
+    return { rect: [r1(Math.min(o[0], q[0])), r1(Math.min(o[1], q[1])), r1(Math.abs(q[0] - o[0])), r1(Math.abs(q[1] - o[1]))] };
+  }
+  const [x, y, r] = m.circle;
+  return i === 0 ? { circle: [q[0], q[1], r] } : { circle: [x, y, r1(Math.hypot(q[0] - x, q[1] - y))] };
+}
+function handleAt(p) {
+  const tol = 8 / mk.scale; // 8 screen px
+  const hs = handles(mk.mask);
+  for (let i = 0; i < hs.length; i++) if (Math.hypot(hs[i][0] - p[0], hs[i][1] - p[1]) <= tol) return i;
+  return -1;
+}
+
 cv.addEventListener('pointerdown', (ev) => {
   const p = toPx(ev);
+  const h = mk.poly.length ? -1 : handleAt(p);
+  if (h >= 0) { mk.drag = { handle: h, mask: mk.mask }; cv.setPointerCapture(ev.pointerId); return; }
   if (shape() === 'polygon') { mk.poly.push([r1(p[0]), r1(p[1])]); drawMask(); return; }
   mk.drag = { start: p, mask: null };
   cv.setPointerCapture(ev.pointerId);
@@ -530,6 +559,7 @@ cv.addEventListener('pointermove', (ev) => {
   const p = toPx(ev);
   if (mk.poly.length) { mk.hover = p; drawMask(); return; }
   if (!mk.drag) return;
+  if (mk.drag.handle !== undefined) { mk.drag.mask = moveHandle(mk.mask, mk.drag.handle, p); drawMask(); return; }
   const [x0, y0] = mk.drag.start;
   mk.drag.mask = shape() === 'rect'
     ? { rect: [r1(Math.min(x0, p[0])), r1(Math.min(y0, p[1])), r1(Math.abs(p[0] - x0)), r1(Math.abs(p[1] - y0))] }
