@@ -216,3 +216,33 @@ def test_unreachable_view_reason_on_hover_and_live_run(ws, browser):
         j.append({"event": "run_end", "part": 2, "run": "live1"})
         pg.wait_for_function("document.querySelectorAll('#live li').length === 3", timeout=10000)
     assert errors == []
+
+
+def test_brush_paints_faces_within_its_radius(ws, browser):
+    errors: list = []
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=1", errors)
+        pg.check("input[name=tool][value=brush]")
+        pg.check("input[name=mark][value='2']")
+        pg.fill("#brush", "20")
+        pg.dispatch_event("#brush", "input")
+        box = pg.locator("#canvas-wrap canvas").bounding_box()
+        cx, cy = box["width"] / 2, box["height"] / 2
+        cam_before = pg.evaluate("wb.camera.position.toArray()")
+        hit = pg.evaluate(f"(() => {{ const f = wb.pickAt({cx}, {cy}); return f; }})()")
+        assert hit >= 0
+        pg.mouse.move(box["x"] + cx, box["y"] + cy)
+        pg.mouse.down()
+        pg.mouse.up()
+        sel = np.array(pg.evaluate("Array.from(wb.sel)"))
+        painted = np.flatnonzero(sel == 2)
+        mesh = P.part_mesh(ws, 1).mesh
+        centre = mesh.triangles_center[hit]
+        d = np.linalg.norm(mesh.triangles_center - centre, axis=1)
+        # Every face whose centroid is within 20 mm of the hit point, give or take the hit's offset in its face.
+        tri = mesh.triangles[hit]
+        slack = np.linalg.norm(tri - centre, axis=1).max()
+        assert set(np.flatnonzero(d <= 20 - slack)) <= set(painted) <= set(np.flatnonzero(d <= 20 + slack))
+        assert len(painted) > 1
+        assert pg.evaluate("wb.camera.position.toArray()") == cam_before  # a brush stroke does not turn the view
+    assert errors == []

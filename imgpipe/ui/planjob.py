@@ -105,6 +105,8 @@ class Job:
     result: Optional[PlanResult] = None
     view: Optional[dict[str, Any]] = None
     mesh_key: Any = None
+    #: The part pose used for reachability when it came from cell.toml (written to part.toml with the regions).
+    cell_pose: Optional[tuple] = None
 
     def status(self) -> dict[str, Any]:
         return {
@@ -134,7 +136,7 @@ class Jobs:
         mc = part_mesh(self.ws, part_id)  # raises for a wrong part / no mesh before the job exists
         sel = read_selection(self.ws, part_id)
         try:
-            reach, _src = _reach(self.ws, part_id)
+            reach, src = _reach(self.ws, part_id)
         except ConfigError as e:
             raise UIError(str(e)) from None
         faces = _selected_faces(len(mc.mesh.faces), sel)
@@ -142,6 +144,8 @@ class Jobs:
             raise UIError("selection: no faces left to inspect (everything is excluded); select a surface")
         with self._lock:
             job = Job(f"plan-{next(self._ids)}", part_id, mesh_key=mc.key)
+            if reach is not None and src.startswith("cell.toml"):
+                job.cell_pose = (reach.part_position_mm, reach.part_rotvec_rad)
             self._jobs[job.id] = job
             for old in list(self._jobs)[: -self.KEEP]:
                 del self._jobs[old]
@@ -250,7 +254,9 @@ def write_regions(ws: Workspace, jobs: Jobs, part_id: int, job_id: str, etag: Op
     # comment-keeping) edit, and the outer one then finds its own copy unchanged and writes nothing.
     with conditional_edit(path, etag):
         try:
-            info = write_part_regions(job.result, path, part_id, force=force)
+            # As `imgpipe plan --part`: the pose the TCP poses were computed with goes into part.toml
+            # unless it came from there.
+            info = write_part_regions(job.result, path, part_id, force=force, pose=job.cell_pose)
         except ConfigError as e:
             raise UIError(str(e), status=409) from None
     return {**info, "etag": file_etag(path)}

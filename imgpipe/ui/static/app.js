@@ -113,9 +113,9 @@ async function openPart(id) {
   $('#part-box').hidden = false;
   const st = await refreshState();
   clearPlan();
-  if (st.has_mesh) await loadMesh(); else clearMesh();
-  await loadRuns();
-  if (st.regions.length) await openRegion();
+  if (st.has_mesh) await guarded(loadMesh); else clearMesh();
+  await guarded(loadRuns);
+  await guarded(openRegion);
   wb.ready = true;
   say(`part ${id} open`);
 }
@@ -147,6 +147,7 @@ const sun = new THREE.DirectionalLight(0xffffff, 1.6);
 sun.position.set(1, -1, 2);
 scene.add(sun);
 wb.scene = scene;
+wb.camera = camera;
 
 let partMesh = null;       // THREE.Mesh, non-indexed: triangle i = mesh face i
 let centroids = null;      // Float32Array (faces * 3), mm
@@ -296,7 +297,7 @@ renderer.domElement.addEventListener('pointerdown', (ev) => {
     const hit = pick(ev);
     if (hit) { painting = true; controls.enabled = false; brushAt(hit.point); }
   }
-});
+}, { capture: true }); // before OrbitControls' own listener: a brush stroke must not also rotate the view
 renderer.domElement.addEventListener('pointermove', (ev) => {
   if (painting) { const hit = pick(ev); if (hit) brushAt(hit.point); return; }
   hover(ev);
@@ -466,7 +467,12 @@ $('#region-select').onchange = () => guarded(openRegion);
 
 async function openRegion() {
   const r = currentRegion();
-  if (!r) return;
+  if (!r) {
+    mk.img = null; mk.mask = null; mk.poly = [];
+    ctx.clearRect(0, 0, cv.width, cv.height);
+    $('#mask-info').textContent = 'no regions yet';
+    return;
+  }
   mk.mask = r.mask && typeof r.mask === 'object' ? r.mask : null;
   mk.poly = [];
   mk.img = null;
