@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from test_ui_api import make_workspace  # noqa: E402
 
 from benchmarks.conftest import report  # noqa: E402
+from imgpipe.ui import meshes as M  # noqa: E402
 from imgpipe.ui import parts as P  # noqa: E402
 from imgpipe.ui.server import background_server  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
@@ -42,7 +43,7 @@ def ws(tmp_path_factory):
     w = Workspace(root)
     P.new_part(w, 3, "200k-face sphere")
     big = trimesh.creation.uv_sphere(radius=150.0, count=[224, 224])
-    P.save_mesh(w, 3, "sphere.stl", big.export(file_type="stl"), P.file_etag(w.part_toml(3)))
+    M.save_mesh(w, 3, "sphere.stl", big.export(file_type="stl"), P.file_etag(w.part_toml(3)))
     return w
 
 

@@ -22,6 +22,7 @@ with warnings.catch_warnings():
     from fastapi.testclient import TestClient  # noqa: E402
 
 from imgpipe.config import load_part  # noqa: E402
+from imgpipe.ui import meshes as M  # noqa: E402
 from imgpipe.ui import parts as P  # noqa: E402
 from imgpipe.ui.server import create_app  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
@@ -61,7 +62,7 @@ def make_workspace(root: Path) -> Path:
     ws = Workspace(root)
     P.new_part(ws, 1, "box plate")
     data = box_mesh().export(file_type="stl")
-    P.save_mesh(ws, 1, "box.stl", data, P.file_etag(ws.part_toml(1)))
+    M.save_mesh(ws, 1, "box.stl", data, P.file_etag(ws.part_toml(1)))
     P.new_part(ws, 2, "manual vane")
     with open(ws.part_toml(2), "a") as f:
         f.write(MANUAL_REGIONS)
@@ -202,7 +203,7 @@ def test_mask_image_upload(client, ws):
 
 
 def test_grow_by_normal_angle_on_the_box(client, ws):
-    m = P.part_mesh(ws, 1).mesh
+    m = M.part_mesh(ws, 1).mesh
     top = int(np.flatnonzero(m.face_normals[:, 2] > 0.99)[0])
     faces = client.post("/api/parts/1/grow", json={"face": top, "tolerance_deg": 10}).json()["faces"]
     # Exactly the top face of the box: every face with normal +z, nothing else.
@@ -223,7 +224,7 @@ def _plan(client, pid=1):
 
 
 def test_plan_selection_and_write_regions(client, ws):
-    m = P.part_mesh(ws, 1).mesh
+    m = M.part_mesh(ws, 1).mesh
     top = np.flatnonzero(m.face_normals[:, 2] > 0.99).tolist()
     r = client.put("/api/parts/1/selection", json={"faces": top, "exclude": []}, headers={"If-Match": _etag(client, 1)})
     assert r.status_code == 200, r.text

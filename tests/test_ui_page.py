@@ -22,6 +22,7 @@ sync_api = pytest.importorskip("playwright.sync_api")
 from test_ui_api import make_workspace  # noqa: E402
 
 from imgpipe.config import load_part  # noqa: E402
+from imgpipe.ui import meshes as M  # noqa: E402
 from imgpipe.ui import parts as P  # noqa: E402
 from imgpipe.ui.planjob import CameraModel, CoverParams, _reach, _selected_faces, plan_selection  # noqa: E402
 from imgpipe.ui.server import background_server  # noqa: E402
@@ -70,13 +71,13 @@ def test_select_plan_frusta_and_canvas(ws, browser):
     errors: list = []
     with background_server(ws) as url:
         pg = _open(browser, f"{url}/?part=1", errors)
-        assert pg.evaluate("wb.faces") == len(P.part_mesh(ws, 1).mesh.faces)
+        assert pg.evaluate("wb.faces") == len(M.part_mesh(ws, 1).mesh.faces)
         canvas = pg.locator("#canvas-wrap canvas")
         before = _canvas_pixels(canvas)
         box = canvas.bounding_box()
         # The camera looks down on the box from above: the middle of the canvas is its top face.
         face = pg.evaluate(f"wb.pickAt({box['width'] / 2}, {box['height'] / 2})")
-        normals = P.part_mesh(ws, 1).mesh.face_normals
+        normals = M.part_mesh(ws, 1).mesh.face_normals
         assert face >= 0 and normals[face][2] > 0.99
         pg.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
         pg.wait_for_function("wb.sel.some(v => v === 1)", timeout=10000)
@@ -91,8 +92,8 @@ def test_select_plan_frusta_and_canvas(ws, browser):
         drawn = pg.evaluate("(() => { let n = 0; wb.viewGroup.traverse(o => { if (o.name === 'frustum') n++; }); return n; })()")
         rings = pg.evaluate("(() => { let n = 0; wb.viewGroup.traverse(o => { if (o.name === 'footprint') n++; }); return n; })()")
         # The plan's view count, recomputed here from the saved selection with the same planner call.
-        mesh = P.part_mesh(ws, 1).mesh
-        faces = _selected_faces(len(mesh.faces), P.read_selection(ws, 1))
+        mesh = M.part_mesh(ws, 1).mesh
+        faces = _selected_faces(len(mesh.faces), M.read_selection(ws, 1))
         ref = plan_selection(mesh, faces, camera=CameraModel(), seed=0, area_per_sample_mm2=100.0, params=CoverParams(), reach=_reach(ws, 1)[0])
         assert drawn == rings == ref.n_views == pg.evaluate("wb.plan.view_count") >= 1
         pg.wait_for_timeout(300)
@@ -236,7 +237,7 @@ def test_brush_paints_faces_within_its_radius(ws, browser):
         pg.mouse.up()
         sel = np.array(pg.evaluate("Array.from(wb.sel)"))
         painted = np.flatnonzero(sel == 2)
-        mesh = P.part_mesh(ws, 1).mesh
+        mesh = M.part_mesh(ws, 1).mesh
         centre = mesh.triangles_center[hit]
         d = np.linalg.norm(mesh.triangles_center - centre, axis=1)
         # Every face whose centroid is within 20 mm of the hit point, give or take the hit's offset in its face.

@@ -9,7 +9,6 @@ import typer
 
 from imgpipe.cli._common import WorkspaceOpt, console, fail, workspace
 from imgpipe.config import ConfigError
-from imgpipe.ui.server import ExtraMissing, check_bind, require_extra, serve
 
 
 def ui_cmd(
@@ -23,6 +22,9 @@ def ui_cmd(
     Serves http://127.0.0.1:8765/ until Ctrl-C. Needs the [ui] extra
     (pip install 'imgpipe[ui]'). Exit 0 ok, 2 bad input.
     """
+    # Heavy (the planner, the web stack): imported when the command runs, so `imgpipe --help` stays fast.
+    from imgpipe.ui.server import ExtraMissing, check_bind, require_extra, serve
+
     try:
         check_bind(host, token)
         require_extra()

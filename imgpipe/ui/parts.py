@@ -1,4 +1,4 @@
-"""Part files as the workbench edits them: create a part, read its state, save masks, meshes and selections.
+"""Part files as the workbench edits them: create a part, read its state, save masks.
 
 Every write is atomic (temporary file, fsync, rename) and keeps part.toml's
 comments (tomlkit, :func:`imgpipe.config.edit_toml`). Every write that edits
@@ -9,7 +9,7 @@ silent overwrite. Bad input raises :class:`UIError` before anything is written.
 
 No web framework here: the server (:mod:`imgpipe.ui.server`) maps these
 exceptions to HTTP status codes, and ``imgpipe part new`` calls
-:func:`new_part` directly.
+:func:`new_part` directly. Meshes and surface selections: :mod:`imgpipe.ui.meshes`.
 """
 
 from __future__ import annotations
@@ -19,49 +19,35 @@ import hashlib
 import json
 import math
 import threading
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Optional
 
 import cv2
 import numpy as np
-import scipy.sparse as sp
 import tomlkit
-import trimesh
-from scipy.sparse.csgraph import breadth_first_order
 
 from imgpipe.config import CameraSettings, ConfigError, MaskSpec, Part, edit_toml, load_part
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image
-from imgpipe.plan.mesh import MeshError, load_mesh
 from imgpipe.workspace import Workspace
 
 __all__ = [
     "UIError",
     "NotFound",
     "Stale",
-    "MESH_EXTS",
-    "SELECTION_NAME",
+    "MAX_UPLOAD",
     "list_parts",
     "new_part",
     "part_state",
+    "existing_part",
+    "raw_doc",
     "file_etag",
     "conditional_edit",
     "load_draft",
     "save_mask",
     "save_mask_image",
-    "save_mesh",
-    "part_mesh",
-    "mesh_glb",
-    "read_selection",
-    "save_selection",
-    "grow_region",
-    "warm_meshes",
     "region_image_jpeg",
 ]
 
-MESH_EXTS = (".stl", ".ply", ".obj")
-#: The saved surface selection, beside part.toml (named in ``[part] selection``).
-SELECTION_NAME = "selection.json"
 #: Largest upload accepted (mesh or mask image), bytes.
 MAX_UPLOAD = 256 << 20
 
@@ -104,7 +90,8 @@ def _check_part_id(part_id: Any) -> int:
     return part_id
 
 
-def _existing(ws: Workspace, part_id: int) -> Path:
+def existing_part(ws: Workspace, part_id: int) -> Path:
+    """The part.toml of an existing part; :class:`NotFound` naming the known parts otherwise."""
     path = ws.part_toml(_check_part_id(part_id))
     if not path.is_file():
         known = ", ".join(str(p) for p in ws.parts()) or "none"
@@ -189,7 +176,8 @@ def load_draft(ws: Workspace, part_id: int) -> Part:
     return load_part(ws.part_toml(part_id), masks_dir=ws.masks_dir(part_id), draft=True)
 
 
-def _raw_doc(path: Path) -> tuple[Optional[dict[str, Any]], str]:
+def raw_doc(path: Path) -> tuple[Optional[dict[str, Any]], str]:
+    """part.toml as plain data without validation, and the read error ("" when none)."""
     try:
         return tomlkit.parse(path.read_text(encoding="utf-8")).unwrap(), ""
     except (OSError, UnicodeDecodeError, tomlkit.exceptions.ParseError) as e:
@@ -206,7 +194,7 @@ def part_state(ws: Workspace, part_id: int) -> dict[str, Any]:
     "no image yet"), ``has_image`` (the file exists), ``size`` ([w, h] px or
     None) and ``mask`` as written in part.toml.
     """
-    path = _existing(ws, part_id)
+    path = existing_part(ws, part_id)
     etag = file_etag(path)
     error = ""
     part: Optional[Part] = None
@@ -214,7 +202,7 @@ def part_state(ws: Workspace, part_id: int) -> dict[str, Any]:
         part = load_draft(ws, part_id)
     except ConfigError as e:
         error = str(e)
-    raw, raw_err = _raw_doc(path)
+    raw, raw_err = raw_doc(path)
     error = error or raw_err
     raw = raw or {}
     head = raw.get("part", {}) if isinstance(raw.get("part"), dict) else {}
@@ -279,7 +267,8 @@ def _region_table(doc: tomlkit.TOMLDocument, path: Path, region_id: Any) -> Any:
     raise NotFound(f"{path.name}: no [[region]] with id = {region_id}; regions: {ids}")
 
 
-def _finite(v: Any, what: str) -> float:
+def finite(v: Any, what: str) -> float:
+    """``v`` as a float when it is a finite number (not a bool); UIError naming ``what`` otherwise."""
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise UIError(f"{what}: expected a finite number; got {v!r}")
     return float(v)
@@ -294,7 +283,7 @@ def _check_mask(mask: Any, size: Optional[tuple[int, int]]) -> dict[str, Any]:
     if n is not None:
         if not isinstance(v, list) or len(v) != n:
             raise UIError(f"mask.{kind}: expected {n} numbers; got {json.dumps(v)[:80]}")
-        vals = [round(_finite(x, f"mask.{kind}"), 1) for x in v]
+        vals = [round(finite(x, f"mask.{kind}"), 1) for x in v]
     else:
         if not isinstance(v, list) or len(v) < 3:
             got = len(v) if isinstance(v, list) else type(v).__name__
@@ -305,7 +294,7 @@ def _check_mask(mask: Any, size: Optional[tuple[int, int]]) -> dict[str, Any]:
         for p in v:
             if not isinstance(p, list) or len(p) != 2:
                 raise UIError(f"mask.polygon: each point is [x, y]; got {json.dumps(p)[:40]}")
-            vals.append([round(_finite(x, "mask.polygon"), 1) for x in p])
+            vals.append([round(finite(x, "mask.polygon"), 1) for x in p])
         area = 0.5 * abs(sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(vals, vals[1:] + vals[:1])))
         if area < 1.0:
             raise UIError("mask.polygon: the polygon encloses no area (points on one line?); draw at least 3 corners")
@@ -342,7 +331,7 @@ def _region_size(ws: Workspace, part_id: int, table: Any) -> Optional[tuple[int,
 
 def save_mask(ws: Workspace, part_id: int, region_id: int, mask: Any, etag: Optional[str]) -> str:
     """Set region ``region_id``'s ``mask = {rect|circle|polygon = ...}`` (calibration px); returns the new etag."""
-    path = _existing(ws, part_id)
+    path = existing_part(ws, part_id)
     with conditional_edit(path, etag) as doc:
         t = _region_table(doc, path, region_id)
         value = _check_mask(mask, _region_size(ws, part_id, t))
@@ -359,7 +348,7 @@ def save_mask_image(ws: Workspace, part_id: int, region_id: int, data: bytes, et
     Any non-black pixel keeps. The image must decode and, when the region has
     a calibration image, be exactly its size. Returns the new etag.
     """
-    path = _existing(ws, part_id)
+    path = existing_part(ws, part_id)
     if not data:
         raise UIError("mask image: the upload is empty")
     if len(data) > MAX_UPLOAD:
@@ -384,182 +373,10 @@ def save_mask_image(ws: Workspace, part_id: int, region_id: int, data: bytes, et
     return file_etag(path)
 
 
-def save_mesh(ws: Workspace, part_id: int, filename: str, data: bytes, etag: Optional[str]) -> str:
-    """Store an uploaded STL/PLY/OBJ (mm) as ``calibration/part_<N>/mesh.<ext>``, set ``[part] mesh``; returns the etag.
-
-    The mesh is loaded and checked (:func:`imgpipe.plan.load_mesh`) from the
-    uploaded bytes before anything is written.
-    """
-    path = _existing(ws, part_id)
-    ext = Path(filename or "").suffix.lower()
-    if ext not in MESH_EXTS:
-        raise UIError(f"{filename or 'upload'}: not a mesh file; expected {', '.join(MESH_EXTS)} (mm)")
-    if not data:
-        raise UIError(f"{filename}: the upload is empty")
-    if len(data) > MAX_UPLOAD:
-        raise UIError(f"{filename}: {len(data)} bytes is more than {MAX_UPLOAD} bytes; decimate the mesh", status=413)
-    target = ws.part_dir(part_id) / f"mesh{ext}"
-    tmp = target.with_name(f".upload-{threading.get_ident()}{ext}")
-    try:
-        tmp.write_bytes(data)
-        try:
-            load_mesh(tmp)
-        except MeshError as e:
-            raise UIError(str(e).replace(str(tmp), filename)) from None
-        with conditional_edit(path, etag) as doc:
-            atomic_write_bytes(target, data)
-            doc["part"]["mesh"] = target.name
-            if "selection" in doc["part"]:
-                del doc["part"]["selection"]  # face indices of another mesh
-    finally:
-        tmp.unlink(missing_ok=True)
-    _MESHES.pop(target.resolve(), None)
-    return file_etag(path)
-
-
-@dataclass
-class _MeshCache:
-    key: tuple[int, int]
-    mesh: trimesh.Trimesh
-    glb: Optional[bytes] = None
-    adjacency: Optional[Any] = None
-
-
-_MESHES: dict[Path, _MeshCache] = {}
-
-
-def _mesh_path(ws: Workspace, part_id: int) -> Path:
-    path = _existing(ws, part_id)
-    raw, err = _raw_doc(path)
-    mesh = (raw or {}).get("part", {}).get("mesh")
-    if not isinstance(mesh, str) or not mesh:
-        raise NotFound(f"{path.name}: part {part_id} has no [part] mesh = \"FILE\"; upload a mesh (STL/PLY/OBJ, mm)")
-    mp = (ws.part_dir(part_id) / mesh).resolve()
-    if ws.part_dir(part_id).resolve() not in mp.parents:
-        raise UIError(f"{path.name}: key 'part.mesh': {mesh!r} is outside calibration/part_{part_id}/; expected a file name there")
-    if not mp.is_file():
-        raise NotFound(f"{path.name}: key 'part.mesh': {mesh} not found in calibration/part_{part_id}/")
-    return mp
-
-
-def part_mesh(ws: Workspace, part_id: int) -> _MeshCache:
-    """The part's mesh (mm, as :func:`imgpipe.plan.load_mesh` checks and repairs it), cached by file mtime and size.
-
-    Face indices everywhere in the workbench (selection, picking, heat map)
-    are indices into this mesh's faces.
-    """
-    mp = _mesh_path(ws, part_id)
-    st = mp.stat()
-    key = (st.st_mtime_ns, st.st_size)
-    c = _MESHES.get(mp)
-    if c is None or c.key != key:
-        try:
-            lm = load_mesh(mp)
-        except MeshError as e:
-            raise UIError(str(e)) from None
-        c = _MeshCache(key, lm.mesh)
-        _MESHES[mp] = c
-    return c
-
-
-def mesh_glb(ws: Workspace, part_id: int) -> bytes:
-    """The part's mesh as binary glTF (trimesh's exporter), faces in mesh order, mm."""
-    c = part_mesh(ws, part_id)
-    if c.glb is None:
-        m = trimesh.Trimesh(c.mesh.vertices, c.mesh.faces, process=False)
-        c.glb = m.export(file_type="glb")
-    return c.glb
-
-
-def read_selection(ws: Workspace, part_id: int) -> dict[str, list[int]]:
-    """The saved selection ``{"faces": [...], "exclude": [...]}`` (face indices), empty lists when none."""
-    path = _existing(ws, part_id)
-    raw, _ = _raw_doc(path)
-    name = (raw or {}).get("part", {}).get("selection")
-    if not isinstance(name, str):
-        return {"faces": [], "exclude": []}
-    sp = ws.part_dir(part_id) / name
-    try:
-        d = json.loads(sp.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise NotFound(f"{path.name}: key 'part.selection': {name} not found in calibration/part_{part_id}/") from None
-    except (OSError, ValueError) as e:
-        raise UIError(f"{sp}: not a selection file ({' '.join(str(e).split())}); save the selection again") from None
-    n = len(part_mesh(ws, part_id).mesh.faces)
-    return {k: _face_list(d.get(k, []), n, f"{sp.name}: {k}") for k in ("faces", "exclude")}
-
-
-def _face_list(v: Any, n: int, what: str) -> list[int]:
-    if not isinstance(v, list):
-        raise UIError(f"{what}: expected a list of face indices; got {type(v).__name__}")
-    for f in v:
-        if isinstance(f, bool) or not isinstance(f, int) or not 0 <= f < n:
-            raise UIError(f"{what}: face {f!r} is not a face index 0..{n - 1} of the part's mesh")
-    return sorted(set(v))
-
-
-def save_selection(ws: Workspace, part_id: int, selection: Any, etag: Optional[str]) -> str:
-    """Save ``{"faces": [...], "exclude": [...]}`` as calibration/part_<N>/selection.json and name it
-    in ``[part] selection``; returns part.toml's new etag.
-
-    ``faces``: the surfaces to inspect (empty: the whole mesh); ``exclude``:
-    faces never counted (table, fixture, a root in the gripper). Indices into
-    the part's mesh faces.
-    """
-    path = _existing(ws, part_id)
-    if not isinstance(selection, dict) or set(selection) - {"faces", "exclude"}:
-        raise UIError('selection: expected {"faces": [...], "exclude": [...]} (face indices)')
-    n = len(part_mesh(ws, part_id).mesh.faces)
-    sel = {k: _face_list(selection.get(k, []), n, f"selection.{k}") for k in ("faces", "exclude")}
-    with conditional_edit(path, etag) as doc:
-        atomic_write_bytes(ws.part_dir(part_id) / SELECTION_NAME, (json.dumps(sel, separators=(",", ":")) + "\n").encode())
-        doc["part"]["selection"] = SELECTION_NAME
-    return file_etag(path)
-
-
-def _adjacency(c: _MeshCache) -> Any:
-    if c.adjacency is None:
-        n = len(c.mesh.faces)
-        a = c.mesh.face_adjacency
-        m = sp.coo_matrix((np.ones(len(a), bool), (a[:, 0], a[:, 1])), shape=(n, n)).tocsr()
-        c.adjacency = m + m.T
-    return c.adjacency
-
-
-def warm_meshes(ws: Workspace) -> None:
-    """Read, check and index every part's mesh now (GLB, face adjacency), so the first page open is fast."""
-    for pid in ws.parts():
-        try:
-            c = part_mesh(ws, pid)
-            mesh_glb(ws, pid)
-            _adjacency(c)
-        except UIError:
-            continue  # no mesh, or a bad one: the page reports it when the part is opened
-
-
-def grow_region(ws: Workspace, part_id: int, face: Any, tolerance_deg: Any) -> list[int]:
-    """Faces reachable from ``face`` across shared edges whose normal is within ``tolerance_deg`` of the seed's."""
-    c = part_mesh(ws, part_id)
-    n = len(c.mesh.faces)
-    if isinstance(face, bool) or not isinstance(face, int) or not 0 <= face < n:
-        raise UIError(f"face {face!r}: expected a face index 0..{n - 1}")
-    tol = _finite(tolerance_deg, "tolerance_deg")
-    if not 0 <= tol <= 180:
-        raise UIError(f"tolerance_deg {tol}: expected 0..180 degrees")
-    adj = _adjacency(c)
-    normals = c.mesh.face_normals
-    ok = normals @ normals[face] >= math.cos(math.radians(tol)) - 1e-9
-    keep = np.flatnonzero(ok)
-    sub = adj[keep][:, keep]
-    start = int(np.searchsorted(keep, face))
-    order = breadth_first_order(sub, start, directed=False, return_predecessors=False)
-    return sorted(int(x) for x in keep[order])
-
-
 def region_image_jpeg(ws: Workspace, part_id: int, region_id: int, max_width: int = 1600) -> bytes:
     """The region's calibration image as a JPEG at most ``max_width`` px wide (the page scales masks to full px)."""
-    path = _existing(ws, part_id)
-    raw, _ = _raw_doc(path)
+    path = existing_part(ws, part_id)
+    raw, _ = raw_doc(path)
     for r in (raw or {}).get("region", []):
         if isinstance(r, dict) and r.get("id") == region_id:
             cal = r.get("calibration")

@@ -22,7 +22,8 @@ from scipy.spatial import cKDTree
 from imgpipe.config import ConfigError, load_cell, read_part_pose
 from imgpipe.plan import CameraModel, CoverParams, MeshError, PlanResult, ReachConfig, plan_mesh
 from imgpipe.plan.export import write_part_regions
-from imgpipe.ui.parts import UIError, NotFound, file_etag, part_mesh, read_selection, conditional_edit
+from imgpipe.ui.meshes import part_mesh, read_selection
+from imgpipe.ui.parts import NotFound, UIError, conditional_edit, file_etag
 from imgpipe.workspace import Workspace
 
 __all__ = ["PlanOptions", "Job", "Jobs", "plan_selection", "result_view", "write_regions"]

@@ -26,6 +26,7 @@ from typing import Any, Iterator, Optional
 from imgpipe.config import ConfigError
 from imgpipe.daemon import is_loopback
 from imgpipe.imageio import OutputError
+from imgpipe.ui import meshes as M
 from imgpipe.ui import parts as P
 from imgpipe.ui.planjob import Jobs, PlanOptions, write_regions
 from imgpipe.ui.runs import JournalTail, list_runs, report_path, run_dir
@@ -76,7 +77,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
     if warm:
-        threading.Thread(target=P.warm_meshes, args=(ws,), daemon=True, name="imgpipe-ui-warm").start()
+        threading.Thread(target=M.warm_meshes, args=(ws,), daemon=True, name="imgpipe-ui-warm").start()
     jobs = Jobs(ws)
     app.state.jobs = jobs
     app.state.workspace = ws
@@ -161,30 +162,30 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     @app.post("/api/parts/{part_id}/mesh")
     async def mesh_upload(part_id: int, request: Request, file: UploadFile = File(...)):
         data = await file.read(P.MAX_UPLOAD + 1)
-        etag = await asyncio.to_thread(P.save_mesh, ws, part_id, file.filename or "", data, _etag(request))
+        etag = await asyncio.to_thread(M.save_mesh, ws, part_id, file.filename or "", data, _etag(request))
         return _saved(etag)
 
     @app.get("/api/parts/{part_id}/mesh.glb")
     async def mesh_glb(part_id: int):
-        glb = await asyncio.to_thread(P.mesh_glb, ws, part_id)
-        n = len(P.part_mesh(ws, part_id).mesh.faces)
+        glb = await asyncio.to_thread(M.mesh_glb, ws, part_id)
+        n = len(M.part_mesh(ws, part_id).mesh.faces)
         return Response(glb, media_type="model/gltf-binary", headers={"X-Faces": str(n), "Cache-Control": "no-cache"})
 
     @app.get("/api/parts/{part_id}/selection")
     async def selection_get(part_id: int):
-        return await asyncio.to_thread(P.read_selection, ws, part_id)
+        return await asyncio.to_thread(M.read_selection, ws, part_id)
 
     @app.put("/api/parts/{part_id}/selection")
     async def selection_put(part_id: int, request: Request):
         d = await _json(request)
-        return _saved(await asyncio.to_thread(P.save_selection, ws, part_id, d, _etag(request)))
+        return _saved(await asyncio.to_thread(M.save_selection, ws, part_id, d, _etag(request)))
 
     @app.post("/api/parts/{part_id}/grow")
     async def grow(part_id: int, request: Request):
         d = await _json(request)
         if not isinstance(d, dict):
             raise P.UIError('grow: expected {"face": i, "tolerance_deg": deg}')
-        faces = await asyncio.to_thread(P.grow_region, ws, part_id, d.get("face"), d.get("tolerance_deg", 10.0))
+        faces = await asyncio.to_thread(M.grow_region, ws, part_id, d.get("face"), d.get("tolerance_deg", 10.0))
         return {"faces": faces}
 
     # ------------------------------------------------------------------ planning
