@@ -247,3 +247,26 @@ def test_brush_paints_faces_within_its_radius(ws, browser):
         assert len(painted) > 1
         assert pg.evaluate("wb.camera.position.toArray()") == cam_before  # a brush stroke does not turn the view
     assert errors == []
+
+
+def test_validation_error_shows_and_stale_tab_reloads(ws, browser):
+    errors: list = []
+    with open(ws.part_toml(2), "a") as f:
+        f.write("\n[[region]]\nid = 3\ncalibration = \"region_03.jpg\"\nmask = { circle = [10, 10, -4] }\n")
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=2", errors)
+        err = pg.locator("#part-error")
+        assert err.is_visible()
+        assert "part.toml: key 'region[3] (id 3).mask" in err.inner_text() and "r > 0" in err.inner_text()
+        # Someone else saves; this tab's save is refused, and "reload part" brings the new version.
+        etag = pg.evaluate("wb.etag")
+        ws.part_toml(2).write_text(ws.part_toml(2).read_text() + "# touched by an editor\n")
+        pg.click("#tabs button[data-tab=mask]")
+        pg.evaluate("wb.mk.mask = {rect: [1, 1, 30, 30]}")
+        pg.click("#save-mask")
+        pg.wait_for_function("document.querySelector('#msg').classList.contains('error')", timeout=10000)
+        assert "changed on disk, reload" in pg.inner_text("#msg")
+        pg.click("#msg button")
+        pg.wait_for_function(f"wb.etag !== '{etag}'", timeout=10000)
+        assert pg.evaluate("wb.etag") == P.file_etag(ws.part_toml(2))
+    assert errors == []

@@ -19,6 +19,12 @@ function say(text, error = false) {
   const m = $('#msg');
   m.textContent = text;
   m.className = error ? 'error' : '';
+  if (error && text.includes('changed on disk') && wb.part) {
+    const b = document.createElement('button');
+    b.textContent = 'reload part';
+    b.onclick = () => guarded(() => openPart(wb.part));
+    m.append(' ', b);
+  }
 }
 
 async function api(method, url, body, { etag = false, raw = false } = {}) {
