@@ -326,3 +326,32 @@ def test_runs_list_and_live_events(client, ws):
     events = [json.loads(line[6:]) for line in body.splitlines() if line.startswith("data: {\"")]
     assert [e["event"] for e in events] == ["run_start", "shot", "run_end"]
     assert "event: end" in body
+
+
+def test_excluded_faces_are_not_planned(client, ws):
+    m = M.part_mesh(ws, 1).mesh
+    not_top = np.flatnonzero(m.face_normals[:, 2] <= 0.99).tolist()
+    r = client.put("/api/parts/1/selection", json={"faces": [], "exclude": not_top}, headers={"If-Match": _etag(client, 1)})
+    assert r.status_code == 200
+    st = _plan(client)
+    assert st["state"] == "done", st
+    fc = np.array(st["plan"]["face_coverage"])
+    assert (fc[not_top] == -1).all() and (np.delete(fc, not_top) >= 0).all()
+    assert all(v["direction"][2] < -0.9 for v in st["plan"]["views"])  # all look down on the top
+    r = client.put("/api/parts/1/selection", json={"faces": [], "exclude": list(range(len(m.faces)))}, headers={"If-Match": _etag(client, 1)})
+    r = client.post("/api/parts/1/plan", json={})
+    assert r.status_code == 400 and "no faces left to inspect" in r.json()["error"]
+
+
+def test_run_counts_from_the_manifest_and_the_report_link(client, ws):
+    from imgpipe.journal import Journal
+
+    Journal(ws.capture_dir(2) / "r2").append({"event": "run_start", "part": 2, "run": "r2"})
+    out = ws.dataset_dir(2, "r2")
+    out.mkdir(parents=True)
+    (out / "manifest.csv").write_text("file,status\nregion_01.jpg,ok\nregion_02.jpg,quarantined\nregion_03.jpg,ok\n")
+    (out / "report.html").write_text("<html><body>report r2</body></html>")
+    run = client.get("/api/parts/2/runs").json()[0]
+    assert run["run"] == "r2" and run["status"] == {"ok": 2, "quarantined": 1} and run["report"] is True
+    r = client.get("/api/parts/2/runs/r2/report")
+    assert r.status_code == 200 and "report r2" in r.text

@@ -270,3 +270,16 @@ def test_validation_error_shows_and_stale_tab_reloads(ws, browser):
         pg.wait_for_function(f"wb.etag !== '{etag}'", timeout=10000)
         assert pg.evaluate("wb.etag") == P.file_etag(ws.part_toml(2))
     assert errors == []
+
+
+def test_page_with_a_token(ws, browser):
+    errors: list = []
+    with background_server(ws, token="t0k3n") as url:
+        pg = _open(browser, f"{url}/?token=t0k3n&part=2", errors)
+        assert "2: manual vane" in pg.inner_text("#parts")
+        assert pg.evaluate("wb.mk.img !== null")  # the image came through the token too
+        pg2 = browser.new_page()
+        pg2.goto(f"{url}/?part=2")  # no token: the page loads, the API refuses
+        pg2.wait_for_function("document.querySelector('#msg').classList.contains('error')", timeout=10000)
+        assert "token" in pg2.inner_text("#msg")
+    assert errors == []
