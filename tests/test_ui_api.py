@@ -213,8 +213,8 @@ def test_grow_by_normal_angle_on_the_box(client, ws):
     assert wide == set(np.flatnonzero(m.face_normals[:, 2] > -0.01).tolist())
 
 
-def _plan(client, pid=1):
-    job = client.post(f"/api/parts/{pid}/plan", json={}).json()
+def _plan(client, pid=1, body=None):
+    job = client.post(f"/api/parts/{pid}/plan", json=body or {}).json()
     for _ in range(600):
         st = client.get(f"/api/jobs/{job['job']}").json()
         if st["state"] in ("done", "failed"):
@@ -355,3 +355,12 @@ def test_run_counts_from_the_manifest_and_the_report_link(client, ws):
     assert run["run"] == "r2" and run["status"] == {"ok": 2, "quarantined": 1} and run["report"] is True
     r = client.get("/api/parts/2/runs/r2/report")
     assert r.status_code == 200 and "report r2" in r.text
+
+
+def test_plan_options_are_checked(client, ws):
+    for body, reason in [({"sample_area_mm2": 0}, "sample_area_mm2"), ({"max_views": 0}, "max_views"), ({"colour": 1}, "plan options")]:
+        r = client.post("/api/parts/1/plan", json=body)
+        assert r.status_code == 400 and reason in r.json()["error"], r.text
+    st = _plan(client, body={"max_views": 2})
+    assert st["state"] == "done" and st["plan"]["view_count"] <= 2
+

@@ -410,7 +410,9 @@ function drawPlan(plan) {
 }
 
 $('#plan').onclick = () => guarded(async () => {
-  const job = await api('POST', `/api/parts/${wb.part}/plan`, {});
+  const opts = { sample_area_mm2: Number($('#sample-area').value) };
+  if ($('#max-views').value) opts.max_views = Number($('#max-views').value);
+  const job = await api('POST', `/api/parts/${wb.part}/plan`, opts);
   wb.job = job.job;
   const bar = $('#plan-progress');
   bar.hidden = false;
