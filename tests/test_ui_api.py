@@ -349,7 +349,7 @@ def test_run_counts_from_the_manifest_and_the_report_link(client, ws):
     Journal(ws.capture_dir(2) / "r2").append({"event": "run_start", "part": 2, "run": "r2"})
     out = ws.dataset_dir(2, "r2")
     out.mkdir(parents=True)
-    (out / "manifest.csv").write_text("file,status\nregion_01.jpg,ok\nregion_02.jpg,quarantined\nregion_03.jpg,ok\n")
+    (out / "manifest.csv").write_text("file,region,status\nregion_01.jpg,1,ok\nregion_02.jpg,2,quarantined\nregion_03.jpg,3,ok\n")
     (out / "report.html").write_text("<html><body>report r2</body></html>")
     run = client.get("/api/parts/2/runs").json()[0]
     assert run["run"] == "r2" and run["status"] == {"ok": 2, "quarantined": 1} and run["report"] is True

@@ -8,21 +8,19 @@ its ``journal.jsonl``: complete lines only, a torn last line waits for its end.
 
 from __future__ import annotations
 
-import csv
 import json
 from collections import Counter
 from pathlib import Path
 from typing import Any, Iterator, Optional
 
+from imgpipe.config import ConfigError
 from imgpipe.journal import JOURNAL_NAME
 from imgpipe.report import REPORT
+from imgpipe.report.manifest import MANIFEST, read_manifest
 from imgpipe.ui.parts import NotFound, UIError
 from imgpipe.workspace import Workspace
 
 __all__ = ["list_runs", "run_dir", "report_path", "JournalTail"]
-
-MANIFEST_CSV = "manifest.csv"
-
 
 def _check_part(ws: Workspace, part_id: int) -> None:
     if not ws.part_toml(part_id).is_file():
@@ -70,8 +68,9 @@ def _journal_counts(path: Path) -> tuple[Counter, bool]:
 
 
 def list_runs(ws: Workspace, part_id: int) -> list[dict[str, Any]]:
-    """Runs of a part, newest first: ``{run, captured: {shots, rejects, faults}, ended, status: {ok: n, ...}, report}``.
+    """Runs of a part, newest first: ``{run, captured: {shots, rejects, faults}, ended, status: {ok: n, ...}, report, manifest_error}``.
 
+    ``status`` counts the processed run's manifest.csv rows by status;
     ``report`` is True when dataset/part_<N>/<run>/report.html exists.
     """
     _check_part(ws, part_id)
@@ -87,14 +86,13 @@ def list_runs(ws: Workspace, part_id: int) -> list[dict[str, Any]]:
                 continue
             journal, ended = _journal_counts(d / JOURNAL_NAME)
             status: Counter = Counter()
-            man = ws.dataset_dir(part_id, d.name) / MANIFEST_CSV
+            problem = ""
+            man = ws.dataset_dir(part_id, d.name) / MANIFEST
             if man.is_file():
                 try:
-                    with open(man, newline="", encoding="utf-8") as f:
-                        for row in csv.DictReader(f):
-                            status[row.get("status") or "?"] += 1
-                except (OSError, csv.Error, UnicodeDecodeError):
-                    status["unreadable manifest"] += 1
+                    status.update(row["status"] or "?" for row in read_manifest(man))
+                except ConfigError as e:
+                    problem = str(e)
             out.append(
                 {
                     "run": d.name,
@@ -103,6 +101,7 @@ def list_runs(ws: Workspace, part_id: int) -> list[dict[str, Any]]:
                     "ended": ended,
                     "status": dict(sorted(status.items())),
                     "report": (ws.dataset_dir(part_id, d.name) / REPORT).is_file(),
+                    "manifest_error": problem,
                 }
             )
     out.sort(key=lambda r: (-r["mtime"], r["run"]))

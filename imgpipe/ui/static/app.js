@@ -626,8 +626,9 @@ async function loadRuns() {
   for (const r of runs) {
     const li = document.createElement('li');
     const counts = Object.entries(r.status).map(([k, v]) => `${v} ${k}`).join(', ') || `${r.captured.shots} shots, ${r.captured.rejects} rejected, ${r.captured.faults} faults`;
-    li.innerHTML = `<b></b> ${counts}${r.ended ? '' : ' <i>(in progress?)</i>'} `;
+    li.innerHTML = `<b></b> ${counts}${r.ended ? '' : ' <i>(in progress?)</i>'} <span class="error" hidden></span> `;
     li.querySelector('b').textContent = r.run;
+    if (r.manifest_error) { const e = li.querySelector('.error'); e.hidden = false; e.textContent = r.manifest_error; }
     if (r.report) {
       const a = document.createElement('a');
       a.href = withToken(`/api/parts/${wb.part}/runs/${encodeURIComponent(r.run)}/report`);
