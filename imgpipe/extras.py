@@ -23,6 +23,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "camera": ("gphoto2",),
     "robot": ("ur-rtde",),
     "plan": ("trimesh", "embreex", "rtree", "scikit-learn"),
+    "ui": ("fastapi", "uvicorn", "python-multipart"),
 }
 
 

@@ -47,6 +47,8 @@ __all__ = [
     "calibration_name",
     "mask_name",
     "output_name",
+    "mesh_name",
+    "SELECTION_NAME",
     "check_run_name",
     "dataset_run_dir",
     "set_latest",
@@ -59,6 +61,8 @@ DATASET_MANIFEST_NAME = "manifest.csv"
 REPORT_NAME = "report.html"
 PART_TOML = "part.toml"
 CELL_TOML = "cell.toml"
+#: A part's saved surface selection (workbench, ``imgpipe plan --select``), beside its part.toml.
+SELECTION_NAME = "selection.json"
 LATEST = "latest"
 #: Names a run may not take: ``latest`` is the pointer to the newest run.
 RESERVED_RUN_NAMES = frozenset({LATEST})
@@ -114,6 +118,11 @@ def calibration_name(region: int, ext: str = ".jpg") -> str:
 def mask_name(region: int) -> str:
     """The default image-mask name of a region, relative to masks/part_<N>/."""
     return region_stem(region) + ".png"
+
+
+def mesh_name(ext: str) -> str:
+    """The name an uploaded CAD mesh gets in calibration/part_<N>/ (``ext`` with its dot, e.g. ``.stl``)."""
+    return "mesh" + ext
 
 
 def output_name(region: int) -> str:

@@ -1,0 +1,285 @@
+"""The workbench page as a person meets it: headless Chromium (Debian's) driven by Playwright.
+
+Select a surface by clicking it, save, plan, count the frusta drawn against
+the plan's view count, check the 3D canvas is not blank, draw a polygon mask
+and save it, and see the second tab's save refused.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi")
+sync_api = pytest.importorskip("playwright.sync_api")
+
+from test_ui_api import make_workspace  # noqa: E402
+
+from imgpipe.config import load_part  # noqa: E402
+from imgpipe.ui import meshes as M  # noqa: E402
+from imgpipe.ui import parts as P  # noqa: E402
+from imgpipe.ui.planjob import CameraModel, CoverParams, _reach, _selected_faces, plan_selection  # noqa: E402
+from imgpipe.ui.server import background_server  # noqa: E402
+from imgpipe.workspace import Workspace  # noqa: E402
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run"]
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists() and shutil.which("chromium") is None, reason="chromium not installed (apt-get install chromium)"),
+]
+
+
+@pytest.fixture
+def ws(tmp_path):
+    return Workspace(make_workspace(tmp_path / "ws"))
+
+
+@pytest.fixture
+def browser(tmp_path):
+    with sync_api.sync_playwright() as p:
+        exe = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
+        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=exe, args=ARGS, headless=True,
+                                                   viewport={"width": 1280, "height": 800})
+        try:
+            yield ctx
+        finally:
+            ctx.close()
+
+
+def _open(ctx, url: str, errors: list):
+    pg = ctx.new_page()
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(url)
+    pg.wait_for_function("window.wb && window.wb.ready", timeout=30000)
+    return pg
+
+
+def _canvas_pixels(locator) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(locator.screenshot(), np.uint8), cv2.IMREAD_COLOR)
+
+
+def test_select_plan_frusta_and_canvas(ws, browser):
+    errors: list = []
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=1", errors)
+        assert pg.evaluate("wb.faces") == len(M.part_mesh(ws, 1).mesh.faces)
+        canvas = pg.locator("#canvas-wrap canvas")
+        before = _canvas_pixels(canvas)
+        box = canvas.bounding_box()
+        # The camera looks down on the box from above: the middle of the canvas is its top face.
+        face = pg.evaluate(f"wb.pickAt({box['width'] / 2}, {box['height'] / 2})")
+        normals = M.part_mesh(ws, 1).mesh.face_normals
+        assert face >= 0 and normals[face][2] > 0.99
+        pg.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        pg.wait_for_function("wb.sel.some(v => v === 1)", timeout=10000)
+        top = np.flatnonzero(normals[:, 2] > 0.99)
+        chosen = np.flatnonzero(np.array(pg.evaluate("Array.from(wb.sel)")) == 1)
+        assert np.array_equal(chosen, top)  # grow at 15 deg: the whole top, no side
+        pg.click("#save-sel")
+        pg.wait_for_function("document.querySelector('#msg').textContent.startsWith('selection saved')", timeout=10000)
+        assert json.loads((ws.part_dir(1) / "selection.json").read_text())["faces"] == top.tolist()
+        pg.click("#plan")
+        pg.wait_for_function("wb.plan !== null", timeout=60000)
+        drawn = pg.evaluate("(() => { let n = 0; wb.viewGroup.traverse(o => { if (o.name === 'frustum') n++; }); return n; })()")
+        rings = pg.evaluate("(() => { let n = 0; wb.viewGroup.traverse(o => { if (o.name === 'footprint') n++; }); return n; })()")
+        # The plan's view count, recomputed here from the saved selection with the same planner call.
+        mesh = M.part_mesh(ws, 1).mesh
+        faces = _selected_faces(len(mesh.faces), M.read_selection(ws, 1))
+        ref = plan_selection(mesh, faces, camera=CameraModel(), seed=0, area_per_sample_mm2=100.0, params=CoverParams(), reach=_reach(ws, 1)[0])
+        assert drawn == rings == ref.n_views == pg.evaluate("wb.plan.view_count") >= 1
+        pg.wait_for_timeout(300)
+        after = _canvas_pixels(canvas)
+        # Not blank: the mesh and frusta give real contrast, and the picture changed with the plan.
+        assert after.std() > 15, after.std()
+        h, w = min(after.shape[0], before.shape[0]), min(after.shape[1], before.shape[1])
+        assert np.abs(after[:h, :w].astype(int) - before[:h, :w].astype(int)).mean() > 1.0
+        # Write the regions from the page and find them in part.toml.
+        pg.once("dialog", lambda d: d.accept())
+        pg.click("#write-regions")
+        pg.wait_for_function("document.querySelector('#msg').textContent.startsWith('wrote')", timeout=10000)
+        p = load_part(ws.part_toml(1), draft=True)
+        assert len(p.regions) == sum(r.reachable for r in ref.reach)
+    assert errors == []
+
+
+def _click_image_px(pg, x: float, y: float, size=(640, 480)):
+    b = pg.locator("#mask-canvas").bounding_box()
+    pg.mouse.click(b["x"] + x / size[0] * b["width"], b["y"] + y / size[1] * b["height"])
+
+
+def test_draw_polygon_mask_and_save(ws, browser):
+    errors: list = []
+    comment = "# the first region: shot from the left"
+    assert comment in ws.part_toml(2).read_text()
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=2", errors)
+        pg.click("#tabs button[data-tab=mask]")
+        pg.wait_for_function("wb.mk.img !== null", timeout=10000)
+        assert "no image yet" in pg.inner_text("#regions")  # region 2
+        pg.check("input[name=shape][value=polygon]")
+        pts = [(100, 100), (500, 120), (420, 400), (150, 380)]
+        for x, y in pts:
+            _click_image_px(pg, x, y)
+        # The preview follows the pointer while drawing (dimmed outside, outline of the points so far).
+        pix = _canvas_pixels(pg.locator("#mask-canvas"))
+        assert (pix[:, :, 2].astype(int) - pix[:, :, 0]).max() > 100  # the yellow polyline is drawn
+        pg.click("#poly-close")
+        pg.click("#save-mask")
+        pg.wait_for_function("document.querySelector('#msg').textContent.includes('mask saved')", timeout=10000)
+        p = load_part(ws.part_toml(2), draft=True)
+        got = np.array(p.region(1).mask.polygon)
+        assert p.region(1).mask.kind == "polygon" and got.shape == (4, 2)
+        assert np.abs(got - np.array(pts)).max() <= 1.0  # within a pixel of where it was clicked
+        assert comment in ws.part_toml(2).read_text()
+        # Edit it: drag the third corner elsewhere, save again.
+        b = pg.locator("#mask-canvas").bounding_box()
+        sx, sy = b["width"] / 640, b["height"] / 480
+        pg.mouse.move(b["x"] + 420 * sx, b["y"] + 400 * sy)
+        pg.mouse.down()
+        pg.mouse.move(b["x"] + 460 * sx, b["y"] + 300 * sy, steps=4)
+        pg.mouse.up()
+        pg.evaluate("document.querySelector('#msg').textContent = ''")
+        pg.click("#save-mask")
+        pg.wait_for_function("document.querySelector('#msg').textContent.includes('mask saved')", timeout=10000)
+        got = np.array(load_part(ws.part_toml(2), draft=True).region(1).mask.polygon)
+        want = np.array([pts[0], pts[1], (460, 300), pts[3]])
+        assert np.abs(got - want).max() <= 1.0, got
+    assert errors == []
+
+
+def test_second_tab_is_refused(ws, browser):
+    errors: list = []
+    with background_server(ws) as url:
+        tabs = [_open(browser, f"{url}/?part=2", errors) for _ in range(2)]
+        for pg in tabs:
+            pg.click("#tabs button[data-tab=mask]")
+            pg.wait_for_function("wb.mk.img !== null", timeout=10000)
+        tabs[0].evaluate("wb.mk.mask = {rect: [20, 20, 200, 100]}")
+        tabs[0].click("#save-mask")
+        tabs[0].wait_for_function("document.querySelector('#msg').textContent.includes('mask saved')", timeout=10000)
+        saved = ws.part_toml(2).read_bytes()
+        tabs[1].evaluate("wb.mk.mask = {circle: [300, 200, 50]}")
+        tabs[1].click("#save-mask")
+        tabs[1].wait_for_function("document.querySelector('#msg').classList.contains('error')", timeout=10000)
+        assert "changed on disk, reload" in tabs[1].inner_text("#msg")
+        assert ws.part_toml(2).read_bytes() == saved
+        assert load_part(ws.part_toml(2), draft=True).region(1).mask.rect == (20, 20, 200, 100)
+    assert errors == []
+
+
+def test_unreachable_view_reason_on_hover_and_live_run(ws, browser):
+    """The whole box: the planner puts views under and beside it that the arm cannot reach."""
+    from imgpipe.capture.journal import Journal
+
+    errors: list = []
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=1", errors)
+        pg.click("#plan")
+        pg.wait_for_function("wb.plan !== null", timeout=60000)
+        plan = pg.evaluate("wb.plan")
+        bad = [v for v in plan["views"] if not v["reachable"]]
+        assert bad and all(v["reason"] for v in bad)
+        box = pg.locator("#canvas-wrap canvas").bounding_box()
+        shown = 0
+        for v in bad:
+            x, y, z = pg.evaluate(f"wb.screenOf({v['index']})")
+            if 0 < x < box["width"] and 0 < y < box["height"] and z < 1:
+                pg.mouse.move(box["x"] + x, box["y"] + y)
+                pg.wait_for_function("!document.querySelector('#tooltip').hidden", timeout=5000)
+                text = pg.inner_text("#tooltip")
+                if text.startswith(f"view {v['index']}"):  # (another label may lie closer)
+                    assert f"unreachable: {v['reason']}" in text
+                    shown += 1
+        assert shown >= 1
+        # The visiting order is drawn as one path through the reachable views.
+        n_path = pg.evaluate("wb.scene.getObjectByName('order').geometry.getAttribute('position').count")
+        assert n_path == len(plan["order"]) == len(plan["views"]) - len(bad)
+
+        # A capture in progress on part 2: shots appear as the journal grows.
+        j = Journal(ws.capture_dir(2) / "live1")
+        j.append({"event": "run_start", "part": 2, "run": "live1"})
+        pg.goto(f"{url}/?part=2")
+        pg.wait_for_function("window.wb && window.wb.ready", timeout=30000)
+        pg.click("#runs button")
+        pg.wait_for_function("document.querySelectorAll('#live li').length === 1", timeout=10000)
+        j.append({"event": "shot", "part": 2, "run": "live1", "region": 1, "file": "region_01.jpg"})
+        pg.wait_for_function("document.querySelectorAll('#live li').length === 2", timeout=10000)
+        assert "region 1: shot region_01.jpg" in pg.inner_text("#live")
+        j.append({"event": "run_end", "part": 2, "run": "live1"})
+        pg.wait_for_function("document.querySelectorAll('#live li').length === 3", timeout=10000)
+    assert errors == []
+
+
+def test_brush_paints_faces_within_its_radius(ws, browser):
+    errors: list = []
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=1", errors)
+        pg.check("input[name=tool][value=brush]")
+        pg.check("input[name=mark][value='2']")
+        pg.fill("#brush", "20")
+        pg.dispatch_event("#brush", "input")
+        box = pg.locator("#canvas-wrap canvas").bounding_box()
+        cx, cy = box["width"] / 2, box["height"] / 2
+        cam_before = pg.evaluate("wb.camera.position.toArray()")
+        hit = pg.evaluate(f"(() => {{ const f = wb.pickAt({cx}, {cy}); return f; }})()")
+        assert hit >= 0
+        pg.mouse.move(box["x"] + cx, box["y"] + cy)
+        pg.mouse.down()
+        pg.mouse.up()
+        sel = np.array(pg.evaluate("Array.from(wb.sel)"))
+        painted = np.flatnonzero(sel == 2)
+        mesh = M.part_mesh(ws, 1).mesh
+        centre = mesh.triangles_center[hit]
+        d = np.linalg.norm(mesh.triangles_center - centre, axis=1)
+        # Every face whose centroid is within 20 mm of the hit point, give or take the hit's offset in its face.
+        tri = mesh.triangles[hit]
+        slack = np.linalg.norm(tri - centre, axis=1).max()
+        assert set(np.flatnonzero(d <= 20 - slack)) <= set(painted) <= set(np.flatnonzero(d <= 20 + slack))
+        assert len(painted) > 1
+        assert pg.evaluate("wb.camera.position.toArray()") == cam_before  # a brush stroke does not turn the view
+    assert errors == []
+
+
+def test_validation_error_shows_and_stale_tab_reloads(ws, browser):
+    errors: list = []
+    with open(ws.part_toml(2), "a") as f:
+        f.write("\n[[region]]\nid = 3\ncalibration = \"region_03.jpg\"\nmask = { circle = [10, 10, -4] }\n")
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=2", errors)
+        err = pg.locator("#part-error")
+        assert err.is_visible()
+        assert "part.toml: key 'region[3] (id 3).mask" in err.inner_text() and "r > 0" in err.inner_text()
+        # Someone else saves; this tab's save is refused, and "reload part" brings the new version.
+        etag = pg.evaluate("wb.etag")
+        ws.part_toml(2).write_text(ws.part_toml(2).read_text() + "# touched by an editor\n")
+        pg.click("#tabs button[data-tab=mask]")
+        pg.evaluate("wb.mk.mask = {rect: [1, 1, 30, 30]}")
+        pg.click("#save-mask")
+        pg.wait_for_function("document.querySelector('#msg').classList.contains('error')", timeout=10000)
+        assert "changed on disk, reload" in pg.inner_text("#msg")
+        pg.click("#msg button")
+        pg.wait_for_function(f"wb.etag !== '{etag}'", timeout=10000)
+        assert pg.evaluate("wb.etag") == P.file_etag(ws.part_toml(2))
+    assert errors == []
+
+
+def test_page_with_a_token(ws, browser):
+    errors: list = []
+    with background_server(ws, token="t0k3n") as url:
+        pg = _open(browser, f"{url}/?token=t0k3n&part=2", errors)
+        assert "2: manual vane" in pg.inner_text("#parts")
+        assert pg.evaluate("wb.mk.img !== null")  # the image came through the token too
+        pg2 = browser.new_page()
+        pg2.goto(f"{url}/?part=2")  # no token: the page loads, the API refuses
+        pg2.wait_for_function("document.querySelector('#msg').classList.contains('error')", timeout=10000)
+        assert "token" in pg2.inner_text("#msg")
+    assert errors == []
