@@ -10,6 +10,16 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[dev]"
+# The digital twin's renderer (imgpipe.sim, the [sim] extra) needs EGL and Mesa's OpenGL drivers.
+if ! ldconfig -p 2>/dev/null | grep -q "libEGL_mesa.so.0" || [ -z "$(ls /usr/lib/*/dri/swrast_dri.so 2>/dev/null)" ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "setup: installing libegl1 libegl-mesa0 libgl1-mesa-dri (Debian packages) for the sim renderer"
+    DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null
+  else
+    echo "setup: EGL/Mesa not found and not root: the sim renderer will not run (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri)"
+  fi
+fi
 if [ "${1:-}" = "--test" ]; then
   if ! command -v chromium >/dev/null 2>&1; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then

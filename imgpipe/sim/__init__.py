@@ -1,0 +1,47 @@
+"""The digital twin: the part's CAD mesh seen by the cell's camera, with ground truth.
+
+Scene (:mod:`imgpipe.sim._scene`): :func:`surface_mesh`, :func:`intrinsics`, :func:`look_at`,
+:class:`Defect`, :func:`sample_defects`, :func:`project`. Renderer (:mod:`imgpipe.sim._render`):
+:func:`render` (BGR image, depth, defect labels), :func:`render_geometry` (exact part-frame
+point / normal / depth / labels per pixel), :func:`glare_condition`, :class:`RenderOptions`.
+Truth (:mod:`imgpipe.sim.truth`): :func:`make_truth`, :func:`write_truth`, :func:`read_truth`.
+The demo part: :mod:`imgpipe.sim.vane`.
+
+Frames: part frame (mm); OpenCV camera frame (mm: x right, y down, z forward);
+image px (pixel centres at integers). ``T_camera_part`` maps part -> camera.
+"""
+
+from imgpipe.sim._render import (
+    FAR_MM,
+    MAX_DEFECTS,
+    NEAR_MM,
+    Geometry,
+    Render,
+    RendererUnavailable,
+    RenderOptions,
+    glare_condition,
+    render,
+    render_geometry,
+    visible_defects,
+)
+from imgpipe.sim._scene import (
+    DEFECT_KINDS,
+    Defect,
+    SurfaceMesh,
+    camera_centre_in_part,
+    intrinsics,
+    look_at,
+    project,
+    sample_defects,
+    surface_mesh,
+)
+from imgpipe.sim.truth import TRUTH_VERSION, make_truth, read_truth, truth_path, write_truth
+from imgpipe.sim.vane import VaneParams, make_vane
+
+__all__ = [
+    "FAR_MM", "MAX_DEFECTS", "NEAR_MM", "Geometry", "Render", "RendererUnavailable", "RenderOptions",
+    "glare_condition", "render", "render_geometry", "visible_defects",
+    "DEFECT_KINDS", "Defect", "SurfaceMesh", "camera_centre_in_part", "intrinsics", "look_at", "project",
+    "sample_defects", "surface_mesh",
+    "TRUTH_VERSION", "make_truth", "read_truth", "truth_path", "write_truth", "VaneParams", "make_vane",
+]
