@@ -171,10 +171,25 @@ class Region(_Model):
 
 
 class PartPose(_Model):
-    """Where the part sits in the robot base frame: translation, mm; rotation vector, rad."""
+    """Where the part sits in the robot base frame: translation, mm; rotation vector, rad.
+    (Also the type of the cell's ``[camera_pose]`` and ``[grip_offset]``.)"""
 
     position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @field_validator("position_mm")
+    @classmethod
+    def _position(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if any(not math.isfinite(x) or abs(x) > 10_000 for x in v):
+            raise ValueError("expected [x, y, z] in mm, each finite and within +-10000")
+        return v
+
+    @field_validator("rotvec_rad")
+    @classmethod
+    def _rotvec(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if any(not math.isfinite(x) for x in v) or math.sqrt(sum(x * x for x in v)) > 2 * math.pi + 1e-9:
+            raise ValueError("expected [rx, ry, rz], a rotation vector in rad, finite, angle <= 2 pi")
+        return v
 
 
 class Part(_Model):
@@ -186,6 +201,8 @@ class Part(_Model):
     processing: Processing = Processing()
     qa: QAThresholds = QAThresholds()
     pose: Optional[PartPose] = None
+    #: The part's mesh (STL, PLY or OBJ; mm, part frame), resolved against calibration/part_<N>/.
+    mesh: Optional[Path] = None
     regions: tuple[Region, ...]
     #: The part.toml this was read from.
     source: Path
@@ -216,6 +233,11 @@ class SimCameraOptions(_Model):
     jpeg_quality: int = Field(92, ge=50, le=100)
     #: Fault injection for tests: fault name -> list of 0-based shot indices.
     faults: dict[str, list[int]] = Field(default_factory=dict)
+    #: What the sim camera draws: "flat" (a synthetic texture through a homography) or "mesh"
+    #: (the digital twin: the part's [part] mesh rendered at the robot's actual pose).
+    scene: Literal["flat", "mesh"] = "flat"
+    #: Seeded defects per part on the mesh scene.
+    defects: int = Field(24, ge=0, le=255)
 
 
 class Gphoto2Options(_Model):
@@ -310,6 +332,13 @@ class Cell(_Model):
     #: Where the cell's fixture puts a part, robot base frame (``imgpipe plan``'s reachability);
     #: a part's own ``[part.pose]`` in part.toml wins.
     part_pose: Optional[PartPose] = None
+    #: Cell layout: "camera_on_arm" (automated cell: camera at the TCP, part at the part pose) or
+    #: "part_in_gripper" (manual cell: camera fixed at [camera_pose], part at the TCP and [grip_offset]).
+    mount: Optional[Literal["camera_on_arm", "part_in_gripper"]] = None
+    #: part_in_gripper: the fixed camera's optical frame (OpenCV: z forward) in the robot base frame.
+    camera_pose: Optional[PartPose] = None
+    #: part_in_gripper: the part frame in the TCP frame (where the gripper holds the part).
+    grip_offset: Optional[PartPose] = None
     source: Optional[Path] = None
 
     @model_validator(mode="after")
@@ -343,7 +372,7 @@ def _read_toml(path: Path, what: str) -> dict[str, Any]:
 #: Fields filled in by the loader, never written by users.
 _INTERNAL = frozenset({"source", "calibration_dir", "masks_dir"})
 #: Part fields that live in the [part] table.
-_PART_KEYS = ("id", "name", "pose")
+_PART_KEYS = ("id", "name", "pose", "mesh")
 _MASK_EXPECTED = "expected a file name or {rect|circle|polygon = ...}"
 
 #: What a key expects, in words, where the type alone says too little.
@@ -365,6 +394,9 @@ _EXPECT: dict[tuple[str, str], str] = {
     ("Processing", "output_size"): "[width, height] in px, each 8..8192",
     ("PartPose", "position_mm"): "[x, y, z] in mm, robot base frame",
     ("PartPose", "rotvec_rad"): "[rx, ry, rz], a rotation vector in rad",
+    ("Part", "mesh"): "the part's mesh file name in quotes (STL, PLY or OBJ, mm), relative to calibration/part_<N>/",
+    ("Cell", "mount"): '"camera_on_arm" (camera at the TCP, part at the part pose) or "part_in_gripper" '
+                       "(camera at [camera_pose], part at the TCP and [grip_offset])",
 }
 
 
@@ -688,8 +720,11 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
         if isinstance(r.get("limits"), dict) and isinstance(part_limits, dict) and _valid(Limits, part_limits):
             r["limits"] = {**part_limits, **r["limits"]}  # (invalid part limits are reported there)
         regions.append(r)
+    if isinstance(part.get("mesh"), str) and not part["mesh"].strip():
+        raise ConfigError(f"{path}: key 'part.mesh': expected {_EXPECT[('Part', 'mesh')]}; got \"\"")
     data = {
         **{k: v for k, v in part.items() if k in _PART_KEYS},
+        **({"mesh": cal_dir / part["mesh"]} if isinstance(part.get("mesh"), str) and part["mesh"].strip() else {}),
         **{k: doc[k] for k in ("camera", "processing", "qa") if k in doc},
         "regions": regions,
         "source": path,
@@ -759,6 +794,17 @@ def load_cell(path: Path | str) -> Cell:
     ur = doc.get("ur_rtde")
     if doc.get("robot") == "ur_rtde" and not (isinstance(ur, dict) and ur.get("host")):
         raise ConfigError(f"{path}: key 'ur_rtde.host': missing; robot = \"ur_rtde\" needs [ur_rtde] host = \"<robot IP>\"")
+    sim = doc.get("sim_camera")
+    if doc.get("camera") == "sim" and isinstance(sim, dict) and sim.get("scene") == "mesh":
+        mount = doc.get("mount")
+        if mount is None:
+            raise ConfigError(f'{path}: key \'mount\': missing; [sim_camera] scene = "mesh" needs mount = '
+                              f'"camera_on_arm" or "part_in_gripper"')
+        if mount == "part_in_gripper":
+            for k in ("camera_pose", "grip_offset"):
+                if k not in doc:
+                    raise ConfigError(f"{path}: key '{k}': missing; mount = \"part_in_gripper\" with scene = \"mesh\" "
+                                      f"needs [{k}] position_mm = [x, y, z], rotvec_rad = [rx, ry, rz]")
     _reject_bools(path, Cell, doc, doc)
     try:
         return Cell.model_validate({**doc, "source": path})

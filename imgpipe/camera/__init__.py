@@ -45,7 +45,7 @@ def make_camera(cell: Cell, part: Optional[Part] = None, *, workspace: Any = Non
     if cell.camera == "sim":
         from imgpipe.camera.sim import SimCamera
 
-        return SimCamera(cell.sim_camera)
+        return SimCamera(cell.sim_camera, cell=cell, workspace=workspace)
     if cell.camera == "gphoto2":
         from imgpipe.camera.gphoto2 import Gphoto2Camera
 

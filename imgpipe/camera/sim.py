@@ -1,6 +1,20 @@
 """The sim camera: what the Canon would see of the part's region at the robot's actual pose.
 
-Each shot renders the region's synthetic surface (:func:`imgpipe.synth.render_view`)
+Two scenes (``[sim_camera] scene`` in cell.toml, announced in :meth:`SimCamera.describe`):
+
+``"mesh"``, the digital twin (:mod:`imgpipe.sim`): the part's mesh (part.toml ``[part] mesh``)
+rendered through the planner's pinhole model at the pose the robot actually reached
+(``ShotView.actual_tcp``; with no pose, as in a calibration run, the region's taught
+``tcp_pose``), placed by the cell's ``mount``: ``camera_on_arm`` (camera at the TCP, part at
+part.toml ``[part.pose]`` or cell.toml ``[part_pose]``) or ``part_in_gripper`` (camera at
+cell.toml ``[camera_pose]``, part at the TCP and ``[grip_offset]``). ``IMG.truth.json`` is
+written beside every image (:mod:`imgpipe.sim.truth`). Defects are seeded per part and run
+folder (each run is a new physical part of the same design; the surface grain is the
+design's, so shots register to their calibration image); a shot without a robot pose (the
+calibration run) has none. A missing mesh, pose or renderer, or a camera inside the part, is
+a one-line :class:`CameraError` (code ``scene``), never a fallback to the flat scene.
+
+``"flat"`` (default): each shot renders the region's synthetic surface (:func:`imgpipe.synth.render_view`)
 through the homography a missed pose causes
 (:func:`imgpipe.synth.camera_homography`), adds seeded sensor noise, encodes a
 JPEG with an EXIF exposure block, and hands the file over atomically like the
@@ -22,14 +36,17 @@ import json
 import threading
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import cv2
 import numpy as np
 
+from imgpipe import sim
 from imgpipe.camera.base import CameraError, Shot, ShotView
 from imgpipe.camera.exif import exif_app1, insert_app1, read_exposure
-from imgpipe.config import CameraSettings, SimCameraOptions
+from imgpipe.config import CameraSettings, Cell, ConfigError, SimCameraOptions
+from imgpipe.plan.camera import CameraModel
+from imgpipe.plan.mesh import MeshError, load_mesh
 
 __all__ = ["SimCamera", "FAULTS"]
 
@@ -44,7 +61,10 @@ class SimCamera:
 
     backend = "sim"
 
-    def __init__(self, options: SimCameraOptions = SimCameraOptions()):
+    def __init__(self, options: SimCameraOptions = SimCameraOptions(), *, cell: Optional[Cell] = None,
+                 workspace: Any = None):
+        """``cell`` and ``workspace`` (an :class:`imgpipe.workspace.Workspace`) are needed by the
+        mesh scene: the mount and poses, and each part's part.toml and mesh."""
         unknown = set(options.faults) - set(FAULTS)
         if unknown:
             raise ValueError(f"[sim_camera] faults: unknown fault {sorted(unknown)[0]!r}; expected one of {FAULTS}")
@@ -57,9 +77,20 @@ class SimCamera:
         self._shots = 0  # capture calls so far, faults index this
         self._opens = 0  # open calls so far, the claim fault indexes this
         self._lock = threading.Lock()
+        self._cell = cell
+        self._workspace = workspace
+        self._parts: dict[int, tuple] = {}  # part id -> (Part, SurfaceMesh, mesh file)
 
     # -- connection
     def open(self) -> None:
+        if self.options.scene == "mesh":
+            if self._cell is None or self._workspace is None or self._cell.mount is None:
+                raise CameraError("scene", 'sim camera: scene = "mesh" needs the cell\'s mount and the workspace '
+                                           '(cell.toml mount = "camera_on_arm" | "part_in_gripper")')
+            try:
+                sim.renderer_info()
+            except sim.RendererUnavailable as e:
+                raise CameraError("scene", str(e)) from None
         n = self._opens
         self._opens += 1
         if n in self.options.faults.get("claim", []):
@@ -73,7 +104,9 @@ class SimCamera:
     def describe(self) -> str:
         o = self.options
         faults = f", faults={json.dumps(o.faults, separators=(',', ':'))}" if o.faults else ""
-        return f"sim Canon EOS 6D Mark II, {o.width}x{o.height} px, seed {o.seed}, delay {o.delay_s:g} s{faults}"
+        scene = f"mesh scene ({self._cell.mount})" if o.scene == "mesh" and self._cell is not None else f"{o.scene} scene"
+        return (f"sim Canon EOS 6D Mark II, {o.width}x{o.height} px, {scene}, seed {o.seed}, "
+                f"delay {o.delay_s:g} s{faults}")
 
     # -- exposure
     def apply_settings(self, settings: CameraSettings) -> dict[str, str]:
@@ -116,6 +149,8 @@ class SimCamera:
         if i in f.get("timeout", []):
             raise CameraError("timeout", f"sim: no new-file event after the shutter at shot {i} (injected fault)")
 
+        if self.options.scene == "mesh":
+            return self._capture_mesh(Path(dest_dir), stem, view, i)
         H = None
         if view is not None and view.nominal_tcp is not None and view.actual_tcp is not None:
             H = synth.camera_homography(view.nominal_tcp, view.actual_tcp, size=self.size)
@@ -124,19 +159,101 @@ class SimCamera:
         # Sensor noise, seeded by (seed, part, region, shot index): a rerun gives the same files.
         noise_seed = ((self.options.seed * 1000003 + part) * 10007 + region) * 101 + i
         img = synth.degrade(img, seed=noise_seed, noise_sigma=_NOISE_SIGMA)
+        data, exif = self._encode(img, i)
+        sf = save_file(Path(dest_dir) / f"{stem}.jpg", data)
+        Hs = np.eye(3) if H is None else np.asarray(H, float)
+        exif["sim_H"] = json.dumps(Hs.tolist())
+        return Shot(files=[sf], settings=dict(self._settings), exif=exif, retries=0)
+
+    # -- the digital twin
+    def _part(self, part_id: int):
+        got = self._parts.get(part_id)
+        if got is not None:
+            return got
+        try:
+            part = self._workspace.load_part(part_id)
+        except ConfigError as e:
+            raise CameraError("scene", str(e)) from None
+        if part.mesh is None:
+            raise CameraError("scene", f'{part.source}: key \'part.mesh\': missing; [sim_camera] scene = "mesh" needs '
+                                       f'[part] mesh = "FILE" (the part\'s STL/PLY/OBJ in mm, beside part.toml)')
+        try:
+            loaded = load_mesh(part.mesh)
+        except MeshError as e:
+            raise CameraError("scene", f"{part.source}: key 'part.mesh': {e}") from None
+        got = (part, sim.surface_mesh(loaded.mesh), part.mesh)
+        self._parts[part_id] = got
+        return got
+
+    def _T_camera_part(self, part, view: ShotView) -> tuple[np.ndarray, list]:
+        cell = self._cell
+        tcp = view.actual_tcp
+        if tcp is None:
+            tcp = part.region(view.region).tcp_pose if view.region in {r.id for r in part.regions} else None
+        if tcp is None:
+            raise CameraError("scene", f"{part.source}: region {view.region}: no robot pose for the shot and no "
+                                       f"tcp_pose for the region; the mesh scene renders from the robot's pose")
+        pp = part.pose or cell.part_pose
+        if cell.mount == "camera_on_arm" and pp is None:
+            raise CameraError("scene", f"{part.source}: key 'part.pose': missing, and cell.toml has no [part_pose]; "
+                                       f"mount = \"camera_on_arm\" needs where the part stands (position_mm, rotvec_rad)")
+        T = sim.camera_part_transform(
+            cell.mount, tcp,
+            part_pose_mm=None if pp is None else (pp.position_mm, pp.rotvec_rad),
+            camera_pose_mm=None if cell.camera_pose is None else (cell.camera_pose.position_mm, cell.camera_pose.rotvec_rad),
+            grip_offset_mm=None if cell.grip_offset is None else (cell.grip_offset.position_mm, cell.grip_offset.rotvec_rad),
+        )
+        return T, [float(x) for x in tcp]
+
+    def _capture_mesh(self, dest_dir: Path, stem: str, view: Optional[ShotView], i: int) -> Shot:
+        if view is None:
+            raise CameraError("scene", 'sim camera: scene = "mesh" renders from the robot\'s pose; this shot has no view')
+        part, surface, mesh_file = self._part(view.part)
+        T, tcp = self._T_camera_part(part, view)
+        eye = sim.camera_centre_in_part(T)
+        if bool(surface.mesh.contains(eye[None])[0]):
+            raise CameraError("scene", f"sim camera: part {view.part} region {view.region}: the camera "
+                                       f"({', '.join(f'{x:.1f}' for x in eye)} mm, part frame) is inside the part; "
+                                       f"check the pose (cell.toml mount, [part_pose] / [camera_pose] / [grip_offset], the waypoint)")
+        o = self.options
+        K = sim.intrinsics(CameraModel(), self.size)
+        defects: tuple = ()
+        if view.actual_tcp is not None and o.defects:
+            # Each run folder is a new physical part: its own defects, the same for every re-shoot in it.
+            run_seed = int.from_bytes(dest_dir.name.encode()[-8:].rjust(8, b"\0"), "little")
+            defects = sim.sample_defects(surface.mesh, count=o.defects, seed=(o.seed * 7919 + view.part) ^ run_seed)
+        noise_seed = ((o.seed * 1000003 + view.part) * 10007 + view.region) * 101 + i
+        ropt = sim.RenderOptions(texture_seed=o.seed * 7919 + view.part, noise_seed=noise_seed)
+        try:
+            r = sim.render(surface, K, T, self.size, defects=defects, options=ropt, labels=bool(defects))
+        except sim.RendererUnavailable as e:
+            raise CameraError("scene", str(e)) from None
+        shown = sim.visible_defects(defects, K, T, self.size)
+        truth = sim.make_truth(K, T, self.size, shown, labels=r.labels, extra={
+            "mesh": str(mesh_file.name),
+            "pose": {"mount": self._cell.mount, "tcp": tcp,
+                     "nominal_tcp": None if view.nominal_tcp is None else [float(x) for x in view.nominal_tcp],
+                     "from": "robot" if view.actual_tcp is not None else "region tcp_pose"},
+        })
+        data, exif = self._encode(r.image, i)
+        path = dest_dir / f"{stem}.jpg"
+        from imgpipe.camera import save_file  # imgpipe.camera imports this module
+
+        sim.write_truth(path, truth)
+        sf = save_file(path, data)
+        exif["sim_truth"] = sim.truth_path(path).name
+        return Shot(files=[sf], settings=dict(self._settings), exif=exif, retries=0)
+
+    def _encode(self, img: np.ndarray, i: int) -> tuple[bytes, dict]:
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.options.jpeg_quality])
         if not ok:
             raise CameraError("io", "sim: JPEG encoding failed")
         s = self._settings
-        iso = "6400" if i in f.get("wrong_exposure", []) else s["iso"]
+        iso = "6400" if i in self.options.faults.get("wrong_exposure", []) else s["iso"]
         # No capture time in the EXIF: the same seed must give the same bytes on any day.
         app1 = exif_app1(aperture=s["aperture"], shutterspeed=s["shutterspeed"], iso=iso)
         data = insert_app1(buf.tobytes(), app1)
-        sf = save_file(Path(dest_dir) / f"{stem}.jpg", data)
-        exif = read_exposure(data[: 4 + len(app1) + 64])
-        Hs = np.eye(3) if H is None else np.asarray(H, float)
-        exif["sim_H"] = json.dumps(Hs.tolist())
-        return Shot(files=[sf], settings=dict(self._settings), exif=exif, retries=0)
+        return data, read_exposure(data[: 4 + len(app1) + 64])
 
     def _need_open(self) -> None:
         if not self._open:

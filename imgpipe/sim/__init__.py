@@ -22,6 +22,7 @@ from imgpipe.sim._render import (
     glare_condition,
     render,
     render_geometry,
+    renderer_info,
     visible_defects,
 )
 from imgpipe.sim._scene import (
@@ -29,6 +30,7 @@ from imgpipe.sim._scene import (
     Defect,
     SurfaceMesh,
     camera_centre_in_part,
+    camera_part_transform,
     intrinsics,
     look_at,
     project,
@@ -40,8 +42,8 @@ from imgpipe.sim.vane import VaneParams, make_vane
 
 __all__ = [
     "FAR_MM", "MAX_DEFECTS", "NEAR_MM", "Geometry", "Render", "RendererUnavailable", "RenderOptions",
-    "glare_condition", "render", "render_geometry", "visible_defects",
-    "DEFECT_KINDS", "Defect", "SurfaceMesh", "camera_centre_in_part", "intrinsics", "look_at", "project",
+    "glare_condition", "render", "render_geometry", "renderer_info", "visible_defects",
+    "DEFECT_KINDS", "Defect", "SurfaceMesh", "camera_centre_in_part", "camera_part_transform", "intrinsics", "look_at", "project",
     "sample_defects", "surface_mesh",
     "TRUTH_VERSION", "make_truth", "read_truth", "truth_path", "write_truth", "VaneParams", "make_vane",
 ]

@@ -29,7 +29,7 @@ from imgpipe.sim import _shaders
 from imgpipe.sim._scene import Defect, SurfaceMesh, camera_centre_in_part, project
 
 __all__ = ["RenderOptions", "Render", "Geometry", "RendererUnavailable", "render", "render_geometry",
-           "glare_condition", "visible_defects", "NEAR_MM", "FAR_MM", "MAX_DEFECTS"]
+           "glare_condition", "visible_defects", "renderer_info", "NEAR_MM", "FAR_MM", "MAX_DEFECTS"]
 
 #: Clip planes, mm along the optical axis. Anything nearer than NEAR_MM is not drawn.
 NEAR_MM = 20.0
@@ -491,3 +491,14 @@ def glare_condition(geometry: Geometry, T_camera_part: np.ndarray, options: Rend
     L = np.asarray(options.light_dir, float)
     L /= np.linalg.norm(L)
     return (r @ L >= np.cos(np.radians(options.light_half_angle_deg))) & geometry.mask
+
+
+def renderer_info() -> str:
+    """The OpenGL renderer in use (e.g. "llvmpipe (LLVM 15.0.6, 256 bits)"); makes the context.
+
+    Raises
+    ------
+    RendererUnavailable : no moderngl or no EGL context (one line: what to install).
+    """
+    st = _gl()
+    return f"{st.ctx.info['GL_RENDERER']}, OpenGL {st.ctx.version_code}"

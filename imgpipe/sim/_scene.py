@@ -14,14 +14,17 @@ image px : OpenCV pixel coordinates, pixel centres at integers, x right, y down.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional, Sequence
 
 import numpy as np
 import trimesh
+from scipy.spatial.transform import Rotation
 
 from imgpipe.plan.camera import CameraModel
+from imgpipe.robot import kinematics
 
 __all__ = ["SurfaceMesh", "Defect", "DEFECT_KINDS", "surface_mesh", "intrinsics", "look_at", "sample_defects",
-           "project", "camera_centre_in_part"]
+           "project", "camera_centre_in_part", "camera_part_transform"]
 
 #: Defect kinds; a defect's label id in the mask is its ``id`` (>= 1), 0 = no defect.
 DEFECT_KINDS = ("scratch", "pit", "dent")
@@ -150,3 +153,43 @@ def camera_centre_in_part(T_camera_part: np.ndarray) -> np.ndarray:
     """The optical centre in the part frame, mm."""
     R, t = T_camera_part[:3, :3], T_camera_part[:3, 3]
     return -R.T @ t
+
+
+def _pose_mm(position_mm, rotvec_rad) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.asarray(rotvec_rad, float)).as_matrix()
+    T[:3, 3] = np.asarray(position_mm, float)
+    return T
+
+
+def camera_part_transform(
+    mount: str,
+    tcp_pose: Sequence[float],
+    *,
+    part_pose_mm: Optional[tuple[Sequence[float], Sequence[float]]] = None,
+    camera_pose_mm: Optional[tuple[Sequence[float], Sequence[float]]] = None,
+    grip_offset_mm: Optional[tuple[Sequence[float], Sequence[float]]] = None,
+) -> np.ndarray:
+    """``T_camera_part`` (4x4, mm) of one shot in either cell layout.
+
+    Parameters
+    ----------
+    mount : ``"camera_on_arm"``: the camera's optical frame is the TCP (the tool offset is
+        already in the robot's TCP pose), the part stands at ``part_pose_mm``.
+        ``"part_in_gripper"``: the camera is fixed at ``camera_pose_mm`` (base frame) and the
+        part frame is ``grip_offset_mm`` in the TCP frame.
+    tcp_pose : the robot's TCP pose [x, y, z, rx, ry, rz], m and rotation vector rad, base
+        frame (the ACTUAL pose: its error moves the scene).
+    part_pose_mm, camera_pose_mm, grip_offset_mm : (position mm, rotation vector rad).
+    """
+    tcp = kinematics.pose_to_matrix(tcp_pose)
+    tcp[:3, 3] *= 1000.0
+    if mount == "camera_on_arm":
+        if part_pose_mm is None:
+            raise ValueError("camera_on_arm needs the part pose")
+        return np.linalg.inv(tcp) @ _pose_mm(*part_pose_mm)
+    if mount == "part_in_gripper":
+        if camera_pose_mm is None or grip_offset_mm is None:
+            raise ValueError("part_in_gripper needs the camera pose and the grip offset")
+        return np.linalg.inv(_pose_mm(*camera_pose_mm)) @ tcp @ _pose_mm(*grip_offset_mm)
+    raise ValueError(f"unknown mount {mount!r}; expected 'camera_on_arm' or 'part_in_gripper'")
