@@ -205,12 +205,37 @@ def _target(st, kind: str, size: tuple[int, int]):
     return t
 
 
-def _mesh_vao(st, prog, surface: SurfaceMesh):
-    data = np.hstack([surface.vertices, surface.normals]).astype(np.float32)
-    vbo = st.ctx.buffer(data.tobytes())
-    ibo = st.ctx.buffer(surface.faces.astype(np.int32).tobytes())
-    vao = st.ctx.vertex_array(prog, [(vbo, "3f 3f", "in_pos", "in_nrm")], index_buffer=ibo, index_element_size=4)
-    return vao, (vbo, ibo)
+def _draw(st, prog, surface: SurfaceMesh, defects: Sequence[Defect] = ()) -> None:
+    """Draw the mesh into the bound framebuffer with the depth test (and back faces culled when
+    the mesh is closed: llvmpipe shades every fragment that passes the depth test so far).
+
+    Each triangle carries a flag: does a defect reach it? Only flagged fragments run the
+    defect loop (it is most of the colour pass's cost otherwise)."""
+    ctx, mgl = st.ctx, st.mgl
+    F = surface.faces
+    near = np.zeros(len(F), np.float32)
+    if defects:
+        tri = surface.vertices[F]
+        cen = tri.mean(axis=1)
+        rad = np.linalg.norm(tri - cen[:, None], axis=2).max(axis=1)
+        for d in defects:
+            near[np.linalg.norm(cen - np.asarray(d.centre_mm, np.float32), axis=1) <= rad + 0.5 * d.extent_mm + 0.1] = 1
+    data = np.concatenate([surface.vertices[F], surface.normals[F], np.repeat(near[:, None, None], 3, 1)], axis=2)
+    vbo = ctx.buffer(np.ascontiguousarray(data, np.float32).tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, "3f 3f 1f", "in_pos", "in_nrm", "in_near")])
+    try:
+        ctx.enable(mgl.DEPTH_TEST)
+        if surface.closed:
+            # Image rows run top-down in GL's bottom-up window: outward (counter-clockwise) faces
+            # arrive clockwise.
+            ctx.front_face = "cw"
+            ctx.enable(mgl.CULL_FACE)
+        vao.render(mgl.TRIANGLES)
+    finally:
+        vao.release()
+        vbo.release()
+        ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE)
+        ctx.front_face = "ccw"
 
 
 def _set(prog, name: str, value) -> None:
@@ -329,17 +354,9 @@ def render(
     _noise_texture(st, o.texture_seed).use(location=1)
     _set(prog, "noise3", 1)
 
-    vao, bufs = _mesh_vao(st, prog, surface)
-    try:
-        tg["scene"].use()
-        ctx.enable(mgl.DEPTH_TEST)
-        tg["scene"].clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        vao.render(mgl.TRIANGLES)
-    finally:
-        vao.release()
-        for b in bufs:
-            b.release()
-        ctx.disable(mgl.DEPTH_TEST)
+    tg["scene"].use()
+    tg["scene"].clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+    _draw(st, prog, surface, shown)
 
     col, dep = tg["col"], tg["dep"]
     if o.dof:
@@ -453,18 +470,11 @@ def render_geometry(
     st = _gl()
     ctx, mgl, prog = st.ctx, st.mgl, st.geom
     tg = _target(st, "geom", size)
-    _common(prog, K, T, size, visible_defects(defects, K, T, size))
-    vao, bufs = _mesh_vao(st, prog, surface)
-    try:
-        tg["fbo"].use()
-        ctx.enable(mgl.DEPTH_TEST)
-        tg["fbo"].clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        vao.render(mgl.TRIANGLES)
-    finally:
-        vao.release()
-        for b in bufs:
-            b.release()
-        ctx.disable(mgl.DEPTH_TEST)
+    shown = visible_defects(defects, K, T, size)
+    _common(prog, K, T, size, shown)
+    tg["fbo"].use()
+    tg["fbo"].clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+    _draw(st, prog, surface, shown)
     a = np.frombuffer(tg["fbo"].read(components=4, attachment=0, dtype="f4"), np.float32).reshape(h, w, 4)
     b = np.frombuffer(tg["fbo"].read(components=4, attachment=1, dtype="f4"), np.float32).reshape(h, w, 4)
     mask = a[..., 3] > 0

@@ -40,15 +40,21 @@ class SurfaceMesh:
     normals: np.ndarray
     faces: np.ndarray
     mesh: trimesh.Trimesh
+    #: Closed and consistently wound outward: back faces can be culled (half the shading work).
+    closed: bool = False
 
 
 def surface_mesh(mesh: trimesh.Trimesh, *, crease_deg: float = 35.0) -> SurfaceMesh:
     """Prepare a part mesh (mm, part frame) for :func:`imgpipe.sim._render`."""
+    closed = bool(mesh.is_watertight and mesh.is_winding_consistent)
+    if closed and mesh.volume < 0:
+        mesh = mesh.copy()
+        mesh.invert()
     shaded = trimesh.graph.smooth_shade(mesh, angle=np.radians(crease_deg))
     v = np.ascontiguousarray(shaded.vertices, dtype=np.float32)
     n = np.ascontiguousarray(shaded.vertex_normals, dtype=np.float32)
     f = np.ascontiguousarray(shaded.faces, dtype=np.int32)
-    return SurfaceMesh(vertices=v, normals=n, faces=f, mesh=mesh)
+    return SurfaceMesh(vertices=v, normals=n, faces=f, mesh=mesh, closed=closed)
 
 
 def intrinsics(camera: CameraModel = CameraModel(), size: tuple[int, int] | None = None) -> np.ndarray:

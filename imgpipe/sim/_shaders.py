@@ -11,10 +11,13 @@ uniform vec2 size;    // w, h (px)
 uniform vec2 nf;      // near, far (mm)
 in vec3 in_pos;
 in vec3 in_nrm;
+in float in_near;     // 1: a defect reaches this triangle
 out vec3 v_part;
 out vec3 v_nrm;
 out vec3 v_cam;
+flat out float v_near;
 void main() {
+    v_near = in_near;
     vec4 pc = T * vec4(in_pos, 1.0);
     v_part = in_pos;
     v_nrm = in_nrm;
@@ -109,12 +112,13 @@ uniform vec3 tint;     // RGB gains
 in vec3 v_part;
 in vec3 v_nrm;
 in vec3 v_cam;
+flat in float v_near;
 layout(location = 0) out vec4 colour;
 """ + _GRAIN + _DEFECTS + """
 void main() {
     float alb = mat.x * (1.0 + grain(v_part));
     vec3 n = normalize(v_nrm);
-    float id = defects(v_part, n, alb);
+    float id = v_near > 0.5 ? defects(v_part, n, alb) : 0.0;
     vec3 nc = normalize(R * n);
     vec3 v = normalize(-v_cam);
     if (dot(nc, v) < 0.0) nc = -nc;
@@ -133,6 +137,7 @@ GEOMETRY = """
 in vec3 v_part;
 in vec3 v_nrm;
 in vec3 v_cam;
+flat in float v_near;
 layout(location = 0) out vec4 point_depth;
 layout(location = 1) out vec4 normal_id;
 """ + _DEFECTS + """
@@ -140,7 +145,7 @@ void main() {
     vec3 n = normalize(v_nrm);
     float alb = 1.0;
     vec3 n0 = n;
-    float id = defects(v_part, n, alb);
+    float id = v_near > 0.5 ? defects(v_part, n, alb) : 0.0;
     point_depth = vec4(v_part, v_cam.z);
     normal_id = vec4(n0, id);
 }
