@@ -198,6 +198,9 @@ def test_defect_masks_land_on_the_defects(vane, tmp_path):
         if d["kind"] == "pit" and d["visible_px"] > 20:
             area_px = np.pi / 4 * (d["size_mm"][0] * px_per_mm * FOCUS / d["depth_along_axis_mm"]) ** 2
             assert 0.3 * area_px < d["visible_px"] < 2.0 * area_px
+    # The truth alone re-renders the same mask (what a dataset export needs).
+    again = sim.render_geometry(surf, truth["K"], truth["T_camera_part"], truth["size"], defects=sim.truth_defects(truth))
+    assert ((again.labels > 0) == (r.labels > 0)).mean() > 0.9999 and (again.labels[r.labels > 0] == r.labels[r.labels > 0]).all()
     # A pit is darker than the surface around it.
     img = cv2.cvtColor(r.image, cv2.COLOR_BGR2GRAY).astype(float)
     pits = [d for d in seen if d["kind"] == "pit" and d["visible_px"] > 10]

@@ -4,7 +4,8 @@ Scene (:mod:`imgpipe.sim._scene`): :func:`surface_mesh`, :func:`intrinsics`, :fu
 :class:`Defect`, :func:`sample_defects`, :func:`project`. Renderer (:mod:`imgpipe.sim._render`):
 :func:`render` (BGR image, depth, defect labels), :func:`render_geometry` (exact part-frame
 point / normal / depth / labels per pixel), :func:`glare_condition`, :class:`RenderOptions`.
-Truth (:mod:`imgpipe.sim.truth`): :func:`make_truth`, :func:`write_truth`, :func:`read_truth`.
+Truth (:mod:`imgpipe.sim.truth`): :func:`make_truth`, :func:`write_truth`, :func:`read_truth`,
+:func:`truth_defects`.
 The demo part: :mod:`imgpipe.sim.vane`.
 
 Frames: part frame (mm); OpenCV camera frame (mm: x right, y down, z forward);
@@ -37,7 +38,7 @@ from imgpipe.sim._scene import (
     sample_defects,
     surface_mesh,
 )
-from imgpipe.sim.truth import TRUTH_VERSION, make_truth, read_truth, truth_path, write_truth
+from imgpipe.sim.truth import TRUTH_VERSION, make_truth, read_truth, truth_defects, truth_path, write_truth
 from imgpipe.sim.vane import VaneParams, make_vane
 
 __all__ = [
@@ -45,5 +46,5 @@ __all__ = [
     "glare_condition", "render", "render_geometry", "renderer_info", "visible_defects",
     "DEFECT_KINDS", "Defect", "SurfaceMesh", "camera_centre_in_part", "camera_part_transform", "intrinsics", "look_at", "project",
     "sample_defects", "surface_mesh",
-    "TRUTH_VERSION", "make_truth", "read_truth", "truth_path", "write_truth", "VaneParams", "make_vane",
+    "TRUTH_VERSION", "make_truth", "read_truth", "truth_defects", "truth_path", "write_truth", "VaneParams", "make_vane",
 ]

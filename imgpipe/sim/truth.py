@@ -45,7 +45,7 @@ import numpy as np
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.sim._scene import Defect, project
 
-__all__ = ["TRUTH_VERSION", "truth_path", "make_truth", "write_truth", "read_truth"]
+__all__ = ["TRUTH_VERSION", "truth_path", "make_truth", "write_truth", "read_truth", "truth_defects"]
 
 TRUTH_VERSION = 1
 
@@ -141,3 +141,15 @@ def read_truth(path: Path | str) -> dict:
         raise ValueError(f"{p}: key 'T_camera_part': the rotation part is not a rotation")
     rec["K"], rec["T_camera_part"] = K, T
     return rec
+
+
+def truth_defects(truth: Mapping[str, Any]) -> tuple[Defect, ...]:
+    """The :class:`Defect` records of a truth (as :func:`read_truth` returns it), to re-render the
+    image's defect label mask: ``render_geometry(surface, truth["K"], truth["T_camera_part"],
+    truth["size"], defects=truth_defects(truth)).labels``."""
+    return tuple(
+        Defect(id=int(d["id"]), kind=str(d["kind"]), centre_mm=tuple(map(float, d["centre_mm"])),
+               normal=tuple(map(float, d["normal"])), axis=tuple(map(float, d["axis"])),
+               size_mm=tuple(map(float, d["size_mm"])), depth_mm=float(d["depth_mm"]))
+        for d in truth.get("defects", [])
+    )
