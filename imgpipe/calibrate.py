@@ -170,6 +170,13 @@ def run_calibration(
     return res
 
 
+def _sidecars(image: Path, exclude: Sequence[str] = ()) -> list[Path]:
+    """Files beside an image that belong to it: same stem, then a dot (the sim's IMG.truth.json)."""
+    if not image.parent.is_dir():
+        return []
+    return [p for p in image.parent.glob(f"{image.stem}.*") if p.name != image.name and p.name not in exclude and p.is_file()]
+
+
 def install(ws: Workspace, plan: Plan, res: CalibrationResult) -> None:
     """Move the staged calibration images into place (backing up what they replace) and record them in part.toml."""
     from imgpipe.journal import select_shots
@@ -184,12 +191,14 @@ def install(ws: Workspace, plan: Plan, res: CalibrationResult) -> None:
         old = Path(part.region(region).calibration)
         files = [f["file"] for f in rec.get("files") or [{"file": rec["file"]}]]
         targets = [part_dir / (old.stem + Path(f).suffix) for f in files]
-        for t in {old, *targets}:
+        for t in {old, *targets} | {s for t in {old, *targets} for s in _sidecars(t)}:
             if t.exists():
                 backup.mkdir(exist_ok=True)
                 os.replace(t, backup / t.name)
                 res.backed_up.append(t.name)
         for f, t in zip(files, targets):
+            for side in _sidecars(plan.run_dir / f, exclude=files):
+                os.replace(side, t.with_name(t.stem + side.name[len(Path(f).stem):]))
             os.replace(plan.run_dir / f, t)
         new_names[region] = targets[0].name
         res.installed.append(region)

@@ -50,7 +50,7 @@ def _nominal_tcp_camera_on_arm():
 
 
 def _workspace(tmp_path, vane_stl, *, cell_extra="", part_extra="pose = { position_mm = [500.0, 0.0, 0.0] }",
-               mesh='mesh = "vane.stl"', mount='mount = "camera_on_arm"', tcp=None):
+               mesh='mesh = "vane.stl"', mount='mount = "camera_on_arm"', tcp=None, waypoint=None):
     root = tmp_path / "ws"
     (root / "calibration" / "part_1").mkdir(parents=True)
     (root / "calibration" / "part_1" / "vane.stl").write_bytes(vane_stl.read_bytes())
@@ -58,6 +58,7 @@ def _workspace(tmp_path, vane_stl, *, cell_extra="", part_extra="pose = { positi
     (root / "calibration" / "part_1" / "part.toml").write_text(
         f'[part]\nid = 1\nname = "vane"\n{mesh}\n{part_extra}\n\n[[region]]\nid = 1\ncalibration = "region_01.jpg"\n'
         f"mask = {{ rect = [0, 0, {W}, {H}] }}\ntcp_pose = {json.dumps(tcp)}\n"
+        + (f"waypoint = {json.dumps(waypoint)}\n" if waypoint is not None else "")
     )
     (root / "cell.toml").write_text(
         f'camera = "sim"\nrobot = "sim"\n{mount}\n{cell_extra}\n[sim_camera]\nscene = "mesh"\nwidth = {W}\nheight = {H}\n'
@@ -232,3 +233,28 @@ def test_cell_keys_are_checked(tmp_path):
     p.write_text('camera = "sim"\nrobot = "sim"\nmount = "camera_on_ram"\n')
     with pytest.raises(ConfigError, match="did you mean 'camera_on_arm'"):
         load_cell(p)
+
+
+def test_calibration_run_installs_the_truth_beside_the_image(tmp_path, vane_stl):
+    from imgpipe import calibrate
+    from imgpipe.robot.sim import SimRobot
+
+    tcp = _nominal_tcp_camera_on_arm()
+    q = kin.ik_nearest(kin.pose_to_matrix(tcp), [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
+    assert q is not None
+    ws, cell = _workspace(tmp_path, vane_stl, waypoint=[float(x) for x in q])
+    robot = SimRobot(cell.sim_robot)
+    robot.connect()
+    cam = make_camera(cell, workspace=ws)
+    cam.open()
+    res = calibrate.run_calibration(ws, 1, robot=robot, camera=cam, cell=cell, yes=True)
+    assert res.installed == [1]
+    img = ws.part_dir(1) / "region_01.jpg"
+    truth = sim.read_truth(img)
+    assert truth["image"] == "region_01.jpg" and truth["pose"]["from"] == "region tcp_pose"
+    np.testing.assert_allclose(truth["T_camera_part"], sim.look_at(EYE, TARGET), atol=1e-6)
+    assert not list((ws.part_dir(1) / "runs").rglob("*.truth.json"))  # moved, not copied
+    # A second calibration backs the old pair up together.
+    res2 = calibrate.run_calibration(ws, 1, robot=robot, camera=cam, cell=cell, yes=True)
+    assert sorted(res2.backed_up) == ["region_01.jpg", "region_01.truth.json"]
+    assert sim.read_truth(img)["T_camera_part"].shape == (4, 4)
