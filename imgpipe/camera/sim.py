@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import json
 import threading
+import zlib
 import time
 from pathlib import Path
 from typing import Any, Optional
@@ -79,7 +80,7 @@ class SimCamera:
         self._lock = threading.Lock()
         self._cell = cell
         self._workspace = workspace
-        self._parts: dict[int, tuple] = {}  # part id -> (Part, SurfaceMesh, mesh file)
+        self._meshes: dict[tuple, Any] = {}  # (mesh file, size, mtime) -> SurfaceMesh
 
     # -- connection
     def open(self) -> None:
@@ -167,9 +168,8 @@ class SimCamera:
 
     # -- the digital twin
     def _part(self, part_id: int):
-        got = self._parts.get(part_id)
-        if got is not None:
-            return got
+        """The part's definition (read afresh: a long-lived daemon sees edits) and its prepared
+        mesh (cached by file, size and modification time)."""
         try:
             part = self._workspace.load_part(part_id)
         except ConfigError as e:
@@ -178,12 +178,19 @@ class SimCamera:
             raise CameraError("scene", f'{part.source}: key \'part.mesh\': missing; [sim_camera] scene = "mesh" needs '
                                        f'[part] mesh = "FILE" (the part\'s STL/PLY/OBJ in mm, beside part.toml)')
         try:
-            loaded = load_mesh(part.mesh)
-        except MeshError as e:
-            raise CameraError("scene", f"{part.source}: key 'part.mesh': {e}") from None
-        got = (part, sim.surface_mesh(loaded.mesh), part.mesh)
-        self._parts[part_id] = got
-        return got
+            st = part.mesh.stat()
+            key = (str(part.mesh), st.st_size, st.st_mtime_ns)
+        except OSError:
+            key = (str(part.mesh), -1, -1)
+        surface = self._meshes.get(key)
+        if surface is None:
+            try:
+                loaded = load_mesh(part.mesh)
+            except MeshError as e:
+                raise CameraError("scene", f"{part.source}: key 'part.mesh': {e}") from None
+            surface = sim.surface_mesh(loaded.mesh)
+            self._meshes = {key: surface}  # one part's mesh at a time: they can be large
+        return part, surface, part.mesh
 
     def _T_camera_part(self, part, view: ShotView) -> tuple[np.ndarray, list]:
         cell = self._cell
@@ -220,7 +227,7 @@ class SimCamera:
         defects: tuple = ()
         if view.actual_tcp is not None and o.defects:
             # Each run folder is a new physical part: its own defects, the same for every re-shoot in it.
-            run_seed = int.from_bytes(dest_dir.name.encode()[-8:].rjust(8, b"\0"), "little")
+            run_seed = zlib.crc32(dest_dir.name.encode())
             defects = sim.sample_defects(surface.mesh, count=o.defects, seed=(o.seed * 7919 + view.part) ^ run_seed)
         noise_seed = ((o.seed * 1000003 + view.part) * 10007 + view.region) * 101 + i
         ropt = sim.RenderOptions(texture_seed=o.seed * 7919 + view.part, noise_seed=noise_seed)
