@@ -258,3 +258,28 @@ def test_calibration_run_installs_the_truth_beside_the_image(tmp_path, vane_stl)
     res2 = calibrate.run_calibration(ws, 1, robot=robot, camera=cam, cell=cell, yes=True)
     assert sorted(res2.backed_up) == ["region_01.jpg", "region_01.truth.json"]
     assert sim.read_truth(img)["T_camera_part"].shape == (4, 4)
+
+
+def test_capture_run_renders_every_shot_at_the_robots_actual_pose(tmp_path, vane_stl):
+    from imgpipe import capture
+    from imgpipe.journal import Journal
+    from imgpipe.robot.sim import SimRobot
+
+    tcp = _nominal_tcp_camera_on_arm()
+    q = kin.ik_nearest(kin.pose_to_matrix(tcp), [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
+    ws, cell = _workspace(tmp_path, vane_stl, waypoint=[float(x) for x in q])
+    robot = SimRobot(cell.sim_robot)  # the default repeatability error: 1.5 mm, 0.8 deg
+    robot.connect()
+    cam = make_camera(cell, workspace=ws)
+    cam.open()
+    plan = capture.plan_capture(ws, 1, cell=cell, run="r1")
+    res = capture.Runner(plan, robot=robot, camera=cam, workspace=ws, yes=True).run()
+    assert not res.fault
+    shots = Journal(plan.run_dir).records("shot")
+    assert len(shots) == 1
+    for rec in shots:
+        truth = sim.read_truth(plan.run_dir / rec["file"])
+        np.testing.assert_allclose(truth["pose"]["tcp"], rec["tcp_pose"], atol=1e-12)
+        np.testing.assert_allclose(truth["T_camera_part"], np.linalg.inv(_mm(rec["tcp_pose"])) @ _T(PART_POS), atol=1e-9)
+        off = np.linalg.norm(truth["T_camera_part"][:3, 3] - sim.look_at(EYE, TARGET)[:3, 3])
+        assert 0.05 < off < 15.0  # the repeatability error moved the scene
