@@ -310,3 +310,7 @@ def test_bad_arguments():
         sim.render(surf, np.full((3, 3), np.nan), np.eye(4), (64, 64))
     with pytest.raises(ValueError, match="size"):
         sim.render(surf, np.eye(3), np.eye(4), (4, 64))
+    with pytest.raises(ValueError, match="finite"):
+        sim.RenderOptions(albedo=float("nan"))
+    with pytest.raises(ValueError, match="half_angle"):
+        sim.RenderOptions(light_half_angle_deg=0.0)

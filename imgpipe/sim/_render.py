@@ -90,6 +90,22 @@ class RenderOptions:
     tint: tuple[float, float, float] = (0.97, 1.0, 1.04)
     detail_px: int = 3120
 
+    def __post_init__(self) -> None:
+        nums = (self.diffraction_sigma_mm, self.noise_read, self.noise_gain, self.albedo, *self.grain_amp, *self.grain_dir,
+                self.diffuse, self.ambient, *self.light_dir, self.light_half_angle_deg, self.light_soft_deg,
+                self.specular, self.background, *self.tint)
+        if not all(np.isfinite(nums)):
+            raise ValueError("RenderOptions: every value must be finite")
+        if min(self.diffraction_sigma_mm, self.noise_read, self.noise_gain, self.albedo, self.specular,
+               self.background, self.light_soft_deg, *self.tint) < 0:
+            raise ValueError("RenderOptions: sigmas, noise, albedo, specular, background, soft edge and tint must be >= 0")
+        if not (0 <= self.diffuse and 0 <= self.ambient and self.diffuse + self.ambient <= 1):
+            raise ValueError("RenderOptions: diffuse and ambient are shares >= 0 with diffuse + ambient <= 1")
+        if not 0 < self.light_half_angle_deg < 90 or np.linalg.norm(self.light_dir) == 0 or np.linalg.norm(self.grain_dir) == 0:
+            raise ValueError("RenderOptions: light_half_angle_deg in (0, 90); light_dir and grain_dir non-zero")
+        if self.detail_px < 64:
+            raise ValueError("RenderOptions: detail_px must be >= 64")
+
 
 @dataclass(frozen=True)
 class Render:
