@@ -17,6 +17,10 @@ from imgpipe.robot import kinematics as kin
 from imgpipe.workspace import Workspace
 
 pytest.importorskip("moderngl")
+try:  # like the browser test without Chromium: skip, saying what to install (scripts/setup.sh does, as root)
+    sim.renderer_info()
+except sim.RendererUnavailable as _e:
+    pytest.skip(str(_e), allow_module_level=True)
 
 W, H = 624, 416
 PART_POS = np.array([500.0, 0.0, 0.0])  # mm, base frame

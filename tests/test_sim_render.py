@@ -11,6 +11,10 @@ from imgpipe import qa, sim
 from imgpipe.plan.camera import CameraModel
 
 pytest.importorskip("moderngl")
+try:  # like the browser test without Chromium: skip, saying what to install (scripts/setup.sh does, as root)
+    sim.renderer_info()
+except sim.RendererUnavailable as _e:
+    pytest.skip(str(_e), allow_module_level=True)
 
 FOCUS = 300.0
 
