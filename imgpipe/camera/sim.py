@@ -81,6 +81,7 @@ class SimCamera:
         self._cell = cell
         self._workspace = workspace
         self._meshes: dict[tuple, Any] = {}  # (mesh file, size, mtime) -> SurfaceMesh
+        self._defects: dict[tuple, tuple] = {}  # (mesh, run folder, part) -> the run's defects
 
     # -- connection
     def open(self) -> None:
@@ -227,8 +228,12 @@ class SimCamera:
         defects: tuple = ()
         if view.actual_tcp is not None and o.defects:
             # Each run folder is a new physical part: its own defects, the same for every re-shoot in it.
-            run_seed = zlib.crc32(dest_dir.name.encode())
-            defects = sim.sample_defects(surface.mesh, count=o.defects, seed=(o.seed * 7919 + view.part) ^ run_seed)
+            key = (id(surface), dest_dir.name, view.part)
+            defects = self._defects.get(key)
+            if defects is None:
+                run_seed = zlib.crc32(dest_dir.name.encode())
+                defects = sim.sample_defects(surface.mesh, count=o.defects, seed=(o.seed * 7919 + view.part) ^ run_seed)
+                self._defects = {key: defects}
         noise_seed = ((o.seed * 1000003 + view.part) * 10007 + view.region) * 101 + i
         ropt = sim.RenderOptions(texture_seed=o.seed * 7919 + view.part, noise_seed=noise_seed)
         try:

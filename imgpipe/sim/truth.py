@@ -73,7 +73,9 @@ def make_truth(
     T = np.asarray(T_camera_part, float)
     counts = None
     if labels is not None and defects:
-        counts = np.bincount(labels.ravel(), minlength=max(d.id for d in defects) + 1)
+        lab = np.asarray(labels)
+        # Count only the defect pixels: a bincount over 26 Mpx of mostly zeros costs ~1 s here.
+        counts = np.bincount(lab[lab > 0].ravel(), minlength=max(d.id for d in defects) + 1)
     out = []
     if defects:
         uv, z = project(np.array([d.centre_mm for d in defects]), K, T)
