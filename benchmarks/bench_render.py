@@ -5,8 +5,9 @@ Mesh shot = ``SimCamera.capture`` with ``scene = "mesh"`` at 6240x4160 on the de
 render (grain, tent light, depth of field, noise), read back, upsample, JPEG, EXIF, truth.json,
 atomic handover. Reference = the same camera with the flat scene (homography texture, noise,
 JPEG, handover). Each round shoots one of each; fastest of the rounds for both (the machine is
-shared: the minimum is the least disturbed), medians printed too. Also reported: the render
-alone (``imgpipe.sim.render``), wall and CPU seconds.
+shared: the minimum is the least disturbed), medians printed too, and the CPU seconds of each
+(process CPU time, llvmpipe's threads included: the ratio least bent by other load). Also
+reported: the render alone (``imgpipe.sim.render``), wall and CPU seconds.
 
 Target: a mesh shot <= 1.5 s on 2 cores; reported as a ratio to the flat shot.
 Run: ``pytest benchmarks/bench_render.py -s``.
@@ -78,13 +79,15 @@ def test_mesh_shot_vs_flat_shot(benchmark, tmp_path):
     flat_cam.capture(out, "flat_warm", view=view)  # texture cache, GL context, shaders, mesh
     mesh_cam.capture(out, "mesh_warm", view=view)
 
-    flat_s, mesh_s, mesh_cpu = [], [], []
+    flat_s, mesh_s, mesh_cpu, flat_cpu = [], [], [], []
     n = [0]
 
     def flat_shot():
+        c = _cpu()
         t = time.perf_counter()
         flat_cam.capture(out, "flat", view=view)
         flat_s.append(time.perf_counter() - t)
+        flat_cpu.append(_cpu() - c)
 
     def mesh_shot():
         n[0] += 1
@@ -114,10 +117,13 @@ def test_mesh_shot_vs_flat_shot(benchmark, tmp_path):
         "mesh_shot_s_min": round(min(mesh_s), 3), "flat_shot_s_min": round(min(flat_s), 3),
         "ratio_min": round(ratio, 2), "mesh_shot_s_median": round(statistics.median(mesh_s), 3),
         "flat_shot_s_median": round(statistics.median(flat_s), 3), "mesh_shot_cpu_s_median": round(statistics.median(mesh_cpu), 3),
+        "flat_shot_cpu_s_median": round(statistics.median(flat_cpu), 3),
+        "cpu_ratio": round(statistics.median(mesh_cpu) / statistics.median(flat_cpu), 2),
         "render_s_min": round(min(rs), 3), "render_cpu_s_median": round(statistics.median(rc), 3),
         "renderer": sim.renderer_info(),
     })
     print(f"\nfull-size mesh shot {min(mesh_s):.2f} s (median {statistics.median(mesh_s):.2f} s, CPU "
-          f"{statistics.median(mesh_cpu):.2f} s), flat shot {min(flat_s):.2f} s (median {statistics.median(flat_s):.2f} s): "
-          f"ratio {ratio:.2f} (target: mesh shot <= 1.5 s); render alone {min(rs):.2f} s (CPU {statistics.median(rc):.2f} s) "
+          f"{statistics.median(mesh_cpu):.2f} s), flat shot {min(flat_s):.2f} s (median {statistics.median(flat_s):.2f} s, CPU "
+          f"{statistics.median(flat_cpu):.2f} s): ratio {ratio:.2f}, CPU ratio "
+          f"{statistics.median(mesh_cpu) / statistics.median(flat_cpu):.2f} (target: mesh shot <= 1.5 s); render alone {min(rs):.2f} s (CPU {statistics.median(rc):.2f} s) "
           f"on {sim.renderer_info()}")
