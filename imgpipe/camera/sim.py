@@ -152,7 +152,7 @@ class SimCamera:
             raise CameraError("timeout", f"sim: no new-file event after the shutter at shot {i} (injected fault)")
 
         if self.options.scene == "mesh":
-            return self._capture_mesh(Path(dest_dir), stem, view, i)
+            return self._capture_mesh(Path(dest_dir), stem, view, i, save_file)
         H = None
         if view is not None and view.nominal_tcp is not None and view.actual_tcp is not None:
             H = synth.camera_homography(view.nominal_tcp, view.actual_tcp, size=self.size)
@@ -213,7 +213,7 @@ class SimCamera:
         )
         return T, [float(x) for x in tcp]
 
-    def _capture_mesh(self, dest_dir: Path, stem: str, view: Optional[ShotView], i: int) -> Shot:
+    def _capture_mesh(self, dest_dir: Path, stem: str, view: Optional[ShotView], i: int, save_file: Any) -> Shot:
         if view is None:
             raise CameraError("scene", 'sim camera: scene = "mesh" renders from the robot\'s pose; this shot has no view')
         part, surface, mesh_file = self._part(view.part)
@@ -249,9 +249,7 @@ class SimCamera:
         })
         data, exif = self._encode(r.image, i)
         path = dest_dir / f"{stem}.jpg"
-        from imgpipe.camera import save_file  # imgpipe.camera imports this module
-
-        sim.write_truth(path, truth)
+        sim.write_truth(path, truth)  # first: whoever sees the image finds its truth
         sf = save_file(path, data)
         exif["sim_truth"] = sim.truth_path(path).name
         return Shot(files=[sf], settings=dict(self._settings), exif=exif, retries=0)
