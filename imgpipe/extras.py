@@ -24,6 +24,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "robot": ("ur-rtde",),
     "plan": ("trimesh", "embreex", "rtree", "scikit-learn"),
     "ui": ("fastapi", "uvicorn", "python-multipart"),
+    "sim": ("moderngl",),
 }
 
 
