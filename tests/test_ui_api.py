@@ -245,7 +245,7 @@ def test_plan_selection_and_write_regions(client, ws):
     reachable = [v for v in plan["views"] if v["reachable"]]
     assert len(p.regions) == r.json()["regions"] == len(reachable)
     assert all(x.mask.kind == "circle" and x.waypoint is not None for x in p.regions)
-    assert p.mesh == "mesh.stl" and p.selection == "selection.json"
+    assert p.mesh == ws.part_dir(1) / "mesh.stl" and p.selection == "selection.json"
     # The pose came from cell.toml: it is written with the regions, whose TCP poses depend on it.
     assert p.pose is not None and p.pose.position_mm == (500.0, 0.0, 100.0)
 
