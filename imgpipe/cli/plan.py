@@ -219,7 +219,7 @@ def plan_cmd(
             draw_plan(res, figure)
             console.print(f"wrote {figure}")
         if part is not None:
-            from imgpipe.plan.export import write_part_regions
+            from imgpipe.plan.regions import write_part_regions
 
             # The pose the TCP poses were computed with goes into part.toml unless it came from there.
             info = write_part_regions(res, toml_path, part, force=force, pose=None if pose_from == str(toml_path) else pose)

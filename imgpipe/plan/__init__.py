@@ -20,10 +20,10 @@ import scipy.sparse as sp
 import trimesh
 from scipy.spatial import cKDTree
 
-from imgpipe.plan.camera import CameraModel
+from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover
 from imgpipe.plan.coverage import Box, Plane, Scene, coverage_fraction, coverage_matrix
-from imgpipe.plan.mesh import LoadedMesh, MeshError, check_mesh, load_mesh
+from imgpipe.plan.mesh import UNITS, LoadedMesh, MeshError, check_mesh, load_mesh
 from imgpipe.plan.order import OrderResult, order_views
 from imgpipe.plan.reach import ReachConfig, ViewReach, check_reach
 from imgpipe.plan.sample import Samples, poisson_disk
@@ -158,8 +158,6 @@ def _as_mesh(mesh, units: str, notes: list[str]) -> tuple[trimesh.Trimesh, str]:
     else:
         m = mesh.copy()
         if units != "mm":
-            from imgpipe.plan.mesh import UNITS
-
             m.apply_scale(UNITS[units])
         lm = check_mesh(m, "<mesh>")
     notes.extend(lm.notes)

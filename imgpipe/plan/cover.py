@@ -22,16 +22,18 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from imgpipe.plan.camera import CameraModel
 from imgpipe.plan.coverage import Scene, coverage_matrix
+from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples, greedy_independent
+from imgpipe.plan.thesis import plan_thesis
+from imgpipe.plan.views import ViewSet
 
 __all__ = ["CoverParams", "ViewSet", "patches", "candidates", "greedy_cover", "plan_cover"]
 
@@ -57,17 +59,6 @@ class CoverParams:
     lloyd_iters: int = 16
     #: A view budget: maximise coverage with at most this many views instead.
     max_views: int | None = None
-
-
-@dataclass
-class ViewSet:
-    """Views in the mesh frame: camera centres (m, 3) mm, unit optical axes (m, 3), patch id per view."""
-
-    positions: np.ndarray
-    directions: np.ndarray
-    patch: np.ndarray
-    n_candidates: int = 0
-    n_rejected: int = 0
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -351,7 +342,6 @@ def lattice_views(
 
 def _min_rect_frame(p2: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """Angle (rad) of the minimum-area bounding rectangle of 2-D points, and its lo/hi corners in that frame."""
-    from scipy.spatial import ConvexHull, QhullError
 
     try:
         h = p2[ConvexHull(p2).vertices]
@@ -505,18 +495,46 @@ def swap_improve(pool: sp.csr_matrix, rows: list[int], target: np.ndarray, max_i
     return sel
 
 
-def _plan_budget(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable, cands, allowed, covm, rejected):
-    """At most ``params.max_views`` views, maximising coverage (see :func:`plan_cover`)."""
-    from dataclasses import replace
+@dataclass(frozen=True)
+class _Problem:
+    """What every selection step of :func:`plan_cover` shares: the samples, the scene and the candidate pool."""
 
+    samples: Samples
+    camera: CameraModel
+    scene: Scene
+    seed: int
+    params: CoverParams
+    max_incidence_deg: float
+    tree: cKDTree
+    labels: np.ndarray  # patch per sample
+    target: np.ndarray  # inspectable samples
+    coverable: np.ndarray  # inspectable samples some candidate covers
+    pos: np.ndarray  # candidate views (k, 3) mm
+    dirs: np.ndarray
+    src: np.ndarray  # source sample per candidate
+    cov: sp.csr_matrix  # candidates x samples
+    rejected: list  # one mutable counter: candidates the scene refused
+
+    def allowed(self, p, d, s):
+        ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
+        self.rejected[0] += int((~ok).sum())
+        return p[ok], d[ok], s[ok]
+
+    def covm(self, p, d):
+        return coverage_matrix(self.samples, p, d, self.camera, self.scene, max_incidence_deg=self.max_incidence_deg, tree=self.tree)
+
+
+def _plan_budget(pb: _Problem):
+    """At most ``params.max_views`` views, maximising coverage (see :func:`plan_cover`)."""
+    samples, camera, scene, seed, params = pb.samples, pb.camera, pb.scene, pb.seed, pb.params
+    tree, lab, target, coverable = pb.tree, pb.labels, pb.target, pb.coverable
+    allowed, covm, rejected = pb.allowed, pb.covm, pb.rejected
     n = max(1, int(params.max_views))
-    pos, dirs, src, cov = cands
+    pos, dirs, src, cov = pb.pos, pb.dirs, pb.src, pb.cov
     full, fcov = plan_cover(samples, camera, scene, seed=seed, params=replace(params, max_views=None),
-                            max_incidence_deg=max_incidence_deg, tree=tree, labels=lab)
+                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab)
     lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
     # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
-    from imgpipe.plan.thesis import plan_thesis
-
     kv, _ = plan_thesis(samples, camera, scene, seed=seed, k=n)
     _, kn = tree.query(kv.positions + camera.focus_mm * kv.directions)
     nf, nl, nk = len(full.positions), len(lp), len(kv.positions)
@@ -642,8 +660,8 @@ def plan_cover(
     lb = target.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2
     best = None
     if params.max_views is not None:
-        return _plan_budget(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
-                            (pos, dirs, src, cov), allowed, covm, rejected)
+        return _plan_budget(_Problem(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
+                                     pos, dirs, src, cov, rejected))
     def complete(lp, ld, ls):
         """Lattice views completed to the target by greedy fill, then pruned."""
         lcov = covm(lp, ld)

@@ -24,7 +24,7 @@ import trimesh
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from imgpipe.plan.camera import CameraModel
+from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.mesh import edge_twins, half_edges
 from imgpipe.plan.sample import Samples
 

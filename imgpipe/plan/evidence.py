@@ -13,9 +13,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from imgpipe.plan import CoverParams, plan_mesh, shapes
 from imgpipe.plan.coverage import Scene, coverage_fraction, coverage_matrix
+from imgpipe.plan.figure import draw_plan
 from imgpipe.plan.sample import poisson_disk
 from imgpipe.plan.thesis import plan_thesis
 
@@ -81,10 +83,6 @@ def main(argv=None) -> int:
                 parts.append(f"{k}: {100 * bc.coverage:.1f} / {100 * tcov:.1f}")
             budget.append(f"| {LABELS.get(name, name)} | " + " | ".join(parts) + " |")
         if a.figures:
-            from pathlib import Path
-
-            from imgpipe.plan.figure import draw_plan
-
             Path(a.figures).mkdir(parents=True, exist_ok=True)
             c.source = th.source = name
             draw_plan(c, Path(a.figures) / f"{name}_cover.png")

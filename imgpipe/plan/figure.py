@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from imgpipe.imageio import atomic_write_bytes
+
 __all__ = ["draw_plan"]
 
 
@@ -13,13 +15,12 @@ def draw_plan(result, out: Path, *, max_faces: int = 6000, max_points: int = 150
     """Render ``result`` (a PlanResult) to a PNG at ``out`` (written atomically)."""
     import io
 
+    # matplotlib is heavy and only figures need it.
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    from imgpipe.imageio import atomic_write_bytes
 
     mesh, s = result.mesh, result.samples
     rng = np.random.default_rng(0)

@@ -23,6 +23,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from imgpipe.robot.kinematics import as_matrix, ik, link_frames, matrix_to_pose
+
 __all__ = ["ReachConfig", "ViewReach", "camera_frames", "part_pose_matrix", "check_reach"]
 
 
@@ -90,8 +92,6 @@ def camera_frames(positions_mm: np.ndarray, directions: np.ndarray, rolls_rad: n
 
 def _segments(q: np.ndarray, tool_T: np.ndarray):
     """Capsule segments (k, 2, 3) in m for one joint solution, and a flag per segment (camera or link)."""
-    from imgpipe.robot.kinematics import link_frames
-
     F = link_frames(q)
     o = F[:, :3, 3]
     cam = (F[6] @ tool_T)[:3, 3]
@@ -131,8 +131,6 @@ def check_reach(
     positions_mm, directions : views in the part frame (mm, unit axes).
     part_points_mm : part surface samples (part frame, mm) for collision checks.
     """
-    from imgpipe.robot.kinematics import as_matrix, ik, matrix_to_pose
-
     Tbp = part_pose_matrix(cfg.part_position_mm, cfg.part_rotvec_rad)
     tool_T = as_matrix(np.asarray(cfg.tool, float))
     limits = np.asarray(cfg.joint_limits, float)

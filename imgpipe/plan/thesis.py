@@ -19,12 +19,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from sklearn.cluster import KMeans
+from scipy.spatial import ConvexHull, QhullError
 
-from imgpipe.plan.camera import CameraModel
-from imgpipe.plan.cover import ViewSet
 from imgpipe.plan.coverage import Scene
+from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples
+from imgpipe.plan.views import ViewSet
 
 __all__ = ["features", "cluster_boxes", "plan_thesis"]
 
@@ -39,8 +39,6 @@ def features(samples: Samples) -> np.ndarray:
 
 def _min_rect(p2: np.ndarray) -> tuple[float, float]:
     """Sides of the minimum-area rectangle around 2-D points (rotating calipers over hull edges)."""
-    from scipy.spatial import ConvexHull, QhullError
-
     if len(p2) < 3:
         e = p2.max(axis=0) - p2.min(axis=0) if len(p2) else np.zeros(2)
         return float(e[0]), float(e[1])
@@ -107,6 +105,9 @@ def plan_thesis(
     ``k`` fixes the number of clusters (no binary search), to compare methods
     at the same view count.
     """
+    # scikit-learn costs ~1.3 s to import: only this method needs it.
+    from sklearn.cluster import KMeans
+
     X = features(samples)
     n = len(samples)
     max_depth = depth_factor * camera.dof_mm
