@@ -69,6 +69,9 @@ def _camera(spec: Optional[str]):
         raise fail(f"--camera: {e}") from None
 
 
+#: Exit 1 below this coverage on the fresh dense samples.
+VERIFIED_MIN = 0.99
+
 #: Camera optical centre in the tool0 frame when cell.toml sets no [motion] tcp_offset (m, rad).
 DEFAULT_TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
 
@@ -103,6 +106,9 @@ def plan_cmd(
     sample_area: float = typer.Option(100.0, "--sample-area", min=1.0, help="Surface area per coverage sample, mm^2."),
     target: float = typer.Option(0.995, "--target-coverage", min=0.0, max=1.0, help="cover: stop adding views at this coverage."),
     max_views: Optional[int] = typer.Option(None, "--max-views", min=1, help="cover: a view budget; maximise coverage with at most N views."),
+    time_limit: float = typer.Option(
+        5.0, "--time-limit", min=0.0, help="cover: wall-clock limit of the exact (ILP, HiGHS) selection, s; when it binds, the best solution so far is kept (may then vary between machines). 0: greedy only."
+    ),
     table: Optional[str] = typer.Option(
         None, "--table", help="Table plane in the mesh frame: px,py,pz,nx,ny,nz (mm; normal points to the free side)."
     ),
@@ -124,7 +130,7 @@ def plan_cmd(
     Prints views, the area lower bound, coverage (by the checked model: depth
     of field, circular footprint, incidence <= 45 deg, ray-cast occlusion)
     and, with a part pose, UR5e reachability and the visiting order. Exit 0
-    ok, 1 when coverage is below 99% or views are unreachable, 2 bad input.
+    ok, 1 when the verified coverage (fresh samples 4x denser) is below 99% or views are unreachable, 2 bad input.
     """
     from imgpipe.config import ConfigError
     from imgpipe.imageio import OutputError
@@ -174,7 +180,9 @@ def plan_cmd(
     try:
         res = plan_mesh(
             mesh, method=method, camera=cam, seed=seed, units=units, area_per_sample_mm2=sample_area, table=tbl,
-            fixtures=tuple(boxes), clearance_mm=clearance, params=CoverParams(target_coverage=target, max_views=max_views), reach=reach,
+            fixtures=tuple(boxes), clearance_mm=clearance, params=CoverParams(
+                target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy", time_limit_s=max(time_limit, 1e-3)
+            ), reach=reach,
         )
     except (MeshError, ValueError) as e:
         raise fail(str(e)) from None
@@ -185,12 +193,15 @@ def plan_cmd(
     if reach is not None:
         console.print(f"part pose from {escape(pose_from)}: {list(pose[0])} mm, {list(pose[1])} rad; tool {list(tool_v)}")
     ratio = res.n_views / res.lower_bound if res.lower_bound else float("nan")
+    lpb = res.views.lp_bound
+    lp_txt = f", LP bound {lpb:.1f} ({res.n_views / lpb:.2f}x)" if lpb == lpb and lpb > 0 else ""
     console.print(
-        f"[bold]{res.method}[/]: {res.n_views} views, area bound {res.lower_bound:.1f} ({ratio:.2f}x), "
-        f"coverage {100 * res.coverage:.2f}% of {int(res.inspectable.sum())} samples; "
+        f"[bold]{res.method}[/]: {res.n_views} views ({escape(res.views.selection or res.method)}), area bound {res.lower_bound:.1f} "
+        f"({ratio:.2f}x){lp_txt}; coverage {100 * res.coverage:.2f}% of {int(res.inspectable.sum())} samples, "
+        f"verified {100 * res.verified:.2f}% on {res.verified_samples} fresh samples; "
         f"plan {res.timings.get('sample_s', 0) + res.timings.get('plan_s', 0):.2f} s"
     )
-    problem = res.coverage < 0.99
+    problem = res.verified < VERIFIED_MIN
     if res.reach is not None:
         bad = res.unreachable()
         fixed = sum(r.fixed_by_roll for r in res.reach)

@@ -28,6 +28,7 @@ from imgpipe.plan.order import OrderResult, order_views
 from imgpipe.plan.reach import ReachConfig, ViewReach, check_reach
 from imgpipe.plan.sample import Samples, poisson_disk
 from imgpipe.plan.thesis import plan_thesis
+from imgpipe.plan.verify import fresh_coverage
 
 __all__ = [
     "plan_mesh",
@@ -44,6 +45,9 @@ __all__ = [
 ]
 
 METHODS = ("cover", "thesis")
+
+#: The independent check uses this many times as many samples as the planning samples.
+VERIFY_DENSITY = 4
 
 #: Refuse plans with more samples than this (memory: the coverage matrix and rays).
 MAX_SAMPLES = 3_000_000
@@ -68,6 +72,9 @@ class PlanResult:
     timings: dict[str, float] = field(default_factory=dict)
     reach: Optional[list[ViewReach]] = None
     order: Optional[OrderResult] = None
+    #: Coverage on fresh uniform samples VERIFY_DENSITY x denser (independent seed): the figure the exit code uses.
+    verified: float = float("nan")
+    verified_samples: int = 0
 
     @property
     def n_views(self) -> int:
@@ -119,6 +126,10 @@ class PlanResult:
             "coverage": round(self.coverage, 6),
             "views": self.n_views,
             "lower_bound": round(self.lower_bound, 3),
+            "lp_bound": None if math.isnan(self.views.lp_bound) else round(self.views.lp_bound, 3),
+            "verified_coverage": round(self.verified, 6),
+            "verified_samples": self.verified_samples,
+            "selection": self.views.selection,
             "method": self.method,
             "seed": self.seed,
             "mesh": {
@@ -235,6 +246,11 @@ def plan_mesh(
     frac = coverage_fraction(cov, target)
     lb = float(target.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2)
     res = PlanResult(method, seed, camera, m, source, samples, lab, target, views, cov, frac, lb, notes, info, tm)
+    t = time.perf_counter()
+    res.verified, _, res.verified_samples = fresh_coverage(
+        scene, views.positions, views.directions, camera, VERIFY_DENSITY * len(samples), seed=seed, max_incidence_deg=max_incidence_deg
+    )
+    tm["verify_s"] = time.perf_counter() - t
     if reach is not None:
         t = time.perf_counter()
         res.reach = check_reach(views.positions, views.directions, reach, part_points_mm=samples.points)

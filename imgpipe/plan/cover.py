@@ -32,6 +32,8 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples, greedy_independent
+from imgpipe.plan.select import select_ilp
+from imgpipe.plan.verify import uniform_samples
 from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.views import ViewSet
 
@@ -59,6 +61,15 @@ class CoverParams:
     lloyd_iters: int = 16
     #: A view budget: maximise coverage with at most this many views instead.
     max_views: int | None = None
+    #: ``ilp``: exact selection over the candidate pool (HiGHS), bounded by greedy; ``greedy``: greedy only.
+    selection: str = "ilp"
+    #: Wall-clock limit of each exact solve, s; when it binds, the best solution found is kept.
+    time_limit_s: float = 5.0
+    #: A check during planning: uniform samples this many times denser than the planning samples;
+    #: views are added for what they find uncovered (0: no check).
+    check_density: float = 4.0
+    #: A check passes at ``target_coverage + check_margin``.
+    check_margin: float = 0.002
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -605,6 +616,73 @@ def _prune(cov: sp.csr_matrix, rows: list[int], target: np.ndarray, need: int) -
     return [r for i, r in enumerate(rows) if i not in drop]
 
 
+#: Seed offset of the check sets drawn during planning (the final check in verify.py uses another).
+CHECK_SEED = 104729
+
+
+def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, C, greedy_rows, target, coverable):
+    """Exact selection over the pool on the planning samples, then a check on fresh dense samples.
+
+    The ILP (weights: sample areas) is bounded by the greedy count and replaces greedy when it
+    is no larger. Then uniform check samples ``check_density`` x denser than the planning samples
+    are drawn: where footprints end between planning samples (rims, narrow faces, sharp edges,
+    holes between circles) they find what the planning samples cannot. While the check is
+    below ``target_coverage + check_margin``, the candidate covering the most missed check
+    samples is added; then views made redundant are dropped. Returns (rows, how, lp_bound).
+    """
+    a = samples.area_per_sample_mm2
+    cols = np.flatnonzero(coverable)
+    rows, how, lpb = np.asarray(greedy_rows, np.int64), "greedy", float("nan")
+    need = min(params.target_coverage * float(target.sum()), float(len(cols))) * a - 1e-6
+    if params.selection == "ilp":
+        sel = select_ilp(C[:, cols], np.full(len(cols), a), need, upper=len(rows), time_limit_s=params.time_limit_s)
+        if sel is not None:
+            lpb = sel.lp_bound
+            if len(sel.rows) <= len(rows):
+                rows, how = sel.rows, "ilp (optimal)" if sel.optimal else "ilp (time limit)"
+    if params.check_density <= 0:
+        return rows, how, lpb
+    chk = uniform_samples(scene.mesh, int(params.check_density * len(samples)), seed=seed + CHECK_SEED)
+    chk = chk.subset(scene.inspectable(chk.points))
+    hit = np.asarray(coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg).sum(axis=0)).ravel() > 0
+    goal = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
+    if hit.sum() >= goal:
+        return rows, how, lpb
+    miss = np.flatnonzero(~hit)
+    cm = coverage_matrix(chk.subset(miss), P, D, camera, scene, max_incidence_deg=max_incidence_deg)
+    reach = np.asarray(cm.sum(axis=0)).ravel() > 0
+    goal = min(goal, int(hit.sum() + reach.sum()))
+    add = greedy_cover(cm, reach, need=goal - int(hit.sum()))
+    if add:
+        rows = np.concatenate([rows, np.asarray(add, np.int64)])
+        # The additions can make earlier views redundant: drop views, smallest first, while both the
+        # planning samples and the check samples stay at their goals.
+        both = sp.hstack([C[rows][:, cols], coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg)]).tocsr()
+        keep = _prune2(both, len(cols), int(math.ceil(need / a)), goal)
+        how += f" + {len(add)} for the dense check - {len(rows) - len(keep)} pruned"
+        rows = rows[keep]
+    return rows, how, lpb
+
+
+def _prune2(c: sp.csr_matrix, n1: int, need1: int, need2: int) -> np.ndarray:
+    """Rows kept after dropping rows, smallest first, while columns [:n1] keep need1 covered and [n1:] need2."""
+    c = c.tocsr()
+    count = np.asarray(c.sum(axis=0)).ravel().astype(np.int64)
+    cov1, cov2 = int((count[:n1] > 0).sum()), int((count[n1:] > 0).sum())
+    sizes = np.diff(c.indptr)
+    drop = np.zeros(c.shape[0], bool)
+    for i in np.lexsort((np.arange(c.shape[0]), sizes)):
+        cc = c.indices[c.indptr[i] : c.indptr[i + 1]]
+        lost = cc[count[cc] == 1]
+        l1 = int((lost < n1).sum())
+        l2 = len(lost) - l1
+        if cov1 - l1 >= need1 and cov2 - l2 >= need2:
+            count[cc] -= 1
+            cov1, cov2 = cov1 - l1, cov2 - l2
+            drop[i] = True
+    return np.flatnonzero(~drop)
+
+
 def plan_cover(
     samples: Samples,
     camera: CameraModel,
@@ -662,19 +740,33 @@ def plan_cover(
     if params.max_views is not None:
         return _plan_budget(_Problem(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
                                      pos, dirs, src, cov, rejected))
+    # The candidate pool for the exact selection: the base candidates, then every lattice and
+    # targeted set tried below, each at its offset.
+    pool = [(pos, dirs, src, cov)]
+    n_pool = [len(pos)]
+
+    def add_pool(p, d, s_, c):
+        off = n_pool[0]
+        pool.append((p, d, s_, c))
+        n_pool[0] += len(p)
+        return off
+
     def complete(lp, ld, ls):
-        """Lattice views completed to the target by greedy fill, then pruned."""
+        """Lattice views completed to the target by greedy fill, then pruned (rows index the pool)."""
         lcov = covm(lp, ld)
         hit = np.asarray(lcov.sum(axis=0)).ravel() > 0
         miss = np.flatnonzero(coverable & ~hit)
-        allp, alld, alls, allc = [lp, pos], [ld, dirs], [ls, src], [lcov, cov]
+        allc = [lcov, cov]
+        gidx = [add_pool(lp, ld, ls, lcov) + np.arange(len(lp)), np.arange(len(pos))]
         if len(miss):
             tp, td, ts = allowed(*_targeted(samples, camera, miss, tree, params))
-            allp.append(tp), alld.append(td), alls.append(ts), allc.append(covm(tp, td))
-        P, D, S, C = np.vstack(allp), np.vstack(alld), np.concatenate(alls), sp.vstack(allc).tocsr()
+            tc = covm(tp, td)
+            allc.append(tc)
+            gidx.append(add_pool(tp, td, ts, tc) + np.arange(len(tp)))
+        C = sp.vstack(allc).tocsr()
         fill = greedy_cover(C[len(lp) :], coverable & ~hit, need=max(0, need - int((hit & coverable).sum())))
         rows = _prune(C, list(range(len(lp))) + [len(lp) + j for j in fill], coverable, need)
-        return P, D, S, C, rows
+        return np.concatenate(gidx)[np.asarray(rows, dtype=np.int64)]
 
     flat = np.zeros(len(samples), bool)
     if lb >= 4:
@@ -696,7 +788,7 @@ def plan_cover(
         tried += 1
         k = int(math.ceil(f * lb))
         cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree)))
-        if best is None or len(cand[4]) < len(best[4]):
+        if best is None or len(cand) < len(best):
             improved = best is not None
             best = cand
             # Still improving with a denser lattice (boxy parts): try one step further.
@@ -704,10 +796,15 @@ def plan_cover(
                 factors.append(f + params.lattice_factors[-1] - params.lattice_factors[-2] if len(params.lattice_factors) > 1 else f + 0.06)
     if best is None:  # tiny part: plain greedy
         rows = greedy_cover(cov, coverable, need=need)
-        best = (pos, dirs, src, cov, _prune(cov, rows, coverable, need))
-    P, D, S, C, rows = best
-    rows = np.asarray(rows, dtype=np.int64)
-    views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=rejected[0])
+        best = np.asarray(_prune(cov, rows, coverable, need), dtype=np.int64)
+    P = np.vstack([q[0] for q in pool])
+    D = np.vstack([q[1] for q in pool])
+    S = np.concatenate([q[2] for q in pool])
+    C = sp.vstack([q[3] for q in pool]).tocsr()
+    rows = np.asarray(best, dtype=np.int64)
+    rows, how, lpb = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, C, rows, target, coverable)
+    views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=rejected[0],
+                    selection=how, lp_bound=lpb)
     return views, C[rows]
 
 

@@ -18,3 +18,7 @@ class ViewSet:
     patch: np.ndarray
     n_candidates: int = 0
     n_rejected: int = 0
+    #: How the views were chosen (``greedy``, ``ilp (optimal)``, ``ilp (time limit)``, ...).
+    selection: str = ""
+    #: LP relaxation of the covering problem on the candidate pool (views); NaN when not solved.
+    lp_bound: float = float("nan")

@@ -1,0 +1,139 @@
+"""Exact view selection: weighted partial set cover as an ILP, solved by HiGHS (scipy.optimize.milp).
+
+Given a candidate x sample coverage matrix, choose the fewest candidates
+whose covered samples carry at least ``need`` of the sample weight
+(weights are surface areas, mm^2, so coverage is an area fraction):
+
+    min  sum_v x_v
+    s.t. y_s <= sum_{v covers s} x_v       for every sample s
+         sum_s w_s y_s >= need
+         x_v in {0, 1},  0 <= y_s <= 1
+
+``y`` may stay continuous: for integer ``x`` the optimum puts every y_s at 0
+or 1 anyway. Samples seen by exactly the same candidates are merged first
+(their weights add), which shrinks the problem several times on dense
+samples. The LP relaxation of the same model is the ``lp_bound``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import Bounds, LinearConstraint, linprog, milp
+
+__all__ = ["Selection", "merge_samples", "lp_bound", "select_ilp"]
+
+
+@dataclass(frozen=True)
+class Selection:
+    """An ILP outcome: chosen rows, HiGHS status text, whether optimality was proven, the LP bound."""
+
+    rows: np.ndarray
+    status: str
+    optimal: bool
+    lp_bound: float
+
+
+def merge_samples(cov: sp.csr_matrix, weights: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Merge samples (columns) covered by the same candidate set; drop uncovered ones.
+
+    Returns the (candidates x groups) matrix and the summed weight per group.
+    """
+    ct = sp.csc_matrix(cov, dtype=bool)
+    ct.sum_duplicates()
+    ct.sort_indices()
+    n = ct.shape[1]
+    lens = np.diff(ct.indptr)
+    live = np.flatnonzero(lens > 0)
+    if len(live) == 0:
+        return sp.csr_matrix((cov.shape[0], 0), dtype=bool), np.zeros(0)
+    # Hash each column's sorted row list (two independent polynomial hashes: collisions are then negligible,
+    # and a collision only merges two samples, which keeps the model valid but a little coarser).
+    idx = ct.indices.astype(np.uint64)
+    col = np.repeat(np.arange(n), lens)
+    h1 = np.zeros(n, np.uint64)
+    h2 = np.zeros(n, np.uint64)
+    with np.errstate(over="ignore"):
+        pos = (np.arange(len(idx)) - np.repeat(ct.indptr[:-1], lens)).astype(np.uint64)
+        np.add.at(h1, col, (idx + np.uint64(1)) * (pos * np.uint64(0x9E3779B97F4A7C15) + np.uint64(0xBF58476D1CE4E5B9)))
+        np.add.at(h2, col, (idx * np.uint64(0x94D049BB133111EB) + np.uint64(7)) ^ (pos + np.uint64(0x2545F4914F6CDD1D)))
+    key = np.stack([h1[live], h2[live], lens[live].astype(np.uint64)], axis=1)
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inv = inv.ravel()
+    # Groups in order of their first sample: deterministic and independent of the hash values.
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    g = rank[inv]
+    w = np.bincount(g, weights=np.asarray(weights, float)[live], minlength=len(order))
+    reps = live[first[order]]
+    return sp.csr_matrix(ct[:, reps]), w
+
+
+def _model(cov: sp.csr_matrix, w: np.ndarray, need: float):
+    m, u = cov.shape
+    a = sp.csr_matrix(cov.T, dtype=float)  # groups x candidates
+    # Rows 0..u-1: y_s - sum x_v <= 0; row u: sum w y >= need.
+    A = sp.vstack([sp.hstack([-a, sp.identity(u, format="csr")]), sp.hstack([sp.csr_matrix((1, m)), sp.csr_matrix(w[None, :])])]).tocsr()
+    lo = np.r_[np.full(u, -np.inf), need]
+    hi = np.r_[np.zeros(u), np.inf]
+    c = np.r_[np.ones(m), np.zeros(u)]
+    return c, A, lo, hi
+
+
+def lp_bound(cov: sp.csr_matrix, weights: np.ndarray, need: float) -> float:
+    """The LP relaxation's optimum: no selection from these candidates can use fewer views (to 1e-6)."""
+    g, w = merge_samples(cov, weights)
+    return _lp(g, w, need)
+
+
+def _lp(g: sp.csr_matrix, w: np.ndarray, need: float) -> float:
+    if need <= 0:
+        return 0.0
+    c, A, lo, hi = _model(g, w, need)
+    # linprog wants A_ub x <= b_ub: flip the >= row.
+    u = len(w)
+    A_ub = sp.vstack([A[:u], -A[u:]]).tocsr()
+    b_ub = np.r_[hi[:u], -lo[u]]
+    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method="highs")
+    return float(r.fun) if r.status == 0 else float("nan")
+
+
+def select_ilp(
+    cov: sp.csr_matrix,
+    weights: np.ndarray,
+    need: float,
+    *,
+    upper: int | None = None,
+    time_limit_s: float = 10.0,
+) -> Selection | None:
+    """The fewest rows of ``cov`` covering ``need`` of the weight, by HiGHS branch and bound.
+
+    Parameters
+    ----------
+    cov : (candidates, samples) bool coverage.
+    weights : (samples,) weight per sample (area, mm^2).
+    need : weight to cover (same unit).
+    upper : a known feasible count (greedy): the solve is bounded by it.
+    time_limit_s : HiGHS wall-clock limit; the best solution found by then is returned.
+
+    Returns
+    -------
+    The selection, or None when HiGHS found no solution in time (the caller keeps greedy).
+    """
+    g, w = merge_samples(cov, weights)
+    lb = _lp(g, w, need)
+    m, u = g.shape
+    c, A, lo, hi = _model(g, w, need)
+    cons = [LinearConstraint(A, lo, hi)]
+    if upper is not None:
+        cons.append(LinearConstraint(sp.csr_matrix(np.r_[np.ones(m), np.zeros(u)][None, :]), -np.inf, float(upper)))
+    integrality = np.r_[np.ones(m), np.zeros(u)]
+    r = milp(c, constraints=cons, integrality=integrality, bounds=Bounds(0, 1),
+             options={"time_limit": float(time_limit_s), "mip_rel_gap": 0.0, "presolve": True})
+    if r.x is None:
+        return None
+    rows = np.flatnonzero(r.x[:m] > 0.5)
+    return Selection(rows.astype(np.int64), str(r.message), r.status == 0, lb)
