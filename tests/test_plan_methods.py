@@ -35,6 +35,11 @@ def test_cover_on_sphere_reaches_target_near_the_bound(small_sphere):
     cov = coverage_matrix(res.samples, res.views.positions, res.views.directions, res.camera, Scene(res.mesh))
     assert coverage_fraction(cov) == pytest.approx(res.coverage)
     assert _independent_coverage(res, small_sphere) >= 0.98
+    # The plan's own check on fresh samples 4x denser holds the target; the ILP's LP bound is below the count.
+    assert res.verified >= 0.995
+    assert res.verified_samples >= 3.9 * res.inspectable.sum()
+    if res.views.lp_bound == res.views.lp_bound:
+        assert res.views.lp_bound <= res.n_views + 1e-6
     assert res.lower_bound == pytest.approx(small_sphere.area / CameraModel().usable_area_mm2, rel=0.02)
     assert res.n_views <= 1.45 * res.lower_bound
     # Views sit at the standoff from the footprint's mean surface (a cap's centroid lies below the
@@ -118,13 +123,13 @@ def test_table_and_fixture_options_filter_views():
 
     m = shapes.cube(6 * 200.0**2)  # 200 mm cube centred at the origin
     table = Plane((0, 0, -100), (0, 0, 1))
-    res = plan_mesh(m, seed=0, table=table, order=False)
+    res = plan_mesh(m, seed=0, table=table, order=False, params=CoverParams(selection="greedy"))
     assert (res.views.positions[:, 2] >= -100 + 50 - 1e-6).all()
     assert not res.inspectable[res.samples.normals[:, 2] < -0.99].any()
     assert res.coverage >= 0.99
     # A fixture wall beside the +x face: that face can no longer be seen.
     wall = Box((110, -300, -100), (130, 300, 300))
-    res2 = plan_mesh(m, seed=0, table=table, fixtures=(wall,), order=False)
+    res2 = plan_mesh(m, seed=0, table=table, fixtures=(wall,), order=False, params=CoverParams(selection="greedy"))
     plus_x = res2.samples.normals[:, 0] > 0.99
     hit = np.asarray(res2.cov.sum(axis=0)).ravel() > 0
     assert not hit[plus_x].any()
@@ -133,8 +138,8 @@ def test_table_and_fixture_options_filter_views():
 
 def test_target_coverage_parameter_trades_views():
     m = shapes.sphere(3e5, subdivisions=4)
-    lo = plan_mesh(m, seed=0, params=CoverParams(target_coverage=0.9), order=False)
-    hi = plan_mesh(m, seed=0, params=CoverParams(target_coverage=1.0), order=False)
+    lo = plan_mesh(m, seed=0, params=CoverParams(target_coverage=0.9, selection="greedy", check_density=0), order=False)
+    hi = plan_mesh(m, seed=0, params=CoverParams(target_coverage=1.0, selection="greedy", check_density=0), order=False)
     assert 0.9 <= lo.coverage < hi.coverage
     assert lo.n_views < hi.n_views
 

@@ -65,6 +65,9 @@ class CoverParams:
     selection: str = "ilp"
     #: Wall-clock limit of each exact solve, s; when it binds, the best solution found is kept.
     time_limit_s: float = 5.0
+    #: Above this many coverable planning samples the exact solve is skipped (HiGHS does not finish
+    #: the sphere's 29k samples x 5k candidates in a useful time, and its presolve overruns the limit).
+    ilp_max_samples: int = 8000
     #: A check during planning: uniform samples this many times denser than the planning samples;
     #: views are added for what they find uncovered (0: no check).
     check_density: float = 4.0
@@ -634,7 +637,9 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, C, gre
     cols = np.flatnonzero(coverable)
     rows, how, lpb = np.asarray(greedy_rows, np.int64), "greedy", float("nan")
     need = min(params.target_coverage * float(target.sum()), float(len(cols))) * a - 1e-6
-    if params.selection == "ilp":
+    if params.selection == "ilp" and len(cols) > params.ilp_max_samples:
+        how = f"greedy ({len(cols)} samples: above the exact solve's limit of {params.ilp_max_samples})"
+    elif params.selection == "ilp":
         sel = select_ilp(C[:, cols], np.full(len(cols), a), need, upper=len(rows), time_limit_s=params.time_limit_s)
         if sel is not None:
             lpb = sel.lp_bound

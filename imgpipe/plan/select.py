@@ -89,7 +89,7 @@ def lp_bound(cov: sp.csr_matrix, weights: np.ndarray, need: float) -> float:
     return _lp(g, w, need)
 
 
-def _lp(g: sp.csr_matrix, w: np.ndarray, need: float) -> float:
+def _lp(g: sp.csr_matrix, w: np.ndarray, need: float, time_limit_s: float = 60.0) -> float:
     if need <= 0:
         return 0.0
     c, A, lo, hi = _model(g, w, need)
@@ -97,7 +97,7 @@ def _lp(g: sp.csr_matrix, w: np.ndarray, need: float) -> float:
     u = len(w)
     A_ub = sp.vstack([A[:u], -A[u:]]).tocsr()
     b_ub = np.r_[hi[:u], -lo[u]]
-    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method="highs")
+    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method="highs", options={"time_limit": float(time_limit_s)})
     return float(r.fun) if r.status == 0 else float("nan")
 
 
@@ -124,7 +124,7 @@ def select_ilp(
     The selection, or None when HiGHS found no solution in time (the caller keeps greedy).
     """
     g, w = merge_samples(cov, weights)
-    lb = _lp(g, w, need)
+    lb = _lp(g, w, need, time_limit_s)
     m, u = g.shape
     c, A, lo, hi = _model(g, w, need)
     cons = [LinearConstraint(A, lo, hi)]

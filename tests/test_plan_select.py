@@ -1,0 +1,81 @@
+"""Exact selection (ILP, HiGHS) and the independent coverage check, against brute force and geometry."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import trimesh
+
+from imgpipe.plan import CameraModel
+from imgpipe.plan.coverage import Scene
+from imgpipe.plan.cover import greedy_cover
+from imgpipe.plan.select import lp_bound, merge_samples, select_ilp
+from imgpipe.plan.verify import fresh_coverage, uniform_samples
+
+
+def _random_instance(seed, m=12, n=40, p=0.18):
+    rng = np.random.default_rng(seed)
+    a = rng.random((m, n)) < p
+    a[rng.integers(0, m, n), np.arange(n)] = True  # every sample coverable
+    return sp.csr_matrix(a)
+
+
+def _brute(a: np.ndarray, w: np.ndarray, need: float) -> int:
+    m = a.shape[0]
+    for k in range(m + 1):
+        for rows in itertools.combinations(range(m), k):
+            if w[a[list(rows)].any(axis=0)].sum() >= need if rows else need <= 0:
+                return k
+    return m + 1
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_ilp_matches_brute_force_and_bounds_hold(seed):
+    c = _random_instance(seed)
+    w = np.random.default_rng(100 + seed).uniform(0.5, 2.0, c.shape[1])
+    need = 0.9 * w.sum()
+    sel = select_ilp(c, w, need, time_limit_s=30)
+    assert sel is not None and sel.optimal
+    dense = c.toarray()
+    assert w[dense[sel.rows].any(axis=0)].sum() >= need - 1e-9
+    assert len(sel.rows) == _brute(dense, w, need)
+    assert sel.lp_bound <= len(sel.rows) + 1e-6
+    assert lp_bound(c, w, need) == pytest.approx(sel.lp_bound)
+    # Greedy (full cover) is never better than the exact partial optimum.
+    assert len(greedy_cover(c, np.ones(c.shape[1], bool))) >= len(sel.rows)
+
+
+def test_merge_samples_groups_identical_columns_and_keeps_weight():
+    a = sp.csr_matrix(np.array([[1, 1, 0, 0, 1], [0, 0, 1, 0, 0], [1, 1, 0, 0, 0]], bool))
+    g, w = merge_samples(a, np.array([1.0, 2.0, 3.0, 4.0, 5.0]))
+    # Columns 0 and 1 share rows {0, 2}; column 3 is uncovered and dropped.
+    assert g.shape == (3, 3)
+    assert sorted(w.tolist()) == [3.0, 3.0, 5.0]
+    cols = {tuple(np.flatnonzero(g[:, j].toarray().ravel())): w[j] for j in range(3)}
+    assert cols == {(0, 2): 3.0, (1,): 3.0, (0,): 5.0}
+
+
+def test_fresh_coverage_of_one_square_on_view_is_the_circle_over_the_plate():
+    # A 400 x 400 mm plate (1 mm thick), one view square-on at the standoff over its centre:
+    # exactly the usable circle of the top face is covered (it lies at the focus distance).
+    plate = trimesh.creation.box(extents=(400, 400, 1))
+    cam = CameraModel()
+    top = np.flatnonzero(plate.face_normals[:, 2] > 0.99)
+    pos = np.array([[0.0, 0.0, 0.5 + cam.focus_mm]])
+    d = np.array([[0.0, 0.0, -1.0]])
+    frac, hit, n = fresh_coverage(Scene(plate), pos, d, cam, 40000, seed=0, faces=top)
+    assert n == 40000
+    assert frac == pytest.approx(math.pi * cam.usable_radius_mm**2 / 400**2, abs=0.01)
+
+
+def test_fresh_samples_are_independent_of_the_plan_seed_stream_and_uniform():
+    m = trimesh.creation.box(extents=(100, 200, 300))
+    a = uniform_samples(m, 30000, seed=1)
+    b = uniform_samples(m, 30000, seed=2)
+    assert not np.allclose(a.points[:100], b.points[:100])
+    # Uniform by area: each face pair gets its area share.
+    for axis, share in ((0, 2 * 200 * 300), (1, 2 * 100 * 300), (2, 2 * 100 * 200)):
+        frac = (np.abs(a.normals[:, axis]) > 0.99).mean()
+        assert frac == pytest.approx(share / m.area, abs=0.01)
