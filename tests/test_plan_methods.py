@@ -60,7 +60,9 @@ def test_cover_beats_thesis_on_concave_part_at_the_same_view_count(bracket):
     for k in (cover.n_views // 2, cover.n_views):
         views, info = plan_thesis(s, cam, sc, seed=0, k=k)
         thesis_cov = coverage_fraction(coverage_matrix(s, views.positions, views.directions, cam, sc))
-        assert curve[k - 1] > thesis_cov, k
+        # cover's best k views: the plan's own (k = all) or a plan for that budget (--max-views k).
+        ours = curve[k - 1] if k == cover.n_views else plan_mesh(bracket, seed=0, order=False, params=CoverParams(max_views=k)).coverage
+        assert ours > thesis_cov, k
     # And the thesis needs many more views to meet its own box criterion.
     full = plan_mesh(bracket, method="thesis", seed=0, order=False)
     assert full.n_views > 1.5 * cover.n_views

@@ -27,11 +27,15 @@ from imgpipe.plan.mesh import UNITS, LoadedMesh, MeshError, check_mesh, load_mes
 from imgpipe.plan.order import OrderResult, order_views
 from imgpipe.plan.reach import ReachConfig, ViewReach, check_reach
 from imgpipe.plan.sample import Samples, poisson_disk
+from imgpipe.plan.surface import SelectionError, read_faces, surface_faces
 from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.verify import fresh_coverage
 
 __all__ = [
     "plan_mesh",
+    "plan_views",
+    "read_faces",
+    "SelectionError",
     "LoadedMesh",
     "PlanResult",
     "CameraModel",
@@ -75,6 +79,10 @@ class PlanResult:
     #: Coverage on fresh uniform samples VERIFY_DENSITY x denser (independent seed): the figure the exit code uses.
     verified: float = float("nan")
     verified_samples: int = 0
+    #: Faces to inspect (select minus exclude), None = all.
+    surface: Optional[np.ndarray] = None
+    #: Faces of the surface that no allowed view can see from this pose (left out of the coverage).
+    unseen_faces: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def n_views(self) -> int:
@@ -147,6 +155,14 @@ class PlanResult:
             },
             "mask": {"circle": [round(x, 1) for x in self.camera.mask_circle_px()]},
             "notes": list(self.notes),
+            "surface": {
+                "faces": int(len(self.mesh.faces) if self.surface is None else self.surface.sum()),
+                "area_mm2": round(float(self.mesh.area if self.surface is None else self.mesh.area_faces[self.surface].sum()), 3),
+                "not_inspectable_from_pose": {
+                    "faces": int(len(self.unseen_faces)),
+                    "area_mm2": round(float(self.mesh.area_faces[self.unseen_faces].sum()), 3),
+                },
+            },
             "info": self.info,
         }
         if self.reach is not None:
@@ -190,6 +206,9 @@ def plan_mesh(
     params: CoverParams = CoverParams(),
     reach: ReachConfig | None = None,
     order: bool = True,
+    select=None,
+    exclude=None,
+    exclude_unseen: bool = True,
 ) -> PlanResult:
     """Plan inspection views for a mesh.
 
@@ -203,6 +222,10 @@ def plan_mesh(
     table, fixtures : excluded regions (mesh frame), see :class:`Scene`.
     reach : place the part in the robot frame and check every view with UR5e IK.
     order : order the views (TSP; joint space when ``reach`` is given).
+    select, exclude : face indices (array-like) of the surface to inspect / to leave out;
+        coverage is then measured over that surface only.
+    exclude_unseen : leave out, and report apart, the faces no allowed view can see
+        (``not inspectable from this pose``; cover only).
 
     Returns
     -------
@@ -226,9 +249,15 @@ def plan_mesh(
     tree = cKDTree(samples.points)
     scene = Scene(m, table=table, fixtures=tuple(fixtures), clearance_mm=clearance_mm)
     tm["sample_s"] = time.perf_counter() - t
+    try:
+        surface = surface_faces(len(m.faces), select, exclude)
+    except SelectionError as e:
+        raise MeshError(f"{source}: {e}") from None
     target = scene.inspectable(samples.points)
+    if surface is not None:
+        target &= surface[samples.faces]
     if not target.any():
-        raise MeshError(f"{source}: no inspectable surface (every sample rests on the table or inside a fixture)")
+        raise MeshError(f"{source}: no inspectable surface (every sample rests on the table, inside a fixture or outside the selection)")
     if (~target).any():
         notes.append(f"{int((~target).sum())} of {len(samples)} samples rest on the table or in a fixture and are not counted")
     t = time.perf_counter()
@@ -236,19 +265,36 @@ def plan_mesh(
     lab = patches(samples, angle_deg=params.patch_angle_deg)
     if method == "cover":
         views, cov = plan_cover(
-            samples, camera, scene, seed=seed, params=params, max_incidence_deg=max_incidence_deg, tree=tree, labels=lab
+            samples, camera, scene, seed=seed, params=params, max_incidence_deg=max_incidence_deg, tree=tree, labels=lab,
+            surface=surface,
         )
         info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected}
     else:
-        views, info = plan_thesis(samples, camera, scene, seed=seed)
+        views, info = plan_thesis(samples if surface is None else samples.subset(target), camera, scene, seed=seed)
         cov = coverage_matrix(samples, views.positions, views.directions, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)
     tm["plan_s"] = time.perf_counter() - t
+    unseen = np.zeros(0, np.int64)
+    if exclude_unseen and views.seen is not None and not views.seen.all():
+        # Faces none of whose samples any allowed view sees: not inspectable from this pose.
+        nf = len(m.faces)
+        tot = np.bincount(samples.faces[target], minlength=nf)
+        vis = np.bincount(samples.faces[target & views.seen], minlength=nf)
+        unseen = np.flatnonzero((tot > 0) & (vis == 0))
+        if len(unseen):
+            surface = np.ones(nf, bool) if surface is None else surface.copy()
+            surface[unseen] = False
+            target = target & surface[samples.faces]
+            notes.append(f"{len(unseen)} face(s), {float(m.area_faces[unseen].sum()):.0f} mm^2, are not inspectable from this pose "
+                         "(no allowed view sees them) and are left out of the coverage")
     frac = coverage_fraction(cov, target)
     lb = float(target.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2)
     res = PlanResult(method, seed, camera, m, source, samples, lab, target, views, cov, frac, lb, notes, info, tm)
+    res.surface, res.unseen_faces = surface, unseen
     t = time.perf_counter()
+    n_chk = VERIFY_DENSITY * (len(samples) if surface is None else int(surface[samples.faces].sum()))
     res.verified, _, res.verified_samples = fresh_coverage(
-        scene, views.positions, views.directions, camera, VERIFY_DENSITY * len(samples), seed=seed, max_incidence_deg=max_incidence_deg
+        scene, views.positions, views.directions, camera, n_chk, seed=seed, max_incidence_deg=max_incidence_deg,
+        faces=None if surface is None else np.flatnonzero(surface),
     )
     tm["verify_s"] = time.perf_counter() - t
     if reach is not None:
@@ -276,3 +322,13 @@ def plan_mesh(
             res.order = order_views(views.positions)
         tm["order_s"] = time.perf_counter() - t
     return res
+
+
+def plan_views(mesh: trimesh.Trimesh | str | Path, *, select=None, exclude=None, **kw) -> PlanResult:
+    """Plan views for the faces ``select`` (array of face indices; default all) minus ``exclude``.
+
+    The entry point for a caller holding a selection in memory (the workbench):
+    same as :func:`plan_mesh`, whose keyword options it takes.
+    """
+    return plan_mesh(mesh, select=select, exclude=exclude, **kw)
+

@@ -63,8 +63,12 @@ class CoverParams:
     max_views: int | None = None
     #: ``ilp``: exact selection over the candidate pool (HiGHS), bounded by greedy; ``greedy``: greedy only.
     selection: str = "ilp"
-    #: Wall-clock limit of each exact solve, s; when it binds, the best solution found is kept.
-    time_limit_s: float = 5.0
+    #: Skip branch and bound when the LP optimum has more fractional candidates than this (see select_ilp).
+    ilp_max_fractional: int = 150
+    #: Branch-and-bound nodes of the exact solve (a deterministic budget); the best solution found is kept.
+    node_limit: int = 500
+    #: Wall-clock safety limit of the exact solve, s; when it binds, results may vary between runs.
+    time_limit_s: float = 30.0
     #: Above this many coverable planning samples the exact solve is skipped (HiGHS does not finish
     #: the sphere's 29k samples x 5k candidates in a useful time, and its presolve overruns the limit).
     ilp_max_samples: int = 8000
@@ -72,7 +76,7 @@ class CoverParams:
     #: views are added for what they find uncovered (0: no check).
     check_density: float = 4.0
     #: A check passes at ``target_coverage + check_margin``.
-    check_margin: float = 0.002
+    check_margin: float = 0.003
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -528,6 +532,7 @@ class _Problem:
     src: np.ndarray  # source sample per candidate
     cov: sp.csr_matrix  # candidates x samples
     rejected: list  # one mutable counter: candidates the scene refused
+    surface: np.ndarray | None = None  # faces to inspect
 
     def allowed(self, p, d, s):
         ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
@@ -546,7 +551,7 @@ def _plan_budget(pb: _Problem):
     n = max(1, int(params.max_views))
     pos, dirs, src, cov = pb.pos, pb.dirs, pb.src, pb.cov
     full, fcov = plan_cover(samples, camera, scene, seed=seed, params=replace(params, max_views=None),
-                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab)
+                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab, surface=pb.surface)
     lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
     # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
     kv, _ = plan_thesis(samples, camera, scene, seed=seed, k=n)
@@ -592,7 +597,7 @@ def _plan_budget(pb: _Problem):
         hit = np.asarray(C[rows].sum(axis=0)).ravel() > 0 if rows else np.zeros(C.shape[1], bool)
         scored.append((int((hit & target).sum()), -len(rows), rows))
     rows = np.asarray(max(scored, key=lambda t: (t[0], t[1]))[2], dtype=np.int64)
-    views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=rejected[0])
+    views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=rejected[0], seen=pb.coverable | ~target)
     return views, C[rows]
 
 
@@ -623,50 +628,78 @@ def _prune(cov: sp.csr_matrix, rows: list[int], target: np.ndarray, need: int) -
 CHECK_SEED = 104729
 
 
-def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, C, greedy_rows, target, coverable):
+def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_rows, target, coverable, surface, samples_tree):
     """Exact selection over the pool on the planning samples, then a check on fresh dense samples.
 
-    The ILP (weights: sample areas) is bounded by the greedy count and replaces greedy when it
-    is no larger. Then uniform check samples ``check_density`` x denser than the planning samples
-    are drawn: where footprints end between planning samples (rims, narrow faces, sharp edges,
-    holes between circles) they find what the planning samples cannot. While the check is
-    below ``target_coverage + check_margin``, the candidate covering the most missed check
-    samples is added; then views made redundant are dropped. Returns (rows, how, lp_bound).
+    The ILP (weights: sample areas) is bounded by the greedy count. Then uniform check samples
+    ``check_density`` x denser than the planning samples are drawn: where footprints end between
+    planning samples (rims, narrow faces, sharp edges, holes between circles) they find what the
+    planning samples cannot. While the check is below ``target_coverage + check_margin``, the
+    candidate covering the most missed check samples is added; views made redundant are dropped.
+    Both the greedy and the ILP selection are checked and completed so; the smaller wins (an
+    exact plan is tight on the planning samples and can need more completion). Check samples
+    no candidate sees get candidates of their own. Returns (rows, how, lp_bound, P, D, S, C):
+    the pool as extended.
     """
     a = samples.area_per_sample_mm2
     cols = np.flatnonzero(coverable)
-    rows, how, lpb = np.asarray(greedy_rows, np.int64), "greedy", float("nan")
+    greedy_rows = np.asarray(greedy_rows, np.int64)
     need = min(params.target_coverage * float(target.sum()), float(len(cols))) * a - 1e-6
+    starts = [(greedy_rows, "greedy")]
+    lpb = float("nan")
     if params.selection == "ilp" and len(cols) > params.ilp_max_samples:
-        how = f"greedy ({len(cols)} samples: above the exact solve's limit of {params.ilp_max_samples})"
+        starts = [(greedy_rows, f"greedy ({len(cols)} samples: above the exact solve's limit of {params.ilp_max_samples})")]
     elif params.selection == "ilp":
-        sel = select_ilp(C[:, cols], np.full(len(cols), a), need, upper=len(rows), time_limit_s=params.time_limit_s)
+        sel = select_ilp(C[:, cols], np.full(len(cols), a), need, upper=len(greedy_rows), node_limit=params.node_limit,
+                         max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
         if sel is not None:
             lpb = sel.lp_bound
-            if len(sel.rows) <= len(rows):
-                rows, how = sel.rows, "ilp (optimal)" if sel.optimal else "ilp (time limit)"
+            if sel.rows is None:
+                starts = [(greedy_rows, f"greedy (ilp {sel.status})")]
+            elif len(sel.rows) <= len(greedy_rows):
+                starts.append((sel.rows, f"ilp ({sel.status})"))
     if params.check_density <= 0:
-        return rows, how, lpb
-    chk = uniform_samples(scene.mesh, int(params.check_density * len(samples)), seed=seed + CHECK_SEED)
+        rows, how = min(starts, key=lambda t: len(t[0]))
+        return rows, how, lpb, P, D, S, C
+    faces = None if surface is None else np.flatnonzero(surface)
+    n_chk = int(params.check_density * (len(samples) if surface is None else int(surface[samples.faces].sum())))
+    chk = uniform_samples(scene.mesh, n_chk, seed=seed + CHECK_SEED, faces=faces)
     chk = chk.subset(scene.inspectable(chk.points))
-    hit = np.asarray(coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg).sum(axis=0)).ravel() > 0
-    goal = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
-    if hit.sum() >= goal:
-        return rows, how, lpb
-    miss = np.flatnonzero(~hit)
-    cm = coverage_matrix(chk.subset(miss), P, D, camera, scene, max_incidence_deg=max_incidence_deg)
-    reach = np.asarray(cm.sum(axis=0)).ravel() > 0
-    goal = min(goal, int(hit.sum() + reach.sum()))
-    add = greedy_cover(cm, reach, need=goal - int(hit.sum()))
-    if add:
-        rows = np.concatenate([rows, np.asarray(add, np.int64)])
-        # The additions can make earlier views redundant: drop views, smallest first, while both the
-        # planning samples and the check samples stay at their goals.
-        both = sp.hstack([C[rows][:, cols], coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg)]).tocsr()
-        keep = _prune2(both, len(cols), int(math.ceil(need / a)), goal)
-        how += f" + {len(add)} for the dense check - {len(rows) - len(keep)} pruned"
-        rows = rows[keep]
-    return rows, how, lpb
+    goal0 = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
+    best = None
+    R = camera.usable_radius_mm
+    for rows, how in starts:
+        hit = np.asarray(coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg).sum(axis=0)).ravel() > 0
+        if hit.sum() < goal0:
+            miss = np.flatnonzero(~hit)
+            ms = chk.subset(miss)
+            cm = coverage_matrix(ms, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
+            reach = np.asarray(cm.sum(axis=0)).ravel() > 0
+            if not reach.all():
+                # Check samples no candidate sees: new candidates aimed at them (square-on and tilted).
+                u = np.flatnonzero(~reach)
+                u = u[greedy_independent(ms.points[u], 0.3 * R, ms.normals[u])]
+                tp, td, ts = _tilted(ms.points[u], ms.normals[u], (0.0,) + tuple(params.tilts_deg[:1]), params.n_azimuth // 2, camera.focus_mm)
+                ok = np.array([r is None for r in scene.view_rejections(tp)], bool)
+                tp, td = tp[ok], td[ok]
+                if len(tp):
+                    P, D = np.vstack([P, tp]), np.vstack([D, td])
+                    _, near = samples_tree.query(ms.points[u][ts[ok]])
+                    S = np.concatenate([S, near])
+                    C = sp.vstack([C, coverage_matrix(samples, tp, td, camera, scene, max_incidence_deg=max_incidence_deg, tree=samples_tree)]).tocsr()
+                    cm = sp.vstack([cm, coverage_matrix(ms, tp, td, camera, scene, max_incidence_deg=max_incidence_deg)]).tocsr()
+                    reach = np.asarray(cm.sum(axis=0)).ravel() > 0
+            goal = min(goal0, int(hit.sum() + reach.sum()))
+            add = greedy_cover(cm, reach, need=goal - int(hit.sum()))
+            if add:
+                rows = np.concatenate([rows, np.asarray(add, np.int64)])
+                both = sp.hstack([C[rows][:, cols], coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg)]).tocsr()
+                keep = _prune2(both, len(cols), int(math.ceil(need / a)), goal)
+                how += f" + {len(add)} for the dense check - {len(rows) - len(keep)} pruned"
+                rows = rows[keep]
+        if best is None or len(rows) <= len(best[0]):
+            best = (rows, how)
+    return best[0], best[1], lpb, P, D, S, C
 
 
 def _prune2(c: sp.csr_matrix, n1: int, need1: int, need2: int) -> np.ndarray:
@@ -698,6 +731,7 @@ def plan_cover(
     max_incidence_deg: float = 45.0,
     tree: cKDTree | None = None,
     labels: np.ndarray | None = None,
+    surface: np.ndarray | None = None,
 ) -> tuple[ViewSet, sp.csr_matrix]:
     """Plan views that cover the inspectable samples.
 
@@ -706,11 +740,16 @@ def plan_cover(
     ``params.target_coverage`` of the coverable samples is reached, then
     pruned; the smallest plan wins.
 
-    Returns the chosen views and their coverage matrix (views x samples).
+    ``surface``: (faces,) bool, the faces to inspect (default all).
+
+    Returns the chosen views and their coverage matrix (views x samples); ``views.seen``
+    marks the samples some candidate covers.
     """
     tree = tree or cKDTree(samples.points)
     lab = labels if labels is not None else patches(samples, angle_deg=params.patch_angle_deg)
     target = scene.inspectable(samples.points)
+    if surface is not None:
+        target &= surface[samples.faces]
     rejected = [0]
 
     def allowed(p, d, s):
@@ -744,7 +783,7 @@ def plan_cover(
     best = None
     if params.max_views is not None:
         return _plan_budget(_Problem(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
-                                     pos, dirs, src, cov, rejected))
+                                     pos, dirs, src, cov, rejected, surface))
     # The candidate pool for the exact selection: the base candidates, then every lattice and
     # targeted set tried below, each at its offset.
     pool = [(pos, dirs, src, cov)]
@@ -807,9 +846,10 @@ def plan_cover(
     S = np.concatenate([q[2] for q in pool])
     C = sp.vstack([q[3] for q in pool]).tocsr()
     rows = np.asarray(best, dtype=np.int64)
-    rows, how, lpb = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, C, rows, target, coverable)
+    rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, rows, target,
+                                        coverable, surface, tree)
     views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=rejected[0],
-                    selection=how, lp_bound=lpb)
+                    selection=how, lp_bound=lpb, seen=coverable | ~target)
     return views, C[rows]
 
 

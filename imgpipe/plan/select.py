@@ -28,9 +28,9 @@ __all__ = ["Selection", "merge_samples", "lp_bound", "select_ilp"]
 
 @dataclass(frozen=True)
 class Selection:
-    """An ILP outcome: chosen rows, HiGHS status text, whether optimality was proven, the LP bound."""
+    """An ILP outcome: chosen rows (None: not attempted), status, whether optimality was proven, the LP bound."""
 
-    rows: np.ndarray
+    rows: np.ndarray | None
     status: str
     optimal: bool
     lp_bound: float
@@ -86,19 +86,25 @@ def _model(cov: sp.csr_matrix, w: np.ndarray, need: float):
 def lp_bound(cov: sp.csr_matrix, weights: np.ndarray, need: float) -> float:
     """The LP relaxation's optimum: no selection from these candidates can use fewer views (to 1e-6)."""
     g, w = merge_samples(cov, weights)
-    return _lp(g, w, need)
+    return _lp(g, w, need)[0]
 
 
-def _lp(g: sp.csr_matrix, w: np.ndarray, need: float, time_limit_s: float = 60.0) -> float:
+def _lp(g: sp.csr_matrix, w: np.ndarray, need: float, time_limit_s: float = 60.0) -> tuple[float, int]:
+    """(LP optimum, number of fractional candidate variables in it); (nan, -1) when unsolved."""
     if need <= 0:
-        return 0.0
+        return 0.0, 0
     c, A, lo, hi = _model(g, w, need)
     # linprog wants A_ub x <= b_ub: flip the >= row.
     u = len(w)
     A_ub = sp.vstack([A[:u], -A[u:]]).tocsr()
     b_ub = np.r_[hi[:u], -lo[u]]
-    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method="highs", options={"time_limit": float(time_limit_s)})
-    return float(r.fun) if r.status == 0 else float("nan")
+    # Interior point is several times faster on large, highly fractional models; dual simplex on small ones.
+    meth = "highs-ipm" if u > 2000 else "highs-ds"
+    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method=meth, options={"time_limit": float(time_limit_s)})
+    if r.status != 0:
+        return float("nan"), -1
+    x = r.x[: g.shape[0]]
+    return float(r.fun), int(((x > 1e-6) & (x < 1 - 1e-6)).sum())
 
 
 def select_ilp(
@@ -107,7 +113,9 @@ def select_ilp(
     need: float,
     *,
     upper: int | None = None,
-    time_limit_s: float = 10.0,
+    node_limit: int = 500,
+    max_fractional: int = 150,
+    time_limit_s: float = 30.0,
 ) -> Selection | None:
     """The fewest rows of ``cov`` covering ``need`` of the weight, by HiGHS branch and bound.
 
@@ -117,14 +125,23 @@ def select_ilp(
     weights : (samples,) weight per sample (area, mm^2).
     need : weight to cover (same unit).
     upper : a known feasible count (greedy): the solve is bounded by it.
-    time_limit_s : HiGHS wall-clock limit; the best solution found by then is returned.
+    node_limit : branch-and-bound nodes; the best solution found by then is returned. This
+        budget is deterministic: the same input gives the same selection on any machine.
+    max_fractional : skip branch and bound (rows is None) when the LP optimum has more
+        fractional candidates than this: HiGHS then spends minutes at the root (a sphere:
+        357 of 472), while near-integral LPs (plates, brackets: 1-110) solve in about a second.
+    time_limit_s : a wall-clock safety limit; when it binds the result may vary between runs.
 
     Returns
     -------
-    The selection, or None when HiGHS found no solution in time (the caller keeps greedy).
+    The selection (``rows`` None when skipped), or None when the LP or HiGHS found no solution.
     """
     g, w = merge_samples(cov, weights)
-    lb = _lp(g, w, need, time_limit_s)
+    lb, frac = _lp(g, w, need, time_limit_s)
+    if frac < 0:
+        return None
+    if frac > max_fractional:
+        return Selection(None, f"skipped: {frac} fractional candidates in the LP optimum", False, lb)
     m, u = g.shape
     c, A, lo, hi = _model(g, w, need)
     cons = [LinearConstraint(A, lo, hi)]
@@ -132,8 +149,9 @@ def select_ilp(
         cons.append(LinearConstraint(sp.csr_matrix(np.r_[np.ones(m), np.zeros(u)][None, :]), -np.inf, float(upper)))
     integrality = np.r_[np.ones(m), np.zeros(u)]
     r = milp(c, constraints=cons, integrality=integrality, bounds=Bounds(0, 1),
-             options={"time_limit": float(time_limit_s), "mip_rel_gap": 0.0, "presolve": True})
+             options={"time_limit": float(time_limit_s), "node_limit": int(node_limit), "mip_rel_gap": 0.0, "presolve": True})
     if r.x is None:
         return None
     rows = np.flatnonzero(r.x[:m] > 0.5)
-    return Selection(rows.astype(np.int64), str(r.message), r.status == 0, lb)
+    status = "optimal" if r.status == 0 else ("time limit" if "time" in str(r.message).lower() else "node limit")
+    return Selection(rows.astype(np.int64), status, r.status == 0, lb)

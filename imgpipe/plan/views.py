@@ -22,3 +22,5 @@ class ViewSet:
     selection: str = ""
     #: LP relaxation of the covering problem on the candidate pool (views); NaN when not solved.
     lp_bound: float = float("nan")
+    #: (samples,) bool: some candidate view covers the sample (None when not known).
+    seen: np.ndarray | None = None
