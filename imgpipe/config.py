@@ -186,6 +186,11 @@ class Part(_Model):
     processing: Processing = Processing()
     qa: QAThresholds = QAThresholds()
     pose: Optional[PartPose] = None
+    #: For `imgpipe plan`: the part's mesh, and JSON face selections to inspect / leave out
+    #: (file names relative to the part.toml's folder).
+    mesh: Optional[str] = None
+    select: Optional[str] = None
+    exclude: Optional[str] = None
     regions: tuple[Region, ...]
     #: The part.toml this was read from.
     source: Path
@@ -343,7 +348,7 @@ def _read_toml(path: Path, what: str) -> dict[str, Any]:
 #: Fields filled in by the loader, never written by users.
 _INTERNAL = frozenset({"source", "calibration_dir", "masks_dir"})
 #: Part fields that live in the [part] table.
-_PART_KEYS = ("id", "name", "pose")
+_PART_KEYS = ("id", "name", "pose", "mesh", "select", "exclude")
 _MASK_EXPECTED = "expected a file name or {rect|circle|polygon = ...}"
 
 #: What a key expects, in words, where the type alone says too little.
@@ -721,6 +726,29 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
 class _PartPoseOnly(_Model):
     model_config = ConfigDict(extra="ignore", frozen=True)
     pose: Optional[PartPose] = None
+    mesh: Optional[str] = None
+    select: Optional[str] = None
+    exclude: Optional[str] = None
+
+
+def read_part_plan_keys(path: Path | str) -> dict[str, Optional[str]]:
+    """``[part] mesh / select / exclude`` of a part.toml (file names, as written), validated.
+
+    Like :func:`read_part_pose`, accepts a part.toml without regions. Raises ConfigError.
+    """
+    path = Path(path)
+    doc = _read_toml(path, "part definition")
+    part = doc.get("part")
+    if not isinstance(part, dict):
+        return {"mesh": None, "select": None, "exclude": None}
+    data = {k: part[k] for k in ("mesh", "select", "exclude") if k in part}
+    _reject_bools(path, _PartPoseOnly, data, doc)
+    try:
+        m = _PartPoseOnly.model_validate(data)
+    except ValidationError as e:
+        _raise_validation(path, e, doc)
+        raise  # unreachable
+    return {"mesh": m.mesh, "select": m.select, "exclude": m.exclude}
 
 
 def read_part_pose(path: Path | str) -> Optional[PartPose]:

@@ -123,6 +123,12 @@ def plan_cmd(
     table_z: float = typer.Option(0.0, "--robot-table-z", help="Table height in the robot base frame, m."),
     no_reach: bool = typer.Option(False, "--no-reach", help="Skip the UR5e reachability check even with a part pose."),
     figure: Optional[Path] = typer.Option(None, "--figure", help="Draw the mesh, patches and views to this PNG."),
+    select: Optional[Path] = typer.Option(
+        None, "--select", help="Inspect only these faces: JSON, a list of face indices or {\"faces\": [...]} (the workbench's saved selection). Default: part.toml [part] select."
+    ),
+    exclude: Optional[Path] = typer.Option(
+        None, "--exclude", help="Leave these faces out (same JSON forms). Default: part.toml [part] exclude."
+    ),
     ws: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Plan inspection views from a part's CAD mesh.
@@ -132,7 +138,7 @@ def plan_cmd(
     and, with a part pose, UR5e reachability and the visiting order. Exit 0
     ok, 1 when the verified coverage (fresh samples 4x denser) is below 99% or views are unreachable, 2 bad input.
     """
-    from imgpipe.config import ConfigError
+    from imgpipe.config import ConfigError, read_part_plan_keys
     from imgpipe.imageio import OutputError
     from imgpipe.plan import METHODS, Box, CoverParams, MeshError, Plane, ReachConfig, plan_mesh
 
@@ -154,6 +160,11 @@ def plan_cmd(
     try:
         cell = w.load_cell() if w.cell_toml.is_file() else None
         pose, pose_from = _part_pose(cell, w.cell_toml, toml_path, part_pose)
+        if toml_path is not None and toml_path.is_file():
+            keys = read_part_plan_keys(toml_path)
+            # part.toml names its selection files relative to its own folder.
+            select = select or (toml_path.parent / keys["select"] if keys["select"] else None)
+            exclude = exclude or (toml_path.parent / keys["exclude"] if keys["exclude"] else None)
         if tool:
             tool_v = _floats(tool, 6, "--tool")
         else:
@@ -180,7 +191,7 @@ def plan_cmd(
     try:
         res = plan_mesh(
             mesh, method=method, camera=cam, seed=seed, units=units, area_per_sample_mm2=sample_area, table=tbl,
-            fixtures=tuple(boxes), clearance_mm=clearance, params=CoverParams(
+            fixtures=tuple(boxes), clearance_mm=clearance, select=select, exclude=exclude, params=CoverParams(
                 target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy", time_limit_s=max(time_limit, 1e-3)
             ), reach=reach,
         )
@@ -201,6 +212,12 @@ def plan_cmd(
         f"verified {100 * res.verified:.2f}% on {res.verified_samples} fresh samples; "
         f"plan {res.timings.get('sample_s', 0) + res.timings.get('plan_s', 0):.2f} s"
     )
+    unseen = res.unseen_faces
+    if len(unseen):
+        console.print(
+            f"not inspectable from this pose: {len(unseen)} face(s), {float(res.mesh.area_faces[unseen].sum()):.0f} mm^2 "
+            "(no allowed view sees them; left out of the coverage, listed in --json)"
+        )
     problem = res.verified < VERIFIED_MIN
     if res.reach is not None:
         bad = res.unreachable()
@@ -233,7 +250,9 @@ def plan_cmd(
             from imgpipe.plan.regions import write_part_regions
 
             # The pose the TCP poses were computed with goes into part.toml unless it came from there.
-            info = write_part_regions(res, toml_path, part, force=force, pose=None if pose_from == str(toml_path) else pose)
+            info = write_part_regions(res, toml_path, part, force=force, pose=None if pose_from == str(toml_path) else pose, mesh_file=mesh)
+            if info.get("created"):
+                console.print(f"created {info['path']} with [part] mesh = {info['mesh']!r} (copied beside it)")
             console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
     except (ConfigError, OutputError) as e:
         raise fail(str(e)) from None

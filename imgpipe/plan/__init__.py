@@ -222,8 +222,8 @@ def plan_mesh(
     table, fixtures : excluded regions (mesh frame), see :class:`Scene`.
     reach : place the part in the robot frame and check every view with UR5e IK.
     order : order the views (TSP; joint space when ``reach`` is given).
-    select, exclude : face indices (array-like) of the surface to inspect / to leave out;
-        coverage is then measured over that surface only.
+    select, exclude : face indices (array-like, or a JSON file: a list or {"faces": [...]}) of
+        the surface to inspect / to leave out; coverage is then measured over that surface only.
     exclude_unseen : leave out, and report apart, the faces no allowed view can see
         (``not inspectable from this pose``; cover only).
 
@@ -250,9 +250,16 @@ def plan_mesh(
     scene = Scene(m, table=table, fixtures=tuple(fixtures), clearance_mm=clearance_mm)
     tm["sample_s"] = time.perf_counter() - t
     try:
+        if (select is not None or exclude is not None) and any(n.startswith("removed") for n in notes):
+            raise SelectionError(
+                "faces were removed while repairing the mesh, so face indices of a selection no longer match; "
+                "re-export the mesh without degenerate or duplicate faces"
+            )
+        select = read_faces(select, len(m.faces)) if isinstance(select, (str, Path)) else select
+        exclude = read_faces(exclude, len(m.faces)) if isinstance(exclude, (str, Path)) else exclude
         surface = surface_faces(len(m.faces), select, exclude)
     except SelectionError as e:
-        raise MeshError(f"{source}: {e}") from None
+        raise MeshError(f"{source}: {e}" if str(e).startswith(("select", "exclude", "faces were")) else str(e)) from None
     target = scene.inspectable(samples.points)
     if surface is not None:
         target &= surface[samples.faces]

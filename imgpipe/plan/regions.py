@@ -12,7 +12,7 @@ from imgpipe.imageio import atomic_write_bytes
 __all__ = ["write_part_regions"]
 
 
-def write_part_regions(result, path: Path, part_id: int, *, force: bool = False, name: str = "", pose=None) -> dict:
+def write_part_regions(result, path: Path, part_id: int, *, force: bool = False, name: str = "", pose=None, mesh_file=None) -> dict:
     """Replace the [[region]] tables of ``path`` with the plan's reachable views.
 
     Each region gets ``id``, ``calibration = "region_XX.jpg"``, ``mask =
@@ -24,6 +24,8 @@ def write_part_regions(result, path: Path, part_id: int, *, force: bool = False,
     ----------
     result : a :class:`imgpipe.plan.PlanResult` with reachability checked.
     pose : (position_mm, rotvec_rad) written as [part.pose] when the file has none.
+    mesh_file : the planned mesh file; when ``path`` is created it is copied beside it
+        (atomically; an existing copy with the same bytes is kept) and named in ``[part] mesh``.
 
     Raises
     ------
@@ -32,14 +34,27 @@ def write_part_regions(result, path: Path, part_id: int, *, force: bool = False,
     path = Path(path)
     if result.reach is None:
         raise ConfigError(f"{path}: writing regions needs TCP poses: give the part pose ([part.pose] or --part-pose)")
+    created, mesh_name = False, None
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         doc = tomlkit.document()
+        doc.add(tomlkit.comment(f"part {part_id}: created by `imgpipe plan`"))
         t = tomlkit.table()
         t["id"] = part_id
         t["name"] = name or f"part {part_id}"
+        if mesh_file is not None:
+            src = Path(mesh_file)
+            mesh_name = src.name
+            dst = path.parent / mesh_name
+            data = src.read_bytes()
+            if not (dst.exists() and dst.read_bytes() == data):
+                if dst.exists():
+                    raise ConfigError(f"{dst}: a different file of that name is already there; rename it or the mesh")
+                atomic_write_bytes(dst, data)
+            t["mesh"] = mesh_name
         doc["part"] = t
         atomic_write_bytes(path, tomlkit.dumps(doc).encode("utf-8"))
+        created = True
     cx, cy, r = result.camera.mask_circle_px()
     order = [i for i in result.visit_order() if result.reach[i].reachable]
     with edit_toml(path) as doc:
@@ -74,4 +89,5 @@ def write_part_regions(result, path: Path, part_id: int, *, force: bool = False,
         if "region" in doc:
             del doc["region"]
         doc["region"] = aot
-    return {"path": str(path), "regions": len(order), "skipped_unreachable": sum(not r.reachable for r in result.reach)}
+    return {"path": str(path), "regions": len(order), "skipped_unreachable": sum(not r.reachable for r in result.reach),
+            "created": created, "mesh": mesh_name}
