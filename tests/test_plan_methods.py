@@ -156,7 +156,8 @@ def test_view_budget_beats_thesis_on_thin_twisted_part():
         views, _ = plan_thesis(s, cam, sc, seed=0, k=k)
         thesis_cov = coverage_fraction(coverage_matrix(s, views.positions, views.directions, cam, sc))
         assert res.coverage > thesis_cov, k
-    assert plan_mesh(vane, seed=0, order=False, params=CoverParams(max_views=full.n_views)).coverage >= full.coverage
+        if k == full.n_views:  # the budget of the full plan is never worse than the full plan
+            assert res.coverage >= full.coverage
 
 
 def test_flat_patch_lattice_is_square_on_and_near_the_bound():

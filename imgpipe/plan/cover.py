@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
+import trimesh
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
@@ -57,7 +58,7 @@ class CoverParams:
     target_coverage: float = 0.995
     #: Lattice sizes tried, as multiples of the area lower bound (the best is kept; while the
     #: last one still improves, the next step is tried too, up to 4 sizes).
-    lattice_factors: tuple[float, ...] = (1.25, 1.31)
+    lattice_factors: tuple[float, ...] = (1.25, 1.31, 1.37)
     lloyd_iters: int = 16
     #: A view budget: maximise coverage with at most this many views instead.
     max_views: int | None = None
@@ -65,6 +66,9 @@ class CoverParams:
     selection: str = "ilp"
     #: Skip branch and bound when the LP optimum has more fractional candidates than this (see select_ilp).
     ilp_max_fractional: int = 150
+    #: The exact solve aims this much above ``target_coverage`` on the planning samples (fewer
+    #: views to add for the dense check afterwards).
+    ilp_margin: float = 0.0
     #: Branch-and-bound nodes of the exact solve (a deterministic budget); the best solution found is kept.
     node_limit: int = 500
     #: Wall-clock safety limit of the exact solve, s; when it binds, results may vary between runs.
@@ -72,6 +76,9 @@ class CoverParams:
     #: Above this many coverable planning samples the exact solve is skipped (HiGHS does not finish
     #: the sphere's 29k samples x 5k candidates in a useful time, and its presolve overruns the limit).
     ilp_max_samples: int = 8000
+    #: ... or when greedy needs more views than this (large parts: the lattice is close to optimal there,
+    #: and the LP alone takes seconds).
+    ilp_max_views: int = 200
     #: A check during planning: uniform samples this many times denser than the planning samples;
     #: views are added for what they find uncovered (0: no check).
     check_density: float = 4.0
@@ -628,7 +635,7 @@ def _prune(cov: sp.csr_matrix, rows: list[int], target: np.ndarray, need: int) -
 CHECK_SEED = 104729
 
 
-def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_rows, target, coverable, surface, samples_tree):
+def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_all, target, coverable, surface, samples_tree):
     """Exact selection over the pool on the planning samples, then a check on fresh dense samples.
 
     The ILP (weights: sample areas) is bounded by the greedy count. Then uniform check samples
@@ -643,20 +650,36 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     """
     a = samples.area_per_sample_mm2
     cols = np.flatnonzero(coverable)
-    greedy_rows = np.asarray(greedy_rows, np.int64)
+    # Every lattice's greedy completion starts: the smallest on the planning samples need not stay
+    # the smallest after the dense check.
+    greedy_all = sorted((np.asarray(r, np.int64) for r in greedy_all), key=len)
+    greedy_rows = greedy_all[0]
     need = min(params.target_coverage * float(target.sum()), float(len(cols))) * a - 1e-6
-    starts = [(greedy_rows, "greedy")]
+    starts = [(r, "greedy") for r in greedy_all]
     lpb = float("nan")
-    if params.selection == "ilp" and len(cols) > params.ilp_max_samples:
-        starts = [(greedy_rows, f"greedy ({len(cols)} samples: above the exact solve's limit of {params.ilp_max_samples})")]
+    if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
+        why = f"{len(cols)} samples, {len(greedy_rows)} views: above the exact solve's limits of {params.ilp_max_samples}, {params.ilp_max_views}"
+        starts = [(r, f"greedy ({why})") for r in greedy_all]
     elif params.selection == "ilp":
-        sel = select_ilp(C[:, cols], np.full(len(cols), a), need, upper=len(greedy_rows), node_limit=params.node_limit,
+        Cm, wm, needm, upper = C[:, cols], np.full(len(cols), a), need, len(greedy_rows)
+        band = _edge_band(scene.mesh, samples, params, seed, surface)
+        if band is not None and len(band):
+            band = band.subset(scene.inspectable(band.points))
+            cb = coverage_matrix(band, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
+            ok = np.asarray(cb.sum(axis=0)).ravel() > 0
+            # Dense samples where footprints end join the planning samples, each with its own (smaller) area.
+            Cm = sp.hstack([Cm, cb[:, np.flatnonzero(ok)]]).tocsr()
+            wm = np.r_[wm, np.full(int(ok.sum()), band.area_per_sample_mm2)]
+            g = params.target_coverage + params.ilp_margin
+            needm = min(g * float(target.sum()) * a + g * len(band) * band.area_per_sample_mm2, float(wm.sum())) - 1e-6
+            upper = None
+        sel = select_ilp(Cm, wm, needm, upper=upper, node_limit=params.node_limit,
                          max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
         if sel is not None:
             lpb = sel.lp_bound
             if sel.rows is None:
-                starts = [(greedy_rows, f"greedy (ilp {sel.status})")]
-            elif len(sel.rows) <= len(greedy_rows):
+                starts = [(r, f"greedy (ilp {sel.status})") for r in greedy_all]
+            else:
                 starts.append((sel.rows, f"ilp ({sel.status})"))
     if params.check_density <= 0:
         rows, how = min(starts, key=lambda t: len(t[0]))
@@ -697,9 +720,32 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
                 keep = _prune2(both, len(cols), int(math.ceil(need / a)), goal)
                 how += f" + {len(add)} for the dense check - {len(rows) - len(keep)} pruned"
                 rows = rows[keep]
-        if best is None or len(rows) <= len(best[0]):
+        if best is None or len(rows) < len(best[0]) or (len(rows) == len(best[0]) and how.startswith("ilp")):
             best = (rows, how)
     return best[0], best[1], lpb, P, D, S, C
+
+
+def _edge_band(mesh, samples: Samples, params: CoverParams, seed: int, surface) -> Samples | None:
+    """Uniform samples ``check_density`` x denser than the planning samples, within one planning
+    sample spacing of a sharp edge (dihedral angle above ``edge_angle_deg``) or a rim of an open
+    surface: where footprints end and sparse samples leave gaps. None when the mesh has no such edge."""
+    ang = np.asarray(mesh.face_adjacency_angles)
+    e = np.asarray(mesh.face_adjacency_edges)[ang > math.radians(params.edge_angle_deg)]
+    rims = np.asarray(mesh.edges_sorted)[trimesh.grouping.group_rows(np.asarray(mesh.edges_sorted), require_count=1)]
+    e = np.vstack([e.reshape(-1, 2), rims.reshape(-1, 2)])
+    if len(e) == 0 or params.check_density <= 0:
+        return None
+    V = np.asarray(mesh.vertices)
+    a, b = V[e[:, 0]], V[e[:, 1]]
+    step = 0.5 * samples.spacing_mm
+    k = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64))
+    t = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)) / np.repeat(k, k)
+    pts = a.repeat(k, axis=0) + t[:, None] * (b - a).repeat(k, axis=0)
+    faces = None if surface is None else np.flatnonzero(surface)
+    n = int(params.check_density * (len(samples) if surface is None else int(surface[samples.faces].sum())))
+    u = uniform_samples(mesh, n, seed=seed + 2 * CHECK_SEED, faces=faces)
+    d, _ = cKDTree(pts).query(u.points, distance_upper_bound=samples.spacing_mm)
+    return u.subset(np.isfinite(d))
 
 
 def _prune2(c: sp.csr_matrix, n1: int, need1: int, need2: int) -> np.ndarray:
@@ -812,6 +858,7 @@ def plan_cover(
         rows = _prune(C, list(range(len(lp))) + [len(lp) + j for j in fill], coverable, need)
         return np.concatenate(gidx)[np.asarray(rows, dtype=np.int64)]
 
+    tried_rows: list[np.ndarray] = []
     flat = np.zeros(len(samples), bool)
     if lb >= 4:
         # Flat patches: staggered lattices square-on; the rest: a CVT lattice (below).
@@ -824,6 +871,7 @@ def plan_cover(
                 cp, cd, cs = lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=rest, tree=tree)
                 fp, fd, fs = np.vstack([fp, cp]), np.vstack([fd, cd]), np.concatenate([fs, cs])
             best = complete(*allowed(fp, fd, fs))
+            tried_rows.append(best)
     # Mostly flat parts (boxes, plates, brackets) keep the flat-lattice plan; else CVT lattices compete.
     factors = list(params.lattice_factors) if lb >= 4 and flat[target].mean() < 0.9 else []
     tried = 0
@@ -832,6 +880,7 @@ def plan_cover(
         tried += 1
         k = int(math.ceil(f * lb))
         cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree)))
+        tried_rows.append(cand)
         if best is None or len(cand) < len(best):
             improved = best is not None
             best = cand
@@ -846,8 +895,8 @@ def plan_cover(
     S = np.concatenate([q[2] for q in pool])
     C = sp.vstack([q[3] for q in pool]).tocsr()
     rows = np.asarray(best, dtype=np.int64)
-    rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, rows, target,
-                                        coverable, surface, tree)
+    rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, tried_rows or [rows],
+                                        target, coverable, surface, tree)
     views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=rejected[0],
                     selection=how, lp_bound=lpb, seen=coverable | ~target)
     return views, C[rows]
