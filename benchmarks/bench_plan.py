@@ -5,8 +5,9 @@ thesis's machine; 4,000 pts 12.0 s, 15,800 105.4 s, 38,600 286.9 s,
 63,000 523.5 s). The reference measured in the same run is our own
 reimplementation of the thesis method (``--method thesis``) at 4,000 points.
 The sphere has the thesis's 3,000,000 mm^2; the point count is set by the
-area per sample. ``plan`` = candidates + selection (what the thesis timed as
-segmentation); ``total`` adds Poisson-disk sampling and the scene set-up.
+area per sample. ``plan`` = candidates + selection, the exact (ILP) solve and the
+dense check included (what the thesis timed as segmentation); ``total`` adds
+Poisson-disk sampling, the scene set-up and the independent verification.
 Both are medians over 5 rounds after a warm-up.
 Nothing here asserts a timing.
 """
@@ -53,13 +54,16 @@ def test_cover_speed_vs_thesis(benchmark, sphere, points, thesis_reimpl_4000):
             "views": res.n_views,
             "views_over_bound": res.n_views / res.lower_bound,
             "coverage": res.coverage,
+            "verified_coverage": res.verified,
+            "selection": res.views.selection,
             "plan_only_s": plan,
             "plan_only_ratio": plan / THESIS_S[points],
             "target_ratio": 0.01,
         }
     )
     print(f"  plan only {plan:.2f} s = 1/{THESIS_S[points] / plan:.0f} of the thesis; total = 1/{1 / ratio:.0f}; "
-          f"{res.n_views} views ({res.n_views / res.lower_bound:.3f}x bound), coverage {100 * res.coverage:.2f}%")
+          f"{res.n_views} views ({res.n_views / res.lower_bound:.3f}x bound), coverage {100 * res.coverage:.2f}%, "
+          f"verified {100 * res.verified:.2f}%; {res.views.selection}")
     if points == 4000:
         t_reimpl, tres = thesis_reimpl_4000
         benchmark.extra_info.update({"thesis_reimpl_s": t_reimpl, "ratio_to_thesis_reimpl": total / t_reimpl,
@@ -85,6 +89,7 @@ def test_cover_speed_at_the_thesis_density(benchmark, points):
     ratio = report(benchmark, f"cover_total_{points}_at_100mm2", benchmark.stats.stats.median, THESIS_S[points], "thesis_published")
     plan = statistics.median(plans[1:])
     benchmark.extra_info.update({"points": len(res.samples), "views": res.n_views, "coverage": res.coverage,
+                                 "verified_coverage": res.verified, "selection": res.views.selection,
                                  "plan_only_s": plan, "plan_only_ratio": plan / THESIS_S[points], "target_ratio": 0.01})
     print(f"  {len(res.samples)} points, {res.n_views} views ({res.n_views / res.lower_bound:.3f}x bound), "
-          f"coverage {100 * res.coverage:.2f}%: total 1/{1 / ratio:.0f}, plan only 1/{THESIS_S[points] / plan:.0f} of the thesis")
+          f"coverage {100 * res.coverage:.2f}%, verified {100 * res.verified:.2f}%: total 1/{1 / ratio:.0f}, plan only 1/{THESIS_S[points] / plan:.0f} of the thesis")

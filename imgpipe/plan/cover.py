@@ -33,7 +33,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples, greedy_independent
-from imgpipe.plan.select import select_ilp
+from imgpipe.plan.select import lp_bound, select_ilp
 from imgpipe.plan.verify import uniform_samples
 from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.views import ViewSet
@@ -70,7 +70,7 @@ class CoverParams:
     #: views to add for the dense check afterwards).
     ilp_margin: float = 0.0
     #: Branch-and-bound nodes of the exact solve (a deterministic budget); the best solution found is kept.
-    node_limit: int = 500
+    node_limit: int = 200
     #: Wall-clock safety limit of the exact solve, s; when it binds, results may vary between runs.
     time_limit_s: float = 30.0
     #: Above this many coverable planning samples the exact solve is skipped (HiGHS does not finish
@@ -79,11 +79,16 @@ class CoverParams:
     #: ... or when greedy needs more views than this (large parts: the lattice is close to optimal there,
     #: and the LP alone takes seconds).
     ilp_max_views: int = 200
+    #: Solve the LP relaxation for ``lp_bound`` even where the exact solve is skipped (slow on large parts).
+    lp_bound: bool = False
     #: A check during planning: uniform samples this many times denser than the planning samples;
     #: views are added for what they find uncovered (0: no check).
     check_density: float = 4.0
     #: A check passes at ``target_coverage + check_margin``.
     check_margin: float = 0.003
+    #: Every lattice is also completed to these targets (on the planning samples); the dense check
+    #: then picks the smallest plan that passes.
+    extra_targets: tuple[float, ...] = ()
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -660,6 +665,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
         why = f"{len(cols)} samples, {len(greedy_rows)} views: above the exact solve's limits of {params.ilp_max_samples}, {params.ilp_max_views}"
         starts = [(r, f"greedy ({why})") for r in greedy_all]
+        if params.lp_bound:
+            lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=params.time_limit_s)
     elif params.selection == "ilp":
         Cm, wm, needm, upper = C[:, cols], np.full(len(cols), a), need, len(greedy_rows)
         band = _edge_band(scene.mesh, samples, params, seed, surface)
@@ -830,6 +837,7 @@ def plan_cover(
     if params.max_views is not None:
         return _plan_budget(_Problem(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
                                      pos, dirs, src, cov, rejected, surface))
+    tried_rows: list[np.ndarray] = []
     # The candidate pool for the exact selection: the base candidates, then every lattice and
     # targeted set tried below, each at its offset.
     pool = [(pos, dirs, src, cov)]
@@ -854,11 +862,19 @@ def plan_cover(
             allc.append(tc)
             gidx.append(add_pool(tp, td, ts, tc) + np.arange(len(tp)))
         C = sp.vstack(allc).tocsr()
-        fill = greedy_cover(C[len(lp) :], coverable & ~hit, need=max(0, need - int((hit & coverable).sum())))
-        rows = _prune(C, list(range(len(lp))) + [len(lp) + j for j in fill], coverable, need)
-        return np.concatenate(gidx)[np.asarray(rows, dtype=np.int64)]
+        g = np.concatenate(gidx)
 
-    tried_rows: list[np.ndarray] = []
+        def fill_to(need_):
+            fill = greedy_cover(C[len(lp) :], coverable & ~hit, need=max(0, need_ - int((hit & coverable).sum())))
+            rows = _prune(C, list(range(len(lp))) + [len(lp) + j for j in fill], coverable, need_)
+            return g[np.asarray(rows, dtype=np.int64)]
+
+        out = fill_to(need)
+        # The same lattice completed to higher targets: more slack for the dense check to choose from.
+        for tg in params.extra_targets if params.check_density > 0 else ():
+            tried_rows.append(fill_to(min(int(math.ceil(tg * target.sum())), int(coverable.sum()))))
+        return out
+
     flat = np.zeros(len(samples), bool)
     if lb >= 4:
         # Flat patches: staggered lattices square-on; the rest: a CVT lattice (below).

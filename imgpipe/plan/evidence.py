@@ -1,11 +1,12 @@
 """The evidence table for docs/plan.md: coverage and view counts on the test meshes.
 
-Run: ``python -m imgpipe.plan.evidence [--quick] [--figures DIR] [--seed S]``
-(full size takes a few minutes, mostly the thesis baseline's K-means).
-Prints a Markdown table. Coverage is by the checked model; "dense check"
-re-evaluates the same views on independent samples 4x denser (other seed).
-"thesis @ n" runs the thesis's K-means with k fixed to cover's view count,
-to compare coverage at the same number of views.
+Run: ``python -m imgpipe.plan.evidence [--quick] [--figures DIR] [--seed S] [--no-thesis]``
+(full size takes a few minutes, mostly the thesis baseline's K-means and the LP bounds
+of the two large meshes). Prints a Markdown table. "coverage" is on the planning samples;
+"verified" is the plan's own independent check: fresh uniform samples 4x denser, another
+seed. ``lp_bound`` is the LP relaxation of the covering problem on cover's candidate pool
+(solved here also where the plan skips it). "thesis @ n" runs the thesis's K-means with k
+fixed to cover's view count, to compare coverage at the same number of views.
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from pathlib import Path
 from imgpipe.plan import CoverParams, plan_mesh, shapes
 from imgpipe.plan.coverage import Scene, coverage_fraction, coverage_matrix
 from imgpipe.plan.figure import draw_plan
-from imgpipe.plan.sample import poisson_disk
 from imgpipe.plan.thesis import plan_thesis
 
 BUDGET_MESHES = ("disc6", "disc2", "vane", "lbracket")
@@ -33,60 +33,58 @@ LABELS = {
 }
 
 
-def _dense(res, mesh, seed):
-    d = poisson_disk(mesh, res.samples.area_per_sample_mm2 / 4, seed=seed + 1000)
-    return coverage_fraction(coverage_matrix(d, res.views.positions, res.views.directions, res.camera, Scene(mesh)))
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="meshes at 1/4 area (half lengths) for a fast look")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--figures", default=None, help="write <mesh>_<method>.png here")
     ap.add_argument("--only", nargs="*", default=None, help="mesh names (default all)")
+    ap.add_argument("--no-thesis", action="store_true", help="cover only (no thesis columns, no budget table)")
     a = ap.parse_args(argv)
     names = a.only or list(shapes.NAMES)
-    rows = []
     budget: list[str] = []
     hdr = (
-        "| mesh | samples | bound | cover views (x bound) | cover coverage | dense check | cover s "
-        "| thesis views (x bound) | thesis coverage | thesis s | thesis @ n cover views |"
+        "| mesh | samples | area bound | lp_bound | cover views (x area, x lp) | coverage | verified | selection | cover s "
+        + ("| thesis views (x bound) | thesis coverage | thesis verified | thesis s | thesis @ n cover views |" if not a.no_thesis else "")
     )
     print(hdr)
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---|---:|" + ("---:|---:|---:|---:|---:|" if not a.no_thesis else ""))
     for name in names:
         mesh = shapes.by_name(name, 0.5 if a.quick else 1.0)
         t = time.perf_counter()
-        c = plan_mesh(mesh, seed=a.seed, order=False)
+        c = plan_mesh(mesh, seed=a.seed, order=False, params=CoverParams(lp_bound=True, time_limit_s=900.0))
         tc = time.perf_counter() - t
-        t = time.perf_counter()
-        th = plan_mesh(mesh, method="thesis", seed=a.seed, order=False)
-        tt = time.perf_counter() - t
-        sc = Scene(c.mesh)
-        v, _ = plan_thesis(c.samples, c.camera, sc, seed=a.seed, k=c.n_views)
-        at_n = coverage_fraction(coverage_matrix(c.samples, v.positions, v.directions, c.camera, sc), c.inspectable)
+        lp = c.views.lp_bound
         row = (
-            f"| {LABELS.get(name, name)} | {len(c.samples)} | {c.lower_bound:.1f} "
-            f"| {c.n_views} ({c.n_views / c.lower_bound:.2f}x) | {100 * c.coverage:.2f}% | {100 * _dense(c, mesh, a.seed):.2f}% | {tc:.1f} "
-            f"| {th.n_views} ({th.n_views / th.lower_bound:.2f}x) | {100 * th.coverage:.2f}% | {tt:.1f} "
-            f"| {100 * at_n:.2f}% (cover {100 * c.coverage:.2f}%) |"
+            f"| {LABELS.get(name, name)} | {len(c.samples)} | {c.lower_bound:.1f} | {lp:.1f} "
+            f"| {c.n_views} ({c.n_views / c.lower_bound:.2f}x, {c.n_views / lp:.2f}x) | {100 * c.coverage:.2f}% "
+            f"| {100 * c.verified:.2f}% | {c.views.selection} | {tc:.1f} "
         )
+        if not a.no_thesis:
+            t = time.perf_counter()
+            th = plan_mesh(mesh, method="thesis", seed=a.seed, order=False)
+            tt = time.perf_counter() - t
+            sc = Scene(c.mesh)
+            v, _ = plan_thesis(c.samples, c.camera, sc, seed=a.seed, k=c.n_views)
+            at_n = coverage_fraction(coverage_matrix(c.samples, v.positions, v.directions, c.camera, sc), c.inspectable)
+            row += (
+                f"| {th.n_views} ({th.n_views / th.lower_bound:.2f}x) | {100 * th.coverage:.2f}% | {100 * th.verified:.2f}% | {tt:.1f} "
+                f"| {100 * at_n:.2f}% (cover {100 * c.coverage:.2f}%) |"
+            )
+            if name in BUDGET_MESHES:
+                parts = []
+                for b in (0.4, 0.6, 0.8, 1.0):
+                    k = max(1, int(round(b * c.n_views)))
+                    bc = plan_mesh(mesh, seed=a.seed, order=False, params=CoverParams(max_views=k))
+                    v, _ = plan_thesis(c.samples, c.camera, sc, seed=a.seed, k=k)
+                    tcov = coverage_fraction(coverage_matrix(c.samples, v.positions, v.directions, c.camera, sc), c.inspectable)
+                    parts.append(f"{k}: {100 * bc.coverage:.1f} / {100 * tcov:.1f}")
+                budget.append(f"| {LABELS.get(name, name)} | " + " | ".join(parts) + " |")
         print(row, flush=True)
-        rows.append(row)
-        if name in BUDGET_MESHES:
-            parts = []
-            for b in (0.4, 0.6, 0.8, 1.0):
-                k = max(1, int(round(b * c.n_views)))
-                bc = plan_mesh(mesh, seed=a.seed, order=False, params=CoverParams(max_views=k))
-                v, _ = plan_thesis(c.samples, c.camera, sc, seed=a.seed, k=k)
-                tcov = coverage_fraction(coverage_matrix(c.samples, v.positions, v.directions, c.camera, sc), c.inspectable)
-                parts.append(f"{k}: {100 * bc.coverage:.1f} / {100 * tcov:.1f}")
-            budget.append(f"| {LABELS.get(name, name)} | " + " | ".join(parts) + " |")
         if a.figures:
             Path(a.figures).mkdir(parents=True, exist_ok=True)
-            c.source = th.source = name
+            c.source = name
             draw_plan(c, Path(a.figures) / f"{name}_cover.png")
-            draw_plan(th, Path(a.figures) / f"{name}_thesis.png")
     if budget:
         print()
         print("Coverage (%) at the same view budget, cover (`--max-views n`) / thesis (K-means with k = n),")

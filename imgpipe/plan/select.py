@@ -83,10 +83,13 @@ def _model(cov: sp.csr_matrix, w: np.ndarray, need: float):
     return c, A, lo, hi
 
 
-def lp_bound(cov: sp.csr_matrix, weights: np.ndarray, need: float) -> float:
-    """The LP relaxation's optimum: no selection from these candidates can use fewer views (to 1e-6)."""
+def lp_bound(cov: sp.csr_matrix, weights: np.ndarray, need: float, *, time_limit_s: float = 60.0) -> float:
+    """The LP relaxation's optimum: no selection from these candidates can use fewer views (to 1e-6).
+
+    NaN when HiGHS does not finish within ``time_limit_s``.
+    """
     g, w = merge_samples(cov, weights)
-    return _lp(g, w, need)[0]
+    return _lp(g, w, need, time_limit_s)[0]
 
 
 def _lp(g: sp.csr_matrix, w: np.ndarray, need: float, time_limit_s: float = 60.0) -> tuple[float, int]:
