@@ -108,3 +108,36 @@ def test_plan_with_reach_is_deterministic_and_consistent():
             assert np.allclose(T, pose_to_matrix(np.array(w["tcp_pose"])), atol=1e-5)
             assert np.allclose(T[:3, 2], w["direction"], atol=1e-5)
             assert np.allclose(T[:3, 3] * 1000, np.array(w["position"]) + [400, 0, 200], atol=1e-2)
+
+
+def test_moves_are_collision_checked_along_the_joint_path_and_rerouted_through_home():
+    import math
+
+    from imgpipe.plan.reach import ReachConfig, _collision, check_moves
+    from imgpipe.robot.kinematics import as_matrix, link_frames
+
+    cfg = ReachConfig(part_position_mm=(0.0, 0.0, 0.0))
+    T = as_matrix(np.asarray(cfg.tool, float))
+    home = np.array(cfg.q_home)
+    # Shoulder lift 0.9 rad below horizontal puts the arm through the table: both ends are clear
+    # (home; the arm folded up the other side) but the straight joint move between them is not.
+    X = home.copy()
+    X[1] = 0.9
+    B = 2 * X - home
+    assert _collision(home, T, cfg, None) is None and _collision(B, T, cfg, None) is None
+    assert _collision(X, T, cfg, None) == "arm-table collision"
+    (first, last) = check_moves(np.array([B]), np.array([0]), cfg)
+    assert (first.a, first.b) == (-1, 0) and first.blocked and "table" in first.reason
+    assert (last.a, last.b) == (0, -1) and last.blocked
+    # A base rotation keeps every link's height: clear.
+    R = home.copy()
+    R[0] += math.pi
+    assert not any(m.blocked or m.via_home for m in check_moves(np.array([R]), np.array([0]), cfg))
+    # Two views whose straight move sweeps the camera through a part sample, while the way through
+    # the home pose stays clear of it: rerouted through home.
+    P1, P2 = home + [-1.0, 0, 0.8, 0, 0, 0], home + [1.0, 0, 0.8, 0, 0, 0]
+    cam = (link_frames((P1 + P2) / 2)[6] @ T)[:3, 3]
+    moves = check_moves(np.array([P1, P2]), np.array([0, 1]), cfg, part_points_mm=cam[None] * 1000.0)
+    assert [(m.a, m.b) for m in moves] == [(-1, 0), (0, 1), (1, -1)]
+    assert moves[1].via_home and moves[1].reason == "camera-part collision" and not moves[1].blocked
+    assert not (moves[0].via_home or moves[0].blocked or moves[2].via_home or moves[2].blocked)

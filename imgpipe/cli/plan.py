@@ -107,7 +107,7 @@ def plan_cmd(
     target: float = typer.Option(0.995, "--target-coverage", min=0.0, max=1.0, help="cover: stop adding views at this coverage."),
     max_views: Optional[int] = typer.Option(None, "--max-views", min=1, help="cover: a view budget; maximise coverage with at most N views."),
     time_limit: float = typer.Option(
-        5.0, "--time-limit", min=0.0, help="cover: wall-clock limit of the exact (ILP, HiGHS) selection, s; when it binds, the best solution so far is kept (may then vary between machines). 0: greedy only."
+        30.0, "--time-limit", min=0.0, help="cover: wall-clock safety limit of the exact (ILP, HiGHS) selection, s (a deterministic node budget normally ends it first); when it binds, the best solution so far is kept and may vary between runs. 0: greedy only."
     ),
     table: Optional[str] = typer.Option(
         None, "--table", help="Table plane in the mesh frame: px,py,pz,nx,ny,nz (mm; normal points to the free side)."
@@ -235,6 +235,18 @@ def plan_cmd(
             f"order ({o.metric}, using {o.used}): TSP path {o.tsp_path:.1f} {unit}, cycle ~{o.tsp_cycle_s:.0f} s; "
             f"z-sort path {o.zsort_path:.1f} {unit}, cycle ~{o.zsort_cycle_s:.0f} s"
         )
+    if res.moves is not None:
+        via = [m for m in res.moves if m.via_home]
+        blocked = [m for m in res.moves if m.blocked]
+        console.print(
+            f"moves: {len(res.moves)} joint moves (home -> views -> home) collision-checked; "
+            f"{len(via)} rerouted through the home pose, {len(blocked)} blocked"
+        )
+        for m in blocked[:20]:
+            a = "home" if m.a < 0 else f"view {m.a}"
+            b = "home" if m.b < 0 else f"view {m.b}"
+            console.print(f"  [red]blocked[/] move {a} -> {b}: {escape(str(m.reason))}")
+        problem |= bool(blocked)
     try:
         if json_out is not None:
             from imgpipe.imageio import atomic_write_bytes

@@ -25,7 +25,7 @@ from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover
 from imgpipe.plan.coverage import Box, Plane, Scene, coverage_fraction, coverage_matrix
 from imgpipe.plan.mesh import UNITS, LoadedMesh, MeshError, check_mesh, load_mesh
 from imgpipe.plan.order import OrderResult, order_views
-from imgpipe.plan.reach import ReachConfig, ViewReach, check_reach
+from imgpipe.plan.reach import MoveCheck, ReachConfig, ViewReach, check_moves, check_reach
 from imgpipe.plan.sample import Samples, poisson_disk
 from imgpipe.plan.surface import SelectionError, read_faces, surface_faces
 from imgpipe.plan.thesis import plan_thesis
@@ -79,6 +79,8 @@ class PlanResult:
     #: Coverage on fresh uniform samples VERIFY_DENSITY x denser (independent seed): the figure the exit code uses.
     verified: float = float("nan")
     verified_samples: int = 0
+    #: The route's joint moves, collision-checked (with reach and order).
+    moves: Optional[list[MoveCheck]] = None
     #: Faces to inspect (select minus exclude), None = all.
     surface: Optional[np.ndarray] = None
     #: Faces of the surface that no allowed view can see from this pose (left out of the coverage).
@@ -173,6 +175,12 @@ class PlanResult:
             }
         if self.order is not None:
             d["order"] = self.order.to_dict()
+        if self.moves is not None:
+            d["moves"] = {
+                "checked": len(self.moves),
+                "via_home": [[m.a, m.b] for m in self.moves if m.via_home],
+                "blocked": [{"from": m.a, "to": m.b, "reason": m.reason} for m in self.moves if m.blocked],
+            }
         return d
 
     def to_json(self) -> str:
@@ -317,6 +325,9 @@ def plan_mesh(
                 o = order_views(views.positions[ok], q)
                 o.order = ok[o.order]
                 res.order = o
+                qs = np.zeros((res.n_views, 6))
+                qs[ok] = q
+                res.moves = check_moves(qs, o.order, reach, part_points_mm=samples.points)
             else:
                 res.order = OrderResult(np.zeros(0, np.int64), "joint", 0.0, 0.0, 0.0, 0.0)
         elif method == "thesis":

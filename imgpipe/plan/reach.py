@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from imgpipe.robot.kinematics import as_matrix, ik, link_frames, matrix_to_pose
 
-__all__ = ["ReachConfig", "ViewReach", "camera_frames", "part_pose_matrix", "check_reach"]
+__all__ = ["ReachConfig", "ViewReach", "MoveCheck", "camera_frames", "part_pose_matrix", "check_reach", "check_moves"]
 
 
 @dataclass(frozen=True)
@@ -169,3 +169,70 @@ def check_reach(
             Tbc = Tbp @ camera_frames(positions_mm[i : i + 1], directions[i : i + 1], np.array([0.0]))[0]
             out.append(ViewReach(False, 0.0, None, matrix_to_pose(Tbc), reason0))
     return out
+
+
+@dataclass(frozen=True)
+class MoveCheck:
+    """One joint move of the route, checked: ``a`` -> ``b`` are view indices (-1: the home pose).
+
+    ``via_home``: the straight joint move was blocked (``reason``) and the move goes through the
+    home pose instead; ``blocked``: neither works (the route needs a manual fix).
+    """
+
+    a: int
+    b: int
+    reason: str | None = None
+    via_home: bool = False
+    blocked: bool = False
+
+
+def _move_clear(qa, qb, tool_T, cfg: ReachConfig, tree, step_rad: float) -> str | None:
+    """Why the linear joint move qa -> qb (moveJ) collides, sampled every ``step_rad`` of the largest joint; None when clear."""
+    n = max(1, int(np.ceil(np.abs(qb - qa).max() / step_rad)))
+    for t in np.arange(1, n) / n:
+        why = _collision(qa + t * (qb - qa), tool_T, cfg, tree)
+        if why is not None:
+            return why
+    return None
+
+
+def check_moves(
+    joints: np.ndarray,
+    order: np.ndarray,
+    cfg: ReachConfig,
+    *,
+    part_points_mm: np.ndarray | None = None,
+    step_rad: float = 0.05,
+) -> list[MoveCheck]:
+    """Collision-check the joint moves of a route home -> views in ``order`` -> home.
+
+    UR moveJ interpolates linearly in joint space; the arm/camera capsules are checked against the
+    table and the part's samples (the model of :func:`check_reach`) every ``step_rad`` rad of the
+    largest joint's travel. A blocked move is retried through the home pose (``cfg.q_home``).
+
+    Parameters
+    ----------
+    joints : (n, 6) rad, the joint solution per view (rows for views not in ``order`` are ignored).
+    order : view indices in visiting order.
+    part_points_mm : part surface samples, part frame, mm.
+    """
+    Tbp = part_pose_matrix(cfg.part_position_mm, cfg.part_rotvec_rad)
+    tool_T = as_matrix(np.asarray(cfg.tool, float))
+    tree = None
+    if part_points_mm is not None and len(part_points_mm):
+        tree = cKDTree((np.asarray(part_points_mm, float) / 1000.0) @ Tbp[:3, :3].T + Tbp[:3, 3])
+    home = np.asarray(cfg.q_home, float)
+    stops = [-1] + [int(i) for i in order] + [-1]
+    q = {-1: home}
+    q.update({int(i): np.asarray(joints[i], float) for i in order})
+    out = []
+    for a, b in zip(stops[:-1], stops[1:]):
+        why = _move_clear(q[a], q[b], tool_T, cfg, tree, step_rad)
+        if why is None:
+            out.append(MoveCheck(a, b))
+        elif -1 not in (a, b) and _move_clear(q[a], home, tool_T, cfg, tree, step_rad) is None and _move_clear(home, q[b], tool_T, cfg, tree, step_rad) is None:
+            out.append(MoveCheck(a, b, why, via_home=True))
+        else:
+            out.append(MoveCheck(a, b, why, blocked=True))
+    return out
+
