@@ -65,7 +65,7 @@ class CoverParams:
     #: ``ilp``: exact selection over the candidate pool (HiGHS), bounded by greedy; ``greedy``: greedy only.
     selection: str = "ilp"
     #: Skip branch and bound when the LP optimum has more fractional candidates than this (see select_ilp).
-    ilp_max_fractional: int = 150
+    ilp_max_fractional: int = 120
     #: The exact solve aims this much above ``target_coverage`` on the planning samples (fewer
     #: views to add for the dense check afterwards).
     ilp_margin: float = 0.0

@@ -117,7 +117,7 @@ def select_ilp(
     *,
     upper: int | None = None,
     node_limit: int = 500,
-    max_fractional: int = 150,
+    max_fractional: int = 120,
     time_limit_s: float = 30.0,
 ) -> Selection | None:
     """The fewest rows of ``cov`` covering ``need`` of the weight, by HiGHS branch and bound.
@@ -132,7 +132,8 @@ def select_ilp(
         budget is deterministic: the same input gives the same selection on any machine.
     max_fractional : skip branch and bound (rows is None) when the LP optimum has more
         fractional candidates than this: HiGHS then spends minutes at the root (a sphere:
-        357 of 472), while near-integral LPs (plates, brackets: 1-110) solve in about a second.
+        357 of 472; a 6 mm disc with its edge samples: 148 of 619, 30 s at the root), while LPs with
+        fewer (plates, brackets: 30-110) solve in seconds.
     time_limit_s : a wall-clock safety limit; when it binds the result may vary between runs.
 
     Returns
