@@ -648,8 +648,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     planning samples (rims, narrow faces, sharp edges, holes between circles) they find what the
     planning samples cannot. While the check is below ``target_coverage + check_margin``, the
     candidate covering the most missed check samples is added; views made redundant are dropped.
-    Both the greedy and the ILP selection are checked and completed so; the smaller wins (an
-    exact plan is tight on the planning samples and can need more completion). Check samples
+    Every greedy start and the ILP selection can be checked and completed so; the smallest
+    completed plan wins (an exact plan is tight on the planning samples and can need more). Check samples
     no candidate sees get candidates of their own. Returns (rows, how, lp_bound, P, D, S, C):
     the pool as extended.
     """
@@ -698,7 +698,12 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     goal0 = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
     best = None
     R = camera.usable_radius_mm
+    # Smallest first (the exact plan first among equals): completion only adds views (pruning after
+    # it rarely drops one), so a start no smaller than the best completed plan cannot win.
+    starts.sort(key=lambda t: (len(t[0]), not t[1].startswith("ilp")))
     for rows, how in starts:
+        if best is not None and len(rows) >= len(best[0]):
+            break
         hit = np.asarray(coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg).sum(axis=0)).ravel() > 0
         if hit.sum() < goal0:
             miss = np.flatnonzero(~hit)
