@@ -67,14 +67,25 @@ def test_missing_ur_rtde_names_the_robot_extra(monkeypatch, attr, module):
     _one_line(str(e.value), "robot")
 
 
-@pytest.mark.parametrize("module", ["trimesh", "sklearn"])
-def test_missing_planner_libraries_name_the_plan_extra(monkeypatch, module):
+def test_missing_trimesh_names_the_plan_extra(monkeypatch):
     for name in [m for m in sys.modules if m == "imgpipe.plan" or m.startswith("imgpipe.plan.")]:
         monkeypatch.delitem(sys.modules, name)
-    monkeypatch.setitem(sys.modules, module, None)
+    monkeypatch.setitem(sys.modules, "trimesh", None)
     with pytest.raises(MissingExtraError) as e:
         importlib.import_module("imgpipe.plan")
-    assert e.value.extra == "plan" and module in str(e.value)
+    assert e.value.extra == "plan" and "trimesh" in str(e.value)
+    _one_line(str(e.value), "plan")
+
+
+def test_missing_sklearn_names_the_plan_extra_for_the_thesis_method(monkeypatch):
+    """scikit-learn is imported only by --method thesis (start-up), so only that method needs it."""
+    from imgpipe.plan import thesis
+
+    monkeypatch.setitem(sys.modules, "sklearn", None)
+    monkeypatch.setitem(sys.modules, "sklearn.cluster", None)
+    with pytest.raises(MissingExtraError) as e:
+        thesis.plan_thesis(None, None, None)
+    assert e.value.extra == "plan" and "sklearn" in str(e.value)
     _one_line(str(e.value), "plan")
 
 

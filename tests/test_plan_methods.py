@@ -35,6 +35,11 @@ def test_cover_on_sphere_reaches_target_near_the_bound(small_sphere):
     cov = coverage_matrix(res.samples, res.views.positions, res.views.directions, res.camera, Scene(res.mesh))
     assert coverage_fraction(cov) == pytest.approx(res.coverage)
     assert _independent_coverage(res, small_sphere) >= 0.98
+    # The plan's own check on fresh samples 4x denser holds the target; the ILP's LP bound is below the count.
+    assert res.verified >= 0.995
+    assert res.verified_samples >= 3.9 * res.inspectable.sum()
+    if res.views.lp_bound == res.views.lp_bound:
+        assert res.views.lp_bound <= res.n_views + 1e-6
     assert res.lower_bound == pytest.approx(small_sphere.area / CameraModel().usable_area_mm2, rel=0.02)
     assert res.n_views <= 1.45 * res.lower_bound
     # Views sit at the standoff from the footprint's mean surface (a cap's centroid lies below the
@@ -55,7 +60,9 @@ def test_cover_beats_thesis_on_concave_part_at_the_same_view_count(bracket):
     for k in (cover.n_views // 2, cover.n_views):
         views, info = plan_thesis(s, cam, sc, seed=0, k=k)
         thesis_cov = coverage_fraction(coverage_matrix(s, views.positions, views.directions, cam, sc))
-        assert curve[k - 1] > thesis_cov, k
+        # cover's best k views: the plan's own (k = all) or a plan for that budget (--max-views k).
+        ours = curve[k - 1] if k == cover.n_views else plan_mesh(bracket, seed=0, order=False, params=CoverParams(max_views=k)).coverage
+        assert ours > thesis_cov, k
     # And the thesis needs many more views to meet its own box criterion.
     full = plan_mesh(bracket, method="thesis", seed=0, order=False)
     assert full.n_views > 1.5 * cover.n_views
@@ -118,13 +125,13 @@ def test_table_and_fixture_options_filter_views():
 
     m = shapes.cube(6 * 200.0**2)  # 200 mm cube centred at the origin
     table = Plane((0, 0, -100), (0, 0, 1))
-    res = plan_mesh(m, seed=0, table=table, order=False)
+    res = plan_mesh(m, seed=0, table=table, order=False, params=CoverParams(selection="greedy"))
     assert (res.views.positions[:, 2] >= -100 + 50 - 1e-6).all()
     assert not res.inspectable[res.samples.normals[:, 2] < -0.99].any()
     assert res.coverage >= 0.99
     # A fixture wall beside the +x face: that face can no longer be seen.
     wall = Box((110, -300, -100), (130, 300, 300))
-    res2 = plan_mesh(m, seed=0, table=table, fixtures=(wall,), order=False)
+    res2 = plan_mesh(m, seed=0, table=table, fixtures=(wall,), order=False, params=CoverParams(selection="greedy"))
     plus_x = res2.samples.normals[:, 0] > 0.99
     hit = np.asarray(res2.cov.sum(axis=0)).ravel() > 0
     assert not hit[plus_x].any()
@@ -133,8 +140,8 @@ def test_table_and_fixture_options_filter_views():
 
 def test_target_coverage_parameter_trades_views():
     m = shapes.sphere(3e5, subdivisions=4)
-    lo = plan_mesh(m, seed=0, params=CoverParams(target_coverage=0.9), order=False)
-    hi = plan_mesh(m, seed=0, params=CoverParams(target_coverage=1.0), order=False)
+    lo = plan_mesh(m, seed=0, params=CoverParams(target_coverage=0.9, selection="greedy", check_density=0), order=False)
+    hi = plan_mesh(m, seed=0, params=CoverParams(target_coverage=1.0, selection="greedy", check_density=0), order=False)
     assert 0.9 <= lo.coverage < hi.coverage
     assert lo.n_views < hi.n_views
 
@@ -149,7 +156,8 @@ def test_view_budget_beats_thesis_on_thin_twisted_part():
         views, _ = plan_thesis(s, cam, sc, seed=0, k=k)
         thesis_cov = coverage_fraction(coverage_matrix(s, views.positions, views.directions, cam, sc))
         assert res.coverage > thesis_cov, k
-    assert plan_mesh(vane, seed=0, order=False, params=CoverParams(max_views=full.n_views)).coverage >= full.coverage
+        if k == full.n_views:  # the budget of the full plan is never worse than the full plan
+            assert res.coverage >= full.coverage
 
 
 def test_flat_patch_lattice_is_square_on_and_near_the_bound():

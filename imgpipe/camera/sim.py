@@ -46,7 +46,7 @@ from imgpipe import sim
 from imgpipe.camera.base import CameraError, Shot, ShotView
 from imgpipe.camera.exif import exif_app1, insert_app1, read_exposure
 from imgpipe.config import CameraSettings, Cell, ConfigError, SimCameraOptions, load_workspace_part
-from imgpipe.plan.camera import CameraModel
+from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.mesh import MeshError, load_mesh
 
 __all__ = ["SimCamera", "FAULTS"]

@@ -70,6 +70,9 @@ def _camera(spec: Optional[str]):
         raise fail(f"--camera: {e}") from None
 
 
+#: Exit 1 below this coverage on the fresh dense samples.
+VERIFIED_MIN = 0.99
+
 #: Camera optical centre in the tool0 frame when cell.toml sets no [motion] tcp_offset (m, rad).
 DEFAULT_TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
 
@@ -104,6 +107,9 @@ def plan_cmd(
     sample_area: float = typer.Option(100.0, "--sample-area", min=1.0, help="Surface area per coverage sample, mm^2."),
     target: float = typer.Option(0.995, "--target-coverage", min=0.0, max=1.0, help="cover: stop adding views at this coverage."),
     max_views: Optional[int] = typer.Option(None, "--max-views", min=1, help="cover: a view budget; maximise coverage with at most N views."),
+    time_limit: float = typer.Option(
+        30.0, "--time-limit", min=0.0, help="cover: wall-clock safety limit of the exact (ILP, HiGHS) selection, s (a deterministic node budget normally ends it first); when it binds, the best solution so far is kept and may vary between runs. 0: greedy only."
+    ),
     table: Optional[str] = typer.Option(
         None, "--table", help="Table plane in the mesh frame: px,py,pz,nx,ny,nz (mm; normal points to the free side)."
     ),
@@ -118,6 +124,12 @@ def plan_cmd(
     table_z: float = typer.Option(0.0, "--robot-table-z", help="Table height in the robot base frame, m."),
     no_reach: bool = typer.Option(False, "--no-reach", help="Skip the UR5e reachability check even with a part pose."),
     figure: Optional[Path] = typer.Option(None, "--figure", help="Draw the mesh, patches and views to this PNG."),
+    select: Optional[Path] = typer.Option(
+        None, "--select", help="Inspect only these faces: JSON, a list of face indices or {\"faces\": [...]} (the workbench's saved selection). Default: part.toml [part] select."
+    ),
+    exclude: Optional[Path] = typer.Option(
+        None, "--exclude", help="Leave these faces out (same JSON forms). Default: part.toml [part] exclude."
+    ),
     ws: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Plan inspection views from a part's CAD mesh.
@@ -125,9 +137,9 @@ def plan_cmd(
     Prints views, the area lower bound, coverage (by the checked model: depth
     of field, circular footprint, incidence <= 45 deg, ray-cast occlusion)
     and, with a part pose, UR5e reachability and the visiting order. Exit 0
-    ok, 1 when coverage is below 99% or views are unreachable, 2 bad input.
+    ok, 1 when the verified coverage (fresh samples 4x denser) is below 99% or views are unreachable, 2 bad input.
     """
-    from imgpipe.config import ConfigError
+    from imgpipe.config import ConfigError, read_part_plan_keys
     from imgpipe.imageio import OutputError
     from imgpipe.plan import METHODS, Box, CoverParams, MeshError, Plane, ReachConfig, plan_mesh
 
@@ -149,6 +161,11 @@ def plan_cmd(
     try:
         cell = load_workspace_cell(w) if w.cell_toml.is_file() else None
         pose, pose_from = _part_pose(cell, w.cell_toml, toml_path, part_pose)
+        if toml_path is not None and toml_path.is_file():
+            keys = read_part_plan_keys(toml_path)
+            # part.toml names its selection files relative to its own folder.
+            select = select or (toml_path.parent / keys["select"] if keys["select"] else None)
+            exclude = exclude or (toml_path.parent / keys["exclude"] if keys["exclude"] else None)
         if tool:
             tool_v = _floats(tool, 6, "--tool")
         else:
@@ -175,7 +192,9 @@ def plan_cmd(
     try:
         res = plan_mesh(
             mesh, method=method, camera=cam, seed=seed, units=units, area_per_sample_mm2=sample_area, table=tbl,
-            fixtures=tuple(boxes), clearance_mm=clearance, params=CoverParams(target_coverage=target, max_views=max_views), reach=reach,
+            fixtures=tuple(boxes), clearance_mm=clearance, select=select, exclude=exclude, params=CoverParams(
+                target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy", time_limit_s=max(time_limit, 1e-3)
+            ), reach=reach,
         )
     except (MeshError, ValueError) as e:
         raise fail(str(e)) from None
@@ -186,12 +205,21 @@ def plan_cmd(
     if reach is not None:
         console.print(f"part pose from {escape(pose_from)}: {list(pose[0])} mm, {list(pose[1])} rad; tool {list(tool_v)}")
     ratio = res.n_views / res.lower_bound if res.lower_bound else float("nan")
+    lpb = res.views.lp_bound
+    lp_txt = f", LP bound {lpb:.1f} ({res.n_views / lpb:.2f}x)" if lpb == lpb and lpb > 0 else ""
     console.print(
-        f"[bold]{res.method}[/]: {res.n_views} views, area bound {res.lower_bound:.1f} ({ratio:.2f}x), "
-        f"coverage {100 * res.coverage:.2f}% of {int(res.inspectable.sum())} samples; "
+        f"[bold]{res.method}[/]: {res.n_views} views ({escape(res.views.selection or res.method)}), area bound {res.lower_bound:.1f} "
+        f"({ratio:.2f}x){lp_txt}; coverage {100 * res.coverage:.2f}% of {int(res.inspectable.sum())} samples, "
+        f"verified {100 * res.verified:.2f}% on {res.verified_samples} fresh samples; "
         f"plan {res.timings.get('sample_s', 0) + res.timings.get('plan_s', 0):.2f} s"
     )
-    problem = res.coverage < 0.99
+    unseen = res.unseen_faces
+    if len(unseen):
+        console.print(
+            f"not inspectable from this pose: {len(unseen)} face(s), {float(res.mesh.area_faces[unseen].sum()):.0f} mm^2 "
+            "(no allowed view sees them; left out of the coverage, listed in --json)"
+        )
+    problem = res.verified < VERIFIED_MIN
     if res.reach is not None:
         bad = res.unreachable()
         fixed = sum(r.fixed_by_roll for r in res.reach)
@@ -208,6 +236,18 @@ def plan_cmd(
             f"order ({o.metric}, using {o.used}): TSP path {o.tsp_path:.1f} {unit}, cycle ~{o.tsp_cycle_s:.0f} s; "
             f"z-sort path {o.zsort_path:.1f} {unit}, cycle ~{o.zsort_cycle_s:.0f} s"
         )
+    if res.moves is not None:
+        via = [m for m in res.moves if m.via_home]
+        blocked = [m for m in res.moves if m.blocked]
+        console.print(
+            f"moves: {len(res.moves)} joint moves (home -> views -> home) collision-checked; "
+            f"{len(via)} rerouted through the home pose, {len(blocked)} blocked"
+        )
+        for m in blocked[:20]:
+            a = "home" if m.a < 0 else f"view {m.a}"
+            b = "home" if m.b < 0 else f"view {m.b}"
+            console.print(f"  [red]blocked[/] move {a} -> {b}: {escape(str(m.reason))}")
+        problem |= bool(blocked)
     try:
         if json_out is not None:
             from imgpipe.imageio import atomic_write_bytes
@@ -220,10 +260,12 @@ def plan_cmd(
             draw_plan(res, figure)
             console.print(f"wrote {figure}")
         if part is not None:
-            from imgpipe.plan.export import write_part_regions
+            from imgpipe.plan.regions import write_part_regions
 
             # The pose the TCP poses were computed with goes into part.toml unless it came from there.
-            info = write_part_regions(res, toml_path, part, force=force, pose=None if pose_from == str(toml_path) else pose)
+            info = write_part_regions(res, toml_path, part, force=force, pose=None if pose_from == str(toml_path) else pose, mesh_file=mesh)
+            if info.get("created"):
+                console.print(f"created {info['path']} with [part] mesh = {info['mesh']!r} (copied beside it)")
             console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
     except (ConfigError, OutputError) as e:
         raise fail(str(e)) from None

@@ -22,22 +22,26 @@ from scipy.spatial import cKDTree
 from imgpipe.extras import missing_extra
 
 try:
-    import sklearn  # noqa: F401  (imgpipe.plan.thesis), checked here so the error names the extra
     import trimesh
 except ImportError as _e:  # the 'plan' extra is not installed
     raise missing_extra("plan", _e, what="imgpipe plan (views from a CAD mesh)") from None
 
-from imgpipe.plan.camera import CameraModel
+from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover
 from imgpipe.plan.coverage import Box, Plane, Scene, coverage_fraction, coverage_matrix
-from imgpipe.plan.mesh import LoadedMesh, MeshError, check_mesh, load_mesh
+from imgpipe.plan.mesh import UNITS, LoadedMesh, MeshError, check_mesh, load_mesh
 from imgpipe.plan.order import OrderResult, order_views
-from imgpipe.plan.reach import ReachConfig, ViewReach, check_reach
+from imgpipe.plan.reach import MoveCheck, ReachConfig, ViewReach, check_moves, check_reach
 from imgpipe.plan.sample import Samples, poisson_disk
+from imgpipe.plan.surface import SelectionError, parse_faces, read_faces, read_selection, surface_faces
 from imgpipe.plan.thesis import plan_thesis
+from imgpipe.plan.verify import fresh_coverage
 
 __all__ = [
     "plan_mesh",
+    "plan_views",
+    "read_faces",
+    "SelectionError",
     "LoadedMesh",
     "PlanResult",
     "CameraModel",
@@ -51,6 +55,9 @@ __all__ = [
 ]
 
 METHODS = ("cover", "thesis")
+
+#: The independent check uses this many times as many samples as the planning samples.
+VERIFY_DENSITY = 4
 
 #: Refuse plans with more samples than this (memory: the coverage matrix and rays).
 MAX_SAMPLES = 3_000_000
@@ -75,6 +82,15 @@ class PlanResult:
     timings: dict[str, float] = field(default_factory=dict)
     reach: Optional[list[ViewReach]] = None
     order: Optional[OrderResult] = None
+    #: Coverage on fresh uniform samples VERIFY_DENSITY x denser (independent seed): the figure the exit code uses.
+    verified: float = float("nan")
+    verified_samples: int = 0
+    #: The route's joint moves, collision-checked (with reach and order).
+    moves: Optional[list[MoveCheck]] = None
+    #: Faces to inspect (select minus exclude), None = all.
+    surface: Optional[np.ndarray] = None
+    #: Faces of the surface that no allowed view can see from this pose (left out of the coverage).
+    unseen_faces: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def n_views(self) -> int:
@@ -126,6 +142,10 @@ class PlanResult:
             "coverage": round(self.coverage, 6),
             "views": self.n_views,
             "lower_bound": round(self.lower_bound, 3),
+            "lp_bound": None if math.isnan(self.views.lp_bound) else round(self.views.lp_bound, 3),
+            "verified_coverage": round(self.verified, 6),
+            "verified_samples": self.verified_samples,
+            "selection": self.views.selection,
             "method": self.method,
             "seed": self.seed,
             "mesh": {
@@ -143,6 +163,14 @@ class PlanResult:
             },
             "mask": {"circle": [round(x, 1) for x in self.camera.mask_circle_px()]},
             "notes": list(self.notes),
+            "surface": {
+                "faces": int(len(self.mesh.faces) if self.surface is None else self.surface.sum()),
+                "area_mm2": round(float(self.mesh.area if self.surface is None else self.mesh.area_faces[self.surface].sum()), 3),
+                "not_inspectable_from_pose": {
+                    "faces": int(len(self.unseen_faces)),
+                    "area_mm2": round(float(self.mesh.area_faces[self.unseen_faces].sum()), 3),
+                },
+            },
             "info": self.info,
         }
         if self.reach is not None:
@@ -153,6 +181,12 @@ class PlanResult:
             }
         if self.order is not None:
             d["order"] = self.order.to_dict()
+        if self.moves is not None:
+            d["moves"] = {
+                "checked": len(self.moves),
+                "via_home": [[m.a, m.b] for m in self.moves if m.via_home],
+                "blocked": [{"from": m.a, "to": m.b, "reason": m.reason} for m in self.moves if m.blocked],
+            }
         return d
 
     def to_json(self) -> str:
@@ -165,8 +199,6 @@ def _as_mesh(mesh, units: str, notes: list[str]) -> tuple[trimesh.Trimesh, str]:
     else:
         m = mesh.copy()
         if units != "mm":
-            from imgpipe.plan.mesh import UNITS
-
             m.apply_scale(UNITS[units])
         lm = check_mesh(m, "<mesh>")
     notes.extend(lm.notes)
@@ -188,6 +220,9 @@ def plan_mesh(
     params: CoverParams = CoverParams(),
     reach: ReachConfig | None = None,
     order: bool = True,
+    select=None,
+    exclude=None,
+    exclude_unseen: bool = True,
 ) -> PlanResult:
     """Plan inspection views for a mesh.
 
@@ -201,6 +236,10 @@ def plan_mesh(
     table, fixtures : excluded regions (mesh frame), see :class:`Scene`.
     reach : place the part in the robot frame and check every view with UR5e IK.
     order : order the views (TSP; joint space when ``reach`` is given).
+    select, exclude : face indices (array-like, or a JSON file: a list or {"faces": [...]}) of
+        the surface to inspect / to leave out; coverage is then measured over that surface only.
+    exclude_unseen : leave out, and report apart, the faces no allowed view can see
+        (``not inspectable from this pose``; cover only).
 
     Returns
     -------
@@ -224,9 +263,25 @@ def plan_mesh(
     tree = cKDTree(samples.points)
     scene = Scene(m, table=table, fixtures=tuple(fixtures), clearance_mm=clearance_mm)
     tm["sample_s"] = time.perf_counter() - t
+    try:
+        if (select is not None or exclude is not None) and any(n.startswith("removed") for n in notes):
+            raise SelectionError(
+                "faces were removed while repairing the mesh, so face indices of a selection no longer match; "
+                "re-export the mesh without degenerate or duplicate faces"
+            )
+        exclude = read_faces(exclude, len(m.faces)) if isinstance(exclude, (str, Path)) else exclude
+        if isinstance(select, (str, Path)):
+            select, also = read_selection(select, len(m.faces))
+            if also is not None:
+                exclude = also if exclude is None else np.union1d(parse_faces(exclude, len(m.faces)), also)
+        surface = surface_faces(len(m.faces), select, exclude)
+    except SelectionError as e:
+        raise MeshError(f"{source}: {e}" if str(e).startswith(("select", "exclude", "faces were")) else str(e)) from None
     target = scene.inspectable(samples.points)
+    if surface is not None:
+        target &= surface[samples.faces]
     if not target.any():
-        raise MeshError(f"{source}: no inspectable surface (every sample rests on the table or inside a fixture)")
+        raise MeshError(f"{source}: no inspectable surface (every sample rests on the table, inside a fixture or outside the selection)")
     if (~target).any():
         notes.append(f"{int((~target).sum())} of {len(samples)} samples rest on the table or in a fixture and are not counted")
     t = time.perf_counter()
@@ -234,16 +289,38 @@ def plan_mesh(
     lab = patches(samples, angle_deg=params.patch_angle_deg)
     if method == "cover":
         views, cov = plan_cover(
-            samples, camera, scene, seed=seed, params=params, max_incidence_deg=max_incidence_deg, tree=tree, labels=lab
+            samples, camera, scene, seed=seed, params=params, max_incidence_deg=max_incidence_deg, tree=tree, labels=lab,
+            surface=surface,
         )
         info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected}
     else:
-        views, info = plan_thesis(samples, camera, scene, seed=seed)
+        views, info = plan_thesis(samples if surface is None else samples.subset(target), camera, scene, seed=seed)
         cov = coverage_matrix(samples, views.positions, views.directions, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)
     tm["plan_s"] = time.perf_counter() - t
+    unseen = np.zeros(0, np.int64)
+    if exclude_unseen and views.seen is not None and not views.seen.all():
+        # Faces none of whose samples any allowed view sees: not inspectable from this pose.
+        nf = len(m.faces)
+        tot = np.bincount(samples.faces[target], minlength=nf)
+        vis = np.bincount(samples.faces[target & views.seen], minlength=nf)
+        unseen = np.flatnonzero((tot > 0) & (vis == 0))
+        if len(unseen):
+            surface = np.ones(nf, bool) if surface is None else surface.copy()
+            surface[unseen] = False
+            target = target & surface[samples.faces]
+            notes.append(f"{len(unseen)} face(s), {float(m.area_faces[unseen].sum()):.0f} mm^2, are not inspectable from this pose "
+                         "(no allowed view sees them) and are left out of the coverage")
     frac = coverage_fraction(cov, target)
     lb = float(target.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2)
     res = PlanResult(method, seed, camera, m, source, samples, lab, target, views, cov, frac, lb, notes, info, tm)
+    res.surface, res.unseen_faces = surface, unseen
+    t = time.perf_counter()
+    n_chk = VERIFY_DENSITY * (len(samples) if surface is None else int(surface[samples.faces].sum()))
+    res.verified, _, res.verified_samples = fresh_coverage(
+        scene, views.positions, views.directions, camera, n_chk, seed=seed, max_incidence_deg=max_incidence_deg,
+        faces=None if surface is None else np.flatnonzero(surface),
+    )
+    tm["verify_s"] = time.perf_counter() - t
     if reach is not None:
         t = time.perf_counter()
         res.reach = check_reach(views.positions, views.directions, reach, part_points_mm=samples.points)
@@ -257,6 +334,9 @@ def plan_mesh(
                 o = order_views(views.positions[ok], q)
                 o.order = ok[o.order]
                 res.order = o
+                qs = np.zeros((res.n_views, 6))
+                qs[ok] = q
+                res.moves = check_moves(qs, o.order, reach, part_points_mm=samples.points)
             else:
                 res.order = OrderResult(np.zeros(0, np.int64), "joint", 0.0, 0.0, 0.0, 0.0)
         elif method == "thesis":
@@ -269,3 +349,13 @@ def plan_mesh(
             res.order = order_views(views.positions)
         tm["order_s"] = time.perf_counter() - t
     return res
+
+
+def plan_views(mesh: trimesh.Trimesh | str | Path, *, select=None, exclude=None, **kw) -> PlanResult:
+    """Plan views for the faces ``select`` (array of face indices; default all) minus ``exclude``.
+
+    The entry point for a caller holding a selection in memory (the workbench):
+    same as :func:`plan_mesh`, whose keyword options it takes.
+    """
+    return plan_mesh(mesh, select=select, exclude=exclude, **kw)
+

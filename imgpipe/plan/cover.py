@@ -22,16 +22,21 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
+import trimesh
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from imgpipe.plan.camera import CameraModel
 from imgpipe.plan.coverage import Scene, coverage_matrix
+from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples, greedy_independent
+from imgpipe.plan.select import lp_bound, select_ilp
+from imgpipe.plan.verify import uniform_samples
+from imgpipe.plan.thesis import plan_thesis
+from imgpipe.plan.views import ViewSet
 
 __all__ = ["CoverParams", "ViewSet", "patches", "candidates", "greedy_cover", "plan_cover"]
 
@@ -53,21 +58,37 @@ class CoverParams:
     target_coverage: float = 0.995
     #: Lattice sizes tried, as multiples of the area lower bound (the best is kept; while the
     #: last one still improves, the next step is tried too, up to 4 sizes).
-    lattice_factors: tuple[float, ...] = (1.25, 1.31)
+    lattice_factors: tuple[float, ...] = (1.25, 1.31, 1.37)
     lloyd_iters: int = 16
     #: A view budget: maximise coverage with at most this many views instead.
     max_views: int | None = None
-
-
-@dataclass
-class ViewSet:
-    """Views in the mesh frame: camera centres (m, 3) mm, unit optical axes (m, 3), patch id per view."""
-
-    positions: np.ndarray
-    directions: np.ndarray
-    patch: np.ndarray
-    n_candidates: int = 0
-    n_rejected: int = 0
+    #: ``ilp``: exact selection over the candidate pool (HiGHS), bounded by greedy; ``greedy``: greedy only.
+    selection: str = "ilp"
+    #: Skip branch and bound when the LP optimum has more fractional candidates than this (see select_ilp).
+    ilp_max_fractional: int = 120
+    #: The exact solve aims this much above ``target_coverage`` on the planning samples (fewer
+    #: views to add for the dense check afterwards).
+    ilp_margin: float = 0.0
+    #: Branch-and-bound nodes of the exact solve (a deterministic budget); the best solution found is kept.
+    node_limit: int = 200
+    #: Wall-clock safety limit of the exact solve, s; when it binds, results may vary between runs.
+    time_limit_s: float = 30.0
+    #: Above this many coverable planning samples the exact solve is skipped (HiGHS does not finish
+    #: the sphere's 29k samples x 5k candidates in a useful time, and its presolve overruns the limit).
+    ilp_max_samples: int = 8000
+    #: ... or when greedy needs more views than this (large parts: the lattice is close to optimal there,
+    #: and the LP alone takes seconds).
+    ilp_max_views: int = 200
+    #: Solve the LP relaxation for ``lp_bound`` even where the exact solve is skipped (slow on large parts).
+    lp_bound: bool = False
+    #: A check during planning: uniform samples this many times denser than the planning samples;
+    #: views are added for what they find uncovered (0: no check).
+    check_density: float = 4.0
+    #: A check passes at ``target_coverage + check_margin``.
+    check_margin: float = 0.003
+    #: Every lattice is also completed to these targets (on the planning samples); the dense check
+    #: then picks the smallest plan that passes.
+    extra_targets: tuple[float, ...] = ()
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -351,7 +372,6 @@ def lattice_views(
 
 def _min_rect_frame(p2: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """Angle (rad) of the minimum-area bounding rectangle of 2-D points, and its lo/hi corners in that frame."""
-    from scipy.spatial import ConvexHull, QhullError
 
     try:
         h = p2[ConvexHull(p2).vertices]
@@ -505,18 +525,47 @@ def swap_improve(pool: sp.csr_matrix, rows: list[int], target: np.ndarray, max_i
     return sel
 
 
-def _plan_budget(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable, cands, allowed, covm, rejected):
-    """At most ``params.max_views`` views, maximising coverage (see :func:`plan_cover`)."""
-    from dataclasses import replace
+@dataclass(frozen=True)
+class _Problem:
+    """What every selection step of :func:`plan_cover` shares: the samples, the scene and the candidate pool."""
 
+    samples: Samples
+    camera: CameraModel
+    scene: Scene
+    seed: int
+    params: CoverParams
+    max_incidence_deg: float
+    tree: cKDTree
+    labels: np.ndarray  # patch per sample
+    target: np.ndarray  # inspectable samples
+    coverable: np.ndarray  # inspectable samples some candidate covers
+    pos: np.ndarray  # candidate views (k, 3) mm
+    dirs: np.ndarray
+    src: np.ndarray  # source sample per candidate
+    cov: sp.csr_matrix  # candidates x samples
+    rejected: list  # one mutable counter: candidates the scene refused
+    surface: np.ndarray | None = None  # faces to inspect
+
+    def allowed(self, p, d, s):
+        ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
+        self.rejected[0] += int((~ok).sum())
+        return p[ok], d[ok], s[ok]
+
+    def covm(self, p, d):
+        return coverage_matrix(self.samples, p, d, self.camera, self.scene, max_incidence_deg=self.max_incidence_deg, tree=self.tree)
+
+
+def _plan_budget(pb: _Problem):
+    """At most ``params.max_views`` views, maximising coverage (see :func:`plan_cover`)."""
+    samples, camera, scene, seed, params = pb.samples, pb.camera, pb.scene, pb.seed, pb.params
+    tree, lab, target, coverable = pb.tree, pb.labels, pb.target, pb.coverable
+    allowed, covm, rejected = pb.allowed, pb.covm, pb.rejected
     n = max(1, int(params.max_views))
-    pos, dirs, src, cov = cands
+    pos, dirs, src, cov = pb.pos, pb.dirs, pb.src, pb.cov
     full, fcov = plan_cover(samples, camera, scene, seed=seed, params=replace(params, max_views=None),
-                            max_incidence_deg=max_incidence_deg, tree=tree, labels=lab)
+                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab, surface=pb.surface)
     lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
     # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
-    from imgpipe.plan.thesis import plan_thesis
-
     kv, _ = plan_thesis(samples, camera, scene, seed=seed, k=n)
     _, kn = tree.query(kv.positions + camera.focus_mm * kv.directions)
     nf, nl, nk = len(full.positions), len(lp), len(kv.positions)
@@ -560,7 +609,7 @@ def _plan_budget(samples, camera, scene, seed, params, max_incidence_deg, tree, 
         hit = np.asarray(C[rows].sum(axis=0)).ravel() > 0 if rows else np.zeros(C.shape[1], bool)
         scored.append((int((hit & target).sum()), -len(rows), rows))
     rows = np.asarray(max(scored, key=lambda t: (t[0], t[1]))[2], dtype=np.int64)
-    views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=rejected[0])
+    views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=rejected[0], seen=pb.coverable | ~target)
     return views, C[rows]
 
 
@@ -587,6 +636,149 @@ def _prune(cov: sp.csr_matrix, rows: list[int], target: np.ndarray, need: int) -
     return [r for i, r in enumerate(rows) if i not in drop]
 
 
+#: Seed offset of the check sets drawn during planning (the final check in verify.py uses another).
+CHECK_SEED = 104729
+
+
+def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_all, target, coverable, surface, samples_tree):
+    """Exact selection over the pool on the planning samples, then a check on fresh dense samples.
+
+    The ILP (weights: sample areas) is bounded by the greedy count. Then uniform check samples
+    ``check_density`` x denser than the planning samples are drawn: where footprints end between
+    planning samples (rims, narrow faces, sharp edges, holes between circles) they find what the
+    planning samples cannot. While the check is below ``target_coverage + check_margin``, the
+    candidate covering the most missed check samples is added; views made redundant are dropped.
+    Every greedy start and the ILP selection can be checked and completed so; the smallest
+    completed plan wins (an exact plan is tight on the planning samples and can need more). Check samples
+    no candidate sees get candidates of their own. Returns (rows, how, lp_bound, P, D, S, C):
+    the pool as extended.
+    """
+    a = samples.area_per_sample_mm2
+    cols = np.flatnonzero(coverable)
+    # Every lattice's greedy completion starts: the smallest on the planning samples need not stay
+    # the smallest after the dense check.
+    greedy_all = sorted((np.asarray(r, np.int64) for r in greedy_all), key=len)
+    greedy_rows = greedy_all[0]
+    need = min(params.target_coverage * float(target.sum()), float(len(cols))) * a - 1e-6
+    starts = [(r, "greedy") for r in greedy_all]
+    lpb = float("nan")
+    if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
+        why = f"{len(cols)} samples, {len(greedy_rows)} views: above the exact solve's limits of {params.ilp_max_samples}, {params.ilp_max_views}"
+        starts = [(r, f"greedy ({why})") for r in greedy_all]
+        if params.lp_bound:
+            lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=params.time_limit_s)
+    elif params.selection == "ilp":
+        Cm, wm, needm, upper = C[:, cols], np.full(len(cols), a), need, len(greedy_rows)
+        band = _edge_band(scene.mesh, samples, params, seed, surface)
+        if band is not None and len(band):
+            band = band.subset(scene.inspectable(band.points))
+            cb = coverage_matrix(band, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
+            ok = np.asarray(cb.sum(axis=0)).ravel() > 0
+            # Dense samples where footprints end join the planning samples, each with its own (smaller) area.
+            Cm = sp.hstack([Cm, cb[:, np.flatnonzero(ok)]]).tocsr()
+            wm = np.r_[wm, np.full(int(ok.sum()), band.area_per_sample_mm2)]
+            g = params.target_coverage + params.ilp_margin
+            needm = min(g * float(target.sum()) * a + g * len(band) * band.area_per_sample_mm2, float(wm.sum())) - 1e-6
+            upper = None
+        sel = select_ilp(Cm, wm, needm, upper=upper, node_limit=params.node_limit,
+                         max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
+        if sel is not None:
+            lpb = sel.lp_bound
+            if sel.rows is None:
+                starts = [(r, f"greedy (ilp {sel.status})") for r in greedy_all]
+            else:
+                starts.append((sel.rows, f"ilp ({sel.status})"))
+    if params.check_density <= 0:
+        rows, how = min(starts, key=lambda t: len(t[0]))
+        return rows, how, lpb, P, D, S, C
+    faces = None if surface is None else np.flatnonzero(surface)
+    n_chk = int(params.check_density * (len(samples) if surface is None else int(surface[samples.faces].sum())))
+    chk = uniform_samples(scene.mesh, n_chk, seed=seed + CHECK_SEED, faces=faces)
+    chk = chk.subset(scene.inspectable(chk.points))
+    goal0 = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
+    best = None
+    R = camera.usable_radius_mm
+    # Smallest first (the exact plan first among equals): completion only adds views (pruning after
+    # it rarely drops one), so a start no smaller than the best completed plan cannot win.
+    starts.sort(key=lambda t: (len(t[0]), not t[1].startswith("ilp")))
+    for rows, how in starts:
+        if best is not None and len(rows) >= len(best[0]):
+            break
+        hit = np.asarray(coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg).sum(axis=0)).ravel() > 0
+        if hit.sum() < goal0:
+            miss = np.flatnonzero(~hit)
+            ms = chk.subset(miss)
+            cm = coverage_matrix(ms, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
+            reach = np.asarray(cm.sum(axis=0)).ravel() > 0
+            if not reach.all():
+                # Check samples no candidate sees: new candidates aimed at them (square-on and tilted).
+                u = np.flatnonzero(~reach)
+                u = u[greedy_independent(ms.points[u], 0.3 * R, ms.normals[u])]
+                tp, td, ts = _tilted(ms.points[u], ms.normals[u], (0.0,) + tuple(params.tilts_deg[:1]), params.n_azimuth // 2, camera.focus_mm)
+                ok = np.array([r is None for r in scene.view_rejections(tp)], bool)
+                tp, td = tp[ok], td[ok]
+                if len(tp):
+                    P, D = np.vstack([P, tp]), np.vstack([D, td])
+                    _, near = samples_tree.query(ms.points[u][ts[ok]])
+                    S = np.concatenate([S, near])
+                    C = sp.vstack([C, coverage_matrix(samples, tp, td, camera, scene, max_incidence_deg=max_incidence_deg, tree=samples_tree)]).tocsr()
+                    cm = sp.vstack([cm, coverage_matrix(ms, tp, td, camera, scene, max_incidence_deg=max_incidence_deg)]).tocsr()
+                    reach = np.asarray(cm.sum(axis=0)).ravel() > 0
+            goal = min(goal0, int(hit.sum() + reach.sum()))
+            add = greedy_cover(cm, reach, need=goal - int(hit.sum()))
+            if add:
+                rows = np.concatenate([rows, np.asarray(add, np.int64)])
+                both = sp.hstack([C[rows][:, cols], coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg)]).tocsr()
+                keep = _prune2(both, len(cols), int(math.ceil(need / a)), goal)
+                how += f" + {len(add)} for the dense check - {len(rows) - len(keep)} pruned"
+                rows = rows[keep]
+        if best is None or len(rows) < len(best[0]) or (len(rows) == len(best[0]) and how.startswith("ilp")):
+            best = (rows, how)
+    return best[0], best[1], lpb, P, D, S, C
+
+
+def _edge_band(mesh, samples: Samples, params: CoverParams, seed: int, surface) -> Samples | None:
+    """Uniform samples ``check_density`` x denser than the planning samples, within one planning
+    sample spacing of a sharp edge (dihedral angle above ``edge_angle_deg``) or a rim of an open
+    surface: where footprints end and sparse samples leave gaps. None when the mesh has no such edge."""
+    ang = np.asarray(mesh.face_adjacency_angles)
+    e = np.asarray(mesh.face_adjacency_edges)[ang > math.radians(params.edge_angle_deg)]
+    rims = np.asarray(mesh.edges_sorted)[trimesh.grouping.group_rows(np.asarray(mesh.edges_sorted), require_count=1)]
+    e = np.vstack([e.reshape(-1, 2), rims.reshape(-1, 2)])
+    if len(e) == 0 or params.check_density <= 0:
+        return None
+    V = np.asarray(mesh.vertices)
+    a, b = V[e[:, 0]], V[e[:, 1]]
+    step = 0.5 * samples.spacing_mm
+    k = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64))
+    t = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)) / np.repeat(k, k)
+    pts = a.repeat(k, axis=0) + t[:, None] * (b - a).repeat(k, axis=0)
+    faces = None if surface is None else np.flatnonzero(surface)
+    n = int(params.check_density * (len(samples) if surface is None else int(surface[samples.faces].sum())))
+    u = uniform_samples(mesh, n, seed=seed + 2 * CHECK_SEED, faces=faces)
+    d, _ = cKDTree(pts).query(u.points, distance_upper_bound=samples.spacing_mm)
+    return u.subset(np.isfinite(d))
+
+
+def _prune2(c: sp.csr_matrix, n1: int, need1: int, need2: int) -> np.ndarray:
+    """Rows kept after dropping rows, smallest first, while columns [:n1] keep need1 covered and [n1:] need2."""
+    c = c.tocsr()
+    count = np.asarray(c.sum(axis=0)).ravel().astype(np.int64)
+    cov1, cov2 = int((count[:n1] > 0).sum()), int((count[n1:] > 0).sum())
+    sizes = np.diff(c.indptr)
+    drop = np.zeros(c.shape[0], bool)
+    for i in np.lexsort((np.arange(c.shape[0]), sizes)):
+        cc = c.indices[c.indptr[i] : c.indptr[i + 1]]
+        lost = cc[count[cc] == 1]
+        l1 = int((lost < n1).sum())
+        l2 = len(lost) - l1
+        if cov1 - l1 >= need1 and cov2 - l2 >= need2:
+            count[cc] -= 1
+            cov1, cov2 = cov1 - l1, cov2 - l2
+            drop[i] = True
+    return np.flatnonzero(~drop)
+
+
 def plan_cover(
     samples: Samples,
     camera: CameraModel,
@@ -597,6 +789,7 @@ def plan_cover(
     max_incidence_deg: float = 45.0,
     tree: cKDTree | None = None,
     labels: np.ndarray | None = None,
+    surface: np.ndarray | None = None,
 ) -> tuple[ViewSet, sp.csr_matrix]:
     """Plan views that cover the inspectable samples.
 
@@ -605,11 +798,16 @@ def plan_cover(
     ``params.target_coverage`` of the coverable samples is reached, then
     pruned; the smallest plan wins.
 
-    Returns the chosen views and their coverage matrix (views x samples).
+    ``surface``: (faces,) bool, the faces to inspect (default all).
+
+    Returns the chosen views and their coverage matrix (views x samples); ``views.seen``
+    marks the samples some candidate covers.
     """
     tree = tree or cKDTree(samples.points)
     lab = labels if labels is not None else patches(samples, angle_deg=params.patch_angle_deg)
     target = scene.inspectable(samples.points)
+    if surface is not None:
+        target &= surface[samples.faces]
     rejected = [0]
 
     def allowed(p, d, s):
@@ -642,21 +840,45 @@ def plan_cover(
     lb = target.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2
     best = None
     if params.max_views is not None:
-        return _plan_budget(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
-                            (pos, dirs, src, cov), allowed, covm, rejected)
+        return _plan_budget(_Problem(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
+                                     pos, dirs, src, cov, rejected, surface))
+    tried_rows: list[np.ndarray] = []
+    # The candidate pool for the exact selection: the base candidates, then every lattice and
+    # targeted set tried below, each at its offset.
+    pool = [(pos, dirs, src, cov)]
+    n_pool = [len(pos)]
+
+    def add_pool(p, d, s_, c):
+        off = n_pool[0]
+        pool.append((p, d, s_, c))
+        n_pool[0] += len(p)
+        return off
+
     def complete(lp, ld, ls):
-        """Lattice views completed to the target by greedy fill, then pruned."""
+        """Lattice views completed to the target by greedy fill, then pruned (rows index the pool)."""
         lcov = covm(lp, ld)
         hit = np.asarray(lcov.sum(axis=0)).ravel() > 0
         miss = np.flatnonzero(coverable & ~hit)
-        allp, alld, alls, allc = [lp, pos], [ld, dirs], [ls, src], [lcov, cov]
+        allc = [lcov, cov]
+        gidx = [add_pool(lp, ld, ls, lcov) + np.arange(len(lp)), np.arange(len(pos))]
         if len(miss):
             tp, td, ts = allowed(*_targeted(samples, camera, miss, tree, params))
-            allp.append(tp), alld.append(td), alls.append(ts), allc.append(covm(tp, td))
-        P, D, S, C = np.vstack(allp), np.vstack(alld), np.concatenate(alls), sp.vstack(allc).tocsr()
-        fill = greedy_cover(C[len(lp) :], coverable & ~hit, need=max(0, need - int((hit & coverable).sum())))
-        rows = _prune(C, list(range(len(lp))) + [len(lp) + j for j in fill], coverable, need)
-        return P, D, S, C, rows
+            tc = covm(tp, td)
+            allc.append(tc)
+            gidx.append(add_pool(tp, td, ts, tc) + np.arange(len(tp)))
+        C = sp.vstack(allc).tocsr()
+        g = np.concatenate(gidx)
+
+        def fill_to(need_):
+            fill = greedy_cover(C[len(lp) :], coverable & ~hit, need=max(0, need_ - int((hit & coverable).sum())))
+            rows = _prune(C, list(range(len(lp))) + [len(lp) + j for j in fill], coverable, need_)
+            return g[np.asarray(rows, dtype=np.int64)]
+
+        out = fill_to(need)
+        # The same lattice completed to higher targets: more slack for the dense check to choose from.
+        for tg in params.extra_targets if params.check_density > 0 else ():
+            tried_rows.append(fill_to(min(int(math.ceil(tg * target.sum())), int(coverable.sum()))))
+        return out
 
     flat = np.zeros(len(samples), bool)
     if lb >= 4:
@@ -670,6 +892,7 @@ def plan_cover(
                 cp, cd, cs = lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=rest, tree=tree)
                 fp, fd, fs = np.vstack([fp, cp]), np.vstack([fd, cd]), np.concatenate([fs, cs])
             best = complete(*allowed(fp, fd, fs))
+            tried_rows.append(best)
     # Mostly flat parts (boxes, plates, brackets) keep the flat-lattice plan; else CVT lattices compete.
     factors = list(params.lattice_factors) if lb >= 4 and flat[target].mean() < 0.9 else []
     tried = 0
@@ -678,7 +901,8 @@ def plan_cover(
         tried += 1
         k = int(math.ceil(f * lb))
         cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree)))
-        if best is None or len(cand[4]) < len(best[4]):
+        tried_rows.append(cand)
+        if best is None or len(cand) < len(best):
             improved = best is not None
             best = cand
             # Still improving with a denser lattice (boxy parts): try one step further.
@@ -686,10 +910,16 @@ def plan_cover(
                 factors.append(f + params.lattice_factors[-1] - params.lattice_factors[-2] if len(params.lattice_factors) > 1 else f + 0.06)
     if best is None:  # tiny part: plain greedy
         rows = greedy_cover(cov, coverable, need=need)
-        best = (pos, dirs, src, cov, _prune(cov, rows, coverable, need))
-    P, D, S, C, rows = best
-    rows = np.asarray(rows, dtype=np.int64)
-    views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=rejected[0])
+        best = np.asarray(_prune(cov, rows, coverable, need), dtype=np.int64)
+    P = np.vstack([q[0] for q in pool])
+    D = np.vstack([q[1] for q in pool])
+    S = np.concatenate([q[2] for q in pool])
+    C = sp.vstack([q[3] for q in pool]).tocsr()
+    rows = np.asarray(best, dtype=np.int64)
+    rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, tried_rows or [rows],
+                                        target, coverable, surface, tree)
+    views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=rejected[0],
+                    selection=how, lp_bound=lpb, seen=coverable | ~target)
     return views, C[rows]
 
 

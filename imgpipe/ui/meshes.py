@@ -37,7 +37,7 @@ __all__ = [
 ]
 
 MESH_EXTS = (".stl", ".ply", ".obj")
-#: The saved surface selection, beside part.toml (named in ``[part] selection``).
+#: The saved surface selection, beside part.toml (named in ``[part] select``).
 
 
 def save_mesh(ws: Workspace, part_id: int, filename: str, data: bytes, etag: Optional[str]) -> str:
@@ -65,8 +65,8 @@ def save_mesh(ws: Workspace, part_id: int, filename: str, data: bytes, etag: Opt
         with conditional_edit(path, etag) as doc:
             atomic_write_bytes(target, data)
             doc["part"]["mesh"] = target.name
-            if "selection" in doc["part"]:
-                del doc["part"]["selection"]  # face indices of another mesh
+            if "select" in doc["part"]:
+                del doc["part"]["select"]  # face indices of another mesh
     finally:
         tmp.unlink(missing_ok=True)
     _MESHES.pop(target.resolve(), None)
@@ -131,14 +131,14 @@ def read_selection(ws: Workspace, part_id: int) -> dict[str, list[int]]:
     """The saved selection ``{"faces": [...], "exclude": [...]}`` (face indices), empty lists when none."""
     path = existing_part(ws, part_id)
     raw, _ = raw_doc(path)
-    name = (raw or {}).get("part", {}).get("selection")
+    name = (raw or {}).get("part", {}).get("select")
     if not isinstance(name, str):
         return {"faces": [], "exclude": []}
     sp = ws.part_dir(part_id) / name
     try:
         d = json.loads(sp.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise NotFound(f"{path.name}: key 'part.selection': {name} not found in {ws.part_dir(part_id)}/") from None
+        raise NotFound(f"{path.name}: key 'part.select': {name} not found in {ws.part_dir(part_id)}/") from None
     except (OSError, ValueError) as e:
         raise UIError(f"{sp}: not a selection file ({' '.join(str(e).split())}); save the selection again") from None
     n = len(part_mesh(ws, part_id).mesh.faces)
@@ -156,7 +156,7 @@ def _face_list(v: Any, n: int, what: str) -> list[int]:
 
 def save_selection(ws: Workspace, part_id: int, selection: Any, etag: Optional[str]) -> str:
     """Save ``{"faces": [...], "exclude": [...]}`` as calibration/part_<N>/selection.json and name it
-    in ``[part] selection``; returns part.toml's new etag.
+    in ``[part] select``; returns part.toml's new etag.
 
     ``faces``: the surfaces to inspect (empty: the whole mesh); ``exclude``:
     faces never counted (table, fixture, a root in the gripper). Indices into
@@ -169,7 +169,7 @@ def save_selection(ws: Workspace, part_id: int, selection: Any, etag: Optional[s
     sel = {k: _face_list(selection.get(k, []), n, f"selection.{k}") for k in ("faces", "exclude")}
     with conditional_edit(path, etag) as doc:
         atomic_write_bytes(ws.part_dir(part_id) / SELECTION_NAME, (json.dumps(sel, separators=(",", ":")) + "\n").encode())
-        doc["part"]["selection"] = SELECTION_NAME
+        doc["part"]["select"] = SELECTION_NAME
     return file_etag(path)
 
 

@@ -3,7 +3,7 @@
 Each job runs :func:`imgpipe.plan.plan_mesh` in a worker thread and reports
 its stage and progress; its result is kept in memory so the page can show it
 and the user can write its regions into part.toml
-(:func:`imgpipe.plan.export.write_part_regions`).
+(:func:`imgpipe.plan.regions.write_part_regions`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from imgpipe.config import ConfigError, load_cell, read_part_pose
 from imgpipe.plan import CameraModel, CoverParams, MeshError, PlanResult, ReachConfig, plan_mesh
-from imgpipe.plan.export import write_part_regions
+from imgpipe.plan.regions import write_part_regions
 from imgpipe.ui.meshes import part_mesh, read_selection
 from imgpipe.ui.parts import NotFound, UIError, conditional_edit, file_etag
 from imgpipe.workspace import Workspace
@@ -64,21 +64,11 @@ def _selected_faces(n_faces: int, selection: dict[str, list[int]]) -> np.ndarray
     return np.setdiff1d(faces, np.asarray(selection.get("exclude", []), dtype=np.int64))
 
 
-# ---------------------------------------------------------------- ADAPTER (merge point)
 def plan_selection(mesh: trimesh.Trimesh, faces: np.ndarray, **kw: Any) -> PlanResult:
-    """ADAPTER: plan only the faces ``faces`` of ``mesh`` (indices into mesh.faces).
-
-    The planner on this branch has no face-selection argument yet, so this
-    plans the sub-mesh of the selected faces. Limitation: unselected faces
-    then neither need covering nor occlude views. When ``plan_mesh`` gains
-    ``select=`` (face indices), replace the body with
-    ``return plan_mesh(mesh, select=faces, **kw)``.
-    """
+    """Plan the faces ``faces`` of ``mesh`` (indices into mesh.faces); the other faces still occlude views."""
     if len(faces) == 0:
         raise UIError("selection: no faces left to inspect (everything is excluded); select a surface")
-    sub = mesh if len(faces) == len(mesh.faces) else mesh.submesh([faces], append=True)
-    return plan_mesh(sub, **kw)
-# ---------------------------------------------------------------- end ADAPTER
+    return plan_mesh(mesh, select=None if len(faces) == len(mesh.faces) else faces, **kw)
 
 
 def _reach(ws: Workspace, part_id: int) -> tuple[Optional[ReachConfig], str]:
@@ -203,10 +193,10 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> di
     shot = float((cover[res.inspectable] > 0).mean()) if res.inspectable.any() else 0.0
     cover[~res.inspectable] = -1
     face_cov = np.full(len(mesh.faces), -1, np.int64)
-    if len(faces):
-        tree = cKDTree(res.samples.points)
-        _, nn = tree.query(mesh.triangles_center[faces])
-        face_cov[faces] = cover[nn]
+    on = np.flatnonzero(np.isin(res.samples.faces, faces))  # samples on the chosen faces only
+    if len(faces) and len(on):
+        _, nn = cKDTree(res.samples.points[on]).query(mesh.triangles_center[faces])
+        face_cov[faces] = cover[on[nn]]
     views = []
     for i in range(res.n_views):
         v: dict[str, Any] = {

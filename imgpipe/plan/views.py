@@ -1,0 +1,26 @@
+"""A set of planned views: the one type every planning method returns."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ViewSet"]
+
+
+@dataclass
+class ViewSet:
+    """Views in the mesh frame: camera centres (m, 3) mm, unit optical axes (m, 3), patch id per view."""
+
+    positions: np.ndarray
+    directions: np.ndarray
+    patch: np.ndarray
+    n_candidates: int = 0
+    n_rejected: int = 0
+    #: How the views were chosen (``greedy``, ``ilp (optimal)``, ``ilp (time limit)``, ...).
+    selection: str = ""
+    #: LP relaxation of the covering problem on the candidate pool (views); NaN when not solved.
+    lp_bound: float = float("nan")
+    #: (samples,) bool: some candidate view covers the sample (None when not known).
+    seen: np.ndarray | None = None
