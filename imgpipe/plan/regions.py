@@ -8,6 +8,7 @@ import tomlkit
 
 from imgpipe.config import ConfigError, edit_toml
 from imgpipe.imageio import atomic_write_bytes
+from imgpipe.workspace import calibration_name
 
 __all__ = ["write_part_regions"]
 
@@ -78,7 +79,7 @@ def write_part_regions(result, path: Path, part_id: int, *, force: bool = False,
             rr = result.reach[i]
             t = tomlkit.table()
             t["id"] = k
-            t["calibration"] = f"region_{k:02d}.jpg"
+            t["calibration"] = calibration_name(k)
             m = tomlkit.inline_table()
             m["circle"] = [cx, cy, r]
             t["mask"] = m
