@@ -8,6 +8,7 @@ import os
 import pytest
 
 from imgpipe import config
+from imgpipe.config.messages import toml_key
 from imgpipe.config import ConfigError, Limits, edit_toml, load_cell, load_part
 
 PART = """\
@@ -194,21 +195,21 @@ def test_part_outside_a_part_folder_skips_folder_check(tmp_path):
 
 def test_loc_rendering():
     doc = {"part": {"id": 1}, "region": [{"id": 1}, {"id": 3}]}
-    assert config._loc(("processing", "limits", "max_shift_px"), doc) == "processing.limits.max_shift_px"
-    assert config._loc(("regions", 1, "mask", "rect", 2), doc) == "region[2] (id 3).mask.rect[3]"
-    assert config._loc(("regions", 0, "mask", "path"), doc) == "region[1] (id 1).mask"
-    assert config._loc(("regions", 5, "id"), doc) == "region[6] (id ?).id"
-    assert config._loc(("id",), doc) == "part.id"
-    assert config._loc(("pose", "position_mm", 0), doc) == "part.pose.position_mm[1]"
-    assert config._loc((), doc) == "(top level)"
+    assert toml_key(("processing", "limits", "max_shift_px"), doc) == "processing.limits.max_shift_px"
+    assert toml_key(("regions", 1, "mask", "rect", 2), doc) == "region[2] (id 3).mask.rect[3]"
+    assert toml_key(("regions", 0, "mask", "path"), doc) == "region[1] (id 1).mask"
+    assert toml_key(("regions", 5, "id"), doc) == "region[6] (id ?).id"
+    assert toml_key(("id",), doc) == "part.id"
+    assert toml_key(("pose", "position_mm", 0), doc) == "part.pose.position_mm[1]"
+    assert toml_key((), doc) == "(top level)"
     cell = {"camera": "sim"}
-    assert config._loc(("sim_camera", "faults", "usb", 0), cell) == "sim_camera.faults.usb[1]"
-    assert config._loc(("daemon", "tagged-union", "port"), cell) == "daemon.port"
+    assert toml_key(("sim_camera", "faults", "usb", 0), cell) == "sim_camera.faults.usb[1]"
+    assert toml_key(("daemon", "tagged-union", "port"), cell) == "daemon.port"
 
 
 def test_loc_skips_pydantic_tags():
     doc = {"part": {"id": 1}, "region": [{"id": 4}]}
-    assert config._loc(("regions", 0, "function-after[_check(), MaskSpec]", "rect"), doc) == "region[1] (id 4).rect"
+    assert toml_key(("regions", 0, "function-after[_check(), MaskSpec]", "rect"), doc) == "region[1] (id 4).rect"
 
 
 # --------------------------------------------------------------------------- cell.toml
@@ -318,3 +319,38 @@ def test_edit_toml_errors(tmp_path):
 
 def test_joint_limit_constant():
     assert config.UR5E_JOINT_LIMIT_RAD == pytest.approx(2 * math.pi)
+
+
+# --------------------------------------------------------------------------- the core's options
+
+
+def test_part_settings_are_the_cores_own_dataclasses(tmp_path):
+    from imgpipe.core import masks, qa, register
+
+    p = load_part(_write(tmp_path, PART))
+    # what config hands to the core is the core's type itself: no conversion, nothing to keep in step
+    assert type(p.limits_for(3)) is register.Limits and type(p.qa) is qa.QAThresholds
+    assert type(p.region(3).mask) is masks.MaskSpec and type(p.processing.limits) is register.Limits
+    assert config.Limits is register.Limits and config.QAThresholds is qa.QAThresholds and config.MaskSpec is masks.MaskSpec
+    assert p.limits_for(3) == register.Limits(max_rotation_deg=5.0, max_shift_px=900)
+    assert config.jsonable(p.region(3).mask) == {"kind": "rect", "path": None, "rect": [10, 20, 300, 200], "circle": None, "polygon": None}
+    assert config.jsonable(p.processing)["limits"]["max_shift_px"] == 300
+
+
+def test_the_core_imports_nothing_from_the_edges():
+    import ast
+    from pathlib import Path
+
+    import imgpipe.core
+
+    core_dir = Path(imgpipe.core.__file__).parent
+    seen = {}
+    for f in sorted(core_dir.glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            for n in names:
+                if n.startswith("imgpipe"):
+                    seen.setdefault(f.name, set()).add(n)
+    assert seen, "the scan found no imgpipe import at all: it is not looking at the core"
+    outside = {f: sorted(n for n in ns if not n.startswith("imgpipe.core")) for f, ns in seen.items()}
+    assert all(not v for v in outside.values()), outside

@@ -3,8 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from imgpipe.config import MaskSpec
-from imgpipe.core.masks import MaskError, bounding_box, mask_from_image, outline, rasterize
+from imgpipe.core.masks import MaskError, MaskSpec, bounding_box, mask_from_image, outline, rasterize
 
 SIZE = (400, 300)
 
@@ -74,3 +73,26 @@ def test_outline_follows_the_rect_edge():
     m = rasterize(MaskSpec(kind="rect", rect=(10, 20, 30, 40)), SIZE)
     (c,) = outline(m)
     assert c[:, 0].min() == 10 and c[:, 0].max() == 39 and c[:, 1].min() == 20 and c[:, 1].max() == 59
+
+
+@pytest.mark.parametrize(
+    "kw, words",
+    [
+        ({"kind": "rect", "rect": (1, 2, 0, 4)}, "w > 0 and h > 0"),
+        ({"kind": "circle", "circle": (1, 2, -3)}, "r > 0"),
+        ({"kind": "polygon", "polygon": ((0, 0), (1, 1))}, "at least 3"),
+        ({"kind": "rect"}, "has no value"),
+        ({"kind": "square", "rect": (1, 2, 3, 4)}, "one of image, rect, circle, polygon"),
+    ],
+)
+def test_mask_spec_is_checked_when_built(kw, words):
+    # a notebook user building a MaskSpec by hand gets the same checks as part.toml
+    with pytest.raises(ValueError, match=words):
+        MaskSpec(**kw)
+
+
+def test_mask_spec_is_a_frozen_hashable_value():
+    a = MaskSpec(kind="polygon", polygon=((0, 0), (10, 0), (5, 8)))
+    assert a == MaskSpec(kind="polygon", polygon=((0, 0), (10, 0), (5, 8))) and hash(a) == hash(MaskSpec(kind="polygon", polygon=((0, 0), (10, 0), (5, 8))))
+    with pytest.raises(AttributeError):
+        a.kind = "rect"

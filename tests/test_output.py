@@ -4,8 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from imgpipe.config import MaskSpec
-from imgpipe.core.masks import rasterize
+from imgpipe.core.masks import MaskSpec, rasterize
 from imgpipe.core.output import choose_reduction, output_geometry, reference_output, render_output, scale_matrix
 
 # Stated tolerance of the composed path against the plain path (grey levels, 0..255),

@@ -10,7 +10,8 @@ import pytest
 
 from imgpipe import synth
 from imgpipe.core import qa
-from imgpipe.config import QAThresholds, load_part
+from imgpipe.core.qa import QAThresholds
+from imgpipe.config import load_part
 from imgpipe.config import load_workspace_part
 
 SIZE = (640, 480)
@@ -220,3 +221,13 @@ def test_pipeline_flags_known_defects_and_strict_quarantines(fixture_ws, tmp_pat
     strict = process.process_shot(tmp_path / "defocused.jpg", part, 1, out_path=tmp_path / "strict.png", strict=True)
     assert strict["status"] == "quarantined" and "blurred" in strict["reason"]
     assert not (tmp_path / "strict.png").exists()
+
+
+def test_thresholds_are_range_checked_when_built():
+    assert QAThresholds(dark_level=0, max_clipped_dark=1.0).dark_level == 0
+    with pytest.raises(ValueError, match=r"QAThresholds.max_clipped_dark must be >= 0 and <= 1; got 1.5"):
+        QAThresholds(max_clipped_dark=1.5)
+    with pytest.raises(ValueError, match=r"QAThresholds.bright_level must be >= 0 and <= 255"):
+        QAThresholds(bright_level=300)
+    with pytest.raises(ValueError, match="min_sharpness_ratio"):
+        QAThresholds(min_sharpness_ratio=math.nan)  # NaN is inside no range

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 
 from imgpipe import synth
-from imgpipe.config import Limits
-from imgpipe.core.register import Reference, corner_error, decompose, plain_recipe, prepare_reference, register
+from imgpipe.core.register import Limits, Reference, corner_error, decompose, plain_recipe, prepare_reference, register
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
 TRUTH = json.loads((FIXTURES / "truth.json").read_text())
@@ -272,3 +271,27 @@ def test_real_photographs_at_least_as_well_as_plain_recipe():
     assert ours_ok >= plain_ok
     assert ours_ok >= len(REAL) - 1
     assert np.median(ours_err) <= np.median(plain_err)
+
+
+def test_limits_are_range_checked_when_built():
+    assert Limits(max_shift_px=1e-3).max_shift_px == 1e-3
+    with pytest.raises(ValueError, match=r"Limits.max_scale_change must be > 0 and < 1; got 1.0"):
+        Limits(max_scale_change=1.0)
+    with pytest.raises(ValueError, match=r"Limits.min_inliers must be >= 4; got 3"):
+        Limits(min_inliers=3)
+    with pytest.raises(AttributeError):
+        Limits().max_shift_px = 5.0  # frozen: a part's limits cannot change under a running batch
+
+
+def test_model_names_have_one_home():
+    from typing import get_args
+
+    from imgpipe.cli import core as cli_core
+    from imgpipe.config import Processing
+    from imgpipe.core.register import MODEL_NAMES
+
+    assert MODEL_NAMES == ("auto", "similarity", "affine", "homography")
+    assert get_args(Processing.model_fields["model"].annotation) == MODEL_NAMES
+    assert cli_core.MODELS is MODEL_NAMES
+    with pytest.raises(ValueError, match="auto, similarity, affine or homography"):
+        register(np.zeros((64, 64), np.uint8), None, model="perspective")

@@ -14,7 +14,7 @@ from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, bad_input_e
 from imgpipe.config import ConfigError
 from imgpipe.imageio import ImageError
 
-MODELS = ("auto", "similarity", "affine", "homography")
+from imgpipe.core.register import MODEL_NAMES as MODELS
 
 
 def register_cmd(

@@ -8,13 +8,17 @@ as an array (see :func:`imgpipe.imageio.read_image`), never read here.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional, get_args
 
 import cv2
 import numpy as np
 
-from imgpipe.config import MaskSpec
+__all__ = ["MaskSpec", "MaskKind", "MASK_KINDS", "MaskError", "rasterize", "mask_from_image", "bounding_box", "outline"]
 
-__all__ = ["MaskError", "rasterize", "mask_from_image", "bounding_box", "outline"]
+MaskKind = Literal["image", "rect", "circle", "polygon"]
+MASK_KINDS: tuple[str, ...] = get_args(MaskKind)
 
 # Sub-pixel precision for cv2.fillPoly / cv2.circle (coordinates scaled by 2**_SHIFT).
 _SHIFT = 4
@@ -22,6 +26,35 @@ _SHIFT = 4
 
 class MaskError(ValueError):
     """A mask that cannot be used: empty, outside the image, or the wrong size."""
+
+
+@dataclass(frozen=True)
+class MaskSpec:
+    """A region's bitmask, in calibration-image px (x right, y down).
+
+    Exactly the field named by ``kind`` is set: ``path`` (a mask image, any
+    non-black pixel keeps; its pixels are passed to :func:`rasterize`, never
+    read here), ``rect`` ([x, y, w, h]), ``circle`` ([cx, cy, r]) or
+    ``polygon`` ([[x, y], ...], at least 3 points).
+    """
+
+    kind: MaskKind
+    path: Optional[Path] = None
+    rect: Optional[tuple[float, float, float, float]] = None
+    circle: Optional[tuple[float, float, float]] = None
+    polygon: Optional[tuple[tuple[float, float], ...]] = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in MASK_KINDS:
+            raise ValueError(f"mask kind must be one of {', '.join(MASK_KINDS)}, not {self.kind!r}")
+        if getattr(self, self.kind if self.kind != "image" else "path") is None:
+            raise ValueError(f"mask of kind {self.kind} has no value")
+        if self.rect is not None and (self.rect[2] <= 0 or self.rect[3] <= 0):
+            raise ValueError("rect = [x, y, w, h] needs w > 0 and h > 0")
+        if self.circle is not None and self.circle[2] <= 0:
+            raise ValueError("circle = [cx, cy, r] needs r > 0")
+        if self.polygon is not None and len(self.polygon) < 3:
+            raise ValueError("polygon needs at least 3 [x, y] points")
 
 
 def mask_from_image(image: np.ndarray) -> np.ndarray:

@@ -15,13 +15,19 @@ Frames: *shot* px (as decoded, possibly at ``1/reduction``), *full* shot px,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import cv2
 import numpy as np
 
 from imgpipe.core.masks import bounding_box
 
-__all__ = ["OutputGeometry", "output_geometry", "render_output", "reference_output", "choose_reduction", "scale_matrix"]
+__all__ = ["Aspect", "ASPECTS", "OutputGeometry", "output_geometry", "render_output", "reference_output", "choose_reduction", "scale_matrix"]
+
+#: How the mask's bounding box fills the output: ``stretch`` to the whole output, or ``pad`` (keep the
+#: aspect ratio, letterbox with black).
+Aspect = Literal["stretch", "pad"]
+ASPECTS: tuple[str, ...] = get_args(Aspect)
 
 
 @dataclass(frozen=True)
@@ -55,12 +61,12 @@ class OutputGeometry:
         return min(self.bbox[2] / self.content[2], self.bbox[3] / self.content[3])
 
 
-def _content(bbox_wh: tuple[int, int], size: tuple[int, int], aspect: str) -> tuple[int, int, int, int]:
+def _content(bbox_wh: tuple[int, int], size: tuple[int, int], aspect: Aspect) -> tuple[int, int, int, int]:
     W, H = size
+    if aspect not in ASPECTS:
+        raise ValueError(f"aspect must be one of {', '.join(ASPECTS)}, not {aspect!r}")
     if aspect == "stretch":
         return (0, 0, W, H)
-    if aspect != "pad":
-        raise ValueError("aspect must be 'stretch' or 'pad'")
     w, h = bbox_wh
     s = min(W / w, H / h)
     cw, ch = max(1, min(W, round(w * s))), max(1, min(H, round(h * s)))
@@ -77,7 +83,7 @@ def _place(content_img: np.ndarray, size: tuple[int, int], content: tuple[int, i
     return out
 
 
-def output_geometry(mask: np.ndarray, *, size: tuple[int, int] = (500, 500), aspect: str = "stretch") -> OutputGeometry:
+def output_geometry(mask: np.ndarray, *, size: tuple[int, int] = (500, 500), aspect: Aspect = "stretch") -> OutputGeometry:
     """Output geometry for a region's mask (bool, calibration px).
 
     ``stretch`` maps the bounding box onto the whole output; ``pad`` keeps its
@@ -182,7 +188,7 @@ def reference_output(
     mask: np.ndarray,
     *,
     size: tuple[int, int] = (500, 500),
-    aspect: str = "stretch",
+    aspect: Aspect = "stretch",
 ) -> np.ndarray:
     """The plain path, as the original cell did it: warp the full shot into the
     calibration frame, AND the mask, crop to its bounding box, resize with

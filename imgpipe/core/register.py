@@ -6,7 +6,7 @@ Pipeline (``register``)
 -----------------------
 1. Coarse: SIFT on a reduced grayscale copy (``FEATURE_WIDTH`` px wide, about
    1/8 of a 6240 px shot), FLANN KD-tree matching with Lowe's ratio test
-   restricted to a window the :class:`~imgpipe.config.Limits` allow (the cell
+   restricted to a window the :class:`Limits` allow (the cell
    moves little, so a match far from where the limits permit is a repeat of
    the texture, not the same feature), robust fit (OpenCV USAC MAGSAC++ by
    default, classic RANSAC on request).
@@ -46,15 +46,19 @@ import io
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import cv2
 import numpy as np
+from annotated_types import Ge, Gt, Le, Lt
 from scipy.special import fdtrc  # F-distribution survival function (scipy.stats is slow to import)
 
-from imgpipe.config import Limits
+from imgpipe.core._options import check_bounds
 
 __all__ = [
+    "Limits",
+    "ModelName",
+    "MODEL_NAMES",
     "Reference",
     "Registration",
     "prepare_reference",
@@ -72,8 +76,41 @@ FEATURE_WIDTH = 624
 REFINE_WIDTH = 1560
 _FORMAT_VERSION = 2  # 2: features detected on a contrast-stretched copy
 
+#: The transform models :func:`register` fits; the one list every other module (config, CLI) uses.
 ModelName = Literal["auto", "similarity", "affine", "homography"]
+MODEL_NAMES: tuple[str, ...] = get_args(ModelName)
 Robust = Literal["magsac", "ransac"]
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Plausibility limits of a registration fit (shot -> calibration image).
+
+    A fit outside any of them is not an output: :func:`register` returns
+    ``ok=False`` with the failed check as the reason.
+
+    Attributes
+    ----------
+    max_rotation_deg : largest rotation, deg.
+    max_shift_px : largest shift of the image centre, full-resolution px.
+    max_scale_change : largest relative scale change, ``|scale - 1|``.
+    max_nonaffine_px : largest corner displacement, full-resolution px,
+        between the fit and its best affine approximation.
+    min_inliers : fewest SIFT inliers.
+    min_inlier_ratio : fewest inliers per match, 0..1.
+    max_rmse_px : largest inlier RMSE, full-resolution px.
+    """
+
+    max_rotation_deg: Annotated[float, Gt(0)] = 10.0
+    max_shift_px: Annotated[float, Gt(0)] = 600.0
+    max_scale_change: Annotated[float, Gt(0), Lt(1)] = 0.10
+    max_nonaffine_px: Annotated[float, Ge(0)] = 80.0
+    min_inliers: Annotated[int, Ge(4)] = 25
+    min_inlier_ratio: Annotated[float, Ge(0), Le(1)] = 0.20
+    max_rmse_px: Annotated[float, Gt(0)] = 3.0
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
 
 # SIFT settings: the reference gets a lower contrast threshold (more candidates to
 # match against, paid once); the shot's is higher (cheaper per shot).
@@ -715,8 +752,8 @@ def register(
     -------
     Registration, ``matrix`` shot px -> calibration px at full resolution.
     """
-    if model not in ("auto", "similarity", "affine", "homography"):
-        raise ValueError(f"model must be auto, similarity, affine or homography, not {model!r}")
+    if model not in MODEL_NAMES:
+        raise ValueError(f"model must be {', '.join(MODEL_NAMES[:-1])} or {MODEL_NAMES[-1]}, not {model!r}")
     full = reference.full_size
     gray = _gray(shot)
     have = _image_scale(gray, full, scale, "shot")

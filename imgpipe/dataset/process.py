@@ -29,7 +29,7 @@ import numpy as np
 
 from imgpipe import __version__
 from imgpipe.core import qa
-from imgpipe.config import ConfigError, Part, Region, load_part
+from imgpipe.config import ConfigError, Part, Region, jsonable, load_part
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image, sha256_file, write_png
 from imgpipe.core.masks import MaskError, rasterize
 from imgpipe.core.output import OutputGeometry, choose_reduction, output_geometry, render_output
@@ -191,9 +191,9 @@ def _params(part: Part, region: Region, cal_sha: str, mask_sha: str) -> str:
         "v": __version__,
         "cal": cal_sha,
         "mask": mask_sha,
-        "processing": part.processing.model_dump(mode="json"),
-        "limits": part.limits_for(region.id).model_dump(mode="json"),
-        "qa": part.qa.model_dump(mode="json"),
+        "processing": jsonable(part.processing),
+        "limits": jsonable(part.limits_for(region.id)),
+        "qa": jsonable(part.qa),
     }
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -442,7 +442,7 @@ def region_params(part: Part, region_id: int) -> Optional[str]:
         if region.mask.kind == "image":
             mask_sha = sha256_file(region.mask.path)
         else:
-            mask_sha = hashlib.sha256(repr(region.mask.model_dump(mode="json")).encode()).hexdigest()
+            mask_sha = hashlib.sha256(repr(jsonable(region.mask)).encode()).hexdigest()
     except OSError:
         return None
     return _params(part, region, cal_sha, mask_sha)

@@ -21,7 +21,7 @@ from typing import Optional
 import cv2
 import numpy as np
 
-from imgpipe.config import ConfigError, Part, QAThresholds
+from imgpipe.config import ConfigError, Part, QAThresholds, jsonable
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image
 from imgpipe.dataset.report.html import ReportData, Shot, render
 from imgpipe.dataset.report.manifest import (
@@ -211,7 +211,7 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
         run=info.run,
         generated=_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC"),
         shots=shots,
-        thresholds=thresholds.model_dump(),
+        thresholds=jsonable(thresholds),
         plots=figs,
         notes=notes,
         runs=[n for n, _ in runs],

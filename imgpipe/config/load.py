@@ -1,0 +1,215 @@
+"""Loading: part.toml and cell.toml from disk into the schema's models.
+
+The TOML is read once, reshaped into the models' fields (file names joined
+to their folders, a mask value turned into a MaskSpec, region limits merged
+over the part's), validated, and every problem is raised as one
+:class:`~imgpipe.errors.ConfigError` line naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import difflib
+import tomllib
+from pathlib import Path
+from typing import Any, Optional
+
+from pydantic import TypeAdapter, ValidationError
+
+from imgpipe.config.messages import MASK_EXPECTED, raise_validation, reject_bools, show_value, toml_key
+from imgpipe.config.schema import EXPECT, PART_KEYS, PART_TABLES, Cell, Limits, Part, PartPose, PartPoseOnly
+from imgpipe.errors import ConfigError
+from imgpipe.workspace import Workspace, parse_part_folder, part_folder
+
+__all__ = ["read_toml", "load_part", "load_cell", "read_part_pose", "load_workspace_part", "load_workspace_cell"]
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """The parsed TOML file ``path`` (``what`` it is, for messages: "part definition").
+
+    Raises
+    ------
+    ConfigError : missing, a folder, unreadable, not UTF-8 or not valid TOML.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder, expected the {what} (a TOML file)")
+    if not path.is_file():
+        raise ConfigError(f"{path}: {what} not found; create it, or check --workspace / IMGPIPE_WORKSPACE")
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        msg = " ".join(str(e).split())
+        raise ConfigError(f"{path}: not valid TOML: {msg}; fix the syntax") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text; save it as UTF-8") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read ({e.strerror}); check its permissions") from None
+
+
+
+def _mask_spec(value: Any, masks_dir: Path) -> Any:
+    """The user's mask value as MaskSpec fields, or None when it is none of the four forms."""
+    if isinstance(value, str) and value.strip():
+        return {"kind": "image", "path": masks_dir / value}
+    if isinstance(value, dict):
+        kinds = [k for k in ("rect", "circle", "polygon") if k in value]
+        if len(kinds) == 1 and len(value) == 1:
+            return {"kind": kinds[0], kinds[0]: value[kinds[0]]}
+    return None
+
+
+def _valid(tp: Any, data: Any) -> bool:
+    try:
+        TypeAdapter(tp).validate_python(data)
+    except ValidationError:
+        return False
+    return True
+
+
+def _unknown(path: Path, key: str, known: tuple[str, ...], what: str = "key") -> ConfigError:
+    name = key.rsplit(".", 1)[-1]
+    near = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+    hint = f"did you mean '{near[0]}'? " if near else ""
+    return ConfigError(f"{path}: key '{key}': unknown {what}; {hint}expected one of {', '.join(known)}")
+
+
+def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
+    """Read and validate ``part.toml``.
+
+    Parameters
+    ----------
+    path : path to ``calibration/part_<N>/part.toml``.
+    masks_dir : where mask images are; default ``<workspace>/masks/part_<N>/``
+        where the workspace is two levels above ``path``.
+
+    A region's ``limits = {...}`` overrides single keys of ``[processing.limits]``;
+    the keys it leaves out come from there (not from the defaults).
+
+    Raises
+    ------
+    ConfigError : one line, ``<file>: key '<key>': <what is expected>; got <value>``.
+    """
+    path = Path(path)
+    doc = read_toml(path, "part definition")
+    part = doc.get("part")
+    if not isinstance(part, dict):
+        raise ConfigError(f"{path}: key 'part': missing table [part]; expected [part] with id = <N> and name = \"...\"")
+    tables = ("part", *PART_TABLES, "region")
+    for k in sorted(doc):
+        if k not in tables:
+            raise _unknown(path, k, tables, "table")
+    for k in sorted(part):
+        if k not in PART_KEYS:
+            raise _unknown(path, f"part.{k}", PART_KEYS)
+    pid = part.get("id")
+    cal_dir = path.parent
+    mdir = Path(masks_dir) if masks_dir is not None else Workspace(cal_dir.parent.parent).masks_dir(pid)
+    regions_raw = doc.get("region", [])
+    if not isinstance(regions_raw, list) or not regions_raw:
+        raise ConfigError(f"{path}: key 'region': expected one or more [[region]] tables (id, calibration, mask)")
+    proc = doc.get("processing")
+    part_limits = proc.get("limits") if isinstance(proc, dict) else None
+    regions = []
+    for idx, r in enumerate(regions_raw):
+        if not isinstance(r, dict):
+            raise ConfigError(f"{path}: key 'region[{idx + 1}]': expected a [[region]] table; got {show_value(r)}")
+        r = dict(r)
+        cal = r.get("calibration")
+        if isinstance(cal, str):
+            if not cal.strip():
+                key = toml_key(("regions", idx, "calibration"), doc)
+                raise ConfigError(f"{path}: key '{key}': expected {EXPECT[('Region', 'calibration')]}; got \"\"")
+            r["calibration"] = cal_dir / cal
+        if "mask" in r:
+            spec = _mask_spec(r["mask"], mdir)
+            if spec is None:
+                key = toml_key(("regions", idx, "mask"), doc)
+                raise ConfigError(f"{path}: key '{key}': {MASK_EXPECTED}; got {show_value(r['mask'])}")
+            r["mask"] = spec
+        if isinstance(r.get("limits"), dict) and isinstance(part_limits, dict) and _valid(Limits, part_limits):
+            r["limits"] = {**part_limits, **r["limits"]}  # (invalid part limits are reported there)
+        regions.append(r)
+    data = {
+        **{k: v for k, v in part.items() if k in PART_KEYS},
+        **{k: doc[k] for k in PART_TABLES if k in doc},
+        "regions": regions,
+        "source": path,
+        "calibration_dir": cal_dir,
+        "masks_dir": mdir,
+    }
+    reject_bools(path, Part, data, doc)
+    try:
+        p = Part.model_validate(data)
+    except ValidationError as e:
+        raise_validation(path, e, doc, Part)
+    first: dict[int, int] = {}
+    for idx, r in enumerate(p.regions):
+        if r.id in first:
+            raise ConfigError(
+                f"{path}: key '{toml_key(('regions', idx, 'id'), doc)}': id {r.id} is already used by "
+                f"region[{first[r.id] + 1}]; expected a unique id per [[region]]"
+            )
+        first[r.id] = idx
+    folder = path.parent.name
+    folder_id = parse_part_folder(folder)
+    if folder_id is not None and folder != part_folder(p.id):
+        raise ConfigError(
+            f"{path}: key 'part.id': {p.id} does not match the folder {folder}; "
+            f"expected id = {folder_id} (or rename the folder to {part_folder(p.id)})"
+        )
+    return p
+
+
+def read_part_pose(path: Path | str) -> Optional[PartPose]:
+    """``[part.pose]`` of a part.toml, validated; None when it has none.
+
+    Unlike :func:`load_part` this accepts a part.toml without regions yet
+    (``imgpipe plan --part N`` is about to write them).
+
+    Raises
+    ------
+    ConfigError : one line naming the file and the key.
+    """
+    path = Path(path)
+    doc = read_toml(path, "part definition")
+    part = doc.get("part")
+    if not isinstance(part, dict) or "pose" not in part:
+        return None
+    data = {"pose": part["pose"]}
+    reject_bools(path, PartPoseOnly, data, doc)
+    try:
+        return PartPoseOnly.model_validate(data).pose
+    except ValidationError as e:
+        raise_validation(path, e, doc, PartPoseOnly)
+
+
+def load_cell(path: Path | str) -> Cell:
+    """Read and validate ``cell.toml``.
+
+    Raises
+    ------
+    ConfigError : one line, ``<file>: key '<key>': <what is expected>; got <value>``.
+    """
+    path = Path(path)
+    doc = read_toml(path, "cell definition")
+    ur = doc.get("ur_rtde")
+    if doc.get("robot") == "ur_rtde" and not (isinstance(ur, dict) and ur.get("host")):
+        raise ConfigError(f"{path}: key 'ur_rtde.host': missing; robot = \"ur_rtde\" needs [ur_rtde] host = \"<robot IP>\"")
+    reject_bools(path, Cell, doc, doc)
+    try:
+        return Cell.model_validate({**doc, "source": path})
+    except ValidationError as e:
+        raise_validation(path, e, doc, Cell)
+
+
+
+
+def load_workspace_part(ws: Workspace, part: int) -> Part:
+    """Part ``part`` of workspace ``ws``: its ``calibration/part_<N>/part.toml`` with masks from ``masks/part_<N>/``."""
+    return load_part(ws.part_toml(part), masks_dir=ws.masks_dir(part))
+
+
+def load_workspace_cell(ws: Workspace) -> Cell:
+    """The cell definition of workspace ``ws`` (its ``cell.toml``)."""
+    return load_cell(ws.cell_toml)

@@ -1,0 +1,302 @@
+"""The schema: part.toml and cell.toml as typed, validated models.
+
+Each TOML table is a frozen pydantic model here; the pure core's own option
+dataclasses (:class:`~imgpipe.core.register.Limits`,
+:class:`~imgpipe.core.qa.QAThresholds`, :class:`~imgpipe.core.masks.MaskSpec`)
+are used as field types as they are, so ``part.qa`` or ``part.limits_for(k)``
+can be handed straight to the core. To add a key, add a field (with its bounds)
+to the model of its table, and, where its type says too little, a phrase to
+:data:`EXPECT`; loading and the keyed error messages follow from the types.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from imgpipe.core.masks import MaskSpec
+from imgpipe.core.output import Aspect
+from imgpipe.core.qa import QAThresholds
+from imgpipe.core.register import Limits, ModelName
+
+__all__ = [
+    "CameraSettings",
+    "Limits",
+    "Processing",
+    "QAThresholds",
+    "MaskSpec",
+    "Region",
+    "Part",
+    "PartPose",
+    "PartPoseOnly",
+    "Cell",
+    "SimCameraOptions",
+    "Gphoto2Options",
+    "SimRobotOptions",
+    "URRtdeOptions",
+    "MotionOptions",
+    "DaemonOptions",
+    "UR5E_JOINT_LIMIT_RAD",
+    "PART_TABLES",
+    "PART_KEYS",
+    "INTERNAL_FIELDS",
+    "EXPECT",
+]
+
+#: UR5e joint limits, rad: every joint is +-360 deg.
+UR5E_JOINT_LIMIT_RAD = 2 * math.pi
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+
+
+# --------------------------------------------------------------------------- part
+
+
+class CameraSettings(_Model):
+    """Exposure applied (and read back) before every capture run.
+
+    Values are the camera's own choice strings, as gphoto2 lists them.
+    """
+
+    aperture: str = "22"
+    shutterspeed: str = "1/100"
+    iso: str = "5000"
+    imageformat: Optional[str] = None
+    capturetarget: Optional[str] = None
+
+    @field_validator("aperture", "shutterspeed", "iso", "imageformat", "capturetarget", mode="before")
+    @classmethod
+    def _to_str(cls, v: Any) -> Any:
+        # Let users write iso = 5000 as well as "5000".
+        return str(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v
+
+
+class Processing(_Model):
+    """``[processing]``: how every region's output is made."""
+
+    output_size: tuple[int, int] = (500, 500)
+    model: ModelName = "auto"
+    aspect: Aspect = "stretch"
+    limits: Limits = Limits()
+
+    @field_validator("output_size")
+    @classmethod
+    def _positive(cls, v: tuple[int, int]) -> tuple[int, int]:
+        if min(v) < 8 or max(v) > 8192:
+            raise ValueError("expected [width, height] in px, each 8..8192")
+        return v
+
+
+class Region(_Model):
+    """One subregion of the part: its calibration image, mask and waypoint."""
+
+    id: int = Field(ge=1)
+    calibration: Path
+    mask: MaskSpec
+    #: Joint angles q1..q6, rad.
+    waypoint: Optional[tuple[float, float, float, float, float, float]] = None
+    #: TCP pose [x, y, z, rx, ry, rz] in the robot base frame: m and axis-angle rad (UR convention).
+    tcp_pose: Optional[tuple[float, float, float, float, float, float]] = None
+    limits: Optional[Limits] = None
+
+    @field_validator("waypoint")
+    @classmethod
+    def _joint_limits(cls, v: Optional[tuple[float, ...]]) -> Optional[tuple[float, ...]]:
+        if v is not None:
+            for i, q in enumerate(v):
+                if not math.isfinite(q) or abs(q) > UR5E_JOINT_LIMIT_RAD:
+                    raise ValueError(f"expected each joint within +-2*pi rad (UR5e limits); joint {i + 1} is {q} rad")
+        return v
+
+
+class PartPose(_Model):
+    """Where the part sits in the robot base frame: translation, mm; rotation vector, rad."""
+
+    position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class Part(_Model):
+    """A part definition: ``calibration/part_<N>/part.toml``."""
+
+    id: int = Field(ge=1)
+    name: str = ""
+    camera: CameraSettings = CameraSettings()
+    processing: Processing = Processing()
+    qa: QAThresholds = QAThresholds()
+    pose: Optional[PartPose] = None
+    regions: tuple[Region, ...]
+    #: The part.toml this was read from.
+    source: Path
+    #: calibration/part_<N>/ and masks/part_<N>/.
+    calibration_dir: Path
+    masks_dir: Path
+
+    def region(self, region_id: int) -> Region:
+        for r in self.regions:
+            if r.id == region_id:
+                return r
+        raise KeyError(region_id)
+
+    def limits_for(self, region_id: int) -> Limits:
+        r = self.region(region_id)
+        return r.limits or self.processing.limits
+
+
+# --------------------------------------------------------------------------- cell
+
+
+class SimCameraOptions(_Model):
+    seed: int = 0
+    width: int = Field(6240, ge=64)
+    height: int = Field(4160, ge=64)
+    #: Per-shot delay, s, like a real body's exposure + write + download.
+    delay_s: float = Field(0.0, ge=0)
+    jpeg_quality: int = Field(92, ge=50, le=100)
+    #: Fault injection for tests: fault name -> list of 0-based shot indices.
+    faults: dict[str, list[int]] = Field(default_factory=dict)
+
+
+class Gphoto2Options(_Model):
+    #: Pick a camera by model name or port ("usb:001,004"); empty = auto-detect.
+    model: str = ""
+    port: str = ""
+    #: Delete the camera's copy (card or RAM) after a verified download.
+    delete_after_download: bool = True
+    event_timeout_s: float = Field(15.0, gt=0)
+    retries: int = Field(5, ge=0)
+    backoff_s: float = Field(0.5, ge=0)
+
+
+class SimRobotOptions(_Model):
+    seed: int = 0
+    #: Repeatability error, 1-sigma per axis: translation mm, rotation deg.
+    repeatability_mm: tuple[float, float, float] = (1.5, 1.5, 0.3)
+    repeatability_deg: tuple[float, float, float] = (0.05, 0.05, 0.8)
+    #: Scale simulated motion time (0 = instantaneous, 1 = real time).
+    time_scale: float = Field(0.0, ge=0)
+    #: Fault injection: fault name -> 0-based move indices (protective_stop, emergency_stop,
+    #: connection_lost, not_remote).
+    faults: dict[str, list[int]] = Field(default_factory=dict)
+    #: Where the repeatability error lives. "gripper": the joints arrive exactly (a real UR repeats
+    #: to 0.03 mm) and the part slips in the gripper / stage, so only tcp_pose() (camera relative
+    #: to the part) carries the error. "arm": joints() = IK of the perturbed pose.
+    error_source: Literal["gripper", "arm"] = "gripper"
+    #: Joint angles, rad, the simulated arm starts at.
+    start_joints: tuple[float, float, float, float, float, float] = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
+
+    @field_validator("repeatability_mm", "repeatability_deg")
+    @classmethod
+    def _nonneg(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if any(not math.isfinite(x) or x < 0 for x in v):
+            raise ValueError("expected three 1-sigma values >= 0 (x, y, z in the tool frame)")
+        return v
+
+    @field_validator("faults")
+    @classmethod
+    def _fault_names(cls, v: dict[str, list[int]]) -> dict[str, list[int]]:
+        known = ("protective_stop", "emergency_stop", "connection_lost", "not_remote")
+        for k in v:
+            if k not in known:
+                raise ValueError(f"unknown fault '{k}'; expected one of {', '.join(known)}")
+        return v
+
+
+class URRtdeOptions(_Model):
+    host: str = ""
+    frequency_hz: float = Field(500.0, gt=0)
+    reconnect_attempts: int = Field(3, ge=0)
+    #: Pause, s, before reconnect attempt k (k = 1, 2, ...) is k * reconnect_backoff_s.
+    reconnect_backoff_s: float = Field(1.0, ge=0)
+    #: Also use the dashboard server (port 29999) to check remote control.
+    dashboard: bool = True
+
+
+class MotionOptions(_Model):
+    """Conservative defaults: a real robot is near people."""
+
+    speed_rad_s: float = Field(0.25, gt=0, le=3.14)
+    accel_rad_s2: float = Field(0.5, gt=0, le=40)
+    settle_s: float = Field(0.5, ge=0)
+    joint_tol_rad: float = Field(0.002, gt=0)
+    blend_m: float = Field(0.0, ge=0)
+    #: Camera TCP in the tool0 (flange) frame, UR pose [x, y, z, rx, ry, rz] (m, rad).
+    #: None: the real robot keeps the TCP set on its pendant; the sim uses tool0.
+    tcp_offset: Optional[tuple[float, float, float, float, float, float]] = None
+
+
+class DaemonOptions(_Model):
+    host: str = "127.0.0.1"
+    port: int = Field(5077, ge=1, le=65535)
+    token: Optional[str] = None
+    #: Faults still raised by the camera backend (busy, usb, timeout, disconnect) are retried this often per shot.
+    retries: int = Field(2, ge=0, le=10)
+    #: First pause before such a retry, s (doubles each time).
+    backoff_s: float = Field(1.0, ge=0)
+
+
+class Cell(_Model):
+    """The cell definition: ``cell.toml`` at the workspace root."""
+
+    camera: Literal["sim", "gphoto2"]
+    robot: Literal["sim", "ur_rtde"]
+    sim_camera: SimCameraOptions = SimCameraOptions()
+    gphoto2: Gphoto2Options = Gphoto2Options()
+    sim_robot: SimRobotOptions = SimRobotOptions()
+    ur_rtde: URRtdeOptions = URRtdeOptions()
+    motion: MotionOptions = MotionOptions()
+    daemon: DaemonOptions = DaemonOptions()
+    #: Where the cell's fixture puts a part, robot base frame (``imgpipe plan``'s reachability);
+    #: a part's own ``[part.pose]`` in part.toml wins.
+    part_pose: Optional[PartPose] = None
+    source: Optional[Path] = None
+
+    @model_validator(mode="after")
+    def _host(self) -> "Cell":
+        if self.robot == "ur_rtde" and not self.ur_rtde.host:
+            raise ValueError("robot = 'ur_rtde' needs [ur_rtde] host = '<robot IP>'")
+        return self
+
+
+
+# --------------------------------------------------------------------------- how part.toml maps onto Part
+
+#: Top-level tables of part.toml besides [part] and [[region]]; each fills the Part field of its name.
+PART_TABLES = ("camera", "processing", "qa")
+#: Fields the loader fills in, never written by users.
+INTERNAL_FIELDS = frozenset({"source", "calibration_dir", "masks_dir"})
+#: Part fields written in the [part] table: every field that is not a table, the regions or internal.
+PART_KEYS = tuple(f for f in Part.model_fields if f not in PART_TABLES and f != "regions" and f not in INTERNAL_FIELDS)
+
+
+class PartPoseOnly(_Model):
+    """Just ``[part.pose]`` of a part.toml (see :func:`imgpipe.config.read_part_pose`)."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+    pose: Optional[PartPose] = None
+
+
+#: What a key expects, in words, where the type alone says too little: (model class name, field) -> phrase.
+EXPECT: dict[tuple[str, str], str] = {
+    ("Part", "id"): "the part number, an integer >= 1 (the N of calibration/part_<N>/)",
+    ("Part", "name"): "a name in quotes",
+    ("Region", "id"): "the region number, an integer >= 1, unique in the part",
+    ("Region", "calibration"): "the calibration image file name in quotes, relative to calibration/part_<N>/",
+    ("Region", "mask"): "a mask image file name in quotes (in masks/part_<N>/) or {rect|circle|polygon = ...}",
+    ("Region", "waypoint"): "6 joint angles [q1, q2, q3, q4, q5, q6] in rad",
+    ("Region", "tcp_pose"): "[x, y, z, rx, ry, rz]: m and axis-angle rad, robot base frame",
+    ("Region", "limits"): "a table of registration limits like [processing.limits], e.g. {max_shift_px = 800}",
+    ("MaskSpec", "rect"): "[x, y, w, h] in calibration-image px, w > 0 and h > 0",
+    ("MaskSpec", "circle"): "[cx, cy, r] in calibration-image px, r > 0",
+    ("MaskSpec", "polygon"): "[[x, y], ...] with at least 3 points, calibration-image px",
+    ("CameraSettings", "aperture"): 'the camera\'s own choice in quotes, e.g. aperture = "22"',
+    ("CameraSettings", "shutterspeed"): 'the camera\'s own choice in quotes, e.g. shutterspeed = "1/100"',
+    ("CameraSettings", "iso"): 'the camera\'s own choice in quotes, e.g. iso = "5000"',
+    ("Processing", "output_size"): "[width, height] in px, each 8..8192",
+    ("PartPose", "position_mm"): "[x, y, z] in mm, robot base frame",
+    ("PartPose", "rotvec_rad"): "[rx, ry, rz], a rotation vector in rad",
+}
