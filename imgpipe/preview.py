@@ -78,8 +78,11 @@ def preview_masks(
     out_dir = Path(out) if out is not None else ws.masks_dir(part_id) / "preview"
     rows = []
     for r in part.regions:
-        row = PreviewRow(r.id, r.mask.kind)
+        row = PreviewRow(r.id, r.mask.kind if r.mask is not None else "none")
         rows.append(row)
+        if not r.ready:
+            row.problem = part.not_ready(r.id)
+            continue
         try:
             size = image_size(r.calibration)
             red = _reduction_for(size[0], max_width)

@@ -117,9 +117,7 @@ BAD_PARTS = {
     "limit <= 0": (_sub("max_rotation_deg = 5.0", "max_rotation_deg = -1"), "processing.limits.max_rotation_deg", ["a number > 0", "got -1"]),
     "ratio > 1": (_sub("max_shift_px = 300", "min_inlier_ratio = 2"), "processing.limits.min_inlier_ratio", [">= 0 and <= 1"]),
     "region limits bad": (_sub("{max_shift_px = 900}", '{max_shift_px = "big"}'), f"{R3}.limits.max_shift_px", ["a number > 0", 'got "big"']),
-    "no calibration": (_sub('calibration = "region_03.jpg"\n', ""), f"{R3}.calibration", ["missing", "calibration image file name"]),
     "empty calibration": (_sub('calibration = "region_03.jpg"', 'calibration = ""'), f"{R3}.calibration", ["expected the calibration image file name", 'got ""']),
-    "no mask": (_sub("mask = {rect = [10, 20, 300, 200]}\n", ""), f"{R3}.mask", ["missing", "{rect|circle|polygon = ...}"]),
     "two mask kinds": (
         _sub("{rect = [10, 20, 300, 200]}", "{rect = [10, 20, 300, 200], circle = [5, 5, 3]}"),
         f"{R3}.mask",
@@ -158,6 +156,31 @@ def test_part_errors_name_file_key_and_expectation(tmp_path, name):
     assert msg.startswith(f"{path}: key '{key}': "), msg
     for w in words:
         assert w in msg, (w, msg)
+
+
+def test_regions_without_calibration_or_mask_yet_load_and_say_what_is_missing(tmp_path):
+    # A part built step by step (issue 13): regions are added before their images and masks exist.
+    text = PART.replace('calibration = "region_03.jpg"\n', "").replace('mask = "region_01.png"\n', "")
+    text += "\n[[region]]\nid = 5\n"
+    path = _write(tmp_path, text)
+    p = load_part(path)
+    r1, r3, r5 = p.regions
+    assert r1.calibration == path.parent / "region_01.jpg" and r1.mask is None and r1.missing == ("mask",)
+    assert r3.calibration is None and r3.mask.kind == "rect" and r3.missing == ("calibration",)
+    assert r5.missing == ("calibration", "mask") and not r5.ready
+    assert p.ready_regions() == ()
+    assert p.not_ready(1) == (
+        f"{path}: key 'region[1] (id 1).mask': not set yet; "
+        "draw the region's mask (imgpipe ui) or set mask = \"<file>.png\" | {rect|circle|polygon = ...}"
+    )
+    assert p.not_ready(3).startswith(f"{path}: key 'region[2] (id 3).calibration': not set yet; name the region's calibration image")
+    assert "calibration/part_1/" in p.not_ready(3)
+    assert p.not_ready(5).startswith(f"{path}: key 'region[3] (id 5).calibration': not set yet (and mask); ")
+    # where calibrate writes an image the region does not name yet: the workspace's default name
+    assert p.calibration_target(3) == path.parent / "region_03.jpg" and p.calibration_target(5) == path.parent / "region_05.jpg"
+    assert p.calibration_target(1) == r1.calibration
+    full = load_part(_write(tmp_path, PART))
+    assert [r.id for r in full.ready_regions()] == [1, 3] and full.not_ready(3) is None
 
 
 def test_missing_and_unparsable_part_toml(tmp_path):

@@ -151,3 +151,33 @@ def test_run_ref_from_folder_both_ways(tmp_path):
     ref.capture_dir.mkdir(parents=True)
     ref.set_latest()
     assert ws.run(4, "latest") == ref
+
+
+def test_a_part_built_step_by_step_is_calibrated_and_previewed_region_by_region(tmp_path):
+    # issue 13: regions exist in part.toml before their calibration image and mask do
+    from imgpipe import demo, preview
+    from imgpipe.camera.sim import SimCamera
+    from imgpipe.capture import calibrate
+    from imgpipe.config import edit_toml, load_workspace_cell
+    from imgpipe.robot.sim import SimRobot
+
+    ws = demo.write_workspace(tmp_path, size=(390, 260), regions=[1, 2])
+    with edit_toml(ws.part_toml(1)) as doc:
+        del doc["region"][1]["calibration"]
+        del doc["region"][1]["mask"]
+    part = load_workspace_part(ws, 1)
+    assert [r.id for r in part.ready_regions()] == [1] and part.region(2).missing == ("calibration", "mask")
+    assert calibrate.missing_calibration(ws, 1) == [1, 2]
+    cell = load_workspace_cell(ws)
+    robot, cam = SimRobot(cell.sim_robot), SimCamera(cell.sim_camera)
+    robot.connect()
+    cam.open()
+    res = calibrate.run_calibration(ws, 1, robot=robot, camera=cam, cell=cell)
+    assert res.installed == [1, 2] and not res.fault
+    part = load_workspace_part(ws, 1)
+    # the calibration run named region 2's image itself (the workspace's default name) in part.toml
+    assert part.region(2).calibration == ws.part_dir(1) / "region_02.jpg" and part.region(2).calibration.is_file()
+    assert part.region(2).missing == ("mask",)
+    rows = {r.region: r for r in preview.preview_masks(ws, 1, out=tmp_path / "pv")}
+    assert rows[1].problem is None and rows[1].output.is_file()
+    assert rows[2].problem == part.not_ready(2) and "(id 2).mask': not set yet" in rows[2].problem

@@ -54,7 +54,7 @@ class CalibrationResult:
 def missing_calibration(ws: Workspace, part_id: int) -> list[int]:
     """Regions whose calibration image file does not exist."""
     part = load_workspace_part(ws, part_id)
-    return [r.id for r in part.regions if not Path(r.calibration).is_file()]
+    return [r.id for r in part.regions if not part.calibration_target(r.id).is_file()]
 
 
 def _staging_dirs(ws: Workspace, part_id: int) -> list[Path]:
@@ -87,7 +87,7 @@ def plan_calibration(
             raise ConfigError(f"{part.source}: region {unknown[0]} is not defined")
         wanted = [i for i in wanted if i in set(regions)]
     if only_missing:
-        wanted = [i for i in wanted if not Path(part.region(i).calibration).is_file()]
+        wanted = [i for i in wanted if not part.calibration_target(i).is_file()]
     staging = _staging_dirs(ws, part_id)
     if staging:
         run_dir = staging[-1]
@@ -106,7 +106,7 @@ def plan_calibration(
             continue
         r = part.region(i)
         attempt = (st["attempts"] if st else 0) + 1
-        stem = Path(r.calibration).stem if attempt == 1 else f"{Path(r.calibration).stem}_a{attempt}"
+        stem = part.calibration_target(i).stem if attempt == 1 else f"{part.calibration_target(i).stem}_a{attempt}"
         steps.append(Step(i, tuple(r.waypoint), r.tcp_pose, stem, attempt))
     if resume:
         # Whatever was shot into the staging folder before also gets installed.
@@ -182,7 +182,7 @@ def install(ws: Workspace, plan: Plan, res: CalibrationResult) -> None:
     backup = part_dir / f"backup-{stamp}"
     new_names: dict[int, str] = {}
     for region, rec in sorted(chosen.items()):
-        old = Path(part.region(region).calibration)
+        old = part.calibration_target(region)
         files = [f["file"] for f in rec.get("files") or [{"file": rec["file"]}]]
         targets = [part_dir / (old.stem + Path(f).suffix) for f in files]
         for t in {old, *targets}:

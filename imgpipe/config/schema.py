@@ -21,6 +21,7 @@ from imgpipe.core.masks import MaskSpec
 from imgpipe.core.output import Aspect
 from imgpipe.core.qa import QAThresholds
 from imgpipe.core.register import Limits, ModelName
+from imgpipe.workspace import calibration_name
 
 __all__ = [
     "CameraSettings",
@@ -92,11 +93,17 @@ class Processing(_Model):
 
 
 class Region(_Model):
-    """One subregion of the part: its calibration image, mask and waypoint."""
+    """One subregion of the part: its calibration image, mask and waypoint.
+
+    ``calibration`` and ``mask`` are None while the region is being set up (a
+    part built step by step, e.g. in the workbench): such a region loads, is
+    not :attr:`ready`, and commands that need the image or the mask say so
+    per region (:meth:`Part.not_ready`).
+    """
 
     id: int = Field(ge=1)
-    calibration: Path
-    mask: MaskSpec
+    calibration: Optional[Path] = None
+    mask: Optional[MaskSpec] = None
     #: Joint angles q1..q6, rad.
     waypoint: Optional[tuple[float, float, float, float, float, float]] = None
     #: TCP pose [x, y, z, rx, ry, rz] in the robot base frame: m and axis-angle rad (UR convention).
@@ -111,6 +118,16 @@ class Region(_Model):
                 if not math.isfinite(q) or abs(q) > UR5E_JOINT_LIMIT_RAD:
                     raise ValueError(f"expected each joint within +-2*pi rad (UR5e limits); joint {i + 1} is {q} rad")
         return v
+
+    @property
+    def missing(self) -> tuple[str, ...]:
+        """The keys a processing-ready region has and this one lacks yet: ``calibration``, ``mask``."""
+        return tuple(k for k in ("calibration", "mask") if getattr(self, k) is None)
+
+    @property
+    def ready(self) -> bool:
+        """True when the region has both a calibration image and a mask (it can be processed)."""
+        return not self.missing
 
 
 class PartPose(_Model):
@@ -145,6 +162,38 @@ class Part(_Model):
     def limits_for(self, region_id: int) -> Limits:
         r = self.region(region_id)
         return r.limits or self.processing.limits
+
+    def ready_regions(self) -> tuple[Region, ...]:
+        """The regions with both a calibration image and a mask, in file order (see :attr:`Region.ready`)."""
+        return tuple(r for r in self.regions if r.ready)
+
+    def not_ready(self, region_id: int) -> Optional[str]:
+        """Why region ``region_id`` cannot be processed yet, as one line naming the file and the key; None if it can.
+
+        For example ``calibration/part_1/part.toml: key 'region[2] (id 3).mask': not set yet; draw the
+        region's mask (imgpipe ui) or set mask = "<file>.png" | {rect|circle|polygon = ...}``.
+        """
+        r = self.region(region_id)
+        if r.ready:
+            return None
+        idx = self.regions.index(r)
+        what = r.missing[0]
+        todo = _TODO[what].format(part=self.id)
+        more = f" (and {r.missing[1]})" if len(r.missing) > 1 else ""
+        return f"{self.source}: key 'region[{idx + 1}] (id {r.id}).{what}': not set yet{more}; {todo}"
+
+    def calibration_target(self, region_id: int) -> Path:
+        """Where region ``region_id``'s calibration image is, or is to be written: its ``calibration``,
+        else the workspace's default name (``region_<kk>.jpg``) in the part's calibration folder."""
+        r = self.region(region_id)
+        return r.calibration if r.calibration is not None else self.calibration_dir / calibration_name(region_id)
+
+
+#: What to do about a region key that is not set yet.
+_TODO = {
+    "calibration": 'name the region\'s calibration image (calibration = "<file>.jpg" in calibration/part_{part}/)',
+    "mask": 'draw the region\'s mask (imgpipe ui) or set mask = "<file>.png" | {{rect|circle|polygon = ...}}',
+}
 
 
 # --------------------------------------------------------------------------- cell
