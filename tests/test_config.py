@@ -145,6 +145,20 @@ BAD_PARTS = {
     "waypoint 5 joints": (_sub("[0.0, -1.57, 1.57, -1.57, -1.57, 0.0]", "[0.0, -1.57, 1.57, -1.57, -1.57]"), "region[1] (id 1).waypoint", ["6 joint angles", "rad"]),
     "no regions": (lambda t: t.split("[[region]]")[0], "region", ["[[region]]"]),
     "qa out of range": (lambda t: t + "\n[qa]\nmax_clipped_dark = 2\n", "qa.max_clipped_dark", ["<= 1", "got 2"]),
+    # issue 14 item 6: every float finite and in a sane range
+    "rect nan": (_sub("[10, 20, 300, 200]", "[nan, 20, 300, 200]"), f"{R3}.mask.rect", ["expected finite numbers", "got [nan, 20, 300, 200]"]),
+    "circle r inf": (_sub("{rect = [10, 20, 300, 200]}", "{circle = [50, 50, inf]}"), f"{R3}.mask.circle", ["finite numbers", "got [50, 50, inf]"]),
+    "polygon -inf": (_sub("{rect = [10, 20, 300, 200]}", "{polygon = [[0, 0], [10, -inf], [3, 4]]}"), f"{R3}.mask.polygon", ["finite numbers", "got [[0, 0], [10, -inf], [3, 4]]"]),
+    "limit inf": (_sub("max_shift_px = 300", "max_shift_px = inf"), "processing.limits.max_shift_px", ["expected a finite number", "got inf"]),
+    "region limit nan": (_sub("{max_shift_px = 900}", "{max_shift_px = nan}"), f"{R3}.limits.max_shift_px", ["a finite number", "got nan"]),
+    "waypoint nan": (_sub("[0.0, -1.57, 1.57, -1.57, -1.57, 0.0]", "[0.0, -1.57, nan, -1.57, -1.57, 0.0]"), "region[1] (id 1).waypoint", ["finite numbers"]),
+    "mask far away": (_sub("[10, 20, 300, 200]", "[1e9, 20, 300, 200]"), f"{R3}.mask", ["finite and within +-100000 px", "got {rect = [1000000000.0, 20, 300, 200]}"]),
+    "rotation limit 400": (_sub("max_rotation_deg = 5.0", "max_rotation_deg = 400"), "processing.limits.max_rotation_deg", ["a number > 0 and <= 180", "got 400"]),
+    "rmse limit huge": (_sub("max_shift_px = 300", "max_rmse_px = 1e12"), "processing.limits.max_rmse_px", ["<= 1000"]),
+    "tcp_pose in mm": (_sub("waypoint = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]", "tcp_pose = [450, 0, 300, 0, 0, 0]"), "region[1] (id 1).tcp_pose", ["within +-10 m", "got [450, 0, 300, 0, 0, 0]"]),
+    "part pose nan": (_sub('name = "bracket"', 'name = "bracket"\npose = {position_mm = [nan, 0, 0]}'), "part.pose.position_mm", ["finite numbers", "got [nan, 0, 0]"]),
+    "part pose in m": (_sub('name = "bracket"', 'name = "bracket"\npose = {position_mm = [0, 0, 1e7]}'), "part.pose.position_mm", ["within +-10000 mm"]),
+    "qa level inf": (lambda t: t + "\n[qa]\nmin_median_luma = -inf\n", "qa.min_median_luma", ["a finite number", "got -inf"]),
 }
 
 
@@ -253,6 +267,18 @@ CELL = 'camera = "sim"\nrobot = "sim"\n\n[motion]\nspeed_rad_s = 0.2\n'
         (CELL + "[daemon]\nport = 70000\n", "daemon.port", ["<= 65535", "got 70000"]),
         (CELL.replace("0.2", "5"), "motion.speed_rad_s", ["<= 3.14", "got 5"]),
         (CELL.replace("0.2", "true"), "motion.speed_rad_s", ["a number"]),
+        # issue 14 item 6: finite, and in a range the cell can live with
+        (CELL + "settle_s = inf\n", "motion.settle_s", ["expected a finite number", "got inf"]),
+        (CELL + "settle_s = 1e6\n", "motion.settle_s", ["<= 60", "got 1000000.0"]),
+        (CELL + "[sim_camera]\ndelay_s = inf\n", "sim_camera.delay_s", ["a finite number", "got inf"]),
+        (CELL + "[sim_camera]\nwidth = 100000\n", "sim_camera.width", ["an integer >= 64 and <= 12480", "got 100000"]),
+        (CELL + "[sim_camera]\nheight = 100000\n", "sim_camera.height", ["<= 8320", "got 100000"]),
+        (CELL + "[sim_robot]\nrepeatability_mm = [1, nan, 1]\n", "sim_robot.repeatability_mm", ["finite numbers", "got [1, nan, 1]"]),
+        (CELL + "[sim_robot]\nrepeatability_deg = [0.1, 0.1, 90]\n", "sim_robot.repeatability_deg", ["<= 10"]),
+        (CELL + "[gphoto2]\nevent_timeout_s = 1e9\n", "gphoto2.event_timeout_s", ["<= 600"]),
+        (CELL + "tcp_offset = [0, 0, 150, 0, 0, 0]\n", "motion.tcp_offset", ["within +-2 m"]),
+        (CELL + "[daemon]\nbackoff_s = nan\n", "daemon.backoff_s", ["a finite number", "got nan"]),
+        (CELL + "[part_pose]\nrotvec_rad = [0, 0, inf]\n", "part_pose.rotvec_rad", ["finite numbers"]),
     ],
 )
 def test_cell_errors(tmp_path, text, key, words):

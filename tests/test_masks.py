@@ -96,3 +96,10 @@ def test_mask_spec_is_a_frozen_hashable_value():
     assert a == MaskSpec(kind="polygon", polygon=((0, 0), (10, 0), (5, 8))) and hash(a) == hash(MaskSpec(kind="polygon", polygon=((0, 0), (10, 0), (5, 8))))
     with pytest.raises(AttributeError):
         a.kind = "rect"
+
+
+@pytest.mark.parametrize("kw", [{"kind": "rect", "rect": (math.nan, 0, 5, 5)}, {"kind": "circle", "circle": (0, 0, math.inf)},
+                                {"kind": "polygon", "polygon": ((0, 0), (1e7, 0), (0, 5))}])
+def test_mask_geometry_is_finite_and_near_the_image(kw):
+    with pytest.raises(ValueError, match=r"finite and within \+-100000 px"):
+        MaskSpec(**kw)

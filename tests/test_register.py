@@ -277,7 +277,7 @@ def test_limits_are_range_checked_when_built():
     assert Limits(max_shift_px=1e-3).max_shift_px == 1e-3
     with pytest.raises(ValueError, match=r"Limits.max_scale_change must be > 0 and < 1; got 1.0"):
         Limits(max_scale_change=1.0)
-    with pytest.raises(ValueError, match=r"Limits.min_inliers must be >= 4; got 3"):
+    with pytest.raises(ValueError, match=r"Limits.min_inliers must be >= 4 and <= 1000000; got 3"):
         Limits(min_inliers=3)
     with pytest.raises(AttributeError):
         Limits().max_shift_px = 5.0  # frozen: a part's limits cannot change under a running batch

@@ -15,7 +15,7 @@ from typing import Any, Optional
 
 from pydantic import TypeAdapter, ValidationError
 
-from imgpipe.config.messages import MASK_EXPECTED, raise_validation, reject_bools, show_value, toml_key
+from imgpipe.config.messages import MASK_EXPECTED, raise_validation, reject_bools, reject_non_finite, show_value, toml_key
 from imgpipe.config.schema import EXPECT, PART_KEYS, PART_TABLES, Cell, Limits, Part, PartPose, PartPoseOnly
 from imgpipe.errors import ConfigError
 from imgpipe.workspace import Workspace, parse_part_folder, part_folder
@@ -102,6 +102,7 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
     for k in sorted(part):
         if k not in PART_KEYS:
             raise _unknown(path, f"part.{k}", PART_KEYS)
+    reject_non_finite(path, doc)
     pid = part.get("id")
     cal_dir = path.parent
     mdir = Path(masks_dir) if masks_dir is not None else Workspace(cal_dir.parent.parent).masks_dir(pid)
@@ -176,6 +177,7 @@ def read_part_pose(path: Path | str) -> Optional[PartPose]:
     part = doc.get("part")
     if not isinstance(part, dict) or "pose" not in part:
         return None
+    reject_non_finite(path, {"part": {"pose": part["pose"]}})
     data = {"pose": part["pose"]}
     reject_bools(path, PartPoseOnly, data, doc)
     try:
@@ -193,6 +195,7 @@ def load_cell(path: Path | str) -> Cell:
     """
     path = Path(path)
     doc = read_toml(path, "cell definition")
+    reject_non_finite(path, doc)
     ur = doc.get("ur_rtde")
     if doc.get("robot") == "ur_rtde" and not (isinstance(ur, dict) and ur.get("host")):
         raise ConfigError(f"{path}: key 'ur_rtde.host': missing; robot = \"ur_rtde\" needs [ur_rtde] host = \"<robot IP>\"")

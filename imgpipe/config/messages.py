@@ -23,7 +23,7 @@ from pydantic import BaseModel, ValidationError
 from imgpipe.config.schema import EXPECT, INTERNAL_FIELDS, PART_KEYS
 from imgpipe.errors import ConfigError
 
-__all__ = ["toml_key", "show_value", "raise_validation", "reject_bools", "reject_non_finite", "unknown_key", "MASK_EXPECTED"]
+__all__ = ["toml_key", "show_value", "raise_validation", "reject_bools", "reject_non_finite", "MASK_EXPECTED"]
 
 MASK_EXPECTED = "expected a file name or {rect|circle|polygon = ...}"
 # pydantic's error types for a key the model lacks / a key missing (models and stdlib dataclasses differ)
@@ -288,4 +288,33 @@ def reject_bools(path: Path, model: Any, data: Any, doc: dict[str, Any]) -> None
                 visit(get_args(tp)[1], v, loc + (k,))
 
     visit(model, data, ())
+
+
+def reject_non_finite(path: Path, doc: dict[str, Any]) -> None:
+    """Refuse ``nan`` and ``inf`` anywhere in a TOML document: no setting of a part or a cell is meant to be one.
+
+    Raises ConfigError at the key the user wrote (a list at its own key, with the whole list shown).
+    """
+
+    def visit(value: Any, raw: tuple[Any, ...]) -> None:
+        if isinstance(value, float) and not math.isfinite(value):
+            # report at the list's key, like other list errors (the [[region]] array aside)
+            cut = len(raw)
+            while cut > 1 and isinstance(raw[cut - 1], int) and raw[cut - 2] != "region":
+                cut -= 1
+            at = raw[:cut]
+            shown = doc
+            for k in at:
+                shown = shown[k]
+            loc = at[1:] if at[:1] == ("part",) else (("regions",) + at[1:] if at[:1] == ("region",) else at)
+            what = "a finite number" if cut == len(raw) else "finite numbers"
+            raise ConfigError(f"{path}: key '{toml_key(loc, doc)}': expected {what}; got {show_value(shown)}")
+        if isinstance(value, dict):
+            for k, v in value.items():
+                visit(v, raw + (k,))
+        elif isinstance(value, list):
+            for i, v in enumerate(value):
+                visit(v, raw + (i,))
+
+    visit(doc, ())
 

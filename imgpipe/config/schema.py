@@ -49,6 +49,20 @@ __all__ = [
 
 #: UR5e joint limits, rad: every joint is +-360 deg.
 UR5E_JOINT_LIMIT_RAD = 2 * math.pi
+#: Sane ranges of poses read from files: a translation far beyond the cell is a unit slip (mm for m).
+MAX_POSE_M = 10.0
+MAX_PART_POSITION_MM = 10_000.0
+MAX_ROTATION_RAD = 2 * math.pi
+
+
+def _pose_in_range(v: Optional[tuple[float, ...]], max_t: float, unit: str) -> Optional[tuple[float, ...]]:
+    """A UR pose [x, y, z, rx, ry, rz] (or a 3-vector of translation) with sane components, else ValueError."""
+    if v is not None:
+        t, r = v[:3], v[3:]
+        if not all(abs(x) <= max_t for x in t) or not all(abs(x) <= MAX_ROTATION_RAD for x in r):
+            rot = " and rx, ry, rz within +-2*pi rad" if len(v) == 6 else ""
+            raise ValueError(f"expected x, y, z within +-{max_t:g} {unit}{rot}")
+    return v
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
@@ -119,6 +133,11 @@ class Region(_Model):
                     raise ValueError(f"expected each joint within +-2*pi rad (UR5e limits); joint {i + 1} is {q} rad")
         return v
 
+    @field_validator("tcp_pose")
+    @classmethod
+    def _tcp_range(cls, v: Optional[tuple[float, ...]]) -> Optional[tuple[float, ...]]:
+        return _pose_in_range(v, MAX_POSE_M, "m")
+
     @property
     def missing(self) -> tuple[str, ...]:
         """The keys a processing-ready region has and this one lacks yet: ``calibration``, ``mask``."""
@@ -135,6 +154,18 @@ class PartPose(_Model):
 
     position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @field_validator("position_mm")
+    @classmethod
+    def _position_range(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return _pose_in_range(v, MAX_PART_POSITION_MM, "mm")
+
+    @field_validator("rotvec_rad")
+    @classmethod
+    def _rotation_range(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(abs(x) <= MAX_ROTATION_RAD for x in v):
+            raise ValueError("expected rx, ry, rz within +-2*pi rad")
+        return v
 
 
 class Part(_Model):
@@ -201,10 +232,11 @@ _TODO = {
 
 class SimCameraOptions(_Model):
     seed: int = 0
-    width: int = Field(6240, ge=64)
-    height: int = Field(4160, ge=64)
+    #: Image size, px: up to twice the real sensor's (6240x4160), as the sim allocates it per shot.
+    width: int = Field(6240, ge=64, le=12480)
+    height: int = Field(4160, ge=64, le=8320)
     #: Per-shot delay, s, like a real body's exposure + write + download.
-    delay_s: float = Field(0.0, ge=0)
+    delay_s: float = Field(0.0, ge=0, le=60)
     jpeg_quality: int = Field(92, ge=50, le=100)
     #: Fault injection for tests: fault name -> list of 0-based shot indices.
     faults: dict[str, list[int]] = Field(default_factory=dict)
@@ -216,9 +248,9 @@ class Gphoto2Options(_Model):
     port: str = ""
     #: Delete the camera's copy (card or RAM) after a verified download.
     delete_after_download: bool = True
-    event_timeout_s: float = Field(15.0, gt=0)
-    retries: int = Field(5, ge=0)
-    backoff_s: float = Field(0.5, ge=0)
+    event_timeout_s: float = Field(15.0, gt=0, le=600)
+    retries: int = Field(5, ge=0, le=100)
+    backoff_s: float = Field(0.5, ge=0, le=60)
 
 
 class SimRobotOptions(_Model):
@@ -227,7 +259,7 @@ class SimRobotOptions(_Model):
     repeatability_mm: tuple[float, float, float] = (1.5, 1.5, 0.3)
     repeatability_deg: tuple[float, float, float] = (0.05, 0.05, 0.8)
     #: Scale simulated motion time (0 = instantaneous, 1 = real time).
-    time_scale: float = Field(0.0, ge=0)
+    time_scale: float = Field(0.0, ge=0, le=100)
     #: Fault injection: fault name -> 0-based move indices (protective_stop, emergency_stop,
     #: connection_lost, not_remote).
     faults: dict[str, list[int]] = Field(default_factory=dict)
@@ -240,9 +272,17 @@ class SimRobotOptions(_Model):
 
     @field_validator("repeatability_mm", "repeatability_deg")
     @classmethod
-    def _nonneg(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
-        if any(not math.isfinite(x) or x < 0 for x in v):
-            raise ValueError("expected three 1-sigma values >= 0 (x, y, z in the tool frame)")
+    def _nonneg(cls, v: tuple[float, float, float], info: Any) -> tuple[float, float, float]:
+        top = 50.0 if info.field_name == "repeatability_mm" else 10.0  # mm / deg: beyond that it is not slop
+        if any(not math.isfinite(x) or x < 0 or x > top for x in v):
+            raise ValueError(f"expected three 1-sigma values >= 0 and <= {top:g} (x, y, z in the tool frame)")
+        return v
+
+    @field_validator("start_joints")
+    @classmethod
+    def _start_joint_limits(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if not all(abs(q) <= UR5E_JOINT_LIMIT_RAD for q in v):
+            raise ValueError("expected each joint within +-2*pi rad (UR5e limits)")
         return v
 
     @field_validator("faults")
@@ -257,10 +297,11 @@ class SimRobotOptions(_Model):
 
 class URRtdeOptions(_Model):
     host: str = ""
-    frequency_hz: float = Field(500.0, gt=0)
-    reconnect_attempts: int = Field(3, ge=0)
+    #: RTDE update rate; a UR e-Series controller runs at most 500 Hz.
+    frequency_hz: float = Field(500.0, gt=0, le=500)
+    reconnect_attempts: int = Field(3, ge=0, le=100)
     #: Pause, s, before reconnect attempt k (k = 1, 2, ...) is k * reconnect_backoff_s.
-    reconnect_backoff_s: float = Field(1.0, ge=0)
+    reconnect_backoff_s: float = Field(1.0, ge=0, le=60)
     #: Also use the dashboard server (port 29999) to check remote control.
     dashboard: bool = True
 
@@ -270,12 +311,17 @@ class MotionOptions(_Model):
 
     speed_rad_s: float = Field(0.25, gt=0, le=3.14)
     accel_rad_s2: float = Field(0.5, gt=0, le=40)
-    settle_s: float = Field(0.5, ge=0)
-    joint_tol_rad: float = Field(0.002, gt=0)
-    blend_m: float = Field(0.0, ge=0)
+    settle_s: float = Field(0.5, ge=0, le=60)
+    joint_tol_rad: float = Field(0.002, gt=0, le=0.5)
+    blend_m: float = Field(0.0, ge=0, le=1)
     #: Camera TCP in the tool0 (flange) frame, UR pose [x, y, z, rx, ry, rz] (m, rad).
     #: None: the real robot keeps the TCP set on its pendant; the sim uses tool0.
     tcp_offset: Optional[tuple[float, float, float, float, float, float]] = None
+
+    @field_validator("tcp_offset")
+    @classmethod
+    def _offset_range(cls, v: Optional[tuple[float, ...]]) -> Optional[tuple[float, ...]]:
+        return _pose_in_range(v, 2.0, "m")  # a camera on the flange: well within 2 m of it
 
 
 class DaemonOptions(_Model):
@@ -285,7 +331,7 @@ class DaemonOptions(_Model):
     #: Faults still raised by the camera backend (busy, usb, timeout, disconnect) are retried this often per shot.
     retries: int = Field(2, ge=0, le=10)
     #: First pause before such a retry, s (doubles each time).
-    backoff_s: float = Field(1.0, ge=0)
+    backoff_s: float = Field(1.0, ge=0, le=60)
 
 
 class Cell(_Model):

@@ -19,6 +19,8 @@ __all__ = ["MaskSpec", "MaskKind", "MASK_KINDS", "MaskError", "rasterize", "mask
 
 MaskKind = Literal["image", "rect", "circle", "polygon"]
 MASK_KINDS: tuple[str, ...] = get_args(MaskKind)
+#: Largest |coordinate| of a mask's geometry, px: 16x the 6240 px sensor; beyond it is a typo, not a mask.
+MAX_COORD_PX = 100_000
 
 # Sub-pixel precision for cv2.fillPoly / cv2.circle (coordinates scaled by 2**_SHIFT).
 _SHIFT = 4
@@ -49,6 +51,9 @@ class MaskSpec:
             raise ValueError(f"mask kind must be one of {', '.join(MASK_KINDS)}, not {self.kind!r}")
         if getattr(self, self.kind if self.kind != "image" else "path") is None:
             raise ValueError(f"mask of kind {self.kind} has no value")
+        values = [*(self.rect or ()), *(self.circle or ()), *(v for p in self.polygon or () for v in p)]
+        if not all(math.isfinite(v) and abs(v) <= MAX_COORD_PX for v in values):
+            raise ValueError(f"mask coordinates must be finite and within +-{MAX_COORD_PX} px")
         if self.rect is not None and (self.rect[2] <= 0 or self.rect[3] <= 0):
             raise ValueError("rect = [x, y, w, h] needs w > 0 and h > 0")
         if self.circle is not None and self.circle[2] <= 0:

@@ -57,7 +57,7 @@ class QAThresholds:
     max_glare_blob_px : largest saturated blob, output px.
     """
 
-    min_sharpness_ratio: Annotated[float, Gt(0)] = 0.6
+    min_sharpness_ratio: Annotated[float, Gt(0), Le(100)] = 0.6
     max_clipped_dark: Annotated[float, Ge(0), Le(1)] = 0.02
     max_clipped_bright: Annotated[float, Ge(0), Le(1)] = 0.01
     dark_level: Annotated[int, Ge(0), Le(255)] = 3
@@ -65,7 +65,7 @@ class QAThresholds:
     min_median_luma: Annotated[float, Ge(0), Le(255)] = 25.0
     max_median_luma: Annotated[float, Ge(0), Le(255)] = 230.0
     max_glare_fraction: Annotated[float, Ge(0), Le(1)] = 0.005
-    max_glare_blob_px: Annotated[int, Ge(0)] = 60
+    max_glare_blob_px: Annotated[int, Ge(0), Le(8192 * 8192)] = 60
 
     def __post_init__(self) -> None:
         check_bounds(self)

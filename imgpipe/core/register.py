@@ -101,13 +101,13 @@ class Limits:
     max_rmse_px : largest inlier RMSE, full-resolution px.
     """
 
-    max_rotation_deg: Annotated[float, Gt(0)] = 10.0
-    max_shift_px: Annotated[float, Gt(0)] = 600.0
+    max_rotation_deg: Annotated[float, Gt(0), Le(180)] = 10.0
+    max_shift_px: Annotated[float, Gt(0), Le(100_000)] = 600.0
     max_scale_change: Annotated[float, Gt(0), Lt(1)] = 0.10
-    max_nonaffine_px: Annotated[float, Ge(0)] = 80.0
-    min_inliers: Annotated[int, Ge(4)] = 25
+    max_nonaffine_px: Annotated[float, Ge(0), Le(100_000)] = 80.0
+    min_inliers: Annotated[int, Ge(4), Le(1_000_000)] = 25
     min_inlier_ratio: Annotated[float, Ge(0), Le(1)] = 0.20
-    max_rmse_px: Annotated[float, Gt(0)] = 3.0
+    max_rmse_px: Annotated[float, Gt(0), Le(1000)] = 3.0
 
     def __post_init__(self) -> None:
         check_bounds(self)
