@@ -158,6 +158,13 @@ BAD_PARTS = {
     "tcp_pose in mm": (_sub("waypoint = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]", "tcp_pose = [450, 0, 300, 0, 0, 0]"), "region[1] (id 1).tcp_pose", ["within +-10 m", "got [450, 0, 300, 0, 0, 0]"]),
     "part pose nan": (_sub('name = "bracket"', 'name = "bracket"\npose = {position_mm = [nan, 0, 0]}'), "part.pose.position_mm", ["finite numbers", "got [nan, 0, 0]"]),
     "part pose in m": (_sub('name = "bracket"', 'name = "bracket"\npose = {position_mm = [0, 0, 1e7]}'), "part.pose.position_mm", ["within +-10000 mm"]),
+    # issue 14 item 12: file names stay inside the part's own folders
+    "calibration ../..": (_sub('"region_03.jpg"', '"../../etc/passwd"'), f"{R3}.calibration", ['"../../etc/passwd" leaves calibration/part_1/', "inside calibration/part_1/", "no '..'"]),
+    "calibration absolute": (_sub('"region_03.jpg"', '"/etc/passwd"'), f"{R3}.calibration", ["leaves calibration/part_1/"]),
+    "calibration sneaky ..": (_sub('"region_03.jpg"', '"sub/../../part_2/region_03.jpg"'), f"{R3}.calibration", ["leaves calibration/part_1/"]),
+    "calibration the folder": (_sub('"region_03.jpg"', '"."'), f"{R3}.calibration", ["leaves"]),
+    "mask ../": (_sub('mask = "region_01.png"', 'mask = "../part_2/region_01.png"'), "region[1] (id 1).mask", ["leaves masks/part_1/", "a mask image file name"]),
+    "mask absolute": (_sub('mask = "region_01.png"', 'mask = "/tmp/m.png"'), "region[1] (id 1).mask", ["leaves masks/part_1/"]),
     "qa level inf": (lambda t: t + "\n[qa]\nmin_median_luma = -inf\n", "qa.min_median_luma", ["a finite number", "got -inf"]),
 }
 
@@ -170,6 +177,12 @@ def test_part_errors_name_file_key_and_expectation(tmp_path, name):
     assert msg.startswith(f"{path}: key '{key}': "), msg
     for w in words:
         assert w in msg, (w, msg)
+
+
+def test_file_names_in_subfolders_of_the_part_folders_are_fine(tmp_path):
+    p = load_part(_write(tmp_path, PART.replace('"region_03.jpg"', '"v2/./region_03.jpg"').replace('"region_01.png"', '"set_b/region_01.png"')))
+    assert p.region(3).calibration == tmp_path / "calibration" / "part_1" / "v2" / "region_03.jpg"
+    assert p.region(1).mask.path == tmp_path / "masks" / "part_1" / "set_b" / "region_01.png"
 
 
 def test_regions_without_calibration_or_mask_yet_load_and_say_what_is_missing(tmp_path):

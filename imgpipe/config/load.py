@@ -9,6 +9,7 @@ over the part's), validated, and every problem is raised as one
 from __future__ import annotations
 
 import difflib
+import os
 import tomllib
 from pathlib import Path
 from typing import Any, Optional
@@ -57,6 +58,23 @@ def _mask_spec(value: Any, masks_dir: Path) -> Any:
         if len(kinds) == 1 and len(value) == 1:
             return {"kind": kinds[0], kinds[0]: value[kinds[0]]}
     return None
+
+
+def _stays_inside(name: str) -> bool:
+    """Whether file name ``name`` (relative to its folder) names a file inside that folder: not absolute, no escaping ``..``."""
+    if Path(name).is_absolute():
+        return False
+    norm = os.path.normpath(name)
+    return norm not in (".", "..") and not norm.startswith(".." + os.sep)
+
+
+def _refuse_escape(path: Path, doc: dict[str, Any], loc: tuple[Any, ...], name: str, folder: Path, what: str) -> None:
+    if not _stays_inside(name):
+        shown = f"{folder.parent.name}/{folder.name}/"
+        raise ConfigError(
+            f"{path}: key '{toml_key(loc, doc)}': {show_value(name)} leaves {shown}; "
+            f"expected a {what} file name inside {shown} (no absolute path, no '..')"
+        )
 
 
 def _valid(tp: Any, data: Any) -> bool:
@@ -121,8 +139,11 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
             if not cal.strip():
                 key = toml_key(("regions", idx, "calibration"), doc)
                 raise ConfigError(f"{path}: key '{key}': expected {EXPECT[('Region', 'calibration')]}; got \"\"")
+            _refuse_escape(path, doc, ("regions", idx, "calibration"), cal, cal_dir, "calibration image")
             r["calibration"] = cal_dir / cal
         if "mask" in r:
+            if isinstance(r["mask"], str) and r["mask"].strip():
+                _refuse_escape(path, doc, ("regions", idx, "mask"), r["mask"], mdir, "mask image")
             spec = _mask_spec(r["mask"], mdir)
             if spec is None:
                 key = toml_key(("regions", idx, "mask"), doc)
