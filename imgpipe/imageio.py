@@ -85,10 +85,10 @@ class Decoded:
     was_gray: bool
 
 
-def _read_bytes(path: Path) -> bytes:
+def _read_bytes(path: Path, limit: int = -1) -> bytes:
     try:
         with open(path, "rb") as f:  # read-only: inputs are never changed
-            data = f.read()
+            data = f.read(limit)
     except FileNotFoundError:
         raise ImageError(f"{path}: file not found; check the path (and the run's manifest)") from None
     except IsADirectoryError:
@@ -426,19 +426,24 @@ def read_image(path: Path | str, *, reduction: int = 1, allow_gray: bool = False
     return Decoded(image=img, full_size=full, reduction=reduction, was_gray=gray)
 
 
+_HEAD_BYTES = 1 << 20
+
+
 def image_size(path: Path | str) -> tuple[int, int]:
     """Full-resolution (width, height) px, from the header where the format allows (JPEG, PNG)."""
     path = Path(path)
-    data = _read_bytes(path)
+    data = _read_bytes(path, _HEAD_BYTES)  # the header is at the start: a 25 MB shot need not be read for it
     if data[:3] == b"\xff\xd8\xff" and path.suffix.lower() not in RAW_EXTS:
         info = _jpeg_header(data)
+        if info is None and len(data) == _HEAD_BYTES:  # the frame header can lie past long APP segments
+            info = _jpeg_header(_read_bytes(path))
         if info is None:
             raise ImageError(f"{path}: corrupt JPEG (no valid frame header); re-shoot or re-copy it")
         return info.size
     if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR":
         return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
     if path.suffix.lower() in RAW_EXTS:
-        size = _raw_size(data)
+        size = _raw_size(data if len(data) < _HEAD_BYTES else _read_bytes(path))
         if size is not None:
             return size
     return read_image(path, allow_gray=True).full_size

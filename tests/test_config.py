@@ -210,6 +210,91 @@ def test_regions_without_calibration_or_mask_yet_load_and_say_what_is_missing(tm
     assert [r.id for r in full.ready_regions()] == [1, 3] and full.not_ready(3) is None
 
 
+def _jpeg(path, size):
+    import cv2
+    import numpy as np
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.full((size[1], size[0], 3), 128, np.uint8))
+
+
+@pytest.mark.parametrize(
+    "mask, words",
+    [
+        ("{rect = [400, 10, 20, 20]}", ["the rect lies outside the 400x300 px calibration image region_03.jpg", "0..399 x 0..299", "got {rect = [400, 10, 20, 20]}"]),
+        ("{rect = [-30, 10, 30, 20]}", ["the rect lies outside"]),
+        ("{circle = [-100, -100, 20]}", ["the circle lies outside", "got {circle = [-100, -100, 20]}"]),
+        ("{polygon = [[500, 0], [600, 0], [550, 80]]}", ["the polygon lies outside"]),
+    ],
+)
+def test_masks_outside_the_calibration_image_are_caught_when_the_part_loads(tmp_path, mask, words):
+    # issue 14 item 11: processing found these per shot (exit 1); now the part does not load (exit 2)
+    path = _write(tmp_path, PART.replace("{rect = [10, 20, 300, 200]}", mask))
+    _jpeg(path.parent / "region_03.jpg", (400, 300))
+    msg = _error(load_part, path)
+    assert msg.startswith(f"{path}: key '{R3}.mask': "), msg
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_masks_that_keep_some_pixels_or_have_no_image_yet_load(tmp_path):
+    from imgpipe.core.masks import rasterize
+
+    path = _write(tmp_path, PART.replace("{rect = [10, 20, 300, 200]}", "{circle = [-10, -10, 12]}"))
+    assert load_part(path).region(3).mask.circle == (-10, -10, 12)  # no calibration image yet: not checked
+    _jpeg(path.parent / "region_03.jpg", (400, 300))
+    assert "circle lies outside" in _error(load_part, path)  # 14.1 px from pixel (0, 0): no pixel kept
+    path.write_text(PART.replace("{rect = [10, 20, 300, 200]}", "{circle = [-10, -10, 16]}"))
+    spec = load_part(path).region(3).mask  # a few corner pixels are inside: clipped, as processing does
+    assert 0 < rasterize(spec, (400, 300)).sum() < 20
+    path.write_text(PART.replace("{rect = [10, 20, 300, 200]}", "{rect = [390, 290, 500, 500]}"))
+    assert load_part(path).region(3).mask.rect == (390, 290, 500, 500)
+
+
+def test_the_size_comes_from_the_header_even_past_a_megabyte_of_app_segments(tmp_path):
+    # the check reads only the file's head; a frame header past it (e.g. long maker notes) still counts
+    path = _write(tmp_path, PART.replace("{rect = [10, 20, 300, 200]}", "{rect = [400, 10, 20, 20]}"))
+    cal = path.parent / "region_03.jpg"
+    _jpeg(cal, (400, 300))
+    jpg = cal.read_bytes()
+    app = b"\xff\xe9" + (65535).to_bytes(2, "big") + bytes(65533)
+    cal.write_bytes(jpg[:2] + app * 20 + jpg[2:])  # 1.3 MB of APP9 segments before the frame header
+    assert "outside the 400x300 px calibration image" in _error(load_part, path)
+
+
+def test_a_mask_image_must_have_the_calibration_size(tmp_path):
+    path = _write(tmp_path, PART)
+    _jpeg(path.parent / "region_01.jpg", (400, 300))
+    mask = tmp_path / "masks" / "part_1" / "region_01.png"
+    _jpeg(mask.with_suffix(".jpg"), (200, 150))
+    mask.write_bytes(mask.with_suffix(".jpg").read_bytes())  # a JPEG named .png: the header still tells its size
+    msg = _error(load_part, path)
+    assert msg.startswith(f"{path}: key 'region[1] (id 1).mask': the mask image region_01.png is 200x150 px, "
+                          "the 400x300 px calibration image region_01.jpg (they must match); remake the mask"), msg
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(mask), np.zeros((300, 400), np.uint8))
+    assert load_part(path).region(1).mask.path == mask
+
+
+def test_process_exits_2_on_a_mask_outside_the_image(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    ws = tmp_path / "ws"
+    shutil.copytree(Path(__file__).resolve().parent.parent / "fixtures" / "workspace", ws)
+    toml = ws / "calibration" / "part_1" / "part.toml"
+    toml.write_text(toml.read_text().replace("rect = [156, 125, 1248, 780]", "rect = [1600, 125, 1248, 780]"))
+    r = subprocess.run([sys.executable, "-m", "imgpipe", "process", str(ws / "capture/part_1/fixture"), "-w", str(ws)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "key 'region[1] (id 1).mask': the rect lies outside the 1560x1040 px calibration image" in r.stderr
+    assert "Traceback" not in r.stderr and not (ws / "dataset").exists()
+
+
 def test_missing_and_unparsable_part_toml(tmp_path):
     missing = tmp_path / "calibration" / "part_4" / "part.toml"
     msg = _error(load_part, missing)

@@ -103,3 +103,32 @@ def test_mask_spec_is_a_frozen_hashable_value():
 def test_mask_geometry_is_finite_and_near_the_image(kw):
     with pytest.raises(ValueError, match=r"finite and within \+-100000 px"):
         MaskSpec(**kw)
+
+
+def test_check_geometry_agrees_with_rasterize_near_the_border():
+    from imgpipe.core.masks import check_geometry
+
+    rng = np.random.default_rng(3)
+    w, h = SIZE
+    specs = []
+    for _ in range(150):
+        cx, cy = rng.uniform(-60, w + 60), rng.uniform(-60, h + 60)
+        r = rng.uniform(0.3, 40)
+        specs.append(MaskSpec(kind="circle", circle=(cx, cy, r)))
+        specs.append(MaskSpec(kind="rect", rect=(cx - r, cy - r, rng.uniform(0.2, 50), rng.uniform(0.2, 50))))
+        pts = tuple((cx + rng.uniform(-30, 30), cy + rng.uniform(-30, 30)) for _ in range(4))
+        specs.append(MaskSpec(kind="polygon", polygon=pts))
+    verdicts = {True: 0, False: 0}
+    for spec in specs:
+        try:
+            keeps = bool(rasterize(spec, SIZE).any())
+        except MaskError:
+            keeps = False
+        try:
+            check_geometry(spec, SIZE)
+            said = True
+        except MaskError:
+            said = False
+        assert said == keeps, spec
+        verdicts[keeps] += 1
+    assert min(verdicts.values()) > 50  # both verdicts are exercised, near the border

@@ -213,12 +213,14 @@ def test_missing_calibration_image_and_mask_quarantine_only_their_regions(ws):
 
 def test_black_mask_and_mask_outside_the_image(ws):
     cv2.imwrite(str(ws.masks_dir(1) / "region_04.png"), np.zeros((1040, 1560), np.uint8))
-    toml = ws.part_toml(1)
-    toml.write_text(toml.read_text().replace("mask = { rect = [390, 260, 780, 520] }", "mask = { rect = [5000, 5000, 10, 10] }"))
     res = process_run(run_dir(ws), workspace=ws, workers=1, report=False)
     rows = {int(r["region"]): r for r in res.rows}
     assert "entirely black" in rows[4]["reason"] and "region_04.png" in rows[4]["reason"]
-    assert "outside" in rows[6]["reason"] and "part.toml" in rows[6]["reason"]
+    # a mask outside the calibration image is bad input in part.toml, found when the part loads (issue 14 item 11)
+    toml = ws.part_toml(1)
+    toml.write_text(toml.read_text().replace("mask = { rect = [390, 260, 780, 520] }", "mask = { rect = [5000, 5000, 10, 10] }"))
+    with pytest.raises(ConfigError, match=r"part.toml: key 'region\[6\] \(id 6\).mask': the rect lies outside the 1560x1040 px"):
+        process_run(run_dir(ws), workspace=ws, workers=1, report=False)
 
 
 def test_missing_part_toml_is_a_clear_error(ws):

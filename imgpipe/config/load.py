@@ -18,7 +18,9 @@ from pydantic import TypeAdapter, ValidationError
 
 from imgpipe.config.messages import MASK_EXPECTED, raise_validation, reject_bools, reject_non_finite, show_value, toml_key
 from imgpipe.config.schema import EXPECT, PART_KEYS, PART_TABLES, Cell, Limits, Part, PartPose, PartPoseOnly
+from imgpipe.core.masks import MaskError, check_geometry
 from imgpipe.errors import ConfigError
+from imgpipe.imageio import ImageError, image_size
 from imgpipe.workspace import Workspace, parse_part_folder, part_folder
 
 __all__ = ["read_toml", "load_part", "load_cell", "read_part_pose", "load_workspace_part", "load_workspace_cell"]
@@ -77,6 +79,55 @@ def _refuse_escape(path: Path, doc: dict[str, Any], loc: tuple[Any, ...], name: 
         )
 
 
+_sizes: dict[tuple[str, int, int], tuple[int, int]] = {}
+
+
+def _header_size(path: Path) -> Optional[tuple[int, int]]:
+    """(width, height) px of an image from its header, or None when it is missing or unreadable (reported where it is used)."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    key = (str(path), st.st_mtime_ns, st.st_size)
+    if key not in _sizes:
+        try:
+            _sizes[key] = image_size(path)
+        except ImageError:
+            return None
+    return _sizes[key]
+
+
+def _check_masks_fit(path: Path, part: Part, doc: dict[str, Any]) -> None:
+    """Each region's mask against its calibration image's size, where the image exists.
+
+    A mask image must be exactly the calibration size; a rect, circle or
+    polygon must keep at least one pixel inside it (what processing would
+    otherwise find per shot).
+    """
+    for idx, r in enumerate(part.regions):
+        size = _header_size(r.calibration) if r.calibration is not None and r.mask is not None else None
+        if size is None:
+            continue
+        key = toml_key(("regions", idx, "mask"), doc)
+        cal = f"the {size[0]}x{size[1]} px calibration image {r.calibration.name}"
+        if r.mask.kind == "image":
+            msize = _header_size(r.mask.path)
+            if msize is not None and msize != size:
+                raise ConfigError(
+                    f"{path}: key '{key}': the mask image {r.mask.path.name} is {msize[0]}x{msize[1]} px, {cal} "
+                    "(they must match); remake the mask at the calibration size"
+                )
+            continue
+        try:
+            check_geometry(r.mask, size)
+        except MaskError:
+            raise ConfigError(
+                f"{path}: key '{key}': the {r.mask.kind} lies outside {cal}; expected it to keep pixels inside "
+                f"(calibration px, x right, y down, 0..{size[0] - 1} x 0..{size[1] - 1}); "
+                f"got {show_value(doc['region'][idx]['mask'])}"
+            ) from None
+
+
 def _valid(tp: Any, data: Any) -> bool:
     try:
         TypeAdapter(tp).validate_python(data)
@@ -103,6 +154,12 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
 
     A region's ``limits = {...}`` overrides single keys of ``[processing.limits]``;
     the keys it leaves out come from there (not from the defaults).
+
+    Where a region's calibration image exists, its mask is checked against the
+    image's size (read from the header): a mask image must have that size, and a
+    rect, circle or polygon must keep at least one pixel of it. Regions may lack
+    ``calibration`` and ``mask`` (a part being set up): see :meth:`Part.not_ready`.
+    File names must stay inside the part's calibration and masks folders.
 
     Raises
     ------
@@ -180,6 +237,7 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
             f"{path}: key 'part.id': {p.id} does not match the folder {folder}; "
             f"expected id = {folder_id} (or rename the folder to {part_folder(p.id)})"
         )
+    _check_masks_fit(path, p, doc)
     return p
 
 

@@ -15,7 +15,7 @@ from typing import Literal, Optional, get_args
 import cv2
 import numpy as np
 
-__all__ = ["MaskSpec", "MaskKind", "MASK_KINDS", "MaskError", "rasterize", "mask_from_image", "bounding_box", "outline"]
+__all__ = ["MaskSpec", "MaskKind", "MASK_KINDS", "MaskError", "rasterize", "check_geometry", "mask_from_image", "bounding_box", "outline"]
 
 MaskKind = Literal["image", "rect", "circle", "polygon"]
 MASK_KINDS: tuple[str, ...] = get_args(MaskKind)
@@ -82,6 +82,42 @@ def _polygon_points(spec: MaskSpec) -> np.ndarray:
     return np.asarray(spec.polygon, dtype=np.float64)
 
 
+def _rect_window(spec: MaskSpec, w: int, h: int) -> tuple[int, int, int, int]:
+    x, y, rw, rh = spec.rect
+    return max(0, math.ceil(x)), max(0, math.ceil(y)), min(w, math.ceil(x + rw)), min(h, math.ceil(y + rh))
+
+
+def _fill(pts: np.ndarray, shape: tuple[int, int], origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """uint8 raster of polygon ``pts`` (px) on a ``shape`` window whose pixel (0, 0) is image pixel ``origin``."""
+    out = np.zeros(shape, np.uint8)
+    # integer origins keep the fixed-point vertices exact: the window holds the very pixels of the whole raster
+    fixed = np.round(pts * (1 << _SHIFT)).astype(np.int64) - np.array(origin, np.int64) * (1 << _SHIFT)
+    cv2.fillPoly(out, [fixed.astype(np.int32)], 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    return out
+
+
+def check_geometry(spec: MaskSpec, size: tuple[int, int]) -> None:
+    """Raise :class:`MaskError` if a rect, circle or polygon keeps no pixel of a ``size`` (width, height) px image.
+
+    The same verdict as :func:`rasterize`, without rasterising the whole
+    image: only the mask's bounding window inside the image is drawn. An
+    image mask is not checked here (compare its size with the image's).
+    """
+    w, h = size
+    if spec.kind == "image":
+        return
+    if spec.kind == "rect":
+        x0, y0, x1, y1 = _rect_window(spec, w, h)
+        keeps = x1 > x0 and y1 > y0
+    else:
+        pts = _polygon_points(spec)
+        x0, y0 = max(0, math.floor(pts[:, 0].min())), max(0, math.floor(pts[:, 1].min()))
+        x1, y1 = min(w, math.ceil(pts[:, 0].max()) + 1), min(h, math.ceil(pts[:, 1].max()) + 1)
+        keeps = x1 > x0 and y1 > y0 and bool(_fill(pts, (y1 - y0, x1 - x0), (x0, y0)).any())
+    if not keeps:
+        raise MaskError(f"mask keeps no pixel ({spec.kind} lies outside the {w}x{h} px image); fix the region's mask")
+
+
 def rasterize(spec: MaskSpec, size: tuple[int, int], *, image: np.ndarray | None = None) -> np.ndarray:
     """Rasterise a region's mask at calibration-image resolution.
 
@@ -109,16 +145,13 @@ def rasterize(spec: MaskSpec, size: tuple[int, int], *, image: np.ndarray | None
             raise MaskError(f"mask image is {image.shape[1]}x{image.shape[0]} px, the calibration image {w}x{h} px; remake the mask at the calibration size")
         mask = mask_from_image(image)
     else:
-        mask8 = np.zeros((h, w), np.uint8)
         if spec.kind == "rect":
-            x, y, rw, rh = spec.rect
-            x0, y0 = max(0, math.ceil(x)), max(0, math.ceil(y))
-            x1, y1 = min(w, math.ceil(x + rw)), min(h, math.ceil(y + rh))
+            mask8 = np.zeros((h, w), np.uint8)
+            x0, y0, x1, y1 = _rect_window(spec, w, h)
             if x1 > x0 and y1 > y0:
                 mask8[y0:y1, x0:x1] = 1
         else:
-            pts = np.round(_polygon_points(spec) * (1 << _SHIFT)).astype(np.int32)
-            cv2.fillPoly(mask8, [pts], 1, lineType=cv2.LINE_8, shift=_SHIFT)
+            mask8 = _fill(_polygon_points(spec), (h, w))
         mask = mask8.astype(bool)
     if not mask.any():
         what = "entirely black" if spec.kind == "image" else f"{spec.kind} lies outside the {w}x{h} px image"
