@@ -377,6 +377,10 @@ CELL = 'camera = "sim"\nrobot = "sim"\n\n[motion]\nspeed_rad_s = 0.2\n'
         (CELL + "tcp_offset = [0, 0, 150, 0, 0, 0]\n", "motion.tcp_offset", ["within +-2 m"]),
         (CELL + "[daemon]\nbackoff_s = nan\n", "daemon.backoff_s", ["a finite number", "got nan"]),
         (CELL + "[part_pose]\nrotvec_rad = [0, 0, inf]\n", "part_pose.rotvec_rad", ["finite numbers"]),
+        # issue 14 item 13: an unknown sim fault is a keyed error, not a traceback from the camera
+        (CELL + "[sim_camera]\nfaults = {bussy = [2]}\n", "sim_camera.faults", ["unknown fault 'bussy'", "busy, usb_reset, timeout", "got {bussy = [2]}"]),
+        (CELL + "[sim_camera]\nfaults = {busy = [-1]}\n", "sim_camera.faults", ["0-based shot indices >= 0"]),
+        (CELL + "[sim_robot]\nfaults = {protective_stop = [-2]}\n", "sim_robot.faults", ["0-based move indices >= 0"]),
     ],
 )
 def test_cell_errors(tmp_path, text, key, words):
@@ -386,6 +390,16 @@ def test_cell_errors(tmp_path, text, key, words):
     assert msg.startswith(f"{p}: key '{key}': "), msg
     for w in words:
         assert w in msg, (w, msg)
+
+
+def test_every_sim_camera_fault_name_the_config_accepts_is_one_the_camera_injects(tmp_path):
+    from imgpipe.camera import sim
+
+    p = tmp_path / "cell.toml"
+    p.write_text(CELL + "[sim_camera]\nfaults = {" + ", ".join(f"{k} = [{i}]" for i, k in enumerate(config.SIM_CAMERA_FAULTS)) + "}\n")
+    cell = load_cell(p)
+    assert set(cell.sim_camera.faults) == set(sim.FAULTS) == set(config.SIM_CAMERA_FAULTS)
+    sim.SimCamera(cell.sim_camera)  # the camera takes each of them
 
 
 def test_valid_cells(tmp_path):

@@ -29,11 +29,11 @@ import numpy as np
 
 from imgpipe.camera.base import CameraError, Shot, ShotView
 from imgpipe.camera.exif import exif_app1, insert_app1, read_exposure
-from imgpipe.config import CameraSettings, SimCameraOptions
+from imgpipe.config import SIM_CAMERA_FAULTS, CameraSettings, SimCameraOptions
 
 __all__ = ["SimCamera", "FAULTS"]
 
-FAULTS = ("busy", "usb_reset", "timeout", "disconnect", "claim", "wrong_exposure")
+FAULTS = SIM_CAMERA_FAULTS  # their one home is the config, which checks cell.toml against it
 _FACTORY = {"autoexposuremode": "Manual", "aperture": "5.6", "shutterspeed": "1/60", "iso": "100",
             "imageformat": "Large Fine JPEG", "capturetarget": "Memory card"}
 _NOISE_SIGMA = 2.0  # grey levels; ISO 5000 on a full-frame body is visibly noisy

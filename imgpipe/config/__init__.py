@@ -21,6 +21,8 @@ from pydantic_core import to_jsonable_python
 from imgpipe.config.edit import edit_toml
 from imgpipe.config.load import load_cell, load_part, load_workspace_cell, load_workspace_part, read_part_pose
 from imgpipe.config.schema import (
+    SIM_CAMERA_FAULTS,
+    SIM_ROBOT_FAULTS,
     UR5E_JOINT_LIMIT_RAD,
     CameraSettings,
     Cell,
@@ -65,6 +67,8 @@ __all__ = [
     "edit_toml",
     "jsonable",
     "UR5E_JOINT_LIMIT_RAD",
+    "SIM_CAMERA_FAULTS",
+    "SIM_ROBOT_FAULTS",
 ]
 
 

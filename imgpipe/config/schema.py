@@ -41,6 +41,8 @@ __all__ = [
     "MotionOptions",
     "DaemonOptions",
     "UR5E_JOINT_LIMIT_RAD",
+    "SIM_CAMERA_FAULTS",
+    "SIM_ROBOT_FAULTS",
     "PART_TABLES",
     "PART_KEYS",
     "INTERNAL_FIELDS",
@@ -230,6 +232,21 @@ _TODO = {
 # --------------------------------------------------------------------------- cell
 
 
+#: The faults the sim camera can inject (imgpipe.camera.sim), by name: the one list, checked here.
+SIM_CAMERA_FAULTS = ("busy", "usb_reset", "timeout", "disconnect", "claim", "wrong_exposure")
+#: The faults the sim robot can inject (imgpipe.robot.sim).
+SIM_ROBOT_FAULTS = ("protective_stop", "emergency_stop", "connection_lost", "not_remote")
+
+
+def _check_faults(v: dict[str, list[int]], known: tuple[str, ...], what: str) -> dict[str, list[int]]:
+    for k, idx in v.items():
+        if k not in known:
+            raise ValueError(f"unknown fault '{k}'; expected one of {', '.join(known)}")
+        if any(i < 0 for i in idx):
+            raise ValueError(f"fault '{k}': expected 0-based {what} indices >= 0")
+    return v
+
+
 class SimCameraOptions(_Model):
     seed: int = 0
     #: Image size, px: up to twice the real sensor's (6240x4160), as the sim allocates it per shot.
@@ -238,8 +255,13 @@ class SimCameraOptions(_Model):
     #: Per-shot delay, s, like a real body's exposure + write + download.
     delay_s: float = Field(0.0, ge=0, le=60)
     jpeg_quality: int = Field(92, ge=50, le=100)
-    #: Fault injection for tests: fault name -> list of 0-based shot indices.
+    #: Fault injection for tests: fault name (:data:`SIM_CAMERA_FAULTS`) -> list of 0-based shot indices.
     faults: dict[str, list[int]] = Field(default_factory=dict)
+
+    @field_validator("faults")
+    @classmethod
+    def _fault_names(cls, v: dict[str, list[int]]) -> dict[str, list[int]]:
+        return _check_faults(v, SIM_CAMERA_FAULTS, "shot")
 
 
 class Gphoto2Options(_Model):
@@ -288,11 +310,7 @@ class SimRobotOptions(_Model):
     @field_validator("faults")
     @classmethod
     def _fault_names(cls, v: dict[str, list[int]]) -> dict[str, list[int]]:
-        known = ("protective_stop", "emergency_stop", "connection_lost", "not_remote")
-        for k in v:
-            if k not in known:
-                raise ValueError(f"unknown fault '{k}'; expected one of {', '.join(known)}")
-        return v
+        return _check_faults(v, SIM_ROBOT_FAULTS, "move")
 
 
 class URRtdeOptions(_Model):
