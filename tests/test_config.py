@@ -515,3 +515,29 @@ def test_the_core_imports_nothing_from_the_edges():
     assert seen, "the scan found no imgpipe import at all: it is not looking at the core"
     outside = {f: sorted(n for n in ns if not n.startswith("imgpipe.core")) for f, ns in seen.items()}
     assert all(not v for v in outside.values()), outside
+
+
+def test_requires_python_covers_the_standard_library_the_package_imports():
+    # issue 14: requires-python said >=3.10 while config imports tomllib (new in 3.11)
+    import ast
+    import re
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    spec = tomllib.loads((root / "pyproject.toml").read_text())["project"]["requires-python"]
+    m = re.fullmatch(r">=\s*3\.(\d+)", spec)
+    assert m, spec
+    minimum = (3, int(m.group(1)))
+    added = {"tomllib": (3, 11), "zoneinfo": (3, 9), "graphlib": (3, 9)}  # stdlib modules newer than 3.8
+    used = set()
+    for f in (root / "imgpipe").rglob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Import):
+                used |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                used.add(node.module.split(".")[0])
+    assert "tomllib" in used
+    too_new = {mod: v for mod, v in added.items() if mod in used and v > minimum}
+    assert not too_new, f"requires-python {spec} but the package imports {too_new}"
+
