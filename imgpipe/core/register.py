@@ -51,7 +51,6 @@ from typing import Annotated, Any, Literal, get_args
 import cv2
 import numpy as np
 from annotated_types import Ge, Gt, Le, Lt
-from scipy.special import fdtrc  # F-distribution survival function (scipy.stats is slow to import)
 
 from imgpipe.core._options import check_bounds
 
@@ -699,6 +698,10 @@ def _choose_auto(src: np.ndarray, dst: np.ndarray, W: np.ndarray, to_full: float
     rss_h = float(_wres(Hh, src, dst, W).sum())
     dof = 2 * n - 8
     F = ((rss_s - rss_h) / 4.0) / max(rss_h / dof, 1e-12)
+    # heavy: scipy.special takes ~0.4 s to import and every command loads this module (the config's Limits
+    # live here); only the auto model choice needs it. fdtrc: the F-distribution's survival function.
+    from scipy.special import fdtrc
+
     p = float(fdtrc(4, dof, F)) if F > 0 else 1.0
     c = _corners(size_level)
     gap = float(np.linalg.norm(_apply(Hs, c) - _apply(Hh, c), axis=1).max()) * to_full
