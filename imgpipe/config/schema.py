@@ -211,7 +211,7 @@ class Part(_Model):
             return None
         idx = self.regions.index(r)
         what = r.missing[0]
-        todo = _TODO[what].format(part=self.id)
+        todo = _TODO[what].format(folder=f"{self.calibration_dir.parent.name}/{self.calibration_dir.name}/")
         more = f" (and {r.missing[1]})" if len(r.missing) > 1 else ""
         return f"{self.source}: key 'region[{idx + 1}] (id {r.id}).{what}': not set yet{more}; {todo}"
 
@@ -224,7 +224,7 @@ class Part(_Model):
 
 #: What to do about a region key that is not set yet.
 _TODO = {
-    "calibration": 'name the region\'s calibration image (calibration = "<file>.jpg" in calibration/part_{part}/)',
+    "calibration": 'name the region\'s calibration image (calibration = "<file>.jpg" in {folder})',
     "mask": 'draw the region\'s mask (imgpipe ui) or set mask = "<file>.png" | {{rect|circle|polygon = ...}}',
 }
 
