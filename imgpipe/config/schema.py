@@ -66,6 +66,7 @@ def _pose_in_range(v: Optional[tuple[float, ...]], max_t: float, unit: str) -> O
             raise ValueError(f"expected x, y, z within +-{max_t:g} {unit}{rot}")
     return v
 
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 
