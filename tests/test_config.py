@@ -262,22 +262,6 @@ def test_the_size_comes_from_the_header_even_past_a_megabyte_of_app_segments(tmp
     assert "outside the 400x300 px calibration image" in _error(load_part, path)
 
 
-def test_a_mask_image_must_have_the_calibration_size(tmp_path):
-    path = _write(tmp_path, PART)
-    _jpeg(path.parent / "region_01.jpg", (400, 300))
-    mask = tmp_path / "masks" / "part_1" / "region_01.png"
-    _jpeg(mask.with_suffix(".jpg"), (200, 150))
-    mask.write_bytes(mask.with_suffix(".jpg").read_bytes())  # a JPEG named .png: the header still tells its size
-    msg = _error(load_part, path)
-    assert msg.startswith(f"{path}: key 'region[1] (id 1).mask': the mask image region_01.png is 200x150 px, "
-                          "the 400x300 px calibration image region_01.jpg (they must match); remake the mask"), msg
-    import cv2
-    import numpy as np
-
-    cv2.imwrite(str(mask), np.zeros((300, 400), np.uint8))
-    assert load_part(path).region(1).mask.path == mask
-
-
 def test_process_exits_2_on_a_mask_outside_the_image(tmp_path):
     import shutil
     import subprocess

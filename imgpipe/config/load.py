@@ -98,31 +98,24 @@ def _header_size(path: Path) -> Optional[tuple[int, int]]:
 
 
 def _check_masks_fit(path: Path, part: Part, doc: dict[str, Any]) -> None:
-    """Each region's mask against its calibration image's size, where the image exists.
+    """Each region's rect, circle or polygon against its calibration image's size, where the image exists:
+    it must keep at least one pixel of it (what processing would otherwise find per shot).
 
-    A mask image must be exactly the calibration size; a rect, circle or
-    polygon must keep at least one pixel inside it (what processing would
-    otherwise find per shot).
+    Image masks are data files like the calibration images: their size and
+    content are checked where they are read (processing, ``masks preview``).
     """
     for idx, r in enumerate(part.regions):
-        size = _header_size(r.calibration) if r.calibration is not None and r.mask is not None else None
-        if size is None:
+        if r.mask is None or r.mask.kind == "image" or r.calibration is None:
             continue
-        key = toml_key(("regions", idx, "mask"), doc)
-        cal = f"the {size[0]}x{size[1]} px calibration image {r.calibration.name}"
-        if r.mask.kind == "image":
-            msize = _header_size(r.mask.path)
-            if msize is not None and msize != size:
-                raise ConfigError(
-                    f"{path}: key '{key}': the mask image {r.mask.path.name} is {msize[0]}x{msize[1]} px, {cal} "
-                    "(they must match); remake the mask at the calibration size"
-                )
+        size = _header_size(r.calibration)
+        if size is None:
             continue
         try:
             check_geometry(r.mask, size)
         except MaskError:
             raise ConfigError(
-                f"{path}: key '{key}': the {r.mask.kind} lies outside {cal}; expected it to keep pixels inside "
+                f"{path}: key '{toml_key(('regions', idx, 'mask'), doc)}': the {r.mask.kind} lies outside the "
+                f"{size[0]}x{size[1]} px calibration image {r.calibration.name}; expected it to keep pixels inside "
                 f"(calibration px, x right, y down, 0..{size[0] - 1} x 0..{size[1] - 1}); "
                 f"got {show_value(doc['region'][idx]['mask'])}"
             ) from None
@@ -155,9 +148,9 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None) -> Part:
     A region's ``limits = {...}`` overrides single keys of ``[processing.limits]``;
     the keys it leaves out come from there (not from the defaults).
 
-    Where a region's calibration image exists, its mask is checked against the
-    image's size (read from the header): a mask image must have that size, and a
-    rect, circle or polygon must keep at least one pixel of it. Regions may lack
+    Where a region's calibration image exists, a rect, circle or polygon mask is
+    checked against the image's size (read from its header): it must keep at
+    least one pixel of it. Regions may lack
     ``calibration`` and ``mask`` (a part being set up): see :meth:`Part.not_ready`.
     File names must stay inside the part's calibration and masks folders.
 
