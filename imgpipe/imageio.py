@@ -95,10 +95,10 @@ class Decoded:
     was_gray: bool
 
 
-def _read_bytes(path: Path) -> bytes:
+def _read_bytes(path: Path, limit: int = -1) -> bytes:
     try:
         with open(path, "rb") as f:  # read-only: inputs are never changed
-            data = f.read()
+            data = f.read(limit)
     except FileNotFoundError:
         raise ImageError(f"{path}: file not found; check the path (and the run's manifest)") from None
     except IsADirectoryError:
@@ -581,6 +581,9 @@ def read_image(
     return Decoded(image=img, full_size=full, reduction=reduction, was_gray=gray)
 
 
+_HEAD_BYTES = 1 << 20
+
+
 def image_size(path: Path | str, *, max_pixels: int = MAX_PIXELS) -> tuple[int, int]:
     """Full-resolution (width, height) px, from the header where the format allows (JPEG, PNG, TIFF, raw).
 
@@ -588,22 +591,27 @@ def image_size(path: Path | str, *, max_pixels: int = MAX_PIXELS) -> tuple[int, 
     (a caller would otherwise allocate masks of that size), as :func:`read_image` does.
     """
     path = Path(path)
-    data = _read_bytes(path)
+    data = _read_bytes(path, _HEAD_BYTES)  # the header is at the start: a 25 MB shot need not be read for it
+    whole = len(data) < _HEAD_BYTES
     ext = path.suffix.lower()
     size = None
     if data[:3] == b"\xff\xd8\xff" and ext not in RAW_EXTS:
         info = _jpeg_header(data)
+        if info is None and not whole:  # the frame header can lie past long APP segments
+            info = _jpeg_header(_read_bytes(path))
         if info is None:
             raise ImageError(f"{path}: corrupt JPEG (no valid frame header); re-shoot or re-copy it")
         size = info.size
     elif ext in RAW_EXTS:
-        size = _raw_size(data)
+        size = _raw_size(data if whole else _read_bytes(path))
     elif data[:8] == _PNG_MAGIC or _is_tiff(data):
+        if _is_tiff(data) and not whole:  # a TIFF's directory may sit at the end of the file
+            data, whole = _read_bytes(path), True
         size = _other_size(path, data, max_pixels)
     if size is not None:
         _check_size(path, size, None, max_pixels)
         return size
-    return read_image(path, allow_gray=True, data=data, max_pixels=max_pixels).full_size
+    return read_image(path, allow_gray=True, data=data if whole else _read_bytes(path), max_pixels=max_pixels).full_size
 
 
 def _raw_size(data: bytes) -> tuple[int, int] | None:

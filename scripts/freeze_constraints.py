@@ -18,10 +18,7 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
-try:
-    import tomllib
-except ImportError:  # Python 3.10
-    import tomli as tomllib
+import tomllib
 
 try:
     from packaging.requirements import Requirement

@@ -15,10 +15,7 @@ from imgpipe.camera.gphoto2 import load_gphoto2
 from imgpipe.extras import EXTRAS, MissingExtraError, missing_extra
 from imgpipe.robot.ur import _RealRtde
 
-try:
-    import tomllib
-except ImportError:  # Python 3.10
-    import tomli as tomllib
+import tomllib
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -3,8 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from imgpipe.config import MaskSpec
-from imgpipe.core.masks import MaskError, bounding_box, mask_from_image, outline, rasterize
+from imgpipe.core.masks import MaskError, MaskSpec, bounding_box, mask_from_image, outline, rasterize
 
 SIZE = (400, 300)
 
@@ -74,3 +73,62 @@ def test_outline_follows_the_rect_edge():
     m = rasterize(MaskSpec(kind="rect", rect=(10, 20, 30, 40)), SIZE)
     (c,) = outline(m)
     assert c[:, 0].min() == 10 and c[:, 0].max() == 39 and c[:, 1].min() == 20 and c[:, 1].max() == 59
+
+
+@pytest.mark.parametrize(
+    "kw, words",
+    [
+        ({"kind": "rect", "rect": (1, 2, 0, 4)}, "w > 0 and h > 0"),
+        ({"kind": "circle", "circle": (1, 2, -3)}, "r > 0"),
+        ({"kind": "polygon", "polygon": ((0, 0), (1, 1))}, "at least 3"),
+        ({"kind": "rect"}, "has no value"),
+        ({"kind": "square", "rect": (1, 2, 3, 4)}, "one of image, rect, circle, polygon"),
+    ],
+)
+def test_mask_spec_is_checked_when_built(kw, words):
+    # a notebook user building a MaskSpec by hand gets the same checks as part.toml
+    with pytest.raises(ValueError, match=words):
+        MaskSpec(**kw)
+
+
+def test_mask_spec_is_a_frozen_hashable_value():
+    a = MaskSpec(kind="polygon", polygon=((0, 0), (10, 0), (5, 8)))
+    assert a == MaskSpec(kind="polygon", polygon=((0, 0), (10, 0), (5, 8))) and hash(a) == hash(MaskSpec(kind="polygon", polygon=((0, 0), (10, 0), (5, 8))))
+    with pytest.raises(AttributeError):
+        a.kind = "rect"
+
+
+@pytest.mark.parametrize("kw", [{"kind": "rect", "rect": (math.nan, 0, 5, 5)}, {"kind": "circle", "circle": (0, 0, math.inf)},
+                                {"kind": "polygon", "polygon": ((0, 0), (1e7, 0), (0, 5))}])
+def test_mask_geometry_is_finite_and_near_the_image(kw):
+    with pytest.raises(ValueError, match=r"finite and within \+-100000 px"):
+        MaskSpec(**kw)
+
+
+def test_check_geometry_agrees_with_rasterize_near_the_border():
+    from imgpipe.core.masks import check_geometry
+
+    rng = np.random.default_rng(3)
+    w, h = SIZE
+    specs = []
+    for _ in range(150):
+        cx, cy = rng.uniform(-60, w + 60), rng.uniform(-60, h + 60)
+        r = rng.uniform(0.3, 40)
+        specs.append(MaskSpec(kind="circle", circle=(cx, cy, r)))
+        specs.append(MaskSpec(kind="rect", rect=(cx - r, cy - r, rng.uniform(0.2, 50), rng.uniform(0.2, 50))))
+        pts = tuple((cx + rng.uniform(-30, 30), cy + rng.uniform(-30, 30)) for _ in range(4))
+        specs.append(MaskSpec(kind="polygon", polygon=pts))
+    verdicts = {True: 0, False: 0}
+    for spec in specs:
+        try:
+            keeps = bool(rasterize(spec, SIZE).any())
+        except MaskError:
+            keeps = False
+        try:
+            check_geometry(spec, SIZE)
+            said = True
+        except MaskError:
+            said = False
+        assert said == keeps, spec
+        verdicts[keeps] += 1
+    assert min(verdicts.values()) > 50  # both verdicts are exercised, near the border

@@ -26,8 +26,8 @@ jobs:
     strategy:
       fail-fast: false
       matrix:
-        # requires-python is >=3.10; ur-rtde (the [robot] extra) has no wheels for 3.13 yet.
-        python: ["3.10", "3.11", "3.12"]
+        # requires-python is >=3.11; ur-rtde (the [robot] extra) has no wheels for 3.13 yet.
+        python: ["3.11", "3.12"]
     steps:
       - uses: actions/checkout@v4
 

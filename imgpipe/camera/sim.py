@@ -45,13 +45,13 @@ import numpy as np
 from imgpipe import sim
 from imgpipe.camera.base import CameraError, Shot, ShotView
 from imgpipe.camera.exif import exif_app1, insert_app1, read_exposure
-from imgpipe.config import CameraSettings, Cell, ConfigError, SimCameraOptions, load_workspace_part
+from imgpipe.config import SIM_CAMERA_FAULTS, CameraSettings, Cell, ConfigError, SimCameraOptions, load_workspace_part
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.mesh import MeshError, load_mesh
 
 __all__ = ["SimCamera", "FAULTS"]
 
-FAULTS = ("busy", "usb_reset", "timeout", "disconnect", "claim", "wrong_exposure")
+FAULTS = SIM_CAMERA_FAULTS  # their one home is the config, which checks cell.toml against it
 _FACTORY = {"autoexposuremode": "Manual", "aperture": "5.6", "shutterspeed": "1/60", "iso": "100",
             "imageformat": "Large Fine JPEG", "capturetarget": "Memory card"}
 _NOISE_SIGMA = 2.0  # grey levels; ISO 5000 on a full-frame body is visibly noisy

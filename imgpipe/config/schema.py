@@ -1,0 +1,442 @@
+"""The schema: part.toml and cell.toml as typed, validated models.
+
+Each TOML table is a frozen pydantic model here; the pure core's own option
+dataclasses (:class:`~imgpipe.core.register.Limits`,
+:class:`~imgpipe.core.qa.QAThresholds`, :class:`~imgpipe.core.masks.MaskSpec`)
+are used as field types as they are, so ``part.qa`` or ``part.limits_for(k)``
+can be handed straight to the core. To add a key, add a field (with its bounds)
+to the model of its table, and, where its type says too little, a phrase to
+:data:`EXPECT`; loading and the keyed error messages follow from the types.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from imgpipe.core.masks import MaskSpec
+from imgpipe.core.output import Aspect
+from imgpipe.core.qa import QAThresholds
+from imgpipe.core.register import Limits, ModelName
+from imgpipe.workspace import calibration_name
+
+__all__ = [
+    "CameraSettings",
+    "Limits",
+    "Processing",
+    "QAThresholds",
+    "MaskSpec",
+    "Region",
+    "Part",
+    "PartPose",
+    "PartPoseOnly",
+    "Cell",
+    "SimCameraOptions",
+    "Gphoto2Options",
+    "SimRobotOptions",
+    "URRtdeOptions",
+    "MotionOptions",
+    "DaemonOptions",
+    "UR5E_JOINT_LIMIT_RAD",
+    "SIM_CAMERA_FAULTS",
+    "SIM_ROBOT_FAULTS",
+    "PART_TABLES",
+    "PART_KEYS",
+    "INTERNAL_FIELDS",
+    "EXPECT",
+]
+
+#: UR5e joint limits, rad: every joint is +-360 deg.
+UR5E_JOINT_LIMIT_RAD = 2 * math.pi
+#: Sane ranges of poses read from files: a translation far beyond the cell is a unit slip (mm for m).
+MAX_POSE_M = 10.0
+MAX_PART_POSITION_MM = 10_000.0
+MAX_ROTATION_RAD = 2 * math.pi
+
+
+def _pose_in_range(v: Optional[tuple[float, ...]], max_t: float, unit: str) -> Optional[tuple[float, ...]]:
+    """A UR pose [x, y, z, rx, ry, rz] (or a 3-vector of translation) with sane components, else ValueError."""
+    if v is not None:
+        t, r = v[:3], v[3:]
+        if not all(abs(x) <= max_t for x in t) or not all(abs(x) <= MAX_ROTATION_RAD for x in r):
+            rot = " and rx, ry, rz within +-2*pi rad" if len(v) == 6 else ""
+            raise ValueError(f"expected x, y, z within +-{max_t:g} {unit}{rot}")
+    return v
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+
+
+# --------------------------------------------------------------------------- part
+
+
+class CameraSettings(_Model):
+    """Exposure applied (and read back) before every capture run.
+
+    Values are the camera's own choice strings, as gphoto2 lists them.
+    """
+
+    aperture: str = "22"
+    shutterspeed: str = "1/100"
+    iso: str = "5000"
+    imageformat: Optional[str] = None
+    capturetarget: Optional[str] = None
+
+    @field_validator("aperture", "shutterspeed", "iso", "imageformat", "capturetarget", mode="before")
+    @classmethod
+    def _to_str(cls, v: Any) -> Any:
+        # Let users write iso = 5000 as well as "5000".
+        return str(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v
+
+
+class Processing(_Model):
+    """``[processing]``: how every region's output is made."""
+
+    output_size: tuple[int, int] = (500, 500)
+    model: ModelName = "auto"
+    aspect: Aspect = "stretch"
+    limits: Limits = Limits()
+
+    @field_validator("output_size")
+    @classmethod
+    def _positive(cls, v: tuple[int, int]) -> tuple[int, int]:
+        if min(v) < 8 or max(v) > 8192:
+            raise ValueError("expected [width, height] in px, each 8..8192")
+        return v
+
+
+class Region(_Model):
+    """One subregion of the part: its calibration image, mask and waypoint.
+
+    ``calibration`` and ``mask`` are None while the region is being set up (a
+    part built step by step, e.g. in the workbench): such a region loads, is
+    not :attr:`ready`, and commands that need the image or the mask say so
+    per region (:meth:`Part.not_ready`).
+    """
+
+    id: int = Field(ge=1)
+    calibration: Optional[Path] = None
+    mask: Optional[MaskSpec] = None
+    #: Joint angles q1..q6, rad.
+    waypoint: Optional[tuple[float, float, float, float, float, float]] = None
+    #: TCP pose [x, y, z, rx, ry, rz] in the robot base frame: m and axis-angle rad (UR convention).
+    tcp_pose: Optional[tuple[float, float, float, float, float, float]] = None
+    limits: Optional[Limits] = None
+
+    @field_validator("waypoint")
+    @classmethod
+    def _joint_limits(cls, v: Optional[tuple[float, ...]]) -> Optional[tuple[float, ...]]:
+        if v is not None:
+            for i, q in enumerate(v):
+                if not math.isfinite(q) or abs(q) > UR5E_JOINT_LIMIT_RAD:
+                    raise ValueError(f"expected each joint within +-2*pi rad (UR5e limits); joint {i + 1} is {q} rad")
+        return v
+
+    @field_validator("tcp_pose")
+    @classmethod
+    def _tcp_range(cls, v: Optional[tuple[float, ...]]) -> Optional[tuple[float, ...]]:
+        return _pose_in_range(v, MAX_POSE_M, "m")
+
+    @property
+    def missing(self) -> tuple[str, ...]:
+        """The keys a processing-ready region has and this one lacks yet: ``calibration``, ``mask``."""
+        return tuple(k for k in ("calibration", "mask") if getattr(self, k) is None)
+
+    @property
+    def ready(self) -> bool:
+        """True when the region has both a calibration image and a mask (it can be processed)."""
+        return not self.missing
+
+
+class PartPose(_Model):
+    """Where the part sits in the robot base frame: translation, mm; rotation vector, rad.
+    (Also the type of the cell's ``[camera_pose]`` and ``[grip_offset]``.)"""
+
+    position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @field_validator("position_mm")
+    @classmethod
+    def _position_range(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return _pose_in_range(v, MAX_PART_POSITION_MM, "mm")
+
+    @field_validator("rotvec_rad")
+    @classmethod
+    def _rotation_range(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(abs(x) <= MAX_ROTATION_RAD for x in v):
+            raise ValueError("expected rx, ry, rz within +-2*pi rad")
+        return v
+
+
+class Part(_Model):
+    """A part definition: ``calibration/part_<N>/part.toml``."""
+
+    id: int = Field(ge=1)
+    name: str = ""
+    camera: CameraSettings = CameraSettings()
+    processing: Processing = Processing()
+    qa: QAThresholds = QAThresholds()
+    pose: Optional[PartPose] = None
+    #: The part's mesh (STL, PLY or OBJ; mm, part frame), resolved against calibration/part_<N>/.
+    mesh: Optional[Path] = None
+    #: For `imgpipe plan` and the workbench: JSON face selections to inspect / leave out, relative to
+    #: calibration/part_<N>/ (a select file may carry its own "exclude" list).
+    select: Optional[str] = None
+    exclude: Optional[str] = None
+    regions: tuple[Region, ...] = ()
+    #: The part.toml this was read from.
+    source: Path
+    #: calibration/part_<N>/ and masks/part_<N>/.
+    calibration_dir: Path
+    masks_dir: Path
+
+    def region(self, region_id: int) -> Region:
+        for r in self.regions:
+            if r.id == region_id:
+                return r
+        raise KeyError(region_id)
+
+    def limits_for(self, region_id: int) -> Limits:
+        r = self.region(region_id)
+        return r.limits or self.processing.limits
+
+    def ready_regions(self) -> tuple[Region, ...]:
+        """The regions with both a calibration image and a mask, in file order (see :attr:`Region.ready`)."""
+        return tuple(r for r in self.regions if r.ready)
+
+    def not_ready(self, region_id: int) -> Optional[str]:
+        """Why region ``region_id`` cannot be processed yet, as one line naming the file and the key; None if it can.
+
+        For example ``calibration/part_1/part.toml: key 'region[2] (id 3).mask': not set yet; draw the
+        region's mask (imgpipe ui) or set mask = "<file>.png" | {rect|circle|polygon = ...}``.
+        """
+        r = self.region(region_id)
+        if r.ready:
+            return None
+        idx = self.regions.index(r)
+        what = r.missing[0]
+        todo = _TODO[what].format(folder=f"{self.calibration_dir.parent.name}/{self.calibration_dir.name}/")
+        more = f" (and {r.missing[1]})" if len(r.missing) > 1 else ""
+        return f"{self.source}: key 'region[{idx + 1}] (id {r.id}).{what}': not set yet{more}; {todo}"
+
+    def calibration_target(self, region_id: int) -> Path:
+        """Where region ``region_id``'s calibration image is, or is to be written: its ``calibration``,
+        else the workspace's default name (``region_<kk>.jpg``) in the part's calibration folder."""
+        r = self.region(region_id)
+        return r.calibration if r.calibration is not None else self.calibration_dir / calibration_name(region_id)
+
+
+#: What to do about a region key that is not set yet.
+_TODO = {
+    "calibration": 'name the region\'s calibration image (calibration = "<file>.jpg" in {folder})',
+    "mask": 'draw the region\'s mask (imgpipe ui) or set mask = "<file>.png" | {{rect|circle|polygon = ...}}',
+}
+
+
+# --------------------------------------------------------------------------- cell
+
+
+#: The faults the sim camera can inject (imgpipe.camera.sim), by name: the one list, checked here.
+SIM_CAMERA_FAULTS = ("busy", "usb_reset", "timeout", "disconnect", "claim", "wrong_exposure")
+#: The faults the sim robot can inject (imgpipe.robot.sim).
+SIM_ROBOT_FAULTS = ("protective_stop", "emergency_stop", "connection_lost", "not_remote")
+
+
+def _check_faults(v: dict[str, list[int]], known: tuple[str, ...], what: str) -> dict[str, list[int]]:
+    for k, idx in v.items():
+        if k not in known:
+            raise ValueError(f"unknown fault '{k}'; expected one of {', '.join(known)}")
+        if any(i < 0 for i in idx):
+            raise ValueError(f"fault '{k}': expected 0-based {what} indices >= 0")
+    return v
+
+
+class SimCameraOptions(_Model):
+    seed: int = 0
+    #: Image size, px: up to twice the real sensor's (6240x4160), as the sim allocates it per shot.
+    width: int = Field(6240, ge=64, le=12480)
+    height: int = Field(4160, ge=64, le=8320)
+    #: Per-shot delay, s, like a real body's exposure + write + download.
+    delay_s: float = Field(0.0, ge=0, le=60)
+    jpeg_quality: int = Field(92, ge=50, le=100)
+    #: Fault injection for tests: fault name (:data:`SIM_CAMERA_FAULTS`) -> list of 0-based shot indices.
+    faults: dict[str, list[int]] = Field(default_factory=dict)
+
+    #: What the sim camera draws: "flat" (a synthetic texture through a homography) or "mesh"
+    #: (the digital twin: the part's [part] mesh rendered at the robot's actual pose).
+    scene: Literal["flat", "mesh"] = "flat"
+    #: Seeded defects per part on the mesh scene.
+    defects: int = Field(24, ge=0, le=255)
+
+    @field_validator("faults")
+    @classmethod
+    def _fault_names(cls, v: dict[str, list[int]]) -> dict[str, list[int]]:
+        return _check_faults(v, SIM_CAMERA_FAULTS, "shot")
+
+
+class Gphoto2Options(_Model):
+    #: Pick a camera by model name or port ("usb:001,004"); empty = auto-detect.
+    model: str = ""
+    port: str = ""
+    #: Delete the camera's copy (card or RAM) after a verified download.
+    delete_after_download: bool = True
+    event_timeout_s: float = Field(15.0, gt=0, le=600)
+    retries: int = Field(5, ge=0, le=100)
+    backoff_s: float = Field(0.5, ge=0, le=60)
+
+
+class SimRobotOptions(_Model):
+    seed: int = 0
+    #: Repeatability error, 1-sigma per axis: translation mm, rotation deg.
+    repeatability_mm: tuple[float, float, float] = (1.5, 1.5, 0.3)
+    repeatability_deg: tuple[float, float, float] = (0.05, 0.05, 0.8)
+    #: Scale simulated motion time (0 = instantaneous, 1 = real time).
+    time_scale: float = Field(0.0, ge=0, le=100)
+    #: Fault injection: fault name -> 0-based move indices (protective_stop, emergency_stop,
+    #: connection_lost, not_remote).
+    faults: dict[str, list[int]] = Field(default_factory=dict)
+    #: Where the repeatability error lives. "gripper": the joints arrive exactly (a real UR repeats
+    #: to 0.03 mm) and the part slips in the gripper / stage, so only tcp_pose() (camera relative
+    #: to the part) carries the error. "arm": joints() = IK of the perturbed pose.
+    error_source: Literal["gripper", "arm"] = "gripper"
+    #: Joint angles, rad, the simulated arm starts at.
+    start_joints: tuple[float, float, float, float, float, float] = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
+
+    @field_validator("repeatability_mm", "repeatability_deg")
+    @classmethod
+    def _nonneg(cls, v: tuple[float, float, float], info: Any) -> tuple[float, float, float]:
+        top = 50.0 if info.field_name == "repeatability_mm" else 10.0  # mm / deg: beyond that it is not slop
+        if any(not math.isfinite(x) or x < 0 or x > top for x in v):
+            raise ValueError(f"expected three 1-sigma values >= 0 and <= {top:g} (x, y, z in the tool frame)")
+        return v
+
+    @field_validator("start_joints")
+    @classmethod
+    def _start_joint_limits(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if not all(abs(q) <= UR5E_JOINT_LIMIT_RAD for q in v):
+            raise ValueError("expected each joint within +-2*pi rad (UR5e limits)")
+        return v
+
+    @field_validator("faults")
+    @classmethod
+    def _fault_names(cls, v: dict[str, list[int]]) -> dict[str, list[int]]:
+        return _check_faults(v, SIM_ROBOT_FAULTS, "move")
+
+
+class URRtdeOptions(_Model):
+    host: str = ""
+    #: RTDE update rate; a UR e-Series controller runs at most 500 Hz.
+    frequency_hz: float = Field(500.0, gt=0, le=500)
+    reconnect_attempts: int = Field(3, ge=0, le=100)
+    #: Pause, s, before reconnect attempt k (k = 1, 2, ...) is k * reconnect_backoff_s.
+    reconnect_backoff_s: float = Field(1.0, ge=0, le=60)
+    #: Also use the dashboard server (port 29999) to check remote control.
+    dashboard: bool = True
+
+
+class MotionOptions(_Model):
+    """Conservative defaults: a real robot is near people."""
+
+    speed_rad_s: float = Field(0.25, gt=0, le=3.14)
+    accel_rad_s2: float = Field(0.5, gt=0, le=40)
+    settle_s: float = Field(0.5, ge=0, le=60)
+    joint_tol_rad: float = Field(0.002, gt=0, le=0.5)
+    blend_m: float = Field(0.0, ge=0, le=1)
+    #: Camera TCP in the tool0 (flange) frame, UR pose [x, y, z, rx, ry, rz] (m, rad).
+    #: None: the real robot keeps the TCP set on its pendant; the sim uses tool0.
+    tcp_offset: Optional[tuple[float, float, float, float, float, float]] = None
+
+    @field_validator("tcp_offset")
+    @classmethod
+    def _offset_range(cls, v: Optional[tuple[float, ...]]) -> Optional[tuple[float, ...]]:
+        return _pose_in_range(v, 2.0, "m")  # a camera on the flange: well within 2 m of it
+
+
+class DaemonOptions(_Model):
+    host: str = "127.0.0.1"
+    port: int = Field(5077, ge=1, le=65535)
+    token: Optional[str] = None
+    #: Faults still raised by the camera backend (busy, usb, timeout, disconnect) are retried this often per shot.
+    retries: int = Field(2, ge=0, le=10)
+    #: First pause before such a retry, s (doubles each time).
+    backoff_s: float = Field(1.0, ge=0, le=60)
+
+
+class Cell(_Model):
+    """The cell definition: ``cell.toml`` at the workspace root."""
+
+    camera: Literal["sim", "gphoto2"]
+    robot: Literal["sim", "ur_rtde"]
+    sim_camera: SimCameraOptions = SimCameraOptions()
+    gphoto2: Gphoto2Options = Gphoto2Options()
+    sim_robot: SimRobotOptions = SimRobotOptions()
+    ur_rtde: URRtdeOptions = URRtdeOptions()
+    motion: MotionOptions = MotionOptions()
+    daemon: DaemonOptions = DaemonOptions()
+    #: Where the cell's fixture puts a part, robot base frame (``imgpipe plan``'s reachability);
+    #: a part's own ``[part.pose]`` in part.toml wins.
+    part_pose: Optional[PartPose] = None
+    #: Cell layout: "camera_on_arm" (automated cell: camera at the TCP, part at the part pose) or
+    #: "part_in_gripper" (manual cell: camera fixed at [camera_pose], part at the TCP and [grip_offset]).
+    mount: Optional[Literal["camera_on_arm", "part_in_gripper"]] = None
+    #: part_in_gripper: the fixed camera's optical frame (OpenCV: z forward) in the robot base frame.
+    camera_pose: Optional[PartPose] = None
+    #: part_in_gripper: the part frame in the TCP frame (where the gripper holds the part).
+    grip_offset: Optional[PartPose] = None
+    source: Optional[Path] = None
+
+    @model_validator(mode="after")
+    def _host(self) -> "Cell":
+        if self.robot == "ur_rtde" and not self.ur_rtde.host:
+            raise ValueError("robot = 'ur_rtde' needs [ur_rtde] host = '<robot IP>'")
+        return self
+
+
+
+# --------------------------------------------------------------------------- how part.toml maps onto Part
+
+#: Top-level tables of part.toml besides [part] and [[region]]; each fills the Part field of its name.
+PART_TABLES = ("camera", "processing", "qa")
+#: Fields the loader fills in, never written by users.
+INTERNAL_FIELDS = frozenset({"source", "calibration_dir", "masks_dir"})
+#: Part fields written in the [part] table: every field that is not a table, the regions or internal.
+PART_KEYS = tuple(f for f in Part.model_fields if f not in PART_TABLES and f != "regions" and f not in INTERNAL_FIELDS)
+
+
+class PartPoseOnly(_Model):
+    """Just ``[part.pose]`` of a part.toml (see :func:`imgpipe.config.read_part_pose`)."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+    pose: Optional[PartPose] = None
+    mesh: Optional[str] = None
+    select: Optional[str] = None
+    exclude: Optional[str] = None
+
+
+#: What a key expects, in words, where the type alone says too little: (model class name, field) -> phrase.
+EXPECT: dict[tuple[str, str], str] = {
+    ("Part", "id"): "the part number, an integer >= 1 (the N of calibration/part_<N>/)",
+    ("Part", "name"): "a name in quotes",
+    ("Region", "id"): "the region number, an integer >= 1, unique in the part",
+    ("Region", "calibration"): "the calibration image file name in quotes, relative to calibration/part_<N>/",
+    ("Region", "mask"): "a mask image file name in quotes (in masks/part_<N>/) or {rect|circle|polygon = ...}",
+    ("Region", "waypoint"): "6 joint angles [q1, q2, q3, q4, q5, q6] in rad",
+    ("Region", "tcp_pose"): "[x, y, z, rx, ry, rz]: m and axis-angle rad, robot base frame",
+    ("Region", "limits"): "a table of registration limits like [processing.limits], e.g. {max_shift_px = 800}",
+    ("MaskSpec", "rect"): "[x, y, w, h] in calibration-image px, w > 0 and h > 0",
+    ("MaskSpec", "circle"): "[cx, cy, r] in calibration-image px, r > 0",
+    ("MaskSpec", "polygon"): "[[x, y], ...] with at least 3 points, calibration-image px",
+    ("CameraSettings", "aperture"): 'the camera\'s own choice in quotes, e.g. aperture = "22"',
+    ("CameraSettings", "shutterspeed"): 'the camera\'s own choice in quotes, e.g. shutterspeed = "1/100"',
+    ("CameraSettings", "iso"): 'the camera\'s own choice in quotes, e.g. iso = "5000"',
+    ("Processing", "output_size"): "[width, height] in px, each 8..8192",
+    ("PartPose", "position_mm"): "[x, y, z] in mm, robot base frame",
+    ("PartPose", "rotvec_rad"): "[rx, ry, rz], a rotation vector in rad",
+    ("Part", "mesh"): "the part's mesh file name in quotes (STL, PLY or OBJ, mm), relative to calibration/part_<N>/",
+    ("Cell", "mount"): '"camera_on_arm" (camera at the TCP, part at the part pose) or "part_in_gripper" '
+                       "(camera at [camera_pose], part at the TCP and [grip_offset])",
+}
