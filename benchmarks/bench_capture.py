@@ -21,8 +21,11 @@ import pytest
 
 from imgpipe import demo
 from imgpipe.capture import calibrate
-from imgpipe.capture import runner as capture
+from imgpipe.capture import engine as capture
+from imgpipe.capture.devices import devices
+from imgpipe.capture.journal import Journal
 from imgpipe.config import edit_toml
+from imgpipe.dataset import live as live_processing
 from imgpipe.config import load_workspace_cell
 
 #: s per shot of a Canon EOS 6D Mark II over USB: exposure, card/RAM write, JPEG download.
@@ -35,7 +38,7 @@ OVERHEAD_TARGET_S = 0.050
 def full_ws(tmp_path_factory):
     ws = demo.write_workspace(tmp_path_factory.mktemp("cell"), delay_s=0.0)
     cell = load_workspace_cell(ws)
-    with capture.devices(cell, ws, use_daemon=False) as dev:
+    with devices(cell, ws, use_daemon=False) as dev:
         calibrate.run_calibration(ws, 1, robot=dev.robot, camera=dev.camera, cell=cell)
     with edit_toml(ws.cell_toml) as doc:
         doc["sim_camera"]["delay_s"] = REALISTIC_DELAY_S
@@ -48,27 +51,28 @@ def test_process_lag_after_last_shot(benchmark, full_ws):
     out = {}
 
     def run():
-        with capture.devices(cell, ws, use_daemon=False) as dev:
+        with devices(cell, ws, use_daemon=False) as dev:
             plan = capture.plan_capture(ws, 1, cell=cell)
-            out["res"] = capture.Runner(plan, robot=dev.robot, camera=dev.camera, workspace=ws, process=True, reshoot=0).run()
+            engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter())
+            out["live"] = live_processing.attach(engine, workspace=ws, reshoot=0)
+            out["res"] = engine.run()
 
     benchmark.pedantic(run, rounds=1, iterations=1)
-    res = out["res"]
-    assert res.processed is not None and len(res.processed.rows) == 23
-    lag = res.processed_t - res.last_shot_t
+    res, live = out["res"], out["live"]
+    assert live.processed is not None and len(live.processed.rows) == 23
+    lag = live.processed_t - res.last_shot_t
     shoot = statistics.median(s.timing["shoot"] for s in res.steps)
     benchmark.extra_info.update({
         "lag_s": lag, "lag_target_s": LAG_TARGET_S, "lag_over_target": lag / LAG_TARGET_S,
         "shot_period_s": shoot, "lag_over_shot_period": lag / shoot, "delay_s": REALISTIC_DELAY_S,
-        "statuses": {k: sum(1 for r in res.processed.rows if r["status"] == k) for k in ("ok", "flagged", "quarantined")},
+        "statuses": {k: sum(1 for r in live.processed.rows if live_processing.result_fields(r)[1] == k)
+                     for k in ("ok", "flagged", "quarantined")},
     })
     print(f"\nprocessing done {lag:.2f} s after the last shot (target {LAG_TARGET_S} s) = "
           f"{lag / shoot:.2f}x one shot period ({shoot:.2f} s)")
 
 
 def test_runner_overhead_per_waypoint(benchmark, tmp_path):
-    from imgpipe.capture.journal import Journal
-
     ws = demo.write_workspace(tmp_path / "small", size=(390, 260))
     cell = load_workspace_cell(ws)
     # Reference: one fsynced journal append on the same disk.
@@ -82,9 +86,9 @@ def test_runner_overhead_per_waypoint(benchmark, tmp_path):
     overheads = []
 
     def run():
-        with capture.devices(cell, ws, use_daemon=False) as dev:
+        with devices(cell, ws, use_daemon=False) as dev:
             plan = capture.plan_capture(ws, 1, cell=cell)
-            res = capture.Runner(plan, robot=dev.robot, camera=dev.camera, workspace=ws).run()
+            res = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter()).run()
         overheads.extend(s.overhead_s for s in res.steps)
 
     benchmark.pedantic(run, rounds=3, iterations=1, warmup_rounds=1)

@@ -231,12 +231,12 @@ def ground_truth_errors(ws: Workspace, part: int, run: str) -> dict[int, float]:
     chosen = select_shots(Journal(run_dir).records())
     rows = {r["file"]: r for r in read_manifest_csv(ws.dataset_dir(part, run) / DATASET_MANIFEST_NAME)}
     out = {}
-    for region, rec in chosen.items():
-        row = rows.get(rec["file"])
-        H_true = (rec.get("exif") or {}).get("sim_H")
+    for region, sel in chosen.items():
+        row = rows.get(sel.shot.file)
+        H_true = (sel.shot.exif or {}).get("sim_H")
         if not row or not row.get("matrix") or not H_true:
             continue
-        size = image_size(run_dir / rec["file"])
+        size = image_size(run_dir / sel.shot.file)
         out[region] = synth.corner_error(np.array(json.loads(row["matrix"])), np.array(json.loads(H_true)), size)
     return out
 
@@ -247,6 +247,8 @@ class DemoResult:
     created: bool
     calibration: Any = None
     capture: Any = None
+    #: The processed dataset (process_run's result), when the capture ran.
+    processed: Any = None
     dataset_dir: Optional[Path] = None
     counts: dict[str, int] = field(default_factory=dict)
     #: region -> mean corner error, px, vs the simulator's true pose error (sim only).
@@ -269,8 +271,10 @@ def run_demo(
     An empty (or new) workspace folder gets the demo workspace written first.
     """
     from imgpipe.capture import calibrate
-    from imgpipe.capture import runner as capture
+    from imgpipe.capture import engine as capture
+    from imgpipe.capture.devices import devices
     from imgpipe.config import ConfigError
+    from imgpipe.dataset import live as live_processing
 
     created = False
     if not ws.cell_toml.exists():
@@ -284,7 +288,7 @@ def run_demo(
     res = DemoResult(workspace=ws.root, created=created)
     cell = load_workspace_cell(ws)
     t0 = time.perf_counter()
-    with capture.devices(cell, ws, on_open=(lambda d: on_open(cell, d)) if on_open else None) as dev:
+    with devices(cell, ws, on_open=(lambda d: on_open(cell, d)) if on_open else None) as dev:
         res.calibration = calibrate.run_calibration(
             ws, part, robot=dev.robot, camera=dev.camera, daemon=dev.daemon, cell=cell, only_missing=True,
             progress=progress, confirm=confirm, yes=yes,
@@ -294,13 +298,16 @@ def run_demo(
         if res.calibration is not None and res.calibration.fault:
             return res
         plan = capture.plan_capture(ws, part, cell=cell)
-        res.capture = capture.Runner(
-            plan, robot=dev.robot, camera=dev.camera, daemon=dev.daemon, workspace=ws, process=True, reshoot=reshoot,
-            progress=progress, confirm=confirm, yes=yes,
-        ).run()
+        engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
+                                       options=capture.RunOptions(yes=yes, confirm=confirm))
+        if progress is not None:
+            engine.subscribe(progress)
+        live = live_processing.attach(engine, workspace=ws, reshoot=reshoot)
+        res.capture = engine.run()
+        res.processed = live.processed
         res.seconds["capture"] = time.perf_counter() - t1
     res.dataset_dir = ws.dataset_dir(part, plan.run)
-    processed = res.capture.processed
+    processed = res.processed
     if processed is not None:
         for r in processed.rows:
             res.counts[r["status"]] = res.counts.get(r["status"], 0) + 1

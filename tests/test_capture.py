@@ -11,7 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from imgpipe.capture import runner as cap
+from imgpipe.capture import engine as cap
+from imgpipe.capture.events import Moving
+from imgpipe.capture.shots import ShotService
+from imgpipe.dataset import live as live_processing
 from imgpipe import demo
 from imgpipe.camera.sim import SimCamera
 from imgpipe.config import ConfigError, edit_toml
@@ -40,6 +43,20 @@ def devices(ws):
     cam = SimCamera(cell.sim_camera)
     cam.open()
     return cell, robot, cam
+
+
+def engine(plan, robot, cam, *, ws=None, processor=None, reshoot=1, progress=None, **options):
+    """The engine with an in-process camera; with ``processor``: live processing (and reshoot) through it."""
+    e = cap.CaptureEngine(plan, robot=robot, shooter=ShotService(cam), options=cap.RunOptions(**options))
+    if progress is not None:
+        e.subscribe(progress)
+    if processor is not None:
+        live_processing.attach(e, workspace=ws, reshoot=reshoot, processor=processor)
+    return e
+
+
+def run(plan, robot, cam, **kw):
+    return engine(plan, robot, cam, **kw).run()
 
 
 class Spy:
@@ -92,7 +109,7 @@ def test_capture_records_the_actual_pose_at_each_shot(tmp_path):
     cell, robot, cam = devices(ws)
     spy = Spy(robot)
     plan = cap.plan_capture(ws, 1, cell=cell, run="r1")
-    res = cap.Runner(plan, robot=spy, camera=cam, workspace=ws).run()
+    res = run(plan, spy, cam)
     assert res.ok and res.missing == [] and spy.moves == 3
     shots = Journal(plan.run_dir).records("shot")
     part = load_workspace_part(ws, 1)
@@ -123,7 +140,7 @@ def test_protective_stop_keeps_shots_and_resume_shoots_only_the_missing(tmp_path
     ws = tiny_ws(tmp_path, 4, faults={"protective_stop": [2]})
     cell, robot, cam = devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="f")
-    res = cap.Runner(plan, robot=robot, camera=cam, workspace=ws).run()
+    res = run(plan, robot, cam)
     assert res.fault["kind"] == "protective_stop" and res.fault["region"] == 3
     assert res.missing == [3, 4] and not res.ok
     recs = Journal(plan.run_dir).records()
@@ -139,7 +156,7 @@ def test_protective_stop_keeps_shots_and_resume_shoots_only_the_missing(tmp_path
     plan2 = cap.plan_capture(ws, 1, cell=cell, resume="latest")
     assert plan2.run == "f" and plan2.regions == [3, 4] and plan2.done == [1, 2]
     spy = Spy(robot)
-    res2 = cap.Runner(plan2, robot=spy, camera=cam, workspace=ws).run()
+    res2 = run(plan2, spy, cam)
     assert res2.ok and spy.moves == 2
     assert [m["region"] for m in res2.manifest["shots"]] == [1, 2, 3, 4]
     after = {p.name: p.stat().st_mtime_ns for p in plan.run_dir.glob("region_*.jpg")}
@@ -154,7 +171,7 @@ def test_a_wrong_exposure_stops_the_run_and_the_shot_is_not_used(tmp_path):
     cam = SimCamera(cell.sim_camera.model_copy(update={"faults": {"wrong_exposure": [1]}}))
     cam.open()
     plan = cap.plan_capture(ws, 1, cell=cell)
-    res = cap.Runner(plan, robot=robot, camera=cam, workspace=ws).run()
+    res = run(plan, robot, cam)
     assert res.fault["kind"] == "camera_settings" and "iso" in res.fault["message"]
     assert res.missing == [2, 3]
     rej = Journal(plan.run_dir).records("reject")
@@ -169,7 +186,7 @@ def test_arrival_is_checked_against_the_joint_tolerance(tmp_path):
     tol = cell.motion.joint_tol_rad
     spy = Spy(robot, joint_offset=1.5 * tol)  # the arm stopped short of every waypoint
     plan = cap.plan_capture(ws, 1, cell=cell)
-    res = cap.Runner(plan, robot=spy, camera=cam, workspace=ws).run()
+    res = run(plan, spy, cam)
     assert res.fault["kind"] == "not_arrived" and res.missing == [1, 2]
     assert Journal(plan.run_dir).records("shot") == []
 
@@ -180,16 +197,16 @@ def test_a_real_robot_moves_only_after_confirmation(tmp_path, monkeypatch):
     plan = cap.plan_capture(ws, 1, cell=cell)
     real = Spy(robot, is_real=True)
     with pytest.raises(cap.NotConfirmed):
-        cap.Runner(plan, robot=real, camera=cam).run()
+        run(plan, real, cam)
     with pytest.raises(cap.NotConfirmed):
-        cap.Runner(plan, robot=real, camera=cam, confirm=lambda p: False).run()
+        run(plan, real, cam, confirm=lambda p: False)
     assert real.moves == 0 and not real.armed and not plan.run_dir.exists()
     # The CLI's prompt refuses when stdin is not a terminal.
     from imgpipe.cli import capture as cli
 
     monkeypatch.setattr("sys.stdin.isatty", lambda: False)
     assert cli._confirm(plan) is False
-    res = cap.Runner(plan, robot=real, camera=cam, yes=True).run()
+    res = run(plan, real, cam, yes=True)
     assert res.ok and real.armed and real.moves == 2
 
 
@@ -232,7 +249,7 @@ def test_reshoot_retakes_a_quarantined_region_and_the_manifest_uses_the_retake(t
     spy = Spy(robot)
     plan = cap.plan_capture(ws, 1, cell=cell, run="rs")
     proc = FakeProcessor({(2, 1)})
-    res = cap.Runner(plan, robot=spy, camera=cam, workspace=ws, processor=proc, reshoot=1).run()
+    res = run(plan, spy, cam, ws=ws, processor=proc, reshoot=1)
     assert res.ok and spy.moves == 4 and proc.seen == [(1, 1), (2, 1), (3, 1), (2, 2)]
     recs = Journal(plan.run_dir).records()
     assert [(r["region"], r["attempt"]) for r in recs if r["event"] == "shot"] == [(1, 1), (2, 1), (3, 1), (2, 2)]
@@ -246,7 +263,7 @@ def test_reshoot_gives_up_after_k_attempts(tmp_path):
     cell, robot, cam = devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell)
     proc = FakeProcessor({(1, a) for a in range(1, 5)})
-    res = cap.Runner(plan, robot=robot, camera=cam, workspace=ws, processor=proc, reshoot=2).run()
+    res = run(plan, robot, cam, ws=ws, processor=proc, reshoot=2)
     assert proc.seen == [(1, 1), (2, 1), (1, 2), (1, 3)]
     assert res.quarantined == [1] and res.missing == [] and not res.ok
     # The manifest still lists the region (its last attempt), flagged as rejected.
@@ -257,7 +274,6 @@ def test_reshoot_gives_up_after_k_attempts(tmp_path):
 def test_cli_refuses_to_move_a_real_robot_without_a_terminal_or_yes(tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
-    import imgpipe.robot
     from imgpipe.cli import app
 
     ws = tiny_ws(tmp_path, 2)
@@ -267,7 +283,7 @@ def test_cli_refuses_to_move_a_real_robot_without_a_terminal_or_yes(tmp_path, mo
         made.append(Spy(SimRobot(cell.sim_robot), is_real=True))
         return made[-1]
 
-    monkeypatch.setattr(imgpipe.robot, "make_robot", make_robot)
+    monkeypatch.setattr("imgpipe.capture.devices.make_robot", make_robot)
     r = CliRunner().invoke(app, ["capture", "--part", "1", "-w", str(ws.root)], input="y\n")
     assert r.exit_code == 1 and "nothing moved" in r.output and "REAL ROBOT" in r.output
     assert made[0].moves == 0 and not made[0].armed
@@ -284,7 +300,7 @@ def test_sigterm_finishes_the_step_in_flight_then_stops_resumably(tmp_path):
     plan = cap.plan_capture(ws, 1, cell=cell, run="t")
 
     def progress(ev):
-        if ev["event"] == "move" and ev["region"] == 2:  # mid-step: the move to region 2 is under way
+        if isinstance(ev, Moving) and ev.region == 2:  # mid-step: the move to region 2 is under way
             os.kill(os.getpid(), signal.SIGTERM)
 
     outside = []
@@ -294,7 +310,7 @@ def test_sigterm_finishes_the_step_in_flight_then_stops_resumably(tmp_path):
 
     before = signal.signal(signal.SIGTERM, handler)
     try:
-        res = cap.Runner(plan, robot=robot, camera=cam, workspace=ws, progress=progress).run()
+        res = run(plan, robot, cam, progress=progress)
         assert signal.getsignal(signal.SIGTERM) is handler and not outside  # the runner's own, then restored
     finally:
         signal.signal(signal.SIGTERM, before)
@@ -304,5 +320,5 @@ def test_sigterm_finishes_the_step_in_flight_then_stops_resumably(tmp_path):
     assert any(r["event"] == "fault" and r["kind"] == "interrupted" for r in recs)
     assert res.missing == [3, 4]
     cell, robot, cam = devices(ws)
-    res2 = cap.Runner(cap.plan_capture(ws, 1, cell=cell, resume="t"), robot=robot, camera=cam, workspace=ws).run()
+    res2 = run(cap.plan_capture(ws, 1, cell=cell, resume="t"), robot, cam)
     assert res2.ok and [m["region"] for m in res2.manifest["shots"]] == [1, 2, 3, 4]

@@ -133,7 +133,7 @@ def test_validation_joint_limits_missing_and_duplicates(tmp_path):
     r = CliRunner().invoke(app, ["waypoints", "validate", "--part", "1", "-w", str(ws.root)])
     assert r.exit_code == 2
     # The capture planner refuses the same part.
-    from imgpipe.capture import runner as capture
+    from imgpipe.capture import engine as capture
 
     with pytest.raises(ConfigError, match="no waypoint"):
         capture.plan_capture(ws, 1)

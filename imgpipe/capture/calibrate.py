@@ -20,10 +20,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
-from imgpipe.capture.runner import Plan, Runner, RunResult, Step, default_run_name, journal_state
-from imgpipe.config import Cell, ConfigError, edit_toml
+from imgpipe.camera import make_camera
+from imgpipe.capture import waypoints
+from imgpipe.capture.engine import CaptureEngine, CaptureResult, Plan, RunOptions, Step, default_run_name
+from imgpipe.capture.events import Event
+from imgpipe.capture.journal import Journal, region_states, select_shots
+from imgpipe.capture.shots import ShotService
+from imgpipe.config import Cell, ConfigError, edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.workspace import Workspace
-from imgpipe.config import load_workspace_part, load_workspace_cell
 
 __all__ = ["CalibrationResult", "plan_calibration", "run_calibration", "missing_calibration", "install"]
 
@@ -33,7 +37,7 @@ _STAGING = ".incoming-"
 @dataclass
 class CalibrationResult:
     part: int
-    run: Optional[RunResult] = None
+    run: Optional[CaptureResult] = None
     #: Regions whose calibration image was (re)written.
     installed: list[int] = field(default_factory=list)
     backup_dir: Optional[Path] = None
@@ -75,8 +79,6 @@ def plan_calibration(
     An unfinished calibration (a staging folder) is resumed: its regions already
     shot are not shot again.
     """
-    from imgpipe.capture import waypoints
-
     cell = cell or load_workspace_cell(ws)
     part = load_workspace_part(ws, part_id)
     waypoints.check(part)
@@ -91,7 +93,7 @@ def plan_calibration(
     staging = _staging_dirs(ws, part_id)
     if staging:
         run_dir = staging[-1]
-        state = journal_state(_records(run_dir))
+        state = region_states(Journal(run_dir).read())
         resume = True
     else:
         if not wanted:
@@ -101,24 +103,18 @@ def plan_calibration(
     steps, done = [], []
     for i in wanted:
         st = state.get(i)
-        if st and st["kept"]:
+        if st and st.kept:
             done.append(i)
             continue
         r = part.region(i)
-        attempt = (st["attempts"] if st else 0) + 1
+        attempt = (st.attempts if st else 0) + 1
         stem = Path(r.calibration).stem if attempt == 1 else f"{Path(r.calibration).stem}_a{attempt}"
         steps.append(Step(i, tuple(r.waypoint), r.tcp_pose, stem, attempt))
     if resume:
         # Whatever was shot into the staging folder before also gets installed.
-        done = sorted(set(done) | {i for i, s in state.items() if s["kept"]})
+        done = sorted(set(done) | {i for i, s in state.items() if s.kept})
     return Plan(part=part, run=run_dir.name.removeprefix(_STAGING), run_dir=run_dir, steps=steps,
                 motion=cell.motion, kind="calibrate", done=done, resume=resume)
-
-
-def _records(run_dir: Path) -> list[dict]:
-    from imgpipe.capture.journal import Journal
-
-    return Journal(run_dir).records()
 
 
 def run_calibration(
@@ -131,7 +127,7 @@ def run_calibration(
     cell: Optional[Cell] = None,
     only_missing: bool = False,
     regions: Optional[Sequence[int]] = None,
-    progress: Optional[Callable[[dict], None]] = None,
+    progress: Optional[Callable[[Event], None]] = None,
     confirm: Optional[Callable[[Plan], bool]] = None,
     yes: bool = False,
     plan: Optional[Plan] = None,
@@ -148,8 +144,6 @@ def run_calibration(
     own_camera = None
     if camera is None and plan.steps and cell.camera == "sim":
         # The daemon writes into capture/; a sim camera can simply be opened here as well.
-        from imgpipe.camera import make_camera
-
         camera = own_camera = make_camera(cell, workspace=ws)
         camera.open()
     if camera is None and plan.steps:
@@ -160,8 +154,11 @@ def run_calibration(
     res = CalibrationResult(part_id)
     try:
         if plan.steps:
-            res.run = Runner(plan, robot=robot, camera=camera, progress=progress, confirm=confirm, yes=yes,
-                             render_view=False, workspace=ws).run()
+            engine = CaptureEngine(plan, robot=robot, shooter=ShotService(camera),
+                                   options=RunOptions(yes=yes, confirm=confirm, render_view=False))
+            if progress is not None:
+                engine.subscribe(progress)
+            res.run = engine.run()
             if res.run.fault:
                 return res
     finally:
@@ -173,17 +170,15 @@ def run_calibration(
 
 def install(ws: Workspace, plan: Plan, res: CalibrationResult) -> None:
     """Move the staged calibration images into place (backing up what they replace) and record them in part.toml."""
-    from imgpipe.capture.journal import select_shots
-
     part = plan.part
     part_dir = ws.part_dir(part.id)
-    chosen = select_shots(_records(plan.run_dir))
+    chosen = select_shots(Journal(plan.run_dir).read())
     stamp = plan.run
     backup = part_dir / f"backup-{stamp}"
     new_names: dict[int, str] = {}
-    for region, rec in sorted(chosen.items()):
+    for region, sel in sorted(chosen.items()):
         old = Path(part.region(region).calibration)
-        files = [f["file"] for f in rec.get("files") or [{"file": rec["file"]}]]
+        files = [f["file"] for f in sel.shot.files or [{"file": sel.shot.file}]]
         targets = [part_dir / (old.stem + Path(f).suffix) for f in files]
         for t in {old, *targets}:
             if t.exists():

@@ -45,13 +45,13 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
-from imgpipe.camera import Camera, CameraError, ShotView, capture_with_retries, make_camera
-from imgpipe.camera.exif import exposure_problems
-from imgpipe.config import CameraSettings, Cell, ConfigError, Part
+from imgpipe.camera import Camera, CameraError, make_camera
+from imgpipe.capture.client import STATE_FILE, DaemonClient, DaemonError, running
+from imgpipe.capture.journal import FaultRecord, RunStartRecord, write_manifest
+from imgpipe.capture.shots import ShotRequest, ShotService
+from imgpipe.config import CameraSettings, Cell, ConfigError, Part, load_workspace_cell, load_workspace_part
 from imgpipe.imageio import atomic_write_bytes
-from imgpipe.capture.journal import Journal, write_manifest
-from imgpipe.workspace import RUN_RE, RESERVED_RUN_NAMES, Workspace, shot_stem
-from imgpipe.config import load_workspace_part, load_workspace_cell
+from imgpipe.workspace import RUN_RE, RESERVED_RUN_NAMES, Workspace
 
 __all__ = [
     "MAX_LINE",
@@ -71,7 +71,6 @@ __all__ = [
 MAX_LINE = 1024
 MAX_CLIENTS = 16
 IDLE_TIMEOUT_S = 900.0
-STATE_FILE = "daemon.json"
 _INT_RE = re.compile(r"^[1-9][0-9]{0,5}$")
 _POSE_RE = re.compile(r"\b(nominal|actual|joints)=p?\[([^\]\n]*)\]")
 _POSE_KEYS = ("nominal", "actual", "joints")
@@ -255,7 +254,7 @@ class CaptureDaemon:
         self._threads: list[threading.Thread] = []
         self._sock: Optional[socket.socket] = None
         self._parts: dict[int, tuple[float, Part]] = {}
-        self._journals: dict[Path, Journal] = {}
+        self.shots = ShotService(self.camera, retries=self.retries, backoff_s=self.backoff_s, source="daemon")
         self._applied: Optional[tuple[Any, ...]] = None
         self._in_flight: Optional[dict[str, Any]] = None
         self.stats = {"shots": 0, "errors": 0, "requests": 0}
@@ -510,71 +509,31 @@ class CaptureDaemon:
 
     def _shoot(self, part: Part, req: Request, run: str, peer: str) -> tuple[str, str]:
         run_dir = self.ws.capture_dir(part.id) / run
-        journal = self._journals.get(run_dir)
-        if journal is None:  # kept per run: each shot then reads only the journal's new lines
-            if len(self._journals) >= 8:
-                self._journals.pop(next(iter(self._journals)))
-            journal = self._journals[run_dir] = Journal(run_dir)
-        base = {"run": run, "part": part.id, "region": req.region}
+        journal = self.shots.journal(run_dir)
+        base = {"run": run, "part": part.id, "source": "daemon"}
         if self._applied != (part.id, run):
             # Before each run: apply and prove the part's exposure again.
             try:
-                self.settings_read = self.camera.apply_settings(part.camera)
+                self.settings_read = self.shots.prepare(part)
             except CameraError as e:
-                journal.append({"event": "fault", **base, "kind": f"camera_{e.code}", "code": e.code,
-                                "message": str(e), "source": "daemon"})
+                journal.append(FaultRecord(**base, region=req.region, kind=f"camera_{e.code}", code=e.code,
+                                           message=str(e)))
                 raise
             self._applied = (part.id, run)
             self.camera_desc = self.camera.describe()
-            journal.append({"event": "run_start", **base, "region": None, "settings": self.settings_read,
-                            "camera": self.camera_desc, "backend": self.camera.backend, "source": "daemon"})
-        records = journal.records("shot")
-        attempt = 1 + sum(1 for r in records if r.get("region") == req.region)
-        while True:
-            stem = shot_stem(req.region, attempt)
-            if not any(run_dir.glob(stem + ".*")):
-                break
-            attempt += 1  # a file the journal does not know (crash before journaling): never overwrite
-
-        def on_fault(e: CameraError, n: int) -> None:
-            journal.append({"event": "fault", **base, "kind": f"camera_{e.code}", "code": e.code, "message": str(e),
-                            "retry": n,
-                            "attempt": attempt, "source": "daemon"})
-
-        view = ShotView(part.id, req.region, req.nominal, req.actual)
-        shot = capture_with_retries(self.camera, run_dir, stem, view=view, retries=self.retries,
-                                    backoff_s=self.backoff_s, on_fault=on_fault)
-        problems = exposure_problems(shot.exif, part.camera)
-        prim = shot.primary
-        rec = {
-            "event": "shot",
-            **base,
-            "file": prim.path.name,
-            "sha256": prim.sha256,
-            "files": [{"file": f.path.name, "sha256": f.sha256, "size": f.size} for f in shot.files],
-            "settings": shot.settings,
-            "exif": shot.exif,
-            "exif_ok": not problems,
-            "retries": shot.retries,
-            "attempt": attempt,
-            "nominal_tcp": list(req.nominal) if req.nominal else None,
-            "tcp_pose": list(req.actual) if req.actual else None,
-            "joints": list(req.joints) if req.joints else None,
-            "source": "daemon",
-            "client": peer,
-        }
-        journal.append(rec)
-        if problems:
-            journal.append({"event": "reject", **base, "file": prim.path.name, "reason": "exposure: " + "; ".join(problems),
-                            "source": "daemon"})
+            journal.append(RunStartRecord(**base, settings=self.settings_read, camera=self.camera_desc,
+                                          backend=self.camera.backend))
+        attempt = self.shots.next_attempt(run_dir, req.region)
+        out = self.shots.shoot(ShotRequest(part, run, run_dir, req.region, attempt, nominal_tcp=req.nominal,
+                                           tcp_pose=req.actual, joints=req.joints, client=peer))
         write_manifest(run_dir, part=part.id, run=run, journal=journal)
         self.stats["shots"] += 1
-        rel = prim.path.relative_to(self.ws.root).as_posix()
+        rel = (run_dir / out.file).relative_to(self.ws.root).as_posix()
         self._log(f"{peer}: shot part {part.id} region {req.region} run {run} -> {rel} "
-                  f"(retries {shot.retries}{', EXPOSURE MISMATCH' if problems else ''})")
-        if problems:
-            raise ProtocolError("exposure", f"{rel} saved but its EXIF exposure is wrong: {'; '.join(problems)}")
-        return rel, prim.sha256
+                  f"(retries {out.record.retries}{', EXPOSURE MISMATCH' if out.problems else ''})")
+        if out.problems:
+            raise ProtocolError("exposure", f"{rel} saved but its EXIF exposure is wrong: {'; '.join(out.problems)}")
+        return rel, out.sha256
 
 
 def _drain_and_close(conn: socket.socket, limit: int = 1 << 20) -> None:
@@ -598,148 +557,6 @@ def _send(conn: socket.socket, line: str) -> bool:
         return True
     except OSError:  # the client went away; the shot is saved and journaled all the same
         return False
-
-
-# --------------------------------------------------------------------------- client side
-
-
-class DaemonError(RuntimeError):
-    """The daemon answered ``ERR <code> <message>`` (or could not be reached: code ``unreachable``)."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(f"{code}: {message}")
-        self.code = code
-        self.message = message
-
-
-def _fmt_pose(p: Sequence[float]) -> str:
-    v = [float(x) for x in p]
-    if len(v) != 6:
-        raise ValueError("a pose is 6 numbers [x, y, z, rx, ry, rz]")
-    return ",".join(format(x, ".10g") for x in v)
-
-
-class DaemonClient:
-    """Talk to a running daemon. One connection, reused across requests."""
-
-    def __init__(self, host: str = "127.0.0.1", port: int = 5077, token: Optional[str] = None, *,
-                 timeout: float = 300.0, connect_timeout: float = 5.0):
-        self.host = "127.0.0.1" if host in ("0.0.0.0", "") else ("::1" if host == "::" else host)
-        self.port = int(port)
-        self.token = token
-        self.timeout = timeout
-        self.connect_timeout = connect_timeout
-        self._sock: Optional[socket.socket] = None
-        self._file: Any = None
-
-    def __enter__(self) -> "DaemonClient":
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
-
-    def connect(self) -> None:
-        try:
-            s = socket.create_connection((self.host, self.port), timeout=self.connect_timeout)
-        except OSError as e:
-            raise DaemonError("unreachable", f"no imgpipe daemon at {self.host}:{self.port} ({e}); start one with "
-                                             "'imgpipe daemon'") from None
-        s.settimeout(self.timeout)
-        self._sock, self._file = s, s.makefile("rb")
-        if self.token:
-            reply = self._roundtrip(f"TOKEN {self.token}")
-            if reply != "OK TOKEN":
-                self.close()
-                raise DaemonError("auth", reply)
-
-    def close(self) -> None:
-        for x in (self._file, self._sock):
-            try:
-                if x is not None:
-                    x.close()
-            except OSError:
-                pass
-        self._sock = self._file = None
-
-    def _roundtrip(self, line: str) -> str:
-        assert self._sock is not None
-        try:
-            self._sock.sendall(line.encode("ascii") + b"\n")
-            raw = self._file.readline(64 * 1024)
-        except OSError as e:
-            self.close()
-            raise DaemonError("unreachable", f"connection to the daemon lost ({e})") from None
-        if not raw:
-            self.close()
-            raise DaemonError("unreachable", "the daemon closed the connection")
-        return raw.decode("ascii", "replace").rstrip("\r\n")
-
-    def request(self, line: str) -> str:
-        """Send one request line; return the text after ``OK `` or raise :class:`DaemonError`."""
-        if self._sock is None:
-            self.connect()
-        reply = self._roundtrip(line)
-        if reply.startswith("OK"):
-            return reply[3:]
-        if reply.startswith("ERR "):
-            code, _, msg = reply[4:].partition(" ")
-            raise DaemonError(code, msg)
-        raise DaemonError("protocol", f"unexpected reply {reply[:100]!r}")
-
-    def ping(self) -> bool:
-        return self.request("PING") == "PONG"
-
-    def status(self) -> dict[str, Any]:
-        return json.loads(self.request("STATUS"))
-
-    def settings(self) -> dict[str, Any]:
-        return json.loads(self.request("SETTINGS"))
-
-    def capture(self, part: int, region: int, run: Optional[str] = None, nominal: Optional[Sequence[float]] = None,
-                actual: Optional[Sequence[float]] = None, joints: Optional[Sequence[float]] = None) -> tuple[str, str]:
-        """One shot; returns (path relative to the workspace, sha256).
-
-        ``nominal`` / ``actual``: TCP poses (m, axis-angle rad); ``joints``: actual q1..q6 (rad). All
-        are journaled with the shot; the sim camera renders from nominal and actual.
-        """
-        line = f"CAPTURE {int(part)} {int(region)}" + (f" {run}" if run else "")
-        if nominal is not None:
-            line += f" nominal={_fmt_pose(nominal)}"
-        if actual is not None:
-            line += f" actual={_fmt_pose(actual)}"
-        if joints is not None:
-            line += f" joints={_fmt_pose(joints)}"
-        rel, _, sha = self.request(line).partition(" ")
-        return rel, sha
-
-
-def running(workspace: Workspace, *, token: Optional[str] = None, timeout: float = 2.0) -> Optional[tuple[str, int]]:
-    """(host, port) of the daemon serving ``workspace`` if one is up and answers PING, else None."""
-    path = workspace.cache / STATE_FILE
-    try:
-        st = json.loads(path.read_text())
-        pid, host, port = int(st["pid"]), str(st["host"]), int(st["port"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return None
-    except PermissionError:
-        pass
-    if st.get("token_required") and token is None:
-        try:
-            token = load_workspace_cell(workspace).daemon.token
-        except ConfigError:
-            token = None
-    try:
-        with DaemonClient(host, port, token, timeout=timeout, connect_timeout=timeout) as c:
-            if c.ping():
-                return host, port
-    except DaemonError as e:
-        if e.code == "auth":
-            return host, port  # up, but we lack the token
-    return None
 
 
 def serve(

@@ -16,16 +16,170 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+from dataclasses import dataclass, field, fields, replace
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, ClassVar, Optional, Sequence, Union
 
 from imgpipe.imageio import atomic_write_bytes, fsync_dir
 from imgpipe.workspace import JOURNAL_NAME, RUN_MANIFEST_NAME
 
-__all__ = ["Journal", "utc_now", "write_manifest", "select_shots"]
+__all__ = [
+    "Journal",
+    "JournalRecord",
+    "RunStartRecord",
+    "ShotTakenRecord",
+    "PoseRecord",
+    "RejectRecord",
+    "FaultRecord",
+    "RunEndRecord",
+    "EVENTS",
+    "encode",
+    "decode",
+    "utc_now",
+    "write_manifest",
+    "select_shots",
+    "Selected",
+    "RegionState",
+    "region_states",
+    "next_attempt",
+]
 
-EVENTS = ("shot", "pose", "reject", "fault", "run_start", "run_end")
+
+# --------------------------------------------------------------------------- typed records (one codec)
+
+
+@dataclass(frozen=True, kw_only=True)
+class JournalRecord:
+    """One journal line, typed. ``EVENT`` is the line's ``event`` key; keys this
+    version does not know are kept in ``extra`` so a record survives a round trip."""
+
+    EVENT: ClassVar[str] = ""
+    #: Fields written even when None (readers index them).
+    KEEP_NONE: ClassVar[frozenset[str]] = frozenset({"region"})
+
+    run: Optional[str] = None
+    part: Optional[int] = None
+    region: Optional[int] = None
+    time: Optional[str] = None
+    #: "daemon" for records the capture daemon wrote; None for the in-process engine's.
+    source: Optional[str] = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunStartRecord(JournalRecord):
+    """A run (engine) or a daemon session of a run began. Engine: kind, resume, regions,
+    robot, via, motion; daemon: settings (read back), camera, backend."""
+
+    EVENT: ClassVar[str] = "run_start"
+    kind: Optional[str] = None
+    resume: Optional[bool] = None
+    regions: Optional[list[int]] = None
+    robot: Optional[str] = None
+    via: Optional[str] = None
+    motion: Optional[dict[str, Any]] = None
+    settings: Optional[dict[str, str]] = None
+    camera: Optional[str] = None
+    backend: Optional[str] = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class ShotTakenRecord(JournalRecord):
+    """A shot saved durably and hashed. Poses: joints rad, TCP ``[x, y, z, rx, ry, rz]`` m and
+    axis-angle rad, base frame; ``timing`` s per step phase."""
+
+    EVENT: ClassVar[str] = "shot"
+    KEEP_NONE: ClassVar[frozenset[str]] = frozenset({"region", "joints", "tcp_pose", "nominal_tcp"})
+    file: Optional[str] = None
+    sha256: Optional[str] = None
+    attempt: Optional[int] = None
+    files: Optional[list[dict[str, Any]]] = None
+    settings: Optional[dict[str, str]] = None
+    exif: Optional[dict[str, str]] = None
+    exif_ok: Optional[bool] = None
+    retries: Optional[int] = None
+    joints: Optional[list[float]] = None
+    tcp_pose: Optional[list[float]] = None
+    nominal_tcp: Optional[list[float]] = None
+    arrival_err_rad: Optional[float] = None
+    timing: Optional[dict[str, float]] = None
+    client: Optional[str] = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class PoseRecord(JournalRecord):
+    """The arm's pose at a shot another writer (the daemon) journaled: units as :class:`ShotTakenRecord`."""
+
+    EVENT: ClassVar[str] = "pose"
+    file: Optional[str] = None
+    attempt: Optional[int] = None
+    joints: Optional[list[float]] = None
+    tcp_pose: Optional[list[float]] = None
+    nominal_tcp: Optional[list[float]] = None
+    arrival_err_rad: Optional[float] = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class RejectRecord(JournalRecord):
+    """A shot kept on disk but never used (wrong exposure, quarantined by registration)."""
+
+    EVENT: ClassVar[str] = "reject"
+    file: Optional[str] = None
+    attempt: Optional[int] = None
+    reason: Optional[str] = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class FaultRecord(JournalRecord):
+    """A fault: ``kind`` (robot fault kind, ``camera_<code>``, interrupted...), and for a camera
+    retry its ``code``, ``retry`` (0-based) and ``attempt``."""
+
+    EVENT: ClassVar[str] = "fault"
+    kind: Optional[str] = None
+    code: Optional[str] = None
+    message: Optional[str] = None
+    retry: Optional[int] = None
+    attempt: Optional[int] = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunEndRecord(JournalRecord):
+    EVENT: ClassVar[str] = "run_end"
+    status: Optional[str] = None
+    missing: Optional[list[int]] = None
+    quarantined: Optional[list[int]] = None
+    shots: Optional[int] = None
+
+
+_TYPES: dict[str, type[JournalRecord]] = {
+    t.EVENT: t for t in (ShotTakenRecord, PoseRecord, RejectRecord, FaultRecord, RunStartRecord, RunEndRecord)
+}
+EVENTS = tuple(_TYPES)
+_FIELDS = {e: tuple(f.name for f in fields(t) if f.name != "extra") for e, t in _TYPES.items()}
+
+
+def encode(record: JournalRecord) -> dict[str, Any]:
+    """The record as its journal line's JSON object (None fields left out, but for ``KEEP_NONE``)."""
+    doc: dict[str, Any] = {"event": record.EVENT}
+    for name in _FIELDS[record.EVENT]:
+        v = getattr(record, name)
+        if v is not None or name in record.KEEP_NONE:
+            doc[name] = v
+    for k, v in record.extra.items():
+        doc.setdefault(k, v)
+    return doc
+
+
+def decode(doc: dict[str, Any]) -> JournalRecord:
+    """A journal line's JSON object as its typed record; ValueError for an unknown ``event``."""
+    t = _TYPES.get(doc.get("event"))  # type: ignore[arg-type]
+    if t is None:
+        raise ValueError(f"journal record needs event in {EVENTS}, got {doc.get('event')!r}")
+    known = _FIELDS[t.EVENT]
+    kw = {k: doc.get(k) for k in known if k in doc}
+    extra = {k: v for k, v in doc.items() if k not in known and k != "event"}
+    return t(**kw, extra=extra)
 
 
 def utc_now() -> str:
@@ -46,15 +200,18 @@ class Journal:
         self._cache: list[dict[str, Any]] = []
         self._cache_skipped = 0
 
-    def append(self, record: dict[str, Any]) -> dict[str, Any]:
-        """Append one record; returns it with ``time`` filled in.
+    def append(self, record: Union[JournalRecord, dict[str, Any]]) -> dict[str, Any]:
+        """Append one record; returns its line's object (``time`` filled in).
 
-        ``record["event"]`` must be one of shot, pose, reject, fault,
-        run_start, run_end. The call returns only after the line is on disk.
+        ``record``: a :class:`JournalRecord` (a plain object is decoded first,
+        so its ``event`` must be one of :data:`EVENTS`). The call returns only
+        after the line is on disk.
         """
-        if record.get("event") not in EVENTS:
-            raise ValueError(f"journal record needs event in {EVENTS}, got {record.get('event')!r}")
-        rec = {"time": utc_now(), **record} if "time" not in record else dict(record)
+        if not isinstance(record, JournalRecord):
+            record = decode(record)
+        if record.time is None:
+            record = replace(record, time=utc_now())
+        rec = {"time": record.time, **encode(record)}
         line = (json.dumps(rec, separators=(",", ":"), ensure_ascii=True, allow_nan=False) + "\n").encode("ascii")
         new = not self.path.exists()
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -112,6 +269,16 @@ class Journal:
         out = self._cache + ([tail] if tail is not None else [])
         return out if event is None else [r for r in out if r.get("event") == event]
 
+    def read(self, kind: Optional[type[JournalRecord]] = None) -> list[JournalRecord]:
+        """Every readable record, typed (optionally only those of type ``kind``); see :meth:`records`."""
+        out = []
+        for doc in self.records(kind.EVENT if kind is not None else None):
+            try:
+                out.append(decode(doc))
+            except (ValueError, TypeError):
+                continue  # an event this version does not know
+        return out
+
 
 def _parse_line(raw: bytes) -> Optional[dict[str, Any]]:
     """One journal line as a dict, or None when it is not a JSON object (a torn write)."""
@@ -122,29 +289,72 @@ def _parse_line(raw: bytes) -> Optional[dict[str, Any]]:
     return rec if isinstance(rec, dict) else None
 
 
-def select_shots(records: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
+@dataclass(frozen=True)
+class Selected:
+    """The shot that counts for a region, and whether every shot of it was rejected."""
+
+    shot: ShotTakenRecord
+    rejected: bool
+
+
+def _typed(records: Sequence[Union[JournalRecord, dict[str, Any]]]) -> list[JournalRecord]:
+    out = []
+    for r in records:
+        if isinstance(r, JournalRecord):
+            out.append(r)
+            continue
+        try:
+            out.append(decode(r))
+        except (ValueError, TypeError):
+            continue
+    return out
+
+
+def select_shots(records: Sequence[Union[JournalRecord, dict[str, Any]]]) -> dict[int, Selected]:
     """The shot that counts for each region.
 
     The last shot of the region whose file no later ``reject`` record names;
     when every shot of a region was rejected, its last shot (flagged
     ``rejected``) so the run still lists the region.
     """
-    shots: dict[int, list[tuple[int, dict[str, Any]]]] = {}
+    shots: dict[int, list[tuple[int, ShotTakenRecord]]] = {}
     rejected_at: dict[str, int] = {}
-    for i, r in enumerate(records):
-        ev = r.get("event")
-        if ev == "shot" and isinstance(r.get("region"), int) and r.get("file"):
-            shots.setdefault(r["region"], []).append((i, r))
-        elif ev == "reject" and r.get("file"):
-            rejected_at[r["file"]] = i
-    out: dict[int, dict[str, Any]] = {}
+    for i, r in enumerate(_typed(records)):
+        if isinstance(r, ShotTakenRecord) and isinstance(r.region, int) and r.file:
+            shots.setdefault(r.region, []).append((i, r))
+        elif isinstance(r, RejectRecord) and r.file:
+            rejected_at[r.file] = i
+    out: dict[int, Selected] = {}
     for region, lst in shots.items():
-        good = [r for i, r in lst if not (r["file"] in rejected_at and rejected_at[r["file"]] > i)]
-        if good:
-            out[region] = {**good[-1], "rejected": False}
-        else:
-            out[region] = {**lst[-1][1], "rejected": True}
+        good = [r for i, r in lst if not (r.file in rejected_at and rejected_at[r.file] > i)]
+        out[region] = Selected(good[-1], False) if good else Selected(lst[-1][1], True)
     return out
+
+
+@dataclass(frozen=True)
+class RegionState:
+    """A region's shots in a run: how many were taken, and the file that counts (None: all rejected)."""
+
+    attempts: int
+    kept: Optional[str]
+
+
+def region_states(records: Sequence[Union[JournalRecord, dict[str, Any]]]) -> dict[int, RegionState]:
+    """Per region with a shot: :class:`RegionState` (same rule as :func:`select_shots`)."""
+    typed = _typed(records)
+    attempts: dict[int, int] = {}
+    for r in typed:
+        if isinstance(r, ShotTakenRecord) and isinstance(r.region, int):
+            attempts[r.region] = max(attempts.get(r.region, 0) + 1, int(r.attempt or 0))
+    chosen = select_shots(typed)
+    return {k: RegionState(n, None if k not in chosen or chosen[k].rejected else chosen[k].shot.file)
+            for k, n in attempts.items()}
+
+
+def next_attempt(records: Sequence[Union[JournalRecord, dict[str, Any]]], region: int) -> int:
+    """The attempt number of ``region``'s next shot: one more than the shots the journal has of it."""
+    st = region_states(records).get(region)
+    return 1 + (st.attempts if st else 0)
 
 
 def write_manifest(run_dir: Path | str, *, part: int, run: str, journal: Optional[Journal] = None) -> dict[str, Any]:
@@ -159,28 +369,33 @@ def write_manifest(run_dir: Path | str, *, part: int, run: str, journal: Optiona
     """
     run_dir = Path(run_dir)
     journal = journal if journal is not None else Journal(run_dir)
-    records = [r for r in journal.records() if r.get("run", run) == run and r.get("part", part) == part]
+    records = [r for r in journal.read() if (r.run is None or r.run == run) and (r.part is None or r.part == part)]
     chosen = select_shots(records)
-    poses = {r["file"]: r for r in records if r.get("event") == "pose" and r.get("file")}
+    poses = {r.file: r for r in records if isinstance(r, PoseRecord) and r.file}
     shots = []
     for region in sorted(chosen):
-        r = chosen[region]
-        pose = poses.get(r["file"], {})
+        r, rejected = chosen[region].shot, chosen[region].rejected
+        pose = poses.get(r.file)
+
+        def pick(name: str) -> Any:
+            own = getattr(r, name)
+            return own if own is not None or pose is None else getattr(pose, name)
+
         shots.append(
             {
                 "region": region,
-                "file": r["file"],
-                "sha256": r.get("sha256"),
-                "attempt": r.get("attempt", 1),
-                "joints": r.get("joints") if r.get("joints") is not None else pose.get("joints"),
-                "tcp_pose": r.get("tcp_pose") if r.get("tcp_pose") is not None else pose.get("tcp_pose"),
-                "nominal_tcp": r.get("nominal_tcp") if r.get("nominal_tcp") is not None else pose.get("nominal_tcp"),
-                "files": r.get("files", []),
-                "settings": r.get("settings", {}),
-                "exif": r.get("exif", {}),
-                "retries": r.get("retries", 0),
-                "time": r.get("time"),
-                "rejected": r["rejected"],
+                "file": r.file,
+                "sha256": r.sha256,
+                "attempt": r.attempt if r.attempt is not None else 1,
+                "joints": pick("joints"),
+                "tcp_pose": pick("tcp_pose"),
+                "nominal_tcp": pick("nominal_tcp"),
+                "files": r.files if r.files is not None else [],
+                "settings": r.settings if r.settings is not None else {},
+                "exif": r.exif if r.exif is not None else {},
+                "retries": r.retries if r.retries is not None else 0,
+                "time": r.time,
+                "rejected": rejected,
             }
         )
     manifest = {"part": part, "run": run, "shots": shots}

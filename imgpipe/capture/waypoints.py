@@ -24,6 +24,7 @@ import numpy as np
 import tomlkit
 
 from imgpipe.config import ConfigError, Part, edit_toml
+from imgpipe.robot import kinematics as kin
 
 __all__ = [
     "Waypoint",
@@ -55,9 +56,7 @@ class Waypoint:
 
 
 def _limits() -> np.ndarray:
-    from imgpipe.robot.kinematics import JOINT_LIMITS
-
-    return JOINT_LIMITS
+    return kin.JOINT_LIMITS
 
 
 def joint_problem(q: Sequence[float]) -> Optional[str]:
@@ -339,8 +338,6 @@ def import_urscript(path: Path | str, part: Part, *, save: bool = True, q_start:
     ConfigError : unreadable file, a target that cannot be resolved or reached,
         or a target count different from the region count.
     """
-    from imgpipe.robot import kinematics as kin
-
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
@@ -386,8 +383,6 @@ def import_urscript(path: Path | str, part: Part, *, save: bool = True, q_start:
 
 def table_rows(part: Part) -> list[dict]:
     """One row per region: id, joint angles (deg), TCP position (mm) and rotation vector (rad), status."""
-    from imgpipe.robot import kinematics as kin
-
     rows = []
     for r in part.regions:
         row = {"region": r.id, "joints_deg": None, "tcp_mm": None, "rotvec_rad": None, "status": "ok"}

@@ -72,25 +72,26 @@ def _confirm(plan: Any) -> bool:
     return typer.confirm("Move the robot?", default=False, err=True)
 
 
-def _progress(ev: dict) -> None:
-    e = ev["event"]
+def _progress(ev: Any) -> None:
+    """Render one capture engine event (:mod:`imgpipe.capture.events`) as a line."""
+    e = ev.name
     if e == "start":
-        done = f" ({len(ev['done'])} regions already done)" if ev.get("done") else ""
-        what = "calibration" if ev.get("kind") == "calibrate" else "capture run"
-        console.print(f"{what} {ev['run']}: {ev['steps']} shots via {ev['via']}{done}")
+        done = f" ({len(ev.done)} regions already done)" if ev.done else ""
+        what = "calibration" if ev.kind == "calibrate" else "capture run"
+        console.print(f"{what} {ev.run}: {ev.steps} shots via {ev.via}{done}")
     elif e == "shot":
-        att = f" (attempt {ev['attempt']})" if ev["attempt"] > 1 else ""
-        console.print(f"  region {ev['region']:>2}{att}: {ev['file']}  [dim]runner overhead {ev['overhead_ms']:.1f} ms[/]")
+        att = f" (attempt {ev.attempt})" if ev.attempt > 1 else ""
+        console.print(f"  region {ev.region:>2}{att}: {ev.file}  [dim]runner overhead {ev.overhead_ms:.1f} ms[/]")
     elif e == "verdict":
-        style = {"ok": "green", "flagged": "yellow"}.get(ev["status"], "red")
-        why = f": {escape(str(ev['reason']))}" if ev.get("reason") and ev["status"] != "ok" else ""
-        console.print(f"  region {ev['region']:>2}: [{style}]{ev['status']}[/]{why}", soft_wrap=True)
+        style = {"ok": "green", "flagged": "yellow"}.get(ev.status, "red")
+        why = f": {escape(str(ev.reason))}" if ev.reason and ev.status != "ok" else ""
+        console.print(f"  region {ev.region:>2}: [{style}]{ev.status}[/]{why}", soft_wrap=True)
     elif e == "reshoot":
-        console.print(f"  [yellow]reshoot[/] region {ev['region']} (attempt {ev['attempt']})")
+        console.print(f"  [yellow]reshoot[/] region {ev.region} (attempt {ev.attempt})")
     elif e == "fault":
-        console.print(f"[bold red]fault[/] at region {ev['region']}: {ev['kind']}: {escape(ev['message'])}", soft_wrap=True)
+        console.print(f"[bold red]fault[/] at region {ev.region}: {ev.kind}: {escape(ev.message)}", soft_wrap=True)
     elif e == "warning":
-        console.print(f"[yellow]warning:[/] {escape(ev['message'])}", soft_wrap=True)
+        console.print(f"[yellow]warning:[/] {escape(ev.message)}", soft_wrap=True)
 
 
 def _report_run(res: Any, what: str, resume_cmd: str) -> int:
@@ -122,12 +123,12 @@ def _summary_table(rows: list[dict], title: str) -> Table:
 @contextmanager
 def _device_errors() -> Iterator[None]:
     """A refused confirmation or a device fault ends the command with exit 1 and one line."""
-    from imgpipe.capture import runner as cap
+    from imgpipe.capture.engine import NotConfirmed
     from imgpipe.robot.base import RobotFault
 
     try:
         yield
-    except cap.NotConfirmed as e:
+    except NotConfirmed as e:
         raise fail(str(e), EXIT_PROBLEM) from None
     except RobotFault as e:
         raise fail(f"robot: {e}", EXIT_PROBLEM) from None
@@ -148,9 +149,12 @@ def capture_cmd(
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Replay part N's waypoints: move, settle, check arrival, shoot, record; one shot per region."""
-    from imgpipe.capture import runner as cap
+    from imgpipe.capture import engine as cap
+    from imgpipe.capture.devices import devices
+    from imgpipe.dataset import live as live_processing
 
     ws = workspace(ws_path)
+    live = None
     with bad_input_exits():
         cell = load_workspace_cell(ws)
         plan = cap.plan_capture(ws, part, cell=cell, run=run, resume=resume)
@@ -165,11 +169,14 @@ def capture_cmd(
             console.print(f"run {plan.run}: every region already has a kept shot; nothing to do")
             return
         with _device_errors():
-            with cap.devices(cell, ws, use_daemon=daemon, on_open=lambda d: _announce(cell, d)) as dev:
-                res = cap.Runner(plan, robot=dev.robot, camera=dev.camera, daemon=dev.daemon, workspace=ws,
-                                 process=process, reshoot=reshoot, progress=_progress, confirm=_confirm, yes=yes).run()
-    if res.processed is not None:
-        console.print(_summary_table(res.processed.rows, f"dataset {res.processed.out_dir}"))
+            with devices(cell, ws, use_daemon=daemon, on_open=lambda d: _announce(cell, d)) as dev:
+                engine = cap.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
+                                           options=cap.RunOptions(yes=yes, confirm=_confirm))
+                engine.subscribe(_progress)
+                live = live_processing.attach(engine, workspace=ws, reshoot=reshoot) if process else None
+                res = engine.run()
+    if live is not None and live.processed is not None:
+        console.print(_summary_table(live.processed.rows, f"dataset {live.processed.out_dir}"))
     console.print(f"capture run: {plan.run_dir}  (latest -> {plan.run})")
     code = _report_run(res, "capture", f"imgpipe capture --part {part} --resume {plan.run}")
     if json_out:
@@ -188,7 +195,7 @@ def calibrate_cmd(
 ) -> None:
     """Shoot the calibration images of part N into calibration/part_<N>/ (previous images go to backup-<time>/)."""
     from imgpipe.capture import calibrate as cal
-    from imgpipe.capture import runner as cap
+    from imgpipe.capture.devices import daemon_client, devices
 
     ws = workspace(ws_path)
     with bad_input_exits():
@@ -201,11 +208,11 @@ def calibrate_cmd(
             console.print(_plan_table(plan))
             console.print("dry run: nothing moved")
             return
-        if cell.camera != "sim" and cap.daemon_client(cell, ws) is not None:
+        if cell.camera != "sim" and daemon_client(cell, ws) is not None:
             raise fail("the capture daemon holds the camera, and calibration shoots in this process: "
                        "stop the daemon, run 'imgpipe calibrate' again, then restart the daemon", EXIT_PROBLEM)
         with _device_errors():
-            with cap.devices(cell, ws, use_daemon=False, on_open=lambda d: _announce(cell, d)) as dev:
+            with devices(cell, ws, use_daemon=False, on_open=lambda d: _announce(cell, d)) as dev:
                 res = cal.run_calibration(ws, part, robot=dev.robot, camera=dev.camera, cell=cell, plan=plan,
                                           progress=_progress, confirm=_confirm, yes=yes)
     code = 0
@@ -338,8 +345,8 @@ def demo_cmd(
     Run it in the repository root (the shipped demo workspace), or point --workspace at an
     empty folder to have the demo workspace written there first.
     """
-    from imgpipe.capture import runner as cap
     from imgpipe import demo
+    from imgpipe.capture.engine import NotConfirmed
     from imgpipe.robot.base import RobotFault
 
     ws = workspace(ws_path)
@@ -347,7 +354,7 @@ def demo_cmd(
         try:
             res = demo.run_demo(ws, progress=_progress, confirm=_confirm, yes=yes,
                                 on_open=lambda cell, d: _announce(cell, d))
-        except cap.NotConfirmed as e:
+        except NotConfirmed as e:
             raise fail(str(e), EXIT_PROBLEM) from None
         except RobotFault as e:
             raise fail(f"robot: {e}", EXIT_PROBLEM) from None
@@ -357,8 +364,8 @@ def demo_cmd(
         console.print(f"wrote the demo workspace into {ws.root}")
     cal = res.calibration
     run = res.capture
-    if run is not None and run.processed is not None:
-        console.print(_summary_table(run.processed.rows, f"dataset {run.processed.out_dir}"))
+    if res.processed is not None:
+        console.print(_summary_table(res.processed.rows, f"dataset {res.processed.out_dir}"))
     t = Table(title="imgpipe demo: where everything is", show_header=False)
     t.add_column("what")
     t.add_column("where", overflow="fold")

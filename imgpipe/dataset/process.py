@@ -11,16 +11,14 @@ the batch goes on. A re-run skips what is done; ``force`` redoes it.
 
 from __future__ import annotations
 
-import atexit
 import csv
 import hashlib
 import io
 import json
-import multiprocessing as mp
 import os
 import time
 import zipfile
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Optional
@@ -30,6 +28,7 @@ import numpy as np
 from imgpipe import __version__
 from imgpipe.core import qa
 from imgpipe.config import ConfigError, Part, Region, load_part
+from imgpipe.dataset.pool import close_pool, get_pool
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image, sha256_file, write_png
 from imgpipe.core.masks import MaskError, rasterize
 from imgpipe.core.output import OutputGeometry, choose_reduction, output_geometry, render_output
@@ -388,12 +387,6 @@ _worker_parts: dict[tuple, Part] = {}
 _worker_regions: dict[tuple, RegionContext] = {}
 
 
-def _worker_init() -> None:
-    import cv2
-
-    cv2.setNumThreads(1)
-
-
 def _stamp(path: Optional[Path]) -> tuple:
     try:
         st = os.stat(path)
@@ -446,33 +439,6 @@ def region_params(part: Part, region_id: int) -> Optional[str]:
     except OSError:
         return None
     return _params(part, region, cal_sha, mask_sha)
-
-
-_pool: Optional[ProcessPoolExecutor] = None
-_pool_size = 0
-
-
-def _get_pool(k: int) -> ProcessPoolExecutor:
-    """A pool of ``k`` worker processes, kept for the next run in this process
-    (workers keep their regions' features in memory between runs)."""
-    global _pool, _pool_size
-    if _pool is None or _pool_size != k or getattr(_pool, "_broken", False):
-        _close_pool()
-        ctx = mp.get_context("forkserver")  # fork is unsafe with OpenCV's and BLAS's threads
-        ctx.set_forkserver_preload(["imgpipe.dataset.process", "imgpipe.core.register"])
-        _pool, _pool_size = ProcessPoolExecutor(max_workers=k, mp_context=ctx, initializer=_worker_init), k
-        _pool.submit(int)  # start the workers now, not at the first shot
-    return _pool
-
-
-def _close_pool() -> None:
-    global _pool
-    if _pool is not None:
-        _pool.shutdown(wait=False, cancel_futures=True)
-        _pool = None
-
-
-atexit.register(_close_pool)
 
 
 # --------------------------------------------------------------------------- manifest
@@ -560,7 +526,7 @@ def process_run(
     out_dir = dataset_run_dir(out_root, pid, run)
     _check_writable(out_dir)
     k = workers or os.cpu_count() or 1
-    pool = _get_pool(k) if k > 1 and len(shots) > 1 else None  # starts the workers while this process hashes
+    pool = get_pool(k) if k > 1 and len(shots) > 1 else None  # starts the workers while this process hashes
     cache_dir = workspace.cache / "features"
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
@@ -627,7 +593,7 @@ def process_run(
         except BaseException:
             for f in pending:
                 f.cancel()
-            _close_pool()
+            close_pool()
             raise
     result.rows = sorted(rows.values(), key=_row_order)
     result.seconds = time.perf_counter() - t0

@@ -1,0 +1,201 @@
+"""Live processing: a capture engine subscriber that processes each shot as it arrives.
+
+Each saved shot goes to the shared worker pool (:mod:`imgpipe.dataset.pool`,
+one worker: the machine's other core renders or downloads the shots, and
+registering a shot takes less than a shot period, so no queue builds up).
+Verdicts go back to the engine, which journals a quarantined shot as
+rejected (and :class:`~imgpipe.capture.engine.Reshoot` re-takes it). When
+the run ends, the dataset's manifest.csv gets the worker's rows, the batch
+(:func:`imgpipe.dataset.process.process_run`) checks them and processes
+anything left, and the HTML report is written.
+
+Dependencies point one way: this module knows the capture engine's events;
+the engine knows nothing of processing.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+from imgpipe.capture.engine import CaptureEngine, Reshoot
+from imgpipe.capture.events import Event, Faulted, PassEnding, RunEnded, RunStarted, ShotSaved
+from imgpipe.config import Part
+from imgpipe.dataset import process
+from imgpipe.dataset.pool import get_pool
+from imgpipe.dataset.report import write_report
+from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace, output_name
+
+__all__ = ["ShotProcessor", "LiveProcessing", "attach", "result_fields"]
+
+#: Statuses of a worker's result that the batch may reuse as they are.
+_FINAL = ("ok", "flagged", "quarantined")
+
+
+def result_fields(result: Any) -> tuple[Optional[str], Optional[str], Optional[str]]:
+    """(file, status, reason) of one processing result: a manifest row (dict) or a typed shot record.
+
+    The one place that reads a processing result here.
+    """
+    if isinstance(result, dict):
+        return result.get("file"), result.get("status"), result.get("reason") or None
+    status = getattr(result, "status", None)
+    status = getattr(status, "value", status)  # an enum or a plain string
+    file = getattr(result, "file", None)
+    return (None if file is None else str(file)), status, getattr(result, "reason", None) or None
+
+
+def _process_one(path: str, part: Part, region: int, cache_dir: Optional[str], out_path: Optional[str],
+                 prefetch: Optional[int] = None) -> Any:
+    # In the worker: each region's prepared calibration features stay in memory between shots,
+    # and the next region's are prepared while the robot moves there.
+    cache = Path(cache_dir) if cache_dir else None
+    result = process.process_shot(Path(path), part, region, out_path=Path(out_path) if out_path else None,
+                                  cache_dir=cache, context=process.cached_region(part, region, cache_dir=cache))
+    if prefetch is not None:
+        process.cached_region(part, prefetch, cache_dir=cache)
+    return result
+
+
+def _warm(part: Part, regions: Sequence[int] = (), cache_dir: Optional[str] = None) -> int:
+    # Prepare the first regions' features while the robot makes its first move.
+    for r in regions:
+        process.cached_region(part, r, cache_dir=Path(cache_dir) if cache_dir else None)
+    return os.getpid()
+
+
+class ShotProcessor:
+    """Submit shots of one part to the shared worker pool (``workers`` processes)."""
+
+    def __init__(self, part: Part, *, out_dir: Optional[Path] = None, cache_dir: Optional[Path] = None,
+                 workers: int = 1, prepare: Sequence[int] = (), fn: Callable[..., Any] = _process_one):
+        self.pool = get_pool(workers)
+        self.part = part
+        self.out_dir = out_dir
+        self.cache_dir = str(cache_dir) if cache_dir else None
+        self.fn = fn
+        self._warm = self.pool.submit(_warm, part, list(prepare), self.cache_dir)
+
+    def submit(self, path: Path, region: int, prefetch: Optional[int] = None) -> cf.Future:
+        """Process one shot of ``region``; then prepare region ``prefetch`` (the next one)."""
+        out = str(self.out_dir / output_name(region)) if self.out_dir is not None else None
+        return self.pool.submit(self.fn, str(path), self.part, region, self.cache_dir, out, prefetch)
+
+    def close(self) -> None:
+        """Nothing to release: the pool is shared and kept (see :mod:`imgpipe.dataset.pool`)."""
+
+
+class LiveProcessing:
+    """Process each shot of ``engine``'s run as it arrives; complete the dataset when the run ends.
+
+    Parameters
+    ----------
+    engine : the capture engine to subscribe to.
+    workspace : where calibration/, masks/ and dataset/ are.
+    processor : something with ``submit(path, region, prefetch) -> Future`` (tests); default a
+        :class:`ShotProcessor` on the shared pool, started when the run starts. With a given
+        processor the dataset is not completed at the end.
+    report : write the dataset's HTML report after processing.
+
+    After the run: ``processed`` (the batch's RunResult, or None), ``processed_t``
+    (time.monotonic() at the end of processing), ``report`` and ``report_s``.
+    """
+
+    def __init__(self, engine: CaptureEngine, *, workspace: Workspace, processor: Any = None, report: bool = True):
+        self.engine = engine
+        self.ws = workspace
+        self.plan = engine.plan
+        self.out_dir = workspace.dataset_dir(self.plan.part.id, self.plan.run)
+        self.processor = processor
+        self._own = processor is None
+        self._started = False
+        self.write_report = report
+        self.pending: dict[cf.Future, tuple[int, int, str]] = {}
+        #: Worker results by shot file name.
+        self.results: dict[str, Any] = {}
+        self.processed: Any = None
+        self.processed_t: Optional[float] = None
+        self.report: Any = None
+        self.report_s: Optional[float] = None
+        engine.subscribe(self)
+
+    def __call__(self, ev: Event) -> None:
+        if isinstance(ev, RunStarted):
+            if self._own and ev.steps:
+                self.processor = ShotProcessor(self.plan.part, out_dir=self.out_dir, cache_dir=self.ws.cache / "features",
+                                               prepare=ev.regions[:1])
+            self._started = self.processor is not None
+        elif isinstance(ev, ShotSaved):
+            self._submit(ev)
+            self._collect(block=False)
+        elif isinstance(ev, (PassEnding, Faulted)):
+            self._collect(block=True)
+        elif isinstance(ev, RunEnded):
+            self._collect(block=True)
+            if self._started:
+                self.processed_t = time.monotonic()
+            if self._own and self._started and self.plan.kind == "capture" and not ev.crashed:
+                self.processed = self._complete(ev.manifest)
+                self.processed_t = time.monotonic()
+                if self.write_report:
+                    self._report()
+
+    def _submit(self, ev: ShotSaved) -> None:
+        if self.processor is None:
+            return
+        try:
+            fut = self.processor.submit(ev.path, ev.region, ev.next_region)
+        except cf.BrokenExecutor as e:
+            # Processing is a convenience: the capture goes on, the end of the run processes.
+            self.engine.warn(f"background processing stopped ({e}); shots are processed at the end")
+            self.processor = None
+            return
+        self.pending[fut] = (ev.region, ev.attempt, ev.file)
+
+    def _collect(self, *, block: bool) -> None:
+        """Report the verdicts of finished jobs to the engine (with ``block``: wait for all)."""
+        for fut in [f for f in self.pending if block or f.done()]:
+            region, attempt, file = self.pending.pop(fut)
+            try:
+                result = fut.result()
+            except Exception as e:  # processing bugs must not kill the capture run
+                self.engine.verdict(region, attempt, file, "error", f"{type(e).__name__}: {e}")
+                continue
+            self.results[file] = result
+            _, status, reason = result_fields(result)
+            self.engine.verdict(region, attempt, file, status or "error", reason)
+
+    def _complete(self, manifest: Optional[dict]) -> Any:
+        """Write the dataset's manifest.csv from the rows the worker produced, then let
+        process_run check it (it reuses every finished row) and process anything left."""
+        path = self.out_dir / DATASET_MANIFEST_NAME
+        chosen = {s["file"] for s in (manifest or {}).get("shots", [])}
+        rows = {result_fields(r)[0]: r for r in process.read_manifest_csv(path)}
+        for file, r in self.results.items():
+            if file in chosen and result_fields(r)[1] in _FINAL:
+                rows[file] = r
+        if rows:
+            process.write_manifest_csv(path, rows.values())
+        return process.process_run(self.plan.run_dir, workspace=self.ws, workers=1, report=False)
+
+    def _report(self) -> None:
+        # After the dataset is complete: the HTML report takes seconds and nothing waits on it.
+        t = time.perf_counter()
+        try:
+            self.report = write_report(self.processed.out_dir)
+        except Exception as e:  # the dataset is complete; a report problem must not fail the run
+            self.engine.warn(f"report not written: {type(e).__name__}: {e}")
+        self.report_s = time.perf_counter() - t
+
+
+def attach(engine: CaptureEngine, *, workspace: Workspace, reshoot: int = 1, report: bool = True,
+           processor: Any = None) -> LiveProcessing:
+    """Subscribe live processing to ``engine`` and, with ``reshoot`` > 0, the re-shoot of
+    quarantined regions (up to ``reshoot`` more passes). Returns the live-processing subscriber."""
+    live = LiveProcessing(engine, workspace=workspace, processor=processor, report=report)
+    if reshoot:
+        Reshoot(engine, reshoot)
+    return live

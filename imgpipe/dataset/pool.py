@@ -1,0 +1,56 @@
+"""The one worker pool: batch processing (``imgpipe process``) and live processing during a capture share it.
+
+Workers are started through a forkserver (fork is unsafe with OpenCV's and
+BLAS's threads) that has imported the processing modules once, and each
+worker runs OpenCV single-threaded: one worker is one core. The pool is kept
+for the next run in this process, so workers keep their regions' prepared
+calibration features in memory between runs; it is closed at exit.
+"""
+
+from __future__ import annotations
+
+import atexit
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+from typing import Optional
+
+__all__ = ["get_pool", "close_pool", "worker_init", "PRELOAD"]
+
+#: Modules the forkserver imports once, so that a new worker starts warm.
+PRELOAD = ["imgpipe.dataset.process", "imgpipe.core.register"]
+
+_pool: Optional[ProcessPoolExecutor] = None
+_pool_size = 0
+
+
+def worker_init() -> None:
+    """Run in each worker as it starts: OpenCV single-threaded."""
+    import cv2  # heavy third-party: imported in the worker only
+
+    cv2.setNumThreads(1)
+
+
+def get_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` processes: the one kept from before when it has that size and works."""
+    global _pool, _pool_size
+    if _pool is None or _pool_size != workers or getattr(_pool, "_broken", False):
+        close_pool()
+        if "forkserver" in mp.get_all_start_methods():
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(PRELOAD)
+        else:
+            ctx = mp.get_context("spawn")
+        _pool, _pool_size = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init), workers
+        _pool.submit(int)  # start the workers now, not at the first shot
+    return _pool
+
+
+def close_pool() -> None:
+    """Shut the kept pool down (queued work is cancelled); the next :func:`get_pool` starts a new one."""
+    global _pool
+    if _pool is not None:
+        _pool.shutdown(wait=False, cancel_futures=True)
+        _pool = None
+
+
+atexit.register(close_pool)
