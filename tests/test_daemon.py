@@ -139,6 +139,8 @@ def raw_exchange(port, payload: bytes, *, timeout=10.0):
         (b"CAPTURE 1 1 /abs\n", "bad_run"),
         (b"CAPTURE 1 1 ..\n", "bad_run"),
         (b"CAPTURE 1 1 .hidden\n", "bad_run"),
+        (b"CAPTURE 1 5 latest\n", "bad_run"),  # the pointer to the newest run, never a run
+
         (b"CAPTURE 1 1 r1 file=/etc/passwd\n", "bad_request"),
         (b"CAPTURE 1 1 r1 nominal=1,2,3\n", "bad_request"),
         (b"CAPTURE 1 1 r1 actual=1,2,3,4,5,x\n", "bad_request"),
@@ -306,6 +308,69 @@ def test_token_required_first(tmp_path):
     check_run(ws, "t1")
     assert running(ws, token="s3cret") is None
     assert not (ws.cache / "daemon.json").exists()
+
+
+def test_capture_into_latest_is_refused_and_the_newest_run_untouched(served):
+    ws, s = served()
+    with s.client() as c:
+        c.capture(1, 1, "r1")
+        c.capture(1, 2, "r1")
+        (ws.capture_dir(1) / "latest").symlink_to("r1", target_is_directory=True)
+        before = (ws.capture_dir(1) / "r1" / "manifest.json").read_bytes()
+        with pytest.raises(DaemonError) as e:
+            c.capture(1, 3, "latest")
+        assert e.value.code == "bad_run"
+    assert (ws.capture_dir(1) / "r1" / "manifest.json").read_bytes() == before
+    assert [r["region"] for r in check_run(ws, "r1")] == [1, 2]
+
+
+def _idle_from(addr, port, n):
+    """n connections from source address ``addr`` that never send; returns the sockets."""
+    return [socket.create_connection(("127.0.0.1", port), timeout=5, source_address=(addr, 0)) for _ in range(n)]
+
+
+def test_idle_connections_cannot_lock_the_daemon(tmp_path):
+    ws = make_ws(tmp_path)
+    s = InProcess(ws, first_line_timeout_s=1.0, max_per_address=4)
+    idle = []
+    try:
+        # Sixteen connections from one host that never send: only four are taken, the rest refused at once.
+        idle = _idle_from("127.0.0.2", s.d.port, 16)
+        refused = []
+        for sock in idle[4:]:
+            refused.append(sock.recv(200).decode())
+        assert all(r.startswith("ERR busy 127.0.0.2 already holds 4 connections") for r in refused), refused
+        # Everyone else (the robot, imgpipe capture) is served meanwhile.
+        t0 = time.monotonic()
+        with s.client() as c:
+            assert c.ping()
+            assert c.capture(1, 1, "i1")[0] == "capture/part_1/i1/region_01.jpg"
+        assert time.monotonic() - t0 < 5
+        # The silent four are dropped after the first-line deadline: their host may connect again.
+        for sock in idle[:4]:
+            sock.settimeout(10)
+            assert sock.recv(200) == b""  # closed by the daemon, no reply
+        again = _idle_from("127.0.0.2", s.d.port, 1)[0]
+        again.sendall(b"PING\n")
+        assert again.recv(200) == b"OK PONG\n"
+        again.close()
+    finally:
+        for sock in idle:
+            sock.close()
+        s.stop()
+    check_run(ws, "i1")
+
+
+def test_daemon_command_errors_show_toml_tables_verbatim(tmp_path):
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    ws = make_ws(tmp_path)
+    ws.cell_toml.write_text(ws.cell_toml.read_text().replace("[daemon]\n", '[daemon]\nhost = "0.0.0.0"\n'))
+    r = CliRunner().invoke(app, ["daemon", "-w", str(ws.root)])
+    assert r.exit_code == 2
+    assert "[daemon] host" in r.output and "\\[daemon]" not in r.output, r.output
 
 
 def test_non_loopback_needs_a_token(tmp_path):

@@ -70,6 +70,10 @@ __all__ = [
 #: Longest request line, bytes (including the newline). Longer lines are refused and the connection closed.
 MAX_LINE = 1024
 MAX_CLIENTS = 16
+#: Connections one address may hold at once: one host cannot take every slot.
+MAX_PER_ADDRESS = 4
+#: s a new connection has to send its first line (the token, when one is set); then the idle limit applies.
+FIRST_LINE_TIMEOUT_S = 10.0
 IDLE_TIMEOUT_S = 900.0
 _INT_RE = re.compile(r"^[1-9][0-9]{0,5}$")
 _POSE_RE = re.compile(r"\b(nominal|actual|joints)=p?\[([^\]\n]*)\]")
@@ -211,6 +215,8 @@ class CaptureDaemon:
     host, port, token : override ``[daemon]``; port 0 picks a free port.
     part : part whose exposure is applied at start (default: the workspace's
         only part, else the cell default F/22, 1/100 s, ISO 5000).
+    first_line_timeout_s : s a new connection has to send its first line (or the token).
+    max_per_address : connections one client address may hold at once (of ``MAX_CLIENTS``).
     """
 
     def __init__(
@@ -224,6 +230,8 @@ class CaptureDaemon:
         token: Optional[str] = None,
         part: Optional[int] = None,
         log: Optional[Callable[[str], None]] = None,
+        first_line_timeout_s: float = FIRST_LINE_TIMEOUT_S,
+        max_per_address: int = MAX_PER_ADDRESS,
     ):
         self.ws = workspace
         self.cell = cell or load_workspace_cell(workspace)
@@ -251,6 +259,9 @@ class CaptureDaemon:
         self._capture_lock = threading.Lock()
         self._conns_lock = threading.Lock()
         self._conns: dict[socket.socket, bool] = {}  # socket -> busy (request in progress)
+        self._addrs: dict[socket.socket, str] = {}  # socket -> client address
+        self.first_line_timeout_s = float(first_line_timeout_s)
+        self.max_per_address = int(max_per_address)
         self._threads: list[threading.Thread] = []
         self._sock: Optional[socket.socket] = None
         self._parts: dict[int, tuple[float, Part]] = {}
@@ -328,12 +339,18 @@ class CaptureDaemon:
                     conn, peer = self._sock.accept()
                 except OSError:
                     continue
+                addr = peer[0] if isinstance(peer, tuple) else str(peer)
                 with self._conns_lock:
-                    full = len(self._conns) >= MAX_CLIENTS
-                    if not full:
+                    if len(self._conns) >= MAX_CLIENTS:
+                        refused = "ERR busy too many clients; try again later"
+                    elif sum(1 for a in self._addrs.values() if a == addr) >= self.max_per_address:
+                        refused = f"ERR busy {addr} already holds {self.max_per_address} connections; close one first"
+                    else:
+                        refused = None
                         self._conns[conn] = False
-                if full:
-                    _send(conn, "ERR busy too many clients; try again later")
+                        self._addrs[conn] = addr
+                if refused:
+                    _send(conn, refused)
                     conn.close()
                     continue
                 t = threading.Thread(target=self._serve_client, args=(conn, peer), daemon=True)
@@ -373,17 +390,26 @@ class CaptureDaemon:
     # -- one client
     def _serve_client(self, conn: socket.socket, peer: Any) -> None:
         peer_s = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
-        conn.settimeout(IDLE_TIMEOUT_S)
+        # A connection that never sends must not hold a slot for long.
+        conn.settimeout(self.first_line_timeout_s)
         f = conn.makefile("rb")
         authed = not self.token
+        first = True
         try:
             while not self._stop.is_set():
                 try:
                     line = f.readline(MAX_LINE + 1)
+                except TimeoutError:
+                    if first:
+                        self._log(f"{peer_s}: closed: nothing sent within {self.first_line_timeout_s:g} s")
+                    break
                 except (OSError, ValueError):
                     break
                 if not line:
                     break
+                if first:
+                    first = False
+                    conn.settimeout(IDLE_TIMEOUT_S)
                 if not line.endswith(b"\n"):
                     if len(line) > MAX_LINE:
                         _send(conn, f"ERR too_long request longer than {MAX_LINE} bytes; closing")
@@ -409,6 +435,7 @@ class CaptureDaemon:
         finally:
             with self._conns_lock:
                 self._conns.pop(conn, None)
+                self._addrs.pop(conn, None)
             try:
                 f.close()
                 conn.close()

@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Iterator, Optional
 
 import typer
-from rich.markup import escape
 
 from imgpipe.cli._common import (
     EXIT_BAD_INPUT,
@@ -24,8 +23,9 @@ from imgpipe.config import load_workspace_part, load_workspace_cell
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
-    # Messages name cell.toml tables such as [gphoto2]; rich would eat them as markup.
-    return _fail(escape(message), code)
+    # _fail escapes the markup already (messages name cell.toml tables such as [gphoto2]);
+    # escaping here too printed a literal "\[daemon]".
+    return _fail(message, code)
 
 
 @contextmanager

@@ -29,7 +29,7 @@ from imgpipe.dataset.pool import get_pool
 from imgpipe.dataset.report import write_report
 from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace, output_name
 
-__all__ = ["ShotProcessor", "LiveProcessing", "attach", "result_fields"]
+__all__ = ["ShotProcessor", "LiveProcessing", "ReportWriter", "attach", "result_fields"]
 
 #: Statuses of a worker's result that the batch may reuse as they are.
 _FINAL = ("ok", "flagged", "quarantined")
@@ -98,13 +98,12 @@ class LiveProcessing:
     processor : something with ``submit(path, region, prefetch) -> Future`` (tests); default a
         :class:`ShotProcessor` on the shared pool, started when the run starts. With a given
         processor the dataset is not completed at the end.
-    report : write the dataset's HTML report after processing.
 
-    After the run: ``processed`` (the batch's RunResult, or None), ``processed_t``
-    (time.monotonic() at the end of processing), ``report`` and ``report_s``.
+    After the run: ``processed`` (the batch's RunResult, or None) and ``processed_t``
+    (time.monotonic() at the end of processing).
     """
 
-    def __init__(self, engine: CaptureEngine, *, workspace: Workspace, processor: Any = None, report: bool = True):
+    def __init__(self, engine: CaptureEngine, *, workspace: Workspace, processor: Any = None):
         self.engine = engine
         self.ws = workspace
         self.plan = engine.plan
@@ -112,14 +111,11 @@ class LiveProcessing:
         self.processor = processor
         self._own = processor is None
         self._started = False
-        self.write_report = report
         self.pending: dict[cf.Future, tuple[int, int, str]] = {}
         #: Worker results by shot file name.
         self.results: dict[str, Any] = {}
         self.processed: Any = None
         self.processed_t: Optional[float] = None
-        self.report: Any = None
-        self.report_s: Optional[float] = None
         engine.subscribe(self)
 
     def __call__(self, ev: Event) -> None:
@@ -140,8 +136,6 @@ class LiveProcessing:
             if self._own and self._started and self.plan.kind == "capture" and not ev.crashed:
                 self.processed = self._complete(ev.manifest)
                 self.processed_t = time.monotonic()
-                if self.write_report:
-                    self._report()
 
     def _submit(self, ev: ShotSaved) -> None:
         if self.processor is None:
@@ -181,11 +175,27 @@ class LiveProcessing:
             process.write_manifest_csv(path, rows.values())
         return process.process_run(self.plan.run_dir, workspace=self.ws, workers=1, report=False)
 
-    def _report(self) -> None:
+
+class ReportWriter:
+    """Write the dataset's HTML report when the run ends, after ``live`` completed the dataset.
+
+    Subscribe it after ``live``. After the run: ``report`` (what write_report returned) and ``report_s``.
+    """
+
+    def __init__(self, engine: CaptureEngine, live: LiveProcessing):
+        self.engine = engine
+        self.live = live
+        self.report: Any = None
+        self.report_s: Optional[float] = None
+        engine.subscribe(self)
+
+    def __call__(self, ev: Event) -> None:
+        if not isinstance(ev, RunEnded) or self.live.processed is None:
+            return
         # After the dataset is complete: the HTML report takes seconds and nothing waits on it.
         t = time.perf_counter()
         try:
-            self.report = write_report(self.processed.out_dir)
+            self.report = write_report(self.live.processed.out_dir)
         except Exception as e:  # the dataset is complete; a report problem must not fail the run
             self.engine.warn(f"report not written: {type(e).__name__}: {e}")
         self.report_s = time.perf_counter() - t
@@ -193,9 +203,11 @@ class LiveProcessing:
 
 def attach(engine: CaptureEngine, *, workspace: Workspace, reshoot: int = 1, report: bool = True,
            processor: Any = None) -> LiveProcessing:
-    """Subscribe live processing to ``engine`` and, with ``reshoot`` > 0, the re-shoot of
-    quarantined regions (up to ``reshoot`` more passes). Returns the live-processing subscriber."""
-    live = LiveProcessing(engine, workspace=workspace, processor=processor, report=report)
+    """Subscribe live processing to ``engine``, then the re-shoot of quarantined regions (up to
+    ``reshoot`` more passes; 0: none) and the report writer. Returns the live-processing subscriber."""
+    live = LiveProcessing(engine, workspace=workspace, processor=processor)
     if reshoot:
         Reshoot(engine, reshoot)
+    if report:
+        ReportWriter(engine, live)
     return live
