@@ -322,3 +322,137 @@ def test_sigterm_finishes_the_step_in_flight_then_stops_resumably(tmp_path):
     cell, robot, cam = devices(ws)
     res2 = run(cap.plan_capture(ws, 1, cell=cell, resume="t"), robot, cam)
     assert res2.ok and [m["region"] for m in res2.manifest["shots"]] == [1, 2, 3, 4]
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_during_a_huge_settle_stops_at_the_deadline_without_shooting(tmp_path):
+    import signal
+    import time
+
+    ws = tiny_ws(tmp_path, 2)
+    cell, robot, cam = devices(ws)
+    plan = cap.plan_capture(ws, 1, cell=cell, run="long")
+    plan.motion = plan.motion.model_copy(update={"settle_s": 3600.0})  # an hour's settle: a typo in cell.toml
+
+    def progress(ev):
+        if isinstance(ev, Moving) and ev.region == 1:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    before = signal.signal(signal.SIGTERM, lambda *_: None)
+    try:
+        t0 = time.monotonic()
+        res = run(plan, robot, cam, progress=progress, stop_grace_s=0.5)
+        took = time.monotonic() - t0
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    assert took < 30  # the deadline (0.5 s after SIGTERM), not the hour
+    assert res.fault["kind"] == "interrupted" and "did not finish within 0.5 s" in res.fault["message"]
+    recs = Journal(plan.run_dir).records()
+    assert [r for r in recs if r["event"] == "shot"] == []  # never shot an unsettled arm
+    assert any(r["event"] == "fault" and r["kind"] == "interrupted" for r in recs)
+    assert res.missing == [1, 2] and cap.plan_capture(ws, 1, cell=cell, resume="long").regions == [1, 2]
+
+
+def test_in_process_camera_retries_are_journaled_like_the_daemons(tmp_path):
+    ws = tiny_ws(tmp_path, 3)
+    cell, robot, _ = devices(ws)
+    # shot indices: 0 busy (retried), 1 ok, 2 ok, then 3 4 5 time out: region 3 fails after 2 retries
+    cam = SimCamera(cell.sim_camera.model_copy(update={"faults": {"busy": [0], "timeout": [3, 4, 5]}}))
+    cam.open()
+    plan = cap.plan_capture(ws, 1, cell=cell, run="rt")
+    res = cap.CaptureEngine(plan, robot=robot, shooter=ShotService(cam, backoff_s=0.0)).run()
+    assert res.fault["kind"] == "camera_timeout" and res.missing == [3]
+    recs = Journal(plan.run_dir).records()
+    retries = [(r["region"], r["code"], r["retry"], r["attempt"]) for r in recs if r["event"] == "fault" and "code" in r]
+    assert retries == [(1, "busy", 0, 1), (3, "timeout", 0, 1), (3, "timeout", 1, 1), (3, "timeout", 2, 1)]
+    shots = {r["region"]: r for r in recs if r["event"] == "shot"}
+    assert shots[1]["retries"] == 1 and shots[2]["retries"] == 0
+
+
+def test_run_name_latest_is_refused_and_no_folder_is_made(tmp_path):
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    ws = tiny_ws(tmp_path, 2)
+    with pytest.raises(ConfigError, match="reserved"):
+        cap.plan_capture(ws, 1, run="latest")
+    r = CliRunner().invoke(app, ["capture", "--part", "1", "--run", "latest", "--yes", "-w", str(ws.root)])
+    assert r.exit_code == 2 and "reserved" in r.output
+    assert not (ws.capture_dir(1) / "latest").exists()
+    # and a normal capture afterwards is fine
+    r = CliRunner().invoke(app, ["capture", "--part", "1", "--run", "ok1", "--yes", "-w", str(ws.root)])
+    assert r.exit_code == 0, r.output
+    assert ws.run(1, "latest").name == "ok1"
+
+
+def test_reshoot_without_process_is_refused(tmp_path):
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    ws = tiny_ws(tmp_path, 2)
+    r = CliRunner().invoke(app, ["capture", "--part", "1", "--reshoot", "2", "--yes", "-w", str(ws.root)])
+    assert r.exit_code == 2
+    lines = [x for x in r.output.splitlines() if x.strip()]
+    assert len(lines) == 1 and "--reshoot" in lines[0] and "--process" in lines[0], r.output
+    assert not ws.capture_dir(1).exists()  # nothing moved, nothing shot
+
+
+def test_the_robot_protocol_declares_every_verb_the_engine_uses():
+    from imgpipe.robot.base import Robot
+
+    for verb in ("backend", "is_real", "arm", "state", "move_joints", "joints", "tcp_pose", "nominal_tcp", "stop"):
+        assert hasattr(Robot, verb) or verb in Robot.__annotations__, verb
+    from imgpipe.config import SimRobotOptions
+
+    assert isinstance(SimRobot(SimRobotOptions()), Robot)
+
+
+def test_progress_bar_counts_shots_and_estimates_the_time_left_at_80_columns():
+    import io
+    from pathlib import Path as P
+
+    from rich.console import Console
+
+    from imgpipe.capture.events import Reshooting, RunEnded, RunStarted, ShotSaved
+    from imgpipe.cli import capture as cli
+
+    now = [0.0]
+    out = io.StringIO()
+    con = Console(file=out, width=80, force_terminal=False, color_system=None)
+    bar = cli._RunProgress(out=con, get_time=lambda: now[0])
+
+    def shown():
+        c = Console(file=io.StringIO(), width=80, color_system=None, record=True)
+        c.print(bar.progress.get_renderable())
+        return c.export_text().strip()
+
+    with bar:
+        bar(RunStarted("r1", 1, "capture", 4, (), "in-process", P("/x"), (1, 2, 3, 4)))
+        for k in (1, 2):
+            now[0] += 10.0  # one shot every 10 s
+            bar(ShotSaved(k, 1, f"region_0{k}.jpg", P("/x"), 1.0))
+        line = shown()
+        assert "2/4" in line and "elapsed 0:00:20" in line
+        assert "ETA 0:00:20" in line  # two shots left at 10 s each
+        bar(Reshooting(2, 2, 1))  # a reshoot adds a shot to do
+        assert "2/5" in shown()
+        bar(RunEnded((), (), None))
+    assert all(len(x) <= 80 for x in shown().splitlines())
+
+
+def test_capture_and_calibrate_show_a_progress_bar(tmp_path):
+    import re
+
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    ws = tiny_ws(tmp_path, 3)
+    for args in (["calibrate", "--part", "1"], ["capture", "--part", "1", "--run", "p1"]):
+        r = CliRunner().invoke(app, [*args, "--yes", "-w", str(ws.root)], env={"COLUMNS": "80"})
+        assert r.exit_code == 0, r.output
+        bars = [x for x in r.output.splitlines() if re.search(r"3/3 elapsed \d:\d\d:\d\d ETA \d:\d\d:\d\d", x)]
+        assert len(bars) == 1 and bars[0].startswith(args[0][:7]), r.output
+        assert all(len(x) <= 80 for x in r.output.splitlines()), r.output

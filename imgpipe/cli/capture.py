@@ -10,7 +10,7 @@ from contextlib import contextmanager
 
 import sys
 from pathlib import Path
-from typing import Iterator, Any, List, Optional
+from typing import Any, Callable, Iterator, List, Optional
 
 import typer
 from rich.markup import escape
@@ -94,6 +94,43 @@ def _progress(ev: Any) -> None:
         console.print(f"[yellow]warning:[/] {escape(ev.message)}", soft_wrap=True)
 
 
+class _RunProgress:
+    """A progress bar of a capture or calibration run (shots done of planned, elapsed, ETA), above
+    the event lines. Subscribe it to the engine; use it as a context manager so the bar always ends."""
+
+    def __init__(self, *, out: Any = None, get_time: Optional[Callable[[], float]] = None):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        kw = {"get_time": get_time} if get_time is not None else {}
+        self.progress = Progress(
+            TextColumn("{task.description}"), BarColumn(bar_width=24), MofNCompleteColumn(),
+            TextColumn("elapsed"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+            console=out or console, **kw,
+        )
+        self.task: Any = None
+
+    def __enter__(self) -> "_RunProgress":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.progress.stop()
+
+    def __call__(self, ev: Any) -> None:
+        p = self.progress
+        if ev.name == "start":
+            what = "calibration" if ev.kind == "calibrate" else "capture"
+            self.task = p.add_task(what, total=ev.steps)
+            p.start()
+        elif self.task is None:
+            return
+        elif ev.name == "shot":
+            p.advance(self.task)
+        elif ev.name == "reshoot":
+            p.update(self.task, total=p.tasks[0].total + 1)
+        elif ev.name == "end":
+            p.stop()
+
+
 def _report_run(res: Any, what: str, resume_cmd: str) -> int:
     if res.fault:
         console.print(f"[bold red]{what} stopped[/] by {res.fault['kind']}; every shot taken is kept in {res.run_dir}")
@@ -143,7 +180,7 @@ def capture_cmd(
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan; move nothing, shoot nothing."),
     yes: bool = YesOpt,
     process: bool = typer.Option(False, "--process", help="Process each shot as it arrives (background worker) into dataset/part_<N>/<run>/."),
-    reshoot: int = typer.Option(1, "--reshoot", min=0, help="With --process: re-take a region whose shot registration quarantined, up to K times."),
+    reshoot: Optional[int] = typer.Option(None, "--reshoot", min=0, show_default=False, help="With --process: re-take a region whose shot registration quarantined, up to K times (default 1; 0 = never). Needs --process: refused without it (exit 2)."),
     daemon: Optional[bool] = typer.Option(None, "--daemon/--no-daemon", help="Shoot through the capture daemon. Default: when one is running."),
     json_out: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
@@ -153,6 +190,8 @@ def capture_cmd(
     from imgpipe.capture.devices import devices
     from imgpipe.dataset import live as live_processing
 
+    if reshoot is not None and not process:
+        raise fail("--reshoot acts on the registration verdicts of --process: add --process, or drop --reshoot")
     ws = workspace(ws_path)
     live = None
     with bad_input_exits():
@@ -169,11 +208,13 @@ def capture_cmd(
             console.print(f"run {plan.run}: every region already has a kept shot; nothing to do")
             return
         with _device_errors():
-            with devices(cell, ws, use_daemon=daemon, on_open=lambda d: _announce(cell, d)) as dev:
+            with devices(cell, ws, use_daemon=daemon, on_open=lambda d: _announce(cell, d)) as dev, _RunProgress() as bar:
                 engine = cap.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
                                            options=cap.RunOptions(yes=yes, confirm=_confirm))
                 engine.subscribe(_progress)
-                live = live_processing.attach(engine, workspace=ws, reshoot=reshoot) if process else None
+                engine.subscribe(bar)
+                if process:
+                    live = live_processing.attach(engine, workspace=ws, reshoot=1 if reshoot is None else reshoot)
                 res = engine.run()
     if live is not None and live.processed is not None:
         console.print(_summary_table(live.processed.rows, f"dataset {live.processed.out_dir}"))
@@ -212,9 +253,13 @@ def calibrate_cmd(
             raise fail("the capture daemon holds the camera, and calibration shoots in this process: "
                        "stop the daemon, run 'imgpipe calibrate' again, then restart the daemon", EXIT_PROBLEM)
         with _device_errors():
-            with devices(cell, ws, use_daemon=False, on_open=lambda d: _announce(cell, d)) as dev:
+            with devices(cell, ws, use_daemon=False, on_open=lambda d: _announce(cell, d)) as dev, _RunProgress() as bar:
+                def show(ev: Any) -> None:
+                    _progress(ev)
+                    bar(ev)
+
                 res = cal.run_calibration(ws, part, robot=dev.robot, camera=dev.camera, cell=cell, plan=plan,
-                                          progress=_progress, confirm=_confirm, yes=yes)
+                                          progress=show, confirm=_confirm, yes=yes)
     code = 0
     if res.run is not None and res.fault:
         code = _report_run(res.run, "calibration", f"imgpipe calibrate --part {part}")
