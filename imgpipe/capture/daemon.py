@@ -71,7 +71,7 @@ __all__ = [
 MAX_LINE = 1024
 MAX_CLIENTS = 16
 #: Connections one address may hold at once: one host cannot take every slot.
-MAX_PER_ADDRESS = 4
+MAX_PER_ADDRESS = 8
 #: s a new connection has to send its first line (the token, when one is set); then the idle limit applies.
 FIRST_LINE_TIMEOUT_S = 10.0
 IDLE_TIMEOUT_S = 900.0

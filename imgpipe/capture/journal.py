@@ -199,6 +199,9 @@ class Journal:
         self._offset = 0
         self._cache: list[dict[str, Any]] = []
         self._cache_skipped = 0
+        # Typed records decoded from _cache (decoded once each; None: an event this version does not know).
+        self._typed: list[Optional[JournalRecord]] = []
+        self._typed_of: Optional[list[dict[str, Any]]] = None
 
     def append(self, record: Union[JournalRecord, dict[str, Any]]) -> dict[str, Any]:
         """Append one record; returns its line's object (``time`` filled in).
@@ -271,13 +274,19 @@ class Journal:
 
     def read(self, kind: Optional[type[JournalRecord]] = None) -> list[JournalRecord]:
         """Every readable record, typed (optionally only those of type ``kind``); see :meth:`records`."""
-        out = []
-        for doc in self.records(kind.EVENT if kind is not None else None):
-            try:
-                out.append(decode(doc))
-            except (ValueError, TypeError):
-                continue  # an event this version does not know
-        return out
+        docs = self.records()
+        if self._typed_of is not self._cache:  # the file was read again from the start
+            self._typed, self._typed_of = [], self._cache
+        self._typed.extend(_try_decode(d) for d in self._cache[len(self._typed):])
+        recs = self._typed + [_try_decode(d) for d in docs[len(self._cache):]]  # a tail without its newline
+        return [r for r in recs if r is not None and (kind is None or isinstance(r, kind))]
+
+
+def _try_decode(doc: dict[str, Any]) -> Optional[JournalRecord]:
+    try:
+        return decode(doc)
+    except (ValueError, TypeError):
+        return None  # an event this version does not know
 
 
 def _parse_line(raw: bytes) -> Optional[dict[str, Any]]:
