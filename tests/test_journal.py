@@ -143,3 +143,49 @@ def test_manifest_takes_a_daemon_shots_pose_from_the_runners_pose_record(tmp_pat
     assert s1["joints"] == [0.1] * 6 and s1["tcp_pose"] == [0.4, 0, 0.3, 0, 3.14, 0]
     assert s2["joints"] == [0.2] * 6  # the shot's own record wins
     assert json.loads((tmp_path / "manifest.json").read_text()) == m
+
+
+# Lines as the previous runner and daemon wrote them (untyped dicts): every key must survive the codec.
+OLD_LINES = [
+    '{"event":"run_start","time":"2026-12-13T18:30:00.000Z","run":"r1","part":1,"region":null,"kind":"capture",'
+    '"resume":false,"regions":[1,2],"robot":"sim","via":"in-process","motion":{"speed_rad_s":0.25}}',
+    '{"event":"shot","time":"2026-12-13T18:30:01.000Z","run":"r1","part":1,"region":1,"file":"region_01.jpg",'
+    '"sha256":"' + "a" * 64 + '","attempt":1,"files":[{"file":"region_01.jpg","sha256":"' + "a" * 64 + '","size":9}],'
+    '"settings":{"iso":"5000"},"exif":{"iso":"5000"},"retries":0,"joints":[0.1,0.2,0.3,0.4,0.5,0.6],'
+    '"tcp_pose":[0.4,0,0.3,0,3.14,0],"nominal_tcp":[0.4,0,0.3,0,3.14,0],"arrival_err_rad":0.0,"exif_ok":true,'
+    '"timing":{"move":0.1,"settle":0.0,"check":0.001,"shoot":0.2}}',
+    '{"event":"shot","run":"r1","part":1,"region":2,"file":"region_02.jpg","sha256":"' + "b" * 64 + '",'
+    '"files":[],"settings":{},"exif":{"iso":"6400"},"exif_ok":false,"retries":1,"attempt":1,"nominal_tcp":null,'
+    '"tcp_pose":null,"joints":null,"source":"daemon","client":"127.0.0.1:5555","time":"2026-12-13T18:30:02.000Z"}',
+    '{"event":"reject","run":"r1","part":1,"region":2,"file":"region_02.jpg","reason":"exposure: iso","source":"daemon",'
+    '"time":"2026-12-13T18:30:02.100Z"}',
+    '{"event":"fault","run":"r1","part":1,"region":2,"kind":"camera_busy","code":"busy","message":"busy","retry":0,'
+    '"attempt":1,"source":"daemon","time":"2026-12-13T18:30:01.500Z"}',
+    '{"event":"pose","time":"2026-12-13T18:30:02.200Z","run":"r1","part":1,"region":2,"file":"region_02.jpg",'
+    '"attempt":1,"joints":[0.2,0.2,0.3,0.4,0.5,0.6],"tcp_pose":[0.4,0,0.3,0,3.14,0],"nominal_tcp":[0.4,0,0.3,0,3.14,0],'
+    '"arrival_err_rad":0.0,"future_key":{"x":1}}',
+    '{"event":"run_end","time":"2026-12-13T18:30:03.000Z","run":"r1","part":1,"region":null,"status":"fault",'
+    '"missing":[2],"quarantined":[],"shots":2}',
+]
+
+
+def test_old_journal_lines_decode_to_typed_records_and_encode_back_unchanged(tmp_path):
+    from imgpipe.capture import journal as J
+
+    types = [J.RunStartRecord, J.ShotTakenRecord, J.ShotTakenRecord, J.RejectRecord, J.FaultRecord, J.PoseRecord,
+             J.RunEndRecord]
+    for line, t in zip(OLD_LINES, types):
+        doc = json.loads(line)
+        rec = J.decode(doc)
+        assert type(rec) is t
+        assert J.encode(rec) == doc  # every key, known or not, survives
+    # An old run resumes: the typed reader sees what the old writer wrote.
+    run_dir = tmp_path / "capture" / "part_1" / "r1"
+    run_dir.mkdir(parents=True)
+    (run_dir / "journal.jsonl").write_text("\n".join(OLD_LINES) + "\n")
+    states = J.region_states(Journal(run_dir).read())
+    assert states[1] == J.RegionState(1, "region_01.jpg") and states[2] == J.RegionState(1, None)
+    assert J.next_attempt(Journal(run_dir).read(), 2) == 2
+    m = write_manifest(run_dir, part=1, run="r1")
+    assert [(s["region"], s["rejected"]) for s in m["shots"]] == [(1, False), (2, True)]
+    assert m["shots"][1]["joints"] == [0.2, 0.2, 0.3, 0.4, 0.5, 0.6]  # from the pose record

@@ -43,7 +43,7 @@ import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Callable, Optional
 
 from imgpipe.camera import Camera, CameraError, make_camera
 from imgpipe.capture.client import STATE_FILE, DaemonClient, DaemonError, running

@@ -7,7 +7,7 @@ Verdicts go back to the engine, which journals a quarantined shot as
 rejected (and :class:`~imgpipe.capture.engine.Reshoot` re-takes it). When
 the run ends, the dataset's manifest.csv gets the worker's rows, the batch
 (:func:`imgpipe.dataset.process.process_run`) checks them and processes
-anything left, and the HTML report is written.
+anything left, and the HTML report is written (:class:`ReportWriter`).
 
 Dependencies point one way: this module knows the capture engine's events;
 the engine knows nothing of processing.
