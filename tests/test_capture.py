@@ -456,3 +456,17 @@ def test_capture_and_calibrate_show_a_progress_bar(tmp_path):
         bars = [x for x in r.output.splitlines() if re.search(r"3/3 elapsed \d:\d\d:\d\d ETA \d:\d\d:\d\d", x)]
         assert len(bars) == 1 and bars[0].startswith(args[0][:7]), r.output
         assert all(len(x) <= 80 for x in r.output.splitlines()), r.output
+
+
+def test_request_stop_pauses_after_the_step_in_flight_and_the_run_resumes(tmp_path):
+    ws = tiny_ws(tmp_path, 3)
+    cell, robot, cam = devices(ws)
+    plan = cap.plan_capture(ws, 1, cell=cell, run="pz")
+    e = engine(plan, robot, cam)
+    e.subscribe(lambda ev: e.request_stop("operator pause") if isinstance(ev, Moving) and ev.region == 2 else None)
+    res = e.run()
+    assert res.fault["kind"] == "interrupted" and res.fault["message"].startswith("operator pause")
+    assert [r["region"] for r in Journal(plan.run_dir).records("shot")] == [1, 2] and res.missing == [3]
+    cell, robot, cam = devices(ws)
+    res2 = run(cap.plan_capture(ws, 1, cell=cell, resume="pz"), robot, cam)
+    assert res2.ok and [m["region"] for m in res2.manifest["shots"]] == [1, 2, 3]

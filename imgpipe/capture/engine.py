@@ -345,6 +345,7 @@ class CaptureEngine:
         self._steps: list[StepResult] = []
         self._terminated = threading.Event()
         self._stop_deadline: Optional[float] = None
+        self._stop_reason = "SIGTERM"
 
     # -- subscribers
     def subscribe(self, callback: Subscriber) -> Callable[[], None]:
@@ -362,6 +363,14 @@ class CaptureEngine:
     def enqueue(self, step: Step) -> None:
         """Queue one more step (a subscriber, when a pass ends: the engine runs another pass)."""
         self._queue.append(step)
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Pause the run: stop after the step in flight (within ``stop_grace_s``), journaled as an
+        interrupt; ``--resume`` (:func:`plan_capture` with ``resume``) goes on from there. Thread-safe."""
+        if self._stop_deadline is None:
+            self._stop_reason = reason
+            self._stop_deadline = time.monotonic() + self.options.stop_grace_s
+        self._terminated.set()
 
     def verdict(self, region: int, attempt: int, file: str, status: str, reason: Optional[str] = None) -> None:
         """Processing's verdict on a shot: emitted as :class:`Verdict`; a quarantined shot is rejected in the journal."""
@@ -398,9 +407,7 @@ class CaptureEngine:
         prev = signal.getsignal(signal.SIGTERM)
 
         def on_term(*_: Any) -> None:
-            if self._stop_deadline is None:
-                self._stop_deadline = time.monotonic() + self.options.stop_grace_s
-            self._terminated.set()
+            self.request_stop("SIGTERM")
 
         signal.signal(signal.SIGTERM, on_term)
         return lambda: signal.signal(signal.SIGTERM, prev)
@@ -414,7 +421,7 @@ class CaptureEngine:
         while True:
             now = time.monotonic()
             if self._stop_deadline is not None and now >= self._stop_deadline:
-                raise KeyboardInterrupt(f"SIGTERM: the step in flight did not finish within "
+                raise KeyboardInterrupt(f"{self._stop_reason}: the step in flight did not finish within "
                                         f"{self.options.stop_grace_s:g} s (settling); stopped before the shot")
             left = end - now
             if left <= 0:
@@ -494,7 +501,7 @@ class CaptureEngine:
             while self._queue:
                 while self._queue:
                     if self._terminated.is_set():
-                        raise KeyboardInterrupt("SIGTERM: stopped after the step in flight")
+                        raise KeyboardInterrupt(f"{self._stop_reason}: stopped after the step in flight")
                     step = self._current = self._queue.popleft()
                     sr = self._do_step(step)
                     self._steps.append(sr)
