@@ -27,6 +27,10 @@ from typing import Any, Callable, Optional, Sequence
 import cv2
 import numpy as np
 
+from imgpipe.capture import calibrate
+from imgpipe.capture import engine as capture
+from imgpipe.capture.devices import devices
+from imgpipe.dataset import live as live_processing
 from imgpipe.workspace import Workspace, calibration_name, mask_name, DATASET_MANIFEST_NAME
 from imgpipe.config import load_workspace_cell
 
@@ -270,11 +274,7 @@ def run_demo(
 
     An empty (or new) workspace folder gets the demo workspace written first.
     """
-    from imgpipe.capture import calibrate
-    from imgpipe.capture import engine as capture
-    from imgpipe.capture.devices import devices
     from imgpipe.config import ConfigError
-    from imgpipe.dataset import live as live_processing
 
     created = False
     if not ws.cell_toml.exists():
