@@ -43,6 +43,7 @@ __all__ = [
     "parse_part_folder",
     "region_stem",
     "shot_stem",
+    "attempt_stem",
     "parse_shot_name",
     "calibration_name",
     "mask_name",
@@ -96,9 +97,14 @@ def region_stem(region: int) -> str:
     return f"region_{region:02d}"
 
 
+def attempt_stem(stem: str, attempt: int = 1) -> str:
+    """``stem`` for the first attempt, ``<stem>_a2`` for the second, ...: how a re-shot file is named."""
+    return stem if attempt <= 1 else f"{stem}_a{attempt}"
+
+
 def shot_stem(region: int, attempt: int = 1) -> str:
     """``region_01`` for the first attempt, ``region_01_a2`` for the second, ..."""
-    return region_stem(region) if attempt <= 1 else f"{region_stem(region)}_a{attempt}"
+    return attempt_stem(region_stem(region), attempt)
 
 
 def parse_shot_name(name: str) -> Optional[tuple[int, int]]:

@@ -265,8 +265,9 @@ def test_calibration_run_installs_the_truth_beside_the_image(tmp_path, vane_stl)
 
 
 def test_capture_run_renders_every_shot_at_the_robots_actual_pose(tmp_path, vane_stl):
-    from imgpipe.capture import runner as capture
+    from imgpipe.capture import engine as capture
     from imgpipe.capture.journal import Journal
+    from imgpipe.capture.shots import ShotService
     from imgpipe.robot.sim import SimRobot
 
     tcp = _nominal_tcp_camera_on_arm()
@@ -277,7 +278,7 @@ def test_capture_run_renders_every_shot_at_the_robots_actual_pose(tmp_path, vane
     cam = make_camera(cell, workspace=ws)
     cam.open()
     plan = capture.plan_capture(ws, 1, cell=cell, run="r1")
-    res = capture.Runner(plan, robot=robot, camera=cam, workspace=ws, yes=True).run()
+    res = capture.CaptureEngine(plan, robot=robot, shooter=ShotService(cam), options=capture.RunOptions(yes=True)).run()
     assert not res.fault
     shots = Journal(plan.run_dir).records("shot")
     assert len(shots) == 1

@@ -23,7 +23,8 @@ from imgpipe.config import load_workspace_part, load_workspace_cell
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
-    # _common.fail escapes markup itself ([gphoto2], imgpipe[camera]); escaping here too printed a literal backslash
+    # _fail escapes the markup already (messages name cell.toml tables such as [gphoto2]);
+    # escaping here too printed a literal "\[daemon]".
     return _fail(message, code)
 
 
