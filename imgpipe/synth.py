@@ -32,6 +32,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from imgpipe.imageio import atomic_write_bytes, encode_png, sha256_file
 from imgpipe.workspace import Workspace, calibration_name, mask_name
 
 __all__ = [
@@ -415,7 +416,6 @@ def make_fixture_set(out_dir: Path, *, size: tuple[int, int] = (1560, 1040), see
 
     Returns the truth dict.
     """
-    from imgpipe.imageio import atomic_write_bytes, sha256_file
 
     out = Path(out_dir)
     w, h = size
@@ -442,8 +442,6 @@ def make_fixture_set(out_dir: Path, *, size: tuple[int, int] = (1560, 1040), see
     m5 = np.zeros((h, w, 3), np.uint8)
     cv2.fillPoly(m5, [np.array([[w * 0.2, h * 0.1], [w * 0.85, h * 0.2], [w * 0.75, h * 0.9], [w * 0.1, h * 0.8]], np.int32)],
                  (255, 255, 255))
-    from imgpipe.imageio import encode_png
-
     atomic_write_bytes(masks / mask_name(4), encode_png(m4, compression=9), fsync=False)
     atomic_write_bytes(masks / mask_name(5), encode_png(m5, compression=9), fsync=False)
 

@@ -45,6 +45,7 @@ from typing import Any, Callable, Optional
 
 from imgpipe.camera.base import CameraError, Shot, ShotFile, ShotView
 from imgpipe.camera.exif import read_exposure
+from imgpipe.camera.transfer import save_file
 from imgpipe.config import CameraSettings, Gphoto2Options
 from imgpipe.extras import missing_extra
 
@@ -414,8 +415,6 @@ class Gphoto2Camera:
             if t == gp.GP_EVENT_FILE_ADDED:
                 added.append((data.folder, data.name))
         files: list[ShotFile] = []
-        from imgpipe.camera import save_file
-
         exif: dict[str, str] = {}
         for folder, name in added:
             ext = Path(name).suffix.lower() or ".bin"

@@ -42,9 +42,10 @@ from typing import Any, Optional
 import cv2
 import numpy as np
 
-from imgpipe import sim
+from imgpipe import sim, synth
 from imgpipe.camera.base import CameraError, Shot, ShotView
 from imgpipe.camera.exif import exif_app1, insert_app1, read_exposure
+from imgpipe.camera.transfer import save_file
 from imgpipe.config import SIM_CAMERA_FAULTS, CameraSettings, Cell, ConfigError, SimCameraOptions, load_workspace_part
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.mesh import MeshError, load_mesh
@@ -128,8 +129,6 @@ class SimCamera:
 
     # -- capture
     def capture(self, dest_dir: Path, stem: str, *, view: Optional[ShotView] = None) -> Shot:
-        from imgpipe import synth
-        from imgpipe.camera import save_file
 
         self._need_open()
         if not self._applied:

@@ -15,6 +15,8 @@ from typing import Any
 
 from imgpipe.config import Cell
 from imgpipe.robot.base import Robot, RobotFault, RobotState
+from imgpipe.robot.sim import SimRobot
+from imgpipe.robot.ur import URRobot
 
 __all__ = ["Robot", "RobotFault", "RobotState", "make_robot"]
 
@@ -38,12 +40,8 @@ def make_robot(cell: Cell, *, connect: bool = True, rtde: Any = None, **kw: Any)
     """
     tool = cell.motion.tcp_offset
     if cell.robot == "sim":
-        from imgpipe.robot.sim import SimRobot
-
         robot: Any = SimRobot(cell.sim_robot, tool=tool, **kw)
     elif cell.robot == "ur_rtde":
-        from imgpipe.robot.ur import URRobot
-
         robot = URRobot(cell.ur_rtde, motion=cell.motion, tool=tool, rtde=rtde, **kw)
     else:  # pragma: no cover - Cell validates the name
         raise RobotFault("limits", f"unknown robot backend {cell.robot!r}; expected 'sim' or 'ur_rtde'")

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from imgpipe.config import SimRobotOptions
-from imgpipe.robot import kinematics as K
+import imgpipe.robot.kinematics as K
 from imgpipe.robot.base import RobotFault, RobotState
 
 __all__ = ["SimRobot", "repeatability_offset"]

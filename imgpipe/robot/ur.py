@@ -32,7 +32,7 @@ import numpy as np
 
 from imgpipe.config import MotionOptions, URRtdeOptions
 from imgpipe.extras import missing_extra
-from imgpipe.robot import kinematics as K
+import imgpipe.robot.kinematics as K
 from imgpipe.robot.base import RobotFault, RobotState
 
 __all__ = ["URRobot", "SAFETY_MODES", "ROBOT_MODES"]
