@@ -51,23 +51,9 @@ GPhoto2Error = _gp.GPhoto2Error
 
 # --------------------------------------------------------------------------- widget tree
 
-ISO = ["Auto", "100", "125", "160", "200", "250", "320", "400", "500", "640", "800", "1000", "1250", "1600", "2000",
-       "2500", "3200", "4000", "5000", "6400", "8000", "10000", "12800", "16000", "20000", "25600", "32000", "40000"]
-APERTURE_EF100_MACRO = ["2.8", "3.2", "3.5", "4", "4.5", "5", "5.6", "6.3", "7.1", "8", "9", "10", "11", "13", "14",
-                        "16", "18", "20", "22", "25", "29", "32"]
-SHUTTER = ["30", "25", "20", "15", "13", "10", "8", "6", "5", "4", "3.2", "2.5", "2", "1.6", "1.3", "1", "0.8", "0.6",
-           "0.5", "0.4", "0.3", "1/4", "1/5", "1/6", "1/8", "1/10", "1/13", "1/15", "1/20", "1/25", "1/30", "1/40",
-           "1/50", "1/60", "1/80", "1/100", "1/125", "1/160", "1/200", "1/250", "1/320", "1/400", "1/500", "1/640",
-           "1/800", "1/1000", "1/1250", "1/1600", "1/2000", "1/2500", "1/3200", "1/4000"]
-IMAGEFORMAT = ["Large Fine JPEG", "Large Normal JPEG", "Medium Fine JPEG", "Medium Normal JPEG", "Small Fine JPEG",
-               "Small Normal JPEG", "Smaller JPEG", "Tiny JPEG", "RAW + Large Fine JPEG", "RAW + Large Normal JPEG",
-               "RAW + Medium Fine JPEG", "RAW + Medium Normal JPEG", "Unknown value 04d3", "Unknown value 04d2",
-               "Unknown value 04e3", "Unknown value 04f3", "mRAW + Large Fine JPEG", "mRAW + Large Normal JPEG",
-               "mRAW + Medium Fine JPEG", "mRAW + Medium Normal JPEG", "sRAW + Large Fine JPEG",
-               "sRAW + Large Normal JPEG", "sRAW + Medium Fine JPEG", "sRAW + Medium Normal JPEG", "RAW", "mRAW",
-               "sRAW"]
-AEMODE = ["P", "TV", "AV", "Manual", "Bulb", "A_DEP", "DEP", "Custom", "Lock", "Green", "Night Portrait", "Sports",
-          "Portrait", "Landscape", "Closeup", "Flash Off"]
+# The 6D Mark II's choice lists: one home, shared with the sim camera.
+from imgpipe.camera.sim import AEMODE, APERTURE_EF100_MACRO, IMAGEFORMAT, ISO, SHUTTER  # noqa: E402
+
 R, T, TOG, SEC, WIN, DATE = (_gp.GP_WIDGET_RADIO, _gp.GP_WIDGET_TEXT, _gp.GP_WIDGET_TOGGLE, _gp.GP_WIDGET_SECTION,
                              _gp.GP_WIDGET_WINDOW, _gp.GP_WIDGET_DATE)
 

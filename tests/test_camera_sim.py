@@ -223,3 +223,20 @@ def test_claim_fault_on_open():
     assert e.value.code == "claim" and "another program" in str(e.value)
     cam.open()  # the other program let go
     assert cam.apply_settings(CameraSettings())["iso"] == "5000"
+
+
+def test_sim_lists_the_bodys_choices_and_refuses_others():
+    """issue 14: `imgpipe camera config` on the sim listed no choices."""
+    from imgpipe.camera.sim import CHOICES
+
+    cam = SimCamera(SimCameraOptions(width=64, height=64))
+    cam.open()
+    widgets = cam.exposure_widgets()
+    for k in ("aperture", "shutterspeed", "iso"):
+        assert widgets[k]["choices"] == CHOICES[k] and widgets[k]["value"] in CHOICES[k]
+    assert "22" in CHOICES["aperture"] and "1/100" in CHOICES["shutterspeed"] and "5000" in CHOICES["iso"]
+    got = cam.apply_settings(CameraSettings(aperture="22", shutterspeed="1/100", iso="5000"))
+    assert (got["aperture"], got["shutterspeed"], got["iso"]) == ("22", "1/100", "5000")
+    with pytest.raises(CameraError, match="iso = '5001' is not a choice"):
+        cam.apply_settings(CameraSettings(iso="5001"))
+    assert cam.read_settings()["iso"] == "5000"  # nothing changed

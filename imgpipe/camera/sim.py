@@ -50,9 +50,31 @@ from imgpipe.config import SIM_CAMERA_FAULTS, CameraSettings, Cell, ConfigError,
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.mesh import MeshError, load_mesh
 
-__all__ = ["SimCamera", "FAULTS"]
+__all__ = ["SimCamera", "FAULTS", "CHOICES"]
 
 FAULTS = SIM_CAMERA_FAULTS  # their one home is the config, which checks cell.toml against it
+#: What a Canon EOS 6D Mark II with an EF 100 mm f/2.8L Macro offers (libgphoto2's choice strings).
+ISO = ["Auto", "100", "125", "160", "200", "250", "320", "400", "500", "640", "800", "1000", "1250", "1600", "2000",
+       "2500", "3200", "4000", "5000", "6400", "8000", "10000", "12800", "16000", "20000", "25600", "32000", "40000"]
+APERTURE_EF100_MACRO = ["2.8", "3.2", "3.5", "4", "4.5", "5", "5.6", "6.3", "7.1", "8", "9", "10", "11", "13", "14",
+                        "16", "18", "20", "22", "25", "29", "32"]
+SHUTTER = ["30", "25", "20", "15", "13", "10", "8", "6", "5", "4", "3.2", "2.5", "2", "1.6", "1.3", "1", "0.8", "0.6",
+           "0.5", "0.4", "0.3", "1/4", "1/5", "1/6", "1/8", "1/10", "1/13", "1/15", "1/20", "1/25", "1/30", "1/40",
+           "1/50", "1/60", "1/80", "1/100", "1/125", "1/160", "1/200", "1/250", "1/320", "1/400", "1/500", "1/640",
+           "1/800", "1/1000", "1/1250", "1/1600", "1/2000", "1/2500", "1/3200", "1/4000"]
+IMAGEFORMAT = ["Large Fine JPEG", "Large Normal JPEG", "Medium Fine JPEG", "Medium Normal JPEG", "Small Fine JPEG",
+               "Small Normal JPEG", "Smaller JPEG", "Tiny JPEG", "RAW + Large Fine JPEG", "RAW + Large Normal JPEG",
+               "RAW + Medium Fine JPEG", "RAW + Medium Normal JPEG", "Unknown value 04d3", "Unknown value 04d2",
+               "Unknown value 04e3", "Unknown value 04f3", "mRAW + Large Fine JPEG", "mRAW + Large Normal JPEG",
+               "mRAW + Medium Fine JPEG", "mRAW + Medium Normal JPEG", "sRAW + Large Fine JPEG",
+               "sRAW + Large Normal JPEG", "sRAW + Medium Fine JPEG", "sRAW + Medium Normal JPEG", "RAW", "mRAW",
+               "sRAW"]
+AEMODE = ["P", "TV", "AV", "Manual", "Bulb", "A_DEP", "DEP", "Custom", "Lock", "Green", "Night Portrait", "Sports",
+          "Portrait", "Landscape", "Closeup", "Flash Off"]
+CAPTURETARGET = ["Internal RAM", "Memory card"]
+#: The exposure widgets' choice lists, as ``imgpipe camera config`` lists them.
+CHOICES: dict[str, list[str]] = {"autoexposuremode": AEMODE, "aperture": APERTURE_EF100_MACRO, "shutterspeed": SHUTTER,
+                                 "iso": ISO, "imageformat": IMAGEFORMAT, "capturetarget": CAPTURETARGET}
 _FACTORY = {"autoexposuremode": "Manual", "aperture": "5.6", "shutterspeed": "1/60", "iso": "100",
             "imageformat": "Large Fine JPEG", "capturetarget": "Memory card"}
 _NOISE_SIGMA = 2.0  # grey levels; ISO 5000 on a full-frame body is visibly noisy
@@ -114,7 +136,12 @@ class SimCamera:
     # -- exposure
     def apply_settings(self, settings: CameraSettings) -> dict[str, str]:
         self._need_open()
-        self._settings.update(settings.model_dump(exclude_none=True))
+        values = settings.model_dump(exclude_none=True)
+        for k, v in values.items():
+            if k in CHOICES and v not in CHOICES[k]:
+                raise CameraError("settings", f"sim: {k} = {v!r} is not a choice of this body; expected one of "
+                                              f"{', '.join(CHOICES[k])} (imgpipe camera config lists them)")
+        self._settings.update(values)
         self._applied = True
         return self.read_settings()
 
@@ -123,8 +150,8 @@ class SimCamera:
         return dict(self._settings)
 
     def exposure_widgets(self) -> dict[str, dict]:
-        """Same shape as the gphoto2 backend's (no choice lists: anything goes)."""
-        return {k: {"path": f"sim/{k}", "label": k, "type": "RADIO", "value": v, "choices": None}
+        """Same shape as the gphoto2 backend's, with the body's choice lists (:data:`CHOICES`)."""
+        return {k: {"path": f"sim/{k}", "label": k, "type": "RADIO", "value": v, "choices": list(CHOICES.get(k, ())) or None}
                 for k, v in self.read_settings().items()}
 
     # -- capture

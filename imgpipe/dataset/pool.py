@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import atexit
 import multiprocessing as mp
+import os
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Optional
 
@@ -23,11 +26,26 @@ _pool: Optional[ProcessPoolExecutor] = None
 _pool_size = 0
 
 
-def worker_init() -> None:
-    """Run in each worker as it starts: OpenCV single-threaded."""
+def worker_init(parent_pid: Optional[int] = None) -> None:
+    """Run in each worker as it starts: OpenCV single-threaded; exit when ``parent_pid`` (the pool's owner) dies."""
     import cv2  # heavy third-party: imported in the worker only
 
     cv2.setNumThreads(1)
+    if parent_pid is not None:
+        threading.Thread(target=_exit_with, args=(parent_pid,), daemon=True, name="imgpipe-orphan-watch").start()
+
+
+def _exit_with(pid: int, period_s: float = 0.5) -> None:
+    # A kill -9 of the command runs no cleanup: the workers (children of the forkserver,
+    # not of the command) would wait on their queue for ever, holding memory.
+    while True:
+        time.sleep(period_s)
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            os._exit(70)
+        except PermissionError:  # the pid was reused by another user's process: the owner is gone
+            os._exit(70)
 
 
 def get_pool(workers: int) -> ProcessPoolExecutor:
@@ -40,7 +58,8 @@ def get_pool(workers: int) -> ProcessPoolExecutor:
             ctx.set_forkserver_preload(PRELOAD)
         else:
             ctx = mp.get_context("spawn")
-        _pool, _pool_size = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init), workers
+        _pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init, initargs=(os.getpid(),))
+        _pool_size = workers
         _pool.submit(int)  # start the workers now, not at the first shot
     return _pool
 

@@ -1,0 +1,67 @@
+"""imgpipe.dataset.pool: the one worker pool; its workers do not outlive a killed command (issue 14, item 8)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc (Linux)")
+
+ROOT = Path(__file__).resolve().parent.parent
+
+OWNER = textwrap.dedent("""
+    import os, sys, time
+    if __name__ == "__main__":
+        from imgpipe.dataset import pool
+        p = pool.get_pool(2)
+        busy = [p.submit(time.sleep, 120) for _ in range(2)]
+        time.sleep(1.0)
+        print(os.getpid(), flush=True)
+        time.sleep(120)
+""")
+
+
+def _children(pid: int) -> set[int]:
+    out = set()
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            if ppid == pid:
+                out.add(int(d.name))
+    return out
+
+
+def test_workers_and_helpers_exit_when_the_command_is_killed(tmp_path):
+    script = tmp_path / "owner.py"
+    script.write_text(OWNER)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    try:
+        owner = int(proc.stdout.readline())
+        helpers = _children(owner)  # the forkserver and the resource tracker
+        workers = set().union(*(_children(h) for h in helpers))
+        assert len(workers) >= 2, (helpers, workers)
+        os.kill(owner, signal.SIGKILL)  # no cleanup runs in the owner
+        proc.wait(10)
+        left = helpers | workers
+        deadline = time.monotonic() + 15
+        while left and time.monotonic() < deadline:
+            left = {p for p in left if Path(f"/proc/{p}").exists() and "Z" not in Path(f"/proc/{p}/stat").read_text().split()[2]}
+            time.sleep(0.2)
+        assert not left, f"still running after the owner was killed: {sorted(left)}"
+    finally:
+        for p in _children(proc.pid) | {proc.pid}:
+            try:
+                os.kill(p, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
