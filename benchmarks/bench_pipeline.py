@@ -44,8 +44,8 @@ def test_one_shot_end_to_end_vs_decode(benchmark, full_size_pair, tmp_path):
 
     def one():
         ctx = load_region(part, 1, cache_dir=cache)  # reads the cached features
-        row = process_shot(shot, part, 1, out_path=tmp_path / "out.png", context=ctx)
-        assert row["status"] in ("ok", "flagged"), row["reason"]
+        rec = process_shot(shot, part, 1, out_path=tmp_path / "out.png", context=ctx)
+        assert rec.status.written, rec.reason
 
     benchmark.pedantic(one, rounds=3, warmup_rounds=1)
     t, decode = interleaved(one, lambda: cv2.imread(str(shot)))
@@ -118,7 +118,7 @@ def test_batch_throughput_two_workers_vs_one(benchmark, batch_workspace, tmp_pat
     def batch(workers):
         n[0] += 1
         res = process_run(run, workspace=ws, out=tmp_path / f"o{n[0]}", workers=workers, report=False)
-        assert res.count("ok") + res.count("flagged") == 23, [r["reason"] for r in res.rows if r["reason"]]
+        assert res.count("ok") + res.count("flagged") == 23, [r.reason for r in res.records if r.reason]
 
     benchmark.pedantic(batch, args=(2,), rounds=1, warmup_rounds=1)
     two, one = interleaved(lambda: batch(2), lambda: batch(1), rounds=3)

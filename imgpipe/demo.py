@@ -18,6 +18,7 @@ UR5e inverse kinematics, nearest the previous waypoint (serpentine order).
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -27,8 +28,15 @@ from typing import Any, Callable, Optional, Sequence
 import cv2
 import numpy as np
 
-from imgpipe.workspace import Workspace, calibration_name, mask_name, DATASET_MANIFEST_NAME
-from imgpipe.config import load_workspace_cell
+from imgpipe import synth
+from imgpipe.capture import calibrate
+from imgpipe.capture import runner as capture
+from imgpipe.capture.journal import Journal, select_shots
+from imgpipe.config import ConfigError, load_workspace_cell
+from imgpipe.dataset.records import read_dataset_manifest
+from imgpipe.imageio import atomic_write_bytes, image_size
+from imgpipe.robot import kinematics as K
+from imgpipe.workspace import Workspace, calibration_name, mask_name
 
 __all__ = ["PART_CENTRE_M", "demo_waypoints", "write_workspace", "DemoResult", "run_demo", "ground_truth_errors"]
 
@@ -42,8 +50,6 @@ N_REGIONS = 23
 
 def demo_waypoints() -> list[tuple[np.ndarray, np.ndarray]]:
     """The 23 (joint angles rad (6,), TCP pose (6,) m/rad) of the demo part, in region order."""
-    from imgpipe.robot import kinematics as K
-
     c = np.asarray(PART_CENTRE_M)
     spans = np.linspace(-0.10, 0.10, 5)
     tilts = np.linspace(-0.45, 0.45, 5)
@@ -120,8 +126,6 @@ def write_workspace(
     -------
     The workspace.
     """
-    from imgpipe.imageio import atomic_write_bytes
-
     root = Path(root)
     ws = Workspace(root)
     ids = list(regions) if regions is not None else list(range(1, N_REGIONS + 1))
@@ -220,24 +224,17 @@ def ground_truth_errors(ws: Workspace, part: int, run: str) -> dict[int, float]:
     The true H is in the chosen shot's journal record (``exif["sim_H"]``); the
     recovered one is ``manifest.csv``'s ``matrix``. Regions without both are left out.
     """
-    import json
-
-    from imgpipe import synth
-    from imgpipe.imageio import image_size
-    from imgpipe.capture.journal import Journal, select_shots
-    from imgpipe.dataset.process import read_manifest_csv
-
     run_dir = ws.capture_dir(part) / run
     chosen = select_shots(Journal(run_dir).records())
-    rows = {r["file"]: r for r in read_manifest_csv(ws.dataset_dir(part, run) / DATASET_MANIFEST_NAME)}
+    records = {r.file: r for r in read_dataset_manifest(ws.dataset_dir(part, run), missing_ok=True)}
     out = {}
-    for region, rec in chosen.items():
-        row = rows.get(rec["file"])
-        H_true = (rec.get("exif") or {}).get("sim_H")
-        if not row or not row.get("matrix") or not H_true:
+    for region, shot in chosen.items():
+        rec = records.get(shot["file"])
+        H_true = (shot.get("exif") or {}).get("sim_H")
+        if rec is None or rec.matrix is None or not H_true:
             continue
-        size = image_size(run_dir / rec["file"])
-        out[region] = synth.corner_error(np.array(json.loads(row["matrix"])), np.array(json.loads(H_true)), size)
+        size = image_size(run_dir / shot["file"])
+        out[region] = synth.corner_error(rec.matrix, np.array(json.loads(H_true)), size)
     return out
 
 
@@ -268,10 +265,6 @@ def run_demo(
 
     An empty (or new) workspace folder gets the demo workspace written first.
     """
-    from imgpipe.capture import calibrate
-    from imgpipe.capture import runner as capture
-    from imgpipe.config import ConfigError
-
     created = False
     if not ws.cell_toml.exists():
         if ws.root.exists() and any(ws.root.iterdir()):
@@ -302,8 +295,8 @@ def run_demo(
     res.dataset_dir = ws.dataset_dir(part, plan.run)
     processed = res.capture.processed
     if processed is not None:
-        for r in processed.rows:
-            res.counts[r["status"]] = res.counts.get(r["status"], 0) + 1
+        for r in processed.records:
+            res.counts[r.status.value] = res.counts.get(r.status.value, 0) + 1
     if cell.camera == "sim":
         res.gt_error_px = ground_truth_errors(ws, part, plan.run)
     return res

@@ -16,6 +16,7 @@ from typing import Optional
 import cv2
 import numpy as np
 
+from imgpipe.core.masks import MaskError, bounding_box, rasterize
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image
 from imgpipe.workspace import Workspace, region_stem
 from imgpipe.config import load_workspace_part
@@ -72,14 +73,16 @@ def preview_masks(
     ws: Workspace, part_id: int, *, out: Optional[Path] = None, max_width: int = 1600, quality: int = 85
 ) -> list[PreviewRow]:
     """Write one preview per region; return a row per region (with ``problem`` set where a mask is unusable)."""
-    from imgpipe.core.masks import MaskError, bounding_box, rasterize
-
     part = load_workspace_part(ws, part_id)
     out_dir = Path(out) if out is not None else ws.masks_dir(part_id) / "preview"
     rows = []
     for r in part.regions:
-        row = PreviewRow(r.id, r.mask.kind)
+        row = PreviewRow(r.id, r.mask.kind if r.mask is not None else "none")
         rows.append(row)
+        if r.calibration is None or r.mask is None:
+            row.problem = (f"region {r.id} has no calibration image yet; run imgpipe calibrate --part {part_id}"
+                           if r.calibration is None else f"region {r.id} has no mask yet; set its mask key in {part.source}")
+            continue
         try:
             size = image_size(r.calibration)
             red = _reduction_for(size[0], max_width)

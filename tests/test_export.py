@@ -78,7 +78,8 @@ def test_folder_layout_with_labels(tmp_path):
         key = (int(x["part"]), x["run"], int(x["region"]))
         label = expect.get(key, "")
         assert x["label"] == label
-        assert x["image"].split("/")[0] == (label or "unlabelled")
+        # ImageFolder's root is images/: the unlabelled shots are outside it, not a class of their own
+        assert x["image"].rsplit("/", 1)[0] == (f"images/{label}" if label else "unlabelled")
         assert x["sha256"] == _sha(*key)
         src = ws / "dataset" / f"part_{key[0]}" / key[1] / f"region_{key[2]:02d}.png"
         assert (out / x["image"]).read_bytes() == src.read_bytes()
@@ -100,11 +101,27 @@ def test_anomalib_layout(tmp_path):
     assert [x["label"] for x in rows if x["image"].startswith("normal/")] == ["good"]
     yml = (out / "folder_datamodule.yaml").read_text()
     assert "class_path: anomalib.data.Folder" in yml
-    assert f"root: {json.dumps(str(out.resolve()))}" in yml
-    listed = [json.loads(line.split("- ", 1)[1]) for line in yml.splitlines() if line.strip().startswith("- ")]
-    assert sorted(listed) == ["abnormal/dent", "abnormal/pit", "abnormal/scratch"]
-    for d in listed + ["normal"]:
+    args = _yaml_args(yml)
+    assert args["root"] == "."  # relative: the export can move to the training machine
+    assert sorted(args["abnormal_dir"]) == ["abnormal/dent", "abnormal/pit", "abnormal/scratch"]
+    assert args["normal_dir"] == "normal" and "mask_dir" not in args and "normal_test_dir" not in args
+    for d in args["abnormal_dir"] + [args["normal_dir"]]:
         assert any((out / d).iterdir())
+
+
+def _yaml_args(text: str) -> dict:
+    """init_args of the datamodule YAML (scalars and lists of JSON strings, as the export writes them)."""
+    args, key = {}, None
+    body = text.split("init_args:\n", 1)[1]
+    for line in body.splitlines():
+        if line.strip().startswith("#") or not line.strip():
+            continue
+        if line.startswith("    - "):
+            args[key].append(json.loads(line[6:]))
+        else:
+            key, _, v = line.strip().partition(":")
+            args[key] = json.loads(v) if v.strip() else []
+    return args
 
 
 def test_reexport_replaces_and_refuses_foreign_folder(tmp_path):

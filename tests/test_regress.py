@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -14,7 +15,7 @@ from typer.testing import CliRunner
 from imgpipe.dataset import regress as rg
 from imgpipe.cli import app
 from imgpipe.imageio import read_image, write_png
-from imgpipe.dataset.report.manifest import read_manifest
+from imgpipe.dataset.records import read_dataset_manifest
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 
@@ -35,7 +36,7 @@ def committed(tmp_path_factory):
     junit = base / "junit.xml"
     res = CliRunner().invoke(app, ["regress", str(FIXTURES), "--junit", str(junit), "--out", str(base / "run")])
     out_dir = base / "run" / "workspace" / "dataset" / "part_1" / "fixture"
-    return res, junit, out_dir, read_manifest(out_dir)
+    return res, junit, out_dir, read_dataset_manifest(out_dir)
 
 
 def test_committed_fixtures_pass(committed):
@@ -44,8 +45,12 @@ def test_committed_fixtures_pass(committed):
     assert "no regression" in res.output
     suite = ET.parse(junit).getroot().find("testsuite")
     fx = rg.locate(FIXTURES)
-    assert int(suite.get("tests")) == len(fx.truth["shots"]) and suite.get("failures") == "0"
-    assert {tc.get("name") for tc in suite.iter("testcase")} == set(fx.truth["shots"])
+    cases = list(suite.iter("testcase"))
+    assert int(suite.get("tests")) == len(cases) == len(fx.truth["shots"]) * len(rg.CHECKS) and suite.get("failures") == "0"
+    # one testcase per check of each shot
+    assert sorted((tc.get("classname").rsplit(".fixture.", 1)[1], tc.get("name")) for tc in cases) == sorted(
+        (f, c) for f in fx.truth["shots"] for c in rg.CHECKS)
+    assert not any(tc.find("failure") is not None for tc in cases)
     # the committed fixtures themselves are untouched (the run used a copy)
     assert not (FIXTURES / "workspace" / "dataset").exists()
     assert not (FIXTURES / "workspace" / ".imgpipe-cache").exists()
@@ -80,8 +85,8 @@ def test_perturbed_output_fails_with_the_expected_psnr(committed, tmp_path):
     suite = ET.parse(xml_path).getroot().find("testsuite")
     assert suite.get("failures") == "1"
     failing = [tc for tc in suite.iter("testcase") if tc.find("failure") is not None]
-    assert [tc.get("name") for tc in failing] == ["region_03.jpg"]
-    assert {f.get("type") for f in failing[0].iter("failure")} == {"output"}
+    assert [(tc.get("classname").rsplit(".", 2)[-2:], tc.get("name")) for tc in failing] == [(["region_03", "jpg"], "output")]
+    assert [f.get("type") for f in failing[0].iter("failure")] == ["output"]
     assert "PSNR" in failing[0].find("failure").get("message")
 
 
@@ -159,10 +164,16 @@ def test_cli_fails_when_the_code_changes_the_outputs(tmp_path, monkeypatch):
     assert res.exit_code == 1, res.output
     assert "regressed" in res.output
     suite = ET.parse(junit).getroot().find("testsuite")
-    n = len(rg.locate(root).truth["shots"])
-    assert suite.get("failures") == str(n)
+    shots = set(rg.locate(root).truth["shots"])
+    failing = [tc for tc in suite.iter("testcase") if tc.find("failure") is not None]
+    # every shot fails (at least its output check), and the Ant schema holds: at most one <failure> per testcase
+    assert {tc.get("classname").split(".fixture.", 1)[1] for tc in failing} == shots
+    assert all(len(tc.findall("failure")) == 1 for tc in suite.iter("testcase") if tc.find("failure") is not None)
+    assert suite.get("failures") == str(len(failing))
     types = {f.get("type") for f in suite.iter("failure")}
     assert "output" in types and "transform" not in types
+    assert {tc.get("name") for tc in failing if tc.find("failure").get("type") == "output"} == {"output"}
+    assert len([tc for tc in failing if tc.get("name") == "output"]) == len(shots)
     # and the goldens were not touched without --update-golden
     assert (root / "golden" / "region_01.png").read_bytes() == (FIXTURES / "golden" / "region_01.png").read_bytes()
 
@@ -171,3 +182,30 @@ def test_missing_fixtures_is_bad_input(tmp_path):
     res = CliRunner().invoke(app, ["regress", str(tmp_path)])
     assert res.exit_code == 2
     assert "truth.json" in res.output
+
+
+def test_junit_puts_several_failures_of_one_check_into_one_failure(committed, tmp_path):
+    """Two QA metrics off in one shot: one 'qa' testcase with one <failure> naming both."""
+    _, _, out_dir, rows = committed
+    root = _copy_fixtures(tmp_path)
+    qp = root / "golden" / rg.GOLDEN_QA
+    doc = json.loads(qp.read_text())
+    rec = doc["shots"]["region_01.jpg"]["metrics"]
+    rec["sharpness_ratio"] *= 1.25
+    rec["luma_p50"] *= 1.5
+    qp.write_text(json.dumps(doc))
+    fx = rg.locate(root)
+    results = rg.compare(fx, rows, out_dir)
+    xml_path = rg.write_junit(rg.RegressionResult(fixtures=fx, shots=results, out_dir=out_dir), tmp_path / "j.xml")
+    suite = ET.parse(xml_path).getroot().find("testsuite")
+    failing = [tc for tc in suite.iter("testcase") if tc.find("failure") is not None]
+    assert [tc.get("name") for tc in failing] == ["qa"] and len(failing[0].findall("failure")) == 1
+    f = failing[0].find("failure")
+    assert f.get("message").endswith("(and 1 more)") and "sharpness_ratio" in f.text and "luma_p50" in f.text
+    assert suite.get("failures") == "1" and int(suite.get("tests")) == len(results) * len(rg.CHECKS)
+
+
+def test_regress_shows_progress(committed):
+    res, *_ = committed
+    n = len(rg.locate(FIXTURES).truth["shots"])
+    assert re.search(rf"regress\b.*\b{n}/{n}\b", res.stderr), res.stderr

@@ -23,7 +23,7 @@ from imgpipe.cli import app
 from imgpipe.imageio import read_image, sha256_file, write_png
 from imgpipe.core.masks import rasterize
 from imgpipe.dataset.report import REPORT, mask_outline_in_shot, write_report
-from imgpipe.dataset.report.manifest import read_manifest, run_info, sibling_runs
+from imgpipe.dataset.records import Registration, read_dataset_manifest, run_info, sibling_runs, write_dataset_manifest
 from imgpipe.workspace import Workspace
 from imgpipe.config import load_workspace_part
 
@@ -134,7 +134,7 @@ def test_report_is_self_contained_and_lists_every_shot(run):
     for tag, key, value in refs.refs:
         # no network, no absolute paths: embedded images, or links to files next to the report
         assert value.startswith("data:image/") or (tag == "a" and (out / value).is_file()), (tag, key, value)
-    rows = read_manifest(out)
+    rows = read_dataset_manifest(out)
     alts = [i.get("alt", "") for i in refs.imgs]
     n = len(truth["shots"])
     # an output thumbnail per written output, an input thumbnail per shot, two plots
@@ -143,11 +143,11 @@ def test_report_is_self_contained_and_lists_every_shot(run):
     assert len(alts) == (n - 1) + n + 2
     text = path.read_text(encoding="utf-8")
     for r in rows:
-        card = re.search(rf'<div class="card" id="sheet-{r["region"]}">(.*?)</div></div>', text, re.S)
-        assert card, r["region"]
-        assert f'class="badge {r["status"]}"' in card.group(1)
-        if r["reason"] and r["status"] != "quarantined":
-            assert r["reason"].replace("&", "&amp;") in card.group(1)
+        card = re.search(rf'<div class="card" id="sheet-{r.region}">(.*?)</div></div>', text, re.S)
+        assert card, r.region
+        assert f'class="badge {r.status}"' in card.group(1)
+        if r.reason and r.status != "quarantined":
+            assert r.reason.replace("&", "&amp;") in card.group(1)
     card = re.search(rf'id="sheet-{QUARANTINED}">(.*?)</div></div>', text, re.S).group(1)
     assert "no output" in card
     # the reason is shown without the shot's path the pipeline puts in front of it
@@ -190,10 +190,9 @@ def test_drift_gathers_sibling_runs(run, tmp_path):
     for offset, (name, captured) in [(5, ("night_b", "2026-01-02T03:00:00Z")), (10, ("night_a", "2026-01-01T03:00:00Z"))]:
         d = base.parent / name
         d.mkdir()
-        rows = read_manifest(base)
-        for r in rows:
-            r["shift_x_px"] = str(float(r["shift_x_px"]) + offset)
-        _write_manifest(d / "manifest.csv", rows)
+        rows = [r.replace(registration=Registration(**{**r.registration.__dict__, "shift_x_px": r.registration.shift_x_px + offset}))
+                for r in read_dataset_manifest(base)]
+        write_dataset_manifest(d / "manifest.csv", rows)
         cap = root / "capture" / "part_1" / name
         cap.mkdir(parents=True)
         (cap / "journal.jsonl").write_text(json.dumps({"event": "run_start", "time": captured, "run": name, "part": 1}) + "\n")
@@ -206,8 +205,8 @@ def test_drift_gathers_sibling_runs(run, tmp_path):
     assert runs_line.split(": ")[1] == "night_a, night_b, fixture"
     from imgpipe.dataset.report.plots import drift_trends
 
-    trends = drift_trends([(d.name, read_manifest(d)) for d in sibling_runs(info)])
-    assert len(trends) == len(read_manifest(base))
+    trends = drift_trends([(d.name, read_dataset_manifest(d)) for d in sibling_runs(info)])
+    assert len(trends) == len(read_dataset_manifest(base))
     for t in trends:
         assert t["runs"] == 3
         assert t["shift_x_px_per_run"] == pytest.approx(-5.0, abs=1e-4)
@@ -318,12 +317,12 @@ def test_highlighted_metrics_agree_with_the_verdict(run):
     }
     cols = ["sharpness_ratio", "luma_p1", "luma_p50", "luma_p99", "clipped_dark", "clipped_bright", "glare_fraction", "glare_blob_px"]
     seen_bad = 0
-    for r in read_manifest(out):
-        row = re.search(rf'<tr id="shot-{r["region"]}">(.*?)</tr>', text, re.S).group(1)
+    for r in read_dataset_manifest(out):
+        row = re.search(rf'<tr id="shot-{r.region}">(.*?)</tr>', text, re.S).group(1)
         cells = re.findall(r'<td class="num( bad)?">', row)[-len(cols):]
         marked = {c for c, bad in zip(cols, cells) if bad}
-        expected = {reason_metric[x.split(":")[0]] for x in qa.judge(r, QAThresholds())}
-        assert marked == expected, r["region"]
+        expected = {reason_metric[x.split(":")[0]] for x in qa.judge(r.qa, QAThresholds())}
+        assert marked == expected, r.region
         seen_bad += len(marked)
     assert seen_bad > 0  # the fixture has a glare region at least
 
@@ -347,3 +346,47 @@ def test_outline_includes_mask_holes(run):
     angles = np.degrees(np.arctan2(ys[ring] - cy, xs[ring] - cx))
     # the hole's outline goes all the way round: outline pixels in each of 8 sectors
     assert len(np.unique(((angles + 180) // 45).astype(int))) == 8
+
+
+def test_drift_plot_one_legend_beside_all_panels_and_distinct_region_colours():
+    """The legend is the figure's (the three panels keep one width: no gap), lists every region
+    once, and no two regions share a colour and marker, also past 10 and 20 regions."""
+    from imgpipe.dataset.records import ShotRecord, Status
+    from imgpipe.dataset.report.plots import drift_figure, region_colours
+
+    for n in (3, 12, 23, 40):
+        style = region_colours(list(range(1, n + 1)))
+        assert len(set(style.values())) == n
+        assert len({c for c, _ in style.values()}) == n  # the colours alone differ too
+    rng = np.random.default_rng(0)
+    runs = [(f"run{i}", [ShotRecord(file=f"region_{k:02d}.jpg", region=k, status=Status.OK, registration=Registration(
+        model="similarity", matches=100, inliers=90, inlier_ratio=0.9, rmse_px=0.3, shift_x_px=float(rng.normal()),
+        shift_y_px=float(rng.normal()), rotation_deg=float(rng.normal()), scale=1.0)) for k in range(1, 24)])
+        for i in range(4)]
+    fig = drift_figure(runs, current="run2")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig).draw()
+    axes = fig.axes
+    assert len(axes) == 3 and all(not ax.get_legend() for ax in axes)
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == [f"region {k}" for k in range(1, 24)]
+    boxes = [ax.get_position() for ax in axes]
+    assert max(b.x1 for b in boxes) - min(b.x1 for b in boxes) < 1e-6 and max(b.x0 for b in boxes) - min(b.x0 for b in boxes) < 1e-6
+    # every panel draws region k in the same colour
+    for k in (1, 11, 23):
+        colours = {line.get_color() for ax in axes for line in ax.get_lines() if line.get_label() == f"region {k}"}
+        assert len(colours) == 1
+
+
+def test_report_shows_progress(run, tmp_path):
+    """The report's steps are reported as they happen (one per shot, one per plot), and the command shows them."""
+    out, truth, _ = run
+    seen = []
+    write_report(out, progress=lambda done, total, what: seen.append((done, total, what)))
+    n = len(truth["shots"]) + 2
+    assert [d for d, _, _ in seen] == list(range(n + 1)) and {t for _, t, _ in seen} == {n}
+    assert seen[0][2].startswith("shot region_01") and seen[-1][2] == "written"
+    res = CliRunner().invoke(app, ["report", str(out)])
+    assert res.exit_code == 0, res.output
+    assert re.search(rf"report\b.*\b{n}/{n}\b", res.stderr), res.stderr

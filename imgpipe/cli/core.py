@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
-from typing import Optional
+from typing import Optional, get_args
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -12,15 +13,17 @@ from rich.table import Table
 
 from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, bad_input_exits, console, fail, print_json, workspace
 from imgpipe.config import ConfigError
+from imgpipe.core.register import ModelName
 from imgpipe.imageio import ImageError
 
-MODELS = ("auto", "similarity", "affine", "homography")
+#: The choices of --model, from the one list of model names (imgpipe.core.register.ModelName).
+Model = Enum("Model", {n: n for n in get_args(ModelName)}, type=str)
 
 
 def register_cmd(
     calib: Path = typer.Argument(..., help="Calibration image of the region (JPEG, PNG, TIFF or raw)."),
     image: Path = typer.Argument(..., help="Production shot to register to it."),
-    model: str = typer.Option("auto", "--model", "-m", help="auto | similarity | affine | homography. auto starts from similarity."),
+    model: Model = typer.Option(Model("auto"), "--model", "-m", help="Transform model; auto starts from similarity and goes up only when the fit needs it."),
     as_json: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
 ) -> None:
     """Register one shot to its calibration image.
@@ -31,8 +34,7 @@ def register_cmd(
     """
     from imgpipe.dataset.process import register_pair
 
-    if model not in MODELS:
-        raise fail(f"--model {model!r}: expected one of {', '.join(MODELS)}")
+    model = model.value
     try:
         fit = register_pair(calib, image, model=model)
     except (ImageError, ConfigError) as e:
@@ -71,14 +73,15 @@ def process_cmd(
     workers: Optional[int] = typer.Option(None, "--workers", "-j", min=1, help="Worker processes. Default: all cores."),
     force: bool = typer.Option(False, "--force", help="Redo shots already done (default: skip them and resume)."),
     strict: bool = typer.Option(False, "--strict", help="Quarantine shots that image QA flags, instead of flagging them."),
-    as_json: bool = typer.Option(False, "--json", help="Print the manifest rows as one JSON object on stdout."),
+    as_json: bool = typer.Option(False, "--json", help="Print the shot records (the manifest.csv rows, numbers as numbers) as one JSON object on stdout."),
     ws: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Turn a capture run into 500x500 classifier inputs plus manifest.csv.
 
     Writes OUT/part_<N>/<run>/region_<kk>.png and manifest.csv (one row per
     input). Re-runs resume. Exit 0 when every shot is ok or flagged, 1 when
-    any was quarantined or failed, 2 on bad input.
+    any was quarantined or failed, a region of the part has no shot, or the
+    report could not be written; 2 on bad input.
     """
     from imgpipe.dataset.process import process_run
 
@@ -89,8 +92,8 @@ def process_cmd(
     ) as bar:
         task = bar.add_task("", total=None)
 
-        def progress(done: int, total: int, row: Optional[dict]) -> None:
-            desc = f"{row['file']}: {row['status']}" if row else ""
+        def progress(done: int, total: int, rec) -> None:
+            desc = escape(f"{rec.file}: {rec.status}") if rec is not None else ""
             bar.update(task, completed=done, total=total, description=desc)
 
         try:
@@ -99,21 +102,42 @@ def process_cmd(
         except KeyboardInterrupt:
             console.print("[yellow]interrupted[/]: finished shots are kept; run the same command again to resume")
             raise typer.Exit(130)
-    table = Table(title=f"part {res.part}, run {res.run}", show_lines=False)
-    for col in ("region", "file", "status", "model", "inliers", "rmse_px", "reason"):
-        table.add_column(col, overflow="fold")
     colour = {"ok": "green", "flagged": "yellow", "quarantined": "red", "failed": "red", "skipped": "dim"}
-    for r in res.rows:
-        reason = r["reason"].split(": ", 1)[-1] if r["reason"] else ""
-        table.add_row(str(r["region"]), escape(r["file"]), f"[{colour.get(r['status'], 'white')}]{r['status']}[/]", r["model"], str(r["inliers"]), r["rmse_px"], escape(reason))
+    # Each problem is one line (the file, what is wrong, what to do), above the table, never folded into a cell.
+    for r in res.records:
+        if r.reason and r.status != "ok":
+            console.print(f"[{colour.get(r.status.value, 'white')}]{r.status}[/] region {r.region if r.region is not None else '?'}: "
+                          f"{escape(r.reason)}", soft_wrap=True)
+    if res.missing_regions:
+        console.print(f"[red]missing[/]: no shot of region(s) {', '.join(map(str, res.missing_regions))} in {run_dir}; "
+                      f"shoot them (imgpipe capture --part {res.part} --resume {res.run})", soft_wrap=True)
+    table = Table(title=f"part {res.part}, run {res.run}", show_lines=False)
+    for col in ("region", "file", "status", "model", "inliers", "rmse px"):
+        table.add_column(col, no_wrap=True)
+    for r in res.records:
+        fit = r.registration
+        table.add_row(
+            str(r.region) if r.region is not None else "?", escape(r.file), f"[{colour.get(r.status.value, 'white')}]{r.status}[/]",
+            fit.model if fit else "", str(fit.inliers) if fit else "", f"{fit.rmse_px:.2f}" if fit and fit.rmse_px is not None else "",
+        )
     console.print(table)
-    counts = {s: res.count(s) for s in ("ok", "flagged", "quarantined", "failed", "skipped")}
+    counts = res.counts()
+    for line in (res.manifest_error, res.report_error):
+        if line:
+            console.print(f"[bold red]error:[/] {escape(line)}", soft_wrap=True)
+    missing = f", {len(res.missing_regions)} region(s) missing" if res.missing_regions else ""
     console.print(
-        "summary: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + f" ({res.reused} reused) in {res.seconds:.1f} s -> {res.out_dir}"
+        "summary: " + (", ".join(f"{v} {k}" for k, v in counts.items() if v) or "no shots") + missing
+        + f" ({res.reused} reused) in {res.seconds:.1f} s -> {escape(str(res.out_dir))}",
+        soft_wrap=True,
     )
     if as_json:
-        print_json({"part": res.part, "run": res.run, "out": str(res.out_dir), "counts": counts, "rows": res.rows})
-    raise typer.Exit(EXIT_OK if res.ok else EXIT_PROBLEM)
+        print_json({
+            "part": res.part, "run": res.run, "out": str(res.out_dir), "counts": counts, "missing_regions": res.missing_regions,
+            "report": str(res.report) if res.report else None, "errors": [e for e in (res.manifest_error, res.report_error) if e],
+            "rows": [r.to_json() for r in res.records],
+        })
+    raise typer.Exit(EXIT_OK if res.ok and not res.report_error else EXIT_PROBLEM)
 
 
 def register(app: typer.Typer) -> None:

@@ -7,9 +7,18 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from imgpipe.cli._common import EXIT_BAD_INPUT, EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, bad_input_exits, console, print_json, workspace
+from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, bad_input_exits, console, print_json, workspace
+from imgpipe.dataset.export import ClassBy, ExportFormat
+from imgpipe.workspace import part_folder
+
+
+def _bar(what: str) -> Progress:
+    return Progress(TextColumn(f"[bold]{what}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TextColumn("{task.description}"), console=console, transient=False)
 
 
 def _fmt(v: float, spec: str) -> str:
@@ -22,7 +31,7 @@ def _fmt(v: float, spec: str) -> str:
 
 def regress_cmd(
     fixtures: Path = typer.Argument(Path("fixtures"), help="Fixture folder: truth.json (here or in workspace/) and golden/."),
-    junit: Optional[Path] = typer.Option(None, "--junit", help="Also write JUnit XML here (one testcase per shot)."),
+    junit: Optional[Path] = typer.Option(None, "--junit", help="Also write JUnit XML here (one testcase per check of each shot)."),
     update_golden: bool = typer.Option(False, "--update-golden", help="Rewrite golden/ from this run and show what changed."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Keep the run (workspace copy, outputs, report.html) here."),
     workers: Optional[int] = typer.Option(None, "--workers", "-j", min=1, help="Worker processes. Default: all cores."),
@@ -37,8 +46,14 @@ def regress_cmd(
     """
     from imgpipe.dataset import regress as rg
 
-    with bad_input_exits():
-        res = rg.regress(fixtures, update=update_golden, out=out, workers=workers, report=out is not None)
+    with _bar("regress") as bar, bad_input_exits():
+        task = bar.add_task("copying the fixtures", total=None)
+
+        def progress(done: int, total: int, rec) -> None:
+            desc = escape(f"{rec.file}: {rec.status}") if rec is not None else "processing"
+            bar.update(task, completed=done, total=total, description=desc)
+
+        res = rg.regress(fixtures, update=update_golden, out=out, workers=workers, report=out is not None, progress=progress)
     tol = res.fixtures.tolerances
     table = Table(
         title=f"regression: part {res.fixtures.part}, run {res.fixtures.run} ({res.fixtures.root})",
@@ -104,48 +119,67 @@ def report_cmd(
     """
     from imgpipe.dataset.report import write_report
 
-    with bad_input_exits():
+    with _bar("report") as bar, bad_input_exits():
         if not run_out_dir.is_dir():
             raise FileNotFoundError(f"{run_out_dir}: folder not found; expected a processed run (dataset/part_<N>/<run>/)")
-        path = write_report(run_out_dir, workspace=workspace(ws).root if ws is not None else None, part=part)
+        task = bar.add_task("", total=None)
+
+        def progress(done: int, total: int, what: str) -> None:
+            bar.update(task, completed=done, total=total, description=escape(what))
+
+        path = write_report(run_out_dir, workspace=workspace(ws).root if ws is not None else None, part=part, progress=progress)
     console.print(f"report: {path}")
     print(path.resolve().as_uri())
 
 
 def export_cmd(
     out: Path = typer.Argument(..., help="Export folder (new, empty, or an earlier export to refresh)."),
-    fmt: str = typer.Option("folder", "--format", "-f", help="folder (ImageFolder tree) | anomalib (Folder datamodule layout)."),
+    fmt: ExportFormat = typer.Option(
+        ExportFormat.FOLDER, "--format", "-f", help="folder: ImageFolder tree (OUT/images/<class>/); anomalib: Folder datamodule layout."
+    ),
     labels: Optional[Path] = typer.Option(
-        None, "--labels", help="CSV with 'label' and either 'sha256' or 'part','region' (optional 'run'). Unlabelled shots go to unlabelled/."
+        None, "--labels", help="CSV with 'label' and either 'sha256' or 'part','region' (optional 'run', 'mask'). Unlabelled shots go to OUT/unlabelled/."
     ),
     parts: Optional[List[int]] = typer.Option(None, "--part", help="Only this part (repeatable)."),
     runs: Optional[List[str]] = typer.Option(None, "--run", help="Only this run (repeatable)."),
     normal_label: str = typer.Option("good", "--normal-label", help="Label meaning defect-free (anomalib layout: normal/)."),
+    classes: ClassBy = typer.Option(ClassBy.LABEL, "--classes", help="label: a class per label; region: a class (anomalib: a datamodule) per region."),
+    test_runs: Optional[List[str]] = typer.Option(None, "--test-run", help="Split by run: this run is test data (repeatable); the rest train."),
+    test_fraction: Optional[float] = typer.Option(
+        None, "--test-fraction", min=0.0, max=1.0, help="Split by run: this fraction of the runs (the last by name, i.e. the newest) is test data."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object on stdout."),
     ws: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Lay out the ok shots of the workspace's dataset/ for a classifier team, with an index.csv.
 
-    index.csv columns: image, part, run, region, sha256 (of the source shot), label.
-    Flagged and quarantined shots are not exported. Exit 0 on success, 1 when
-    an ok shot's output was missing, 2 on bad input.
+    index.csv columns: image, part, run, region, sha256 (of the source shot), label, split, mask.
+    A split by run keeps every shot of a run on one side. Flagged and quarantined
+    shots are not exported. Exit 0 on success, 1 when an ok shot's output was
+    missing, 2 on bad input.
     """
     from imgpipe.dataset.export import export_dataset, load_labels
 
-    if fmt not in ("folder", "anomalib"):
-        console.print(f"[bold red]error:[/] --format {fmt!r}: expected folder or anomalib")
-        raise typer.Exit(EXIT_BAD_INPUT)
     w = workspace(ws)
     with bad_input_exits():
         lab = load_labels(labels) if labels is not None else None
-        res = export_dataset(w.dataset, out, format=fmt, labels=lab, parts=parts or None, runs=runs or None, normal_label=normal_label)
+        res = export_dataset(w.dataset, out, format=fmt, labels=lab, parts=parts or None, runs=runs or None,
+                             normal_label=normal_label, classes=classes, test_runs=test_runs or None, test_fraction=test_fraction)
     for e in res.errors:
-        console.print(f"[red]error:[/] {e}")
+        console.print(f"[red]error:[/] {escape(e)}", soft_wrap=True)
+    for m in res.warnings:
+        console.print(f"[yellow]warning:[/] {escape(m)}", soft_wrap=True)
     counts = ", ".join(f"{n} {k}" for k, n in sorted(res.counts.items())) or "nothing"
     skipped = ", ".join(f"{n} {k}" for k, n in sorted(res.skipped.items()))
-    console.print(f"exported {len(res.rows)} image(s) ({counts}) as {fmt} to {res.out}" + (f"; not exported: {skipped}" if skipped else ""))
+    console.print(f"exported {len(res.rows)} image(s) ({counts}) as {fmt.value} to {escape(str(res.out))}"
+                  + (f"; not exported: {skipped}" if skipped else ""), soft_wrap=True)
+    if res.split:
+        test = sorted(f"{pid}/{run}" for (pid, run), side in res.split.items() if side == "test")
+        console.print(f"split by run: test = {', '.join(test)}; every other run is training data", soft_wrap=True)
     if as_json:
-        print_json({"out": str(res.out), "format": fmt, "images": len(res.rows), "counts": res.counts, "skipped": res.skipped, "errors": res.errors})
+        print_json({"out": str(res.out), "format": fmt.value, "images": len(res.rows), "counts": res.counts, "skipped": res.skipped,
+                    "errors": res.errors, "warnings": res.warnings,
+                    "split": {f"{part_folder(p)}/{r}": side for (p, r), side in sorted(res.split.items())}})
     raise typer.Exit(EXIT_PROBLEM if res.errors else EXIT_OK)
 
 

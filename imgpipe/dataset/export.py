@@ -1,28 +1,43 @@
 """Lay the ok shots of processed runs out the way a classifier team expects.
 
-Two layouts under ``OUT``:
+Two layouts under ``OUT``, each with an ``index.csv``; nothing here is ever
+inside a folder a loader scans as a class unless it belongs to that class.
 
 ``folder`` (torchvision ``ImageFolder``)::
 
-    OUT/<label>/part_<N>_<run>_region_<kk>.png
-    OUT/unlabelled/...            shots without a label
-    OUT/index.csv
+    OUT/images/<class>/part_<N>_<run>_region_<kk>.png     ImageFolder(root="OUT/images")
+    OUT/train/<class>/..., OUT/test/<class>/...          instead, with a split by run
+    OUT/unlabelled/...                                   shots without a label (outside every root)
 
 ``anomalib`` (the ``anomalib.data.Folder`` datamodule)::
 
-    OUT/normal/...                shots labelled with the normal label ("good")
-    OUT/abnormal/<label>/...      every other label, one folder per defect type
-    OUT/unlabelled/...            shots without a label (not referenced by the datamodule)
-    OUT/folder_datamodule.yaml    ``class_path: anomalib.data.Folder`` + ``init_args``
-    OUT/index.csv
+    OUT/normal/...               shots labelled with the normal label ("good")
+    OUT/normal_test/...          with a split by run: the test runs' normal shots
+    OUT/abnormal/<label>/...     every other label, one folder per defect type
+    OUT/mask/<label>/...         defect masks (labels CSV ``mask`` column), same file names
+    OUT/train_abnormal/<label>/  with a split by run: defects of training runs (not in the datamodule)
+    OUT/unlabelled/...           shots without a label (not in the datamodule)
+    OUT/folder_datamodule.yaml   ``class_path: anomalib.data.Folder`` + ``init_args``, paths relative to OUT
+
+With ``classes="region"`` the class is the region (``region_<kk>``), not the
+label: ``folder`` gets one class per region (every ok shot is exported), and
+``anomalib`` one datamodule per region (``OUT/region_<kk>/normal/...`` and
+``OUT/folder_datamodule_region_<kk>.yaml``), since anomalib learns one
+"normal" per model.
+
+A split by run (``test_runs`` or ``test_fraction``) puts every shot of a run on
+one side: no run is in both train and test.
 
 ``index.csv`` has one row per image: image (path relative to OUT), part, run,
-region, sha256 (of the source shot), label (empty when unlabelled).
+region, sha256 (of the source shot), label (empty when unlabelled), split
+(train, test, or empty without a split) and mask (relative to OUT, or empty).
 
 Labels come from an optional CSV with a ``label`` column and either a
 ``sha256`` column (of the source shot) or ``part`` and ``region`` columns and
-an optional ``run`` column (empty = every run). A sha256 match wins over a
-(part, run, region) match, which wins over a (part, region) match.
+an optional ``run`` column (empty = every run), and an optional ``mask``
+column (a defect mask PNG of the 500x500 output, relative to the CSV). A
+sha256 match wins over a (part, run, region) match, which wins over a (part,
+region) match.
 
 Only shots with status ``ok`` are exported; the processed runs are never changed.
 """
@@ -32,35 +47,70 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import re
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
-from typing import Iterable, Literal, Optional
+from typing import Iterable, Optional, Sequence
 
 from imgpipe.config import ConfigError
-from imgpipe.workspace import Workspace, part_folder, region_stem
-from imgpipe.imageio import atomic_write_bytes
-from imgpipe.dataset.report.manifest import MANIFEST, output_path, read_manifest, region_of
+from imgpipe.dataset.records import Status, output_path, read_dataset_manifest
+from imgpipe.imageio import ImageError, atomic_write_bytes, image_size
+from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace, part_folder, region_stem
 
-__all__ = ["INDEX", "INDEX_COLUMNS", "UNLABELLED", "ExportResult", "Labels", "load_labels", "export_dataset"]
+__all__ = [
+    "INDEX",
+    "INDEX_COLUMNS",
+    "UNLABELLED",
+    "ExportFormat",
+    "ClassBy",
+    "ExportResult",
+    "Labels",
+    "LabelEntry",
+    "load_labels",
+    "split_runs",
+    "export_dataset",
+]
 
 INDEX = "index.csv"
-INDEX_COLUMNS = ("image", "part", "run", "region", "sha256", "label")
+INDEX_COLUMNS = ("image", "part", "run", "region", "sha256", "label", "split", "mask")
 UNLABELLED = "unlabelled"
-Format = Literal["folder", "anomalib"]
+_DATAMODULE = "folder_datamodule"
 _LABEL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
-_RESERVED = {UNLABELLED, "normal", "abnormal", "mask"}
+_RESERVED = {UNLABELLED, "normal", "normal_test", "abnormal", "train_abnormal", "mask", "images", "train", "test"}
+
+
+class ExportFormat(str, Enum):
+    """The export layouts."""
+
+    FOLDER = "folder"
+    ANOMALIB = "anomalib"
+
+
+class ClassBy(str, Enum):
+    """What a class is: the shot's label, or its region."""
+
+    LABEL = "label"
+    REGION = "region"
+
+
+@dataclass(frozen=True)
+class LabelEntry:
+    label: str
+    #: A defect mask of the output (px of the 500x500 output), or None.
+    mask: Optional[Path] = None
 
 
 @dataclass
 class Labels:
     """Label lookup built from a labels CSV."""
 
-    by_sha: dict[str, str] = field(default_factory=dict)
-    by_run: dict[tuple[int, str, int], str] = field(default_factory=dict)
-    by_region: dict[tuple[int, int], str] = field(default_factory=dict)
+    by_sha: dict[str, LabelEntry] = field(default_factory=dict)
+    by_run: dict[tuple[int, str, int], LabelEntry] = field(default_factory=dict)
+    by_region: dict[tuple[int, int], LabelEntry] = field(default_factory=dict)
 
-    def get(self, part: int, run: str, region: int, sha256: str) -> Optional[str]:
+    def get(self, part: int, run: str, region: int, sha256: str) -> Optional[LabelEntry]:
         return (
             self.by_sha.get(sha256.lower())
             or self.by_run.get((part, run, region))
@@ -68,7 +118,7 @@ class Labels:
         )
 
     def names(self) -> set[str]:
-        return set(self.by_sha.values()) | set(self.by_run.values()) | set(self.by_region.values())
+        return {e.label for d in (self.by_sha, self.by_run, self.by_region) for e in d.values()}
 
 
 def load_labels(path: Path | str) -> Labels:
@@ -88,7 +138,7 @@ def load_labels(path: Path | str) -> Labels:
     reader = csv.DictReader(io.StringIO(text))
     cols = {c.strip().lower() for c in reader.fieldnames or []}
     if "label" not in cols or not ("sha256" in cols or {"part", "region"} <= cols):
-        raise ConfigError(f"{path}: expected a header with 'label' and either 'sha256' or 'part' and 'region' (and optional 'run')")
+        raise ConfigError(f"{path}: expected a header with 'label' and either 'sha256' or 'part' and 'region' (and optional 'run', 'mask')")
     out = Labels()
     for lineno, raw in enumerate(reader, start=2):
         row = {(k or "").strip().lower(): (v or "").strip() for k, v in raw.items()}
@@ -100,9 +150,16 @@ def load_labels(path: Path | str) -> Labels:
                 f"{path}: line {lineno}: label {label!r} is not a usable folder name "
                 f"(letters, digits, '_', '-', '.'; not {', '.join(sorted(_RESERVED))})"
             )
+        mask = None
+        if row.get("mask"):
+            mask = Path(row["mask"])
+            mask = mask if mask.is_absolute() else path.parent / mask
+            if not mask.is_file():
+                raise ConfigError(f"{path}: line {lineno}: mask {row['mask']!r} not found (relative to the CSV's folder)")
+        entry = LabelEntry(label, mask)
         sha = row.get("sha256", "").lower()
         if sha:
-            out.by_sha[sha] = label
+            out.by_sha[sha] = entry
             continue
         try:
             part = int(row.get("part", ""))
@@ -111,9 +168,9 @@ def load_labels(path: Path | str) -> Labels:
             raise ConfigError(f"{path}: line {lineno}: expected integer part and region, or a sha256") from None
         run = row.get("run", "")
         if run and run != "*":
-            out.by_run[(part, run, region)] = label
+            out.by_run[(part, run, region)] = entry
         else:
-            out.by_region[(part, region)] = label
+            out.by_region[(part, region)] = entry
     return out
 
 
@@ -122,12 +179,16 @@ class ExportResult:
     out: Path
     format: str
     rows: list[dict[str, str]]
-    #: Label -> number of images (UNLABELLED included).
+    #: Class -> number of images (UNLABELLED included).
     counts: dict[str, int]
     #: Shots not exported because they are flagged or quarantined, per status.
     skipped: dict[str, int]
     #: One line per ok shot that could not be exported (missing output file).
     errors: list[str]
+    #: One line per thing the layout lacks (no normal shots for anomalib, masks for some defects only...).
+    warnings: list[str] = field(default_factory=list)
+    #: (part, run) -> "train" or "test", when split by run.
+    split: dict[tuple[int, str], str] = field(default_factory=dict)
 
 
 def _runs(dataset: Path, parts: Optional[Iterable[int]], runs: Optional[Iterable[str]]) -> list[tuple[int, str, Path]]:
@@ -141,12 +202,45 @@ def _runs(dataset: Path, parts: Optional[Iterable[int]], runs: Optional[Iterable
     ]
     if not found:
         what = " matching the --part/--run filter" if (want_parts or want_runs) else ""
-        raise ConfigError(f"{dataset}: no processed runs (part_<N>/<run>/manifest.csv){what}")
+        raise ConfigError(f"{dataset}: no processed runs (part_<N>/<run>/{DATASET_MANIFEST_NAME}){what}")
     return found
 
 
+def split_runs(runs: Sequence[tuple[int, str]], *, test_runs: Optional[Iterable[str]] = None,
+               test_fraction: Optional[float] = None) -> dict[tuple[int, str], str]:
+    """Assign each (part, run) to "train" or "test"; every shot of a run goes with it.
+
+    ``test_runs`` names the test runs; else ``test_fraction`` (0 < f < 1) of the
+    runs, rounded up, go to test: the last in name order (capture runs are named
+    by UTC time, so these are the newest: the test set is what comes after
+    training, as in production). At least one run stays in training.
+
+    Raises
+    ------
+    ConfigError : a named test run that is not exported, a fraction out of range,
+        or fewer than two runs to split.
+    """
+    keys = sorted(set(runs), key=lambda pr: (pr[1], pr[0]))
+    if test_runs is not None:
+        want = set(test_runs)
+        unknown = sorted(want - {r for _, r in keys})
+        if unknown:
+            raise ConfigError(f"--test-run {unknown[0]!r}: not among the exported runs ({', '.join(sorted({r for _, r in keys}))})")
+        out = {k: ("test" if k[1] in want else "train") for k in keys}
+    else:
+        if test_fraction is None or not (0.0 < test_fraction < 1.0) or not math.isfinite(test_fraction):
+            raise ConfigError(f"--test-fraction {test_fraction}: expected a number between 0 and 1 (exclusive)")
+        if len(keys) < 2:
+            raise ConfigError(f"a split by run needs at least two processed runs; found {len(keys)}")
+        n_test = min(len(keys) - 1, max(1, math.ceil(test_fraction * len(keys))))
+        out = {k: ("test" if i >= len(keys) - n_test else "train") for i, k in enumerate(keys)}
+    if "train" not in out.values():
+        raise ConfigError("every exported run is a test run; leave at least one for training")
+    return out
+
+
 def _clear_previous(out: Path) -> None:
-    """Remove the images a previous export listed in its index, so stale ones do not linger."""
+    """Remove the files a previous export listed in its index, so stale ones do not linger."""
     if not out.exists():
         return
     if not out.is_dir():
@@ -157,45 +251,43 @@ def _clear_previous(out: Path) -> None:
             raise ConfigError(f"{out}: folder is not empty and holds no {INDEX} from an earlier export; choose an empty folder")
         return
     with open(index, newline="", encoding="utf-8") as f:
-        old = [r.get("image", "") for r in csv.DictReader(f)]
+        old = [p for r in csv.DictReader(f) for p in (r.get("image", ""), r.get("mask", "")) if p]
     root = out.resolve()
     dirs = set()
     for rel in old:
         p = (out / rel).resolve()
-        if rel and root in p.parents and p.is_file():
+        if root in p.parents and p.is_file():
             p.unlink()
             dirs.add(p.parent)
-    (out / "folder_datamodule.yaml").unlink(missing_ok=True)
+    for y in out.glob(f"{_DATAMODULE}*.yaml"):
+        y.unlink()
     for d in sorted(dirs, key=lambda d: len(d.parts), reverse=True):
         while d != root and d.is_dir() and not any(d.iterdir()):
             d.rmdir()
             d = d.parent
 
 
-def _folder_for(fmt: Format, label: Optional[str], normal_label: str) -> str:
-    if label is None:
-        return UNLABELLED
-    if fmt == "folder":
-        return label
-    return "normal" if label == normal_label else f"abnormal/{label}"
-
-
-def _datamodule_yaml(out: Path, name: str, abnormal: list[str], with_normal: bool) -> str:
+def _datamodule_yaml(fname: str, name: str, root: str, dirs: dict[str, list[str]]) -> str:
     # JSON strings are valid YAML scalars, so no YAML library is needed.
     q = json.dumps
     lines = [
-        "# anomalib Folder datamodule for this export. Use: anomalib train --data folder_datamodule.yaml ...",
+        "# anomalib Folder datamodule for this export; paths are relative to this file's folder.",
+        f"# Use (from this folder): anomalib train --data {fname} --model Patchcore",
         "class_path: anomalib.data.Folder",
         "init_args:",
         f"  name: {q(name)}",
-        f"  root: {q(str(out.resolve()))}",
-        f"  normal_dir: {q('normal')}" + ("" if with_normal else "  # empty: no shot has the normal label yet"),
+        f"  root: {q(root)}",
+        f"  normal_dir: {q(dirs['normal'][0])}",
     ]
-    if abnormal:
-        lines.append("  abnormal_dir:")
-        lines += [f"    - {q(d)}" for d in abnormal]
-    else:
-        lines.append("  # abnormal_dir: none labelled; anomalib then splits the normal images for testing")
+    for key in ("abnormal_dir", "normal_test_dir", "mask_dir"):
+        vals = dirs.get(key) or []
+        if len(vals) == 1:
+            lines.append(f"  {key}: {q(vals[0])}")
+        elif vals:
+            lines.append(f"  {key}:")
+            lines += [f"    - {q(d)}" for d in vals]
+    if not dirs.get("abnormal_dir"):
+        lines.append("  # no abnormal_dir: nothing labelled as a defect yet; anomalib splits the normal images for testing")
     return "\n".join(lines) + "\n"
 
 
@@ -203,11 +295,14 @@ def export_dataset(
     dataset: Path | str,
     out: Path | str,
     *,
-    format: Format = "folder",
+    format: ExportFormat | str = ExportFormat.FOLDER,
     labels: Optional[Labels] = None,
     parts: Optional[Iterable[int]] = None,
     runs: Optional[Iterable[str]] = None,
     normal_label: str = "good",
+    classes: ClassBy | str = ClassBy.LABEL,
+    test_runs: Optional[Iterable[str]] = None,
+    test_fraction: Optional[float] = None,
 ) -> ExportResult:
     """Copy the ok outputs of every processed run under ``dataset`` into a classifier layout.
 
@@ -215,54 +310,126 @@ def export_dataset(
     ----------
     dataset : the workspace's ``dataset/`` folder (``part_<N>/<run>/manifest.csv``).
     out : export folder: new, empty, or an earlier export (its images are replaced).
-    format : ``"folder"`` (ImageFolder) or ``"anomalib"`` (Folder datamodule).
-    labels : see :func:`load_labels`; None: every shot goes to ``unlabelled/``.
+    format : :class:`ExportFormat` (``folder``: ImageFolder, ``anomalib``: Folder datamodule).
+    labels : see :func:`load_labels`; None: every shot is unlabelled.
     parts, runs : only these part ids / run names (default: all).
     normal_label : the label that means defect-free (anomalib layout only).
+    classes : :class:`ClassBy`: a class per label (default) or per region.
+    test_runs, test_fraction : split by run (see :func:`split_runs`); default no split.
 
     Raises
     ------
-    ConfigError : no processed runs, or ``out`` is a non-empty folder that is
-        not an earlier export.
+    ConfigError : no processed runs, a bad split, or ``out`` is a non-empty
+        folder that is not an earlier export.
     """
-    if format not in ("folder", "anomalib"):
-        raise ConfigError(f"export format {format!r}: expected 'folder' or 'anomalib'")
+    try:
+        fmt, by = ExportFormat(format), ClassBy(classes)
+    except ValueError as e:
+        raise ConfigError(f"export: {e}; expected format folder|anomalib and classes label|region") from None
     dataset, out = Path(dataset), Path(out)
     found = _runs(dataset, parts, runs)
+    split = split_runs([(p, r) for p, r, _ in found], test_runs=test_runs, test_fraction=test_fraction) \
+        if (test_runs is not None or test_fraction is not None) else {}
     _clear_previous(out)
     labels = labels or Labels()
-    rows: list[dict[str, str]] = []
-    counts: dict[str, int] = {}
-    skipped: dict[str, int] = {}
-    errors: list[str] = []
+    res = ExportResult(out=out, format=fmt.value, rows=[], counts={}, skipped={}, errors=[], split=split)
+    masks_missing: dict[str, int] = {}
     for pid, run, rdir in found:
-        for row in read_manifest(rdir / MANIFEST):
-            status = (row.get("status") or "").strip()
-            if status != "ok":
-                skipped[status or "unknown"] = skipped.get(status or "unknown", 0) + 1
+        side = split.get((pid, run), "")
+        for rec in read_dataset_manifest(rdir):
+            if rec.status != Status.OK:
+                key = rec.status.value
+                res.skipped[key] = res.skipped.get(key, 0) + 1
                 continue
-            k = region_of(row)
-            src = output_path(row, rdir)
+            k = rec.region or 0
+            src = output_path(rec, rdir)
             if src is None:
-                errors.append(f"{rdir / MANIFEST}: region {k}: output file missing; re-process the run")
+                res.errors.append(f"{rdir / DATASET_MANIFEST_NAME}: region {k}: output file missing; re-process the run")
                 continue
-            sha = (row.get("sha256") or "").strip().lower()
-            label = labels.get(pid, run, k, sha)
-            sub = _folder_for(format, label, normal_label)
-            rel = f"{sub}/{part_folder(pid)}_{run}_{region_stem(k)}{src.suffix.lower()}"
+            sha = rec.sha256.strip().lower()
+            entry = labels.get(pid, run, k, sha)
+            label = entry.label if entry else None
+            name = f"{part_folder(pid)}_{run}_{region_stem(k)}{src.suffix.lower()}"
+            mask_rel = ""
+            if fmt == ExportFormat.FOLDER:
+                cls = region_stem(k) if by == ClassBy.REGION else label
+                sub = f"{side or 'images'}/{cls}" if cls else UNLABELLED
+            else:
+                base = f"{region_stem(k)}/" if by == ClassBy.REGION else ""
+                cls = label
+                if label is None:
+                    sub = UNLABELLED
+                elif label == normal_label:
+                    sub = base + ("normal_test" if side == "test" else "normal")
+                else:
+                    sub = base + (f"train_abnormal/{label}" if side == "train" else f"abnormal/{label}")
+                    if side != "train":
+                        if entry.mask is not None:
+                            mask_rel = f"{base}mask/{label}/{name.rsplit('.', 1)[0]}.png"
+                        else:
+                            masks_missing[base + label] = masks_missing.get(base + label, 0) + 1
+            rel = f"{sub}/{name}"
             atomic_write_bytes(out / rel, src.read_bytes(), fsync=False)
-            rows.append({"image": rel, "part": str(pid), "run": run, "region": str(k), "sha256": sha, "label": label or ""})
-            counts[label or UNLABELLED] = counts.get(label or UNLABELLED, 0) + 1
+            if mask_rel:
+                try:
+                    if image_size(entry.mask) != image_size(src):
+                        raise ImageError(f"{entry.mask}: mask size {image_size(entry.mask)} differs from the output's {image_size(src)}")
+                except ImageError as e:
+                    res.errors.append(f"{e}; draw the mask on the 500x500 output")
+                    mask_rel = ""
+                    masks_missing[base + label] = masks_missing.get(base + label, 0) + 1
+                else:
+                    atomic_write_bytes(out / mask_rel, entry.mask.read_bytes(), fsync=False)
+            res.rows.append({"image": rel, "part": str(pid), "run": run, "region": str(k), "sha256": sha,
+                             "label": label or "", "split": side, "mask": mask_rel})
+            ckey = cls or UNLABELLED
+            res.counts[ckey] = res.counts.get(ckey, 0) + 1
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=INDEX_COLUMNS, lineterminator="\n")
     w.writeheader()
-    w.writerows(rows)
+    w.writerows(res.rows)
     atomic_write_bytes(out / INDEX, buf.getvalue().encode("utf-8"))
-    if format == "anomalib":
-        abnormal = sorted({r["image"].rsplit("/", 1)[0] for r in rows if r["image"].startswith("abnormal/")})
-        with_normal = any(r["image"].startswith("normal/") for r in rows)
-        pids = sorted({pid for pid, _, _ in found})
-        name = "imgpipe_" + "_".join(part_folder(p) for p in pids)
-        atomic_write_bytes(out / "folder_datamodule.yaml", _datamodule_yaml(out, name, abnormal, with_normal).encode("utf-8"))
-    return ExportResult(out=out, format=format, rows=rows, counts=counts, skipped=skipped, errors=errors)
+    if fmt == ExportFormat.ANOMALIB:
+        _write_datamodules(res, found, by, normal_label, masks_missing)
+    return res
+
+
+def _write_datamodules(res: ExportResult, found, by: ClassBy, normal_label: str, masks_missing: dict[str, int]) -> None:
+    groups: dict[str, list[dict]] = {}
+    for r in res.rows:
+        if r["label"]:
+            base = region_stem(int(r["region"])) if by == ClassBy.REGION else ""
+            groups.setdefault(base, []).append(r)
+    pids = sorted({pid for pid, _, _ in found})
+    stem = "imgpipe_" + "_".join(part_folder(p) for p in pids)
+    if not groups:
+        res.warnings.append(f"no shot is labelled: {_DATAMODULE}.yaml not written (anomalib needs shots labelled "
+                            f"{normal_label!r}); pass --labels")
+    for base, rows in sorted(groups.items()):
+        prefix = base + "/" if base else ""
+
+        def folders(top: str) -> list[str]:
+            return sorted({r["image"][len(prefix):].rsplit("/", 1)[0] for r in rows
+                           if r["image"][len(prefix):].split("/", 1)[0] == top})
+
+        dirs = {
+            "normal": folders("normal"),
+            "abnormal_dir": folders("abnormal"),
+            "normal_test_dir": folders("normal_test"),
+            "mask_dir": sorted({r["mask"][len(prefix):].rsplit("/", 1)[0] for r in rows if r["mask"]}),
+        }
+        what = f"{base or 'the export'}"
+        fname = f"{_DATAMODULE}_{base}.yaml" if base else f"{_DATAMODULE}.yaml"
+        if not dirs["normal"]:
+            res.warnings.append(f"{what}: no shot labelled {normal_label!r} in the training runs: {fname} not written "
+                                "(anomalib trains on normal images); label some with --normal-label's label")
+            continue
+        lacking = sorted(k for k in masks_missing if (k.split("/", 1)[0] == base if base else "/" not in k))
+        if dirs["mask_dir"] and lacking:
+            # anomalib pairs masks with abnormal images one to one: a partial set would pair them wrongly
+            res.warnings.append(f"{what}: defect masks missing for some of {', '.join(lacking)}: mask_dir left out of {fname}")
+            dirs["mask_dir"] = []
+        name = f"{stem}_{base}" if base else stem
+        text = _datamodule_yaml(fname, name, base or ".", dirs)
+        atomic_write_bytes(res.out / fname, text.encode("utf-8"))

@@ -1,8 +1,9 @@
 """Batch processing of a capture run into classifier inputs.
 
 A capture run folder (``capture/part_<N>/<run>/``) becomes
-``<out>/part_<N>/<run>/region_<kk>.png`` plus ``manifest.csv`` with one row
-per input. Each shot is decoded once (JPEG at the reduced scale its output
+``<out>/part_<N>/<run>/region_<kk>.png`` plus the dataset manifest
+``manifest.csv`` with one :class:`~imgpipe.dataset.records.ShotRecord` per
+input (written and read only by :mod:`imgpipe.dataset.records`). Each shot is decoded once (JPEG at the reduced scale its output
 needs), registered against its region's cached calibration features, turned
 into the output in one composed warp, checked (fit plausibility and image
 QA) and written atomically. A shot that fails is quarantined with its reason;
@@ -12,10 +13,10 @@ the batch goes on. A re-run skips what is done; ``force`` redoes it.
 from __future__ import annotations
 
 import atexit
-import csv
 import hashlib
 import io
 import json
+import math
 import multiprocessing as mp
 import os
 import time
@@ -23,20 +24,33 @@ import zipfile
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Optional
+from typing import Callable, Optional
 
+import cv2
 import numpy as np
 
 from imgpipe import __version__
 from imgpipe.core import qa
-from imgpipe.config import ConfigError, Part, Region, load_part
+from imgpipe.core import register as reg
+from imgpipe.config import ConfigError, Limits, Part, Region, load_part
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image, sha256_file, write_png
 from imgpipe.core.masks import MaskError, rasterize
 from imgpipe.core.output import OutputGeometry, choose_reduction, output_geometry, render_output
+from imgpipe.dataset.records import (
+    Registration,
+    ShotRecord,
+    Status,
+    read_dataset_manifest,
+    record_order,
+    write_dataset_manifest,
+)
+from imgpipe.dataset.report import write_report
 from imgpipe.workspace import (
     DATASET_MANIFEST_NAME,
+    REPORT_NAME,
     RUN_MANIFEST_NAME,
     Workspace,
+    check_run_name,
     dataset_run_dir,
     output_name,
     parse_part_folder,
@@ -45,42 +59,18 @@ from imgpipe.workspace import (
 from imgpipe.config import load_workspace_part
 
 __all__ = [
-    "COLUMNS",
     "ShotInput",
-    "RunResult",
+    "ProcessResult",
     "RegionContext",
     "discover_shots",
     "load_region",
     "process_shot",
     "process_run",
-    "read_manifest_csv",
-    "write_manifest_csv",
     "region_params",
     "cached_region",
+    "register_pair",
 ]
 
-QA_COLUMNS = list(qa.METRICS)
-COLUMNS = [
-    "file",
-    "sha256",
-    "region",
-    "status",
-    "reason",
-    "model",
-    "matches",
-    "inliers",
-    "inlier_ratio",
-    "rmse_px",
-    "matrix",
-    "output",
-    "shift_x_px",
-    "shift_y_px",
-    "rotation_deg",
-    "scale",
-    *QA_COLUMNS,
-    "params",
-    "seconds",
-]
 _PREFERRED_EXT = {".jpg": 0, ".jpeg": 0, ".tif": 1, ".tiff": 1, ".png": 2}
 
 
@@ -95,20 +85,42 @@ class ShotInput:
 
 
 @dataclass
-class RunResult:
+class ProcessResult:
+    """What :func:`process_run` made of a capture run."""
+
     part: int
     run: str
     out_dir: Path
-    rows: list[dict] = field(default_factory=list)
+    #: One record per input, in manifest order.
+    records: list[ShotRecord] = field(default_factory=list)
+    #: Records taken over unchanged from an earlier run.
     reused: int = 0
     seconds: float = 0.0
+    #: Regions of the part with no shot in the run, ascending.
+    missing_regions: list[int] = field(default_factory=list)
+    #: The HTML report, when written.
+    report: Optional[Path] = None
+    #: One line, when the report could not be written (the dataset itself is complete).
+    report_error: Optional[str] = None
+    #: One line, when the last write of manifest.csv failed (a full disk): the file is behind.
+    manifest_error: Optional[str] = None
 
-    def count(self, status: str) -> int:
-        return sum(1 for r in self.rows if r["status"] == status)
+    @property
+    def rows(self) -> list[ShotRecord]:
+        # The capture runner and its CLI still call them rows (and index them by column name).
+        return self.records
+
+    def count(self, status: Status | str) -> int:
+        return sum(1 for r in self.records if r.status == status)
+
+    def counts(self) -> dict[str, int]:
+        """Records per status, every status listed (zeros included), in :class:`Status` order."""
+        return {s.value: self.count(s) for s in Status}
 
     @property
     def ok(self) -> bool:
-        return all(r["status"] in ("ok", "flagged") for r in self.rows)
+        """Every shot ok or flagged, and every region of the part shot."""
+        return all(r.status.written for r in self.records) and not self.missing_regions and not self.manifest_error
 
 
 # --------------------------------------------------------------------------- discovery
@@ -144,10 +156,15 @@ def discover_shots(run_dir: Path, *, part: Optional[int] = None) -> tuple[int, s
         for s in shots:
             if s.path.parent != run_dir:
                 raise ConfigError(f"{mpath}: key 'shots': file {s.path.name!r} must be a plain file name inside the run folder")
-        return mpart, str(man.get("run", run_dir.name)), shots
+        run = man.get("run", run_dir.name)
+        try:  # the run name becomes a folder of the dataset: a path here would write anywhere
+            check_run_name(run)
+        except ConfigError as e:
+            raise ConfigError(f"{mpath}: key 'run': {e}; fix the manifest or remove its 'run' key") from None
+        return mpart, run, shots
     pid = part if part is not None else parse_part_folder(run_dir.parent.name)
     if pid is None:
-        raise ConfigError(f"{run_dir}: cannot tell the part: no manifest.json and the parent folder is not part_<N>; pass --part N")
+        raise ConfigError(f"{run_dir}: cannot tell the part: no {RUN_MANIFEST_NAME} and the parent folder is not part_<N>; pass --part N")
     by_region: dict[int, list[Path]] = {}
     out: list[ShotInput] = []
     for f in sorted(run_dir.iterdir()):
@@ -208,11 +225,13 @@ def load_region(part: Part, region_id: int, *, cache_dir: Optional[Path] = None)
 
     Raises
     ------
-    ImageError : missing or unusable calibration image or mask (messages name the file).
+    ImageError : a region not ready yet (:func:`region_not_ready`), a missing or
+        unusable calibration image or mask (messages name the file).
     """
-    from imgpipe.core import register as reg
-
     region = part.region(region_id)
+    not_ready = region_not_ready(part, region_id)
+    if not_ready:
+        raise ImageError(not_ready)
     cal = region.calibration
     if not cal.is_file():
         raise ImageError(f"{cal}: calibration image not found; run 'imgpipe calibrate --part {part.id}' or fix region {region_id}'s calibration key")
@@ -269,17 +288,25 @@ def load_region(part: Part, region_id: int, *, cache_dir: Optional[Path] = None)
     return RegionContext(region, size, geometry, r, reference, sharp, params)
 
 
+def region_not_ready(part: Part, region_id: int) -> Optional[str]:
+    """Why a region of ``part`` cannot process shots yet (one line), or None.
+
+    A region may be defined before its calibration image is shot or its mask
+    drawn (``calibration`` / ``mask`` unset in part.toml).
+    """
+    region = part.region(region_id)
+    if region.calibration is None:
+        return f"region {region_id} has no calibration image yet; run imgpipe calibrate --part {part.id}"
+    if region.mask is None:
+        return f"region {region_id} has no mask yet; set region {region_id}'s mask key in {part.source}"
+    return None
+
+
 def _sharpness(image: np.ndarray, geometry: OutputGeometry) -> float:
     return float(qa.sharpness(image, geometry.weights > 0.5))
 
 
 # --------------------------------------------------------------------------- per shot
-
-
-def _empty_row(shot: Path, region: Optional[int]) -> dict:
-    row = {c: "" for c in COLUMNS}
-    row.update(file=shot.name, region=region if region is not None else "")
-    return row
 
 
 def process_shot(
@@ -291,7 +318,7 @@ def process_shot(
     cache_dir: Optional[Path] = None,
     strict: bool = False,
     context: Optional[RegionContext] = None,
-) -> dict:
+) -> ShotRecord:
     """Register, mask, crop and resize one shot; write its output PNG.
 
     Parameters
@@ -304,81 +331,78 @@ def process_shot(
 
     Returns
     -------
-    One manifest row (see :data:`COLUMNS`). ``status`` is ``ok``,
-    ``flagged`` (written, but QA failed), ``quarantined`` (not written) or
+    The shot's :class:`~imgpipe.dataset.records.ShotRecord` (picklable).
+    ``status`` is ``ok``, ``flagged`` (written, but QA failed),
+    ``quarantined`` (not written; ``reason`` says why, one line) or
     ``failed`` (the output could not be written).
     """
-    from imgpipe.core import register as reg
-
     t0 = time.perf_counter()
     path = Path(path)
-    row = _empty_row(path, region_id)
+    got: dict = {}
 
-    def done(status: str, reason: Optional[str] = None) -> dict:
-        row.update(status=status, reason=reason or "", seconds=f"{time.perf_counter() - t0:.3f}")
-        return row
+    def done(status: Status, reason: Optional[str] = None) -> ShotRecord:
+        return ShotRecord(file=path.name, region=region_id, status=status, reason=reason or "",
+                          seconds=time.perf_counter() - t0, **got)
 
     try:
         with open(path, "rb") as f:  # read once: the hash is of exactly the bytes decoded below
             data = f.read()
-        row["sha256"] = hashlib.sha256(data).hexdigest()
+        got["sha256"] = hashlib.sha256(data).hexdigest()
     except OSError as e:
-        return done("quarantined", f"{path}: cannot read ({e.strerror})")
+        return done(Status.QUARANTINED, f"{path}: cannot read ({e.strerror})")
     try:
         part.region(region_id)
     except KeyError:
-        return done("quarantined", f"{path}: region {region_id} is not in {part.source}; check the file name or the part")
+        return done(Status.QUARANTINED, f"{path}: region {region_id} is not in {part.source}; check the file name or the part")
     try:
         ctx = context or load_region(part, region_id, cache_dir=cache_dir)
     except (ImageError, ConfigError, OSError) as e:
-        return done("quarantined", str(e))
-    row["params"] = ctx.params
+        return done(Status.QUARANTINED, str(e))
+    got["params"] = ctx.params
     try:
         dec = read_image(path, reduction=ctx.reduction, data=data)
     except ImageError as e:
-        return done("quarantined", str(e))
+        return done(Status.QUARANTINED, str(e))
     del data  # 11 MB per worker, not needed past the decode
     if dec.full_size != ctx.size:
         w, h = dec.full_size
         return done(
-            "quarantined",
+            Status.QUARANTINED,
             f"{path}: size {w}x{h} px differs from the calibration image {ctx.size[0]}x{ctx.size[1]} px; check the camera's image size setting",
         )
     fit = reg.register(
         dec.image, ctx.reference, scale=1.0 / ctx.reduction, model=part.processing.model, limits=part.limits_for(region_id)
     )
-    row.update(
+    has_matrix = fit.matrix is not None
+    got["registration"] = Registration(
         model=fit.model,
-        matches=fit.matches,
-        inliers=fit.inliers,
-        inlier_ratio=f"{fit.inlier_ratio:.4f}",
-        rmse_px=f"{fit.rmse_px:.4f}" if fit.rmse_px == fit.rmse_px else "",
+        matches=int(fit.matches),
+        inliers=int(fit.inliers),
+        inlier_ratio=float(fit.inlier_ratio),
+        rmse_px=float(fit.rmse_px) if fit.rmse_px == fit.rmse_px else None,
+        matrix=tuple(tuple(float(v) for v in r) for r in fit.matrix) if fit.ok else None,
+        shift_x_px=float(fit.shift_px[0]) if has_matrix else None,
+        shift_y_px=float(fit.shift_px[1]) if has_matrix else None,
+        rotation_deg=float(fit.rotation_deg) if has_matrix else None,
+        scale=float(fit.scale) if has_matrix else None,
     )
-    if fit.matrix is not None:
-        row.update(
-            shift_x_px=f"{fit.shift_px[0]:.3f}",
-            shift_y_px=f"{fit.shift_px[1]:.3f}",
-            rotation_deg=f"{fit.rotation_deg:.4f}",
-            scale=f"{fit.scale:.6f}",
-        )
     if not fit.ok:
-        return done("quarantined", f"{path}: registration rejected: {fit.reason}")
-    row["matrix"] = json.dumps([[float(v) for v in r] for r in fit.matrix])
+        return done(Status.QUARANTINED, f"{path}: registration rejected: {fit.reason}")
     out = render_output(dec.image, fit.matrix, ctx.geometry, reduction=ctx.reduction)
-    status = "ok"
+    status = Status.OK
     metrics = qa.measure(out, ctx.geometry.weights > 0.5, reference_sharpness=ctx.reference_sharpness, thresholds=part.qa)
-    row.update({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in metrics.items() if k in QA_COLUMNS})
+    got["qa"] = {k: metrics[k] for k in qa.METRICS if k in metrics}
     reasons = qa.judge(metrics, part.qa)
     if reasons:
-        status = "quarantined" if strict else "flagged"
-    if status == "quarantined":
+        status = Status.QUARANTINED if strict else Status.FLAGGED
+    if status == Status.QUARANTINED:
         return done(status, f"{path}: QA: " + "; ".join(reasons))
     if out_path is not None:
         try:
             write_png(out_path, out)
         except OSError as e:
-            return done("failed", f"{out_path}: cannot write output ({e.strerror or e}); free disk space or fix permissions, then re-run")
-        row["output"] = out_path.name
+            return done(Status.FAILED, f"{out_path}: cannot write output ({e.strerror or e}); free disk space or fix permissions, then re-run")
+        got["output"] = out_path.name
     return done(status, "; ".join(reasons) if reasons else None)
 
 
@@ -405,7 +429,7 @@ def _stamp(path: Optional[Path]) -> tuple:
 def _region_key(part: Part, region_id: int) -> tuple:
     # everything load_region's result depends on: the region, the part-wide settings, the files
     r = part.region(region_id)
-    return (str(part.source), region_id, r, part.processing, part.qa, _stamp(r.calibration), _stamp(r.mask.path))
+    return (str(part.source), region_id, r, part.processing, part.qa, _stamp(r.calibration), _stamp(r.mask and r.mask.path))
 
 
 def cached_region(part: Part, region_id: int, *, cache_dir: Optional[Path] = None) -> Optional[RegionContext]:
@@ -424,7 +448,7 @@ def cached_region(part: Part, region_id: int, *, cache_dir: Optional[Path] = Non
     return ctx
 
 
-def _run_task(task: tuple) -> dict:
+def _run_task(task: tuple) -> ShotRecord:
     part_toml, masks_dir, region_id, shot, out_path, cache_dir, strict = task
     pkey = (part_toml, masks_dir, _stamp(Path(part_toml)))
     part = _worker_parts.get(pkey)
@@ -437,6 +461,8 @@ def _run_task(task: tuple) -> dict:
 def region_params(part: Part, region_id: int) -> Optional[str]:
     """The fingerprint of everything a region's output depends on (None if its files are missing)."""
     region = part.region(region_id)
+    if region_not_ready(part, region_id):
+        return None
     try:
         cal_sha = sha256_file(region.calibration)
         if region.mask.kind == "image":
@@ -478,29 +504,14 @@ atexit.register(_close_pool)
 # --------------------------------------------------------------------------- manifest
 
 
-def read_manifest_csv(path: Path) -> list[dict]:
-    """Rows of a ``manifest.csv`` (empty when there is none)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        return []
-    return list(csv.DictReader(io.StringIO(text)))
+# The capture runner (imgpipe.capture.runner) reads and writes the dataset manifest under these
+# names; they are the codec's own functions, not other readers.
+def read_manifest_csv(path: Path) -> list[ShotRecord]:
+    return read_dataset_manifest(path, missing_ok=True)
 
 
-def _row_order(r: dict) -> tuple:
-    """Manifest order: by region, then file; rows without a region last."""
-    return (int(r["region"]) if str(r["region"]).isdigit() else 10**6, r["file"])
-
-
-def write_manifest_csv(path: Path, rows: Iterable[dict]) -> None:
-    """Atomically write ``manifest.csv`` rows (sorted by region, then file)."""
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-
-    for r in sorted(rows, key=_row_order):
-        w.writerow(r)
-    atomic_write_bytes(path, buf.getvalue().encode("utf-8"))
+def write_manifest_csv(path: Path, records) -> None:
+    write_dataset_manifest(path, records)
 
 
 def _check_writable(out_dir: Path) -> None:
@@ -525,30 +536,31 @@ def process_run(
     workers: Optional[int] = None,
     force: bool = False,
     strict: bool = False,
-    progress: Optional[Callable[[int, int, Optional[dict]], None]] = None,
+    progress: Optional[Callable[[int, int, Optional[ShotRecord]], None]] = None,
     report: bool = True,
-) -> RunResult:
+) -> ProcessResult:
     """Process a capture run folder into ``<out>/part_<N>/<run>/``.
 
     Parameters
     ----------
     run_dir : ``capture/part_<N>/<run>/``.
-    workspace : where calibration/ and masks/ are; default: found from the
-        run folder (three levels up) if it holds calibration/, else the
-        current workspace.
+    workspace : where calibration/ and masks/ are; default: the workspace the
+        run folder sits in if it holds calibration/, else the current workspace.
     out : dataset root; default ``<workspace>/dataset``.
     workers : worker processes; default all cores. 1 runs in this process.
     force : redo shots that are already done.
-    progress : called as ``progress(done, total, row)``.
-    report : also write the HTML run report.
+    progress : called as ``progress(done, total, record)`` (record None at the start).
+    report : also write the HTML run report. A report that cannot be written
+        (a full disk) does not fail the run: ``report_error`` says why.
 
     Returns
     -------
-    :class:`RunResult` with one row per input.
+    :class:`ProcessResult` with one record per input.
 
     Raises
     ------
-    ConfigError : bad run folder, part definition or output folder (before any work).
+    ConfigError : bad run folder, shot list (manifest.json), part definition or
+        output folder (before any work).
     """
     t0 = time.perf_counter()
     run_dir = Path(run_dir).resolve()
@@ -558,6 +570,8 @@ def process_run(
     p = load_workspace_part(workspace, pid)
     out_root = Path(out) if out is not None else workspace.dataset
     out_dir = dataset_run_dir(out_root, pid, run)
+    if out_root.resolve() not in out_dir.resolve().parents:  # discover_shots checked the name; a symlink may still point out
+        raise ConfigError(f"{out_dir}: resolves outside the dataset root {out_root}; remove the link or choose another --out")
     _check_writable(out_dir)
     k = workers or os.cpu_count() or 1
     pool = _get_pool(k) if k > 1 and len(shots) > 1 else None  # starts the workers while this process hashes
@@ -567,49 +581,56 @@ def process_run(
     except OSError:
         cache_dir = None
     manifest_path = out_dir / DATASET_MANIFEST_NAME
-    previous = {r["file"]: r for r in read_manifest_csv(manifest_path)}
-    result = RunResult(part=pid, run=run, out_dir=out_dir)
-    rows: dict[str, dict] = {}
+    previous = {r.file: r for r in read_dataset_manifest(manifest_path, missing_ok=True)}
+    result = ProcessResult(part=pid, run=run, out_dir=out_dir)
+    records: dict[str, ShotRecord] = {}
     tasks: list[tuple] = []
     params: dict[int, Optional[str]] = {}
     region_ids = {r.id for r in p.regions}
+    result.missing_regions = sorted(region_ids - {s.region for s in shots if s.region is not None})
     for s in shots:
         if s.problem is not None or s.region not in region_ids or not s.path.is_file():
-            row = _empty_row(s.path, s.region)
             if s.problem and s.problem.startswith("superseded"):
-                row.update(status="skipped", reason=f"{s.path}: {s.problem}")
+                status, reason = Status.SKIPPED, f"{s.path}: {s.problem}"
             elif s.problem:
-                row.update(status="quarantined", reason=f"{s.path}: {s.problem}")
+                status, reason = Status.QUARANTINED, f"{s.path}: {s.problem}"
             elif not s.path.is_file():
-                row.update(status="quarantined", reason=f"{s.path}: listed in manifest.json but not found; re-shoot region {s.region}")
+                status, reason = Status.QUARANTINED, f"{s.path}: listed in {RUN_MANIFEST_NAME} but not found; re-shoot region {s.region}"
             else:
-                row.update(status="quarantined", reason=f"{s.path}: region {s.region} is not defined in {p.source}")
-            rows[s.path.name] = row
+                status, reason = Status.QUARANTINED, f"{s.path}: region {s.region} is not defined in {p.source}"
+            records[s.path.name] = ShotRecord(file=s.path.name, region=s.region, status=status, reason=reason)
             continue
         prev = previous.get(s.path.name)
         if prev is not None and not force and _is_done(prev, s.path, out_dir, params.setdefault(s.region, region_params(p, s.region))):
-            rows[s.path.name] = prev
+            records[s.path.name] = prev
             result.reused += 1
             continue
         out_path = out_dir / output_name(s.region)
         tasks.append((str(p.source), str(p.masks_dir), s.region, str(s.path), str(out_path), str(cache_dir) if cache_dir else "", strict))
-    total = len(rows) + len(tasks)
-    done_n = len(rows)
+    total = len(records) + len(tasks)
+    done_n = len(records)
     if progress:
         progress(done_n, total, None)
-    write_manifest_csv(manifest_path, rows.values())
 
-    def finished(row: dict) -> None:
+    def save() -> None:
+        try:
+            write_dataset_manifest(manifest_path, records.values())
+            result.manifest_error = None
+        except OSError as e:  # a full disk: keep processing; every later shot tries again
+            result.manifest_error = (f"{manifest_path}: not written ({e.strerror or e}); free disk space, "
+                                     "then re-run the same command (finished shots are redone)")
+
+    save()
+
+    def finished(rec: ShotRecord) -> None:
         nonlocal done_n
-        rows[row["file"]] = row
+        records[rec.file] = rec
         done_n += 1
-        write_manifest_csv(manifest_path, rows.values())
+        save()
         if progress:
-            progress(done_n, total, row)
+            progress(done_n, total, rec)
 
     if k <= 1 or len(tasks) <= 1:
-        import cv2
-
         threads = cv2.getNumThreads()
         cv2.setNumThreads(1)  # one worker means one core, here as in the pool
         try:
@@ -629,29 +650,29 @@ def process_run(
                 f.cancel()
             _close_pool()
             raise
-    result.rows = sorted(rows.values(), key=_row_order)
-    result.seconds = time.perf_counter() - t0
+    result.records = sorted(records.values(), key=record_order)
     if report:
-        from imgpipe.dataset.report import write_report
-
-        write_report(out_dir, workspace=workspace.root, part=pid)
+        try:
+            result.report = write_report(out_dir, workspace=workspace.root, part=pid)
+        except OSError as e:  # a full disk: the outputs and manifest.csv that fit are written; say so, do not end here
+            result.report_error = f"{out_dir / REPORT_NAME}: not written ({e.strerror or e}); free disk space, then run imgpipe report {out_dir}"
+    result.seconds = time.perf_counter() - t0
     return result
 
 
-def _is_done(prev: dict, shot: Path, out_dir: Path, params: Optional[str]) -> bool:
-    """A previous row stands when the shot, and everything its output depends on, is unchanged."""
-    if not params or prev.get("params") != params:
+def _is_done(prev: ShotRecord, shot: Path, out_dir: Path, params: Optional[str]) -> bool:
+    """A previous record stands when the shot, and everything its output depends on, is unchanged."""
+    if not params or prev.params != params:
         return False
     try:
-        if prev.get("sha256") != sha256_file(shot):
+        if prev.sha256 != sha256_file(shot):
             return False
     except OSError:
         return False
-    status = prev.get("status")
-    if status == "quarantined":
+    if prev.status == Status.QUARANTINED:
         return True
-    if status in ("ok", "flagged"):
-        return bool(prev.get("output")) and (out_dir / prev["output"]).is_file()
+    if prev.status.written:
+        return bool(prev.output) and (out_dir / prev.output).is_file()
     return False
 
 
@@ -665,9 +686,6 @@ def register_pair(calibration: Path | str, image: Path | str, *, model: str = "a
     ------
     ImageError : an unreadable file, or the two sizes differ.
     """
-    from imgpipe.core import register as reg
-    from imgpipe.config import Limits
-
     size = image_size(calibration)
     # Register from a half-size decode where the image is large: the fit is refined to sub-pixel there.
     r = 2 if max(size) >= 2000 else 1

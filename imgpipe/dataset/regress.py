@@ -33,13 +33,17 @@ import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
 from imgpipe.config import ConfigError
 from imgpipe.imageio import ImageError, atomic_write_bytes, read_image
 from imgpipe.core.qa import METRICS
+from imgpipe.dataset.process import process_run
+from imgpipe.dataset.records import ShotRecord
+from imgpipe.dataset.report import write_report
+from imgpipe.synth import corner_error
 from imgpipe.workspace import Workspace, output_name, part_folder
 
 __all__ = [
@@ -53,6 +57,7 @@ __all__ = [
     "update_golden",
     "regress",
     "write_junit",
+    "CHECKS",
 ]
 
 DEFAULT_TOLERANCES = {
@@ -128,7 +133,8 @@ def locate(fixtures: Path | str) -> Fixtures:
     return Fixtures(root=root, workspace=ws, truth_path=tp, golden=root / "golden", truth=truth, tolerances=tol, qa_abs=qa_abs)
 
 
-def run_pipeline(fx: Fixtures, out_root: Path, *, workers: Optional[int] = None, report: bool = False) -> tuple[list[dict], Path]:
+def run_pipeline(fx: Fixtures, out_root: Path, *, workers: Optional[int] = None, report: bool = False,
+                 progress: Optional[Callable[[int, int, Optional[ShotRecord]], None]] = None) -> tuple[list[ShotRecord], Path]:
     """Process the fixture run on a copy of the fixture workspace.
 
     Parameters
@@ -137,13 +143,12 @@ def run_pipeline(fx: Fixtures, out_root: Path, *, workers: Optional[int] = None,
     out_root : a folder for the copy and the outputs (``out_root/dataset/part_<N>/<run>/``).
     workers : worker processes for :func:`imgpipe.dataset.process.process_run`.
     report : also write the HTML run report next to the outputs.
+    progress : passed to :func:`~imgpipe.dataset.process.process_run`.
 
     Returns
     -------
-    (manifest rows, run output folder)
+    (shot records, run output folder)
     """
-    from imgpipe.dataset.process import process_run
-
     ws = Path(out_root) / "workspace"
     src = fx.workspace.resolve()
     if ws.resolve() == src or src in ws.resolve().parents or ws.resolve() in src.parents:
@@ -160,12 +165,10 @@ def run_pipeline(fx: Fixtures, out_root: Path, *, workers: Optional[int] = None,
     if (fx.workspace / "cell.toml").is_file():
         shutil.copy2(fx.workspace / "cell.toml", ws / "cell.toml")
     run_dir = Workspace(ws).capture_dir(fx.part) / fx.run
-    res = process_run(run_dir, workspace=Workspace(ws), workers=workers, force=True, report=False)
+    res = process_run(run_dir, workspace=Workspace(ws), workers=workers, force=True, report=False, progress=progress)
     if report:
-        from imgpipe.dataset.report import write_report
-
         write_report(res.out_dir, workspace=ws, part=fx.part)
-    return res.rows, res.out_dir
+    return res.records, res.out_dir
 
 
 @dataclass
@@ -216,23 +219,15 @@ class RegressionResult:
 
 
 def _f(v) -> float:
+    # a golden qa.json value (a number, or null for NaN)
     try:
         return float(v)
     except (TypeError, ValueError):
         return math.nan
 
 
-def _row_matrix(row: dict) -> Optional[np.ndarray]:
-    try:
-        m = np.asarray(json.loads(row.get("matrix") or "null"), np.float64)
-    except ValueError:
-        return None
-    return m if m.shape == (3, 3) else None
-
-
-def _output_file(row: dict, out_dir: Path) -> Optional[Path]:
-    o = (row.get("output") or "").strip()
-    p = out_dir / o if o else None
+def _output_file(rec: ShotRecord, out_dir: Path) -> Optional[Path]:
+    p = out_dir / rec.output if rec.output else None
     return p if p is not None and p.is_file() else None
 
 
@@ -241,7 +236,7 @@ def _golden_name(region: int) -> str:
 
 
 def _psnr_ssim(golden: np.ndarray, out: np.ndarray) -> tuple[float, float]:
-    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+    from skimage.metrics import peak_signal_noise_ratio, structural_similarity  # heavy (about 0.5 s): only when comparing
 
     if np.array_equal(golden, out):
         return math.inf, 1.0
@@ -260,13 +255,11 @@ def _load_golden_qa(fx: Fixtures) -> dict:
         raise ConfigError(f"{p}: not readable golden QA JSON ({e}); rewrite it with imgpipe regress --update-golden") from None
 
 
-def compare(fx: Fixtures, rows: list[dict], out_dir: Path) -> list[ShotResult]:
+def compare(fx: Fixtures, rows: list[ShotRecord], out_dir: Path) -> list[ShotResult]:
     """Check every ground-truth shot of the fixtures against a processed run (see the module docstring)."""
-    from imgpipe.synth import corner_error
-
     tol = fx.tolerances
     golden_qa = _load_golden_qa(fx)
-    by_file = {r.get("file", ""): r for r in rows}
+    by_file = {r.file: r for r in rows}
     results = []
     for name, truth in sorted(fx.truth["shots"].items(), key=lambda kv: (int(kv[1]["region"]), kv[0])):
         k = int(truth["region"])
@@ -276,12 +269,12 @@ def compare(fx: Fixtures, rows: list[dict], out_dir: Path) -> list[ShotResult]:
         if row is None:
             s.failures.append(("status", f"{name}: not in the run's manifest.csv"))
             continue
-        s.status = row.get("status", "")
-        s.seconds = _f(row.get("seconds")) if row.get("seconds") else 0.0
+        s.status = row.status.value
+        s.seconds = row.seconds or 0.0
         # transform against ground truth
-        H = _row_matrix(row)
+        H = row.matrix
         if H is None:
-            s.failures.append(("transform", f"no transform recovered (status {s.status}: {row.get('reason', '')})"))
+            s.failures.append(("transform", f"no transform recovered (status {s.status}: {row.reason})"))
         else:
             s.corner_error_px = corner_error(H, np.asarray(truth["H"], np.float64), fx.size)
             if not s.corner_error_px <= tol["corner_error_px"]:
@@ -292,14 +285,14 @@ def compare(fx: Fixtures, rows: list[dict], out_dir: Path) -> list[ShotResult]:
             s.failures.append(("qa", f"no recorded QA for {name} in {fx.golden / GOLDEN_QA}; run imgpipe regress --update-golden"))
         else:
             s.golden_status = g.get("status")
-            if g.get("sha256") and row.get("sha256") and g["sha256"] != row["sha256"]:
+            if g.get("sha256") and row.sha256 and g["sha256"] != row.sha256:
                 s.failures.append(("fixture", f"{name} differs from the shot the goldens were recorded from (sha256 "
-                                   f"{row['sha256'][:12]}, recorded {g['sha256'][:12]}); if the fixtures were "
+                                   f"{row.sha256[:12]}, recorded {g['sha256'][:12]}); if the fixtures were "
                                    "regenerated on purpose, run imgpipe regress --update-golden"))
             if s.golden_status != s.status:
-                s.failures.append(("status", f"status {s.status!r} (recorded {s.golden_status!r}); reason now: {row.get('reason', '') or '-'}"))
+                s.failures.append(("status", f"status {s.status!r} (recorded {s.golden_status!r}); reason now: {row.reason or '-'}"))
             for m, gv in (g.get("metrics") or {}).items():
-                cur, gold = _f(row.get(m)), _f(gv)
+                cur, gold = row.number(m) if m in row.qa else math.nan, _f(gv)
                 s.qa[m] = (cur, gold)
                 if math.isnan(gold) and math.isnan(cur):
                     continue
@@ -334,10 +327,10 @@ def compare(fx: Fixtures, rows: list[dict], out_dir: Path) -> list[ShotResult]:
     return results
 
 
-def update_golden(fx: Fixtures, rows: list[dict], out_dir: Path) -> list[str]:
+def update_golden(fx: Fixtures, rows: list[ShotRecord], out_dir: Path) -> list[str]:
     """Rewrite ``golden/`` from a processed run; returns one line per change (empty: nothing changed)."""
     old_qa = _load_golden_qa(fx)
-    by_file = {r.get("file", ""): r for r in rows}
+    by_file = {r.file: r for r in rows}
     changes: list[str] = []
     new_qa: dict[str, dict] = {}
     keep: set[str] = set()
@@ -349,10 +342,10 @@ def update_golden(fx: Fixtures, rows: list[dict], out_dir: Path) -> list[str]:
             continue
         entry = {
             "region": k,
-            "sha256": row.get("sha256", ""),
-            "status": row.get("status", ""),
-            "reason": row.get("reason", ""),
-            "metrics": {m: _f(row.get(m)) for m in METRICS if row.get(m) not in (None, "")},
+            "sha256": row.sha256,
+            "status": row.status.value,
+            "reason": row.reason,
+            "metrics": {m: row.number(m) for m in METRICS if m in row.qa},
         }
         new_qa[name] = entry
         old = old_qa.get(name)
@@ -403,6 +396,7 @@ def regress(
     out: Optional[Path | str] = None,
     workers: Optional[int] = None,
     report: bool = False,
+    progress: Optional[Callable[[int, int, Optional[ShotRecord]], None]] = None,
 ) -> RegressionResult:
     """Run the pipeline on the fixtures and check it (see the module docstring).
 
@@ -415,6 +409,7 @@ def regress(
         deleted afterwards; ``RegressionResult.out_dir`` then no longer exists).
     workers : worker processes.
     report : write the HTML run report next to the outputs (useful with ``out``).
+    progress : called as ``progress(done, total, record)`` while the fixture run is processed.
     """
     t0 = time.perf_counter()
     fx = locate(fixtures)
@@ -423,7 +418,7 @@ def regress(
         tmp = tempfile.TemporaryDirectory(prefix="imgpipe-regress-")
         out = tmp.name
     try:
-        rows, out_dir = run_pipeline(fx, Path(out), workers=workers, report=report)
+        rows, out_dir = run_pipeline(fx, Path(out), workers=workers, report=report, progress=progress)
         changes = update_golden(fx, rows, out_dir) if update else None
         shots = compare(fx, rows, out_dir)
     finally:
@@ -441,16 +436,27 @@ def _clean(v: float):
     return v
 
 
+#: The checks of one fixture shot, in report order: each is one JUnit testcase.
+CHECKS = ("fixture", "transform", "status", "qa", "output")
+
+
 def write_junit(result: RegressionResult, path: Path | str) -> Path:
-    """JUnit XML: one testcase per fixture shot, one ``<failure>`` per failed check."""
+    """JUnit XML: one testcase per check of each fixture shot (see :data:`CHECKS`), with at
+    most one ``<failure>`` each, as the Ant JUnit schema allows.
+
+    A check that failed more than once (several QA metrics) has one failure
+    whose message is the first and whose text lists them all.
+    """
     fx = result.fixtures
+    cls = f"regress.{part_folder(fx.part)}.{fx.run}"
     suites = ET.Element("testsuites", name="imgpipe regress")
+    n_failed = sum(1 for s in result.shots for c in CHECKS if any(fc == c for fc, _ in s.failures))
     suite = ET.SubElement(
         suites,
         "testsuite",
         name=f"imgpipe.dataset.regress.{part_folder(fx.part)}.{fx.run}",
-        tests=str(len(result.shots)),
-        failures=str(sum(1 for s in result.shots if not s.passed)),
+        tests=str(len(result.shots) * len(CHECKS)),
+        failures=str(n_failed),
         errors="0",
         skipped="0",
         time=f"{result.seconds:.3f}",
@@ -460,14 +466,7 @@ def write_junit(result: RegressionResult, path: Path | str) -> Path:
         ET.SubElement(props, "property", name=f"tolerance.{k}", value=f"{v:g}")
     ET.SubElement(props, "property", name="fixtures", value=str(fx.root))
     for s in result.shots:
-        tc = ET.SubElement(
-            suite, "testcase", classname=f"regress.{part_folder(fx.part)}.{fx.run}", name=s.file, time=f"{s.seconds:.3f}"
-        )
-        for check, msg in s.failures:
-            f = ET.SubElement(tc, "failure", type=check, message=msg)
-            f.text = msg
-        out = ET.SubElement(tc, "system-out")
-        out.text = json.dumps(
+        measured = json.dumps(
             {
                 "region": s.region,
                 "status": s.status,
@@ -478,6 +477,17 @@ def write_junit(result: RegressionResult, path: Path | str) -> Path:
                 "qa": {m: [_clean(c), _clean(g)] for m, (c, g) in s.qa.items()},
             }
         )
+        for i, check in enumerate(CHECKS):
+            # the shot's time is on its first testcase, so the suite's times add up
+            tc = ET.SubElement(suite, "testcase", classname=f"{cls}.{s.file}", name=check,
+                               time=f"{s.seconds if i == 0 else 0.0:.3f}")
+            msgs = [m for c, m in s.failures if c == check]
+            if msgs:
+                more = f" (and {len(msgs) - 1} more)" if len(msgs) > 1 else ""
+                f = ET.SubElement(tc, "failure", type=check, message=msgs[0] + more)
+                f.text = "\n".join(msgs)
+            out = ET.SubElement(tc, "system-out")
+            out.text = measured
     ET.indent(suites)
     path = Path(path)
     atomic_write_bytes(path, ET.tostring(suites, encoding="utf-8", xml_declaration=True))

@@ -1,6 +1,7 @@
 """The run report: one self-contained HTML file next to a processed run's outputs.
 
-``write_report(run_out_dir)`` reads ``manifest.csv`` and writes
+``write_report(run_out_dir)`` reads the dataset manifest ``manifest.csv``
+(through :mod:`imgpipe.dataset.records`) and writes
 ``report.html`` with every image embedded (no network, no side files):
 
 - a contact sheet of the outputs with status badges and reasons;
@@ -16,30 +17,31 @@ from __future__ import annotations
 import datetime as _dt
 import os
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import cv2
 import numpy as np
 
 from imgpipe.config import ConfigError, Part, QAThresholds
+from imgpipe.core.masks import mask_from_image, rasterize
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image
-from imgpipe.dataset.report.html import ReportData, Shot, render
-from imgpipe.dataset.report.manifest import (
+from imgpipe.dataset.records import (
     RunInfo,
+    ShotRecord,
     input_path,
-    matrix,
     output_path,
-    read_manifest,
-    region_of,
+    read_dataset_manifest,
     run_info,
     sibling_runs,
 )
+from imgpipe.dataset.report import plots
+from imgpipe.dataset.report.html import ReportData, Shot, render
 from imgpipe.config import load_workspace_part
-from imgpipe.workspace import part_folder
+from imgpipe.workspace import REPORT_NAME, Workspace, part_folder
 
 __all__ = ["REPORT", "write_report", "build_report", "mask_outline_in_shot"]
 
-REPORT = "report.html"
+REPORT = REPORT_NAME
 _SHEET_PX = 220
 _INPUT_PX = 360
 _OUTLINE_BGR = {"ok": (60, 220, 60), "flagged": (0, 160, 255), "quarantined": (40, 40, 230)}
@@ -90,10 +92,10 @@ def _densify(c: np.ndarray, step: float = 8.0) -> np.ndarray:
 
 
 def _region_contours(part: Part, region_id: int) -> list[np.ndarray]:
-    from imgpipe.core.masks import mask_from_image, rasterize
-
     region = part.region(region_id)
     spec = region.mask
+    if spec is None or region.calibration is None:
+        raise ValueError(f"region {region_id} has no {'mask' if spec is None else 'calibration image'} yet")
     if spec.kind == "image":
         m = mask_from_image(read_image(spec.path, allow_gray=True).image)
     else:
@@ -106,16 +108,14 @@ def _region_contours(part: Part, region_id: int) -> list[np.ndarray]:
 def _load_part(info: RunInfo) -> Optional[Part]:
     if info.workspace is None or info.part is None:
         return None
-    from imgpipe.workspace import Workspace
-
     try:
         return load_workspace_part(Workspace(info.workspace), info.part)
     except (ConfigError, OSError):
         return None
 
 
-def _input_thumb(row: dict, info: RunInfo, part: Optional[Part], cache: dict) -> tuple[Optional[bytes], str]:
-    src = input_path(row, info)
+def _input_thumb(rec: ShotRecord, info: RunInfo, part: Optional[Part], cache: dict) -> tuple[Optional[bytes], str]:
+    src = input_path(rec, info)
     if src is None:
         return None, "input shot not found"
     try:
@@ -130,8 +130,8 @@ def _input_thumb(row: dict, info: RunInfo, part: Optional[Part], cache: dict) ->
     # full-res shot px -> thumbnail px (pixel centres at integers)
     s = img.shape[1] / d.full_size[0]
     note = ""
-    H = matrix(row)
-    k = region_of(row)
+    H = rec.matrix
+    k = rec.region
     if H is None:
         note = "no registration: mask outline not drawn"
     elif part is None:
@@ -150,15 +150,15 @@ def _input_thumb(row: dict, info: RunInfo, part: Optional[Part], cache: dict) ->
                 shot_pts = mask_outline_in_shot(cont, H)
             except np.linalg.LinAlgError:
                 shot_pts, note = [], "singular matrix: mask outline not drawn"
-            colour = _OUTLINE_BGR.get(row.get("status", ""), (255, 255, 255))
+            colour = _OUTLINE_BGR.get(rec.status.value, (255, 255, 255))
             lines = [np.round(((p + 0.5) * s - 0.5) * 16).astype(np.int32).reshape(-1, 1, 2) for p in shot_pts]
             img = img.copy()
             cv2.polylines(img, lines, True, colour, 2, cv2.LINE_AA, shift=4)
     return _jpeg(img), note
 
 
-def _output_thumb(row: dict, out_dir: Path, report_dir: Path) -> tuple[Optional[bytes], Optional[str]]:
-    p = output_path(row, out_dir)
+def _output_thumb(rec: ShotRecord, out_dir: Path, report_dir: Path) -> tuple[Optional[bytes], Optional[str]]:
+    p = output_path(rec, out_dir)
     if p is None:
         return None, None
     try:
@@ -169,11 +169,16 @@ def _output_thumb(row: dict, out_dir: Path, report_dir: Path) -> tuple[Optional[
     return _jpeg(img), os.path.relpath(p, report_dir).replace(os.sep, "/")
 
 
-def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None, part: Optional[int] = None) -> ReportData:
+#: ``progress(done, total, what)``: the report's steps (one per shot, then one per plot).
+ReportProgress = Callable[[int, int, str], None]
+
+
+def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None, part: Optional[int] = None,
+                 progress: Optional[ReportProgress] = None) -> ReportData:
     """Gather everything the report shows (see :func:`write_report`)."""
     info = run_info(run_out_dir, part=part, workspace=workspace)
-    rows = read_manifest(info.out_dir)
-    rows.sort(key=region_of)
+    rows = read_dataset_manifest(info.out_dir)
+    rows.sort(key=lambda r: r.region or 0)
     part_def = _load_part(info)
     thresholds = part_def.qa if part_def is not None else QAThresholds()
     notes = []
@@ -181,25 +186,28 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
         notes.append("part definition not found (the run is not under <workspace>/dataset/part_<N>/); default QA thresholds shown")
     cache: dict = {}
     shots = []
-    for r in rows:
+    steps = len(rows) + 2
+    for i, r in enumerate(rows):
+        if progress:
+            progress(i, steps, f"shot {r.file}")
         sheet, href = _output_thumb(r, info.out_dir, info.out_dir)
         inp, note = _input_thumb(r, info, part_def, cache)
-        shots.append(Shot(row=r, output_thumb=sheet, output_href=href, input_thumb=inp, input_note=note))
+        shots.append(Shot(record=r, output_thumb=sheet, output_href=href, input_thumb=inp, input_note=note))
     runs = []
     for d in sibling_runs(info):
         try:
-            runs.append((d.name, read_manifest(d)))
+            runs.append((d.name, rows if d == info.out_dir else read_dataset_manifest(d)))
         except ConfigError as e:
             notes.append(str(e))
     if not runs:
         runs = [(info.run, rows)]
-    from imgpipe.dataset.report import plots  # matplotlib only when a report is made
-
     figs = []
-    for title, make in (
+    for i, (title, make) in enumerate((
         ("Registration drift over runs of this part", lambda: plots.drift_plot(runs, current=info.run)),
         ("QA metrics per region", lambda: plots.qa_plot(rows, thresholds)),
-    ):
+    )):
+        if progress:
+            progress(len(rows) + i, steps, f"plot: {title}")
         try:
             figs.append((title, make()))
         except Exception as e:  # a plot is an extra: the report (and the process run that writes it) goes on
@@ -219,7 +227,8 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
     )
 
 
-def write_report(run_out_dir: Path | str, *, workspace: Path | str | None = None, part: Optional[int] = None) -> Path:
+def write_report(run_out_dir: Path | str, *, workspace: Path | str | None = None, part: Optional[int] = None,
+                 progress: Optional[ReportProgress] = None) -> Path:
     """Write ``<run_out_dir>/report.html`` (atomically) and return its path.
 
     Parameters
@@ -228,12 +237,16 @@ def write_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
     workspace, part : where the part definition and input shots are; by
         default inferred from ``<workspace>/dataset/part_<N>/<run>/``.
         Without them the report has no mask outlines and uses default thresholds.
+    progress : called as ``progress(done, total, what)`` while the report is built.
 
     Raises
     ------
     ConfigError : no readable manifest.csv in ``run_out_dir``.
     """
-    data = build_report(run_out_dir, workspace=workspace, part=part)
+    data = build_report(run_out_dir, workspace=workspace, part=part, progress=progress)
     path = Path(run_out_dir) / REPORT
     atomic_write_bytes(path, render(data).encode("utf-8"))
+    if progress:
+        n = len(data.shots) + 2
+        progress(n, n, "written")
     return path

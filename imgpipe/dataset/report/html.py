@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
-from imgpipe.dataset.report.manifest import num, region_of
+from imgpipe.dataset.records import ShotRecord
 
 __all__ = ["Shot", "ReportData", "render", "data_uri"]
 
@@ -19,9 +19,9 @@ def data_uri(data: bytes, mime: str) -> str:
 
 @dataclass
 class Shot:
-    """One manifest row with its rendered images."""
+    """One shot record with its rendered images."""
 
-    row: dict
+    record: ShotRecord
     #: JPEG bytes of the output thumbnail, or None when there is no output.
     output_thumb: Optional[bytes] = None
     #: Output path relative to the report (for the full-size link), or None.
@@ -78,34 +78,34 @@ def _badge(status: str) -> str:
     return f'<span class="badge {cls}">{_e(status or "?")}</span>'
 
 
-def _reason(row: dict) -> str:
-    """The row's reason without the leading "<path of the shot>: " the pipeline puts there."""
-    r = row.get("reason", "") or ""
-    name = row.get("file", "") or ""
+def _reason(rec: ShotRecord) -> str:
+    """The record's reason without the leading "<path of the shot>: " the pipeline puts there."""
+    r = rec.reason
+    name = rec.file
     head, sep, rest = r.partition(": ")
     return rest if sep and name and head.endswith(name) else r
 
 
-def _f(row: dict, key: str, fmt: str) -> str:
-    v = num(row, key)
+def _f(rec: ShotRecord, key: str, fmt: str) -> str:
+    v = rec.number(key)
     return "&ndash;" if math.isnan(v) else format(v, fmt)
 
 
 def _sheet(shots: Sequence[Shot]) -> str:
     cards = []
     for s in shots:
-        r = s.row
-        k = region_of(r)
+        r = s.record
+        k = r.region or 0
         if s.output_thumb is not None:
             img = f'<img src="{data_uri(s.output_thumb, "image/jpeg")}" alt="region {k} output">'
             if s.output_href:
                 img = f'<a href="{_e(s.output_href)}">{img}</a>'
         else:
             img = '<div class="noimg">no output</div>'
-        reason = f'<div class="reason">{_e(_reason(r))}</div>' if r.get("reason") else ""
+        reason = f'<div class="reason">{_e(_reason(r))}</div>' if r.reason else ""
         cards.append(
-            f'<div class="card" id="sheet-{k}">{img}<div>region {k} {_badge(r.get("status", ""))}</div>'
-            f'<div class="meta">{_e(r.get("file", ""))}</div>{reason}</div>'
+            f'<div class="card" id="sheet-{k}">{img}<div>region {k} {_badge(r.status.value)}</div>'
+            f'<div class="meta">{_e(r.file)}</div>{reason}</div>'
         )
     return '<div class="sheet">' + "".join(cards) + "</div>"
 
@@ -144,8 +144,8 @@ def _shots_table(shots: Sequence[Shot], thresholds: Optional[dict] = None) -> st
     )
     body = []
     for s in shots:
-        r = s.row
-        k = region_of(r)
+        r = s.record
+        k = r.region or 0
         if s.input_thumb is not None:
             thumb = f'<img src="{data_uri(s.input_thumb, "image/jpeg")}" alt="region {k} input">'
         else:
@@ -156,17 +156,17 @@ def _shots_table(shots: Sequence[Shot], thresholds: Optional[dict] = None) -> st
             f"rotation {_f(r, 'rotation_deg', '+.3f')} deg<br>scale {_f(r, 'scale', '.4f')}"
         )
         fit = (
-            f"model {_e(r.get('model', '') or '&ndash;')}<br>inliers {_f(r, 'inliers', '.0f')} / {_f(r, 'matches', '.0f')}"
+            f"model {_e(r.registration.model if r.registration else '') or '&ndash;'}<br>inliers {_f(r, 'inliers', '.0f')} / {_f(r, 'matches', '.0f')}"
             f" ({_f(r, 'inlier_ratio', '.0%')})<br>RMSE {_f(r, 'rmse_px', '.2f')} px"
         )
-        reason = f'<div class="reason">{_e(_reason(r))}</div>' if r.get("reason") else ""
+        reason = f'<div class="reason">{_e(_reason(r))}</div>' if r.reason else ""
         qa = "".join(
-            f'<td class="num{" bad" if _fails(key, num(r, key), thresholds or {}) else ""}">{_f(r, key, fmt)}</td>'
+            f'<td class="num{" bad" if _fails(key, r.number(key), thresholds or {}) else ""}">{_f(r, key, fmt)}</td>'
             for key, _, fmt in _QA_COLS
         )
         body.append(
-            f'<tr id="shot-{k}"><td>{k}<div class="meta">{_e(r.get("file", ""))}</div></td><td>{thumb}{note}</td>'
-            f"<td>{_badge(r.get('status', ''))}{reason}</td><td>{transform}</td><td>{fit}</td>{qa}</tr>"
+            f'<tr id="shot-{k}"><td>{k}<div class="meta">{_e(r.file)}</div></td><td>{thumb}{note}</td>'
+            f"<td>{_badge(r.status.value)}{reason}</td><td>{transform}</td><td>{fit}</td>{qa}</tr>"
         )
     return "<table>" + head + "".join(body) + "</table>"
 
@@ -194,7 +194,7 @@ def render(d: ReportData) -> str:
     """The whole page as a string."""
     counts: dict[str, int] = {}
     for s in d.shots:
-        st = s.row.get("status", "") or "?"
+        st = s.record.status.value
         counts[st] = counts.get(st, 0) + 1
     count_html = "".join(f"<span>{_badge(k)} {v}</span>" for k, v in sorted(counts.items()))
     plots = "".join(
