@@ -177,3 +177,116 @@ def test_export_cli(tmp_path):
     assert summary["images"] == len(_index(out)) == sum(1 for *_, s in SHOTS if s == "ok")
     assert CliRunner().invoke(app, ["export", "--format", "coco", str(out), "-w", str(ws)]).exit_code == 2
     assert CliRunner().invoke(app, ["export", str(out), "-w", str(tmp_path / "nowhere")]).exit_code == 2
+
+
+def test_folder_layout_keeps_unlabelled_out_of_the_imagefolder_root(tmp_path):
+    """torchvision's ImageFolder makes a class of every folder under its root: unlabelled/ must not be one."""
+    ws = make_dataset(tmp_path / "ws")
+    out = tmp_path / "export"
+    export_dataset(ws / "dataset", out, format="folder", labels=load_labels(_labels(tmp_path / "labels.csv")))
+    classes = sorted(d.name for d in (out / "images").iterdir() if d.is_dir())
+    assert classes == ["dent", "good", "pit", "scratch"]
+    assert (out / "unlabelled").is_dir() and len(list((out / "unlabelled").iterdir())) == 2
+
+
+def test_anomalib_without_normal_shots_writes_no_datamodule_naming_missing_folders(tmp_path):
+    ws = make_dataset(tmp_path / "ws")
+    out = tmp_path / "nolabels"
+    res = export_dataset(ws / "dataset", out, format="anomalib")
+    assert not (out / "folder_datamodule.yaml").exists() and not (out / "normal").exists()
+    assert len(res.warnings) == 1 and "--labels" in res.warnings[0]
+    only_defects = tmp_path / "defects.csv"
+    only_defects.write_text(f"sha256,label\n{_sha(1, 'r1', 1)},scratch\n")
+    res = export_dataset(ws / "dataset", tmp_path / "defects", format="anomalib", labels=load_labels(only_defects))
+    assert not (tmp_path / "defects" / "folder_datamodule.yaml").exists()
+    assert any("no shot labelled 'good'" in w for w in res.warnings)
+
+
+def test_anomalib_mask_dir_from_the_labels_masks(tmp_path):
+    ws = make_dataset(tmp_path / "ws")
+    for name in ("m1.png", "m2.png"):
+        m = np.zeros((16, 16), np.uint8)
+        m[4:8, 4:8] = 255
+        write_png(tmp_path / name, m, fsync=False)
+    labels = tmp_path / "labels.csv"
+    labels.write_text(
+        "part,run,region,sha256,label,mask\n"
+        f",,,{_sha(1, 'r1', 1)},scratch,m1.png\n"
+        f",,,{_sha(1, 'r2', 1)},dent,m2.png\n"
+        "1,,2,,good,\n"
+    )
+    out = tmp_path / "anomalib"
+    res = export_dataset(ws / "dataset", out, format="anomalib", labels=load_labels(labels))
+    assert res.errors == [] and res.warnings == []
+    args = _yaml_args((out / "folder_datamodule.yaml").read_text())
+    assert sorted(args["mask_dir"]) == ["mask/dent", "mask/scratch"]
+    rows = {x["image"]: x for x in _index(out)}
+    for img, x in rows.items():
+        if img.startswith("abnormal/"):
+            # anomalib pairs a mask with its image by file name
+            assert Path(x["mask"]).stem == Path(img).stem and (out / x["mask"]).read_bytes() == (tmp_path / ("m1.png" if "scratch" in img else "m2.png")).read_bytes()
+        else:
+            assert x["mask"] == ""
+    # a defect without a mask: mask_dir is left out rather than mispaired
+    labels.write_text(labels.read_text().replace("dent,m2.png", "dent,"))
+    res = export_dataset(ws / "dataset", out, format="anomalib", labels=load_labels(labels))
+    assert "mask_dir" not in _yaml_args((out / "folder_datamodule.yaml").read_text())
+    assert any("mask_dir left out" in w for w in res.warnings)
+    bad = tmp_path / "bad.csv"
+    bad.write_text(f"sha256,label,mask\n{_sha(1, 'r1', 1)},scratch,nowhere.png\n")
+    with pytest.raises(ConfigError, match="line 2: mask 'nowhere.png' not found"):
+        load_labels(bad)
+
+
+def test_per_region_classes(tmp_path):
+    ws = make_dataset(tmp_path / "ws")
+    res = export_dataset(ws / "dataset", tmp_path / "f", format="folder", classes="region")
+    ok = [(p, r, k) for p, r, k, s in SHOTS if s == "ok"]
+    assert res.counts == {"region_01": 3, "region_02": 2, "region_03": 1}
+    for x in res.rows:
+        assert x["image"].startswith(f"images/region_{int(x['region']):02d}/")
+    assert len(res.rows) == len(ok)
+    # anomalib: one datamodule per region, each with its own normal folder
+    labels = tmp_path / "labels.csv"
+    labels.write_text("part,region,label\n1,1,good\n1,2,good\n2,1,good\n1,3,pit\n")
+    out = tmp_path / "a"
+    export_dataset(ws / "dataset", out, format="anomalib", classes="region", labels=load_labels(labels))
+    ymls = sorted(p.name for p in out.glob("folder_datamodule*.yaml"))
+    assert ymls == ["folder_datamodule_region_01.yaml", "folder_datamodule_region_02.yaml"]  # region 3 has no normal shot
+    a1 = _yaml_args((out / ymls[0]).read_text())
+    assert a1["root"] == "region_01" and a1["normal_dir"] == "normal"
+    assert len(list((out / "region_01" / "normal").iterdir())) == 3
+    assert (out / "region_03" / "abnormal" / "pit").is_dir()
+
+
+def test_train_test_split_by_run_never_splits_a_run(tmp_path):
+    ws = make_dataset(tmp_path / "ws")
+    out = tmp_path / "split"
+    res = export_dataset(ws / "dataset", out, format="folder", labels=load_labels(_labels(tmp_path / "labels.csv")), test_runs=["r2"])
+    sides = {}
+    for x in _index(out):
+        sides.setdefault((x["part"], x["run"]), set()).add(x["split"])
+        if x["label"]:
+            assert x["image"].startswith(f"{x['split']}/{x['label']}/")
+    assert sides == {("1", "r1"): {"train"}, ("1", "r2"): {"test"}, ("2", "a"): {"train"}}
+    assert res.split == {(1, "r1"): "train", (1, "r2"): "test", (2, "a"): "train"}
+    # by fraction: whole runs, the last by name (the newest capture runs) to test, at least one left to train
+    res = export_dataset(ws / "dataset", out, test_fraction=0.5)
+    assert sorted(k for k, v in res.split.items() if v == "test") == [(1, "r1"), (1, "r2")]
+    res = export_dataset(ws / "dataset", out, test_fraction=0.99)
+    assert list(res.split.values()).count("train") == 1
+    with pytest.raises(ConfigError, match="--test-run 'r9'"):
+        export_dataset(ws / "dataset", out, test_runs=["r9"])
+    with pytest.raises(ConfigError, match="at least one for training"):
+        export_dataset(ws / "dataset", out, test_runs=["r1", "r2", "a"])
+    # anomalib: the test runs' normal shots are normal_test_dir, and defects of training runs stay out of the datamodule
+    out = tmp_path / "asplit"
+    labels = tmp_path / "split_labels.csv"
+    labels.write_text("part,run,region,label\n1,,1,good\n1,,2,good\n1,r1,2,pit\n1,r2,3,dent\n2,,1,good\n")
+    export_dataset(ws / "dataset", out, format="anomalib", labels=load_labels(labels), test_runs=["r2"])
+    args = _yaml_args((out / "folder_datamodule.yaml").read_text())
+    assert args["normal_dir"] == "normal" and args["normal_test_dir"] == "normal_test" and args["abnormal_dir"] == "abnormal/dent"
+    rows = _index(out)
+    assert {x["run"] for x in rows if x["image"].startswith(("normal/", "train_abnormal/"))} == {"r1", "a"}
+    assert [x["run"] for x in rows if x["image"].startswith("train_abnormal/pit/")] == ["r1"]
+    assert {x["run"] for x in rows if x["image"].startswith(("normal_test/", "abnormal/"))} == {"r2"}
