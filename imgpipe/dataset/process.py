@@ -16,7 +16,6 @@ import atexit
 import hashlib
 import io
 import json
-import math
 import multiprocessing as mp
 import os
 import time
