@@ -3,10 +3,11 @@
 A capture run folder (``capture/part_<N>/<run>/``) becomes
 ``<out>/part_<N>/<run>/region_<kk>.png`` plus the dataset manifest
 ``manifest.csv`` with one :class:`~imgpipe.dataset.records.ShotRecord` per
-input (written and read only by :mod:`imgpipe.dataset.records`). Each shot is decoded once (JPEG at the reduced scale its output
-needs), registered against its region's cached calibration features, turned
-into the output in one composed warp, checked (fit plausibility and image
-QA) and written atomically. A shot that fails is quarantined with its reason;
+input (written and read only by :mod:`imgpipe.dataset.records`). Each shot
+is decoded once (JPEG at the reduced scale its output needs), registered
+against its region's cached calibration features, turned into the output in
+one composed warp, checked (fit plausibility and image QA) and written
+atomically. A shot that fails is quarantined with its reason;
 the batch goes on. A re-run skips what is done; ``force`` redoes it.
 """
 
