@@ -14,11 +14,10 @@ from pathlib import Path
 from typing import Any, Iterator, Optional
 
 from imgpipe.config import ConfigError
-from imgpipe.capture.journal import JOURNAL_NAME
 from imgpipe.dataset.report import REPORT
-from imgpipe.dataset.report.manifest import MANIFEST, read_manifest
+from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.ui.parts import NotFound, UIError
-from imgpipe.workspace import Workspace, check_run_name
+from imgpipe.workspace import DATASET_MANIFEST_NAME, JOURNAL_NAME, Workspace, check_run_name
 
 __all__ = ["list_runs", "run_dir", "report_path", "JournalTail"]
 
@@ -86,10 +85,10 @@ def list_runs(ws: Workspace, part_id: int) -> list[dict[str, Any]]:
             journal, ended = _journal_counts(d / JOURNAL_NAME)
             status: Counter = Counter()
             problem = ""
-            man = ws.dataset_dir(part_id, d.name) / MANIFEST
+            man = ws.dataset_dir(part_id, d.name) / DATASET_MANIFEST_NAME
             if man.is_file():
                 try:
-                    status.update(row["status"] or "?" for row in read_manifest(man))
+                    status.update(rec.status.value for rec in read_dataset_manifest(man))
                 except ConfigError as e:
                     problem = str(e)
             out.append(
