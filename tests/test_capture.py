@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from imgpipe.dataset.records import ShotRecord, Status
 from imgpipe.capture import engine as cap
 from imgpipe.capture.events import Moving
 from imgpipe.capture.shots import ShotService
@@ -234,9 +235,9 @@ class FakeProcessor:
         attempt = 1 if "_a" not in Path(path).stem else int(Path(path).stem.rsplit("_a", 1)[1])
         self.seen.append((region, attempt))
         f = cf.Future()
-        status = "quarantined" if (region, attempt) in self.bad else "ok"
-        f.set_result({"file": Path(path).name, "region": region, "status": status,
-                      "reason": "registration rejected: too few inliers" if status != "ok" else ""})
+        status = Status.QUARANTINED if (region, attempt) in self.bad else Status.OK
+        f.set_result(ShotRecord(file=Path(path).name, region=region, status=status,
+                                reason="registration rejected: too few inliers" if status != Status.OK else ""))
         return f
 
     def close(self):

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe import demo
 from imgpipe.capture import waypoints as wp
 from imgpipe.cli import app
@@ -100,15 +101,13 @@ def test_whole_flow_on_the_sim_cell(flow_ws):
     assert [s["region"] for s in out["shots"]] == [3, 4]
     shots = Journal(ws.capture_dir(1) / "r1").records("shot")
     assert [s["region"] for s in shots] == [1, 2, 3, 4]
-    rows = {int(x["region"]): x for x in _rows(ws, "r1")}
-    assert sorted(rows) == [1, 2, 3, 4] and all(x["status"] in ("ok", "flagged") for x in rows.values())
+    recs = {x.region: x for x in _records(ws, "r1")}
+    assert sorted(recs) == [1, 2, 3, 4] and all(x.status.written for x in recs.values())
     _check_ground_truth(ws, "r1", [1, 2, 3, 4])
 
 
-def _rows(ws, run):
-    from imgpipe.dataset.process import read_manifest_csv
-
-    return read_manifest_csv(ws.dataset_dir(1, run) / "manifest.csv")
+def _records(ws, run):
+    return read_dataset_manifest(ws.dataset_dir(1, run))
 
 
 def test_capture_through_the_daemon_then_process(flow_ws):

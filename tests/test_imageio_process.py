@@ -8,6 +8,7 @@ import struct
 import numpy as np
 import pytest
 
+from imgpipe.dataset.records import Status
 from imgpipe.dataset.process import process_run
 from imgpipe.workspace import Workspace
 
@@ -35,11 +36,11 @@ def test_cut_closed_garbage_and_bomb_shots_are_quarantined(ws):
     i = b.index(b"\xff\xc0")
     (d / "region_04.jpg").write_bytes(b[: i + 5] + struct.pack(">HH", 60000, 60000) + b[i + 9 :])  # bomb
     res = process_run(d, workspace=ws, workers=1, report=False)
-    rows = {r["file"]: r for r in res.rows}
-    assert rows["region_01.jpg"]["status"] == "ok"
+    recs = {r.file: r for r in res.records}
+    assert recs["region_01.jpg"].status == Status.OK
     expect = {"region_02.jpg": "ends early", "region_03.jpg": "corrupt JPEG", "region_04.jpg": "Mpx limit"}
     for name, word in expect.items():
-        r = rows[name]
-        assert r["status"] == "quarantined", (name, r)
-        assert word in r["reason"] and name in r["reason"] and "\n" not in r["reason"], (name, r["reason"])
+        r = recs[name]
+        assert r.status == Status.QUARANTINED, (name, r)
+        assert word in r.reason and name in r.reason and "\n" not in r.reason, (name, r.reason)
     assert sorted(p.name for p in res.out_dir.glob("region_*.png")) == ["region_01.png"]

@@ -29,6 +29,7 @@ from imgpipe.cli._common import (
     workspace,
 )
 from imgpipe.config import load_workspace_part, load_workspace_cell
+from imgpipe.dataset.records import ShotRecord
 
 PartOpt = typer.Option(..., "--part", "-p", help="Part number N (calibration/part_<N>/part.toml).", show_default=False)
 YesOpt = typer.Option(False, "--yes", "-y", help="Do not ask before a real robot moves (you confirm the cell is clear).")
@@ -141,17 +142,24 @@ def _report_run(res: Any, what: str, resume_cmd: str) -> int:
     return 0 if res.ok else EXIT_PROBLEM
 
 
-def _summary_table(rows: list[dict], title: str) -> Table:
+def _summary_table(records: list[ShotRecord], title: str) -> Table:
+    """The processed shots of a capture; their problems are printed as whole lines above it."""
     t = Table(title=title)
-    for c in ("region", "status", "model", "inliers", "rmse px", "shift px", "rot deg", "reason"):
+    for c in ("region", "status", "model", "inliers", "rmse px", "shift px", "rot deg"):
         t.add_column(c, overflow="fold")
-    for r in rows:
-        style = {"ok": "green", "flagged": "yellow"}.get(r.get("status"), "red")
-        shift = f"{float(r['shift_x_px']):.1f}, {float(r['shift_y_px']):.1f}" if r.get("shift_x_px") else ""
-        t.add_row(str(r.get("region")), f"[{style}]{r.get('status')}[/]", r.get("model", ""),
-                  str(r.get("inliers", "")), r.get("rmse_px", ""), shift, r.get("rotation_deg", ""),
-                  escape((r.get("reason") or "").split(": ", 1)[-1][:100]))
+    for r in records:
+        style = {"ok": "green", "flagged": "yellow"}.get(r.status.value, "red")
+        row = r.to_row()  # the manifest's own formatting of each number
+        shift = f"{r.number('shift_x_px'):.1f}, {r.number('shift_y_px'):.1f}" if row["shift_x_px"] else ""
+        t.add_row(str(r.region or ""), f"[{style}]{r.status.value}[/]", row["model"], row["inliers"], row["rmse_px"],
+                  shift, row["rotation_deg"])
     return t
+
+
+def _print_problems(records: list[ShotRecord]) -> None:
+    for r in records:
+        if r.reason and r.status.value not in ("ok", "skipped"):
+            console.print(f"{r.status.value} region {r.region}: {escape(r.reason)}", soft_wrap=True)
 
 
 # --------------------------------------------------------------------------- commands
@@ -217,7 +225,8 @@ def capture_cmd(
                     live = live_processing.attach(engine, workspace=ws, reshoot=1 if reshoot is None else reshoot)
                 res = engine.run()
     if live is not None and live.processed is not None:
-        console.print(_summary_table(live.processed.rows, f"dataset {live.processed.out_dir}"))
+        _print_problems(live.processed.records)
+        console.print(_summary_table(live.processed.records, f"dataset {live.processed.out_dir}"))
     console.print(f"capture run: {plan.run_dir}  (latest -> {plan.run})")
     code = _report_run(res, "capture", f"imgpipe capture --part {part} --resume {plan.run}")
     if json_out:
@@ -410,7 +419,8 @@ def demo_cmd(
     cal = res.calibration
     run = res.capture
     if res.processed is not None:
-        console.print(_summary_table(res.processed.rows, f"dataset {res.processed.out_dir}"))
+        _print_problems(res.processed.records)
+        console.print(_summary_table(res.processed.records, f"dataset {res.processed.out_dir}"))
     t = Table(title="imgpipe demo: where everything is", show_header=False)
     t.add_column("what")
     t.add_column("where", overflow="fold")

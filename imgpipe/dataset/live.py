@@ -26,30 +26,18 @@ from imgpipe.capture.events import Event, Faulted, PassEnding, RunEnded, RunStar
 from imgpipe.config import Part
 from imgpipe.dataset import process
 from imgpipe.dataset.pool import get_pool
+from imgpipe.dataset.records import ShotRecord, Status, read_dataset_manifest, write_dataset_manifest
 from imgpipe.dataset.report import write_report
 from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace, output_name
 
-__all__ = ["ShotProcessor", "LiveProcessing", "ReportWriter", "attach", "result_fields"]
+__all__ = ["ShotProcessor", "LiveProcessing", "ReportWriter", "attach"]
 
 #: Statuses of a worker's result that the batch may reuse as they are.
-_FINAL = ("ok", "flagged", "quarantined")
-
-
-def result_fields(result: Any) -> tuple[Optional[str], Optional[str], Optional[str]]:
-    """(file, status, reason) of one processing result: a manifest row (dict) or a typed shot record.
-
-    The one place that reads a processing result here.
-    """
-    if isinstance(result, dict):
-        return result.get("file"), result.get("status"), result.get("reason") or None
-    status = getattr(result, "status", None)
-    status = getattr(status, "value", status)  # an enum or a plain string
-    file = getattr(result, "file", None)
-    return (None if file is None else str(file)), status, getattr(result, "reason", None) or None
+_FINAL = (Status.OK, Status.FLAGGED, Status.QUARANTINED)
 
 
 def _process_one(path: str, part: Part, region: int, cache_dir: Optional[str], out_path: Optional[str],
-                 prefetch: Optional[int] = None) -> Any:
+                 prefetch: Optional[int] = None) -> ShotRecord:
     # In the worker: each region's prepared calibration features stay in memory between shots,
     # and the next region's are prepared while the robot moves there.
     cache = Path(cache_dir) if cache_dir else None
@@ -159,20 +147,19 @@ class LiveProcessing:
                 self.engine.verdict(region, attempt, file, "error", f"{type(e).__name__}: {e}")
                 continue
             self.results[file] = result
-            _, status, reason = result_fields(result)
-            self.engine.verdict(region, attempt, file, status or "error", reason)
+            self.engine.verdict(region, attempt, file, result.status.value, result.reason or None)
 
     def _complete(self, manifest: Optional[dict]) -> Any:
         """Write the dataset's manifest.csv from the rows the worker produced, then let
         process_run check it (it reuses every finished row) and process anything left."""
         path = self.out_dir / DATASET_MANIFEST_NAME
         chosen = {s["file"] for s in (manifest or {}).get("shots", [])}
-        rows = {result_fields(r)[0]: r for r in process.read_manifest_csv(path)}
+        records = {r.file: r for r in read_dataset_manifest(path, missing_ok=True)}
         for file, r in self.results.items():
-            if file in chosen and result_fields(r)[1] in _FINAL:
-                rows[file] = r
-        if rows:
-            process.write_manifest_csv(path, rows.values())
+            if file in chosen and r.status in _FINAL:
+                records[file] = r
+        if records:
+            write_dataset_manifest(path, records.values())
         return process.process_run(self.plan.run_dir, workspace=self.ws, workers=1, report=False)
 
 
