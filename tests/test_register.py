@@ -292,6 +292,6 @@ def test_model_names_have_one_home():
 
     assert MODEL_NAMES == ("auto", "similarity", "affine", "homography")
     assert get_args(Processing.model_fields["model"].annotation) == MODEL_NAMES
-    assert cli_core.MODELS is MODEL_NAMES
+    assert tuple(m.value for m in cli_core.Model) == MODEL_NAMES  # --model lists exactly these
     with pytest.raises(ValueError, match="auto, similarity, affine or homography"):
         register(np.zeros((64, 64), np.uint8), None, model="perspective")
