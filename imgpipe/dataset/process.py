@@ -33,6 +33,8 @@ from imgpipe.config import ConfigError, Part, Region, load_part
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image, sha256_file, write_png
 from imgpipe.core.masks import MaskError, rasterize
 from imgpipe.core.output import OutputGeometry, choose_reduction, output_geometry, render_output
+from imgpipe.core.residual import render_output_residual
+from imgpipe.dataset import twin
 from imgpipe.workspace import (
     DATASET_MANIFEST_NAME,
     RUN_MANIFEST_NAME,
@@ -80,6 +82,7 @@ COLUMNS = [
     *QA_COLUMNS,
     "params",
     "seconds",
+    *twin.TRUE_ERROR_COLUMNS,  # simulated runs: the warp's true error against the twin's truth
 ]
 _PREFERRED_EXT = {".jpg": 0, ".jpeg": 0, ".tif": 1, ".tiff": 1, ".png": 2}
 
@@ -364,7 +367,15 @@ def process_shot(
     if not fit.ok:
         return done("quarantined", f"{path}: registration rejected: {fit.reason}")
     row["matrix"] = json.dumps([[float(v) for v in r] for r in fit.matrix])
-    out = render_output(dec.image, fit.matrix, ctx.geometry, reduction=ctx.reduction)
+    tw = twin.twin_region(part, region_id, ctx)  # None unless the part has a mesh and its calibration image a pose
+    field, problem = twin.correct(dec.image, ctx.reduction, fit.matrix, tw) if tw is not None else (None, None)
+    row.update(twin.true_error_columns(path, fit.matrix, field, tw))
+    if problem:
+        return done("quarantined", f"{path}: registration rejected: {problem}")
+    if field is None:
+        out = render_output(dec.image, fit.matrix, ctx.geometry, reduction=ctx.reduction)
+    else:
+        out = render_output_residual(dec.image, fit.matrix, field, ctx.geometry, reduction=ctx.reduction)
     status = "ok"
     metrics = qa.measure(out, ctx.geometry.weights > 0.5, reference_sharpness=ctx.reference_sharpness, thresholds=part.qa)
     row.update({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in metrics.items() if k in QA_COLUMNS})

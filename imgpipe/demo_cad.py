@@ -1,0 +1,239 @@
+"""The CAD demo cell (``imgpipe demo --part 2``): plan -> calibrate -> capture --process on the twin.
+
+The automated cell of the brief: the camera rides on the arm (``mount = "camera_on_arm"``), the
+part (the demo vane, :mod:`imgpipe.sim.vane`) stands still on the table, and the sim camera
+renders its mesh (``[sim_camera] scene = "mesh"``) at the pose the sim robot actually reaches.
+It is a cell of its own, so it is a workspace of its own: ``<workspace>/cad/`` (written on
+first use; everything it writes stays inside it).
+
+:func:`run_cad_demo` plans views from the mesh (``imgpipe.plan.plan_mesh`` with UR5e reach),
+writes them as part 2's regions (``imgpipe.plan.export.write_part_regions``), calibrates,
+captures with live processing, and summarises: coverage, views, registration's true error
+(``manifest.csv``'s ``true_err_*`` columns) and how many of the run's defects landed in ok
+outputs (:func:`defects_in_outputs`, from the truth beside each shot).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib
+
+from imgpipe import sim
+from imgpipe.capture import calibrate
+from imgpipe.capture import runner as capture
+from imgpipe.capture.journal import Journal, select_shots
+from imgpipe.config import load_workspace_cell, load_workspace_part
+from imgpipe.core.masks import rasterize
+from imgpipe.dataset.process import read_manifest_csv
+from imgpipe.imageio import atomic_write_bytes, read_image
+from imgpipe.plan import CameraModel, Plane, ReachConfig, plan_mesh
+from imgpipe.plan.export import write_part_regions
+from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace
+
+__all__ = ["CAD_PART", "CAD_DIR", "CadDemoResult", "write_cad_workspace", "run_cad_demo", "defects_in_outputs"]
+
+CAD_PART = 2
+#: The CAD cell's workspace, inside the workspace the demo runs in.
+CAD_DIR = "cad"
+FULL_SIZE = (6240, 4160)
+PART_POSITION_MM = (450.0, 0.0, 0.0)
+TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)  # tool0 -> camera optical centre (m, rad), as `imgpipe plan`'s default
+MESH_NAME = "vane.stl"
+
+
+def write_cad_workspace(root: Path | str, *, size: tuple[int, int] = FULL_SIZE, defects: int = 24, seed: int = 0,
+                        robot_seed: int = 1, repeatability_scale: float = 1.0,
+                        vane: sim.VaneParams = sim.VaneParams()) -> Workspace:
+    """Write the CAD cell into ``root`` (cell.toml, part 2's part.toml and mesh) where missing.
+
+    Parameters
+    ----------
+    size : the sim camera's image size, px (the Canon's by default; tests pass less).
+    defects : seeded defects per part. repeatability_scale : times the sim robot's default
+        repeatability (1.5/1.5/0.3 mm, 0.05/0.05/0.8 deg, 1-sigma in the tool frame).
+    vane : the part's design (:class:`imgpipe.sim.VaneParams`).
+    """
+    ws = Workspace(Path(root))
+    ws.part_dir(CAD_PART).mkdir(parents=True, exist_ok=True)
+    ws.capture.mkdir(parents=True, exist_ok=True)
+    mm = [round(v * repeatability_scale, 6) for v in (1.5, 1.5, 0.3)]
+    deg = [round(v * repeatability_scale, 6) for v in (0.05, 0.05, 0.8)]
+    cell = f"""# The CAD demo cell: the camera rides on a simulated UR5e, the part (the demo vane)
+# stands on the table, and the sim camera renders its mesh (the digital twin).
+camera = "sim"
+robot = "sim"
+mount = "camera_on_arm"
+
+[sim_camera]
+seed = {seed}
+width = {size[0]}
+height = {size[1]}
+scene = "mesh"
+defects = {defects}
+delay_s = 0.0
+
+[sim_robot]
+seed = {robot_seed}
+repeatability_mm = {mm}
+repeatability_deg = {deg}
+time_scale = 0.0
+
+[motion]
+speed_rad_s = 0.25
+accel_rad_s2 = 0.5
+settle_s = 0.0
+joint_tol_rad = 0.002
+tcp_offset = {list(TOOL)}
+
+[part_pose]
+position_mm = {list(PART_POSITION_MM)}
+rotvec_rad = [0.0, 0.0, 0.0]
+"""
+    if not ws.cell_toml.exists():
+        atomic_write_bytes(ws.cell_toml, cell.encode("utf-8"))
+    mesh_path = ws.part_dir(CAD_PART) / MESH_NAME
+    if not mesh_path.exists():
+        atomic_write_bytes(mesh_path, sim.make_vane(vane).export(file_type="stl"))
+    toml = ws.part_toml(CAD_PART)
+    if not toml.exists():
+        text = (f'[part]\nid = {CAD_PART}\nname = "demo vane (CAD cell)"\nmesh = "{MESH_NAME}"\n'
+                f"pose = {{ position_mm = {list(PART_POSITION_MM)}, rotvec_rad = [0.0, 0.0, 0.0] }}\n\n"
+                '[camera]\naperture = "22"\nshutterspeed = "1/100"\niso = "5000"\n\n'
+                '[processing]\noutput_size = [500, 500]\nmodel = "auto"\naspect = "stretch"\n')
+        atomic_write_bytes(toml, text.encode("utf-8"))
+    return ws
+
+
+@dataclass
+class CadDemoResult:
+    workspace: Path
+    views: int = 0
+    coverage: float = float("nan")
+    calibration: Any = None
+    capture: Any = None
+    dataset_dir: Optional[Path] = None
+    counts: dict[str, int] = field(default_factory=dict)
+    #: region -> (mean, p95) true registration error, full-resolution px, of the warp used.
+    true_error_px: dict[int, tuple[float, float]] = field(default_factory=dict)
+    #: defects of the run's part seen in ok outputs / seen in any shot (by the truth).
+    defects_ok: int = 0
+    defects_seen: int = 0
+    seconds: dict[str, float] = field(default_factory=dict)
+    cpu_seconds: float = 0.0
+
+
+def _plan(ws: Workspace, *, size: tuple[int, int], area_per_sample_mm2: float, seed: int) -> tuple[int, float]:
+    """Plan part 2's views from its mesh and write its regions (when it has none yet)."""
+    toml = ws.part_toml(CAD_PART)
+    regions = tomllib.loads(toml.read_text(encoding="utf-8")).get("region") or []
+    if regions:
+        return len(regions), float("nan")  # planned before: the regions stand (delete them to re-plan)
+    reach = ReachConfig(part_position_mm=PART_POSITION_MM, part_rotvec_rad=(0.0, 0.0, 0.0), tool=TOOL, table_z_m=0.0)
+    res = plan_mesh(ws.part_dir(CAD_PART) / MESH_NAME, camera=CameraModel(image_px=tuple(size)), seed=seed, area_per_sample_mm2=area_per_sample_mm2,
+                    table=Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), reach=reach)
+    info = write_part_regions(res, ws.part_toml(CAD_PART), CAD_PART, force=True)
+    ok = np.array([r.reachable for r in res.reach])
+    cov = res.cov[np.flatnonzero(ok)] if ok.any() else res.cov[:0]
+    covered = np.asarray(cov.sum(axis=0)).ravel() > 0
+    frac = float(covered[res.inspectable].mean()) if res.inspectable.any() else float("nan")
+    return int(info["regions"]), frac
+
+
+def defects_in_outputs(ws: Workspace, part_id: int, run: str) -> tuple[int, int]:
+    """(defects in ok outputs, defects seen in any chosen shot) of a simulated run, by the truth.
+
+    A defect is seen when the truth beside a shot says it has visible pixels; it lands in an ok
+    output when, in a shot whose manifest row is ``ok``, its centre (``centre_px``, through the
+    row's matrix into calibration px) falls inside the region's mask. Each defect counts once."""
+    part = load_workspace_part(ws, part_id)
+    run_dir = ws.capture_dir(part_id) / run
+    chosen = select_shots(Journal(run_dir).records())
+    rows = {r["file"]: r for r in read_manifest_csv(ws.dataset_dir(part_id, run) / DATASET_MANIFEST_NAME)}
+    seen: set[int] = set()
+    landed: set[int] = set()
+    masks: dict[int, np.ndarray] = {}
+    for region, rec in chosen.items():
+        try:
+            truth = sim.read_truth(run_dir / rec["file"])
+        except ValueError:
+            continue
+        vis = [d for d in truth["defects"] if d.get("visible_px", 0) > 0]
+        seen.update(d["id"] for d in vis)
+        row = rows.get(rec["file"])
+        if not vis or row is None or row.get("status") != "ok" or not row.get("matrix"):
+            continue
+        if region not in masks:
+            reg = part.region(region)
+            img = read_image(reg.mask.path, allow_gray=True).image if reg.mask.kind == "image" else None
+            masks[region] = rasterize(reg.mask, tuple(truth["size"]), image=img)
+        m = masks[region]
+        H = np.array(json.loads(row["matrix"]), float)
+        c = np.array([d["centre_px"] for d in vis], float)
+        q = np.c_[c, np.ones(len(c))] @ H.T
+        q = np.rint(q[:, :2] / q[:, 2:3]).astype(int)
+        h, w = m.shape
+        for d, (x, y) in zip(vis, q):
+            if 0 <= x < w and 0 <= y < h and m[y, x]:
+                landed.add(d["id"])
+    return len(landed), len(seen)
+
+
+def run_cad_demo(
+    ws: Workspace,
+    *,
+    size: tuple[int, int] = FULL_SIZE,
+    area_per_sample_mm2: float = 100.0,
+    seed: int = 0,
+    run: Optional[str] = None,
+    progress: Optional[Callable[[dict], None]] = None,
+    confirm: Optional[Callable[[Any], bool]] = None,
+    yes: bool = False,
+    on_open: Optional[Callable[[Any, Any], None]] = None,
+    workers: Optional[int] = None,
+) -> CadDemoResult:
+    """Run the CAD cell in ``ws`` (written first where missing, see :func:`write_cad_workspace`).
+
+    Returns coverage (of the inspectable surface by the reachable views, on the planner's
+    samples), views, the calibration and capture results, status counts, the true error per
+    region and the defects that landed in ok outputs, wall seconds per stage and CPU seconds.
+    """
+    cpu0 = time.process_time()
+    write_cad_workspace(ws.root, size=size, seed=seed)
+    res = CadDemoResult(workspace=ws.root)
+    t0 = time.perf_counter()
+    res.views, res.coverage = _plan(ws, size=size, area_per_sample_mm2=area_per_sample_mm2, seed=seed)
+    res.seconds["plan"] = time.perf_counter() - t0
+    cell = load_workspace_cell(ws)
+    t1 = time.perf_counter()
+    with capture.devices(cell, ws, on_open=(lambda d: on_open(cell, d)) if on_open else None) as dev:
+        res.calibration = calibrate.run_calibration(ws, CAD_PART, robot=dev.robot, camera=dev.camera, daemon=dev.daemon,
+                                                    cell=cell, only_missing=True, progress=progress, confirm=confirm, yes=yes)
+        t2 = time.perf_counter()
+        res.seconds["calibrate"] = t2 - t1
+        if res.calibration is not None and res.calibration.fault:
+            return res
+        plan = capture.plan_capture(ws, CAD_PART, cell=cell, run=run)
+        res.capture = capture.Runner(plan, robot=dev.robot, camera=dev.camera, daemon=dev.daemon, workspace=ws,
+                                     process=True, progress=progress, confirm=confirm, yes=yes).run()
+        res.seconds["capture"] = time.perf_counter() - t2
+    res.dataset_dir = ws.dataset_dir(CAD_PART, plan.run)
+    processed = res.capture.processed
+    if processed is not None:
+        for r in processed.rows:
+            res.counts[r["status"]] = res.counts.get(r["status"], 0) + 1
+            if r.get("true_err_mean_px"):
+                res.true_error_px[int(r["region"])] = (float(r["true_err_mean_px"]), float(r["true_err_p95_px"]))
+    res.defects_ok, res.defects_seen = defects_in_outputs(ws, CAD_PART, plan.run)
+    res.seconds["total"] = time.perf_counter() - t0
+    res.cpu_seconds = time.process_time() - cpu0
+    return res
