@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+import cv2
 import numpy as np
 
 try:
@@ -32,15 +33,17 @@ from imgpipe import sim
 from imgpipe.capture import calibrate
 from imgpipe.capture import runner as capture
 from imgpipe.capture.journal import Journal, select_shots
-from imgpipe.config import load_workspace_cell, load_workspace_part
+from imgpipe.config import edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
 from imgpipe.dataset.process import read_manifest_csv
-from imgpipe.imageio import atomic_write_bytes, read_image
+from imgpipe.imageio import atomic_write_bytes, read_image, write_png
 from imgpipe.plan import CameraModel, Plane, ReachConfig, plan_mesh
 from imgpipe.plan.export import write_part_regions
-from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace
+from imgpipe.plan.mesh import load_mesh
+from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace, mask_name
 
-__all__ = ["CAD_PART", "CAD_DIR", "CadDemoResult", "write_cad_workspace", "run_cad_demo", "defects_in_outputs"]
+__all__ = ["CAD_PART", "CAD_DIR", "CadDemoResult", "write_cad_workspace", "run_cad_demo", "defects_in_outputs",
+           "silhouette_masks"]
 
 CAD_PART = 2
 #: The CAD cell's workspace, inside the workspace the demo runs in.
@@ -149,6 +152,42 @@ def _plan(ws: Workspace, *, size: tuple[int, int], area_per_sample_mm2: float, s
     return int(info["regions"]), frac
 
 
+def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
+    """Give each planned region the mask its calibration view of the mesh allows: the planner's
+    circle AND the part's silhouette at the calibration pose (the tent walls around a thin part
+    are not inspection surface: they would fail the exposure QA and carry no texture to register).
+
+    Written as ``masks/part_2/region_kk.png`` and named in part.toml, once per region (a region
+    whose mask is already an image is left alone). Returns how many masks were written."""
+    part = load_workspace_part(ws, CAD_PART)
+    surf = sim.surface_mesh(load_mesh(part.mesh).mesh)
+    todo = {}
+    for reg in part.regions:
+        if reg.mask.kind != "circle" or not sim.truth_path(reg.calibration).is_file():
+            continue
+        truth = sim.read_truth(reg.calibration)
+        w, h = truth["size"]
+        circle = rasterize(reg.mask, (w, h))
+        gw, gh = -(-w // step), -(-h // step)
+        K = sim.intrinsics(CameraModel(), (w, h))
+        Kg = np.array(K, float)
+        Kg[0, 0], Kg[1, 1] = K[0, 0] * gw / w, K[1, 1] * gh / h
+        Kg[0, 2], Kg[1, 2] = (K[0, 2] + 0.5) * gw / w - 0.5, (K[1, 2] + 0.5) * gh / h - 0.5
+        sil = sim.render_geometry(surf, Kg, truth["T_camera_part"], (gw, gh)).mask.astype(np.uint8)
+        sil = cv2.resize(sil, (w, h), interpolation=cv2.INTER_LINEAR) > 0
+        m = (circle & sil).astype(np.uint8) * 255
+        if m.any():
+            ws.masks_dir(CAD_PART).mkdir(parents=True, exist_ok=True)
+            write_png(ws.masks_dir(CAD_PART) / mask_name(reg.id), m)
+            todo[reg.id] = mask_name(reg.id)
+    if todo:
+        with edit_toml(ws.part_toml(CAD_PART)) as doc:
+            for t in doc["region"]:
+                if int(t["id"]) in todo:
+                    t["mask"] = todo[int(t["id"])]
+    return len(todo)
+
+
 def defects_in_outputs(ws: Workspace, part_id: int, run: str) -> tuple[int, int]:
     """(defects in ok outputs, defects seen in any chosen shot) of a simulated run, by the truth.
 
@@ -222,6 +261,7 @@ def run_cad_demo(
         res.seconds["calibrate"] = t2 - t1
         if res.calibration is not None and res.calibration.fault:
             return res
+        silhouette_masks(ws)
         plan = capture.plan_capture(ws, CAD_PART, cell=cell, run=run)
         res.capture = capture.Runner(plan, robot=dev.robot, camera=dev.camera, daemon=dev.daemon, workspace=ws,
                                      process=True, progress=progress, confirm=confirm, yes=yes).run()
@@ -237,3 +277,25 @@ def run_cad_demo(
     res.seconds["total"] = time.perf_counter() - t0
     res.cpu_seconds = time.process_time() - cpu0
     return res
+
+
+def summary(res: CadDemoResult) -> dict[str, Any]:
+    """The demo's numbers as plain values (what ``imgpipe demo --part 2`` prints, and ``--json``)."""
+    errs = list(res.true_error_px.values())
+    return {
+        "workspace": str(res.workspace),
+        "views": res.views,
+        "coverage": None if res.coverage != res.coverage else round(res.coverage, 4),
+        "counts": dict(res.counts),
+        "dataset": str(res.dataset_dir) if res.dataset_dir else None,
+        "true_error_px": {
+            "mean": round(float(np.mean([e[0] for e in errs])), 3) if errs else None,
+            "p95_worst": round(float(max(e[1] for e in errs)), 3) if errs else None,
+            "p95_median": round(float(np.median([e[1] for e in errs])), 3) if errs else None,
+            "regions": len(errs),
+        },
+        "defects_in_ok_outputs": res.defects_ok,
+        "defects_seen": res.defects_seen,
+        "seconds": {k: round(v, 1) for k, v in res.seconds.items()},
+        "cpu_seconds": round(res.cpu_seconds, 1),
+    }

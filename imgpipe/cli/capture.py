@@ -329,6 +329,7 @@ def masks_preview(
 
 
 def demo_cmd(
+    part: int = typer.Option(1, "--part", "-p", help="1: the manual cell (part in the gripper, 23 taught regions). 2: the CAD cell on the digital twin (camera on the arm, views planned from the vane's mesh; its own workspace in ./cad/)."),
     yes: bool = YesOpt,
     json_out: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
@@ -343,6 +344,10 @@ def demo_cmd(
     from imgpipe.robot.base import RobotFault
 
     ws = workspace(ws_path)
+    if part == 2:
+        return _demo_cad(ws, yes, json_out)
+    if part != 1:
+        raise fail(f"--part {part}: expected 1 (the manual cell) or 2 (the CAD cell)")
     with bad_input_exits():
         try:
             res = demo.run_demo(ws, progress=_progress, confirm=_confirm, yes=yes,
@@ -397,6 +402,42 @@ def demo_cmd(
             "seconds": {k: round(v, 2) for k, v in res.seconds.items()},
         })
     raise typer.Exit(code)
+
+
+def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
+    from imgpipe import demo_cad  # the twin: needs the [sim] and [plan] extras
+    from imgpipe.capture import runner as cap
+    from imgpipe.workspace import Workspace
+
+    with bad_input_exits():
+        try:
+            res = demo_cad.run_cad_demo(Workspace(ws.root / demo_cad.CAD_DIR), progress=_progress, confirm=_confirm, yes=yes,
+                                        on_open=lambda cell, d: _announce(cell, d))
+        except cap.NotConfirmed as e:
+            raise fail(str(e), EXIT_PROBLEM) from None
+        except CameraError as e:
+            raise fail(f"camera ({e.code}): {e}", EXIT_PROBLEM) from None
+    s = demo_cad.summary(res)
+    run = res.capture
+    if run is not None and run.processed is not None:
+        console.print(_summary_table(run.processed.rows, f"dataset {run.processed.out_dir}"))
+    t = Table(title="imgpipe demo --part 2: the CAD cell", show_header=False)
+    t.add_column("what")
+    t.add_column("value", overflow="fold")
+    te = s["true_error_px"]
+    cov = "-" if s["coverage"] is None else f"{s['coverage']:.1%} of the inspectable surface"
+    for k, v in (("workspace", s["workspace"]), ("views", f"{s['views']} ({cov})"),
+                 ("result", ", ".join(f"{n} {k}" for k, n in sorted(s["counts"].items())) or "-"),
+                 ("true registration error", f"mean {te['mean']} px, p95 median {te['p95_median']} / worst {te['p95_worst']} px "
+                                             f"over {te['regions']} regions" if te["regions"] else "-"),
+                 ("defects in ok outputs", f"{s['defects_in_ok_outputs']} of {s['defects_seen']} seen"),
+                 ("dataset", s["dataset"] or "-"),
+                 ("time", ", ".join(f"{k} {v:.1f} s" for k, v in s["seconds"].items()) + f"; CPU {s['cpu_seconds']:.1f} s (this process)")):
+        t.add_row(k, escape(str(v)))
+    console.print(t)
+    if json_out:
+        print_json(s)
+    raise typer.Exit(0 if run is not None and run.ok else EXIT_PROBLEM)
 
 
 def register(app: typer.Typer) -> None:

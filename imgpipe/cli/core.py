@@ -22,6 +22,8 @@ def register_cmd(
     image: Path = typer.Argument(..., help="Production shot to register to it."),
     model: str = typer.Option("auto", "--model", "-m", help="auto | similarity | affine | homography. auto starts from similarity."),
     as_json: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
+    part: Optional[int] = typer.Option(None, "--part", help="Check the fit against part N's [processing.limits] (default: the default limits)."),
+    no_limits: bool = typer.Option(False, "--no-limits", help="A pair from outside a cell: any rotation, shift, scale and perspective; only the fit's quality (inliers, RMSE) is checked."),
 ) -> None:
     """Register one shot to its calibration image.
 
@@ -29,12 +31,14 @@ def register_cmd(
     resolution. Exit 0 when the fit is accepted, 1 when it was rejected, 2 on
     bad input.
     """
+    from imgpipe.dataset.pair import pair_limits
     from imgpipe.dataset.process import register_pair
 
     if model not in MODELS:
         raise fail(f"--model {model!r}: expected one of {', '.join(MODELS)}")
     try:
-        fit = register_pair(calib, image, model=model)
+        limits = pair_limits(workspace(None) if part is not None and not no_limits else None, part, no_limits=no_limits)
+        fit = register_pair(calib, image, model=model, limits=limits)
     except (ImageError, ConfigError) as e:
         if as_json:
             print_json({"matrix": None, "ok": False, "reason": str(e), "matches": 0, "inliers": 0, "rmse_px": None, "model": model})
