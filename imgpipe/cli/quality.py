@@ -114,7 +114,7 @@ def report_cmd(
 
 def export_cmd(
     out: Path = typer.Argument(..., help="Export folder (new, empty, or an earlier export to refresh)."),
-    fmt: str = typer.Option("folder", "--format", "-f", help="folder (ImageFolder tree) | anomalib (Folder datamodule layout)."),
+    fmt: str = typer.Option("folder", "--format", "-f", help="folder (ImageFolder tree) | anomalib (Folder datamodule layout) | mvtec (MVTec AD, split by run, defect masks from the twin's truth)."),
     labels: Optional[Path] = typer.Option(
         None, "--labels", help="CSV with 'label' and either 'sha256' or 'part','region' (optional 'run'). Unlabelled shots go to unlabelled/."
     ),
@@ -131,14 +131,18 @@ def export_cmd(
     an ok shot's output was missing, 2 on bad input.
     """
     from imgpipe.dataset.export import export_dataset, load_labels
+    from imgpipe.dataset.mvtec import export_mvtec
 
-    if fmt not in ("folder", "anomalib"):
-        console.print(f"[bold red]error:[/] --format {fmt!r}: expected folder or anomalib")
+    if fmt not in ("folder", "anomalib", "mvtec"):
+        console.print(f"[bold red]error:[/] --format {fmt!r}: expected folder, anomalib or mvtec")
         raise typer.Exit(EXIT_BAD_INPUT)
     w = workspace(ws)
     with bad_input_exits():
         lab = load_labels(labels) if labels is not None else None
-        res = export_dataset(w.dataset, out, format=fmt, labels=lab, parts=parts or None, runs=runs or None, normal_label=normal_label)
+        if fmt == "mvtec":
+            res = export_mvtec(w, out, parts=parts or None, runs=runs or None)
+        else:
+            res = export_dataset(w.dataset, out, format=fmt, labels=lab, parts=parts or None, runs=runs or None, normal_label=normal_label)
     for e in res.errors:
         console.print(f"[red]error:[/] {e}")
     counts = ", ".join(f"{n} {k}" for k, n in sorted(res.counts.items())) or "nothing"

@@ -40,7 +40,8 @@ class ResidualOptions:
         at the mask's and the part's edges).
     glare_level : grey level at or above which a pixel is left out (specular glare moves with
         the camera, not with the surface).
-    max_px : refuse a field whose 99th-percentile magnitude exceeds this, full-res px.
+    max_px : refuse a field whose 99th-percentile magnitude exceeds this, full-res px (a gross
+        error: the parallax of the cell's repeatability on a steep region is tens of px).
     max_roughness_px : refuse a field when the 95th percentile of the measured flow's distance
         from the smoothed field exceeds this, full-res px (the flow did not follow one smooth surface).
     min_support : refuse when less than this share of the mask carries a measurement.
@@ -49,7 +50,7 @@ class ResidualOptions:
     smooth_px: float = 48.0
     erode_px: float = 24.0
     glare_level: int = 250
-    max_px: float = 25.0
+    max_px: float = 150.0
     max_roughness_px: float = 3.0
     min_support: float = 0.3
     preset: str = "fast"

@@ -347,8 +347,10 @@ def process_shot(
             "quarantined",
             f"{path}: size {w}x{h} px differs from the calibration image {ctx.size[0]}x{ctx.size[1]} px; check the camera's image size setting",
         )
+    tw = twin.twin_region(part, region_id, ctx)  # None unless the part has a mesh and its calibration image a pose
     fit = reg.register(
-        dec.image, ctx.reference, scale=1.0 / ctx.reduction, model=part.processing.model, limits=part.limits_for(region_id)
+        dec.image, ctx.reference, scale=1.0 / ctx.reduction, model=part.processing.model,
+        limits=twin.fit_limits(part.limits_for(region_id), tw),
     )
     row.update(
         model=fit.model,
@@ -367,7 +369,6 @@ def process_shot(
     if not fit.ok:
         return done("quarantined", f"{path}: registration rejected: {fit.reason}")
     row["matrix"] = json.dumps([[float(v) for v in r] for r in fit.matrix])
-    tw = twin.twin_region(part, region_id, ctx)  # None unless the part has a mesh and its calibration image a pose
     field, problem = twin.correct(dec.image, ctx.reduction, fit.matrix, tw) if tw is not None else (None, None)
     row.update(twin.true_error_columns(path, fit.matrix, field, tw))
     if problem:

@@ -22,13 +22,14 @@ from typing import Any, Optional
 import cv2
 import numpy as np
 
-from imgpipe.config import Part
+from imgpipe.config import Limits, Part
 from imgpipe.core import residual as rs
 from imgpipe.core import true_error as te
 from imgpipe.core.masks import MaskError, rasterize
 from imgpipe.imageio import ImageError, read_image
 
-__all__ = ["TRUE_ERROR_COLUMNS", "TwinRegion", "twin_region", "correct", "true_error_columns", "TRUE_ERROR_STEP"]
+__all__ = ["TRUE_ERROR_COLUMNS", "TwinRegion", "twin_region", "correct", "true_error_columns", "TRUE_ERROR_STEP",
+           "part_surface", "fit_limits"]
 
 TRUE_ERROR_COLUMNS = ("true_err_mean_px", "true_err_p95_px")
 #: The true error is evaluated at every TRUE_ERROR_STEP-th full-resolution pixel inside the mask.
@@ -90,7 +91,8 @@ def twin_region(part: Part, region_id: int, context: Any) -> Optional[TwinRegion
     return tw
 
 
-def _surface(sim, mesh_path: Path):
+def part_surface(sim, mesh_path: Path):
+    """The prepared surface (:func:`imgpipe.sim.surface_mesh`) of a part mesh, cached by file."""
     key = _stamp(mesh_path)
     s = _meshes.get(key)
     if s is None:
@@ -106,7 +108,7 @@ def _build(sim, part: Part, region, tpath: Path, ctx) -> Optional[TwinRegion]:
         return None
     try:
         truth = sim.read_truth(tpath)
-        surf = _surface(sim, part.mesh)
+        surf = part_surface(sim, part.mesh)
         mask_img = read_image(region.mask.path, allow_gray=True).image if region.mask.kind == "image" else None
         mask = rasterize(region.mask, ctx.size, image=mask_img)
     except (ValueError, OSError, ImageError, MaskError):
@@ -130,6 +132,15 @@ def _build(sim, part: Part, region, tpath: Path, ctx) -> Optional[TwinRegion]:
     return TwinRegion(K=K, T_calibration=T, size=tuple(ctx.size), grid_scale=gs, grid_image=gimg, grid_mask=gmask,
                       grid_points=np.where(g.mask[..., None], g.point, np.nan).astype(np.float32),
                       err_px=px[inside], err_depth=ge.depth.ravel()[inside].astype(np.float64))
+
+
+def fit_limits(limits: Limits, tw: Optional[TwinRegion]) -> Limits:
+    """The registration limits where the pose warp follows: a homography's inlier RMSE and
+    non-affine part on a steep region are parallax, which the pose warp explains and its own gate
+    (the flow's deviation from the fitted pose) checks, so those two limits are relaxed x4."""
+    if tw is None:
+        return limits
+    return limits.model_copy(update={"max_rmse_px": 4 * limits.max_rmse_px, "max_nonaffine_px": 4 * limits.max_nonaffine_px})
 
 
 def correct(shot: np.ndarray, reduction: int, matrix: np.ndarray, tw: TwinRegion,
