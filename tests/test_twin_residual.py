@@ -75,10 +75,19 @@ def test_the_pose_warp_beats_the_free_flow_field(pair):
     assert _err(p, pose).p95_px < 0.5 * _err(p, flow).p95_px
 
 
-def test_gates_refuse_a_field_that_is_too_large(pair):
+def test_gates_refuse_a_field_that_is_too_large_rough_or_unsupported(pair):
+    z = np.zeros((4, 4, 2), np.float32)
+    g = (1.0, 0.0, 1.0, 0.0)
+    o = rs.ResidualOptions()
+    assert rs.residual_problem(rs.ResidualField(z, g, 10.0, 0.5, 0.9), o) is None
+    assert "too large" in rs.residual_problem(rs.ResidualField(z, g, o.max_px + 1, 0.5, 0.9), o)
+    assert "not smooth" in rs.residual_problem(rs.ResidualField(z, g, 10.0, o.max_roughness_px + 1, 0.9), o)
+    assert "measurable" in rs.residual_problem(rs.ResidualField(z, g, 10.0, 0.5, o.min_support / 2), o)
+    # A shot of something else (the calibration image mirrored) under the fitted matrix: refused.
     p = pair
-    off = np.array([[1, 0, 60.0], [0, 1, -45.0], [0, 0, 1]]) @ p["fit"].matrix  # a wrong fit, 75 px off
-    field = rs.estimate_residual(p["shot"], p["cal"], off, p["mask"], shot_scale=(S, S), calibration_scale=(S, S))
+    wrong = np.ascontiguousarray(p["shot"][:, ::-1])
+    field, _ = rs.residual_from_pose(wrong, p["cal"], p["fit"].matrix, p["mask"], p["points"], p["K"], p["T0"],
+                                     shot_scale=(S, S), calibration_scale=(S, S))
     assert rs.residual_problem(field) is not None
 
 

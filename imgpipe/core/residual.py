@@ -110,8 +110,9 @@ def _dis(preset: str) -> cv2.DISOpticalFlow:
     return cv2.DISOpticalFlow_create(p)
 
 
-def _measure(shot, calibration, matrix, mask, shot_scale, calibration_scale, options):
-    """Warp the shot into the calibration grid through ``matrix`` and measure the flow there.
+def _measure(shot, calibration, matrix, mask, shot_scale, calibration_scale, options, prior=None):
+    """Warp the shot into the calibration grid through ``matrix`` (and ``prior``, a field on this
+    grid, when given) and measure the flow there.
     Returns (calibration gray, warped gray, flow (h, w, 2) full-res calibration px, usable bool)."""
     cal = _gray(calibration)
     sh = _gray(shot)
@@ -124,10 +125,19 @@ def _measure(shot, calibration, matrix, mask, shot_scale, calibration_scale, opt
     h, w = cal.shape
     # calibration grid px -> full calib px -> full shot px -> shot image px
     P = _scale_matrix(*ss) @ np.linalg.inv(H) @ np.linalg.inv(_scale_matrix(*cs))
-    warped = cv2.warpPerspective(sh, P, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    inside = cv2.warpPerspective(np.full(sh.shape, 255, np.uint8), P, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    if prior is None:
+        warped = cv2.warpPerspective(sh, P, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        inside = cv2.warpPerspective(np.full(sh.shape, 255, np.uint8), P, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    else:
+        Sc, Ss = np.linalg.inv(_scale_matrix(*cs)), _scale_matrix(*ss)
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+        c = np.stack([xs * Sc[0, 0] + Sc[0, 2], ys * Sc[1, 1] + Sc[1, 2]], -1).reshape(-1, 2) + prior.flow.reshape(-1, 2)
+        q = _apply_h(Ss @ np.linalg.inv(H), c).reshape(h, w, 2).astype(np.float32)
+        warped = cv2.remap(sh, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        inside = cv2.remap(np.full(sh.shape, 255, np.uint8), q[..., 0], q[..., 1], cv2.INTER_NEAREST,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
     flow = _dis(options.preset).calc(cal, warped, None)  # cal(x) ~ warped(x + flow(x)), grid px
     s = np.array(cs, np.float32)
     flow /= s  # -> full-res calibration px
@@ -212,6 +222,7 @@ def residual_from_pose(
     calibration_scale: tuple[float, float],
     options: ResidualOptions = ResidualOptions(),
     max_points: int = 6000,
+    iterations: int = 2,
 ) -> tuple[ResidualField, np.ndarray]:
     """The residual field from the mesh and the calibration pose: a rigid pose fit, not a free field.
 
@@ -228,14 +239,27 @@ def residual_from_pose(
         NaN (or all 0) where there is none; e.g. the twin's ``render_geometry`` with
         :func:`scaled_intrinsics`.
     K : (3, 3) full-resolution intrinsics (the shot's and the calibration image's: one camera).
-    T_calibration : (4, 4) part -> camera of the calibration image, mm.
+    T_calibration : (4, 4) part -> camera of the calibration image, mm (the first pass's guess).
+    iterations : passes; each re-warps the shot through the last pose and measures what is left.
 
     Returns
     -------
     (ResidualField, T_shot (4, 4) the fitted pose, mm). ``roughness_px`` is the p95 distance of
     the measured flow from the pose's prediction (inliers), ``support`` the inlier share of the mask.
     """
-    cal, warped, flow, ok = _measure(shot, calibration, matrix, mask, shot_scale, calibration_scale, options)
+    field_, T = None, np.asarray(T_calibration, float)
+    for _ in range(max(1, int(iterations))):
+        # Each pass measures what the last pose leaves (small, so the flow is accurate) and refits.
+        field_, T = _pose_pass(shot, calibration, matrix, mask, points_part, K, T, shot_scale, calibration_scale,
+                               options, max_points, field_)
+    return field_, T
+
+
+def _pose_pass(shot, calibration, matrix, mask, points_part, K, T_calibration, shot_scale, calibration_scale,
+               options, max_points, prior):
+    cal, warped, flow, ok = _measure(shot, calibration, matrix, mask, shot_scale, calibration_scale, options, prior)
+    if prior is not None:
+        flow = flow + prior.flow  # the correspondence: c -> H^-1(c + f_prior(c) + flow(c)), to first order
     cs = tuple(map(float, calibration_scale))
     P = np.asarray(points_part, np.float64)
     if P.shape != cal.shape + (3,):
@@ -251,7 +275,7 @@ def residual_from_pose(
     T0 = np.asarray(T_calibration, float)
     grid = (cs[0], 0.5 * cs[0] - 0.5, cs[1], 0.5 * cs[1] - 0.5)
     if len(xs) < 50:
-        return ResidualField(np.zeros((h, w, 2), np.float32), grid, 0.0, float("nan"), 0.0), T0
+        return prior or ResidualField(np.zeros((h, w, 2), np.float32), grid, 0.0, float("nan"), 0.0), T0
     pick = np.linspace(0, len(xs) - 1, min(max_points, len(xs))).astype(int)
     xs, ys = xs[pick], ys[pick]
     c = np.c_[xs, ys].astype(float) @ S_inv[:2, :2].T + S_inv[:2, 2]
@@ -264,7 +288,7 @@ def residual_from_pose(
                                               iterationsCount=200, reprojectionError=2.0, confidence=0.999,
                                               flags=cv2.SOLVEPNP_ITERATIVE)
     if not okp or inl is None or len(inl) < 6:
-        return ResidualField(np.zeros((h, w, 2), np.float32), grid, 0.0, float("nan"), 0.0), T0
+        return prior or ResidualField(np.zeros((h, w, 2), np.float32), grid, 0.0, float("nan"), 0.0), T0
     inl = inl.ravel()
     rvec, tvec = cv2.solvePnPRefineLM(Pp[inl], obs[inl], K, None, rvec, tvec)
     T = np.eye(4)
