@@ -45,6 +45,7 @@ class ResidualOptions:
     max_roughness_px : refuse a field when the 95th percentile of the measured flow's distance
         from the smoothed field exceeds this, full-res px (the flow did not follow one smooth surface).
     min_support : refuse when less than this share of the mask carries a measurement.
+    preset : OpenCV DIS optical-flow preset ("ultrafast", "fast", "medium").
     """
 
     smooth_px: float = 48.0
@@ -61,6 +62,8 @@ class ResidualOptions:
                 or self.max_roughness_px <= 0 or not 0 <= self.min_support <= 1 or not 0 < self.glare_level <= 255:
             raise ValueError("ResidualOptions: smooth_px, max_px, max_roughness_px > 0; erode_px >= 0; "
                              "min_support in [0, 1]; glare_level in 1..255")
+        if self.preset not in ("ultrafast", "fast", "medium"):
+            raise ValueError(f"ResidualOptions: preset must be 'ultrafast', 'fast' or 'medium'; got {self.preset!r}")
 
 
 @dataclass(frozen=True)
@@ -222,7 +225,7 @@ def residual_from_pose(
     calibration_scale: tuple[float, float],
     options: ResidualOptions = ResidualOptions(),
     max_points: int = 6000,
-    iterations: int = 2,
+    iterations: int = 3,
 ) -> tuple[ResidualField, np.ndarray]:
     """The residual field from the mesh and the calibration pose: a rigid pose fit, not a free field.
 
@@ -285,7 +288,7 @@ def _pose_pass(shot, calibration, matrix, mask, points_part, K, T_calibration, s
     rvec0 = cv2.Rodrigues(T0[:3, :3])[0]
     tvec0 = T0[:3, 3].reshape(3, 1).copy()
     okp, rvec, tvec, inl = cv2.solvePnPRansac(Pp, obs, K, None, rvec0.copy(), tvec0.copy(), useExtrinsicGuess=True,
-                                              iterationsCount=200, reprojectionError=2.0, confidence=0.999,
+                                              iterationsCount=200, reprojectionError=0.5, confidence=0.999,
                                               flags=cv2.SOLVEPNP_ITERATIVE)
     if not okp or inl is None or len(inl) < 6:
         return prior or ResidualField(np.zeros((h, w, 2), np.float32), grid, 0.0, float("nan"), 0.0), T0

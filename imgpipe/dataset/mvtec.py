@@ -88,6 +88,20 @@ def defect_mask(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: 
     return (None if total is None else total.astype(np.uint8) * 255), per_kind
 
 
+def _clear_masks(out: Path) -> None:
+    """Remove the masks an earlier MVTec export listed (its images go with ``_clear_previous``)."""
+    index = out / "index.csv"
+    if not index.is_file():
+        return
+    root = out.resolve()
+    with open(index, newline="", encoding="utf-8") as f:
+        for r in csv.DictReader(f):
+            rel = r.get("mask") or ""
+            p = (out / rel).resolve()
+            if rel and root in p.parents and p.is_file():
+                p.unlink()
+
+
 def export_mvtec(
     workspace: Workspace,
     out: Path | str,
@@ -127,6 +141,7 @@ def export_mvtec(
         n_test = min(len(rr) - 1, max(1, round(test_fraction * len(rr))))
         for i, (run, _) in enumerate(rr):
             split[(pid, run)] = "test" if i >= len(rr) - n_test else "train"
+    _clear_masks(out)
     _clear_previous(out)
     rows: list[dict[str, str]] = []
     counts: dict[str, int] = {}
