@@ -407,6 +407,7 @@ def demo_cmd(
 def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
     from imgpipe import demo_cad  # the twin: needs the [sim] and [plan] extras
     from imgpipe.capture import runner as cap
+    from imgpipe.robot.base import RobotFault
     from imgpipe.workspace import Workspace
 
     with bad_input_exits():
@@ -415,6 +416,8 @@ def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
                                         on_open=lambda cell, d: _announce(cell, d))
         except cap.NotConfirmed as e:
             raise fail(str(e), EXIT_PROBLEM) from None
+        except RobotFault as e:
+            raise fail(f"robot: {e}", EXIT_PROBLEM) from None
         except CameraError as e:
             raise fail(f"camera ({e.code}): {e}", EXIT_PROBLEM) from None
     s = demo_cad.summary(res)
