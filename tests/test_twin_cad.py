@@ -93,7 +93,7 @@ def test_mvtec_export_splits_by_run_with_masks_on_the_defects(cad, tmp_path):
         m = cv2.imread(str(out / r["mask"]), cv2.IMREAD_GRAYSCALE)
         assert r["image"].startswith(f"test/{r['label']}/") and r["mask"] == f"ground_truth/{r['label']}/{r['image'][-7:-4]}_mask.png"
         assert m.shape == img.shape[:2] and 0 < (m > 0).mean() < 0.05  # ~11x11 px defects on 500x500
-    # Good test images have no defect of the truth; defective ones match its count of images.
-    per_image = {(r["region"]) for r in defective}
-    assert len(per_image) == len(defective)
-    assert res.skipped.get("defect_in_train_run", 0) >= 0
+    # One image per region of the test run; the train run's defective outputs were left out, not leaked.
+    assert len({r["region"] for r in rows if r["split"] == "test"}) == len([r for r in rows if r["split"] == "test"])
+    assert res.skipped.get("defect_in_train_run", 0) + len([r for r in rows if r["split"] == "train"]) == \
+        sum(1 for r in read_manifest_csv(ws.dataset_dir(2, "r1") / DATASET_MANIFEST_NAME) if r["status"] == "ok")
