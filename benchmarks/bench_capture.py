@@ -59,13 +59,13 @@ def test_process_lag_after_last_shot(benchmark, full_ws):
 
     benchmark.pedantic(run, rounds=1, iterations=1)
     res, live = out["res"], out["live"]
-    assert live.processed is not None and len(live.processed.rows) == 23
+    assert live.processed is not None and len(live.processed.records) == 23
     lag = live.processed_t - res.last_shot_t
     shoot = statistics.median(s.timing["shoot"] for s in res.steps)
     benchmark.extra_info.update({
         "lag_s": lag, "lag_target_s": LAG_TARGET_S, "lag_over_target": lag / LAG_TARGET_S,
         "shot_period_s": shoot, "lag_over_shot_period": lag / shoot, "delay_s": REALISTIC_DELAY_S,
-        "statuses": {k: sum(1 for r in live.processed.rows if live_processing.result_fields(r)[1] == k)
+        "statuses": {k: sum(1 for r in live.processed.records if r.status.value == k)
                      for k in ("ok", "flagged", "quarantined")},
     })
     print(f"\nprocessing done {lag:.2f} s after the last shot (target {LAG_TARGET_S} s) = "

@@ -25,6 +25,8 @@ def register_cmd(
     image: Path = typer.Argument(..., help="Production shot to register to it."),
     model: Model = typer.Option(Model("auto"), "--model", "-m", help="Transform model; auto starts from similarity and goes up only when the fit needs it."),
     as_json: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
+    part: Optional[int] = typer.Option(None, "--part", help="Check the fit against part N's [processing.limits] (default: the default limits)."),
+    no_limits: bool = typer.Option(False, "--no-limits", help="A pair from outside a cell: any rotation, shift, scale and perspective; only the fit's quality (inliers, RMSE) is checked."),
 ) -> None:
     """Register one shot to its calibration image.
 
@@ -32,11 +34,13 @@ def register_cmd(
     resolution. Exit 0 when the fit is accepted, 1 when it was rejected, 2 on
     bad input.
     """
+    from imgpipe.dataset.pair import pair_limits
     from imgpipe.dataset.process import register_pair
 
     model = model.value
     try:
-        fit = register_pair(calib, image, model=model)
+        limits = pair_limits(workspace(None) if part is not None and not no_limits else None, part, no_limits=no_limits)
+        fit = register_pair(calib, image, model=model, limits=limits)
     except (ImageError, ConfigError) as e:
         if as_json:
             print_json({"matrix": None, "ok": False, "reason": str(e), "matches": 0, "inliers": 0, "rmse_px": None, "model": model})

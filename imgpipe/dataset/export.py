@@ -86,6 +86,7 @@ class ExportFormat(str, Enum):
 
     FOLDER = "folder"
     ANOMALIB = "anomalib"
+    MVTEC = "mvtec"  # imgpipe.dataset.mvtec: MVTec AD, split by run, defect masks from the twin's truth
 
 
 class ClassBy(str, Enum):
