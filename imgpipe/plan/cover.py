@@ -698,13 +698,18 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     goal0 = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
     best = None
     R = camera.usable_radius_mm
+    # One tree over the check samples and each view's check coverage computed once: the starts
+    # share most of their views (building a tree over 4x samples per call was half the planning time).
+    chk_tree = cKDTree(chk.points)
+    ck = _RowCache(lambda r: coverage_matrix(chk, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg, tree=chk_tree),
+                   len(chk))
     # Smallest first (the exact plan first among equals): completion only adds views (pruning after
     # it rarely drops one), so a start no smaller than the best completed plan cannot win.
     starts.sort(key=lambda t: (len(t[0]), not t[1].startswith("ilp")))
     for rows, how in starts:
         if best is not None and len(rows) >= len(best[0]):
             break
-        hit = np.asarray(coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg).sum(axis=0)).ravel() > 0
+        hit = ck.hit(rows)
         if hit.sum() < goal0:
             miss = np.flatnonzero(~hit)
             ms = chk.subset(miss)
@@ -728,13 +733,49 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             add = greedy_cover(cm, reach, need=goal - int(hit.sum()))
             if add:
                 rows = np.concatenate([rows, np.asarray(add, np.int64)])
-                both = sp.hstack([C[rows][:, cols], coverage_matrix(chk, P[rows], D[rows], camera, scene, max_incidence_deg=max_incidence_deg)]).tocsr()
+                both = sp.hstack([C[rows][:, cols], ck.rows(rows)]).tocsr()
                 keep = _prune2(both, len(cols), int(math.ceil(need / a)), goal)
                 how += f" + {len(add)} for the dense check - {len(rows) - len(keep)} pruned"
                 rows = rows[keep]
         if best is None or len(rows) < len(best[0]) or (len(rows) == len(best[0]) and how.startswith("ilp")):
             best = (rows, how)
     return best[0], best[1], lpb, P, D, S, C
+
+
+class _RowCache:
+    """Coverage rows of pool views on one sample set, computed on first use (``fn(rows)`` -> csr)."""
+
+    def __init__(self, fn, n: int):
+        self.fn, self.n = fn, n
+        self.where: dict[int, tuple[int, int]] = {}
+        self.parts: list[sp.csr_matrix] = []
+
+    def rows(self, rows: np.ndarray) -> sp.csr_matrix:
+        rows = np.asarray(rows, np.int64)
+        new = np.unique(np.array([r for r in rows.tolist() if r not in self.where], np.int64))
+        if len(new):
+            self.parts.append(self.fn(new).tocsr())
+            b = len(self.parts) - 1
+            self.where.update({int(r): (b, i) for i, r in enumerate(new)})
+        # Gather by part: one fancy index per part, then back to the order asked.
+        loc = np.array([self.where[int(r)] for r in rows], np.int64).reshape(-1, 2)
+        out, pos = [], []
+        for b in np.unique(loc[:, 0]):
+            k = np.flatnonzero(loc[:, 0] == b)
+            out.append(self.parts[b][loc[k, 1]])
+            pos.append(k)
+        if not out:
+            return sp.csr_matrix((0, self.n), dtype=bool)
+        m = sp.vstack(out).tocsr()
+        inv = np.empty(len(rows), np.int64)
+        inv[np.concatenate(pos)] = np.arange(len(rows))
+        return m[inv]
+
+    def hit(self, rows: np.ndarray) -> np.ndarray:
+        m = self.rows(rows)
+        h = np.zeros(self.n, bool)
+        h[m.indices] = True
+        return h
 
 
 def _edge_band(mesh, samples: Samples, params: CoverParams, seed: int, surface) -> Samples | None:
