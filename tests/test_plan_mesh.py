@@ -107,3 +107,37 @@ def test_fast_topology_check_agrees_with_trimesh():
     }
     for name, m in meshes.items():
         assert _closed_and_consistent(m) == bool(m.is_watertight and m.is_winding_consistent), name
+
+
+def test_random_bytes_stl_is_not_a_mesh(tmp_path):
+    # Issue 14 item 14: trimesh guessed an ASCII encoding and failed on a missing module.
+    junk = tmp_path / "noise.stl"
+    junk.write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
+    with pytest.raises(MeshError, match=r"noise\.stl: not a mesh") as e:
+        load_mesh(junk)
+    assert "\n" not in str(e.value) and "ModuleNotFound" not in str(e.value)
+    # Binary STL whose triangle count matches its size, and ASCII STL, still load.
+    _box().export(tmp_path / "bin.stl")
+    _box().export(tmp_path / "asc.stl", file_type="stl_ascii")
+    assert len(load_mesh(tmp_path / "bin.stl").mesh.faces) == 12
+    assert len(load_mesh(tmp_path / "asc.stl").mesh.faces) == 12
+
+
+def test_box_missing_two_faces_is_refused_not_cut(tmp_path):
+    # Two triangles from adjacent sides leave one 4-edge hole whose corners are not coplanar:
+    # trimesh filled it across the other diagonal (a corner cut off: volume 5/6 of the box).
+    b = _box()
+    keep = np.ones(12, bool)
+    keep[[0, 1]] = False
+    assert not np.allclose(b.face_normals[0], b.face_normals[1])
+    b.update_faces(keep)
+    b.export(tmp_path / "cut.stl")
+    with pytest.raises(MeshError, match=r"cut\.stl: .*not in one plane.*re-export"):
+        load_mesh(tmp_path / "cut.stl")
+    # Both triangles of one side: a planar hole, filled exactly (the volume is the box's).
+    b = _box()
+    b.update_faces(~np.isin(np.arange(12), np.flatnonzero(b.face_normals[:, 0] > 0.9)))
+    b.export(tmp_path / "side.stl")
+    lm = load_mesh(tmp_path / "side.stl")
+    assert lm.mesh.is_watertight and lm.mesh.volume == pytest.approx(1e6)
+    assert any("filled holes with 2 face(s), 10000.0 mm^2" in n for n in lm.notes)

@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
 import trimesh
+from scipy.sparse.csgraph import connected_components
 
 __all__ = ["MeshError", "LoadedMesh", "load_mesh", "check_mesh", "UNITS", "plausible_size"]
 
@@ -100,7 +102,7 @@ def check_mesh(mesh: trimesh.Trimesh, source: str = "<mesh>", *, repair: bool = 
                 trimesh.repair.fix_normals(mesh)
                 notes.append("fixed inconsistent face winding / inward normals")
         else:
-            _repair_topology(mesh, notes)
+            _repair_topology(mesh, notes, source)
     if check_units:
         msg = plausible_size(float(mesh.extents.max()))
         if msg:
@@ -136,13 +138,43 @@ def _closed_and_consistent(mesh: trimesh.Trimesh) -> bool:
     return bool(np.all(v[twins[0]] == u[twins[1]]))
 
 
-def _repair_topology(mesh: trimesh.Trimesh, notes: list[str]) -> None:
-    """Fill holes and fix the winding where trimesh can; note what is left open."""
+def _hole_loops(mesh: trimesh.Trimesh) -> list[np.ndarray]:
+    """Vertex indices of each connected loop of boundary edges (edges in one face only)."""
+    e = np.asarray(mesh.edges_sorted)[trimesh.grouping.group_rows(np.asarray(mesh.edges_sorted), require_count=1)]
+    if len(e) == 0:
+        return []
+    n = len(mesh.vertices)
+    g = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, lab = connected_components(g, directed=False)
+    used = np.unique(e)
+    return [used[lab[used] == k] for k in np.unique(lab[used])]
+
+
+def _repair_topology(mesh: trimesh.Trimesh, notes: list[str], source: str = "<mesh>") -> None:
+    """Fill holes and fix the winding where trimesh can; note what is left open.
+
+    trimesh fills holes of 3 or 4 edges. A 4-edge hole whose corners are not in one plane
+    (two triangles missing from different sides of a box) has two fillings, and trimesh's
+    guess can cut a corner off the part (inward faces, the wrong volume): refused.
+    """
     if not mesh.is_watertight:
-        before = len(mesh.faces)
+        tol = 1e-6 * max(1.0, float(mesh.scale))
+        for loop in _hole_loops(mesh):
+            if len(loop) != 4:
+                continue  # trimesh leaves these open
+            p = np.asarray(mesh.vertices)[loop]
+            q = p - p.mean(axis=0)
+            dev = float(np.linalg.svd(q, compute_uv=False)[-1])
+            if dev > tol:
+                raise MeshError(
+                    f"{source}: the mesh has a hole whose 4 corners are not in one plane (near "
+                    f"{', '.join(f'{x:.1f}' for x in p.mean(axis=0))} mm): filling it would guess the surface "
+                    "(and could cut into the part); re-export the part as a closed solid"
+                )
+        before, area0 = len(mesh.faces), float(mesh.area)
         trimesh.repair.fill_holes(mesh)
         if len(mesh.faces) > before:
-            notes.append(f"filled holes with {len(mesh.faces) - before} face(s)")
+            notes.append(f"filled holes with {len(mesh.faces) - before} face(s), {float(mesh.area) - area0:.1f} mm^2 (planar holes only)")
     if not mesh.is_winding_consistent or (mesh.is_watertight and _signed_volume(mesh) < 0):
         trimesh.repair.fix_normals(mesh)
         notes.append("fixed inconsistent face winding / inward normals")
@@ -152,6 +184,26 @@ def _repair_topology(mesh: trimesh.Trimesh, notes: list[str]) -> None:
             f"WARNING: not watertight ({open_edges} open edge(s) after repair): outward normals cannot be verified, "
             "back faces are covered as seen; export a closed solid for best results"
         )
+
+
+def _check_stl(p: Path, src: str, size: int) -> None:
+    """Refuse a file that is neither binary STL (84-byte header + 50 bytes per triangle, the count
+    at byte 80) nor ASCII STL (``solid`` ... ``facet``), before trimesh guesses an encoding."""
+    with open(p, "rb") as f:
+        head = f.read(4096)
+    if size >= 84:
+        n = int(np.frombuffer(head[80:84], "<u4")[0]) if len(head) >= 84 else -1
+        if size == 84 + 50 * n:
+            return
+    text = head.lstrip()
+    if text[:5].lower() == b"solid":
+        try:
+            text.decode("ascii")
+        except UnicodeDecodeError:
+            pass
+        else:
+            return
+    raise MeshError(f"{src}: not a mesh (neither binary nor ASCII STL); check the file, or re-export the part as STL, PLY or OBJ")
 
 
 def load_mesh(
@@ -187,6 +239,8 @@ def load_mesh(
             f"{src}: the mesh is too big for memory ({size / 1e6:.0f} MB file, ~{size * _RAM_PER_FILE_BYTE / 1e9:.1f} GB "
             f"needed, {ram / 1e9:.1f} GB available); decimate it first"
         )
+    if p.suffix.lower() == ".stl":
+        _check_stl(p, src, size)
     try:
         loaded = trimesh.load(src, force="mesh", process=False)
     except MemoryError:
