@@ -79,3 +79,43 @@ def test_fresh_samples_are_independent_of_the_plan_seed_stream_and_uniform():
     for axis, share in ((0, 2 * 200 * 300), (1, 2 * 100 * 300), (2, 2 * 100 * 200)):
         frac = (np.abs(a.normals[:, axis]) > 0.99).mean()
         assert frac == pytest.approx(share / m.area, abs=0.01)
+
+
+def _brute_groups(a, group, needs, upper):
+    m = a.shape[0]
+    for k in range(min(m, upper) + 1):
+        for rows in itertools.combinations(range(m), k):
+            hit = a[list(rows)].any(axis=0) if rows else np.zeros(a.shape[1], bool)
+            if all(hit[group == g].sum() >= needs[g] for g in range(len(needs))):
+                return k
+    return None
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_window_subproblem_matches_brute_force_in_every_group(seed):
+    from imgpipe.plan.select import select_window
+
+    c = _random_instance(seed, m=10, n=50)
+    dense = c.toarray()
+    group = np.random.default_rng(seed).integers(0, 2, c.shape[1])
+    needs = np.array([0.9 * (group == 0).sum(), 0.8 * (group == 1).sum()]).round()
+    best = _brute_groups(dense, group, needs, 10)
+    rows = select_window(c, group, np.ones(c.shape[1]), needs, upper=10)
+    assert rows is not None and len(rows) == best
+    hit = dense[rows].any(axis=0)
+    assert all(hit[group == g].sum() >= needs[g] for g in range(2))
+    # Asking for fewer rows than the optimum: no solution.
+    assert select_window(c, group, np.ones(c.shape[1]), needs, upper=best - 1) is None
+
+
+def test_neighbourhood_search_drops_views_and_keeps_the_verified_coverage():
+    from imgpipe.plan import CoverParams, plan_mesh, shapes
+
+    disc = shapes.by_name("disc6", 0.6)
+    off = plan_mesh(disc, order=False, params=CoverParams(lns_windows=0))
+    on = plan_mesh(disc, order=False)
+    again = plan_mesh(disc, order=False)
+    assert "neighbourhood search" in on.views.selection and "neighbourhood search" not in off.views.selection
+    assert on.n_views < off.n_views  # 23 -> 20 views on this disc
+    assert on.verified >= 0.995 and on.coverage >= 0.995
+    assert on.to_json() == again.to_json()  # deterministic, byte for byte

@@ -33,7 +33,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples, greedy_independent
-from imgpipe.plan.select import lp_bound, select_ilp
+from imgpipe.plan.select import lp_bound, select_ilp, select_window
 from imgpipe.plan.verify import uniform_samples
 from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.views import ViewSet
@@ -89,6 +89,17 @@ class CoverParams:
     #: Every lattice is also completed to these targets (on the planning samples); the dense check
     #: then picks the smallest plan that passes.
     extra_targets: tuple[float, ...] = ()
+    #: Neighbourhood search after selection: at most this many windows re-solved exactly (0: none).
+    lns_windows: int = 200
+    #: Window radius, x the usable footprint radius R (views aimed within it are freed).
+    lns_radius: float = 2.0
+    #: The search keeps the dense check samples at ``target_coverage`` + this (or as covered as
+    #: they are, if less): choosing views against one sample set overfits it, so the margin is
+    #: wider than ``check_margin``.
+    lns_margin: float = 0.003
+    #: ... also on plans of more than ``ilp_max_views`` views (the sphere of 3e6 mm^2: 145 windows,
+    #: -13 views, 4x its planning time; off by default for the planning-time target).
+    lns_large: bool = False
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -739,7 +750,84 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
                 rows = rows[keep]
         if best is None or len(rows) < len(best[0]) or (len(rows) == len(best[0]) and how.startswith("ilp")):
             best = (rows, how)
-    return best[0], best[1], lpb, P, D, S, C
+    rows, how = best
+    if (params.lns_windows > 0 and params.selection == "ilp" and params.time_limit_s > 0
+            and (params.lns_large or len(rows) <= params.ilp_max_views)):
+        # The sets the search must keep covered: the planning samples (as the selection), the check
+        # samples and the dense edge band, each at target + lns_margin or as covered as they are now.
+        # Choosing views against one finite sample set overfits it; several independent ones, and the
+        # band's 4x density where footprints end, keep the fresh verification above the target.
+        C1 = C[:, cols].tocsr()
+        sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a)))]
+        lg = params.target_coverage + params.lns_margin
+        sets.append((ck, int(math.ceil(lg * len(chk)))))
+        band = _edge_band(scene.mesh, samples, params, seed, surface)
+        if band is not None and len(band):
+            band = band.subset(scene.inspectable(band.points))
+            band_tree = cKDTree(band.points)
+            sets.append((_RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
+                                                               tree=band_tree), len(band)), int(math.ceil(lg * len(band)))))
+        rows, dropped, nw = _lns(rows, P, D, sets, camera, params)
+        if nw:
+            how += f"; neighbourhood search: {nw} windows re-solved exactly, -{dropped} views"
+    return rows, how, lpb, P, D, S, C
+
+
+def _lns(rows, P, D, sets, camera, params):
+    """Neighbourhood search with exact sub-problems: fix the views outside a window, re-solve the window.
+
+    Windows are centred on an even spread of the plan's views (dart throwing over their aim points at
+    ``lns_radius`` x R, in index order: deterministic); the free views are the plan's views aimed
+    within that radius, the candidates every pool view aimed within it + R/2. The sub-problem
+    (:func:`select_window`) covers what the fixed views leave uncovered so that every sample set
+    in ``sets`` ((row source, need) pairs) keeps ``min(need, covered now)`` covered, with fewer
+    views than the window holds. Returns (rows, views dropped, windows solved).
+    """
+    R = camera.usable_radius_mm
+    rows = np.asarray(rows, np.int64)
+    aim = P + camera.focus_mm * D
+    cnt = [np.asarray(src.rows(rows).sum(axis=0)).ravel().astype(np.int64) for src, _ in sets]
+    needs = [min(n, int((c > 0).sum())) for (_, n), c in zip(sets, cnt)]
+    W = params.lns_radius * R
+    centres = aim[rows][greedy_independent(aim[rows], W)]
+    pool_tree = cKDTree(aim)
+    dropped, solved = 0, 0
+    for c in centres[: params.lns_windows]:
+        free = rows[np.linalg.norm(aim[rows] - c, axis=1) <= W]
+        if len(free) < 2:
+            continue
+        cand = np.union1d(np.asarray(sorted(pool_tree.query_ball_point(c, W + 0.5 * R)), np.int64), free)
+        fixed, blocks, groups, loc = [], [], [], []
+        for g, ((src, _), cn) in enumerate(zip(sets, cnt)):
+            fx = cn - np.asarray(src.rows(free).sum(axis=0)).ravel().astype(np.int64)
+            k = src.rows(cand)[:, np.flatnonzero(fx == 0)].tocsc()
+            live = np.flatnonzero(np.diff(k.indptr) > 0)
+            fixed.append(fx)
+            blocks.append(k[:, live])
+            groups.append(np.full(len(live), g))
+            loc.append(needs[g] - int((fx > 0).sum()))
+        sub = sp.hstack(blocks).tocsr()
+        group = np.concatenate(groups)
+        got = select_window(sub, group, np.ones(len(group)), np.array(loc, float), upper=len(free) - 1,
+                            node_limit=params.node_limit, time_limit_s=params.time_limit_s)
+        solved += 1
+        if got is None or len(got) >= len(free):
+            continue
+        new = cand[got]
+        rows = np.sort(np.r_[np.setdiff1d(rows, free), new])
+        cnt = [fx + np.asarray(src.rows(new).sum(axis=0)).ravel().astype(np.int64) for (src, _), fx in zip(sets, fixed)]
+        dropped += len(free) - len(new)
+    return rows, dropped, solved
+
+
+class _Rows:
+    """Rows of a matrix held in memory, with :class:`_RowCache`'s interface."""
+
+    def __init__(self, fn, n: int):
+        self.fn, self.n = fn, n
+
+    def rows(self, rows: np.ndarray) -> sp.csr_matrix:
+        return self.fn(np.asarray(rows, np.int64))
 
 
 class _RowCache:

@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 
-__all__ = ["Selection", "merge_samples", "lp_bound", "select_ilp"]
+__all__ = ["Selection", "merge_samples", "lp_bound", "select_ilp", "select_window"]
 
 
 @dataclass(frozen=True)
@@ -159,3 +159,53 @@ def select_ilp(
     rows = np.flatnonzero(r.x[:m] > 0.5)
     status = "optimal" if r.status == 0 else ("time limit" if "time" in str(r.message).lower() else "node limit")
     return Selection(rows.astype(np.int64), status, r.status == 0, lb)
+
+
+def select_window(
+    cov: sp.csr_matrix,
+    group: np.ndarray,
+    weights: np.ndarray,
+    needs: np.ndarray,
+    *,
+    upper: int,
+    node_limit: int = 200,
+    time_limit_s: float = 30.0,
+) -> np.ndarray | None:
+    """Fewest rows of ``cov`` that cover, in every sample group g, at least ``needs[g]`` of its weight.
+
+    The exact sub-problem of a neighbourhood search: ``cov`` (candidates x samples) holds the
+    candidates of one window and the samples the views outside it leave uncovered; ``group``
+    (samples,) says which sample set each column belongs to (planning, dense check); ``upper``:
+    only a solution with at most this many rows is wanted. Deterministic: a node budget,
+    ``time_limit_s`` only as a safety net.
+
+    Returns the chosen rows, or None when HiGHS found no solution within ``upper``.
+    """
+    cov = sp.csr_matrix(cov, dtype=bool)
+    m = cov.shape[0]
+    needs = np.asarray(needs, float)
+    if (needs <= 0).all():
+        return np.zeros(0, np.int64)
+    parts, gids, ws = [], [], []
+    for g in range(len(needs)):
+        k = np.flatnonzero(group == g)
+        cg, wg = merge_samples(cov[:, k], np.asarray(weights, float)[k])
+        parts.append(cg)
+        gids.append(np.full(cg.shape[1], g))
+        ws.append(wg)
+    a = sp.csr_matrix(sp.hstack(parts).T, dtype=float)  # merged samples x candidates
+    u = a.shape[0]
+    gid, w = np.concatenate(gids), np.concatenate(ws)
+    if any(w[gid == g].sum() < needs[g] - 1e-9 for g in range(len(needs))):
+        return None
+    G = sp.csr_matrix((w, (gid, np.arange(u))), shape=(len(needs), u))
+    A = sp.vstack([sp.hstack([-a, sp.identity(u, format="csr")]), sp.hstack([sp.csr_matrix((len(needs), m)), G]),
+                   sp.hstack([sp.csr_matrix(np.ones((1, m))), sp.csr_matrix((1, u))])]).tocsr()
+    lo = np.r_[np.full(u, -np.inf), needs, 0.0]
+    hi = np.r_[np.zeros(u), np.full(len(needs), np.inf), float(upper)]
+    c = np.r_[np.ones(m), np.zeros(u)]
+    r = milp(c, constraints=[LinearConstraint(A, lo, hi)], integrality=np.r_[np.ones(m), np.zeros(u)], bounds=Bounds(0, 1),
+             options={"time_limit": float(time_limit_s), "node_limit": int(node_limit), "mip_rel_gap": 0.0, "presolve": True})
+    if r.x is None:
+        return None
+    return np.flatnonzero(r.x[:m] > 0.5).astype(np.int64)
