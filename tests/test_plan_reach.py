@@ -86,8 +86,11 @@ def test_order_beats_zsort_and_uses_joints_with_reach():
     m = shapes.disc(6.0, radius_mm=80.0)
     res = plan_mesh(m, seed=0, reach=ReachConfig(part_position_mm=(400.0, 0.0, 200.0)))
     o = res.order
-    assert o.metric == "joint" and o.used == "tsp"
-    assert o.tsp_cycle_s <= o.zsort_cycle_s and o.tsp_path <= o.zsort_path + 1e-9
+    assert o.metric == "joint" and o.used == "gtsp"
+    # Branches and rolls chosen with the order: never slower than the fixed branches' route.
+    g, b = o.route["gtsp"], o.route["before"]
+    assert g["cycle_s"] <= b["cycle_s"] and g["moves"] == b["moves"] == len(o.order) + 1
+    assert o.route["states"] >= len(o.order)
     ok = [i for i, r in enumerate(res.reach) if r.reachable]
     assert sorted(o.order.tolist()) == ok
     # Without a part pose the order is Cartesian.
@@ -141,3 +144,47 @@ def test_moves_are_collision_checked_along_the_joint_path_and_rerouted_through_h
     assert [(m.a, m.b) for m in moves] == [(-1, 0), (0, 1), (1, -1)]
     assert moves[1].via_home and moves[1].reason == "camera-part collision" and not moves[1].blocked
     assert not (moves[0].via_home or moves[0].blocked or moves[2].via_home or moves[2].blocked)
+
+
+def test_branch_choice_is_the_exact_optimum_for_the_order():
+    import itertools
+
+    from imgpipe.plan.order import choose_branches, trapezoid_time
+
+    rng = np.random.default_rng(3)
+    states = [rng.uniform(-3, 3, (rng.integers(1, 4), 6)) for _ in range(5)]
+    home = np.zeros(6)
+    order = np.array([2, 0, 4, 1, 3])
+
+    def tour(pick):
+        r = [home] + [states[v][pick[v]] for v in order] + [home]
+        return sum(float(trapezoid_time(np.abs(b - a).max(), 0.25, 0.5)) for a, b in zip(r[:-1], r[1:]))
+
+    best = min(tour(dict(zip(range(5), c))) for c in itertools.product(*[range(len(s)) for s in states]))
+    pick, t = choose_branches(states, order, home, 0.25, 0.5)
+    assert t == pytest.approx(best) and tour(pick) == pytest.approx(best)
+
+
+def test_branch_ordering_never_loses_to_its_start_and_counts_wrist_flips():
+    from imgpipe.plan.order import choose_branches, order_branches, route_stats
+
+    rng = np.random.default_rng(5)
+    # Two branches per view: wrist 2 (joint 5) positive, or flipped (negative, wrist 1 and 3 turned by 3 rad:
+    # every move onto or off the flipped branch takes >= 3 rad, more than any move among the others).
+    base = rng.uniform(-1, 1, (12, 6))
+    base[:, 4] = np.abs(base[:, 4]) + 0.2
+    flip = base.copy()
+    flip[:, 4] *= -1
+    flip[:, [3, 5]] += 3.0
+    states = [np.vstack([flip[i], base[i]]) for i in range(12)]
+    home = np.r_[0, -1.57, 1.57, -1.57, 1.0, 0]
+    init = np.arange(12)
+    order, pick, t = order_branches(states, home, init)
+    _, t0 = choose_branches(states, init, home, 0.25, 0.5)
+    assert t <= t0 + 1e-9 and sorted(order.tolist()) == list(range(12))
+    q = np.array([states[i][pick[i]] for i in order])
+    st = route_stats(q, home, 0.25, 0.5, 1.5)
+    # Home has wrist 2 > 0: staying on the positive branch needs no flip at all.
+    assert st["wrist_flips"] == 0 and st["moves"] == 13
+    all_flipped = route_stats(flip[order], home, 0.25, 0.5, 1.5)
+    assert all_flipped["wrist_flips"] == 2 and all_flipped["cycle_s"] > st["cycle_s"]

@@ -30,8 +30,8 @@ from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover
 from imgpipe.plan.coverage import Box, Plane, Scene, coverage_fraction, coverage_matrix
 from imgpipe.plan.mesh import UNITS, LoadedMesh, MeshError, check_mesh, load_mesh
-from imgpipe.plan.order import OrderResult, order_views
-from imgpipe.plan.reach import MoveCheck, ReachConfig, ViewReach, check_moves, check_reach
+from imgpipe.plan.order import OrderResult, order_branches, order_views, route_stats
+from imgpipe.plan.reach import MoveCheck, ReachConfig, ViewReach, check_moves, check_reach, view_states
 from imgpipe.plan.sample import Samples, poisson_disk
 from imgpipe.plan.surface import SelectionError, parse_faces, read_faces, read_selection, surface_faces
 from imgpipe.plan.thesis import plan_thesis
@@ -58,6 +58,9 @@ METHODS = ("cover", "thesis")
 
 #: The independent check uses this many times as many samples as the planning samples.
 VERIFY_DENSITY = 4
+
+#: The route's moveJ speed (rad/s), acceleration (rad/s^2) and time per view (settle, expose), s: the cell's conservative defaults.
+JOINT_SPEED, JOINT_ACCEL, DWELL_S = 0.25, 0.5, 1.5
 
 #: Refuse plans with more samples than this (memory: the coverage matrix and rays).
 MAX_SAMPLES = 3_000_000
@@ -332,7 +335,21 @@ def plan_mesh(
             if len(ok):
                 q = np.array([res.reach[i].q for i in ok])
                 o = order_views(views.positions[ok], q)
-                o.order = ok[o.order]
+                home = np.asarray(reach.q_home, float)
+                before = route_stats(q[o.order], home, JOINT_SPEED, JOINT_ACCEL, DWELL_S)
+                # The order and each view's IK branch and roll chosen together (a generalized TSP),
+                # from today's order and states (they are among the states: never worse).
+                st = view_states(views.positions[ok], views.directions[ok], reach, part_points_mm=samples.points,
+                                 extra=[(res.reach[i].roll_rad, res.reach[i].q) for i in ok])
+                o2, pick, _ = order_branches([s.q for s in st], home, o.order, speed=JOINT_SPEED, accel=JOINT_ACCEL)
+                q = np.array([st[k].q[pick[k]] for k in range(len(ok))])
+                for k, i in enumerate(ok):
+                    r = res.reach[i]
+                    r.q, r.roll_rad, r.tcp_pose = q[k], float(st[k].roll[pick[k]]), st[k].tcp[pick[k]]
+                after = route_stats(q[o2], home, JOINT_SPEED, JOINT_ACCEL, DWELL_S)
+                o.order = ok[o2]
+                o.tsp_path, o.tsp_cycle_s, o.used = after["path_rad"], after["cycle_s"], "gtsp"
+                o.route = {"gtsp": after, "before": before, "states": int(sum(len(s.q) for s in st))}
                 res.order = o
                 qs = np.zeros((res.n_views, 6))
                 qs[ok] = q

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["OrderResult", "trapezoid_time", "cost_matrix", "nearest_neighbour", "two_opt", "path_cost", "order_views"]
+__all__ = ["OrderResult", "trapezoid_time", "cost_matrix", "nearest_neighbour", "two_opt", "two_opt_closed", "path_cost",
+           "order_views", "choose_branches", "route_stats", "order_branches"]
 
 
 def trapezoid_time(dist: np.ndarray, speed: float, accel: float) -> np.ndarray:
@@ -81,11 +82,14 @@ class OrderResult:
     tsp_cycle_s: float
     zsort_path: float
     zsort_cycle_s: float
-    used: str = "tsp"  # which order ``order`` is: "tsp" or "zsort"
+    used: str = "tsp"  # which order ``order`` is: "tsp", "zsort" or "gtsp" (branches and rolls chosen with the order)
+    #: With joint states: moves, wrist flips and cycle time of the route home -> views -> home,
+    #: ``gtsp`` (chosen) and ``before`` (fixed branches, open-path TSP, as before issue 15 item 4).
+    route: dict | None = None
 
     def to_dict(self) -> dict:
         unit = "rad" if self.metric == "joint" else "mm"
-        return {
+        d = {
             "metric": self.metric,
             "used": self.used,
             f"tsp_path_{unit}": round(self.tsp_path, 4),
@@ -93,6 +97,9 @@ class OrderResult:
             f"zsort_path_{unit}": round(self.zsort_path, 4),
             "zsort_cycle_s": round(self.zsort_cycle_s, 2),
         }
+        if self.route is not None:
+            d["route"] = self.route
+        return d
 
 
 def order_views(
@@ -135,3 +142,99 @@ def order_views(
         return path_cost(t, o) + dwell_s * n
 
     return OrderResult(best, metric, path_cost(d, best), cycle(best), path_cost(d, zs), cycle(zs))
+
+
+def two_opt_closed(c: np.ndarray, order: np.ndarray, max_passes: int = 50) -> np.ndarray:
+    """2-opt on a closed tour (``order[0]`` stays first; the tour returns to it)."""
+    p = order.copy()
+    n = len(p)
+    if n < 4:
+        return p
+    for _ in range(max_passes):
+        improved = False
+        for i in range(0, n - 2):
+            a, b = p[i], p[i + 1]
+            j = np.arange(i + 2, n)
+            cj, nx = p[j], p[(j + 1) % n]
+            gain = c[a, cj] + c[b, nx] - c[a, b] - c[cj, nx]
+            k = int(np.argmin(gain))
+            if gain[k] < -1e-9:
+                jj = j[k]
+                p[i + 1 : jj + 1] = p[i + 1 : jj + 1][::-1].copy()
+                improved = True
+        if not improved:
+            break
+    return p
+
+
+def _move_t(qa: np.ndarray, qb: np.ndarray, speed: float, accel: float) -> np.ndarray:
+    """moveJ times between every state of qa (a, 6) and of qb (b, 6): (a, b) s."""
+    return trapezoid_time(np.abs(qa[:, None, :] - qb[None, :, :]).max(axis=2), speed, accel)
+
+
+def choose_branches(states: list[np.ndarray], order: np.ndarray, home: np.ndarray, speed: float, accel: float):
+    """The state of every view that minimises the tour home -> views in ``order`` -> home (exact: DP over the tour).
+
+    ``states[i]``: (k_i, 6) joint states of view i, rad. Returns (state index per view, tour move time s).
+    """
+    h = np.asarray(home, float)[None]
+    cost = _move_t(h, states[order[0]], speed, accel)[0]
+    back = []
+    for a, b in zip(order[:-1], order[1:]):
+        t = cost[:, None] + _move_t(states[a], states[b], speed, accel)
+        arg = t.argmin(axis=0)  # ties: the lowest state index
+        back.append(arg)
+        cost = t[arg, np.arange(t.shape[1])]
+    tot = cost + _move_t(states[order[-1]], h, speed, accel)[:, 0]
+    s = int(tot.argmin())
+    pick = np.zeros(len(states), np.int64)
+    pick[order[-1]] = s
+    for v, arg in zip(order[-2::-1], back[::-1]):
+        s = int(arg[s])
+        pick[v] = s
+    return pick, float(tot.min())
+
+
+def route_stats(q: np.ndarray, home: np.ndarray, speed: float, accel: float, dwell_s: float) -> dict:
+    """Moves, wrist flips and cycle time of the route home -> q[0] -> ... -> q[-1] -> home.
+
+    A wrist flip is a move across the wrist singularity: joint 5 (wrist 2) changes sign.
+    """
+    h = np.asarray(home, float)[None]
+    r = np.vstack([h, np.asarray(q, float).reshape(-1, 6), h])
+    d = np.abs(np.diff(r, axis=0)).max(axis=1)
+    t = trapezoid_time(d, speed, accel)
+    flips = int((np.sign(r[:-1, 4]) * np.sign(r[1:, 4]) < 0).sum())
+    return {"moves": len(d), "wrist_flips": flips, "path_rad": round(float(d.sum()), 4),
+            "cycle_s": round(float(t.sum() + dwell_s * (len(r) - 2)), 2)}
+
+
+def order_branches(
+    states: list[np.ndarray],
+    home: np.ndarray,
+    init: np.ndarray,
+    *,
+    speed: float = 0.25,
+    accel: float = 0.5,
+    rounds: int = 6,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """A generalized TSP over the views' IK branches and rolls: the tour home -> views -> home and one
+    joint state per view, minimising moveJ time.
+
+    Alternates the exact state choice for the current order (:func:`choose_branches`) with 2-opt of
+    the order on the chosen states, from ``init``, while the tour gets faster. Deterministic.
+    Returns (order, state index per view, tour move time s).
+    """
+    n = len(states)
+    order = np.asarray(init, np.int64)
+    pick, best = choose_branches(states, order, home, speed, accel)
+    for _ in range(rounds):
+        q = np.vstack([np.asarray(home, float)[None]] + [states[i][pick[i]][None] for i in range(n)])
+        c = trapezoid_time(cost_matrix(q, "joint"), speed, accel)
+        tour = two_opt_closed(c, np.r_[0, order + 1])
+        o2 = tour[1:] - 1
+        p2, t2 = choose_branches(states, o2, home, speed, accel)
+        if t2 >= best - 1e-9:
+            break
+        order, pick, best = o2, p2, t2
+    return order, pick, best

@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from imgpipe.robot.kinematics import as_matrix, ik, link_frames, matrix_to_pose
 
-__all__ = ["ReachConfig", "ViewReach", "MoveCheck", "camera_frames", "part_pose_matrix", "check_reach", "check_moves"]
+__all__ = ["ReachConfig", "ViewReach", "MoveCheck", "ViewStates", "camera_frames", "part_pose_matrix", "check_reach", "check_moves", "view_states"]
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,8 @@ class ReachConfig:
     camera_radius_m: float = 0.06
     #: Rolls about the optical axis tried when roll 0 fails, rad.
     rolls_rad: tuple[float, ...] = tuple(math.radians(a) for a in (0, 30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180))
+    #: Rolls at which every IK branch is a state of the joint-space ordering (``order_branches``), rad.
+    branch_rolls_rad: tuple[float, ...] = tuple(math.radians(a) for a in (0, 60, 120, 180, -120, -60))
     #: Joint configuration that solutions are chosen near (rad): a camera-down pose.
     q_home: tuple[float, ...] = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
     #: Joint limits (6, 2) rad; the elbow is kept within +-pi (self-collision), others +-2 pi.
@@ -236,3 +238,56 @@ def check_moves(
             out.append(MoveCheck(a, b, why, blocked=True))
     return out
 
+
+
+@dataclass(frozen=True)
+class ViewStates:
+    """The collision-free ways the arm can take one view: (k, 6) joints rad, (k,) roll rad, (k, 6) TCP poses (m, rad)."""
+
+    q: np.ndarray
+    roll: np.ndarray
+    tcp: np.ndarray
+
+
+def view_states(
+    positions_mm: np.ndarray,
+    directions: np.ndarray,
+    cfg: ReachConfig,
+    *,
+    part_points_mm: np.ndarray | None = None,
+    rolls_rad: tuple[float, ...] | None = None,
+    extra: list[tuple[float, np.ndarray] | None] | None = None,
+) -> list[ViewStates]:
+    """Every IK branch at every roll (``rolls_rad``, default ``cfg.branch_rolls_rad``) that passes
+    the joint limits and the capsule checks of :func:`check_reach`, per view.
+
+    ``extra``: per view, a (roll, q) state to include as well (the one :func:`check_reach` chose),
+    so an ordering over these states can never be worse than one over the chosen ones.
+    """
+    Tbp = part_pose_matrix(cfg.part_position_mm, cfg.part_rotvec_rad)
+    tool_T = as_matrix(np.asarray(cfg.tool, float))
+    limits = np.asarray(cfg.joint_limits, float)
+    tree = None
+    if part_points_mm is not None and len(part_points_mm):
+        tree = cKDTree((np.asarray(part_points_mm, float) / 1000.0) @ Tbp[:3, :3].T + Tbp[:3, 3])
+    rolls = np.asarray(cfg.branch_rolls_rad if rolls_rad is None else rolls_rad, float)
+    q_home = np.asarray(cfg.q_home, float)
+    out = []
+    for i in range(len(positions_mm)):
+        Q, Rl, P = [], [], []
+        if extra is not None and extra[i] is not None:
+            r0, q0 = extra[i]
+            Q.append(np.asarray(q0, float))
+            Rl.append(float(r0))
+            P.append(matrix_to_pose(Tbp @ camera_frames(positions_mm[i : i + 1], directions[i : i + 1], np.array([r0]))[0]))
+        frames = Tbp @ camera_frames(np.repeat(positions_mm[i : i + 1], len(rolls), 0), np.repeat(directions[i : i + 1], len(rolls), 0), rolls)
+        for roll, Tbc in zip(rolls, frames):
+            for q in ik(Tbc, tool=tool_T, q_near=q_home, limits=limits):
+                if any(np.abs(q - x).max() < 1e-6 for x in Q):
+                    continue
+                if _collision(q, tool_T, cfg, tree) is None:
+                    Q.append(q)
+                    Rl.append(float(roll))
+                    P.append(matrix_to_pose(Tbc))
+        out.append(ViewStates(np.array(Q).reshape(-1, 6), np.array(Rl), np.array(P).reshape(-1, 6)))
+    return out
