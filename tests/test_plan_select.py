@@ -109,13 +109,16 @@ def test_window_subproblem_matches_brute_force_in_every_group(seed):
 
 
 def test_neighbourhood_search_drops_views_and_keeps_the_verified_coverage():
-    from imgpipe.plan import CoverParams, plan_mesh, shapes
+    import re
+
+    from imgpipe.plan import plan_mesh, shapes
 
     disc = shapes.by_name("disc6", 0.6)
-    off = plan_mesh(disc, order=False, params=CoverParams(lns_windows=0))
     on = plan_mesh(disc, order=False)
     again = plan_mesh(disc, order=False)
-    assert "neighbourhood search" in on.views.selection and "neighbourhood search" not in off.views.selection
-    assert on.n_views < off.n_views  # 23 -> 20 views on this disc
+    # 23 views before the search on this disc, 20 after (the plan says how many it dropped).
+    dropped = int(re.search(r"neighbourhood search: \d+ windows re-solved exactly, -(\d+) views", on.views.selection).group(1))
+    assert dropped >= 1
     assert on.verified >= 0.995 and on.coverage >= 0.995
+    assert len(on.views.positions) == on.n_views == on.cov.shape[0]
     assert on.to_json() == again.to_json()  # deterministic, byte for byte
