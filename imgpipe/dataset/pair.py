@@ -16,8 +16,8 @@ from imgpipe.workspace import Workspace
 
 __all__ = ["NO_LIMITS", "pair_limits"]
 
-#: Motion unrestricted (any rotation, any shift, scale within a factor of 100, any perspective).
-NO_LIMITS = Limits(max_rotation_deg=180.0, max_shift_px=1e9, max_scale_change=0.99, max_nonaffine_px=1e9)
+#: Motion unrestricted (any rotation; shifts and corner moves up to 100,000 px, beyond any sensor; scale within a factor of 100).
+NO_LIMITS = Limits(max_rotation_deg=180.0, max_shift_px=100_000.0, max_scale_change=0.99, max_nonaffine_px=100_000.0)
 
 
 def pair_limits(workspace: Optional[Workspace], part: Optional[int], *, no_limits: bool = False) -> Limits:

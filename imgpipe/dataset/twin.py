@@ -15,6 +15,8 @@ without a truth, or when the twin's extras (``imgpipe[sim]``, ``imgpipe[plan]``)
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
@@ -140,7 +142,7 @@ def fit_limits(limits: Limits, tw: Optional[TwinRegion]) -> Limits:
     (the flow's deviation from the fitted pose) checks, so those two limits are relaxed x4."""
     if tw is None:
         return limits
-    return limits.model_copy(update={"max_rmse_px": 4 * limits.max_rmse_px, "max_nonaffine_px": 4 * limits.max_nonaffine_px})
+    return dataclasses.replace(limits, max_rmse_px=4 * limits.max_rmse_px, max_nonaffine_px=4 * limits.max_nonaffine_px)
 
 
 def correct(shot: np.ndarray, reduction: int, matrix: np.ndarray, tw: TwinRegion,
