@@ -135,7 +135,7 @@ def report_cmd(
 def export_cmd(
     out: Path = typer.Argument(..., help="Export folder (new, empty, or an earlier export to refresh)."),
     fmt: ExportFormat = typer.Option(
-        ExportFormat.FOLDER, "--format", "-f", help="folder: ImageFolder tree (OUT/images/<class>/); anomalib: Folder datamodule layout."
+        ExportFormat.FOLDER, "--format", "-f", help="folder: ImageFolder tree (OUT/images/<class>/); anomalib: Folder datamodule layout; mvtec: MVTec AD (split by run, defect masks from the twin's truth)."
     ),
     labels: Optional[Path] = typer.Option(
         None, "--labels", help="CSV with 'label' and either 'sha256' or 'part','region' (optional 'run', 'mask'). Unlabelled shots go to OUT/unlabelled/."
@@ -159,12 +159,17 @@ def export_cmd(
     missing, 2 on bad input.
     """
     from imgpipe.dataset.export import export_dataset, load_labels
+    from imgpipe.dataset.mvtec import export_mvtec
 
     w = workspace(ws)
     with bad_input_exits():
         lab = load_labels(labels) if labels is not None else None
-        res = export_dataset(w.dataset, out, format=fmt, labels=lab, parts=parts or None, runs=runs or None,
-                             normal_label=normal_label, classes=classes, test_runs=test_runs or None, test_fraction=test_fraction)
+        if fmt == ExportFormat.MVTEC:
+            res = export_mvtec(w, out, parts=parts or None, runs=runs or None)
+        else:
+            res = export_dataset(w.dataset, out, format=fmt, labels=lab, parts=parts or None, runs=runs or None,
+                                 normal_label=normal_label, classes=classes, test_runs=test_runs or None,
+                                 test_fraction=test_fraction)
     for e in res.errors:
         console.print(f"[red]error:[/] {escape(e)}", soft_wrap=True)
     for m in res.warnings:

@@ -44,6 +44,8 @@ from imgpipe.dataset.records import (
     write_dataset_manifest,
 )
 from imgpipe.dataset.report import write_report
+from imgpipe.core.residual import render_output_residual
+from imgpipe.dataset import twin
 from imgpipe.workspace import (
     DATASET_MANIFEST_NAME,
     REPORT_NAME,
@@ -103,11 +105,6 @@ class ProcessResult:
     report_error: Optional[str] = None
     #: One line, when the last write of manifest.csv failed (a full disk): the file is behind.
     manifest_error: Optional[str] = None
-
-    @property
-    def rows(self) -> list[ShotRecord]:
-        # The capture runner and its CLI still call them rows (and index them by column name).
-        return self.records
 
     def count(self, status: Status | str) -> int:
         return sum(1 for r in self.records if r.status == status)
@@ -369,8 +366,10 @@ def process_shot(
             Status.QUARANTINED,
             f"{path}: size {w}x{h} px differs from the calibration image {ctx.size[0]}x{ctx.size[1]} px; check the camera's image size setting",
         )
+    tw = twin.twin_region(part, region_id, ctx)  # None unless the part has a mesh and its calibration image a pose
     fit = reg.register(
-        dec.image, ctx.reference, scale=1.0 / ctx.reduction, model=part.processing.model, limits=part.limits_for(region_id)
+        dec.image, ctx.reference, scale=1.0 / ctx.reduction, model=part.processing.model,
+        limits=twin.fit_limits(part.limits_for(region_id), tw),
     )
     has_matrix = fit.matrix is not None
     got["registration"] = Registration(
@@ -387,7 +386,14 @@ def process_shot(
     )
     if not fit.ok:
         return done(Status.QUARANTINED, f"{path}: registration rejected: {fit.reason}")
-    out = render_output(dec.image, fit.matrix, ctx.geometry, reduction=ctx.reduction)
+    field, problem = twin.correct(dec.image, ctx.reduction, fit.matrix, tw) if tw is not None else (None, None)
+    got.update(twin.true_error_values(path, fit.matrix, field, tw))
+    if problem:
+        return done(Status.QUARANTINED, f"{path}: registration rejected: {problem}")
+    if field is None:
+        out = render_output(dec.image, fit.matrix, ctx.geometry, reduction=ctx.reduction)
+    else:
+        out = render_output_residual(dec.image, fit.matrix, field, ctx.geometry, reduction=ctx.reduction)
     status = Status.OK
     metrics = qa.measure(out, ctx.geometry.weights > 0.5, reference_sharpness=ctx.reference_sharpness, thresholds=part.qa)
     got["qa"] = {k: metrics[k] for k in qa.METRICS if k in metrics}
@@ -468,16 +474,6 @@ def region_params(part: Part, region_id: int) -> Optional[str]:
 
 
 # --------------------------------------------------------------------------- manifest
-
-
-# The capture runner (imgpipe.capture.runner) reads and writes the dataset manifest under these
-# names; they are the codec's own functions, not other readers.
-def read_manifest_csv(path: Path) -> list[ShotRecord]:
-    return read_dataset_manifest(path, missing_ok=True)
-
-
-def write_manifest_csv(path: Path, records) -> None:
-    write_dataset_manifest(path, records)
 
 
 def _check_writable(out_dir: Path) -> None:

@@ -81,6 +81,9 @@ COLUMNS: tuple[str, ...] = (
     *QA_COLUMNS,
     "params",
     "seconds",
+    # simulated runs only: the warp's true error against the twin's truth (imgpipe.dataset.twin), full-res px
+    "true_err_mean_px",
+    "true_err_p95_px",
 )
 
 
@@ -158,6 +161,9 @@ class ShotRecord:
     output: str = ""
     params: str = ""
     seconds: Optional[float] = None
+    #: Simulated shots: mean and p95 of the warp's true error inside the mask, full-resolution px.
+    true_err_mean_px: Optional[float] = None
+    true_err_p95_px: Optional[float] = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.status, Status):
@@ -214,6 +220,7 @@ class ShotRecord:
             file=vals["file"], region=vals["region"], status=vals["status"], reason=vals["reason"], sha256=vals["sha256"],
             registration=reg, qa={m: vals[m] for m in QA_COLUMNS if vals[m] is not None}, output=vals["output"],
             params=vals["params"], seconds=vals["seconds"],
+            true_err_mean_px=vals["true_err_mean_px"], true_err_p95_px=vals["true_err_p95_px"],
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -231,15 +238,6 @@ class ShotRecord:
                 v = [list(r) for r in v]
             out[c] = v
         return out
-
-    # -- the manifest.csv row view, for callers that still index rows by column name
-    def __getitem__(self, column: str) -> str:
-        fmt = _CODEC[column][0]
-        return fmt(self)
-
-    def get(self, column: str, default: Any = None) -> Any:
-        """The ``manifest.csv`` cell of ``column`` (a string), or ``default`` for an unknown column."""
-        return self[column] if column in _CODEC else default
 
 
 # --------------------------------------------------------------------------- cell formats
@@ -370,6 +368,8 @@ _CODEC: dict[str, tuple[Callable[[ShotRecord], str], Callable[[str], Any]]] = {
     **{m: (_qa(m), _nan_float) for m in QA_COLUMNS},
     "params": (lambda r: r.params, _parse_str),
     "seconds": (lambda r: _num(r.seconds, ".3f"), _parse_float),
+    "true_err_mean_px": (lambda r: _num(r.true_err_mean_px, ".3f"), _parse_float),
+    "true_err_p95_px": (lambda r: _num(r.true_err_p95_px, ".3f"), _parse_float),
 }
 assert tuple(_CODEC) == COLUMNS
 
