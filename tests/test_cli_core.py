@@ -113,7 +113,7 @@ def test_choice_options_are_listed_and_checked():
     assert r.returncode == 0
     assert "<auto|similarity|affine|homography>" in r.stdout
     r = imgpipe("export", "--help", env={"COLUMNS": "200", "PATH": "/usr/bin:/bin"})
-    assert "<folder|anomalib>" in r.stdout and "<label|region>" in r.stdout
+    assert "<folder|anomalib|mvtec>" in r.stdout and "<label|region>" in r.stdout
     # Typer checks them: one line saying what is allowed
     r = imgpipe("register", "a.jpg", "b.jpg", "--model", "projective")
     flat = " ".join(l.strip(" │╭╮╰╯─") for l in r.stderr.splitlines())

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from imgpipe.dataset.records import Status
 from imgpipe import synth
 from imgpipe.core import qa
 from imgpipe.core.qa import QAThresholds
@@ -207,19 +208,19 @@ def test_pipeline_flags_known_defects_and_strict_quarantines(fixture_ws, tmp_pat
         p = tmp_path / f"{name}.jpg"
         cv2.imwrite(str(p), synth.degrade(view, seed=7, jpeg_quality=92, **kw))
         rows[name] = process.process_shot(p, part, 1, out_path=tmp_path / f"{name}.png")
-    kinds = {n: {r.split(":")[0] for r in row["reason"].split("; ") if r} for n, row in rows.items()}
-    assert rows["sharp"]["status"] == "ok" and kinds["sharp"] == set()
-    assert rows["defocused"]["status"] == "flagged" and "blurred" in kinds["defocused"]
-    assert rows["glare"]["status"] == "flagged" and {"glare", "glare spot"} <= kinds["glare"]
+    kinds = {n: {r.split(":")[0] for r in rec.reason.split("; ") if r} for n, rec in rows.items()}
+    assert rows["sharp"].status == Status.OK and kinds["sharp"] == set()
+    assert rows["defocused"].status == Status.FLAGGED and "blurred" in kinds["defocused"]
+    assert rows["glare"].status == Status.FLAGGED and {"glare", "glare spot"} <= kinds["glare"]
     assert "blurred" not in kinds["glare"]
-    assert rows["dark"]["status"] == "flagged" and kinds["dark"] == {"underexposed"}
-    for name, row in rows.items():
-        # the metrics are in the row, and a flagged shot is still written
-        assert float(row["luma_p50"]) > 0 and (tmp_path / f"{name}.png").is_file()
-    assert float(rows["defocused"]["sharpness_ratio"]) < 0.3 < float(rows["sharp"]["sharpness_ratio"])
+    assert rows["dark"].status == Status.FLAGGED and kinds["dark"] == {"underexposed"}
+    for name, rec in rows.items():
+        # the metrics are in the record, and a flagged shot is still written
+        assert rec.qa["luma_p50"] > 0 and (tmp_path / f"{name}.png").is_file()
+    assert rows["defocused"].qa["sharpness_ratio"] < 0.3 < rows["sharp"].qa["sharpness_ratio"]
     # --strict: the same defocused shot is quarantined and not written
     strict = process.process_shot(tmp_path / "defocused.jpg", part, 1, out_path=tmp_path / "strict.png", strict=True)
-    assert strict["status"] == "quarantined" and "blurred" in strict["reason"]
+    assert strict.status == Status.QUARANTINED and "blurred" in strict.reason
     assert not (tmp_path / "strict.png").exists()
 
 
