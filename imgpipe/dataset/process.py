@@ -19,10 +19,11 @@ import json
 import os
 import time
 import zipfile
-from concurrent.futures import FIRST_COMPLETED, Future, wait
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import cv2
 import numpy as np
@@ -44,15 +45,19 @@ from imgpipe.dataset.records import (
     write_dataset_manifest,
 )
 from imgpipe.dataset.report import write_report
+from imgpipe.dataset.report.thumbs import contours_of_mask, input_thumbnail, output_thumbnail, thumb_paths
 from imgpipe.workspace import (
     DATASET_MANIFEST_NAME,
+    LATEST,
     REPORT_NAME,
+    RUN_RE,
     RUN_MANIFEST_NAME,
     Workspace,
     check_run_name,
     dataset_run_dir,
     output_name,
     parse_part_folder,
+    part_folder,
     parse_shot_name,
 )
 from imgpipe.config import load_workspace_part
@@ -65,6 +70,14 @@ __all__ = [
     "load_region",
     "process_shot",
     "process_run",
+    "process_runs",
+    "find_runs",
+    "BatchResult",
+    "submit_shot",
+    "feature_cache_dir",
+    "prune_feature_cache",
+    "PruneResult",
+    "DEFAULT_CACHE_MAX_MB",
     "region_params",
     "cached_region",
     "register_pair",
@@ -200,6 +213,8 @@ class RegionContext:
     reference: object
     reference_sharpness: Optional[float]
     params: str
+    #: The mask's outline (outer contours and holes, densified), calibration px: the report's overlay.
+    contours: tuple = ()
 
 
 def _params(part: Part, region: Region, cal_sha: str, mask_sha: str) -> str:
@@ -249,8 +264,10 @@ def load_region(part: Part, region_id: int, *, cache_dir: Optional[Path] = None)
                     weights=g["weights"],
                 )
                 size, r, sharp = tuple(int(v) for v in g["size"]), int(g["reduction"]), float(g["reference_sharpness"])
+                contours = tuple(np.split(g["contour_pts"], np.cumsum(g["contour_len"])[:-1])) if len(g["contour_len"]) else ()
             reference = reg.Reference.from_bytes(ref_path.read_bytes())
-            return RegionContext(region, size, geometry, r, reference, sharp if sharp == sharp else None, params)
+            _touch(ref_path, geom_path)
+            return RegionContext(region, size, geometry, r, reference, sharp if sharp == sharp else None, params, contours)
         except (OSError, ValueError, KeyError, zipfile.BadZipFile):
             pass  # not cached yet, or a stale or corrupt entry: prepare it again
     size = image_size(cal)
@@ -261,6 +278,8 @@ def load_region(part: Part, region_id: int, *, cache_dir: Optional[Path] = None)
         where = region.mask.path if region.mask.kind == "image" else part.source
         raise ImageError(f"{where}: region {region_id}: {e}") from None
     geometry = output_geometry(mask, size=part.processing.output_size, aspect=part.processing.aspect)
+    contours = tuple(contours_of_mask(mask))
+    del mask
     r = choose_reduction(geometry)
     dec = read_image(cal, reduction=r)
     if dec.full_size != size:
@@ -278,13 +297,26 @@ def load_region(part: Part, region_id: int, *, cache_dir: Optional[Path] = None)
             size=size,
             reduction=r,
             reference_sharpness=np.nan if sharp is None else sharp,
+            contour_pts=np.concatenate(contours) if contours else np.zeros((0, 2)),
+            contour_len=np.array([len(c) for c in contours], dtype=np.int64),
         )
         try:
             atomic_write_bytes(ref_path, reference.to_bytes(), fsync=False)
             atomic_write_bytes(geom_path, buf.getvalue(), fsync=False)
         except OSError:
             pass  # the cache is an optimisation; a read-only workspace still processes
-    return RegionContext(region, size, geometry, r, reference, sharp, params)
+    return RegionContext(region, size, geometry, r, reference, sharp, params, contours)
+
+
+def _touch(*paths: Path) -> None:
+    # The feature cache is pruned least recently used first (prune_feature_cache): mark the use,
+    # explicitly, since many file systems are mounted noatime or relatime.
+    now = time.time_ns()
+    for p in paths:
+        try:
+            os.utime(p, ns=(now, os.stat(p).st_mtime_ns))
+        except OSError:
+            pass
 
 
 def region_not_ready(part: Part, region_id: int) -> Optional[str]:
@@ -317,6 +349,7 @@ def process_shot(
     cache_dir: Optional[Path] = None,
     strict: bool = False,
     context: Optional[RegionContext] = None,
+    thumbs: bool = False,
 ) -> ShotRecord:
     """Register, mask, crop and resize one shot; write its output PNG.
 
@@ -327,6 +360,8 @@ def process_shot(
     out_path : where the 500x500 PNG goes (atomic write); None = do not write.
     strict : quarantine shots that QA flags instead of flagging them.
     context : a prepared :class:`RegionContext` (else one is loaded).
+    thumbs : also write the report's thumbnails of this shot beside ``out_path``
+        (:mod:`imgpipe.dataset.report.thumbs`), from the image decoded here.
 
     Returns
     -------
@@ -363,9 +398,18 @@ def process_shot(
     except ImageError as e:
         return done(Status.QUARANTINED, str(e))
     del data  # 11 MB per worker, not needed past the decode
+    out: Optional[np.ndarray] = None
+    fit = None
+
+    def finish(status: Status, reason: Optional[str] = None) -> ShotRecord:
+        if thumbs and out_path is not None:
+            _write_thumbs(Path(out_path).parent, path.name, got["sha256"], status, dec, ctx,
+                          fit.matrix if fit is not None and fit.ok else None, out if status.written else None)
+        return done(status, reason)
+
     if dec.full_size != ctx.size:
         w, h = dec.full_size
-        return done(
+        return finish(
             Status.QUARANTINED,
             f"{path}: size {w}x{h} px differs from the calibration image {ctx.size[0]}x{ctx.size[1]} px; check the camera's image size setting",
         )
@@ -386,7 +430,7 @@ def process_shot(
         scale=float(fit.scale) if has_matrix else None,
     )
     if not fit.ok:
-        return done(Status.QUARANTINED, f"{path}: registration rejected: {fit.reason}")
+        return finish(Status.QUARANTINED, f"{path}: registration rejected: {fit.reason}")
     out = render_output(dec.image, fit.matrix, ctx.geometry, reduction=ctx.reduction)
     status = Status.OK
     metrics = qa.measure(out, ctx.geometry.weights > 0.5, reference_sharpness=ctx.reference_sharpness, thresholds=part.qa)
@@ -395,14 +439,26 @@ def process_shot(
     if reasons:
         status = Status.QUARANTINED if strict else Status.FLAGGED
     if status == Status.QUARANTINED:
-        return done(status, f"{path}: QA: " + "; ".join(reasons))
+        return finish(status, f"{path}: QA: " + "; ".join(reasons))
     if out_path is not None:
         try:
             write_png(out_path, out)
         except OSError as e:
-            return done(Status.FAILED, f"{out_path}: cannot write output ({e.strerror or e}); free disk space or fix permissions, then re-run")
+            return finish(Status.FAILED, f"{out_path}: cannot write output ({e.strerror or e}); free disk space or fix permissions, then re-run")
         got["output"] = out_path.name
-    return done(status, "; ".join(reasons) if reasons else None)
+    return finish(status, "; ".join(reasons) if reasons else None)
+
+
+def _write_thumbs(out_dir: Path, file: str, sha: str, status: Status, dec, ctx: RegionContext,
+                  H: Optional[np.ndarray], output: Optional[np.ndarray]) -> None:
+    in_path, out_path = thumb_paths(out_dir, file, sha, status.value)
+    try:
+        jpeg, _ = input_thumbnail(dec.image, dec.full_size, contours=ctx.contours, H=H, status=status.value)
+        atomic_write_bytes(in_path, jpeg, fsync=False)
+        if output is not None:
+            atomic_write_bytes(out_path, output_thumbnail(output), fsync=False)
+    except (OSError, ValueError):
+        pass  # a thumbnail is an extra: the report decodes the shot instead
 
 
 # --------------------------------------------------------------------------- workers
@@ -448,7 +504,7 @@ def _run_task(task: tuple) -> ShotRecord:
     if part is None:
         part = _worker_parts[pkey] = load_part(part_toml, masks_dir=masks_dir)
     ctx = cached_region(part, region_id, cache_dir=Path(cache_dir) if cache_dir else None)
-    return process_shot(Path(shot), part, region_id, out_path=Path(out_path), strict=strict, context=ctx)
+    return process_shot(Path(shot), part, region_id, out_path=Path(out_path), strict=strict, context=ctx, thumbs=True)
 
 
 def region_params(part: Part, region_id: int) -> Optional[str]:
@@ -493,6 +549,295 @@ def _check_writable(out_dir: Path) -> None:
 # --------------------------------------------------------------------------- batch
 
 
+#: Default size cap of the feature cache (``.imgpipe-cache/features/``), MB: about 10 parts of 23 full-size regions.
+DEFAULT_CACHE_MAX_MB = 2048
+
+#: ``progress(done, total, what)``: shots done of all runs, and what just happened (one line).
+BatchProgress = Callable[[int, int, str], None]
+
+
+@dataclass
+class BatchResult:
+    """What :func:`process_runs` made of several capture runs (one pool, one summary)."""
+
+    #: One result per run, in the order the runs were found.
+    runs: list[ProcessResult] = field(default_factory=list)
+    #: One line per run that could not be started (bad folder, shot list or part definition): bad input.
+    errors: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    #: What the feature cache prune removed (None when nothing was over the cap).
+    pruned: Optional["PruneResult"] = None
+
+    def counts(self) -> dict[str, int]:
+        """Records per status over every run, every status listed, in :class:`Status` order."""
+        return {s.value: sum(r.count(s) for r in self.runs) for s in Status}
+
+    @property
+    def reused(self) -> int:
+        return sum(r.reused for r in self.runs)
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors and all(r.ok and not r.report_error for r in self.runs)
+
+
+def find_runs(paths: Sequence[Path | str]) -> list[Path]:
+    """The capture run folders under ``paths``, each once, in order.
+
+    A path is a run folder (``capture/part_<N>/<run>/``: shots or a shot list in
+    it), a part folder (``capture/part_<N>/``: every run in it; the ``latest``
+    pointer is not a run) or a capture folder (``capture/``: every run of every
+    part). A run given twice, through ``latest``, or inside a part folder also
+    given, is listed once (by its resolved path).
+
+    Raises
+    ------
+    ConfigError : a path that is not a folder.
+    """
+    out: dict[Path, None] = {}
+    for given in paths:
+        p = Path(given).resolve()
+        if not p.is_dir():
+            raise ConfigError(f"{given}: capture run folder not found; expected capture/, capture/part_<N>/ or capture/part_<N>/<run>/")
+        if _is_run_folder(p):
+            out.setdefault(p, None)
+        elif parse_part_folder(p.name) is not None:
+            for r in _runs_of_part(p):
+                out.setdefault(r, None)
+        else:
+            parts = sorted(d for d in p.iterdir() if d.is_dir() and parse_part_folder(d.name) is not None)
+            if not parts:
+                out.setdefault(p, None)  # discover_shots says what is wrong with it
+            for d in parts:
+                for r in _runs_of_part(d):
+                    out.setdefault(r, None)
+    return list(out)
+
+
+def _is_run_folder(p: Path) -> bool:
+    if (p / RUN_MANIFEST_NAME).is_file() or parse_part_folder(p.parent.name) is not None:
+        return True
+    return any(f.is_file() and parse_shot_name(f.name) for f in p.iterdir())
+
+
+def _runs_of_part(part_dir: Path) -> list[Path]:
+    return sorted({d.resolve() for d in part_dir.iterdir()
+                   if d.name != LATEST and not d.name.startswith(".") and d.is_dir() and RUN_RE.fullmatch(d.name)})
+
+
+@dataclass
+class _RunJob:
+    """One run of a batch: its result so far, its outputs' manifest, the shots left to do."""
+
+    result: ProcessResult
+    workspace: Workspace
+    manifest_path: Path
+    records: dict = field(default_factory=dict)
+    tasks: list = field(default_factory=list)
+    left: int = 0
+
+    def save(self) -> None:
+        try:
+            write_dataset_manifest(self.manifest_path, self.records.values())
+            self.result.manifest_error = None
+        except OSError as e:  # a full disk: keep processing; every later shot tries again
+            self.result.manifest_error = (f"{self.manifest_path}: not written ({e.strerror or e}); free disk space, "
+                                          "then re-run the same command (finished shots are redone)")
+
+
+def _plan_run(run_dir: Path, *, workspace: Optional[Workspace], out: Optional[Path], part: Optional[int], force: bool,
+              strict: bool) -> _RunJob:
+    """Discover a run's shots, check its part and output folder, and list the shots left to do (raises ConfigError)."""
+    if workspace is None:
+        workspace = Workspace.of_run_folder(run_dir) or Workspace.find()
+    pid, run, shots = discover_shots(run_dir, part=part)
+    p = load_workspace_part(workspace, pid)
+    out_root = Path(out) if out is not None else workspace.dataset
+    out_dir = dataset_run_dir(out_root, pid, run)
+    if out_root.resolve() not in out_dir.resolve().parents:  # discover_shots checked the name; a symlink may still point out
+        raise ConfigError(f"{out_dir}: resolves outside the dataset root {out_root}; remove the link or choose another --out")
+    _check_writable(out_dir)
+    cache_dir = feature_cache_dir(workspace)
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        cache_dir = None
+    manifest_path = out_dir / DATASET_MANIFEST_NAME
+    previous = {r.file: r for r in read_dataset_manifest(manifest_path, missing_ok=True)}
+    job = _RunJob(ProcessResult(part=pid, run=run, out_dir=out_dir), workspace, manifest_path)
+    params: dict[int, Optional[str]] = {}
+    region_ids = {r.id for r in p.regions}
+    job.result.missing_regions = sorted(region_ids - {s.region for s in shots if s.region is not None})
+    for s in shots:
+        if s.problem is not None or s.region not in region_ids or not s.path.is_file():
+            if s.problem and s.problem.startswith("superseded"):
+                status, reason = Status.SKIPPED, f"{s.path}: {s.problem}"
+            elif s.problem:
+                status, reason = Status.QUARANTINED, f"{s.path}: {s.problem}"
+            elif not s.path.is_file():
+                status, reason = Status.QUARANTINED, f"{s.path}: listed in {RUN_MANIFEST_NAME} but not found; re-shoot region {s.region}"
+            else:
+                status, reason = Status.QUARANTINED, f"{s.path}: region {s.region} is not defined in {p.source}"
+            job.records[s.path.name] = ShotRecord(file=s.path.name, region=s.region, status=status, reason=reason)
+            continue
+        prev = previous.get(s.path.name)
+        if prev is not None and not force and _is_done(prev, s.path, out_dir, params.setdefault(s.region, region_params(p, s.region))):
+            job.records[s.path.name] = prev
+            job.result.reused += 1
+            continue
+        out_path = out_dir / output_name(s.region)
+        job.tasks.append((str(p.source), str(p.masks_dir), s.region, str(s.path), str(out_path), str(cache_dir) if cache_dir else "", strict))
+    job.left = len(job.tasks)
+    return job
+
+
+class _InlineExecutor(Executor):
+    """Runs each submitted shot at once in this process (``workers=1``): the same loop as a pool."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        f: Future = Future()
+        try:
+            f.set_result(fn(*args, **kwargs))
+        except BaseException as e:  # noqa: BLE001 - handed to the caller through the future, as a pool does
+            f.set_exception(e)
+        return f
+
+
+def submit_shot(executor: Executor, task: tuple) -> Future:
+    """Submit one shot task to ``executor``: the one place shots leave for a worker.
+
+    Any :class:`concurrent.futures.Executor` whose futures resolve to
+    :class:`ShotRecord` works: the local pool, :class:`_InlineExecutor`, or a
+    cluster's executor.
+    """
+    return executor.submit(_run_task, task)
+
+
+def process_runs(
+    run_dirs: Sequence[Path | str],
+    *,
+    workspace: Optional[Workspace] = None,
+    out: Optional[Path] = None,
+    part: Optional[int] = None,
+    workers: Optional[int] = None,
+    force: bool = False,
+    strict: bool = False,
+    progress: Optional[BatchProgress] = None,
+    report: bool = True,
+    cache_max_mb: Optional[float] = DEFAULT_CACHE_MAX_MB,
+    executor: Optional[Executor] = None,
+    _single: bool = False,
+    _shot_progress: Optional[Callable[[int, int, Optional[ShotRecord]], None]] = None,
+) -> BatchResult:
+    """Process several capture runs with one worker pool: every shot of every run, one progress count.
+
+    Parameters
+    ----------
+    run_dirs : run folders, part folders (``capture/part_<N>/``) or capture
+        folders (``capture/``); see :func:`find_runs`. Each run is processed once.
+    workspace, out, part, workers, force, strict : as :func:`process_run`.
+    progress : called as ``progress(done, total, what)`` over the shots of all runs.
+    report : write each run's report.html as soon as its last shot is done.
+    cache_max_mb : afterwards, prune the feature cache to this size, MB
+        (least recently used first; None: never). See :func:`prune_feature_cache`.
+    executor : run the shots there instead of the local pool (an Executor whose
+        futures resolve to :class:`ShotRecord`).
+
+    Returns
+    -------
+    :class:`BatchResult`. A run that cannot be started (bad shot list, part
+    definition, output folder) is one line in ``errors``; the others go on.
+    """
+    t0 = time.perf_counter()
+    batch = BatchResult()
+    jobs: list[_RunJob] = []
+    by_out: dict[Path, Path] = {}
+    for d in find_runs(run_dirs):
+        try:
+            job = _plan_run(d, workspace=workspace, out=out, part=part, force=force, strict=strict)
+            first = by_out.setdefault(job.result.out_dir.resolve(), d)
+            if first != d:
+                raise ConfigError(f"{d}: writes the same dataset folder {job.result.out_dir} as {first}; process one of them")
+        except ConfigError as e:
+            if _single:
+                raise
+            batch.errors.append(str(e))
+            continue
+        jobs.append(job)
+    batch.runs = [j.result for j in jobs]
+    total = sum(len(j.records) + len(j.tasks) for j in jobs)
+    done_n = sum(len(j.records) for j in jobs)
+    n_tasks = sum(len(j.tasks) for j in jobs)
+    k = workers or os.cpu_count() or 1
+    own = executor is None
+    if executor is None:
+        executor = get_pool(k) if k > 1 and n_tasks > 1 else _InlineExecutor()
+    inline = isinstance(executor, _InlineExecutor)
+    many = len(jobs) > 1
+
+    def say(rec: Optional[ShotRecord], job: Optional[_RunJob], what: str) -> None:
+        if _shot_progress and what != "report":
+            _shot_progress(done_n, total, rec)
+        if progress:
+            where = f"{part_folder(job.result.part)}/{job.result.run}: " if job is not None and many else ""
+            progress(done_n, total, where + (f"{rec.file}: {rec.status}" if rec is not None else what))
+
+    def run_done(job: _RunJob) -> None:
+        job.result.records = sorted(job.records.values(), key=record_order)
+        if report:
+            say(None, job, "report")
+            out_dir = job.result.out_dir
+            try:
+                job.result.report = write_report(out_dir, workspace=job.workspace.root, part=job.result.part)
+            except OSError as e:  # a full disk: the outputs and manifest.csv that fit are written; say so, do not end here
+                job.result.report_error = f"{out_dir / REPORT_NAME}: not written ({e.strerror or e}); free disk space, then run imgpipe report {out_dir}"
+        job.result.seconds = time.perf_counter() - t0
+
+    say(None, None, "")
+    for job in jobs:
+        job.save()
+        if not job.tasks:
+            run_done(job)
+    queue = deque((job, t) for job in jobs for t in job.tasks)
+    # a bounded window: workers stay fed, Ctrl-C has little to cancel, and the inline executor reports every shot
+    window = 1 if inline else 2 * k
+    pending: dict[Future, _RunJob] = {}
+    threads = cv2.getNumThreads()
+    if inline:
+        cv2.setNumThreads(1)  # one worker means one core, here as in the pool
+    try:
+        while queue or pending:
+            while queue and len(pending) < window:
+                job, t = queue.popleft()
+                pending[submit_shot(executor, t)] = job
+            ready, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in ready:
+                job = pending.pop(f)
+                rec = f.result()
+                job.records[rec.file] = rec
+                job.left -= 1
+                done_n += 1
+                job.save()
+                say(rec, job, "")
+                if job.left == 0:
+                    run_done(job)
+    except BaseException:
+        for f in pending:
+            f.cancel()
+        if own and not inline:
+            close_pool()
+        raise
+    finally:
+        cv2.setNumThreads(threads)
+    if cache_max_mb is not None:
+        for cache_dir in {feature_cache_dir(j.workspace) for j in jobs}:
+            pruned = prune_feature_cache(cache_dir, max_mb=cache_max_mb)
+            if pruned.removed:
+                batch.pruned = pruned
+    batch.seconds = time.perf_counter() - t0
+    return batch
+
+
 def process_run(
     run_dir: Path | str,
     *,
@@ -504,6 +849,7 @@ def process_run(
     strict: bool = False,
     progress: Optional[Callable[[int, int, Optional[ShotRecord]], None]] = None,
     report: bool = True,
+    cache_max_mb: Optional[float] = DEFAULT_CACHE_MAX_MB,
 ) -> ProcessResult:
     """Process a capture run folder into ``<out>/part_<N>/<run>/``.
 
@@ -518,112 +864,85 @@ def process_run(
     progress : called as ``progress(done, total, record)`` (record None at the start).
     report : also write the HTML run report. A report that cannot be written
         (a full disk) does not fail the run: ``report_error`` says why.
+    cache_max_mb : prune the feature cache to this size afterwards, MB (None: never).
 
     Returns
     -------
-    :class:`ProcessResult` with one record per input.
+    :class:`ProcessResult` with one record per input; ``seconds`` counts
+    everything, the report included.
 
     Raises
     ------
     ConfigError : bad run folder, shot list (manifest.json), part definition or
         output folder (before any work).
     """
-    t0 = time.perf_counter()
     run_dir = Path(run_dir).resolve()
-    if workspace is None:
-        workspace = Workspace.of_run_folder(run_dir) or Workspace.find()
-    pid, run, shots = discover_shots(run_dir, part=part)
-    p = load_workspace_part(workspace, pid)
-    out_root = Path(out) if out is not None else workspace.dataset
-    out_dir = dataset_run_dir(out_root, pid, run)
-    if out_root.resolve() not in out_dir.resolve().parents:  # discover_shots checked the name; a symlink may still point out
-        raise ConfigError(f"{out_dir}: resolves outside the dataset root {out_root}; remove the link or choose another --out")
-    _check_writable(out_dir)
-    k = workers or os.cpu_count() or 1
-    pool = get_pool(k) if k > 1 and len(shots) > 1 else None  # starts the workers while this process hashes
-    cache_dir = workspace.cache / "features"
+    if not run_dir.is_dir():
+        discover_shots(run_dir)  # raises the one-line error
+    batch = process_runs([run_dir], workspace=workspace, out=out, part=part, workers=workers, force=force, strict=strict,
+                         report=report, cache_max_mb=cache_max_mb, _single=True, _shot_progress=progress)
+    return batch.runs[0]
+
+
+# --------------------------------------------------------------------------- the feature cache
+
+
+def feature_cache_dir(workspace: Workspace) -> Path:
+    """``.imgpipe-cache/features/`` of a workspace: each region's calibration features and output geometry."""
+    return workspace.cache / "features"
+
+
+@dataclass(frozen=True)
+class PruneResult:
+    """What :func:`prune_feature_cache` did: entries (a region's features and geometry) and bytes."""
+
+    removed: int
+    freed_bytes: int
+    kept: int
+    kept_bytes: int
+
+
+def prune_feature_cache(cache_dir: Path, *, max_mb: float = DEFAULT_CACHE_MAX_MB) -> PruneResult:
+    """Remove least recently used entries until the cache holds at most ``max_mb`` MB (10^6 bytes).
+
+    An entry is one region's prepared calibration (``<key>.ref`` and
+    ``<key>.geom.npz``); its last use is the newest access time of its files
+    (:func:`load_region` marks each use). A removed entry is made again when
+    next needed (one feature detection of the calibration image).
+    """
+    if max_mb < 0 or max_mb != max_mb:
+        raise ValueError(f"max_mb: expected a size >= 0 MB; got {max_mb}")
+    entries: dict[str, list] = {}
     try:
-        cache_dir.mkdir(parents=True, exist_ok=True)
+        files = list(Path(cache_dir).iterdir())
     except OSError:
-        cache_dir = None
-    manifest_path = out_dir / DATASET_MANIFEST_NAME
-    previous = {r.file: r for r in read_dataset_manifest(manifest_path, missing_ok=True)}
-    result = ProcessResult(part=pid, run=run, out_dir=out_dir)
-    records: dict[str, ShotRecord] = {}
-    tasks: list[tuple] = []
-    params: dict[int, Optional[str]] = {}
-    region_ids = {r.id for r in p.regions}
-    result.missing_regions = sorted(region_ids - {s.region for s in shots if s.region is not None})
-    for s in shots:
-        if s.problem is not None or s.region not in region_ids or not s.path.is_file():
-            if s.problem and s.problem.startswith("superseded"):
-                status, reason = Status.SKIPPED, f"{s.path}: {s.problem}"
-            elif s.problem:
-                status, reason = Status.QUARANTINED, f"{s.path}: {s.problem}"
-            elif not s.path.is_file():
-                status, reason = Status.QUARANTINED, f"{s.path}: listed in {RUN_MANIFEST_NAME} but not found; re-shoot region {s.region}"
-            else:
-                status, reason = Status.QUARANTINED, f"{s.path}: region {s.region} is not defined in {p.source}"
-            records[s.path.name] = ShotRecord(file=s.path.name, region=s.region, status=status, reason=reason)
+        return PruneResult(0, 0, 0, 0)
+    for f in files:
+        try:
+            st = f.stat()
+        except OSError:
             continue
-        prev = previous.get(s.path.name)
-        if prev is not None and not force and _is_done(prev, s.path, out_dir, params.setdefault(s.region, region_params(p, s.region))):
-            records[s.path.name] = prev
-            result.reused += 1
+        if not f.is_file():
             continue
-        out_path = out_dir / output_name(s.region)
-        tasks.append((str(p.source), str(p.masks_dir), s.region, str(s.path), str(out_path), str(cache_dir) if cache_dir else "", strict))
-    total = len(records) + len(tasks)
-    done_n = len(records)
-    if progress:
-        progress(done_n, total, None)
-
-    def save() -> None:
-        try:
-            write_dataset_manifest(manifest_path, records.values())
-            result.manifest_error = None
-        except OSError as e:  # a full disk: keep processing; every later shot tries again
-            result.manifest_error = (f"{manifest_path}: not written ({e.strerror or e}); free disk space, "
-                                     "then re-run the same command (finished shots are redone)")
-
-    save()
-
-    def finished(rec: ShotRecord) -> None:
-        nonlocal done_n
-        records[rec.file] = rec
-        done_n += 1
-        save()
-        if progress:
-            progress(done_n, total, rec)
-
-    if k <= 1 or len(tasks) <= 1:
-        threads = cv2.getNumThreads()
-        cv2.setNumThreads(1)  # one worker means one core, here as in the pool
-        try:
-            for t in tasks:
-                finished(_run_task(t))
-        finally:
-            cv2.setNumThreads(threads)
-    else:
-        pending: set[Future] = {pool.submit(_run_task, t) for t in tasks}
-        try:
-            while pending:
-                ready, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in ready:
-                    finished(f.result())
-        except BaseException:
-            for f in pending:
-                f.cancel()
-            close_pool()
-            raise
-    result.records = sorted(records.values(), key=record_order)
-    if report:
-        try:
-            result.report = write_report(out_dir, workspace=workspace.root, part=pid)
-        except OSError as e:  # a full disk: the outputs and manifest.csv that fit are written; say so, do not end here
-            result.report_error = f"{out_dir / REPORT_NAME}: not written ({e.strerror or e}); free disk space, then run imgpipe report {out_dir}"
-    result.seconds = time.perf_counter() - t0
-    return result
+        e = entries.setdefault(f.name.lstrip(".").split(".")[0], [0.0, 0, []])
+        e[0] = max(e[0], st.st_atime, st.st_mtime)
+        e[1] += st.st_size
+        e[2].append(f)
+    total = sum(e[1] for e in entries.values())
+    cap = max_mb * 1e6
+    removed = freed = 0
+    for _, size, fs in sorted(entries.values(), key=lambda e: e[0]):
+        if total <= cap:
+            break
+        for f in fs:
+            try:
+                f.unlink()
+            except OSError:
+                pass
+        total -= size
+        freed += size
+        removed += 1
+    return PruneResult(removed, freed, len(entries) - removed, total)
 
 
 def _is_done(prev: ShotRecord, shot: Path, out_dir: Path, params: Optional[str]) -> bool:

@@ -19,7 +19,6 @@ import os
 from pathlib import Path
 from typing import Callable, Optional
 
-import cv2
 import numpy as np
 
 from imgpipe.config import ConfigError, Part, QAThresholds, jsonable
@@ -34,7 +33,15 @@ from imgpipe.dataset.records import (
     run_info,
     sibling_runs,
 )
-from imgpipe.dataset.report import plots
+from imgpipe.dataset.report import plots, svg
+from imgpipe.dataset.report.thumbs import (
+    INPUT_PX,
+    contours_of_mask,
+    input_thumbnail,
+    mask_outline_in_shot,
+    output_thumbnail,
+    thumb_paths,
+)
 from imgpipe.dataset.report.html import ReportData, Shot, render
 from imgpipe.config import load_workspace_part
 from imgpipe.workspace import REPORT_NAME, Workspace, part_folder
@@ -42,53 +49,6 @@ from imgpipe.workspace import REPORT_NAME, Workspace, part_folder
 __all__ = ["REPORT", "write_report", "build_report", "mask_outline_in_shot"]
 
 REPORT = REPORT_NAME
-_SHEET_PX = 220
-_INPUT_PX = 360
-_OUTLINE_BGR = {"ok": (60, 220, 60), "flagged": (0, 160, 255), "quarantined": (40, 40, 230)}
-
-
-def _jpeg(img: np.ndarray, quality: int = 85) -> bytes:
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:
-        raise ValueError("JPEG encoding failed")
-    return buf.tobytes()
-
-
-def _fit(img: np.ndarray, width: int) -> tuple[np.ndarray, float]:
-    """Resize to ``width`` px (keeping aspect); returns the image and the factor new/old."""
-    f = width / img.shape[1]
-    if f >= 1:
-        return img, 1.0
-    return cv2.resize(img, (width, max(1, round(img.shape[0] * f))), interpolation=cv2.INTER_AREA), f
-
-
-def mask_outline_in_shot(contours: list[np.ndarray], H: np.ndarray) -> list[np.ndarray]:
-    """Map mask contours from calibration px into shot px (full res) with ``inv(H)``.
-
-    Parameters
-    ----------
-    contours : (n, 2) arrays of (x, y), calibration px.
-    H : 3x3, shot px -> calibration px (the manifest's matrix).
-
-    Returns
-    -------
-    list of (n, 2) arrays, shot px.
-    """
-    Hi = np.linalg.inv(np.asarray(H, np.float64))
-    out = []
-    for c in contours:
-        p = np.c_[c, np.ones(len(c))] @ Hi.T
-        out.append(p[:, :2] / p[:, 2:3])
-    return out
-
-
-def _densify(c: np.ndarray, step: float = 8.0) -> np.ndarray:
-    # A homography bends straight edges only under perspective; sampling the edges keeps the drawn outline right.
-    pts = [c[0]]
-    for a, b in zip(c, np.roll(c, -1, axis=0)):
-        n = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
-        pts += [a + (b - a) * t for t in np.linspace(0, 1, n + 1)[1:]]
-    return np.asarray(pts)
 
 
 def _region_contours(part: Part, region_id: int) -> list[np.ndarray]:
@@ -100,9 +60,7 @@ def _region_contours(part: Part, region_id: int) -> list[np.ndarray]:
         m = mask_from_image(read_image(spec.path, allow_gray=True).image)
     else:
         m = rasterize(spec, image_size(region.calibration))
-    # Outer contours and holes (a bore in the part), calibration px.
-    contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    return [_densify(c[:, 0, :].astype(np.float64)) for c in contours if len(c) >= 2]
+    return contours_of_mask(m)
 
 
 def _load_part(info: RunInfo) -> Optional[Part]:
@@ -115,58 +73,52 @@ def _load_part(info: RunInfo) -> Optional[Part]:
 
 
 def _input_thumb(rec: ShotRecord, info: RunInfo, part: Optional[Part], cache: dict) -> tuple[Optional[bytes], str]:
+    """Fallback for a run without worker-made thumbnails: decode the shot again."""
     src = input_path(rec, info)
     if src is None:
         return None, "input shot not found"
     try:
         # 1/8 (a DCT-domain JPEG decode) unless the shot is small: keep the thumbnail sharp.
         r = 8 if src.suffix.lower() in (".jpg", ".jpeg") else 1
-        while r > 1 and image_size(src)[0] / r < _INPUT_PX:
+        while r > 1 and image_size(src)[0] / r < INPUT_PX:
             r //= 2
         d = read_image(src, reduction=r, allow_gray=True)
     except ImageError as e:
         return None, str(e)
-    img, f = _fit(d.image, _INPUT_PX)
-    # full-res shot px -> thumbnail px (pixel centres at integers)
-    s = img.shape[1] / d.full_size[0]
-    note = ""
-    H = rec.matrix
+    contours = None
     k = rec.region
-    if H is None:
-        note = "no registration: mask outline not drawn"
-    elif part is None:
-        note = "part definition not found: mask outline not drawn"
-    else:
+    if rec.matrix is not None and part is not None:
         if k not in cache:
             try:
                 cache[k] = _region_contours(part, k)
             except (KeyError, ValueError, ImageError, OSError) as e:
                 cache[k] = f"mask unavailable ({e})"
-        cont = cache[k]
-        if isinstance(cont, str):
-            note = cont
-        else:
-            try:
-                shot_pts = mask_outline_in_shot(cont, H)
-            except np.linalg.LinAlgError:
-                shot_pts, note = [], "singular matrix: mask outline not drawn"
-            colour = _OUTLINE_BGR.get(rec.status.value, (255, 255, 255))
-            lines = [np.round(((p + 0.5) * s - 0.5) * 16).astype(np.int32).reshape(-1, 1, 2) for p in shot_pts]
-            img = img.copy()
-            cv2.polylines(img, lines, True, colour, 2, cv2.LINE_AA, shift=4)
-    return _jpeg(img), note
+        if isinstance(cache[k], str):
+            img, _ = input_thumbnail(d.image, d.full_size, contours=None, H=None, status=rec.status.value)
+            return img, cache[k]
+        contours = cache[k]
+    return input_thumbnail(d.image, d.full_size, contours=contours, H=rec.matrix, status=rec.status.value)
 
 
-def _output_thumb(rec: ShotRecord, out_dir: Path, report_dir: Path) -> tuple[Optional[bytes], Optional[str]]:
+def _read_thumb(path: Path) -> Optional[bytes]:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return None
+
+
+def _output_thumb(rec: ShotRecord, out_dir: Path, report_dir: Path, made: Optional[bytes]) -> tuple[Optional[bytes], Optional[str]]:
     p = output_path(rec, out_dir)
     if p is None:
         return None, None
+    href = os.path.relpath(p, report_dir).replace(os.sep, "/")
+    if made is not None:
+        return made, href
     try:
         img = read_image(p, allow_gray=True).image
     except ImageError:
         return None, None
-    img, _ = _fit(img, _SHEET_PX)
-    return _jpeg(img), os.path.relpath(p, report_dir).replace(os.sep, "/")
+    return output_thumbnail(img), href
 
 
 #: ``progress(done, total, what)``: the report's steps (one per shot, then one per plot).
@@ -190,8 +142,13 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
     for i, r in enumerate(rows):
         if progress:
             progress(i, steps, f"shot {r.file}")
-        sheet, href = _output_thumb(r, info.out_dir, info.out_dir)
-        inp, note = _input_thumb(r, info, part_def, cache)
+        in_path, out_path = thumb_paths(info.out_dir, r.file, r.sha256, r.status.value)
+        sheet, href = _output_thumb(r, info.out_dir, info.out_dir, _read_thumb(out_path) if r.status.written else None)
+        inp = _read_thumb(in_path)  # drawn by the worker from the image it decoded
+        if inp is not None:
+            note = "no registration: mask outline not drawn" if r.matrix is None else ""
+        else:
+            inp, note = _input_thumb(r, info, part_def, cache)
         shots.append(Shot(record=r, output_thumb=sheet, output_href=href, input_thumb=inp, input_note=note))
     runs = []
     for d in sibling_runs(info):
@@ -203,8 +160,8 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
         runs = [(info.run, rows)]
     figs = []
     for i, (title, make) in enumerate((
-        ("Registration drift over runs of this part", lambda: plots.drift_plot(runs, current=info.run)),
-        ("QA metrics per region", lambda: plots.qa_plot(rows, thresholds)),
+        ("Registration drift over runs of this part", lambda: svg.drift_svg(runs, current=info.run)),
+        ("QA metrics per region", lambda: svg.qa_svg(rows, thresholds)),
     )):
         if progress:
             progress(len(rows) + i, steps, f"plot: {title}")

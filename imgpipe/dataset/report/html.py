@@ -40,7 +40,8 @@ class ReportData:
     generated: str
     shots: list[Shot]
     thresholds: dict
-    plots: list[tuple[str, bytes]] = field(default_factory=list)
+    #: (title, SVG text) per plot (:mod:`imgpipe.dataset.report.svg`).
+    plots: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     #: Names of the runs of this part in the drift plot, oldest first.
     runs: list[str] = field(default_factory=list)
@@ -198,7 +199,8 @@ def render(d: ReportData) -> str:
         counts[st] = counts.get(st, 0) + 1
     count_html = "".join(f"<span>{_badge(k)} {v}</span>" for k, v in sorted(counts.items()))
     plots = "".join(
-        f'<h3>{_e(title)}</h3><img class="plot" src="{data_uri(png, "image/png")}" alt="{_e(title)}">' for title, png in d.plots
+        f'<h3>{_e(title)}</h3><img class="plot" src="{data_uri(svg.encode("utf-8"), "image/svg+xml")}" alt="{_e(title)}">'
+        for title, svg in d.plots
     )
     notes = "".join(f"<li>{_e(n)}</li>" for n in d.notes)
     thr = ", ".join(f"{_e(k)} = {_e(v)}" for k, v in d.thresholds.items())
