@@ -3,8 +3,18 @@
 Targets (issue 2): one shot end to end <= 2.0x cv2.imread of the full-size
 JPEG on one core; 2 workers >= 1.7x the throughput of 1 worker on 23 shots;
 the naive recipe (about 2.9x decode) beaten clearly.
+Issue 12: the cold command as a user runs it (a new process ``imgpipe process
+RUN``, report included) <= 2.5x decoding the same shots, on 4 full-size shots;
+reported for 23 shots too. ``IMGPIPE_BENCH_SRC=/path/to/checkout`` runs the
+command from another checkout (e.g. main, for the numbers before a change).
 """
 
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
 import shutil
 
 import cv2
@@ -121,7 +131,73 @@ def test_batch_throughput_two_workers_vs_one(benchmark, batch_workspace, tmp_pat
         assert res.count("ok") + res.count("flagged") == 23, [r.reason for r in res.records if r.reason]
 
     benchmark.pedantic(batch, args=(2,), rounds=1, warmup_rounds=1)
-    two, one = interleaved(lambda: batch(2), lambda: batch(1), rounds=3)
+    (two, two_med), (one, one_med) = _alternate(lambda: batch(2), lambda: batch(1), rounds=3)
     speedup = one / two
-    benchmark.extra_info.update({"one_worker_s": one, "two_workers_s": two, "speedup_2_vs_1": speedup, "shots_per_s_2": 23 / two})
-    print(f"\nbatch of 23: 1 worker {one:.1f} s, 2 workers {two:.1f} s: {speedup:.2f}x throughput")
+    benchmark.extra_info.update({"one_worker_s": one, "two_workers_s": two, "speedup_2_vs_1": speedup, "shots_per_s_2": 23 / two,
+                                 "speedup_median": one_med / two_med, "shots_per_s_1": 23 / one})
+    print(f"\nbatch of 23: 1 worker {one:.1f} s (median {one_med:.1f}), 2 workers {two:.1f} s (median {two_med:.1f}): "
+          f"{speedup:.2f}x throughput (median {one_med / two_med:.2f}x); {23 / one:.2f} shots/s on 1, {23 / two:.2f} on 2")
+
+
+def _alternate(target, reference, *, rounds):
+    """(min, median) seconds of ``target`` and of ``reference``, timed alternately (machine load hits both alike)."""
+    a, b = [], []
+    for _ in range(rounds):
+        t = time.perf_counter()
+        target()
+        a.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        reference()
+        b.append(time.perf_counter() - t)
+    return (min(a), statistics.median(a)), (min(b), statistics.median(b))
+
+
+def _sub_workspace(batch_root: Path, dest: Path, n: int) -> Path:
+    """A workspace with the first ``n`` regions (calibration, shot) of the 23-region batch workspace."""
+    part_dir, run = dest / "calibration" / "part_1", dest / "capture" / "part_1" / f"bench{n}"
+    part_dir.mkdir(parents=True)
+    run.mkdir(parents=True)
+    (dest / "masks").mkdir()
+    for k in range(1, n + 1):
+        shutil.copy(batch_root / "calibration" / "part_1" / f"region_{k:02d}.jpg", part_dir)
+        shutil.copy(batch_root / "capture" / "part_1" / "bench" / f"region_{k:02d}.jpg", run)
+    (part_dir / "part.toml").write_text(_part_toml(n))
+    return run
+
+
+@pytest.mark.parametrize("n", [4, 23])
+def test_cold_command_vs_decode(benchmark, batch_workspace, tmp_path, n):
+    """``imgpipe process RUN`` in a new process (default workers, report included, feature cache warm as after the
+    first run of a part), against cv2.imread of the same n full-size shots in this process."""
+    src = os.environ.get("IMGPIPE_BENCH_SRC") or str(Path(__file__).resolve().parent.parent)
+    ws = tmp_path / "ws"
+    run = _sub_workspace(batch_workspace, ws, n)
+    shots = sorted(run.glob("region_*.jpg"))
+    env = {**os.environ, "PYTHONPATH": src}
+    rounds = [0]
+
+    def command(out=None):
+        rounds[0] += 1
+        out = out or tmp_path / f"out{rounds[0]}"
+        t = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "imgpipe", "process", str(run), "--out", str(out), "-w", str(ws)],
+                           capture_output=True, text=True, env=env, timeout=600)
+        assert r.returncode in (0, 1), r.stderr
+        assert (out / "part_1" / run.name / "report.html").is_file()
+        return time.perf_counter() - t, r.stderr
+
+    def decode():
+        for p in shots:
+            cv2.imread(str(p))
+
+    first, _ = command()  # empty feature cache: the first run of a part
+    k = 5 if n <= 4 else 3
+    (t_min, t_med), (d_min, d_med) = _alternate(lambda: command(), decode, rounds=k)
+    _, said = command()
+    benchmark.pedantic(decode, rounds=1, warmup_rounds=0)
+    benchmark.extra_info.update({"shots": n, "command_min_s": t_min, "command_median_s": t_med, "decode_min_s": d_min,
+                                 "decode_median_s": d_med, "ratio_min": t_min / d_min, "ratio_median": t_med / d_med,
+                                 "first_run_s": first, "src": src})
+    line = next((l for l in said.splitlines() if l.startswith("summary:")), "")
+    print(f"\ncold command, {n} shots ({src}): min {t_min:.2f} s / median {t_med:.2f} s; decode min {d_min:.2f} / median "
+          f"{d_med:.2f} s: {t_min / d_min:.2f}x (min) {t_med / d_med:.2f}x (median); first run (cold cache) {first:.2f} s\n  {line}")

@@ -20,7 +20,7 @@ from typing import Optional
 import typer
 
 import imgpipe
-from imgpipe.cli import camera, capture, core, part, plan, quality, ui
+from imgpipe.cli import cache, camera, capture, core, part, plan, quality, ui
 from imgpipe.cli._common import EXIT_BAD_INPUT, fail
 from imgpipe.extras import MissingExtraError
 
@@ -49,7 +49,7 @@ def _root(
     """Robotic visual-inspection cell: capture, register, mask and crop shots into a classifier dataset."""
 
 
-for _mod in (core, camera, capture, quality, plan, part, ui):
+for _mod in (core, camera, capture, quality, plan, part, ui, cache):
     _mod.register(app)
 
 
