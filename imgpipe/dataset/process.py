@@ -549,7 +549,7 @@ def _check_writable(out_dir: Path) -> None:
 # --------------------------------------------------------------------------- batch
 
 
-#: Default size cap of the feature cache (``.imgpipe-cache/features/``), MB: about 10 parts of 23 full-size regions.
+#: Default size cap of the feature cache (``.imgpipe-cache/features/``), MB: about 20 parts of 23 full-size regions (about 4 MB each).
 DEFAULT_CACHE_MAX_MB = 2048
 
 #: ``progress(done, total, what)``: shots done of all runs, and what just happened (one line).
