@@ -54,7 +54,7 @@ def _process_one(path: str, part: Part, region: int, cache_dir: Optional[str], o
     # and the next region's are prepared while the robot moves there.
     cache = Path(cache_dir) if cache_dir else None
     result = process.process_shot(Path(path), part, region, out_path=Path(out_path) if out_path else None,
-                                  cache_dir=cache, context=process.cached_region(part, region, cache_dir=cache))
+                                  cache_dir=cache, context=process.cached_region(part, region, cache_dir=cache), thumbs=True)
     if prefetch is not None:
         process.cached_region(part, prefetch, cache_dir=cache)
     return result
