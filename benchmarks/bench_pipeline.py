@@ -192,7 +192,22 @@ def test_cold_command_vs_decode(benchmark, batch_workspace, tmp_path, n):
 
     first, _ = command()  # empty feature cache: the first run of a part
     k = 5 if n <= 4 else 3
-    (t_min, t_med), (d_min, d_med) = _alternate(lambda: command(), decode, rounds=k)
+    base = os.environ.get("IMGPIPE_BENCH_BASELINE")  # another checkout timed alternately too (before/after)
+    if base:
+        base_env = {**os.environ, "PYTHONPATH": base}
+        times = {"cmd": [], "base": [], "decode": []}
+        for _ in range(k):
+            for name, fn in (("cmd", command), ("base", lambda: _run_other(run, tmp_path, ws, base_env)), ("decode", decode)):
+                t = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t)
+        (t_min, t_med), (d_min, d_med) = ((min(times["cmd"]), statistics.median(times["cmd"])),
+                                          (min(times["decode"]), statistics.median(times["decode"])))
+        b_min, b_med = min(times["base"]), statistics.median(times["base"])
+        print(f"\nbaseline {base}: min {b_min:.2f} s / median {b_med:.2f} s: {b_min / d_min:.2f}x (min) {b_med / d_med:.2f}x (median)")
+        benchmark.extra_info.update({"baseline_min_s": b_min, "baseline_median_s": b_med})
+    else:
+        (t_min, t_med), (d_min, d_med) = _alternate(lambda: command(), decode, rounds=k)
     _, said = command()
     benchmark.pedantic(decode, rounds=1, warmup_rounds=0)
     benchmark.extra_info.update({"shots": n, "command_min_s": t_min, "command_median_s": t_med, "decode_min_s": d_min,
@@ -201,3 +216,10 @@ def test_cold_command_vs_decode(benchmark, batch_workspace, tmp_path, n):
     line = next((l for l in said.splitlines() if l.startswith("summary:")), "")
     print(f"\ncold command, {n} shots ({src}): min {t_min:.2f} s / median {t_med:.2f} s; decode min {d_min:.2f} / median "
           f"{d_med:.2f} s: {t_min / d_min:.2f}x (min) {t_med / d_med:.2f}x (median); first run (cold cache) {first:.2f} s\n  {line}")
+
+
+def _run_other(run, tmp_path, ws, env):
+    out = tmp_path / f"base{time.monotonic_ns()}"
+    r = subprocess.run([sys.executable, "-m", "imgpipe", "process", str(run), "--out", str(out), "-w", str(ws)],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode in (0, 1), r.stderr

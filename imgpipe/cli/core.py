@@ -20,6 +20,7 @@ from imgpipe.imageio import ImageError
 
 #: The choices of --model, from the one list of model names (imgpipe.core.register.MODEL_NAMES).
 Model = Enum("Model", {n: n for n in MODEL_NAMES}, type=str)
+MODELS = MODEL_NAMES  # the one list, as the tests and callers name it
 
 
 def register_cmd(
