@@ -49,12 +49,21 @@ def test_report_comes_from_the_workers_thumbnails_without_the_shots(ws):
     assert res.report is not None and (res.out_dir / THUMBS_DIR).is_dir()
     decoded = [r for r in res.records if r.registration is not None]
     assert len(list((res.out_dir / THUMBS_DIR).glob("*.in.jpg"))) == len(decoded)
+    # a re-run with --strict changes the verdict of the flagged shots: their thumbnails are replaced, not added
+    flagged = [r.file for r in res.records if r.status == Status.FLAGGED]
+    assert flagged
+    res = process_run(ws.capture_dir(1) / "fixture", workspace=ws, workers=1, force=True, strict=True)
+    names = sorted(p.name for p in (res.out_dir / THUMBS_DIR).iterdir())
+    assert len([n for n in names if n.endswith(".in.jpg")]) == len(decoded)
+    assert all(any(n.startswith(f + ".") and ".quarantined.in" in n for n in names) for f in flagged)
+    decoded = [r for r in res.records if r.registration is not None]
     shutil.move(ws.capture, ws.root / "capture-moved")  # the report must not need the shots
     html = write_report(res.out_dir).read_text()
     imgs = _imgs(html)
     for r in decoded:
         assert f"region {r.region} input" in imgs, r.region
     assert sum(a.endswith(" output") for a in imgs) == sum(r.status.written for r in res.records)
+    assert 'alt="region 2 input"' in html and "mask outline not drawn" not in html.split('id="shot-2"')[1].split("</tr>")[0]
     # region 1: a rect mask [0.1w, 0.12h, 0.8w, 0.75h]; its outline (status colour ok = green) where the matrix maps it
     rec = next(r for r in res.records if r.region == 1)
     assert rec.status == Status.OK

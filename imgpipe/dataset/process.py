@@ -457,6 +457,9 @@ def _write_thumbs(out_dir: Path, file: str, sha: str, status: Status, dec, ctx: 
         atomic_write_bytes(in_path, jpeg, fsync=False)
         if output is not None:
             atomic_write_bytes(out_path, output_thumbnail(output), fsync=False)
+        for old in in_path.parent.iterdir():  # earlier versions or verdicts of this shot
+            if old.name.startswith(file + ".") and old not in (in_path, out_path):
+                old.unlink()
     except (OSError, ValueError):
         pass  # a thumbnail is an extra: the report decodes the shot instead
 

@@ -108,7 +108,7 @@ def _read_thumb(path: Path) -> Optional[bytes]:
 
 
 def _output_thumb(rec: ShotRecord, out_dir: Path, report_dir: Path, made: Optional[bytes]) -> tuple[Optional[bytes], Optional[str]]:
-    p = output_path(rec, out_dir)
+    p = output_path(rec, out_dir) if rec.status.written else None  # a file left by an earlier verdict is not this shot's
     if p is None:
         return None, None
     href = os.path.relpath(p, report_dir).replace(os.sep, "/")
