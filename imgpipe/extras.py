@@ -25,6 +25,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "plan": ("trimesh", "embreex", "rtree", "scikit-learn"),
     "ui": ("fastapi", "uvicorn", "python-multipart"),
     "sim": ("moderngl",),
+    "dask": ("dask", "distributed"),
 }
 
 

@@ -71,6 +71,7 @@ def process_cmd(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Dataset root. Default: <workspace>/dataset."),
     part: Optional[int] = typer.Option(None, "--part", help="Part number, when the folder has no manifest.json and is not under part_<N>/."),
     workers: Optional[int] = typer.Option(None, "--workers", "-j", min=1, help="Worker processes. Default: all cores."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="tcp://HOST:PORT", help="Run the shots on the dask.distributed cluster whose scheduler is there, instead of local worker processes (--workers does not apply; needs imgpipe[dask]; README: Processing on a cluster)."),
     force: bool = typer.Option(False, "--force", help="Redo shots already done (default: skip them and resume)."),
     strict: bool = typer.Option(False, "--strict", help="Quarantine shots that image QA flags, instead of flagging them."),
     as_json: bool = typer.Option(False, "--json", help="Print the shot records (the manifest.csv rows, numbers as numbers) as one JSON object on stdout."),
@@ -98,7 +99,8 @@ def process_cmd(
 
         try:
             with bad_input_exits():
-                res = process_run(run_dir, workspace=w, out=out, part=part, workers=workers, force=force, strict=strict, progress=progress)
+                res = process_run(run_dir, workspace=w, out=out, part=part, workers=workers, force=force, strict=strict, progress=progress,
+                                  scheduler=scheduler)
         except KeyboardInterrupt:
             console.print("[yellow]interrupted[/]: finished shots are kept; run the same command again to resume")
             raise typer.Exit(130)

@@ -31,6 +31,7 @@ from imgpipe import __version__
 from imgpipe.core import qa
 from imgpipe.core import register as reg
 from imgpipe.config import ConfigError, Limits, Part, Region, jsonable, load_part
+from imgpipe.dataset import cluster
 from imgpipe.dataset.pool import close_pool, get_pool
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image, sha256_file, write_png
 from imgpipe.core.masks import MaskError, rasterize
@@ -504,6 +505,7 @@ def process_run(
     strict: bool = False,
     progress: Optional[Callable[[int, int, Optional[ShotRecord]], None]] = None,
     report: bool = True,
+    scheduler: Optional[str] = None,
 ) -> ProcessResult:
     """Process a capture run folder into ``<out>/part_<N>/<run>/``.
 
@@ -518,6 +520,8 @@ def process_run(
     progress : called as ``progress(done, total, record)`` (record None at the start).
     report : also write the HTML run report. A report that cannot be written
         (a full disk) does not fail the run: ``report_error`` says why.
+    scheduler : a dask.distributed scheduler, ``tcp://HOST:PORT``: the shots run
+        on its workers (:mod:`imgpipe.dataset.cluster`) instead; ``workers`` does not apply.
 
     Returns
     -------
@@ -526,7 +530,7 @@ def process_run(
     Raises
     ------
     ConfigError : bad run folder, shot list (manifest.json), part definition or
-        output folder (before any work).
+        output folder, or a scheduler that does not answer (before any work).
     """
     t0 = time.perf_counter()
     run_dir = Path(run_dir).resolve()
@@ -540,7 +544,10 @@ def process_run(
         raise ConfigError(f"{out_dir}: resolves outside the dataset root {out_root}; remove the link or choose another --out")
     _check_writable(out_dir)
     k = workers or os.cpu_count() or 1
-    pool = get_pool(k) if k > 1 and len(shots) > 1 else None  # starts the workers while this process hashes
+    if scheduler:
+        pool = cluster.get_cluster(scheduler)
+    else:
+        pool = get_pool(k) if k > 1 and len(shots) > 1 else None  # starts the workers while this process hashes
     cache_dir = workspace.cache / "features"
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
@@ -596,7 +603,7 @@ def process_run(
         if progress:
             progress(done_n, total, rec)
 
-    if k <= 1 or len(tasks) <= 1:
+    if not scheduler and (k <= 1 or len(tasks) <= 1):
         threads = cv2.getNumThreads()
         cv2.setNumThreads(1)  # one worker means one core, here as in the pool
         try:

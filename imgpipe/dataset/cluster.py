@@ -1,0 +1,257 @@
+"""Processing a run's shots on a dask.distributed cluster (``imgpipe process RUN --scheduler tcp://HOST:PORT``).
+
+:func:`get_cluster` connects to a running scheduler and returns a
+:class:`ClusterPool`, which :func:`imgpipe.dataset.process.process_run` uses in
+place of the local worker pool: each shot becomes one dask task running the
+same worker function as the local pool, and its
+:class:`~imgpipe.dataset.records.ShotRecord` comes back to the client, which
+alone writes ``manifest.csv``. Outputs are written by the workers, atomically,
+to the same paths as local processing: every worker needs imgpipe at the
+client's version and the workspace at the same path (README, "Processing on a
+cluster").
+
+A worker that dies has its shots re-run on another one by the scheduler; the
+atomic write means a shot done twice leaves one complete output, and its one
+record is the one the client received. A worker that cannot import imgpipe, or
+cannot read the run's files, does not die: the task returns why, and the shot
+is quarantined with that reason while the batch goes on. For that, the task
+function travels by value (cloudpickle) and imports imgpipe only once it runs
+on the worker: a worker, or the scheduler, that cannot import imgpipe could not
+even unpickle a task that names it, and dask drops such a worker's connection.
+
+dask and distributed are the ``dask`` extra, imported on first use.
+"""
+
+from __future__ import annotations
+
+import atexit
+import importlib
+import threading
+import uuid
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any, Callable, Optional
+from urllib.parse import urlsplit
+
+from imgpipe import __version__
+from imgpipe.dataset.records import ShotRecord, Status
+from imgpipe.errors import ConfigError
+from imgpipe.extras import missing_extra
+
+__all__ = ["CONNECT_TIMEOUT_S", "ClusterError", "ClusterPool", "get_cluster", "close_cluster", "check_address"]
+
+#: How long to wait for a scheduler to answer (s): the command fails in about this time, well within 10 s.
+CONNECT_TIMEOUT_S = 5.0
+
+_SCHEMES = ("tcp", "tls")
+
+
+class ClusterError(ConfigError):
+    """The scheduler address is malformed or nothing answers there (bad input: exit 2). One line."""
+
+
+def check_address(address: str) -> str:
+    """``address`` as dask takes it, checked: ``tcp://HOST:PORT`` or ``tls://HOST:PORT``.
+
+    Raises
+    ------
+    ClusterError : anything else (one line saying what is expected).
+    """
+    try:
+        u = urlsplit(address)
+        port = u.port
+    except ValueError:
+        port, u = None, None
+    if u is None or u.scheme not in _SCHEMES or not u.hostname or port is None or u.path not in ("", "/") or u.query:
+        raise ClusterError(f"--scheduler {address!r}: expected tcp://HOST:PORT (or tls://HOST:PORT), e.g. tcp://10.0.0.5:8786")
+    return f"{u.scheme}://{u.netloc}"
+
+
+def _distributed():
+    try:
+        import distributed  # heavy optional third-party library: only for --scheduler
+    except ImportError as e:
+        raise missing_extra("dask", e, what="imgpipe process --scheduler (a dask cluster)") from None
+    return distributed
+
+
+# --------------------------------------------------------------------------- on the worker
+
+
+def _on_worker(function: tuple[str, str], task: tuple, client_version: str) -> Any:
+    """Run one shot on a dask worker: the shot's ShotRecord, or a one-line reason (str) it could not run here.
+
+    Pickled by value (see the module docstring): it must name nothing of
+    imgpipe at module level and import it only here, so that a worker without
+    imgpipe gets far enough to say so.
+    """
+    import importlib as _importlib  # by value: its globals do not travel, so imports are local
+    import os as _os
+
+    try:
+        where = _importlib.import_module("distributed").get_worker().address
+    except (ImportError, ValueError):
+        where = "a dask worker"
+    module, name = function
+    try:
+        imgpipe = _importlib.import_module("imgpipe")
+        fn = getattr(_importlib.import_module(module), name)
+    except ImportError as e:
+        return (f"worker {where}: cannot import imgpipe ({e}); install imgpipe {client_version} on every worker "
+                f"(pip install 'imgpipe=={client_version}')")
+    if imgpipe.__version__ != client_version:
+        return (f"worker {where}: has imgpipe {imgpipe.__version__}, the client {client_version}; "
+                f"install the same version on every worker")
+    part_toml, masks_dir, _region, shot, out_path, _cache, _strict = task
+    out_dir = _os.path.dirname(out_path)
+    for path, need, what in ((shot, _os.R_OK, "shot"), (part_toml, _os.R_OK, "part definition"),
+                             (masks_dir, _os.R_OK | _os.X_OK, "masks folder"), (out_dir, _os.W_OK | _os.X_OK, "dataset folder")):
+        if what == "masks folder" and not _os.path.exists(path):
+            continue  # a part may have no masks folder; the shot itself says so if it needs one
+        if not _os.access(path, need):
+            problem = "not found" if not _os.path.exists(path) else ("not writable" if need & _os.W_OK else "not readable")
+            return (f"worker {where}: {path}: {what} {problem} there; every worker needs the workspace and the "
+                    f"dataset at the same path as the client (e.g. the cell's NAS mounted at the same place)")
+    try:
+        _importlib.import_module("cv2").setNumThreads(1)  # one task is one core, as in the local pool
+        return fn(task)
+    except (OSError, ValueError) as e:  # ConfigError is a ValueError: a part.toml this worker reads differently
+        return f"worker {where}: {type(e).__name__}: {e}"
+
+
+def _by_value(fn: Callable) -> Any:
+    """``fn`` as an object that pickles by value (cloudpickle) even though it is importable by name."""
+    import cloudpickle  # comes with distributed (the dask extra)
+
+    module = importlib.import_module(fn.__module__)
+    cloudpickle.register_pickle_by_value(module)
+    try:
+        payload = cloudpickle.dumps(fn)
+    finally:
+        cloudpickle.unregister_pickle_by_value(module)
+    return _PickledFunction(payload)
+
+
+class _PickledFunction:
+    # Unpickles to the function itself: the scheduler and workers load it with cloudpickle alone.
+    def __init__(self, payload: bytes) -> None:
+        self.payload = payload
+
+    def __call__(self, *args: Any) -> Any:  # dask checks callable(); where it runs, it is the function already
+        import cloudpickle  # comes with distributed (the dask extra)
+
+        return cloudpickle.loads(self.payload)(*args)
+
+    def __reduce__(self):
+        import cloudpickle  # comes with distributed (the dask extra)
+
+        return (cloudpickle.loads, (self.payload,))
+
+
+# --------------------------------------------------------------------------- on the client
+
+
+class _ShotFuture(Future):
+    """A concurrent.futures future of one shot's record, settled from its dask future."""
+
+    def __init__(self, dask_future) -> None:
+        super().__init__()
+        self.dask_future = dask_future
+
+    def cancel(self) -> bool:
+        self.dask_future.cancel()
+        return super().cancel()
+
+
+def _quarantined(task: tuple, reason: str) -> ShotRecord:
+    shot, region = Path(task[3]), task[2]
+    return ShotRecord(file=shot.name, region=region, status=Status.QUARANTINED, reason=" ".join(str(reason).split()))
+
+
+class ClusterPool:
+    """A dask.distributed client used as :func:`process_run`'s worker pool.
+
+    :meth:`submit` takes the local pool's worker function and task tuple and
+    returns a :class:`concurrent.futures.Future` that settles, as the dask task
+    finishes, to the shot's :class:`ShotRecord`: a failure on the worker (the
+    package or the files missing there, a shot that killed workers) is a
+    quarantined record with the reason, never an exception.
+    """
+
+    def __init__(self, client, address: str) -> None:
+        self.client = client
+        self.address = address
+        self._entry = _by_value(_on_worker)
+
+    def submit(self, fn: Callable[[tuple], ShotRecord], task: tuple) -> Future:
+        key = f"imgpipe-shot-{Path(task[3]).name}-{uuid.uuid4().hex[:12]}"
+        df = self.client.submit(self._entry, (fn.__module__, fn.__qualname__), task, __version__, key=key, pure=False)
+        cf = _ShotFuture(df)
+        df.add_done_callback(lambda d: _settle(cf, d, task))  # runs in a client thread, in completion order
+        return cf
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def _settle(cf: _ShotFuture, df, task: tuple) -> None:
+    if cf.cancelled():
+        return
+    try:
+        got = df.result()
+    except Exception as e:  # KilledWorker (the shot took 3 workers down), a lost scheduler...
+        name = type(e).__name__
+        got = f"dask task failed ({name}: {e}); re-run the same command to retry it"
+    rec = got if isinstance(got, ShotRecord) else _quarantined(task, got)
+    try:
+        cf.set_result(rec)
+    except Exception:  # cancelled meanwhile (Ctrl-C)
+        pass
+
+
+_clusters: dict[str, ClusterPool] = {}
+_lock = threading.Lock()
+
+
+def get_cluster(address: str, *, timeout_s: float = CONNECT_TIMEOUT_S) -> ClusterPool:
+    """A connected :class:`ClusterPool` for the scheduler at ``address`` (kept for the next run in this process).
+
+    Raises
+    ------
+    ClusterError : a malformed address, or no scheduler answered within ``timeout_s`` (s).
+    MissingExtraError : dask is not installed (the ``dask`` extra).
+    """
+    address = check_address(address)
+    with _lock:
+        pool = _clusters.get(address)
+        if pool is not None and pool.client.status == "running":
+            return pool
+        distributed = _distributed()
+        try:
+            client = distributed.Client(address, timeout=timeout_s, set_as_default=False)
+        except (OSError, TimeoutError) as e:
+            raise ClusterError(
+                f"--scheduler {address}: no dask scheduler answered within {timeout_s:g} s ({_first_line(e)}); "
+                "start one there (dask scheduler) or check the address and the firewall"
+            ) from None
+        pool = _clusters[address] = ClusterPool(client, address)
+        return pool
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return text[0] if text else type(e).__name__
+
+
+def close_cluster() -> None:
+    """Close every kept client (the scheduler and workers keep running)."""
+    with _lock:
+        while _clusters:
+            _, pool = _clusters.popitem()
+            try:
+                pool.close()
+            except Exception:
+                pass
+
+
+atexit.register(close_cluster)
