@@ -41,7 +41,7 @@ from imgpipe.extras import missing_extra
 __all__ = ["CONNECT_TIMEOUT_S", "ClusterError", "ClusterPool", "get_cluster", "close_cluster", "check_address"]
 
 #: How long to wait for a scheduler to answer (s): the command fails in about this time, well within 10 s.
-CONNECT_TIMEOUT_S = 5.0
+CONNECT_TIMEOUT_S = 4.0
 
 _SCHEMES = ("tcp", "tls")
 
@@ -227,14 +227,25 @@ def get_cluster(address: str, *, timeout_s: float = CONNECT_TIMEOUT_S) -> Cluste
         if pool is not None and pool.client.status == "running":
             return pool
         distributed = _distributed()
-        try:
-            client = distributed.Client(address, timeout=timeout_s, set_as_default=False)
-        except (OSError, TimeoutError) as e:
+        got: list = []
+
+        def connect() -> None:
+            try:
+                got.append(distributed.Client(address, timeout=timeout_s, set_as_default=False))
+            except BaseException as e:  # noqa: BLE001 - handed to the caller below
+                got.append(e)
+
+        # dask's own timeout covers the TCP connect, not a peer that accepts and then never speaks
+        t = threading.Thread(target=connect, daemon=True, name="imgpipe-dask-connect")
+        t.start()
+        t.join(timeout_s + 1.0)
+        if not got or isinstance(got[0], BaseException):
+            why = _first_line(got[0]) if got else "connected, but no dask handshake"
             raise ClusterError(
-                f"--scheduler {address}: no dask scheduler answered within {timeout_s:g} s ({_first_line(e)}); "
+                f"--scheduler {address}: no dask scheduler answered within {timeout_s:g} s ({why}); "
                 "start one there (dask scheduler) or check the address and the firewall"
-            ) from None
-        pool = _clusters[address] = ClusterPool(client, address)
+            )
+        pool = _clusters[address] = ClusterPool(got[0], address)
         return pool
 
 
