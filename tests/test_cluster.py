@@ -90,15 +90,17 @@ class LoopbackCluster:
             self.client.close(timeout=10)
         except Exception:
             pass
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                p.terminate()
-        for p in self.procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=10)
+        # workers first: a worker whose scheduler went away first waits to reconnect
+        for group in (self.procs[1:], self.procs[:1]):
+            for p in group:
+                if p.poll() is None:
+                    p.terminate()
+            for p in group:
+                try:
+                    p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(timeout=10)
         for d in self.scratch:
             shutil.rmtree(d, ignore_errors=True)
 

@@ -112,7 +112,7 @@ def test_missing_extra_rejects_an_unknown_extra():
 
 
 #: Every module an extra brings (import names), blocked below to stand for a PC without any extra.
-_EXTRA_MODULES = ["gphoto2", "rtde_control", "rtde_receive", "dashboard_client", "trimesh", "embreex", "rtree", "sklearn"]
+_EXTRA_MODULES = ["gphoto2", "rtde_control", "rtde_receive", "dashboard_client", "trimesh", "embreex", "rtree", "sklearn", "dask", "distributed"]
 
 
 def test_a_processing_pc_needs_no_extra(tmp_path):
