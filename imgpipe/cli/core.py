@@ -77,6 +77,7 @@ def process_cmd(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Dataset root. Default: <workspace>/dataset."),
     part: Optional[int] = typer.Option(None, "--part", help="Part number, when the folder has no manifest.json and is not under part_<N>/."),
     workers: Optional[int] = typer.Option(None, "--workers", "-j", min=1, help="Worker processes. Default: all cores."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="tcp://HOST:PORT", help="Run the shots on the dask.distributed cluster whose scheduler is there, instead of local worker processes (--workers does not apply; needs imgpipe[dask]; README: Processing on a cluster)."),
     force: bool = typer.Option(False, "--force", help="Redo shots already done (default: skip them and resume)."),
     strict: bool = typer.Option(False, "--strict", help="Quarantine shots that image QA flags, instead of flagging them."),
     cache_max_mb: float = typer.Option(
@@ -107,7 +108,8 @@ def process_cmd(
         try:
             with bad_input_exits():
                 batch = process_runs(run_dirs, workspace=w, out=out, part=part, workers=workers, force=force, strict=strict,
-                                     progress=progress, cache_max_mb=cache_max_mb, _single=len(run_dirs) == 1)
+                                     progress=progress, cache_max_mb=cache_max_mb, scheduler=scheduler,
+                                     _single=len(run_dirs) == 1)
         except KeyboardInterrupt:
             console.print("[yellow]interrupted[/]: finished shots are kept; run the same command again to resume")
             raise typer.Exit(130)

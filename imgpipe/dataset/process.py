@@ -32,6 +32,7 @@ from imgpipe import __version__
 from imgpipe.core import qa
 from imgpipe.core import register as reg
 from imgpipe.config import ConfigError, Limits, Part, Region, jsonable, load_part
+from imgpipe.dataset import cluster
 from imgpipe.dataset.pool import close_pool, get_pool
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image, sha256_file, write_png
 from imgpipe.core.masks import MaskError, rasterize
@@ -725,6 +726,7 @@ def process_runs(
     report: bool = True,
     cache_max_mb: Optional[float] = DEFAULT_CACHE_MAX_MB,
     executor: Optional[Executor] = None,
+    scheduler: Optional[str] = None,
     _single: bool = False,
     _shot_progress: Optional[Callable[[int, int, Optional[ShotRecord]], None]] = None,
 ) -> BatchResult:
@@ -741,6 +743,8 @@ def process_runs(
         (least recently used first; None: never). See :func:`prune_feature_cache`.
     executor : run the shots there instead of the local pool (an Executor whose
         futures resolve to :class:`ShotRecord`).
+    scheduler : a dask.distributed scheduler, ``tcp://HOST:PORT``: the shots run
+        on its workers (:mod:`imgpipe.dataset.cluster`); ``workers`` does not apply.
 
     Returns
     -------
@@ -768,6 +772,8 @@ def process_runs(
     done_n = sum(len(j.records) for j in jobs)
     n_tasks = sum(len(j.tasks) for j in jobs)
     k = workers or os.cpu_count() or 1
+    if executor is None and scheduler:
+        executor = cluster.get_cluster(scheduler)  # a one-line ConfigError within its deadline when it does not answer
     own = executor is None
     if executor is None:
         executor = get_pool(k) if k > 1 and n_tasks > 1 else _InlineExecutor()
@@ -849,6 +855,7 @@ def process_run(
     progress: Optional[Callable[[int, int, Optional[ShotRecord]], None]] = None,
     report: bool = True,
     cache_max_mb: Optional[float] = DEFAULT_CACHE_MAX_MB,
+    scheduler: Optional[str] = None,
 ) -> ProcessResult:
     """Process a capture run folder into ``<out>/part_<N>/<run>/``.
 
@@ -879,7 +886,8 @@ def process_run(
     if not run_dir.is_dir():
         discover_shots(run_dir)  # raises the one-line error
     batch = process_runs([run_dir], workspace=workspace, out=out, part=part, workers=workers, force=force, strict=strict,
-                         report=report, cache_max_mb=cache_max_mb, _single=True, _shot_progress=progress)
+                         report=report, cache_max_mb=cache_max_mb, scheduler=scheduler, _single=True,
+                         _shot_progress=progress)
     return batch.runs[0]
 
 
