@@ -752,6 +752,9 @@ def process_runs(
     definition, output folder) is one line in ``errors``; the others go on.
     """
     t0 = time.perf_counter()
+    if executor is None and scheduler:
+        # before anything is written: a scheduler that does not answer is a one-line ConfigError within its deadline
+        executor = cluster.get_cluster(scheduler)
     batch = BatchResult()
     jobs: list[_RunJob] = []
     by_out: dict[Path, Path] = {}
@@ -772,8 +775,6 @@ def process_runs(
     done_n = sum(len(j.records) for j in jobs)
     n_tasks = sum(len(j.tasks) for j in jobs)
     k = workers or os.cpu_count() or 1
-    if executor is None and scheduler:
-        executor = cluster.get_cluster(scheduler)  # a one-line ConfigError within its deadline when it does not answer
     own = executor is None
     if executor is None:
         executor = get_pool(k) if k > 1 and n_tasks > 1 else _InlineExecutor()
