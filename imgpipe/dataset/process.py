@@ -802,8 +802,9 @@ def process_runs(
         if not job.tasks:
             run_done(job)
     queue = deque((job, t) for job in jobs for t in job.tasks)
-    # a bounded window: workers stay fed, Ctrl-C has little to cancel, and the inline executor reports every shot
-    window = 1 if inline else 2 * k
+    # the inline executor runs a shot as it is submitted: one at a time, so that each is reported as it ends;
+    # a pool gets every shot at once (its queue keeps the workers fed; Ctrl-C cancels what has not started)
+    window = 1 if inline else len(queue)
     pending: dict[Future, _RunJob] = {}
     threads = cv2.getNumThreads()
     if inline:
