@@ -752,6 +752,9 @@ def process_runs(
     definition, output folder) is one line in ``errors``; the others go on.
     """
     t0 = time.perf_counter()
+    if executor is None and scheduler:
+        # before anything is written: a scheduler that does not answer is a one-line ConfigError within its deadline
+        executor = cluster.get_cluster(scheduler)
     batch = BatchResult()
     jobs: list[_RunJob] = []
     by_out: dict[Path, Path] = {}
@@ -772,8 +775,6 @@ def process_runs(
     done_n = sum(len(j.records) for j in jobs)
     n_tasks = sum(len(j.tasks) for j in jobs)
     k = workers or os.cpu_count() or 1
-    if executor is None and scheduler:
-        executor = cluster.get_cluster(scheduler)  # a one-line ConfigError within its deadline when it does not answer
     own = executor is None
     if executor is None:
         executor = get_pool(k) if k > 1 and n_tasks > 1 else _InlineExecutor()
@@ -804,8 +805,9 @@ def process_runs(
         if not job.tasks:
             run_done(job)
     queue = deque((job, t) for job in jobs for t in job.tasks)
-    # a bounded window: workers stay fed, Ctrl-C has little to cancel, and the inline executor reports every shot
-    window = 1 if inline else 2 * k
+    # the inline executor runs a shot as it is submitted: one at a time, so that each is reported as it ends;
+    # a pool gets every shot at once (its queue keeps the workers fed; Ctrl-C cancels what has not started)
+    window = 1 if inline else len(queue)
     pending: dict[Future, _RunJob] = {}
     threads = cv2.getNumThreads()
     if inline:
