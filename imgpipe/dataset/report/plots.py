@@ -164,13 +164,10 @@ def drift_trends(runs: Runs) -> list[dict]:
     return out
 
 
-def qa_plot(rows: Sequence[ShotRecord], thresholds: QAThresholds) -> bytes:
-    """QA metrics per region (one run), with the part's thresholds as lines.
-
-    Points are coloured by shot status (ok / flagged / quarantined).
-    """
+def qa_panels(thresholds: QAThresholds) -> tuple[tuple[str, str, list[tuple[str, float]]], ...]:
+    """The QA plot's panels: (metric, axis label, [("min" | "max", threshold)]), for both renderers."""
     t = thresholds
-    panels = (
+    return (
         ("sharpness_ratio", "sharpness / calibration", [("min", t.min_sharpness_ratio)]),
         ("luma_p50", "median luma", [("min", t.min_median_luma), ("max", t.max_median_luma)]),
         ("clipped_dark", f"fraction luma <= {t.dark_level}", [("max", t.max_clipped_dark)]),
@@ -178,6 +175,14 @@ def qa_plot(rows: Sequence[ShotRecord], thresholds: QAThresholds) -> bytes:
         ("glare_fraction", "glare fraction", [("max", t.max_glare_fraction)]),
         ("glare_blob_px", "largest glare blob (px)", [("max", float(t.max_glare_blob_px))]),
     )
+
+
+def qa_plot(rows: Sequence[ShotRecord], thresholds: QAThresholds) -> bytes:
+    """QA metrics per region (one run), with the part's thresholds as lines.
+
+    Points are coloured by shot status (ok / flagged / quarantined).
+    """
+    panels = qa_panels(thresholds)
     fig = _figure(figsize=(10, 7.5), layout="constrained")
     axes = fig.subplots(3, 2).ravel()
     regions = _regions(rows)

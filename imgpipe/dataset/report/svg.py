@@ -16,7 +16,7 @@ from typing import Iterable, Sequence
 
 from imgpipe.config import QAThresholds
 from imgpipe.dataset.records import ShotRecord
-from imgpipe.dataset.report.plots import STATUS_COLOURS, Runs, region_colours
+from imgpipe.dataset.report.plots import STATUS_COLOURS, Runs, qa_panels, region_colours
 
 __all__ = ["drift_svg", "qa_svg"]
 
@@ -157,15 +157,7 @@ def qa_svg(rows: Sequence[ShotRecord], thresholds: QAThresholds) -> str:
 
     Points are coloured by shot status (ok / flagged / quarantined).
     """
-    t = thresholds
-    panels = (
-        ("sharpness_ratio", "sharpness / calibration", [("min", t.min_sharpness_ratio)]),
-        ("luma_p50", "median luma", [("min", t.min_median_luma), ("max", t.max_median_luma)]),
-        ("clipped_dark", f"fraction luma <= {t.dark_level}", [("max", t.max_clipped_dark)]),
-        ("clipped_bright", f"fraction luma >= {t.bright_level}", [("max", t.max_clipped_bright)]),
-        ("glare_fraction", "glare fraction", [("max", t.max_glare_fraction)]),
-        ("glare_blob_px", "largest glare blob (px)", [("max", float(t.max_glare_blob_px))]),
-    )
+    panels = qa_panels(thresholds)
     regions = sorted({r.region for r in rows if r.region})
     xr = (min(regions) - 0.7, max(regions) + 0.7) if regions else (0.0, 1.0)
     left, top, pw, ph, gx, gy = 60, 30, (_W - 60 - 40 - 60) / 2, 140, 60, 48
