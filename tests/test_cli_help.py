@@ -16,9 +16,10 @@ _BRACKETED = re.compile(r"\[[A-Za-z0-9_.\-/]+\]")
 
 def _commands(cmd, path: tuple[str, ...] = ()):
     yield path, cmd
-    if hasattr(cmd, "commands"):  # a group (typer vendors its own click)
-        for name, sub in sorted(cmd.commands.items()):
-            yield from _commands(sub, path + (name,))
+    if hasattr(cmd, "list_commands"):  # a group (typer vendors its own click); the root loads its commands lazily
+        ctx = typer.Context(cmd, info_name="imgpipe")
+        for name in sorted(cmd.list_commands(ctx)):
+            yield from _commands(cmd.get_command(ctx, name), path + (name,))
 
 
 def _source_help(cmd) -> str:
@@ -57,3 +58,38 @@ def test_shell_completion_completes_command_names():
     assert "validate" in r.output.split(), r.output
     r = runner.invoke(app, ["--help"], prog_name="imgpipe")
     assert "--install-completion" in r.output and "--show-completion" in r.output
+
+
+def test_lazy_command_table_names_what_each_module_registers():
+    """COMMANDS (name -> module) is exactly what the modules register, so no command is lost or misfiled."""
+    import importlib
+
+    from imgpipe.cli import COMMANDS
+
+    registered: dict[str, str] = {}
+    for module in sorted(set(COMMANDS.values()) | {"cache", "camera", "capture", "core", "part", "plan", "quality", "ui"}):
+        sub = typer.Typer()
+        importlib.import_module(f"imgpipe.cli.{module}").register(sub)
+        group = typer.main.get_group(sub)
+        for name in group.list_commands(typer.Context(group)):
+            assert name not in registered, f"{name} registered by {registered[name]} and {module}"
+            registered[name] = module
+    assert registered == COMMANDS
+
+
+def test_process_does_not_import_the_other_command_groups(tmp_path):
+    """`imgpipe process` loads only its own command group: not the robot, planner, twin or web server."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom imgpipe.cli import main\nsys.argv = ['imgpipe', 'process', '--help']\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith(('imgpipe', 'trimesh', 'scipy', 'fastapi')))))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    loaded = set(r.stdout.splitlines()[-1].split())
+    assert "imgpipe.cli.core" in loaded and "imgpipe.dataset.process" in loaded  # not vacuous
+    unwanted = {m for m in loaded if m.startswith(("imgpipe.robot", "imgpipe.plan", "imgpipe.sim", "imgpipe.ui",
+                                                   "imgpipe.cli.capture", "imgpipe.cli.plan", "trimesh", "scipy",
+                                                   "fastapi"))}
+    assert not unwanted, sorted(unwanted)

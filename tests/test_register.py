@@ -295,3 +295,14 @@ def test_model_names_have_one_home():
     assert tuple(m.value for m in cli_core.Model) == MODEL_NAMES  # --model lists exactly these
     with pytest.raises(ValueError, match="auto, similarity, affine or homography"):
         register(np.zeros((64, 64), np.uint8), None, model="perspective")
+
+
+def test_auto_model_f_test_matches_scipy():
+    """The closed-form F(4, dof) survival function used by the auto model choice equals scipy's."""
+    from scipy.special import fdtrc
+
+    from imgpipe.core.register import _f_survival_4
+
+    for dof in (4, 5, 17, 96, 1000, 20000):
+        for F in (1e-6, 0.3, 1.0, 2.5, 7.0, 40.0, 400.0):
+            assert _f_survival_4(dof, F) == pytest.approx(float(fdtrc(4, dof, F)), rel=1e-9, abs=1e-300)

@@ -15,22 +15,70 @@ PowerShell), or ``imgpipe --show-completion`` to print the script.
 
 from __future__ import annotations
 
+import importlib
 from typing import Optional
 
 import typer
+import typer.core
+import typer.main
 
 import imgpipe
-from imgpipe.cli import cache, camera, capture, core, part, plan, quality, ui
 from imgpipe.cli._common import EXIT_BAD_INPUT, fail
+from imgpipe.dataset import pool
 from imgpipe.extras import MissingExtraError
+
+#: Every top-level command, in help order, and the module under imgpipe.cli whose ``register(app)`` defines it.
+#: A command's module is imported only when that command runs (or for --help and completion): ``imgpipe process``
+#: does not pay for the robot's, the planner's or the web server's imports.
+COMMANDS: dict[str, str] = {
+    "register": "core", "process": "core",
+    "daemon": "camera",
+    "capture": "capture", "calibrate": "capture", "demo": "capture",
+    "regress": "quality", "report": "quality", "export": "quality",
+    "plan": "plan",
+    "ui": "ui",
+    "camera": "camera",
+    "waypoints": "capture", "masks": "capture",
+    "part": "part",
+    "cache": "cache",
+}
+
+#: Commands that process shots in a worker pool: the pool's forkserver is started before their module is imported,
+#: so that it imports the processing modules on the other core meanwhile.
+_POOL_COMMANDS = frozenset({"process", "demo"})
+
+_SETTINGS = dict(pretty_exceptions_enable=False, rich_markup_mode=None)
+_loaded: dict[str, typer.core.TyperGroup] = {}
+
+
+def command_group(module: str) -> typer.core.TyperGroup:
+    """The click group of the commands one ``imgpipe.cli`` module registers (imported on first use)."""
+    if module not in _loaded:
+        mod = importlib.import_module(f"imgpipe.cli.{module}")
+        sub = typer.Typer(**_SETTINGS)
+        mod.register(sub)
+        _loaded[module] = typer.main.get_group(sub)
+    return _loaded[module]
+
+
+class _LazyGroup(typer.core.TyperGroup):
+    def list_commands(self, ctx) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx, name: str):
+        if name not in COMMANDS:
+            return None
+        if name in _POOL_COMMANDS and ctx.resilient_parsing is False:
+            pool.warm_up()
+        return command_group(COMMANDS[name]).get_command(ctx, name)
 
 app = typer.Typer(
     name="imgpipe",
     help="Robotic visual-inspection cell: capture, register, mask and crop shots into a classifier dataset.",
     no_args_is_help=True,
     add_completion=True,
-    pretty_exceptions_enable=False,
-    rich_markup_mode=None,
+    cls=_LazyGroup,
+    **_SETTINGS,
 )
 
 
@@ -47,10 +95,6 @@ def _root(
     ),
 ) -> None:
     """Robotic visual-inspection cell: capture, register, mask and crop shots into a classifier dataset."""
-
-
-for _mod in (core, camera, capture, quality, plan, part, ui, cache):
-    _mod.register(app)
 
 
 def main() -> None:

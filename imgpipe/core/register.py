@@ -686,6 +686,19 @@ def _weighted_rmse(H: np.ndarray, src: np.ndarray, dst: np.ndarray, W: np.ndarra
     return float(np.sqrt(_wres(H, src, dst, W).sum() / max(0.5 * np.trace(W, axis1=1, axis2=2).sum(), 1e-12)))
 
 
+def _f_survival_4(dof: int, F: float) -> float:
+    """P(X > F) for X ~ F(4, dof): scipy.special.fdtrc(4, dof, F), in closed form.
+
+    With 4 numerator degrees of freedom the regularized incomplete beta
+    I_x(dof/2, 2) is x^a (1 + a (1 - x)), a = dof/2, x = dof / (dof + 4 F).
+    Closed form because importing scipy.special costs each worker ~0.25 s on its
+    first shot; tests check it against scipy.
+    """
+    a = dof / 2.0
+    x = dof / (dof + 4.0 * F)
+    return float(np.exp(a * np.log(x)) * (1.0 + a * (1.0 - x)))
+
+
 def _choose_auto(src: np.ndarray, dst: np.ndarray, W: np.ndarray, to_full: float, size_level: tuple[int, int],
                  H0: np.ndarray | None = None) -> tuple[str, np.ndarray, str]:
     """Similarity unless the homography's extra freedom is real. See :func:`register`."""
@@ -698,11 +711,7 @@ def _choose_auto(src: np.ndarray, dst: np.ndarray, W: np.ndarray, to_full: float
     rss_h = float(_wres(Hh, src, dst, W).sum())
     dof = 2 * n - 8
     F = ((rss_s - rss_h) / 4.0) / max(rss_h / dof, 1e-12)
-    # heavy: scipy.special takes ~0.4 s to import and every command loads this module (the config's Limits
-    # live here); only the auto model choice needs it. fdtrc: the F-distribution's survival function.
-    from scipy.special import fdtrc
-
-    p = float(fdtrc(4, dof, F)) if F > 0 else 1.0
+    p = _f_survival_4(dof, F) if F > 0 else 1.0
     c = _corners(size_level)
     gap = float(np.linalg.norm(_apply(Hs, c) - _apply(Hh, c), axis=1).max()) * to_full
     why = f"F={F:.1f} p={p:.1e} corner gap {gap:.2f} px"

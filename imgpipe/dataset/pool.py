@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import atexit
 import multiprocessing as mp
+import multiprocessing.forkserver
 import os
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Optional
 
-__all__ = ["get_pool", "close_pool", "worker_init", "PRELOAD"]
+__all__ = ["get_pool", "close_pool", "warm_up", "worker_init", "PRELOAD"]
 
 #: Modules the forkserver imports once, so that a new worker starts warm.
 PRELOAD = ["imgpipe.dataset.process", "imgpipe.core.register"]
@@ -48,16 +49,29 @@ def _exit_with(pid: int, period_s: float = 0.5) -> None:
             os._exit(70)
 
 
+def _context() -> mp.context.BaseContext:
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        return ctx
+    return mp.get_context("spawn")
+
+
+def warm_up() -> None:
+    """Start the forkserver now, without waiting for it: it imports :data:`PRELOAD` (~0.3 s) on another core
+    while this process goes on importing and reading the part, so the first :func:`get_pool` finds it ready.
+    Without forkserver support (spawn), nothing to do."""
+    ctx = _context()
+    if ctx.get_start_method() == "forkserver":
+        multiprocessing.forkserver.ensure_running()
+
+
 def get_pool(workers: int) -> ProcessPoolExecutor:
     """A pool of ``workers`` processes: the one kept from before when it has that size and works."""
     global _pool, _pool_size
     if _pool is None or _pool_size != workers or getattr(_pool, "_broken", False):
         close_pool()
-        if "forkserver" in mp.get_all_start_methods():
-            ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(PRELOAD)
-        else:
-            ctx = mp.get_context("spawn")
+        ctx = _context()
         _pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init, initargs=(os.getpid(),))
         _pool_size = workers
         _pool.submit(int)  # start the workers now, not at the first shot

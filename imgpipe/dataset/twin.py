@@ -160,8 +160,10 @@ def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[rs.Re
     """``true_err_mean_px`` / ``true_err_p95_px`` (full-resolution px) of the warp used (``matrix`` and
     ``field``) against the shot's truth: fields of a ShotRecord; None when the shot has no truth (a real shot)."""
     empty: dict[str, Optional[float]] = {c: None for c in TRUE_ERROR_COLUMNS}
+    if tw is None or len(tw.err_px) == 0:  # before _sim(): a part without a mesh must not import the twin
+        return empty
     sim = _sim()
-    if tw is None or sim is None or len(tw.err_px) == 0:
+    if sim is None:
         return empty
     try:
         truth = sim.read_truth(shot_path)
