@@ -56,6 +56,11 @@ def test_report_comes_from_the_workers_thumbnails_without_the_shots(ws):
     names = sorted(p.name for p in (res.out_dir / THUMBS_DIR).iterdir())
     assert len([n for n in names if n.endswith(".in.jpg")]) == len(decoded)
     assert all(any(n.startswith(f + ".") and ".quarantined.in" in n for n in names) for f in flagged)
+    # ...and the outputs the first run wrote for them are gone: the folder holds only what manifest.csv calls written
+    rows = read_dataset_manifest(res.out_dir)
+    pngs = sorted(p.name for p in res.out_dir.glob("*.png"))
+    assert pngs == sorted(r.output for r in rows if r.status.written)
+    assert len(pngs) < len(decoded)
     decoded = [r for r in res.records if r.registration is not None]
     shutil.move(ws.capture, ws.root / "capture-moved")  # the report must not need the shots
     html = write_report(res.out_dir).read_text()

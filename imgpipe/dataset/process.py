@@ -645,6 +645,14 @@ class _RunJob:
                                           "then re-run the same command (finished shots are redone)")
 
 
+def _remove_stale_outputs(out_dir: Path, records: Sequence[ShotRecord]) -> None:
+    """Delete the output PNG of every region of this run that now has no written shot: an earlier run wrote it,
+    and a dataset folder must not hold an image that its manifest.csv calls quarantined or failed."""
+    written = {r.region for r in records if r.status.written}
+    for region in {r.region for r in records if r.region is not None} - written:
+        (out_dir / output_name(region)).unlink(missing_ok=True)
+
+
 def _plan_run(run_dir: Path, *, workspace: Optional[Workspace], out: Optional[Path], part: Optional[int], force: bool,
               strict: bool) -> _RunJob:
     """Discover a run's shots, check its part and output folder, and list the shots left to do (raises ConfigError)."""
@@ -790,6 +798,7 @@ def process_runs(
 
     def run_done(job: _RunJob) -> None:
         job.result.records = sorted(job.records.values(), key=record_order)
+        _remove_stale_outputs(job.result.out_dir, job.result.records)
         if report:
             say(None, job, "report")
             out_dir = job.result.out_dir
