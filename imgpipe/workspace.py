@@ -52,6 +52,8 @@ __all__ = [
     "SELECTION_NAME",
     "check_run_name",
     "dataset_run_dir",
+    "THUMBS_DIR",
+    "thumb_paths",
     "set_latest",
     "read_latest",
 ]
@@ -157,6 +159,18 @@ def dataset_run_dir(root: Path | str, part: int, run: str) -> Path:
     return Path(root) / part_folder(part) / run
 
 
+#: Hidden folder of a processed run that holds the report's thumbnails (not an output: export ignores it).
+THUMBS_DIR = ".thumbs"
+
+
+def thumb_paths(out_dir: Path, file: str, sha256: str, status: str) -> tuple[Path, Path]:
+    """(input thumbnail, output thumbnail) paths of a shot record in a processed run folder:
+    ``.thumbs/<shot file>.<sha256[:16]>.<status>.{in,out}.jpg``."""
+    stem = f"{file}.{(sha256 or 'nohash')[:16]}.{status}"
+    d = Path(out_dir) / THUMBS_DIR
+    return d / f"{stem}.in.jpg", d / f"{stem}.out.jpg"
+
+
 # --------------------------------------------------------------------------- latest pointer
 
 
@@ -241,6 +255,11 @@ class Workspace:
     @property
     def cache(self) -> Path:
         return self.root / ".imgpipe-cache"
+
+    @property
+    def feature_cache(self) -> Path:
+        """``.imgpipe-cache/features/``: each region's calibration features and output geometry."""
+        return self.cache / "features"
 
     @property
     def cell_toml(self) -> Path:

@@ -149,7 +149,7 @@ def export_mvtec(
     errors: list[str] = []
     numbers: dict[str, int] = {}
     surfaces: dict[int, object] = {}
-    cache = workspace.cache / "features"
+    cache = workspace.feature_cache
     for pid, run, rdir in sorted(found):
         part = load_workspace_part(workspace, pid)
         if part.mesh is None:

@@ -907,7 +907,7 @@ def process_run(
 
 def feature_cache_dir(workspace: Workspace) -> Path:
     """``.imgpipe-cache/features/`` of a workspace: each region's calibration features and output geometry."""
-    return workspace.cache / "features"
+    return workspace.feature_cache
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ atomically beside the outputs, so the report does not decode a shot again.
 The report falls back to decoding the shot where a thumbnail is missing (a
 run processed by an older version).
 
-Files: ``<run out dir>/.thumbs/<shot file>.<sha256[:16]>.<status>.{in,out}.jpg``.
+Files: :func:`imgpipe.workspace.thumb_paths`.
 The name carries the shot's hash and status, so a thumbnail never describes
 another version of the shot or another verdict (the outline's colour).
 """
@@ -18,6 +18,8 @@ from typing import Optional, Sequence
 
 import cv2
 import numpy as np
+
+from imgpipe.workspace import THUMBS_DIR, thumb_paths  # the layout's one home; re-exported for the report
 
 __all__ = [
     "THUMBS_DIR",
@@ -31,20 +33,11 @@ __all__ = [
     "contours_of_mask",
 ]
 
-#: Hidden folder of a processed run that holds the thumbnails (not an output: export ignores it).
-THUMBS_DIR = ".thumbs"
 #: Width of an output thumbnail on the contact sheet, px.
 SHEET_PX = 220
 #: Width of an input thumbnail in the shots table, px.
 INPUT_PX = 360
 _OUTLINE_BGR = {"ok": (60, 220, 60), "flagged": (0, 160, 255), "quarantined": (40, 40, 230)}
-
-
-def thumb_paths(out_dir: Path, file: str, sha256: str, status: str) -> tuple[Path, Path]:
-    """(input thumbnail, output thumbnail) paths of a shot record in a processed run folder."""
-    stem = f"{file}.{(sha256 or 'nohash')[:16]}.{status}"
-    d = Path(out_dir) / THUMBS_DIR
-    return d / f"{stem}.in.jpg", d / f"{stem}.out.jpg"
 
 
 def _jpeg(img: np.ndarray, quality: int = 85) -> bytes:
