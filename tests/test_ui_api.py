@@ -83,6 +83,16 @@ def client(ws):
         yield c
 
 
+def sse_events(body: str) -> list[tuple[str, dict]]:
+    """(event name, data) of each server-sent event in ``body``."""
+    out = []
+    for block in body.split("\n\n"):
+        lines = dict(line.split(": ", 1) for line in block.splitlines() if ": " in line and not line.startswith(":"))
+        if "event" in lines:
+            out.append((lines["event"], json.loads(lines["data"])))
+    return out
+
+
 def _snapshot(ws: Workspace) -> dict[str, bytes]:
     return {str(p.relative_to(ws.root)): p.read_bytes() for p in sorted(ws.root.rglob("*")) if p.is_file()}
 
@@ -323,9 +333,9 @@ def test_runs_list_and_live_events(client, ws):
     j.append({"event": "run_end", "part": 2, "run": "r1"})
     with client.stream("GET", "/api/parts/2/runs/r1/events") as r:
         body = "".join(r.iter_text())
-    events = [json.loads(line[6:]) for line in body.splitlines() if line.startswith("data: {\"")]
-    assert [e["event"] for e in events] == ["run_start", "shot", "run_end"]
-    assert "event: end" in body
+    events = sse_events(body)
+    assert [(k, d.get("event")) for k, d in events] == [("record", "run_start"), ("record", "shot"), ("record", "run_end"), ("end", None)]
+    assert events[-1][1] == {"why": "not processed during the run"}
 
 
 def test_excluded_faces_are_not_planned(client, ws):

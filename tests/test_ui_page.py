@@ -96,6 +96,15 @@ def test_select_plan_frusta_and_canvas(ws, browser):
         faces = _selected_faces(len(mesh.faces), M.read_selection(ws, 1))
         ref = plan_selection(mesh, faces, camera=CameraModel(), seed=0, area_per_sample_mm2=100.0, params=CoverParams(), reach=_reach(ws, 1)[0])
         assert drawn == rings == ref.n_views == pg.evaluate("wb.plan.view_count") >= 1
+        # The planner's progress as the page showed it: never back, ending at 1.0, with its stages listed.
+        shown = pg.evaluate("wb.progressShown")
+        assert shown[-1] == 1.0 and all(b >= a for a, b in zip(shown, shown[1:])), shown
+        assert pg.evaluate("document.querySelector('#plan-progress').value") == 1.0
+        job = pg.evaluate("(async () => (await fetch('/api/jobs/' + wb.job)).json())()")
+        listed = pg.evaluate("Array.from(document.querySelectorAll('#plan-stages li')).map(li => [li.dataset.stage, Number(li.dataset.progress)])")
+        assert listed == [[h["stage"], h["progress"]] for h in job["history"]]
+        assert [s for s, _ in listed] == ["sampling", "candidate visibility", "selection", "exact selection", "verification",
+                                          "reachability", "ordering", "coverage map and footprints", "done"]
         pg.wait_for_timeout(300)
         after = _canvas_pixels(canvas)
         # Not blank: the mesh and frusta give real contrast, and the picture changed with the plan.
@@ -213,9 +222,12 @@ def test_unreachable_view_reason_on_hover_and_live_run(ws, browser):
         pg.wait_for_function("document.querySelectorAll('#live li').length === 1", timeout=10000)
         j.append({"event": "shot", "part": 2, "run": "live1", "region": 1, "file": "region_01.jpg"})
         pg.wait_for_function("document.querySelectorAll('#live li').length === 2", timeout=10000)
-        assert "region 1: shot region_01.jpg" in pg.inner_text("#live")
+        assert "region 1: region_01.jpg captured" in pg.inner_text("#live")
         j.append({"event": "run_end", "part": 2, "run": "live1"})
-        pg.wait_for_function("document.querySelectorAll('#live li').length === 3", timeout=10000)
+        # Not processed (no manifest.csv): the follow ends with the capture.
+        pg.wait_for_function("wb.live.done", timeout=10000)
+        assert pg.evaluate("wb.live.events") == ["run_start", "shot", "run_end"]
+        assert "not processed during the run" in pg.inner_text("#live")
     assert errors == []
 
 
@@ -282,4 +294,50 @@ def test_page_with_a_token(ws, browser):
         pg2.goto(f"{url}/?part=2")  # no token: the page loads, the API refuses
         pg2.wait_for_function("document.querySelector('#msg').classList.contains('error')", timeout=10000)
         assert "token" in pg2.inner_text("#msg")
+    assert errors == []
+
+
+def test_footprints_are_drawn_where_they_meet_a_curved_surface(ws, browser):
+    """A quarter of a cylinder's side (r = 80 mm): every drawn footprint rim lies on the mesh and on its view's cone."""
+    import trimesh
+
+    from imgpipe.ui.planjob import RIM_POINTS
+
+    errors: list = []
+    cyl = trimesh.creation.cylinder(radius=80.0, height=120.0, sections=96)
+    P.new_part(ws, 3, "cylinder")
+    M.save_mesh(ws, 3, "cyl.stl", cyl.export(file_type="stl"), P.file_etag(ws.part_toml(3)))
+    mesh = M.part_mesh(ws, 3).mesh
+    az = np.arctan2(mesh.triangles_center[:, 1], mesh.triangles_center[:, 0])
+    arc = np.flatnonzero((np.abs(mesh.face_normals[:, 2]) < 0.1) & (np.abs(az) < 0.8))
+    M.save_selection(ws, 3, {"faces": arc.tolist(), "exclude": []}, P.file_etag(ws.part_toml(3)))
+    cam = CameraModel()
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=3", errors)
+        pg.click("#plan")
+        pg.wait_for_function("wb.plan !== null", timeout=60000)
+        drawn = pg.evaluate("""wb.viewGroup.children.map(g => {
+            const fp = g.children.find(o => o.name === 'footprint');
+            return [g.userData.index, Array.from(fp.geometry.getAttribute('position').array)];
+        })""")
+        views = pg.evaluate("wb.plan.views")
+    assert len(drawn) == len(views) >= 2
+    for i, flat in drawn:
+        v = views[i]
+        Pv, Dv = np.array(v["position"]), np.array(v["direction"])
+        pts = np.array(flat, float).reshape(-1, 3)  # segment ends, pairwise
+        assert len(pts) >= RIM_POINTS  # at least half the rim's 64 segments are on the part
+        # On the surface: the distance to the mesh is the JSON's rounding (0.005 mm) and float32's.
+        assert trimesh.proximity.closest_point(mesh, pts)[1].max() < 0.02
+        # On the view's circle: every point is on its usable cone (half-angle atan(r / standoff)).
+        rel = pts - Pv
+        ang = np.arccos(np.clip(rel @ Dv / np.linalg.norm(rel, axis=1), -1, 1))
+        assert np.abs(ang - np.arctan(cam.tan_half_angle)).max() < 2e-4
+        # What the flat circle at the standoff would have drawn is well off this curved surface.
+        u = np.cross(Dv, [0.0, 0.0, 1.0] if abs(Dv[2]) < 0.9 else [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        w = np.cross(Dv, u)
+        a = np.linspace(0, 2 * np.pi, 32, endpoint=False)[:, None]
+        flat_ring = Pv + cam.focus_mm * Dv + cam.usable_radius_mm * (np.cos(a) * u + np.sin(a) * w)
+        assert trimesh.proximity.closest_point(mesh, flat_ring)[1].max() > 3.0
     assert errors == []

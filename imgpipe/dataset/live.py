@@ -4,10 +4,12 @@ Each saved shot goes to the shared worker pool (:mod:`imgpipe.dataset.pool`,
 one worker: the machine's other core renders or downloads the shots, and
 registering a shot takes less than a shot period, so no queue builds up).
 Verdicts go back to the engine, which journals a quarantined shot as
-rejected (and :class:`~imgpipe.capture.engine.Reshoot` re-takes it). When
-the run ends, the dataset's manifest.csv gets the worker's rows, the batch
-(:func:`imgpipe.dataset.process.process_run`) checks them and processes
-anything left, and the HTML report is written (:class:`ReportWriter`).
+rejected (and :class:`~imgpipe.capture.engine.Reshoot` re-takes it). Each
+result lands in the dataset's manifest.csv as it comes, before the engine
+hears of it (the file is rewritten atomically: the durable per-shot record the
+workbench follows, and what a batch after a crash reuses). When the run ends,
+the batch (:func:`imgpipe.dataset.process.process_run`) checks the rows and
+processes anything left, and the HTML report is written (:class:`ReportWriter`).
 
 Dependencies point one way: this module knows the capture engine's events;
 the engine knows nothing of processing.
@@ -23,11 +25,12 @@ from typing import Any, Callable, Optional, Sequence
 
 from imgpipe.capture.engine import CaptureEngine, Reshoot
 from imgpipe.capture.events import Event, Faulted, PassEnding, RunEnded, RunStarted, ShotSaved
-from imgpipe.config import Part
+from imgpipe.config import ConfigError, Part
 from imgpipe.dataset import process
 from imgpipe.dataset.pool import get_pool
 from imgpipe.dataset.records import ShotRecord, Status, read_dataset_manifest, write_dataset_manifest
 from imgpipe.dataset.report import write_report
+from imgpipe.imageio import OutputError
 from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace, output_name
 
 __all__ = ["ShotProcessor", "LiveProcessing", "ReportWriter", "attach"]
@@ -104,6 +107,8 @@ class LiveProcessing:
         self.results: dict[str, Any] = {}
         self.processed: Any = None
         self.processed_t: Optional[float] = None
+        self._earlier: Optional[dict[str, ShotRecord]] = None  # manifest.csv rows of earlier passes (resume)
+        self._save_failed = False
         engine.subscribe(self)
 
     def __call__(self, ev: Event) -> None:
@@ -139,6 +144,7 @@ class LiveProcessing:
 
     def _collect(self, *, block: bool) -> None:
         """Report the verdicts of finished jobs to the engine (with ``block``: wait for all)."""
+        landed = []
         for fut in [f for f in self.pending if block or f.done()]:
             region, attempt, file = self.pending.pop(fut)
             try:
@@ -147,7 +153,23 @@ class LiveProcessing:
                 self.engine.verdict(region, attempt, file, "error", f"{type(e).__name__}: {e}")
                 continue
             self.results[file] = result
+            landed.append((region, attempt, file, result))
+        if landed and self._own:
+            self._save()  # the durable record first, then the engine hears of it
+        for region, attempt, file, result in landed:
             self.engine.verdict(region, attempt, file, result.status.value, result.reason or None)
+
+    def _save(self) -> None:
+        """Rewrite manifest.csv with every result so far (beside the rows of earlier passes)."""
+        path = self.out_dir / DATASET_MANIFEST_NAME
+        try:
+            if self._earlier is None:
+                self._earlier = {r.file: r for r in read_dataset_manifest(path, missing_ok=True)}
+            write_dataset_manifest(path, {**self._earlier, **self.results}.values())
+        except (ConfigError, OutputError) as e:
+            if not self._save_failed:  # say it once; the end of the run writes the file again
+                self.engine.warn(f"results not saved as they come ({' '.join(str(e).split())}); manifest.csv is written when the run ends")
+            self._save_failed = True
 
     def _complete(self, manifest: Optional[dict]) -> Any:
         """Write the dataset's manifest.csv from the rows the worker produced, then let

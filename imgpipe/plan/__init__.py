@@ -13,7 +13,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import scipy.sparse as sp
@@ -226,6 +226,7 @@ def plan_mesh(
     select=None,
     exclude=None,
     exclude_unseen: bool = True,
+    progress: Callable[[str, float], None] | None = None,
 ) -> PlanResult:
     """Plan inspection views for a mesh.
 
@@ -243,6 +244,10 @@ def plan_mesh(
         the surface to inspect / to leave out; coverage is then measured over that surface only.
     exclude_unseen : leave out, and report apart, the faces no allowed view can see
         (``not inspectable from this pose``; cover only).
+    progress : called as ``progress(stage, fraction)`` when a stage starts (sampling, candidate
+        visibility, selection, exact selection, verification, reachability, ordering) and
+        ``("done", 1.0)`` at the end; ``fraction`` (0..1, never decreasing) is the typical share of
+        the time spent before it.
 
     Returns
     -------
@@ -252,6 +257,8 @@ def plan_mesh(
         raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
     notes: list[str] = []
     tm: dict[str, float] = {}
+    say = progress or (lambda stage, fraction: None)
+    say("sampling", 0.0)
     t0 = time.perf_counter()
     m, source = _as_mesh(mesh, units, notes)
     tm["load_s"] = time.perf_counter() - t0
@@ -291,12 +298,14 @@ def plan_mesh(
     info: dict[str, Any] = {}
     lab = patches(samples, angle_deg=params.patch_angle_deg)
     if method == "cover":
+        say("candidate visibility", 0.05)
         views, cov = plan_cover(
             samples, camera, scene, seed=seed, params=params, max_incidence_deg=max_incidence_deg, tree=tree, labels=lab,
-            surface=surface,
+            surface=surface, progress=lambda stage, f: say(stage, 0.05 + 0.75 * f),
         )
         info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected}
     else:
+        say("selection", 0.05)
         views, info = plan_thesis(samples if surface is None else samples.subset(target), camera, scene, seed=seed)
         cov = coverage_matrix(samples, views.positions, views.directions, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)
     tm["plan_s"] = time.perf_counter() - t
@@ -317,6 +326,7 @@ def plan_mesh(
     lb = float(target.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2)
     res = PlanResult(method, seed, camera, m, source, samples, lab, target, views, cov, frac, lb, notes, info, tm)
     res.surface, res.unseen_faces = surface, unseen
+    say("verification", 0.8)
     t = time.perf_counter()
     n_chk = VERIFY_DENSITY * (len(samples) if surface is None else int(surface[samples.faces].sum()))
     res.verified, _, res.verified_samples = fresh_coverage(
@@ -325,10 +335,12 @@ def plan_mesh(
     )
     tm["verify_s"] = time.perf_counter() - t
     if reach is not None:
+        say("reachability", 0.85)
         t = time.perf_counter()
         res.reach = check_reach(views.positions, views.directions, reach, part_points_mm=samples.points)
         tm["reach_s"] = time.perf_counter() - t
     if order and res.n_views:
+        say("ordering", 0.9)
         t = time.perf_counter()
         if res.reach is not None:
             ok = np.flatnonzero([r.reachable for r in res.reach])
@@ -365,6 +377,7 @@ def plan_mesh(
         else:
             res.order = order_views(views.positions)
         tm["order_s"] = time.perf_counter() - t
+    say("done", 1.0)
     return res
 
 

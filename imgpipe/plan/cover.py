@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -919,6 +920,7 @@ def plan_cover(
     tree: cKDTree | None = None,
     labels: np.ndarray | None = None,
     surface: np.ndarray | None = None,
+    progress: Callable[[str, float], None] | None = None,
 ) -> tuple[ViewSet, sp.csr_matrix]:
     """Plan views that cover the inspectable samples.
 
@@ -927,7 +929,8 @@ def plan_cover(
     ``params.target_coverage`` of the coverable samples is reached, then
     pruned; the smallest plan wins.
 
-    ``surface``: (faces,) bool, the faces to inspect (default all).
+    ``surface``: (faces,) bool, the faces to inspect (default all). ``progress(stage, fraction)``:
+    called as selection and its exact solve start (fraction of this call's typical time, 0..1).
 
     Returns the chosen views and their coverage matrix (views x samples); ``views.seen``
     marks the samples some candidate covers.
@@ -963,6 +966,8 @@ def plan_cover(
             break
         cov = sp.vstack([cov, covm(tp, td)]).tocsr()
         pos, dirs, src = np.vstack([pos, tp]), np.vstack([dirs, td]), np.concatenate([src, ts])
+    if progress is not None:
+        progress("selection", 0.1)
     coverable = target & (np.asarray(cov.sum(axis=0)).ravel() > 0)
     need = int(math.ceil(params.target_coverage * target.sum()))
     need = min(need, int(coverable.sum()))
@@ -1045,6 +1050,8 @@ def plan_cover(
     S = np.concatenate([q[2] for q in pool])
     C = sp.vstack([q[3] for q in pool]).tocsr()
     rows = np.asarray(best, dtype=np.int64)
+    if progress is not None:
+        progress("exact selection", 0.3)
     rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, tried_rows or [rows],
                                         target, coverable, surface, tree)
     views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=rejected[0],

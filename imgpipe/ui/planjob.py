@@ -1,9 +1,10 @@
 """Planning from the workbench: the planner on a part's selected surfaces, as a background job.
 
 Each job runs :func:`imgpipe.plan.plan_mesh` in a worker thread and reports
-its stage and progress; its result is kept in memory so the page can show it
-and the user can write its regions into part.toml
-(:func:`imgpipe.plan.regions.write_part_regions`).
+the planner's stages and progress (its ``progress`` callback); its result is
+kept in memory so the page can show it and the user can write its regions
+into part.toml (:func:`imgpipe.plan.regions.write_part_regions`).
+:func:`footprint_rims` puts each view's footprint circle on the surface.
 """
 
 from __future__ import annotations
@@ -26,11 +27,17 @@ from imgpipe.ui.meshes import part_mesh, read_selection
 from imgpipe.ui.parts import NotFound, UIError, conditional_edit, file_etag
 from imgpipe.workspace import Workspace
 
-__all__ = ["PlanOptions", "Job", "Jobs", "plan_selection", "result_view", "write_regions"]
+__all__ = ["PlanOptions", "Job", "Jobs", "plan_selection", "footprint_rims", "result_view", "write_regions"]
 
 #: Camera optical centre in the tool0 frame when cell.toml sets no [motion] tcp_offset (m, rad);
 #: the same default as ``imgpipe plan --tool``.
 DEFAULT_TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
+
+#: Points on each drawn footprint rim.
+RIM_POINTS = 64
+
+#: Share of a job's progress that is the planner's; the rest is making the page's view of the result.
+PLANNER_SHARE = 0.95
 
 
 @dataclass(frozen=True)
@@ -98,6 +105,14 @@ class Job:
     mesh_key: Any = None
     #: The part pose used for reachability when it came from cell.toml (written to part.toml with the regions).
     cell_pose: Optional[tuple] = None
+    #: Every stage as it started: ``{"stage", "progress", "t_s"}`` (s since the job started).
+    history: list = field(default_factory=list)
+
+    def advance(self, stage: str, progress: float) -> None:
+        """Enter ``stage`` at ``progress`` (0..1; never goes back)."""
+        self.progress = max(self.progress, min(float(progress), 1.0))
+        self.stage = stage
+        self.history.append({"stage": stage, "progress": round(self.progress, 3), "t_s": round(time.monotonic() - self.started, 3)})
 
     def status(self) -> dict[str, Any]:
         return {
@@ -108,6 +123,7 @@ class Job:
             "progress": round(self.progress, 3),
             "elapsed_s": round(time.monotonic() - self.started, 2),
             "error": self.error,
+            "history": list(self.history),
         }
 
 
@@ -151,16 +167,22 @@ class Jobs:
         return job
 
     def _run(self, job: Job, mesh: trimesh.Trimesh, faces: np.ndarray, opt: PlanOptions, reach: Optional[ReachConfig]) -> None:
-        job.state, job.stage, job.progress = "running", "planning views", 0.1
+        job.state = "running"
+
+        def planner(stage: str, f: float) -> None:
+            if stage != "done":  # the job is done only when the page's view of the plan is made
+                job.advance(stage, PLANNER_SHARE * f)
+
         try:
             res = plan_selection(
                 mesh, faces, camera=CameraModel(), seed=opt.seed, area_per_sample_mm2=opt.sample_area_mm2,
-                params=CoverParams(max_views=opt.max_views), reach=reach,
+                params=CoverParams(max_views=opt.max_views), reach=reach, progress=planner,
             )
-            job.stage, job.progress = "coverage map", 0.9
+            job.advance("coverage map and footprints", PLANNER_SHARE)
             job.result = res
             job.view = result_view(res, mesh, faces)
-            job.stage, job.progress, job.state = "done", 1.0, "done"
+            job.advance("done", 1.0)
+            job.state = "done"
         except (UIError, MeshError, ValueError) as e:
             job.error, job.state, job.stage = " ".join(str(e).split()), "failed", "failed"
         except Exception as e:  # a planner bug must still end the job with a reason
@@ -173,10 +195,42 @@ def _r(a: np.ndarray, nd: int = 2) -> list:
     return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
 
 
+def footprint_rims(mesh: trimesh.Trimesh, positions: np.ndarray, directions: np.ndarray, tan_half_angle: float,
+                   *, n: int = RIM_POINTS) -> np.ndarray:
+    """Where each view's usable footprint circle meets the surface: (views, n, 3), mesh frame, mm.
+
+    The footprint is the usable cone (half-angle ``atan(tan_half_angle)``, the
+    planner's :attr:`CameraModel.tan_half_angle`) from the camera centre
+    ``positions[i]`` along the unit ``directions[i]``; rim point k is the first
+    hit of the ray at azimuth ``2 pi k / n`` around the axis with the mesh
+    (trimesh's ray engine: embree when installed). NaN where that ray misses
+    the part (the rim runs off its edge).
+    """
+    P = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    D = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    D = D / np.linalg.norm(D, axis=1, keepdims=True)
+    # Any orthonormal (u, v) across each axis: the circle has no preferred start.
+    a = np.where(np.abs(D[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(D, a)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(D, u)
+    ang = 2 * np.pi * np.arange(n) / n
+    rays = D[:, None, :] + tan_half_angle * (np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * v[:, None, :])
+    rays = (rays / np.linalg.norm(rays, axis=2, keepdims=True)).reshape(-1, 3)
+    origins = np.repeat(P, n, axis=0)
+    out = np.full((len(P) * n, 3), np.nan)
+    if len(origins):
+        _, idx, loc = mesh.ray.intersects_id(origins, rays, multiple_hits=False, return_locations=True)
+        out[idx] = loc
+    return out.reshape(len(P), n, 3)
+
+
 def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> dict[str, Any]:
     """A plan as the page draws it (mesh frame, mm).
 
-    ``views``: position, unit direction, reachable and the reason; ``order``:
+    ``views``: position, unit direction, reachable and the reason, and
+    ``footprint``: :data:`RIM_POINTS` points of the footprint rim on the surface
+    (:func:`footprint_rims`; null where the rim runs off the part); ``order``:
     view indices in visiting order; ``samples``: points with how many
     reachable views cover each (0 = uncovered, -1 = not inspectable);
     ``coverage`` is the planner's, ``coverage_reachable`` that of the
@@ -197,6 +251,7 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> di
     if len(faces) and len(on):
         _, nn = cKDTree(res.samples.points[on]).query(mesh.triangles_center[faces])
         face_cov[faces] = cover[on[nn]]
+    rims = footprint_rims(mesh, res.views.positions, res.views.directions, cam.tan_half_angle)
     views = []
     for i in range(res.n_views):
         v: dict[str, Any] = {
@@ -205,6 +260,8 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> di
             "direction": _r(res.views.directions[i], 5),
             "reachable": True if reach is None else bool(reach[i].reachable),
             "reason": "" if reach is None or reach[i].reachable else str(reach[i].reason),
+            # The footprint rim on the surface; null where it runs off the part.
+            "footprint": [None if np.isnan(p[0]) else [round(float(x), 2) for x in p] for p in rims[i]],
         }
         views.append(v)
     return {

@@ -2,13 +2,18 @@
 
 A run's status counts come from its dataset ``manifest.csv`` once processed
 (ok, flagged, quarantined, failed, skipped), and from its capture journal
-before (shots, rejects, faults). A capture in progress is followed by tailing
-its ``journal.jsonl``: complete lines only, a torn last line waits for its end.
+before (shots, rejects, faults). A capture in progress is followed by
+:class:`RunFollow`: it tails the run's ``journal.jsonl`` (complete lines only,
+a torn last line waits for its end) for the shots as they are taken, and the
+dataset's ``manifest.csv`` (which live processing, ``imgpipe capture
+--process``, rewrites atomically as each result lands) for each shot's status.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any, Iterator, Optional
@@ -19,7 +24,7 @@ from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.ui.parts import NotFound, UIError
 from imgpipe.workspace import DATASET_MANIFEST_NAME, JOURNAL_NAME, Workspace, check_run_name
 
-__all__ = ["list_runs", "run_dir", "report_path", "JournalTail"]
+__all__ = ["list_runs", "run_dir", "report_path", "JournalTail", "ManifestTail", "RunFollow"]
 
 def _check_part(ws: Workspace, part_id: int) -> None:
     if not ws.part_toml(part_id).is_file():
@@ -137,3 +142,110 @@ class JournalTail:
 
     def ended(self, rec: Optional[dict[str, Any]]) -> bool:
         return bool(rec) and rec.get("event") == "run_end"
+
+
+class ManifestTail:
+    """Rows of a processed run's ``manifest.csv`` that are new or changed since the last :meth:`poll`.
+
+    The file is replaced atomically on every write, so it is read again
+    whenever its inode, size or mtime changes. A row is ``{file, region,
+    status, reason, output}`` (:meth:`ShotRecord.to_json`'s values).
+    """
+
+    KEYS = ("file", "region", "status", "reason", "output")
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._stamp: Optional[tuple[int, int, int]] = None
+        self._rows: dict[str, dict[str, Any]] = {}
+        #: The last read's problem (a damaged manifest.csv), "" when it read.
+        self.error = ""
+
+    @property
+    def exists(self) -> bool:
+        return self._stamp is not None
+
+    @property
+    def rows(self) -> dict[str, dict[str, Any]]:
+        """Every row seen, by shot file name (the latest version of each)."""
+        return dict(self._rows)
+
+    def poll(self) -> list[dict[str, Any]]:
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            return []
+        stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
+        if stamp == self._stamp:
+            return []
+        self._stamp = stamp
+        try:
+            records = read_dataset_manifest(self.path)
+        except ConfigError as e:
+            self.error = " ".join(str(e).split())
+            return []
+        self.error = ""
+        out = []
+        for rec in records:
+            j = rec.to_json()
+            row = {k: j[k] for k in self.KEYS}
+            if self._rows.get(rec.file) != row:
+                self._rows[rec.file] = row
+                out.append(row)
+        return out
+
+
+class RunFollow:
+    """A capture run as a follower sees it: journal records as they are written, then each shot's
+    processing result as it lands in the dataset's manifest.csv.
+
+    :meth:`poll` returns ``(kind, data)`` pairs, ``kind`` "record" (a journal
+    line) or "result" (a manifest.csv row, :class:`ManifestTail`); the journal
+    is read first, so a shot's record always comes before its result.
+    :attr:`done` is set (with :attr:`why`) once the run has ended (its journal's
+    last record is run_end: a resumed run goes on after an earlier one) and its
+    processing is over: no manifest.csv when it ended (not processed live), or
+    a report.html written after the run ended (live processing writes it last),
+    or manifest.csv unchanged for ``quiet_s`` seconds after the end.
+    """
+
+    def __init__(self, ws: Workspace, part_id: int, run: str, *, quiet_s: float = 10.0):
+        self.journal = JournalTail(run_dir(ws, part_id, run))
+        out = ws.dataset_dir(part_id, run)
+        self.results = ManifestTail(out / DATASET_MANIFEST_NAME)
+        self.report = out / REPORT
+        self.quiet_s = quiet_s
+        self.done = False
+        self.why = ""
+        self._last: Optional[dict[str, Any]] = None
+        self._ended_at: Optional[float] = None
+        self._changed = time.monotonic()
+
+    def poll(self) -> list[tuple[str, dict[str, Any]]]:
+        out: list[tuple[str, dict[str, Any]]] = [("record", rec) for rec in self.journal.poll()]
+        if out:
+            self._last = out[-1][1]
+        ended = self.journal.ended(self._last)
+        rows = self.results.poll()
+        out += [("result", row) for row in rows]
+        now = time.monotonic()
+        if rows or (out and not ended):
+            self._changed = now
+        if not ended:
+            self._ended_at = None
+        elif self._ended_at is None:
+            self._ended_at = now
+            if not self.results.exists:
+                self.done, self.why = True, "not processed during the run"
+        if ended and not self.done:
+            if self._report_after_end():
+                self.done, self.why = True, "processed"
+            elif now - max(self._changed, self._ended_at) >= self.quiet_s:
+                self.done, self.why = True, f"no processing result for {self.quiet_s:g} s after the run ended"
+        return out
+
+    def _report_after_end(self) -> bool:
+        try:
+            return os.stat(self.report).st_mtime_ns >= os.stat(self.journal.path).st_mtime_ns
+        except FileNotFoundError:
+            return False

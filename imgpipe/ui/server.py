@@ -29,7 +29,7 @@ from imgpipe.imageio import OutputError
 from imgpipe.ui import meshes as M
 from imgpipe.ui import parts as P
 from imgpipe.ui.planjob import Jobs, PlanOptions, write_regions
-from imgpipe.ui.runs import JournalTail, list_runs, report_path, run_dir
+from imgpipe.ui.runs import RunFollow, list_runs, report_path
 from imgpipe.workspace import Workspace
 
 __all__ = ["ExtraMissing", "require_extra", "check_bind", "create_app", "serve", "background_server", "STATIC"]
@@ -239,19 +239,19 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     @app.get("/api/parts/{part_id}/runs/{run}/events")
     async def run_events(part_id: int, run: str, request: Request):
-        """Server-sent events: one ``record`` event per journal line, from the start; ``end`` after run_end."""
-        tail = JournalTail(run_dir(ws, part_id, run))
+        """Server-sent events from the start of the run: ``record`` per journal line, ``result`` per new or
+        changed manifest.csv row (a shot's processing status), ``end`` once the run and its processing are over."""
+        follow = await asyncio.to_thread(RunFollow, ws, part_id, run)
 
         async def stream():
             yield "retry: 2000\n\n"
             idle = 0.0
             while True:
-                ended = False
-                for rec in tail.poll():
-                    yield f"event: record\ndata: {json.dumps(rec, separators=(',', ':'))}\n\n"
-                    ended |= tail.ended(rec)
-                if ended:
-                    yield "event: end\ndata: {}\n\n"
+                for kind, data in await asyncio.to_thread(follow.poll):
+                    yield f"event: {kind}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n"
+                    idle = 0.0
+                if follow.done:
+                    yield f"event: end\ndata: {json.dumps({'why': follow.why})}\n\n"
                     return
                 if await request.is_disconnected():
                     return

@@ -234,7 +234,8 @@ async function loadMesh() {
   const n = geom.getAttribute('position').count / 3;
   geom.setAttribute('color', new THREE.BufferAttribute(new Float32Array(n * 9), 3));
   clearMesh();
-  partMesh = new THREE.Mesh(geom, new THREE.MeshLambertMaterial({ vertexColors: true, side: THREE.DoubleSide }));
+  // Pushed back in depth a little, so footprint rims drawn exactly on the surface stay in front of it.
+  partMesh = new THREE.Mesh(geom, new THREE.MeshLambertMaterial({ vertexColors: true, side: THREE.DoubleSide, polygonOffset: true, polygonOffsetFactor: 1, polygonOffsetUnits: 1 }));
   scene.add(partMesh);
   wb.mesh = partMesh;
   wb.faces = n;
@@ -372,12 +373,14 @@ function drawPlan(plan) {
     const fr = new THREE.LineSegments(new THREE.BufferGeometry().setFromPoints(pts), new THREE.LineBasicMaterial({ color, transparent: true, opacity: 0.4 }));
     fr.name = 'frustum';
     g.add(fr);
-    const ring = [];
-    for (let i = 0; i < 64; i++) {
-      const a = (i / 64) * 2 * Math.PI;
-      ring.push(new THREE.Vector3(Math.cos(a) * scale, Math.sin(a) * scale, plan.standoff_mm).applyQuaternion(q).add(P));
+    // The footprint rim where it meets the surface (ray cast by the server), broken where it runs off
+    // the part or jumps to another surface behind an edge.
+    const rim = [], fp = v.footprint;
+    for (let i = 0; i < fp.length; i++) {
+      const a = fp[i], b = fp[(i + 1) % fp.length];
+      if (a && b && Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]) < 0.5 * scale) rim.push(new THREE.Vector3(...a), new THREE.Vector3(...b));
     }
-    const circle = new THREE.LineLoop(new THREE.BufferGeometry().setFromPoints(ring), new THREE.LineBasicMaterial({ color: v.reachable ? 0x00897b : 0xd50000 }));
+    const circle = new THREE.LineSegments(new THREE.BufferGeometry().setFromPoints(rim), new THREE.LineBasicMaterial({ color: v.reachable ? 0x00897b : 0xd50000 }));
     circle.name = 'footprint';
     g.add(circle);
     const lab = label(order.has(v.index) ? String(order.get(v.index)) : '×' + v.index, v.reachable ? '#0d47a1' : '#d50000');
@@ -414,18 +417,39 @@ $('#plan').onclick = () => guarded(async () => {
   if ($('#max-views').value) opts.max_views = Number($('#max-views').value);
   const job = await api('POST', `/api/parts/${wb.part}/plan`, opts);
   wb.job = job.job;
+  wb.progressShown = [];
   const bar = $('#plan-progress');
   bar.hidden = false;
+  bar.value = 0;
   for (;;) {
     const st = await api('GET', `/api/jobs/${job.job}`);
-    bar.value = st.progress;
-    say(`planning: ${st.stage} (${st.elapsed_s} s)`);
+    showProgress(st);
     if (st.state === 'done') { drawPlan(st.plan); say(`planned in ${st.elapsed_s} s`); break; }
     if (st.state === 'failed') throw new Error(st.error);
-    await new Promise((r) => setTimeout(r, 250));
+    await new Promise((r) => setTimeout(r, 200));
   }
-  bar.hidden = true;
 });
+
+// The planner's stages as they started (each with the time it began) and the bar at the current one.
+function showProgress(st) {
+  const bar = $('#plan-progress');
+  bar.value = st.progress;
+  bar.title = `${st.stage}: ${Math.round(100 * st.progress)}%`;
+  wb.progressShown.push(st.progress);
+  const ol = $('#plan-stages');
+  ol.hidden = false;
+  ol.innerHTML = '';
+  st.history.forEach((h, i) => {
+    const li = document.createElement('li');
+    const next = st.history[i + 1];
+    li.textContent = `${h.stage} ${Math.round(100 * h.progress)}%` + (next ? ` (${(next.t_s - h.t_s).toFixed(2)} s)` : '');
+    li.dataset.stage = h.stage;
+    li.dataset.progress = h.progress;
+    li.className = next || st.state === 'done' ? 'done' : 'current';
+    ol.appendChild(li);
+  });
+  say(st.state === 'done' ? `planned in ${st.elapsed_s} s` : `planning: ${st.stage}, ${Math.round(100 * st.progress)}% (${st.elapsed_s} s)`);
+}
 
 $('#write-regions').onclick = () => guarded(async () => {
   const force = wb.state.regions.length > 0;
@@ -644,23 +668,75 @@ async function loadRuns() {
   }
 }
 
+// Following a run: each shot appears as the journal records it ("captured"), then takes its
+// processing status (ok, flagged, quarantined, failed, skipped, with the reason) as the result
+// lands in the dataset's manifest.csv. wb.live: file -> {region, status, reason, seen: [statuses]}.
 let source = null;
+const STATUS_TEXT = { captured: 'captured', ok: 'ok', flagged: 'flagged', quarantined: 'quarantined', failed: 'failed', skipped: 'skipped', rejected: 'rejected' };
+function shotRow(file, region) {
+  let s = wb.live.shots[file];
+  if (!s) {
+    const li = document.createElement('li');
+    li.dataset.file = file;
+    li.innerHTML = '<span class="where"></span> <b class="status"></b> <span class="reason"></span>';
+    $('#live').appendChild(li);
+    s = wb.live.shots[file] = { file, region, status: '', reason: '', seen: [], li };
+  }
+  if (region != null) s.region = region;
+  return s;
+}
+function setStatus(s, status, reason) {
+  s.status = status;
+  s.reason = reason || '';
+  s.seen.push(status);
+  s.li.className = 'shot ' + status;
+  s.li.dataset.status = status;
+  s.li.querySelector('.where').textContent = (s.region != null ? `region ${s.region}: ` : '') + s.file;
+  s.li.querySelector('.status').textContent = STATUS_TEXT[status] || status;
+  s.li.querySelector('.reason').textContent = s.reason;
+}
+function note(text, cls) {
+  const li = document.createElement('li');
+  li.textContent = text;
+  li.className = cls;
+  $('#live').appendChild(li);
+}
 function follow(run) {
   if (source) source.close();
-  const live = $('#live');
-  live.innerHTML = '';
+  wb.live = { run, shots: {}, ended: false, done: false, events: [] };
   source = new EventSource(withToken(`/api/parts/${wb.part}/runs/${encodeURIComponent(run)}/events`));
+  // Every (re)connect replays the run from its start: begin again with an empty list.
+  source.addEventListener('open', () => { $('#live').innerHTML = ''; wb.live.shots = {}; wb.live.events = []; });
   source.addEventListener('record', (ev) => {
     const rec = JSON.parse(ev.data);
-    if (!['shot', 'reject', 'fault', 'run_start', 'run_end'].includes(rec.event)) return;
-    const li = document.createElement('li');
-    li.textContent = rec.event === 'shot' ? `region ${rec.region}: shot ${rec.file || ''}` : rec.event === 'reject' ? `rejected ${rec.file}: ${rec.reason || ''}` : rec.event === 'fault' ? `fault: ${rec.message || rec.kind || ''}` : rec.event.replace('_', ' ');
-    li.className = rec.event;
-    live.appendChild(li);
+    wb.live.events.push(rec.event);
+    wb.live.ended = rec.event === 'run_end';
+    if (rec.event === 'shot') setStatus(shotRow(rec.file, rec.region), 'captured');
+    else if (rec.event === 'reject') {
+      // The shot service (a bad file, a wrong exposure) or processing (quarantined) rejected it.
+      const s = wb.live.shots[rec.file];
+      if (s) setStatus(s, s.status === 'captured' ? 'rejected' : s.status, s.status === 'captured' ? rec.reason : s.reason);
+      else note(`rejected ${rec.file || ''}: ${rec.reason || ''}`, 'reject');
+    } else if (rec.event === 'fault') note(`fault: ${rec.message || rec.kind || ''}`, 'fault');
+    else if (rec.event === 'run_start') note(`run ${rec.resume ? 'resumed' : 'started'}`, 'run_start');
+    else if (rec.event === 'run_end') note('capture ended' + (Object.keys(wb.live.shots).length ? '; finishing processing…' : ''), 'run_end');
   });
-  source.addEventListener('end', () => { source.close(); guarded(loadRuns); });
+  source.addEventListener('result', (ev) => {
+    const row = JSON.parse(ev.data);
+    wb.live.events.push('result');
+    setStatus(shotRow(row.file, row.region), row.status, row.reason);
+  });
+  source.addEventListener('end', (ev) => {
+    source.close();
+    wb.live.done = true;
+    const counts = {};
+    for (const s of Object.values(wb.live.shots)) counts[s.status] = (counts[s.status] || 0) + 1;
+    note(`done (${JSON.parse(ev.data).why}): ` + (Object.entries(counts).map(([k, v]) => `${v} ${k}`).join(', ') || 'no shots'), 'end');
+    guarded(loadRuns);
+  });
   say(`following run ${run}`);
 }
+$('#runs-refresh').onclick = () => guarded(loadRuns);
 
 // ------------------------------------------------------------------ tabs and start
 function showTab(name) {
