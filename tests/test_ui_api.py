@@ -335,7 +335,7 @@ def test_runs_list_and_live_events(client, ws):
         body = "".join(r.iter_text())
     events = sse_events(body)
     assert [(k, d.get("event")) for k, d in events] == [("record", "run_start"), ("record", "shot"), ("record", "run_end"), ("end", None)]
-    assert events[-1][1] == {"why": "not processed during the run"}
+    assert events[-1][1] == {"why": "not processed during the run", "counts": {}, "files": [], "manifest_error": ""}
 
 
 def test_excluded_faces_are_not_planned(client, ws):

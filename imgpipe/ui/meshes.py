@@ -183,12 +183,15 @@ def _adjacency(c: _MeshCache) -> Any:
 
 
 def warm_meshes(ws: Workspace) -> None:
-    """Read, check and index every part's mesh now (GLB, face adjacency), so the first page open is fast."""
+    """Read, check and index every part's mesh now (GLB, face adjacency, the ray engine that puts
+    footprints on the surface), so the first page open and the first plan are fast."""
     for pid in ws.parts():
         try:
             c = part_mesh(ws, pid)
             mesh_glb(ws, pid)
             _adjacency(c)
+            # One ray as planjob.footprint_rims casts them: builds (and keeps) the BVH and the triangle caches.
+            c.mesh.ray.intersects_id(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), multiple_hits=False, return_locations=True)
         except UIError:
             continue  # no mesh, or a bad one: the page reports it when the part is opened
 

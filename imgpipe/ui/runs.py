@@ -158,6 +158,8 @@ class ManifestTail:
         self.path = Path(path)
         self._stamp: Optional[tuple[int, int, int]] = None
         self._rows: dict[str, dict[str, Any]] = {}
+        #: The files the last read listed, in file order.
+        self.current: list[str] = []
         #: The last read's problem (a damaged manifest.csv), "" when it read.
         self.error = ""
 
@@ -185,6 +187,7 @@ class ManifestTail:
             self.error = " ".join(str(e).split())
             return []
         self.error = ""
+        self.current = [rec.file for rec in records]
         out = []
         for rec in records:
             j = rec.to_json()
@@ -243,6 +246,14 @@ class RunFollow:
             elif now - max(self._changed, self._ended_at) >= self.quiet_s:
                 self.done, self.why = True, f"no processing result for {self.quiet_s:g} s after the run ended"
         return out
+
+    def summary(self) -> dict[str, Any]:
+        """The end: why, the status counts of manifest.csv as it now is, and the files it lists
+        (a shot re-taken since is not among them)."""
+        rows = self.results.rows
+        counts = Counter(rows[f]["status"] for f in self.results.current)
+        return {"why": self.why, "counts": dict(sorted(counts.items())), "files": list(self.results.current),
+                "manifest_error": self.results.error}
 
     def _report_after_end(self) -> bool:
         try:

@@ -251,7 +251,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
                     yield f"event: {kind}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n"
                     idle = 0.0
                 if follow.done:
-                    yield f"event: end\ndata: {json.dumps({'why': follow.why})}\n\n"
+                    yield f"event: end\ndata: {json.dumps(follow.summary(), separators=(',', ':'))}\n\n"
                     return
                 if await request.is_disconnected():
                     return

@@ -693,7 +693,11 @@ function setStatus(s, status, reason) {
   s.li.dataset.status = status;
   s.li.querySelector('.where').textContent = (s.region != null ? `region ${s.region}: ` : '') + s.file;
   s.li.querySelector('.status').textContent = STATUS_TEXT[status] || status;
-  s.li.querySelector('.reason').textContent = s.reason;
+  // Reasons start with the shot's path ("/.../region_02.jpg: registration rejected: ..."): the list shows what
+  // follows it, the tooltip all of it.
+  const cut = s.reason.indexOf(s.file + ': ');
+  s.li.querySelector('.reason').textContent = cut >= 0 ? s.reason.slice(cut + s.file.length + 2) : s.reason;
+  s.li.title = s.reason;
 }
 function note(text, cls) {
   const li = document.createElement('li');
@@ -728,10 +732,17 @@ function follow(run) {
   });
   source.addEventListener('end', (ev) => {
     source.close();
+    const end = wb.live.end = JSON.parse(ev.data);
     wb.live.done = true;
-    const counts = {};
-    for (const s of Object.values(wb.live.shots)) counts[s.status] = (counts[s.status] || 0) + 1;
-    note(`done (${JSON.parse(ev.data).why}): ` + (Object.entries(counts).map(([k, v]) => `${v} ${k}`).join(', ') || 'no shots'), 'end');
+    if (end.files.length) {
+      // A shot the dataset does not list (re-shot since) stays as it was processed, marked so.
+      const kept = new Set(end.files);
+      for (const s of Object.values(wb.live.shots)) {
+        if (!kept.has(s.file) && s.status !== 'captured') { s.li.classList.add('superseded'); s.li.querySelector('.status').textContent += ' (re-shot)'; }
+      }
+    }
+    const counts = Object.entries(end.counts).map(([k, v]) => `${v} ${k}`).join(', ');
+    note(`done (${end.why})` + (counts ? `: manifest.csv ${counts}` : '') + (end.manifest_error ? `; ${end.manifest_error}` : ''), 'end');
     guarded(loadRuns);
   });
   say(`following run ${run}`);
