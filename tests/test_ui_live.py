@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 
 pytest.importorskip("fastapi")
 
-from test_ui_api import client, make_workspace, sse_events, ws  # noqa: E402,F401  (fixtures)
+from test_ui_api import client, sse_events, ws  # noqa: E402,F401  (fixtures)
 
 from imgpipe import demo  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
@@ -29,7 +29,7 @@ from imgpipe.capture.journal import Journal  # noqa: E402
 from imgpipe.capture.shots import ShotService  # noqa: E402
 from imgpipe.camera.sim import SimCamera  # noqa: E402
 from imgpipe.cli import app  # noqa: E402
-from imgpipe.config import edit_toml, load_workspace_cell  # noqa: E402
+from imgpipe.config import load_workspace_cell  # noqa: E402
 from imgpipe.dataset import live as live_processing  # noqa: E402
 from imgpipe.dataset.records import ShotRecord, Status, read_dataset_manifest, write_dataset_manifest  # noqa: E402
 from imgpipe.robot.sim import SimRobot  # noqa: E402
@@ -148,8 +148,6 @@ def test_page_follows_a_capture_with_live_processing(tmp_path):
     assert r.exit_code == 0, r.output
     # Region 2's calibration image is region 3's: none of its shots can register (quarantined, re-shot once, again).
     shutil.copy(ws.part_dir(1) / "region_03.jpg", ws.part_dir(1) / "region_02.jpg")
-    with edit_toml(ws.cell_toml) as doc:
-        doc["sim_camera"]["delay_s"] = 0.2  # a little time between shots, as a real camera takes
     cell = load_workspace_cell(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="live1")
     robot = SimRobot(cell.sim_robot)
