@@ -365,6 +365,11 @@ def test_run_counts_from_the_manifest_and_the_report_link(client, ws):
     assert run["run"] == "r2" and run["status"] == {"ok": 2, "quarantined": 1} and run["report"] is True
     r = client.get("/api/parts/2/runs/r2/report")
     assert r.status_code == 200 and "report r2" in r.text
+    from imgpipe.workspace import set_latest
+
+    set_latest(ws.capture_dir(2), "r2")
+    r = client.get("/api/parts/2/runs/latest/report")
+    assert r.status_code == 200 and "report r2" in r.text
 
 
 def test_plan_options_are_checked(client, ws):

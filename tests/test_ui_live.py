@@ -35,6 +35,7 @@ from imgpipe.dataset.records import ShotRecord, Status, read_dataset_manifest, w
 from imgpipe.robot.sim import SimRobot  # noqa: E402
 from imgpipe.ui.runs import RunFollow  # noqa: E402
 from imgpipe.ui.server import background_server  # noqa: E402
+from imgpipe.workspace import set_latest  # noqa: E402
 
 REJECTED = "registration rejected: too few inliers"
 
@@ -76,6 +77,11 @@ def test_follow_gives_each_shot_then_its_status_and_ends_when_processing_is_over
     assert f.poll() == [("result", _row("region_01.jpg", 1, "flagged", "sharpness 0.41 < 0.5"))] and not f.done
     (man.parent / "report.html").write_text("this run")
     assert f.poll() == [] and f.done and f.why == "processed"
+    # "latest" is the run it points at, for the journal and the dataset alike.
+    set_latest(ws.capture_dir(2), "r1")
+    g = RunFollow(ws, 2, "latest")
+    g.poll()
+    assert g.done and g.results.rows == f.results.rows
 
 
 def test_follow_of_a_resumed_run_goes_on_past_the_first_end_and_ends_quietly_without_a_report(ws):

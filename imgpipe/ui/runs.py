@@ -44,8 +44,7 @@ def run_dir(ws: Workspace, part_id: int, run: str) -> Path:
 
 
 def report_path(ws: Workspace, part_id: int, run: str) -> Path:
-    run_dir(ws, part_id, run)
-    p = ws.dataset_dir(part_id, run) / REPORT
+    p = ws.dataset_dir(part_id, run_dir(ws, part_id, run).name) / REPORT  # the name "latest" resolved
     if not p.is_file():
         raise NotFound(f"run {run}: no report yet (imgpipe process {ws.run(part_id, run).capture_dir}/ writes it)")
     return p
@@ -213,8 +212,9 @@ class RunFollow:
     """
 
     def __init__(self, ws: Workspace, part_id: int, run: str, *, quiet_s: float = 10.0):
-        self.journal = JournalTail(run_dir(ws, part_id, run))
-        out = ws.dataset_dir(part_id, run)
+        d = run_dir(ws, part_id, run)
+        self.journal = JournalTail(d)
+        out = ws.dataset_dir(part_id, d.name)  # the name "latest" resolved
         self.results = ManifestTail(out / DATASET_MANIFEST_NAME)
         self.report = out / REPORT
         self.quiet_s = quiet_s
