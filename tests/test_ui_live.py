@@ -99,7 +99,7 @@ def test_follow_of_a_resumed_run_goes_on_past_the_first_end_and_ends_quietly_wit
     assert not f.done
     time.sleep(0.4)
     f.poll()
-    assert f.done and "no processing result for 0.3 s" in f.why
+    assert f.done and f.why == "manifest.csv unchanged for 0.3 s after the run ended"
 
 
 def test_events_stream_carries_results(client, ws):

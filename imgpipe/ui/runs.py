@@ -244,7 +244,7 @@ class RunFollow:
             if self._report_after_end():
                 self.done, self.why = True, "processed"
             elif now - max(self._changed, self._ended_at) >= self.quiet_s:
-                self.done, self.why = True, f"no processing result for {self.quiet_s:g} s after the run ended"
+                self.done, self.why = True, f"manifest.csv unchanged for {self.quiet_s:g} s after the run ended"
         return out
 
     def summary(self) -> dict[str, Any]:
