@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import tomllib
 from pathlib import Path
 from typing import List, Optional
 
@@ -10,14 +11,10 @@ import typer
 
 from rich.markup import escape
 
-from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, console, workspace
-from imgpipe.cli._common import fail as _fail
-from imgpipe.config import load_workspace_cell
-
-
-def fail(message: str, code: int = 2):
-    # Messages name TOML tables like [part.pose]: keep rich from reading them as markup.
-    return _fail(escape(message), code)
+from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, console, fail, workspace
+from imgpipe.config import ConfigError, load_workspace_cell, read_part_plan_keys, read_part_pose
+from imgpipe.imageio import OutputError, atomic_write_bytes
+from imgpipe.plan_choices import Method, Units
 
 _CAMERA_KEYS = {
     "focal": "focal_mm",
@@ -44,7 +41,7 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
 
 
 def _camera(spec: Optional[str]):
-    from imgpipe.plan import CameraModel
+    from imgpipe.plan import CameraModel  # late, as in plan_cmd: imgpipe.plan loads trimesh
 
     if not spec:
         return CameraModel()
@@ -79,8 +76,6 @@ DEFAULT_TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
 
 def _part_pose(cell, cell_toml: Path, toml_path: Optional[Path], cli: Optional[str]) -> tuple[Optional[tuple], str]:
     """The part pose for reachability and where it came from: --part-pose, part.toml, cell.toml."""
-    from imgpipe.config import read_part_pose
-
     if cli:
         v = _floats(cli, 6, "--part-pose")
         return (v[:3], v[3:]), "--part-pose"
@@ -101,9 +96,9 @@ def plan_cmd(
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the plan as JSON here (deterministic for a seed)."),
     part: Optional[int] = typer.Option(None, "--part", min=1, help="Write the reachable views as region tables into calibration/part_N/part.toml."),
     force: bool = typer.Option(False, "--force", help="With --part: replace existing region tables."),
-    method: str = typer.Option("cover", "--method", help="cover (default) or thesis (the K-means baseline)."),
+    method: Method = typer.Option(Method.cover, "--method", help="cover (lattices + exact set cover) or thesis (the K-means baseline)."),
     seed: int = typer.Option(0, "--seed", help="Seed for sampling, candidates and K-means."),
-    units: str = typer.Option("mm", "--units", help="Mesh file units: mm, cm, m, um, in."),
+    units: Units = typer.Option(Units.mm, "--units", help="Mesh file units."),
     sample_area: float = typer.Option(100.0, "--sample-area", min=1.0, help="Surface area per coverage sample, mm^2."),
     target: float = typer.Option(0.995, "--target-coverage", min=0.0, max=1.0, help="cover: stop adding views at this coverage."),
     max_views: Optional[int] = typer.Option(None, "--max-views", min=1, help="cover: a view budget; maximise coverage with at most N views."),
@@ -139,12 +134,11 @@ def plan_cmd(
     and, with a part pose, UR5e reachability and the visiting order. Exit 0
     ok, 1 when the verified coverage (fresh samples 4x denser) is below 99% or views are unreachable, 2 bad input.
     """
-    from imgpipe.config import ConfigError, read_part_plan_keys
-    from imgpipe.imageio import OutputError
-    from imgpipe.plan import METHODS, Box, CoverParams, MeshError, Plane, ReachConfig, plan_mesh
+    # Late: imgpipe.plan loads trimesh and scipy (most of a plan's start-up); other commands do without.
+    from imgpipe.plan import Box, CoverParams, MeshError, Plane, ReachConfig, plan_mesh
+    from imgpipe.plan.figure import draw_plan
+    from imgpipe.plan.regions import write_part_regions
 
-    if method not in METHODS:
-        raise fail(f"--method: {method!r}; expected one of {', '.join(METHODS)}")
     cam = _camera(camera)
     tbl = None
     if table:
@@ -181,8 +175,6 @@ def plan_cmd(
             "or set [part.pose] in part.toml or [part_pose] in cell.toml (and do not pass --no-reach)"
         )
     if part is not None and toml_path.is_file() and not force:
-        import tomllib
-
         try:
             n_reg = len(tomllib.loads(toml_path.read_text(encoding="utf-8")).get("region", []))
         except (OSError, tomllib.TOMLDecodeError) as e:
@@ -191,7 +183,7 @@ def plan_cmd(
             raise fail(f"{toml_path}: already has {n_reg} [[region]] table(s); pass --force to replace them")
     try:
         res = plan_mesh(
-            mesh, method=method, camera=cam, seed=seed, units=units, area_per_sample_mm2=sample_area, table=tbl,
+            mesh, method=method.value, camera=cam, seed=seed, units=units.value, area_per_sample_mm2=sample_area, table=tbl,
             fixtures=tuple(boxes), clearance_mm=clearance, select=select, exclude=exclude, params=CoverParams(
                 target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy", time_limit_s=max(time_limit, 1e-3)
             ), reach=reach,
@@ -257,18 +249,12 @@ def plan_cmd(
         problem |= bool(blocked)
     try:
         if json_out is not None:
-            from imgpipe.imageio import atomic_write_bytes
-
             atomic_write_bytes(json_out, res.to_json().encode("utf-8"))
             console.print(f"wrote {json_out}")
         if figure is not None:
-            from imgpipe.plan.figure import draw_plan
-
             draw_plan(res, figure)
             console.print(f"wrote {figure}")
         if part is not None:
-            from imgpipe.plan.regions import write_part_regions
-
             # The pose the TCP poses were computed with goes into part.toml unless it came from there.
             info = write_part_regions(res, toml_path, part, force=force, pose=None if pose_from == str(toml_path) else pose, mesh_file=mesh)
             if info.get("created"):

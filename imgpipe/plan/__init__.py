@@ -36,6 +36,7 @@ from imgpipe.plan.sample import Samples, poisson_disk
 from imgpipe.plan.surface import SelectionError, parse_faces, read_faces, read_selection, surface_faces
 from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.verify import fresh_coverage
+from imgpipe.plan_choices import METHODS
 
 __all__ = [
     "plan_mesh",
@@ -53,8 +54,6 @@ __all__ = [
     "load_mesh",
     "METHODS",
 ]
-
-METHODS = ("cover", "thesis")
 
 #: The independent check uses this many times as many samples as the planning samples.
 VERIFY_DENSITY = 4

@@ -17,10 +17,9 @@ import scipy.sparse as sp
 import trimesh
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["MeshError", "LoadedMesh", "load_mesh", "check_mesh", "UNITS", "plausible_size"]
+from imgpipe.plan_choices import UNITS
 
-#: Length of one unit in mm.
-UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "um": 0.001, "in": 25.4}
+__all__ = ["MeshError", "LoadedMesh", "load_mesh", "check_mesh", "UNITS", "plausible_size"]
 
 #: Largest extent a part may have, mm: smaller suggests metres, larger micrometres.
 SIZE_RANGE_MM = (5.0, 5000.0)

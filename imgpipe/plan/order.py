@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["OrderResult", "trapezoid_time", "cost_matrix", "nearest_neighbour", "two_opt", "two_opt_closed", "path_cost",
+__all__ = ["OrderResult", "trapezoid_time", "cost_matrix", "nearest_neighbour", "two_opt", "path_cost",
            "order_views", "choose_branches", "route_stats", "order_branches"]
 
 
@@ -48,27 +48,60 @@ def nearest_neighbour(c: np.ndarray, start: int = 0) -> np.ndarray:
     return np.asarray(out, dtype=np.int64)
 
 
-def two_opt(c: np.ndarray, order: np.ndarray, max_passes: int = 50) -> np.ndarray:
-    """Improve an open path by segment reversals (first index fixed) until no reversal helps."""
+#: Most gains two_opt evaluates at once (block rows x n; memory ~ 5 x 8 bytes each).
+_GAIN_BLOCK = 1_000_000
+
+
+def _gains(c: np.ndarray, p: np.ndarray, rows: np.ndarray, j0: int, closed: bool) -> np.ndarray:
+    """(len(rows), n - j0): the change of cost when p[i+1..j] is reversed, i in ``rows``, j >= j0
+    (inf where j < i + 2)."""
+    n = len(p)
+    a, b = p[rows][:, None], p[rows + 1][:, None]
+    cols = np.arange(j0, n)
+    cj, nx = p[cols][None, :], p[(cols + 1) % n][None, :]
+    # Reversing p[i+1..j] swaps edges (a, b), (cj, nx) for (a, cj), (b, nx). The sums keep
+    # each mode's historical grouping: rounding breaks ties, and plans stay byte-identical.
+    if closed:
+        gain = c[a, cj] + c[b, nx] - c[a, b] - c[cj, nx]
+    else:
+        t_old, t_new = c[cj, nx], c[b, nx]
+        t_old[:, -1] = t_new[:, -1] = 0.0  # the open path's last node has no edge onward
+        gain = (c[a, cj] + t_new) - (c[a, b] + t_old)
+    gain[cols[None, :] < rows[:, None] + 2] = np.inf
+    return gain
+
+
+def two_opt(c: np.ndarray, order: np.ndarray, *, closed: bool = False, max_passes: int = 50) -> np.ndarray:
+    """Improve a path by segment reversals (``order[0]`` stays first) until no reversal helps.
+
+    ``c``: (n, n) move costs between the nodes. ``closed``: the tour returns to ``order[0]``
+    (its last edge counts); else an open path (it ends at whichever node comes last).
+    Each pass visits i = 0, 1, ... and reverses p[i+1..j] for the best j (ties: the lowest)
+    when that gains; deterministic.
+    """
     p = order.copy()
     n = len(p)
     if n < 4:
         return p
+    cap = max(1, _GAIN_BLOCK // n)
     for _ in range(max_passes):
         improved = False
-        for i in range(0, n - 2):
-            a, b = p[i], p[i + 1]
-            j = np.arange(i + 2, n)
-            cj = p[j]
-            nxt = np.where(j + 1 < n, p[np.minimum(j + 1, n - 1)], -1)
-            old = c[a, b] + np.where(nxt >= 0, c[cj, np.maximum(nxt, 0)], 0.0)
-            new = c[a, cj] + np.where(nxt >= 0, c[b, np.maximum(nxt, 0)], 0.0)
-            gain = new - old
-            k = int(np.argmin(gain))
-            if gain[k] < -1e-9:
-                jj = j[k]
-                p[i + 1 : jj + 1] = p[i + 1 : jj + 1][::-1].copy()
-                improved = True
+        i, block = 0, 1
+        while i < n - 2:
+            # The gains of a block of rows at once: exactly the row-by-row scan up to the first row
+            # whose best reversal gains. The block grows while none does and shrinks after one.
+            rows = np.arange(i, min(n - 2, i + block))
+            gain = _gains(c, p, rows, i + 2, closed)
+            k = gain.argmin(axis=1)
+            hit = np.flatnonzero(gain[np.arange(len(rows)), k] < -1e-9)
+            if len(hit) == 0:
+                i, block = int(rows[-1]) + 1, min(cap, 2 * block)
+                continue
+            r = int(hit[0])
+            i, jj = int(rows[r]), i + 2 + int(k[r])
+            p[i + 1 : jj + 1] = p[i + 1 : jj + 1][::-1].copy()
+            improved = True
+            i, block = i + 1, max(1, block // 2)
         if not improved:
             break
     return p
@@ -144,29 +177,6 @@ def order_views(
     return OrderResult(best, metric, path_cost(d, best), cycle(best), path_cost(d, zs), cycle(zs))
 
 
-def two_opt_closed(c: np.ndarray, order: np.ndarray, max_passes: int = 50) -> np.ndarray:
-    """2-opt on a closed tour (``order[0]`` stays first; the tour returns to it)."""
-    p = order.copy()
-    n = len(p)
-    if n < 4:
-        return p
-    for _ in range(max_passes):
-        improved = False
-        for i in range(0, n - 2):
-            a, b = p[i], p[i + 1]
-            j = np.arange(i + 2, n)
-            cj, nx = p[j], p[(j + 1) % n]
-            gain = c[a, cj] + c[b, nx] - c[a, b] - c[cj, nx]
-            k = int(np.argmin(gain))
-            if gain[k] < -1e-9:
-                jj = j[k]
-                p[i + 1 : jj + 1] = p[i + 1 : jj + 1][::-1].copy()
-                improved = True
-        if not improved:
-            break
-    return p
-
-
 def _move_t(qa: np.ndarray, qb: np.ndarray, speed: float, accel: float) -> np.ndarray:
     """moveJ times between every state of qa (a, 6) and of qb (b, 6): (a, b) s."""
     return trapezoid_time(np.abs(qa[:, None, :] - qb[None, :, :]).max(axis=2), speed, accel)
@@ -231,7 +241,7 @@ def order_branches(
     for _ in range(rounds):
         q = np.vstack([np.asarray(home, float)[None]] + [states[i][pick[i]][None] for i in range(n)])
         c = trapezoid_time(cost_matrix(q, "joint"), speed, accel)
-        tour = two_opt_closed(c, np.r_[0, order + 1])
+        tour = two_opt(c, np.r_[0, order + 1], closed=True)
         o2 = tour[1:] - 1
         p2, t2 = choose_branches(states, o2, home, speed, accel)
         if t2 >= best - 1e-9:
