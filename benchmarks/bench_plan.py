@@ -10,10 +10,21 @@ dense check included (what the thesis timed as segmentation); ``total`` adds
 Poisson-disk sampling, the scene set-up and the independent verification.
 Both are medians over 5 rounds after a warm-up.
 Nothing here asserts a timing.
+
+``test_plan_command_cold_start``: ``imgpipe plan`` on a 100,000 mm^2 part as a
+user runs it (a new process), against references timed alternately with it:
+``python -c pass`` and a cold ``import trimesh, scipy.optimize`` (the planner's
+libraries: a floor that no change inside imgpipe lowers). Target: <= 1 s here.
+``IMGPIPE_BENCH_BASELINE=/other/checkout`` times that checkout's command alternately too.
 """
 
+import json
+import os
 import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -93,3 +104,65 @@ def test_cover_speed_at_the_thesis_density(benchmark, points):
                                  "plan_only_s": plan, "plan_only_ratio": plan / THESIS_S[points], "target_ratio": 0.01})
     print(f"  {len(res.samples)} points, {res.n_views} views ({res.n_views / res.lower_bound:.3f}x bound), "
           f"coverage {100 * res.coverage:.2f}%, verified {100 * res.verified:.2f}%: total 1/{1 / ratio:.0f}, plan only 1/{THESIS_S[points] / plan:.0f} of the thesis")
+
+
+#: One process: the imports a plan needs, then the plan, each timed (prints JSON).
+_PHASES = """
+import json, sys, time
+t0 = time.perf_counter()
+import imgpipe.cli
+t1 = time.perf_counter()
+import imgpipe.plan
+t2 = time.perf_counter()
+r = imgpipe.plan.plan_mesh(sys.argv[1])
+t3 = time.perf_counter()
+print(json.dumps({"import_cli_s": t1 - t0, "import_plan_s": t2 - t1, "plan_mesh_s": t3 - t2, **r.timings}))
+"""
+
+
+def test_plan_command_cold_start(benchmark, tmp_path):
+    """``imgpipe plan cube.stl --json out.json`` in a new process, a 100,000 mm^2 cube (side 129.1 mm)."""
+    src = os.environ.get("IMGPIPE_BENCH_SRC") or str(Path(__file__).resolve().parent.parent)
+    stl = tmp_path / "cube_100k_mm2.stl"
+    shapes.cube(area_mm2=1e5).export(stl)
+
+    def command(root):
+        env = {**os.environ, "PYTHONPATH": root}
+
+        def run():
+            r = subprocess.run([sys.executable, "-m", "imgpipe", "plan", str(stl), "--json", str(tmp_path / "out.json"),
+                                "-w", str(tmp_path)], capture_output=True, text=True, env=env, timeout=300)
+            assert r.returncode == 0, r.stderr
+
+        return run
+
+    def python(code):
+        return lambda: subprocess.run([sys.executable, "-c", code], check=True)
+
+    cmds = {"command": command(src), "python_pass": python("pass"), "libraries": python("import trimesh, scipy.optimize")}
+    base = os.environ.get("IMGPIPE_BENCH_BASELINE")
+    if base:
+        cmds["baseline"] = command(base)
+    times: dict[str, list[float]] = {k: [] for k in cmds}
+    for k, fn in cmds.items():  # warm the page cache and the .pyc files
+        fn()
+    for _ in range(5):
+        for k, fn in cmds.items():
+            t = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t)
+    best = {k: min(v) for k, v in times.items()}
+    med = {k: statistics.median(v) for k, v in times.items()}
+    benchmark.pedantic(cmds["python_pass"], rounds=1, iterations=1)
+    phases = json.loads(subprocess.run([sys.executable, "-c", _PHASES, str(stl)], capture_output=True, text=True, check=True,
+                                       env={**os.environ, "PYTHONPATH": src}).stdout)
+    benchmark.extra_info.update({"min_s": best, "median_s": med, "phases_s": phases, "target_s": 1.0,
+                                 "ratio_to_python_pass": best["command"] / best["python_pass"],
+                                 "ratio_to_libraries": best["command"] / best["libraries"]})
+    print(f"\nimgpipe plan (100,000 mm^2 cube), fastest of 5 / median: {best['command']:.2f} / {med['command']:.2f} s "
+          f"(target 1 s) = {best['command'] / best['python_pass']:.0f}x python -c pass ({best['python_pass']:.3f} s), "
+          f"{best['command'] / best['libraries']:.2f}x import trimesh, scipy.optimize ({best['libraries']:.2f} s)")
+    if base:
+        print(f"  baseline {base}: {best['baseline']:.2f} / {med['baseline']:.2f} s "
+              f"({best['baseline'] / best['libraries']:.2f}x the libraries)")
+    print("  phases (one process): " + ", ".join(f"{k} {v:.3f}" for k, v in phases.items()))

@@ -65,6 +65,8 @@ def test_part_toml_regions_written_loadable_and_protected(disc_stl, tmp_path):
 def test_part_needs_a_pose(disc_stl, tmp_path):
     r = runner.invoke(app, ["plan", str(disc_stl), "--part", "4", "-w", str(tmp_path)])
     assert r.exit_code == 2 and "part pose" in r.output.lower()
+    # The TOML table names come through as written (they were escaped twice, printing "\\[part.pose]").
+    assert "set [part.pose] in part.toml" in " ".join(r.output.split())
 
 
 def test_bad_mesh_exits_2_with_one_line(tmp_path):
@@ -73,7 +75,25 @@ def test_bad_mesh_exits_2_with_one_line(tmp_path):
     r = runner.invoke(app, ["plan", str(empty), "-w", str(tmp_path)])
     assert r.exit_code == 2 and "e.stl: the file is empty" in r.output
     r = runner.invoke(app, ["plan", str(empty), "--method", "nope", "-w", str(tmp_path)])
-    assert r.exit_code == 2
+    assert r.exit_code == 2 and "'cover', 'thesis'" in r.output
+    r = runner.invoke(app, ["plan", str(empty), "--units", "furlong", "-w", str(tmp_path)])
+    assert r.exit_code == 2 and "'mm', 'cm', 'm', 'um', 'in'" in r.output
+
+
+def test_plan_choices_need_no_planner():
+    """The CLI builds --method/--units from imgpipe.plan_choices, which loads neither trimesh nor numpy."""
+    import subprocess
+    import sys
+
+    from imgpipe.plan import METHODS
+    from imgpipe.plan.mesh import UNITS
+    from imgpipe.plan_choices import Method, Units
+
+    assert METHODS == tuple(m.value for m in Method) == ("cover", "thesis")
+    assert tuple(UNITS) == tuple(u.value for u in Units) and UNITS["in"] == 25.4
+    code = "import sys, imgpipe.plan_choices; print(sorted({'trimesh', 'numpy', 'scipy'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 def test_figure(disc_stl, tmp_path):

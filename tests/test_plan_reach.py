@@ -82,6 +82,59 @@ def test_two_opt_untangles_a_circle():
     assert sorted(best.tolist()) == list(range(40))
 
 
+def test_two_opt_closed_finds_the_polygon():
+    # Points in convex position: a closed tour without crossings is the polygon, the optimum.
+    rng = np.random.default_rng(1)
+    ang = np.linspace(0, 2 * math.pi, 30, endpoint=False)
+    pts = np.c_[np.cos(ang), np.sin(ang), np.zeros(30)] * 100
+    c = cost_matrix(pts[rng.permutation(30)], "euclid")
+    tour = two_opt(c, np.arange(30), closed=True)
+    side = 2 * 100 * math.sin(math.pi / 30)
+    assert tour[0] == 0 and sorted(tour.tolist()) == list(range(30))
+    assert path_cost(c, np.r_[tour, tour[0]]) == pytest.approx(30 * side, rel=1e-9)
+    # The open path from the same start ignores the edge back: it ends next to where it began.
+    path = two_opt(c, np.arange(30))
+    assert path_cost(c, path) == pytest.approx(29 * side, rel=1e-9)
+
+
+def _two_opt_row_by_row(c, order, closed):
+    """The textbook scan, one i at a time (what two_opt must reproduce exactly)."""
+    p = order.copy()
+    n = len(p)
+    for _ in range(50):
+        improved = False
+        for i in range(n - 2):
+            a, b = p[i], p[i + 1]
+            j = np.arange(i + 2, n)
+            cj, nx = p[j], p[(j + 1) % n]
+            if closed:
+                gain = c[a, cj] + c[b, nx] - c[a, b] - c[cj, nx]
+            else:
+                last = j + 1 == n
+                gain = (c[a, cj] + np.where(last, 0.0, c[b, nx])) - (c[a, b] + np.where(last, 0.0, c[cj, nx]))
+            k = int(np.argmin(gain))
+            if gain[k] < -1e-9:
+                p[i + 1 : j[k] + 1] = p[i + 1 : j[k] + 1][::-1].copy()
+                improved = True
+        if not improved:
+            break
+    return p
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_two_opt_blocks_make_the_same_reversals_as_the_scan(closed):
+    rng = np.random.default_rng(2)
+    for trial in range(40):
+        n = int(rng.integers(4, 90))
+        if trial % 2:  # a grid: many equal costs, so ties decide
+            x = np.stack(np.meshgrid(np.arange(10), np.arange(10)), -1).reshape(-1, 2)[rng.permutation(100)[:n]] * 50.0
+        else:
+            x = rng.normal(size=(n, 6))
+        c = cost_matrix(x, "joint" if trial % 3 == 0 else "euclid")
+        start = rng.permutation(n)
+        assert np.array_equal(two_opt(c, start, closed=closed), _two_opt_row_by_row(c, start, closed))
+
+
 def test_order_beats_zsort_and_uses_joints_with_reach():
     m = shapes.disc(6.0, radius_mm=80.0)
     res = plan_mesh(m, seed=0, reach=ReachConfig(part_position_mm=(400.0, 0.0, 200.0)))
