@@ -88,20 +88,28 @@ def two_opt(c: np.ndarray, order: np.ndarray, *, closed: bool = False, max_passe
         improved = False
         i, block = 0, 1
         while i < n - 2:
-            # The gains of a block of rows at once: exactly the row-by-row scan up to the first row
-            # whose best reversal gains. The block grows while none does and shrinks after one.
+            # The gains of a block of rows at once, scanned row by row as above. A reversal of
+            # p[ii+1..jj] changes the rows ii+1..jj only: those are recomputed, the later ones kept.
             rows = np.arange(i, min(n - 2, i + block))
-            gain = _gains(c, p, rows, i + 2, closed)
-            k = gain.argmin(axis=1)
-            hit = np.flatnonzero(gain[np.arange(len(rows)), k] < -1e-9)
-            if len(hit) == 0:
-                i, block = int(rows[-1]) + 1, min(cap, 2 * block)
-                continue
-            r = int(hit[0])
-            i, jj = int(rows[r]), i + 2 + int(k[r])
-            p[i + 1 : jj + 1] = p[i + 1 : jj + 1][::-1].copy()
-            improved = True
-            i, block = i + 1, max(1, block // 2)
+            j0 = i + 2
+            gain = _gains(c, p, rows, j0, closed)
+            best = gain.min(axis=1)
+            r, hits = 0, 0
+            while r < len(rows):
+                hit = np.flatnonzero(best[r:] < -1e-9)
+                if len(hit) == 0:
+                    break
+                r += int(hit[0])
+                ii, jj = i + r, j0 + int(gain[r].argmin())  # ties: the lowest j
+                p[ii + 1 : jj + 1] = p[ii + 1 : jj + 1][::-1].copy()
+                improved, hits = True, hits + 1
+                lo, hi = r + 1, min(len(rows), jj - i + 1)
+                if lo < hi:
+                    gain[lo:hi] = _gains(c, p, rows[lo:hi], j0, closed)
+                    best[lo:hi] = gain[lo:hi].min(axis=1)
+                r += 1
+            i = int(rows[-1]) + 1
+            block = min(cap, 2 * block) if hits == 0 else max(1, block // 2)
         if not improved:
             break
     return p
