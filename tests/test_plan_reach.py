@@ -135,6 +135,51 @@ def test_two_opt_blocks_make_the_same_reversals_as_the_scan(closed):
         assert np.array_equal(two_opt(c, start, closed=closed), _two_opt_row_by_row(c, start, closed))
 
 
+def _collision_capsule_by_capsule(q, tool_T, cfg, tree):
+    """The capsule model checked one capsule at a time (table, then part): what _collision must answer."""
+    from imgpipe.plan.reach import _segments
+
+    segs, is_cam = _segments(q, tool_T)
+    ts = np.linspace(0.0, 1.0, 9)
+    for (a, b), cam in zip(segs, is_cam):
+        r = cfg.camera_radius_m if cam else cfg.link_radius_m
+        pts = a[None] + ts[:, None] * (b - a)[None]
+        if (pts[:, 2] < cfg.table_z_m + r).any():
+            return "camera-table collision" if cam else "arm-table collision"
+        if tree is not None:
+            d, _ = tree.query(pts, distance_upper_bound=r + np.linalg.norm(b - a) / (len(ts) - 1) / 2)
+            if np.isfinite(d).any():
+                return "camera-part collision" if cam else "arm-part collision"
+    return None
+
+
+def test_collision_answers_as_capsule_by_capsule_also_at_the_bounds():
+    from scipy.spatial import cKDTree
+
+    from imgpipe.plan.reach import _collision, _segments
+    from imgpipe.robot.kinematics import as_matrix
+
+    rng = np.random.default_rng(3)
+    T = as_matrix(np.array([0, 0, 0.15, 0, 0, 0.0]))
+    tree = cKDTree(rng.uniform([-0.8, -0.8, -0.1], [0.8, 0.8, 0.9], size=(2000, 3)))
+    seen = set()
+    for k, q in enumerate(rng.uniform(-np.pi, np.pi, size=(400, 6))):
+        cfg = ReachConfig(table_z_m=(0.0, -0.5, 0.2)[k % 3])
+        for t in (None, tree):
+            want = _collision_capsule_by_capsule(q, T, cfg, t)
+            assert _collision(q, T, cfg, t) == want
+            seen.add(want)
+        # A single part point at a capsule's bound, just inside, on it and just outside.
+        a, b = _segments(q, T)[0][3]
+        bound = cfg.link_radius_m + np.linalg.norm(b - a) / 16
+        u = rng.normal(size=3)
+        for f in (1 - 1e-12, 1 - 1e-15, 1.0, 1 + 1e-15):
+            one = cKDTree((a + 0.5 * (b - a) + f * bound * u / np.linalg.norm(u))[None])
+            low = ReachConfig(table_z_m=-5.0)
+            assert _collision(q, T, low, one) == _collision_capsule_by_capsule(q, T, low, one)
+    assert {None, "arm-table collision", "arm-part collision"} <= seen
+
+
 def test_order_beats_zsort_and_uses_joints_with_reach():
     m = shapes.disc(6.0, radius_mm=80.0)
     res = plan_mesh(m, seed=0, reach=ReachConfig(part_position_mm=(400.0, 0.0, 200.0)))

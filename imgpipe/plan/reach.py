@@ -98,25 +98,38 @@ def _segments(q: np.ndarray, tool_T: np.ndarray):
     o = F[:, :3, 3]
     cam = (F[6] @ tool_T)[:3, 3]
     # Skip the base column (frame 0 -> 1): it stands on the table.
-    segs = [(o[i], o[i + 1]) for i in range(1, 6)] + [(o[6], cam)]
-    return np.array(segs), np.array([False] * 5 + [True])
+    segs = np.concatenate([np.stack([o[1:6], o[2:7]], axis=1), np.stack([o[6], cam])[None]])
+    return segs, _IS_CAMERA
+
+
+_IS_CAMERA = np.array([False] * 5 + [True])
+_TS = np.linspace(0.0, 1.0, 9)
 
 
 def _collision(q, tool_T, cfg: ReachConfig, part_tree: cKDTree | None) -> str | None:
+    """Why the arm or camera at joints ``q`` collides (the first capsule that does, table before part), or None."""
     segs, is_cam = _segments(q, tool_T)
-    ts = np.linspace(0.0, 1.0, 9)
-    for (a, b), cam in zip(segs, is_cam):
-        r = cfg.camera_radius_m if cam else cfg.link_radius_m
-        pts = a[None] + ts[:, None] * (b - a)[None]
-        if (pts[:, 2] < cfg.table_z_m + r).any():
-            return "camera-table collision" if cam else "arm-table collision"
-        if part_tree is not None:
-            # Sample points closer than the segment spacing never miss the capsule.
-            step = np.linalg.norm(b - a) / (len(ts) - 1)
-            d, _ = part_tree.query(pts, distance_upper_bound=r + step / 2)
-            if np.isfinite(d).any():
-                return "camera-part collision" if cam else "arm-part collision"
-    return None
+    a, b = segs[:, 0], segs[:, 1]
+    r = np.where(is_cam, cfg.camera_radius_m, cfg.link_radius_m)
+    pts = a[:, None, :] + _TS[None, :, None] * (b - a)[:, None, :]  # (segments, 9, 3)
+    table = (pts[:, :, 2] < cfg.table_z_m + r[:, None]).any(axis=1)
+    part = np.zeros(len(segs), bool)
+    n = int(table.argmax()) if table.any() else len(segs)  # capsules after a table hit do not matter
+    if part_tree is not None and n:
+        # Sample points closer than the segment spacing never miss the capsule.
+        bound = r[:n] + np.array([np.linalg.norm(y - x) for x, y in zip(a[:n], b[:n])]) / (len(_TS) - 1) / 2
+        # One query for these capsules, up to the largest bound; a capsule with a distance within
+        # rounding of its own bound is asked again with that bound, so the answer is cKDTree's.
+        d = part_tree.query(pts[:n].reshape(-1, 3), distance_upper_bound=float(bound.max()))[0].reshape(n, -1)
+        part[:n] = (d < bound[:, None]).any(axis=1)
+        for k in np.flatnonzero((np.abs(d - bound[:, None]) <= 1e-9 * bound[:, None]).any(axis=1)):
+            part[k] = np.isfinite(part_tree.query(pts[k], distance_upper_bound=bound[k])[0]).any()
+    hit = np.flatnonzero(table | part)
+    if len(hit) == 0:
+        return None
+    k = int(hit[0])
+    what = "camera" if is_cam[k] else "arm"
+    return f"{what}-table collision" if table[k] else f"{what}-part collision"
 
 
 def check_reach(
