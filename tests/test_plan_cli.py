@@ -104,3 +104,14 @@ def test_figure(disc_stl, tmp_path):
 
     img = cv2.imread(str(fig))
     assert img is not None and img.shape[0] > 300 and img.std() > 5
+
+
+def test_cover_plan_does_not_import_sklearn():
+    """scikit-learn (about a second of start-up) is for --method thesis only."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from imgpipe.plan import plan_mesh, shapes; r = plan_mesh(shapes.cube(1e5), area_per_sample_mm2=400.0); "
+            "print(r.n_views > 0, 'sklearn' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["True", "False"]
