@@ -4,6 +4,7 @@ A workspace is a folder holding::
 
     cell.toml                                  the cell's devices
     calibration/part_<N>/part.toml             a part's definition, calibration images beside it
+    calibration/part_<N>/runs/<time>/          the calibration runs' journals, kept at install
     masks/part_<N>/region_<kk>.png             image masks
     capture/part_<N>/<run>/region_<kk>.jpg     shots (re-shoots: region_<kk>_a<attempt>.jpg)
     capture/part_<N>/<run>/journal.jsonl       the run's append-only journal
@@ -65,6 +66,8 @@ CELL_TOML = "cell.toml"
 #: A part's saved surface selection (workbench, ``imgpipe plan --select``), beside its part.toml.
 SELECTION_NAME = "selection.json"
 LATEST = "latest"
+#: The calibration runs' journals, kept beside a part's calibration images.
+CALIBRATION_RUNS = "runs"
 #: Names a run may not take: ``latest`` is the pointer to the newest run.
 RESERVED_RUN_NAMES = frozenset({LATEST})
 
@@ -221,6 +224,14 @@ class Workspace:
         root = run_dir.parent.parent.parent
         return cls(root) if not need_calibration or (root / "calibration").is_dir() else None
 
+    @classmethod
+    def of_part_folder(cls, part_dir: Path | str) -> Optional["Workspace"]:
+        """The workspace holding ``<ws>/calibration/part_<N>`` (a part's folder), if it is one."""
+        part_dir = Path(part_dir).resolve()
+        if parse_part_folder(part_dir.name) is None or part_dir.parent.name != "calibration":
+            return None
+        return cls(part_dir.parent.parent)
+
     # -- folders
     @property
     def calibration(self) -> Path:
@@ -251,6 +262,10 @@ class Workspace:
 
     def part_toml(self, part: int) -> Path:
         return self.part_dir(part) / PART_TOML
+
+    def calibration_runs_dir(self, part: int) -> Path:
+        """``calibration/part_<N>/runs``: each installed calibration run's folder (journal) by time."""
+        return self.part_dir(part) / CALIBRATION_RUNS
 
     def masks_dir(self, part: int) -> Path:
         return self.masks / part_folder(part)

@@ -445,6 +445,10 @@ def demo_cmd(
         errs = list(res.gt_error_px.values())
         t.add_row("registration vs sim ground truth",
                   f"mean corner error {sum(errs) / len(errs):.2f} px, worst {max(errs):.2f} px over {len(errs)} regions")
+    te = demo.true_error_summary(res.true_error_px)
+    if te["regions"]:
+        t.add_row("true registration error", f"mean {te['mean']} px, p95 median {te['p95_median']} / worst "
+                                             f"{te['p95_worst']} px over {te['regions']} regions (vs the twin's truth)")
     t.add_row("time", ", ".join(f"{k} {v:.1f} s" for k, v in res.seconds.items()))
     console.print(t)
     code = 0
@@ -461,6 +465,7 @@ def demo_cmd(
             "dataset": str(res.dataset_dir) if res.dataset_dir else None,
             "counts": res.counts,
             "gt_error_px": {str(k): round(v, 3) for k, v in res.gt_error_px.items()},
+            "true_error_px": {str(k): [round(v[0], 3), round(v[1], 3)] for k, v in sorted(res.true_error_px.items())},
             "seconds": {k: round(v, 2) for k, v in res.seconds.items()},
         })
     raise typer.Exit(code)

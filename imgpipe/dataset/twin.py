@@ -1,22 +1,28 @@
 """Processing with the digital twin: the pose warp on curved regions, and registration's true error.
 
-For a part with a mesh (part.toml ``[part] mesh``) whose calibration image has its pose
-(``IMG.truth.json`` beside it, written by the twin; in the twin the calibration pose is the
-region's taught pose), :func:`correct` replaces the plain homography warp by the pose warp of
-:func:`imgpipe.core.residual.residual_from_pose` (the shot's own truth is never used for it),
-and its gates can quarantine the shot. When the shot has a truth too (a simulated run),
-:func:`true_error_columns` measures the warp actually used against it
-(:mod:`imgpipe.core.true_error`) for ``manifest.csv``: ``true_err_mean_px``,
-``true_err_p95_px`` (full-resolution px, inside the region's mask; empty for real shots).
+For a part with a mesh (part.toml ``[part] mesh``) in a cell whose layout is known (cell.toml
+``mount`` with its poses), :func:`correct` replaces the plain homography warp by the pose warp of
+:func:`imgpipe.core.residual.residual_from_pose`, and its gates can quarantine the shot. The
+pose warp needs the calibration image's ``T_camera_part``; it is derived, as a real cell has
+to, from the robot's pose at the calibration shot (:func:`imgpipe.capture.calibrate.calibration_shot_pose`:
+the calibration run's journal, else the region's taught ``tcp_pose``) and the mount
+(:func:`calibration_pose`). No truth is used for it, neither the calibration image's nor the shot's.
 
-Everything here is skipped (None / empty columns) for parts without a mesh, calibration images
-without a truth, or when the twin's extras (``imgpipe[sim]``, ``imgpipe[plan]``) are missing.
+When the images have a truth (``IMG.truth.json``, a simulated run), :func:`true_error_values`
+measures the warp actually used against it (:mod:`imgpipe.core.true_error`) for
+``manifest.csv``: ``true_err_mean_px``, ``true_err_p95_px`` (full-resolution px, inside the
+region's mask; empty for real shots).
+
+Skipped (None / empty columns): parts without a mesh, cells without a mount, regions without a
+calibration pose. When the twin's extras (``imgpipe[sim]``, ``imgpipe[plan]``) are missing, a mesh
+part is processed with the homography only, and that is announced once per process (a warning
+naming the extra to install).
 """
 
 from __future__ import annotations
 
 import dataclasses
-
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
@@ -24,14 +30,17 @@ from typing import Any, Optional
 import cv2
 import numpy as np
 
-from imgpipe.config import Limits, Part
+from imgpipe.capture.calibrate import calibration_shot_pose
+from imgpipe.config import Cell, ConfigError, Limits, Part, load_workspace_cell
 from imgpipe.core import residual as rs
 from imgpipe.core import true_error as te
 from imgpipe.core.masks import MaskError, rasterize
 from imgpipe.imageio import ImageError, read_image
+from imgpipe.plan.optics import CameraModel
+from imgpipe.workspace import Workspace
 
 __all__ = ["TRUE_ERROR_COLUMNS", "TwinRegion", "twin_region", "correct", "true_error_values", "TRUE_ERROR_STEP",
-           "part_surface", "fit_limits"]
+           "part_surface", "fit_limits", "calibration_pose", "cell_camera_part"]
 
 TRUE_ERROR_COLUMNS = ("true_err_mean_px", "true_err_p95_px")
 #: The true error is evaluated at every TRUE_ERROR_STEP-th full-resolution pixel inside the mask.
@@ -44,14 +53,20 @@ class TwinRegion:
     its pixels, on the refinement grid (the pose warp) and on the true-error grid."""
 
     K: np.ndarray
+    #: The calibration image's T_camera_part (mm), derived from the robot's pose and the mount.
     T_calibration: np.ndarray
+    #: Where that pose came from: "journal" (the calibration run's record) or "taught" (part.toml).
+    pose_source: str
     size: tuple[int, int]
     grid_scale: tuple[float, float]
     grid_image: np.ndarray  # the calibration image (gray) on the refinement grid
     grid_mask: np.ndarray
     grid_points: np.ndarray  # (h, w, 3) part mm, NaN off the part
+    # The true-error grid, from the calibration image's truth (empty without one: a real cell).
     err_px: np.ndarray  # (n, 2) calibration px inside the mask, on the part
     err_depth: np.ndarray  # (n,) mm
+    err_K: Optional[np.ndarray] = None
+    err_T: Optional[np.ndarray] = None
 
 
 _cache: dict[tuple, Optional[TwinRegion]] = {}
@@ -66,17 +81,64 @@ def _stamp(p: Path) -> tuple:
         return (str(p), -1, -1)
 
 
+_warned: set[str] = set()
+
+
 def _sim():
     try:
         from imgpipe import sim  # the twin: trimesh ([plan]) and moderngl ([sim]), only for parts with a mesh
-    except ImportError:
+    except ImportError as e:
+        name = getattr(e, "name", None) or "the twin's libraries"
+        if name not in _warned:
+            _warned.add(name)
+            warnings.warn(f"imgpipe process: parts with a mesh are registered with the homography only (no pose warp, "
+                          f"no true error): {name} is not installed; pip install 'imgpipe[sim]'", RuntimeWarning,
+                          stacklevel=3)
         return None
     return sim
 
 
+def cell_camera_part(sim, cell: Cell, part: Part, tcp_pose) -> Optional[np.ndarray]:
+    """``T_camera_part`` (4x4, mm) of a TCP pose (m, rad, base frame) in the cell's layout
+    (:func:`imgpipe.sim.camera_part_transform`); None when the cell has no mount or lacks the
+    mount's poses (camera_on_arm: part.toml ``[part.pose]`` or cell.toml ``[part_pose]``;
+    part_in_gripper: ``[camera_pose]`` and ``[grip_offset]``)."""
+    pp = part.pose or cell.part_pose
+    try:
+        return sim.camera_part_transform(
+            cell.mount, tcp_pose,
+            part_pose_mm=None if pp is None else (pp.position_mm, pp.rotvec_rad),
+            camera_pose_mm=None if cell.camera_pose is None else (cell.camera_pose.position_mm, cell.camera_pose.rotvec_rad),
+            grip_offset_mm=None if cell.grip_offset is None else (cell.grip_offset.position_mm, cell.grip_offset.rotvec_rad))
+    except ValueError:
+        return None
+
+
+def calibration_pose(part: Part, region_id: int) -> Optional[tuple[np.ndarray, str]]:
+    """The calibration image's ``T_camera_part`` (4x4, mm: part frame -> OpenCV camera frame) and
+    the pose's source ("journal" | "taught", see :func:`imgpipe.capture.calibrate.calibration_shot_pose`),
+    from the robot's pose at the calibration shot and the workspace's cell.toml; None when either
+    is missing (no workspace around the part, no mount, no pose). Uses no truth."""
+    sim = _sim()
+    ws = Workspace.of_part_folder(part.calibration_dir)
+    if sim is None or ws is None or not ws.cell_toml.is_file():
+        return None
+    try:
+        cell = load_workspace_cell(ws)
+    except ConfigError:
+        return None
+    if cell.mount is None:
+        return None
+    tcp, source = calibration_shot_pose(ws, part, region_id)
+    if tcp is None:
+        return None
+    T = cell_camera_part(sim, cell, part, tcp)
+    return None if T is None else (T, source)
+
+
 def twin_region(part: Part, region_id: int, context: Any) -> Optional[TwinRegion]:
     """The region's twin geometry (cached), or None when the part has no mesh, the calibration
-    image no truth, or the twin cannot run here. ``context``: the region's
+    image no pose (:func:`calibration_pose`), or the twin cannot run here. ``context``: the region's
     :class:`imgpipe.dataset.process.RegionContext`."""
     if part.mesh is None:
         return None
@@ -85,7 +147,10 @@ def twin_region(part: Part, region_id: int, context: Any) -> Optional[TwinRegion
     if sim is None:
         return None
     tpath = sim.truth_path(region.calibration)
-    key = (_stamp(region.calibration), _stamp(tpath), _stamp(part.mesh), region.mask, context.params)
+    ws = Workspace.of_part_folder(part.calibration_dir)
+    cell_stamp = _stamp(ws.cell_toml) if ws is not None else None
+    key = (_stamp(region.calibration), _stamp(tpath), _stamp(part.mesh), cell_stamp, region.tcp_pose, part.pose,
+           region.mask, context.params)
     if key in _cache:
         return _cache[key]
     _cache.clear()  # one region's grids at a time per worker
@@ -106,34 +171,40 @@ def part_surface(sim, mesh_path: Path):
 
 
 def _build(sim, part: Part, region, tpath: Path, ctx) -> Optional[TwinRegion]:
-    if not tpath.is_file():
+    pose = calibration_pose(part, region.id)
+    if pose is None:
         return None
+    T, source = pose
     try:
-        truth = sim.read_truth(tpath)
         surf = part_surface(sim, part.mesh)
         mask_img = read_image(region.mask.path, allow_gray=True).image if region.mask.kind == "image" else None
         mask = rasterize(region.mask, ctx.size, image=mask_img)
+        truth = sim.read_truth(tpath) if tpath.is_file() else None  # the true error only
     except (ValueError, OSError, ImageError, MaskError):
         return None
-    K, T = truth["K"], truth["T_camera_part"]
-    if tuple(truth["size"]) != tuple(ctx.size):
-        return None
+    if truth is not None and tuple(truth["size"]) != tuple(ctx.size):
+        truth = None
+    K = sim.intrinsics(CameraModel(), tuple(ctx.size))
     ref = ctx.reference
     gimg = ref.refine_image
     gs = tuple(float(v) for v in ref.refine_scale)
     gh, gw = gimg.shape
+    err_px, err_depth = np.zeros((0, 2)), np.zeros(0)
     try:
         g = sim.render_geometry(surf, rs.scaled_intrinsics(K, gs), T, (gw, gh))
-        (ew, eh), px = te.grid_points(ctx.size, TRUE_ERROR_STEP)
-        ge = sim.render_geometry(surf, te.grid_intrinsics(K, TRUE_ERROR_STEP), T, (ew, eh))
+        if truth is not None:
+            (ew, eh), px = te.grid_points(ctx.size, TRUE_ERROR_STEP)
+            ge = sim.render_geometry(surf, te.grid_intrinsics(truth["K"], TRUE_ERROR_STEP), truth["T_camera_part"], (ew, eh))
+            ix = px.astype(int)
+            inside = ge.mask.ravel() & mask[ix[:, 1], ix[:, 0]]
+            err_px, err_depth = px[inside], ge.depth.ravel()[inside].astype(np.float64)
     except sim.RendererUnavailable:
         return None
     gmask = cv2.resize(mask.astype(np.uint8), (gw, gh), interpolation=cv2.INTER_NEAREST) > 0
-    ix = px.astype(int)
-    inside = ge.mask.ravel() & mask[ix[:, 1], ix[:, 0]]
-    return TwinRegion(K=K, T_calibration=T, size=tuple(ctx.size), grid_scale=gs, grid_image=gimg, grid_mask=gmask,
-                      grid_points=np.where(g.mask[..., None], g.point, np.nan).astype(np.float32),
-                      err_px=px[inside], err_depth=ge.depth.ravel()[inside].astype(np.float64))
+    return TwinRegion(K=K, T_calibration=T, pose_source=source, size=tuple(ctx.size), grid_scale=gs, grid_image=gimg,
+                      grid_mask=gmask, grid_points=np.where(g.mask[..., None], g.point, np.nan).astype(np.float32),
+                      err_px=err_px, err_depth=err_depth,
+                      err_K=None if truth is None else truth["K"], err_T=None if truth is None else truth["T_camera_part"])
 
 
 def fit_limits(limits: Limits, tw: Optional[TwinRegion]) -> Limits:
@@ -161,14 +232,14 @@ def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[rs.Re
     ``field``) against the shot's truth: fields of a ShotRecord; None when the shot has no truth (a real shot)."""
     empty: dict[str, Optional[float]] = {c: None for c in TRUE_ERROR_COLUMNS}
     sim = _sim()
-    if tw is None or sim is None or len(tw.err_px) == 0:
+    if tw is None or sim is None or len(tw.err_px) == 0 or tw.err_T is None:
         return empty
     try:
         truth = sim.read_truth(shot_path)
     except ValueError:
         return empty
     f = None if field is None else field.at(tw.err_px)
-    e = te.true_error(matrix, tw.err_px, tw.err_depth, tw.K, tw.T_calibration, truth["K"], truth["T_camera_part"],
+    e = te.true_error(matrix, tw.err_px, tw.err_depth, tw.err_K, tw.err_T, truth["K"], truth["T_camera_part"],
                       residual_px=f)
     if e.n == 0:
         return empty

@@ -3,7 +3,7 @@
 Scene (:mod:`imgpipe.sim._scene`): :func:`surface_mesh`, :func:`intrinsics`, :func:`look_at`,
 :class:`Defect`, :func:`sample_defects`, :func:`project`. Renderer (:mod:`imgpipe.sim._render`):
 :func:`render` (BGR image, depth, defect labels), :func:`render_geometry` (exact part-frame
-point / normal / depth / labels per pixel), :func:`glare_condition`, :class:`RenderOptions`.
+point / normal / depth / labels per pixel), :func:`silhouette`, :func:`glare_condition`, :class:`RenderOptions`.
 Truth (:mod:`imgpipe.sim.truth`): :func:`make_truth`, :func:`write_truth`, :func:`read_truth`,
 :func:`truth_defects`.
 The demo part: :mod:`imgpipe.sim.vane`.
@@ -23,6 +23,7 @@ from imgpipe.sim._render import (
     glare_condition,
     render,
     render_geometry,
+    silhouette,
     renderer_info,
     visible_defects,
 )
@@ -43,7 +44,7 @@ from imgpipe.sim.vane import VaneParams, make_vane
 
 __all__ = [
     "FAR_MM", "MAX_DEFECTS", "NEAR_MM", "Geometry", "Render", "RendererUnavailable", "RenderOptions",
-    "glare_condition", "render", "render_geometry", "renderer_info", "visible_defects",
+    "glare_condition", "render", "render_geometry", "silhouette", "renderer_info", "visible_defects",
     "DEFECT_KINDS", "Defect", "SurfaceMesh", "camera_centre_in_part", "camera_part_transform", "intrinsics", "look_at", "project",
     "sample_defects", "surface_mesh",
     "TRUTH_VERSION", "make_truth", "read_truth", "truth_defects", "truth_path", "write_truth", "VaneParams", "make_vane",

@@ -28,7 +28,7 @@ from imgpipe.plan.optics import CameraModel
 from imgpipe.sim import _shaders
 from imgpipe.sim._scene import Defect, SurfaceMesh, camera_centre_in_part, project
 
-__all__ = ["RenderOptions", "Render", "Geometry", "RendererUnavailable", "render", "render_geometry",
+__all__ = ["RenderOptions", "Render", "Geometry", "RendererUnavailable", "render", "render_geometry", "silhouette",
            "glare_condition", "visible_defects", "renderer_info", "NEAR_MM", "FAR_MM", "MAX_DEFECTS"]
 
 #: Clip planes, mm along the optical axis. Anything nearer than NEAR_MM is not drawn.
@@ -528,3 +528,17 @@ def renderer_info() -> str:
     """
     st = _gl()
     return f"{st.ctx.info['GL_RENDERER']}, OpenGL {st.ctx.version_code}"
+
+
+def silhouette(surface: SurfaceMesh, K: np.ndarray, T_camera_part: np.ndarray, size: tuple[int, int], *,
+               step: int = 4) -> np.ndarray:
+    """The part's silhouette (bool (h, w), True on the part) in the view ``K`` (px, at ``size``),
+    ``T_camera_part`` (mm): :func:`render_geometry` on a grid ``step`` x coarser, upsampled
+    (a region mask's edge needs no finer: ``step`` px at full resolution is ~0.1 mm)."""
+    w, h = size
+    gw, gh = -(-w // step), -(-h // step)
+    Kg = np.array(K, float)
+    Kg[0, 0], Kg[1, 1] = K[0, 0] * gw / w, K[1, 1] * gh / h
+    Kg[0, 2], Kg[1, 2] = (K[0, 2] + 0.5) * gw / w - 0.5, (K[1, 2] + 0.5) * gh / h - 0.5
+    m = render_geometry(surface, Kg, T_camera_part, (gw, gh)).mask.astype(np.uint8)
+    return cv2.resize(m, (w, h), interpolation=cv2.INTER_LINEAR) > 0
