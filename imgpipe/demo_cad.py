@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
 
-import cv2
 import numpy as np
 
 try:
@@ -35,9 +34,11 @@ from imgpipe.capture.devices import devices
 from imgpipe.capture.journal import Journal, select_shots
 from imgpipe.config import edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
+from imgpipe.demo import MESH_NAME, cell_toml_text, part_toml_header, true_error_summary
 from imgpipe.dataset import live as live_processing
+from imgpipe.dataset import twin
 from imgpipe.dataset.records import Status, read_dataset_manifest
-from imgpipe.imageio import atomic_write_bytes, read_image, write_png
+from imgpipe.imageio import atomic_write_bytes, image_size, read_image, write_png
 from imgpipe.plan import CameraModel, CoverParams, Plane, ReachConfig, plan_mesh
 from imgpipe.plan.regions import write_part_regions
 from imgpipe.plan.mesh import load_mesh
@@ -52,7 +53,6 @@ CAD_DIR = "cad"
 FULL_SIZE = (6240, 4160)
 PART_POSITION_MM = (450.0, 0.0, 0.0)
 TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)  # tool0 -> camera optical centre (m, rad), as `imgpipe plan`'s default
-MESH_NAME = "vane.stl"
 
 
 def write_cad_workspace(root: Path | str, *, size: tuple[int, int] = FULL_SIZE, defects: int = 24, seed: int = 0,
@@ -70,39 +70,11 @@ def write_cad_workspace(root: Path | str, *, size: tuple[int, int] = FULL_SIZE, 
     ws = Workspace(Path(root))
     ws.part_dir(CAD_PART).mkdir(parents=True, exist_ok=True)
     ws.capture.mkdir(parents=True, exist_ok=True)
-    mm = [round(v * repeatability_scale, 6) for v in (1.5, 1.5, 0.3)]
-    deg = [round(v * repeatability_scale, 6) for v in (0.05, 0.05, 0.8)]
-    cell = f"""# The CAD demo cell: the camera rides on a simulated UR5e, the part (the demo vane)
-# stands on the table, and the sim camera renders its mesh (the digital twin).
-camera = "sim"
-robot = "sim"
-mount = "camera_on_arm"
-
-[sim_camera]
-seed = {seed}
-width = {size[0]}
-height = {size[1]}
-scene = "mesh"
-defects = {defects}
-delay_s = 0.0
-
-[sim_robot]
-seed = {robot_seed}
-repeatability_mm = {mm}
-repeatability_deg = {deg}
-time_scale = 0.0
-
-[motion]
-speed_rad_s = 0.25
-accel_rad_s2 = 0.5
-settle_s = 0.0
-joint_tol_rad = 0.002
-tcp_offset = {list(TOOL)}
-
-[part_pose]
-position_mm = {list(PART_POSITION_MM)}
-rotvec_rad = [0.0, 0.0, 0.0]
-"""
+    cell = cell_toml_text(
+        title="The CAD demo cell: the camera rides on a simulated UR5e, the part (the demo vane) stands on the table.",
+        size=size, seed=seed, robot_seed=robot_seed, scene="mesh", defects=defects, mount="camera_on_arm",
+        repeatability_scale=repeatability_scale, tcp_offset=TOOL, part_pose_mm=(PART_POSITION_MM, (0.0, 0.0, 0.0)),
+        daemon=False)
     if not ws.cell_toml.exists():
         atomic_write_bytes(ws.cell_toml, cell.encode("utf-8"))
     mesh_path = ws.part_dir(CAD_PART) / MESH_NAME
@@ -110,10 +82,8 @@ rotvec_rad = [0.0, 0.0, 0.0]
         atomic_write_bytes(mesh_path, sim.make_vane(vane).export(file_type="stl"))
     toml = ws.part_toml(CAD_PART)
     if not toml.exists():
-        text = (f'[part]\nid = {CAD_PART}\nname = "demo vane (CAD cell)"\nmesh = "{MESH_NAME}"\n'
-                f"pose = {{ position_mm = {list(PART_POSITION_MM)}, rotvec_rad = [0.0, 0.0, 0.0] }}\n\n"
-                '[camera]\naperture = "22"\nshutterspeed = "1/100"\niso = "5000"\n\n'
-                '[processing]\noutput_size = [500, 500]\nmodel = "auto"\naspect = "stretch"\n')
+        text = "\n".join(part_toml_header(CAD_PART, "demo vane (CAD cell)", mesh=MESH_NAME,
+                                           pose_mm=(PART_POSITION_MM, (0.0, 0.0, 0.0))))
         atomic_write_bytes(toml, text.encode("utf-8"))
     return ws
 
@@ -160,6 +130,8 @@ def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
     """Give each planned region the mask its calibration view of the mesh allows: the planner's
     circle AND the part's silhouette at the calibration pose (the tent walls around a thin part
     are not inspection surface: they would fail the exposure QA and carry no texture to register).
+    The calibration pose is derived from the calibration shot's robot pose and the mount
+    (:func:`imgpipe.dataset.twin.calibration_pose`), as a real cell has to: no truth is read.
 
     Written as ``masks/part_2/region_kk.png`` and named in part.toml, once per region (a region
     whose mask is already an image is left alone). Returns how many masks were written."""
@@ -167,18 +139,12 @@ def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
     surf = sim.surface_mesh(load_mesh(part.mesh).mesh)
     todo = {}
     for reg in part.regions:
-        if reg.mask.kind != "circle" or not sim.truth_path(reg.calibration).is_file():
+        pose = twin.calibration_pose(part, reg.id) if reg.mask.kind == "circle" and reg.calibration.is_file() else None
+        if pose is None:
             continue
-        truth = sim.read_truth(reg.calibration)
-        w, h = truth["size"]
+        w, h = image_size(reg.calibration)
         circle = rasterize(reg.mask, (w, h))
-        gw, gh = -(-w // step), -(-h // step)
-        K = sim.intrinsics(CameraModel(), (w, h))
-        Kg = np.array(K, float)
-        Kg[0, 0], Kg[1, 1] = K[0, 0] * gw / w, K[1, 1] * gh / h
-        Kg[0, 2], Kg[1, 2] = (K[0, 2] + 0.5) * gw / w - 0.5, (K[1, 2] + 0.5) * gh / h - 0.5
-        sil = sim.render_geometry(surf, Kg, truth["T_camera_part"], (gw, gh)).mask.astype(np.uint8)
-        sil = cv2.resize(sil, (w, h), interpolation=cv2.INTER_LINEAR) > 0
+        sil = sim.silhouette(surf, sim.intrinsics(CameraModel(), (w, h)), pose[0], (w, h), step=step)
         m = (circle & sil).astype(np.uint8) * 255
         if m.any():
             ws.masks_dir(CAD_PART).mkdir(parents=True, exist_ok=True)
@@ -289,19 +255,13 @@ def run_cad_demo(
 
 def summary(res: CadDemoResult) -> dict[str, Any]:
     """The demo's numbers as plain values (what ``imgpipe demo --part 2`` prints, and ``--json``)."""
-    errs = list(res.true_error_px.values())
     return {
         "workspace": str(res.workspace),
         "views": res.views,
         "coverage": None if res.coverage != res.coverage else round(res.coverage, 4),
         "counts": dict(res.counts),
         "dataset": str(res.dataset_dir) if res.dataset_dir else None,
-        "true_error_px": {
-            "mean": round(float(np.mean([e[0] for e in errs])), 3) if errs else None,
-            "p95_worst": round(float(max(e[1] for e in errs)), 3) if errs else None,
-            "p95_median": round(float(np.median([e[1] for e in errs])), 3) if errs else None,
-            "regions": len(errs),
-        },
+        "true_error_px": true_error_summary(res.true_error_px),
         "defects_in_ok_outputs": res.defects_ok,
         "defects_seen": res.defects_seen,
         "seconds": {k: round(v, 1) for k, v in res.seconds.items()},

@@ -149,13 +149,11 @@ def test_show_table_in_degrees_and_mm(tmp_path):
     assert r.exit_code == 0 and '"region":2' in r.stdout
 
 
-def test_the_shipped_demo_part_is_what_the_generator_makes_and_is_replayable():
-    from pathlib import Path
-
+def test_the_flat_demo_part_is_what_the_generator_makes_and_is_replayable(tmp_path):
+    # The shipped demo (the repository root) is the mesh scene: tests/test_demo_twin.py checks it.
     from imgpipe.imageio import read_image
-    from imgpipe.workspace import Workspace
 
-    ws = Workspace(Path(__file__).resolve().parent.parent)
+    ws = demo.write_workspace(tmp_path, scene="flat")
     cell = load_workspace_cell(ws)
     assert (cell.camera, cell.robot) == ("sim", "sim")
     part = load_workspace_part(ws, 1)

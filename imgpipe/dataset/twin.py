@@ -81,19 +81,26 @@ def _stamp(p: Path) -> tuple:
         return (str(p), -1, -1)
 
 
+#: What has been announced in this process (once each: a batch has many shots).
 _warned: set[str] = set()
+
+
+def _announce(reason: str) -> None:
+    """Say once per process that mesh parts get the homography only here, and why (naming the extra)."""
+    if reason in _warned:
+        return
+    _warned.add(reason)
+    warnings.warn(f"imgpipe process: parts with a mesh are registered with the homography only (no pose warp, "
+                  f"no true error): {reason}", RuntimeWarning, stacklevel=3)
 
 
 def _sim():
     try:
         from imgpipe import sim  # the twin: trimesh ([plan]) and moderngl ([sim]), only for parts with a mesh
     except ImportError as e:
-        name = getattr(e, "name", None) or "the twin's libraries"
-        if name not in _warned:
-            _warned.add(name)
-            warnings.warn(f"imgpipe process: parts with a mesh are registered with the homography only (no pose warp, "
-                          f"no true error): {name} is not installed; pip install 'imgpipe[sim]'", RuntimeWarning,
-                          stacklevel=3)
+        module = getattr(e, "name", None) or str(e)
+        extra = "plan" if module.split(".")[0] in ("trimesh", "embreex", "rtree", "scipy") else "sim"
+        _announce(f"the twin needs the '{extra}' extra ({module} is not installed): pip install 'imgpipe[{extra}]'")
         return None
     return sim
 
@@ -198,7 +205,8 @@ def _build(sim, part: Part, region, tpath: Path, ctx) -> Optional[TwinRegion]:
             ix = px.astype(int)
             inside = ge.mask.ravel() & mask[ix[:, 1], ix[:, 0]]
             err_px, err_depth = px[inside], ge.depth.ravel()[inside].astype(np.float64)
-    except sim.RendererUnavailable:
+    except sim.RendererUnavailable as e:  # no moderngl ([sim]) or no EGL: the message names what to install
+        _announce(str(e))
         return None
     gmask = cv2.resize(mask.astype(np.uint8), (gw, gh), interpolation=cv2.INTER_NEAREST) > 0
     return TwinRegion(K=K, T_calibration=T, pose_source=source, size=tuple(ctx.size), grid_scale=gs, grid_image=gimg,

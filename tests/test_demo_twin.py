@@ -1,0 +1,146 @@
+"""Part 1's demo on the twin: the manual cell (part_in_gripper) rendering the vane, checked against
+the mesh (trimesh's ray caster) and the truth; the calibration pose the pose warp derives."""
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from imgpipe import sim
+from imgpipe.capture import waypoints as wp
+from imgpipe.config import load_workspace_cell, load_workspace_part
+from imgpipe.core.masks import rasterize
+from imgpipe.imageio import read_image
+from imgpipe.plan.optics import CameraModel
+from imgpipe.robot import kinematics as K
+from imgpipe.workspace import Workspace
+
+pytest.importorskip("moderngl")
+trimesh = pytest.importorskip("trimesh")
+try:  # like the browser test without Chromium: skip, saying what to install (scripts/setup.sh does, as root)
+    sim.renderer_info()
+except sim.RendererUnavailable as _e:
+    pytest.skip(str(_e), allow_module_level=True)
+
+from imgpipe import demo  # noqa: E402
+from imgpipe.dataset import twin  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+SIZE = (624, 416)
+VANE = sim.VaneParams(n_chord=64, n_span=32)
+
+
+def _rays(T, K_, px):
+    """Rays (origins, unit directions; part frame, mm) through image px (n, 2) of a view T_camera_part."""
+    d_cam = np.c_[(px[:, 0] - K_[0, 2]) / K_[0, 0], (px[:, 1] - K_[1, 2]) / K_[1, 1], np.ones(len(px))]
+    d = d_cam @ T[:3, :3]  # camera -> part: R^T d
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.repeat(sim.camera_centre_in_part(T)[None], len(px), axis=0), d
+
+
+def test_the_shipped_demo_is_the_manual_cell_looking_at_the_vane():
+    """Each committed waypoint, placed by the cell's fixed camera and grip, looks at the mesh from the
+    planner's standoff, and its mask lies on the part (judged by the ray caster, not the renderer)."""
+    ws = Workspace(ROOT)
+    cell = load_workspace_cell(ws)
+    assert (cell.camera, cell.robot, cell.sim_camera.scene, cell.mount) == ("sim", "sim", "mesh", "part_in_gripper")
+    part = load_workspace_part(ws, 1)
+    assert part.mesh is not None and part.mesh.name == demo.MESH_NAME
+    assert len(part.regions) >= 10 and wp.problems(part) == []
+    mesh = trimesh.load(part.mesh)
+    K_ = sim.intrinsics(CameraModel(), (6240, 4160))
+    rng = np.random.default_rng(0)
+    centre_depths = []
+    for r in part.regions:
+        np.testing.assert_allclose(K.fk(r.waypoint), K.pose_to_matrix(r.tcp_pose), atol=1e-6)
+        T = twin.cell_camera_part(sim, cell, part, r.tcp_pose)
+        o, d = _rays(T, K_, np.array([[(6240 - 1) / 2, (4160 - 1) / 2]]))
+        loc, ray, _ = mesh.ray.intersects_location(o, d, multiple_hits=False)
+        assert len(loc), f"region {r.id}: the optical axis misses the part"
+        centre_depths.append(float(np.linalg.norm(loc[0] - o[0])))
+        img = read_image(r.mask.path, allow_gray=True).image if r.mask.kind == "image" else None
+        m = rasterize(r.mask, (6240, 4160), image=img)
+        ys, xs = np.nonzero(m[::16, ::16])
+        pick = rng.choice(len(xs), size=min(200, len(xs)), replace=False)
+        px = np.c_[xs[pick] * 16, ys[pick] * 16].astype(float)
+        o, d = _rays(T, K_, px)
+        hit = mesh.ray.intersects_any(o, d)
+        assert hit.mean() >= 0.98, (r.id, hit.mean())  # the edge pixels: the renderer's 4x-coarse silhouette
+    depths = np.array(centre_depths)
+    # The planner puts the focus (300 mm) on a surface point at the image centre; where another part of
+    # the vane is in front of it, the centre ray stops earlier, but within the depth of field.
+    assert np.median(np.abs(depths - 300.0)) < 0.1 and (np.abs(depths - 300.0) < 25.0).all(), depths
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    ws = demo.write_workspace(tmp_path_factory.mktemp("demo"), scene="mesh", size=SIZE, regions=[1, 2, 3],
+                              vane=VANE, area_per_sample_mm2=200.0)
+    res = demo.run_demo(ws, yes=True, reshoot=0)
+    return ws, res
+
+
+def test_part_1s_demo_renders_the_vane_and_measures_itself_against_the_truth(demo_run):
+    ws, res = demo_run
+    assert res.scene == "mesh" and not res.gt_error_px
+    assert sum(res.counts.values()) == 3 and res.counts.get("ok", 0) >= 2, res.counts
+    ok = {r.region for r in res.processed.records if r.status.value == "ok"}
+    assert ok <= set(res.true_error_px)
+    for k in ok:
+        mean, p95 = res.true_error_px[k]
+        assert 0 < mean <= p95 < 1.0, (k, res.true_error_px[k])
+    # The shots did miss their poses (so there was something to register): the truth says by how much.
+    part = load_workspace_part(ws, 1)
+    run_dir = res.capture.run_dir
+    moved = []
+    for r in part.regions:
+        cal = sim.read_truth(part.calibration_target(r.id))["T_camera_part"]
+        shot = sim.read_truth(run_dir / f"region_{r.id:02d}.jpg")["T_camera_part"]
+        moved.append(np.linalg.norm(shot[:3, 3] - cal[:3, 3]))
+    assert max(moved) > 0.5, moved  # mm
+
+
+def test_the_pose_warp_derives_the_calibration_pose_from_the_robot_and_the_mount(demo_run, tmp_path):
+    """The calibration image's T_camera_part comes from the calibration run's journal and cell.toml;
+    the truth (test only) agrees far inside the robot's repeatability (1.5 mm, 0.8 deg 1-sigma)."""
+    ws, _ = demo_run
+    part = load_workspace_part(ws, 1)
+    for r in part.regions:
+        T, source = twin.calibration_pose(part, r.id)
+        truth = sim.read_truth(part.calibration_target(r.id))["T_camera_part"]
+        assert source == "journal"
+        assert np.abs(T[:3, 3] - truth[:3, 3]).max() < 0.01  # mm
+        assert np.abs(T[:3, :3] - truth[:3, :3]).max() < 1e-5
+    # Without the calibration runs' journals (images made before runs were kept): the taught pose.
+    copy = Workspace(tmp_path / "ws")
+    shutil.copytree(ws.root, copy.root, ignore=shutil.ignore_patterns("runs", "capture", "dataset"))
+    p2 = load_workspace_part(copy, 1)
+    T, source = twin.calibration_pose(p2, 1)
+    assert source == "taught"
+    np.testing.assert_allclose(T, sim.read_truth(p2.calibration_target(1))["T_camera_part"], atol=1e-3)
+    # A real cell has no truth: the pose warp still has its calibration pose.
+    for f in copy.part_dir(1).glob("*.truth.json"):
+        f.unlink()
+    assert twin.calibration_pose(p2, 1) is not None
+    # A cell without a layout gives the pose warp nothing to go on (homography only).
+    text = copy.cell_toml.read_text().replace('mount = "part_in_gripper"\n', "").replace('scene = "mesh"', 'scene = "flat"')
+    copy.cell_toml.write_text(text)
+    assert twin.calibration_pose(p2, 1) is None
+
+
+def test_a_mesh_part_without_the_twin_extras_is_announced_not_silent(monkeypatch):
+    import sys
+    import warnings
+
+    import imgpipe
+
+    monkeypatch.setattr(twin, "_warned", set())
+    monkeypatch.delattr(imgpipe, "sim")
+    monkeypatch.setitem(sys.modules, "imgpipe.sim", None)  # importing it raises ImportError, as without moderngl
+    with pytest.warns(RuntimeWarning, match=r"homography only .*pip install 'imgpipe\[sim\]'"):
+        assert twin._sim() is None
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        assert twin._sim() is None
+    assert not got  # once per process, not once per shot
