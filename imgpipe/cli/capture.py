@@ -390,7 +390,7 @@ def masks_preview(
 
 
 def demo_cmd(
-    part: int = typer.Option(1, "--part", "-p", help="1: the manual cell (part in the gripper, 23 taught regions). 2: the CAD cell on the digital twin (camera on the arm, views planned from the vane's mesh; its own workspace in ./cad/)."),
+    part: int = typer.Option(1, "--part", "-p", help="1: the manual cell on the digital twin (the vane in the gripper under a fixed camera, 16 regions planned from its mesh). 2: the CAD cell on the digital twin (camera on the arm, views planned from the vane's mesh; its own workspace in ./cad/)."),
     yes: bool = YesOpt,
     json_out: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
@@ -473,7 +473,7 @@ def demo_cmd(
 
 def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
     from imgpipe import demo_cad  # the twin: needs the [sim] and [plan] extras
-    from imgpipe.capture import runner as cap
+    from imgpipe.capture.engine import NotConfirmed
     from imgpipe.robot.base import RobotFault
     from imgpipe.workspace import Workspace
 
@@ -481,7 +481,7 @@ def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
         try:
             res = demo_cad.run_cad_demo(Workspace(ws.root / demo_cad.CAD_DIR), progress=_progress, confirm=_confirm, yes=yes,
                                         on_open=lambda cell, d: _announce(cell, d))
-        except cap.NotConfirmed as e:
+        except NotConfirmed as e:
             raise fail(str(e), EXIT_PROBLEM) from None
         except RobotFault as e:
             raise fail(f"robot: {e}", EXIT_PROBLEM) from None
