@@ -507,6 +507,7 @@ def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
     console.print(t)
     if json_out:
         print_json(s)
+    run = res.capture
     raise typer.Exit(0 if run is not None and run.ok else EXIT_PROBLEM)
 
 
