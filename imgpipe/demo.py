@@ -302,8 +302,8 @@ def plan_gripper_waypoints(
     is ``T_base_tcp = T_base_cam · T_cam_part · T_part_tcp`` (``camera_pose_mm`` the fixed camera
     in the base frame, ``grip_offset_mm`` the part in the TCP frame), tried at the rolls about the
     optical axis in turn until one is reachable (:func:`_gripper_states`). The reachable views are
-    ordered in joint space (:func:`imgpipe.plan.order.order_views`) from the home pose, each taking
-    the IK branch nearest the previous waypoint.
+    ordered in joint space (:func:`imgpipe.plan.order.order_views`), each taking the IK branch
+    nearest the previous waypoint (the first: nearest the home pose).
 
     Returns
     -------

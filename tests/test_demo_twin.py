@@ -1,16 +1,23 @@
 """Part 1's demo on the twin: the manual cell (part_in_gripper) rendering the vane, checked against
 the mesh (trimesh's ray caster) and the truth; the calibration pose the pose warp derives."""
 
+import json
 import shutil
+import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+import imgpipe
 from imgpipe import sim
 from imgpipe.capture import waypoints as wp
+from imgpipe.cli import app
 from imgpipe.config import load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
+from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.imageio import read_image
 from imgpipe.plan.optics import CameraModel
 from imgpipe.robot import kinematics as K
@@ -101,6 +108,19 @@ def test_part_1s_demo_renders_the_vane_and_measures_itself_against_the_truth(dem
     assert max(moved) > 0.5, moved  # mm
 
 
+def test_the_demo_command_prints_the_true_error_per_region(demo_run):
+    ws, _ = demo_run
+    r = CliRunner().invoke(app, ["demo", "--json", "-w", str(ws.root)], env={"COLUMNS": "80"})
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["gt_error_px"] == {} and sorted(out["true_error_px"]) == ["1", "2", "3"]
+    run = Path(out["dataset"]) if Path(out["dataset"]).is_absolute() else ws.root / out["dataset"]
+    rows = {str(x.region): x for x in read_dataset_manifest(run)}
+    for k, (mean, p95) in out["true_error_px"].items():  # what the manifest says, rounded
+        assert abs(mean - rows[k].true_err_mean_px) < 1e-3 and abs(p95 - rows[k].true_err_p95_px) < 1e-3
+    assert "true registration error" in r.output
+
+
 def test_the_pose_warp_derives_the_calibration_pose_from_the_robot_and_the_mount(demo_run, tmp_path):
     """The calibration image's T_camera_part comes from the calibration run's journal and cell.toml;
     the truth (test only) agrees far inside the robot's repeatability (1.5 mm, 0.8 deg 1-sigma)."""
@@ -130,11 +150,6 @@ def test_the_pose_warp_derives_the_calibration_pose_from_the_robot_and_the_mount
 
 
 def test_a_mesh_part_without_the_twin_extras_is_announced_not_silent(monkeypatch):
-    import sys
-    import warnings
-
-    import imgpipe
-
     monkeypatch.setattr(twin, "_warned", set())
     monkeypatch.delattr(imgpipe, "sim")
     monkeypatch.setitem(sys.modules, "imgpipe.sim", None)  # importing it raises ImportError, as without moderngl

@@ -36,7 +36,6 @@ from imgpipe.core import residual as rs
 from imgpipe.core import true_error as te
 from imgpipe.core.masks import MaskError, rasterize
 from imgpipe.imageio import ImageError, read_image
-from imgpipe.plan.optics import CameraModel
 from imgpipe.workspace import Workspace
 
 __all__ = ["TRUE_ERROR_COLUMNS", "TwinRegion", "twin_region", "correct", "true_error_values", "TRUE_ERROR_STEP",
@@ -191,7 +190,7 @@ def _build(sim, part: Part, region, tpath: Path, ctx) -> Optional[TwinRegion]:
         return None
     if truth is not None and tuple(truth["size"]) != tuple(ctx.size):
         truth = None
-    K = sim.intrinsics(CameraModel(), tuple(ctx.size))
+    K = sim.intrinsics(size=tuple(ctx.size))  # the planner's camera model at the calibration image's size
     ref = ctx.reference
     gimg = ref.refine_image
     gs = tuple(float(v) for v in ref.refine_scale)
