@@ -390,7 +390,7 @@ def masks_preview(
 
 
 def demo_cmd(
-    part: int = typer.Option(1, "--part", "-p", help="1: the manual cell (part in the gripper, 23 taught regions). 2: the CAD cell on the digital twin (camera on the arm, views planned from the vane's mesh; its own workspace in ./cad/)."),
+    part: int = typer.Option(1, "--part", "-p", help="1: the manual cell on the digital twin (the vane in the gripper under a fixed camera, 16 regions planned from its mesh). 2: the CAD cell on the digital twin (camera on the arm, views planned from the vane's mesh; its own workspace in ./cad/)."),
     yes: bool = YesOpt,
     json_out: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
@@ -445,6 +445,10 @@ def demo_cmd(
         errs = list(res.gt_error_px.values())
         t.add_row("registration vs sim ground truth",
                   f"mean corner error {sum(errs) / len(errs):.2f} px, worst {max(errs):.2f} px over {len(errs)} regions")
+    te = demo.true_error_summary(res.true_error_px)
+    if te["regions"]:
+        t.add_row("true registration error", f"mean {te['mean']} px, p95 median {te['p95_median']} / worst "
+                                             f"{te['p95_worst']} px over {te['regions']} regions (vs the twin's truth)")
     t.add_row("time", ", ".join(f"{k} {v:.1f} s" for k, v in res.seconds.items()))
     console.print(t)
     code = 0
@@ -461,6 +465,7 @@ def demo_cmd(
             "dataset": str(res.dataset_dir) if res.dataset_dir else None,
             "counts": res.counts,
             "gt_error_px": {str(k): round(v, 3) for k, v in res.gt_error_px.items()},
+            "true_error_px": {str(k): [round(v[0], 3), round(v[1], 3)] for k, v in sorted(res.true_error_px.items())},
             "seconds": {k: round(v, 2) for k, v in res.seconds.items()},
         })
     raise typer.Exit(code)
@@ -468,7 +473,7 @@ def demo_cmd(
 
 def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
     from imgpipe import demo_cad  # the twin: needs the [sim] and [plan] extras
-    from imgpipe.capture import runner as cap
+    from imgpipe.capture.engine import NotConfirmed
     from imgpipe.robot.base import RobotFault
     from imgpipe.workspace import Workspace
 
@@ -476,7 +481,7 @@ def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
         try:
             res = demo_cad.run_cad_demo(Workspace(ws.root / demo_cad.CAD_DIR), progress=_progress, confirm=_confirm, yes=yes,
                                         on_open=lambda cell, d: _announce(cell, d))
-        except cap.NotConfirmed as e:
+        except NotConfirmed as e:
             raise fail(str(e), EXIT_PROBLEM) from None
         except RobotFault as e:
             raise fail(f"robot: {e}", EXIT_PROBLEM) from None
@@ -502,6 +507,7 @@ def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
     console.print(t)
     if json_out:
         print_json(s)
+    run = res.capture
     raise typer.Exit(0 if run is not None and run.ok else EXIT_PROBLEM)
 
 
