@@ -15,7 +15,6 @@ errors are measured against it.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +24,7 @@ from imgpipe.camera import make_camera
 from imgpipe.capture import waypoints
 from imgpipe.capture.engine import CaptureEngine, CaptureResult, Plan, RunOptions, Step, default_run_name
 from imgpipe.capture.events import Event
-from imgpipe.capture.journal import Journal, ShotTakenRecord, region_states, select_shots
+from imgpipe.capture.journal import Journal, ShotTakenRecord, calibration_shot_pose, region_states, select_shots
 from imgpipe.capture.shots import ShotService
 from imgpipe.config import Cell, ConfigError, Part, edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.workspace import Workspace, attempt_stem
@@ -217,30 +216,3 @@ def install(ws: Workspace, plan: Plan, res: CalibrationResult) -> None:
     os.replace(plan.run_dir, keep)
 
 
-def calibration_shot_pose(ws: Workspace, part: Part, region_id: int) -> tuple[Optional[tuple[float, ...]], str]:
-    """The robot's TCP pose [x, y, z, rx, ry, rz] (m, rad, base frame) at which region
-    ``region_id``'s installed calibration image was shot, and where it was found:
-
-    - ``"journal"``: the kept calibration run (``calibration/part_<N>/runs/``, newest first) whose
-      journal has a shot of the region with the image's SHA-256; its commanded pose
-      (``nominal_tcp``: a real UR lands on it to 0.03 mm, and the calibration image defines the
-      region's frame: the sim renders it there), else its recorded ``tcp_pose``;
-    - ``"taught"``: no run recorded this image (made before runs were kept, or copied in): the
-      region's taught ``tcp_pose`` in part.toml;
-    - ``(None, "none")``: neither (no calibration image, or a region without a TCP pose).
-    """
-    region = part.region(region_id)
-    image = part.calibration_target(region_id)
-    taught = (tuple(float(v) for v in region.tcp_pose), "taught") if region.tcp_pose is not None else (None, "none")
-    try:
-        sha = hashlib.sha256(image.read_bytes()).hexdigest()
-    except OSError:
-        return None, "none"
-    runs = ws.calibration_runs_dir(part.id)
-    for run in sorted((p for p in runs.iterdir() if p.is_dir()), reverse=True) if runs.is_dir() else ():
-        for rec in reversed(Journal(run).read()):
-            if isinstance(rec, ShotTakenRecord) and rec.region == region_id and rec.sha256 == sha:
-                pose = rec.nominal_tcp or rec.tcp_pose
-                if pose is not None and len(pose) == 6:
-                    return tuple(float(v) for v in pose), "journal"
-    return taught

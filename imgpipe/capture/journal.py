@@ -14,6 +14,7 @@ derives it from the journal.
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
 from dataclasses import dataclass, field, fields, replace
@@ -21,10 +22,12 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, ClassVar, Optional, Sequence, Union
 
+from imgpipe.config import Part
 from imgpipe.imageio import atomic_write_bytes, fsync_dir
-from imgpipe.workspace import JOURNAL_NAME, RUN_MANIFEST_NAME
+from imgpipe.workspace import JOURNAL_NAME, RUN_MANIFEST_NAME, Workspace
 
 __all__ = [
+    "calibration_shot_pose",
     "Journal",
     "JournalRecord",
     "RunStartRecord",
@@ -411,3 +414,32 @@ def write_manifest(run_dir: Path | str, *, part: int, run: str, journal: Optiona
     # Atomic (rename) but not fsynced: the fsynced journal is the record, and the manifest is re-derived from it.
     atomic_write_bytes(run_dir / RUN_MANIFEST_NAME, (json.dumps(manifest, indent=1) + "\n").encode("utf-8"), fsync=False)
     return manifest
+
+
+def calibration_shot_pose(ws: Workspace, part: Part, region_id: int) -> tuple[Optional[tuple[float, ...]], str]:
+    """The robot's TCP pose [x, y, z, rx, ry, rz] (m, rad, base frame) at which region
+    ``region_id``'s installed calibration image was shot, and where it was found:
+
+    - ``"journal"``: the kept calibration run (``calibration/part_<N>/runs/``, newest first) whose
+      journal has a shot of the region with the image's SHA-256; its commanded pose
+      (``nominal_tcp``: a real UR lands on it to 0.03 mm, and the calibration image defines the
+      region's frame: the sim renders it there), else its recorded ``tcp_pose``;
+    - ``"taught"``: no run recorded this image (made before runs were kept, or copied in): the
+      region's taught ``tcp_pose`` in part.toml;
+    - ``(None, "none")``: neither (no calibration image, or a region without a TCP pose).
+    """
+    region = part.region(region_id)
+    image = part.calibration_target(region_id)
+    taught = (tuple(float(v) for v in region.tcp_pose), "taught") if region.tcp_pose is not None else (None, "none")
+    try:
+        sha = hashlib.sha256(image.read_bytes()).hexdigest()
+    except OSError:
+        return None, "none"
+    runs = ws.calibration_runs_dir(part.id)
+    for run in sorted((p for p in runs.iterdir() if p.is_dir()), reverse=True) if runs.is_dir() else ():
+        for rec in reversed(Journal(run).read()):
+            if isinstance(rec, ShotTakenRecord) and rec.region == region_id and rec.sha256 == sha:
+                pose = rec.nominal_tcp or rec.tcp_pose
+                if pose is not None and len(pose) == 6:
+                    return tuple(float(v) for v in pose), "journal"
+    return taught

@@ -4,7 +4,7 @@ For a part with a mesh (part.toml ``[part] mesh``) in a cell whose layout is kno
 ``mount`` with its poses), :func:`correct` replaces the plain homography warp by the pose warp of
 :func:`imgpipe.core.residual.residual_from_pose`, and its gates can quarantine the shot. The
 pose warp needs the calibration image's ``T_camera_part``; it is derived, as a real cell has
-to, from the robot's pose at the calibration shot (:func:`imgpipe.capture.calibrate.calibration_shot_pose`:
+to, from the robot's pose at the calibration shot (:func:`imgpipe.capture.journal.calibration_shot_pose`:
 the calibration run's journal, else the region's taught ``tcp_pose``) and the mount
 (:func:`calibration_pose`). No truth is used for it, neither the calibration image's nor the shot's.
 
@@ -30,7 +30,7 @@ from typing import Any, Optional
 import cv2
 import numpy as np
 
-from imgpipe.capture.calibrate import calibration_shot_pose
+from imgpipe.capture.journal import calibration_shot_pose
 from imgpipe.config import Cell, ConfigError, Limits, Part, load_workspace_cell
 from imgpipe.core import residual as rs
 from imgpipe.core import true_error as te
@@ -122,7 +122,7 @@ def cell_camera_part(sim, cell: Cell, part: Part, tcp_pose) -> Optional[np.ndarr
 
 def calibration_pose(part: Part, region_id: int) -> Optional[tuple[np.ndarray, str]]:
     """The calibration image's ``T_camera_part`` (4x4, mm: part frame -> OpenCV camera frame) and
-    the pose's source ("journal" | "taught", see :func:`imgpipe.capture.calibrate.calibration_shot_pose`),
+    the pose's source ("journal" | "taught", see :func:`imgpipe.capture.journal.calibration_shot_pose`),
     from the robot's pose at the calibration shot and the workspace's cell.toml; None when either
     is missing (no workspace around the part, no mount, no pose). Uses no truth."""
     sim = _sim()
