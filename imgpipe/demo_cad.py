@@ -38,7 +38,7 @@ from imgpipe.core.masks import rasterize
 from imgpipe.dataset import live as live_processing
 from imgpipe.dataset.records import Status, read_dataset_manifest
 from imgpipe.imageio import atomic_write_bytes, read_image, write_png
-from imgpipe.plan import CameraModel, CoverParams, Plane, ReachConfig, plan_mesh
+from imgpipe.plan import CameraModel, Plane, ReachConfig, plan_mesh
 from imgpipe.plan.regions import write_part_regions
 from imgpipe.plan.mesh import load_mesh
 from imgpipe.workspace import Workspace, mask_name
@@ -144,10 +144,9 @@ def _plan(ws: Workspace, *, size: tuple[int, int], area_per_sample_mm2: float, s
     if regions:
         return len(regions), float("nan")  # planned before: the regions stand (delete them to re-plan)
     reach = ReachConfig(part_position_mm=PART_POSITION_MM, part_rotvec_rad=(0.0, 0.0, 0.0), tool=TOOL, table_z_m=0.0)
-    # Selection comes before the reach check, so the neighbourhood search's trimming can leave holes
-    # where a view turns out unreachable from this cell; the demo keeps greedy/ILP's redundancy.
+    # With the cell given, selection uses only views the robot reaches: the default search is safe.
     res = plan_mesh(ws.part_dir(CAD_PART) / MESH_NAME, camera=CameraModel(image_px=tuple(size)), seed=seed, area_per_sample_mm2=area_per_sample_mm2,
-                    table=Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), reach=reach, params=CoverParams(lns_windows=0))
+                    table=Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), reach=reach)
     info = write_part_regions(res, ws.part_toml(CAD_PART), CAD_PART, force=True)
     ok = np.array([r.reachable for r in res.reach])
     cov = res.cov[np.flatnonzero(ok)] if ok.any() else res.cov[:0]

@@ -93,7 +93,7 @@ def _brute_groups(a, group, needs, upper):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_window_subproblem_matches_brute_force_in_every_group(seed):
-    from imgpipe.plan.select import select_window
+    from imgpipe.plan.select import lp_groups, select_window
 
     c = _random_instance(seed, m=10, n=50)
     dense = c.toarray()
@@ -106,19 +106,58 @@ def test_window_subproblem_matches_brute_force_in_every_group(seed):
     assert all(hit[group == g].sum() >= needs[g] for g in range(2))
     # Asking for fewer rows than the optimum: no solution.
     assert select_window(c, group, np.ones(c.shape[1]), needs, upper=best - 1) is None
+    # The grouped LP relaxation bounds the optimum from below, and a rounding of it from above.
+    lp, x = lp_groups(c, group, np.ones(c.shape[1]), needs)
+    assert 0 < lp <= best + 1e-6 and x is not None and abs(x.sum() - lp) < 1e-6
+    assert dense[x > 1e-6].any(axis=0)[group == 0].sum() >= needs[0]
 
 
 def test_neighbourhood_search_drops_views_and_keeps_the_verified_coverage():
     import re
 
-    from imgpipe.plan import plan_mesh, shapes
+    from imgpipe.plan import CoverParams, plan_mesh, shapes
 
     disc = shapes.by_name("disc6", 0.6)
-    on = plan_mesh(disc, order=False)
-    again = plan_mesh(disc, order=False)
+    # Without the whole-plan exact solve first, which takes the views the search would find.
+    p = CoverParams(exact_sets=False)
+    on = plan_mesh(disc, order=False, params=p)
+    again = plan_mesh(disc, order=False, params=p)
     # 23 views before the search on this disc, 20 after (the plan says how many it dropped).
     dropped = int(re.search(r"neighbourhood search: \d+ windows re-solved exactly, -(\d+) views", on.views.selection).group(1))
     assert dropped >= 1
     assert on.verified >= 0.995 and on.coverage >= 0.995
     assert len(on.views.positions) == on.n_views == on.cov.shape[0]
     assert on.to_json() == again.to_json()  # deterministic, byte for byte
+
+
+def test_exact_solve_over_all_sample_sets_saves_views_and_holds_every_set():
+    from imgpipe.plan import CoverParams, plan_mesh, shapes
+
+    disc = shapes.by_name("disc6", 0.6)
+    off = plan_mesh(disc, order=False, params=CoverParams(exact_sets=False, lns_windows=0))
+    on = plan_mesh(disc, order=False, params=CoverParams(lns_windows=0))
+    assert "at once" in on.views.selection and on.n_views < off.n_views
+    # What it was held to: the target on the planning samples, and on fresh samples (another seed).
+    assert on.coverage >= 0.995 and on.verified >= 0.995
+    # The LP of those constraints bounds the plan; it is tighter than the pooled lp_bound here.
+    assert on.views.lp_bound <= on.views.lp_bound_checked <= on.n_views
+    assert on.to_json() == plan_mesh(disc, order=False, params=CoverParams(lns_windows=0)).to_json()
+
+
+def test_with_a_cell_only_reachable_candidates_are_selected():
+    from imgpipe.plan import CoverParams, Plane, ReachConfig, plan_mesh, shapes
+    from imgpipe.plan.reach import check_reach
+
+    vane = shapes.by_name("vane", 0.5)
+    table = Plane((0.0, 0.0, float(vane.bounds[0, 2]) - 1.0), (0.0, 0.0, 1.0))
+    cfg = ReachConfig(part_position_mm=(450.0, 0.0, 0.0), table_z_m=0.0)
+    res = plan_mesh(vane, seed=0, table=table, reach=cfg, area_per_sample_mm2=200.0, order=False)
+    assert res.views.n_unreachable > 0 and res.info["unreachable_candidates"] == res.views.n_unreachable
+    # Every view the search kept is reachable (the same check, made afterwards) ...
+    assert all(r.reachable for r in res.reach) and len(res.reach) == res.n_views
+    # ... and the plan still covers its target with them (over what a reachable view can see).
+    assert res.coverage >= 0.995
+    # Without the cell some chosen views would be unreachable from it.
+    free = plan_mesh(vane, seed=0, table=table, area_per_sample_mm2=200.0, order=False, params=CoverParams())
+    assert not all(r.reachable for r in check_reach(free.views.positions, free.views.directions, cfg,
+                                                    part_points_mm=free.samples.points))

@@ -293,9 +293,10 @@ def plan_mesh(
     if method == "cover":
         views, cov = plan_cover(
             samples, camera, scene, seed=seed, params=params, max_incidence_deg=max_incidence_deg, tree=tree, labels=lab,
-            surface=surface,
+            surface=surface, reach=reach,
         )
-        info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected}
+        info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected,
+                "unreachable_candidates": views.n_unreachable}
     else:
         views, info = plan_thesis(samples if surface is None else samples.subset(target), camera, scene, seed=seed)
         cov = coverage_matrix(samples, views.positions, views.directions, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)

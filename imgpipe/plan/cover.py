@@ -32,8 +32,9 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
+from imgpipe.plan.reach import ReachConfig, check_reach
 from imgpipe.plan.sample import Samples, greedy_independent
-from imgpipe.plan.select import lp_bound, select_ilp, select_window
+from imgpipe.plan.select import lp_bound, lp_groups, select_ilp, select_window
 from imgpipe.plan.verify import uniform_samples
 from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.views import ViewSet
@@ -100,6 +101,10 @@ class CoverParams:
     #: ... also on plans of more than ``ilp_max_views`` views (the sphere of 3e6 mm^2: 145 windows,
     #: -13 views, 4x its planning time; off by default for the planning-time target).
     lns_large: bool = False
+    #: Before the search, on plans within the exact solve's limits: the whole plan re-solved by HiGHS
+    #: over the planning, check and edge-band samples at once, each at its target (bounded by the
+    #: plan so far; the same node budget).
+    exact_sets: bool = True
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -113,6 +118,35 @@ LLOYD_PTS = 1000
 def _workers(n: int) -> int:
     # Threads only pay off for large queries.
     return 2 if n > 20000 else 1
+
+
+class _Admit:
+    """Which candidate views may be used: the scene allows the camera there (not below the table,
+    not in a fixture) and, with a robot cell (``reach``), the UR5e reaches the view at some roll
+    without collision (:func:`reach.check_reach`, the same check the plan's views get afterwards).
+    Dropping unreachable candidates before selection keeps the chosen set complete: trimming
+    redundancy away (ILP, neighbourhood search) cannot leave a hole that only an unreachable view
+    covered. Counts what it refuses."""
+
+    def __init__(self, scene: Scene, reach: ReachConfig | None, part_points_mm: np.ndarray):
+        self.scene, self.reach, self.part_points = scene, reach, part_points_mm
+        self.rejected = 0  # by the scene (table, fixtures)
+        self.unreachable = 0  # by the robot cell
+
+    def mask(self, p: np.ndarray, d: np.ndarray) -> np.ndarray:
+        ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
+        self.rejected += int((~ok).sum())
+        if self.reach is not None and ok.any():
+            k = np.flatnonzero(ok)
+            rr = check_reach(p[k], d[k], self.reach, part_points_mm=self.part_points)
+            bad = k[~np.array([r.reachable for r in rr], bool)]
+            ok[bad] = False
+            self.unreachable += len(bad)
+        return ok
+
+    def __call__(self, p, d, s):
+        ok = self.mask(p, d)
+        return p[ok], d[ok], s[ok]
 
 
 def patches(samples: Samples, *, angle_deg: float = 20.0) -> np.ndarray:
@@ -554,13 +588,12 @@ class _Problem:
     dirs: np.ndarray
     src: np.ndarray  # source sample per candidate
     cov: sp.csr_matrix  # candidates x samples
-    rejected: list  # one mutable counter: candidates the scene refused
+    admit: _Admit  # which views may be used (scene, robot reach); counts the refused
     surface: np.ndarray | None = None  # faces to inspect
+    reach: ReachConfig | None = None
 
     def allowed(self, p, d, s):
-        ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
-        self.rejected[0] += int((~ok).sum())
-        return p[ok], d[ok], s[ok]
+        return self.admit(p, d, s)
 
     def covm(self, p, d):
         return coverage_matrix(self.samples, p, d, self.camera, self.scene, max_incidence_deg=self.max_incidence_deg, tree=self.tree)
@@ -570,14 +603,17 @@ def _plan_budget(pb: _Problem):
     """At most ``params.max_views`` views, maximising coverage (see :func:`plan_cover`)."""
     samples, camera, scene, seed, params = pb.samples, pb.camera, pb.scene, pb.seed, pb.params
     tree, lab, target, coverable = pb.tree, pb.labels, pb.target, pb.coverable
-    allowed, covm, rejected = pb.allowed, pb.covm, pb.rejected
+    allowed, covm = pb.allowed, pb.covm
     n = max(1, int(params.max_views))
     pos, dirs, src, cov = pb.pos, pb.dirs, pb.src, pb.cov
     full, fcov = plan_cover(samples, camera, scene, seed=seed, params=replace(params, max_views=None),
-                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab, surface=pb.surface)
+                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab, surface=pb.surface, reach=pb.reach)
     lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
     # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
     kv, _ = plan_thesis(samples, camera, scene, seed=seed, k=n)
+    if pb.reach is not None:
+        ok = pb.admit.mask(kv.positions, kv.directions)
+        kv = ViewSet(kv.positions[ok], kv.directions[ok], kv.patch[ok])
     _, kn = tree.query(kv.positions + camera.focus_mm * kv.directions)
     nf, nl, nk = len(full.positions), len(lp), len(kv.positions)
     P = np.vstack([full.positions, lp, kv.positions, pos])
@@ -620,7 +656,8 @@ def _plan_budget(pb: _Problem):
         hit = np.asarray(C[rows].sum(axis=0)).ravel() > 0 if rows else np.zeros(C.shape[1], bool)
         scored.append((int((hit & target).sum()), -len(rows), rows))
     rows = np.asarray(max(scored, key=lambda t: (t[0], t[1]))[2], dtype=np.int64)
-    views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=rejected[0], seen=pb.coverable | ~target)
+    views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=pb.admit.rejected,
+                    n_unreachable=pb.admit.unreachable, seen=pb.coverable | ~target)
     return views, C[rows]
 
 
@@ -651,7 +688,8 @@ def _prune(cov: sp.csr_matrix, rows: list[int], target: np.ndarray, need: int) -
 CHECK_SEED = 104729
 
 
-def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_all, target, coverable, surface, samples_tree):
+def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_all, target, coverable, surface, samples_tree,
+           admit):
     """Exact selection over the pool on the planning samples, then a check on fresh dense samples.
 
     The ILP (weights: sample areas) is bounded by the greedy count. Then uniform check samples
@@ -661,7 +699,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     candidate covering the most missed check samples is added; views made redundant are dropped.
     Every greedy start and the ILP selection can be checked and completed so; the smallest
     completed plan wins (an exact plan is tight on the planning samples and can need more). Check samples
-    no candidate sees get candidates of their own. Returns (rows, how, lp_bound, P, D, S, C):
+    no candidate sees get candidates of their own. Returns (rows, how, (lp_bound, lp_bound_checked), P, D, S, C):
     the pool as extended.
     """
     a = samples.area_per_sample_mm2
@@ -701,7 +739,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
                 starts.append((sel.rows, f"ilp ({sel.status})"))
     if params.check_density <= 0:
         rows, how = min(starts, key=lambda t: len(t[0]))
-        return rows, how, lpb, P, D, S, C
+        return rows, how, (lpb, float("nan")), P, D, S, C
     faces = None if surface is None else np.flatnonzero(surface)
     n_chk = int(params.check_density * (len(samples) if surface is None else int(surface[samples.faces].sum())))
     chk = uniform_samples(scene.mesh, n_chk, seed=seed + CHECK_SEED, faces=faces)
@@ -731,7 +769,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
                 u = np.flatnonzero(~reach)
                 u = u[greedy_independent(ms.points[u], 0.3 * R, ms.normals[u])]
                 tp, td, ts = _tilted(ms.points[u], ms.normals[u], (0.0,) + tuple(params.tilts_deg[:1]), params.n_azimuth // 2, camera.focus_mm)
-                ok = np.array([r is None for r in scene.view_rejections(tp)], bool)
+                ok = admit.mask(tp, td)
                 tp, td = tp[ok], td[ok]
                 if len(tp):
                     P, D = np.vstack([P, tp]), np.vstack([D, td])
@@ -751,26 +789,46 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         if best is None or len(rows) < len(best[0]) or (len(rows) == len(best[0]) and how.startswith("ilp")):
             best = (rows, how)
     rows, how = best
-    if (params.lns_windows > 0 and params.selection == "ilp" and params.time_limit_s > 0
-            and (params.lns_large or len(rows) <= params.ilp_max_views)):
-        # The sets the search must keep covered: the planning samples (as the selection), the check
-        # samples and the dense edge band, each at target + lns_margin or as covered as they are now.
-        # Choosing views against one finite sample set overfits it; several independent ones, and the
-        # band's 4x density where footprints end, keep the fresh verification above the target.
-        C1 = C[:, cols].tocsr()
-        sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a)))]
-        lg = params.target_coverage + params.lns_margin
-        sets.append((ck, int(math.ceil(lg * len(chk)))))
-        band = _edge_band(scene.mesh, samples, params, seed, surface)
-        if band is not None and len(band):
-            band = band.subset(scene.inspectable(band.points))
-            band_tree = cKDTree(band.points)
-            sets.append((_RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
-                                                               tree=band_tree), len(band)), int(math.ceil(lg * len(band)))))
+    exact = params.selection == "ilp" and params.time_limit_s > 0
+    small = len(cols) <= params.ilp_max_samples and len(rows) <= params.ilp_max_views
+    lg = params.target_coverage + params.lns_margin
+    # The sets a plan is held to: the planning samples (as the selection), the check samples and
+    # the dense edge band, each at target + margin. Choosing views against one finite sample set
+    # overfits it; several independent ones, and the band's 4x density where footprints end, keep
+    # the fresh verification above the target.
+    C1 = C[:, cols].tocsr()
+    sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a))), (ck, goal0)]
+    band = _edge_band(scene.mesh, samples, params, seed, surface) if exact else None
+    if band is not None and len(band):
+        band = band.subset(scene.inspectable(band.points))
+        band_tree = cKDTree(band.points)
+        sets.append((_RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
+                                                           tree=band_tree), len(band)), int(math.ceil(lg * len(band)))))
+    lpc = float("nan")
+    if exact and ((small and params.exact_sets) or params.lp_bound):
+        # The whole plan at once over all three sets: its LP is the bound on what the plan is held to
+        # (lp_bound_checked), and on small parts HiGHS solves it (same node budget).
+        everyone = np.arange(len(P))
+        blocks = [src.rows(everyone) for src, _ in sets]
+        needs = [min(n, int((np.diff(b.tocsc().indptr) > 0).sum())) for b, (_, n) in zip(blocks, sets)]
+        M = sp.hstack(blocks).tocsr()
+        grp = np.concatenate([np.full(b.shape[1], g) for g, b in enumerate(blocks)])
+        lpc, x = lp_groups(M, grp, np.ones(len(grp)), np.array(needs, float), time_limit_s=params.time_limit_s)
+        if small and params.exact_sets and x is not None:
+            # Restricted to the LP's support and the views of every start: the full pool made HiGHS
+            # take 10-60 s on a disc; the LP's support holds the views an optimum is made of.
+            keep = np.unique(np.concatenate([np.flatnonzero(x > 1e-6), rows] + [r for r, _ in starts]))
+            got = select_window(M[keep], grp, np.ones(len(grp)), np.array(needs, float), upper=len(rows) - 1,
+                                node_limit=params.node_limit, time_limit_s=params.time_limit_s)
+            if got is not None and len(got) < len(rows):
+                how += f"; exact over the planning, check and edge-band samples at once: {len(rows)} -> {len(got)} views"
+                rows = keep[got]
+    if (params.lns_windows > 0 and exact and (params.lns_large or len(rows) <= params.ilp_max_views)):
+        sets[1] = (ck, int(math.ceil(lg * len(chk))))
         rows, dropped, nw = _lns(rows, P, D, sets, camera, params)
         if nw:
             how += f"; neighbourhood search: {nw} windows re-solved exactly, -{dropped} views"
-    return rows, how, lpb, P, D, S, C
+    return rows, how, (lpb, lpc), P, D, S, C
 
 
 def _lns(rows, P, D, sets, camera, params):
@@ -919,6 +977,7 @@ def plan_cover(
     tree: cKDTree | None = None,
     labels: np.ndarray | None = None,
     surface: np.ndarray | None = None,
+    reach: ReachConfig | None = None,
 ) -> tuple[ViewSet, sp.csr_matrix]:
     """Plan views that cover the inspectable samples.
 
@@ -927,7 +986,9 @@ def plan_cover(
     ``params.target_coverage`` of the coverable samples is reached, then
     pruned; the smallest plan wins.
 
-    ``surface``: (faces,) bool, the faces to inspect (default all).
+    ``surface``: (faces,) bool, the faces to inspect (default all). ``reach``: the robot cell;
+    then only candidates the UR5e reaches (:func:`reach.check_reach`, the samples as the part's
+    collision points) are selected from, so every planned view is reachable.
 
     Returns the chosen views and their coverage matrix (views x samples); ``views.seen``
     marks the samples some candidate covers.
@@ -937,12 +998,7 @@ def plan_cover(
     target = scene.inspectable(samples.points)
     if surface is not None:
         target &= surface[samples.faces]
-    rejected = [0]
-
-    def allowed(p, d, s):
-        ok = np.array([r is None for r in scene.view_rejections(p)], bool)
-        rejected[0] += int((~ok).sum())
-        return p[ok], d[ok], s[ok]
+    allowed = _Admit(scene, reach, samples.points)
 
     def covm(p, d):
         return coverage_matrix(samples, p, d, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)
@@ -970,7 +1026,7 @@ def plan_cover(
     best = None
     if params.max_views is not None:
         return _plan_budget(_Problem(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
-                                     pos, dirs, src, cov, rejected, surface))
+                                     pos, dirs, src, cov, allowed, surface, reach))
     tried_rows: list[np.ndarray] = []
     # The candidate pool for the exact selection: the base candidates, then every lattice and
     # targeted set tried below, each at its offset.
@@ -1046,9 +1102,11 @@ def plan_cover(
     C = sp.vstack([q[3] for q in pool]).tocsr()
     rows = np.asarray(best, dtype=np.int64)
     rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, tried_rows or [rows],
-                                        target, coverable, surface, tree)
-    views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=rejected[0],
-                    selection=how, lp_bound=lpb, seen=coverable | ~target)
+                                        target, coverable, surface, tree, allowed)
+    if allowed.unreachable:
+        how += f"; {allowed.unreachable} unreachable candidates left out"
+    views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=allowed.rejected,
+                    n_unreachable=allowed.unreachable, selection=how, lp_bound=lpb[0], lp_bound_checked=lpb[1], seen=coverable | ~target)
     return views, C[rows]
 
 

@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 
-__all__ = ["Selection", "merge_samples", "lp_bound", "select_ilp", "select_window"]
+__all__ = ["Selection", "merge_samples", "lp_bound", "lp_bound_groups", "lp_groups", "select_ilp", "select_window"]
 
 
 @dataclass(frozen=True)
@@ -161,6 +161,63 @@ def select_ilp(
     return Selection(rows.astype(np.int64), status, r.status == 0, lb)
 
 
+def _group_model(cov: sp.csr_matrix, group: np.ndarray, weights: np.ndarray, needs: np.ndarray):
+    """The grouped covering model: (c, A, lo, hi, m) or None when some group cannot reach its need.
+
+    Variables [x (candidates), y (merged samples)]; rows: y_s - sum x_v <= 0 per merged sample,
+    then sum_{s in g} w_s y_s >= needs[g] per group.
+    """
+    cov = sp.csr_matrix(cov, dtype=bool)
+    m = cov.shape[0]
+    parts, gids, ws = [], [], []
+    for g in range(len(needs)):
+        k = np.flatnonzero(group == g)
+        cg, wg = merge_samples(cov[:, k], np.asarray(weights, float)[k])
+        parts.append(cg)
+        gids.append(np.full(cg.shape[1], g))
+        ws.append(wg)
+    a = sp.csr_matrix(sp.hstack(parts).T, dtype=float)  # merged samples x candidates
+    u = a.shape[0]
+    gid, w = np.concatenate(gids), np.concatenate(ws)
+    if any(w[gid == g].sum() < needs[g] - 1e-9 for g in range(len(needs))):
+        return None
+    G = sp.csr_matrix((w, (gid, np.arange(u))), shape=(len(needs), u))
+    A = sp.vstack([sp.hstack([-a, sp.identity(u, format="csr")]), sp.hstack([sp.csr_matrix((len(needs), m)), G])]).tocsr()
+    lo = np.r_[np.full(u, -np.inf), needs]
+    hi = np.r_[np.zeros(u), np.full(len(needs), np.inf)]
+    c = np.r_[np.ones(m), np.zeros(u)]
+    return c, A, lo, hi, m
+
+
+def lp_bound_groups(cov: sp.csr_matrix, group: np.ndarray, weights: np.ndarray, needs: np.ndarray, *,
+                    time_limit_s: float = 60.0) -> float:
+    return lp_groups(cov, group, weights, needs, time_limit_s=time_limit_s)[0]
+
+
+def lp_groups(cov: sp.csr_matrix, group: np.ndarray, weights: np.ndarray, needs: np.ndarray, *,
+              time_limit_s: float = 60.0) -> tuple[float, np.ndarray | None]:
+    """LP relaxation of covering, in every sample group g, at least ``needs[g]`` of its weight.
+
+    The bound for a plan that must hold several sample sets at once (the planning samples, the
+    dense check, the edge band; ``group`` (samples,) names each column's set): no selection from
+    these candidates meeting all the needs uses fewer views. NaN when infeasible or unsolved
+    within ``time_limit_s``. ``lp_groups`` also returns the LP's candidate values (None when unsolved).
+    """
+    needs = np.asarray(needs, float)
+    if (needs <= 0).all():
+        return 0.0, np.zeros(cov.shape[0])
+    mod = _group_model(cov, np.asarray(group), weights, needs)
+    if mod is None:
+        return float("nan"), None
+    c, A, lo, hi, m = mod
+    u = A.shape[0] - len(needs)
+    A_ub = sp.vstack([A[:u], -A[u:]]).tocsr()
+    b_ub = np.r_[hi[:u], -lo[u:]]
+    meth = "highs-ipm" if u > 2000 else "highs-ds"
+    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method=meth, options={"time_limit": float(time_limit_s)})
+    return (float(r.fun), r.x[:m]) if r.status == 0 else (float("nan"), None)
+
+
 def select_window(
     cov: sp.csr_matrix,
     group: np.ndarray,
@@ -176,34 +233,22 @@ def select_window(
     The exact sub-problem of a neighbourhood search: ``cov`` (candidates x samples) holds the
     candidates of one window and the samples the views outside it leave uncovered; ``group``
     (samples,) says which sample set each column belongs to (planning, dense check); ``upper``:
-    only a solution with at most this many rows is wanted. Deterministic: a node budget,
-    ``time_limit_s`` only as a safety net.
+    only a solution with at most this many rows is wanted. Also the whole plan's exact selection
+    over several sample sets at once. Deterministic: a node budget, ``time_limit_s`` only as a
+    safety net.
 
     Returns the chosen rows, or None when HiGHS found no solution within ``upper``.
     """
-    cov = sp.csr_matrix(cov, dtype=bool)
-    m = cov.shape[0]
     needs = np.asarray(needs, float)
     if (needs <= 0).all():
         return np.zeros(0, np.int64)
-    parts, gids, ws = [], [], []
-    for g in range(len(needs)):
-        k = np.flatnonzero(group == g)
-        cg, wg = merge_samples(cov[:, k], np.asarray(weights, float)[k])
-        parts.append(cg)
-        gids.append(np.full(cg.shape[1], g))
-        ws.append(wg)
-    a = sp.csr_matrix(sp.hstack(parts).T, dtype=float)  # merged samples x candidates
-    u = a.shape[0]
-    gid, w = np.concatenate(gids), np.concatenate(ws)
-    if any(w[gid == g].sum() < needs[g] - 1e-9 for g in range(len(needs))):
+    mod = _group_model(cov, np.asarray(group), weights, needs)
+    if mod is None:
         return None
-    G = sp.csr_matrix((w, (gid, np.arange(u))), shape=(len(needs), u))
-    A = sp.vstack([sp.hstack([-a, sp.identity(u, format="csr")]), sp.hstack([sp.csr_matrix((len(needs), m)), G]),
-                   sp.hstack([sp.csr_matrix(np.ones((1, m))), sp.csr_matrix((1, u))])]).tocsr()
-    lo = np.r_[np.full(u, -np.inf), needs, 0.0]
-    hi = np.r_[np.zeros(u), np.full(len(needs), np.inf), float(upper)]
-    c = np.r_[np.ones(m), np.zeros(u)]
+    c, A, lo, hi, m = mod
+    u = A.shape[1] - m
+    A = sp.vstack([A, sp.hstack([sp.csr_matrix(np.ones((1, m))), sp.csr_matrix((1, u))])]).tocsr()
+    lo, hi = np.r_[lo, 0.0], np.r_[hi, float(upper)]
     r = milp(c, constraints=[LinearConstraint(A, lo, hi)], integrality=np.r_[np.ones(m), np.zeros(u)], bounds=Bounds(0, 1),
              options={"time_limit": float(time_limit_s), "node_limit": int(node_limit), "mip_rel_gap": 0.0, "presolve": True})
     if r.x is None:

@@ -17,10 +17,15 @@ class ViewSet:
     directions: np.ndarray
     patch: np.ndarray
     n_candidates: int = 0
+    #: Candidates refused by the scene (below the table, in a fixture) / by the robot cell (unreachable).
     n_rejected: int = 0
+    n_unreachable: int = 0
     #: How the views were chosen (``greedy``, ``ilp (optimal)``, ``ilp (time limit)``, ...).
     selection: str = ""
     #: LP relaxation of the covering problem on the candidate pool (views); NaN when not solved.
     lp_bound: float = float("nan")
+    #: LP relaxation of what the plan is held to: the planning samples at the target, the dense check
+    #: samples and the edge band at target + margin, all at once (views); NaN when not solved.
+    lp_bound_checked: float = float("nan")
     #: (samples,) bool: some candidate view covers the sample (None when not known).
     seen: np.ndarray | None = None
