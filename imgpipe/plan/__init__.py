@@ -146,6 +146,7 @@ class PlanResult:
             "views": self.n_views,
             "lower_bound": round(self.lower_bound, 3),
             "lp_bound": None if math.isnan(self.views.lp_bound) else round(self.views.lp_bound, 3),
+            "lp_bound_checked": None if math.isnan(self.views.lp_bound_checked) else round(self.views.lp_bound_checked, 3),
             "verified_coverage": round(self.verified, 6),
             "verified_samples": self.verified_samples,
             "selection": self.views.selection,

@@ -32,7 +32,8 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
-from imgpipe.plan.reach import ReachConfig, check_reach
+from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pose_matrix
+from imgpipe.robot.kinematics import as_matrix, ik
 from imgpipe.plan.sample import Samples, greedy_independent
 from imgpipe.plan.select import lp_bound, lp_groups, select_ilp, select_window
 from imgpipe.plan.verify import uniform_samples
@@ -137,6 +138,26 @@ class _Admit:
         ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
         self.rejected += int((~ok).sum())
         if self.reach is not None and ok.any():
+            # A camera centre below the table plus the camera capsule's radius collides at every
+            # roll and IK branch (the TCP is the camera): no IK needed for those.
+            cfg = self.reach
+            T = part_pose_matrix(cfg.part_position_mm, cfg.part_rotvec_rad)
+            zb = (np.asarray(p, float) / 1000.0) @ T[2, :3] + T[2, 3]
+            low = ok & (zb < cfg.table_z_m + cfg.camera_radius_m)
+            ok &= ~low
+            self.unreachable += int(low.sum())
+            tool = as_matrix(np.asarray(cfg.tool, float))
+            if np.allclose(tool[:3, 2], (0.0, 0.0, 1.0)) and np.allclose(tool[:2, 3], 0.0):
+                # With the camera on tool0's axis the flange position and axis do not depend on the roll,
+                # nor does the existence of an IK solution (joint limits aside): one solve at roll 0
+                # rules out what is out of reach at every roll (check_reach would try 12 rolls, twice).
+                free = np.array([[-1e9, 1e9]] * 6)
+                q0 = np.asarray(cfg.q_home, float)
+                for i in np.flatnonzero(ok):
+                    Tbc = T @ camera_frames(p[i : i + 1], d[i : i + 1], np.zeros(1))[0]
+                    if not len(ik(Tbc, tool=tool, q_near=q0, limits=free)):
+                        ok[i] = False
+                        self.unreachable += 1
             k = np.flatnonzero(ok)
             rr = check_reach(p[k], d[k], self.reach, part_points_mm=self.part_points)
             bad = k[~np.array([r.reachable for r in rr], bool)]
@@ -729,8 +750,14 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             g = params.target_coverage + params.ilp_margin
             needm = min(g * float(target.sum()) * a + g * len(band) * band.area_per_sample_mm2, float(wm.sum())) - 1e-6
             upper = None
-        sel = select_ilp(Cm, wm, needm, upper=upper, node_limit=params.node_limit,
-                         max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
+        if params.exact_sets:
+            # The exact solve comes after the dense check, over all sample sets at once (below); here
+            # only the pooled LP bound, for the report.
+            sel = None
+            lpb = lp_bound(Cm, wm, needm, time_limit_s=params.time_limit_s)
+        else:
+            sel = select_ilp(Cm, wm, needm, upper=upper, node_limit=params.node_limit,
+                             max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
         if sel is not None:
             lpb = sel.lp_bound
             if sel.rows is None:
@@ -745,6 +772,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     chk = uniform_samples(scene.mesh, n_chk, seed=seed + CHECK_SEED, faces=faces)
     chk = chk.subset(scene.inspectable(chk.points))
     goal0 = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
+    aimed = np.zeros(len(chk), bool)  # check samples that got candidates of their own
     best = None
     R = camera.usable_radius_mm
     # One tree over the check samples and each view's check coverage computed once: the starts
@@ -764,9 +792,11 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             ms = chk.subset(miss)
             cm = coverage_matrix(ms, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
             reach = np.asarray(cm.sum(axis=0)).ravel() > 0
-            if not reach.all():
-                # Check samples no candidate sees: new candidates aimed at them (square-on and tilted).
-                u = np.flatnonzero(~reach)
+            if not (reach | aimed[miss]).all():
+                # Check samples no candidate sees: new candidates aimed at them (square-on and tilted),
+                # once (with a robot cell those stay unseen when their views are unreachable).
+                u = np.flatnonzero(~reach & ~aimed[miss])
+                aimed[miss[u]] = True
                 u = u[greedy_independent(ms.points[u], 0.3 * R, ms.normals[u])]
                 tp, td, ts = _tilted(ms.points[u], ms.normals[u], (0.0,) + tuple(params.tilts_deg[:1]), params.n_azimuth // 2, camera.focus_mm)
                 ok = admit.mask(tp, td)
@@ -798,14 +828,16 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     # the fresh verification above the target.
     C1 = C[:, cols].tocsr()
     sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a))), (ck, goal0)]
-    band = _edge_band(scene.mesh, samples, params, seed, surface) if exact else None
+    lns = params.lns_windows > 0 and exact and (params.lns_large or len(rows) <= params.ilp_max_views)
+    whole = exact and ((small and params.exact_sets) or params.lp_bound)
+    band = _edge_band(scene.mesh, samples, params, seed, surface) if lns or whole else None
     if band is not None and len(band):
         band = band.subset(scene.inspectable(band.points))
         band_tree = cKDTree(band.points)
         sets.append((_RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
                                                            tree=band_tree), len(band)), int(math.ceil(lg * len(band)))))
     lpc = float("nan")
-    if exact and ((small and params.exact_sets) or params.lp_bound):
+    if whole:
         # The whole plan at once over all three sets: its LP is the bound on what the plan is held to
         # (lp_bound_checked), and on small parts HiGHS solves it (same node budget).
         everyone = np.arange(len(P))
@@ -823,7 +855,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             if got is not None and len(got) < len(rows):
                 how += f"; exact over the planning, check and edge-band samples at once: {len(rows)} -> {len(got)} views"
                 rows = keep[got]
-    if (params.lns_windows > 0 and exact and (params.lns_large or len(rows) <= params.ilp_max_views)):
+    if lns:
         sets[1] = (ck, int(math.ceil(lg * len(chk))))
         rows, dropped, nw = _lns(rows, P, D, sets, camera, params)
         if nw:

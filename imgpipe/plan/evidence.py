@@ -5,7 +5,9 @@ Run: ``python -m imgpipe.plan.evidence [--quick] [--figures DIR] [--seed S] [--n
 of the two large meshes). Prints a Markdown table. "coverage" is on the planning samples;
 "verified" is the plan's own independent check: fresh uniform samples 4x denser, another
 seed. ``lp_bound`` is the LP relaxation of the covering problem on cover's candidate pool
-(solved here also where the plan skips it). "thesis @ n" runs the thesis's K-means with k
+(planning and edge-band samples pooled by area, at the target; solved here also where the plan
+skips it); ``lp_bound_checked`` is the LP of what the plan is held to: the planning samples at
+the target and the dense check and edge-band samples at target + margin, each on its own. "thesis @ n" runs the thesis's K-means with k
 fixed to cover's view count, to compare coverage at the same number of views.
 """
 
@@ -44,20 +46,20 @@ def main(argv=None) -> int:
     names = a.only or list(shapes.NAMES)
     budget: list[str] = []
     hdr = (
-        "| mesh | samples | area bound | lp_bound | cover views (x area, x lp) | coverage | verified | selection | cover s "
+        "| mesh | samples | area bound | lp_bound | lp_bound_checked | cover views (x area, x lp, x checked) | coverage | verified | selection | cover s "
         + ("| thesis views (x bound) | thesis coverage | thesis verified | thesis s | thesis @ n cover views |" if not a.no_thesis else "")
     )
     print(hdr)
-    print("|---|---:|---:|---:|---:|---:|---:|---|---:|" + ("---:|---:|---:|---:|---:|" if not a.no_thesis else ""))
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---|---:|" + ("---:|---:|---:|---:|---:|" if not a.no_thesis else ""))
     for name in names:
         mesh = shapes.by_name(name, 0.5 if a.quick else 1.0)
         t = time.perf_counter()
         c = plan_mesh(mesh, seed=a.seed, order=False, params=CoverParams(lp_bound=True, time_limit_s=900.0))
         tc = time.perf_counter() - t
-        lp = c.views.lp_bound
+        lp, lpc = c.views.lp_bound, c.views.lp_bound_checked
         row = (
-            f"| {LABELS.get(name, name)} | {len(c.samples)} | {c.lower_bound:.1f} | {lp:.1f} "
-            f"| {c.n_views} ({c.n_views / c.lower_bound:.2f}x, {c.n_views / lp:.2f}x) | {100 * c.coverage:.2f}% "
+            f"| {LABELS.get(name, name)} | {len(c.samples)} | {c.lower_bound:.1f} | {lp:.1f} | {lpc:.1f} "
+            f"| {c.n_views} ({c.n_views / c.lower_bound:.2f}x, {c.n_views / lp:.2f}x, {c.n_views / lpc:.2f}x) | {100 * c.coverage:.2f}% "
             f"| {100 * c.verified:.2f}% | {c.views.selection} | {tc:.1f} "
         )
         if not a.no_thesis:
