@@ -855,6 +855,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             if got is not None and len(got) < len(rows):
                 how += f"; exact over the planning, check and edge-band samples at once: {len(rows)} -> {len(got)} views"
                 rows = keep[got]
+                # The search after it found no further view on any evidence mesh (and cost 1-8 s there).
+                lns = False
     if lns:
         sets[1] = (ck, int(math.ceil(lg * len(chk))))
         rows, dropped, nw = _lns(rows, P, D, sets, camera, params)
