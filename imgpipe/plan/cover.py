@@ -826,11 +826,13 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     # the dense edge band, each at target + margin. Choosing views against one finite sample set
     # overfits it; several independent ones, and the band's 4x density where footprints end, keep
     # the fresh verification above the target.
-    C1 = C[:, cols].tocsr()
-    sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a))), (ck, goal0)]
     lns = params.lns_windows > 0 and exact and (params.lns_large or len(rows) <= params.ilp_max_views)
     whole = exact and ((small and params.exact_sets) or params.lp_bound)
-    band = _edge_band(scene.mesh, samples, params, seed, surface) if lns or whole else None
+    if not (lns or whole):
+        return rows, how, (lpb, float("nan")), P, D, S, C
+    C1 = C[:, cols].tocsr()
+    sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a))), (ck, goal0)]
+    band = _edge_band(scene.mesh, samples, params, seed, surface)
     if band is not None and len(band):
         band = band.subset(scene.inspectable(band.points))
         band_tree = cKDTree(band.points)
