@@ -15,8 +15,12 @@
    clumps the lattice misses get views aimed at them.
 4. Selection: greedy set cover (largest number of newly covered samples
    first, ties by candidate index) completes the lattice to the target
-   coverage, then views are dropped while the target holds. With a view
-   budget, coverage is maximised instead (swap local search).
+   coverage, then views are dropped while the target holds; a check on
+   4x denser samples completes each start; on plans of up to 200 views
+   HiGHS then re-solves the whole plan over the planning, check and
+   edge-band samples at once (else a neighbourhood search). With a robot
+   cell only reachable candidates are used. With a view budget, coverage
+   is maximised instead (swap local search).
 """
 
 from __future__ import annotations
