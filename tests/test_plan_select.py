@@ -161,3 +161,26 @@ def test_with_a_cell_only_reachable_candidates_are_selected():
     free = plan_mesh(vane, seed=0, table=table, area_per_sample_mm2=200.0, order=False, params=CoverParams())
     assert not all(r.reachable for r in check_reach(free.views.positions, free.views.directions, cfg,
                                                     part_points_mm=free.samples.points))
+
+
+def test_reach_pre_checks_refuse_exactly_what_check_reach_refuses():
+    """The admission filter's shortcuts (camera below the table; no IK at roll 0 means none at any
+    roll for a camera on tool0's axis) agree with the full check, view by view."""
+    from imgpipe.plan import ReachConfig, shapes
+    from imgpipe.plan.cover import _Admit
+    from imgpipe.plan.coverage import Scene
+    from imgpipe.plan.reach import check_reach
+
+    part = shapes.by_name("lbracket", 0.5)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(60, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    aim = part.bounds[0] + rng.random((60, 3)) * (part.bounds[1] - part.bounds[0])
+    pos = aim - 300.0 * d  # views at the standoff in every direction: many out of reach or below the table
+    pts = trimesh.sample.sample_surface(part, 400, seed=np.random.default_rng(0))[0]
+    for cfg in (ReachConfig(part_position_mm=(550.0, 0.0, 350.0)), ReachConfig(part_position_mm=(300.0, 200.0, 100.0))):
+        adm = _Admit(Scene(part), cfg, pts)
+        got = adm.mask(pos, d)
+        want = np.array([r.reachable for r in check_reach(pos, d, cfg, part_points_mm=pts)])
+        assert (got == want).all() and 0 < want.sum() < len(want)
+        assert adm.unreachable == int((~want).sum())
