@@ -177,7 +177,8 @@ def test_second_tab_is_refused(ws, browser):
 
 
 def test_unreachable_view_reason_on_hover_and_live_run(ws, browser):
-    """The whole box: the planner puts views under and beside it that the arm cannot reach."""
+    """The whole box: views under and beside it are out of the arm's reach, so the planner
+    selects only reachable ones (issue 15) and the hover says where each is visited."""
     from imgpipe.capture.journal import Journal
 
     errors: list = []
@@ -187,18 +188,20 @@ def test_unreachable_view_reason_on_hover_and_live_run(ws, browser):
         pg.wait_for_function("wb.plan !== null", timeout=60000)
         plan = pg.evaluate("wb.plan")
         bad = [v for v in plan["views"] if not v["reachable"]]
-        assert bad and all(v["reason"] for v in bad)
+        assert bad == [] and len(plan["views"]) > 0
         box = pg.locator("#canvas-wrap canvas").bounding_box()
         shown = 0
-        for v in bad:
+        for v in plan["views"]:
             x, y, z = pg.evaluate(f"wb.screenOf({v['index']})")
             if 0 < x < box["width"] and 0 < y < box["height"] and z < 1:
                 pg.mouse.move(box["x"] + x, box["y"] + y)
                 pg.wait_for_function("!document.querySelector('#tooltip').hidden", timeout=5000)
                 text = pg.inner_text("#tooltip")
-                if text.startswith(f"view {v['index']}"):  # (another label may lie closer)
-                    assert f"unreachable: {v['reason']}" in text
+                if text.startswith(f"view {v['index']},"):  # (another label may lie closer)
+                    assert "visited" in text and "unreachable" not in text
                     shown += 1
+                    if shown >= 3:
+                        break
         assert shown >= 1
         # The visiting order is drawn as one path through the reachable views.
         n_path = pg.evaluate("wb.scene.getObjectByName('order').geometry.getAttribute('position').count")
