@@ -165,7 +165,7 @@ def test_with_a_cell_only_reachable_candidates_are_selected():
 
 def test_reach_pre_checks_refuse_exactly_what_check_reach_refuses():
     """The admission filter's shortcuts (camera below the table; no IK at roll 0 means none at any
-    roll for a camera on tool0's axis) agree with the full check, view by view."""
+    roll for a camera on tool0's axis) and its coarser rolls agree with the full check."""
     from imgpipe.plan import ReachConfig, shapes
     from imgpipe.plan.cover import _Admit
     from imgpipe.plan.coverage import Scene
@@ -182,5 +182,7 @@ def test_reach_pre_checks_refuse_exactly_what_check_reach_refuses():
         adm = _Admit(Scene(part), cfg, pts)
         got = adm.mask(pos, d)
         want = np.array([r.reachable for r in check_reach(pos, d, cfg, part_points_mm=pts)])
-        assert (got == want).all() and 0 < want.sum() < len(want)
-        assert adm.unreachable == int((~want).sum())
+        # What it admits is reachable; what it refuses is unreachable, or (coarser rolls) rarely not.
+        assert (got <= want).all() and 0 < want.sum() < len(want)
+        assert got.sum() >= 0.9 * want.sum()
+        assert adm.unreachable == int((~got).sum())

@@ -110,6 +110,9 @@ class CoverParams:
     #: over the planning, check and edge-band samples at once, each at its target (bounded by the
     #: plan so far; the same node budget).
     exact_sets: bool = True
+    #: ... skipped (the LP bound kept) when that LP's optimum has more fractional candidates than this:
+    #: a 3e5 mm^2 sphere has 408 and HiGHS found nothing in 30 s; the 6 mm disc, 152, solves in ~5 s.
+    exact_max_fractional: int = 250
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -163,7 +166,12 @@ class _Admit:
                         ok[i] = False
                         self.unreachable += 1
             k = np.flatnonzero(ok)
-            rr = check_reach(p[k], d[k], self.reach, part_points_mm=self.part_points)
+            # Rolls every 90 deg instead of every 30: a candidate refused here that a finer roll would
+            # rescue is only a candidate lost (what is admitted is reachable), and the refused ones,
+            # most of them, cost 3x less.
+            rolls = tuple(r for r in cfg.rolls_rad if abs(math.remainder(r, math.pi / 2)) < 1e-9)
+            coarse = replace(cfg, rolls_rad=rolls or cfg.rolls_rad)
+            rr = check_reach(p[k], d[k], coarse, part_points_mm=self.part_points)
             bad = k[~np.array([r.reachable for r in rr], bool)]
             ok[bad] = False
             self.unreachable += len(bad)
@@ -736,6 +744,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     need = min(params.target_coverage * float(target.sum()), float(len(cols))) * a - 1e-6
     starts = [(r, "greedy") for r in greedy_all]
     lpb = float("nan")
+    pooled_frac = 0
     if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
         why = f"{len(cols)} samples, {len(greedy_rows)} views: above the exact solve's limits of {params.ilp_max_samples}, {params.ilp_max_views}"
         starts = [(r, f"greedy ({why})") for r in greedy_all]
@@ -758,7 +767,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             # The exact solve comes after the dense check, over all sample sets at once (below); here
             # only the pooled LP bound, for the report.
             sel = None
-            lpb = lp_bound(Cm, wm, needm, time_limit_s=params.time_limit_s)
+            lpb, pooled_frac = lp_bound(Cm, wm, needm, time_limit_s=params.time_limit_s, fractional=True)
         else:
             sel = select_ilp(Cm, wm, needm, upper=upper, node_limit=params.node_limit,
                              max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
@@ -831,7 +840,9 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     # overfits it; several independent ones, and the band's 4x density where footprints end, keep
     # the fresh verification above the target.
     lns = params.lns_windows > 0 and exact and (params.lns_large or len(rows) <= params.ilp_max_views)
-    whole = exact and ((small and params.exact_sets) or params.lp_bound)
+    # Smooth parts (spheres) have LPs so fractional that HiGHS finds no integer plan in useful time;
+    # the pooled LP's count tells before the larger LP over all three sets is solved.
+    whole = exact and ((small and params.exact_sets and pooled_frac <= params.exact_max_fractional) or params.lp_bound)
     if not (lns or whole):
         return rows, how, (lpb, float("nan")), P, D, S, C
     C1 = C[:, cols].tocsr()
@@ -852,7 +863,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         M = sp.hstack(blocks).tocsr()
         grp = np.concatenate([np.full(b.shape[1], g) for g, b in enumerate(blocks)])
         lpc, x = lp_groups(M, grp, np.ones(len(grp)), np.array(needs, float), time_limit_s=params.time_limit_s)
-        if small and params.exact_sets and x is not None:
+        frac = -1 if x is None else int(((x > 1e-6) & (x < 1 - 1e-6)).sum())
+        if small and params.exact_sets and 0 <= frac <= params.exact_max_fractional:
             # Restricted to the LP's support and the views of every start: the full pool made HiGHS
             # take 10-60 s on a disc; the LP's support holds the views an optimum is made of.
             keep = np.unique(np.concatenate([np.flatnonzero(x > 1e-6), rows] + [r for r, _ in starts]))

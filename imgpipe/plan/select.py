@@ -83,13 +83,16 @@ def _model(cov: sp.csr_matrix, w: np.ndarray, need: float):
     return c, A, lo, hi
 
 
-def lp_bound(cov: sp.csr_matrix, weights: np.ndarray, need: float, *, time_limit_s: float = 60.0) -> float:
+def lp_bound(cov: sp.csr_matrix, weights: np.ndarray, need: float, *, time_limit_s: float = 60.0,
+             fractional: bool = False):
     """The LP relaxation's optimum: no selection from these candidates can use fewer views (to 1e-6).
 
-    NaN when HiGHS does not finish within ``time_limit_s``.
+    NaN when HiGHS does not finish within ``time_limit_s``. With ``fractional``: (optimum, number of
+    fractional candidates in it; -1 when unsolved).
     """
     g, w = merge_samples(cov, weights)
-    return _lp(g, w, need, time_limit_s)[0]
+    r = _lp(g, w, need, time_limit_s)
+    return r if fractional else r[0]
 
 
 def _lp(g: sp.csr_matrix, w: np.ndarray, need: float, time_limit_s: float = 60.0) -> tuple[float, int]:
