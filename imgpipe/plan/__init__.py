@@ -145,6 +145,7 @@ class PlanResult:
             "views": self.n_views,
             "lower_bound": round(self.lower_bound, 3),
             "lp_bound": None if math.isnan(self.views.lp_bound) else round(self.views.lp_bound, 3),
+            "lp_bound_checked": None if math.isnan(self.views.lp_bound_checked) else round(self.views.lp_bound_checked, 3),
             "verified_coverage": round(self.verified, 6),
             "verified_samples": self.verified_samples,
             "selection": self.views.selection,
@@ -300,9 +301,10 @@ def plan_mesh(
         say("candidate visibility", 0.05)
         views, cov = plan_cover(
             samples, camera, scene, seed=seed, params=params, max_incidence_deg=max_incidence_deg, tree=tree, labels=lab,
-            surface=surface, progress=lambda stage, f: say(stage, 0.05 + 0.75 * f),
+            surface=surface, reach=reach, progress=lambda stage, f: say(stage, 0.05 + 0.75 * f),
         )
-        info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected}
+        info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected,
+                "unreachable_candidates": views.n_unreachable}
     else:
         say("selection", 0.05)
         views, info = plan_thesis(samples if surface is None else samples.subset(target), camera, scene, seed=seed)

@@ -15,8 +15,12 @@
    clumps the lattice misses get views aimed at them.
 4. Selection: greedy set cover (largest number of newly covered samples
    first, ties by candidate index) completes the lattice to the target
-   coverage, then views are dropped while the target holds. With a view
-   budget, coverage is maximised instead (swap local search).
+   coverage, then views are dropped while the target holds; a check on
+   4x denser samples completes each start; on plans of up to 200 views
+   HiGHS then re-solves the whole plan over the planning, check and
+   edge-band samples at once (else a neighbourhood search). With a robot
+   cell only reachable candidates are used. With a view budget, coverage
+   is maximised instead (swap local search).
 """
 
 from __future__ import annotations
@@ -33,8 +37,10 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
+from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pose_matrix
+from imgpipe.robot.kinematics import as_matrix, ik
 from imgpipe.plan.sample import Samples, greedy_independent
-from imgpipe.plan.select import lp_bound, select_ilp, select_window
+from imgpipe.plan.select import lp_bound, lp_groups, select_ilp, select_window
 from imgpipe.plan.verify import uniform_samples
 from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.views import ViewSet
@@ -101,6 +107,13 @@ class CoverParams:
     #: ... also on plans of more than ``ilp_max_views`` views (the sphere of 3e6 mm^2: 145 windows,
     #: -13 views, 4x its planning time; off by default for the planning-time target).
     lns_large: bool = False
+    #: Before the search, on plans within the exact solve's limits: the whole plan re-solved by HiGHS
+    #: over the planning, check and edge-band samples at once, each at its target (bounded by the
+    #: plan so far; the same node budget).
+    exact_sets: bool = True
+    #: ... skipped (the LP bound kept) when that LP's optimum has more fractional candidates than this:
+    #: a 3e5 mm^2 sphere has 408 and HiGHS found nothing in 30 s; the 6 mm disc, 152, solves in ~5 s.
+    exact_max_fractional: int = 250
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -114,6 +127,60 @@ LLOYD_PTS = 1000
 def _workers(n: int) -> int:
     # Threads only pay off for large queries.
     return 2 if n > 20000 else 1
+
+
+class _Admit:
+    """Which candidate views may be used: the scene allows the camera there (not below the table,
+    not in a fixture) and, with a robot cell (``reach``), the UR5e reaches the view at some roll
+    without collision (:func:`reach.check_reach`, the same check the plan's views get afterwards).
+    Dropping unreachable candidates before selection keeps the chosen set complete: trimming
+    redundancy away (ILP, neighbourhood search) cannot leave a hole that only an unreachable view
+    covered. Counts what it refuses."""
+
+    def __init__(self, scene: Scene, reach: ReachConfig | None, part_points_mm: np.ndarray):
+        self.scene, self.reach, self.part_points = scene, reach, part_points_mm
+        self.rejected = 0  # by the scene (table, fixtures)
+        self.unreachable = 0  # by the robot cell
+
+    def mask(self, p: np.ndarray, d: np.ndarray) -> np.ndarray:
+        ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
+        self.rejected += int((~ok).sum())
+        if self.reach is not None and ok.any():
+            # A camera centre below the table plus the camera capsule's radius collides at every
+            # roll and IK branch (the TCP is the camera): no IK needed for those.
+            cfg = self.reach
+            T = part_pose_matrix(cfg.part_position_mm, cfg.part_rotvec_rad)
+            zb = (np.asarray(p, float) / 1000.0) @ T[2, :3] + T[2, 3]
+            low = ok & (zb < cfg.table_z_m + cfg.camera_radius_m)
+            ok &= ~low
+            self.unreachable += int(low.sum())
+            tool = as_matrix(np.asarray(cfg.tool, float))
+            if np.allclose(tool[:3, 2], (0.0, 0.0, 1.0)) and np.allclose(tool[:2, 3], 0.0):
+                # With the camera on tool0's axis the flange position and axis do not depend on the roll,
+                # nor does the existence of an IK solution (joint limits aside): one solve at roll 0
+                # rules out what is out of reach at every roll (check_reach would try 12 rolls, twice).
+                free = np.array([[-1e9, 1e9]] * 6)
+                q0 = np.asarray(cfg.q_home, float)
+                for i in np.flatnonzero(ok):
+                    Tbc = T @ camera_frames(p[i : i + 1], d[i : i + 1], np.zeros(1))[0]
+                    if not len(ik(Tbc, tool=tool, q_near=q0, limits=free)):
+                        ok[i] = False
+                        self.unreachable += 1
+            k = np.flatnonzero(ok)
+            # Rolls every 90 deg instead of every 30: a candidate refused here that a finer roll would
+            # rescue is only a candidate lost (what is admitted is reachable), and the refused ones,
+            # most of them, cost 3x less.
+            rolls = tuple(r for r in cfg.rolls_rad if abs(math.remainder(r, math.pi / 2)) < 1e-9)
+            coarse = replace(cfg, rolls_rad=rolls or cfg.rolls_rad)
+            rr = check_reach(p[k], d[k], coarse, part_points_mm=self.part_points)
+            bad = k[~np.array([r.reachable for r in rr], bool)]
+            ok[bad] = False
+            self.unreachable += len(bad)
+        return ok
+
+    def __call__(self, p, d, s):
+        ok = self.mask(p, d)
+        return p[ok], d[ok], s[ok]
 
 
 def patches(samples: Samples, *, angle_deg: float = 20.0) -> np.ndarray:
@@ -555,13 +622,12 @@ class _Problem:
     dirs: np.ndarray
     src: np.ndarray  # source sample per candidate
     cov: sp.csr_matrix  # candidates x samples
-    rejected: list  # one mutable counter: candidates the scene refused
+    admit: _Admit  # which views may be used (scene, robot reach); counts the refused
     surface: np.ndarray | None = None  # faces to inspect
+    reach: ReachConfig | None = None
 
     def allowed(self, p, d, s):
-        ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
-        self.rejected[0] += int((~ok).sum())
-        return p[ok], d[ok], s[ok]
+        return self.admit(p, d, s)
 
     def covm(self, p, d):
         return coverage_matrix(self.samples, p, d, self.camera, self.scene, max_incidence_deg=self.max_incidence_deg, tree=self.tree)
@@ -571,14 +637,17 @@ def _plan_budget(pb: _Problem):
     """At most ``params.max_views`` views, maximising coverage (see :func:`plan_cover`)."""
     samples, camera, scene, seed, params = pb.samples, pb.camera, pb.scene, pb.seed, pb.params
     tree, lab, target, coverable = pb.tree, pb.labels, pb.target, pb.coverable
-    allowed, covm, rejected = pb.allowed, pb.covm, pb.rejected
+    allowed, covm = pb.allowed, pb.covm
     n = max(1, int(params.max_views))
     pos, dirs, src, cov = pb.pos, pb.dirs, pb.src, pb.cov
     full, fcov = plan_cover(samples, camera, scene, seed=seed, params=replace(params, max_views=None),
-                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab, surface=pb.surface)
+                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab, surface=pb.surface, reach=pb.reach)
     lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
     # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
     kv, _ = plan_thesis(samples, camera, scene, seed=seed, k=n)
+    if pb.reach is not None:
+        ok = pb.admit.mask(kv.positions, kv.directions)
+        kv = ViewSet(kv.positions[ok], kv.directions[ok], kv.patch[ok])
     _, kn = tree.query(kv.positions + camera.focus_mm * kv.directions)
     nf, nl, nk = len(full.positions), len(lp), len(kv.positions)
     P = np.vstack([full.positions, lp, kv.positions, pos])
@@ -621,7 +690,8 @@ def _plan_budget(pb: _Problem):
         hit = np.asarray(C[rows].sum(axis=0)).ravel() > 0 if rows else np.zeros(C.shape[1], bool)
         scored.append((int((hit & target).sum()), -len(rows), rows))
     rows = np.asarray(max(scored, key=lambda t: (t[0], t[1]))[2], dtype=np.int64)
-    views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=rejected[0], seen=pb.coverable | ~target)
+    views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=pb.admit.rejected,
+                    n_unreachable=pb.admit.unreachable, seen=pb.coverable | ~target)
     return views, C[rows]
 
 
@@ -652,7 +722,8 @@ def _prune(cov: sp.csr_matrix, rows: list[int], target: np.ndarray, need: int) -
 CHECK_SEED = 104729
 
 
-def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_all, target, coverable, surface, samples_tree):
+def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_all, target, coverable, surface, samples_tree,
+           admit):
     """Exact selection over the pool on the planning samples, then a check on fresh dense samples.
 
     The ILP (weights: sample areas) is bounded by the greedy count. Then uniform check samples
@@ -662,7 +733,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     candidate covering the most missed check samples is added; views made redundant are dropped.
     Every greedy start and the ILP selection can be checked and completed so; the smallest
     completed plan wins (an exact plan is tight on the planning samples and can need more). Check samples
-    no candidate sees get candidates of their own. Returns (rows, how, lp_bound, P, D, S, C):
+    no candidate sees get candidates of their own. Returns (rows, how, (lp_bound, lp_bound_checked), P, D, S, C):
     the pool as extended.
     """
     a = samples.area_per_sample_mm2
@@ -674,6 +745,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     need = min(params.target_coverage * float(target.sum()), float(len(cols))) * a - 1e-6
     starts = [(r, "greedy") for r in greedy_all]
     lpb = float("nan")
+    pooled_frac = 0
     if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
         why = f"{len(cols)} samples, {len(greedy_rows)} views: above the exact solve's limits of {params.ilp_max_samples}, {params.ilp_max_views}"
         starts = [(r, f"greedy ({why})") for r in greedy_all]
@@ -692,8 +764,14 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             g = params.target_coverage + params.ilp_margin
             needm = min(g * float(target.sum()) * a + g * len(band) * band.area_per_sample_mm2, float(wm.sum())) - 1e-6
             upper = None
-        sel = select_ilp(Cm, wm, needm, upper=upper, node_limit=params.node_limit,
-                         max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
+        if params.exact_sets:
+            # The exact solve comes after the dense check, over all sample sets at once (below); here
+            # only the pooled LP bound, for the report.
+            sel = None
+            lpb, pooled_frac = lp_bound(Cm, wm, needm, time_limit_s=params.time_limit_s, fractional=True)
+        else:
+            sel = select_ilp(Cm, wm, needm, upper=upper, node_limit=params.node_limit,
+                             max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
         if sel is not None:
             lpb = sel.lp_bound
             if sel.rows is None:
@@ -702,12 +780,13 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
                 starts.append((sel.rows, f"ilp ({sel.status})"))
     if params.check_density <= 0:
         rows, how = min(starts, key=lambda t: len(t[0]))
-        return rows, how, lpb, P, D, S, C
+        return rows, how, (lpb, float("nan")), P, D, S, C
     faces = None if surface is None else np.flatnonzero(surface)
     n_chk = int(params.check_density * (len(samples) if surface is None else int(surface[samples.faces].sum())))
     chk = uniform_samples(scene.mesh, n_chk, seed=seed + CHECK_SEED, faces=faces)
     chk = chk.subset(scene.inspectable(chk.points))
     goal0 = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
+    aimed = np.zeros(len(chk), bool)  # check samples that got candidates of their own
     best = None
     R = camera.usable_radius_mm
     # One tree over the check samples and each view's check coverage computed once: the starts
@@ -727,12 +806,14 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             ms = chk.subset(miss)
             cm = coverage_matrix(ms, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
             reach = np.asarray(cm.sum(axis=0)).ravel() > 0
-            if not reach.all():
-                # Check samples no candidate sees: new candidates aimed at them (square-on and tilted).
-                u = np.flatnonzero(~reach)
+            if not (reach | aimed[miss]).all():
+                # Check samples no candidate sees: new candidates aimed at them (square-on and tilted),
+                # once (with a robot cell those stay unseen when their views are unreachable).
+                u = np.flatnonzero(~reach & ~aimed[miss])
+                aimed[miss[u]] = True
                 u = u[greedy_independent(ms.points[u], 0.3 * R, ms.normals[u])]
                 tp, td, ts = _tilted(ms.points[u], ms.normals[u], (0.0,) + tuple(params.tilts_deg[:1]), params.n_azimuth // 2, camera.focus_mm)
-                ok = np.array([r is None for r in scene.view_rejections(tp)], bool)
+                ok = admit.mask(tp, td)
                 tp, td = tp[ok], td[ok]
                 if len(tp):
                     P, D = np.vstack([P, tp]), np.vstack([D, td])
@@ -752,26 +833,55 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         if best is None or len(rows) < len(best[0]) or (len(rows) == len(best[0]) and how.startswith("ilp")):
             best = (rows, how)
     rows, how = best
-    if (params.lns_windows > 0 and params.selection == "ilp" and params.time_limit_s > 0
-            and (params.lns_large or len(rows) <= params.ilp_max_views)):
-        # The sets the search must keep covered: the planning samples (as the selection), the check
-        # samples and the dense edge band, each at target + lns_margin or as covered as they are now.
-        # Choosing views against one finite sample set overfits it; several independent ones, and the
-        # band's 4x density where footprints end, keep the fresh verification above the target.
-        C1 = C[:, cols].tocsr()
-        sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a)))]
-        lg = params.target_coverage + params.lns_margin
-        sets.append((ck, int(math.ceil(lg * len(chk)))))
-        band = _edge_band(scene.mesh, samples, params, seed, surface)
-        if band is not None and len(band):
-            band = band.subset(scene.inspectable(band.points))
-            band_tree = cKDTree(band.points)
-            sets.append((_RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
-                                                               tree=band_tree), len(band)), int(math.ceil(lg * len(band)))))
+    exact = params.selection == "ilp" and params.time_limit_s > 0
+    small = len(cols) <= params.ilp_max_samples and len(rows) <= params.ilp_max_views
+    lg = params.target_coverage + params.lns_margin
+    # The sets a plan is held to: the planning samples (as the selection), the check samples and
+    # the dense edge band, each at target + margin. Choosing views against one finite sample set
+    # overfits it; several independent ones, and the band's 4x density where footprints end, keep
+    # the fresh verification above the target.
+    lns = params.lns_windows > 0 and exact and (params.lns_large or len(rows) <= params.ilp_max_views)
+    # Smooth parts (spheres) have LPs so fractional that HiGHS finds no integer plan in useful time;
+    # the pooled LP's count tells before the larger LP over all three sets is solved.
+    whole = exact and ((small and params.exact_sets and pooled_frac <= params.exact_max_fractional) or params.lp_bound)
+    if not (lns or whole):
+        return rows, how, (lpb, float("nan")), P, D, S, C
+    C1 = C[:, cols].tocsr()
+    sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a))), (ck, goal0)]
+    band = _edge_band(scene.mesh, samples, params, seed, surface)
+    if band is not None and len(band):
+        band = band.subset(scene.inspectable(band.points))
+        band_tree = cKDTree(band.points)
+        sets.append((_RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
+                                                           tree=band_tree), len(band)), int(math.ceil(lg * len(band)))))
+    lpc = float("nan")
+    if whole:
+        # The whole plan at once over all three sets: its LP is the bound on what the plan is held to
+        # (lp_bound_checked), and on small parts HiGHS solves it (same node budget).
+        everyone = np.arange(len(P))
+        blocks = [src.rows(everyone) for src, _ in sets]
+        needs = [min(n, int((np.diff(b.tocsc().indptr) > 0).sum())) for b, (_, n) in zip(blocks, sets)]
+        M = sp.hstack(blocks).tocsr()
+        grp = np.concatenate([np.full(b.shape[1], g) for g, b in enumerate(blocks)])
+        lpc, x = lp_groups(M, grp, np.ones(len(grp)), np.array(needs, float), time_limit_s=params.time_limit_s)
+        frac = -1 if x is None else int(((x > 1e-6) & (x < 1 - 1e-6)).sum())
+        if small and params.exact_sets and 0 <= frac <= params.exact_max_fractional:
+            # Restricted to the LP's support and the views of every start: the full pool made HiGHS
+            # take 10-60 s on a disc; the LP's support holds the views an optimum is made of.
+            keep = np.unique(np.concatenate([np.flatnonzero(x > 1e-6), rows] + [r for r, _ in starts]))
+            got = select_window(M[keep], grp, np.ones(len(grp)), np.array(needs, float), upper=len(rows) - 1,
+                                node_limit=params.node_limit, time_limit_s=params.time_limit_s)
+            if got is not None and len(got) < len(rows):
+                how += f"; exact over the planning, check and edge-band samples at once: {len(rows)} -> {len(got)} views"
+                rows = keep[got]
+                # The search after it found no further view on any evidence mesh (and cost 1-8 s there).
+                lns = False
+    if lns:
+        sets[1] = (ck, int(math.ceil(lg * len(chk))))
         rows, dropped, nw = _lns(rows, P, D, sets, camera, params)
         if nw:
             how += f"; neighbourhood search: {nw} windows re-solved exactly, -{dropped} views"
-    return rows, how, lpb, P, D, S, C
+    return rows, how, (lpb, lpc), P, D, S, C
 
 
 def _lns(rows, P, D, sets, camera, params):
@@ -920,6 +1030,7 @@ def plan_cover(
     tree: cKDTree | None = None,
     labels: np.ndarray | None = None,
     surface: np.ndarray | None = None,
+    reach: ReachConfig | None = None,
     progress: Callable[[str, float], None] | None = None,
 ) -> tuple[ViewSet, sp.csr_matrix]:
     """Plan views that cover the inspectable samples.
@@ -929,7 +1040,9 @@ def plan_cover(
     ``params.target_coverage`` of the coverable samples is reached, then
     pruned; the smallest plan wins.
 
-    ``surface``: (faces,) bool, the faces to inspect (default all). ``progress(stage, fraction)``:
+    ``surface``: (faces,) bool, the faces to inspect (default all). ``reach``: the robot cell;
+    then only candidates the UR5e reaches (:func:`reach.check_reach`, the samples as the part's
+    collision points) are selected from, so every planned view is reachable. ``progress(stage, fraction)``:
     called as selection and its exact solve start (fraction of this call's typical time, 0..1).
 
     Returns the chosen views and their coverage matrix (views x samples); ``views.seen``
@@ -940,12 +1053,7 @@ def plan_cover(
     target = scene.inspectable(samples.points)
     if surface is not None:
         target &= surface[samples.faces]
-    rejected = [0]
-
-    def allowed(p, d, s):
-        ok = np.array([r is None for r in scene.view_rejections(p)], bool)
-        rejected[0] += int((~ok).sum())
-        return p[ok], d[ok], s[ok]
+    allowed = _Admit(scene, reach, samples.points)
 
     def covm(p, d):
         return coverage_matrix(samples, p, d, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)
@@ -975,7 +1083,7 @@ def plan_cover(
     best = None
     if params.max_views is not None:
         return _plan_budget(_Problem(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
-                                     pos, dirs, src, cov, rejected, surface))
+                                     pos, dirs, src, cov, allowed, surface, reach))
     tried_rows: list[np.ndarray] = []
     # The candidate pool for the exact selection: the base candidates, then every lattice and
     # targeted set tried below, each at its offset.
@@ -1053,9 +1161,11 @@ def plan_cover(
     if progress is not None:
         progress("exact selection", 0.3)
     rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, tried_rows or [rows],
-                                        target, coverable, surface, tree)
-    views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=rejected[0],
-                    selection=how, lp_bound=lpb, seen=coverable | ~target)
+                                        target, coverable, surface, tree, allowed)
+    if allowed.unreachable:
+        how += f"; {allowed.unreachable} unreachable candidates left out"
+    views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=allowed.rejected,
+                    n_unreachable=allowed.unreachable, selection=how, lp_bound=lpb[0], lp_bound_checked=lpb[1], seen=coverable | ~target)
     return views, C[rows]
 
 
