@@ -325,11 +325,13 @@ def test_footprints_are_drawn_where_they_meet_a_curved_surface(ws, browser):
         })""")
         views = pg.evaluate("wb.plan.views")
     assert len(drawn) == len(views) >= 2
+    # a rim is cut where it runs off the part; together the views still draw more than one whole rim
+    assert sum(len(flat) for _, flat in drawn) >= 2 * 3 * RIM_POINTS
     for i, flat in drawn:
         v = views[i]
         Pv, Dv = np.array(v["position"]), np.array(v["direction"])
         pts = np.array(flat, float).reshape(-1, 3)  # segment ends, pairwise
-        assert len(pts) >= RIM_POINTS  # at least half the rim's 64 segments are on the part
+        assert len(pts) >= 16  # a footprint centred on the part keeps at least a quarter of its rim
         # On the surface: the distance to the mesh is the JSON's rounding (0.005 mm) and float32's.
         assert trimesh.proximity.closest_point(mesh, pts)[1].max() < 0.02
         # On the view's circle: every point is on its usable cone (half-angle atan(r / standoff)).
