@@ -173,7 +173,7 @@ def test_cold_command_vs_decode(benchmark, batch_workspace, tmp_path, n):
     ws = tmp_path / "ws"
     run = _sub_workspace(batch_workspace, ws, n)
     shots = sorted(run.glob("region_*.jpg"))
-    env = {**os.environ, "PYTHONPATH": src}
+    env = {**os.environ, "PYTHONPATH": src}  # run from tmp_path: `python -m` puts the cwd before PYTHONPATH
     rounds = [0]
 
     def command(out=None):
@@ -181,7 +181,7 @@ def test_cold_command_vs_decode(benchmark, batch_workspace, tmp_path, n):
         out = out or tmp_path / f"out{rounds[0]}"
         t = time.perf_counter()
         r = subprocess.run([sys.executable, "-m", "imgpipe", "process", str(run), "--out", str(out), "-w", str(ws)],
-                           capture_output=True, text=True, env=env, timeout=600)
+                           capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
         assert r.returncode in (0, 1), r.stderr
         assert (out / "part_1" / run.name / "report.html").is_file()
         return time.perf_counter() - t, r.stderr
@@ -221,5 +221,5 @@ def test_cold_command_vs_decode(benchmark, batch_workspace, tmp_path, n):
 def _run_other(run, tmp_path, ws, env):
     out = tmp_path / f"base{time.monotonic_ns()}"
     r = subprocess.run([sys.executable, "-m", "imgpipe", "process", str(run), "--out", str(out), "-w", str(ws)],
-                       capture_output=True, text=True, env=env, timeout=600)
+                       capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
     assert r.returncode in (0, 1), r.stderr

@@ -131,7 +131,8 @@ def test_plan_command_cold_start(benchmark, tmp_path):
 
         def run():
             r = subprocess.run([sys.executable, "-m", "imgpipe", "plan", str(stl), "--json", str(tmp_path / "out.json"),
-                                "-w", str(tmp_path)], capture_output=True, text=True, env=env, timeout=300)
+                                "-w", str(tmp_path)], capture_output=True, text=True, env=env, timeout=300,
+                               cwd=tmp_path)  # not the repo: `python -m` puts the cwd before PYTHONPATH
             assert r.returncode == 0, r.stderr
 
         return run
