@@ -93,3 +93,22 @@ def test_process_does_not_import_the_other_command_groups(tmp_path):
                                                    "imgpipe.cli.capture", "imgpipe.cli.plan", "trimesh", "scipy",
                                                    "fastapi"))}
     assert not unwanted, sorted(unwanted)
+
+
+def test_the_pool_is_warmed_only_for_a_command_that_processes():
+    """`imgpipe process RUN` starts the pool's forkserver at once (it imports on the other core meanwhile);
+    `imgpipe --help` and `imgpipe process --help` start nothing."""
+    import subprocess
+    import sys
+
+    def started(*argv: str) -> bool:
+        code = ("import sys, multiprocessing.forkserver as f\nfrom imgpipe.cli import main\n"
+                f"sys.argv = ['imgpipe', {', '.join(repr(a) for a in argv)}]\n"
+                "try:\n    main()\nexcept SystemExit:\n    pass\n"
+                "print(f._forkserver._forkserver_pid is not None)")
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+        return r.stdout.splitlines()[-1] == "True"
+
+    assert not started("--help")
+    assert not started("process", "--help")
+    assert started("process", "/nonexistent/run")

@@ -68,9 +68,13 @@ class _LazyGroup(typer.core.TyperGroup):
     def get_command(self, ctx, name: str):
         if name not in COMMANDS:
             return None
-        if name in _POOL_COMMANDS and ctx.resilient_parsing is False:
-            pool.warm_up()
         return command_group(COMMANDS[name]).get_command(ctx, name)
+
+    def resolve_command(self, ctx, args):
+        # only a command about to run (not --help, the root's help listing, or completion) warms the pool
+        if args and args[0] in _POOL_COMMANDS and not ctx.resilient_parsing and "--help" not in args:
+            pool.warm_up()
+        return super().resolve_command(ctx, args)
 
 app = typer.Typer(
     name="imgpipe",
