@@ -266,14 +266,20 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
     """
     c = cov[:, np.flatnonzero(target)].tocsr()
     c.sum_duplicates()
+    # Only rows with a target sample can be chosen: argmax over them picks the same first maximum.
+    live = np.flatnonzero(np.diff(c.indptr) > 0)
+    c = c[live]
     ct = c.T.tocsr()
     gain = np.diff(c.indptr).astype(np.int64)
     covered = np.zeros(c.shape[1], bool)
+    n_covered = 0
     chosen: list[int] = []
     while True:
-        if need is not None and covered.sum() >= need:
+        if need is not None and n_covered >= need:
             break
         if max_views is not None and len(chosen) >= max_views:
+            break
+        if not len(gain):
             break
         j = int(np.argmax(gain))
         if gain[j] <= 0:
@@ -281,6 +287,7 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
         cols = c.indices[c.indptr[j] : c.indptr[j + 1]]
         new = cols[~covered[cols]]
         covered[new] = True
+        n_covered += len(new)
         chosen.append(j)
         starts, ends = ct.indptr[new], ct.indptr[new + 1]
         lens = ends - starts
@@ -298,8 +305,7 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
         if (count[cols] >= 2).all():
             count[cols] -= 1
             drop.add(j)
-    keep = [j for j in chosen if j not in drop]
-    return keep
+    return [int(live[j]) for j in chosen if j not in drop]
 
 
 class _NearestCentre:
@@ -1006,8 +1012,17 @@ def _prune2(c: sp.csr_matrix, n1: int, need1: int, need2: int) -> np.ndarray:
     count = np.asarray(c.sum(axis=0)).ravel().astype(np.int64)
     cov1, cov2 = int((count[:n1] > 0).sum()), int((count[n1:] > 0).sum())
     sizes = np.diff(c.indptr)
+    # Counts only fall as rows are dropped, so a row's losses only grow and the slack only shrinks:
+    # a row that loses more than the initial slack in either set is never dropped (no visit needed).
+    row = np.repeat(np.arange(c.shape[0]), sizes)
+    once = count[c.indices] == 1
+    l1_0 = np.bincount(row, once & (c.indices < n1), minlength=c.shape[0])
+    l2_0 = np.bincount(row, once & (c.indices >= n1), minlength=c.shape[0])
+    never = (l1_0 > cov1 - need1) | (l2_0 > cov2 - need2)
     drop = np.zeros(c.shape[0], bool)
     for i in np.lexsort((np.arange(c.shape[0]), sizes)):
+        if never[i]:
+            continue
         cc = c.indices[c.indptr[i] : c.indptr[i + 1]]
         lost = cc[count[cc] == 1]
         l1 = int((lost < n1).sum())
