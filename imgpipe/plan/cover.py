@@ -797,7 +797,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     R = camera.usable_radius_mm
     # One tree over the check samples and each view's check coverage computed once: the starts
     # share most of their views (building a tree over 4x samples per call was half the planning time).
-    chk_tree = cKDTree(chk.points)
+    chk_tree = cKDTree(chk.points, balanced_tree=False)  # pair searches only: the faster build finds the same pairs
     ck = _RowCache(lambda r: coverage_matrix(chk, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg, tree=chk_tree),
                    len(chk))
     # Smallest first (the exact plan first among equals): completion only adds views (pruning after
@@ -857,7 +857,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     band = _edge_band(scene.mesh, samples, params, seed, surface)
     if band is not None and len(band):
         band = band.subset(scene.inspectable(band.points))
-        band_tree = cKDTree(band.points)
+        band_tree = cKDTree(band.points, balanced_tree=False)  # pair searches only
         sets.append((_RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
                                                            tree=band_tree), len(band)), int(math.ceil(lg * len(band)))))
     lpc = float("nan")

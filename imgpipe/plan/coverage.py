@@ -14,6 +14,7 @@ A sample counts as covered by a view when all of these hold (mesh frame, mm):
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -31,6 +32,10 @@ from imgpipe.plan.sample import Samples
 __all__ = ["Plane", "Box", "Scene", "coverage_matrix", "coverage_fraction", "coverage_curve"]
 
 _RAY_BATCH = 400_000
+
+#: Up to this many views, one ball query per view finds the pairs faster than the dual-tree search
+#: (whose cost grows with the sample tree's leaves however few the views: 6x at 20 views).
+_BALL_MAX_VIEWS = 150
 
 
 @dataclass(frozen=True)
@@ -246,13 +251,12 @@ def coverage_matrix(
     s, near, far, tan_a = camera.focus_mm, camera.near_mm, camera.far_mm, camera.tan_half_angle
     # Bounding sphere of the truncated cone around the point at the standoff.
     rq = max(math.hypot(far - s, far * tan_a), math.hypot(s - near, near * tan_a)) + 1e-6
-    tree = tree or cKDTree(samples.points)
+    # The sliding-midpoint tree builds faster and finds the same pairs.
+    tree = tree or cKDTree(samples.points, balanced_tree=False)
     targets = positions + s * directions
-    # One dual-tree search returns the pairs as arrays (a ball query per view builds Python lists).
-    pairs = cKDTree(targets, balanced_tree=False).sparse_distance_matrix(tree, rq, output_type="ndarray")
-    if len(pairs) == 0:
+    vi, si = _pairs_within(targets, tree, rq)
+    if len(vi) == 0:
         return sp.csr_matrix((m, n), dtype=bool)
-    vi, si = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
     # By coordinate: 1-D gathers cost far less than gathering (pairs, 3) rows.
     P, N, Q, D = samples.points, samples.normals, positions, directions
     vx, vy, vz = (P[:, c][si] - Q[:, c][vi] for c in range(3))
@@ -281,6 +285,17 @@ def coverage_matrix(
             vis[need] = scene.unoccluded(origins, positions[vi[need]])
         vi, si = vi[vis], si[vis]
     return sp.csr_matrix((np.ones(len(si), bool), (vi, si)), shape=(m, n))
+
+
+def _pairs_within(targets: np.ndarray, tree: cKDTree, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """(target index, tree point index) of every pair closer than ``r`` (mm), in no set order."""
+    if len(targets) <= _BALL_MAX_VIEWS:
+        near = tree.query_ball_point(targets, r)
+        counts = np.fromiter(map(len, near), np.int64, len(near))
+        return np.repeat(np.arange(len(targets)), counts), np.fromiter(itertools.chain.from_iterable(near), np.int64, int(counts.sum()))
+    # One dual-tree search returns the pairs as arrays (a ball query per view builds Python lists).
+    pairs = cKDTree(targets, balanced_tree=False).sparse_distance_matrix(tree, r, output_type="ndarray")
+    return pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
 
 
 def coverage_fraction(cov: sp.csr_matrix, inspectable: np.ndarray | None = None) -> float:
