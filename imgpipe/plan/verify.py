@@ -9,6 +9,8 @@ estimates the covered area fraction without bias.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import trimesh
 
@@ -37,7 +39,9 @@ def uniform_samples(mesh: trimesh.Trimesh, count: int, *, seed: int, faces: np.n
         pts = tri[:, 0] + r[:, :1] * (tri[:, 1] - tri[:, 0]) + r[:, 1:] * (tri[:, 2] - tri[:, 0])
         total = float(area.sum())
     else:
-        pts, f = trimesh.sample.sample_surface(mesh, count, seed=rng)
+        # trimesh's sampler on plain arrays: the same draws, without TrackedArray's overhead on every step.
+        plain = SimpleNamespace(vertices=np.asarray(mesh.vertices).view(np.ndarray), faces=np.asarray(mesh.faces).view(np.ndarray))
+        pts, f = trimesh.sample.sample_surface(plain, count, face_weight=np.asarray(mesh.area_faces).view(np.ndarray), seed=rng)
         total = float(mesh.area)
     n = np.asarray(mesh.face_normals)[f]
     return Samples(np.ascontiguousarray(pts, np.float64), np.ascontiguousarray(n, np.float64), np.asarray(f, np.int64),
