@@ -952,25 +952,33 @@ class _RowCache:
 
     def __init__(self, fn, n: int):
         self.fn, self.n = fn, n
-        self.where: dict[int, tuple[int, int]] = {}
+        # Per pool row: the part holding its coverage row (-1: not computed yet) and its index there.
+        self.part = np.zeros(0, np.int64)
+        self.at = np.zeros(0, np.int64)
         self.parts: list[sp.csr_matrix] = []
 
     def rows(self, rows: np.ndarray) -> sp.csr_matrix:
         rows = np.asarray(rows, np.int64)
-        new = np.unique(np.array([r for r in rows.tolist() if r not in self.where], np.int64))
+        if not len(rows):
+            return sp.csr_matrix((0, self.n), dtype=bool)
+        if rows.max() >= len(self.part):
+            grow = int(rows.max()) + 1 - len(self.part)
+            self.part = np.r_[self.part, np.full(grow, -1, np.int64)]
+            self.at = np.r_[self.at, np.zeros(grow, np.int64)]
+        new = np.unique(rows[self.part[rows] < 0])
         if len(new):
             self.parts.append(self.fn(new).tocsr())
-            b = len(self.parts) - 1
-            self.where.update({int(r): (b, i) for i, r in enumerate(new)})
+            self.part[new] = len(self.parts) - 1
+            self.at[new] = np.arange(len(new))
         # Gather by part: one fancy index per part, then back to the order asked.
-        loc = np.array([self.where[int(r)] for r in rows], np.int64).reshape(-1, 2)
+        part, at = self.part[rows], self.at[rows]
         out, pos = [], []
-        for b in np.unique(loc[:, 0]):
-            k = np.flatnonzero(loc[:, 0] == b)
-            out.append(self.parts[b][loc[k, 1]])
+        for b in np.unique(part):
+            k = np.flatnonzero(part == b)
+            out.append(self.parts[b][at[k]])
             pos.append(k)
-        if not out:
-            return sp.csr_matrix((0, self.n), dtype=bool)
+        if len(out) == 1:
+            return out[0]
         m = sp.vstack(out).tocsr()
         inv = np.empty(len(rows), np.int64)
         inv[np.concatenate(pos)] = np.arange(len(rows))
