@@ -131,13 +131,15 @@ class Scene:
         return self._on_hull
 
     def face_frame(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """(first vertex (faces, 3) mm, unit normal (faces, 3), mesh scale mm), as plain cached arrays.
+        """(first vertex (3, faces) mm, unit normal (3, faces), mesh scale mm), as plain cached arrays,
+        by coordinate (contiguous rows: the per-pair gathers read them one coordinate at a time).
 
         Reading them from trimesh's cache re-verifies a hash of the mesh on every call.
         """
         if getattr(self, "_frame", None) is None:
             m = self.mesh
-            self._frame = (np.asarray(m.triangles[:, 0]).copy(), np.asarray(m.face_normals).copy(), float(m.scale))
+            self._frame = (np.ascontiguousarray(np.asarray(m.triangles[:, 0]).T), np.ascontiguousarray(np.asarray(m.face_normals).T),
+                           float(m.scale))
         return self._frame
 
     def inspectable(self, points: np.ndarray) -> np.ndarray:
@@ -257,14 +259,15 @@ def coverage_matrix(
     vi, si = _pairs_within(targets, tree, rq)
     if len(vi) == 0:
         return sp.csr_matrix((m, n), dtype=bool)
-    # By coordinate: 1-D gathers cost far less than gathering (pairs, 3) rows.
-    P, N, Q, D = samples.points, samples.normals, positions, directions
-    vx, vy, vz = (P[:, c][si] - Q[:, c][vi] for c in range(3))
-    z = vx * D[:, 0][vi] + vy * D[:, 1][vi] + vz * D[:, 2][vi]
+    # By coordinate, from contiguous rows: 1-D gathers cost far less than gathering (pairs, 3) rows.
+    P, N = np.ascontiguousarray(samples.points.T), np.ascontiguousarray(samples.normals.T)
+    Q, D = np.ascontiguousarray(positions.T), np.ascontiguousarray(directions.T)
+    vx, vy, vz = (P[c][si] - Q[c][vi] for c in range(3))
+    z = vx * D[0][vi] + vy * D[1][vi] + vz * D[2][vi]
     r2 = vx * vx + vy * vy + vz * vz
     keep = (z >= near) & (z <= far)
     keep &= r2 - z * z <= (z * tan_a) ** 2
-    cos_inc = -(N[:, 0][si] * vx + N[:, 1][si] * vy + N[:, 2][si] * vz) / np.sqrt(r2)
+    cos_inc = -(N[0][si] * vx + N[1][si] * vy + N[2][si] * vz) / np.sqrt(r2)
     keep &= cos_inc >= math.cos(math.radians(max_incidence_deg))
     vi, si = vi[keep], si[keep]
     if len(si):
@@ -277,7 +280,7 @@ def coverage_matrix(
         if on.any():
             k = np.flatnonzero(on)
             fk, vk = f[k], vi[k]
-            side = sum((Q[:, c][vk] - p0[:, c][fk]) * fn[:, c][fk] for c in range(3))
+            side = sum((Q[c][vk] - p0[c][fk]) * fn[c][fk] for c in range(3))
             need[k[side > 0]] = False
         vis = np.ones(len(si), bool)
         if need.any():
