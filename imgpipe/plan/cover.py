@@ -425,7 +425,7 @@ def lattice_views(
     for _ in range(iters if len(sub) >= 30 * k else max(4, iters // 3)):
         _, lab = near_sub(cen)
         cnt = np.bincount(lab, minlength=k).astype(float)
-        new = np.stack([np.bincount(lab, sub[:, j], minlength=k) for j in range(6)], axis=1)
+        new = np.stack([np.bincount(lab, col, minlength=k) for col in near_sub.cols], axis=1)  # contiguous columns of sub
         live = cnt > 0
         cen[live] = new[live] / cnt[live, None]
     # Minimax pushes: a cell whose farthest sample lies beyond the target radius moves its

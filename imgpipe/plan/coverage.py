@@ -138,8 +138,8 @@ class Scene:
         """
         if getattr(self, "_frame", None) is None:
             m = self.mesh
-            self._frame = (np.ascontiguousarray(np.asarray(m.triangles[:, 0]).T), np.ascontiguousarray(np.asarray(m.face_normals).T),
-                           float(m.scale))
+            first = np.asarray(m.vertices).view(np.ndarray)[np.asarray(m.faces)[:, 0]]  # m.triangles[:, 0] without all three corners
+            self._frame = (np.ascontiguousarray(first.T), np.ascontiguousarray(np.asarray(m.face_normals).T), float(m.scale))
         return self._frame
 
     def inspectable(self, points: np.ndarray) -> np.ndarray:
