@@ -270,6 +270,7 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
     live = np.flatnonzero(np.diff(c.indptr) > 0)
     c = c[live]
     ct = c.T.tocsr()
+    tind, tptr = ct.indices, ct.indptr
     gain = np.diff(c.indptr).astype(np.int64)
     covered = np.zeros(c.shape[1], bool)
     n_covered = 0
@@ -289,15 +290,11 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
         covered[new] = True
         n_covered += len(new)
         chosen.append(j)
-        starts, ends = ct.indptr[new], ct.indptr[new + 1]
-        lens = ends - starts
-        idx = np.repeat(ends - np.cumsum(lens), lens) + np.arange(lens.sum()) if len(new) else np.empty(0, int)
-        gain -= np.bincount(ct.indices[idx], minlength=len(gain))
+        if len(new):
+            # The rows covering the new samples lose one each (a row repeats once per new sample it covers).
+            np.subtract.at(gain, np.concatenate([tind[tptr[s] : tptr[s + 1]] for s in new.tolist()]), 1)
     # Drop views whose samples all have another chosen view, smallest first.
-    count = np.zeros(c.shape[1], np.int64)
-    for j in chosen:
-        count[c.indices[c.indptr[j] : c.indptr[j + 1]]] += 1
-    keep = []
+    count = np.bincount(c[chosen].indices, minlength=c.shape[1]).astype(np.int64) if chosen else np.zeros(c.shape[1], np.int64)
     sizes = {j: c.indptr[j + 1] - c.indptr[j] for j in chosen}
     drop = set()
     for j in sorted(chosen, key=lambda j: (sizes[j], j)):
