@@ -296,7 +296,7 @@ def plan_mesh(
         notes.append(f"{int((~target).sum())} of {len(samples)} samples rest on the table or in a fixture and are not counted")
     t = time.perf_counter()
     info: dict[str, Any] = {}
-    lab = patches(samples, angle_deg=params.patch_angle_deg)
+    lab = patches(samples, angle_deg=params.patch_angle_deg, tree=tree)
     if method == "cover":
         say("candidate visibility", 0.05)
         views, cov = plan_cover(

@@ -183,9 +183,11 @@ class _Admit:
         return p[ok], d[ok], s[ok]
 
 
-def patches(samples: Samples, *, angle_deg: float = 20.0) -> np.ndarray:
-    """Patch label per sample: smooth regions bounded by sharp edges (deterministic)."""
-    pairs = cKDTree(samples.points).query_pairs(2.0 * samples.spacing_mm, output_type="ndarray")
+def patches(samples: Samples, *, angle_deg: float = 20.0, tree: cKDTree | None = None) -> np.ndarray:
+    """Patch label per sample: smooth regions bounded by sharp edges (deterministic).
+
+    ``tree``: a cKDTree over ``samples.points`` to reuse."""
+    pairs = (tree or cKDTree(samples.points)).query_pairs(2.0 * samples.spacing_mm, output_type="ndarray")
     if len(pairs):
         dot = np.einsum("ij,ij->i", samples.normals[pairs[:, 0]], samples.normals[pairs[:, 1]])
         pairs = pairs[dot > math.cos(math.radians(angle_deg))]
