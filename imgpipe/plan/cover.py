@@ -1071,7 +1071,7 @@ def plan_cover(
     marks the samples some candidate covers.
     """
     tree = tree or cKDTree(samples.points)
-    lab = labels if labels is not None else patches(samples, angle_deg=params.patch_angle_deg)
+    lab = labels if labels is not None else patches(samples, angle_deg=params.patch_angle_deg, tree=tree)
     target = scene.inspectable(samples.points)
     if surface is not None:
         target &= surface[samples.faces]
