@@ -183,9 +183,11 @@ class _Admit:
         return p[ok], d[ok], s[ok]
 
 
-def patches(samples: Samples, *, angle_deg: float = 20.0) -> np.ndarray:
-    """Patch label per sample: smooth regions bounded by sharp edges (deterministic)."""
-    pairs = cKDTree(samples.points).query_pairs(2.0 * samples.spacing_mm, output_type="ndarray")
+def patches(samples: Samples, *, angle_deg: float = 20.0, tree: cKDTree | None = None) -> np.ndarray:
+    """Patch label per sample: smooth regions bounded by sharp edges (deterministic).
+
+    ``tree``: a cKDTree over ``samples.points`` to reuse."""
+    pairs = (tree or cKDTree(samples.points)).query_pairs(2.0 * samples.spacing_mm, output_type="ndarray")
     if len(pairs):
         dot = np.einsum("ij,ij->i", samples.normals[pairs[:, 0]], samples.normals[pairs[:, 1]])
         pairs = pairs[dot > math.cos(math.radians(angle_deg))]
@@ -266,14 +268,21 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
     """
     c = cov[:, np.flatnonzero(target)].tocsr()
     c.sum_duplicates()
+    # Only rows with a target sample can be chosen: argmax over them picks the same first maximum.
+    live = np.flatnonzero(np.diff(c.indptr) > 0)
+    c = c[live]
     ct = c.T.tocsr()
+    tind, tptr = ct.indices, ct.indptr
     gain = np.diff(c.indptr).astype(np.int64)
     covered = np.zeros(c.shape[1], bool)
+    n_covered = 0
     chosen: list[int] = []
     while True:
-        if need is not None and covered.sum() >= need:
+        if need is not None and n_covered >= need:
             break
         if max_views is not None and len(chosen) >= max_views:
+            break
+        if not len(gain):
             break
         j = int(np.argmax(gain))
         if gain[j] <= 0:
@@ -281,16 +290,13 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
         cols = c.indices[c.indptr[j] : c.indptr[j + 1]]
         new = cols[~covered[cols]]
         covered[new] = True
+        n_covered += len(new)
         chosen.append(j)
-        starts, ends = ct.indptr[new], ct.indptr[new + 1]
-        lens = ends - starts
-        idx = np.repeat(ends - np.cumsum(lens), lens) + np.arange(lens.sum()) if len(new) else np.empty(0, int)
-        gain -= np.bincount(ct.indices[idx], minlength=len(gain))
+        if len(new):
+            # The rows covering the new samples lose one each (a row repeats once per new sample it covers).
+            np.subtract.at(gain, np.concatenate([tind[tptr[s] : tptr[s + 1]] for s in new.tolist()]), 1)
     # Drop views whose samples all have another chosen view, smallest first.
-    count = np.zeros(c.shape[1], np.int64)
-    for j in chosen:
-        count[c.indices[c.indptr[j] : c.indptr[j + 1]]] += 1
-    keep = []
+    count = np.bincount(c[chosen].indices, minlength=c.shape[1]).astype(np.int64) if chosen else np.zeros(c.shape[1], np.int64)
     sizes = {j: c.indptr[j + 1] - c.indptr[j] for j in chosen}
     drop = set()
     for j in sorted(chosen, key=lambda j: (sizes[j], j)):
@@ -298,8 +304,7 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
         if (count[cols] >= 2).all():
             count[cols] -= 1
             drop.add(j)
-    keep = [j for j in chosen if j not in drop]
-    return keep
+    return [int(live[j]) for j in chosen if j not in drop]
 
 
 class _NearestCentre:
@@ -419,7 +424,7 @@ def lattice_views(
     for _ in range(iters if len(sub) >= 30 * k else max(4, iters // 3)):
         _, lab = near_sub(cen)
         cnt = np.bincount(lab, minlength=k).astype(float)
-        new = np.stack([np.bincount(lab, sub[:, j], minlength=k) for j in range(6)], axis=1)
+        new = np.stack([np.bincount(lab, col, minlength=k) for col in near_sub.cols], axis=1)  # contiguous columns of sub
         live = cnt > 0
         cen[live] = new[live] / cnt[live, None]
     # Minimax pushes: a cell whose farthest sample lies beyond the target radius moves its
@@ -791,7 +796,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     R = camera.usable_radius_mm
     # One tree over the check samples and each view's check coverage computed once: the starts
     # share most of their views (building a tree over 4x samples per call was half the planning time).
-    chk_tree = cKDTree(chk.points)
+    chk_tree = cKDTree(chk.points, balanced_tree=False)  # pair searches only: the faster build finds the same pairs
     ck = _RowCache(lambda r: coverage_matrix(chk, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg, tree=chk_tree),
                    len(chk))
     # Smallest first (the exact plan first among equals): completion only adds views (pruning after
@@ -851,7 +856,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     band = _edge_band(scene.mesh, samples, params, seed, surface)
     if band is not None and len(band):
         band = band.subset(scene.inspectable(band.points))
-        band_tree = cKDTree(band.points)
+        band_tree = cKDTree(band.points, balanced_tree=False)  # pair searches only
         sets.append((_RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
                                                            tree=band_tree), len(band)), int(math.ceil(lg * len(band)))))
     lpc = float("nan")
@@ -946,25 +951,33 @@ class _RowCache:
 
     def __init__(self, fn, n: int):
         self.fn, self.n = fn, n
-        self.where: dict[int, tuple[int, int]] = {}
+        # Per pool row: the part holding its coverage row (-1: not computed yet) and its index there.
+        self.part = np.zeros(0, np.int64)
+        self.at = np.zeros(0, np.int64)
         self.parts: list[sp.csr_matrix] = []
 
     def rows(self, rows: np.ndarray) -> sp.csr_matrix:
         rows = np.asarray(rows, np.int64)
-        new = np.unique(np.array([r for r in rows.tolist() if r not in self.where], np.int64))
+        if not len(rows):
+            return sp.csr_matrix((0, self.n), dtype=bool)
+        if rows.max() >= len(self.part):
+            grow = int(rows.max()) + 1 - len(self.part)
+            self.part = np.r_[self.part, np.full(grow, -1, np.int64)]
+            self.at = np.r_[self.at, np.zeros(grow, np.int64)]
+        new = np.unique(rows[self.part[rows] < 0])
         if len(new):
             self.parts.append(self.fn(new).tocsr())
-            b = len(self.parts) - 1
-            self.where.update({int(r): (b, i) for i, r in enumerate(new)})
+            self.part[new] = len(self.parts) - 1
+            self.at[new] = np.arange(len(new))
         # Gather by part: one fancy index per part, then back to the order asked.
-        loc = np.array([self.where[int(r)] for r in rows], np.int64).reshape(-1, 2)
+        part, at = self.part[rows], self.at[rows]
         out, pos = [], []
-        for b in np.unique(loc[:, 0]):
-            k = np.flatnonzero(loc[:, 0] == b)
-            out.append(self.parts[b][loc[k, 1]])
+        for b in np.unique(part):
+            k = np.flatnonzero(part == b)
+            out.append(self.parts[b][at[k]])
             pos.append(k)
-        if not out:
-            return sp.csr_matrix((0, self.n), dtype=bool)
+        if len(out) == 1:
+            return out[0]
         m = sp.vstack(out).tocsr()
         inv = np.empty(len(rows), np.int64)
         inv[np.concatenate(pos)] = np.arange(len(rows))
@@ -1006,8 +1019,17 @@ def _prune2(c: sp.csr_matrix, n1: int, need1: int, need2: int) -> np.ndarray:
     count = np.asarray(c.sum(axis=0)).ravel().astype(np.int64)
     cov1, cov2 = int((count[:n1] > 0).sum()), int((count[n1:] > 0).sum())
     sizes = np.diff(c.indptr)
+    # Counts only fall as rows are dropped, so a row's losses only grow and the slack only shrinks:
+    # a row that loses more than the initial slack in either set is never dropped (no visit needed).
+    row = np.repeat(np.arange(c.shape[0]), sizes)
+    once = count[c.indices] == 1
+    l1_0 = np.bincount(row, once & (c.indices < n1), minlength=c.shape[0])
+    l2_0 = np.bincount(row, once & (c.indices >= n1), minlength=c.shape[0])
+    never = (l1_0 > cov1 - need1) | (l2_0 > cov2 - need2)
     drop = np.zeros(c.shape[0], bool)
     for i in np.lexsort((np.arange(c.shape[0]), sizes)):
+        if never[i]:
+            continue
         cc = c.indices[c.indptr[i] : c.indptr[i + 1]]
         lost = cc[count[cc] == 1]
         l1 = int((lost < n1).sum())
@@ -1049,7 +1071,7 @@ def plan_cover(
     marks the samples some candidate covers.
     """
     tree = tree or cKDTree(samples.points)
-    lab = labels if labels is not None else patches(samples, angle_deg=params.patch_angle_deg)
+    lab = labels if labels is not None else patches(samples, angle_deg=params.patch_angle_deg, tree=tree)
     target = scene.inspectable(samples.points)
     if surface is not None:
         target &= surface[samples.faces]

@@ -14,6 +14,7 @@ A sample counts as covered by a view when all of these hold (mesh frame, mm):
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -31,6 +32,10 @@ from imgpipe.plan.sample import Samples
 __all__ = ["Plane", "Box", "Scene", "coverage_matrix", "coverage_fraction", "coverage_curve"]
 
 _RAY_BATCH = 400_000
+
+#: Up to this many views, one ball query per view finds the pairs faster than the dual-tree search
+#: (whose cost grows with the sample tree's leaves however few the views: 6x at 20 views).
+_BALL_MAX_VIEWS = 150
 
 
 @dataclass(frozen=True)
@@ -126,13 +131,15 @@ class Scene:
         return self._on_hull
 
     def face_frame(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """(first vertex (faces, 3) mm, unit normal (faces, 3), mesh scale mm), as plain cached arrays.
+        """(first vertex (3, faces) mm, unit normal (3, faces), mesh scale mm), as plain cached arrays,
+        by coordinate (contiguous rows: the per-pair gathers read them one coordinate at a time).
 
         Reading them from trimesh's cache re-verifies a hash of the mesh on every call.
         """
         if getattr(self, "_frame", None) is None:
             m = self.mesh
-            self._frame = (np.asarray(m.triangles[:, 0]).copy(), np.asarray(m.face_normals).copy(), float(m.scale))
+            first = np.asarray(m.vertices).view(np.ndarray)[np.asarray(m.faces)[:, 0]]  # m.triangles[:, 0] without all three corners
+            self._frame = (np.ascontiguousarray(first.T), np.ascontiguousarray(np.asarray(m.face_normals).T), float(m.scale))
         return self._frame
 
     def inspectable(self, points: np.ndarray) -> np.ndarray:
@@ -246,21 +253,21 @@ def coverage_matrix(
     s, near, far, tan_a = camera.focus_mm, camera.near_mm, camera.far_mm, camera.tan_half_angle
     # Bounding sphere of the truncated cone around the point at the standoff.
     rq = max(math.hypot(far - s, far * tan_a), math.hypot(s - near, near * tan_a)) + 1e-6
-    tree = tree or cKDTree(samples.points)
+    # The sliding-midpoint tree builds faster and finds the same pairs.
+    tree = tree or cKDTree(samples.points, balanced_tree=False)
     targets = positions + s * directions
-    # One dual-tree search returns the pairs as arrays (a ball query per view builds Python lists).
-    pairs = cKDTree(targets, balanced_tree=False).sparse_distance_matrix(tree, rq, output_type="ndarray")
-    if len(pairs) == 0:
+    vi, si = _pairs_within(targets, tree, rq)
+    if len(vi) == 0:
         return sp.csr_matrix((m, n), dtype=bool)
-    vi, si = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
-    # By coordinate: 1-D gathers cost far less than gathering (pairs, 3) rows.
-    P, N, Q, D = samples.points, samples.normals, positions, directions
-    vx, vy, vz = (P[:, c][si] - Q[:, c][vi] for c in range(3))
-    z = vx * D[:, 0][vi] + vy * D[:, 1][vi] + vz * D[:, 2][vi]
+    # By coordinate, from contiguous rows: 1-D gathers cost far less than gathering (pairs, 3) rows.
+    P, N = np.ascontiguousarray(samples.points.T), np.ascontiguousarray(samples.normals.T)
+    Q, D = np.ascontiguousarray(positions.T), np.ascontiguousarray(directions.T)
+    vx, vy, vz = (P[c][si] - Q[c][vi] for c in range(3))
+    z = vx * D[0][vi] + vy * D[1][vi] + vz * D[2][vi]
     r2 = vx * vx + vy * vy + vz * vz
     keep = (z >= near) & (z <= far)
     keep &= r2 - z * z <= (z * tan_a) ** 2
-    cos_inc = -(N[:, 0][si] * vx + N[:, 1][si] * vy + N[:, 2][si] * vz) / np.sqrt(r2)
+    cos_inc = -(N[0][si] * vx + N[1][si] * vy + N[2][si] * vz) / np.sqrt(r2)
     keep &= cos_inc >= math.cos(math.radians(max_incidence_deg))
     vi, si = vi[keep], si[keep]
     if len(si):
@@ -273,7 +280,7 @@ def coverage_matrix(
         if on.any():
             k = np.flatnonzero(on)
             fk, vk = f[k], vi[k]
-            side = sum((Q[:, c][vk] - p0[:, c][fk]) * fn[:, c][fk] for c in range(3))
+            side = sum((Q[c][vk] - p0[c][fk]) * fn[c][fk] for c in range(3))
             need[k[side > 0]] = False
         vis = np.ones(len(si), bool)
         if need.any():
@@ -281,6 +288,17 @@ def coverage_matrix(
             vis[need] = scene.unoccluded(origins, positions[vi[need]])
         vi, si = vi[vis], si[vis]
     return sp.csr_matrix((np.ones(len(si), bool), (vi, si)), shape=(m, n))
+
+
+def _pairs_within(targets: np.ndarray, tree: cKDTree, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """(target index, tree point index) of every pair closer than ``r`` (mm), in no set order."""
+    if len(targets) <= _BALL_MAX_VIEWS:
+        near = tree.query_ball_point(targets, r)
+        counts = np.fromiter(map(len, near), np.int64, len(near))
+        return np.repeat(np.arange(len(targets)), counts), np.fromiter(itertools.chain.from_iterable(near), np.int64, int(counts.sum()))
+    # One dual-tree search returns the pairs as arrays (a ball query per view builds Python lists).
+    pairs = cKDTree(targets, balanced_tree=False).sparse_distance_matrix(tree, r, output_type="ndarray")
+    return pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
 
 
 def coverage_fraction(cov: sp.csr_matrix, inspectable: np.ndarray | None = None) -> float:
