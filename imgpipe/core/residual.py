@@ -28,7 +28,7 @@ import numpy as np
 from imgpipe.core.output import OutputGeometry
 
 __all__ = ["ResidualOptions", "ResidualField", "estimate_residual", "residual_from_pose", "scaled_intrinsics",
-           "residual_problem", "render_output_residual"]
+           "pose_extrapolation_px", "residual_problem", "render_output_residual"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,10 @@ class ResidualOptions:
     max_roughness_px : refuse a field when the 95th percentile of the measured flow's distance
         from the smoothed field exceeds this, full-res px (the flow did not follow one smooth surface).
     min_support : refuse when less than this share of the mask carries a measurement.
+    max_extrapolation_px : refuse a pose-warp field when a pose change the measurements cannot tell
+        apart (one moving the inliers by their median deviation) moves 5% of the mask by more than
+        this, full-res px (:func:`pose_extrapolation_px`: depth the flow could not follow, e.g. a
+        surface far out of focus in front of a flat one, carries the pose's parallax unmeasured).
     preset : OpenCV DIS optical-flow preset ("ultrafast", "fast", "medium").
     """
 
@@ -55,12 +59,17 @@ class ResidualOptions:
     max_roughness_px: float = 3.0
     min_support: float = 0.3
     preset: str = "fast"
+    #: Below the 1 px target: the inliers' median deviation underestimates the flow's bias (the CAD
+    #: demo's region 7 measured 1.1 px here for a true p95 of 1.9 px; the other regions 0.15-0.5 px).
+    max_extrapolation_px: float = 0.75
 
     def __post_init__(self) -> None:
-        vals = (self.smooth_px, self.erode_px, self.max_px, self.max_roughness_px, self.min_support)
+        vals = (self.smooth_px, self.erode_px, self.max_px, self.max_roughness_px, self.min_support,
+                self.max_extrapolation_px)
         if not all(np.isfinite(vals)) or self.smooth_px <= 0 or self.erode_px < 0 or self.max_px <= 0 \
-                or self.max_roughness_px <= 0 or not 0 <= self.min_support <= 1 or not 0 < self.glare_level <= 255:
-            raise ValueError("ResidualOptions: smooth_px, max_px, max_roughness_px > 0; erode_px >= 0; "
+                or self.max_roughness_px <= 0 or not 0 <= self.min_support <= 1 or not 0 < self.glare_level <= 255 \
+                or self.max_extrapolation_px <= 0:
+            raise ValueError("ResidualOptions: smooth_px, max_px, max_roughness_px, max_extrapolation_px > 0; erode_px >= 0; "
                              "min_support in [0, 1]; glare_level in 1..255")
         if self.preset not in ("ultrafast", "fast", "medium"):
             raise ValueError(f"ResidualOptions: preset must be 'ultrafast', 'fast' or 'medium'; got {self.preset!r}")
@@ -75,6 +84,7 @@ class ResidualField:
     p99_px : 99th percentile of ``|f|`` inside the mask, px.
     roughness_px : 95th percentile of the measured flow's distance from ``f``, px.
     support : share of the mask with a measurement.
+    extrapolation_px : the pose warp's :func:`pose_extrapolation_px` over the mask, px (0: not a pose warp).
     """
 
     flow: np.ndarray = field(repr=False)
@@ -82,6 +92,7 @@ class ResidualField:
     p99_px: float
     roughness_px: float
     support: float
+    extrapolation_px: float = 0.0
 
     def at(self, calib_px: np.ndarray) -> np.ndarray:
         """``f`` at calibration px (n, 2), bilinear; (n, 2) px."""
@@ -315,8 +326,55 @@ def _pose_pass(shot, calibration, matrix, mask, points_part, K, T_calibration, s
     mag = np.linalg.norm(fld[mask], axis=1)
     p99 = float(np.percentile(mag, 99)) if len(mag) else 0.0
     support = float(len(inl) / len(pick) * ok.sum() / max(1, mask.sum()))
+    my, mx = np.nonzero(mask & have)
+    mp = np.linspace(0, len(mx) - 1, min(4 * max_points, len(mx))).astype(int)
+    ext = pose_extrapolation_px(K, T, Pp[inl], P[my[mp], mx[mp]], float(np.median(dev)))
     return ResidualField(flow=fld, grid=grid, p99_px=p99, roughness_px=float(np.percentile(dev, 95)),
-                         support=support), T
+                         support=support, extrapolation_px=ext), T
+
+
+def pose_extrapolation_px(K: np.ndarray, T: np.ndarray, measured_part: np.ndarray, region_part: np.ndarray,
+                          noise_px: float, *, quantile: float = 95.0) -> float:
+    """How far the measurements leave a fitted pose free to move the region, px.
+
+    Of all small pose changes, the one that moves the ``region_part`` points most (RMS) for a
+    given RMS motion of the ``measured_part`` points is scaled to move the measured points by
+    ``noise_px`` RMS (what the flow cannot tell apart); returned is the ``quantile`` of the
+    region points' motion under it. A flat measured patch cannot separate a sideways shift from
+    a tilt, so surface at another depth the flow did not follow moves unmeasured: large here.
+
+    Parameters
+    ----------
+    K : (3, 3) px. T : (4, 4) the fitted pose, part -> camera, mm.
+    measured_part : (n, 3) part mm of the points the pose was fitted to (the inliers).
+    region_part : (m, 3) part mm of the region's surface (e.g. a sample of the mask).
+    noise_px : the measurements' typical deviation from the fit, px (e.g. the inliers' median).
+
+    Returns
+    -------
+    px, full resolution (NaN with fewer than 6 measured or no region points).
+    """
+    Pm = np.asarray(measured_part, np.float64).reshape(-1, 3)
+    Pr = np.asarray(region_part, np.float64).reshape(-1, 3)
+    if len(Pm) < 6 or len(Pr) == 0 or not np.isfinite(noise_px):
+        return float("nan")
+    T = np.asarray(T, float)
+    rvec, tvec = cv2.Rodrigues(T[:3, :3])[0], T[:3, 3].reshape(3, 1)
+    Jm = cv2.projectPoints(Pm, rvec, tvec, np.asarray(K, float), None)[1][:, :6]
+    Jr = cv2.projectPoints(Pr, rvec, tvec, np.asarray(K, float), None)[1][:, :6]
+    B = Jm.T @ Jm / len(Pm)
+    A = Jr.T @ Jr / len(Pr)
+    # Generalised eigenproblem A d = l B d (invariant to the units of rotation and translation).
+    B = B + 1e-9 * np.diag(np.diag(B)) + 1e-300 * np.eye(6)
+    L = np.linalg.cholesky(B)
+    Li = np.linalg.inv(L)
+    _, V = np.linalg.eigh(Li @ A @ Li.T)
+    d = Li.T @ V[:, -1]
+    rms_m = float(np.sqrt(np.mean(np.sum((Jm @ d).reshape(-1, 2) ** 2, axis=1))))
+    if not rms_m > 0:
+        return float("inf")
+    move = np.linalg.norm((Jr @ d).reshape(-1, 2), axis=1) * (float(noise_px) / rms_m)
+    return float(np.percentile(move, quantile))
 
 
 def _apply_h(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -334,6 +392,10 @@ def residual_problem(f: ResidualField, options: ResidualOptions = ResidualOption
         return f"residual field too large: p99 {f.p99_px:.1f} px > {options.max_px:g} px"
     if not f.roughness_px <= options.max_roughness_px:
         return f"residual field not smooth: p95 deviation {f.roughness_px:.2f} px > {options.max_roughness_px:g} px"
+    if not f.extrapolation_px <= options.max_extrapolation_px:
+        return (f"pose warp not pinned down by the flow: within its noise the pose can move 5% of the mask by "
+                f"{f.extrapolation_px:.2f} px > {options.max_extrapolation_px:g} px (depth the flow could not follow, "
+                "e.g. surface far out of focus)")
     return None
 
 
