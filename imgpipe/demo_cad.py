@@ -125,10 +125,19 @@ def _plan(ws: Workspace, *, size: tuple[int, int], area_per_sample_mm2: float, s
     return int(info["regions"]), frac
 
 
+#: How far beyond the depth of field a region's mask reaches, in depths of field (each side): there the
+#: blur is at most about twice the circle of confusion, ~11 px at full resolution, 1.4 px of a 500x500
+#: output of a 98 mm footprint, well under an 11 px defect. Beyond it the surface has no texture the pose
+#: warp can follow (its parallax is then not measured: the shot would be quarantined).
+MASK_DEPTH_MARGIN = 1.0
+
+
 def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
     """Give each planned region the mask its calibration view of the mesh allows: the planner's
-    circle AND the part's silhouette at the calibration pose (the tent walls around a thin part
-    are not inspection surface: they would fail the exposure QA and carry no texture to register).
+    circle AND the part's silhouette at the calibration pose, within :data:`MASK_DEPTH_MARGIN` of the
+    depth of field (the tent walls around a thin part are not inspection surface: they would fail
+    the exposure QA and carry no texture to register; nor is a surface far out of focus, whose
+    parallax the pose warp cannot measure).
     The calibration pose is derived from the calibration shot's robot pose and the mount
     (:func:`imgpipe.dataset.twin.calibration_pose`), as a real cell has to: no truth is read.
 
@@ -143,7 +152,10 @@ def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
             continue
         w, h = image_size(reg.calibration)
         circle = rasterize(reg.mask, (w, h))
-        sil = sim.silhouette(surf, sim.intrinsics(CameraModel(), (w, h)), pose[0], (w, h), step=step)
+        cam = CameraModel()
+        sil = sim.silhouette(surf, sim.intrinsics(cam, (w, h)), pose[0], (w, h), step=step,
+                             depth_mm=(cam.near_mm - MASK_DEPTH_MARGIN * cam.dof_mm,
+                                       cam.far_mm + MASK_DEPTH_MARGIN * cam.dof_mm))
         m = (circle & sil).astype(np.uint8) * 255
         if m.any():
             ws.masks_dir(CAD_PART).mkdir(parents=True, exist_ok=True)

@@ -319,3 +319,19 @@ def test_bad_arguments():
         sim.RenderOptions(albedo=float("nan"))
     with pytest.raises(ValueError, match="half_angle"):
         sim.RenderOptions(light_half_angle_deg=0.0)
+
+
+def test_silhouette_in_a_depth_band_keeps_only_the_surface_in_it(vane):
+    """With depth_mm, the silhouette keeps exactly the pixels whose surface depth lies in the band."""
+    mesh, surf = vane
+    size = (312, 208)
+    K = sim.intrinsics(size=size)
+    T = _view_of_vane()
+    g = sim.render_geometry(surf, K, T, size)
+    d = g.depth[g.mask]
+    near, far = np.percentile(d, 30), np.percentile(d, 70)
+    full = sim.silhouette(surf, K, T, size, step=1)
+    band = sim.silhouette(surf, K, T, size, step=1, depth_mm=(near, far))
+    assert np.array_equal(full, g.mask)
+    assert np.array_equal(band, g.mask & (g.depth >= near) & (g.depth <= far))
+    assert 0.2 < band.sum() / full.sum() < 0.6  # the band cut a real part of the view

@@ -531,14 +531,20 @@ def renderer_info() -> str:
 
 
 def silhouette(surface: SurfaceMesh, K: np.ndarray, T_camera_part: np.ndarray, size: tuple[int, int], *,
-               step: int = 4) -> np.ndarray:
+               step: int = 4, depth_mm: Optional[tuple[float, float]] = None) -> np.ndarray:
     """The part's silhouette (bool (h, w), True on the part) in the view ``K`` (px, at ``size``),
     ``T_camera_part`` (mm): :func:`render_geometry` on a grid ``step`` x coarser, upsampled
-    (a region mask's edge needs no finer: ``step`` px at full resolution is ~0.1 mm)."""
+    (a region mask's edge needs no finer: ``step`` px at full resolution is ~0.1 mm).
+    ``depth_mm``: (near, far) along the optical axis, mm: only the surface in that band, e.g. the
+    depth of field (a surface far out of focus has no texture to register or inspect)."""
     w, h = size
     gw, gh = -(-w // step), -(-h // step)
     Kg = np.array(K, float)
     Kg[0, 0], Kg[1, 1] = K[0, 0] * gw / w, K[1, 1] * gh / h
     Kg[0, 2], Kg[1, 2] = (K[0, 2] + 0.5) * gw / w - 0.5, (K[1, 2] + 0.5) * gh / h - 0.5
-    m = render_geometry(surface, Kg, T_camera_part, (gw, gh)).mask.astype(np.uint8)
+    g = render_geometry(surface, Kg, T_camera_part, (gw, gh))
+    on = g.mask
+    if depth_mm is not None:
+        on = on & (g.depth >= depth_mm[0]) & (g.depth <= depth_mm[1])
+    m = on.astype(np.uint8)
     return cv2.resize(m, (w, h), interpolation=cv2.INTER_LINEAR) > 0
