@@ -52,7 +52,7 @@ from imgpipe.plan.reach import camera_frames
 from imgpipe.robot import kinematics as K
 from imgpipe.workspace import Workspace, calibration_name, mask_name
 
-__all__ = ["PART_CENTRE_M", "CAMERA_POSE_MM", "GRIP_OFFSET_MM", "MESH_NAME", "demo_waypoints", "GripperWaypoint",
+__all__ = ["MASK_DEPTH_MARGIN", "mask_depth_band", "PART_CENTRE_M", "CAMERA_POSE_MM", "GRIP_OFFSET_MM", "MESH_NAME", "demo_waypoints", "GripperWaypoint",
            "plan_gripper_waypoints", "cell_toml_text", "part_toml_header", "write_workspace", "DemoResult", "run_demo",
            "ground_truth_errors", "true_error_summary"]
 
@@ -344,15 +344,30 @@ def plan_gripper_waypoints(
     return out, frac, res.n_views
 
 
+#: How far beyond the depth of field a region's mask reaches, in depths of field (each side): there the
+#: blur is at most about twice the circle of confusion, ~11 px at full resolution, 1.4 px of a 500x500
+#: output of a 98 mm footprint, well under an 11 px defect. Beyond it the surface has no texture the pose
+#: warp can follow (its parallax is then not measured: the shot would be quarantined).
+MASK_DEPTH_MARGIN = 1.0
+
+
+def mask_depth_band(camera: CameraModel) -> tuple[float, float]:
+    """(near, far) mm along the optical axis that a demo region's mask keeps: the depth of field
+    widened by :data:`MASK_DEPTH_MARGIN` depths of field on each side."""
+    return (camera.near_mm - MASK_DEPTH_MARGIN * camera.dof_mm, camera.far_mm + MASK_DEPTH_MARGIN * camera.dof_mm)
+
+
 def _silhouette_mask(surface: Any, T_camera_part: np.ndarray, size: tuple[int, int],
                      circle: tuple[float, float, float]) -> tuple[str, Any]:
-    """A region's mask: the planner's circle (px) AND the part's silhouette in the calibration view
-    (the tent walls around a thin part are not inspection surface). ("circle", [cx, cy, r]) when
-    the part fills the circle, else ("image", uint8 0/255 (h, w))."""
+    """A region's mask: the planner's circle (px) AND the part's silhouette in the calibration view,
+    within :func:`mask_depth_band` (the tent walls around a thin part are not inspection surface,
+    nor is a surface far out of focus). ("circle", [cx, cy, r]) when the part fills the circle,
+    else ("image", uint8 0/255 (h, w))."""
     w, h = size
     c = np.zeros((h, w), np.uint8)
     cv2.circle(c, (int(round(circle[0])), int(round(circle[1]))), int(round(circle[2])), 255, -1)
-    sil = sim.silhouette(surface, sim.intrinsics(CameraModel(), size), T_camera_part, size)
+    cam = CameraModel()
+    sil = sim.silhouette(surface, sim.intrinsics(cam, size), T_camera_part, size, depth_mm=mask_depth_band(cam))
     m = np.where(sil, c, 0).astype(np.uint8)
     if np.count_nonzero(c & ~m) <= 0.001 * np.count_nonzero(c):
         return "circle", [round(float(v), 1) for v in circle]

@@ -34,7 +34,7 @@ from imgpipe.capture.devices import devices
 from imgpipe.capture.journal import Journal, select_shots
 from imgpipe.config import edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
-from imgpipe.demo import MESH_NAME, cell_toml_text, part_toml_header, true_error_summary
+from imgpipe.demo import MESH_NAME, cell_toml_text, mask_depth_band, part_toml_header, true_error_summary
 from imgpipe.dataset import live as live_processing
 from imgpipe.dataset import twin
 from imgpipe.dataset.records import Status, read_dataset_manifest
@@ -125,16 +125,9 @@ def _plan(ws: Workspace, *, size: tuple[int, int], area_per_sample_mm2: float, s
     return int(info["regions"]), frac
 
 
-#: How far beyond the depth of field a region's mask reaches, in depths of field (each side): there the
-#: blur is at most about twice the circle of confusion, ~11 px at full resolution, 1.4 px of a 500x500
-#: output of a 98 mm footprint, well under an 11 px defect. Beyond it the surface has no texture the pose
-#: warp can follow (its parallax is then not measured: the shot would be quarantined).
-MASK_DEPTH_MARGIN = 1.0
-
-
 def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
     """Give each planned region the mask its calibration view of the mesh allows: the planner's
-    circle AND the part's silhouette at the calibration pose, within :data:`MASK_DEPTH_MARGIN` of the
+    circle AND the part's silhouette at the calibration pose, within :func:`imgpipe.demo.mask_depth_band` of the
     depth of field (the tent walls around a thin part are not inspection surface: they would fail
     the exposure QA and carry no texture to register; nor is a surface far out of focus, whose
     parallax the pose warp cannot measure).
@@ -153,9 +146,7 @@ def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
         w, h = image_size(reg.calibration)
         circle = rasterize(reg.mask, (w, h))
         cam = CameraModel()
-        sil = sim.silhouette(surf, sim.intrinsics(cam, (w, h)), pose[0], (w, h), step=step,
-                             depth_mm=(cam.near_mm - MASK_DEPTH_MARGIN * cam.dof_mm,
-                                       cam.far_mm + MASK_DEPTH_MARGIN * cam.dof_mm))
+        sil = sim.silhouette(surf, sim.intrinsics(cam, (w, h)), pose[0], (w, h), step=step, depth_mm=mask_depth_band(cam))
         m = (circle & sil).astype(np.uint8) * 255
         if m.any():
             ws.masks_dir(CAD_PART).mkdir(parents=True, exist_ok=True)

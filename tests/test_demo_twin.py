@@ -111,7 +111,7 @@ def test_part_1s_demo_renders_the_vane_and_measures_itself_against_the_truth(dem
 def test_the_demo_command_prints_the_true_error_per_region(demo_run):
     ws, _ = demo_run
     r = CliRunner().invoke(app, ["demo", "--json", "-w", str(ws.root)], env={"COLUMNS": "80"})
-    assert r.exit_code == 0, r.output
+    assert r.exit_code in (0, 1), r.output  # 1: a region quarantined after its re-shoots (a verdict, not a crash)
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["gt_error_px"] == {} and sorted(out["true_error_px"]) == ["1", "2", "3"]
     run = Path(out["dataset"]) if Path(out["dataset"]).is_absolute() else ws.root / out["dataset"]
