@@ -401,24 +401,14 @@ def demo_cmd(
     empty folder to have the demo workspace written there first.
     """
     from imgpipe import demo
-    from imgpipe.capture.engine import NotConfirmed
-    from imgpipe.robot.base import RobotFault
 
     ws = workspace(ws_path)
     if part == 2:
         return _demo_cad(ws, yes, json_out)
     if part != 1:
         raise fail(f"--part {part}: expected 1 (the manual cell) or 2 (the CAD cell)")
-    with bad_input_exits():
-        try:
-            res = demo.run_demo(ws, progress=_progress, confirm=_confirm, yes=yes,
-                                on_open=lambda cell, d: _announce(cell, d))
-        except NotConfirmed as e:
-            raise fail(str(e), EXIT_PROBLEM) from None
-        except RobotFault as e:
-            raise fail(f"robot: {e}", EXIT_PROBLEM) from None
-        except CameraError as e:
-            raise fail(f"camera ({e.code}): {e}", EXIT_PROBLEM) from None
+    with bad_input_exits(), _device_errors():
+        res = demo.run_demo(ws, progress=_progress, confirm=_confirm, yes=yes, on_open=lambda cell, d: _announce(cell, d))
     if res.created:
         console.print(f"wrote the demo workspace into {ws.root}")
     cal = res.calibration
@@ -473,20 +463,11 @@ def demo_cmd(
 
 def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
     from imgpipe import demo_cad  # the twin: needs the [sim] and [plan] extras
-    from imgpipe.capture.engine import NotConfirmed
-    from imgpipe.robot.base import RobotFault
     from imgpipe.workspace import Workspace
 
-    with bad_input_exits():
-        try:
-            res = demo_cad.run_cad_demo(Workspace(ws.root / demo_cad.CAD_DIR), progress=_progress, confirm=_confirm, yes=yes,
-                                        on_open=lambda cell, d: _announce(cell, d))
-        except NotConfirmed as e:
-            raise fail(str(e), EXIT_PROBLEM) from None
-        except RobotFault as e:
-            raise fail(f"robot: {e}", EXIT_PROBLEM) from None
-        except CameraError as e:
-            raise fail(f"camera ({e.code}): {e}", EXIT_PROBLEM) from None
+    with bad_input_exits(), _device_errors():
+        res = demo_cad.run_cad_demo(Workspace(ws.root / demo_cad.CAD_DIR), progress=_progress, confirm=_confirm, yes=yes,
+                                    on_open=lambda cell, d: _announce(cell, d))
     s = demo_cad.summary(res)
     if res.processed is not None:
         _print_problems(res.processed.records)
