@@ -24,7 +24,6 @@ import typer.main
 
 import imgpipe
 from imgpipe.cli._common import EXIT_BAD_INPUT, fail
-from imgpipe.dataset import pool
 from imgpipe.extras import MissingExtraError
 
 #: Every top-level command, in help order, and the module under imgpipe.cli whose ``register(app)`` defines it.
@@ -73,6 +72,8 @@ class _LazyGroup(typer.core.TyperGroup):
     def resolve_command(self, ctx, args):
         # only a command about to run (not --help, the root's help listing, or completion) warms the pool
         if args and args[0] in _POOL_COMMANDS and not ctx.resilient_parsing and "--help" not in args:
+            from imgpipe.dataset import pool  # here, not at the top: the other commands need no multiprocessing
+
             pool.warm_up()
         return super().resolve_command(ctx, args)
 
