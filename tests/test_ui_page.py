@@ -185,7 +185,7 @@ def test_second_tab_is_refused(ws, browser):
     assert errors == []
 
 
-def test_unreachable_view_reason_on_hover_and_live_run(ws, browser):
+def test_only_reachable_views_planned_and_hover_says_when_visited(ws, browser):
     """The whole box: views under and beside it are out of the arm's reach, so the planner
     selects only reachable ones (issue 15) and the hover says where each is visited."""
     from imgpipe.capture.journal import Journal
