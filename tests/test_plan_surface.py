@@ -75,6 +75,24 @@ def test_faces_no_view_can_see_are_reported_apart(cube):
     assert len(kept.unseen_faces) == 0 and kept.coverage < 0.85  # the +x face (1/5 of what is left) is missed
 
 
+def test_part_of_a_face_no_view_can_see_is_set_apart_by_area(cube):
+    # The wall now stands beside the +x face's y > 0 half only. Each of that face's two triangles
+    # is seen in part, so no face is left out; the hidden half is set apart by area instead.
+    table = Plane((0, 0, -100), (0, 0, 1))
+    wall = Box((110, 0, -100), (130, 300, 300))
+    res = plan_views(cube, table=table, fixtures=(wall,), order=False, params=FAST)
+    assert len(res.unseen_faces) == 0
+    # Hidden: y > ~10 mm (a view 44 deg off the normal reaches that far under the wall's edge,
+    # 10 mm out): 18,100 mm^2 on 200k fresh samples. The plan's ~800 fresh samples there: +-10 %.
+    assert 16_300 <= res.unseen_within_mm2 <= 19_900
+    assert res.verified >= 0.99 and res.coverage >= 0.99
+    d = res.to_dict()["surface"]["not_inspectable_from_pose"]
+    assert d["within_other_faces_mm2"] == pytest.approx(res.unseen_within_mm2, abs=1e-3)
+    # Counted as misses, the hidden half is ~19,000 of the 200,000 mm^2 above the table.
+    kept = plan_views(cube, table=table, fixtures=(wall,), order=False, params=FAST, exclude_unseen=False)
+    assert kept.unseen_within_mm2 == 0 and 0.85 < kept.verified < 0.93
+
+
 def test_cli_select_file_forms_and_bad_file(disc_stl, tmp_path):
     import trimesh
 

@@ -206,9 +206,10 @@ def plan_cmd(
         f"plan {res.timings.get('sample_s', 0) + res.timings.get('plan_s', 0):.2f} s"
     )
     unseen = res.unseen_faces
-    if len(unseen):
+    if len(unseen) or res.unseen_within_mm2:
+        within = f" and about {res.unseen_within_mm2:.0f} mm^2 within other faces" if res.unseen_within_mm2 else ""
         console.print(
-            f"not inspectable from this pose: {len(unseen)} face(s), {float(res.mesh.area_faces[unseen].sum()):.0f} mm^2 "
+            f"not inspectable from this pose: {len(unseen)} face(s), {float(res.mesh.area_faces[unseen].sum()):.0f} mm^2{within} "
             "(no allowed view sees them; left out of the coverage, listed in --json)"
         )
     problem = res.verified < VERIFIED_MIN

@@ -93,6 +93,8 @@ class PlanResult:
     surface: Optional[np.ndarray] = None
     #: Faces of the surface that no allowed view can see from this pose (left out of the coverage).
     unseen_faces: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: Area within the other faces that no allowed view sees, mm^2 (estimated from the fresh samples).
+    unseen_within_mm2: float = 0.0
 
     @property
     def n_views(self) -> int:
@@ -172,6 +174,7 @@ class PlanResult:
                 "not_inspectable_from_pose": {
                     "faces": int(len(self.unseen_faces)),
                     "area_mm2": round(float(self.mesh.area_faces[self.unseen_faces].sum()), 3),
+                    "within_other_faces_mm2": round(self.unseen_within_mm2, 3),
                 },
             },
             "info": self.info,
@@ -323,6 +326,12 @@ def plan_mesh(
             target = target & surface[samples.faces]
             notes.append(f"{len(unseen)} face(s), {float(m.area_faces[unseen].sum()):.0f} mm^2, are not inspectable from this pose "
                          "(no allowed view sees them) and are left out of the coverage")
+    # Within the faces some view sees, parts no allowed view sees either (a face half out of reach):
+    # set apart as well, on the planning samples here and, finer, on the fresh samples below.
+    pool = None
+    if exclude_unseen and views.seen is not None and not views.seen.all() and views.pool_positions is not None:
+        target = target & views.seen
+        pool = (views.pool_positions, views.pool_directions)
     frac = coverage_fraction(cov, target)
     lb = float(target.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2)
     res = PlanResult(method, seed, camera, m, source, samples, lab, target, views, cov, frac, lb, notes, info, tm)
@@ -330,10 +339,16 @@ def plan_mesh(
     say("verification", 0.8)
     t = time.perf_counter()
     n_chk = VERIFY_DENSITY * (len(samples) if surface is None else int(surface[samples.faces].sum()))
-    res.verified, _, res.verified_samples = fresh_coverage(
+    fresh = fresh_coverage(
         scene, views.positions, views.directions, camera, n_chk, seed=seed, max_incidence_deg=max_incidence_deg,
-        faces=None if surface is None else np.flatnonzero(surface),
+        faces=None if surface is None else np.flatnonzero(surface), pool=pool,
     )
+    res.verified, res.verified_samples = fresh.fraction, fresh.counted
+    res.unseen_within_mm2 = fresh.unseen * fresh.area_per_sample_mm2
+    if fresh.unseen:
+        notes.append(f"about {res.unseen_within_mm2:.0f} mm^2 of the other faces ({fresh.unseen} of {fresh.unseen + fresh.counted} "
+                     "fresh samples) are not inspectable from this pose either (no allowed view sees them) and are left out of "
+                     "the verified coverage")
     tm["verify_s"] = time.perf_counter() - t
     if reach is not None:
         say("reachability", 0.85)

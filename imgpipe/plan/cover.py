@@ -696,7 +696,8 @@ def _plan_budget(pb: _Problem):
         scored.append((int((hit & target).sum()), -len(rows), rows))
     rows = np.asarray(max(scored, key=lambda t: (t[0], t[1]))[2], dtype=np.int64)
     views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=pb.admit.rejected,
-                    n_unreachable=pb.admit.unreachable, seen=pb.coverable | ~target)
+                    n_unreachable=pb.admit.unreachable, seen=pb.coverable | ~target,
+                    pool_positions=P, pool_directions=D)
     return views, C[rows]
 
 
@@ -1187,7 +1188,8 @@ def plan_cover(
     if allowed.unreachable:
         how += f"; {allowed.unreachable} unreachable candidates left out"
     views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=allowed.rejected,
-                    n_unreachable=allowed.unreachable, selection=how, lp_bound=lpb[0], lp_bound_checked=lpb[1], seen=coverable | ~target)
+                    n_unreachable=allowed.unreachable, selection=how, lp_bound=lpb[0], lp_bound_checked=lpb[1], seen=coverable | ~target,
+                    pool_positions=P, pool_directions=D)
     return views, C[rows]
 
 

@@ -10,6 +10,7 @@ estimates the covered area fraction without bias.
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import NamedTuple
 
 import numpy as np
 import trimesh
@@ -18,7 +19,7 @@ from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples
 
-__all__ = ["uniform_samples", "fresh_coverage"]
+__all__ = ["uniform_samples", "fresh_coverage", "Fresh"]
 
 #: Offset of the check's seed from the plan's: the two sample sets never share a stream.
 SEED_OFFSET = 7919
@@ -48,6 +49,20 @@ def uniform_samples(mesh: trimesh.Trimesh, count: int, *, seed: int, faces: np.n
                    spacing_mm=float(np.sqrt(total / max(1, count))), area_per_sample_mm2=total / max(1, count))
 
 
+class Fresh(NamedTuple):
+    """A plan's coverage on fresh samples."""
+
+    #: Covered fraction of the counted samples.
+    fraction: float
+    covered: int
+    #: Inspectable samples counted (those some pool view sees, when a pool is given).
+    counted: int
+    #: Inspectable samples no view of the pool sees (0 without a pool): not inspectable from this pose.
+    unseen: int
+    #: Surface area each fresh sample stands for, mm^2.
+    area_per_sample_mm2: float
+
+
 def fresh_coverage(
     scene: Scene,
     positions: np.ndarray,
@@ -58,18 +73,30 @@ def fresh_coverage(
     seed: int,
     max_incidence_deg: float = 45.0,
     faces: np.ndarray | None = None,
-) -> tuple[float, int, int]:
-    """Covered fraction of ``count`` fresh uniform samples (inspectable ones only; on ``faces`` if given).
+    pool: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Fresh:
+    """Coverage of ``count`` fresh uniform samples by the views (inspectable samples only; on ``faces`` if given).
 
-    Returns (fraction, covered, inspectable samples).
+    ``pool``: (camera centres, optical axes), mm, mesh frame: the candidates the views were chosen
+    from. Samples none of them sees are set apart (``unseen``) instead of counted as misses: no plan
+    from this pool could cover them.
     """
     s = uniform_samples(scene.mesh, count, seed=seed + SEED_OFFSET, faces=faces)
     ok = scene.inspectable(s.points)
     s = s.subset(ok)
+    unseen = 0
+    if pool is not None and len(s):
+        vis = _hit(coverage_matrix(s, pool[0], pool[1], camera, scene, max_incidence_deg=max_incidence_deg), len(s))
+        unseen = int((~vis).sum())
+        s = s.subset(vis)
     if len(s) == 0:
-        return 1.0, 0, 0
-    cov = coverage_matrix(s, positions, directions, camera, scene, max_incidence_deg=max_incidence_deg)
-    hit = np.zeros(len(s), bool)
+        return Fresh(1.0, 0, 0, unseen, s.area_per_sample_mm2)
+    hit = _hit(coverage_matrix(s, positions, directions, camera, scene, max_incidence_deg=max_incidence_deg), len(s))
+    return Fresh(float(hit.mean()), int(hit.sum()), len(s), unseen, s.area_per_sample_mm2)
+
+
+def _hit(cov, n: int) -> np.ndarray:
+    hit = np.zeros(n, bool)
     if cov.nnz:
         hit[np.unique(cov.tocoo().col)] = True
-    return float(hit.mean()), int(hit.sum()), len(s)
+    return hit

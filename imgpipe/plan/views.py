@@ -29,3 +29,8 @@ class ViewSet:
     lp_bound_checked: float = float("nan")
     #: (samples,) bool: some candidate view covers the sample (None when not known).
     seen: np.ndarray | None = None
+    #: The candidate pool the views were chosen from, after the scene's and the cell's refusals:
+    #: camera centres (n, 3) mm and unit optical axes (n, 3), mesh frame (None when not kept).
+    #: What no view of it sees is not inspectable from this pose.
+    pool_positions: np.ndarray | None = None
+    pool_directions: np.ndarray | None = None
