@@ -144,6 +144,24 @@ def test_exact_solve_over_all_sample_sets_saves_views_and_holds_every_set():
     assert on.to_json() == plan_mesh(disc, order=False, params=CoverParams(lns_windows=0)).to_json()
 
 
+def test_vane_plan_is_within_1_10_lp_bound_and_verified_on_independent_samples():
+    """Issue 15's target on the twisted vane: views <= 1.10 x lp_bound (37 views, 1.14 x, when the
+    edge band had a constraint of its own and the check was 4x), with coverage >= 99.5 % on fresh
+    uniform samples 4x denser than the planning samples: the plan's own check and other seeds."""
+    from imgpipe.plan import plan_mesh, shapes
+    from imgpipe.plan.coverage import coverage_matrix
+
+    vane = shapes.twisted_plate()
+    res = plan_mesh(vane, seed=0, order=False)
+    assert res.views.lp_bound == res.views.lp_bound  # solved on this part
+    assert res.n_views <= 1.10 * res.views.lp_bound
+    assert res.verified >= 0.995 and res.coverage >= 0.995
+    for seed in (1_000_003, 2_000_003):  # streams the planner never draws from
+        u = uniform_samples(vane, 4 * len(res.samples), seed=seed)
+        c = coverage_matrix(u, res.views.positions, res.views.directions, res.camera, Scene(vane))
+        assert len(np.unique(c.indices)) / len(u) >= 0.995
+
+
 def test_with_a_cell_only_reachable_candidates_are_selected():
     from imgpipe.plan import CoverParams, Plane, ReachConfig, plan_mesh, shapes
     from imgpipe.plan.reach import check_reach

@@ -114,6 +114,19 @@ class CoverParams:
     #: ... skipped (the LP bound kept) when that LP's optimum has more fractional candidates than this:
     #: a 3e5 mm^2 sphere has 408 and HiGHS found nothing in 30 s; the 6 mm disc, 152, solves in ~5 s.
     exact_max_fractional: int = 250
+    #: The edge band in the whole-plan solve and the search: ``pooled`` (with the planning samples,
+    #: each weighted by its area, at the target: the covering problem of ``lp_bound``) or ``own``
+    #: (a constraint of its own at ``target_coverage + lns_margin``; stricter: the vane's LP alone
+    #: is then 1.10 x ``lp_bound``).
+    band: str = "pooled"
+    #: The density of the dense check and the edge band (x the planning samples) on parts within the
+    #: exact solve's limits (``ilp_max_samples``, ``ilp_max_views``), where the exact solve fits the
+    #: plan tightly to its sample sets: twice ``check_density`` halves what that overfits; larger
+    #: parts keep ``check_density``.
+    exact_check_density: float = 8.0
+    #: HiGHS's strong-branching reliability in the whole-plan solve (``select_window(min_reliable=)``;
+    #: None: HiGHS's default, 8).
+    exact_min_reliable: int | None = 0
 
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
@@ -749,6 +762,9 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     greedy_rows = greedy_all[0]
     need = min(params.target_coverage * float(target.sum()), float(len(cols))) * a - 1e-6
     starts = [(r, "greedy") for r in greedy_all]
+    within = len(cols) <= params.ilp_max_samples and len(greedy_rows) <= params.ilp_max_views
+    exact_ok = params.selection == "ilp" and params.time_limit_s > 0
+    dens = params.exact_check_density if exact_ok and within and params.check_density > 0 else params.check_density
     lpb = float("nan")
     pooled_frac = 0
     if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
@@ -758,7 +774,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=params.time_limit_s)
     elif params.selection == "ilp":
         Cm, wm, needm, upper = C[:, cols], np.full(len(cols), a), need, len(greedy_rows)
-        band = _edge_band(scene.mesh, samples, params, seed, surface)
+        band = _edge_band(scene.mesh, samples, params, seed, surface, dens)
         if band is not None and len(band):
             band = band.subset(scene.inspectable(band.points))
             cb = coverage_matrix(band, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
@@ -787,7 +803,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         rows, how = min(starts, key=lambda t: len(t[0]))
         return rows, how, (lpb, float("nan")), P, D, S, C
     faces = None if surface is None else np.flatnonzero(surface)
-    n_chk = int(params.check_density * (len(samples) if surface is None else int(surface[samples.faces].sum())))
+    n_chk = int(dens * (len(samples) if surface is None else int(surface[samples.faces].sum())))
     chk = uniform_samples(scene.mesh, n_chk, seed=seed + CHECK_SEED, faces=faces)
     chk = chk.subset(scene.inspectable(chk.points))
     goal0 = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
@@ -841,10 +857,11 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     exact = params.selection == "ilp" and params.time_limit_s > 0
     small = len(cols) <= params.ilp_max_samples and len(rows) <= params.ilp_max_views
     lg = params.target_coverage + params.lns_margin
-    # The sets a plan is held to: the planning samples (as the selection), the check samples and
-    # the dense edge band, each at target + margin. Choosing views against one finite sample set
-    # overfits it; several independent ones, and the band's 4x density where footprints end, keep
-    # the fresh verification above the target.
+    # What a plan is held to: the issue's covering problem (planning and edge-band samples pooled by
+    # area, at the target: lp_bound's model) and the dense check samples at target + margin. Choosing
+    # views against one finite sample set overfits it; the check's own constraint on independent
+    # samples (8x on small parts, where the exact solve fits hardest) keeps the fresh verification
+    # above the target. (``band="own"``: the band also on its own at target + margin, as before.)
     lns = params.lns_windows > 0 and exact and (params.lns_large or len(rows) <= params.ilp_max_views)
     # Smooth parts (spheres) have LPs so fractional that HiGHS finds no integer plan in useful time;
     # the pooled LP's count tells before the larger LP over all three sets is solved.
@@ -852,37 +869,49 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     if not (lns or whole):
         return rows, how, (lpb, float("nan")), P, D, S, C
     C1 = C[:, cols].tocsr()
-    sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a))), (ck, goal0)]
-    band = _edge_band(scene.mesh, samples, params, seed, surface)
+    # (row source, need, weight per column): weights in units of the set's own sample area (1 per
+    # sample; band samples pooled into another set weigh their area relative to that set's).
+    sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a)), np.ones(len(cols))), (ck, goal0, np.ones(len(chk)))]
+    band = _edge_band(scene.mesh, samples, params, seed, surface, dens)
     if band is not None and len(band):
         band = band.subset(scene.inspectable(band.points))
         band_tree = cKDTree(band.points, balanced_tree=False)  # pair searches only
-        sets.append((_RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
-                                                           tree=band_tree), len(band)), int(math.ceil(lg * len(band)))))
+        bsrc = _RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
+                                                    tree=band_tree), len(band))
+        if params.band not in ("pooled", "own"):
+            raise ValueError(f"CoverParams.band: {params.band!r}; expected 'pooled' or 'own'")
+        if params.band == "own":
+            sets.append((bsrc, int(math.ceil(lg * len(band))), np.ones(len(band))))
+        else:
+            wb = np.full(len(band), band.area_per_sample_mm2 / a)
+            src0, _, w0 = sets[0]
+            sets[0] = (_Cat(src0, bsrc), params.target_coverage * (float(target.sum()) + wb.sum()) - 1e-6, np.r_[w0, wb])
     lpc = float("nan")
     if whole:
         # The whole plan at once over all three sets: its LP is the bound on what the plan is held to
         # (lp_bound_checked), and on small parts HiGHS solves it (same node budget).
         everyone = np.arange(len(P))
-        blocks = [src.rows(everyone) for src, _ in sets]
-        needs = [min(n, int((np.diff(b.tocsc().indptr) > 0).sum())) for b, (_, n) in zip(blocks, sets)]
+        blocks = [src.rows(everyone) for src, _, _ in sets]
+        needs = [min(n, float(w[np.diff(b.tocsc().indptr) > 0].sum())) for b, (_, n, w) in zip(blocks, sets)]
         M = sp.hstack(blocks).tocsr()
         grp = np.concatenate([np.full(b.shape[1], g) for g, b in enumerate(blocks)])
-        lpc, x = lp_groups(M, grp, np.ones(len(grp)), np.array(needs, float), time_limit_s=params.time_limit_s)
+        wts = np.concatenate([w for _, _, w in sets])
+        lpc, x = lp_groups(M, grp, wts, np.array(needs, float), time_limit_s=params.time_limit_s)
         frac = -1 if x is None else int(((x > 1e-6) & (x < 1 - 1e-6)).sum())
         if small and params.exact_sets and 0 <= frac <= params.exact_max_fractional:
             # Restricted to the LP's support and the views of every start: the full pool made HiGHS
             # take 10-60 s on a disc; the LP's support holds the views an optimum is made of.
             keep = np.unique(np.concatenate([np.flatnonzero(x > 1e-6), rows] + [r for r, _ in starts]))
-            got = select_window(M[keep], grp, np.ones(len(grp)), np.array(needs, float), upper=len(rows) - 1,
-                                node_limit=params.node_limit, time_limit_s=params.time_limit_s)
+            got = select_window(M[keep], grp, wts, np.array(needs, float), upper=len(rows) - 1,
+                                node_limit=params.node_limit, time_limit_s=params.time_limit_s,
+                                min_reliable=params.exact_min_reliable)
             if got is not None and len(got) < len(rows):
                 how += f"; exact over the planning, check and edge-band samples at once: {len(rows)} -> {len(got)} views"
                 rows = keep[got]
                 # The search after it found no further view on any evidence mesh (and cost 1-8 s there).
                 lns = False
     if lns:
-        sets[1] = (ck, int(math.ceil(lg * len(chk))))
+        sets[1] = (ck, int(math.ceil(lg * len(chk))), sets[1][2])
         rows, dropped, nw = _lns(rows, P, D, sets, camera, params)
         if nw:
             how += f"; neighbourhood search: {nw} windows re-solved exactly, -{dropped} views"
@@ -902,8 +931,8 @@ def _lns(rows, P, D, sets, camera, params):
     R = camera.usable_radius_mm
     rows = np.asarray(rows, np.int64)
     aim = P + camera.focus_mm * D
-    cnt = [np.asarray(src.rows(rows).sum(axis=0)).ravel().astype(np.int64) for src, _ in sets]
-    needs = [min(n, int((c > 0).sum())) for (_, n), c in zip(sets, cnt)]
+    cnt = [np.asarray(src.rows(rows).sum(axis=0)).ravel().astype(np.int64) for src, _, _ in sets]
+    needs = [min(n, float(w[c > 0].sum())) for (_, n, w), c in zip(sets, cnt)]
     W = params.lns_radius * R
     centres = aim[rows][greedy_independent(aim[rows], W)]
     pool_tree = cKDTree(aim)
@@ -913,27 +942,39 @@ def _lns(rows, P, D, sets, camera, params):
         if len(free) < 2:
             continue
         cand = np.union1d(np.asarray(sorted(pool_tree.query_ball_point(c, W + 0.5 * R)), np.int64), free)
-        fixed, blocks, groups, loc = [], [], [], []
-        for g, ((src, _), cn) in enumerate(zip(sets, cnt)):
+        fixed, blocks, groups, wts, loc = [], [], [], [], []
+        for g, ((src, _, w), cn) in enumerate(zip(sets, cnt)):
             fx = cn - np.asarray(src.rows(free).sum(axis=0)).ravel().astype(np.int64)
-            k = src.rows(cand)[:, np.flatnonzero(fx == 0)].tocsc()
+            open_ = np.flatnonzero(fx == 0)
+            k = src.rows(cand)[:, open_].tocsc()
             live = np.flatnonzero(np.diff(k.indptr) > 0)
             fixed.append(fx)
             blocks.append(k[:, live])
             groups.append(np.full(len(live), g))
-            loc.append(needs[g] - int((fx > 0).sum()))
+            wts.append(w[open_[live]])
+            loc.append(needs[g] - float(w[fx > 0].sum()))
         sub = sp.hstack(blocks).tocsr()
         group = np.concatenate(groups)
-        got = select_window(sub, group, np.ones(len(group)), np.array(loc, float), upper=len(free) - 1,
+        got = select_window(sub, group, np.concatenate(wts), np.array(loc, float), upper=len(free) - 1,
                             node_limit=params.node_limit, time_limit_s=params.time_limit_s)
         solved += 1
         if got is None or len(got) >= len(free):
             continue
         new = cand[got]
         rows = np.sort(np.r_[np.setdiff1d(rows, free), new])
-        cnt = [fx + np.asarray(src.rows(new).sum(axis=0)).ravel().astype(np.int64) for (src, _), fx in zip(sets, fixed)]
+        cnt = [fx + np.asarray(src.rows(new).sum(axis=0)).ravel().astype(np.int64) for (src, _, _), fx in zip(sets, fixed)]
         dropped += len(free) - len(new)
     return rows, dropped, solved
+
+
+class _Cat:
+    """Two row sources side by side (their columns concatenated): two sample sets pooled in one constraint."""
+
+    def __init__(self, a, b):
+        self.a, self.b, self.n = a, b, a.n + b.n
+
+    def rows(self, rows: np.ndarray) -> sp.csr_matrix:
+        return sp.hstack([self.a.rows(rows), self.b.rows(rows)]).tocsr()
 
 
 class _Rows:
@@ -990,15 +1031,15 @@ class _RowCache:
         return h
 
 
-def _edge_band(mesh, samples: Samples, params: CoverParams, seed: int, surface) -> Samples | None:
-    """Uniform samples ``check_density`` x denser than the planning samples, within one planning
+def _edge_band(mesh, samples: Samples, params: CoverParams, seed: int, surface, density: float) -> Samples | None:
+    """Uniform samples ``density`` x denser than the planning samples, within one planning
     sample spacing of a sharp edge (dihedral angle above ``edge_angle_deg``) or a rim of an open
     surface: where footprints end and sparse samples leave gaps. None when the mesh has no such edge."""
     ang = np.asarray(mesh.face_adjacency_angles)
     e = np.asarray(mesh.face_adjacency_edges)[ang > math.radians(params.edge_angle_deg)]
     rims = np.asarray(mesh.edges_sorted)[trimesh.grouping.group_rows(np.asarray(mesh.edges_sorted), require_count=1)]
     e = np.vstack([e.reshape(-1, 2), rims.reshape(-1, 2)])
-    if len(e) == 0 or params.check_density <= 0:
+    if len(e) == 0 or density <= 0:
         return None
     V = np.asarray(mesh.vertices)
     a, b = V[e[:, 0]], V[e[:, 1]]
@@ -1007,7 +1048,7 @@ def _edge_band(mesh, samples: Samples, params: CoverParams, seed: int, surface) 
     t = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)) / np.repeat(k, k)
     pts = a.repeat(k, axis=0) + t[:, None] * (b - a).repeat(k, axis=0)
     faces = None if surface is None else np.flatnonzero(surface)
-    n = int(params.check_density * (len(samples) if surface is None else int(surface[samples.faces].sum())))
+    n = int(density * (len(samples) if surface is None else int(surface[samples.faces].sum())))
     u = uniform_samples(mesh, n, seed=seed + 2 * CHECK_SEED, faces=faces)
     d, _ = cKDTree(pts).query(u.points, distance_upper_bound=samples.spacing_mm)
     return u.subset(np.isfinite(d))
