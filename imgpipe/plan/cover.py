@@ -108,8 +108,8 @@ class CoverParams:
     #: -13 views, 4x its planning time; off by default for the planning-time target).
     lns_large: bool = False
     #: Before the search, on plans within the exact solve's limits: the whole plan re-solved by HiGHS
-    #: over the planning, check and edge-band samples at once, each at its target (bounded by the
-    #: plan so far; the same node budget).
+    #: over the planning, check and edge-band samples at once (see ``band``; bounded by the plan so
+    #: far; the same node budget).
     exact_sets: bool = True
     #: ... skipped (the LP bound kept) when that LP's optimum has more fractional candidates than this:
     #: a 3e5 mm^2 sphere has 408 and HiGHS found nothing in 30 s; the 6 mm disc, 152, solves in ~5 s.

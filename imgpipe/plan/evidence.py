@@ -6,8 +6,8 @@ of the two large meshes). Prints a Markdown table. "coverage" is on the planning
 "verified" is the plan's own independent check: fresh uniform samples 4x denser, another
 seed. ``lp_bound`` is the LP relaxation of the covering problem on cover's candidate pool
 (planning and edge-band samples pooled by area, at the target; solved here also where the plan
-skips it); ``lp_bound_checked`` is the LP of what the plan is held to: the planning samples at
-the target and the dense check and edge-band samples at target + margin, each on its own. "thesis @ n" runs the thesis's K-means with k
+skips it); ``lp_bound_checked`` is the LP of what the plan is held to: that problem and the dense
+check samples at target + margin, a constraint of their own. "thesis @ n" runs the thesis's K-means with k
 fixed to cover's view count, to compare coverage at the same number of views.
 """
 

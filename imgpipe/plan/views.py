@@ -24,8 +24,8 @@ class ViewSet:
     selection: str = ""
     #: LP relaxation of the covering problem on the candidate pool (views); NaN when not solved.
     lp_bound: float = float("nan")
-    #: LP relaxation of what the plan is held to: the planning samples at the target, the dense check
-    #: samples and the edge band at target + margin, all at once (views); NaN when not solved.
+    #: LP relaxation of what the plan is held to: the planning and edge-band samples pooled at the
+    #: target and the dense check samples at target + margin, at once (views); NaN when not solved.
     lp_bound_checked: float = float("nan")
     #: (samples,) bool: some candidate view covers the sample (None when not known).
     seen: np.ndarray | None = None
