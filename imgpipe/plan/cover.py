@@ -117,12 +117,12 @@ class CoverParams:
     #: The edge band in the whole-plan solve and the search: ``pooled`` (with the planning samples,
     #: each weighted by its area, at the target: the covering problem of ``lp_bound``) or ``own``
     #: (a constraint of its own at ``target_coverage + lns_margin``; stricter: the vane's LP alone
-    #: is then 1.10 x ``lp_bound``).
+    #: is then 35.9 > 1.10 x its ``lp_bound`` of 32.5).
     band: str = "pooled"
     #: The density of the dense check and the edge band (x the planning samples) on parts within the
     #: exact solve's limits (``ilp_max_samples``, ``ilp_max_views``), where the exact solve fits the
-    #: plan tightly to its sample sets: twice ``check_density`` halves what that overfits; larger
-    #: parts keep ``check_density``.
+    #: plan tightly to its sample sets (with the band pooled and a 4x check, the 6 mm disc overfit
+    #: its check set: fresh sets below 99.5 %; see docs/plan.md); larger parts keep ``check_density``.
     exact_check_density: float = 8.0
     #: HiGHS's strong-branching reliability in the whole-plan solve (``select_window(min_reliable=)``;
     #: None: HiGHS's default, 8).
@@ -857,6 +857,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     exact = params.selection == "ilp" and params.time_limit_s > 0
     small = len(cols) <= params.ilp_max_samples and len(rows) <= params.ilp_max_views
     lg = params.target_coverage + params.lns_margin
+    if params.band not in ("pooled", "own"):
+        raise ValueError(f"CoverParams.band: {params.band!r}; expected 'pooled' or 'own'")
     # What a plan is held to: the covering problem (planning and edge-band samples pooled by
     # area, at the target: lp_bound's model) and the dense check samples at target + margin. Choosing
     # views against one finite sample set overfits it; the check's own constraint on independent
@@ -878,8 +880,6 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         band_tree = cKDTree(band.points, balanced_tree=False)  # pair searches only
         bsrc = _RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
                                                     tree=band_tree), len(band))
-        if params.band not in ("pooled", "own"):
-            raise ValueError(f"CoverParams.band: {params.band!r}; expected 'pooled' or 'own'")
         if params.band == "own":
             sets.append((bsrc, int(math.ceil(lg * len(band))), np.ones(len(band))))
         else:
@@ -888,7 +888,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             sets[0] = (_Cat(src0, bsrc), params.target_coverage * (float(target.sum()) + wb.sum()) - 1e-6, np.r_[w0, wb])
     lpc = float("nan")
     if whole:
-        # The whole plan at once over all three sets: its LP is the bound on what the plan is held to
+        # The whole plan at once over all its sets: its LP is the bound on what the plan is held to
         # (lp_bound_checked), and on small parts HiGHS solves it (same node budget).
         everyone = np.arange(len(P))
         blocks = [src.rows(everyone) for src, _, _ in sets]
