@@ -163,9 +163,10 @@ def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
 def defects_in_outputs(ws: Workspace, part_id: int, run: str) -> tuple[int, int]:
     """(defects in ok outputs, defects seen in any chosen shot) of a simulated run, by the truth.
 
-    A defect is seen when the truth beside a shot says it has visible pixels; it lands in an ok
-    output when, in a shot whose manifest row is ``ok``, its centre (``centre_px``, through the
-    row's matrix into calibration px) falls inside the region's mask. Each defect counts once."""
+    A defect is seen when the truth beside a shot says it has visible pixels. It lands in an ok
+    output when, in a shot whose manifest row is ``ok``, some pixel of it (the shot's defect labels,
+    rendered from its truth at half size) falls, through the row's matrix into calibration px,
+    inside the region's mask: a defect straddling the mask's edge counts. Each defect counts once."""
     part = load_workspace_part(ws, part_id)
     run_dir = ws.capture_dir(part_id) / run
     chosen = select_shots(Journal(run_dir).records())
@@ -181,21 +182,30 @@ def defects_in_outputs(ws: Workspace, part_id: int, run: str) -> tuple[int, int]
         vis = [d for d in truth["defects"] if d.get("visible_px", 0) > 0]
         seen.update(d["id"] for d in vis)
         rec = records.get(sel.shot.file)
-        if not vis or rec is None or rec.status != Status.OK or rec.matrix is None:
+        if not vis or rec is None or rec.status != Status.OK or rec.matrix is None or part.mesh is None:
             continue
         if region not in masks:
             reg = part.region(region)
             img = read_image(reg.mask.path, allow_gray=True).image if reg.mask.kind == "image" else None
             masks[region] = rasterize(reg.mask, tuple(truth["size"]), image=img)
         m = masks[region]
-        H = rec.matrix
-        c = np.array([d["centre_px"] for d in vis], float)
-        q = np.c_[c, np.ones(len(c))] @ H.T
-        q = np.rint(q[:, :2] / q[:, 2:3]).astype(int)
-        h, w = m.shape
-        for d, (x, y) in zip(vis, q):
-            if 0 <= x < w and 0 <= y < h and m[y, x]:
-                landed.add(d["id"])
+        # Half size: a defect is ~40 full-size px across here, and the render is 4x cheaper.
+        w, h = (int(v) // 2 for v in truth["size"])
+        S = np.diag([w / truth["size"][0], h / truth["size"][1], 1.0])
+        lab = sim.render_geometry(twin.part_surface(sim, part.mesh), S @ np.asarray(truth["K"], float),
+                                  np.asarray(truth["T_camera_part"], float), (w, h), defects=sim.truth_defects(truth)).labels
+        ys, xs = np.nonzero(lab)
+        if not len(xs):
+            continue
+        # Half-size pixel centres -> full-size shot px -> calibration px.
+        src = np.c_[(xs + 0.5) / S[0, 0] - 0.5, (ys + 0.5) / S[1, 1] - 0.5, np.ones(len(xs))]
+        q = src @ np.asarray(rec.matrix, float).T
+        q = np.rint(q[:, :2] / q[:, 2:3]).astype(np.int64)
+        mh, mw = m.shape
+        inside = (q[:, 0] >= 0) & (q[:, 0] < mw) & (q[:, 1] >= 0) & (q[:, 1] < mh)
+        hit = np.zeros(len(q), bool)
+        hit[inside] = m[q[inside, 1], q[inside, 0]]
+        landed.update(int(d) for d in np.unique(lab[ys[hit], xs[hit]]))
     return len(landed), len(seen)
 
 

@@ -767,7 +767,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     exact_ok = params.selection == "ilp" and params.time_limit_s > 0
     dens = params.exact_check_density if exact_ok and within and params.check_density > 0 else params.check_density
     lpb = float("nan")
-    pooled_frac = 0
+    pooled_frac = -1  # the pooled LP's fractional candidates; -1: not solved
     if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
         why = f"{len(cols)} samples, {len(greedy_rows)} views: above the exact solve's limits of {params.ilp_max_samples}, {params.ilp_max_views}"
         starts = [(r, f"greedy ({why})") for r in greedy_all]
@@ -897,7 +897,9 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         M = sp.hstack(blocks).tocsr()
         grp = np.concatenate([np.full(b.shape[1], g) for g, b in enumerate(blocks)])
         wts = np.concatenate([w for _, _, w in sets])
-        lpc, x = lp_groups(M, grp, wts, np.array(needs, float), time_limit_s=params.time_limit_s)
+        # The pooled LP's fractional count tells which LP method is fast here (see lp_groups).
+        lpc, x = lp_groups(M, grp, wts, np.array(needs, float), time_limit_s=params.time_limit_s,
+                           simplex=True if 0 <= pooled_frac <= params.exact_max_fractional else None)
         frac = -1 if x is None else int(((x > 1e-6) & (x < 1 - 1e-6)).sum())
         if small and params.exact_sets and 0 <= frac <= params.exact_max_fractional:
             # Restricted to the LP's support and the views of every start: the full pool made HiGHS

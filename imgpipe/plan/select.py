@@ -199,13 +199,17 @@ def lp_bound_groups(cov: sp.csr_matrix, group: np.ndarray, weights: np.ndarray, 
 
 
 def lp_groups(cov: sp.csr_matrix, group: np.ndarray, weights: np.ndarray, needs: np.ndarray, *,
-              time_limit_s: float = 60.0) -> tuple[float, np.ndarray | None]:
+              time_limit_s: float = 60.0, simplex: bool | None = None) -> tuple[float, np.ndarray | None]:
     """LP relaxation of covering, in every sample group g, at least ``needs[g]`` of its weight.
 
     The bound for a plan that must hold several sample sets at once (the planning samples, the
     dense check, the edge band; ``group`` (samples,) names each column's set): no selection from
     these candidates meeting all the needs uses fewer views. NaN when infeasible or unsolved
     within ``time_limit_s``. ``lp_groups`` also returns the LP's candidate values (None when unsolved).
+    ``simplex``: dual simplex (True) or interior point (False); None: by size, as :func:`lp_bound`.
+    A caller that knows the LP is nearly integral says True: dual simplex then solves the 8x-check
+    models of the small evidence parts 1.5-3x faster than interior point (a vane: 0.7 against 2.1 s),
+    while a highly fractional one of the same size (a sphere) takes 7x longer with it.
     """
     needs = np.asarray(needs, float)
     if (needs <= 0).all():
@@ -217,7 +221,7 @@ def lp_groups(cov: sp.csr_matrix, group: np.ndarray, weights: np.ndarray, needs:
     u = A.shape[0] - len(needs)
     A_ub = sp.vstack([A[:u], -A[u:]]).tocsr()
     b_ub = np.r_[hi[:u], -lo[u:]]
-    meth = "highs-ipm" if u > 2000 else "highs-ds"
+    meth = ("highs-ipm" if u > 2000 else "highs-ds") if simplex is None else ("highs-ds" if simplex else "highs-ipm")
     r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method=meth, options={"time_limit": float(time_limit_s)})
     return (float(r.fun), r.x[:m]) if r.status == 0 else (float("nan"), None)
 
