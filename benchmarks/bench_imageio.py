@@ -21,7 +21,7 @@ def test_read_image_vs_imdecode(benchmark, full_size_pair, reduction):
     cv2.setNumThreads(1)
     cal, _, _ = full_size_pair
     data = cal.read_bytes()
-    flags = imageio._REDUCED[reduction]
+    flags = imageio._cv2_jpeg_flags(reduction)
     target, ref = interleaved(
         lambda: imageio.read_image(cal, reduction=reduction),
         lambda: cv2.imdecode(np.frombuffer(cal.read_bytes(), np.uint8), flags),

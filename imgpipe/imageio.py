@@ -22,7 +22,6 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import simplejpeg
 
@@ -44,16 +43,8 @@ __all__ = [
 
 RAW_EXTS = {".cr2", ".cr3", ".nef", ".arw", ".dng", ".raw", ".orf", ".rw2"}
 JPEG_EXTS = {".jpg", ".jpeg"}
-# EXIF orientation is ignored on purpose: the camera rides on the robot, so its
-# orientation sensor says nothing about the part; calibration images and shots
-# must stay in the same sensor pixel grid (and match the SOF header size).
-_JPEG_FLAGS = cv2.IMREAD_IGNORE_ORIENTATION
-_REDUCED = {
-    1: cv2.IMREAD_COLOR | _JPEG_FLAGS,
-    2: cv2.IMREAD_REDUCED_COLOR_2 | _JPEG_FLAGS,
-    4: cv2.IMREAD_REDUCED_COLOR_4 | _JPEG_FLAGS,
-    8: cv2.IMREAD_REDUCED_COLOR_8 | _JPEG_FLAGS,
-}
+#: Scales a JPEG decodes at directly (libjpeg DCT scaling).
+_REDUCTIONS = (1, 2, 4, 8)
 #: Largest image decoded unless a caller allows more, px (w x h): about 4x the
 #: 6D Mark II's 26 Mpx, above every current full-frame body; 300 MB as BGR.
 MAX_PIXELS = 100_000_000
@@ -251,6 +242,19 @@ def _decode_jpeg(path: Path, data: bytes, info: _JpegInfo, reduction: int) -> np
     return img
 
 
+def _cv2_jpeg_flags(reduction: int) -> int:
+    """The ``cv2.imdecode`` flags that decode a JPEG as :func:`read_image` does (what the regression goldens were made with).
+
+    EXIF orientation is ignored on purpose: the camera rides on the robot, so its
+    orientation sensor says nothing about the part; calibration images and shots
+    must stay in the same sensor pixel grid (and match the SOF header size).
+    """
+    import cv2  # heavy (~0.1 s): only decoding and encoding need OpenCV; `imgpipe plan` imports this module for its writes
+
+    scaled = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+    return scaled[reduction] | cv2.IMREAD_IGNORE_ORIENTATION
+
+
 def _libjpeg_reason(e: ValueError) -> str:
     msg = " ".join(str(e).split()).rstrip(".")
     low = msg.lower()
@@ -428,6 +432,8 @@ def _decode_other(
     path: Path, data: bytes, ext: str, expect_size: tuple[int, int] | None, max_pixels: int
 ) -> tuple[np.ndarray, bool]:
     """PNG, TIFF, BMP, ... at full size: (BGR or gray uint8 image, was_gray)."""
+    import cv2  # heavy (~0.1 s): only decoding and encoding need OpenCV; `imgpipe plan` imports this module for its writes
+
     size = _other_size(path, data, max_pixels)
     _check_size(path, size, expect_size, max_pixels)
     img = None
@@ -496,6 +502,8 @@ def _read_tiff(data: bytes) -> tuple[np.ndarray | None, bool]:
 
 
 def _to_bgr8(img: np.ndarray, path: Path) -> np.ndarray:
+    import cv2  # heavy (~0.1 s): only decoding and encoding need OpenCV; `imgpipe plan` imports this module for its writes
+
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     elif img.dtype in (np.float32, np.float64):
@@ -551,8 +559,10 @@ def read_image(
         or grayscale (unless ``allow_gray``). One line naming the file and
         what to do.
     """
+    import cv2  # heavy (~0.1 s): only decoding and encoding need OpenCV; `imgpipe plan` imports this module for its writes
+
     path = Path(path)
-    if reduction not in _REDUCED:
+    if reduction not in _REDUCTIONS:
         raise ValueError("reduction must be 1, 2, 4 or 8")
     data = _read_bytes(path) if data is None else _nonempty(path, data)
     ext = path.suffix.lower()
@@ -783,6 +793,8 @@ def fsync_dir(folder: Path) -> None:
 
 
 def encode_png(image: np.ndarray, *, compression: int = 1) -> bytes:
+    import cv2  # heavy (~0.1 s): only decoding and encoding need OpenCV; `imgpipe plan` imports this module for its writes
+
     ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, compression])
     if not ok:
         raise ValueError("PNG encoding failed")

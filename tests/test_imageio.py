@@ -475,7 +475,7 @@ def test_jpeg_decode_is_pixel_identical_to_opencv(tmp_path, odd_img, kind, reduc
     p = tmp_path / "v.jpg"
     p.write_bytes(data)
     d = read_image(p, reduction=reduction, allow_gray=True)
-    ref = cv2.imdecode(np.frombuffer(data, np.uint8), imageio._REDUCED[reduction])
+    ref = cv2.imdecode(np.frombuffer(data, np.uint8), imageio._cv2_jpeg_flags(reduction))
     assert d.image.shape == ref.shape and np.array_equal(d.image, ref)
 
 

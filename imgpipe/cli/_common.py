@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from imgpipe.config import ConfigError
+from imgpipe.errors import ConfigError  # not imgpipe.config: its schema loads the core (OpenCV); `imgpipe plan` needs neither
 from imgpipe.extras import MissingExtraError
 from imgpipe.imageio import ImageError, OutputError
 from imgpipe.workspace import Workspace

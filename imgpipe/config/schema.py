@@ -1,8 +1,8 @@
 """The schema: part.toml and cell.toml as typed, validated models.
 
 Each TOML table is a frozen pydantic model here; the pure core's own option
-dataclasses (:class:`~imgpipe.core.register.Limits`,
-:class:`~imgpipe.core.qa.QAThresholds`, :class:`~imgpipe.core.masks.MaskSpec`)
+dataclasses (:class:`~imgpipe.core.options.Limits`,
+:class:`~imgpipe.core.options.QAThresholds`, :class:`~imgpipe.core.masks.MaskSpec`)
 are used as field types as they are, so ``part.qa`` or ``part.limits_for(k)``
 can be handed straight to the core. To add a key, add a field (with its bounds)
 to the model of its table, and, where its type says too little, a phrase to
@@ -18,9 +18,7 @@ from typing import Any, Literal, Optional
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from imgpipe.core.masks import MaskSpec
-from imgpipe.core.output import Aspect
-from imgpipe.core.qa import QAThresholds
-from imgpipe.core.register import Limits, ModelName
+from imgpipe.core.options import Aspect, Limits, ModelName, QAThresholds  # not from register/qa/output: they load OpenCV
 from imgpipe.workspace import calibration_name
 
 __all__ = [

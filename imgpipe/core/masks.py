@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional, get_args
 
-import cv2
 import numpy as np
 
 __all__ = ["MaskSpec", "MaskKind", "MASK_KINDS", "MaskError", "rasterize", "check_geometry", "mask_from_image", "bounding_box", "outline"]
@@ -89,6 +88,8 @@ def _rect_window(spec: MaskSpec, w: int, h: int) -> tuple[int, int, int, int]:
 
 def _fill(pts: np.ndarray, shape: tuple[int, int], origin: tuple[int, int] = (0, 0)) -> np.ndarray:
     """uint8 raster of polygon ``pts`` (px) on a ``shape`` window whose pixel (0, 0) is image pixel ``origin``."""
+    import cv2  # heavy: only drawing needs OpenCV; imgpipe.config imports this module (check_geometry), `imgpipe plan` draws nothing
+
     out = np.zeros(shape, np.uint8)
     # integer origins keep the fixed-point vertices exact: the window holds the very pixels of the whole raster
     fixed = np.round(pts * (1 << _SHIFT)).astype(np.int64) - np.array(origin, np.int64) * (1 << _SHIFT)
@@ -170,5 +171,7 @@ def bounding_box(mask: np.ndarray) -> tuple[int, int, int, int]:
 
 def outline(mask: np.ndarray) -> list[np.ndarray]:
     """Outer contours of the mask as float (n, 2) arrays of (x, y) px, for drawing."""
+    import cv2  # heavy: only drawing needs OpenCV; imgpipe.config imports this module (check_geometry), `imgpipe plan` draws nothing
+
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     return [c[:, 0, :].astype(np.float64) for c in contours]

@@ -15,20 +15,14 @@ Frames: *shot* px (as decoded, possibly at ``1/reduction``), *full* shot px,
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, get_args
 
 import cv2
 import numpy as np
 
 from imgpipe.core.masks import bounding_box
+from imgpipe.core.options import ASPECTS, Aspect
 
 __all__ = ["Aspect", "ASPECTS", "OutputGeometry", "output_geometry", "render_output", "reference_output", "choose_reduction", "scale_matrix"]
-
-#: How the mask's bounding box fills the output: ``stretch`` to the whole output, or ``pad`` (keep the
-#: aspect ratio, letterbox with black).
-Aspect = Literal["stretch", "pad"]
-ASPECTS: tuple[str, ...] = get_args(Aspect)
-
 
 @dataclass(frozen=True)
 class OutputGeometry:

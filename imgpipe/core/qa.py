@@ -18,14 +18,12 @@ size then cancel, and a ratio well below 1 is a focus or depth-of-field miss.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Annotated, Mapping, Optional
+from typing import Mapping, Optional
 
 import cv2
 import numpy as np
-from annotated_types import Ge, Gt, Le
 
-from imgpipe.core._options import check_bounds
+from imgpipe.core.options import QAThresholds
 
 __all__ = ["QAThresholds", "METRICS", "sharpness", "tenengrad", "luma", "measure", "judge", "glare_mask"]
 
@@ -41,34 +39,6 @@ METRICS = (
     "glare_fraction",
     "glare_blob_px",
 )
-
-
-@dataclass(frozen=True)
-class QAThresholds:
-    """Per-shot image-quality thresholds, judged inside the mask (a part's ``[qa]``).
-
-    Attributes
-    ----------
-    min_sharpness_ratio : sharpness of the shot over that of its calibration image.
-    max_clipped_dark, max_clipped_bright : fraction (0..1) of masked pixels at
-        or below ``dark_level`` / at or above ``bright_level`` (8-bit luma).
-    min_median_luma, max_median_luma : bounds of the median 8-bit luma.
-    max_glare_fraction : saturated fraction (0..1) of the masked pixels.
-    max_glare_blob_px : largest saturated blob, output px.
-    """
-
-    min_sharpness_ratio: Annotated[float, Gt(0), Le(100)] = 0.6
-    max_clipped_dark: Annotated[float, Ge(0), Le(1)] = 0.02
-    max_clipped_bright: Annotated[float, Ge(0), Le(1)] = 0.01
-    dark_level: Annotated[int, Ge(0), Le(255)] = 3
-    bright_level: Annotated[int, Ge(0), Le(255)] = 252
-    min_median_luma: Annotated[float, Ge(0), Le(255)] = 25.0
-    max_median_luma: Annotated[float, Ge(0), Le(255)] = 230.0
-    max_glare_fraction: Annotated[float, Ge(0), Le(1)] = 0.005
-    max_glare_blob_px: Annotated[int, Ge(0), Le(8192 * 8192)] = 60
-
-    def __post_init__(self) -> None:
-        check_bounds(self)
 
 
 # Border, px, dropped from the mask before a derivative filter: the step from

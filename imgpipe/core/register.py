@@ -46,13 +46,12 @@ import io
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Annotated, Any, Literal, get_args
+from typing import Any, Literal
 
 import cv2
 import numpy as np
-from annotated_types import Ge, Gt, Le, Lt
 
-from imgpipe.core._options import check_bounds
+from imgpipe.core.options import MODEL_NAMES, Limits, ModelName
 
 __all__ = [
     "Limits",
@@ -75,41 +74,8 @@ FEATURE_WIDTH = 624
 REFINE_WIDTH = 1560
 _FORMAT_VERSION = 2  # 2: features detected on a contrast-stretched copy
 
-#: The transform models :func:`register` fits; the one list every other module (config, CLI) uses.
-ModelName = Literal["auto", "similarity", "affine", "homography"]
-MODEL_NAMES: tuple[str, ...] = get_args(ModelName)
 Robust = Literal["magsac", "ransac"]
 
-
-@dataclass(frozen=True)
-class Limits:
-    """Plausibility limits of a registration fit (shot -> calibration image).
-
-    A fit outside any of them is not an output: :func:`register` returns
-    ``ok=False`` with the failed check as the reason.
-
-    Attributes
-    ----------
-    max_rotation_deg : largest rotation, deg.
-    max_shift_px : largest shift of the image centre, full-resolution px.
-    max_scale_change : largest relative scale change, ``|scale - 1|``.
-    max_nonaffine_px : largest corner displacement, full-resolution px,
-        between the fit and its best affine approximation.
-    min_inliers : fewest SIFT inliers.
-    min_inlier_ratio : fewest inliers per match, 0..1.
-    max_rmse_px : largest inlier RMSE, full-resolution px.
-    """
-
-    max_rotation_deg: Annotated[float, Gt(0), Le(180)] = 10.0
-    max_shift_px: Annotated[float, Gt(0), Le(100_000)] = 600.0
-    max_scale_change: Annotated[float, Gt(0), Lt(1)] = 0.10
-    max_nonaffine_px: Annotated[float, Ge(0), Le(100_000)] = 80.0
-    min_inliers: Annotated[int, Ge(4), Le(1_000_000)] = 25
-    min_inlier_ratio: Annotated[float, Ge(0), Le(1)] = 0.20
-    max_rmse_px: Annotated[float, Gt(0), Le(1000)] = 3.0
-
-    def __post_init__(self) -> None:
-        check_bounds(self)
 
 # SIFT settings: the reference gets a lower contrast threshold (more candidates to
 # match against, paid once); the shot's is higher (cheaper per shot).

@@ -11,12 +11,14 @@ only after the operator confirmed (the sim accepts ``arm()`` and ignores it).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from imgpipe.config import Cell
 from imgpipe.robot.base import Robot, RobotFault, RobotState
 from imgpipe.robot.sim import SimRobot
 from imgpipe.robot.ur import URRobot
+
+if TYPE_CHECKING:  # an annotation only: imgpipe.plan imports imgpipe.robot.kinematics, which needs no config (nor OpenCV)
+    from imgpipe.config import Cell
 
 __all__ = ["Robot", "RobotFault", "RobotState", "make_robot"]
 
