@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import contextlib
 from pathlib import Path
-from typing import Iterator
-
-import tomlkit
+from typing import TYPE_CHECKING, Iterator
 
 from imgpipe.errors import ConfigError
 from imgpipe.imageio import atomic_write_bytes
+
+if TYPE_CHECKING:
+    import tomlkit
 
 __all__ = ["edit_toml"]
 
@@ -26,6 +27,8 @@ def edit_toml(path: Path | str) -> Iterator[tomlkit.TOMLDocument]:
     ------
     ConfigError : the file is missing, unreadable or not valid TOML.
     """
+    import tomlkit  # ~10 ms to import, and only an edit needs it: every command imports imgpipe.config
+
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
