@@ -15,6 +15,7 @@ PowerShell), or ``imgpipe --show-completion`` to print the script.
 
 from __future__ import annotations
 
+import gc
 import importlib
 from typing import Optional
 
@@ -108,3 +109,8 @@ def main() -> None:
     except MissingExtraError as e:  # raised where the optional library is first imported
         fail(str(e))  # prints the one line
         raise SystemExit(EXIT_BAD_INPUT) from None
+    finally:
+        # The process ends here: exempt what exists from the interpreter's garbage collections at exit (~0.1 s
+        # of traversing trimesh's, scipy's and pydantic's objects in `imgpipe plan`). Files and pools are closed
+        # by the commands and by atexit handlers, never by the collector; the OS takes the memory back.
+        gc.freeze()
