@@ -5,8 +5,8 @@
    growing that stops at sharp edges.
 2. Lattice: on flat patches, the smallest staggered circle lattice seen
    square-on (:func:`planar_lattice_views`); elsewhere a centroidal Voronoi
-   tessellation of the samples (features [position, R * normal]) with
-   minimax pushes, one view per cell (:func:`lattice_views`), for a few
+   tessellation of the samples (features [position, R * normal]; Lloyd with
+   soft cell edges, :mod:`covering`) with minimax pushes, one view per cell (:func:`lattice_views`), for a few
    sizes around the area bound.
 3. Candidates: seeds spread evenly at ``seed_spacing`` x the footprint radius;
    each seed gets a view along its neighbourhood's mean normal. Seeds where
@@ -36,6 +36,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
+from imgpipe.plan.covering import lloyd_soft
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pose_matrix
 from imgpipe.robot.kinematics import as_matrix, ik
@@ -118,6 +119,10 @@ class CoverParams:
 
 #: Minimax pushes of the lattice: target radius (x R), iterations, step.
 PUSH_R, PUSH_IT, PUSH_A = 0.92, 10, 0.5
+#: Soft-edged Lloyd rounds after the hard ones (:func:`covering.lloyd_soft`): rounds, ramp width (x the
+#: sample spacing), over-relaxation; only with at least SOFT_MIN_PTS samples per cell (fewer do not
+#: resolve a cell's edge, and the soft rounds then only cost time).
+SOFT_IT, SOFT_W, SOFT_RELAX, SOFT_MIN_PTS = 30, 2.0, 1.8, 30
 #: Edge offsets (x R) tried for flat-patch lattices.
 EDGE_OFFSETS = np.arange(0.3, 0.71, 0.05)
 #: Lloyd uses at most this many samples per cell (subsampling further hurt view counts).
@@ -400,7 +405,9 @@ def lattice_views(
 
     Features are [position, R * normal] so that cells do not wrap around sharp
     edges or across thin walls; CVT cells are close to hexagons, the best
-    shape for covering with circles. Returns positions, directions and the
+    shape for covering with circles. Hard-edged Lloyd rounds, then (with at
+    least ``SOFT_MIN_PTS`` samples per cell) soft-edged ones
+    (:func:`covering.lloyd_soft`), then minimax pushes. Returns positions, directions and the
     sample nearest to each cell centre. ``tree``: a cKDTree over all sample points to reuse.
     """
     R = camera.usable_radius_mm
@@ -427,6 +434,10 @@ def lattice_views(
         new = np.stack([np.bincount(lab, col, minlength=k) for col in near_sub.cols], axis=1)  # contiguous columns of sub
         live = cnt > 0
         cen[live] = new[live] / cnt[live, None]
+    # Soft cell edges: hard-edged centroids of a few dozen samples jitter, and an irregular CVT leaves
+    # holes (the 3e6 mm^2 sphere's 516-cell lattice: 99.14 -> 99.70 % of fresh samples covered).
+    if len(sub) >= SOFT_MIN_PTS * k:
+        cen = lloyd_soft(sub, cen, iters=SOFT_IT, width=SOFT_W * samples.spacing_mm, relax=SOFT_RELAX)
     # Minimax pushes: a cell whose farthest sample lies beyond the target radius moves its
     # centre toward that sample, which evens out cell radii (covering needs max, not mean).
     near = near_sub if sub is X else _NearestCentre(X)
