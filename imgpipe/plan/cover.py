@@ -65,8 +65,9 @@ class CoverParams:
     #: Stop adding views once this fraction of the inspectable samples is covered.
     target_coverage: float = 0.995
     #: Lattice sizes tried, as multiples of the area lower bound (the best is kept; while the
-    #: last one still improves, the next step is tried too, up to 4 sizes).
-    lattice_factors: tuple[float, ...] = (1.25, 1.31, 1.37)
+    #: last one still improves, the next step is tried too, up to 4 sizes). 1.37 was the third
+    #: size before the soft-edged lattices; it gave no evidence mesh fewer views since.
+    lattice_factors: tuple[float, ...] = (1.25, 1.31)
     lloyd_iters: int = 16
     #: A view budget: maximise coverage with at most this many views instead.
     max_views: int | None = None
