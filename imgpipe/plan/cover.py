@@ -413,7 +413,8 @@ def _farthest_per_cell(dist: np.ndarray, lab: np.ndarray, k: int) -> tuple[np.nd
 
 
 def lattice_views(
-    samples: Samples, camera: CameraModel, k: int, *, seed: int, iters: int, subset: np.ndarray, tree: cKDTree | None = None
+    samples: Samples, camera: CameraModel, k: int, *, seed: int, iters: int, subset: np.ndarray, tree: cKDTree | None = None,
+    soft: bool = True,
 ):
     """``k`` views from a centroidal Voronoi tessellation of the samples (Lloyd).
 
@@ -450,7 +451,7 @@ def lattice_views(
         cen[live] = new[live] / cnt[live, None]
     # Soft cell edges: hard-edged centroids of a few dozen samples jitter, and an irregular CVT leaves
     # holes (the 3e6 mm^2 sphere's 516-cell lattice: 99.14 -> 99.70 % of fresh samples covered).
-    if len(sub) >= SOFT_MIN_PTS * k:
+    if soft and len(sub) >= SOFT_MIN_PTS * k:
         cen = lloyd_soft(sub, cen, iters=SOFT_IT, width=SOFT_W * samples.spacing_mm, relax=SOFT_RELAX)
     # Minimax pushes: a cell whose farthest sample lies beyond the target radius moves its
     # centre toward that sample, which evens out cell radii (covering needs max, not mean).
@@ -1222,6 +1223,13 @@ def plan_cover(
         k = int(math.ceil(f * lb))
         cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree)))
         tried_rows.append(cand)
+        if int(target.sum()) <= params.ilp_max_samples:
+            # Small parts: the hard-edged lattice too, as a start and in the exact solve's pool
+            # (cheap here; each lattice's views are different views to choose from).
+            hard = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target,
+                                                    tree=tree, soft=False)))
+            tried_rows.append(hard)
+            cand = min(cand, hard, key=len)
         if best is None or len(cand) < len(best):
             improved = best is not None
             best = cand
