@@ -1223,9 +1223,9 @@ def plan_cover(
         k = int(math.ceil(f * lb))
         cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree)))
         tried_rows.append(cand)
-        if int(target.sum()) <= params.ilp_max_samples:
-            # Small parts: the hard-edged lattice too, as a start and in the exact solve's pool
-            # (cheap here; each lattice's views are different views to choose from).
+        if SOFT_MIN_PTS * k <= int(target.sum()) <= params.ilp_max_samples:
+            # Small parts whose lattice had soft rounds: the hard-edged lattice too, as a start and in
+            # the exact solve's pool (cheap here; each lattice's views are different views to choose from).
             hard = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target,
                                                     tree=tree, soft=False)))
             tried_rows.append(hard)
