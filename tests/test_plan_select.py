@@ -9,7 +9,7 @@ import scipy.sparse as sp
 import trimesh
 
 from imgpipe.plan import CameraModel
-from imgpipe.plan.coverage import Scene
+from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.cover import greedy_cover
 from imgpipe.plan.select import lp_bound, merge_samples, select_ilp
 from imgpipe.plan.verify import fresh_coverage, uniform_samples
@@ -209,3 +209,19 @@ def test_reach_pre_checks_refuse_exactly_what_check_reach_refuses():
         assert (got <= want).all() and 0 < want.sum() < len(want)
         assert got.sum() >= 0.9 * want.sum()
         assert adm.unreachable == int((~got).sum())
+
+
+def test_sparse_planning_samples_still_verify_on_fresh_samples():
+    """The 3e6 mm^2 sphere at the thesis's 4,000 points (750 mm^2 per planning sample, ~10 per
+    footprint): a check only 4x denser left holes between its own samples (fresh: 99.12 %); with at
+    least check_per_footprint check samples per footprint the plan verifies at the target."""
+    from imgpipe.plan import plan_mesh, shapes
+
+    sphere = shapes.by_name("sphere", 1.0)
+    res = plan_mesh(sphere, seed=0, area_per_sample_mm2=sphere.area / 4000, order=False)
+    assert res.coverage >= 0.995 and res.verified >= 0.995
+    # The covered area itself, on 16x samples from a stream the planner never draws from (one 4x set
+    # is +-0.05 %: about 1 in 100 of them dips below 99.5 % at this plan's ~99.63 %).
+    u = uniform_samples(sphere, 16 * len(res.samples), seed=3_000_003)
+    c = coverage_matrix(u, res.views.positions, res.views.directions, res.camera, Scene(sphere))
+    assert len(np.unique(c.indices)) / len(u) >= 0.995

@@ -126,6 +126,8 @@ class CoverParams:
     #: plan tightly to its sample sets (with the band pooled and a 4x check, the 6 mm disc overfit
     #: its check set: fresh sets below 99.5 %; see docs/plan.md); larger parts keep ``check_density``.
     exact_check_density: float = 8.0
+    #: ... and at least this many check samples per usable footprint area, however sparse the planning samples.
+    check_per_footprint: float = 125.0
     #: HiGHS's strong-branching reliability in the whole-plan solve (``select_window(min_reliable=)``;
     #: None: HiGHS's default, 8).
     exact_min_reliable: int | None = 0
@@ -817,7 +819,11 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         rows, how = min(starts, key=lambda t: len(t[0]))
         return rows, how, (lpb, float("nan")), P, D, S, C
     faces = None if surface is None else np.flatnonzero(surface)
-    n_chk = int(dens * (len(samples) if surface is None else int(surface[samples.faces].sum())))
+    n_plan = len(samples) if surface is None else int(surface[samples.faces].sum())
+    # At least check_per_footprint samples per footprint: on sparse planning samples a check only 4x
+    # denser leaves holes between its own samples for the completion to miss (the sphere at the
+    # thesis's 4,000 points: ~40 check samples per footprint, and fresh samples 99.12 % covered).
+    n_chk = int(max(dens * n_plan, params.check_per_footprint * n_plan * samples.area_per_sample_mm2 / camera.usable_area_mm2))
     chk = uniform_samples(scene.mesh, n_chk, seed=seed + CHECK_SEED, faces=faces)
     chk = chk.subset(scene.inspectable(chk.points))
     goal0 = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
