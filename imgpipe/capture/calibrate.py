@@ -24,13 +24,12 @@ from imgpipe.camera import make_camera
 from imgpipe.capture import waypoints
 from imgpipe.capture.engine import CaptureEngine, CaptureResult, Plan, RunOptions, Step, default_run_name
 from imgpipe.capture.events import Event
-from imgpipe.capture.journal import Journal, ShotTakenRecord, calibration_shot_pose, region_states, select_shots
+from imgpipe.capture.journal import Journal, region_states, select_shots
 from imgpipe.capture.shots import ShotService
-from imgpipe.config import Cell, ConfigError, Part, edit_toml, load_workspace_cell, load_workspace_part
+from imgpipe.config import Cell, ConfigError, edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.workspace import Workspace, attempt_stem
 
-__all__ = ["CalibrationResult", "plan_calibration", "run_calibration", "missing_calibration", "install",
-           "calibration_shot_pose"]
+__all__ = ["CalibrationResult", "plan_calibration", "run_calibration", "missing_calibration", "install"]
 
 _STAGING = ".incoming-"
 
@@ -214,5 +213,3 @@ def install(ws: Workspace, plan: Plan, res: CalibrationResult) -> None:
         n += 1
         keep = runs / f"{stamp}-{n}"
     os.replace(plan.run_dir, keep)
-
-

@@ -13,7 +13,6 @@ another version of the shot or another verdict (the outline's colour).
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Optional, Sequence
 
 import cv2
