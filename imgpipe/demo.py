@@ -45,14 +45,15 @@ from imgpipe.config import ConfigError, load_workspace_cell
 from imgpipe.dataset import live as live_processing
 from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.imageio import atomic_write_bytes, image_size
-from imgpipe.plan import CameraModel, Plane, plan_mesh
+from imgpipe.plan import CameraModel, Plane, ReachConfig, plan_mesh
+from imgpipe.plan.coverage import coverage_fraction
 from imgpipe.plan.mesh import load_mesh
 from imgpipe.plan.order import order_views
 from imgpipe.plan.reach import camera_frames
 from imgpipe.robot import kinematics as K
 from imgpipe.workspace import Workspace, calibration_name, mask_name
 
-__all__ = ["MASK_DEPTH_MARGIN", "mask_depth_band", "PART_CENTRE_M", "CAMERA_POSE_MM", "GRIP_OFFSET_MM", "MESH_NAME", "demo_waypoints", "GripperWaypoint",
+__all__ = ["MASK_DEPTH_MARGIN", "mask_depth_band", "band_silhouette", "PART_CENTRE_M", "CAMERA_POSE_MM", "GRIP_OFFSET_MM", "MESH_NAME", "demo_waypoints", "GripperWaypoint",
            "plan_gripper_waypoints", "cell_toml_text", "part_toml_header", "write_workspace", "DemoResult", "run_demo",
            "ground_truth_errors", "true_error_summary"]
 
@@ -246,8 +247,8 @@ class GripperWaypoint:
 
 #: Rolls about the optical axis tried per view, rad (the circular mask makes every roll equivalent).
 _ROLLS = tuple(math.radians(a) for a in (0, 30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180))
-#: The elbow is kept within +-pi (self-collision), the other joints +-2 pi, as the planner's reach check.
-_LIMITS = np.array([[-2 * math.pi, 2 * math.pi]] * 2 + [[-math.pi, math.pi]] + [[-2 * math.pi, 2 * math.pi]] * 3)
+#: The planner's reach check's joint limits (the elbow within +-pi: self-collision).
+_LIMITS = np.array(ReachConfig().joint_limits)
 _LINK_CLEAR_M = 0.07  # arm capsule radius 0.05 m plus margin
 _TABLE_CLEAR_M = 0.06
 
@@ -338,10 +339,7 @@ def plan_gripper_waypoints(
         out.append(GripperWaypoint(view=i, roll_rad=float(roll), q=tuple(float(v) for v in q),
                                    tcp_pose=tuple(float(v) for v in tcp), T_camera_part=T))
         prev = q
-    cov = res.cov[ok]
-    covered = np.asarray(cov.sum(axis=0)).ravel() > 0
-    frac = float(covered[res.inspectable].mean()) if res.inspectable.any() else float("nan")
-    return out, frac, res.n_views
+    return out, coverage_fraction(res.cov[ok], res.inspectable), res.n_views
 
 
 #: How far beyond the depth of field a region's mask reaches, in depths of field (each side): there the
@@ -357,6 +355,14 @@ def mask_depth_band(camera: CameraModel) -> tuple[float, float]:
     return (camera.near_mm - MASK_DEPTH_MARGIN * camera.dof_mm, camera.far_mm + MASK_DEPTH_MARGIN * camera.dof_mm)
 
 
+def band_silhouette(surface: Any, T_camera_part: np.ndarray, size: tuple[int, int], *, step: int = 4) -> np.ndarray:
+    """The part's silhouette (bool (h, w)) in a calibration view (``T_camera_part``, mm; ``size`` px,
+    the planner's camera), within :func:`mask_depth_band`: what of a region's circle both demos'
+    masks keep (:func:`imgpipe.sim.silhouette`, ``step`` x coarser, upsampled)."""
+    cam = CameraModel()
+    return sim.silhouette(surface, sim.intrinsics(cam, size), T_camera_part, size, step=step, depth_mm=mask_depth_band(cam))
+
+
 def _silhouette_mask(surface: Any, T_camera_part: np.ndarray, size: tuple[int, int],
                      circle: tuple[float, float, float]) -> tuple[str, Any]:
     """A region's mask: the planner's circle (px) AND the part's silhouette in the calibration view,
@@ -366,9 +372,7 @@ def _silhouette_mask(surface: Any, T_camera_part: np.ndarray, size: tuple[int, i
     w, h = size
     c = np.zeros((h, w), np.uint8)
     cv2.circle(c, (int(round(circle[0])), int(round(circle[1]))), int(round(circle[2])), 255, -1)
-    cam = CameraModel()
-    sil = sim.silhouette(surface, sim.intrinsics(cam, size), T_camera_part, size, depth_mm=mask_depth_band(cam))
-    m = np.where(sil, c, 0).astype(np.uint8)
+    m = np.where(band_silhouette(surface, T_camera_part, size), c, 0).astype(np.uint8)
     if np.count_nonzero(c & ~m) <= 0.001 * np.count_nonzero(c):
         return "circle", [round(float(v), 1) for v in circle]
     return "image", m

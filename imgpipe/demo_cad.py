@@ -34,12 +34,13 @@ from imgpipe.capture.devices import devices
 from imgpipe.capture.journal import Journal, select_shots
 from imgpipe.config import edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
-from imgpipe.demo import MESH_NAME, cell_toml_text, mask_depth_band, part_toml_header, true_error_summary
+from imgpipe.demo import MESH_NAME, band_silhouette, cell_toml_text, part_toml_header, true_error_summary
 from imgpipe.dataset import live as live_processing
 from imgpipe.dataset import twin
 from imgpipe.dataset.records import Status, read_dataset_manifest
 from imgpipe.imageio import atomic_write_bytes, image_size, read_image, write_png
 from imgpipe.plan import CameraModel, Plane, ReachConfig, plan_mesh
+from imgpipe.plan.coverage import coverage_fraction
 from imgpipe.plan.regions import write_part_regions
 from imgpipe.plan.mesh import load_mesh
 from imgpipe.workspace import Workspace, mask_name
@@ -118,11 +119,8 @@ def _plan(ws: Workspace, *, size: tuple[int, int], area_per_sample_mm2: float, s
     res = plan_mesh(ws.part_dir(CAD_PART) / MESH_NAME, camera=CameraModel(image_px=tuple(size)), seed=seed, area_per_sample_mm2=area_per_sample_mm2,
                     table=Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), reach=reach)
     info = write_part_regions(res, ws.part_toml(CAD_PART), CAD_PART, force=True)
-    ok = np.array([r.reachable for r in res.reach])
-    cov = res.cov[np.flatnonzero(ok)] if ok.any() else res.cov[:0]
-    covered = np.asarray(cov.sum(axis=0)).ravel() > 0
-    frac = float(covered[res.inspectable].mean()) if res.inspectable.any() else float("nan")
-    return int(info["regions"]), frac
+    ok = np.flatnonzero([r.reachable for r in res.reach])
+    return int(info["regions"]), coverage_fraction(res.cov[ok], res.inspectable)
 
 
 def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
@@ -145,9 +143,7 @@ def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
             continue
         w, h = image_size(reg.calibration)
         circle = rasterize(reg.mask, (w, h))
-        cam = CameraModel()
-        sil = sim.silhouette(surf, sim.intrinsics(cam, (w, h)), pose[0], (w, h), step=step, depth_mm=mask_depth_band(cam))
-        m = (circle & sil).astype(np.uint8) * 255
+        m = (circle & band_silhouette(surf, pose[0], (w, h), step=step)).astype(np.uint8) * 255
         if m.any():
             ws.masks_dir(CAD_PART).mkdir(parents=True, exist_ok=True)
             write_png(ws.masks_dir(CAD_PART) / mask_name(reg.id), m)
