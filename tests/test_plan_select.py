@@ -225,3 +225,52 @@ def test_sparse_planning_samples_still_verify_on_fresh_samples():
     u = uniform_samples(sphere, 16 * len(res.samples), seed=3_000_003)
     c = coverage_matrix(u, res.views.positions, res.views.directions, res.camera, Scene(sphere))
     assert len(np.unique(c.indices)) / len(u) >= 0.995
+
+
+def test_a_lattice_as_it_is_passes_at_the_statistical_goal_and_probes_interpolate():
+    """_as_is on a synthetic instance: the check counts of each lattice size are known, so the goal
+    (target + z standard errors), the interpolated probe size and the chosen lattice are too."""
+    from imgpipe.plan.cover import AS_IS, CoverParams, _as_is
+
+    n_chk, n_fresh, need_n = 100_000, 80_000, 900
+    t, z = 0.995, 3.0
+    goal = math.ceil((t + z * math.sqrt(t * (1 - t) * (1 / n_chk + 1 / n_fresh))) * n_chk)
+    assert goal == 99_601  # +0.100 %: sqrt(0.995 * 0.005 * (1e-5 + 1.25e-5)) = 3.35e-4, x 3
+    # A lattice of k cells covers 98_500 + 100 (k - 500) check samples: 512 is the first at the goal.
+    hits = lambda r: 98_500 + 100 * (len(r) - 500)  # noqa: E731
+    probed = []
+
+    def probe(k):
+        probed.append(k)
+        return np.arange(k)
+
+    raws = [(500, np.arange(500)), (524, np.arange(524))]
+    got = _as_is(raws, probe, hits, lambda r: 1000, n_chk, n_fresh, need_n, CoverParams(check_z=z, lattice_probes=1))
+    # 500 -> 98_500, 524 -> 100_900: the goal lies 1_101 / 2_400 of the 24 sizes up, 11.01 -> 512 cells.
+    assert probed == [512]
+    (rows, how), = got
+    assert len(rows) == 512 and how.startswith(AS_IS) and "512 cells" in how
+    # A second probe between 500 and 512 aims at 512 again and is held inside the bracket (511: fails).
+    probed.clear()
+    (rows, _), = _as_is(raws, probe, hits, lambda r: 1000, n_chk, n_fresh, need_n, CoverParams(check_z=z, lattice_probes=2))
+    assert probed == [512, 511] and len(rows) == 512
+    # A lattice that misses the planning samples' target never passes; none passing: no start.
+    assert _as_is(raws, probe, hits, lambda r: need_n - 1, n_chk, n_fresh, need_n, CoverParams()) == []
+    assert _as_is([(500, np.arange(500))], probe, hits, lambda r: 1000, n_chk, n_fresh, need_n, CoverParams()) == []
+
+
+def test_large_sphere_lattice_as_it_is_meets_the_issue_target_and_verifies():
+    """Issue 15's target on the 3e6 mm^2 evidence sphere: <= 1.29 x the area bound, verified >= 99.5 %
+    (before: 528 views, 1.32 x: the lattice had been pruned to the planning samples' target and
+    then completed to the check at target + 0.3 %). The covered area itself on 8x fresh samples from
+    a stream the planner never draws from."""
+    from imgpipe.plan import plan_mesh, shapes
+
+    sphere = shapes.by_name("sphere", 1.0)
+    res = plan_mesh(sphere, seed=0, order=False)
+    assert "lattice as it is" in res.views.selection
+    assert res.n_views <= 1.29 * res.lower_bound
+    assert res.coverage >= 0.995 and res.verified >= 0.995
+    u = uniform_samples(sphere, 8 * len(res.samples), seed=4_000_003)
+    c = coverage_matrix(u, res.views.positions, res.views.directions, res.camera, Scene(sphere))
+    assert len(np.unique(c.indices)) / len(u) >= 0.995

@@ -35,7 +35,7 @@ from imgpipe.plan.reach import MoveCheck, ReachConfig, ViewReach, check_moves, c
 from imgpipe.plan.sample import Samples, poisson_disk
 from imgpipe.plan.surface import SelectionError, parse_faces, read_faces, read_selection, surface_faces
 from imgpipe.plan.thesis import plan_thesis
-from imgpipe.plan.verify import fresh_coverage
+from imgpipe.plan.verify import VERIFY_DENSITY, fresh_coverage
 from imgpipe.plan_choices import METHODS
 
 __all__ = [
@@ -54,9 +54,6 @@ __all__ = [
     "load_mesh",
     "METHODS",
 ]
-
-#: The independent check uses this many times as many samples as the planning samples.
-VERIFY_DENSITY = 4
 
 #: The route's moveJ speed (rad/s), acceleration (rad/s^2) and time per view (settle, expose), s: the cell's conservative defaults.
 JOINT_SPEED, JOINT_ACCEL, DWELL_S = 0.25, 0.5, 1.5

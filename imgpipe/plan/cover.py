@@ -18,7 +18,9 @@
    coverage, then views are dropped while the target holds; a check on
    4x denser samples completes each start; on plans of up to 200 views
    HiGHS then re-solves the whole plan over the planning, check and
-   edge-band samples at once (else a neighbourhood search). With a robot
+   edge-band samples at once (else a neighbourhood search). On larger
+   parts a CVT lattice as it is, not fitted to the check samples, also
+   competes, judged by the check's statistical error (:func:`_as_is`). With a robot
    cell only reachable candidates are used. With a view budget, coverage
    is maximised instead (swap local search).
 """
@@ -42,7 +44,7 @@ from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pos
 from imgpipe.robot.kinematics import as_matrix, ik
 from imgpipe.plan.sample import Samples, greedy_independent
 from imgpipe.plan.select import lp_bound, lp_groups, select_ilp, select_window
-from imgpipe.plan.verify import uniform_samples
+from imgpipe.plan.verify import VERIFY_DENSITY, uniform_samples
 from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.views import ViewSet
 
@@ -93,8 +95,16 @@ class CoverParams:
     #: A check during planning: uniform samples this many times denser than the planning samples;
     #: views are added for what they find uncovered (0: no check).
     check_density: float = 4.0
-    #: A check passes at ``target_coverage + check_margin``.
+    #: A check passes at ``target_coverage + check_margin`` (a plan completed against it: fitted to it).
     check_margin: float = 0.003
+    #: A lattice left as it is (no view chosen against the check samples) is not fitted to them, so
+    #: their coverage estimates its area coverage without bias: on parts beyond the exact solve's
+    #: limits it passes at ``target_coverage`` plus this many standard errors of the difference
+    #: between the check's estimate and the verification's (0: never as it is).
+    check_z: float = 2.0
+    #: ... and lattices of sizes between the largest failing and the smallest passing one are tried,
+    #: this many, each at the size the two bracketing check coverages interpolate to.
+    lattice_probes: int = 1
     #: Every lattice is also completed to these targets (on the planning samples); the dense check
     #: then picks the smallest plan that passes.
     extra_targets: tuple[float, ...] = ()
@@ -757,7 +767,7 @@ CHECK_SEED = 104729
 
 
 def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_all, target, coverable, surface, samples_tree,
-           admit):
+           admit, raws=(), lattice_at=None):
     """Exact selection over the pool on the planning samples, then a check on fresh dense samples.
 
     The ILP (weights: sample areas) is bounded by the greedy count. Then uniform check samples
@@ -767,7 +777,9 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     candidate covering the most missed check samples is added; views made redundant are dropped.
     Every greedy start and the ILP selection can be checked and completed so; the smallest
     completed plan wins (an exact plan is tight on the planning samples and can need more). Check samples
-    no candidate sees get candidates of their own. Returns (rows, how, (lp_bound, lp_bound_checked), P, D, S, C):
+    no candidate sees get candidates of their own. On parts beyond the exact solve's limits, the CVT
+    lattices as they are (``raws``: (cells, pool rows); more sizes from ``lattice_at(cells)``) are
+    starts too, held to the check at ``check_z`` standard errors (:func:`_as_is`). Returns (rows, how, (lp_bound, lp_bound_checked), P, D, S, C):
     the pool as extended.
     """
     a = samples.area_per_sample_mm2
@@ -835,6 +847,18 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     chk_tree = cKDTree(chk.points, balanced_tree=False)  # pair searches only: the faster build finds the same pairs
     ck = _RowCache(lambda r: coverage_matrix(chk, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg, tree=chk_tree),
                    len(chk))
+    if raws and not within and params.check_z > 0:
+        def probe(k):
+            nonlocal P, D, S, C
+            p, d, s_ = lattice_at(k)
+            rows = len(P) + np.arange(len(p))
+            P, D, S = np.vstack([P, p]), np.vstack([D, d]), np.concatenate([S, s_])
+            C = sp.vstack([C, coverage_matrix(samples, p, d, camera, scene, max_incidence_deg=max_incidence_deg, tree=samples_tree)]).tocsr()
+            return rows
+
+        starts += _as_is(raws, probe if lattice_at is not None else None, lambda r: int(ck.hit(r).sum()),
+                         lambda r: int((np.asarray(C[r][:, cols].sum(axis=0)).ravel() > 0).sum()),
+                         len(chk), VERIFY_DENSITY * n_plan, int(math.ceil(need / a)), params)
     # Smallest first (the exact plan first among equals): completion only adds views (pruning after
     # it rarely drops one), so a start no smaller than the best completed plan cannot win.
     starts.sort(key=lambda t: (len(t[0]), not t[1].startswith("ilp")))
@@ -842,7 +866,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         if best is not None and len(rows) >= len(best[0]):
             break
         hit = ck.hit(rows)
-        if hit.sum() < goal0:
+        if hit.sum() < goal0 and not how.startswith(AS_IS):
             miss = np.flatnonzero(~hit)
             ms = chk.subset(miss)
             cm = coverage_matrix(ms, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
@@ -938,6 +962,55 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         if nw:
             how += f"; neighbourhood search: {nw} windows re-solved exactly, -{dropped} views"
     return rows, how, (lpb, lpc), P, D, S, C
+
+
+AS_IS = "lattice as it is"
+
+
+def _stat_goal(t: float, z: float, n_a: int, n_b: int) -> float:
+    """``t`` plus ``z`` standard errors of the difference between two independent coverage estimates
+    of the same views, on ``n_a`` and ``n_b`` uniform samples (coverage near ``t``)."""
+    return t + z * math.sqrt(t * (1 - t) * (1 / n_a + 1 / n_b))
+
+
+def _as_is(raws, probe, check_hits, plan_hits, n_chk: int, n_fresh: int, need_n: int, params: CoverParams):
+    """The smallest CVT lattice that, as it is, passes the check at the statistical goal: [(rows, how)] or [].
+
+    The goal is ``target_coverage + check_z * sqrt(t (1 - t) (1 / n_chk + 1 / n_fresh))``: the check's
+    and the verification's coverage estimates of the same views differ by about that standard error
+    (3e6 mm^2 sphere, 116k check samples, z = 2: +0.06 %). Only lattices on parts beyond the exact
+    solve's limits come here: with no view chosen against the check samples, their coverage is an
+    unbiased estimate, so the completion's wider ``check_margin`` (for overfitting) does not apply. A lattice must also cover ``need_n`` planning
+    samples (``plan_hits(rows)``; ``check_hits(rows)``: check samples covered). Between the largest
+    failing and the smallest passing size, ``params.lattice_probes`` more sizes are tried
+    (``probe(cells)``: that lattice's pool rows), each where the two check coverages interpolate to the goal.
+    """
+    g = _stat_goal(params.target_coverage, params.check_z, n_chk, n_fresh)
+    goal = int(math.ceil(g * n_chk))
+    planned = [(k, r, plan_hits(r) >= need_n) for k, r in raws]
+    if not any(ok for _, _, ok in planned):
+        return []  # (the sphere at 4,000 points: coarse lattices; their check coverage is not needed)
+    tried = {k: (check_hits(r), ok, r) for k, r, ok in planned}
+
+    def passing():
+        return [k for k in sorted(tried) if tried[k][0] >= goal and tried[k][1]]
+
+    for _ in range(params.lattice_probes if probe is not None else 0):
+        ok = passing()
+        below = [k for k in sorted(tried) if ok and k < ok[0]]
+        if not below or ok[0] - below[-1] <= 1:
+            break
+        lo, hi = below[-1], ok[0]
+        c_lo, c_hi = tried[lo][0], tried[hi][0]
+        k = min(max(lo + int(math.ceil((goal - c_lo) / max(c_hi - c_lo, 1) * (hi - lo))), lo + 1), hi - 1)
+        r = probe(k)
+        tried[k] = (check_hits(r), plan_hits(r) >= need_n, r)
+    ok = passing()
+    if not ok:
+        return []
+    k = ok[0]
+    return [(tried[k][2], f"{AS_IS}: {k} cells, check {100 * tried[k][0] / n_chk:.2f} % >= {100 * g:.2f} % "
+             f"(sizes tried: {', '.join(map(str, sorted(tried)))})")]
 
 
 def _lns(rows, P, D, sets, camera, params):
@@ -1181,13 +1254,17 @@ def plan_cover(
         n_pool[0] += len(p)
         return off
 
-    def complete(lp, ld, ls):
+    raws: list[tuple[int, np.ndarray]] = []  # (cells, pool rows) of each CVT lattice as it is
+
+    def complete(lp, ld, ls, cells=None):
         """Lattice views completed to the target by greedy fill, then pruned (rows index the pool)."""
         lcov = covm(lp, ld)
         hit = np.asarray(lcov.sum(axis=0)).ravel() > 0
         miss = np.flatnonzero(coverable & ~hit)
         allc = [lcov, cov]
         gidx = [add_pool(lp, ld, ls, lcov) + np.arange(len(lp)), np.arange(len(pos))]
+        if cells is not None:
+            raws.append((cells, gidx[0]))
         if len(miss):
             tp, td, ts = allowed(*_targeted(samples, camera, miss, tree, params))
             tc = covm(tp, td)
@@ -1227,7 +1304,8 @@ def plan_cover(
         f = factors.pop(0)
         tried += 1
         k = int(math.ceil(f * lb))
-        cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree)))
+        cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree)),
+                        cells=k)
         tried_rows.append(cand)
         if SOFT_MIN_PTS * k <= int(target.sum()) <= params.ilp_max_samples:
             # Small parts whose lattice had soft rounds: the hard-edged lattice too, as a start and in
@@ -1252,8 +1330,12 @@ def plan_cover(
     rows = np.asarray(best, dtype=np.int64)
     if progress is not None:
         progress("exact selection", 0.3)
+
+    def lattice_at(k):
+        return allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
+
     rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, tried_rows or [rows],
-                                        target, coverable, surface, tree, allowed)
+                                        target, coverable, surface, tree, allowed, raws, lattice_at)
     if allowed.unreachable:
         how += f"; {allowed.unreachable} unreachable candidates left out"
     views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=allowed.rejected,

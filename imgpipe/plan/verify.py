@@ -19,7 +19,10 @@ from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples
 
-__all__ = ["uniform_samples", "fresh_coverage", "Fresh"]
+__all__ = ["uniform_samples", "fresh_coverage", "Fresh", "VERIFY_DENSITY"]
+
+#: The independent check uses this many times as many samples as the planning samples.
+VERIFY_DENSITY = 4
 
 #: Offset of the check's seed from the plan's: the two sample sets never share a stream.
 SEED_OFFSET = 7919
