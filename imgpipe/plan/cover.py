@@ -779,8 +779,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     completed plan wins (an exact plan is tight on the planning samples and can need more). Check samples
     no candidate sees get candidates of their own. On parts beyond the exact solve's limits, the CVT
     lattices as they are (``raws``: (cells, pool rows); more sizes from ``lattice_at(cells)``) are
-    starts too, held to the check at ``check_z`` standard errors (:func:`_as_is`). Returns (rows, how, (lp_bound, lp_bound_checked), P, D, S, C):
-    the pool as extended.
+    starts too, held to the check at ``check_z`` standard errors (:func:`_as_is`). Returns
+    (rows, how, (lp_bound, lp_bound_checked), P, D, S, C): the pool as extended.
     """
     a = samples.area_per_sample_mm2
     cols = np.flatnonzero(coverable)
@@ -980,10 +980,11 @@ def _as_is(raws, probe, check_hits, plan_hits, n_chk: int, n_fresh: int, need_n:
     and the verification's coverage estimates of the same views differ by about that standard error
     (3e6 mm^2 sphere, 116k check samples, z = 2: +0.06 %). Only lattices on parts beyond the exact
     solve's limits come here: with no view chosen against the check samples, their coverage is an
-    unbiased estimate, so the completion's wider ``check_margin`` (for overfitting) does not apply. A lattice must also cover ``need_n`` planning
-    samples (``plan_hits(rows)``; ``check_hits(rows)``: check samples covered). Between the largest
-    failing and the smallest passing size, ``params.lattice_probes`` more sizes are tried
-    (``probe(cells)``: that lattice's pool rows), each where the two check coverages interpolate to the goal.
+    unbiased estimate, so the completion's wider ``check_margin`` (for overfitting) does not apply.
+    A lattice must also cover ``need_n`` planning samples (``plan_hits(rows)``; ``check_hits(rows)``:
+    check samples covered). Between the largest failing and the smallest passing size,
+    ``params.lattice_probes`` more sizes are tried (``probe(cells)``: that lattice's pool rows), each
+    where the two check coverages interpolate to the goal.
     """
     g = _stat_goal(params.target_coverage, params.check_z, n_chk, n_fresh)
     goal = int(math.ceil(g * n_chk))
