@@ -795,6 +795,14 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     dens = params.exact_check_density if exact_ok and within and params.check_density > 0 else params.check_density
     lpb = float("nan")
     pooled_frac = -1  # the pooled LP's fractional candidates; -1: not solved
+    bands: list = []
+
+    def edge_band():
+        """The inspectable edge-band samples (None: no sharp edge or rim), drawn once."""
+        if not bands:
+            b = _edge_band(scene.mesh, samples, params, seed, surface, dens)
+            bands.append(b.subset(scene.inspectable(b.points)) if b is not None and len(b) else None)
+        return bands[0]
     if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
         why = f"{len(cols)} samples, {len(greedy_rows)} views: above the exact solve's limits of {params.ilp_max_samples}, {params.ilp_max_views}"
         starts = [(r, f"greedy ({why})") for r in greedy_all]
@@ -802,9 +810,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=params.time_limit_s)
     elif params.selection == "ilp":
         Cm, wm, needm, upper = C[:, cols], np.full(len(cols), a), need, len(greedy_rows)
-        band = _edge_band(scene.mesh, samples, params, seed, surface, dens)
-        if band is not None and len(band):
-            band = band.subset(scene.inspectable(band.points))
+        band = edge_band()
+        if band is not None:
             cb = coverage_matrix(band, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
             ok = np.asarray(cb.sum(axis=0)).ravel() > 0
             # Dense samples where footprints end join the planning samples, each with its own (smaller) area.
@@ -898,7 +905,6 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         if best is None or len(rows) < len(best[0]) or (len(rows) == len(best[0]) and how.startswith("ilp")):
             best = (rows, how)
     rows, how = best
-    exact = params.selection == "ilp" and params.time_limit_s > 0
     small = len(cols) <= params.ilp_max_samples and len(rows) <= params.ilp_max_views
     lg = params.target_coverage + params.lns_margin
     if params.band not in ("pooled", "own"):
@@ -908,19 +914,18 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     # views against one finite sample set overfits it; the check's own constraint on independent
     # samples (8x on small parts, where the exact solve fits hardest) keeps the fresh verification
     # above the target. (``band="own"``: the band also on its own at target + margin, as before.)
-    lns = params.lns_windows > 0 and exact and (params.lns_large or len(rows) <= params.ilp_max_views)
+    lns = params.lns_windows > 0 and exact_ok and (params.lns_large or len(rows) <= params.ilp_max_views)
     # Smooth parts (spheres) have LPs so fractional that HiGHS finds no integer plan in useful time;
     # the pooled LP's count tells before the larger LP over all three sets is solved.
-    whole = exact and ((small and params.exact_sets and pooled_frac <= params.exact_max_fractional) or params.lp_bound)
+    whole = exact_ok and ((small and params.exact_sets and pooled_frac <= params.exact_max_fractional) or params.lp_bound)
     if not (lns or whole):
         return rows, how, (lpb, float("nan")), P, D, S, C
     C1 = C[:, cols].tocsr()
     # (row source, need, weight per column): weights in units of the set's own sample area (1 per
     # sample; band samples pooled into another set weigh their area relative to that set's).
     sets = [(_Rows(lambda r: C1[r], C1.shape[1]), int(math.ceil(need / a)), np.ones(len(cols))), (ck, goal0, np.ones(len(chk)))]
-    band = _edge_band(scene.mesh, samples, params, seed, surface, dens)
-    if band is not None and len(band):
-        band = band.subset(scene.inspectable(band.points))
+    band = edge_band()
+    if band is not None:
         band_tree = cKDTree(band.points, balanced_tree=False)  # pair searches only
         bsrc = _RowCache(lambda r: coverage_matrix(band, P[r], D[r], camera, scene, max_incidence_deg=max_incidence_deg,
                                                     tree=band_tree), len(band))
@@ -1285,6 +1290,11 @@ def plan_cover(
             tried_rows.append(fill_to(min(int(math.ceil(tg * target.sum())), int(coverable.sum()))))
         return out
 
+    def lattice_at(k, soft=True):
+        """The admitted views of a k-cell CVT lattice over the target samples."""
+        return allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree,
+                                      soft=soft))
+
     flat = np.zeros(len(samples), bool)
     if lb >= 4:
         # Flat patches: staggered lattices square-on; the rest: a CVT lattice (below).
@@ -1305,14 +1315,12 @@ def plan_cover(
         f = factors.pop(0)
         tried += 1
         k = int(math.ceil(f * lb))
-        cand = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree)),
-                        cells=k)
+        cand = complete(*lattice_at(k), cells=k)
         tried_rows.append(cand)
         if SOFT_MIN_PTS * k <= int(target.sum()) <= params.ilp_max_samples:
             # Small parts whose lattice had soft rounds: the hard-edged lattice too, as a start and in
             # the exact solve's pool (cheap here; each lattice's views are different views to choose from).
-            hard = complete(*allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target,
-                                                    tree=tree, soft=False)))
+            hard = complete(*lattice_at(k, soft=False))
             tried_rows.append(hard)
             cand = min(cand, hard, key=len)
         if best is None or len(cand) < len(best):
@@ -1331,10 +1339,6 @@ def plan_cover(
     rows = np.asarray(best, dtype=np.int64)
     if progress is not None:
         progress("exact selection", 0.3)
-
-    def lattice_at(k):
-        return allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
-
     rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, tried_rows or [rows],
                                         target, coverable, surface, tree, allowed, raws, lattice_at)
     if allowed.unreachable:
