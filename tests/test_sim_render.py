@@ -38,6 +38,13 @@ def _view_of_vane(offset=(0.0, 0.0, 0.0)):
     return sim.look_at(eye, [0.0, 0.0, 80.0])
 
 
+def _vane_view_geometry(surf, size=(312, 208)):
+    """Intrinsics, pose (:func:`_view_of_vane`) and rasterized geometry of the vane at ``size`` px."""
+    K = sim.intrinsics(size=size)
+    T = _view_of_vane()
+    return K, T, sim.render_geometry(surf, K, T, size)
+
+
 def _ray_cast(mesh, K, T, size):
     """Depth along the optical axis (mm) per pixel centre by ray casting (embree); 0 = miss."""
     w, h = size
@@ -57,9 +64,7 @@ def _ray_cast(mesh, K, T, size):
 def test_rasterizer_matches_the_ray_caster(vane):
     mesh, surf = vane
     size = (312, 208)
-    K = sim.intrinsics(size=size)
-    T = _view_of_vane()
-    g = sim.render_geometry(surf, K, T, size)
+    K, T, g = _vane_view_geometry(surf, size)
     ref = _ray_cast(mesh, K, T, size)
     hit = ref > 0
     iou = (g.mask & hit).sum() / (g.mask | hit).sum()
@@ -323,11 +328,9 @@ def test_bad_arguments():
 
 def test_silhouette_in_a_depth_band_keeps_only_the_surface_in_it(vane):
     """With depth_mm, the silhouette keeps exactly the pixels whose surface depth lies in the band."""
-    mesh, surf = vane
+    _, surf = vane
     size = (312, 208)
-    K = sim.intrinsics(size=size)
-    T = _view_of_vane()
-    g = sim.render_geometry(surf, K, T, size)
+    K, T, g = _vane_view_geometry(surf, size)
     d = g.depth[g.mask]
     near, far = np.percentile(d, 30), np.percentile(d, 70)
     full = sim.silhouette(surf, K, T, size, step=1)
