@@ -78,6 +78,32 @@ def test_poisson_disk_density_spacing_and_thin_parts():
     assert not np.array_equal(s.points, poisson_disk(disc, 100.0, seed=2).points)
 
 
+@pytest.mark.parametrize("mesh", [trimesh.creation.icosphere(4, 50.0), trimesh.creation.cylinder(5, 40, sections=64),
+                                  trimesh.creation.annulus(3, 10, 2, sections=200), trimesh.creation.box((10, 20, 30))],
+                         ids=["sphere", "cylinder", "annulus", "box"])
+def test_surface_draws_are_trimesh_draws_bit_for_bit(mesh):
+    from imgpipe.plan.sample import surface_draws
+
+    for seed, count in ((0, 1), (1, 7), (2, 5000)):
+        want, wf = trimesh.sample.sample_surface(mesh, count, seed=np.random.default_rng(seed))
+        got, gf = surface_draws(mesh, count, np.random.default_rng(seed))
+        assert np.array_equal(gf, wf) and np.array_equal(got, want)
+
+
+def test_bucketed_face_search_is_searchsorted():
+    from imgpipe.plan.sample import _first_at_least
+
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        # Face areas spread over many orders of magnitude, some zero, some draws exactly on a boundary.
+        w = rng.exponential(size=int(rng.integers(1, 3000))) ** rng.uniform(1, 8)
+        w[rng.random(len(w)) < 0.1] = 0.0
+        wc = np.cumsum(w)
+        u = rng.random(4000) * wc[-1]
+        u[:10] = wc[rng.integers(0, len(wc), 10)]
+        assert np.array_equal(_first_at_least(wc, u), np.searchsorted(wc, u))
+
+
 # ----------------------------------------------------------------- coverage
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,7 @@
 """Exact selection (ILP, HiGHS) and the independent coverage check, against brute force and geometry."""
 
 import itertools
+import json
 import math
 
 import numpy as np
@@ -225,6 +226,35 @@ def test_sparse_planning_samples_still_verify_on_fresh_samples():
     u = uniform_samples(sphere, 16 * len(res.samples), seed=3_000_003)
     c = coverage_matrix(u, res.views.positions, res.views.directions, res.camera, Scene(sphere))
     assert len(np.unique(c.indices)) / len(u) >= 0.995
+
+
+def test_on_coarse_samples_only_the_densest_lattice_is_tried():
+    """Beyond the exact solve's limits and below SOFT_MIN_PTS samples per lattice cell (the 3e6 mm^2
+    sphere at the thesis's 4,000 points) the plan is the one of the largest lattice factor alone; at
+    15,800 points (finer) every factor still competes."""
+    import dataclasses
+
+    from imgpipe.plan import plan_mesh, shapes
+    from imgpipe.plan.cover import SOFT_MIN_PTS, CoverParams
+
+    sphere = shapes.by_name("sphere", 1.0)
+    p = CoverParams()
+    for points, coarse in ((4000, True), (15800, False)):
+        def plan(**kw):
+            r = plan_mesh(sphere, seed=0, area_per_sample_mm2=sphere.area / points, order=False,
+                          params=dataclasses.replace(p, **kw))
+            return r, json.loads(r.to_json())["views"]
+
+        res, got = plan()
+        k0 = math.ceil(p.lattice_factors[0] * res.lower_bound)
+        assert k0 > p.ilp_max_views and (len(res.samples) < SOFT_MIN_PTS * k0) == coarse
+        _, every = plan(coarse_lattices=None)
+        if coarse:
+            _, largest = plan(lattice_factors=p.lattice_factors[-1:])
+            assert got == largest and got != every
+        else:
+            assert got == every
+        assert res.verified >= 0.995
 
 
 def test_a_lattice_as_it_is_passes_at_the_statistical_goal_and_probes_interpolate():

@@ -70,6 +70,13 @@ class CoverParams:
     #: last one still improves, the next step is tried too, up to 4 sizes). 1.37 was the third
     #: size before the soft-edged lattices; it gave no evidence mesh fewer views since.
     lattice_factors: tuple[float, ...] = (1.25, 1.31)
+    #: On parts beyond the exact solve's limits whose samples are too coarse for the soft rounds
+    #: (fewer than SOFT_MIN_PTS per cell of the smallest lattice), only this many of the largest
+    #: ``lattice_factors`` (None: all). The cells are then hard-edged and irregular, and the denser
+    #: lattice's completion was the smaller on 13 of 14 3e6 mm^2 spheres at 4,000-12,000 points (by
+    #: 0.3-2.3 %), while each lattice costs a third of such a plan. (Within the limits the exact solve
+    #: gains from every lattice's views: small spheres at ~9 samples per footprint got -3 to +3 views.)
+    coarse_lattices: int | None = 1
     lloyd_iters: int = 16
     #: A view budget: maximise coverage with at most this many views instead.
     max_views: int | None = None
@@ -804,8 +811,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             bands.append(b.subset(scene.inspectable(b.points)) if b is not None and len(b) else None)
         return bands[0]
     if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
-        why = f"{len(cols)} samples, {len(greedy_rows)} views: above the exact solve's limits of {params.ilp_max_samples}, {params.ilp_max_views}"
-        starts = [(r, f"greedy ({why})") for r in greedy_all]
+        starts = [(r, f"greedy ({len(cols)} samples, {len(r)} views: above the exact solve's limits of "
+                      f"{params.ilp_max_samples}, {params.ilp_max_views})") for r in greedy_all]
         if params.lp_bound:
             lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=params.time_limit_s)
     elif params.selection == "ilp":
@@ -1310,6 +1317,10 @@ def plan_cover(
             tried_rows.append(best)
     # Mostly flat parts (boxes, plates, brackets) keep the flat-lattice plan; else CVT lattices compete.
     factors = list(params.lattice_factors) if lb >= 4 and flat[target].mean() < 0.9 else []
+    k0 = math.ceil(factors[0] * lb) if factors else 0
+    if (params.coarse_lattices is not None and int(target.sum()) < SOFT_MIN_PTS * k0
+            and (k0 > params.ilp_max_views or int(coverable.sum()) > params.ilp_max_samples)):
+        factors = factors[-params.coarse_lattices :]
     tried = 0
     while factors:
         f = factors.pop(0)

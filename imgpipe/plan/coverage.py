@@ -33,9 +33,11 @@ __all__ = ["Plane", "Box", "Scene", "coverage_matrix", "coverage_fraction", "cov
 
 _RAY_BATCH = 400_000
 
-#: Up to this many views, one ball query per view finds the pairs faster than the dual-tree search
-#: (whose cost grows with the sample tree's leaves however few the views: 6x at 20 views).
+#: Up to this many views, or with this many samples per view or more, one ball query per view finds
+#: the pairs faster than the dual-tree search (whose cost grows with the sample tree's leaves however
+#: few the views: 6x at 20 views; 159 views on 50k check samples: 2.2 against 4.3 ms).
 _BALL_MAX_VIEWS = 150
+_BALL_SAMPLES_PER_VIEW = 20
 
 
 @dataclass(frozen=True)
@@ -260,7 +262,7 @@ def coverage_matrix(
     if len(vi) == 0:
         return sp.csr_matrix((m, n), dtype=bool)
     # By coordinate, from contiguous rows: 1-D gathers cost far less than gathering (pairs, 3) rows.
-    P, N = np.ascontiguousarray(samples.points.T), np.ascontiguousarray(samples.normals.T)
+    P, N = samples.columns
     Q, D = np.ascontiguousarray(positions.T), np.ascontiguousarray(directions.T)
     vx, vy, vz = (P[c][si] - Q[c][vi] for c in range(3))
     z = vx * D[0][vi] + vy * D[1][vi] + vz * D[2][vi]
@@ -277,7 +279,11 @@ def coverage_matrix(
         f = samples.faces[si]
         on = scene.face_on_hull()[f]
         need = np.ones(len(si), bool)
-        if on.any():
+        if on.any() and max_incidence_deg < 90:
+            # A sample's normal is its face's (Samples), so the incidence test already put the camera
+            # on the outer side of the face's plane.
+            need[on] = False
+        elif on.any():
             k = np.flatnonzero(on)
             fk, vk = f[k], vi[k]
             side = sum((Q[c][vk] - p0[c][fk]) * fn[c][fk] for c in range(3))
@@ -287,18 +293,25 @@ def coverage_matrix(
             origins = samples.points[si[need]] + eps * samples.normals[si[need]]
             vis[need] = scene.unoccluded(origins, positions[vi[need]])
         vi, si = vi[vis], si[vis]
-    return sp.csr_matrix((np.ones(len(si), bool), (vi, si)), shape=(m, n))
+    # The pairs come grouped by view: the rows straight away (a COO build sorts them, 10x dearer).
+    # Within a row the samples are in the search's order; every use of the matrix is a set operation.
+    indptr = np.zeros(m + 1, np.int64)
+    np.cumsum(np.bincount(vi, minlength=m), out=indptr[1:])
+    return sp.csr_matrix((np.ones(len(si), bool), si, indptr), shape=(m, n))
 
 
 def _pairs_within(targets: np.ndarray, tree: cKDTree, r: float) -> tuple[np.ndarray, np.ndarray]:
-    """(target index, tree point index) of every pair closer than ``r`` (mm), in no set order."""
-    if len(targets) <= _BALL_MAX_VIEWS:
+    """(target index, tree point index) of every pair closer than ``r`` (mm), grouped by ascending target."""
+    if len(targets) <= _BALL_MAX_VIEWS or tree.n >= _BALL_SAMPLES_PER_VIEW * len(targets):
         near = tree.query_ball_point(targets, r)
         counts = np.fromiter(map(len, near), np.int64, len(near))
         return np.repeat(np.arange(len(targets)), counts), np.fromiter(itertools.chain.from_iterable(near), np.int64, int(counts.sum()))
     # One dual-tree search returns the pairs as arrays (a ball query per view builds Python lists).
     pairs = cKDTree(targets, balanced_tree=False).sparse_distance_matrix(tree, r, output_type="ndarray")
-    return pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    i = pairs["i"]
+    # Stable, so deterministic; 16-bit keys sort by radix.
+    order = np.argsort(i.astype(np.int16) if len(targets) < 2**15 else i, kind="stable")
+    return i[order].astype(np.int64), pairs["j"][order].astype(np.int64)
 
 
 def coverage_fraction(cov: sp.csr_matrix, inspectable: np.ndarray | None = None) -> float:

@@ -2,14 +2,13 @@
 
 The planner chooses views against its own samples; gaps narrower than their
 spacing stay invisible to it. The check draws new samples uniformly by area
-(:func:`trimesh.sample.sample_surface`, its own seed), ``density`` times as
+(:func:`~imgpipe.plan.sample.surface_draws`, its own seed), ``density`` times as
 many, and evaluates the same coverage model on them. Their covered fraction
 estimates the covered area fraction without bias.
 """
 
 from __future__ import annotations
 
-from types import SimpleNamespace
 from typing import NamedTuple
 
 import numpy as np
@@ -17,7 +16,7 @@ import trimesh
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
-from imgpipe.plan.sample import Samples
+from imgpipe.plan.sample import Samples, surface_draws
 
 __all__ = ["uniform_samples", "fresh_coverage", "Fresh", "VERIFY_DENSITY"]
 
@@ -43,9 +42,7 @@ def uniform_samples(mesh: trimesh.Trimesh, count: int, *, seed: int, faces: np.n
         pts = tri[:, 0] + r[:, :1] * (tri[:, 1] - tri[:, 0]) + r[:, 1:] * (tri[:, 2] - tri[:, 0])
         total = float(area.sum())
     else:
-        # trimesh's sampler on plain arrays: the same draws, without TrackedArray's overhead on every step.
-        plain = SimpleNamespace(vertices=np.asarray(mesh.vertices).view(np.ndarray), faces=np.asarray(mesh.faces).view(np.ndarray))
-        pts, f = trimesh.sample.sample_surface(plain, count, face_weight=np.asarray(mesh.area_faces).view(np.ndarray), seed=rng)
+        pts, f = surface_draws(mesh, count, rng)
         total = float(mesh.area)
     n = np.asarray(mesh.face_normals)[f]
     return Samples(np.ascontiguousarray(pts, np.float64), np.ascontiguousarray(n, np.float64), np.asarray(f, np.int64),
