@@ -212,6 +212,58 @@ def test_reach_pre_checks_refuse_exactly_what_check_reach_refuses():
         assert adm.unreachable == int((~got).sum())
 
 
+@pytest.fixture(scope="module")
+def small_parts():
+    """A 40 x 12 mm vane and a 30 mm disc at the default 100 mm^2 per sample: 14 and 23 planning samples."""
+    from imgpipe.plan import shapes
+
+    return [shapes.by_name("vane", 0.1), shapes.by_name("disc6", 0.1)]
+
+
+def _true_coverage(mesh, res, n=200_000, seed=5_000_003):
+    """The covered fraction of the inspectable area on n samples from a stream the planner never draws from."""
+    u = uniform_samples(mesh, n, seed=seed)
+    sc = Scene(mesh)
+    hit = np.zeros(len(u), bool)
+    hit[coverage_matrix(u, res.views.positions, res.views.directions, res.camera, sc).indices] = True
+    return float(hit[sc.inspectable(u.points)].mean())
+
+
+def test_small_parts_cover_their_area_and_verify_on_enough_fresh_samples(small_parts):
+    """With the check's floor of check_min_samples (8,000) small parts cover >= 99.5 % of their true
+    area, and the verification counts at least VERIFY_MIN_SAMPLES. Without the floor the 8x check
+    has ~100 samples, which the exact solve covers in full while 1-2 % of the area stays uncovered."""
+    import dataclasses
+
+    from imgpipe.plan import CoverParams, plan_mesh
+    from imgpipe.plan.verify import VERIFY_MIN_SAMPLES
+
+    worst_without = 1.0
+    for mesh in small_parts:
+        for seed in (0, 1):
+            res = plan_mesh(mesh, seed=seed, order=False)
+            assert len(res.samples) < 30 and res.verified_samples >= 0.99 * VERIFY_MIN_SAMPLES
+            true = _true_coverage(mesh, res)
+            assert true >= 0.995 and abs(res.verified - true) < 0.002
+            bare = plan_mesh(mesh, seed=seed, order=False, params=dataclasses.replace(CoverParams(), check_min_samples=0))
+            worst_without = min(worst_without, _true_coverage(mesh, bare))
+    assert worst_without < 0.995  # the floor is what makes the difference
+
+
+def test_coarse_samples_within_the_exact_limits_cover_their_true_area():
+    """A 4e5 mm^2 sphere at 800 mm^2 per sample (~9 per footprint) is planned by the search against
+    its check: with exact_check_per_footprint (250) check samples per footprint the plan covers
+    >= 99.5 % of the true area (at 125 the search fitted the check: 99.49 %)."""
+    from imgpipe.plan import plan_mesh, shapes
+
+    sphere = shapes.sphere(area_mm2=4e5)
+    for seed in (0, 1):
+        res = plan_mesh(sphere, seed=seed, area_per_sample_mm2=800.0, order=False)
+        assert res.views.selection.count("neighbourhood search") == 1
+        true = _true_coverage(sphere, res)
+        assert true >= 0.995 and res.verified >= 0.995
+
+
 def test_sparse_planning_samples_still_verify_on_fresh_samples():
     """The 3e6 mm^2 sphere at the thesis's 4,000 points (750 mm^2 per planning sample, ~10 per
     footprint): a check only 4x denser left holes between its own samples (fresh: 99.12 %); with at

@@ -30,7 +30,9 @@ SIZE = (936, 624)
 @pytest.fixture(scope="module")
 def cad(tmp_path_factory):
     ws = Workspace(tmp_path_factory.mktemp("cad"))
-    demo_cad.write_cad_workspace(ws.root, size=SIZE, defects=6, vane=sim.VaneParams(n_chord=64, n_span=32))
+    # 4 defects: the 18 views of this small vane overlap so much that 6 touched every ok output of r1,
+    # and the export's train/good side went unexercised; with 4 both runs have good and defective outputs.
+    demo_cad.write_cad_workspace(ws.root, size=SIZE, defects=4, vane=sim.VaneParams(n_chord=64, n_span=32))
     r1 = demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="r1", yes=True)
     r2 = demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="r2", yes=True)
     return ws, r1, r2
@@ -77,8 +79,8 @@ def test_mvtec_export_splits_by_run_with_masks_on_the_defects(cad, tmp_path):
     out = tmp_path / "mvtec"
     res = export_mvtec(ws, out)
     rows = list(csv.DictReader(open(out / "index.csv")))
-    # Whether r1 (train) keeps a defect-free output depends on where its seeded defects fall; every
-    # one of its ok outputs is either train/good or counted as left out (checked below).
+    # Which outputs show a defect depends on where the seeded defects fall (4 here: see the fixture);
+    # every ok output of r1 is either train/good or counted as left out (checked below).
     assert rows and "test" in {r["split"] for r in rows} <= {"train", "test"}
     train_runs = {r["run"] for r in rows if r["split"] == "train"}
     test_runs = {r["run"] for r in rows if r["split"] == "test"}

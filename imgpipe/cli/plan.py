@@ -132,7 +132,7 @@ def plan_cmd(
     Prints views, the area lower bound, coverage (by the checked model: depth
     of field, circular footprint, incidence <= 45 deg, ray-cast occlusion)
     and, with a part pose, UR5e reachability and the visiting order. Exit 0
-    ok, 1 when the verified coverage (fresh samples 4x denser) is below 99% or views are unreachable, 2 bad input.
+    ok, 1 when the verified coverage (fresh samples 4x denser, at least 20,000) is below 99% or views are unreachable, 2 bad input.
     """
     # Late: imgpipe.plan loads trimesh and scipy (most of a plan's start-up); other commands do without.
     from imgpipe.plan import Box, CoverParams, MeshError, Plane, ReachConfig, plan_mesh

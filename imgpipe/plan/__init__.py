@@ -35,7 +35,7 @@ from imgpipe.plan.reach import MoveCheck, ReachConfig, ViewReach, check_moves, c
 from imgpipe.plan.sample import Samples, poisson_disk
 from imgpipe.plan.surface import SelectionError, parse_faces, read_faces, read_selection, surface_faces
 from imgpipe.plan.thesis import plan_thesis
-from imgpipe.plan.verify import VERIFY_DENSITY, fresh_coverage
+from imgpipe.plan.verify import VERIFY_DENSITY, VERIFY_MIN_SAMPLES, fresh_coverage, fresh_count  # noqa: F401 (re-exported)
 from imgpipe.plan_choices import METHODS
 
 __all__ = [
@@ -81,7 +81,8 @@ class PlanResult:
     timings: dict[str, float] = field(default_factory=dict)
     reach: Optional[list[ViewReach]] = None
     order: Optional[OrderResult] = None
-    #: Coverage on fresh uniform samples VERIFY_DENSITY x denser (independent seed): the figure the exit code uses.
+    #: Coverage on fresh uniform samples VERIFY_DENSITY x denser, at least VERIFY_MIN_SAMPLES (independent
+    #: seed): the figure the exit code uses.
     verified: float = float("nan")
     verified_samples: int = 0
     #: The route's joint moves, collision-checked (with reach and order).
@@ -335,7 +336,7 @@ def plan_mesh(
     res.surface, res.unseen_faces = surface, unseen
     say("verification", 0.8)
     t = time.perf_counter()
-    n_chk = VERIFY_DENSITY * (len(samples) if surface is None else int(surface[samples.faces].sum()))
+    n_chk = fresh_count(len(samples) if surface is None else int(surface[samples.faces].sum()))
     fresh = fresh_coverage(
         scene, views.positions, views.directions, camera, n_chk, seed=seed, max_incidence_deg=max_incidence_deg,
         faces=None if surface is None else np.flatnonzero(surface), pool=pool,

@@ -44,7 +44,7 @@ from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pos
 from imgpipe.robot.kinematics import as_matrix, ik
 from imgpipe.plan.sample import Samples, greedy_independent
 from imgpipe.plan.select import lp_bound, lp_groups, select_ilp, select_window
-from imgpipe.plan.verify import VERIFY_DENSITY, uniform_samples
+from imgpipe.plan.verify import fresh_count, uniform_samples
 from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.views import ViewSet
 
@@ -145,6 +145,17 @@ class CoverParams:
     exact_check_density: float = 8.0
     #: ... and at least this many check samples per usable footprint area, however sparse the planning samples.
     check_per_footprint: float = 125.0
+    #: ... this many within the exact solve's limits, where the exact solve and the search fit the
+    #: plan to the check: at 125 per footprint, spheres of 4e5 and 6e5 mm^2 at ~9 planning samples
+    #: per footprint got plans whose true coverage was 99.49-99.52 %; at 250, 99.63-99.71 % (+-1 view).
+    #: Plans at 100 or 200 mm^2 per sample have several times more anyway (8x the planning samples).
+    exact_check_per_footprint: float = 250.0
+    #: ... and at least this many however small the part: on a 40 x 12 mm vane at 100 mm^2 per
+    #: sample the 8x check had 112 samples, which the exact solve covered in full while 1-2 % of the
+    #: area stayed uncovered (small vanes and discs, twelve plans: true coverage 98.1-99.9 %, ten
+    #: below 99.5 %; with 8,000: 99.7-100 %, +0-3 views). Of the evidence meshes only the twisted
+    #: plate had fewer (7,888).
+    check_min_samples: int = 8000
     #: HiGHS's strong-branching reliability in the whole-plan solve (``select_window(min_reliable=)``;
     #: None: HiGHS's default, 8).
     exact_min_reliable: int | None = 0
@@ -849,7 +860,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     # At least check_per_footprint samples per footprint: on sparse planning samples a check only 4x
     # denser leaves holes between its own samples for the completion to miss (the sphere at the
     # thesis's 4,000 points: ~40 check samples per footprint, and fresh samples 99.12 % covered).
-    n_chk = int(max(dens * n_plan, params.check_per_footprint * n_plan * samples.area_per_sample_mm2 / camera.usable_area_mm2))
+    per_fp = params.exact_check_per_footprint if exact_ok and within else params.check_per_footprint
+    n_chk = int(max(dens * n_plan, per_fp * n_plan * samples.area_per_sample_mm2 / camera.usable_area_mm2, params.check_min_samples))
     chk = uniform_samples(scene.mesh, n_chk, seed=seed + CHECK_SEED, faces=faces)
     chk = chk.subset(scene.inspectable(chk.points))
     goal0 = int(math.ceil((params.target_coverage + params.check_margin) * len(chk)))
@@ -872,7 +884,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
 
         starts += _as_is(raws, probe if lattice_at is not None else None, lambda r: int(ck.hit(r).sum()),
                          lambda r: int((np.asarray(C[r][:, cols].sum(axis=0)).ravel() > 0).sum()),
-                         len(chk), VERIFY_DENSITY * n_plan, int(math.ceil(need / a)), params)
+                         len(chk), fresh_count(n_plan), int(math.ceil(need / a)), params)
     # Smallest first (the exact plan first among equals): completion only adds views (pruning after
     # it rarely drops one), so a start no smaller than the best completed plan cannot win.
     starts.sort(key=lambda t: (len(t[0]), not t[1].startswith("ilp")))

@@ -3,7 +3,7 @@
 Run: ``python -m imgpipe.plan.evidence [--quick] [--figures DIR] [--seed S] [--no-thesis]``
 (full size takes a few minutes, mostly the thesis baseline's K-means and the LP bounds
 of the two large meshes). Prints a Markdown table. "coverage" is on the planning samples;
-"verified" is the plan's own independent check: fresh uniform samples 4x denser, another
+"verified" is the plan's own independent check: fresh uniform samples 4x denser (at least 20,000), another
 seed. ``lp_bound`` is the LP relaxation of the covering problem on cover's candidate pool
 (planning and edge-band samples pooled by area, at the target; solved here also where the plan
 skips it); ``lp_bound_checked`` is the LP of what the plan is held to: that problem and the dense

@@ -18,13 +18,22 @@ from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples, surface_draws
 
-__all__ = ["uniform_samples", "fresh_coverage", "Fresh", "VERIFY_DENSITY"]
+__all__ = ["uniform_samples", "fresh_coverage", "fresh_count", "Fresh", "VERIFY_DENSITY", "VERIFY_MIN_SAMPLES"]
 
 #: The independent check uses this many times as many samples as the planning samples.
 VERIFY_DENSITY = 4
+#: ... and never fewer than this many: the standard error of the covered fraction is then at most
+#: 0.05 % at 99.5 %. (A 30 mm disc at 100 mm^2 per sample has 20 planning samples: 80 fresh
+#: ones put a plan whose true coverage is 98.97 % at 100 %.)
+VERIFY_MIN_SAMPLES = 20_000
 
 #: Offset of the check's seed from the plan's: the two sample sets never share a stream.
 SEED_OFFSET = 7919
+
+
+def fresh_count(n_plan: int) -> int:
+    """Fresh samples for verifying a plan made on ``n_plan`` planning samples (of the inspected surface)."""
+    return max(VERIFY_DENSITY * int(n_plan), VERIFY_MIN_SAMPLES)
 
 
 def uniform_samples(mesh: trimesh.Trimesh, count: int, *, seed: int, faces: np.ndarray | None = None) -> Samples:
@@ -78,21 +87,25 @@ def fresh_coverage(
     """Coverage of ``count`` fresh uniform samples by the views (inspectable samples only; on ``faces`` if given).
 
     ``pool``: (camera centres, optical axes), mm, mesh frame: the candidates the views were chosen
-    from. Samples none of them sees are set apart (``unseen``) instead of counted as misses: no plan
-    from this pool could cover them.
+    from (the views are among them). Samples none of them sees are set apart (``unseen``) instead of
+    counted as misses: no plan from this pool could cover them.
     """
     s = uniform_samples(scene.mesh, count, seed=seed + SEED_OFFSET, faces=faces)
     ok = scene.inspectable(s.points)
     s = s.subset(ok)
-    unseen = 0
-    if pool is not None and len(s):
-        vis = _hit(coverage_matrix(s, pool[0], pool[1], camera, scene, max_incidence_deg=max_incidence_deg), len(s))
-        unseen = int((~vis).sum())
-        s = s.subset(vis)
     if len(s) == 0:
-        return Fresh(1.0, 0, 0, unseen, s.area_per_sample_mm2)
+        return Fresh(1.0, 0, 0, 0, s.area_per_sample_mm2)
     hit = _hit(coverage_matrix(s, positions, directions, camera, scene, max_incidence_deg=max_incidence_deg), len(s))
-    return Fresh(float(hit.mean()), int(hit.sum()), len(s), unseen, s.area_per_sample_mm2)
+    unseen = 0
+    if pool is not None and not hit.all():
+        # The views are pool views: only the samples they miss can be unseen by the whole pool
+        # (the pool against every sample cost 0.7 s on a small part with 20,000 samples).
+        miss = np.flatnonzero(~hit)
+        vis = _hit(coverage_matrix(s.subset(miss), pool[0], pool[1], camera, scene, max_incidence_deg=max_incidence_deg), len(miss))
+        unseen = int((~vis).sum())
+    counted = len(s) - unseen
+    covered = int(hit.sum())
+    return Fresh(covered / counted if counted else 1.0, covered, counted, unseen, s.area_per_sample_mm2)
 
 
 def _hit(cov, n: int) -> np.ndarray:
