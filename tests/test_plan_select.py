@@ -1,7 +1,6 @@
 """Exact selection (ILP, HiGHS) and the independent coverage check, against brute force and geometry."""
 
 import itertools
-import json
 import math
 
 import numpy as np
@@ -295,7 +294,7 @@ def test_on_coarse_samples_only_the_densest_lattice_is_tried():
         def plan(**kw):
             r = plan_mesh(sphere, seed=0, area_per_sample_mm2=sphere.area / points, order=False,
                           params=dataclasses.replace(p, **kw))
-            return r, json.loads(r.to_json())["views"]
+            return r, np.hstack([r.views.positions, r.views.directions]).tobytes()
 
         res, got = plan()
         k0 = math.ceil(p.lattice_factors[0] * res.lower_bound)
