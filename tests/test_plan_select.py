@@ -109,12 +109,21 @@ def test_window_subproblem_matches_brute_force_in_every_group(seed):
     assert rows is not None and len(rows) == best
     hit = dense[rows].any(axis=0)
     assert all(hit[group == g].sum() >= needs[g] for g in range(2))
-    # Asking for fewer rows than the optimum: no solution.
+    # Asking for fewer rows than the optimum: no solution; with the LP first too, and the same rows
+    # where a solution exists.
     assert select_window(c, group, np.ones(c.shape[1]), needs, upper=best - 1) is None
+    assert select_window(c, group, np.ones(c.shape[1]), needs, upper=best - 1, lp_first=True) is None
+    assert np.array_equal(select_window(c, group, np.ones(c.shape[1]), needs, upper=10, lp_first=True), rows)
     # The grouped LP relaxation bounds the optimum from below, and a rounding of it from above.
     lp, x = lp_groups(c, group, np.ones(c.shape[1]), needs)
     assert 0 < lp <= best + 1e-6 and x is not None and abs(x.sum() - lp) < 1e-6
     assert dense[x > 1e-6].any(axis=0)[group == 0].sum() >= needs[0]
+    # lp_only_above refuses exactly the budgets below the LP optimum.
+    from imgpipe.plan.select import _group_model, lp_only_above
+
+    cm, A, lo, hi, _ = _group_model(c, group, np.ones(c.shape[1]), needs)
+    assert lp_only_above(cm, A, lo, hi, math.ceil(lp - 1e-6) - 1, 30.0)
+    assert not lp_only_above(cm, A, lo, hi, lp + 1e-3, 30.0)
 
 
 def test_neighbourhood_search_drops_views_and_keeps_the_verified_coverage():

@@ -1076,7 +1076,7 @@ def _lns(rows, P, D, sets, camera, params):
         sub = sp.hstack(blocks).tocsr()
         group = np.concatenate(groups)
         got = select_window(sub, group, np.concatenate(wts), np.array(loc, float), upper=len(free) - 1,
-                            node_limit=params.node_limit, time_limit_s=params.time_limit_s)
+                            node_limit=params.node_limit, time_limit_s=params.time_limit_s, lp_first=True)
         solved += 1
         if got is None or len(got) >= len(free):
             continue

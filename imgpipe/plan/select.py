@@ -226,6 +226,18 @@ def lp_groups(cov: sp.csr_matrix, group: np.ndarray, weights: np.ndarray, needs:
     return (float(r.fun), r.x[:m]) if r.status == 0 else (float("nan"), None)
 
 
+def lp_only_above(c: np.ndarray, A: sp.csr_matrix, lo: np.ndarray, hi: np.ndarray, upper: float, time_limit_s: float) -> bool:
+    """True when the LP relaxation of a grouped model (:func:`_group_model`) already needs more than
+    ``upper`` rows: then no integer selection within ``upper`` exists. A window of the neighbourhood
+    search on a smooth part (a 4e5 mm^2 sphere: LP 6.95 rows for a window of 7) is refused so by
+    dual simplex in a third of the time HiGHS's MIP takes to prove it (presolve, root, cuts)."""
+    n = A.shape[0] - int(np.isfinite(lo).sum())  # rows 0..n-1: <= hi; the rest: >= lo
+    A_ub = sp.vstack([A[:n], -A[n:]]).tocsr()
+    b_ub = np.r_[hi[:n], -lo[n:]]
+    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method="highs-ds", options={"time_limit": float(time_limit_s)})
+    return (r.status == 0 and r.fun > upper + 1e-6) or r.status == 2
+
+
 def select_window(
     cov: sp.csr_matrix,
     group: np.ndarray,
@@ -236,6 +248,7 @@ def select_window(
     node_limit: int = 200,
     time_limit_s: float = 30.0,
     min_reliable: int | None = None,
+    lp_first: bool = False,
 ) -> np.ndarray | None:
     """Fewest rows of ``cov`` that cover, in every sample group g, at least ``needs[g]`` of its weight.
 
@@ -247,7 +260,9 @@ def select_window(
     safety net. ``min_reliable``: HiGHS's ``mip_pscost_minreliable`` (strong-branching trials before a
     variable's pseudocost is trusted; HiGHS's default 8 when None); 0 branches on pseudocosts alone,
     which on the whole-plan solves here proves the same optima with ~3x less time (a 6 mm disc: 22
-    -> 6 s, 56k of its 67k LP iterations were strong branching).
+    -> 6 s, 56k of its 67k LP iterations were strong branching). ``lp_first``: solve the LP relaxation
+    first and return None at once when it needs more than ``upper`` rows (:func:`lp_only_above`; for
+    the search's many small windows, most of which cannot improve: the same result, cheaper).
 
     Returns the chosen rows, or None when HiGHS found no solution within ``upper``.
     """
@@ -259,6 +274,8 @@ def select_window(
         return None
     c, A, lo, hi, m = mod
     u = A.shape[1] - m
+    if lp_first and lp_only_above(c, A, lo, hi, upper, time_limit_s):
+        return None  # no selection of `upper` rows exists (what HiGHS's branch and bound would prove, ~3x dearer)
     A = sp.vstack([A, sp.hstack([sp.csr_matrix(np.ones((1, m))), sp.csr_matrix((1, u))])]).tocsr()
     lo, hi = np.r_[lo, 0.0], np.r_[hi, float(upper)]
     opts = {"time_limit": float(time_limit_s), "node_limit": int(node_limit), "mip_rel_gap": 0.0, "presolve": True}
