@@ -1,6 +1,7 @@
 """`imgpipe plan`: JSON output, part.toml regions for replay, refusals and bad input."""
 
 import json
+import re
 
 import numpy as np
 from typer.testing import CliRunner
@@ -21,6 +22,12 @@ def test_json_is_written_and_deterministic(disc_stl, tmp_path):
     d = json.loads(a.read_text())
     assert d["views"] == len(d["waypoints"]) and d["coverage"] >= 0.99
     assert d["method"] == "cover" and d["seed"] == 2
+    # The verified figure is printed with its standard error on the fresh samples it counted.
+    m = re.search(r"verified\s+([\d.]+)%\s+±\s+([\d.]+)\s+on\s+(\d+)\s+fresh", r1.output)
+    assert m, r1.output
+    v, n = d["verified_coverage"], d["verified_samples"]
+    assert n >= 20_000 and int(m.group(3)) == n and float(m.group(1)) == round(100 * v, 2)
+    assert float(m.group(2)) == round(100 * (v * (1 - v) / n) ** 0.5, 2)
 
 
 def test_thesis_method_and_camera_option(disc_stl, tmp_path):

@@ -136,6 +136,7 @@ def plan_cmd(
     """
     # Late: imgpipe.plan loads trimesh and scipy (most of a plan's start-up); other commands do without.
     from imgpipe.plan import Box, CoverParams, MeshError, Plane, ReachConfig, plan_mesh
+    from imgpipe.plan.verify import verified_se
     from imgpipe.plan.figure import draw_plan
     from imgpipe.plan.regions import write_part_regions
 
@@ -202,7 +203,7 @@ def plan_cmd(
     console.print(
         f"[bold]{res.method}[/]: {res.n_views} views ({escape(res.views.selection or res.method)}), area bound {res.lower_bound:.1f} "
         f"({ratio:.2f}x){lp_txt}; coverage {100 * res.coverage:.2f}% of {int(res.inspectable.sum())} samples, "
-        f"verified {100 * res.verified:.2f}% on {res.verified_samples} fresh samples; "
+        f"verified {100 * res.verified:.2f}% ± {100 * verified_se(res.verified, res.verified_samples):.2f} on {res.verified_samples} fresh samples; "
         f"plan {res.timings.get('sample_s', 0) + res.timings.get('plan_s', 0):.2f} s"
     )
     unseen = res.unseen_faces

@@ -9,6 +9,7 @@ estimates the covered area fraction without bias.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -18,7 +19,7 @@ from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.sample import Samples, surface_draws
 
-__all__ = ["uniform_samples", "fresh_coverage", "fresh_count", "Fresh", "VERIFY_DENSITY", "VERIFY_MIN_SAMPLES"]
+__all__ = ["uniform_samples", "fresh_coverage", "fresh_count", "verified_se", "Fresh", "VERIFY_DENSITY", "VERIFY_MIN_SAMPLES"]
 
 #: The independent check uses this many times as many samples as the planning samples.
 VERIFY_DENSITY = 4
@@ -29,6 +30,11 @@ VERIFY_MIN_SAMPLES = 20_000
 
 #: Offset of the check's seed from the plan's: the two sample sets never share a stream.
 SEED_OFFSET = 7919
+
+
+def verified_se(fraction: float, n: int) -> float:
+    """Standard error of a covered fraction measured on ``n`` independent uniform samples (0 when n = 0)."""
+    return math.sqrt(max(fraction * (1 - fraction), 0.0) / n) if n > 0 else 0.0
 
 
 def fresh_count(n_plan: int) -> int:
