@@ -132,8 +132,9 @@ def test_neighbourhood_search_drops_views_and_keeps_the_verified_coverage():
     from imgpipe.plan import CoverParams, plan_mesh, shapes
 
     disc = shapes.by_name("disc6", 0.6)
-    # Without the whole-plan exact solve first, which takes the views the search would find.
-    p = CoverParams(exact_sets=False)
+    # Without the whole-plan exact solve first, which takes the views the search would find (and
+    # without the CVT lattices in the pool, with which the first exact solve already finds them).
+    p = CoverParams(exact_sets=False, flat_cvt_pool=0)
     on = plan_mesh(disc, order=False, params=p)
     again = plan_mesh(disc, order=False, params=p)
     # 23 views before the search on this disc, 20 after (the plan says how many it dropped).
@@ -148,14 +149,16 @@ def test_exact_solve_over_all_sample_sets_saves_views_and_holds_every_set():
     from imgpipe.plan import CoverParams, plan_mesh, shapes
 
     disc = shapes.by_name("disc6", 0.6)
-    off = plan_mesh(disc, order=False, params=CoverParams(exact_sets=False, lns_windows=0))
-    on = plan_mesh(disc, order=False, params=CoverParams(lns_windows=0))
+    # On the pool without the CVT lattices of flat parts: with them the single-set ILP reaches the
+    # same 20 views here, so the comparison would not show what the all-sets solve adds.
+    off = plan_mesh(disc, order=False, params=CoverParams(exact_sets=False, lns_windows=0, flat_cvt_pool=0))
+    on = plan_mesh(disc, order=False, params=CoverParams(lns_windows=0, flat_cvt_pool=0))
     assert "at once" in on.views.selection and on.n_views < off.n_views
     # What it was held to: the target on the planning samples, and on fresh samples (another seed).
     assert on.coverage >= 0.995 and on.verified >= 0.995
     # The LP of those constraints bounds the plan; it is tighter than the pooled lp_bound here.
     assert on.views.lp_bound <= on.views.lp_bound_checked <= on.n_views
-    assert on.to_json() == plan_mesh(disc, order=False, params=CoverParams(lns_windows=0)).to_json()
+    assert on.to_json() == plan_mesh(disc, order=False, params=CoverParams(lns_windows=0, flat_cvt_pool=0)).to_json()
 
 
 def test_vane_plan_is_within_1_10_lp_bound_and_verified_on_independent_samples():
@@ -270,6 +273,23 @@ def test_coarse_samples_within_the_exact_limits_cover_their_true_area():
         assert res.views.selection.count("neighbourhood search") == 1
         true = _true_coverage(sphere, res)
         assert true >= 0.995 and res.verified >= 0.995
+
+
+def test_cvt_lattices_in_the_pool_of_flat_parts_save_a_view():
+    """The L-bracket (96 % flat) with its soft- and hard-edged CVT lattices in the candidate pool
+    (CoverParams.flat_cvt_pool) plans 68 views, one fewer than without them, within 1.10 x its
+    lp_bound and covering >= 99.5 % of its true area."""
+    import dataclasses
+
+    from imgpipe.plan import CoverParams, plan_mesh, shapes
+
+    part = shapes.by_name("lbracket", 1.0)
+    res = plan_mesh(part, seed=0, order=False)
+    without = plan_mesh(part, seed=0, order=False, params=dataclasses.replace(CoverParams(), flat_cvt_pool=0))
+    assert res.n_views == 68 and without.n_views == 69
+    assert res.views.n_candidates > without.views.n_candidates
+    assert res.n_views <= 1.10 * res.views.lp_bound and res.views.lp_bound < without.views.lp_bound
+    assert res.verified >= 0.995 and _true_coverage(part, res) >= 0.995
 
 
 def test_sparse_planning_samples_still_verify_on_fresh_samples():

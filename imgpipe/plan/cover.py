@@ -77,6 +77,12 @@ class CoverParams:
     #: 0.3-2.3 %), while each lattice costs a third of such a plan. (Within the limits the exact solve
     #: gains from every lattice's views: small spheres at ~9 samples per footprint got -3 to +3 views.)
     coarse_lattices: int | None = 1
+    #: On mostly flat parts (>= 90 % of the samples in flat patches) within the exact solve's limits,
+    #: the soft- and hard-edged CVT lattices of this many ``lattice_factors`` join the candidate pool
+    #: as they are (0: none, as before). Measured, plan seeds 0-2: L-bracket 69/67/68 -> 68/67/67
+    #: views, 6 mm disc 42/41/41 -> 41/40/41, 2 mm disc 41/40/41 -> 40/40/40, at most 1.09 x their
+    #: (lower) lp_bound and >= 99.58 % of the true area; planning 1.5-2x slower (2 mm disc 4 -> 8.5 s).
+    flat_cvt_pool: int = 1
     lloyd_iters: int = 16
     #: A view budget: maximise coverage with at most this many views instead.
     max_views: int | None = None
@@ -1352,6 +1358,14 @@ def plan_cover(
             # Still improving with a denser lattice (boxy parts): try one step further.
             if improved and not factors and tried < 4:
                 factors.append(f + params.lattice_factors[-1] - params.lattice_factors[-2] if len(params.lattice_factors) > 1 else f + 0.06)
+    if params.flat_cvt_pool and lb >= 4 and flat[target].mean() >= 0.9 and int(coverable.sum()) <= params.ilp_max_samples:
+        # Mostly flat parts within the exact solve's limits: CVT lattices as they are join the pool
+        # (not starts): views across faces and edges that the flat-patch lattices do not have.
+        for f in params.lattice_factors[: params.flat_cvt_pool]:
+            k = int(math.ceil(f * lb))
+            for soft in (True, False) if SOFT_MIN_PTS * k <= int(target.sum()) else (False,):
+                lp_, ld_, ls_ = lattice_at(k, soft=soft)
+                add_pool(lp_, ld_, ls_, covm(lp_, ld_))
     if best is None:  # tiny part: plain greedy
         rows = greedy_cover(cov, coverable, need=need)
         best = np.asarray(_prune(cov, rows, coverable, need), dtype=np.int64)
