@@ -1320,6 +1320,12 @@ def plan_cover(
         return allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree,
                                       soft=soft))
 
+    n_target = int(target.sum())
+
+    def soft_ok(k):
+        """Enough samples for a k-cell lattice's soft rounds (lattice_views)."""
+        return SOFT_MIN_PTS * k <= n_target
+
     flat = np.zeros(len(samples), bool)
     if lb >= 4:
         # Flat patches: staggered lattices square-on; the rest: a CVT lattice (below).
@@ -1336,7 +1342,7 @@ def plan_cover(
     # Mostly flat parts (boxes, plates, brackets) keep the flat-lattice plan; else CVT lattices compete.
     factors = list(params.lattice_factors) if lb >= 4 and flat[target].mean() < 0.9 else []
     k0 = math.ceil(factors[0] * lb) if factors else 0
-    if (params.coarse_lattices is not None and int(target.sum()) < SOFT_MIN_PTS * k0
+    if (params.coarse_lattices is not None and not soft_ok(k0)
             and (k0 > params.ilp_max_views or int(coverable.sum()) > params.ilp_max_samples)):
         factors = factors[-params.coarse_lattices :]
     tried = 0
@@ -1346,7 +1352,7 @@ def plan_cover(
         k = int(math.ceil(f * lb))
         cand = complete(*lattice_at(k), cells=k)
         tried_rows.append(cand)
-        if SOFT_MIN_PTS * k <= int(target.sum()) <= params.ilp_max_samples:
+        if soft_ok(k) and n_target <= params.ilp_max_samples:
             # Small parts whose lattice had soft rounds: the hard-edged lattice too, as a start and in
             # the exact solve's pool (cheap here; each lattice's views are different views to choose from).
             hard = complete(*lattice_at(k, soft=False))
@@ -1363,7 +1369,7 @@ def plan_cover(
         # (not starts): views across faces and edges that the flat-patch lattices do not have.
         for f in params.lattice_factors[: params.flat_cvt_pool]:
             k = int(math.ceil(f * lb))
-            for soft in (True, False) if SOFT_MIN_PTS * k <= int(target.sum()) else (False,):
+            for soft in (True, False) if soft_ok(k) else (False,):
                 lp_, ld_, ls_ = lattice_at(k, soft=soft)
                 add_pool(lp_, ld_, ls_, covm(lp_, ld_))
     if best is None:  # tiny part: plain greedy

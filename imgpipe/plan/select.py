@@ -84,6 +84,14 @@ def _model(cov: sp.csr_matrix, w: np.ndarray, need: float):
     return c, A, lo, hi
 
 
+def _linprog(c: np.ndarray, A: sp.csr_matrix, lo: np.ndarray, hi: np.ndarray, n_le: int, *, method: str, time_limit_s: float):
+    """``linprog`` on a model whose rows ``0..n_le-1`` are ``A x <= hi`` and the rest ``A x >= lo``
+    (:func:`_model`, :func:`_group_model`; the >= rows flipped), ``x`` in [0, 1]."""
+    A_ub = sp.vstack([A[:n_le], -A[n_le:]]).tocsr()
+    b_ub = np.r_[hi[:n_le], -lo[n_le:]]
+    return linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method=method, options={"time_limit": float(time_limit_s)})
+
+
 def lp_bound(cov: sp.csr_matrix, weights: np.ndarray, need: float, *, time_limit_s: float = 60.0,
              fractional: bool = False):
     """The LP relaxation's optimum: no selection from these candidates can use fewer views (to 1e-6).
@@ -101,13 +109,9 @@ def _lp(g: sp.csr_matrix, w: np.ndarray, need: float, time_limit_s: float = 60.0
     if need <= 0:
         return 0.0, 0
     c, A, lo, hi = _model(g, w, need)
-    # linprog wants A_ub x <= b_ub: flip the >= row.
     u = len(w)
-    A_ub = sp.vstack([A[:u], -A[u:]]).tocsr()
-    b_ub = np.r_[hi[:u], -lo[u]]
     # Interior point is several times faster on large, highly fractional models; dual simplex on small ones.
-    meth = "highs-ipm" if u > 2000 else "highs-ds"
-    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method=meth, options={"time_limit": float(time_limit_s)})
+    r = _linprog(c, A, lo, hi, u, method="highs-ipm" if u > 2000 else "highs-ds", time_limit_s=time_limit_s)
     if r.status != 0:
         return float("nan"), -1
     x = r.x[: g.shape[0]]
@@ -219,10 +223,8 @@ def lp_groups(cov: sp.csr_matrix, group: np.ndarray, weights: np.ndarray, needs:
         return float("nan"), None
     c, A, lo, hi, m = mod
     u = A.shape[0] - len(needs)
-    A_ub = sp.vstack([A[:u], -A[u:]]).tocsr()
-    b_ub = np.r_[hi[:u], -lo[u:]]
     meth = ("highs-ipm" if u > 2000 else "highs-ds") if simplex is None else ("highs-ds" if simplex else "highs-ipm")
-    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method=meth, options={"time_limit": float(time_limit_s)})
+    r = _linprog(c, A, lo, hi, u, method=meth, time_limit_s=time_limit_s)
     return (float(r.fun), r.x[:m]) if r.status == 0 else (float("nan"), None)
 
 
@@ -231,10 +233,8 @@ def lp_only_above(c: np.ndarray, A: sp.csr_matrix, lo: np.ndarray, hi: np.ndarra
     ``upper`` rows: then no integer selection within ``upper`` exists. A window of the neighbourhood
     search on a smooth part (a 4e5 mm^2 sphere: LP 6.95 rows for a window of 7) is refused so by
     dual simplex in a third of the time HiGHS's MIP takes to prove it (presolve, root, cuts)."""
-    n = A.shape[0] - int(np.isfinite(lo).sum())  # rows 0..n-1: <= hi; the rest: >= lo
-    A_ub = sp.vstack([A[:n], -A[n:]]).tocsr()
-    b_ub = np.r_[hi[:n], -lo[n:]]
-    r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(0, 1), method="highs-ds", options={"time_limit": float(time_limit_s)})
+    n_le = A.shape[0] - int(np.isfinite(lo).sum())  # the group rows (>= lo) come last
+    r = _linprog(c, A, lo, hi, n_le, method="highs-ds", time_limit_s=time_limit_s)
     return (r.status == 0 and r.fun > upper + 1e-6) or r.status == 2
 
 
