@@ -108,3 +108,96 @@ def test_exact_covering_radius_decides_coverage_on_a_sphere(small_sphere):
     # So coverage is decided by the geodesic distance to the nearest aim point, and the exact
     # corner distances decide whether a lattice covers the sphere (this one has holes).
     assert not hit.all() and exact > cap + 1.0
+
+
+def _delaunay_degrees(aim: np.ndarray) -> np.ndarray:
+    """Neighbour counts of the aim points' spherical Delaunay triangulation (their convex hull)."""
+    from scipy.spatial import ConvexHull
+
+    u = aim / np.linalg.norm(aim, axis=1, keepdims=True)
+    return np.bincount(np.unique(np.sort(ConvexHull(u).simplices[:, [0, 1, 1, 2, 0, 2]].reshape(-1, 2), axis=1), axis=0).ravel(),
+                       minlength=len(u))
+
+
+@pytest.fixture(scope="module")
+def big_sphere():
+    """The 3e6 mm^2 evidence sphere at 100 mm^2 per sample (~29k samples) and its features."""
+    mesh = shapes.sphere()
+    s = poisson_disk(mesh, 100.0, seed=0)
+    return mesh, s, np.hstack([s.points, CAM.usable_radius_mm * s.normals])
+
+
+def test_chain_reaches_every_size_and_the_icosahedral_sizes_exactly():
+    from imgpipe.plan.covering import _REFINE, _chain
+
+    costs = []
+    for k in range(100, 701):
+        cost, steps = _chain(k, 12)
+        sizes = [n for _, n in reversed(steps)] + [k]
+        # Replay: every step refines its coarse lattice, and the cost counts what is added or dropped.
+        added = abs(sizes[0] - 12) + sum(abs(_REFINE[how][0] * n - _REFINE[how][1] - m)
+                                         for (how, n), m in zip(reversed(steps), sizes[1:]))
+        assert added == cost and sizes == sorted(sizes) and sizes[0] <= 14
+        costs.append(cost)
+    assert max(costs) <= 6 and np.mean(costs) < 3
+    # Icosahedral lattices (10 T + 2 cells, T = h^2 + hk + k^2): 32 (T 3), 42, 122, 162, 482, 642.
+    for k in (32, 42, 92, 122, 162, 272, 362, 482, 642):
+        assert _chain(k, 12)[0] == 0
+
+
+def test_cell_edges_are_the_spherical_delaunay_edges(big_sphere):
+    from scipy.spatial import ConvexHull
+
+    from imgpipe.plan.covering import _cell_edges, _lloyd
+
+    _, s, X = big_sphere
+    rng = np.random.default_rng(3)
+    for k in (40, 122):
+        cen = _lloyd(X, X[rng.choice(len(X), k, replace=False)].copy(), 30)
+        u = cen[:, :3] / np.linalg.norm(cen[:, :3], axis=1, keepdims=True)
+        tri = ConvexHull(u).simplices
+        truth = {tuple(sorted(e)) for t in tri for e in ((t[0], t[1]), (t[1], t[2]), (t[0], t[2]))}
+        got = {tuple(e) for e in _cell_edges(X, cen).tolist()}
+        assert len(got) == len(truth) == 3 * k - 6
+        # Where they differ, the quad is near-cocircular: both diagonals nearly meet Delaunay's
+        # criterion (the angles facing an edge sum to at most 180 deg).
+        nb = {i: set() for i in range(k)}
+        for a, b in got:
+            nb[a].add(b)
+            nb[b].add(a)
+        for a, b in got - truth:
+            r, t = sorted(nb[a] & nb[b])
+            ang = lambda o: math.degrees(math.acos(np.dot(u[a] - u[o], u[b] - u[o]) / np.linalg.norm(u[a] - u[o]) / np.linalg.norm(u[b] - u[o])))  # noqa: E731
+            assert ang(r) + ang(t) < 180 + 12
+        assert len(got ^ truth) <= 0.05 * len(truth)
+
+
+def test_refined_start_gives_a_sphere_lattice_its_twelve_pentagons_only(big_sphere):
+    """Euler: a triangulated sphere has sum(6 - degree) = 12, so 12 pentagons and no other defect is
+    the ideal; Lloyd from a dart-throwing spread keeps a hundred or more defects, and its holes."""
+    from imgpipe.plan.covering import _lloyd, refined_start
+
+    mesh, s, X = big_sphere
+    r = math.sqrt(mesh.area / (4 * math.pi))
+    for k, seed in ((122, 0), (482, 0), (482, 1)):
+        c = refined_start(X, k, np.random.default_rng(seed))
+        assert c.shape == (k, 6)
+        c = _lloyd(X, c, 16)
+        deg = _delaunay_degrees(c[:, :3])
+        assert (deg == 5).sum() >= 12 and np.abs(6 - deg).sum() <= 12 + 8, np.bincount(deg)
+    # Through lattice_views (Lloyd, pushes), against the dart-throwing start, at 482 cells.
+    k = 482
+    assert len(s) >= cover.SOFT_MIN_PTS * k and k >= cover.REFINE_MIN_CELLS
+    p, d, _ = cover.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool))
+    mp = pytest.MonkeyPatch()
+    mp.setattr(cover, "REFINE_MIN_CELLS", 10**9)
+    p0, d0, _ = cover.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool))
+    mp.undo()
+    deg, deg0 = _delaunay_degrees(p), _delaunay_degrees(p0)
+    assert np.abs(6 - deg).sum() < 0.5 * np.abs(6 - deg0).sum()
+    # Covered area, on fresh samples: the defects' holes are gone (measured: 99.70 vs 98.99 %).
+    fresh = uniform_samples(mesh, 100_000, seed=11)
+    cov = lambda p, d: (np.asarray(coverage_matrix(fresh, p, d, CAM, Scene(mesh)).sum(axis=0)).ravel() > 0).mean()  # noqa: E731
+    assert cov(p, d) >= 0.996 > 0.993 > cov(p0, d0)
+    # And the exact largest hole (the farthest Voronoi corner) is smaller.
+    assert _corner_distances(p + CAM.focus_mm * d, r).max() < _corner_distances(p0 + CAM.focus_mm * d0, r).max()

@@ -233,13 +233,13 @@ def test_nearest_centre_tracking_is_exact():
     """The bounded search returns the KD-tree's nearest centre at every call while the centres move."""
     from scipy.spatial import cKDTree
 
-    from imgpipe.plan.cover import _NearestCentre
+    from imgpipe.plan.covering import NearestCentre
 
     rng = np.random.default_rng(5)
     X = rng.uniform(0, 1000, (6000, 6))
     for k in (1, 5, 300):
         cen = X[rng.choice(len(X), k, replace=False)].copy()
-        near = _NearestCentre(X)
+        near = NearestCentre(X)
         for step in (0.0, 40.0, 40.0, 5.0, 1.0, 80.0, 0.0, 2.0):
             cen += rng.normal(scale=step, size=cen.shape) * (rng.random((k, 1)) < 0.5)
             dist, lab = near(cen)

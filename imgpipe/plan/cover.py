@@ -38,7 +38,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
-from imgpipe.plan.covering import lloyd_soft
+from imgpipe.plan.covering import NearestCentre, lloyd_soft, refined_start, workers_for
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pose_matrix
 from imgpipe.robot.kinematics import as_matrix, ik
@@ -117,7 +117,7 @@ class CoverParams:
     check_z: float = 2.0
     #: ... and lattices of sizes between the largest failing and the smallest passing one are tried,
     #: this many, each at the size the two bracketing check coverages interpolate to.
-    lattice_probes: int = 1
+    lattice_probes: int = 3
     #: Every lattice is also completed to these targets (on the planning samples); the dense check
     #: then picks the smallest plan that passes.
     extra_targets: tuple[float, ...] = ()
@@ -173,15 +173,13 @@ PUSH_R, PUSH_IT, PUSH_A = 0.92, 10, 0.5
 #: sample spacing), over-relaxation; only with at least SOFT_MIN_PTS samples per cell (fewer do not
 #: resolve a cell's edge, and the soft rounds then only cost time).
 SOFT_IT, SOFT_W, SOFT_RELAX, SOFT_MIN_PTS = 30, 2.0, 1.8, 30
+#: Lattices of at least this many cells (with soft rounds) start from :func:`covering.refined_start`
+#: instead of a dart-throwing spread.
+REFINE_MIN_CELLS = 100
 #: Edge offsets (x R) tried for flat-patch lattices.
 EDGE_OFFSETS = np.arange(0.3, 0.71, 0.05)
 #: Lloyd uses at most this many samples per cell (subsampling further hurt view counts).
 LLOYD_PTS = 1000
-
-
-def _workers(n: int) -> int:
-    # Threads only pay off for large queries.
-    return 2 if n > 20000 else 1
 
 
 class _Admit:
@@ -362,81 +360,6 @@ def greedy_cover(cov: sp.csr_matrix, target: np.ndarray, need: int | None = None
     return [int(live[j]) for j in chosen if j not in drop]
 
 
-class _NearestCentre:
-    """Exact nearest centre (distance, index) for each row of ``X``, for centres that move between calls.
-
-    A KD-tree query per Lloyd or push round cost as much as the rest of the
-    lattice, yet most points keep their centre. ``lo`` is a lower bound on a
-    point's distance to every centre but its own, lowered by the largest
-    centre move each call (Hamerly's k-means bound): a point still nearer its
-    own centre than ``lo`` keeps it. The others compare the ``K`` centres that
-    were nearest their old centre ``a`` when the neighbour lists were made:
-    every other centre ``j`` was at least ``D_a`` (the (K+1)-th distance)
-    from it, so now ``|x - c_j| >= D_a - 2 * shift - |x - c_a|`` (``shift``:
-    the largest move since). Points whose best candidate is not nearer than
-    that are queried in a tree; when over 1 % of the points needed it, the
-    lists are renewed for the next call. Distances are in the units of ``X``.
-    """
-
-    K = 8
-
-    def __init__(self, X: np.ndarray):
-        self.X = X
-        self.cols = [np.ascontiguousarray(X[:, j]) for j in range(X.shape[1])]
-        self.lab: np.ndarray | None = None
-        self.ref: np.ndarray | None = None  # centres when the neighbour lists were made
-
-    def _lists(self, cen: np.ndarray) -> None:
-        dc, nc = cKDTree(cen).query(cen, k=self.K + 1)
-        self.ref, self.nc, self.dk = cen.copy(), nc[:, : self.K], dc[:, self.K]
-
-    def __call__(self, cen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        X = self.X
-        if self.lab is None:
-            ask = np.arange(len(X))
-            dist, lab, lo = np.empty(len(X)), np.empty(len(X), np.int64), np.empty(len(X))
-        else:
-            lab, lo = self.lab.copy(), self.lo.copy()
-            move = cen - self.cen
-            lo -= math.sqrt(np.einsum("ij,ij->i", move, move).max())
-            diff = X - cen[lab]
-            dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-            ask = np.flatnonzero(~(dist < lo))
-            if len(ask) and len(cen) > self.K + 1:
-                if self.ref is None:
-                    self._lists(cen)
-                move = cen - self.ref
-                shift = math.sqrt(np.einsum("ij,ij->i", move, move).max())
-                a = lab[ask]
-                # (K, points) layout: the reductions over candidates run along contiguous rows.
-                cand = np.ascontiguousarray(self.nc[a].T)
-                ct = np.ascontiguousarray(cen.T)
-                d2 = np.zeros(cand.shape)
-                for j, col in enumerate(self.cols):  # coordinate by coordinate: no (K, n, dims) temporary
-                    g = ct[j][cand]
-                    g -= col[ask]
-                    g *= g
-                    d2 += g
-                r = np.arange(len(ask))
-                best = d2.argmin(axis=0)
-                b1 = d2[best, r]
-                d2[best, r] = np.inf
-                b1, b2 = np.sqrt(b1), np.sqrt(d2.min(axis=0))
-                bound = self.dk[a] - 2 * shift - dist[ask]
-                ok = b1 < bound
-                done = ask[ok]
-                dist[done], lab[done], lo[done] = b1[ok], cand[best[ok], r[ok]], np.minimum(b2[ok], bound[ok])
-                ask = ask[~ok]
-                if len(ask) > 0.01 * len(X):
-                    self.ref = None  # the lists went stale: renew them next call
-        if len(ask):
-            # k=2 with a single centre gives an infinite second distance: a valid bound.
-            d, j = cKDTree(cen).query(X[ask], k=2, workers=_workers(len(ask)))
-            dist[ask], lab[ask], lo[ask] = d[:, 0], j[:, 0], d[:, 1]
-        self.lab, self.lo, self.cen = lab, lo, cen.copy()
-        return dist, lab
-
-
 def _farthest_per_cell(dist: np.ndarray, lab: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Occupied cells (ascending) and, per cell, its farthest point (ties: the last index)."""
     top = np.full(k, -np.inf)
@@ -475,9 +398,12 @@ def lattice_views(
     if len(init) < k:
         init = np.concatenate([init, np.setdiff1d(order, init, assume_unique=False)[: k - len(init)]])
     cen = X[np.sort(init[:k])].copy()
+    refined = soft and len(idx) >= SOFT_MIN_PTS * k and k >= REFINE_MIN_CELLS
+    if refined:
+        cen = refined_start(X, k, rng)
     # Lloyd on a random subset (LLOYD_PTS per cell are plenty for the centroids).
     sub = X if len(X) <= LLOYD_PTS * k else X[np.sort(rng.choice(len(X), LLOYD_PTS * k, replace=False))]
-    near_sub = _NearestCentre(sub)
+    near_sub = NearestCentre(sub)
     # With few samples per cell Lloyd settles within a few rounds.
     for _ in range(iters if len(sub) >= 30 * k else max(4, iters // 3)):
         _, lab = near_sub(cen)
@@ -487,11 +413,11 @@ def lattice_views(
         cen[live] = new[live] / cnt[live, None]
     # Soft cell edges: hard-edged centroids of a few dozen samples jitter, and an irregular CVT leaves
     # holes (the 3e6 mm^2 sphere's 516-cell lattice: 99.14 -> 99.70 % of fresh samples covered).
-    if soft and len(sub) >= SOFT_MIN_PTS * k:
+    if soft and not refined and len(sub) >= SOFT_MIN_PTS * k:
         cen = lloyd_soft(sub, cen, iters=SOFT_IT, width=SOFT_W * samples.spacing_mm, relax=SOFT_RELAX)
     # Minimax pushes: a cell whose farthest sample lies beyond the target radius moves its
     # centre toward that sample, which evens out cell radii (covering needs max, not mean).
-    near = near_sub if sub is X else _NearestCentre(X)
+    near = near_sub if sub is X else NearestCentre(X)
     rt = PUSH_R * R
     for _ in range(PUSH_IT):
         dist, lab = near(cen)
@@ -995,12 +921,29 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
 
 
 AS_IS = "lattice as it is"
+#: A probe below every passing lattice size goes at most this fraction lower (see _below).
+LATTICE_STEP_DOWN = 0.05
 
 
 def _stat_goal(t: float, z: float, n_a: int, n_b: int) -> float:
     """``t`` plus ``z`` standard errors of the difference between two independent coverage estimates
     of the same views, on ``n_a`` and ``n_b`` uniform samples (coverage near ``t``)."""
     return t + z * math.sqrt(t * (1 - t) * (1 / n_a + 1 / n_b))
+
+
+def _below(sizes: list[int], misses: list[int], allowed: int) -> int | None:
+    """A lattice size below the smallest of ``sizes`` (ascending, all passing) expected to miss about
+    ``allowed`` check samples: log-linear in the size (a lattice's holes shrink about geometrically as
+    cells are added) through the smallest size and the largest that misses fewer (the widest base:
+    one lattice's misses scatter by ~10 % about the trend), at most ``LATTICE_STEP_DOWN`` of the
+    smallest size lower; None when the sizes say nothing (no larger size that misses fewer)."""
+    k1, m1 = sizes[0], misses[0]
+    fewer = [(k, m) for k, m in zip(sizes[1:], misses[1:]) if 0 < m < m1]
+    if not fewer or not m1 < allowed:
+        return None
+    k2, m2 = fewer[-1]
+    k = k1 - (math.log(allowed) - math.log(m1)) / (math.log(m1) - math.log(m2)) * (k2 - k1)
+    return int(min(k1 - 1, max(math.ceil(k), math.ceil((1 - LATTICE_STEP_DOWN) * k1))))
 
 
 def _as_is(raws, probe, check_hits, plan_hits, n_chk: int, n_fresh: int, need_n: int, params: CoverParams):
@@ -1028,12 +971,19 @@ def _as_is(raws, probe, check_hits, plan_hits, n_chk: int, n_fresh: int, need_n:
 
     for _ in range(params.lattice_probes if probe is not None else 0):
         ok = passing()
-        below = [k for k in sorted(tried) if ok and k < ok[0]]
-        if not below or ok[0] - below[-1] <= 1:
+        if not ok:
             break
-        lo, hi = below[-1], ok[0]
-        c_lo, c_hi = tried[lo][0], tried[hi][0]
-        k = min(max(lo + int(math.ceil((goal - c_lo) / max(c_hi - c_lo, 1) * (hi - lo))), lo + 1), hi - 1)
+        below = [k for k in sorted(tried) if k < ok[0]]
+        if below:
+            if ok[0] - below[-1] <= 1:
+                break
+            lo, hi = below[-1], ok[0]
+            c_lo, c_hi = tried[lo][0], tried[hi][0]
+            k = min(max(lo + int(math.ceil((goal - c_lo) / max(c_hi - c_lo, 1) * (hi - lo))), lo + 1), hi - 1)
+        else:
+            k = _below(sorted(tried), [n_chk - tried[k][0] for k in sorted(tried)], n_chk - goal)
+            if k is None:
+                break
         r = probe(k)
         tried[k] = (check_hits(r), plan_hits(r) >= need_n, r)
     ok = passing()
