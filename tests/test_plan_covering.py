@@ -188,11 +188,8 @@ def test_refined_start_gives_a_sphere_lattice_its_twelve_pentagons_only(big_sphe
     # Through lattice_views (Lloyd, pushes), against the dart-throwing start, at 482 cells.
     k = 482
     assert len(s) >= cover.SOFT_MIN_PTS * k and k >= cover.REFINE_MIN_CELLS
-    p, d, _ = cover.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool))
-    mp = pytest.MonkeyPatch()
-    mp.setattr(cover, "REFINE_MIN_CELLS", 10**9)
+    p, d, _ = cover.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool), closed=True)
     p0, d0, _ = cover.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool))
-    mp.undo()
     deg, deg0 = _delaunay_degrees(p), _delaunay_degrees(p0)
     assert np.abs(6 - deg).sum() < 0.5 * np.abs(6 - deg0).sum()
     # Covered area, on fresh samples: the defects' holes are gone (measured: 99.70 vs 98.99 %).

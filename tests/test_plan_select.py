@@ -369,6 +369,37 @@ def test_a_lattice_as_it_is_passes_at_the_statistical_goal_and_probes_interpolat
     assert _as_is([(500, np.arange(500))], probe, hits, lambda r: 1000, n_chk, n_fresh, need_n, CoverParams()) == []
 
 
+def test_when_every_lattice_passes_the_probes_go_below_by_the_log_linear_trend():
+    """_as_is where both lattice sizes pass: misses fall geometrically with the size (known), so the
+    probe below is where that trend meets the goal, then the bracket is interpolated as before."""
+    from imgpipe.plan.cover import LATTICE_STEP_DOWN, CoverParams, _as_is, _below
+
+    n_chk, n_fresh, need_n = 100_000, 80_000, 900
+    goal = math.ceil((0.995 + 2 * math.sqrt(0.995 * 0.005 * (1 / n_chk + 1 / n_fresh))) * n_chk)
+    allowed = n_chk - goal  # 433 misses at most
+    # Misses 300 at 500 cells, halving every 24 cells: 433 = 300 * 2^((500 - k) / 24) -> k = 487.3.
+    miss = lambda k: int(round(300 * 2 ** ((500 - k) / 24)))  # noqa: E731
+    assert _below([500, 524], [miss(500), miss(524)], allowed) == 488
+    # Held to LATTICE_STEP_DOWN below the smallest size; nothing when misses do not fall, or when
+    # the trend puts the size within one of the smallest.
+    assert _below([500, 524], [miss(500), miss(524)], 10**6) == math.ceil((1 - LATTICE_STEP_DOWN) * 500)
+    assert _below([500, 524], [300, 300], allowed) is None
+    assert _below([500], [300], allowed) is None
+    assert _below([500, 524], [430, 200], allowed) is None
+    probed = []
+
+    def probe(k):
+        probed.append(k)
+        return np.arange(k)
+
+    raws = [(500, np.arange(500)), (524, np.arange(524))]
+    hits = lambda r: n_chk - miss(len(r))  # noqa: E731
+    (rows, how), = _as_is(raws, probe, hits, lambda r: 1000, n_chk, n_fresh, need_n, CoverParams(lattice_probes=3))
+    # 488 passes (411 misses); the trend through 488 and 524 meets 433 misses at 487.x: one view, no probe.
+    assert probed == [488] and len(rows) == 488 and "sizes tried: 488, 500, 524" in how
+    assert miss(488) <= allowed < miss(487)
+
+
 def test_large_sphere_lattice_as_it_is_meets_the_issue_target_and_verifies():
     """Issue 15's target on the 3e6 mm^2 evidence sphere: <= 1.29 x the area bound, verified >= 99.5 %
     (before: 528 views, 1.32 x: the lattice had been pruned to the planning samples' target and
@@ -379,7 +410,9 @@ def test_large_sphere_lattice_as_it_is_meets_the_issue_target_and_verifies():
     sphere = shapes.by_name("sphere", 1.0)
     res = plan_mesh(sphere, seed=0, order=False)
     assert "lattice as it is" in res.views.selection
-    assert res.n_views <= 1.29 * res.lower_bound
+    # <= 1.29 x the area bound; the lattice from a refined start (covering.refined_start) gets to
+    # 1.19 x (475 views; 1.08 x the lp_bound of 441.2 that the evidence table solves).
+    assert res.n_views <= 1.21 * res.lower_bound
     assert res.coverage >= 0.995 and res.verified >= 0.995
     u = uniform_samples(sphere, 8 * len(res.samples), seed=4_000_003)
     c = coverage_matrix(u, res.views.positions, res.views.directions, res.camera, Scene(sphere))

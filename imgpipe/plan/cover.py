@@ -373,7 +373,7 @@ def _farthest_per_cell(dist: np.ndarray, lab: np.ndarray, k: int) -> tuple[np.nd
 
 def lattice_views(
     samples: Samples, camera: CameraModel, k: int, *, seed: int, iters: int, subset: np.ndarray, tree: cKDTree | None = None,
-    soft: bool = True,
+    soft: bool = True, closed: bool = False,
 ):
     """``k`` views from a centroidal Voronoi tessellation of the samples (Lloyd).
 
@@ -383,6 +383,12 @@ def lattice_views(
     least ``SOFT_MIN_PTS`` samples per cell) soft-edged ones
     (:func:`covering.lloyd_soft`), then minimax pushes. Returns positions, directions and the
     sample nearest to each cell centre. ``tree``: a cKDTree over all sample points to reuse.
+    ``closed``: the subset is a smooth closed surface of genus 0; then a lattice of at least
+    ``REFINE_MIN_CELLS`` cells (with soft rounds) starts from :func:`covering.refined_start`, whose
+    cell counts hold there, and skips the soft rounds (they flip edges of such a lattice and covered
+    no more). Elsewhere it did worse (plans, seed 0): a 1.2e6 mm^2 dome 115 views instead of 108, a
+    twisted plate of 8.8e5 mm^2 259 instead of 239, a closed cylinder (sharp rims) 488 instead of 466;
+    a capsule 545 instead of 564, the 3e6 mm^2 sphere 475 instead of 511.
     """
     R = camera.usable_radius_mm
     rng = np.random.default_rng(seed)
@@ -398,7 +404,7 @@ def lattice_views(
     if len(init) < k:
         init = np.concatenate([init, np.setdiff1d(order, init, assume_unique=False)[: k - len(init)]])
     cen = X[np.sort(init[:k])].copy()
-    refined = soft and len(idx) >= SOFT_MIN_PTS * k and k >= REFINE_MIN_CELLS
+    refined = closed and soft and len(idx) >= SOFT_MIN_PTS * k and k >= REFINE_MIN_CELLS
     if refined:
         cen = refined_start(X, k, rng)
     # Lloyd on a random subset (LLOYD_PTS per cell are plenty for the centroids).
@@ -936,14 +942,17 @@ def _below(sizes: list[int], misses: list[int], allowed: int) -> int | None:
     ``allowed`` check samples: log-linear in the size (a lattice's holes shrink about geometrically as
     cells are added) through the smallest size and the largest that misses fewer (the widest base:
     one lattice's misses scatter by ~10 % about the trend), at most ``LATTICE_STEP_DOWN`` of the
-    smallest size lower; None when the sizes say nothing (no larger size that misses fewer)."""
+    smallest size lower; None when the sizes say nothing (no larger size that misses fewer) or
+    when the size would be at most one below the smallest (a lattice's cost for one view)."""
     k1, m1 = sizes[0], misses[0]
     fewer = [(k, m) for k, m in zip(sizes[1:], misses[1:]) if 0 < m < m1]
     if not fewer or not m1 < allowed:
         return None
     k2, m2 = fewer[-1]
-    k = k1 - (math.log(allowed) - math.log(m1)) / (math.log(m1) - math.log(m2)) * (k2 - k1)
-    return int(min(k1 - 1, max(math.ceil(k), math.ceil((1 - LATTICE_STEP_DOWN) * k1))))
+    k = math.ceil(k1 - (math.log(allowed) - math.log(m1)) / (math.log(m1) - math.log(m2)) * (k2 - k1))
+    if k >= k1 - 1:
+        return None  # a lattice for at most one view fewer
+    return int(max(k, math.ceil((1 - LATTICE_STEP_DOWN) * k1)))
 
 
 def _as_is(raws, probe, check_hits, plan_hits, n_chk: int, n_fresh: int, need_n: int, params: CoverParams):
@@ -1268,9 +1277,13 @@ def plan_cover(
     def lattice_at(k, soft=True):
         """The admitted views of a k-cell CVT lattice over the target samples."""
         return allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree,
-                                      soft=soft))
+                                      soft=soft, closed=closed))
 
     n_target = int(target.sum())
+    # The whole of a smooth closed genus-0 surface (a sphere's topology, one patch but for a stray
+    # sample or two: the feature-space cells do not cross sharp edges, so those act as boundaries): see lattice_views.
+    closed = bool(target.all() and np.bincount(lab).max() >= 0.99 * len(lab) and scene.mesh.is_watertight
+                  and scene.mesh.euler_number == 2)
 
     def soft_ok(k):
         """Enough samples for a k-cell lattice's soft rounds (lattice_views)."""
