@@ -6,8 +6,8 @@
 2. Lattice: on flat patches, the smallest staggered circle lattice seen
    square-on (:func:`planar_lattice_views`); elsewhere a centroidal Voronoi
    tessellation of the samples (features [position, R * normal]; Lloyd with
-   soft cell edges, :mod:`covering`) with minimax pushes, one view per cell (:func:`lattice_views`), for a few
-   sizes around the area bound.
+   soft cell edges, :mod:`covering`; on smooth closed parts from a start refined coarse to fine)
+   with minimax pushes, one view per cell (:func:`lattice_views`), for a few sizes around the area bound.
 3. Candidates: seeds spread evenly at ``seed_spacing`` x the footprint radius;
    each seed gets a view along its neighbourhood's mean normal. Seeds where
    the normal varies (edges, rims, concave corners) and samples no candidate

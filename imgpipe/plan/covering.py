@@ -1,4 +1,5 @@
-"""Centroidal Voronoi lattices that cover well: Lloyd rounds with soft cell edges.
+"""Centroidal Voronoi lattices that cover well: Lloyd rounds with soft cell edges, and
+starts refined coarse to fine.
 
 A lattice of views covers a surface when every point lies within the
 footprint of its nearest view, so its quality is set by the largest
@@ -18,6 +19,13 @@ denser): the cells' mean corner distance 49.4 -> 48.7 mm (one view covers a
 
 Every round is a pass of NumPy over the points (gathers and bincount), no loop
 over cells; nothing is random.
+
+An irregular CVT also has a cause that no number of rounds removes: a start
+scattered at random settles with cells of 5 and 7 neighbours all over (the
+sphere's 490-cell lattice: 134), and the holes sit at them.
+:func:`refined_start` builds a start with the fewest such defects the surface's
+topology allows (a sphere: 12 pentagons), by refining a lattice of about a
+dozen cells (:func:`_chain`).
 """
 
 from __future__ import annotations
