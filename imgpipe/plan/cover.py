@@ -387,7 +387,7 @@ def lattice_views(
     ``REFINE_MIN_CELLS`` cells (with soft rounds) starts from :func:`covering.refined_start`, whose
     cell counts hold there, and skips the soft rounds (they flip edges of such a lattice and covered
     no more). Elsewhere it did worse (plans, seed 0): a 1.2e6 mm^2 dome 115 views instead of 108, a
-    twisted plate of 8.8e5 mm^2 259 instead of 239, a closed cylinder (sharp rims) 488 instead of 466;
+    twisted plate of 9.1e5 mm^2 259 instead of 239, a closed cylinder (sharp rims) 488 instead of 466;
     a capsule 545 instead of 564, the 3e6 mm^2 sphere 475 instead of 511.
     """
     R = camera.usable_radius_mm

@@ -232,8 +232,7 @@ def _cell_edges(X: np.ndarray, cen: np.ndarray) -> np.ndarray:
     for e in key.tolist():
         nb[e // n].add(e % n)
         nb[e % n].add(e // n)
-    edges = [(e // n, e % n) for e in key.tolist()]
-    for a, b in edges:
+    for a, b in [(e // n, e % n) for e in key.tolist()]:
         common = nb[a] & nb[b]
         if len(common) >= 2:
             continue
@@ -248,8 +247,7 @@ def _cell_edges(X: np.ndarray, cen: np.ndarray) -> np.ndarray:
                 nb[p].add(q)
                 nb[q].add(p)
                 break
-    out = np.array(sorted((p, q) for p in range(n) for q in nb[p] if q > p), np.int64).reshape(-1, 2)
-    return out
+    return np.array(sorted((p, q) for p in range(n) for q in nb[p] if q > p), np.int64).reshape(-1, 2)
 
 
 #: Refinements of a triangulated closed surface of n cells: a centre at each edge's midpoint
@@ -266,7 +264,7 @@ def _chain(k: int, base: int) -> tuple[int, tuple[tuple[str, int], ...]]:
         return abs(k - base), ()
     best = None
     for how, (m, c) in _REFINE.items():
-        for n in {max(2, (k + c) // m), max(2, (k + c) // m + 1)}:
+        for n in sorted({max(2, (k + c) // m), max(2, (k + c) // m + 1)}):
             if n >= k:
                 continue
             cost, steps = _chain(n, base)
@@ -293,7 +291,7 @@ def refined_start(X: np.ndarray, k: int, rng: np.random.Generator, *, base: int 
     covering's holes sit at those defects (the 3e6 mm^2 sphere's 490-cell CVT: 73 pentagons and 61
     heptagons, 99.19 % of fresh samples covered; an icosahedral lattice of 492: 13 and 1, 99.85 %).
     Defects anneal out of a dozen cells, not out of hundreds, and not reliably out of 32 either (the
-    lowest-energy 32-cell CVT on a sphere has 13 pentagons and a heptagon). So: a CVT of about
+    lowest-energy of 20 Lloyd runs at 32 cells on a sphere had 13 pentagons and a heptagon). So: a CVT of about
     ``base`` cells (the lowest-energy of ``restarts`` random starts, ``6 * rounds`` Lloyd rounds each
     on ``base_pts_per_cell`` points per cell), then refinements (:data:`_REFINE`; the sequence of
     :func:`_chain`, which adds or drops the fewest cells on the way), each followed by ``2 * rounds``
