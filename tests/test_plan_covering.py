@@ -198,3 +198,27 @@ def test_refined_start_gives_a_sphere_lattice_its_twelve_pentagons_only(big_sphe
     assert cov(p, d) >= 0.996 > 0.993 > cov(p0, d0)
     # And the exact largest hole (the farthest Voronoi corner) is smaller.
     assert _corner_distances(p + CAM.focus_mm * d, r).max() < _corner_distances(p0 + CAM.focus_mm * d0, r).max()
+
+
+def test_only_smooth_closed_parts_get_the_refined_start(monkeypatch):
+    """The refinement's cell counts (4n - 6, 3n - 4) hold on a closed genus-0 surface without sharp
+    edges: a sphere gets it; the same sphere on a table (a dome: open) and a closed cylinder (sharp
+    rims, where the feature-space cells stop as at a boundary) do not."""
+    import trimesh
+
+    from imgpipe.plan import CoverParams, plan_mesh
+    from imgpipe.plan.coverage import Plane
+
+    calls = []
+    real = cover.refined_start
+    monkeypatch.setattr(cover, "refined_start", lambda X, k, rng: calls.append(k) or real(X, k, rng))
+    fast = CoverParams(selection="greedy", lns_windows=0)
+    sphere = shapes.sphere(area_mm2=7e5, subdivisions=4)
+    dome = shapes.sphere(area_mm2=1.4e6, subdivisions=4)
+    for mesh, kw, refined in ((sphere, {}, True), (dome, {"table": Plane((0, 0, 0), (0, 0, 1))}, False),
+                              (trimesh.creation.cylinder(radius=170, height=500, sections=64), {}, False)):
+        calls.clear()
+        res = plan_mesh(mesh, seed=0, order=False, params=fast, **kw)
+        assert res.lower_bound * 1.25 >= cover.REFINE_MIN_CELLS  # lattices big enough for it
+        assert bool(calls) == refined, (kw, calls)
+        assert res.verified >= 0.995
