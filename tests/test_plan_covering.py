@@ -222,3 +222,19 @@ def test_only_smooth_closed_parts_get_the_refined_start(monkeypatch):
         assert res.lower_bound * 1.25 >= cover.REFINE_MIN_CELLS  # lattices big enough for it
         assert bool(calls) == refined, (kw, calls)
         assert res.verified >= 0.995
+
+
+def test_refined_start_declines_a_part_whose_cells_do_not_triangulate_a_closed_surface(big_sphere):
+    """On a long thin capsule (r 120 mm, 3.2 m) a dozen cells form a chain, not a triangulation
+    (11 edges, not 3 x 12 - 6 = 30): refined_start returns None and the lattice keeps its
+    dart-throwing start (refined anyway, that part's plan took 493 views instead of 408)."""
+    import trimesh
+
+    from imgpipe.plan.covering import refined_start
+
+    cap = trimesh.creation.capsule(height=3000, radius=120, count=[48, 48])
+    s = poisson_disk(cap, 200.0, seed=0)
+    X = np.hstack([s.points, CAM.usable_radius_mm * s.normals])
+    assert refined_start(X, 160, np.random.default_rng(0)) is None
+    _, _, Xs = big_sphere
+    assert refined_start(Xs, 160, np.random.default_rng(0)).shape == (160, 6)

@@ -388,7 +388,8 @@ def lattice_views(
     cell counts hold there, and skips the soft rounds (they flip edges of such a lattice and covered
     no more). Elsewhere it did worse (plans, seed 0): a 1.2e6 mm^2 dome 115 views instead of 108, a
     twisted plate of 9.1e5 mm^2 259 instead of 239, a closed cylinder (sharp rims) 488 instead of 466;
-    a capsule 545 instead of 564, the 3e6 mm^2 sphere 475 instead of 511.
+    a capsule 545 instead of 564, the 3e6 mm^2 sphere 475 instead of 511. Where the refined start
+    declines (its cells do not triangulate a closed surface: long thin parts) the dart start stays.
     """
     R = camera.usable_radius_mm
     rng = np.random.default_rng(seed)
@@ -406,7 +407,9 @@ def lattice_views(
     cen = X[np.sort(init[:k])].copy()
     refined = closed and soft and len(idx) >= SOFT_MIN_PTS * k and k >= REFINE_MIN_CELLS
     if refined:
-        cen = refined_start(X, k, rng)
+        start = refined_start(X, k, rng)
+        refined = start is not None
+        cen = start if refined else cen
     # Lloyd on a random subset (LLOYD_PTS per cell are plenty for the centroids).
     sub = X if len(X) <= LLOYD_PTS * k else X[np.sort(rng.choice(len(X), LLOYD_PTS * k, replace=False))]
     near_sub = NearestCentre(sub)

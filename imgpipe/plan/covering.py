@@ -284,7 +284,7 @@ def _triangles(e: np.ndarray, n: int) -> np.ndarray:
 
 
 def refined_start(X: np.ndarray, k: int, rng: np.random.Generator, *, base: int = REFINE_BASE, restarts: int = 8,
-                  rounds: int = 10, pts_per_cell: int = 400, base_pts_per_cell: int = 200) -> np.ndarray:
+                  rounds: int = 10, pts_per_cell: int = 400, base_pts_per_cell: int = 200) -> np.ndarray | None:
     """``k`` starting centres (k, f) for Lloyd, with few lattice defects, by coarse-to-fine refinement.
 
     Lloyd from scattered starts settles in a local optimum full of pentagon-heptagon pairs, and a
@@ -299,6 +299,10 @@ def refined_start(X: np.ndarray, k: int, rng: np.random.Generator, *, base: int 
     triangles) are dropped; where it falls short, centres are added at the points farthest from
     every centre. The result is not relaxed (the caller's Lloyd rounds do that). ``X``: (n, f)
     features, units of the caller; a level uses at most ``pts_per_cell`` points per cell.
+
+    Returns None when a level's cells do not triangulate a closed surface (edges not 3n - 6, within
+    1 %): the refinements' counts then do not hold. A capsule of r 120 mm and 3.2 m has a 12-cell
+    base that is a chain of 11 edges; refined anyway its plan took 493 views instead of 408.
     """
     X = X[rng.permutation(len(X))]
     _, steps = _chain(k, base)
@@ -309,6 +313,8 @@ def refined_start(X: np.ndarray, k: int, rng: np.random.Generator, *, base: int 
         sub = X[: pts_per_cell * len(cen)]
         c0 = _lloyd(sub, cen, 2 * rounds)
         e = _cell_edges(sub, c0)
+        if abs(len(e) - (3 * len(c0) - 6)) > max(2, 0.01 * len(c0)):
+            return None  # not a triangulated closed surface (a long thin part: the base is a chain)
         if how == "edges":
             new, size = 0.5 * (c0[e[:, 0]] + c0[e[:, 1]]), np.linalg.norm(c0[e[:, 0]] - c0[e[:, 1]], axis=1)
         else:
