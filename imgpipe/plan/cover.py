@@ -397,19 +397,18 @@ def lattice_views(
     if len(idx) > 100 * k:  # ~100 points per cell place a cell well; more only cost time
         idx = np.sort(rng.choice(idx, 100 * k, replace=False))
     X = np.hstack([samples.points[idx], R * samples.normals[idx]])
-    # Start from an even spread: dart throwing over a sparse random subset.
     order = rng.permutation(len(idx))[: max(8 * k, 1)]
-    area = subset.sum() * samples.area_per_sample_mm2
-    r0 = 0.9 * math.sqrt(0.53 * area / k)
-    init = order[greedy_independent(samples.points[idx][order], r0, samples.normals[idx][order])]
-    if len(init) < k:
-        init = np.concatenate([init, np.setdiff1d(order, init, assume_unique=False)[: k - len(init)]])
-    cen = X[np.sort(init[:k])].copy()
     refined = closed and soft and len(idx) >= SOFT_MIN_PTS * k and k >= REFINE_MIN_CELLS
-    if refined:
-        start = refined_start(X, k, rng)
-        refined = start is not None
-        cen = start if refined else cen
+    cen = refined_start(X, k, rng) if refined else None
+    refined = cen is not None
+    if cen is None:
+        # Start from an even spread: dart throwing over a sparse random subset (draws nothing more).
+        area = subset.sum() * samples.area_per_sample_mm2
+        r0 = 0.9 * math.sqrt(0.53 * area / k)
+        init = order[greedy_independent(samples.points[idx][order], r0, samples.normals[idx][order])]
+        if len(init) < k:
+            init = np.concatenate([init, np.setdiff1d(order, init, assume_unique=False)[: k - len(init)]])
+        cen = X[np.sort(init[:k])].copy()
     # Lloyd on a random subset (LLOYD_PTS per cell are plenty for the centroids).
     sub = X if len(X) <= LLOYD_PTS * k else X[np.sort(rng.choice(len(X), LLOYD_PTS * k, replace=False))]
     near_sub = NearestCentre(sub)
