@@ -44,7 +44,7 @@ def _lattice(s, k, monkeypatch=None, soft=True):
     return p, d
 
 
-def test_lloyd_soft_is_deterministic_and_keeps_a_single_centre():
+def testlloyd_hard_soft_is_deterministic_and_keeps_a_single_centre():
     rng = np.random.default_rng(2)
     X = rng.uniform(size=(500, 3))
     c0 = X[:7].copy()
@@ -148,12 +148,12 @@ def test_chain_reaches_every_size_and_the_icosahedral_sizes_exactly():
 def test_cell_edges_are_the_spherical_delaunay_edges(big_sphere):
     from scipy.spatial import ConvexHull
 
-    from imgpipe.plan.covering import _cell_edges, _lloyd
+    from imgpipe.plan.covering import _cell_edges, lloyd_hard
 
     _, s, X = big_sphere
     rng = np.random.default_rng(3)
     for k in (40, 122):
-        cen = _lloyd(X, X[rng.choice(len(X), k, replace=False)].copy(), 30)
+        cen = lloyd_hard(X, X[rng.choice(len(X), k, replace=False)].copy(), 30)
         u = cen[:, :3] / np.linalg.norm(cen[:, :3], axis=1, keepdims=True)
         tri = ConvexHull(u).simplices
         truth = {tuple(sorted(e)) for t in tri for e in ((t[0], t[1]), (t[1], t[2]), (t[0], t[2]))}
@@ -175,14 +175,14 @@ def test_cell_edges_are_the_spherical_delaunay_edges(big_sphere):
 def test_refined_start_gives_a_sphere_lattice_its_twelve_pentagons_only(big_sphere):
     """Euler: a triangulated sphere has sum(6 - degree) = 12, so 12 pentagons and no other defect is
     the ideal; Lloyd from a dart-throwing spread keeps a hundred or more defects, and its holes."""
-    from imgpipe.plan.covering import _lloyd, refined_start
+    from imgpipe.plan.covering import lloyd_hard, refined_start
 
     mesh, s, X = big_sphere
     r = math.sqrt(mesh.area / (4 * math.pi))
     for k, seed in ((122, 0), (482, 0), (482, 1)):
         c = refined_start(X, k, np.random.default_rng(seed))
         assert c.shape == (k, 6)
-        c = _lloyd(X, c, 16)
+        c = lloyd_hard(X, c, 16)
         deg = _delaunay_degrees(c[:, :3])
         assert (deg == 5).sum() >= 12 and np.abs(6 - deg).sum() <= 12 + 8, np.bincount(deg)
     # Through lattice_views (Lloyd, pushes), against the dart-throwing start, at 482 cells.

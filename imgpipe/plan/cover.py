@@ -38,7 +38,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
-from imgpipe.plan.covering import NearestCentre, lloyd_soft, refined_start, workers_for
+from imgpipe.plan.covering import NearestCentre, lloyd_hard, lloyd_soft, refined_start, workers_for
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pose_matrix
 from imgpipe.robot.kinematics import as_matrix, ik
@@ -413,12 +413,7 @@ def lattice_views(
     sub = X if len(X) <= LLOYD_PTS * k else X[np.sort(rng.choice(len(X), LLOYD_PTS * k, replace=False))]
     near_sub = NearestCentre(sub)
     # With few samples per cell Lloyd settles within a few rounds.
-    for _ in range(iters if len(sub) >= 30 * k else max(4, iters // 3)):
-        _, lab = near_sub(cen)
-        cnt = np.bincount(lab, minlength=k).astype(float)
-        new = np.stack([np.bincount(lab, col, minlength=k) for col in near_sub.cols], axis=1)  # contiguous columns of sub
-        live = cnt > 0
-        cen[live] = new[live] / cnt[live, None]
+    lloyd_hard(sub, cen, iters if len(sub) >= 30 * k else max(4, iters // 3), near=near_sub)
     # Soft cell edges: hard-edged centroids of a few dozen samples jitter, and an irregular CVT leaves
     # holes (the 3e6 mm^2 sphere's 516-cell lattice: 99.14 -> 99.70 % of fresh samples covered).
     if soft and not refined and len(sub) >= SOFT_MIN_PTS * k:
@@ -1276,16 +1271,17 @@ def plan_cover(
             tried_rows.append(fill_to(min(int(math.ceil(tg * target.sum())), int(coverable.sum()))))
         return out
 
+    # The whole of a smooth closed genus-0 surface (a sphere's topology, one patch but for a stray
+    # sample or two: the feature-space cells do not cross sharp edges, so those act as boundaries): see lattice_views.
+    closed = bool(target.all() and np.bincount(lab).max() >= 0.99 * len(lab) and scene.mesh.is_watertight
+                  and scene.mesh.euler_number == 2)
+
     def lattice_at(k, soft=True):
         """The admitted views of a k-cell CVT lattice over the target samples."""
         return allowed(*lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree,
                                       soft=soft, closed=closed))
 
     n_target = int(target.sum())
-    # The whole of a smooth closed genus-0 surface (a sphere's topology, one patch but for a stray
-    # sample or two: the feature-space cells do not cross sharp edges, so those act as boundaries): see lattice_views.
-    closed = bool(target.all() and np.bincount(lab).max() >= 0.99 * len(lab) and scene.mesh.is_watertight
-                  and scene.mesh.euler_number == 2)
 
     def soft_ok(k):
         """Enough samples for a k-cell lattice's soft rounds (lattice_views)."""

@@ -36,7 +36,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["NearestCentre", "lloyd_soft", "refined_start", "workers_for"]
+__all__ = ["NearestCentre", "lloyd_hard", "lloyd_soft", "refined_start", "workers_for"]
 
 #: :func:`refined_start` refines from a random-start CVT of about this many cells (a sphere's: an icosahedron).
 REFINE_BASE = 12
@@ -177,10 +177,12 @@ def lloyd_soft(X: np.ndarray, cen: np.ndarray, *, iters: int, width: float, rela
     return cen
 
 
-def _lloyd(X: np.ndarray, cen: np.ndarray, rounds: int) -> np.ndarray:
-    """Plain (hard-edged) Lloyd rounds on ``X``; empty cells stay where they are."""
+def lloyd_hard(X: np.ndarray, cen: np.ndarray, rounds: int, near: NearestCentre | None = None) -> np.ndarray:
+    """Plain (hard-edged) Lloyd rounds on ``X``, in place; empty cells stay where they are. ``near``:
+    a :class:`NearestCentre` over ``X`` to use (and keep tracking the centres) instead of a new one."""
     k = len(cen)
-    near = NearestCentre(X) if k > 64 else None
+    if near is None and k > 64:
+        near = NearestCentre(X)
     for _ in range(rounds):
         # A few dozen centres: one matrix product beats building and querying a tree.
         lab = np.argmin(np.einsum("ij,ij->i", cen, cen) - 2 * (X @ cen.T), axis=1) if near is None else near(cen)[1]
@@ -217,6 +219,15 @@ def _best_of_restarts(X: np.ndarray, k: int, restarts: int, rounds: int, rng: np
     return cen[int(np.argmin(e))].copy()
 
 
+def _adjacency(edges, n: int) -> list[set[int]]:
+    """Each of n cells' neighbours, from (p, q) pairs."""
+    nb: list[set[int]] = [set() for _ in range(n)]
+    for p, q in edges:
+        nb[p].add(q)
+        nb[q].add(p)
+    return nb
+
+
 def _cell_edges(X: np.ndarray, cen: np.ndarray) -> np.ndarray:
     """Adjacent cells (E, 2) of a lattice, a triangulation read off the points ``X``.
 
@@ -228,11 +239,9 @@ def _cell_edges(X: np.ndarray, cen: np.ndarray) -> np.ndarray:
     n = len(cen)
     j = cKDTree(cen).query(X, k=2)[1]
     key = np.unique(np.minimum(j[:, 0], j[:, 1]) * n + np.maximum(j[:, 0], j[:, 1]))
-    nb: list[set[int]] = [set() for _ in range(n)]
-    for e in key.tolist():
-        nb[e // n].add(e % n)
-        nb[e % n].add(e // n)
-    for a, b in [(e // n, e % n) for e in key.tolist()]:
+    edges = [(e // n, e % n) for e in key.tolist()]
+    nb = _adjacency(edges, n)
+    for a, b in edges:
         common = nb[a] & nb[b]
         if len(common) >= 2:
             continue
@@ -276,10 +285,7 @@ def _chain(k: int, base: int) -> tuple[int, tuple[tuple[str, int], ...]]:
 
 def _triangles(e: np.ndarray, n: int) -> np.ndarray:
     """The triangles (T, 3) of an edge list (E, 2) over n cells: every 3-cycle."""
-    nb: list[set[int]] = [set() for _ in range(n)]
-    for p, q in e.tolist():
-        nb[p].add(q)
-        nb[q].add(p)
+    nb = _adjacency(e.tolist(), n)
     return np.array([(p, q, r) for p, q in e.tolist() for r in sorted(nb[p] & nb[q]) if r > q], np.int64).reshape(-1, 3)
 
 
@@ -311,7 +317,7 @@ def refined_start(X: np.ndarray, k: int, rng: np.random.Generator, *, base: int 
     cen = _best_of_restarts(X[: base_pts_per_cell * n0], n0, restarts, 6 * rounds, rng)
     for (how, _), n in zip(reversed(steps), sizes[1:]):
         sub = X[: pts_per_cell * len(cen)]
-        c0 = _lloyd(sub, cen, 2 * rounds)
+        c0 = lloyd_hard(sub, cen, 2 * rounds)
         e = _cell_edges(sub, c0)
         if abs(len(e) - (3 * len(c0) - 6)) > max(2, 0.01 * len(c0)):
             return None  # not a triangulated closed surface (a long thin part: the base is a chain)
