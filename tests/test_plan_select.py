@@ -303,9 +303,7 @@ def test_sparse_planning_samples_still_verify_on_fresh_samples():
     assert res.coverage >= 0.995 and res.verified >= 0.995
     # The covered area itself, on 16x samples from a stream the planner never draws from (one 4x set
     # is +-0.05 %: about 1 in 100 of them dips below 99.5 % at this plan's ~99.63 %).
-    u = uniform_samples(sphere, 16 * len(res.samples), seed=3_000_003)
-    c = coverage_matrix(u, res.views.positions, res.views.directions, res.camera, Scene(sphere))
-    assert len(np.unique(c.indices)) / len(u) >= 0.995
+    assert _true_coverage(sphere, res, n=16 * len(res.samples), seed=3_000_003) >= 0.995
 
 
 def test_on_coarse_samples_only_the_densest_lattice_is_tried():
@@ -414,6 +412,4 @@ def test_large_sphere_lattice_as_it_is_meets_the_issue_target_and_verifies():
     # 1.19 x (475 views; 1.08 x the lp_bound of 441.2 that the evidence table solves).
     assert res.n_views <= 1.21 * res.lower_bound
     assert res.coverage >= 0.995 and res.verified >= 0.995
-    u = uniform_samples(sphere, 8 * len(res.samples), seed=4_000_003)
-    c = coverage_matrix(u, res.views.positions, res.views.directions, res.camera, Scene(sphere))
-    assert len(np.unique(c.indices)) / len(u) >= 0.995
+    assert _true_coverage(sphere, res, n=8 * len(res.samples), seed=4_000_003) >= 0.995
