@@ -114,6 +114,16 @@ def test_window_subproblem_matches_brute_force_in_every_group(seed):
     assert select_window(c, group, np.ones(c.shape[1]), needs, upper=best - 1) is None
     assert select_window(c, group, np.ones(c.shape[1]), needs, upper=best - 1, lp_first=True) is None
     assert np.array_equal(select_window(c, group, np.ones(c.shape[1]), needs, upper=10, lp_first=True), rows)
+    # The branch and bound restricted to the LP's support and given rows (the search keeps a
+    # window's current views): with an optimum among them it finds one, in the original indices.
+    from imgpipe.plan.select import _group_model, lp_only_above
+
+    _, x = lp_only_above(*_group_model(c, group, np.ones(c.shape[1]), needs)[:4], 10, 30.0)
+    support = np.flatnonzero(x[: c.shape[0]] > 1e-6)
+    got = select_window(c, group, np.ones(c.shape[1]), needs, upper=10, lp_first=True, keep=rows[::-1])
+    assert got is not None and len(got) == best and set(got) <= set(support) | set(rows)
+    hit = dense[got].any(axis=0)
+    assert all(hit[group == g].sum() >= needs[g] for g in range(2))
     # The grouped LP relaxation bounds the optimum from below, and a rounding of it from above.
     lp, x = lp_groups(c, group, np.ones(c.shape[1]), needs)
     assert 0 < lp <= best + 1e-6 and x is not None and abs(x.sum() - lp) < 1e-6
@@ -122,8 +132,8 @@ def test_window_subproblem_matches_brute_force_in_every_group(seed):
     from imgpipe.plan.select import _group_model, lp_only_above
 
     cm, A, lo, hi, _ = _group_model(c, group, np.ones(c.shape[1]), needs)
-    assert lp_only_above(cm, A, lo, hi, math.ceil(lp - 1e-6) - 1, 30.0)
-    assert not lp_only_above(cm, A, lo, hi, lp + 1e-3, 30.0)
+    assert lp_only_above(cm, A, lo, hi, math.ceil(lp - 1e-6) - 1, 30.0)[0]
+    assert not lp_only_above(cm, A, lo, hi, lp + 1e-3, 30.0)[0]
 
 
 def test_neighbourhood_search_drops_views_and_keeps_the_verified_coverage():
@@ -159,6 +169,25 @@ def test_exact_solve_over_all_sample_sets_saves_views_and_holds_every_set():
     # The LP of those constraints bounds the plan; it is tighter than the pooled lp_bound here.
     assert on.views.lp_bound <= on.views.lp_bound_checked <= on.n_views
     assert on.to_json() == plan_mesh(disc, order=False, params=CoverParams(lns_windows=0, flat_cvt_pool=0)).to_json()
+
+
+def test_whole_plan_solve_is_skipped_where_the_pooled_lp_is_fractional_per_view():
+    """A 1e5 mm^2 sphere: its pooled LP has ~10 fractional views per view of its optimum (the
+    evidence meshes, whose whole-plan solves all find smaller plans, at most 3.7); the LP over all
+    sets took 5.3 s there and HiGHS then found no plan, so it is skipped and the plan says why."""
+    import re
+
+    from imgpipe.plan import CoverParams, plan_mesh, shapes
+
+    res = plan_mesh(shapes.sphere(area_mm2=1e5), order=False)
+    m = re.search(r"whole-plan solve skipped: (\d+) fractional views in the LP of ([\d.]+)", res.views.selection)
+    assert m, res.views.selection
+    frac, lp = int(m.group(1)), float(m.group(2))
+    # The per-view rule decided, not the absolute count; the pooled bound is the one reported.
+    assert CoverParams().exact_max_fractional_per_view * lp < frac <= CoverParams().exact_max_fractional
+    assert abs(lp - res.views.lp_bound) < 0.05 and math.isnan(res.views.lp_bound_checked)
+    assert "at once" not in res.views.selection
+    assert res.coverage >= 0.995 and res.verified >= 0.995 and res.n_views >= res.views.lp_bound
 
 
 def test_vane_plan_is_within_1_10_lp_bound_and_verified_on_independent_samples():

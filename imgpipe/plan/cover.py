@@ -139,6 +139,10 @@ class CoverParams:
     #: ... skipped (the LP bound kept) when that LP's optimum has more fractional candidates than this:
     #: a 3e5 mm^2 sphere has 408 and HiGHS found nothing in 30 s; the 6 mm disc, 152, solves in ~5 s.
     exact_max_fractional: int = 250
+    #: ... or more than this many per view of that LP's optimum: a 1e5 mm^2 sphere has 147 for
+    #: 16.0 views, its LP over all three sets took 5.3 s and HiGHS then found no plan; the
+    #: evidence meshes, whose solves all find smaller plans, have at most 3.7 (6 mm disc: 137 for 37.5).
+    exact_max_fractional_per_view: float = 6.0
     #: The edge band in the whole-plan solve and the search: ``pooled`` (with the planning samples,
     #: each weighted by its area, at the target: the covering problem of ``lp_bound``) or ``own``
     #: (a constraint of its own at ``target_coverage + lns_margin``; stricter: the vane's LP alone
@@ -720,7 +724,7 @@ CHECK_SEED = 104729
 
 
 def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_all, target, coverable, surface, samples_tree,
-           admit, raws=(), lattice_at=None):
+           admit, raws=(), lattice_at=None, smooth=False):
     """Exact selection over the pool on the planning samples, then a check on fresh dense samples.
 
     The ILP (weights: sample areas) is bounded by the greedy count. Then uniform check samples
@@ -733,7 +737,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     no candidate sees get candidates of their own. On parts beyond the exact solve's limits, the CVT
     lattices as they are (``raws``: (cells, pool rows); more sizes from ``lattice_at(cells)``) are
     starts too, held to the check at ``check_z`` standard errors (:func:`_as_is`). Returns
-    (rows, how, (lp_bound, lp_bound_checked), P, D, S, C): the pool as extended.
+    (rows, how, (lp_bound, lp_bound_checked), P, D, S, C): the pool as extended. ``smooth``: the
+    target is a smooth closed surface (``plan_cover``'s ``closed``), whose LPs are highly fractional.
     """
     a = samples.area_per_sample_mm2
     cols = np.flatnonzero(coverable)
@@ -749,6 +754,9 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     lpb = float("nan")
     pooled_frac = -1  # the pooled LP's fractional candidates; -1: not solved
     bands: list = []
+    # Interior point on smooth closed parts, whatever their size: a 400 mm x 120 mm capsule's pooled
+    # LP (1,891 merged samples) took 3.6 s by dual simplex and 1.0 s by interior point.
+    lp_simplex = False if smooth else None
 
     def edge_band():
         """The inspectable edge-band samples (None: no sharp edge or rim), drawn once."""
@@ -760,7 +768,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         starts = [(r, f"greedy ({len(cols)} samples, {len(r)} views: above the exact solve's limits of "
                       f"{params.ilp_max_samples}, {params.ilp_max_views})") for r in greedy_all]
         if params.lp_bound:
-            lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=params.time_limit_s)
+            lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=params.time_limit_s, simplex=lp_simplex)
     elif params.selection == "ilp":
         Cm, wm, needm, upper = C[:, cols], np.full(len(cols), a), need, len(greedy_rows)
         band = edge_band()
@@ -777,7 +785,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
             # The exact solve comes after the dense check, over all sample sets at once (below); here
             # only the pooled LP bound, for the report.
             sel = None
-            lpb, pooled_frac = lp_bound(Cm, wm, needm, time_limit_s=params.time_limit_s, fractional=True)
+            lpb, pooled_frac = lp_bound(Cm, wm, needm, time_limit_s=params.time_limit_s, fractional=True, simplex=lp_simplex)
         else:
             sel = select_ilp(Cm, wm, needm, upper=upper, node_limit=params.node_limit,
                              max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
@@ -871,7 +879,10 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     lns = params.lns_windows > 0 and exact_ok and (params.lns_large or len(rows) <= params.ilp_max_views)
     # Smooth parts (spheres) have LPs so fractional that HiGHS finds no integer plan in useful time;
     # the pooled LP's count tells before the larger LP over all three sets is solved.
-    whole = exact_ok and ((small and params.exact_sets and pooled_frac <= params.exact_max_fractional) or params.lp_bound)
+    tractable = 0 <= pooled_frac <= min(params.exact_max_fractional, params.exact_max_fractional_per_view * lpb)
+    whole = exact_ok and ((small and params.exact_sets and tractable) or params.lp_bound)
+    if exact_ok and small and params.exact_sets and pooled_frac >= 0 and not tractable:
+        how += f"; whole-plan solve skipped: {pooled_frac} fractional views in the LP of {lpb:.1f}"
     if not (lns or whole):
         return rows, how, (lpb, float("nan")), P, D, S, C
     C1 = C[:, cols].tocsr()
@@ -901,9 +912,9 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         wts = np.concatenate([w for _, _, w in sets])
         # The pooled LP's fractional count tells which LP method is fast here (see lp_groups).
         lpc, x = lp_groups(M, grp, wts, np.array(needs, float), time_limit_s=params.time_limit_s,
-                           simplex=True if 0 <= pooled_frac <= params.exact_max_fractional else None)
+                           simplex=True if tractable else lp_simplex)
         frac = -1 if x is None else int(((x > 1e-6) & (x < 1 - 1e-6)).sum())
-        if small and params.exact_sets and 0 <= frac <= params.exact_max_fractional:
+        if small and params.exact_sets and tractable and 0 <= frac <= params.exact_max_fractional:
             # Restricted to the LP's support and the views of every start: the full pool made HiGHS
             # take 10-60 s on a disc; the LP's support holds the views an optimum is made of.
             keep = np.unique(np.concatenate([np.flatnonzero(x > 1e-6), rows] + [r for r, _ in starts]))
@@ -1038,7 +1049,8 @@ def _lns(rows, P, D, sets, camera, params):
         sub = sp.hstack(blocks).tocsr()
         group = np.concatenate(groups)
         got = select_window(sub, group, np.concatenate(wts), np.array(loc, float), upper=len(free) - 1,
-                            node_limit=params.node_limit, time_limit_s=params.time_limit_s, lp_first=True)
+                            node_limit=params.node_limit, time_limit_s=params.time_limit_s, lp_first=True,
+                            keep=np.searchsorted(cand, free))
         solved += 1
         if got is None or len(got) >= len(free):
             continue
@@ -1344,7 +1356,7 @@ def plan_cover(
     if progress is not None:
         progress("exact selection", 0.3)
     rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, tried_rows or [rows],
-                                        target, coverable, surface, tree, allowed, raws, lattice_at)
+                                        target, coverable, surface, tree, allowed, raws, lattice_at, smooth=closed)
     if allowed.unreachable:
         how += f"; {allowed.unreachable} unreachable candidates left out"
     views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=allowed.rejected,

@@ -93,25 +93,32 @@ def _linprog(c: np.ndarray, A: sp.csr_matrix, lo: np.ndarray, hi: np.ndarray, n_
 
 
 def lp_bound(cov: sp.csr_matrix, weights: np.ndarray, need: float, *, time_limit_s: float = 60.0,
-             fractional: bool = False):
+             fractional: bool = False, simplex: bool | None = None):
     """The LP relaxation's optimum: no selection from these candidates can use fewer views (to 1e-6).
 
     NaN when HiGHS does not finish within ``time_limit_s``. With ``fractional``: (optimum, number of
-    fractional candidates in it; -1 when unsolved).
+    fractional candidates in it; -1 when unsolved). ``simplex``: as :func:`lp_groups`.
     """
     g, w = merge_samples(cov, weights)
-    r = _lp(g, w, need, time_limit_s)
+    r = _lp(g, w, need, time_limit_s, simplex)
     return r if fractional else r[0]
 
 
-def _lp(g: sp.csr_matrix, w: np.ndarray, need: float, time_limit_s: float = 60.0) -> tuple[float, int]:
+def _method(u: int, simplex: bool | None) -> str:
+    """The LP method for a model of ``u`` merged samples: interior point is several times faster on
+    large or highly fractional models, dual simplex on small, nearly integral ones (``simplex``:
+    the caller's knowledge of which it is; None: by size)."""
+    if simplex is None:
+        simplex = u <= 2000
+    return "highs-ds" if simplex else "highs-ipm"
+
+
+def _lp(g: sp.csr_matrix, w: np.ndarray, need: float, time_limit_s: float = 60.0, simplex: bool | None = None) -> tuple[float, int]:
     """(LP optimum, number of fractional candidate variables in it); (nan, -1) when unsolved."""
     if need <= 0:
         return 0.0, 0
     c, A, lo, hi = _model(g, w, need)
-    u = len(w)
-    # Interior point is several times faster on large, highly fractional models; dual simplex on small ones.
-    r = _linprog(c, A, lo, hi, u, method="highs-ipm" if u > 2000 else "highs-ds", time_limit_s=time_limit_s)
+    r = _linprog(c, A, lo, hi, len(w), method=_method(len(w), simplex), time_limit_s=time_limit_s)
     if r.status != 0:
         return float("nan"), -1
     x = r.x[: g.shape[0]]
@@ -223,19 +230,21 @@ def lp_groups(cov: sp.csr_matrix, group: np.ndarray, weights: np.ndarray, needs:
         return float("nan"), None
     c, A, lo, hi, m = mod
     u = A.shape[0] - len(needs)
-    meth = ("highs-ipm" if u > 2000 else "highs-ds") if simplex is None else ("highs-ds" if simplex else "highs-ipm")
-    r = _linprog(c, A, lo, hi, u, method=meth, time_limit_s=time_limit_s)
+    r = _linprog(c, A, lo, hi, u, method=_method(u, simplex), time_limit_s=time_limit_s)
     return (float(r.fun), r.x[:m]) if r.status == 0 else (float("nan"), None)
 
 
-def lp_only_above(c: np.ndarray, A: sp.csr_matrix, lo: np.ndarray, hi: np.ndarray, upper: float, time_limit_s: float) -> bool:
-    """True when the LP relaxation of a grouped model (:func:`_group_model`) already needs more than
-    ``upper`` rows: then no integer selection within ``upper`` exists. A window of the neighbourhood
-    search on a smooth part (a 4e5 mm^2 sphere: LP 6.95 rows for a window of 7) is refused so by
-    dual simplex in a third of the time HiGHS's MIP takes to prove it (presolve, root, cuts)."""
+def lp_only_above(c: np.ndarray, A: sp.csr_matrix, lo: np.ndarray, hi: np.ndarray, upper: float,
+                  time_limit_s: float) -> tuple[bool, np.ndarray | None]:
+    """(True when the LP relaxation of a grouped model (:func:`_group_model`) already needs more than
+    ``upper`` rows, the LP's candidate values or None). When True no integer selection within ``upper``
+    exists. A window of the neighbourhood search on a smooth part (a 4e5 mm^2 sphere: LP 6.95 rows
+    for a window of 7) is refused so by dual simplex in a third of the time HiGHS's MIP takes to
+    prove it (presolve, root, cuts)."""
     n_le = A.shape[0] - int(np.isfinite(lo).sum())  # the group rows (>= lo) come last
     r = _linprog(c, A, lo, hi, n_le, method="highs-ds", time_limit_s=time_limit_s)
-    return (r.status == 0 and r.fun > upper + 1e-6) or r.status == 2
+    above = (r.status == 0 and r.fun > upper + 1e-6) or r.status == 2
+    return above, (r.x if r.status == 0 else None)
 
 
 def select_window(
@@ -249,6 +258,7 @@ def select_window(
     time_limit_s: float = 30.0,
     min_reliable: int | None = None,
     lp_first: bool = False,
+    keep: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """Fewest rows of ``cov`` that cover, in every sample group g, at least ``needs[g]`` of its weight.
 
@@ -263,6 +273,10 @@ def select_window(
     -> 6 s, 56k of its 67k LP iterations were strong branching). ``lp_first``: solve the LP relaxation
     first and return None at once when it needs more than ``upper`` rows (:func:`lp_only_above`; for
     the search's many small windows, most of which cannot improve: the same result, cheaper).
+    ``keep``: with ``lp_first``, the branch and bound is then over the LP's support and these rows
+    only (as the whole-plan solve; a window's current views): on small smooth parts a window's
+    MIP over every candidate spent HiGHS's whole time limit at the root (a 5e4 mm^2 sphere: two
+    windows of 1,746 candidates, 33 s each), so its outcome depended on the machine's speed.
 
     Returns the chosen rows, or None when HiGHS found no solution within ``upper``.
     """
@@ -274,8 +288,16 @@ def select_window(
         return None
     c, A, lo, hi, m = mod
     u = A.shape[1] - m
-    if lp_first and lp_only_above(c, A, lo, hi, upper, time_limit_s):
-        return None  # no selection of `upper` rows exists (what HiGHS's branch and bound would prove, ~3x dearer)
+    if lp_first:
+        above, x = lp_only_above(c, A, lo, hi, upper, time_limit_s)
+        if above:
+            return None  # no selection of `upper` rows exists (what HiGHS's branch and bound would prove, ~3x dearer)
+        if keep is not None and x is not None:
+            sub = np.union1d(np.flatnonzero(x[:m] > 1e-6), np.asarray(keep, np.int64))
+            if len(sub) < m:
+                got = select_window(cov[sub], group, weights, needs, upper=upper, node_limit=node_limit,
+                                    time_limit_s=time_limit_s, min_reliable=min_reliable)
+                return None if got is None else sub[got]
     A = sp.vstack([A, sp.hstack([sp.csr_matrix(np.ones((1, m))), sp.csr_matrix((1, u))])]).tocsr()
     lo, hi = np.r_[lo, 0.0], np.r_[hi, float(upper)]
     opts = {"time_limit": float(time_limit_s), "node_limit": int(node_limit), "mip_rel_gap": 0.0, "presolve": True}
