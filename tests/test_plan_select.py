@@ -118,7 +118,8 @@ def test_window_subproblem_matches_brute_force_in_every_group(seed):
     # window's current views): with an optimum among them it finds one, in the original indices.
     from imgpipe.plan.select import _group_model, lp_only_above
 
-    _, x = lp_only_above(*_group_model(c, group, np.ones(c.shape[1]), needs)[:4], 10, 30.0)
+    cm, A, lo, hi, _ = _group_model(c, group, np.ones(c.shape[1]), needs)
+    _, x = lp_only_above(cm, A, lo, hi, 10, 30.0)
     support = np.flatnonzero(x[: c.shape[0]] > 1e-6)
     got = select_window(c, group, np.ones(c.shape[1]), needs, upper=10, lp_first=True, keep=rows[::-1])
     assert got is not None and len(got) == best and set(got) <= set(support) | set(rows)
@@ -129,9 +130,6 @@ def test_window_subproblem_matches_brute_force_in_every_group(seed):
     assert 0 < lp <= best + 1e-6 and x is not None and abs(x.sum() - lp) < 1e-6
     assert dense[x > 1e-6].any(axis=0)[group == 0].sum() >= needs[0]
     # lp_only_above refuses exactly the budgets below the LP optimum.
-    from imgpipe.plan.select import _group_model, lp_only_above
-
-    cm, A, lo, hi, _ = _group_model(c, group, np.ones(c.shape[1]), needs)
     assert lp_only_above(cm, A, lo, hi, math.ceil(lp - 1e-6) - 1, 30.0)[0]
     assert not lp_only_above(cm, A, lo, hi, lp + 1e-3, 30.0)[0]
 
@@ -172,7 +170,7 @@ def test_exact_solve_over_all_sample_sets_saves_views_and_holds_every_set():
 
 
 def test_whole_plan_solve_is_skipped_where_the_pooled_lp_is_fractional_per_view():
-    """A 1e5 mm^2 sphere: its pooled LP has ~10 fractional views per view of its optimum (the
+    """A 1e5 mm^2 sphere: its pooled LP has ~9 fractional views per view of its optimum (the
     evidence meshes, whose whole-plan solves all find smaller plans, at most 3.7); the LP over all
     sets took 5.3 s there and HiGHS then found no plan, so it is skipped and the plan says why."""
     import re
