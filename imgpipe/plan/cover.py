@@ -880,8 +880,9 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     # Smooth parts (spheres) have LPs so fractional that HiGHS finds no integer plan in useful time;
     # the pooled LP's count tells before the larger LP over all three sets is solved.
     tractable = 0 <= pooled_frac <= min(params.exact_max_fractional, params.exact_max_fractional_per_view * lpb)
-    whole = exact_ok and ((small and params.exact_sets and tractable) or params.lp_bound)
-    if exact_ok and small and params.exact_sets and pooled_frac >= 0 and not tractable:
+    solve_whole = exact_ok and small and params.exact_sets  # the whole-plan solve is wanted (if tractable)
+    whole = (solve_whole and tractable) or (exact_ok and params.lp_bound)
+    if solve_whole and pooled_frac >= 0 and not tractable:
         how += f"; whole-plan solve skipped: {pooled_frac} fractional views in the LP of {lpb:.1f}"
     if not (lns or whole):
         return rows, how, (lpb, float("nan")), P, D, S, C
@@ -914,7 +915,7 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
         lpc, x = lp_groups(M, grp, wts, np.array(needs, float), time_limit_s=params.time_limit_s,
                            simplex=True if tractable else lp_simplex)
         frac = -1 if x is None else int(((x > 1e-6) & (x < 1 - 1e-6)).sum())
-        if small and params.exact_sets and tractable and 0 <= frac <= params.exact_max_fractional:
+        if solve_whole and tractable and 0 <= frac <= params.exact_max_fractional:
             # Restricted to the LP's support and the views of every start: the full pool made HiGHS
             # take 10-60 s on a disc; the LP's support holds the views an optimum is made of.
             keep = np.unique(np.concatenate([np.flatnonzero(x > 1e-6), rows] + [r for r, _ in starts]))
