@@ -8,11 +8,9 @@ mesh at the pose the arm actually reaches (``[sim_camera] scene = "mesh"``).
 
 :func:`write_workspace` writes the demo workspace (``cell.toml``, ``calibration/part_1/part.toml``
 with waypoints and TCP poses, the mesh and the masks); the repository root holds its output.
-With ``scene = "mesh"`` (the shipped demo) the regions are planned from the mesh
-(:func:`plan_gripper_waypoints`): the planner gives each view as the camera's pose relative to the
-part, and the arm's pose follows from the fixed camera and the grip,
-``T_base_tcp = T_base_cam · T_cam_part · T_part_tcp``, checked with the UR5e inverse kinematics.
-Each region's mask is the planner's circle AND the part's silhouette in its calibration view.
+With ``scene = "mesh"`` (the shipped demo) the regions and their masks are planned from the mesh by
+the library function behind ``imgpipe plan vane.stl --part 1`` (:func:`imgpipe.plan.cell.plan_for_cell`
+for the cell's mount, then :func:`imgpipe.plan.cell.write_cell_plan`): nothing here is demo-only.
 ``scene = "flat"`` writes the older 23-region layout (:func:`demo_waypoints`, a synthetic texture
 through a homography, masks of every kind) that tests and fixtures use.
 
@@ -41,20 +39,15 @@ from imgpipe.capture import calibrate
 from imgpipe.capture import engine as capture
 from imgpipe.capture.devices import devices
 from imgpipe.capture.journal import Journal, select_shots
-from imgpipe.config import ConfigError, load_workspace_cell
+from imgpipe.config import ConfigError, cell_geometry, load_workspace_cell
 from imgpipe.dataset import live as live_processing
 from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.imageio import atomic_write_bytes, image_size
-from imgpipe.plan import CameraModel, Plane, ReachConfig, plan_mesh
-from imgpipe.plan.coverage import coverage_fraction
-from imgpipe.plan.mesh import load_mesh
-from imgpipe.plan.order import order_views
-from imgpipe.plan.reach import camera_frames
+from imgpipe.plan.cell import plan_for_cell, write_cell_plan
 from imgpipe.robot import kinematics as K
 from imgpipe.workspace import Workspace, calibration_name, mask_name
 
-__all__ = ["MASK_DEPTH_MARGIN", "mask_depth_band", "band_silhouette", "PART_CENTRE_M", "CAMERA_POSE_MM", "GRIP_OFFSET_MM", "MESH_NAME", "demo_waypoints", "GripperWaypoint",
-           "plan_gripper_waypoints", "cell_toml_text", "part_toml_header", "write_workspace", "DemoResult", "run_demo",
+__all__ = ["PART_CENTRE_M", "CAMERA_POSE_MM", "GRIP_OFFSET_MM", "MESH_NAME", "demo_waypoints", "cell_toml_text", "part_toml_header", "write_workspace", "DemoResult", "run_demo",
            "ground_truth_errors", "true_error_summary"]
 
 FULL_SIZE = (6240, 4160)
@@ -229,188 +222,24 @@ def _mask_image(region: int, size: tuple[int, int]) -> np.ndarray:
 
 
 
-# --------------------------------------------------------------------------- the mesh scene's waypoints
-
-
-@dataclass(frozen=True)
-class GripperWaypoint:
-    """One planned view of the part_in_gripper cell: the plan's view index and roll (rad), the
-    joint angles (rad), the TCP pose [x, y, z, rx, ry, rz] (m, rad, base frame) and the nominal
-    ``T_camera_part`` (4x4, mm) it gives."""
-
-    view: int
-    roll_rad: float
-    q: tuple[float, ...]
-    tcp_pose: tuple[float, ...]
-    T_camera_part: np.ndarray
-
-
-#: Rolls about the optical axis tried per view, rad (the circular mask makes every roll equivalent).
-_ROLLS = tuple(math.radians(a) for a in (0, 30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180))
-#: The planner's reach check's joint limits (the elbow within +-pi: self-collision).
-_LIMITS = np.array(ReachConfig().joint_limits)
-_LINK_CLEAR_M = 0.07  # arm capsule radius 0.05 m plus margin
-_TABLE_CLEAR_M = 0.06
-
-
-def _pose_m(pose_mm: tuple[Sequence[float], Sequence[float]]) -> np.ndarray:
-    return K.pose_to_matrix([*(np.asarray(pose_mm[0], float) / 1000.0), *pose_mm[1]])
-
-
-def _segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, n: int = 21) -> float:
-    """Least distance between segments ab and cd, m (sampled: capsules of 5 cm need no more)."""
-    t = np.linspace(0.0, 1.0, n)[:, None]
-    return float(np.min(np.linalg.norm((a + t * (b - a))[:, None] - (c + t * (d - c))[None], axis=2)))
-
-
-def _gripper_states(T_part_cam: np.ndarray, target_m: np.ndarray, T_base_cam: np.ndarray, T_tcp_part: np.ndarray,
-                    part_corners_m: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Every (joint angles, base->tool0) that shows the part to the fixed camera as ``T_part_cam``
-    (m): IK within the limits, the arm and the part clear of the table, the arm clear of the
-    camera and out of its line of sight to the view's target point ``target_m`` (part frame)."""
-    Tbt = T_base_cam @ np.linalg.inv(T_part_cam) @ np.linalg.inv(T_tcp_part)
-    Tbp = Tbt @ T_tcp_part
-    if ((part_corners_m @ Tbp[:3, :3].T + Tbp[:3, 3])[:, 2] < _TABLE_CLEAR_M / 3).any():
-        return []
-    cam = T_base_cam[:3, 3]
-    tgt = Tbp[:3, :3] @ target_m + Tbp[:3, 3]
-    sight_end = cam + 0.8 * (tgt - cam)  # the gripper behind the part is not in the way
-    out = []
-    for q in K.ik(Tbt, q_near=np.asarray(_HOME_Q), limits=_LIMITS):
-        o = K.link_frames(q)[:, :3, 3]
-        if (o[2:, 2] < _TABLE_CLEAR_M).any():
-            continue
-        segs = [(o[k], o[k + 1]) for k in range(1, 6)] + [(o[6], Tbp[:3, 3])]
-        if min(_segment_distance(a, b, cam, sight_end) for a, b in segs) < _LINK_CLEAR_M:
-            continue
-        out.append((q, Tbt))
-    return out
-
-
-def plan_gripper_waypoints(
-    mesh_path: Path | str,
-    *,
-    camera: CameraModel = CameraModel(),
-    camera_pose_mm: tuple[Sequence[float], Sequence[float]] = CAMERA_POSE_MM,
-    grip_offset_mm: tuple[Sequence[float], Sequence[float]] = GRIP_OFFSET_MM,
-    seed: int = 0,
-    area_per_sample_mm2: float = 100.0,
-) -> tuple[list[GripperWaypoint], float, int]:
-    """Plan the part_in_gripper cell's waypoints from the part's mesh (mm, part frame).
-
-    The planner (:func:`imgpipe.plan.plan_mesh`, the gripper's side, below the part frame's z = 0,
-    excluded like a table) gives each view as the camera's pose in the part frame; the arm's pose
-    is ``T_base_tcp = T_base_cam · T_cam_part · T_part_tcp`` (``camera_pose_mm`` the fixed camera
-    in the base frame, ``grip_offset_mm`` the part in the TCP frame), tried at the rolls about the
-    optical axis in turn until one is reachable (:func:`_gripper_states`). The reachable views are
-    ordered in joint space (:func:`imgpipe.plan.order.order_views`), each taking the IK branch
-    nearest the previous waypoint (the first: nearest the home pose).
-
-    Returns
-    -------
-    (waypoints in visiting order, coverage of the inspectable surface by them (planner's samples),
-    number of planned views).
-    """
-    res = plan_mesh(mesh_path, camera=camera, seed=seed, area_per_sample_mm2=area_per_sample_mm2,
-                    table=Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), order=False)
-    T_base_cam, T_tcp_part = _pose_m(camera_pose_mm), _pose_m(grip_offset_mm)
-    lo, hi = res.mesh.bounds / 1000.0
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    P, D = res.views.positions, res.views.directions
-    states: dict[int, list[tuple[float, np.ndarray, np.ndarray]]] = {}
-    for i in range(res.n_views):
-        target = (P[i] + camera.focus_mm * D[i] / np.linalg.norm(D[i])) / 1000.0
-        for roll in _ROLLS:
-            Tpc = camera_frames(P[i : i + 1], D[i : i + 1], np.array([roll]))[0]
-            got = [(roll, q, Tbt) for q, Tbt in _gripper_states(Tpc, target, T_base_cam, T_tcp_part, corners)]
-            if got:
-                states[i] = got  # the first roll that works: every branch of it
-                break
-    ok = sorted(states)
-    if not ok:
-        return [], 0.0, res.n_views
-    order = order_views(P[ok], np.array([states[i][0][1] for i in ok])).order
-    out, prev = [], np.asarray(_HOME_Q)
-    for k in order:
-        i = ok[int(k)]
-        roll, q, Tbt = min(states[i], key=lambda s: float(np.linalg.norm(s[1] - prev)))
-        tcp = K.matrix_to_pose(Tbt)
-        T = sim.camera_part_transform("part_in_gripper", tcp, camera_pose_mm=camera_pose_mm, grip_offset_mm=grip_offset_mm)
-        out.append(GripperWaypoint(view=i, roll_rad=float(roll), q=tuple(float(v) for v in q),
-                                   tcp_pose=tuple(float(v) for v in tcp), T_camera_part=T))
-        prev = q
-    return out, coverage_fraction(res.cov[ok], res.inspectable), res.n_views
-
-
-#: How far beyond the depth of field a region's mask reaches, in depths of field (each side): there the
-#: blur is at most about twice the circle of confusion, ~11 px at full resolution, 1.4 px of a 500x500
-#: output of a 98 mm footprint, well under an 11 px defect. Beyond it the surface has no texture the pose
-#: warp can follow (its parallax is then not measured: the shot would be quarantined).
-MASK_DEPTH_MARGIN = 1.0
-
-
-def mask_depth_band(camera: CameraModel) -> tuple[float, float]:
-    """(near, far) mm along the optical axis that a demo region's mask keeps: the depth of field
-    widened by :data:`MASK_DEPTH_MARGIN` depths of field on each side."""
-    return (camera.near_mm - MASK_DEPTH_MARGIN * camera.dof_mm, camera.far_mm + MASK_DEPTH_MARGIN * camera.dof_mm)
-
-
-def band_silhouette(surface: Any, T_camera_part: np.ndarray, size: tuple[int, int], *, step: int = 4) -> np.ndarray:
-    """The part's silhouette (bool (h, w)) in a calibration view (``T_camera_part``, mm; ``size`` px,
-    the planner's camera), within :func:`mask_depth_band`: what of a region's circle both demos'
-    masks keep (:func:`imgpipe.sim.silhouette`, ``step`` x coarser, upsampled)."""
-    cam = CameraModel()
-    return sim.silhouette(surface, sim.intrinsics(cam, size), T_camera_part, size, step=step, depth_mm=mask_depth_band(cam))
-
-
-def _silhouette_mask(surface: Any, T_camera_part: np.ndarray, size: tuple[int, int],
-                     circle: tuple[float, float, float]) -> tuple[str, Any]:
-    """A region's mask: the planner's circle (px) AND the part's silhouette in the calibration view,
-    within :func:`mask_depth_band` (the tent walls around a thin part are not inspection surface,
-    nor is a surface far out of focus). ("circle", [cx, cy, r]) when the part fills the circle,
-    else ("image", uint8 0/255 (h, w))."""
-    w, h = size
-    c = np.zeros((h, w), np.uint8)
-    cv2.circle(c, (int(round(circle[0])), int(round(circle[1]))), int(round(circle[2])), 255, -1)
-    m = np.where(band_silhouette(surface, T_camera_part, size), c, 0).astype(np.uint8)
-    if np.count_nonzero(c & ~m) <= 0.001 * np.count_nonzero(c):
-        return "circle", [round(float(v), 1) for v in circle]
-    return "image", m
+# --------------------------------------------------------------------------- the mesh scene's regions
 
 
 def _mesh_regions(ws: Workspace, size: tuple[int, int], vane: Any, seed: int, area_per_sample_mm2: float,
-                  regions: Optional[Sequence[int]]) -> tuple[list[str], str]:
-    """Plan part 1 from its mesh and write its masks: the [[region]] lines, and a summary comment."""
+                  regions: Optional[Sequence[int]]) -> str:
+    """Plan part 1 from its mesh and write its regions and masks, as ``imgpipe plan vane.stl --part 1``
+    does in this cell (:func:`imgpipe.plan.cell.plan_for_cell`, :func:`imgpipe.plan.cell.write_cell_plan`).
+    Returns the summary line for part.toml's header."""
     mesh_path = ws.part_dir(1) / MESH_NAME
     if not mesh_path.exists():
         atomic_write_bytes(mesh_path, sim.make_vane(vane).export(file_type="stl"))
-    camera = CameraModel(image_px=tuple(size))
-    wps, cov, n_views = plan_gripper_waypoints(mesh_path, camera=camera, seed=seed, area_per_sample_mm2=area_per_sample_mm2)
-    surface = sim.surface_mesh(load_mesh(mesh_path).mesh)
-    circle = camera.mask_circle_px()
-    lines = []
-    for rid, wp in enumerate(wps, start=1):
-        if regions is not None and rid not in regions:
-            continue
-        kind, val = _silhouette_mask(surface, wp.T_camera_part, size, circle)
-        if kind == "image":
-            ok, buf = cv2.imencode(".png", val, [cv2.IMWRITE_PNG_BILEVEL, 1])
-            atomic_write_bytes(ws.masks_dir(1) / mask_name(rid), buf.tobytes())
-            mask = f'"{mask_name(rid)}"'
-        else:
-            mask = f"{{ circle = {_toml_list(val)} }}"
-        lines += [
-            f"[[region]]  # plan view {wp.view}, roll {wp.roll_rad:.3f} rad",
-            f"id = {rid}",
-            f'calibration = "{calibration_name(rid)}"',
-            f"mask = {mask}",
-            f"waypoint = {_toml_list(wp.q)}",
-            f"tcp_pose = {_toml_list(wp.tcp_pose)}",
-            "",
-        ]
-    note = (f"{len(wps)} regions: the reachable ones of {n_views} views planned from the mesh, "
-            f"covering {cov:.1%} of its inspectable surface (imgpipe.demo.plan_gripper_waypoints).")
-    return lines, note
+    geo = cell_geometry(load_workspace_cell(ws), part_toml=ws.part_toml(1))
+    cp = plan_for_cell(mesh_path, geo, seed=seed, area_per_sample_mm2=area_per_sample_mm2)
+    if regions is not None:
+        cp.regions = [r for k, r in enumerate(cp.regions, start=1) if k in set(regions)]
+    write_cell_plan(cp, ws.part_toml(1), 1, force=True)
+    return (f"{len(cp.regions)} regions: the reachable ones of {cp.result.n_views} views planned from the mesh, "
+            f"covering {cp.coverage:.1%} of its inspectable surface (imgpipe plan vane.stl --part 1).")
 
 
 def write_workspace(
@@ -455,13 +284,19 @@ def write_workspace(
             title="The demo cell: a simulated UR5e holds the demo vane under a fixed, simulated Canon EOS 6D Mark II.",
             size=size, seed=seed, robot_seed=robot_seed, delay_s=delay_s, scene="mesh", mount="part_in_gripper",
             camera_pose_mm=CAMERA_POSE_MM, grip_offset_mm=GRIP_OFFSET_MM)
-        region_lines, note = _mesh_regions(ws, size, vane, seed, area_per_sample_mm2, regions)
-        part_lines = part_toml_header(1, "stator vane (demo)", mesh=MESH_NAME, comments=[
-            "Part 1: the demo stator vane (vane.stl, mm, part frame), held by its root block.",
-            note,
-            "Waypoints: joint angles, rad (UR order base..wrist 3); tcp_pose: [x, y, z, rx, ry, rz], m and rad.",
-            "Calibration images are made by 'imgpipe calibrate --part 1' and not committed.",
-        ]) + region_lines
+        if overwrite or not ws.cell_toml.exists():
+            atomic_write_bytes(ws.cell_toml, cell.encode("utf-8"))
+        if overwrite or not ws.part_toml(1).exists():
+            header = part_toml_header(1, "stator vane (demo)", mesh=MESH_NAME, comments=[
+                "Part 1: the demo stator vane (vane.stl, mm, part frame), held by its root block.",
+                "Waypoints: joint angles, rad (UR order base..wrist 3); tcp_pose: [x, y, z, rx, ry, rz], m and rad.",
+                "Calibration images are made by 'imgpipe calibrate --part 1' and not committed.",
+            ])
+            atomic_write_bytes(ws.part_toml(1), "\n".join(header).encode("utf-8"))
+            note = _mesh_regions(ws, size, vane, seed, area_per_sample_mm2, regions)
+            first, rest = ws.part_toml(1).read_text(encoding="utf-8").split("\n", 1)
+            atomic_write_bytes(ws.part_toml(1), f"{first}\n# {note}\n{rest}".encode("utf-8"))
+        return ws
     else:
         cell = cell_toml_text(title="The demo cell (flat scene): a simulated UR5e and a simulated Canon EOS 6D Mark II.",
                               size=size, seed=seed, robot_seed=robot_seed, delay_s=delay_s, scene="flat")

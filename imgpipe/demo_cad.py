@@ -6,8 +6,8 @@ renders its mesh (``[sim_camera] scene = "mesh"``) at the pose the sim robot act
 It is a cell of its own, so it is a workspace of its own: ``<workspace>/cad/`` (written on
 first use; everything it writes stays inside it).
 
-:func:`run_cad_demo` plans views from the mesh (``imgpipe.plan.plan_mesh`` with UR5e reach),
-writes them as part 2's regions (``imgpipe.plan.regions.write_part_regions``), calibrates,
+:func:`run_cad_demo` plans views from the mesh and writes them with their masks as part 2's
+regions, through the library functions of ``imgpipe plan --part 2`` (``imgpipe.plan.cell``), calibrates,
 captures with live processing, and summarises: coverage, views, registration's true error
 (``manifest.csv``'s ``true_err_*`` columns) and how many of the run's defects landed in ok
 outputs (:func:`defects_in_outputs`, from the truth beside each shot).
@@ -32,28 +32,26 @@ from imgpipe.capture import calibrate
 from imgpipe.capture import engine as capture
 from imgpipe.capture.devices import devices
 from imgpipe.capture.journal import Journal, select_shots
-from imgpipe.config import edit_toml, load_workspace_cell, load_workspace_part
+from imgpipe.config import cell_geometry, load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
-from imgpipe.demo import MESH_NAME, band_silhouette, cell_toml_text, part_toml_header, true_error_summary
+from imgpipe.demo import MESH_NAME, cell_toml_text, part_toml_header, true_error_summary
 from imgpipe.dataset import live as live_processing
 from imgpipe.dataset import twin
 from imgpipe.dataset.records import Status, read_dataset_manifest
-from imgpipe.imageio import atomic_write_bytes, image_size, read_image, write_png
-from imgpipe.plan import CameraModel, Plane, ReachConfig, plan_mesh
-from imgpipe.plan.coverage import coverage_fraction
-from imgpipe.plan.regions import write_part_regions
-from imgpipe.plan.mesh import load_mesh
-from imgpipe.workspace import Workspace, mask_name
+from imgpipe.imageio import atomic_write_bytes, read_image
+from imgpipe.plan import Plane
+from imgpipe.plan.cell import plan_for_cell, write_cell_plan
+from imgpipe.workspace import Workspace
 
-__all__ = ["CAD_PART", "CAD_DIR", "CadDemoResult", "write_cad_workspace", "run_cad_demo", "defects_in_outputs",
-           "silhouette_masks"]
+__all__ = ["CAD_PART", "CAD_DIR", "CadDemoResult", "write_cad_workspace", "run_cad_demo", "defects_in_outputs"]
 
 CAD_PART = 2
 #: The CAD cell's workspace, inside the workspace the demo runs in.
 CAD_DIR = "cad"
 FULL_SIZE = (6240, 4160)
 PART_POSITION_MM = (450.0, 0.0, 0.0)
-TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)  # tool0 -> camera optical centre (m, rad), as `imgpipe plan`'s default
+#: tool0 -> camera optical centre (m, rad): the cell's [motion] tcp_offset, which plan, robot and twin read.
+TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
 
 
 def write_cad_workspace(root: Path | str, *, size: tuple[int, int] = FULL_SIZE, defects: int = 24, seed: int = 0,
@@ -108,52 +106,19 @@ class CadDemoResult:
     cpu_seconds: float = 0.0
 
 
-def _plan(ws: Workspace, *, size: tuple[int, int], area_per_sample_mm2: float, seed: int) -> tuple[int, float]:
-    """Plan part 2's views from its mesh and write its regions (when it has none yet)."""
+def _plan(ws: Workspace, *, area_per_sample_mm2: float, seed: int) -> tuple[int, float]:
+    """Plan part 2's regions and masks from its mesh (when it has none yet), as
+    ``imgpipe plan vane.stl --part 2 --table 0,0,0,0,0,1`` does in this cell."""
     toml = ws.part_toml(CAD_PART)
     regions = tomllib.loads(toml.read_text(encoding="utf-8")).get("region") or []
     if regions:
         return len(regions), float("nan")  # planned before: the regions stand (delete them to re-plan)
-    reach = ReachConfig(part_position_mm=PART_POSITION_MM, part_rotvec_rad=(0.0, 0.0, 0.0), tool=TOOL, table_z_m=0.0)
+    geo = cell_geometry(load_workspace_cell(ws), part_toml=toml)
     # With the cell given, selection uses only views the robot reaches: the default search is safe.
-    res = plan_mesh(ws.part_dir(CAD_PART) / MESH_NAME, camera=CameraModel(image_px=tuple(size)), seed=seed, area_per_sample_mm2=area_per_sample_mm2,
-                    table=Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), reach=reach)
-    info = write_part_regions(res, ws.part_toml(CAD_PART), CAD_PART, force=True)
-    ok = np.flatnonzero([r.reachable for r in res.reach])
-    return int(info["regions"]), coverage_fraction(res.cov[ok], res.inspectable)
-
-
-def silhouette_masks(ws: Workspace, *, step: int = 4) -> int:
-    """Give each planned region the mask its calibration view of the mesh allows: the planner's
-    circle AND the part's silhouette at the calibration pose, within :func:`imgpipe.demo.mask_depth_band` of the
-    depth of field (the tent walls around a thin part are not inspection surface: they would fail
-    the exposure QA and carry no texture to register; nor is a surface far out of focus, whose
-    parallax the pose warp cannot measure).
-    The calibration pose is derived from the calibration shot's robot pose and the mount
-    (:func:`imgpipe.dataset.twin.calibration_pose`), as a real cell has to: no truth is read.
-
-    Written as ``masks/part_2/region_kk.png`` and named in part.toml, once per region (a region
-    whose mask is already an image is left alone). Returns how many masks were written."""
-    part = load_workspace_part(ws, CAD_PART)
-    surf = sim.surface_mesh(load_mesh(part.mesh).mesh)
-    todo = {}
-    for reg in part.regions:
-        pose = twin.calibration_pose(part, reg.id) if reg.mask.kind == "circle" and reg.calibration.is_file() else None
-        if pose is None:
-            continue
-        w, h = image_size(reg.calibration)
-        circle = rasterize(reg.mask, (w, h))
-        m = (circle & band_silhouette(surf, pose[0], (w, h), step=step)).astype(np.uint8) * 255
-        if m.any():
-            ws.masks_dir(CAD_PART).mkdir(parents=True, exist_ok=True)
-            write_png(ws.masks_dir(CAD_PART) / mask_name(reg.id), m)
-            todo[reg.id] = mask_name(reg.id)
-    if todo:
-        with edit_toml(ws.part_toml(CAD_PART)) as doc:
-            for t in doc["region"]:
-                if int(t["id"]) in todo:
-                    t["mask"] = todo[int(t["id"])]
-    return len(todo)
+    cp = plan_for_cell(ws.part_dir(CAD_PART) / MESH_NAME, geo, seed=seed, area_per_sample_mm2=area_per_sample_mm2,
+                       table=Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)))
+    info = write_cell_plan(cp, toml, CAD_PART, force=True)
+    return int(info["regions"]), cp.coverage
 
 
 def defects_in_outputs(ws: Workspace, part_id: int, run: str) -> tuple[int, int]:
@@ -228,7 +193,7 @@ def run_cad_demo(
     write_cad_workspace(ws.root, size=size, seed=seed)
     res = CadDemoResult(workspace=ws.root)
     t0 = time.perf_counter()
-    res.views, res.coverage = _plan(ws, size=size, area_per_sample_mm2=area_per_sample_mm2, seed=seed)
+    res.views, res.coverage = _plan(ws, area_per_sample_mm2=area_per_sample_mm2, seed=seed)
     res.seconds["plan"] = time.perf_counter() - t0
     cell = load_workspace_cell(ws)
     t1 = time.perf_counter()
@@ -239,7 +204,6 @@ def run_cad_demo(
         res.seconds["calibrate"] = t2 - t1
         if res.calibration is not None and res.calibration.fault:
             return res
-        silhouette_masks(ws)
         plan = capture.plan_capture(ws, CAD_PART, cell=cell, run=run)
         engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
                                        options=capture.RunOptions(yes=yes, confirm=confirm))

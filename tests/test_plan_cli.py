@@ -46,7 +46,7 @@ def test_part_toml_regions_written_loadable_and_protected(disc_stl, tmp_path):
     part_dir.mkdir(parents=True)
     toml = part_dir / "part.toml"
     toml.write_text('# my notes\n[part]\nid = 3\nname = "disc"\n\n[camera]\niso = 5000\n')
-    args = ["plan", str(disc_stl), "--part", "3", "--part-pose", "400,0,200,0,0,0", "-w", str(tmp_path)]
+    args = ["plan", str(disc_stl), "--part", "3", "--part-pose", "400,0,200,0,0,0", "--tool", "0,0,0.15,0,0,0", "-w", str(tmp_path)]
     r = runner.invoke(app, args)
     assert r.exit_code in (0, 1), r.output
     text = toml.read_text()

@@ -116,7 +116,7 @@ def test_cli_select_file_forms_and_bad_file(disc_stl, tmp_path):
 
 
 def test_cli_creates_part_toml_with_the_mesh_and_reads_its_select_key(disc_stl, tmp_path):
-    args = ["plan", str(disc_stl), "--part", "4", "--part-pose", "400,0,200,0,0,0", "-w", str(tmp_path)]
+    args = ["plan", str(disc_stl), "--part", "4", "--part-pose", "400,0,200,0,0,0", "--tool", "0,0,0.15,0,0,0", "-w", str(tmp_path)]
     r = runner.invoke(app, args)
     assert r.exit_code in (0, 1), r.output
     toml = tmp_path / "calibration" / "part_4" / "part.toml"

@@ -65,7 +65,9 @@ def _workspace(tmp_path, vane_stl, *, cell_extra="", part_extra="pose = { positi
         + (f"waypoint = {json.dumps(waypoint)}\n" if waypoint is not None else "")
     )
     (root / "cell.toml").write_text(
-        f'camera = "sim"\nrobot = "sim"\n{mount}\n{cell_extra}\n[sim_camera]\nscene = "mesh"\nwidth = {W}\nheight = {H}\n'
+        f'camera = "sim"\nrobot = "sim"\n{mount}\n{cell_extra}\n'
+        + ('[motion]\ntcp_offset = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n' if "camera_on_arm" in mount else "")
+        + f'[sim_camera]\nscene = "mesh"\nwidth = {W}\nheight = {H}\n'
         f"defects = 60\n"
     )
     ws = Workspace(root)

@@ -29,6 +29,9 @@ from imgpipe.workspace import Workspace  # noqa: E402
 CELL = """camera = "sim"
 robot = "sim"
 
+[motion]
+tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
+
 [part_pose]
 position_mm = [500.0, 0.0, 100.0]
 rotvec_rad = [0.0, 0.0, 0.0]

@@ -23,7 +23,7 @@ from test_ui_api import make_workspace  # noqa: E402
 from imgpipe.config import load_part  # noqa: E402
 from imgpipe.ui import meshes as M  # noqa: E402
 from imgpipe.ui import parts as P  # noqa: E402
-from imgpipe.ui.planjob import CameraModel, CoverParams, _reach, _selected_faces, plan_selection  # noqa: E402
+from imgpipe.ui.planjob import CameraModel, CoverParams, _geometry, _selected_faces, plan_selection  # noqa: E402
 from imgpipe.ui.server import background_server  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
 
@@ -93,7 +93,9 @@ def test_select_plan_frusta_and_canvas(ws, browser):
         # The plan's view count, recomputed here from the saved selection with the same planner call.
         mesh = M.part_mesh(ws, 1).mesh
         faces = _selected_faces(len(mesh.faces), M.read_selection(ws, 1))
-        ref = plan_selection(mesh, faces, camera=CameraModel(), seed=0, area_per_sample_mm2=100.0, params=CoverParams(), reach=_reach(ws, 1)[0])
+        geo = _geometry(ws, 1)
+        ref = plan_selection(mesh, faces, geo, camera=CameraModel(image_px=geo.image_px), seed=0, area_per_sample_mm2=100.0,
+                             params=CoverParams(), check_reach=geo.gripper or geo.part_pose is not None).result
         assert drawn == rings == ref.n_views == pg.evaluate("wb.plan.view_count") >= 1
         # The planner's progress as the page showed it: never back, ending at 1.0, with its stages listed.
         shown = pg.evaluate("wb.progressShown")

@@ -15,7 +15,9 @@ from test_ui_api import box_mesh, client, ws  # noqa: E402,F401  (fixtures)
 
 from imgpipe.plan import CameraModel, ReachConfig, plan_mesh  # noqa: E402
 from imgpipe.ui import meshes as M  # noqa: E402
-from imgpipe.ui.planjob import DEFAULT_TOOL, RIM_POINTS, footprint_rims  # noqa: E402
+from imgpipe.ui.planjob import RIM_POINTS, footprint_rims  # noqa: E402
+
+TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)  # tool0 -> camera (m, rad)
 
 CAM = CameraModel()
 R = CAM.usable_radius_mm  # 48.9 mm at the 300 mm standoff
@@ -33,7 +35,7 @@ def _monotonic_to_one(fr):
 ])
 def test_planner_progress_is_monotonic_and_reaches_one(method, stages):
     seen = []
-    reach = ReachConfig(part_position_mm=(500.0, 0.0, 100.0), part_rotvec_rad=(0.0, 0.0, 0.0), tool=DEFAULT_TOOL)
+    reach = ReachConfig(part_position_mm=(500.0, 0.0, 100.0), part_rotvec_rad=(0.0, 0.0, 0.0), tool=TOOL)
     res = plan_mesh(box_mesh(), method=method, reach=reach, progress=lambda s, f: seen.append((s, f, time.perf_counter())))
     _monotonic_to_one([f for _, f, _ in seen])
     assert list(dict.fromkeys(s for s, _, _ in seen)) == stages

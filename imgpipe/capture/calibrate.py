@@ -2,7 +2,9 @@
 
 Shots go into a staging folder ``calibration/part_<N>/.incoming-<time>/``
 first (with its own journal, so an interrupted calibration resumes there).
-Only when every planned region has an image is the set installed: existing
+Only when every planned region has an image is the set installed, less the images that show
+no part (black or featureless: :func:`imgpipe.core.qa.no_part_reason`), which are refused and
+kept with the run's record; existing
 calibration images that would be replaced move to a dated backup folder
 ``calibration/part_<N>/backup-<time>/`` (never silently overwritten), the new
 ones move in, part.toml's ``calibration`` names are updated, and the
@@ -26,7 +28,9 @@ from imgpipe.capture.engine import CaptureEngine, CaptureResult, Plan, RunOption
 from imgpipe.capture.events import Event
 from imgpipe.capture.journal import Journal, region_states, select_shots
 from imgpipe.capture.shots import ShotService
-from imgpipe.config import Cell, ConfigError, edit_toml, load_workspace_cell, load_workspace_part
+from imgpipe.config import Cell, ConfigError, check_planned_for, edit_toml, load_workspace_cell, load_workspace_part
+from imgpipe.core.qa import no_part_reason
+from imgpipe.imageio import ImageError, read_image
 from imgpipe.workspace import Workspace, attempt_stem
 
 __all__ = ["CalibrationResult", "plan_calibration", "run_calibration", "missing_calibration", "install"]
@@ -45,6 +49,8 @@ class CalibrationResult:
     backed_up: list[str] = field(default_factory=list)
     #: Nothing to do (every calibration image exists, ``only_missing``).
     skipped: bool = False
+    #: Regions whose image was refused, not installed: region -> (the image, kept with the run's record; why).
+    refused: dict[int, tuple[Path, str]] = field(default_factory=dict)
 
     @property
     def fault(self) -> Optional[dict]:
@@ -82,6 +88,7 @@ def plan_calibration(
     cell = cell or load_workspace_cell(ws)
     part = load_workspace_part(ws, part_id)
     waypoints.check(part)
+    check_planned_for(part, cell)
     wanted = [r.id for r in part.regions]
     if regions is not None:
         unknown = sorted(set(regions) - set(wanted))
@@ -164,8 +171,25 @@ def run_calibration(
     finally:
         if own_camera is not None:
             own_camera.close()
-    install(ws, plan, res)
+    refused = _no_part(plan)
+    install(ws, plan, res, refuse=refused)
     return res
+
+
+def _no_part(plan: Plan) -> dict[int, str]:
+    """The staged shots that show no part (:func:`imgpipe.core.qa.no_part_reason`): region -> why.
+    A black or featureless calibration image would make every later shot of the region fail."""
+    out = {}
+    for region, sel in select_shots(Journal(plan.run_dir).read()).items():
+        try:
+            img = read_image(plan.run_dir / sel.shot.file, reduction=8, allow_gray=True).image
+        except ImageError as e:
+            out[region] = f"unreadable ({e})"
+            continue
+        why = no_part_reason(img)
+        if why:
+            out[region] = why
+    return out
 
 
 def _sidecars(image: Path, exclude: Sequence[str] = ()) -> list[Path]:
@@ -175,11 +199,16 @@ def _sidecars(image: Path, exclude: Sequence[str] = ()) -> list[Path]:
     return [p for p in image.parent.glob(f"{image.stem}.*") if p.name != image.name and p.name not in exclude and p.is_file()]
 
 
-def install(ws: Workspace, plan: Plan, res: CalibrationResult) -> None:
-    """Move the staged calibration images into place (backing up what they replace) and record them in part.toml."""
+def install(ws: Workspace, plan: Plan, res: CalibrationResult, *, refuse: Optional[dict[int, str]] = None) -> None:
+    """Move the staged calibration images into place (backing up what they replace) and record them in part.toml.
+
+    ``refuse``: regions not to install, with why; their images stay with the run's record
+    (``calibration/part_<N>/runs/<run>/``) and are listed in ``res.refused``.
+    """
     part = plan.part
     part_dir = ws.part_dir(part.id)
-    chosen = select_shots(Journal(plan.run_dir).read())
+    refuse = refuse or {}
+    chosen = {r: sel for r, sel in select_shots(Journal(plan.run_dir).read()).items() if r not in refuse}
     stamp = plan.run
     backup = part_dir / f"backup-{stamp}"
     new_names: dict[int, str] = {}
@@ -213,3 +242,6 @@ def install(ws: Workspace, plan: Plan, res: CalibrationResult) -> None:
         n += 1
         keep = runs / f"{stamp}-{n}"
     os.replace(plan.run_dir, keep)
+    kept = select_shots(Journal(keep).read()) if refuse else {}
+    for region, why in sorted(refuse.items()):
+        res.refused[region] = (keep / kept[region].shot.file, why)

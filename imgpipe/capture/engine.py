@@ -64,7 +64,7 @@ from imgpipe.capture.journal import (
     write_manifest,
 )
 from imgpipe.capture.shots import Shooter, ShotRequest
-from imgpipe.config import Cell, ConfigError, MotionOptions, Part, load_workspace_cell, load_workspace_part
+from imgpipe.config import Cell, ConfigError, MotionOptions, Part, check_planned_for, load_workspace_cell, load_workspace_part
 from imgpipe.robot.base import Robot, RobotFault
 from imgpipe.workspace import Workspace, check_run_name, set_latest, shot_stem
 
@@ -190,6 +190,7 @@ def plan_capture(
     cell = cell or load_workspace_cell(ws)
     part = load_workspace_part(ws, part_id)
     waypoints.check(part)
+    check_planned_for(part, cell)
     if run and resume:
         raise ConfigError("give either --run NAME (a new run) or --resume RUN (an existing one), not both")
     done: list[int] = []

@@ -19,6 +19,7 @@ from rich.table import Table
 from imgpipe.camera.base import CameraError
 from imgpipe.capture.waypoints import format_ranges
 from imgpipe.cli._common import (
+    EXIT_BAD_INPUT,
     EXIT_PROBLEM,
     WorkspaceOpt,
     announce,
@@ -277,9 +278,15 @@ def calibrate_cmd(
         console.print(f"installed {len(res.installed)} calibration images in {ws.part_dir(part)}")
         if res.backup_dir:
             console.print(f"previous images ({len(res.backed_up)} files) kept in {res.backup_dir}")
+        for rid, (path, why) in sorted(res.refused.items()):
+            console.print(f"[red]refused[/] region {rid}: {escape(str(path))}: {escape(why)}; check the region's waypoint "
+                          f"and the cell's poses, then run imgpipe calibrate --part {part} --only-missing")
+        if res.refused:
+            code = EXIT_BAD_INPUT
     if json_out:
         print_json({"part": part, "installed": res.installed, "backup_dir": str(res.backup_dir) if res.backup_dir else None,
-                    "fault": res.fault, "missing": res.missing})
+                    "fault": res.fault, "missing": res.missing,
+                    "refused": {str(k): {"file": str(p), "reason": w} for k, (p, w) in sorted(res.refused.items())}})
     raise typer.Exit(code)
 
 

@@ -12,7 +12,7 @@ import typer
 from rich.markup import escape
 
 from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, console, fail, workspace
-from imgpipe.config import ConfigError, load_workspace_cell, read_part_plan_keys, read_part_pose
+from imgpipe.config import ConfigError, cell_geometry, load_workspace_cell, read_part_plan_keys
 from imgpipe.imageio import OutputError, atomic_write_bytes
 from imgpipe.plan_choices import Method, Units
 
@@ -40,12 +40,13 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     return vals
 
 
-def _camera(spec: Optional[str]):
+def _camera(spec: Optional[str], image_px: tuple[int, int]):
+    """The camera model: the cell's image size, with --camera's keys over the defaults."""
     from imgpipe.plan import CameraModel  # late, as in plan_cmd: imgpipe.plan loads trimesh
 
+    kw: dict = {"image_px": tuple(image_px)}
     if not spec:
-        return CameraModel()
-    kw: dict = {}
+        return CameraModel(**kw)
     for item in spec.split(","):
         if "=" not in item:
             raise fail(f"--camera: {item!r} is not key=value (keys: {', '.join(sorted(set(_CAMERA_KEYS)))})")
@@ -70,23 +71,6 @@ def _camera(spec: Optional[str]):
 #: Exit 1 below this coverage on the fresh dense samples.
 VERIFIED_MIN = 0.99
 
-#: Camera optical centre in the tool0 frame when cell.toml sets no [motion] tcp_offset (m, rad).
-DEFAULT_TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
-
-
-def _part_pose(cell, cell_toml: Path, toml_path: Optional[Path], cli: Optional[str]) -> tuple[Optional[tuple], str]:
-    """The part pose for reachability and where it came from: --part-pose, part.toml, cell.toml."""
-    if cli:
-        v = _floats(cli, 6, "--part-pose")
-        return (v[:3], v[3:]), "--part-pose"
-    if toml_path is not None and toml_path.is_file():
-        pp = read_part_pose(toml_path)
-        if pp is not None:
-            return (pp.position_mm, pp.rotvec_rad), str(toml_path)
-    if cell is not None and cell.part_pose is not None:
-        return (cell.part_pose.position_mm, cell.part_pose.rotvec_rad), f"{cell_toml} [part_pose]"
-    return None, ""
-
 
 def plan_cmd(
     mesh: Path = typer.Argument(..., help="Part mesh: STL, PLY or OBJ (mm unless --units)."),
@@ -94,7 +78,7 @@ def plan_cmd(
         None, "--camera", help="Camera: key=value,... focal=70,fnumber=22,focus=300,coc=0.032,usable=0.95,sensor=36x24,image=6240x4160."
     ),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the plan as JSON here (deterministic for a seed)."),
-    part: Optional[int] = typer.Option(None, "--part", min=1, help="Write the reachable views as region tables into calibration/part_N/part.toml."),
+    part: Optional[int] = typer.Option(None, "--part", min=1, help="Write the reachable views as region tables, with their masks, into calibration/part_N/part.toml, for the cell's mount."),
     force: bool = typer.Option(False, "--force", help="With --part: replace existing region tables."),
     method: Method = typer.Option(Method.cover, "--method", help="cover (lattices + exact set cover) or thesis (the K-means baseline)."),
     seed: int = typer.Option(0, "--seed", help="Seed for sampling, candidates and K-means."),
@@ -114,7 +98,7 @@ def plan_cmd(
         None, "--part-pose", help="Part pose in the robot base frame: x,y,z (mm), rx,ry,rz (rotation vector, rad). Default: [part.pose] in part.toml, else [part_pose] in cell.toml."
     ),
     tool: Optional[str] = typer.Option(
-        None, "--tool", help="tool0 -> camera optical centre: x,y,z (m), rx,ry,rz (rad). Default: cell.toml [motion] tcp_offset, else 0,0,0.15,0,0,0."
+        None, "--tool", help="tool0 -> camera optical centre: x,y,z (m), rx,ry,rz (rad). Default: cell.toml [motion] tcp_offset (a camera-on-arm cell must set it)."
     ),
     table_z: float = typer.Option(0.0, "--robot-table-z", help="Table height in the robot base frame, m."),
     no_reach: bool = typer.Option(False, "--no-reach", help="Skip the UR5e reachability check even with a part pose."),
@@ -129,18 +113,20 @@ def plan_cmd(
 ) -> None:
     """Plan inspection views from a part's CAD mesh.
 
+    With --part N, for the cell's mount: camera-on-arm views checked for UR5e reach, or, in a
+    part_in_gripper cell, the grip poses that show each view to the fixed camera; each region
+    gets the mask of what its view can inspect (the part in focus inside the footprint).
     Prints views, the area lower bound, coverage (by the checked model: depth
     of field, circular footprint, incidence <= 45 deg, ray-cast occlusion)
     and, with a part pose, UR5e reachability and the visiting order. Exit 0
     ok, 1 when the verified coverage (fresh samples 4x denser, at least 20,000) is below 99% or views are unreachable, 2 bad input.
     """
     # Late: imgpipe.plan loads trimesh and scipy (most of a plan's start-up); other commands do without.
-    from imgpipe.plan import Box, CoverParams, MeshError, Plane, ReachConfig, plan_mesh
-    from imgpipe.plan.verify import verified_se
+    from imgpipe.plan import Box, CoverParams, MeshError, Plane
+    from imgpipe.plan.cell import plan_for_cell, write_cell_plan
     from imgpipe.plan.figure import draw_plan
-    from imgpipe.plan.regions import write_part_regions
+    from imgpipe.plan.verify import verified_se
 
-    cam = _camera(camera)
     tbl = None
     if table:
         v = _floats(table, 6, "--table")
@@ -153,27 +139,26 @@ def plan_cmd(
         boxes.append(Box(tuple(map(min, v[:3], v[3:])), tuple(map(max, v[:3], v[3:]))))
     w = workspace(ws)
     toml_path = w.part_toml(part) if part is not None else None
+    pose_cli = _floats(part_pose, 6, "--part-pose") if part_pose else None
+    tool_cli = _floats(tool, 6, "--tool") if tool else None
     try:
         cell = load_workspace_cell(w) if w.cell_toml.is_file() else None
-        pose, pose_from = _part_pose(cell, w.cell_toml, toml_path, part_pose)
+        geo = cell_geometry(cell, part_toml=toml_path, part_pose=None if pose_cli is None else (pose_cli[:3], pose_cli[3:]),
+                            tool=tool_cli)
         if toml_path is not None and toml_path.is_file():
             keys = read_part_plan_keys(toml_path)
             # part.toml names its selection files relative to its own folder.
             select = select or (toml_path.parent / keys["select"] if keys["select"] else None)
             exclude = exclude or (toml_path.parent / keys["exclude"] if keys["exclude"] else None)
-        if tool:
-            tool_v = _floats(tool, 6, "--tool")
-        else:
-            tool_v = tuple(cell.motion.tcp_offset) if cell is not None and cell.motion.tcp_offset is not None else DEFAULT_TOOL
     except ConfigError as e:
         raise fail(str(e)) from None
-    reach = None
-    if pose is not None and not no_reach:
-        reach = ReachConfig(part_position_mm=pose[0], part_rotvec_rad=pose[1], tool=tool_v, table_z_m=table_z)
-    if part is not None and reach is None:
+    cam = _camera(camera, geo.image_px)
+    if part is not None and no_reach:
+        raise fail(f"{toml_path}: --part writes waypoints, which need the reach check; leave out --no-reach")
+    if part is not None and not geo.gripper and geo.part_pose is None:
         raise fail(
             f"{toml_path}: --part needs the part pose in the robot frame (for TCP poses): pass --part-pose x,y,z,rx,ry,rz "
-            "or set [part.pose] in part.toml or [part_pose] in cell.toml (and do not pass --no-reach)"
+            "or set [part.pose] in part.toml or [part_pose] in cell.toml"
         )
     if part is not None and toml_path.is_file() and not force:
         try:
@@ -183,20 +168,28 @@ def plan_cmd(
         if n_reg:
             raise fail(f"{toml_path}: already has {n_reg} [[region]] table(s); pass --force to replace them")
     try:
-        res = plan_mesh(
-            mesh, method=method.value, camera=cam, seed=seed, units=units.value, area_per_sample_mm2=sample_area, table=tbl,
-            fixtures=tuple(boxes), clearance_mm=clearance, select=select, exclude=exclude, params=CoverParams(
+        cp = plan_for_cell(
+            mesh, geo, check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed,
+            units=units.value, area_per_sample_mm2=sample_area, fixtures=tuple(boxes), clearance_mm=clearance,
+            select=select, exclude=exclude, params=CoverParams(
                 target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy", time_limit_s=max(time_limit, 1e-3)
-            ), reach=reach,
+            ), **({"table": tbl} if tbl is not None else {}),
         )
+    except ConfigError as e:
+        raise fail(str(e)) from None
     except (MeshError, ValueError) as e:
         raise fail(str(e)) from None
     except MemoryError:
         raise fail(f"{mesh}: out of memory while planning; raise --sample-area or decimate the mesh") from None
+    res = cp.result
     for n in res.notes:
         console.print(f"[yellow]note:[/] {escape(n)}")
-    if reach is not None:
-        console.print(f"part pose from {escape(pose_from)}: {list(pose[0])} mm, {list(pose[1])} rad; tool {list(tool_v)}")
+    if geo.gripper:
+        console.print(f"mount part_in_gripper: the arm holds the part under the fixed camera at {list(geo.camera_pose[0])} mm "
+                      f"(grip {list(geo.grip_offset[0])} mm)")
+    elif res.reach is not None:
+        console.print(f"part pose from {escape(geo.part_pose_from)}: {list(geo.part_pose[0])} mm, {list(geo.part_pose[1])} rad; "
+                      f"tool {list(geo.tool)}")
     ratio = res.n_views / res.lower_bound if res.lower_bound else float("nan")
     lpb = res.views.lp_bound
     lp_txt = f", LP bound {lpb:.1f} ({res.n_views / lpb:.2f}x)" if lpb == lpb and lpb > 0 else ""
@@ -214,6 +207,10 @@ def plan_cmd(
             "(no allowed view sees them; left out of the coverage, listed in --json)"
         )
     problem = res.verified < VERIFIED_MIN
+    if geo.gripper and cp.reach_checked:
+        console.print(f"grip poses: {len(cp.regions)} of {res.n_views} views reachable under the fixed camera, covering "
+                      f"{100 * cp.coverage:.2f}% of the inspectable surface")
+        problem |= cp.unreachable > 0
     if res.reach is not None:
         bad = res.unreachable()
         fixed = sum(r.fixed_by_roll for r in res.reach)
@@ -258,13 +255,30 @@ def plan_cmd(
             console.print(f"wrote {figure}")
         if part is not None:
             # The pose the TCP poses were computed with goes into part.toml unless it came from there.
-            info = write_part_regions(res, toml_path, part, force=force, pose=None if pose_from == str(toml_path) else pose, mesh_file=mesh)
+            keep_pose = geo.gripper or geo.part_pose_from == str(toml_path)
+            info = write_cell_plan(cp, toml_path, part, force=force, pose=None if keep_pose else geo.part_pose, mesh_file=mesh)
             if info.get("created"):
-                console.print(f"created {info['path']} with [part] mesh = {info['mesh']!r} (copied beside it)")
+                console.print(f"created {escape(info['path'])} with {escape('[part]')} mesh = {info['mesh']!r} (copied beside it)")
             console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
+            problem |= _print_masks(info["masks"], part)
     except (ConfigError, OutputError) as e:
         raise fail(str(e)) from None
     raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)
+
+
+def _print_masks(report, part: int) -> bool:
+    """Say what the region masks are; True when a region's view shows no part (a set-up problem)."""
+    if report is None:
+        return False
+    if report.note:
+        console.print(f"[yellow]note:[/] {escape(report.note)}")
+    else:
+        console.print(f"masks: {len(report.images)} region(s) masked to the part in focus, {len(report.circles)} "
+                      "filled by the part (the footprint circle)")
+    for rid, share in sorted(report.empty.items()):
+        console.print(f"  [red]no part[/] region {rid}: its view shows {100 * share:.1f}% of the part in focus; check the "
+                      f"cell's poses ([camera_pose], [grip_offset], [part_pose], tcp_offset) before calibrating part {part}")
+    return bool(report.empty)
 
 
 def register(app: typer.Typer) -> None:

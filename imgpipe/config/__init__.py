@@ -9,6 +9,8 @@ was expected, in one line. By job:
   their field types as they are.
 - :mod:`imgpipe.config.load`: reading the TOML, reshaping and validating it.
 - :mod:`imgpipe.config.messages`: a validation error as the one line naming the key.
+- :mod:`imgpipe.config.geometry`: :func:`cell_geometry`, the one resolver of the mount, the tool and the
+  part pose; :func:`check_planned_for`.
 - :mod:`imgpipe.config.edit`: :func:`edit_toml`, tomlkit edits that keep comments, written atomically.
 
 Import from here: ``from imgpipe.config import Part, load_part``.
@@ -19,6 +21,7 @@ from __future__ import annotations
 from pydantic_core import to_jsonable_python
 
 from imgpipe.config.edit import edit_toml
+from imgpipe.config.geometry import CellGeometry, cell_geometry, check_planned_for
 from imgpipe.config.load import (
     load_cell,
     load_part,
@@ -73,6 +76,9 @@ __all__ = [
     "load_workspace_part",
     "load_workspace_cell",
     "edit_toml",
+    "CellGeometry",
+    "cell_geometry",
+    "check_planned_for",
     "jsonable",
     "UR5E_JOINT_LIMIT_RAD",
     "SIM_CAMERA_FAULTS",

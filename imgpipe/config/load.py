@@ -301,16 +301,22 @@ def load_cell(path: Path | str) -> Cell:
     if doc.get("robot") == "ur_rtde" and not (isinstance(ur, dict) and ur.get("host")):
         raise ConfigError(f"{path}: key 'ur_rtde.host': missing; robot = \"ur_rtde\" needs [ur_rtde] host = \"<robot IP>\"")
     sim = doc.get("sim_camera")
-    if doc.get("camera") == "sim" and isinstance(sim, dict) and sim.get("scene") == "mesh":
-        mount = doc.get("mount")
-        if mount is None:
-            raise ConfigError(f'{path}: key \'mount\': missing; [sim_camera] scene = "mesh" needs mount = '
-                              f'"camera_on_arm" or "part_in_gripper"')
-        if mount == "part_in_gripper":
-            for k in ("camera_pose", "grip_offset"):
-                if k not in doc:
-                    raise ConfigError(f"{path}: key '{k}': missing; mount = \"part_in_gripper\" with scene = \"mesh\" "
-                                      f"needs [{k}] position_mm = [x, y, z], rotvec_rad = [rx, ry, rz]")
+    mount = doc.get("mount")
+    if doc.get("camera") == "sim" and isinstance(sim, dict) and sim.get("scene") == "mesh" and mount is None:
+        raise ConfigError(f'{path}: key \'mount\': missing; [sim_camera] scene = "mesh" needs mount = '
+                          f'"camera_on_arm" or "part_in_gripper"')
+    # One source for the cell's geometry: plan, the workbench, the robot and the twin all read these.
+    if mount == "part_in_gripper":
+        for k in ("camera_pose", "grip_offset"):
+            if k not in doc:
+                raise ConfigError(f"{path}: key '{k}': missing; mount = \"part_in_gripper\" needs [{k}] "
+                                  f"position_mm = [x, y, z], rotvec_rad = [rx, ry, rz] (the fixed camera's optical frame "
+                                  f"in the base frame; the part frame in the TCP frame)")
+    motion = doc.get("motion")
+    if mount == "camera_on_arm" and not (isinstance(motion, dict) and "tcp_offset" in motion):
+        raise ConfigError(f"{path}: key 'motion.tcp_offset': missing; mount = \"camera_on_arm\" needs the camera's optical "
+                          "centre in the tool0 frame, [x, y, z, rx, ry, rz] in m and rad, e.g. tcp_offset = "
+                          "[0.0, 0.0, 0.15, 0.0, 0.0, 0.0] for a camera 150 mm beyond the flange; measure it on your cell")
     reject_bools(path, Cell, doc, doc)
     try:
         return Cell.model_validate({**doc, "source": path})

@@ -31,6 +31,7 @@ __all__ = [
     "Part",
     "PartPose",
     "PartPoseOnly",
+    "PlannedFor",
     "Cell",
     "SimCameraOptions",
     "Gphoto2Options",
@@ -170,6 +171,24 @@ class PartPose(_Model):
         return v
 
 
+class PlannedFor(_Model):
+    """``[part.planned_for]``: the cell geometry a part's waypoints were planned for (written by
+    ``imgpipe plan --part``). Capture refuses the part in a cell of another mount or tool
+    (:func:`imgpipe.config.geometry.check_planned_for`)."""
+
+    mount: Literal["camera_on_arm", "part_in_gripper"]
+    #: camera_on_arm: the tool0 -> camera offset the TCP poses include, [x, y, z, rx, ry, rz] (m, rad).
+    tcp_offset: Optional[tuple[float, float, float, float, float, float]] = None
+    #: part_in_gripper: the fixed camera (base frame) and the grip (part frame in the TCP frame).
+    camera_pose: Optional[PartPose] = None
+    grip_offset: Optional[PartPose] = None
+
+    @field_validator("tcp_offset")
+    @classmethod
+    def _offset_range(cls, v: Optional[tuple[float, ...]]) -> Optional[tuple[float, ...]]:
+        return _pose_in_range(v, 2.0, "m")
+
+
 class Part(_Model):
     """A part definition: ``calibration/part_<N>/part.toml``."""
 
@@ -185,6 +204,8 @@ class Part(_Model):
     #: calibration/part_<N>/ (a select file may carry its own "exclude" list).
     select: Optional[str] = None
     exclude: Optional[str] = None
+    #: The cell geometry the waypoints were planned for (None: taught by hand, or planned before it was recorded).
+    planned_for: Optional[PlannedFor] = None
     regions: tuple[Region, ...] = ()
     #: The part.toml this was read from.
     source: Path

@@ -25,7 +25,8 @@ import numpy as np
 
 from imgpipe.core.options import QAThresholds
 
-__all__ = ["QAThresholds", "METRICS", "sharpness", "tenengrad", "luma", "measure", "judge", "glare_mask"]
+__all__ = ["QAThresholds", "METRICS", "sharpness", "tenengrad", "luma", "measure", "judge", "glare_mask", "no_part_reason",
+           "BLACK_P99_LUMA", "FEATURELESS_SPREAD_LUMA"]
 
 #: The keys of :func:`measure`, in manifest column order.
 METRICS = (
@@ -232,3 +233,31 @@ def judge(metrics: Mapping[str, object], thresholds: QAThresholds) -> list[str]:
     if gb is not None and gb > t.max_glare_blob_px:
         out.append(f"glare spot: {gb:.0f} px blob (max {t.max_glare_blob_px} px)")
     return out
+
+
+#: A calibration image whose 99th-percentile luma (8-bit) is below this is black: the view shows no
+#: lit surface (the tent's dark wall renders at about 15, a lit part at 100-250).
+BLACK_P99_LUMA = 32.0
+#: ... and one whose smoothed luma spans fewer grey levels than this (1st to 99th percentile) is
+#: featureless: nothing to register (sensor noise is smoothed away first).
+FEATURELESS_SPREAD_LUMA = 10.0
+
+
+def no_part_reason(image: np.ndarray, mask: Optional[np.ndarray] = None) -> Optional[str]:
+    """Why an image cannot be a region's calibration image because it shows no part, or None.
+
+    ``image``: BGR or gray uint8, any scale (a 1/8 decode is plenty); ``mask``: bool (h, w), the
+    region's pixels (default all). "black" when the 99th-percentile luma is below
+    :data:`BLACK_P99_LUMA`; "featureless" when the luma, smoothed over ~1 % of the width, spans
+    fewer than :data:`FEATURELESS_SPREAD_LUMA` grey levels.
+    """
+    g = luma(image).astype(np.float32)
+    m = np.ones(g.shape, bool) if mask is None else _check(g, mask)
+    p99 = float(np.percentile(g[m], 99))
+    if p99 < BLACK_P99_LUMA:
+        return f"shows no part: black (99th percentile luma {p99:.0f} < {BLACK_P99_LUMA:.0f})"
+    smooth = cv2.GaussianBlur(g, (0, 0), max(1.0, 0.01 * g.shape[1]))
+    lo, hi = np.percentile(smooth[m], [1, 99])
+    if hi - lo < FEATURELESS_SPREAD_LUMA:
+        return f"shows no part: featureless (luma spans {hi - lo:.1f} grey levels < {FEATURELESS_SPREAD_LUMA:.0f})"
+    return None

@@ -1,8 +1,10 @@
-"""Write a plan's views into a part's part.toml as [[region]] tables, for replay."""
+"""A plan's views as a part's [[region]] tables (waypoints for replay), in either cell layout."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional, Sequence
 
 import tomlkit
 
@@ -10,31 +12,63 @@ from imgpipe.config import ConfigError, edit_toml
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.workspace import calibration_name
 
-__all__ = ["write_part_regions"]
+__all__ = ["PlannedRegion", "arm_regions", "write_part_regions"]
 
 
-def write_part_regions(result, path: Path, part_id: int, *, force: bool = False, name: str = "", pose=None, mesh_file=None) -> dict:
-    """Replace the [[region]] tables of ``path`` with the plan's reachable views.
+@dataclass(frozen=True)
+class PlannedRegion:
+    """One region to write: the plan's view index, the roll about the optical axis (rad), the joint
+    angles (rad, UR order base..wrist 3), the TCP pose [x, y, z, rx, ry, rz] (m, rad, base frame)
+    and the patch the view was planned for (-1: none)."""
 
-    Each region gets ``id``, ``calibration = "region_XX.jpg"``, ``mask =
-    {circle = [cx, cy, r]}`` (calibration-image px), ``tcp_pose`` (m, rad,
-    camera TCP in the base frame) and ``waypoint`` (joint angles, rad). The
-    rest of the file is kept (tomlkit). A missing file is created.
+    view: int
+    roll_rad: float
+    q: tuple[float, ...]
+    tcp_pose: tuple[float, ...]
+    patch: int = -1
+
+
+def arm_regions(result) -> list[PlannedRegion]:
+    """The camera-on-arm regions of a plan (:class:`imgpipe.plan.PlanResult` with reach checked):
+    its reachable views in visiting order. Raises ConfigError when reach was not checked."""
+    if result.reach is None:
+        raise ConfigError("writing regions needs TCP poses: give the part pose ([part.pose] or --part-pose)")
+    return [PlannedRegion(int(i), float(result.reach[i].roll_rad), tuple(float(v) for v in result.reach[i].q),
+                          tuple(float(v) for v in result.reach[i].tcp_pose), int(result.views.patch[i]))
+            for i in result.visit_order() if result.reach[i].reachable]
+
+
+def _pose_table(pose) -> tomlkit.items.InlineTable:
+    pt = tomlkit.inline_table()
+    pt["position_mm"] = [round(float(x), 3) for x in pose[0]]
+    pt["rotvec_rad"] = [round(float(x), 6) for x in pose[1]]
+    return pt
+
+
+def write_part_regions(regions: Sequence[PlannedRegion], path: Path, part_id: int, *,
+                       circle: tuple[float, float, float], force: bool = False, name: str = "", pose=None,
+                       mesh_file=None, planned_for: Optional[dict] = None, skipped: int = 0) -> dict:
+    """Replace the [[region]] tables of ``path`` with ``regions`` (in order, ids from 1).
+
+    Each region gets ``id``, ``calibration = "region_XX.jpg"``, ``mask = {circle = [cx, cy, r]}``
+    (``circle``: calibration-image px; :func:`imgpipe.plan.masks.write_region_masks` then narrows
+    it to what can be inspected), ``tcp_pose`` (m, rad, TCP in the base frame) and ``waypoint``
+    (joint angles, rad). The rest of the file is kept (tomlkit). A missing file is created.
 
     Parameters
     ----------
-    result : a :class:`imgpipe.plan.PlanResult` with reachability checked.
     pose : (position_mm, rotvec_rad) written as [part.pose] when the file has none.
     mesh_file : the planned mesh file; when ``path`` is created it is copied beside it
         (atomically; an existing copy with the same bytes is kept) and named in ``[part] mesh``.
+    planned_for : written as ``[part.planned_for]`` (the mount and tool the waypoints assume,
+        :meth:`imgpipe.config.CellGeometry.planned_for`), replacing what was there.
+    skipped : planned views left out (unreachable), reported back.
 
     Raises
     ------
-    ConfigError : regions exist and ``force`` is false; or reach was not checked.
+    ConfigError : regions exist and ``force`` is false.
     """
     path = Path(path)
-    if result.reach is None:
-        raise ConfigError(f"{path}: writing regions needs TCP poses: give the part pose ([part.pose] or --part-pose)")
     created, mesh_name = False, None
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -56,8 +90,7 @@ def write_part_regions(result, path: Path, part_id: int, *, force: bool = False,
         doc["part"] = t
         atomic_write_bytes(path, tomlkit.dumps(doc).encode("utf-8"))
         created = True
-    cx, cy, r = result.camera.mask_circle_px()
-    order = [i for i in result.visit_order() if result.reach[i].reachable]
+    cx, cy, r = (float(v) for v in circle)
     with edit_toml(path) as doc:
         existing = doc.get("region")
         if existing and not force:
@@ -70,13 +103,14 @@ def write_part_regions(result, path: Path, part_id: int, *, force: bool = False,
             part["id"] = part_id
             doc["part"] = part
         if pose is not None and "pose" not in part:
-            pt = tomlkit.inline_table()
-            pt["position_mm"] = [round(float(x), 3) for x in pose[0]]
-            pt["rotvec_rad"] = [round(float(x), 6) for x in pose[1]]
-            part["pose"] = pt
+            part["pose"] = _pose_table(pose)
+        if planned_for is not None:
+            pf = tomlkit.inline_table()
+            for k, v in planned_for.items():
+                pf[k] = _pose_table((v["position_mm"], v["rotvec_rad"])) if isinstance(v, dict) else v
+            part["planned_for"] = pf
         aot = tomlkit.aot()
-        for k, i in enumerate(order, start=1):
-            rr = result.reach[i]
+        for k, rr in enumerate(regions, start=1):
             t = tomlkit.table()
             t["id"] = k
             t["calibration"] = calibration_name(k)
@@ -85,10 +119,11 @@ def write_part_regions(result, path: Path, part_id: int, *, force: bool = False,
             t["mask"] = m
             t["tcp_pose"] = [round(float(x), 6) for x in rr.tcp_pose]
             t["waypoint"] = [round(float(x), 6) for x in rr.q]
-            t.comment(f"plan view {i}, patch {int(result.views.patch[i])}, roll {rr.roll_rad:.3f} rad")
+            patch = f", patch {rr.patch}" if rr.patch >= 0 else ""
+            t.comment(f"plan view {rr.view}{patch}, roll {rr.roll_rad:.3f} rad")
             aot.append(t)
         if "region" in doc:
             del doc["region"]
         doc["region"] = aot
-    return {"path": str(path), "regions": len(order), "skipped_unreachable": sum(not r.reachable for r in result.reach),
-            "created": created, "mesh": mesh_name}
+    return {"path": str(path), "regions": len(regions), "skipped_unreachable": int(skipped), "created": created,
+            "mesh": mesh_name}

@@ -1,9 +1,9 @@
 """Planning from the workbench: the planner on a part's selected surfaces, as a background job.
 
-Each job runs :func:`imgpipe.plan.plan_mesh` in a worker thread and reports
-the planner's stages and progress (its ``progress`` callback); its result is
-kept in memory so the page can show it and the user can write its regions
-into part.toml (:func:`imgpipe.plan.regions.write_part_regions`).
+Each job runs :func:`imgpipe.plan.cell.plan_for_cell` (the planner for the cell's mount, as
+``imgpipe plan --part`` does) in a worker thread and reports the planner's stages and progress
+(its ``progress`` callback); its result is kept in memory so the page can show it and the user
+can write its regions and masks into part.toml (:func:`imgpipe.plan.cell.write_cell_plan`).
 :func:`footprint_rims` puts each view's footprint circle on the surface.
 """
 
@@ -20,18 +20,14 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from imgpipe.config import ConfigError, load_cell, read_part_pose
-from imgpipe.plan import CameraModel, CoverParams, MeshError, PlanResult, ReachConfig, plan_mesh
-from imgpipe.plan.regions import write_part_regions
+from imgpipe.config import CellGeometry, ConfigError, cell_geometry, load_cell
+from imgpipe.plan import CameraModel, CoverParams, MeshError, PlanResult
+from imgpipe.plan.cell import CellPlan, plan_for_cell, write_cell_plan
 from imgpipe.ui.meshes import part_mesh, read_selection
 from imgpipe.ui.parts import NotFound, UIError, conditional_edit, file_etag
 from imgpipe.workspace import Workspace
 
 __all__ = ["PlanOptions", "Job", "Jobs", "plan_selection", "footprint_rims", "result_view", "write_regions"]
-
-#: Camera optical centre in the tool0 frame when cell.toml sets no [motion] tcp_offset (m, rad);
-#: the same default as ``imgpipe plan --tool``.
-DEFAULT_TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
 
 #: Points on each drawn footprint rim.
 RIM_POINTS = 64
@@ -71,24 +67,18 @@ def _selected_faces(n_faces: int, selection: dict[str, list[int]]) -> np.ndarray
     return np.setdiff1d(faces, np.asarray(selection.get("exclude", []), dtype=np.int64))
 
 
-def plan_selection(mesh: trimesh.Trimesh, faces: np.ndarray, **kw: Any) -> PlanResult:
-    """Plan the faces ``faces`` of ``mesh`` (indices into mesh.faces); the other faces still occlude views."""
+def plan_selection(mesh: trimesh.Trimesh, faces: np.ndarray, geometry: CellGeometry, **kw: Any) -> CellPlan:
+    """Plan the faces ``faces`` of ``mesh`` (indices into mesh.faces) for the cell ``geometry``; the
+    other faces still occlude views."""
     if len(faces) == 0:
         raise UIError("selection: no faces left to inspect (everything is excluded); select a surface")
-    return plan_mesh(mesh, select=None if len(faces) == len(mesh.faces) else faces, **kw)
+    return plan_for_cell(mesh, geometry, select=None if len(faces) == len(mesh.faces) else faces, **kw)
 
 
-def _reach(ws: Workspace, part_id: int) -> tuple[Optional[ReachConfig], str]:
-    """ReachConfig from [part.pose] (part.toml), else cell.toml [part_pose]; tool from [motion] tcp_offset."""
+def _geometry(ws: Workspace, part_id: int) -> CellGeometry:
+    """The cell's geometry for the part (:func:`imgpipe.config.cell_geometry`, as ``imgpipe plan``)."""
     cell = load_cell(ws.cell_toml) if ws.cell_toml.is_file() else None
-    pp = read_part_pose(ws.part_toml(part_id))
-    src = "part.toml [part.pose]"
-    if pp is None and cell is not None and cell.part_pose is not None:
-        pp, src = cell.part_pose, "cell.toml [part_pose]"
-    if pp is None:
-        return None, ""
-    tool = tuple(cell.motion.tcp_offset) if cell is not None and cell.motion.tcp_offset is not None else DEFAULT_TOOL
-    return ReachConfig(part_position_mm=pp.position_mm, part_rotvec_rad=pp.rotvec_rad, tool=tool), src
+    return cell_geometry(cell, part_toml=ws.part_toml(part_id))
 
 
 @dataclass
@@ -100,7 +90,7 @@ class Job:
     progress: float = 0.0
     started: float = field(default_factory=time.monotonic)
     error: str = ""
-    result: Optional[PlanResult] = None
+    result: Optional[CellPlan] = None
     view: Optional[dict[str, Any]] = None
     mesh_key: Any = None
     #: The part pose used for reachability when it came from cell.toml (written to part.toml with the regions).
@@ -143,7 +133,7 @@ class Jobs:
         mc = part_mesh(self.ws, part_id)  # raises for a wrong part / no mesh before the job exists
         sel = read_selection(self.ws, part_id)
         try:
-            reach, src = _reach(self.ws, part_id)
+            geo = _geometry(self.ws, part_id)
         except ConfigError as e:
             raise UIError(str(e)) from None
         faces = _selected_faces(len(mc.mesh.faces), sel)
@@ -151,12 +141,12 @@ class Jobs:
             raise UIError("selection: no faces left to inspect (everything is excluded); select a surface")
         with self._lock:
             job = Job(f"plan-{next(self._ids)}", part_id, mesh_key=mc.key)
-            if reach is not None and src.startswith("cell.toml"):
-                job.cell_pose = (reach.part_position_mm, reach.part_rotvec_rad)
+            if not geo.gripper and geo.part_pose is not None and geo.part_pose_from.endswith("[part_pose]"):
+                job.cell_pose = geo.part_pose
             self._jobs[job.id] = job
             for old in list(self._jobs)[: -self.KEEP]:
                 del self._jobs[old]
-        t = threading.Thread(target=self._run, args=(job, mc.mesh, faces, options, reach), daemon=True, name=job.id)
+        t = threading.Thread(target=self._run, args=(job, mc.mesh, faces, options, geo), daemon=True, name=job.id)
         t.start()
         return job
 
@@ -166,7 +156,7 @@ class Jobs:
             raise NotFound(f"job {job_id!r}: no such planning job (finished jobs are kept for the last {self.KEEP})")
         return job
 
-    def _run(self, job: Job, mesh: trimesh.Trimesh, faces: np.ndarray, opt: PlanOptions, reach: Optional[ReachConfig]) -> None:
+    def _run(self, job: Job, mesh: trimesh.Trimesh, faces: np.ndarray, opt: PlanOptions, geo: CellGeometry) -> None:
         job.state = "running"
 
         def planner(stage: str, f: float) -> None:
@@ -174,13 +164,14 @@ class Jobs:
                 job.advance(stage, PLANNER_SHARE * f)
 
         try:
-            res = plan_selection(
-                mesh, faces, camera=CameraModel(), seed=opt.seed, area_per_sample_mm2=opt.sample_area_mm2,
-                params=CoverParams(max_views=opt.max_views), reach=reach, progress=planner,
+            cp = plan_selection(
+                mesh, faces, geo, camera=CameraModel(image_px=geo.image_px), seed=opt.seed,
+                area_per_sample_mm2=opt.sample_area_mm2, params=CoverParams(max_views=opt.max_views), progress=planner,
+                check_reach=geo.gripper or geo.part_pose is not None,
             )
             job.advance("coverage map and footprints", PLANNER_SHARE)
-            job.result = res
-            job.view = result_view(res, mesh, faces)
+            job.result = cp
+            job.view = result_view(cp.result, mesh, faces, regions=cp if cp.reach_checked else None)
             job.advance("done", 1.0)
             job.state = "done"
         except (UIError, MeshError, ValueError) as e:
@@ -225,7 +216,7 @@ def footprint_rims(mesh: trimesh.Trimesh, positions: np.ndarray, directions: np.
     return out.reshape(len(P), n, 3)
 
 
-def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> dict[str, Any]:
+def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray, *, regions: Optional[CellPlan] = None) -> dict[str, Any]:
     """A plan as the page draws it (mesh frame, mm).
 
     ``views``: position, unit direction, reachable and the reason, and
@@ -236,12 +227,18 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> di
     ``coverage`` is the planner's, ``coverage_reachable`` that of the
     reachable views only; ``face_coverage``:
     per mesh face (full mesh indices), the cover count of its nearest sample,
-    -1 for faces not planned.
+    -1 for faces not planned. ``regions``: the cell plan whose waypoints say which views are
+    reachable (the manual cell's grip poses; camera-on-arm plans carry theirs in ``res.reach``).
     """
     cam = res.camera
     reach = res.reach
+    reachable = np.ones(res.n_views, bool)
+    if reach is not None:
+        reachable = np.array([r.reachable for r in reach], bool)
+    elif regions is not None:
+        reachable = np.isin(np.arange(res.n_views), [r.view for r in regions.regions])
     # What will really be shot: unreachable views cover nothing.
-    rows = np.arange(res.n_views) if reach is None else np.flatnonzero([r.reachable for r in reach])
+    rows = np.flatnonzero(reachable)
     cov = res.cov.tocsr()[rows]
     cover = np.asarray(cov.sum(axis=0)).ravel().astype(np.int64)
     shot = float((cover[res.inspectable] > 0).mean()) if res.inspectable.any() else 0.0
@@ -258,8 +255,9 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> di
             "index": i,
             "position": _r(res.views.positions[i]),
             "direction": _r(res.views.directions[i], 5),
-            "reachable": True if reach is None else bool(reach[i].reachable),
-            "reason": "" if reach is None or reach[i].reachable else str(reach[i].reason),
+            "reachable": bool(reachable[i]),
+            "reason": ("" if reachable[i] else "no grip pose shows it to the fixed camera") if reach is None
+                      else ("" if reach[i].reachable else str(reach[i].reason)),
             # The footprint rim on the surface; null where it runs off the part.
             "footprint": [None if np.isnan(p[0]) else [round(float(x), 2) for x in p] for p in rims[i]],
         }
@@ -273,7 +271,7 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> di
         "fov_deg": [round(float(np.degrees(a)), 3) for a in cam.fov_rad],
         "coverage": round(res.coverage, 4),
         "coverage_reachable": round(shot, 4),
-        "reach_checked": reach is not None,
+        "reach_checked": reach is not None or regions is not None,
         "samples": {"points": _r(res.samples.points, 1), "cover": cover.tolist()},
         "face_coverage": face_cov.tolist(),
         "notes": list(res.notes),
@@ -282,7 +280,7 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray) -> di
 
 
 def write_regions(ws: Workspace, jobs: Jobs, part_id: int, job_id: str, etag: Optional[str], *, force: bool = False) -> dict[str, Any]:
-    """Write a finished plan's reachable views as [[region]] tables (waypoints, circular masks) into part.toml.
+    """Write a finished plan's reachable views as [[region]] tables (waypoints) with their masks into part.toml.
 
     Conditional on ``etag`` like every save; refused when the mesh changed since the plan.
     """
@@ -293,18 +291,22 @@ def write_regions(ws: Workspace, jobs: Jobs, part_id: int, job_id: str, etag: Op
         raise UIError(f"job {job_id}: is {job.state}; wait for it to finish", status=409)
     if part_mesh(ws, part_id).key != job.mesh_key:
         raise UIError(f"job {job_id}: the part's mesh changed since this plan; plan again", status=409)
-    if job.result.reach is None:
+    if not job.result.reach_checked:
         raise UIError(
             "writing regions needs TCP poses: set [part.pose] in part.toml or [part_pose] in cell.toml, then plan again"
         )
     path = ws.part_toml(part_id)
-    # The outer edit only holds the precondition and the lock; write_part_regions makes the (atomic,
+    # The outer edit only holds the precondition and the lock; write_cell_plan makes the (atomic,
     # comment-keeping) edit, and the outer one then finds its own copy unchanged and writes nothing.
     with conditional_edit(path, etag):
         try:
             # As `imgpipe plan --part`: the pose the TCP poses were computed with goes into part.toml
             # unless it came from there.
-            info = write_part_regions(job.result, path, part_id, force=force, pose=job.cell_pose)
+            info = write_cell_plan(job.result, path, part_id, force=force, pose=job.cell_pose)
         except ConfigError as e:
             raise UIError(str(e), status=409) from None
+    masks = info.pop("masks")
+    info["masks"] = None if masks is None else {"images": masks.images, "circles": masks.circles,
+                                                  "empty": {str(k): round(v, 4) for k, v in masks.empty.items()},
+                                                  "note": masks.note}
     return {**info, "etag": file_etag(path)}
