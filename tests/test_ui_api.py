@@ -256,7 +256,12 @@ def test_plan_selection_and_write_regions(client, ws):
     p = load_part(ws.part_toml(1), draft=True)
     reachable = [v for v in plan["views"] if v["reachable"]]
     assert len(p.regions) == r.json()["regions"] == len(reachable)
-    assert all(x.mask.kind == "circle" and x.waypoint is not None for x in p.regions)
+    assert all(x.waypoint is not None for x in p.regions)
+    # Each region got the mask of what its view inspects, as `imgpipe plan --part` writes them.
+    masks = r.json()["masks"]
+    assert sorted(masks["images"] + masks["circles"]) == [x.id for x in p.regions] and not masks["empty"]
+    assert all((x.mask.kind == "image") == (x.id in masks["images"]) for x in p.regions)
+    assert all(x.mask.path.is_file() for x in p.regions if x.mask.kind == "image")
     assert p.mesh == ws.part_dir(1) / "mesh.stl" and p.select == "selection.json"
     # The pose came from cell.toml: it is written with the regions, whose TCP poses depend on it.
     assert p.pose is not None and p.pose.position_mm == (500.0, 0.0, 100.0)

@@ -280,7 +280,7 @@ def calibrate_cmd(
             console.print(f"previous images ({len(res.backed_up)} files) kept in {res.backup_dir}")
         for rid, (path, why) in sorted(res.refused.items()):
             console.print(f"[red]refused[/] region {rid}: {escape(str(path))}: {escape(why)}; check the region's waypoint "
-                          f"and the cell's poses, then run imgpipe calibrate --part {part} --only-missing")
+                          f"and the cell's poses, then run imgpipe calibrate --part {part} --only-missing", soft_wrap=True)
         if res.refused:
             code = EXIT_BAD_INPUT
     if json_out:

@@ -277,7 +277,8 @@ def _print_masks(report, part: int) -> bool:
                       "filled by the part (the footprint circle)")
     for rid, share in sorted(report.empty.items()):
         console.print(f"  [red]no part[/] region {rid}: its view shows {100 * share:.1f}% of the part in focus; check the "
-                      f"cell's poses ([camera_pose], [grip_offset], [part_pose], tcp_offset) before calibrating part {part}")
+                      f"cell's poses ({escape('[camera_pose], [grip_offset], [part_pose]')}, tcp_offset) before calibrating part {part}",
+                      soft_wrap=True)
     return bool(report.empty)
 
 

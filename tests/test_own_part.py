@@ -1,0 +1,235 @@
+"""A user's own part, planned for the cell it is shot in: `imgpipe plan --part N` in both mounts.
+
+Checked against known geometry: the camera pose each written waypoint gives (through the cell's
+mount, the way the twin and the pose warp compute it) is the view the planner chose; each mask is
+what a ray cast from the camera (trimesh, independent of the renderer that made the mask) finds
+on the part inside the depth band. Parts of our own making, not the shipped vane.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("trimesh")
+pytest.importorskip("moderngl")
+
+import trimesh  # noqa: E402
+from typer.testing import CliRunner  # noqa: E402
+
+from imgpipe import sim  # noqa: E402
+from imgpipe.cli import app  # noqa: E402
+from imgpipe.config import ConfigError, cell_geometry, load_cell, load_part  # noqa: E402
+from imgpipe.imageio import read_image  # noqa: E402
+from imgpipe.plan import CameraModel  # noqa: E402
+from imgpipe.plan import shapes  # noqa: E402
+from imgpipe.plan.cell import plan_for_cell  # noqa: E402
+from imgpipe.plan.masks import mask_depth_band  # noqa: E402
+
+runner = CliRunner()
+SIZE = (624, 416)
+
+GRIPPER_CELL = f"""camera = "sim"
+robot = "sim"
+mount = "part_in_gripper"
+
+[sim_camera]
+scene = "mesh"
+width = {SIZE[0]}
+height = {SIZE[1]}
+defects = 0
+
+[camera_pose]
+position_mm = [-450.0, -130.0, 650.0]
+rotvec_rad = [3.1415927, 0.0, 0.0]
+
+[grip_offset]
+position_mm = [0.0, 0.0, 40.0]
+rotvec_rad = [0.0, 0.0, 0.0]
+"""
+
+ARM_CELL = f"""camera = "sim"
+robot = "sim"
+mount = "camera_on_arm"
+
+[sim_camera]
+scene = "mesh"
+width = {SIZE[0]}
+height = {SIZE[1]}
+defects = 0
+
+[motion]
+tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
+
+[part_pose]
+position_mm = [450.0, 0.0, 0.0]
+rotvec_rad = [0.0, 0.0, 0.0]
+"""
+
+
+def _bracket() -> trimesh.Trimesh:
+    """A small L-bracket (90 x 60 x 60 mm, 6 mm walls) standing on z = 0."""
+    return shapes.l_bracket(length_mm=90.0, base_mm=60.0, height_mm=60.0, thickness_mm=6.0)
+
+
+def _shell() -> trimesh.Trimesh:
+    """A thin curved shell: a 100 x 60 mm strip of a 120 mm radius cylinder, 2 mm thick, on z >= 0."""
+    ang = np.linspace(-0.4, 0.4, 40)
+    y = np.linspace(-30.0, 30.0, 12)
+    A, Y = np.meshgrid(ang, y, indexing="ij")
+    outer = np.stack([120 * np.sin(A), Y, 120 * np.cos(A) - 120 * math.cos(0.4) + 2], -1).reshape(-1, 3)
+    inner = np.stack([118 * np.sin(A), Y, 118 * np.cos(A) - 120 * math.cos(0.4) + 2], -1).reshape(-1, 3)
+    return _slab(outer, inner, len(ang), len(y))
+
+
+def _slab(outer: np.ndarray, inner: np.ndarray, na: int, ny: int) -> trimesh.Trimesh:
+    """A closed shell from two (na x ny) grids of points: the top, the bottom and the four rims."""
+    n = na * ny
+    idx = np.arange(n).reshape(na, ny)
+    faces = []
+    for i in range(na - 1):
+        for j in range(ny - 1):
+            a, b, c, d = idx[i, j], idx[i + 1, j], idx[i + 1, j + 1], idx[i, j + 1]
+            faces += [[a, b, c], [a, c, d], [n + a, n + c, n + b], [n + a, n + d, n + c]]
+    rim = list(idx[:, 0]) + list(idx[-1, 1:]) + list(idx[::-1, -1][1:]) + list(idx[0, ::-1][1:-1])
+    for k in range(len(rim)):
+        a, b = rim[k], rim[(k + 1) % len(rim)]
+        faces += [[a, n + b, b], [a, n + a, n + b]]
+    m = trimesh.Trimesh(np.vstack([outer, inner]), np.array(faces), process=True)
+    m.fix_normals()
+    return m
+
+
+def _workspace(tmp_path, cell_text: str, mesh: trimesh.Trimesh):
+    (tmp_path / "cell.toml").write_text(cell_text)
+    stl = tmp_path / "part.stl"
+    mesh.export(stl)
+    return stl
+
+
+def _camera_in_part(geo, tcp_pose) -> np.ndarray:
+    """The camera's frame in the part frame (4x4, mm) of a TCP pose in the cell's layout."""
+    T = sim.camera_part_transform(geo.mount, tcp_pose, part_pose_mm=geo.part_pose, camera_pose_mm=geo.camera_pose,
+                                  grip_offset_mm=geo.grip_offset)
+    return np.linalg.inv(T)
+
+
+@pytest.mark.parametrize("cell_text, make", [(GRIPPER_CELL, _bracket), (ARM_CELL, _bracket), (GRIPPER_CELL, _shell)],
+                         ids=["gripper-bracket", "arm-bracket", "gripper-shell"])
+def test_waypoints_show_the_planned_views_in_either_mount(tmp_path, cell_text, make):
+    stl = _workspace(tmp_path, cell_text, make())
+    geo = cell_geometry(load_cell(tmp_path / "cell.toml"))
+    cp = plan_for_cell(stl, geo, seed=0, area_per_sample_mm2=100.0)
+    assert len(cp.regions) >= 3 and cp.result.camera.image_px == SIZE
+    P, D = cp.result.views.positions, cp.result.views.directions
+    for r in cp.regions:
+        Tpc = _camera_in_part(geo, r.tcp_pose)
+        # The camera stands where the planner put it and looks along the view's axis.
+        assert np.linalg.norm(Tpc[:3, 3] - P[r.view]) < 0.05, (r.view, Tpc[:3, 3], P[r.view])
+        d = D[r.view] / np.linalg.norm(D[r.view])
+        assert float(Tpc[:3, 2] @ d) > math.cos(math.radians(0.01))
+
+
+def _ray_depths(mesh: trimesh.Trimesh, Tpc: np.ndarray, K: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """Depth along the optical axis (mm) of the first hit of the ray through each pixel (x, y); inf on a miss."""
+    rays_cam = np.c_[(px[:, 0] - K[0, 2]) / K[0, 0], (px[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(px))]
+    dirs = rays_cam @ Tpc[:3, :3].T
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    origins = np.repeat(Tpc[:3, 3][None], len(px), axis=0)
+    loc, ray_idx, _ = mesh.ray.intersects_location(origins, dirs, multiple_hits=False)
+    depth = np.full(len(px), np.inf)
+    depth[ray_idx] = (loc - Tpc[:3, 3]) @ Tpc[:3, 2]
+    return depth
+
+
+@pytest.mark.parametrize("cell_text", [GRIPPER_CELL, ARM_CELL], ids=["gripper", "arm"])
+def test_cli_writes_masks_of_the_part_in_focus(tmp_path, cell_text):
+    mesh = _bracket()
+    stl = _workspace(tmp_path, cell_text, mesh)
+    r = runner.invoke(app, ["plan", str(stl), "--part", "5", "-w", str(tmp_path)], terminal_width=200)
+    assert r.exit_code in (0, 1), r.output
+    assert re.search(r"masks: \d+ region\(s\) masked to the part in focus", r.output), r.output
+    part = load_part(tmp_path / "calibration" / "part_5" / "part.toml")
+    cell = load_cell(tmp_path / "cell.toml")
+    geo = cell_geometry(cell, part_toml=part.source)
+    assert part.planned_for is not None and part.planned_for.mount == cell.mount
+    cam = CameraModel(image_px=SIZE)
+    near, far = mask_depth_band(cam)
+    K = sim.intrinsics(cam, SIZE)
+    cx, cy, rad = cam.mask_circle_px()
+    rng = np.random.default_rng(0)
+    checked = 0
+    for reg in part.regions:
+        if reg.mask.kind != "image":
+            continue
+        m = read_image(reg.mask.path, allow_gray=True).image[..., 0] > 0
+        assert m.shape == (SIZE[1], SIZE[0]) and m.any()
+        ys, xs = np.nonzero(m)
+        assert (np.hypot(xs - cx, ys - cy) <= rad + 1.5).all()  # inside the footprint
+        # Away from the mask's edge (its silhouette is rendered 4x coarser), a ray decides.
+        inner = cv2.distanceTransform(m.astype(np.uint8), cv2.DIST_L2, 3) > 6
+        outer = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 3) > 6
+        circ = np.hypot(*np.meshgrid(np.arange(SIZE[0]) - cx, np.arange(SIZE[1]) - cy)) < rad - 6
+        Tpc = _camera_in_part(geo, reg.tcp_pose)
+        for sel, want in ((inner, True), (outer & circ, False)):
+            yy, xx = np.nonzero(sel)
+            if not len(xx):
+                continue
+            k = rng.choice(len(xx), size=min(200, len(xx)), replace=False)
+            depth = _ray_depths(mesh, Tpc, K, np.c_[xx[k], yy[k]].astype(float))
+            in_band = (depth >= near) & (depth <= far)
+            assert in_band.mean() >= 0.99 if want else in_band.mean() <= 0.01, (reg.id, want, in_band.mean())
+        checked += 1
+    assert checked >= 1
+
+
+def test_camera_on_arm_needs_the_tool_offset(tmp_path):
+    stl = _workspace(tmp_path, ARM_CELL.replace("[motion]\ntcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]\n", ""), _bracket())
+    r = runner.invoke(app, ["plan", str(stl), "--part", "5", "-w", str(tmp_path)], terminal_width=300)
+    assert r.exit_code == 2
+    assert "key 'motion.tcp_offset': missing" in r.output and "tcp_offset = [0.0, 0.0, 0.15" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    assert not (tmp_path / "calibration" / "part_5").exists()  # refused before anything was written
+    with pytest.raises(ConfigError, match="motion.tcp_offset"):
+        load_cell(tmp_path / "cell.toml")
+
+
+def test_capture_refuses_waypoints_planned_for_another_mount_or_tool(tmp_path):
+    stl = _workspace(tmp_path, ARM_CELL, _bracket())
+    assert runner.invoke(app, ["plan", str(stl), "--part", "5", "-w", str(tmp_path)]).exit_code in (0, 1)
+    # The same cell with another tool: the TCP poses were computed with 150 mm, the robot would use 120 mm.
+    (tmp_path / "cell.toml").write_text(ARM_CELL.replace("0.0, 0.0, 0.15,", "0.0, 0.0, 0.12,"))
+    for cmd in (["capture", "--part", "5", "--yes"], ["calibrate", "--part", "5", "--yes"]):
+        r = runner.invoke(app, cmd + ["-w", str(tmp_path)], terminal_width=400)
+        assert r.exit_code == 2, r.output
+        assert "key 'part.planned_for.tcp_offset'" in r.output and "0.15" in r.output and "0.12" in r.output, r.output
+    assert not (tmp_path / "capture" / "part_5").exists() or not any((tmp_path / "capture" / "part_5").iterdir())
+    # Another mount altogether.
+    (tmp_path / "cell.toml").write_text(GRIPPER_CELL)
+    r = runner.invoke(app, ["capture", "--part", "5", "--yes", "-w", str(tmp_path)], terminal_width=400)
+    assert r.exit_code == 2 and "planned for mount 'camera_on_arm'" in r.output and "'part_in_gripper'" in r.output
+
+
+def test_calibration_refuses_an_image_that_shows_no_part(tmp_path):
+    stl = _workspace(tmp_path, GRIPPER_CELL, _bracket())
+    assert runner.invoke(app, ["plan", str(stl), "--part", "5", "-w", str(tmp_path)]).exit_code in (0, 1)
+    toml = tmp_path / "calibration" / "part_5" / "part.toml"
+    text = toml.read_text()
+    # Region 2's TCP pose taught 0.6 m off (the sim renders the calibration view from it): no part in view.
+    blocks = text.split("[[region]]")
+    m = re.search(r"tcp_pose = \[([^\]]+)\]", blocks[2])
+    v = [float(x) for x in m.group(1).split(",")]
+    v[0] += 0.6
+    blocks[2] = blocks[2].replace(m.group(0), "tcp_pose = [" + ", ".join(f"{x:.6f}" for x in v) + "]")
+    toml.write_text("[[region]]".join(blocks).replace("planned_for =", "# planned_for ="))
+    r = runner.invoke(app, ["calibrate", "--part", "5", "--yes", "-w", str(tmp_path)], terminal_width=400)
+    assert r.exit_code == 2, r.output
+    refused = [ln for ln in r.output.splitlines() if ln.startswith("refused")]
+    assert len(refused) == 1 and refused[0].startswith("refused region 2:") and "shows no part: black" in refused[0]
+    part = load_part(toml)
+    assert not part.region(2).calibration.is_file()  # not installed
+    assert all(part.region(k.id).calibration.is_file() for k in part.regions if k.id != 2)
