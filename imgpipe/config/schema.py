@@ -347,11 +347,30 @@ class MotionOptions(_Model):
     #: Camera TCP in the tool0 (flange) frame, UR pose [x, y, z, rx, ry, rz] (m, rad).
     #: None: the real robot keeps the TCP set on its pendant; the sim uses tool0.
     tcp_offset: Optional[tuple[float, float, float, float, float, float]] = None
+    #: Hard caps a real arm never exceeds (an inspection cell's, below the UR hardware's
+    #: 3.14 rad/s, 40 rad/s^2, 1 m/s, 5 m/s^2). Raise them only deliberately, here in cell.toml.
+    max_speed_rad_s: float = Field(1.05, gt=0, le=3.14)
+    max_accel_rad_s2: float = Field(1.4, gt=0, le=40)
+    max_speed_m_s: float = Field(0.25, gt=0, le=1.0)
+    max_accel_m_s2: float = Field(1.2, gt=0, le=5.0)
+    #: Largest change of any joint in one move, rad: a wrist flip wraps the camera cable,
+    #: and a waypoint written in degrees (5 meant as 5 deg) would turn 5 rad.
+    max_joint_step_rad: float = Field(math.pi, gt=0, le=2 * math.pi)
 
     @field_validator("tcp_offset")
     @classmethod
     def _offset_range(cls, v: Optional[tuple[float, ...]]) -> Optional[tuple[float, ...]]:
         return _pose_in_range(v, 2.0, "m")  # a camera on the flange: well within 2 m of it
+
+    @model_validator(mode="after")
+    def _under_caps(self) -> "MotionOptions":
+        for key, cap, unit in (("speed_rad_s", "max_speed_rad_s", "rad/s"), ("accel_rad_s2", "max_accel_rad_s2", "rad/s^2")):
+            if getattr(self, key) > getattr(self, cap):
+                raise ValueError(
+                    f"{key} = {getattr(self, key):g} {unit} is above the cell's cap {cap} = {getattr(self, cap):g} {unit}; "
+                    f"lower {key}, or raise the cap deliberately with [motion] {cap} in cell.toml"
+                )
+        return self
 
 
 class DaemonOptions(_Model):
