@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy as np
 import pytest
 
-from imgpipe.config import Cell, MotionOptions, URRtdeOptions
+from imgpipe.config import Cell, ConfigError, MotionOptions, URRtdeOptions, load_cell
 from imgpipe.robot import RobotFault, make_robot
 from imgpipe.robot import kinematics as K
 from imgpipe.robot.base import Robot
@@ -20,16 +21,38 @@ Q2 = [-0.3, -1.2, 1.3, -1.8, -1.6, 0.5]
 V, A = 0.25, 0.5
 
 
-def _robot(ctl: FakeController, *, attempts: int = 3, dashboard: bool = True, tool=None, arm: bool = True):
+class FakeClock:
+    """Monotonic time that moves on by ``step`` s at every reading (no test waits for real time)."""
+
+    def __init__(self, step: float = 0.05):
+        self.t, self.step = 0.0, step
+
+    def __call__(self) -> float:
+        self.t += self.step
+        return self.t
+
+
+def _robot(ctl: FakeController, *, attempts: int = 3, dashboard: bool = True, tool=None, arm: bool = True, motion=None,
+           clock_step: float = 0.05):
     slept: list[float] = []
+    notices: list[str] = []
+
+    def notify(msg: str) -> None:
+        notices.append(msg)
+        ctl.calls.append(("notice", msg, ()))
+
     r = URRobot(
         URRtdeOptions(host=HOST, reconnect_attempts=attempts, reconnect_backoff_s=0.5, dashboard=dashboard),
-        motion=MotionOptions(joint_tol_rad=0.002),
+        motion=motion or MotionOptions(joint_tol_rad=0.002),
         tool=tool,
         rtde=ctl.rtde,
         sleep=slept.append,
+        clock=FakeClock(clock_step),
+        poll=lambda dt: None,
+        notify=notify,
     )
     r.slept = slept  # type: ignore[attr-defined]
+    r.notices = notices  # type: ignore[attr-defined]
     r.connect()
     if arm:
         r.arm()
@@ -77,7 +100,8 @@ def test_move_joints_exact_call_and_arrival():
     ctl = FakeController()
     r = _robot(ctl)
     r.move_joints(Q1, speed=V, accel=A, blend=0.0)
-    assert ctl.motion_calls() == [("control", "moveJ", (Q1, V, A, False))]
+    # Sent asynchronously (the last True) and polled by imgpipe.
+    assert ctl.motion_calls() == [("control", "moveJ", (Q1, V, A, True))]
     np.testing.assert_allclose(r.joints(), Q1)
     np.testing.assert_allclose(r.nominal_tcp(), K.matrix_to_pose(K.fk(Q1)), atol=1e-12)
     assert r.state().ok
@@ -185,34 +209,6 @@ def test_refused_and_not_arrived():
     assert ei.value.kind == "not_arrived" and "0.0100 rad" in str(ei.value)
 
 
-def test_lost_connection_recovered_and_move_resent():
-    ctl = FakeController()
-    ctl.drop_on = {0}
-    ctl.reconnect_failures = 1  # first attempt fails, second works
-    r = _robot(ctl, attempts=3)
-    r.move_joints(Q1, speed=V, accel=A)
-    np.testing.assert_allclose(ctl.q, Q1)
-    assert [c[2][0] for c in ctl.motion_calls()] == [Q1, Q1]
-    assert r.reconnects == 1
-    assert r.slept == [0.5, 1.0]  # growing pause between attempts
-    # The state was checked again before the re-send: a stop found there prevents it.
-    ctl2 = FakeController()
-    ctl2.drop_on = {0}
-    r2 = _robot(ctl2)
-    ctl2.calls.clear()
-
-    def reconnect_into_stop():
-        ctl2.link = True
-        ctl2.protective_stop()
-        return True
-
-    r2._r.reconnect = reconnect_into_stop  # the robot comes back protective-stopped
-    with pytest.raises(RobotFault) as ei:
-        r2.move_joints(Q1, speed=V, accel=A)
-    assert ei.value.kind == "protective_stop"
-    assert len(ctl2.motion_calls()) == 1
-
-
 @pytest.mark.parametrize("attempts", [0, 2])
 def test_lost_connection_bounded(attempts):
     ctl = FakeController()
@@ -287,6 +283,319 @@ def test_make_robot_ur_no_fallback():
     assert ("control", "stopJ", (2.0, False)) in ctl.calls
     r.close()
     assert ("control", "stopScript", ()) in ctl.calls
+
+
+# ---------------------------------------------------------------------------- issue 31 item 8: connection loss
+
+
+def _stops_after(ctl: FakeController, name: str) -> bool:
+    """True when imgpipe sent stopJ after the last library event ``name``."""
+    last = max(i for i, c in enumerate(ctl.calls) if c[0] == "library" and c[1] == name)
+    return any(c[1] == "stopJ" for c in ctl.calls[last:])
+
+
+def test_library_resend_after_a_drop_is_stopped_and_disarms():
+    # rtde_control_interface.cpp, sendCommand: the failed send is caught, reconnect() runs and the
+    # same command is sent again by the library itself; the receive interface stays disconnected
+    # (rtde_receive_interface.cpp, receiveCallback: disconnects and stops, no reconnect).
+    ctl = FakeController()
+    ctl.drop_on = {0}
+    r = _robot(ctl)
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(Q1, speed=V, accel=A)
+    assert ei.value.kind == "connection_lost" and "confirm again" in str(ei.value)
+    assert ctl.library("auto-resend") and _stops_after(ctl, "auto-resend")
+    assert len(ctl.motion_calls()) == 1 and not r.armed
+    # The link is back, but moving again needs a fresh confirmation.
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(Q1, speed=V, accel=A)
+    assert ei.value.kind == "connection_lost" and "fresh confirmation" in str(ei.value)
+    assert len(ctl.motion_calls()) == 1
+    r.arm()
+    r.move_joints(Q1, speed=V, accel=A)
+    np.testing.assert_allclose(ctl.q, Q1)
+
+
+def test_failed_library_reconnect_is_never_followed_by_a_resend():
+    # rtde_control_interface.cpp, sendCommand: when its own reconnect() throws, the exception reaches Python.
+    ctl = FakeController()
+    ctl.drop_on = {0}
+    ctl.reconnect_failures = 1  # the library's attempt fails, imgpipe's first one works
+    r = _robot(ctl, attempts=3)
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(Q1, speed=V, accel=A)
+    assert ei.value.kind == "connection_lost" and "did not re-send" in str(ei.value)
+    assert len(ctl.motion_calls()) == 1  # imgpipe never sent the move again
+    np.testing.assert_allclose(ctl.q, HOME)
+    assert r.reconnects == 1 and r.slept == [0.5] and not r.armed
+    assert r.state().ok  # connected again, only disarmed
+
+
+def test_drop_mid_move_stops_the_arm_and_disarms():
+    # rtde_control_interface.cpp, receiveCallback: the control interface reconnects in the background
+    # and re-uploads its script (the move in flight stops); the receive link stays down.
+    ctl = FakeController()
+    ctl.drop_during = {0}
+    r = _robot(ctl)
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(Q1, speed=V, accel=A)
+    assert ei.value.kind == "connection_lost"
+    assert _stops_after(ctl, "auto-reconnect") and not r.armed
+    assert ("receive", "reconnect", ()) in ctl.calls  # imgpipe brought the receive link back
+    assert len(ctl.motion_calls()) == 1
+
+
+def test_a_read_after_a_drop_reconnects_but_motion_needs_a_new_confirmation():
+    ctl = FakeController()
+    r = _robot(ctl)
+    ctl.drop_link()
+    np.testing.assert_allclose(r.joints(), HOME)  # reads go on after the reconnect
+    assert not r.armed
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(Q1, speed=V, accel=A)
+    assert ei.value.kind == "connection_lost" and "--yes" in str(ei.value)
+    assert ctl.motion_calls() == []
+
+
+def test_ctrl_c_mid_move_sends_stopj():
+    # rtde_control.script, stop_async_move / exec_stopl_stopj: stopJ kills the move thread of an async move.
+    ctl = FakeController()
+    ctl.stall_on = {0}  # the move is still running at every poll
+    r = _robot(ctl)
+
+    def ctrl_c(dt):
+        raise KeyboardInterrupt
+
+    r._poll = ctrl_c
+    with pytest.raises(KeyboardInterrupt):
+        r.move_joints(Q1, speed=V, accel=A)
+    moves = [i for i, c in enumerate(ctl.calls) if c[1] == "moveJ"]
+    assert any(c[1] == "stopJ" for c in ctl.calls[moves[-1]:]) and not r.armed
+    assert ctl.pending is None  # the stand-in's move was killed
+
+
+def test_stop_request_stops_the_arm_mid_move():
+    ctl = FakeController()
+    ctl.stall_on = {0}
+    r = _robot(ctl)
+    r.stop_requested = lambda: "SIGTERM"  # the runner's stop deadline has passed
+    with pytest.raises(KeyboardInterrupt) as ei:
+        r.move_joints(Q1, speed=V, accel=A)
+    assert "SIGTERM" in str(ei.value) and ("control", "stopJ", (2.0, False)) in ctl.calls
+
+
+def test_a_move_that_never_ends_is_stopped_at_imgpipes_timeout():
+    ctl = FakeController()
+    ctl.stall_on = {0}
+    r = _robot(ctl)
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(Q1, speed=V, accel=A)
+    assert ei.value.kind == "timeout" and "stopJ" in str(ei.value)
+    assert ("control", "stopJ", (2.0, False)) in ctl.calls and not r.armed
+
+
+def test_path_move_waiting_for_its_script_is_bounded():
+    # rtde_control_interface.cpp, moveJ(path): stopScript, sendScript, then
+    # `while (!isProgramRunning())` with no timeout.
+    ctl = FakeController()
+    r = _robot(ctl, clock_step=1.0)
+    ctl.script_start = threading.Event()
+    # Old code would wait here for ever: let the stand-in go on after a while so such a test fails, not hangs.
+    release = threading.Timer(20.0, ctl.script_start.set)
+    release.start()
+    try:
+        with pytest.raises(RobotFault) as ei:
+            r.move_path([Q1, Q2], speed=V, accel=A)
+        assert ei.value.kind == "timeout" and "re-uploads the control script" in str(ei.value)
+        with pytest.raises(RobotFault) as ei:  # the interface is still held by the waiting call
+            r.joints()
+        assert ei.value.kind == "timeout" and "start imgpipe again" in str(ei.value)
+    finally:
+        ctl.script_start.set()
+        release.cancel()
+
+
+# ---------------------------------------------------------------------------- issue 31 item 9: safety limits
+
+
+def test_caps_are_an_inspection_cells_and_raised_only_deliberately():
+    ctl = FakeController()
+    r = _robot(ctl)
+    # 2 rad/s and 0.5 m/s are within the hardware's 3.14 rad/s and 1 m/s, not within the cell's caps.
+    for verb, target, v, key in (("move_joints", Q1, 2.0, "max_speed_rad_s"), ("move_tcp", ctl.tcp(), 0.5, "max_speed_m_s")):
+        r.arm()
+        with pytest.raises(RobotFault) as ei:
+            getattr(r, verb)(target, speed=v, accel=0.5)
+        assert ei.value.kind == "limits" and key in str(ei.value) and "cell.toml" in str(ei.value)
+    assert ctl.motion_calls() == []
+    fast = _robot(FakeController(), motion=MotionOptions(max_speed_rad_s=2.0))
+    fast.move_joints(Q1, speed=2.0, accel=A)
+    np.testing.assert_allclose(fast.joints(), Q1)
+
+
+def test_cell_toml_speed_above_its_cap_is_one_clear_line(tmp_path):
+    p = tmp_path / "cell.toml"
+    p.write_text('camera = "sim"\nrobot = "sim"\n\n[motion]\nspeed_rad_s = 2.0\n')
+    with pytest.raises(ConfigError) as ei:
+        load_cell(p)
+    msg = str(ei.value)
+    assert "speed_rad_s" in msg and "max_speed_rad_s" in msg and "cell.toml" in msg and "\n" not in msg.strip()
+    p.write_text('camera = "sim"\nrobot = "sim"\n\n[motion]\nspeed_rad_s = 2.0\nmax_speed_rad_s = 2.5\n')
+    assert load_cell(p).motion.speed_rad_s == 2.0
+
+
+def test_a_single_move_turning_a_joint_more_than_pi_is_refused():
+    ctl = FakeController()
+    r = _robot(ctl)
+    degrees = list(HOME)
+    degrees[5] = 5.0  # meant as 5 deg, would turn the wrist by 5 rad
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(degrees, speed=V, accel=A)
+    assert ei.value.kind == "limits" and "joint 6" in str(ei.value) and "degrees" in str(ei.value)
+    flip = list(Q1)
+    flip[5] = Q1[5] - 4.0  # a wrist flip between two waypoints of a path
+    r.arm()
+    with pytest.raises(RobotFault) as ei:
+        r.move_path([Q1, flip], speed=V, accel=A)
+    assert ei.value.kind == "limits" and "waypoint 2" in str(ei.value)
+    assert ctl.motion_calls() == []
+
+
+def test_library_value_error_is_a_limits_fault():
+    # rtde_control_interface.cpp, PathEntry::toScriptCode -> verifyValueIsWithin(blend, UR_BLEND_MIN,
+    # UR_BLEND_MAX) throws std::range_error; pybind11 turns it into ValueError.
+    ctl = FakeController()
+    r = _robot(ctl)
+    with pytest.raises(RobotFault) as ei:
+        r.move_path([Q1, Q2], speed=V, accel=A, blend=3.0)
+    assert ei.value.kind == "limits" and "not within" in str(ei.value) and "[motion]" in str(ei.value)
+    assert not r.armed
+
+
+def test_rearm_after_an_unlocked_protective_stop_reuploads_the_script():
+    # rtde_control_interface.cpp, sendCommand: with the script stopped (runtime state STOPPED) every
+    # command returns False; reuploadScript() sends the script again.
+    tool = [0.0, 0.05, 0.12, 0.0, 0.0, 0.0]
+    ctl = FakeController()
+    ctl.protective_stop_on = {0}
+    r = _robot(ctl, tool=tool)
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(Q1, speed=V, accel=A)
+    assert ei.value.kind == "protective_stop"
+    ctl.unlock()
+    assert not ctl.program_running
+    r.arm()  # the operator confirmed again
+    assert ("control", "reuploadScript", ()) in ctl.calls
+    np.testing.assert_allclose(ctl.tcp_offset, tool)  # the camera TCP is set again on the new script
+    r.move_joints(Q1, speed=V, accel=A)
+    np.testing.assert_allclose(ctl.q, Q1)
+
+
+def test_connect_says_first_that_running_programs_are_stopped():
+    # rtde_control_interface.cpp, constructor: a running program is stopped (stopScript, dashboard stop).
+    ctl = FakeController()
+    ctl.user_program = True
+    r = _robot(ctl, arm=False)
+    notice = next(i for i, c in enumerate(ctl.calls) if c[0] == "notice")
+    ctor = ctl.calls.index(("control", "__init__", (HOST, 500.0)))
+    assert notice < ctor and "stops any program" in ctl.calls[notice][1]
+    assert ctl.library("stop running program") and r.notices
+
+
+# ---------------------------------------------------------------------------- issue 31 item 7: TCP after uploads
+
+
+def test_tcp_is_set_again_after_a_reconnect():
+    # rtde_control_interface.cpp, reconnect(): sendScript; rtde_control.script sets the TCP only in
+    # its set_tcp command (cmd 29), so a new program starts with the pendant's TCP.
+    tool = [0.0, 0.05, 0.12, 0.0, 0.0, 0.0]
+    ctl = FakeController(pendant_tcp=[0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+    r = _robot(ctl, tool=tool)
+    ctl.drop_link()
+    r.joints()  # reconnects
+    assert ctl.uploads == 2
+    np.testing.assert_allclose(ctl.tcp_offset, tool)
+    last_set = max(i for i, c in enumerate(ctl.calls) if c[1] == "setTcp")
+    assert ("control", "getTCPOffset", ()) in ctl.calls[last_set:]  # verified after setting
+    np.testing.assert_allclose(r.tcp_pose(), K.matrix_to_pose(K.fk(ctl.q, tool=tool)), atol=1e-12)
+
+
+def test_tcp_is_set_again_after_a_path_move():
+    # rtde_control_interface.cpp, moveJ(path): stopScript, setScriptInjection, sendScript.
+    tool = [0.0, 0.05, 0.12, 0.0, 0.0, 0.0]
+    ctl = FakeController(pendant_tcp=[0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+    r = _robot(ctl, tool=tool)
+    r.move_path([Q1, Q2], speed=V, accel=A, blend=0.02)
+    assert ctl.library("upload")[-1][2] == ("moveJ(path)",)
+    np.testing.assert_allclose(ctl.tcp_offset, tool)
+    target = K.matrix_to_pose(K.fk(Q1, tool=tool))
+    r.move_tcp(target, speed=0.1, accel=0.5)  # would be off by the camera offset in the pendant's frame
+    np.testing.assert_allclose(r.joints(), Q1, atol=1e-9)
+
+
+def test_a_tcp_the_controller_does_not_hold_is_a_fault():
+    tool = [0.0, 0.05, 0.12, 0.0, 0.0, 0.0]
+    ctl = FakeController()
+    ctl.rtde.RTDEControlInterface = _ignores_set_tcp(ctl)
+    with pytest.raises(RobotFault) as ei:
+        _robot(ctl, tool=tool)
+    assert ei.value.kind == "tcp" and "tcp_offset" in str(ei.value)
+
+
+def _ignores_set_tcp(ctl: FakeController):
+    from ur_rtde_standin import RTDEControlInterface
+
+    class Ignoring(RTDEControlInterface):
+        def setTcp(self, tcp_offset):  # noqa: N802 - accepted, not applied
+            return True
+
+    return lambda *a, **k: Ignoring(ctl, *a, **k)
+
+
+# ---------------------------------------------------------------------------- issue 31 item 6: dashboard, PolyScope
+
+
+def test_below_polyscope_5_6_remote_control_is_unknown_not_false():
+    # dashboard_client.cpp, isInRemoteControl: below 5.6 it returns False with a warning, whatever the
+    # pendant says; rtde_control_interface.cpp, constructor: asks only from 5.6 on.
+    ctl = FakeController(polyscope="5.5.1.108318")
+    r = _robot(ctl)
+    assert r.polyscope == (5, 5, 1, 108318)
+    st = r.state()
+    assert st.ok and st.remote_control is None
+    assert r.status()["remote_control"] == "unknown" and "unknown" in r.describe()
+    r.move_joints(Q1, speed=V, accel=A)
+    np.testing.assert_allclose(ctl.q, Q1)
+    # From 5.6 on the answer counts.
+    ctl2 = FakeController(polyscope="5.6.0.10000")
+    r2 = _robot(ctl2)
+    ctl2.remote = False
+    with pytest.raises(RobotFault) as ei:
+        r2.check()
+    assert ei.value.kind == "not_remote"
+
+
+def test_dashboard_is_reconnected_with_the_link():
+    # dashboard_client.cpp: after a drop send() throws on the broken socket; nothing reconnects it.
+    ctl = FakeController()
+    r = _robot(ctl)
+    ctl.drop_link()
+    r.joints()
+    connects = [c for c in ctl.calls if c == ("dashboard", "connect", ())]
+    assert len(connects) == 2
+    r.arm()
+    r.check()  # asks the new dashboard connection
+    assert ctl.calls[-1] == ("dashboard", "isInRemoteControl", ())
+
+
+def test_dashboard_failure_reads_as_dashboard_link_lost():
+    ctl = FakeController()
+    r = _robot(ctl)
+    ctl.dashboard_up = False  # port 29999 stops answering, RTDE still up
+    with pytest.raises(RobotFault) as ei:
+        r.check()
+    assert ei.value.kind == "connection_lost" and "dashboard link lost" in str(ei.value)
+    assert not r.armed
 
 
 @pytest.mark.hardware

@@ -8,7 +8,7 @@ m and axis-angle rad, in the robot base frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Optional, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -18,8 +18,9 @@ __all__ = ["RobotFault", "RobotState", "Robot"]
 class RobotFault(RuntimeError):
     """The robot cannot go on. ``kind``: protective_stop, emergency_stop,
     safeguard_stop, safety_fault, power_off, not_remote, connection_lost,
-    not_arrived, not_armed, refused, freedrive, limits. The message says what
-    happened and what to do."""
+    not_arrived, not_armed, refused, freedrive, limits, timeout (a move or a
+    library call overran imgpipe's limit), tcp (the controller's TCP is not the
+    configured one). The message says what happened and what to do."""
 
     def __init__(self, kind: str, message: str):
         super().__init__(message)
@@ -31,7 +32,8 @@ class RobotState:
     ok: bool
     protective_stop: bool = False
     emergency_stop: bool = False
-    remote_control: bool = True
+    #: None: unknown (a UR below PolyScope 5.6 cannot say, or no dashboard).
+    remote_control: Optional[bool] = True
     message: str = ""
 
 

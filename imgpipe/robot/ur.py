@@ -3,20 +3,34 @@
 Safety design
 -------------
 - Nothing moves until :meth:`URRobot.arm` was called after the operator confirmed
-  (the capture runner asks). Every motion verb checks it first and raises
-  ``RobotFault("not_armed")`` without sending anything to the robot. Any fault
-  disarms again: after a stop the operator confirms anew.
-- Before every motion (i.e. between waypoints) the backend reads the safety
-  and robot state: emergency stop, protective or safeguard stop, safety fault,
-  arm not powered/running, program no longer running, pendant not in remote
-  control. Each maps to a :class:`RobotFault` whose message says what to do.
-- A lost connection (``RuntimeError`` from ur_rtde with the link down) is
-  retried ``reconnect_attempts`` times with a growing pause; a move is re-sent
-  only after the state check passes again. Then ``RobotFault("connection_lost")``.
+  (the capture runner asks, or ``--yes`` was given for this run). Every motion verb
+  checks it first and raises ``RobotFault("not_armed")`` without sending anything.
+  Any fault disarms again: after a stop the operator confirms anew.
+- Any connection loss disarms too. ur_rtde's ``sendCommand`` reconnects and re-sends
+  a command by itself, and its control thread reconnects (re-uploading the control
+  script) in the background; imgpipe never re-sends a move after a loss. It stops
+  the arm (``stopJ``), reconnects receive, control and dashboard, sets the camera TCP
+  again, and raises ``RobotFault("connection_lost")``: moving again needs a fresh
+  confirmation. Reads (joints, pose) are read again after the reconnect.
+- Moves are sent asynchronously and polled: between polls imgpipe reads the link,
+  the safety state and its own timeout, and Ctrl-C (or the runner's stop deadline)
+  sends ``stopJ`` mid-move. The path form of ``moveJ`` re-uploads the control script
+  and waits for it without a timeout of its own, so it runs under imgpipe's.
+- Before every motion the backend reads the safety and robot state: emergency stop,
+  protective or safeguard stop, safety fault, arm not powered/running, control script
+  not running, pendant not in remote control. Each maps to a :class:`RobotFault`
+  whose message says what to do.
+- Hard caps lower than the hardware's (``[motion] max_speed_rad_s`` etc., raised only
+  deliberately in cell.toml), and no single move may turn a joint by more than
+  ``[motion] max_joint_step_rad`` (pi): a wrist flip, or a waypoint written in degrees.
+- The camera TCP lives in the control script (URScript ``set_tcp``); every script
+  upload (connect, reconnect, path move, re-arm) starts with the pendant's TCP, so
+  imgpipe sets it again and reads it back (``getTCPOffset``) after each.
 
 Fault kinds raised here: ``not_armed``, ``limits``, ``freedrive``, ``refused``,
-``not_arrived``, ``protective_stop``, ``safeguard_stop``, ``emergency_stop``,
-``safety_fault``, ``power_off``, ``not_remote``, ``connection_lost``.
+``not_arrived``, ``timeout``, ``protective_stop``, ``safeguard_stop``,
+``emergency_stop``, ``safety_fault``, ``power_off``, ``not_remote``,
+``connection_lost``, ``tcp``.
 
 The ur_rtde classes are injected (``rtde=``) so the logic is tested against
 ``tests/ur_rtde_standin.py`` without a robot.
@@ -25,6 +39,9 @@ The ur_rtde classes are injected (``rtde=``) so the logic is tested against
 from __future__ import annotations
 
 import math
+import re
+import sys
+import threading
 import time
 from typing import Any, Callable, Optional, Sequence
 
@@ -35,7 +52,7 @@ from imgpipe.extras import missing_extra
 import imgpipe.robot.kinematics as K
 from imgpipe.robot.base import RobotFault, RobotState
 
-__all__ = ["URRobot", "SAFETY_MODES", "ROBOT_MODES"]
+__all__ = ["URRobot", "SAFETY_MODES", "ROBOT_MODES", "parse_polyscope_version"]
 
 #: UR safety modes (RTDE ``safety_mode``).
 SAFETY_MODES = {
@@ -66,11 +83,6 @@ ROBOT_MODES = {
     7: "RUNNING",
     8: "UPDATING_FIRMWARE",
 }
-_ROBOT_RUNNING = 7
-_MAX_SPEED_RAD_S = 3.14
-_MAX_ACCEL_RAD_S2 = 40.0
-_MAX_SPEED_M_S = 1.0
-_MAX_ACCEL_M_S2 = 5.0
 
 
 class _RealRtde:
@@ -104,18 +116,51 @@ class _RealRtde:
         return dashboard_client.DashboardClient
 
 
+_ROBOT_RUNNING = 7
+#: Remote control can be asked of the dashboard from PolyScope 5.6 on (ur_rtde
+#: dashboard_client.cpp, isInRemoteControl: below it returns False with a warning).
+_REMOTE_QUERY_SINCE = (5, 6)
+#: Pause between polls of a move in flight, s.
+_POLL_S = 0.01
+#: A move may take this much longer than its trapezoid estimate before imgpipe stops it: x factor + s.
+_TIMEOUT_FACTOR = 2.0
+_TIMEOUT_MARGIN_S = 5.0
+#: The path form of moveJ stops, re-injects and re-uploads the control script first, s.
+_UPLOAD_S = 10.0
+#: Deceleration of imgpipe's own stopJ, rad/s^2 (ur_rtde's default).
+_STOP_DECEL_RAD_S2 = 2.0
+#: The TCP read back must match the one set to this, m and rad (registers are doubles).
+_TCP_TOL = 1e-6
+
+
+def parse_polyscope_version(text: str) -> Optional[tuple[int, ...]]:
+    """``"5.11.1.108318"`` (what ``DashboardClient.polyscopeVersion()`` returns) -> (5, 11, 1, 108318); None if unreadable."""
+    m = re.search(r"(\d+)\.(\d+)(?:\.(\d+))?(?:\.(\d+))?", str(text))
+    if not m:
+        return None
+    return tuple(int(g) for g in m.groups() if g is not None)
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
 class URRobot:
     """UR e-Series arm behind the :class:`imgpipe.robot.base.Robot` protocol.
 
     Parameters
     ----------
     options : URRtdeOptions (host, frequency_hz, reconnect_attempts, reconnect_backoff_s, dashboard).
-    motion : MotionOptions; ``joint_tol_rad`` is the arrival tolerance.
-    tool : camera TCP in the tool0 frame (UR pose or 4x4); set on the controller at
-        connect (``setTcp``). None: keep the TCP configured on the pendant.
+    motion : MotionOptions; ``joint_tol_rad`` is the arrival tolerance, ``max_*`` the hard caps
+        (rad/s, rad/s^2, m/s, m/s^2) and ``max_joint_step_rad`` the largest joint change of one move (rad).
+    tool : camera TCP in the tool0 frame (UR pose, m and rad, or 4x4); set on the controller at
+        connect (``setTcp``) and again after every script upload. None: keep the pendant's TCP.
     rtde : object with ``RTDEControlInterface``, ``RTDEReceiveInterface``,
         ``DashboardClient`` (ur_rtde's, or a stand-in).
-    sleep : pause function used between reconnect attempts.
+    sleep : pause function used between reconnect attempts (s).
+    clock : monotonic time, s (move timeouts).
+    poll : pause function between polls of a move in flight (s).
+    notify : where notices go before something the operator should know happens (stderr).
     """
 
     backend = "ur_rtde"
@@ -129,6 +174,9 @@ class URRobot:
         tool: Optional[Sequence[float] | np.ndarray] = None,
         rtde: Any = None,
         sleep: Callable[[float], None] = time.sleep,
+        clock: Callable[[], float] = time.monotonic,
+        poll: Callable[[float], None] = time.sleep,
+        notify: Callable[[str], None] = _stderr,
     ):
         if not options.host:
             raise RobotFault("connection_lost", "ur_rtde: no robot host; set [ur_rtde] host = '<robot IP>' in cell.toml")
@@ -139,19 +187,37 @@ class URRobot:
         self._tool = K.as_matrix(tool)
         self._rtde = rtde if rtde is not None else _RealRtde()
         self._sleep = sleep
+        self._clock = clock
+        self._poll = poll
+        self._notify = notify
         self._c: Any = None
         self._r: Any = None
         self._d: Any = None
         self._armed = False
         self._freedrive = False
         self._q_cmd: Optional[np.ndarray] = None
+        #: The TCP the controller must have (m, rad): the camera's, or the pendant's read at connect.
+        self._tcp_expected: Optional[np.ndarray] = None
+        #: PolyScope version from the dashboard, e.g. (5, 11, 1, 108318); None: unknown.
+        self.polyscope: Optional[tuple[int, ...]] = None
+        #: Why motion was disarmed by something other than a fault the operator saw (a link loss).
+        self._disarmed_by: Optional[str] = None
+        #: A library call that never returned (its thread still waits): the interface is unusable.
+        self._wedged: Optional[str] = None
+        #: Asked between polls of a move in flight; a returned reason stops the arm now (the runner's deadline).
+        self.stop_requested: Optional[Callable[[], Optional[str]]] = None
         #: Reconnects that succeeded during this session (for the run journal).
         self.reconnects = 0
 
     # ------------------------------------------------------------------ connection
 
     def connect(self) -> None:
-        """Open RTDE receive, dashboard (optional) and control; never moves the arm."""
+        """Open RTDE receive, dashboard (optional) and control; never moves the arm.
+
+        ur_rtde's RTDEControlInterface constructor stops any program running on the
+        controller (and the dashboard's ``stop``) before it uploads its control script;
+        a notice says so first.
+        """
         if self._c is not None and self._r is not None:
             return
         try:
@@ -167,27 +233,44 @@ class URRobot:
         except RuntimeError as e:
             raise RobotFault("connection_lost", _unreachable(host, e)) from None
         if self.options.dashboard:
-            try:
-                d = self._rtde.DashboardClient(host)
-                d.connect()
-                self._d = d
-            except RuntimeError:
-                # Older PolyScope or port 29999 blocked: RTDE control still refuses local mode.
-                self._d = None
-            if self._d is not None and not self._d.isInRemoteControl():
+            self._d = self._open_dashboard()
+            if self._d is not None and self._remote_known() and not self._d.isInRemoteControl():
                 raise RobotFault("not_remote", _NOT_REMOTE_MSG)
+        # rtde_control_interface.cpp, constructor: a running program is stopped (stopScript, dashboard stop).
+        self._notify(
+            f"ur_rtde: connecting the RTDE control interface to {host} stops any program running on the robot "
+            "and uploads ur_rtde's control script (the arm does not move)"
+        )
         try:
             self._c = self._rtde.RTDEControlInterface(host, freq)
         except RuntimeError as e:
             if "remote control" in str(e).lower():
                 raise RobotFault("not_remote", _NOT_REMOTE_MSG) from None
             raise RobotFault("connection_lost", _unreachable(host, e)) from None
-        if self._tool_pose is not None:
-            if not self._call("setTcp", lambda: self._c.setTcp([float(v) for v in self._tool_pose])):
-                raise self._fault("refused", "ur_rtde: the controller refused the camera TCP offset (setTcp)")
-        else:
+        if self._tool_pose is None:
             # Keep the pendant's TCP, and use it for nominal_tcp() so nominal and actual poses agree.
-            self._tool = K.as_matrix(self._call("getTCPOffset", lambda: np.asarray(self._c.getTCPOffset(), dtype=float)))
+            self._tcp_expected = self._call("getTCPOffset", lambda: np.asarray(self._c.getTCPOffset(), dtype=float))
+            self._tool = K.as_matrix(self._tcp_expected)
+        else:
+            self._tcp_expected = np.asarray(self._tool_pose, dtype=float)
+        self._apply_tcp("connect")
+
+    def _open_dashboard(self) -> Any:
+        """A connected DashboardClient, or None (port 29999 blocked); reads the PolyScope version."""
+        try:
+            d = self._rtde.DashboardClient(self.host)
+            d.connect()
+            # dashboard_client.cpp, connect: a failed connect returns without raising; only isConnected() tells.
+            if not d.isConnected():
+                return None
+            self.polyscope = parse_polyscope_version(d.polyscopeVersion())
+        except RuntimeError:
+            return None
+        return d
+
+    def _remote_known(self) -> bool:
+        """True when the dashboard can answer 'is in remote control' (PolyScope >= 5.6)."""
+        return self._d is not None and self.polyscope is not None and self.polyscope[:2] >= _REMOTE_QUERY_SINCE
 
     def close(self) -> None:
         """Stop the control script and disconnect; safe to call twice or after a failed connect."""
@@ -196,6 +279,8 @@ class URRobot:
             if obj is None:
                 continue
             for fn in fns:
+                if self._wedged and obj is self._c and fn == "stopScript":
+                    continue  # another thread still waits inside this interface
                 try:
                     getattr(obj, fn)()
                 except RuntimeError:
@@ -210,19 +295,37 @@ class URRobot:
         self.close()
 
     def describe(self) -> str:
-        dash = "dashboard on" if self._d is not None else "no dashboard"
+        if self._d is None:
+            dash = "no dashboard"
+        elif self.polyscope is None:
+            dash = "dashboard on, PolyScope version unknown"
+        else:
+            ver = ".".join(map(str, self.polyscope))
+            dash = f"dashboard on, PolyScope {ver}" + ("" if self._remote_known() else ", remote control unknown (< 5.6)")
         return (
             f"REAL UR robot via ur_rtde at {self.host} (RTDE {self.options.frequency_hz:g} Hz, {dash}, "
-            f"up to {self.options.reconnect_attempts} reconnect attempts)"
+            f"up to {self.options.reconnect_attempts} reconnect attempts; caps {self.motion.max_speed_rad_s:g} rad/s, "
+            f"{self.motion.max_speed_m_s:g} m/s)"
         )
 
     # ------------------------------------------------------------------ safety
 
     def arm(self) -> None:
-        """Allow motion: call only after the operator confirmed (the runner asks)."""
+        """Allow motion: call only after the operator confirmed (the runner asks, or ``--yes``).
+
+        After an unlocked protective stop the control script is not running (ur_rtde's
+        sendCommand then refuses every command); the confirmation covers restarting it,
+        so arm() re-uploads it (``reuploadScript``), sets the TCP again and checks.
+        """
         self._require_link()
-        self.check()
+        f = self._call("read the safety state", self._diagnose)
+        if f is not None and f[0] == "not_remote" and self._script_restartable():
+            self._reupload()
+            f = self._call("read the safety state", self._diagnose)
+        if f is not None:
+            raise self._fault(*f)
         self._armed = True
+        self._disarmed_by = None
 
     def disarm(self) -> None:
         self._armed = False
@@ -239,7 +342,10 @@ class URRobot:
             raise self._fault(*f)
 
     def state(self) -> RobotState:
-        """Current safety state; never raises (a lost link reads as not ok)."""
+        """Current safety state; never raises (a lost link reads as not ok).
+
+        ``remote_control`` is None (unknown) below PolyScope 5.6 or without the dashboard.
+        """
         if self._r is None or self._c is None:
             return RobotState(ok=False, message="not connected")
         if not self._link_up():
@@ -248,9 +354,15 @@ class URRobot:
             estop = bool(self._r.isEmergencyStopped())
             pstop = bool(self._r.isProtectiveStopped())
             f = self._diagnose()
-            remote = not (f is not None and f[0] == "not_remote")
+        except RobotFault as e:  # the dashboard link is lost (a RuntimeError too, so first)
+            return RobotState(ok=False, message=str(e), remote_control=None)
         except RuntimeError as e:
             return RobotState(ok=False, message=f"connection lost ({e})")
+        remote: Optional[bool] = None
+        if f is not None and f[0] == "not_remote":
+            remote = False
+        elif self._remote_known():
+            remote = True
         return RobotState(
             ok=f is None,
             protective_stop=pstop,
@@ -260,7 +372,10 @@ class URRobot:
         )
 
     def status(self) -> dict[str, Any]:
-        """Robot and safety state by name, for ``describe``-style reports (reads only)."""
+        """Robot and safety state by name, for ``describe``-style reports (reads only).
+
+        ``remote_control`` is True/False, or "unknown" below PolyScope 5.6.
+        """
         self._require_link()
 
         def read() -> dict[str, Any]:
@@ -274,12 +389,13 @@ class URRobot:
                 "armed": self._armed,
             }
             if self._d is not None:
-                out["remote_control"] = bool(self._d.isInRemoteControl())
+                out["polyscope"] = ".".join(map(str, self.polyscope)) if self.polyscope else "unknown"
+                out["remote_control"] = self._dash("is in remote control", "isInRemoteControl") if self._remote_known() else "unknown"
             return out
 
         return self._call("read the robot status", read)
 
-    def _diagnose(self) -> Optional[tuple[str, str]]:
+    def _diagnose(self, *, dashboard: bool = True) -> Optional[tuple[str, str]]:
         r = self._r
         safety = int(r.getSafetyMode())
         sname = SAFETY_MODES.get(safety, str(safety))
@@ -303,45 +419,115 @@ class URRobot:
                 f"the arm is not running (robot mode {ROBOT_MODES.get(mode, mode)}): power it on and release "
                 "the brakes on the pendant, then resume the run"
             )
-        if self._d is not None and not self._d.isInRemoteControl():
+        if dashboard and self._remote_known() and not self._dash("is in remote control", "isInRemoteControl"):
             return "not_remote", _NOT_REMOTE_MSG
         if self._c is not None and not self._c.isProgramRunning():
             return "not_remote", (
-                "the RTDE control program is no longer running on the robot (stopped on the pendant, or "
-                "the pendant left remote control): switch to Remote Control, then resume the run"
+                "the RTDE control script is no longer running on the robot (a protective stop, the pendant's Stop, or "
+                "leaving remote control ends it): make sure the pendant is in Remote Control, then resume the run; "
+                "after your confirmation imgpipe re-uploads the script (reuploadScript)"
             )
         return None
+
+    def _script_restartable(self) -> bool:
+        """The only problem is the stopped control script, and remote control is not known to be off."""
+        try:
+            if self._c.isProgramRunning():
+                return False
+            if self._remote_known() and not self._dash("is in remote control", "isInRemoteControl"):
+                return False
+        except (RobotFault, RuntimeError):
+            return False
+        return True
+
+    def _reupload(self) -> None:
+        """Restart ur_rtde's control script (after an unlocked stop), then set and verify the TCP."""
+        self._notify(f"ur_rtde: re-uploading the RTDE control script to {self.host} (reuploadScript; the arm does not move)")
+        if not self._call("reuploadScript", lambda: self._c.reuploadScript()):
+            raise self._fault("refused", "ur_rtde: the controller refused the control script (reuploadScript); check the pendant's log")
+        deadline = self._clock() + _UPLOAD_S
+        while not self._call("isProgramRunning", lambda: bool(self._c.isProgramRunning())):
+            if self._clock() > deadline:
+                raise self._fault("not_remote", (
+                    f"ur_rtde: the re-uploaded control script did not start within {_UPLOAD_S:g} s; "
+                    "check the pendant (Remote Control, popups), then resume the run"
+                ))
+            self._poll(_POLL_S)
+        self._apply_tcp("reuploadScript")
+
+    # ------------------------------------------------------------------ TCP
+
+    def _apply_tcp(self, after: str) -> None:
+        """Set the expected TCP (if imgpipe owns it) and read it back; a mismatch faults as 'tcp'.
+
+        URScript's set_tcp holds for the running program only; ur_rtde's script sets it
+        nowhere but in its set_tcp command, so each upload starts with the pendant's TCP.
+        """
+        if self._tcp_expected is None:
+            return
+        if self._tool_pose is not None:
+            want = [float(v) for v in self._tcp_expected]
+            if not self._call("setTcp", lambda: self._c.setTcp(want)):
+                raise self._fault("refused", f"ur_rtde: the controller refused the camera TCP offset (setTcp) after {after}")
+        got = self._call("getTCPOffset", lambda: np.asarray(self._c.getTCPOffset(), dtype=float))
+        if got.shape != (6,) or not np.allclose(got, self._tcp_expected, atol=_TCP_TOL):
+            raise self._fault("tcp", (
+                f"ur_rtde: after {after} the controller's TCP is {np.round(got, 4).tolist()}, not "
+                f"{np.round(self._tcp_expected, 4).tolist()} (m, rad); poses would be in the wrong frame. "
+                "Check [motion] tcp_offset in cell.toml and the pendant's TCP, then resume the run"
+            ))
 
     # ------------------------------------------------------------------ motion
 
     def move_joints(self, q: Sequence[float], *, speed: float, accel: float, blend: float = 0.0) -> None:
-        """moveJ to ``q`` (rad), ``speed`` rad/s, ``accel`` rad/s^2; blocks; checks arrival.
+        """moveJ to ``q`` (rad), ``speed`` rad/s, ``accel`` rad/s^2; returns at rest; checks arrival.
 
+        Sent asynchronously and polled (link, safety state, timeout, Ctrl-C -> stopJ).
         ``blend`` (m) only matters between waypoints of :meth:`move_path`; a single move ends at rest.
         """
-        target = self._check_motion(q, speed, accel, _MAX_SPEED_RAD_S, _MAX_ACCEL_RAD_S2, joints=True)
+        target = self._check_motion(q, speed, accel, joints=True)
+        self._check_steps([target])
         cmd = [float(v) for v in target]
-        self._send("moveJ", lambda: self._c.moveJ(cmd, float(speed), float(accel), False))
+        timeout = self._move_timeout([target], speed, accel)
+        self._send("moveJ", lambda: self._c.moveJ(cmd, float(speed), float(accel), True))
+        self._await("moveJ", timeout)
         self._q_cmd = target
         self._verify_joints(target)
 
     def move_path(self, qs: Sequence[Sequence[float]], *, speed: float, accel: float, blend: float = 0.0) -> None:
-        """Blended moveJ through joint waypoints (rad); ``blend`` radius in m (last waypoint stops)."""
+        """Blended moveJ through joint waypoints (rad) at ``speed`` rad/s, ``accel`` rad/s^2;
+        ``blend`` radius in m (the last waypoint stops).
+
+        ur_rtde's path form stops and re-uploads the control script (the TCP then is the
+        pendant's until set again) and waits for it with no timeout: it runs under imgpipe's.
+        """
         if blend < 0:
             raise self._fault("limits", f"ur_rtde: blend radius {blend} m must be >= 0")
-        targets = [self._check_motion(q, speed, accel, _MAX_SPEED_RAD_S, _MAX_ACCEL_RAD_S2, joints=True) for q in qs]
+        targets = [self._check_motion(q, speed, accel, joints=True) for q in qs]
         if not targets:
             return
+        self._check_steps(targets)
         path = [[*map(float, t), float(speed), float(accel), float(blend if i < len(targets) - 1 else 0.0)] for i, t in enumerate(targets)]
-        self._send("moveJ(path)", lambda: self._c.moveJ(path, False))
+        timeout = self._move_timeout(targets, speed, accel)
+        self.check()
+        ok = self._bounded("moveJ(path)", lambda: self._call("moveJ(path)", lambda: self._c.moveJ(path, True), motion=True),
+                           _UPLOAD_S + timeout)
+        if not ok:
+            self._refused("moveJ(path)")
+        self._await("moveJ(path)", timeout)
+        self._apply_tcp("moveJ(path) re-uploaded the control script")
         self._q_cmd = targets[-1]
         self._verify_joints(targets[-1])
 
     def move_tcp(self, pose: Sequence[float], *, speed: float, accel: float, blend: float = 0.0) -> None:
-        """moveL to TCP ``pose`` [x, y, z, rx, ry, rz] (m, rad), ``speed`` m/s, ``accel`` m/s^2."""
-        target = self._check_motion(pose, speed, accel, _MAX_SPEED_M_S, _MAX_ACCEL_M_S2, joints=False)
+        """moveL to TCP ``pose`` [x, y, z, rx, ry, rz] (m, rad), ``speed`` m/s, ``accel`` m/s^2; polled like moveJ."""
+        target = self._check_motion(pose, speed, accel, joints=False)
         cmd = [float(v) for v in target]
-        self._send("moveL", lambda: self._c.moveL(cmd, float(speed), float(accel), False))
+        start = self._call("getActualTCPPose", lambda: np.asarray(self._r.getActualTCPPose(), dtype=float))
+        dist = float(np.linalg.norm(target[:3] - start[:3]))
+        timeout = _TIMEOUT_FACTOR * (dist / speed + speed / accel) + _TIMEOUT_MARGIN_S
+        self._send("moveL", lambda: self._c.moveL(cmd, float(speed), float(accel), True))
+        self._await("moveL", timeout)
         actual = self._call("getActualTCPPose", lambda: np.asarray(self._r.getActualTCPPose(), dtype=float))
         dp = float(np.linalg.norm(actual[:3] - target[:3]))
         if dp > 1e-3:
@@ -350,11 +536,11 @@ class URRobot:
         self._q_cmd = self._call("getActualQ", lambda: np.asarray(self._r.getActualQ(), dtype=float))
 
     def stop(self) -> None:
-        """Decelerate to rest (stopJ); safe to call at any time."""
-        if self._c is None:
+        """Decelerate to rest (stopJ at 2 rad/s^2); safe to call at any time."""
+        if self._c is None or self._wedged:
             return
         try:
-            self._c.stopJ(2.0, False)
+            self._c.stopJ(_STOP_DECEL_RAD_S2, False)
         except RuntimeError:
             pass
 
@@ -395,10 +581,20 @@ class URRobot:
     def _require_link(self) -> None:
         if self._c is None or self._r is None:
             raise RobotFault("connection_lost", f"ur_rtde: not connected to {self.host}; call connect() first")
+        if self._wedged:
+            raise self._fault("timeout", (
+                f"ur_rtde: {self._wedged} never returned and still holds the control interface; "
+                "stop the run, check the pendant, and start imgpipe again (it reconnects)"
+            ))
 
-    def _check_motion(self, target: Sequence[float], speed: float, accel: float, vmax: float, amax: float, *, joints: bool) -> np.ndarray:
+    def _check_motion(self, target: Sequence[float], speed: float, accel: float, *, joints: bool) -> np.ndarray:
         # Order matters: the confirmation check comes before anything touches the robot.
         if not self._armed:
+            if self._disarmed_by:
+                raise RobotFault("connection_lost", (
+                    f"ur_rtde: motion is disarmed since {self._disarmed_by}; moving again needs a fresh confirmation: "
+                    "resume the run and confirm (the prompt, or --yes for that run)"
+                ))
             raise RobotFault(
                 "not_armed",
                 "ur_rtde: motion was not confirmed; the operator must confirm before the real robot moves "
@@ -407,12 +603,17 @@ class URRobot:
         self._require_link()
         if self._freedrive:
             raise self._fault("freedrive", "ur_rtde: freedrive (teach mode) is on; end it before moving")
-        unit = "rad" if joints else "m"
-        if not (math.isfinite(speed) and 0 < speed <= vmax) or not (math.isfinite(accel) and 0 < accel <= amax):
-            raise self._fault(
-                "limits",
-                f"ur_rtde: speed {speed} {unit}/s and accel {accel} {unit}/s^2 must be in (0, {vmax}] and (0, {amax}]",
-            )
+        m = self.motion
+        if joints:
+            unit, vmax, amax, vkey, akey = "rad", m.max_speed_rad_s, m.max_accel_rad_s2, "max_speed_rad_s", "max_accel_rad_s2"
+        else:
+            unit, vmax, amax, vkey, akey = "m", m.max_speed_m_s, m.max_accel_m_s2, "max_speed_m_s", "max_accel_m_s2"
+        for what, val, cap, key, u in (("speed", speed, vmax, vkey, f"{unit}/s"), ("accel", accel, amax, akey, f"{unit}/s^2")):
+            if not (math.isfinite(val) and 0 < val <= cap):
+                raise self._fault("limits", (
+                    f"ur_rtde: {what} {val} {u} must be in (0, {cap:g}] (the cell's cap [motion] {key}); "
+                    f"lower it, or raise the cap deliberately with [motion] {key} in cell.toml"
+                ))
         if joints:
             try:
                 return K.check_joint_target(target)
@@ -423,15 +624,118 @@ class URRobot:
             raise self._fault("limits", f"ur_rtde: TCP pose needs 6 finite values [x,y,z,rx,ry,rz]; got {target!r}")
         return arr
 
+    def _check_steps(self, targets: Sequence[np.ndarray]) -> None:
+        """Refuse a move that turns any joint by more than ``max_joint_step_rad`` (from the actual joints)."""
+        lim = self.motion.max_joint_step_rad
+        prev = self._call("getActualQ", lambda: np.asarray(self._r.getActualQ(), dtype=float))
+        for i, t in enumerate(targets):
+            d = np.abs(np.asarray(t, dtype=float) - prev)
+            j = int(np.argmax(d))
+            if d[j] > lim:
+                where = "" if len(targets) == 1 else f" (waypoint {i + 1} of {len(targets)})"
+                raise self._fault("limits", (
+                    f"ur_rtde: this move turns joint {j + 1} by {d[j]:.2f} rad ({math.degrees(d[j]):.0f} deg){where}, more than "
+                    f"[motion] max_joint_step_rad = {lim:.2f} rad; waypoints are in rad (was it written in degrees?). "
+                    "Fix the waypoint or split the move"
+                ))
+            prev = np.asarray(t, dtype=float)
+
+    def _move_timeout(self, targets: Sequence[np.ndarray], speed: float, accel: float) -> float:
+        """imgpipe's limit for a moveJ through ``targets``, s: a trapezoid per segment, times a factor, plus a margin."""
+        prev = self._call("getActualQ", lambda: np.asarray(self._r.getActualQ(), dtype=float))
+        t = 0.0
+        for q in targets:
+            t += float(np.max(np.abs(np.asarray(q) - prev))) / speed + speed / accel
+            prev = np.asarray(q)
+        return _TIMEOUT_FACTOR * t + _TIMEOUT_MARGIN_S
+
     def _send(self, what: str, fn: Callable[[], Any]) -> None:
         self.check()  # between waypoints: stops, remote control, program state
-        ok = self._call(what, fn, recheck=True)
-        if not ok:
-            f = self._diagnose()
-            raise self._fault(*(f or ("refused", (
-                f"ur_rtde: the controller refused {what} (target outside the safety limits or unreachable?); "
-                "check the waypoint and the pendant's log"
-            ))))
+        if not self._call(what, fn, motion=True):
+            self._refused(what)
+
+    def _refused(self, what: str) -> None:
+        f = self._diagnose()
+        raise self._fault(*(f or ("refused", (
+            f"ur_rtde: the controller refused {what} (target outside the safety limits or unreachable?); "
+            "check the waypoint and the pendant's log"
+        ))))
+
+    def _stop_now(self) -> None:
+        """stopJ without raising: the arm must stop even when the reason is a fault."""
+        self._armed = False
+        self.stop()
+
+    def _await(self, what: str, timeout: float) -> None:
+        """Poll an asynchronous move until it ends; stop the arm on a lost link, a stop, the timeout or Ctrl-C."""
+        deadline = self._clock() + timeout
+        try:
+            while True:
+                if not self._link_up():
+                    # ur_rtde's control thread may already have reconnected and re-uploaded its script;
+                    # a dropped receive link is the witness. Stop whatever runs, then reconnect.
+                    self._stop_now()
+                    self._lost(what, RuntimeError("RTDE link down during the move"))
+                reason = self.stop_requested() if self.stop_requested is not None else None
+                if reason:
+                    self._stop_now()
+                    raise KeyboardInterrupt(f"{reason}: the arm was stopped mid-move ({what})")
+                try:
+                    f = self._diagnose(dashboard=False)
+                    progress = int(self._c.getAsyncOperationProgress())
+                except RuntimeError as e:
+                    if not self._link_up():
+                        continue  # the link check above handles it
+                    self._stop_now()
+                    raise self._fault("refused", f"ur_rtde: reading the state of {what} failed: {e}; check the pendant's log") from None
+                if f is not None:
+                    self._stop_now()
+                    raise self._fault(*f)
+                if progress < 0:  # rtde_control.script: negative = the async operation finished
+                    if self._link_up():
+                        return
+                    continue  # it ended because the link dropped during this poll
+                if self._clock() > deadline:
+                    self._stop_now()
+                    raise self._fault("timeout", (
+                        f"ur_rtde: {what} did not finish within {timeout:.1f} s; imgpipe stopped the arm (stopJ). "
+                        "Check the cell for obstructions and the pendant, then resume the run"
+                    ))
+                self._poll(_POLL_S)
+        except KeyboardInterrupt:
+            self._stop_now()
+            raise
+
+    def _bounded(self, what: str, fn: Callable[[], Any], timeout: float) -> Any:
+        """Run a library call that may block without a timeout of its own in a thread; stop and fault after ``timeout`` s."""
+        box: dict[str, Any] = {}
+
+        def run() -> None:
+            try:
+                box["value"] = fn()
+            except BaseException as e:  # handed to the caller's thread
+                box["error"] = e
+
+        worker = threading.Thread(target=run, name=f"ur_rtde {what}", daemon=True)
+        worker.start()
+        deadline = self._clock() + timeout
+        try:
+            while worker.is_alive():
+                if self._clock() > deadline:
+                    self._stop_now()
+                    self._wedged = what
+                    raise self._fault("timeout", (
+                        f"ur_rtde: {what} did not return within {timeout:.1f} s (it re-uploads the control script and "
+                        "waits for it to run); imgpipe stopped the arm (stopJ). Check the pendant (Remote Control, popups, "
+                        "protective stop), then start imgpipe again and resume the run"
+                    ))
+                worker.join(_POLL_S)
+        except KeyboardInterrupt:
+            self._stop_now()
+            raise
+        if "error" in box:
+            raise box["error"]
+        return box.get("value")
 
     def _verify_joints(self, target: np.ndarray) -> None:
         actual = self._call("getActualQ", lambda: np.asarray(self._r.getActualQ(), dtype=float))
@@ -449,9 +753,31 @@ class URRobot:
         except RuntimeError:
             return False
 
-    def _call(self, what: str, fn: Callable[[], Any], *, recheck: bool = False) -> Any:
-        """Run one ur_rtde call; on a lost link reconnect (bounded) and run it again."""
-        attempts = 0
+    def _dash(self, what: str, method: str) -> Any:
+        """One dashboard call by name; a failure means its socket is gone (a drop breaks it for good): reconnect it once."""
+        try:
+            return getattr(self._d, method)()
+        except RuntimeError as e:
+            err = e
+        d = self._open_dashboard()
+        if d is not None:
+            self._d = d
+            try:
+                return getattr(d, method)()
+            except RuntimeError as e:
+                err = e
+        raise self._fault("connection_lost", (
+            f"ur_rtde: dashboard link lost (port 29999 on {self.host}) during '{what}' ({err}). "
+            "Check the network and that the robot is on, then resume the run"
+        ))
+
+    def _call(self, what: str, fn: Callable[[], Any], *, motion: bool = False) -> Any:
+        """Run one ur_rtde call; on a lost link disarm, reconnect (bounded) and, for reads only, run it again.
+
+        A motion is never re-sent after a loss: RobotFault("connection_lost"), and moving
+        again needs a fresh confirmation. ur_rtde's ValueError (a value out of its range) is
+        a 'limits' fault.
+        """
         while True:
             err: Exception
             if not self._link_up():
@@ -460,38 +786,71 @@ class URRobot:
             else:
                 try:
                     return fn()
+                except RobotFault:
+                    raise  # already explained (e.g. the dashboard link); a RuntimeError too, so first
+                except ValueError as e:
+                    # pybind11 maps ur_rtde's std::range_error / invalid_argument (verifyValueIsWithin) to ValueError.
+                    raise self._fault("limits", (
+                        f"ur_rtde: {what} rejected a value: {e} (speed, acceleration or blend outside ur_rtde's range); "
+                        "check [motion] in cell.toml"
+                    )) from None
                 except RuntimeError as e:
                     err = e
                 if self._link_up():
                     # Link fine: the controller itself failed the call (e.g. script stopped by a stop).
                     try:
                         f = self._diagnose()
-                    except RuntimeError:
+                    except (RuntimeError, RobotFault):
                         f = None
                     raise self._fault(*(f or ("refused", f"ur_rtde: {what} failed: {err}; check the pendant's log")))
-            while True:
-                attempts += 1
-                if attempts > self.options.reconnect_attempts:
-                    raise self._fault("connection_lost", (
-                        f"ur_rtde: lost the connection to {self.host} during {what} ({err}) and "
-                        f"{self.options.reconnect_attempts} reconnect attempt(s) failed. The run stops here; shots taken so far stay recorded. "
-                        "Check the Ethernet cable and that the robot is on and in remote control, then resume the run"
-                    ))
-                self._sleep(attempts * self.options.reconnect_backoff_s)
-                if self._reconnect():
-                    break
-            self.reconnects += 1
-            if recheck:
-                # Never re-send a motion without the state check passing again.
-                self.check()
+            self._lost(what, err, motion=motion)
+
+    def _lost(self, what: str, err: Exception, *, motion: bool = True) -> None:
+        """A lost link: disarm, reconnect everything (bounded); raise for a motion, return for a read."""
+        was_armed = self._armed
+        self._armed = False
+        self._disarmed_by = f"the link to {self.host} was lost during {what} at {time.strftime('%H:%M:%S')} ({err})"
+        attempts = 0
+        while True:
+            attempts += 1
+            if attempts > self.options.reconnect_attempts:
+                raise self._fault("connection_lost", (
+                    f"ur_rtde: lost the connection to {self.host} during {what} ({err}) and "
+                    f"{self.options.reconnect_attempts} reconnect attempt(s) failed. The run stops here; shots taken so far stay recorded. "
+                    "Check the Ethernet cable and that the robot is on and in remote control, then resume the run "
+                    "(you will be asked to confirm the motion again)"
+                ))
+            self._sleep(attempts * self.options.reconnect_backoff_s)
+            if self._reconnect():
+                break
+        self.reconnects += 1
+        self._apply_tcp("the reconnect")  # ur_rtde's reconnect re-uploads its script: the pendant's TCP again
+        if motion or was_armed:
+            self._stop_now()
+        if motion:
+            raise self._fault("connection_lost", (
+                f"ur_rtde: the link to {self.host} dropped during {what}; imgpipe reconnected, stopped the arm and did not "
+                "re-send the move (ur_rtde may have re-sent it itself: check where the arm is). Motion is disarmed: resume "
+                "the run and confirm again (the prompt, or --yes for that run)"
+            ))
 
     def _reconnect(self) -> bool:
+        """Reconnect receive, control and the dashboard; True when RTDE is up (the dashboard is optional)."""
         try:
             ok_r = self._r.isConnected() or self._r.reconnect()
             ok_c = self._c.isConnected() or self._c.reconnect()
-            return bool(ok_r) and bool(ok_c) and self._link_up()
+            up = bool(ok_r) and bool(ok_c) and self._link_up()
         except RuntimeError:
             return False
+        if up and self.options.dashboard:
+            # A drop breaks the dashboard socket too, and ur_rtde never reconnects the caller's client.
+            if self._d is not None:
+                try:
+                    self._d.disconnect()
+                except RuntimeError:
+                    pass
+            self._d = self._open_dashboard()
+        return up
 
 
 def _unreachable(host: str, e: Exception) -> str:
