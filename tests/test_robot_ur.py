@@ -598,6 +598,48 @@ def test_dashboard_failure_reads_as_dashboard_link_lost():
     assert not r.armed
 
 
+# ---------------------------------------------------------------------------- the capture runner's arming hook
+
+
+def _engine_on_standin(tmp_path, ctl: FakeController, **options):
+    from imgpipe import demo
+    from imgpipe.camera.sim import SimCamera
+    from imgpipe.capture import engine as cap
+    from imgpipe.capture.shots import ShotService
+    from imgpipe.config import load_workspace_cell
+
+    ws = demo.write_workspace(tmp_path, size=(390, 260), regions=[1, 2])
+    cell = load_workspace_cell(ws)
+    plan = cap.plan_capture(ws, 1, cell=cell, run="t")
+    ctl.q = list(plan.steps[0].waypoint)  # start at the first waypoint: no long first move
+    cam = SimCamera(cell.sim_camera)
+    cam.open()
+    r = _robot(ctl, arm=False)
+    e = cap.CaptureEngine(plan, robot=r, shooter=ShotService(cam), options=cap.RunOptions(yes=True, render_view=False, **options))
+    return e, r
+
+
+def test_runner_disarms_the_arm_when_the_run_ends(tmp_path):
+    ctl = FakeController()
+    e, r = _engine_on_standin(tmp_path, ctl)
+    res = e.run()
+    assert res.ok and len(ctl.motion_calls()) == 2
+    assert not r.armed and r.stop_requested is None  # a later move needs the next run's confirmation
+
+
+def test_runner_stop_deadline_stops_the_arm_mid_move(tmp_path):
+    from imgpipe.capture.events import Moving
+
+    ctl = FakeController()
+    ctl.stall_on = {1}  # the second move is still under way when the deadline passes
+    e, r = _engine_on_standin(tmp_path, ctl, stop_grace_s=0.0)
+    e.subscribe(lambda ev: e.request_stop("SIGTERM") if isinstance(ev, Moving) and ev.region == 2 else None)
+    res = e.run()
+    assert res.fault["kind"] == "interrupted" and "mid-move" in res.fault["message"]
+    last_move = max(i for i, c in enumerate(ctl.calls) if c[1] == "moveJ")
+    assert any(c[1] == "stopJ" for c in ctl.calls[last_move:])
+
+
 @pytest.mark.hardware
 def test_real_robot_reads_only():
     """Connects to IMGPIPE_UR_HOST and reads state; never moves the arm."""

@@ -398,6 +398,23 @@ class CaptureEngine:
                 )
         # A real backend refuses motion until armed: only now, after the confirmation.
         self.robot.arm()
+        if hasattr(self.robot, "stop_requested"):
+            # A backend that polls its moves stops the arm at the SIGTERM deadline instead of after the move.
+            self.robot.stop_requested = self._stop_due
+
+    def _stop_due(self) -> Optional[str]:
+        """The reason to stop the arm now (the stop deadline has passed), else None."""
+        if self._stop_deadline is not None and time.monotonic() >= self._stop_deadline:
+            return f"{self._stop_reason}: the step in flight did not finish within {self.options.stop_grace_s:g} s"
+        return None
+
+    def _disarm(self) -> None:
+        """End of a run: the next run's confirmation is the only way to move again."""
+        disarm = getattr(self.robot, "disarm", None)
+        if disarm is not None:
+            disarm()
+        if hasattr(self.robot, "stop_requested"):
+            self.robot.stop_requested = None
 
     def _catch_sigterm(self) -> Callable[[], None]:
         """Until the returned function is called, SIGTERM lets the step in flight finish (within
@@ -521,6 +538,7 @@ class CaptureEngine:
             unexpected = e
         finally:
             restore()
+            self._disarm()
         self._finish(result, crashed=unexpected is not None)
         if unexpected is not None:
             raise unexpected
