@@ -662,3 +662,32 @@ def test_real_robot_reads_only():
         print(r.describe(), r.state())
     finally:
         r.close()
+
+
+@pytest.mark.hardware
+def test_real_robot_link_drop_disarms_and_sets_the_tcp_again():
+    """Drops imgpipe's RTDE links to IMGPIPE_UR_HOST from this PC's side, then reads: imgpipe reconnects
+    receive, control (which re-uploads ur_rtde's script) and dashboard, sets and verifies the TCP, and
+    motion stays disarmed. Never moves the arm: it is never armed, and the one move tried is refused
+    before anything is sent."""
+    host = os.environ.get("IMGPIPE_UR_HOST")
+    if not host:
+        pytest.skip("set IMGPIPE_UR_HOST=<robot IP> to run against a real UR")
+    r = URRobot(URRtdeOptions(host=host, reconnect_backoff_s=1.0))
+    try:
+        r.connect()
+    except RobotFault as e:
+        pytest.skip(f"no robot reachable at {host}: {e}")
+    try:
+        tcp_before = np.asarray(r._c.getTCPOffset())
+        r._r.disconnect()
+        r._c.disconnect()
+        q = r.joints()  # reconnects everything
+        assert r.reconnects == 1 and not r.armed
+        np.testing.assert_allclose(r._c.getTCPOffset(), tcp_before, atol=1e-6)
+        with pytest.raises(RobotFault) as ei:
+            r.move_joints(q, speed=0.05, accel=0.1)
+        assert ei.value.kind == "connection_lost" and "fresh confirmation" in str(ei.value)
+        print(r.describe(), r.state())
+    finally:
+        r.close()
