@@ -357,6 +357,16 @@ def test_a_read_after_a_drop_reconnects_but_motion_needs_a_new_confirmation():
     assert ctl.motion_calls() == []
 
 
+def test_a_drop_found_by_the_reads_before_a_move_keeps_the_move_unsent():
+    ctl = FakeController()
+    r = _robot(ctl)
+    ctl.drop_link()  # found by the joint reads that precede the command
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(Q1, speed=V, accel=A)
+    assert ei.value.kind == "connection_lost" and "fresh confirmation" in str(ei.value)
+    assert ctl.motion_calls() == [] and r.reconnects == 1
+
+
 def test_ctrl_c_mid_move_sends_stopj():
     # rtde_control.script, stop_async_move / exec_stopl_stopj: stopJ kills the move thread of an async move.
     ctl = FakeController()

@@ -234,7 +234,7 @@ class URRobot:
             raise RobotFault("connection_lost", _unreachable(host, e)) from None
         if self.options.dashboard:
             self._d = self._open_dashboard()
-            if self._d is not None and self._remote_known() and not self._d.isInRemoteControl():
+            if self._d is not None and self._remote_known() and not self._dash("is in remote control", "isInRemoteControl"):
                 raise RobotFault("not_remote", _NOT_REMOTE_MSG)
         # rtde_control_interface.cpp, constructor: a running program is stopped (stopScript, dashboard stop).
         self._notify(
@@ -510,6 +510,7 @@ class URRobot:
         path = [[*map(float, t), float(speed), float(accel), float(blend if i < len(targets) - 1 else 0.0)] for i, t in enumerate(targets)]
         timeout = self._move_timeout(targets, speed, accel)
         self.check()
+        self._require_armed()
         ok = self._bounded("moveJ(path)", lambda: self._call("moveJ(path)", lambda: self._c.moveJ(path, True), motion=True),
                            _UPLOAD_S + timeout)
         if not ok:
@@ -587,8 +588,9 @@ class URRobot:
                 "stop the run, check the pendant, and start imgpipe again (it reconnects)"
             ))
 
-    def _check_motion(self, target: Sequence[float], speed: float, accel: float, *, joints: bool) -> np.ndarray:
-        # Order matters: the confirmation check comes before anything touches the robot.
+    def _require_armed(self) -> None:
+        """Raise unless armed; called first by every motion verb and again right before a command is sent
+        (a read on the way may have lost and restored the link, which disarms)."""
         if not self._armed:
             if self._disarmed_by:
                 raise RobotFault("connection_lost", (
@@ -600,6 +602,10 @@ class URRobot:
                 "ur_rtde: motion was not confirmed; the operator must confirm before the real robot moves "
                 "(the capture runner asks, then calls arm())",
             )
+
+    def _check_motion(self, target: Sequence[float], speed: float, accel: float, *, joints: bool) -> np.ndarray:
+        # Order matters: the confirmation check comes before anything touches the robot.
+        self._require_armed()
         self._require_link()
         if self._freedrive:
             raise self._fault("freedrive", "ur_rtde: freedrive (teach mode) is on; end it before moving")
@@ -651,6 +657,7 @@ class URRobot:
 
     def _send(self, what: str, fn: Callable[[], Any]) -> None:
         self.check()  # between waypoints: stops, remote control, program state
+        self._require_armed()
         if not self._call(what, fn, motion=True):
             self._refused(what)
 
