@@ -367,6 +367,20 @@ def test_a_drop_found_by_the_reads_before_a_move_keeps_the_move_unsent():
     assert ctl.motion_calls() == [] and r.reconnects == 1
 
 
+def test_a_stale_finished_right_after_the_command_is_not_taken_for_the_end():
+    # rtde_control.script, process_cmd / move_thread: an async move's thread writes "started" to the
+    # progress register only once it runs; the first read may still hold the last operation's end.
+    ctl = FakeController()
+    ctl.progress_lag = 3
+    r = _robot(ctl)
+    r.move_joints(Q1, speed=V, accel=A)
+    np.testing.assert_allclose(ctl.q, Q1)
+    ctl.short_on = {1}  # a move that really ends short is still reported as such
+    with pytest.raises(RobotFault) as ei:
+        r.move_joints(Q2, speed=V, accel=A)
+    assert ei.value.kind == "not_arrived"
+
+
 def test_ctrl_c_mid_move_sends_stopj():
     # rtde_control.script, stop_async_move / exec_stopl_stopj: stopJ kills the move thread of an async move.
     ctl = FakeController()

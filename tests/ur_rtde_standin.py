@@ -67,7 +67,8 @@ class FakeController:
     ``drop_during`` (the link drops mid-move: the control thread reconnects and re-uploads
     its script, the arm stops halfway, the receive link stays down), ``refuse_on``
     (sendCommand returns False, nothing moves), ``short_on`` (arrives 0.01 rad short),
-    ``stall_on`` (the move never finishes). ``reconnect_failures``: the next n reconnects
+    ``stall_on`` (the move never finishes). ``progress_lag``: polls after an asynchronous
+    command that still read "finished" (default 1). ``reconnect_failures``: the next n reconnects
     fail (the library's own too). ``script_start``: an Event the uploaded script waits on
     before it runs in the path form of moveJ (None: it runs at once).
     """
@@ -101,6 +102,9 @@ class FakeController:
         self.stall_on: set[int] = set()
         self.reconnect_failures = 0
         self.script_start: Optional[threading.Event] = None
+        #: Polls after an asynchronous command that still read the previous operation's "finished"
+        #: (rtde_control.script: move_thread signals its start only once the thread runs).
+        self.progress_lag = 1
         self.calls: list[tuple[str, str, tuple]] = []
         self.rtde = SimpleNamespace(
             RTDEControlInterface=lambda *a, **k: RTDEControlInterface(self, *a, **k),
@@ -200,6 +204,9 @@ class FakeController:
         p = self.pending
         if p is None:
             return -1
+        if p["lag"] > 0:
+            p["lag"] -= 1
+            return -1
         if any(item[-1] in self.stall_on for item in p["items"]):
             return 0
         for item in p["items"]:
@@ -243,7 +250,7 @@ class RTDEControlInterface:
         c = self._ctl
         if any(i is None for i in items):
             return False
-        c.pending = p = {"items": items, "done": False}
+        c.pending = p = {"items": items, "done": False, "lag": c.progress_lag if asynchronous else 0}
         if asynchronous:
             return True
         return c._progress() < 0 and p["done"]

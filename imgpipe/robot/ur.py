@@ -125,6 +125,8 @@ _POLL_S = 0.01
 #: A move may take this much longer than its trapezoid estimate before imgpipe stops it: x factor + s.
 _TIMEOUT_FACTOR = 2.0
 _TIMEOUT_MARGIN_S = 5.0
+#: Before a move was seen running, a "finished" progress counts only after this long (s) or at the target.
+_START_GRACE_S = 0.5
 #: The path form of moveJ stops, re-injects and re-uploads the control script first, s.
 _UPLOAD_S = 10.0
 #: Deceleration of imgpipe's own stopJ, rad/s^2 (ur_rtde's default).
@@ -490,7 +492,7 @@ class URRobot:
         cmd = [float(v) for v in target]
         timeout = self._move_timeout([target], speed, accel)
         self._send("moveJ", lambda: self._c.moveJ(cmd, float(speed), float(accel), True))
-        self._await("moveJ", timeout)
+        self._await("moveJ", timeout, self._at_joints(target))
         self._q_cmd = target
         self._verify_joints(target)
 
@@ -515,7 +517,7 @@ class URRobot:
                            _UPLOAD_S + timeout)
         if not ok:
             self._refused("moveJ(path)")
-        self._await("moveJ(path)", timeout)
+        self._await("moveJ(path)", timeout, self._at_joints(targets[-1]))
         self._apply_tcp("moveJ(path) re-uploaded the control script")
         self._q_cmd = targets[-1]
         self._verify_joints(targets[-1])
@@ -528,7 +530,7 @@ class URRobot:
         dist = float(np.linalg.norm(target[:3] - start[:3]))
         timeout = _TIMEOUT_FACTOR * (dist / speed + speed / accel) + _TIMEOUT_MARGIN_S
         self._send("moveL", lambda: self._c.moveL(cmd, float(speed), float(accel), True))
-        self._await("moveL", timeout)
+        self._await("moveL", timeout, lambda: float(np.linalg.norm(np.asarray(self._r.getActualTCPPose(), dtype=float)[:3] - target[:3])) <= 1e-3)
         actual = self._call("getActualTCPPose", lambda: np.asarray(self._r.getActualTCPPose(), dtype=float))
         dp = float(np.linalg.norm(actual[:3] - target[:3]))
         if dp > 1e-3:
@@ -673,9 +675,19 @@ class URRobot:
         self._armed = False
         self.stop()
 
-    def _await(self, what: str, timeout: float) -> None:
-        """Poll an asynchronous move until it ends; stop the arm on a lost link, a stop, the timeout or Ctrl-C."""
-        deadline = self._clock() + timeout
+    def _at_joints(self, target: np.ndarray) -> Callable[[], bool]:
+        return lambda: float(np.max(np.abs(np.asarray(self._r.getActualQ(), dtype=float) - target))) <= self.motion.joint_tol_rad
+
+    def _await(self, what: str, timeout: float, arrived: Callable[[], bool]) -> None:
+        """Poll an asynchronous move until it ends; stop the arm on a lost link, a stop, the timeout or Ctrl-C.
+
+        Right after the command the progress register may still hold the previous operation's
+        "finished" (the script's move thread signals its start a moment later): before the move was
+        seen running, "finished" counts only at the target or after ``_START_GRACE_S`` s.
+        """
+        start = self._clock()
+        deadline = start + timeout
+        seen_running = False
         try:
             while True:
                 if not self._link_up():
@@ -698,7 +710,10 @@ class URRobot:
                 if f is not None:
                     self._stop_now()
                     raise self._fault(*f)
-                if progress < 0:  # rtde_control.script: negative = the async operation finished
+                if progress >= 0:
+                    seen_running = True
+                elif seen_running or arrived() or self._clock() > start + _START_GRACE_S:
+                    # rtde_control.script: negative = the async operation finished
                     if self._link_up():
                         return
                     continue  # it ended because the link dropped during this poll
