@@ -346,6 +346,8 @@ def test_drop_mid_move_stops_the_arm_and_disarms():
 
 
 def test_a_read_after_a_drop_reconnects_but_motion_needs_a_new_confirmation():
+    # rtde_receive_interface.cpp, receiveCallback: after a drop it disconnects and stops (reads keep the
+    # last values) until reconnect(); imgpipe's policy: any loss disarms.
     ctl = FakeController()
     r = _robot(ctl)
     ctl.drop_link()
@@ -358,6 +360,7 @@ def test_a_read_after_a_drop_reconnects_but_motion_needs_a_new_confirmation():
 
 
 def test_a_drop_found_by_the_reads_before_a_move_keeps_the_move_unsent():
+    # rtde_receive_interface.cpp, isConnected: False after a drop until reconnect() (imgpipe reconnects).
     ctl = FakeController()
     r = _robot(ctl)
     ctl.drop_link()  # found by the joint reads that precede the command
@@ -399,6 +402,7 @@ def test_ctrl_c_mid_move_sends_stopj():
 
 
 def test_stop_request_stops_the_arm_mid_move():
+    # rtde_control.script, exec_stopl_stopj: stopJ kills the async move thread, then stopj(a).
     ctl = FakeController()
     ctl.stall_on = {0}
     r = _robot(ctl)
@@ -409,6 +413,8 @@ def test_stop_request_stops_the_arm_mid_move():
 
 
 def test_a_move_that_never_ends_is_stopped_at_imgpipes_timeout():
+    # rtde_control_interface.cpp, sendCommand: an asynchronous move returns once the script took it;
+    # from then on only imgpipe's own timeout bounds it.
     ctl = FakeController()
     ctl.stall_on = {0}
     r = _robot(ctl)
@@ -443,6 +449,8 @@ def test_path_move_waiting_for_its_script_is_bounded():
 
 
 def test_caps_are_an_inspection_cells_and_raised_only_deliberately():
+    # ur_rtde checks only the hardware range (rtde_control_interface.h: UR_JOINT_VELOCITY_MAX 3.14,
+    # UR_TOOL_VELOCITY_MAX 3.0); the lower caps are imgpipe's ([motion] max_* in cell.toml).
     ctl = FakeController()
     r = _robot(ctl)
     # 2 rad/s and 0.5 m/s are within the hardware's 3.14 rad/s and 1 m/s, not within the cell's caps.
@@ -469,6 +477,7 @@ def test_cell_toml_speed_above_its_cap_is_one_clear_line(tmp_path):
 
 
 def test_a_single_move_turning_a_joint_more_than_pi_is_refused():
+    # imgpipe's limit: ur_rtde and the controller accept any target within +-2 pi per joint.
     ctl = FakeController()
     r = _robot(ctl)
     degrees = list(HOME)
@@ -558,6 +567,8 @@ def test_tcp_is_set_again_after_a_path_move():
 
 
 def test_a_tcp_the_controller_does_not_hold_is_a_fault():
+    # rtde_control_interface.cpp, getTCPOffset (rtde_control.script cmd 40: get_tcp_offset()) reads
+    # the active TCP back; imgpipe compares it with the one it set.
     tool = [0.0, 0.05, 0.12, 0.0, 0.0, 0.0]
     ctl = FakeController()
     ctl.rtde.RTDEControlInterface = _ignores_set_tcp(ctl)
@@ -613,6 +624,7 @@ def test_dashboard_is_reconnected_with_the_link():
 
 
 def test_dashboard_failure_reads_as_dashboard_link_lost():
+    # dashboard_client.cpp, send / async_readline: a dead socket throws boost::system::system_error.
     ctl = FakeController()
     r = _robot(ctl)
     ctl.dashboard_up = False  # port 29999 stops answering, RTDE still up
@@ -644,6 +656,7 @@ def _engine_on_standin(tmp_path, ctl: FakeController, **options):
 
 
 def test_runner_disarms_the_arm_when_the_run_ends(tmp_path):
+    # imgpipe's policy (capture/engine.py): a confirmation covers one run.
     ctl = FakeController()
     e, r = _engine_on_standin(tmp_path, ctl)
     res = e.run()
@@ -652,6 +665,7 @@ def test_runner_disarms_the_arm_when_the_run_ends(tmp_path):
 
 
 def test_runner_stop_deadline_stops_the_arm_mid_move(tmp_path):
+    # rtde_control.script, exec_stopl_stopj: stopJ ends the async move; the deadline is the engine's.
     from imgpipe.capture.events import Moving
 
     ctl = FakeController()
