@@ -52,7 +52,8 @@ class Robot(Protocol):
 
     def arm(self) -> None:
         """Allow motion. Called only after the user confirmed; a real backend
-        refuses every move before it (RobotFault 'not_armed'), and any fault disarms."""
+        refuses every move before it (RobotFault 'not_armed'), and any fault or
+        connection loss disarms."""
         ...
 
     def check(self) -> None:

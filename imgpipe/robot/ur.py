@@ -846,9 +846,9 @@ class URRobot:
             if self._reconnect():
                 break
         self.reconnects += 1
-        self._apply_tcp("the reconnect")  # ur_rtde's reconnect re-uploads its script: the pendant's TCP again
         if motion or was_armed:
-            self._stop_now()
+            self._stop_now()  # first: ur_rtde may be running the move it re-sent by itself
+        self._apply_tcp("the reconnect")  # ur_rtde's reconnect re-uploads its script: the pendant's TCP again
         if motion:
             raise self._fault("connection_lost", (
                 f"ur_rtde: the link to {self.host} dropped during {what}; imgpipe reconnected, stopped the arm and did not "
