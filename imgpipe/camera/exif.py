@@ -1,6 +1,9 @@
 """The exposure a shot was actually taken at, from its EXIF, and checks against the part's.
 
-Reading uses exifread (JPEG and TIFF-based raws such as CR2). Writing a small
+Reading uses exifread (JPEG and TIFF-based raws such as CR2) over the whole
+file, read lazily: a JPEG's EXIF is its APP1 segment at the start, but a CR2's
+IFDs may point anywhere in the file (no freely licensed 6D Mark II CR2 was at
+hand to show where the body puts them), so no fixed prefix is assumed. Writing a small
 EXIF block (for the sim camera and the test stand-in) uses Pillow's EXIF
 encoder, spliced into a JPEG that OpenCV encoded.
 """
@@ -61,16 +64,51 @@ def insert_app1(jpeg: bytes, app1: bytes) -> bytes:
     return jpeg[:2] + app1 + jpeg[2:]
 
 
-def read_exposure(data: bytes) -> dict[str, str]:
+class _ViewReader(io.RawIOBase):
+    """A read-only, seekable file over a buffer, copying only the bytes asked for (exifread seeks to each IFD)."""
+
+    def __init__(self, data: bytes | memoryview):
+        self._view = memoryview(data).cast("B")
+        self._pos = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:  # type: ignore[override]
+        n = max(0, min(len(b), len(self._view) - self._pos))
+        b[:n] = self._view[self._pos:self._pos + n]
+        self._pos += n
+        return n
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        base = {io.SEEK_SET: 0, io.SEEK_CUR: self._pos, io.SEEK_END: len(self._view)}[whence]
+        self._pos = max(0, base + offset)
+        return self._pos
+
+    def tell(self) -> int:
+        return self._pos
+
+    def close(self) -> None:
+        self._view.release()
+        super().close()
+
+
+def read_exposure(data: bytes | memoryview) -> dict[str, str]:
     """Exposure recorded in a file's EXIF, as camera-style strings.
 
-    Returns keys ``aperture`` ("22"), ``shutterspeed`` ("1/100"), ``iso``
-    ("5000"), ``model`` when present; an empty dict when the file has no EXIF.
+    ``data`` is the whole file (JPEG or CR2); only the EXIF block is read
+    from it. Returns keys ``aperture`` ("22"), ``shutterspeed`` ("1/100"),
+    ``iso`` ("5000"), ``model`` when present; an empty dict when the file has
+    no EXIF.
     """
     import exifread
 
     try:
-        tags = exifread.process_file(io.BytesIO(data), details=False)
+        with _ViewReader(data) as f:
+            tags = exifread.process_file(f, details=False, extract_thumbnail=False)
     except Exception:  # exifread raises assorted errors on odd files
         return {}
     out: dict[str, str] = {}

@@ -26,15 +26,31 @@ The mode dial is physical on the 6D Mark II: imgpipe reads it and refuses
 to shoot unless it is on M.
 
 Capture: trigger, wait for GP_EVENT_FILE_ADDED (two with RAW+JPEG), download
-each file (temporary file, fsync, rename), then delete the camera's copy when
-configured. In capture-to-RAM mode the body stays busy until every image of
-the shot was downloaded, so all of them are fetched before returning.
+each file (temporary file, fsync, rename), then free the camera's copy.
+
+Capture target "Internal RAM" (libgphoto2's default when none was set):
+libgphoto2 fetches each file inside ``wait_for_event`` (1 MiB partial reads,
+25-55 MB a shot over USB 2.0) and keeps it in its in-process filesystem;
+``file_get`` only copies it from there. So the event timeout counts silence
+between files, not the transfer; a fault during that wait loses the shot (its
+event is gone, and the body stays busy without the transfer-complete), so the
+shot is taken again, reconnecting first when the body stays busy. The cached
+``capt*`` files are always freed (no USB I/O), even with
+``delete_after_download = false``, or the cache would grow by a shot's size
+each time. With "Memory card" the files stay on the card until downloaded,
+and ``delete_after_download`` decides whether they are deleted there.
 
 Faults: -110 (busy, I/O in progress) and transient USB errors are retried
-with exponential backoff; a USB reset (the device re-enumerates, the old
-handle answers "could not find the USB device") closes, re-detects, re-opens
-and re-verifies the exposure; -53 (could not claim the USB device) is
-reported plainly: another program holds the camera.
+with exponential backoff; a USB reset (the device re-enumerates; the transfer
+under way fails with -7, then the old handle answers -52, "could not find the
+USB device") closes, re-detects, re-opens and re-verifies the exposure; -53
+(could not claim the USB device) is reported plainly: another program holds
+the camera; -7 at ``init`` is what libgphoto2 answers when it may not open the
+device node (udev permissions), and is reported so; -1 at the trigger is a
+Canon autofocus failure ("Perhaps no focus?"): set the lens to MF.
+
+EXIF: the exposure is read from the whole EXIF block of the file (a JPEG's
+APP1 segment; a CR2's TIFF IFDs wherever they lie), not from a fixed prefix.
 """
 
 from __future__ import annotations
@@ -49,7 +65,7 @@ from imgpipe.camera.transfer import save_file
 from imgpipe.config import CameraSettings, Gphoto2Options
 from imgpipe.extras import missing_extra
 
-__all__ = ["Gphoto2Camera", "WIDGETS", "MODE_WIDGET", "CLAIM_HELP", "list_cameras", "load_gphoto2"]
+__all__ = ["Gphoto2Camera", "WIDGETS", "MODE_WIDGET", "CLAIM_HELP", "UDEV_HELP", "list_cameras", "load_gphoto2"]
 
 #: setting -> Canon EOS widget (single-config name; its full path in the comment).
 WIDGETS = {
@@ -72,6 +88,13 @@ PATHS = {
 #: Newer libgphoto2 reports the physical dial here when autoexposuremode is absent.
 MODE_WIDGET_DIAL = "autoexposuremodedial"
 MANUAL = "Manual"
+RAM_TARGET = "Internal RAM"
+#: Busy answers to a trigger after a fault before the session is renewed (a reconnect): a RAM download that
+#: failed never sent its transfer-complete, and the body stays busy until a new session.
+_BUSY_AFTER_FAULT = 2
+#: -7 answers to init before reporting a permission problem: a body that has just re-enumerated can
+#: answer once before udev has applied its rule to the new device node.
+_INIT_IO_RETRIES = 1
 #: Read-backs after a set (each after processing the body's events) before a value counts as not taken.
 _READBACK_TRIES = 3
 
@@ -81,6 +104,13 @@ CLAIM_HELP = (
     "'gio mount -s gphoto2' and 'systemctl --user stop gvfs-gphoto2-volume-monitor' (to stop it for good: "
     "'systemctl --user mask gvfs-gphoto2-volume-monitor'), close Shotwell/digiKam/darktable tethering and any "
     "other gphoto2 process or running 'imgpipe daemon', then try again"
+)
+
+UDEV_HELP = (
+    "this user may not open the USB device node, which libgphoto2 reports as an I/O error (-7) at init. Install "
+    "libgphoto2's udev rules (Debian/Ubuntu: package libgphoto2-6, /lib/udev/rules.d/60-libgphoto2-6.rules; "
+    "elsewhere write them with 'print-camera-list udev-rules version 201 group plugdev mode 0660'), add this user "
+    "to that group (plugdev), replug the camera and log in again; check with 'ls -l {node}'"
 )
 
 
@@ -93,7 +123,7 @@ def load_gphoto2() -> Any:
 
 
 def list_cameras(gp: Any = None) -> list[tuple[str, str]]:
-    """[(model, port)] of every camera libgphoto2 auto-detects, e.g. ("Canon EOS 6D Mark II", "usb:001,004")."""
+    """[(model, port)] of every camera libgphoto2 auto-detects, e.g. ("Canon EOS 6d Mark II", "usb:001,004")."""
     gp = gp or load_gphoto2()
     try:
         cl = gp.Camera.autodetect()
@@ -129,6 +159,8 @@ class Gphoto2Camera:
         self._reconnecting = False
         #: Files the body announced outside a shot (freed before the next one).
         self._stray: list[tuple[str, str]] = []
+        #: A fault since the last whole shot: the body may stay busy until a new session.
+        self._fault = False
 
     # ------------------------------------------------------------------ connection
     def _pick(self) -> tuple[str, str]:
@@ -173,8 +205,11 @@ class Gphoto2Camera:
             abilities = gp.CameraAbilitiesList()
             abilities.load()
             cam.set_abilities(abilities[abilities.lookup_model(name)])
-            self._with_retries(cam.init, reconnect=False)
+            self._with_retries(cam.init, reconnect=False, io_retries=_INIT_IO_RETRIES)
         except gp.GPhoto2Error as e:
+            if e.code == gp.GP_ERROR_IO:
+                raise CameraError("permission", f"cannot open {name} at {addr}: "
+                                                + UDEV_HELP.format(node=_device_node(addr))) from None
             raise self._error(e, f"cannot open {name} at {addr}") from None
         self._cam, self.model, self.port = cam, name, addr
         if self._applied is not None:  # re-opened (USB reset): prove the exposure again
@@ -214,15 +249,19 @@ class Gphoto2Camera:
             return CameraError("usb", f"{what}: USB I/O error ({e}) persisted over {self.options.retries} retries")
         return CameraError("io", f"{what}: {e}")
 
-    def _with_retries(self, fn: Callable[[], Any], *, reconnect: bool = True) -> Any:
+    def _with_retries(self, fn: Callable[[], Any], *, reconnect: bool = True, busy_retries: Optional[int] = None,
+                      io_retries: Optional[int] = None) -> Any:
         """Call one libgphoto2 operation with the retry policy of the module docstring.
 
         ``fn`` takes no arguments and looks the handle up on ``self._cam`` at
         each call, so that it reaches the new handle after a reconnect.
+        ``busy_retries`` / ``io_retries`` cap the retries of -110 / of
+        transient USB errors below ``options.retries``; the last error is
+        raised as it came.
         """
         gp = self.gp
         o = self.options
-        attempt = 0
+        attempt = busy = io = 0
         pending_reset = False
         while True:
             try:
@@ -237,8 +276,14 @@ class Gphoto2Camera:
             except gp.GPhoto2Error as e:
                 code = e.code
                 reset = code in _reset_codes(gp)
-                retry = code == gp.GP_ERROR_CAMERA_BUSY or code in _transient(gp) or (
-                    reset and reconnect and not self._reconnecting)
+                if code == gp.GP_ERROR_CAMERA_BUSY:
+                    busy += 1
+                    retry = busy_retries is None or busy <= busy_retries
+                elif code in _transient(gp):
+                    io += 1
+                    retry = io_retries is None or io <= io_retries
+                else:
+                    retry = reset and reconnect and not self._reconnecting
                 if not retry or attempt >= o.retries:
                     raise
                 pending_reset = reset
@@ -337,6 +382,13 @@ class Gphoto2Camera:
             try:
                 self._with_retries(lambda: self._cam.set_single_config(name, w))
             except gp.GPhoto2Error as e:
+                if e.code == gp.GP_ERROR:  # config.c: the label is not in the body's table (any more)
+                    raise CameraError(
+                        "settings",
+                        f"{self.model}: the camera refused {key} = {value!r} (libgphoto2 -1: not in its table for "
+                        "this body and lens; was the lens changed?); read the choices again with 'imgpipe camera "
+                        "config' and fix [camera] in part.toml",
+                    ) from None
                 raise self._error(e, f"setting {key} = {value!r}") from None
             changed = True
         for attempt in range(_READBACK_TRIES if changed else 1):
@@ -389,15 +441,81 @@ class Gphoto2Camera:
             raise CameraError("settings", f"{self.model}: exposure changed since it was applied ({'; '.join(drift)}); "
                                           "refusing to shoot. Set the body back (mode dial on M) and apply again")
         expected = 2 if "RAW +" in before.get("imageformat", "") else 1
+        ram = before.get("capturetarget") == RAM_TARGET
         # Files left from an earlier interrupted shot keep a RAM-target body busy: free them first.
         stray, self._stray = self._stray + self._drain(), []
         for folder, name in stray:
             self._delete(folder, name, force=True)
+        added = self._shoot(expected, ram)
+        files: list[ShotFile] = []
+        exif: dict[str, str] = {}
+        for folder, name in added:
+            sf, got = self._download(dest_dir, stem, folder, name)
+            files.append(sf)
+            if sf.path.suffix in (".jpg", ".jpeg") or not exif:
+                exif = got or exif
+            self._delete(folder, name)
+        files.sort(key=lambda f: f.path.suffix.lower() not in (".jpg", ".jpeg"))
+        self._fault = False
+        return Shot(files=files, settings=before, exif=exif, retries=self._retries)
+
+    def _shoot(self, expected: int, ram: bool) -> list[tuple[str, str]]:
+        """Trigger and wait for the shot's ``expected`` files; [(folder, name)].
+
+        To RAM, the files are fetched during the wait, and a fault there loses
+        the shot: it is taken again (up to ``options.retries`` times).
+        """
+        o = self.options
+        lost = 0
+        while True:
+            self._trigger()
+            try:
+                return self._wait_files(expected, ram)
+            except _ShotLost as e:
+                self._fault = True
+                for folder, name in e.announced:  # the shot's other file is useless now: free libgphoto2's copy
+                    self._delete(folder, name, force=True)
+                if lost >= o.retries:
+                    raise CameraError(
+                        "usb",
+                        f"{self.model}: the shot was lost {lost + 1} times while libgphoto2 fetched it from the "
+                        f"camera's RAM (last: {e.error}); check the USB cable, hub and the camera's power, then "
+                        "capture again",
+                    ) from None
+                lost += 1
+                self._retries += 1
+
+    def _trigger(self) -> None:
+        gp = self.gp
+        try:
+            self._with_retries(lambda: self._cam.trigger_capture(),
+                               busy_retries=_BUSY_AFTER_FAULT if self._fault else None)
+            return
+        except gp.GPhoto2Error as e:
+            if e.code == gp.GP_ERROR:
+                raise CameraError(
+                    "focus",
+                    f"{self.model}: the body did not release the shutter (libgphoto2 -1; Canon answers so when "
+                    "autofocus finds nothing, 'Perhaps no focus?'); set the lens's focus switch to MF (AF cannot be "
+                    "relied on over bare metal) and focus it for the part",
+                ) from None
+            if not (e.code == gp.GP_ERROR_CAMERA_BUSY and self._fault):
+                raise self._error(e, "triggering the shot") from None
+        # library.c camera_trigger_canon_eos_capture answers busy while the body's status is busy; after a RAM
+        # download failed that lasts until a new session.
+        self._reconnect()
+        self._retries += 1
+        self._fault = False
         try:
             self._with_retries(lambda: self._cam.trigger_capture())
         except gp.GPhoto2Error as e:
-            raise self._error(e, "triggering the shot") from None
+            raise self._error(e, "triggering the shot (after reconnecting to end the busy state)") from None
+
+    def _wait_files(self, expected: int, ram: bool) -> list[tuple[str, str]]:
+        gp = self.gp
+        o = self.options
         added: list[tuple[str, str]] = []
+        # The timeout counts silence: to RAM a 25-30 MB file is fetched inside the wait that announces it.
         deadline = self._clock() + o.event_timeout_s
         while len(added) < expected:
             left = deadline - self._clock()
@@ -408,37 +526,57 @@ class Gphoto2Camera:
                     f"{self.model}: {what} within {o.event_timeout_s:g} s after the shutter; check that the lens is on "
                     "MF (AF may not lock on bare metal), the card is not full or locked, and the body is not asleep",
                 )
-            try:
-                t, data = self._with_retries(lambda: self._cam.wait_for_event(int(min(left, 1.0) * 1000) or 1))
-            except gp.GPhoto2Error as e:
-                raise self._error(e, "waiting for the new-file event") from None
+            ms = int(min(left, 1.0) * 1000) or 1
+            if ram:
+                try:
+                    t, data = self._cam.wait_for_event(ms)
+                except gp.GPhoto2Error as e:
+                    if e.code == gp.GP_ERROR_CAMERA_BUSY:  # no transfer was under way: nothing lost
+                        self._sleep(o.backoff_s)
+                        self._retries += 1
+                        continue
+                    raise _ShotLost(e, added) from None
+            else:
+                try:
+                    t, data = self._with_retries(lambda: self._cam.wait_for_event(ms))
+                except gp.GPhoto2Error as e:
+                    raise self._error(e, "waiting for the new-file event") from None
             if t == gp.GP_EVENT_FILE_ADDED:
                 added.append((data.folder, data.name))
-        files: list[ShotFile] = []
-        exif: dict[str, str] = {}
-        for folder, name in added:
-            ext = Path(name).suffix.lower() or ".bin"
-            try:
-                cf = self._with_retries(lambda: self._cam.file_get(folder, name, gp.GP_FILE_TYPE_NORMAL))
-                data = memoryview(cf.get_data_and_size())
-            except gp.GPhoto2Error as e:
-                raise self._error(e, f"downloading {folder}/{name}") from None
+                deadline = self._clock() + o.event_timeout_s
+        return added
+
+    def _download(self, dest_dir: Path, stem: str, folder: str, name: str) -> tuple[ShotFile, dict[str, str]]:
+        """Save one camera file as ``dest_dir/<stem>.<ext>``; its ShotFile and EXIF exposure.
+
+        The memoryview of ``get_data_and_size()`` points into the CameraFile's
+        memory (python-gphoto2 README), so it is used and released while the
+        CameraFile is still held here.
+        """
+        gp = self.gp
+        ext = Path(name).suffix.lower() or ".bin"
+        try:
+            cf = self._with_retries(lambda: self._cam.file_get(folder, name, gp.GP_FILE_TYPE_NORMAL))
+            data = memoryview(cf.get_data_and_size())
+        except gp.GPhoto2Error as e:
+            raise self._error(e, f"downloading {folder}/{name}") from None
+        try:
             if not data:
                 raise CameraError("io", f"{self.model}: {folder}/{name} downloaded as 0 bytes; re-shoot")
             if ext in (".jpg", ".jpeg") and not bytes(data[-4096:]).rstrip(b"\x00").endswith(b"\xff\xd9"):
                 raise CameraError("io", f"{self.model}: {folder}/{name} arrived truncated (no JPEG end marker); re-shoot")
             sf = save_file(dest_dir / f"{stem}{ext}", data)
-            files.append(sf)
-            if ext in (".jpg", ".jpeg") or not exif:
-                exif = read_exposure(bytes(data[:128 * 1024])) or exif  # EXIF lives in the first APP1 segment
-            if o.delete_after_download:
-                self._delete(folder, name)
-        files.sort(key=lambda f: f.path.suffix.lower() not in (".jpg", ".jpeg"))
-        return Shot(files=files, settings=before, exif=exif, retries=self._retries)
+            return sf, read_exposure(data)
+        finally:
+            data.release()
+            del cf
 
     def _delete(self, folder: str, name: str, *, force: bool = False) -> None:
         gp = self.gp
-        if not (self.options.delete_after_download or force):
+        # library.c delete_file_func: a Canon capt* file is libgphoto2's cached copy of a RAM capture; freeing it
+        # costs no USB I/O, and keeping it costs a shot's size in this process each time.
+        ram_copy = folder == "/" and name.startswith("capt")
+        if not (ram_copy or self.options.delete_after_download or force):
             return
         try:
             self._with_retries(lambda: self._cam.file_delete(folder, name))
@@ -446,6 +584,21 @@ class Gphoto2Camera:
             # RAM objects are freed by the download on some bodies; nothing left to delete is fine.
             if e.code not in (gp.GP_ERROR_FILE_NOT_FOUND, gp.GP_ERROR_NOT_SUPPORTED):
                 raise self._error(e, f"freeing {folder}/{name} on the camera") from None
+
+
+class _ShotLost(Exception):
+    """A fault while libgphoto2 fetched a RAM capture: the shot is gone (``announced``: its files that came)."""
+
+    def __init__(self, error: Any, announced: list[tuple[str, str]]):
+        super().__init__(str(error))
+        self.error = error
+        self.announced = list(announced)
+
+
+def _device_node(port: str) -> str:
+    """The device node of a libgphoto2 USB port: "usb:001,004" -> "/dev/bus/usb/001/004"."""
+    bus_dev = port.removeprefix("usb:").split(",")
+    return f"/dev/bus/usb/{bus_dev[0]}/{bus_dev[1]}" if len(bus_dev) == 2 else "/dev/bus/usb"
 
 
 def _transient(gp: Any) -> frozenset[int]:
