@@ -368,6 +368,17 @@ def test_io_fault_mid_ram_download_reconnects_when_the_body_stays_busy(cam, body
     _check_files(shot, body, ["region_01.jpg", "region_01.cr2"], shot_no=2)
 
 
+def test_io_error_at_init_while_reconnecting_is_waited_out(cam, body, tmp_path):
+    # After a re-enumeration the new device node can exist before udev has applied its rule: the -7 that
+    # libusb1.c gp_libusb1_open answers then is retried with the reconnect, not reported as a permission problem.
+    cam.apply_settings(PART)
+    body.usb_reset_at("trigger_capture")
+    body.fail("init", real_gp.GP_ERROR_IO, times=2)
+    shot = cam.capture(tmp_path, "region_01")
+    assert cam.reconnects == 1 and cam.port == body.port
+    _check_files(shot, body, ["region_01.jpg"], shot_no=1)
+
+
 def test_usb_reset_with_the_port_pinned_finds_the_body_by_model(body, tmp_path):
     c = make(body, port="usb:001,004", model=body.model)
     c.apply_settings(PART)

@@ -255,8 +255,8 @@ class Gphoto2Camera:
 
         ``fn`` takes no arguments and looks the handle up on ``self._cam`` at
         each call, so that it reaches the new handle after a reconnect.
-        ``busy_retries`` / ``io_retries`` cap the retries of -110 / of
-        transient USB errors below ``options.retries``; the last error is
+        ``busy_retries`` / ``io_retries`` cap the retries of -110 (busy) /
+        of -7 (GP_ERROR_IO) below ``options.retries``; the last error is
         raised as it came.
         """
         gp = self.gp
@@ -279,9 +279,11 @@ class Gphoto2Camera:
                 if code == gp.GP_ERROR_CAMERA_BUSY:
                     busy += 1
                     retry = busy_retries is None or busy <= busy_retries
-                elif code in _transient(gp):
+                elif code == gp.GP_ERROR_IO:
                     io += 1
                     retry = io_retries is None or io <= io_retries
+                elif code in _transient(gp):
+                    retry = True
                 else:
                     retry = reset and reconnect and not self._reconnecting
                 if not retry or attempt >= o.retries:
@@ -564,7 +566,8 @@ class Gphoto2Camera:
             if not data:
                 raise CameraError("io", f"{self.model}: {folder}/{name} downloaded as 0 bytes; re-shoot")
             if ext in (".jpg", ".jpeg") and not bytes(data[-4096:]).rstrip(b"\x00").endswith(b"\xff\xd9"):
-                raise CameraError("io", f"{self.model}: {folder}/{name} arrived truncated (no JPEG end marker); re-shoot")
+                raise CameraError("io", f"{self.model}: {folder}/{name} arrived truncated (no JPEG end marker); "
+                                        "re-shoot")
             sf = save_file(dest_dir / f"{stem}{ext}", data)
             return sf, read_exposure(data)
         finally:
