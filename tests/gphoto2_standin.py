@@ -31,6 +31,8 @@ imgpipe's assumptions (file and function named at each place):
   so the file is lost, and without transfer-complete the body stays busy:
   ``trigger_capture`` answers -110 (camera_trigger_canon_eos_capture:
   ``eos_camerastatus == 1`` -> GP_ERROR_CAMERA_BUSY) until a new session.
+  That function also reads and discards every queued event before the
+  release, so a file announced but not fetched before a trigger is lost too.
 * Capture to card: GP_EVENT_FILE_ADDED names the card file; ``file_get``
   downloads it (get_file_func: 1 MiB GetPartialObject blobs).
 * Deleting a ``capt*`` file costs no USB I/O and drops the cached copy
@@ -729,6 +731,7 @@ def make_module(body: Body) -> types.ModuleType:
 
         def trigger_capture(self) -> None:
             self._enter("trigger_capture")
+            body.events.clear()  # camera_trigger_canon_eos_capture reads and discards the queued events first
             if body.ram:
                 self._answer("trigger_capture", _gp.GP_ERROR_CAMERA_BUSY)
             if not body.focus_found:

@@ -263,6 +263,16 @@ def test_ram_copies_are_freed_even_when_camera_copies_are_kept(body, tmp_path):
     assert dict(body.storage[standin.CARD_FOLDER]) == {}
 
 
+def test_ram_copies_are_freed_when_the_shot_fails_to_save(cam, body, tmp_path):
+    # The same cache (library.c camera_wait_for_event keeps each fetched file): a shot that fails after its
+    # files were fetched must not leave them in this process.
+    cam.apply_settings(RAW_RAM)
+    body.fail("file_get", real_gp.GP_ERROR_NOT_SUPPORTED)
+    with pytest.raises(CameraError):
+        cam.capture(tmp_path, "region_01")
+    assert body.cached_bytes() == 0
+
+
 def test_event_timeout_counts_silence_not_the_ram_download(body, tmp_path):
     # library.c camera_wait_for_event (OBJECTTRANSFER): the whole file is fetched inside the wait that announces
     # it, so a 30 MB CR2 can take longer than the event timeout and still be on time.
@@ -508,16 +518,21 @@ def test_real_camera_usb_reset_mid_shot(tmp_path):
     delay = float(os.environ.get("IMGPIPE_HW_RESET_DELAY_S", "0.8"))
     trigger = c._trigger
 
+    timers = []
+
     def trigger_then_reset():
         c._trigger = trigger  # only the first shot
         trigger()
-        threading.Timer(delay, lambda: fcntl.ioctl(fd, _USBDEVFS_RESET, 0)).start()
+        timers.append(threading.Timer(delay, lambda: fcntl.ioctl(fd, _USBDEVFS_RESET, 0)))
+        timers[-1].start()
 
     try:
         c.apply_settings(RAW_RAM)
         c._trigger = trigger_then_reset
         shot = c.capture(tmp_path, "hw_reset")
     finally:
+        for t in timers:
+            t.join()
         os.close(fd)
         c.close()
     assert [f.path.suffix for f in shot.files] == [".jpg", ".cr2"]

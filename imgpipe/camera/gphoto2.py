@@ -451,8 +451,17 @@ class Gphoto2Camera:
         added = self._shoot(expected, ram)
         files: list[ShotFile] = []
         exif: dict[str, str] = {}
-        for folder, name in added:
-            sf, got = self._download(dest_dir, stem, folder, name)
+        for i, (folder, name) in enumerate(added):
+            try:
+                sf, got = self._download(dest_dir, stem, folder, name)
+            except BaseException:
+                for f, n in added[i:]:  # libgphoto2's RAM copies of this shot would stay in memory otherwise
+                    if f == "/" and n.startswith("capt"):
+                        try:
+                            self._delete(f, n)
+                        except (CameraError, gp.GPhoto2Error):
+                            pass
+                raise
             files.append(sf)
             if sf.path.suffix in (".jpg", ".jpeg") or not exif:
                 exif = got or exif
