@@ -43,7 +43,9 @@ imgpipe's assumptions (file and function named at each place):
   (ptp2/usb.c ptp_usb_getdata: any failed read -> PTP_ERROR_IO ->
   GP_ERROR_IO); once the device is gone, the next request on the old handle
   gives -52 (libusb1.c translate_libusb_error: LIBUSB_ERROR_NO_DEVICE ->
-  GP_ERROR_IO_USB_FIND).
+  GP_ERROR_IO_USB_FIND). The ptp2/usb.c read for this also turns a failed
+  request write into PTP_ERROR_IO, so a libgphoto2 can answer -7 there as
+  well: ``body.dead_answer`` is what the old handle answers.
 * ``CameraFile.get_data_and_size()`` returns a memoryview into the file's own
   memory, invalid once the CameraFile is freed or its data replaced
   (python-gphoto2 README: "you will probably get a segmentation fault").
@@ -430,6 +432,8 @@ class Body:
     failures: dict = field(default_factory=lambda: collections.defaultdict(list))
     reset_at: set = field(default_factory=set)
     download_faults: list = field(default_factory=list)
+    #: What a handle answers once its device re-enumerated (-52; -7 where ptp_usb_sendreq hides it).
+    dead_answer: int = _gp.GP_ERROR_IO_USB_FIND
     reenumerate_polls: int = 1
     hidden_polls: int = 0
     claimed_elsewhere: bool = False
@@ -665,7 +669,7 @@ def make_module(body: Body) -> types.ModuleType:
                 if io:  # the transfer under way fails first (-7); the dead handle answers -52 from then on
                     self._answer(method, _gp.GP_ERROR_IO)
             if io and method != "init" and self._gen != body.generation:
-                self._answer(method, _gp.GP_ERROR_IO_USB_FIND)
+                self._answer(method, body.dead_answer)
             if body.failures[method]:
                 self._answer(method, body.failures[method].pop(0))
 

@@ -314,9 +314,10 @@ def test_busy_for_too_long_gives_up(cam, body, tmp_path):
     assert not list(tmp_path.iterdir())
 
 
-def test_transient_usb_error_retried_without_reconnect(cam, body, tmp_path):
+@pytest.mark.parametrize("code", [real_gp.GP_ERROR_IO_READ, real_gp.GP_ERROR_IO])
+def test_transient_usb_error_retried_without_reconnect(cam, body, tmp_path, code):
     cam.apply_settings(CARD)  # a card file is downloaded by file_get
-    body.fail("file_get", real_gp.GP_ERROR_IO_READ, times=2)
+    body.fail("file_get", code, times=2)
     shot = cam.capture(tmp_path, "region_01")
     assert cam.reconnects == 0 and body.calls["init"] == 1
     assert shot.retries == 2
@@ -364,6 +365,19 @@ def test_usb_reset_mid_ram_download_retakes_the_shot_promptly(cam, body, tmp_pat
     assert cam.reconnects == 1 and body.shots == 2
     _check_files(shot, body, ["region_01.jpg", "region_01.cr2"], shot_no=2)
     assert body.cached_bytes() == 0  # the lost shot's CR2 was freed too
+
+
+@pytest.mark.parametrize("target", ["Memory card", "Internal RAM"])
+def test_usb_reset_answered_with_io_errors_only_still_reconnects(cam, body, tmp_path, target):
+    # ptp2/usb.c ptp_usb_sendreq (as read): a failed request write is PTP_ERROR_IO too, so a dead handle can answer
+    # -7 to everything; that the body left its port (autodetect) tells the reset apart from line noise.
+    body.dead_answer = real_gp.GP_ERROR_IO
+    cam.apply_settings(RAW_RAM.model_copy(update={"capturetarget": target}))
+    body.fault_download("reset", at_mib=2)
+    shot = cam.capture(tmp_path, "region_01")
+    assert {code for _, code in body.answered} == {real_gp.GP_ERROR_IO}
+    assert cam.reconnects == 1 and cam.port == body.port
+    _check_files(shot, body, ["region_01.jpg", "region_01.cr2"], shot_no=body.shots)
 
 
 def test_io_fault_mid_ram_download_reconnects_when_the_body_stays_busy(cam, body, tmp_path):

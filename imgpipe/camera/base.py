@@ -20,8 +20,8 @@ __all__ = ["CameraError", "ShotView", "ShotFile", "Shot", "Camera"]
 
 
 class CameraError(RuntimeError):
-    """A camera fault. ``code`` is a short machine word (busy, usb, claim, timeout,
-    settings, mode, io, not_found); the message says what to do."""
+    """A camera fault. ``code`` is a short machine word (busy, usb, claim, permission,
+    timeout, focus, settings, mode, io, not_found); the message says what to do."""
 
     def __init__(self, code: str, message: str):
         super().__init__(message)

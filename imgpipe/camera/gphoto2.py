@@ -282,6 +282,10 @@ class Gphoto2Camera:
                 elif code == gp.GP_ERROR_IO:
                     io += 1
                     retry = io_retries is None or io <= io_retries
+                    # ptp2/usb.c makes every failed transfer -7, and some versions also the requests on a handle
+                    # whose device re-enumerated: a second -7 in a row asks autodetect whether it is still there.
+                    if retry and io >= 2 and reconnect and not self._reconnecting and not self._still_there():
+                        reset = True
                 elif code in _transient(gp):
                     retry = True
                 else:
@@ -292,6 +296,13 @@ class Gphoto2Camera:
             self._sleep(o.backoff_s * (2**attempt))
             attempt += 1
             self._retries += 1
+
+    def _still_there(self) -> bool:
+        """Whether autodetect still lists the body on the port it was opened on (True when it cannot tell)."""
+        try:
+            return any(port == self.port for _, port in list_cameras(self.gp))
+        except CameraError:
+            return True
 
     def _reconnect(self) -> None:
         self._reconnecting = True

@@ -13,7 +13,8 @@ from imgpipe.imageio import atomic_write_bytes
 
 __all__ = ["save_file", "capture_with_retries", "RETRYABLE", "RECONNECT"]
 
-#: Fault codes worth another try after a pause.
+#: Fault codes worth another try after a pause (not claim, permission, focus, settings, mode, disk:
+#: trying again cannot fix those).
 RETRYABLE = frozenset({"busy", "usb", "timeout", "disconnect", "io"})
 #: Fault codes after which the camera must be opened again first.
 RECONNECT = frozenset({"usb", "disconnect"})
