@@ -15,8 +15,9 @@ imgpipe's assumptions (file and function named at each place):
   "Unknown value 008b"/"008d", the image formats with "(S1 Fine)" labels, ...).
   The dump was taken in mode P, which lists no aperture or shutterspeed widget:
   those follow the body's 1/3-stop range (30 s .. 1/4000 s) and an EF 100 mm
-  f/2.8L Macro (f/2.8 .. 32). A RADIO label outside the body's table answers
-  -1 on set (config.c's table-driven setters return GP_ERROR).
+  f/2.8L Macro (f/2.8 .. 32). A RADIO label outside the table answers -1 on
+  set (config.c _put_Generic16Table: "failed to find value %s in list" ->
+  GP_ERROR); here the table is the widget's choice list.
 * Capture target: "Internal RAM" unless set (library.c camera_trigger_capture:
   "If there is no capturetarget set yet, the default is sdram").
 * Capture to RAM (library.c camera_wait_for_event, Canon EOS branch,
@@ -725,7 +726,7 @@ def make_module(body: Body) -> types.ModuleType:
             if w._readonly or name == "autoexposuremode":
                 self._answer("set_single_config", _gp.GP_ERROR_NOT_SUPPORTED)
             if w._type == R and widget._value not in w._choices:
-                self._answer("set_single_config", _gp.GP_ERROR)  # config.c: a label outside the table
+                self._answer("set_single_config", _gp.GP_ERROR)  # config.c _put_Generic16Table
             if name in body.sticky:
                 return  # accepted, silently not applied
             if body.lag:

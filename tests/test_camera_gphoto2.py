@@ -187,8 +187,8 @@ def test_choices_are_the_bodys_own_list(cam, body):
 
 
 def test_label_outside_the_bodys_table_is_one_settings_line(cam, body):
-    # config.c's table setters answer GP_ERROR (-1) for a label outside the table: here the lens range changed
-    # between reading the widget and setting it.
+    # config.c _put_Generic16Table: a label outside the table is "failed to find value %s in list", GP_ERROR (-1).
+    # Here the list shrank (the lens changed) between reading the widget and setting it.
     def lens_swapped(name):
         if name == "aperture":
             body.widget("aperture")._choices = [c for c in standin.APERTURE_EF100_MACRO if float(c) <= 16]

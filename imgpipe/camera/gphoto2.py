@@ -395,12 +395,13 @@ class Gphoto2Camera:
             try:
                 self._with_retries(lambda: self._cam.set_single_config(name, w))
             except gp.GPhoto2Error as e:
-                if e.code == gp.GP_ERROR:  # config.c: the label is not in the body's table (any more)
+                # config.c _put_Generic16Table: "failed to find value %s in list" -> GP_ERROR.
+                if e.code == gp.GP_ERROR:
                     raise CameraError(
                         "settings",
-                        f"{self.model}: the camera refused {key} = {value!r} (libgphoto2 -1: not in its table for "
-                        "this body and lens; was the lens changed?); read the choices again with 'imgpipe camera "
-                        "config' and fix [camera] in part.toml",
+                        f"{self.model}: libgphoto2 refused {key} = {value!r} (-1: not a label in its table for this "
+                        "setting); list the choices again with 'imgpipe camera config' (was the lens changed?) and "
+                        "fix [camera] in part.toml",
                     ) from None
                 raise self._error(e, f"setting {key} = {value!r}") from None
             changed = True
