@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -233,3 +234,31 @@ def test_calibration_refuses_an_image_that_shows_no_part(tmp_path):
     part = load_part(toml)
     assert not part.region(2).calibration.is_file()  # not installed
     assert all(part.region(k.id).calibration.is_file() for k in part.regions if k.id != 2)
+
+
+def test_masks_leave_out_the_glare_the_twin_renders(tmp_path):
+    """Rendered at each region's pose with the cell's light, the masked pixels hold no glare, while
+    the part in focus inside the footprint does (on the demo vane's flat faces): the masks removed it."""
+    from imgpipe.plan.masks import region_mask, view_render_light, view_transform
+    from imgpipe.sim import make_vane
+
+    stl = _workspace(tmp_path, GRIPPER_CELL, make_vane())
+    geo = cell_geometry(load_cell(tmp_path / "cell.toml"))
+    cp = plan_for_cell(stl, geo, seed=0, area_per_sample_mm2=100.0)
+    cam = CameraModel(image_px=SIZE)
+    surface = sim.surface_mesh(trimesh.load(stl))
+    K = sim.intrinsics(cam, SIZE)
+    before = after = 0
+    for r in cp.regions:
+        T = view_transform(geo, r.tcp_pose)
+        light = view_render_light(geo, r.tcp_pose, cam)
+        assert light is not None
+        shot = sim.render(surface, K, T, SIZE, options=replace(light, noise_seed=1, dof=False)).image
+        clipped = shot.max(axis=2) >= 252
+        plain = region_mask(surface, T, cam).image > 0
+        masked = region_mask(surface, T, cam, light=light).image > 0
+        assert not (masked & ~plain).any()  # the glare cut only removes
+        before += int((clipped & plain).sum())
+        after += int((clipped & masked).sum())
+    assert before > 50  # there is glare to remove on this part in this light
+    assert after <= 0.02 * before, (before, after)

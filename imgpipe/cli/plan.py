@@ -261,6 +261,9 @@ def plan_cmd(
                 console.print(f"created {escape(info['path'])} with {escape('[part]')} mesh = {info['mesh']!r} (copied beside it)")
             console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
             problem |= _print_masks(info["masks"], part)
+            if "usable_coverage" in info:
+                console.print(f"[bold]usable coverage {100 * info['usable_coverage']:.2f}%[/] of the inspectable surface "
+                              "(seen inside a region's mask: on the part, in focus, clear of predicted glare)")
     except (ConfigError, OutputError) as e:
         raise fail(str(e)) from None
     raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)

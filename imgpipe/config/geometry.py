@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Optional
 
 from imgpipe.config.load import read_part_pose
-from imgpipe.config.schema import Cell, Part, PartPose, PlannedFor
+from imgpipe.config.schema import Cell, LightOptions, Part, PartPose, PlannedFor
 from imgpipe.errors import ConfigError
 
 __all__ = ["Pose", "CellGeometry", "cell_geometry", "check_planned_for", "CANON_IMAGE_PX"]
@@ -51,6 +51,7 @@ class CellGeometry:
     and ``part_pose_from``, where it was read. ``camera_pose``, ``grip_offset``: part_in_gripper's
     fixed camera (its optical frame in the base frame) and the part frame in the TCP frame.
     ``image_px``: the camera's image size (the sim camera's configured size, else the Canon's).
+    ``light``: the tent's light (cell.toml ``[light]``).
     """
 
     mount: Optional[str] = None
@@ -60,6 +61,7 @@ class CellGeometry:
     camera_pose: Optional[Pose] = None
     grip_offset: Optional[Pose] = None
     image_px: tuple[int, int] = CANON_IMAGE_PX
+    light: LightOptions = LightOptions()
 
     @property
     def gripper(self) -> bool:
@@ -111,7 +113,8 @@ def cell_geometry(
         mount=None if cell is None else cell.mount, tool=None if tool is None else tuple(float(v) for v in tool),
         part_pose=pose, part_pose_from=src,
         camera_pose=None if cell is None else _pose(cell.camera_pose),
-        grip_offset=None if cell is None else _pose(cell.grip_offset), image_px=size)
+        grip_offset=None if cell is None else _pose(cell.grip_offset), image_px=size,
+        light=LightOptions() if cell is None else cell.light)
 
 
 def _close(a, b, tol_t: float, n_t: int) -> bool:

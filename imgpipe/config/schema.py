@@ -38,6 +38,7 @@ __all__ = [
     "SimRobotOptions",
     "URRtdeOptions",
     "MotionOptions",
+    "LightOptions",
     "DaemonOptions",
     "UR5E_JOINT_LIMIT_RAD",
     "SIM_CAMERA_FAULTS",
@@ -308,6 +309,43 @@ class Gphoto2Options(_Model):
     backoff_s: float = Field(0.5, ge=0, le=60)
 
 
+class LightOptions(_Model):
+    """``[light]``: the tent's bright panel, whose mirror image is glare (the twin renders it; the
+    planner's masks leave it out). ``kind = "panel"``: an area light fixed in the robot base frame,
+    centre ``centre_mm``, facing ``normal`` (toward the part), ``size_mm`` [w, h]. ``kind =
+    "on_tool"``: a light riding with the camera (a ring light), toward ``direction`` in the camera's
+    optical frame (x right, y down, z forward) with angular radius ``half_angle_deg``.
+
+    The default is the manual cell's tent: a 312.5 mm panel 1 m from the fixed camera's focus point,
+    up and toward +y, seen at 10 deg angular radius, the light the twin has always shown there."""
+
+    kind: Literal["panel", "on_tool"] = "panel"
+    centre_mm: tuple[float, float, float] = (-450.0, 320.1, 1243.0)
+    normal: tuple[float, float, float] = (0.0, -0.45, -0.893)
+    size_mm: tuple[float, float] = (312.5, 312.5)
+    direction: tuple[float, float, float] = (0.0, -0.45, -0.893)
+    half_angle_deg: float = Field(10.0, gt=0, lt=90)
+
+    @field_validator("centre_mm")
+    @classmethod
+    def _centre_range(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return _pose_in_range(v, MAX_PART_POSITION_MM, "mm")
+
+    @field_validator("normal", "direction")
+    @classmethod
+    def _unit(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not math.hypot(*v) > 0:
+            raise ValueError("expected a non-zero direction [x, y, z]")
+        return v
+
+    @field_validator("size_mm")
+    @classmethod
+    def _size(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not all(0 < x <= 10_000 for x in v):
+            raise ValueError("expected [w, h] in mm, each > 0 and <= 10000")
+        return v
+
+
 class SimRobotOptions(_Model):
     seed: int = 0
     #: Repeatability error, 1-sigma per axis: translation mm, rotation deg.
@@ -415,6 +453,8 @@ class Cell(_Model):
     ur_rtde: URRtdeOptions = URRtdeOptions()
     motion: MotionOptions = MotionOptions()
     daemon: DaemonOptions = DaemonOptions()
+    #: The tent's light: the twin renders it, the planner's masks leave out its glare.
+    light: LightOptions = LightOptions()
     #: Where the cell's fixture puts a part, robot base frame (``imgpipe plan``'s reachability);
     #: a part's own ``[part.pose]`` in part.toml wins.
     part_pose: Optional[PartPose] = None

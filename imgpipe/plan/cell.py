@@ -104,7 +104,9 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
     pose the TCP poses were computed with, when it did not come from this file).
 
     Returns :func:`imgpipe.plan.regions.write_part_regions`'s summary plus ``masks``, the
-    :class:`imgpipe.plan.masks.MaskReport` (None when ``masks`` is false or nothing was written).
+    :class:`imgpipe.plan.masks.MaskReport` (None when ``masks`` is false or nothing was written),
+    and ``usable_coverage``: the share of the inspectable surface (the planner's samples) that some
+    region's view sees inside its mask: in focus, glare-free, on the part (the headline figure).
 
     Raises
     ------
@@ -123,6 +125,15 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
 
         part = load_part(part_toml)
         if part.mesh is not None:
-            report = write_region_masks(part, plan.geometry, plan.result.camera)
+            res = plan.result
+            cov = res.cov.tocsr()
+            seen = {k: cov[r.view].indices for k, r in enumerate(plan.regions, start=1)}
+            report = write_region_masks(part, plan.geometry, res.camera,
+                                        samples={k: res.samples.points[i] for k, i in seen.items()})
+            usable = np.zeros(len(res.samples.points), bool)
+            for k, idx in report.inside.items():
+                usable[seen[k][idx]] = True
+            n = int(res.inspectable.sum())
+            info["usable_coverage"] = float((usable & res.inspectable).sum() / n) if n else 0.0
     info["masks"] = report
     return info

@@ -15,7 +15,7 @@ through that command's library function. Planned and taught waypoints are treate
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Optional, Sequence
 
 import cv2
@@ -29,8 +29,8 @@ from imgpipe.plan.mesh import load_mesh
 from imgpipe.plan.optics import CameraModel
 from imgpipe.workspace import mask_name
 
-__all__ = ["MASK_DEPTH_MARGIN", "mask_depth_band", "region_mask", "RegionMask", "write_region_masks", "MaskReport",
-           "view_transform"]
+__all__ = ["MASK_DEPTH_MARGIN", "GLARE_MARGIN_DEG", "mask_depth_band", "predicted_glare", "region_mask", "RegionMask", "write_region_masks", "MaskReport",
+           "view_transform", "view_render_light"]
 
 #: How far beyond the depth of field a region's mask reaches, in depths of field (each side): there the
 #: blur is at most about twice the circle of confusion, ~11 px at full resolution, 1.4 px of a 500x500
@@ -39,6 +39,13 @@ __all__ = ["MASK_DEPTH_MARGIN", "mask_depth_band", "region_mask", "RegionMask", 
 MASK_DEPTH_MARGIN = 1.0
 #: A mask keeping less than this share of its footprint circle shows too little of the part to register.
 MIN_MASK_SHARE = 0.02
+#: Predicted glare is widened by this much (deg, on the panel's angular radius and soft edge): the mirror
+#: direction moves by twice the surface's tilt, and the cell's repeatability (0.8 deg of roll, 0.05 deg of
+#: tilt, 1.5 mm at 300 mm) tilts the surface against the camera by up to about 1 deg.
+GLARE_MARGIN_DEG = 2.0
+#: ... and dilated by this share of the image width (the blur of an out-of-focus highlight, and the
+#: coarser grid the prediction is made on).
+GLARE_DILATE = 0.006
 
 
 def mask_depth_band(camera: CameraModel) -> tuple[float, float]:
@@ -50,11 +57,13 @@ def mask_depth_band(camera: CameraModel) -> tuple[float, float]:
 @dataclass(frozen=True)
 class RegionMask:
     """A region's mask: ``image`` uint8 0/255 (h, w) in calibration px; ``share`` of the footprint
-    circle it keeps (0..1); ``circle`` (cx, cy, r) px, the footprint."""
+    circle it keeps (0..1); ``glare`` the share of the part in focus inside the circle left out as
+    predicted glare (0..1); ``circle`` (cx, cy, r) px, the footprint."""
 
     image: np.ndarray
     share: float
     circle: tuple[float, float, float]
+    glare: float = 0.0
 
     @property
     def fills_circle(self) -> bool:
@@ -62,8 +71,27 @@ class RegionMask:
         return self.share >= 0.999
 
 
-def region_mask(surface: Any, T_camera_part: np.ndarray, camera: CameraModel, *, step: int = 4) -> RegionMask:
-    """The mask of a view: the footprint circle AND the part's silhouette within :func:`mask_depth_band`.
+def predicted_glare(surface: Any, T_camera_part: np.ndarray, camera: CameraModel, light: "sim.RenderOptions", *,
+                    step: int = 4, margin_deg: float = GLARE_MARGIN_DEG) -> np.ndarray:
+    """Where a view mirrors the tent's bright panel (bool (h, w), calibration px): the twin's
+    family-of-angles condition (:func:`imgpipe.sim.glare_condition`) with the panel's radius and
+    soft edge widened by ``margin_deg``, on a grid ``step`` x coarser, dilated by
+    :data:`GLARE_DILATE` of the width. ``light``: the render options whose light the cell shows."""
+    w, h = camera.image_px
+    gw, gh = -(-w // step), -(-h // step)
+    K = sim.intrinsics(camera, (gw, gh))
+    g = sim.render_geometry(surface, K, T_camera_part, (gw, gh))
+    wide = replace(light, light_half_angle_deg=min(light.light_half_angle_deg + light.light_soft_deg + margin_deg, 89.0))
+    glare = sim.glare_condition(g, T_camera_part, wide).astype(np.uint8)
+    r = max(1, int(round(GLARE_DILATE * gw)))
+    glare = cv2.dilate(glare, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    return cv2.resize(glare, (w, h), interpolation=cv2.INTER_NEAREST) > 0
+
+
+def region_mask(surface: Any, T_camera_part: np.ndarray, camera: CameraModel, *, step: int = 4,
+                light: Optional["sim.RenderOptions"] = None) -> RegionMask:
+    """The mask of a view: the footprint circle AND the part's silhouette within :func:`mask_depth_band`,
+    minus the predicted glare (:func:`predicted_glare`) when ``light`` is given.
 
     Parameters
     ----------
@@ -72,6 +100,7 @@ def region_mask(surface: Any, T_camera_part: np.ndarray, camera: CameraModel, *,
     camera : the camera model; its ``image_px`` is the calibration image's size.
     step : the silhouette is rendered ``step`` x coarser and upsampled (``step`` px at full
         resolution is ~0.1 mm: a mask's edge needs no finer).
+    light : the twin's render options carrying the cell's light (None: no glare removed).
 
     Raises
     ------
@@ -84,8 +113,13 @@ def region_mask(surface: Any, T_camera_part: np.ndarray, camera: CameraModel, *,
     band = sim.silhouette(surface, sim.intrinsics(camera, (w, h)), T_camera_part, (w, h), step=step,
                           depth_mm=mask_depth_band(camera))
     m = np.where(band, c, 0).astype(np.uint8)
+    n_band = int(np.count_nonzero(m))
+    glare = 0.0
+    if light is not None and n_band:
+        m[predicted_glare(surface, T_camera_part, camera, light, step=step)] = 0
+        glare = 1.0 - np.count_nonzero(m) / n_band
     n_c = max(int(np.count_nonzero(c)), 1)
-    return RegionMask(m, float(np.count_nonzero(m)) / n_c, tuple(float(v) for v in circle))
+    return RegionMask(m, float(np.count_nonzero(m)) / n_c, tuple(float(v) for v in circle), float(glare))
 
 
 def view_transform(geometry: CellGeometry, tcp_pose: Sequence[float]) -> np.ndarray:
@@ -102,6 +136,16 @@ def view_transform(geometry: CellGeometry, tcp_pose: Sequence[float]) -> np.ndar
         raise ConfigError(f"region masks: {e}; set it in part.toml or cell.toml") from None
 
 
+def view_render_light(geometry: CellGeometry, tcp_pose: Sequence[float], camera: CameraModel) -> Optional["sim.RenderOptions"]:
+    """The twin's render options carrying the cell's light as the view at ``tcp_pose`` (m, rad, base
+    frame) sees it (:func:`imgpipe.sim.view_light`); None when the panel faces away from it."""
+    T_base_camera = sim.camera_in_base(geometry.mount or "camera_on_arm", tcp_pose, camera_pose_mm=geometry.camera_pose)
+    seen = sim.view_light(geometry.light, T_base_camera, camera.focus_mm)
+    if seen is None:
+        return None
+    return sim.RenderOptions(camera=camera, light_dir=seen[0], light_half_angle_deg=seen[1])
+
+
 @dataclass
 class MaskReport:
     """What :func:`write_region_masks` did: regions given an image mask, regions whose part fills the
@@ -111,11 +155,28 @@ class MaskReport:
     images: list[int] = field(default_factory=list)
     circles: list[int] = field(default_factory=list)
     empty: dict[int, float] = field(default_factory=dict)
+    #: region -> share of its part in focus left out as predicted glare.
+    glare: dict[int, float] = field(default_factory=dict)
+    #: region -> indices (into the ``samples`` given) of the points that land inside its mask.
+    inside: dict[int, np.ndarray] = field(default_factory=dict)
     note: str = ""
 
 
+def _inside(mask: np.ndarray, points_mm: np.ndarray, T_camera_part: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Indices of the part-frame points (n, 3) mm whose projection lands on a mask pixel."""
+    p = points_mm @ T_camera_part[:3, :3].T + T_camera_part[:3, 3]
+    front = p[:, 2] > 0
+    uv = np.full((len(p), 2), -1, np.int64)
+    uv[front] = np.rint((p[front, :2] / p[front, 2:3]) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]).astype(np.int64)
+    h, w = mask.shape
+    ok = front & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    idx = np.flatnonzero(ok)
+    return idx[mask[uv[idx, 1], uv[idx, 0]] > 0]
+
+
 def write_region_masks(part: Part, geometry: CellGeometry, camera: CameraModel, *,
-                       regions: Optional[Sequence[int]] = None, step: int = 4) -> MaskReport:
+                       regions: Optional[Sequence[int]] = None, step: int = 4, glare: bool = True,
+                       samples: Optional[dict[int, np.ndarray]] = None) -> MaskReport:
     """Give each region of ``part`` with a ``tcp_pose`` its mask (:func:`region_mask`) at that pose.
 
     Masks that differ from the circle go to ``masks/part_<N>/region_<kk>.png`` (atomically) and are
@@ -124,7 +185,10 @@ def write_region_masks(part: Part, geometry: CellGeometry, camera: CameraModel, 
     the circle (a calibration image of it would be refused). Without the twin's renderer, every
     region gets the circle and ``note`` says what to install.
 
-    ``regions``: only these ids (default every region with a TCP pose). Needs ``part.mesh``.
+    ``regions``: only these ids (default every region with a TCP pose). ``glare``: leave out the
+    glare the cell's light is predicted to cause (the twin's light model). ``samples``: region id ->
+    surface points (n, 3) mm, part frame, that its view sees (the planner's coverage); the report's
+    ``inside`` then says which of them land inside the region's mask. Needs ``part.mesh``.
     """
     rep = MaskReport()
     if part.mesh is None:
@@ -135,7 +199,12 @@ def write_region_masks(part: Part, geometry: CellGeometry, camera: CameraModel, 
     try:
         surface = sim.surface_mesh(load_mesh(part.mesh).mesh)
         for r in wanted:
-            m = region_mask(surface, view_transform(geometry, r.tcp_pose), camera, step=step)
+            m = region_mask(surface, view_transform(geometry, r.tcp_pose), camera, step=step,
+                            light=view_render_light(geometry, r.tcp_pose, camera) if glare else None)
+            rep.glare[r.id] = round(m.glare, 4)
+            if samples is not None and r.id in samples:
+                rep.inside[r.id] = _inside(m.image, np.asarray(samples[r.id], float), view_transform(geometry, r.tcp_pose),
+                                           sim.intrinsics(camera, camera.image_px))
             if m.share < MIN_MASK_SHARE:
                 rep.empty[r.id] = m.share
                 specs[r.id] = {"circle": circle}
