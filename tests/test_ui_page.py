@@ -166,6 +166,30 @@ def test_draw_polygon_mask_and_save(ws, browser):
     assert errors == []
 
 
+def test_mask_tab_draws_an_image_mask(ws, browser):
+    """A region whose mask is an image (as `imgpipe plan --part` writes them) shows it: dimmed where it drops."""
+    errors: list = []
+    m = np.zeros((480, 640), np.uint8)
+    m[:, 320:] = 255  # keeps the right half
+    ws.masks_dir(2).mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(ws.masks_dir(2) / "region_01.png"), m)
+    text = ws.part_toml(2).read_text()
+    first = text.index("[[region]]")
+    head, rest = text[:first], text[first:]
+    line = next(ln for ln in rest.splitlines() if ln.startswith("mask ="))
+    ws.part_toml(2).write_text(head + rest.replace(line, 'mask = "region_01.png"', 1))
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=2", errors)
+        pg.click("#tabs button[data-tab=mask]")
+        pg.wait_for_function("wb.mk.img !== null && wb.mk.maskImg !== null", timeout=10000)
+        pix = _canvas_pixels(pg.locator("#mask-canvas")).astype(float)
+        h, w = pix.shape[:2]
+        # The same grey background on both sides (outside the image's disc): the left is dimmed.
+        left, right = pix[h // 10: h // 5, w // 20: w // 8].mean(), pix[h // 10: h // 5, -w // 8: -w // 20].mean()
+        assert right > 60 and left < 0.6 * right, (left, right)
+    assert errors == []
+
+
 def test_second_tab_is_refused(ws, browser):
     errors: list = []
     with background_server(ws) as url:

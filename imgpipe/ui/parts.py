@@ -373,6 +373,29 @@ def save_mask_image(ws: Workspace, part_id: int, region_id: int, data: bytes, et
     return file_etag(path)
 
 
+def region_mask_png(ws: Workspace, part_id: int, region_id: int, max_width: int = 1600) -> bytes:
+    """The region's image mask (``mask = "<file>.png"``, in masks/part_<N>/) as a PNG at most
+    ``max_width`` px wide, 255 where it keeps the surface: what the Mask tab draws over the image."""
+    path = existing_part(ws, part_id)
+    raw, _ = raw_doc(path)
+    for r in (raw or {}).get("region", []):
+        if isinstance(r, dict) and r.get("id") == region_id:
+            name = r.get("mask")
+            if not isinstance(name, str):
+                raise NotFound(f"region {region_id}: its mask is not an image")
+            try:
+                w, _h = image_size(ws.masks_dir(part_id) / name)
+                red = 1
+                while red < 8 and w / (red * 2) >= max_width:
+                    red *= 2
+                d = read_image(ws.masks_dir(part_id) / name, reduction=red, allow_gray=True)
+            except ImageError as e:
+                raise NotFound(f"region {region_id}: {e}") from None
+            ok, buf = cv2.imencode(".png", np.where(d.image[..., 0] > 127, 255, 0).astype(np.uint8))
+            return buf.tobytes()
+    raise NotFound(f"{path.name}: no [[region]] with id = {region_id}")
+
+
 def region_image_jpeg(ws: Workspace, part_id: int, region_id: int, max_width: int = 1600) -> bytes:
     """The region's calibration image as a JPEG at most ``max_width`` px wide (the page scales masks to full px)."""
     path = existing_part(ws, part_id)

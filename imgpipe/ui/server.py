@@ -217,6 +217,11 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
         jpg = await asyncio.to_thread(P.region_image_jpeg, ws, part_id, region_id)
         return Response(jpg, media_type="image/jpeg", headers={"Cache-Control": "no-cache"})
 
+    @app.get("/api/parts/{part_id}/regions/{region_id}/mask-image")
+    async def region_mask(part_id: int, region_id: int):
+        png = await asyncio.to_thread(P.region_mask_png, ws, part_id, region_id)
+        return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache"})
+
     @app.put("/api/parts/{part_id}/regions/{region_id}/mask")
     async def mask_put(part_id: int, region_id: int, request: Request):
         d = await _json(request)

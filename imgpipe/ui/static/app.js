@@ -488,7 +488,7 @@ function hover(ev) {
 
 // ------------------------------------------------------------------ masks
 const cv = $('#mask-canvas'), ctx = cv.getContext('2d');
-const mk = { img: null, size: null, scale: 1, mask: null, drag: null, poly: [] };
+const mk = { img: null, size: null, scale: 1, mask: null, drag: null, poly: [], maskImg: null };
 wb.mk = mk;
 
 function currentRegion() {
@@ -508,6 +508,7 @@ async function openRegion() {
   mk.mask = r.mask && typeof r.mask === 'object' ? r.mask : null;
   mk.poly = [];
   mk.img = null;
+  mk.maskImg = null;
   mk.size = r.size || [6240, 4160];
   $('#mask-info').textContent = r.has_image ? `${r.image}, ${mk.size[0]}x${mk.size[1]} px` : 'no image yet: draw on the sensor frame (6240x4160 px)';
   mk.scale = Math.min(960 / mk.size[0], 640 / mk.size[1]);
@@ -517,7 +518,28 @@ async function openRegion() {
     const resp = await api('GET', `/api/parts/${wb.part}/regions/${r.id}/image`, undefined, { raw: true });
     mk.img = await createImageBitmap(await resp.blob());
   }
+  if (typeof r.mask === 'string') {
+    // An image mask (e.g. written by imgpipe plan: the part in focus, clear of glare): shown as it is.
+    const resp = await api('GET', `/api/parts/${wb.part}/regions/${r.id}/mask-image`, undefined, { raw: true });
+    mk.maskImg = await maskOverlay(await createImageBitmap(await resp.blob()));
+  }
   drawMask();
+}
+
+// The image mask as an overlay at the canvas size: transparent where it keeps, dimmed where it drops.
+async function maskOverlay(bitmap) {
+  const c = document.createElement('canvas');
+  c.width = cv.width; c.height = cv.height;
+  const x = c.getContext('2d');
+  x.drawImage(bitmap, 0, 0, c.width, c.height);
+  const d = x.getImageData(0, 0, c.width, c.height);
+  for (let i = 0; i < d.data.length; i += 4) {
+    const keep = d.data[i] > 127;
+    d.data[i] = d.data[i + 1] = d.data[i + 2] = 0;
+    d.data[i + 3] = keep ? 0 : 153;
+  }
+  x.putImageData(d, 0, 0);
+  return c;
 }
 
 function shapePath(m, begin = true) {
@@ -532,6 +554,7 @@ function drawMask() {
   ctx.clearRect(0, 0, cv.width, cv.height);
   if (mk.img) ctx.drawImage(mk.img, 0, 0, cv.width, cv.height);
   const m = mk.drag ? mk.drag.mask : mk.poly.length ? null : mk.mask;
+  if (!m && !mk.poly.length && mk.maskImg) ctx.drawImage(mk.maskImg, 0, 0);
   if (m) {
     // Preview: what the mask drops is dimmed, what it keeps stays bright.
     ctx.save();
