@@ -86,12 +86,14 @@ def cell_toml_text(*, title: str, size: tuple[int, int], seed: int = 0, robot_se
                    part_pose_mm: Optional[tuple[Sequence[float], Sequence[float]]] = None,
                    camera_pose_mm: Optional[tuple[Sequence[float], Sequence[float]]] = None,
                    grip_offset_mm: Optional[tuple[Sequence[float], Sequence[float]]] = None,
-                   daemon: bool = True) -> str:
+                   light_centre_mm: Optional[Sequence[float]] = None, daemon: bool = True) -> str:
     """The cell.toml of a simulated demo cell (both demo cells' one template).
 
     ``title``: the first comment line. ``size``: sim image size, px. ``repeatability_scale``: times
     :data:`REPEATABILITY`. ``tcp_offset``: [motion] tcp_offset (m, rad); the poses: (position mm,
     rotation vector rad) for [part_pose], [camera_pose], [grip_offset] (written when given).
+    ``light_centre_mm``: the tent panel's centre, base frame (a [light] table facing straight down
+    with the default panel's tilt; default: none, the manual cell's panel).
     """
     mm = [round(v * repeatability_scale, 6) for v in REPEATABILITY[0]]
     deg = [round(v * repeatability_scale, 6) for v in REPEATABILITY[1]]
@@ -149,6 +151,10 @@ def cell_toml_text(*, title: str, size: tuple[int, int], seed: int = 0, robot_se
         text += _pose_table("camera_pose", camera_pose_mm, "The fixed camera's optical frame (x right, y down, z forward), base frame.")
     if grip_offset_mm is not None:
         text += _pose_table("grip_offset", grip_offset_mm, "Where the gripper holds the part: the part frame in the TCP frame.")
+    if light_centre_mm is not None:
+        text += ("\n# The tent's bright panel, fixed in the cell (base frame, mm): its mirror image is glare.\n"
+                 f'[light]\nkind = "panel"\ncentre_mm = {_toml_list(light_centre_mm)}\nnormal = [0.0, -0.45, -0.893]\n'
+                 "size_mm = [312.5, 312.5]\n")
     if daemon:
         text += '\n[daemon]\nhost = "127.0.0.1"\nport = 5077\n'
     return text

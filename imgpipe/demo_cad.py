@@ -50,6 +50,8 @@ CAD_PART = 2
 CAD_DIR = "cad"
 FULL_SIZE = (6240, 4160)
 PART_POSITION_MM = (450.0, 0.0, 0.0)
+#: The tent's panel, 1 m from the part's middle, up and toward +y, as the manual cell's (base frame, mm).
+LIGHT_CENTRE_MM = (450.0, 450.1, 943.0)
 #: tool0 -> camera optical centre (m, rad): the cell's [motion] tcp_offset, which plan, robot and twin read.
 TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
 
@@ -73,7 +75,7 @@ def write_cad_workspace(root: Path | str, *, size: tuple[int, int] = FULL_SIZE, 
         title="The CAD demo cell: the camera rides on a simulated UR5e, the part (the demo vane) stands on the table.",
         size=size, seed=seed, robot_seed=robot_seed, scene="mesh", defects=defects, mount="camera_on_arm",
         repeatability_scale=repeatability_scale, tcp_offset=TOOL, part_pose_mm=(PART_POSITION_MM, (0.0, 0.0, 0.0)),
-        daemon=False)
+        light_centre_mm=LIGHT_CENTRE_MM, daemon=False)
     if not ws.cell_toml.exists():
         atomic_write_bytes(ws.cell_toml, cell.encode("utf-8"))
     mesh_path = ws.part_dir(CAD_PART) / MESH_NAME
