@@ -156,14 +156,14 @@ def test_full_disk_for_the_report_still_prints_the_summary_and_json(ws, monkeypa
 
     from typer.testing import CliRunner
 
-    import imgpipe.dataset.process as proc
+    import imgpipe.dataset.batch as batch
     from imgpipe.cli import app
     from imgpipe.imageio import OutputError
 
     def full(out_dir, **kw):
         raise OutputError(f"{out_dir}/report.html: cannot write (No space left on device)", errno.ENOSPC)
 
-    monkeypatch.setattr(proc, "write_report", full)
+    monkeypatch.setattr(batch, "write_report", full)
     r = CliRunner().invoke(app, ["process", str(ws / "capture/part_1/fixture"), "-j", "1", "-w", str(ws), "--json"])
     assert r.exit_code == 1, r.output
     obj = json.loads(r.stdout)

@@ -237,12 +237,12 @@ def test_unwritable_output_folder_is_a_clear_error(ws, tmp_path):
 
 
 def test_full_disk_fails_each_write_clearly_and_keeps_going(ws, monkeypatch):
-    import imgpipe.dataset.process as proc
+    import imgpipe.dataset.shot as shot
 
     def full(path, image, **kw):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
-    monkeypatch.setattr(proc, "write_png", full)
+    monkeypatch.setattr(shot, "write_png", full)
     res = process_run(run_dir(ws), workspace=ws, workers=1, report=False)
     assert len(res.records) == 6 and all(r.status == "failed" for r in res.records)
     assert all("No space left" in r.reason and "re-run" in r.reason for r in res.records)
@@ -375,12 +375,12 @@ def test_a_region_without_calibration_image_or_mask_yet_is_quarantined(ws):
 
 
 def test_full_disk_for_the_report_still_gives_the_dataset_and_says_so(ws, monkeypatch):
-    import imgpipe.dataset.process as proc
+    import imgpipe.dataset.batch as batch
 
     def full(*a, **k):
         raise imageio.OutputError("report.html: No space left on device", errno.ENOSPC)
 
-    monkeypatch.setattr(proc, "write_report", full)
+    monkeypatch.setattr(batch, "write_report", full)
     res = process_run(run_dir(ws), workspace=ws, workers=1)
     assert len(res.records) == 6 and all(r.status.written for r in res.records)
     assert res.report is None and "report.html" in res.report_error and "imgpipe report" in res.report_error

@@ -150,14 +150,14 @@ def test_update_golden_shows_what_changed(committed, tmp_path):
 
 def test_cli_fails_when_the_code_changes_the_outputs(tmp_path, monkeypatch):
     """A 'code change' (the output warp moved by 2 px) must not pass silently."""
-    import imgpipe.dataset.process as process
+    import imgpipe.dataset.shot as shot
 
-    real = process.render_output
+    real = shot.render_output
 
     def shifted(*a, **k):
         return np.roll(real(*a, **k), 2, axis=1)
 
-    monkeypatch.setattr(process, "render_output", shifted)
+    monkeypatch.setattr(shot, "render_output", shifted)
     root = _copy_fixtures(tmp_path / "fx")
     junit = tmp_path / "junit.xml"
     res = CliRunner().invoke(app, ["regress", str(root), "--junit", str(junit), "-j", "1"])

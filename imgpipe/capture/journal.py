@@ -416,7 +416,8 @@ def write_manifest(run_dir: Path | str, *, part: int, run: str, journal: Optiona
     return manifest
 
 
-def calibration_shot_pose(ws: Workspace, part: Part, region_id: int) -> tuple[Optional[tuple[float, ...]], str]:
+def calibration_shot_pose(ws: Workspace, part: Part, region_id: int, *,
+                          sha256: Optional[str] = None) -> tuple[Optional[tuple[float, ...]], str]:
     """The robot's TCP pose [x, y, z, rx, ry, rz] (m, rad, base frame) at which region
     ``region_id``'s installed calibration image was shot, and where it was found:
 
@@ -427,12 +428,16 @@ def calibration_shot_pose(ws: Workspace, part: Part, region_id: int) -> tuple[Op
     - ``"taught"``: no run recorded this image (made before runs were kept, or copied in): the
       region's taught ``tcp_pose`` in part.toml;
     - ``(None, "none")``: neither (no calibration image, or a region without a TCP pose).
+
+    ``sha256``: the installed image's SHA-256 (hex) when the caller has hashed it already.
     """
     region = part.region(region_id)
     image = part.calibration_target(region_id)
     taught = (tuple(float(v) for v in region.tcp_pose), "taught") if region.tcp_pose is not None else (None, "none")
+    if not image.is_file():
+        return None, "none"
     try:
-        sha = hashlib.sha256(image.read_bytes()).hexdigest()
+        sha = sha256 or hashlib.sha256(image.read_bytes()).hexdigest()
     except OSError:
         return None, "none"
     runs = ws.calibration_runs_dir(part.id)

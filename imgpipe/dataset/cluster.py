@@ -1,9 +1,11 @@
 """Processing a run's shots on a dask.distributed cluster (``imgpipe process RUN --scheduler tcp://HOST:PORT``).
 
 :func:`get_cluster` connects to a running scheduler and returns a
-:class:`ClusterPool`, which :func:`imgpipe.dataset.process.process_run` uses in
-place of the local worker pool: each shot becomes one dask task running the
-same worker function as the local pool, and its
+:class:`ClusterPool`, which :func:`imgpipe.dataset.batch.process_run` uses in
+place of the local worker pool: each :class:`~imgpipe.dataset.shot.ShotTask`
+(sent through :func:`~imgpipe.dataset.shot.submit_shot`, as to the local
+pool) becomes one dask task running the one worker function,
+:func:`~imgpipe.dataset.shot.run_shot`, and its
 :class:`~imgpipe.dataset.records.ShotRecord` comes back to the client, which
 alone writes ``manifest.csv``. Outputs are written by the workers, atomically,
 to the same paths as local processing: every worker needs imgpipe at the
@@ -17,7 +19,8 @@ cannot read the run's files, does not die: the task returns why, and the shot
 is quarantined with that reason while the batch goes on. For that, the task
 function travels by value (cloudpickle) and imports imgpipe only once it runs
 on the worker: a worker, or the scheduler, that cannot import imgpipe could not
-even unpickle a task that names it, and dask drops such a worker's connection.
+even unpickle a task that names it, and dask drops such a worker's connection;
+the ShotTask itself travels as pickled bytes, unpickled once imgpipe imports.
 
 dask and distributed are the ``dask`` extra, imported on first use.
 """
@@ -26,17 +29,20 @@ from __future__ import annotations
 
 import atexit
 import importlib
+import pickle
 import threading
 import uuid
 from concurrent.futures import Future
-from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import TYPE_CHECKING, Any, Callable
 from urllib.parse import urlsplit
 
 from imgpipe import __version__
 from imgpipe.dataset.records import ShotRecord, Status
 from imgpipe.errors import ConfigError
 from imgpipe.extras import missing_extra
+
+if TYPE_CHECKING:  # the task's type only: imgpipe.dataset.shot is the batch's, this module is below it
+    from imgpipe.dataset.shot import ShotTask
 
 __all__ = ["CONNECT_TIMEOUT_S", "ClusterError", "ClusterPool", "get_cluster", "close_cluster", "check_address"]
 
@@ -78,15 +84,17 @@ def _distributed():
 # --------------------------------------------------------------------------- on the worker
 
 
-def _on_worker(function: tuple[str, str], task: tuple, client_version: str) -> Any:
+def _on_worker(function: tuple[str, str], payload: bytes, files: tuple, client_version: str) -> Any:
     """Run one shot on a dask worker: the shot's ShotRecord, or a one-line reason (str) it could not run here.
 
-    Pickled by value (see the module docstring): it must name nothing of
-    imgpipe at module level and import it only here, so that a worker without
-    imgpipe gets far enough to say so.
+    ``payload``: the pickled :class:`~imgpipe.dataset.shot.ShotTask`, unpickled only once imgpipe
+    is known to import; ``files``: ``(path, writable, what)`` the task reads or writes, checked first.
+    Pickled by value (see the module docstring): it must name nothing of imgpipe at module level and
+    import it only here, so that a worker without imgpipe gets far enough to say so.
     """
     import importlib as _importlib  # by value: its globals do not travel, so imports are local
     import os as _os
+    import pickle as _pickle
 
     try:
         where = _importlib.import_module("distributed").get_worker().address
@@ -102,20 +110,18 @@ def _on_worker(function: tuple[str, str], task: tuple, client_version: str) -> A
     if imgpipe.__version__ != client_version:
         return (f"worker {where}: has imgpipe {imgpipe.__version__}, the client {client_version}; "
                 f"install the same version on every worker")
-    part_toml, masks_dir, _region, shot, out_path, _cache, _strict = task
-    out_dir = _os.path.dirname(out_path)
-    for path, need, what in ((shot, _os.R_OK, "shot"), (part_toml, _os.R_OK, "part definition"),
-                             (masks_dir, _os.R_OK | _os.X_OK, "masks folder"), (out_dir, _os.W_OK | _os.X_OK, "dataset folder")):
+    for path, writable, what in files:
+        need = _os.W_OK | _os.X_OK if writable else (_os.R_OK | _os.X_OK if what == "masks folder" else _os.R_OK)
         if what == "masks folder" and not _os.path.exists(path):
             continue  # a part may have no masks folder; the shot itself says so if it needs one
         if not _os.access(path, need):
-            problem = "not found" if not _os.path.exists(path) else ("not writable" if need & _os.W_OK else "not readable")
+            problem = "not found" if not _os.path.exists(path) else ("not writable" if writable else "not readable")
             return (f"worker {where}: {path}: {what} {problem} there; every worker needs the workspace and the "
                     f"dataset at the same path as the client (e.g. the cell's NAS mounted at the same place)")
     try:
         _importlib.import_module("cv2").setNumThreads(1)  # one task is one core, as in the local pool
-        return fn(task)
-    except (OSError, ValueError) as e:  # ConfigError is a ValueError: a part.toml this worker reads differently
+        return fn(_pickle.loads(payload))
+    except (OSError, ValueError, _pickle.UnpicklingError) as e:  # ConfigError is a ValueError
         return f"worker {where}: {type(e).__name__}: {e}"
 
 
@@ -163,16 +169,25 @@ class _ShotFuture(Future):
         return super().cancel()
 
 
-def _quarantined(task: tuple, reason: str) -> ShotRecord:
-    shot, region = Path(task[3]), task[2]
-    return ShotRecord(file=shot.name, region=region, status=Status.QUARANTINED, reason=" ".join(str(reason).split()))
+def _quarantined(task: ShotTask, reason: str) -> ShotRecord:
+    return ShotRecord(file=task.shot.name, region=task.region, status=Status.QUARANTINED, reason=" ".join(str(reason).split()))
+
+
+def _files(task: ShotTask) -> tuple[tuple[str, bool, str], ...]:
+    # what the worker reads and writes, in the order a missing one is reported: (path, writable, what)
+    files = [(str(task.shot), False, "shot"), (str(task.part.source), False, "part definition"),
+             (str(task.part.masks_dir), False, "masks folder")]
+    if task.out_path is not None:
+        files.append((str(task.out_path.parent), True, "dataset folder"))
+    return tuple(files)
 
 
 class ClusterPool:
     """A dask.distributed client used as :func:`process_run`'s worker pool.
 
-    :meth:`submit` takes the local pool's worker function and task tuple and
-    returns a :class:`concurrent.futures.Future` that settles, as the dask task
+    :meth:`submit` takes the worker function and a
+    :class:`~imgpipe.dataset.shot.ShotTask` (as
+    :func:`~imgpipe.dataset.shot.submit_shot` gives them) and returns a :class:`concurrent.futures.Future` that settles, as the dask task
     finishes, to the shot's :class:`ShotRecord`: a failure on the worker (the
     package or the files missing there, a shot that killed workers) is a
     quarantined record with the reason, never an exception.
@@ -183,9 +198,11 @@ class ClusterPool:
         self.address = address
         self._entry = _by_value(_on_worker)
 
-    def submit(self, fn: Callable[[tuple], ShotRecord], task: tuple) -> Future:
-        key = f"imgpipe-shot-{Path(task[3]).name}-{uuid.uuid4().hex[:12]}"
-        df = self.client.submit(self._entry, (fn.__module__, fn.__qualname__), task, __version__, key=key, pure=False)
+    def submit(self, fn: Callable[[ShotTask], ShotRecord], task: ShotTask) -> Future:
+        key = f"imgpipe-shot-{task.shot.name}-{uuid.uuid4().hex[:12]}"
+        # the task travels pickled: a worker (or the scheduler) without imgpipe could not unpickle it
+        df = self.client.submit(self._entry, (fn.__module__, fn.__qualname__), pickle.dumps(task), _files(task),
+                                __version__, key=key, pure=False)
         cf = _ShotFuture(df)
         df.add_done_callback(lambda d: _settle(cf, d, task))  # runs in a client thread, in completion order
         return cf
@@ -194,7 +211,7 @@ class ClusterPool:
         self.client.close()
 
 
-def _settle(cf: _ShotFuture, df, task: tuple) -> None:
+def _settle(cf: _ShotFuture, df, task: ShotTask) -> None:
     if cf.cancelled():
         return
     try:

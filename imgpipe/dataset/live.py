@@ -5,11 +5,15 @@ one worker: the machine's other core renders or downloads the shots, and
 registering a shot takes less than a shot period, so no queue builds up).
 Verdicts go back to the engine, which journals a quarantined shot as
 rejected (and :class:`~imgpipe.capture.engine.Reshoot` re-takes it). Each
-result lands in the dataset's manifest.csv as it comes, before the engine
-hears of it (the file is rewritten atomically: the durable per-shot record the
-workbench follows, and what a batch after a crash reuses). When the run ends,
-the batch (:func:`imgpipe.dataset.process.process_run`) checks the rows and
-processes anything left, and the HTML report is written (:class:`ReportWriter`).
+shot is one :class:`~imgpipe.dataset.shot.ShotTask` sent through
+:func:`~imgpipe.dataset.shot.submit_shot`, as in the batch. Each result lands
+in the dataset's manifest.csv as it comes, before the engine hears of it
+(:class:`~imgpipe.dataset.records.ManifestWriter` rewrites the file
+atomically: the durable per-shot record the workbench follows, and what a
+batch after a crash reuses). When the run ends, the batch
+(:func:`imgpipe.dataset.batch.process_run`) goes on with the same writer: it
+checks the rows and processes anything left, and the HTML report is written
+(:class:`ReportWriter`).
 
 Dependencies point one way: this module knows the capture engine's events;
 the engine knows nothing of processing.
@@ -18,62 +22,43 @@ the engine knows nothing of processing.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import os
 import time
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Optional, Sequence
 
 from imgpipe.capture.engine import CaptureEngine, Reshoot
 from imgpipe.capture.events import Event, Faulted, PassEnding, RunEnded, RunStarted, ShotSaved
 from imgpipe.config import ConfigError, Part
-from imgpipe.dataset import process
+from imgpipe.dataset.batch import process_run
 from imgpipe.dataset.pool import get_pool
-from imgpipe.dataset.records import ShotRecord, Status, read_dataset_manifest, write_dataset_manifest
+from imgpipe.dataset.records import ManifestWriter, ShotRecord
 from imgpipe.dataset.report import write_report
-from imgpipe.imageio import OutputError
+from imgpipe.dataset.shot import ShotTasks, prepare_regions, submit_shot
 from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace, output_name
 
 __all__ = ["ShotProcessor", "LiveProcessing", "ReportWriter", "attach"]
 
-#: Statuses of a worker's result that the batch may reuse as they are.
-_FINAL = (Status.OK, Status.FLAGGED, Status.QUARANTINED)
-
-
-def _process_one(path: str, part: Part, region: int, cache_dir: Optional[str], out_path: Optional[str],
-                 prefetch: Optional[int] = None) -> ShotRecord:
-    # In the worker: each region's prepared calibration features stay in memory between shots,
-    # and the next region's are prepared while the robot moves there.
-    cache = Path(cache_dir) if cache_dir else None
-    result = process.process_shot(Path(path), part, region, out_path=Path(out_path) if out_path else None,
-                                  cache_dir=cache, context=process.cached_region(part, region, cache_dir=cache), thumbs=True)
-    if prefetch is not None:
-        process.cached_region(part, prefetch, cache_dir=cache)
-    return result
-
-
-def _warm(part: Part, regions: Sequence[int] = (), cache_dir: Optional[str] = None) -> int:
-    # Prepare the first regions' features while the robot makes its first move.
-    for r in regions:
-        process.cached_region(part, r, cache_dir=Path(cache_dir) if cache_dir else None)
-    return os.getpid()
-
-
 class ShotProcessor:
-    """Submit shots of one part to the shared worker pool (``workers`` processes)."""
+    """Submit shots of one part to the shared worker pool (``workers`` processes), one
+    :class:`~imgpipe.dataset.shot.ShotTask` each through :func:`~imgpipe.dataset.shot.submit_shot`.
+
+    ``workspace``: where the part's cell.toml and calibration runs are (each region's calibration
+    pose is resolved here, once); ``prepare``: regions to prepare in the worker at once (the first
+    ones, while the robot makes its first move)."""
 
     def __init__(self, part: Part, *, out_dir: Optional[Path] = None, cache_dir: Optional[Path] = None,
-                 workers: int = 1, prepare: Sequence[int] = (), fn: Callable[..., Any] = _process_one):
+                 workers: int = 1, prepare: Sequence[int] = (), workspace: Optional[Workspace] = None):
         self.pool = get_pool(workers)
         self.part = part
         self.out_dir = out_dir
-        self.cache_dir = str(cache_dir) if cache_dir else None
-        self.fn = fn
-        self._warm = self.pool.submit(_warm, part, list(prepare), self.cache_dir)
+        self.tasks = ShotTasks(part, workspace=workspace, cache_dir=cache_dir)
+        regions = [(r, self.tasks.params(r)) for r in prepare]
+        self._warm = self.pool.submit(prepare_regions, part, regions, cache_dir)
 
     def submit(self, path: Path, region: int, prefetch: Optional[int] = None) -> cf.Future:
         """Process one shot of ``region``; then prepare region ``prefetch`` (the next one)."""
-        out = str(self.out_dir / output_name(region)) if self.out_dir is not None else None
-        return self.pool.submit(self.fn, str(path), self.part, region, self.cache_dir, out, prefetch)
+        out = self.out_dir / output_name(region) if self.out_dir is not None else None
+        return submit_shot(self.pool, self.tasks.task(Path(path), region, out, prefetch=prefetch))
 
     def close(self) -> None:
         """Nothing to release: the pool is shared and kept (see :mod:`imgpipe.dataset.pool`)."""
@@ -107,15 +92,16 @@ class LiveProcessing:
         self.results: dict[str, Any] = {}
         self.processed: Any = None
         self.processed_t: Optional[float] = None
-        self._earlier: Optional[dict[str, ShotRecord]] = None  # manifest.csv rows of earlier passes (resume)
+        #: The run's manifest.csv writer (with the rows of earlier passes, on resume), made at the first result.
+        self.manifest: Optional[ManifestWriter] = None
         self._save_failed = False
         engine.subscribe(self)
 
     def __call__(self, ev: Event) -> None:
         if isinstance(ev, RunStarted):
             if self._own and ev.steps:
-                self.processor = ShotProcessor(self.plan.part, out_dir=self.out_dir, cache_dir=self.ws.cache / "features",
-                                               prepare=ev.regions[:1])
+                self.processor = ShotProcessor(self.plan.part, out_dir=self.out_dir, cache_dir=self.ws.feature_cache,
+                                               prepare=ev.regions[:1], workspace=self.ws)
             self._started = self.processor is not None
         elif isinstance(ev, ShotSaved):
             self._submit(ev)
@@ -143,9 +129,11 @@ class LiveProcessing:
         self.pending[fut] = (ev.region, ev.attempt, ev.file)
 
     def _collect(self, *, block: bool) -> None:
-        """Report the verdicts of finished jobs to the engine (with ``block``: wait for all)."""
-        landed = []
-        for fut in [f for f in self.pending if block or f.done()]:
+        """Report the verdicts of finished jobs to the engine (with ``block``: wait for all), in the
+        order the shots were submitted; each result is in manifest.csv before the engine hears of it."""
+        for fut in list(self.pending):
+            if not (block or fut.done()):
+                continue
             region, attempt, file = self.pending.pop(fut)
             try:
                 result = fut.result()
@@ -153,36 +141,26 @@ class LiveProcessing:
                 self.engine.verdict(region, attempt, file, "error", f"{type(e).__name__}: {e}")
                 continue
             self.results[file] = result
-            landed.append((region, attempt, file, result))
-        if landed and self._own:
-            self._save()  # the durable record first, then the engine hears of it
-        for region, attempt, file, result in landed:
+            if self._own:
+                self._save(result)
             self.engine.verdict(region, attempt, file, result.status.value, result.reason or None)
 
-    def _save(self) -> None:
-        """Rewrite manifest.csv with every result so far (beside the rows of earlier passes)."""
-        path = self.out_dir / DATASET_MANIFEST_NAME
+    def _save(self, result: ShotRecord) -> None:
+        """Put one result in manifest.csv (beside the rows of earlier passes): the file is rewritten."""
         try:
-            if self._earlier is None:
-                self._earlier = {r.file: r for r in read_dataset_manifest(path, missing_ok=True)}
-            write_dataset_manifest(path, {**self._earlier, **self.results}.values())
-        except (ConfigError, OutputError) as e:
+            if self.manifest is None:
+                self.manifest = ManifestWriter.resume(self.out_dir / DATASET_MANIFEST_NAME)
+            self.manifest.put(result)
+        except (ConfigError, OSError) as e:
             if not self._save_failed:  # say it once; the end of the run writes the file again
                 self.engine.warn(f"results not saved as they come ({' '.join(str(e).split())}); manifest.csv is written when the run ends")
             self._save_failed = True
 
     def _complete(self, manifest: Optional[dict]) -> Any:
-        """Write the dataset's manifest.csv from the rows the worker produced, then let
-        process_run check it (it reuses every finished row) and process anything left."""
-        path = self.out_dir / DATASET_MANIFEST_NAME
-        chosen = {s["file"] for s in (manifest or {}).get("shots", [])}
-        records = {r.file: r for r in read_dataset_manifest(path, missing_ok=True)}
-        for file, r in self.results.items():
-            if file in chosen and r.status in _FINAL:
-                records[file] = r
-        if records:
-            write_dataset_manifest(path, records.values())
-        return process.process_run(self.plan.run_dir, workspace=self.ws, workers=1, report=False)
+        """Complete the dataset with the batch, through this run's manifest writer: it reuses every
+        finished row of the run's chosen shots (``manifest``, the capture run's shot list), processes
+        anything left, and writes manifest.csv only where its rows change."""
+        return process_run(self.plan.run_dir, workspace=self.ws, workers=1, report=False, manifest=self.manifest)
 
 
 class ReportWriter:

@@ -36,7 +36,7 @@ from imgpipe.core import residual as rs
 from imgpipe.core.output import render_output
 from imgpipe.dataset import twin
 from imgpipe.dataset.export import ExportResult, _clear_previous, _runs
-from imgpipe.dataset.process import load_region
+from imgpipe.dataset.regions import load_region
 from imgpipe.dataset.records import Status, input_path, output_path, read_dataset_manifest, record_order, run_info
 from imgpipe.imageio import atomic_write_bytes, read_image
 from imgpipe.workspace import Workspace
@@ -60,7 +60,7 @@ def defect_mask(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: 
     """The output-px defect mask (uint8 0/255) of one ok shot, and output px per defect kind.
 
     ``shot``: the shot decoded at ``1/reduction``; ``H``: its manifest matrix; ``ctx`` the
-    region's :class:`imgpipe.dataset.process.RegionContext`; ``tw`` its twin geometry (the pose
+    region's :class:`imgpipe.dataset.regions.RegionContext`; ``tw`` its twin geometry (the pose
     warp is recomputed exactly as processing did, when processing used it)."""
     defects = sim.truth_defects(truth)
     if not defects:
@@ -149,6 +149,7 @@ def export_mvtec(
     errors: list[str] = []
     numbers: dict[str, int] = {}
     surfaces: dict[int, object] = {}
+    poses: dict[tuple[int, int], object] = {}  # each region's calibration pose, resolved once
     cache = workspace.feature_cache
     for pid, run, rdir in sorted(found):
         part = load_workspace_part(workspace, pid)
@@ -172,7 +173,9 @@ def export_mvtec(
                 raise ConfigError(f"{e} (export --format mvtec needs simulated runs)") from None
             ctx = load_region(part, k, cache_dir=cache)
             dec = read_image(shot_path, reduction=ctx.reduction)
-            tw = twin.twin_region(part, k, ctx)
+            if (pid, k) not in poses:
+                poses[pid, k] = twin.calibration_pose(part, k, workspace=workspace)
+            tw = twin.twin_region(part, k, ctx, poses[pid, k])
             mask, per_kind = defect_mask(sim, surfaces[pid], truth, dec.image, ctx.reduction, H, ctx, tw)
             sp = split[(pid, run)]
             if mask is not None and sp == "train":

@@ -21,7 +21,7 @@ from typing import Optional
 __all__ = ["get_pool", "close_pool", "warm_up", "worker_init", "PRELOAD"]
 
 #: Modules the forkserver imports once, so that a new worker starts warm.
-PRELOAD = ["imgpipe.dataset.process", "imgpipe.core.register"]
+PRELOAD = ["imgpipe.dataset.shot", "imgpipe.core.register"]
 
 _pool: Optional[ProcessPoolExecutor] = None
 _pool_size = 0

@@ -12,6 +12,9 @@ derives from the journal.)
   and from ``manifest.csv``, byte for byte the format of earlier versions
   (column order :data:`COLUMNS`, number formats below), so existing manifests
   and the regression goldens stay valid.
+- :class:`ManifestWriter`: the one writer of a run's ``manifest.csv`` while
+  it is being made (live processing, then the batch), atomically after every
+  result.
 - :meth:`ShotRecord.to_json`: the same record for ``--json``: numbers are
   numbers, the matrix is nested arrays, missing values are ``null``. It holds
   exactly the values ``manifest.csv`` holds (same rounding).
@@ -50,6 +53,7 @@ __all__ = [
     "COLUMNS",
     "QA_COLUMNS",
     "write_dataset_manifest",
+    "ManifestWriter",
     "read_dataset_manifest",
     "record_order",
     "RunInfo",
@@ -382,14 +386,63 @@ def record_order(r: ShotRecord) -> tuple:
     return (r.region if r.region is not None else 10**6, r.file)
 
 
-def write_dataset_manifest(path: Path | str, records: Iterable[ShotRecord]) -> None:
-    """Atomically write ``manifest.csv`` (sorted by region, then file)."""
+def _manifest_bytes(records: Iterable[ShotRecord]) -> bytes:
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
     w.writeheader()
     for r in sorted(records, key=record_order):
         w.writerow(r.to_row())
-    atomic_write_bytes(Path(path), buf.getvalue().encode("utf-8"))
+    return buf.getvalue().encode("utf-8")
+
+
+def write_dataset_manifest(path: Path | str, records: Iterable[ShotRecord]) -> None:
+    """Atomically write ``manifest.csv`` (sorted by region, then file)."""
+    atomic_write_bytes(Path(path), _manifest_bytes(records))
+
+
+class ManifestWriter:
+    """The one writer of a processed run's ``manifest.csv`` while it is being made.
+
+    Holds the run's rows (one :class:`ShotRecord` per file name) and rewrites
+    the file atomically after every change: live processing puts each result
+    as it lands, and the batch that completes the run goes on with the same
+    writer (:func:`imgpipe.dataset.batch.process_run`'s ``manifest``), so a
+    rewrite that would give the bytes it wrote last is skipped.
+
+    Raises ``OSError`` (:class:`~imgpipe.imageio.OutputError`) when a write
+    fails; the rows are kept, and the next change writes them all.
+    """
+
+    def __init__(self, path: Path | str, records: Iterable[ShotRecord] = ()) -> None:
+        self.path = Path(path)
+        #: The rows by file name.
+        self.records: dict[str, ShotRecord] = {r.file: r for r in records}
+        self._written: Optional[bytes] = None
+
+    @classmethod
+    def resume(cls, path: Path | str) -> "ManifestWriter":
+        """A writer holding the rows already in ``path`` (none when there is no file yet).
+
+        Raises ConfigError when the file is there but not a manifest (as :func:`read_dataset_manifest`)."""
+        return cls(path, read_dataset_manifest(path, missing_ok=True))
+
+    def put(self, record: ShotRecord) -> None:
+        """Add or replace one row, then write the file."""
+        self.records[record.file] = record
+        self.write()
+
+    def replace(self, records: Iterable[ShotRecord]) -> None:
+        """Make ``records`` the rows, then write the file."""
+        self.records = {r.file: r for r in records}
+        self.write()
+
+    def write(self) -> None:
+        """Write the file unless it holds these rows already, as this writer wrote them."""
+        data = _manifest_bytes(self.records.values())
+        if data == self._written:
+            return
+        atomic_write_bytes(self.path, data)
+        self._written = data
 
 
 def read_dataset_manifest(path: Path | str, *, missing_ok: bool = False) -> list[ShotRecord]:

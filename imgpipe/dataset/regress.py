@@ -141,9 +141,9 @@ def run_pipeline(fx: Fixtures, out_root: Path, *, workers: Optional[int] = None,
     ----------
     fx : from :func:`locate`.
     out_root : a folder for the copy and the outputs (``out_root/dataset/part_<N>/<run>/``).
-    workers : worker processes for :func:`imgpipe.dataset.process.process_run`.
+    workers : worker processes for :func:`imgpipe.dataset.batch.process_run`.
     report : also write the HTML run report next to the outputs.
-    progress : passed to :func:`~imgpipe.dataset.process.process_run`.
+    progress : passed to :func:`~imgpipe.dataset.batch.process_run`.
 
     Returns
     -------

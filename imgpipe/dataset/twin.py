@@ -39,7 +39,7 @@ from imgpipe.imageio import ImageError, read_image
 from imgpipe.workspace import Workspace
 
 __all__ = ["TRUE_ERROR_COLUMNS", "TwinRegion", "twin_region", "correct", "true_error_values", "TRUE_ERROR_STEP",
-           "part_surface", "fit_limits", "calibration_pose", "cell_camera_part"]
+           "part_surface", "fit_limits", "calibration_pose", "cell_camera_part", "workspace_cell"]
 
 TRUE_ERROR_COLUMNS = ("true_err_mean_px", "true_err_p95_px")
 #: The true error is evaluated at every TRUE_ERROR_STEP-th full-resolution pixel inside the mask.
@@ -69,6 +69,8 @@ class TwinRegion:
 
 
 _cache: dict[tuple, Optional[TwinRegion]] = {}
+#: calibration_pose's default cell: the one of the workspace, read there.
+_OWN = object()
 _meshes: dict[tuple, Any] = {}
 
 
@@ -120,47 +122,63 @@ def cell_camera_part(sim, cell: Cell, part: Part, tcp_pose) -> Optional[np.ndarr
         return None
 
 
-def calibration_pose(part: Part, region_id: int) -> Optional[tuple[np.ndarray, str]]:
-    """The calibration image's ``T_camera_part`` (4x4, mm: part frame -> OpenCV camera frame) and
-    the pose's source ("journal" | "taught", see :func:`imgpipe.capture.journal.calibration_shot_pose`),
-    from the robot's pose at the calibration shot and the workspace's cell.toml; None when either
-    is missing (no workspace around the part, no mount, no pose). Uses no truth."""
-    sim = _sim()
-    ws = Workspace.of_part_folder(part.calibration_dir)
-    if sim is None or ws is None or not ws.cell_toml.is_file():
+def workspace_cell(workspace: Optional[Workspace], part: Part) -> Optional[Cell]:
+    """The cell definition (cell.toml) of ``workspace``, else of the workspace around the part's
+    calibration folder; None when there is none or it does not load (the pose warp then has no mount)."""
+    ws = workspace or Workspace.of_part_folder(part.calibration_dir)
+    if ws is None or not ws.cell_toml.is_file():
         return None
     try:
-        cell = load_workspace_cell(ws)
+        return load_workspace_cell(ws)
     except ConfigError:
         return None
-    if cell.mount is None:
+
+
+def calibration_pose(part: Part, region_id: int, *, workspace: Optional[Workspace] = None, cell: Any = _OWN,
+                     calibration_sha256: Optional[str] = None) -> Optional[tuple[np.ndarray, str]]:
+    """The calibration image's ``T_camera_part`` (4x4, mm: part frame -> OpenCV camera frame) and
+    the pose's source ("journal" | "taught", see :func:`imgpipe.capture.journal.calibration_shot_pose`),
+    from the robot's pose at the calibration shot and the cell's mount; None when either is missing
+    (no workspace around the part, no mount, no pose). Uses no truth.
+
+    Resolved once per region in the parent (:class:`imgpipe.dataset.shot.ShotTasks`), which passes
+    what it has already: ``workspace`` (default: the one around the part's calibration folder),
+    ``cell`` (:func:`workspace_cell`; default: read here) and the calibration image's SHA-256
+    (default: hashed here).
+    """
+    sim = _sim()
+    ws = workspace or Workspace.of_part_folder(part.calibration_dir)
+    if sim is None or ws is None:
         return None
-    tcp, source = calibration_shot_pose(ws, part, region_id)
+    if cell is _OWN:
+        cell = workspace_cell(ws, part)
+    if cell is None or cell.mount is None:
+        return None
+    tcp, source = calibration_shot_pose(ws, part, region_id, sha256=calibration_sha256)
     if tcp is None:
         return None
     T = cell_camera_part(sim, cell, part, tcp)
     return None if T is None else (T, source)
 
 
-def twin_region(part: Part, region_id: int, context: Any) -> Optional[TwinRegion]:
+def twin_region(part: Part, region_id: int, context: Any, pose: Optional[tuple[np.ndarray, str]]) -> Optional[TwinRegion]:
     """The region's twin geometry (cached), or None when the part has no mesh, the calibration
-    image no pose (:func:`calibration_pose`), or the twin cannot run here. ``context``: the region's
-    :class:`imgpipe.dataset.process.RegionContext`."""
-    if part.mesh is None:
+    image no pose, or the twin cannot run here. ``context``: the region's
+    :class:`imgpipe.dataset.regions.RegionContext`; ``pose``: the calibration image's
+    ``(T_camera_part, source)`` as :func:`calibration_pose` resolved it in the parent."""
+    if part.mesh is None or pose is None:
         return None
     region = part.region(region_id)
     sim = _sim()
     if sim is None:
         return None
     tpath = sim.truth_path(region.calibration)
-    ws = Workspace.of_part_folder(part.calibration_dir)
-    cell_stamp = _stamp(ws.cell_toml) if ws is not None else None
-    key = (_stamp(region.calibration), _stamp(tpath), _stamp(part.mesh), cell_stamp, region.tcp_pose, part.pose,
-           region.mask, context.params)
+    key = (_stamp(region.calibration), _stamp(tpath), _stamp(part.mesh), np.asarray(pose[0], dtype=np.float64).tobytes(),
+           pose[1], region.mask, context.params)
     if key in _cache:
         return _cache[key]
     _cache.clear()  # one region's grids at a time per worker
-    _cache[key] = tw = _build(sim, part, region, tpath, context)
+    _cache[key] = tw = _build(sim, part, region, tpath, context, pose)
     return tw
 
 
@@ -176,11 +194,8 @@ def part_surface(sim, mesh_path: Path):
     return s
 
 
-def _build(sim, part: Part, region, tpath: Path, ctx) -> Optional[TwinRegion]:
-    pose = calibration_pose(part, region.id)
-    if pose is None:
-        return None
-    T, source = pose
+def _build(sim, part: Part, region, tpath: Path, ctx, pose: tuple[np.ndarray, str]) -> Optional[TwinRegion]:
+    T, source = np.asarray(pose[0], dtype=np.float64), pose[1]
     try:
         surf = part_surface(sim, part.mesh)
         mask_img = read_image(region.mask.path, allow_gray=True).image if region.mask.kind == "image" else None

@@ -1,7 +1,7 @@
 """The report's pictures of one shot: the input thumbnail with its registered mask outline, and the output thumbnail.
 
 Drawn by the worker that processed the shot, from the image it has already
-decoded (:func:`imgpipe.dataset.process.process_shot`), and written
+decoded (:func:`imgpipe.dataset.shot.process_shot`), and written
 atomically beside the outputs, so the report does not decode a shot again.
 The report falls back to decoding the shot where a thumbnail is missing (a
 run processed by an older version).
