@@ -31,7 +31,7 @@ from imgpipe.dataset.pool import close_pool, get_pool
 from imgpipe.dataset.records import ManifestWriter, ShotRecord, Status, read_dataset_manifest, record_order
 from imgpipe.dataset.regions import DEFAULT_CACHE_MAX_MB, PruneResult, feature_cache_dir, prune_feature_cache
 from imgpipe.dataset.report import write_report
-from imgpipe.dataset.shot import PostProcess, ShotTasks, submit_shot
+from imgpipe.dataset.shot import ShotTasks, submit_shot
 from imgpipe.imageio import sha256_file
 from imgpipe.workspace import (
     DATASET_MANIFEST_NAME,

@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from imgpipe.config import ConfigError, load_workspace_part
-from imgpipe.core import residual as rs
+from imgpipe.core import residual
 from imgpipe.core.output import render_output
 from imgpipe.dataset import twin
 from imgpipe.dataset.export import ExportResult, _clear_previous, _runs
@@ -68,7 +68,7 @@ def defect_mask(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: 
     w, h = truth["size"]
     r = int(reduction)
     size = (-(-w // r), -(-h // r))
-    K = rs.scaled_intrinsics(truth["K"], (size[0] / w, size[1] / h))
+    K = residual.scaled_intrinsics(truth["K"], (size[0] / w, size[1] / h))
     labels = sim.render_geometry(surface, K, truth["T_camera_part"], size, defects=defects).labels
     field = twin.correct(shot, r, H, tw)[0] if tw is not None else None
     kinds = {d.id: d.kind for d in defects}
@@ -80,7 +80,7 @@ def defect_mask(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: 
         if not m.any():
             continue
         out = (render_output(m, H, ctx.geometry, reduction=r) if field is None
-               else rs.render_output_residual(m, H, field, ctx.geometry, reduction=r)) >= 128
+               else residual.render_output_residual(m, H, field, ctx.geometry, reduction=r)) >= 128
         n = int(out.sum())
         if n:
             per_kind[kind] = n

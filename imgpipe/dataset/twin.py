@@ -32,8 +32,7 @@ import numpy as np
 
 from imgpipe.capture.journal import calibration_shot_pose
 from imgpipe.config import Cell, ConfigError, Limits, Part, load_workspace_cell
-from imgpipe.core import residual as rs
-from imgpipe.core import true_error as te
+from imgpipe.core import residual, true_error
 from imgpipe.core.masks import MaskError, rasterize
 from imgpipe.imageio import ImageError, read_image
 from imgpipe.workspace import Workspace
@@ -212,10 +211,10 @@ def _build(sim, part: Part, region, tpath: Path, ctx, pose: tuple[np.ndarray, st
     gh, gw = gimg.shape
     err_px, err_depth = np.zeros((0, 2)), np.zeros(0)
     try:
-        g = sim.render_geometry(surf, rs.scaled_intrinsics(K, gs), T, (gw, gh))
+        g = sim.render_geometry(surf, residual.scaled_intrinsics(K, gs), T, (gw, gh))
         if truth is not None:
-            (ew, eh), px = te.grid_points(ctx.size, TRUE_ERROR_STEP)
-            ge = sim.render_geometry(surf, te.grid_intrinsics(truth["K"], TRUE_ERROR_STEP), truth["T_camera_part"], (ew, eh))
+            (ew, eh), px = true_error.grid_points(ctx.size, TRUE_ERROR_STEP)
+            ge = sim.render_geometry(surf, true_error.grid_intrinsics(truth["K"], TRUE_ERROR_STEP), truth["T_camera_part"], (ew, eh))
             ix = px.astype(int)
             inside = ge.mask.ravel() & mask[ix[:, 1], ix[:, 0]]
             err_px, err_depth = px[inside], ge.depth.ravel()[inside].astype(np.float64)
@@ -239,16 +238,16 @@ def fit_limits(limits: Limits, tw: Optional[TwinRegion]) -> Limits:
 
 
 def correct(shot: np.ndarray, reduction: int, matrix: np.ndarray, tw: TwinRegion,
-            options: rs.ResidualOptions = rs.ResidualOptions()) -> tuple[Optional[rs.ResidualField], Optional[str]]:
+            options: residual.ResidualOptions = residual.ResidualOptions()) -> tuple[Optional[residual.ResidualField], Optional[str]]:
     """The pose warp's residual field for a shot decoded at ``1/reduction``, and the gates'
     reason to quarantine (None when it passes)."""
     s = 1.0 / reduction
-    field, _ = rs.residual_from_pose(shot, tw.grid_image, matrix, tw.grid_mask, tw.grid_points, tw.K, tw.T_calibration,
+    field, _ = residual.residual_from_pose(shot, tw.grid_image, matrix, tw.grid_mask, tw.grid_points, tw.K, tw.T_calibration,
                                      shot_scale=(s, s), calibration_scale=tw.grid_scale, options=options)
-    return field, rs.residual_problem(field, options)
+    return field, residual.residual_problem(field, options)
 
 
-def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[rs.ResidualField],
+def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[residual.ResidualField],
                       tw: Optional[TwinRegion]) -> dict[str, Optional[float]]:
     """``true_err_mean_px`` / ``true_err_p95_px`` (full-resolution px) of the warp used (``matrix`` and
     ``field``) against the shot's truth: fields of a ShotRecord; None when the shot has no truth (a real shot)."""
@@ -263,7 +262,7 @@ def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[rs.Re
     except ValueError:
         return empty
     f = None if field is None else field.at(tw.err_px)
-    e = te.true_error(matrix, tw.err_px, tw.err_depth, tw.err_K, tw.err_T, truth["K"], truth["T_camera_part"],
+    e = true_error.true_error(matrix, tw.err_px, tw.err_depth, tw.err_K, tw.err_T, truth["K"], truth["T_camera_part"],
                       residual_px=f)
     if e.n == 0:
         return empty
