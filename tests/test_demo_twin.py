@@ -149,6 +149,33 @@ def test_the_pose_warp_derives_the_calibration_pose_from_the_robot_and_the_mount
     assert twin.calibration_pose(p2, 1) is None
 
 
+def test_the_worker_gets_the_calibration_pose_in_its_task_and_climbs_to_nothing(demo_run, monkeypatch):
+    """The parent resolves each region's calibration pose once (cell.toml, the calibration run's journal)
+    and the ShotTask carries it: the worker's pose warp runs without a workspace, a cell or a journal."""
+    from imgpipe.dataset import regions, shot
+
+    ws, res = demo_run
+    part = load_workspace_part(ws, 1)
+    tasks = shot.ShotTasks(part, workspace=ws, cache_dir=None)
+    region = part.regions[0].id
+    task = tasks.task(res.capture.run_dir / f"region_{region:02d}.jpg", region, None)
+    T, source = twin.calibration_pose(part, region)
+    assert task.calibration_pose is not None and task.calibration_pose[1] == source == "journal"
+    np.testing.assert_array_equal(np.array(task.calibration_pose[0]), T)
+
+    def climbed(*a, **k):
+        raise AssertionError("the worker looked for the calibration pose itself")
+
+    monkeypatch.setattr(twin, "calibration_pose", climbed)
+    monkeypatch.setattr(twin, "calibration_shot_pose", climbed)
+    monkeypatch.setattr(twin, "load_workspace_cell", climbed)
+    monkeypatch.setattr(Workspace, "of_part_folder", climbed)
+    monkeypatch.setattr(regions, "_worker_regions", {})
+    monkeypatch.setattr(twin, "_cache", {})
+    record = shot.run_shot(task)
+    assert record.true_err_mean_px is not None, record.reason  # the twin ran, from the task's pose
+
+
 def test_a_mesh_part_without_the_twin_extras_is_announced_not_silent(monkeypatch):
     monkeypatch.setattr(twin, "_warned", set())
     monkeypatch.delattr(imgpipe, "sim")

@@ -217,6 +217,7 @@ def test_the_worker_gets_values_and_runs_a_step_after_the_output(ws, monkeypatch
     tasks = shot.ShotTasks(part, workspace=ws, cache_dir=ws.feature_cache, after=_mark_scored)
     task = tasks.task(_fixture_run(ws) / "region_01.jpg", 1, out_dir / "region_01.png")
     assert task.params == regions.region_params(part, 1) and task.calibration_pose is None  # no mesh: no pose
+    assert task == tasks.task(_fixture_run(ws) / "region_01.jpg", 1, out_dir / "region_01.png") and hash(task)  # a value
 
     def climbed(*a, **k):
         raise AssertionError("the worker climbed to the workspace, the cell or the calibration image's hash")

@@ -38,12 +38,16 @@ from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_ima
 from imgpipe.workspace import Workspace
 
 __all__ = ["ShotTask", "ShotTasks", "run_shot", "submit_shot", "prepare_regions", "process_shot", "register_pair",
-           "PostProcess"]
+           "PostProcess", "CalibrationPose"]
 
 #: A step after a shot's output is written (e.g. scoring it for defects): called in the worker as
 #: ``after(task, record)`` for each record with an output (ok or flagged), it returns the record to
 #: keep. It travels with the task, so it must pickle by reference (a module-level function).
 PostProcess = Callable[["ShotTask", ShotRecord], ShotRecord]
+
+#: A calibration image's camera pose as a task carries it: ``T_camera_part`` (4x4 nested tuples, mm:
+#: part frame -> OpenCV camera frame) and where the robot's pose came from ("journal" | "taught").
+CalibrationPose = tuple[tuple[tuple[float, ...], ...], str]
 
 _UNRESOLVED = object()
 
@@ -70,10 +74,10 @@ class ShotTask:
     #: The region's fingerprint (:func:`~imgpipe.dataset.regions.region_params`), hashed once in the
     #: parent; None: the worker hashes the calibration image and the mask itself.
     params: Optional[str] = None
-    #: The calibration image's ``T_camera_part`` (4x4, mm: part frame -> OpenCV camera frame) and its
-    #: source ("journal" | "taught"), from :func:`imgpipe.dataset.twin.calibration_pose` in the parent;
-    #: None: the homography only (no mesh, no mount, no pose).
-    calibration_pose: Optional[tuple[np.ndarray, str]] = None
+    #: The calibration image's pose (:data:`CalibrationPose`), from
+    #: :func:`imgpipe.dataset.twin.calibration_pose` in the parent; None: the homography only (no mesh,
+    #: no mount, no pose).
+    calibration_pose: Optional[CalibrationPose] = None
     #: Quarantine shots that QA flags instead of flagging them.
     strict: bool = False
     #: Also write the report's thumbnails of the shot beside ``out_path``.
@@ -122,8 +126,9 @@ class ShotTasks:
 
     Each region's fingerprint (its calibration image and mask hashed) and,
     for a part with a mesh, its calibration pose (cell.toml and the
-    calibration runs' journals) are resolved here once per region, so that
-    workers get them as values.
+    calibration runs' journals) are resolved here once per region, the pose
+    only for a region that has a shot to process, so that workers get them
+    as values.
     """
 
     def __init__(self, part: Part, *, workspace: Optional[Workspace], cache_dir: Optional[Path], strict: bool = False,
@@ -134,41 +139,39 @@ class ShotTasks:
         self.strict = strict
         self.thumbs = thumbs
         self.after = after
-        self._regions: dict[int, tuple[Optional[str], Optional[tuple[np.ndarray, str]]]] = {}
+        self._hashes: dict[int, Optional[tuple[str, str]]] = {}
+        self._poses: dict[int, Optional[CalibrationPose]] = {}
         self._cell: Any = _UNRESOLVED
 
     def params(self, region_id: int) -> Optional[str]:
         """The region's fingerprint (:func:`~imgpipe.dataset.regions.region_params`), None when it is not ready."""
-        return self._region(region_id)[0]
+        hashes = self._region_hashes(region_id)
+        return None if hashes is None else region_fingerprint(self.part, region_id, *hashes)
 
     def task(self, shot: Path, region_id: int, out_path: Optional[Path], *, prefetch: Optional[int] = None) -> ShotTask:
         """The task of one shot of region ``region_id``; ``prefetch``: a region to prepare after it."""
-        params, pose = self._region(region_id)
-        ahead = () if prefetch is None else ((prefetch, self._region(prefetch)[0]),)
+        ahead = () if prefetch is None else ((prefetch, self.params(prefetch)),)
         return ShotTask(shot=Path(shot), part=self.part, region=region_id, out_path=out_path, cache_dir=self.cache_dir,
-                        params=params, calibration_pose=pose, strict=self.strict, thumbs=self.thumbs, prefetch=ahead,
-                        after=self.after)
+                        params=self.params(region_id), calibration_pose=self._pose(region_id), strict=self.strict,
+                        thumbs=self.thumbs, prefetch=ahead, after=self.after)
 
-    def _region(self, region_id: int) -> tuple[Optional[str], Optional[tuple[np.ndarray, str]]]:
-        got = self._regions.get(region_id)
-        if got is None:
-            got = self._regions[region_id] = self._resolve(region_id)
-        return got
+    def _region_hashes(self, region_id: int) -> Optional[tuple[str, str]]:
+        if region_id not in self._hashes:
+            known = any(r.id == region_id for r in self.part.regions)  # else the worker quarantines the shot, saying why
+            self._hashes[region_id] = region_hashes(self.part, region_id) if known else None
+        return self._hashes[region_id]
 
-    def _resolve(self, region_id: int) -> tuple[Optional[str], Optional[tuple[np.ndarray, str]]]:
-        if not any(r.id == region_id for r in self.part.regions):
-            return None, None  # the worker quarantines the shot and says why
-        hashes = region_hashes(self.part, region_id)
-        if hashes is None:
-            return None, None
-        params = region_fingerprint(self.part, region_id, *hashes)
+    def _pose(self, region_id: int) -> Optional[CalibrationPose]:
         if self.part.mesh is None:  # a part without a mesh must not import the twin
-            return params, None
-        if self._cell is _UNRESOLVED:
-            self._cell = twin.workspace_cell(self.workspace, self.part)
-        pose = twin.calibration_pose(self.part, region_id, workspace=self.workspace, cell=self._cell,
-                                     calibration_sha256=hashes[0])
-        return params, pose
+            return None
+        if region_id not in self._poses:
+            hashes = self._region_hashes(region_id)
+            if self._cell is _UNRESOLVED:
+                self._cell = twin.workspace_cell(self.workspace, self.part)
+            got = None if hashes is None else twin.calibration_pose(
+                self.part, region_id, workspace=self.workspace, cell=self._cell, calibration_sha256=hashes[0])
+            self._poses[region_id] = None if got is None else (tuple(tuple(float(v) for v in row) for row in got[0]), got[1])
+        return self._poses[region_id]
 
 
 def process_shot(
@@ -181,7 +184,7 @@ def process_shot(
     strict: bool = False,
     context: Optional[RegionContext] = None,
     thumbs: bool = False,
-    calibration_pose: Optional[tuple[np.ndarray, str]] = None,
+    calibration_pose: Optional[CalibrationPose] = None,
 ) -> ShotRecord:
     """Register, mask, crop and resize one shot; write its output PNG.
 
@@ -195,8 +198,9 @@ def process_shot(
     thumbs : also write the report's thumbnails of this shot beside ``out_path``
         (:mod:`imgpipe.dataset.report.thumbs`), from the image decoded here.
     calibration_pose : for a part with a mesh, the calibration image's
-        ``(T_camera_part, source)`` (:func:`imgpipe.dataset.twin.calibration_pose`):
-        the pose warp; None: the homography only.
+        ``(T_camera_part, source)`` (:data:`CalibrationPose`, or the 4x4 array
+        :func:`imgpipe.dataset.twin.calibration_pose` gives): the pose warp;
+        None: the homography only.
 
     Returns
     -------

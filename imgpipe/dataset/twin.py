@@ -160,11 +160,12 @@ def calibration_pose(part: Part, region_id: int, *, workspace: Optional[Workspac
     return None if T is None else (T, source)
 
 
-def twin_region(part: Part, region_id: int, context: Any, pose: Optional[tuple[np.ndarray, str]]) -> Optional[TwinRegion]:
+def twin_region(part: Part, region_id: int, context: Any, pose: Optional[tuple[Any, str]]) -> Optional[TwinRegion]:
     """The region's twin geometry (cached), or None when the part has no mesh, the calibration
     image no pose, or the twin cannot run here. ``context``: the region's
     :class:`imgpipe.dataset.regions.RegionContext`; ``pose``: the calibration image's
-    ``(T_camera_part, source)`` as :func:`calibration_pose` resolved it in the parent."""
+    ``(T_camera_part, source)`` as :func:`calibration_pose` resolved it in the parent (the 4x4 as an
+    array or nested tuples, mm)."""
     if part.mesh is None or pose is None:
         return None
     region = part.region(region_id)
@@ -193,7 +194,7 @@ def part_surface(sim, mesh_path: Path):
     return s
 
 
-def _build(sim, part: Part, region, tpath: Path, ctx, pose: tuple[np.ndarray, str]) -> Optional[TwinRegion]:
+def _build(sim, part: Part, region, tpath: Path, ctx, pose: tuple[Any, str]) -> Optional[TwinRegion]:
     T, source = np.asarray(pose[0], dtype=np.float64), pose[1]
     try:
         surf = part_surface(sim, part.mesh)
