@@ -24,7 +24,7 @@ from imgpipe.capture.events import Verdict
 from imgpipe.capture.shots import ShotService
 from imgpipe.cli import app
 from imgpipe.config import load_workspace_cell, load_workspace_part
-from imgpipe.dataset import batch, cluster, live, regions, shot, twin
+from imgpipe.dataset import batch, cluster, live, records, regions, shot, twin
 from imgpipe.dataset.process import process_run, process_runs
 from imgpipe.dataset.records import ManifestWriter, ShotRecord, Status, read_dataset_manifest
 from imgpipe.robot.sim import SimRobot
@@ -80,15 +80,27 @@ class ManifestAtVerdicts:
             self.seen.append((ev.file, [r.file for r in read_dataset_manifest(self.path, missing_ok=True)]))
 
 
-def test_the_live_manifest_gains_a_row_with_each_result(sim_cell):
+def test_the_live_manifest_gains_a_row_with_each_result(sim_cell, monkeypatch):
     ws = sim_cell
-    watch = ManifestAtVerdicts(ws.dataset_dir(1, "rows") / "manifest.csv")
+    path = ws.dataset_dir(1, "rows") / "manifest.csv"
+    writes: list[int] = []
+    write = records.atomic_write_bytes
+
+    def counted(p, data, **kw):
+        if Path(p) == path:
+            writes.append(data.count(b"\n") - 1)  # rows
+        return write(p, data, **kw)
+
+    monkeypatch.setattr(records, "atomic_write_bytes", counted)
+    watch = ManifestAtVerdicts(path)
     res, processing = _capture(ws, "rows", watch)
     assert res.ok, res
     # each verdict finds its own row already written, beside those before it: one row per result, not all at the end
     assert [len(rows) for _, rows in watch.seen] == [1, 2, 3]
     assert all(file in rows for file, rows in watch.seen)
     assert processing.processed is not None and processing.processed.reused == 3
+    # one write per result, and none after the last: completing the dataset changed no row
+    assert writes == [1, 2, 3]
     assert [r.file for r in read_dataset_manifest(ws.dataset_dir(1, "rows"))] == [f for f, _ in watch.seen]
 
 

@@ -228,14 +228,30 @@ def region_hashes(part: Part, region_id: int) -> Optional[tuple[str, str]]:
     if region_not_ready(part, region_id):
         return None
     try:
-        cal_sha = sha256_file(region.calibration)
+        cal_sha = _file_sha256(region.calibration)
         if region.mask.kind == "image":
-            mask_sha = sha256_file(region.mask.path)
+            mask_sha = _file_sha256(region.mask.path)
         else:
             mask_sha = hashlib.sha256(repr(jsonable(region.mask)).encode()).hexdigest()
     except OSError:
         return None
     return cal_sha, mask_sha
+
+
+_hashes: dict[tuple, str] = {}
+
+
+def _file_sha256(path: Path) -> str:
+    # Live processing and the batch that completes its run ask in the same process: hash each file once
+    # while it is unchanged (the same stamp as the in-memory region cache).
+    st = os.stat(path)
+    key = (str(path), st.st_ino, st.st_mtime_ns, st.st_size)
+    sha = _hashes.get(key)
+    if sha is None:
+        if len(_hashes) > 4096:
+            _hashes.clear()
+        sha = _hashes[key] = sha256_file(path)
+    return sha
 
 
 def region_fingerprint(part: Part, region_id: int, calibration_sha256: str, mask_sha256: str) -> str:
