@@ -32,14 +32,13 @@ import numpy as np
 
 from imgpipe.capture.journal import calibration_shot_pose
 from imgpipe.config import Cell, ConfigError, Limits, Part, load_workspace_cell
-from imgpipe.core import residual as rs
-from imgpipe.core import true_error as te
+from imgpipe.core import residual, true_error
 from imgpipe.core.masks import MaskError, rasterize
 from imgpipe.imageio import ImageError, read_image
 from imgpipe.workspace import Workspace
 
 __all__ = ["TRUE_ERROR_COLUMNS", "TwinRegion", "twin_region", "correct", "true_error_values", "TRUE_ERROR_STEP",
-           "part_surface", "fit_limits", "calibration_pose", "cell_camera_part"]
+           "part_surface", "fit_limits", "calibration_pose", "cell_camera_part", "workspace_cell"]
 
 TRUE_ERROR_COLUMNS = ("true_err_mean_px", "true_err_p95_px")
 #: The true error is evaluated at every TRUE_ERROR_STEP-th full-resolution pixel inside the mask.
@@ -69,6 +68,8 @@ class TwinRegion:
 
 
 _cache: dict[tuple, Optional[TwinRegion]] = {}
+#: calibration_pose's default cell: the one of the workspace, read there.
+_OWN = object()
 _meshes: dict[tuple, Any] = {}
 
 
@@ -120,47 +121,64 @@ def cell_camera_part(sim, cell: Cell, part: Part, tcp_pose) -> Optional[np.ndarr
         return None
 
 
-def calibration_pose(part: Part, region_id: int) -> Optional[tuple[np.ndarray, str]]:
-    """The calibration image's ``T_camera_part`` (4x4, mm: part frame -> OpenCV camera frame) and
-    the pose's source ("journal" | "taught", see :func:`imgpipe.capture.journal.calibration_shot_pose`),
-    from the robot's pose at the calibration shot and the workspace's cell.toml; None when either
-    is missing (no workspace around the part, no mount, no pose). Uses no truth."""
-    sim = _sim()
-    ws = Workspace.of_part_folder(part.calibration_dir)
-    if sim is None or ws is None or not ws.cell_toml.is_file():
+def workspace_cell(workspace: Optional[Workspace], part: Part) -> Optional[Cell]:
+    """The cell definition (cell.toml) of ``workspace``, else of the workspace around the part's
+    calibration folder; None when there is none or it does not load (the pose warp then has no mount)."""
+    ws = workspace or Workspace.of_part_folder(part.calibration_dir)
+    if ws is None or not ws.cell_toml.is_file():
         return None
     try:
-        cell = load_workspace_cell(ws)
+        return load_workspace_cell(ws)
     except ConfigError:
         return None
-    if cell.mount is None:
+
+
+def calibration_pose(part: Part, region_id: int, *, workspace: Optional[Workspace] = None, cell: Any = _OWN,
+                     calibration_sha256: Optional[str] = None) -> Optional[tuple[np.ndarray, str]]:
+    """The calibration image's ``T_camera_part`` (4x4, mm: part frame -> OpenCV camera frame) and
+    the pose's source ("journal" | "taught", see :func:`imgpipe.capture.journal.calibration_shot_pose`),
+    from the robot's pose at the calibration shot and the cell's mount; None when either is missing
+    (no workspace around the part, no mount, no pose). Uses no truth.
+
+    Resolved once per region in the parent (:class:`imgpipe.dataset.shot.ShotTasks`), which passes
+    what it has already: ``workspace`` (default: the one around the part's calibration folder),
+    ``cell`` (:func:`workspace_cell`; default: read here) and the calibration image's SHA-256
+    (default: hashed here).
+    """
+    sim = _sim()
+    ws = workspace or Workspace.of_part_folder(part.calibration_dir)
+    if sim is None or ws is None:
         return None
-    tcp, source = calibration_shot_pose(ws, part, region_id)
+    if cell is _OWN:
+        cell = workspace_cell(ws, part)
+    if cell is None or cell.mount is None:
+        return None
+    tcp, source = calibration_shot_pose(ws, part, region_id, sha256=calibration_sha256)
     if tcp is None:
         return None
     T = cell_camera_part(sim, cell, part, tcp)
     return None if T is None else (T, source)
 
 
-def twin_region(part: Part, region_id: int, context: Any) -> Optional[TwinRegion]:
+def twin_region(part: Part, region_id: int, context: Any, pose: Optional[tuple[Any, str]]) -> Optional[TwinRegion]:
     """The region's twin geometry (cached), or None when the part has no mesh, the calibration
-    image no pose (:func:`calibration_pose`), or the twin cannot run here. ``context``: the region's
-    :class:`imgpipe.dataset.process.RegionContext`."""
-    if part.mesh is None:
+    image no pose, or the twin cannot run here. ``context``: the region's
+    :class:`imgpipe.dataset.regions.RegionContext`; ``pose``: the calibration image's
+    ``(T_camera_part, source)`` as :func:`calibration_pose` resolved it in the parent (the 4x4 as an
+    array or nested tuples, mm)."""
+    if part.mesh is None or pose is None:
         return None
     region = part.region(region_id)
     sim = _sim()
     if sim is None:
         return None
     tpath = sim.truth_path(region.calibration)
-    ws = Workspace.of_part_folder(part.calibration_dir)
-    cell_stamp = _stamp(ws.cell_toml) if ws is not None else None
-    key = (_stamp(region.calibration), _stamp(tpath), _stamp(part.mesh), cell_stamp, region.tcp_pose, part.pose,
-           region.mask, context.params)
+    key = (_stamp(region.calibration), _stamp(tpath), _stamp(part.mesh), np.asarray(pose[0], dtype=np.float64).tobytes(),
+           pose[1], region.mask, context.params)
     if key in _cache:
         return _cache[key]
     _cache.clear()  # one region's grids at a time per worker
-    _cache[key] = tw = _build(sim, part, region, tpath, context)
+    _cache[key] = tw = _build(sim, part, region, tpath, context, pose)
     return tw
 
 
@@ -176,11 +194,8 @@ def part_surface(sim, mesh_path: Path):
     return s
 
 
-def _build(sim, part: Part, region, tpath: Path, ctx) -> Optional[TwinRegion]:
-    pose = calibration_pose(part, region.id)
-    if pose is None:
-        return None
-    T, source = pose
+def _build(sim, part: Part, region, tpath: Path, ctx, pose: tuple[Any, str]) -> Optional[TwinRegion]:
+    T, source = np.asarray(pose[0], dtype=np.float64), pose[1]
     try:
         surf = part_surface(sim, part.mesh)
         mask_img = read_image(region.mask.path, allow_gray=True).image if region.mask.kind == "image" else None
@@ -197,10 +212,10 @@ def _build(sim, part: Part, region, tpath: Path, ctx) -> Optional[TwinRegion]:
     gh, gw = gimg.shape
     err_px, err_depth = np.zeros((0, 2)), np.zeros(0)
     try:
-        g = sim.render_geometry(surf, rs.scaled_intrinsics(K, gs), T, (gw, gh))
+        g = sim.render_geometry(surf, residual.scaled_intrinsics(K, gs), T, (gw, gh))
         if truth is not None:
-            (ew, eh), px = te.grid_points(ctx.size, TRUE_ERROR_STEP)
-            ge = sim.render_geometry(surf, te.grid_intrinsics(truth["K"], TRUE_ERROR_STEP), truth["T_camera_part"], (ew, eh))
+            (ew, eh), px = true_error.grid_points(ctx.size, TRUE_ERROR_STEP)
+            ge = sim.render_geometry(surf, true_error.grid_intrinsics(truth["K"], TRUE_ERROR_STEP), truth["T_camera_part"], (ew, eh))
             ix = px.astype(int)
             inside = ge.mask.ravel() & mask[ix[:, 1], ix[:, 0]]
             err_px, err_depth = px[inside], ge.depth.ravel()[inside].astype(np.float64)
@@ -224,16 +239,16 @@ def fit_limits(limits: Limits, tw: Optional[TwinRegion]) -> Limits:
 
 
 def correct(shot: np.ndarray, reduction: int, matrix: np.ndarray, tw: TwinRegion,
-            options: rs.ResidualOptions = rs.ResidualOptions()) -> tuple[Optional[rs.ResidualField], Optional[str]]:
+            options: residual.ResidualOptions = residual.ResidualOptions()) -> tuple[Optional[residual.ResidualField], Optional[str]]:
     """The pose warp's residual field for a shot decoded at ``1/reduction``, and the gates'
     reason to quarantine (None when it passes)."""
     s = 1.0 / reduction
-    field, _ = rs.residual_from_pose(shot, tw.grid_image, matrix, tw.grid_mask, tw.grid_points, tw.K, tw.T_calibration,
+    field, _ = residual.residual_from_pose(shot, tw.grid_image, matrix, tw.grid_mask, tw.grid_points, tw.K, tw.T_calibration,
                                      shot_scale=(s, s), calibration_scale=tw.grid_scale, options=options)
-    return field, rs.residual_problem(field, options)
+    return field, residual.residual_problem(field, options)
 
 
-def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[rs.ResidualField],
+def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[residual.ResidualField],
                       tw: Optional[TwinRegion]) -> dict[str, Optional[float]]:
     """``true_err_mean_px`` / ``true_err_p95_px`` (full-resolution px) of the warp used (``matrix`` and
     ``field``) against the shot's truth: fields of a ShotRecord; None when the shot has no truth (a real shot)."""
@@ -248,7 +263,7 @@ def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[rs.Re
     except ValueError:
         return empty
     f = None if field is None else field.at(tw.err_px)
-    e = te.true_error(matrix, tw.err_px, tw.err_depth, tw.err_K, tw.err_T, truth["K"], truth["T_camera_part"],
+    e = true_error.true_error(matrix, tw.err_px, tw.err_depth, tw.err_K, tw.err_T, truth["K"], truth["T_camera_part"],
                       residual_px=f)
     if e.n == 0:
         return empty
