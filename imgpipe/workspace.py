@@ -12,6 +12,7 @@ A workspace is a folder holding::
     capture/part_<N>/latest                    points at the newest run
     dataset/part_<N>/<run>/region_<kk>.png     500x500 outputs, manifest.csv, report.html
     .imgpipe-cache/                            feature cache, daemon state
+    .imgpipe-cache/rehearsal/part_<N>/         the twin's rehearsal of a part's capture (a workspace)
 
 It is chosen by ``--workspace``, else the ``IMGPIPE_WORKSPACE`` variable, else
 the current directory. Every other module asks this one for a name or a path,
@@ -271,6 +272,10 @@ class Workspace:
     def feature_cache(self) -> Path:
         """``.imgpipe-cache/features/``: each region's calibration features and output geometry."""
         return self.cache / "features"
+
+    def rehearsal_dir(self, part: int) -> Path:
+        """``.imgpipe-cache/rehearsal/part_<N>/``: a scratch workspace where the twin rehearses the part's capture."""
+        return self.cache / "rehearsal" / part_folder(part)
 
     @property
     def cell_toml(self) -> Path:
