@@ -90,6 +90,7 @@ class FakeController:
         self.robot_mode = 7
         self.program_running = False  # ur_rtde's control script
         self.user_program = False  # a PolyScope program (the control interface's constructor stops it)
+        self.loaded_program = "<unnamed>"  # what the dashboard's programState names
         self.teach = False
         self.moves = 0
         self.uploads = 0
@@ -375,7 +376,8 @@ class RTDEReceiveInterface:
         return self._ctl.robot_mode
 
     def getRuntimeState(self) -> int:  # noqa: N802
-        return 2 if self._ctl.program_running else 1
+        # RTDE runtime_state: 1 stopped, 2 playing (ur_rtde's script or a PolyScope program).
+        return 2 if self._ctl.program_running or self._ctl.user_program else 1
 
     def isConnected(self) -> bool:  # noqa: N802
         return self._ctl.recv_link
@@ -429,6 +431,13 @@ class DashboardClient:
                   "versions less than 5.6.0", file=sys.stderr)
             return False
         return self._ctl.remote
+
+    def programState(self) -> str:  # noqa: N802
+        # dashboard_client.cpp programState: the server's reply as it came, "<STATE> <loaded program>".
+        c = self._ctl
+        c._log("dashboard", "programState")
+        self._require()
+        return f"{'PLAYING' if c.user_program or c.program_running else 'STOPPED'} {c.loaded_program}"
 
     def disconnect(self) -> None:
         self._connected = False

@@ -65,7 +65,7 @@ from imgpipe.camera.transfer import save_file
 from imgpipe.config import CameraSettings, Gphoto2Options
 from imgpipe.extras import missing_extra
 
-__all__ = ["Gphoto2Camera", "WIDGETS", "MODE_WIDGET", "CLAIM_HELP", "UDEV_HELP", "list_cameras", "load_gphoto2"]
+__all__ = ["Gphoto2Camera", "WIDGETS", "MODE_WIDGET", "FOCUS_WIDGET", "MANUAL_FOCUS", "CLAIM_HELP", "UDEV_HELP", "list_cameras", "load_gphoto2"]
 
 #: setting -> Canon EOS widget (single-config name; its full path in the comment).
 WIDGETS = {
@@ -87,6 +87,9 @@ PATHS = {
 }
 #: Newer libgphoto2 reports the physical dial here when autoexposuremode is absent.
 MODE_WIDGET_DIAL = "autoexposuremodedial"
+FOCUS_WIDGET = "focusmode"  # /main/capturesettings/focusmode
+#: What the focus mode reads with the lens's switch on MF (config.c eos_focusmodes; older tables lack 0x0003).
+MANUAL_FOCUS = ("Manual", "Unknown value 0003")
 MANUAL = "Manual"
 RAM_TARGET = "Internal RAM"
 #: Busy answers to a trigger after a fault before the session is renewed (a reconnect): a RAM download that
@@ -349,6 +352,32 @@ class Gphoto2Camera:
             out[key] = {"path": PATHS[key], "label": w.get_label(), "type": types.get(t, str(t)),
                         "value": w.get_value(), "choices": choices}
         return out
+
+    def focus_mode(self) -> Optional[str]:
+        """The body's focus mode (/main/capturesettings/focusmode), e.g. "One Shot"; None without the widget.
+
+        A Canon EOS reports the lens's AF/MF switch here: MF reads "Manual" (config.c eos_focusmodes,
+        0x0003), or "Unknown value 0003" from a libgphoto2 whose table lacks it.
+        """
+        gp = self.gp
+        try:
+            return str(self._get(FOCUS_WIDGET).get_value())
+        except gp.GPhoto2Error as e:
+            if e.code in (gp.GP_ERROR_BAD_PARAMETERS, gp.GP_ERROR_NOT_SUPPORTED):
+                return None
+            raise self._error(e, f"reading {FOCUS_WIDGET}") from None
+
+    def available_shots(self) -> Optional[int]:
+        """Shots the memory card still holds at the current image format (/main/status/availableshots); None unknown."""
+        gp = self.gp
+        try:
+            return int(str(self._get("availableshots").get_value()).strip())
+        except ValueError:
+            return None
+        except gp.GPhoto2Error as e:
+            if e.code in (gp.GP_ERROR_BAD_PARAMETERS, gp.GP_ERROR_NOT_SUPPORTED):
+                return None
+            raise self._error(e, "reading availableshots") from None
 
     def read_settings(self) -> dict[str, str]:
         gp = self.gp

@@ -257,6 +257,67 @@ class URRobot:
             self._tcp_expected = np.asarray(self._tool_pose, dtype=float)
         self._apply_tcp("connect")
 
+    def connect_readonly(self) -> None:
+        """Open the RTDE receive interface and the dashboard only, never the control interface.
+
+        For checks that must leave the robot as it is (``imgpipe doctor``): the control
+        interface's constructor stops any running program and uploads ur_rtde's script.
+        Without it every motion verb, :meth:`arm`, :meth:`check` and :meth:`status` refuse
+        ("not connected"); read with :meth:`inspect`. ``close()`` ends it.
+        """
+        if self._r is not None:
+            return
+        try:
+            self._r = self._rtde.RTDEReceiveInterface(self.host, self.options.frequency_hz)
+        except RuntimeError as e:
+            raise RobotFault("connection_lost", _unreachable(self.host, e)) from None
+        if self.options.dashboard:
+            self._d = self._open_dashboard()
+
+    def inspect(self) -> dict[str, Any]:
+        """What the receive interface and the dashboard report, without the control interface (reads only).
+
+        Keys: ``safety_mode``, ``robot_mode`` (names, see :data:`SAFETY_MODES`, :data:`ROBOT_MODES`),
+        ``protective_stop``, ``emergency_stop`` (bool), ``runtime_state`` (RTDE: 1 stopped, 2 playing,
+        4 paused, ...), ``q`` (actual joints, rad), ``tcp_pose`` (actual TCP [x, y, z, rx, ry, rz], m and
+        rad, in the controller's active TCP), ``dashboard`` (bool: port 29999 answered), ``polyscope``
+        (e.g. "5.11.1.108318", None unknown), ``remote_control`` (True/False; None when the dashboard
+        cannot tell: below PolyScope 5.6 or no dashboard), ``program_state`` (the dashboard's reply, e.g.
+        "STOPPED <unnamed>", None unknown), ``fault`` ((kind, message) of the first safety or robot-mode
+        problem a move would stop on, else None).
+
+        Raises RobotFault("connection_lost") when the receive link is down.
+        """
+        r = self._r
+        if r is None:
+            raise RobotFault("connection_lost", f"ur_rtde: not connected to {self.host}; call connect_readonly() first")
+        try:
+            if not r.isConnected():
+                raise RuntimeError("RTDE receive link down")
+            out: dict[str, Any] = {
+                "safety_mode": SAFETY_MODES.get(int(r.getSafetyMode()), "UNKNOWN"),
+                "robot_mode": ROBOT_MODES.get(int(r.getRobotMode()), "UNKNOWN"),
+                "protective_stop": bool(r.isProtectiveStopped()),
+                "emergency_stop": bool(r.isEmergencyStopped()),
+                "runtime_state": int(r.getRuntimeState()),
+                "q": [float(v) for v in r.getActualQ()],
+                "tcp_pose": [float(v) for v in r.getActualTCPPose()],
+                # Without the control interface _diagnose skips the script check: only safety and robot mode.
+                "fault": self._diagnose(dashboard=False),
+            }
+        except RuntimeError as e:
+            raise RobotFault("connection_lost", _unreachable(self.host, e)) from None
+        out.update(dashboard=self._d is not None, remote_control=None, program_state=None,
+                   polyscope=".".join(map(str, self.polyscope)) if self.polyscope else None)
+        if self._d is not None:
+            try:
+                if self._remote_known():
+                    out["remote_control"] = bool(self._dash("is in remote control", "isInRemoteControl"))
+                out["program_state"] = str(self._dash("program state", "programState"))
+            except RobotFault:
+                out["dashboard"] = False
+        return out
+
     def _open_dashboard(self) -> Any:
         """A connected DashboardClient, or None (port 29999 blocked); reads the PolyScope version."""
         try:
