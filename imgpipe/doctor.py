@@ -467,10 +467,12 @@ def pose_distance(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]
     """(translation m, rotation rad) between two UR poses."""
     from imgpipe.robot import kinematics as K
 
+    from scipy.spatial.transform import Rotation
+
     Ta, Tb = K.pose_to_matrix(a), K.pose_to_matrix(b)
     d = float(np.linalg.norm(Ta[:3, 3] - Tb[:3, 3]))
-    cos = (np.trace(Ta[:3, :3].T @ Tb[:3, :3]) - 1.0) / 2.0
-    return d, float(np.arccos(np.clip(cos, -1.0, 1.0)))
+    # the relative rotation's angle from its rotation vector: arccos of the trace loses precision near 0
+    return d, float(Rotation.from_matrix(Ta[:3, :3].T @ Tb[:3, :3]).magnitude())
 
 
 def _tcp_item(cell: Cell, st: dict[str, Any]) -> Item:
