@@ -171,7 +171,7 @@ def _part_items(ws: Workspace, n: int) -> list[Item]:
     out = []
     if no_mask:
         out.append(Item(check, FAIL, f"mask images missing for region{_ids(no_mask)} (masks/part_{n}/)",
-                        f"draw them in 'imgpipe ui' or make them with 'imgpipe masks' for part {n}"))
+                        "draw them in the workbench ('imgpipe ui'), or give the region a rect, circle or polygon mask in part.toml"))
     if no_cal:
         out.append(Item(check, WARN, f"calibration images missing for region{_ids(no_cal)} "
                                      f"(calibration/part_{n}/); processing needs them",

@@ -65,7 +65,8 @@ from imgpipe.camera.transfer import save_file
 from imgpipe.config import CameraSettings, Gphoto2Options
 from imgpipe.extras import missing_extra
 
-__all__ = ["Gphoto2Camera", "WIDGETS", "MODE_WIDGET", "FOCUS_WIDGET", "MANUAL_FOCUS", "CLAIM_HELP", "UDEV_HELP", "list_cameras", "load_gphoto2"]
+__all__ = ["Gphoto2Camera", "WIDGETS", "MODE_WIDGET", "FOCUS_WIDGET", "MANUAL_FOCUS", "CLAIM_HELP", "UDEV_HELP",
+           "list_cameras", "load_gphoto2"]
 
 #: setting -> Canon EOS widget (single-config name; its full path in the comment).
 WIDGETS = {
