@@ -111,8 +111,11 @@ def run(
 
     Raises
     ------
-    ConfigError : ``part`` is not a part of the workspace or does not load (bad input, exit 2).
+    ConfigError : the workspace folder does not exist, or ``part`` is not one of its parts or does not load
+        (bad input, exit 2).
     """
+    if not ws.root.is_dir():
+        raise ConfigError(f"{ws.root}: no such folder; pass the workspace with --workspace")
     if part is not None:
         if part not in ws.parts():
             raise ConfigError(f"{ws.part_toml(part)}: no such part; the workspace has parts "

@@ -259,6 +259,26 @@ def test_an_exposure_the_lens_does_not_offer_fails_with_the_choices(cell):
     assert "imgpipe camera config" in got["camera exposure"].fix
 
 
+def _drop_widget(body: standin.Body, name: str) -> None:
+    parent = body.widget(name).get_parent()
+    parent._children = [c for c in parent._children if c.get_name() != name]
+
+
+def test_what_the_body_does_not_report_is_a_warning_not_a_pass(cell):
+    _drop_widget(cell.body, "focusmode")
+    got = by_check(cell.run())
+    assert got["camera lens"].status == "warn" and "no focus mode" in got["camera lens"].message
+    cell.ws.part_toml(1).write_text(PART.format(aperture="22").replace('iso = "5000"', 'iso = "5000"\n'
+                                                                       'capturetarget = "Memory card"'))
+    cell.body.widget("availableshots")._value = "n/a"
+    got = by_check(cell.run(part=1))
+    assert got["camera space"].status == "warn" and "does not report available shots" in got["camera space"].message
+    cell.body.widget("availableshots")._value = "12"
+    got = by_check(cell.run(part=1))
+    assert got["camera space"].status == "warn" and "holds 12 more shots" in got["camera space"].message
+    assert "written to the card" in got["camera target"].message
+
+
 def test_a_running_program_and_polyscope_54_are_warnings(cell):
     cell.ctl.user_program = True
     cell.ctl.loaded_program = "/programs/pick.urp"
@@ -427,6 +447,12 @@ def test_the_command_json_and_exit_codes(cell, cli):
     assert [i["check"] for i in json.loads(r.stdout) if i["status"] == "fail"] == ["robot tcp"]
     r = cli("--part", "9")
     assert r.exit_code == 2 and "no such part" in r.output
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    r = CliRunner().invoke(app, ["doctor", "-w", str(cell.ws.root / "nowhere")])
+    assert r.exit_code == 2 and "no such folder" in r.output
 
 
 def test_default_settings_are_the_briefs():
