@@ -458,3 +458,67 @@ def test_the_command_json_and_exit_codes(cell, cli):
 def test_default_settings_are_the_briefs():
     s = CameraSettings()
     assert (s.aperture, s.shutterspeed, s.iso) == ("22", "1/100", "5000")
+
+
+# ---------------------------------------------------------------- the real cell (-m hardware)
+
+
+@pytest.mark.hardware
+def test_real_robot_doctor_reads_only_and_its_tcp_estimate_matches_gettcpoffset(tmp_path):
+    """Runs doctor's robot checks against IMGPIPE_UR_HOST with the control interface forbidden, then checks
+    the receive-side TCP estimate against getTCPOffset within doctor.TCP_TOL_M / TCP_TOL_RAD (the nominal
+    DH model against the controller's calibrated one). That second half constructs RTDEControlInterface,
+    which stops a running program (as test_robot_ur's hardware tests do); it never moves the arm."""
+    import os
+
+    from imgpipe.config import load_cell
+    from imgpipe.extras import MissingExtraError
+    from imgpipe.robot.ur import _RealRtde
+
+    host = os.environ.get("IMGPIPE_UR_HOST")
+    if not host:
+        pytest.skip("set IMGPIPE_UR_HOST=<robot IP> to run against a real UR")
+    real = _RealRtde()
+    try:
+        rtde = types.SimpleNamespace(RTDEReceiveInterface=real.RTDEReceiveInterface,
+                                     DashboardClient=real.DashboardClient,
+                                     RTDEControlInterface=lambda *a, **k: pytest.fail("doctor opened the control interface"))
+        control = real.RTDEControlInterface
+    except MissingExtraError as e:
+        pytest.skip(str(e))
+    (tmp_path / "cell.toml").write_text(f'camera = "sim"\nrobot = "ur_rtde"\n[ur_rtde]\nhost = "{host}"\n')
+    items = doctor.robot_checks(load_cell(tmp_path / "cell.toml"), rtde=rtde)
+    if items[0].status != doctor.OK:
+        pytest.skip(f"no robot reachable at {host}: {items[0].message}")
+    assert all(i.fix for i in items if i.status != doctor.OK), items
+    r = real.RTDEReceiveInterface(host)
+    c = control(host)
+    try:
+        est = doctor.tcp_estimate(r.getActualQ(), r.getActualTCPPose())
+        d, a = doctor.pose_distance(est, c.getTCPOffset())
+    finally:
+        c.stopScript()
+        c.disconnect()
+        r.disconnect()
+    assert d <= doctor.TCP_TOL_M and a <= doctor.TCP_TOL_RAD, (d, a)
+
+
+@pytest.mark.hardware
+def test_real_camera_doctor_checks_and_releases_the_camera(tmp_path):
+    """Runs doctor's camera checks on the attached body (skips when none): every problem has a fix, and the
+    camera is free again afterwards (it can be opened). Sets the default exposure; never releases the shutter."""
+    from imgpipe.camera.gphoto2 import Gphoto2Camera
+    from imgpipe.config import load_cell
+
+    try:
+        import gphoto2  # noqa: F401
+    except ImportError:
+        pytest.skip("python-gphoto2 is not installed")
+    ws = make_workspace(tmp_path / "ws", 'camera = "gphoto2"\nrobot = "sim"\n')
+    items = doctor.camera_checks(load_cell(ws.cell_toml), ws, CameraSettings())
+    if items[0].status != doctor.OK:
+        pytest.skip(f"no camera: {items[0].message}")
+    assert all(i.fix for i in items if i.status != doctor.OK), items
+    cam = Gphoto2Camera()
+    cam.open()
+    cam.close()

@@ -24,7 +24,8 @@ src/rtde_receive_interface.cpp, src/dashboard_client.cpp, scripts/rtde_control.s
 - the path form of ``moveJ`` waits for the re-uploaded script with no timeout;
 - DashboardClient.connect returns without raising when it fails (only ``isConnected()``
   tells); after a drop its socket is broken for good (calls raise) until ``connect()``;
-  ``isInRemoteControl()`` is False, with a warning, below PolyScope 5.6.
+  ``isInRemoteControl()`` is False, with a warning, below PolyScope 5.6; ``programState()``
+  returns the server's reply as it came ("STOPPED <unnamed>", "PLAYING /programs/x.urp").
 
 One :class:`FakeController` holds the robot's state; ``controller.rtde`` is the object
 passed as ``rtde=`` (attributes named like the three ur_rtde classes). Every call is

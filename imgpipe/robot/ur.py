@@ -23,6 +23,9 @@ Safety design
 - Hard caps lower than the hardware's (``[motion] max_speed_rad_s`` etc., raised only
   deliberately in cell.toml), and no single move may turn a joint by more than
   ``[motion] max_joint_step_rad`` (pi): a wrist flip, or a waypoint written in degrees.
+- :meth:`URRobot.connect_readonly` (``imgpipe doctor``) opens the receive interface and
+  the dashboard only: the control interface, whose constructor stops a running program,
+  is never constructed, and every motion verb refuses ("not connected").
 - The camera TCP lives in the control script (URScript ``set_tcp``); every script
   upload (connect, reconnect, path move, re-arm) starts with the pendant's TCP, so
   imgpipe sets it again and reads it back (``getTCPOffset``) after each.
