@@ -8,6 +8,7 @@ on the part inside the depth band. Parts of our own making, not the shipped vane
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from dataclasses import replace
@@ -262,3 +263,34 @@ def test_masks_leave_out_the_glare_the_twin_renders(tmp_path):
         after += int((clipped & masked).sum())
     assert before > 50  # there is glare to remove on this part in this light
     assert after <= 0.02 * before, (before, after)
+
+
+@pytest.mark.slow
+def test_rehearsal_predicts_each_region_before_the_robot_moves(tmp_path):
+    """The twin rehearses the part's capture in a scratch workspace: a region taught off the part is
+    predicted to fail (its calibration image shows no part), the others come out with their status
+    and true error, and nothing of the cell's own workspace is written outside the scratch folder."""
+    stl = _workspace(tmp_path, GRIPPER_CELL, _bracket())
+    assert runner.invoke(app, ["plan", str(stl), "--part", "5", "-w", str(tmp_path)]).exit_code in (0, 1)
+    toml = tmp_path / "calibration" / "part_5" / "part.toml"
+    text = toml.read_text()
+    blocks = text.split("[[region]]")
+    m = re.search(r"tcp_pose = \[([^\]]+)\]", blocks[1])
+    v = [float(x) for x in m.group(1).split(",")]
+    v[0] += 0.6
+    blocks[1] = blocks[1].replace(m.group(0), "tcp_pose = [" + ", ".join(f"{x:.6f}" for x in v) + "]")
+    toml.write_text("[[region]]".join(blocks))
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
+    r = runner.invoke(app, ["rehearse", "--part", "5", "--runs", "1", "--json", "-w", str(tmp_path)])
+    assert r.exit_code == 1, r.output
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    got = {d["region"]: d for d in doc["regions"]}
+    assert got[1]["status"] == "quarantined" and "shows no part" in got[1]["reason"]
+    others = [d for k, d in got.items() if k != 1]
+    assert len(others) == len(load_part(toml).regions) - 1
+    assert all(len(d["statuses"]) == 1 and d["true_p95_px"][0] is not None for d in others)
+    # Whatever it predicts ok, it measured well against the twin's truth.
+    assert all(d["true_p95_px"][0] <= 1.5 for d in others if d["status"] == "ok")
+    after = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
+    new = [p for p in after if p not in before]
+    assert new and all(p.parts[:3] == (".imgpipe-cache", "rehearsal", "part_5") for p in new), new[:5]

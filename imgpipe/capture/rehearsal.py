@@ -155,5 +155,7 @@ def rehearse(ws: Workspace, part_id: int, *, runs: int = 2, seed: int = 0,
                 fc.statuses.append(st)
                 fc.true_p95_px.append(r.true_err_p95_px)
                 if _RANK.get(st, 0) < _RANK.get(fc.status, 0):
-                    fc.status, fc.reason = st, r.reason or ""
+                    why = r.reason or ""
+                    # The scratch shot's path says nothing to the user: keep what is wrong.
+                    fc.status, fc.reason = st, why.split(": ", 1)[-1] if why.startswith(str(sw.root)) else why
     return out

@@ -33,7 +33,7 @@ from imgpipe.extras import MissingExtraError
 COMMANDS: dict[str, str] = {
     "register": "core", "process": "core",
     "daemon": "camera",
-    "capture": "capture", "calibrate": "capture", "demo": "capture",
+    "capture": "capture", "calibrate": "capture", "demo": "capture", "rehearse": "capture",
     "regress": "quality", "report": "quality", "export": "quality",
     "plan": "plan",
     "ui": "ui",
@@ -46,7 +46,7 @@ COMMANDS: dict[str, str] = {
 
 #: Commands that process shots in a worker pool: the pool's forkserver is started before their module is imported,
 #: so that it imports the processing modules on the other core meanwhile.
-_POOL_COMMANDS = frozenset({"process", "demo"})
+_POOL_COMMANDS = frozenset({"process", "demo", "rehearse"})
 
 _SETTINGS = dict(pretty_exceptions_enable=False, rich_markup_mode=None)
 _loaded: dict[str, typer.core.TyperGroup] = {}

@@ -499,9 +499,47 @@ def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
     raise typer.Exit(0 if run is not None and run.ok else EXIT_PROBLEM)
 
 
+def rehearse_cmd(
+    part: int = PartOpt,
+    runs: int = typer.Option(2, "--runs", min=1, max=50, help="Rehearsal captures, each a new visit of a new part."),
+    seed: int = typer.Option(0, "--seed", min=0, help="The twin's seed."),
+    json_out: bool = JsonOpt,
+    ws_path: Optional[Path] = WorkspaceOpt,
+) -> None:
+    """Rehearse part N's capture on the digital twin before the robot moves: calibrate and capture
+    in a scratch workspace (.imgpipe-cache/rehearsal/part_N/) with the twin's robot and camera, and
+    predict each region's status. Exit 0 every region ok, 1 some region predicted to fail, 2 bad input."""
+    from imgpipe.capture.rehearsal import rehearse
+
+    ws = workspace(ws_path)
+    with bad_input_exits():
+        announce("camera", "sim", "the twin renders the part's mesh (rehearsal: the cell's own devices are not used)",
+                 simulated=True)
+        res = rehearse(ws, part, runs=runs, seed=seed)
+    if json_out:
+        print_json(res.to_dict())
+    else:
+        t = Table(title=f"rehearsal of part {part} on the twin ({len(res.runs)} run(s))")
+        for col in ("region", "predicted", "per run", "true p95 px", "reason"):
+            t.add_column(col)
+        for k in sorted(res.regions):
+            fc = res.regions[k]
+            p95 = ", ".join("-" if v is None else f"{v:.2f}" for v in fc.true_p95_px)
+            colour = "green" if fc.status == "ok" else "red"
+            t.add_row(str(k), f"[{colour}]{fc.status}[/]", ", ".join(fc.statuses), p95, escape(fc.reason))
+        console.print(t)
+        if res.calibration_problem:
+            console.print(f"[red]calibration:[/] {escape(res.calibration_problem)}", soft_wrap=True)
+        bad = sorted(k for k, fc in res.regions.items() if fc.status != "ok")
+        console.print(f"first-shot yield {100 * res.yield_first_shot:.0f}%; "
+                      + (f"predicted to fail: regions {format_ranges(bad)}" if bad else "every region predicted ok"))
+    raise typer.Exit(0 if res.ok else EXIT_PROBLEM)
+
+
 def register(app: typer.Typer) -> None:
     """Add this module's commands to the app."""
     app.command("capture")(capture_cmd)
+    app.command("rehearse")(rehearse_cmd)
     app.command("calibrate")(calibrate_cmd)
     app.command("demo")(demo_cmd)
     app.add_typer(wp_app, name="waypoints")
