@@ -24,6 +24,7 @@ from typing import Any, Optional
 import numpy as np
 
 from imgpipe.config import CellGeometry, ConfigError, load_part
+from imgpipe.geometry.light import camera_in_base, view_light
 from imgpipe.plan import CameraModel, PlanResult, ReachConfig, plan_mesh
 from imgpipe.plan.coverage import coverage_fraction
 from imgpipe.plan.gripper import grip_poses, gripper_table
@@ -82,7 +83,10 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
         res = plan_mesh(mesh, order=False, **kw)
         regions, cov = [], 0.0
         if check_reach:
-            poses, cov = grip_poses(res, camera_pose_mm=geometry.camera_pose, grip_offset_mm=geometry.grip_offset)
+            seen = view_light(geometry.light, camera_in_base("part_in_gripper", (), camera_pose_mm=geometry.camera_pose),
+                              res.camera.focus_mm)
+            poses, cov = grip_poses(res, camera_pose_mm=geometry.camera_pose, grip_offset_mm=geometry.grip_offset,
+                                    light=seen)
             regions = [PlannedRegion(p.view, p.roll_rad, p.q, p.tcp_pose, int(res.views.patch[p.view])) for p in poses]
         return CellPlan(res, geometry, regions, cov, res.n_views - len(regions), reach_checked=check_reach)
     reach = reach_config(geometry, table_z_m=table_z_m) if check_reach else None

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -25,7 +25,7 @@ from imgpipe.plan.order import order_views
 from imgpipe.plan.reach import ReachConfig, camera_frames
 from imgpipe.robot import kinematics
 
-__all__ = ["GripPose", "grip_poses", "gripper_table", "HOME_Q"]
+__all__ = ["GripPose", "grip_poses", "gripper_table", "glare_samples", "HOME_Q"]
 
 #: The manual cell's home pose, rad (UR order base..wrist 3): the first waypoint's IK branch is nearest it.
 HOME_Q = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
@@ -88,13 +88,36 @@ def _states(T_part_cam: np.ndarray, target_m: np.ndarray, T_base_cam: np.ndarray
     return out
 
 
+#: Glare is predicted on the planner's samples with the panel's radius widened by this, deg (as the masks).
+GLARE_MARGIN_DEG = 2.0
+
+
+def glare_samples(res, view: int, roll_rad: float, light_dir_camera, half_angle_deg: float,
+                  margin_deg: float = GLARE_MARGIN_DEG) -> np.ndarray:
+    """Which of the samples view ``view`` covers would mirror the panel at roll ``roll_rad``: bool per
+    covered sample (the order of ``res.cov``'s row). The light is fixed in the camera frame (the
+    manual cell's fixed camera and tent), so turning the part about the optical axis moves its
+    mirror image: ``light_dir_camera`` unit, toward the panel; ``half_angle_deg`` its angular radius."""
+    idx = res.cov.tocsr()[view].indices
+    T = camera_frames(res.views.positions[view : view + 1], res.views.directions[view : view + 1], np.array([roll_rad]))[0]
+    L = T[:3, :3] @ np.asarray(light_dir_camera, float)  # toward the panel, part frame
+    x, n = res.samples.points[idx], res.samples.normals[idx]
+    v = T[:3, 3] * 1000.0 - x
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    r = 2 * np.sum(n * v, axis=1, keepdims=True) * n - v
+    return r @ L >= math.cos(math.radians(min(half_angle_deg + margin_deg, 89.0)))
+
+
 def grip_poses(res, *, camera_pose_mm, grip_offset_mm, rolls_rad: Sequence[float] = ROLLS_RAD,
-               ) -> tuple[list[GripPose], float]:
+               light: Optional[tuple[Sequence[float], float]] = None) -> tuple[list[GripPose], float]:
     """The manual cell's waypoints for a plan ``res`` (:class:`imgpipe.plan.PlanResult`, planned with
     :func:`gripper_table` as its table).
 
     ``camera_pose_mm``: the fixed camera's optical frame in the base frame; ``grip_offset_mm``: the
-    part frame in the TCP frame; each (position mm, rotation vector rad).
+    part frame in the TCP frame; each (position mm, rotation vector rad). ``light``: (direction
+    toward the panel in the camera frame, angular radius deg), :func:`imgpipe.sim.view_light`; with
+    it, each view takes the reachable roll that mirrors the panel on the fewest of its samples
+    (the grip orientation dodges glare), else the first reachable roll.
 
     Returns
     -------
@@ -109,12 +132,19 @@ def grip_poses(res, *, camera_pose_mm, grip_offset_mm, rolls_rad: Sequence[float
     states: dict[int, list[tuple[float, np.ndarray, np.ndarray]]] = {}
     for i in range(res.n_views):
         target = (P[i] + res.camera.focus_mm * D[i] / np.linalg.norm(D[i])) / 1000.0
+        best = None
         for roll in rolls_rad:
+            glare = 0 if light is None else int(glare_samples(res, i, roll, light[0], light[1]).sum())
+            if best is not None and glare >= best[0]:
+                continue  # no better than a reachable roll already found
             Tpc = camera_frames(P[i : i + 1], D[i : i + 1], np.array([roll]))[0]
             got = [(roll, q, Tbt) for q, Tbt in _states(Tpc, target, T_base_cam, T_tcp_part, corners, limits)]
             if got:
-                states[i] = got  # the first roll that works: every branch of it
-                break
+                best = (glare, got)  # every IK branch of this roll
+                if glare == 0:
+                    break
+        if best is not None:
+            states[i] = best[1]
     ok = sorted(states)
     if not ok:
         return [], 0.0

@@ -4,7 +4,7 @@ Scene (:mod:`imgpipe.sim._scene`): :func:`surface_mesh`, :func:`intrinsics`, :fu
 :class:`Defect`, :func:`sample_defects`, :func:`project`. Renderer (:mod:`imgpipe.sim._render`):
 :func:`render` (BGR image, depth, defect labels), :func:`render_geometry` (exact part-frame
 point / normal / depth / labels per pixel), :func:`silhouette`, :func:`glare_condition`, :class:`RenderOptions`.
-The cell's light per view (:mod:`imgpipe.sim.light`): :func:`view_light`, :func:`camera_in_base`.
+The cell's light per view (:mod:`imgpipe.geometry.light`, re-exported): :func:`view_light`, :func:`camera_in_base`.
 Truth (:mod:`imgpipe.sim.truth`): :func:`make_truth`, :func:`write_truth`, :func:`read_truth`,
 :func:`truth_defects`.
 The demo part: :mod:`imgpipe.sim.vane`.
@@ -40,7 +40,7 @@ from imgpipe.sim._scene import (
     sample_defects,
     surface_mesh,
 )
-from imgpipe.sim.light import camera_in_base, view_light
+from imgpipe.geometry.light import camera_in_base, view_light
 from imgpipe.sim.truth import TRUTH_VERSION, make_truth, read_truth, truth_defects, truth_path, write_truth
 from imgpipe.sim.vane import VaneParams, make_vane
 

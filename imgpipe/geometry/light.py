@@ -6,7 +6,8 @@ saturates: glare. The panel is part of the cell (cell.toml ``[light]``,
 :func:`view_light` turns it into the renderer's light for one camera pose (its direction in the
 camera's optical frame and its angular radius), which the twin renders
 (:class:`imgpipe.sim.RenderOptions` ``light_dir``, ``light_half_angle_deg``) and the planner's masks
-leave out (:func:`imgpipe.plan.masks.predicted_glare`). One model for both.
+leave out (:func:`imgpipe.plan.masks.predicted_glare`), and the manual cell's grip poses dodge
+(:func:`imgpipe.plan.gripper.grip_poses`). One model for all three.
 
 Frames: base frame mm; the camera's optical frame (x right, y down, z forward).
 """
@@ -19,7 +20,6 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from imgpipe.robot import kinematics
-from imgpipe.sim._scene import _pose_mm
 
 __all__ = ["view_light", "camera_in_base"]
 
@@ -34,7 +34,7 @@ def camera_in_base(mount: str, tcp_pose: Sequence[float], *, camera_pose_mm=None
     if mount == "part_in_gripper":
         if camera_pose_mm is None:
             raise ValueError("part_in_gripper needs the camera pose")
-        return _pose_mm(*camera_pose_mm)
+        return kinematics.pose_to_matrix([*camera_pose_mm[0], *camera_pose_mm[1]])
     T = kinematics.pose_to_matrix(tcp_pose)
     T[:3, 3] *= 1000.0
     return T
