@@ -30,12 +30,22 @@ class CameraError(RuntimeError):
 
 @dataclass(frozen=True)
 class ShotView:
-    """What the robot is doing at the moment of the shot (the sim camera renders from it)."""
+    """What the robot is doing at the moment of the shot (the sim camera renders from it).
+
+    ``run`` and ``attempt`` name the visit (the run's name; 1 = first shot of the region, a
+    re-shoot counts on); ``specimen`` names the physical part in the cell (None: the run's
+    own, as each capture run is a new part). The sim camera seeds a visit's noise and light,
+    and a specimen's individual surface, by them; None for all three (a caller outside a
+    run) keeps the seeds of the camera alone. A real camera ignores them.
+    """
 
     part: int
     region: int
     nominal_tcp: Optional[Sequence[float]] = None
     actual_tcp: Optional[Sequence[float]] = None
+    run: Optional[str] = None
+    attempt: Optional[int] = None
+    specimen: Optional[str] = None
 
 
 @dataclass(frozen=True)

@@ -8,15 +8,32 @@ rendered through the planner's pinhole model at the pose the robot actually reac
 ``tcp_pose``), placed by the cell's ``mount``: ``camera_on_arm`` (camera at the TCP, part at
 part.toml ``[part.pose]`` or cell.toml ``[part_pose]``) or ``part_in_gripper`` (camera at
 cell.toml ``[camera_pose]``, part at the TCP and ``[grip_offset]``). ``IMG.truth.json`` is
-written beside every image (:mod:`imgpipe.sim.truth`). Defects are seeded per part and run
-folder (each run is a new physical part of the same design; the surface grain is the
-design's, so shots register to their calibration image); a shot without a robot pose (the
-calibration run) has none. A missing mesh, pose or renderer, or a camera inside the part, is
+written beside every image (:mod:`imgpipe.sim.truth`). A shot without a robot pose (the
+calibration run) has no defects. A missing mesh, pose or renderer, or a camera inside the part, is
 a one-line :class:`CameraError` (code ``scene``), never a fallback to the flat scene.
+
+Every run is a new visit of a new physical part of one design (:func:`variation`). The view
+names the visit (``ShotView.run``, ``attempt``) and the part in the cell (``specimen``: the
+run's own for a capture run, ``"calibration"`` for every calibration run). With ``seed``
+``[sim_camera] seed`` and ``crc`` zlib.crc32 of the UTF-8 name:
+
+- sensor noise, per visit: ``SeedSequence([seed mod 2**64, part, region, crc(run), attempt, 0xC0])``
+  (a re-shoot is a new exposure; a retry after a camera fault repeats its visit's noise);
+- light, per run: the panel's brightness x(1 + light_drift * u), u uniform in [-1, 1] from
+  ``SeedSequence([seed mod 2**64, crc(run), 0x119])``;
+- the part, per specimen, from ``SeedSequence([seed mod 2**64, part, crc(specimen), 0x2EF])``:
+  its albedo x(1 + reflectance_spread * u) and the seed of its own grain, which takes
+  ``individual_share`` of the grain's variance (mesh scene; the design's grain, seeded
+  ``seed * 7919 + part``, the rest); its defects ``(seed * 7919 + part) ^ crc(specimen)``.
+
+A view without a run (a caller outside the capture engine) keeps the camera's own seeds, as
+before: noise by ``((seed * 1000003 + part) * 10007 + region) * 101 + shot index``, the
+design's grain alone, no drift, and defects by the destination folder's name.
 
 ``"flat"`` (default): each shot renders the region's synthetic surface (:func:`imgpipe.synth.render_view`)
 through the homography a missed pose causes
-(:func:`imgpipe.synth.camera_homography`), adds seeded sensor noise, encodes a
+(:func:`imgpipe.synth.camera_homography`), scales it by the part's reflectance and the run's
+light, adds seeded sensor noise, encodes a
 JPEG with an EXIF exposure block, and hands the file over atomically like the
 gphoto2 backend. The ground-truth homography (shot px -> calibration px, full
 resolution) is in ``Shot.exif["sim_H"]`` as JSON.
@@ -36,6 +53,7 @@ import json
 import threading
 import zlib
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
@@ -50,7 +68,7 @@ from imgpipe.config import SIM_CAMERA_FAULTS, CameraSettings, Cell, ConfigError,
 from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.mesh import MeshError, load_mesh
 
-__all__ = ["SimCamera", "FAULTS", "CHOICES"]
+__all__ = ["SimCamera", "FAULTS", "CHOICES", "Variation", "variation"]
 
 FAULTS = SIM_CAMERA_FAULTS  # their one home is the config, which checks cell.toml against it
 #: What a Canon EOS 6D Mark II with an EF 100 mm f/2.8L Macro offers (libgphoto2's choice strings).
@@ -78,6 +96,57 @@ CHOICES: dict[str, list[str]] = {"autoexposuremode": AEMODE, "aperture": APERTUR
 _FACTORY = {"autoexposuremode": "Manual", "aperture": "5.6", "shutterspeed": "1/60", "iso": "100",
             "imageformat": "Large Fine JPEG", "capturetarget": "Memory card"}
 _NOISE_SIGMA = 2.0  # grey levels; ISO 5000 on a full-frame body is visibly noisy
+
+
+def _crc(name: str) -> int:
+    # A stable hash of a name: Python's hash() of a str is salted per process.
+    return zlib.crc32(name.encode("utf-8"))
+
+
+@dataclass(frozen=True)
+class Variation:
+    """What differs in one shot from visit to visit and part to part (see the module docstring).
+
+    noise_seed : the sensor noise's seed.
+    light : the panel's brightness, relative (1 = nominal).
+    reflectance : the part's albedo, relative (1 = the design's).
+    individual_seed, individual_share : the part's own grain and its share of the grain's variance.
+    specimen : the physical part's name; None outside a run.
+    defect_seed : the part's defects' seed; None: the destination folder's name picks it (no run).
+    """
+
+    noise_seed: int
+    light: float = 1.0
+    reflectance: float = 1.0
+    individual_seed: int = 0
+    individual_share: float = 0.0
+    specimen: Optional[str] = None
+    defect_seed: Optional[int] = None
+
+    def record(self) -> dict:
+        """For the truth sidecar."""
+        return {"specimen": self.specimen, "light": self.light, "reflectance": self.reflectance,
+                "individual_share": self.individual_share, "individual_seed": self.individual_seed,
+                "noise_seed": self.noise_seed}
+
+
+def variation(o: SimCameraOptions, view: Optional[ShotView], shot_index: int) -> Variation:
+    """The visit's and the part's draws for a shot (formulas in the module docstring)."""
+    part, region = (view.part, view.region) if view is not None else (1, 1)
+    if view is None or view.run is None:
+        return Variation(((o.seed * 1000003 + part) * 10007 + region) * 101 + shot_index)
+    s64 = int(o.seed) % 2**64
+    run = view.run
+    attempt = 1 if view.attempt is None else int(view.attempt)
+    specimen = view.specimen or run
+    noise = int(np.random.SeedSequence([s64, part, region, _crc(run), attempt, 0xC0]).generate_state(1)[0])
+    u_light = np.random.default_rng(np.random.SeedSequence([s64, _crc(run), 0x119])).uniform(-1.0, 1.0)
+    prng = np.random.default_rng(np.random.SeedSequence([s64, part, _crc(specimen), 0x2EF]))
+    u_refl = prng.uniform(-1.0, 1.0)
+    own = int(prng.integers(0, 2**32))
+    return Variation(noise, light=float(1.0 + o.light_drift * u_light), reflectance=float(1.0 + o.reflectance_spread * u_refl),
+                     individual_seed=own, individual_share=float(o.individual_share), specimen=specimen,
+                     defect_seed=(o.seed * 7919 + part) ^ _crc(specimen))
 
 
 class SimCamera:
@@ -183,10 +252,10 @@ class SimCamera:
         if view is not None and view.nominal_tcp is not None and view.actual_tcp is not None:
             H = synth.camera_homography(view.nominal_tcp, view.actual_tcp, size=self.size)
         part, region = (view.part, view.region) if view is not None else (1, 1)
+        var = variation(self.options, view, i)
         img = synth.render_view(part, region, size=self.size, H=H, seed=self.options.seed)
-        # Sensor noise, seeded by (seed, part, region, shot index): a rerun gives the same files.
-        noise_seed = ((self.options.seed * 1000003 + part) * 10007 + region) * 101 + i
-        img = synth.degrade(img, seed=noise_seed, noise_sigma=_NOISE_SIGMA)
+        # Light and reflectance scale the signal before the sensor adds its noise.
+        img = synth.degrade(img, seed=var.noise_seed, noise_sigma=_NOISE_SIGMA, gain=var.light * var.reflectance)
         data, exif = self._encode(img, i)
         sf = save_file(Path(dest_dir) / f"{stem}.jpg", data)
         Hs = np.eye(3) if H is None else np.asarray(H, float)
@@ -251,17 +320,20 @@ class SimCamera:
                                        f"check the pose (cell.toml mount, [part_pose] / [camera_pose] / [grip_offset], the waypoint)")
         o = self.options
         K = sim.intrinsics(CameraModel(), self.size)
+        var = variation(o, view, i)
         defects: tuple = ()
         if view.actual_tcp is not None and o.defects:
-            # Each run folder is a new physical part: its own defects, the same for every re-shoot in it.
-            key = (id(surface), dest_dir.name, view.part)
+            # Each physical part has its own defects, the same for every re-shoot of it.
+            dseed = (o.seed * 7919 + view.part) ^ _crc(dest_dir.name) if var.defect_seed is None else var.defect_seed
+            key = (id(surface), dseed, view.part, o.defects)
             defects = self._defects.get(key)
             if defects is None:
-                run_seed = zlib.crc32(dest_dir.name.encode())
-                defects = sim.sample_defects(surface.mesh, count=o.defects, seed=(o.seed * 7919 + view.part) ^ run_seed)
+                defects = sim.sample_defects(surface.mesh, count=o.defects, seed=dseed)
                 self._defects = {key: defects}
-        noise_seed = ((o.seed * 1000003 + view.part) * 10007 + view.region) * 101 + i
-        ropt = sim.RenderOptions(texture_seed=o.seed * 7919 + view.part, noise_seed=noise_seed)
+        base = sim.RenderOptions()
+        ropt = sim.RenderOptions(texture_seed=o.seed * 7919 + view.part, individual_seed=var.individual_seed,
+                                 individual_share=var.individual_share, noise_seed=var.noise_seed,
+                                 albedo=base.albedo * var.reflectance * var.light, specular=base.specular * var.light)
         try:
             r = sim.render(surface, K, T, self.size, defects=defects, options=ropt, labels=bool(defects))
         except sim.RendererUnavailable as e:
@@ -272,6 +344,7 @@ class SimCamera:
             "pose": {"mount": self._cell.mount, "tcp": tcp,
                      "nominal_tcp": None if view.nominal_tcp is None else [float(x) for x in view.nominal_tcp],
                      "from": "robot" if view.actual_tcp is not None else "region tcp_pose"},
+            **({} if view.run is None else {"visit": {"run": view.run, "attempt": view.attempt, **var.record()}}),
         })
         data, exif = self._encode(r.image, i)
         path = dest_dir / f"{stem}.jpg"

@@ -65,7 +65,7 @@ from imgpipe.capture.journal import (
 )
 from imgpipe.capture.shots import Shooter, ShotRequest
 from imgpipe.config import Cell, ConfigError, MotionOptions, Part, load_workspace_cell, load_workspace_part
-from imgpipe.robot.base import Robot, RobotFault
+from imgpipe.robot.base import Robot, RobotFault, VisitAware
 from imgpipe.workspace import Workspace, check_run_name, set_latest, shot_stem
 
 __all__ = [
@@ -132,6 +132,13 @@ class Plan:
     @property
     def regions(self) -> list[int]:
         return [s.region for s in self.steps]
+
+    @property
+    def specimen(self) -> str:
+        """The physical part this run sees (the sim camera seeds its individual surface by it):
+        each capture run is a new part, named by the run; every calibration run sees the one
+        calibration part, so recalibrating does not change the reference."""
+        return "calibration" if self.kind == "calibrate" else self.run
 
     def step_for(self, region: int, attempt: int) -> Step:
         """The step that shoots ``region`` again, as attempt ``attempt``."""
@@ -438,6 +445,9 @@ class CaptureEngine:
             kind = "emergency_stop" if st.emergency_stop else "protective_stop" if st.protective_stop else "not_ready"
             raise RobotFault(kind, st.message or f"robot reports {kind} before moving to region {step.region}")
         self.emit(Moving(step.region, step.attempt))
+        if isinstance(self.robot, VisitAware):
+            # The sim robot seeds this visit's landing error by it: same run, same error; a re-shoot is a new visit.
+            self.robot.begin_visit(plan.part.id, plan.run, step.region, step.attempt)
         t1 = time.perf_counter()
         self.robot.move_joints(step.waypoint, speed=m.speed_rad_s, accel=m.accel_rad_s2, blend=0.0)
         t2 = time.perf_counter()
@@ -460,6 +470,7 @@ class CaptureEngine:
         out = self.shooter.shoot(ShotRequest(
             plan.part, plan.run, plan.run_dir, step.region, step.attempt, stem=step.stem, nominal_tcp=nominal,
             tcp_pose=tcp, joints=res.joints, arrival_err_rad=err, render_view=self.options.render_view, timing=before,
+            specimen=plan.specimen,
         ))
         res.file, res.sha256 = out.file, out.sha256
         res.timing = {**before, "shoot": out.shoot_s}

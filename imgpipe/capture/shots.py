@@ -52,6 +52,8 @@ class ShotRequest:
     render_view: bool = True
     timing: Optional[dict[str, float]] = None
     client: Optional[str] = None
+    #: The physical part in the cell (see :class:`~imgpipe.camera.base.ShotView`); None: the run's own.
+    specimen: Optional[str] = None
 
     @property
     def file_stem(self) -> str:
@@ -59,9 +61,10 @@ class ShotRequest:
 
     @property
     def view(self) -> ShotView:
+        visit = dict(run=self.run, attempt=self.attempt, specimen=self.specimen)
         if not self.render_view:
-            return ShotView(self.part.id, self.region)
-        return ShotView(self.part.id, self.region, self.nominal_tcp, self.tcp_pose)
+            return ShotView(self.part.id, self.region, **visit)
+        return ShotView(self.part.id, self.region, self.nominal_tcp, self.tcp_pose, **visit)
 
 
 @dataclass(frozen=True)

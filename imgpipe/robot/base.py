@@ -12,7 +12,7 @@ from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-__all__ = ["RobotFault", "RobotState", "Robot"]
+__all__ = ["RobotFault", "RobotState", "Robot", "VisitAware"]
 
 
 class RobotFault(RuntimeError):
@@ -82,3 +82,16 @@ class Robot(Protocol):
     def freedrive(self, enable: bool) -> None: ...
 
     def stop(self) -> None: ...
+
+
+@runtime_checkable
+class VisitAware(Protocol):
+    """Optional, beside :class:`Robot`: a backend told which visit its next moves belong to.
+
+    The capture engine calls it before each step's move when the backend has it (the sim robot
+    seeds its landing error by the visit); a real backend need not implement it.
+    """
+
+    def begin_visit(self, part: int, run: str, region: int, attempt: int) -> None:
+        """The moves from now on approach ``region`` of ``part`` in run ``run``, shot ``attempt`` (1 = first)."""
+        ...

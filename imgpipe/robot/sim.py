@@ -11,6 +11,13 @@ runner's joint arrival check passes; with ``"arm"`` :meth:`SimRobot.joints`
 is the IK of the perturbed pose nearest the command. Motion takes the trapezoidal moveJ
 time scaled by ``time_scale`` (0 = instant).
 
+Every visit is a new landing: the capture engine calls :meth:`SimRobot.begin_visit` (part,
+run, region, attempt) before each step's move, and the errors from then on are drawn from
+``SeedSequence([seed mod 2**64, part, crc32(run name, UTF-8), region, attempt, 0x7151])``.
+So the same run name and seed replay the same errors, in any order and after a resume; a
+new run, or a re-shoot (the next attempt), lands elsewhere. Moves outside a visit (before
+the first, or a direct caller) draw from one generator seeded by ``seed`` at construction.
+
 Fault injection (``SimRobotOptions.faults``, fault -> 0-based move indices,
 counting every ``move_joints`` / ``move_tcp`` call):
 
@@ -25,6 +32,7 @@ counting every ``move_joints`` / ``move_tcp`` call):
 from __future__ import annotations
 
 import time
+import zlib
 from typing import Callable, Optional, Sequence
 
 import numpy as np
@@ -34,7 +42,16 @@ from imgpipe.config import SimRobotOptions
 import imgpipe.robot.kinematics as K
 from imgpipe.robot.base import RobotFault, RobotState
 
-__all__ = ["SimRobot", "repeatability_offset"]
+__all__ = ["SimRobot", "repeatability_offset", "visit_seed"]
+
+_VISIT_TAG = 0x7151  # keeps the visit streams apart from any other SeedSequence built of the same numbers
+
+
+def visit_seed(seed: int, part: int, run: str, region: int, attempt: int) -> np.random.SeedSequence:
+    """The seed of one visit's landing errors: stable across processes and platforms (crc32 of
+    the run name, never Python's salted ``hash``)."""
+    return np.random.SeedSequence([int(seed) % 2**64, int(part), zlib.crc32(run.encode("utf-8")), int(region),
+                                   int(attempt), _VISIT_TAG])
 
 
 def repeatability_offset(rng: np.random.Generator, sigma_mm: Sequence[float], sigma_deg: Sequence[float]) -> np.ndarray:
@@ -100,6 +117,8 @@ class SimRobot:
         self.total_move_s = 0.0
         #: Landing error of the last move: nominal TCP -> actual TCP (4x4, tool frame).
         self.last_error = np.eye(4)
+        #: The visit the moves belong to, (part, run, region, attempt), after :meth:`begin_visit`.
+        self.visit: Optional[tuple[int, str, int, int]] = None
 
     # ------------------------------------------------------------------ protocol
 
@@ -127,6 +146,12 @@ class SimRobot:
             f"simulated UR5e (seed {o.seed}; repeatability 1-sigma {mm} mm, {deg} deg in the tool frame; "
             f"time x{o.time_scale:g}; injected faults: {faults})"
         )
+
+    def begin_visit(self, part: int, run: str, region: int, attempt: int) -> None:
+        """The moves from now on approach ``region`` of ``part`` in run ``run``, shot ``attempt``:
+        their landing errors come from :func:`visit_seed` (see the module docstring)."""
+        self.visit = (int(part), str(run), int(region), int(attempt))
+        self._rng = np.random.default_rng(visit_seed(self.options.seed, part, run, region, attempt))
 
     def arm(self) -> None:
         """Accepted for symmetry with the real backend; the sim moves without it."""

@@ -49,7 +49,11 @@ class RenderOptions:
     """How the twin looks. Grey levels are 8-bit units; directions are unit vectors.
 
     camera : optics for depth of field (f, N, focus); K gives the pixel pitch (f / fx).
-    texture_seed : the part surface's grain (fixed per part: it is the part's own texture).
+    texture_seed : the design's grain, the same on every part of the design.
+    individual_seed, individual_share : the part's own grain (another seed per physical part) and
+        its share of each grain octave's variance, 0..1 (0: every part shows the design's grain
+        alone, 1: no shared grain). The two are mixed in the same octave frames, so the finish's
+        direction, scales and amplitude stay the design's.
     noise_seed : the sensor noise (vary per shot).
     dof : thin-lens depth-of-field blur and diffraction on (off: a pinhole).
     diffraction_sigma_mm : Airy core as a Gaussian on the sensor, mm (0.42 lambda N at F/22).
@@ -72,6 +76,8 @@ class RenderOptions:
 
     camera: CameraModel = CameraModel()
     texture_seed: int = 0
+    individual_seed: int = 0
+    individual_share: float = 0.0
     noise_seed: int = 0
     dof: bool = True
     diffraction_sigma_mm: float = 0.42 * 0.00055 * 22
@@ -103,6 +109,8 @@ class RenderOptions:
             raise ValueError("RenderOptions: diffuse and ambient are shares >= 0 with diffuse + ambient <= 1")
         if not 0 < self.light_half_angle_deg < 90 or np.linalg.norm(self.light_dir) == 0 or np.linalg.norm(self.grain_dir) == 0:
             raise ValueError("RenderOptions: light_half_angle_deg in (0, 90); light_dir and grain_dir non-zero")
+        if not 0.0 <= self.individual_share <= 1.0:
+            raise ValueError("RenderOptions: individual_share must be in [0, 1]")
         if self.detail_px < 64:
             raise ValueError("RenderOptions: detail_px must be >= 64")
 
@@ -367,8 +375,12 @@ def render(
     _set(prog, "mat", (o.albedo, o.diffuse, o.ambient, o.specular))
     _set(prog, "tint", tuple(map(float, o.tint)))
     _grain_uniforms(prog, o)
-    _noise_texture(st, o.texture_seed).use(location=1)
+    shared = _noise_texture(st, o.texture_seed)
+    shared.use(location=1)
     _set(prog, "noise3", 1)
+    # At share 0 the part's own grain is never sampled: bind the design's, make none.
+    (_noise_texture(st, o.individual_seed) if o.individual_share > 0 else shared).use(location=4)
+    _set(prog, "noise3i", 4)
 
     tg["scene"].use()
     tg["scene"].clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
@@ -455,7 +467,10 @@ def _grain_uniforms(prog, o: RenderOptions) -> None:
         offs.append(rng.uniform(0, 1, 3))
     _write(prog, "G", np.array(mats))
     _write(prog, "goff", np.array(offs))
+    _write(prog, "goffi", np.random.default_rng([o.individual_seed, 0x6A2]).uniform(0, 1, (4, 3)))
     _set(prog, "gamp", tuple(map(float, o.grain_amp)))
+    s = float(o.individual_share)
+    _set(prog, "gmix", (float(np.sqrt(1.0 - s)), float(np.sqrt(s))))
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:

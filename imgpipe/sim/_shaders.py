@@ -78,23 +78,31 @@ float defects(vec3 p, inout vec3 n, inout float alb) {
 
 # Brushed / machined grain: four octaves of a tiling, mip-mapped 3-D noise in part coordinates
 # (the mip levels band-limit it at any render size), each in its own rotated, stretched frame.
+# Each octave mixes the design's grain (noise3, the same on every part) with the part's own
+# (noise3i, another seed, the same frame: the finish's direction and statistics are the
+# design's); the weights sqrt(1 - share), sqrt(share) keep the octave's variance.
 _GRAIN = """
 uniform sampler3D noise3;
+uniform sampler3D noise3i;
 uniform mat3 G[4];     // part frame -> octave texture coordinates (rotation and stretch folded in)
 uniform vec3 goff[4];
+uniform vec3 goffi[4];
 uniform vec4 gamp;
+uniform vec2 gmix;     // weights of the design's and the part's own grain
 // An octave fades out as its texels shrink toward a pixel (no aliasing at any render size;
 // cheaper than mip-mapping a 3-D texture on llvmpipe).
-float octave(mat3 M, vec3 off, float amp, vec3 p) {
+float octave(mat3 M, vec3 off, vec3 offi, float amp, vec3 p) {
     vec3 q = M * p + off;
     vec3 fw = fwidth(q);
     float px = max(fw.x, max(fw.y, fw.z)) * 64.0;  // texels per pixel
     float k = amp * clamp(2.5 - px, 0.0, 1.0);
-    return k * texture(noise3, q).r;
+    float g = gmix.x * texture(noise3, q).r;
+    if (gmix.y > 0.0) g += gmix.y * texture(noise3i, q - off + offi).r;
+    return k * g;
 }
 float grain(vec3 p) {
-    return octave(G[0], goff[0], gamp.x, p) + octave(G[1], goff[1], gamp.y, p)
-         + octave(G[2], goff[2], gamp.z, p) + octave(G[3], goff[3], gamp.w, p);
+    return octave(G[0], goff[0], goffi[0], gamp.x, p) + octave(G[1], goff[1], goffi[1], gamp.y, p)
+         + octave(G[2], goff[2], goffi[2], gamp.z, p) + octave(G[3], goff[3], goffi[3], gamp.w, p);
 }
 """
 
