@@ -190,9 +190,59 @@ def _dent(L: np.ndarray, cx: float, cy: float, r: float, amp: float, light: floa
     L[y0:y1, x0:x1] += amp * g * (dx * math.cos(light) + dy * math.sin(light)) - 0.3 * amp * g
 
 
+def _scratch(rng: np.random.Generator, Wt: int, Ht: int, dmax: float) -> tuple[bool, np.ndarray, int, int]:
+    """One scratch's draws (bright layer?, polyline px, layer value, thickness), in a fixed order."""
+    x, y = rng.uniform(0, Wt), rng.uniform(0, Ht)
+    ang = rng.normal(0, 0.25) if rng.random() < 0.6 else rng.uniform(0, math.pi)
+    ln = rng.uniform(40, 700)
+    bend = rng.normal(0, 0.05) * ln
+    t = np.linspace(0, 1, 24)[:, None]
+    p0 = np.array([x, y])
+    d = np.array([math.cos(ang), math.sin(ang)])
+    nrm = np.array([-d[1], d[0]])
+    pts = p0 + t * ln * d + (4 * t * (1 - t)) * bend * nrm
+    bright = rng.random() < 0.5
+    val = int(255 * rng.uniform(0.08, 0.3) / dmax)
+    return bright, pts, val, int(rng.choice([1, 1, 2]))
+
+
+def _pit(rng: np.random.Generator, Wt: int, Ht: int, dmax: float) -> tuple[tuple[int, int], float, int]:
+    x, y = rng.uniform(0, Wt), rng.uniform(0, Ht)
+    rad = rng.uniform(0.8, 3.5)
+    return (int(x * 16), int(y * 16)), rad, int(255 * rng.uniform(0.15, 0.4) / dmax)
+
+
+def _dent_draw(rng: np.random.Generator, Wt: int, Ht: int) -> tuple[float, ...]:
+    return (rng.uniform(0, Wt), rng.uniform(0, Ht), rng.uniform(15, 70), rng.uniform(0.05, 0.14),
+            rng.uniform(0, 2 * math.pi))
+
+
 @functools.lru_cache(maxsize=8)
-def _texture(part: int, region: int, seed: int, size: tuple[int, int], low_texture: bool) -> _Texture:
+def _texture(part: int, region: int, seed: int, size: tuple[int, int], low_texture: bool,
+             individual_seed: int | None = None, individual_share: float = 0.0) -> _Texture:
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, int(part), int(region), 0x5EED])
+    # The physical part's own draws (another stream): its grain, marks and blemishes. The design's
+    # stream (rng) is drawn in the same order whatever the share, so the shared component is the
+    # same on every part; at share 0 the part's stream is never drawn (the design's texture alone).
+    irng = None
+    if individual_seed is not None and individual_share > 0:
+        irng = np.random.default_rng([int(individual_seed) & 0xFFFFFFFF, int(part), int(region), 0x1D1])
+    share = float(individual_share) if irng is not None else 0.0
+    wa, wb = math.sqrt(1.0 - share), math.sqrt(share)  # keep each field's variance
+
+    def field(shape: tuple[int, int], cell: tuple[float, float]) -> np.ndarray:
+        f = _smooth_noise(rng, shape, cell)
+        if irng is None:
+            return f
+        return wa * f + wb * _smooth_noise(irng, shape, cell)
+
+    def kept(shared: bool) -> bool:
+        """A blemish of the design's stream stays with probability 1 - share, one of the part's own
+        is added with probability share: as many blemishes on every part, fewer in common."""
+        if irng is None:
+            return shared
+        return (irng.random() >= share) if shared else (irng.random() < share)
+
     w, h = size
     r_gen = _TEX_VIEW_W / w  # texture px per calibration px at generation
     theta = math.radians(rng.uniform(-20, 20) + (90 if rng.random() < 0.3 else 0))  # brushing direction
@@ -212,19 +262,20 @@ def _texture(part: int, region: int, seed: int, size: tuple[int, int], low_textu
     # -- brushing: streaks long along x (brush frame), fine across y
     L = np.full((Ht, Wt), 0.0, np.float32)
     for cell_x, cell_y, amp in ((400.0, 2.0, 0.035), (90.0, 1.5, 0.03), (25.0, 1.0, 0.015)):
-        L += amp * (1.6 if lt else 1.0) * _smooth_noise(rng, (Ht, Wt), (cell_x, cell_y))
+        L += amp * (1.6 if lt else 1.0) * field((Ht, Wt), (cell_x, cell_y))
     # isotropic grain (rolled/blasted micro-structure): what SIFT mostly sees
     grain = 0.004 if lt else 0.015
-    L += grain * _smooth_noise(rng, (Ht, Wt), (3.0, 3.0))
-    L += (0.006 if lt else 0.025) * _smooth_noise(rng, (Ht, Wt), (12.0, 12.0))
+    L += grain * field((Ht, Wt), (3.0, 3.0))
+    L += (0.006 if lt else 0.025) * field((Ht, Wt), (12.0, 12.0))
     if lt:
-        # machining marks: a regular groove pattern across the feed direction (repeated features)
+        # machining marks: a regular groove pattern across the feed direction (repeated features);
+        # the feed (period) is the design's process, the marks' wear the part's own
         period = rng.uniform(7.0, 12.0)
         yy = np.arange(Ht, dtype=np.float32)
         groove = 0.03 * np.sin(2 * np.pi * yy / period) + 0.012 * np.sin(4 * np.pi * yy / period + 1.0)
-        L += groove[:, None] * (1.0 + 0.3 * _smooth_noise(rng, (Ht, Wt), (300.0, 60.0)))
+        L += groove[:, None] * (1.0 + 0.3 * field((Ht, Wt), (300.0, 60.0)))
 
-    # -- curvature shading: cylinder axis along or across the brushing, 1-D profiles
+    # -- curvature shading: cylinder axis along or across the brushing, 1-D profiles (the form: shared)
     along = rng.random() < 0.5
     n = Ht if along else Wt
     v = np.arange(n, dtype=np.float32)
@@ -238,7 +289,7 @@ def _texture(part: int, region: int, seed: int, size: tuple[int, int], low_textu
     S = shade[:, None] if along else shade[None, :]
 
     # -- discolouration: low-frequency tint, a few stains
-    blot = _smooth_noise(rng, (Ht, Wt), (350.0, 350.0))
+    blot = field((Ht, Wt), (350.0, 350.0))
     base = rng.uniform(0.45, 0.6)
     Lb = (base + L) * S
 
@@ -246,31 +297,34 @@ def _texture(part: int, region: int, seed: int, size: tuple[int, int], low_textu
     Dp = np.zeros((Ht, Wt), np.uint8)
     Dn = np.zeros((Ht, Wt), np.uint8)
     dmax = 0.4  # luminance of a 255 layer value
-    n_scr = int(rng.integers(2, 5) if lt else rng.integers(15, 40))
-    for _ in range(n_scr):
-        x, y = rng.uniform(0, Wt), rng.uniform(0, Ht)
-        ang = rng.normal(0, 0.25) if rng.random() < 0.6 else rng.uniform(0, math.pi)
-        ln = rng.uniform(40, 700)
-        bend = rng.normal(0, 0.05) * ln
-        t = np.linspace(0, 1, 24)[:, None]
-        p0 = np.array([x, y])
-        d = np.array([math.cos(ang), math.sin(ang)])
-        nrm = np.array([-d[1], d[0]])
-        pts = p0 + t * ln * d + (4 * t * (1 - t)) * bend * nrm
-        layer = Dp if rng.random() < 0.5 else Dn
-        val = int(255 * rng.uniform(0.08, 0.3) / dmax)
-        cv2.polylines(layer, [np.round(pts * 16).astype(np.int32)], False, val, int(rng.choice([1, 1, 2])), cv2.LINE_AA, 4)
-    n_pit = int(rng.integers(6, 16) if lt else rng.integers(150, 400))
-    for _ in range(n_pit):
-        x, y = rng.uniform(0, Wt), rng.uniform(0, Ht)
-        rad = rng.uniform(0.8, 3.5)
-        c = (int(x * 16), int(y * 16))
-        cv2.circle(Dp, c, int((rad + 1.2) * 16), int(255 * 0.06 / dmax), -1, cv2.LINE_AA, 4)
-        cv2.circle(Dn, c, int(rad * 16), int(255 * rng.uniform(0.15, 0.4) / dmax), -1, cv2.LINE_AA, 4)
+
+    def scratches(r: np.random.Generator, shared: bool) -> None:
+        for _ in range(int(r.integers(2, 5) if lt else r.integers(15, 40))):
+            bright, pts, val, thick = _scratch(r, Wt, Ht, dmax)
+            if kept(shared):
+                cv2.polylines(Dp if bright else Dn, [np.round(pts * 16).astype(np.int32)], False, val, thick,
+                              cv2.LINE_AA, 4)
+
+    def pits(r: np.random.Generator, shared: bool) -> None:
+        for _ in range(int(r.integers(6, 16) if lt else r.integers(150, 400))):
+            c, rad, val = _pit(r, Wt, Ht, dmax)
+            if kept(shared):
+                cv2.circle(Dp, c, int((rad + 1.2) * 16), int(255 * 0.06 / dmax), -1, cv2.LINE_AA, 4)
+                cv2.circle(Dn, c, int(rad * 16), val, -1, cv2.LINE_AA, 4)
+
+    scratches(rng, True)
+    if irng is not None:
+        scratches(irng, False)
+    pits(rng, True)
+    if irng is not None:
+        pits(irng, False)
     Lb += (Dp.astype(np.float32) - Dn.astype(np.float32)) * (dmax / 255.0)
-    for _ in range(int(rng.integers(2, 6))):
-        _dent(Lb, rng.uniform(0, Wt), rng.uniform(0, Ht), rng.uniform(15, 70),
-              rng.uniform(0.05, 0.14), rng.uniform(0, 2 * math.pi))
+    dents = [(_dent_draw(rng, Wt, Ht), True) for _ in range(int(rng.integers(2, 6)))]
+    if irng is not None:
+        dents += [(_dent_draw(irng, Wt, Ht), False) for _ in range(int(irng.integers(2, 6)))]
+    for args, shared in dents:
+        if kept(shared):
+            _dent(Lb, *args)
 
     # -- colour: steel grey with a slight per-part hue, heat-tint/oxide blotches
     prng = np.random.default_rng([int(part), 0xC010])
@@ -298,6 +352,8 @@ def render_view(
     H: np.ndarray | None = None,
     seed: int = 0,
     low_texture: bool = False,
+    individual_seed: int | None = None,
+    individual_share: float = 0.0,
 ) -> np.ndarray:
     """Render a region of the synthetic part as a shot sees it.
 
@@ -309,13 +365,20 @@ def render_view(
     seed : surface seed.
     low_texture : a machined/rolled-looking surface: few defects, weak grain,
         strong repetitive brushing (hard for plain SIFT matching).
+    individual_seed, individual_share : one physical part of the design: its own seed, and the
+        share (0..1) of the brushing, grain and stain fields' variance that is its own; its
+        scratches, pits and dents are its own with that probability. The brushing direction, the
+        form's shading and the base grey are the design's. None / 0: the design's texture alone.
 
     Returns
     -------
     (h, w, 3) uint8 BGR, noise-free (see :func:`degrade`).
     """
     size = (int(size[0]), int(size[1]))
-    tex = _texture(int(part), int(region), int(seed), size, bool(low_texture))
+    if not 0.0 <= individual_share <= 1.0:
+        raise ValueError(f"individual_share must be in [0, 1]; got {individual_share}")
+    own = (None, 0.0) if individual_seed is None or individual_share == 0 else (int(individual_seed), float(individual_share))
+    tex = _texture(int(part), int(region), int(seed), size, bool(low_texture), *own)
     M = tex.A if H is None else tex.A @ np.asarray(H, np.float64)
     return cv2.warpPerspective(tex.image, M, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                borderMode=cv2.BORDER_REFLECT)

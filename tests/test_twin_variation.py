@@ -302,3 +302,24 @@ def test_share_zero_renders_the_designs_grain_exactly(twin):
     # The grain's statistics are the design's: the same spread of grey levels on the part.
     sd = [float(cv2.Laplacian(x.astype(np.float32), cv2.CV_32F)[on].std()) for x in (base.astype(float), a, b)]
     assert max(sd) / min(sd) < 1.3, sd
+
+
+def test_the_flat_scenes_parts_share_less_texture_as_the_share_grows():
+    """synth.render_view: share 0 is the design's texture whatever the part's seed; above it two
+    parts' fine structure correlates less the larger the share; a part's own texture repeats."""
+    from imgpipe import synth
+
+    size = (390, 260)
+
+    def fine(seed, share):
+        g = cv2.cvtColor(synth.render_view(1, 2, size=size, individual_seed=seed, individual_share=share),
+                         cv2.COLOR_BGR2GRAY).astype(np.float32)
+        return cv2.Laplacian(cv2.GaussianBlur(g, (0, 0), 1.0), cv2.CV_32F).ravel()
+
+    design = synth.render_view(1, 2, size=size)
+    np.testing.assert_array_equal(synth.render_view(1, 2, size=size, individual_seed=5, individual_share=0.0), design)
+    np.testing.assert_array_equal(fine(5, 0.4), fine(5, 0.4))
+    corr = [float(np.corrcoef(fine(5, s), fine(6, s))[0, 1]) for s in (0.1, 0.4, 1.0)]
+    assert corr[0] > corr[1] > corr[2] and corr[0] > 0.7 and corr[2] < 0.2, corr
+    with pytest.raises(ValueError):
+        synth.render_view(1, 2, size=size, individual_seed=5, individual_share=1.5)

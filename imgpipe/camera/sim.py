@@ -23,8 +23,10 @@ run's own for a capture run, ``"calibration"`` for every calibration run). With 
   ``SeedSequence([seed mod 2**64, crc(run), 0x119])``;
 - the part, per specimen, from ``SeedSequence([seed mod 2**64, part, crc(specimen), 0x2EF])``:
   its albedo x(1 + reflectance_spread * u) and the seed of its own grain, which takes
-  ``individual_share`` of the grain's variance (mesh scene; the design's grain, seeded
-  ``seed * 7919 + part``, the rest); its defects ``(seed * 7919 + part) ^ crc(specimen)``.
+  ``individual_share`` of the grain's variance (mesh scene: the design's grain is seeded
+  ``seed * 7919 + part``; flat scene: the brushing, grain and stains, and its scratches and
+  pits with that probability, :func:`imgpipe.synth.render_view`); its defects (mesh scene)
+  ``(seed * 7919 + part) ^ crc(specimen)``.
 
 A view without a run (a caller outside the capture engine) keeps the camera's own seeds, as
 before: noise by ``((seed * 1000003 + part) * 10007 + region) * 101 + shot index``, the
@@ -253,7 +255,8 @@ class SimCamera:
             H = synth.camera_homography(view.nominal_tcp, view.actual_tcp, size=self.size)
         part, region = (view.part, view.region) if view is not None else (1, 1)
         var = variation(self.options, view, i)
-        img = synth.render_view(part, region, size=self.size, H=H, seed=self.options.seed)
+        img = synth.render_view(part, region, size=self.size, H=H, seed=self.options.seed,
+                                individual_seed=var.individual_seed, individual_share=var.individual_share)
         # Light and reflectance scale the signal before the sensor adds its noise.
         img = synth.degrade(img, seed=var.noise_seed, noise_sigma=_NOISE_SIGMA, gain=var.light * var.reflectance)
         data, exif = self._encode(img, i)

@@ -272,7 +272,7 @@ class SimCameraOptions(_Model):
     #: Each run is a new physical part of one design (imgpipe.camera.sim): the share of the surface
     #: texture's variance that is the part's own (fine grain, tool marks), seeded per run; the rest is
     #: the design's, the same on every part. 0: every part identical; 1: no shared texture.
-    individual_share: float = Field(0.5, ge=0, le=1)
+    individual_share: float = Field(0.1, ge=0, le=1)
     #: Part-to-part reflectance spread: each part's albedo is x(1 + u * spread), u uniform in [-1, 1].
     reflectance_spread: float = Field(0.05, ge=0, le=0.5)
     #: Run-to-run light / exposure drift: the panel's brightness is x(1 + u * light_drift) per run.

@@ -323,7 +323,9 @@ def _reg(attr: str, spec: Optional[str] = None) -> Callable[[ShotRecord], str]:
             return ""
         if spec is None:
             return str(v)
-        return "" if (attr == "rmse_px" and v != v) else format(v, spec)
+        # A degenerate fit (a wrong match, e.g. across parts that share too little texture) can give a
+        # NaN or infinite scale or shift: written as missing, which reads back, not as "nan", which does not.
+        return "" if (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
 
     return fmt
 

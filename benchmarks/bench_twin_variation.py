@@ -1,0 +1,103 @@
+"""Where registration breaks as the parts of one design differ (issue 30, item 5). Nothing here asserts.
+
+Sweeps ``[sim_camera] individual_share`` (the share of the surface grain's variance that is
+each part's own, :mod:`imgpipe.camera.sim`) from 0 (identical parts) to 1 (no shared grain) on
+part 1's demo (the manual cell rendering the vane, mesh scene) at a small size. Per share: one
+calibration (the calibration part, its own grain), then ``RUNS`` capture runs (each a new part
+on a new visit: its own landing errors, noise, light, reflectance and grain), each processed
+live with the pose warp and no re-shoot. Reported per share (``extra_info[share]``):
+
+- ``registration_success``: shots whose SIFT fit had at least ``min_inliers`` inliers;
+- ``passed``: shots registration and its gates accepted (ok or flagged);
+- ``first_shot_yield``: shots ok on the first shot (no re-shoot here);
+- ``true_p95_median_px`` / ``true_p95_worst_px``: the true registration error's p95 (px of the
+  image as shot) over the shots that passed;
+- ``inliers_median``, and the reasons shots were refused, counted.
+
+Run: ``pytest benchmarks/bench_twin_variation.py -s`` (about 4 min on 2 loaded cores);
+``IMGPIPE_SWEEP_RUNS`` sets the runs per share (default 4), ``IMGPIPE_SWEEP_SIZE`` the image
+width (default 624; the height is 2/3 of it).
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import re
+import statistics
+
+import pytest
+
+from imgpipe import demo
+from imgpipe.capture import calibrate
+from imgpipe.capture import engine as capture
+from imgpipe.capture.devices import devices
+from imgpipe.config import edit_toml, load_workspace_cell, load_workspace_part
+from imgpipe.dataset import live as live_processing
+
+sim = pytest.importorskip("imgpipe.sim")
+pytest.importorskip("moderngl")
+
+SHARES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
+RUNS = int(os.environ.get("IMGPIPE_SWEEP_RUNS", "4"))
+WIDTH = int(os.environ.get("IMGPIPE_SWEEP_SIZE", "624"))
+SIZE = (WIDTH, WIDTH * 2 // 3)
+REGIONS = [1, 2, 3, 4, 5, 6]
+
+
+def _reason(text: str) -> str:
+    """A refusal's kind, without its numbers and paths."""
+    why = text.split("rejected: ")[-1]
+    return re.sub(r"[\d.]+", "#", why.split(";")[0].split(" (")[0])[:60]
+
+
+def _sweep_one(root, share: float) -> dict:
+    ws = demo.write_workspace(root, scene="mesh", size=SIZE, regions=REGIONS,
+                              vane=sim.VaneParams(n_chord=64, n_span=32), area_per_sample_mm2=200.0)
+    with edit_toml(ws.cell_toml) as doc:
+        doc["sim_camera"]["individual_share"] = share
+    cell = load_workspace_cell(ws)
+    part = load_workspace_part(ws, 1)
+    need = {r.id: part.limits_for(r.id).min_inliers for r in part.regions}
+    rows = []
+    with devices(cell, ws, use_daemon=False) as dev:
+        cal = calibrate.run_calibration(ws, 1, robot=dev.robot, camera=dev.camera, daemon=None, cell=cell,
+                                        only_missing=True, yes=True)
+        assert cal is None or not cal.fault, cal.fault
+        for k in range(RUNS):
+            plan = capture.plan_capture(ws, 1, cell=cell, run=f"part{k:02d}")
+            engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
+                                           options=capture.RunOptions(yes=True))
+            live = live_processing.attach(engine, workspace=ws, reshoot=0, report=False)
+            engine.run()
+            rows += live.processed.records
+    passed = [r for r in rows if r.status.value in ("ok", "flagged")]
+    p95 = [r.true_err_p95_px for r in passed if r.true_err_p95_px is not None]
+    n = len(rows)
+    return {
+        "shots": n,
+        "registration_success": round(sum(r.registration is not None and r.registration.inliers >= need[r.region]
+                                          for r in rows) / n, 3),
+        "passed": round(len(passed) / n, 3),
+        "first_shot_yield": round(sum(r.status.value == "ok" for r in rows) / n, 3),
+        "true_p95_median_px": round(statistics.median(p95), 3) if p95 else None,
+        "true_p95_worst_px": round(max(p95), 3) if p95 else None,
+        "inliers_median": statistics.median(r.registration.inliers if r.registration else 0 for r in rows),
+        "refused": dict(collections.Counter(_reason(r.reason) for r in rows if r.status.value not in ("ok", "flagged"))),
+    }
+
+
+def test_individual_share_sweep(benchmark, tmp_path):
+    out: dict[str, dict] = {}
+
+    def sweep():
+        for s in SHARES:
+            out[f"{s:g}"] = _sweep_one(tmp_path / f"share_{s:g}", s)
+
+    benchmark.pedantic(sweep, rounds=1, iterations=1)
+    benchmark.extra_info.update({"size": list(SIZE), "runs_per_share": RUNS, "regions": REGIONS, **out})
+    print(f"\nindividual_share sweep, {SIZE[0]}x{SIZE[1]} px, {RUNS} runs x {len(REGIONS)} regions per share")
+    print("share  registered  passed  first-shot ok  true p95 median / worst px  inliers  refused")
+    for s, m in out.items():
+        print(f"{s:>5}  {m['registration_success']:>10.2f}  {m['passed']:>6.2f}  {m['first_shot_yield']:>13.2f}  "
+              f"{m['true_p95_median_px']!s:>12} / {m['true_p95_worst_px']!s:<12}  {m['inliers_median']:>7}  {m['refused']}")
