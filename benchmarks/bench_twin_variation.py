@@ -16,7 +16,8 @@ live with the pose warp and no re-shoot. Reported per share (``extra_info[share]
 
 Run: ``pytest benchmarks/bench_twin_variation.py -s`` (about 4 min on 2 loaded cores);
 ``IMGPIPE_SWEEP_RUNS`` sets the runs per share (default 4), ``IMGPIPE_SWEEP_SIZE`` the image
-width (default 624; the height is 2/3 of it).
+width (default 624; the height is 2/3 of it), ``IMGPIPE_SWEEP_SHARES`` the shares
+(default "0 0.05 0.1 0.2 0.3 0.5 1").
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from imgpipe.dataset import live as live_processing
 sim = pytest.importorskip("imgpipe.sim")
 pytest.importorskip("moderngl")
 
-SHARES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
+SHARES = tuple(float(x) for x in os.environ.get("IMGPIPE_SWEEP_SHARES", "0 0.05 0.1 0.2 0.3 0.5 1").split())
 RUNS = int(os.environ.get("IMGPIPE_SWEEP_RUNS", "4"))
 WIDTH = int(os.environ.get("IMGPIPE_SWEEP_SIZE", "624"))
 SIZE = (WIDTH, WIDTH * 2 // 3)

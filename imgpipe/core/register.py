@@ -773,6 +773,11 @@ def register(
     if c["H"] is None:
         return _fail(f"no consistent fit: {len(c['src'])} matches, none agree (wrong region or no overlap?)",
                      model, **base)
+    if not np.all(np.isfinite(c["H"])) or abs(float(np.linalg.det(c["H"]))) < 1e-12:
+        # A few chance matches (e.g. between parts that share too little texture) can agree on a
+        # collapsed transform; it maps the image to a line and cannot be refined or inverted.
+        return _fail(f"no consistent fit: {len(c['src'])} matches agree only on a degenerate (singular) transform "
+                     "(wrong region, no overlap or too little shared texture?)", model, **base)
 
     Hf = c["H"]
     to_full = 1.0
