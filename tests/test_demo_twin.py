@@ -15,7 +15,7 @@ import imgpipe
 from imgpipe import sim
 from imgpipe.capture import waypoints as wp
 from imgpipe.cli import app
-from imgpipe.config import load_workspace_cell, load_workspace_part
+from imgpipe.config import edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
 from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.imageio import read_image
@@ -84,6 +84,11 @@ def test_the_shipped_demo_is_the_manual_cell_looking_at_the_vane():
 def demo_run(tmp_path_factory):
     ws = demo.write_workspace(tmp_path_factory.mktemp("demo"), scene="mesh", size=SIZE, regions=[1, 2, 3],
                               vane=VANE, area_per_sample_mm2=200.0)
+    # Pinned to identical parts: these checks are of the demo measuring itself against the truth. Across
+    # parts (the default share) the pose warp's flow gates refuse most shots at this size: the sweep in
+    # benchmarks/bench_twin_variation.py and the README measure that.
+    with edit_toml(ws.cell_toml) as doc:
+        doc["sim_camera"]["individual_share"] = 0.0
     res = demo.run_demo(ws, yes=True, reshoot=0)
     return ws, res
 
