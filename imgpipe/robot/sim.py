@@ -143,7 +143,8 @@ class SimRobot:
         deg = "/".join(f"{v:g}" for v in o.repeatability_deg)
         faults = ", ".join(f"{k} at move {sorted(v)}" for k, v in o.faults.items() if v) or "none"
         return (
-            f"simulated UR5e (seed {o.seed}; repeatability 1-sigma {mm} mm, {deg} deg in the tool frame; "
+            f"simulated UR5e (seed {o.seed}, landing errors seeded per visit; repeatability 1-sigma {mm} mm, "
+            f"{deg} deg in the tool frame; "
             f"time x{o.time_scale:g}; injected faults: {faults})"
         )
 
