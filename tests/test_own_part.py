@@ -70,6 +70,9 @@ tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
 [part_pose]
 position_mm = [450.0, 0.0, 0.0]
 rotvec_rad = [0.0, 0.0, 0.0]
+
+[light]
+centre_mm = [450.0, 450.1, 943.0]
 """
 
 
@@ -239,11 +242,12 @@ def test_calibration_refuses_an_image_that_shows_no_part(tmp_path):
 
 def test_masks_leave_out_the_glare_the_twin_renders(tmp_path):
     """Rendered at each region's pose with the cell's light, the masked pixels hold no glare, while
-    the part in focus inside the footprint does (on the demo vane's flat faces): the masks removed it."""
+    the part in focus inside the footprint does (on the demo vane's flat faces, the camera on the
+    arm under a panel fixed in the cell): the masks removed it."""
     from imgpipe.plan.masks import region_mask, view_render_light, view_transform
     from imgpipe.sim import make_vane
 
-    stl = _workspace(tmp_path, GRIPPER_CELL, make_vane())
+    stl = _workspace(tmp_path, ARM_CELL, make_vane())
     geo = cell_geometry(load_cell(tmp_path / "cell.toml"))
     cp = plan_for_cell(stl, geo, seed=0, area_per_sample_mm2=100.0)
     cam = CameraModel(image_px=SIZE)
@@ -294,3 +298,24 @@ def test_rehearsal_predicts_each_region_before_the_robot_moves(tmp_path):
     after = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
     new = [p for p in after if p not in before]
     assert new and all(p.parts[:3] == (".imgpipe-cache", "rehearsal", "part_5") for p in new), new[:5]
+
+
+def test_grip_poses_dodge_glare_by_their_roll(tmp_path):
+    """In the manual cell the panel is fixed in the camera's frame, so turning the part about the
+    optical axis moves its mirror image: with the light, each view takes the reachable roll that
+    mirrors the panel on the fewest of its samples (never more than the light-blind first roll)."""
+    from imgpipe.geometry.light import camera_in_base, view_light
+    from imgpipe.plan.gripper import glare_samples, grip_poses
+    from imgpipe.sim import make_vane
+
+    stl = _workspace(tmp_path, GRIPPER_CELL, make_vane())
+    geo = cell_geometry(load_cell(tmp_path / "cell.toml"))
+    blind = plan_for_cell(stl, geo, seed=0, area_per_sample_mm2=100.0, check_reach=False).result
+    light = view_light(geo.light, camera_in_base(geo.mount, (), camera_pose_mm=geo.camera_pose), blind.camera.focus_mm)
+    a, _ = grip_poses(blind, camera_pose_mm=geo.camera_pose, grip_offset_mm=geo.grip_offset)
+    b, _ = grip_poses(blind, camera_pose_mm=geo.camera_pose, grip_offset_mm=geo.grip_offset, light=light)
+    ga = {p.view: int(glare_samples(blind, p.view, p.roll_rad, *light).sum()) for p in a}
+    gb = {p.view: int(glare_samples(blind, p.view, p.roll_rad, *light).sum()) for p in b}
+    assert set(gb) >= set(ga)  # still every reachable view
+    assert all(gb[v] <= ga[v] for v in ga)
+    assert sum(gb.values()) < 0.5 * sum(ga.values()), (ga, gb)

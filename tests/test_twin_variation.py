@@ -199,7 +199,8 @@ def _mesh_camera(sim, root, **sim_camera):
         f'[[region]]\nid = 1\ncalibration = "region_01.jpg"\nmask = {{ rect = [0, 0, {W}, {H}] }}\n'
         f"tcp_pose = {json.dumps(tcp)}\n")
     extra = "".join(f"{k} = {v}\n" for k, v in sim_camera.items())
-    (root / "cell.toml").write_text('camera = "sim"\nrobot = "sim"\nmount = "camera_on_arm"\n[sim_camera]\n'
+    (root / "cell.toml").write_text('camera = "sim"\nrobot = "sim"\nmount = "camera_on_arm"\n'
+                                    '[motion]\ntcp_offset = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n[sim_camera]\n'
                                     f'scene = "mesh"\nwidth = {W}\nheight = {H}\ndefects = 0\n{extra}')
     from imgpipe.workspace import Workspace
 

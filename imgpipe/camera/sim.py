@@ -334,9 +334,16 @@ class SimCamera:
                 defects = sim.sample_defects(surface.mesh, count=o.defects, seed=dseed)
                 self._defects = {key: defects}
         base = sim.RenderOptions()
+        # The cell's light as this view sees it: the tent's panel fixed in the cell, or a light on the tool.
+        cam_pose = None if self._cell.camera_pose is None else (self._cell.camera_pose.position_mm,
+                                                                self._cell.camera_pose.rotvec_rad)
+        seen = sim.view_light(self._cell.light, sim.camera_in_base(self._cell.mount, tcp, camera_pose_mm=cam_pose),
+                              CameraModel().focus_mm)
+        lit = {} if seen is None else {"light_dir": seen[0], "light_half_angle_deg": seen[1]}
         ropt = sim.RenderOptions(texture_seed=o.seed * 7919 + view.part, individual_seed=var.individual_seed,
                                  individual_share=var.individual_share, noise_seed=var.noise_seed,
-                                 albedo=base.albedo * var.reflectance * var.light, specular=base.specular * var.light)
+                                 albedo=base.albedo * var.reflectance * var.light,
+                                 specular=0.0 if seen is None else base.specular * var.light, **lit)
         try:
             r = sim.render(surface, K, T, self.size, defects=defects, options=ropt, labels=bool(defects))
         except sim.RendererUnavailable as e:
