@@ -45,10 +45,10 @@ from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.imageio import atomic_write_bytes, image_size
 from imgpipe.plan.cell import plan_for_cell, write_cell_plan
 from imgpipe.robot import kinematics as K
-from imgpipe.workspace import Workspace, calibration_name, mask_name
+from imgpipe.workspace import Workspace, calibration_name, mask_name, parse_shot_name
 
 __all__ = ["PART_CENTRE_M", "CAMERA_POSE_MM", "GRIP_OFFSET_MM", "MESH_NAME", "demo_waypoints", "cell_toml_text", "part_toml_header", "write_workspace", "DemoResult", "run_demo",
-           "ground_truth_errors", "true_error_summary"]
+           "ground_truth_errors", "true_error_summary", "run_summary", "distribution"]
 
 FULL_SIZE = (6240, 4160)
 #: The flat scene's part: a cylinder patch centred here, base frame, m.
@@ -385,6 +385,36 @@ class DemoResult:
     #: The sim camera's scene ("mesh" | "flat").
     scene: str = "flat"
     seconds: dict[str, float] = field(default_factory=dict)
+    #: One summary per capture run (``runs`` > 1: each a new part on a new visit), see :func:`run_summary`.
+    runs: list[dict[str, Any]] = field(default_factory=list)
+
+
+def run_summary(records: Sequence[Any]) -> dict[str, Any]:
+    """One capture run's figures from its dataset records: status counts, the first-shot yield (the
+    share of regions whose first shot came out ok), and registration's true error (px, full res)."""
+    regions = sorted({r.region for r in records})
+    first_ok = {r.region for r in records if r.status.value == "ok" and (parse_shot_name(Path(r.file).name) or (0, 1))[1] == 1}
+    te = {r.region: (r.true_err_mean_px, r.true_err_p95_px) for r in records
+          if r.true_err_mean_px is not None and r.status.value != "skipped"}
+    counts: dict[str, int] = {}
+    for r in records:
+        counts[r.status.value] = counts.get(r.status.value, 0) + 1
+    return {"counts": counts, "regions": len(regions),
+            "first_shot_yield": round(len(first_ok) / len(regions), 4) if regions else None,
+            "true_error_px": true_error_summary(te)}
+
+
+def distribution(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Median and worst over the runs of :func:`run_summary`'s figures: the first-shot yield (worst =
+    lowest), the mean true error and the worst p95 (worst = highest), px."""
+    def stat(vals: list, worst) -> Optional[dict[str, float]]:
+        vals = [v for v in vals if v is not None]
+        return {"median": round(float(np.median(vals)), 4), "worst": round(float(worst(vals)), 4)} if vals else None
+
+    return {"runs": len(runs),
+            "first_shot_yield": stat([r["first_shot_yield"] for r in runs], min),
+            "true_error_mean_px": stat([r["true_error_px"]["mean"] for r in runs], max),
+            "true_error_p95_worst_px": stat([r["true_error_px"]["p95_worst"] for r in runs], max)}
 
 
 def run_demo(
@@ -396,10 +426,14 @@ def run_demo(
     yes: bool = False,
     reshoot: int = 1,
     on_open: Optional[Callable[[Any, Any], None]] = None,
+    runs: int = 1,
 ) -> DemoResult:
     """Calibrate where needed, capture ``part`` with processing, summarise.
 
-    An empty (or new) workspace folder gets the demo workspace written first.
+    An empty (or new) workspace folder gets the demo workspace written first. ``runs`` > 1 captures
+    that many runs, each a new part on a new visit (the twin's runs differ), and keeps one summary
+    per run in ``runs`` (:func:`distribution` gives their median and worst); the other fields
+    describe the last run.
     """
     created = False
     if not ws.cell_toml.exists():
@@ -423,14 +457,20 @@ def run_demo(
         res.seconds["calibrate"] = t1 - t0
         if res.calibration is not None and res.calibration.fault:
             return res
-        plan = capture.plan_capture(ws, part, cell=cell)
-        engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
-                                       options=capture.RunOptions(yes=yes, confirm=confirm))
-        if progress is not None:
-            engine.subscribe(progress)
-        live = live_processing.attach(engine, workspace=ws, reshoot=reshoot)
-        res.capture = engine.run()
-        res.processed = live.processed
+        stamp = capture.default_run_name()
+        for k in range(max(1, runs)):
+            plan = capture.plan_capture(ws, part, cell=cell, run=None if runs <= 1 else f"{stamp}-{k + 1}")
+            engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
+                                           options=capture.RunOptions(yes=yes, confirm=confirm))
+            if progress is not None:
+                engine.subscribe(progress)
+            live = live_processing.attach(engine, workspace=ws, reshoot=reshoot)
+            res.capture = engine.run()
+            res.processed = live.processed
+            if res.processed is not None:
+                res.runs.append({"run": plan.run, **run_summary(res.processed.records)})
+            if res.capture.fault:
+                break
         res.seconds["capture"] = time.perf_counter() - t1
     res.dataset_dir = ws.dataset_dir(part, plan.run)
     processed = res.processed

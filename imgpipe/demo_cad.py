@@ -34,7 +34,7 @@ from imgpipe.capture.devices import devices
 from imgpipe.capture.journal import Journal, select_shots
 from imgpipe.config import cell_geometry, load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
-from imgpipe.demo import MESH_NAME, cell_toml_text, part_toml_header, true_error_summary
+from imgpipe.demo import MESH_NAME, cell_toml_text, distribution, part_toml_header, run_summary, true_error_summary
 from imgpipe.dataset import live as live_processing
 from imgpipe.dataset import twin
 from imgpipe.dataset.records import Status, read_dataset_manifest
@@ -106,6 +106,8 @@ class CadDemoResult:
     defects_seen: int = 0
     seconds: dict[str, float] = field(default_factory=dict)
     cpu_seconds: float = 0.0
+    #: One summary per capture run (:func:`imgpipe.demo.run_summary`).
+    runs: list = field(default_factory=list)
 
 
 def _plan(ws: Workspace, *, area_per_sample_mm2: float, seed: int) -> tuple[int, float]:
@@ -184,12 +186,15 @@ def run_cad_demo(
     yes: bool = False,
     on_open: Optional[Callable[[Any, Any], None]] = None,
     workers: Optional[int] = None,
+    runs: int = 1,
 ) -> CadDemoResult:
     """Run the CAD cell in ``ws`` (written first where missing, see :func:`write_cad_workspace`).
 
     Returns coverage (of the inspectable surface by the reachable views, on the planner's
     samples), views, the calibration and capture results, status counts, the true error per
     region and the defects that landed in ok outputs, wall seconds per stage and CPU seconds.
+    ``runs`` > 1 (with ``run`` None) captures that many runs, each a new part on a new visit, and
+    keeps one :func:`imgpipe.demo.run_summary` per run in ``runs``; the rest describes the last.
     """
     cpu0 = time.process_time()
     write_cad_workspace(ws.root, size=size, seed=seed)
@@ -206,14 +211,20 @@ def run_cad_demo(
         res.seconds["calibrate"] = t2 - t1
         if res.calibration is not None and res.calibration.fault:
             return res
-        plan = capture.plan_capture(ws, CAD_PART, cell=cell, run=run)
-        engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
-                                       options=capture.RunOptions(yes=yes, confirm=confirm))
-        if progress is not None:
-            engine.subscribe(progress)
-        live = live_processing.attach(engine, workspace=ws, reshoot=0)
-        res.capture = engine.run()
-        res.processed = live.processed
+        stamp = capture.default_run_name()
+        for k in range(max(1, runs) if run is None else 1):
+            plan = capture.plan_capture(ws, CAD_PART, cell=cell, run=run if run is not None or runs <= 1 else f"{stamp}-{k + 1}")
+            engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
+                                           options=capture.RunOptions(yes=yes, confirm=confirm))
+            if progress is not None:
+                engine.subscribe(progress)
+            live = live_processing.attach(engine, workspace=ws, reshoot=0)
+            res.capture = engine.run()
+            res.processed = live.processed
+            if res.processed is not None:
+                res.runs.append({"run": plan.run, **run_summary(res.processed.records)})
+            if res.capture.fault:
+                break
         res.seconds["capture"] = time.perf_counter() - t2
     res.dataset_dir = ws.dataset_dir(CAD_PART, plan.run)
     if res.processed is not None:
@@ -240,4 +251,6 @@ def summary(res: CadDemoResult) -> dict[str, Any]:
         "defects_seen": res.defects_seen,
         "seconds": {k: round(v, 1) for k, v in res.seconds.items()},
         "cpu_seconds": round(res.cpu_seconds, 1),
+        "runs": list(res.runs),
+        "distribution": distribution(res.runs) if len(res.runs) > 1 else None,
     }

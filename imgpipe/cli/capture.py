@@ -399,6 +399,7 @@ def masks_preview(
 def demo_cmd(
     part: int = typer.Option(1, "--part", "-p", help="1: the manual cell on the digital twin (the vane in the gripper under a fixed camera, 16 regions planned from its mesh). 2: the CAD cell on the digital twin (camera on the arm, views planned from the vane's mesh; its own workspace in ./cad/)."),
     yes: bool = YesOpt,
+    runs: int = typer.Option(1, "--runs", min=1, max=100, help="Capture this many runs, each a new part on a new visit, and report the median and worst of their figures."),
     json_out: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
@@ -411,11 +412,12 @@ def demo_cmd(
 
     ws = workspace(ws_path)
     if part == 2:
-        return _demo_cad(ws, yes, json_out)
+        return _demo_cad(ws, yes, json_out, runs)
     if part != 1:
         raise fail(f"--part {part}: expected 1 (the manual cell) or 2 (the CAD cell)")
     with bad_input_exits(), _device_errors():
-        res = demo.run_demo(ws, progress=_progress, confirm=_confirm, yes=yes, on_open=lambda cell, d: _announce(cell, d))
+        res = demo.run_demo(ws, progress=_progress, confirm=_confirm, yes=yes, on_open=lambda cell, d: _announce(cell, d),
+                            runs=runs)
     if res.created:
         console.print(f"wrote the demo workspace into {ws.root}")
     cal = res.calibration
@@ -446,6 +448,9 @@ def demo_cmd(
     if te["regions"]:
         t.add_row("true registration error", f"mean {te['mean']} px, p95 median {te['p95_median']} / worst "
                                              f"{te['p95_worst']} px over {te['regions']} regions (vs the twin's truth)")
+    dist = demo.distribution(res.runs) if len(res.runs) > 1 else None
+    if dist is not None:
+        _distribution_rows(t, dist)
     t.add_row("time", ", ".join(f"{k} {v:.1f} s" for k, v in res.seconds.items()))
     console.print(t)
     code = 0
@@ -464,17 +469,30 @@ def demo_cmd(
             "gt_error_px": {str(k): round(v, 3) for k, v in res.gt_error_px.items()},
             "true_error_px": {str(k): [round(v[0], 3), round(v[1], 3)] for k, v in sorted(res.true_error_px.items())},
             "seconds": {k: round(v, 2) for k, v in res.seconds.items()},
+            "runs": res.runs,
+            "distribution": dist,
         })
     raise typer.Exit(code)
 
 
-def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
+def _distribution_rows(t: Table, dist: dict) -> None:
+    """The median and worst over the runs, as rows of the demo's summary table."""
+    y, m, w = dist["first_shot_yield"], dist["true_error_mean_px"], dist["true_error_p95_worst_px"]
+    if y:
+        t.add_row(f"over {dist['runs']} runs (new parts)", f"first-shot yield median {100 * y['median']:.0f}%, worst "
+                                                          f"{100 * y['worst']:.0f}%")
+    if m and w:
+        t.add_row("true error over the runs", f"mean median {m['median']} / worst {m['worst']} px; worst p95 median "
+                                             f"{w['median']} / worst {w['worst']} px")
+
+
+def _demo_cad(ws: Any, yes: bool, json_out: bool, runs: int = 1) -> None:
     from imgpipe import demo_cad  # the twin: needs the [sim] and [plan] extras
     from imgpipe.workspace import Workspace
 
     with bad_input_exits(), _device_errors():
         res = demo_cad.run_cad_demo(Workspace(ws.root / demo_cad.CAD_DIR), progress=_progress, confirm=_confirm, yes=yes,
-                                    on_open=lambda cell, d: _announce(cell, d))
+                                    on_open=lambda cell, d: _announce(cell, d), runs=runs)
     s = demo_cad.summary(res)
     if res.processed is not None:
         _print_problems(res.processed.records)
@@ -492,6 +510,8 @@ def _demo_cad(ws: Any, yes: bool, json_out: bool) -> None:
                  ("dataset", s["dataset"] or "-"),
                  ("time", ", ".join(f"{k} {v:.1f} s" for k, v in s["seconds"].items()) + f"; CPU {s['cpu_seconds']:.1f} s (this process)")):
         t.add_row(k, escape(str(v)))
+    if s["distribution"] is not None:
+        _distribution_rows(t, s["distribution"])
     console.print(t)
     if json_out:
         print_json(s)
