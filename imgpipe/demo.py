@@ -48,7 +48,7 @@ from imgpipe.robot import kinematics as K
 from imgpipe.workspace import Workspace, calibration_name, mask_name, parse_shot_name
 
 __all__ = ["PART_CENTRE_M", "CAMERA_POSE_MM", "GRIP_OFFSET_MM", "MESH_NAME", "demo_waypoints", "cell_toml_text", "part_toml_header", "write_workspace", "DemoResult", "run_demo",
-           "ground_truth_errors", "true_error_summary", "run_summary", "distribution"]
+           "ground_truth_errors", "true_error_summary", "run_summary", "distribution", "capture_runs"]
 
 FULL_SIZE = (6240, 4160)
 #: The flat scene's part: a cylinder patch centred here, base frame, m.
@@ -417,6 +417,29 @@ def distribution(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "true_error_p95_worst_px": stat([r["true_error_px"]["p95_worst"] for r in runs], max)}
 
 
+def capture_runs(ws: Workspace, part: int, cell: Any, dev: Any, summaries: list, *, runs: int = 1, reshoot: int = 1,
+                 run: Optional[str] = None, progress: Optional[Callable[[Any], None]] = None,
+                 confirm: Optional[Callable[[Any], bool]] = None, yes: bool = False) -> tuple[Any, Any, Any]:
+    """``runs`` captures of ``part`` with live processing (as ``imgpipe capture --process``), each a
+    new run (``run``: the one run's name); each run's :func:`run_summary` is appended to
+    ``summaries``. Stops at a faulted run. Returns the last run's (plan, capture result, processed)."""
+    stamp = capture.default_run_name()
+    for k in range(max(1, runs)):
+        name = run if runs <= 1 else f"{stamp}-{k + 1}"
+        plan = capture.plan_capture(ws, part, cell=cell, run=name)
+        engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
+                                       options=capture.RunOptions(yes=yes, confirm=confirm))
+        if progress is not None:
+            engine.subscribe(progress)
+        live = live_processing.attach(engine, workspace=ws, reshoot=reshoot)
+        result = engine.run()
+        if live.processed is not None:
+            summaries.append({"run": plan.run, **run_summary(live.processed.records)})
+        if result.fault:
+            break
+    return plan, result, live.processed
+
+
 def run_demo(
     ws: Workspace,
     *,
@@ -457,20 +480,8 @@ def run_demo(
         res.seconds["calibrate"] = t1 - t0
         if res.calibration is not None and res.calibration.fault:
             return res
-        stamp = capture.default_run_name()
-        for k in range(max(1, runs)):
-            plan = capture.plan_capture(ws, part, cell=cell, run=None if runs <= 1 else f"{stamp}-{k + 1}")
-            engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
-                                           options=capture.RunOptions(yes=yes, confirm=confirm))
-            if progress is not None:
-                engine.subscribe(progress)
-            live = live_processing.attach(engine, workspace=ws, reshoot=reshoot)
-            res.capture = engine.run()
-            res.processed = live.processed
-            if res.processed is not None:
-                res.runs.append({"run": plan.run, **run_summary(res.processed.records)})
-            if res.capture.fault:
-                break
+        plan, res.capture, res.processed = capture_runs(ws, part, cell, dev, res.runs, runs=runs, reshoot=reshoot,
+                                                        progress=progress, confirm=confirm, yes=yes)
         res.seconds["capture"] = time.perf_counter() - t1
     res.dataset_dir = ws.dataset_dir(part, plan.run)
     processed = res.processed

@@ -29,13 +29,11 @@ except ImportError:  # Python 3.10
 
 from imgpipe import sim
 from imgpipe.capture import calibrate
-from imgpipe.capture import engine as capture
 from imgpipe.capture.devices import devices
 from imgpipe.capture.journal import Journal, select_shots
 from imgpipe.config import cell_geometry, load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
-from imgpipe.demo import MESH_NAME, cell_toml_text, distribution, part_toml_header, run_summary, true_error_summary
-from imgpipe.dataset import live as live_processing
+from imgpipe.demo import MESH_NAME, capture_runs, cell_toml_text, distribution, part_toml_header, true_error_summary
 from imgpipe.dataset import twin
 from imgpipe.dataset.records import Status, read_dataset_manifest
 from imgpipe.imageio import atomic_write_bytes, read_image
@@ -211,20 +209,8 @@ def run_cad_demo(
         res.seconds["calibrate"] = t2 - t1
         if res.calibration is not None and res.calibration.fault:
             return res
-        stamp = capture.default_run_name()
-        for k in range(max(1, runs) if run is None else 1):
-            plan = capture.plan_capture(ws, CAD_PART, cell=cell, run=run if run is not None or runs <= 1 else f"{stamp}-{k + 1}")
-            engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
-                                           options=capture.RunOptions(yes=yes, confirm=confirm))
-            if progress is not None:
-                engine.subscribe(progress)
-            live = live_processing.attach(engine, workspace=ws, reshoot=0)
-            res.capture = engine.run()
-            res.processed = live.processed
-            if res.processed is not None:
-                res.runs.append({"run": plan.run, **run_summary(res.processed.records)})
-            if res.capture.fault:
-                break
+        plan, res.capture, res.processed = capture_runs(ws, CAD_PART, cell, dev, res.runs, runs=runs if run is None else 1,
+                                                        reshoot=0, run=run, progress=progress, confirm=confirm, yes=yes)
         res.seconds["capture"] = time.perf_counter() - t2
     res.dataset_dir = ws.dataset_dir(CAD_PART, plan.run)
     if res.processed is not None:

@@ -373,47 +373,39 @@ def save_mask_image(ws: Workspace, part_id: int, region_id: int, data: bytes, et
     return file_etag(path)
 
 
-def region_mask_png(ws: Workspace, part_id: int, region_id: int, max_width: int = 1600) -> bytes:
-    """The region's image mask (``mask = "<file>.png"``, in masks/part_<N>/) as a PNG at most
-    ``max_width`` px wide, 255 where it keeps the surface: what the Mask tab draws over the image."""
+def _region_file_image(ws: Workspace, part_id: int, region_id: int, key: str, max_width: int) -> np.ndarray:
+    """The image a region's ``key`` names (``calibration``: beside part.toml; ``mask``: in
+    masks/part_<N>/), decoded at most ``max_width`` px wide (a power-of-two reduction)."""
     path = existing_part(ws, part_id)
     raw, _ = raw_doc(path)
     for r in (raw or {}).get("region", []):
         if isinstance(r, dict) and r.get("id") == region_id:
-            name = r.get("mask")
+            name = r.get(key)
             if not isinstance(name, str):
-                raise NotFound(f"region {region_id}: its mask is not an image")
-            try:
-                w, _h = image_size(ws.masks_dir(part_id) / name)
-                red = 1
-                while red < 8 and w / (red * 2) >= max_width:
-                    red *= 2
-                d = read_image(ws.masks_dir(part_id) / name, reduction=red, allow_gray=True)
-            except ImageError as e:
-                raise NotFound(f"region {region_id}: {e}") from None
-            ok, buf = cv2.imencode(".png", np.where(d.image[..., 0] > 127, 255, 0).astype(np.uint8))
-            return buf.tobytes()
-    raise NotFound(f"{path.name}: no [[region]] with id = {region_id}")
-
-
-def region_image_jpeg(ws: Workspace, part_id: int, region_id: int, max_width: int = 1600) -> bytes:
-    """The region's calibration image as a JPEG at most ``max_width`` px wide (the page scales masks to full px)."""
-    path = existing_part(ws, part_id)
-    raw, _ = raw_doc(path)
-    for r in (raw or {}).get("region", []):
-        if isinstance(r, dict) and r.get("id") == region_id:
-            cal = r.get("calibration")
-            if not isinstance(cal, str):
-                raise NotFound(f"region {region_id}: no calibration image yet")
-            img = ws.part_dir(part_id) / cal
+                raise NotFound(f"region {region_id}: " + ("no calibration image yet" if key == "calibration"
+                                                          else "its mask is not an image"))
+            img = (ws.part_dir(part_id) if key == "calibration" else ws.masks_dir(part_id)) / name
             try:
                 w, _h = image_size(img)
                 red = 1
                 while red < 8 and w / (red * 2) >= max_width:
                     red *= 2
-                d = read_image(img, reduction=red, allow_gray=True)
+                return read_image(img, reduction=red, allow_gray=True).image
             except ImageError as e:
                 raise NotFound(f"region {region_id}: {e}") from None
-            ok, buf = cv2.imencode(".jpg", d.image, [cv2.IMWRITE_JPEG_QUALITY, 88])
-            return buf.tobytes()
     raise NotFound(f"{path.name}: no [[region]] with id = {region_id}")
+
+
+def region_mask_png(ws: Workspace, part_id: int, region_id: int, max_width: int = 1600) -> bytes:
+    """The region's image mask (``mask = "<file>.png"``, in masks/part_<N>/) as a PNG at most
+    ``max_width`` px wide, 255 where it keeps the surface: what the Mask tab draws over the image."""
+    m = _region_file_image(ws, part_id, region_id, "mask", max_width)
+    ok, buf = cv2.imencode(".png", np.where(m[..., 0] > 127, 255, 0).astype(np.uint8))
+    return buf.tobytes()
+
+
+def region_image_jpeg(ws: Workspace, part_id: int, region_id: int, max_width: int = 1600) -> bytes:
+    """The region's calibration image as a JPEG at most ``max_width`` px wide (the page scales masks to full px)."""
+    img = _region_file_image(ws, part_id, region_id, "calibration", max_width)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 88])
+    return buf.tobytes()
