@@ -1,0 +1,40 @@
+"""The demos' figures over several runs: the first-shot yield and the true error, per run and as median and worst."""
+
+from types import SimpleNamespace
+
+import pytest
+
+pytest.importorskip("trimesh")
+
+from imgpipe.demo import distribution, run_summary  # noqa: E402
+
+
+def _rec(region, file, status, mean=None, p95=None):
+    return SimpleNamespace(region=region, file=file, status=SimpleNamespace(value=status), true_err_mean_px=mean,
+                           true_err_p95_px=p95)
+
+
+def test_first_shot_yield_counts_only_regions_ok_on_their_first_attempt():
+    recs = [
+        _rec(1, "capture/part_1/r/region_01.jpg", "ok", 0.1, 0.2),
+        _rec(2, "capture/part_1/r/region_02.jpg", "skipped", 0.9, 2.0),  # superseded by its re-shoot
+        _rec(2, "capture/part_1/r/region_02_a2.jpg", "ok", 0.3, 0.5),
+        _rec(3, "capture/part_1/r/region_03.jpg", "flagged", 0.2, 0.4),
+        _rec(4, "capture/part_1/r/region_04.jpg", "quarantined", 1.5, 3.0),
+    ]
+    s = run_summary(recs)
+    assert s["regions"] == 4 and s["first_shot_yield"] == 0.25
+    assert s["counts"] == {"ok": 2, "skipped": 1, "flagged": 1, "quarantined": 1}
+    # The superseded shot's error is not the region's: the re-shoot's is.
+    assert s["true_error_px"]["p95_worst"] == 3.0 and s["true_error_px"]["regions"] == 4
+    assert s["true_error_px"]["mean"] == round((0.1 + 0.3 + 0.2 + 1.5) / 4, 3)
+
+
+def test_distribution_reports_median_and_worst_in_the_bad_direction():
+    runs = [{"first_shot_yield": y, "true_error_px": {"mean": m, "p95_worst": w}}
+            for y, m, w in ((1.0, 0.1, 0.5), (0.5, 0.3, 1.2), (0.75, 0.2, 0.8))]
+    d = distribution(runs)
+    assert d["runs"] == 3
+    assert d["first_shot_yield"] == {"median": 0.75, "worst": 0.5}  # worst yield is the lowest
+    assert d["true_error_mean_px"] == {"median": 0.2, "worst": 0.3}
+    assert d["true_error_p95_worst_px"] == {"median": 0.8, "worst": 1.2}
