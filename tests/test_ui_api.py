@@ -79,9 +79,14 @@ def ws(tmp_path) -> Workspace:
     return Workspace(make_workspace(tmp_path / "ws"))
 
 
+def page_client(app, base_url="http://127.0.0.1:8765", **kw):
+    """A TestClient that sends what the workbench page sends: its page token on every request."""
+    return TestClient(app, base_url=base_url, headers={"X-Imgpipe-Page": app.state.page_token}, **kw)
+
+
 @pytest.fixture
 def client(ws):
-    with TestClient(create_app(ws), base_url="http://127.0.0.1:8765") as c:
+    with page_client(create_app(ws)) as c:
         yield c
 
 
@@ -268,7 +273,7 @@ def test_plan_selection_and_write_regions(client, ws):
 
 
 def test_token_required_off_loopback(ws):
-    with TestClient(create_app(ws, token="s3cret"), base_url="http://192.0.2.1:8765") as c:
+    with page_client(create_app(ws, token="s3cret"), base_url="http://192.0.2.1:8765") as c:
         assert c.get("/api/parts").status_code == 401
         assert c.get("/api/parts", headers={"Authorization": "Bearer wrong"}).status_code == 401
         assert c.get("/api/parts", headers={"Authorization": "Bearer s3cret"}).status_code == 200
@@ -386,3 +391,50 @@ def test_plan_options_are_checked(client, ws):
     st = _plan(client, body={"max_views": 2})
     assert st["state"] == "done" and st["plan"]["view_count"] <= 2
 
+
+
+CROSS_SITE = [
+    ({"Origin": "http://evil.example"}, "not this workbench"),
+    ({"Origin": "null"}, "not this workbench"),  # a sandboxed frame or a file:// page
+    ({"Origin": "http://127.0.0.1:9999"}, "not this workbench"),  # another server on this machine
+    ({"Sec-Fetch-Site": "cross-site"}, "Sec-Fetch-Site: cross-site"),
+    ({"Sec-Fetch-Site": "same-site"}, "Sec-Fetch-Site: same-site"),
+    ({"X-Imgpipe-Page": ""}, "page token"),
+    ({"X-Imgpipe-Page": "from-an-earlier-launch"}, "page token"),
+]
+
+
+@pytest.mark.parametrize("headers,reason", CROSS_SITE, ids=[next(iter(h.items()))[0] + "=" + next(iter(h.values())) for h, _ in CROSS_SITE])
+def test_cross_site_state_changes_are_refused_and_start_nothing(client, ws, headers, reason):
+    before = _snapshot(ws)
+    r = client.post("/api/parts/1/plan", json={}, headers=headers)
+    assert r.status_code == 403 and reason in r.json()["error"], r.text
+    assert client.app.state.jobs._jobs == {}  # no job started
+    # Every state-changing route is covered, not only planning.
+    r = client.post("/api/parts", json={"id": 9, "name": "x"}, headers=headers)
+    assert r.status_code == 403 and reason in r.json()["error"]
+    r = client.put("/api/parts/2/regions/1/mask", json={"mask": {"rect": [0, 0, 5, 5]}},
+                   headers={"If-Match": _etag(client, 2), **headers})
+    assert r.status_code == 403
+    assert _snapshot(ws) == before
+
+
+def test_same_origin_page_requests_pass_and_reads_need_no_page_token(client, ws):
+    own = {"Origin": "http://127.0.0.1:8765", "Sec-Fetch-Site": "same-origin"}
+    r = client.post("/api/parts", json={"id": 9, "name": "nine"}, headers=own)
+    assert r.status_code == 201, r.text
+    with TestClient(client.app, base_url="http://127.0.0.1:8765") as bare:  # no page token
+        assert bare.get("/api/parts").status_code == 200
+        assert bare.post("/api/parts", json={"id": 10, "name": "ten"}).status_code == 403
+    # The page served carries this launch's token, and a new launch has another one.
+    html = client.get("/").text
+    assert f'<meta name="imgpipe-page" content="{client.app.state.page_token}">' in html
+    assert create_app(ws, warm=False).state.page_token != client.app.state.page_token
+
+
+def test_bearer_token_stands_in_for_the_page_token_but_not_for_origin(ws):
+    with TestClient(create_app(ws, token="s3cret", warm=False), base_url="http://192.0.2.1:8765") as c:
+        auth = {"Authorization": "Bearer s3cret"}
+        assert c.post("/api/parts", json={"id": 9, "name": "nine"}, headers=auth).status_code == 201
+        r = c.post("/api/parts", json={"id": 10, "name": "ten"}, headers={**auth, "Origin": "http://evil.example"})
+        assert r.status_code == 403

@@ -150,6 +150,11 @@ class Jobs:
         t.start()
         return job
 
+    def list(self) -> list[Job]:
+        """The jobs kept, oldest first."""
+        with self._lock:
+            return list(self._jobs.values())
+
     def get(self, job_id: str) -> Job:
         job = self._jobs.get(job_id)
         if job is None:

@@ -8,6 +8,14 @@ for server-sent events and links). Bad input gets a 4xx with a one-line
 ``If-Match: <etag>`` and get 409 "changed on disk, reload" when the file
 changed since.
 
+Cross-site requests: every state-changing request (anything but GET/HEAD/OPTIONS)
+is refused with 403 when its ``Origin`` is not this server or its
+``Sec-Fetch-Site`` is not ``same-origin``/``none``, and it must carry the page
+token (``X-Imgpipe-Page``): a random value made at each launch and written into
+the page the server serves, so only that page (not a form or script on another
+site, which cannot read it) can change anything. With ``--token`` a valid
+bearer token stands in for the page token.
+
 FastAPI and uvicorn are the optional ``[ui]`` extra: they are imported when
 the app is made (see :func:`require_extra`).
 """
@@ -17,6 +25,7 @@ import asyncio
 import contextlib
 import hmac
 import json
+import secrets
 import socket
 import threading
 import time
@@ -63,6 +72,45 @@ def check_bind(host: str, token: Optional[str]) -> None:
         )
 
 
+#: Methods that change nothing; every other one passes the cross-site checks of :func:`cross_site_reason`.
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+#: The request header carrying the page token, and the page's <meta> that hands it to the page's script.
+PAGE_HEADER = "X-Imgpipe-Page"
+PAGE_META = "imgpipe-page"
+
+
+def page_html(page_token: str) -> str:
+    """index.html with this launch's page token in a ``<meta name="imgpipe-page">`` (read by app.js)."""
+    html = (STATIC / "index.html").read_text(encoding="utf-8")
+    return html.replace("<head>", f'<head>\n<meta name="{PAGE_META}" content="{page_token}">', 1)
+
+
+def cross_site_reason(headers: Any, scheme: str, page_token: str, *, bearer_ok: bool = False) -> str:
+    """Why a state-changing request is refused as cross-site ("" when it is not).
+
+    ``Sec-Fetch-Site`` (sent by every current browser) must be ``same-origin`` or ``none`` (typed
+    by the user); ``same-site`` is refused too, since another port on 127.0.0.1 is "same-site". An
+    ``Origin`` must be this server (the Host header, already checked to be a loopback name or behind a
+    token). Without either header (curl, scripts) the page token decides, as it does for everyone:
+    only a page this launch served knows it. ``bearer_ok``: the request carried the right ``--token``.
+    """
+    sfs = headers.get("sec-fetch-site", "")
+    if sfs and sfs not in ("same-origin", "none"):
+        return f"cross-site request refused (Sec-Fetch-Site: {sfs[:40]}); use the workbench page itself"
+    origin = headers.get("origin")
+    if origin is not None:
+        own = f"{scheme}://{headers.get('host', '')}"
+        if origin != own:
+            return f"request from {origin[:80]!r} refused: not this workbench ({own}); use the workbench page itself"
+    if bearer_ok:
+        return ""
+    given = headers.get(PAGE_HEADER.lower(), "")
+    if not hmac.compare_digest(given.encode(), page_token.encode()):
+        return (f"missing or stale page token ({PAGE_HEADER}): reload the workbench page "
+                "(each launch of imgpipe ui gives it a new one)")
+    return ""
+
+
 def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True) -> Any:
     """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request).
 
@@ -72,7 +120,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     # Optional extra, imported here so the rest of imgpipe runs without it.
     from fastapi import FastAPI, File, Request, UploadFile
     from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+    from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
     from fastapi.staticfiles import StaticFiles
 
     app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
@@ -81,6 +129,9 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     jobs = Jobs(ws)
     app.state.jobs = jobs
     app.state.workspace = ws
+    # A new page token for each launch: a page served by an earlier launch (or never served) has none.
+    page_token = secrets.token_urlsafe(32)
+    app.state.page_token = page_token
 
     @app.middleware("http")
     async def _auth(request: Request, call_next):
@@ -91,10 +142,16 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
             name = h[1:].split("]", 1)[0] if h.startswith("[") else h.split(":", 1)[0]
             if not is_loopback(name):
                 return JSONResponse({"error": f"Host {name!r} is not a loopback name; open http://127.0.0.1:PORT/"}, status_code=403)
+        bearer_ok = False
         if token and request.url.path.startswith("/api/"):
             given = request.headers.get("authorization", "").removeprefix("Bearer ").strip() or request.query_params.get("token", "")
             if not hmac.compare_digest(given.encode(), token.encode()):
                 return JSONResponse({"error": "missing or wrong token; open the page as /?token=<token>"}, status_code=401)
+            bearer_ok = True
+        if request.method not in SAFE_METHODS:
+            refused = cross_site_reason(request.headers, request.url.scheme, page_token, bearer_ok=bearer_ok)
+            if refused:
+                return JSONResponse({"error": refused}, status_code=403)
         return await call_next(request)
 
     @app.exception_handler(P.UIError)
@@ -134,7 +191,8 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     # ------------------------------------------------------------------ page
     @app.get("/", include_in_schema=False)
     async def index():
-        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+        # The page carries this launch's page token; never cached, so a reload after a restart gets the new one.
+        return HTMLResponse(page_html(page_token), headers={"Cache-Control": "no-store"})
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
 
@@ -194,6 +252,10 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
         opt = PlanOptions.parse(await _json(request))
         job = await asyncio.to_thread(jobs.start, part_id, opt)
         return job.status()
+
+    @app.get("/api/jobs")
+    async def jobs_list():
+        return [j.status() for j in jobs.list()]
 
     @app.get("/api/jobs/{job_id}")
     async def job_get(job_id: str):

@@ -10,6 +10,9 @@ THREE.Mesh.prototype.raycast = acceleratedRaycast;
 
 const $ = (s) => document.querySelector(s);
 const token = new URLSearchParams(location.search).get('token') || '';
+// This launch's page token (written into the page by the server): every change we send carries it,
+// which a form or script on another site cannot do.
+const pageToken = document.querySelector('meta[name="imgpipe-page"]')?.content || '';
 const withToken = (url) => token ? url + (url.includes('?') ? '&' : '?') + 'token=' + encodeURIComponent(token) : url;
 
 // Everything a test (or a curious user in the console) may want to inspect.
@@ -30,6 +33,7 @@ function say(text, error = false) {
 async function api(method, url, body, { etag = false, raw = false } = {}) {
   const headers = {};
   if (token) headers['Authorization'] = 'Bearer ' + token;
+  if (method !== 'GET' && method !== 'HEAD') headers['X-Imgpipe-Page'] = pageToken;
   if (etag) headers['If-Match'] = wb.etag;
   let data = body;
   if (body !== undefined && !(body instanceof FormData)) {
