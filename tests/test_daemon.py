@@ -334,20 +334,17 @@ def test_idle_connections_cannot_lock_the_daemon(tmp_path):
     s = InProcess(ws, first_line_timeout_s=1.0, max_per_address=4)
     idle = []
     try:
-        # Sixteen connections from one host that never send: only four are taken, the rest refused at once.
+        # Sixteen connections from one host that never send: each new one takes the slot of that host's
+        # longest-idle one (told why), so the host holds four at most.
         idle = _idle_from("127.0.0.2", s.d.port, 16)
-        refused = []
-        for sock in idle[4:]:
-            refused.append(sock.recv(200).decode())
-        assert all(r.startswith("ERR busy 127.0.0.2 already holds 4 connections") for r in refused), refused
+        evicted = [sock.recv(200).decode() for sock in idle[:12]]
+        assert all(r.startswith("ERR evicted") and "127.0.0.2 holds 4 connections" in r for r in evicted), evicted
         # Everyone else (the robot, imgpipe capture) is served meanwhile.
-        t0 = time.monotonic()
         with s.client() as c:
             assert c.ping()
             assert c.capture(1, 1, "i1")[0] == "capture/part_1/i1/region_01.jpg"
-        assert time.monotonic() - t0 < 5
         # The silent four are dropped after the first-line deadline: their host may connect again.
-        for sock in idle[:4]:
+        for sock in idle[12:]:
             sock.settimeout(10)
             assert sock.recv(200) == b""  # closed by the daemon, no reply
         again = _idle_from("127.0.0.2", s.d.port, 1)[0]
@@ -359,6 +356,70 @@ def test_idle_connections_cannot_lock_the_daemon(tmp_path):
             sock.close()
         s.stop()
     check_run(ws, "i1")
+
+
+def _pinged_from(addr, port, n):
+    """n connections from ``addr`` that each send PING, read OK PONG, then sit idle (issue 27's attack)."""
+    out = []
+    for _ in range(n):
+        sock = socket.create_connection(("127.0.0.1", port), timeout=10, source_address=(addr, 0))
+        sock.sendall(b"PING\n")
+        assert sock.recv(200) == b"OK PONG\n"
+        out.append(sock)
+    return out
+
+
+def test_idle_clients_that_pinged_cannot_keep_the_capture_client_out(served):
+    ws, s = served()
+    idle = []
+    with s.client() as c:
+        assert c.ping()  # the capture client, connected first: the longest idle of 127.0.0.1 below
+        try:
+            # 8 idle clients from our own address, 8 more each from two others: 24 for 16 slots.
+            for addr in ("127.0.0.1", "127.0.0.2", "127.0.0.3"):
+                idle += _pinged_from(addr, s.d.port, 8)
+            # The capture client's own idle connection went to one of them; it reconnects by itself and shoots.
+            assert c.capture(1, 1, "e1")[0] == "capture/part_1/e1/region_01.jpg"
+            assert c.capture(1, 2, "e1")[0] == "capture/part_1/e1/region_02.jpg"
+            with s.client() as fresh:  # and a new client gets in at once
+                assert fresh.ping()
+            st = c.status()
+            assert st["clients"] <= 16
+            # Each idle one either still holds its slot or was told why it lost it.
+            told = 0
+            for sock in idle:
+                sock.setblocking(False)
+                try:
+                    got = sock.recv(300)
+                except BlockingIOError:
+                    continue
+                assert got.startswith(b"ERR evicted") and b"a new client needed the slot; reconnect" in got, got
+                told += 1
+            assert told >= len(idle) + 1 - 16  # at least enough freed for the capture client and the fresh one
+        finally:
+            for sock in idle:
+                sock.close()
+    assert [r["region"] for r in check_run(ws, "e1")] == [1, 2]
+
+
+def test_token_holder_keeps_its_idle_slot_over_clients_without_the_token(tmp_path):
+    ws = make_ws(tmp_path)
+    s = InProcess(ws, token="s3cret", first_line_timeout_s=30.0)
+    idle = []
+    try:
+        with s.client(token="s3cret") as c:
+            assert c.ping()
+            mine = c._sock
+            idle = _idle_from("127.0.0.2", s.d.port, 8) + _idle_from("127.0.0.3", s.d.port, 8)
+            # One more answered request: the daemon's accept loop has seen every connection above.
+            assert raw_exchange(s.d.port, b"TOKEN s3cret\nPING\n") == ["OK TOKEN", "OK PONG"]
+            assert c.capture(1, 1, "k1")[0] == "capture/part_1/k1/region_01.jpg"
+            assert c._sock is mine  # never evicted: the ones without the token went first
+    finally:
+        for sock in idle:
+            sock.close()
+        s.stop()
+    check_run(ws, "k1")
 
 
 def test_daemon_command_errors_show_toml_tables_verbatim(tmp_path):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import socket
 import time
 from pathlib import Path
@@ -97,11 +98,30 @@ class DaemonClient:
             raise DaemonError("unreachable", "the daemon closed the connection")
         return raw.decode("ascii", "replace").rstrip("\r\n")
 
+    def _dropped(self) -> bool:
+        """Whether the daemon closed our idle connection (it then sent ``ERR evicted`` or EOF unasked)."""
+        try:
+            r, _, _ = select.select([self._sock], [], [], 0)
+        except (OSError, ValueError):
+            return True
+        return bool(r)  # between requests the daemon never sends anything else
+
     def request(self, line: str) -> str:
-        """Send one request line; return the text after ``OK `` or raise :class:`DaemonError`."""
+        """Send one request line; return the text after ``OK `` or raise :class:`DaemonError`.
+
+        An idle connection the daemon closed to give its slot to a new client is replaced by a new one
+        first; if that happens while this request is on its way, the daemon never read it (it answers
+        ``ERR evicted`` instead), so it is sent once more on a new connection.
+        """
+        if self._sock is not None and self._dropped():
+            self.close()
         if self._sock is None:
             self.connect()
         reply = self._roundtrip(line)
+        if reply.startswith("ERR evicted"):
+            self.close()
+            self.connect()
+            reply = self._roundtrip(line)
         if reply.startswith("OK"):
             return reply[3:]
         if reply.startswith("ERR "):

@@ -13,6 +13,7 @@ controller over a line-based TCP protocol (ASCII, one request per line,
     SETTINGS                      -> OK {json}   (exposure read back from the camera)
     QUIT                          -> OK BYE
     anything wrong                -> ERR <code> <message>
+    (unasked, then closed)        -> ERR evicted <message>   (an idle connection whose slot a new client took)
 
 Poses are UR TCP poses (m, axis-angle rad); URScript's ``p[x, y, z, rx, ry, rz]``
 form is accepted as well. The client never names a path: the daemon writes
@@ -24,6 +25,15 @@ Captures are serialized. A shot that started is finished, saved, hashed and
 journaled even if its client disconnects. SIGTERM / SIGINT stop accepting,
 let the shot in flight finish, then exit. It binds 127.0.0.1 unless told
 otherwise; any other address needs a shared token.
+
+Slots: at most ``MAX_CLIENTS`` connections, ``MAX_PER_ADDRESS`` from one
+address. Idle connections never lock anyone out: when a new client finds no
+free slot, the connection idle longest is closed for it (one not yet past the
+token first, then one of the address holding the most), with ``ERR evicted``
+sent first; a connection in a request is never closed. Only when every slot is
+in a request is the new client told ``ERR busy``. :class:`DaemonClient`
+reconnects by itself when its idle connection was evicted (the request was
+never read, so it is sent again), so the capture client always gets through.
 """
 
 from __future__ import annotations
@@ -40,7 +50,8 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -74,6 +85,8 @@ MAX_CLIENTS = 16
 MAX_PER_ADDRESS = 8
 #: s a new connection has to send its first line (the token, when one is set); then the idle limit applies.
 FIRST_LINE_TIMEOUT_S = 10.0
+#: s between requests before an idle connection is closed even when nobody needs its slot (a robot program
+#: may wait minutes for an operator between shots; slots others need are freed at once by eviction).
 IDLE_TIMEOUT_S = 900.0
 _INT_RE = re.compile(r"^[1-9][0-9]{0,5}$")
 _POSE_RE = re.compile(r"\b(nominal|actual|joints)=p?\[([^\]\n]*)\]")
@@ -99,6 +112,17 @@ class Request:
     nominal: Optional[tuple[float, ...]] = None
     actual: Optional[tuple[float, ...]] = None
     joints: Optional[tuple[float, ...]] = None
+
+
+@dataclass
+class _Slot:
+    """One accepted connection: its address, whether a request is being served, its last activity."""
+
+    addr: str
+    authed: bool
+    busy: bool = False
+    evicted: bool = False
+    last: float = field(default_factory=time.monotonic)
 
 
 def _posint(s: str, what: str) -> int:
@@ -258,8 +282,7 @@ class CaptureDaemon:
         self._stop = threading.Event()
         self._capture_lock = threading.Lock()
         self._conns_lock = threading.Lock()
-        self._conns: dict[socket.socket, bool] = {}  # socket -> busy (request in progress)
-        self._addrs: dict[socket.socket, str] = {}  # socket -> client address
+        self._conns: dict[socket.socket, _Slot] = {}
         self.first_line_timeout_s = float(first_line_timeout_s)
         self.max_per_address = int(max_per_address)
         self._threads: list[threading.Thread] = []
@@ -341,14 +364,9 @@ class CaptureDaemon:
                     continue
                 addr = peer[0] if isinstance(peer, tuple) else str(peer)
                 with self._conns_lock:
-                    if len(self._conns) >= MAX_CLIENTS:
-                        refused = "ERR busy too many clients; try again later"
-                    elif sum(1 for a in self._addrs.values() if a == addr) >= self.max_per_address:
-                        refused = f"ERR busy {addr} already holds {self.max_per_address} connections; close one first"
-                    else:
-                        refused = None
-                        self._conns[conn] = False
-                        self._addrs[conn] = addr
+                    refused, victim = self._admit(conn, addr)
+                if victim is not None:
+                    self._evict(*victim)
                 if refused:
                     _send(conn, refused)
                     conn.close()
@@ -360,13 +378,52 @@ class CaptureDaemon:
         finally:
             self._shutdown()
 
+    def _admit(self, conn: socket.socket, addr: str) -> tuple[Optional[str], Optional[tuple[socket.socket, str, str]]]:
+        """Give ``conn`` a slot (hold ``_conns_lock``): returns (refusal line or None, connection evicted for it).
+
+        With no free slot the idle connection to close is chosen among the address's own when it is at its
+        cap, else among all: not past the token first, then of the address holding the most, then idle longest.
+        """
+        same = [c for c, sl in self._conns.items() if sl.addr == addr]
+        pool, why = None, ""
+        if len(same) >= self.max_per_address:
+            pool, why = same, f"{addr} holds {self.max_per_address} connections"
+        elif len(self._conns) >= MAX_CLIENTS:
+            pool, why = list(self._conns), f"all {MAX_CLIENTS} connections are taken"
+        victim = None
+        if pool is not None:
+            idle = [c for c in pool if not self._conns[c].busy]
+            if not idle:
+                return f"ERR busy {why}, each in a request; try again in a moment", None
+            held = Counter(sl.addr for sl in self._conns.values())
+            c = min(idle, key=lambda c: (self._conns[c].authed, -held[self._conns[c].addr], self._conns[c].last))
+            sl = self._conns.pop(c)
+            sl.evicted = True  # its thread sees this under the lock and never starts a request on it
+            victim = (c, sl.addr, f"ERR evicted idle for {time.monotonic() - sl.last:.0f} s and {why}; a new client "
+                         "needed the slot; reconnect")
+        self._conns[conn] = _Slot(addr, authed=not self.token)
+        return None, victim
+
+    def _evict(self, conn: socket.socket, addr: str, notice: str) -> None:
+        """Tell an idle connection why it is closed (never blocking on a peer that does not read), then wake its
+        thread, which closes it."""
+        try:
+            conn.send(notice.encode("ascii", "replace") + b"\n", socket.MSG_DONTWAIT)
+        except OSError:
+            pass
+        try:
+            conn.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self._log(f"{addr}: {notice[4:]}")
+
     def _shutdown(self) -> None:
         self._stop.set()
         if self._sock is not None:
             self._sock.close()
         with self._conns_lock:
-            for c, busy in self._conns.items():
-                if not busy:  # idle: wake its reader; a busy one finishes its shot and replies
+            for c, sl in self._conns.items():
+                if not sl.busy:  # idle: wake its reader; a busy one finishes its shot and replies
                     try:
                         c.shutdown(socket.SHUT_RD)
                     except OSError:
@@ -416,7 +473,11 @@ class CaptureDaemon:
                         _drain_and_close(conn)
                     break  # a line cut off by EOF is never executed
                 with self._conns_lock:
-                    self._conns[conn] = True
+                    slot = self._conns.get(conn)
+                    if slot is None or slot.evicted:
+                        break  # its slot went to a new client before this line was read: never executed
+                    slot.busy = True
+                    slot.last = time.monotonic()
                 try:
                     if not authed:
                         authed = self._auth(line)
@@ -425,17 +486,18 @@ class CaptureDaemon:
                             self._log(f"{peer_s}: refused (bad or missing token)")
                             _drain_and_close(conn)
                             break
+                        slot.authed = True
                         continue
                     reply, close = self._dispatch(line, peer_s)
                 finally:
                     with self._conns_lock:
-                        self._conns[conn] = False
+                        slot.busy = False
+                        slot.last = time.monotonic()
                 if not _send(conn, reply) or close:
                     break
         finally:
             with self._conns_lock:
                 self._conns.pop(conn, None)
-                self._addrs.pop(conn, None)
             try:
                 f.close()
                 conn.close()
