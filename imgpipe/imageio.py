@@ -404,9 +404,17 @@ def _png_is_gray(data: bytes) -> bool:
 
 
 def _not_an_image(path: Path, data: bytes) -> ImageError:
-    head = data[:12].decode("latin-1").encode("unicode_escape").decode()
+    """What the file looks like, without its bytes: they end up in manifest.csv and report.html, and a file
+    that is not an image may be anything (a password file behind a link, a token)."""
+    head = data[:512]
+    if head.lstrip()[:1] == b"<":
+        kind = "markup, such as HTML or XML"
+    elif head and all(32 <= b < 127 or b in b"\t\r\n" for b in head.decode("utf-8", "replace").encode("ascii", "replace")):
+        kind = "text"
+    else:
+        kind = "data of no image format"
     return ImageError(
-        f"{path}: not an image (starts with '{head}'); expected JPEG, PNG, TIFF or camera raw, check what wrote this file"
+        f"{path}: not an image ({kind}); expected JPEG, PNG, TIFF or camera raw, check what wrote this file"
     )
 
 

@@ -71,11 +71,30 @@ def _stays_inside(name: str) -> bool:
 
 
 def _refuse_escape(path: Path, doc: dict[str, Any], loc: tuple[Any, ...], name: str, folder: Path, what: str) -> None:
+    """Refuse file name ``name`` unless it names a file inside ``folder``, also once symbolic links are followed.
+
+    The name itself must not leave the folder (absolute, ``..``), and the path it resolves to must not
+    either: a link (the file, or a folder on the way) to somewhere outside would have processing read, and
+    the report show, a file the part's folder does not hold. The message names the link's target, never
+    the target's bytes.
+    """
+    shown = f"{folder.parent.name}/{folder.name}/"
     if not _stays_inside(name):
-        shown = f"{folder.parent.name}/{folder.name}/"
         raise ConfigError(
             f"{path}: key '{toml_key(loc, doc)}': {show_value(name)} leaves {shown}; "
             f"expected a {what} file name inside {shown} (no absolute path, no '..')"
+        )
+    try:
+        real, home = (folder / name).resolve(), folder.resolve()
+    except (OSError, RuntimeError):  # a symbolic link loop (RuntimeError before Python 3.13)
+        raise ConfigError(
+            f"{path}: key '{toml_key(loc, doc)}': {show_value(name)} in {shown} is a symbolic link that cannot be "
+            f"followed (a loop?); expected a {what} file there, replace the link by the file"
+        ) from None
+    if home not in real.parents:
+        raise ConfigError(
+            f"{path}: key '{toml_key(loc, doc)}': {show_value(name)} is a symbolic link (or lies in a linked folder) "
+            f"leading out of {shown} to {real}; expected a {what} file inside {shown}: copy it there instead of linking"
         )
 
 
@@ -255,6 +274,9 @@ def read_part_plan_keys(path: Path | str) -> dict[str, Optional[str]]:
     if not isinstance(part, dict):
         return {"mesh": None, "select": None, "exclude": None}
     data = {k: part[k] for k in ("mesh", "select", "exclude") if k in part}
+    for k, v in data.items():
+        if isinstance(v, str) and v.strip():
+            _refuse_escape(path, doc, (k,), v, path.parent, "mesh" if k == "mesh" else "selection file")
     reject_bools(path, PartPoseOnly, data, doc)
     try:
         m = PartPoseOnly.model_validate(data)
