@@ -103,3 +103,24 @@ def test_not_an_image_never_echoes_the_files_bytes(tmp_path):
         with pytest.raises(ImageError) as e:
             read_image(p)
         assert "not an image " + kind in str(e.value) and "secret" not in str(e.value).replace(str(tmp_path), ""), str(e.value)
+
+
+@pytest.mark.parametrize("old,new,key", [
+    ('calibration = "region_01.jpg"', 'calibration = "region_01.jpg\\u0000x"', "region[1] (id 1).calibration"),
+    ('mask = "', 'mask = "nul\\u0000', ".mask"),
+    ("[part]\n", '[part]\nmesh = "mesh.stl\\u0000.png"\n', "part.mesh"),
+])
+def test_nul_in_a_file_name_is_refused_when_the_part_loads(ws, old, new, key):
+    _set(ws, old, new)
+    msg = _refused(ws, key, "contains a NUL character", "\\u0000", "remove the \\u0000")
+    assert "\0" not in msg
+
+
+@pytest.mark.parametrize("cmd", [["process", "capture/part_1/fixture", "-j", "1"], ["masks", "preview", "--part", "1"],
+                                 ["calibrate", "--part", "1", "--dry-run"], ["capture", "--part", "1", "--yes"]])
+def test_nul_in_a_file_name_is_one_line_in_every_command(ws, cmd, monkeypatch):
+    _set(ws, 'calibration = "region_01.jpg"', 'calibration = "region_01.jpg\\u0000x"')
+    monkeypatch.chdir(ws.root)
+    r = CliRunner().invoke(app, [*cmd, "-w", str(ws.root)], terminal_width=400)
+    assert r.exit_code == 2, (r.exit_code, r.output, r.exception)
+    assert "contains a NUL character" in r.output and "Traceback" not in r.output and "embedded null byte" not in r.output, r.output

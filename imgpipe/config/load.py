@@ -79,6 +79,13 @@ def _refuse_escape(path: Path, doc: dict[str, Any], loc: tuple[Any, ...], name: 
     the target's bytes.
     """
     shown = f"{folder.parent.name}/{folder.name}/"
+    if "\0" in name:
+        # No file system takes a NUL in a name; every later open would fail with a traceback ("embedded null byte").
+        escaped = show_value(name).replace("\0", "\\u0000")
+        raise ConfigError(
+            f"{path}: key '{toml_key(loc, doc)}': {escaped} contains a NUL character (\\u0000); expected a plain "
+            f"{what} file name inside {shown}: remove the \\u0000"
+        )
     if not _stays_inside(name):
         raise ConfigError(
             f"{path}: key '{toml_key(loc, doc)}': {show_value(name)} leaves {shown}; "
