@@ -81,7 +81,8 @@ def ws(tmp_path) -> Workspace:
 
 def page_client(app, base_url="http://127.0.0.1:8765", **kw):
     """A TestClient that sends what the workbench page sends: its page token on every request."""
-    return TestClient(app, base_url=base_url, headers={"X-Imgpipe-Page": app.state.page_token}, **kw)
+    # (getattr: the same tests run against a server from before the page token, and fail on what they test)
+    return TestClient(app, base_url=base_url, headers={"X-Imgpipe-Page": getattr(app.state, "page_token", "")}, **kw)
 
 
 @pytest.fixture

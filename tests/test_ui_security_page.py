@@ -92,3 +92,43 @@ fetch("{target}", {{method: "POST", mode: "no-cors", body: ""}}).finally(() => {
         pg.wait_for_function("wb.plan !== null", timeout=60000)
         assert [j["state"] for j in _jobs(url)] == ["done"]
     assert errors == []
+
+
+def test_page_meets_a_cancelled_plan_and_json_errors(ws, browser, monkeypatch):
+    from test_ui_limits import HeldPlanner
+
+    from imgpipe.ui import planjob
+
+    held = HeldPlanner(planjob.plan_selection)
+    monkeypatch.setattr(planjob, "plan_selection", held)
+    errors: list = []
+    try:
+        with background_server(ws) as url:
+            pg = browser.new_page()
+            pg.on("pageerror", lambda e: errors.append(str(e)))
+            pg.goto(f"{url}/?part=1")
+            pg.wait_for_function("window.wb && window.wb.ready && wb.faces > 0", timeout=30000)
+            pg.click("#plan")
+            assert held.entered.acquire(timeout=60)  # the plan is running, held at its first stage
+            pg.wait_for_function("wb.job !== null", timeout=10000)
+            send = """async ([method, path, body]) => {
+                const r = await fetch(path, {method, body, headers: {'Content-Type': 'application/json',
+                    'X-Imgpipe-Page': document.querySelector('meta[name="imgpipe-page"]').content}});
+                return [r.status, r.headers.get('content-type'), await r.text()];
+            }"""
+            status, ctype, text = pg.evaluate(send, ["DELETE", f"/api/jobs/{pg.evaluate('wb.job')}", None])
+            assert status == 200 and json.loads(text)["state"] == "cancelled"
+            held.release.set()
+            # The page stops polling and says so, instead of waiting for a plan that will never come.
+            pg.wait_for_function("document.querySelector('#msg').textContent === 'plan cancelled'", timeout=30000)
+            assert "error" in pg.get_attribute("#msg", "class")
+            # What the page gets for a deeply nested body and for an unknown route: one JSON line each.
+            deep = "[" * 100000 + "]" * 100000
+            status, ctype, text = pg.evaluate(send, ["PUT", "/api/parts/1/selection", deep])
+            assert status == 400 and ctype == "application/json" and "nested more than" in json.loads(text)["error"]
+            status, ctype, text = pg.evaluate(send, ["POST", "/api/nope", "{}"])
+            assert status == 404 and json.loads(text) == {"error": "no such route: POST /api/nope"}
+            assert [j["state"] for j in _jobs(url)] == ["cancelled"]
+    finally:
+        held.release.set()
+    assert errors == []

@@ -9,7 +9,7 @@ can write its regions and masks into part.toml (:func:`imgpipe.plan.cell.write_c
 
 from __future__ import annotations
 
-import itertools
+import secrets
 import threading
 import time
 import traceback
@@ -85,7 +85,7 @@ def _geometry(ws: Workspace, part_id: int) -> CellGeometry:
 class Job:
     id: str
     part: int
-    state: str = "queued"  # queued, running, done, failed
+    state: str = "queued"  # queued, running, done, failed, cancelled
     stage: str = "queued"
     progress: float = 0.0
     started: float = field(default_factory=time.monotonic)
@@ -97,6 +97,12 @@ class Job:
     cell_pose: Optional[tuple] = None
     #: Every stage as it started: ``{"stage", "progress", "t_s"}`` (s since the job started).
     history: list = field(default_factory=list)
+    #: time.monotonic() when it ended (done, failed, cancelled) and when its regions were last written.
+    ended: Optional[float] = None
+    written: Optional[float] = None
+    #: Set by a cancel or the overall time bound: the worker stops at the planner's next stage.
+    stop: threading.Event = field(default_factory=threading.Event)
+    thread: Optional[threading.Thread] = None
 
     def advance(self, stage: str, progress: float) -> None:
         """Enter ``stage`` at ``progress`` (0..1; never goes back)."""
@@ -114,22 +120,67 @@ class Job:
             "elapsed_s": round(time.monotonic() - self.started, 2),
             "error": self.error,
             "history": list(self.history),
+            "written": self.written is not None,
         }
+
+    @property
+    def working(self) -> bool:
+        """Its worker thread still runs (also just after a cancel, until the planner's next stage)."""
+        return self.thread is not None and self.thread.is_alive()
+
+    def end(self, state: str, error: str = "") -> None:
+        """Finish as ``state`` (the first end wins: a cancel is not undone by the worker finishing later)."""
+        if self.ended is None:
+            self.state, self.error, self.ended = state, error, time.monotonic()
+            if state != "done":
+                self.stage = state
+                self.result = self.view = None
+
+
+class _Stopped(Exception):
+    """Raised in the worker at the planner's next stage once the job was cancelled or ran out of time."""
 
 
 class Jobs:
-    """Planning jobs of one server: one worker thread each, results kept for the last few jobs."""
+    """Planning jobs of one server: one worker thread each.
 
-    KEEP = 8
+    Bounded: at most ``MAX_WORKING`` workers at once (a cancelled one counts until it has stopped), each
+    job at most ``TIME_LIMIT_S`` in all; a finished plan is kept until ``KEEP_S`` after it ended (or
+    ``KEEP_WRITTEN_S`` after its regions were written), and at most ``MAX_KEPT`` unwritten ones: never
+    dropped for a newer job while someone may still write it. Ids are random, so a job cannot be
+    guessed or counted from another's.
+    """
+
+    MAX_WORKING = 2
+    TIME_LIMIT_S = 600.0
+    KEEP_S = 3600.0
+    KEEP_WRITTEN_S = 600.0
+    MAX_KEPT = 32
 
     def __init__(self, ws: Workspace):
         self.ws = ws
         self._jobs: dict[str, Job] = {}
-        self._ids = itertools.count(1)
         self._lock = threading.Lock()
 
+    def _expire(self) -> None:
+        """Forget finished jobs past their keep time, and end those past the time bound (hold the lock)."""
+        now = time.monotonic()
+        for job in list(self._jobs.values()):
+            if job.ended is None and now - job.started > self.TIME_LIMIT_S:
+                job.stop.set()
+                job.end("failed", f"planning took longer than {self.TIME_LIMIT_S:g} s and was stopped; "
+                                  "select fewer faces or a larger sample area, then plan again")
+            if job.ended is not None and not job.working:
+                keep = self.KEEP_WRITTEN_S if job.written is not None else self.KEEP_S
+                if now - max(job.ended, job.written or 0.0) > keep:
+                    del self._jobs[job.id]
+
     def start(self, part_id: int, options: PlanOptions) -> Job:
-        """Start planning part ``part_id``'s saved selection (validated now, planned in the background)."""
+        """Start planning part ``part_id``'s saved selection (validated now, planned in the background).
+
+        Raises UIError 429 when ``MAX_WORKING`` plans are running, or ``MAX_KEPT`` finished plans wait to be
+        written or discarded.
+        """
         mc = part_mesh(self.ws, part_id)  # raises for a wrong part / no mesh before the job exists
         sel = read_selection(self.ws, part_id)
         try:
@@ -140,31 +191,64 @@ class Jobs:
         if len(faces) == 0:
             raise UIError("selection: no faces left to inspect (everything is excluded); select a surface")
         with self._lock:
-            job = Job(f"plan-{next(self._ids)}", part_id, mesh_key=mc.key)
+            self._expire()
+            working = [j.id for j in self._jobs.values() if j.working or j.ended is None]
+            if len(working) >= self.MAX_WORKING:
+                raise UIError(f"{len(working)} plans are running already ({', '.join(working)}); wait for one to "
+                              "finish or cancel it (DELETE /api/jobs/<job>)", status=429)
+            kept = [j for j in self._jobs.values() if j.state == "done" and j.written is None]
+            if len(kept) >= self.MAX_KEPT:
+                raise UIError(f"{len(kept)} finished plans wait to be written; write or discard one "
+                              f"(DELETE /api/jobs/<job>), or wait {self.KEEP_S / 60:g} min for them to expire", status=429)
+            job = Job(f"plan-{secrets.token_hex(8)}", part_id, mesh_key=mc.key)
             if not geo.gripper and geo.part_pose is not None and geo.part_pose_from.endswith("[part_pose]"):
                 job.cell_pose = geo.part_pose
             self._jobs[job.id] = job
-            for old in list(self._jobs)[: -self.KEEP]:
-                del self._jobs[old]
-        t = threading.Thread(target=self._run, args=(job, mc.mesh, faces, options, geo), daemon=True, name=job.id)
-        t.start()
+            job.thread = threading.Thread(target=self._run, args=(job, mc.mesh, faces, options, geo), daemon=True,
+                                          name=job.id)
+        job.thread.start()
         return job
 
     def list(self) -> list[Job]:
         """The jobs kept, oldest first."""
         with self._lock:
+            self._expire()
             return list(self._jobs.values())
 
     def get(self, job_id: str) -> Job:
-        job = self._jobs.get(job_id)
+        with self._lock:
+            self._expire()
+            job = self._jobs.get(job_id)
         if job is None:
-            raise NotFound(f"job {job_id!r}: no such planning job (finished jobs are kept for the last {self.KEEP})")
+            raise NotFound(f"job {job_id[:40]!r}: no such planning job (finished plans are kept "
+                           f"{self.KEEP_S / 60:g} min, or {self.KEEP_WRITTEN_S / 60:g} min once written)")
         return job
 
+    def cancel(self, job_id: str) -> Job:
+        """Cancel a queued or running job (its worker stops at the planner's next stage), or discard a finished one."""
+        job = self.get(job_id)
+        with self._lock:
+            job.stop.set()
+            if job.ended is None:
+                job.end("cancelled", "cancelled")
+            else:
+                self._jobs.pop(job.id, None)
+        return job
+
+    def mark_written(self, job: Job) -> None:
+        """Its regions are in part.toml: keep it only ``KEEP_WRITTEN_S`` more (to write it again)."""
+        with self._lock:
+            job.written = time.monotonic()
+
     def _run(self, job: Job, mesh: trimesh.Trimesh, faces: np.ndarray, opt: PlanOptions, geo: CellGeometry) -> None:
+        if job.stop.is_set():
+            return
         job.state = "running"
 
         def planner(stage: str, f: float) -> None:
+            # The planner's stages are where it can stop: a cancel, or the overall time bound.
+            if job.stop.is_set() or time.monotonic() - job.started > self.TIME_LIMIT_S:
+                raise _Stopped()
             if stage != "done":  # the job is done only when the page's view of the plan is made
                 job.advance(stage, PLANNER_SHARE * f)
 
@@ -174,16 +258,24 @@ class Jobs:
                 area_per_sample_mm2=opt.sample_area_mm2, params=CoverParams(max_views=opt.max_views), progress=planner,
                 check_reach=geo.gripper or geo.part_pose is not None,
             )
-            job.advance("coverage map and footprints", PLANNER_SHARE)
-            job.result = cp
-            job.view = result_view(cp.result, mesh, faces, regions=cp if cp.reach_checked else None)
-            job.advance("done", 1.0)
-            job.state = "done"
+            planner("coverage map and footprints", 1.0)
+            view = result_view(cp.result, mesh, faces, regions=cp if cp.reach_checked else None)
+            planner("done", 1.0)
+            with self._lock:
+                if job.ended is None:  # not cancelled or timed out meanwhile
+                    job.result, job.view = cp, view
+                    job.advance("done", 1.0)
+                    job.end("done")
+        except _Stopped:
+            with self._lock:
+                job.end("failed", f"planning took longer than {self.TIME_LIMIT_S:g} s and was stopped; select fewer "
+                                  "faces or a larger sample area, then plan again")  # (a cancel ended it already)
         except (UIError, MeshError, ValueError) as e:
-            job.error, job.state, job.stage = " ".join(str(e).split()), "failed", "failed"
+            with self._lock:
+                job.end("failed", " ".join(str(e).split()))
         except Exception as e:  # a planner bug must still end the job with a reason
-            job.error = f"planner failed: {type(e).__name__}: {e}"
-            job.state, job.stage = "failed", "failed"
+            with self._lock:
+                job.end("failed", f"planner failed: {type(e).__name__}: {e}")
             traceback.print_exc()
 
 

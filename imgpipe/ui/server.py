@@ -16,6 +16,12 @@ the page the server serves, so only that page (not a form or script on another
 site, which cannot read it) can change anything. With ``--token`` a valid
 bearer token stands in for the page token.
 
+Resource limits: request bodies at most :data:`MAX_JSON_BODY` (JSON) or
+:data:`MAX_FORM_BODY` (uploads) bytes (413), JSON nested at most
+:data:`MAX_JSON_DEPTH` deep (400), and the planning jobs' own bounds
+(:class:`imgpipe.ui.planjob.Jobs`). Every error, an unknown route or a bug
+included, is a JSON ``{"error": "..."}``.
+
 FastAPI and uvicorn are the optional ``[ui]`` extra: they are imported when
 the app is made (see :func:`require_extra`).
 """
@@ -72,6 +78,70 @@ def check_bind(host: str, token: Optional[str]) -> None:
         )
 
 
+#: Largest JSON request body, bytes: a selection of every face of a 2-million-face mesh.
+MAX_JSON_BODY = 16 << 20
+#: Largest multipart body (a mesh or mask upload), bytes: the upload limit and room for the form around it.
+MAX_FORM_BODY = P.MAX_UPLOAD + (1 << 20)
+#: Deepest nesting of arrays and objects in a JSON body (the deepest the API takes is 3, a polygon's points).
+MAX_JSON_DEPTH = 32
+
+
+def json_depth(value: Any) -> int:
+    """How deeply lists and dicts nest in ``value`` (a scalar: 0), without recursion."""
+    deepest, todo = 0, [(value, 1)]
+    while todo:
+        v, d = todo.pop()
+        if isinstance(v, (list, dict)):
+            deepest = max(deepest, d)
+            todo.extend((x, d + 1) for x in (v.values() if isinstance(v, dict) else v))
+    return deepest
+
+
+class BodyLimit:
+    """ASGI middleware: refuse request bodies over their limit (413, JSON) before they are read into memory.
+
+    A ``Content-Length`` over the limit is refused at once; a body without one (chunked) is counted as it
+    arrives and refused once over.
+    """
+
+    def __init__(self, app: Any):
+        self.app = app
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        form = headers.get("content-type", "").startswith("multipart/")
+        limit = MAX_FORM_BODY if form else MAX_JSON_BODY
+        what = "an upload" if form else "a JSON body"
+        reason = f"request body: more than {limit} bytes, the limit for {what}"
+        try:
+            declared = int(headers.get("content-length", "0"))
+        except ValueError:
+            declared = 0
+        if declared > limit:
+            return await _send_json(send, 413, {"error": reason})
+        seen = 0
+
+        async def counted() -> Any:
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > limit:
+                    raise P.UIError(reason, status=413)
+            return msg
+
+        return await self.app(scope, counted, send)
+
+
+async def _send_json(send: Any, status: int, body: dict[str, Any]) -> None:
+    data = json.dumps(body).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(data)).encode())]})
+    await send({"type": "http.response.body", "body": data})
+
+
 #: Methods that change nothing; every other one passes the cross-site checks of :func:`cross_site_reason`.
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 #: The request header carrying the page token, and the page's <meta> that hands it to the page's script.
@@ -123,7 +193,10 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
     from fastapi.staticfiles import StaticFiles
 
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
     app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
+    app.add_middleware(BodyLimit)
     if warm:
         threading.Thread(target=M.warm_meshes, args=(ws,), daemon=True, name="imgpipe-ui-warm").start()
     jobs = Jobs(ws)
@@ -166,6 +239,17 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     async def _output_error(_req: Request, e: OutputError):
         return JSONResponse({"error": " ".join(str(e).split())}, status_code=507)
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(req: Request, e: StarletteHTTPException):
+        # Starlette's own (an unknown route, a wrong method) as {"error"} like every other error.
+        msg = f"no such route: {req.method} {req.url.path}" if e.status_code == 404 and e.detail == "Not Found" else str(e.detail)
+        return JSONResponse({"error": " ".join(msg.split())}, status_code=e.status_code, headers=getattr(e, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _bug(_req: Request, e: Exception):
+        # A bug still answers with one JSON line (uvicorn logs the traceback).
+        return JSONResponse({"error": f"internal error: {type(e).__name__}: {' '.join(str(e).split())[:300]}"}, status_code=500)
+
     @app.exception_handler(RequestValidationError)
     async def _validation(_req: Request, e: RequestValidationError):
         err = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid request"}
@@ -178,9 +262,17 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
         if body and request.headers.get("content-type", "").split(";")[0].strip() != "application/json":
             raise P.UIError("request body: expected Content-Type: application/json", status=415)
         try:
-            return json.loads(await request.body() or b"null")
+            value = json.loads(body or b"null")
         except ValueError:
             raise P.UIError("request body: not valid JSON") from None
+        except RecursionError:  # nested deeper than the parser can go
+            value = None
+            depth = MAX_JSON_DEPTH + 1
+        else:
+            depth = json_depth(value)
+        if depth > MAX_JSON_DEPTH:
+            raise P.UIError(f"request body: JSON nested more than {MAX_JSON_DEPTH} deep; send the documented shape")
+        return value
 
     def _etag(request: Request) -> Optional[str]:
         return request.headers.get("if-match")
@@ -257,6 +349,11 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     async def jobs_list():
         return [j.status() for j in jobs.list()]
 
+    @app.delete("/api/jobs/{job_id}")
+    async def job_cancel(job_id: str):
+        """Cancel a running plan (its worker stops at the planner's next stage), or discard a finished one."""
+        return jobs.cancel(job_id).status()
+
     @app.get("/api/jobs/{job_id}")
     async def job_get(job_id: str):
         job = jobs.get(job_id)
@@ -269,8 +366,9 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     async def regions_write(part_id: int, request: Request):
         d = await _json(request)
         if not isinstance(d, dict) or not isinstance(d.get("job"), str):
-            raise P.UIError('write regions: expected {"job": "plan-N", "force": false}')
+            raise P.UIError('write regions: expected {"job": "<job id>", "force": false}')
         info = await asyncio.to_thread(write_regions, ws, jobs, part_id, d["job"], _etag(request), force=bool(d.get("force")))
+        jobs.mark_written(jobs.get(d["job"]))  # kept a while longer, to write it again; then forgotten
         return _saved(info.pop("etag"), **info)
 
     # ------------------------------------------------------------------ regions and masks

@@ -429,7 +429,7 @@ $('#plan').onclick = () => guarded(async () => {
     const st = await api('GET', `/api/jobs/${job.job}`);
     showProgress(st);
     if (st.state === 'done') { drawPlan(st.plan); say(`planned in ${st.elapsed_s} s`); break; }
-    if (st.state === 'failed') throw new Error(st.error);
+    if (st.state === 'failed' || st.state === 'cancelled') throw new Error(st.state === 'cancelled' ? 'plan cancelled' : st.error);
     await new Promise((r) => setTimeout(r, 200));
   }
 });
