@@ -40,6 +40,7 @@ __all__ = [
     "REPORT_NAME",
     "LATEST",
     "RESERVED_RUN_NAMES",
+    "is_reserved_run_name",
     "part_folder",
     "parse_part_folder",
     "region_stem",
@@ -70,8 +71,14 @@ SELECTION_NAME = "selection.json"
 LATEST = "latest"
 #: The calibration runs' journals, kept beside a part's calibration images.
 CALIBRATION_RUNS = "runs"
-#: Names a run may not take: ``latest`` is the pointer to the newest run.
+#: Names a run may not take: ``latest`` is the pointer to the newest run. Compared without case
+#: (:func:`is_reserved_run_name`): on macOS, Windows and SMB shares ``LATEST`` is the same folder.
 RESERVED_RUN_NAMES = frozenset({LATEST})
+
+
+def is_reserved_run_name(run: str) -> bool:
+    """Whether ``run`` is a reserved name in any case (``latest``, ``LATEST``, ``Latest``...)."""
+    return run.casefold() in {r.casefold() for r in RESERVED_RUN_NAMES}
 
 # \Z, not $: "$" also matches before a trailing newline.
 RUN_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}\Z")
@@ -152,8 +159,9 @@ def check_run_name(run: object) -> str:
             f"run name {run!r}: expected 1-64 letters, digits, '_', '-' or '.', starting with a letter or digit "
             "(a folder name, not a path)"
         )
-    if run in RESERVED_RUN_NAMES:
-        raise ConfigError(f"run name {run!r}: reserved (it points at the newest run); choose another name")
+    if is_reserved_run_name(run):
+        same = "" if run == LATEST else f" (on macOS, Windows and SMB shares the same name as {LATEST!r})"
+        raise ConfigError(f"run name {run!r}: reserved{same}: {LATEST!r} points at the newest run; choose another name")
     return run
 
 

@@ -140,6 +140,8 @@ def raw_exchange(port, payload: bytes, *, timeout=10.0):
         (b"CAPTURE 1 1 ..\n", "bad_run"),
         (b"CAPTURE 1 1 .hidden\n", "bad_run"),
         (b"CAPTURE 1 5 latest\n", "bad_run"),  # the pointer to the newest run, never a run
+        (b"CAPTURE 1 5 LATEST\n", "bad_run"),  # the same folder on macOS, Windows and SMB shares
+        (b"CAPTURE 1 5 Latest\n", "bad_run"),
 
         (b"CAPTURE 1 1 r1 file=/etc/passwd\n", "bad_request"),
         (b"CAPTURE 1 1 r1 nominal=1,2,3\n", "bad_request"),

@@ -126,6 +126,29 @@ def test_latest_is_reserved(tmp_path):
         Workspace(tmp_path).run(1, "latest")
 
 
+@pytest.mark.parametrize("name", ["LATEST", "Latest", "lAtEsT"])
+def test_latest_in_any_case_is_reserved(tmp_path, name):
+    # On macOS, Windows and SMB shares these are the folder of the `latest` pointer itself.
+    with pytest.raises(ConfigError, match=r"reserved \(on macOS, Windows and SMB shares the same name as 'latest'\)"):
+        check_run_name(name)
+    with pytest.raises(ConfigError, match="reserved"):
+        Workspace(tmp_path).run(1, name)
+    assert check_run_name("latest2") == "latest2" and check_run_name("my-latest") == "my-latest"
+
+
+@pytest.mark.parametrize("name", ["LATEST", "Latest"])
+def test_a_capture_named_latest_in_another_case_is_refused_and_no_folder_is_made(tmp_path, name):
+    from test_capture import tiny_ws
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    ws = tiny_ws(tmp_path, 2)
+    r = CliRunner().invoke(app, ["capture", "--part", "1", "--run", name, "--yes", "-w", str(ws.root)], terminal_width=300)
+    assert r.exit_code == 2 and f"run name {name!r}: reserved" in r.output, r.output
+    assert not ws.capture_dir(1).exists() or not any(ws.capture_dir(1).iterdir())
+
+
 def test_names_round_trip(tmp_path):
     for region, attempt in [(1, 1), (7, 2), (23, 11), (120, 1)]:
         for ext in (".jpg", ".CR2", ".png"):

@@ -62,7 +62,7 @@ from imgpipe.capture.journal import FaultRecord, RunStartRecord, write_manifest
 from imgpipe.capture.shots import ShotRequest, ShotService
 from imgpipe.config import CameraSettings, Cell, ConfigError, Part, load_workspace_cell, load_workspace_part
 from imgpipe.imageio import atomic_write_bytes
-from imgpipe.workspace import RUN_RE, RESERVED_RUN_NAMES, Workspace
+from imgpipe.workspace import RUN_RE, Workspace, is_reserved_run_name
 
 __all__ = [
     "MAX_LINE",
@@ -199,9 +199,12 @@ def parse_request(line: bytes) -> Request:
     run = None
     if len(args) == 3:
         run = args[2]
-        if not RUN_RE.match(run) or run in (".", "..") or run in RESERVED_RUN_NAMES:
+        if not RUN_RE.match(run) or run in (".", ".."):
             raise ProtocolError("bad_run", f"run name {run[:70]!r}: letters, digits, '_', '-', '.' only (max 64), "
                                            "starting with a letter or digit; a client never names a path")
+        if is_reserved_run_name(run):  # in any case: LATEST is the pointer's folder on case-insensitive disks
+            raise ProtocolError("bad_run", f"run name {run!r}: reserved, 'latest' (in any case) points at the newest run; "
+                                           "choose another name")
     nominal = _pose(poses["nominal"], "nominal") if "nominal" in poses else None
     actual = _pose(poses["actual"], "actual") if "actual" in poses else None
     joints = _pose(poses["joints"], "joints") if "joints" in poses else None
