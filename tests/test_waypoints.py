@@ -126,7 +126,7 @@ def test_validation_joint_limits_missing_and_duplicates(tmp_path):
         doc["region"][2]["waypoint"] = doc["region"][0]["waypoint"]
     part = load_workspace_part(ws, 1)
     probs = wp.problems(part)
-    assert any("1 of 3 regions have no waypoint (regions 2)" in p for p in probs)
+    assert any("1 of 3 regions have no waypoint (region 2)" in p for p in probs)
     assert any("region 3: same waypoint as region 1" in p for p in probs)
     with pytest.raises(ConfigError, match="part.toml: key 'region.waypoint'"):
         wp.check(part)

@@ -78,7 +78,7 @@ def problems(part: Part) -> list[str]:
     missing = [r.id for r in part.regions if r.waypoint is None]
     if missing:
         out.append(
-            f"{len(missing)} of {len(part.regions)} regions have no waypoint (regions {format_ranges(missing)}); "
+            f"{len(missing)} of {len(part.regions)} regions have no waypoint ({regions_text(missing)}); "
             f"record them with 'imgpipe waypoints record --part {part.id}' or import a pendant program"
         )
     for r in part.regions:
@@ -103,6 +103,11 @@ def check(part: Part) -> None:
     if p:
         more = f" (+{len(p) - 1} more; see 'imgpipe waypoints show --part {part.id}')" if len(p) > 1 else ""
         raise ConfigError(f"{part.source}: key 'region.waypoint': {p[0]}{more}")
+
+
+def regions_text(ids: Sequence[int]) -> str:
+    """``region 9`` for one id, ``regions 1-3, 7`` for several (:func:`format_ranges`)."""
+    return ("region " if len(ids) == 1 else "regions ") + format_ranges(ids)
 
 
 def format_ranges(ids: Sequence[int]) -> str:
@@ -228,7 +233,9 @@ def record(
     if save and got:
         write(part, got)
         if len(got) < len(ids):
-            say(f"warning: only {len(got)} of {len(ids)} regions recorded; regions {format_ranges(ids[len(got):])} keep their old waypoint")
+            rest = ids[len(got):]
+            keep = "keeps its" if len(rest) == 1 else "keep their"
+            say(f"warning: only {len(got)} of {len(ids)} regions recorded; {regions_text(rest)} {keep} old waypoint")
     return got
 
 

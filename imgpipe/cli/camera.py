@@ -40,7 +40,7 @@ def _bad_input() -> Iterator[None]:
 camera_app = typer.Typer(help="The camera named in cell.toml: list, show exposure widgets, one test shot.",
                          no_args_is_help=True)
 
-PartOpt = typer.Option(None, "--part", "-p", help="Part whose \\[camera] exposure to use (default: the workspace's only part).")
+PartOpt = typer.Option(None, "--part", "-p", help="Part whose [camera] exposure to use (default: the workspace's only part).")
 JsonOpt = typer.Option(False, "--json", help="Print one JSON object on stdout.")
 
 
@@ -172,9 +172,9 @@ def shoot_cmd(
 
 def daemon_cmd(
     ws_path: Optional[Path] = WorkspaceOpt,
-    host: Optional[str] = typer.Option(None, "--host", help="Address to listen on (default \\[daemon] host, 127.0.0.1). "
+    host: Optional[str] = typer.Option(None, "--host", help="Address to listen on (default [daemon] host, 127.0.0.1). "
                                                             "Anything but loopback needs --token."),
-    port: Optional[int] = typer.Option(None, "--port", help="TCP port (default \\[daemon] port, 5077; 0 = any free port)."),
+    port: Optional[int] = typer.Option(None, "--port", help="TCP port (default [daemon] port, 5077; 0 = any free port)."),
     token: Optional[str] = typer.Option(None, "--token", help="Shared token; clients send 'TOKEN <token>' first.",
                                         envvar="IMGPIPE_DAEMON_TOKEN"),
     part: Optional[int] = PartOpt,

@@ -17,7 +17,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from imgpipe.camera.base import CameraError
-from imgpipe.capture.waypoints import format_ranges
+from imgpipe.capture.waypoints import regions_text
 from imgpipe.cli._common import (
     EXIT_BAD_INPUT,
     EXIT_PROBLEM,
@@ -133,13 +133,21 @@ class _RunProgress:
             p.stop()
 
 
+def stop_text(fault: dict) -> str:
+    """How a run ended early, for "capture <this>": "interrupted", or "stopped on a fault (camera_timeout)"
+    (the kind is a code, not a word to follow "stopped by"; the fault's own line above says what happened)."""
+    kind = fault.get("kind", "")
+    return "interrupted" if kind == "interrupted" else f"stopped on a fault ({kind})"
+
+
 def _report_run(res: Any, what: str, resume_cmd: str) -> int:
     if res.fault:
-        console.print(f"[bold red]{what} stopped[/] by {res.fault['kind']}; every shot taken is kept in {res.run_dir}")
+        console.print(f"[bold red]{what} {escape(stop_text(res.fault))}[/]; every shot taken is kept in {escape(str(res.run_dir))}",
+                      soft_wrap=True)
     if res.missing:
-        console.print(f"missing regions: {format_ranges(res.missing)}; after fixing the cause, run: [bold]{resume_cmd}[/]")
+        console.print(f"missing {regions_text(res.missing)}; after fixing the cause, run: [bold]{resume_cmd}[/]")
     if res.quarantined:
-        console.print(f"[red]quarantined[/] after every reshoot: regions {format_ranges(res.quarantined)}")
+        console.print(f"[red]quarantined[/] after every reshoot: {regions_text(res.quarantined)}")
     return 0 if res.ok else EXIT_PROBLEM
 
 
@@ -396,8 +404,26 @@ def masks_preview(
     raise typer.Exit(EXIT_PROBLEM if bad else 0)
 
 
+#: The shipped demo workspace's part 1 (the repository's calibration/part_1/part.toml), whose regions demo --help counts.
+DEMO_PART_TOML = Path(__file__).resolve().parents[2] / "calibration" / "part_1" / "part.toml"
+
+
+def demo_regions_text(path: Path = DEMO_PART_TOML) -> str:
+    """"15 regions planned from its mesh", counted in the demo's part.toml (the plan decides the number, so
+    the help never repeats one); without that file (an installed package) no number."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            regions = tomllib.load(f).get("region", [])
+    except (OSError, ValueError):
+        return "regions planned from its mesh"
+    n = len(regions) if isinstance(regions, list) else 0
+    return f"{n} region{'' if n == 1 else 's'} planned from its mesh" if n else "regions planned from its mesh"
+
+
 def demo_cmd(
-    part: int = typer.Option(1, "--part", "-p", help="1: the manual cell on the digital twin (the vane in the gripper under a fixed camera, 16 regions planned from its mesh). 2: the CAD cell on the digital twin (camera on the arm, views planned from the vane's mesh; its own workspace in ./cad/)."),
+    part: int = typer.Option(1, "--part", "-p", help=f"1: the manual cell on the digital twin (the vane in the gripper under a fixed camera, {demo_regions_text()}). 2: the CAD cell on the digital twin (camera on the arm, views planned from the vane's mesh; its own workspace in ./cad/)."),
     yes: bool = YesOpt,
     json_out: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,

@@ -22,7 +22,7 @@ def new_cmd(
     iso: str = typer.Option("5000", "--iso", help="ISO, the camera's choice string."),
     ws: Optional[Path] = WorkspaceOpt,
 ) -> None:
-    """Create calibration/part_<N>/part.toml with \\[part] and \\[camera] and no regions yet.
+    """Create calibration/part_<N>/part.toml with [part] and [camera] and no regions yet.
 
     Regions follow from `imgpipe plan --part N` (CAD parts) or the workbench
     (`imgpipe ui`). Exit 0 ok, 2 bad input or the part exists.

@@ -20,7 +20,7 @@ def ui_cmd(
     """The workbench: set up parts (surfaces, plan, masks) and watch runs in the browser.
 
     Serves http://127.0.0.1:8765/ until Ctrl-C. Needs the ui extra
-    (pip install 'imgpipe\\[ui]'). Exit 0 ok, 2 bad input.
+    (pip install 'imgpipe[ui]'). Exit 0 ok, 2 bad input.
     """
     # Heavy (the planner, the web stack): imported when the command runs, so `imgpipe --help` stays fast.
     from imgpipe.ui.server import ExtraMissing, check_bind, require_extra, serve

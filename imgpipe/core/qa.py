@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from imgpipe.core.options import QAThresholds
+from imgpipe.errors import shown_past
 
 __all__ = ["QAThresholds", "METRICS", "sharpness", "tenengrad", "luma", "measure", "judge", "glare_mask", "no_part_reason",
            "BLACK_P99_LUMA", "FEATURELESS_SPREAD_LUMA"]
@@ -214,7 +215,7 @@ def judge(metrics: Mapping[str, object], thresholds: QAThresholds) -> list[str]:
     out: list[str] = []
     r = _num(metrics, "sharpness_ratio")
     if r is not None and r < t.min_sharpness_ratio:
-        out.append(f"blurred: sharpness {r:.2f}x calibration (min {t.min_sharpness_ratio:.2f})")
+        out.append(f"blurred: sharpness {shown_past(r, t.min_sharpness_ratio, 2)}x calibration (min {t.min_sharpness_ratio:.2f})")
     p50 = _num(metrics, "luma_p50")
     if p50 is not None and p50 < t.min_median_luma:
         out.append(f"underexposed: median luma {p50:.0f} (min {t.min_median_luma:.0f})")
@@ -222,13 +223,15 @@ def judge(metrics: Mapping[str, object], thresholds: QAThresholds) -> list[str]:
         out.append(f"overexposed: median luma {p50:.0f} (max {t.max_median_luma:.0f})")
     d = _num(metrics, "clipped_dark")
     if d is not None and d > t.max_clipped_dark:
-        out.append(f"clipped shadows: {d:.1%} at luma <= {t.dark_level} (max {t.max_clipped_dark:.1%})")
+        out.append(f"clipped shadows: {shown_past(d, t.max_clipped_dark, 1, percent=True)} at luma <= {t.dark_level} "
+                   f"(max {t.max_clipped_dark:.1%})")
     b = _num(metrics, "clipped_bright")
     if b is not None and b > t.max_clipped_bright:
-        out.append(f"clipped highlights: {b:.1%} at luma >= {t.bright_level} (max {t.max_clipped_bright:.1%})")
+        out.append(f"clipped highlights: {shown_past(b, t.max_clipped_bright, 1, percent=True)} at luma >= {t.bright_level} "
+                   f"(max {t.max_clipped_bright:.1%})")
     gf = _num(metrics, "glare_fraction")
     if gf is not None and gf > t.max_glare_fraction:
-        out.append(f"glare: {gf:.2%} saturated (max {t.max_glare_fraction:.2%})")
+        out.append(f"glare: {shown_past(gf, t.max_glare_fraction, 2, percent=True)} saturated (max {t.max_glare_fraction:.2%})")
     gb = _num(metrics, "glare_blob_px")
     if gb is not None and gb > t.max_glare_blob_px:
         out.append(f"glare spot: {gb:.0f} px blob (max {t.max_glare_blob_px} px)")

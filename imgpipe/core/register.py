@@ -52,6 +52,7 @@ import cv2
 import numpy as np
 
 from imgpipe.core.options import MODEL_NAMES, Limits, ModelName
+from imgpipe.errors import shown_past
 
 __all__ = [
     "Limits",
@@ -872,18 +873,23 @@ def _check(r: Registration, lim: Limits) -> str | None:
         return (f"too few inliers ({r.inliers} of {r.matches} matches, need {lim.min_inliers}): "
                 "wrong region, heavy blur or too little texture")
     if r.inlier_ratio < lim.min_inlier_ratio:
-        return f"inlier ratio {r.inlier_ratio:.2f} below limit {lim.min_inlier_ratio:.2f} ({r.inliers} of {r.matches})"
+        return (f"inlier ratio {shown_past(r.inlier_ratio, lim.min_inlier_ratio, 2)} below limit {lim.min_inlier_ratio:.2f} "
+                f"({r.inliers} of {r.matches})")
     if not math.isfinite(r.rmse_px) or r.rmse_px > lim.max_rmse_px:
-        return f"inlier RMSE {r.rmse_px:.2f} px exceeds limit {lim.max_rmse_px:.2f} px"
+        return f"inlier RMSE {shown_past(r.rmse_px, lim.max_rmse_px, 2)} px exceeds limit {lim.max_rmse_px:.2f} px"
     if abs(r.rotation_deg) > lim.max_rotation_deg:
-        return f"rotation {r.rotation_deg:.1f} deg exceeds limit {lim.max_rotation_deg:.1f} deg"
+        sign = "-" if r.rotation_deg < 0 else ""
+        return f"rotation {sign}{shown_past(abs(r.rotation_deg), lim.max_rotation_deg, 1)} deg exceeds limit {lim.max_rotation_deg:.1f} deg"
     shift = math.hypot(*r.shift_px)
     if shift > lim.max_shift_px:
-        return f"shift {shift:.0f} px exceeds limit {lim.max_shift_px:.0f} px"
+        return f"shift {shown_past(shift, lim.max_shift_px, 0)} px exceeds limit {lim.max_shift_px:.0f} px"
     if not math.isfinite(r.scale) or abs(r.scale - 1) > lim.max_scale_change:
-        return f"scale change {100 * (r.scale - 1):+.1f} % exceeds limit {100 * lim.max_scale_change:.1f} %"
+        change = 100 * (r.scale - 1)
+        shown = ("+" if change >= 0 else "-") + shown_past(abs(change), 100 * lim.max_scale_change, 1)
+        return f"scale change {shown} % exceeds limit {100 * lim.max_scale_change:.1f} %"
     if r.nonaffine_px > lim.max_nonaffine_px:
-        return f"non-affine distortion {r.nonaffine_px:.1f} px exceeds limit {lim.max_nonaffine_px:.1f} px"
+        return (f"non-affine distortion {shown_past(r.nonaffine_px, lim.max_nonaffine_px, 1)} px exceeds limit "
+                f"{lim.max_nonaffine_px:.1f} px")
     return None
 
 

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from imgpipe.core.output import OutputGeometry
+from imgpipe.errors import shown_past
 
 __all__ = ["ResidualOptions", "ResidualField", "estimate_residual", "residual_from_pose", "scaled_intrinsics",
            "pose_extrapolation_px", "residual_problem", "render_output_residual"]
@@ -389,12 +390,15 @@ def residual_problem(f: ResidualField, options: ResidualOptions = ResidualOption
         return (f"residual field: only {f.support:.0%} of the mask measurable (< {options.min_support:.0%}); "
                 "glare or no texture")
     if f.p99_px > options.max_px:
-        return f"residual field too large: p99 {f.p99_px:.1f} px > {options.max_px:g} px"
+        return (f"residual field too large: p99 {shown_past(f.p99_px, options.max_px, 1, limit_text=f'{options.max_px:g}')} px "
+                f"> {options.max_px:g} px")
     if not f.roughness_px <= options.max_roughness_px:
-        return f"residual field not smooth: p95 deviation {f.roughness_px:.2f} px > {options.max_roughness_px:g} px"
+        shown = shown_past(f.roughness_px, options.max_roughness_px, 2, limit_text=f"{options.max_roughness_px:g}")
+        return f"residual field not smooth: p95 deviation {shown} px > {options.max_roughness_px:g} px"
     if not f.extrapolation_px <= options.max_extrapolation_px:
         return (f"pose warp not pinned down by the flow: within its noise the pose can move 5% of the mask by "
-                f"{f.extrapolation_px:.2f} px > {options.max_extrapolation_px:g} px (depth the flow could not follow, "
+                f"{shown_past(f.extrapolation_px, options.max_extrapolation_px, 2, limit_text=f'{options.max_extrapolation_px:g}')} px "
+                f"> {options.max_extrapolation_px:g} px (depth the flow could not follow, "
                 "e.g. surface far out of focus)")
     return None
 
