@@ -76,6 +76,9 @@ def test_concurrent_plans_are_capped_and_a_cancel_frees_the_slot(client, held):
     # Cancel one: it says so at once, and its worker stops at the planner's next stage.
     r = client.delete(f"/api/jobs/{ids[0]}")
     assert r.status_code == 200 and r.json()["state"] == "cancelled"
+    # Discarding it again while its worker is still stopping does not hand out its slot.
+    assert client.delete(f"/api/jobs/{ids[0]}").status_code == 200
+    assert client.post("/api/parts/1/plan", json={}).status_code == 429
     held.release.set()
     st = _wait_done(client, ids[0])
     assert st["state"] == "cancelled" and "plan" not in st

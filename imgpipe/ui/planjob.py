@@ -231,7 +231,7 @@ class Jobs:
             job.stop.set()
             if job.ended is None:
                 job.end("cancelled", "cancelled")
-            else:
+            elif not job.working:  # a worker still stopping stays listed: it still counts against MAX_WORKING
                 self._jobs.pop(job.id, None)
         return job
 
