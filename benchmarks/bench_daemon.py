@@ -190,3 +190,88 @@ def test_daemon_bookkeeping_per_shot(benchmark, tmp_path):
     med = benchmark.stats.stats.median
     benchmark.extra_info.update({"bookkeeping_s": round(med, 5), "shots_in_journal": d.stats["shots"]})
     print(f"\ndaemon bookkeeping per shot (no file handover): {med * 1000:.2f} ms median over a 26-shot run")
+
+
+def _churn(port: int, addr: str, stop: "threading.Event") -> None:
+    """An attacker that keeps 8 idle connections from ``addr`` (each sent PING), reopening each one it loses at once."""
+    import socket
+
+    mine: list = []
+    while not stop.is_set():
+        for x in list(mine):
+            x.setblocking(False)
+            try:
+                x.recv(300)  # anything (the eviction notice) or EOF: this one is gone
+                x.close()
+                mine.remove(x)
+            except BlockingIOError:
+                pass
+            except OSError:
+                x.close()
+                mine.remove(x)
+        while len(mine) < 8 and not stop.is_set():
+            try:
+                x = socket.create_connection(("127.0.0.1", port), timeout=5, source_address=(addr, 0))
+                x.sendall(b"PING\n")
+                if x.recv(200).startswith(b"OK"):
+                    mine.append(x)
+                else:
+                    x.close()
+            except OSError:
+                pass
+        stop.wait(0.01)
+    for x in mine:
+        x.close()
+
+
+def test_requests_get_through_idle_clients_that_reconnect(tmp_path):
+    """Issue 27 item 1, as measured to choose the remedy: 3 x 8 idle clients (127.0.0.1-3) that reconnect at
+    once whenever dropped, against 20 captures on one kept connection and 20 fresh connections' PINGs.
+
+    A short idle limit would not help here (they reconnect); taking the longest-idle slot for a newcomer does.
+    Prints how many got through and their latency (median, max); asserts only that all did.
+    """
+    import threading
+
+    from imgpipe.capture.daemon import DaemonClient, DaemonError
+
+    ws = _workspace(tmp_path / "ws")
+    ws.part_toml(1).write_text(ws.part_toml(1).read_text() + "".join(
+        f'[[region]]\nid = {r}\ncalibration = "region_{r:02d}.jpg"\nmask = {{rect = [0, 0, 10, 10]}}\n' for r in (2, 3)))
+    ws.cell_toml.write_text('camera = "sim"\nrobot = "sim"\n[sim_camera]\nwidth = 96\nheight = 64\n')  # small shots: the slots are measured
+    d = CaptureDaemon(ws, port=0, log=lambda m: None)
+    d.start()
+    server = threading.Thread(target=d.serve_forever)
+    server.start()
+    stop = threading.Event()
+    attackers = [threading.Thread(target=_churn, args=(d.port, a, stop)) for a in ("127.0.0.1", "127.0.0.2", "127.0.0.3")]
+    lat, failed = [], []
+    try:
+        for t in attackers:
+            t.start()
+        stop.wait(2.0)  # let them take every slot
+        with DaemonClient("127.0.0.1", d.port) as c:
+            for i in range(20):
+                t0 = time.perf_counter()
+                try:
+                    c.capture(1, 1 + i % 3, "churn")
+                    lat.append(time.perf_counter() - t0)
+                except DaemonError as e:
+                    failed.append(str(e))
+        for _ in range(20):
+            t0 = time.perf_counter()
+            try:
+                with DaemonClient("127.0.0.1", d.port) as f:
+                    f.ping()
+                lat.append(time.perf_counter() - t0)
+            except DaemonError as e:
+                failed.append(str(e))
+    finally:
+        stop.set()
+        for t in attackers:
+            t.join()
+        d.request_stop()
+        server.join(30)
+    times = f"; median {statistics.median(lat) * 1000:.1f} ms, max {max(lat) * 1000:.1f} ms" if lat else ""
+    print(f"\n{len(lat)} of 40 requests through 24 churning idle clients{times}" + (f"; refused: {failed[0]}" if failed else ""))
+    assert not failed, failed[:3]
