@@ -102,10 +102,19 @@ class Job:
     written: Optional[float] = None
     #: Set by a cancel or the overall time bound: the worker stops at the planner's next stage.
     stop: threading.Event = field(default_factory=threading.Event)
+    #: time.monotonic() past which the job stops at its next stage (:attr:`Jobs.TIME_LIMIT_S` after it started).
+    deadline: float = float("inf")
     thread: Optional[threading.Thread] = None
 
     def advance(self, stage: str, progress: float) -> None:
-        """Enter ``stage`` at ``progress`` (0..1; never goes back)."""
+        """Enter ``stage`` at ``progress`` (0..1; never goes back).
+
+        Every stage is where a job can stop: raises :class:`_Stopped` once it was cancelled or is past its
+        ``deadline`` (the planner's progress callback calls this at each of its stages).
+        """
+        if self.stop.is_set() or time.monotonic() > self.deadline:
+            self.stop.set()
+            raise _Stopped()
         self.progress = max(self.progress, min(float(progress), 1.0))
         self.stage = stage
         self.history.append({"stage": stage, "progress": round(self.progress, 3), "t_s": round(time.monotonic() - self.started, 3)})
@@ -137,8 +146,12 @@ class Job:
                 self.result = self.view = None
 
 
-class _Stopped(Exception):
-    """Raised in the worker at the planner's next stage once the job was cancelled or ran out of time."""
+class _Stopped(BaseException):
+    """Raised in the worker at the planner's next stage once the job was cancelled or ran out of time.
+
+    A BaseException, as asyncio's CancelledError: the worker's handlers for planner errors must not take a
+    stop for a failure; :meth:`Jobs._work` ends the job instead.
+    """
 
 
 class Jobs:
@@ -166,10 +179,9 @@ class Jobs:
         """Forget finished jobs past their keep time, and end those past the time bound (hold the lock)."""
         now = time.monotonic()
         for job in list(self._jobs.values()):
-            if job.ended is None and now - job.started > self.TIME_LIMIT_S:
+            if job.ended is None and now > job.deadline:
                 job.stop.set()
-                job.end("failed", f"planning took longer than {self.TIME_LIMIT_S:g} s and was stopped; "
-                                  "select fewer faces or a larger sample area, then plan again")
+                job.end("failed", self._too_long())
             if job.ended is not None and not job.working:
                 keep = self.KEEP_WRITTEN_S if job.written is not None else self.KEEP_S
                 if now - max(job.ended, job.written or 0.0) > keep:
@@ -201,10 +213,11 @@ class Jobs:
                 raise UIError(f"{len(kept)} finished plans wait to be written; write or discard one "
                               f"(DELETE /api/jobs/<job>), or wait {self.KEEP_S / 60:g} min for them to expire", status=429)
             job = Job(f"plan-{secrets.token_hex(8)}", part_id, mesh_key=mc.key)
+            job.deadline = job.started + self.TIME_LIMIT_S
             if not geo.gripper and geo.part_pose is not None and geo.part_pose_from.endswith("[part_pose]"):
                 job.cell_pose = geo.part_pose
             self._jobs[job.id] = job
-            job.thread = threading.Thread(target=self._run, args=(job, mc.mesh, faces, options, geo), daemon=True,
+            job.thread = threading.Thread(target=self._work, args=(job, mc.mesh, faces, options, geo), daemon=True,
                                           name=job.id)
         job.thread.start()
         return job
@@ -235,20 +248,35 @@ class Jobs:
                 self._jobs.pop(job.id, None)
         return job
 
+    def _work(self, job: Job, *args: Any) -> None:
+        """The worker: :meth:`_run` (the planner and the page's view of its result), then the job's end time
+        for retention; a cancel or the time bound stops it at the planner's next stage."""
+        try:
+            if not job.stop.is_set():
+                self._run(job, *args)
+        except _Stopped:
+            pass
+        finally:
+            with self._lock:
+                if job.ended is None and job.stop.is_set():
+                    job.end("failed", self._too_long())  # a cancel ended the job already: only the time bound is left
+                job.end(job.state, job.error)  # (no-op when already ended)
+                if job.state != "done":  # a result that came after a cancel is not kept
+                    job.result = job.view = None
+
+    def _too_long(self) -> str:
+        return (f"planning took longer than {self.TIME_LIMIT_S:g} s and was stopped; select fewer faces or a larger "
+                "sample area, then plan again")
+
     def mark_written(self, job: Job) -> None:
         """Its regions are in part.toml: keep it only ``KEEP_WRITTEN_S`` more (to write it again)."""
         with self._lock:
             job.written = time.monotonic()
 
     def _run(self, job: Job, mesh: trimesh.Trimesh, faces: np.ndarray, opt: PlanOptions, geo: CellGeometry) -> None:
-        if job.stop.is_set():
-            return
         job.state = "running"
 
         def planner(stage: str, f: float) -> None:
-            # The planner's stages are where it can stop: a cancel, or the overall time bound.
-            if job.stop.is_set() or time.monotonic() - job.started > self.TIME_LIMIT_S:
-                raise _Stopped()
             if stage != "done":  # the job is done only when the page's view of the plan is made
                 job.advance(stage, PLANNER_SHARE * f)
 
@@ -258,24 +286,16 @@ class Jobs:
                 area_per_sample_mm2=opt.sample_area_mm2, params=CoverParams(max_views=opt.max_views), progress=planner,
                 check_reach=geo.gripper or geo.part_pose is not None,
             )
-            planner("coverage map and footprints", 1.0)
-            view = result_view(cp.result, mesh, faces, regions=cp if cp.reach_checked else None)
-            planner("done", 1.0)
-            with self._lock:
-                if job.ended is None:  # not cancelled or timed out meanwhile
-                    job.result, job.view = cp, view
-                    job.advance("done", 1.0)
-                    job.end("done")
-        except _Stopped:
-            with self._lock:
-                job.end("failed", f"planning took longer than {self.TIME_LIMIT_S:g} s and was stopped; select fewer "
-                                  "faces or a larger sample area, then plan again")  # (a cancel ended it already)
+            job.advance("coverage map and footprints", PLANNER_SHARE)
+            job.result = cp
+            job.view = result_view(cp.result, mesh, faces, regions=cp if cp.reach_checked else None)
+            job.advance("done", 1.0)
+            job.state = "done"
         except (UIError, MeshError, ValueError) as e:
-            with self._lock:
-                job.end("failed", " ".join(str(e).split()))
+            job.error, job.state, job.stage = " ".join(str(e).split()), "failed", "failed"
         except Exception as e:  # a planner bug must still end the job with a reason
-            with self._lock:
-                job.end("failed", f"planner failed: {type(e).__name__}: {e}")
+            job.error = f"planner failed: {type(e).__name__}: {e}"
+            job.state, job.stage = "failed", "failed"
             traceback.print_exc()
 
 
