@@ -17,7 +17,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from imgpipe.camera.base import CameraError
-from imgpipe.capture.waypoints import regions_text
+from imgpipe.capture.waypoints import format_ranges, regions_text  # noqa: F401  (format_ranges: main's rehearse command uses it here)
 from imgpipe.cli._common import (
     EXIT_BAD_INPUT,
     EXIT_PROBLEM,
