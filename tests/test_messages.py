@@ -59,7 +59,7 @@ def test_demo_help_counts_the_regions_of_the_shipped_part(tmp_path):
     (0.9, 0.75, 2, {}, "0.90"),  # far enough past: the usual digits
 ])
 def test_a_value_past_its_limit_never_reads_as_the_limit(value, limit, digits, kw, want):
-    from imgpipe.errors import shown_past
+    from imgpipe.core.limits_text import shown_past
 
     assert shown_past(value, limit, digits, **kw) == want
 

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from imgpipe.core.options import QAThresholds
-from imgpipe.errors import shown_past
+from imgpipe.core.limits_text import shown_past
 
 __all__ = ["QAThresholds", "METRICS", "sharpness", "tenengrad", "luma", "measure", "judge", "glare_mask", "no_part_reason",
            "BLACK_P99_LUMA", "FEATURELESS_SPREAD_LUMA"]

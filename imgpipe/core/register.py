@@ -52,7 +52,7 @@ import cv2
 import numpy as np
 
 from imgpipe.core.options import MODEL_NAMES, Limits, ModelName
-from imgpipe.errors import shown_past
+from imgpipe.core.limits_text import shown_past
 
 __all__ = [
     "Limits",

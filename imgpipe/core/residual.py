@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from imgpipe.core.output import OutputGeometry
-from imgpipe.errors import shown_past
+from imgpipe.core.limits_text import shown_past
 
 __all__ = ["ResidualOptions", "ResidualField", "estimate_residual", "residual_from_pose", "scaled_intrinsics",
            "pose_extrapolation_px", "residual_problem", "render_output_residual"]
