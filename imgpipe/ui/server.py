@@ -8,6 +8,20 @@ for server-sent events and links). Bad input gets a 4xx with a one-line
 ``If-Match: <etag>`` and get 409 "changed on disk, reload" when the file
 changed since.
 
+Cross-site requests: every state-changing request (anything but GET/HEAD/OPTIONS)
+is refused with 403 when its ``Origin`` is not this server or its
+``Sec-Fetch-Site`` is not ``same-origin``/``none``, and it must carry the page
+token (``X-Imgpipe-Page``): a random value made at each launch and written into
+the page the server serves, so only that page (not a form or script on another
+site, which cannot read it) can change anything. With ``--token`` a valid
+bearer token stands in for the page token.
+
+Resource limits: request bodies at most :data:`MAX_JSON_BODY` (JSON) or
+:data:`MAX_FORM_BODY` (uploads) bytes (413), JSON nested at most
+:data:`MAX_JSON_DEPTH` deep (400), and the planning jobs' own bounds
+(:class:`imgpipe.ui.planjob.Jobs`). Every error, an unknown route or a bug
+included, is a JSON ``{"error": "..."}``.
+
 FastAPI and uvicorn are the optional ``[ui]`` extra: they are imported when
 the app is made (see :func:`require_extra`).
 """
@@ -17,6 +31,7 @@ import asyncio
 import contextlib
 import hmac
 import json
+import secrets
 import socket
 import threading
 import time
@@ -63,6 +78,109 @@ def check_bind(host: str, token: Optional[str]) -> None:
         )
 
 
+#: Largest JSON request body, bytes: a selection of every face of a 2-million-face mesh.
+MAX_JSON_BODY = 16 << 20
+#: Largest multipart body (a mesh or mask upload), bytes: the upload limit and room for the form around it.
+MAX_FORM_BODY = P.MAX_UPLOAD + (1 << 20)
+#: Deepest nesting of arrays and objects in a JSON body (the deepest the API takes is 3, a polygon's points).
+MAX_JSON_DEPTH = 32
+
+
+def json_depth(value: Any) -> int:
+    """How deeply lists and dicts nest in ``value`` (a scalar: 0), without recursion."""
+    deepest, todo = 0, [(value, 1)]
+    while todo:
+        v, d = todo.pop()
+        if isinstance(v, (list, dict)):
+            deepest = max(deepest, d)
+            todo.extend((x, d + 1) for x in (v.values() if isinstance(v, dict) else v))
+    return deepest
+
+
+class BodyLimit:
+    """ASGI middleware: refuse request bodies over their limit (413, JSON) before they are read into memory.
+
+    A ``Content-Length`` over the limit is refused at once; a body without one (chunked) is counted as it
+    arrives and refused once over.
+    """
+
+    def __init__(self, app: Any):
+        self.app = app
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        form = headers.get("content-type", "").startswith("multipart/")
+        limit = MAX_FORM_BODY if form else MAX_JSON_BODY
+        what = "an upload" if form else "a JSON body"
+        reason = f"request body: more than {limit} bytes, the limit for {what}"
+        try:
+            declared = int(headers.get("content-length", "0"))
+        except ValueError:
+            declared = 0
+        if declared > limit:
+            return await _send_json(send, 413, {"error": reason})
+        seen = 0
+
+        async def counted() -> Any:
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > limit:
+                    raise P.UIError(reason, status=413)
+            return msg
+
+        return await self.app(scope, counted, send)
+
+
+async def _send_json(send: Any, status: int, body: dict[str, Any]) -> None:
+    data = json.dumps(body).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(data)).encode())]})
+    await send({"type": "http.response.body", "body": data})
+
+
+#: Methods that change nothing; every other one passes the cross-site checks of :func:`cross_site_reason`.
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+#: The request header carrying the page token, and the page's <meta> that hands it to the page's script.
+PAGE_HEADER = "X-Imgpipe-Page"
+PAGE_META = "imgpipe-page"
+
+
+def page_html(page_token: str) -> str:
+    """index.html with this launch's page token in a ``<meta name="imgpipe-page">`` (read by app.js)."""
+    html = (STATIC / "index.html").read_text(encoding="utf-8")
+    return html.replace("<head>", f'<head>\n<meta name="{PAGE_META}" content="{page_token}">', 1)
+
+
+def cross_site_reason(headers: Any, scheme: str, page_token: str, *, bearer_ok: bool = False) -> str:
+    """Why a state-changing request is refused as cross-site ("" when it is not).
+
+    ``Sec-Fetch-Site`` (sent by every current browser) must be ``same-origin`` or ``none`` (typed
+    by the user); ``same-site`` is refused too, since another port on 127.0.0.1 is "same-site". An
+    ``Origin`` must be this server (the Host header, already checked to be a loopback name or behind a
+    token). Without either header (curl, scripts) the page token decides, as it does for everyone:
+    only a page this launch served knows it. ``bearer_ok``: the request carried the right ``--token``.
+    """
+    sfs = headers.get("sec-fetch-site", "")
+    if sfs and sfs not in ("same-origin", "none"):
+        return f"cross-site request refused (Sec-Fetch-Site: {sfs[:40]}); use the workbench page itself"
+    origin = headers.get("origin")
+    if origin is not None:
+        own = f"{scheme}://{headers.get('host', '')}"
+        if origin != own:
+            return f"request from {origin[:80]!r} refused: not this workbench ({own}); use the workbench page itself"
+    if bearer_ok:
+        return ""
+    given = headers.get(PAGE_HEADER.lower(), "")
+    if not hmac.compare_digest(given.encode(), page_token.encode()):
+        return (f"missing or stale page token ({PAGE_HEADER}): reload the workbench page "
+                "(each launch of imgpipe ui gives it a new one)")
+    return ""
+
+
 def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True) -> Any:
     """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request).
 
@@ -72,15 +190,21 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     # Optional extra, imported here so the rest of imgpipe runs without it.
     from fastapi import FastAPI, File, Request, UploadFile
     from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+    from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
     from fastapi.staticfiles import StaticFiles
 
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
     app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
+    app.add_middleware(BodyLimit)
     if warm:
         threading.Thread(target=M.warm_meshes, args=(ws,), daemon=True, name="imgpipe-ui-warm").start()
     jobs = Jobs(ws)
     app.state.jobs = jobs
     app.state.workspace = ws
+    # A new page token for each launch: a page served by an earlier launch (or never served) has none.
+    page_token = secrets.token_urlsafe(32)
+    app.state.page_token = page_token
 
     @app.middleware("http")
     async def _auth(request: Request, call_next):
@@ -91,10 +215,16 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
             name = h[1:].split("]", 1)[0] if h.startswith("[") else h.split(":", 1)[0]
             if not is_loopback(name):
                 return JSONResponse({"error": f"Host {name!r} is not a loopback name; open http://127.0.0.1:PORT/"}, status_code=403)
+        bearer_ok = False
         if token and request.url.path.startswith("/api/"):
             given = request.headers.get("authorization", "").removeprefix("Bearer ").strip() or request.query_params.get("token", "")
             if not hmac.compare_digest(given.encode(), token.encode()):
                 return JSONResponse({"error": "missing or wrong token; open the page as /?token=<token>"}, status_code=401)
+            bearer_ok = True
+        if request.method not in SAFE_METHODS:
+            refused = cross_site_reason(request.headers, request.url.scheme, page_token, bearer_ok=bearer_ok)
+            if refused:
+                return JSONResponse({"error": refused}, status_code=403)
         return await call_next(request)
 
     @app.exception_handler(P.UIError)
@@ -109,6 +239,17 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     async def _output_error(_req: Request, e: OutputError):
         return JSONResponse({"error": " ".join(str(e).split())}, status_code=507)
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(req: Request, e: StarletteHTTPException):
+        # Starlette's own (an unknown route, a wrong method) as {"error"} like every other error.
+        msg = f"no such route: {req.method} {req.url.path}" if e.status_code == 404 and e.detail == "Not Found" else str(e.detail)
+        return JSONResponse({"error": " ".join(msg.split())}, status_code=e.status_code, headers=getattr(e, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _bug(_req: Request, e: Exception):
+        # A bug still answers with one JSON line (uvicorn logs the traceback).
+        return JSONResponse({"error": f"internal error: {type(e).__name__}: {' '.join(str(e).split())[:300]}"}, status_code=500)
+
     @app.exception_handler(RequestValidationError)
     async def _validation(_req: Request, e: RequestValidationError):
         err = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid request"}
@@ -121,9 +262,17 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
         if body and request.headers.get("content-type", "").split(";")[0].strip() != "application/json":
             raise P.UIError("request body: expected Content-Type: application/json", status=415)
         try:
-            return json.loads(await request.body() or b"null")
+            value = json.loads(body or b"null")
         except ValueError:
             raise P.UIError("request body: not valid JSON") from None
+        except RecursionError:  # nested deeper than the parser can go
+            value = None
+            depth = MAX_JSON_DEPTH + 1
+        else:
+            depth = json_depth(value)
+        if depth > MAX_JSON_DEPTH:
+            raise P.UIError(f"request body: JSON nested more than {MAX_JSON_DEPTH} deep; send the documented shape")
+        return value
 
     def _etag(request: Request) -> Optional[str]:
         return request.headers.get("if-match")
@@ -134,7 +283,8 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     # ------------------------------------------------------------------ page
     @app.get("/", include_in_schema=False)
     async def index():
-        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+        # The page carries this launch's page token; never cached, so a reload after a restart gets the new one.
+        return HTMLResponse(page_html(page_token), headers={"Cache-Control": "no-store"})
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
 
@@ -195,6 +345,15 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
         job = await asyncio.to_thread(jobs.start, part_id, opt)
         return job.status()
 
+    @app.get("/api/jobs")
+    async def jobs_list():
+        return [j.status() for j in jobs.list()]
+
+    @app.delete("/api/jobs/{job_id}")
+    async def job_cancel(job_id: str):
+        """Cancel a running plan (its worker stops at the planner's next stage), or discard a finished one."""
+        return jobs.cancel(job_id).status()
+
     @app.get("/api/jobs/{job_id}")
     async def job_get(job_id: str):
         job = jobs.get(job_id)
@@ -207,8 +366,9 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     async def regions_write(part_id: int, request: Request):
         d = await _json(request)
         if not isinstance(d, dict) or not isinstance(d.get("job"), str):
-            raise P.UIError('write regions: expected {"job": "plan-N", "force": false}')
+            raise P.UIError('write regions: expected {"job": "<job id>", "force": false}')
         info = await asyncio.to_thread(write_regions, ws, jobs, part_id, d["job"], _etag(request), force=bool(d.get("force")))
+        jobs.mark_written(jobs.get(d["job"]))  # kept a while longer, to write it again; then forgotten
         return _saved(info.pop("etag"), **info)
 
     # ------------------------------------------------------------------ regions and masks

@@ -10,6 +10,9 @@ THREE.Mesh.prototype.raycast = acceleratedRaycast;
 
 const $ = (s) => document.querySelector(s);
 const token = new URLSearchParams(location.search).get('token') || '';
+// This launch's page token (written into the page by the server): every change we send carries it,
+// which a form or script on another site cannot do.
+const pageToken = document.querySelector('meta[name="imgpipe-page"]')?.content || '';
 const withToken = (url) => token ? url + (url.includes('?') ? '&' : '?') + 'token=' + encodeURIComponent(token) : url;
 
 // Everything a test (or a curious user in the console) may want to inspect.
@@ -30,6 +33,7 @@ function say(text, error = false) {
 async function api(method, url, body, { etag = false, raw = false } = {}) {
   const headers = {};
   if (token) headers['Authorization'] = 'Bearer ' + token;
+  if (method !== 'GET' && method !== 'HEAD') headers['X-Imgpipe-Page'] = pageToken;
   if (etag) headers['If-Match'] = wb.etag;
   let data = body;
   if (body !== undefined && !(body instanceof FormData)) {
@@ -425,7 +429,7 @@ $('#plan').onclick = () => guarded(async () => {
     const st = await api('GET', `/api/jobs/${job.job}`);
     showProgress(st);
     if (st.state === 'done') { drawPlan(st.plan); say(`planned in ${st.elapsed_s} s`); break; }
-    if (st.state === 'failed') throw new Error(st.error);
+    if (st.state === 'failed' || st.state === 'cancelled') throw new Error(st.state === 'cancelled' ? 'plan cancelled' : st.error);
     await new Promise((r) => setTimeout(r, 200));
   }
 });
