@@ -292,9 +292,10 @@ def test_rehearsal_predicts_each_region_before_the_robot_moves(tmp_path):
     assert got[1]["status"] == "quarantined" and "shows no part" in got[1]["reason"]
     others = [d for k, d in got.items() if k != 1]
     assert len(others) == len(load_part(toml).regions) - 1
-    assert all(len(d["statuses"]) == 1 and d["true_p95_px"][0] is not None for d in others)
-    # Whatever it predicts ok, it measured well against the twin's truth.
-    assert all(d["true_p95_px"][0] <= 1.5 for d in others if d["status"] == "ok")
+    assert all(len(d["statuses"]) == 1 for d in others)
+    # Whatever it predicts ok, it measured against the twin's truth, and well.
+    assert all(d["true_p95_px"][0] is not None and d["true_p95_px"][0] <= 1.5 for d in others if d["status"] == "ok")
+    assert all(d["reason"] for d in others if d["status"] != "ok")  # a failure says why
     after = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
     new = [p for p in after if p not in before]
     assert new and all(p.parts[:3] == (".imgpipe-cache", "rehearsal", "part_5") for p in new), new[:5]

@@ -578,7 +578,8 @@ def rehearse_cmd(
             console.print(f"[red]calibration:[/] {escape(res.calibration_problem)}", soft_wrap=True)
         bad = sorted(k for k, fc in res.regions.items() if fc.status != "ok")
         console.print(f"first-shot yield {100 * res.yield_first_shot:.0f}%; "
-                      + (f"predicted to fail: regions {format_ranges(bad)}" if bad else "every region predicted ok"))
+                      + (f"predicted to fail: region{'s' if len(bad) > 1 else ''} {format_ranges(bad)}" if bad
+                         else "every region predicted ok"))
     raise typer.Exit(0 if res.ok else EXIT_PROBLEM)
 
 

@@ -18,7 +18,7 @@ _STYLE = {"ok": "green", "warn": "bold yellow", "fail": "bold red"}
 
 def doctor_cmd(
     ws_path: Optional[Path] = WorkspaceOpt,
-    part: Optional[int] = typer.Option(None, "--part", "-p", help="Check the camera with this part's \\[camera] "
+    part: Optional[int] = typer.Option(None, "--part", "-p", help="Check the camera with this part's [camera] "
                                        "exposure (default: f/22, 1/100 s, ISO 5000)."),
     as_json: bool = typer.Option(False, "--json", help="Print the items as a JSON list of "
                                  "{check, status, message, fix} on stdout."),
