@@ -139,12 +139,6 @@ def _unknown(path: Path, key: str, known: tuple[str, ...], what: str = "key") ->
 def load_part(path: Path | str, *, masks_dir: Path | str | None = None, draft: bool = False) -> Part:
     """Read and validate ``part.toml``.
 
-    Parameters
-    ----------
-    path : path to ``calibration/part_<N>/part.toml``.
-    masks_dir : where mask images are; default ``<workspace>/masks/part_<N>/``
-        where the workspace is two levels above ``path``.
-
     A region's ``limits = {...}`` overrides single keys of ``[processing.limits]``;
     the keys it leaves out come from there (not from the defaults).
 
@@ -154,6 +148,13 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None, draft: b
     ``calibration`` and ``mask`` (a part being set up): see :meth:`Part.not_ready`.
     File names must stay inside the part's calibration and masks folders.
     ``draft=True`` (the workbench, a part built step by step) also accepts no regions yet.
+
+    Parameters
+    ----------
+    path : path to ``calibration/part_<N>/part.toml``.
+    masks_dir : where mask images are; default ``<workspace>/masks/part_<N>/``
+        where the workspace is two levels above ``path``.
+    draft : accept a part with no regions yet.
 
     Raises
     ------

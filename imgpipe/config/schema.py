@@ -79,10 +79,15 @@ class CameraSettings(_Model):
     Values are the camera's own choice strings, as gphoto2 lists them.
     """
 
+    #: F-number, the camera's own choice string (gphoto2's aperture widget).
     aperture: str = "22"
+    #: Exposure time, the camera's own choice string (gphoto2's shutterspeed widget).
     shutterspeed: str = "1/100"
+    #: ISO speed, the camera's own choice string.
     iso: str = "5000"
+    #: Image format, e.g. "RAW + Large Fine JPEG" (both files are kept); unset: leave the body's.
     imageformat: Optional[str] = None
+    #: Where the body stores a shot: "Internal RAM" or "Memory card"; unset: libgphoto2's default, RAM.
     capturetarget: Optional[str] = None
 
     @field_validator("aperture", "shutterspeed", "iso", "imageformat", "capturetarget", mode="before")
@@ -95,9 +100,13 @@ class CameraSettings(_Model):
 class Processing(_Model):
     """``[processing]``: how every region's output is made."""
 
+    #: Size of every output image, [width, height] px.
     output_size: tuple[int, int] = (500, 500)
+    #: Transform model registration fits: "auto" picks among similarity, affine and homography.
     model: ModelName = "auto"
+    #: How the mask's bounding box fills the output: "stretch" to the whole output, or "pad" (keep the aspect ratio, letterbox with black).
     aspect: Aspect = "stretch"
+    #: Plausibility limits of a registration fit (a fit outside them is quarantined).
     limits: Limits = Limits()
 
     @field_validator("output_size")
@@ -117,13 +126,17 @@ class Region(_Model):
     per region (:meth:`Part.not_ready`).
     """
 
+    #: The region number, unique in the part (the kk of region_<kk>).
     id: int = Field(ge=1)
+    #: The region's calibration image, relative to calibration/part_<N>/ (None while the part is being set up).
     calibration: Optional[Path] = None
+    #: The region's mask: an image in masks/part_<N>/ or a rect, circle or polygon in calibration px.
     mask: Optional[MaskSpec] = None
     #: Joint angles q1..q6, rad.
     waypoint: Optional[tuple[float, float, float, float, float, float]] = None
     #: TCP pose [x, y, z, rx, ry, rz] in the robot base frame: m and axis-angle rad (UR convention).
     tcp_pose: Optional[tuple[float, float, float, float, float, float]] = None
+    #: This region's own registration limits, replacing [processing.limits] for it.
     limits: Optional[Limits] = None
 
     @field_validator("waypoint")
@@ -155,7 +168,9 @@ class PartPose(_Model):
     """Where the part sits in the robot base frame: translation, mm; rotation vector, rad.
     (Also the type of the cell's ``[camera_pose]`` and ``[grip_offset]``.)"""
 
+    #: Translation, mm.
     position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: Rotation vector (axis times angle), rad.
     rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @field_validator("position_mm")
@@ -176,11 +191,13 @@ class PlannedFor(_Model):
     ``imgpipe plan --part``). Capture refuses the part in a cell of another mount or tool
     (:func:`imgpipe.config.geometry.check_planned_for`)."""
 
+    #: The cell layout the waypoints were planned for (see cell.toml mount).
     mount: Literal["camera_on_arm", "part_in_gripper"]
     #: camera_on_arm: the tool0 -> camera offset the TCP poses include, [x, y, z, rx, ry, rz] (m, rad).
     tcp_offset: Optional[tuple[float, float, float, float, float, float]] = None
     #: part_in_gripper: the fixed camera (base frame) and the grip (part frame in the TCP frame).
     camera_pose: Optional[PartPose] = None
+    #: part_in_gripper: the grip the waypoints were planned with (part frame in the TCP frame).
     grip_offset: Optional[PartPose] = None
 
     @field_validator("tcp_offset")
@@ -192,20 +209,28 @@ class PlannedFor(_Model):
 class Part(_Model):
     """A part definition: ``calibration/part_<N>/part.toml``."""
 
+    #: The part number: the N of calibration/part_<N>/.
     id: int = Field(ge=1)
+    #: The part's name, for people (reports, the workbench).
     name: str = ""
+    #: Exposure applied and read back before every capture run.
     camera: CameraSettings = CameraSettings()
+    #: How every region's output is made.
     processing: Processing = Processing()
+    #: Image-QA thresholds, judged inside the mask.
     qa: QAThresholds = QAThresholds()
+    #: Where the part sits in the robot base frame (camera_on_arm); wins over cell.toml [part_pose].
     pose: Optional[PartPose] = None
     #: The part's mesh (STL, PLY or OBJ; mm, part frame), resolved against calibration/part_<N>/.
     mesh: Optional[Path] = None
     #: For `imgpipe plan` and the workbench: JSON face selections to inspect / leave out, relative to
     #: calibration/part_<N>/ (a select file may carry its own "exclude" list).
     select: Optional[str] = None
+    #: JSON face selection to leave out of planning (see select).
     exclude: Optional[str] = None
     #: The cell geometry the waypoints were planned for (None: taught by hand, or planned before it was recorded).
     planned_for: Optional[PlannedFor] = None
+    #: The part's subregions, one [[region]] table each.
     regions: tuple[Region, ...] = ()
     #: The part.toml this was read from.
     source: Path
@@ -275,12 +300,15 @@ def _check_faults(v: dict[str, list[int]], known: tuple[str, ...], what: str) ->
 
 
 class SimCameraOptions(_Model):
+    #: Seed of the sim camera's noise and synthetic texture.
     seed: int = 0
     #: Image size, px: up to twice the real sensor's (6240x4160), as the sim allocates it per shot.
     width: int = Field(6240, ge=64, le=12480)
+    #: Image height, px: up to twice the real sensor's.
     height: int = Field(4160, ge=64, le=8320)
     #: Per-shot delay, s, like a real body's exposure + write + download.
     delay_s: float = Field(0.0, ge=0, le=60)
+    #: JPEG quality of the sim camera's shots.
     jpeg_quality: int = Field(92, ge=50, le=100)
     #: Fault injection for tests: fault name (:data:`SIM_CAMERA_FAULTS`) -> list of 0-based shot indices.
     faults: dict[str, list[int]] = Field(default_factory=dict)
@@ -300,18 +328,24 @@ class SimCameraOptions(_Model):
 class Gphoto2Options(_Model):
     #: Pick a camera by model name or port ("usb:001,004"); empty = auto-detect.
     model: str = ""
+    #: USB port of the camera, e.g. "usb:001,004"; empty = auto-detect (after a USB reset the body is found again by model).
     port: str = ""
     #: Delete the camera's copy (card or RAM) after a verified download.
     delete_after_download: bool = True
+    #: No new-file event within this many seconds is a "timeout" error, never a hang.
     event_timeout_s: float = Field(15.0, gt=0, le=600)
+    #: Retries of busy (-110) and transient USB errors per shot.
     retries: int = Field(5, ge=0, le=100)
+    #: First pause before such a retry, s (exponential backoff).
     backoff_s: float = Field(0.5, ge=0, le=60)
 
 
 class SimRobotOptions(_Model):
+    #: Seed of the sim robot's repeatability error.
     seed: int = 0
     #: Repeatability error, 1-sigma per axis: translation mm, rotation deg.
     repeatability_mm: tuple[float, float, float] = (1.5, 1.5, 0.3)
+    #: Repeatability error, 1-sigma per tool axis, rotation deg (the line above: translation mm).
     repeatability_deg: tuple[float, float, float] = (0.05, 0.05, 0.8)
     #: Scale simulated motion time (0 = instantaneous, 1 = real time).
     time_scale: float = Field(0.0, ge=0, le=100)
@@ -347,9 +381,11 @@ class SimRobotOptions(_Model):
 
 
 class URRtdeOptions(_Model):
+    #: The robot controller's IP address or host name (required with robot = "ur_rtde").
     host: str = ""
     #: RTDE update rate; a UR e-Series controller runs at most 500 Hz.
     frequency_hz: float = Field(500.0, gt=0, le=500)
+    #: Reconnect attempts of receive, control and dashboard after a lost link.
     reconnect_attempts: int = Field(3, ge=0, le=100)
     #: Pause, s, before reconnect attempt k (k = 1, 2, ...) is k * reconnect_backoff_s.
     reconnect_backoff_s: float = Field(1.0, ge=0, le=60)
@@ -360,10 +396,15 @@ class URRtdeOptions(_Model):
 class MotionOptions(_Model):
     """Conservative defaults: a real robot is near people."""
 
+    #: Joint speed of moves, rad/s (at most max_speed_rad_s).
     speed_rad_s: float = Field(0.25, gt=0, le=3.14)
+    #: Joint acceleration of moves, rad/s^2 (at most max_accel_rad_s2).
     accel_rad_s2: float = Field(0.5, gt=0, le=40)
+    #: Pause after a move before the shot, s (a real arm needs about 0.5 s).
     settle_s: float = Field(0.5, ge=0, le=60)
+    #: Arrival check: every joint within this of its waypoint, rad.
     joint_tol_rad: float = Field(0.002, gt=0, le=0.5)
+    #: Blend radius between moves, m (0: stop at each waypoint).
     blend_m: float = Field(0.0, ge=0, le=1)
     #: Camera TCP in the tool0 (flange) frame, UR pose [x, y, z, rx, ry, rz] (m, rad).
     #: None: the real robot keeps the TCP set on its pendant; the sim uses tool0.
@@ -371,8 +412,11 @@ class MotionOptions(_Model):
     #: Hard caps a real arm never exceeds (an inspection cell's, below the UR hardware's
     #: 3.14 rad/s, 40 rad/s^2, 1 m/s, 5 m/s^2). Raise them only deliberately, here in cell.toml.
     max_speed_rad_s: float = Field(1.05, gt=0, le=3.14)
+    #: Cap on the joint acceleration, rad/s^2.
     max_accel_rad_s2: float = Field(1.4, gt=0, le=40)
+    #: Cap on the TCP speed, m/s.
     max_speed_m_s: float = Field(0.25, gt=0, le=1.0)
+    #: Cap on the TCP acceleration, m/s^2.
     max_accel_m_s2: float = Field(1.2, gt=0, le=5.0)
     #: Largest change of any joint in one move, rad: a wrist flip wraps the camera cable,
     #: and a waypoint written in degrees (5 meant as 5 deg) would turn 5 rad.
@@ -395,8 +439,11 @@ class MotionOptions(_Model):
 
 
 class DaemonOptions(_Model):
+    #: Address the capture daemon listens on; anything but loopback must also be given as --host and needs a token.
     host: str = "127.0.0.1"
+    #: TCP port of the capture daemon.
     port: int = Field(5077, ge=1, le=65535)
+    #: Shared token a client sends first (required off loopback; also --token or $IMGPIPE_DAEMON_TOKEN).
     token: Optional[str] = None
     #: Faults still raised by the camera backend (busy, usb, timeout, disconnect) are retried this often per shot.
     retries: int = Field(2, ge=0, le=10)
@@ -407,13 +454,21 @@ class DaemonOptions(_Model):
 class Cell(_Model):
     """The cell definition: ``cell.toml`` at the workspace root."""
 
+    #: Camera backend: "sim" (simulated, announced in yellow) or "gphoto2" (the real camera on USB).
     camera: Literal["sim", "gphoto2"]
+    #: Robot backend: "sim" (a simulated UR5e) or "ur_rtde" (the real UR robot).
     robot: Literal["sim", "ur_rtde"]
+    #: Options of the simulated camera (camera = "sim").
     sim_camera: SimCameraOptions = SimCameraOptions()
+    #: Options of the real camera backend (camera = "gphoto2").
     gphoto2: Gphoto2Options = Gphoto2Options()
+    #: Options of the simulated robot (robot = "sim").
     sim_robot: SimRobotOptions = SimRobotOptions()
+    #: Options of the real UR backend (robot = "ur_rtde").
     ur_rtde: URRtdeOptions = URRtdeOptions()
+    #: How the arm moves: speeds, settling, arrival check and hard caps.
     motion: MotionOptions = MotionOptions()
+    #: The capture daemon (imgpipe daemon).
     daemon: DaemonOptions = DaemonOptions()
     #: Where the cell's fixture puts a part, robot base frame (``imgpipe plan``'s reachability);
     #: a part's own ``[part.pose]`` in part.toml wins.

@@ -63,6 +63,8 @@ class QAThresholds:
     min_sharpness_ratio : sharpness of the shot over that of its calibration image.
     max_clipped_dark, max_clipped_bright : fraction (0..1) of masked pixels at
         or below ``dark_level`` / at or above ``bright_level`` (8-bit luma).
+    dark_level, bright_level : the 8-bit luma at or below / at or above which a
+        masked pixel counts as clipped.
     min_median_luma, max_median_luma : bounds of the median 8-bit luma.
     max_glare_fraction : saturated fraction (0..1) of the masked pixels.
     max_glare_blob_px : largest saturated blob, output px.

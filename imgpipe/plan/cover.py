@@ -151,7 +151,7 @@ class CoverParams:
     #: The density of the dense check and the edge band (x the planning samples) on parts within the
     #: exact solve's limits (``ilp_max_samples``, ``ilp_max_views``), where the exact solve fits the
     #: plan tightly to its sample sets (with the band pooled and a 4x check, the 6 mm disc overfit
-    #: its check set: fresh sets below 99.5 %; see docs/plan.md); larger parts keep ``check_density``.
+    #: its check set: fresh sets below 99.5 %; see docs/concepts/planning-evidence.md); larger parts keep ``check_density``.
     exact_check_density: float = 8.0
     #: ... and at least this many check samples per usable footprint area, however sparse the planning samples.
     check_per_footprint: float = 125.0

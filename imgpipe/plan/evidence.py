@@ -1,4 +1,4 @@
-"""The evidence table for docs/plan.md: coverage and view counts on the test meshes.
+"""The evidence table for docs/concepts/planning-evidence.md: coverage and view counts on the test meshes.
 
 Run: ``python -m imgpipe.plan.evidence [--quick] [--figures DIR] [--seed S] [--no-thesis]``
 (full size takes a few minutes, mostly the thesis baseline's K-means and the LP bounds
