@@ -12,6 +12,7 @@ hooks:
   - scripts/mkdocs_hooks.py
 theme:
   name: material
+  font: false  # no Google Fonts: the site works offline
   features:
     - navigation.sections
     - navigation.indexes

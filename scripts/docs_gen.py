@@ -475,6 +475,10 @@ ERROR_TYPES = ("ConfigError", "ClusterError", "ImageError", "OutputError", "Came
                "MissingExtraError", "UIError", "NotFound", "Stale", "ProtocolError", "NotConfirmed")
 
 
+#: Functions whose returned strings are a shot's reason (quarantined or flagged): a file's, a fit's or a shot's judge.
+REASON_FUNCS = re.compile(r"(_problems?$|_reason$|^_check$|^judge$)")
+
+
 @dataclasses.dataclass
 class Message:
     module: str
@@ -521,6 +525,18 @@ def error_messages() -> list[Message]:
             inner = [f for f in funcs if f[0] <= line <= f[1]]
             return max(inner)[2] if inner else "(module)"
 
+        # A shot's reasons (the manifest's `reason`, printed as `quarantined region K: <file>: <reason>`): the strings
+        # returned by the functions that judge a file, a fit or a shot, and register's _fail(reason, ...).
+        for fn in ast.walk(tree):
+            if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)) and REASON_FUNCS.search(fn.name):
+                for r in ast.walk(fn):
+                    val = r.value if isinstance(r, ast.Return) else None
+                    if isinstance(r, ast.Call) and isinstance(r.func, ast.Attribute) and r.func.attr == "append" and r.args:
+                        val = r.args[0]
+                    if isinstance(val, (ast.Constant, ast.JoinedStr)) and not (isinstance(val, ast.Constant) and not isinstance(val.value, str)):
+                        out.append(Message(module, fn.name, "reason", _template(val, src), r.lineno))
+            if isinstance(fn, ast.Call) and isinstance(fn.func, ast.Name) and fn.func.id == "_fail" and module == "imgpipe.core.register" and fn.args:
+                out.append(Message(module, where(fn.lineno), "reason", _template(fn.args[0], src), fn.lineno))
         for n in ast.walk(tree):
             call, kind = None, None
             if isinstance(n, ast.Raise) and isinstance(n.exc, ast.Call):
@@ -530,9 +546,16 @@ def error_messages() -> list[Message]:
                     call, kind = n.exc, name
             elif isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == "fail" and n.args:
                 call, kind = n, "fail"
-            if call is None or not call.args:
+            if call is None:
                 continue
-            text = _template(call.args[0], src)
+            args = list(call.args) + [k.value for k in call.keywords if k.arg in ("code", "kind", "message")]
+            if not args:
+                continue
+            code = ""
+            if len(args) >= 2 and kind != "fail":  # CameraError(code, message), RobotFault(kind, message), ...
+                code = _template(args[0], src)
+                args = args[1:]
+            text = (f"[{code}] " if code and " " not in code else "") + _template(args[0], src)
             if kind == "fail" and text.startswith("‹") and text.endswith("›") and text.count("‹") == 1:
                 continue  # fail(str(e)): re-prints an error listed where it is raised
             out.append(Message(module, where(n.lineno), kind, text, n.lineno))
@@ -548,7 +571,9 @@ def errors_reference() -> str:
            "prints one as `error: <message>` and exits 2 (bad input) unless the table says 1. Each message "
            "names the file or the key and says what to do; `‹...›` stands for what is filled in (a path, a "
            "value). See [Troubleshooting](index.md) for the common ones explained.\n\n",
-           "Types: " + ", ".join(f"`{t}`" for t in ERROR_TYPES) + ", and `fail` (the CLI's own messages).\n\n"]
+           "Types: " + ", ".join(f"`{t}`" for t in ERROR_TYPES) + ", `fail` (the CLI's own messages), and `reason`: "
+           "why a shot is quarantined or flagged (the manifest's `reason` column, printed as `quarantined region K: "
+           "<file>: <reason>`), as the functions that judge a file, a fit or a shot return it.\n\n"]
     by_module: dict[str, list[Message]] = {}
     for m in msgs:
         by_module.setdefault(m.module, []).append(m)

@@ -59,10 +59,13 @@ def main() -> int:
         for sub in dist.requires or []:
             r = Requirement(sub)
             if r.marker is None or any(r.marker.evaluate({"extra": e}) for e in ("", *req.extras)):
+                # decided here, with the parent's extras ("mkdocstrings[python]" -> mkdocstrings-python;
+                # extra == "python"): not to be judged again against the dependency's own extras
+                r.marker = None
                 todo.append(r)
     py = f"{sys.version_info.major}.{sys.version_info.minor}"
     print(f"# Exact versions of imgpipe's dependency tree, frozen on Python {py} (where fixtures/golden/ was made).")
-    print("# Used by scripts/setup.sh (pip install -c constraints.txt). Update: see README, 'Tests'.")
+    print("# Used by scripts/setup.sh (pip install -c constraints.txt). Update: see CONTRIBUTING.md, 'Refreezing constraints.txt'.")
     print("# Made by: .venv/bin/python scripts/freeze_constraints.py > constraints.txt")
     for name in sorted(pins):
         print(f'{name}=={pins[name]}; python_version == "{py}"')
