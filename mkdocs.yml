@@ -76,6 +76,7 @@ nav:
       - The capture daemon: how-to/daemon.md
       - Regression, report, export: how-to/quality.md
       - Parts and the cache: how-to/part-and-cache.md
+      - Check the cell: how-to/doctor.md
   - Concepts:
       - concepts/index.md
       - Workspace layout: concepts/workspace.md

@@ -351,11 +351,17 @@ class LightOptions(_Model):
     The default is the manual cell's tent: a 312.5 mm panel 1 m from the fixed camera's focus point,
     up and toward +y, seen at 10 deg angular radius, the light the twin has always shown there."""
 
+    #: "panel": an area light fixed in the robot base frame; "on_tool": a light riding with the camera (a ring light).
     kind: Literal["panel", "on_tool"] = "panel"
+    #: panel: its centre, mm, robot base frame.
     centre_mm: tuple[float, float, float] = (-450.0, 320.1, 1243.0)
+    #: panel: the direction it faces (toward the part), base frame; need not be a unit vector.
     normal: tuple[float, float, float] = (0.0, -0.45, -0.893)
+    #: panel: [w, h], mm, each > 0 and <= 10000.
     size_mm: tuple[float, float] = (312.5, 312.5)
+    #: on_tool: the light's direction in the camera's optical frame (x right, y down, z forward).
     direction: tuple[float, float, float] = (0.0, -0.45, -0.893)
+    #: on_tool: the light's angular radius, deg.
     half_angle_deg: float = Field(10.0, gt=0, lt=90)
 
     @field_validator("centre_mm")
