@@ -2,8 +2,6 @@
 # Stack: mkdocs-material + mkdocstrings[python]; why: docs/about-these-docs.md.
 site_name: imgpipe
 site_description: Robotic visual-inspection cell for curved metal parts, from photographs to a classifier dataset
-repo_url: https://github.com/imgpipe/imgpipe
-edit_uri: ""
 docs_dir: docs
 strict: true
 exclude_docs: |
