@@ -3,8 +3,8 @@
     python scripts/docs_images.py [--out docs/images] [--only twin,report,plan]
 
 - ``twin_shot.png``: a shot of the demo vane rendered by the digital twin (region 1 of the demo
-  cell, the manual cell), its defects from ``IMG.truth.json`` circled (the defect map), and the
-  500x500 output processing made of it.
+  cell, the manual cell) with its defects circled, the 500x500 output processing made of it, and
+  the defect map: the shot's defect label mask re-rendered from its ``IMG.truth.json``.
 - ``report.png``: the first screen of that run's ``report.html``, in headless Chromium.
 - ``plan_3d.png``: the workbench planning the vane: every view's frustum and footprint on the
   mesh, in headless Chromium (software WebGL).
@@ -97,12 +97,30 @@ def twin_picture(root: Path, out: Path) -> int:
             u, v = d["centre_px"]
             cv2.circle(left, (int(u * s), int(v * s)), 9, (0, 0, 255), 2, cv2.LINE_AA)
     right = cv2.resize(output, (h, h), interpolation=cv2.INTER_AREA)
+    defect_map = _defect_map(root, truth, shot, left.shape[1::-1])
     gap = np.full((h, 16, 3), 255, np.uint8)
-    pic = np.hstack([left, gap, right])
+    pic = np.hstack([left, gap, right, gap, defect_map])
     bar = np.full((34, pic.shape[1], 3), 255, np.uint8)
-    cv2.putText(bar, "twin shot (region 1), defects from its truth circled", (6, 23), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (40, 40, 40), 1, cv2.LINE_AA)
-    cv2.putText(bar, "500x500 output", (left.shape[1] + 22, 23), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (40, 40, 40), 1, cv2.LINE_AA)
+    font = (cv2.FONT_HERSHEY_SIMPLEX, 0.6, (40, 40, 40), 1, cv2.LINE_AA)
+    cv2.putText(bar, "twin shot (region 1), its defects circled", (6, 23), *font)
+    cv2.putText(bar, "500x500 output", (left.shape[1] + 22, 23), *font)
+    cv2.putText(bar, "defect map, from the truth", (left.shape[1] + h + 38, 23), *font)
     return save_png(np.vstack([bar, pic]), out)
+
+
+def _defect_map(root: Path, truth: dict, shot: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The shot's defect label mask, re-rendered from its truth (as the MVTec export does), in red on the grey shot."""
+    import trimesh
+
+    from imgpipe import sim
+
+    surf = sim.surface_mesh(trimesh.load(root / "calibration" / "part_1" / "vane.stl", force="mesh"))
+    labels = sim.render_geometry(surf, np.asarray(truth["K"]), np.asarray(truth["T_camera_part"]), tuple(truth["size"]),
+                                 defects=sim.truth_defects(truth)).labels
+    grey = cv2.cvtColor(cv2.cvtColor(shot, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR) // 2
+    hit = cv2.dilate((labels > 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0  # a defect is ~2 mm: make it visible
+    grey[hit] = (0, 0, 255)
+    return cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
 
 
 def report_picture(root: Path, out: Path, tmp: Path) -> int:
