@@ -585,6 +585,25 @@ def errors_reference() -> str:
     return "".join(out)
 
 
+# --------------------------------------------------------------------------- benchmarks
+
+BENCH_MARKER = "<!-- benchmarks-table: rendered from benchmarks/results.toml by scripts/docs_gen.py -->"
+
+
+def benchmark_results() -> list[dict[str, str]]:
+    """The rows of benchmarks/results.toml."""
+    import tomllib
+
+    return tomllib.loads((ROOT / "benchmarks" / "results.toml").read_text())["result"]
+
+
+def benchmarks_table() -> str:
+    out = ["| benchmark | target | measured | date, machine |\n| --- | --- | --- | --- |\n"]
+    for r in benchmark_results():
+        out.append(f"| {r['what']} (`{r['test']}`) | {r['target']} | {r['measured']} | {r['date']}, {r['machine']} |\n")
+    return "".join(out)
+
+
 def render(page: str) -> str:
     return globals()[PAGES[page]]()
 

@@ -23,3 +23,9 @@ def on_files(files, config):
             files.remove(existing)
         files.append(File.generated(config, page, content=docs_gen.render(page)))
     return files
+
+
+def on_page_markdown(markdown, page, config, files):
+    if docs_gen.BENCH_MARKER in markdown:
+        markdown = markdown.replace(docs_gen.BENCH_MARKER, docs_gen.benchmarks_table())
+    return markdown

@@ -179,6 +179,15 @@ def test_every_command_a_page_shows_exists_with_its_options():
     assert not bad, "\n".join(bad)
 
 
+def test_every_benchmark_result_names_a_benchmark_and_has_a_date_and_machine():
+    rows = docs_gen.benchmark_results()
+    assert docs_gen.BENCH_MARKER in (DOCS / "benchmarks.md").read_text()
+    for r in rows:
+        file, test = r["test"].split("::")
+        assert re.search(rf"^def {re.escape(test.split('[')[0])}\(", (ROOT / "benchmarks" / file).read_text(), re.M), r["test"]
+        assert re.fullmatch(r"\d{4}-\d\d-\d\d", r["date"]) and r["machine"] and r["measured"] and r["target"]
+
+
 def test_the_pictures_are_there_and_small():
     images = sorted((DOCS / "images").glob("*.png"))
     assert {p.name for p in images} >= {"twin_shot.png", "report.png", "plan_3d.png"}
@@ -195,7 +204,14 @@ def test_the_short_readme():
     assert first(short) == first((ROOT / "README.md").read_text()), "the two set-up commands, exactly as README.md has them"
     assert short.index("```") < short.index("| command"), "set-up comes first"
     pics = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", short)
-    assert pics and all((DOCS / p).is_file() or (ROOT / p).is_file() for p in pics)
+    assert pics and all((ROOT / p).is_file() and p.startswith("docs/images/") for p in pics)  # made by scripts/docs_images.py
+    # it is read as the repository's README.md: every link resolves from the root
+    links = re.findall(r"(?<!!)\[[^\]]*\]\(([^)#]+)(?:#[^)]*)?\)", short)
+    assert links and [x for x in links if not (ROOT / x).exists()] == []
+    from imgpipe.cli import COMMANDS
+
+    table = short[short.index("| command"):]
+    assert [c for c in COMMANDS if f"`imgpipe {c}" not in table] == [], "every command in the table"
 
 
 # --------------------------------------------------------------------------- the tutorials, run
