@@ -220,7 +220,12 @@ def test_the_short_readme():
 def _run_tutorial(page: str, cwd: Path) -> list[tuple[str, int, str]]:
     """Run a tutorial's `bash` blocks line by line in ``cwd`` (a `cd` moves it; `toml` blocks with a title are written
     there first, at the reduced image size). Returns (command, exit code, output) for each line."""
-    md = (DOCS / "tutorials" / page).read_text()
+    return _run_blocks(DOCS / "tutorials" / page, cwd, lambda lang, attrs: lang == "bash")
+
+
+def _run_blocks(path: Path, cwd: Path, wanted) -> list[tuple[str, int, str]]:
+    md = path.read_text()
+    page = path.name
     done = []
     here = cwd
     for lang, attrs, body in _code_blocks(md):
@@ -232,7 +237,7 @@ def _run_tutorial(page: str, cwd: Path) -> list[tuple[str, int, str]]:
                 (cwd / m.group(1)).parent.mkdir(parents=True, exist_ok=True)
                 (cwd / m.group(1)).write_text(text)
             continue
-        if lang != "bash":
+        if not wanted(lang, attrs):
             continue
         for line in body.splitlines():
             line = line.split(" #")[0].strip() if not line.strip().startswith("python -c") else line.strip()
@@ -293,3 +298,26 @@ def test_tutorial_your_part_taught_by_hand(tmp_path):
     _run_tutorial("part-by-hand.md", tmp_path)
     assert load_part(tmp_path / "calibration" / "part_7" / "part.toml", draft=True).name == "my bracket"
     assert (tmp_path / "calibration" / "part_1" / "region_01.jpg").is_file()
+
+
+#: How-to pages and their "try it" blocks, in the order they run on one demo workspace (demo.md makes the run).
+HOW_TO = ("demo.md", "process.md", "register.md", "capture.md", "plan.md", "camera.md", "waypoints.md", "quality.md",
+          "part-and-cache.md", "doctor.md")
+
+
+def test_every_how_to_try_block_is_run():
+    runs = {p.name for p in (DOCS / "how-to").glob("*.md") if 'title="try it' in p.read_text()}
+    assert runs == set(HOW_TO)
+
+
+@pytest.mark.slow
+def test_how_to_pages_try_it_on_the_demo_workspace(tmp_path):
+    pytest.importorskip("moderngl")
+    pytest.importorskip("trimesh")
+    from imgpipe import demo
+
+    demo.write_workspace(tmp_path, scene="mesh", size=SMALL, regions=[1, 2, 3])
+    for page in HOW_TO:
+        _run_blocks(DOCS / "how-to" / page, tmp_path, lambda lang, attrs: lang == "bash" and 'title="try it' in attrs)
+    assert (tmp_path / "plan.json").is_file() and (tmp_path / "plan.png").is_file()
+    assert (tmp_path / "export-mvtec" / "index.csv").is_file() and (tmp_path / "calibration" / "part_4" / "part.toml").is_file()
