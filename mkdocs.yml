@@ -4,8 +4,6 @@ site_name: imgpipe
 site_description: Robotic visual-inspection cell for curved metal parts, from photographs to a classifier dataset
 docs_dir: docs
 strict: true
-exclude_docs: |
-  README.short.md
 hooks:
   - scripts/mkdocs_hooks.py
 theme:

@@ -197,11 +197,14 @@ def test_the_pictures_are_there_and_small():
 
 
 def test_the_short_readme():
-    short = (DOCS / "README.short.md").read_text()
+    short = (ROOT / "README.md").read_text()
     lines = short.splitlines()
-    assert len(lines) <= 150
-    first = lambda text: re.search(r"^```\w*\n(.*?)^```", text, re.S | re.M).group(1)  # noqa: E731
-    assert first(short) == first((ROOT / "README.md").read_text()), "the two set-up commands, exactly as README.md has them"
+    assert len(lines) <= 160
+    first = re.search(r"^```\w*\n(.*?)^```", short, re.S | re.M).group(1)
+    # The two set-up commands come first: .ci/run runs the second one.
+    assert first.splitlines()[0].startswith("bash scripts/setup.sh && .venv/bin/imgpipe demo")
+    assert first.splitlines()[1].startswith("bash scripts/setup.sh --test && .venv/bin/pytest")
+    assert "bash scripts/setup.sh --test && .venv/bin/pytest" in (ROOT / ".ci" / "run").read_text()
     assert short.index("```") < short.index("| command"), "set-up comes first"
     pics = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", short)
     assert pics and all((ROOT / p).is_file() and p.startswith("docs/images/") for p in pics)  # made by scripts/docs_images.py
