@@ -76,8 +76,10 @@ def test_the_shipped_demo_is_the_manual_cell_looking_at_the_vane():
         assert hit.mean() >= 0.98, (r.id, hit.mean())  # the edge pixels: the renderer's 4x-coarse silhouette
     depths = np.array(centre_depths)
     # The planner puts the focus (300 mm) on a surface point at the image centre; where another part of
-    # the vane is in front of it, the centre ray stops earlier, but within the depth of field.
-    assert np.median(np.abs(depths - 300.0)) < 0.1 and (np.abs(depths - 300.0) < 25.0).all(), depths
+    # the vane is in front of it, the centre ray stops earlier (at most 1.5 depths of field here: a
+    # flank of the root block, which the region's mask leaves out with the rest of what is out of focus).
+    assert np.median(np.abs(depths - 300.0)) < 0.1 and (np.abs(depths - 300.0) < 35.0).all(), depths
+    assert (np.abs(depths - 300.0) > 1.0).sum() <= len(depths) // 4, depths
 
 
 @pytest.fixture(scope="module")

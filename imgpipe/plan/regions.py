@@ -117,8 +117,8 @@ def write_part_regions(regions: Sequence[PlannedRegion], path: Path, part_id: in
             m = tomlkit.inline_table()
             m["circle"] = [cx, cy, r]
             t["mask"] = m
-            t["tcp_pose"] = [round(float(x), 6) for x in rr.tcp_pose]
-            t["waypoint"] = [round(float(x), 6) for x in rr.q]
+            t["tcp_pose"] = [round(float(x), 7) for x in rr.tcp_pose]
+            t["waypoint"] = [round(float(x), 7) for x in rr.q]
             patch = f", patch {rr.patch}" if rr.patch >= 0 else ""
             t.comment(f"plan view {rr.view}{patch}, roll {rr.roll_rad:.3f} rad")
             aot.append(t)
