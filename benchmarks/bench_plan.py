@@ -112,7 +112,7 @@ import json, sys, time
 t0 = time.perf_counter()
 import imgpipe.cli
 t1 = time.perf_counter()
-import imgpipe.plan
+import imgpipe.plan.planner
 t2 = time.perf_counter()
 r = imgpipe.plan.plan_mesh(sys.argv[1])
 t3 = time.perf_counter()

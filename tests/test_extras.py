@@ -68,8 +68,9 @@ def test_missing_trimesh_names_the_plan_extra(monkeypatch):
     for name in [m for m in sys.modules if m == "imgpipe.plan" or m.startswith("imgpipe.plan.")]:
         monkeypatch.delitem(sys.modules, name)
     monkeypatch.setitem(sys.modules, "trimesh", None)
+    plan = importlib.import_module("imgpipe.plan")  # the face hands names on lazily: the planner loads on first use
     with pytest.raises(MissingExtraError) as e:
-        importlib.import_module("imgpipe.plan")
+        plan.plan_mesh
     assert e.value.extra == "plan" and "trimesh" in str(e.value)
     _one_line(str(e.value), "plan")
 

@@ -88,19 +88,33 @@ def test_bad_mesh_exits_2_with_one_line(tmp_path):
 
 
 def test_plan_choices_need_no_planner():
-    """The CLI builds --method/--units from imgpipe.plan_choices, which loads neither trimesh nor numpy."""
+    """The CLI builds --method/--units from imgpipe.plan.choices, which loads neither trimesh nor numpy."""
     import subprocess
     import sys
 
     from imgpipe.plan import METHODS
     from imgpipe.plan.mesh import UNITS
-    from imgpipe.plan_choices import Method, Units
+    from imgpipe.plan.choices import Method, Units
 
     assert METHODS == tuple(m.value for m in Method) == ("cover", "thesis")
     assert tuple(UNITS) == tuple(u.value for u in Units) and UNITS["in"] == 25.4
-    code = "import sys, imgpipe.plan_choices; print(sorted({'trimesh', 'numpy', 'scipy'} & set(sys.modules)))"
+    code = "import sys, imgpipe.plan.choices; print(sorted({'trimesh', 'numpy', 'scipy'} & set(sys.modules)))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_light_plan_modules_load_no_trimesh():
+    """imgpipe.plan only hands names on (lazily): a light submodule does not load the planner through it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, imgpipe.plan.optics, imgpipe.plan.choices, imgpipe.plan.surface; "
+            "print(sorted({'trimesh', 'imgpipe.plan.planner', 'imgpipe.plan.cover'} & set(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+    code = "import sys, imgpipe.plan; imgpipe.plan.plan_mesh; print('imgpipe.plan.planner' in sys.modules, 'plan_mesh' in dir(imgpipe.plan))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["True", "True"]
 
 
 def test_figure(disc_stl, tmp_path):

@@ -14,7 +14,7 @@ from rich.markup import escape
 from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, console, fail, workspace
 from imgpipe.config import ConfigError, cell_geometry, load_workspace_cell, read_part_plan_keys
 from imgpipe.imageio import OutputError, atomic_write_bytes
-from imgpipe.plan_choices import Method, Units
+from imgpipe.plan.choices import Method, Units
 
 _CAMERA_KEYS = {
     "focal": "focal_mm",
@@ -42,7 +42,7 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
 
 def _camera(spec: Optional[str], image_px: tuple[int, int]):
     """The camera model: the cell's image size, with --camera's keys over the defaults."""
-    from imgpipe.plan import CameraModel  # late, as in plan_cmd: imgpipe.plan loads trimesh
+    from imgpipe.plan import CameraModel  # late, as in plan_cmd
 
     kw: dict = {"image_px": tuple(image_px)}
     if not spec:
@@ -121,9 +121,10 @@ def plan_cmd(
     and, with a part pose, UR5e reachability and the visiting order. Exit 0
     ok, 1 when the verified coverage (fresh samples 4x denser, at least 20,000) is below 99% or views are unreachable, 2 bad input.
     """
-    # Late: imgpipe.plan loads trimesh and scipy (most of a plan's start-up); other commands do without.
-    from imgpipe.plan import Box, CoverParams, MeshError, Plane
+    # Late: the planner loads trimesh and scipy (most of a plan's start-up); other commands do without.
+    # imgpipe.plan.cell first: through imgpipe.plan.planner it names the 'plan' extra when trimesh is missing.
     from imgpipe.plan.cell import plan_for_cell, write_cell_plan
+    from imgpipe.plan import Box, CoverParams, MeshError, Plane
     from imgpipe.plan.figure import draw_plan
     from imgpipe.plan.verify import verified_se
 

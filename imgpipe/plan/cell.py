@@ -25,7 +25,9 @@ import numpy as np
 
 from imgpipe.config import CellGeometry, ConfigError, load_part
 from imgpipe.geometry.light import camera_in_base, view_light
-from imgpipe.plan import CameraModel, PlanResult, ReachConfig, plan_mesh
+from imgpipe.plan.optics import CameraModel
+from imgpipe.plan.planner import PlanResult, plan_mesh
+from imgpipe.plan.reach import ReachConfig
 from imgpipe.plan.coverage import coverage_fraction
 from imgpipe.plan.gripper import grip_poses, gripper_table
 from imgpipe.plan.regions import PlannedRegion, arm_regions, write_part_regions

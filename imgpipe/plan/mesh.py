@@ -17,7 +17,7 @@ import scipy.sparse as sp
 import trimesh
 from scipy.sparse.csgraph import connected_components
 
-from imgpipe.plan_choices import UNITS
+from imgpipe.plan.choices import UNITS
 
 __all__ = ["MeshError", "LoadedMesh", "load_mesh", "check_mesh", "UNITS", "plausible_size"]
 

@@ -1,7 +1,7 @@
 """The view planner's named choices: its methods and the mesh file units.
 
-Kept apart from :mod:`imgpipe.plan` (which imports trimesh and scipy, most of
-a plan's start-up) so that the command line can build its options, help and
+Kept apart from :mod:`imgpipe.plan.planner` (which imports trimesh and scipy,
+most of a plan's start-up) so that the command line can build its options, help and
 shell completion from them without loading the planner. Standard library only.
 """
 
