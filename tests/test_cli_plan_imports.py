@@ -44,3 +44,10 @@ def test_plan_command_does_not_load_opencv(tmp_path):
     assert plan["views"] == len(plan["waypoints"]) > 0 and plan["reach"]["reachable"] > 0  # it planned, not just imported
     assert {"imgpipe.plan.reach", "imgpipe.robot", "imgpipe.config", "imgpipe.imageio", "trimesh"} <= loaded
     assert "cv2" not in loaded
+
+
+def test_the_twin_loads_no_planner():
+    """The twin (imgpipe.sim) and the simulated camera take the camera model and the mesh loader from imgpipe.geometry."""
+    loaded = _loaded("import imgpipe.sim, imgpipe.camera.sim")
+    assert {"imgpipe.geometry.camera", "imgpipe.geometry.mesh", "imgpipe.sim"} <= loaded
+    assert not {m for m in loaded if m.startswith("imgpipe.plan")}, sorted(m for m in loaded if m.startswith("imgpipe.plan"))

@@ -19,7 +19,7 @@ from imgpipe.config import edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.core.masks import rasterize
 from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.imageio import read_image
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.robot import kinematics as K
 from imgpipe.workspace import Workspace
 

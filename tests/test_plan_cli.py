@@ -93,7 +93,7 @@ def test_plan_choices_need_no_planner():
     import sys
 
     from imgpipe.plan import METHODS
-    from imgpipe.plan.mesh import UNITS
+    from imgpipe.geometry.mesh import UNITS
     from imgpipe.plan.choices import Method, Units
 
     assert METHODS == tuple(m.value for m in Method) == ("cover", "thesis")
@@ -108,7 +108,7 @@ def test_light_plan_modules_load_no_trimesh():
     import subprocess
     import sys
 
-    code = ("import sys, imgpipe.plan.optics, imgpipe.plan.choices, imgpipe.plan.surface; "
+    code = ("import sys, imgpipe.plan.optics, imgpipe.plan.choices, imgpipe.plan.surface, imgpipe.geometry.camera; "
             "print(sorted({'trimesh', 'imgpipe.plan.planner', 'imgpipe.plan.cover'} & set(sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

@@ -14,7 +14,7 @@ from scipy.spatial import SphericalVoronoi, cKDTree
 from imgpipe.plan import cover, shapes
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.covering import lloyd_soft
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.sample import poisson_disk
 from imgpipe.plan.verify import uniform_samples
 

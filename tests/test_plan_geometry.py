@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.coverage import Box, Plane, Scene, coverage_matrix
 from imgpipe.plan.sample import greedy_independent, poisson_disk
 

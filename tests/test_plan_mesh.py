@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from imgpipe.plan import mesh as meshmod
+from imgpipe.geometry import mesh as meshmod
 from imgpipe.plan import plan_mesh
-from imgpipe.plan.mesh import MeshError, load_mesh
+from imgpipe.geometry.mesh import MeshError, load_mesh
 
 
 def _box(size=100.0):
@@ -91,7 +91,7 @@ def test_too_big_for_memory(tmp_path, monkeypatch):
 
 
 def test_fast_topology_check_agrees_with_trimesh():
-    from imgpipe.plan.mesh import _closed_and_consistent
+    from imgpipe.geometry.mesh import _closed_and_consistent
 
     box = trimesh.creation.box()
     flipped = trimesh.creation.icosphere(2)

@@ -9,7 +9,7 @@ import trimesh
 
 from imgpipe import sim
 from imgpipe.core import qa
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 
 pytest.importorskip("moderngl")
 try:  # like the browser test without Chromium: skip, saying what to install (scripts/setup.sh does, as root)

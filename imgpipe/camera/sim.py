@@ -67,8 +67,8 @@ from imgpipe.camera.base import CameraError, Shot, ShotView
 from imgpipe.camera.exif import exif_app1, insert_app1, read_exposure
 from imgpipe.camera.transfer import save_file
 from imgpipe.config import SIM_CAMERA_FAULTS, CameraSettings, Cell, ConfigError, SimCameraOptions, load_workspace_part
-from imgpipe.plan.optics import CameraModel
-from imgpipe.plan.mesh import MeshError, load_mesh
+from imgpipe.geometry.camera import CameraModel
+from imgpipe.geometry.mesh import MeshError, load_mesh
 
 __all__ = ["SimCamera", "FAULTS", "CHOICES", "Variation", "variation"]
 

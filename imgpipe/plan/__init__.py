@@ -11,10 +11,10 @@ from imgpipe._lazy import attach
 
 __getattr__, __dir__ = attach(__name__, {
     "imgpipe.plan.planner": ("PlanResult", "plan_mesh", "plan_views", "JOINT_SPEED", "JOINT_ACCEL", "DWELL_S", "MAX_SAMPLES"),
-    "imgpipe.plan.optics": ("CameraModel",),
+    "imgpipe.geometry.camera": ("CameraModel",),
     "imgpipe.plan.cover": ("CoverParams", "ViewSet", "patches", "plan_cover"),
     "imgpipe.plan.coverage": ("Box", "Plane", "Scene", "coverage_fraction", "coverage_matrix"),
-    "imgpipe.plan.mesh": ("UNITS", "LoadedMesh", "MeshError", "check_mesh", "load_mesh"),
+    "imgpipe.geometry.mesh": ("UNITS", "LoadedMesh", "MeshError", "check_mesh", "load_mesh"),
     "imgpipe.plan.order": ("OrderResult", "order_branches", "order_views", "route_stats"),
     "imgpipe.plan.reach": ("MoveCheck", "ReachConfig", "ViewReach", "check_moves", "check_reach", "view_states"),
     "imgpipe.plan.sample": ("Samples", "poisson_disk"),

@@ -24,8 +24,8 @@ from typing import Any, Optional
 import numpy as np
 
 from imgpipe.config import CellGeometry, ConfigError, load_part
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.geometry.light import camera_in_base, view_light
-from imgpipe.plan.optics import CameraModel
 from imgpipe.plan.planner import PlanResult, plan_mesh
 from imgpipe.plan.reach import ReachConfig
 from imgpipe.plan.coverage import coverage_fraction

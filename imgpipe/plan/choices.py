@@ -2,12 +2,15 @@
 
 Kept apart from :mod:`imgpipe.plan.planner` (which imports trimesh and scipy,
 most of a plan's start-up) so that the command line can build its options, help and
-shell completion from them without loading the planner. Standard library only.
+shell completion from them without loading the planner. Standard library only
+(:data:`UNITS`, the length of each unit, is :mod:`imgpipe.geometry.units`'s).
 """
 
 from __future__ import annotations
 
 from enum import Enum
+
+from imgpipe.geometry.units import UNITS
 
 __all__ = ["Method", "Units", "METHODS", "UNITS"]
 
@@ -30,6 +33,3 @@ class Units(str, Enum):
 
 
 METHODS = tuple(m.value for m in Method)
-
-#: Length of one unit in mm.
-UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "um": 0.001, "in": 25.4}

@@ -39,7 +39,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.covering import NearestCentre, lloyd_hard, lloyd_soft, refined_start, workers_for
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pose_matrix
 from imgpipe.robot.kinematics import as_matrix, ik
 from imgpipe.plan.sample import Samples, greedy_independent

@@ -25,8 +25,8 @@ import trimesh
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from imgpipe.plan.optics import CameraModel
-from imgpipe.plan.mesh import edge_twins, half_edges
+from imgpipe.geometry.camera import CameraModel
+from imgpipe.geometry.mesh import edge_twins, half_edges
 from imgpipe.plan.sample import Samples
 
 __all__ = ["Plane", "Box", "Scene", "coverage_matrix", "coverage_fraction", "coverage_curve"]

@@ -25,8 +25,8 @@ import tomlkit
 from imgpipe import sim
 from imgpipe.config import CellGeometry, ConfigError, Part, edit_toml
 from imgpipe.imageio import atomic_write_bytes, encode_png
-from imgpipe.plan.mesh import load_mesh
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.mesh import load_mesh
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.workspace import mask_name
 
 __all__ = ["MASK_DEPTH_MARGIN", "GLARE_MARGIN_DEG", "mask_depth_band", "predicted_glare", "region_mask", "RegionMask", "write_region_masks", "MaskReport",

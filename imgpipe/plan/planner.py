@@ -26,10 +26,10 @@ try:
 except ImportError as _e:  # the 'plan' extra is not installed
     raise missing_extra("plan", _e, what="imgpipe plan (views from a CAD mesh)") from None
 
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover
 from imgpipe.plan.coverage import Box, Plane, Scene, coverage_fraction, coverage_matrix
-from imgpipe.plan.mesh import UNITS, MeshError, check_mesh, load_mesh
+from imgpipe.geometry.mesh import UNITS, MeshError, check_mesh, load_mesh
 from imgpipe.plan.order import OrderResult, order_branches, order_views, route_stats
 from imgpipe.plan.reach import MoveCheck, ReachConfig, ViewReach, check_moves, check_reach, view_states
 from imgpipe.plan.sample import Samples, poisson_disk

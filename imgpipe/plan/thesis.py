@@ -23,7 +23,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from imgpipe.extras import missing_extra
 from imgpipe.plan.coverage import Scene
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.sample import Samples
 from imgpipe.plan.views import ViewSet
 

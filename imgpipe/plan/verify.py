@@ -16,7 +16,7 @@ import numpy as np
 import trimesh
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.sample import Samples, surface_draws
 
 __all__ = ["uniform_samples", "fresh_coverage", "fresh_count", "verified_se", "Fresh", "VERIFY_DENSITY", "VERIFY_MIN_SAMPLES"]

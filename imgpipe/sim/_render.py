@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.sim import _shaders
 from imgpipe.sim._scene import Defect, SurfaceMesh, camera_centre_in_part, project
 

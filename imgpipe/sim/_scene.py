@@ -20,7 +20,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from imgpipe.plan.optics import CameraModel
+from imgpipe.geometry.camera import CameraModel
 from imgpipe.robot import kinematics
 
 __all__ = ["SurfaceMesh", "Defect", "DEFECT_KINDS", "surface_mesh", "intrinsics", "look_at", "sample_defects",

@@ -1,0 +1,258 @@
+"""Load, validate and repair a part's CAD mesh (STL, PLY, OBJ), in mm.
+
+Every problem is a :class:`MeshError` with one line naming the file, what
+is wrong and what to do. Safe repairs (dropping zero-area and duplicate
+faces, merging vertices, fixing winding, filling small holes) are applied
+and reported in the returned notes.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+import trimesh
+from scipy.sparse.csgraph import connected_components
+
+from imgpipe.geometry.units import UNITS
+
+__all__ = ["MeshError", "LoadedMesh", "load_mesh", "check_mesh", "UNITS", "plausible_size"]
+
+#: Largest extent a part may have, mm: smaller suggests metres, larger micrometres.
+SIZE_RANGE_MM = (5.0, 5000.0)
+
+#: Loading a mesh costs roughly this many bytes of RAM per byte of binary STL.
+_RAM_PER_FILE_BYTE = 12
+
+
+class MeshError(ValueError):
+    """A mesh cannot be used; the message is one line."""
+
+
+@dataclass
+class LoadedMesh:
+    mesh: trimesh.Trimesh
+    source: str
+    notes: list[str] = field(default_factory=list)
+
+
+def _available_ram() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _signed_volume(mesh: trimesh.Trimesh) -> float:
+    """Signed volume, mm^3 (negative: normals point inward); cheaper than mass properties."""
+    t = mesh.triangles
+    return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
+
+
+def plausible_size(extent_mm: float) -> str | None:
+    """None when a part this large (largest extent, mm) is plausible, else advice."""
+    lo, hi = SIZE_RANGE_MM
+    if extent_mm < lo:
+        guess = "m" if extent_mm * 1000 >= lo else "um?"
+        return (
+            f"the part is only {extent_mm:.3g} mm across (expected {lo:g}..{hi:g} mm): wrong units? "
+            f"pass --units {guess.rstrip('?')} if the file is in {'metres' if guess == 'm' else 'other units'}"
+        )
+    if extent_mm > hi:
+        return f"the part is {extent_mm:.4g} mm across (expected {lo:g}..{hi:g} mm): wrong units? pass --units um if the file is in micrometres"
+    return None
+
+
+def check_mesh(mesh: trimesh.Trimesh, source: str = "<mesh>", *, repair: bool = True, check_units: bool = True) -> LoadedMesh:
+    """Validate and safely repair a mesh in place; see :func:`load_mesh`."""
+    notes: list[str] = []
+    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        raise MeshError(f"{source}: the mesh has no faces; export the part's surface, not points or curves")
+    if not np.isfinite(mesh.vertices).all():
+        raise MeshError(f"{source}: the mesh has NaN or infinite vertex coordinates; re-export it")
+    if repair:
+        n0 = len(mesh.faces)
+        area = mesh.area_faces
+        bad = ~(area > 1e-12 * max(1.0, float(mesh.scale) ** 2))
+        if bad.any():
+            mesh.update_faces(~bad)
+            notes.append(f"removed {int(bad.sum())} zero-area face(s)")
+        uniq = mesh.unique_faces()
+        if len(uniq) < len(mesh.faces):
+            dup = len(mesh.faces) - len(uniq)
+            keep = np.zeros(len(mesh.faces), bool)
+            keep[uniq] = True
+            mesh.update_faces(keep)
+            notes.append(f"removed {dup} duplicate face(s)")
+        # STL repeats vertices per face: merging them is routine, not worth a note.
+        mesh.merge_vertices()
+        mesh.remove_unreferenced_vertices()
+        if len(mesh.faces) == 0:
+            raise MeshError(f"{source}: every face has zero area ({n0} faces); the export is degenerate")
+        if _closed_and_consistent(mesh):  # the usual case, without trimesh's dearer edge grouping
+            if _signed_volume(mesh) < 0:
+                trimesh.repair.fix_normals(mesh)
+                notes.append("fixed inconsistent face winding / inward normals")
+        else:
+            _repair_topology(mesh, notes, source)
+    if check_units:
+        msg = plausible_size(float(mesh.extents.max()))
+        if msg:
+            raise MeshError(f"{source}: {msg}")
+    return LoadedMesh(mesh=mesh, source=source, notes=notes)
+
+
+def half_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Half-edge ``3 f + i`` of face ``f`` runs from vertex ``u`` to ``v``: corner ``i`` to corner ``i + 1``."""
+    F = np.asarray(faces, np.int64)
+    return F.ravel(), F[:, [1, 2, 0]].ravel()
+
+
+def edge_twins(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """For a closed surface (every edge in exactly two faces) the two half-edges of each
+    edge (indices as :func:`half_edges`), from one sort of the edge keys; else None."""
+    u, v = half_edges(faces)
+    key = np.minimum(u, v) * max(1, n_vertices) + np.maximum(u, v)
+    o = np.argsort(key)
+    ks = key[o]
+    if len(ks) == 0 or len(ks) % 2 or np.any(ks[0::2] != ks[1::2]) or np.any(ks[1:-1:2] == ks[2::2]):
+        return None
+    return o[0::2], o[1::2]
+
+
+def _closed_and_consistent(mesh: trimesh.Trimesh) -> bool:
+    """Every edge in exactly two faces, traversed in opposite directions (trimesh's
+    ``is_watertight`` and ``is_winding_consistent``), without trimesh's edge grouping."""
+    twins = edge_twins(mesh.faces, len(mesh.vertices))
+    if twins is None:
+        return False
+    u, v = half_edges(mesh.faces)
+    return bool(np.all(v[twins[0]] == u[twins[1]]))
+
+
+def _hole_loops(mesh: trimesh.Trimesh) -> list[np.ndarray]:
+    """Vertex indices of each connected loop of boundary edges (edges in one face only)."""
+    e = np.asarray(mesh.edges_sorted)[trimesh.grouping.group_rows(np.asarray(mesh.edges_sorted), require_count=1)]
+    if len(e) == 0:
+        return []
+    n = len(mesh.vertices)
+    g = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, lab = connected_components(g, directed=False)
+    used = np.unique(e)
+    return [used[lab[used] == k] for k in np.unique(lab[used])]
+
+
+def _repair_topology(mesh: trimesh.Trimesh, notes: list[str], source: str = "<mesh>") -> None:
+    """Fill holes and fix the winding where trimesh can; note what is left open.
+
+    trimesh fills holes of 3 or 4 edges. A 4-edge hole whose corners are not in one plane
+    (two triangles missing from different sides of a box) has two fillings, and trimesh's
+    guess can cut a corner off the part (inward faces, the wrong volume): refused.
+    """
+    if not mesh.is_watertight:
+        tol = 1e-6 * max(1.0, float(mesh.scale))
+        for loop in _hole_loops(mesh):
+            if len(loop) != 4:
+                continue  # trimesh leaves these open
+            p = np.asarray(mesh.vertices)[loop]
+            q = p - p.mean(axis=0)
+            dev = float(np.linalg.svd(q, compute_uv=False)[-1])
+            if dev > tol:
+                raise MeshError(
+                    f"{source}: the mesh has a hole whose 4 corners are not in one plane (near "
+                    f"{', '.join(f'{x:.1f}' for x in p.mean(axis=0))} mm): filling it would guess the surface "
+                    "(and could cut into the part); re-export the part as a closed solid"
+                )
+        before, area0 = len(mesh.faces), float(mesh.area)
+        trimesh.repair.fill_holes(mesh)
+        if len(mesh.faces) > before:
+            notes.append(f"filled holes with {len(mesh.faces) - before} face(s), {float(mesh.area) - area0:.1f} mm^2 (planar holes only)")
+    if not mesh.is_winding_consistent or (mesh.is_watertight and _signed_volume(mesh) < 0):
+        trimesh.repair.fix_normals(mesh)
+        notes.append("fixed inconsistent face winding / inward normals")
+    if not mesh.is_watertight:
+        open_edges = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
+        notes.append(
+            f"WARNING: not watertight ({open_edges} open edge(s) after repair): outward normals cannot be verified, "
+            "back faces are covered as seen; export a closed solid for best results"
+        )
+
+
+def _check_stl(p: Path, src: str, size: int) -> None:
+    """Refuse a file that is neither binary STL (84-byte header + 50 bytes per triangle, the count
+    at byte 80) nor ASCII STL (``solid`` ... ``facet``), before trimesh guesses an encoding."""
+    with open(p, "rb") as f:
+        head = f.read(4096)
+    if size >= 84:
+        n = int(np.frombuffer(head[80:84], "<u4")[0]) if len(head) >= 84 else -1
+        if size == 84 + 50 * n:
+            return
+    text = head.lstrip()
+    if text[:5].lower() == b"solid":
+        try:
+            text.decode("ascii")
+        except UnicodeDecodeError:
+            pass
+        else:
+            return
+    raise MeshError(f"{src}: not a mesh (neither binary nor ASCII STL); check the file, or re-export the part as STL, PLY or OBJ")
+
+
+def load_mesh(
+    path: str | os.PathLike, *, units: str = "mm", check_units: bool = True, max_faces: int = 5_000_000
+) -> LoadedMesh:
+    """Read a mesh file and return it in mm, validated and safely repaired.
+
+    Parameters
+    ----------
+    path : STL, PLY or OBJ file.
+    units : the file's length unit (``mm``, ``cm``, ``m``, ``um``, ``in``).
+    check_units : refuse implausible sizes (largest extent outside 5..5000 mm after conversion).
+    max_faces : refuse larger meshes (memory and time).
+
+    Raises
+    ------
+    MeshError : the file is missing, empty, unreadable, too big or implausible.
+    """
+    p = Path(path)
+    src = str(p)
+    if units not in UNITS:
+        raise MeshError(f"{src}: unknown units {units!r}; expected one of {', '.join(UNITS)}")
+    if not p.is_file():
+        raise MeshError(f"{src}: mesh file not found")
+    size = p.stat().st_size
+    if size == 0:
+        raise MeshError(f"{src}: the file is empty; re-export the mesh")
+    if p.suffix.lower() not in (".stl", ".ply", ".obj"):
+        raise MeshError(f"{src}: unsupported format {p.suffix!r}; expected .stl, .ply or .obj")
+    ram = _available_ram()
+    if ram is not None and size * _RAM_PER_FILE_BYTE > ram:
+        raise MeshError(
+            f"{src}: the mesh is too big for memory ({size / 1e6:.0f} MB file, ~{size * _RAM_PER_FILE_BYTE / 1e9:.1f} GB "
+            f"needed, {ram / 1e9:.1f} GB available); decimate it first"
+        )
+    if p.suffix.lower() == ".stl":
+        _check_stl(p, src, size)
+    try:
+        loaded = trimesh.load(src, force="mesh", process=False)
+    except MemoryError:
+        raise MeshError(f"{src}: the mesh is too big for memory; decimate it first") from None
+    except Exception as e:  # trimesh raises many types for broken files
+        raise MeshError(f"{src}: cannot read the mesh ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no detail'})") from None
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise MeshError(f"{src}: the file holds no triangles; export the part's surface as a triangle mesh")
+    if len(loaded.faces) > max_faces:
+        raise MeshError(f"{src}: {len(loaded.faces)} faces is more than the limit {max_faces}; decimate the mesh first")
+    if units != "mm":
+        loaded.apply_scale(UNITS[units])
+    out = check_mesh(loaded, src, check_units=check_units)
+    if units != "mm":
+        out.notes.insert(0, f"converted from {units} to mm (x{UNITS[units]:g})")
+    return out
