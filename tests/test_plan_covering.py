@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial import SphericalVoronoi, cKDTree
 
-from imgpipe.plan import cover, shapes
+from imgpipe.plan import shapes
+from imgpipe.plan.cover import _lattice as cover_lattice
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.covering import lloyd_soft
 from imgpipe.geometry.camera import CameraModel
@@ -39,8 +40,8 @@ def small_sphere():
 
 def _lattice(s, k, monkeypatch=None, soft=True):
     if not soft:
-        monkeypatch.setattr(cover, "SOFT_MIN_PTS", 10**9)
-    p, d, _ = cover.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool))
+        monkeypatch.setattr(cover_lattice, "SOFT_MIN_PTS", 10**9)
+    p, d, _ = cover_lattice.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool))
     return p, d
 
 
@@ -60,7 +61,7 @@ def test_soft_lattice_has_smaller_exact_covering_radius_on_a_sphere(small_sphere
     mesh, s, r = small_sphere
     lb = mesh.area / CAM.usable_area_mm2
     k = int(math.ceil(1.3 * lb))
-    assert len(s) >= cover.SOFT_MIN_PTS * k  # the soft rounds run here
+    assert len(s) >= cover_lattice.SOFT_MIN_PTS * k  # the soft rounds run here
     p, d = _lattice(s, k)
     soft = _corner_distances(p + CAM.focus_mm * d, r)
     p0, d0 = _lattice(s, k, monkeypatch, soft=False)
@@ -187,9 +188,9 @@ def test_refined_start_gives_a_sphere_lattice_its_twelve_pentagons_only(big_sphe
         assert (deg == 5).sum() >= 12 and np.abs(6 - deg).sum() <= 12 + 8, np.bincount(deg)
     # Through lattice_views (Lloyd, pushes), against the dart-throwing start, at 482 cells.
     k = 482
-    assert len(s) >= cover.SOFT_MIN_PTS * k and k >= cover.REFINE_MIN_CELLS
-    p, d, _ = cover.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool), closed=True)
-    p0, d0, _ = cover.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool))
+    assert len(s) >= cover_lattice.SOFT_MIN_PTS * k and k >= cover_lattice.REFINE_MIN_CELLS
+    p, d, _ = cover_lattice.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool), closed=True)
+    p0, d0, _ = cover_lattice.lattice_views(s, CAM, k, seed=0, iters=16, subset=np.ones(len(s), bool))
     deg, deg0 = _delaunay_degrees(p), _delaunay_degrees(p0)
     assert np.abs(6 - deg).sum() < 0.5 * np.abs(6 - deg0).sum()
     # Covered area, on fresh samples: the defects' holes are gone (measured: 99.70 vs 98.99 %).
@@ -210,8 +211,8 @@ def test_only_smooth_closed_parts_get_the_refined_start(monkeypatch):
     from imgpipe.plan.coverage import Plane
 
     calls = []
-    real = cover.refined_start
-    monkeypatch.setattr(cover, "refined_start", lambda X, k, rng: calls.append(k) or real(X, k, rng))
+    real = cover_lattice.refined_start
+    monkeypatch.setattr(cover_lattice, "refined_start", lambda X, k, rng: calls.append(k) or real(X, k, rng))
     fast = CoverParams(selection="greedy", lns_windows=0)
     sphere = shapes.sphere(area_mm2=7e5, subdivisions=4)
     dome = shapes.sphere(area_mm2=1.4e6, subdivisions=4)
@@ -219,7 +220,7 @@ def test_only_smooth_closed_parts_get_the_refined_start(monkeypatch):
                               (trimesh.creation.cylinder(radius=170, height=500, sections=64), {}, False)):
         calls.clear()
         res = plan_mesh(mesh, seed=0, order=False, params=fast, **kw)
-        assert res.lower_bound * 1.25 >= cover.REFINE_MIN_CELLS  # lattices big enough for it
+        assert res.lower_bound * 1.25 >= cover_lattice.REFINE_MIN_CELLS  # lattices big enough for it
         assert bool(calls) == refined, (kw, calls)
         assert res.verified >= 0.995
 

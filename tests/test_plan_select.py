@@ -229,7 +229,7 @@ def test_reach_pre_checks_refuse_exactly_what_check_reach_refuses():
     """The admission filter's shortcuts (camera below the table; no IK at roll 0 means none at any
     roll for a camera on tool0's axis) and its coarser rolls agree with the full check."""
     from imgpipe.plan import ReachConfig, shapes
-    from imgpipe.plan.cover import _Admit
+    from imgpipe.plan.cover._candidates import _Admit
     from imgpipe.plan.coverage import Scene
     from imgpipe.plan.reach import check_reach
 
@@ -340,7 +340,8 @@ def test_on_coarse_samples_only_the_densest_lattice_is_tried():
     import dataclasses
 
     from imgpipe.plan import plan_mesh, shapes
-    from imgpipe.plan.cover import SOFT_MIN_PTS, CoverParams
+    from imgpipe.plan.cover import CoverParams
+    from imgpipe.plan.cover._lattice import SOFT_MIN_PTS
 
     sphere = shapes.by_name("sphere", 1.0)
     p = CoverParams()
@@ -365,7 +366,8 @@ def test_on_coarse_samples_only_the_densest_lattice_is_tried():
 def test_a_lattice_as_it_is_passes_at_the_statistical_goal_and_probes_interpolate():
     """_as_is on a synthetic instance: the check counts of each lattice size are known, so the goal
     (target + z standard errors), the interpolated probe size and the chosen lattice are too."""
-    from imgpipe.plan.cover import AS_IS, CoverParams, _as_is
+    from imgpipe.plan.cover import CoverParams
+    from imgpipe.plan.cover._exact import AS_IS, _as_is
 
     n_chk, n_fresh, need_n = 100_000, 80_000, 900
     t, z = 0.995, 3.0
@@ -397,7 +399,8 @@ def test_a_lattice_as_it_is_passes_at_the_statistical_goal_and_probes_interpolat
 def test_when_every_lattice_passes_the_probes_go_below_by_the_log_linear_trend():
     """_as_is where both lattice sizes pass: misses fall geometrically with the size (known), so the
     probe below is where that trend meets the goal, then the bracket is interpolated as before."""
-    from imgpipe.plan.cover import LATTICE_STEP_DOWN, CoverParams, _as_is, _below
+    from imgpipe.plan.cover import CoverParams
+    from imgpipe.plan.cover._exact import LATTICE_STEP_DOWN, _as_is, _below
 
     n_chk, n_fresh, need_n = 100_000, 80_000, 900
     goal = math.ceil((0.995 + 2 * math.sqrt(0.995 * 0.005 * (1 / n_chk + 1 / n_fresh))) * n_chk)
