@@ -29,7 +29,8 @@ from pathlib import Path
 import pytest
 
 from benchmarks.conftest import report
-from imgpipe.plan import plan_mesh, shapes
+from imgpipe.plan import plan_mesh
+from tests import shapes
 
 THESIS_S = {4000: 12.0, 15800: 105.4, 38600: 286.9, 63000: 523.5}
 

@@ -27,7 +27,7 @@ def warm_fixture_workspace(tmp_path_factory):
 @pytest.fixture(scope="session")
 def disc_stl(tmp_path_factory):
     """A 6 mm x 160 mm disc as an STL file (the plan CLI tests)."""
-    from imgpipe.plan import shapes
+    import shapes
 
     p = tmp_path_factory.mktemp("mesh") / "disc.stl"
     shapes.disc(6.0, radius_mm=80.0).export(p)

@@ -32,7 +32,7 @@ def test_config_imageio_and_the_robot_package_load_without_opencv():
 def test_plan_command_does_not_load_opencv(tmp_path):
     """A plan with reach, order and the --json write, run as the command runs, in a new process."""
     pytest.importorskip("trimesh")
-    from imgpipe.plan import shapes
+    import shapes
 
     stl = tmp_path / "cube.stl"
     shapes.cube(area_mm2=1e5).export(stl)

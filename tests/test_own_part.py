@@ -28,7 +28,7 @@ from imgpipe.cli import app  # noqa: E402
 from imgpipe.config import ConfigError, cell_geometry, load_cell, load_part  # noqa: E402
 from imgpipe.imageio import read_image  # noqa: E402
 from imgpipe.plan import CameraModel  # noqa: E402
-from imgpipe.plan import shapes  # noqa: E402
+import shapes  # noqa: E402
 from imgpipe.plan.cell import plan_for_cell  # noqa: E402
 from imgpipe.plan.masks import mask_depth_band  # noqa: E402
 

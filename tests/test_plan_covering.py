@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial import SphericalVoronoi, cKDTree
 
-from imgpipe.plan import shapes
+import shapes
 from imgpipe.plan.cover import _lattice as cover_lattice
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.plan.covering import lloyd_soft

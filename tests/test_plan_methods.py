@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from imgpipe.plan import CameraModel, CoverParams, plan_mesh, shapes
+from imgpipe.plan import CameraModel, CoverParams, plan_mesh
+import shapes
 from imgpipe.plan.coverage import Scene, coverage_curve, coverage_fraction, coverage_matrix
 from imgpipe.plan.sample import poisson_disk
 from imgpipe.plan.thesis import cluster_boxes, features, plan_thesis

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from imgpipe.plan import ReachConfig, plan_mesh, shapes
+from imgpipe.plan import ReachConfig, plan_mesh
+import shapes
 from imgpipe.plan.order import cost_matrix, path_cost, two_opt
 from imgpipe.plan.reach import camera_frames, check_reach
 from imgpipe.robot.kinematics import as_matrix, fk, pose_to_matrix

@@ -137,7 +137,8 @@ def test_window_subproblem_matches_brute_force_in_every_group(seed):
 def test_neighbourhood_search_drops_views_and_keeps_the_verified_coverage():
     import re
 
-    from imgpipe.plan import CoverParams, plan_mesh, shapes
+    from imgpipe.plan import CoverParams, plan_mesh
+    import shapes
 
     disc = shapes.by_name("disc6", 0.6)
     # Without the whole-plan exact solve first, which takes the views the search would find (and
@@ -154,7 +155,8 @@ def test_neighbourhood_search_drops_views_and_keeps_the_verified_coverage():
 
 
 def test_exact_solve_over_all_sample_sets_saves_views_and_holds_every_set():
-    from imgpipe.plan import CoverParams, plan_mesh, shapes
+    from imgpipe.plan import CoverParams, plan_mesh
+    import shapes
 
     disc = shapes.by_name("disc6", 0.6)
     # On the pool without the CVT lattices of flat parts: with them the single-set ILP reaches the
@@ -175,7 +177,8 @@ def test_whole_plan_solve_is_skipped_where_the_pooled_lp_is_fractional_per_view(
     sets took 5.3 s there and HiGHS then found no plan, so it is skipped and the plan says why."""
     import re
 
-    from imgpipe.plan import CoverParams, plan_mesh, shapes
+    from imgpipe.plan import CoverParams, plan_mesh
+    import shapes
 
     res = plan_mesh(shapes.sphere(area_mm2=1e5), order=False)
     m = re.search(r"whole-plan solve skipped: (\d+) fractional views in the LP of ([\d.]+)", res.views.selection)
@@ -192,7 +195,8 @@ def test_vane_plan_is_within_1_10_lp_bound_and_verified_on_independent_samples()
     """Issue 15's target on the twisted vane: views <= 1.10 x lp_bound (37 views, 1.14 x, when the
     edge band had a constraint of its own and the check was 4x), with coverage >= 99.5 % on fresh
     uniform samples 4x denser than the planning samples: the plan's own check and other seeds."""
-    from imgpipe.plan import plan_mesh, shapes
+    from imgpipe.plan import plan_mesh
+    import shapes
     from imgpipe.plan.coverage import coverage_matrix
 
     vane = shapes.twisted_plate()
@@ -207,7 +211,8 @@ def test_vane_plan_is_within_1_10_lp_bound_and_verified_on_independent_samples()
 
 
 def test_with_a_cell_only_reachable_candidates_are_selected():
-    from imgpipe.plan import CoverParams, Plane, ReachConfig, plan_mesh, shapes
+    from imgpipe.plan import CoverParams, Plane, ReachConfig, plan_mesh
+    import shapes
     from imgpipe.plan.reach import check_reach
 
     vane = shapes.by_name("vane", 0.5)
@@ -228,7 +233,8 @@ def test_with_a_cell_only_reachable_candidates_are_selected():
 def test_reach_pre_checks_refuse_exactly_what_check_reach_refuses():
     """The admission filter's shortcuts (camera below the table; no IK at roll 0 means none at any
     roll for a camera on tool0's axis) and its coarser rolls agree with the full check."""
-    from imgpipe.plan import ReachConfig, shapes
+    from imgpipe.plan import ReachConfig
+    import shapes
     from imgpipe.plan.cover._candidates import _Admit
     from imgpipe.plan.coverage import Scene
     from imgpipe.plan.reach import check_reach
@@ -253,7 +259,7 @@ def test_reach_pre_checks_refuse_exactly_what_check_reach_refuses():
 @pytest.fixture(scope="module")
 def small_parts():
     """A 40 x 12 mm vane and a 30 mm disc at the default 100 mm^2 per sample: 14 and 23 planning samples."""
-    from imgpipe.plan import shapes
+    import shapes
 
     return [shapes.by_name("vane", 0.1), shapes.by_name("disc6", 0.1)]
 
@@ -292,7 +298,8 @@ def test_coarse_samples_within_the_exact_limits_cover_their_true_area():
     """A 4e5 mm^2 sphere at 800 mm^2 per sample (~9 per footprint) is planned by the search against
     its check: with exact_check_per_footprint (250) check samples per footprint the plan covers
     >= 99.5 % of the true area (at 125 the search fitted the check: 99.49 %)."""
-    from imgpipe.plan import plan_mesh, shapes
+    from imgpipe.plan import plan_mesh
+    import shapes
 
     sphere = shapes.sphere(area_mm2=4e5)
     for seed in (0, 1):
@@ -308,7 +315,8 @@ def test_cvt_lattices_in_the_pool_of_flat_parts_save_a_view():
     lp_bound and covering >= 99.5 % of its true area."""
     import dataclasses
 
-    from imgpipe.plan import CoverParams, plan_mesh, shapes
+    from imgpipe.plan import CoverParams, plan_mesh
+    import shapes
 
     part = shapes.by_name("lbracket", 1.0)
     res = plan_mesh(part, seed=0, order=False)
@@ -323,7 +331,8 @@ def test_sparse_planning_samples_still_verify_on_fresh_samples():
     """The 3e6 mm^2 sphere at the thesis's 4,000 points (750 mm^2 per planning sample, ~10 per
     footprint): a check only 4x denser left holes between its own samples (fresh: 99.12 %); with at
     least check_per_footprint check samples per footprint the plan verifies at the target."""
-    from imgpipe.plan import plan_mesh, shapes
+    from imgpipe.plan import plan_mesh
+    import shapes
 
     sphere = shapes.by_name("sphere", 1.0)
     res = plan_mesh(sphere, seed=0, area_per_sample_mm2=sphere.area / 4000, order=False)
@@ -339,7 +348,8 @@ def test_on_coarse_samples_only_the_densest_lattice_is_tried():
     15,800 points (finer) every factor still competes."""
     import dataclasses
 
-    from imgpipe.plan import plan_mesh, shapes
+    from imgpipe.plan import plan_mesh
+    import shapes
     from imgpipe.plan.cover import CoverParams
     from imgpipe.plan.cover._lattice import SOFT_MIN_PTS
 
@@ -433,7 +443,8 @@ def test_large_sphere_lattice_as_it_is_meets_the_issue_target_and_verifies():
     (before: 528 views, 1.32 x: the lattice had been pruned to the planning samples' target and
     then completed to the check at target + 0.3 %). The covered area itself on 8x fresh samples from
     a stream the planner never draws from."""
-    from imgpipe.plan import plan_mesh, shapes
+    from imgpipe.plan import plan_mesh
+    import shapes
 
     sphere = shapes.by_name("sphere", 1.0)
     res = plan_mesh(sphere, seed=0, order=False)

@@ -9,7 +9,8 @@ from typer.testing import CliRunner
 
 from imgpipe.cli import app
 from imgpipe.config import load_part
-from imgpipe.plan import Box, CoverParams, MeshError, Plane, plan_views, shapes
+from imgpipe.plan import Box, CoverParams, MeshError, Plane, plan_views
+import shapes
 from imgpipe.plan.surface import SelectionError, parse_faces
 
 runner = CliRunner()

@@ -1,4 +1,4 @@
-"""Report plots (matplotlib, Agg, PNG bytes): registration drift over runs, QA metrics against thresholds.
+"""Report plots: registration drift over runs (a matplotlib figure, its trends), the QA panels against thresholds.
 
 Figures are built with :class:`matplotlib.figure.Figure` directly (no
 pyplot global state), so this is safe to call from worker threads.
@@ -9,14 +9,13 @@ imported (it costs about 0.3 s, and ``imgpipe process`` imports the report).
 from __future__ import annotations
 
 import colorsys
-import io
 import math
 from typing import Any, Sequence
 
 from imgpipe.config import QAThresholds
 from imgpipe.dataset.records import ShotRecord
 
-__all__ = ["drift_plot", "drift_figure", "drift_trends", "qa_plot", "region_colours", "STATUS_COLOURS"]
+__all__ = ["drift_figure", "drift_trends", "qa_panels", "region_colours", "STATUS_COLOURS"]
 
 STATUS_COLOURS = {"ok": "#2e7d32", "flagged": "#ef6c00", "quarantined": "#c62828"}
 _MARKERS = ("o", "s", "^", "D", "v", "P", "X")
@@ -28,15 +27,6 @@ def _figure(**kw: Any) -> Any:
     from matplotlib.figure import Figure  # heavy: only when a plot is made
 
     return Figure(**kw)
-
-
-def _png(fig: Any) -> bytes:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # heavy: only when a plot is made
-
-    FigureCanvasAgg(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=96)
-    return buf.getvalue()
 
 
 def _regions(records: Sequence[ShotRecord]) -> list[int]:
@@ -69,7 +59,7 @@ def region_colours(regions: Sequence[int]) -> dict[int, tuple[str, str]]:
 
 
 def drift_figure(runs: Runs, *, current: str | None = None) -> Any:
-    """The figure of :func:`drift_plot` (a :class:`matplotlib.figure.Figure`)."""
+    """Registration shift (x, y, px) and rotation (deg) per region over runs of one part (a :class:`matplotlib.figure.Figure`)."""
     names = [n for n, _ in runs]
     regions = sorted({k for _, rows in runs for k in _regions(rows)})
     style = region_colours(regions)
@@ -104,23 +94,6 @@ def drift_figure(runs: Runs, *, current: str | None = None) -> Any:
                    ncols=1 + (len(ks) - 1) // 24)
     fig.suptitle(f"Registration per region over {len(names)} run(s) of this part")
     return fig
-
-
-def drift_plot(runs: Runs, *, current: str | None = None) -> bytes:
-    """Registration shift (x, y, px) and rotation (deg) per region over runs of one part.
-
-    Parameters
-    ----------
-    runs : (run name, shot records), oldest first.
-    current : run name to highlight.
-
-    Returns
-    -------
-    PNG bytes. A steady trend in one direction across runs is drift of the
-    gripper or the stage; scatter alone is robot repeatability. Each region
-    keeps one colour and marker in all three panels.
-    """
-    return _png(drift_figure(runs, current=current))
 
 
 def drift_trends(runs: Runs) -> list[dict]:
@@ -175,32 +148,3 @@ def qa_panels(thresholds: QAThresholds) -> tuple[tuple[str, str, list[tuple[str,
         ("glare_fraction", "glare fraction", [("max", t.max_glare_fraction)]),
         ("glare_blob_px", "largest glare blob (px)", [("max", float(t.max_glare_blob_px))]),
     )
-
-
-def qa_plot(rows: Sequence[ShotRecord], thresholds: QAThresholds) -> bytes:
-    """QA metrics per region (one run), with the part's thresholds as lines.
-
-    Points are coloured by shot status (ok / flagged / quarantined).
-    """
-    panels = qa_panels(thresholds)
-    fig = _figure(figsize=(10, 7.5), layout="constrained")
-    axes = fig.subplots(3, 2).ravel()
-    regions = _regions(rows)
-    for ax, (key, label, lines) in zip(axes, panels):
-        for r in rows:
-            v = r.number(key)
-            if not math.isnan(v) and r.region:
-                ax.scatter([r.region], [v], s=28, color=STATUS_COLOURS.get(r.status.value, "#555"), zorder=3)
-        for kind, value in lines:
-            ax.axhline(value, color="#c62828", ls="--", lw=1)
-            ax.annotate(f"{kind} {value:g}", (1.0, value), xycoords=("axes fraction", "data"), fontsize=7,
-                        color="#c62828", ha="right", va="bottom")
-        ax.set_title(label, fontsize=9)
-        ax.grid(True, alpha=0.3)
-        if regions:
-            ax.set_xticks(regions)
-        ax.set_xlabel("region", fontsize=8)
-    handles = [axes[0].scatter([], [], color=c, label=s) for s, c in STATUS_COLOURS.items()]
-    fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize=8)
-    fig.suptitle("QA metrics per region against this part's thresholds (dashed)")
-    return _png(fig)

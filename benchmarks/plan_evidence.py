@@ -1,6 +1,6 @@
 """The evidence table for docs/concepts/planning-evidence.md: coverage and view counts on the test meshes.
 
-Run: ``python -m imgpipe.plan.evidence [--quick] [--figures DIR] [--seed S] [--no-thesis]``
+Run from the project root: ``python -m benchmarks.plan_evidence [--quick] [--figures DIR] [--seed S] [--no-thesis]``
 (full size takes a few minutes, mostly the thesis baseline's K-means and the LP bounds
 of the two large meshes). Prints a Markdown table. "coverage" is on the planning samples;
 "verified" is the plan's own independent check: fresh uniform samples 4x denser (at least 20,000), another
@@ -18,10 +18,11 @@ import sys
 import time
 from pathlib import Path
 
-from imgpipe.plan import CoverParams, plan_mesh, shapes
+from imgpipe.plan import CoverParams, plan_mesh
 from imgpipe.plan.coverage import Scene, coverage_fraction, coverage_matrix
 from imgpipe.plan.figure import draw_plan
 from imgpipe.plan.thesis import plan_thesis
+from tests import shapes
 
 BUDGET_MESHES = ("disc6", "disc2", "vane", "lbracket")
 

@@ -1,4 +1,5 @@
-"""Test meshes, generated in code so tests, benchmarks and the README table agree.
+"""Test meshes, generated in code so tests, benchmarks and the README table agree (tests: ``import shapes``;
+benchmarks and ``benchmarks/plan_evidence.py``: ``from tests import shapes``).
 
 All sizes in mm. The full-size sphere and cube have the thesis's test area
 of about 3,000,000 mm^2; ``scale`` shrinks every length (area by scale^2)
