@@ -301,7 +301,7 @@ def test_auto_model_f_test_matches_scipy():
     """The closed-form F(4, dof) survival function used by the auto model choice equals scipy's."""
     from scipy.special import fdtrc
 
-    from imgpipe.core.register import _f_survival_4
+    from imgpipe.core._register_fit import _f_survival_4
 
     for dof in (4, 5, 17, 96, 1000, 20000):
         for F in (1e-6, 0.3, 1.0, 2.5, 7.0, 40.0, 400.0):
