@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from imgpipe import imageio
+from imgpipe import _atomic, imageio
 from imgpipe.imageio import ImageError, OutputError, atomic_write_bytes, image_size, read_image, read_raw, write_png
 
 
@@ -659,7 +659,7 @@ def test_atomic_write_replaces_and_keeps_mode(tmp_path):
     p = tmp_path / "sub" / "out.bin"
     atomic_write_bytes(p, b"first")
     assert p.read_bytes() == b"first"
-    assert p.stat().st_mode & 0o777 == 0o666 & ~imageio._UMASK  # not mkstemp's 0o600
+    assert p.stat().st_mode & 0o777 == 0o666 & ~_atomic._UMASK  # not mkstemp's 0o600
     p.chmod(0o640)
     atomic_write_bytes(p, b"second", fsync=False)
     assert p.read_bytes() == b"second" and p.stat().st_mode & 0o777 == 0o640
@@ -711,7 +711,7 @@ def test_large_file_flushed_behind_is_intact_and_a_failure_mid_write_leaves_the_
     data = np.random.default_rng(3).integers(0, 256, FLUSH_BEHIND_BYTES + 123_457, dtype=np.uint8).tobytes()
     import threading
 
-    import imgpipe.imageio as io_mod
+    import imgpipe._atomic as io_mod  # the writer's own module, whose _write_all it calls
 
     synced = threading.Event()
     real_sync, real_write = os.fdatasync, io_mod._write_all
@@ -772,7 +772,7 @@ def test_unwritable_output_folder(tmp_path, monkeypatch):
     def denied(*a, **k):
         raise PermissionError(errno.EACCES, "Permission denied")
 
-    monkeypatch.setattr(imageio.tempfile, "mkstemp", denied)
+    monkeypatch.setattr(_atomic.tempfile, "mkstemp", denied)
     out = tmp_path / "ro" / "x.png"
     with pytest.raises(OutputError) as e:
         atomic_write_bytes(out, b"data")
