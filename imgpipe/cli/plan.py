@@ -124,20 +124,10 @@ def plan_cmd(
     # Late: the planner loads trimesh and scipy (most of a plan's start-up); other commands do without.
     # imgpipe.plan.cell first: through imgpipe.plan.planner it names the 'plan' extra when trimesh is missing.
     from imgpipe.plan.cell import plan_for_cell, write_cell_plan
-    from imgpipe.plan import Box, CoverParams, MeshError, Plane
+    from imgpipe.plan import CoverParams, MeshError
     from imgpipe.plan.figure import draw_plan
-    from imgpipe.plan.verify import verified_se
 
-    tbl = None
-    if table:
-        v = _floats(table, 6, "--table")
-        if math.hypot(*v[3:]) == 0:
-            raise fail("--table: the normal nx,ny,nz must not be zero")
-        tbl = Plane(v[:3], v[3:])
-    boxes = []
-    for fx in fixture or []:
-        v = _floats(fx, 6, "--fixture")
-        boxes.append(Box(tuple(map(min, v[:3], v[3:])), tuple(map(max, v[:3], v[3:]))))
+    tbl, boxes = _table_and_fixtures(table, fixture)
     w = workspace(ws)
     toml_path = w.part_toml(part) if part is not None else None
     pose_cli = _floats(part_pose, 6, "--part-pose") if part_pose else None
@@ -154,20 +144,8 @@ def plan_cmd(
     except ConfigError as e:
         raise fail(str(e)) from None
     cam = _camera(camera, geo.image_px)
-    if part is not None and no_reach:
-        raise fail(f"{toml_path}: --part writes waypoints, which need the reach check; leave out --no-reach")
-    if part is not None and not geo.gripper and geo.part_pose is None:
-        raise fail(
-            f"{toml_path}: --part needs the part pose in the robot frame (for TCP poses): pass --part-pose x,y,z,rx,ry,rz "
-            "or set [part.pose] in part.toml or [part_pose] in cell.toml"
-        )
-    if part is not None and toml_path.is_file() and not force:
-        try:
-            n_reg = len(tomllib.loads(toml_path.read_text(encoding="utf-8")).get("region", []))
-        except (OSError, tomllib.TOMLDecodeError) as e:
-            raise fail(f"{toml_path}: cannot read ({e})") from None
-        if n_reg:
-            raise fail(f"{toml_path}: already has {n_reg} [[region]] table(s); pass --force to replace them")
+    if part is not None:
+        _check_part(toml_path, geo, no_reach=no_reach, force=force)
     try:
         cp = plan_for_cell(
             mesh, geo, check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed,
@@ -182,6 +160,71 @@ def plan_cmd(
         raise fail(str(e)) from None
     except MemoryError:
         raise fail(f"{mesh}: out of memory while planning; raise --sample-area or decimate the mesh") from None
+    res = cp.result
+    problem = _print_plan(cp, geo)
+    try:
+        if json_out is not None:
+            atomic_write_bytes(json_out, res.to_json().encode("utf-8"))
+            console.print(f"wrote {json_out}")
+        if figure is not None:
+            draw_plan(res, figure)
+            console.print(f"wrote {figure}")
+        if part is not None:
+            # The pose the TCP poses were computed with goes into part.toml unless it came from there.
+            keep_pose = geo.gripper or geo.part_pose_from == str(toml_path)
+            info = write_cell_plan(cp, toml_path, part, force=force, pose=None if keep_pose else geo.part_pose, mesh_file=mesh)
+            if info.get("created"):
+                console.print(f"created {escape(info['path'])} with {escape('[part]')} mesh = {info['mesh']!r} (copied beside it)")
+            console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
+            problem |= _print_masks(info["masks"], part)
+            if "usable_coverage" in info:
+                console.print(f"[bold]usable coverage {100 * info['usable_coverage']:.2f}%[/] of the inspectable surface "
+                              "(seen inside a region's mask: on the part, in focus, clear of predicted glare)")
+    except (ConfigError, OutputError) as e:
+        raise fail(str(e)) from None
+    raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)
+
+
+def _table_and_fixtures(table: Optional[str], fixture: Optional[List[str]]):
+    """--table and --fixture as the planner's Plane (or None) and Boxes."""
+    from imgpipe.plan import Box, Plane  # late, as in plan_cmd
+
+    tbl = None
+    if table:
+        v = _floats(table, 6, "--table")
+        if math.hypot(*v[3:]) == 0:
+            raise fail("--table: the normal nx,ny,nz must not be zero")
+        tbl = Plane(v[:3], v[3:])
+    boxes = []
+    for fx in fixture or []:
+        v = _floats(fx, 6, "--fixture")
+        boxes.append(Box(tuple(map(min, v[:3], v[3:])), tuple(map(max, v[:3], v[3:]))))
+    return tbl, boxes
+
+
+def _check_part(toml_path: Path, geo, *, no_reach: bool, force: bool) -> None:
+    """Refuse --part when its waypoints cannot be computed or would replace regions without --force."""
+    if no_reach:
+        raise fail(f"{toml_path}: --part writes waypoints, which need the reach check; leave out --no-reach")
+    if not geo.gripper and geo.part_pose is None:
+        raise fail(
+            f"{toml_path}: --part needs the part pose in the robot frame (for TCP poses): pass --part-pose x,y,z,rx,ry,rz "
+            "or set [part.pose] in part.toml or [part_pose] in cell.toml"
+        )
+    if toml_path.is_file() and not force:
+        try:
+            n_reg = len(tomllib.loads(toml_path.read_text(encoding="utf-8")).get("region", []))
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise fail(f"{toml_path}: cannot read ({e})") from None
+        if n_reg:
+            raise fail(f"{toml_path}: already has {n_reg} [[region]] table(s); pass --force to replace them")
+
+
+def _print_plan(cp, geo) -> bool:
+    """Print the plan ``cp`` (notes, views and bounds, coverage, reach, order, moves); True when it has a problem
+    (verified coverage below the minimum, unreachable views or blocked moves)."""
+    from imgpipe.plan.verify import verified_se  # late, as in plan_cmd
+
     res = cp.result
     for n in res.notes:
         console.print(f"[yellow]note:[/] {escape(n)}")
@@ -247,27 +290,7 @@ def plan_cmd(
             b = "home" if m.b < 0 else f"view {m.b}"
             console.print(f"  [red]blocked[/] move {a} -> {b}: {escape(str(m.reason))}")
         problem |= bool(blocked)
-    try:
-        if json_out is not None:
-            atomic_write_bytes(json_out, res.to_json().encode("utf-8"))
-            console.print(f"wrote {json_out}")
-        if figure is not None:
-            draw_plan(res, figure)
-            console.print(f"wrote {figure}")
-        if part is not None:
-            # The pose the TCP poses were computed with goes into part.toml unless it came from there.
-            keep_pose = geo.gripper or geo.part_pose_from == str(toml_path)
-            info = write_cell_plan(cp, toml_path, part, force=force, pose=None if keep_pose else geo.part_pose, mesh_file=mesh)
-            if info.get("created"):
-                console.print(f"created {escape(info['path'])} with {escape('[part]')} mesh = {info['mesh']!r} (copied beside it)")
-            console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
-            problem |= _print_masks(info["masks"], part)
-            if "usable_coverage" in info:
-                console.print(f"[bold]usable coverage {100 * info['usable_coverage']:.2f}%[/] of the inspectable surface "
-                              "(seen inside a region's mask: on the part, in focus, clear of predicted glare)")
-    except (ConfigError, OutputError) as e:
-        raise fail(str(e)) from None
-    raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)
+    return problem
 
 
 def _print_masks(report, part: int) -> bool:

@@ -248,31 +248,15 @@ def plan_mesh(
     t0 = time.perf_counter()
     m, source = _as_mesh(mesh, units, notes)
     tm["load_s"] = time.perf_counter() - t0
-    est = m.area / area_per_sample_mm2
-    if est > MAX_SAMPLES:
-        raise MeshError(
-            f"{source}: {est:,.0f} samples at {area_per_sample_mm2:g} mm^2 each is more than {MAX_SAMPLES:,} "
-            "(memory); raise --sample-area or check --units"
-        )
+    if (est := m.area / area_per_sample_mm2) > MAX_SAMPLES:
+        raise MeshError(f"{source}: {est:,.0f} samples at {area_per_sample_mm2:g} mm^2 each is more than {MAX_SAMPLES:,} "
+                        "(memory); raise --sample-area or check --units")
     t = time.perf_counter()
     samples = poisson_disk(m, area_per_sample_mm2, seed=seed)
     tree = cKDTree(samples.points)
     scene = Scene(m, table=table, fixtures=tuple(fixtures), clearance_mm=clearance_mm)
     tm["sample_s"] = time.perf_counter() - t
-    try:
-        if (select is not None or exclude is not None) and any(n.startswith("removed") for n in notes):
-            raise SelectionError(
-                "faces were removed while repairing the mesh, so face indices of a selection no longer match; "
-                "re-export the mesh without degenerate or duplicate faces"
-            )
-        exclude = read_faces(exclude, len(m.faces)) if isinstance(exclude, (str, Path)) else exclude
-        if isinstance(select, (str, Path)):
-            select, also = read_selection(select, len(m.faces))
-            if also is not None:
-                exclude = also if exclude is None else np.union1d(parse_faces(exclude, len(m.faces)), also)
-        surface = surface_faces(len(m.faces), select, exclude)
-    except SelectionError as e:
-        raise MeshError(f"{source}: {e}" if str(e).startswith(("select", "exclude", "faces were")) else str(e)) from None
+    surface = _surface(m, source, notes, select, exclude)
     target = scene.inspectable(samples.points)
     if surface is not None:
         target &= surface[samples.faces]
@@ -296,25 +280,9 @@ def plan_mesh(
         views, info = plan_thesis(samples if surface is None else samples.subset(target), camera, scene, seed=seed)
         cov = coverage_matrix(samples, views.positions, views.directions, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)
     tm["plan_s"] = time.perf_counter() - t
-    unseen = np.zeros(0, np.int64)
+    unseen, pool = np.zeros(0, np.int64), None
     if exclude_unseen and views.seen is not None and not views.seen.all():
-        # Faces none of whose samples any allowed view sees: not inspectable from this pose.
-        nf = len(m.faces)
-        tot = np.bincount(samples.faces[target], minlength=nf)
-        vis = np.bincount(samples.faces[target & views.seen], minlength=nf)
-        unseen = np.flatnonzero((tot > 0) & (vis == 0))
-        if len(unseen):
-            surface = np.ones(nf, bool) if surface is None else surface.copy()
-            surface[unseen] = False
-            target = target & surface[samples.faces]
-            notes.append(f"{len(unseen)} face(s), {float(m.area_faces[unseen].sum()):.0f} mm^2, are not inspectable from this pose "
-                         "(no allowed view sees them) and are left out of the coverage")
-    # Within the faces some view sees, parts no allowed view sees either (a face half out of reach):
-    # set apart as well, on the planning samples here and, finer, on the fresh samples below.
-    pool = None
-    if exclude_unseen and views.seen is not None and not views.seen.all() and views.pool_positions is not None:
-        target = target & views.seen
-        pool = (views.pool_positions, views.pool_directions)
+        unseen, surface, target, pool = _set_unseen_apart(m, samples, views, surface, target, notes)
     frac = coverage_fraction(cov, target)
     lb = float(target.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2)
     res = PlanResult(method, seed, camera, m, source, samples, lab, target, views, cov, frac, lb, notes, info, tm)
@@ -341,43 +309,92 @@ def plan_mesh(
     if order and res.n_views:
         say("ordering", 0.9)
         t = time.perf_counter()
-        if res.reach is not None:
-            ok = np.flatnonzero([r.reachable for r in res.reach])
-            if len(ok):
-                q = np.array([res.reach[i].q for i in ok])
-                o = order_views(views.positions[ok], q)
-                home = np.asarray(reach.q_home, float)
-                before = route_stats(q[o.order], home, JOINT_SPEED, JOINT_ACCEL, DWELL_S)
-                # The order and each view's IK branch and roll chosen together (a generalized TSP),
-                # from today's order and states (they are among the states: never worse).
-                st = view_states(views.positions[ok], views.directions[ok], reach, part_points_mm=samples.points,
-                                 extra=[(res.reach[i].roll_rad, res.reach[i].q) for i in ok])
-                o2, pick, _ = order_branches([s.q for s in st], home, o.order, speed=JOINT_SPEED, accel=JOINT_ACCEL)
-                q = np.array([st[k].q[pick[k]] for k in range(len(ok))])
-                for k, i in enumerate(ok):
-                    r = res.reach[i]
-                    r.q, r.roll_rad, r.tcp_pose = q[k], float(st[k].roll[pick[k]]), st[k].tcp[pick[k]]
-                after = route_stats(q[o2], home, JOINT_SPEED, JOINT_ACCEL, DWELL_S)
-                o.order = ok[o2]
-                o.tsp_path, o.tsp_cycle_s, o.used = after["path_rad"], after["cycle_s"], "gtsp"
-                o.route = {"gtsp": after, "before": before, "states": int(sum(len(s.q) for s in st))}
-                res.order = o
-                qs = np.zeros((res.n_views, 6))
-                qs[ok] = q
-                res.moves = check_moves(qs, o.order, reach, part_points_mm=samples.points)
-            else:
-                res.order = OrderResult(np.zeros(0, np.int64), "joint", 0.0, 0.0, 0.0, 0.0)
-        elif method == "thesis":
-            zs = order_views(views.positions)
-            # The thesis visits in z order; report the TSP beside it but keep its order.
-            zs.order = np.lexsort((np.arange(res.n_views), views.positions[:, 2]))
-            zs.used = "zsort"
-            res.order = zs
-        else:
-            res.order = order_views(views.positions)
+        _order(res, reach, samples)
         tm["order_s"] = time.perf_counter() - t
     say("done", 1.0)
     return res
+
+
+def _set_unseen_apart(m: trimesh.Trimesh, samples: Samples, views: ViewSet, surface: np.ndarray | None, target: np.ndarray,
+                      notes: list[str]):
+    """Faces, and parts of faces, that no allowed view sees (``views.seen``): not inspectable from this pose, so
+    left out of the coverage (and noted). Returns (unseen faces, surface, target, the pool the fresh check may use)."""
+    # Faces none of whose samples any allowed view sees: not inspectable from this pose.
+    nf = len(m.faces)
+    tot = np.bincount(samples.faces[target], minlength=nf)
+    vis = np.bincount(samples.faces[target & views.seen], minlength=nf)
+    unseen = np.flatnonzero((tot > 0) & (vis == 0))
+    if len(unseen):
+        surface = np.ones(nf, bool) if surface is None else surface.copy()
+        surface[unseen] = False
+        target = target & surface[samples.faces]
+        notes.append(f"{len(unseen)} face(s), {float(m.area_faces[unseen].sum()):.0f} mm^2, are not inspectable from this pose "
+                     "(no allowed view sees them) and are left out of the coverage")
+    # Within the faces some view sees, parts no allowed view sees either (a face half out of reach):
+    # set apart as well, on the planning samples here and, finer, on the fresh samples below.
+    pool = None
+    if views.pool_positions is not None:
+        target = target & views.seen
+        pool = (views.pool_positions, views.pool_directions)
+    return unseen, surface, target, pool
+
+
+def _surface(m: trimesh.Trimesh, source: str, notes: list[str], select, exclude) -> np.ndarray | None:
+    """The faces to inspect (bool per face; None: all): ``select`` minus ``exclude`` (see :func:`plan_mesh`)."""
+    try:
+        if (select is not None or exclude is not None) and any(n.startswith("removed") for n in notes):
+            raise SelectionError(
+                "faces were removed while repairing the mesh, so face indices of a selection no longer match; "
+                "re-export the mesh without degenerate or duplicate faces"
+            )
+        exclude = read_faces(exclude, len(m.faces)) if isinstance(exclude, (str, Path)) else exclude
+        if isinstance(select, (str, Path)):
+            select, also = read_selection(select, len(m.faces))
+            if also is not None:
+                exclude = also if exclude is None else np.union1d(parse_faces(exclude, len(m.faces)), also)
+        surface = surface_faces(len(m.faces), select, exclude)
+    except SelectionError as e:
+        raise MeshError(f"{source}: {e}" if str(e).startswith(("select", "exclude", "faces were")) else str(e)) from None
+    return surface
+
+
+def _order(res: PlanResult, reach: ReachConfig | None, samples: Samples) -> None:
+    """Order ``res``'s views: with reach, the joint-space route with each view's IK branch and roll chosen
+    together (its moves collision-checked); else the TSP (the thesis: its z order, the TSP beside it)."""
+    if res.reach is not None:
+        ok = np.flatnonzero([r.reachable for r in res.reach])
+        if len(ok):
+            q = np.array([res.reach[i].q for i in ok])
+            o = order_views(res.views.positions[ok], q)
+            home = np.asarray(reach.q_home, float)
+            before = route_stats(q[o.order], home, JOINT_SPEED, JOINT_ACCEL, DWELL_S)
+            # The order and each view's IK branch and roll chosen together (a generalized TSP),
+            # from today's order and states (they are among the states: never worse).
+            st = view_states(res.views.positions[ok], res.views.directions[ok], reach, part_points_mm=samples.points,
+                             extra=[(res.reach[i].roll_rad, res.reach[i].q) for i in ok])
+            o2, pick, _ = order_branches([s.q for s in st], home, o.order, speed=JOINT_SPEED, accel=JOINT_ACCEL)
+            q = np.array([st[k].q[pick[k]] for k in range(len(ok))])
+            for k, i in enumerate(ok):
+                r = res.reach[i]
+                r.q, r.roll_rad, r.tcp_pose = q[k], float(st[k].roll[pick[k]]), st[k].tcp[pick[k]]
+            after = route_stats(q[o2], home, JOINT_SPEED, JOINT_ACCEL, DWELL_S)
+            o.order = ok[o2]
+            o.tsp_path, o.tsp_cycle_s, o.used = after["path_rad"], after["cycle_s"], "gtsp"
+            o.route = {"gtsp": after, "before": before, "states": int(sum(len(s.q) for s in st))}
+            res.order = o
+            qs = np.zeros((res.n_views, 6))
+            qs[ok] = q
+            res.moves = check_moves(qs, o.order, reach, part_points_mm=samples.points)
+        else:
+            res.order = OrderResult(np.zeros(0, np.int64), "joint", 0.0, 0.0, 0.0, 0.0)
+    elif res.method == "thesis":
+        zs = order_views(res.views.positions)
+        # The thesis visits in z order; report the TSP beside it but keep its order.
+        zs.order = np.lexsort((np.arange(res.n_views), res.views.positions[:, 2]))
+        zs.used = "zsort"
+        res.order = zs
+    else:
+        res.order = order_views(res.views.positions)
 
 
 def plan_views(mesh: trimesh.Trimesh | str | Path, *, select=None, exclude=None, **kw) -> PlanResult:
