@@ -33,9 +33,21 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Optional, Sequence
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from imgpipe.camera import CameraError, make_camera
+from imgpipe.camera.gphoto2 import MANUAL, MANUAL_FOCUS, RAM_TARGET, list_cameras, load_gphoto2
+from imgpipe.capture import daemon
 from imgpipe.config import CameraSettings, Cell, ConfigError, load_workspace_cell, load_workspace_part
+from imgpipe.robot import RobotFault, kinematics, make_robot
 from imgpipe.workspace import Workspace
+
+try:  # the twin's renderer: the [sim] and [plan] extras, which a cell PC may go without
+    from imgpipe.sim import RendererUnavailable, renderer_info
+except ImportError as _e:
+    RendererUnavailable, renderer_info, _NO_TWIN = RuntimeError, None, f"{getattr(_e, 'name', None) or _e} is not installed"
+else:
+    _NO_TWIN = ""
 
 __all__ = ["Item", "OK", "WARN", "FAIL", "run", "workspace_checks", "camera_checks", "robot_checks",
            "twin_check", "disk_check", "tcp_estimate", "pose_distance", "exit_code", "format_items"]
@@ -207,13 +219,8 @@ def _ids(ids: Sequence[int]) -> str:
 def camera_checks(cell: Cell, ws: Workspace, settings: CameraSettings, *, gp: Any = None,
                   proc: Path = Path("/proc")) -> list[Item]:
     """The camera of ``cell``: found, claimed, mode M, lens MF, ``settings`` set and read back, target, room."""
-    from imgpipe.camera import CameraError, make_camera
-
     if cell.camera == "sim":
         return _sim_camera_checks(cell, ws, settings)
-    from imgpipe.camera.gphoto2 import MANUAL, MANUAL_FOCUS, RAM_TARGET, list_cameras, load_gphoto2
-    from imgpipe.capture import daemon
-
     up = daemon.running(ws)
     if up:
         return [Item("camera usb", WARN, f"REAL camera not checked: the imgpipe daemon on {up[0]}:{up[1]} owns it "
@@ -355,8 +362,6 @@ def _host_ram(proc: Path) -> Item:
 
 
 def _sim_camera_checks(cell: Cell, ws: Workspace, settings: CameraSettings) -> list[Item]:
-    from imgpipe.camera import CameraError, make_camera
-
     cam = make_camera(cell, workspace=ws)
     try:
         try:
@@ -382,8 +387,6 @@ def _sim_camera_checks(cell: Cell, ws: Workspace, settings: CameraSettings) -> l
 
 def robot_checks(cell: Cell, *, rtde: Any = None) -> list[Item]:
     """The robot of ``cell``, read-only: link, PolyScope, remote control, TCP, safety, program state."""
-    from imgpipe.robot import RobotFault, make_robot
-
     if cell.robot == "sim":
         robot = make_robot(cell)
         try:
@@ -461,18 +464,12 @@ def _polyscope_items(robot: Any, st: dict[str, Any]) -> list[Item]:
 def tcp_estimate(q: Sequence[float], tcp_pose: Sequence[float]) -> np.ndarray:
     """The controller's active TCP offset (tool0 -> TCP, UR pose m and rad) from the actual joints ``q`` (rad)
     and the actual TCP pose (m, rad), through the nominal UR5e kinematics."""
-    from imgpipe.robot import kinematics as K
-
-    return K.matrix_to_pose(np.linalg.inv(K.fk(q)) @ K.pose_to_matrix(tcp_pose))
+    return kinematics.matrix_to_pose(np.linalg.inv(kinematics.fk(q)) @ kinematics.pose_to_matrix(tcp_pose))
 
 
 def pose_distance(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
     """(translation m, rotation rad) between two UR poses."""
-    from imgpipe.robot import kinematics as K
-
-    from scipy.spatial.transform import Rotation
-
-    Ta, Tb = K.pose_to_matrix(a), K.pose_to_matrix(b)
+    Ta, Tb = kinematics.pose_to_matrix(a), kinematics.pose_to_matrix(b)
     d = float(np.linalg.norm(Ta[:3, 3] - Tb[:3, 3]))
     # the relative rotation's angle from its rotation vector: arccos of the trace loses precision near 0
     return d, float(Rotation.from_matrix(Ta[:3, :3].T @ Tb[:3, :3]).magnitude())
@@ -536,14 +533,14 @@ def _program_item(st: dict[str, Any]) -> Item:
 
 def twin_check(cell: Optional[Cell], *, renderer: Optional[Callable[[], str]] = None) -> Item:
     """EGL for the digital twin: fails when the cell's sim camera renders the mesh, else warns when missing."""
+    needed = cell is not None and cell.camera == "sim" and cell.sim_camera.scene == "mesh"
+    renderer = renderer or renderer_info
     if renderer is None:
-        from imgpipe.sim import renderer_info as renderer
-    from imgpipe.sim import RendererUnavailable
-
+        return Item("twin egl", FAIL if needed else WARN, f"the digital twin cannot run here: {_NO_TWIN}",
+                    "pip install 'imgpipe[sim]'")
     try:
         info = renderer()
     except RendererUnavailable as e:
-        needed = cell is not None and cell.camera == "sim" and cell.sim_camera.scene == "mesh"
         return Item("twin egl", FAIL if needed else WARN,
                     f"{e}" + ("" if needed else " (only the twin needs it: imgpipe demo, the sim camera's mesh scene)"),
                     "pip install 'imgpipe[sim]' and an EGL driver (Debian/Ubuntu: libegl1 libgl1-mesa-dri)")
