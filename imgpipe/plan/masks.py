@@ -199,12 +199,11 @@ def write_region_masks(part: Part, geometry: CellGeometry, camera: CameraModel, 
     try:
         surface = sim.surface_mesh(load_mesh(part.mesh).mesh)
         for r in wanted:
-            m = region_mask(surface, view_transform(geometry, r.tcp_pose), camera, step=step,
-                            light=view_render_light(geometry, r.tcp_pose, camera) if glare else None)
+            T = view_transform(geometry, r.tcp_pose)
+            m = region_mask(surface, T, camera, step=step, light=view_render_light(geometry, r.tcp_pose, camera) if glare else None)
             rep.glare[r.id] = round(m.glare, 4)
             if samples is not None and r.id in samples:
-                rep.inside[r.id] = _inside(m.image, np.asarray(samples[r.id], float), view_transform(geometry, r.tcp_pose),
-                                           sim.intrinsics(camera, camera.image_px))
+                rep.inside[r.id] = _inside(m.image, np.asarray(samples[r.id], float), T, sim.intrinsics(camera, camera.image_px))
             if m.share < MIN_MASK_SHARE:
                 rep.empty[r.id] = m.share
                 specs[r.id] = {"circle": circle}
