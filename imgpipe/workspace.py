@@ -11,6 +11,8 @@ A workspace is a folder holding::
     capture/part_<N>/<run>/manifest.json       the run's shot list, derived from the journal
     capture/part_<N>/latest                    points at the newest run
     dataset/part_<N>/<run>/region_<kk>.png     500x500 outputs, manifest.csv, report.html
+    dataset/part_<N>/<run>/inspect.csv         defect scores (imgpipe inspect), region_<kk>.anomaly.png beside
+    models/part_<N>/region_<kk>.npz            per-region defect models (imgpipe inspect train)
     .imgpipe-cache/                            feature cache, daemon state
 
 It is chosen by ``--workspace``, else the ``IMGPIPE_WORKSPACE`` variable, else
@@ -49,6 +51,9 @@ __all__ = [
     "calibration_name",
     "mask_name",
     "output_name",
+    "INSPECT_NAME",
+    "anomaly_name",
+    "model_name",
     "mesh_name",
     "SELECTION_NAME",
     "check_run_name",
@@ -63,6 +68,8 @@ JOURNAL_NAME = "journal.jsonl"
 RUN_MANIFEST_NAME = "manifest.json"
 DATASET_MANIFEST_NAME = "manifest.csv"
 REPORT_NAME = "report.html"
+#: A scored run's defect scores, beside manifest.csv (imgpipe.inspect).
+INSPECT_NAME = "inspect.csv"
 PART_TOML = "part.toml"
 CELL_TOML = "cell.toml"
 #: A part's saved surface selection (workbench, ``imgpipe plan --select``), beside its part.toml.
@@ -139,6 +146,16 @@ def mesh_name(ext: str) -> str:
 def output_name(region: int) -> str:
     """The processed 500x500 output of a region in a dataset run folder."""
     return region_stem(region) + ".png"
+
+
+def anomaly_name(region: int) -> str:
+    """The anomaly map of a region's output in a dataset run folder (``region_<kk>.anomaly.png``)."""
+    return region_stem(region) + ".anomaly.png"
+
+
+def model_name(region: int) -> str:
+    """A region's defect model, relative to models/part_<N>/ (``region_<kk>.npz``)."""
+    return region_stem(region) + ".npz"
 
 
 def check_run_name(run: object) -> str:
@@ -264,6 +281,11 @@ class Workspace:
         return self.root / "dataset"
 
     @property
+    def models(self) -> Path:
+        """``models/``: the defect models (imgpipe inspect train), one folder per part."""
+        return self.root / "models"
+
+    @property
     def cache(self) -> Path:
         return self.root / ".imgpipe-cache"
 
@@ -294,6 +316,14 @@ class Workspace:
 
     def dataset_dir(self, part: int, run: str) -> Path:
         return dataset_run_dir(self.dataset, part, run)
+
+    def models_dir(self, part: int) -> Path:
+        """``models/part_<N>``: part N's per-region defect models."""
+        return self.models / part_folder(part)
+
+    def model_path(self, part: int, region: int) -> Path:
+        """``models/part_<N>/region_<kk>.npz``: one region's defect model."""
+        return self.models_dir(part) / model_name(region)
 
     def run(self, part: int, name: str) -> "RunRef":
         """The run ``name`` of ``part`` (``latest`` resolved); the name is checked, the folder need not exist."""

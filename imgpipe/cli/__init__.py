@@ -41,6 +41,7 @@ COMMANDS: dict[str, str] = {
     "waypoints": "capture", "masks": "capture",
     "part": "part",
     "cache": "cache",
+    "inspect": "inspect",
 }
 
 #: Commands that process shots in a worker pool: the pool's forkserver is started before their module is imported,

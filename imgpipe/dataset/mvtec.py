@@ -41,7 +41,7 @@ from imgpipe.dataset.records import Status, input_path, output_path, read_datase
 from imgpipe.imageio import atomic_write_bytes, read_image
 from imgpipe.workspace import Workspace
 
-__all__ = ["MVTEC_INDEX_COLUMNS", "export_mvtec", "defect_mask"]
+__all__ = ["MVTEC_INDEX_COLUMNS", "export_mvtec", "defect_mask", "defect_labels"]
 
 MVTEC_INDEX_COLUMNS = ("image", "split", "part", "run", "region", "sha256", "label", "mask")
 
@@ -55,13 +55,16 @@ def _sim():
     return sim
 
 
-def defect_mask(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: np.ndarray, ctx,
-                tw: Optional[twin.TwinRegion]) -> tuple[Optional[np.ndarray], dict[str, int]]:
-    """The output-px defect mask (uint8 0/255) of one ok shot, and output px per defect kind.
+def defect_labels(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: np.ndarray, ctx,
+                  tw: Optional[twin.TwinRegion]) -> tuple[Optional[np.ndarray], dict[int, int]]:
+    """The output-px defect label image (int32, the truth's defect id per px, 0 = none) of one ok
+    shot, and output px per defect id (only ids with pixels in the output).
 
-    ``shot``: the shot decoded at ``1/reduction``; ``H``: its manifest matrix; ``ctx`` the
-    region's :class:`imgpipe.dataset.process.RegionContext`; ``tw`` its twin geometry (the pose
-    warp is recomputed exactly as processing did, when processing used it)."""
+    ``shot``: the shot decoded at ``1/reduction``; ``H``: its manifest matrix (full-resolution shot
+    px -> calibration px); ``ctx`` the region's :class:`imgpipe.dataset.process.RegionContext`;
+    ``tw`` its twin geometry (the pose warp is recomputed exactly as processing did, when
+    processing used it). Each defect's label mask is taken through the output warp on its own and
+    kept where it covers at least half an output px; where two overlap, the larger id wins."""
     defects = sim.truth_defects(truth)
     if not defects:
         return None, {}
@@ -70,22 +73,38 @@ def defect_mask(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: 
     size = (-(-w // r), -(-h // r))
     K = rs.scaled_intrinsics(truth["K"], (size[0] / w, size[1] / h))
     labels = sim.render_geometry(surface, K, truth["T_camera_part"], size, defects=defects).labels
+    present = [int(i) for i in np.unique(labels) if i > 0]
+    if not present:
+        return None, {}
     field = twin.correct(shot, r, H, tw)[0] if tw is not None else None
-    kinds = {d.id: d.kind for d in defects}
-    total = None
-    per_kind: dict[str, int] = {}
-    for kind in sorted(set(kinds.values())):
-        ids = [i for i, k in kinds.items() if k == kind]
-        m = np.isin(labels, ids).astype(np.uint8) * 255
-        if not m.any():
-            continue
+    out_lab: Optional[np.ndarray] = None
+    per_id: dict[int, int] = {}
+    for i in present:
+        m = (labels == i).astype(np.uint8) * 255
         out = (render_output(m, H, ctx.geometry, reduction=r) if field is None
                else rs.render_output_residual(m, H, field, ctx.geometry, reduction=r)) >= 128
-        n = int(out.sum())
-        if n:
-            per_kind[kind] = n
-            total = out if total is None else (total | out)
-    return (None if total is None else total.astype(np.uint8) * 255), per_kind
+        if out.any():
+            if out_lab is None:
+                out_lab = np.zeros(out.shape, np.int32)
+            out_lab[out] = i
+    if out_lab is not None:
+        ids, counts = np.unique(out_lab[out_lab > 0], return_counts=True)
+        per_id = {int(i): int(c) for i, c in zip(ids, counts)}
+    return (out_lab if per_id else None), per_id
+
+
+def defect_mask(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: np.ndarray, ctx,
+                tw: Optional[twin.TwinRegion]) -> tuple[Optional[np.ndarray], dict[str, int]]:
+    """The output-px defect mask (uint8 0/255) of one ok shot, and output px per defect kind
+    (from :func:`defect_labels`; the arguments are its)."""
+    lab, per_id = defect_labels(sim, surface, truth, shot, reduction, H, ctx, tw)
+    if lab is None:
+        return None, {}
+    kinds = {int(d["id"]): str(d["kind"]) for d in truth.get("defects", [])}
+    per_kind: dict[str, int] = {}
+    for i, n in per_id.items():
+        per_kind[kinds[i]] = per_kind.get(kinds[i], 0) + n
+    return (lab > 0).astype(np.uint8) * 255, per_kind
 
 
 def _clear_masks(out: Path) -> None:

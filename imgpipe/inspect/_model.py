@@ -1,0 +1,298 @@
+"""The per-region variation model: a robust centre and spread per output pixel, learnt from good parts.
+
+The outputs of one region align across parts (registration leaves ~0.15 px), so a good part's
+output pixel is predictable from the same pixel of other good parts: this is MVTec HALCON's
+variation model (``train_variation_model`` / ``compare_variation_model``), made robust:
+
+- centre: the per-pixel median of the training outputs (grey levels, 0..255);
+- spread: the per-pixel MAD, times 1.4826 (a standard deviation for Gaussian noise), combined
+  with a floor (``noise_floor``, grey levels) so that a pixel that never varied in training does
+  not turn one grey level into an alarm: ``spread = sqrt((1.4826 MAD)^2 + floor^2)``;
+- tolerance for residual misalignment: a pixel is normal when it lies inside the range of the
+  centre over a (2 ``tolerance_px`` + 1)^2 window (a grey erosion / dilation of the centre), so a
+  0.5-1 px shift of an edge does not show;
+- per-pixel score: the distance outside that range over the (window-max) spread, a robust
+  z-score, box-averaged over ``smooth_px`` to suppress single-pixel noise, then divided by the
+  model's threshold. **A score of 1.0 is the decision threshold**: pixels above it form the
+  defect blobs, and an output whose largest score exceeds it is a ``defect``.
+
+The threshold is chosen by cross-fitting on the training parts: each fold's outputs are scored
+against a model of the other folds, and the threshold is ``margin`` times the largest held-out
+good score (at least ``min_threshold_z``). So every training part is, out of sample, below the
+threshold by construction of the margin, and the false-alarm rate on new good parts is set by how
+much they differ from the training parts.
+
+Frames: everything is in output px (the region's 500x500 output, pixel centres at integers).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import cv2
+import numpy as np
+
+__all__ = ["VariationModel", "Blob", "Scored", "train_model", "score_output", "score_map", "MAD_TO_SIGMA",
+           "CHANNELS"]
+
+#: 1 / Phi^-1(3/4): the MAD of Gaussian noise times this is its standard deviation.
+MAD_TO_SIGMA = 1.4826
+#: "grey" scores the luma (BT.601); "colour" scores each of B, G, R and keeps the largest score.
+CHANNELS = ("grey", "colour")
+
+
+@dataclass(frozen=True)
+class VariationModel:
+    """One region's model (output px). Make it with :func:`train_model`.
+
+    Attributes
+    ----------
+    lo, hi : (H, W[, 3]) float32, the centre's range over the tolerance window, grey levels.
+    spread : (H, W[, 3]) float32, the spread (robust sigma with the floor) over the window, grey levels.
+    support : (H, W) bool, the pixels scored (inside the region's mask in every training output).
+    threshold_z : the robust z-score (after smoothing) that is the decision threshold (score 1.0).
+    channels : "grey" or "colour". tolerance_px, smooth_px, noise_floor, margin : the training options.
+    n_train : training outputs. held_out_scores : the cross-fitted image scores of the training
+        outputs, in z (not divided by the threshold), one per output.
+    meta : free-form provenance (part, region, params fingerprint, output size, runs...).
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    spread: np.ndarray
+    support: np.ndarray
+    threshold_z: float
+    channels: str = "grey"
+    tolerance_px: int = 1
+    smooth_px: int = 3
+    noise_floor: float = 2.0
+    margin: float = 1.25
+    n_train: int = 0
+    held_out_scores: tuple[float, ...] = ()
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) px of the outputs this model scores."""
+        return int(self.support.shape[1]), int(self.support.shape[0])
+
+
+@dataclass(frozen=True)
+class Blob:
+    """One connected set of output pixels scoring above the threshold (8-connected).
+
+    area_px : pixels. centre_px : (x, y) output px, the blob's centroid. score : its largest
+    score (threshold units: > 1). bbox_px : (x, y, w, h) output px.
+    """
+
+    area_px: int
+    centre_px: tuple[float, float]
+    score: float
+    bbox_px: tuple[int, int, int, int]
+
+
+@dataclass(frozen=True)
+class Scored:
+    """What :func:`score_output` finds in one output.
+
+    map : (H, W) float32 per-pixel score in threshold units (0 outside the support). score : its
+    maximum. verdict : "good" or "defect". blobs : the defect blobs, largest score first.
+    """
+
+    map: np.ndarray
+    score: float
+    verdict: str
+    blobs: tuple[Blob, ...]
+
+
+def _planes(image: np.ndarray, channels: str) -> np.ndarray:
+    """(H, W) float32 luma or (H, W, 3) float32 BGR of an output image."""
+    img = np.asarray(image)
+    if channels not in CHANNELS:
+        raise ValueError(f"channels must be one of {', '.join(CHANNELS)}, not {channels!r}")
+    if channels == "grey":
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        return img.astype(np.float32)
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    return img.astype(np.float32)
+
+
+def _window(r: int) -> Optional[np.ndarray]:
+    return None if r <= 0 else np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+
+
+def _centre_and_spread(stack: np.ndarray, *, tolerance_px: int, noise_floor: float):
+    """(lo, hi, spread) of a (N, H, W[, C]) float32 stack."""
+    med = np.median(stack, axis=0).astype(np.float32)
+    mad = np.median(np.abs(stack - med), axis=0).astype(np.float32)
+    spread = np.sqrt((MAD_TO_SIGMA * mad) ** 2 + np.float32(noise_floor) ** 2).astype(np.float32)
+    k = _window(tolerance_px)
+    if k is None:
+        return med, med.copy(), spread
+    return cv2.erode(med, k), cv2.dilate(med, k), cv2.dilate(spread, k)
+
+
+def _z(planes: np.ndarray, lo, hi, spread, support, smooth_px: int) -> np.ndarray:
+    """Smoothed robust z-map (H, W) float32, 0 outside the support."""
+    dev = np.maximum(np.maximum(planes - hi, lo - planes), 0.0)
+    z = dev / spread
+    if z.ndim == 3:
+        z = z.max(axis=2)
+    z[~support] = 0.0
+    if smooth_px > 1:
+        z = cv2.blur(z, (smooth_px, smooth_px), borderType=cv2.BORDER_CONSTANT)
+        z[~support] = 0.0
+    return z
+
+
+def train_model(
+    images: Sequence[np.ndarray],
+    *,
+    weights: Optional[np.ndarray] = None,
+    channels: str = "grey",
+    tolerance_px: int = 1,
+    smooth_px: int = 3,
+    noise_floor: float = 2.0,
+    margin: float = 1.25,
+    min_threshold_z: float = 3.0,
+    folds: int = 5,
+    min_train: int = 5,
+    meta: Optional[dict] = None,
+) -> VariationModel:
+    """Learn a region's variation model from good parts' outputs.
+
+    Parameters
+    ----------
+    images : N (H, W) or (H, W, 3) uint8 outputs of the region, one per good part, all one size.
+    weights : (H, W) mask coverage of each output px, 0..1 (the region's output geometry's
+        ``weights``); pixels at >= 0.5 are scored. None: the pixels non-zero in every image.
+    channels : "grey" (luma) or "colour" (the largest of the B, G, R scores).
+    tolerance_px : residual misalignment tolerated, output px (the centre's range over a
+        (2 r + 1)^2 window). smooth_px : box filter width of the z-map, px (1 = none).
+    noise_floor : smallest spread, grey levels. margin : threshold over the largest held-out score.
+    min_threshold_z : the threshold is at least this robust z. folds : cross-fitting folds.
+    min_train : fewest outputs a model is made from.
+
+    Raises
+    ------
+    ValueError : fewer than ``min_train`` images ("needs at least ..."), images of several sizes,
+        or an option out of range.
+    """
+    n = len(images)
+    if n < min_train:
+        raise ValueError(f"{n} good part(s) to train on; the model needs at least {min_train}")
+    if tolerance_px < 0 or smooth_px < 1 or noise_floor <= 0 or margin <= 0 or folds < 2:
+        raise ValueError("expected tolerance_px >= 0, smooth_px >= 1, noise_floor > 0, margin > 0, folds >= 2")
+    planes = [_planes(im, channels) for im in images]
+    shape = planes[0].shape
+    if any(p.shape != shape for p in planes):
+        raise ValueError(f"training images must be one size; got {sorted({p.shape for p in planes})}")
+    stack = np.stack(planes)
+    if weights is not None:
+        w = np.asarray(weights, np.float32)
+        if w.shape != shape[:2]:
+            raise ValueError(f"weights must be the images' size {shape[:2]}; got {w.shape}")
+        support = w >= 0.5
+    else:
+        raw = stack if stack.ndim == 3 else stack.max(axis=3)
+        support = (raw > 0).all(axis=0)
+    lo, hi, spread = _centre_and_spread(stack, tolerance_px=tolerance_px, noise_floor=noise_floor)
+    # Cross-fitting: each output scored by a model that never saw it.
+    k = min(folds, n)
+    held = np.zeros(n, np.float64)
+    order = np.arange(n)
+    for f in range(k):
+        test = order[f::k]
+        train = np.setdiff1d(order, test)
+        flo, fhi, fsp = _centre_and_spread(stack[train], tolerance_px=tolerance_px, noise_floor=noise_floor)
+        for i in test:
+            held[i] = float(_z(stack[i], flo, fhi, fsp, support, smooth_px).max())
+    thr = max(min_threshold_z, margin * float(held.max()))
+    return VariationModel(lo=lo, hi=hi, spread=spread, support=support, threshold_z=thr, channels=channels,
+                          tolerance_px=int(tolerance_px), smooth_px=int(smooth_px), noise_floor=float(noise_floor),
+                          margin=float(margin), n_train=n, held_out_scores=tuple(float(v) for v in held),
+                          meta=dict(meta or {}))
+
+
+def score_map(model: VariationModel, image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 per-pixel score of an output in threshold units (1.0 = the threshold).
+
+    Raises
+    ------
+    ValueError : an image of another size than the model's outputs.
+    """
+    planes = _planes(image, model.channels)
+    if planes.shape[:2] != model.support.shape:
+        raise ValueError(f"output is {planes.shape[1]}x{planes.shape[0]} px; the model scores "
+                         f"{model.size[0]}x{model.size[1]} px outputs")
+    z = _z(planes, model.lo, model.hi, model.spread, model.support, model.smooth_px)
+    z *= np.float32(1.0 / model.threshold_z)
+    return z
+
+
+def blobs_of(score: np.ndarray, *, min_area_px: int = 1) -> tuple[Blob, ...]:
+    """The 8-connected blobs of ``score > 1`` (threshold units), largest score first."""
+    above = (score > 1.0).astype(np.uint8)
+    if not above.any():
+        return ()
+    n, lab, stats, cents = cv2.connectedComponentsWithStats(above, connectivity=8)
+    # the largest score of each blob, in one pass
+    peak = np.zeros(n, np.float64)
+    ys, xs = np.nonzero(lab)
+    np.maximum.at(peak, lab[ys, xs], score[ys, xs])
+    out = []
+    for i in range(1, n):
+        x, y, w, h, area = (int(v) for v in stats[i])
+        if area < min_area_px:
+            continue
+        out.append(Blob(area_px=area, centre_px=(float(cents[i][0]), float(cents[i][1])), score=float(peak[i]),
+                        bbox_px=(x, y, w, h)))
+    return tuple(sorted(out, key=lambda b: -b.score))
+
+
+def score_output(model: VariationModel, image: np.ndarray, *, min_area_px: int = 1) -> Scored:
+    """Score one ok output against its region's model: the per-pixel map, the image score, the verdict, the blobs.
+
+    This is the one scoring function: ``imgpipe inspect`` calls it per output from the dataset
+    folder, and the shot worker can call it per ok output as it is written.
+
+    Parameters
+    ----------
+    model : the region's :class:`VariationModel`.
+    image : (H, W[, 3]) uint8, the output as written (BGR), output px.
+    min_area_px : smallest blob kept, px.
+
+    Returns
+    -------
+    :class:`Scored`: ``verdict`` is "defect" when any blob remains, else "good".
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> good = [np.clip(100 + rng.normal(0, 2, (64, 64)), 0, 255).astype(np.uint8) for _ in range(8)]
+    >>> m = train_model(good)
+    >>> bad = good[0].copy(); bad[30:34, 30:34] = 200
+    >>> s = score_output(m, bad)
+    >>> s.verdict, len(s.blobs)
+    ('defect', 1)
+    """
+    z = score_map(model, image)
+    blobs = blobs_of(z, min_area_px=min_area_px)
+    score = float(z.max()) if z.size else 0.0
+    return Scored(map=z, score=score, verdict="defect" if blobs else "good", blobs=blobs)
+
+
+#: The anomaly PNG's scale: grey level = round(ANOMALY_LEVELS_PER_THRESHOLD * score), clipped to 255.
+ANOMALY_LEVELS_PER_THRESHOLD = 64
+
+
+def anomaly_image(score: np.ndarray) -> np.ndarray:
+    """The 8-bit anomaly map of a score map: 0 normal, 64 the threshold (score 1.0), linear, 255 at >= 3.98."""
+    s = np.nan_to_num(np.asarray(score, np.float32), nan=0.0, posinf=255.0, neginf=0.0)
+    return np.clip(np.rint(s * ANOMALY_LEVELS_PER_THRESHOLD), 0, 255).astype(np.uint8)
+
+
+__all__ += ["blobs_of", "anomaly_image", "ANOMALY_LEVELS_PER_THRESHOLD"]
