@@ -86,7 +86,10 @@ def test_mvtec_export_splits_by_run_with_masks_on_the_defects(cad, tmp_path):
     test_runs = {r["run"] for r in rows if r["split"] == "test"}
     assert train_runs <= {"r1"} and test_runs == {"r2"}  # no run on both sides
     assert all(r["label"] == "good" for r in rows if r["split"] == "train")
-    assert (out / "train" / "good").is_dir()
+    # one MVTec category per region
+    assert all(r["category"] == f"part_2_region_{int(r['region']):02d}" and r["image"].startswith(r["category"] + "/")
+               for r in rows)
+    assert any((out / r["category"] / "train" / "good").is_dir() for r in rows)
     defective = [r for r in rows if r["label"] != "good"]
     assert defective and all(r["split"] == "test" for r in defective)
     truth_landed = _defects_by_label_masks(ws, "r2")
@@ -94,7 +97,8 @@ def test_mvtec_export_splits_by_run_with_masks_on_the_defects(cad, tmp_path):
     for r in defective:
         img = cv2.imread(str(out / r["image"]))
         m = cv2.imread(str(out / r["mask"]), cv2.IMREAD_GRAYSCALE)
-        assert r["image"].startswith(f"test/{r['label']}/") and r["mask"] == f"ground_truth/{r['label']}/{r['image'][-7:-4]}_mask.png"
+        cat = r["category"]
+        assert r["image"].startswith(f"{cat}/test/{r['label']}/") and r["mask"] == f"{cat}/ground_truth/{r['label']}/{r['image'][-7:-4]}_mask.png"
         assert m.shape == img.shape[:2] and 0 < (m > 0).mean() < 0.05  # ~11x11 px defects on 500x500
     # One image per region of the test run; the train run's defective outputs were left out, not leaked.
     assert len({r["region"] for r in rows if r["split"] == "test"}) == len([r for r in rows if r["split"] == "test"])

@@ -135,10 +135,10 @@ def report_cmd(
 def export_cmd(
     out: Path = typer.Argument(..., help="Export folder (new, empty, or an earlier export to refresh)."),
     fmt: ExportFormat = typer.Option(
-        ExportFormat.FOLDER, "--format", "-f", help="folder: ImageFolder tree (OUT/images/<class>/); anomalib: Folder datamodule layout; mvtec: MVTec AD (split by run, defect masks from the twin's truth)."
+        ExportFormat.FOLDER, "--format", "-f", help="folder: ImageFolder tree (OUT/images/<class>/); anomalib: Folder datamodule layout; mvtec: MVTec AD, one category per region (OUT/part_<N>_region_<kk>/), good parts train, defect masks from the twin's truth."
     ),
     labels: Optional[Path] = typer.Option(
-        None, "--labels", help="CSV with 'label' and either 'sha256' or 'part','region' (optional 'run', 'mask'). Unlabelled shots go to OUT/unlabelled/."
+        None, "--labels", help="CSV with 'label' and either 'sha256' or 'part','region' (optional 'run', 'mask'). Without it, simulated runs are labelled from the twin's truth. Unlabelled shots go to OUT/unlabelled/."
     ),
     parts: Optional[List[int]] = typer.Option(None, "--part", help="Only this part (repeatable)."),
     runs: Optional[List[str]] = typer.Option(None, "--run", help="Only this run (repeatable)."),
@@ -162,14 +162,19 @@ def export_cmd(
     from imgpipe.dataset.mvtec import export_mvtec
 
     w = workspace(ws)
-    with bad_input_exits():
+    with _bar("export") as bar, bad_input_exits():
+        task = bar.add_task("", total=None)
+
+        def progress(done: int, total: int, what: str) -> None:
+            bar.update(task, completed=done, total=total, description=escape(what))
+
         lab = load_labels(labels) if labels is not None else None
         if fmt == ExportFormat.MVTEC:
-            res = export_mvtec(w, out, parts=parts or None, runs=runs or None)
+            res = export_mvtec(w, out, parts=parts or None, runs=runs or None, progress=progress)
         else:
             res = export_dataset(w.dataset, out, format=fmt, labels=lab, parts=parts or None, runs=runs or None,
                                  normal_label=normal_label, classes=classes, test_runs=test_runs or None,
-                                 test_fraction=test_fraction)
+                                 test_fraction=test_fraction, progress=progress)
     for e in res.errors:
         console.print(f"[red]error:[/] {escape(e)}", soft_wrap=True)
     for m in res.warnings:

@@ -32,6 +32,12 @@ one side: no run is in both train and test.
 region, sha256 (of the source shot), label (empty when unlabelled), split
 (train, test, or empty without a split) and mask (relative to OUT, or empty).
 
+Without a labels CSV, the shots of simulated runs are labelled from the twin's truth beside them
+(:class:`imgpipe.dataset.mvtec.TruthLabels`): ``good`` (the normal label) when no defect lands in
+the output, else the defect's kind (``scratch``, ``pit``, ``dent``), or ``combined`` for several
+kinds; the anomalib layout gets each defect output's mask from the truth too. Real runs stay
+unlabelled.
+
 Labels come from an optional CSV with a ``label`` column and either a
 ``sha256`` column (of the source shot) or ``part`` and ``region`` columns and
 an optional ``run`` column (empty = every run), and an optional ``mask``
@@ -52,7 +58,7 @@ import re
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Iterable, Optional, Sequence
+from typing import Callable, Iterable, Optional, Sequence
 
 from imgpipe.config import ConfigError
 from imgpipe.dataset.records import Status, output_path, read_dataset_manifest
@@ -101,6 +107,8 @@ class LabelEntry:
     label: str
     #: A defect mask of the output (px of the 500x500 output), or None.
     mask: Optional[Path] = None
+    #: The mask as PNG bytes (labels from the twin's truth), instead of a file.
+    mask_png: Optional[bytes] = None
 
 
 @dataclass
@@ -304,6 +312,7 @@ def export_dataset(
     classes: ClassBy | str = ClassBy.LABEL,
     test_runs: Optional[Iterable[str]] = None,
     test_fraction: Optional[float] = None,
+    progress: Optional[Callable[[int, int, str], None]] = None,
 ) -> ExportResult:
     """Copy the ok outputs of every processed run under ``dataset`` into a classifier layout.
 
@@ -312,11 +321,13 @@ def export_dataset(
     dataset : the workspace's ``dataset/`` folder (``part_<N>/<run>/manifest.csv``).
     out : export folder: new, empty, or an earlier export (its images are replaced).
     format : :class:`ExportFormat` (``folder``: ImageFolder, ``anomalib``: Folder datamodule).
-    labels : see :func:`load_labels`; None: every shot is unlabelled.
+    labels : see :func:`load_labels`; None: simulated runs are labelled from the twin's truth, other
+        shots are unlabelled.
     parts, runs : only these part ids / run names (default: all).
     normal_label : the label that means defect-free (anomalib layout only).
     classes : :class:`ClassBy`: a class per label (default) or per region.
     test_runs, test_fraction : split by run (see :func:`split_runs`); default no split.
+    progress : called with (done, total, what) per shot.
 
     Raises
     ------
@@ -332,12 +343,18 @@ def export_dataset(
     split = split_runs([(p, r) for p, r, _ in found], test_runs=test_runs, test_fraction=test_fraction) \
         if (test_runs is not None or test_fraction is not None) else {}
     _clear_previous(out)
+    from_truth = _truth_labels(dataset) if labels is None else None
     labels = labels or Labels()
     res = ExportResult(out=out, format=fmt.value, rows=[], counts={}, skipped={}, errors=[], split=split)
     masks_missing: dict[str, int] = {}
+    manifests = {(pid, run): read_dataset_manifest(rdir) for pid, run, rdir in found}
+    total, done = sum(len(v) for v in manifests.values()), 0
     for pid, run, rdir in found:
         side = split.get((pid, run), "")
-        for rec in read_dataset_manifest(rdir):
+        for rec in manifests[(pid, run)]:
+            if progress:
+                progress(done, total, f"{part_folder(pid)}/{run}/{rec.file}")
+            done += 1
             if rec.status != Status.OK:
                 key = rec.status.value
                 res.skipped[key] = res.skipped.get(key, 0) + 1
@@ -349,6 +366,8 @@ def export_dataset(
                 continue
             sha = rec.sha256.strip().lower()
             entry = labels.get(pid, run, k, sha)
+            if entry is None and from_truth is not None:
+                entry = _truth_entry(from_truth, pid, run, rec, normal_label)
             label = entry.label if entry else None
             name = f"{part_folder(pid)}_{run}_{region_stem(k)}{src.suffix.lower()}"
             mask_rel = ""
@@ -365,13 +384,15 @@ def export_dataset(
                 else:
                     sub = base + (f"train_abnormal/{label}" if side == "train" else f"abnormal/{label}")
                     if side != "train":
-                        if entry.mask is not None:
+                        if entry.mask is not None or entry.mask_png is not None:
                             mask_rel = f"{base}mask/{label}/{name.rsplit('.', 1)[0]}.png"
                         else:
                             masks_missing[base + label] = masks_missing.get(base + label, 0) + 1
             rel = f"{sub}/{name}"
             atomic_write_bytes(out / rel, src.read_bytes(), fsync=False)
-            if mask_rel:
+            if mask_rel and entry.mask_png is not None:
+                atomic_write_bytes(out / mask_rel, entry.mask_png, fsync=False)
+            elif mask_rel:
                 try:
                     if image_size(entry.mask) != image_size(src):
                         raise ImageError(f"{entry.mask}: mask size {image_size(entry.mask)} differs from the output's {image_size(src)}")
@@ -385,6 +406,8 @@ def export_dataset(
                              "label": label or "", "split": side, "mask": mask_rel})
             ckey = cls or UNLABELLED
             res.counts[ckey] = res.counts.get(ckey, 0) + 1
+    if progress:
+        progress(total, total, INDEX)
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=INDEX_COLUMNS, lineterminator="\n")
@@ -394,6 +417,35 @@ def export_dataset(
     if fmt == ExportFormat.ANOMALIB:
         _write_datamodules(res, found, by, normal_label, masks_missing)
     return res
+
+
+def _truth_labels(dataset: Path):
+    """The twin's truth labeller for the runs under ``dataset`` (its workspace), or None without the twin's extras."""
+    try:
+        from imgpipe.dataset.mvtec import TruthLabels  # the twin: imgpipe[sim,plan]
+    except ImportError:
+        return None
+    try:
+        return TruthLabels(Workspace(dataset.parent))
+    except ConfigError:  # the twin's extras are missing: real-cell exports need none
+        return None
+
+
+def _truth_entry(tl, pid: int, run: str, rec, normal_label: str) -> Optional[LabelEntry]:
+    """A shot's label from its truth (None for a real shot)."""
+    import cv2
+
+    from imgpipe.dataset.mvtec import truth_label
+
+    truth = tl.truth(pid, run, rec)
+    if truth is None or rec.matrix is None:
+        return None
+    mask, per_kind = tl.mask(pid, run, rec, truth)
+    label = truth_label(per_kind)
+    if label == "good":
+        return LabelEntry(normal_label)
+    ok, buf = cv2.imencode(".png", mask)
+    return LabelEntry(label, mask_png=buf.tobytes())
 
 
 def _write_datamodules(res: ExportResult, found, by: ClassBy, normal_label: str, masks_missing: dict[str, int]) -> None:

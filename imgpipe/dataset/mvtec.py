@@ -1,24 +1,27 @@
 """``imgpipe export --format mvtec``: the MVTec AD layout, defect masks from the digital twin's truth.
 
-::
+One MVTec category per region (anomalib learns one "normal" per model, and a region's outputs
+are one view of the part: ``anomalib.data.MVTecAD(root=OUT, category="part_2_region_03")``)::
 
-    OUT/train/good/NNN.png              ok outputs without a defect, from the train runs
-    OUT/test/good/NNN.png               ok outputs without a defect, from the test runs
-    OUT/test/<kind>/NNN.png             ok outputs with a defect (scratch, pit, dent), test runs
-    OUT/ground_truth/<kind>/NNN_mask.png    its mask (255 = defect), output px
-    OUT/index.csv                       image, split, part, run, region, sha256, label, mask
+    OUT/<category>/train/good/NNN.png                 ok outputs of good parts (the train runs)
+    OUT/<category>/test/good/NNN.png                  ok outputs without a defect, from the test runs
+    OUT/<category>/test/<kind>/NNN.png                ok outputs with a defect (scratch, pit, dent)
+    OUT/<category>/test/combined/NNN.png              ... with defects of several kinds (MVTec AD's name)
+    OUT/<category>/ground_truth/<kind>/NNN_mask.png   its mask (255 = defect), output px
+    OUT/index.csv                                     image, category, split, part, run, region, sha256, label, mask
 
-The split is by run, so no run (one physical part) leaks across: the newest
-``round(test_fraction * runs)`` processed runs of each part (at least one) are test, the
-older ones train. An output of a train run that shows a defect is neither good nor allowed
+``<category>`` is ``part_<N>_region_<kk>``. The split is by run, so no run (one physical part)
+leaks across. Simulated good parts (a run whose every shot's truth has no defect: ``[sim_camera]
+defects = 0``) are the train runs, and every run with defects is a test run. Without both kinds of
+run, the newest ``round(test_fraction * runs)`` processed runs of each part (at least one) are test,
+the older ones train; an output of a train run that shows a defect is then neither good nor allowed
 into test: it is left out and counted (``skipped["defect_in_train_run"]``).
 
 Each defect's mask is the twin's defect label mask of the shot (re-rendered from the truth
 beside it, :func:`imgpipe.sim.render_geometry`) taken through the same composed warp as the
 shot's output (:func:`imgpipe.core.output.render_output`, or the pose warp
-:func:`imgpipe.core.residual.render_output_residual` where processing used it). An output
-with several defect kinds goes to the folder of the kind with the most pixels; its mask holds
-every defect. Only simulated runs (a truth beside every shot) can be exported this way.
+:func:`imgpipe.core.residual.render_output_residual` where processing used it). Only simulated
+runs (a truth beside every shot) can be exported this way.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from __future__ import annotations
 import csv
 import io
 from pathlib import Path
-from typing import Iterable, Optional
+from typing import Callable, Iterable, Optional
 
 import cv2
 import numpy as np
@@ -39,11 +42,24 @@ from imgpipe.dataset.export import ExportResult, _clear_previous, _runs
 from imgpipe.dataset.process import load_region
 from imgpipe.dataset.records import Status, input_path, output_path, read_dataset_manifest, record_order, run_info
 from imgpipe.imageio import atomic_write_bytes, read_image
-from imgpipe.workspace import Workspace
+from imgpipe.workspace import Workspace, part_folder, region_stem
 
-__all__ = ["MVTEC_INDEX_COLUMNS", "export_mvtec", "defect_mask", "defect_labels"]
+__all__ = ["MVTEC_INDEX_COLUMNS", "COMBINED", "category_name", "truth_label", "export_mvtec", "defect_mask", "defect_labels",
+           "TruthLabels", "is_good_run"]
 
-MVTEC_INDEX_COLUMNS = ("image", "split", "part", "run", "region", "sha256", "label", "mask")
+MVTEC_INDEX_COLUMNS = ("image", "category", "split", "part", "run", "region", "sha256", "label", "mask")
+#: The MVTec AD folder of an image with defects of several kinds.
+COMBINED = "combined"
+
+
+def category_name(part: int, region: int) -> str:
+    """``part_<N>_region_<kk>``: the MVTec category of one region of one part."""
+    return f"{part_folder(part)}_{region_stem(region)}"
+
+
+def truth_label(per_kind: dict[str, int]) -> str:
+    """The label of an output from its defect px per kind: ``good``, the kind, or ``combined``."""
+    return "good" if not per_kind else (next(iter(per_kind)) if len(per_kind) == 1 else COMBINED)
 
 
 def _sim():
@@ -121,6 +137,64 @@ def _clear_masks(out: Path) -> None:
                 p.unlink()
 
 
+class TruthLabels:
+    """Labels and masks of ok outputs from the twin's truth, one shot at a time (caches the part's
+    surface and each region's context). ``workspace``: where the runs' capture folders and parts are."""
+
+    def __init__(self, workspace: Workspace):
+        self.ws = workspace
+        self.sim = _sim()
+        self._parts: dict[int, object] = {}
+        self._surfaces: dict[int, object] = {}
+
+    def part(self, pid: int):
+        if pid not in self._parts:
+            part = load_workspace_part(self.ws, pid)
+            if part.mesh is None:
+                raise ConfigError(f"{part.source}: key 'part.mesh': missing; masks from the truth need the part's mesh")
+            self._parts[pid] = part
+            self._surfaces[pid] = twin.part_surface(self.sim, part.mesh)
+        return self._parts[pid]
+
+    def truth(self, pid: int, run: str, rec) -> Optional[dict]:
+        """The truth beside a record's shot, or None (a real shot, or the shot is gone)."""
+        shot = input_path(rec, run_info(self.ws.dataset_dir(pid, run), part=pid, workspace=self.ws.root))
+        if shot is None:
+            return None
+        try:
+            return self.sim.read_truth(shot)
+        except ValueError:
+            return None
+
+    def mask(self, pid: int, run: str, rec, truth: dict) -> tuple[Optional[np.ndarray], dict[str, int]]:
+        """(uint8 0/255 output-px defect mask or None, output px per defect kind) of an ok record."""
+        if not truth.get("defects"):
+            return None, {}
+        part = self.part(pid)
+        ctx = load_region(part, rec.region, cache_dir=self.ws.feature_cache)
+        shot = input_path(rec, run_info(self.ws.dataset_dir(pid, run), part=pid, workspace=self.ws.root))
+        dec = read_image(shot, reduction=ctx.reduction)
+        tw = twin.twin_region(part, rec.region, ctx)
+        return defect_mask(self.sim, self._surfaces[pid], truth, dec.image, ctx.reduction, rec.matrix, ctx, tw)
+
+
+def is_good_run(labels: "TruthLabels", pid: int, run: str, records) -> Optional[bool]:
+    """True when every shot of a simulated run has a truth without defects (a good part, ``[sim_camera]
+    defects = 0``), False when some truth lists one, None when a shot has no truth (a real run)."""
+    good = True
+    for rec in records:
+        if not rec.file:
+            continue
+        t = labels.truth(pid, run, rec)
+        if t is None:
+            return None
+        good = good and not t.get("defects")
+    return good
+
+
+Progress = Optional[Callable[[int, int, str], None]]
+
+
 def export_mvtec(
     workspace: Workspace,
     out: Path | str,
@@ -128,15 +202,18 @@ def export_mvtec(
     parts: Optional[Iterable[int]] = None,
     runs: Optional[Iterable[str]] = None,
     test_fraction: float = 0.5,
+    progress: Progress = None,
 ) -> ExportResult:
-    """Write the ok outputs of the workspace's processed simulated runs in the MVTec AD layout.
+    """Write the ok outputs of the workspace's processed simulated runs in the MVTec AD layout, one category per region.
 
     Parameters
     ----------
     workspace : the workspace (its ``dataset/``, ``capture/``, ``calibration/``).
     out : export folder: new, empty, or an earlier export (its images are replaced).
     parts, runs : only these part ids / run names.
-    test_fraction : share of each part's runs (newest first) that are test, in (0, 1).
+    test_fraction : without both good-part and defect runs: share of each part's runs (newest first)
+        that are test, in (0, 1).
+    progress : called with (done, total, what) per ok output.
 
     Raises
     ------
@@ -145,18 +222,28 @@ def export_mvtec(
     """
     if not 0 < test_fraction < 1:
         raise ConfigError(f"--test-fraction {test_fraction}: expected a share in (0, 1)")
-    sim = _sim()
+    labels = TruthLabels(workspace)
     out = Path(out)
     found = _runs(workspace.dataset, parts, runs)
     by_part: dict[int, list[tuple[str, Path]]] = {}
+    records: dict[tuple[int, str], list] = {}
     for pid, run, rdir in found:
         by_part.setdefault(pid, []).append((run, rdir))
+        records[(pid, run)] = sorted(read_dataset_manifest(rdir), key=record_order)
     split: dict[tuple[int, str], str] = {}
     for pid, rr in by_part.items():
         if len(rr) < 2:
             raise ConfigError(f"{workspace.dataset}: part {pid} has {len(rr)} processed run; the MVTec split is by run "
                               "and needs at least 2 (capture another run, or pass --run for several)")
         rr.sort()
+        good = {run: is_good_run(labels, pid, run, records[(pid, run)]) for run, _ in rr}
+        if any(g is None for g in good.values()):
+            bad = next(run for run, g in good.items() if g is None)
+            raise ConfigError(f"{workspace.capture_dir(pid) / bad}: a shot without its truth (export --format mvtec needs simulated runs)")
+        if any(good.values()) and not all(good.values()):
+            for run, _ in rr:
+                split[(pid, run)] = "train" if good[run] else "test"
+            continue
         n_test = min(len(rr) - 1, max(1, round(test_fraction * len(rr))))
         for i, (run, _) in enumerate(rr):
             split[(pid, run)] = "test" if i >= len(rr) - n_test else "train"
@@ -167,54 +254,52 @@ def export_mvtec(
     skipped: dict[str, int] = {}
     errors: list[str] = []
     numbers: dict[str, int] = {}
-    surfaces: dict[int, object] = {}
-    cache = workspace.feature_cache
-    for pid, run, rdir in sorted(found):
-        part = load_workspace_part(workspace, pid)
-        if part.mesh is None:
-            raise ConfigError(f"{part.source}: key 'part.mesh': missing; the MVTec export's masks come from the part's mesh")
-        if pid not in surfaces:
-            surfaces[pid] = twin.part_surface(sim, part.mesh)
-        info = run_info(rdir, part=pid, workspace=workspace.root)
-        for rec in sorted(read_dataset_manifest(rdir), key=record_order):
-            if rec.status != Status.OK:
-                skipped[rec.status.value] = skipped.get(rec.status.value, 0) + 1
-                continue
-            k = rec.region
-            src, shot_path, H = output_path(rec, rdir), input_path(rec, info), rec.matrix
-            if src is None or shot_path is None or H is None:
-                errors.append(f"{rdir}: region {k}: output, shot or matrix missing; re-process the run")
-                continue
-            try:
-                truth = sim.read_truth(shot_path)
-            except ValueError as e:
-                raise ConfigError(f"{e} (export --format mvtec needs simulated runs)") from None
-            ctx = load_region(part, k, cache_dir=cache)
-            dec = read_image(shot_path, reduction=ctx.reduction)
-            tw = twin.twin_region(part, k, ctx)
-            mask, per_kind = defect_mask(sim, surfaces[pid], truth, dec.image, ctx.reduction, H, ctx, tw)
-            sp = split[(pid, run)]
-            if mask is not None and sp == "train":
-                skipped["defect_in_train_run"] = skipped.get("defect_in_train_run", 0) + 1
-                continue
-            label = "good" if mask is None else max(per_kind, key=lambda kk: (per_kind[kk], kk))
-            folder = f"{sp}/{label}"
-            nnn = numbers.get(folder, 0)
-            numbers[folder] = nnn + 1
-            rel = f"{folder}/{nnn:03d}.png"
-            atomic_write_bytes(out / rel, src.read_bytes(), fsync=False)
-            mrel = ""
-            if mask is not None:
-                mrel = f"ground_truth/{label}/{nnn:03d}_mask.png"
-                ok, buf = cv2.imencode(".png", mask)
-                atomic_write_bytes(out / mrel, buf.tobytes(), fsync=False)
-            rows.append({"image": rel, "split": sp, "part": str(pid), "run": run, "region": str(k),
-                         "sha256": rec.sha256.lower(), "label": label, "mask": mrel})
-            counts[folder] = counts.get(folder, 0) + 1
+    todo = [(pid, run, rdir, rec) for pid, run, rdir in sorted(found) for rec in records[(pid, run)]]
+    total = sum(1 for *_, rec in todo if rec.status == Status.OK)
+    done = 0
+    for pid, run, rdir, rec in todo:
+        if rec.status != Status.OK:
+            skipped[rec.status.value] = skipped.get(rec.status.value, 0) + 1
+            continue
+        if progress:
+            progress(done, total, f"{part_folder(pid)}/{run}/{rec.file}")
+        done += 1
+        k = rec.region
+        src, H = output_path(rec, rdir), rec.matrix
+        truth = labels.truth(pid, run, rec)
+        if src is None or H is None or truth is None:
+            errors.append(f"{rdir}: region {k}: output, shot, truth or matrix missing; re-process the run")
+            continue
+        mask, per_kind = labels.mask(pid, run, rec, truth)
+        sp = split[(pid, run)]
+        if mask is not None and sp == "train":
+            skipped["defect_in_train_run"] = skipped.get("defect_in_train_run", 0) + 1
+            continue
+        label = truth_label(per_kind)
+        cat = category_name(pid, k)
+        folder = f"{cat}/{sp}/{label}"
+        nnn = numbers.get(folder, 0)
+        numbers[folder] = nnn + 1
+        rel = f"{folder}/{nnn:03d}.png"
+        atomic_write_bytes(out / rel, src.read_bytes(), fsync=False)
+        mrel = ""
+        if mask is not None:
+            mrel = f"{cat}/ground_truth/{label}/{nnn:03d}_mask.png"
+            ok, buf = cv2.imencode(".png", mask)
+            atomic_write_bytes(out / mrel, buf.tobytes(), fsync=False)
+        rows.append({"image": rel, "category": cat, "split": sp, "part": str(pid), "run": run, "region": str(k),
+                     "sha256": rec.sha256.lower(), "label": label, "mask": mrel})
+        counts[f"{sp}/{label}"] = counts.get(f"{sp}/{label}", 0) + 1
+    if progress:
+        progress(total, total, "index.csv")
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=MVTEC_INDEX_COLUMNS, lineterminator="\n")
     wr.writeheader()
     wr.writerows(rows)
     atomic_write_bytes(out / "index.csv", buf.getvalue().encode("utf-8"))
-    return ExportResult(out=out, format="mvtec", rows=rows, counts=counts, skipped=skipped, errors=errors)
+    warnings = [f"{c}: no train/good image (anomalib trains on them): capture good parts of this region"
+                for c in sorted({r["category"] for r in rows} - {r["category"] for r in rows if r["split"] == "train"})]
+    split_out = {key: side for key, side in split.items()}
+    return ExportResult(out=out, format="mvtec", rows=rows, counts=counts, skipped=skipped, errors=errors,
+                        warnings=warnings, split=split_out)

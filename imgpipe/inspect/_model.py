@@ -124,11 +124,27 @@ def _window(r: int) -> Optional[np.ndarray]:
     return None if r <= 0 else np.ones((2 * r + 1, 2 * r + 1), np.uint8)
 
 
-def _centre_and_spread(stack: np.ndarray, *, tolerance_px: int, noise_floor: float):
-    """(lo, hi, spread) of a (N, H, W[, C]) float32 stack."""
-    med = np.median(stack, axis=0).astype(np.float32)
-    mad = np.median(np.abs(stack - med), axis=0).astype(np.float32)
-    spread = np.sqrt((MAD_TO_SIGMA * mad) ** 2 + np.float32(noise_floor) ** 2).astype(np.float32)
+def _median_rows(x: np.ndarray, *, inplace: bool = False) -> np.ndarray:
+    """Median of each row of a (P, N) float32 array: a sort along the contiguous axis (N is small,
+    ~20x faster than ``np.median(stack, axis=0)`` on a (N, H, W) stack). ``inplace`` sorts ``x`` itself."""
+    if inplace:
+        x.sort(axis=1)
+        y = x
+    else:
+        y = np.sort(x, axis=1)
+    n = y.shape[1]
+    return y[:, n // 2] if n % 2 else 0.5 * (y[:, n // 2 - 1] + y[:, n // 2])
+
+
+def _centre_and_spread(cols: np.ndarray, shape: tuple, *, tolerance_px: int, noise_floor: float):
+    """(lo, hi, spread), each of ``shape`` (H, W[, C]), of a (P, N) float32 matrix: one row per
+    output px (and channel), one column per training output."""
+    med = _median_rows(cols)
+    dev = cols - med[:, None]
+    np.abs(dev, out=dev)
+    mad = _median_rows(dev, inplace=True)
+    med = med.reshape(shape).astype(np.float32)
+    spread = np.sqrt((MAD_TO_SIGMA * mad.reshape(shape)) ** 2 + np.float32(noise_floor) ** 2).astype(np.float32)
     k = _window(tolerance_px)
     if k is None:
         return med, med.copy(), spread
@@ -158,7 +174,7 @@ def train_model(
     noise_floor: float = 2.0,
     margin: float = 1.25,
     min_threshold_z: float = 3.0,
-    folds: int = 5,
+    folds: int = 4,
     min_train: int = 5,
     meta: Optional[dict] = None,
 ) -> VariationModel:
@@ -191,6 +207,7 @@ def train_model(
     if any(p.shape != shape for p in planes):
         raise ValueError(f"training images must be one size; got {sorted({p.shape for p in planes})}")
     stack = np.stack(planes)
+    cols = np.ascontiguousarray(stack.reshape(n, -1).T)  # (P, N): per-pixel medians sort along contiguous rows
     if weights is not None:
         w = np.asarray(weights, np.float32)
         if w.shape != shape[:2]:
@@ -199,7 +216,7 @@ def train_model(
     else:
         raw = stack if stack.ndim == 3 else stack.max(axis=3)
         support = (raw > 0).all(axis=0)
-    lo, hi, spread = _centre_and_spread(stack, tolerance_px=tolerance_px, noise_floor=noise_floor)
+    lo, hi, spread = _centre_and_spread(cols, shape, tolerance_px=tolerance_px, noise_floor=noise_floor)
     # Cross-fitting: each output scored by a model that never saw it.
     k = min(folds, n)
     held = np.zeros(n, np.float64)
@@ -207,7 +224,8 @@ def train_model(
     for f in range(k):
         test = order[f::k]
         train = np.setdiff1d(order, test)
-        flo, fhi, fsp = _centre_and_spread(stack[train], tolerance_px=tolerance_px, noise_floor=noise_floor)
+        flo, fhi, fsp = _centre_and_spread(np.ascontiguousarray(cols[:, train]), shape, tolerance_px=tolerance_px,
+                                           noise_floor=noise_floor)
         for i in test:
             held[i] = float(_z(stack[i], flo, fhi, fsp, support, smooth_px).max())
     thr = max(min_threshold_z, margin * float(held.max()))

@@ -1,0 +1,91 @@
+"""imgpipe.inspect: speed (scoring one 500x500 output, training 20 parts x 16 regions) and detection quality on the twin.
+
+Run::
+
+    pytest benchmarks/bench_inspect.py --benchmark-only -p no:cacheprovider
+
+Speed runs on ONE OpenCV / BLAS thread on synthetic 500x500 outputs (20 seeded parts, seed 0).
+The issue's targets: scoring <= 20 ms, training 20 parts x 16 regions <= 10 s, both on one core.
+
+Quality (``test_quality_on_the_twin``) needs a workspace with processed simulated runs of the CAD
+demo cell (part 2), made by ``scripts/inspect_twin_runs.py``: ``IMGPIPE_BENCH_INSPECT_WS`` names it,
+``IMGPIPE_BENCH_INSPECT_GOOD`` / ``IMGPIPE_BENCH_INSPECT_TEST`` the good and defect runs (comma
+separated; default g01..g20 and d01..d20). Its figures (image AUROC, pixel AUROC, AUPRO at 30 %
+FPR, detection rate, false alarms per image) go to ``benchmark.extra_info``. Skipped without the
+workspace. Nothing here asserts a time or a figure.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from imgpipe.inspect import score_output, train_model
+
+cv2.setNumThreads(1)
+PARTS, REGIONS, SIZE = 20, 16, 500
+
+
+def _outputs(region: int, n: int = PARTS) -> list[np.ndarray]:
+    """n good parts' 500x500 BGR outputs of one synthetic region (seeded): texture, sub-px shifts, noise."""
+    rng = np.random.default_rng(region)
+    base = cv2.GaussianBlur(rng.normal(120, 40, (SIZE, SIZE)).astype(np.float32), (0, 0), 2.0)
+    out = []
+    for _ in range(n):
+        dx, dy = rng.uniform(-0.3, 0.3, 2)
+        img = cv2.warpAffine(base, np.float32([[1, 0, dx], [0, 1, dy]]), (SIZE, SIZE), borderMode=cv2.BORDER_REFLECT)
+        img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+        out.append(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+    return out
+
+
+@pytest.fixture(scope="module")
+def region_outputs():
+    return [_outputs(k) for k in range(REGIONS)]
+
+
+@pytest.mark.parametrize("channels", ["grey", "colour"])
+def test_score_one_output(benchmark, region_outputs, channels):
+    model = train_model(region_outputs[0], channels=channels)
+    img = region_outputs[0][0].copy()
+    img[200:210, 300:305] //= 2
+    s = benchmark(score_output, model, img)
+    benchmark.extra_info.update({"channels": channels, "size_px": SIZE, "target_s": 0.020, "verdict": s.verdict})
+
+
+def test_train_20_parts_x_16_regions(benchmark, region_outputs):
+    def train_all():
+        return [train_model(imgs) for imgs in region_outputs]
+
+    models = benchmark.pedantic(train_all, rounds=1, iterations=1)
+    benchmark.extra_info.update({"parts": PARTS, "regions": REGIONS, "target_s": 10.0,
+                                 "thresholds_z": [round(m.threshold_z, 2) for m in models]})
+
+
+def _runs(var: str, default: str) -> list[str]:
+    return [r for r in os.environ.get(var, default).split(",") if r]
+
+
+def test_quality_on_the_twin(benchmark):
+    root = os.environ.get("IMGPIPE_BENCH_INSPECT_WS")
+    if not root:
+        pytest.skip("set IMGPIPE_BENCH_INSPECT_WS to a workspace made by scripts/inspect_twin_runs.py")
+    from imgpipe.inspect.run import TrainOptions, evaluate_runs, resolve_runs, train_part
+    from imgpipe.workspace import Workspace
+
+    ws = Workspace(Path(root))
+    good = resolve_runs(ws, _runs("IMGPIPE_BENCH_INSPECT_GOOD", ",".join(f"g{i:02d}" for i in range(1, 21))), 2)
+    test = resolve_runs(ws, _runs("IMGPIPE_BENCH_INSPECT_TEST", ",".join(f"d{i:02d}" for i in range(1, 21))), 2)
+    opts = TrainOptions(channels=os.environ.get("IMGPIPE_BENCH_INSPECT_CHANNELS", "grey"),
+                        tolerance_px=int(os.environ.get("IMGPIPE_BENCH_INSPECT_TOLERANCE", "1")))
+    t = time.perf_counter()
+    trained = train_part(ws, 2, good, options=opts)
+    train_s = time.perf_counter() - t
+    res = benchmark.pedantic(evaluate_runs, args=(ws, test), rounds=1, iterations=1)
+    benchmark.extra_info.update({"good_parts": len(good), "test_parts": len(test), "regions": len(trained.trained),
+                                 "train_s": train_s, "options": opts.__dict__, **res.to_json()})

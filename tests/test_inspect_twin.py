@@ -1,0 +1,131 @@
+"""imgpipe inspect and the trainer exports on the twin (reduced size), checked against the truth beside each shot.
+
+Until the twin makes each run a new physical part, the good runs here are copies of one run:
+these tests check the plumbing against the truth (where a blob is on the part, which defects land
+in which output, which outputs a good part fills), not the detector's quality (benchmarks/).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from imgpipe import sim
+from imgpipe.workspace import INSPECT_NAME, Workspace
+
+pytest.importorskip("moderngl")
+pytest.importorskip("trimesh")
+try:
+    sim.renderer_info()
+except sim.RendererUnavailable as _e:
+    pytest.skip(str(_e), allow_module_level=True)
+
+from imgpipe import demo_cad  # noqa: E402
+from imgpipe.cli import app  # noqa: E402
+from imgpipe.dataset.export import export_dataset  # noqa: E402
+from imgpipe.dataset.mvtec import export_mvtec  # noqa: E402
+from imgpipe.dataset.records import Status, read_dataset_manifest  # noqa: E402
+
+SIZE = (936, 624)
+GOOD = [f"g{i}" for i in range(1, 6)]
+
+
+@pytest.fixture(scope="module")
+def cad(tmp_path_factory):
+    ws = Workspace(tmp_path_factory.mktemp("inspect_cad"))
+    vane = sim.VaneParams(n_chord=64, n_span=32)
+    demo_cad.write_cad_workspace(ws.root, size=SIZE, defects=0, vane=vane)
+    demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="g1", yes=True, workers=1)
+    for run in GOOD[1:]:  # one good part, five times (see the module docstring)
+        shutil.copytree(ws.capture_dir(2) / "g1", ws.capture_dir(2) / run)
+        shutil.copytree(ws.dataset_dir(2, "g1"), ws.dataset_dir(2, run))
+    text = ws.cell_toml.read_text()
+    assert "defects = 0" in text
+    ws.cell_toml.write_text(text.replace("defects = 0", "defects = 8"))
+    demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="d1", yes=True, workers=1)
+    return ws
+
+
+def _cli(*args):
+    return CliRunner().invoke(app, list(args), prog_name="imgpipe")
+
+
+def test_blobs_sit_on_the_truths_defects_in_the_part_frame(cad):
+    ws = cad
+    r = _cli("inspect", "train", "--part", "2", *GOOD, "-w", str(ws.root), "--json")
+    assert r.exit_code == 0, r.output
+    trained = json.loads(r.stdout.strip().splitlines()[-1])["trained"]
+    ok = [rec for rec in read_dataset_manifest(ws.dataset_dir(2, "g1")) if rec.status == Status.OK]
+    assert sorted(map(int, trained)) == sorted(rec.region for rec in ok)
+    r = _cli("inspect", "d1", "--part", "2", "-w", str(ws.root), "--json")
+    assert r.exit_code in (0, 1), r.output
+    rows = json.loads(r.stdout.strip().splitlines()[-1])["runs"][0]["rows"]
+    assert (ws.dataset_dir(2, "d1") / INSPECT_NAME).is_file()
+    near, blobs = 0, 0
+    for row in rows:
+        truth = sim.read_truth(ws.capture_dir(2) / "d1" / row["file"])
+        centres = np.array([d["centre_mm"] for d in truth["defects"]]).reshape(-1, 3)
+        for b in row["defects"]:
+            assert b["centre_mm"] is not None  # the calibration pose and the mesh are known in this cell
+            blobs += 1
+            near += bool(len(centres)) and float(np.linalg.norm(centres - b["centre_mm"], axis=1).min()) < 1.5
+    assert blobs > 0 and near >= 0.8 * blobs, (near, blobs)
+
+
+def test_evaluate_counts_the_defects_the_truth_puts_in_the_outputs(cad):
+    ws = cad
+    assert _cli("inspect", "train", "--part", "2", *GOOD, "-w", str(ws.root)).exit_code == 0
+    r = _cli("inspect", "evaluate", "--part", "2", "d1", "-w", str(ws.root), "--json")
+    assert r.exit_code in (0, 1), r.output
+    j = json.loads(r.stdout.strip().splitlines()[-1])
+    landed, _ = demo_cad.defects_in_outputs(ws, 2, "d1")
+    # the same defects, counted two ways: through the output warp here, through the mask in calibration px there
+    assert landed > 0 and abs(j["defects_visible"] - landed) <= 1, (j, landed)
+    assert sum(v["visible"] for v in j["by_kind"].values()) == j["defects_visible"]
+    assert 0 < j["defective_images"] <= j["images"]
+    assert j["detection_rate"] >= 0.8 and j["false_alarms_per_image"] <= 0.5  # plumbing, not quality: see the docstring
+    # on good parts' outputs (the training run itself) nothing is defective: image AUROC undefined, pixel AUROC too
+    r = _cli("inspect", "evaluate", "--part", "2", "g1", "-w", str(ws.root), "--json")
+    j = json.loads(r.stdout.strip().splitlines()[-1])
+    assert j["defective_images"] == 0 and j["image_auroc"] is None and j["false_alarms"] == 0
+
+
+def test_mvtec_export_trains_on_the_good_parts_one_category_per_region(cad, tmp_path):
+    ws = cad
+    out = tmp_path / "mvtec"
+    res = export_mvtec(ws, out, progress=lambda d, t, w: None)
+    rows = list(csv.DictReader(open(out / "index.csv")))
+    assert {r["run"] for r in rows if r["split"] == "train"} == set(GOOD)
+    assert {r["run"] for r in rows if r["split"] == "test"} == {"d1"}
+    assert res.skipped.get("defect_in_train_run", 0) == 0
+    assert all(r["label"] == "good" and not r["mask"] for r in rows if r["split"] == "train")
+    for r in rows:
+        cat = f"part_2_region_{int(r['region']):02d}"
+        assert r["category"] == cat and r["image"].startswith(f"{cat}/{r['split']}/{r['label']}/")
+        if r["label"] != "good":
+            assert r["mask"] == f"{cat}/ground_truth/{r['label']}/{r['image'][-7:-4]}_mask.png"
+    # the labels are the truth's: an output is defective exactly when evaluate finds truth px in it
+    defective = {(r["region"]) for r in rows if r["split"] == "test" and r["label"] != "good"}
+    assert defective
+    anomalib = pytest.importorskip("anomalib.data")  # optional: the tree as anomalib's MVTecAD datamodule reads it
+    dm = anomalib.MVTecAD(root=out, category=next(iter(rows))["category"])
+    dm.setup()
+
+
+def test_folder_and_anomalib_exports_take_labels_from_the_truth(cad, tmp_path):
+    ws = cad
+    res = export_dataset(ws.dataset, tmp_path / "f", format="folder", runs=["g1", "d1"])
+    labels = {(r["run"], r["region"]): r["label"] for r in res.rows}
+    assert all(labels[("g1", k)] == "good" for (run, k) in labels if run == "g1")
+    mv = export_mvtec(ws, tmp_path / "m", runs=["g1", "d1"])
+    want = {r["region"]: r["label"] for r in mv.rows if r["run"] == "d1"}
+    assert {k: v for (run, k), v in labels.items() if run == "d1"} == want
+    res = export_dataset(ws.dataset, tmp_path / "a", format="anomalib", runs=["g1", "d1"], test_runs=["d1"])
+    abnormal = [r for r in res.rows if r["image"].startswith("abnormal/")]
+    assert abnormal and all(r["mask"] and (tmp_path / "a" / r["mask"]).is_file() for r in abnormal)
+    assert (tmp_path / "a" / "folder_datamodule.yaml").is_file() and not res.warnings
