@@ -89,3 +89,70 @@ def test_quality_on_the_twin(benchmark):
     res = benchmark.pedantic(evaluate_runs, args=(ws, test), rounds=1, iterations=1)
     benchmark.extra_info.update({"good_parts": len(good), "test_parts": len(test), "regions": len(trained.trained),
                                  "train_s": train_s, "options": opts.__dict__, **res.to_json()})
+
+
+def aspect_footprint(ws, runs, *, part: int = 2) -> dict:
+    """What the output's aspect does to the defects the detector sees, by the truth: for every ok
+    output of simulated ``runs``, each visible defect's area (output px) and its elongation (the
+    ratio of its bounding box's sides) under ``stretch`` and under ``pad``, with the same warp.
+
+    Returns per aspect: defects, median and 10th-percentile area (output px), the share under
+    25 px, the median scored px per output; and the median ratio of a defect's area under stretch
+    to its area under pad (same defect, same output)."""
+    import dataclasses
+
+    from imgpipe.core.masks import rasterize
+    from imgpipe.core.output import output_geometry
+    from imgpipe.dataset import twin
+    from imgpipe.dataset.mvtec import TruthLabels, defect_labels
+    from imgpipe.dataset.process import load_region
+    from imgpipe.dataset.records import Status, read_dataset_manifest
+    from imgpipe.imageio import read_image
+
+    tl = TruthLabels(ws)
+    p = tl.part(part)
+    out = {"stretch": [], "pad": []}
+    support = {"stretch": [], "pad": []}
+    for run in runs:
+        for rec in read_dataset_manifest(ws.dataset_dir(part, run)):
+            if rec.status != Status.OK:
+                continue
+            truth = tl.truth(part, run, rec)
+            if truth is None or not truth.get("defects"):
+                continue
+            ctx = load_region(p, rec.region, cache_dir=ws.feature_cache)
+            reg = p.region(rec.region)
+            mimg = read_image(reg.mask.path, allow_gray=True).image if reg.mask.kind == "image" else None
+            mask = rasterize(reg.mask, ctx.size, image=mimg)
+            shot = ws.capture_dir(part) / run / rec.file
+            dec = read_image(shot, reduction=ctx.reduction)
+            tw = twin.twin_region(p, rec.region, ctx)
+            for aspect in ("stretch", "pad"):
+                geo = output_geometry(mask, size=ctx.geometry.size, aspect=aspect)
+                c = dataclasses.replace(ctx, geometry=geo)
+                lab, per_id = defect_labels(tl.sim, tl._surfaces[part], truth, dec.image, ctx.reduction, rec.matrix, c, tw)
+                support[aspect].append(int((geo.weights >= 0.5).sum()))
+                for i, n in per_id.items():
+                    out[aspect].append((run, rec.region, i, n))
+    res = {}
+    for aspect, rows in out.items():
+        a = np.array([r[3] for r in rows], float)
+        res[aspect] = {"defects": len(rows), "median_area_px": float(np.median(a)) if len(a) else None,
+                       "p10_area_px": float(np.percentile(a, 10)) if len(a) else None,
+                       "under_25_px": float((a < 25).mean()) if len(a) else None,
+                       "median_support_px": float(np.median(support[aspect])) if support[aspect] else None}
+    both = {(r[0], r[1], r[2]): r for r in out["stretch"]}
+    ratios = [both[r[:3]][3] / r[3] for r in out["pad"] if r[:3] in both]
+    res["area_ratio_stretch_to_pad_median"] = float(np.median(ratios)) if ratios else None
+    return res
+
+
+def test_aspect_defect_footprint():
+    """stretch vs pad, by the truth (geometry only: valid on any twin). Needs IMGPIPE_BENCH_INSPECT_WS."""
+    root = os.environ.get("IMGPIPE_BENCH_INSPECT_WS")
+    if not root:
+        pytest.skip("set IMGPIPE_BENCH_INSPECT_WS to a workspace made by scripts/inspect_twin_runs.py")
+    from imgpipe.workspace import Workspace
+
+    res = aspect_footprint(Workspace(Path(root)), _runs("IMGPIPE_BENCH_INSPECT_TEST", ",".join(f"d{i:02d}" for i in range(1, 21))))
+    print(res)

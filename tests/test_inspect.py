@@ -80,6 +80,9 @@ def test_the_model_finds_each_seeded_defect_where_it_is_and_passes_new_good_part
         b = s.blobs[0]
         assert abs(b.centre_px[0] - x) <= 1.5 and abs(b.centre_px[1] - y) <= 1.5, (b, (x, y))
         assert 5 <= b.area_px <= 60  # a 13 px disc, grown by the 3 px box filter
+        bx, by, bw, bh = b.bbox_px
+        assert bx <= b.peak_px[0] < bx + bw and by <= b.peak_px[1] < by + bh
+        assert s.map[b.peak_px[1], b.peak_px[0]] == pytest.approx(b.score)
         assert len(s.blobs) == 1
     scores = [score_output(m, i).score for i in good + bad]
     assert image_auroc(scores, [False] * 20 + [True] * 20) == 1.0

@@ -1,15 +1,18 @@
 """imgpipe inspect and the trainer exports on the twin (reduced size), checked against the truth beside each shot.
 
-Until the twin makes each run a new physical part, the good runs here are copies of one run:
+Five good runs (defects = 0) and one run with defects. Until the twin makes each run a new physical
+part, the good runs differ only by the robot's repeatability (the registration's residual), so
 these tests check the plumbing against the truth (where a blob is on the part, which defects land
 in which output, which outputs a good part fills), not the detector's quality (benchmarks/).
+(Copies of one good run would not do: a model of identical images has no spread, and every
+residual misregistration of the defect run becomes an alarm.)
 """
 
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -33,6 +36,7 @@ from imgpipe.dataset.records import Status, read_dataset_manifest  # noqa: E402
 
 SIZE = (936, 624)
 GOOD = [f"g{i}" for i in range(1, 6)]
+AREA = 300.0  # the planner's mm^2 per sample: fewer, larger views than the demo's, to keep six runs short
 
 
 @pytest.fixture(scope="module")
@@ -40,14 +44,12 @@ def cad(tmp_path_factory):
     ws = Workspace(tmp_path_factory.mktemp("inspect_cad"))
     vane = sim.VaneParams(n_chord=64, n_span=32)
     demo_cad.write_cad_workspace(ws.root, size=SIZE, defects=0, vane=vane)
-    demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="g1", yes=True, workers=1)
-    for run in GOOD[1:]:  # one good part, five times (see the module docstring)
-        shutil.copytree(ws.capture_dir(2) / "g1", ws.capture_dir(2) / run)
-        shutil.copytree(ws.dataset_dir(2, "g1"), ws.dataset_dir(2, run))
+    for run in GOOD:
+        demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=AREA, run=run, yes=True, workers=1)
     text = ws.cell_toml.read_text()
     assert "defects = 0" in text
     ws.cell_toml.write_text(text.replace("defects = 0", "defects = 8"))
-    demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="d1", yes=True, workers=1)
+    demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=AREA, run="d1", yes=True, workers=1)
     return ws
 
 
@@ -59,22 +61,26 @@ def test_blobs_sit_on_the_truths_defects_in_the_part_frame(cad):
     ws = cad
     r = _cli("inspect", "train", "--part", "2", *GOOD, "-w", str(ws.root), "--json")
     assert r.exit_code == 0, r.output
-    trained = json.loads(r.stdout.strip().splitlines()[-1])["trained"]
-    ok = [rec for rec in read_dataset_manifest(ws.dataset_dir(2, "g1")) if rec.status == Status.OK]
-    assert sorted(map(int, trained)) == sorted(rec.region for rec in ok)
+    j = json.loads(r.stdout.strip().splitlines()[-1])
+    ok = {run: {rec.region for rec in read_dataset_manifest(ws.dataset_dir(2, run)) if rec.status == Status.OK} for run in GOOD}
+    everywhere = set.intersection(*ok.values())
+    assert everywhere and sorted(map(int, j["trained"])) == sorted(everywhere)  # 5 good parts: exactly the minimum
+    assert {int(k) for k in j["too_few"]} == set.union(*ok.values()) - everywhere
     r = _cli("inspect", "d1", "--part", "2", "-w", str(ws.root), "--json")
     assert r.exit_code in (0, 1), r.output
     rows = json.loads(r.stdout.strip().splitlines()[-1])["runs"][0]["rows"]
     assert (ws.dataset_dir(2, "d1") / INSPECT_NAME).is_file()
-    near, blobs = 0, 0
+    near, located, blobs = 0, 0, 0
     for row in rows:
         truth = sim.read_truth(ws.capture_dir(2) / "d1" / row["file"])
         centres = np.array([d["centre_mm"] for d in truth["defects"]]).reshape(-1, 3)
         for b in row["defects"]:
-            assert b["centre_mm"] is not None  # the calibration pose and the mesh are known in this cell
             blobs += 1
+            if b["centre_mm"] is None:  # off the part's surface (the calibration pose and the mesh are known here)
+                continue
+            located += 1
             near += bool(len(centres)) and float(np.linalg.norm(centres - b["centre_mm"], axis=1).min()) < 1.5
-    assert blobs > 0 and near >= 0.8 * blobs, (near, blobs)
+    assert blobs > 0 and located >= 0.9 * blobs and near >= 0.8 * blobs, (near, located, blobs)
 
 
 def test_evaluate_counts_the_defects_the_truth_puts_in_the_outputs(cad):
@@ -112,9 +118,13 @@ def test_mvtec_export_trains_on_the_good_parts_one_category_per_region(cad, tmp_
     # the labels are the truth's: an output is defective exactly when evaluate finds truth px in it
     defective = {(r["region"]) for r in rows if r["split"] == "test" and r["label"] != "good"}
     assert defective
-    anomalib = pytest.importorskip("anomalib.data")  # optional: the tree as anomalib's MVTecAD datamodule reads it
-    dm = anomalib.MVTecAD(root=out, category=next(iter(rows))["category"])
-    dm.setup()
+    if importlib.util.find_spec("anomalib") is not None:  # optional: the tree as anomalib's MVTecAD datamodule reads it
+        from anomalib import data
+
+        dm = getattr(data, "MVTecAD", None) or data.MVTec  # anomalib 2 / 1
+        m = dm(root=out, category=next(iter(rows))["category"])
+        m.setup()
+        assert len(m.train_data) == sum(1 for r in rows if r["split"] == "train" and r["category"] == m.category)
 
 
 def test_folder_and_anomalib_exports_take_labels_from_the_truth(cad, tmp_path):

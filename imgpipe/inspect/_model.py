@@ -83,13 +83,15 @@ class Blob:
     """One connected set of output pixels scoring above the threshold (8-connected).
 
     area_px : pixels. centre_px : (x, y) output px, the blob's centroid. score : its largest
-    score (threshold units: > 1). bbox_px : (x, y, w, h) output px.
+    score (threshold units: > 1). bbox_px : (x, y, w, h) output px. peak_px : (x, y) output px of
+    its largest score.
     """
 
     area_px: int
     centre_px: tuple[float, float]
     score: float
     bbox_px: tuple[int, int, int, int]
+    peak_px: tuple[int, int] = (0, 0)
 
 
 @dataclass(frozen=True)
@@ -258,16 +260,22 @@ def blobs_of(score: np.ndarray, *, min_area_px: int = 1) -> tuple[Blob, ...]:
         return ()
     n, lab, stats, cents = cv2.connectedComponentsWithStats(above, connectivity=8)
     # the largest score of each blob, in one pass
-    peak = np.zeros(n, np.float64)
     ys, xs = np.nonzero(lab)
-    np.maximum.at(peak, lab[ys, xs], score[ys, xs])
+    vals, ids = score[ys, xs], lab[ys, xs]
+    # per blob, the index of its largest score: sort by (blob, score), take each blob's last
+    order = np.lexsort((vals, ids))
+    last = np.r_[np.flatnonzero(np.diff(ids[order])), len(order) - 1]
+    peak = np.zeros(n, np.float64)
+    peak_at = np.zeros((n, 2), np.int64)
+    peak[ids[order[last]]] = vals[order[last]]
+    peak_at[ids[order[last]]] = np.c_[xs[order[last]], ys[order[last]]]
     out = []
     for i in range(1, n):
         x, y, w, h, area = (int(v) for v in stats[i])
         if area < min_area_px:
             continue
         out.append(Blob(area_px=area, centre_px=(float(cents[i][0]), float(cents[i][1])), score=float(peak[i]),
-                        bbox_px=(x, y, w, h)))
+                        bbox_px=(x, y, w, h), peak_px=(int(peak_at[i][0]), int(peak_at[i][1]))))
     return tuple(sorted(out, key=lambda b: -b.score))
 
 

@@ -14,7 +14,8 @@ Files (names from :mod:`imgpipe.workspace`):
   decimals; empty when unscored); ``verdict``: ``good``, ``defect`` or ``unscored`` (no model for
   the region); ``defects``: a JSON list of blobs, each ``{"area_px": int, "centre_px": [x, y]
   (output px), "score": float (threshold units), "centre_mm": [x, y, z] or null}``; ``centre_mm``
-  is in the part frame (mm), found through the calibration image's pose and the part's mesh
+  is in the part frame (mm): the surface point under the blob's centroid (else under its peak, for
+  a blob whose centroid falls off the part), found through the calibration image's pose and the part's mesh
   (the twin's geometry of the region: the robot's pose at the calibration shot and the cell's mount,
   no truth), null where that pose or mesh is unknown.
 - ``dataset/part_<N>/<run>/region_<kk>.anomaly.png``: 8-bit grey, the output's size; grey level =
@@ -36,12 +37,17 @@ from typing import Any, Callable, Iterable, Optional, Sequence
 import cv2
 import numpy as np
 
+from imgpipe.config import load_workspace_part
+from imgpipe.dataset import twin
+from imgpipe.dataset.mvtec import _sim, defect_labels
+from imgpipe.dataset.process import load_region
+from imgpipe.dataset.records import Status, input_path, output_path, read_dataset_manifest, run_info
 from imgpipe.errors import ConfigError
-from imgpipe.imageio import atomic_write_bytes, read_image
+from imgpipe.imageio import ImageError, atomic_write_bytes, read_image
 from imgpipe.inspect import _metrics
 from imgpipe.inspect._model import Blob, VariationModel, anomaly_image, score_output, train_model
 from imgpipe.inspect._store import load_model, save_model
-from imgpipe.workspace import INSPECT_NAME, RunRef, Workspace, anomaly_name, parse_part_folder
+from imgpipe.workspace import DATASET_MANIFEST_NAME, INSPECT_NAME, RunRef, Workspace, anomaly_name, parse_part_folder
 
 __all__ = ["MIN_GOOD_PARTS", "INSPECT_COLUMNS", "TrainResult", "RunScores", "train_part", "resolve_runs",
            "score_run", "evaluate_runs", "EvalResult", "TrainOptions", "blob_json"]
@@ -72,7 +78,7 @@ def resolve_runs(ws: Workspace, runs: Sequence[str], part: Optional[int] = None)
     out = []
     for r in runs:
         p = Path(r)
-        if p.is_dir() and (p / "manifest.csv").is_file():
+        if p.is_dir() and (p / DATASET_MANIFEST_NAME).is_file():
             ref = RunRef.from_folder(p, part=part if parse_part_folder(p.resolve().parent.name) is None else None,
                                      workspace=Workspace.of_run_folder(p, need_calibration=False) or ws)
         elif part is None:
@@ -80,7 +86,7 @@ def resolve_runs(ws: Workspace, runs: Sequence[str], part: Optional[int] = None)
                               "pass the folder, or --part N with run names")
         else:
             ref = ws.run(part, r)
-        if not (ref.dataset_dir / "manifest.csv").is_file():
+        if not (ref.dataset_dir / DATASET_MANIFEST_NAME).is_file():
             raise ConfigError(f"{ref.dataset_dir}: no manifest.csv; process the run first (imgpipe process)")
         out.append(ref)
     if not out:
@@ -89,15 +95,11 @@ def resolve_runs(ws: Workspace, runs: Sequence[str], part: Optional[int] = None)
 
 
 def _records(ref: RunRef):
-    from imgpipe.dataset.records import read_dataset_manifest
-
     return read_dataset_manifest(ref.dataset_dir)
 
 
 def _ok_outputs(ref: RunRef) -> list[tuple[Any, Path]]:
     """(record, output path) of every ok output of a run with its file present."""
-    from imgpipe.dataset.records import Status, output_path
-
     out = []
     for rec in _records(ref):
         if rec.status == Status.OK and rec.region is not None:
@@ -124,8 +126,6 @@ class _Regions:
     def part(self):
         """The part's definition (raises ConfigError when the workspace has none)."""
         if self._part is None:
-            from imgpipe.config import load_workspace_part
-
             self._part = load_workspace_part(self.ws, self.part_id)
         return self._part
 
@@ -133,9 +133,6 @@ class _Regions:
         """The region's processing context (output geometry, params), or None when it cannot be loaded
         (no part.toml, calibration image or mask here: outputs copied out of their workspace)."""
         if region not in self._ctx:
-            from imgpipe.dataset.process import load_region
-            from imgpipe.imageio import ImageError
-
             try:
                 self._ctx[region] = load_region(self.part, region, cache_dir=self.ws.feature_cache)
             except (ImageError, ConfigError, KeyError, ValueError, OSError):
@@ -147,8 +144,6 @@ class _Regions:
             ctx = self.context(region)
             tw = None
             if ctx is not None and self.part.mesh is not None:
-                from imgpipe.dataset import twin
-
                 tw = twin.twin_region(self.part, region, ctx)
             self._tw[region] = tw
         return self._tw[region]
@@ -317,7 +312,8 @@ def score_run(ws: Workspace, ref: RunRef, *, models: Optional[Models] = None, pr
         img = _read_output(p)
         check_model(model, rec, img, str(ref.dataset_dir))
         s = score_output(model, img)
-        defects = [blob_json(b, _centre_mm(regions, rec.region, b.centre_px)) for b in s.blobs]
+        defects = [blob_json(b, _centre_mm(regions, rec.region, b.centre_px) or _centre_mm(regions, rec.region, b.peak_px))
+                   for b in s.blobs]
         rows.append({"region": rec.region, "file": rec.file, "score": round(s.score, 4), "verdict": s.verdict,
                      "defects": defects})
         ok, buf = cv2.imencode(".png", anomaly_image(s.map))
@@ -472,10 +468,6 @@ def evaluate_runs(ws: Workspace, refs: Sequence[RunRef], *, models: Optional[Mod
     ConfigError : a run of a real cell (a shot without its truth), runs of several parts, no model,
         or an output made with other settings than its model's.
     """
-    from imgpipe.dataset import twin
-    from imgpipe.dataset.mvtec import _sim, defect_labels
-    from imgpipe.dataset.records import input_path, run_info
-
     parts = {r.part for r in refs}
     if len(parts) != 1:
         raise ConfigError(f"evaluate runs of one part at a time; got parts {sorted(parts)}")
