@@ -104,8 +104,8 @@ def aspect_footprint(ws, runs, *, part: int = 2) -> dict:
     from imgpipe.core.masks import rasterize
     from imgpipe.core.output import output_geometry
     from imgpipe.dataset import twin
-    from imgpipe.dataset.mvtec import TruthLabels, defect_labels
-    from imgpipe.dataset.process import load_region
+    from imgpipe.dataset.regions import load_region
+    from imgpipe.dataset.truth_labels import TruthLabels, defect_labels
     from imgpipe.dataset.records import Status, read_dataset_manifest
     from imgpipe.imageio import read_image
 
@@ -126,11 +126,11 @@ def aspect_footprint(ws, runs, *, part: int = 2) -> dict:
             mask = rasterize(reg.mask, ctx.size, image=mimg)
             shot = ws.capture_dir(part) / run / rec.file
             dec = read_image(shot, reduction=ctx.reduction)
-            tw = twin.twin_region(p, rec.region, ctx)
+            tw = twin.twin_region(p, rec.region, ctx, tl.pose(part, rec.region))
             for aspect in ("stretch", "pad"):
                 geo = output_geometry(mask, size=ctx.geometry.size, aspect=aspect)
                 c = dataclasses.replace(ctx, geometry=geo)
-                lab, per_id = defect_labels(tl.sim, tl._surfaces[part], truth, dec.image, ctx.reduction, rec.matrix, c, tw)
+                lab, per_id = defect_labels(tl.sim, tl.surface(part), truth, dec.image, ctx.reduction, rec.matrix, c, tw)
                 support[aspect].append(int((geo.weights >= 0.5).sum()))
                 for i, n in per_id.items():
                     out[aspect].append((run, rec.region, i, n))

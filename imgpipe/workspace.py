@@ -14,6 +14,7 @@ A workspace is a folder holding::
     dataset/part_<N>/<run>/inspect.csv         defect scores (imgpipe inspect), region_<kk>.anomaly.png beside
     models/part_<N>/region_<kk>.npz            per-region defect models (imgpipe inspect train)
     .imgpipe-cache/                            feature cache, daemon state
+    .imgpipe-cache/rehearsal/part_<N>/         the twin's rehearsal of a part's capture (a workspace)
 
 It is chosen by ``--workspace``, else the ``IMGPIPE_WORKSPACE`` variable, else
 the current directory. Every other module asks this one for a name or a path,
@@ -293,6 +294,10 @@ class Workspace:
     def feature_cache(self) -> Path:
         """``.imgpipe-cache/features/``: each region's calibration features and output geometry."""
         return self.cache / "features"
+
+    def rehearsal_dir(self, part: int) -> Path:
+        """``.imgpipe-cache/rehearsal/part_<N>/``: a scratch workspace where the twin rehearses the part's capture."""
+        return self.cache / "rehearsal" / part_folder(part)
 
     @property
     def cell_toml(self) -> Path:

@@ -60,8 +60,11 @@ from enum import Enum
 from pathlib import Path
 from typing import Callable, Iterable, Optional, Sequence
 
+import cv2
+
 from imgpipe.config import ConfigError
 from imgpipe.dataset.records import Status, output_path, read_dataset_manifest
+from imgpipe.dataset.truth_labels import TruthLabels, truth_label
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size
 from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace, part_folder, region_stem
 
@@ -422,10 +425,6 @@ def export_dataset(
 def _truth_labels(dataset: Path):
     """The twin's truth labeller for the runs under ``dataset`` (its workspace), or None without the twin's extras."""
     try:
-        from imgpipe.dataset.mvtec import TruthLabels  # the twin: imgpipe[sim,plan]
-    except ImportError:
-        return None
-    try:
         return TruthLabels(Workspace(dataset.parent))
     except ConfigError:  # the twin's extras are missing: real-cell exports need none
         return None
@@ -433,10 +432,6 @@ def _truth_labels(dataset: Path):
 
 def _truth_entry(tl, pid: int, run: str, rec, normal_label: str) -> Optional[LabelEntry]:
     """A shot's label from its truth (None for a real shot)."""
-    import cv2
-
-    from imgpipe.dataset.mvtec import truth_label
-
     truth = tl.truth(pid, run, rec)
     if truth is None or rec.matrix is None:
         return None

@@ -34,93 +34,21 @@ from typing import Callable, Iterable, Optional
 import cv2
 import numpy as np
 
-from imgpipe.config import ConfigError, load_workspace_part
-from imgpipe.core import residual as rs
-from imgpipe.core.output import render_output
-from imgpipe.dataset import twin
+from imgpipe.config import ConfigError
 from imgpipe.dataset.export import ExportResult, _clear_previous, _runs
-from imgpipe.dataset.process import load_region
-from imgpipe.dataset.records import Status, input_path, output_path, read_dataset_manifest, record_order, run_info
-from imgpipe.imageio import atomic_write_bytes, read_image
+from imgpipe.dataset.records import Status, output_path, read_dataset_manifest, record_order
+from imgpipe.dataset.truth_labels import (COMBINED, TruthLabels, defect_labels, defect_mask, is_good_run,
+                                          truth_label)
+from imgpipe.imageio import atomic_write_bytes
 from imgpipe.workspace import Workspace, part_folder, region_stem
 
 __all__ = ["MVTEC_INDEX_COLUMNS", "COMBINED", "category_name", "truth_label", "export_mvtec", "defect_mask", "defect_labels",
            "TruthLabels", "is_good_run"]
 
 MVTEC_INDEX_COLUMNS = ("image", "category", "split", "part", "run", "region", "sha256", "label", "mask")
-#: The MVTec AD folder of an image with defects of several kinds.
-COMBINED = "combined"
-
-
 def category_name(part: int, region: int) -> str:
     """``part_<N>_region_<kk>``: the MVTec category of one region of one part."""
     return f"{part_folder(part)}_{region_stem(region)}"
-
-
-def truth_label(per_kind: dict[str, int]) -> str:
-    """The label of an output from its defect px per kind: ``good``, the kind, or ``combined``."""
-    return "good" if not per_kind else (next(iter(per_kind)) if len(per_kind) == 1 else COMBINED)
-
-
-def _sim():
-    try:
-        from imgpipe import sim  # the twin ([sim], [plan] extras): masks come from its truth
-    except ImportError as e:
-        raise ConfigError(f"export --format mvtec needs the twin's extras ({e.name} is not installed): "
-                          "pip install 'imgpipe[sim,plan]'") from None
-    return sim
-
-
-def defect_labels(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: np.ndarray, ctx,
-                  tw: Optional[twin.TwinRegion]) -> tuple[Optional[np.ndarray], dict[int, int]]:
-    """The output-px defect label image (int32, the truth's defect id per px, 0 = none) of one ok
-    shot, and output px per defect id (only ids with pixels in the output).
-
-    ``shot``: the shot decoded at ``1/reduction``; ``H``: its manifest matrix (full-resolution shot
-    px -> calibration px); ``ctx`` the region's :class:`imgpipe.dataset.process.RegionContext`;
-    ``tw`` its twin geometry (the pose warp is recomputed exactly as processing did, when
-    processing used it). Each defect's label mask is taken through the output warp on its own and
-    kept where it covers at least half an output px; where two overlap, the larger id wins."""
-    defects = sim.truth_defects(truth)
-    if not defects:
-        return None, {}
-    w, h = truth["size"]
-    r = int(reduction)
-    size = (-(-w // r), -(-h // r))
-    K = rs.scaled_intrinsics(truth["K"], (size[0] / w, size[1] / h))
-    labels = sim.render_geometry(surface, K, truth["T_camera_part"], size, defects=defects).labels
-    present = [int(i) for i in np.unique(labels) if i > 0]
-    if not present:
-        return None, {}
-    field = twin.correct(shot, r, H, tw)[0] if tw is not None else None
-    out_lab: Optional[np.ndarray] = None
-    per_id: dict[int, int] = {}
-    for i in present:
-        m = (labels == i).astype(np.uint8) * 255
-        out = (render_output(m, H, ctx.geometry, reduction=r) if field is None
-               else rs.render_output_residual(m, H, field, ctx.geometry, reduction=r)) >= 128
-        if out.any():
-            if out_lab is None:
-                out_lab = np.zeros(out.shape, np.int32)
-            out_lab[out] = i
-    if out_lab is not None:
-        ids, counts = np.unique(out_lab[out_lab > 0], return_counts=True)
-        per_id = {int(i): int(c) for i, c in zip(ids, counts)}
-    return (out_lab if per_id else None), per_id
-
-
-def defect_mask(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: np.ndarray, ctx,
-                tw: Optional[twin.TwinRegion]) -> tuple[Optional[np.ndarray], dict[str, int]]:
-    """The output-px defect mask (uint8 0/255) of one ok shot, and output px per defect kind
-    (from :func:`defect_labels`; the arguments are its)."""
-    lab, per_id = defect_labels(sim, surface, truth, shot, reduction, H, ctx, tw)
-    if lab is None:
-        return None, {}
-    kinds = {int(d["id"]): str(d["kind"]) for d in truth.get("defects", [])}
-    per_kind: dict[str, int] = {}
-    for i, n in per_id.items():
-        per_kind[kinds[i]] = per_kind.get(kinds[i], 0) + n
-    return (lab > 0).astype(np.uint8) * 255, per_kind
 
 
 def _clear_masks(out: Path) -> None:
@@ -135,61 +63,6 @@ def _clear_masks(out: Path) -> None:
             p = (out / rel).resolve()
             if rel and root in p.parents and p.is_file():
                 p.unlink()
-
-
-class TruthLabels:
-    """Labels and masks of ok outputs from the twin's truth, one shot at a time (caches the part's
-    surface and each region's context). ``workspace``: where the runs' capture folders and parts are."""
-
-    def __init__(self, workspace: Workspace):
-        self.ws = workspace
-        self.sim = _sim()
-        self._parts: dict[int, object] = {}
-        self._surfaces: dict[int, object] = {}
-
-    def part(self, pid: int):
-        if pid not in self._parts:
-            part = load_workspace_part(self.ws, pid)
-            if part.mesh is None:
-                raise ConfigError(f"{part.source}: key 'part.mesh': missing; masks from the truth need the part's mesh")
-            self._parts[pid] = part
-            self._surfaces[pid] = twin.part_surface(self.sim, part.mesh)
-        return self._parts[pid]
-
-    def truth(self, pid: int, run: str, rec) -> Optional[dict]:
-        """The truth beside a record's shot, or None (a real shot, or the shot is gone)."""
-        shot = input_path(rec, run_info(self.ws.dataset_dir(pid, run), part=pid, workspace=self.ws.root))
-        if shot is None:
-            return None
-        try:
-            return self.sim.read_truth(shot)
-        except ValueError:
-            return None
-
-    def mask(self, pid: int, run: str, rec, truth: dict) -> tuple[Optional[np.ndarray], dict[str, int]]:
-        """(uint8 0/255 output-px defect mask or None, output px per defect kind) of an ok record."""
-        if not truth.get("defects"):
-            return None, {}
-        part = self.part(pid)
-        ctx = load_region(part, rec.region, cache_dir=self.ws.feature_cache)
-        shot = input_path(rec, run_info(self.ws.dataset_dir(pid, run), part=pid, workspace=self.ws.root))
-        dec = read_image(shot, reduction=ctx.reduction)
-        tw = twin.twin_region(part, rec.region, ctx)
-        return defect_mask(self.sim, self._surfaces[pid], truth, dec.image, ctx.reduction, rec.matrix, ctx, tw)
-
-
-def is_good_run(labels: "TruthLabels", pid: int, run: str, records) -> Optional[bool]:
-    """True when every shot of a simulated run has a truth without defects (a good part, ``[sim_camera]
-    defects = 0``), False when some truth lists one, None when a shot has no truth (a real run)."""
-    good = True
-    for rec in records:
-        if not rec.file:
-            continue
-        t = labels.truth(pid, run, rec)
-        if t is None:
-            return None
-        good = good and not t.get("defects")
-    return good
 
 
 Progress = Optional[Callable[[int, int, str], None]]

@@ -39,9 +39,9 @@ import numpy as np
 
 from imgpipe.config import load_workspace_part
 from imgpipe.dataset import twin
-from imgpipe.dataset.mvtec import _sim, defect_labels
-from imgpipe.dataset.process import load_region
-from imgpipe.dataset.records import Status, input_path, output_path, read_dataset_manifest, run_info
+from imgpipe.dataset.records import Status, output_path, read_dataset_manifest
+from imgpipe.dataset.regions import load_region
+from imgpipe.dataset.truth_labels import TruthLabels
 from imgpipe.errors import ConfigError
 from imgpipe.imageio import ImageError, atomic_write_bytes, read_image
 from imgpipe.inspect import _metrics
@@ -144,7 +144,7 @@ class _Regions:
             ctx = self.context(region)
             tw = None
             if ctx is not None and self.part.mesh is not None:
-                tw = twin.twin_region(self.part, region, ctx)
+                tw = twin.twin_region(self.part, region, ctx, twin.calibration_pose(self.part, region, workspace=self.ws))
             self._tw[region] = tw
         return self._tw[region]
 
@@ -461,7 +461,7 @@ def evaluate_runs(ws: Workspace, refs: Sequence[RunRef], *, models: Optional[Mod
     """Score the ok outputs of simulated runs and measure the detector against the twin's truth.
 
     Each output's truth is the twin's defect labels of its shot (re-rendered from the truth beside
-    it) through the output's own warp (:func:`imgpipe.dataset.mvtec.defect_labels`).
+    it) through the output's own warp (:func:`imgpipe.dataset.truth_labels.defect_labels`).
 
     Raises
     ------
@@ -473,11 +473,8 @@ def evaluate_runs(ws: Workspace, refs: Sequence[RunRef], *, models: Optional[Mod
         raise ConfigError(f"evaluate runs of one part at a time; got parts {sorted(parts)}")
     part = parts.pop()
     models = models or Models(ws, part)
-    sim = _sim()
-    regions = _Regions(ws, part)
-    if regions.part.mesh is None:
-        raise ConfigError(f"{regions.part.source}: key 'part.mesh': missing; the truth's masks come from the part's mesh")
-    surface = twin.part_surface(sim, regions.part.mesh)
+    labels = TruthLabels(ws)
+    labels.part(part)  # a part without a mesh: one line
     work = [(ref, rec, p) for ref in refs for rec, p in _ok_outputs(ref)]
     if not work:
         raise ConfigError(f"no ok outputs in the {len(refs)} run(s) given")
@@ -496,20 +493,11 @@ def evaluate_runs(ws: Workspace, refs: Sequence[RunRef], *, models: Optional[Mod
         img = _read_output(p)
         check_model(model, rec, img, str(ref.dataset_dir))
         s = score_output(model, img)
-        shot = input_path(rec, run_info(ref.dataset_dir, part=part, workspace=ws.root))
-        if shot is None or rec.matrix is None:
-            raise ConfigError(f"{ref.dataset_dir}: {rec.file}: shot or matrix missing; evaluation needs the capture run")
-        try:
-            truth = sim.read_truth(shot)
-        except ValueError as e:
-            raise ConfigError(f"{e} (imgpipe inspect evaluate needs simulated runs)") from None
-        ctx = regions.context(rec.region)
-        if ctx is None:
-            raise ConfigError(f"part {part}: region {rec.region}: cannot load its calibration and mask")
-        lab = None
-        if truth.get("defects"):
-            dec = read_image(shot, reduction=ctx.reduction)
-            lab, _ = defect_labels(sim, surface, truth, dec.image, ctx.reduction, rec.matrix, ctx, regions.twin(rec.region))
+        truth = labels.truth(part, ref.name, rec)
+        if truth is None or rec.matrix is None:
+            raise ConfigError(f"{ref.dataset_dir}: {rec.file}: no truth beside the shot, or no matrix "
+                              "(imgpipe inspect evaluate needs simulated runs and their capture folders)")
+        lab, _ = labels.labels(part, ref.name, rec, truth)
         maps.append(s.map)
         truths.append(lab)
         supports.append(model.support)

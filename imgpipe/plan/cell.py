@@ -24,6 +24,7 @@ from typing import Any, Optional
 import numpy as np
 
 from imgpipe.config import CellGeometry, ConfigError, load_part
+from imgpipe.geometry.light import camera_in_base, view_light
 from imgpipe.plan import CameraModel, PlanResult, ReachConfig, plan_mesh
 from imgpipe.plan.coverage import coverage_fraction
 from imgpipe.plan.gripper import grip_poses, gripper_table
@@ -82,7 +83,10 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
         res = plan_mesh(mesh, order=False, **kw)
         regions, cov = [], 0.0
         if check_reach:
-            poses, cov = grip_poses(res, camera_pose_mm=geometry.camera_pose, grip_offset_mm=geometry.grip_offset)
+            seen = view_light(geometry.light, camera_in_base("part_in_gripper", (), camera_pose_mm=geometry.camera_pose),
+                              res.camera.focus_mm)
+            poses, cov = grip_poses(res, camera_pose_mm=geometry.camera_pose, grip_offset_mm=geometry.grip_offset,
+                                    light=seen)
             regions = [PlannedRegion(p.view, p.roll_rad, p.q, p.tcp_pose, int(res.views.patch[p.view])) for p in poses]
         return CellPlan(res, geometry, regions, cov, res.n_views - len(regions), reach_checked=check_reach)
     reach = reach_config(geometry, table_z_m=table_z_m) if check_reach else None
@@ -104,7 +108,9 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
     pose the TCP poses were computed with, when it did not come from this file).
 
     Returns :func:`imgpipe.plan.regions.write_part_regions`'s summary plus ``masks``, the
-    :class:`imgpipe.plan.masks.MaskReport` (None when ``masks`` is false or nothing was written).
+    :class:`imgpipe.plan.masks.MaskReport` (None when ``masks`` is false or nothing was written),
+    and ``usable_coverage``: the share of the inspectable surface (the planner's samples) that some
+    region's view sees inside its mask: in focus, glare-free, on the part (the headline figure).
 
     Raises
     ------
@@ -123,6 +129,15 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
 
         part = load_part(part_toml)
         if part.mesh is not None:
-            report = write_region_masks(part, plan.geometry, plan.result.camera)
+            res = plan.result
+            cov = res.cov.tocsr()
+            seen = {k: cov[r.view].indices for k, r in enumerate(plan.regions, start=1)}
+            report = write_region_masks(part, plan.geometry, res.camera,
+                                        samples={k: res.samples.points[i] for k, i in seen.items()})
+            usable = np.zeros(len(res.samples.points), bool)
+            for k, idx in report.inside.items():
+                usable[seen[k][idx]] = True
+            n = int(res.inspectable.sum())
+            info["usable_coverage"] = float((usable & res.inspectable).sum() / n) if n else 0.0
     info["masks"] = report
     return info
