@@ -75,20 +75,35 @@ def test_quality_on_the_twin(benchmark):
     root = os.environ.get("IMGPIPE_BENCH_INSPECT_WS")
     if not root:
         pytest.skip("set IMGPIPE_BENCH_INSPECT_WS to a workspace made by scripts/inspect_twin_runs.py")
-    from imgpipe.inspect.run import TrainOptions, evaluate_runs, resolve_runs, train_part
+    from imgpipe.inspect.run import TrainOptions, evaluate_items, resolve_runs, train_part, truth_items
     from imgpipe.workspace import Workspace
 
     ws = Workspace(Path(root))
-    good = resolve_runs(ws, _runs("IMGPIPE_BENCH_INSPECT_GOOD", ",".join(f"g{i:02d}" for i in range(1, 21))), 2)
-    test = resolve_runs(ws, _runs("IMGPIPE_BENCH_INSPECT_TEST", ",".join(f"d{i:02d}" for i in range(1, 21))), 2)
-    opts = TrainOptions(channels=os.environ.get("IMGPIPE_BENCH_INSPECT_CHANNELS", "grey"),
-                        tolerance_px=int(os.environ.get("IMGPIPE_BENCH_INSPECT_TOLERANCE", "1")))
-    t = time.perf_counter()
-    trained = train_part(ws, 2, good, options=opts)
-    train_s = time.perf_counter() - t
-    res = benchmark.pedantic(evaluate_runs, args=(ws, test), rounds=1, iterations=1)
-    benchmark.extra_info.update({"good_parts": len(good), "test_parts": len(test), "regions": len(trained.trained),
-                                 "train_s": train_s, "options": opts.__dict__, **res.to_json()})
+    good = resolve_runs(ws, _existing(ws, _runs("IMGPIPE_BENCH_INSPECT_GOOD", ",".join(f"g{i:02d}" for i in range(1, 21)))), 2)
+    test = resolve_runs(ws, _existing(ws, _runs("IMGPIPE_BENCH_INSPECT_TEST", ",".join(f"d{i:02d}" for i in range(1, 21)))), 2)
+    items = truth_items(ws, test)  # the truth once; each option set below is scored against it
+    grid = [TrainOptions()] + [TrainOptions(**o) for o in GRID]
+    rows = []
+    for opts in grid:
+        t = time.perf_counter()
+        trained = train_part(ws, 2, good, options=opts, save=False)
+        train_s = time.perf_counter() - t
+        res = evaluate_items(items, trained.models.get)
+        rows.append({"options": {k: v for k, v in opts.__dict__.items() if v != getattr(TrainOptions(), k)} or "default",
+                     "regions": len(trained.trained), "train_s": round(train_s, 2), **res.to_json()})
+        print(rows[-1], flush=True)
+    benchmark.pedantic(lambda: None, rounds=1, iterations=1)
+    benchmark.extra_info.update({"good_parts": len(good), "test_parts": len(test), "outputs": len(items), "grid": rows})
+
+
+#: The options measured beside the defaults (train_part's TrainOptions).
+GRID = [{"tolerance_px": 0}, {"tolerance_px": 2}, {"smooth_px": 1}, {"smooth_px": 5}, {"margin": 1.0},
+        {"margin": 1.5}, {"noise_floor": 1.0}, {"noise_floor": 4.0}, {"channels": "colour"}]
+
+
+def _existing(ws, runs: list[str]) -> list[str]:
+    """The runs of part 2 that are processed (a benchmark workspace still being made has fewer)."""
+    return [r for r in runs if (ws.dataset_dir(2, r) / "manifest.csv").is_file()]
 
 
 def aspect_footprint(ws, runs, *, part: int = 2) -> dict:

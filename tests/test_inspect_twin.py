@@ -1,11 +1,12 @@
 """imgpipe inspect and the trainer exports on the twin (reduced size), checked against the truth beside each shot.
 
-Five good runs (defects = 0) and one run with defects. Until the twin makes each run a new physical
-part, the good runs differ only by the robot's repeatability (the registration's residual), so
-these tests check the plumbing against the truth (where a blob is on the part, which defects land
-in which output, which outputs a good part fills), not the detector's quality (benchmarks/).
-(Copies of one good run would not do: a model of identical images has no spread, and every
-residual misregistration of the defect run becomes an alarm.)
+Five good runs (defects = 0) and one run with defects, each a new visit (landing error, sensor
+noise, light drift, albedo) of a part whose grain is pinned to the design's (``individual_share =
+0``, as the other CAD twin tests: across parts the pose warp's flow gates refuse most shots, see
+benchmarks/bench_twin_variation.py). So these tests check the plumbing against the truth (where a
+blob is on the part, which defects land in which output, which outputs a good part fills), not the
+detector's quality (benchmarks/bench_inspect.py). (Copies of one good run would not do: a model
+of identical images has no spread, and every residual misregistration becomes an alarm.)
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import pytest
 from typer.testing import CliRunner
 
 from imgpipe import sim
+from imgpipe.config import edit_toml
 from imgpipe.workspace import INSPECT_NAME, Workspace
 
 pytest.importorskip("moderngl")
@@ -34,6 +36,9 @@ from imgpipe.dataset.export import export_dataset  # noqa: E402
 from imgpipe.dataset.mvtec import export_mvtec  # noqa: E402
 from imgpipe.dataset.records import Status, read_dataset_manifest  # noqa: E402
 
+# Six CAD runs in the fixture: about 4 min on a quiet 2-core machine, several times that under load.
+pytestmark = pytest.mark.timeout(1800)
+
 SIZE = (936, 624)
 GOOD = [f"g{i}" for i in range(1, 6)]
 AREA = 300.0  # the planner's mm^2 per sample: fewer, larger views than the demo's, to keep six runs short
@@ -44,11 +49,12 @@ def cad(tmp_path_factory):
     ws = Workspace(tmp_path_factory.mktemp("inspect_cad"))
     vane = sim.VaneParams(n_chord=64, n_span=32)
     demo_cad.write_cad_workspace(ws.root, size=SIZE, defects=0, vane=vane)
+    with edit_toml(ws.cell_toml) as doc:
+        doc["sim_camera"]["individual_share"] = 0.0
     for run in GOOD:
         demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=AREA, run=run, yes=True, workers=1)
-    text = ws.cell_toml.read_text()
-    assert "defects = 0" in text
-    ws.cell_toml.write_text(text.replace("defects = 0", "defects = 8"))
+    with edit_toml(ws.cell_toml) as doc:
+        doc["sim_camera"]["defects"] = 8
     demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=AREA, run="d1", yes=True, workers=1)
     return ws
 

@@ -50,7 +50,8 @@ from imgpipe.inspect._store import load_model, save_model
 from imgpipe.workspace import DATASET_MANIFEST_NAME, INSPECT_NAME, RunRef, Workspace, anomaly_name, parse_part_folder
 
 __all__ = ["MIN_GOOD_PARTS", "INSPECT_COLUMNS", "TrainResult", "RunScores", "train_part", "resolve_runs",
-           "score_run", "evaluate_runs", "EvalResult", "TrainOptions", "blob_json"]
+           "score_run", "evaluate_runs", "EvalResult", "TrainOptions", "blob_json", "TruthItem", "truth_items",
+           "evaluate_items", "evaluate_maps", "Models", "check_model", "inspect_csv", "read_inspect_csv"]
 
 #: Fewest good parts (ok outputs of a region, one per run) a region's model is trained from:
 #: the median and MAD of fewer are dominated by single parts, and cross-fitting needs folds.
@@ -160,12 +161,14 @@ class TrainResult:
     #: region -> good parts found (fewer than needed)
     too_few: dict[int, int] = field(default_factory=dict)
     needed: int = MIN_GOOD_PARTS
+    #: region -> the model trained
+    models: dict[int, VariationModel] = field(default_factory=dict)
 
 
 def train_part(ws: Workspace, part: int, runs: Sequence[RunRef], *, options: TrainOptions = TrainOptions(),
-               progress: Progress = None) -> TrainResult:
+               progress: Progress = None, save: bool = True) -> TrainResult:
     """Train one model per region of ``part`` from the ok outputs of ``runs`` (good parts), and store them
-    in ``models/part_<N>/``.
+    in ``models/part_<N>/`` (unless not ``save``: the models are in the result either way).
 
     Every run is one good part; a region is trained when at least ``options.min_train`` runs have an
     ok output of it, all made with the same settings (manifest.csv's ``params``).
@@ -215,8 +218,9 @@ def train_part(ws: Workspace, part: int, runs: Sequence[RunRef], *, options: Tra
                                 min_threshold_z=options.min_threshold_z, min_train=options.min_train, meta=meta)
         except ValueError as e:
             raise ConfigError(f"part {part}: region {k}: {e}") from None
-        path = save_model(ws.model_path(part, k), model)
+        path = save_model(ws.model_path(part, k), model) if save else ws.model_path(part, k)
         res.trained[k] = (n_parts, model.threshold_z, path)
+        res.models[k] = model
     if progress:
         progress(total, total, "done")
     return res
@@ -456,6 +460,69 @@ def evaluate_maps(maps: Sequence[np.ndarray], truths: Sequence[Optional[np.ndarr
     return res
 
 
+@dataclass(frozen=True)
+class TruthItem:
+    """One ok output of a simulated run with its truth in output px (what evaluation scores)."""
+
+    run: str
+    record: Any
+    image: np.ndarray
+    labels: Optional[np.ndarray]  # int32 defect ids, output px; None: no defect
+    kinds: dict
+
+
+def truth_items(ws: Workspace, refs: Sequence[RunRef], *, progress: Progress = None) -> list[TruthItem]:
+    """Every ok output of simulated runs (of one part) with its truth labels in output px.
+
+    Raises
+    ------
+    ConfigError : runs of several parts, a part without a mesh, no ok outputs, or a shot without its truth.
+    """
+    parts = {r.part for r in refs}
+    if len(parts) != 1:
+        raise ConfigError(f"evaluate runs of one part at a time; got parts {sorted(parts)}")
+    part = parts.pop()
+    labels = TruthLabels(ws)
+    labels.part(part)  # a part without a mesh: one line
+    work = [(ref, rec, p) for ref in refs for rec, p in _ok_outputs(ref)]
+    if not work:
+        raise ConfigError(f"no ok outputs in the {len(refs)} run(s) given")
+    items = []
+    for i, (ref, rec, p) in enumerate(work):
+        if progress:
+            progress(i, len(work), f"{ref.name}/{rec.file}")
+        truth = labels.truth(part, ref.name, rec)
+        if truth is None or rec.matrix is None:
+            raise ConfigError(f"{ref.dataset_dir}: {rec.file}: no truth beside the shot, or no matrix "
+                              "(imgpipe inspect evaluate needs simulated runs and their capture folders)")
+        lab, _ = labels.labels(part, ref.name, rec, truth)
+        items.append(TruthItem(ref.name, rec, _read_output(p), lab,
+                               {int(d["id"]): str(d["kind"]) for d in truth.get("defects", [])}))
+    return items
+
+
+def evaluate_items(items: Sequence[TruthItem], model_of: Callable[[int], Optional[VariationModel]], *,
+                   where: str = "") -> EvalResult:
+    """The metrics of outputs with their truth (:func:`truth_items`), each scored by its region's model
+    (``model_of(region)``, None: unscored)."""
+    maps, truths, supports, kinds, owners = [], [], [], [], []
+    unscored = 0
+    for it in items:
+        model = model_of(it.record.region)
+        if model is None:
+            unscored += 1
+            continue
+        check_model(model, it.record, it.image, where or it.run)
+        maps.append(score_output(model, it.image).map)
+        truths.append(it.labels)
+        supports.append(model.support)
+        kinds.append(it.kinds)
+        owners.append(it.run)
+    res = evaluate_maps(maps, truths, supports, kinds, owners)
+    res.unscored = unscored
+    return res
+
+
 def evaluate_runs(ws: Workspace, refs: Sequence[RunRef], *, models: Optional[Models] = None,
                   progress: Progress = None) -> EvalResult:
     """Score the ok outputs of simulated runs and measure the detector against the twin's truth.
@@ -468,43 +535,13 @@ def evaluate_runs(ws: Workspace, refs: Sequence[RunRef], *, models: Optional[Mod
     ConfigError : a run of a real cell (a shot without its truth), runs of several parts, no model,
         or an output made with other settings than its model's.
     """
-    parts = {r.part for r in refs}
-    if len(parts) != 1:
-        raise ConfigError(f"evaluate runs of one part at a time; got parts {sorted(parts)}")
-    part = parts.pop()
+    part = refs[0].part if refs else None
     models = models or Models(ws, part)
-    labels = TruthLabels(ws)
-    labels.part(part)  # a part without a mesh: one line
-    work = [(ref, rec, p) for ref in refs for rec, p in _ok_outputs(ref)]
-    if not work:
-        raise ConfigError(f"no ok outputs in the {len(refs)} run(s) given")
-    if not any(models.get(rec.region) for _, rec, _ in work):
+    work = [(ref, rec) for ref in refs for rec, _ in _ok_outputs(ref)]
+    if work and not any(models.get(rec.region) for _, rec in work):
         raise ConfigError(f"{ws.models_dir(part)}: no model for any region of these outputs; "
                           f"train first (imgpipe inspect train --part {part} RUN...)")
-    maps, truths, supports, kinds, owners = [], [], [], [], []
-    unscored = 0
-    for i, (ref, rec, p) in enumerate(work):
-        if progress:
-            progress(i, len(work), f"{ref.name}/{rec.file}")
-        model = models.get(rec.region)
-        if model is None:
-            unscored += 1
-            continue
-        img = _read_output(p)
-        check_model(model, rec, img, str(ref.dataset_dir))
-        s = score_output(model, img)
-        truth = labels.truth(part, ref.name, rec)
-        if truth is None or rec.matrix is None:
-            raise ConfigError(f"{ref.dataset_dir}: {rec.file}: no truth beside the shot, or no matrix "
-                              "(imgpipe inspect evaluate needs simulated runs and their capture folders)")
-        lab, _ = labels.labels(part, ref.name, rec, truth)
-        maps.append(s.map)
-        truths.append(lab)
-        supports.append(model.support)
-        kinds.append({int(d["id"]): str(d["kind"]) for d in truth.get("defects", [])})
-        owners.append(ref.name)
+    items = truth_items(ws, refs, progress=progress)
     if progress:
-        progress(len(work), len(work), "metrics")
-    res = evaluate_maps(maps, truths, supports, kinds, owners)
-    res.unscored = unscored
-    return res
+        progress(len(items), len(items), "metrics")
+    return evaluate_items(items, models.get)
