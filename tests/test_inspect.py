@@ -118,6 +118,18 @@ def test_colour_scores_a_defect_that_luma_cannot_see():
     assert s.verdict == "defect" and abs(s.blobs[0].centre_px[0] - 42.5) < 1.5
 
 
+def test_gain_normalisation_absorbs_a_brighter_part_but_not_a_defect(data):
+    train, good, bad, centres = data
+    brighter = np.clip(good[0].astype(np.float32) * 1.2, 0, 255).astype(np.uint8)  # albedo and light: +20 %
+    plain, normalised = train_model(train, normalise_gain=False), train_model(train)
+    assert score_output(plain, brighter).verdict == "defect"  # every bright pixel is 'out of range'
+    assert score_output(normalised, brighter).verdict == "good"
+    dim_bad = np.clip(bad[0].astype(np.float32) * 0.93, 0, 255).astype(np.uint8)
+    s = score_output(normalised, dim_bad)
+    assert s.verdict == "defect" and len(s.blobs) == 1
+    assert abs(s.blobs[0].centre_px[0] - centres[0][0]) <= 1.5
+
+
 def test_too_few_parts_says_how_many_are_needed():
     imgs = [np.full((16, 16), 100, np.uint8)] * 4
     with pytest.raises(ValueError, match=r"^4 good part\(s\) to train on; the model needs at least 5$"):
@@ -128,7 +140,7 @@ def test_too_few_parts_says_how_many_are_needed():
 
 def test_scores_are_in_threshold_units_and_the_png_scale_is_linear(data):
     train, _, bad, _ = data
-    m = train_model(train)
+    m = train_model(train, normalise_gain=False)
     z = score_map(m, bad[0])
     # one per-pixel score, recomputed by hand at the peak: distance outside [lo, hi] over the spread, box-averaged
     y, x = np.unravel_index(np.argmax(z), z.shape)
@@ -145,7 +157,7 @@ def test_a_saved_model_scores_exactly_as_the_trained_one(data, tmp_path):
     m = train_model(train, meta={"part": 3, "region": 2, "params": "abc"})
     p = save_model(tmp_path / "region_02.npz", m)
     m2 = load_model(p)
-    assert m2.threshold_z == m.threshold_z and m2.meta["params"] == "abc" and m2.channels == "grey"
+    assert m2.threshold_z == m.threshold_z and m2.meta["params"] == "abc" and m2.channels == "grey" and m2.normalise_gain
     assert np.array_equal(score_map(m, bad[1]), score_map(m2, bad[1]))
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     from imgpipe.errors import ConfigError

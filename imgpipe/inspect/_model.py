@@ -53,6 +53,8 @@ class VariationModel:
     support : (H, W) bool, the pixels scored (inside the region's mask in every training output).
     threshold_z : the robust z-score (after smoothing) that is the decision threshold (score 1.0).
     channels : "grey" or "colour". tolerance_px, smooth_px, noise_floor, margin : the training options.
+    centre, normalise_gain : the per-pixel median and whether outputs are first divided by their
+        gain to it (a robust ratio: the median of output / centre over the support).
     n_train : training outputs. held_out_scores : the cross-fitted image scores of the training
         outputs, in z (not divided by the threshold), one per output.
     meta : free-form provenance (part, region, params fingerprint, output size, runs...).
@@ -71,6 +73,10 @@ class VariationModel:
     n_train: int = 0
     held_out_scores: tuple[float, ...] = ()
     meta: dict = field(default_factory=dict)
+    #: (H, W[, 3]) float32 the per-pixel median, grey levels: the reference of the gain normalisation.
+    centre: Optional[np.ndarray] = None
+    #: Divide each output by its gain to the centre before scoring (part-to-part albedo, run-to-run light).
+    normalise_gain: bool = False
 
     @property
     def size(self) -> tuple[int, int]:
@@ -120,6 +126,22 @@ def _planes(image: np.ndarray, channels: str) -> np.ndarray:
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     return img.astype(np.float32)
+
+
+#: Pixels darker than this in the centre (grey levels) carry no gain information (background, shadow).
+_GAIN_MIN_LEVEL = 16.0
+
+
+def _gain(planes: np.ndarray, centre: np.ndarray, support: np.ndarray) -> float:
+    """An output's brightness relative to the centre: the median ratio over lit support px (every 3rd)."""
+    sel = support if planes.ndim == 2 else np.repeat(support[..., None], planes.shape[2], axis=2)
+    c = centre[sel][::3]
+    x = planes[sel][::3]
+    lit = c > _GAIN_MIN_LEVEL
+    if lit.sum() < 16:
+        return 1.0
+    g = float(np.median(x[lit] / c[lit]))
+    return g if 0.2 < g < 5 else 1.0
 
 
 def _window(r: int) -> Optional[np.ndarray]:
@@ -178,6 +200,7 @@ def train_model(
     min_threshold_z: float = 3.0,
     folds: int = 4,
     min_train: int = 5,
+    normalise_gain: bool = True,
     meta: Optional[dict] = None,
 ) -> VariationModel:
     """Learn a region's variation model from good parts' outputs.
@@ -193,6 +216,8 @@ def train_model(
     noise_floor : smallest spread, grey levels. margin : threshold over the largest held-out score.
     min_threshold_z : the threshold is at least this robust z. folds : cross-fitting folds.
     min_train : fewest outputs a model is made from.
+    normalise_gain : divide each output by its gain to the per-pixel median first (part-to-part
+        albedo and run-to-run light change every pixel alike; without it they widen every spread).
 
     Raises
     ------
@@ -218,6 +243,12 @@ def train_model(
     else:
         raw = stack if stack.ndim == 3 else stack.max(axis=3)
         support = (raw > 0).all(axis=0)
+    centre = _median_rows(cols).reshape(shape).astype(np.float32)
+    if normalise_gain:
+        gains = np.array([_gain(stack[i], centre, support) for i in range(n)], np.float32)
+        stack /= gains.reshape((n,) + (1,) * (stack.ndim - 1))
+        cols = np.ascontiguousarray(stack.reshape(n, -1).T)
+        centre = _median_rows(cols).reshape(shape).astype(np.float32)
     lo, hi, spread = _centre_and_spread(cols, shape, tolerance_px=tolerance_px, noise_floor=noise_floor)
     # Cross-fitting: each output scored by a model that never saw it.
     k = min(folds, n)
@@ -234,7 +265,7 @@ def train_model(
     return VariationModel(lo=lo, hi=hi, spread=spread, support=support, threshold_z=thr, channels=channels,
                           tolerance_px=int(tolerance_px), smooth_px=int(smooth_px), noise_floor=float(noise_floor),
                           margin=float(margin), n_train=n, held_out_scores=tuple(float(v) for v in held),
-                          meta=dict(meta or {}))
+                          meta=dict(meta or {}), centre=centre, normalise_gain=bool(normalise_gain))
 
 
 def score_map(model: VariationModel, image: np.ndarray) -> np.ndarray:
@@ -248,6 +279,8 @@ def score_map(model: VariationModel, image: np.ndarray) -> np.ndarray:
     if planes.shape[:2] != model.support.shape:
         raise ValueError(f"output is {planes.shape[1]}x{planes.shape[0]} px; the model scores "
                          f"{model.size[0]}x{model.size[1]} px outputs")
+    if model.normalise_gain and model.centre is not None:
+        planes /= np.float32(_gain(planes, model.centre, model.support))
     z = _z(planes, model.lo, model.hi, model.spread, model.support, model.smooth_px)
     z *= np.float32(1.0 / model.threshold_z)
     return z

@@ -71,6 +71,7 @@ class TrainOptions:
     margin: float = 1.25
     min_threshold_z: float = 3.0
     min_train: int = MIN_GOOD_PARTS
+    normalise_gain: bool = True
 
 
 def resolve_runs(ws: Workspace, runs: Sequence[str], part: Optional[int] = None) -> list[RunRef]:
@@ -215,7 +216,8 @@ def train_part(ws: Workspace, part: int, runs: Sequence[RunRef], *, options: Tra
         try:
             model = train_model(images, weights=weights, channels=options.channels, tolerance_px=options.tolerance_px,
                                 smooth_px=options.smooth_px, noise_floor=options.noise_floor, margin=options.margin,
-                                min_threshold_z=options.min_threshold_z, min_train=options.min_train, meta=meta)
+                                min_threshold_z=options.min_threshold_z, min_train=options.min_train,
+                                normalise_gain=options.normalise_gain, meta=meta)
         except ValueError as e:
             raise ConfigError(f"part {part}: region {k}: {e}") from None
         path = save_model(ws.model_path(part, k), model) if save else ws.model_path(part, k)
