@@ -89,8 +89,8 @@ def train_cmd(
     runs: List[str] = RunsArg,
     part: int = typer.Option(..., "--part", help="Part number N: the models go to models/part_<N>/."),
     channels: str = typer.Option("grey", "--channels", help="grey (luma) or colour (the largest of the B, G, R scores)."),
-    tolerance_px: int = typer.Option(1, "--tolerance", min=0, max=5, help="Residual misalignment tolerated, output px."),
-    margin: float = typer.Option(1.25, "--margin", min=1.0, help="Threshold over the largest cross-fitted good score."),
+    tolerance_px: int = typer.Option(2, "--tolerance", min=0, max=5, help="Residual misalignment tolerated, output px."),
+    margin: float = typer.Option(1.0, "--margin", min=0.5, max=5.0, help="Threshold over the largest cross-fitted good score (below 1 some training parts alarm)."),
     as_json: bool = typer.Option(False, "--json", help="Print the trained regions as one JSON object on stdout."),
     ws: Optional[Path] = WorkspaceOpt,
 ) -> None:

@@ -66,10 +66,10 @@ class VariationModel:
     support: np.ndarray
     threshold_z: float
     channels: str = "grey"
-    tolerance_px: int = 1
+    tolerance_px: int = 2
     smooth_px: int = 3
     noise_floor: float = 2.0
-    margin: float = 1.25
+    margin: float = 1.0
     n_train: int = 0
     held_out_scores: tuple[float, ...] = ()
     meta: dict = field(default_factory=dict)
@@ -193,10 +193,10 @@ def train_model(
     *,
     weights: Optional[np.ndarray] = None,
     channels: str = "grey",
-    tolerance_px: int = 1,
+    tolerance_px: int = 2,
     smooth_px: int = 3,
     noise_floor: float = 2.0,
-    margin: float = 1.25,
+    margin: float = 1.0,
     min_threshold_z: float = 3.0,
     folds: int = 4,
     min_train: int = 5,

@@ -65,10 +65,10 @@ class TrainOptions:
     """:func:`imgpipe.inspect.train_model`'s options (see there; px are output px)."""
 
     channels: str = "grey"
-    tolerance_px: int = 1
+    tolerance_px: int = 2
     smooth_px: int = 3
     noise_floor: float = 2.0
-    margin: float = 1.25
+    margin: float = 1.0
     min_threshold_z: float = 3.0
     min_train: int = MIN_GOOD_PARTS
     normalise_gain: bool = True
