@@ -97,8 +97,9 @@ def test_quality_on_the_twin(benchmark):
 
 
 #: The options measured beside the defaults (train_part's TrainOptions).
-GRID = [{"tolerance_px": 0}, {"tolerance_px": 2}, {"smooth_px": 1}, {"smooth_px": 5}, {"margin": 1.0},
-        {"margin": 1.5}, {"noise_floor": 1.0}, {"noise_floor": 4.0}, {"channels": "colour"}]
+GRID = [{"tolerance_px": 0}, {"tolerance_px": 1}, {"tolerance_px": 3}, {"margin": 0.9}, {"margin": 1.25},
+        {"smooth_px": 1}, {"smooth_px": 5}, {"noise_floor": 1.0}, {"noise_floor": 4.0}, {"normalise_gain": False},
+        {"channels": "colour"}]
 
 
 def _existing(ws, runs: list[str]) -> list[str]:
