@@ -16,11 +16,16 @@ variation model (``train_variation_model`` / ``compare_variation_model``), made 
   model's threshold. **A score of 1.0 is the decision threshold**: pixels above it form the
   defect blobs, and an output whose largest score exceeds it is a ``defect``.
 
+Before any of this each output is divided by its gain to the per-pixel median (the median ratio
+over the lit support px; ``normalise_gain``): part-to-part albedo and run-to-run light move every
+pixel alike and would otherwise widen every spread.
+
 The threshold is chosen by cross-fitting on the training parts: each fold's outputs are scored
 against a model of the other folds, and the threshold is ``margin`` times the largest held-out
-good score (at least ``min_threshold_z``). So every training part is, out of sample, below the
-threshold by construction of the margin, and the false-alarm rate on new good parts is set by how
-much they differ from the training parts.
+good score (at least ``min_threshold_z``). So no training part, out of sample, exceeds it (margin
+>= 1), and the false-alarm rate on new good parts is set by how much they differ from the
+training parts. The defaults (tolerance 2 px, 3 px box, floor 2 grey levels, margin 1.0, grey,
+gain normalised) were chosen on the twin: README, "Finding defects".
 
 Frames: everything is in output px (the region's 500x500 output, pixel centres at integers).
 """
