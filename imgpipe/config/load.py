@@ -71,11 +71,37 @@ def _stays_inside(name: str) -> bool:
 
 
 def _refuse_escape(path: Path, doc: dict[str, Any], loc: tuple[Any, ...], name: str, folder: Path, what: str) -> None:
+    """Refuse file name ``name`` unless it names a file inside ``folder``, also once symbolic links are followed.
+
+    The name itself must not leave the folder (absolute, ``..``), and the path it resolves to must not
+    either: a link (the file, or a folder on the way) to somewhere outside would have processing read, and
+    the report show, a file the part's folder does not hold. The message names the link's target, never
+    the target's bytes.
+    """
+    shown = f"{folder.parent.name}/{folder.name}/"
+    if "\0" in name:
+        # No file system takes a NUL in a name; every later open would fail with a traceback ("embedded null byte").
+        escaped = show_value(name).replace("\0", "\\u0000")
+        raise ConfigError(
+            f"{path}: key '{toml_key(loc, doc)}': {escaped} contains a NUL character (\\u0000); expected a plain "
+            f"{what} file name inside {shown}: remove the \\u0000"
+        )
     if not _stays_inside(name):
-        shown = f"{folder.parent.name}/{folder.name}/"
         raise ConfigError(
             f"{path}: key '{toml_key(loc, doc)}': {show_value(name)} leaves {shown}; "
             f"expected a {what} file name inside {shown} (no absolute path, no '..')"
+        )
+    try:
+        real, home = (folder / name).resolve(), folder.resolve()
+    except (OSError, RuntimeError):  # a symbolic link loop (RuntimeError before Python 3.13)
+        raise ConfigError(
+            f"{path}: key '{toml_key(loc, doc)}': {show_value(name)} in {shown} is a symbolic link that cannot be "
+            f"followed (a loop?); expected a {what} file there, replace the link by the file"
+        ) from None
+    if home not in real.parents:
+        raise ConfigError(
+            f"{path}: key '{toml_key(loc, doc)}': {show_value(name)} is a symbolic link (or lies in a linked folder) "
+            f"leading out of {shown} to {real}; expected a {what} file inside {shown}: copy it there instead of linking"
         )
 
 
@@ -139,12 +165,6 @@ def _unknown(path: Path, key: str, known: tuple[str, ...], what: str = "key") ->
 def load_part(path: Path | str, *, masks_dir: Path | str | None = None, draft: bool = False) -> Part:
     """Read and validate ``part.toml``.
 
-    Parameters
-    ----------
-    path : path to ``calibration/part_<N>/part.toml``.
-    masks_dir : where mask images are; default ``<workspace>/masks/part_<N>/``
-        where the workspace is two levels above ``path``.
-
     A region's ``limits = {...}`` overrides single keys of ``[processing.limits]``;
     the keys it leaves out come from there (not from the defaults).
 
@@ -154,6 +174,13 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None, draft: b
     ``calibration`` and ``mask`` (a part being set up): see :meth:`Part.not_ready`.
     File names must stay inside the part's calibration and masks folders.
     ``draft=True`` (the workbench, a part built step by step) also accepts no regions yet.
+
+    Parameters
+    ----------
+    path : path to ``calibration/part_<N>/part.toml``.
+    masks_dir : where mask images are; default ``<workspace>/masks/part_<N>/``
+        where the workspace is two levels above ``path``.
+    draft : accept a part with no regions yet.
 
     Raises
     ------
@@ -255,6 +282,9 @@ def read_part_plan_keys(path: Path | str) -> dict[str, Optional[str]]:
     if not isinstance(part, dict):
         return {"mesh": None, "select": None, "exclude": None}
     data = {k: part[k] for k in ("mesh", "select", "exclude") if k in part}
+    for k, v in data.items():
+        if isinstance(v, str) and v.strip():
+            _refuse_escape(path, doc, (k,), v, path.parent, "mesh" if k == "mesh" else "selection file")
     reject_bools(path, PartPoseOnly, data, doc)
     try:
         m = PartPoseOnly.model_validate(data)
