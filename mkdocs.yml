@@ -82,6 +82,7 @@ nav:
       - Planning evidence: concepts/planning-evidence.md
       - Image QA: concepts/qa.md
       - Capture engine and journal: concepts/capture.md
+      - Finding defects: concepts/inspect.md
       - Architecture: architecture.md
   - Reference:
       - reference/index.md

@@ -42,6 +42,7 @@ COMMANDS: dict[str, str] = {
     "part": "part",
     "cache": "cache",
     "doctor": "doctor",
+    "inspect": "inspect",
 }
 
 #: Commands that process shots in a worker pool: the pool's forkserver is started before their module is imported,
