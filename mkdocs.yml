@@ -58,7 +58,7 @@ nav:
       - Your part taught by hand: tutorials/part-by-hand.md
       - The real cell: tutorials/real-cell.md
       - Processing on a cluster: tutorials/cluster.md
-      - The defect check (coming): tutorials/defect-check.md
+      - The defect check: tutorials/defect-check.md
   - How-to:
       - how-to/index.md
       - Process runs: how-to/process.md
