@@ -9,6 +9,63 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 FIXTURE_WORKSPACE = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
 
+#: The fast loop (``pytest -m "not slow"``) leaves these out; the README's full run keeps them.
+#: Modules whose tests are end to end: the twin's runs, the browser, the cluster, the docs build.
+SLOW_MODULES = {"test_docs.py", "test_inspect_twin.py", "test_twin_cad.py", "test_plan_methods.py", "test_plan_select.py",
+                "test_ui_page.py", "test_cluster.py", "test_demo_twin.py", "test_ui_security_page.py"}
+#: And each test elsewhere that took 1.5 s or more (``pytest --durations=0``, 24 Dec 2026, this machine).
+SLOW_TESTS = {
+    "test_cli_core.py::test_process_command_writes_dataset_and_resumes",
+    "test_cli_core.py::test_register_json_is_one_object_with_the_true_matrix",
+    "test_cli_plan_imports.py::test_plan_command_does_not_load_opencv",
+    "test_daemon.py::test_client_killed_mid_shot_loses_nothing",
+    "test_daemon.py::test_sigterm_mid_shot_finishes_the_shot_then_exits",
+    "test_flow.py::test_demo_command_calibrates_captures_processes_and_summarises",
+    "test_flow.py::test_whole_flow_on_the_sim_cell",
+    "test_own_part.py::test_calibration_refuses_an_image_that_shows_no_part",
+    "test_own_part.py::test_cli_writes_masks_of_the_part_in_focus",
+    "test_own_part.py::test_grip_poses_dodge_glare_by_their_roll",
+    "test_own_part.py::test_masks_leave_out_the_glare_the_twin_renders",
+    "test_own_part.py::test_rehearsal_predicts_each_region_before_the_robot_moves",
+    "test_plan_cell_pose.py::test_cell_pose_and_tool_are_used_and_recorded",
+    "test_plan_cli.py::test_part_toml_regions_written_loadable_and_protected",
+    "test_plan_reach.py::test_order_beats_zsort_and_uses_joints_with_reach",
+    "test_plan_reach.py::test_plan_with_reach_is_deterministic_and_consistent",
+    "test_plan_surface.py::test_cli_creates_part_toml_with_the_mesh_and_reads_its_select_key",
+    "test_pool.py::test_workers_and_helpers_exit_when_the_command_is_killed",
+    "test_process.py::test_changed_part_definition_invalidates_previous_results",
+    "test_process.py::test_corrupt_feature_cache_is_rebuilt",
+    "test_process.py::test_rerun_skips_done_shots_and_force_redoes_them",
+    "test_process_batch.py::test_cli_many_runs_one_summary_and_json_covering_all",
+    "test_process_batch.py::test_many_runs_each_once_one_pool_same_records_as_alone",
+    "test_process_batch.py::test_report_comes_from_the_workers_thumbnails_without_the_shots",
+    "test_qa.py::test_pipeline_flags_known_defects_and_strict_quarantines",
+    "test_register.py::test_full_size_tilt_is_detected_by_auto",
+    "test_register.py::test_low_texture_beats_plain_recipe",
+    "test_regress.py::test_cli_fails_when_the_code_changes_the_outputs",
+    "test_regress.py::test_committed_fixtures_pass",
+    "test_report.py::test_report_in_headless_chromium",
+    "test_twin_register_limits.py::test_register_part_uses_that_parts_limits",
+    "test_ui_api.py::test_plan_selection_and_write_regions",
+    "test_ui_limits.py::test_a_finished_plan_is_kept_until_written_however_many_follow",
+    "test_ui_live.py::test_page_follows_a_capture_with_live_processing",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark :data:`SLOW_MODULES` and :data:`SLOW_TESTS` slow; a listed test that no longer exists is an error."""
+    seen = set()
+    for item in items:
+        name = f"{item.path.name}::{getattr(item, 'originalname', item.name)}"
+        if item.path.name in SLOW_MODULES or name in SLOW_TESTS:
+            item.add_marker(pytest.mark.slow)
+            seen.add(name)
+    collected = {item.path.name for item in items}
+    gone = sorted(n for n in SLOW_TESTS if n.split("::")[0] in collected and n not in seen)
+    whole_run = not config.option.keyword and config.option.markexpr in ("", "not hardware")
+    if gone and whole_run:
+        raise pytest.UsageError(f"tests/conftest.py SLOW_TESTS names tests that no longer exist: {', '.join(gone)}")
+
 
 @pytest.fixture(scope="session")
 def warm_fixture_workspace(tmp_path_factory):
