@@ -88,7 +88,11 @@ def defect_mask(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H: 
                 tw: Optional[twin.TwinRegion]) -> tuple[Optional[np.ndarray], dict[str, int]]:
     """The output-px defect mask (uint8 0/255) of one ok shot, and output px per defect kind
     (from :func:`defect_labels`; the arguments are its)."""
-    lab, per_id = defect_labels(sim, surface, truth, shot, reduction, H, ctx, tw)
+    return _by_kind(*defect_labels(sim, surface, truth, shot, reduction, H, ctx, tw), truth)
+
+
+def _by_kind(lab: Optional[np.ndarray], per_id: dict[int, int], truth: dict) -> tuple[Optional[np.ndarray], dict[str, int]]:
+    """A label image and its px per defect id as (uint8 0/255 mask or None, px per defect kind)."""
     if lab is None:
         return None, {}
     kinds = {int(d["id"]): str(d["kind"]) for d in truth.get("defects", [])}
@@ -153,14 +157,7 @@ class TruthLabels:
 
     def mask(self, pid: int, run: str, rec, truth: dict) -> tuple[Optional[np.ndarray], dict[str, int]]:
         """(uint8 0/255 output-px defect mask or None, output px per defect kind) of an ok record."""
-        lab, per_id = self.labels(pid, run, rec, truth)
-        if lab is None:
-            return None, {}
-        kinds = {int(d["id"]): str(d["kind"]) for d in truth.get("defects", [])}
-        per_kind: dict[str, int] = {}
-        for i, n in per_id.items():
-            per_kind[kinds[i]] = per_kind.get(kinds[i], 0) + n
-        return (lab > 0).astype(np.uint8) * 255, per_kind
+        return _by_kind(*self.labels(pid, run, rec, truth), truth)
 
 
 def is_good_run(labels: TruthLabels, pid: int, run: str, records) -> Optional[bool]:
