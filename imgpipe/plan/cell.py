@@ -127,10 +127,13 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
     report = None
     if masks and plan.regions:
         # Late: the masks are rendered by the twin (OpenCV, OpenGL), which a plan without --part never needs.
-        from imgpipe.plan.masks import write_region_masks
+        from imgpipe.plan.masks import MaskReport, write_region_masks
 
         part = load_part(part_toml)
-        if part.mesh is not None:
+        if part.mesh is None:
+            report = MaskReport(note=f"{part_toml}: [part] names no mesh, so the region masks are the footprint circles; "
+                                     "set mesh = \"<file>.stl\" and plan again to mask out what cannot be inspected")
+        else:
             res = plan.result
             cov = res.cov.tocsr()
             seen = {k: cov[r.view].indices for k, r in enumerate(plan.regions, start=1)}
