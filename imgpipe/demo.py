@@ -450,13 +450,15 @@ def run_demo(
     reshoot: int = 1,
     on_open: Optional[Callable[[Any, Any], None]] = None,
     runs: int = 1,
+    run: Optional[str] = None,
 ) -> DemoResult:
     """Calibrate where needed, capture ``part`` with processing, summarise.
 
     An empty (or new) workspace folder gets the demo workspace written first. ``runs`` > 1 captures
     that many runs, each a new part on a new visit (the twin's runs differ), and keeps one summary
     per run in ``runs`` (:func:`distribution` gives their median and worst); the other fields
-    describe the last run.
+    describe the last run. ``run``: the one run's name (default the time): the same name and
+    seeds give the same visit.
     """
     created = False
     if not ws.cell_toml.exists():
@@ -481,7 +483,7 @@ def run_demo(
         if res.calibration is not None and res.calibration.fault:
             return res
         plan, res.capture, res.processed = capture_runs(ws, part, cell, dev, res.runs, runs=runs, reshoot=reshoot,
-                                                        progress=progress, confirm=confirm, yes=yes)
+                                                        run=run, progress=progress, confirm=confirm, yes=yes)
         res.seconds["capture"] = time.perf_counter() - t1
     res.dataset_dir = ws.dataset_dir(part, plan.run)
     processed = res.processed

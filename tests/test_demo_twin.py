@@ -89,9 +89,12 @@ def demo_run(tmp_path_factory):
     # Pinned to identical parts: these checks are of the demo measuring itself against the truth. Across
     # parts (the default share) the pose warp's flow gates refuse most shots at this size: the sweep in
     # benchmarks/bench_twin_variation.py and the README measure that.
+    # And to one visit: the run's name seeds its landing errors and noise, and the calibration's light
+    # is held (its run is named by the time), so every run of this test sees the same images.
     with edit_toml(ws.cell_toml) as doc:
         doc["sim_camera"]["individual_share"] = 0.0
-    res = demo.run_demo(ws, yes=True, reshoot=0)
+        doc["sim_camera"]["light_drift"] = 0.0
+    res = demo.run_demo(ws, yes=True, reshoot=0, run="twin-test")
     return ws, res
 
 
