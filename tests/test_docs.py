@@ -8,14 +8,19 @@ not installed.
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import re
 import shlex
+import signal
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+import tomlkit
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
@@ -31,9 +36,11 @@ import docs_gen  # noqa: E402
 SMALL = (624, 416)
 
 
-def _env() -> dict:
-    return {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), "NO_MKDOCS_2_WARNING": "1",
-            "COLUMNS": "160"}
+def _env(pythonpath: tuple[str, ...] = ()) -> dict:
+    path = os.pathsep.join([*pythonpath, str(ROOT), os.environ.get("PYTHONPATH", "")])
+    # the interpreter's bin first: a page's `dask scheduler` is the one installed beside imgpipe
+    return {**os.environ, "PYTHONPATH": path, "NO_MKDOCS_2_WARNING": "1", "COLUMNS": "160",
+            "PATH": str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")}
 
 
 # --------------------------------------------------------------------------- the build
@@ -220,44 +227,99 @@ def test_the_short_readme():
 # --------------------------------------------------------------------------- the tutorials, run
 
 
-def _run_tutorial(page: str, cwd: Path) -> list[tuple[str, int, str]]:
+def _run_tutorial(page: str, cwd: Path, **kw) -> list[tuple[str, int, str]]:
     """Run a tutorial's `bash` blocks line by line in ``cwd`` (a `cd` moves it; `toml` blocks with a title are written
     there first, at the reduced image size). Returns (command, exit code, output) for each line."""
-    return _run_blocks(DOCS / "tutorials" / page, cwd, lambda lang, attrs: lang == "bash")
+    return _run_blocks(DOCS / "tutorials" / page, cwd, lambda lang, attrs: lang == "bash", **kw)
 
 
-def _run_blocks(path: Path, cwd: Path, wanted) -> list[tuple[str, int, str]]:
+def _write_toml_block(title: str, body: str, cwd: Path) -> None:
+    """A `toml` block titled ``FILE`` is that whole file; one titled ``FILE: [table]`` is the keys a reader changes
+    in it (merged into the file as it is, comments kept)."""
+    body = re.sub(r"^width = \d+", f"width = {SMALL[0]}", body, flags=re.M)
+    body = re.sub(r"^height = \d+", f"height = {SMALL[1]}", body, flags=re.M)
+    name, _, part = title.partition(": ")
+    path = cwd / name
+    if not part:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(body)
+        return
+    doc = tomlkit.parse(path.read_text())
+    for key, value in tomlkit.parse(body).items():
+        if isinstance(value, dict) and key in doc:
+            doc[key].update(value)
+        else:
+            doc[key] = value
+    path.write_text(tomlkit.dumps(doc))
+
+
+def _wait_for_port(port: int, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        assert proc.poll() is None, f"background command exited {proc.returncode}"
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return
+        except OSError:
+            time.sleep(0.2)
+    raise AssertionError(f"nothing listens on port {port} after {timeout_s} s")
+
+
+def _run_blocks(path: Path, cwd: Path, wanted, *, subst: dict[str, str] | None = None,
+                pythonpath: tuple[str, ...] = ()) -> list[tuple[str, int, str]]:
+    """Run the wanted blocks of a page. ``subst`` rewrites each command (a free port for the page's); a line ending in
+    ``&`` runs in the background until the page is done (and, when it names ``--port N``, is waited for)."""
     md = path.read_text()
     page = path.name
     done = []
     here = cwd
-    for lang, attrs, body in _code_blocks(md):
-        if lang == "toml":
-            m = re.search(r'title="([^"]+)"', attrs)
-            if m:
-                text = re.sub(r"^width = \d+", f"width = {SMALL[0]}", body, flags=re.M)
-                text = re.sub(r"^height = \d+", f"height = {SMALL[1]}", text, flags=re.M)
-                (cwd / m.group(1)).parent.mkdir(parents=True, exist_ok=True)
-                (cwd / m.group(1)).write_text(text)
-            continue
-        if not wanted(lang, attrs):
-            continue
-        for line in body.splitlines():
-            line = line.split(" #")[0].strip() if not line.strip().startswith("python -c") else line.strip()
-            if not line or line.startswith("#"):
+    background: list[subprocess.Popen] = []
+    try:
+        for lang, attrs, body in _code_blocks(md):
+            if lang == "toml":
+                m = re.search(r'title="([^"]+)"', attrs)
+                if m:
+                    _write_toml_block(m.group(1), body, cwd)
                 continue
-            if line.startswith("cd "):
-                here = (here / line[3:].strip()).resolve()
+            if not wanted(lang, attrs):
                 continue
-            cmd = line
-            if cmd.startswith("imgpipe "):
-                cmd = f"{shlex.quote(sys.executable)} -m imgpipe " + cmd[len("imgpipe "):]
-            elif cmd.startswith("python "):
-                cmd = f"{shlex.quote(sys.executable)} " + cmd[len("python "):]
-            r = subprocess.run(cmd, shell=True, cwd=here, env=_env(), capture_output=True, text=True, timeout=900)
-            done.append((line, r.returncode, r.stdout + r.stderr))
-            allowed = (0, 1) if line.startswith("imgpipe ") else (0,)  # 1: the work found a problem (a quarantined shot)
-            assert r.returncode in allowed, f"{page}: `{line}` exited {r.returncode}:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+            for line in body.splitlines():
+                line = line.split(" #")[0].strip() if not line.strip().startswith("python -c") else line.strip()
+                if not line or line.startswith("#"):
+                    continue
+                if line.startswith("cd "):
+                    here = (here / line[3:].strip()).resolve()
+                    continue
+                cmd = line
+                for a, b in (subst or {}).items():
+                    cmd = cmd.replace(a, b)
+                if cmd.startswith("imgpipe "):
+                    cmd = f"{shlex.quote(sys.executable)} -m imgpipe " + cmd[len("imgpipe "):]
+                elif cmd.startswith("python "):
+                    cmd = f"{shlex.quote(sys.executable)} " + cmd[len("python "):]
+                if cmd.endswith("&"):
+                    log = open(cwd / f"background-{len(background)}.log", "w")
+                    proc = subprocess.Popen(cmd[:-1], shell=True, cwd=here, env=_env(pythonpath), stdout=log,
+                                            stderr=subprocess.STDOUT, start_new_session=True)
+                    background.append(proc)
+                    port = re.search(r"--port (\d+)", cmd)
+                    if port:
+                        _wait_for_port(int(port.group(1)), proc)
+                    done.append((line, 0, ""))
+                    continue
+                r = subprocess.run(cmd, shell=True, cwd=here, env=_env(pythonpath), capture_output=True, text=True,
+                                   stdin=subprocess.DEVNULL, timeout=900)
+                done.append((line, r.returncode, r.stdout + r.stderr))
+                allowed = (0, 1) if line.startswith("imgpipe ") else (0,)  # 1: the work found a problem (a quarantined shot)
+                assert r.returncode in allowed, f"{page}: `{line}` exited {r.returncode}:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    finally:
+        for proc in background:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
     assert done, f"{page}: no bash commands"
     return done
 
@@ -302,6 +364,119 @@ def test_tutorial_your_part_taught_by_hand(tmp_path):
     assert load_part(tmp_path / "calibration" / "part_7" / "part.toml", draft=True).name == "my bracket"
     assert (tmp_path / "calibration" / "part_1" / "region_01.jpg").is_file()
 
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_tutorial_processing_on_a_cluster(tmp_path):
+    """The loopback cluster of the page: a scheduler and two worker processes started as shown, and the demo's run
+    processed through them gives the local run's manifest rows (but `seconds`) and the same output bytes."""
+    pytest.importorskip("moderngl")
+    pytest.importorskip("distributed")
+    from imgpipe import demo
+    from imgpipe.dataset.records import read_dataset_manifest
+
+    demo.write_workspace(tmp_path / "demo-ws", scene="mesh", size=SMALL, regions=[1, 3])
+    done = _run_tutorial("cluster.md", tmp_path, subst={"8786": str(_free_port())})
+    assert any("--scheduler tcp://127.0.0.1:" in c for c, _, _ in done)
+    ws = tmp_path / "demo-ws"
+    (run,) = [p.name for p in (ws / "dataset" / "part_1").iterdir() if p.is_dir()]
+    local = read_dataset_manifest(ws / "dataset" / "part_1" / run / "manifest.csv")
+    remote = read_dataset_manifest(ws / "dataset-cluster" / "part_1" / run / "manifest.csv")
+
+    def rows(records, root):
+        out = []
+        for r in records:
+            d = {k: v for k, v in vars(r).items() if k != "seconds"}
+            out.append({k: str(v).replace(str(root), "ROOT") for k, v in d.items()})
+        return sorted(out, key=lambda d: d["file"] if "file" in d else str(d))
+
+    assert len(local) == 2 and rows(local, ws / "dataset") == rows(remote, ws / "dataset-cluster")
+    for png in (ws / "dataset" / "part_1" / run).glob("region_*.png"):
+        assert (ws / "dataset-cluster" / "part_1" / run / png.name).read_bytes() == png.read_bytes()
+
+
+@pytest.mark.slow
+def test_tutorial_the_defect_check(tmp_path):
+    """Five good parts (defects = 0 merged into cell.toml as the page shows), a model per region, then a part with
+    defects scored and evaluated against the twin's truth; the export ends it."""
+    pytest.importorskip("moderngl")
+    from imgpipe import demo
+    from imgpipe.config import load_cell
+    from imgpipe.inspect.run import read_inspect_csv
+    from imgpipe.workspace import anomaly_name, model_name
+
+    demo.write_workspace(tmp_path, scene="mesh", size=SMALL, regions=[1, 3, 5])
+    done = _run_tutorial("defect-check.md", tmp_path)
+    assert load_cell(tmp_path / "cell.toml").sim_camera.defects == 8  # the second block merged, the rest kept
+    assert load_cell(tmp_path / "cell.toml").sim_camera.width == SMALL[0]
+    ran = [c for c, _, _ in done]
+    assert ran.index("imgpipe inspect train --part 1 good01 good02 good03 good04 good05") < ran.index(
+        "imgpipe inspect score --part 1 check01")
+    check = tmp_path / "dataset" / "part_1" / "check01"
+    rows = read_inspect_csv(check / "inspect.csv")
+    assert rows and all((check / anomaly_name(r["region"])).is_file() for r in rows)
+    assert all((tmp_path / "models" / "part_1" / model_name(r["region"])).is_file() for r in rows)
+    assert {r["verdict"] for r in rows} <= {"good", "defect"}
+    truth = [json.loads(p.read_text()) for p in (tmp_path / "capture" / "part_1" / "check01").glob("*.truth.json")]
+    assert truth and sum(len(t.get("defects", [])) for t in truth) > 0  # the checked part does carry defects
+    evaluate = next(o for c, _, o in done if c.startswith("imgpipe inspect evaluate"))
+    assert "pixel_auroc" in evaluate and "aupro_30" in evaluate
+    visible = [int(n) for n in re.findall(r"\b\d+/(\d+)", evaluate.split("found by kind:")[1].splitlines()[0])]
+    assert sum(visible) > 0  # the twin's defects in view were counted
+    assert (tmp_path / "export-mvtec" / "index.csv").is_file()
+
+
+#: Every process a page's command starts gets the cell's libraries as the stand-ins (python-gphoto2's and ur_rtde's
+#: API over a simulated Canon EOS 6D Mark II and UR5e): the real backends' code runs, only the device is simulated.
+STANDIN_SITECUSTOMIZE = """
+import functools, sys, types
+import gphoto2_standin, ur_rtde_standin
+
+sys.modules["gphoto2"] = gphoto2_standin.make_module(gphoto2_standin.Body())
+sys.modules["gphoto2"].body.widget("focusmode")._value = "Manual"  # the lens's switch on MF, as the page asks
+_ctl = ur_rtde_standin.FakeController()
+for _name, _cls in (("rtde_control", "RTDEControlInterface"), ("rtde_receive", "RTDEReceiveInterface"),
+                    ("dashboard_client", "DashboardClient")):
+    _mod = types.ModuleType(_name)
+    setattr(_mod, _cls, functools.partial(getattr(ur_rtde_standin, _cls), _ctl))
+    sys.modules[_name] = _mod
+"""
+
+
+@pytest.mark.slow
+def test_tutorial_the_real_cell_against_the_libraries_stand_ins(tmp_path):
+    """The page's commands on the demo workspace switched to the real backends: doctor finds both devices fit, the test
+    shot's EXIF is the part's exposure, the dry run moves nothing, and calibrate without a terminal to confirm on
+    moves nothing and says so (exit 1)."""
+    pytest.importorskip("gphoto2")
+    from imgpipe import demo
+    from imgpipe.config import load_cell
+
+    demo.write_workspace(tmp_path, scene="mesh", size=SMALL, regions=[1, 3])
+    libs = tmp_path.parent / f"{tmp_path.name}-libs"
+    libs.mkdir()
+    (libs / "sitecustomize.py").write_text(STANDIN_SITECUSTOMIZE)
+    done = dict((c, (rc, out)) for c, rc, out in _run_tutorial("real-cell.md", tmp_path,
+                                                                pythonpath=(str(libs), str(ROOT / "tests"))))
+    cell = load_cell(tmp_path / "cell.toml")
+    assert (cell.camera, cell.robot, cell.ur_rtde.host) == ("gphoto2", "ur_rtde", "192.168.1.10")
+    rc, out = done["imgpipe doctor"]
+    assert rc == 0 and re.search(r"OK +camera lens", out) and re.search(r"OK +robot remote", out), out
+    assert "FAIL" not in out
+    rc, out = done["imgpipe camera shoot test.jpg"]
+    assert rc == 0 and "REAL CAMERA" in out and "f/22  1/100 s  ISO 5000" in out
+    assert (tmp_path / "test.jpg").stat().st_size > 0
+    rc, out = done["imgpipe capture --part 1 --dry-run"]
+    assert rc == 0 and "nothing moved" in out and not any((tmp_path / "capture").glob("part_1/*/region_*.jpg"))
+    rc, out = done["imgpipe calibrate --part 1"]
+    assert rc == 1 and "2 moves of a REAL robot" in out and "nothing moved" in out
+    assert not list((tmp_path / "calibration" / "part_1").rglob("*.jpg"))
 
 #: How-to pages and their "try it" blocks, in the order they run on one demo workspace (demo.md makes the run).
 HOW_TO = ("demo.md", "process.md", "register.md", "capture.md", "plan.md", "camera.md", "waypoints.md", "quality.md",
