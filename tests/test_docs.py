@@ -429,6 +429,7 @@ def test_tutorial_the_defect_check(tmp_path):
     assert "pixel_auroc" in evaluate and "aupro_30" in evaluate
     visible = [int(n) for n in re.findall(r"\b\d+/(\d+)", evaluate.split("found by kind:")[1].splitlines()[0])]
     assert sum(visible) > 0  # the twin's defects in view were counted
+    assert read_inspect_csv(tmp_path / "dataset" / "part_1" / "check02" / "inspect.csv")  # scored live
     assert (tmp_path / "export-mvtec" / "index.csv").is_file()
 
 
@@ -498,4 +499,5 @@ def test_how_to_pages_try_it_on_the_demo_workspace(tmp_path):
     for page in HOW_TO:
         _run_blocks(DOCS / "how-to" / page, tmp_path, lambda lang, attrs: lang == "bash" and 'title="try it' in attrs)
     assert (tmp_path / "plan.json").is_file() and (tmp_path / "plan.png").is_file()
+    assert read_inspect_csv(tmp_path / "dataset" / "part_1" / "check02" / "inspect.csv")  # scored live
     assert (tmp_path / "export-mvtec" / "index.csv").is_file() and (tmp_path / "calibration" / "part_4" / "part.toml").is_file()

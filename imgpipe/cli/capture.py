@@ -198,6 +198,7 @@ def capture_cmd(
     yes: bool = YesOpt,
     process: bool = typer.Option(False, "--process", help="Process each shot as it arrives (background worker) into dataset/part_<N>/<run>/."),
     reshoot: Optional[int] = typer.Option(None, "--reshoot", min=0, show_default=False, help="With --process: re-take a region whose shot registration quarantined, up to K times (default 1; 0 = never). Needs --process: refused without it (exit 2)."),
+    inspect: bool = typer.Option(False, "--inspect", help="With --process: score each ok output for defects as it comes, with the models of models/part_<N>/ (imgpipe inspect train): region_<kk>.anomaly.png and inspect.csv beside manifest.csv. Needs --process."),
     daemon: Optional[bool] = typer.Option(None, "--daemon/--no-daemon", help="Shoot through the capture daemon. Default: when one is running."),
     json_out: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
@@ -206,14 +207,19 @@ def capture_cmd(
     from imgpipe.capture import engine as cap
     from imgpipe.capture.devices import devices
     from imgpipe.dataset import live as live_processing
+    from imgpipe.inspect import live as live_inspect
 
     if reshoot is not None and not process:
         raise fail("--reshoot acts on the registration verdicts of --process: add --process, or drop --reshoot")
+    if inspect and not process:
+        raise fail("--inspect scores the outputs of --process: add --process, or drop --inspect")
     ws = workspace(ws_path)
-    live = None
+    live = scoring = None
     with bad_input_exits():
         cell = load_workspace_cell(ws)
         plan = cap.plan_capture(ws, part, cell=cell, run=run, resume=resume)
+        if inspect:
+            live_inspect.check_models(ws, part, sorted({s.region for s in plan.steps}))
         if dry_run:
             console.print(_plan_table(plan))
             console.print(f"dry run: nothing moved. Robot backend {cell.robot!r}, camera {cell.camera!r}; "
@@ -230,16 +236,29 @@ def capture_cmd(
                                            options=cap.RunOptions(yes=yes, confirm=_confirm))
                 engine.subscribe(_progress)
                 engine.subscribe(bar)
-                if process:
-                    live = live_processing.attach(engine, workspace=ws, reshoot=1 if reshoot is None else reshoot)
+                passes = 1 if reshoot is None else reshoot
+                if inspect:
+                    scoring = live_inspect.attach(engine, workspace=ws, reshoot=passes,
+                                                  notify=lambda text: console.print(f"  inspect {escape(text)}"))
+                    live = scoring.live
+                elif process:
+                    live = live_processing.attach(engine, workspace=ws, reshoot=passes)
                 res = engine.run()
     if live is not None and live.processed is not None:
         _print_problems(live.processed.records)
         console.print(_summary_table(live.processed.records, f"dataset {live.processed.out_dir}"))
+    if scoring is not None and scoring.scores is not None:
+        counts = scoring.scores.counts()
+        console.print("inspect: " + ", ".join(f"{n} {v}" for v, n in sorted(counts.items()))
+                      + f" -> {escape(str(scoring.scores.path))}", soft_wrap=True)
     console.print(f"capture run: {plan.run_dir}  (latest -> {plan.run})")
     code = _report_run(res, "capture", f"imgpipe capture --part {part} --resume {plan.run}")
     if json_out:
-        print_json(res.to_dict())
+        out = res.to_dict()
+        if scoring is not None:
+            out["inspect"] = {"path": str(scoring.scores.path) if scoring.scores else None, "problem": scoring.problem,
+                              "counts": scoring.scores.counts() if scoring.scores else {}}
+        print_json(out)
     raise typer.Exit(code)
 
 

@@ -50,7 +50,7 @@ from imgpipe.inspect._store import load_model, save_model
 from imgpipe.workspace import DATASET_MANIFEST_NAME, INSPECT_NAME, RunRef, Workspace, anomaly_name, parse_part_folder
 
 __all__ = ["MIN_GOOD_PARTS", "INSPECT_COLUMNS", "TrainResult", "RunScores", "train_part", "resolve_runs",
-           "score_run", "evaluate_runs", "EvalResult", "TrainOptions", "blob_json", "TruthItem", "truth_items",
+           "score_run", "OutputScorer", "evaluate_runs", "EvalResult", "TrainOptions", "blob_json", "TruthItem", "truth_items",
            "evaluate_items", "evaluate_maps", "Models", "check_model", "inspect_csv", "read_inspect_csv"]
 
 #: Fewest good parts (ok outputs of a region, one per run) a region's model is trained from:
@@ -290,6 +290,36 @@ class RunScores:
         return dict(Counter(r["verdict"] for r in self.rows))
 
 
+class OutputScorer:
+    """Score one ok output at a time with its region's model: the row of inspect.csv and the anomaly PNG's bytes.
+
+    One per part and workspace (models and region contexts load on first use); used by
+    :func:`score_run` and by live scoring during a capture (:mod:`imgpipe.inspect.live`).
+    """
+
+    def __init__(self, ws: Workspace, part: int, *, models: Optional[Models] = None):
+        self.models = models or Models(ws, part)
+        self.regions = _Regions(ws, part)
+
+    def score(self, rec, path: Path, where: str) -> tuple[dict[str, Any], Optional[bytes]]:
+        """``rec``'s output at ``path`` scored: (inspect.csv row, anomaly PNG bytes or None when unscored).
+
+        Raises ConfigError (one line, starting with ``where``) for an output made with other settings
+        than its model's."""
+        model = self.models.get(rec.region)
+        if model is None:
+            return {"region": rec.region, "file": rec.file, "score": None, "verdict": "unscored", "defects": []}, None
+        img = _read_output(path)
+        check_model(model, rec, img, where)
+        s = score_output(model, img)
+        defects = [blob_json(b, _centre_mm(self.regions, rec.region, b.centre_px)
+                             or _centre_mm(self.regions, rec.region, b.peak_px)) for b in s.blobs]
+        row = {"region": rec.region, "file": rec.file, "score": round(s.score, 4), "verdict": s.verdict,
+               "defects": defects}
+        ok, buf = cv2.imencode(".png", anomaly_image(s.map))
+        return row, buf.tobytes()
+
+
 def score_run(ws: Workspace, ref: RunRef, *, models: Optional[Models] = None, progress: Progress = None,
               write: bool = True) -> RunScores:
     """Score every ok output of a processed run with its region's model; write the anomaly maps and inspect.csv.
@@ -299,31 +329,21 @@ def score_run(ws: Workspace, ref: RunRef, *, models: Optional[Models] = None, pr
     ConfigError : a run with no ok outputs, or an output made with other settings than its model's
         (:func:`check_model`), each one line.
     """
-    models = models or Models(ws, ref.part)
     outs = _ok_outputs(ref)
     if not outs:
         recs = _records(ref)
         what = ", ".join(f"{n} {s}" for s, n in sorted(Counter(r.status.value for r in recs).items())) or "no shots"
         raise ConfigError(f"{ref.dataset_dir}: no ok outputs to score ({what})")
-    regions = _Regions(ws, ref.part)
+    scorer = OutputScorer(ws, ref.part, models=models)
     rows: list[dict[str, Any]] = []
     pngs: list[tuple[Path, bytes]] = []
     for i, (rec, p) in enumerate(outs):
         if progress:
             progress(i, len(outs), rec.file)
-        model = models.get(rec.region)
-        if model is None:
-            rows.append({"region": rec.region, "file": rec.file, "score": None, "verdict": "unscored", "defects": []})
-            continue
-        img = _read_output(p)
-        check_model(model, rec, img, str(ref.dataset_dir))
-        s = score_output(model, img)
-        defects = [blob_json(b, _centre_mm(regions, rec.region, b.centre_px) or _centre_mm(regions, rec.region, b.peak_px))
-                   for b in s.blobs]
-        rows.append({"region": rec.region, "file": rec.file, "score": round(s.score, 4), "verdict": s.verdict,
-                     "defects": defects})
-        ok, buf = cv2.imencode(".png", anomaly_image(s.map))
-        pngs.append((ref.dataset_dir / anomaly_name(rec.region), buf.tobytes()))
+        row, png = scorer.score(rec, p, str(ref.dataset_dir))
+        rows.append(row)
+        if png is not None:
+            pngs.append((ref.dataset_dir / anomaly_name(rec.region), png))
     path = ref.dataset_dir / INSPECT_NAME
     if write:
         for q, data in pngs:
