@@ -21,7 +21,7 @@ from benchmarks.conftest import interleaved
 distributed = pytest.importorskip("distributed", reason="the dask extra")
 dask = pytest.importorskip("dask")
 
-from tests.test_cluster import LoopbackCluster  # noqa: E402
+from tests.dataset.test_cluster import LoopbackCluster  # noqa: E402
 
 N_SHOTS = 8
 

@@ -11,7 +11,7 @@
 
 It writes a reduced demo workspace into a temporary folder (1560x1040 px shots, 4 regions),
 runs ``imgpipe demo`` on it, and drives Debian's ``chromium`` through Playwright (no browser
-download), the way ``tests/test_ui_page.py`` does. Each PNG is palette-quantized to stay under
+download), the way ``tests/ui/test_ui_page.py`` does. Each PNG is palette-quantized to stay under
 300 KB. Needs the ``sim``, ``plan`` and ``ui`` extras and ``chromium``; about a minute.
 """
 

@@ -1,8 +1,13 @@
 import os
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
+
+# The tests mirror the package (tests/<area>/test_*.py); the helpers every area imports stay here:
+# shapes.py (test meshes), gphoto2_standin.py and ur_rtde_standin.py (the device libraries' stand-ins).
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 # Keep tests on one BLAS/OpenCV thread unless a test asks otherwise: 2 cores, noisy machines.
 os.environ.setdefault("OMP_NUM_THREADS", "1")

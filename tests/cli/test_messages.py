@@ -22,7 +22,7 @@ from imgpipe.cli import app
 from imgpipe.core.options import QAThresholds
 from imgpipe.core.qa import judge
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_no_help_text_shows_a_backslash_before_a_bracket():

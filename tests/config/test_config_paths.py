@@ -18,7 +18,7 @@ from imgpipe.config import ConfigError, load_workspace_part, read_part_plan_keys
 from imgpipe.imageio import ImageError, read_image
 from imgpipe.workspace import Workspace
 
-FIXTURE = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
+FIXTURE = Path(__file__).resolve().parents[2] / "fixtures" / "workspace"
 SECRET = "root:x:0:0:secret-line-from-outside\n"
 
 

@@ -269,7 +269,7 @@ def test_process_exits_2_on_a_mask_outside_the_image(tmp_path):
     from pathlib import Path
 
     ws = tmp_path / "ws"
-    shutil.copytree(Path(__file__).resolve().parent.parent / "fixtures" / "workspace", ws)
+    shutil.copytree(Path(__file__).resolve().parents[2] / "fixtures" / "workspace", ws)
     toml = ws / "calibration" / "part_1" / "part.toml"
     toml.write_text(toml.read_text().replace("rect = [156, 125, 1248, 780]", "rect = [1600, 125, 1248, 780]"))
     r = subprocess.run([sys.executable, "-m", "imgpipe", "process", str(ws / "capture/part_1/fixture"), "-w", str(ws)],
@@ -508,7 +508,7 @@ def test_requires_python_covers_the_standard_library_the_package_imports():
     import tomllib
     from pathlib import Path
 
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     spec = tomllib.loads((root / "pyproject.toml").read_text())["project"]["requires-python"]
     m = re.fullmatch(r">=\s*3\.(\d+)", spec)
     assert m, spec

@@ -17,7 +17,7 @@ from imgpipe.cli import app
 from imgpipe.imageio import read_image, write_png
 from imgpipe.dataset.records import read_dataset_manifest
 
-FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
 
 
 def _copy_fixtures(dst: Path) -> Path:

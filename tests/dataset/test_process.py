@@ -20,7 +20,7 @@ from imgpipe.synth import corner_error
 from imgpipe.workspace import Workspace
 from imgpipe.config import load_workspace_part
 
-FIXTURES = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "workspace"
 
 
 @pytest.fixture()

@@ -133,7 +133,7 @@ def test_cover_plan_does_not_import_sklearn():
     import subprocess
     import sys
 
-    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import shapes; "
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parents[1])!r}); import shapes; "
             "from imgpipe.plan import plan_mesh; r = plan_mesh(shapes.cube(1e5), area_per_sample_mm2=400.0); "
             "print(r.n_views > 0, 'sklearn' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -150,7 +150,7 @@ def test_show_table_in_degrees_and_mm(tmp_path):
 
 
 def test_the_flat_demo_part_is_what_the_generator_makes_and_is_replayable(tmp_path):
-    # The shipped demo (the repository root) is the mesh scene: tests/test_demo_twin.py checks it.
+    # The shipped demo (the repository root) is the mesh scene: tests/demo/test_demo_twin.py checks it.
     from imgpipe.imageio import read_image
 
     ws = demo.write_workspace(tmp_path, scene="flat")

@@ -30,7 +30,7 @@ from imgpipe.dataset.records import read_dataset_manifest  # noqa: E402
 from imgpipe.extras import MissingExtraError  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(180)
 
 

@@ -14,7 +14,7 @@ from imgpipe import synth
 from imgpipe.config import load_workspace_part, load_workspace_cell
 
 SMALL = (780, 520)
-FIXTURES = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "workspace"
 
 
 def test_render_is_deterministic_and_distinct_per_region():

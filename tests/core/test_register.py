@@ -13,7 +13,7 @@ import pytest
 from imgpipe import synth
 from imgpipe.core.register import Limits, Reference, corner_error, decompose, plain_recipe, prepare_reference, register
 
-FIXTURES = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "workspace"
 TRUTH = json.loads((FIXTURES / "truth.json").read_text())
 FSIZE = tuple(TRUTH["size"])
 #: fixture limits: the part's own (shift scaled to the 1560 px fixture width)

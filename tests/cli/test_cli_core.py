@@ -11,7 +11,7 @@ import pytest
 
 from imgpipe.synth import corner_error
 
-FIXTURES = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "workspace"
 
 
 def imgpipe(*args, cwd=None, env=None):

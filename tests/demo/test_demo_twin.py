@@ -33,7 +33,7 @@ except sim.RendererUnavailable as _e:
 from imgpipe import demo  # noqa: E402
 from imgpipe.dataset import twin  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SIZE = (624, 416)
 VANE = sim.VaneParams(n_chord=64, n_span=32)
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parents[1]))  # the stand-ins live in tests/
 import gphoto2_standin as standin  # noqa: E402
 
 import gphoto2 as real_gp  # noqa: E402
