@@ -138,7 +138,7 @@ def test_latest_in_any_case_is_reserved(tmp_path, name):
 
 @pytest.mark.parametrize("name", ["LATEST", "Latest"])
 def test_a_capture_named_latest_in_another_case_is_refused_and_no_folder_is_made(tmp_path, name):
-    from test_capture import tiny_ws
+    from simcell import tiny_ws
     from typer.testing import CliRunner
 
     from imgpipe.cli import app

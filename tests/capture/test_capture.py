@@ -16,7 +16,6 @@ from imgpipe.capture import engine as cap
 from imgpipe.capture.events import Moving
 from imgpipe.capture.shots import ShotService
 from imgpipe.dataset import live as live_processing
-from imgpipe import demo
 from imgpipe.camera.sim import SimCamera
 from imgpipe.config import ConfigError, edit_toml
 from imgpipe.capture.journal import Journal
@@ -25,16 +24,7 @@ from imgpipe.robot import kinematics as K
 from imgpipe.robot.sim import SimRobot
 from imgpipe.config import load_workspace_part, load_workspace_cell
 
-SIZE = (390, 260)
-
-
-def tiny_ws(root: Path, n: int = 3, **sim_robot):
-    ws = demo.write_workspace(root, size=SIZE, regions=list(range(1, n + 1)))
-    if sim_robot:
-        with edit_toml(ws.cell_toml) as doc:
-            for k, v in sim_robot.items():
-                doc["sim_robot"][k] = v
-    return ws
+from simcell import SIZE, tiny_ws  # noqa: E402
 
 
 def devices(ws):

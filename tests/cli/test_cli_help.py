@@ -14,24 +14,15 @@ from imgpipe.cli import app
 _BRACKETED = re.compile(r"\[[A-Za-z0-9_.\-/]+\]")
 
 
-def _commands(cmd, path: tuple[str, ...] = ()):
-    yield path, cmd
-    if hasattr(cmd, "list_commands"):  # a group (typer vendors its own click); the root loads its commands lazily
-        ctx = typer.Context(cmd, info_name="imgpipe")
-        for name in sorted(cmd.list_commands(ctx)):
-            yield from _commands(cmd.get_command(ctx, name), path + (name,))
-
-
 def _source_help(cmd) -> str:
     texts = [cmd.help or ""] + [getattr(p, "help", None) or "" for p in cmd.params]
     return "\n".join(texts)
 
 
-def test_every_bracketed_word_of_every_help_text_survives():
-    root = typer.main.get_command(app)
+def test_every_bracketed_word_of_every_help_text_survives(cli_commands):
     runner = CliRunner()
     seen: dict[str, set[str]] = {}
-    for path, cmd in _commands(root):
+    for path, cmd in cli_commands:
         words = set(_BRACKETED.findall(_source_help(cmd)))
         r = runner.invoke(app, [*path, "--help"], prog_name="imgpipe", terminal_width=80)
         assert r.exit_code == 0, (path, r.output)

@@ -14,10 +14,6 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from test_cli_help import _commands
-
-import typer
-
 from imgpipe.cli import app
 from imgpipe.core.options import QAThresholds
 from imgpipe.core.qa import judge
@@ -25,9 +21,9 @@ from imgpipe.core.qa import judge
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_no_help_text_shows_a_backslash_before_a_bracket():
+def test_no_help_text_shows_a_backslash_before_a_bracket(cli_commands):
     runner = CliRunner()
-    for path, _cmd in _commands(typer.main.get_command(app)):
+    for path, _cmd in cli_commands:
         r = runner.invoke(app, [*path, "--help"], prog_name="imgpipe", terminal_width=80)
         assert r.exit_code == 0, (path, r.output)
         assert "\\[" not in r.output, f"imgpipe {' '.join(path)} --help:\n{r.output}"
@@ -90,7 +86,7 @@ def test_one_region_is_region_not_regions():
 
 
 def test_capture_stopped_by_a_fault_reads_as_a_sentence(tmp_path):
-    from test_capture import tiny_ws
+    from simcell import tiny_ws
 
     ws = tiny_ws(tmp_path, 3, faults={"protective_stop": [2]})
     r = CliRunner().invoke(app, ["capture", "--part", "1", "--yes", "-w", str(ws.root)], terminal_width=300)
