@@ -10,15 +10,19 @@ import tempfile
 import threading
 from pathlib import Path
 
+from imgpipe.errors import ImgpipeError
+
 __all__ = ["OutputError", "atomic_write_bytes", "fsync_dir", "FLUSH_BEHIND_BYTES"]
 
 
-class OutputError(OSError):
+class OutputError(ImgpipeError, OSError):
     """An output file cannot be written (folder not writable, disk full, ...).
 
     The message is one line naming the output path and what to do; ``errno``
     is the underlying error number (``errno.ENOSPC`` for a full disk).
     """
+
+    code = "output"
 
     def __init__(self, message: str, errno_: int | None = None) -> None:
         super().__init__(message)

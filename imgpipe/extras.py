@@ -16,6 +16,8 @@ To add an extra: list it in pyproject.toml's ``[project.optional-dependencies]``
 
 from __future__ import annotations
 
+from imgpipe.errors import ImgpipeError
+
 __all__ = ["EXTRAS", "MissingExtraError", "missing_extra"]
 
 #: extra name -> the distributions it installs (kept equal to pyproject.toml by tests/test_extras.py).
@@ -29,8 +31,10 @@ EXTRAS: dict[str, tuple[str, ...]] = {
 }
 
 
-class MissingExtraError(ImportError):
+class MissingExtraError(ImgpipeError, ImportError):
     """A feature's optional dependencies are not installed. The message is one line with the pip command."""
+
+    code = "missing_extra"
 
     def __init__(self, message: str, extra: str) -> None:
         super().__init__(message)

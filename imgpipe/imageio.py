@@ -23,6 +23,7 @@ import numpy as np
 import simplejpeg
 
 from imgpipe._atomic import FLUSH_BEHIND_BYTES, OutputError, atomic_write_bytes, fsync_dir  # noqa: F401 (re-exported)
+from imgpipe.errors import ImgpipeError
 
 __all__ = [
     "ImageError",
@@ -51,8 +52,10 @@ MAX_PIXELS = 100_000_000
 _SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 
 
-class ImageError(ValueError):
+class ImageError(ImgpipeError, ValueError):
     """A shot, calibration image or mask cannot be used. The message is one line naming the file."""
+
+    code = "bad_image"
 
 
 @dataclass(frozen=True)

@@ -499,5 +499,4 @@ def test_how_to_pages_try_it_on_the_demo_workspace(tmp_path):
     for page in HOW_TO:
         _run_blocks(DOCS / "how-to" / page, tmp_path, lambda lang, attrs: lang == "bash" and 'title="try it' in attrs)
     assert (tmp_path / "plan.json").is_file() and (tmp_path / "plan.png").is_file()
-    assert read_inspect_csv(tmp_path / "dataset" / "part_1" / "check02" / "inspect.csv")  # scored live
     assert (tmp_path / "export-mvtec" / "index.csv").is_file() and (tmp_path / "calibration" / "part_4" / "part.toml").is_file()

@@ -15,11 +15,12 @@ from pathlib import Path
 from typing import Optional, Protocol, Sequence, runtime_checkable
 
 from imgpipe.config import CameraSettings
+from imgpipe.errors import ImgpipeError
 
 __all__ = ["CameraError", "ShotView", "ShotFile", "Shot", "Camera"]
 
 
-class CameraError(RuntimeError):
+class CameraError(ImgpipeError, RuntimeError):
     """A camera fault. ``code`` is a short machine word (busy, usb, claim, permission,
     timeout, focus, settings, mode, io, not_found); the message says what to do."""
 

@@ -18,6 +18,7 @@ from typing import Any, Optional, Sequence
 from imgpipe.capture.journal import ShotTakenRecord
 from imgpipe.capture.shots import ShotOutcome, ShotRequest
 from imgpipe.config import ConfigError, Part, load_workspace_cell
+from imgpipe.errors import ImgpipeError
 from imgpipe.workspace import Workspace
 
 __all__ = ["DaemonError", "DaemonClient", "DaemonShooter", "running", "STATE_FILE"]
@@ -27,7 +28,7 @@ STATE_FILE = "daemon.json"
 
 
 
-class DaemonError(RuntimeError):
+class DaemonError(ImgpipeError, RuntimeError):
     """The daemon answered ``ERR <code> <message>`` (or could not be reached: code ``unreachable``)."""
 
     def __init__(self, code: str, message: str):

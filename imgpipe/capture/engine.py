@@ -65,6 +65,7 @@ from imgpipe.capture.journal import (
 )
 from imgpipe.capture.shots import Shooter, ShotRequest
 from imgpipe.config import Cell, ConfigError, MotionOptions, Part, check_planned_for, load_workspace_cell, load_workspace_part
+from imgpipe.errors import ImgpipeError
 from imgpipe.robot.base import Robot, RobotFault, VisitAware
 from imgpipe.workspace import Workspace, check_run_name, set_latest, shot_stem
 
@@ -84,8 +85,10 @@ __all__ = [
 Subscriber = Callable[[Event], None]
 
 
-class NotConfirmed(RuntimeError):
+class NotConfirmed(ImgpipeError, RuntimeError):
     """A real robot would move, but nobody confirmed it."""
+
+    code = "not_confirmed"
 
 
 def default_run_name(now: Optional[datetime] = None) -> str:

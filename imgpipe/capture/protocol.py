@@ -13,6 +13,7 @@ import re
 from dataclasses import dataclass
 from typing import Optional
 
+from imgpipe.errors import ImgpipeError
 from imgpipe.workspace import RUN_RE, is_reserved_run_name
 
 __all__ = ["MAX_LINE", "ProtocolError", "Request", "parse_request"]
@@ -27,7 +28,7 @@ _MAX_POSE_M = 5.0
 
 
 
-class ProtocolError(Exception):
+class ProtocolError(ImgpipeError):
     """A request the daemon refuses: ``ERR <code> <message>``."""
 
     def __init__(self, code: str, message: str):

@@ -14,6 +14,8 @@ from typing import Literal, Optional, get_args
 
 import numpy as np
 
+from imgpipe.errors import ImgpipeError
+
 __all__ = ["MaskSpec", "MaskKind", "MASK_KINDS", "MaskError", "rasterize", "check_geometry", "mask_from_image", "bounding_box", "outline"]
 
 MaskKind = Literal["image", "rect", "circle", "polygon"]
@@ -25,8 +27,10 @@ MAX_COORD_PX = 100_000
 _SHIFT = 4
 
 
-class MaskError(ValueError):
+class MaskError(ImgpipeError, ValueError):
     """A mask that cannot be used: empty, outside the image, or the wrong size."""
+
+    code = "bad_mask"
 
 
 @dataclass(frozen=True)

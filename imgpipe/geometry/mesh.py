@@ -17,6 +17,7 @@ import scipy.sparse as sp
 import trimesh
 from scipy.sparse.csgraph import connected_components
 
+from imgpipe.errors import ImgpipeError
 from imgpipe.geometry.units import UNITS
 
 __all__ = ["MeshError", "LoadedMesh", "load_mesh", "check_mesh", "UNITS", "plausible_size"]
@@ -28,8 +29,10 @@ SIZE_RANGE_MM = (5.0, 5000.0)
 _RAM_PER_FILE_BYTE = 12
 
 
-class MeshError(ValueError):
+class MeshError(ImgpipeError, ValueError):
     """A mesh cannot be used; the message is one line."""
+
+    code = "bad_mesh"
 
 
 @dataclass

@@ -12,11 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
+from imgpipe.errors import ImgpipeError
+
 __all__ = ["SelectionError", "parse_faces", "read_faces", "surface_faces"]
 
 
-class SelectionError(ValueError):
+class SelectionError(ImgpipeError, ValueError):
     """A selection file or array that is not a list of face indices of this mesh."""
+
+    code = "bad_selection"
 
 
 def parse_faces(obj, n_faces: int, source: str = "<selection>") -> np.ndarray:

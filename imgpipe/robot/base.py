@@ -12,10 +12,12 @@ from typing import Optional, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
+from imgpipe.errors import ImgpipeError
+
 __all__ = ["RobotFault", "RobotState", "Robot", "VisitAware"]
 
 
-class RobotFault(RuntimeError):
+class RobotFault(ImgpipeError, RuntimeError):
     """The robot cannot go on. ``kind``: protective_stop, emergency_stop,
     safeguard_stop, safety_fault, power_off, not_remote, connection_lost,
     not_arrived, not_armed, refused, freedrive, limits, timeout (a move or a
@@ -24,7 +26,12 @@ class RobotFault(RuntimeError):
 
     def __init__(self, kind: str, message: str):
         super().__init__(message)
-        self.kind = kind
+        self.code = kind
+
+    @property
+    def kind(self) -> str:
+        """The fault's kind: :attr:`code` (the name robot code has always read)."""
+        return self.code
 
 
 @dataclass(frozen=True)

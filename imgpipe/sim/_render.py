@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
+from imgpipe.errors import ImgpipeError
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.sim import _shaders
 from imgpipe.sim._scene import Defect, SurfaceMesh, camera_centre_in_part, project
@@ -40,8 +41,10 @@ _KIND = {"scratch": 0, "pit": 1, "dent": 2}
 _NOISE_N = 64  # texels per side of the tiling 3-D grain noise
 
 
-class RendererUnavailable(RuntimeError):
+class RendererUnavailable(ImgpipeError, RuntimeError):
     """No OpenGL: moderngl is missing, or no EGL / Mesa context can be made. The message is one line."""
+
+    code = "renderer_unavailable"
 
 
 @dataclass(frozen=True)

@@ -497,8 +497,11 @@ def test_the_core_imports_nothing_from_the_edges():
                 if n.startswith("imgpipe"):
                     seen.setdefault(f.name, set()).add(n)
     assert seen, "the scan found no imgpipe import at all: it is not looking at the core"
-    outside = {f: sorted(n for n in ns if not n.startswith("imgpipe.core")) for f, ns in seen.items()}
+    # the error vocabulary is shared by every layer, and itself imports nothing of imgpipe
+    outside = {f: sorted(n for n in ns if not n.startswith("imgpipe.core") and n != "imgpipe.errors") for f, ns in seen.items()}
     assert all(not v for v in outside.values()), outside
+    errors = Path(imgpipe.core.__file__).parent.parent / "errors.py"
+    assert "import imgpipe" not in errors.read_text() and "from imgpipe" not in errors.read_text()
 
 
 def test_requires_python_covers_the_standard_library_the_package_imports():
