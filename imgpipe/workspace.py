@@ -73,6 +73,9 @@ REPORT_NAME = "report.html"
 #: A scored run's defect scores, beside manifest.csv (imgpipe.inspect).
 INSPECT_NAME = "inspect.csv"
 PART_TOML = "part.toml"
+
+#: Part numbers N (the folders part_<N>/) run 1..MAX_PART_ID: the workbench, ``imgpipe part new`` and every ``--part``.
+MAX_PART_ID = 9999
 CELL_TOML = "cell.toml"
 #: A part's saved surface selection (workbench, ``imgpipe plan --select``), beside its part.toml.
 SELECTION_NAME = "selection.json"

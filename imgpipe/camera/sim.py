@@ -66,11 +66,14 @@ from imgpipe import sim, synth
 from imgpipe.camera.base import CameraError, Shot, ShotView
 from imgpipe.camera.exif import exif_app1, insert_app1, read_exposure
 from imgpipe.camera.transfer import save_file
-from imgpipe.config import SIM_CAMERA_FAULTS, CameraSettings, Cell, ConfigError, SimCameraOptions, load_workspace_part
+from imgpipe.config import SIM_CAMERA_FAULTS, CameraSettings, Cell, ConfigError, Part, SimCameraOptions, load_workspace_part
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.geometry.mesh import MeshError, load_mesh
 
-__all__ = ["SimCamera", "FAULTS", "CHOICES", "Variation", "variation"]
+__all__ = ["SimCamera", "FAULTS", "CHOICES", "Variation", "variation", "MODEL", "PORT"]
+
+#: The body the sim camera stands in for, and the port it reports (``imgpipe camera list``).
+MODEL, PORT = "Canon EOS 6D Mark II", "sim"
 
 FAULTS = SIM_CAMERA_FAULTS  # their one home is the config, which checks cell.toml against it
 #: What a Canon EOS 6D Mark II with an EF 100 mm f/2.8L Macro offers (libgphoto2's choice strings).
@@ -201,7 +204,7 @@ class SimCamera:
         o = self.options
         faults = f", faults={json.dumps(o.faults, separators=(',', ':'))}" if o.faults else ""
         scene = f"mesh scene ({self._cell.mount})" if o.scene == "mesh" and self._cell is not None else f"{o.scene} scene"
-        return (f"sim Canon EOS 6D Mark II, {o.width}x{o.height} px, {scene}, seed {o.seed}, "
+        return (f"sim {MODEL}, {o.width}x{o.height} px, {scene}, seed {o.seed}, "
                 f"delay {o.delay_s:g} s{faults}")
 
     # -- exposure
@@ -224,6 +227,33 @@ class SimCamera:
         """Same shape as the gphoto2 backend's, with the body's choice lists (:data:`CHOICES`)."""
         return {k: {"path": f"sim/{k}", "label": k, "type": "RADIO", "value": v, "choices": list(CHOICES.get(k, ())) or None}
                 for k, v in self.read_settings().items()}
+
+    def test_view(self, part: Optional[Part], region: Optional[int] = None) -> Optional[ShotView]:
+        """The view a test shot renders (``imgpipe camera shoot``): ``region`` of ``part`` (default: its first
+        region with a taught ``tcp_pose``) at the region's taught pose, as a calibration shot sees it.
+
+        None (the flat scene's default surface) without a part. Raises ConfigError for a region the part
+        does not have, and CameraError (``scene``) when the mesh scene has no pose to render from.
+        """
+        mesh = self.options.scene == "mesh"
+        if part is None:
+            if mesh:
+                raise CameraError("scene", 'sim camera: scene = "mesh" renders a region of a part at its taught pose; '
+                                           "pass --part N")
+            return None
+        ids = [r.id for r in part.regions]
+        if region is not None:
+            if region not in ids:
+                raise ConfigError(f"{part.source}: --region {region}: the part has no such region"
+                                  + (f"; its regions are {ids[0]}..{ids[-1]}" if ids else "; it has none yet"))
+            return ShotView(part=part.id, region=region)
+        posed = [r.id for r in part.regions if r.tcp_pose is not None] if mesh else ids
+        if posed:
+            return ShotView(part=part.id, region=posed[0])
+        if mesh:
+            raise CameraError("scene", f"{part.source}: no region has a tcp_pose, and the mesh scene renders from a "
+                                       "region's taught pose; plan or teach the part's waypoints first")
+        return ShotView(part=part.id, region=1)
 
     # -- capture
     def capture(self, dest_dir: Path, stem: str, *, view: Optional[ShotView] = None) -> Shot:

@@ -20,11 +20,12 @@ import importlib
 from typing import Optional
 
 import typer
+import typer.exceptions
 import typer.core
 import typer.main
 
 import imgpipe
-from imgpipe.cli._common import EXIT_BAD_INPUT, fail
+from imgpipe.cli._common import EXIT_BAD_INPUT, EXIT_PROBLEM, fail, json_mode, print_json_error
 from imgpipe.extras import MissingExtraError
 
 #: Every top-level command, in help order, and the module under imgpipe.cli whose ``register(app)`` defines it.
@@ -71,6 +72,30 @@ class _LazyGroup(typer.core.TyperGroup):
         if name not in COMMANDS:
             return None
         return command_group(COMMANDS[name]).get_command(ctx, name)
+
+    def parse_args(self, ctx, args):
+        # --json anywhere in the command's arguments (before a bare --): its stdout holds one JSON value
+        # however it ends, a usage error or a crash included (see _common.json_mode).
+        own = args[: args.index("--")] if "--" in args else args
+        json_mode.wanted, json_mode.printed = "--json" in own, False
+        return super().parse_args(ctx, args)
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except (typer.Exit, typer.Abort):
+            raise
+        except typer.exceptions.TyperException as e:  # a bad option or argument: printed with the usage to stderr
+            print_json_error(e.format_message(), e.exit_code)
+            raise
+        except MissingExtraError as e:
+            print_json_error(str(e), EXIT_BAD_INPUT)
+            raise
+        except Exception as e:
+            print_json_error(f"internal error: {type(e).__name__}: {e}", EXIT_PROBLEM)
+            raise
+        finally:
+            json_mode.wanted = json_mode.printed = False
 
     def resolve_command(self, ctx, args):
         # only a command about to run (not --help, the root's help listing, or completion) warms the pool

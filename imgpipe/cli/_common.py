@@ -15,9 +15,12 @@ from rich.markup import escape
 from imgpipe.errors import ConfigError  # not imgpipe.config: its schema loads the core (OpenCV); `imgpipe plan` needs neither
 from imgpipe.extras import MissingExtraError
 from imgpipe.imageio import ImageError, OutputError
-from imgpipe.workspace import Workspace
+from imgpipe.workspace import MAX_PART_ID, Workspace
 
 EXIT_OK, EXIT_PROBLEM, EXIT_BAD_INPUT = 0, 1, 2
+
+#: The range of every --part option (typer's min/max): a part number outside it is refused before a folder is named.
+PART_RANGE = {"min": 1, "max": MAX_PART_ID}
 
 #: Human output goes to stderr so that ``--json`` stdout stays one clean object.
 console = Console(stderr=True, highlight=False)
@@ -35,9 +38,27 @@ def workspace(path: Optional[Path]) -> Workspace:
     return Workspace.find(path)
 
 
+class _JsonMode:
+    """``--json`` on the command line (set by the root group for one command): stdout then holds one JSON value
+    however the command ends, its result or ``{"ok": false, "error": ..., "exit_code": ...}``."""
+
+    wanted = False
+    printed = False
+
+
+json_mode = _JsonMode()
+
+
+def print_json_error(message: str, code: int) -> None:
+    """Under ``--json``, when the command has printed no JSON yet: the error as the one JSON object on stdout."""
+    if json_mode.wanted and not json_mode.printed:
+        print_json({"ok": False, "error": message, "exit_code": code})
+
+
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> "typer.Exit":
     # escape: messages name TOML tables like [daemon], which rich would eat as markup
     console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True)
+    print_json_error(message, code)
     return typer.Exit(code)
 
 
@@ -53,8 +74,10 @@ def bad_input_exits() -> Iterator[None]:
 
 
 def print_json(obj: Any) -> None:
+    """The command's one JSON value, on stdout (``--json``); human output goes to stderr."""
     sys.stdout.write(json.dumps(obj, separators=(",", ":")) + "\n")
     sys.stdout.flush()
+    json_mode.printed = True
 
 
 def announce(kind: str, backend: str, detail: str, *, simulated: bool) -> None:

@@ -7,10 +7,12 @@ from pathlib import Path
 from typing import Iterator, Optional
 
 import typer
+from rich.markup import escape
 
 from imgpipe.cli._common import (
     EXIT_BAD_INPUT,
     EXIT_PROBLEM,
+    PART_RANGE,
     WorkspaceOpt,
     announce,
     console,
@@ -40,7 +42,7 @@ def _bad_input() -> Iterator[None]:
 camera_app = typer.Typer(help="The camera named in cell.toml: list, show exposure widgets, one test shot.",
                          no_args_is_help=True)
 
-PartOpt = typer.Option(None, "--part", "-p", help="Part whose [camera] exposure to use (default: the workspace's only part).")
+PartOpt = typer.Option(None, "--part", "-p", **PART_RANGE, help="Part whose [camera] exposure to use (default: the workspace's only part).")
 JsonOpt = typer.Option(False, "--json", help="Print one JSON object on stdout.")
 
 
@@ -48,14 +50,20 @@ def _announce(cam) -> None:
     announce("camera", cam.backend, cam.describe(), simulated=cam.backend == "sim")
 
 
-def _settings(ws, part: Optional[int]):
-    from imgpipe.config import CameraSettings
-
+def _part(ws, part: Optional[int]):
+    """(the part, its number): --part, else the workspace's only part, else (None, None)."""
     if part is None:
         parts = ws.parts()
         if len(parts) == 1:
             part = parts[0]
-    return (load_workspace_part(ws, part).camera, part) if part is not None else (CameraSettings(), None)
+    return (load_workspace_part(ws, part), part) if part is not None else (None, None)
+
+
+def _settings(ws, part: Optional[int]):
+    from imgpipe.config import CameraSettings
+
+    p, pid = _part(ws, part)
+    return (p.camera if p is not None else CameraSettings()), pid
 
 
 def _refuse_if_daemon(ws, backend: str) -> None:
@@ -69,27 +77,40 @@ def _refuse_if_daemon(ws, backend: str) -> None:
 
 @camera_app.command("list")
 def list_cmd(ws_path: Optional[Path] = WorkspaceOpt, as_json: bool = JsonOpt) -> None:
-    """Cameras libgphoto2 detects on USB (model and port), and the backend cell.toml selects."""
-    from imgpipe.camera import CameraError
+    """The cameras: the simulated one when cell.toml selects camera = "sim", and every body libgphoto2
+    detects on USB (model and port); and the backend cell.toml selects."""
+    from imgpipe.camera import CameraError, make_camera
     from imgpipe.camera.gphoto2 import list_cameras
 
     ws = workspace(ws_path)
-    backend = None
+    cell = None
     with _bad_input():
         if ws.cell_toml.is_file():
-            backend = load_workspace_cell(ws).camera
+            cell = load_workspace_cell(ws)
+    backend = cell.camera if cell is not None else None
+    cams: list[dict] = []
+    if backend == "sim":
+        from imgpipe.camera.sim import MODEL, PORT
+
+        cams.append({"model": MODEL, "port": PORT, "simulated": True, "describe": make_camera(cell, workspace=ws).describe()})
+    usb_error = None
     try:
-        cams = list_cameras()
+        cams += [{"model": m, "port": p, "simulated": False} for m, p in list_cameras()]
     except CameraError as e:
-        raise fail(str(e), EXIT_PROBLEM) from None
+        if backend != "sim":  # the cell's camera is the one on USB: not finding it is the problem
+            raise fail(str(e), EXIT_PROBLEM) from None
+        usb_error = str(e)
     if as_json:
-        print_json({"backend": backend, "cameras": [{"model": m, "port": p} for m, p in cams]})
+        print_json({"backend": backend, "cameras": cams, "usb_error": usb_error})
         return
     console.print(f"cell.toml selects camera backend: [bold]{backend or '(no cell.toml)'}[/]")
-    if not cams:
+    for c in cams:
+        label = "  [bold black on yellow] SIMULATED [/]" if c["simulated"] else ""
+        console.print(f"  {escape(c['port']):<16} {escape(c['model'])}{label}")
+    if usb_error:
+        console.print(f"USB detection unavailable: {escape(usb_error)}", soft_wrap=True)
+    elif not any(not c["simulated"] for c in cams):
         console.print("no camera detected on USB (is it on, awake, and in PTP mode?)")
-    for m, p in cams:
-        console.print(f"  {p:<16} {m}")
 
 
 @camera_app.command("config")
@@ -131,25 +152,35 @@ def shoot_cmd(
     out: Path = typer.Argument(..., help="Output file, e.g. test.jpg (with RAW+JPEG the raw lands beside it)."),
     ws_path: Optional[Path] = WorkspaceOpt,
     part: Optional[int] = PartOpt,
+    region: Optional[int] = typer.Option(
+        None, "--region", "-r", min=1, help="Sim camera: the region whose taught pose the shot renders (default: the "
+        "part's first region with a tcp_pose). A real camera shoots where it points."),
     as_json: bool = JsonOpt,
 ) -> None:
     """One test shot at the part's exposure; checks the EXIF exposure of the result."""
     from imgpipe.camera import CameraError, make_camera
     from imgpipe.camera.exif import exposure_problems
+    from imgpipe.config import CameraSettings
 
     ws = workspace(ws_path)
     with _bad_input():
         cell = load_workspace_cell(ws)
-        want, pid = _settings(ws, part)
+        p, pid = _part(ws, part)
+    want = p.camera if p is not None else CameraSettings()
     if out.suffix.lower() not in (".jpg", ".jpeg"):
         raise fail(f"{out}: expected a .jpg output name", EXIT_BAD_INPUT)
     cam = make_camera(cell, workspace=ws)
     _refuse_if_daemon(ws, cam.backend)
     try:
+        with _bad_input():
+            # The twin renders a region at its taught pose, as a calibration shot: no robot needs to move.
+            view = cam.test_view(p, region) if cam.backend == "sim" else None
         cam.open()
         _announce(cam)
+        if view is not None:
+            console.print(f"the twin renders part {view.part} region {view.region} at its taught pose")
         read = cam.apply_settings(want)
-        shot = cam.capture(out.parent if str(out.parent) else Path("."), out.stem)
+        shot = cam.capture(out.parent if str(out.parent) else Path("."), out.stem, view=view)
     except CameraError as e:
         raise fail(f"{e.code}: {e}", EXIT_PROBLEM) from None
     finally:
@@ -157,7 +188,7 @@ def shoot_cmd(
     problems = exposure_problems(shot.exif, want)
     files = [{"file": str(f.path), "sha256": f.sha256, "size": f.size} for f in shot.files]
     if as_json:
-        print_json({"backend": cam.backend, "part": pid, "settings": read, "exif": {k: v for k, v in shot.exif.items()
+        print_json({"backend": cam.backend, "part": pid, "region": None if view is None else view.region, "settings": read, "exif": {k: v for k, v in shot.exif.items()
                     if k != "sim_H"}, "files": files, "retries": shot.retries, "problems": problems})
     else:
         for f in files:

@@ -21,6 +21,7 @@ from imgpipe.capture.waypoints import format_ranges, regions_text  # noqa: F401 
 from imgpipe.cli._common import (
     EXIT_BAD_INPUT,
     EXIT_PROBLEM,
+    PART_RANGE,
     WorkspaceOpt,
     announce,
     bad_input_exits,
@@ -32,7 +33,7 @@ from imgpipe.cli._common import (
 from imgpipe.config import load_workspace_part, load_workspace_cell
 from imgpipe.dataset.records import ShotRecord
 
-PartOpt = typer.Option(..., "--part", "-p", help="Part number N (calibration/part_<N>/part.toml).", show_default=False)
+PartOpt = typer.Option(..., "--part", "-p", **PART_RANGE, help="Part number N (calibration/part_<N>/part.toml).", show_default=False)
 YesOpt = typer.Option(False, "--yes", "-y", help="Do not ask before a real robot moves (you confirm the cell is clear).")
 JsonOpt = typer.Option(False, "--json", help="Print the result as one JSON object on stdout.")
 
@@ -229,6 +230,8 @@ def capture_cmd(
             return
         if not plan.steps:
             console.print(f"run {plan.run}: every region already has a kept shot; nothing to do")
+            if json_out:
+                print_json({**plan.to_dict(), "nothing_to_do": True})
             return
         with _device_errors():
             with devices(cell, ws, use_daemon=daemon, on_open=lambda d: _announce(cell, d)) as dev, _RunProgress() as bar:
@@ -281,10 +284,15 @@ def calibrate_cmd(
         plan = cal.plan_calibration(ws, part, cell=cell, only_missing=only_missing, regions=region)
         if plan is None:
             console.print(f"part {part}: every calibration image exists; nothing to do")
+            if json_out:
+                print_json({"part": part, "nothing_to_do": True, "installed": [], "backup_dir": None, "fault": None,
+                            "missing": [], "refused": {}})
             return
         if dry_run:
             console.print(_plan_table(plan))
             console.print("dry run: nothing moved")
+            if json_out:
+                print_json(plan.to_dict())
             return
         if cell.camera != "sim" and daemon_client(cell, ws) is not None:
             raise fail("the capture daemon holds the camera, and calibration shoots in this process: "
@@ -311,7 +319,7 @@ def calibrate_cmd(
         if res.refused:
             code = EXIT_BAD_INPUT
     if json_out:
-        print_json({"part": part, "installed": res.installed, "backup_dir": str(res.backup_dir) if res.backup_dir else None,
+        print_json({"part": part, "nothing_to_do": False, "installed": res.installed, "backup_dir": str(res.backup_dir) if res.backup_dir else None,
                     "fault": res.fault, "missing": res.missing,
                     "refused": {str(k): {"file": str(p), "reason": w} for k, (p, w) in sorted(res.refused.items())}})
     raise typer.Exit(code)

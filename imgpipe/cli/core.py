@@ -12,7 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.markup import escape
 from rich.table import Table
 
-from imgpipe.cli._common import EXIT_BAD_INPUT, EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, bad_input_exits, console, fail, print_json, workspace
+from imgpipe.cli._common import EXIT_BAD_INPUT, EXIT_OK, EXIT_PROBLEM, PART_RANGE, WorkspaceOpt, bad_input_exits, console, fail, print_json, workspace
 from imgpipe.config import ConfigError
 from imgpipe.core.register import MODEL_NAMES
 from imgpipe.dataset.pair import pair_limits
@@ -29,7 +29,7 @@ def register_cmd(
     image: Path = typer.Argument(..., help="Production shot to register to it."),
     model: Model = typer.Option(Model("auto"), "--model", "-m", help="Transform model; auto starts from similarity and goes up only when the fit needs it."),
     as_json: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
-    part: Optional[int] = typer.Option(None, "--part", help="Check the fit against part N's [processing.limits] (default: the default limits)."),
+    part: Optional[int] = typer.Option(None, "--part", **PART_RANGE, help="Check the fit against part N's [processing.limits] (default: the default limits)."),
     no_limits: bool = typer.Option(False, "--no-limits", help="A pair from outside a cell: any rotation, shift, scale and perspective; only the fit's quality (inliers, RMSE) is checked."),
 ) -> None:
     """Register one shot to its calibration image.
@@ -75,7 +75,7 @@ def process_cmd(
     run_dirs: list[Path] = typer.Argument(
         ..., help="Capture run folders (capture/part_<N>/<run>/), part folders (capture/part_<N>/: every run) or capture/ (every run of every part)."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Dataset root. Default: <workspace>/dataset."),
-    part: Optional[int] = typer.Option(None, "--part", help="Part number, when the folder has no manifest.json and is not under part_<N>/."),
+    part: Optional[int] = typer.Option(None, "--part", **PART_RANGE, help="Part number, when the folder has no manifest.json and is not under part_<N>/."),
     workers: Optional[int] = typer.Option(None, "--workers", "-j", min=1, help="Worker processes. Default: all cores."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="tcp://HOST:PORT", help="Run the shots on the dask.distributed cluster whose scheduler is there, instead of local worker processes (--workers does not apply; needs imgpipe[dask]; README: Processing on a cluster)."),
     force: bool = typer.Option(False, "--force", help="Redo shots already done (default: skip them and resume)."),

@@ -10,7 +10,7 @@ import click
 import typer
 from rich.text import Text
 
-from imgpipe.cli._common import EXIT_BAD_INPUT, WorkspaceOpt, console, fail, print_json, workspace
+from imgpipe.cli._common import EXIT_BAD_INPUT, PART_RANGE, WorkspaceOpt, console, fail, print_json, workspace
 from imgpipe.errors import ConfigError
 
 _STYLE = {"ok": "green", "warn": "bold yellow", "fail": "bold red"}
@@ -18,7 +18,7 @@ _STYLE = {"ok": "green", "warn": "bold yellow", "fail": "bold red"}
 
 def doctor_cmd(
     ws_path: Optional[Path] = WorkspaceOpt,
-    part: Optional[int] = typer.Option(None, "--part", "-p", help="Check the camera with this part's [camera] "
+    part: Optional[int] = typer.Option(None, "--part", "-p", **PART_RANGE, help="Check the camera with this part's [camera] "
                                        "exposure (default: f/22, 1/100 s, ISO 5000)."),
     as_json: bool = typer.Option(False, "--json", help="Print the items as a JSON list of "
                                  "{check, status, message, fix} on stdout."),

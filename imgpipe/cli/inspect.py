@@ -10,7 +10,7 @@ import typer.core
 from rich.markup import escape
 from rich.table import Table
 
-from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, bad_input_exits, console, print_json, workspace
+from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, PART_RANGE, WorkspaceOpt, bad_input_exits, console, print_json, workspace
 from imgpipe.cli.quality import _bar, _fmt
 
 
@@ -30,7 +30,7 @@ inspect_app = typer.Typer(
 )
 
 RunsArg = typer.Argument(..., help="Processed runs: dataset/part_<N>/<run>/ folders, or run names with --part.")
-PartOpt = typer.Option(None, "--part", help="Part number N (needed with run names).")
+PartOpt = typer.Option(None, "--part", **PART_RANGE, help="Part number N (needed with run names).")
 
 
 @inspect_app.command("score")
@@ -87,7 +87,7 @@ def score_cmd(
 @inspect_app.command("train")
 def train_cmd(
     runs: List[str] = RunsArg,
-    part: int = typer.Option(..., "--part", help="Part number N: the models go to models/part_<N>/."),
+    part: int = typer.Option(..., "--part", **PART_RANGE, help="Part number N: the models go to models/part_<N>/."),
     channels: str = typer.Option("grey", "--channels", help="grey (luma) or colour (the largest of the B, G, R scores)."),
     tolerance_px: int = typer.Option(2, "--tolerance", min=0, max=5, help="Residual misalignment tolerated, output px."),
     margin: float = typer.Option(1.0, "--margin", min=0.5, max=5.0, help="Threshold over the largest cross-fitted good score (below 1 some training parts alarm)."),

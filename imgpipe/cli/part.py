@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from imgpipe.cli._common import WorkspaceOpt, console, fail, workspace
+from imgpipe.cli._common import PART_RANGE, WorkspaceOpt, console, fail, workspace
 from imgpipe.ui.parts import UIError, new_part
 
 part_app = typer.Typer(help="Part definitions: calibration/part_<N>/part.toml.", no_args_is_help=True)
@@ -15,7 +15,7 @@ part_app = typer.Typer(help="Part definitions: calibration/part_<N>/part.toml.",
 
 @part_app.command("new")
 def new_cmd(
-    part: int = typer.Argument(..., help="Part number N (calibration/part_<N>/), 1..9999."),
+    part: int = typer.Argument(..., **PART_RANGE, help="Part number N (calibration/part_<N>/), 1..9999."),
     name: str = typer.Option(..., "--name", help="The part's name."),
     aperture: str = typer.Option("22", "--aperture", help="Aperture, the camera's own choice string (F/22)."),
     shutterspeed: str = typer.Option("1/100", "--shutterspeed", help="Shutter speed, the camera's choice string, s."),

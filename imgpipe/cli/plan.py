@@ -8,10 +8,10 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-
+import typer.core
 from rich.markup import escape
 
-from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, console, fail, workspace
+from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, PART_RANGE, WorkspaceOpt, console, fail, json_mode, print_json, workspace
 from imgpipe.config import ConfigError, cell_geometry, load_workspace_cell, read_part_plan_keys
 from imgpipe.imageio import OutputError, atomic_write_bytes
 from imgpipe.plan.choices import Method, Units
@@ -77,8 +77,9 @@ def plan_cmd(
     camera: Optional[str] = typer.Option(
         None, "--camera", help="Camera: key=value,... focal=70,fnumber=22,focus=300,coc=0.032,usable=0.95,sensor=36x24,image=6240x4160."
     ),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the plan as JSON here (deterministic for a seed)."),
-    part: Optional[int] = typer.Option(None, "--part", min=1, help="Write the reachable views as region tables, with their masks, into calibration/part_N/part.toml, for the cell's mount."),
+    as_json: bool = typer.Option(False, "--json", help="Print the plan as one JSON object on stdout (the summary stays on stderr)."),
+    json_out: Optional[Path] = typer.Option(None, "--json-out", help="Write the plan as JSON to this file (deterministic for a seed)."),
+    part: Optional[int] = typer.Option(None, "--part", **PART_RANGE, help="Write the reachable views as region tables, with their masks, into calibration/part_N/part.toml, for the cell's mount."),
     force: bool = typer.Option(False, "--force", help="With --part: replace existing region tables."),
     method: Method = typer.Option(Method.cover, "--method", help="cover (lattices + exact set cover) or thesis (the K-means baseline)."),
     seed: int = typer.Option(0, "--seed", help="Seed for sampling, candidates and K-means."),
@@ -165,7 +166,7 @@ def plan_cmd(
     try:
         if json_out is not None:
             atomic_write_bytes(json_out, res.to_json().encode("utf-8"))
-            console.print(f"wrote {json_out}")
+            console.print(f"wrote {escape(str(json_out))}")
         if figure is not None:
             draw_plan(res, figure)
             console.print(f"wrote {figure}")
@@ -182,6 +183,8 @@ def plan_cmd(
                               "(seen inside a region's mask: on the part, in focus, clear of predicted glare)")
     except (ConfigError, OutputError) as e:
         raise fail(str(e)) from None
+    if as_json:  # last: a failed write above prints the error object instead
+        print_json(res.to_dict())
     raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)
 
 
@@ -309,6 +312,26 @@ def _print_masks(report, part: int) -> bool:
     return bool(report.empty)
 
 
+class _PlanCommand(typer.core.TyperCommand):
+    """``imgpipe plan``, reading the old ``--json FILE.json`` (before --json printed to stdout) as ``--json-out``,
+    with a deprecation warning."""
+
+    def parse_args(self, ctx, args):
+        args = list(args)
+        for i, a in enumerate(args):
+            if a == "--":
+                break
+            old = a[len("--json="):] if a.startswith("--json=") else (
+                args[i + 1] if a == "--json" and i + 1 < len(args) and not args[i + 1].startswith("-") else None)
+            if old is not None and old.lower().endswith(".json"):  # a mesh is never .json
+                console.print(f"[yellow]warning:[/] --json {escape(old)} is deprecated: --json prints the plan on stdout; "
+                              f"write it to a file with --json-out {escape(old)}", soft_wrap=True)
+                args[i:i + (1 if a.startswith("--json=") else 2)] = ["--json-out", old]
+                json_mode.wanted = "--json" in args
+                break
+        return super().parse_args(ctx, args)
+
+
 def register(app: typer.Typer) -> None:
     """Add this module's commands to the app."""
-    app.command("plan")(plan_cmd)
+    app.command("plan", cls=_PlanCommand)(plan_cmd)

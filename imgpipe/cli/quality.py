@@ -11,7 +11,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, bad_input_exits, console, print_json, workspace
+from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, PART_RANGE, WorkspaceOpt, bad_input_exits, console, print_json, workspace
 from imgpipe.dataset.export import ClassBy, ExportFormat
 from imgpipe.workspace import part_folder
 
@@ -110,7 +110,7 @@ def regress_cmd(
 
 def report_cmd(
     run_out_dir: Path = typer.Argument(..., help="A processed run: dataset/part_<N>/<run>/ (manifest.csv and outputs)."),
-    part: Optional[int] = typer.Option(None, "--part", help="Part number, when the folder is not under part_<N>/."),
+    part: Optional[int] = typer.Option(None, "--part", **PART_RANGE, help="Part number, when the folder is not under part_<N>/."),
     ws: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Write RUN_OUT_DIR/report.html: contact sheet, per-shot registration, drift and QA plots.
@@ -140,7 +140,7 @@ def export_cmd(
     labels: Optional[Path] = typer.Option(
         None, "--labels", help="CSV with 'label' and either 'sha256' or 'part','region' (optional 'run', 'mask'). Without it, simulated runs are labelled from the twin's truth. Unlabelled shots go to OUT/unlabelled/."
     ),
-    parts: Optional[List[int]] = typer.Option(None, "--part", help="Only this part (repeatable)."),
+    parts: Optional[List[int]] = typer.Option(None, "--part", **PART_RANGE, help="Only this part (repeatable)."),
     runs: Optional[List[str]] = typer.Option(None, "--run", help="Only this run (repeatable)."),
     normal_label: str = typer.Option("good", "--normal-label", help="Label meaning defect-free (anomalib layout: normal/)."),
     classes: ClassBy = typer.Option(ClassBy.LABEL, "--classes", help="label: a class per label; region: a class (anomalib: a datamodule) per region."),

@@ -2,13 +2,15 @@
 
 Every problem is a :class:`MeshError` with one line naming the file, what
 is wrong and what to do. Safe repairs (dropping zero-area and duplicate
-faces, merging vertices, fixing winding, filling small holes) are applied
-and reported in the returned notes.
+faces, merging vertices, fixing winding, filling small planar holes) are
+applied and reported in the returned notes; a hole that cannot be filled
+safely is refused (a part is a closed solid).
 """
 
 from __future__ import annotations
 
 import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +25,9 @@ __all__ = ["MeshError", "LoadedMesh", "load_mesh", "check_mesh", "UNITS", "plaus
 
 #: Largest extent a part may have, mm: smaller suggests metres, larger micrometres.
 SIZE_RANGE_MM = (5.0, 5000.0)
+
+#: Largest coordinate a vertex may have, mm (10 km): beyond it a vertex is a broken export, not a part.
+MAX_COORDINATE_MM = 1e7
 
 #: Loading a mesh costs roughly this many bytes of RAM per byte of binary STL.
 _RAM_PER_FILE_BYTE = 12
@@ -75,8 +80,15 @@ def check_mesh(mesh: trimesh.Trimesh, source: str = "<mesh>", *, repair: bool = 
     notes: list[str] = []
     if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
         raise MeshError(f"{source}: the mesh has no faces; export the part's surface, not points or curves")
-    if not np.isfinite(mesh.vertices).all():
-        raise MeshError(f"{source}: the mesh has NaN or infinite vertex coordinates; re-export it")
+    v = np.asarray(mesh.vertices)
+    bad_v = ~np.isfinite(v).all(axis=1) | (np.abs(v) > MAX_COORDINATE_MM).any(axis=1)
+    if bad_v.any():
+        i = int(np.flatnonzero(bad_v)[0])
+        raise MeshError(
+            f"{source}: non-finite or out-of-range vertex coordinates (a vertex at {', '.join(f'{x:.3g}' for x in v[i])} mm; "
+            f"each coordinate must be finite and within +-{MAX_COORDINATE_MM:g} mm); the export is broken or in other "
+            "units: re-export the part"
+        )
     if repair:
         n0 = len(mesh.faces)
         area = mesh.area_faces
@@ -178,10 +190,17 @@ def _repair_topology(mesh: trimesh.Trimesh, notes: list[str], source: str = "<me
         trimesh.repair.fix_normals(mesh)
         notes.append("fixed inconsistent face winding / inward normals")
     if not mesh.is_watertight:
+        # A hole left open (a missing cap, a single-sided sheet) makes the inside tests (a camera inside the part)
+        # and the outward normals (which side a view may see) guesses: refused, as the docs say.
+        loops = _hole_loops(mesh)
         open_edges = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
-        notes.append(
-            f"WARNING: not watertight ({open_edges} open edge(s) after repair): outward normals cannot be verified, "
-            "back faces are covered as seen; export a closed solid for best results"
+        at = max(loops, key=len) if loops else np.zeros(0, np.int64)
+        near = (f" (the largest, {len(at)} edges, near {', '.join(f'{x:.1f}' for x in np.asarray(mesh.vertices)[at].mean(axis=0))} mm)"
+                if len(at) else "")
+        raise MeshError(
+            f"{source}: the mesh is not closed: {open_edges} open edge(s) in {max(len(loops), 1)} hole(s){near} that cannot "
+            "be filled safely (only planar holes of 3 or 4 edges are); re-export the part as a closed solid "
+            "(a sheet with its thickness)"
         )
 
 
@@ -205,6 +224,24 @@ def _check_stl(p: Path, src: str, size: int) -> None:
     raise MeshError(f"{src}: not a mesh (neither binary nor ASCII STL); check the file, or re-export the part as STL, PLY or OBJ")
 
 
+def _check_regular_file(p: Path, src: str) -> None:
+    """Refuse a path that is missing or not a regular file (a folder, a device, a FIFO: reading one would hang or
+    never end), naming what it is."""
+    try:
+        mode = p.stat().st_mode
+    except FileNotFoundError:
+        raise MeshError(f"{src}: mesh file not found") from None
+    except OSError as e:
+        raise MeshError(f"{src}: cannot read the mesh file ({e.strerror or type(e).__name__})") from None
+    if stat.S_ISREG(mode):
+        return
+    if stat.S_ISDIR(mode):
+        raise MeshError(f"{src}: is a folder, not a mesh file; name the STL, PLY or OBJ file in it")
+    what = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a character device" if stat.S_ISCHR(mode)
+            else "a block device" if stat.S_ISBLK(mode) else "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+    raise MeshError(f"{src}: is {what}, not a mesh file; save the mesh to a file (STL, PLY or OBJ) and name that")
+
+
 def load_mesh(
     path: str | os.PathLike, *, units: str = "mm", check_units: bool = True, max_faces: int = 5_000_000
 ) -> LoadedMesh:
@@ -219,14 +256,13 @@ def load_mesh(
 
     Raises
     ------
-    MeshError : the file is missing, empty, unreadable, too big or implausible.
+    MeshError : the file is missing, not a regular file, empty, unreadable, too big, not closed or implausible.
     """
     p = Path(path)
     src = str(p)
     if units not in UNITS:
         raise MeshError(f"{src}: unknown units {units!r}; expected one of {', '.join(UNITS)}")
-    if not p.is_file():
-        raise MeshError(f"{src}: mesh file not found")
+    _check_regular_file(p, src)
     size = p.stat().st_size
     if size == 0:
         raise MeshError(f"{src}: the file is empty; re-export the mesh")

@@ -251,6 +251,10 @@ def plan_mesh(
     if (est := m.area / area_per_sample_mm2) > MAX_SAMPLES:
         raise MeshError(f"{source}: {est:,.0f} samples at {area_per_sample_mm2:g} mm^2 each is more than {MAX_SAMPLES:,} "
                         "(memory); raise --sample-area or check --units")
+    if area_per_sample_mm2 > camera.usable_area_mm2:  # no sample between views: coverage could not see a gap
+        raise MeshError(f"{source}: --sample-area {area_per_sample_mm2:g} mm^2 is more than a view's usable footprint "
+                        f"({camera.usable_area_mm2:.0f} mm^2), so the samples cannot tell covered surface from a gap; "
+                        "use a smaller --sample-area (default 100)")
     t = time.perf_counter()
     samples = poisson_disk(m, area_per_sample_mm2, seed=seed)
     tree = cKDTree(samples.points)

@@ -8,6 +8,8 @@ workbench saves it.
 from __future__ import annotations
 
 import json
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -45,24 +47,59 @@ def parse_faces(obj, n_faces: int, source: str = "<selection>") -> np.ndarray:
     return np.unique(f)
 
 
-def _read_json(path: Path) -> object:
+#: A selection file may hold this many bytes per face of the mesh (each index at most once in ``faces`` and once in
+#: ``exclude``, up to 7 digits, a comma and indentation), plus this much for the rest.
+BYTES_PER_FACE, BYTES_FIXED = 32, 64 << 10
+
+
+def max_selection_bytes(n_faces: int) -> int:
+    """The largest selection file read for a mesh of ``n_faces`` faces, bytes."""
+    return BYTES_FIXED + BYTES_PER_FACE * max(0, int(n_faces))
+
+
+def _read_json(path: Path, n_faces: int) -> object:
+    """The decoded JSON of a selection file: a regular file (never a device or FIFO, whose read would hang or not
+    end) of at most :func:`max_selection_bytes`."""
+    cap = max_selection_bytes(n_faces)
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        # O_NONBLOCK: opening a FIFO to read does not wait for a writer; the type is checked on the open file.
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
         raise SelectionError(f"{path}: no such file; give a JSON list of face indices") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise SelectionError(f"{path}: not readable JSON ({e}); expected a list of face indices") from None
+    except OSError as e:
+        raise SelectionError(f"{path}: cannot open ({e.strerror or type(e).__name__}); give a JSON list of face indices") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise SelectionError(f"{path}: is a folder; give a JSON file of face indices")
+        if not stat.S_ISREG(st.st_mode):
+            raise SelectionError(f"{path}: not a regular file (a device, FIFO or socket); give a JSON file of face indices")
+        if st.st_size > cap:
+            raise SelectionError(f"{path}: {st.st_size:,} bytes is more than a selection of this mesh's {n_faces:,} faces "
+                                 f"can hold ({cap:,}); was it made for another mesh?")
+        with os.fdopen(fd, "rb") as f:
+            fd = -1
+            raw = f.read(cap + 1)
+        if len(raw) > cap:  # grew since the stat
+            raise SelectionError(f"{path}: more than {cap:,} bytes; was it made for another mesh?")
+        return json.loads(raw.decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        what = "nested too deeply" if isinstance(e, RecursionError) else str(e)
+        raise SelectionError(f"{path}: not readable JSON ({what}); expected a list of face indices") from None
+    finally:
+        if fd >= 0:
+            os.close(fd)
 
 
 def read_faces(path: Path | str, n_faces: int) -> np.ndarray:
-    """Read a selection file (JSON, see :func:`parse_faces`)."""
-    return parse_faces(_read_json(Path(path)), n_faces, str(path))
+    """Read a selection file (JSON, see :func:`parse_faces`; at most :func:`max_selection_bytes`)."""
+    return parse_faces(_read_json(Path(path), n_faces), n_faces, str(path))
 
 
 def read_selection(path: Path | str, n_faces: int) -> tuple[np.ndarray | None, np.ndarray | None]:
     """(select, exclude) face indices of a saved selection: a list, or the workbench's
     ``{"faces": [...], "exclude": [...]}``, where an empty ``faces`` list means every face."""
-    obj = _read_json(Path(path))
+    obj = _read_json(Path(path), n_faces)
     if isinstance(obj, dict) and "exclude" in obj:
         faces = obj.get("faces") or None
         sel = None if faces is None else parse_faces(faces, n_faces, f"{path}: faces")

@@ -71,6 +71,8 @@ def lattice_views(
     R = camera.usable_radius_mm
     rng = np.random.default_rng(seed)
     idx = np.flatnonzero(subset)
+    # A cell without a sample is no view: at most one cell per sample (a coarse sampling of a large part).
+    k = max(1, min(k, len(idx)))
     if len(idx) > 100 * k:  # ~100 points per cell place a cell well; more only cost time
         idx = np.sort(rng.choice(idx, 100 * k, replace=False))
     X = np.hstack([samples.points[idx], R * samples.normals[idx]])
