@@ -20,6 +20,9 @@ SLOW_MODULES = {"test_docs.py", "test_inspect_live.py", "test_inspect_twin.py", 
                 "test_ui_page.py", "test_cluster.py", "test_demo_twin.py", "test_ui_security_page.py"}
 #: And each test elsewhere that took 1.5 s or more (``pytest --durations=0``, 24 Dec 2026, this machine).
 SLOW_TESTS = {
+    "test_camera_sim.py::test_cli_test_shot_works_in_the_shipped_workspace",
+    "test_capture.py::test_calibrate_dry_run_and_nothing_to_do_print_json",
+    "test_plan_cli.py::test_json_prints_the_plan_on_stdout_and_json_out_writes_it",
     "test_cli_core.py::test_process_command_writes_dataset_and_resumes",
     "test_cli_core.py::test_register_json_is_one_object_with_the_true_matrix",
     "test_cli_plan_imports.py::test_plan_command_does_not_load_opencv",

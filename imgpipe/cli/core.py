@@ -44,7 +44,8 @@ def register_cmd(
         fit = register_pair(calib, image, model=model, limits=limits)
     except (ImageError, ConfigError) as e:
         if as_json:
-            print_json({"matrix": None, "ok": False, "reason": str(e), "matches": 0, "inliers": 0, "rmse_px": None, "model": model})
+            print_json({"matrix": None, "ok": False, "reason": str(e), "matches": 0, "inliers": 0, "rmse_px": None, "model": model,
+                        "error": str(e), "exit_code": EXIT_BAD_INPUT})
         raise fail(str(e))
     if as_json:
         print_json(

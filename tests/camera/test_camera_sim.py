@@ -240,3 +240,65 @@ def test_sim_lists_the_bodys_choices_and_refuses_others():
     with pytest.raises(CameraError, match="iso = '5001' is not a choice"):
         cam.apply_settings(CameraSettings(iso="5001"))
     assert cam.read_settings()["iso"] == "5000"  # nothing changed
+
+
+def test_cli_list_shows_the_simulated_camera(tmp_path):
+    # Issue 27 item 12: with camera = "sim" the list had no camera at all.
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    root = _cli_workspace(tmp_path)
+    r = CliRunner().invoke(app, ["camera", "list", "-w", str(root), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["backend"] == "sim"
+    sim_cams = [c for c in doc["cameras"] if c["simulated"]]
+    assert [(c["model"], c["port"]) for c in sim_cams] == [("Canon EOS 6D Mark II", "sim")]
+    assert sim_cams[0]["describe"].startswith(f"sim Canon EOS 6D Mark II, {W}x{H} px")
+    assert all(c["simulated"] is False for c in doc["cameras"][1:])
+    r = CliRunner().invoke(app, ["camera", "list", "-w", str(root)])
+    assert r.exit_code == 0 and "Canon EOS 6D Mark II" in r.output and "SIMULATED" in r.output
+
+
+def _shipped_workspace(tmp_path):
+    """A copy of the repository's own workspace (the README's commands run there)."""
+    import shutil
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parent.parent
+    root = tmp_path / "shipped"
+    shutil.copytree(repo / "calibration" / "part_1", root / "calibration" / "part_1",
+                    ignore=shutil.ignore_patterns("*.jpg", "runs", ".incoming-*", "backup-*"))
+    shutil.copy(repo / "cell.toml", root / "cell.toml")
+    if (repo / "masks").is_dir():
+        shutil.copytree(repo / "masks", root / "masks")
+    return root
+
+
+def test_cli_test_shot_works_in_the_shipped_workspace(tmp_path):
+    # Issue 27 item 12: `camera shoot test.jpg --json` in the shipped workspace (the twin's mesh scene) exited 1
+    # with no JSON: the shot had no robot pose. It renders the first region at its taught pose, as calibration does.
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+    from imgpipe.config import load_workspace_part
+    from imgpipe.workspace import Workspace
+
+    root = _shipped_workspace(tmp_path)
+    out = tmp_path / "test.jpg"
+    r = CliRunner().invoke(app, ["camera", "shoot", str(out), "-w", str(root), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["backend"] == "sim" and doc["part"] == 1 and doc["region"] == 1 and doc["problems"] == []
+    assert doc["files"][0]["sha256"] == hashlib.sha256(out.read_bytes()).hexdigest()
+    truth = json.loads(out.with_suffix(".truth.json").read_text())
+    taught = load_workspace_part(Workspace(root), 1).region(1).tcp_pose
+    assert truth["pose"]["from"] == "region tcp_pose" and np.allclose(truth["pose"]["tcp"], taught)
+    img = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
+    assert img.std() > 10  # the part, not an empty frame
+    # Errors under --json are one JSON object too: a region the part does not have is bad input.
+    r = CliRunner().invoke(app, ["camera", "shoot", str(out), "-w", str(root), "--json", "--region", "99"])
+    assert r.exit_code == 2
+    err = json.loads(r.stdout)
+    assert err["ok"] is False and err["exit_code"] == 2 and "--region 99: the part has no such region" in err["error"]

@@ -214,6 +214,30 @@ def test_dry_run_prints_the_plan_and_moves_nothing(tmp_path):
     assert not ws.capture_dir(1).exists()
 
 
+def test_calibrate_dry_run_and_nothing_to_do_print_json(tmp_path):
+    # Issue 27 item 12: `calibrate --dry-run --json` printed nothing on stdout.
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    ws = tiny_ws(tmp_path, 3)
+    r = CliRunner().invoke(app, ["calibrate", "--part", "1", "--dry-run", "--json", "-w", str(ws.root)])
+    assert r.exit_code == 0, r.output
+    plan = json.loads(r.stdout)
+    assert plan["kind"] == "calibrate" and [s["region"] for s in plan["steps"]] == [1, 2, 3]
+    assert not plan["run_dir"].startswith(str(ws.capture_dir(1)))
+    # Nothing to do (every calibration image there, --only-missing): still one object, saying so.
+    args = ["calibrate", "--part", "1", "--only-missing", "--json", "-w", str(ws.root)]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["nothing_to_do"] is False and doc["installed"] == [1, 2, 3]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["nothing_to_do"] is True and doc["installed"] == [] and doc["part"] == 1
+
+
 class FakeProcessor:
     """Stands in for the background worker: quarantines chosen (region, attempt) shots."""
 

@@ -15,8 +15,8 @@ runner = CliRunner()
 
 def test_json_is_written_and_deterministic(disc_stl, tmp_path):
     a, b = tmp_path / "a.json", tmp_path / "b.json"
-    r1 = runner.invoke(app, ["plan", str(disc_stl), "--json", str(a), "--seed", "2", "-w", str(tmp_path)])
-    r2 = runner.invoke(app, ["plan", str(disc_stl), "--json", str(b), "--seed", "2", "-w", str(tmp_path)])
+    r1 = runner.invoke(app, ["plan", str(disc_stl), "--json-out", str(a), "--seed", "2", "-w", str(tmp_path)])
+    r2 = runner.invoke(app, ["plan", str(disc_stl), "--json-out", str(b), "--seed", "2", "-w", str(tmp_path)])
     assert r1.exit_code == 0, r1.output
     assert r2.exit_code == 0, r2.output
     assert a.read_bytes() == b.read_bytes()
@@ -33,7 +33,7 @@ def test_json_is_written_and_deterministic(disc_stl, tmp_path):
 
 def test_thesis_method_and_camera_option(disc_stl, tmp_path):
     out = tmp_path / "t.json"
-    r = runner.invoke(app, ["plan", str(disc_stl), "--method", "thesis", "--camera", "focus=400,usable=0.8", "--json", str(out), "-w", str(tmp_path)])
+    r = runner.invoke(app, ["plan", str(disc_stl), "--method", "thesis", "--camera", "focus=400,usable=0.8", "--json-out", str(out), "-w", str(tmp_path)])
     assert r.exit_code in (0, 1), r.output
     d = json.loads(out.read_text())
     assert d["method"] == "thesis" and d["camera"]["focus_mm"] == 400.0
@@ -138,3 +138,66 @@ def test_cover_plan_does_not_import_sklearn():
             "print(r.n_views > 0, 'sklearn' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["True", "False"]
+
+
+def test_json_prints_the_plan_on_stdout_and_json_out_writes_it(disc_stl, tmp_path):
+    # Issue 27 item 12: `plan MESH --json` failed (--json took a path); --json prints on stdout as everywhere.
+    f = tmp_path / "p.json"
+    r = runner.invoke(app, ["plan", str(disc_stl), "--json", "--json-out", str(f), "-w", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    printed = json.loads(r.stdout)  # the one object on stdout; the summary is on stderr
+    assert printed == json.loads(f.read_text()) and printed["views"] == len(printed["waypoints"]) >= 1
+    assert "views" in r.stderr and "wrote" in r.stderr
+    # The old form still writes the file, with a deprecation warning naming the new option.
+    old = tmp_path / "old.json"
+    r = runner.invoke(app, ["plan", str(disc_stl), "--json", str(old), "-w", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert r.stdout == "" and json.loads(old.read_text()) == printed
+    assert f"--json {old} is deprecated" in " ".join(r.stderr.split()) and f"--json-out {old}" in " ".join(r.stderr.split())
+
+
+def test_bad_mesh_under_json_prints_the_error_as_json(tmp_path):
+    empty = tmp_path / "e.stl"
+    empty.write_bytes(b"")
+    r = runner.invoke(app, ["plan", str(empty), "--json", "-w", str(tmp_path)])
+    assert r.exit_code == 2
+    doc = json.loads(r.stdout)
+    assert doc["ok"] is False and doc["exit_code"] == 2 and doc["error"].endswith("e.stl: the file is empty; re-export the mesh")
+
+
+def test_part_number_out_of_range_creates_nothing(disc_stl, tmp_path):
+    # Issue 27 item 7: --part 99999999999999999999 created calibration/part_99999999999999999999/.
+    for n, bound in (("99999999999999999999", "9999"), ("10000", "9999"), ("0", "1")):
+        r = runner.invoke(app, ["plan", str(disc_stl), "--part", n, "--part-pose", "400,0,200,0,0,0", "-w", str(tmp_path)])
+        assert r.exit_code == 2, r.output
+        assert "Invalid value for '--part'" in r.output and r.output.rstrip().endswith(bound), r.output
+    assert not (tmp_path / "calibration").exists()
+
+
+def test_selection_files_are_bounded_regular_files(disc_stl, tmp_path):
+    # Issue 27 item 7: --select /dev/zero read until the OOM killer stopped it; a FIFO hung.
+    import os
+
+    from imgpipe.plan.surface import max_selection_bytes
+
+    fifo = tmp_path / "sel.fifo"
+    os.mkfifo(fifo)
+    (tmp_path / "folder.json").mkdir()
+    n_faces = len(__import__("trimesh").load(disc_stl).faces)
+    huge = tmp_path / "huge.json"
+    huge.write_bytes(b"[" + b" " * max_selection_bytes(n_faces) + b"0]")
+    cases = {"/dev/zero": "/dev/zero: not a regular file", str(fifo): "sel.fifo: not a regular file",
+             str(tmp_path / "folder.json"): "folder.json: is a folder",
+             str(huge): f"huge.json: {huge.stat().st_size:,} bytes is more than a selection of this mesh's {n_faces:,} faces"}
+    for opt in ("--select", "--exclude"):
+        for path, msg in cases.items():
+            r = runner.invoke(app, ["plan", str(disc_stl), opt, path, "-w", str(tmp_path)])
+            assert r.exit_code == 2 and msg in " ".join(r.output.split()), (opt, path, r.output)
+    # A selection of every face, pretty-printed (one index per line, indented), is within the bound.
+    ok = tmp_path / "all.json"
+    ok.write_text(json.dumps({"faces": list(range(n_faces)), "exclude": [0]}, indent=4))
+    assert ok.stat().st_size <= max_selection_bytes(n_faces)
+    from imgpipe.plan.surface import read_selection
+
+    sel, exc = read_selection(ok, n_faces)
+    assert len(sel) == n_faces and list(exc) == [0]

@@ -1,5 +1,7 @@
 """Bad meshes: each gets one clear line; safe repairs are made and reported."""
 
+import os
+
 import numpy as np
 import pytest
 import trimesh
@@ -65,16 +67,84 @@ def test_small_hole_filled_and_reported(tmp_path):
 
 # trimesh computes a (meaningless) centre of mass for the open sheet while exporting it.
 @pytest.mark.filterwarnings("ignore:invalid value encountered in divide:RuntimeWarning")
-def test_open_surface_is_planned_with_a_warning(tmp_path):
-    # A single-sided sheet (no volume) cannot be closed: keep it, say so.
+def test_a_hole_that_cannot_be_filled_is_refused(tmp_path):
+    # Issue 27 item 7: a cylinder without its top cap (a 32-edge hole) was planned with only a warning, while
+    # the docs say holes are refused; the inside tests and outward normals of an open mesh are guesses.
+    c = trimesh.creation.cylinder(radius=50, height=100, sections=32)
+    trimesh.Trimesh(c.vertices, c.faces[c.face_normals[:, 2] < 0.9], process=False).export(tmp_path / "cap.stl")
+    with pytest.raises(MeshError, match=r"cap\.stl: the mesh is not closed: 32 open edge\(s\) in 1 hole\(s\) "
+                                         r"\(the largest, 32 edges, near 0\.0, 0\.0, 50\.0 mm\).*re-export") as e:
+        load_mesh(tmp_path / "cap.stl")
+    assert "\n" not in str(e.value)
+    with pytest.raises(MeshError, match="not closed"):
+        plan_mesh(tmp_path / "cap.stl", order=False)
+    # A single-sided sheet (no volume) cannot be closed either.
     sheet = trimesh.creation.box(extents=(200, 200, 10))
     sheet.update_faces(sheet.face_normals[:, 2] > 0.9)
     sheet.remove_unreferenced_vertices()
-    sheet = trimesh.Trimesh(sheet.vertices, sheet.faces)
-    sheet.export(tmp_path / "sheet.stl")
-    res = plan_mesh(tmp_path / "sheet.stl", order=False)
-    assert any("not watertight" in n for n in res.notes) or any("filled" in n for n in res.notes)
-    assert res.coverage >= 0.99
+    trimesh.Trimesh(sheet.vertices, sheet.faces).export(tmp_path / "sheet.stl")
+    with pytest.raises(MeshError, match=r"sheet\.stl: the mesh is not closed: 4 open edge"):
+        load_mesh(tmp_path / "sheet.stl")
+
+
+def test_folders_devices_and_fifos_are_named_not_missing(tmp_path):
+    # Issue 27 item 7: each said "mesh file not found" (and a FIFO must not be opened: it would wait for a writer).
+    (tmp_path / "part.stl").mkdir()
+    with pytest.raises(MeshError, match=r"part\.stl: is a folder, not a mesh file; name the STL"):
+        load_mesh(tmp_path / "part.stl")
+    with pytest.raises(MeshError, match=r"^/dev/zero: is a character device, not a mesh file"):
+        load_mesh("/dev/zero")
+    fifo = tmp_path / "pipe.stl"
+    os.mkfifo(fifo)
+    with pytest.raises(MeshError, match=r"pipe\.stl: is a FIFO \(named pipe\), not a mesh file"):
+        load_mesh(fifo)
+    with pytest.raises(MeshError, match=r"nope\.stl: mesh file not found"):
+        load_mesh(tmp_path / "nope.stl")
+
+
+@pytest.mark.parametrize("bad", [1e30, np.inf, np.nan, -2e7])
+def test_out_of_range_coordinates_are_named(tmp_path, bad):
+    # Issue 27 item 7: a box with one vertex at 1e30 was "every face has zero area" (the zero-area threshold
+    # scales with the mesh's size).
+    b = _box()
+    v = b.vertices.copy()
+    v[3, 1] = bad
+    trimesh.Trimesh(v, b.faces, process=False).export(tmp_path / "far.ply")
+    with pytest.raises(MeshError, match=r"far\.ply: non-finite or out-of-range vertex coordinates \(a vertex at "
+                                        r"-?50, \S+, -?50 mm; each coordinate must be finite and within \+-1e\+07 mm\)") as e:
+        load_mesh(tmp_path / "far.ply")
+    assert "zero area" not in str(e.value)
+    # In range, far from the origin, is a part (a mesh in a cell's frame).
+    v[3, 1] = 50.0
+    trimesh.Trimesh(v + 9e6, b.faces, process=False).export(tmp_path / "offset.ply")
+    assert len(load_mesh(tmp_path / "offset.ply").mesh.faces) == 12
+
+
+def test_a_sample_area_above_a_footprint_is_refused():
+    # Issue 27 item 7: a 4 m cube at 1e6 mm^2 per sample ended in an IndexError in lattice_views (more cells than
+    # samples); with that fixed it used 22 GB (dense check samples per footprint). A sample that stands for more
+    # than a view's footprint cannot tell a gap from covered surface.
+    from imgpipe.geometry.camera import CameraModel
+
+    cube = trimesh.creation.box(extents=(4000.0,) * 3)
+    a = CameraModel().usable_area_mm2
+    with pytest.raises(MeshError, match=rf"--sample-area 1e\+06 mm\^2 is more than a view's usable footprint \({a:.0f} mm\^2\)"):
+        plan_mesh(cube, area_per_sample_mm2=1e6, order=False)
+
+
+def test_a_lattice_has_no_more_cells_than_samples():
+    # Issue 27 item 7: k > samples left cells without a sample, and the mask of live cells no longer matched
+    # the centres (IndexError). Each sample then gets a view of its own.
+    from imgpipe.geometry.camera import CameraModel
+    from imgpipe.plan.cover._lattice import lattice_views
+    from imgpipe.plan.sample import poisson_disk
+
+    s = poisson_disk(_box(400.0), 4000.0, seed=0)
+    n = len(s)
+    assert 10 < n < 500
+    pos, dirs, src = lattice_views(s, CameraModel(), 3 * n, seed=0, iters=4, subset=np.ones(n, bool))
+    assert len(pos) == len(dirs) == len(src) <= n
+    assert np.allclose(np.linalg.norm(dirs, axis=1), 1.0)
 
 
 def test_too_big_for_memory(tmp_path, monkeypatch):
