@@ -201,7 +201,7 @@ def capture_cmd(
     reshoot: Optional[int] = typer.Option(None, "--reshoot", min=0, show_default=False, help="With --process: re-take a region whose shot registration quarantined, up to K times (default 1; 0 = never). Needs --process: refused without it (exit 2)."),
     inspect: bool = typer.Option(False, "--inspect", help="With --process: score each ok output for defects as it comes, with the models of models/part_<N>/ (imgpipe inspect train): region_<kk>.anomaly.png and inspect.csv beside manifest.csv. Needs --process."),
     daemon: Optional[bool] = typer.Option(None, "--daemon/--no-daemon", help="Shoot through the capture daemon. Default: when one is running."),
-    json_out: bool = JsonOpt,
+    as_json: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Replay part N's waypoints: move, settle, check arrival, shoot, record; one shot per region."""
@@ -225,12 +225,12 @@ def capture_cmd(
             console.print(_plan_table(plan))
             console.print(f"dry run: nothing moved. Robot backend {cell.robot!r}, camera {cell.camera!r}; "
                           f"{len(plan.steps)} shots into {plan.run_dir}")
-            if json_out:
+            if as_json:
                 print_json(plan.to_dict())
             return
         if not plan.steps:
             console.print(f"run {plan.run}: every region already has a kept shot; nothing to do")
-            if json_out:
+            if as_json:
                 print_json({**plan.to_dict(), "nothing_to_do": True})
             return
         with _device_errors():
@@ -256,7 +256,7 @@ def capture_cmd(
                       + f" -> {escape(str(scoring.scores.path))}", soft_wrap=True)
     console.print(f"capture run: {plan.run_dir}  (latest -> {plan.run})")
     code = _report_run(res, "capture", f"imgpipe capture --part {part} --resume {plan.run}")
-    if json_out:
+    if as_json:
         out = res.to_dict()
         if scoring is not None:
             out["inspect"] = {"path": str(scoring.scores.path) if scoring.scores else None, "problem": scoring.problem,
@@ -271,7 +271,7 @@ def calibrate_cmd(
     region: Optional[List[int]] = typer.Option(None, "--region", "-r", help="Only this region (repeatable)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan; move nothing."),
     yes: bool = YesOpt,
-    json_out: bool = JsonOpt,
+    as_json: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Shoot the calibration images of part N into calibration/part_<N>/ (previous images go to backup-<time>/)."""
@@ -284,14 +284,14 @@ def calibrate_cmd(
         plan = cal.plan_calibration(ws, part, cell=cell, only_missing=only_missing, regions=region)
         if plan is None:
             console.print(f"part {part}: every calibration image exists; nothing to do")
-            if json_out:
+            if as_json:
                 print_json({"part": part, "nothing_to_do": True, "installed": [], "backup_dir": None, "fault": None,
                             "missing": [], "refused": {}})
             return
         if dry_run:
             console.print(_plan_table(plan))
             console.print("dry run: nothing moved")
-            if json_out:
+            if as_json:
                 print_json(plan.to_dict())
             return
         if cell.camera != "sim" and daemon_client(cell, ws) is not None:
@@ -318,7 +318,7 @@ def calibrate_cmd(
                           f"and the cell's poses, then run imgpipe calibrate --part {part} --only-missing", soft_wrap=True)
         if res.refused:
             code = EXIT_BAD_INPUT
-    if json_out:
+    if as_json:
         print_json({"part": part, "nothing_to_do": False, "installed": res.installed, "backup_dir": str(res.backup_dir) if res.backup_dir else None,
                     "fault": res.fault, "missing": res.missing,
                     "refused": {str(k): {"file": str(p), "reason": w} for k, (p, w) in sorted(res.refused.items())}})
@@ -372,7 +372,7 @@ def wp_import(
 
 
 @wp_app.command("show")
-def wp_show(part: int = PartOpt, json_out: bool = JsonOpt, ws_path: Optional[Path] = WorkspaceOpt) -> None:
+def wp_show(part: int = PartOpt, as_json: bool = JsonOpt, ws_path: Optional[Path] = WorkspaceOpt) -> None:
     """Print part N's waypoints: joint angles (deg), TCP position (mm) and rotation vector (rad)."""
     from imgpipe.capture import waypoints as wp
 
@@ -380,7 +380,7 @@ def wp_show(part: int = PartOpt, json_out: bool = JsonOpt, ws_path: Optional[Pat
     with bad_input_exits():
         p = load_workspace_part(ws, part)
         rows = wp.table_rows(p)
-    if json_out:
+    if as_json:
         print_json(rows)
         return
     t = Table(title=f"waypoints of part {part} ({p.source})")
@@ -453,7 +453,7 @@ def demo_cmd(
     part: int = typer.Option(1, "--part", "-p", help=f"1: the manual cell on the digital twin (the vane in the gripper under a fixed camera, {demo_regions_text()}). 2: the CAD cell on the digital twin (camera on the arm, views planned from the vane's mesh; its own workspace in ./cad/)."),
     yes: bool = YesOpt,
     runs: int = typer.Option(1, "--runs", min=1, max=100, help="Capture this many runs, each a new part on a new visit, and report the median and worst of their figures."),
-    json_out: bool = JsonOpt,
+    as_json: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """The main job on the demo cell: calibrate where needed, capture part 1 with processing, summarise.
@@ -465,7 +465,7 @@ def demo_cmd(
 
     ws = workspace(ws_path)
     if part == 2:
-        return _demo_cad(ws, yes, json_out, runs)
+        return _demo_cad(ws, yes, as_json, runs)
     if part != 1:
         raise fail(f"--part {part}: expected 1 (the manual cell) or 2 (the CAD cell)")
     with bad_input_exits(), _device_errors():
@@ -513,7 +513,7 @@ def demo_cmd(
         code = EXIT_PROBLEM
         if run is not None:
             _report_run(run, "capture", f"imgpipe capture --part 1 --resume {run.plan.run} --process")
-    if json_out:
+    if as_json:
         print_json({
             "workspace": str(ws.root),
             "capture": run.to_dict() if run else None,
@@ -539,7 +539,7 @@ def _distribution_rows(t: Table, dist: dict) -> None:
                                              f"{w['median']} / worst {w['worst']} px")
 
 
-def _demo_cad(ws: Any, yes: bool, json_out: bool, runs: int = 1) -> None:
+def _demo_cad(ws: Any, yes: bool, as_json: bool, runs: int = 1) -> None:
     from imgpipe import demo_cad  # the twin: needs the [sim] and [plan] extras
     from imgpipe.workspace import Workspace
 
@@ -566,7 +566,7 @@ def _demo_cad(ws: Any, yes: bool, json_out: bool, runs: int = 1) -> None:
     if s["distribution"] is not None:
         _distribution_rows(t, s["distribution"])
     console.print(t)
-    if json_out:
+    if as_json:
         print_json(s)
     run = res.capture
     raise typer.Exit(0 if run is not None and run.ok else EXIT_PROBLEM)
@@ -576,7 +576,7 @@ def rehearse_cmd(
     part: int = PartOpt,
     runs: int = typer.Option(2, "--runs", min=1, max=50, help="Rehearsal captures, each a new visit of a new part."),
     seed: int = typer.Option(0, "--seed", min=0, help="The twin's seed."),
-    json_out: bool = JsonOpt,
+    as_json: bool = JsonOpt,
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Rehearse part N's capture on the digital twin before the robot moves: calibrate and capture
@@ -589,7 +589,7 @@ def rehearse_cmd(
         announce("camera", "sim", "the twin renders the part's mesh (rehearsal: the cell's own devices are not used)",
                  simulated=True)
         res = rehearse(ws, part, runs=runs, seed=seed)
-    if json_out:
+    if as_json:
         print_json(res.to_dict())
     else:
         t = Table(title=f"rehearsal of part {part} on the twin ({len(res.runs)} run(s))")
