@@ -211,3 +211,13 @@ def test_box_missing_two_faces_is_refused_not_cut(tmp_path):
     lm = load_mesh(tmp_path / "side.stl")
     assert lm.mesh.is_watertight and lm.mesh.volume == pytest.approx(1e6)
     assert any("filled holes with 2 face(s), 10000.0 mm^2" in n for n in lm.notes)
+
+
+def test_the_workbench_plan_of_a_coarse_sampled_large_part_is_refused_too():
+    # Issue 27 item 7: the workbench's plan job failed with the IndexError too (it plans through the same planner).
+    from imgpipe.config import cell_geometry
+    from imgpipe.ui.planjob import plan_selection
+
+    cube = trimesh.creation.box(extents=(4000.0,) * 3)
+    with pytest.raises(MeshError, match=r"--sample-area 1e\+06 mm\^2 is more than a view's usable footprint"):
+        plan_selection(cube, np.arange(len(cube.faces)), cell_geometry(None), area_per_sample_mm2=1e6, check_reach=False)
