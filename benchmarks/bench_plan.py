@@ -122,7 +122,7 @@ print(json.dumps({"import_cli_s": t1 - t0, "import_plan_s": t2 - t1, "plan_mesh_
 
 
 def test_plan_command_cold_start(benchmark, tmp_path):
-    """``imgpipe plan cube.stl --json out.json`` in a new process, a 100,000 mm^2 cube (side 129.1 mm)."""
+    """``imgpipe plan cube.stl --json-out out.json`` in a new process, a 100,000 mm^2 cube (side 129.1 mm)."""
     src = os.environ.get("IMGPIPE_BENCH_SRC") or str(Path(__file__).resolve().parent.parent)
     stl = tmp_path / "cube_100k_mm2.stl"
     shapes.cube(area_mm2=1e5).export(stl)
@@ -131,7 +131,7 @@ def test_plan_command_cold_start(benchmark, tmp_path):
         env = {**os.environ, "PYTHONPATH": root}
 
         def run():
-            r = subprocess.run([sys.executable, "-m", "imgpipe", "plan", str(stl), "--json", str(tmp_path / "out.json"),
+            r = subprocess.run([sys.executable, "-m", "imgpipe", "plan", str(stl), "--json-out", str(tmp_path / "out.json"),
                                 "-w", str(tmp_path)], capture_output=True, text=True, env=env, timeout=300,
                                cwd=tmp_path)  # not the repo: `python -m` puts the cwd before PYTHONPATH
             assert r.returncode == 0, r.stderr

@@ -228,7 +228,7 @@ class SimCamera:
         return {k: {"path": f"sim/{k}", "label": k, "type": "RADIO", "value": v, "choices": list(CHOICES.get(k, ())) or None}
                 for k, v in self.read_settings().items()}
 
-    def test_view(self, part: Optional[Part], region: Optional[int] = None) -> Optional[ShotView]:
+    def view_of_test_shot(self, part: Optional[Part], region: Optional[int] = None) -> Optional[ShotView]:
         """The view a test shot renders (``imgpipe camera shoot``): ``region`` of ``part`` (default: its first
         region with a taught ``tcp_pose``) at the region's taught pose, as a calibration shot sees it.
 

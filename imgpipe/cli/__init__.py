@@ -20,8 +20,8 @@ import importlib
 from typing import Optional
 
 import typer
-import typer.exceptions
 import typer.core
+import typer.exceptions
 import typer.main
 
 import imgpipe

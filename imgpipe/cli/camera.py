@@ -174,7 +174,7 @@ def shoot_cmd(
     try:
         with _bad_input():
             # The twin renders a region at its taught pose, as a calibration shot: no robot needs to move.
-            view = cam.test_view(p, region) if cam.backend == "sim" else None
+            view = cam.view_of_test_shot(p, region) if cam.backend == "sim" else None
         cam.open()
         _announce(cam)
         if view is not None:

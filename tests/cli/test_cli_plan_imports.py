@@ -37,7 +37,7 @@ def test_plan_command_does_not_load_opencv(tmp_path):
     stl = tmp_path / "cube.stl"
     shapes.cube(area_mm2=1e5).export(stl)
     out = tmp_path / "plan.json"
-    argv = ["imgpipe", "plan", str(stl), "--json", str(out), "-w", str(tmp_path), "--part-pose", "500,0,200,0,0,0", "--tool", "0,0,0.15,0,0,0"]
+    argv = ["imgpipe", "plan", str(stl), "--json-out", str(out), "-w", str(tmp_path), "--part-pose", "500,0,200,0,0,0", "--tool", "0,0,0.15,0,0,0"]
     loaded = _loaded(f"import sys\nfrom imgpipe.cli import main\nsys.argv = {argv!r}\n"
                      "try:\n    main()\nexcept SystemExit as e:\n    assert e.code == 0, e.code")
     plan = json.loads(out.read_text())

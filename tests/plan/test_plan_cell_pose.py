@@ -37,7 +37,7 @@ def test_cell_pose_and_tool_are_used_and_recorded(disc_stl, tmp_path):
     # The part's own pose wins over the cell's.
     toml.write_text('[part]\nid = 5\n[part.pose]\nposition_mm = [380, 20, 200]\n')
     out_json = tmp_path / "plan.json"
-    r = runner.invoke(app, ["plan", str(disc_stl), "--part", "5", "--force", "--json", str(out_json), "-w", str(tmp_path)])
+    r = runner.invoke(app, ["plan", str(disc_stl), "--part", "5", "--force", "--json-out", str(out_json), "-w", str(tmp_path)])
     assert r.exit_code in (0, 1), r.output
     out = r.output.replace("\n", "")
     assert "part pose from" in out and "[part_pose]" not in out

@@ -105,7 +105,7 @@ def test_cli_select_file_forms_and_bad_file(disc_stl, tmp_path):
     outs = []
     for sel in (a, b):
         out = tmp_path / f"{sel.stem}.out.json"
-        r = runner.invoke(app, ["plan", str(disc_stl), "--select", str(sel), "--json", str(out), "-w", str(tmp_path)])
+        r = runner.invoke(app, ["plan", str(disc_stl), "--select", str(sel), "--json-out", str(out), "-w", str(tmp_path)])
         assert r.exit_code == 0, r.output
         outs.append(out.read_bytes())
         assert json.loads(out.read_text())["surface"]["faces"] == len(top)
@@ -134,7 +134,7 @@ def test_cli_creates_part_toml_with_the_mesh_and_reads_its_select_key(disc_stl, 
     (toml.parent / "sel.json").write_text(json.dumps({"faces": top}))
     toml.write_text(toml.read_text().replace('mesh = "', 'select = "sel.json"\nmesh = "'))
     out = tmp_path / "p.json"
-    r = runner.invoke(app, args + ["--force", "--json", str(out)])
+    r = runner.invoke(app, args + ["--force", "--json-out", str(out)])
     assert r.exit_code in (0, 1), r.output
     assert json.loads(out.read_text())["surface"]["faces"] == len(top)
     assert "# part 4" in toml.read_text() and 'select = "sel.json"' in toml.read_text()
