@@ -266,7 +266,7 @@ def _shipped_workspace(tmp_path):
     import shutil
     from pathlib import Path
 
-    repo = Path(__file__).resolve().parent.parent
+    repo = Path(__file__).resolve().parents[2]
     root = tmp_path / "shipped"
     shutil.copytree(repo / "calibration" / "part_1", root / "calibration" / "part_1",
                     ignore=shutil.ignore_patterns("*.jpg", "runs", ".incoming-*", "backup-*"))
