@@ -68,6 +68,7 @@ from imgpipe.config import Cell, ConfigError, MotionOptions, Part, check_planned
 from imgpipe.errors import ImgpipeError
 from imgpipe.robot.base import Robot, RobotFault, VisitAware
 from imgpipe.workspace import Workspace, check_run_name, set_latest, shot_stem
+from imgpipe.status import Status
 
 __all__ = [
     "Step",
@@ -271,7 +272,7 @@ class StepResult:
     #: s: move, settle, check (arrival), shoot (exposure + download), record (journal etc.).
     timing: dict[str, float] = field(default_factory=dict)
     #: Processing's verdict (ok, flagged, quarantined, failed, error), when a subscriber reported one.
-    status: Optional[str] = None
+    status: Optional[Status] = None
     reason: Optional[str] = None
 
     @property
@@ -383,14 +384,15 @@ class CaptureEngine:
             self._stop_deadline = time.monotonic() + self.options.stop_grace_s
         self._terminated.set()
 
-    def verdict(self, region: int, attempt: int, file: str, status: str, reason: Optional[str] = None) -> None:
+    def verdict(self, region: int, attempt: int, file: str, status: Status | str, reason: Optional[str] = None) -> None:
         """Processing's verdict on a shot: emitted as :class:`Verdict`; a quarantined shot is rejected in the journal."""
+        status = Status(status)
         for sr in reversed(self._steps):
             if sr.region == region and sr.attempt == attempt:
                 sr.status, sr.reason = status, reason
                 break
         self.emit(Verdict(region, attempt, file, status, reason))
-        if status == "quarantined" and self.journal is not None:
+        if status == Status.QUARANTINED and self.journal is not None:
             self._record(RejectRecord(region=region, file=file, attempt=attempt,
                                       reason=reason or "quarantined by registration"))
 
@@ -583,7 +585,7 @@ class CaptureEngine:
         assert self.journal is not None
         state = region_states(self.journal.read())
         missing = [i for i in (plan.scope or []) if not (i in state and state[i].kept)]
-        result.quarantined = sorted(s.region for s in _last_attempts(result.steps) if s.status == "quarantined")
+        result.quarantined = sorted(s.region for s in _last_attempts(result.steps) if s.status == Status.QUARANTINED)
         # A quarantined region with no reshoot left keeps its last shot: the manifest points at it.
         result.missing = [i for i in missing if i not in result.quarantined]
         if plan.kind == "capture":
@@ -626,7 +628,7 @@ class Reshoot:
 
     def __call__(self, ev: Event) -> None:
         if isinstance(ev, Verdict):
-            if ev.status == "quarantined":
+            if ev.status == Status.QUARANTINED:
                 self._bad[ev.region] = ev.attempt
             else:
                 self._bad.pop(ev.region, None)

@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Optional, Union
 
+from imgpipe.status import Status
+
 __all__ = [
     "RunStarted",
     "SettingsApplied",
@@ -80,13 +82,13 @@ class ShotSaved:
 
 @dataclass(frozen=True)
 class Verdict:
-    """Processing's status of a shot (ok, flagged, quarantined, failed, error)."""
+    """Processing's status of a shot (:class:`~imgpipe.status.Status`) and why."""
 
     name: ClassVar[str] = "verdict"
     region: int
     attempt: int
     file: str
-    status: str
+    status: Status
     reason: Optional[str] = None
 
 

@@ -35,6 +35,7 @@ from imgpipe.dataset.records import ManifestWriter, ShotRecord
 from imgpipe.dataset.report import write_report
 from imgpipe.dataset.shot import ShotTasks, prepare_regions, submit_shot
 from imgpipe.workspace import DATASET_MANIFEST_NAME, Workspace, output_name
+from imgpipe.status import Status
 
 __all__ = ["ShotProcessor", "LiveProcessing", "ReportWriter", "attach"]
 
@@ -138,12 +139,12 @@ class LiveProcessing:
             try:
                 result = fut.result()
             except Exception as e:  # processing bugs must not kill the capture run
-                self.engine.verdict(region, attempt, file, "error", f"{type(e).__name__}: {e}")
+                self.engine.verdict(region, attempt, file, Status.FAILED, f"processing error: {type(e).__name__}: {e}")
                 continue
             self.results[file] = result
             if self._own:
                 self._save(result)
-            self.engine.verdict(region, attempt, file, result.status.value, result.reason or None)
+            self.engine.verdict(region, attempt, file, result.status, result.reason or None)
 
     def _save(self, result: ShotRecord) -> None:
         """Put one result in manifest.csv (beside the rows of earlier passes): the file is rewritten."""

@@ -35,7 +35,6 @@ import io
 import json
 import math
 from dataclasses import dataclass, field, replace
-from enum import Enum
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional
 
@@ -43,6 +42,7 @@ import numpy as np
 
 from imgpipe.core.qa import METRICS
 from imgpipe.errors import ConfigError
+from imgpipe.status import Status
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.workspace import DATASET_MANIFEST_NAME, JOURNAL_NAME, Workspace, output_name, parse_part_folder
 
@@ -89,33 +89,6 @@ COLUMNS: tuple[str, ...] = (
     "true_err_mean_px",
     "true_err_p95_px",
 )
-
-
-class Status(str, Enum):
-    """What became of a shot.
-
-    ``ok``: output written; ``flagged``: written, but image QA failed;
-    ``quarantined``: not written (bad file, rejected fit, wrong region, QA
-    with ``--strict``, a region not ready...); ``failed``: the output could
-    not be written (full disk); ``skipped``: superseded by a re-shoot.
-    """
-
-    OK = "ok"
-    FLAGGED = "flagged"
-    QUARANTINED = "quarantined"
-    FAILED = "failed"
-    SKIPPED = "skipped"
-
-    def __str__(self) -> str:
-        return self.value
-
-    def __format__(self, spec: str) -> str:
-        return format(self.value, spec)
-
-    @property
-    def written(self) -> bool:
-        """An output exists for this status (ok or flagged)."""
-        return self in (Status.OK, Status.FLAGGED)
 
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]

@@ -24,6 +24,7 @@ from imgpipe.errors import ConfigError
 from imgpipe.imageio import ImageError, atomic_write_bytes
 from imgpipe.inspect.run import Models, OutputScorer, RunScores, inspect_csv, score_run
 from imgpipe.workspace import INSPECT_NAME, RunRef, Workspace, anomaly_name
+from imgpipe.status import Status
 
 __all__ = ["LiveInspect", "check_models", "attach"]
 
@@ -61,7 +62,7 @@ class LiveInspect:
         engine.subscribe(self)
 
     def __call__(self, ev: Event) -> None:
-        if isinstance(ev, Verdict) and ev.status == "ok" and self.problem is None:
+        if isinstance(ev, Verdict) and ev.status == Status.OK and self.problem is None:
             self._score_one(ev)
         elif isinstance(ev, RunEnded) and self.live.processed is not None and self.problem is None:
             self._score_run()
