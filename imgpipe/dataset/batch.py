@@ -128,11 +128,14 @@ class _RunJob:
                                           "then re-run the same command (finished shots are redone)")
 
 
-def _remove_stale_outputs(out_dir: Path, records: Sequence[ShotRecord]) -> None:
+def _remove_stale_outputs(out_dir: Path, durable: Sequence[ShotRecord]) -> None:
     """Delete the output PNG of every region of this run that now has no written shot: an earlier run wrote it,
-    and a dataset folder must not hold an image that its manifest.csv calls quarantined or failed."""
-    written = {r.region for r in records if r.status.written}
-    for region in {r.region for r in records if r.region is not None} - written:
+    and a dataset folder must not hold an image that its manifest.csv calls quarantined or failed.
+
+    ``durable``: the rows manifest.csv holds on disk now (:attr:`ManifestWriter.durable`), never the rows
+    still in memory: on a full disk the file may still say ok for an output, which then stays."""
+    written = {r.region for r in durable if r.status.written}
+    for region in {r.region for r in durable if r.region is not None} - written:
         (out_dir / output_name(region)).unlink(missing_ok=True)
 
 
@@ -285,7 +288,7 @@ def process_runs(
 
     def run_done(job: _RunJob) -> None:
         job.result.records = sorted(job.records.values(), key=record_order)
-        _remove_stale_outputs(job.result.out_dir, job.result.records)
+        _remove_stale_outputs(job.result.out_dir, list(job.manifest.durable.values()))
         if report:
             say(None, job, "report")
             out_dir = job.result.out_dir

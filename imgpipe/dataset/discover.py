@@ -51,22 +51,9 @@ def discover_shots(run_dir: Path, *, part: Optional[int] = None) -> tuple[int, s
         raise ConfigError(f"{run_dir}: capture run folder not found; expected capture/part_<N>/<run>/")
     mpath = run_dir / RUN_MANIFEST_NAME
     if mpath.is_file():
-        try:
-            man = json.loads(mpath.read_text(encoding="utf-8"))
-            mpart = int(man["part"])
-            shots = [ShotInput(int(s["region"]), run_dir / str(s["file"]), sha256=_listed_sha256(s)) for s in man["shots"]]
-        except (ValueError, KeyError, TypeError) as e:
-            raise ConfigError(f"{mpath}: key {e}: expected {{'part': N, 'run': str, 'shots': [{{'region': k, 'file': str}}]}}") from None
+        mpart, run, shots = _read_shot_list(mpath, run_dir)
         if part is not None and part != mpart:
             raise ConfigError(f"{mpath}: key 'part': manifest says part {mpart}, --part says {part}; drop --part or fix the manifest")
-        for s in shots:
-            if s.path.parent != run_dir:
-                raise ConfigError(f"{mpath}: key 'shots': file {s.path.name!r} must be a plain file name inside the run folder")
-        run = man.get("run", run_dir.name)
-        try:  # the run name becomes a folder of the dataset: a path here would write anywhere
-            check_run_name(run)
-        except ConfigError as e:
-            raise ConfigError(f"{mpath}: key 'run': {e}; fix the manifest or remove its 'run' key") from None
         return mpart, run, shots
     pid = part if part is not None else parse_part_folder(run_dir.parent.name)
     if pid is None:
@@ -91,6 +78,80 @@ def discover_shots(run_dir: Path, *, part: Optional[int] = None) -> tuple[int, s
         for other in files[1:]:
             out.append(ShotInput(region, other, f"superseded by {files[0].name}"))
     return pid, run_dir.name, out
+
+
+#: Part and region numbers in a shot list: 1..999999, the range the daemon takes.
+_MAX_ID = 999_999
+_SHAPE = "expected {'part': N, 'run': str, 'shots': [{'region': k, 'file': str}, ...]}"
+
+
+def _listed_id(value: object) -> Optional[int]:
+    # An int (or its decimal digits) in 1.._MAX_ID; None otherwise. No bool (True is 1), no float (2.5 is not 2).
+    if isinstance(value, str) and value.isascii() and value.isdigit():
+        value = int(value)
+    if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= _MAX_ID:
+        return value
+    return None
+
+
+def _read_shot_list(mpath: Path, run_dir: Path) -> tuple[int, str, list[ShotInput]]:
+    """(part, run, shots) of a run's ``manifest.json``.
+
+    A shot whose region is not a region number is refused by itself (its
+    ShotInput carries the problem, the batch records it and goes on); a file
+    that is not JSON of the expected shape, a bad ``part`` or ``run``, or a
+    shot without a plain file name is a ConfigError naming the key.
+    """
+    try:
+        man = json.loads(mpath.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ConfigError(f"{mpath}: not a readable JSON shot list ({_one_line(e)}); re-derive it from the journal or remove it") from None
+    if not isinstance(man, dict):
+        raise ConfigError(f"{mpath}: {_SHAPE}, got a JSON {type(man).__name__}")
+    for key in ("part", "shots"):
+        if key not in man:
+            raise ConfigError(f"{mpath}: key {key!r}: missing; {_SHAPE}")
+    mpart = _listed_id(man["part"])
+    if mpart is None:
+        raise ConfigError(f"{mpath}: key 'part': expected a part number 1..{_MAX_ID}, got {_show(man['part'])}; fix the shot list")
+    if not isinstance(man["shots"], list):
+        raise ConfigError(f"{mpath}: key 'shots': expected a list of {{'region': k, 'file': str}}, got {_show(man['shots'])}; fix the shot list")
+    run = man.get("run", run_dir.name)
+    try:  # the run name becomes a folder of the dataset: a path here would write anywhere
+        check_run_name(run)
+    except ConfigError as e:
+        raise ConfigError(f"{mpath}: key 'run': {e}; fix the manifest or remove its 'run' key") from None
+    shots = []
+    for i, s in enumerate(man["shots"]):
+        key = f"shots[{i}]"
+        if not isinstance(s, dict):
+            raise ConfigError(f"{mpath}: key {key!r}: expected {{'region': k, 'file': str}}, got {_show(s)}; fix the shot list")
+        f = s.get("file")
+        if not isinstance(f, str) or not f or "\x00" in f or Path(f).name != f or f in (".", ".."):
+            raise ConfigError(f"{mpath}: key '{key}.file': expected a plain file name inside the run folder, got {_show(f)}; fix the shot list")
+        path = run_dir / f
+        region = _listed_id(s.get("region"))
+        problem = None
+        if region is None:
+            # this shot alone is refused: the rest of the run goes on
+            problem = (f"{mpath.name}: key '{key}.region': expected a region number 1..{_MAX_ID}, got {_show(s.get('region'))}; "
+                       "fix the shot list or re-shoot the region")
+        shots.append(ShotInput(region, path, problem, sha256=_listed_sha256(s)))
+    return mpart, run, shots
+
+
+def _show(value: object) -> str:
+    # a value from the file, short and on one line (never a whole list, object or long string)
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    if isinstance(value, dict):
+        return "an object"
+    text = json.dumps(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())[:120]
 
 
 def find_runs(paths: Sequence[Path | str]) -> list[Path]:

@@ -419,6 +419,8 @@ class ManifestWriter:
         self.path = Path(path)
         #: The rows by file name.
         self.records: dict[str, ShotRecord] = {r.file: r for r in records}
+        #: The rows as this writer last wrote them, durably (fsynced and renamed); empty until a write succeeds.
+        self.durable: dict[str, ShotRecord] = {}
         self._written: Optional[bytes] = None
 
     @classmethod
@@ -443,8 +445,10 @@ class ManifestWriter:
         data = _manifest_bytes(self.records.values())
         if data == self._written:
             return
+        rows = dict(self.records)
         atomic_write_bytes(self.path, data)
         self._written = data
+        self.durable = rows
 
 
 def read_dataset_manifest(path: Path | str, *, missing_ok: bool = False) -> list[ShotRecord]:
