@@ -2,8 +2,9 @@
 
 import errno
 import json
+import re
 import shutil
-import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,3 +144,75 @@ def test_a_failed_output_is_removed_once_manifest_csv_durably_says_failed(ws, mo
     res = process_run(_run(ws), workspace=ws, workers=1, force=True, report=False)
     assert res.manifest_error is None and all(r.status == "failed" for r in read_dataset_manifest(first.out_dir))
     assert not list(first.out_dir.glob("region_*.png"))  # no image that manifest.csv calls failed
+
+
+# --------------------------------------------------------------------------- the report and refused shots
+
+
+def _png_of_size(w: int, h: int) -> bytes:
+    """A valid grey PNG of w x h px, made row by row (never the whole image in memory)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    z = zlib.compressobj(9)
+    row = b"\x00" + b"\x80" * w
+    idat = b"".join(z.compress(row) for _ in range(h)) + z.flush()
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+
+
+def test_the_report_never_decodes_a_refused_shot_and_shows_a_placeholder(ws, monkeypatch):
+    import imgpipe.dataset.report as report
+
+    bad = _run(ws) / "region_03.jpg"
+    bad.write_bytes(_png_of_size(2500, 1800))  # not the calibration image's size: quarantined from its header
+    decoded = []
+    real = report.read_image
+
+    def spy(path, *a, **k):
+        decoded.append(Path(path).name)
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(report, "read_image", spy)
+    res = process_run(_run(ws), workspace=ws, workers=1)
+    rows = {r.file: r for r in res.records}
+    assert rows["region_03.jpg"].status == "quarantined" and "differs from the calibration image" in rows["region_03.jpg"].reason
+    assert "region_03.jpg" not in decoded, decoded
+    html = res.report.read_text(encoding="utf-8")
+    imgs = {alt: src for src, alt in re.findall(r'<img src="(data:image/jpeg;base64,[^"]+)" alt="(region \d+ input)"', html)}
+    assert set(imgs) == {f"region {k} input" for k in range(1, 7)}  # every shot has its picture ...
+    ph = _decode_jpeg(imgs["region 3 input"])
+    assert ph.shape[1] == 360 and ph.shape[0] < 200 and "not decoded" in html  # ... region 3 the placeholder
+    # a run without the workers' thumbnails (an older version's): the accepted shots are decoded, the refused one never
+    shutil.rmtree(res.out_dir / ".thumbs")
+    decoded.clear()
+    data = build_report(res.out_dir)
+    assert "region_03.jpg" not in decoded and len(decoded) >= 5, decoded
+    shots = {s.record.region: s for s in data.shots}
+    assert shots[3].input_thumb is not None and "not decoded" in shots[3].input_note
+    assert all(shots[k].input_thumb is not None and shots[k].input_note == "" for k in (1, 2, 4, 5, 6))
+
+
+def test_the_report_does_not_decode_a_shot_whose_bytes_changed_since_it_was_processed(ws, monkeypatch):
+    import imgpipe.dataset.report as report
+
+    res = process_run(_run(ws), workspace=ws, workers=1, report=False)
+    shutil.rmtree(res.out_dir / ".thumbs")  # an older version's run: the report would decode the shots
+    (_run(ws) / "region_02.jpg").write_bytes(_png_of_size(3000, 2000))  # swapped after processing
+    decoded = []
+    real = report.read_image
+    monkeypatch.setattr(report, "read_image", lambda path, *a, **k: decoded.append(Path(path).name) or real(path, *a, **k))
+    shots = {s.record.region: s for s in build_report(res.out_dir).shots}
+    assert "region_02.jpg" not in decoded and "changed since it was processed" in shots[2].input_note
+    assert "region_01.jpg" in decoded
+
+
+def _decode_jpeg(uri: str) -> np.ndarray:
+    import base64
+
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(base64.b64decode(uri.split(",", 1)[1]), np.uint8), cv2.IMREAD_COLOR)

@@ -226,7 +226,8 @@ def test_report_outside_a_workspace_still_renders(run, tmp_path):
     assert "part definition not found" in text
     refs = _parse(path)
     assert sum(i.get("alt", "").endswith(" output") for i in refs.imgs) == len(truth["shots"]) - 1
-    assert not any(i.get("alt", "").endswith(" input") for i in refs.imgs)  # inputs unknown: no broken images
+    # inputs unknown: no broken images; only the refused shot's placeholder, which needs no input
+    assert [i["alt"] for i in refs.imgs if i.get("alt", "").endswith(" input")] == [f"region {QUARANTINED} input"]
 
 
 def test_report_cli(run, tmp_path):

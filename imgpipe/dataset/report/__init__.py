@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import os
 from pathlib import Path
 from typing import Callable, Optional
@@ -40,6 +41,7 @@ from imgpipe.dataset.report.thumbs import (
     input_thumbnail,
     mask_outline_in_shot,
     output_thumbnail,
+    placeholder_thumbnail,
     thumb_paths,
 )
 from imgpipe.dataset.report.html import ReportData, Shot, render
@@ -73,18 +75,30 @@ def _load_part(info: RunInfo) -> Optional[Part]:
 
 
 def _input_thumb(rec: ShotRecord, info: RunInfo, part: Optional[Part], cache: dict) -> tuple[Optional[bytes], str]:
-    """Fallback for a run without worker-made thumbnails: decode the shot again."""
+    """Fallback for a run without worker-made thumbnails: decode the shot again, if it was accepted.
+
+    A refused shot (quarantined, skipped, failed) may be anything (a 9999x9999 px PNG of the wrong
+    size is 300 MB decoded): it gets the placeholder; so does a shot whose bytes changed since."""
+    if not rec.status.written:
+        return placeholder_thumbnail(f"{rec.status.value}: not decoded"), f"not decoded: the shot is {rec.status.value}"
     src = input_path(rec, info)
     if src is None:
         return None, "input shot not found"
+    try:
+        data = src.read_bytes()
+    except OSError as e:
+        return None, f"{src}: cannot read ({e.strerror})"
+    if rec.sha256 and hashlib.sha256(data).hexdigest() != rec.sha256:
+        return placeholder_thumbnail("changed: not decoded"), f"{src.name}: changed since it was processed (SHA-256); not decoded"
     try:
         # 1/8 (a DCT-domain JPEG decode) unless the shot is small: keep the thumbnail sharp.
         r = 8 if src.suffix.lower() in (".jpg", ".jpeg") else 1
         while r > 1 and image_size(src)[0] / r < INPUT_PX:
             r //= 2
-        d = read_image(src, reduction=r, allow_gray=True)
+        d = read_image(src, reduction=r, allow_gray=True, data=data)
     except ImageError as e:
         return None, str(e)
+    del data
     contours = None
     k = rec.region
     if rec.matrix is not None and part is not None:

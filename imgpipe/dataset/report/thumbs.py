@@ -4,7 +4,10 @@ Drawn by the worker that processed the shot, from the image it has already
 decoded (:func:`imgpipe.dataset.shot.process_shot`), and written
 atomically beside the outputs, so the report does not decode a shot again.
 The report falls back to decoding the shot where a thumbnail is missing (a
-run processed by an older version).
+run processed by an older version), but only for a shot whose output was
+written, and only the very bytes that were processed (its SHA-256): a refused
+shot (of any size, up to the decoder's 100 Mpx cap) is never decoded again,
+and gets :func:`placeholder_thumbnail` instead.
 
 Files: :func:`imgpipe.workspace.thumb_paths`.
 The name carries the shot's hash and status, so a thumbnail never describes
@@ -27,6 +30,7 @@ __all__ = [
     "thumb_paths",
     "input_thumbnail",
     "output_thumbnail",
+    "placeholder_thumbnail",
     "mask_outline_in_shot",
     "densify",
     "contours_of_mask",
@@ -127,3 +131,15 @@ def input_thumbnail(
 def output_thumbnail(output: np.ndarray) -> bytes:
     """The contact-sheet thumbnail (JPEG, :data:`SHEET_PX` wide) of a 500x500 output."""
     return _jpeg(_fit(output, SHEET_PX))
+
+
+def placeholder_thumbnail(text: str = "not decoded") -> bytes:
+    """The stand-in for a shot the report does not decode (JPEG, :data:`INPUT_PX` x 3/8 of it, px): grey, crossed, ``text``."""
+    w, h = INPUT_PX, INPUT_PX * 3 // 8
+    img = np.full((h, w, 3), 64, np.uint8)
+    cv2.rectangle(img, (0, 0), (w - 1, h - 1), (110, 110, 110), 2)
+    cv2.line(img, (0, 0), (w - 1, h - 1), (90, 90, 90), 1, cv2.LINE_AA)
+    cv2.line(img, (0, h - 1), (w - 1, 0), (90, 90, 90), 1, cv2.LINE_AA)
+    (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.6, 1)
+    cv2.putText(img, text, ((w - tw) // 2, (h + th) // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (220, 220, 220), 1, cv2.LINE_AA)
+    return _jpeg(img)
