@@ -22,11 +22,19 @@ __all__ = [
     "ShotFile",
     "ShotView",
     "make_camera",
+    "check_scene",
     "capture_with_retries",
     "save_file",
     "RETRYABLE",
     "RECONNECT",
 ]
+
+
+def _sim():
+    # The sim's mesh scene pulls the planner's mesh loading (trimesh) and the renderer: optional extras.
+    from imgpipe.camera import sim
+
+    return sim
 
 
 def make_camera(cell: Cell, part: Optional[Part] = None, *, workspace: Any = None, gp: Any = None) -> Camera:
@@ -35,10 +43,15 @@ def make_camera(cell: Cell, part: Optional[Part] = None, *, workspace: Any = Non
     ``gp`` replaces the ``gphoto2`` module (tests pass a stand-in).
     """
     if cell.camera == "sim":
-        # The sim's mesh scene pulls the planner's mesh loading (trimesh) and the renderer: optional extras.
-        from imgpipe.camera.sim import SimCamera
-
-        return SimCamera(cell.sim_camera, cell=cell, workspace=workspace)
+        return _sim().SimCamera(cell.sim_camera, cell=cell, workspace=workspace)
     if cell.camera == "gphoto2":
         return Gphoto2Camera(cell.gphoto2, gp=gp)
     raise ValueError(f"unknown camera backend {cell.camera!r}")  # Cell validation prevents this
+
+
+def check_scene(cell: Cell, part: Part) -> None:
+    """Before a run starts: ConfigError (one line) when the cell's camera cannot shoot ``part`` at all,
+    e.g. the sim's mesh scene without the part's mesh (:func:`imgpipe.camera.sim.check_scene`).
+    A real camera has nothing to check here."""
+    if cell.camera == "sim":
+        _sim().check_scene(cell, part)

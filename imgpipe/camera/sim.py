@@ -70,7 +70,7 @@ from imgpipe.config import SIM_CAMERA_FAULTS, CameraSettings, Cell, ConfigError,
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.geometry.mesh import MeshError, load_mesh
 
-__all__ = ["SimCamera", "FAULTS", "CHOICES", "Variation", "variation", "MODEL", "PORT"]
+__all__ = ["SimCamera", "FAULTS", "CHOICES", "Variation", "variation", "MODEL", "PORT", "check_scene"]
 
 #: The body the sim camera stands in for, and the port it reports (``imgpipe camera list``).
 MODEL, PORT = "Canon EOS 6D Mark II", "sim"
@@ -154,6 +154,56 @@ def variation(o: SimCameraOptions, view: Optional[ShotView], shot_index: int) ->
                      defect_seed=(o.seed * 7919 + part) ^ _crc(specimen))
 
 
+#: The prepared surface of the last part mesh loaded, by (file, size, mtime): one at a time, they can be large.
+_surfaces: dict[tuple, Any] = {}
+
+
+def _surface(part: Part):
+    """The part's mesh prepared for the renderer (cached). ConfigError naming ``part.mesh`` when it is
+    not set or does not load."""
+    if part.mesh is None:
+        raise ConfigError(f'{part.source}: key \'part.mesh\': missing; [sim_camera] scene = "mesh" needs '
+                          f'[part] mesh = "FILE" (the part\'s STL/PLY/OBJ in mm, beside part.toml)')
+    try:
+        st = part.mesh.stat()
+        key = (str(part.mesh), st.st_size, st.st_mtime_ns)
+    except OSError:
+        raise ConfigError(f"{part.source}: key 'part.mesh': {part.mesh}: mesh file not found; put the part's mesh "
+                          "there or fix [part] mesh") from None
+    surface = _surfaces.get(key)
+    if surface is None:
+        try:
+            loaded = load_mesh(part.mesh)
+        except MeshError as e:
+            raise ConfigError(f"{part.source}: key 'part.mesh': {e}") from None
+        surface = sim.surface_mesh(loaded.mesh)
+        _surfaces.clear()
+        _surfaces[key] = surface
+    return surface
+
+
+def check_scene(cell: Cell, part: Part) -> None:
+    """Before a run starts (nothing created yet): can the twin shoot ``part`` at all?
+
+    The mesh scene needs the cell's mount, the part's mesh (loaded here, and kept for the shots) and,
+    for ``camera_on_arm``, where the part stands. The flat scene needs nothing.
+
+    Raises
+    ------
+    ConfigError : one line naming the file and key, and what to do.
+    """
+    if cell.sim_camera.scene != "mesh":
+        return
+    where = cell.source or "cell.toml"
+    if cell.mount is None:
+        raise ConfigError(f'{where}: key \'mount\': missing; [sim_camera] scene = "mesh" needs the cell\'s mount '
+                          f'(mount = "camera_on_arm" | "part_in_gripper")')
+    if cell.mount == "camera_on_arm" and (part.pose or cell.part_pose) is None:
+        raise ConfigError(f"{part.source}: key 'part.pose': missing, and {where} has no [part_pose]; "
+                          f"mount = \"camera_on_arm\" needs where the part stands (position_mm, rotvec_rad)")
+    _surface(part)
+
+
 class SimCamera:
     """A simulated Canon EOS body (see module docstring)."""
 
@@ -177,7 +227,6 @@ class SimCamera:
         self._lock = threading.Lock()
         self._cell = cell
         self._workspace = workspace
-        self._meshes: dict[tuple, Any] = {}  # (mesh file, size, mtime) -> SurfaceMesh
         self._defects: dict[tuple, tuple] = {}  # (mesh, run folder, part) -> the run's defects
 
     # -- connection
@@ -301,25 +350,9 @@ class SimCamera:
         mesh (cached by file, size and modification time)."""
         try:
             part = load_workspace_part(self._workspace, part_id)
+            return part, _surface(part), part.mesh
         except ConfigError as e:
             raise CameraError("scene", str(e)) from None
-        if part.mesh is None:
-            raise CameraError("scene", f'{part.source}: key \'part.mesh\': missing; [sim_camera] scene = "mesh" needs '
-                                       f'[part] mesh = "FILE" (the part\'s STL/PLY/OBJ in mm, beside part.toml)')
-        try:
-            st = part.mesh.stat()
-            key = (str(part.mesh), st.st_size, st.st_mtime_ns)
-        except OSError:
-            key = (str(part.mesh), -1, -1)
-        surface = self._meshes.get(key)
-        if surface is None:
-            try:
-                loaded = load_mesh(part.mesh)
-            except MeshError as e:
-                raise CameraError("scene", f"{part.source}: key 'part.mesh': {e}") from None
-            surface = sim.surface_mesh(loaded.mesh)
-            self._meshes = {key: surface}  # one part's mesh at a time: they can be large
-        return part, surface, part.mesh
 
     def _T_camera_part(self, part, view: ShotView) -> tuple[np.ndarray, list]:
         cell = self._cell

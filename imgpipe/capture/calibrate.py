@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
-from imgpipe.camera import make_camera
+from imgpipe.camera import check_scene, make_camera
 from imgpipe.capture import waypoints
 from imgpipe.capture.engine import CaptureEngine, CaptureResult, Plan, RunOptions, Step, default_run_name
 from imgpipe.capture.events import Event
@@ -89,6 +89,7 @@ def plan_calibration(
     part = load_workspace_part(ws, part_id)
     waypoints.check(part)
     check_planned_for(part, cell)
+    check_scene(cell, part)  # a twin without the part's mesh fails here, before a staging folder exists
     wanted = [r.id for r in part.regions]
     if regions is not None:
         unknown = sorted(set(regions) - set(wanted))

@@ -35,6 +35,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
+from imgpipe.camera import check_scene
 from imgpipe.camera.base import CameraError
 from imgpipe.capture import waypoints
 from imgpipe.capture.client import DaemonError
@@ -195,12 +196,14 @@ def plan_capture(
 
     Raises
     ------
-    ConfigError : bad run name, missing/invalid waypoints, run exists / does not exist.
+    ConfigError : bad run name, missing/invalid waypoints, run exists / does not exist, a camera
+        that cannot shoot the part at all (the twin without the part's mesh: :func:`imgpipe.camera.check_scene`).
     """
     cell = cell or load_workspace_cell(ws)
     part = load_workspace_part(ws, part_id)
     waypoints.check(part)
     check_planned_for(part, cell)
+    check_scene(cell, part)  # a twin without the part's mesh fails here, before a run folder exists
     if run and resume:
         raise ConfigError("give either --run NAME (a new run) or --resume RUN (an existing one), not both")
     done: list[int] = []

@@ -118,6 +118,8 @@ def process_cmd(
     many = len(batch.runs) > 1
     for e in batch.errors:
         console.print(f"[bold red]error:[/] {escape(e)}", soft_wrap=True)
+    for w in (w for res in batch.runs for w in res.warnings):
+        console.print(f"[yellow]warning:[/] {escape(w)}", soft_wrap=True)
     # Each problem is one line (the file, what is wrong, what to do), above the table, never folded into a cell.
     for res in batch.runs:
         for r in res.records:

@@ -69,6 +69,8 @@ class ProcessResult:
     report_error: Optional[str] = None
     #: One line, when the last write of manifest.csv failed (a full disk): the file is behind.
     manifest_error: Optional[str] = None
+    #: One line each, once per run: what the rows do not say (:attr:`ShotRecord.warnings`, counted over the shots).
+    warnings: list[str] = field(default_factory=list)
 
     def count(self, status: Status | str) -> int:
         return sum(1 for r in self.records if r.status == status)
@@ -288,6 +290,7 @@ def process_runs(
 
     def run_done(job: _RunJob) -> None:
         job.result.records = sorted(job.records.values(), key=record_order)
+        job.result.warnings = _run_warnings(job.result.records)
         _remove_stale_outputs(job.result.out_dir, list(job.manifest.durable.values()))
         if report:
             say(None, job, "report")
@@ -339,6 +342,15 @@ def process_runs(
         batch.pruned = _prune(jobs, cache_max_mb)
     batch.seconds = time.perf_counter() - t0
     return batch
+
+
+def _run_warnings(records: Sequence[ShotRecord]) -> list[str]:
+    """The shots' warnings, once per run: the first shot's line, and how many more shots had one."""
+    hit = [r for r in records if r.warnings]
+    if not hit:
+        return []
+    more = f" (and {len(hit) - 1} more shot{'s' if len(hit) > 2 else ''} of this run)" if len(hit) > 1 else ""
+    return [hit[0].warnings[0] + more]
 
 
 def _prune(jobs: Sequence[_RunJob], cache_max_mb: float) -> Optional[PruneResult]:

@@ -168,6 +168,9 @@ class ShotRecord:
     #: Simulated shots: mean and p95 of the warp's true error inside the mask, full-resolution px.
     true_err_mean_px: Optional[float] = None
     true_err_p95_px: Optional[float] = None
+    #: One line each: what went wrong that the row's cells do not say (an unreadable truth sidecar left the
+    #: true error empty). Not a manifest.csv column: the batch reports them once per run.
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.status, Status):

@@ -261,7 +261,10 @@ def process_shot(
     if not fit.ok:
         return finish(Status.QUARANTINED, f"{path}: registration rejected: {fit.reason}")
     field, problem = twin.correct(dec.image, ctx.reduction, fit.matrix, tw) if tw is not None else (None, None)
-    got.update(twin.true_error_values(path, fit.matrix, field, tw))
+    values, truth_problem = twin.true_error_values(path, fit.matrix, field, tw)
+    got.update(values)
+    if truth_problem:
+        got["warnings"] = (truth_problem,)
     if problem:
         return finish(Status.QUARANTINED, f"{path}: registration rejected: {problem}")
     if field is None:

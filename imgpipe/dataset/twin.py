@@ -65,6 +65,8 @@ class TwinRegion:
     err_depth: np.ndarray  # (n,) mm
     err_K: Optional[np.ndarray] = None
     err_T: Optional[np.ndarray] = None
+    #: Why the calibration image's truth sidecar could not be used (None: read, or there is none).
+    truth_problem: Optional[str] = None
 
 
 _cache: dict[tuple, Optional[TwinRegion]] = {}
@@ -200,11 +202,16 @@ def _build(sim, part: Part, region, tpath: Path, ctx, pose: tuple[Any, str]) -> 
         surf = part_surface(sim, part.mesh)
         mask_img = read_image(region.mask.path, allow_gray=True).image if region.mask.kind == "image" else None
         mask = rasterize(region.mask, ctx.size, image=mask_img)
-        truth = sim.read_truth(tpath) if tpath.is_file() else None  # the true error only
     except (ValueError, OSError, ImageError, MaskError):
         return None
+    truth, truth_problem = None, None
+    if tpath.exists():  # the true error only: the pose warp goes on without it
+        try:
+            truth = sim.read_truth(tpath)
+        except ValueError as e:
+            truth_problem = f"calibration image's truth: {e}"
     if truth is not None and tuple(truth["size"]) != tuple(ctx.size):
-        truth = None
+        truth, truth_problem = None, f"{tpath}: truth of another image size than the calibration image {ctx.size[0]}x{ctx.size[1]} px; re-render it"
     K = sim.intrinsics(size=tuple(ctx.size))  # the planner's camera model at the calibration image's size
     ref = ctx.reference
     gimg = ref.refine_image
@@ -226,7 +233,8 @@ def _build(sim, part: Part, region, tpath: Path, ctx, pose: tuple[Any, str]) -> 
     return TwinRegion(K=K, T_calibration=T, pose_source=source, size=tuple(ctx.size), grid_scale=gs, grid_image=gimg,
                       grid_mask=gmask, grid_points=np.where(g.mask[..., None], g.point, np.nan).astype(np.float32),
                       err_px=err_px, err_depth=err_depth,
-                      err_K=None if truth is None else truth["K"], err_T=None if truth is None else truth["T_camera_part"])
+                      err_K=None if truth is None else truth["K"], err_T=None if truth is None else truth["T_camera_part"],
+                      truth_problem=truth_problem)
 
 
 def fit_limits(limits: Limits, tw: Optional[TwinRegion]) -> Limits:
@@ -249,22 +257,31 @@ def correct(shot: np.ndarray, reduction: int, matrix: np.ndarray, tw: TwinRegion
 
 
 def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[residual.ResidualField],
-                      tw: Optional[TwinRegion]) -> dict[str, Optional[float]]:
+                      tw: Optional[TwinRegion]) -> tuple[dict[str, Optional[float]], Optional[str]]:
     """``true_err_mean_px`` / ``true_err_p95_px`` (full-resolution px) of the warp used (``matrix`` and
-    ``field``) against the shot's truth: fields of a ShotRecord; None when the shot has no truth (a real shot)."""
+    ``field``) against the shot's truth: fields of a ShotRecord, None when the shot has no truth (a real shot);
+    and a one-line problem when the shot has a truth sidecar that cannot be used (unreadable, or the
+    calibration image's is), so that the empty columns are not taken for a real shot's."""
     empty: dict[str, Optional[float]] = {c: None for c in TRUE_ERROR_COLUMNS}
-    if tw is None or len(tw.err_px) == 0 or tw.err_T is None:  # before _sim(): a part without a mesh must not import the twin
-        return empty
+    if tw is None:  # before _sim(): a part without a mesh must not import the twin
+        return empty, None
     sim = _sim()
     if sim is None:
-        return empty
+        return empty, None
+    has_truth = sim.truth_path(shot_path).exists()
+    if len(tw.err_px) == 0 or tw.err_T is None:
+        if has_truth and tw.truth_problem:
+            return empty, f"true error not measured: {tw.truth_problem}"
+        return empty, None
+    if not has_truth:
+        return empty, None
     try:
         truth = sim.read_truth(shot_path)
-    except ValueError:
-        return empty
+    except ValueError as e:
+        return empty, f"true error not measured: {e}"
     f = None if field is None else field.at(tw.err_px)
     e = true_error.true_error(matrix, tw.err_px, tw.err_depth, tw.err_K, tw.err_T, truth["K"], truth["T_camera_part"],
                       residual_px=f)
     if e.n == 0:
-        return empty
-    return {"true_err_mean_px": float(e.mean_px), "true_err_p95_px": float(e.p95_px)}
+        return empty, None
+    return {"true_err_mean_px": float(e.mean_px), "true_err_p95_px": float(e.p95_px)}, None

@@ -196,3 +196,65 @@ def test_a_mesh_part_without_the_twin_extras_is_announced_not_silent(monkeypatch
         warnings.simplefilter("always")
         assert twin._sim() is None
     assert not got  # once per process, not once per shot
+
+
+def _copied_run(ws, name):
+    """The demo's capture run copied under another name (its shot list renamed too), to process again."""
+    src = ws.capture_dir(1) / "twin-test"
+    dst = ws.capture_dir(1) / name
+    shutil.copytree(src, dst)
+    man = json.loads((dst / "manifest.json").read_text())
+    man["run"] = name
+    (dst / "manifest.json").write_text(json.dumps(man))
+    return dst
+
+
+def test_an_unreadable_truth_sidecar_is_said_once_per_run_not_left_silent(demo_run, monkeypatch):
+    from imgpipe.dataset.process import process_run
+
+    ws, _ = demo_run
+    run = _copied_run(ws, "bad-truth")
+    for f in sorted(run.glob("region_*.truth.json")):
+        f.write_text("{not json")
+    monkeypatch.setattr(twin, "_cache", {})
+    res = process_run(run, workspace=ws, workers=1, report=False)
+    measured = [r for r in res.records if r.registration is not None and r.registration.matrix is not None]
+    assert len(measured) >= 2, [(r.file, r.reason) for r in res.records]
+    assert all(r.true_err_mean_px is None and r.true_err_p95_px is None for r in res.records)
+    assert len(res.warnings) == 1, res.warnings  # once per run, not once per shot
+    w = res.warnings[0]
+    assert "true error not measured" in w and "truth.json: not a readable truth file" in w and "\n" not in w
+    assert f"(and {len(measured) - 1} more shot" in w
+    # the CLI says it in one line, above the table
+    r = CliRunner().invoke(app, ["process", str(run), "-w", str(ws.root), "--workers", "1", "--force"],
+                           env={"COLUMNS": "80"})
+    assert r.exit_code in (0, 1), r.output
+    assert sum(line.startswith("warning: ") and "true error not measured" in line
+               for line in r.output.splitlines()) == 1, r.output
+
+
+def test_an_unreadable_calibration_truth_keeps_the_pose_warp_and_says_why_the_true_error_is_empty(demo_run, monkeypatch):
+    from imgpipe.dataset.process import process_run
+
+    ws, _ = demo_run
+    part = load_workspace_part(ws, 1)
+    region = part.regions[0].id
+    cal_truth = sim.truth_path(part.calibration_target(region))
+    saved = cal_truth.read_bytes()
+    run = _copied_run(ws, "bad-cal-truth")
+    try:
+        cal_truth.write_text("[]")
+        monkeypatch.setattr(twin, "_cache", {})
+        built = []
+        real = twin._build
+        monkeypatch.setattr(twin, "_build", lambda *a, **k: built.append(real(*a, **k)) or built[-1])
+        res = process_run(run, workspace=ws, workers=1, report=False)
+    finally:
+        cal_truth.write_bytes(saved)
+    rec = next(r for r in res.records if r.region == region)
+    tw = next(t for t in built if t is not None and t.truth_problem)
+    assert tw.err_T is None and "calibration image's truth" in tw.truth_problem  # the pose warp still has its region
+    assert rec.registration.matrix is not None and rec.true_err_mean_px is None, rec.reason
+    assert len(res.warnings) == 1 and "calibration image's truth" in res.warnings[0], res.warnings
+    others = [r for r in res.records if r.region != region and r.status.written]
+    assert others and all(r.true_err_mean_px is not None for r in others)  # the other regions are measured
