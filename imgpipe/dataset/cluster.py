@@ -29,8 +29,11 @@ from __future__ import annotations
 
 import atexit
 import importlib
+import importlib.util
 import pickle
+import socket
 import threading
+import time
 import uuid
 from concurrent.futures import Future
 from typing import TYPE_CHECKING, Any, Callable
@@ -46,8 +49,11 @@ if TYPE_CHECKING:  # the task's type only: imgpipe.dataset.shot is the batch's, 
 
 __all__ = ["CONNECT_TIMEOUT_S", "ClusterError", "ClusterPool", "get_cluster", "close_cluster", "check_address"]
 
-#: How long to wait for a scheduler to answer (s): the command fails in about this time, well within 10 s.
-CONNECT_TIMEOUT_S = 4.0
+#: How long a scheduler has to answer (s): the TCP connect and the start of dask's handshake, then the
+#: client's connection, all within this one deadline. A scheduler on the plant network answers in
+#: milliseconds; a command whose scheduler does not answer fails in about this plus its start-up
+#: (measured here: 1.3 s before the deadline starts, 0.1 s after it), and at once when refused.
+CONNECT_TIMEOUT_S = 3.0
 
 _SCHEMES = ("tcp", "tls")
 
@@ -235,7 +241,8 @@ def get_cluster(address: str, *, timeout_s: float = CONNECT_TIMEOUT_S) -> Cluste
 
     Raises
     ------
-    ClusterError : a malformed address, or no scheduler answered within ``timeout_s`` (s).
+    ClusterError : a malformed address, or no scheduler answered within ``timeout_s`` (s): refused,
+        unreachable, or a peer that accepts and never speaks dask.
     MissingExtraError : dask is not installed (the ``dask`` extra).
     """
     address = check_address(address)
@@ -243,27 +250,66 @@ def get_cluster(address: str, *, timeout_s: float = CONNECT_TIMEOUT_S) -> Cluste
         pool = _clusters.get(address)
         if pool is not None and pool.client.status == "running":
             return pool
+        deadline = time.monotonic() + timeout_s
+        if importlib.util.find_spec("distributed") is None:  # without importing it: that takes 0.8 s
+            _distributed()  # raises the one line naming the extra
+        _probe(address, timeout_s, deadline)  # before importing distributed: a refusal is told at once
         distributed = _distributed()
         got: list = []
+        left = max(deadline - time.monotonic(), 0.1)
 
         def connect() -> None:
             try:
-                got.append(distributed.Client(address, timeout=timeout_s, set_as_default=False))
+                got.append(distributed.Client(address, timeout=left, set_as_default=False))
             except BaseException as e:  # noqa: BLE001 - handed to the caller below
                 got.append(e)
 
         # dask's own timeout covers the TCP connect, not a peer that accepts and then never speaks
         t = threading.Thread(target=connect, daemon=True, name="imgpipe-dask-connect")
         t.start()
-        t.join(timeout_s + 1.0)
+        t.join(left + 0.5)
         if not got or isinstance(got[0], BaseException):
             why = _first_line(got[0]) if got else "connected, but no dask handshake"
-            raise ClusterError(
-                f"--scheduler {address}: no dask scheduler answered within {timeout_s:g} s ({why}); "
-                "start one there (dask scheduler) or check the address and the firewall"
-            )
+            raise _no_scheduler(address, timeout_s, why)
         pool = _clusters[address] = ClusterPool(got[0], address)
         return pool
+
+
+def _no_scheduler(address: str, timeout_s: float, why: str, *, at_once: bool = False) -> ClusterError:
+    within = "" if at_once else f" within {timeout_s:g} s"
+    return ClusterError(f"--scheduler {address}: no dask scheduler answered{within} ({why}); "
+                        "start one there (dask scheduler) or check the address and the firewall")
+
+
+def _probe(address: str, timeout_s: float, deadline: float) -> None:
+    """Raise :class:`ClusterError` unless something accepts at ``address`` and, over plain TCP, starts
+    dask's handshake (a scheduler sends its handshake first, as soon as it accepts) before ``deadline``
+    (``time.monotonic()``). dask itself retries a refused connection until its timeout, as for a
+    scheduler still starting, and waits for a handshake without any."""
+    u = urlsplit(address)
+    try:
+        sock = socket.create_connection((u.hostname, u.port), timeout=max(deadline - time.monotonic(), 0.01))
+    except ConnectionRefusedError:
+        raise _no_scheduler(address, timeout_s, "connection refused", at_once=True) from None
+    except socket.gaierror as e:
+        raise _no_scheduler(address, timeout_s, f"unknown host: {e.strerror}", at_once=True) from None
+    except TimeoutError:
+        raise _no_scheduler(address, timeout_s, "no answer to the connection") from None
+    except OSError as e:
+        raise _no_scheduler(address, timeout_s, e.strerror or type(e).__name__, at_once=True) from None
+    with sock:
+        if u.scheme != "tcp":
+            return  # TLS: the server waits for the client's hello; dask's own timeout covers that handshake
+        try:
+            sock.settimeout(max(deadline - time.monotonic(), 0.01))
+            first = sock.recv(1)
+        except TimeoutError:
+            raise _no_scheduler(address, timeout_s, "connected, but no dask handshake") from None
+        except OSError as e:
+            raise _no_scheduler(address, timeout_s, f"connected, then {e.strerror or type(e).__name__}") from None
+        if not first:
+            raise _no_scheduler(address, timeout_s, "connected, but the peer closed the connection: not a dask scheduler",
+                                at_once=True)
 
 
 def _first_line(e: BaseException) -> str:

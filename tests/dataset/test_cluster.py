@@ -270,3 +270,77 @@ def test_a_worker_that_cannot_read_the_workspace_quarantines_with_the_path(dask_
             assert "same path" in r.reason
     finally:
         dask_cluster.client.retire_workers([stranger], close_workers=True)
+
+
+# --------------------------------------------------------------------------- the connection deadline
+
+
+def test_a_refused_scheduler_is_told_at_once_without_waiting_out_the_deadline(monkeypatch):
+    imported = []
+    real = cluster._distributed
+    monkeypatch.setattr(cluster, "_distributed", lambda: imported.append(1) or real())
+    port = _free_port()  # nothing listens there
+    with pytest.raises(cluster.ClusterError) as e:
+        cluster.get_cluster(f"tcp://127.0.0.1:{port}", timeout_s=20)  # a deadline the test would notice waiting out
+    msg = str(e.value)
+    assert "connection refused" in msg and f"tcp://127.0.0.1:{port}" in msg and "within" not in msg and "\n" not in msg
+    assert not imported  # the refusal is known before dask is imported (0.8 s)
+
+
+@pytest.fixture()
+def peer():
+    """A TCP peer on 127.0.0.1: ``peer(send)`` accepts connections and sends ``send`` (None: never speaks)."""
+    socks = []
+
+    def start(send):
+        ls = socket.socket()
+        ls.bind(("127.0.0.1", 0))
+        ls.listen(8)
+        socks.append(ls)
+
+        def serve():
+            while True:
+                try:
+                    c, _ = ls.accept()
+                except OSError:
+                    return
+                socks.append(c)
+                if send is not None:
+                    c.sendall(send)
+
+        threading.Thread(target=serve, daemon=True).start()
+        return f"tcp://127.0.0.1:{ls.getsockname()[1]}"
+
+    yield start
+    for s in socks:
+        s.close()
+
+
+def test_a_peer_that_never_speaks_dask_is_refused_by_the_probe(peer, monkeypatch):
+    address = peer(None)
+    monkeypatch.setattr(cluster, "_distributed", lambda: pytest.fail("dask imported for a peer that never answered"))
+    with pytest.raises(cluster.ClusterError, match=r"within 0\.3 s \(connected, but no dask handshake\)"):
+        cluster.get_cluster(address, timeout_s=0.3)
+
+
+def test_the_connection_deadline_is_passed_through_to_dask(peer, monkeypatch):
+    address = peer(b"\x01")  # a scheduler speaks first: its handshake
+    seen = {}
+
+    class Client:
+        status = "running"
+
+        def __init__(self, addr, **kw):
+            seen.update(kw, address=addr)
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(cluster, "_distributed", lambda: type("distributed", (), {"Client": Client}))
+    monkeypatch.setattr(cluster, "_clusters", {})
+    pool = cluster.get_cluster(address, timeout_s=2.5)
+    assert pool.client.status == "running" and seen["address"] == address and seen["set_as_default"] is False
+    assert 0 < seen["timeout"] <= 2.5  # one deadline for the probe and dask's connect, not one each
+    assert cluster.CONNECT_TIMEOUT_S == 3.0
+    doc = (ROOT / "docs" / "tutorials" / "cluster.md").read_text()
+    assert f"`imgpipe.dataset.cluster.CONNECT_TIMEOUT_S`, is {cluster.CONNECT_TIMEOUT_S:g} s" in doc
