@@ -39,7 +39,28 @@ def _write_shot_list(ws, man):
 # --------------------------------------------------------------------------- the shot list (manifest.json)
 
 
-@pytest.mark.parametrize("region", [-3, "x", 2.5, True])
+@pytest.mark.parametrize("region, shown", [(-3, "-3"), (0, "0"), ("x", '"x"'), (2.5, "2.5"), (True, "true"), ([1], "a list of 1"),
+                                           (None, "null"), (10**7, "10000000")])
+def test_a_shot_list_region_that_is_not_a_region_number_refuses_that_shot_alone(ws, region, shown):
+    from imgpipe.dataset.discover import discover_shots
+
+    man = _shot_list(ws)
+    man["shots"][2]["region"] = region
+    _write_shot_list(ws, man)
+    part, run, shots = discover_shots(_run(ws))
+    assert (part, run, len(shots)) == (1, "fixture", 6)
+    assert [s.region for s in shots] == [1, 2, None, 4, 5, 6] and [s.problem is None for s in shots].count(False) == 1
+    assert shots[2].path.name == "region_03.jpg" and shots[2].sha256 == man["shots"][2]["sha256"]
+    assert f"key 'shots[2].region': expected a region number 1..999999, got {shown};" in shots[2].problem
+
+
+def test_a_shot_list_region_as_decimal_digits_still_reads():
+    from imgpipe.dataset.discover import _listed_id
+
+    assert [_listed_id(v) for v in ("7", 7, "07", " 7", "7.0", "", "٣")] == [7, 7, 7, None, None, None, None]
+
+
+@pytest.mark.parametrize("region", [-3, "x"])
 def test_a_shot_with_a_bad_region_is_refused_with_its_reason_and_the_run_goes_on(ws, region):
     man = _shot_list(ws)
     man["shots"][2]["region"] = region  # region_03.jpg
