@@ -51,8 +51,8 @@ __all__ = ["CONNECT_TIMEOUT_S", "ClusterError", "ClusterPool", "get_cluster", "c
 
 #: How long a scheduler has to answer (s): the TCP connect and the start of dask's handshake, then the
 #: client's connection, all within this one deadline. A scheduler on the plant network answers in
-#: milliseconds; a command whose scheduler does not answer fails in about this plus its start-up
-#: (measured here: 1.3 s before the deadline starts, 0.1 s after it), and at once when refused.
+#: milliseconds. A command whose scheduler does not answer fails in about this plus its own start-up
+#: (1.3 to 2.5 s measured on the 2-core machine, quiet to loaded), and right after its start-up when refused.
 CONNECT_TIMEOUT_S = 3.0
 
 _SCHEMES = ("tcp", "tls")
