@@ -14,7 +14,7 @@ from imgpipe.workspace import Workspace
 
 pytest.importorskip("trimesh")
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture()
