@@ -10,7 +10,7 @@ from contextlib import contextmanager
 
 import sys
 from pathlib import Path
-from typing import Any, Callable, Iterator, List, Optional
+from typing import Any, Callable, Iterator, List, Optional, Sequence
 
 import typer
 from rich.markup import escape
@@ -166,7 +166,9 @@ def _summary_table(records: list[ShotRecord], title: str) -> Table:
     return t
 
 
-def _print_problems(records: list[ShotRecord]) -> None:
+def _print_problems(records: list[ShotRecord], warnings: Sequence[str] = ()) -> None:
+    for w in warnings:  # the run's, once each (an unreadable truth sidecar)
+        console.print(f"[yellow]warning:[/] {escape(w)}", soft_wrap=True)
     for r in records:
         if r.reason and r.status.value not in ("ok", "skipped"):
             console.print(f"{r.status.value} region {r.region}: {escape(r.reason)}", soft_wrap=True)
@@ -248,7 +250,7 @@ def capture_cmd(
                     live = live_processing.attach(engine, workspace=ws, reshoot=passes)
                 res = engine.run()
     if live is not None and live.processed is not None:
-        _print_problems(live.processed.records)
+        _print_problems(live.processed.records, live.processed.warnings)
         console.print(_summary_table(live.processed.records, f"dataset {live.processed.out_dir}"))
     if scoring is not None and scoring.scores is not None:
         counts = scoring.scores.counts()
@@ -476,7 +478,7 @@ def demo_cmd(
     cal = res.calibration
     run = res.capture
     if res.processed is not None:
-        _print_problems(res.processed.records)
+        _print_problems(res.processed.records, res.processed.warnings)
         console.print(_summary_table(res.processed.records, f"dataset {res.processed.out_dir}"))
     t = Table(title="imgpipe demo: where everything is", show_header=False)
     t.add_column("what")
@@ -548,7 +550,7 @@ def _demo_cad(ws: Any, yes: bool, as_json: bool, runs: int = 1) -> None:
                                     on_open=lambda cell, d: _announce(cell, d), runs=runs)
     s = demo_cad.summary(res)
     if res.processed is not None:
-        _print_problems(res.processed.records)
+        _print_problems(res.processed.records, res.processed.warnings)
         console.print(_summary_table(res.processed.records, f"dataset {res.processed.out_dir}"))
     t = Table(title="imgpipe demo --part 2: the CAD cell", show_header=False)
     t.add_column("what")

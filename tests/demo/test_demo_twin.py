@@ -212,7 +212,8 @@ def _copied_run(ws, name):
 def test_an_unreadable_truth_sidecar_is_said_once_per_run_not_left_silent(demo_run, monkeypatch):
     from imgpipe.dataset.process import process_run
 
-    ws, _ = demo_run
+    ws, res = demo_run
+    assert res.processed.warnings == []  # readable truths: nothing to say (capture --process, live)
     run = _copied_run(ws, "bad-truth")
     for f in sorted(run.glob("region_*.truth.json")):
         f.write_text("{not json")
