@@ -141,6 +141,9 @@ class ShotRecord:
     #: Simulated shots: mean and p95 of the warp's true error inside the mask, full-resolution px.
     true_err_mean_px: Optional[float] = None
     true_err_p95_px: Optional[float] = None
+    #: One line each: what went wrong that the row's cells do not say (an unreadable truth sidecar left the
+    #: true error empty). Not a manifest.csv column: the batch reports them once per run.
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.status, Status):
@@ -392,6 +395,8 @@ class ManifestWriter:
         self.path = Path(path)
         #: The rows by file name.
         self.records: dict[str, ShotRecord] = {r.file: r for r in records}
+        #: The rows as this writer last wrote them, durably (fsynced and renamed); empty until a write succeeds.
+        self.durable: dict[str, ShotRecord] = {}
         self._written: Optional[bytes] = None
 
     @classmethod
@@ -416,8 +421,10 @@ class ManifestWriter:
         data = _manifest_bytes(self.records.values())
         if data == self._written:
             return
+        rows = dict(self.records)
         atomic_write_bytes(self.path, data)
         self._written = data
+        self.durable = rows
 
 
 def read_dataset_manifest(path: Path | str, *, missing_ok: bool = False) -> list[ShotRecord]:
