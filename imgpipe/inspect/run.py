@@ -24,15 +24,12 @@ Files (names from :mod:`imgpipe.workspace`):
 
 from __future__ import annotations
 
-import csv
 import datetime as _dt
-import io
-import json
 import math
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import cv2
 import numpy as np
@@ -40,6 +37,7 @@ import numpy as np
 from imgpipe.config import load_workspace_part
 from imgpipe.dataset import twin
 from imgpipe.dataset.records import Status, output_path, read_dataset_manifest
+from imgpipe.dataset.scores import INSPECT_COLUMNS, inspect_csv, read_inspect_csv  # noqa: F401  (re-exported)
 from imgpipe.dataset.regions import load_region
 from imgpipe.dataset.truth_labels import TruthLabels
 from imgpipe.errors import ConfigError
@@ -56,7 +54,6 @@ __all__ = ["MIN_GOOD_PARTS", "INSPECT_COLUMNS", "TrainResult", "RunScores", "tra
 #: Fewest good parts (ok outputs of a region, one per run) a region's model is trained from:
 #: the median and MAD of fewer are dominated by single parts, and cross-fitting needs folds.
 MIN_GOOD_PARTS = 5
-INSPECT_COLUMNS = ("region", "file", "score", "verdict", "defects")
 Progress = Optional[Callable[[int, int, str], None]]
 
 
@@ -352,24 +349,6 @@ def score_run(ws: Workspace, ref: RunRef, *, models: Optional[Models] = None, pr
     if progress:
         progress(len(outs), len(outs), "done")
     return RunScores(run=ref, rows=rows, path=path)
-
-
-def inspect_csv(rows: Iterable[dict[str, Any]]) -> str:
-    """inspect.csv's text (see the module docstring) from rows as :class:`RunScores` holds them."""
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=INSPECT_COLUMNS, lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({"region": r["region"], "file": r["file"], "score": "" if r["score"] is None else f"{r['score']:.4f}",
-                    "verdict": r["verdict"], "defects": json.dumps(r["defects"], separators=(",", ":"))})
-    return buf.getvalue()
-
-
-def read_inspect_csv(path: Path | str) -> list[dict[str, Any]]:
-    """The rows of an inspect.csv (numbers as numbers, ``defects`` parsed)."""
-    with open(path, newline="", encoding="utf-8") as f:
-        return [{"region": int(r["region"]), "file": r["file"], "score": float(r["score"]) if r["score"] else None,
-                 "verdict": r["verdict"], "defects": json.loads(r["defects"] or "[]")} for r in csv.DictReader(f)]
 
 
 # --------------------------------------------------------------------------- evaluation
