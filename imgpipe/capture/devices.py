@@ -18,7 +18,7 @@ from imgpipe.config import Cell, ConfigError
 from imgpipe.robot import Robot, make_robot
 from imgpipe.workspace import Workspace
 
-__all__ = ["Devices", "devices", "daemon_client"]
+__all__ = ["Devices", "devices", "daemon_client", "announcement"]
 
 
 @dataclass
@@ -40,6 +40,21 @@ class Devices:
         if self.camera is None:
             raise ValueError("no camera and no capture daemon: nothing to shoot with")
         return ShotService(self.camera)
+
+
+def announcement(cell: Cell, dev: Devices) -> list[dict]:
+    """What a run says, loudly, about the devices it opened: one ``{kind, backend, detail, simulated}``
+    for the robot and one for the camera (the capture daemon's address when shots go through it)."""
+    r = dev.robot
+    out = [{"kind": "robot", "backend": r.backend, "detail": r.describe(), "simulated": not getattr(r, "is_real", True)}]
+    if dev.daemon is not None:
+        o = cell.daemon
+        out.append({"kind": "camera", "backend": cell.camera, "detail": f"shots through the capture daemon at {o.host}:{o.port}",
+                    "simulated": cell.camera == "sim"})
+    else:
+        c = dev.camera
+        out.append({"kind": "camera", "backend": c.backend, "detail": c.describe(), "simulated": c.backend == "sim"})
+    return out
 
 
 def daemon_client(cell: Cell, ws: Optional[Workspace] = None) -> Optional[DaemonClient]:

@@ -357,6 +357,7 @@ class CaptureEngine:
         self._terminated = threading.Event()
         self._stop_deadline: Optional[float] = None
         self._stop_reason = "SIGTERM"
+        self._stop_grace = options.stop_grace_s
 
     # -- subscribers
     def subscribe(self, callback: Subscriber) -> Callable[[], None]:
@@ -375,12 +376,16 @@ class CaptureEngine:
         """Queue one more step (a subscriber, when a pass ends: the engine runs another pass)."""
         self._queue.append(step)
 
-    def request_stop(self, reason: str = "stop requested") -> None:
-        """Pause the run: stop after the step in flight (within ``stop_grace_s``), journaled as an
-        interrupt; ``--resume`` (:func:`plan_capture` with ``resume``) goes on from there. Thread-safe."""
-        if self._stop_deadline is None:
-            self._stop_reason = reason
-            self._stop_deadline = time.monotonic() + self.options.stop_grace_s
+    def request_stop(self, reason: str = "stop requested", *, grace_s: Optional[float] = None) -> None:
+        """Pause the run: stop after the step in flight (within ``grace_s``, default ``stop_grace_s``),
+        journaled as an interrupt; ``--resume`` (:func:`plan_capture` with ``resume``) goes on from there.
+        ``grace_s=0`` stops now: the settle wait is cut, and so is the arm's move on a backend that polls
+        its moves. A second request can only bring the deadline forward. Thread-safe."""
+        grace = self.options.stop_grace_s if grace_s is None else max(0.0, float(grace_s))
+        deadline = time.monotonic() + grace
+        if self._stop_deadline is None or deadline < self._stop_deadline:
+            self._stop_reason, self._stop_grace = reason, grace
+            self._stop_deadline = deadline
         self._terminated.set()
 
     def verdict(self, region: int, attempt: int, file: str, status: str, reason: Optional[str] = None) -> None:
@@ -416,8 +421,13 @@ class CaptureEngine:
     def _stop_due(self) -> Optional[str]:
         """The reason to stop the arm now (the stop deadline has passed), else None."""
         if self._stop_deadline is not None and time.monotonic() >= self._stop_deadline:
-            return f"{self._stop_reason}: the step in flight did not finish within {self.options.stop_grace_s:g} s"
+            return f"{self._stop_reason}: {self._grace_text()}"
         return None
+
+    def _grace_text(self) -> str:
+        if self._stop_grace <= 0:
+            return "stopped at once, the step in flight unfinished"
+        return f"the step in flight did not finish within {self._stop_grace:g} s"
 
     def _disarm(self) -> None:
         """End of a run: the next run's confirmation is the only way to move again."""
@@ -449,8 +459,7 @@ class CaptureEngine:
         while True:
             now = time.monotonic()
             if self._stop_deadline is not None and now >= self._stop_deadline:
-                raise KeyboardInterrupt(f"{self._stop_reason}: the step in flight did not finish within "
-                                        f"{self.options.stop_grace_s:g} s (settling); stopped before the shot")
+                raise KeyboardInterrupt(f"{self._stop_reason}: {self._grace_text()} (settling); stopped before the shot")
             left = end - now
             if left <= 0:
                 return

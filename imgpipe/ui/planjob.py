@@ -9,6 +9,7 @@ can write its regions and masks into part.toml (:func:`imgpipe.plan.cell.write_c
 
 from __future__ import annotations
 
+import re
 import secrets
 import threading
 import time
@@ -333,6 +334,28 @@ def footprint_rims(mesh: trimesh.Trimesh, positions: np.ndarray, directions: np.
     return out.reshape(len(P), n, 3)
 
 
+#: The planner's note on the samples it leaves out (every one it does not count, on the table or not).
+_LEFT_OUT = re.compile(r"(\d+) of (\d+) samples rest on the table or in a fixture and are not counted")
+
+
+def _notes(res: PlanResult, faces: np.ndarray) -> list[str]:
+    """The planner's notes, with the one on left-out samples told apart: those on faces the selection leaves
+    out, and those that rest on the table or in a fixture (the planner counts both as resting)."""
+    out = []
+    for note in res.notes:
+        m = _LEFT_OUT.fullmatch(note)
+        if m is None:
+            out.append(note)
+            continue
+        left, total = int(m.group(1)), int(m.group(2))
+        unselected = int((~np.isin(res.samples.faces, faces)).sum())
+        resting = max(left - unselected, 0)
+        why = ([f"{unselected} of {total} samples lie on faces not selected for inspection"] if unselected else []) + (
+            [f"{resting}{'' if unselected else f' of {total}'} samples rest on the table or in a fixture"] if resting else [])
+        out.append(" and ".join(why) + (" and are not counted" if len(why) == 1 else "; neither is counted") if why else note)
+    return out
+
+
 def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray, *, regions: Optional[CellPlan] = None) -> dict[str, Any]:
     """A plan as the page draws it (mesh frame, mm).
 
@@ -391,7 +414,8 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray, *, re
         "reach_checked": reach is not None or regions is not None,
         "samples": {"points": _r(res.samples.points, 1), "cover": cover.tolist()},
         "face_coverage": face_cov.tolist(),
-        "notes": list(res.notes),
+        "notes": _notes(res, faces),
+        # The selected area over one view's usable footprint: no plan has fewer views.
         "lower_bound": round(res.lower_bound, 2),
     }
 

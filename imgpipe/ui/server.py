@@ -43,6 +43,8 @@ from imgpipe.capture.daemon import is_loopback
 from imgpipe.imageio import OutputError
 from imgpipe.ui import meshes as M
 from imgpipe.ui import parts as P
+from imgpipe.ui.capture_routes import add_capture_routes
+from imgpipe.ui.jsonbody import MAX_JSON_DEPTH, json_depth, read_json  # noqa: F401  (MAX_JSON_DEPTH, json_depth: their old home)
 from imgpipe.ui.planjob import Jobs, PlanOptions, write_regions
 from imgpipe.ui.runs import RunFollow, list_runs, report_path
 from imgpipe.workspace import Workspace
@@ -82,19 +84,6 @@ def check_bind(host: str, token: Optional[str]) -> None:
 MAX_JSON_BODY = 16 << 20
 #: Largest multipart body (a mesh or mask upload), bytes: the upload limit and room for the form around it.
 MAX_FORM_BODY = P.MAX_UPLOAD + (1 << 20)
-#: Deepest nesting of arrays and objects in a JSON body (the deepest the API takes is 3, a polygon's points).
-MAX_JSON_DEPTH = 32
-
-
-def json_depth(value: Any) -> int:
-    """How deeply lists and dicts nest in ``value`` (a scalar: 0), without recursion."""
-    deepest, todo = 0, [(value, 1)]
-    while todo:
-        v, d = todo.pop()
-        if isinstance(v, (list, dict)):
-            deepest = max(deepest, d)
-            todo.extend((x, d + 1) for x in (v.values() if isinstance(v, dict) else v))
-    return deepest
 
 
 class BodyLimit:
@@ -256,24 +245,6 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
         where = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body", "path", "query"))
         return JSONResponse({"error": f"{where or 'request'}: {err.get('msg', 'invalid')}"}, status_code=422)
 
-    async def _json(request: Request) -> Any:
-        body = await request.body()
-        # JSON only: a cross-site form cannot send application/json without a CORS preflight, which we never grant.
-        if body and request.headers.get("content-type", "").split(";")[0].strip() != "application/json":
-            raise P.UIError("request body: expected Content-Type: application/json", status=415)
-        try:
-            value = json.loads(body or b"null")
-        except ValueError:
-            raise P.UIError("request body: not valid JSON") from None
-        except RecursionError:  # nested deeper than the parser can go
-            value = None
-            depth = MAX_JSON_DEPTH + 1
-        else:
-            depth = json_depth(value)
-        if depth > MAX_JSON_DEPTH:
-            raise P.UIError(f"request body: JSON nested more than {MAX_JSON_DEPTH} deep; send the documented shape")
-        return value
-
     def _etag(request: Request) -> Optional[str]:
         return request.headers.get("if-match")
 
@@ -295,7 +266,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     @app.post("/api/parts", status_code=201)
     async def parts_new(request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         if not isinstance(d, dict) or set(d) - {"id", "name", "camera"}:
             raise P.UIError('new part: expected {"id": N, "name": "...", "camera": {aperture, shutterspeed, iso}}')
         cam = d.get("camera")
@@ -327,12 +298,12 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     @app.put("/api/parts/{part_id}/selection")
     async def selection_put(part_id: int, request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         return _saved(await asyncio.to_thread(M.save_selection, ws, part_id, d, _etag(request)))
 
     @app.post("/api/parts/{part_id}/grow")
     async def grow(part_id: int, request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         if not isinstance(d, dict):
             raise P.UIError('grow: expected {"face": i, "tolerance_deg": deg}')
         faces = await asyncio.to_thread(M.grow_region, ws, part_id, d.get("face"), d.get("tolerance_deg", 10.0))
@@ -341,7 +312,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     # ------------------------------------------------------------------ planning
     @app.post("/api/parts/{part_id}/plan", status_code=202)
     async def plan_start(part_id: int, request: Request):
-        opt = PlanOptions.parse(await _json(request))
+        opt = PlanOptions.parse(await read_json(request))
         job = await asyncio.to_thread(jobs.start, part_id, opt)
         return job.status()
 
@@ -364,7 +335,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     @app.post("/api/parts/{part_id}/regions")
     async def regions_write(part_id: int, request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         if not isinstance(d, dict) or not isinstance(d.get("job"), str):
             raise P.UIError('write regions: expected {"job": "<job id>", "force": false}')
         info = await asyncio.to_thread(write_regions, ws, jobs, part_id, d["job"], _etag(request), force=bool(d.get("force")))
@@ -384,7 +355,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     @app.put("/api/parts/{part_id}/regions/{region_id}/mask")
     async def mask_put(part_id: int, region_id: int, request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         mask = d.get("mask") if isinstance(d, dict) else None
         return _saved(await asyncio.to_thread(P.save_mask, ws, part_id, region_id, mask, _etag(request)))
 
@@ -428,6 +399,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
         return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
 
+    app.state.captures = add_capture_routes(app, ws)
     return app
 
 

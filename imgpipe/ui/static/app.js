@@ -125,6 +125,7 @@ async function openPart(id) {
   clearPlan();
   if (st.has_mesh) await guarded(loadMesh); else clearMesh();
   await guarded(loadRuns);
+  await guarded(refreshCapture);
   await guarded(openRegion);
   wb.ready = true;
   say(`part ${id} open`);
@@ -410,8 +411,11 @@ function drawPlan(plan) {
   $('#plan-info').dataset.heat = 'on';
   paintFaces();
   const bad = plan.views.filter((v) => !v.reachable).length;
-  $('#plan-info').title = plan.notes.join('\n');
-  $('#plan-info').textContent = `${plan.view_count} views (${bad} unreachable${plan.reach_checked ? '' : ': no part pose, reach not checked'}), coverage ${(100 * plan.coverage).toFixed(1)}% (reachable views: ${(100 * plan.coverage_reachable).toFixed(1)}%), ${unc.length / 3} uncovered samples; area bound ${plan.lower_bound}` + (plan.notes.length ? ' — ' + plan.notes.join('; ') : '');
+  // All of it, wrapped: the notes say what the plan leaves out.
+  const info = $('#plan-info');
+  info.textContent = `${plan.view_count} views (${bad} unreachable${plan.reach_checked ? '' : ': no part pose, reach not checked'}), coverage ${(100 * plan.coverage).toFixed(1)}% (reachable views: ${(100 * plan.coverage_reachable).toFixed(1)}%), ${unc.length / 3} uncovered samples; area bound ${plan.lower_bound} views`;
+  info.title = 'area bound: the selected area over one view\'s usable footprint, the fewest views any plan could have';
+  for (const n of plan.notes) { const d = document.createElement('div'); d.className = 'note'; d.textContent = n; info.append(d); }
   $('#write-regions').disabled = !plan.reach_checked;
   requestRender();
 }
@@ -676,16 +680,18 @@ async function loadRuns() {
   ul.innerHTML = runs.length ? '' : '<li class="noimage">no runs yet</li>';
   for (const r of runs) {
     const li = document.createElement('li');
-    const counts = Object.entries(r.status).map(([k, v]) => `${v} ${k}`).join(', ') || `${r.captured.shots} shots, ${r.captured.rejects} rejected, ${r.captured.faults} faults`;
-    li.innerHTML = `<b></b> ${counts}${r.ended ? '' : ' <i>(in progress?)</i>'} <span class="error" hidden></span> `;
+    li.dataset.run = r.run;
+    li.innerHTML = '<b></b> <span class="counts"></span> <span class="error" hidden></span> ';
     li.querySelector('b').textContent = r.run;
+    const live = wb.live && wb.live.run === r.run && !wb.live.done;
+    runCounts(li, live ? liveCounts() : r, live);
     if (r.manifest_error) { const e = li.querySelector('.error'); e.hidden = false; e.textContent = r.manifest_error; }
     if (r.report) {
       const a = document.createElement('a');
       a.href = withToken(`/api/parts/${wb.part}/runs/${encodeURIComponent(r.run)}/report`);
       a.target = '_blank';
       a.textContent = 'report';
-      li.appendChild(a);
+      li.append(a, ' ');
     }
     const b = document.createElement('button');
     b.textContent = 'follow';
@@ -693,6 +699,27 @@ async function loadRuns() {
     li.appendChild(b);
     ul.appendChild(li);
   }
+}
+
+// A run's entry: its shots (from the journal) and, once processed, manifest.csv's counts; live while followed.
+function runCounts(li, r, live = false) {
+  const c = r.captured;
+  const status = Object.entries(r.status).map(([k, v]) => `${v} ${k}`).join(', ');
+  const taken = `${c.shots} shot${c.shots === 1 ? '' : 's'}` + (c.rejects ? `, ${c.rejects} rejected` : '') + (c.faults ? `, ${c.faults} fault${c.faults === 1 ? '' : 's'}` : '');
+  const state = r.ended ? '' : live ? ' (capturing)' : ' (no end recorded: still running elsewhere, or stopped without one)';
+  const el = li.querySelector('.counts');
+  el.textContent = taken + (status ? ': ' + status : '') + state;
+  el.classList.toggle('live', live);
+}
+// The followed run's counts as the page has seen them land (the journal's shots, rejects and faults; the results).
+function liveCounts() {
+  const status = {};
+  for (const s of Object.values(wb.live.shots)) if (!['captured', 'rejected'].includes(s.status)) status[s.status] = (status[s.status] || 0) + 1;
+  return { captured: wb.live.counts, status: Object.fromEntries(Object.entries(status).sort()), ended: wb.live.ended };
+}
+function showLiveCounts() {
+  const li = [...document.querySelectorAll('#runs li')].find((x) => x.dataset.run === wb.live.run);
+  if (li) runCounts(li, liveCounts(), !wb.live.done);
 }
 
 // Following a run: each shot appears as the journal records it ("captured"), then takes its
@@ -734,14 +761,16 @@ function note(text, cls) {
 }
 function follow(run) {
   if (source) source.close();
-  wb.live = { run, shots: {}, ended: false, done: false, events: [] };
+  const zero = () => ({ shots: 0, rejects: 0, faults: 0 });
+  wb.live = { run, shots: {}, ended: false, done: false, events: [], counts: zero() };
   source = new EventSource(withToken(`/api/parts/${wb.part}/runs/${encodeURIComponent(run)}/events`));
   // Every (re)connect replays the run from its start: begin again with an empty list.
-  source.addEventListener('open', () => { $('#live').innerHTML = ''; wb.live.shots = {}; wb.live.events = []; });
+  source.addEventListener('open', () => { $('#live').innerHTML = ''; wb.live.shots = {}; wb.live.events = []; wb.live.counts = zero(); });
   source.addEventListener('record', (ev) => {
     const rec = JSON.parse(ev.data);
     wb.live.events.push(rec.event);
     wb.live.ended = rec.event === 'run_end';
+    if (['shot', 'reject', 'fault'].includes(rec.event)) wb.live.counts[rec.event + 's']++;
     if (rec.event === 'shot') setStatus(shotRow(rec.file, rec.region), 'captured');
     else if (rec.event === 'reject') {
       // The shot service (a bad file, a wrong exposure) or processing (quarantined) rejected it.
@@ -751,16 +780,20 @@ function follow(run) {
     } else if (rec.event === 'fault') note(`fault: ${rec.message || rec.kind || ''}`, 'fault');
     else if (rec.event === 'run_start') note(`run ${rec.resume ? 'resumed' : 'started'}`, 'run_start');
     else if (rec.event === 'run_end') note('capture ended' + (Object.keys(wb.live.shots).length ? '; finishing processing…' : ''), 'run_end');
+    showLiveCounts();
+    scrollLive();
   });
   source.addEventListener('result', (ev) => {
     const row = JSON.parse(ev.data);
     wb.live.events.push('result');
     setStatus(shotRow(row.file, row.region), row.status, row.reason);
+    showLiveCounts();
   });
   source.addEventListener('end', (ev) => {
     source.close();
     const end = wb.live.end = JSON.parse(ev.data);
     wb.live.done = true;
+    showLiveCounts();
     if (end.files.length) {
       // A shot the dataset does not list (re-shot since) stays as it was processed, marked so.
       const kept = new Set(end.files);
@@ -773,8 +806,136 @@ function follow(run) {
     guarded(loadRuns);
   });
   say(`following run ${run}`);
+  $('#capture-box').scrollIntoView({ block: 'nearest' });
+}
+// The newest row in view, unless the user scrolled up to read an older one.
+function scrollLive() {
+  const ol = $('#live');
+  if (ol.scrollHeight - ol.scrollTop - ol.clientHeight < 60) ol.scrollTop = ol.scrollHeight;
 }
 $('#runs-refresh').onclick = () => guarded(loadRuns);
+
+// ------------------------------------------------------------------ capture
+// Start, pause and stop a capture of the open part with the devices cell.toml selects (announced as the
+// CLI announces them); a real robot moves only after the person confirms the plan, as at the CLI's prompt.
+const ENDED_TEXT = { done: 'done', problem: 'ended with regions to redo', paused: 'paused', stopped: 'stopped', fault: 'stopped on a fault', refused: 'not started', failed: 'could not start' };
+function deviceLine(kind, backend, simulated, detail) {
+  const d = document.createElement('div');
+  const tag = document.createElement('span');
+  tag.className = 'dev ' + (simulated ? 'sim' : 'real');
+  tag.textContent = `${simulated ? 'SIMULATED' : 'REAL'} ${kind.toUpperCase()}`;
+  d.append(tag, `backend=${backend}` + (detail ? `  ${detail}` : ''));
+  d.dataset.kind = kind;
+  d.dataset.simulated = simulated;
+  return d;
+}
+function showDevices(cellDevices, job) {
+  const box = $('#devices');
+  box.innerHTML = '';
+  if (job && job.devices.length) {
+    for (const d of job.devices) box.append(deviceLine(d.kind, d.backend, d.simulated, d.detail));
+  } else if (cellDevices.error) {
+    const e = document.createElement('div');
+    e.className = 'error';
+    e.textContent = cellDevices.error;
+    box.append(e);
+  } else {
+    for (const kind of ['robot', 'camera']) box.append(deviceLine(kind, cellDevices[kind].backend, cellDevices[kind].simulated, '(cell.toml)'));
+  }
+}
+function showCapture(job) {
+  wb.capture = job;
+  const mine = job && job.part === wb.part;
+  const active = !!(job && job.active);
+  $('#cap-start').disabled = active;
+  $('#cap-pause').disabled = !active || !mine || job.state === 'stopping';
+  $('#cap-stop').disabled = !active || !mine;
+  const resumable = mine && !active && ['paused', 'stopped', 'fault', 'problem'].includes(job.state) && job.result && job.result.missing.length > 0;
+  const rb = $('#cap-resume');
+  rb.hidden = !resumable;
+  if (resumable) rb.textContent = `Resume ${job.run}`;
+  const st = $('#cap-status');
+  st.className = job && ['fault', 'failed', 'refused'].includes(job.state) ? 'error' : '';
+  if (!job) { st.textContent = ''; return; }
+  const where = mine ? '' : ` (part ${job.part})`;
+  const n = job.planned + (job.done_before.length ? ` (${job.done_before.length} already shot)` : '');
+  st.textContent = active
+    ? `run ${job.run}${where}: ${job.state === 'confirm' ? 'waiting for your confirmation' : job.state}, ${job.shots} of ${n} shots` + (job.region != null && job.state === 'running' ? `, region ${job.region}` : '')
+    : `run ${job.run}${where}: ${ENDED_TEXT[job.state] || job.state}` + (job.message ? `; ${job.message}` : '');
+}
+async function refreshCapture() {
+  const st = await api('GET', '/api/capture');
+  wb.cellDevices = st.devices;
+  showDevices(st.devices, st.capture && st.capture.part === wb.part ? st.capture : null);
+  showCapture(st.capture);
+  if (st.capture && st.capture.active && st.capture.part === wb.part) watchCapture(st.capture.job);
+}
+
+// The CLI's confirmation before a real robot moves: the plan's table, "N moves of a REAL robot", "Move the robot?" (default no).
+function askToMove(c) {
+  const dlg = $('#confirm-move');
+  $('#confirm-robot').textContent = `REAL ROBOT backend=${c.robot}`;
+  const t = document.createElement('table');
+  t.innerHTML = '<tr><th>region</th><th>file</th><th>q1..q6 (deg)</th><th>TCP x, y, z (mm)</th></tr>';
+  for (const r of c.rows) {
+    const tr = t.insertRow();
+    for (const v of [r.region, r.file, r.joints_deg.map((q) => q.toFixed(2)).join(' '), r.tcp_mm ? r.tcp_mm.map((x) => x.toFixed(1)).join(' ') : '-']) tr.insertCell().textContent = v;
+  }
+  $('#confirm-table').replaceChildren(t);
+  $('#confirm-text').textContent = c.text;
+  $('#confirm-question').textContent = c.question;
+  dlg.returnValue = '';
+  dlg.showModal();
+  return new Promise((resolve) => dlg.addEventListener('close', () => resolve(dlg.returnValue === 'yes'), { once: true }));
+}
+
+let watching = null;
+async function watchCapture(jobId) {
+  if (watching === jobId) return;
+  watching = jobId;
+  let asked = false;
+  try {
+    for (;;) {
+      const job = await api('GET', `/api/captures/${jobId}`);
+      showDevices(wb.cellDevices || {}, job);
+      showCapture(job);
+      if (job.state === 'confirm' && !asked) {
+        asked = true;
+        const move = await askToMove(job.confirm);
+        await guarded(() => api('POST', `/api/captures/${jobId}/confirm`, { move }));
+        continue;
+      }
+      if (job.state !== 'confirm' && $('#confirm-move').open) $('#confirm-move').close();
+      // Follow the run once it exists (after the confirmation: nothing is written before).
+      if (job.part === wb.part && (job.state === 'running' || !job.active) && job.state !== 'refused' && job.state !== 'failed'
+          && !(wb.live && wb.live.run === job.run)) {
+        await loadRuns();
+        follow(job.run);
+      }
+      if (!job.active) {
+        say(`capture ${job.run}: ${ENDED_TEXT[job.state] || job.state}` + (job.message ? `; ${job.message}` : ''), ['fault', 'failed', 'refused'].includes(job.state));
+        await loadRuns();
+        break;
+      }
+      await new Promise((r) => setTimeout(r, 300));
+    }
+  } finally {
+    watching = null;
+  }
+}
+async function startCapture(resume) {
+  const body = { process: $('#cap-process').checked };
+  if (resume) body.resume = resume;
+  const job = await api('POST', `/api/parts/${wb.part}/capture`, body);
+  showDevices(wb.cellDevices || {}, job);
+  showCapture(job);
+  say(`capture ${job.run} ${resume ? 'resumed' : 'started'}`);
+  watchCapture(job.job);
+}
+$('#cap-start').onclick = () => guarded(() => startCapture(null));
+$('#cap-resume').onclick = () => guarded(() => startCapture(wb.capture.run));
+$('#cap-pause').onclick = () => guarded(async () => { showCapture(await api('POST', `/api/captures/${wb.capture.job}/pause`)); });
+$('#cap-stop').onclick = () => guarded(async () => { showCapture(await api('POST', `/api/captures/${wb.capture.job}/stop`)); });
 
 // ------------------------------------------------------------------ tabs and start
 function showTab(name) {
