@@ -371,3 +371,43 @@ def test_footprints_are_drawn_where_they_meet_a_curved_surface(ws, browser):
         flat_ring = Pv + cam.focus_mm * Dv + cam.usable_radius_mm * (np.cos(a) * u + np.sin(a) * w)
         assert trimesh.proximity.closest_point(mesh, flat_ring)[1].max() > 3.0
     assert errors == []
+
+
+def test_plan_info_is_shown_whole_with_units_and_says_truthfully_what_is_left_out(ws, browser):
+    """Plan the top of the box only: the info line shows all of itself, gives the area bound in views,
+    and says the other faces' samples are not selected (nothing here rests on the table)."""
+    import re
+
+    errors: list = []
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=1", errors)
+        box = pg.locator("#canvas-wrap canvas").bounding_box()
+        pg.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        pg.wait_for_function("wb.sel.some(v => v === 1)", timeout=10000)
+        pg.click("#save-sel")
+        pg.wait_for_function("document.querySelector('#msg').textContent.startsWith('selection saved')", timeout=10000)
+        pg.click("#plan")
+        pg.wait_for_function("wb.plan !== null", timeout=60000)
+        info = pg.locator("#plan-info")
+        text = info.inner_text()
+        fits = pg.evaluate("(() => { const e = document.querySelector('#plan-info'); "
+                           "return [e.scrollWidth, e.clientWidth, e.scrollHeight, e.clientHeight]; })()")
+        shown_bound = pg.evaluate("wb.plan.lower_bound")
+    # Not cut off: nothing of it scrolls out of its box.
+    sw, cw, sh, ch = fits
+    assert sw <= cw and sh <= ch, fits
+    # The area bound with its unit: the fewest views the selected area needs.
+    assert re.search(rf"area bound {re.escape(str(shown_bound))} views", text), text
+    # The same plan again (the page's planner call): the samples off the selection, counted.
+    mesh = M.part_mesh(ws, 1).mesh
+    faces = _selected_faces(len(mesh.faces), M.read_selection(ws, 1))
+    assert 0 < len(faces) < len(mesh.faces)
+    geo = _geometry(ws, 1)
+    ref = plan_selection(mesh, faces, geo, camera=CameraModel(image_px=geo.image_px), seed=0, area_per_sample_mm2=100.0,
+                         params=CoverParams(), check_reach=geo.gripper or geo.part_pose is not None).result
+    off = int((~np.isin(ref.samples.faces, faces)).sum())
+    assert off > 0
+    assert f"{off} of {len(ref.samples.faces)} samples lie on faces not selected for inspection and are not counted" in text, text
+    # The box floats 85 mm over the table (cell.toml's part pose): nothing rests on it.
+    assert "rest on the table" not in text, text
+    assert errors == []

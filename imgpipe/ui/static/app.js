@@ -908,7 +908,7 @@ async function watchCapture(jobId) {
       if (job.state !== 'confirm' && $('#confirm-move').open) $('#confirm-move').close();
       // Follow the run once it exists (after the confirmation: nothing is written before).
       if (job.part === wb.part && (job.state === 'running' || !job.active) && job.state !== 'refused' && job.state !== 'failed'
-          && !(wb.live && wb.live.run === job.run)) {
+          && !(wb.live && wb.live.run === job.run && !wb.live.done)) {
         await loadRuns();
         follow(job.run);
       }
