@@ -255,3 +255,18 @@ def test_engine_stop_with_no_grace_says_so(plain):
     engine2.request_stop("now", grace_s=0)
     engine2.request_stop("later")
     assert engine2._stop_reason == "now" and engine2._stop_deadline <= time.monotonic()
+
+
+def test_a_server_going_down_pauses_its_capture_and_waits_for_it(plain):
+    cws = plain
+    a = create_app(cws, warm=False)
+    with page_client(a) as c:
+        st = c.post("/api/parts/1/capture", json={"process": False}).json()
+        _until(c, st["job"], lambda s: s["shots"] >= 1)
+        a.state.captures.shutdown()
+        job = a.state.captures.current
+        assert not job.thread.is_alive() and job.state == "paused", job.status()
+        recs = _journal(cws, st["run"])
+        # Journaled to its end (resumable), not cut off with the process.
+        assert recs[-1]["event"] == "run_end" and [r["kind"] for r in recs if r["event"] == "fault"] == ["interrupted"]
+        assert len([r for r in recs if r["event"] == "shot"]) < len(REGIONS)

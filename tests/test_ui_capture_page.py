@@ -146,8 +146,9 @@ def test_live_list_is_in_view_counts_shots_as_they_land_and_shows_two_digit_item
             pg.wait_for_function(f"document.querySelectorAll('#live li[data-file]').length === {n}", timeout=15000)
             box = pg.locator("#live").bounding_box()
             regions_box = pg.locator("#regions").bounding_box()
-            assert box["y"] < regions_box["y"] and box["y"] + box["height"] <= VIEWPORT["height"], (box, regions_box)
-            assert pg.evaluate("document.querySelector('aside').scrollTop") == 0
+            aside_top = pg.locator("aside").bounding_box()["y"]
+            assert box["y"] < regions_box["y"], (box, regions_box)
+            assert aside_top <= box["y"] and box["y"] + box["height"] <= VIEWPORT["height"], (aside_top, box)
         finally:
             gate.shown.set()
             t.join(120)

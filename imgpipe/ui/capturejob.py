@@ -260,3 +260,15 @@ class Captures:
         if job is None or job.id != job_id:
             raise NotFound(f"capture {job_id[:40]!r}: not this workbench's capture (reload the page)")
         return job
+
+    def shutdown(self, timeout_s: float = 60.0) -> None:
+        """The server is going: pause a running capture (after the step in flight, as SIGTERM does at the
+        CLI) and wait up to ``timeout_s`` for its worker to journal the end and close the devices."""
+        job = self.current
+        if job is None or not job.thread.is_alive():
+            return
+        try:
+            job.pause()
+        except UIError:
+            pass  # ended meanwhile
+        job.thread.join(timeout_s)

@@ -409,7 +409,11 @@ def serve(ws: Workspace, *, host: str = "127.0.0.1", port: int = 8765, token: Op
     require_extra()
     import uvicorn  # optional extra
 
-    uvicorn.run(create_app(ws, token=token), host=host, port=port, log_level="warning")
+    app = create_app(ws, token=token)
+    try:
+        uvicorn.run(app, host=host, port=port, log_level="warning")
+    finally:
+        app.state.captures.shutdown()  # a capture in progress ends as paused, not cut off with the process
 
 
 @contextlib.contextmanager
@@ -425,7 +429,8 @@ def background_server(ws: Workspace, *, host: str = "127.0.0.1", port: int = 0, 
     sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.bind((host, port))
-    server = uvicorn.Server(uvicorn.Config(create_app(ws, token=token), log_level="warning", lifespan="off"))
+    app = create_app(ws, token=token)
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
     server.install_signal_handlers = lambda: None  # not the main thread
     t = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True, name="imgpipe-ui")
     t.start()
@@ -442,3 +447,4 @@ def background_server(ws: Workspace, *, host: str = "127.0.0.1", port: int = 0, 
         server.should_exit = True
         t.join(10)
         sock.close()
+        app.state.captures.shutdown()

@@ -117,6 +117,7 @@ async function refreshState() {
 }
 
 async function openPart(id) {
+  if (wb.part !== id && source) { source.close(); source = null; wb.live = null; $('#live').innerHTML = ''; $('#live-title').textContent = ''; }
   wb.part = id;
   wb.ready = false;
   for (const li of document.querySelectorAll('#parts li')) li.classList.toggle('active', li.dataset.id === String(id));
@@ -803,10 +804,13 @@ function follow(run) {
     }
     const counts = Object.entries(end.counts).map(([k, v]) => `${v} ${k}`).join(', ');
     note(`done (${end.why})` + (counts ? `: manifest.csv ${counts}` : '') + (end.manifest_error ? `; ${end.manifest_error}` : ''), 'end');
+    $('#live-title').textContent = `run ${run}:`;
     guarded(loadRuns);
   });
   say(`following run ${run}`);
-  $('#capture-box').scrollIntoView({ block: 'nearest' });
+  $('#live-title').textContent = `run ${run}, as it lands:`;
+  const box = $('#capture-box');
+  if (box.getBoundingClientRect().top < $('aside').getBoundingClientRect().top) box.scrollIntoView({ block: 'start' });
 }
 // The newest row in view, unless the user scrolled up to read an older one.
 function scrollLive() {
@@ -848,8 +852,9 @@ function showCapture(job) {
   const mine = job && job.part === wb.part;
   const active = !!(job && job.active);
   $('#cap-start').disabled = active;
-  $('#cap-pause').disabled = !active || !mine || job.state === 'stopping';
-  $('#cap-stop').disabled = !active || !mine;
+  // Whichever part is open: the robot is the cell's.
+  $('#cap-pause').disabled = !active || job.state === 'stopping';
+  $('#cap-stop').disabled = !active;
   const resumable = mine && !active && ['paused', 'stopped', 'fault', 'problem'].includes(job.state) && job.result && job.result.missing.length > 0;
   const rb = $('#cap-resume');
   rb.hidden = !resumable;
@@ -866,9 +871,9 @@ function showCapture(job) {
 async function refreshCapture() {
   const st = await api('GET', '/api/capture');
   wb.cellDevices = st.devices;
-  showDevices(st.devices, st.capture && st.capture.part === wb.part ? st.capture : null);
+  showDevices(st.devices, st.capture);
   showCapture(st.capture);
-  if (st.capture && st.capture.active && st.capture.part === wb.part) watchCapture(st.capture.job);
+  if (st.capture && st.capture.active) watchCapture(st.capture.job);
 }
 
 // The CLI's confirmation before a real robot moves: the plan's table, "N moves of a REAL robot", "Move the robot?" (default no).
@@ -907,8 +912,10 @@ async function watchCapture(jobId) {
       }
       if (job.state !== 'confirm' && $('#confirm-move').open) $('#confirm-move').close();
       // Follow the run once it exists (after the confirmation: nothing is written before).
+      // (once per capture: a resume is a new one, and follows the run again from its start)
       if (job.part === wb.part && (job.state === 'running' || !job.active) && job.state !== 'refused' && job.state !== 'failed'
-          && !(wb.live && wb.live.run === job.run && !wb.live.done)) {
+          && wb.followed !== job.job) {
+        wb.followed = job.job;
         await loadRuns();
         follow(job.run);
       }
