@@ -192,7 +192,9 @@ def test_capture_buttons_start_pause_and_resume_a_sim_capture(tmp_path, browser)
         assert [r["kind"] for r in _journal(ws, run) if r["event"] == "fault"] == ["interrupted"]
         status = pg.inner_text("#cap-status")
         assert "paused" in status and f"{n} shot{'' if n == 1 else 's'} taken" in status, status
-        assert pg.locator("#cap-resume").is_visible() and pg.inner_text("#cap-resume") == f"Resume {run}"
+        assert pg.locator("#cap-resume").is_visible() and pg.inner_text("#cap-resume") == "Resume"
+        missing = len(regions) - n
+        assert pg.get_attribute("#cap-resume", "title") == f"resume run {run}: shoot the {missing} region(s) still missing"
         pg.click("#cap-resume")
         pg.wait_for_function("wb.capture && wb.capture.resume && !wb.capture.active", timeout=120000)
         assert pg.evaluate("wb.capture.state") == "done", pg.inner_text("#cap-status")

@@ -858,7 +858,7 @@ function showCapture(job) {
   const resumable = mine && !active && ['paused', 'stopped', 'fault', 'problem'].includes(job.state) && job.result && job.result.missing.length > 0;
   const rb = $('#cap-resume');
   rb.hidden = !resumable;
-  if (resumable) rb.textContent = `Resume ${job.run}`;
+  if (resumable) rb.title = `resume run ${job.run}: shoot the ${job.result.missing.length} region(s) still missing`;
   const st = $('#cap-status');
   st.className = job && ['fault', 'failed', 'refused'].includes(job.state) ? 'error' : '';
   if (!job) { st.textContent = ''; return; }
