@@ -1,11 +1,13 @@
-"""A small simulated cell for tests of several areas (capture, CLI messages, workspace)."""
+"""A small simulated cell for tests of several areas (capture, CLI messages, workspace, the workbench's capture)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from imgpipe import demo
+from imgpipe.capture import devices as devices_module
 from imgpipe.config import edit_toml
+from imgpipe.robot.sim import SimRobot
 from imgpipe.workspace import Workspace
 
 #: Shot size of the small cell, px: fast, and large enough for registration to pass.
@@ -20,3 +22,28 @@ def tiny_ws(root: Path, n: int = 3, **sim_robot) -> Workspace:
             for k, v in sim_robot.items():
                 doc["sim_robot"][k] = v
     return ws
+
+
+class RealLookingRobot(SimRobot):
+    """The sim robot, saying it is a real one (``is_real``): the capture engine must ask before it moves."""
+
+    backend = "ur_rtde"
+    is_real = True
+
+    def describe(self) -> str:
+        return "stand-in for a real UR5e (tests)"
+
+
+def real_looking_robots(monkeypatch) -> list:
+    """Make the robot cell.toml selects a :class:`RealLookingRobot` wherever a run opens its devices
+    (:func:`imgpipe.capture.devices.devices`); returns the list of the robots made, in order."""
+    made: list = []
+
+    def make(cell, *, connect=True, **kw):
+        made.append(RealLookingRobot(cell.sim_robot, tool=cell.motion.tcp_offset))
+        if connect:
+            made[-1].connect()
+        return made[-1]
+
+    monkeypatch.setattr(devices_module, "make_robot", make)
+    return made

@@ -8,6 +8,7 @@ Every figure the page shows is checked against the run on disk (journal.jsonl, m
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
 import shutil
 import threading
@@ -20,12 +21,11 @@ from typer.testing import CliRunner
 pytest.importorskip("fastapi")
 sync_api = pytest.importorskip("playwright.sync_api")
 
-from test_ui_capture import RealLookingRobot  # noqa: E402
-from test_ui_live import Gate  # noqa: E402
+from simcell import SIZE, real_looking_robots  # noqa: E402
 
 from imgpipe import demo  # noqa: E402
-from imgpipe.capture import devices as devices_module  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
+from imgpipe.capture.events import Moving, ShotSaved  # noqa: E402
 from imgpipe.capture.journal import Journal, region_states  # noqa: E402
 from imgpipe.capture.shots import ShotService  # noqa: E402
 from imgpipe.camera.sim import SimCamera  # noqa: E402
@@ -39,7 +39,6 @@ from imgpipe.ui.server import background_server  # noqa: E402
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run"]
-SIZE = (390, 260)
 VIEWPORT = {"width": 1280, "height": 800}
 
 pytestmark = [
@@ -74,6 +73,23 @@ def _open(ctx, url: str, errors: list):
     pg.goto(url)
     pg.wait_for_function("window.wb && window.wb.ready", timeout=30000)
     return pg
+
+
+class Gate:
+    """Holds a run at its last region's shot until the test has looked at the page; before the arm moves
+    there, live processing (subscribed first) finishes the earlier shots."""
+
+    def __init__(self, live, last: int):
+        self.live, self.last = live, last
+        self.held = threading.Event()
+        self.shown = threading.Event()
+
+    def __call__(self, ev) -> None:
+        if isinstance(ev, Moving) and (ev.region, ev.attempt) == (self.last, 1):
+            cf.wait(list(self.live.pending), timeout=120)
+        elif isinstance(ev, ShotSaved) and (ev.region, ev.attempt) == (self.last, 1):
+            self.held.set()
+            self.shown.wait(120)
 
 
 def _journal(ws, run: str) -> list[dict]:
@@ -210,15 +226,7 @@ def test_capture_buttons_start_pause_and_resume_a_sim_capture(tmp_path, browser)
 def test_a_real_robot_moves_only_after_the_page_confirms_and_stop_stops_it(tmp_path, browser, monkeypatch):
     regions = list(range(1, 7))
     ws = _workspace(tmp_path / "cell", regions, calibrate=False, delay_s=0.4)
-    made: list = []
-
-    def make(cell, *, connect=True, **kw):
-        made.append(RealLookingRobot(cell.sim_robot, tool=cell.motion.tcp_offset))
-        if connect:
-            made[-1].connect()
-        return made[-1]
-
-    monkeypatch.setattr(devices_module, "make_robot", make)
+    made = real_looking_robots(monkeypatch)
     errors: list = []
     with background_server(ws) as url:
         pg = _open(browser, f"{url}/?part=1", errors)

@@ -3,7 +3,7 @@ confirmation (the engine asks the page, as the CLI asks at its prompt), through 
 
 The runs are checked against what they left on disk: the journal's shots and faults, the images, the
 dataset's manifest.csv. A real robot is a sim robot that says it is real (``is_real``), put where
-:func:`imgpipe.capture.devices.devices` makes the robot.
+:func:`imgpipe.capture.devices.devices` makes the robot (``simcell.real_looking_robots``).
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -18,10 +19,9 @@ from typer.testing import CliRunner
 
 pytest.importorskip("fastapi")
 
-from test_ui_api import page_client  # noqa: E402
+from simcell import SIZE, real_looking_robots  # noqa: E402
 
 from imgpipe import demo  # noqa: E402
-from imgpipe.capture import devices as devices_module  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
 from imgpipe.capture.journal import Journal, region_states  # noqa: E402
 from imgpipe.capture.shots import ShotService  # noqa: E402
@@ -33,19 +33,15 @@ from imgpipe.robot.sim import SimRobot  # noqa: E402
 from imgpipe.ui.server import create_app  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
 
-SIZE = (390, 260)
 REGIONS = list(range(1, 7))
 
 
-class RealLookingRobot(SimRobot):
-    """The sim robot, saying it is a real one: the engine must ask before it moves."""
-
-    backend = "ur_rtde"
-    is_real = True
-    made: list = []
-
-    def describe(self) -> str:
-        return "stand-in for a real UR5e (tests)"
+def page_client(app):
+    """A TestClient that sends what the workbench page sends: its page token on every request."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
+        from fastapi.testclient import TestClient
+    return TestClient(app, base_url="http://127.0.0.1:8765", headers={"X-Imgpipe-Page": app.state.page_token})
 
 
 @pytest.fixture(scope="module")
@@ -73,18 +69,8 @@ def plain(tmp_path) -> Workspace:
 
 @pytest.fixture
 def real_robot(monkeypatch):
-    """cell.toml's robot replaced by :class:`RealLookingRobot` (the instances made are in ``.made``)."""
-    made: list = []
-
-    def make(cell, *, connect=True, **kw):
-        r = RealLookingRobot(cell.sim_robot, tool=cell.motion.tcp_offset)
-        made.append(r)
-        if connect:
-            r.connect()
-        return r
-
-    monkeypatch.setattr(devices_module, "make_robot", make)
-    return made
+    """cell.toml's robot replaced by a sim robot that says it is real (the robots made, in order)."""
+    return real_looking_robots(monkeypatch)
 
 
 def _until(client, job: str, test, timeout: float = 120.0) -> dict:
