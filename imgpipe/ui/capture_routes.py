@@ -1,4 +1,8 @@
-"""The workbench's capture routes (:mod:`imgpipe.ui.capturejob`): start, confirm, pause, stop, status.
+"""The workbench's capture side: a part's runs (:mod:`imgpipe.ui.runs`: the list, the report, the live
+events of a run) and this server's capture (:mod:`imgpipe.ui.capturejob`: start, confirm, pause, stop).
+
+``GET /api/parts/{id}/runs``, ``.../runs/{run}/report`` and ``.../runs/{run}/events`` (server-sent events
+from the run's start, :class:`~imgpipe.ui.runs.RunFollow`).
 
 ``GET /api/capture``: the devices cell.toml selects (before anything opens) and this server's
 capture, if any. ``POST /api/parts/{id}/capture`` ``{"process", "resume", "run"}`` starts one (202).
@@ -8,22 +12,59 @@ request: the server's cross-site checks and page token apply (:func:`imgpipe.ui.
 """
 
 import asyncio
+import json
 from typing import Any
 
 from imgpipe.ui.capturejob import CaptureOptions, Captures, cell_devices
 from imgpipe.ui.jsonbody import read_json
 from imgpipe.ui.parts import UIError
+from imgpipe.ui.runs import RunFollow, list_runs, report_path
 from imgpipe.workspace import Workspace
 
 __all__ = ["add_capture_routes"]
 
 
 def add_capture_routes(app: Any, ws: Workspace) -> Captures:
-    """Add the capture routes to the FastAPI ``app`` of workspace ``ws``; returns their :class:`Captures`."""
+    """Add the run and capture routes to the FastAPI ``app`` of workspace ``ws``; returns its :class:`Captures`."""
     from fastapi import APIRouter, Request  # optional extra, as in imgpipe.ui.server
+    from fastapi.responses import FileResponse, StreamingResponse
 
     router = APIRouter()
     captures = Captures(ws)
+
+    @router.get("/api/parts/{part_id}/runs")
+    async def runs(part_id: int):
+        return await asyncio.to_thread(list_runs, ws, part_id)
+
+    @router.get("/api/parts/{part_id}/runs/{run}/report")
+    async def run_report(part_id: int, run: str):
+        return FileResponse(report_path(ws, part_id, run), media_type="text/html")
+
+    @router.get("/api/parts/{part_id}/runs/{run}/events")
+    async def run_events(part_id: int, run: str, request: Request):
+        """Server-sent events from the start of the run: ``record`` per journal line, ``result`` per new or
+        changed manifest.csv row (a shot's processing status), ``end`` once the run and its processing are over."""
+        follow = await asyncio.to_thread(RunFollow, ws, part_id, run)
+
+        async def stream():
+            yield "retry: 2000\n\n"
+            idle = 0.0
+            while True:
+                for kind, data in await asyncio.to_thread(follow.poll):
+                    yield f"event: {kind}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n"
+                    idle = 0.0
+                if follow.done:
+                    yield f"event: end\ndata: {json.dumps(follow.summary(), separators=(',', ':'))}\n\n"
+                    return
+                if await request.is_disconnected():
+                    return
+                await asyncio.sleep(0.25)
+                idle += 0.25
+                if idle >= 15:
+                    idle = 0.0
+                    yield ": keep-alive\n\n"
+
+        return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
 
     @router.get("/api/capture")
     async def capture_state():

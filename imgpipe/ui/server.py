@@ -46,10 +46,9 @@ from imgpipe.ui import parts as P
 from imgpipe.ui.capture_routes import add_capture_routes
 from imgpipe.ui.jsonbody import MAX_JSON_DEPTH, json_depth, read_json  # noqa: F401  (MAX_JSON_DEPTH, json_depth: their old home)
 from imgpipe.ui.planjob import Jobs, PlanOptions, write_regions
-from imgpipe.ui.runs import RunFollow, list_runs, report_path
 from imgpipe.workspace import Workspace
 
-__all__ = ["ExtraMissing", "require_extra", "check_bind", "create_app", "serve", "background_server", "STATIC"]
+__all__ = ["ExtraMissing", "require_extra", "check_bind", "add_error_handlers", "create_app", "serve", "background_server", "STATIC"]
 
 STATIC = Path(__file__).parent / "static"
 INSTALL_HINT = "pip install 'imgpipe[ui]'"
@@ -170,6 +169,43 @@ def cross_site_reason(headers: Any, scheme: str, page_token: str, *, bearer_ok: 
     return ""
 
 
+def add_error_handlers(app: Any) -> None:
+    """Every error as one JSON line ``{"error": "..."}``: the API's own (UIError with its status, ConfigError 400,
+    OutputError 507), Starlette's (an unknown route, a wrong method), validation (422) and a bug (500)."""
+    from fastapi.exceptions import RequestValidationError  # optional extra
+    from fastapi.responses import JSONResponse
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
+    @app.exception_handler(P.UIError)
+    async def _ui_error(_req: Any, e: P.UIError):
+        return JSONResponse({"error": str(e)}, status_code=e.status)
+
+    @app.exception_handler(ConfigError)
+    async def _config_error(_req: Any, e: ConfigError):
+        return JSONResponse({"error": " ".join(str(e).split())}, status_code=400)
+
+    @app.exception_handler(OutputError)
+    async def _output_error(_req: Any, e: OutputError):
+        return JSONResponse({"error": " ".join(str(e).split())}, status_code=507)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(req: Any, e: StarletteHTTPException):
+        # Starlette's own (an unknown route, a wrong method) as {"error"} like every other error.
+        msg = f"no such route: {req.method} {req.url.path}" if e.status_code == 404 and e.detail == "Not Found" else str(e.detail)
+        return JSONResponse({"error": " ".join(msg.split())}, status_code=e.status_code, headers=getattr(e, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _bug(_req: Any, e: Exception):
+        # A bug still answers with one JSON line (uvicorn logs the traceback).
+        return JSONResponse({"error": f"internal error: {type(e).__name__}: {' '.join(str(e).split())[:300]}"}, status_code=500)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_req: Any, e: RequestValidationError):
+        err = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid request"}
+        where = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body", "path", "query"))
+        return JSONResponse({"error": f"{where or 'request'}: {err.get('msg', 'invalid')}"}, status_code=422)
+
+
 def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True) -> Any:
     """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request).
 
@@ -178,11 +214,8 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     require_extra()
     # Optional extra, imported here so the rest of imgpipe runs without it.
     from fastapi import FastAPI, File, Request, UploadFile
-    from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
+    from fastapi.responses import HTMLResponse, JSONResponse, Response
     from fastapi.staticfiles import StaticFiles
-
-    from starlette.exceptions import HTTPException as StarletteHTTPException
 
     app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
     app.add_middleware(BodyLimit)
@@ -216,34 +249,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
                 return JSONResponse({"error": refused}, status_code=403)
         return await call_next(request)
 
-    @app.exception_handler(P.UIError)
-    async def _ui_error(_req: Request, e: P.UIError):
-        return JSONResponse({"error": str(e)}, status_code=e.status)
-
-    @app.exception_handler(ConfigError)
-    async def _config_error(_req: Request, e: ConfigError):
-        return JSONResponse({"error": " ".join(str(e).split())}, status_code=400)
-
-    @app.exception_handler(OutputError)
-    async def _output_error(_req: Request, e: OutputError):
-        return JSONResponse({"error": " ".join(str(e).split())}, status_code=507)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http_error(req: Request, e: StarletteHTTPException):
-        # Starlette's own (an unknown route, a wrong method) as {"error"} like every other error.
-        msg = f"no such route: {req.method} {req.url.path}" if e.status_code == 404 and e.detail == "Not Found" else str(e.detail)
-        return JSONResponse({"error": " ".join(msg.split())}, status_code=e.status_code, headers=getattr(e, "headers", None))
-
-    @app.exception_handler(Exception)
-    async def _bug(_req: Request, e: Exception):
-        # A bug still answers with one JSON line (uvicorn logs the traceback).
-        return JSONResponse({"error": f"internal error: {type(e).__name__}: {' '.join(str(e).split())[:300]}"}, status_code=500)
-
-    @app.exception_handler(RequestValidationError)
-    async def _validation(_req: Request, e: RequestValidationError):
-        err = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid request"}
-        where = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body", "path", "query"))
-        return JSONResponse({"error": f"{where or 'request'}: {err.get('msg', 'invalid')}"}, status_code=422)
+    add_error_handlers(app)
 
     def _etag(request: Request) -> Optional[str]:
         return request.headers.get("if-match")
@@ -364,41 +370,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
         data = await file.read(P.MAX_UPLOAD + 1)
         return _saved(await asyncio.to_thread(P.save_mask_image, ws, part_id, region_id, data, _etag(request)))
 
-    # ------------------------------------------------------------------ runs
-    @app.get("/api/parts/{part_id}/runs")
-    async def runs(part_id: int):
-        return await asyncio.to_thread(list_runs, ws, part_id)
-
-    @app.get("/api/parts/{part_id}/runs/{run}/report")
-    async def run_report(part_id: int, run: str):
-        return FileResponse(report_path(ws, part_id, run), media_type="text/html")
-
-    @app.get("/api/parts/{part_id}/runs/{run}/events")
-    async def run_events(part_id: int, run: str, request: Request):
-        """Server-sent events from the start of the run: ``record`` per journal line, ``result`` per new or
-        changed manifest.csv row (a shot's processing status), ``end`` once the run and its processing are over."""
-        follow = await asyncio.to_thread(RunFollow, ws, part_id, run)
-
-        async def stream():
-            yield "retry: 2000\n\n"
-            idle = 0.0
-            while True:
-                for kind, data in await asyncio.to_thread(follow.poll):
-                    yield f"event: {kind}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n"
-                    idle = 0.0
-                if follow.done:
-                    yield f"event: end\ndata: {json.dumps(follow.summary(), separators=(',', ':'))}\n\n"
-                    return
-                if await request.is_disconnected():
-                    return
-                await asyncio.sleep(0.25)
-                idle += 0.25
-                if idle >= 15:
-                    idle = 0.0
-                    yield ": keep-alive\n\n"
-
-        return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
-
+    # ------------------------------------------------------------------ runs and captures
     app.state.captures = add_capture_routes(app, ws)
     return app
 
