@@ -91,7 +91,7 @@ class CaptureJob:
         self.result: Optional[dict] = None
         self.started = time.monotonic()
         self.engine: Optional[cap.CaptureEngine] = None
-        self._stop: Optional[tuple[str, str, float]] = None  # (state it ends as, reason, grace s)
+        self._stop: Optional[tuple[str, str]] = None  # (the state it ends as, the reason)
         self._answer: Optional[bool] = None
         self._answered = threading.Event()
         self._lock = threading.Lock()
@@ -126,19 +126,19 @@ class CaptureJob:
 
     def pause(self) -> None:
         """Stop after the step in flight; the run can be resumed."""
-        self._request("paused", "paused from the workbench", None)
+        self._request("pause", "paused", "paused from the workbench", None)
 
     def stop(self) -> None:
         """Stop now, the step in flight unfinished (the arm's move is cut on a backend that polls it)."""
-        self._request("stopped", "stopped from the workbench", 0.0)
+        self._request("stop", "stopped", "stopped from the workbench", 0.0)
 
-    def _request(self, ends_as: str, reason: str, grace: Optional[float]) -> None:
+    def _request(self, verb: str, ends_as: str, reason: str, grace: Optional[float]) -> None:
         with self._lock:
             if self.state not in ACTIVE:
-                raise UIError(f"capture {self.id}: has ended ({self.state}); nothing to {ends_as[:-2]}", status=409)
+                raise UIError(f"capture {self.id}: has ended ({self.state}); nothing to {verb}", status=409)
             if self._stop is not None and self._stop[0] == "stopped":
                 return  # a stop is not turned back into a pause
-            self._stop = (ends_as, reason, grace if grace is not None else -1.0)
+            self._stop = (ends_as, reason)
             self.state = "stopping" if ends_as == "stopped" else "pausing"
             self._answered.set()  # a run still asking takes this as a no
             engine = self.engine
@@ -180,9 +180,9 @@ class CaptureJob:
                     live_processing.attach(engine, workspace=self.ws, reshoot=1)
                 with self._lock:
                     self.engine = engine
-                    stop = self._stop
-                if stop is not None:
-                    engine.request_stop(stop[1], grace_s=None if stop[2] < 0 else stop[2])
+                    if self._stop is not None:  # paused or stopped while the devices opened: nothing moved
+                        self.state, self.message = self._stop[0], "before anything moved"
+                        return
                 res = engine.run()
             self.result = res.to_dict()
             self._ended(res)

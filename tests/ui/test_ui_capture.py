@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -22,6 +23,7 @@ pytest.importorskip("fastapi")
 from simcell import SIZE, real_looking_robots  # noqa: E402
 
 from imgpipe import demo  # noqa: E402
+from imgpipe.capture import devices as devices_module  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
 from imgpipe.capture.journal import Journal, region_states  # noqa: E402
 from imgpipe.capture.shots import ShotService  # noqa: E402
@@ -148,7 +150,8 @@ def test_stop_ends_the_run_at_once_and_keeps_its_shots(plain):
         assert "stopped from the workbench" in st["result"]["fault"]["message"]
         assert not (cws.dataset_dir(1, run) / "manifest.csv").exists()  # process: false
         # Ended: nothing left to pause or stop.
-        assert c.post(f"/api/captures/{job}/pause").status_code == 409
+        r = c.post(f"/api/captures/{job}/pause")
+        assert r.status_code == 409 and r.json()["error"] == f"capture {job}: has ended (stopped); nothing to pause"
         assert c.post(f"/api/captures/{job}/stop").status_code == 409
 
 
@@ -190,6 +193,28 @@ def test_stop_while_asking_is_a_no(plain, real_robot):
         c.post(f"/api/captures/{st['job']}/stop")
         st = _ended(c, st["job"])
         assert st["state"] == "refused" and real_robot[0].moves == 0 and not (cws.capture_dir(1) / st["run"]).exists()
+
+
+def test_stop_while_the_devices_open_moves_nothing(plain, monkeypatch):
+    cws = plain
+    opening, go = threading.Event(), threading.Event()
+    made = real_looking_robots(monkeypatch)
+    real_make = devices_module.make_robot
+
+    def slow(cell, **kw):  # a robot that takes its time to connect
+        opening.set()
+        go.wait(30)
+        return real_make(cell, **kw)
+
+    monkeypatch.setattr(devices_module, "make_robot", slow)
+    with page_client(create_app(cws, warm=False)) as c:
+        st = c.post("/api/parts/1/capture", json={}).json()
+        assert opening.wait(30) and st["state"] == "opening"
+        assert c.post(f"/api/captures/{st['job']}/stop").json()["state"] == "stopping"
+        go.set()
+        st = _ended(c, st["job"])
+        assert st["state"] == "stopped" and st["message"] == "before anything moved", st
+        assert made[0].moves == 0 and not (cws.capture_dir(1) / st["run"]).exists()
 
 
 def test_capture_requests_from_another_site_or_without_the_page_token_are_refused(plain):
