@@ -17,12 +17,15 @@ FIXTURE_WORKSPACE = Path(__file__).resolve().parent.parent / "fixtures" / "works
 #: The fast loop (``pytest -m "not slow"``) leaves these out; the README's full run keeps them.
 #: Modules whose tests are end to end: the twin's runs, the browser, the cluster, the docs build.
 SLOW_MODULES = {"test_docs.py", "test_inspect_live.py", "test_inspect_twin.py", "test_twin_cad.py", "test_plan_methods.py", "test_plan_select.py",
-                "test_ui_page.py", "test_cluster.py", "test_demo_twin.py", "test_ui_security_page.py"}
+                "test_ui_page.py", "test_cluster.py", "test_demo_twin.py", "test_ui_security_page.py", "test_ui_capture_page.py"}
 #: And each test elsewhere that took 1.5 s or more (``pytest --durations=0``, 24 Dec 2026, this machine).
 SLOW_TESTS = {
     "test_camera_sim.py::test_cli_test_shot_works_in_the_shipped_workspace",
     "test_capture.py::test_calibrate_dry_run_and_nothing_to_do_print_json",
     "test_plan_cli.py::test_json_prints_the_plan_on_stdout_and_json_out_writes_it",
+    "test_ui_capture.py::test_start_pause_and_resume_a_sim_capture",
+    "test_ui_capture.py::test_a_real_robot_waits_for_the_page_and_a_no_moves_nothing",
+    "test_ui_capture.py::test_stop_ends_the_run_at_once_and_keeps_its_shots",
     "test_cli_core.py::test_process_command_writes_dataset_and_resumes",
     "test_cli_core.py::test_register_json_is_one_object_with_the_true_matrix",
     "test_cli_plan_imports.py::test_plan_command_does_not_load_opencv",

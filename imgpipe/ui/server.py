@@ -43,11 +43,12 @@ from imgpipe.capture.daemon import is_loopback
 from imgpipe.imageio import OutputError
 from imgpipe.ui import meshes as M
 from imgpipe.ui import parts as P
+from imgpipe.ui.capture_routes import add_capture_routes
+from imgpipe.ui.jsonbody import MAX_JSON_DEPTH, json_depth, read_json  # noqa: F401  (MAX_JSON_DEPTH, json_depth: their old home)
 from imgpipe.ui.planjob import Jobs, PlanOptions, write_regions
-from imgpipe.ui.runs import RunFollow, list_runs, report_path
 from imgpipe.workspace import Workspace
 
-__all__ = ["ExtraMissing", "require_extra", "check_bind", "create_app", "serve", "background_server", "STATIC"]
+__all__ = ["ExtraMissing", "require_extra", "check_bind", "add_error_handlers", "create_app", "serve", "background_server", "STATIC"]
 
 STATIC = Path(__file__).parent / "static"
 INSTALL_HINT = "pip install 'imgpipe[ui]'"
@@ -82,19 +83,6 @@ def check_bind(host: str, token: Optional[str]) -> None:
 MAX_JSON_BODY = 16 << 20
 #: Largest multipart body (a mesh or mask upload), bytes: the upload limit and room for the form around it.
 MAX_FORM_BODY = P.MAX_UPLOAD + (1 << 20)
-#: Deepest nesting of arrays and objects in a JSON body (the deepest the API takes is 3, a polygon's points).
-MAX_JSON_DEPTH = 32
-
-
-def json_depth(value: Any) -> int:
-    """How deeply lists and dicts nest in ``value`` (a scalar: 0), without recursion."""
-    deepest, todo = 0, [(value, 1)]
-    while todo:
-        v, d = todo.pop()
-        if isinstance(v, (list, dict)):
-            deepest = max(deepest, d)
-            todo.extend((x, d + 1) for x in (v.values() if isinstance(v, dict) else v))
-    return deepest
 
 
 class BodyLimit:
@@ -181,6 +169,43 @@ def cross_site_reason(headers: Any, scheme: str, page_token: str, *, bearer_ok: 
     return ""
 
 
+def add_error_handlers(app: Any) -> None:
+    """Every error as one JSON line ``{"error": "..."}``: the API's own (UIError with its status, ConfigError 400,
+    OutputError 507), Starlette's (an unknown route, a wrong method), validation (422) and a bug (500)."""
+    from fastapi.exceptions import RequestValidationError  # optional extra
+    from fastapi.responses import JSONResponse
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
+    @app.exception_handler(P.UIError)
+    async def _ui_error(_req: Any, e: P.UIError):
+        return JSONResponse({"error": str(e)}, status_code=e.status)
+
+    @app.exception_handler(ConfigError)
+    async def _config_error(_req: Any, e: ConfigError):
+        return JSONResponse({"error": " ".join(str(e).split())}, status_code=400)
+
+    @app.exception_handler(OutputError)
+    async def _output_error(_req: Any, e: OutputError):
+        return JSONResponse({"error": " ".join(str(e).split())}, status_code=507)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(req: Any, e: StarletteHTTPException):
+        # Starlette's own (an unknown route, a wrong method) as {"error"} like every other error.
+        msg = f"no such route: {req.method} {req.url.path}" if e.status_code == 404 and e.detail == "Not Found" else str(e.detail)
+        return JSONResponse({"error": " ".join(msg.split())}, status_code=e.status_code, headers=getattr(e, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _bug(_req: Any, e: Exception):
+        # A bug still answers with one JSON line (uvicorn logs the traceback).
+        return JSONResponse({"error": f"internal error: {type(e).__name__}: {' '.join(str(e).split())[:300]}"}, status_code=500)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_req: Any, e: RequestValidationError):
+        err = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid request"}
+        where = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body", "path", "query"))
+        return JSONResponse({"error": f"{where or 'request'}: {err.get('msg', 'invalid')}"}, status_code=422)
+
+
 def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True) -> Any:
     """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request).
 
@@ -189,11 +214,8 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     require_extra()
     # Optional extra, imported here so the rest of imgpipe runs without it.
     from fastapi import FastAPI, File, Request, UploadFile
-    from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
+    from fastapi.responses import HTMLResponse, JSONResponse, Response
     from fastapi.staticfiles import StaticFiles
-
-    from starlette.exceptions import HTTPException as StarletteHTTPException
 
     app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
     app.add_middleware(BodyLimit)
@@ -227,52 +249,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
                 return JSONResponse({"error": refused}, status_code=403)
         return await call_next(request)
 
-    @app.exception_handler(P.UIError)
-    async def _ui_error(_req: Request, e: P.UIError):
-        return JSONResponse({"error": str(e)}, status_code=e.status)
-
-    @app.exception_handler(ConfigError)
-    async def _config_error(_req: Request, e: ConfigError):
-        return JSONResponse({"error": " ".join(str(e).split())}, status_code=400)
-
-    @app.exception_handler(OutputError)
-    async def _output_error(_req: Request, e: OutputError):
-        return JSONResponse({"error": " ".join(str(e).split())}, status_code=507)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http_error(req: Request, e: StarletteHTTPException):
-        # Starlette's own (an unknown route, a wrong method) as {"error"} like every other error.
-        msg = f"no such route: {req.method} {req.url.path}" if e.status_code == 404 and e.detail == "Not Found" else str(e.detail)
-        return JSONResponse({"error": " ".join(msg.split())}, status_code=e.status_code, headers=getattr(e, "headers", None))
-
-    @app.exception_handler(Exception)
-    async def _bug(_req: Request, e: Exception):
-        # A bug still answers with one JSON line (uvicorn logs the traceback).
-        return JSONResponse({"error": f"internal error: {type(e).__name__}: {' '.join(str(e).split())[:300]}"}, status_code=500)
-
-    @app.exception_handler(RequestValidationError)
-    async def _validation(_req: Request, e: RequestValidationError):
-        err = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid request"}
-        where = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body", "path", "query"))
-        return JSONResponse({"error": f"{where or 'request'}: {err.get('msg', 'invalid')}"}, status_code=422)
-
-    async def _json(request: Request) -> Any:
-        body = await request.body()
-        # JSON only: a cross-site form cannot send application/json without a CORS preflight, which we never grant.
-        if body and request.headers.get("content-type", "").split(";")[0].strip() != "application/json":
-            raise P.UIError("request body: expected Content-Type: application/json", status=415)
-        try:
-            value = json.loads(body or b"null")
-        except ValueError:
-            raise P.UIError("request body: not valid JSON") from None
-        except RecursionError:  # nested deeper than the parser can go
-            value = None
-            depth = MAX_JSON_DEPTH + 1
-        else:
-            depth = json_depth(value)
-        if depth > MAX_JSON_DEPTH:
-            raise P.UIError(f"request body: JSON nested more than {MAX_JSON_DEPTH} deep; send the documented shape")
-        return value
+    add_error_handlers(app)
 
     def _etag(request: Request) -> Optional[str]:
         return request.headers.get("if-match")
@@ -295,7 +272,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     @app.post("/api/parts", status_code=201)
     async def parts_new(request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         if not isinstance(d, dict) or set(d) - {"id", "name", "camera"}:
             raise P.UIError('new part: expected {"id": N, "name": "...", "camera": {aperture, shutterspeed, iso}}')
         cam = d.get("camera")
@@ -327,12 +304,12 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     @app.put("/api/parts/{part_id}/selection")
     async def selection_put(part_id: int, request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         return _saved(await asyncio.to_thread(M.save_selection, ws, part_id, d, _etag(request)))
 
     @app.post("/api/parts/{part_id}/grow")
     async def grow(part_id: int, request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         if not isinstance(d, dict):
             raise P.UIError('grow: expected {"face": i, "tolerance_deg": deg}')
         faces = await asyncio.to_thread(M.grow_region, ws, part_id, d.get("face"), d.get("tolerance_deg", 10.0))
@@ -341,7 +318,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
     # ------------------------------------------------------------------ planning
     @app.post("/api/parts/{part_id}/plan", status_code=202)
     async def plan_start(part_id: int, request: Request):
-        opt = PlanOptions.parse(await _json(request))
+        opt = PlanOptions.parse(await read_json(request))
         job = await asyncio.to_thread(jobs.start, part_id, opt)
         return job.status()
 
@@ -364,7 +341,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     @app.post("/api/parts/{part_id}/regions")
     async def regions_write(part_id: int, request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         if not isinstance(d, dict) or not isinstance(d.get("job"), str):
             raise P.UIError('write regions: expected {"job": "<job id>", "force": false}')
         info = await asyncio.to_thread(write_regions, ws, jobs, part_id, d["job"], _etag(request), force=bool(d.get("force")))
@@ -384,7 +361,7 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
 
     @app.put("/api/parts/{part_id}/regions/{region_id}/mask")
     async def mask_put(part_id: int, region_id: int, request: Request):
-        d = await _json(request)
+        d = await read_json(request)
         mask = d.get("mask") if isinstance(d, dict) else None
         return _saved(await asyncio.to_thread(P.save_mask, ws, part_id, region_id, mask, _etag(request)))
 
@@ -393,41 +370,8 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
         data = await file.read(P.MAX_UPLOAD + 1)
         return _saved(await asyncio.to_thread(P.save_mask_image, ws, part_id, region_id, data, _etag(request)))
 
-    # ------------------------------------------------------------------ runs
-    @app.get("/api/parts/{part_id}/runs")
-    async def runs(part_id: int):
-        return await asyncio.to_thread(list_runs, ws, part_id)
-
-    @app.get("/api/parts/{part_id}/runs/{run}/report")
-    async def run_report(part_id: int, run: str):
-        return FileResponse(report_path(ws, part_id, run), media_type="text/html")
-
-    @app.get("/api/parts/{part_id}/runs/{run}/events")
-    async def run_events(part_id: int, run: str, request: Request):
-        """Server-sent events from the start of the run: ``record`` per journal line, ``result`` per new or
-        changed manifest.csv row (a shot's processing status), ``end`` once the run and its processing are over."""
-        follow = await asyncio.to_thread(RunFollow, ws, part_id, run)
-
-        async def stream():
-            yield "retry: 2000\n\n"
-            idle = 0.0
-            while True:
-                for kind, data in await asyncio.to_thread(follow.poll):
-                    yield f"event: {kind}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n"
-                    idle = 0.0
-                if follow.done:
-                    yield f"event: end\ndata: {json.dumps(follow.summary(), separators=(',', ':'))}\n\n"
-                    return
-                if await request.is_disconnected():
-                    return
-                await asyncio.sleep(0.25)
-                idle += 0.25
-                if idle >= 15:
-                    idle = 0.0
-                    yield ": keep-alive\n\n"
-
-        return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
-
+    # ------------------------------------------------------------------ runs and captures
+    app.state.captures = add_capture_routes(app, ws)
     return app
 
 
@@ -437,7 +381,11 @@ def serve(ws: Workspace, *, host: str = "127.0.0.1", port: int = 8765, token: Op
     require_extra()
     import uvicorn  # optional extra
 
-    uvicorn.run(create_app(ws, token=token), host=host, port=port, log_level="warning")
+    app = create_app(ws, token=token)
+    try:
+        uvicorn.run(app, host=host, port=port, log_level="warning")
+    finally:
+        app.state.captures.shutdown()  # a capture in progress ends as paused, not cut off with the process
 
 
 @contextlib.contextmanager
@@ -453,7 +401,8 @@ def background_server(ws: Workspace, *, host: str = "127.0.0.1", port: int = 0, 
     sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.bind((host, port))
-    server = uvicorn.Server(uvicorn.Config(create_app(ws, token=token), log_level="warning", lifespan="off"))
+    app = create_app(ws, token=token)
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
     server.install_signal_handlers = lambda: None  # not the main thread
     t = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True, name="imgpipe-ui")
     t.start()
@@ -470,3 +419,4 @@ def background_server(ws: Workspace, *, host: str = "127.0.0.1", port: int = 0, 
         server.should_exit = True
         t.join(10)
         sock.close()
+        app.state.captures.shutdown()
