@@ -39,13 +39,14 @@ from imgpipe.dataset import twin
 from imgpipe.dataset.records import Status, output_path, read_dataset_manifest
 from imgpipe.dataset.scores import INSPECT_COLUMNS, inspect_csv, read_inspect_csv  # noqa: F401  (re-exported)
 from imgpipe.dataset.regions import load_region
+from imgpipe.dataset.report import write_report
 from imgpipe.dataset.truth_labels import TruthLabels
 from imgpipe.errors import ConfigError
 from imgpipe.imageio import ImageError, atomic_write_bytes, read_image
 from imgpipe.inspect import _metrics
 from imgpipe.inspect._model import Blob, VariationModel, anomaly_image, score_output, train_model
 from imgpipe.inspect._store import load_model, save_model
-from imgpipe.workspace import DATASET_MANIFEST_NAME, INSPECT_NAME, RunRef, Workspace, anomaly_name, parse_part_folder
+from imgpipe.workspace import DATASET_MANIFEST_NAME, INSPECT_NAME, REPORT_NAME, RunRef, Workspace, anomaly_name, parse_part_folder
 
 __all__ = ["MIN_GOOD_PARTS", "INSPECT_COLUMNS", "TrainResult", "RunScores", "train_part", "resolve_runs",
            "score_run", "OutputScorer", "evaluate_runs", "EvalResult", "TrainOptions", "blob_json", "TruthItem", "truth_items",
@@ -282,6 +283,8 @@ class RunScores:
     #: inspect.csv's rows as values (numbers as numbers, defects as a list)
     rows: list[dict[str, Any]]
     path: Path
+    #: The run's report.html, written again with the defects (None: the run had no report, or writing it failed).
+    report: Optional[Path] = None
 
     def counts(self) -> dict[str, int]:
         return dict(Counter(r["verdict"] for r in self.rows))
@@ -346,9 +349,15 @@ def score_run(ws: Workspace, ref: RunRef, *, models: Optional[Models] = None, pr
         for q, data in pngs:
             atomic_write_bytes(q, data, fsync=False)
         atomic_write_bytes(path, inspect_csv(rows).encode("utf-8"))
+    report = None
+    if write and (ref.dataset_dir / REPORT_NAME).is_file():
+        try:  # the report shows the defects; the scores are written whatever becomes of it
+            report = write_report(ref.dataset_dir, workspace=ws.root, part=ref.part)
+        except (ConfigError, ImageError, OSError):
+            report = None
     if progress:
         progress(len(outs), len(outs), "done")
-    return RunScores(run=ref, rows=rows, path=path)
+    return RunScores(run=ref, rows=rows, path=path, report=report)
 
 
 # --------------------------------------------------------------------------- evaluation

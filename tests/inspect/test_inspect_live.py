@@ -7,11 +7,15 @@ shot's verdict).
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import json
+import re
 import shutil
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -141,3 +145,73 @@ def test_an_output_made_with_other_settings_stops_scoring_with_one_warning(ws):
     assert r.output.count("defect scoring stopped") == 1 and "retrain: imgpipe inspect train" in r.output
     assert "params 0123456789abcdef" in r.output
     assert (ws.dataset_dir(1, "o1") / "manifest.csv").is_file()  # processing went on
+
+
+# --------------------------------------------------------------------------- the report shows the defects
+
+
+def _card(html: str, region: int) -> str:
+    start = html.index(f'id="sheet-{region}"')
+    return html[start:html.index('<div class="card"', start) if '<div class="card"' in html[start:] else len(html)]
+
+
+def _card_image(card: str) -> np.ndarray:
+    b64 = re.search(r'src="data:image/jpeg;base64,([^"]+)"', card).group(1)
+    return cv2.imdecode(np.frombuffer(base64.b64decode(b64), np.uint8), cv2.IMREAD_COLOR)
+
+
+def _redness(img: np.ndarray) -> np.ndarray:
+    return img[..., 2].astype(int) - np.maximum(img[..., 0], img[..., 1]).astype(int)
+
+
+def test_defect_thumbnail_tints_and_outlines_the_blob_and_nothing_else():
+    from imgpipe.dataset.report.thumbs import SHEET_PX, defect_thumbnail
+
+    out = np.full((500, 500, 3), 128, np.uint8)
+    anomaly = np.zeros((500, 500), np.uint8)
+    anomaly[300:312, 100:112] = 200  # an 12 px blob at 3x the threshold
+    img = cv2.imdecode(np.frombuffer(defect_thumbnail(out, anomaly), np.uint8), cv2.IMREAD_COLOR)
+    s = SHEET_PX / 500
+    red = _redness(img)
+    assert img.shape[:2] == (SHEET_PX, SHEET_PX)
+    assert red[int(306 * s), int(106 * s)] > 60  # on the blob
+    far = red.copy()
+    far[int(300 * s) - 5:int(312 * s) + 5, int(100 * s) - 5:int(112 * s) + 5] = 0
+    assert far.max() < 25  # nowhere else
+    with pytest.raises(ValueError, match="not the output"):
+        defect_thumbnail(out, anomaly[:100])
+
+
+def test_the_report_shows_each_outputs_verdict_and_draws_its_defects(ws):
+    """A scored run's report: each card says its verdict and score from inspect.csv; a defect's blob is red on the
+    card where the anomaly map has it; `inspect score` writes the report again."""
+    from imgpipe.dataset.report import write_report
+    from imgpipe.dataset.scores import inspect_csv
+
+    r = _cli(ws, "capture", "--part", "1", "--run", "rep1", "--process", "--inspect", "--yes")
+    assert r.exit_code in (0, 1), r.output
+    out = ws.dataset_dir(1, "rep1")
+    rows = read_inspect_csv(out / INSPECT_NAME)
+    html = (out / "report.html").read_text()
+    assert "inspect: " in html
+    for row in rows:
+        assert f"inspect: <b>{row['verdict']}</b> (score {row['score']:.2f}" in _card(html, row["region"])
+    # a defect, drawn into region 1's map and row as the detector would write them
+    anomaly = np.zeros((500, 500), np.uint8)
+    anomaly[240:252, 380:392] = 255
+    cv2.imwrite(str(out / anomaly_name(1)), anomaly)
+    rows = [dict(r, verdict="defect", score=4.0, defects=[{"area_px": 144, "centre_px": [385.5, 245.5], "score": 4.0,
+                                                             "centre_mm": None}]) if r["region"] == 1 else r for r in rows]
+    (out / INSPECT_NAME).write_text(inspect_csv(rows))
+    write_report(out)
+    card = _card((out / "report.html").read_text(), 1)
+    assert "inspect: <b>defect</b> (score 4.00, 1 blob)" in card
+    img = _card_image(card)
+    s = img.shape[1] / 500
+    assert _redness(img)[int(246 * s), int(386 * s)] > 60
+    # the scorer itself rewrites the report with the real verdicts
+    r = _cli(ws, "inspect", "score", "--part", "1", "rep1")
+    assert r.exit_code in (0, 1), r.output
+    html = (out / "report.html").read_text()
+    real = read_inspect_csv(out / INSPECT_NAME)
+    assert all(f"inspect: <b>{row['verdict']}</b>" in _card(html, row["region"]) for row in real)

@@ -40,13 +40,15 @@ from imgpipe.dataset.report.thumbs import (
     contours_of_mask,
     input_thumbnail,
     mask_outline_in_shot,
+    defect_thumbnail,
     output_thumbnail,
     placeholder_thumbnail,
     thumb_paths,
 )
 from imgpipe.dataset.report.html import ReportData, Shot, render
 from imgpipe.config import load_workspace_part
-from imgpipe.workspace import REPORT_NAME, Workspace, part_folder
+from imgpipe.dataset.scores import read_inspect_csv
+from imgpipe.workspace import INSPECT_NAME, REPORT_NAME, Workspace, anomaly_name, part_folder
 
 __all__ = ["REPORT", "write_report", "build_report", "mask_outline_in_shot"]
 
@@ -135,6 +137,31 @@ def _output_thumb(rec: ShotRecord, out_dir: Path, report_dir: Path, made: Option
     return output_thumbnail(img), href
 
 
+def _inspections(out_dir: Path, notes: list[str]) -> dict[str, dict]:
+    """inspect.csv's rows by shot file ({} when the run was not inspected; an unreadable file is a note)."""
+    path = out_dir / INSPECT_NAME
+    if not path.is_file():
+        return {}
+    try:
+        return {r["file"]: r for r in read_inspect_csv(path)}
+    except (OSError, ValueError, KeyError) as e:
+        notes.append(f"{path}: not read ({type(e).__name__}: {e}); the defects are not shown")
+        return {}
+
+
+def _defect_thumb(rec: ShotRecord, row: Optional[dict], out_dir: Path) -> Optional[bytes]:
+    """The output with its anomaly map's defects outlined, for a scored output whose map is there (else None)."""
+    if row is None or row.get("score") is None or not rec.status.written or rec.region is None:
+        return None
+    out = output_path(rec, out_dir)
+    try:
+        output = read_image(out, allow_gray=True).image if out is not None else None
+        anomaly = read_image(out_dir / anomaly_name(rec.region), allow_gray=True).image
+        return defect_thumbnail(output, anomaly) if output is not None else None
+    except (ImageError, ValueError):
+        return None
+
+
 #: ``progress(done, total, what)``: the report's steps (one per shot, then one per plot).
 ReportProgress = Callable[[int, int, str], None]
 
@@ -152,6 +179,7 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
         notes.append("part definition not found (the run is not under <workspace>/dataset/part_<N>/); default QA thresholds shown")
     cache: dict = {}
     shots = []
+    inspected = _inspections(info.out_dir, notes)
     steps = len(rows) + 2
     for i, r in enumerate(rows):
         if progress:
@@ -163,7 +191,9 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
             note = "no registration: mask outline not drawn" if r.matrix is None else ""
         else:
             inp, note = _input_thumb(r, info, part_def, cache)
-        shots.append(Shot(record=r, output_thumb=sheet, output_href=href, input_thumb=inp, input_note=note))
+        row = inspected.get(r.file) if r.status.written else None
+        shots.append(Shot(record=r, output_thumb=sheet, output_href=href, input_thumb=inp, input_note=note,
+                          inspection=row, defect_thumb=_defect_thumb(r, row, info.out_dir)))
     runs = []
     for d in sibling_runs(info):
         try:

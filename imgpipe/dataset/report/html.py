@@ -30,6 +30,10 @@ class Shot:
     input_thumb: Optional[bytes] = None
     #: Why there is no input thumbnail / outline, if so.
     input_note: str = ""
+    #: The output's inspect.csv row (verdict, score, defects), or None when the run was not inspected.
+    inspection: Optional[dict] = None
+    #: JPEG bytes of the output with its defects outlined (a scored output), or None.
+    defect_thumb: Optional[bytes] = None
 
 
 @dataclass
@@ -61,6 +65,7 @@ h1{font-size:22px;margin:0 0 4px} h2{font-size:18px;margin:28px 0 10px;border-bo
 .badge{display:inline-block;padding:1px 7px;border-radius:9px;color:#fff;font-weight:600;font-size:11px}
 .ok{background:#2e7d32}.flagged{background:#ef6c00}.quarantined{background:#c62828}.unknown{background:#555}
 .reason{color:#a33;margin-top:3px;word-break:break-word}
+.inspect{margin-top:2px}.inspect.defect b{color:#c62828}.inspect.good b{color:#2e7d32}
 table{border-collapse:collapse;background:#fff;font-size:12px}
 td,th{border:1px solid #ddd;padding:4px 6px;vertical-align:top;text-align:left}
 th{background:#f0f0f0} td.num{text-align:right;font-variant-numeric:tabular-nums}
@@ -92,13 +97,27 @@ def _f(rec: ShotRecord, key: str, fmt: str) -> str:
     return "&ndash;" if math.isnan(v) else format(v, fmt)
 
 
+def _inspection(row: Optional[dict]) -> str:
+    """A card's defect line: the verdict, the score (1.0 = the region's threshold) and the blobs."""
+    if row is None:
+        return ""
+    verdict = str(row.get("verdict") or "?")
+    score = row.get("score")
+    blobs = len(row.get("defects") or [])
+    what = f"score {score:.2f}" if isinstance(score, (int, float)) else "no model"
+    if blobs:
+        what += f", {blobs} blob{'s' if blobs != 1 else ''}"
+    return f'<div class="inspect {_e(verdict)}">inspect: <b>{_e(verdict)}</b> ({_e(what)})</div>'
+
+
 def _sheet(shots: Sequence[Shot]) -> str:
     cards = []
     for s in shots:
         r = s.record
         k = r.region or 0
-        if s.output_thumb is not None:
-            img = f'<img src="{data_uri(s.output_thumb, "image/jpeg")}" alt="region {k} output">'
+        thumb = s.defect_thumb if s.defect_thumb is not None else s.output_thumb
+        if thumb is not None:
+            img = f'<img src="{data_uri(thumb, "image/jpeg")}" alt="region {k} output">'
             if s.output_href:
                 img = f'<a href="{_e(s.output_href)}">{img}</a>'
         else:
@@ -106,7 +125,7 @@ def _sheet(shots: Sequence[Shot]) -> str:
         reason = f'<div class="reason">{_e(_reason(r))}</div>' if r.reason else ""
         cards.append(
             f'<div class="card" id="sheet-{k}">{img}<div>region {k} {_badge(r.status.value)}</div>'
-            f'<div class="meta">{_e(r.file)}</div>{reason}</div>'
+            f'{_inspection(s.inspection)}<div class="meta">{_e(r.file)}</div>{reason}</div>'
         )
     return '<div class="sheet">' + "".join(cards) + "</div>"
 
@@ -198,6 +217,13 @@ def render(d: ReportData) -> str:
         st = s.record.status.value
         counts[st] = counts.get(st, 0) + 1
     count_html = "".join(f"<span>{_badge(k)} {v}</span>" for k, v in sorted(counts.items()))
+    verdicts: dict[str, int] = {}
+    for s in d.shots:
+        if s.inspection is not None:
+            verdicts[str(s.inspection.get("verdict"))] = verdicts.get(str(s.inspection.get("verdict")), 0) + 1
+    if verdicts:
+        count_html += ('<span class="inspect-counts">inspect: '
+                       + ", ".join(f"{v} {_e(k)}" for k, v in sorted(verdicts.items())) + "</span>")
     plots = "".join(
         f'<h3>{_e(title)}</h3><img class="plot" src="{data_uri(svg.encode("utf-8"), "image/svg+xml")}" alt="{_e(title)}">'
         for title, svg in d.plots

@@ -26,6 +26,7 @@ from imgpipe.workspace import THUMBS_DIR, thumb_paths  # the layout's one home; 
 __all__ = [
     "THUMBS_DIR",
     "SHEET_PX",
+    "defect_thumbnail",
     "INPUT_PX",
     "thumb_paths",
     "input_thumbnail",
@@ -131,6 +132,38 @@ def input_thumbnail(
 def output_thumbnail(output: np.ndarray) -> bytes:
     """The contact-sheet thumbnail (JPEG, :data:`SHEET_PX` wide) of a 500x500 output."""
     return _jpeg(_fit(output, SHEET_PX))
+
+
+#: Grey level of an anomaly map at the threshold (imgpipe.inspect's scale: 64 x score).
+_ANOMALY_AT_THRESHOLD = 64
+_DEFECT_BGR = (40, 40, 230)
+
+
+def defect_thumbnail(output: np.ndarray, anomaly: np.ndarray) -> bytes:
+    """The contact-sheet thumbnail of an output with its defects (JPEG, :data:`SHEET_PX` wide).
+
+    ``anomaly`` is the output's anomaly map (8-bit, the output's size, grey = 64 x score): the
+    pixels over the threshold are tinted red in proportion to their score and each blob is
+    outlined in red, so a defect reads at a glance on the 220 px card.
+    """
+    if anomaly.shape[:2] != output.shape[:2]:
+        raise ValueError(f"anomaly map {anomaly.shape[1]}x{anomaly.shape[0]} px is not the output's "
+                         f"{output.shape[1]}x{output.shape[0]} px")
+    img = output if output.ndim == 3 else cv2.cvtColor(output, cv2.COLOR_GRAY2BGR)
+    a = anomaly if anomaly.ndim == 2 else anomaly[..., 0]
+    over = a >= _ANOMALY_AT_THRESHOLD
+    alpha = np.where(over, np.clip(a.astype(np.float32) / (4 * _ANOMALY_AT_THRESHOLD), 0.35, 0.8), 0.0)[..., None]
+    tinted = (img.astype(np.float32) * (1 - alpha) + np.array(_DEFECT_BGR, np.float32) * alpha).astype(np.uint8)
+    small = _fit(tinted, SHEET_PX)
+    scale = small.shape[1] / img.shape[1]
+    contours, _ = cv2.findContours(over.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    for c in contours:
+        x, y, w, h = cv2.boundingRect(c)
+        # a box 2 px outside the blob on the card: an 11 px defect is 5 px there
+        p0 = (int(x * scale) - 2, int(y * scale) - 2)
+        p1 = (int((x + w) * scale) + 2, int((y + h) * scale) + 2)
+        cv2.rectangle(small, p0, p1, _DEFECT_BGR, 1, cv2.LINE_AA)
+    return _jpeg(small)
 
 
 def placeholder_thumbnail(text: str = "not decoded") -> bytes:
