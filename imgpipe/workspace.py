@@ -54,6 +54,7 @@ __all__ = [
     "mask_name",
     "output_name",
     "INSPECT_NAME",
+    "pose_record_path",
     "anomaly_name",
     "model_name",
     "mesh_name",
@@ -118,6 +119,12 @@ def parse_part_folder(name: str, *, canonical: bool = False) -> Optional[int]:
 def region_stem(region: int) -> str:
     """``region_<kk>``: the stem of a region's calibration image, mask, shot and output."""
     return f"region_{region:02d}"
+
+
+def pose_record_path(image: Path) -> Path:
+    """``dir/IMG.jpg`` -> ``dir/IMG.pose.json``: the robot's pose at which an installed calibration image was shot."""
+    image = Path(image)
+    return image.with_name(image.stem + ".pose.json")
 
 
 def attempt_stem(stem: str, attempt: int = 1) -> str:

@@ -26,12 +26,12 @@ from imgpipe.camera import check_scene, make_camera
 from imgpipe.capture import waypoints
 from imgpipe.capture.engine import CaptureEngine, CaptureResult, Plan, RunOptions, Step, default_run_name
 from imgpipe.capture.events import Event
-from imgpipe.capture.journal import Journal, region_states, select_shots
+from imgpipe.capture.journal import Journal, region_states, select_shots, write_pose_record
 from imgpipe.capture.shots import ShotService
 from imgpipe.config import Cell, ConfigError, check_planned_for, edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.core.qa import no_part_reason
 from imgpipe.imageio import ImageError, read_image
-from imgpipe.workspace import Workspace, attempt_stem
+from imgpipe.workspace import Workspace, attempt_stem, pose_record_path
 
 __all__ = ["CalibrationResult", "plan_calibration", "run_calibration", "missing_calibration", "install"]
 
@@ -217,8 +217,11 @@ def install(ws: Workspace, plan: Plan, res: CalibrationResult, *, refuse: Option
         old = part.calibration_target(region)
         files = [f["file"] for f in sel.shot.files or [{"file": sel.shot.file}]]
         targets = [part_dir / (old.stem + Path(f).suffix) for f in files]
+        had_image = old.exists()
         for t in {old, *targets} | {s for t in {old, *targets} for s in _sidecars(t)}:
-            if t.exists():
+            if t == pose_record_path(old) and not had_image and t.exists():
+                t.unlink()  # the record of an image that is gone records nothing
+            elif t.exists():
                 backup.mkdir(exist_ok=True)
                 os.replace(t, backup / t.name)
                 res.backed_up.append(t.name)
@@ -243,6 +246,9 @@ def install(ws: Workspace, plan: Plan, res: CalibrationResult, *, refuse: Option
         n += 1
         keep = runs / f"{stamp}-{n}"
     os.replace(plan.run_dir, keep)
+    for region, sel in sorted(chosen.items()):
+        if region in new_names:
+            write_pose_record(part_dir / new_names[region], sel.shot, keep.name)
     kept = select_shots(Journal(keep).read()) if refuse else {}
     for region, why in sorted(refuse.items()):
         res.refused[region] = (keep / kept[region].shot.file, why)

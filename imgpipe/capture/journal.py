@@ -16,6 +16,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import math
 import os
 from dataclasses import dataclass, field, fields, replace
 from datetime import datetime, timezone
@@ -24,10 +25,12 @@ from typing import Any, ClassVar, Optional, Sequence, Union
 
 from imgpipe.config import Part
 from imgpipe.imageio import atomic_write_bytes, fsync_dir
-from imgpipe.workspace import JOURNAL_NAME, RUN_MANIFEST_NAME, Workspace
+from imgpipe.workspace import JOURNAL_NAME, RUN_MANIFEST_NAME, Workspace, pose_record_path
 
 __all__ = [
     "calibration_shot_pose",
+    "write_pose_record",
+    "POSE_RECORD_VERSION",
     "Journal",
     "JournalRecord",
     "RunStartRecord",
@@ -416,17 +419,58 @@ def write_manifest(run_dir: Path | str, *, part: int, run: str, journal: Optiona
     return manifest
 
 
+#: Version of ``IMG.pose.json`` (:func:`write_pose_record`).
+POSE_RECORD_VERSION = 1
+
+
+def write_pose_record(image: Path, shot: "ShotTakenRecord", run: str) -> Optional[Path]:
+    """Record, beside an installed calibration image, the robot's pose at which it was shot (atomic).
+
+    ``IMG.pose.json``: ``{"version": 1, "sha256": the image's (hex), "tcp_pose": [x, y, z, rx, ry, rz]
+    (m, rad, base frame: the commanded ``nominal_tcp``, else the recorded ``tcp_pose``), "tcp_from":
+    "nominal" | "actual", "joints": [q1..q6] rad or null, "run": the calibration run}``. None (nothing
+    written) when the shot has no pose. Read by :func:`calibration_shot_pose`, so processing never
+    climbs to the calibration runs' journals for an image installed with it.
+    """
+    pose, src = (shot.nominal_tcp, "nominal") if shot.nominal_tcp is not None else (shot.tcp_pose, "actual")
+    if pose is None or len(pose) != 6 or shot.sha256 is None:
+        return None
+    rec = {"version": POSE_RECORD_VERSION, "sha256": shot.sha256, "tcp_pose": [float(v) for v in pose], "tcp_from": src,
+           "joints": [float(v) for v in shot.joints] if shot.joints is not None else None, "run": run}
+    path = pose_record_path(image)
+    atomic_write_bytes(path, (json.dumps(rec, indent=1) + "\n").encode("utf-8"))
+    return path
+
+
+def _recorded_pose(image: Path, sha: str) -> Optional[tuple[float, ...]]:
+    """The TCP pose of ``image``'s pose record when it records this image (its SHA-256) with 6 finite values in
+    range (a UR5e's TCP within 5 m, rotations within 4 pi rad); else None."""
+    try:
+        rec = json.loads(pose_record_path(image).read_text(encoding="utf-8"))
+        pose = [float(v) for v in rec["tcp_pose"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if rec.get("sha256") != sha or len(pose) != 6 or not all(math.isfinite(v) for v in pose):
+        return None
+    if max(abs(v) for v in pose[:3]) > 5.0 or max(abs(v) for v in pose[3:]) > 4 * math.pi:
+        return None
+    return tuple(pose)
+
+
 def calibration_shot_pose(ws: Workspace, part: Part, region_id: int, *,
                           sha256: Optional[str] = None) -> tuple[Optional[tuple[float, ...]], str]:
     """The robot's TCP pose [x, y, z, rx, ry, rz] (m, rad, base frame) at which region
     ``region_id``'s installed calibration image was shot, and where it was found:
 
-    - ``"journal"``: the kept calibration run (``calibration/part_<N>/runs/``, newest first) whose
-      journal has a shot of the region with the image's SHA-256; its commanded pose
-      (``nominal_tcp``: a real UR lands on it to 0.03 mm, and the calibration image defines the
-      region's frame: the sim renders it there), else its recorded ``tcp_pose``;
-    - ``"taught"``: no run recorded this image (made before runs were kept, or copied in): the
-      region's taught ``tcp_pose`` in part.toml;
+    - ``"recorded"``: the image's pose record (``IMG.pose.json``, :func:`write_pose_record`),
+      written when the calibration run installed it, for this image's SHA-256;
+    - ``"journal"``: an image installed before pose records: the kept calibration run
+      (``calibration/part_<N>/runs/``, newest first) whose journal has a shot of the region with the
+      image's SHA-256; its commanded pose (``nominal_tcp``: a real UR lands on it to 0.03 mm, and
+      the calibration image defines the region's frame: the sim renders it there), else its
+      recorded ``tcp_pose``;
+    - ``"taught"``: no run recorded this image (copied in): the region's taught ``tcp_pose`` in
+      part.toml;
     - ``(None, "none")``: neither (no calibration image, or a region without a TCP pose).
 
     ``sha256``: the installed image's SHA-256 (hex) when the caller has hashed it already.
@@ -440,6 +484,9 @@ def calibration_shot_pose(ws: Workspace, part: Part, region_id: int, *,
         sha = sha256 or hashlib.sha256(image.read_bytes()).hexdigest()
     except OSError:
         return None, "none"
+    recorded = _recorded_pose(image, sha)
+    if recorded is not None:
+        return recorded, "recorded"
     runs = ws.calibration_runs_dir(part.id)
     for run in sorted((p for p in runs.iterdir() if p.is_dir()), reverse=True) if runs.is_dir() else ():
         for rec in reversed(Journal(run).read()):

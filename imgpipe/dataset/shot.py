@@ -46,7 +46,7 @@ __all__ = ["ShotTask", "ShotTasks", "run_shot", "submit_shot", "prepare_regions"
 PostProcess = Callable[["ShotTask", ShotRecord], ShotRecord]
 
 #: A calibration image's camera pose as a task carries it: ``T_camera_part`` (4x4 nested tuples, mm:
-#: part frame -> OpenCV camera frame) and where the robot's pose came from ("journal" | "taught").
+#: part frame -> OpenCV camera frame) and where the robot's pose came from ("recorded" | "journal" | "taught").
 CalibrationPose = tuple[tuple[tuple[float, ...], ...], str]
 
 _UNRESOLVED = object()

@@ -53,7 +53,7 @@ class TwinRegion:
     K: np.ndarray
     #: The calibration image's T_camera_part (mm), derived from the robot's pose and the mount.
     T_calibration: np.ndarray
-    #: Where that pose came from: "journal" (the calibration run's record) or "taught" (part.toml).
+    #: Where that pose came from: "recorded" (the image's pose record), "journal" (an older calibration run's record) or "taught" (part.toml).
     pose_source: str
     size: tuple[int, int]
     grid_scale: tuple[float, float]

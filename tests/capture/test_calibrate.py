@@ -99,7 +99,10 @@ def test_a_fault_leaves_the_existing_set_untouched_and_the_next_run_resumes(tmp_
     plan = cal.plan_calibration(ws, 1, cell=cell)
     assert plan.regions == [2, 3] and plan.done == [1]
     res = cal.run_calibration(ws, 1, robot=robot, camera=cam, cell=cell, plan=plan)
-    assert res.installed == [1, 2, 3] and sorted(res.backed_up) == sorted(old)
+    assert res.installed == [1, 2, 3] and sorted(n for n in res.backed_up if n.endswith('.jpg')) == sorted(old)
+    # each replaced image's pose record goes with it, and the new ones record the new images
+    assert sorted(n for n in res.backed_up if n.endswith('.pose.json')) == sorted(n.replace('.jpg', '.pose.json') for n in old)
+    assert all((ws.part_dir(1) / n.replace('.jpg', '.pose.json')).is_file() for n in old)
     assert not list(ws.part_dir(1).glob(".incoming-*"))
 
 

@@ -1,6 +1,7 @@
 """Part 1's demo on the twin: the manual cell (part_in_gripper) rendering the vane, checked against
 the mesh (trimesh's ray caster) and the truth; the calibration pose the pose warp derives."""
 
+import hashlib
 import json
 import shutil
 import sys
@@ -132,19 +133,33 @@ def test_the_demo_command_prints_the_true_error_per_region(demo_run):
 
 
 def test_the_pose_warp_derives_the_calibration_pose_from_the_robot_and_the_mount(demo_run, tmp_path):
-    """The calibration image's T_camera_part comes from the calibration run's journal and cell.toml;
+    """The calibration image's T_camera_part comes from its pose record (written when the calibration run installed it)
+    and cell.toml;
     the truth (test only) agrees far inside the robot's repeatability (1.5 mm, 0.8 deg 1-sigma)."""
     ws, _ = demo_run
     part = load_workspace_part(ws, 1)
     for r in part.regions:
         T, source = twin.calibration_pose(part, r.id)
         truth = sim.read_truth(part.calibration_target(r.id))["T_camera_part"]
-        assert source == "journal"
+        assert source == "recorded"
         assert np.abs(T[:3, 3] - truth[:3, 3]).max() < 0.01  # mm
         assert np.abs(T[:3, :3] - truth[:3, :3]).max() < 1e-5
-    # Without the calibration runs' journals (images made before runs were kept): the taught pose.
+    # The record is beside the image: without the calibration runs' journals the pose is the same.
+    T1, _ = twin.calibration_pose(part, 1)
+    alone = Workspace(tmp_path / "alone")
+    shutil.copytree(ws.root, alone.root, ignore=shutil.ignore_patterns("runs", "capture", "dataset"))
+    assert twin.calibration_pose(load_workspace_part(alone, 1), 1)[1] == "recorded"
+    np.testing.assert_array_equal(twin.calibration_pose(load_workspace_part(alone, 1), 1)[0], T1)
+    # It records this image: a record of another image (the image replaced by hand), or of no finite pose, is not used.
+    record = alone.part_dir(1) / "region_01.pose.json"
+    rec = json.loads(record.read_text())
+    assert rec["sha256"] == hashlib.sha256(part.calibration_target(1).read_bytes()).hexdigest() and len(rec["tcp_pose"]) == 6
+    for bad in ({**rec, "sha256": "0" * 64}, {**rec, "tcp_pose": [float("nan")] * 6}, {**rec, "tcp_pose": [1e9] * 6}):
+        record.write_text(json.dumps(bad))
+        assert twin.calibration_pose(load_workspace_part(alone, 1), 1)[1] == "taught"
+    # Without records or journals (images made before runs were kept): the taught pose.
     copy = Workspace(tmp_path / "ws")
-    shutil.copytree(ws.root, copy.root, ignore=shutil.ignore_patterns("runs", "capture", "dataset"))
+    shutil.copytree(ws.root, copy.root, ignore=shutil.ignore_patterns("runs", "capture", "dataset", "*.pose.json"))
     p2 = load_workspace_part(copy, 1)
     T, source = twin.calibration_pose(p2, 1)
     assert source == "taught"
@@ -170,7 +185,7 @@ def test_the_worker_gets_the_calibration_pose_in_its_task_and_climbs_to_nothing(
     region = part.regions[0].id
     task = tasks.task(res.capture.run_dir / f"region_{region:02d}.jpg", region, None)
     T, source = twin.calibration_pose(part, region)
-    assert task.calibration_pose is not None and task.calibration_pose[1] == source == "journal"
+    assert task.calibration_pose is not None and task.calibration_pose[1] == source == "recorded"
     np.testing.assert_array_equal(np.array(task.calibration_pose[0]), T)
 
     def climbed(*a, **k):
