@@ -33,6 +33,8 @@ SLOW_TESTS = {
     "test_own_part.py::test_masks_leave_out_the_glare_the_twin_renders",
     "test_own_part.py::test_rehearsal_predicts_each_region_before_the_robot_moves",
     "test_plan_cell_pose.py::test_cell_pose_and_tool_are_used_and_recorded",
+    "test_plan_budget.py::test_bound_hit_at_ordering_keeps_the_tsp_order_and_checks_its_moves",
+    "test_plan_budget.py::test_workbench_plan_job_plans_within_its_bound",
     "test_plan_cli.py::test_part_toml_regions_written_loadable_and_protected",
     "test_plan_reach.py::test_order_beats_zsort_and_uses_joints_with_reach",
     "test_plan_reach.py::test_plan_with_reach_is_deterministic_and_consistent",

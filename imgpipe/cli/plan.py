@@ -14,7 +14,7 @@ from rich.markup import escape
 from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, WorkspaceOpt, console, fail, workspace
 from imgpipe.config import ConfigError, cell_geometry, load_workspace_cell, read_part_plan_keys
 from imgpipe.imageio import OutputError, atomic_write_bytes
-from imgpipe.plan.choices import Method, Units
+from imgpipe.plan.choices import TIME_LIMIT_S, Method, Units
 
 _CAMERA_KEYS = {
     "focal": "focal_mm",
@@ -87,7 +87,7 @@ def plan_cmd(
     target: float = typer.Option(0.995, "--target-coverage", min=0.0, max=1.0, help="cover: stop adding views at this coverage."),
     max_views: Optional[int] = typer.Option(None, "--max-views", min=1, help="cover: a view budget; maximise coverage with at most N views."),
     time_limit: float = typer.Option(
-        30.0, "--time-limit", min=0.0, help="cover: wall-clock safety limit of the exact (ILP, HiGHS) selection, s (a deterministic node budget normally ends it first); when it binds, the best solution so far is kept and may vary between runs. 0: greedy only."
+        TIME_LIMIT_S, "--time-limit", min=0.0, help="A bound on the whole plan, s (sampling, candidates, selection, verification, reach, ordering): when it is hit, the best verified plan so far is returned and the plan says which stage was cut short; it may then vary between runs. 0: no bound, and greedy selection only (no exact solve)."
     ),
     table: Optional[str] = typer.Option(
         None, "--table", help="Table plane in the mesh frame: px,py,pz,nx,ny,nz (mm; normal points to the free side)."
@@ -151,8 +151,8 @@ def plan_cmd(
             mesh, geo, check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed,
             units=units.value, area_per_sample_mm2=sample_area, fixtures=tuple(boxes), clearance_mm=clearance,
             select=select, exclude=exclude, params=CoverParams(
-                target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy", time_limit_s=max(time_limit, 1e-3)
-            ), **({"table": tbl} if tbl is not None else {}),
+                target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy"
+            ), time_limit_s=time_limit if time_limit > 0 else None, **({"table": tbl} if tbl is not None else {}),
         )
     except ConfigError as e:
         raise fail(str(e)) from None

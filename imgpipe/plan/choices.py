@@ -12,7 +12,11 @@ from enum import Enum
 
 from imgpipe.geometry.units import UNITS
 
-__all__ = ["Method", "Units", "METHODS", "UNITS"]
+__all__ = ["Method", "Units", "METHODS", "UNITS", "TIME_LIMIT_S"]
+
+#: The default bound on a whole plan, s: ``imgpipe plan --time-limit`` and the workbench's plan job
+#: (:mod:`imgpipe.plan.budget`). No evidence mesh comes near it (the slowest plan in about 20 s).
+TIME_LIMIT_S = 120.0
 
 
 class Method(str, Enum):

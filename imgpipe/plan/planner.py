@@ -27,6 +27,7 @@ except ImportError as _e:  # the 'plan' extra is not installed
     raise missing_extra("plan", _e, what="imgpipe plan (views from a CAD mesh)") from None
 
 from imgpipe.geometry.camera import CameraModel
+from imgpipe.plan.budget import ORDER_SHARE, Budget
 from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover
 from imgpipe.plan.coverage import Box, Plane, Scene, coverage_fraction, coverage_matrix
 from imgpipe.geometry.mesh import UNITS, MeshError, check_mesh, load_mesh
@@ -78,6 +79,9 @@ class PlanResult:
     unseen_faces: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     #: Area within the other faces that no allowed view sees, mm^2 (estimated from the fresh samples).
     unseen_within_mm2: float = 0.0
+    #: The plan's time bound: None when nothing was cut short, else ``{"limit_s", "cut_short": [{"stage", "what"}]}``
+    #: (:meth:`imgpipe.plan.budget.Budget.report`).
+    time_limit: Optional[dict] = None
 
     @property
     def n_views(self) -> int:
@@ -162,6 +166,9 @@ class PlanResult:
             },
             "info": self.info,
         }
+        if self.time_limit is not None:
+            # Only when the bound cut a stage short: a plan within it is the same document as without one.
+            d["time_limit"] = self.time_limit
         if self.reach is not None:
             d["reach"] = {
                 "reachable": sum(r.reachable for r in self.reach),
@@ -213,6 +220,7 @@ def plan_mesh(
     exclude=None,
     exclude_unseen: bool = True,
     progress: Callable[[str, float], None] | None = None,
+    time_limit_s: float | Budget | None = None,
 ) -> PlanResult:
     """Plan inspection views for a mesh.
 
@@ -234,6 +242,10 @@ def plan_mesh(
         visibility, selection, exact selection, verification, reachability, ordering) and
         ``("done", 1.0)`` at the end; ``fraction`` (0..1, never decreasing) is the typical share of
         the time spent before it.
+    time_limit_s : a bound on the whole plan, s (None: none). Stages that only improve the plan stop
+        when their share of it is spent and the best plan so far is verified and returned; the plan's
+        ``time_limit`` then names the stages cut short (see :mod:`imgpipe.plan.budget`). A
+        :class:`~imgpipe.plan.budget.Budget` (with a clock of its own: tests) stands in for the number.
 
     Returns
     -------
@@ -241,6 +253,7 @@ def plan_mesh(
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    budget = time_limit_s if isinstance(time_limit_s, Budget) else Budget(time_limit_s)
     notes: list[str] = []
     tm: dict[str, float] = {}
     say = progress or (lambda stage, fraction: None)
@@ -271,7 +284,7 @@ def plan_mesh(
         say("candidate visibility", 0.05)
         views, cov = plan_cover(
             samples, camera, scene, seed=seed, params=params, max_incidence_deg=max_incidence_deg, tree=tree, labels=lab,
-            surface=surface, reach=reach, progress=lambda stage, f: say(stage, 0.05 + 0.75 * f),
+            surface=surface, reach=reach, progress=lambda stage, f: say(stage, 0.05 + 0.75 * f), budget=budget,
         )
         info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected,
                 "unreachable_candidates": views.n_unreachable}
@@ -309,8 +322,13 @@ def plan_mesh(
     if order and res.n_views:
         say("ordering", 0.9)
         t = time.perf_counter()
-        _order(res, reach, samples)
+        _order(res, reach, samples, budget)
         tm["order_s"] = time.perf_counter() - t
+    res.time_limit = budget.report()
+    if res.time_limit is not None:
+        tm["cut_short_at_s"] = [c["at_s"] for c in budget.cut]
+        notes.append(f"time limit {budget.limit_s:g} s reached: cut short " + "; ".join(f"{c['stage']} ({c['what']})" for c in budget.cut)
+                     + "; this is the best verified plan so far (a longer limit may give fewer views)")
     say("done", 1.0)
     return res
 
@@ -358,7 +376,7 @@ def _surface(m: trimesh.Trimesh, source: str, notes: list[str], select, exclude)
     return surface
 
 
-def _order(res: PlanResult, reach: ReachConfig | None, samples: Samples) -> None:
+def _order(res: PlanResult, reach: ReachConfig | None, samples: Samples, budget: Budget) -> None:
     """Order ``res``'s views: with reach, the joint-space route with each view's IK branch and roll chosen
     together (its moves collision-checked); else the TSP (the thesis: its z order, the TSP beside it)."""
     if res.reach is not None:
@@ -368,6 +386,13 @@ def _order(res: PlanResult, reach: ReachConfig | None, samples: Samples) -> None
             o = order_views(res.views.positions[ok], q)
             home = np.asarray(reach.q_home, float)
             before = route_stats(q[o.order], home, JOINT_SPEED, JOINT_ACCEL, DWELL_S)
+            if budget.stop("ordering", "IK branches and rolls not chosen with the order", ORDER_SHARE):
+                o.order = ok[o.order]
+                res.order = o
+                qs = np.zeros((res.n_views, 6))
+                qs[ok] = q
+                res.moves = check_moves(qs, o.order, reach, part_points_mm=samples.points)
+                return
             # The order and each view's IK branch and roll chosen together (a generalized TSP),
             # from today's order and states (they are among the states: never worse).
             st = view_states(res.views.positions[ok], res.views.directions[ok], reach, part_points_mm=samples.points,

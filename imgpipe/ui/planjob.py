@@ -23,6 +23,7 @@ from scipy.spatial import cKDTree
 from imgpipe.config import CellGeometry, ConfigError, cell_geometry, load_cell
 from imgpipe.plan import CameraModel, CoverParams, MeshError, PlanResult
 from imgpipe.plan.cell import CellPlan, plan_for_cell, write_cell_plan
+from imgpipe.plan.choices import TIME_LIMIT_S
 from imgpipe.ui.meshes import part_mesh, read_selection
 from imgpipe.ui.parts import NotFound, UIError, conditional_edit, file_etag
 from imgpipe.workspace import Workspace
@@ -38,17 +39,19 @@ PLANNER_SHARE = 0.95
 
 @dataclass(frozen=True)
 class PlanOptions:
-    """What the page may set: area per coverage sample (mm^2), a view budget, the seed."""
+    """What the page may set: area per coverage sample (mm^2), a view budget, the seed, and the plan's time
+    bound, s (as ``imgpipe plan --time-limit``: the best verified plan so far when it is hit)."""
 
     sample_area_mm2: float = 100.0
     max_views: Optional[int] = None
     seed: int = 0
+    time_limit_s: float = TIME_LIMIT_S
 
     @classmethod
     def parse(cls, d: Any) -> "PlanOptions":
         d = d or {}
-        if not isinstance(d, dict) or set(d) - {"sample_area_mm2", "max_views", "seed"}:
-            raise UIError("plan options: expected {sample_area_mm2, max_views, seed}")
+        if not isinstance(d, dict) or set(d) - {"sample_area_mm2", "max_views", "seed", "time_limit_s"}:
+            raise UIError("plan options: expected {sample_area_mm2, max_views, seed, time_limit_s}")
         sa = d.get("sample_area_mm2", 100.0)
         if isinstance(sa, bool) or not isinstance(sa, (int, float)) or not 1 <= sa <= 1e6:
             raise UIError(f"sample_area_mm2 {sa!r}: expected a number 1..1e6 (mm^2 per coverage sample)")
@@ -58,7 +61,11 @@ class PlanOptions:
         seed = d.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
             raise UIError(f"seed {seed!r}: expected an integer 0..2^32-1")
-        return cls(float(sa), mv, seed)
+        tl = d.get("time_limit_s", TIME_LIMIT_S)
+        top = PLANNER_SHARE * Jobs.TIME_LIMIT_S
+        if isinstance(tl, bool) or not isinstance(tl, (int, float)) or not 1 <= tl <= top:
+            raise UIError(f"time_limit_s {tl!r}: expected a number 1..{top:g} (s, the plan's time bound)")
+        return cls(float(sa), mv, seed, float(tl))
 
 
 def _selected_faces(n_faces: int, selection: dict[str, list[int]]) -> np.ndarray:
@@ -284,6 +291,7 @@ class Jobs:
             cp = plan_selection(
                 mesh, faces, geo, camera=CameraModel(image_px=geo.image_px), seed=opt.seed,
                 area_per_sample_mm2=opt.sample_area_mm2, params=CoverParams(max_views=opt.max_views), progress=planner,
+                time_limit_s=opt.time_limit_s,
                 check_reach=geo.gripper or geo.part_pose is not None,
             )
             job.advance("coverage map and footprints", PLANNER_SHARE)
@@ -388,6 +396,8 @@ def result_view(res: PlanResult, mesh: trimesh.Trimesh, faces: np.ndarray, *, re
         "fov_deg": [round(float(np.degrees(a)), 3) for a in cam.fov_rad],
         "coverage": round(res.coverage, 4),
         "coverage_reachable": round(shot, 4),
+        # The plan's time bound, when it cut a stage short (as in the plan's JSON).
+        "time_limit": res.time_limit,
         "reach_checked": reach is not None or regions is not None,
         "samples": {"points": _r(res.samples.points, 1), "cover": cover.tolist()},
         "face_coverage": face_cov.tolist(),

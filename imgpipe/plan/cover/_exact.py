@@ -10,6 +10,7 @@ import scipy.sparse as sp
 import trimesh
 from scipy.spatial import cKDTree
 
+from imgpipe.plan.budget import UNBOUNDED
 from imgpipe.plan.coverage import coverage_matrix
 from imgpipe.plan.sample import Samples, greedy_independent
 from imgpipe.plan.select import lp_bound, lp_groups, select_ilp, select_window
@@ -28,7 +29,8 @@ class _Exact:
     """One exact selection (:func:`_exact`): the problem its steps share, and the pool (P, D, S, C) as it grows."""
 
     def __init__(self, samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, target, coverable, surface,
-                 samples_tree, admit, lattice_at, smooth):
+                 samples_tree, admit, lattice_at, smooth, budget=UNBOUNDED):
+        self.budget = budget
         self.samples, self.camera, self.scene, self.params = samples, camera, scene, params
         self.max_incidence_deg, self.seed, self.target, self.coverable = max_incidence_deg, seed, target, coverable
         self.surface, self.samples_tree, self.admit, self.lattice_at = surface, samples_tree, admit, lattice_at
@@ -37,6 +39,8 @@ class _Exact:
         self.cols = np.flatnonzero(coverable)
         self.need = min(params.target_coverage * float(target.sum()), float(len(self.cols))) * self.a - 1e-6
         self.exact_ok = params.selection == "ilp" and params.time_limit_s > 0
+        if self.exact_ok and budget.stop("exact selection", "the exact solves (greedy plans only)"):
+            self.exact_ok = False
         # Interior point on smooth closed parts, whatever their size: a 400 mm x 120 mm capsule's pooled
         # LP (1,891 merged samples) took 3.6 s by dual simplex and 1.0 s by interior point.
         self.lp_simplex = False if smooth else None
@@ -63,12 +67,13 @@ class _Exact:
         lpb = float("nan")
         pooled_frac = -1  # the pooled LP's fractional candidates; -1: not solved
 
-        if params.selection == "ilp" and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
+        tl = self.budget.solver_limit(params.time_limit_s)
+        if self.exact_ok and (len(cols) > params.ilp_max_samples or len(greedy_rows) > params.ilp_max_views):
             starts = [(r, f"greedy ({len(cols)} samples, {len(r)} views: above the exact solve's limits of "
                           f"{params.ilp_max_samples}, {params.ilp_max_views})") for r in greedy_all]
             if params.lp_bound:
-                lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=params.time_limit_s, simplex=lp_simplex)
-        elif params.selection == "ilp":
+                lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=tl, simplex=lp_simplex)
+        elif self.exact_ok:
             Cm, wm, needm, upper = C[:, cols], np.full(len(cols), a), need, len(greedy_rows)
             band = self.edge_band()
             if band is not None:
@@ -84,16 +89,18 @@ class _Exact:
                 # The exact solve comes after the dense check, over all sample sets at once (below); here
                 # only the pooled LP bound, for the report.
                 sel = None
-                lpb, pooled_frac = lp_bound(Cm, wm, needm, time_limit_s=params.time_limit_s, fractional=True, simplex=lp_simplex)
+                lpb, pooled_frac = lp_bound(Cm, wm, needm, time_limit_s=tl, fractional=True, simplex=lp_simplex)
             else:
                 sel = select_ilp(Cm, wm, needm, upper=upper, node_limit=params.node_limit,
-                                 max_fractional=params.ilp_max_fractional, time_limit_s=params.time_limit_s)
+                                 max_fractional=params.ilp_max_fractional, time_limit_s=tl)
             if sel is not None:
                 lpb = sel.lp_bound
                 if sel.rows is None:
                     starts = [(r, f"greedy (ilp {sel.status})") for r in greedy_all]
                 else:
                     starts.append((sel.rows, f"ilp ({sel.status})"))
+        if self.exact_ok:
+            self.budget.stop("exact selection", "HiGHS stopped at the time bound")
         return starts, lpb, pooled_frac
 
     def check(self, starts, raws):
@@ -129,7 +136,9 @@ class _Exact:
                                                             tree=samples_tree)]).tocsr()
                 return rows
 
-            starts += _as_is(raws, probe if lattice_at is not None else None, lambda r: int(ck.hit(r).sum()),
+            budget = self.budget
+            starts += _as_is(raws, probe if lattice_at is not None and not budget.stop("exact selection", "lattice size probes")
+                             else None, lambda r: int(ck.hit(r).sum()),
                              lambda r: int((np.asarray(self.C[r][:, cols].sum(axis=0)).ravel() > 0).sum()),
                              len(chk), fresh_count(n_plan), int(math.ceil(need / a)), params)
         # Smallest first (the exact plan first among equals): completion only adds views (pruning after
@@ -137,6 +146,8 @@ class _Exact:
         starts.sort(key=lambda t: (len(t[0]), not t[1].startswith("ilp")))
         for rows, how in starts:
             if best is not None and len(rows) >= len(best[0]):
+                break
+            if best is not None and self.budget.stop("exact selection", "dense-check completions of the other starts"):
                 break
             hit = ck.hit(rows)
             if hit.sum() < goal0 and not how.startswith(AS_IS):
@@ -196,6 +207,8 @@ class _Exact:
         whole = (solve_whole and tractable) or (exact_ok and params.lp_bound)
         if solve_whole and pooled_frac >= 0 and not tractable:
             how += f"; whole-plan solve skipped: {pooled_frac} fractional views in the LP of {lpb:.1f}"
+        if (lns or whole) and self.budget.stop("exact selection", "the whole-plan solve and the neighbourhood search"):
+            lns = whole = False
         if not (lns or whole):
             return rows, how, float("nan")
         C1 = C[:, cols].tocsr()
@@ -224,7 +237,7 @@ class _Exact:
             grp = np.concatenate([np.full(b.shape[1], g) for g, b in enumerate(blocks)])
             wts = np.concatenate([w for _, _, w in sets])
             # The pooled LP's fractional count tells which LP method is fast here (see lp_groups).
-            lpc, x = lp_groups(M, grp, wts, np.array(needs, float), time_limit_s=params.time_limit_s,
+            lpc, x = lp_groups(M, grp, wts, np.array(needs, float), time_limit_s=self.budget.solver_limit(params.time_limit_s),
                                simplex=True if tractable else lp_simplex)
             frac = -1 if x is None else int(((x > 1e-6) & (x < 1 - 1e-6)).sum())
             if solve_whole and tractable and 0 <= frac <= params.exact_max_fractional:
@@ -232,7 +245,7 @@ class _Exact:
                 # take 10-60 s on a disc; the LP's support holds the views an optimum is made of.
                 keep = np.unique(np.concatenate([np.flatnonzero(x > 1e-6), rows] + [r for r, _ in starts]))
                 got = select_window(M[keep], grp, wts, np.array(needs, float), upper=len(rows) - 1,
-                                    node_limit=params.node_limit, time_limit_s=params.time_limit_s,
+                                    node_limit=params.node_limit, time_limit_s=self.budget.solver_limit(params.time_limit_s),
                                     min_reliable=params.exact_min_reliable)
                 if got is not None and len(got) < len(rows):
                     how += f"; exact over the planning, check and edge-band samples at once: {len(rows)} -> {len(got)} views"
@@ -241,14 +254,14 @@ class _Exact:
                     lns = False
         if lns:
             sets[1] = (ck, int(math.ceil(lg * len(chk))), sets[1][2])
-            rows, dropped, nw = _lns(rows, P, D, sets, camera, params)
+            rows, dropped, nw = _lns(rows, P, D, sets, camera, params, self.budget)
             if nw:
                 how += f"; neighbourhood search: {nw} windows re-solved exactly, -{dropped} views"
         return rows, how, lpc
 
 
 def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, greedy_all, target, coverable, surface, samples_tree,
-           admit, raws=(), lattice_at=None, smooth=False):
+           admit, raws=(), lattice_at=None, smooth=False, budget=UNBOUNDED):
     """Exact selection over the pool on the planning samples, then a check on fresh dense samples.
 
     The ILP (weights: sample areas) is bounded by the greedy count. Then uniform check samples
@@ -263,14 +276,16 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     starts too, held to the check at ``check_z`` standard errors (:func:`_as_is`). Returns
     (rows, how, (lp_bound, lp_bound_checked), P, D, S, C): the pool as extended. ``smooth``: the
     target is a smooth closed surface (``plan_cover``'s ``closed``), whose LPs are highly fractional.
+    ``budget``: the plan's time bound; the exact solves, probes, completions of further starts and the search
+    stop when it is spent (:mod:`imgpipe.plan.budget`), keeping the best plan so far.
     """
     # Every lattice's greedy completion starts: the smallest on the planning samples need not stay
     # the smallest after the dense check.
     greedy_all = sorted((np.asarray(r, np.int64) for r in greedy_all), key=len)
     x = _Exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, target, coverable, surface, samples_tree,
-               admit, lattice_at, smooth)
+               admit, lattice_at, smooth, budget)
     starts, lpb, pooled_frac = x.first_starts(greedy_all)
-    if params.check_density <= 0:
+    if params.check_density <= 0 or budget.stop("exact selection", "the dense check's completion"):
         rows, how = min(starts, key=lambda t: len(t[0]))
         return rows, how, (lpb, float("nan")), x.P, x.D, x.S, x.C
     rows, how, chk, ck, goal0 = x.check(starts, raws)

@@ -157,18 +157,24 @@ def _staggered(W: float, H: float, nr: int, nc: int, e: float, f: float) -> np.n
     return np.vstack(out)
 
 
-def planar_lattice_views(samples: Samples, camera: CameraModel, labels: np.ndarray, target: np.ndarray, goal: float, seed: int = 0):
+def planar_lattice_views(samples: Samples, camera: CameraModel, labels: np.ndarray, target: np.ndarray, goal: float, seed: int = 0,
+                         stop=None):
     """Staggered circle lattices on flat patches (views perpendicular to them).
 
     On a plane seen square-on every sample sits at the standoff, so coverage is the
     2-D disc model: the smallest staggered lattice (rows x columns, edge offsets)
     that covers ``goal`` of the patch's samples is searched in order of size.
     Returns positions, directions, source samples and a mask of the samples on flat patches.
+    ``stop()``: asked between lattices tried; once it says True, the patches not done yet are left out
+    (not flat: the caller's other views cover them).
     """
     R = camera.usable_radius_mm
     pos, dirs, src = [], [], []
     flat = np.zeros(len(samples), bool)
+    stopped = False
     for p in np.unique(labels[target]):
+        if stopped:
+            break
         idx = np.flatnonzero((labels == p) & target)
         if len(idx) < 20:
             continue
@@ -199,6 +205,9 @@ def planar_lattice_views(samples: Samples, camera: CameraModel, labels: np.ndarr
                 cfgs.append((nr * nc + (nr // 2), nr, nc))
         found = None
         for _, nr, nc in sorted(cfgs):
+            if stop is not None and stop():
+                stopped = True
+                break
             for e in EDGE_OFFSETS * R:
                 for f in EDGE_OFFSETS * R:
                     C = _staggered(W, H, nr, nc, e, f)

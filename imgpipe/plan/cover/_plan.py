@@ -11,6 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from imgpipe.plan.budget import UNBOUNDED, Budget
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.reach import ReachConfig
@@ -46,6 +47,7 @@ class _Problem:
     admit: _Admit  # which views may be used (scene, robot reach); counts the refused
     surface: np.ndarray | None = None  # faces to inspect
     reach: ReachConfig | None = None
+    budget: Budget = UNBOUNDED
 
     def allowed(self, p, d, s):
         return self.admit(p, d, s)
@@ -61,15 +63,21 @@ def _plan_budget(pb: _Problem):
     allowed, covm = pb.allowed, pb.covm
     n = max(1, int(params.max_views))
     pos, dirs, src, cov = pb.pos, pb.dirs, pb.src, pb.cov
+    budget = pb.budget
     full, fcov = plan_cover(samples, camera, scene, seed=seed, params=replace(params, max_views=None),
-                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab, surface=pb.surface, reach=pb.reach)
-    lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
-    # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
-    kv, _ = plan_thesis(samples, camera, scene, seed=seed, k=n)
-    if pb.reach is not None:
-        ok = pb.admit.mask(kv.positions, kv.directions)
-        kv = ViewSet(kv.positions[ok], kv.directions[ok], kv.patch[ok])
-    _, kn = tree.query(kv.positions + camera.focus_mm * kv.directions)
+                            max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab, surface=pb.surface, reach=pb.reach,
+                            budget=budget, _pool=(pb.pos, pb.dirs, pb.src, pb.cov))
+    if budget.stop("selection", "the view budget's lattice and K-means starts"):
+        lp, ld, ls = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
+        kv = ViewSet(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
+    else:
+        lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
+        # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
+        kv, _ = plan_thesis(samples, camera, scene, seed=seed, k=n)
+        if pb.reach is not None:
+            ok = pb.admit.mask(kv.positions, kv.directions)
+            kv = ViewSet(kv.positions[ok], kv.directions[ok], kv.patch[ok])
+    _, kn = tree.query(kv.positions + camera.focus_mm * kv.directions) if len(kv.positions) else (None, np.zeros(0, np.int64))
     nf, nl, nk = len(full.positions), len(lp), len(kv.positions)
     P = np.vstack([full.positions, lp, kv.positions, pos])
     D = np.vstack([full.directions, ld, kv.directions, dirs])
@@ -89,7 +97,9 @@ def _plan_budget(pb: _Problem):
             j = left.pop(int(np.argmax(g)))
             covered[c.indices[c.indptr[j] : c.indptr[j + 1]]] = True
             prefix.append(j)
-        picks = [prefix, list(range(nf, nf + nl)), list(range(nf + nl, nf + nl + nk)), greedy_cover(C, coverable, max_views=n)]
+        picks = [prefix] + ([] if budget.over() else [list(range(nf, nf + nl)), list(range(nf + nl, nf + nl + nk)),
+                                                         greedy_cover(C, coverable, max_views=n)])
+        picks = [p for p in picks if p]
     c_t = C[:, np.flatnonzero(coverable)].tocsr()
 
     def extend(rows):
@@ -107,7 +117,9 @@ def _plan_budget(pb: _Problem):
 
     scored = []
     for rows in picks:
-        rows = swap_improve(C, extend(rows), coverable)
+        rows = extend(rows)
+        if not (scored and budget.stop("selection", "swap search of the view budget's other starts")):
+            rows = swap_improve(C, rows, coverable)
         hit = np.asarray(C[rows].sum(axis=0)).ravel() > 0 if rows else np.zeros(C.shape[1], bool)
         scored.append((int((hit & target).sum()), -len(rows), rows))
     rows = np.asarray(max(scored, key=lambda t: (t[0], t[1]))[2], dtype=np.int64)
@@ -130,6 +142,8 @@ def plan_cover(
     surface: np.ndarray | None = None,
     reach: ReachConfig | None = None,
     progress: Callable[[str, float], None] | None = None,
+    budget: Budget = UNBOUNDED,
+    _pool: tuple | None = None,
 ) -> tuple[ViewSet, sp.csr_matrix]:
     """Plan views that cover the inspectable samples.
 
@@ -141,7 +155,8 @@ def plan_cover(
     ``surface``: (faces,) bool, the faces to inspect (default all). ``reach``: the robot cell;
     then only candidates the UR5e reaches (:func:`reach.check_reach`, the samples as the part's
     collision points) are selected from, so every planned view is reachable. ``progress(stage, fraction)``:
-    called as selection and its exact solve start (fraction of this call's typical time, 0..1).
+    called as selection and its exact solve start (fraction of this call's typical time, 0..1). ``budget``:
+    the plan's time bound; the steps that only improve a plan stop when it is spent (:mod:`imgpipe.plan.budget`).
 
     Returns the chosen views and their coverage matrix (views x samples); ``views.seen``
     marks the samples some candidate covers.
@@ -156,7 +171,10 @@ def plan_cover(
     def covm(p, d):
         return coverage_matrix(samples, p, d, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)
 
-    pos, dirs, src, cov = _candidate_pool(samples, camera, params, seed, tree, target, allowed, covm)
+    # (_pool: the same call's candidates, computed already: the view budget's full plan.)
+    pos, dirs, src, cov = _pool if _pool is not None else _candidate_pool(samples, camera, params, seed, tree, target, allowed, covm)
+    # Sampling and the candidates run to the end whatever the bound (a plan needs them): say when they alone overran it.
+    budget.stop("candidate visibility", "sampling and the candidates alone took the whole bound; raise the area per sample", 1.0)
     if progress is not None:
         progress("selection", 0.1)
     coverable = target & (np.asarray(cov.sum(axis=0)).ravel() > 0)
@@ -165,12 +183,13 @@ def plan_cover(
     lb = target.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2
     if params.max_views is not None:
         return _plan_budget(_Problem(samples, camera, scene, seed, params, max_incidence_deg, tree, lab, target, coverable,
-                                     pos, dirs, src, cov, allowed, surface, reach))
+                                     pos, dirs, src, cov, allowed, surface, reach, budget))
     # The whole of a smooth closed genus-0 surface (a sphere's topology, one patch but for a stray
     # sample or two: the feature-space cells do not cross sharp edges, so those act as boundaries): see lattice_views.
     closed = bool(target.all() and np.bincount(lab).max() >= 0.99 * len(lab) and scene.mesh.is_watertight
                   and scene.mesh.euler_number == 2)
-    lat = _Lattices(samples, camera, params, seed, tree, lab, target, coverable, allowed, covm, (pos, dirs, src, cov), need, closed)
+    lat = _Lattices(samples, camera, params, seed, tree, lab, target, coverable, allowed, covm, (pos, dirs, src, cov), need, closed,
+                    budget)
     best = lat.starts(lb)
     if best is None:  # tiny part: plain greedy
         rows = greedy_cover(cov, coverable, need=need)
@@ -184,7 +203,8 @@ def plan_cover(
     if progress is not None:
         progress("exact selection", 0.3)
     rows, how, lpb, P, D, S, C = _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, lat.tried_rows or [rows],
-                                        target, coverable, surface, tree, allowed, lat.raws, lat.lattice_at, smooth=closed)
+                                        target, coverable, surface, tree, allowed, lat.raws, lat.lattice_at, smooth=closed,
+                                        budget=budget)
     if allowed.unreachable:
         how += f"; {allowed.unreachable} unreachable candidates left out"
     views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=allowed.rejected,
@@ -218,7 +238,9 @@ class _Lattices:
     """The lattice starts of :func:`plan_cover`, and the candidate pool for the exact selection they grow: the
     base candidates, then every lattice and targeted set tried, each at its offset."""
 
-    def __init__(self, samples, camera, params, seed, tree, lab, target, coverable, allowed, covm, base, need, closed):
+    def __init__(self, samples, camera, params, seed, tree, lab, target, coverable, allowed, covm, base, need, closed,
+                 budget=UNBOUNDED):
+        self.budget = budget
         self.samples, self.camera, self.params, self.seed, self.tree, self.lab = samples, camera, params, seed, tree, lab
         self.target, self.coverable, self.allowed, self.covm = target, coverable, allowed, covm
         self.pos, _, _, self.cov = base
@@ -283,11 +305,12 @@ class _Lattices:
         flat = np.zeros(len(samples), bool)
         if lb >= 4:
             # Flat patches: staggered lattices square-on; the rest: a CVT lattice (below).
-            fp, fd, fs, flat = planar_lattice_views(samples, camera, lab, target, min(1.0, params.target_coverage + 0.002), seed=seed)
+            fp, fd, fs, flat = planar_lattice_views(samples, camera, lab, target, min(1.0, params.target_coverage + 0.002), seed=seed,
+                                                    stop=lambda: self.budget.stop("selection", "flat-patch lattices"))
             if len(fp):
                 rest = target & ~flat
                 lb_rest = rest.sum() * samples.area_per_sample_mm2 / camera.usable_area_mm2
-                if lb_rest >= 2:
+                if lb_rest >= 2 and not self.budget.stop("selection", "a CVT lattice beside the flat-patch lattices"):
                     k = int(math.ceil(params.lattice_factors[0] * lb_rest))
                     cp, cd, cs = lattice_views(samples, camera, k, seed=seed, iters=params.lloyd_iters, subset=rest, tree=tree)
                     fp, fd, fs = np.vstack([fp, cp]), np.vstack([fd, cd]), np.concatenate([fs, cs])
@@ -301,12 +324,15 @@ class _Lattices:
             factors = factors[-params.coarse_lattices :]
         tried = 0
         while factors:
+            # (With no plan yet, the plain greedy cover below is the cheapest one.)
+            if self.budget.stop("selection", "CVT lattices" if best is None else "more CVT lattice sizes"):
+                break
             f = factors.pop(0)
             tried += 1
             k = int(math.ceil(f * lb))
             cand = complete(*lattice_at(k), cells=k)
             tried_rows.append(cand)
-            if soft_ok(k) and n_target <= params.ilp_max_samples:
+            if soft_ok(k) and n_target <= params.ilp_max_samples and not self.budget.stop("selection", "hard-edged CVT lattices"):
                 # Small parts whose lattice had soft rounds: the hard-edged lattice too, as a start and in
                 # the exact solve's pool (cheap here; each lattice's views are different views to choose from).
                 hard = complete(*lattice_at(k, soft=False))
@@ -318,7 +344,8 @@ class _Lattices:
                 # Still improving with a denser lattice (boxy parts): try one step further.
                 if improved and not factors and tried < 4:
                     factors.append(f + params.lattice_factors[-1] - params.lattice_factors[-2] if len(params.lattice_factors) > 1 else f + 0.06)
-        if params.flat_cvt_pool and lb >= 4 and flat[target].mean() >= 0.9 and int(coverable.sum()) <= params.ilp_max_samples:
+        if (params.flat_cvt_pool and lb >= 4 and flat[target].mean() >= 0.9 and int(coverable.sum()) <= params.ilp_max_samples
+                and not self.budget.stop("selection", "CVT lattices in the exact solve's pool")):
             # Mostly flat parts within the exact solve's limits: CVT lattices as they are join the pool
             # (not starts): views across faces and edges that the flat-patch lattices do not have.
             for f in params.lattice_factors[: params.flat_cvt_pool]:

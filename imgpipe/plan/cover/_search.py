@@ -7,11 +7,12 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from imgpipe.plan.budget import UNBOUNDED
 from imgpipe.plan.sample import greedy_independent
 from imgpipe.plan.select import select_window
 
 
-def _lns(rows, P, D, sets, camera, params):
+def _lns(rows, P, D, sets, camera, params, budget=UNBOUNDED):
     """Neighbourhood search with exact sub-problems: fix the views outside a window, re-solve the window.
 
     Windows are centred on an even spread of the plan's views (dart throwing over their aim points at
@@ -19,7 +20,7 @@ def _lns(rows, P, D, sets, camera, params):
     within that radius, the candidates every pool view aimed within it + R/2. The sub-problem
     (:func:`select_window`) covers what the fixed views leave uncovered so that every sample set
     in ``sets`` ((row source, need) pairs) keeps ``min(need, covered now)`` covered, with fewer
-    views than the window holds. Returns (rows, views dropped, windows solved).
+    views than the window holds; it stops when ``budget`` is spent. Returns (rows, views dropped, windows solved).
     """
     R = camera.usable_radius_mm
     rows = np.asarray(rows, np.int64)
@@ -31,6 +32,8 @@ def _lns(rows, P, D, sets, camera, params):
     pool_tree = cKDTree(aim)
     dropped, solved = 0, 0
     for c in centres[: params.lns_windows]:
+        if budget.stop("exact selection", "neighbourhood search windows"):
+            break
         free = rows[np.linalg.norm(aim[rows] - c, axis=1) <= W]
         if len(free) < 2:
             continue
@@ -49,7 +52,7 @@ def _lns(rows, P, D, sets, camera, params):
         sub = sp.hstack(blocks).tocsr()
         group = np.concatenate(groups)
         got = select_window(sub, group, np.concatenate(wts), np.array(loc, float), upper=len(free) - 1,
-                            node_limit=params.node_limit, time_limit_s=params.time_limit_s, lp_first=True,
+                            node_limit=params.node_limit, time_limit_s=budget.solver_limit(params.time_limit_s), lp_first=True,
                             keep=np.searchsorted(cand, free))
         solved += 1
         if got is None or len(got) >= len(free):
