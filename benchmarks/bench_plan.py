@@ -168,3 +168,31 @@ def test_plan_command_cold_start(benchmark, tmp_path):
         print(f"  baseline {base}: {best['baseline']:.2f} / {med['baseline']:.2f} s "
               f"({best['baseline'] / best['libraries']:.2f}x the libraries)")
     print("  phases (one process): " + ", ".join(f"{k} {v:.3f}" for k, v in phases.items()))
+
+
+@pytest.mark.parametrize("share", [0.25, 0.5])
+@pytest.mark.parametrize("name", ["disc6", "vane"])
+def test_time_limit_holds(benchmark, name, share):
+    """``--time-limit`` (issue 29 item 2): the 6 mm disc and the vane planned within a bound of ``share`` x
+    their unbounded planning time (measured in the same run, the reference). Target: elapsed <= 1.10 x the
+    bound, with a verified plan returned (and the stages cut short named)."""
+    mesh = shapes.by_name(name)
+    t = time.perf_counter()
+    free = plan_mesh(mesh, order=False)
+    t_free = time.perf_counter() - t
+    limit = share * t_free
+    out = {}
+
+    def run():
+        t0 = time.perf_counter()
+        out["res"] = plan_mesh(mesh, order=False, time_limit_s=limit)
+        out["s"] = time.perf_counter() - t0
+
+    benchmark.pedantic(run, rounds=1, iterations=1)
+    res = out["res"]
+    cut = [c["stage"] for c in (res.time_limit or {}).get("cut_short", [])]
+    ratio = report(benchmark, f"plan_{name}_bounded", out["s"], limit, "time_limit")
+    benchmark.extra_info.update({"unbounded_s": t_free, "views": res.n_views, "views_unbounded": free.n_views,
+                                 "verified": res.verified, "cut_short": cut, "target_ratio": 1.10})
+    print(f"{name}: bound {limit:.2f} s ({share:g} x unbounded {t_free:.2f} s): {out['s']:.2f} s = {ratio:.2f} x the bound, "
+          f"{res.n_views} views (unbounded {free.n_views}), verified {100 * res.verified:.2f}%, cut short: {cut}")

@@ -239,6 +239,7 @@ class _Exact:
             # The pooled LP's fractional count tells which LP method is fast here (see lp_groups).
             lpc, x = lp_groups(M, grp, wts, np.array(needs, float), time_limit_s=self.budget.solver_limit(params.time_limit_s),
                                simplex=True if tractable else lp_simplex)
+            self.budget.stop("exact selection", "HiGHS stopped at the time bound")
             frac = -1 if x is None else int(((x > 1e-6) & (x < 1 - 1e-6)).sum())
             if solve_whole and tractable and 0 <= frac <= params.exact_max_fractional:
                 # Restricted to the LP's support and the views of every start: the full pool made HiGHS
@@ -247,6 +248,7 @@ class _Exact:
                 got = select_window(M[keep], grp, wts, np.array(needs, float), upper=len(rows) - 1,
                                     node_limit=params.node_limit, time_limit_s=self.budget.solver_limit(params.time_limit_s),
                                     min_reliable=params.exact_min_reliable)
+                self.budget.stop("exact selection", "HiGHS stopped at the time bound")
                 if got is not None and len(got) < len(rows):
                     how += f"; exact over the planning, check and edge-band samples at once: {len(rows)} -> {len(got)} views"
                     rows = keep[got]

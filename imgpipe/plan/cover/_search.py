@@ -54,6 +54,7 @@ def _lns(rows, P, D, sets, camera, params, budget=UNBOUNDED):
         got = select_window(sub, group, np.concatenate(wts), np.array(loc, float), upper=len(free) - 1,
                             node_limit=params.node_limit, time_limit_s=budget.solver_limit(params.time_limit_s), lp_first=True,
                             keep=np.searchsorted(cand, free))
+        budget.stop("exact selection", "HiGHS stopped at the time bound")
         solved += 1
         if got is None or len(got) >= len(free):
             continue
