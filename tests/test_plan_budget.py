@@ -98,7 +98,7 @@ def test_bound_hit_at_ordering_keeps_the_tsp_order_and_checks_its_moves():
     res = plan_mesh(mesh, reach=reach, time_limit_s=budget, progress=progress)
     assert res.time_limit["cut_short"] == [{"stage": "ordering", "what": "IK branches and rolls not chosen with the order"}]
     ok = [i for i, r in enumerate(res.reach) if r.reachable]
-    assert sorted(res.order.order.tolist()) == ok and res.order.route is None
+    assert sorted(res.order.order.tolist()) == ok and "gtsp" not in res.order.route
     assert res.moves is not None and len(res.moves) == len(ok) + 1  # home -> views -> home, collision-checked
 
 

@@ -270,13 +270,14 @@ def _print_plan(cp, geo) -> bool:
         console.print(
             f"order ({o.metric}, using {o.used}): TSP path {o.tsp_path:.1f} {unit}, cycle ~{o.tsp_cycle_s:.0f} s; "
             f"z-sort path {o.zsort_path:.1f} {unit}, cycle ~{o.zsort_cycle_s:.0f} s"
+            + (f"; unordered ~{o.unordered_cycle_s:.0f} s" if math.isfinite(o.unordered_cycle_s) else "")
         )
-        if o.route is not None:
+        if o.route is not None and "gtsp" in o.route:
             g, b = o.route["gtsp"], o.route["before"]
             console.print(
                 f"route home -> views -> home, IK branch and roll chosen with the order: {g['moves']} moves, "
                 f"{g['wrist_flips']} wrist flips, cycle ~{g['cycle_s']:.0f} s (fixed branches: {b['wrist_flips']} flips, "
-                f"~{b['cycle_s']:.0f} s)"
+                f"~{b['cycle_s']:.0f} s; in the plan's own order ~{o.route['unordered']['cycle_s']:.0f} s)"
             )
     if res.moves is not None:
         via = [m for m in res.moves if m.via_home]

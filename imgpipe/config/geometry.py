@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Optional
 
 from imgpipe.config.load import read_part_pose
-from imgpipe.config.schema import Cell, LightOptions, Part, PartPose, PlannedFor
+from imgpipe.config.schema import Cell, LightOptions, MotionOptions, Part, PartPose, PlannedFor
 from imgpipe.errors import ConfigError
 
 __all__ = ["Pose", "CellGeometry", "cell_geometry", "check_planned_for", "CANON_IMAGE_PX"]
@@ -62,6 +62,8 @@ class CellGeometry:
     grip_offset: Optional[Pose] = None
     image_px: tuple[int, int] = CANON_IMAGE_PX
     light: LightOptions = LightOptions()
+    #: The cell's ``[motion]``: the moveJ speed and acceleration the route's times are planned with.
+    motion: MotionOptions = MotionOptions()
 
     @property
     def gripper(self) -> bool:
@@ -114,7 +116,7 @@ def cell_geometry(
         part_pose=pose, part_pose_from=src,
         camera_pose=None if cell is None else _pose(cell.camera_pose),
         grip_offset=None if cell is None else _pose(cell.grip_offset), image_px=size,
-        light=LightOptions() if cell is None else cell.light)
+        light=LightOptions() if cell is None else cell.light, motion=MotionOptions() if cell is None else cell.motion)
 
 
 def _close(a, b, tol_t: float, n_t: int) -> bool:

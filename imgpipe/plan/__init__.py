@@ -10,7 +10,7 @@ submodule) does not load trimesh; looking up ``imgpipe.plan.plan_mesh`` loads th
 from imgpipe._lazy import attach
 
 __getattr__, __dir__ = attach(__name__, {
-    "imgpipe.plan.planner": ("PlanResult", "plan_mesh", "plan_views", "JOINT_SPEED", "JOINT_ACCEL", "DWELL_S", "MAX_SAMPLES"),
+    "imgpipe.plan.planner": ("PlanResult", "plan_mesh", "plan_views", "MAX_SAMPLES"),
     "imgpipe.geometry.camera": ("CameraModel",),
     "imgpipe.plan.cover": ("CoverParams", "ViewSet", "patches", "plan_cover"),
     "imgpipe.plan.coverage": ("Box", "Plane", "Scene", "coverage_fraction", "coverage_matrix"),

@@ -32,7 +32,10 @@ from imgpipe.plan.coverage import coverage_fraction
 from imgpipe.plan.gripper import grip_poses, gripper_table
 from imgpipe.plan.regions import PlannedRegion, arm_regions, write_part_regions
 
-__all__ = ["CellPlan", "plan_for_cell", "write_cell_plan", "reach_config"]
+__all__ = ["CellPlan", "plan_for_cell", "write_cell_plan", "reach_config", "SHOT_S"]
+
+#: Time per view after the arm has settled, s: exposure and download (with the cell's settle_s, the route's dwell).
+SHOT_S = 1.0
 
 
 @dataclass
@@ -63,8 +66,10 @@ def reach_config(geometry: CellGeometry, *, table_z_m: float = 0.0) -> Optional[
     if geometry.tool is None:
         raise ConfigError("the reach check needs the camera's tool offset: set [motion] tcp_offset in cell.toml "
                           "(tool0 -> camera optical centre, m and rad, e.g. [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]) or pass --tool")
+    m = geometry.motion
     return ReachConfig(part_position_mm=geometry.part_pose[0], part_rotvec_rad=geometry.part_pose[1],
-                       tool=geometry.tool, table_z_m=table_z_m)
+                       tool=geometry.tool, table_z_m=table_z_m, speed_rad_s=m.speed_rad_s, accel_rad_s2=m.accel_rad_s2,
+                       dwell_s=m.settle_s + SHOT_S)
 
 
 def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, table_z_m: float = 0.0,

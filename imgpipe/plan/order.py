@@ -1,8 +1,9 @@
 """Visiting order of the views: open-path TSP (nearest neighbour + 2-opt, numpy).
 
-Costs are joint-move times (UR moveJ, trapezoidal profile on the largest
-joint travel) when joint solutions are known, else Cartesian camera travel
-(straight moves at a tool speed). Straight moves are *not* checked for
+Costs are joint-move times (UR moveJ: the trapezoidal profile on the largest
+joint travel that the sim robot moves by, :func:`imgpipe.robot.kinematics.trapezoid_time`,
+at the cell's ``[motion]`` speed and acceleration) when joint solutions are known, else
+Cartesian camera travel times (straight moves at a tool speed). Straight moves are *not* checked for
 collision here.
 """
 
@@ -12,15 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imgpipe.robot.kinematics import trapezoid_time
+
 __all__ = ["OrderResult", "trapezoid_time", "cost_matrix", "nearest_neighbour", "two_opt", "path_cost",
            "order_views", "choose_branches", "route_stats", "order_branches"]
-
-
-def trapezoid_time(dist: np.ndarray, speed: float, accel: float) -> np.ndarray:
-    """Move time, s, over ``dist`` with peak ``speed`` and ``accel`` (same length unit; triangular when short)."""
-    d = np.asarray(dist, float)
-    long = d >= speed * speed / accel
-    return np.where(long, d / speed + speed / accel, 2.0 * np.sqrt(np.maximum(d, 0) / accel))
 
 
 def cost_matrix(x: np.ndarray, metric: str) -> np.ndarray:
@@ -124,6 +120,8 @@ class OrderResult:
     zsort_path: float
     zsort_cycle_s: float
     used: str = "tsp"  # which order ``order`` is: "tsp", "zsort" or "gtsp" (branches and rolls chosen with the order)
+    #: The cycle, s, visiting the views in the plan's own order (view index): the time the order saves is the difference.
+    unordered_cycle_s: float = float("nan")
     #: With joint states: moves, wrist flips and cycle time of the route home -> views -> home,
     #: ``gtsp`` (chosen) and ``before`` (fixed branches, open-path TSP, as before issue 15 item 4).
     route: dict | None = None
@@ -138,6 +136,8 @@ class OrderResult:
             f"zsort_path_{unit}": round(self.zsort_path, 4),
             "zsort_cycle_s": round(self.zsort_cycle_s, 2),
         }
+        if self.unordered_cycle_s == self.unordered_cycle_s:
+            d["unordered_cycle_s"] = round(self.unordered_cycle_s, 2)
         if self.route is not None:
             d["route"] = self.route
         return d
@@ -182,7 +182,8 @@ def order_views(
     def cycle(o):
         return path_cost(t, o) + dwell_s * n
 
-    return OrderResult(best, metric, path_cost(d, best), cycle(best), path_cost(d, zs), cycle(zs))
+    return OrderResult(best, metric, path_cost(d, best), cycle(best), path_cost(d, zs), cycle(zs),
+                       unordered_cycle_s=cycle(np.arange(n)))
 
 
 def _move_t(qa: np.ndarray, qb: np.ndarray, speed: float, accel: float) -> np.ndarray:

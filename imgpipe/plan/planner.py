@@ -39,10 +39,7 @@ from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.verify import fresh_coverage, fresh_count
 from imgpipe.plan.choices import METHODS
 
-__all__ = ["PlanResult", "plan_mesh", "plan_views", "JOINT_SPEED", "JOINT_ACCEL", "DWELL_S", "MAX_SAMPLES"]
-
-#: The route's moveJ speed (rad/s), acceleration (rad/s^2) and time per view (settle, expose), s: the cell's conservative defaults.
-JOINT_SPEED, JOINT_ACCEL, DWELL_S = 0.25, 0.5, 1.5
+__all__ = ["PlanResult", "plan_mesh", "plan_views", "MAX_SAMPLES"]
 
 #: Refuse plans with more samples than this (memory: the coverage matrix and rays).
 MAX_SAMPLES = 3_000_000
@@ -382,12 +379,16 @@ def _order(res: PlanResult, reach: ReachConfig | None, samples: Samples, budget:
     if res.reach is not None:
         ok = np.flatnonzero([r.reachable for r in res.reach])
         if len(ok):
+            # Every time is the robot's: the moveJ profile the sim robot moves by, at the cell's speed and acceleration.
+            v, a, dwell = reach.speed_rad_s, reach.accel_rad_s2, reach.dwell_s
             q = np.array([res.reach[i].q for i in ok])
-            o = order_views(res.views.positions[ok], q)
+            o = order_views(res.views.positions[ok], q, speed=v, accel=a, dwell_s=dwell)
             home = np.asarray(reach.q_home, float)
-            before = route_stats(q[o.order], home, JOINT_SPEED, JOINT_ACCEL, DWELL_S)
+            before = route_stats(q[o.order], home, v, a, dwell)
             if budget.stop("ordering", "IK branches and rolls not chosen with the order", ORDER_SHARE):
                 o.order = ok[o.order]
+                o.route = {"before": before, "unordered": route_stats(q, home, v, a, dwell)}
+                o.tsp_cycle_s, o.unordered_cycle_s = before["cycle_s"], o.route["unordered"]["cycle_s"]
                 res.order = o
                 qs = np.zeros((res.n_views, 6))
                 qs[ok] = q
@@ -397,15 +398,18 @@ def _order(res: PlanResult, reach: ReachConfig | None, samples: Samples, budget:
             # from today's order and states (they are among the states: never worse).
             st = view_states(res.views.positions[ok], res.views.directions[ok], reach, part_points_mm=samples.points,
                              extra=[(res.reach[i].roll_rad, res.reach[i].q) for i in ok])
-            o2, pick, _ = order_branches([s.q for s in st], home, o.order, speed=JOINT_SPEED, accel=JOINT_ACCEL)
+            o2, pick, _ = order_branches([s.q for s in st], home, o.order, speed=v, accel=a)
             q = np.array([st[k].q[pick[k]] for k in range(len(ok))])
             for k, i in enumerate(ok):
                 r = res.reach[i]
                 r.q, r.roll_rad, r.tcp_pose = q[k], float(st[k].roll[pick[k]]), st[k].tcp[pick[k]]
-            after = route_stats(q[o2], home, JOINT_SPEED, JOINT_ACCEL, DWELL_S)
+            after = route_stats(q[o2], home, v, a, dwell)
             o.order = ok[o2]
             o.tsp_path, o.tsp_cycle_s, o.used = after["path_rad"], after["cycle_s"], "gtsp"
-            o.route = {"gtsp": after, "before": before, "states": int(sum(len(s.q) for s in st))}
+            # "unordered": the same states visited in the plan's own order (view index), the cycle without the order.
+            o.route = {"gtsp": after, "before": before, "unordered": route_stats(q, home, v, a, dwell),
+                       "states": int(sum(len(s.q) for s in st))}
+            o.unordered_cycle_s = o.route["unordered"]["cycle_s"]
             res.order = o
             qs = np.zeros((res.n_views, 6))
             qs[ok] = q

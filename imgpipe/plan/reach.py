@@ -49,6 +49,11 @@ class ReachConfig:
     q_home: tuple[float, ...] = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
     #: Joint limits (6, 2) rad; the elbow is kept within +-pi (self-collision), others +-2 pi.
     joint_limits: tuple[tuple[float, float], ...] = ((-2 * math.pi, 2 * math.pi),) * 2 + ((-math.pi, math.pi),) + ((-2 * math.pi, 2 * math.pi),) * 3
+    #: The route's moveJ profile, as the robot moves (cell.toml ``[motion]`` speed_rad_s, accel_rad_s2: rad/s,
+    #: rad/s^2), and the time at each view, s (settle, expose, download): the visiting order minimises their cycle.
+    speed_rad_s: float = 0.25
+    accel_rad_s2: float = 0.5
+    dwell_s: float = 1.5
 
 
 @dataclass

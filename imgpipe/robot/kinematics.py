@@ -426,8 +426,14 @@ def joint_move_time(q0: ArrayLike, q1: ArrayLike, speed: float, accel: float) ->
     if speed <= 0 or accel <= 0:
         raise ValueError(f"speed and accel must be > 0; got {speed} rad/s, {accel} rad/s^2")
     dist = float(np.max(np.abs(np.asarray(q1, dtype=float) - np.asarray(q0, dtype=float))))
-    if dist <= 0.0:
-        return 0.0
-    if dist >= speed * speed / accel:
-        return dist / speed + speed / accel
-    return 2.0 * math.sqrt(dist / accel)
+    return float(trapezoid_time(dist, speed, accel))
+
+
+def trapezoid_time(dist, speed: float, accel: float) -> np.ndarray:
+    """Time, s, of a trapezoidal velocity profile over ``dist`` (array-like, >= 0) with peak ``speed`` and
+    ``accel`` (same length unit: rad for a moveJ's leading joint, mm for a tool move); triangular when
+    ``dist < speed^2 / accel``. The profile of :func:`joint_move_time`, which the sim robot moves by, for many
+    moves at once (the planner's visiting order)."""
+    d = np.asarray(dist, float)
+    long = d >= speed * speed / accel
+    return np.where(long, d / speed + speed / accel, 2.0 * np.sqrt(np.maximum(d, 0) / accel))
