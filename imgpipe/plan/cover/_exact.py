@@ -256,7 +256,11 @@ class _Exact:
                     lns = False
         if lns:
             sets[1] = (ck, int(math.ceil(lg * len(chk))), sets[1][2])
-            rows, dropped, nw = _lns(rows, P, D, sets, camera, params, self.budget)
+            # Where the whole-plan solve was skipped as too fractional, larger windows, in more passes.
+            skipped = solve_whole and pooled_frac >= 0 and not tractable
+            rows, dropped, nw = _lns(rows, P, D, sets, camera, params, self.budget,
+                                     radius=params.lns_radius_skipped if skipped else None,
+                                     passes=params.lns_passes_skipped if skipped else 1)
             if nw:
                 how += f"; neighbourhood search: {nw} windows re-solved exactly, -{dropped} views"
         return rows, how, lpc

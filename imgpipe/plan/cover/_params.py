@@ -79,6 +79,10 @@ class CoverParams:
     lns_windows: int = 200
     #: Window radius, x the usable footprint radius R (views aimed within it are freed).
     lns_radius: float = 2.0
+    #: ... where the whole-plan solve was skipped as too fractional (large flat and thin parts, smooth
+    #: parts within the limits), this radius, in up to this many passes (while a pass still drops a view).
+    lns_radius_skipped: float = 4.0
+    lns_passes_skipped: int = 2
     #: The search keeps the dense check samples at ``target_coverage`` + this (or as covered as
     #: they are, if less): choosing views against one sample set overfits it, so the margin is
     #: wider than ``check_margin``.

@@ -12,7 +12,7 @@ from imgpipe.plan.sample import greedy_independent
 from imgpipe.plan.select import select_window
 
 
-def _lns(rows, P, D, sets, camera, params, budget=UNBOUNDED):
+def _lns(rows, P, D, sets, camera, params, budget=UNBOUNDED, radius=None, passes=1):
     """Neighbourhood search with exact sub-problems: fix the views outside a window, re-solve the window.
 
     Windows are centred on an even spread of the plan's views (dart throwing over their aim points at
@@ -20,18 +20,33 @@ def _lns(rows, P, D, sets, camera, params, budget=UNBOUNDED):
     within that radius, the candidates every pool view aimed within it + R/2. The sub-problem
     (:func:`select_window`) covers what the fixed views leave uncovered so that every sample set
     in ``sets`` ((row source, need) pairs) keeps ``min(need, covered now)`` covered, with fewer
-    views than the window holds; it stops when ``budget`` is spent. Returns (rows, views dropped, windows solved).
+    views than the window holds; it stops when ``budget`` is spent. ``radius`` (x R; default
+    ``params.lns_radius``); ``passes``: more passes while the last one dropped a view, each over windows
+    centred anew (odd passes: the dart throwing in reverse index order, so the windows straddle the last
+    pass's). Returns (rows, views dropped, windows solved).
     """
     R = camera.usable_radius_mm
     rows = np.asarray(rows, np.int64)
     aim = P + camera.focus_mm * D
     cnt = [np.asarray(src.rows(rows).sum(axis=0)).ravel().astype(np.int64) for src, _, _ in sets]
     needs = [min(n, float(w[c > 0].sum())) for (_, n, w), c in zip(sets, cnt)]
-    W = params.lns_radius * R
-    centres = aim[rows][greedy_independent(aim[rows], W)]
+    W = (params.lns_radius if radius is None else radius) * R
     pool_tree = cKDTree(aim)
     dropped, solved = 0, 0
-    for c in centres[: params.lns_windows]:
+    for p in range(passes):
+        if p and not dropped_pass:
+            break
+        order = rows if p % 2 == 0 else rows[::-1]
+        centres = aim[order][greedy_independent(aim[order], W)]
+        rows, cnt, dropped_pass, n = _pass(rows, centres[: params.lns_windows], aim, pool_tree, sets, cnt, needs, W, R, params, budget)
+        dropped, solved = dropped + dropped_pass, solved + n
+    return rows, dropped, solved
+
+
+def _pass(rows, centres, aim, pool_tree, sets, cnt, needs, W, R, params, budget):
+    """One pass of :func:`_lns` over windows at ``centres``: (rows, counts, views dropped, windows solved)."""
+    dropped, solved = 0, 0
+    for c in centres:
         if budget.stop("exact selection", "neighbourhood search windows"):
             break
         free = rows[np.linalg.norm(aim[rows] - c, axis=1) <= W]
@@ -62,7 +77,7 @@ def _lns(rows, P, D, sets, camera, params, budget=UNBOUNDED):
         rows = np.sort(np.r_[np.setdiff1d(rows, free), new])
         cnt = [fx + np.asarray(src.rows(new).sum(axis=0)).ravel().astype(np.int64) for (src, _, _), fx in zip(sets, fixed)]
         dropped += len(free) - len(new)
-    return rows, dropped, solved
+    return rows, cnt, dropped, solved
 
 
 class _Cat:
