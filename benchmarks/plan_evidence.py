@@ -33,6 +33,7 @@ LABELS = {
     "disc2": "disc 300 x 2 mm",
     "vane": "twisted vane 400 x 120 x 4 mm, 90 deg",
     "lbracket": "L-bracket 300 x 200 x 200 x 10 mm",
+    "disc2_large": "disc 616 x 2 mm (6.0e5 mm^2)",
 }
 
 

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import trimesh
 
-__all__ = ["sphere", "cube", "disc", "twisted_plate", "l_bracket", "by_name", "NAMES"]
+__all__ = ["sphere", "cube", "disc", "twisted_plate", "l_bracket", "by_name", "NAMES", "LARGE_NAMES"]
 
 THESIS_AREA_MM2 = 3.0e6
 
@@ -81,7 +81,7 @@ def l_bracket(
 
 
 def by_name(name: str, scale: float = 1.0) -> trimesh.Trimesh:
-    """One of :data:`NAMES`, all lengths multiplied by ``scale``."""
+    """One of :data:`NAMES` or :data:`LARGE_NAMES`, all lengths multiplied by ``scale``."""
     makers = {
         "sphere": lambda: sphere(),
         "cube": lambda: cube(),
@@ -89,6 +89,8 @@ def by_name(name: str, scale: float = 1.0) -> trimesh.Trimesh:
         "disc2": lambda: disc(2.0),
         "vane": lambda: twisted_plate(),
         "lbracket": lambda: l_bracket(),
+        # A large flat part (issue 29): a 2 mm disc of 6.0e5 mm^2 (r 308 mm), past the whole-plan solve.
+        "disc2_large": lambda: disc(2.0, radius_mm=308.0, sections=256),
     }
     if name not in makers:
         raise KeyError(f"unknown test mesh {name!r}; expected one of {', '.join(NAMES)}")
@@ -99,3 +101,5 @@ def by_name(name: str, scale: float = 1.0) -> trimesh.Trimesh:
 
 
 NAMES = ("sphere", "cube", "disc6", "disc2", "vane", "lbracket")
+#: Larger test meshes (not in the default evidence run: ``plan_evidence --only disc2_large``).
+LARGE_NAMES = ("disc2_large",)

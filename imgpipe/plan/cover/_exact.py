@@ -44,6 +44,7 @@ class _Exact:
         # Interior point on smooth closed parts, whatever their size: a 400 mm x 120 mm capsule's pooled
         # LP (1,891 merged samples) took 3.6 s by dual simplex and 1.0 s by interior point.
         self.lp_simplex = False if smooth else None
+        self.smooth = smooth
         self.within = self.dens = None  # set by first_starts: they depend on the greedy plans
         self._bands: list = []
 
@@ -199,10 +200,14 @@ class _Exact:
         # views against one finite sample set overfits it; the check's own constraint on independent
         # samples (8x on small parts, where the exact solve fits hardest) keeps the fresh verification
         # above the target. (``band="own"``: the band also on its own at target + margin, as before.)
-        lns = params.lns_windows > 0 and exact_ok and (params.lns_large or len(rows) <= params.ilp_max_views)
         # Smooth parts (spheres) have LPs so fractional that HiGHS finds no integer plan in useful time;
         # the pooled LP's count tells before the larger LP over all three sets is solved.
         tractable = 0 <= pooled_frac <= min(params.exact_max_fractional, params.exact_max_fractional_per_view * lpb)
+        # Parts whose plan the exact solve cannot take whole (above its limits, or an LP too fractional),
+        # but for smooth closed ones (spheres: their search found nothing at 4e5 mm^2 and costs their speed target).
+        wide = not self.smooth and (not small or (exact_ok and params.exact_sets and pooled_frac >= 0 and not tractable))
+        lns = params.lns_windows > 0 and exact_ok and (params.lns_large or len(rows) <= params.ilp_max_views
+                                                       or (wide and params.lns_wide))
         solve_whole = exact_ok and small and params.exact_sets  # the whole-plan solve is wanted (if tractable)
         whole = (solve_whole and tractable) or (exact_ok and params.lp_bound)
         if solve_whole and pooled_frac >= 0 and not tractable:
@@ -256,11 +261,9 @@ class _Exact:
                     lns = False
         if lns:
             sets[1] = (ck, int(math.ceil(lg * len(chk))), sets[1][2])
-            # Where the whole-plan solve was skipped as too fractional, larger windows, in more passes.
-            skipped = solve_whole and pooled_frac >= 0 and not tractable
             rows, dropped, nw = _lns(rows, P, D, sets, camera, params, self.budget,
-                                     radius=params.lns_radius_skipped if skipped else None,
-                                     passes=params.lns_passes_skipped if skipped else 1)
+                                     radius=params.lns_radius_wide if wide and params.lns_wide else None,
+                                     passes=params.lns_passes_wide if wide and params.lns_wide else 1)
             if nw:
                 how += f"; neighbourhood search: {nw} windows re-solved exactly, -{dropped} views"
         return rows, how, lpc

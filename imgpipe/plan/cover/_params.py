@@ -79,10 +79,15 @@ class CoverParams:
     lns_windows: int = 200
     #: Window radius, x the usable footprint radius R (views aimed within it are freed).
     lns_radius: float = 2.0
-    #: ... where the whole-plan solve was skipped as too fractional (large flat and thin parts, smooth
-    #: parts within the limits), this radius, in up to this many passes (while a pass still drops a view).
-    lns_radius_skipped: float = 4.0
-    lns_passes_skipped: int = 2
+    #: On parts that are not smooth closed surfaces and whose plan the whole-plan solve cannot take (above
+    #: the exact solve's limits, or its LP too fractional: large flat and thin parts), the search runs
+    #: whatever the plan's size, with windows of ``lns_radius_wide`` x R in up to ``lns_passes_wide`` passes
+    #: (while a pass still drops a view). A 2 mm disc of 6.0e5 mm^2: 140 -> 133 views (1.154 -> 1.096 x
+    #: lp_bound); with 2 R windows 140, 3 R 135; LP rounding with greedy repair gave 166-171 from its
+    #: 783-fractional LP (thresholds 0.5, 0.35, 0.2, support only), worse than the greedy start's 143.
+    lns_wide: bool = True
+    lns_radius_wide: float = 4.0
+    lns_passes_wide: int = 2
     #: The search keeps the dense check samples at ``target_coverage`` + this (or as covered as
     #: they are, if less): choosing views against one sample set overfits it, so the margin is
     #: wider than ``check_margin``.
