@@ -15,8 +15,10 @@ from imgpipe.geometry.units import UNITS
 __all__ = ["Method", "Units", "METHODS", "UNITS", "TIME_LIMIT_S"]
 
 #: The default bound on a whole plan, s: ``imgpipe plan --time-limit`` and the workbench's plan job
-#: (:mod:`imgpipe.plan.budget`). No evidence mesh comes near it (the slowest plan in about 20 s).
-TIME_LIMIT_S = 120.0
+#: (:mod:`imgpipe.plan.budget`). Well above every evidence mesh's plan (the slowest, the 3e6 mm^2 cube,
+#: 76 s on the shared 2-core machine under load), so that by default no bound binds and plans stay
+#: deterministic.
+TIME_LIMIT_S = 300.0
 
 
 class Method(str, Enum):

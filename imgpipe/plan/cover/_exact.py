@@ -294,7 +294,8 @@ def _exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, 
     x = _Exact(samples, camera, scene, params, max_incidence_deg, seed, P, D, S, C, target, coverable, surface, samples_tree,
                admit, lattice_at, smooth, budget)
     starts, lpb, pooled_frac = x.first_starts(greedy_all)
-    if params.check_density <= 0 or budget.stop("exact selection", "the dense check's completion"):
+    # The dense check's completion holds the verified coverage to the target: skipped only once the whole bound is spent.
+    if params.check_density <= 0 or budget.stop("exact selection", "the dense check's completion", 1.0):
         rows, how = min(starts, key=lambda t: len(t[0]))
         return rows, how, (lpb, float("nan")), x.P, x.D, x.S, x.C
     rows, how, chk, ck, goal0 = x.check(starts, raws)
