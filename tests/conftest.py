@@ -35,7 +35,6 @@ SLOW_TESTS = {
     "test_own_part.py::test_rehearsal_predicts_each_region_before_the_robot_moves",
     "test_plan_cell_pose.py::test_cell_pose_and_tool_are_used_and_recorded",
     "test_plan_budget.py::test_bound_hit_at_ordering_keeps_the_tsp_order_and_checks_its_moves",
-    "test_plan_budget.py::test_workbench_plan_job_plans_within_its_bound",
     "test_plan_cli.py::test_part_toml_regions_written_loadable_and_protected",
     "test_plan_cycle.py::test_plan_route_times_are_the_sim_robots_at_the_cells_motion",
     "test_plan_reach.py::test_order_beats_zsort_and_uses_joints_with_reach",
@@ -58,6 +57,7 @@ SLOW_TESTS = {
     "test_ui_api.py::test_plan_selection_and_write_regions",
     "test_ui_limits.py::test_a_finished_plan_is_kept_until_written_however_many_follow",
     "test_ui_live.py::test_page_follows_a_capture_with_live_processing",
+    "test_ui_plan.py::test_plan_job_plans_within_its_bound",
 }
 
 

@@ -132,3 +132,25 @@ def test_plan_job_reports_the_planners_stages_and_footprints_on_the_mesh(client,
     pts = np.array([p for v in views for p in v["footprint"] if p is not None])
     assert len(pts) > RIM_POINTS
     assert trimesh.proximity.closest_point(mesh, pts)[1].max() < 0.01  # 0.005 mm: the JSON's rounding
+
+
+def test_plan_job_plans_within_its_bound(monkeypatch, client, ws):
+    import imgpipe.ui.planjob as pj
+
+    # The job passes the page's bound to the planner (issue 29: the same bound as imgpipe plan --time-limit).
+    seen = []
+
+    def spy(*a, **kw):
+        seen.append(kw["time_limit_s"])
+        return real(*a, **kw)
+
+    real = pj.plan_selection
+    monkeypatch.setattr(pj, "plan_selection", spy)
+    job = client.post("/api/parts/1/plan", json={"time_limit_s": 7}).json()
+    for _ in range(600):
+        st = client.get(f"/api/jobs/{job['job']}").json()
+        if st["state"] in ("done", "failed"):
+            break
+        time.sleep(0.02)
+    assert st["state"] == "done", st
+    assert seen == [7.0] and st["plan"]["time_limit"] is None  # the box plans well within 7 s

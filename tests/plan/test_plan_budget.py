@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 
 import pytest
 import shapes
@@ -17,11 +16,6 @@ from typer.testing import CliRunner
 from imgpipe.cli import app
 from imgpipe.plan import ReachConfig, plan_mesh
 from imgpipe.plan.budget import Budget
-
-try:
-    from test_ui_api import client, ws  # noqa: F401  (fixtures)
-except (ImportError, pytest.skip.Exception):  # no fastapi: the workbench tests skip
-    pass
 
 runner = CliRunner()
 
@@ -131,23 +125,3 @@ def test_workbench_plan_options_take_the_same_bound():
         with pytest.raises(UIError, match="time_limit_s"):
             PlanOptions.parse({"time_limit_s": bad})
 
-
-def test_workbench_plan_job_plans_within_its_bound(monkeypatch, client, ws):
-    import imgpipe.ui.planjob as pj
-
-    seen = []
-
-    def spy(*a, **kw):
-        seen.append(kw["time_limit_s"])
-        return real(*a, **kw)
-
-    real = pj.plan_selection
-    monkeypatch.setattr(pj, "plan_selection", spy)
-    job = client.post("/api/parts/1/plan", json={"time_limit_s": 7}).json()
-    for _ in range(600):
-        st = client.get(f"/api/jobs/{job['job']}").json()
-        if st["state"] in ("done", "failed"):
-            break
-        time.sleep(0.02)
-    assert st["state"] == "done", st
-    assert seen == [7.0] and st["plan"]["time_limit"] is None  # the box plans well within 7 s
