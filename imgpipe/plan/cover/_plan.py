@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from imgpipe.plan.budget import UNBOUNDED, Budget
+from imgpipe.plan.budget import SELECT_SHARE, UNBOUNDED, Budget
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.reach import ReachConfig
@@ -97,9 +97,8 @@ def _plan_budget(pb: _Problem):
             j = left.pop(int(np.argmax(g)))
             covered[c.indices[c.indptr[j] : c.indptr[j + 1]]] = True
             prefix.append(j)
-        picks = [prefix] + ([] if budget.over() else [list(range(nf, nf + nl)), list(range(nf + nl, nf + nl + nk)),
-                                                         greedy_cover(C, coverable, max_views=n)])
-        picks = [p for p in picks if p]
+        picks = [prefix] + ([] if budget.over(SELECT_SHARE) else [list(range(nf, nf + nl)), list(range(nf + nl, nf + nl + nk)),
+                                                                     greedy_cover(C, coverable, max_views=n)])
     c_t = C[:, np.flatnonzero(coverable)].tocsr()
 
     def extend(rows):
