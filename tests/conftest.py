@@ -17,6 +17,7 @@ FIXTURE_WORKSPACE = Path(__file__).resolve().parent.parent / "fixtures" / "works
 #: The fast loop (``pytest -m "not slow"``) leaves these out; the README's full run keeps them.
 #: Modules whose tests are end to end: the twin's runs, the browser, the cluster, the docs build.
 SLOW_MODULES = {"test_docs.py", "test_inspect_live.py", "test_inspect_twin.py", "test_twin_cad.py", "test_plan_methods.py", "test_plan_select.py",
+                "test_plan_large.py",
                 "test_ui_page.py", "test_cluster.py", "test_demo_twin.py", "test_ui_security_page.py", "test_ui_capture_page.py"}
 #: And each test elsewhere that took 1.5 s or more (``pytest --durations=0``, 24 Dec 2026, this machine).
 SLOW_TESTS = {
@@ -39,7 +40,9 @@ SLOW_TESTS = {
     "test_own_part.py::test_masks_leave_out_the_glare_the_twin_renders",
     "test_own_part.py::test_rehearsal_predicts_each_region_before_the_robot_moves",
     "test_plan_cell_pose.py::test_cell_pose_and_tool_are_used_and_recorded",
+    "test_plan_budget.py::test_bound_hit_at_ordering_keeps_the_tsp_order_and_checks_its_moves",
     "test_plan_cli.py::test_part_toml_regions_written_loadable_and_protected",
+    "test_plan_cycle.py::test_plan_route_times_are_the_sim_robots_at_the_cells_motion",
     "test_plan_reach.py::test_order_beats_zsort_and_uses_joints_with_reach",
     "test_plan_reach.py::test_plan_with_reach_is_deterministic_and_consistent",
     "test_plan_surface.py::test_cli_creates_part_toml_with_the_mesh_and_reads_its_select_key",
@@ -66,6 +69,7 @@ SLOW_TESTS = {
     "test_ui_api.py::test_plan_selection_and_write_regions",
     "test_ui_limits.py::test_a_finished_plan_is_kept_until_written_however_many_follow",
     "test_ui_live.py::test_page_follows_a_capture_with_live_processing",
+    "test_ui_plan.py::test_plan_job_plans_within_its_bound",
 }
 
 
