@@ -24,7 +24,7 @@ import numpy as np
 import tomlkit
 
 from imgpipe.config import ConfigError, Part, edit_toml
-from imgpipe.robot import kinematics as kin
+from imgpipe.robot import kinematics
 
 __all__ = [
     "Waypoint",
@@ -56,7 +56,7 @@ class Waypoint:
 
 
 def _limits() -> np.ndarray:
-    return kin.JOINT_LIMITS
+    return kinematics.JOINT_LIMITS
 
 
 def joint_problem(q: Sequence[float]) -> Optional[str]:
@@ -358,22 +358,22 @@ def import_urscript(path: Path | str, part: Part, *, save: bool = True, q_start:
             f"{path}: {len(targets)} movej/movel targets but {part.source} defines {len(part.regions)} regions; "
             "one target per region, in region order, is expected"
         )
-    tool = kin.as_matrix(tcp) if tcp is not None else None
+    tool = kinematics.as_matrix(tcp) if tcp is not None else None
     prev = np.asarray(q_start if q_start is not None else HOME_Q, dtype=float)
     out: list[Waypoint] = []
     for t, r in zip(targets, part.regions):
         src = f"{path.name} line {t.line}"
         if t.pose is not None:
-            T = kin.pose_to_matrix(t.pose)
+            T = kinematics.pose_to_matrix(t.pose)
             near = t.joints if t.joints is not None else prev
-            sols = kin.ik(T, tool=tool, q_near=near)
+            sols = kinematics.ik(T, tool=tool, q_near=near)
             if not len(sols):
                 raise ConfigError(f"{path}: line {t.line}: pose for region {r.id} is out of the UR5e's reach (no IK solution)")
             q = tuple(float(v) for v in sols[0])
             pose = tuple(float(v) for v in t.pose)
         else:
             q = tuple(float(v) for v in t.joints)
-            pose = tuple(float(v) for v in kin.matrix_to_pose(kin.fk(q, tool=tool)))
+            pose = tuple(float(v) for v in kinematics.matrix_to_pose(kinematics.fk(q, tool=tool)))
         out.append(Waypoint(q, pose, source=src))
         prev = np.asarray(q)
     for w, r in zip(out, part.regions):
@@ -402,7 +402,7 @@ def table_rows(part: Part) -> list[dict]:
                 row["status"] = p
         pose = r.tcp_pose
         if pose is None and r.waypoint is not None:
-            pose = tuple(kin.matrix_to_pose(kin.fk(r.waypoint)))
+            pose = tuple(kinematics.matrix_to_pose(kinematics.fk(r.waypoint)))
             if row["status"] == "ok":
                 row["status"] = "ok (tcp from FK)"
         if pose is not None:

@@ -16,7 +16,7 @@ import numpy as np
 
 from imgpipe.config import MotionOptions, URRtdeOptions
 from imgpipe.extras import missing_extra
-import imgpipe.robot.kinematics as K
+from imgpipe.robot import kinematics
 from imgpipe.robot.base import RobotFault
 
 __all__ = ["URLink", "SAFETY_MODES", "ROBOT_MODES", "parse_polyscope_version"]
@@ -146,8 +146,8 @@ class URLink:
         self.options = options
         self.motion = motion
         self.host = options.host
-        self._tool_pose = None if tool is None else K.matrix_to_pose(K.as_matrix(tool))
-        self._tool = K.as_matrix(tool)
+        self._tool_pose = None if tool is None else kinematics.matrix_to_pose(kinematics.as_matrix(tool))
+        self._tool = kinematics.as_matrix(tool)
         self._rtde = rtde if rtde is not None else _RealRtde()
         self._sleep = sleep
         self._clock = clock
@@ -211,7 +211,7 @@ class URLink:
         if self._tool_pose is None:
             # Keep the pendant's TCP, and use it for nominal_tcp() so nominal and actual poses agree.
             self._tcp_expected = self._call("getTCPOffset", lambda: np.asarray(self._c.getTCPOffset(), dtype=float))
-            self._tool = K.as_matrix(self._tcp_expected)
+            self._tool = kinematics.as_matrix(self._tcp_expected)
         else:
             self._tcp_expected = np.asarray(self._tool_pose, dtype=float)
         self._apply_tcp("connect")

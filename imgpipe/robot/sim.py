@@ -39,7 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from imgpipe.config import SimRobotOptions
-import imgpipe.robot.kinematics as K
+from imgpipe.robot import kinematics
 from imgpipe.robot.base import RobotFault, RobotState
 
 __all__ = ["SimRobot", "repeatability_offset", "visit_seed"]
@@ -95,14 +95,14 @@ class SimRobot:
         sleep: Callable[[float], None] = time.sleep,
     ):
         self.options = options
-        self.tool = K.as_matrix(tool)
+        self.tool = kinematics.as_matrix(tool)
         self._sleep = sleep
         self._rng = np.random.default_rng(options.seed)
         self._faults = {k: set(v) for k, v in options.faults.items()}
-        q0 = K.check_joint_target(options.start_joints)
+        q0 = kinematics.check_joint_target(options.start_joints)
         self._q_cmd = q0.copy()
         self._q_act = q0.copy()
-        self._T_nom = K.fk(q0, tool=self.tool)
+        self._T_nom = kinematics.fk(q0, tool=self.tool)
         self._T_act = self._T_nom.copy()
         self._connected = False
         self._freedrive = False
@@ -164,14 +164,14 @@ class SimRobot:
         ``blend`` (m) is accepted and ignored: a single blocking move ends at rest.
         """
         try:
-            target = K.check_joint_target(q)
+            target = kinematics.check_joint_target(q)
         except ValueError as e:
             raise RobotFault("limits", f"sim robot: {e}; fix the waypoint") from None
         if speed <= 0 or accel <= 0:
             raise RobotFault("limits", f"sim robot: speed {speed} rad/s and accel {accel} rad/s^2 must be > 0")
         self._begin_move()
         idx = self.moves - 1
-        dt = K.joint_move_time(self._q_cmd, target, speed, accel)
+        dt = kinematics.joint_move_time(self._q_cmd, target, speed, accel)
         if idx in self._faults.get("protective_stop", ()):
             # Halts mid-path; the pose there is where a real arm would stand.
             mid = 0.5 * (self._q_cmd + target)
@@ -188,8 +188,8 @@ class SimRobot:
 
         Timing uses the straight-line distance with ``speed`` m/s, ``accel`` m/s^2.
         """
-        T = K.pose_to_matrix(pose)
-        q = K.ik_nearest(T, self._q_cmd, tool=self.tool)
+        T = kinematics.pose_to_matrix(pose)
+        q = kinematics.ik_nearest(T, self._q_cmd, tool=self.tool)
         if q is None:
             raise RobotFault("limits", f"sim robot: TCP pose {list(np.round(pose, 4))} is out of reach; fix the target")
         dist = float(np.linalg.norm(T[:3, 3] - self._T_nom[:3, 3]))
@@ -202,7 +202,7 @@ class SimRobot:
             raise RobotFault("protective_stop", _PROTECTIVE_MSG)
         d6 = np.zeros(6)
         d6[0] = dist
-        self._wait(K.joint_move_time(np.zeros(6), d6, speed, accel) if speed > 0 and accel > 0 else 0.0)
+        self._wait(kinematics.joint_move_time(np.zeros(6), d6, speed, accel) if speed > 0 and accel > 0 else 0.0)
         self._settle_at(q, perturb=True)
 
     def joints(self) -> np.ndarray:
@@ -211,11 +211,11 @@ class SimRobot:
 
     def tcp_pose(self) -> np.ndarray:
         self._require_link()
-        return K.matrix_to_pose(self._T_act)
+        return kinematics.matrix_to_pose(self._T_act)
 
     def nominal_tcp(self) -> np.ndarray:
         """The commanded TCP pose [x, y, z, rx, ry, rz] (m, rad): FK of the commanded joints."""
-        return K.matrix_to_pose(self._T_nom)
+        return kinematics.matrix_to_pose(self._T_nom)
 
     def commanded_joints(self) -> np.ndarray:
         return self._q_cmd.copy()
@@ -263,10 +263,10 @@ class SimRobot:
         """
         if not self._freedrive:
             raise RobotFault("freedrive", "sim robot: push_to() needs freedrive on; call freedrive(True) first")
-        target = K.check_joint_target(q)
+        target = kinematics.check_joint_target(q)
         self._q_cmd = target.copy()
         self._q_act = target.copy()
-        self._T_nom = K.fk(target, tool=self.tool)
+        self._T_nom = kinematics.fk(target, tool=self.tool)
         self._T_act = self._T_nom.copy()
         self.last_error = np.eye(4)
 
@@ -323,7 +323,7 @@ class SimRobot:
 
     def _settle_at(self, q: np.ndarray, *, perturb: bool) -> None:
         self._q_cmd = np.asarray(q, dtype=float).copy()
-        self._T_nom = K.fk(self._q_cmd, tool=self.tool)
+        self._T_nom = kinematics.fk(self._q_cmd, tool=self.tool)
         if perturb:
             self.last_error = repeatability_offset(
                 self._rng, self.options.repeatability_mm, self.options.repeatability_deg
@@ -334,13 +334,13 @@ class SimRobot:
         if self.options.error_source == "gripper" or not perturb:
             self._q_act = self._q_cmd.copy()
             return
-        q_act = K.ik_nearest(self._T_act, self._q_cmd, tool=self.tool)
+        q_act = kinematics.ik_nearest(self._T_act, self._q_cmd, tool=self.tool)
         if q_act is None:
             # At the edge of reach: first-order joint offset instead of an exact IK (tool0 twist).
             inv_tool = np.linalg.inv(self.tool)
             A, N = self._T_act @ inv_tool, self._T_nom @ inv_tool
             tw = np.concatenate([A[:3, 3] - N[:3, 3], Rotation.from_matrix(A[:3, :3] @ N[:3, :3].T).as_rotvec()])
-            q_act = self._q_cmd + np.linalg.lstsq(K.jacobian(self._q_cmd), tw, rcond=1e-6)[0]
+            q_act = self._q_cmd + np.linalg.lstsq(kinematics.jacobian(self._q_cmd), tw, rcond=1e-6)[0]
         self._q_act = q_act
 
 

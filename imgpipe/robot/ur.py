@@ -46,7 +46,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-import imgpipe.robot.kinematics as K
+from imgpipe.robot import kinematics
 from imgpipe.robot._ur_link import (  # noqa: F401  (_RealRtde: the real classes, for the extras check)
     _POLL_S, _UPLOAD_S, ROBOT_MODES, SAFETY_MODES, URLink,
     _RealRtde, _unreachable, parse_polyscope_version,
@@ -296,7 +296,7 @@ class URRobot(URLink):
     def nominal_tcp(self) -> np.ndarray:
         """TCP pose (m, rad) of the last commanded joints from the nominal DH model (current joints if none)."""
         q = self._q_cmd if self._q_cmd is not None else self.joints()
-        return K.matrix_to_pose(K.fk(q, tool=self._tool))
+        return kinematics.matrix_to_pose(kinematics.fk(q, tool=self._tool))
 
     def _require_armed(self) -> None:
         """Raise unless armed; called first by every motion verb and again right before a command is sent
@@ -332,7 +332,7 @@ class URRobot(URLink):
                 ))
         if joints:
             try:
-                return K.check_joint_target(target)
+                return kinematics.check_joint_target(target)
             except ValueError as e:
                 raise self._fault("limits", f"ur_rtde: {e}; fix the waypoint") from None
         arr = np.asarray(target, dtype=float)
