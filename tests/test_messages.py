@@ -77,10 +77,10 @@ def test_residual_reason_is_not_equal_on_both_sides():
     from imgpipe.core.residual import ResidualOptions, residual_problem
 
     class Field:  # the four numbers residual_problem reads
-        support, p99_px, roughness_px, extrapolation_px = 1.0, 1.0, 1.0, 0.7512
+        support, p99_px, roughness_px, extrapolation_px = 1.0, 1.0, 1.0, 0.5012
 
     msg = residual_problem(Field(), ResidualOptions())
-    assert "0.751 px > 0.75 px" in msg and "0.75 px > 0.75 px" not in msg, msg
+    assert "0.501 px > 0.5 px" in msg and "0.5 px > 0.5 px" not in msg, msg
 
 
 def test_one_region_is_region_not_regions():

@@ -104,3 +104,46 @@ def test_the_corrected_output_warp_with_no_field_is_the_plain_one(pair):
     c = rs.render_output_residual(p["shot"], np.array([[1, 0, 3.0], [0, 1, 0], [0, 0, 1]]) @ p["fit"].matrix, shift, geom,
                                   reduction=2)
     assert np.abs(a.astype(int) - c.astype(int)).mean() < 1.0
+
+
+@pytest.fixture(scope="module")
+def two_parts():
+    """The oblique pair again, but the shot sees another physical part of the design: its own share
+    of the grain (0.1, the twin's default), another than the calibration part's."""
+    surf = sim.surface_mesh(sim.make_vane(sim.VaneParams(n_chord=64, n_span=32)))
+    K = sim.intrinsics(size=(W, H))
+    T0 = sim.look_at([-200.0, -220.0, 100.0], [0, 0, 80.0])
+    d = np.eye(4)
+    d[:3, :3] = cv2.Rodrigues(np.radians([0.15, -0.15, 2.0]))[0]
+    d[:3, 3] = [6.0, -5.0, 1.0]
+    T1 = np.linalg.inv(d) @ T0
+    part = lambda own, noise: sim.RenderOptions(noise_seed=noise, individual_seed=own, individual_share=0.1)  # noqa: E731
+    r0 = sim.render(surf, K, T0, (W, H), options=part(11, 1))
+    r1 = sim.render(surf, K, T1, (W, H), options=part(12, 2))
+    small = lambda im: cv2.resize(im, (round(W * S), round(H * S)), interpolation=cv2.INTER_AREA)  # noqa: E731
+    cal, shot = small(r0.image), small(r1.image)
+    fit = reg.register(shot, reg.prepare_reference(cal, scale=S, full_size=(W, H)), scale=S, limits=Limits())
+    assert fit.ok, fit.reason
+    g = sim.render_geometry(surf, rs.scaled_intrinsics(K, (S, S)), T0, cal.shape[1::-1])
+    yy, xx = np.mgrid[0 : cal.shape[0], 0 : cal.shape[1]]
+    circle = np.hypot((xx + 0.5) / S - 0.5 - (W - 1) / 2, (yy + 0.5) / S - 0.5 - (H - 1) / 2) < 0.47 * H
+    (gw, gh), px = te.grid_points((W, H), 4)
+    gg = sim.render_geometry(surf, te.grid_intrinsics(K, 4), T0, (gw, gh))
+    inside = gg.mask.ravel() & (np.hypot(px[:, 0] - (W - 1) / 2, px[:, 1] - (H - 1) / 2) < 0.47 * H)
+    return dict(K=K, T0=T0, T1=T1, cal=cal, shot=shot, fit=fit, mask=circle & g.mask,
+                points=np.where(g.mask[..., None], g.point, np.nan), px=px[inside], depth=gg.depth.ravel()[inside])
+
+
+def test_the_pose_warp_holds_across_two_parts_of_one_design(two_parts):
+    # Issue 30: the calibration part and the production part share the design's grain, not their own.
+    # A dense flow between them followed the part's own grain (refused, or off by px); the patches
+    # the pose is fitted to are carried by what the parts share.
+    p = two_parts
+    e_h = _err(p)
+    field, T_fit = rs.residual_from_pose(p["shot"], p["cal"], p["fit"].matrix, p["mask"], p["points"], p["K"], p["T0"],
+                                         shot_scale=(S, S), calibration_scale=(S, S))
+    e_c = _err(p, field)
+    assert e_h.p95_px > 1.5, e_h
+    assert e_c.p95_px < 0.5, (e_h, e_c)
+    assert rs.residual_problem(field) is None, rs.residual_problem(field)
+    assert np.abs(T_fit[:3, 3] - p["T1"][:3, 3]).max() < 0.5

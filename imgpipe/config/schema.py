@@ -321,11 +321,10 @@ class SimCameraOptions(_Model):
     defects: int = Field(24, ge=0, le=255)
     #: Each run is a new physical part of one design (imgpipe.camera.sim): the share of the surface
     #: texture's variance that is the part's own (fine grain, tool marks), seeded per run; the rest is
-    #: the design's, the same on every part. 0: one grain on every part; 1: no shared texture. SIFT
-    #: from a part to the calibration part holds up to 0.1 with margin (as across parts in the
-    #: thesis's cell), but the pose warp's dense flow does not: at full size and 0.1 it refused 64 of
-    #: 64 demo shots. So the default is 0 until the pose warp follows shared structure (docs: the twin).
-    individual_share: float = Field(0.0, ge=0, le=1)
+    #: the design's, the same on every part. 0: one grain on every part; 1: no shared texture. 0.1:
+    #: SIFT from a part to the calibration part holds there with margin (as across parts in the
+    #: thesis's cell), and so does the pose warp's patch correlation (docs: the twin).
+    individual_share: float = Field(0.1, ge=0, le=1)
     #: Part-to-part reflectance spread: each part's albedo is x(1 + u * spread), u uniform in [-1, 1].
     reflectance_spread: float = Field(0.05, ge=0, le=0.5)
     #: Run-to-run light / exposure drift: the panel's brightness is x(1 + u * light_drift) per run.

@@ -1,16 +1,22 @@
-"""A dense residual correction on top of the registration's homography, for curved regions.
+"""A residual correction on top of the registration's homography, for curved regions.
 
 On a curved part a missed pose causes parallax: the true shot -> calibration map is a
 homography only where the region is flat. After the fit, the shot is warped into the
-calibration frame through the homography and the remaining displacement is measured densely
-inside the mask by optical flow (OpenCV's DIS, calibration image against the warped shot),
-then smoothed by normalised convolution (masked, glare and the outside left out), because
-the parallax field of a smooth surface is smooth. The corrected warp takes calibration pixel
-``c`` from shot pixel ``H^-1(c + f(c))``.
+calibration frame through the homography and what is left is measured inside the mask.
+
+- The pose warp (:func:`residual_from_pose`, what processing uses where the part has a mesh):
+  patches of the calibration image are re-found in the warped shot by normalised
+  cross-correlation and the shot's pose is fitted to them with the surface behind each (the
+  mesh at the calibration pose); the field is the parallax that pose predicts.
+- A free field (:func:`estimate_residual`, kept for comparison): a dense optical flow (OpenCV's
+  DIS), smoothed by normalised convolution (masked, glare and the outside left out).
+
+The corrected warp takes calibration pixel ``c`` from shot pixel ``H^-1(c + f(c))``.
 
 Quality gates (:func:`residual_problem`): a field that is too large (the pose error or the
-surface is outside what the cell should see) or not smooth (the flow followed noise, glare
-or a different surface) is a reason to quarantine the shot.
+surface is outside what the cell should see), not explained by one pose (the measurements
+followed noise, glare or a different surface), measured on too little of the mask, or a pose
+the measurements leave free to move the region is a reason to quarantine the shot.
 
 Pure functions: arrays in, arrays or a small frozen result out. Frames: full-resolution
 calibration px (pixel centres at integers); an image at scale ``s`` has pixel ``i`` centred
@@ -19,7 +25,7 @@ on full-res ``(i + 0.5) / s - 0.5`` (as in :mod:`imgpipe.core.register`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import cv2
@@ -29,7 +35,7 @@ from imgpipe.core.output import OutputGeometry
 from imgpipe.core.limits_text import shown_past
 
 __all__ = ["ResidualOptions", "ResidualField", "estimate_residual", "residual_from_pose", "scaled_intrinsics",
-           "pose_extrapolation_px", "residual_problem", "render_output_residual"]
+           "pose_extrapolation_px", "pose_uncertainty_px", "residual_problem", "render_output_residual"]
 
 
 @dataclass(frozen=True)
@@ -46,10 +52,10 @@ class ResidualOptions:
     max_roughness_px : refuse a field when the 95th percentile of the measured flow's distance
         from the smoothed field exceeds this, full-res px (the flow did not follow one smooth surface).
     min_support : refuse when less than this share of the mask carries a measurement.
-    max_extrapolation_px : refuse a pose-warp field when a pose change the measurements cannot tell
-        apart (one moving the inliers by their median deviation) moves 5% of the mask by more than
-        this, full-res px (:func:`pose_extrapolation_px`: depth the flow could not follow, e.g. a
-        surface far out of focus in front of a flat one, carries the pose's parallax unmeasured).
+    max_extrapolation_px : refuse a pose-warp field when the fitted pose's 1-sigma uncertainty
+        moves 5% of the mask by more than this, full-res px (:func:`pose_uncertainty_px`: depth the
+        patches could not cover, e.g. a surface far out of focus in front of a flat one, or too few
+        patches, leaves the pose free to move it unmeasured).
     preset : OpenCV DIS optical-flow preset ("ultrafast", "fast", "medium").
     """
 
@@ -60,9 +66,10 @@ class ResidualOptions:
     max_roughness_px: float = 3.0
     min_support: float = 0.3
     preset: str = "fast"
-    #: Below the 1 px target: the inliers' median deviation underestimates the flow's bias (the CAD
-    #: demo's region 7 measured 1.1 px here for a true p95 of 1.9 px; the other regions 0.15-0.5 px).
-    max_extrapolation_px: float = 0.75
+    #: Half the 1 px target: on the full-size demo across parts (individual_share 0.1, 3 runs, 24 Dec
+    #: 2026) the shots that passed read 0.07-0.31 px here for a true p95 of 0.2-1.0 px; the ones
+    #: refused 1.2-1.7 px for a true p95 of 5-12 px.
+    max_extrapolation_px: float = 0.5
 
     def __post_init__(self) -> None:
         vals = (self.smooth_px, self.erode_px, self.max_px, self.max_roughness_px, self.min_support,
@@ -85,7 +92,7 @@ class ResidualField:
     p99_px : 99th percentile of ``|f|`` inside the mask, px.
     roughness_px : 95th percentile of the measured flow's distance from ``f``, px.
     support : share of the mask with a measurement.
-    extrapolation_px : the pose warp's :func:`pose_extrapolation_px` over the mask, px (0: not a pose warp).
+    extrapolation_px : the pose warp's :func:`pose_uncertainty_px` over the mask, px (0: not a pose warp).
     """
 
     flow: np.ndarray = field(repr=False)
@@ -224,6 +231,13 @@ def _project(K: np.ndarray, T: np.ndarray, P: np.ndarray) -> np.ndarray:
         return uv[:, :2] / uv[:, 2:3]
 
 
+#: The pose warp's patches: template half-size and search radius (first pass, later passes), grid px;
+#: the lowest normalised cross-correlation taken as a match.
+_PATCH_HALF = 15
+_PATCH_SEARCH = (6, 3)
+_PATCH_MIN_NCC = 0.4
+
+
 def residual_from_pose(
     shot: np.ndarray,
     calibration: np.ndarray,
@@ -236,16 +250,25 @@ def residual_from_pose(
     shot_scale: tuple[float, float],
     calibration_scale: tuple[float, float],
     options: ResidualOptions = ResidualOptions(),
-    max_points: int = 6000,
+    max_points: int = 900,
     iterations: int = 3,
 ) -> tuple[ResidualField, np.ndarray]:
     """The residual field from the mesh and the calibration pose: a rigid pose fit, not a free field.
 
-    The flow (as in :func:`estimate_residual`) gives where the shot sees each calibration
-    pixel; with the surface point behind that pixel (the mesh at the calibration pose) the
-    shot's pose is fitted (PnP, RANSAC, then Levenberg-Marquardt), and the field is what that
-    pose predicts: ``f(c) = H(project(K, T_shot, P(c))) - c``. Six numbers explain the whole
-    field, so flow noise averages out and occlusion edges stay sharp.
+    The shot is warped into the calibration grid (first through ``matrix``, then through the last
+    fitted pose) and up to ``max_points`` patches of the calibration image on a regular grid inside
+    the mask (31 x 31 grid px, glare and the mask's edge left out) are re-found there by normalised
+    cross-correlation, each with the curvature of its peak as a 2 x 2 information matrix (a patch
+    on a brushing streak constrains the position across it only). With the surface point behind
+    each patch (the mesh at the calibration pose) the shot's pose is fitted to them by
+    information-weighted least squares (Gauss-Newton, Huber weights), and the field is what that
+    pose predicts: ``f(c) = H(project(K, T_shot, P(c))) - c``. Six numbers explain the whole field.
+
+    Why patches and not a dense flow: two physical parts of one design share their form and the
+    character of their finish, not their fine grain. A dense flow between them follows the grain
+    where it differs (at ``[sim_camera] individual_share = 0.1`` it refused every full-size demo
+    shot); a 31 px correlation is carried by what the parts share, and its error averages out
+    over hundreds of patches in the six pose numbers.
 
     Parameters
     ----------
@@ -255,68 +278,68 @@ def residual_from_pose(
         :func:`scaled_intrinsics`.
     K : (3, 3) full-resolution intrinsics (the shot's and the calibration image's: one camera).
     T_calibration : (4, 4) part -> camera of the calibration image, mm (the first pass's guess).
-    iterations : passes; each re-warps the shot through the last pose and measures what is left.
+    max_points : patches at most (their grid's step follows from the measurable area).
+    iterations : passes; each re-warps the shot through the last pose and re-finds the patches.
 
     Returns
     -------
-    (ResidualField, T_shot (4, 4) the fitted pose, mm). ``roughness_px`` is the p95 distance of
-    the measured flow from the pose's prediction (inliers), ``support`` the inlier share of the mask.
+    (ResidualField, T_shot (4, 4) the fitted pose, mm). ``roughness_px`` is the p95 of the inlier
+    patches' deviation from the pose (full-res px, in the direction each patch constrains);
+    ``support`` the share of the mask measurable (glare and edges left out) times the share of its
+    patches that agree with the pose; ``extrapolation_px`` :func:`pose_uncertainty_px`.
     """
-    field_, T = None, np.asarray(T_calibration, float)
-    for _ in range(max(1, int(iterations))):
-        # Each pass measures what the last pose leaves (small, so the flow is accurate) and refits.
-        field_, T = _pose_pass(shot, calibration, matrix, mask, points_part, K, T, shot_scale, calibration_scale,
-                               options, max_points, field_)
-    return field_, T
-
-
-def _pose_pass(shot, calibration, matrix, mask, points_part, K, T_calibration, shot_scale, calibration_scale,
-               options, max_points, prior):
-    cal, warped, flow, ok = _measure(shot, calibration, matrix, mask, shot_scale, calibration_scale, options, prior)
-    if prior is not None:
-        flow = flow + prior.flow  # the correspondence: c -> H^-1(c + f_prior(c) + flow(c)), to first order
-    cs = tuple(map(float, calibration_scale))
+    cal = _gray(calibration)
+    sh = _gray(shot)
+    if mask.shape != cal.shape:
+        raise ValueError(f"mask must have the calibration image's shape {cal.shape}; got {mask.shape}")
+    H = np.asarray(matrix, float)
+    if H.shape != (3, 3) or not np.isfinite(H).all():
+        raise ValueError("matrix must be a finite 3x3")
     P = np.asarray(points_part, np.float64)
     if P.shape != cal.shape + (3,):
         raise ValueError(f"points_part must be (h, w, 3) on the calibration grid {cal.shape}; got {P.shape}")
-    have = np.isfinite(P).all(axis=2) & (np.abs(P).sum(axis=2) > 0)
-    ok = ok & have
+    cs, ss = tuple(map(float, calibration_scale)), tuple(map(float, shot_scale))
     K = np.asarray(K, float)
-    H = np.asarray(matrix, float)
-    Hi = np.linalg.inv(H)
-    S_inv = np.linalg.inv(_scale_matrix(*cs))
+    have = np.isfinite(P).all(axis=2) & (np.abs(np.nan_to_num(P)).sum(axis=2) > 0)
+    P = np.where(have[..., None], P, 0.0)
     h, w = cal.shape
-    ys, xs = np.nonzero(ok)
-    T0 = np.asarray(T_calibration, float)
     grid = (cs[0], 0.5 * cs[0] - 0.5, cs[1], 0.5 * cs[1] - 0.5)
-    if len(xs) < 50:
-        return prior or ResidualField(np.zeros((h, w, 2), np.float32), grid, 0.0, float("nan"), 0.0), T0
-    pick = np.linspace(0, len(xs) - 1, min(max_points, len(xs))).astype(int)
-    xs, ys = xs[pick], ys[pick]
-    c = np.c_[xs, ys].astype(float) @ S_inv[:2, :2].T + S_inv[:2, 2]
-    target = c + flow[ys, xs].astype(float)
-    obs = _apply_h(Hi, target)
-    Pp = P[ys, xs]
-    rvec0 = cv2.Rodrigues(T0[:3, :3])[0]
-    tvec0 = T0[:3, 3].reshape(3, 1).copy()
-    okp, rvec, tvec, inl = cv2.solvePnPRansac(Pp, obs, K, None, rvec0.copy(), tvec0.copy(), useExtrinsicGuess=True,
-                                              iterationsCount=200, reprojectionError=0.5, confidence=0.999,
-                                              flags=cv2.SOLVEPNP_ITERATIVE)
-    if not okp or inl is None or len(inl) < 6:
-        return prior or ResidualField(np.zeros((h, w, 2), np.float32), grid, 0.0, float("nan"), 0.0), T0
-    inl = inl.ravel()
-    rvec, tvec = cv2.solvePnPRefineLM(Pp[inl], obs[inl], K, None, rvec, tvec)
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(rvec)[0]
-    T[:3, 3] = tvec.ravel()
-    dev = np.linalg.norm(_project(K, T, Pp[inl]) - obs[inl], axis=1)
-    # The field on the whole grid where the surface is known; elsewhere the nearest known value.
+    T0 = np.asarray(T_calibration, float)
+    nothing = ResidualField(np.zeros((h, w, 2), np.float32), grid, 0.0, float("nan"), 0.0, float("nan"))
+    r = max(1, int(round(options.erode_px * min(cs))))
+    core = cv2.erode(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+    # Glare dilated: a highlight moves with the camera, not with the surface.
+    glare = (cal >= options.glare_level).astype(np.uint8)
+    ok = core & have & (cv2.dilate(glare, np.ones((9, 9), np.uint8)) == 0)
+    measurable = float(ok.sum() / max(1, mask.sum()))
+    centres = _patch_centres(ok, max(1, int(max_points)))
+    if len(centres) < 12:
+        return replace(nothing, support=measurable), T0
+    S_inv = np.linalg.inv(_scale_matrix(*cs))
+    T, fitted = T0, None
+    for k in range(max(1, int(iterations))):
+        # where each calibration grid px is seen, in H's calibration frame: c itself (pass 1), then the pose's
+        q = _pose_map(H, K, None if fitted is None else T, P, have, S_inv, (h, w))
+        warped = _warp_grid(sh, H, q, ss)
+        d, W, idx = _find_patches(cal, warped, centres, _PATCH_SEARCH[min(k, 1)])
+        if len(idx) < 12:
+            break
+        p = centres[idx]
+        # cal(p) ~ warped(p + d): the surface point behind calibration px p is seen where q(p + d) is
+        at = (p + d).astype(np.float32).reshape(-1, 1, 2)
+        target = cv2.remap(q, at[..., 0], at[..., 1], cv2.INTER_LINEAR).reshape(-1, 2).astype(np.float64)
+        fitted = _fit_pose(K, H, T, P[p[:, 1], p[:, 0]], target, W * cs[0] * cs[1])
+        T = fitted["T"]
+    if fitted is None:
+        return replace(nothing, support=measurable), T0
+    inl = fitted["inliers"]
+    if inl.sum() < 6:
+        return replace(nothing, support=measurable * float(inl.mean())), T0
     gy, gx = np.nonzero(have)
     cg = np.c_[gx, gy].astype(float) @ S_inv[:2, :2].T + S_inv[:2, 2]
-    fg = _apply_h(H, _project(K, T, P[gy, gx])) - cg
     fld = np.zeros((h, w, 2), np.float32)
-    fld[gy, gx] = fg
-    if (~have & mask).any():
+    fld[gy, gx] = _apply_h(H, _project(K, T, P[gy, gx])) - cg
+    if (~have & mask).any():  # off the surface: the nearby field (the output's edge pixels)
         wgt = have.astype(np.float32)
         sig = max(2.0, options.erode_px * min(cs))
         den = cv2.GaussianBlur(wgt, (0, 0), sig)
@@ -326,12 +349,162 @@ def _pose_pass(shot, calibration, matrix, mask, points_part, K, T_calibration, s
         fld[~have] = fill[~have]
     mag = np.linalg.norm(fld[mask], axis=1)
     p99 = float(np.percentile(mag, 99)) if len(mag) else 0.0
-    support = float(len(inl) / len(pick) * ok.sum() / max(1, mask.sum()))
+    # deviation in the direction each patch constrains (along a streak it says nothing)
+    _, V = np.linalg.eigh(fitted["W"][inl])
+    dev = np.abs(np.einsum("ni,ni->n", V[:, :, 1], fitted["residual"][inl]))
     my, mx = np.nonzero(mask & have)
-    mp = np.linspace(0, len(mx) - 1, min(4 * max_points, len(mx))).astype(int)
-    ext = pose_extrapolation_px(K, T, Pp[inl], P[my[mp], mx[mp]], float(np.median(dev)))
+    pick = np.linspace(0, len(mx) - 1, min(3000, len(mx))).astype(int)
+    ext = pose_uncertainty_px(K, H, T, P[my[pick], mx[pick]], fitted["covariance"])
     return ResidualField(flow=fld, grid=grid, p99_px=p99, roughness_px=float(np.percentile(dev, 95)),
-                         support=support, extrapolation_px=ext), T
+                         support=measurable * float(inl.mean()), extrapolation_px=ext), T
+
+
+def _patch_centres(ok: np.ndarray, n: int) -> np.ndarray:
+    """Grid px (m, 2) int of up to about ``n`` patch centres on a regular grid where the whole
+    template and its widest search lie on measurable pixels."""
+    reach = _PATCH_HALF + max(_PATCH_SEARCH) + 1
+    inner = cv2.erode(ok.astype(np.uint8), np.ones((2 * _PATCH_HALF + 1, 2 * _PATCH_HALF + 1), np.uint8)) > 0
+    h, w = ok.shape
+    inner[:reach], inner[h - reach:], inner[:, :reach], inner[:, w - reach:] = False, False, False, False
+    step = max(4, int(np.ceil(np.sqrt(max(1, int(ok.sum())) / n))))
+    ys, xs = np.mgrid[reach:h - reach:step, reach:w - reach:step]
+    keep = inner[ys, xs]
+    out = np.c_[xs[keep], ys[keep]]
+    if len(out) > n:
+        out = out[np.linspace(0, len(out) - 1, n).astype(int)]
+    return out.astype(int).reshape(-1, 2)
+
+
+def _pose_map(H, K, T, P, have, S_inv, shape) -> np.ndarray:
+    """(h, w, 2) float32: for each calibration grid px c (full-res px ``c``), where the shot sees
+    it in ``H``'s calibration frame: ``H(project(K, T, P(c)))`` where the surface is known, else ``c``
+    (everywhere when ``T`` is None: the homography alone)."""
+    h, w = shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    q = np.stack([xs * S_inv[0, 0] + S_inv[0, 2], ys * S_inv[1, 1] + S_inv[1, 2]], -1)
+    if T is not None:
+        q[have] = _apply_h(H, _project(K, T, P[have]))
+    return q.astype(np.float32)
+
+
+def _warp_grid(shot_gray, H, q, shot_scale) -> np.ndarray:
+    """The shot on the calibration grid: grid px c takes shot px ``H^-1(q(c))``; 0 outside the shot."""
+    s = _apply_h(_scale_matrix(*shot_scale) @ np.linalg.inv(H), q.reshape(-1, 2).astype(np.float64))
+    s = s.reshape(q.shape).astype(np.float32)
+    return cv2.remap(shot_gray, s[..., 0], s[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _find_patches(cal, warped, centres, search):
+    """Each calibration patch re-found in ``warped`` within ``search`` grid px by normalised
+    cross-correlation, with a quadratic sub-pixel peak. Returns (displacement (n, 2) grid px,
+    information (n, 2, 2) per grid px^2 (the peak's negated Hessian, flat directions 0), index
+    of the centre), for the patches found."""
+    hh, m = _PATCH_HALF, int(search)
+    d, info, idx = [], [], []
+    for i, (x, y) in enumerate(centres):
+        nb = warped[y - hh - m:y + hh + m + 1, x - hh - m:x + hh + m + 1]
+        if nb.shape != (2 * (hh + m) + 1,) * 2 or not nb.all():  # the shot does not cover it
+            continue
+        res = cv2.matchTemplate(nb, cal[y - hh:y + hh + 1, x - hh:x + hh + 1], cv2.TM_CCOEFF_NORMED)
+        _, peak, _, (px, py) = cv2.minMaxLoc(res)
+        if peak < _PATCH_MIN_NCC or not (0 < px < res.shape[1] - 1 and 0 < py < res.shape[0] - 1):
+            continue
+        info.append(res[py - 1:py + 2, px - 1:px + 2])
+        d.append((px - m, py - m))
+        idx.append(i)
+    if not idx:
+        return np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0, int)
+    R = np.array(info, np.float64)
+    g = np.stack([(R[:, 1, 2] - R[:, 1, 0]) / 2, (R[:, 2, 1] - R[:, 0, 1]) / 2], 1)
+    axx = R[:, 1, 2] - 2 * R[:, 1, 1] + R[:, 1, 0]
+    ayy = R[:, 2, 1] - 2 * R[:, 1, 1] + R[:, 0, 1]
+    axy = (R[:, 2, 2] - R[:, 2, 0] - R[:, 0, 2] + R[:, 0, 0]) / 4
+    A = -np.stack([np.stack([axx, axy], 1), np.stack([axy, ayy], 1)], 1)
+    ev, V = np.linalg.eigh(A)
+    ev = np.where(ev > 0.02 * ev[:, 1:2], ev, 0.0)
+    inv = np.divide(1.0, ev, out=np.zeros_like(ev), where=ev > 0)
+    step = np.einsum("nij,nj,nkj,nk->ni", V, inv, V, g)  # Newton step along the curved directions
+    W = np.einsum("nij,nj,nkj->nik", V, ev, V)
+    good = (ev[:, 1] > 1e-4) & (np.abs(step).max(axis=1) <= 1.0)
+    return (np.array(d, np.float64) + step)[good], W[good], np.array(idx, int)[good]
+
+
+def _h_jacobian(H: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """d H(q) / d q at points q (n, 2): (n, 2, 2)."""
+    x, y = q[:, 0], q[:, 1]
+    z = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+    u = (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / z
+    v = (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / z
+    J = np.empty((len(q), 2, 2))
+    J[:, 0, 0], J[:, 0, 1] = (H[0, 0] - u * H[2, 0]) / z, (H[0, 1] - u * H[2, 1]) / z
+    J[:, 1, 0], J[:, 1, 1] = (H[1, 0] - v * H[2, 0]) / z, (H[1, 1] - v * H[2, 1]) / z
+    return J
+
+
+def _pose_jacobian(K, H, T, P):
+    """``H(project(K, T, P))`` (n, 2) and its Jacobian by (rvec, tvec) (n, 2, 6), full-res px."""
+    rvec = cv2.Rodrigues(T[:3, :3])[0]
+    uv, J = cv2.projectPoints(np.ascontiguousarray(P, np.float64), rvec, T[:3, 3].reshape(3, 1).copy(), K, None)
+    uv = uv.reshape(-1, 2)
+    return _apply_h(H, uv), np.einsum("nij,njk->nik", _h_jacobian(H, uv), J[:, :6].reshape(-1, 2, 6))
+
+
+def _fit_pose(K, H, T0, P, target, W, *, passes: int = 10, huber: float = 2.0) -> dict:
+    """The pose minimising ``sum r^T W r``, ``r = H(project(K, T, P)) - target`` (full-res px), by
+    Gauss-Newton with Huber weights on the whitened residuals (scale: their MAD). Returns the pose,
+    the residuals, the inliers (whitened residual <= 3 scales), the information and the pose's
+    covariance (rvec, tvec) from the inliers' residual variance."""
+    T = np.asarray(T0, float).copy()
+    for _ in range(passes):
+        pred, A = _pose_jacobian(K, H, T, P)
+        r = pred - target
+        e = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", r, W, r), 0.0))
+        scale = 1.4826 * float(np.median(e)) + 1e-12
+        wt = np.where(e <= huber * scale, 1.0, huber * scale / np.maximum(e, 1e-12))
+        WW = W * wt[:, None, None]
+        N = np.einsum("nji,njk,nkl->il", A, WW, A)
+        b = -np.einsum("nji,njk,nk->i", A, WW, r)
+        try:
+            dx = np.linalg.solve(N + 1e-12 * np.trace(N) * np.eye(6), b)
+        except np.linalg.LinAlgError:
+            break
+        rvec = cv2.Rodrigues(T[:3, :3])[0].ravel() + dx[:3]
+        T[:3, :3] = cv2.Rodrigues(rvec)[0]
+        T[:3, 3] += dx[3:]
+        if np.abs(dx).max() < 1e-8:
+            break
+    pred, A = _pose_jacobian(K, H, T, P)
+    r = pred - target
+    e = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", r, W, r), 0.0))
+    inl = e <= 3 * (1.4826 * float(np.median(e)) + 1e-12)
+    Ni = np.einsum("nji,njk,nkl->il", A[inl], W[inl], A[inl])
+    dof = max(1, 2 * int(inl.sum()) - 6)
+    try:
+        cov = float(np.sum(e[inl] ** 2) / dof) * np.linalg.inv(Ni)
+    except np.linalg.LinAlgError:
+        cov = np.full((6, 6), np.inf)
+    return {"T": T, "residual": r, "inliers": inl, "W": W, "covariance": cov}
+
+
+def pose_uncertainty_px(K: np.ndarray, H: np.ndarray, T: np.ndarray, region_part: np.ndarray, covariance: np.ndarray,
+                        *, quantile: float = 95.0) -> float:
+    """How far a fitted pose's uncertainty moves the region, px: the ``quantile`` over the
+    ``region_part`` points of the RMS image motion (2-D, full-res px, through ``H``) that the pose's
+    1-sigma ``covariance`` (6 x 6, rotation vector rad then translation mm, from the fit) predicts.
+    Depth the measurements did not cover (a surface out of focus in front of a flat measured one)
+    moves under the shift-and-tilt the measurements cannot tell apart: large here.
+
+    Returns px (NaN without region points; inf for an unbounded covariance).
+    """
+    Pr = np.asarray(region_part, np.float64).reshape(-1, 3)
+    C = np.asarray(covariance, float)
+    if len(Pr) == 0:
+        return float("nan")
+    if not np.isfinite(C).all():
+        return float("inf")
+    _, A = _pose_jacobian(np.asarray(K, float), np.asarray(H, float), np.asarray(T, float), Pr)
+    sd = np.sqrt(np.maximum(np.einsum("nij,jk,nik->n", A, C, A), 0.0))
+    return float(np.percentile(sd, quantile))
 
 
 def pose_extrapolation_px(K: np.ndarray, T: np.ndarray, measured_part: np.ndarray, region_part: np.ndarray,
@@ -396,9 +569,9 @@ def residual_problem(f: ResidualField, options: ResidualOptions = ResidualOption
         shown = shown_past(f.roughness_px, options.max_roughness_px, 2, limit_text=f"{options.max_roughness_px:g}")
         return f"residual field not smooth: p95 deviation {shown} px > {options.max_roughness_px:g} px"
     if not f.extrapolation_px <= options.max_extrapolation_px:
-        return (f"pose warp not pinned down by the flow: within its noise the pose can move 5% of the mask by "
+        return (f"pose warp not pinned down by the patches: within its noise the pose can move 5% of the mask by "
                 f"{shown_past(f.extrapolation_px, options.max_extrapolation_px, 2, limit_text=f'{options.max_extrapolation_px:g}')} px "
-                f"> {options.max_extrapolation_px:g} px (depth the flow could not follow, "
+                f"> {options.max_extrapolation_px:g} px (depth the patches could not cover, "
                 "e.g. surface far out of focus)")
     return None
 
