@@ -49,6 +49,8 @@ SLOW_TESTS = {
     "test_ui_api.py::test_plan_selection_and_write_regions",
     "test_ui_limits.py::test_a_finished_plan_is_kept_until_written_however_many_follow",
     "test_ui_live.py::test_page_follows_a_capture_with_live_processing",
+    "test_twin_visits.py::test_a_capture_named_like_its_calibration_registers",
+    "test_twin_residual.py::test_the_pose_warp_holds_across_two_parts_of_one_design",
 }
 
 

@@ -17,8 +17,9 @@ names the visit (``ShotView.run``, ``attempt``) and the part in the cell (``spec
 run's own for a capture run, ``"calibration"`` for every calibration run). With ``seed``
 ``[sim_camera] seed`` and ``crc`` zlib.crc32 of the UTF-8 name:
 
-- sensor noise, per visit: ``SeedSequence([seed mod 2**64, part, region, crc(run), attempt, 0xC0])``
-  (a re-shoot is a new exposure; a retry after a camera fault repeats its visit's noise);
+- sensor noise, per visit: ``SeedSequence([seed mod 2**64, part, region, crc(run), attempt, crc(specimen), 0xC0])``
+  (a re-shoot is a new exposure; a retry after a camera fault repeats its visit's noise; a
+  calibration run and a capture run that share a time-stamped name are two exposures);
 - light, per run: the panel's brightness x(1 + light_drift * u), u uniform in [-1, 1] from
   ``SeedSequence([seed mod 2**64, crc(run), 0x119])``;
 - the part, per specimen, from ``SeedSequence([seed mod 2**64, part, crc(specimen), 0x2EF])``:
@@ -141,7 +142,9 @@ def variation(o: SimCameraOptions, view: Optional[ShotView], shot_index: int) ->
     run = view.run
     attempt = 1 if view.attempt is None else int(view.attempt)
     specimen = view.specimen or run
-    noise = int(np.random.SeedSequence([s64, part, region, _crc(run), attempt, 0xC0]).generate_state(1)[0])
+    # The specimen too: a calibration run and a capture run named in the same second are two exposures
+    # (one noise each would make SIFT match the shared noise where it lies, not the part).
+    noise = int(np.random.SeedSequence([s64, part, region, _crc(run), attempt, _crc(specimen), 0xC0]).generate_state(1)[0])
     u_light = np.random.default_rng(np.random.SeedSequence([s64, _crc(run), 0x119])).uniform(-1.0, 1.0)
     prng = np.random.default_rng(np.random.SeedSequence([s64, part, _crc(specimen), 0x2EF]))
     u_refl = prng.uniform(-1.0, 1.0)
