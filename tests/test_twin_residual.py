@@ -147,3 +147,13 @@ def test_the_pose_warp_holds_across_two_parts_of_one_design(two_parts):
     assert e_c.p95_px < 0.5, (e_h, e_c)
     assert rs.residual_problem(field) is None, rs.residual_problem(field)
     assert np.abs(T_fit[:3, 3] - p["T1"][:3, 3]).max() < 0.5
+
+
+def test_a_shot_whose_patches_are_not_found_is_refused_as_unmeasurable_not_as_nan(pair):
+    # Region 4 of the full-size demo once read "p95 deviation nan px > 3 px": no patch found, and the
+    # support was the mask's measurable share. A shot with nothing in it: no patch is found.
+    p = pair
+    blank = np.zeros_like(p["shot"])
+    field, _ = rs.residual_from_pose(blank, p["cal"], p["fit"].matrix, p["mask"], p["points"], p["K"], p["T0"],
+                                     shot_scale=(S, S), calibration_scale=(S, S))
+    assert "measurable" in rs.residual_problem(field), rs.residual_problem(field)

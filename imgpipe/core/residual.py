@@ -313,15 +313,16 @@ def residual_from_pose(
     ok = core & have & (cv2.dilate(glare, np.ones((9, 9), np.uint8)) == 0)
     measurable = float(ok.sum() / max(1, mask.sum()))
     centres = _patch_centres(ok, max(1, int(max_points)))
-    if len(centres) < 12:
-        return replace(nothing, support=measurable), T0
+    if len(centres) < 12:  # no room for patches: nothing this warp can measure
+        return replace(nothing, support=0.0), T0
     S_inv = np.linalg.inv(_scale_matrix(*cs))
-    T, fitted = T0, None
+    T, fitted, found = T0, None, 0.0
     for k in range(max(1, int(iterations))):
         # where each calibration grid px is seen, in H's calibration frame: c itself (pass 1), then the pose's
         q = _pose_map(H, K, None if fitted is None else T, P, have, S_inv, (h, w))
         warped = _warp_grid(sh, H, q, ss)
         d, W, idx = _find_patches(cal, warped, centres, _PATCH_SEARCH[min(k, 1)])
+        found = len(idx) / len(centres)
         if len(idx) < 12:
             break
         p = centres[idx]
@@ -330,11 +331,11 @@ def residual_from_pose(
         target = cv2.remap(q, at[..., 0], at[..., 1], cv2.INTER_LINEAR).reshape(-1, 2).astype(np.float64)
         fitted = _fit_pose(K, H, T, P[p[:, 1], p[:, 0]], target, W * cs[0] * cs[1])
         T = fitted["T"]
-    if fitted is None:
-        return replace(nothing, support=measurable), T0
+    if fitted is None:  # the patches were not found in the shot (support: the share that was)
+        return replace(nothing, support=measurable * found), T0
     inl = fitted["inliers"]
     if inl.sum() < 6:
-        return replace(nothing, support=measurable * float(inl.mean())), T0
+        return replace(nothing, support=measurable * float(inl.sum()) / len(centres)), T0
     gy, gx = np.nonzero(have)
     cg = np.c_[gx, gy].astype(float) @ S_inv[:2, :2].T + S_inv[:2, 2]
     fld = np.zeros((h, w, 2), np.float32)
