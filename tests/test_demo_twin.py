@@ -86,13 +86,10 @@ def test_the_shipped_demo_is_the_manual_cell_looking_at_the_vane():
 def demo_run(tmp_path_factory):
     ws = demo.write_workspace(tmp_path_factory.mktemp("demo"), scene="mesh", size=SIZE, regions=[1, 2, 3],
                               vane=VANE, area_per_sample_mm2=200.0)
-    # Pinned to identical parts: these checks are of the demo measuring itself against the truth. Across
-    # parts (the default share) the pose warp's flow gates refuse most shots at this size: the sweep in
-    # benchmarks/bench_twin_variation.py and the README measure that.
-    # And to one visit: the run's name seeds its landing errors and noise, and the calibration's light
-    # is held (its run is named by the time), so every run of this test sees the same images.
+    # Across parts (the default individual_share: the calibration part and this run's part have their own
+    # grain). Pinned to one visit: the run's name seeds its landing errors and noise, and the calibration's
+    # light is held (its run is named by the time), so every run of this test sees the same capture.
     with edit_toml(ws.cell_toml) as doc:
-        doc["sim_camera"]["individual_share"] = 0.0
         doc["sim_camera"]["light_drift"] = 0.0
     res = demo.run_demo(ws, yes=True, reshoot=0, run="twin-test")
     return ws, res

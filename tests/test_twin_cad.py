@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from imgpipe import sim
-from imgpipe.config import edit_toml, load_workspace_part
+from imgpipe.config import load_workspace_part
 from imgpipe.core.masks import rasterize
 from imgpipe.core.output import output_geometry, render_output
 from imgpipe.dataset.mvtec import export_mvtec
@@ -33,10 +33,7 @@ def cad(tmp_path_factory):
     # 4 defects: the 18 views of this small vane overlap so much that 6 touched every ok output of r1,
     # and the export's train/good side went unexercised; with 4 both runs have good and defective outputs.
     demo_cad.write_cad_workspace(ws.root, size=SIZE, defects=4, vane=sim.VaneParams(n_chord=64, n_span=32))
-    # Pinned to identical parts: these checks are of the demo and the export against the truth. Across parts
-    # (the default share) the pose warp's flow gates refuse most shots: benchmarks/bench_twin_variation.py.
-    with edit_toml(ws.cell_toml) as doc:
-        doc["sim_camera"]["individual_share"] = 0.0
+    # Across parts: the default individual_share (each run's part and the calibration part their own grain).
     r1 = demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="r1", yes=True)
     r2 = demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="r2", yes=True)
     return ws, r1, r2
