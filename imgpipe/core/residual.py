@@ -357,7 +357,7 @@ def residual_from_pose(
     pick = np.linspace(0, len(mx) - 1, min(3000, len(mx))).astype(int)
     ext = pose_uncertainty_px(K, H, T, P[my[pick], mx[pick]], fitted["covariance"])
     return ResidualField(flow=fld, grid=grid, p99_px=p99, roughness_px=float(np.percentile(dev, 95)),
-                         support=measurable * float(inl.mean()), extrapolation_px=ext), T
+                         support=measurable * float(inl.sum()) / len(centres), extrapolation_px=ext), T
 
 
 def _patch_centres(ok: np.ndarray, n: int) -> np.ndarray:
