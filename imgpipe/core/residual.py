@@ -49,14 +49,16 @@ class ResidualOptions:
         the camera, not with the surface).
     max_px : refuse a field whose 99th-percentile magnitude exceeds this, full-res px (a gross
         error: the parallax of the cell's repeatability on a steep region is tens of px).
-    max_roughness_px : refuse a field when the 95th percentile of the measured flow's distance
-        from the smoothed field exceeds this, full-res px (the flow did not follow one smooth surface).
+    max_roughness_px : refuse a field when the 95th percentile of the measurements' distance from
+        the field exceeds this, full-res px (the free flow: from the smoothed field; the pose warp:
+        the patches from the pose, in the direction each constrains): they did not follow one surface.
     min_support : refuse when less than this share of the mask carries a measurement.
     max_extrapolation_px : refuse a pose-warp field when the fitted pose's 1-sigma uncertainty
         moves 5% of the mask by more than this, full-res px (:func:`pose_uncertainty_px`: depth the
         patches could not cover, e.g. a surface far out of focus in front of a flat one, or too few
         patches, leaves the pose free to move it unmeasured).
-    preset : OpenCV DIS optical-flow preset ("ultrafast", "fast", "medium").
+    preset : OpenCV DIS optical-flow preset ("ultrafast", "fast", "medium") of the free flow
+        (:func:`estimate_residual`).
     """
 
     smooth_px: float = 48.0
