@@ -260,9 +260,9 @@ def test_calibration_run_installs_the_truth_beside_the_image(tmp_path, vane_stl)
     assert truth["image"] == "region_01.jpg" and truth["pose"]["from"] == "region tcp_pose"
     np.testing.assert_allclose(truth["T_camera_part"], sim.look_at(EYE, TARGET), atol=1e-6)
     assert not list((ws.part_dir(1) / "runs").rglob("*.truth.json"))  # moved, not copied
-    # A second calibration backs the old pair up together.
+    # A second calibration backs the old image up together with its truth and its pose record.
     res2 = calibrate.run_calibration(ws, 1, robot=robot, camera=cam, cell=cell, yes=True)
-    assert sorted(res2.backed_up) == ["region_01.jpg", "region_01.truth.json"]
+    assert sorted(res2.backed_up) == ["region_01.jpg", "region_01.pose.json", "region_01.truth.json"]
     assert sim.read_truth(img)["T_camera_part"].shape == (4, 4)
 
 
