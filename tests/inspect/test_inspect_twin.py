@@ -2,8 +2,8 @@
 
 Five good runs (defects = 0) and one run with defects, each a new visit (landing error, sensor
 noise, light drift, albedo) of a part whose grain is pinned to the design's (``individual_share =
-0``, as the other CAD twin tests: across parts the pose warp's flow gates refuse most shots, see
-benchmarks/bench_twin_variation.py). So these tests check the plumbing against the truth (where a
+0``: five parts' own grain would make the handful of defect checks below depend on which outputs
+the detector calls, a figure benchmarks/bench_inspect.py measures). So these tests check the plumbing against the truth (where a
 blob is on the part, which defects land in which output, which outputs a good part fills), not the
 detector's quality (benchmarks/bench_inspect.py). (Copies of one good run would not do: a model
 of identical images has no spread, and every residual misregistration becomes an alarm.)
