@@ -85,7 +85,8 @@ def pytest_collection_modifyitems(config, items):
             seen.add(name)
     collected = {item.path.name for item in items}
     gone = sorted(n for n in SLOW_TESTS if n.split("::")[0] in collected and n not in seen)
-    whole_run = not config.option.keyword and config.option.markexpr in ("", "not hardware")
+    whole_run = (not config.option.keyword and config.option.markexpr in ("", "not hardware")
+                 and not any("::" in str(a) for a in config.args))  # node ids select single tests
     if gone and whole_run:
         raise pytest.UsageError(f"tests/conftest.py SLOW_TESTS names tests that no longer exist: {', '.join(gone)}")
 

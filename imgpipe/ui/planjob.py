@@ -62,8 +62,10 @@ class PlanOptions:
         seed = d.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
             raise UIError(f"seed {seed!r}: expected an integer 0..2^32-1")
-        tl = d.get("time_limit_s", TIME_LIMIT_S)
         top = PLANNER_SHARE * Jobs.TIME_LIMIT_S
+        if "time_limit_s" not in d:  # the default: the CLI's bound, within the job's own
+            return cls(float(sa), mv, seed, float(min(TIME_LIMIT_S, max(top, 1.0))))
+        tl = d["time_limit_s"]
         if isinstance(tl, bool) or not isinstance(tl, (int, float)) or not 1 <= tl <= top:
             raise UIError(f"time_limit_s {tl!r}: expected a number 1..{top:g} (s, the plan's time bound)")
         return cls(float(sa), mv, seed, float(tl))
