@@ -24,7 +24,7 @@ import numpy as np
 import tomlkit
 
 from imgpipe.config import ConfigError, Part, edit_toml
-from imgpipe.robot import kinematics
+import imgpipe.robot.kinematics as kinematics
 
 __all__ = [
     "Waypoint",

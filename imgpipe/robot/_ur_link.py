@@ -16,7 +16,7 @@ import numpy as np
 
 from imgpipe.config import MotionOptions, URRtdeOptions
 from imgpipe.extras import missing_extra
-from imgpipe.robot import kinematics
+import imgpipe.robot.kinematics as kinematics
 from imgpipe.robot.base import RobotFault
 
 __all__ = ["URLink", "SAFETY_MODES", "ROBOT_MODES", "parse_polyscope_version"]

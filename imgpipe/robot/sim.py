@@ -39,7 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from imgpipe.config import SimRobotOptions
-from imgpipe.robot import kinematics
+import imgpipe.robot.kinematics as kinematics
 from imgpipe.robot.base import RobotFault, RobotState
 
 __all__ = ["SimRobot", "repeatability_offset", "visit_seed"]

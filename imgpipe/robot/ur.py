@@ -46,7 +46,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-from imgpipe.robot import kinematics
+import imgpipe.robot.kinematics as kinematics
 from imgpipe.robot._ur_link import (  # noqa: F401  (_RealRtde: the real classes, for the extras check)
     _POLL_S, _UPLOAD_S, ROBOT_MODES, SAFETY_MODES, URLink,
     _RealRtde, _unreachable, parse_polyscope_version,
