@@ -13,7 +13,7 @@ import math
 import numpy as np
 import trimesh
 
-__all__ = ["sphere", "cube", "disc", "twisted_plate", "l_bracket", "by_name", "NAMES", "LARGE_NAMES"]
+__all__ = ["sphere", "cube", "disc", "twisted_plate", "l_bracket", "rooted_vane", "by_name", "NAMES", "LARGE_NAMES"]
 
 THESIS_AREA_MM2 = 3.0e6
 
@@ -80,6 +80,28 @@ def l_bracket(
     return m
 
 
+def rooted_vane(
+    length_mm: float = 250.0, width_mm: float = 120.0, thickness_mm: float = 4.0, root_mm: float = 80.0, root_height_mm: float = 60.0
+) -> trimesh.Trimesh:
+    """A vane with a root block (issue 29's set-ups): a plate along +x from a block at its root, as one watertight
+    extrusion along y. The block's bottom (z = -root_height/2) is the face on the fixture; the plate's underside
+    faces the table too close above it for a view, so one set-up cannot inspect it."""
+    L, h, t, r = length_mm, root_height_mm / 2, thickness_mm / 2, root_mm
+    prof = np.array([(-r, -h), (0, -h), (0, -t), (L, -t), (L, t), (0, t), (0, h), (-r, h)], float)  # (x, z)
+    y0, y1 = -width_mm / 2, width_mm / 2
+    n = len(prof)
+    verts = np.vstack([np.c_[prof[:, 0], np.full(n, y0), prof[:, 1]], np.c_[prof[:, 0], np.full(n, y1), prof[:, 1]]])
+    # The profile split into convex pieces: the block (0, 1, 2, 5, 6, 7) and the plate (2, 3, 4, 5).
+    cap = np.array([[0, 1, 2], [0, 2, 5], [0, 5, 6], [0, 6, 7], [2, 3, 4], [2, 4, 5]])
+    sides = []
+    for i in range(n):
+        j = (i + 1) % n
+        sides += [[i, j, n + j], [i, n + j, n + i]]
+    m = trimesh.Trimesh(verts, np.vstack([cap, cap[:, ::-1] + n, sides]), process=True)
+    m.fix_normals()
+    return m
+
+
 def by_name(name: str, scale: float = 1.0) -> trimesh.Trimesh:
     """One of :data:`NAMES` or :data:`LARGE_NAMES`, all lengths multiplied by ``scale``."""
     makers = {
@@ -89,6 +111,7 @@ def by_name(name: str, scale: float = 1.0) -> trimesh.Trimesh:
         "disc2": lambda: disc(2.0),
         "vane": lambda: twisted_plate(),
         "lbracket": lambda: l_bracket(),
+        "rooted_vane": lambda: rooted_vane(),
         # A large flat part (issue 29): a 2 mm disc of 6.0e5 mm^2 (r 308 mm), past the whole-plan solve.
         "disc2_large": lambda: disc(2.0, radius_mm=308.0, sections=256),
     }

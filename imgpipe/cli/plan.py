@@ -12,7 +12,7 @@ import typer.core
 from rich.markup import escape
 
 from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, PART_RANGE, WorkspaceOpt, console, fail, json_mode, print_json, workspace
-from imgpipe.config import ConfigError, cell_geometry, load_workspace_cell, read_part_plan_keys
+from imgpipe.config import ConfigError, cell_geometry, load_workspace_cell, read_part_plan_keys, read_part_setups
 from imgpipe.imageio import OutputError, atomic_write_bytes
 from imgpipe.plan.choices import TIME_LIMIT_S, Method, Units
 
@@ -103,6 +103,9 @@ def plan_cmd(
     ),
     table_z: float = typer.Option(0.0, "--robot-table-z", help="Table height in the robot base frame, m."),
     no_reach: bool = typer.Option(False, "--no-reach", help="Skip the UR5e reachability check even with a part pose."),
+    setups: Optional[int] = typer.Option(
+        None, "--setups", min=1, max=8, help="Plan over up to K fixture set-ups (the part turned over and fixed again): chosen from part.toml [[part.setup]], else the part's pose and its stable resting poses, each adding the most of the surface still uncovered. Not in a part_in_gripper cell."
+    ),
     figure: Optional[Path] = typer.Option(None, "--figure", help="Draw the mesh, patches and views to this PNG."),
     select: Optional[Path] = typer.Option(
         None, "--select", help="Inspect only these faces: JSON, a list of face indices or {\"faces\": [...]} (the workbench's saved selection). Default: part.toml [part] select."
@@ -147,6 +150,14 @@ def plan_cmd(
     cam = _camera(camera, geo.image_px)
     if part is not None:
         _check_part(toml_path, geo, no_reach=no_reach, force=force)
+    if setups is not None:
+        _plan_setups_cmd(mesh, geo, setups, toml_path=toml_path, part=part, force=force, as_json=as_json, json_out=json_out,
+                         figure=figure, kw=dict(
+            check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed,
+            units=units.value, area_per_sample_mm2=sample_area, fixtures=tuple(boxes), clearance_mm=clearance,
+            select=select, exclude=exclude, params=CoverParams(
+                target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy"
+            ), time_limit_s=time_limit if time_limit > 0 else None, table=tbl))
     try:
         cp = plan_for_cell(
             mesh, geo, check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed,
@@ -185,6 +196,62 @@ def plan_cmd(
         raise fail(str(e)) from None
     if as_json:  # last: a failed write above prints the error object instead
         print_json(res.to_dict())
+    raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)
+
+
+def _plan_setups_cmd(mesh: Path, geo, k: int, *, toml_path, part, force, as_json, json_out, figure, kw) -> None:
+    """``imgpipe plan --setups K``: plan over fixture set-ups, print each and the union, write what was asked; exits."""
+    from imgpipe.plan.cell import plan_setups_for_cell, write_cell_plan  # late, as in plan_cmd
+    from imgpipe.plan import MeshError
+    from imgpipe.plan.figure import draw_plan
+    from imgpipe.plan.verify import verified_se
+
+    try:
+        given = read_part_setups(toml_path) if toml_path is not None and toml_path.is_file() else ()
+        cp = plan_setups_for_cell(mesh, geo, k, given=[(g.position_mm, g.rotvec_rad) for g in given], **kw)
+    except ConfigError as e:
+        raise fail(str(e)) from None
+    except (MeshError, ValueError) as e:
+        raise fail(str(e)) from None
+    except MemoryError:
+        raise fail(f"{mesh}: out of memory while planning; raise --sample-area or decimate the mesh") from None
+    sp = cp.setups
+    for n in sp.notes:
+        console.print(f"[yellow]note:[/] {escape(n)}")
+    problem = False
+    for i, s in enumerate(sp.setups, start=1):
+        r = s.result
+        console.print(f"[bold]set-up {i}[/] ({escape(s.setup.source)}, rotvec {list(s.setup.to_dict()['rotvec_rad'])} rad): "
+                      f"{r.n_views} views, makes {100 * s.new_share:.1f}% of the surface left inspectable, covers "
+                      f"{100 * s.surface_share:.2f}% of the whole surface; verified {100 * r.verified:.2f}% of what it plans")
+        if r.reach is not None:
+            bad = r.unreachable()
+            console.print(f"  reach: {r.n_views - len(bad)} of {r.n_views} views reachable")
+            problem |= bool(bad)
+    console.print(f"[bold]union of {len(sp.setups)} set-up(s)[/] (of {sp.candidates} candidates): {sp.n_views} views, verified "
+                  f"{100 * sp.verified:.2f}% ± {100 * verified_se(sp.verified, sp.verified_samples):.2f} of the whole surface "
+                  f"on {sp.verified_samples} fresh samples (the faces on the fixture included)")
+    problem |= sp.verified < VERIFIED_MIN
+    doc = sp.to_dict()
+    try:
+        if json_out is not None:
+            import json
+
+            atomic_write_bytes(json_out, (json.dumps(doc, sort_keys=True, indent=1) + "\n").encode("utf-8"))
+            console.print(f"wrote {escape(str(json_out))}")
+        if figure is not None:
+            draw_plan(cp.result, figure)
+            console.print(f"wrote {figure} (set-up 1)")
+        if part is not None:
+            keep_pose = geo.part_pose_from == str(toml_path)
+            info = write_cell_plan(cp, toml_path, part, force=force, pose=None if keep_pose else geo.part_pose, mesh_file=mesh)
+            console.print(f"wrote {info['regions']} region(s) over {len(sp.setups)} set-up(s) to {info['path']} "
+                          f"({info['skipped_unreachable']} unreachable view(s) left out)")
+            problem |= _print_masks(info["masks"], part)
+    except (ConfigError, OutputError) as e:
+        raise fail(str(e)) from None
+    if as_json:
+        print_json(doc)
     raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)
 
 

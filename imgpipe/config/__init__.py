@@ -29,6 +29,7 @@ from imgpipe.config.load import (
     load_workspace_part,
     read_part_plan_keys,
     read_part_pose,
+    read_part_setups,
 )
 from imgpipe.config.schema import (
     SIM_CAMERA_FAULTS,
@@ -63,6 +64,7 @@ __all__ = [
     "Part",
     "PartPose",
     "read_part_pose",
+    "read_part_setups",
     "read_part_plan_keys",
     "Cell",
     "SimCameraOptions",

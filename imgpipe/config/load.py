@@ -260,6 +260,11 @@ def load_part(path: Path | str, *, masks_dir: Path | str | None = None, draft: b
                 f"region[{first[r.id] + 1}]; expected a unique id per [[region]]"
             )
         first[r.id] = idx
+        if r.setup is not None and r.setup > len(p.setup):
+            raise ConfigError(
+                f"{path}: key '{toml_key(('regions', idx, 'setup'), doc)}': set-up {r.setup} is not one of the "
+                f"{len(p.setup)} [[part.setup]] table(s); expected 1..{len(p.setup)} (or plan again with --setups)"
+            )
     folder = path.parent.name
     folder_id = parse_part_folder(folder)
     if folder_id is not None and folder != part_folder(p.id):
@@ -291,6 +296,23 @@ def read_part_plan_keys(path: Path | str) -> dict[str, Optional[str]]:
     except ValidationError as e:
         raise_validation(path, e, doc, PartPoseOnly)
     return {"mesh": m.mesh, "select": m.select, "exclude": m.exclude}
+
+
+def read_part_setups(path: Path | str) -> tuple[PartPose, ...]:
+    """``[[part.setup]]`` of a part.toml (fixture set-ups, base frame), validated; () when it has none.
+    Like :func:`read_part_pose`, accepts a part.toml without regions. Raises ConfigError."""
+    path = Path(path)
+    doc = read_toml(path, "part definition")
+    part = doc.get("part")
+    if not isinstance(part, dict) or "setup" not in part:
+        return ()
+    reject_non_finite(path, {"part": {"setup": part["setup"]}})
+    data = {"setup": part["setup"]}
+    reject_bools(path, PartPoseOnly, data, doc)
+    try:
+        return PartPoseOnly.model_validate(data).setup
+    except ValidationError as e:
+        raise_validation(path, e, doc, PartPoseOnly)
 
 
 def read_part_pose(path: Path | str) -> Optional[PartPose]:

@@ -139,6 +139,8 @@ class Region(_Model):
     tcp_pose: Optional[tuple[float, float, float, float, float, float]] = None
     #: This region's own registration limits, replacing [processing.limits] for it.
     limits: Optional[Limits] = None
+    #: The fixture set-up the region is shot in: the number of its [[part.setup]] (1-based; None: the part's one pose).
+    setup: Optional[int] = Field(default=None, ge=1)
 
     @field_validator("waypoint")
     @classmethod
@@ -222,6 +224,9 @@ class Part(_Model):
     qa: QAThresholds = QAThresholds()
     #: Where the part sits in the robot base frame (camera_on_arm); wins over cell.toml [part_pose].
     pose: Optional[PartPose] = None
+    #: Fixture set-ups, one [[part.setup]] table each: the part turned over and fixed again, where it then
+    #: sits in the robot base frame (`imgpipe plan --setups` chooses among them, or writes the ones it chose).
+    setup: tuple[PartPose, ...] = ()
     #: The part's mesh (STL, PLY or OBJ; mm, part frame), resolved against calibration/part_<N>/.
     mesh: Optional[Path] = None
     #: For `imgpipe plan` and the workbench: JSON face selections to inspect / leave out, relative to
@@ -561,6 +566,7 @@ class PartPoseOnly(_Model):
 
     model_config = ConfigDict(extra="ignore", frozen=True)
     pose: Optional[PartPose] = None
+    setup: tuple[PartPose, ...] = ()
     mesh: Optional[str] = None
     select: Optional[str] = None
     exclude: Optional[str] = None

@@ -17,7 +17,7 @@ workbench and both demos call these two functions; there is no other planning pa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Optional
 
@@ -26,13 +26,14 @@ import numpy as np
 from imgpipe.config import CellGeometry, ConfigError, load_part
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.geometry.light import camera_in_base, view_light
-from imgpipe.plan.planner import PlanResult, plan_mesh
+from imgpipe.plan.planner import PlanResult, load_for_plan, plan_mesh
 from imgpipe.plan.reach import ReachConfig
 from imgpipe.plan.coverage import coverage_fraction
 from imgpipe.plan.gripper import grip_poses, gripper_table
 from imgpipe.plan.regions import PlannedRegion, arm_regions, write_part_regions
+from imgpipe.plan.setups import SetupsPlan, candidate_setups, plan_setups
 
-__all__ = ["CellPlan", "plan_for_cell", "write_cell_plan", "reach_config", "SHOT_S"]
+__all__ = ["CellPlan", "plan_for_cell", "plan_setups_for_cell", "write_cell_plan", "reach_config", "SHOT_S"]
 
 #: Time per view after the arm has settled, s: exposure and download (with the cell's settle_s, the route's dwell).
 SHOT_S = 1.0
@@ -52,6 +53,11 @@ class CellPlan:
     unreachable: int
     #: False when camera_on_arm reach was not checked (no part pose, or asked not to).
     reach_checked: bool = True
+    #: A plan over several fixture set-ups (:func:`plan_setups_for_cell`): ``result`` is then the first
+    #: set-up's, each region names its set-up, ``coverage`` is the union's.
+    setups: Optional[SetupsPlan] = None
+    #: The ``[[part.setup]]`` poses to write (set-ups taken from stable poses), in their numbering.
+    setup_poses: tuple = ()
 
 
 def reach_config(geometry: CellGeometry, *, table_z_m: float = 0.0) -> Optional[ReachConfig]:
@@ -106,6 +112,68 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
     return CellPlan(res, geometry, regions, cov, res.n_views - len(regions))
 
 
+def plan_setups_for_cell(mesh: Any, geometry: CellGeometry, k: int, *, given=(), check_reach: bool = True,
+                         table_z_m: float = 0.0, **plan_kw: Any) -> CellPlan:
+    """Plan ``mesh`` over up to ``k`` fixture set-ups (:mod:`imgpipe.plan.setups`) for a camera-on-arm cell
+    (or no cell): ``given`` are the ``[[part.setup]]`` poses ((position_mm, rotvec_rad), base frame), else
+    the part's own pose and its stable resting poses are the candidates. Each set-up is planned with a
+    table through the part's lowest point and, with reach, that set-up's part pose. Regions carry their
+    set-up's number (1-based, in ``[[part.setup]]``).
+
+    Raises
+    ------
+    ConfigError : a part_in_gripper cell (there a set-up would be another grip, which the planner does not
+        choose: plan each grip as its own part), or ``table`` / ``fixtures`` given (each set-up has its own).
+    """
+    if geometry.gripper:
+        raise ConfigError("--setups: a part_in_gripper cell holds the part in one grip, and a set-up there would be "
+                          "another grip, which the planner does not choose; plan each grip as its own part")
+    if plan_kw.get("table") is not None or plan_kw.get("fixtures"):
+        raise ConfigError("--setups: each set-up rests the part on its own table plane; leave out --table and --fixture")
+    plan_kw.pop("table", None)
+    plan_kw.pop("fixtures", None)
+    plan_kw.setdefault("camera", CameraModel(image_px=geometry.image_px))
+    m, _source, notes, surface = load_for_plan(mesh, units=plan_kw.pop("units", "mm"), select=plan_kw.pop("select", None),
+                                               exclude=plan_kw.pop("exclude", None))
+    cands, fixed = candidate_setups(m, given=given, pose=geometry.part_pose)
+    if check_reach and geometry.part_pose is not None and any(c.position_mm is None for c in cands):
+        raise ConfigError("--setups: every [[part.setup]] needs position_mm in a camera-on-arm cell (where the part sits)")
+    reach_on = check_reach and geometry.part_pose is not None
+
+    def one(s, table, faces):
+        sel = faces if faces is not None else surface
+        if faces is not None and surface is not None:
+            sel = faces & surface
+        reach = reach_config(replace(geometry, part_pose=s.pose()), table_z_m=table_z_m) if reach_on else None
+        return plan_mesh(m, table=table, reach=reach, select=None if sel is None else np.flatnonzero(sel), **plan_kw)
+
+    sp = plan_setups(m, cands, k, one, fixed_first=fixed, surface=surface, seed=plan_kw.get("seed", 0),
+                     max_incidence_deg=plan_kw.get("max_incidence_deg", 45.0), clearance_mm=plan_kw.get("clearance_mm", 50.0))
+    sp.notes[:0] = notes
+    first = sp.setups[0].result
+    if not reach_on:
+        return CellPlan(first, geometry, [], sp.verified, 0, reach_checked=False, setups=sp)
+    # Given set-ups keep their numbers in part.toml; chosen stable poses are written as [[part.setup]] 1..k.
+    numbers = [int(s.setup.source.split()[1]) if s.setup.source.startswith("given") else k_ for k_, s in enumerate(sp.setups, 1)]
+    regions, skipped = [], 0
+    hit = np.zeros(len(first.samples), bool)
+    for no, s in zip(numbers, sp.setups):
+        rs = arm_regions(s.result)
+        regions += [replace(r, setup=no) for r in rs]
+        skipped += s.result.n_views - len(rs)
+        ok = np.array([r.view for r in rs], dtype=np.int64)
+        if len(ok):
+            off = s.table.signed_distance(s.result.samples.points) > 0.5  # Scene.contact_mm: not resting on the table
+            c = s.result.cov[ok].tocoo()
+            h = np.zeros(len(hit), bool)
+            h[np.unique(c.col)] = True
+            hit |= h & off
+    want = np.ones(len(hit), bool) if surface is None else surface[first.samples.faces]
+    cov = float((hit & want).sum() / max(1, want.sum()))
+    poses = () if not fixed else tuple(s.setup.pose() for s in sp.setups)
+    return CellPlan(first, geometry, regions, cov, skipped, setups=sp, setup_poses=poses)
+
+
 def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: bool = False, mesh_file=None,
                     pose=None, masks: bool = True) -> dict[str, Any]:
     """Write ``plan``'s regions into ``part_toml`` (created with the mesh copied beside it when
@@ -128,9 +196,11 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
                           "(--part-pose, [part.pose] in part.toml or [part_pose] in cell.toml) and keep the reach check")
     info = write_part_regions(plan.regions, part_toml, part_id, circle=plan.result.camera.mask_circle_px(), force=force,
                               pose=pose, mesh_file=mesh_file, planned_for=plan.geometry.planned_for(),
-                              skipped=plan.unreachable)
+                              skipped=plan.unreachable, setups=plan.setup_poses)
     report = None
-    if masks and plan.regions:
+    if masks and plan.regions and plan.setups is not None:
+        report = _setup_masks(plan, part_toml, info)
+    elif masks and plan.regions:
         # Late: the masks are rendered by the twin (OpenCV, OpenGL), which a plan without --part never needs.
         from imgpipe.plan.masks import MaskReport, write_region_masks
 
@@ -151,3 +221,45 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
             info["usable_coverage"] = float((usable & res.inspectable).sum() / n) if n else 0.0
     info["masks"] = report
     return info
+
+
+def _setup_masks(plan: CellPlan, part_toml: Path, info: dict):
+    """The region masks of a plan over set-ups: each set-up's regions rendered at that set-up's part pose;
+    ``info["usable_coverage"]``: the union's share of the surface seen inside a mask (planning samples)."""
+    from imgpipe.plan.masks import MaskReport, write_region_masks  # late, as in write_cell_plan
+
+    part = load_part(part_toml)
+    if part.mesh is None:
+        return MaskReport(note=f"{part_toml}: [part] names no mesh, so the region masks are the footprint circles; "
+                               "set mesh = \"<file>.stl\" and plan again to mask out what cannot be inspected")
+    first = plan.setups.setups[0].result
+    usable = np.zeros(len(first.samples.points), bool)
+    report = MaskReport()
+    for s in plan.setups.setups:
+        no = _number(plan, s)
+        rs = [(k, r) for k, r in enumerate(plan.regions, start=1) if r.setup == no]
+        if not rs:
+            continue
+        res = s.result
+        cov = res.cov.tocsr()
+        seen = {k: cov[r.view].indices for k, r in rs}
+        geo = replace(plan.geometry, part_pose=(part.setup[no - 1].position_mm, part.setup[no - 1].rotvec_rad))
+        rep = write_region_masks(part, geo, res.camera, regions=[k for k, _ in rs],
+                                 samples={k: res.samples.points[i] for k, i in seen.items()})
+        for f in ("images", "circles", "glare", "inside", "empty"):
+            a, b = getattr(report, f, None), getattr(rep, f, None)
+            if isinstance(a, dict):
+                a.update(b)
+            elif isinstance(a, list):
+                a.extend(b)
+        report.note = report.note or rep.note
+        for k, idx in rep.inside.items():
+            usable[seen[k][idx]] = True
+        part = load_part(part_toml)  # the masks just written
+    info["usable_coverage"] = float(usable.mean()) if len(usable) else 0.0
+    return report
+
+
+def _number(plan: CellPlan, s) -> int:
+    """A chosen set-up's number in [[part.setup]]."""
+    return plan.setups.setups.index(s) + 1 if not s.setup.source.startswith("given") else int(s.setup.source.split()[1])

@@ -39,7 +39,7 @@ from imgpipe.plan.thesis import plan_thesis
 from imgpipe.plan.verify import fresh_coverage, fresh_count
 from imgpipe.plan.choices import METHODS
 
-__all__ = ["PlanResult", "plan_mesh", "plan_views", "MAX_SAMPLES"]
+__all__ = ["PlanResult", "plan_mesh", "plan_views", "load_for_plan", "MAX_SAMPLES"]
 
 #: Refuse plans with more samples than this (memory: the coverage matrix and rays).
 MAX_SAMPLES = 3_000_000
@@ -356,6 +356,14 @@ def _set_unseen_apart(m: trimesh.Trimesh, samples: Samples, views: ViewSet, surf
         target = target & views.seen
         pool = (views.pool_positions, views.pool_directions)
     return unseen, surface, target, pool
+
+
+def load_for_plan(mesh, *, units: str = "mm", select=None, exclude=None) -> tuple[trimesh.Trimesh, str, list[str], np.ndarray | None]:
+    """The mesh as :func:`plan_mesh` loads it (mm, checked), its source, the loading notes and the faces to
+    inspect (bool per face, None: all; ``select`` minus ``exclude``, as in :func:`plan_mesh`). Raises MeshError."""
+    notes: list[str] = []
+    m, source = _as_mesh(mesh, units, notes)
+    return m, source, notes, _surface(m, source, notes, select, exclude)
 
 
 def _surface(m: trimesh.Trimesh, source: str, notes: list[str], select, exclude) -> np.ndarray | None:

@@ -19,13 +19,15 @@ __all__ = ["PlannedRegion", "arm_regions", "write_part_regions"]
 class PlannedRegion:
     """One region to write: the plan's view index, the roll about the optical axis (rad), the joint
     angles (rad, UR order base..wrist 3), the TCP pose [x, y, z, rx, ry, rz] (m, rad, base frame)
-    and the patch the view was planned for (-1: none)."""
+    and the patch the view was planned for (-1: none), and its fixture set-up (the number of its
+    ``[[part.setup]]``, 1-based; 0: the part's one pose)."""
 
     view: int
     roll_rad: float
     q: tuple[float, ...]
     tcp_pose: tuple[float, ...]
     patch: int = -1
+    setup: int = 0
 
 
 def arm_regions(result) -> list[PlannedRegion]:
@@ -47,7 +49,7 @@ def _pose_table(pose) -> tomlkit.items.InlineTable:
 
 def write_part_regions(regions: Sequence[PlannedRegion], path: Path, part_id: int, *,
                        circle: tuple[float, float, float], force: bool = False, name: str = "", pose=None,
-                       mesh_file=None, planned_for: Optional[dict] = None, skipped: int = 0) -> dict:
+                       mesh_file=None, planned_for: Optional[dict] = None, skipped: int = 0, setups=()) -> dict:
     """Replace the [[region]] tables of ``path`` with ``regions`` (in order, ids from 1).
 
     Each region gets ``id``, ``calibration = "region_XX.jpg"``, ``mask = {circle = [cx, cy, r]}``
@@ -63,6 +65,8 @@ def write_part_regions(regions: Sequence[PlannedRegion], path: Path, part_id: in
     planned_for : written as ``[part.planned_for]`` (the mount and tool the waypoints assume,
         :meth:`imgpipe.config.CellGeometry.planned_for`), replacing what was there.
     skipped : planned views left out (unreachable), reported back.
+    setups : (position_mm, rotvec_rad) poses written as the ``[[part.setup]]`` tables, replacing them
+        (a plan over set-ups it chose); a region with a set-up gets ``setup = N`` (1-based) either way.
 
     Raises
     ------
@@ -104,6 +108,16 @@ def write_part_regions(regions: Sequence[PlannedRegion], path: Path, part_id: in
             doc["part"] = part
         if pose is not None and "pose" not in part:
             part["pose"] = _pose_table(pose)
+        if setups:
+            sa = tomlkit.aot()
+            for sp in setups:
+                t = tomlkit.table()
+                pt = _pose_table(sp)
+                t["position_mm"], t["rotvec_rad"] = pt["position_mm"], pt["rotvec_rad"]
+                sa.append(t)
+            if "setup" in part:
+                del part["setup"]
+            part["setup"] = sa
         if planned_for is not None:
             pf = tomlkit.inline_table()
             for k, v in planned_for.items():
@@ -119,6 +133,8 @@ def write_part_regions(regions: Sequence[PlannedRegion], path: Path, part_id: in
             t["mask"] = m
             t["tcp_pose"] = [round(float(x), 7) for x in rr.tcp_pose]
             t["waypoint"] = [round(float(x), 7) for x in rr.q]
+            if rr.setup:
+                t["setup"] = int(rr.setup)
             patch = f", patch {rr.patch}" if rr.patch >= 0 else ""
             t.comment(f"plan view {rr.view}{patch}, roll {rr.roll_rad:.3f} rad")
             aot.append(t)
