@@ -21,6 +21,10 @@ SLOW_MODULES = {"test_docs.py", "test_inspect_live.py", "test_inspect_twin.py", 
                 "test_ui_page.py", "test_cluster.py", "test_demo_twin.py", "test_ui_security_page.py", "test_ui_capture_page.py"}
 #: And each test elsewhere that took 1.5 s or more (``pytest --durations=0``, 24 Dec 2026, this machine).
 SLOW_TESTS = {
+    "test_plan_setups.py::test_setups_plan_is_deterministic_byte_for_byte",
+    "test_plan_setups.py::test_a_rooted_vane_needs_two_setups_and_one_is_todays_plan",
+    "test_plan_setups.py::test_a_box_bottom_face_is_covered_only_by_a_second_setup",
+    "test_plan_setups.py::test_cli_setups_prints_the_union_and_writes_json",
     "test_camera_sim.py::test_cli_test_shot_works_in_the_shipped_workspace",
     "test_capture.py::test_calibrate_dry_run_and_nothing_to_do_print_json",
     "test_plan_cli.py::test_json_prints_the_plan_on_stdout_and_json_out_writes_it",

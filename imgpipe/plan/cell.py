@@ -198,9 +198,7 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
                               pose=pose, mesh_file=mesh_file, planned_for=plan.geometry.planned_for(),
                               skipped=plan.unreachable, setups=plan.setup_poses)
     report = None
-    if masks and plan.regions and plan.setups is not None:
-        report = _setup_masks(plan, part_toml, info)
-    elif masks and plan.regions:
+    if masks and plan.regions:
         # Late: the masks are rendered by the twin (OpenCV, OpenGL), which a plan without --part never needs.
         from imgpipe.plan.masks import MaskReport, write_region_masks
 
@@ -208,6 +206,8 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
         if part.mesh is None:
             report = MaskReport(note=f"{part_toml}: [part] names no mesh, so the region masks are the footprint circles; "
                                      "set mesh = \"<file>.stl\" and plan again to mask out what cannot be inspected")
+        elif plan.setups is not None:
+            report = _setup_masks(plan, part_toml, part, info, MaskReport, write_region_masks)
         else:
             res = plan.result
             cov = res.cov.tocsr()
@@ -223,15 +223,9 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
     return info
 
 
-def _setup_masks(plan: CellPlan, part_toml: Path, info: dict):
+def _setup_masks(plan: CellPlan, part_toml: Path, part, info: dict, MaskReport, write_region_masks):
     """The region masks of a plan over set-ups: each set-up's regions rendered at that set-up's part pose;
-    ``info["usable_coverage"]``: the union's share of the surface seen inside a mask (planning samples)."""
-    from imgpipe.plan.masks import MaskReport, write_region_masks  # late, as in write_cell_plan
-
-    part = load_part(part_toml)
-    if part.mesh is None:
-        return MaskReport(note=f"{part_toml}: [part] names no mesh, so the region masks are the footprint circles; "
-                               "set mesh = \"<file>.stl\" and plan again to mask out what cannot be inspected")
+    ``info["usable_coverage"]``: the union's share of the planning samples seen inside a mask."""
     first = plan.setups.setups[0].result
     usable = np.zeros(len(first.samples.points), bool)
     report = MaskReport()
