@@ -25,6 +25,7 @@ SLOW_TESTS = {
     "test_plan_setups.py::test_a_rooted_vane_needs_two_setups_and_one_is_todays_plan",
     "test_plan_setups.py::test_a_box_bottom_face_is_covered_only_by_a_second_setup",
     "test_plan_setups.py::test_cli_setups_prints_the_union_and_writes_json",
+    "test_capture_setups.py::test_regions_are_shot_setup_by_setup_with_a_prompt_between",
     "test_camera_sim.py::test_cli_test_shot_works_in_the_shipped_workspace",
     "test_capture.py::test_calibrate_dry_run_and_nothing_to_do_print_json",
     "test_plan_cli.py::test_json_prints_the_plan_on_stdout_and_json_out_writes_it",

@@ -365,7 +365,7 @@ class SimCamera:
         if tcp is None:
             raise CameraError("scene", f"{part.source}: region {view.region}: no robot pose for the shot and no "
                                        f"tcp_pose for the region; the mesh scene renders from the robot's pose")
-        pp = part.pose or cell.part_pose
+        pp = part.pose_for(view.region) or cell.part_pose  # the region's fixture set-up, if it has one
         if cell.mount == "camera_on_arm" and pp is None:
             raise CameraError("scene", f"{part.source}: key 'part.pose': missing, and cell.toml has no [part_pose]; "
                                        f"mount = \"camera_on_arm\" needs where the part stands (position_mm, rotvec_rad)")

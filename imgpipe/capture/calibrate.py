@@ -24,7 +24,7 @@ from typing import Any, Callable, Optional, Sequence
 
 from imgpipe.camera import check_scene, make_camera
 from imgpipe.capture import waypoints
-from imgpipe.capture.engine import CaptureEngine, CaptureResult, Plan, RunOptions, Step, default_run_name
+from imgpipe.capture.engine import CaptureEngine, CaptureResult, Plan, RunOptions, Step, by_setup, default_run_name
 from imgpipe.capture.events import Event
 from imgpipe.capture.journal import Journal, region_states, select_shots, write_pose_record
 from imgpipe.capture.shots import ShotService
@@ -117,7 +117,8 @@ def plan_calibration(
         r = part.region(i)
         attempt = (st.attempts if st else 0) + 1
         stem = attempt_stem(part.calibration_target(i).stem, attempt)
-        steps.append(Step(i, tuple(r.waypoint), r.tcp_pose, stem, attempt))
+        steps.append(Step(i, tuple(r.waypoint), r.tcp_pose, stem, attempt, r.setup))
+    steps = by_setup(steps)
     if resume:
         # Whatever was shot into the staging folder before also gets installed.
         done = sorted(set(done) | {i for i, s in state.items() if s.kept})
@@ -139,11 +140,13 @@ def run_calibration(
     confirm: Optional[Callable[[Plan], bool]] = None,
     yes: bool = False,
     plan: Optional[Plan] = None,
+    turn: Optional[Callable[..., bool]] = None,
 ) -> Optional[CalibrationResult]:
     """Shoot the calibration images of part ``part_id`` and install them.
 
     Returns None when ``only_missing`` and every calibration image exists.
-    On a fault the staging folder stays; the next call resumes it.
+    On a fault the staging folder stays; the next call resumes it. ``turn``: asked between fixture
+    set-ups (:class:`imgpipe.capture.engine.RunOptions`).
     """
     cell = cell or load_workspace_cell(ws)
     plan = plan or plan_calibration(ws, part_id, cell=cell, only_missing=only_missing, regions=regions)
@@ -163,7 +166,7 @@ def run_calibration(
     try:
         if plan.steps:
             engine = CaptureEngine(plan, robot=robot, shooter=ShotService(camera),
-                                   options=RunOptions(yes=yes, confirm=confirm, render_view=False))
+                                   options=RunOptions(yes=yes, confirm=confirm, turn=turn, render_view=False))
             if progress is not None:
                 engine.subscribe(progress)
             res.run = engine.run()

@@ -61,6 +61,7 @@ from imgpipe.capture.journal import (
     RejectRecord,
     RunEndRecord,
     RunStartRecord,
+    SetupRecord,
     region_states,
     write_manifest,
 )
@@ -111,6 +112,8 @@ class Step:
     tcp_pose: Optional[tuple[float, ...]]
     stem: str
     attempt: int = 1
+    #: The fixture set-up the part must be in (its [[part.setup]] number; None: the part's one pose).
+    setup: Optional[int] = None
 
 
 @dataclass
@@ -148,7 +151,7 @@ class Plan:
     def step_for(self, region: int, attempt: int) -> Step:
         """The step that shoots ``region`` again, as attempt ``attempt``."""
         r = self.part.region(region)
-        return Step(region, tuple(r.waypoint), r.tcp_pose, shot_stem(region, attempt), attempt)
+        return Step(region, tuple(r.waypoint), r.tcp_pose, shot_stem(region, attempt), attempt, r.setup)
 
     def rows(self) -> list[dict]:
         """One row per step, for a table: region, file stem, joint angles (deg), TCP position (mm)."""
@@ -156,6 +159,7 @@ class Plan:
         for s in self.steps:
             out.append(
                 {
+                    **({"setup": s.setup} if s.setup is not None else {}),
                     "region": s.region,
                     "file": s.stem,
                     "joints_deg": [round(float(np.degrees(q)), 2) for q in s.waypoint],
@@ -234,10 +238,17 @@ def plan_capture(
             done.append(r.id)
             continue
         attempt = (st.attempts if st else 0) + 1
-        steps.append(Step(r.id, tuple(r.waypoint), r.tcp_pose, shot_stem(r.id, attempt), attempt))
+        steps.append(Step(r.id, tuple(r.waypoint), r.tcp_pose, shot_stem(r.id, attempt), attempt, r.setup))
+    steps = by_setup(steps)
     scope = [r.id for r in part.regions if wanted is None or r.id in wanted]
     return Plan(part=part, run=ref.name, run_dir=ref.capture_dir, steps=steps, motion=cell.motion, done=done,
                 resume=bool(resume), scope=scope)
+
+
+def by_setup(steps: list[Step]) -> list[Step]:
+    """The steps set-up by set-up (the part is turned once per set-up), in their order within each;
+    steps without a set-up first."""
+    return sorted(steps, key=lambda s: s.setup or 0)
 
 
 # --------------------------------------------------------------------------- results
@@ -247,8 +258,12 @@ def plan_capture(
 class RunOptions:
     """How the engine runs a plan (the plan says what it runs).
 
-    yes : the user already confirmed that a real robot may move (``--yes``).
+    yes : the user already confirmed that a real robot may move (``--yes``), and answers every
+        set-up change (the twin's operator).
     confirm : asked with the plan before a real robot moves; must return True.
+    turn : asked as ``turn(plan, setup, previous, pose)`` when the next step is in another fixture set-up
+        (``pose``: its :class:`~imgpipe.config.PartPose`): the operator turns the part, fixes it and
+        answers True; anything else stops the run there (resumable). Asked whatever the robot, unless ``yes``.
     render_view : pass the robot's poses to the camera (the sim renders from them);
         False renders the nominal (calibration) view.
     stop_grace_s : after SIGTERM, how long the step in flight may still take, s; a settle
@@ -258,6 +273,7 @@ class RunOptions:
 
     yes: bool = False
     confirm: Optional[Callable[["Plan"], bool]] = None
+    turn: Optional[Callable[["Plan", int, Optional[int], Any], bool]] = None
     render_view: bool = True
     stop_grace_s: float = 10.0
     sleep: Callable[[float], None] = time.sleep
@@ -362,6 +378,8 @@ class CaptureEngine:
         self._stop_deadline: Optional[float] = None
         self._stop_reason = "SIGTERM"
         self._stop_grace = options.stop_grace_s
+        #: The set-up the part is fixed in now (None: not known yet, or the part's one pose).
+        self._setup: Optional[int] = None
 
     # -- subscribers
     def subscribe(self, callback: Subscriber) -> Callable[[], None]:
@@ -470,6 +488,30 @@ class CaptureEngine:
                 return
             self.options.sleep(min(left, 0.05))
 
+    def _enter_setup(self, step: Step) -> None:
+        """Before ``step``: when it is in another fixture set-up than the part is in, ask the operator to
+        turn and fix the part (``yes`` answers), and journal the change. At a run's start the part is
+        taken to be in the first step's set-up (the run's confirmation covers it), unless a resumed
+        run's journal says which one it is in."""
+        if step.setup is None or step.setup == self._setup:
+            return
+        part, prev = self.plan.part, self._setup
+        pose = part.setup[step.setup - 1]
+        if prev is None:
+            how = "run start"
+        elif self.options.yes:
+            how = "--yes"
+        elif self.options.turn is not None and self.options.turn(self.plan, step.setup, prev, pose):
+            how = "operator"
+        else:
+            raise RobotFault("setup_not_confirmed",
+                             f"region {step.region} is in set-up {step.setup} and the part is in set-up {prev}: nobody "
+                             f"confirmed the part was turned and fixed; turn it to set-up {step.setup} "
+                             f"([[part.setup]] {step.setup} in {part.source}), then resume (or pass --yes)")
+        self._setup = step.setup
+        self._record(SetupRecord(region=step.region, setup=step.setup, previous=prev, position_mm=list(pose.position_mm),
+                                 rotvec_rad=list(pose.rotvec_rad), confirmed_by=how))
+
     # -- one step
     def _do_step(self, step: Step) -> StepResult:
         plan, m = self.plan, self.plan.motion
@@ -532,6 +574,10 @@ class CaptureEngine:
         self.journal = Journal(plan.run_dir)
         if plan.kind == "capture":
             set_latest(plan.run_dir.parent, plan.run)
+        if plan.resume:
+            # A resumed run: the part is in the set-up its journal last recorded.
+            last = [r for r in self.journal.read() if isinstance(r, SetupRecord)]
+            self._setup = last[-1].setup if last else None
         self._record(RunStartRecord(kind=plan.kind, resume=plan.resume, regions=plan.regions,
                                     robot=self.robot.backend, via=self.shooter.via, motion=plan.motion.model_dump()))
         self.emit(RunStarted(plan.run, plan.part.id, plan.kind, len(plan.steps), tuple(plan.done), self.shooter.via,
@@ -549,6 +595,7 @@ class CaptureEngine:
                     if self._terminated.is_set():
                         raise KeyboardInterrupt(f"{self._stop_reason}: stopped after the step in flight")
                     step = self._current = self._queue.popleft()
+                    self._enter_setup(step)
                     sr = self._do_step(step)
                     self._steps.append(sr)
                     result.last_shot_t = time.monotonic()

@@ -39,6 +39,7 @@ __all__ = [
     "RejectRecord",
     "FaultRecord",
     "RunEndRecord",
+    "SetupRecord",
     "EVENTS",
     "encode",
     "decode",
@@ -158,8 +159,22 @@ class RunEndRecord(JournalRecord):
     shots: Optional[int] = None
 
 
+@dataclass(frozen=True, kw_only=True)
+class SetupRecord(JournalRecord):
+    """The part was turned and fixed in another fixture set-up (``setup``: its [[part.setup]] number,
+    ``previous``: the one before, None at a run's start), with the pose it now has (``position_mm``,
+    ``rotvec_rad``: base frame) and who confirmed it (``confirmed_by``: "operator" | "--yes")."""
+
+    EVENT: ClassVar[str] = "setup"
+    setup: Optional[int] = None
+    previous: Optional[int] = None
+    position_mm: Optional[list[float]] = None
+    rotvec_rad: Optional[list[float]] = None
+    confirmed_by: Optional[str] = None
+
+
 _TYPES: dict[str, type[JournalRecord]] = {
-    t.EVENT: t for t in (ShotTakenRecord, PoseRecord, RejectRecord, FaultRecord, RunStartRecord, RunEndRecord)
+    t.EVENT: t for t in (ShotTakenRecord, PoseRecord, RejectRecord, FaultRecord, RunStartRecord, RunEndRecord, SetupRecord)
 }
 EVENTS = tuple(_TYPES)
 _FIELDS = {e: tuple(f.name for f in fields(t) if f.name != "extra") for e, t in _TYPES.items()}

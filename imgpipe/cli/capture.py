@@ -75,6 +75,16 @@ def _confirm(plan: Any) -> bool:
     return typer.confirm("Move the robot?", default=False, err=True)
 
 
+def _turn(plan: Any, setup: int, previous: Any, pose: Any) -> bool:
+    """Between fixture set-ups: ask the operator to turn and fix the part; a non-interactive stdin never confirms."""
+    console.print(f"[bold]set-up {setup}[/] (after {previous}): turn the part and fix it at {list(pose.position_mm)} mm, "
+                  f"rotation {list(pose.rotvec_rad)} rad ([[part.setup]] {setup} of part {plan.part.id})", soft_wrap=True)
+    if not sys.stdin.isatty():
+        console.print("[bold red]not confirmed:[/] stdin is not a terminal; pass --yes to go on without asking")
+        return False
+    return typer.confirm("Is the part turned and fixed?", default=False, err=True)
+
+
 def _progress(ev: Any) -> None:
     """Render one capture engine event (:mod:`imgpipe.capture.events`) as a line."""
     e = ev.name
@@ -238,7 +248,7 @@ def capture_cmd(
         with _device_errors():
             with devices(cell, ws, use_daemon=daemon, on_open=lambda d: _announce(cell, d)) as dev, _RunProgress() as bar:
                 engine = cap.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
-                                           options=cap.RunOptions(yes=yes, confirm=_confirm))
+                                           options=cap.RunOptions(yes=yes, confirm=_confirm, turn=_turn))
                 engine.subscribe(_progress)
                 engine.subscribe(bar)
                 passes = 1 if reshoot is None else reshoot
@@ -306,7 +316,7 @@ def calibrate_cmd(
                     bar(ev)
 
                 res = cal.run_calibration(ws, part, robot=dev.robot, camera=dev.camera, cell=cell, plan=plan,
-                                          progress=show, confirm=_confirm, yes=yes)
+                                          progress=show, confirm=_confirm, yes=yes, turn=_turn)
     code = 0
     if res.run is not None and res.fault:
         code = _report_run(res.run, "calibration", f"imgpipe calibrate --part {part}")

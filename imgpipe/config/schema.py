@@ -250,6 +250,14 @@ class Part(_Model):
                 return r
         raise KeyError(region_id)
 
+    def pose_for(self, region_id: int) -> Optional[PartPose]:
+        """Where the part sits when region ``region_id`` is shot: its set-up's [[part.setup]] pose, else
+        [part.pose] (also for an unknown region); None when neither is set (cell.toml [part_pose] applies)."""
+        for r in self.regions:
+            if r.id == region_id and r.setup is not None and r.setup <= len(self.setup):
+                return self.setup[r.setup - 1]
+        return self.pose
+
     def limits_for(self, region_id: int) -> Limits:
         r = self.region(region_id)
         return r.limits or self.processing.limits

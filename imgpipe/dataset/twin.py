@@ -107,12 +107,13 @@ def _sim():
     return sim
 
 
-def cell_camera_part(sim, cell: Cell, part: Part, tcp_pose) -> Optional[np.ndarray]:
+def cell_camera_part(sim, cell: Cell, part: Part, tcp_pose, region_id: Optional[int] = None) -> Optional[np.ndarray]:
     """``T_camera_part`` (4x4, mm) of a TCP pose (m, rad, base frame) in the cell's layout
     (:func:`imgpipe.sim.camera_part_transform`); None when the cell has no mount or lacks the
     mount's poses (camera_on_arm: part.toml ``[part.pose]`` or cell.toml ``[part_pose]``;
-    part_in_gripper: ``[camera_pose]`` and ``[grip_offset]``)."""
-    pp = part.pose or cell.part_pose
+    part_in_gripper: ``[camera_pose]`` and ``[grip_offset]``). ``region_id``: the part stands at that
+    region's fixture set-up (:meth:`imgpipe.config.Part.pose_for`)."""
+    pp = (part.pose if region_id is None else part.pose_for(region_id)) or cell.part_pose
     try:
         return sim.camera_part_transform(
             cell.mount, tcp_pose,
@@ -158,7 +159,7 @@ def calibration_pose(part: Part, region_id: int, *, workspace: Optional[Workspac
     tcp, source = calibration_shot_pose(ws, part, region_id, sha256=calibration_sha256)
     if tcp is None:
         return None
-    T = cell_camera_part(sim, cell, part, tcp)
+    T = cell_camera_part(sim, cell, part, tcp, region_id)
     return None if T is None else (T, source)
 
 
