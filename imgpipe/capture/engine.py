@@ -591,6 +591,9 @@ class CaptureEngine:
             self._queue.extend(plan.steps)
             rounds = 0
             while self._queue:
+                if rounds or plan.resume:
+                    # A reshoot pass or a resumed run: the set-up the part is in first, then the others in order.
+                    self._queue = deque(sorted(self._queue, key=lambda st: (st.setup != self._setup, st.setup or 0)))
                 while self._queue:
                     if self._terminated.is_set():
                         raise KeyboardInterrupt(f"{self._stop_reason}: stopped after the step in flight")

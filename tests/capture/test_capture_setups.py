@@ -98,6 +98,29 @@ def test_an_unanswered_turn_stops_the_run_and_resume_with_yes_goes_on(tmp_path):
     assert [(r.setup, r.previous, r.confirmed_by) for r in recs] == [(1, None, "run start"), (2, 1, "--yes")]
 
 
+def test_a_reshoot_pass_starts_in_the_setup_the_part_is_in(tmp_path):
+    from imgpipe.capture.events import PassEnded
+
+    ws = tiny_ws(tmp_path, 4)
+    _with_setups(ws, 1, {1: 1, 2: 1, 3: 2, 4: 2})
+    cell, robot, cam = _devices(ws)
+    plan = cap.plan_capture(ws, 1, cell=cell, run="r")
+    e = cap.CaptureEngine(plan, robot=robot, shooter=ShotService(cam), options=cap.RunOptions(yes=True))
+    log: list = []
+    e.subscribe(lambda ev: log.append(ev.region) if isinstance(ev, Moving) else None)
+
+    def again(ev):
+        if isinstance(ev, PassEnded) and ev.round == 0:
+            for region in (1, 4, 2):
+                e.enqueue(plan.step_for(region, 2))
+
+    e.subscribe(again)
+    assert e.run().fault is None
+    assert log == [1, 2, 3, 4, 4, 1, 2]  # the part is in set-up 2 after the pass: region 4 first, then one turn
+    recs = Journal(plan.run_dir).read(SetupRecord)
+    assert [(r.setup, r.previous) for r in recs] == [(1, None), (2, 1), (1, 2)]
+
+
 def test_a_part_without_setups_is_captured_as_before(tmp_path):
     ws = tiny_ws(tmp_path, 3)
     cell, robot, cam = _devices(ws)
