@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation
 from imgpipe.geometry.mesh import MeshError
 from imgpipe.plan.coverage import Plane, Scene, coverage_matrix
 from imgpipe.plan.planner import PlanResult
-from imgpipe.plan.verify import SEED_OFFSET, fresh_count, uniform_samples, verified_se
+from imgpipe.plan.verify import SEED_OFFSET, fresh_count, uniform_samples
 
 __all__ = ["Setup", "SetupPlan", "SetupsPlan", "table_plane", "stable_setups", "candidate_setups", "plan_setups",
            "MAX_STABLE", "MAX_SETUPS"]
@@ -268,8 +268,3 @@ def _union_verified(mesh, chosen: list[SetupPlan], allowed: np.ndarray, *, seed:
         sp_.surface_share = float(hit.mean()) if len(s) else 0.0
         union |= hit
     return (float(union.mean()) if len(s) else 1.0), len(s)
-
-
-def union_se(plan: SetupsPlan) -> float:
-    """Standard error of the union's verified coverage."""
-    return verified_se(plan.verified, plan.verified_samples)
