@@ -139,6 +139,8 @@ class Region(_Model):
     tcp_pose: Optional[tuple[float, float, float, float, float, float]] = None
     #: This region's own registration limits, replacing [processing.limits] for it.
     limits: Optional[Limits] = None
+    #: The fixture set-up the region is shot in: the number of its [[part.setup]] (1-based; None: the part's one pose).
+    setup: Optional[int] = Field(default=None, ge=1)
 
     @field_validator("waypoint")
     @classmethod
@@ -222,6 +224,9 @@ class Part(_Model):
     qa: QAThresholds = QAThresholds()
     #: Where the part sits in the robot base frame (camera_on_arm); wins over cell.toml [part_pose].
     pose: Optional[PartPose] = None
+    #: Fixture set-ups, one [[part.setup]] table each: the part turned over and fixed again, where it then
+    #: sits in the robot base frame (`imgpipe plan --setups` chooses among them, or writes the ones it chose).
+    setup: tuple[PartPose, ...] = ()
     #: The part's mesh (STL, PLY or OBJ; mm, part frame), resolved against calibration/part_<N>/.
     mesh: Optional[Path] = None
     #: For `imgpipe plan` and the workbench: JSON face selections to inspect / leave out, relative to
@@ -244,6 +249,14 @@ class Part(_Model):
             if r.id == region_id:
                 return r
         raise KeyError(region_id)
+
+    def pose_for(self, region_id: int) -> Optional[PartPose]:
+        """Where the part sits when region ``region_id`` is shot: its set-up's [[part.setup]] pose, else
+        [part.pose] (also for an unknown region); None when neither is set (cell.toml [part_pose] applies)."""
+        for r in self.regions:
+            if r.id == region_id and r.setup is not None and r.setup <= len(self.setup):
+                return self.setup[r.setup - 1]
+        return self.pose
 
     def limits_for(self, region_id: int) -> Limits:
         r = self.region(region_id)
@@ -561,6 +574,7 @@ class PartPoseOnly(_Model):
 
     model_config = ConfigDict(extra="ignore", frozen=True)
     pose: Optional[PartPose] = None
+    setup: tuple[PartPose, ...] = ()
     mesh: Optional[str] = None
     select: Optional[str] = None
     exclude: Optional[str] = None
