@@ -96,6 +96,9 @@ class Cell:
         self.renderer = lambda: "stand-in renderer, OpenGL 450"
 
     def run(self, **kw) -> list[doctor.Item]:
+        # A healthy disk: 1 MiB in 10 ms, whatever the shared machine's load (the speed's grading has its own test).
+        ticks = iter([0.0, 0.01])
+        kw.setdefault("clock", lambda: next(ticks))
         return doctor.run(self.ws, gp=standin.make_module(self.body), rtde=self.ctl.rtde, renderer=self.renderer,
                           proc=self.proc, disk_mb=1, **kw)
 
