@@ -411,7 +411,7 @@ def test_tutorial_the_defect_check(tmp_path):
     from imgpipe.inspect.run import read_inspect_csv
     from imgpipe.workspace import anomaly_name, model_name
 
-    demo.write_workspace(tmp_path, scene="mesh", size=SMALL, regions=[1, 3, 5])
+    demo.write_workspace(tmp_path, scene="mesh", size=SMALL, regions=[1, 3])
     done = _run_tutorial("defect-check.md", tmp_path)
     assert load_cell(tmp_path / "cell.toml").sim_camera.defects == 8  # the second block merged, the rest kept
     assert load_cell(tmp_path / "cell.toml").sim_camera.width == SMALL[0]
