@@ -89,9 +89,9 @@ def test_missing_sklearn_names_the_plan_extra_for_the_thesis_method(monkeypatch)
 
 @pytest.mark.parametrize(
     "blocked, argv, extra, exit_code",
-    # plan: exit 2 (a missing extra is bad input to the command); camera list: a camera error, exit 1
-    [("trimesh", ["plan", "part.stl"], "plan", 2), ("gphoto2", ["camera", "list"], "camera", 1)],
-    ids=["plan", "camera"],
+    # plan, ui: exit 2 (a missing extra is bad input to the command); camera list: a camera error, exit 1
+    [("trimesh", ["plan", "part.stl"], "plan", 2), ("gphoto2", ["camera", "list"], "camera", 1), ("fastapi", ["ui"], "ui", 2)],
+    ids=["plan", "camera", "ui"],
 )
 def test_cli_without_an_extra_says_what_to_install(tmp_path, blocked, argv, extra, exit_code):
     code = (

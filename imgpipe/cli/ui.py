@@ -9,6 +9,7 @@ import typer
 
 from imgpipe.cli._common import WorkspaceOpt, console, fail, workspace
 from imgpipe.config import ConfigError
+from imgpipe.extras import MissingExtraError
 
 
 def ui_cmd(
@@ -23,12 +24,12 @@ def ui_cmd(
     (pip install 'imgpipe[ui]'). Exit 0 ok, 2 bad input.
     """
     # Heavy (the planner, the web stack): imported when the command runs, so `imgpipe --help` stays fast.
-    from imgpipe.ui.server import ExtraMissing, check_bind, require_extra, serve
+    from imgpipe.ui.server import check_bind, require_extra, serve
 
     try:
         check_bind(host, token)
         require_extra()
-    except (ConfigError, ExtraMissing) as e:
+    except (ConfigError, MissingExtraError) as e:
         raise fail(str(e)) from None
     w = workspace(ws)
     q = f"?token={token}" if token else ""

@@ -23,11 +23,12 @@ Resource limits: request bodies at most :data:`MAX_JSON_BODY` (JSON) or
 included, is a JSON ``{"error": "..."}``.
 
 FastAPI and uvicorn are the optional ``[ui]`` extra: they are imported when
-the app is made (see :func:`require_extra`).
+the app is made (see :func:`require_extra`). The routes live beside it, one module per concern:
+:mod:`imgpipe.ui.part_routes` (parts, meshes, masks, planning) and :mod:`imgpipe.ui.capture_routes`
+(runs, their defects and this server's capture).
 """
 
 
-import asyncio
 import contextlib
 import hmac
 import json
@@ -40,32 +41,28 @@ from typing import Any, Iterator, Optional
 
 from imgpipe.config import ConfigError
 from imgpipe.capture.daemon import is_loopback
+from imgpipe.extras import missing_extra
 from imgpipe.imageio import OutputError
-from imgpipe.ui import meshes as M
-from imgpipe.ui import parts as P
+from imgpipe.ui import meshes
+from imgpipe.ui import parts
 from imgpipe.ui.capture_routes import add_capture_routes
-from imgpipe.ui.jsonbody import MAX_JSON_DEPTH, json_depth, read_json  # noqa: F401  (MAX_JSON_DEPTH, json_depth: their old home)
-from imgpipe.ui.planjob import Jobs, PlanOptions, write_regions
+from imgpipe.ui.jsonbody import MAX_JSON_DEPTH, json_depth  # noqa: F401  (their old home)
+from imgpipe.ui.part_routes import add_part_routes, add_plan_routes
 from imgpipe.workspace import Workspace
 
-__all__ = ["ExtraMissing", "require_extra", "check_bind", "add_error_handlers", "create_app", "serve", "background_server", "STATIC"]
+__all__ = ["require_extra", "check_bind", "add_auth", "add_error_handlers", "create_app", "serve", "background_server", "STATIC"]
 
 STATIC = Path(__file__).parent / "static"
-INSTALL_HINT = "pip install 'imgpipe[ui]'"
-
-
-class ExtraMissing(RuntimeError):
-    """FastAPI/uvicorn are not installed."""
 
 
 def require_extra() -> None:
-    """Raise :class:`ExtraMissing` naming the extra to install when the web stack is absent."""
+    """Raise :class:`imgpipe.extras.MissingExtraError` naming the ``ui`` extra when the web stack is absent."""
     try:
         import fastapi  # noqa: F401  (optional extra)
         import uvicorn  # noqa: F401
         import python_multipart  # noqa: F401
     except ImportError as e:
-        raise ExtraMissing(f"imgpipe ui needs the web stack ({e.name} is missing): {INSTALL_HINT}") from None
+        raise missing_extra("ui", e, what="imgpipe ui") from None
 
 
 def check_bind(host: str, token: Optional[str]) -> None:
@@ -82,7 +79,7 @@ def check_bind(host: str, token: Optional[str]) -> None:
 #: Largest JSON request body, bytes: a selection of every face of a 2-million-face mesh.
 MAX_JSON_BODY = 16 << 20
 #: Largest multipart body (a mesh or mask upload), bytes: the upload limit and room for the form around it.
-MAX_FORM_BODY = P.MAX_UPLOAD + (1 << 20)
+MAX_FORM_BODY = parts.MAX_UPLOAD + (1 << 20)
 
 
 class BodyLimit:
@@ -117,7 +114,7 @@ class BodyLimit:
             if msg["type"] == "http.request":
                 seen += len(msg.get("body", b""))
                 if seen > limit:
-                    raise P.UIError(reason, status=413)
+                    raise parts.UIError(reason, status=413)
             return msg
 
         return await self.app(scope, counted, send)
@@ -176,8 +173,8 @@ def add_error_handlers(app: Any) -> None:
     from fastapi.responses import JSONResponse
     from starlette.exceptions import HTTPException as StarletteHTTPException
 
-    @app.exception_handler(P.UIError)
-    async def _ui_error(_req: Any, e: P.UIError):
+    @app.exception_handler(parts.UIError)
+    async def _ui_error(_req: Any, e: parts.UIError):
         return JSONResponse({"error": str(e)}, status_code=e.status)
 
     @app.exception_handler(ConfigError)
@@ -206,27 +203,11 @@ def add_error_handlers(app: Any) -> None:
         return JSONResponse({"error": f"{where or 'request'}: {err.get('msg', 'invalid')}"}, status_code=422)
 
 
-def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True) -> Any:
-    """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request).
-
-    ``warm``: read and index the parts' meshes in a background thread now, so first opens are fast.
-    """
-    require_extra()
-    # Optional extra, imported here so the rest of imgpipe runs without it.
-    from fastapi import FastAPI, File, Request, UploadFile
-    from fastapi.responses import HTMLResponse, JSONResponse, Response
-    from fastapi.staticfiles import StaticFiles
-
-    app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
-    app.add_middleware(BodyLimit)
-    if warm:
-        threading.Thread(target=M.warm_meshes, args=(ws,), daemon=True, name="imgpipe-ui-warm").start()
-    jobs = Jobs(ws)
-    app.state.jobs = jobs
-    app.state.workspace = ws
-    # A new page token for each launch: a page served by an earlier launch (or never served) has none.
-    page_token = secrets.token_urlsafe(32)
-    app.state.page_token = page_token
+def add_auth(app: Any, token: Optional[str], page_token: str) -> None:
+    """The middleware every request passes: loopback Host names (without a token), the bearer ``token`` on
+    /api (with one), and the cross-site checks of :func:`cross_site_reason` on state-changing requests."""
+    from fastapi import Request  # optional extra
+    from fastapi.responses import JSONResponse
 
     @app.middleware("http")
     async def _auth(request: Request, call_next):
@@ -249,128 +230,37 @@ def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True)
                 return JSONResponse({"error": refused}, status_code=403)
         return await call_next(request)
 
+
+def create_app(ws: Workspace, *, token: Optional[str] = None, warm: bool = True) -> Any:
+    """The FastAPI app for workspace ``ws`` (a token, when given, is required on every /api request).
+
+    ``warm``: read and index the parts' meshes in a background thread now, so first opens are fast.
+    """
+    require_extra()
+    # Optional extra, imported here so the rest of imgpipe runs without it.
+    from fastapi import FastAPI
+    from fastapi.responses import HTMLResponse
+    from fastapi.staticfiles import StaticFiles
+
+    app = FastAPI(title="imgpipe workbench", docs_url=None, redoc_url=None, openapi_url=None)
+    app.add_middleware(BodyLimit)
+    if warm:
+        threading.Thread(target=meshes.warm_meshes, args=(ws,), daemon=True, name="imgpipe-ui-warm").start()
+    app.state.workspace = ws
+    # A new page token for each launch: a page served by an earlier launch (or never served) has none.
+    page_token = secrets.token_urlsafe(32)
+    app.state.page_token = page_token
+    add_auth(app, token, page_token)
     add_error_handlers(app)
 
-    def _etag(request: Request) -> Optional[str]:
-        return request.headers.get("if-match")
-
-    def _saved(etag: str, **extra: Any) -> Any:
-        return JSONResponse({"ok": True, "etag": etag, **extra}, headers={"ETag": f'"{etag}"'})
-
-    # ------------------------------------------------------------------ page
     @app.get("/", include_in_schema=False)
     async def index():
         # The page carries this launch's page token; never cached, so a reload after a restart gets the new one.
         return HTMLResponse(page_html(page_token), headers={"Cache-Control": "no-store"})
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
-
-    # ------------------------------------------------------------------ parts
-    @app.get("/api/parts")
-    async def parts_list():
-        return P.list_parts(ws)
-
-    @app.post("/api/parts", status_code=201)
-    async def parts_new(request: Request):
-        d = await read_json(request)
-        if not isinstance(d, dict) or set(d) - {"id", "name", "camera"}:
-            raise P.UIError('new part: expected {"id": N, "name": "...", "camera": {aperture, shutterspeed, iso}}')
-        cam = d.get("camera")
-        if cam is not None and not isinstance(cam, dict):
-            raise P.UIError("camera: expected {aperture, shutterspeed, iso}")
-        P.new_part(ws, d.get("id"), d.get("name"), cam)
-        return P.part_state(ws, d["id"])
-
-    @app.get("/api/parts/{part_id}")
-    async def part_get(part_id: int):
-        st = P.part_state(ws, part_id)
-        return JSONResponse(st, headers={"ETag": f'"{st["etag"]}"'})
-
-    @app.post("/api/parts/{part_id}/mesh")
-    async def mesh_upload(part_id: int, request: Request, file: UploadFile = File(...)):
-        data = await file.read(P.MAX_UPLOAD + 1)
-        etag = await asyncio.to_thread(M.save_mesh, ws, part_id, file.filename or "", data, _etag(request))
-        return _saved(etag)
-
-    @app.get("/api/parts/{part_id}/mesh.glb")
-    async def mesh_glb(part_id: int):
-        glb = await asyncio.to_thread(M.mesh_glb, ws, part_id)
-        n = len(M.part_mesh(ws, part_id).mesh.faces)
-        return Response(glb, media_type="model/gltf-binary", headers={"X-Faces": str(n), "Cache-Control": "no-cache"})
-
-    @app.get("/api/parts/{part_id}/selection")
-    async def selection_get(part_id: int):
-        return await asyncio.to_thread(M.read_selection, ws, part_id)
-
-    @app.put("/api/parts/{part_id}/selection")
-    async def selection_put(part_id: int, request: Request):
-        d = await read_json(request)
-        return _saved(await asyncio.to_thread(M.save_selection, ws, part_id, d, _etag(request)))
-
-    @app.post("/api/parts/{part_id}/grow")
-    async def grow(part_id: int, request: Request):
-        d = await read_json(request)
-        if not isinstance(d, dict):
-            raise P.UIError('grow: expected {"face": i, "tolerance_deg": deg}')
-        faces = await asyncio.to_thread(M.grow_region, ws, part_id, d.get("face"), d.get("tolerance_deg", 10.0))
-        return {"faces": faces}
-
-    # ------------------------------------------------------------------ planning
-    @app.post("/api/parts/{part_id}/plan", status_code=202)
-    async def plan_start(part_id: int, request: Request):
-        opt = PlanOptions.parse(await read_json(request))
-        job = await asyncio.to_thread(jobs.start, part_id, opt)
-        return job.status()
-
-    @app.get("/api/jobs")
-    async def jobs_list():
-        return [j.status() for j in jobs.list()]
-
-    @app.delete("/api/jobs/{job_id}")
-    async def job_cancel(job_id: str):
-        """Cancel a running plan (its worker stops at the planner's next stage), or discard a finished one."""
-        return jobs.cancel(job_id).status()
-
-    @app.get("/api/jobs/{job_id}")
-    async def job_get(job_id: str):
-        job = jobs.get(job_id)
-        out = job.status()
-        if job.state == "done":
-            out["plan"] = job.view
-        return out
-
-    @app.post("/api/parts/{part_id}/regions")
-    async def regions_write(part_id: int, request: Request):
-        d = await read_json(request)
-        if not isinstance(d, dict) or not isinstance(d.get("job"), str):
-            raise P.UIError('write regions: expected {"job": "<job id>", "force": false}')
-        info = await asyncio.to_thread(write_regions, ws, jobs, part_id, d["job"], _etag(request), force=bool(d.get("force")))
-        jobs.mark_written(jobs.get(d["job"]))  # kept a while longer, to write it again; then forgotten
-        return _saved(info.pop("etag"), **info)
-
-    # ------------------------------------------------------------------ regions and masks
-    @app.get("/api/parts/{part_id}/regions/{region_id}/image")
-    async def region_image(part_id: int, region_id: int):
-        jpg = await asyncio.to_thread(P.region_image_jpeg, ws, part_id, region_id)
-        return Response(jpg, media_type="image/jpeg", headers={"Cache-Control": "no-cache"})
-
-    @app.get("/api/parts/{part_id}/regions/{region_id}/mask-image")
-    async def region_mask(part_id: int, region_id: int):
-        png = await asyncio.to_thread(P.region_mask_png, ws, part_id, region_id)
-        return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache"})
-
-    @app.put("/api/parts/{part_id}/regions/{region_id}/mask")
-    async def mask_put(part_id: int, region_id: int, request: Request):
-        d = await read_json(request)
-        mask = d.get("mask") if isinstance(d, dict) else None
-        return _saved(await asyncio.to_thread(P.save_mask, ws, part_id, region_id, mask, _etag(request)))
-
-    @app.post("/api/parts/{part_id}/regions/{region_id}/mask-image")
-    async def mask_image(part_id: int, region_id: int, request: Request, file: UploadFile = File(...)):
-        data = await file.read(P.MAX_UPLOAD + 1)
-        return _saved(await asyncio.to_thread(P.save_mask_image, ws, part_id, region_id, data, _etag(request)))
-
-    # ------------------------------------------------------------------ runs and captures
+    add_part_routes(app, ws)
+    app.state.jobs = add_plan_routes(app, ws)
     app.state.captures = add_capture_routes(app, ws)
     return app
 

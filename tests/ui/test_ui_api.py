@@ -297,11 +297,13 @@ def test_loopback_server_refuses_other_host_names_and_non_json(client, ws):
 def test_ui_without_the_extra_names_it(monkeypatch):
     import sys
 
-    from imgpipe.ui.server import ExtraMissing, require_extra
+    from imgpipe.extras import MissingExtraError
+    from imgpipe.ui.server import require_extra
 
     monkeypatch.setitem(sys.modules, "fastapi", None)  # import fastapi now raises ImportError
-    with pytest.raises(ExtraMissing, match=r"pip install 'imgpipe\[ui\]'"):
+    with pytest.raises(MissingExtraError, match=r"^imgpipe ui needs the 'ui' extra \(fastapi is not installed\): pip install 'imgpipe\[ui\]'$") as e:
         require_extra()
+    assert e.value.extra == "ui"
 
 
 def test_part_new_cli(tmp_path):
