@@ -42,14 +42,10 @@ JsonOpt = typer.Option(False, "--json", help="Print the result as one JSON objec
 
 
 def _announce(cell: Any, dev: Any) -> None:
-    r = dev.robot
-    announce("robot", r.backend, r.describe(), simulated=not getattr(r, "is_real", True))
-    if dev.daemon is not None:
-        o = cell.daemon
-        announce("camera", cell.camera, f"shots through the capture daemon at {o.host}:{o.port}", simulated=cell.camera == "sim")
-    else:
-        c = dev.camera
-        announce("camera", c.backend, c.describe(), simulated=c.backend == "sim")
+    from imgpipe.capture.devices import announcement  # loaded already: the devices are open
+
+    for a in announcement(cell, dev):
+        announce(a["kind"], a["backend"], a["detail"], simulated=a["simulated"])
 
 
 def _plan_table(plan: Any) -> Table:

@@ -20,7 +20,9 @@ import trimesh
 from scipy.sparse.csgraph import breadth_first_order
 
 from imgpipe.imageio import atomic_write_bytes
+from imgpipe.plan import surface
 from imgpipe.plan.mesh import MeshError, load_mesh
+from imgpipe.plan.surface import SelectionError
 from imgpipe.ui.parts import MAX_UPLOAD, NotFound, UIError, conditional_edit, existing_part, file_etag, finite, raw_doc
 from imgpipe.workspace import SELECTION_NAME, Workspace, mesh_name
 
@@ -135,14 +137,15 @@ def read_selection(ws: Workspace, part_id: int) -> dict[str, list[int]]:
     if not isinstance(name, str):
         return {"faces": [], "exclude": []}
     sp = ws.part_dir(part_id) / name
-    try:
-        d = json.loads(sp.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise NotFound(f"{path.name}: key 'part.select': {name} not found in {ws.part_dir(part_id)}/") from None
-    except (OSError, ValueError) as e:
-        raise UIError(f"{sp}: not a selection file ({' '.join(str(e).split())}); save the selection again") from None
+    if not sp.exists():
+        raise NotFound(f"{path.name}: key 'part.select': {name} not found in {ws.part_dir(part_id)}/")
     n = len(part_mesh(ws, part_id).mesh.faces)
-    return {k: _face_list(d.get(k, []), n, f"{sp.name}: {k}") for k in ("faces", "exclude")}
+    try:
+        # The planner's reader: a regular file of a size the mesh's selection can have, checked face indices.
+        faces, exclude = surface.read_selection(sp, n)
+    except SelectionError as e:
+        raise UIError(f"{' '.join(str(e).split())}; save the selection again") from None
+    return {"faces": [] if faces is None else faces.tolist(), "exclude": [] if exclude is None else exclude.tolist()}
 
 
 def _face_list(v: Any, n: int, what: str) -> list[int]:

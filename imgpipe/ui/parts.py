@@ -28,7 +28,7 @@ import tomlkit
 
 from imgpipe.config import CameraSettings, ConfigError, MaskSpec, Part, edit_toml, load_part
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image
-from imgpipe.workspace import Workspace, mask_name
+from imgpipe.workspace import MAX_PART_ID, Workspace, mask_name
 
 __all__ = [
     "UIError",
@@ -85,8 +85,8 @@ def file_etag(path: Path) -> str:
 
 
 def _check_part_id(part_id: Any) -> int:
-    if isinstance(part_id, bool) or not isinstance(part_id, int) or not 1 <= part_id <= 9999:
-        raise UIError(f"part id {part_id!r}: expected an integer 1..9999 (the N of calibration/part_<N>/)")
+    if isinstance(part_id, bool) or not isinstance(part_id, int) or not 1 <= part_id <= MAX_PART_ID:
+        raise UIError(f"part id {part_id!r}: expected an integer 1..{MAX_PART_ID} (the N of calibration/part_<N>/)")
     return part_id
 
 
@@ -123,7 +123,7 @@ def new_part(ws: Workspace, part_id: int, name: str, camera: Optional[dict[str, 
 
     Parameters
     ----------
-    part_id : N, 1..9999.
+    part_id : N, 1.. :data:`imgpipe.workspace.MAX_PART_ID`.
     name : the part's name, 1..200 characters on one line.
     camera : exposure (aperture, shutterspeed, iso as the camera's own choice
         strings); defaults to the cell's fixed F/22, 1/100 s, ISO 5000.

@@ -441,3 +441,38 @@ def test_bearer_token_stands_in_for_the_page_token_but_not_for_origin(ws):
         assert c.post("/api/parts", json={"id": 9, "name": "nine"}, headers=auth).status_code == 201
         r = c.post("/api/parts", json={"id": 10, "name": "ten"}, headers={**auth, "Origin": "http://evil.example"})
         assert r.status_code == 403
+
+
+def _point_select(ws: Workspace, name: str, data: bytes) -> None:
+    (ws.part_dir(1) / name).write_bytes(data)
+    text = ws.part_toml(1).read_text()
+    ws.part_toml(1).write_text(text.replace("[part]\n", f'[part]\nselect = "{name}"\n', 1))
+
+
+def test_a_saved_selection_is_read_within_its_size_limit(client, ws):
+    """The workbench reads its selection file as the planner does: bounded by the mesh's size, one-line 400."""
+    from imgpipe.plan.surface import max_selection_bytes
+
+    n = len(box_mesh().faces)
+    _point_select(ws, "huge.json", b'{"faces": [0], "exclude": []' + b" " * max_selection_bytes(n) + b"}")
+    before = _snapshot(ws)
+    r = client.get("/api/parts/1/selection")
+    assert r.status_code == 400, r.text
+    msg = r.json()["error"]
+    assert "\n" not in msg and "huge.json" in msg and "bytes" in msg and "save the selection again" in msg
+    assert _snapshot(ws) == before
+
+
+def test_a_saved_selection_may_be_the_planners_bare_list(client, ws):
+    _point_select(ws, "plain.json", b"[5, 3, 3]")
+    r = client.get("/api/parts/1/selection")
+    assert r.status_code == 200, r.text
+    assert r.json() == {"faces": [3, 5], "exclude": []}
+
+
+def test_part_ids_run_to_the_workspaces_limit(client, ws):
+    from imgpipe.workspace import MAX_PART_ID
+
+    r = client.post("/api/parts", json={"id": MAX_PART_ID + 1, "name": "too far"})
+    assert r.status_code == 400 and f"1..{MAX_PART_ID}" in r.json()["error"]
+    assert client.post("/api/parts", json={"id": MAX_PART_ID, "name": "last"}).status_code == 201
