@@ -12,7 +12,6 @@ import json
 import shutil
 import threading
 import time
-import warnings
 from pathlib import Path
 
 import pytest
@@ -21,6 +20,7 @@ from typer.testing import CliRunner
 pytest.importorskip("fastapi")
 
 from simcell import SIZE, real_looking_robots  # noqa: E402
+from workbench import page_client  # noqa: E402
 
 from imgpipe import demo  # noqa: E402
 from imgpipe.capture import devices as devices_module  # noqa: E402
@@ -36,14 +36,6 @@ from imgpipe.ui.server import create_app  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
 
 REGIONS = list(range(1, 7))
-
-
-def page_client(app):
-    """A TestClient that sends what the workbench page sends: its page token on every request."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
-        from fastapi.testclient import TestClient
-    return TestClient(app, base_url="http://127.0.0.1:8765", headers={"X-Imgpipe-Page": app.state.page_token})
 
 
 @pytest.fixture(scope="module")

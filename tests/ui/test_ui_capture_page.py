@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import json
-import shutil
 import threading
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ pytest.importorskip("fastapi")
 sync_api = pytest.importorskip("playwright.sync_api")
 
 from simcell import SIZE, real_looking_robots  # noqa: E402
+from workbench import VIEWPORT, chromium, open_page as _open  # noqa: E402
 
 from imgpipe import demo  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
@@ -36,27 +36,10 @@ from imgpipe.dataset.records import read_dataset_manifest  # noqa: E402
 from imgpipe.robot.sim import SimRobot  # noqa: E402
 from imgpipe.ui.server import background_server  # noqa: E402
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
-VIEWPORT = {"width": 1280, "height": 800}
-
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not Path(CHROMIUM).exists() and shutil.which("chromium") is None, reason="chromium not installed (apt-get install chromium)"),
+    pytest.mark.skipif(chromium() is None, reason="chromium not installed (apt-get install chromium)"),
 ]
-
-
-@pytest.fixture
-def browser(tmp_path):
-    with sync_api.sync_playwright() as p:
-        exe = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
-        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=exe, args=ARGS, headless=True,
-                                                   viewport=VIEWPORT)
-        try:
-            yield ctx
-        finally:
-            ctx.close()
 
 
 def _workspace(root: Path, regions: list[int], *, calibrate: bool = True, delay_s: float = 0.0):
@@ -65,14 +48,6 @@ def _workspace(root: Path, regions: list[int], *, calibrate: bool = True, delay_
         r = CliRunner().invoke(cli_app, ["calibrate", "--part", "1", "-w", str(ws.root)])
         assert r.exit_code == 0, r.output
     return ws
-
-
-def _open(ctx, url: str, errors: list):
-    pg = ctx.new_page()
-    pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.goto(url)
-    pg.wait_for_function("window.wb && window.wb.ready", timeout=30000)
-    return pg
 
 
 class Gate:

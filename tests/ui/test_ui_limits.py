@@ -10,50 +10,17 @@ from __future__ import annotations
 
 import json
 import re
-import threading
-import warnings
 
 import pytest
 
 pytest.importorskip("fastapi")
 
-from test_ui_api import _etag, _snapshot, client, make_workspace, page_client, ws  # noqa: E402,F401  (fixtures)
-
-with warnings.catch_warnings():
-    warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
-    from fastapi.testclient import TestClient  # noqa: E402,F401
+from workbench import etag, page_client, snapshot  # noqa: E402
 
 from imgpipe.ui import parts as P  # noqa: E402
 from imgpipe.ui import planjob  # noqa: E402
 from imgpipe.ui import server  # noqa: E402
 from imgpipe.ui.server import create_app  # noqa: E402
-
-
-class HeldPlanner:
-    """Stands in for planjob.plan_selection: enters the first stage, then waits until released."""
-
-    def __init__(self, real):
-        self.real = real
-        self.release = threading.Event()
-        self.entered = threading.Semaphore(0)
-        self.cached = None
-
-    def __call__(self, mesh, faces, geo, *, progress, **kw):
-        if self.cached is None:
-            self.cached = self.real(mesh, faces, geo, **kw)
-        progress("sampling", 0.0)
-        self.entered.release()
-        self.release.wait(60)
-        progress("selection", 0.5)  # where a cancelled job stops
-        return self.cached
-
-
-@pytest.fixture
-def held(monkeypatch):
-    h = HeldPlanner(planjob.plan_selection)
-    monkeypatch.setattr(planjob, "plan_selection", h)
-    yield h
-    h.release.set()
 
 
 def _wait_done(client, job_id):
@@ -105,7 +72,7 @@ def test_a_finished_plan_is_kept_until_written_however_many_follow(client, ws, h
     for _ in range(10):  # more than the 8 main kept
         _wait_done(client, client.post("/api/parts/1/plan", json={}).json()["job"])
     assert client.get(f"/api/jobs/{first}").json()["state"] == "done"
-    r = client.post("/api/parts/1/regions", json={"job": first}, headers={"If-Match": _etag(client, 1)})
+    r = client.post("/api/parts/1/regions", json={"job": first}, headers={"If-Match": etag(client, 1)})
     assert r.status_code == 200, r.text
     assert client.get(f"/api/jobs/{first}").json()["written"] is True
     # Discarding a finished plan forgets it.
@@ -140,27 +107,27 @@ def test_unwritten_plans_kept_are_capped_not_dropped(client, held, monkeypatch):
 
 
 def test_request_bodies_are_capped(client, ws, monkeypatch):
-    before = _snapshot(ws)
+    before = snapshot(ws)
     # The real cap: a declared body over 16 MB is refused before it is read.
     big = b"[" + b"0," * (server.MAX_JSON_BODY // 2) + b"0]"
-    r = client.put("/api/parts/1/selection", content=big, headers={"Content-Type": "application/json", "If-Match": _etag(client, 1)})
+    r = client.put("/api/parts/1/selection", content=big, headers={"Content-Type": "application/json", "If-Match": etag(client, 1)})
     assert r.status_code == 413 and "more than" in r.json()["error"], r.text[:200]
     monkeypatch.setattr(server, "MAX_JSON_BODY", 1000)
     body = json.dumps({"faces": list(range(400)), "exclude": []}).encode()
-    r = client.put("/api/parts/1/selection", content=body, headers={"Content-Type": "application/json", "If-Match": _etag(client, 1)})
+    r = client.put("/api/parts/1/selection", content=body, headers={"Content-Type": "application/json", "If-Match": etag(client, 1)})
     assert r.status_code == 413, r.text
     # Without a Content-Length (chunked) it is counted as it arrives.
     r = client.put("/api/parts/1/selection", content=iter([body[:600], body[600:]]),
-                   headers={"Content-Type": "application/json", "If-Match": _etag(client, 1)})
+                   headers={"Content-Type": "application/json", "If-Match": etag(client, 1)})
     assert r.status_code == 413 and "1000 bytes" in r.json()["error"], r.text
-    assert _snapshot(ws) == before
+    assert snapshot(ws) == before
 
 
 @pytest.mark.parametrize("depth", [40, 100_000])
 def test_deeply_nested_json_is_a_json_400(ws, depth):
     with page_client(create_app(ws, warm=False), raise_server_exceptions=False) as c:
         body = "[" * depth + "]" * depth
-        r = c.put("/api/parts/2/regions/1/mask", content=body.encode(), headers={"Content-Type": "application/json", "If-Match": _etag(c, 2)})
+        r = c.put("/api/parts/2/regions/1/mask", content=body.encode(), headers={"Content-Type": "application/json", "If-Match": etag(c, 2)})
         assert r.status_code == 400 and "nested more than 32 deep" in r.json()["error"], r.text[:200]
 
 

@@ -13,14 +13,13 @@ import shutil
 import threading
 import time
 from collections import Counter
-from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 pytest.importorskip("fastapi")
 
-from test_ui_api import client, sse_events, ws  # noqa: E402,F401  (fixtures)
+from workbench import ARGS, VIEWPORT, chromium, sse_events  # noqa: E402
 
 from imgpipe import demo  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
@@ -119,9 +118,6 @@ def test_events_stream_carries_results(client, ws):
 
 # --------------------------------------------------------------------------- the page, on a real sim capture
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
 SIZE = (390, 260)
 
 
@@ -146,7 +142,7 @@ class Gate:
 
 
 @pytest.mark.browser
-@pytest.mark.skipif(not Path(CHROMIUM).exists() and shutil.which("chromium") is None, reason="chromium not installed (apt-get install chromium)")
+@pytest.mark.skipif(chromium() is None, reason="chromium not installed (apt-get install chromium)")
 def test_page_follows_a_capture_with_live_processing(tmp_path):
     sync_api = pytest.importorskip("playwright.sync_api")
     ws = demo.write_workspace(tmp_path / "cell", size=SIZE, regions=[1, 2, 3])
@@ -174,9 +170,8 @@ def test_page_follows_a_capture_with_live_processing(tmp_path):
 
     errors: list = []
     with background_server(ws) as url, sync_api.sync_playwright() as p:
-        exe = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
-        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=exe, args=ARGS, headless=True,
-                                                   viewport={"width": 1280, "height": 800})
+        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=chromium(), args=ARGS, headless=True,
+                                                   viewport=VIEWPORT)
         try:
             pg = ctx.new_page()
             pg.on("pageerror", lambda e: errors.append(str(e)))

@@ -11,7 +11,7 @@ import trimesh
 
 pytest.importorskip("fastapi")
 
-from test_ui_api import box_mesh, client, ws  # noqa: E402,F401  (fixtures)
+from workbench import box_mesh  # noqa: E402
 
 from imgpipe.plan import CameraModel, ReachConfig, plan_mesh  # noqa: E402
 from imgpipe.ui import meshes as M  # noqa: E402

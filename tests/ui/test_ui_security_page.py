@@ -18,12 +18,12 @@ import pytest
 pytest.importorskip("fastapi")
 sync_api = pytest.importorskip("playwright.sync_api")
 
-from test_ui_page import ARGS, CHROMIUM, browser, ws  # noqa: E402,F401  (fixtures)
+from workbench import HeldPlanner, chromium  # noqa: E402
 
 from imgpipe.config import load_part  # noqa: E402
 from imgpipe.ui.server import background_server  # noqa: E402
 
-pytestmark = [pytest.mark.browser, pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="chromium not installed")]
+pytestmark = [pytest.mark.browser, pytest.mark.skipif(chromium() is None, reason="chromium not installed")]
 
 
 @contextlib.contextmanager
@@ -95,8 +95,6 @@ fetch("{target}", {{method: "POST", mode: "no-cors", body: ""}}).finally(() => {
 
 
 def test_page_meets_a_cancelled_plan_and_json_errors(ws, browser, monkeypatch):
-    from test_ui_limits import HeldPlanner
-
     from imgpipe.ui import planjob
 
     held = HeldPlanner(planjob.plan_selection)
