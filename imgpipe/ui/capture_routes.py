@@ -1,7 +1,8 @@
 """The workbench's capture side: a part's runs (:mod:`imgpipe.ui.runs`: the list, the report, the live
 events of a run) and this server's capture (:mod:`imgpipe.ui.capturejob`: start, confirm, pause, stop).
 
-``GET /api/parts/{id}/runs``, ``.../runs/{run}/report`` and ``.../runs/{run}/events`` (server-sent events
+``GET /api/parts/{id}/runs``, ``.../runs/{run}/report``, ``.../runs/{run}/defects`` (the blobs of its
+inspect.csv, :func:`~imgpipe.ui.runs.run_defects`) and ``.../runs/{run}/events`` (server-sent events
 from the run's start, :class:`~imgpipe.ui.runs.RunFollow`).
 
 ``GET /api/capture``: the devices cell.toml selects (before anything opens) and this server's
@@ -18,7 +19,7 @@ from typing import Any
 from imgpipe.ui.capturejob import CaptureOptions, Captures, cell_devices
 from imgpipe.ui.jsonbody import read_json
 from imgpipe.ui.parts import UIError
-from imgpipe.ui.runs import RunFollow, list_runs, report_path
+from imgpipe.ui.runs import RunFollow, list_runs, report_path, run_defects
 from imgpipe.workspace import Workspace
 
 __all__ = ["add_capture_routes"]
@@ -39,6 +40,11 @@ def add_capture_routes(app: Any, ws: Workspace) -> Captures:
     @router.get("/api/parts/{part_id}/runs/{run}/report")
     async def run_report(part_id: int, run: str):
         return FileResponse(report_path(ws, part_id, run), media_type="text/html")
+
+    @router.get("/api/parts/{part_id}/runs/{run}/defects")
+    async def run_defects_get(part_id: int, run: str):
+        """The run's defect blobs from its inspect.csv (:func:`imgpipe.ui.runs.run_defects`)."""
+        return await asyncio.to_thread(run_defects, ws, part_id, run)
 
     @router.get("/api/parts/{part_id}/runs/{run}/events")
     async def run_events(part_id: int, run: str, request: Request):

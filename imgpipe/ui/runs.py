@@ -12,6 +12,7 @@ dataset's ``manifest.csv`` (which live processing, ``imgpipe capture
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections import Counter
@@ -19,12 +20,13 @@ from pathlib import Path
 from typing import Any, Iterator, Optional
 
 from imgpipe.config import ConfigError
+from imgpipe.dataset.scores import read_inspect_csv
 from imgpipe.dataset.report import REPORT
 from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.ui.parts import NotFound, UIError
-from imgpipe.workspace import DATASET_MANIFEST_NAME, JOURNAL_NAME, Workspace, check_run_name
+from imgpipe.workspace import DATASET_MANIFEST_NAME, INSPECT_NAME, JOURNAL_NAME, Workspace, check_run_name
 
-__all__ = ["list_runs", "run_dir", "report_path", "JournalTail", "ManifestTail", "RunFollow"]
+__all__ = ["list_runs", "run_dir", "report_path", "run_defects", "MAX_INSPECT_BYTES", "JournalTail", "ManifestTail", "RunFollow"]
 
 def _check_part(ws: Workspace, part_id: int) -> None:
     if not ws.part_toml(part_id).is_file():
@@ -50,6 +52,63 @@ def report_path(ws: Workspace, part_id: int, run: str) -> Path:
     return p
 
 
+#: Largest inspect.csv read, bytes: a row per output of a long run with its blobs, many times over.
+MAX_INSPECT_BYTES = 64 << 20
+
+
+def _finite(v: Any, what: str, lo: float = -math.inf) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
+        raise ValueError(f"{what}: expected a finite number{'' if lo == -math.inf else f' >= {lo:g}'}, got {v!r}")
+    return float(v)
+
+
+def _blob(b: Any, row: dict[str, Any], k: int) -> dict[str, Any]:
+    what = f"row {row['file']!r} blob {k + 1}"
+    if not isinstance(b, dict):
+        raise ValueError(f"{what}: expected an object with area_px, centre_px, score, centre_mm")
+    c = b.get("centre_mm")
+    if c is not None and (not isinstance(c, list) or len(c) != 3):
+        raise ValueError(f"{what}: centre_mm: expected [x, y, z] mm or null")
+    px = b.get("centre_px")
+    if not isinstance(px, list) or len(px) != 2:
+        raise ValueError(f"{what}: centre_px: expected [x, y] px")
+    return {"region": row["region"], "file": row["file"], "verdict": row["verdict"],
+            "score": _finite(b.get("score"), f"{what}: score"), "area_px": _finite(b.get("area_px"), f"{what}: area_px", 0.0),
+            "centre_px": [_finite(x, f"{what}: centre_px") for x in px],
+            "centre_mm": None if c is None else [_finite(x, f"{what}: centre_mm") for x in c]}
+
+
+def run_defects(ws: Workspace, part_id: int, run: str) -> dict[str, Any]:
+    """A scored run's defect blobs from its inspect.csv (:mod:`imgpipe.dataset.scores`), for marks on the part.
+
+    ``{run, outputs, scored, defects: [{region, file, verdict, score, area_px, centre_px, centre_mm}], unplaced}``:
+    ``outputs`` rows, ``scored`` of them with a score; each blob's ``centre_mm`` is [x, y, z] in the part
+    (mesh) frame, mm, or None where the output's pose is not known (``unplaced`` counts those); ``centre_px``
+    output px; ``score`` threshold units. A missing inspect.csv is NotFound; a malformed one a one-line UIError.
+    """
+    name = run_dir(ws, part_id, run).name  # "latest" resolved
+    path = ws.dataset_dir(part_id, name) / INSPECT_NAME
+    if not path.is_file():
+        raise NotFound(f"run {name}: not scored yet, no {path} (imgpipe inspect score --part {part_id} {name} writes it)")
+    size = path.stat().st_size
+    if size > MAX_INSPECT_BYTES:
+        raise UIError(f"{path}: {size:,} bytes is more than the {MAX_INSPECT_BYTES:,} the workbench reads; score the run again")
+    try:
+        rows = read_inspect_csv(path)
+        defects = []
+        for r in rows:
+            if r["score"] is not None:
+                _finite(r["score"], f"row {r['file']!r}: score")
+            if not isinstance(r["defects"], list):
+                raise ValueError(f"row {r['file']!r}: defects: expected a JSON list of blobs")
+            defects += [_blob(b, r, k) for k, b in enumerate(r["defects"])]
+    except (OSError, ValueError, KeyError, TypeError, RecursionError) as e:
+        what = f"column {e}" if isinstance(e, KeyError) else " ".join(str(e).split())[:300]
+        raise UIError(f"{path}: not a readable inspect.csv ({what}); run imgpipe inspect score again") from None
+    return {"run": name, "outputs": len(rows), "scored": sum(r["score"] is not None for r in rows), "defects": defects,
+            "unplaced": sum(d["centre_mm"] is None for d in defects)}
+
+
 def _journal_counts(path: Path) -> tuple[Counter, bool]:
     c: Counter = Counter()
     ended = False
@@ -70,10 +129,11 @@ def _journal_counts(path: Path) -> tuple[Counter, bool]:
 
 
 def list_runs(ws: Workspace, part_id: int) -> list[dict[str, Any]]:
-    """Runs of a part, newest first: ``{run, captured: {shots, rejects, faults}, ended, status: {ok: n, ...}, report, manifest_error}``.
+    """Runs of a part, newest first: ``{run, captured: {shots, rejects, faults}, ended, status: {ok: n, ...}, report,
+    inspected, manifest_error}``.
 
     ``status`` counts the processed run's manifest.csv rows by status;
-    ``report`` is True when dataset/part_<N>/<run>/report.html exists.
+    ``report`` is True when dataset/part_<N>/<run>/report.html exists, ``inspected`` when its inspect.csv does.
     """
     _check_part(ws, part_id)
     base = ws.capture_dir(part_id)
@@ -103,6 +163,7 @@ def list_runs(ws: Workspace, part_id: int) -> list[dict[str, Any]]:
                     "ended": ended,
                     "status": dict(sorted(status.items())),
                     "report": (ws.dataset_dir(part_id, d.name) / REPORT).is_file(),
+                    "inspected": (ws.dataset_dir(part_id, d.name) / INSPECT_NAME).is_file(),
                     "manifest_error": problem,
                 }
             )

@@ -5,12 +5,10 @@ from __future__ import annotations
 import json
 import time
 import warnings
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-import trimesh
 
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
@@ -20,93 +18,13 @@ with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
     from fastapi.testclient import TestClient  # noqa: E402
 
+from workbench import BLOBS, box_mesh, etag, page_client, scored_run, snapshot, sse_events  # noqa: E402
+
 from imgpipe.config import load_part  # noqa: E402
 from imgpipe.ui import meshes as M  # noqa: E402
 from imgpipe.ui import parts as P  # noqa: E402
 from imgpipe.ui.server import create_app  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
-
-CELL = """camera = "sim"
-robot = "sim"
-
-[motion]
-tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
-
-[part_pose]
-position_mm = [500.0, 0.0, 100.0]
-rotvec_rad = [0.0, 0.0, 0.0]
-"""
-
-MANUAL_REGIONS = """
-# the first region: shot from the left
-[[region]]
-id = 1
-calibration = "region_01.jpg"
-mask = { rect = [10, 10, 100, 80] }
-
-# not shot yet
-[[region]]
-id = 2
-"""
-
-#: The CAD part: a 120 x 80 x 30 mm box (768 faces), centred on the origin, z up.
-BOX = (120.0, 80.0, 30.0)
-
-
-def box_mesh() -> trimesh.Trimesh:
-    return trimesh.creation.box(extents=BOX).subdivide().subdivide().subdivide()
-
-
-def make_workspace(root: Path) -> Path:
-    """A workspace with a CAD part 1 (box mesh, no regions) and a manual part 2 (2 regions, one without an image)."""
-    root.mkdir(parents=True, exist_ok=True)
-    (root / "cell.toml").write_text(CELL)
-    ws = Workspace(root)
-    P.new_part(ws, 1, "box plate")
-    data = box_mesh().export(file_type="stl")
-    M.save_mesh(ws, 1, "box.stl", data, P.file_etag(ws.part_toml(1)))
-    P.new_part(ws, 2, "manual vane")
-    with open(ws.part_toml(2), "a") as f:
-        f.write(MANUAL_REGIONS)
-    img = np.full((480, 640, 3), 90, np.uint8)
-    cv2.circle(img, (320, 240), 150, (200, 180, 160), -1)
-    cv2.imwrite(str(ws.part_dir(2) / "region_01.jpg"), img)
-    return root
-
-
-@pytest.fixture
-def ws(tmp_path) -> Workspace:
-    return Workspace(make_workspace(tmp_path / "ws"))
-
-
-def page_client(app, base_url="http://127.0.0.1:8765", **kw):
-    """A TestClient that sends what the workbench page sends: its page token on every request."""
-    # (getattr: the same tests run against a server from before the page token, and fail on what they test)
-    return TestClient(app, base_url=base_url, headers={"X-Imgpipe-Page": getattr(app.state, "page_token", "")}, **kw)
-
-
-@pytest.fixture
-def client(ws):
-    with page_client(create_app(ws)) as c:
-        yield c
-
-
-def sse_events(body: str) -> list[tuple[str, dict]]:
-    """(event name, data) of each server-sent event in ``body``."""
-    out = []
-    for block in body.split("\n\n"):
-        lines = dict(line.split(": ", 1) for line in block.splitlines() if ": " in line and not line.startswith(":"))
-        if "event" in lines:
-            out.append((lines["event"], json.loads(lines["data"])))
-    return out
-
-
-def _snapshot(ws: Workspace) -> dict[str, bytes]:
-    return {str(p.relative_to(ws.root)): p.read_bytes() for p in sorted(ws.root.rglob("*")) if p.is_file()}
-
-
-def _etag(client, pid: int) -> str:
-    return client.get(f"/api/parts/{pid}").json()["etag"]
 
 
 def test_parts_list_and_state(client, ws):
@@ -154,30 +72,30 @@ BAD = [
 
 @pytest.mark.parametrize("method,url,body,status,reason", BAD, ids=[f"{m} {u} {s}" for m, u, _, s, _ in BAD])
 def test_bad_input_is_a_4xx_with_one_line_and_writes_nothing(client, ws, method, url, body, status, reason):
-    before = _snapshot(ws)
+    before = snapshot(ws)
     pid = int(url.split("/")[3]) if url.count("/") > 3 and url.split("/")[3].isdigit() else 2
-    headers = {"If-Match": _etag(client, pid)} if ws.part_toml(pid).is_file() else {}
+    headers = {"If-Match": etag(client, pid)} if ws.part_toml(pid).is_file() else {}
     r = getattr(client, method)(url, json=body, headers=headers) if body is not None else getattr(client, method)(url, headers=headers)
     assert r.status_code == status, r.text
     err = r.json()["error"]
     assert reason in err and "\n" not in err, err
-    assert _snapshot(ws) == before
+    assert snapshot(ws) == before
 
 
 def test_non_mesh_upload_is_refused_and_writes_nothing(client, ws):
-    before = _snapshot(ws)
-    e = _etag(client, 1)
+    before = snapshot(ws)
+    e = etag(client, 1)
     r = client.post("/api/parts/1/mesh", files={"file": ("notes.txt", b"hello", "text/plain")}, headers={"If-Match": e})
     assert r.status_code == 400 and "not a mesh file" in r.json()["error"]
     r = client.post("/api/parts/1/mesh", files={"file": ("broken.stl", b"solid x\nfacet nonsense\n", "model/stl")}, headers={"If-Match": e})
     assert r.status_code == 400 and "broken.stl" in r.json()["error"], r.text
-    r = client.post("/api/parts/2/regions/1/mask-image", files={"file": ("m.png", b"\x89PNG garbage", "image/png")}, headers={"If-Match": _etag(client, 2)})
+    r = client.post("/api/parts/2/regions/1/mask-image", files={"file": ("m.png", b"\x89PNG garbage", "image/png")}, headers={"If-Match": etag(client, 2)})
     assert r.status_code == 400 and "not a PNG/JPEG/TIFF" in r.json()["error"]
-    assert _snapshot(ws) == before
+    assert snapshot(ws) == before
 
 
 def test_polygon_mask_saved_keeps_comments_and_validates(client, ws):
-    e = _etag(client, 2)
+    e = etag(client, 2)
     poly = [[100, 100], [500, 120], [300, 400]]
     r = client.put("/api/parts/2/regions/1/mask", json={"mask": {"polygon": poly}}, headers={"If-Match": e})
     assert r.status_code == 200, r.text
@@ -189,7 +107,7 @@ def test_polygon_mask_saved_keeps_comments_and_validates(client, ws):
 
 
 def test_second_tab_save_is_refused_changed_on_disk(client, ws):
-    e = _etag(client, 2)  # both tabs loaded this version
+    e = etag(client, 2)  # both tabs loaded this version
     ok = client.put("/api/parts/2/regions/1/mask", json={"mask": {"circle": [320, 240, 100]}}, headers={"If-Match": e})
     assert ok.status_code == 200
     after_first = ws.part_toml(2).read_bytes()
@@ -197,7 +115,7 @@ def test_second_tab_save_is_refused_changed_on_disk(client, ws):
     assert stale.status_code == 409 and "changed on disk, reload" in stale.json()["error"]
     assert ws.part_toml(2).read_bytes() == after_first
     # An edit outside the workbench counts too.
-    e2 = _etag(client, 2)
+    e2 = etag(client, 2)
     ws.part_toml(2).write_text(ws.part_toml(2).read_text() + "\n# edited by hand\n")
     assert client.put("/api/parts/2/regions/1/mask", json={"mask": {"rect": [0, 0, 50, 50]}}, headers={"If-Match": e2}).status_code == 409
     # No precondition at all is refused as well.
@@ -209,14 +127,14 @@ def test_mask_image_upload(client, ws):
     m = np.zeros((480, 640), np.uint8)
     m[100:200, 50:150] = 255
     ok, png = cv2.imencode(".png", m)
-    r = client.post("/api/parts/2/regions/1/mask-image", files={"file": ("m.png", png.tobytes(), "image/png")}, headers={"If-Match": _etag(client, 2)})
+    r = client.post("/api/parts/2/regions/1/mask-image", files={"file": ("m.png", png.tobytes(), "image/png")}, headers={"If-Match": etag(client, 2)})
     assert r.status_code == 200, r.text
     p = load_part(ws.part_toml(2), draft=True)
     assert p.region(1).mask.kind == "image"
     got = cv2.imread(str(p.region(1).mask.path), cv2.IMREAD_GRAYSCALE)
     assert np.array_equal(got > 0, m > 0)
     wrong = np.full((100, 100), 255, np.uint8)
-    r = client.post("/api/parts/2/regions/1/mask-image", files={"file": ("w.png", cv2.imencode(".png", wrong)[1].tobytes(), "image/png")}, headers={"If-Match": _etag(client, 2)})
+    r = client.post("/api/parts/2/regions/1/mask-image", files={"file": ("w.png", cv2.imencode(".png", wrong)[1].tobytes(), "image/png")}, headers={"If-Match": etag(client, 2)})
     assert r.status_code == 400 and "100x100 px, but the calibration image is 640x480" in r.json()["error"]
 
 
@@ -244,7 +162,7 @@ def _plan(client, pid=1, body=None):
 def test_plan_selection_and_write_regions(client, ws):
     m = M.part_mesh(ws, 1).mesh
     top = np.flatnonzero(m.face_normals[:, 2] > 0.99).tolist()
-    r = client.put("/api/parts/1/selection", json={"faces": top, "exclude": []}, headers={"If-Match": _etag(client, 1)})
+    r = client.put("/api/parts/1/selection", json={"faces": top, "exclude": []}, headers={"If-Match": etag(client, 1)})
     assert r.status_code == 200, r.text
     assert json.loads((ws.part_dir(1) / "selection.json").read_text()) == {"faces": top, "exclude": []}
     st = _plan(client)
@@ -257,7 +175,7 @@ def test_plan_selection_and_write_regions(client, ws):
     # Faces outside the selection are not planned (-1); the selected ones carry cover counts.
     fc = np.array(plan["face_coverage"])
     assert (fc[top] >= 0).all() and (np.delete(fc, top) == -1).all()
-    r = client.post("/api/parts/1/regions", json={"job": st["job"]}, headers={"If-Match": _etag(client, 1)})
+    r = client.post("/api/parts/1/regions", json={"job": st["job"]}, headers={"If-Match": etag(client, 1)})
     assert r.status_code == 200, r.text
     p = load_part(ws.part_toml(1), draft=True)
     reachable = [v for v in plan["views"] if v["reachable"]]
@@ -283,7 +201,7 @@ def test_token_required_off_loopback(ws):
 
 
 def test_loopback_server_refuses_other_host_names_and_non_json(client, ws):
-    before = _snapshot(ws)
+    before = snapshot(ws)
     r = client.get("/api/parts", headers={"Host": "evil.example:8765"})
     assert r.status_code == 403 and "not a loopback name" in r.json()["error"]
     assert client.get("/api/parts", headers={"Host": "localhost:8765"}).status_code == 200
@@ -291,7 +209,7 @@ def test_loopback_server_refuses_other_host_names_and_non_json(client, ws):
     # A cross-site form post (text/plain) cannot create a part.
     r = client.post("/api/parts", content=b'{"id": 9, "name": "x"}', headers={"Content-Type": "text/plain"})
     assert r.status_code == 415
-    assert _snapshot(ws) == before
+    assert snapshot(ws) == before
 
 
 def test_ui_without_the_extra_names_it(monkeypatch):
@@ -356,14 +274,14 @@ def test_runs_list_and_live_events(client, ws):
 def test_excluded_faces_are_not_planned(client, ws):
     m = M.part_mesh(ws, 1).mesh
     not_top = np.flatnonzero(m.face_normals[:, 2] <= 0.99).tolist()
-    r = client.put("/api/parts/1/selection", json={"faces": [], "exclude": not_top}, headers={"If-Match": _etag(client, 1)})
+    r = client.put("/api/parts/1/selection", json={"faces": [], "exclude": not_top}, headers={"If-Match": etag(client, 1)})
     assert r.status_code == 200
     st = _plan(client)
     assert st["state"] == "done", st
     fc = np.array(st["plan"]["face_coverage"])
     assert (fc[not_top] == -1).all() and (np.delete(fc, not_top) >= 0).all()
     assert all(v["direction"][2] < -0.9 for v in st["plan"]["views"])  # all look down on the top
-    r = client.put("/api/parts/1/selection", json={"faces": [], "exclude": list(range(len(m.faces)))}, headers={"If-Match": _etag(client, 1)})
+    r = client.put("/api/parts/1/selection", json={"faces": [], "exclude": list(range(len(m.faces)))}, headers={"If-Match": etag(client, 1)})
     r = client.post("/api/parts/1/plan", json={})
     assert r.status_code == 400 and "no faces left to inspect" in r.json()["error"]
 
@@ -409,7 +327,7 @@ CROSS_SITE = [
 
 @pytest.mark.parametrize("headers,reason", CROSS_SITE, ids=[next(iter(h.items()))[0] + "=" + next(iter(h.values())) for h, _ in CROSS_SITE])
 def test_cross_site_state_changes_are_refused_and_start_nothing(client, ws, headers, reason):
-    before = _snapshot(ws)
+    before = snapshot(ws)
     r = client.post("/api/parts/1/plan", json={}, headers=headers)
     assert r.status_code == 403 and reason in r.json()["error"], r.text
     assert client.app.state.jobs._jobs == {}  # no job started
@@ -417,9 +335,9 @@ def test_cross_site_state_changes_are_refused_and_start_nothing(client, ws, head
     r = client.post("/api/parts", json={"id": 9, "name": "x"}, headers=headers)
     assert r.status_code == 403 and reason in r.json()["error"]
     r = client.put("/api/parts/2/regions/1/mask", json={"mask": {"rect": [0, 0, 5, 5]}},
-                   headers={"If-Match": _etag(client, 2), **headers})
+                   headers={"If-Match": etag(client, 2), **headers})
     assert r.status_code == 403
-    assert _snapshot(ws) == before
+    assert snapshot(ws) == before
 
 
 def test_same_origin_page_requests_pass_and_reads_need_no_page_token(client, ws):
@@ -455,12 +373,12 @@ def test_a_saved_selection_is_read_within_its_size_limit(client, ws):
 
     n = len(box_mesh().faces)
     _point_select(ws, "huge.json", b'{"faces": [0], "exclude": []' + b" " * max_selection_bytes(n) + b"}")
-    before = _snapshot(ws)
+    before = snapshot(ws)
     r = client.get("/api/parts/1/selection")
     assert r.status_code == 400, r.text
     msg = r.json()["error"]
     assert "\n" not in msg and "huge.json" in msg and "bytes" in msg and "save the selection again" in msg
-    assert _snapshot(ws) == before
+    assert snapshot(ws) == before
 
 
 def test_a_saved_selection_may_be_the_planners_bare_list(client, ws):
@@ -476,3 +394,43 @@ def test_part_ids_run_to_the_workspaces_limit(client, ws):
     r = client.post("/api/parts", json={"id": MAX_PART_ID + 1, "name": "too far"})
     assert r.status_code == 400 and f"1..{MAX_PART_ID}" in r.json()["error"]
     assert client.post("/api/parts", json={"id": MAX_PART_ID, "name": "last"}).status_code == 201
+
+
+def test_a_scored_runs_defects_come_back_as_json_with_their_part_frame_centres(client, ws):
+    from imgpipe.dataset.scores import read_inspect_csv
+
+    path = scored_run(ws)
+    (ws.capture_dir(1) / "r0").mkdir()  # a run not scored
+    runs = {r["run"]: r for r in client.get("/api/parts/1/runs").json()}
+    assert runs["r1"]["inspected"] is True and runs["r0"]["inspected"] is False
+    r = client.get("/api/parts/1/runs/r1/defects")
+    assert r.status_code == 200, r.text
+    d = r.json()
+    truth = [(row["region"], b) for row in read_inspect_csv(path) for b in row["defects"]]
+    assert d["run"] == "r1" and d["outputs"] == 4 and d["scored"] == 3 and d["unplaced"] == 1
+    assert [(b["region"], b["centre_mm"], b["score"], b["area_px"], b["centre_px"]) for b in d["defects"]] == [
+        (reg, b["centre_mm"], b["score"], b["area_px"], b["centre_px"]) for reg, b in truth]
+    assert [b["centre_mm"] for b in d["defects"]] == [[20.0, -10.0, 15.0], [-35.0, 25.0, 15.0], [60.0, 5.0, 0.0], None]
+
+
+def test_defects_of_a_run_not_scored_or_with_a_bad_inspect_csv_are_one_line_errors(client, ws):
+    (ws.capture_dir(1) / "r0").mkdir(parents=True)
+    r = client.get("/api/parts/1/runs/r0/defects")
+    assert r.status_code == 404 and "not scored yet" in r.json()["error"] and "imgpipe inspect score" in r.json()["error"]
+    assert client.get("/api/parts/1/runs/nope/defects").status_code == 404
+    assert client.get("/api/parts/1/runs/..%2F..%2Fetc/defects").status_code in (400, 404)
+    bad_rows = [
+        ([{**BLOBS[0], "defects": [{"area_px": 4, "centre_px": [1.0, 2.0], "score": float("nan"), "centre_mm": None}]}], "score"),
+        ([{**BLOBS[0], "defects": [{"area_px": 4, "centre_px": [1.0, 2.0], "score": 2.0, "centre_mm": [1.0, float("inf"), 0.0]}]}], "centre_mm"),
+        ([{**BLOBS[0], "defects": [{"area_px": -4, "centre_px": [1.0, 2.0], "score": 2.0, "centre_mm": None}]}], "area_px"),
+        ([{**BLOBS[0], "defects": [{"area_px": 4, "centre_px": [1.0, 2.0], "score": 2.0, "centre_mm": [1.0, 2.0]}]}], "centre_mm"),
+    ]
+    for rows, says in bad_rows:
+        scored_run(ws, "bad", rows)
+        r = client.get("/api/parts/1/runs/bad/defects")
+        assert r.status_code == 400, r.text
+        msg = r.json()["error"]
+        assert "\n" not in msg and "inspect.csv" in msg and says in msg, msg
+    (ws.dataset_dir(1, "bad") / "inspect.csv").write_text("region,file\n1,a.png\n")
+    r = client.get("/api/parts/1/runs/bad/defects")
+    assert r.status_code == 400 and "inspect.csv" in r.json()["error"]

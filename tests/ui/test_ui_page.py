@@ -8,8 +8,6 @@ and save it, and see the second tab's save refused.
 from __future__ import annotations
 
 import json
-import shutil
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -18,48 +16,20 @@ import pytest
 pytest.importorskip("fastapi")
 sync_api = pytest.importorskip("playwright.sync_api")
 
-from test_ui_api import make_workspace  # noqa: E402
+from workbench import chromium, open_page as _open, scored_run  # noqa: E402
+
+from imgpipe.dataset.scores import read_inspect_csv  # noqa: E402
 
 from imgpipe.config import load_part  # noqa: E402
 from imgpipe.ui import meshes as M  # noqa: E402
 from imgpipe.ui import parts as P  # noqa: E402
 from imgpipe.ui.planjob import CameraModel, CoverParams, _geometry, _selected_faces, plan_selection  # noqa: E402
 from imgpipe.ui.server import background_server  # noqa: E402
-from imgpipe.workspace import Workspace  # noqa: E402
-
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not Path(CHROMIUM).exists() and shutil.which("chromium") is None, reason="chromium not installed (apt-get install chromium)"),
+    pytest.mark.skipif(chromium() is None, reason="chromium not installed (apt-get install chromium)"),
 ]
-
-
-@pytest.fixture
-def ws(tmp_path):
-    return Workspace(make_workspace(tmp_path / "ws"))
-
-
-@pytest.fixture
-def browser(tmp_path):
-    with sync_api.sync_playwright() as p:
-        exe = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
-        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=exe, args=ARGS, headless=True,
-                                                   viewport={"width": 1280, "height": 800})
-        try:
-            yield ctx
-        finally:
-            ctx.close()
-
-
-def _open(ctx, url: str, errors: list):
-    pg = ctx.new_page()
-    pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.goto(url)
-    pg.wait_for_function("window.wb && window.wb.ready", timeout=30000)
-    return pg
 
 
 def _canvas_pixels(locator) -> np.ndarray:
@@ -410,4 +380,52 @@ def test_plan_info_is_shown_whole_with_units_and_says_truthfully_what_is_left_ou
     assert f"{off} of {len(ref.samples.faces)} samples lie on faces not selected for inspection and are not counted" in text, text
     # The box floats 85 mm over the table (cell.toml's part pose): nothing rests on it.
     assert "rest on the table" not in text, text
+    assert errors == []
+
+
+def test_a_scored_runs_defects_are_marked_on_the_part_where_inspect_csv_puts_them(ws, browser):
+    """Pick a run with an inspect.csv: each blob with a centre_mm is a mark there on the part (drawn in front of
+    the mesh, at the page camera's projection of centre_mm), hovering it names its region, score and area."""
+    path = scored_run(ws)
+    truth = [b for row in read_inspect_csv(path) for b in row["defects"]]
+    placed = [b for b in truth if b["centre_mm"] is not None]
+    errors: list = []
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=1", errors)
+        pg.wait_for_function("wb.faces > 0", timeout=30000)
+        assert pg.locator("#runs li", has_text="r1").locator("button.defects").count() == 1
+        before = pg.evaluate("wb.frames")
+        pg.locator("#runs li", has_text="r1").locator("button.defects").click()
+        pg.wait_for_function("wb.defects && wb.defectGroup.children.length > 0", timeout=10000)
+        pg.wait_for_function(f"wb.frames > {before}", timeout=10000)  # drawn since the marks were added
+        marks = pg.evaluate("wb.defectGroup.children.map((m) => [m.position.x, m.position.y, m.position.z])")
+        assert len(marks) == len(placed) == 3
+        assert np.allclose(marks, [b["centre_mm"] for b in placed], atol=1e-4)
+        info = pg.inner_text("#defect-info")
+        assert "3 defect blobs marked" in info and "1 not marked" in info and "3 of 4 outputs scored" in info
+        # The page's projection, redone here from its camera: each mark's centre on screen.
+        cam = pg.evaluate("({p: wb.camera.projectionMatrix.elements, v: wb.camera.matrixWorldInverse.elements,"
+                          " w: document.querySelector('#canvas-wrap canvas').clientWidth,"
+                          " h: document.querySelector('#canvas-wrap canvas').clientHeight})")
+        P_ = np.array(cam["p"]).reshape(4, 4).T
+        V = np.array(cam["v"]).reshape(4, 4).T
+        canvas = pg.locator("#canvas-wrap canvas")
+        img = _canvas_pixels(canvas)
+        sy, sx = img.shape[0] / cam["h"], img.shape[1] / cam["w"]
+        for i, b in enumerate(placed):
+            clip = P_ @ V @ np.array([*b["centre_mm"], 1.0])
+            ndc = clip[:3] / clip[3]
+            x, y = (ndc[0] + 1) / 2 * cam["w"], (1 - ndc[1]) / 2 * cam["h"]
+            sx_, sy_, _z = pg.evaluate(f"wb.defectScreen({i})")
+            assert abs(sx_ - x) < 0.5 and abs(sy_ - y) < 0.5
+            bgr = img[int(round(y * sy)), int(round(x * sx))].astype(int)
+            assert bgr[2] > 180 and bgr[1] < 90 and bgr[0] < 90, (i, bgr)  # the red mark, not the grey part behind it
+            box = canvas.bounding_box()
+            pg.mouse.move(box["x"] + x, box["y"] + y)
+            pg.wait_for_function("!document.querySelector('#tooltip').hidden", timeout=5000)
+            tip = pg.inner_text("#tooltip")
+            region = next(row["region"] for row in read_inspect_csv(path) if b in row["defects"])
+            assert f"region {region}, score {b['score']:.2f}, area {b['area_px']:.0f} px" in tip, tip
+        pg.locator("#defect-info button").click()
+        assert pg.evaluate("wb.defectGroup.children.length") == 0
     assert errors == []

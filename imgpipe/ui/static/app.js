@@ -124,6 +124,7 @@ async function openPart(id) {
   $('#part-box').hidden = false;
   const st = await refreshState();
   clearPlan();
+  clearDefects();
   if (st.has_mesh) await guarded(loadMesh); else clearMesh();
   await guarded(loadRuns);
   await guarded(refreshCapture);
@@ -478,6 +479,7 @@ wb.screenOf = (i) => {
   return [((p.x + 1) / 2) * r.width, ((1 - p.y) / 2) * r.height, p.z];
 };
 function hover(ev) {
+  if (hoverDefect(ev)) return;
   if (!wb.plan || !viewGroup.children.length) { tip.hidden = true; return; }
   const r = renderer.domElement.getBoundingClientRect();
   let best = null, bestD = 14;
@@ -493,6 +495,80 @@ function hover(ev) {
   tip.style.top = ev.clientY - r.top + 12 + 'px';
   const k = wb.plan.order.indexOf(best.index);
   tip.textContent = `view ${best.index}` + (k >= 0 ? `, visited ${k + 1} of ${wb.plan.order.length}` : '') + (best.reachable ? '' : `: unreachable: ${best.reason}`);
+}
+
+// ------------------------------------------------------------------ defects
+// A scored run's blobs (inspect.csv, through GET .../runs/{run}/defects) as marks on the part: each blob with a
+// known centre_mm (part frame = the mesh's frame, mm) is a sphere there; hover one for its region, score and area.
+const defectGroup = new THREE.Group();
+defectGroup.name = 'defects';
+defectGroup.renderOrder = 2;
+scene.add(defectGroup);
+wb.defectGroup = defectGroup;
+const markGeom = new THREE.SphereGeometry(1, 16, 12);
+
+function clearDefects() {
+  while (defectGroup.children.length) { const m = defectGroup.children[0]; defectGroup.remove(m); m.material.dispose(); }
+  wb.defects = null;
+  $('#defect-info').textContent = '';
+  requestRender();
+}
+
+async function showDefects(run) {
+  const d = await api('GET', `/api/parts/${wb.part}/runs/${encodeURIComponent(run)}/defects`);
+  clearDefects();
+  wb.defects = d;
+  // Big enough to see on the whole part, small enough not to hide a neighbour: a fiftieth of the part's size.
+  const radius = partMesh ? partMesh.geometry.boundingSphere.radius / 50 : 2;
+  const placed = d.defects.filter((b) => b.centre_mm);
+  for (const b of placed) {
+    const m = new THREE.Mesh(markGeom, new THREE.MeshBasicMaterial({ color: b.verdict === 'defect' ? 0xe53935 : 0xfb8c00 }));
+    m.position.set(...b.centre_mm);
+    m.scale.setScalar(radius);
+    m.userData = b;
+    m.name = 'defect';
+    defectGroup.add(m);
+  }
+  const info = $('#defect-info');
+  info.textContent = `run ${d.run}: ${placed.length} defect blob${placed.length === 1 ? '' : 's'} marked on the part`
+    + (d.unplaced ? `, ${d.unplaced} not marked (no part pose known for their output)` : '')
+    + `; ${d.scored} of ${d.outputs} outputs scored `;
+  const hide = document.createElement('button');
+  hide.textContent = 'hide';
+  hide.onclick = clearDefects;
+  info.append(hide);
+  if (!partMesh && placed.length) say('no mesh to mark the defects on: upload the part\'s mesh', true);
+  requestRender();
+  return d;
+}
+
+// Canvas px (and depth) of defect mark i (for tests: its position on screen, and where to hover).
+wb.defectScreen = (i) => {
+  const r = renderer.domElement.getBoundingClientRect();
+  const p = defectGroup.children[i].position.clone().project(camera);
+  return [((p.x + 1) / 2) * r.width, ((1 - p.y) / 2) * r.height, p.z];
+};
+
+function defectText(b) {
+  return `defect: region ${b.region}, score ${b.score.toFixed(2)}, area ${Math.round(b.area_px)} px`
+    + ` at (${b.centre_mm.map((v) => v.toFixed(1)).join(', ')}) mm; ${b.file}`;
+}
+
+function hoverDefect(ev) {
+  if (!defectGroup.children.length) return false;
+  const r = renderer.domElement.getBoundingClientRect();
+  let best = null, bestD = 10;
+  for (const m of defectGroup.children) {
+    const p = m.position.clone().project(camera);
+    const d = Math.hypot(((p.x + 1) / 2) * r.width - (ev.clientX - r.left), ((1 - p.y) / 2) * r.height - (ev.clientY - r.top));
+    if (d < bestD && p.z < 1) { bestD = d; best = m.userData; }
+  }
+  if (!best) return false;
+  tip.hidden = false;
+  tip.style.left = ev.clientX - r.left + 12 + 'px';
+  tip.style.top = ev.clientY - r.top + 12 + 'px';
+  tip.textContent = defectText(best);
+  return true;
 }
 
 // ------------------------------------------------------------------ masks
@@ -698,6 +774,14 @@ async function loadRuns() {
     b.textContent = 'follow';
     b.onclick = () => follow(r.run);
     li.appendChild(b);
+    if (r.inspected) {
+      const d = document.createElement('button');
+      d.textContent = 'defects';
+      d.className = 'defects';
+      d.title = "mark this run's defect blobs (imgpipe inspect) on the part";
+      d.onclick = () => guarded(() => showDefects(r.run));
+      li.append(' ', d);
+    }
     ul.appendChild(li);
   }
 }
