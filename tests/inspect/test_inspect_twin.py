@@ -145,3 +145,43 @@ def test_folder_and_anomalib_exports_take_labels_from_the_truth(cad, tmp_path):
     abnormal = [r for r in res.rows if r["image"].startswith("abnormal/")]
     assert abnormal and all(r["mask"] and (tmp_path / "a" / r["mask"]).is_file() for r in abnormal)
     assert (tmp_path / "a" / "folder_datamodule.yaml").is_file() and not res.warnings
+
+
+def test_the_workbench_marks_a_scored_runs_blobs_on_the_part(cad, tmp_path):
+    """The real path to the workbench's defect marks: train, score the defect run, open the page, pick the run:
+    one mark per blob whose centre_mm inspect.csv gives, at that centre (the part's mesh frame, mm)."""
+    import shutil
+    from pathlib import Path
+
+    pytest.importorskip("fastapi")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    exe = "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else shutil.which("chromium")
+    if exe is None:
+        pytest.skip("chromium not installed")
+    from imgpipe.dataset.scores import read_inspect_csv
+    from imgpipe.ui.server import background_server
+
+    ws = cad
+    assert _cli("inspect", "train", "--part", "2", *GOOD, "-w", str(ws.root)).exit_code == 0
+    assert _cli("inspect", "d1", "--part", "2", "-w", str(ws.root)).exit_code in (0, 1)
+    rows = read_inspect_csv(ws.dataset_dir(2, "d1") / INSPECT_NAME)
+    located = [b["centre_mm"] for row in rows for b in row["defects"] if b["centre_mm"] is not None]
+    assert located
+    errors: list = []
+    with background_server(ws) as url, sync_api.sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=exe, headless=True,
+                                                   args=["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run"],
+                                                   viewport={"width": 1280, "height": 800})
+        try:
+            pg = ctx.new_page()
+            pg.on("pageerror", lambda e: errors.append(str(e)))
+            pg.goto(f"{url}/?part=2")
+            pg.wait_for_function("window.wb && window.wb.ready && wb.faces > 0", timeout=60000)
+            pg.locator("#runs li", has_text="d1").locator("button.defects").click()
+            pg.wait_for_function("wb.defects !== null && wb.defects !== undefined", timeout=30000)
+            marks = pg.evaluate("wb.defectGroup.children.map((m) => [m.position.x, m.position.y, m.position.z])")
+        finally:
+            ctx.close()
+    assert errors == []
+    assert len(marks) == len(located)
+    assert np.allclose(marks, located, atol=1e-3)
