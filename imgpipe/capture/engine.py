@@ -45,7 +45,6 @@ from imgpipe.capture.events import (
     Moving,
     PassEnded,
     PassEnding,
-    Reshooting,
     RunEnded,
     RunStarted,
     SettingsApplied,
@@ -668,34 +667,3 @@ def _last_attempts(steps: Sequence[StepResult]) -> list[StepResult]:
         if s.region not in last or s.attempt >= last[s.region].attempt:
             last[s.region] = s
     return list(last.values())
-
-
-# --------------------------------------------------------------------------- subscribers
-
-
-class Reshoot:
-    """Re-take each region whose shot processing quarantined, after the pass, up to ``rounds`` more passes.
-
-    Subscribes itself to ``engine``; it needs a subscriber that reports verdicts
-    (:class:`imgpipe.dataset.live.LiveProcessing`), which waits for them when a pass ends.
-    """
-
-    def __init__(self, engine: CaptureEngine, rounds: int = 1):
-        if rounds < 0:
-            raise ValueError("reshoot rounds must be >= 0")
-        self.engine = engine
-        self.rounds = rounds
-        self._bad: dict[int, int] = {}
-        engine.subscribe(self)
-
-    def __call__(self, ev: Event) -> None:
-        if isinstance(ev, Verdict):
-            if ev.status == Status.QUARANTINED:
-                self._bad[ev.region] = ev.attempt
-            else:
-                self._bad.pop(ev.region, None)
-        elif isinstance(ev, PassEnded) and ev.round < self.rounds and self._bad:
-            todo, self._bad = self._bad, {}
-            for region, attempt in sorted(todo.items()):
-                self.engine.enqueue(self.engine.plan.step_for(region, attempt + 1))
-                self.engine.emit(Reshooting(region, attempt + 1, ev.round + 1))

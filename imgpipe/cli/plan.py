@@ -150,25 +150,16 @@ def plan_cmd(
     cam = _camera(camera, geo.image_px)
     if part is not None:
         _check_part(toml_path, geo, no_reach=no_reach, force=force)
+    kw = dict(check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed, units=units.value,
+              area_per_sample_mm2=sample_area, fixtures=tuple(boxes), clearance_mm=clearance, select=select, exclude=exclude,
+              params=CoverParams(target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy"),
+              time_limit_s=time_limit if time_limit > 0 else None)
     if setups is not None:
         _plan_setups_cmd(mesh, geo, setups, toml_path=toml_path, part=part, force=force, as_json=as_json, json_out=json_out,
-                         figure=figure, kw=dict(
-            check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed,
-            units=units.value, area_per_sample_mm2=sample_area, fixtures=tuple(boxes), clearance_mm=clearance,
-            select=select, exclude=exclude, params=CoverParams(
-                target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy"
-            ), time_limit_s=time_limit if time_limit > 0 else None, table=tbl))
+                         figure=figure, kw={**kw, "table": tbl})
     try:
-        cp = plan_for_cell(
-            mesh, geo, check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed,
-            units=units.value, area_per_sample_mm2=sample_area, fixtures=tuple(boxes), clearance_mm=clearance,
-            select=select, exclude=exclude, params=CoverParams(
-                target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy"
-            ), time_limit_s=time_limit if time_limit > 0 else None, **({"table": tbl} if tbl is not None else {}),
-        )
-    except ConfigError as e:
-        raise fail(str(e)) from None
-    except (MeshError, ValueError) as e:
+        cp = plan_for_cell(mesh, geo, **kw, **({"table": tbl} if tbl is not None else {}))
+    except (ConfigError, MeshError, ValueError) as e:
         raise fail(str(e)) from None
     except MemoryError:
         raise fail(f"{mesh}: out of memory while planning; raise --sample-area or decimate the mesh") from None

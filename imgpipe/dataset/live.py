@@ -4,7 +4,7 @@ Each saved shot goes to the shared worker pool (:mod:`imgpipe.dataset.pool`,
 one worker: the machine's other core renders or downloads the shots, and
 registering a shot takes less than a shot period, so no queue builds up).
 Verdicts go back to the engine, which journals a quarantined shot as
-rejected (and :class:`~imgpipe.capture.engine.Reshoot` re-takes it). Each
+rejected (and :class:`~imgpipe.capture.reshoot.Reshoot` re-takes it). Each
 shot is one :class:`~imgpipe.dataset.shot.ShotTask` sent through
 :func:`~imgpipe.dataset.shot.submit_shot`, as in the batch. Each result lands
 in the dataset's manifest.csv as it comes, before the engine hears of it
@@ -26,7 +26,8 @@ import time
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
-from imgpipe.capture.engine import CaptureEngine, Reshoot
+from imgpipe.capture.engine import CaptureEngine
+from imgpipe.capture.reshoot import Reshoot
 from imgpipe.capture.events import Event, Faulted, PassEnding, RunEnded, RunStarted, ShotSaved
 from imgpipe.config import ConfigError, Part
 from imgpipe.dataset.batch import process_run

@@ -258,13 +258,7 @@ def plan_mesh(
     t0 = time.perf_counter()
     m, source = _as_mesh(mesh, units, notes)
     tm["load_s"] = time.perf_counter() - t0
-    if (est := m.area / area_per_sample_mm2) > MAX_SAMPLES:
-        raise MeshError(f"{source}: {est:,.0f} samples at {area_per_sample_mm2:g} mm^2 each is more than {MAX_SAMPLES:,} "
-                        "(memory); raise --sample-area or check --units")
-    if area_per_sample_mm2 > camera.usable_area_mm2:  # no sample between views: coverage could not see a gap
-        raise MeshError(f"{source}: --sample-area {area_per_sample_mm2:g} mm^2 is more than a view's usable footprint "
-                        f"({camera.usable_area_mm2:.0f} mm^2), so the samples cannot tell covered surface from a gap; "
-                        "use a smaller --sample-area (default 100)")
+    _check_sample_area(m, source, area_per_sample_mm2, camera)
     t = time.perf_counter()
     samples = poisson_disk(m, area_per_sample_mm2, seed=seed)
     tree = cKDTree(samples.points)
@@ -303,17 +297,7 @@ def plan_mesh(
     res.surface, res.unseen_faces = surface, unseen
     say("verification", 0.8)
     t = time.perf_counter()
-    n_chk = fresh_count(len(samples) if surface is None else int(surface[samples.faces].sum()))
-    fresh = fresh_coverage(
-        scene, views.positions, views.directions, camera, n_chk, seed=seed, max_incidence_deg=max_incidence_deg,
-        faces=None if surface is None else np.flatnonzero(surface), pool=pool,
-    )
-    res.verified, res.verified_samples = fresh.fraction, fresh.counted
-    res.unseen_within_mm2 = fresh.unseen * fresh.area_per_sample_mm2
-    if fresh.unseen:
-        notes.append(f"about {res.unseen_within_mm2:.0f} mm^2 of the other faces ({fresh.unseen} of {fresh.unseen + fresh.counted} "
-                     "fresh samples) are not inspectable from this pose either (no allowed view sees them) and are left out of "
-                     "the verified coverage")
+    _verify(res, scene, pool, max_incidence_deg)
     tm["verify_s"] = time.perf_counter() - t
     if reach is not None:
         say("reachability", 0.85)
@@ -332,6 +316,33 @@ def plan_mesh(
                      + "; this is the best verified plan so far (a longer limit may give fewer views)")
     say("done", 1.0)
     return res
+
+
+def _check_sample_area(m: trimesh.Trimesh, source: str, area_per_sample_mm2: float, camera: CameraModel) -> None:
+    """Refuse (MeshError, one line) a sample area that would need too many samples or leaves gaps between views."""
+    if (est := m.area / area_per_sample_mm2) > MAX_SAMPLES:
+        raise MeshError(f"{source}: {est:,.0f} samples at {area_per_sample_mm2:g} mm^2 each is more than {MAX_SAMPLES:,} "
+                        "(memory); raise --sample-area or check --units")
+    if area_per_sample_mm2 > camera.usable_area_mm2:  # no sample between views: coverage could not see a gap
+        raise MeshError(f"{source}: --sample-area {area_per_sample_mm2:g} mm^2 is more than a view's usable footprint "
+                        f"({camera.usable_area_mm2:.0f} mm^2), so the samples cannot tell covered surface from a gap; "
+                        "use a smaller --sample-area (default 100)")
+
+
+def _verify(res: PlanResult, scene: Scene, pool: Any, max_incidence_deg: float) -> None:
+    """The plan's coverage on fresh samples 4x denser (``res.verified``), and the surface no allowed view sees."""
+    samples, surface, views = res.samples, res.surface, res.views
+    n_chk = fresh_count(len(samples) if surface is None else int(surface[samples.faces].sum()))
+    fresh = fresh_coverage(
+        scene, views.positions, views.directions, res.camera, n_chk, seed=res.seed, max_incidence_deg=max_incidence_deg,
+        faces=None if surface is None else np.flatnonzero(surface), pool=pool,
+    )
+    res.verified, res.verified_samples = fresh.fraction, fresh.counted
+    res.unseen_within_mm2 = fresh.unseen * fresh.area_per_sample_mm2
+    if fresh.unseen:
+        res.notes.append(f"about {res.unseen_within_mm2:.0f} mm^2 of the other faces ({fresh.unseen} of "
+                         f"{fresh.unseen + fresh.counted} fresh samples) are not inspectable from this pose either (no "
+                         "allowed view sees them) and are left out of the verified coverage")
 
 
 def _set_unseen_apart(m: trimesh.Trimesh, samples: Samples, views: ViewSet, surface: np.ndarray | None, target: np.ndarray,
