@@ -218,6 +218,22 @@ def _dent_draw(rng: np.random.Generator, Wt: int, Ht: int) -> tuple[float, ...]:
 
 
 @functools.lru_cache(maxsize=8)
+def _curvature_shade(rng: np.random.Generator, Ht: int, Wt: int) -> np.ndarray:
+    """Curvature shading (the form: shared by every part): a cylinder's axis along or across the
+    brushing, as a 1-D profile with a bright band, broadcastable over the (Ht, Wt) canvas."""
+    along = rng.random() < 0.5
+    n = Ht if along else Wt
+    v = np.arange(n, dtype=np.float32)
+    v0 = rng.uniform(0.2, 0.8) * n
+    Rc = rng.uniform(0.6, 1.5) * n
+    shade = 0.72 + 0.28 * np.cos((v - v0) / Rc * 1.5)
+    vs = rng.uniform(0.1, 0.9) * n
+    ws = rng.uniform(0.05, 0.15) * n
+    band = 0.25 * np.exp(-(((v - vs) / ws) ** 2))
+    shade = (shade + band).astype(np.float32)
+    return shade[:, None] if along else shade[None, :]
+
+
 def _texture(part: int, region: int, seed: int, size: tuple[int, int], low_texture: bool,
              individual_seed: int | None = None, individual_share: float = 0.0) -> _Texture:
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, int(part), int(region), 0x5EED])
@@ -275,18 +291,7 @@ def _texture(part: int, region: int, seed: int, size: tuple[int, int], low_textu
         groove = 0.03 * np.sin(2 * np.pi * yy / period) + 0.012 * np.sin(4 * np.pi * yy / period + 1.0)
         L += groove[:, None] * (1.0 + 0.3 * field((Ht, Wt), (300.0, 60.0)))
 
-    # -- curvature shading: cylinder axis along or across the brushing, 1-D profiles (the form: shared)
-    along = rng.random() < 0.5
-    n = Ht if along else Wt
-    v = np.arange(n, dtype=np.float32)
-    v0 = rng.uniform(0.2, 0.8) * n
-    Rc = rng.uniform(0.6, 1.5) * n
-    shade = 0.72 + 0.28 * np.cos((v - v0) / Rc * 1.5)
-    vs = rng.uniform(0.1, 0.9) * n
-    ws = rng.uniform(0.05, 0.15) * n
-    band = 0.25 * np.exp(-(((v - vs) / ws) ** 2))
-    shade = (shade + band).astype(np.float32)
-    S = shade[:, None] if along else shade[None, :]
+    S = _curvature_shade(rng, Ht, Wt)
 
     # -- discolouration: low-frequency tint, a few stains
     blot = field((Ht, Wt), (350.0, 350.0))
