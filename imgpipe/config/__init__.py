@@ -12,6 +12,8 @@ was expected, in one line. By job:
 - :mod:`imgpipe.config.geometry`: :func:`cell_geometry`, the one resolver of the mount, the tool and the
   part pose; :func:`check_planned_for`.
 - :mod:`imgpipe.config.edit`: :func:`edit_toml`, tomlkit edits that keep comments, written atomically.
+- :mod:`imgpipe.config.template`: :func:`cell_toml_text`, :func:`part_toml_header`, the text of a
+  new simulated cell.toml and of a part.toml before its regions.
 
 Import from here: ``from imgpipe.config import Part, load_part``.
 """
@@ -51,6 +53,7 @@ from imgpipe.config.schema import (
     SimRobotOptions,
     URRtdeOptions,
 )
+from imgpipe.config.template import cell_toml_text, part_toml_header
 from imgpipe.errors import ConfigError
 
 __all__ = [
@@ -81,6 +84,8 @@ __all__ = [
     "CellGeometry",
     "cell_geometry",
     "check_planned_for",
+    "cell_toml_text",
+    "part_toml_header",
     "jsonable",
     "UR5E_JOINT_LIMIT_RAD",
     "SIM_CAMERA_FAULTS",
