@@ -9,6 +9,8 @@ shot's output (:func:`imgpipe.core.output.render_output`, or the pose warp
 
 Labels: ``good`` (no defect px in the output), the kind (``scratch``, ``pit``, ``dent``), or
 ``combined`` (defects of several kinds: MVTec AD's name for it).
+
+:func:`defects_in_outputs` counts a simulated run's defects that landed inside an ok output's mask.
 """
 
 from __future__ import annotations
@@ -17,16 +19,19 @@ from typing import Optional
 
 import numpy as np
 
+from imgpipe.capture.journal import Journal, select_shots
 from imgpipe.config import ConfigError, load_workspace_part
 from imgpipe.core import residual
+from imgpipe.core.masks import rasterize
 from imgpipe.core.output import render_output
 from imgpipe.dataset import twin
-from imgpipe.dataset.records import input_path, run_info
+from imgpipe.dataset.records import input_path, read_dataset_manifest, run_info
 from imgpipe.dataset.regions import load_region
 from imgpipe.imageio import read_image
+from imgpipe.status import Status
 from imgpipe.workspace import Workspace
 
-__all__ = ["COMBINED", "truth_label", "defect_labels", "defect_mask", "TruthLabels", "is_good_run"]
+__all__ = ["COMBINED", "truth_label", "defect_labels", "defect_mask", "TruthLabels", "is_good_run", "defects_in_outputs"]
 
 #: The label of an output with defects of several kinds (MVTec AD's folder name for them).
 COMBINED = "combined"
@@ -172,3 +177,53 @@ def is_good_run(labels: TruthLabels, pid: int, run: str, records) -> Optional[bo
             return None
         good = good and not t.get("defects")
     return good
+
+
+def defects_in_outputs(ws: Workspace, part_id: int, run: str) -> tuple[int, int]:
+    """(defects in ok outputs, defects seen in any chosen shot) of a simulated run, by the truth.
+
+    A defect is seen when the truth beside a shot says it has visible pixels. It lands in an ok
+    output when, in a shot whose manifest row is ``ok``, some pixel of it (the shot's defect labels,
+    rendered from its truth at half size) falls, through the row's matrix into calibration px,
+    inside the region's mask: a defect straddling the mask's edge counts. Each defect counts once."""
+    sim = _sim()
+    part = load_workspace_part(ws, part_id)
+    run_dir = ws.capture_dir(part_id) / run
+    chosen = select_shots(Journal(run_dir).records())
+    records = {r.file: r for r in read_dataset_manifest(ws.dataset_dir(part_id, run), missing_ok=True)}
+    seen: set[int] = set()
+    landed: set[int] = set()
+    masks: dict[int, np.ndarray] = {}
+    for region, sel in chosen.items():
+        try:
+            truth = sim.read_truth(run_dir / sel.shot.file)
+        except ValueError:
+            continue
+        vis = [d for d in truth["defects"] if d.get("visible_px", 0) > 0]
+        seen.update(d["id"] for d in vis)
+        rec = records.get(sel.shot.file)
+        if not vis or rec is None or rec.status != Status.OK or rec.matrix is None or part.mesh is None:
+            continue
+        if region not in masks:
+            reg = part.region(region)
+            img = read_image(reg.mask.path, allow_gray=True).image if reg.mask.kind == "image" else None
+            masks[region] = rasterize(reg.mask, tuple(truth["size"]), image=img)
+        m = masks[region]
+        # Half size: a defect is ~40 full-size px across here, and the render is 4x cheaper.
+        w, h = (int(v) // 2 for v in truth["size"])
+        S = np.diag([w / truth["size"][0], h / truth["size"][1], 1.0])
+        lab = sim.render_geometry(twin.part_surface(sim, part.mesh), S @ np.asarray(truth["K"], float),
+                                  np.asarray(truth["T_camera_part"], float), (w, h), defects=sim.truth_defects(truth)).labels
+        ys, xs = np.nonzero(lab)
+        if not len(xs):
+            continue
+        # Half-size pixel centres -> full-size shot px -> calibration px.
+        src = np.c_[(xs + 0.5) / S[0, 0] - 0.5, (ys + 0.5) / S[1, 1] - 0.5, np.ones(len(xs))]
+        q = src @ np.asarray(rec.matrix, float).T
+        q = np.rint(q[:, :2] / q[:, 2:3]).astype(np.int64)
+        mh, mw = m.shape
+        inside = (q[:, 0] >= 0) & (q[:, 0] < mw) & (q[:, 1] >= 0) & (q[:, 1] < mh)
+        hit = np.zeros(len(q), bool)
+        hit[inside] = m[q[inside, 1], q[inside, 0]]
+        landed.update(int(d) for d in np.unique(lab[ys[hit], xs[hit]]))
+    return len(landed), len(seen)

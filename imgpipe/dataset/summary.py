@@ -1,0 +1,83 @@
+"""A processed run's figures: status counts, first-shot yield, registration's error against the truth.
+
+:func:`run_summary` of one run's dataset records (``manifest.csv``), :func:`distribution` over
+several runs (median and worst), :func:`true_error_summary` of the ``true_err_*`` columns (the
+twin's truth, mesh scene), :func:`ground_truth_errors` against the flat scene's known homography.
+What ``imgpipe demo`` prints, for any simulated run.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from imgpipe import synth
+from imgpipe.capture.journal import Journal, select_shots
+from imgpipe.dataset.records import read_dataset_manifest
+from imgpipe.imageio import image_size
+from imgpipe.workspace import Workspace, parse_shot_name
+
+__all__ = ["run_summary", "distribution", "true_error_summary", "ground_truth_errors"]
+
+
+def run_summary(records: Sequence[Any]) -> dict[str, Any]:
+    """One capture run's figures from its dataset records: status counts, the first-shot yield (the
+    share of regions whose first shot came out ok), and registration's true error (px, full res)."""
+    regions = sorted({r.region for r in records})
+    first_ok = {r.region for r in records if r.status.value == "ok" and (parse_shot_name(Path(r.file).name) or (0, 1))[1] == 1}
+    te = {r.region: (r.true_err_mean_px, r.true_err_p95_px) for r in records
+          if r.true_err_mean_px is not None and r.status.value != "skipped"}
+    counts: dict[str, int] = {}
+    for r in records:
+        counts[r.status.value] = counts.get(r.status.value, 0) + 1
+    return {"counts": counts, "regions": len(regions),
+            "first_shot_yield": round(len(first_ok) / len(regions), 4) if regions else None,
+            "true_error_px": true_error_summary(te)}
+
+
+def distribution(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Median and worst over the runs of :func:`run_summary`'s figures: the first-shot yield (worst =
+    lowest), the mean true error and the worst p95 (worst = highest), px."""
+    def stat(vals: list, worst) -> Optional[dict[str, float]]:
+        vals = [v for v in vals if v is not None]
+        return {"median": round(float(np.median(vals)), 4), "worst": round(float(worst(vals)), 4)} if vals else None
+
+    return {"runs": len(runs),
+            "first_shot_yield": stat([r["first_shot_yield"] for r in runs], min),
+            "true_error_mean_px": stat([r["true_error_px"]["mean"] for r in runs], max),
+            "true_error_p95_worst_px": stat([r["true_error_px"]["p95_worst"] for r in runs], max)}
+
+
+def true_error_summary(true_error_px: dict[int, tuple[float, float]]) -> dict[str, Any]:
+    """Mean (of the per-region means), median and worst p95 of a run's true errors, px, and the
+    region count (None values when there are none): what both demos print."""
+    errs = list(true_error_px.values())
+    return {
+        "mean": round(float(np.mean([e[0] for e in errs])), 3) if errs else None,
+        "p95_median": round(float(np.median([e[1] for e in errs])), 3) if errs else None,
+        "p95_worst": round(float(max(e[1] for e in errs)), 3) if errs else None,
+        "regions": len(errs),
+    }
+
+
+def ground_truth_errors(ws: Workspace, part: int, run: str) -> dict[int, float]:
+    """Per region: mean corner error, px, between registration's matrix and the sim's true H.
+
+    The true H is in the chosen shot's journal record (``exif["sim_H"]``, the flat scene); the
+    recovered one is ``manifest.csv``'s ``matrix``. Regions without both are left out.
+    """
+    run_dir = ws.capture_dir(part) / run
+    chosen = select_shots(Journal(run_dir).records())
+    records = {r.file: r for r in read_dataset_manifest(ws.dataset_dir(part, run), missing_ok=True)}
+    out = {}
+    for region, sel in chosen.items():
+        rec = records.get(sel.shot.file)
+        H_true = (sel.shot.exif or {}).get("sim_H")
+        if rec is None or rec.matrix is None or not H_true:
+            continue
+        size = image_size(run_dir / sel.shot.file)
+        out[region] = synth.corner_error(rec.matrix, np.array(json.loads(H_true)), size)
+    return out
