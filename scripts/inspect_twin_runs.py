@@ -35,14 +35,14 @@ def main() -> None:
     ap.add_argument("--area-per-sample", type=float, default=100.0, help="planner's mm^2 per sample")
     a = ap.parse_args()
 
-    from imgpipe import demo_cad
+    from imgpipe import demo
     from imgpipe.workspace import Workspace
 
     size = tuple(int(v) for v in a.size.lower().split("x"))
     ws = Workspace(a.out)
-    demo_cad.write_cad_workspace(ws.root, size=size, defects=0, seed=a.seed, repeatability_scale=a.repeatability)
+    demo.write_cad_workspace(ws.root, size=size, defects=0, seed=a.seed, repeatability_scale=a.repeatability)
     if a.aspect != "stretch":
-        toml = ws.part_toml(demo_cad.CAD_PART)
+        toml = ws.part_toml(demo.CAD_PART)
         text = toml.read_text()
         if "[processing]" not in text:
             toml.write_text(text.rstrip("\n") + f'\n\n[processing]\naspect = "{a.aspect}"\n')
@@ -55,10 +55,10 @@ def main() -> None:
         set_defects(defects)
         for i in range(1, n + 1):
             run = f"{kind}{i:02d}"
-            if ws.dataset_dir(demo_cad.CAD_PART, run).is_dir():
+            if ws.dataset_dir(demo.CAD_PART, run).is_dir():
                 continue
             t = time.perf_counter()
-            r = demo_cad.run_cad_demo(ws, size=size, area_per_sample_mm2=a.area_per_sample, seed=a.seed, run=run, yes=True)
+            r = demo.run_cad_demo(ws, size=size, area_per_sample_mm2=a.area_per_sample, seed=a.seed, run=run, yes=True)
             print(f"{run}: {r.counts} defects in ok outputs {r.defects_ok}/{r.defects_seen} "
                   f"({time.perf_counter() - t:.0f} s)", flush=True)
 

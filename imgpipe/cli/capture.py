@@ -470,6 +470,7 @@ def demo_cmd(
     empty folder to have the demo workspace written there first.
     """
     from imgpipe import demo
+    from imgpipe.dataset.summary import distribution, true_error_summary
 
     ws = workspace(ws_path)
     if part == 2:
@@ -505,11 +506,11 @@ def demo_cmd(
         errs = list(res.gt_error_px.values())
         t.add_row("registration vs sim ground truth",
                   f"mean corner error {sum(errs) / len(errs):.2f} px, worst {max(errs):.2f} px over {len(errs)} regions")
-    te = demo.true_error_summary(res.true_error_px)
+    te = true_error_summary(res.true_error_px)
     if te["regions"]:
         t.add_row("true registration error", f"mean {te['mean']} px, p95 median {te['p95_median']} / worst "
                                              f"{te['p95_worst']} px over {te['regions']} regions (vs the twin's truth)")
-    dist = demo.distribution(res.runs) if len(res.runs) > 1 else None
+    dist = distribution(res.runs) if len(res.runs) > 1 else None
     if dist is not None:
         _distribution_rows(t, dist)
     t.add_row("time", ", ".join(f"{k} {v:.1f} s" for k, v in res.seconds.items()))
@@ -548,13 +549,13 @@ def _distribution_rows(t: Table, dist: dict) -> None:
 
 
 def _demo_cad(ws: Any, yes: bool, as_json: bool, runs: int = 1) -> None:
-    from imgpipe import demo_cad  # the twin: needs the [sim] and [plan] extras
+    from imgpipe import demo  # the twin: needs the [sim] and [plan] extras
     from imgpipe.workspace import Workspace
 
     with bad_input_exits(), _device_errors():
-        res = demo_cad.run_cad_demo(Workspace(ws.root / demo_cad.CAD_DIR), progress=_progress, confirm=_confirm, yes=yes,
-                                    on_open=lambda cell, d: _announce(cell, d), runs=runs)
-    s = demo_cad.summary(res)
+        res = demo.run_cad_demo(Workspace(ws.root / demo.CAD_DIR), progress=_progress, confirm=_confirm, yes=yes,
+                                on_open=lambda cell, d: _announce(cell, d), runs=runs)
+    s = _cad_summary(res)
     if res.processed is not None:
         _print_problems(res.processed.records, res.processed.warnings)
         console.print(_summary_table(res.processed.records, f"dataset {res.processed.out_dir}"))
@@ -578,6 +579,26 @@ def _demo_cad(ws: Any, yes: bool, as_json: bool, runs: int = 1) -> None:
         print_json(s)
     run = res.capture
     raise typer.Exit(0 if run is not None and run.ok else EXIT_PROBLEM)
+
+
+def _cad_summary(res: Any) -> dict[str, Any]:
+    """The CAD demo's numbers as plain values (what ``imgpipe demo --part 2`` prints, and ``--json``)."""
+    from imgpipe.dataset.summary import distribution, true_error_summary
+
+    return {
+        "workspace": str(res.workspace),
+        "views": res.views,
+        "coverage": None if res.coverage != res.coverage else round(res.coverage, 4),
+        "counts": dict(res.counts),
+        "dataset": str(res.dataset_dir) if res.dataset_dir else None,
+        "true_error_px": true_error_summary(res.true_error_px),
+        "defects_in_ok_outputs": res.defects_ok,
+        "defects_seen": res.defects_seen,
+        "seconds": {k: round(v, 1) for k, v in res.seconds.items()},
+        "cpu_seconds": round(res.cpu_seconds, 1),
+        "runs": list(res.runs),
+        "distribution": distribution(res.runs) if len(res.runs) > 1 else None,
+    }
 
 
 def rehearse_cmd(

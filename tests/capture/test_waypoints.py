@@ -9,6 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from imgpipe import demo
+from imgpipe.sim import flat
 from imgpipe.capture import waypoints as wp
 from imgpipe.cli import app
 from imgpipe.config import ConfigError, SimRobotOptions, edit_toml
@@ -24,7 +25,7 @@ def tiny_ws(root, n=3):
 def test_record_in_freedrive_with_undo_writes_part_toml_and_keeps_the_rest(tmp_path):
     ws = tiny_ws(tmp_path, 3)
     before = ws.part_toml(1).read_text()
-    targets = [np.array(q) + 0.05 * (i + 1) for i, (q, _) in enumerate(demo.demo_waypoints()[:3])]
+    targets = [np.array(q) + 0.05 * (i + 1) for i, (q, _) in enumerate(flat.waypoints()[:3])]
     stray = targets[0] - 0.3
     robot = SimRobot(SimRobotOptions())
     robot.connect()
@@ -64,7 +65,7 @@ def test_record_ends_freedrive_even_when_interrupted(tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         wp.record(load_workspace_part(ws, 1), robot, read=read, say=lambda s: None)
-    robot.move_joints(demo.demo_waypoints()[0][0], speed=1, accel=1)  # would raise in freedrive
+    robot.move_joints(flat.waypoints()[0][0], speed=1, accel=1)  # would raise in freedrive
 
 
 SCRIPT = """def Program():
@@ -88,7 +89,7 @@ def _csv(v):
 def test_import_urscript_reads_movej_movel_targets(tmp_path):
     ws = tiny_ws(tmp_path, 3)
     tool = [0.0, 0.0, 0.1, 0.0, 0.0, 0.0]
-    qs = [q for q, _ in demo.demo_waypoints()[:3]]
+    qs = [q for q, _ in flat.waypoints()[:3]]
     poses = [K.matrix_to_pose(K.fk(q, tool=tool)) for q in qs]
     path = tmp_path / "prog.script"
     path.write_text(SCRIPT.format(p1=_csv(poses[0]), q1=_csv(qs[0]), q2=_csv(qs[1]), p3=_csv(poses[2])))
@@ -103,7 +104,7 @@ def test_import_urscript_reads_movej_movel_targets(tmp_path):
 
 def test_import_count_mismatch_and_unresolvable_targets_are_clear_errors(tmp_path):
     ws = tiny_ws(tmp_path, 3)
-    q = demo.demo_waypoints()[0][0]
+    q = flat.waypoints()[0][0]
     path = tmp_path / "short.script"
     path.write_text(f"movej([{_csv(q)}])\nmovej([{_csv(q + 0.1)}])\n")
     with pytest.raises(ConfigError, match="2 movej/movel targets but .* 3 regions"):
@@ -111,7 +112,7 @@ def test_import_count_mismatch_and_unresolvable_targets_are_clear_errors(tmp_pat
     path.write_text("movej(home_q)\n")
     with pytest.raises(ConfigError, match="line 1: cannot resolve target 'home_q'"):
         wp.import_urscript(path, load_workspace_part(ws, 1))
-    assert load_workspace_part(ws, 1).regions[0].waypoint == tuple(round(v, 7) for v in demo.demo_waypoints()[0][0])
+    assert load_workspace_part(ws, 1).regions[0].waypoint == tuple(round(v, 7) for v in flat.waypoints()[0][0])
 
 
 def test_validation_joint_limits_missing_and_duplicates(tmp_path):
@@ -142,7 +143,7 @@ def test_validation_joint_limits_missing_and_duplicates(tmp_path):
 def test_show_table_in_degrees_and_mm(tmp_path):
     ws = tiny_ws(tmp_path, 2)
     rows = wp.table_rows(load_workspace_part(ws, 1))
-    q, pose = demo.demo_waypoints()[1]
+    q, pose = flat.waypoints()[1]
     assert rows[1]["joints_deg"] == [round(math.degrees(v), 2) for v in q]
     assert rows[1]["tcp_mm"] == [round(1000 * v, 1) for v in pose[:3]]
     r = CliRunner().invoke(app, ["waypoints", "show", "--part", "1", "--json", "-w", str(ws.root)])
@@ -159,8 +160,8 @@ def test_the_flat_demo_part_is_what_the_generator_makes_and_is_replayable(tmp_pa
     part = load_workspace_part(ws, 1)
     assert len(part.regions) == 23 and wp.problems(part) == []
     assert {r.mask.kind for r in part.regions} == {"rect", "circle", "polygon", "image"}
-    centre = np.array(demo.PART_CENTRE_M)
-    for r, (q, pose) in zip(part.regions, demo.demo_waypoints()):
+    centre = np.array(flat.PART_CENTRE_M)
+    for r, (q, pose) in zip(part.regions, flat.waypoints()):
         np.testing.assert_allclose(r.waypoint, q, atol=1e-7)  # committed numbers = the generator's
         T = K.fk(r.waypoint)
         np.testing.assert_allclose(T, K.pose_to_matrix(r.tcp_pose), atol=1e-6)

@@ -16,6 +16,8 @@ from typer.testing import CliRunner
 
 from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe import demo
+from imgpipe.dataset.summary import ground_truth_errors
+from imgpipe.sim import flat
 from imgpipe.capture import waypoints as wp
 from imgpipe.cli import app
 from imgpipe.config import edit_toml
@@ -46,7 +48,7 @@ def flow_ws(tmp_path):
 
 
 def _check_ground_truth(ws, run, expect_regions):
-    errs = demo.ground_truth_errors(ws, 1, run)
+    errs = ground_truth_errors(ws, 1, run)
     assert sorted(errs) == expect_regions
     # Not trivially zero: the shots really were off their nominal pose.
     from imgpipe import synth
@@ -66,7 +68,7 @@ def test_whole_flow_on_the_sim_cell(flow_ws):
     cell = load_workspace_cell(ws)
     robot = SimRobot(cell.sim_robot)
     robot.connect()
-    targets = [q for q, _ in demo.demo_waypoints()[:N]]
+    targets = [q for q, _ in flat.waypoints()[:N]]
     keys = iter(targets + ["q"])
 
     def read(prompt):
@@ -116,7 +118,7 @@ def test_capture_through_the_daemon_then_process(flow_ws):
     ws = flow_ws
     w = ("-w", ws.root)
     # Waypoints from the demo part; calibration first (in-process camera).
-    wp.write(load_workspace_part(ws, 1), [wp.Waypoint(tuple(q), tuple(p)) for q, p in demo.demo_waypoints()[:N]])
+    wp.write(load_workspace_part(ws, 1), [wp.Waypoint(tuple(q), tuple(p)) for q, p in flat.waypoints()[:N]])
     assert cli("calibrate", "--part", 1, *w).exit_code == 0
     d = CaptureDaemon(ws, port=0, log=lambda m: None)
     d.start()

@@ -30,11 +30,12 @@ try:
 except sim.RendererUnavailable as _e:
     pytest.skip(str(_e), allow_module_level=True)
 
-from imgpipe import demo_cad  # noqa: E402
+from imgpipe import demo  # noqa: E402
 from imgpipe.cli import app  # noqa: E402
 from imgpipe.dataset.export import export_dataset  # noqa: E402
 from imgpipe.dataset.mvtec import export_mvtec  # noqa: E402
 from imgpipe.dataset.records import Status, read_dataset_manifest  # noqa: E402
+from imgpipe.dataset.truth_labels import defects_in_outputs  # noqa: E402
 
 # Six CAD runs in the fixture: about 4 min on a quiet 2-core machine, several times that under load.
 pytestmark = pytest.mark.timeout(1800)
@@ -48,14 +49,14 @@ AREA = 300.0  # the planner's mm^2 per sample: fewer, larger views than the demo
 def cad(tmp_path_factory):
     ws = Workspace(tmp_path_factory.mktemp("inspect_cad"))
     vane = sim.VaneParams(n_chord=64, n_span=32)
-    demo_cad.write_cad_workspace(ws.root, size=SIZE, defects=0, vane=vane)
+    demo.write_cad_workspace(ws.root, size=SIZE, defects=0, vane=vane)
     with edit_toml(ws.cell_toml) as doc:
         doc["sim_camera"]["individual_share"] = 0.0
     for run in GOOD:
-        demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=AREA, run=run, yes=True, workers=1)
+        demo.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=AREA, run=run, yes=True, workers=1)
     with edit_toml(ws.cell_toml) as doc:
         doc["sim_camera"]["defects"] = 8
-    demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=AREA, run="d1", yes=True, workers=1)
+    demo.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=AREA, run="d1", yes=True, workers=1)
     return ws
 
 
@@ -95,7 +96,7 @@ def test_evaluate_counts_the_defects_the_truth_puts_in_the_outputs(cad):
     r = _cli("inspect", "evaluate", "--part", "2", "d1", "-w", str(ws.root), "--json")
     assert r.exit_code in (0, 1), r.output
     j = json.loads(r.stdout.strip().splitlines()[-1])
-    landed, _ = demo_cad.defects_in_outputs(ws, 2, "d1")
+    landed, _ = defects_in_outputs(ws, 2, "d1")
     # the same defects, counted two ways: through the output warp here, through the mask in calibration px there
     assert landed > 0 and abs(j["defects_visible"] - landed) <= 1, (j, landed)
     assert sum(v["visible"] for v in j["by_kind"].values()) == j["defects_visible"]

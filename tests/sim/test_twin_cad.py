@@ -22,7 +22,7 @@ try:  # like the browser test without Chromium: skip, saying what to install (sc
 except sim.RendererUnavailable as _e:
     pytest.skip(str(_e), allow_module_level=True)
 
-from imgpipe import demo_cad  # noqa: E402  (needs the twin's extras, checked above)
+from imgpipe import demo  # noqa: E402  (needs the twin's extras, checked above)
 
 SIZE = (936, 624)
 
@@ -32,17 +32,17 @@ def cad(tmp_path_factory):
     ws = Workspace(tmp_path_factory.mktemp("cad"))
     # 4 defects: the 18 views of this small vane overlap so much that 6 touched every ok output of r1,
     # and the export's train/good side went unexercised; with 4 both runs have good and defective outputs.
-    demo_cad.write_cad_workspace(ws.root, size=SIZE, defects=4, vane=sim.VaneParams(n_chord=64, n_span=32))
+    demo.write_cad_workspace(ws.root, size=SIZE, defects=4, vane=sim.VaneParams(n_chord=64, n_span=32))
     # Across parts: the default individual_share (each run's part and the calibration part their own grain).
-    r1 = demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="r1", yes=True)
-    r2 = demo_cad.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="r2", yes=True)
+    r1 = demo.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="r1", yes=True)
+    r2 = demo.run_cad_demo(ws, size=SIZE, area_per_sample_mm2=200.0, run="r2", yes=True)
     return ws, r1, r2
 
 
 def _defects_by_label_masks(ws, run):
     """Defects (ids) with at least one pixel in an ok output: each shot's label mask re-rendered
     from its truth and taken through the output warp of its manifest matrix (homography only)."""
-    part = load_workspace_part(ws, demo_cad.CAD_PART)
+    part = load_workspace_part(ws, demo.CAD_PART)
     surf = sim.surface_mesh(sim.make_vane(sim.VaneParams(n_chord=64, n_span=32)))
     landed = set()
     for rec in read_dataset_manifest(ws.dataset_dir(2, run)):

@@ -1,12 +1,9 @@
-"""The demos' figures over several runs: the first-shot yield and the true error, per run and as median and worst."""
+"""A run's figures over several runs (what the demos print): the first-shot yield and the true error, per run and as
+median and worst."""
 
 from types import SimpleNamespace
 
-import pytest
-
-pytest.importorskip("trimesh")
-
-from imgpipe.demo import distribution, run_summary  # noqa: E402
+from imgpipe.dataset.summary import distribution, run_summary
 
 
 def _rec(region, file, status, mean=None, p95=None):

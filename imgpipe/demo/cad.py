@@ -1,52 +1,42 @@
-"""The CAD demo cell (``imgpipe demo --part 2``): plan -> calibrate -> capture --process on the twin.
+"""Part 2, the CAD cell (``imgpipe demo --part 2``): plan -> calibrate -> capture --process on the twin.
 
 The automated cell of the brief: the camera rides on the arm (``mount = "camera_on_arm"``), the
 part (the demo vane, :mod:`imgpipe.sim.vane`) stands still on the table, and the sim camera
 renders its mesh (``[sim_camera] scene = "mesh"``) at the pose the sim robot actually reaches.
 It is a cell of its own, so it is a workspace of its own: ``<workspace>/cad/`` (written on
-first use; everything it writes stays inside it).
+first use from :mod:`imgpipe.config.template`; everything it writes stays inside it).
 
 :func:`run_cad_demo` plans views from the mesh and writes them with their masks as part 2's
 regions, through the library functions of ``imgpipe plan --part 2`` (``imgpipe.plan.cell``), calibrates,
 captures with live processing, and summarises: coverage, views, registration's true error
 (``manifest.csv``'s ``true_err_*`` columns) and how many of the run's defects landed in ok
-outputs (:func:`defects_in_outputs`, from the truth beside each shot).
+outputs (:func:`imgpipe.dataset.truth_labels.defects_in_outputs`, from the truth beside each shot).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+import tomllib
 from pathlib import Path
 from typing import Any, Callable, Optional
-
-import numpy as np
-
-try:
-    import tomllib
-except ImportError:  # Python 3.10
-    import tomli as tomllib
 
 from imgpipe import sim
 from imgpipe.capture import calibrate
 from imgpipe.capture.devices import devices
-from imgpipe.capture.journal import Journal, select_shots
-from imgpipe.config import cell_geometry, load_workspace_cell, load_workspace_part
-from imgpipe.core.masks import rasterize
-from imgpipe.demo import MESH_NAME, capture_runs, cell_toml_text, distribution, part_toml_header, true_error_summary
-from imgpipe.dataset import twin
-from imgpipe.dataset.records import Status, read_dataset_manifest
-from imgpipe.imageio import atomic_write_bytes, read_image
+from imgpipe.config import cell_geometry, cell_toml_text, load_workspace_cell, part_toml_header
+from imgpipe.config.geometry import CANON_IMAGE_PX
+from imgpipe.dataset.truth_labels import defects_in_outputs
+from imgpipe.demo.manual import MESH_NAME, DemoResult, capture_runs
+from imgpipe.imageio import atomic_write_bytes
 from imgpipe.plan import Plane
 from imgpipe.plan.cell import plan_for_cell, write_cell_plan
 from imgpipe.workspace import Workspace
 
-__all__ = ["CAD_PART", "CAD_DIR", "CadDemoResult", "write_cad_workspace", "run_cad_demo", "defects_in_outputs"]
+__all__ = ["CAD_PART", "CAD_DIR", "write_cad_workspace", "run_cad_demo"]
 
 CAD_PART = 2
 #: The CAD cell's workspace, inside the workspace the demo runs in.
 CAD_DIR = "cad"
-FULL_SIZE = (6240, 4160)
 PART_POSITION_MM = (450.0, 0.0, 0.0)
 #: The tent's panel, 1 m from the part's middle, up and toward +y, as the manual cell's (base frame, mm).
 LIGHT_CENTRE_MM = (450.0, 450.1, 943.0)
@@ -54,7 +44,7 @@ LIGHT_CENTRE_MM = (450.0, 450.1, 943.0)
 TOOL = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
 
 
-def write_cad_workspace(root: Path | str, *, size: tuple[int, int] = FULL_SIZE, defects: int = 24, seed: int = 0,
+def write_cad_workspace(root: Path | str, *, size: tuple[int, int] = CANON_IMAGE_PX, defects: int = 24, seed: int = 0,
                         robot_seed: int = 1, repeatability_scale: float = 1.0,
                         vane: sim.VaneParams = sim.VaneParams()) -> Workspace:
     """Write the CAD cell into ``root`` (cell.toml, part 2's part.toml and mesh) where missing.
@@ -87,27 +77,6 @@ def write_cad_workspace(root: Path | str, *, size: tuple[int, int] = FULL_SIZE, 
     return ws
 
 
-@dataclass
-class CadDemoResult:
-    workspace: Path
-    views: int = 0
-    coverage: float = float("nan")
-    calibration: Any = None
-    capture: Any = None
-    processed: Any = None
-    dataset_dir: Optional[Path] = None
-    counts: dict[str, int] = field(default_factory=dict)
-    #: region -> (mean, p95) true registration error, full-resolution px, of the warp used.
-    true_error_px: dict[int, tuple[float, float]] = field(default_factory=dict)
-    #: defects of the run's part seen in ok outputs / seen in any shot (by the truth).
-    defects_ok: int = 0
-    defects_seen: int = 0
-    seconds: dict[str, float] = field(default_factory=dict)
-    cpu_seconds: float = 0.0
-    #: One summary per capture run (:func:`imgpipe.demo.run_summary`).
-    runs: list = field(default_factory=list)
-
-
 def _plan(ws: Workspace, *, area_per_sample_mm2: float, seed: int) -> tuple[int, float]:
     """Plan part 2's regions and masks from its mesh (when it has none yet), as
     ``imgpipe plan vane.stl --part 2 --table 0,0,0,0,0,1`` does in this cell."""
@@ -123,59 +92,10 @@ def _plan(ws: Workspace, *, area_per_sample_mm2: float, seed: int) -> tuple[int,
     return int(info["regions"]), cp.coverage
 
 
-def defects_in_outputs(ws: Workspace, part_id: int, run: str) -> tuple[int, int]:
-    """(defects in ok outputs, defects seen in any chosen shot) of a simulated run, by the truth.
-
-    A defect is seen when the truth beside a shot says it has visible pixels. It lands in an ok
-    output when, in a shot whose manifest row is ``ok``, some pixel of it (the shot's defect labels,
-    rendered from its truth at half size) falls, through the row's matrix into calibration px,
-    inside the region's mask: a defect straddling the mask's edge counts. Each defect counts once."""
-    part = load_workspace_part(ws, part_id)
-    run_dir = ws.capture_dir(part_id) / run
-    chosen = select_shots(Journal(run_dir).records())
-    records = {r.file: r for r in read_dataset_manifest(ws.dataset_dir(part_id, run), missing_ok=True)}
-    seen: set[int] = set()
-    landed: set[int] = set()
-    masks: dict[int, np.ndarray] = {}
-    for region, sel in chosen.items():
-        try:
-            truth = sim.read_truth(run_dir / sel.shot.file)
-        except ValueError:
-            continue
-        vis = [d for d in truth["defects"] if d.get("visible_px", 0) > 0]
-        seen.update(d["id"] for d in vis)
-        rec = records.get(sel.shot.file)
-        if not vis or rec is None or rec.status != Status.OK or rec.matrix is None or part.mesh is None:
-            continue
-        if region not in masks:
-            reg = part.region(region)
-            img = read_image(reg.mask.path, allow_gray=True).image if reg.mask.kind == "image" else None
-            masks[region] = rasterize(reg.mask, tuple(truth["size"]), image=img)
-        m = masks[region]
-        # Half size: a defect is ~40 full-size px across here, and the render is 4x cheaper.
-        w, h = (int(v) // 2 for v in truth["size"])
-        S = np.diag([w / truth["size"][0], h / truth["size"][1], 1.0])
-        lab = sim.render_geometry(twin.part_surface(sim, part.mesh), S @ np.asarray(truth["K"], float),
-                                  np.asarray(truth["T_camera_part"], float), (w, h), defects=sim.truth_defects(truth)).labels
-        ys, xs = np.nonzero(lab)
-        if not len(xs):
-            continue
-        # Half-size pixel centres -> full-size shot px -> calibration px.
-        src = np.c_[(xs + 0.5) / S[0, 0] - 0.5, (ys + 0.5) / S[1, 1] - 0.5, np.ones(len(xs))]
-        q = src @ np.asarray(rec.matrix, float).T
-        q = np.rint(q[:, :2] / q[:, 2:3]).astype(np.int64)
-        mh, mw = m.shape
-        inside = (q[:, 0] >= 0) & (q[:, 0] < mw) & (q[:, 1] >= 0) & (q[:, 1] < mh)
-        hit = np.zeros(len(q), bool)
-        hit[inside] = m[q[inside, 1], q[inside, 0]]
-        landed.update(int(d) for d in np.unique(lab[ys[hit], xs[hit]]))
-    return len(landed), len(seen)
-
-
 def run_cad_demo(
     ws: Workspace,
     *,
-    size: tuple[int, int] = FULL_SIZE,
+    size: tuple[int, int] = CANON_IMAGE_PX,
     area_per_sample_mm2: float = 100.0,
     seed: int = 0,
     run: Optional[str] = None,
@@ -185,18 +105,18 @@ def run_cad_demo(
     on_open: Optional[Callable[[Any, Any], None]] = None,
     workers: Optional[int] = None,
     runs: int = 1,
-) -> CadDemoResult:
+) -> DemoResult:
     """Run the CAD cell in ``ws`` (written first where missing, see :func:`write_cad_workspace`).
 
     Returns coverage (of the inspectable surface by the reachable views, on the planner's
     samples), views, the calibration and capture results, status counts, the true error per
     region and the defects that landed in ok outputs, wall seconds per stage and CPU seconds.
     ``runs`` > 1 (with ``run`` None) captures that many runs, each a new part on a new visit, and
-    keeps one :func:`imgpipe.demo.run_summary` per run in ``runs``; the rest describes the last.
+    keeps one :func:`imgpipe.dataset.summary.run_summary` per run in ``runs``; the rest describes the last.
     """
     cpu0 = time.process_time()
     write_cad_workspace(ws.root, size=size, seed=seed)
-    res = CadDemoResult(workspace=ws.root)
+    res = DemoResult(workspace=ws.root, scene="mesh")
     t0 = time.perf_counter()
     res.views, res.coverage = _plan(ws, area_per_sample_mm2=area_per_sample_mm2, seed=seed)
     res.seconds["plan"] = time.perf_counter() - t0
@@ -222,21 +142,3 @@ def run_cad_demo(
     res.seconds["total"] = time.perf_counter() - t0
     res.cpu_seconds = time.process_time() - cpu0
     return res
-
-
-def summary(res: CadDemoResult) -> dict[str, Any]:
-    """The demo's numbers as plain values (what ``imgpipe demo --part 2`` prints, and ``--json``)."""
-    return {
-        "workspace": str(res.workspace),
-        "views": res.views,
-        "coverage": None if res.coverage != res.coverage else round(res.coverage, 4),
-        "counts": dict(res.counts),
-        "dataset": str(res.dataset_dir) if res.dataset_dir else None,
-        "true_error_px": true_error_summary(res.true_error_px),
-        "defects_in_ok_outputs": res.defects_ok,
-        "defects_seen": res.defects_seen,
-        "seconds": {k: round(v, 1) for k, v in res.seconds.items()},
-        "cpu_seconds": round(res.cpu_seconds, 1),
-        "runs": list(res.runs),
-        "distribution": distribution(res.runs) if len(res.runs) > 1 else None,
-    }
