@@ -213,7 +213,7 @@ def capture_cmd(
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Replay part N's waypoints: move, settle, check arrival, shoot, record; one shot per region."""
-    from imgpipe.capture import engine as cap
+    from imgpipe.capture import engine as capture_engine
     from imgpipe.capture.devices import devices
     from imgpipe.dataset import live as live_processing
     from imgpipe.inspect import live as live_inspect
@@ -226,7 +226,7 @@ def capture_cmd(
     live = scoring = None
     with bad_input_exits():
         cell = load_workspace_cell(ws)
-        plan = cap.plan_capture(ws, part, cell=cell, run=run, resume=resume)
+        plan = capture_engine.plan_capture(ws, part, cell=cell, run=run, resume=resume)
         if inspect:
             live_inspect.check_models(ws, part, sorted({s.region for s in plan.steps}))
         if dry_run:
@@ -243,8 +243,8 @@ def capture_cmd(
             return
         with _device_errors():
             with devices(cell, ws, use_daemon=daemon, on_open=lambda d: _announce(cell, d)) as dev, _RunProgress() as bar:
-                engine = cap.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
-                                           options=cap.RunOptions(yes=yes, confirm=_confirm, turn=_turn))
+                engine = capture_engine.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
+                                           options=capture_engine.RunOptions(yes=yes, confirm=_confirm, turn=_turn))
                 engine.subscribe(_progress)
                 engine.subscribe(bar)
                 passes = 1 if reshoot is None else reshoot
@@ -283,13 +283,13 @@ def calibrate_cmd(
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Shoot the calibration images of part N into calibration/part_<N>/ (previous images go to backup-<time>/)."""
-    from imgpipe.capture import calibrate as cal
+    from imgpipe.capture import calibrate as calibration
     from imgpipe.capture.devices import daemon_client, devices
 
     ws = workspace(ws_path)
     with bad_input_exits():
         cell = load_workspace_cell(ws)
-        plan = cal.plan_calibration(ws, part, cell=cell, only_missing=only_missing, regions=region)
+        plan = calibration.plan_calibration(ws, part, cell=cell, only_missing=only_missing, regions=region)
         if plan is None:
             console.print(f"part {part}: every calibration image exists; nothing to do")
             if as_json:
@@ -311,7 +311,7 @@ def calibrate_cmd(
                     _progress(ev)
                     bar(ev)
 
-                res = cal.run_calibration(ws, part, robot=dev.robot, camera=dev.camera, cell=cell, plan=plan,
+                res = calibration.run_calibration(ws, part, robot=dev.robot, camera=dev.camera, cell=cell, plan=plan,
                                           progress=show, confirm=_confirm, yes=yes, turn=_turn)
     code = 0
     if res.run is not None and res.fault:
@@ -340,7 +340,7 @@ masks_app = typer.Typer(help="Region masks.", no_args_is_help=True)
 @wp_app.command("record")
 def wp_record(part: int = PartOpt, ws_path: Optional[Path] = WorkspaceOpt) -> None:
     """Freedrive the arm to each region: Enter stores the pose as the next region's waypoint, u undoes, q finishes."""
-    from imgpipe.capture import waypoints as wp
+    from imgpipe.capture import waypoints as waypoints
     from imgpipe.robot import make_robot
     from imgpipe.robot.base import RobotFault
 
@@ -354,7 +354,7 @@ def wp_record(part: int = PartOpt, ws_path: Optional[Path] = WorkspaceOpt) -> No
             raise fail(f"robot: {e}", EXIT_PROBLEM) from None
         announce("robot", robot.backend, robot.describe(), simulated=not robot.is_real)
         try:
-            got = wp.record(p, robot, read=lambda prompt: typer.prompt(prompt, default="", show_default=False, err=True),
+            got = waypoints.record(p, robot, read=lambda prompt: typer.prompt(prompt, default="", show_default=False, err=True),
                             say=lambda s: console.print(escape(s), soft_wrap=True))
         except RobotFault as e:
             raise fail(f"robot: {e}", EXIT_PROBLEM) from None
@@ -370,24 +370,24 @@ def wp_import(
     ws_path: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Read a pendant-exported URScript program's movej/movel targets as part N's waypoints (one per region, in order)."""
-    from imgpipe.capture import waypoints as wp
+    from imgpipe.capture import waypoints as waypoints
 
     ws = workspace(ws_path)
     with bad_input_exits():
         p = load_workspace_part(ws, part)
-        got = wp.import_urscript(script, p)
+        got = waypoints.import_urscript(script, p)
     console.print(f"{len(got)} waypoints from {script} written to {p.source}")
 
 
 @wp_app.command("show")
 def wp_show(part: int = PartOpt, as_json: bool = JsonOpt, ws_path: Optional[Path] = WorkspaceOpt) -> None:
     """Print part N's waypoints: joint angles (deg), TCP position (mm) and rotation vector (rad)."""
-    from imgpipe.capture import waypoints as wp
+    from imgpipe.capture import waypoints as waypoints
 
     ws = workspace(ws_path)
     with bad_input_exits():
         p = load_workspace_part(ws, part)
-        rows = wp.table_rows(p)
+        rows = waypoints.table_rows(p)
     if as_json:
         print_json(rows)
         return
@@ -405,12 +405,12 @@ def wp_show(part: int = PartOpt, as_json: bool = JsonOpt, ws_path: Optional[Path
 @wp_app.command("validate")
 def wp_validate(part: int = PartOpt, ws_path: Optional[Path] = WorkspaceOpt) -> None:
     """Check part N's waypoints: one per region, within the UR5e joint limits. Exit 2 when not."""
-    from imgpipe.capture import waypoints as wp
+    from imgpipe.capture import waypoints as waypoints
 
     ws = workspace(ws_path)
     with bad_input_exits():
         p = load_workspace_part(ws, part)
-    probs = wp.problems(p)
+    probs = waypoints.problems(p)
     for s in probs:
         console.print(f"[red]{escape(str(p.source))}:[/] {escape(s)}", soft_wrap=True)
     if probs:

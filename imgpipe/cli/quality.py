@@ -44,7 +44,7 @@ def regress_cmd(
     its QA metrics and status against the recorded ones, with the tolerances
     in truth.json. Exit 0 when all pass, 1 on any regression, 2 on bad input.
     """
-    from imgpipe.dataset import regress as rg
+    from imgpipe.dataset import regress as regression
 
     with _bar("regress") as bar, bad_input_exits():
         task = bar.add_task("copying the fixtures", total=None)
@@ -53,7 +53,7 @@ def regress_cmd(
             desc = escape(f"{rec.file}: {rec.status}") if rec is not None else "processing"
             bar.update(task, completed=done, total=total, description=desc)
 
-        res = rg.regress(fixtures, update=update_golden, out=out, workers=workers, report=out is not None, progress=progress)
+        res = regression.regress(fixtures, update=update_golden, out=out, workers=workers, report=out is not None, progress=progress)
     tol = res.fixtures.tolerances
     table = Table(
         title=f"regression: part {res.fixtures.part}, run {res.fixtures.run} ({res.fixtures.root})",
@@ -84,7 +84,7 @@ def regress_cmd(
         else:
             console.print(f"goldens in {res.fixtures.golden}: unchanged")
     if junit is not None:
-        rg.write_junit(res, junit)
+        regression.write_junit(res, junit)
         console.print(f"JUnit XML: {junit}")
     if out is not None:
         console.print(f"run kept in {res.out_dir}")

@@ -23,7 +23,7 @@ import traceback
 from typing import Any, Optional
 
 from imgpipe.camera.base import CameraError
-from imgpipe.capture import engine as cap
+from imgpipe.capture import engine as capture_engine
 from imgpipe.capture.client import DaemonError
 from imgpipe.capture.devices import announcement, devices
 from imgpipe.capture.events import Event
@@ -80,7 +80,7 @@ class CaptureOptions:
 class CaptureJob:
     """One capture run started from the page: its state, what it announced, its progress and its end."""
 
-    def __init__(self, ws: Workspace, cell: Cell, plan: cap.Plan, options: CaptureOptions):
+    def __init__(self, ws: Workspace, cell: Cell, plan: capture_engine.Plan, options: CaptureOptions):
         self.id = f"capture-{secrets.token_hex(8)}"
         self.ws, self.cell, self.plan, self.options = ws, cell, plan, options
         self.state = "opening"
@@ -90,7 +90,7 @@ class CaptureJob:
         self.region: Optional[int] = None
         self.result: Optional[dict] = None
         self.started = time.monotonic()
-        self.engine: Optional[cap.CaptureEngine] = None
+        self.engine: Optional[capture_engine.CaptureEngine] = None
         self._stop: Optional[tuple[str, str]] = None  # (the state it ends as, the reason)
         self._answer: Optional[bool] = None
         self._answered = threading.Event()
@@ -146,7 +146,7 @@ class CaptureJob:
             engine.request_stop(reason, grace_s=grace)
 
     # -- the worker
-    def _confirm(self, plan: cap.Plan) -> bool:
+    def _confirm(self, plan: capture_engine.Plan) -> bool:
         with self._lock:
             if self._stop is not None:
                 return False
@@ -173,8 +173,8 @@ class CaptureJob:
     def _work(self) -> None:
         try:
             with devices(self.cell, self.ws, on_open=lambda d: self.devices.extend(announcement(self.cell, d))) as dev:
-                engine = cap.CaptureEngine(self.plan, robot=dev.robot, shooter=dev.shooter(),
-                                           options=cap.RunOptions(confirm=self._confirm))
+                engine = capture_engine.CaptureEngine(self.plan, robot=dev.robot, shooter=dev.shooter(),
+                                           options=capture_engine.RunOptions(confirm=self._confirm))
                 engine.subscribe(self._event)
                 if self.options.process:
                     live_processing.attach(engine, workspace=self.ws, reshoot=1)
@@ -186,7 +186,7 @@ class CaptureJob:
                 res = engine.run()
             self.result = res.to_dict()
             self._ended(res)
-        except cap.NotConfirmed:
+        except capture_engine.NotConfirmed:
             with self._lock:
                 self.state = "refused"
                 self.message = self.message or "not confirmed: nothing moved"
@@ -196,7 +196,7 @@ class CaptureJob:
             self.state, self.message = "failed", f"internal error: {type(e).__name__}: {e}"
             traceback.print_exc()
 
-    def _ended(self, res: cap.CaptureResult) -> None:
+    def _ended(self, res: capture_engine.CaptureResult) -> None:
         f = res.fault
         with self._lock:
             if f is not None and f.get("kind") == "interrupted" and self._stop is not None:
@@ -248,7 +248,7 @@ class Captures:
             cell = load_workspace_cell(self.ws)
             if not self.ws.part_toml(part_id).is_file():
                 raise NotFound(f"part {part_id}: no such part")
-            plan = cap.plan_capture(self.ws, part_id, cell=cell, run=options.run, resume=options.resume)
+            plan = capture_engine.plan_capture(self.ws, part_id, cell=cell, run=options.run, resume=options.resume)
             if not plan.steps:
                 raise UIError(f"run {plan.run}: every region already has a kept shot; nothing to do", status=409)
             job = self.current = CaptureJob(self.ws, cell, plan, options)
