@@ -27,6 +27,7 @@ except ImportError as _e:  # the 'plan' extra is not installed
     raise missing_extra("plan", _e, what="imgpipe plan (views from a CAD mesh)") from None
 
 from imgpipe.geometry.camera import CameraModel
+from imgpipe.plan.banned import BannedViews
 from imgpipe.plan.budget import ORDER_SHARE, Budget
 from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover
 from imgpipe.plan.coverage import Box, Plane, Scene, coverage_fraction, coverage_matrix
@@ -218,6 +219,7 @@ def plan_mesh(
     exclude_unseen: bool = True,
     progress: Callable[[str, float], None] | None = None,
     time_limit_s: float | Budget | None = None,
+    banned_views: BannedViews | None = None,
 ) -> PlanResult:
     """Plan inspection views for a mesh.
 
@@ -243,6 +245,8 @@ def plan_mesh(
         when their share of it is spent and the best plan so far is verified and returned; the plan's
         ``time_limit`` then names the stages cut short (see :mod:`imgpipe.plan.budget`). A
         :class:`~imgpipe.plan.budget.Budget` (with a clock of its own: tests) stands in for the number.
+    banned_views : views no candidate may come near (:class:`imgpipe.plan.banned.BannedViews`, mesh
+        frame): the ones a rehearsal predicted to fail (:mod:`imgpipe.plan.replan`). Cover only.
 
     Returns
     -------
@@ -250,6 +254,8 @@ def plan_mesh(
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    if banned_views is not None and len(banned_views) and method != "cover":
+        raise ValueError(f"banned views need method 'cover' (the {method} method does not choose among candidates)")
     budget = time_limit_s if isinstance(time_limit_s, Budget) else Budget(time_limit_s)
     notes: list[str] = []
     tm: dict[str, float] = {}
@@ -280,6 +286,7 @@ def plan_mesh(
         views, cov = plan_cover(
             samples, camera, scene, seed=seed, params=params, max_incidence_deg=max_incidence_deg, tree=tree, labels=lab,
             surface=surface, reach=reach, progress=lambda stage, f: say(stage, 0.05 + 0.75 * f), budget=budget,
+            banned=banned_views,
         )
         info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected,
                 "unreachable_candidates": views.n_unreachable}

@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from imgpipe.plan.banned import BannedViews
 from imgpipe.plan.coverage import Scene
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pose_matrix
@@ -23,16 +24,23 @@ class _Admit:
     without collision (:func:`reach.check_reach`, the same check the plan's views get afterwards).
     Dropping unreachable candidates before selection keeps the chosen set complete: trimming
     redundancy away (ILP, neighbourhood search) cannot leave a hole that only an unreachable view
-    covered. Counts what it refuses."""
+    covered. ``banned`` (:class:`imgpipe.plan.banned.BannedViews`): views a rehearsal predicted to
+    fail, refused like the scene's. Counts what it refuses."""
 
-    def __init__(self, scene: Scene, reach: ReachConfig | None, part_points_mm: np.ndarray):
+    def __init__(self, scene: Scene, reach: ReachConfig | None, part_points_mm: np.ndarray, banned: BannedViews | None = None):
         self.scene, self.reach, self.part_points = scene, reach, part_points_mm
+        self.banned = banned if banned is not None and len(banned) else None
         self.rejected = 0  # by the scene (table, fixtures)
         self.unreachable = 0  # by the robot cell
+        self.n_banned = 0
 
     def mask(self, p: np.ndarray, d: np.ndarray) -> np.ndarray:
         ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
         self.rejected += int((~ok).sum())
+        if self.banned is not None and ok.any():
+            b = ok & self.banned.mask(p, d)
+            ok &= ~b
+            self.n_banned += int(b.sum())
         if self.reach is not None and ok.any():
             # A camera centre below the table plus the camera capsule's radius collides at every
             # roll and IK branch (the TCP is the camera): no IK needed for those.

@@ -11,6 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from imgpipe.plan.banned import BannedViews
 from imgpipe.plan.budget import SELECT_SHARE, UNBOUNDED, Budget
 from imgpipe.plan.coverage import Scene, coverage_matrix
 from imgpipe.geometry.camera import CameraModel
@@ -66,7 +67,7 @@ def _plan_budget(pb: _Problem):
     budget = pb.budget
     full, fcov = plan_cover(samples, camera, scene, seed=seed, params=replace(params, max_views=None),
                             max_incidence_deg=pb.max_incidence_deg, tree=tree, labels=lab, surface=pb.surface, reach=pb.reach,
-                            budget=budget, _pool=(pb.pos, pb.dirs, pb.src, pb.cov))
+                            budget=budget, banned=pb.admit.banned, _pool=(pb.pos, pb.dirs, pb.src, pb.cov))
     if budget.stop("selection", "the view budget's lattice and K-means starts"):
         lp, ld, ls = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
         kv = ViewSet(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
@@ -74,7 +75,7 @@ def _plan_budget(pb: _Problem):
         lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
         # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
         kv, _ = plan_thesis(samples, camera, scene, seed=seed, k=n)
-        if pb.reach is not None:
+        if pb.reach is not None or pb.admit.banned is not None:
             ok = pb.admit.mask(kv.positions, kv.directions)
             kv = ViewSet(kv.positions[ok], kv.directions[ok], kv.patch[ok])
     _, kn = tree.query(kv.positions + camera.focus_mm * kv.directions) if len(kv.positions) else (None, np.zeros(0, np.int64))
@@ -142,6 +143,7 @@ def plan_cover(
     reach: ReachConfig | None = None,
     progress: Callable[[str, float], None] | None = None,
     budget: Budget = UNBOUNDED,
+    banned: BannedViews | None = None,
     _pool: tuple | None = None,
 ) -> tuple[ViewSet, sp.csr_matrix]:
     """Plan views that cover the inspectable samples.
@@ -156,6 +158,7 @@ def plan_cover(
     collision points) are selected from, so every planned view is reachable. ``progress(stage, fraction)``:
     called as selection and its exact solve start (fraction of this call's typical time, 0..1). ``budget``:
     the plan's time bound; the steps that only improve a plan stop when it is spent (:mod:`imgpipe.plan.budget`).
+    ``banned``: views no candidate may come near (:class:`imgpipe.plan.banned.BannedViews`).
 
     Returns the chosen views and their coverage matrix (views x samples); ``views.seen``
     marks the samples some candidate covers.
@@ -165,7 +168,7 @@ def plan_cover(
     target = scene.inspectable(samples.points)
     if surface is not None:
         target &= surface[samples.faces]
-    allowed = _Admit(scene, reach, samples.points)
+    allowed = _Admit(scene, reach, samples.points, banned)
 
     def covm(p, d):
         return coverage_matrix(samples, p, d, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)
