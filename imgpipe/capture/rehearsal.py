@@ -15,7 +15,7 @@ Nothing here touches the cell's own devices or files: the scratch workspace is r
 from __future__ import annotations
 
 import shutil
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Optional
 
 import tomlkit
@@ -30,6 +30,8 @@ from imgpipe.workspace import Workspace
 
 __all__ = ["RegionForecast", "Rehearsal", "rehearse", "rehearsal_cell"]
 
+#: The rehearsal's calibration run.
+CALIBRATION_RUN = "rehearsal-calibration"
 #: Worse first: a region's prediction is the worst status any of its rehearsal shots got.
 _RANK = {"failed": 0, "quarantined": 1, "flagged": 2, "skipped": 3, "ok": 4}
 
@@ -130,9 +132,14 @@ def rehearse(ws: Workspace, part_id: int, *, runs: int = 2, seed: int = 0,
     sw = _scratch(ws, part_id, cell, seed)
     scell = load_workspace_cell(sw)
     out = Rehearsal(part_id, sw)
+    cplan = calibrate.plan_calibration(sw, part_id, cell=scell)
+    if cplan is not None:
+        # A fixed name, not the time's: the twin draws a run's noise and light from its name (same seeds, same forecast).
+        cplan = replace(cplan, run=CALIBRATION_RUN, run_dir=cplan.run_dir.with_name(
+            cplan.run_dir.name[: len(cplan.run_dir.name) - len(cplan.run)] + CALIBRATION_RUN))
     with devices(scell, sw, use_daemon=False) as dev:
         cal = calibrate.run_calibration(sw, part_id, robot=dev.robot, camera=dev.camera, cell=scell, progress=progress,
-                                        yes=True)
+                                        yes=True, plan=cplan)
         if cal is not None and (cal.fault or cal.refused):
             why = cal.fault.get("message", str(cal.fault)) if cal.fault else "; ".join(
                 f"region {k}: {w}" for k, (_, w) in sorted(cal.refused.items()))
