@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -11,7 +12,7 @@ import typer
 import typer.core
 from rich.markup import escape
 
-from imgpipe.cli._common import EXIT_OK, EXIT_PROBLEM, PART_RANGE, WorkspaceOpt, console, fail, json_mode, print_json, workspace
+from imgpipe.cli._common import EXIT_OK, announce, EXIT_PROBLEM, PART_RANGE, WorkspaceOpt, console, fail, json_mode, print_json, workspace
 from imgpipe.config import ConfigError, cell_geometry, load_workspace_cell, read_part_plan_keys, read_part_setups
 from imgpipe.imageio import OutputError, atomic_write_bytes
 from imgpipe.plan.choices import TIME_LIMIT_S, Method, Units
@@ -113,6 +114,11 @@ def plan_cmd(
     exclude: Optional[Path] = typer.Option(
         None, "--exclude", help="Leave these faces out (same JSON forms). Default: part.toml [part] exclude."
     ),
+    rehearse: bool = typer.Option(
+        False, "--rehearse", help="With --part: rehearse the capture on the twin, ban the views predicted to fail and plan again, until every region is predicted ok or --rounds; the predictions go into the JSON and rehearsal.json beside part.toml."
+    ),
+    runs: int = typer.Option(2, "--runs", min=1, max=50, help="With --rehearse: rehearsal captures per round."),
+    rounds: int = typer.Option(4, "--rounds", min=1, max=20, help="With --rehearse: at most this many plan + rehearsal rounds."),
     ws: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Plan inspection views from a part's CAD mesh.
@@ -150,6 +156,8 @@ def plan_cmd(
     cam = _camera(camera, geo.image_px)
     if part is not None:
         _check_part(toml_path, geo, no_reach=no_reach, force=force)
+    if rehearse and (part is None or method.value != "cover" or setups is not None):
+        raise fail("--rehearse: needs --part N (it rehearses the written regions) and --method cover, without --setups")
     kw = dict(check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed, units=units.value,
               area_per_sample_mm2=sample_area, fixtures=tuple(boxes), clearance_mm=clearance, select=select, exclude=exclude,
               params=CoverParams(target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy"),
@@ -157,8 +165,21 @@ def plan_cmd(
     if setups is not None:
         _plan_setups_cmd(mesh, geo, setups, toml_path=toml_path, part=part, force=force, as_json=as_json, json_out=json_out,
                          figure=figure, kw={**kw, "table": tbl})
+    keep_pose = part is not None and (geo.gripper or geo.part_pose_from == str(toml_path))
+    rp = None
     try:
-        cp = plan_for_cell(mesh, geo, **kw, **({"table": tbl} if tbl is not None else {}))
+        if rehearse:
+            from imgpipe.plan.replan import replan
+
+            announce("camera", "sim", "the twin renders the part's mesh (rehearsal: the cell's own devices are not used)",
+                     simulated=True)
+            rp = replan(w, part, mesh, geo, runs=runs, max_rounds=rounds, force=force, pose=None if keep_pose else geo.part_pose,
+                        mesh_file=mesh, on_round=_print_round, **kw, **({"table": tbl} if tbl is not None else {}))
+            cp = rp.plan
+        else:
+            cp = plan_for_cell(mesh, geo, **kw, **({"table": tbl} if tbl is not None else {}))
+    except OutputError as e:  # the rehearsal's scratch or a region's files could not be written: the input was fine
+        raise fail(str(e), EXIT_PROBLEM) from None
     except (ConfigError, MeshError, ValueError) as e:
         raise fail(str(e)) from None
     except MemoryError:
@@ -167,15 +188,15 @@ def plan_cmd(
     problem = _print_plan(cp, geo)
     try:
         if json_out is not None:
-            atomic_write_bytes(json_out, res.to_json().encode("utf-8"))
+            atomic_write_bytes(json_out, (json.dumps(_plan_json(res, rp), sort_keys=True, indent=1) + "\n").encode("utf-8"))
             console.print(f"wrote {escape(str(json_out))}")
         if figure is not None:
             draw_plan(res, figure)
             console.print(f"wrote {figure}")
         if part is not None:
             # The pose the TCP poses were computed with goes into part.toml unless it came from there.
-            keep_pose = geo.gripper or geo.part_pose_from == str(toml_path)
-            info = write_cell_plan(cp, toml_path, part, force=force, pose=None if keep_pose else geo.part_pose, mesh_file=mesh)
+            info = rp.info if rp is not None else write_cell_plan(cp, toml_path, part, force=force,
+                                                                  pose=None if keep_pose else geo.part_pose, mesh_file=mesh)
             if info.get("created"):
                 console.print(f"created {escape(info['path'])} with {escape('[part]')} mesh = {info['mesh']!r} (copied beside it)")
             console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
@@ -183,10 +204,12 @@ def plan_cmd(
             if "usable_coverage" in info:
                 console.print(f"[bold]usable coverage {100 * info['usable_coverage']:.2f}%[/] of the inspectable surface "
                               "(seen inside a region's mask: on the part, in focus, clear of predicted glare)")
+            if rp is not None:
+                problem |= _print_preview(rp)
     except (ConfigError, OutputError) as e:
         raise fail(str(e)) from None
     if as_json:  # last: a failed write above prints the error object instead
-        print_json(res.to_dict())
+        print_json(_plan_json(res, rp))
     raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)
 
 
@@ -226,8 +249,6 @@ def _plan_setups_cmd(mesh: Path, geo, k: int, *, toml_path, part, force, as_json
     doc = sp.to_dict()
     try:
         if json_out is not None:
-            import json
-
             atomic_write_bytes(json_out, (json.dumps(doc, sort_keys=True, indent=1) + "\n").encode("utf-8"))
             console.print(f"wrote {escape(str(json_out))}")
         if figure is not None:
@@ -244,6 +265,37 @@ def _plan_setups_cmd(mesh: Path, geo, k: int, *, toml_path, part, force, as_json
     if as_json:
         print_json(doc)
     raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)
+
+
+def _plan_json(res, rp) -> dict:
+    """The plan's JSON document; with a rehearsal, its ``preview`` (rounds, banned views, each region's predicted
+    status and reason, usable coverage)."""
+    d = res.to_dict()
+    if rp is not None:
+        d["preview"] = rp.to_dict()
+    return d
+
+
+def _print_round(rd) -> None:
+    """One re-plan round, as it ends."""
+    bad = rd.failed
+    console.print(f"rehearsal round {rd.round}: {len(rd.views)} region(s), {len(rd.views) - len(bad)} predicted ok"
+                  + (f", {len(bad)} not ({', '.join(f'region {k}: {rd.forecast[k].status}' if k in rd.forecast else f'region {k}: missing' for k in bad)})"
+                     if bad else "") + f"; {rd.banned} view(s) banned before it; usable coverage {100 * rd.usable_ok:.2f}%",
+                  soft_wrap=True)
+
+
+def _print_preview(rp) -> bool:
+    """Each region's predicted status and reason, and what the re-plan cost; True when some region is predicted not ok."""
+    for r in rp.regions():
+        if r["status"] != "ok":
+            console.print(f"  [red]{escape(r['status'])}[/] region {r['region']} (view {r['view']}): {escape(r['reason'])}",
+                          soft_wrap=True)
+    first, last = rp.rounds[0], rp.rounds[-1]
+    console.print(f"[bold]preview on the twin:[/] {len(last.views) - len(last.failed)} of {len(last.views)} region(s) predicted ok "
+                  f"after {len(rp.rounds)} round(s) ({len(rp.banned)} view(s) banned); usable coverage of ok regions "
+                  f"{100 * first.usable_ok:.2f}% -> {100 * last.usable_ok:.2f}%", soft_wrap=True)
+    return not rp.ok
 
 
 def _table_and_fixtures(table: Optional[str], fixture: Optional[List[str]]):
