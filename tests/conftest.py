@@ -48,6 +48,8 @@ SLOW_TESTS = {
     "test_plan_budget.py::test_bound_hit_at_ordering_keeps_the_tsp_order_and_checks_its_moves",
     "test_plan_cli.py::test_part_toml_regions_written_loadable_and_protected",
     "test_plan_cycle.py::test_plan_route_times_are_the_sim_robots_at_the_cells_motion",
+    "test_replan.py::test_planner_uses_no_view_near_a_banned_one",
+    "test_replan.py::test_rehearse_replans_the_edge_on_views_away_and_every_region_is_predicted_ok",
     "test_plan_reach.py::test_order_beats_zsort_and_uses_joints_with_reach",
     "test_plan_reach.py::test_plan_with_reach_is_deterministic_and_consistent",
     "test_plan_surface.py::test_cli_creates_part_toml_with_the_mesh_and_reads_its_select_key",
