@@ -129,6 +129,7 @@ def _thin_plate(tmp_path):
     return stl
 
 
+@pytest.mark.timeout(1200)  # four plan + rehearsal rounds and one more: ~2.5 min on a quiet 2-core machine
 def test_rehearse_replans_the_edge_on_views_away_and_every_region_is_predicted_ok(tmp_path):
     stl = _thin_plate(tmp_path)
     r = runner.invoke(app, ["plan", str(stl), "--part", "3", "--rehearse", "--runs", "1", "--sample-area", "50",
