@@ -133,9 +133,8 @@ def plan_cmd(
     """
     # Late: the planner loads trimesh and scipy (most of a plan's start-up); other commands do without.
     # imgpipe.plan.cell first: through imgpipe.plan.planner it names the 'plan' extra when trimesh is missing.
-    from imgpipe.plan.cell import plan_for_cell, write_cell_plan
+    from imgpipe.plan.cell import plan_for_cell
     from imgpipe.plan import CoverParams, MeshError
-    from imgpipe.plan.figure import draw_plan
 
     tbl, boxes = _table_and_fixtures(table, fixture)
     w = workspace(ws)
@@ -187,30 +186,42 @@ def plan_cmd(
     res = cp.result
     problem = _print_plan(cp, geo)
     try:
-        if json_out is not None:
-            atomic_write_bytes(json_out, (json.dumps(_plan_json(res, rp), sort_keys=True, indent=1) + "\n").encode("utf-8"))
-            console.print(f"wrote {escape(str(json_out))}")
-        if figure is not None:
-            draw_plan(res, figure)
-            console.print(f"wrote {figure}")
-        if part is not None:
-            # The pose the TCP poses were computed with goes into part.toml unless it came from there.
-            info = rp.info if rp is not None else write_cell_plan(cp, toml_path, part, force=force,
-                                                                  pose=None if keep_pose else geo.part_pose, mesh_file=mesh)
-            if info.get("created"):
-                console.print(f"created {escape(info['path'])} with {escape('[part]')} mesh = {info['mesh']!r} (copied beside it)")
-            console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
-            problem |= _print_masks(info["masks"], part)
-            if "usable_coverage" in info:
-                console.print(f"[bold]usable coverage {100 * info['usable_coverage']:.2f}%[/] of the inspectable surface "
-                              "(seen inside a region's mask: on the part, in focus, clear of predicted glare)")
-            if rp is not None:
-                problem |= _print_preview(rp)
+        problem |= _write_outputs(cp, rp, mesh=mesh, json_out=json_out, figure=figure, part=part, toml_path=toml_path,
+                                  force=force, pose=None if keep_pose else geo.part_pose)
     except (ConfigError, OutputError) as e:
         raise fail(str(e)) from None
     if as_json:  # last: a failed write above prints the error object instead
         print_json(_plan_json(res, rp))
     raise typer.Exit(EXIT_PROBLEM if problem else EXIT_OK)
+
+
+def _write_outputs(cp, rp, *, mesh: Path, json_out: Optional[Path], figure: Optional[Path], part: Optional[int],
+                   toml_path: Optional[Path], force: bool, pose) -> bool:
+    """Write what ``imgpipe plan`` was asked for (the JSON file, the figure, the part's regions and masks) and print
+    each; True when a region's mask or the rehearsal found a problem."""
+    from imgpipe.plan.cell import write_cell_plan
+    from imgpipe.plan.figure import draw_plan
+
+    problem = False
+    if json_out is not None:
+        atomic_write_bytes(json_out, (json.dumps(_plan_json(cp.result, rp), sort_keys=True, indent=1) + "\n").encode("utf-8"))
+        console.print(f"wrote {escape(str(json_out))}")
+    if figure is not None:
+        draw_plan(cp.result, figure)
+        console.print(f"wrote {figure}")
+    if part is not None:
+        # The pose the TCP poses were computed with goes into part.toml unless it came from there.
+        info = rp.info if rp is not None else write_cell_plan(cp, toml_path, part, force=force, pose=pose, mesh_file=mesh)
+        if info.get("created"):
+            console.print(f"created {escape(info['path'])} with {escape('[part]')} mesh = {info['mesh']!r} (copied beside it)")
+        console.print(f"wrote {info['regions']} region(s) to {info['path']} ({info['skipped_unreachable']} unreachable view(s) left out)")
+        problem |= _print_masks(info["masks"], part)
+        if "usable_coverage" in info:
+            console.print(f"[bold]usable coverage {100 * info['usable_coverage']:.2f}%[/] of the inspectable surface "
+                          "(seen inside a region's mask: on the part, in focus, clear of predicted glare)")
+        if rp is not None:
+            problem |= _print_preview(rp)
+    return problem
 
 
 def _plan_setups_cmd(mesh: Path, geo, k: int, *, toml_path, part, force, as_json, json_out, figure, kw) -> None:

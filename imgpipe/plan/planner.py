@@ -252,10 +252,7 @@ def plan_mesh(
     -------
     PlanResult with views in the mesh frame, coverage by the checked model.
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
-    if banned_views is not None and len(banned_views) and method != "cover":
-        raise ValueError(f"banned views need method 'cover' (the {method} method does not choose among candidates)")
+    _check_method(method, banned_views)
     budget = time_limit_s if isinstance(time_limit_s, Budget) else Budget(time_limit_s)
     notes: list[str] = []
     tm: dict[str, float] = {}
@@ -316,13 +313,26 @@ def plan_mesh(
         t = time.perf_counter()
         _order(res, reach, samples, budget)
         tm["order_s"] = time.perf_counter() - t
-    res.time_limit = budget.report()
-    if res.time_limit is not None:
-        tm["cut_short_at_s"] = [c["at_s"] for c in budget.cut]
-        notes.append(f"time limit {budget.limit_s:g} s reached: cut short " + "; ".join(f"{c['stage']} ({c['what']})" for c in budget.cut)
-                     + "; this is the best verified plan so far (a longer limit may give fewer views)")
+    _note_time_limit(res, budget)
     say("done", 1.0)
     return res
+
+
+def _check_method(method: str, banned_views: "BannedViews | None") -> None:
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    if banned_views is not None and len(banned_views) and method != "cover":
+        raise ValueError(f"banned views need method 'cover' (the {method} method does not choose among candidates)")
+
+
+def _note_time_limit(res: PlanResult, budget: Budget) -> None:
+    """Record which stages the plan's time bound cut short (``res.time_limit``), with a note; nothing within it."""
+    res.time_limit = budget.report()
+    if res.time_limit is not None:
+        res.timings["cut_short_at_s"] = [c["at_s"] for c in budget.cut]
+        res.notes.append(f"time limit {budget.limit_s:g} s reached: cut short "
+                         + "; ".join(f"{c['stage']} ({c['what']})" for c in budget.cut)
+                         + "; this is the best verified plan so far (a longer limit may give fewer views)")
 
 
 def _check_sample_area(m: trimesh.Trimesh, source: str, area_per_sample_mm2: float, camera: CameraModel) -> None:
