@@ -47,3 +47,25 @@ def real_looking_robots(monkeypatch) -> list:
 
     monkeypatch.setattr(devices_module, "make_robot", make)
     return made
+
+
+def gripper_cell_toml(size: tuple[int, int]) -> str:
+    """cell.toml of a twin manual cell (the part in the gripper under the fixed camera) at ``size`` px, no defects."""
+    return f"""camera = "sim"
+robot = "sim"
+mount = "part_in_gripper"
+
+[sim_camera]
+scene = "mesh"
+width = {size[0]}
+height = {size[1]}
+defects = 0
+
+[camera_pose]
+position_mm = [-450.0, -130.0, 650.0]
+rotvec_rad = [3.1415927, 0.0, 0.0]
+
+[grip_offset]
+position_mm = [0.0, 0.0, 40.0]
+rotvec_rad = [0.0, 0.0, 0.0]
+"""

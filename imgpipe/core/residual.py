@@ -26,7 +26,7 @@ on full-res ``(i + 0.5) / s - 0.5`` (as in :mod:`imgpipe.core.register`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Optional
+from typing import Any, Optional
 
 import cv2
 import numpy as np
@@ -124,6 +124,18 @@ def _scale_matrix(sx: float, sy: float) -> np.ndarray:
     return np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
 
 
+def _checked_pair(calibration: np.ndarray, shot: np.ndarray, mask: np.ndarray, matrix: Any) -> tuple:
+    """(calibration gray, shot gray, the 3x3 as float); ValueError for a mask of another shape or a bad matrix."""
+    cal = _gray(calibration)
+    sh = _gray(shot)
+    if mask.shape != cal.shape:
+        raise ValueError(f"mask must have the calibration image's shape {cal.shape}; got {mask.shape}")
+    H = np.asarray(matrix, float)
+    if H.shape != (3, 3) or not np.isfinite(H).all():
+        raise ValueError("matrix must be a finite 3x3")
+    return cal, sh, H
+
+
 def _gray(img: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
 
@@ -138,13 +150,7 @@ def _measure(shot, calibration, matrix, mask, shot_scale, calibration_scale, opt
     """Warp the shot into the calibration grid through ``matrix`` (and ``prior``, a field on this
     grid, when given) and measure the flow there.
     Returns (calibration gray, warped gray, flow (h, w, 2) full-res calibration px, usable bool)."""
-    cal = _gray(calibration)
-    sh = _gray(shot)
-    if mask.shape != cal.shape:
-        raise ValueError(f"mask must have the calibration image's shape {cal.shape}; got {mask.shape}")
-    H = np.asarray(matrix, float)
-    if H.shape != (3, 3) or not np.isfinite(H).all():
-        raise ValueError("matrix must be a finite 3x3")
+    cal, sh, H = _checked_pair(calibration, shot, mask, matrix)
     cs, ss = tuple(map(float, calibration_scale)), tuple(map(float, shot_scale))
     h, w = cal.shape
     # calibration grid px -> full calib px -> full shot px -> shot image px
@@ -290,13 +296,7 @@ def residual_from_pose(
     ``support`` the share of the mask measurable (glare and edges left out) times the share of its
     patches that agree with the pose; ``extrapolation_px`` :func:`pose_uncertainty_px`.
     """
-    cal = _gray(calibration)
-    sh = _gray(shot)
-    if mask.shape != cal.shape:
-        raise ValueError(f"mask must have the calibration image's shape {cal.shape}; got {mask.shape}")
-    H = np.asarray(matrix, float)
-    if H.shape != (3, 3) or not np.isfinite(H).all():
-        raise ValueError("matrix must be a finite 3x3")
+    cal, sh, H = _checked_pair(calibration, shot, mask, matrix)
     P = np.asarray(points_part, np.float64)
     if P.shape != cal.shape + (3,):
         raise ValueError(f"points_part must be (h, w, 3) on the calibration grid {cal.shape}; got {P.shape}")

@@ -32,27 +32,12 @@ import shapes  # noqa: E402
 from imgpipe.plan.cell import plan_for_cell  # noqa: E402
 from imgpipe.plan.masks import mask_depth_band  # noqa: E402
 
+from simcell import gripper_cell_toml  # noqa: E402
+
 runner = CliRunner()
 SIZE = (624, 416)
 
-GRIPPER_CELL = f"""camera = "sim"
-robot = "sim"
-mount = "part_in_gripper"
-
-[sim_camera]
-scene = "mesh"
-width = {SIZE[0]}
-height = {SIZE[1]}
-defects = 0
-
-[camera_pose]
-position_mm = [-450.0, -130.0, 650.0]
-rotvec_rad = [3.1415927, 0.0, 0.0]
-
-[grip_offset]
-position_mm = [0.0, 0.0, 40.0]
-rotvec_rad = [0.0, 0.0, 0.0]
-"""
+GRIPPER_CELL = gripper_cell_toml(SIZE)
 
 ARM_CELL = f"""camera = "sim"
 robot = "sim"
