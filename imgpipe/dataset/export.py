@@ -299,7 +299,9 @@ def _datamodule_yaml(fname: str, name: str, root: str, dirs: dict[str, list[str]
             lines.append(f"  {key}:")
             lines += [f"    - {q(d)}" for d in vals]
     if not dirs.get("abnormal_dir"):
-        lines.append("  # no abnormal_dir: nothing labelled as a defect yet; anomalib splits the normal images for testing")
+        # anomalib's default split needs abnormal images (a test set of normal images alone fails in setup())
+        lines += ["  # no abnormal_dir: nothing labelled as a defect yet, so every normal image trains and nothing tests",
+                  '  test_split_mode: "none"', '  val_split_mode: "none"']
     return "\n".join(lines) + "\n"
 
 

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import importlib.util
+import subprocess
+import sys
 import json
 from pathlib import Path
 
@@ -107,7 +110,36 @@ def test_anomalib_layout(tmp_path):
     assert args["normal_dir"] == "normal" and "mask_dir" not in args and "normal_test_dir" not in args
     for d in args["abnormal_dir"] + [args["normal_dir"]]:
         assert any((out / d).iterdir())
+    _anomalib_loads(out)
 
+
+def _anomalib_loads(out: Path, yaml_name: str = "folder_datamodule.yaml") -> None:
+    """Where anomalib is installed (an optional extra, never required), its Folder datamodule reads the tree as
+    written: every normal and abnormal image becomes one sample, abnormal ones labelled 1, each mask paired.
+    In a process of its own, as a trainer would run (torch's triton crashes when imported beside the renderer)."""
+    if importlib.util.find_spec("anomalib") is None:
+        return
+    args = _yaml_args((out / yaml_name).read_text())
+    root = out / args["root"]
+    code = ("import sys, json\nfrom anomalib.data import Folder\n"
+            "args = json.loads(sys.argv[1])\ndm = Folder(**args)\ndm.setup()\n"
+            "ds = [d for d in (dm.train_data, dm.test_data, getattr(dm, 'val_data', None)) if d is not None]\n"
+            "print(json.dumps([s for d in ds for s in d.samples[['image_path', 'label_index', 'mask_path']]"
+            ".astype(str).to_dict('records')]))")
+    got = subprocess.run([sys.executable, "-c", code, json.dumps({**args, "root": str(root)})],
+                         capture_output=True, text=True, timeout=600)
+    assert got.returncode == 0, got.stderr[-2000:]
+    samples = json.loads(got.stdout.strip().splitlines()[-1])
+    abnormal = args.get("abnormal_dir", [])
+    dirs = [args["normal_dir"], *([abnormal] if isinstance(abnormal, str) else abnormal)]
+    if args.get("test_split_mode") != "none":
+        dirs += [args["normal_test_dir"]] if "normal_test_dir" in args else []
+    want = {str(p) for d in dirs for p in (root / d).iterdir()}
+    assert {s["image_path"] for s in samples} == want and len(samples) == len(want)
+    for s in samples:
+        assert int(s["label_index"]) == (0 if Path(s["image_path"]).parent.parent != root / "abnormal" else 1)
+        if int(s["label_index"]) == 1 and "mask_dir" in args:
+            assert Path(s["mask_path"]).stem == Path(s["image_path"]).stem
 
 def _yaml_args(text: str) -> dict:
     """init_args of the datamodule YAML (scalars and lists of JSON strings, as the export writes them)."""
@@ -220,6 +252,7 @@ def test_anomalib_mask_dir_from_the_labels_masks(tmp_path):
     assert res.errors == [] and res.warnings == []
     args = _yaml_args((out / "folder_datamodule.yaml").read_text())
     assert sorted(args["mask_dir"]) == ["mask/dent", "mask/scratch"]
+    _anomalib_loads(out)
     rows = {x["image"]: x for x in _index(out)}
     for img, x in rows.items():
         if img.startswith("abnormal/"):
@@ -256,6 +289,7 @@ def test_per_region_classes(tmp_path):
     a1 = _yaml_args((out / ymls[0]).read_text())
     assert a1["root"] == "region_01" and a1["normal_dir"] == "normal"
     assert len(list((out / "region_01" / "normal").iterdir())) == 3
+    _anomalib_loads(out, ymls[0])
     assert (out / "region_03" / "abnormal" / "pit").is_dir()
 
 
@@ -286,6 +320,7 @@ def test_train_test_split_by_run_never_splits_a_run(tmp_path):
     export_dataset(ws / "dataset", out, format="anomalib", labels=load_labels(labels), test_runs=["r2"])
     args = _yaml_args((out / "folder_datamodule.yaml").read_text())
     assert args["normal_dir"] == "normal" and args["normal_test_dir"] == "normal_test" and args["abnormal_dir"] == "abnormal/dent"
+    _anomalib_loads(out)
     rows = _index(out)
     assert {x["run"] for x in rows if x["image"].startswith(("normal/", "train_abnormal/"))} == {"r1", "a"}
     assert [x["run"] for x in rows if x["image"].startswith("train_abnormal/pit/")] == ["r1"]

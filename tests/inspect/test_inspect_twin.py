@@ -14,6 +14,8 @@ from __future__ import annotations
 import csv
 import importlib.util
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -126,12 +128,16 @@ def test_mvtec_export_trains_on_the_good_parts_one_category_per_region(cad, tmp_
     defective = {(r["region"]) for r in rows if r["split"] == "test" and r["label"] != "good"}
     assert defective
     if importlib.util.find_spec("anomalib") is not None:  # optional: the tree as anomalib's MVTecAD datamodule reads it
-        from anomalib import data
-
-        dm = getattr(data, "MVTecAD", None) or data.MVTec  # anomalib 2 / 1
-        m = dm(root=out, category=next(iter(rows))["category"])
-        m.setup()
-        assert len(m.train_data) == sum(1 for r in rows if r["split"] == "train" and r["category"] == m.category)
+        # in a process of its own, as a trainer would run: torch's triton crashes when imported beside the renderer
+        cat = next(iter(rows))["category"]
+        code = ("import sys, json\nfrom anomalib import data\n"
+                "dm = (getattr(data, 'MVTecAD', None) or data.MVTec)(root=sys.argv[1], category=sys.argv[2])\n"
+                "dm.setup()\nprint(json.dumps([len(dm.train_data), len(dm.test_data)]))")
+        got = subprocess.run([sys.executable, "-c", code, str(out), cat], capture_output=True, text=True, timeout=600)
+        assert got.returncode == 0, got.stderr[-2000:]
+        n_train, n_test = json.loads(got.stdout.strip().splitlines()[-1])
+        assert n_train == sum(1 for r in rows if r["split"] == "train" and r["category"] == cat)
+        assert n_test == sum(1 for r in rows if r["split"] == "test" and r["category"] == cat)
 
 
 def test_folder_and_anomalib_exports_take_labels_from_the_truth(cad, tmp_path):
