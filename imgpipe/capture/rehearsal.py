@@ -22,9 +22,9 @@ import tomlkit
 
 from imgpipe.capture import calibrate
 from imgpipe.capture.devices import devices
-from imgpipe.capture.engine import CaptureEngine, RunOptions, plan_capture
+from imgpipe.capture.engine import RunOptions, plan_capture
+from imgpipe.capture.live import capture_live
 from imgpipe.config import Cell, ConfigError, cell_geometry, jsonable, load_workspace_cell, load_workspace_part
-from imgpipe.dataset import live as live_processing
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.workspace import Workspace
 
@@ -150,13 +150,10 @@ def rehearse(ws: Workspace, part_id: int, *, runs: int = 2, seed: int = 0,
                 return out
         for k in range(runs):
             plan = plan_capture(sw, part_id, cell=scell, run=f"rehearsal-{k + 1}")
-            engine = CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(), options=RunOptions(yes=True))
-            if progress is not None:
-                engine.subscribe(progress)
-            live = live_processing.attach(engine, workspace=sw, reshoot=0, report=False)
-            engine.run()
+            done = capture_live(sw, plan, dev=dev, options=RunOptions(yes=True),
+                                subscribers=(progress,), reshoot=0, report=False)
             out.runs.append(plan.run)
-            for r in (live.processed.records if live.processed is not None else []):
+            for r in (done.processed.records if done.processed is not None else []):
                 fc = out.regions.setdefault(r.region, RegionForecast(r.region, "ok"))
                 st = r.status.value
                 fc.statuses.append(st)

@@ -214,8 +214,7 @@ def capture_cmd(
 ) -> None:
     """Replay part N's waypoints: move, settle, check arrival, shoot, record; one shot per region."""
     from imgpipe.capture import engine as capture_engine
-    from imgpipe.capture.devices import devices
-    from imgpipe.dataset import live as live_processing
+    from imgpipe.capture.live import capture_live
     from imgpipe.inspect import live as live_inspect
 
     if reshoot is not None and not process:
@@ -223,7 +222,6 @@ def capture_cmd(
     if inspect and not process:
         raise fail("--inspect scores the outputs of --process: add --process, or drop --inspect")
     ws = workspace(ws_path)
-    live = scoring = None
     with bad_input_exits():
         cell = load_workspace_cell(ws)
         plan = capture_engine.plan_capture(ws, part, cell=cell, run=run, resume=resume)
@@ -241,20 +239,12 @@ def capture_cmd(
             if as_json:
                 print_json({**plan.to_dict(), "nothing_to_do": True})
             return
-        with _device_errors():
-            with devices(cell, ws, use_daemon=daemon, on_open=lambda d: _announce(cell, d)) as dev, _RunProgress() as bar:
-                engine = capture_engine.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
-                                           options=capture_engine.RunOptions(yes=yes, confirm=_confirm, turn=_turn))
-                engine.subscribe(_progress)
-                engine.subscribe(bar)
-                passes = 1 if reshoot is None else reshoot
-                if inspect:
-                    scoring = live_inspect.attach(engine, workspace=ws, reshoot=passes,
-                                                  notify=lambda text: console.print(f"  inspect {escape(text)}"))
-                    live = scoring.live
-                elif process:
-                    live = live_processing.attach(engine, workspace=ws, reshoot=passes)
-                res = engine.run()
+        with _device_errors(), _RunProgress() as bar:
+            done = capture_live(ws, plan, cell=cell, use_daemon=daemon, on_open=lambda d: _announce(cell, d),
+                                options=capture_engine.RunOptions(yes=yes, confirm=_confirm, turn=_turn),
+                                subscribers=(_progress, bar), process=process, reshoot=1 if reshoot is None else reshoot,
+                                inspect=inspect, notify=lambda text: console.print(f"  inspect {escape(text)}"))
+    live, scoring, res = done.live, done.scoring, done.result
     if live is not None and live.processed is not None:
         _print_problems(live.processed.records, live.processed.warnings)
         console.print(_summary_table(live.processed.records, f"dataset {live.processed.out_dir}"))

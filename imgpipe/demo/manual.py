@@ -24,9 +24,9 @@ from imgpipe import sim
 from imgpipe.capture import calibrate
 from imgpipe.capture import engine as capture
 from imgpipe.capture.devices import devices
+from imgpipe.capture.live import capture_live
 from imgpipe.config import ConfigError, cell_geometry, cell_toml_text, load_workspace_cell, part_toml_header
 from imgpipe.config.geometry import CANON_IMAGE_PX
-from imgpipe.dataset import live as live_processing
 from imgpipe.dataset.summary import ground_truth_errors, run_summary
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.plan.cell import plan_for_cell, write_cell_plan
@@ -173,17 +173,13 @@ def capture_runs(ws: Workspace, part: int, cell: Any, dev: Any, summaries: list,
     for k in range(max(1, runs)):
         name = run if runs <= 1 else f"{stamp}-{k + 1}"
         plan = capture.plan_capture(ws, part, cell=cell, run=name)
-        engine = capture.CaptureEngine(plan, robot=dev.robot, shooter=dev.shooter(),
-                                       options=capture.RunOptions(yes=yes, confirm=confirm))
-        if progress is not None:
-            engine.subscribe(progress)
-        live = live_processing.attach(engine, workspace=ws, reshoot=reshoot)
-        result = engine.run()
-        if live.processed is not None:
-            summaries.append({"run": plan.run, **run_summary(live.processed.records)})
-        if result.fault:
+        done = capture_live(ws, plan, dev=dev, options=capture.RunOptions(yes=yes, confirm=confirm),
+                            subscribers=(progress,), reshoot=reshoot)
+        if done.processed is not None:
+            summaries.append({"run": plan.run, **run_summary(done.processed.records)})
+        if done.result.fault:
             break
-    return plan, result, live.processed
+    return plan, done.result, done.processed
 
 
 def run_demo(

@@ -4,7 +4,7 @@ A job does what ``imgpipe capture --part N [--process] [--resume RUN]`` does, wi
 calls: :func:`~imgpipe.capture.engine.plan_capture`, the devices cell.toml selects
 (:func:`~imgpipe.capture.devices.devices`: its robot and camera, or the capture daemon when one
 runs), :class:`~imgpipe.capture.engine.CaptureEngine` and live processing
-(:func:`imgpipe.dataset.live.attach`, re-shooting a quarantined region once). What it opened is
+(:func:`imgpipe.capture.live.capture_live`, re-shooting a quarantined region once). What it opened is
 announced as the CLI announces it (:func:`~imgpipe.capture.devices.announcement`).
 
 Before a real robot moves, the engine asks (its ``confirm`` option), as the CLI does: here the
@@ -25,10 +25,10 @@ from typing import Any, Optional
 from imgpipe.camera.base import CameraError
 from imgpipe.capture import engine as capture_engine
 from imgpipe.capture.client import DaemonError
-from imgpipe.capture.devices import announcement, devices
+from imgpipe.capture.devices import announcement
+from imgpipe.capture.live import capture_live
 from imgpipe.capture.events import Event
 from imgpipe.config import Cell, ConfigError, load_workspace_cell
-from imgpipe.dataset import live as live_processing
 from imgpipe.robot.base import RobotFault
 from imgpipe.ui.parts import NotFound, UIError
 from imgpipe.workspace import Workspace
@@ -170,22 +170,23 @@ class CaptureJob:
         elif ev.name == "shot":
             self.shots += 1
 
+    def _ready(self, engine: capture_engine.CaptureEngine) -> bool:
+        with self._lock:
+            self.engine = engine
+            if self._stop is not None:  # paused or stopped while the devices opened: nothing moved
+                self.state, self.message = self._stop[0], "before anything moved"
+                return False
+        return True
+
     def _work(self) -> None:
         try:
-            with devices(self.cell, self.ws, on_open=lambda d: self.devices.extend(announcement(self.cell, d))) as dev:
-                engine = capture_engine.CaptureEngine(self.plan, robot=dev.robot, shooter=dev.shooter(),
-                                           options=capture_engine.RunOptions(confirm=self._confirm))
-                engine.subscribe(self._event)
-                if self.options.process:
-                    live_processing.attach(engine, workspace=self.ws, reshoot=1)
-                with self._lock:
-                    self.engine = engine
-                    if self._stop is not None:  # paused or stopped while the devices opened: nothing moved
-                        self.state, self.message = self._stop[0], "before anything moved"
-                        return
-                res = engine.run()
-            self.result = res.to_dict()
-            self._ended(res)
+            done = capture_live(self.ws, self.plan, cell=self.cell,
+                                on_open=lambda d: self.devices.extend(announcement(self.cell, d)),
+                                options=capture_engine.RunOptions(confirm=self._confirm), subscribers=(self._event,),
+                                process=self.options.process, reshoot=1, ready=self._ready)
+            if done.result is not None:  # None: stopped before anything moved
+                self.result = done.result.to_dict()
+                self._ended(done.result)
         except capture_engine.NotConfirmed:
             with self._lock:
                 self.state = "refused"
