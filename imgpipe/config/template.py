@@ -2,18 +2,20 @@
 
 :func:`cell_toml_text` is a simulated cell (sim camera and sim robot, the motion settings, the
 poses of its mount); :func:`part_toml_header` is a part.toml before its regions ([part], [camera],
-[processing]). Numbers go out with :func:`toml_list` (7 decimals), which the loaders read back as
-written. (``imgpipe part new`` and the workbench make a part.toml with tomlkit instead:
-:func:`imgpipe.ui.parts.new_part`.)
+[processing]): the demo cells, the fixtures, ``imgpipe part new`` and the workbench
+(:func:`imgpipe.ui.parts.new_part`) all write it. Numbers go out with :func:`toml_list` (7 decimals),
+strings with :func:`toml_string`; the loaders read both back as written.
 """
 
 from __future__ import annotations
 
 from typing import Optional, Sequence
 
-from imgpipe.config.schema import SimRobotOptions
+import tomlkit
 
-__all__ = ["REPEATABILITY", "toml_list", "cell_toml_text", "part_toml_header"]
+from imgpipe.config.schema import CameraSettings, SimRobotOptions
+
+__all__ = ["REPEATABILITY", "toml_list", "toml_string", "cell_toml_text", "part_toml_header"]
 
 _ROBOT = SimRobotOptions()
 #: The sim robot's default repeatability (1-sigma in the tool frame), mm and deg.
@@ -23,6 +25,11 @@ REPEATABILITY = (_ROBOT.repeatability_mm, _ROBOT.repeatability_deg)
 def toml_list(values: Sequence[float]) -> str:
     """A TOML array of floats, each rounded to 7 decimals: ``[0.1, -1.5708, ...]``."""
     return "[" + ", ".join(repr(round(float(v), 7)) for v in values) + "]"
+
+
+def toml_string(value: str) -> str:
+    """A TOML basic string, quoted and escaped: ``"stator vane"``."""
+    return tomlkit.string(value).as_string()
 
 
 def _pose_table(name: str, pose_mm: tuple[Sequence[float], Sequence[float]], comment: str) -> str:
@@ -111,14 +118,17 @@ def cell_toml_text(*, title: str, size: tuple[int, int], seed: int = 0, robot_se
 
 
 def part_toml_header(part_id: int, name: str, *, comments: Sequence[str] = (), mesh: Optional[str] = None,
-                     pose_mm: Optional[tuple[Sequence[float], Sequence[float]]] = None) -> list[str]:
+                     pose_mm: Optional[tuple[Sequence[float], Sequence[float]]] = None,
+                     camera: CameraSettings = CameraSettings()) -> list[str]:
     """The lines of a part.toml before its regions: the ``comments`` (each a ``# `` line), [part]
-    (id, name, mesh, pose: position mm, rotation vector rad), [camera] (F/22, 1/100 s, ISO 5000),
-    [processing] (500x500 outputs, the model chosen per region, stretched)."""
-    out = [f"# {c}" for c in comments] + ["[part]", f"id = {part_id}", f'name = "{name}"']
+    (id, name, mesh, pose: position mm, rotation vector rad), [camera] (``camera``'s aperture,
+    shutterspeed and iso; default F/22, 1/100 s, ISO 5000), [processing] (500x500 outputs, the model
+    chosen per region, stretched)."""
+    out = [f"# {c}" for c in comments] + ["[part]", f"id = {part_id}", f"name = {toml_string(name)}"]
     if mesh is not None:
-        out.append(f'mesh = "{mesh}"')
+        out.append(f"mesh = {toml_string(mesh)}")
     if pose_mm is not None:
         out.append(f"pose = {{ position_mm = {toml_list(pose_mm[0])}, rotvec_rad = {toml_list(pose_mm[1])} }}")
-    return out + ["", "[camera]", 'aperture = "22"', 'shutterspeed = "1/100"', 'iso = "5000"', "",
+    return out + ["", "[camera]", f"aperture = {toml_string(camera.aperture)}",
+                  f"shutterspeed = {toml_string(camera.shutterspeed)}", f"iso = {toml_string(camera.iso)}", "",
                   "[processing]", "output_size = [500, 500]", 'model = "auto"', 'aspect = "stretch"', ""]

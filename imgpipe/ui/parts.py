@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 import tomlkit
 
-from imgpipe.config import CameraSettings, ConfigError, MaskSpec, Part, edit_toml, load_part
+from imgpipe.config import CameraSettings, ConfigError, MaskSpec, Part, edit_toml, load_part, part_toml_header
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image
 from imgpipe.workspace import MAX_PART_ID, Workspace, mask_name
 
@@ -119,7 +119,8 @@ def list_parts(ws: Workspace) -> list[dict[str, Any]]:
 
 
 def new_part(ws: Workspace, part_id: int, name: str, camera: Optional[dict[str, Any]] = None) -> Path:
-    """Create ``calibration/part_<N>/part.toml`` with ``[part]`` and ``[camera]`` and no regions yet.
+    """Create ``calibration/part_<N>/part.toml`` with ``[part]``, ``[camera]`` and the default
+    ``[processing]`` and no regions yet, in the template's format (:func:`imgpipe.config.part_toml_header`).
 
     Parameters
     ----------
@@ -149,18 +150,8 @@ def new_part(ws: Workspace, part_id: int, name: str, camera: Optional[dict[str, 
     path = ws.part_toml(part_id)
     if path.exists():
         raise UIError(f"{path}: part {part_id} already exists; pick another id", status=409)
-    doc = tomlkit.document()
-    doc.add(tomlkit.comment(f"Part {part_id}, made by imgpipe part new / the workbench. Regions follow as [[region]] tables."))
-    t = tomlkit.table()
-    t["id"] = part_id
-    t["name"] = name.strip()
-    doc["part"] = t
-    c = tomlkit.table()
-    c.comment("applied and read back before every capture run")
-    for k in ("aperture", "shutterspeed", "iso"):
-        c[k] = getattr(settings, k)
-    doc["camera"] = c
-    text = tomlkit.dumps(doc)
+    text = "\n".join(part_toml_header(part_id, name.strip(), camera=settings, comments=[
+        f"Part {part_id}, made by imgpipe part new / the workbench. Regions follow as [[region]] tables."]))
     path.parent.mkdir(parents=True, exist_ok=True)
     with _WRITE_LOCK:
         if path.exists():

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from imgpipe.config import SimRobotOptions, load_cell, load_part
+from imgpipe.config import CameraSettings, SimRobotOptions, load_cell, load_part
 from imgpipe.config.template import cell_toml_text, part_toml_header, toml_list
 
 
@@ -59,3 +59,27 @@ def test_a_part_header_loads_as_a_draft_with_its_mesh_and_pose(tmp_path):
 
 def test_toml_list_writes_seven_decimals():
     assert toml_list([1.0, -1.57079632679, 1e-9]) == "[1.0, -1.5707963, 0.0]"
+
+
+def test_part_new_writes_the_templates_part_toml(tmp_path):
+    from imgpipe.ui.parts import new_part
+    from imgpipe.workspace import Workspace
+
+    ws = Workspace(tmp_path)
+    name = 'vane "B" \\ 4'  # quotes and a backslash: escaped by the one writer
+    path = new_part(ws, 4, f"  {name} ", {"aperture": "16", "shutterspeed": "1/200", "iso": "800"})
+    comment, body = path.read_text(encoding="utf-8").split("\n", 1)
+    assert comment.startswith("# Part 4, made by imgpipe part new")
+    template = "\n".join(part_toml_header(4, name, camera=CameraSettings(aperture="16", shutterspeed="1/200", iso="800")))
+    assert body == template
+    part = load_part(path, draft=True)
+    assert (part.id, part.name, part.camera.aperture, part.camera.shutterspeed, part.camera.iso) == (4, name, "16", "1/200", "800")
+    assert tuple(part.processing.output_size) == (500, 500) and not part.regions
+
+
+def test_a_part_header_quotes_any_one_line_name(tmp_path):
+    path = tmp_path / "part.toml"
+    for name in ('say "hi"', "back\\slash", "tab\there", "é ✓"):
+        path.write_text("\n".join(part_toml_header(2, name, mesh='m "1".stl')), encoding="utf-8")
+        part = load_part(path, draft=True)
+        assert (part.name, part.mesh.name) == (name, 'm "1".stl')
