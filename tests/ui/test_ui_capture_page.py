@@ -8,7 +8,6 @@ Every figure the page shows is checked against the run on disk (journal.jsonl, m
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import json
 import threading
 import time
@@ -21,11 +20,10 @@ pytest.importorskip("fastapi")
 sync_api = pytest.importorskip("playwright.sync_api")
 
 from simcell import SIZE, real_looking_robots  # noqa: E402
-from workbench import VIEWPORT, chromium, open_page as _open  # noqa: E402
+from workbench import VIEWPORT, Gate, chromium, open_page as _open  # noqa: E402
 
 from imgpipe import demo  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
-from imgpipe.capture.events import Moving, ShotSaved  # noqa: E402
 from imgpipe.capture.journal import Journal, region_states  # noqa: E402
 from imgpipe.capture.shots import ShotService  # noqa: E402
 from imgpipe.camera.sim import SimCamera  # noqa: E402
@@ -48,23 +46,6 @@ def _workspace(root: Path, regions: list[int], *, calibrate: bool = True, delay_
         r = CliRunner().invoke(cli_app, ["calibrate", "--part", "1", "-w", str(ws.root)])
         assert r.exit_code == 0, r.output
     return ws
-
-
-class Gate:
-    """Holds a run at its last region's shot until the test has looked at the page; before the arm moves
-    there, live processing (subscribed first) finishes the earlier shots."""
-
-    def __init__(self, live, last: int):
-        self.live, self.last = live, last
-        self.held = threading.Event()
-        self.shown = threading.Event()
-
-    def __call__(self, ev) -> None:
-        if isinstance(ev, Moving) and (ev.region, ev.attempt) == (self.last, 1):
-            cf.wait(list(self.live.pending), timeout=120)
-        elif isinstance(ev, ShotSaved) and (ev.region, ev.attempt) == (self.last, 1):
-            self.held.set()
-            self.shown.wait(120)
 
 
 def _journal(ws, run: str) -> list[dict]:

@@ -8,7 +8,6 @@ is quarantined because its calibration image is another region's.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import shutil
 import threading
 import time
@@ -19,11 +18,11 @@ from typer.testing import CliRunner
 
 pytest.importorskip("fastapi")
 
-from workbench import ARGS, VIEWPORT, chromium, sse_events  # noqa: E402
+from simcell import SIZE  # noqa: E402
+from workbench import ARGS, VIEWPORT, Gate, chromium, sse_events  # noqa: E402
 
 from imgpipe import demo  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
-from imgpipe.capture.events import Moving, ShotSaved  # noqa: E402
 from imgpipe.capture.journal import Journal  # noqa: E402
 from imgpipe.capture.shots import ShotService  # noqa: E402
 from imgpipe.camera.sim import SimCamera  # noqa: E402
@@ -117,29 +116,6 @@ def test_events_stream_carries_results(client, ws):
 
 
 # --------------------------------------------------------------------------- the page, on a real sim capture
-
-SIZE = (390, 260)
-
-
-class Gate:
-    """Holds the run at its last planned region's shot until the page has shown the earlier shots' statuses.
-
-    Before the arm moves there, the worker finishes the earlier shots; at that shot live processing
-    (subscribed before the gate) collects their results; then the run waits for ``shown``.
-    """
-
-    def __init__(self, live, last: int):
-        self.live, self.last = live, last
-        self.held = threading.Event()
-        self.shown = threading.Event()
-
-    def __call__(self, ev) -> None:
-        if isinstance(ev, Moving) and (ev.region, ev.attempt) == (self.last, 1):
-            cf.wait(list(self.live.pending), timeout=120)
-        elif isinstance(ev, ShotSaved) and (ev.region, ev.attempt) == (self.last, 1):
-            self.held.set()
-            self.shown.wait(120)
-
 
 @pytest.mark.browser
 @pytest.mark.skipif(chromium() is None, reason="chromium not installed (apt-get install chromium)")

@@ -3,6 +3,7 @@ browser's settings. Fixtures built on them are in tests/ui/conftest.py."""
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
 import shutil
 import threading
@@ -14,6 +15,7 @@ import cv2
 import numpy as np
 import trimesh
 
+from imgpipe.capture.events import Moving, ShotSaved
 from imgpipe.ui import meshes
 from imgpipe.ui import parts
 from imgpipe.workspace import Workspace
@@ -49,6 +51,27 @@ CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run"]
 VIEWPORT = {"width": 1280, "height": 800}
+
+
+class Gate:
+    """An engine subscriber that holds a run at its ``last`` region's first shot until the test has
+    looked at the page (``shown``); ``held`` is set when it holds.
+
+    Before the arm moves there, it waits for ``live``'s shots in flight: live processing (subscribed
+    before the gate) has the earlier shots' results when the run is held.
+    """
+
+    def __init__(self, live, last: int):
+        self.live, self.last = live, last
+        self.held = threading.Event()
+        self.shown = threading.Event()
+
+    def __call__(self, ev) -> None:
+        if isinstance(ev, Moving) and (ev.region, ev.attempt) == (self.last, 1):
+            cf.wait(list(self.live.pending), timeout=120)
+        elif isinstance(ev, ShotSaved) and (ev.region, ev.attempt) == (self.last, 1):
+            self.held.set()
+            self.shown.wait(120)
 
 
 def chromium() -> Optional[str]:
