@@ -3,20 +3,40 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
-from imgpipe import demo
 from imgpipe.capture import devices as devices_module
-from imgpipe.config import edit_toml
+from imgpipe.config import cell_toml_text, edit_toml, part_toml_header
+from imgpipe.imageio import atomic_write_bytes
 from imgpipe.robot.sim import SimRobot
+from imgpipe.sim import flat
 from imgpipe.workspace import Workspace
 
 #: Shot size of the small cell, px: fast, and large enough for registration to pass.
 SIZE = (390, 260)
 
 
+def flat_ws(root: Path, regions: Sequence[int] = (1, 2, 3), *, size: tuple[int, int] = SIZE, delay_s: float = 0.0,
+            seed: int = 0, robot_seed: int = 1) -> Workspace:
+    """The tests' workspace: the flat scene's sim cell (:mod:`imgpipe.sim.flat`: the sim camera and robot)
+    with part 1's ``regions`` at ``size`` px, its masks written; no calibration images yet. The same
+    cell.toml and part.toml as the flat demo workspace, written here so the tests do not rest on the demo."""
+    ws = Workspace(Path(root))
+    for d in (ws.calibration, ws.masks, ws.capture, ws.part_dir(1), ws.masks_dir(1)):
+        d.mkdir(parents=True, exist_ok=True)
+    cell = cell_toml_text(title="A test cell (flat scene): a simulated UR5e and a simulated Canon EOS 6D Mark II.",
+                          size=size, seed=seed, robot_seed=robot_seed, delay_s=delay_s, scene="flat")
+    part = part_toml_header(1, "stator vane (tests)", pose_mm=([1000 * v for v in flat.PART_CENTRE_M], (0.0, 0.0, 0.0)),
+                            comments=["Part 1: the flat scene's part, the regions a test asked for."])
+    part += flat.region_tables(ws, size, list(regions))
+    atomic_write_bytes(ws.cell_toml, cell.encode("utf-8"))
+    atomic_write_bytes(ws.part_toml(1), "\n".join(part).encode("utf-8"))
+    return ws
+
+
 def tiny_ws(root: Path, n: int = 3, **sim_robot) -> Workspace:
-    """The demo workspace at ``root`` with regions 1..n at :data:`SIZE`; ``sim_robot`` keys set in cell.toml."""
-    ws = demo.write_workspace(root, size=SIZE, regions=list(range(1, n + 1)))
+    """:func:`flat_ws` at ``root`` with regions 1..n at :data:`SIZE`; ``sim_robot`` keys set in cell.toml."""
+    ws = flat_ws(root, range(1, n + 1))
     if sim_robot:
         with edit_toml(ws.cell_toml) as doc:
             for k, v in sim_robot.items():

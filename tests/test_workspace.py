@@ -178,13 +178,15 @@ def test_run_ref_from_folder_both_ways(tmp_path):
 
 def test_a_part_built_step_by_step_is_calibrated_and_previewed_region_by_region(tmp_path):
     # issue 13: regions exist in part.toml before their calibration image and mask do
-    from imgpipe import demo, preview
+    from simcell import flat_ws
+
+    from imgpipe import preview
     from imgpipe.camera.sim import SimCamera
     from imgpipe.capture import calibrate
     from imgpipe.config import edit_toml, load_workspace_cell
     from imgpipe.robot.sim import SimRobot
 
-    ws = demo.write_workspace(tmp_path, size=(390, 260), regions=[1, 2])
+    ws = flat_ws(tmp_path, [1, 2])
     with edit_toml(ws.part_toml(1)) as doc:
         del doc["region"][1]["calibration"]
         del doc["region"][1]["mask"]

@@ -9,17 +9,13 @@ import numpy as np
 import pytest
 
 from imgpipe.capture import calibrate as cal
-from imgpipe import demo, preview
+from imgpipe import preview
 from imgpipe.camera.sim import SimCamera
 from imgpipe.imageio import read_image, sha256_file
 from imgpipe.robot.sim import SimRobot
 from imgpipe.config import load_workspace_part, load_workspace_cell
 
-SIZE = (390, 260)
-
-
-def tiny_ws(root, n=3):
-    return demo.write_workspace(root, size=SIZE, regions=list(range(1, n + 1)))
+from simcell import SIZE, tiny_ws  # noqa: E402
 
 
 def devices(ws, robot_faults=None):

@@ -17,9 +17,7 @@ from imgpipe.robot import kinematics as K
 from imgpipe.robot.sim import SimRobot
 from imgpipe.config import load_workspace_part, load_workspace_cell
 
-
-def tiny_ws(root, n=3):
-    return demo.write_workspace(root, size=(390, 260), regions=list(range(1, n + 1)))
+from simcell import tiny_ws  # noqa: E402
 
 
 def test_record_in_freedrive_with_undo_writes_part_toml_and_keeps_the_rest(tmp_path):

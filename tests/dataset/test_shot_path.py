@@ -17,7 +17,8 @@ import cv2
 import pytest
 from typer.testing import CliRunner
 
-from imgpipe import demo
+from simcell import flat_ws
+
 from imgpipe.camera.sim import SimCamera
 from imgpipe.capture import engine as cap
 from imgpipe.capture.events import Verdict
@@ -47,7 +48,7 @@ def _fixture_run(ws: Workspace) -> Path:
 @pytest.fixture()
 def sim_cell(tmp_path):
     """A calibrated three-region sim cell: a live capture with processing registers real shots."""
-    ws = demo.write_workspace(tmp_path / "cell", size=SIZE, regions=[1, 2, 3])
+    ws = flat_ws(tmp_path / "cell", [1, 2, 3], size=SIZE)
     r = CliRunner().invoke(app, ["calibrate", "--part", "1", "-w", str(ws.root)])
     assert r.exit_code == 0, r.output
     return ws

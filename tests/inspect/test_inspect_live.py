@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from imgpipe import demo
+from simcell import flat_ws
+
 from imgpipe.camera.sim import SimCamera
 from imgpipe.capture import engine as cap
 from imgpipe.capture.events import Verdict
@@ -43,7 +44,7 @@ def _cli(ws: Workspace, *args: str):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """A calibrated three-region sim cell, five good runs processed and a model per region trained on them."""
-    ws = demo.write_workspace(tmp_path_factory.mktemp("live_inspect") / "cell", size=SIZE, regions=[1, 2, 3])
+    ws = flat_ws(tmp_path_factory.mktemp("live_inspect") / "cell", [1, 2, 3], size=SIZE)
     assert _cli(ws, "calibrate", "--part", "1").exit_code == 0
     for run in GOOD:
         r = _cli(ws, "capture", "--part", "1", "--run", run, "--process", "--yes")
@@ -61,13 +62,13 @@ def ws(trained, tmp_path):
 
 
 def test_inspect_needs_process(tmp_path):
-    ws = demo.write_workspace(tmp_path / "cell", size=SIZE, regions=[1])
+    ws = flat_ws(tmp_path / "cell", [1], size=SIZE)
     r = _cli(ws, "capture", "--part", "1", "--inspect", "--yes")
     assert r.exit_code == 2 and "--inspect scores the outputs of --process" in r.output
 
 
 def test_inspect_without_models_is_refused_before_anything_moves(tmp_path):
-    ws = demo.write_workspace(tmp_path / "cell", size=SIZE, regions=[1, 2])
+    ws = flat_ws(tmp_path / "cell", [1, 2], size=SIZE)
     assert _cli(ws, "calibrate", "--part", "1").exit_code == 0
     r = _cli(ws, "capture", "--part", "1", "--process", "--inspect", "--yes", "--run", "r1")
     assert r.exit_code == 2, r.output

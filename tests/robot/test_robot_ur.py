@@ -638,13 +638,14 @@ def test_dashboard_failure_reads_as_dashboard_link_lost():
 
 
 def _engine_on_standin(tmp_path, ctl: FakeController, **options):
-    from imgpipe import demo
+    from simcell import flat_ws
+
     from imgpipe.camera.sim import SimCamera
     from imgpipe.capture import engine as cap
     from imgpipe.capture.shots import ShotService
     from imgpipe.config import load_workspace_cell
 
-    ws = demo.write_workspace(tmp_path, size=(390, 260), regions=[1, 2])
+    ws = flat_ws(tmp_path, [1, 2])
     cell = load_workspace_cell(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="t")
     ctl.q = list(plan.steps[0].waypoint)  # start at the first waypoint: no long first move

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from imgpipe import demo
+from simcell import flat_ws
+
 from imgpipe.camera import ShotView
 from imgpipe.camera.sim import SimCamera, variation
 from imgpipe.capture import engine as cap
@@ -78,7 +79,7 @@ SIZE = (390, 260)
 
 
 def _flat_ws(root):
-    return demo.write_workspace(root, size=SIZE, regions=[1, 2])
+    return flat_ws(root, [1, 2], size=SIZE)
 
 
 def _capture(ws, run, *, reshoot_region=None):

@@ -19,10 +19,9 @@ from typer.testing import CliRunner
 
 pytest.importorskip("fastapi")
 
-from simcell import SIZE, real_looking_robots  # noqa: E402
+from simcell import flat_ws, real_looking_robots  # noqa: E402
 from workbench import page_client  # noqa: E402
 
-from imgpipe import demo  # noqa: E402
 from imgpipe.capture import devices as devices_module  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
 from imgpipe.capture.journal import Journal, region_states  # noqa: E402
@@ -42,7 +41,7 @@ REGIONS = list(range(1, 7))
 def calibrated(tmp_path_factory) -> Path:
     """A demo workspace (flat scene, 6 regions, 0.3 s a shot) with its calibration images, made once."""
     root = tmp_path_factory.mktemp("capture-template") / "cell"
-    ws = demo.write_workspace(root, size=SIZE, regions=REGIONS, delay_s=0.3)
+    ws = flat_ws(root, REGIONS, delay_s=0.3)
     r = CliRunner().invoke(cli_app, ["calibrate", "--part", "1", "-w", str(ws.root)])
     assert r.exit_code == 0, r.output
     return root
@@ -58,7 +57,7 @@ def cws(calibrated, tmp_path) -> Workspace:
 @pytest.fixture
 def plain(tmp_path) -> Workspace:
     """The same workspace without calibration images (enough for what refuses before a run)."""
-    return demo.write_workspace(tmp_path / "plain", size=SIZE, regions=REGIONS, delay_s=0.3)
+    return flat_ws(tmp_path / "plain", REGIONS, delay_s=0.3)
 
 
 @pytest.fixture

@@ -19,10 +19,9 @@ from typer.testing import CliRunner
 pytest.importorskip("fastapi")
 sync_api = pytest.importorskip("playwright.sync_api")
 
-from simcell import SIZE, real_looking_robots  # noqa: E402
+from simcell import flat_ws, real_looking_robots  # noqa: E402
 from workbench import VIEWPORT, Gate, chromium, open_page as _open  # noqa: E402
 
-from imgpipe import demo  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
 from imgpipe.capture.journal import Journal, region_states  # noqa: E402
 from imgpipe.capture.shots import ShotService  # noqa: E402
@@ -41,7 +40,7 @@ pytestmark = [
 
 
 def _workspace(root: Path, regions: list[int], *, calibrate: bool = True, delay_s: float = 0.0):
-    ws = demo.write_workspace(root, size=SIZE, regions=regions, delay_s=delay_s)
+    ws = flat_ws(root, regions, delay_s=delay_s)
     if calibrate:
         r = CliRunner().invoke(cli_app, ["calibrate", "--part", "1", "-w", str(ws.root)])
         assert r.exit_code == 0, r.output

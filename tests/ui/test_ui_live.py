@@ -18,10 +18,9 @@ from typer.testing import CliRunner
 
 pytest.importorskip("fastapi")
 
-from simcell import SIZE  # noqa: E402
+from simcell import flat_ws  # noqa: E402
 from workbench import ARGS, VIEWPORT, Gate, chromium, sse_events  # noqa: E402
 
-from imgpipe import demo  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
 from imgpipe.capture.journal import Journal  # noqa: E402
 from imgpipe.capture.shots import ShotService  # noqa: E402
@@ -121,7 +120,7 @@ def test_events_stream_carries_results(client, ws):
 @pytest.mark.skipif(chromium() is None, reason="chromium not installed (apt-get install chromium)")
 def test_page_follows_a_capture_with_live_processing(tmp_path):
     sync_api = pytest.importorskip("playwright.sync_api")
-    ws = demo.write_workspace(tmp_path / "cell", size=SIZE, regions=[1, 2, 3])
+    ws = flat_ws(tmp_path / "cell", [1, 2, 3])
     r = CliRunner().invoke(app, ["calibrate", "--part", "1", "-w", str(ws.root)])
     assert r.exit_code == 0, r.output
     # Region 2's calibration image is region 3's: none of its shots can register (quarantined, re-shot once, again).
