@@ -56,7 +56,7 @@ from typing import Any, Callable, Optional
 
 from imgpipe.camera import Camera, CameraError, make_camera
 from imgpipe.capture.client import STATE_FILE, DaemonClient, DaemonError, running
-from imgpipe.capture.journal import FaultRecord, RunStartRecord, write_manifest
+from imgpipe.capture.journal import ArmPose, FaultRecord, RunStartRecord, write_manifest
 from imgpipe.capture.protocol import MAX_LINE, ProtocolError, Request, parse_request
 from imgpipe.capture.shots import ShotRequest, ShotService
 from imgpipe.config import CameraSettings, Cell, ConfigError, Part, load_workspace_cell, load_workspace_part
@@ -501,8 +501,8 @@ class CaptureDaemon:
             journal.append(RunStartRecord(**base, settings=self.settings_read, camera=self.camera_desc,
                                           backend=self.camera.backend))
         attempt = self.shots.next_attempt(run_dir, req.region)
-        out = self.shots.shoot(ShotRequest(part, run, run_dir, req.region, attempt, nominal_tcp=req.nominal,
-                                           tcp_pose=req.actual, joints=req.joints, client=peer))
+        out = self.shots.shoot(ShotRequest(part, run, run_dir, req.region, attempt, client=peer,
+                                           pose=ArmPose(req.joints, req.actual, req.nominal)))
         write_manifest(run_dir, part=part.id, run=run, journal=journal)
         self.stats["shots"] += 1
         rel = (run_dir / out.file).relative_to(self.ws.root).as_posix()

@@ -53,6 +53,7 @@ from imgpipe.capture.events import (
     Warned,
 )
 from imgpipe.capture.journal import (
+    ArmPose,
     FaultRecord,
     Journal,
     JournalRecord,
@@ -284,9 +285,7 @@ class StepResult:
     attempt: int
     file: Optional[str] = None
     sha256: Optional[str] = None
-    joints: Optional[list[float]] = None
-    tcp_pose: Optional[list[float]] = None
-    nominal_tcp: Optional[list[float]] = None
+    pose: Optional[ArmPose] = None
     #: s: move, settle, check (arrival), shoot (exposure + download), record (journal etc.).
     timing: dict[str, float] = field(default_factory=dict)
     #: Processing's verdict (ok, flagged, quarantined, failed, error), when a subscriber reported one.
@@ -538,22 +537,20 @@ class CaptureEngine:
                 f"region {step.region}: arm is {err:.4f} rad from its waypoint (tolerance {m.joint_tol_rad} rad); "
                 "check for an obstacle or a stop, then resume",
             )
-        tcp = [float(v) for v in self.robot.tcp_pose()]
-        nominal = [float(v) for v in self.robot.nominal_tcp()]
-        res.joints, res.tcp_pose, res.nominal_tcp = [float(v) for v in q], tcp, nominal
+        res.pose = pose = ArmPose([float(v) for v in q], [float(v) for v in self.robot.tcp_pose()],
+                                  [float(v) for v in self.robot.nominal_tcp()], err)
         t4 = time.perf_counter()
         before = {"move": t2 - t1, "settle": t3 - t2, "check": t4 - t3}
         out = self.shooter.shoot(ShotRequest(
-            plan.part, plan.run, plan.run_dir, step.region, step.attempt, stem=step.stem, nominal_tcp=nominal,
-            tcp_pose=tcp, joints=res.joints, arrival_err_rad=err, render_view=self.options.render_view, timing=before,
+            plan.part, plan.run, plan.run_dir, step.region, step.attempt, stem=step.stem, pose=pose,
+            render_view=self.options.render_view, timing=before,
             specimen=plan.specimen,
         ))
         res.file, res.sha256 = out.file, out.sha256
         res.timing = {**before, "shoot": out.shoot_s}
         if not out.has_pose:
             # The daemon journaled the shot; the pose at the moment of the shot is ours to add.
-            self._record(PoseRecord(region=step.region, file=res.file, attempt=step.attempt, joints=res.joints,
-                                    tcp_pose=tcp, nominal_tcp=nominal, arrival_err_rad=err))
+            self._record(PoseRecord(region=step.region, file=res.file, attempt=step.attempt, pose=pose))
         if out.problems:
             raise CameraError("settings", f"{res.file}: EXIF exposure is not the part's: {'; '.join(out.problems)}; "
                                           "check the camera's mode dial (M) and settings, then resume")

@@ -28,6 +28,7 @@ from imgpipe.imageio import atomic_write_bytes, fsync_dir
 from imgpipe.workspace import JOURNAL_NAME, RUN_MANIFEST_NAME, Workspace, pose_record_path
 
 __all__ = [
+    "ArmPose",
     "calibration_shot_pose",
     "write_pose_record",
     "POSE_RECORD_VERSION",
@@ -54,6 +55,23 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- typed records (one codec)
+
+
+@dataclass(frozen=True)
+class ArmPose:
+    """Where the arm was at a shot: ``joints`` rad (UR order base..wrist 3); ``tcp_pose`` the TCP
+    it reached and ``nominal_tcp`` the one commanded, ``[x, y, z, rx, ry, rz]`` m and axis-angle
+    rad, base frame; ``arrival_err_rad`` the largest joint's distance from its waypoint, rad.
+    A journal line keeps the four as flat keys of its own (:func:`encode`)."""
+
+    joints: Optional[list[float]] = None
+    tcp_pose: Optional[list[float]] = None
+    nominal_tcp: Optional[list[float]] = None
+    arrival_err_rad: Optional[float] = None
+
+
+#: A journal line's keys of its :class:`ArmPose`, in their order on disk.
+_POSE_KEYS = tuple(f.name for f in fields(ArmPose))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -93,8 +111,9 @@ class RunStartRecord(JournalRecord):
 
 @dataclass(frozen=True, kw_only=True)
 class ShotTakenRecord(JournalRecord):
-    """A shot saved durably and hashed. Poses: joints rad, TCP ``[x, y, z, rx, ry, rz]`` m and
-    axis-angle rad, base frame; ``timing`` s per step phase."""
+    """A shot saved durably and hashed; ``pose`` the arm's then (:class:`ArmPose`; empty for a
+    shot the capture daemon took: the runner journals it as a :class:`PoseRecord`);
+    ``timing`` s per step phase."""
 
     EVENT: ClassVar[str] = "shot"
     KEEP_NONE: ClassVar[frozenset[str]] = frozenset({"region", "joints", "tcp_pose", "nominal_tcp"})
@@ -106,25 +125,19 @@ class ShotTakenRecord(JournalRecord):
     exif: Optional[dict[str, str]] = None
     exif_ok: Optional[bool] = None
     retries: Optional[int] = None
-    joints: Optional[list[float]] = None
-    tcp_pose: Optional[list[float]] = None
-    nominal_tcp: Optional[list[float]] = None
-    arrival_err_rad: Optional[float] = None
+    pose: ArmPose = ArmPose()
     timing: Optional[dict[str, float]] = None
     client: Optional[str] = None
 
 
 @dataclass(frozen=True, kw_only=True)
 class PoseRecord(JournalRecord):
-    """The arm's pose at a shot another writer (the daemon) journaled: units as :class:`ShotTakenRecord`."""
+    """The arm's pose at a shot another writer (the daemon) journaled (:class:`ArmPose`)."""
 
     EVENT: ClassVar[str] = "pose"
     file: Optional[str] = None
     attempt: Optional[int] = None
-    joints: Optional[list[float]] = None
-    tcp_pose: Optional[list[float]] = None
-    nominal_tcp: Optional[list[float]] = None
-    arrival_err_rad: Optional[float] = None
+    pose: ArmPose = ArmPose()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -181,9 +194,16 @@ _FIELDS = {e: tuple(f.name for f in fields(t) if f.name != "extra") for e, t in 
 
 
 def encode(record: JournalRecord) -> dict[str, Any]:
-    """The record as its journal line's JSON object (None fields left out, but for ``KEEP_NONE``)."""
+    """The record as its journal line's JSON object (None fields left out, but for ``KEEP_NONE``;
+    the :class:`ArmPose` as its four keys in its place)."""
     doc: dict[str, Any] = {"event": record.EVENT}
     for name in _FIELDS[record.EVENT]:
+        if name == "pose":
+            for k in _POSE_KEYS:
+                v = getattr(record.pose, k)
+                if v is not None or k in record.KEEP_NONE:
+                    doc[k] = v
+            continue
         v = getattr(record, name)
         if v is not None or name in record.KEEP_NONE:
             doc[name] = v
@@ -198,7 +218,10 @@ def decode(doc: dict[str, Any]) -> JournalRecord:
     if t is None:
         raise ValueError(f"journal record needs event in {EVENTS}, got {doc.get('event')!r}")
     known = _FIELDS[t.EVENT]
-    kw = {k: doc.get(k) for k in known if k in doc}
+    kw = {k: doc[k] for k in known if k in doc and k != "pose"}
+    if "pose" in known:
+        kw["pose"] = ArmPose(**{k: doc[k] for k in _POSE_KEYS if k in doc})
+        known = tuple(k for k in known if k != "pose") + _POSE_KEYS
     extra = {k: v for k, v in doc.items() if k not in known and k != "event"}
     return t(**kw, extra=extra)
 
@@ -408,8 +431,8 @@ def write_manifest(run_dir: Path | str, *, part: int, run: str, journal: Optiona
         pose = poses.get(r.file)
 
         def pick(name: str) -> Any:
-            own = getattr(r, name)
-            return own if own is not None or pose is None else getattr(pose, name)
+            own = getattr(r.pose, name)
+            return own if own is not None or pose is None else getattr(pose.pose, name)
 
         shots.append(
             {
@@ -447,11 +470,12 @@ def write_pose_record(image: Path, shot: "ShotTakenRecord", run: str) -> Optiona
     written) when the shot has no pose. Read by :func:`calibration_shot_pose`, so processing never
     climbs to the calibration runs' journals for an image installed with it.
     """
-    pose, src = (shot.nominal_tcp, "nominal") if shot.nominal_tcp is not None else (shot.tcp_pose, "actual")
+    arm = shot.pose
+    pose, src = (arm.nominal_tcp, "nominal") if arm.nominal_tcp is not None else (arm.tcp_pose, "actual")
     if pose is None or len(pose) != 6 or shot.sha256 is None:
         return None
     rec = {"version": POSE_RECORD_VERSION, "sha256": shot.sha256, "tcp_pose": [float(v) for v in pose], "tcp_from": src,
-           "joints": [float(v) for v in shot.joints] if shot.joints is not None else None, "run": run}
+           "joints": [float(v) for v in arm.joints] if arm.joints is not None else None, "run": run}
     path = pose_record_path(image)
     atomic_write_bytes(path, (json.dumps(rec, indent=1) + "\n").encode("utf-8"))
     return path
@@ -506,7 +530,7 @@ def calibration_shot_pose(ws: Workspace, part: Part, region_id: int, *,
     for run in sorted((p for p in runs.iterdir() if p.is_dir()), reverse=True) if runs.is_dir() else ():
         for rec in reversed(Journal(run).read()):
             if isinstance(rec, ShotTakenRecord) and rec.region == region_id and rec.sha256 == sha:
-                pose = rec.nominal_tcp or rec.tcp_pose
+                pose = rec.pose.nominal_tcp or rec.pose.tcp_pose
                 if pose is not None and len(pose) == 6:
                     return tuple(float(v) for v in pose), "journal"
     return taught

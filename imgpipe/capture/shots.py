@@ -19,7 +19,7 @@ from typing import Any, Callable, Optional, Protocol, Sequence
 
 from imgpipe.camera import Camera, CameraError, ShotView, capture_with_retries
 from imgpipe.camera.exif import exposure_problems
-from imgpipe.capture.journal import FaultRecord, Journal, RejectRecord, ShotTakenRecord, next_attempt
+from imgpipe.capture.journal import ArmPose, FaultRecord, Journal, RejectRecord, ShotTakenRecord, next_attempt
 from imgpipe.config import Part
 from imgpipe.workspace import shot_stem
 
@@ -35,6 +35,7 @@ class ShotRequest:
     """One shot to take.
 
     ``stem``: the file stem (default: the workspace's shot name of region and attempt).
+    ``pose``: where the arm is (:class:`~imgpipe.capture.journal.ArmPose`), journaled with the shot.
     ``render_view``: pass the poses to the camera (the sim renders from them); False: nominal view.
     ``timing``: s per step phase before the shot (move, settle, check), journaled with it.
     """
@@ -45,10 +46,7 @@ class ShotRequest:
     region: int
     attempt: int
     stem: Optional[str] = None
-    nominal_tcp: Optional[Sequence[float]] = None
-    tcp_pose: Optional[Sequence[float]] = None
-    joints: Optional[Sequence[float]] = None
-    arrival_err_rad: Optional[float] = None
+    pose: ArmPose = ArmPose()
     render_view: bool = True
     timing: Optional[dict[str, float]] = None
     client: Optional[str] = None
@@ -64,7 +62,7 @@ class ShotRequest:
         visit = dict(run=self.run, attempt=self.attempt, specimen=self.specimen)
         if not self.render_view:
             return ShotView(self.part.id, self.region, **visit)
-        return ShotView(self.part.id, self.region, self.nominal_tcp, self.tcp_pose, **visit)
+        return ShotView(self.part.id, self.region, self.pose.nominal_tcp, self.pose.tcp_pose, **visit)
 
 
 @dataclass(frozen=True)
@@ -174,10 +172,8 @@ class ShotService:
             exif=dict(shot.exif),
             exif_ok=not problems,
             retries=shot.retries,
-            joints=_floats(rq.joints),
-            tcp_pose=_floats(rq.tcp_pose),
-            nominal_tcp=_floats(rq.nominal_tcp),
-            arrival_err_rad=rq.arrival_err_rad,
+            pose=ArmPose(_floats(rq.pose.joints), _floats(rq.pose.tcp_pose), _floats(rq.pose.nominal_tcp),
+                         rq.pose.arrival_err_rad),
             timing=timing,
             client=rq.client,
         )

@@ -189,3 +189,22 @@ def test_old_journal_lines_decode_to_typed_records_and_encode_back_unchanged(tmp
     m = write_manifest(run_dir, part=1, run="r1")
     assert [(s["region"], s["rejected"]) for s in m["shots"]] == [(1, False), (2, True)]
     assert m["shots"][1]["joints"] == [0.2, 0.2, 0.3, 0.4, 0.5, 0.6]  # from the pose record
+
+
+def test_the_arm_pose_is_one_value_and_its_flat_keys_stay_where_they_were(tmp_path):
+    from imgpipe.capture.journal import ArmPose, PoseRecord, ShotTakenRecord, decode, encode
+
+    line = ('{"time":"2026-12-24T10:00:00.000Z","event":"shot","run":"r1","part":1,"region":2,"file":"region_02.jpg",'
+            '"sha256":"ab","attempt":1,"retries":0,"joints":[0.1,-1.5,1.2,-1.6,-1.5,0.1],"tcp_pose":[0.5,0.1,0.3,3.1,0.0,0.0],'
+            '"nominal_tcp":[0.5,0.1,0.3,3.14,0.0,0.0],"arrival_err_rad":0.0004,"timing":{"move":1.5},"client":"c"}')
+    rec = decode(json.loads(line))
+    assert isinstance(rec, ShotTakenRecord) and rec.extra == {}
+    assert rec.pose == ArmPose([0.1, -1.5, 1.2, -1.6, -1.5, 0.1], [0.5, 0.1, 0.3, 3.1, 0.0, 0.0], [0.5, 0.1, 0.3, 3.14, 0.0, 0.0], 0.0004)
+    j = Journal(tmp_path / "run")
+    j.append(rec)
+    assert j.path.read_text() == line + "\n"  # byte for byte: the four keys in their old place
+    # A daemon's shot has no pose: its three pose keys are still written, as null; a pose record leaves them out.
+    assert encode(ShotTakenRecord(region=1, file="f.jpg", source="daemon")) == {
+        "event": "shot", "region": 1, "source": "daemon", "file": "f.jpg", "joints": None, "tcp_pose": None, "nominal_tcp": None}
+    assert encode(PoseRecord(region=1, file="f.jpg", pose=ArmPose(joints=[0.0] * 6))) == {
+        "event": "pose", "region": 1, "file": "f.jpg", "joints": [0.0] * 6}

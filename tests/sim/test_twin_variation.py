@@ -109,14 +109,14 @@ def test_the_same_run_name_and_seed_reproduce_the_run_and_another_run_differs(tm
     dB, sB = _capture(ws1, "good2")
     for key, rec in s1.items():
         assert _sha(d1 / rec.file) == _sha(d2 / s2[key].file), key  # byte for byte
-        assert rec.tcp_pose == s2[key].tcp_pose
+        assert rec.pose.tcp_pose == s2[key].pose.tcp_pose
     for region in (1, 2):
         a, b = s1[(region, 1)], sB[(region, 1)]
-        assert a.nominal_tcp == b.nominal_tcp and a.tcp_pose != b.tcp_pose  # a new visit: another landing
+        assert a.pose.nominal_tcp == b.pose.nominal_tcp and a.pose.tcp_pose != b.pose.tcp_pose  # a new visit: another landing
         assert _sha(d1 / a.file) != _sha(dB / b.file)
     # The re-shoot within the run is a new visit: another landing, another exposure.
     r1, r2 = s1[(1, 1)], s1[(1, 2)]
-    assert r1.nominal_tcp == r2.nominal_tcp and r1.tcp_pose != r2.tcp_pose
+    assert r1.pose.nominal_tcp == r2.pose.nominal_tcp and r1.pose.tcp_pose != r2.pose.tcp_pose
 
 
 def test_the_flat_scenes_noise_is_new_on_every_visit_of_the_same_pose(tmp_path):
