@@ -1,4 +1,7 @@
-"""A small simulated cell for tests of several areas (capture, CLI messages, workspace, the workbench's capture)."""
+"""A small simulated cell for tests of several areas (capture, CLI messages, workspace, the workbench's capture).
+
+The tests' own workspace factory (:func:`flat_ws`, :func:`tiny_ws`): tests that need a workspace but
+not the demo use these; the demo's own tests (tests/demo/) use :mod:`imgpipe.demo`."""
 
 from __future__ import annotations
 
