@@ -456,7 +456,12 @@ def formats_reference() -> str:
         if own:
             out.append("| key | type | note |\n| --- | --- | --- |\n")
             hints = typing.get_type_hints(cls)
+            pose_hints, pose_notes = typing.get_type_hints(journal.ArmPose), _hash_colon_comments(journal.ArmPose)
             for n in own:
+                if n == "pose":  # one value in the code (ArmPose), its four flat keys on disk
+                    for k in pose_hints:
+                        out.append(f"| `{k}` | {_esc(_type_words(pose_hints[k]))} | {_esc(pose_notes.get(k, ''))} |\n")
+                    continue
                 out.append(f"| `{n}` | {_esc(_type_words(hints[n]))} | {_esc(comments.get(n, ''))} |\n")
             out.append("\n")
     out.append("## IMG.truth.json\n\n")

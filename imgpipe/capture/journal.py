@@ -59,14 +59,15 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ArmPose:
-    """Where the arm was at a shot: ``joints`` rad (UR order base..wrist 3); ``tcp_pose`` the TCP
-    it reached and ``nominal_tcp`` the one commanded, ``[x, y, z, rx, ry, rz]`` m and axis-angle
-    rad, base frame; ``arrival_err_rad`` the largest joint's distance from its waypoint, rad.
-    A journal line keeps the four as flat keys of its own (:func:`encode`)."""
+    """Where the arm was at a shot. A journal line keeps the four as flat keys of its own (:func:`encode`)."""
 
+    #: The joint angles, rad (UR order base..wrist 3).
     joints: Optional[list[float]] = None
+    #: The TCP the arm reached, [x, y, z, rx, ry, rz]: m and axis-angle rad, base frame.
     tcp_pose: Optional[list[float]] = None
+    #: The TCP commanded (the waypoint's), in the units and frame of tcp_pose.
     nominal_tcp: Optional[list[float]] = None
+    #: The largest joint's distance from its waypoint, rad.
     arrival_err_rad: Optional[float] = None
 
 
