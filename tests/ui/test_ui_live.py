@@ -8,7 +8,6 @@ is quarantined because its calibration image is another region's.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import shutil
 import threading
 import time
@@ -19,11 +18,10 @@ from typer.testing import CliRunner
 
 pytest.importorskip("fastapi")
 
-from workbench import ARGS, VIEWPORT, chromium, sse_events  # noqa: E402
+from simcell import flat_ws  # noqa: E402
+from workbench import ARGS, VIEWPORT, Gate, chromium, sse_events  # noqa: E402
 
-from imgpipe import demo  # noqa: E402
 from imgpipe.capture import engine as cap  # noqa: E402
-from imgpipe.capture.events import Moving, ShotSaved  # noqa: E402
 from imgpipe.capture.journal import Journal  # noqa: E402
 from imgpipe.capture.shots import ShotService  # noqa: E402
 from imgpipe.camera.sim import SimCamera  # noqa: E402
@@ -118,34 +116,11 @@ def test_events_stream_carries_results(client, ws):
 
 # --------------------------------------------------------------------------- the page, on a real sim capture
 
-SIZE = (390, 260)
-
-
-class Gate:
-    """Holds the run at its last planned region's shot until the page has shown the earlier shots' statuses.
-
-    Before the arm moves there, the worker finishes the earlier shots; at that shot live processing
-    (subscribed before the gate) collects their results; then the run waits for ``shown``.
-    """
-
-    def __init__(self, live, last: int):
-        self.live, self.last = live, last
-        self.held = threading.Event()
-        self.shown = threading.Event()
-
-    def __call__(self, ev) -> None:
-        if isinstance(ev, Moving) and (ev.region, ev.attempt) == (self.last, 1):
-            cf.wait(list(self.live.pending), timeout=120)
-        elif isinstance(ev, ShotSaved) and (ev.region, ev.attempt) == (self.last, 1):
-            self.held.set()
-            self.shown.wait(120)
-
-
 @pytest.mark.browser
 @pytest.mark.skipif(chromium() is None, reason="chromium not installed (apt-get install chromium)")
 def test_page_follows_a_capture_with_live_processing(tmp_path):
     sync_api = pytest.importorskip("playwright.sync_api")
-    ws = demo.write_workspace(tmp_path / "cell", size=SIZE, regions=[1, 2, 3])
+    ws = flat_ws(tmp_path / "cell", [1, 2, 3])
     r = CliRunner().invoke(app, ["calibrate", "--part", "1", "-w", str(ws.root)])
     assert r.exit_code == 0, r.output
     # Region 2's calibration image is region 3's: none of its shots can register (quarantined, re-shot once, again).
