@@ -45,6 +45,7 @@ SLOW_TESTS = {
     "test_twin_register_limits.py::test_a_pair_rotated_15_deg_is_refused_by_default_and_served_with_no_limits",
     "test_cli_core.py::test_process_json_gives_numbers_as_numbers",
     "test_capture_setups.py::test_an_unanswered_turn_stops_the_run_and_resume_with_yes_goes_on",
+    "test_capture_setups.py::test_the_arm_goes_home_before_the_part_is_turned",
     "test_calibrate.py::test_recalibration_keeps_the_previous_set_as_a_dated_backup",
     "test_process.py::test_full_disk_fails_each_write_clearly_and_keeps_going",
     "test_extras.py::test_a_processing_pc_needs_no_extra",

@@ -488,14 +488,18 @@ class CaptureEngine:
             self.options.sleep(min(left, 0.05))
 
     def _enter_setup(self, step: Step) -> None:
-        """Before ``step``: when it is in another fixture set-up than the part is in, ask the operator to
-        turn and fix the part (``yes`` answers), and journal the change. At a run's start the part is
+        """Before ``step``: when it is in another fixture set-up than the part is in, move the arm home
+        (``waypoints.HOME_Q``), ask the operator to turn and fix the part (``yes`` answers), and journal the change. At a run's start the part is
         taken to be in the first step's set-up (the run's confirmation covers it), unless a resumed
         run's journal says which one it is in."""
         if step.setup is None or step.setup == self._setup:
             return
         part, prev = self.plan.part, self._setup
         pose = part.setup[step.setup - 1]
+        if prev is not None:
+            # Out of the operator's way while the part is turned: the arm waits at home, not at its last waypoint.
+            m = self.plan.motion
+            self.robot.move_joints(waypoints.HOME_Q, speed=m.speed_rad_s, accel=m.accel_rad_s2, blend=0.0)
         if prev is None:
             how = "run start"
         elif self.options.yes:

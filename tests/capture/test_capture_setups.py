@@ -161,3 +161,26 @@ def test_the_twin_renders_each_region_at_its_setups_part_pose(tmp_path):
     other = sim.camera_part_transform(cell.mount, part.region(2).tcp_pose,
                                       part_pose_mm=(own.position_mm, own.rotvec_rad))
     assert not np.allclose(twin.cell_camera_part(sim, cell, part, part.region(2).tcp_pose, 2), other)
+
+
+def test_the_arm_goes_home_before_the_part_is_turned(tmp_path):
+    from imgpipe.capture.waypoints import HOME_Q
+
+    ws = tiny_ws(tmp_path, 4)
+    _with_setups(ws, 1, {1: 1, 2: 1, 3: 2, 4: 2})
+    cell, robot, cam = _devices(ws)
+    plan = cap.plan_capture(ws, 1, cell=cell, run="h")
+    last = np.asarray(plan.step_for(2, 0).waypoint, float)
+    assert np.abs(last - np.asarray(HOME_Q)).max() > 0.05  # the last waypoint of set-up 1 is not home
+    at_prompt: list = []
+
+    def turn(p, setup, previous, pose):
+        at_prompt.append(np.asarray(robot.joints(), float))
+        return True
+
+    log: list = []
+    assert _run(plan, robot, cam, log, turn=turn).ok
+    assert len(at_prompt) == 1
+    # The sim arm lands within its repeatability (well under 2 mrad) of the commanded joints.
+    assert np.abs(at_prompt[0] - np.asarray(HOME_Q)).max() < 2e-3, at_prompt[0]
+    assert [m for k, m in log if k == "move"] == [1, 2, 3, 4]
