@@ -46,6 +46,7 @@ SLOW_TESTS = {
     "test_cli_core.py::test_process_json_gives_numbers_as_numbers",
     "test_capture_setups.py::test_an_unanswered_turn_stops_the_run_and_resume_with_yes_goes_on",
     "test_capture_setups.py::test_the_arm_goes_home_before_the_part_is_turned",
+    "test_ui_setups_page.py::test_the_3d_view_colours_and_names_the_views_by_setup",
     "test_calibrate.py::test_recalibration_keeps_the_previous_set_as_a_dated_backup",
     "test_process.py::test_full_disk_fails_each_write_clearly_and_keeps_going",
     "test_extras.py::test_a_processing_pc_needs_no_extra",

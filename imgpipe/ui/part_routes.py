@@ -2,7 +2,7 @@
 (:mod:`imgpipe.ui.meshes`), planning jobs (:mod:`imgpipe.ui.planjob`) and the regions' images and masks.
 
 ``GET/POST /api/parts``, ``GET /api/parts/{id}``, ``POST .../mesh``, ``GET .../mesh.glb``,
-``GET/PUT .../selection``, ``POST .../grow``; ``POST .../plan`` (202), ``GET /api/jobs``,
+``GET/PUT .../selection``, ``POST .../grow``, ``GET .../setups`` (the regions' views by fixture set-up); ``POST .../plan`` (202), ``GET /api/jobs``,
 ``GET/DELETE /api/jobs/{job}``, ``POST .../regions``; ``GET .../regions/{r}/image``,
 ``GET/POST .../regions/{r}/mask-image``, ``PUT .../regions/{r}/mask``. Saves that edit part.toml need
 ``If-Match: <etag>`` and answer ``{"ok", "etag"}`` with an ``ETag`` header.
@@ -85,6 +85,10 @@ def add_part_routes(app: Any, ws: Workspace) -> None:
             raise parts.UIError('grow: expected {"face": i, "tolerance_deg": deg}')
         faces = await asyncio.to_thread(meshes.grow_region, ws, part_id, d.get("face"), d.get("tolerance_deg", 10.0))
         return {"faces": faces}
+
+    @router.get("/api/parts/{part_id}/setups")
+    async def setups_get(part_id: int):
+        return await asyncio.to_thread(parts.setup_views, ws, part_id)
 
     @router.get("/api/parts/{part_id}/regions/{region_id}/image")
     async def region_image(part_id: int, region_id: int):

@@ -26,7 +26,9 @@ import cv2
 import numpy as np
 import tomlkit
 
-from imgpipe.config import CameraSettings, ConfigError, MaskSpec, Part, edit_toml, load_part
+from imgpipe.config import CameraSettings, ConfigError, MaskSpec, Part, edit_toml, load_cell, load_part
+from imgpipe.geometry.camera import CameraModel
+from imgpipe.robot import kinematics
 from imgpipe.imageio import ImageError, atomic_write_bytes, image_size, read_image
 from imgpipe.workspace import MAX_PART_ID, Workspace, mask_name
 
@@ -46,6 +48,7 @@ __all__ = [
     "save_mask",
     "save_mask_image",
     "region_image_jpeg",
+    "setup_views",
 ]
 
 #: Largest upload accepted (mesh or mask image), bytes.
@@ -192,7 +195,7 @@ def part_state(ws: Workspace, part_id: int) -> dict[str, Any]:
     when it does not validate, so a half-built part can still be edited.
     Each region has ``image`` (its calibration image file name, or None:
     "no image yet"), ``has_image`` (the file exists), ``size`` ([w, h] px or
-    None) and ``mask`` as written in part.toml.
+    None), ``mask`` as written in part.toml and ``setup`` (its fixture set-up N, or None).
     """
     path = existing_part(ws, part_id)
     etag = file_etag(path)
@@ -226,6 +229,7 @@ def part_state(ws: Workspace, part_id: int) -> dict[str, Any]:
                 "size": size,
                 "mask": r.get("mask"),
                 "waypoint": r.get("waypoint") is not None,
+                "setup": r.get("setup") if isinstance(r.get("setup"), int) and not isinstance(r.get("setup"), bool) else None,
             }
         )
     mesh = head.get("mesh") if isinstance(head.get("mesh"), str) else None
@@ -409,3 +413,50 @@ def region_image_jpeg(ws: Workspace, part_id: int, region_id: int, max_width: in
     img = _region_file_image(ws, part_id, region_id, "calibration", max_width)
     ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 88])
     return buf.tobytes()
+
+
+def _pose_mm(position_mm, rotvec_rad) -> np.ndarray:
+    T = kinematics.pose_to_matrix([*(float(v) / 1000.0 for v in position_mm), *(float(v) for v in rotvec_rad)])
+    T[:3, 3] *= 1000.0
+    return T
+
+
+def setup_views(ws: Workspace, part_id: int) -> dict[str, Any]:
+    """The part's regions as camera views in the mesh frame, grouped by fixture set-up (``setup = N``
+    in part.toml; the workbench's 3D view draws each set-up in its colour).
+
+    Returns ``{"setups": [{"setup": N or None, "name", "regions": [{"id", "position", "direction", "aim"}]}],
+    "note"}``: ``position`` the camera centre (mm, part frame), ``direction`` its optical axis (unit),
+    ``aim`` the point in focus on it (mm, the camera model's focus distance);
+    set-ups in [[part.setup]] order, then the regions shot at the part's one pose (``setup`` None).
+    Regions without a TCP pose, or whose part pose is unknown, are left out (``note`` says so); a
+    part_in_gripper cell or a part.toml that does not validate gives no views and a note.
+    """
+    existing_part(ws, part_id)
+    try:
+        part = load_draft(ws, part_id)
+        cell = load_cell(ws.cell_toml) if ws.cell_toml.is_file() else None
+    except ConfigError as e:
+        return {"setups": [], "note": f"set-ups not shown: {e}"}
+    if cell is not None and cell.mount == "part_in_gripper":
+        return {"setups": [], "note": "set-ups not shown: the part is held in the gripper (one grip, no set-up)"}
+    fallback = cell.part_pose if cell is not None else None
+    groups: dict[Optional[int], list[dict[str, Any]]] = {}
+    left_out = []
+    for r in part.regions:
+        pose = part.pose_for(r.id) or fallback
+        if r.tcp_pose is None or pose is None:
+            left_out.append(r.id)
+            continue
+        tcp = kinematics.pose_to_matrix(r.tcp_pose)
+        tcp[:3, 3] *= 1000.0
+        # camera_on_arm: the camera's optical frame is the TCP (z forward); the mesh frame is the part frame.
+        T = np.linalg.inv(_pose_mm(pose.position_mm, pose.rotvec_rad)) @ tcp
+        key = r.setup if r.setup is not None and r.setup <= len(part.setup) else None
+        groups.setdefault(key, []).append({"id": r.id, "position": [round(float(v), 3) for v in T[:3, 3]],
+                                           "direction": [round(float(v), 6) for v in T[:3, 2]],
+                                           "aim": [round(float(v), 3) for v in T[:3, 3] + CameraModel().focus_mm * T[:3, 2]]})
+    order = sorted(k for k in groups if k is not None) + ([None] if None in groups else [])
+    out = [{"setup": k, "name": f"set-up {k}" if k is not None else "the part's pose", "regions": groups[k]} for k in order]
+    note = f"regions {', '.join(map(str, left_out))} not shown: no TCP pose or no part pose" if left_out else ""
+    return {"setups": out, "note": note}

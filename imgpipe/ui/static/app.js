@@ -103,7 +103,7 @@ async function refreshState() {
   for (const r of st.regions) {
     const li = document.createElement('li');
     const mask = r.mask == null ? 'no mask yet' : (typeof r.mask === 'string' ? r.mask : Object.keys(r.mask)[0]);
-    li.innerHTML = `region ${r.id}: ` + (r.has_image ? `${r.image}` : `<span class="noimage">no image yet</span>`) + `, ${mask}`;
+    li.innerHTML = `region ${r.id}` + (r.setup != null ? ` (set-up ${r.setup})` : '') + ': ' + (r.has_image ? `${r.image}` : `<span class="noimage">no image yet</span>`) + `, ${mask}`;
     li.onclick = () => { sel.value = String(r.id); showTab('mask'); guarded(openRegion); };
     ul.appendChild(li);
     const o = document.createElement('option');
@@ -126,6 +126,7 @@ async function openPart(id) {
   clearPlan();
   clearDefects();
   if (st.has_mesh) await guarded(loadMesh); else clearMesh();
+  await guarded(loadSetups);
   await guarded(loadRuns);
   await guarded(refreshCapture);
   await guarded(openRegion);
@@ -168,7 +169,11 @@ const viewGroup = new THREE.Group();
 viewGroup.name = 'views';
 const planGroup = new THREE.Group();
 planGroup.name = 'plan';
-scene.add(viewGroup, planGroup);
+// The regions in part.toml, one group per fixture set-up (kept while plans are drawn and cleared).
+const setupGroup = new THREE.Group();
+setupGroup.name = 'setups';
+scene.add(viewGroup, planGroup, setupGroup);
+wb.setupGroup = setupGroup;
 wb.viewGroup = viewGroup;
 
 // Render on demand, not in a loop: software GL (no GPU) on a shared machine makes every frame count.
@@ -339,6 +344,51 @@ $('#save-sel').onclick = () => guarded(async () => {
   await refreshState();
 });
 
+// ------------------------------------------------------------------ set-ups
+// One colour per set-up ([[part.setup]] 1..8, --setups allows 8); grey for regions shot at the part's one pose.
+const SETUP_COLORS = ['#1565c0', '#e65100', '#2e7d32', '#6a1b9a', '#00838f', '#ad1457', '#9e9d24', '#4e342e'];
+const setupColor = (s) => (s.setup == null ? '#757575' : SETUP_COLORS[(s.setup - 1) % SETUP_COLORS.length]);
+
+// The written regions' views, coloured and named by set-up, with a legend under the 3D view.
+async function loadSetups() {
+  while (setupGroup.children.length) setupGroup.remove(setupGroup.children[0]);
+  const info = $('#setup-info');
+  info.innerHTML = '';
+  const st = await api('GET', `/api/parts/${wb.part}/setups`);
+  wb.setups = st;
+  const several = st.setups.some((s) => s.setup != null);
+  for (const s of st.setups) {
+    const color = setupColor(s);
+    const g = new THREE.Group();
+    g.name = s.setup == null ? 'setup-none' : `setup-${s.setup}`;
+    g.userData = { setup: s.setup, name: s.name, color, regions: s.regions.map((r) => r.id) };
+    const pts = [];
+    for (const r of s.regions) pts.push(new THREE.Vector3(...r.position), new THREE.Vector3(...r.aim));
+    const axes = new THREE.LineSegments(new THREE.BufferGeometry().setFromPoints(pts), new THREE.LineBasicMaterial({ color }));
+    axes.name = 'setup-axes';
+    g.add(axes);
+    for (const r of s.regions) {
+      // "set-up:region" just off the surface on the view's axis (the region alone where the part has one pose).
+      const lab = label(several && s.setup != null ? `${s.setup}:${r.id}` : String(r.id), color);
+      lab.name = 'setup-label';
+      lab.position.set(...r.aim).addScaledVector(new THREE.Vector3(...r.direction), -0.1 * Math.hypot(...r.aim.map((a, k) => a - r.position[k])));
+      const r0 = partMesh && partMesh.geometry.boundingSphere ? partMesh.geometry.boundingSphere.radius : 100;
+      lab.scale.set(0.3 * r0, 0.15 * r0, 1);
+      g.add(lab);
+    }
+    setupGroup.add(g);
+    const row = document.createElement('div');
+    row.className = 'setup';
+    row.dataset.setup = s.setup == null ? '' : String(s.setup);
+    row.style.color = color;
+    row.textContent = `■ ${s.name}: ${s.regions.length} region(s) (${s.regions.map((r) => r.id).join(', ')})`;
+    info.appendChild(row);
+  }
+  if (st.setups.length) info.title = 'each line: a written region\'s camera axis, from the camera to the point in focus, in the mesh frame of its set-up';
+  if (st.note) { const d = document.createElement('div'); d.className = 'note'; d.textContent = st.note; info.append(d); }
+  requestRender();
+}
+
 // ------------------------------------------------------------------ planning
 function clearPlan() {
   for (const g of [viewGroup, planGroup]) {
@@ -467,6 +517,7 @@ $('#write-regions').onclick = () => guarded(async () => {
   const r = await api('POST', `/api/parts/${wb.part}/regions`, { job: wb.job, force }, { etag: true });
   say(`wrote ${r.regions} region(s) to part.toml (${r.skipped_unreachable} unreachable left out)`);
   await refreshState();
+  await loadSetups();
 });
 
 const tip = $('#tooltip');
