@@ -55,12 +55,27 @@ class _Exact:
             self._bands.append(b.subset(self.scene.inspectable(b.points)) if b is not None and len(b) else None)
         return self._bands[0]
 
+    def pooled(self):
+        """The covering problem of ``lp_bound`` over the pool: the planning samples and the edge band's pooled
+        by area, at the target (+ ``ilp_margin``): (coverage, weights mm^2, need mm^2, whether a band joined)."""
+        params, a, cols = self.params, self.a, self.cols
+        Cm, wm, needm = self.C[:, cols], np.full(len(cols), a), self.need
+        band = self.edge_band()
+        if band is None:
+            return Cm, wm, needm, False
+        cb = coverage_matrix(band, self.P, self.D, self.camera, self.scene, max_incidence_deg=self.max_incidence_deg)
+        ok = np.asarray(cb.sum(axis=0)).ravel() > 0
+        # Dense samples where footprints end join the planning samples, each with its own (smaller) area.
+        Cm = sp.hstack([Cm, cb[:, np.flatnonzero(ok)]]).tocsr()
+        wm = np.r_[wm, np.full(int(ok.sum()), band.area_per_sample_mm2)]
+        g = params.target_coverage + params.ilp_margin
+        needm = min(g * float(self.target.sum()) * a + g * len(band) * band.area_per_sample_mm2, float(wm.sum())) - 1e-6
+        return Cm, wm, needm, True
+
     def first_starts(self, greedy_all):
         """The starts before the dense check (every greedy plan; within the limits, the ILP's):
         (starts, lp bound, the pooled LP's fractional views or -1)."""
-        samples, camera, scene, params, target = self.samples, self.camera, self.scene, self.params, self.target
-        max_incidence_deg, P, D, C = self.max_incidence_deg, self.P, self.D, self.C
-        a, cols, need, lp_simplex = self.a, self.cols, self.need, self.lp_simplex
+        params, cols, lp_simplex = self.params, self.cols, self.lp_simplex
         greedy_rows = greedy_all[0]
         starts = [(r, "greedy") for r in greedy_all]
         self.within = within = len(cols) <= params.ilp_max_samples and len(greedy_rows) <= params.ilp_max_views
@@ -73,19 +88,13 @@ class _Exact:
             starts = [(r, f"greedy ({len(cols)} samples, {len(r)} views: above the exact solve's limits of "
                           f"{params.ilp_max_samples}, {params.ilp_max_views})") for r in greedy_all]
             if params.lp_bound:
-                lpb = lp_bound(C[:, cols], np.full(len(cols), a), need, time_limit_s=tl, simplex=lp_simplex)
+                # The same covering problem as within the limits (the edge band pooled): the planning samples
+                # alone under-count the area where footprints end (a 1.28e6 mm^2 2 mm disc: 232.6 against 238.2).
+                Cm, wm, needm, _ = self.pooled()
+                lpb = lp_bound(Cm, wm, needm, time_limit_s=tl, simplex=lp_simplex)
         elif self.exact_ok:
-            Cm, wm, needm, upper = C[:, cols], np.full(len(cols), a), need, len(greedy_rows)
-            band = self.edge_band()
-            if band is not None:
-                cb = coverage_matrix(band, P, D, camera, scene, max_incidence_deg=max_incidence_deg)
-                ok = np.asarray(cb.sum(axis=0)).ravel() > 0
-                # Dense samples where footprints end join the planning samples, each with its own (smaller) area.
-                Cm = sp.hstack([Cm, cb[:, np.flatnonzero(ok)]]).tocsr()
-                wm = np.r_[wm, np.full(int(ok.sum()), band.area_per_sample_mm2)]
-                g = params.target_coverage + params.ilp_margin
-                needm = min(g * float(target.sum()) * a + g * len(band) * band.area_per_sample_mm2, float(wm.sum())) - 1e-6
-                upper = None
+            Cm, wm, needm, banded = self.pooled()
+            upper = None if banded else len(greedy_rows)
             if params.exact_sets:
                 # The exact solve comes after the dense check, over all sample sets at once (below); here
                 # only the pooled LP bound, for the report.
