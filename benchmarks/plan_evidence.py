@@ -34,6 +34,9 @@ LABELS = {
     "vane": "twisted vane 400 x 120 x 4 mm, 90 deg",
     "lbracket": "L-bracket 300 x 200 x 200 x 10 mm",
     "disc2_large": "disc 616 x 2 mm (6.0e5 mm^2)",
+    "disc2_1m": "disc 900 x 2 mm (1.28e6 mm^2)",
+    "disc2_2m": "disc 1128 x 2 mm (2.0e6 mm^2)",
+    "plate2_500": "plate 500 x 500 x 2 mm (5.0e5 mm^2)",
 }
 
 

@@ -114,6 +114,10 @@ def by_name(name: str, scale: float = 1.0) -> trimesh.Trimesh:
         "rooted_vane": lambda: rooted_vane(),
         # A large flat part (issue 29): a 2 mm disc of 6.0e5 mm^2 (r 308 mm), past the whole-plan solve.
         "disc2_large": lambda: disc(2.0, radius_mm=308.0, sections=256),
+        # ... and past the exact solve's limits: 2 mm discs of 1.28e6 and 2.0e6 mm^2, a 500 x 500 x 2 mm plate (5.0e5 mm^2).
+        "disc2_1m": lambda: disc(2.0, radius_mm=450.0, sections=256),
+        "disc2_2m": lambda: disc(2.0, radius_mm=564.0, sections=384),
+        "plate2_500": lambda: trimesh.creation.box(extents=(500.0, 500.0, 2.0)),
     }
     if name not in makers:
         raise KeyError(f"unknown test mesh {name!r}; expected one of {', '.join(NAMES)}")
@@ -125,4 +129,4 @@ def by_name(name: str, scale: float = 1.0) -> trimesh.Trimesh:
 
 NAMES = ("sphere", "cube", "disc6", "disc2", "vane", "lbracket")
 #: Larger test meshes (not in the default evidence run: ``plan_evidence --only disc2_large``).
-LARGE_NAMES = ("disc2_large",)
+LARGE_NAMES = ("disc2_large", "disc2_1m", "disc2_2m", "plate2_500")
