@@ -35,7 +35,7 @@ from imgpipe.core.output import OutputGeometry
 from imgpipe.core.limits_text import shown_past
 
 __all__ = ["ResidualOptions", "ResidualField", "estimate_residual", "residual_from_pose", "scaled_intrinsics",
-           "pose_extrapolation_px", "pose_uncertainty_px", "residual_problem", "render_output_residual"]
+           "pose_uncertainty_px", "residual_problem", "render_output_residual"]
 
 
 @dataclass(frozen=True)
@@ -508,50 +508,6 @@ def pose_uncertainty_px(K: np.ndarray, H: np.ndarray, T: np.ndarray, region_part
     _, A = _pose_jacobian(np.asarray(K, float), np.asarray(H, float), np.asarray(T, float), Pr)
     sd = np.sqrt(np.maximum(np.einsum("nij,jk,nik->n", A, C, A), 0.0))
     return float(np.percentile(sd, quantile))
-
-
-def pose_extrapolation_px(K: np.ndarray, T: np.ndarray, measured_part: np.ndarray, region_part: np.ndarray,
-                          noise_px: float, *, quantile: float = 95.0) -> float:
-    """How far the measurements leave a fitted pose free to move the region, px.
-
-    Of all small pose changes, the one that moves the ``region_part`` points most (RMS) for a
-    given RMS motion of the ``measured_part`` points is scaled to move the measured points by
-    ``noise_px`` RMS (what the flow cannot tell apart); returned is the ``quantile`` of the
-    region points' motion under it. A flat measured patch cannot separate a sideways shift from
-    a tilt, so surface at another depth the flow did not follow moves unmeasured: large here.
-
-    Parameters
-    ----------
-    K : (3, 3) px. T : (4, 4) the fitted pose, part -> camera, mm.
-    measured_part : (n, 3) part mm of the points the pose was fitted to (the inliers).
-    region_part : (m, 3) part mm of the region's surface (e.g. a sample of the mask).
-    noise_px : the measurements' typical deviation from the fit, px (e.g. the inliers' median).
-
-    Returns
-    -------
-    px, full resolution (NaN with fewer than 6 measured or no region points).
-    """
-    Pm = np.asarray(measured_part, np.float64).reshape(-1, 3)
-    Pr = np.asarray(region_part, np.float64).reshape(-1, 3)
-    if len(Pm) < 6 or len(Pr) == 0 or not np.isfinite(noise_px):
-        return float("nan")
-    T = np.asarray(T, float)
-    rvec, tvec = cv2.Rodrigues(T[:3, :3])[0], T[:3, 3].reshape(3, 1)
-    Jm = cv2.projectPoints(Pm, rvec, tvec, np.asarray(K, float), None)[1][:, :6]
-    Jr = cv2.projectPoints(Pr, rvec, tvec, np.asarray(K, float), None)[1][:, :6]
-    B = Jm.T @ Jm / len(Pm)
-    A = Jr.T @ Jr / len(Pr)
-    # Generalised eigenproblem A d = l B d (invariant to the units of rotation and translation).
-    B = B + 1e-9 * np.diag(np.diag(B)) + 1e-300 * np.eye(6)
-    L = np.linalg.cholesky(B)
-    Li = np.linalg.inv(L)
-    _, V = np.linalg.eigh(Li @ A @ Li.T)
-    d = Li.T @ V[:, -1]
-    rms_m = float(np.sqrt(np.mean(np.sum((Jm @ d).reshape(-1, 2) ** 2, axis=1))))
-    if not rms_m > 0:
-        return float("inf")
-    move = np.linalg.norm((Jr @ d).reshape(-1, 2), axis=1) * (float(noise_px) / rms_m)
-    return float(np.percentile(move, quantile))
 
 
 def _apply_h(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
