@@ -27,7 +27,9 @@ run's own for a capture run, ``"calibration"`` for every calibration run). With 
   ``individual_share`` of the grain's variance (mesh scene: the design's grain is seeded
   ``seed * 7919 + part``; flat scene: the brushing, grain and stains, and its scratches and
   pits with that probability, :func:`imgpipe.synth.render_view`); its defects (mesh scene)
-  ``(seed * 7919 + part) ^ crc(specimen)``.
+  ``(seed * 7919 + part) ^ crc(specimen)``; its form (mesh scene, :class:`imgpipe.sim.Form`: the
+  surface moved along its normal within +-``form_tolerance_mm``) from
+  ``SeedSequence([seed mod 2**64, part, crc(specimen), 0xF0F])``.
 
 A view without a run (a caller outside the capture engine) keeps the camera's own seeds, as
 before: noise by ``((seed * 1000003 + part) * 10007 + region) * 101 + shot index``, the
@@ -119,6 +121,7 @@ class Variation:
     individual_seed, individual_share : the part's own grain and its share of the grain's variance.
     specimen : the physical part's name; None outside a run.
     defect_seed : the part's defects' seed; None: the destination folder's name picks it (no run).
+    form_seed, form_tolerance_mm : the part's own form (mesh scene; tolerance 0: the design's).
     """
 
     noise_seed: int
@@ -128,12 +131,22 @@ class Variation:
     individual_share: float = 0.0
     specimen: Optional[str] = None
     defect_seed: Optional[int] = None
+    form_seed: int = 0
+    form_tolerance_mm: float = 0.0
+
+    @property
+    def form(self) -> Optional[sim.Form]:
+        """The part's form (None: the design's)."""
+        return sim.Form(self.form_seed, self.form_tolerance_mm) if self.form_tolerance_mm > 0 else None
 
     def record(self) -> dict:
         """For the truth sidecar."""
-        return {"specimen": self.specimen, "light": self.light, "reflectance": self.reflectance,
-                "individual_share": self.individual_share, "individual_seed": self.individual_seed,
-                "noise_seed": self.noise_seed}
+        rec = {"specimen": self.specimen, "light": self.light, "reflectance": self.reflectance,
+               "individual_share": self.individual_share, "individual_seed": self.individual_seed,
+               "noise_seed": self.noise_seed}
+        if self.form is not None:
+            rec["form"] = {"seed": self.form_seed, "tolerance_mm": self.form_tolerance_mm}
+        return rec
 
 
 def variation(o: SimCameraOptions, view: Optional[ShotView], shot_index: int) -> Variation:
@@ -152,9 +165,11 @@ def variation(o: SimCameraOptions, view: Optional[ShotView], shot_index: int) ->
     prng = np.random.default_rng(np.random.SeedSequence([s64, part, _crc(specimen), 0x2EF]))
     u_refl = prng.uniform(-1.0, 1.0)
     own = int(prng.integers(0, 2**32))
+    form_seed = int(np.random.SeedSequence([s64, part, _crc(specimen), 0xF0F]).generate_state(1)[0])
     return Variation(noise, light=float(1.0 + o.light_drift * u_light), reflectance=float(1.0 + o.reflectance_spread * u_refl),
                      individual_seed=own, individual_share=float(o.individual_share), specimen=specimen,
-                     defect_seed=(o.seed * 7919 + part) ^ _crc(specimen))
+                     defect_seed=(o.seed * 7919 + part) ^ _crc(specimen),
+                     form_seed=form_seed, form_tolerance_mm=float(o.form_tolerance_mm))
 
 
 #: The prepared surface of the last part mesh loaded, by (file, size, mtime): one at a time, they can be large.
@@ -411,7 +426,8 @@ class SimCamera:
                                  albedo=base.albedo * var.reflectance * var.light,
                                  specular=0.0 if seen is None else base.specular * var.light, **lit)
         try:
-            r = sim.render(surface, K, T, self.size, defects=defects, options=ropt, labels=bool(defects))
+            r = sim.render(sim.vary_form(surface, var.form), K, T, self.size, defects=defects, options=ropt,
+                           labels=bool(defects))
         except sim.RendererUnavailable as e:
             raise CameraError("scene", str(e)) from None
         shown = sim.visible_defects(defects, K, T, self.size)

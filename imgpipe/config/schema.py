@@ -342,6 +342,10 @@ class SimCameraOptions(_Model):
     reflectance_spread: float = Field(0.05, ge=0, le=0.5)
     #: Run-to-run light / exposure drift: the panel's brightness is x(1 + u * light_drift) per run.
     light_drift: float = Field(0.03, ge=0, le=0.5)
+    #: Part-to-part form tolerance, mm (mesh scene): each physical part's surface is the design's moved
+    #: along its normal by a smooth seeded field within +-form_tolerance_mm (imgpipe.sim.Form; the
+    #: calibration part has its own). 0: every part has the design's exact form.
+    form_tolerance_mm: float = Field(0.05, ge=0, le=1)
 
     @field_validator("faults")
     @classmethod

@@ -56,6 +56,7 @@ def true_correspondence(
     T_cal: np.ndarray,
     K_shot: np.ndarray,
     T_shot: np.ndarray,
+    offset_mm: Optional[np.ndarray] = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where the shot sees the surface points behind calibration pixels.
 
@@ -64,6 +65,8 @@ def true_correspondence(
     calib_px : (n, 2) calibration px (full resolution).
     depth_mm : (n,) depth along the calibration camera's optical axis, mm (<= 0: no surface).
     K_cal, K_shot : (3, 3) intrinsics, px. T_cal, T_shot : (4, 4) part -> camera, mm.
+    offset_mm : (n, 3) part frame, mm: where the shot's part has each point relative to the
+        calibration part (two parts of one design with their own form); None: the same place.
 
     Returns
     -------
@@ -76,6 +79,11 @@ def true_correspondence(
     K_cal, T_cal, K_shot, T_shot = (np.asarray(a, float) for a in (K_cal, T_cal, K_shot, T_shot))
     ray = np.c_[c, np.ones(len(c))] @ np.linalg.inv(K_cal).T
     p_cal = ray * z[:, None]
+    if offset_mm is not None:
+        off = np.asarray(offset_mm, float).reshape(-1, 3)
+        if len(off) != len(c):
+            raise ValueError(f"offset_mm must have one row per calibration px; got {len(off)} for {len(c)}")
+        p_cal = p_cal + off @ np.asarray(T_cal, float)[:3, :3].T  # a part-frame offset, in the calibration camera
     T = T_shot @ np.linalg.inv(T_cal)  # calibration camera -> shot camera
     p_shot = p_cal @ T[:3, :3].T + T[:3, 3]
     valid = (z > 0) & (p_shot[:, 2] > 1e-6) & np.isfinite(z)
@@ -96,6 +104,7 @@ def true_error(
     T_shot: np.ndarray,
     *,
     residual_px: Optional[np.ndarray] = None,
+    offset_mm: Optional[np.ndarray] = None,
 ) -> TrueError:
     """Registration's true error at calibration pixels (see the module docstring).
 
@@ -106,6 +115,8 @@ def true_error(
         inside the region's mask, with the depth the twin renders there).
     K_cal, T_cal, K_shot, T_shot : both images' truth (``K``, ``T_camera_part``).
     residual_px : (n, 2) the dense correction ``f(c)`` at those pixels, calibration px (None: 0).
+    offset_mm : (n, 3) part frame mm, the shot's part's surface relative to the calibration
+        part's at those points (:func:`true_correspondence`; None: one form).
 
     Returns
     -------
@@ -115,7 +126,7 @@ def true_error(
     if H.shape != (3, 3) or not np.isfinite(H).all():
         raise ValueError("matrix must be a finite 3x3")
     c = np.asarray(calib_px, float).reshape(-1, 2)
-    s, valid = true_correspondence(c, depth_mm, K_cal, T_cal, K_shot, T_shot)
+    s, valid = true_correspondence(c, depth_mm, K_cal, T_cal, K_shot, T_shot, offset_mm)
     pred = c.copy()
     if residual_px is not None:
         f = np.asarray(residual_px, float).reshape(-1, 2)

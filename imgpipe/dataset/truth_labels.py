@@ -68,7 +68,9 @@ def defect_labels(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H
     r = int(reduction)
     size = (-(-w // r), -(-h // r))
     K = residual.scaled_intrinsics(truth["K"], (size[0] / w, size[1] / h))
-    labels = sim.render_geometry(surface, K, truth["T_camera_part"], size, defects=defects).labels
+    # The imaged part's own form: its defects land where that part has them.
+    labels = sim.render_geometry(sim.vary_form(surface, sim.truth_form(truth)), K, truth["T_camera_part"], size,
+                                 defects=defects).labels
     present = [int(i) for i in np.unique(labels) if i > 0]
     if not present:
         return None, {}
@@ -144,7 +146,9 @@ class TruthLabels:
         if shot is None:
             return None
         try:
-            return self.sim.read_truth(shot)
+            truth = self.sim.read_truth(shot)
+            self.sim.truth_form(truth)  # checked here: labels() reads it
+            return truth
         except ValueError:
             return None
 
@@ -197,6 +201,7 @@ def defects_in_outputs(ws: Workspace, part_id: int, run: str) -> tuple[int, int]
     for region, sel in chosen.items():
         try:
             truth = sim.read_truth(run_dir / sel.shot.file)
+            form = sim.truth_form(truth)
         except ValueError:
             continue
         vis = [d for d in truth["defects"] if d.get("visible_px", 0) > 0]
@@ -212,7 +217,7 @@ def defects_in_outputs(ws: Workspace, part_id: int, run: str) -> tuple[int, int]
         # Half size: a defect is ~40 full-size px across here, and the render is 4x cheaper.
         w, h = (int(v) // 2 for v in truth["size"])
         S = np.diag([w / truth["size"][0], h / truth["size"][1], 1.0])
-        lab = sim.render_geometry(twin.part_surface(sim, part.mesh), S @ np.asarray(truth["K"], float),
+        lab = sim.render_geometry(sim.vary_form(twin.part_surface(sim, part.mesh), form), S @ np.asarray(truth["K"], float),
                                   np.asarray(truth["T_camera_part"], float), (w, h), defects=sim.truth_defects(truth)).labels
         ys, xs = np.nonzero(lab)
         if not len(xs):

@@ -65,6 +65,12 @@ class TwinRegion:
     err_depth: np.ndarray  # (n,) mm
     err_K: Optional[np.ndarray] = None
     err_T: Optional[np.ndarray] = None
+    #: (n, 3) part mm: the design's points behind err_px, and the calibration part's own offset from them
+    #: (its form; None: the design's); err_surface the design's surface (imgpipe.sim.SurfaceMesh) they lie on.
+    err_material: Optional[np.ndarray] = None
+    err_face: Optional[np.ndarray] = None  # (n,) the design mesh's triangle of each
+    err_offset: Optional[np.ndarray] = None
+    err_surface: Any = None
     #: Why the calibration image's truth sidecar could not be used (None: read, or there is none).
     truth_problem: Optional[str] = None
 
@@ -218,15 +224,24 @@ def _build(sim, part: Part, region, tpath: Path, ctx, pose: tuple[Any, str]) -> 
     gimg = ref.refine_image
     gs = tuple(float(v) for v in ref.refine_scale)
     gh, gw = gimg.shape
-    err_px, err_depth = np.zeros((0, 2)), np.zeros(0)
+    err_px, err_depth, err_mat, err_face, err_off = np.zeros((0, 2)), np.zeros(0), None, None, None
+    form = None
+    if truth is not None:
+        try:
+            form = sim.truth_form(truth)  # the calibration part's own surface, for the truth
+        except ValueError as e:
+            truth, truth_problem = None, f"calibration image's truth: {e}"
     try:
-        g = sim.render_geometry(surf, residual.scaled_intrinsics(K, gs), T, (gw, gh))
+        g = sim.render_geometry(surf, residual.scaled_intrinsics(K, gs), T, (gw, gh))  # the design: all a real cell knows
         if truth is not None:
             (ew, eh), px = true_error.grid_points(ctx.size, TRUE_ERROR_STEP)
-            ge = sim.render_geometry(surf, true_error.grid_intrinsics(truth["K"], TRUE_ERROR_STEP), truth["T_camera_part"], (ew, eh))
+            ge = sim.render_geometry(sim.vary_form(surf, form), true_error.grid_intrinsics(truth["K"], TRUE_ERROR_STEP),
+                                     truth["T_camera_part"], (ew, eh), faces=True)
             ix = px.astype(int)
             inside = ge.mask.ravel() & mask[ix[:, 1], ix[:, 0]]
             err_px, err_depth = px[inside], ge.depth.ravel()[inside].astype(np.float64)
+            err_mat, err_face = ge.point.reshape(-1, 3)[inside].astype(np.float64), ge.face.ravel()[inside]
+            err_off = None if form is None else sim.form_offset(surf, form, err_mat, err_face)
     except sim.RendererUnavailable as e:  # no moderngl ([sim]) or no EGL: the message names what to install
         _announce(str(e))
         return None
@@ -235,7 +250,7 @@ def _build(sim, part: Part, region, tpath: Path, ctx, pose: tuple[Any, str]) -> 
                       grid_mask=gmask, grid_points=np.where(g.mask[..., None], g.point, np.nan).astype(np.float32),
                       err_px=err_px, err_depth=err_depth,
                       err_K=None if truth is None else truth["K"], err_T=None if truth is None else truth["T_camera_part"],
-                      truth_problem=truth_problem)
+                      err_material=err_mat, err_face=err_face, err_offset=err_off, err_surface=surf, truth_problem=truth_problem)
 
 
 def fit_limits(limits: Limits, tw: Optional[TwinRegion]) -> Limits:
@@ -281,8 +296,22 @@ def true_error_values(shot_path: Path, matrix: np.ndarray, field: Optional[resid
     except ValueError as e:
         return empty, f"true error not measured: {e}"
     f = None if field is None else field.at(tw.err_px)
+    try:
+        offset = _form_offset(sim, truth, tw)
+    except ValueError as e:
+        return empty, f"true error not measured: {e}"
     e = true_error.true_error(matrix, tw.err_px, tw.err_depth, tw.err_K, tw.err_T, truth["K"], truth["T_camera_part"],
-                      residual_px=f)
+                      residual_px=f, offset_mm=offset)
     if e.n == 0:
         return empty, None
     return {"true_err_mean_px": float(e.mean_px), "true_err_p95_px": float(e.p95_px)}, None
+
+
+def _form_offset(sim, truth: dict, tw: TwinRegion) -> Optional[np.ndarray]:
+    """(n, 3) part mm at the true-error points: the shot's part's surface relative to the
+    calibration part's (two parts of one design, each with its own form); None: one form."""
+    form = sim.truth_form(truth)
+    if tw.err_material is None or (form is None and tw.err_offset is None):
+        return None
+    own = sim.form_offset(tw.err_surface, form, tw.err_material, tw.err_face)
+    return own if tw.err_offset is None else own - tw.err_offset

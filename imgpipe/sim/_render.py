@@ -140,6 +140,8 @@ class Geometry:
     depth: np.ndarray
     labels: np.ndarray
     mask: np.ndarray = field(repr=False)
+    #: (h, w) int32 index of the triangle (``surface.faces``) each pixel shows, -1 off the part; only when asked.
+    face: Optional[np.ndarray] = field(default=None, repr=False)
 
 
 # --------------------------------------------------------------------------- GL state, per thread
@@ -226,8 +228,9 @@ def _target(st, kind: str, size: tuple[int, int]):
     else:
         a = ctx.renderbuffer(size, 4, dtype="f4")
         b = ctx.renderbuffer(size, 4, dtype="f4")
+        c = ctx.renderbuffer(size, 4, dtype="f4")
         d = ctx.depth_renderbuffer(size)
-        t = dict(a=a, b=b, d=d, fbo=ctx.framebuffer(color_attachments=[a, b], depth_attachment=d))
+        t = dict(a=a, b=b, c=c, d=d, fbo=ctx.framebuffer(color_attachments=[a, b, c], depth_attachment=d))
     st.targets[key] = t
     return t
 
@@ -240,16 +243,17 @@ def _draw(st, prog, surface: SurfaceMesh, defects: Sequence[Defect] = ()) -> Non
     defect loop (it is most of the colour pass's cost otherwise)."""
     ctx, mgl = st.ctx, st.mgl
     F = surface.faces
+    mat = surface.vertices if surface.material is None else surface.material
     near = np.zeros(len(F), np.float32)
     if defects:
-        tri = surface.vertices[F]
+        tri = mat[F]
         cen = tri.mean(axis=1)
         rad = np.linalg.norm(tri - cen[:, None], axis=2).max(axis=1)
         for d in defects:
             near[np.linalg.norm(cen - np.asarray(d.centre_mm, np.float32), axis=1) <= rad + 0.5 * d.extent_mm + 0.1] = 1
-    data = np.concatenate([surface.vertices[F], surface.normals[F], np.repeat(near[:, None, None], 3, 1)], axis=2)
+    data = np.concatenate([surface.vertices[F], mat[F], surface.normals[F], np.repeat(near[:, None, None], 3, 1)], axis=2)
     vbo = ctx.buffer(np.ascontiguousarray(data, np.float32).tobytes())
-    vao = ctx.vertex_array(prog, [(vbo, "3f 3f 1f", "in_pos", "in_nrm", "in_near")])
+    vao = ctx.vertex_array(prog, [(vbo, "3f 3f 3f 1f", "in_pos", "in_mat", "in_nrm", "in_near")])
     try:
         ctx.enable(mgl.DEPTH_TEST)
         if surface.closed:
@@ -491,13 +495,17 @@ def render_geometry(
     size: tuple[int, int],
     *,
     defects: Sequence[Defect] = (),
+    faces: bool = False,
 ) -> Geometry:
     """Exact per-pixel geometry of the view :func:`render` draws (same pose, same rasterization).
+    ``faces``: also return the triangle each pixel shows (``Geometry.face``).
 
     Returns
     -------
     Geometry : part-frame point (mm) and normal, depth along the optical axis (mm), defect ids
-        (uint8), and the part's silhouette ``mask``; all (h, w[, 3]), zeros off the part.
+        (uint8), and the part's silhouette ``mask``; all (h, w[, 3]), zeros off the part. On a
+        part with its own form (:func:`imgpipe.sim.vary_form`) the point is the design's (the
+        material point the pixel shows) and the depth the part's actual surface's.
     """
     K, T, size = _check_args(K, T_camera_part, size)
     w, h = size
@@ -512,8 +520,12 @@ def render_geometry(
     a = np.frombuffer(tg["fbo"].read(components=4, attachment=0, dtype="f4"), np.float32).reshape(h, w, 4)
     b = np.frombuffer(tg["fbo"].read(components=4, attachment=1, dtype="f4"), np.float32).reshape(h, w, 4)
     mask = a[..., 3] > 0
+    face = None
+    if faces:
+        c = np.frombuffer(tg["fbo"].read(components=4, attachment=2, dtype="f4"), np.float32).reshape(h, w, 4)
+        face = np.where(mask, np.rint(c[..., 0]).astype(np.int32) - 1, -1)
     return Geometry(point=a[..., :3].copy(), normal=b[..., :3].copy(), depth=a[..., 3].copy(),
-                    labels=np.rint(b[..., 3]).astype(np.uint8), mask=mask)
+                    labels=np.rint(b[..., 3]).astype(np.uint8), mask=mask, face=face)
 
 
 def glare_condition(geometry: Geometry, T_camera_part: np.ndarray, options: RenderOptions = RenderOptions()) -> np.ndarray:

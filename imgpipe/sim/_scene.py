@@ -23,8 +23,8 @@ from scipy.spatial.transform import Rotation
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.robot import kinematics
 
-__all__ = ["SurfaceMesh", "Defect", "DEFECT_KINDS", "surface_mesh", "intrinsics", "look_at", "sample_defects",
-           "project", "camera_centre_in_part", "camera_part_transform"]
+__all__ = ["SurfaceMesh", "Defect", "DEFECT_KINDS", "Form", "surface_mesh", "vary_form", "form_offset", "intrinsics",
+           "look_at", "sample_defects", "project", "camera_centre_in_part", "camera_part_transform"]
 
 #: Defect kinds; a defect's label id in the mask is its ``id`` (>= 1), 0 = no defect.
 DEFECT_KINDS = ("scratch", "pit", "dent")
@@ -34,7 +34,11 @@ DEFECT_KINDS = ("scratch", "pit", "dent")
 class SurfaceMesh:
     """A triangle mesh ready to render: float32 vertices (n, 3) mm and unit normals
     (n, 3), part frame, split at sharp edges (> ``crease_deg``) so edges shade sharp;
-    int32 faces (m, 3). ``mesh`` is the closed source mesh (ray casting, inside tests)."""
+    int32 faces (m, 3). ``mesh`` is the closed source mesh (ray casting, inside tests) of the design.
+
+    ``material``: (n, 3) mm, the design's point of each vertex where the part's form differs from the
+    design (:func:`vary_form`): grain and defects stay on the material (they move with the form).
+    None: the design itself (``vertices``)."""
 
     vertices: np.ndarray
     normals: np.ndarray
@@ -42,6 +46,7 @@ class SurfaceMesh:
     mesh: trimesh.Trimesh
     #: Closed and consistently wound outward: back faces can be culled (half the shading work).
     closed: bool = False
+    material: Optional[np.ndarray] = None
 
 
 def surface_mesh(mesh: trimesh.Trimesh, *, crease_deg: float = 35.0) -> SurfaceMesh:
@@ -55,6 +60,102 @@ def surface_mesh(mesh: trimesh.Trimesh, *, crease_deg: float = 35.0) -> SurfaceM
     n = np.ascontiguousarray(shaded.vertex_normals, dtype=np.float32)
     f = np.ascontiguousarray(shaded.faces, dtype=np.int32)
     return SurfaceMesh(vertices=v, normals=n, faces=f, mesh=mesh, closed=closed)
+
+
+@dataclass(frozen=True)
+class Form:
+    """One physical part's form deviation from the design: a smooth displacement along the
+    surface's normal, within +-``tolerance_mm`` (a profile tolerance), seeded per part.
+
+    The field is six plane waves in the part frame (wavelengths 20-80 mm, random directions and
+    phases, amplitudes 0.5-1) normalised by the sum of their amplitudes, so its peak never exceeds
+    the tolerance; its rms is about a third of it. It is sampled at the design mesh's vertices and
+    interpolated across each triangle (:func:`form_offset`), the shape the renderer draws.
+    """
+
+    seed: int
+    tolerance_mm: float
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.tolerance_mm) and 0.0 <= self.tolerance_mm <= 1.0):
+            raise ValueError(f"Form: tolerance_mm must be in [0, 1] mm; got {self.tolerance_mm}")
+
+    def displacement(self, points_mm: np.ndarray) -> np.ndarray:
+        """The normal displacement (n,) mm at part-frame points (n, 3) mm, |d| <= tolerance."""
+        rng = np.random.default_rng([int(self.seed) % 2**63, 0xF02])
+        u = rng.standard_normal((6, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        k = 2 * np.pi / rng.uniform(20.0, 80.0, 6)
+        phase = rng.uniform(0, 2 * np.pi, 6)
+        amp = rng.uniform(0.5, 1.0, 6)
+        P = np.asarray(points_mm, float).reshape(-1, 3)
+        waves = np.cos(P @ (u * k[:, None]).T + phase)
+        return self.tolerance_mm * (waves @ amp) / amp.sum()
+
+
+def _vertex_offsets(mesh: trimesh.Trimesh, form: Form) -> np.ndarray:
+    """(n_vertices, 3) mm: each design vertex moved along its area-weighted normal by the form
+    (one normal per vertex, so a crease stays closed)."""
+    return form.displacement(mesh.vertices)[:, None] * np.asarray(mesh.vertex_normals, float)
+
+
+def _split_offsets(surface: SurfaceMesh, form: Form) -> np.ndarray:
+    """:func:`_vertex_offsets` at the render's vertices (the split copies of a design vertex share its offset)."""
+    _, idx = surface.mesh.kdtree.query(surface.vertices if surface.material is None else surface.material)
+    return _vertex_offsets(surface.mesh, form)[idx]
+
+
+def form_offset(surface: SurfaceMesh, form: Optional[Form], points_mm: np.ndarray,
+                faces: Optional[np.ndarray] = None) -> np.ndarray:
+    """Where the part of ``form`` has the design's surface points ``points_mm`` (n, 3), part frame
+    mm: the offset (n, 3) mm from the design point to the part's point (zeros for no form).
+    ``faces``: (n,) the triangle of ``surface.faces`` each point lies on (``render_geometry(...,
+    faces=True).face``); None: the nearest (slower). Points off the design surface take their
+    nearest surface point's offset."""
+    P = np.asarray(points_mm, float).reshape(-1, 3)
+    if form is None or form.tolerance_mm == 0 or len(P) == 0:
+        return np.zeros_like(P)
+    if faces is None:
+        mesh = surface.mesh
+        P, _, tri = trimesh.proximity.closest_point(mesh, P)
+        corners, D = mesh.vertices[mesh.faces[tri]], _vertex_offsets(mesh, form)[mesh.faces[tri]]
+    else:
+        F = surface.faces[np.asarray(faces, np.int64).reshape(-1)]
+        design = surface.vertices if surface.material is None else surface.material
+        corners, D = design[F].astype(np.float64), _split_offsets(surface, form)[F]
+    bary = trimesh.triangles.points_to_barycentric(corners, P)
+    return np.einsum("nc,ncj->nj", bary, D)
+
+
+_varied: dict[tuple, tuple] = {}
+
+
+def vary_form(surface: SurfaceMesh, form: Optional[Form]) -> SurfaceMesh:
+    """``surface`` as the physical part of ``form`` has it (the same surface for no form or a zero
+    tolerance): every vertex moved by :func:`form_offset`, its normal tilted by the field's slope;
+    ``material`` keeps the design's points. The last few are cached."""
+    if form is None or form.tolerance_mm == 0:
+        return surface
+    key = (id(surface), form)
+    got = _varied.get(key)
+    if got is not None and got[0] is surface:
+        return got[1]
+    design = surface.vertices.astype(np.float64)
+    off = _split_offsets(surface, form)
+    n = surface.normals.astype(np.float64)
+    # The normal tilts by the field's slope along the surface (central differences, 0.5 mm).
+    h = 0.5
+    g = np.stack([(form.displacement(design + h * e) - form.displacement(design - h * e)) / (2 * h)
+                  for e in np.eye(3)], axis=1)
+    g -= np.einsum("ij,ij->i", g, n)[:, None] * n
+    n2 = n - g
+    n2 /= np.linalg.norm(n2, axis=1, keepdims=True)
+    out = SurfaceMesh(vertices=np.ascontiguousarray(design + off, np.float32), normals=np.ascontiguousarray(n2, np.float32),
+                      faces=surface.faces, mesh=surface.mesh, closed=surface.closed, material=surface.vertices)
+    if len(_varied) >= 4:
+        _varied.clear()
+    _varied[key] = (surface, out)
+    return out
 
 
 def intrinsics(camera: CameraModel = CameraModel(), size: tuple[int, int] | None = None) -> np.ndarray:

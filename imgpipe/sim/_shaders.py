@@ -10,6 +10,7 @@ uniform vec4 Kp;      // fx, fy, cx, cy (px)
 uniform vec2 size;    // w, h (px)
 uniform vec2 nf;      // near, far (mm)
 in vec3 in_pos;
+in vec3 in_mat;       // the design's point (grain and defects sit on the material)
 in vec3 in_nrm;
 in float in_near;     // 1: a defect reaches this triangle
 out vec3 v_part;
@@ -19,7 +20,7 @@ flat out float v_near;
 void main() {
     v_near = in_near;
     vec4 pc = T * vec4(in_pos, 1.0);
-    v_part = in_pos;
+    v_part = in_mat;
     v_nrm = in_nrm;
     v_cam = pc.xyz;
     float z = pc.z, n = nf.x, f = nf.y;
@@ -138,8 +139,9 @@ void main() {
 }
 """
 
-# Geometry pass (truth and tests): part-frame point and optical-axis depth; part-frame normal and
-# defect id. Background stays 0.
+# Geometry pass (truth and tests): the design's part-frame point (the material point the pixel
+# shows; on a part with its own form, the surface is off it by the form's offset) and the
+# optical-axis depth of the part's actual surface; part-frame normal and defect id. Background stays 0.
 GEOMETRY = """
 #version 330
 in vec3 v_part;
@@ -148,6 +150,7 @@ in vec3 v_cam;
 flat in float v_near;
 layout(location = 0) out vec4 point_depth;
 layout(location = 1) out vec4 normal_id;
+layout(location = 2) out vec4 face;   // the triangle's index in the mesh's faces + 1 (0: background)
 """ + _DEFECTS + """
 void main() {
     vec3 n = normalize(v_nrm);
@@ -156,6 +159,7 @@ void main() {
     float id = v_near > 0.5 ? defects(v_part, n, alb) : 0.0;
     point_depth = vec4(v_part, v_cam.z);
     normal_id = vec4(n0, id);
+    face = vec4(float(gl_PrimitiveID + 1), 0.0, 0.0, 0.0);
 }
 """
 

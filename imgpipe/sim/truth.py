@@ -30,6 +30,10 @@ This is a contract that other tools read (registration error, dataset export). V
   it, projecting near the image). ``centre_px`` is where the centre projects; ``visible_px``
   counts the pixels of the defect in the rendered label mask (0: hidden, e.g. occluded).
   ``size_mm``: (length, width) of a scratch, (diameter, diameter) of a pit or dent.
+- ``visit`` (a capture's shot): the run, attempt and the physical part's draws
+  (:class:`imgpipe.camera.sim.Variation`); ``visit.form`` = ``{"seed": int, "tolerance_mm": float}``
+  is the part's own form (:class:`imgpipe.sim.Form`): its surface is the design's moved by
+  :func:`imgpipe.sim.form_offset` (:func:`truth_form` reads it; absent: the design's form).
 - Extra keys (``mesh``, ``pose``, ...) are informative; readers ignore keys they do not know.
 """
 
@@ -43,9 +47,9 @@ from typing import Any, Mapping, Optional, Sequence
 import numpy as np
 
 from imgpipe.imageio import atomic_write_bytes
-from imgpipe.sim._scene import Defect, project
+from imgpipe.sim._scene import Defect, Form, project
 
-__all__ = ["TRUTH_VERSION", "truth_path", "make_truth", "write_truth", "read_truth", "truth_defects"]
+__all__ = ["TRUTH_VERSION", "truth_path", "make_truth", "write_truth", "read_truth", "truth_defects", "truth_form"]
 
 TRUTH_VERSION = 1
 
@@ -155,3 +159,24 @@ def truth_defects(truth: Mapping[str, Any]) -> tuple[Defect, ...]:
                size_mm=tuple(map(float, d["size_mm"])), depth_mm=float(d["depth_mm"]))
         for d in truth.get("defects", [])
     )
+
+
+def truth_form(truth: Mapping[str, Any]) -> Optional[Form]:
+    """The imaged part's own form (``visit.form``), or None: the design's (no visit, or no form).
+
+    Raises
+    ------
+    ValueError : ``visit.form`` is there but not ``{"seed": int, "tolerance_mm": 0..1}``.
+    """
+    visit = truth.get("visit")
+    form = visit.get("form") if isinstance(visit, Mapping) else None
+    if form is None:
+        return None
+    try:
+        seed, tol = form["seed"], float(form["tolerance_mm"])
+        if not isinstance(seed, int) or isinstance(seed, bool):
+            raise TypeError
+        return Form(seed=seed, tolerance_mm=tol)
+    except (KeyError, TypeError, ValueError):
+        raise ValueError("truth key 'visit.form': expected {\"seed\": int, \"tolerance_mm\": 0..1 mm}; "
+                         "re-render the image") from None

@@ -228,9 +228,10 @@ def _spread(a, b, on):
 
 @pytest.mark.parametrize("share", [0.0, 0.5])
 def test_two_runs_of_the_same_part_differ_by_noise_and_their_own_texture(twin, tmp_path, share):
-    """At one pose, with light and reflectance held: a re-shoot differs by the noise alone; another
+    """At one pose, with light, reflectance and form held: a re-shoot differs by the noise alone; another
     run (another physical part) also by its own grain, by as much as the share says."""
-    cam, tcp = _mesh_camera(twin, tmp_path, individual_share=share, light_drift=0.0, reflectance_spread=0.0)
+    cam, tcp = _mesh_camera(twin, tmp_path, individual_share=share, light_drift=0.0, reflectance_spread=0.0,
+                            form_tolerance_mm=0.0)
     a1 = _grey(_shoot(cam, tcp, tmp_path / "run", "partA"))
     a2 = _grey(_shoot(cam, tcp, tmp_path / "run", "partA", attempt=2))
     b1 = _grey(_shoot(cam, tcp, tmp_path / "run", "partB"))
