@@ -1,9 +1,11 @@
-"""A processed run's figures: status counts, first-shot yield, registration's error against the truth.
+"""A processed run's figures: status counts, first-shot yield, registration's error against the truth, the detector's figures.
 
-:func:`run_summary` of one run's dataset records (``manifest.csv``), :func:`distribution` over
-several runs (median and worst), :func:`true_error_summary` of the ``true_err_*`` columns (the
-twin's truth, mesh scene), :func:`ground_truth_errors` against the flat scene's known homography.
-What ``imgpipe demo`` prints, for any simulated run.
+:func:`run_summary` of one run's dataset records (``manifest.csv``), :func:`inspection_summary`
+of its ok outputs scored by the part's stored detector models against the twin's truth
+(:func:`add_inspection` adds it to run summaries), :func:`distribution` over several runs (median
+and worst), :func:`true_error_summary` of the ``true_err_*`` columns (the twin's truth, mesh
+scene), :func:`ground_truth_errors` against the flat scene's known homography. What ``imgpipe
+demo`` prints, for any simulated run.
 """
 
 from __future__ import annotations
@@ -17,10 +19,18 @@ import numpy as np
 from imgpipe import synth
 from imgpipe.capture.journal import Journal, select_shots
 from imgpipe.dataset.records import read_dataset_manifest
+from imgpipe.errors import ConfigError
 from imgpipe.imageio import image_size
-from imgpipe.workspace import Workspace, parse_shot_name
+from imgpipe.inspect.run import EvalResult, Models, evaluate_runs
+from imgpipe.workspace import RunRef, Workspace, parse_shot_name
 
-__all__ = ["run_summary", "distribution", "true_error_summary", "ground_truth_errors"]
+__all__ = ["run_summary", "distribution", "true_error_summary", "ground_truth_errors", "inspection_summary",
+           "add_inspection", "INSPECTION_FIGURES"]
+
+#: The detector's figures of a run (:func:`inspection_summary`) and which way is worse: "min" (a
+#: lower value is worse) or "max".
+INSPECTION_FIGURES = {"image_auroc": "min", "pixel_auroc": "min", "aupro_30": "min", "detection_rate": "min",
+                      "false_alarms_per_image": "max"}
 
 
 def run_summary(records: Sequence[Any]) -> dict[str, Any]:
@@ -45,10 +55,38 @@ def distribution(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         vals = [v for v in vals if v is not None]
         return {"median": round(float(np.median(vals)), 4), "worst": round(float(worst(vals)), 4)} if vals else None
 
-    return {"runs": len(runs),
-            "first_shot_yield": stat([r["first_shot_yield"] for r in runs], min),
-            "true_error_mean_px": stat([r["true_error_px"]["mean"] for r in runs], max),
-            "true_error_p95_worst_px": stat([r["true_error_px"]["p95_worst"] for r in runs], max)}
+    out = {"runs": len(runs),
+           "first_shot_yield": stat([r["first_shot_yield"] for r in runs], min),
+           "true_error_mean_px": stat([r["true_error_px"]["mean"] for r in runs], max),
+           "true_error_p95_worst_px": stat([r["true_error_px"]["p95_worst"] for r in runs], max)}
+    scored = [r["inspection"] for r in runs if r.get("inspection") and "error" not in r["inspection"]]
+    if scored:
+        out["inspection"] = {"runs": len(scored), **{k: stat([r.get(k) for r in scored], min if w == "min" else max)
+                                                     for k, w in INSPECTION_FIGURES.items()}}
+    return out
+
+
+def inspection_summary(result: EvalResult) -> dict[str, Any]:
+    """One run's detector figures (:data:`INSPECTION_FIGURES`, None where undefined: an image AUROC
+    needs good and defective outputs) and its counts: outputs scored, defective, defects visible and found."""
+    j = result.to_json()
+    return {**{k: j[k] for k in INSPECTION_FIGURES}, "images": j["images"], "defective_images": j["defective_images"],
+            "defects_visible": j["defects_visible"], "defects_found": j["defects_found"]}
+
+
+def add_inspection(ws: Workspace, part: int, runs: Sequence[dict[str, Any]]) -> None:
+    """Add ``"inspection"`` (:func:`inspection_summary`) to each run summary (``{"run": name, ...}``) of a
+    simulated ``part`` whose detector models are stored (``imgpipe inspect train``): its ok outputs
+    scored and measured against the twin's truth. Nothing without models or truth; a run that cannot
+    be evaluated gets ``{"error": "<one line>"}``."""
+    if not ws.models_dir(part).is_dir():
+        return
+    models = Models(ws, part)
+    for r in runs:
+        try:
+            r["inspection"] = inspection_summary(evaluate_runs(ws, [RunRef(ws, part, r["run"])], models=models))
+        except ConfigError as e:
+            r["inspection"] = {"error": str(e)}
 
 
 def true_error_summary(true_error_px: dict[int, tuple[float, float]]) -> dict[str, Any]:

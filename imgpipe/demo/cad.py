@@ -25,6 +25,7 @@ from imgpipe.capture import calibrate
 from imgpipe.capture.devices import devices
 from imgpipe.config import cell_geometry, cell_toml_text, load_workspace_cell, part_toml_header
 from imgpipe.config.geometry import CANON_IMAGE_PX
+from imgpipe.dataset.summary import add_inspection
 from imgpipe.dataset.truth_labels import defects_in_outputs
 from imgpipe.demo.manual import MESH_NAME, DemoResult, capture_runs
 from imgpipe.imageio import atomic_write_bytes
@@ -139,6 +140,7 @@ def run_cad_demo(
             if r.true_err_mean_px is not None:
                 res.true_error_px[r.region] = (r.true_err_mean_px, r.true_err_p95_px)
     res.defects_ok, res.defects_seen = defects_in_outputs(ws, CAD_PART, plan.run)
+    add_inspection(ws, CAD_PART, res.runs)
     res.seconds["total"] = time.perf_counter() - t0
     res.cpu_seconds = time.process_time() - cpu0
     return res

@@ -27,7 +27,7 @@ from imgpipe.capture.devices import devices
 from imgpipe.config import ConfigError, cell_geometry, cell_toml_text, load_workspace_cell, part_toml_header
 from imgpipe.config.geometry import CANON_IMAGE_PX
 from imgpipe.dataset import live as live_processing
-from imgpipe.dataset.summary import ground_truth_errors, run_summary
+from imgpipe.dataset.summary import add_inspection, ground_truth_errors, run_summary
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.plan.cell import plan_for_cell, write_cell_plan
 from imgpipe.sim import flat
@@ -231,6 +231,7 @@ def run_demo(
         plan, res.capture, res.processed = capture_runs(ws, part, cell, dev, res.runs, runs=runs, reshoot=reshoot,
                                                         run=run, progress=progress, confirm=confirm, yes=yes)
         res.seconds["capture"] = time.perf_counter() - t1
+    add_inspection(ws, part, res.runs)  # with stored detector models: each run's figures against the truth
     res.dataset_dir = ws.dataset_dir(part, plan.run)
     processed = res.processed
     if processed is not None:
