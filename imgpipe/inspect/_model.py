@@ -21,10 +21,12 @@ over the lit support px; ``normalise_gain``): part-to-part albedo and run-to-run
 pixel alike and would otherwise widen every spread.
 
 The threshold is chosen by cross-fitting on the training parts: each fold's outputs are scored
-against a model of the other folds, and the threshold is ``margin`` times the largest held-out
-good score (at least ``min_threshold_z``). So no training part, out of sample, exceeds it (margin
->= 1), and the false-alarm rate on new good parts is set by how much they differ from the
-training parts. The defaults (tolerance 2 px, 3 px box, floor 2 grey levels, margin 1.0, grey,
+against a model of the other folds, a Gumbel (the law of a maximum: an image score is the largest
+of many pixels' scores) is fitted to those held-out good scores, and the threshold is ``margin``
+times its ``1 - false_alarm_p`` quantile (at least ``min_threshold_z``): the score a new good part
+exceeds with probability ``false_alarm_p`` if it differs from the training parts as they differ
+from one another. It does not grow with the number of parts, as the largest held-out score (the
+rule until 24 Dec 2026) did: the largest of n grows as ln n. The defaults (tolerance 2 px, 3 px box, floor 2 grey levels, margin 1.0, grey,
 gain normalised) were chosen on the twin: README, "Finding defects".
 
 Frames: everything is in output px (the region's 500x500 output, pixel centres at integers).
@@ -63,6 +65,8 @@ class VariationModel:
     n_train : training outputs. held_out_scores : the cross-fitted image scores of the training
         outputs, in z (not divided by the threshold), one per output.
     meta : free-form provenance (part, region, params fingerprint, output size, runs...).
+    false_alarm_p : the threshold's share of good outputs above it, by the Gumbel fit (0: the
+        largest held-out score, the old rule).
     """
 
     lo: np.ndarray
@@ -82,6 +86,7 @@ class VariationModel:
     centre: Optional[np.ndarray] = None
     #: Divide each output by its gain to the centre before scoring (part-to-part albedo, run-to-run light).
     normalise_gain: bool = False
+    false_alarm_p: float = 0.0
 
     @property
     def size(self) -> tuple[int, int]:
@@ -193,6 +198,31 @@ def _z(planes: np.ndarray, lo, hi, spread, support, smooth_px: int) -> np.ndarra
     return z
 
 
+#: The threshold's default share of good outputs above it (:func:`train_model`), chosen on the twin
+#: (docs: inspect).
+FALSE_ALARM_P = 0.01
+#: Euler-Mascheroni: the mean of a standard Gumbel.
+_EULER = 0.5772156649
+
+
+def gumbel_quantile(scores: Sequence[float], p: float) -> float:
+    """The ``1 - p`` quantile of a Gumbel (maximum) distribution fitted to ``scores`` by L-moments:
+    scale b = l2 / ln 2, location m = l1 - 0.5772 b; returns m - b ln(-ln(1 - p)).
+
+    An output's image score is the largest of many pixels' scores, an extreme value; the fit to the
+    held-out good scores gives the score a good part exceeds with probability ``p``, whatever their
+    number (the largest of n scores grows as ln n). Needs at least 2 scores.
+    """
+    x = np.sort(np.asarray(scores, np.float64))
+    n = len(x)
+    if n < 2 or not np.isfinite(x).all() or not 0 < p < 1:
+        raise ValueError("gumbel_quantile: expected >= 2 finite scores and 0 < p < 1")
+    l1 = x.mean()
+    l2 = float(np.sum((2 * np.arange(n) - (n - 1)) * x)) / (n * (n - 1))  # half the mean absolute pairwise difference
+    b = l2 / np.log(2.0)
+    return float(l1 - _EULER * b - b * np.log(-np.log1p(-p)))
+
+
 def train_model(
     images: Sequence[np.ndarray],
     *,
@@ -206,6 +236,7 @@ def train_model(
     folds: int = 4,
     min_train: int = 5,
     normalise_gain: bool = True,
+    false_alarm_p: float = FALSE_ALARM_P,
     meta: Optional[dict] = None,
 ) -> VariationModel:
     """Learn a region's variation model from good parts' outputs.
@@ -218,7 +249,9 @@ def train_model(
     channels : "grey" (luma) or "colour" (the largest of the B, G, R scores).
     tolerance_px : residual misalignment tolerated, output px (the centre's range over a
         (2 r + 1)^2 window). smooth_px : box filter width of the z-map, px (1 = none).
-    noise_floor : smallest spread, grey levels. margin : threshold over the largest held-out score.
+    noise_floor : smallest spread, grey levels. margin : the threshold over the held-out scores' quantile.
+    false_alarm_p : that quantile is ``1 - false_alarm_p`` of the Gumbel fitted to the held-out scores
+        (:func:`gumbel_quantile`); 0: the largest held-out score instead (grows with the parts).
     min_threshold_z : the threshold is at least this robust z. folds : cross-fitting folds.
     min_train : fewest outputs a model is made from.
     normalise_gain : divide each output by its gain to the per-pixel median first (part-to-part
@@ -232,8 +265,9 @@ def train_model(
     n = len(images)
     if n < min_train:
         raise ValueError(f"{n} good part(s) to train on; the model needs at least {min_train}")
-    if tolerance_px < 0 or smooth_px < 1 or noise_floor <= 0 or margin <= 0 or folds < 2:
-        raise ValueError("expected tolerance_px >= 0, smooth_px >= 1, noise_floor > 0, margin > 0, folds >= 2")
+    if tolerance_px < 0 or smooth_px < 1 or noise_floor <= 0 or margin <= 0 or folds < 2 or not 0 <= false_alarm_p < 1:
+        raise ValueError("expected tolerance_px >= 0, smooth_px >= 1, noise_floor > 0, margin > 0, folds >= 2, "
+                         "0 <= false_alarm_p < 1")
     planes = [_planes(im, channels) for im in images]
     shape = planes[0].shape
     if any(p.shape != shape for p in planes):
@@ -266,11 +300,13 @@ def train_model(
                                            noise_floor=noise_floor)
         for i in test:
             held[i] = float(_z(stack[i], flo, fhi, fsp, support, smooth_px).max())
-    thr = max(min_threshold_z, margin * float(held.max()))
+    tail = gumbel_quantile(held, false_alarm_p) if false_alarm_p > 0 else float(held.max())
+    thr = max(min_threshold_z, margin * tail)
     return VariationModel(lo=lo, hi=hi, spread=spread, support=support, threshold_z=thr, channels=channels,
                           tolerance_px=int(tolerance_px), smooth_px=int(smooth_px), noise_floor=float(noise_floor),
                           margin=float(margin), n_train=n, held_out_scores=tuple(float(v) for v in held),
-                          meta=dict(meta or {}), centre=centre, normalise_gain=bool(normalise_gain))
+                          meta=dict(meta or {}), centre=centre, normalise_gain=bool(normalise_gain),
+                          false_alarm_p=float(false_alarm_p))
 
 
 def score_map(model: VariationModel, image: np.ndarray) -> np.ndarray:
@@ -359,4 +395,4 @@ def anomaly_image(score: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(s * ANOMALY_LEVELS_PER_THRESHOLD), 0, 255).astype(np.uint8)
 
 
-__all__ += ["blobs_of", "anomaly_image", "ANOMALY_LEVELS_PER_THRESHOLD"]
+__all__ += ["blobs_of", "anomaly_image", "ANOMALY_LEVELS_PER_THRESHOLD", "gumbel_quantile", "FALSE_ALARM_P"]

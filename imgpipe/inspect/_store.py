@@ -7,7 +7,7 @@ One ``.npz`` (NumPy's zip of arrays), written atomically:
 - ``support``: bool (H, W); ``held_out_scores``: float64 (N,), robust z;
 - ``meta``: a 0-d unicode array holding one JSON object: ``version`` (1), ``threshold_z``,
   ``channels``, ``tolerance_px``, ``smooth_px``, ``noise_floor``, ``margin``, ``n_train``,
-  ``normalise_gain``, and the
+  ``normalise_gain``, ``false_alarm_p`` (absent in a model trained before it: 0, the largest held-out score), and the
   provenance: ``part``, ``region``, ``params`` (manifest.csv's fingerprint of the outputs trained
   on), ``output_size`` [w, h] px, ``aspect``, ``runs`` (the training runs), ``trained_utc``.
 """
@@ -28,7 +28,8 @@ from imgpipe.inspect._model import VariationModel
 __all__ = ["MODEL_VERSION", "save_model", "load_model"]
 
 MODEL_VERSION = 1
-_OPTIONS = ("threshold_z", "channels", "tolerance_px", "smooth_px", "noise_floor", "margin", "n_train", "normalise_gain")
+_OPTIONS = ("threshold_z", "channels", "tolerance_px", "smooth_px", "noise_floor", "margin", "n_train", "normalise_gain",
+            "false_alarm_p")
 
 
 def save_model(path: Path | str, model: VariationModel) -> Path:

@@ -15,6 +15,7 @@ from imgpipe.cli import app
 from imgpipe.dataset.records import ShotRecord, Status, write_dataset_manifest
 from imgpipe.inspect import (
     anomaly_image,
+    gumbel_quantile,
     aupro,
     image_auroc,
     load_model,
@@ -70,7 +71,7 @@ def test_the_model_finds_each_seeded_defect_where_it_is_and_passes_new_good_part
     train, good, bad, centres = data
     m = train_model(train)
     assert m.n_train == 20 and len(m.held_out_scores) == 20
-    assert m.threshold_z == pytest.approx(max(3.0, max(m.held_out_scores) * m.margin))  # cross-fitted, floored at 3 z
+    assert m.threshold_z == pytest.approx(max(3.0, gumbel_quantile(m.held_out_scores, m.false_alarm_p) * m.margin))  # cross-fitted, floored at 3 z
     for img in good:
         s = score_output(m, img)
         assert s.verdict == "good" and s.score <= 1.0 and not s.blobs
@@ -309,3 +310,39 @@ def test_bad_inputs_are_one_line_each(ws):
     # a name that is no processed run, without --part
     r = _run("inspect", "nosuchrun", "-w", str(w.root))
     assert r.exit_code == 2 and "--part N" in r.output
+
+
+
+def test_the_threshold_rule_does_not_grow_with_the_number_of_training_parts():
+    """Issue 26: an output's score is the largest of many pixels' scores, so good parts' scores are
+    extreme values (Gumbel). The largest of n held-out scores (the old rule) grows as ln n; the
+    fitted quantile stays at the same false-alarm rate whatever n."""
+    from imgpipe.inspect import gumbel_quantile
+
+    rng = np.random.default_rng(1)
+    truth = 5.0 - 0.5 * np.log(-np.log(0.99))  # the 0.99 quantile of Gumbel(5, 0.5)
+    rule, largest = {}, {}
+    for n in (6, 20, 100):
+        x = rng.gumbel(5.0, 0.5, (400, n))
+        rule[n] = float(np.mean([gumbel_quantile(r, 0.01) for r in x]))
+        largest[n] = float(x.max(axis=1).mean())
+        assert abs(rule[n] - truth) < 0.03 * truth, (n, rule[n], truth)
+    assert largest[100] > 1.2 * largest[6], largest
+    with pytest.raises(ValueError):
+        gumbel_quantile([1.0], 0.01)
+    with pytest.raises(ValueError):
+        gumbel_quantile([1.0, 2.0], 1.0)
+
+
+def test_train_model_thresholds_at_the_fitted_quantile_of_its_held_out_scores(data):
+    train = data[0]
+    m = train_model(train)
+    assert m.false_alarm_p == 0.01
+    assert m.threshold_z == pytest.approx(max(3.0, m.margin * gumbel_quantile(m.held_out_scores, 0.01)))
+    loose = train_model(train, false_alarm_p=0.2, min_threshold_z=0.1)
+    tight = train_model(train, false_alarm_p=0.001, min_threshold_z=0.1)
+    assert loose.threshold_z < tight.threshold_z
+    old = train_model(train, false_alarm_p=0.0, min_threshold_z=0.1)  # 0: the largest held-out score
+    assert old.threshold_z == pytest.approx(max(old.held_out_scores))
+    with pytest.raises(ValueError):
+        train_model(train, false_alarm_p=1.5)
