@@ -26,7 +26,8 @@ def test_cell_pose_and_tool_are_used_and_recorded(disc_stl, tmp_path):
     toml = _ws(tmp_path, "[part_pose]\nposition_mm = [400, 0, 200]\n[motion]\ntcp_offset = [0, 0, 0.2, 0, 0, 0]\n")
     r = runner.invoke(app, ["plan", str(disc_stl), "--part", "5", "-w", str(tmp_path)])
     assert r.exit_code in (0, 1), r.output
-    assert "cell.toml [part_pose]" in " ".join(r.output.split())
+    # Whitespace dropped: rich folds a long tmp path at 80 columns anywhere (longer under xdist: popen-gwN/).
+    assert "cell.toml[part_pose]" in "".join(r.output.split())
     p = load_part(toml)
     assert p.pose is not None and p.pose.position_mm == (400.0, 0.0, 200.0)  # recorded with the regions
     assert len(p.regions) >= 1
