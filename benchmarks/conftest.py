@@ -11,6 +11,15 @@ import numpy as np
 import pytest
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config):
+    """Benchmarks run in one process: the suite's ``-n 2`` (pyproject.toml addopts) would make
+    pytest-benchmark disable itself and ``-s`` print nothing. (Before xdist's own hook: a conftest's runs first.)"""
+    if hasattr(config.option, "numprocesses"):
+        config.option.numprocesses = 0
+        config.option.dist = "no"
+
+
 def median_seconds(fn, *, repeat=5, warmup=1):
     for _ in range(warmup):
         fn()
