@@ -118,6 +118,10 @@ SLOW_TESTS = {
     "test_ui_plan.py::test_plan_job_plans_within_its_bound",
     "test_twin_visits.py::test_a_capture_named_like_its_calibration_registers",
     "test_twin_residual.py::test_the_pose_warp_holds_across_two_parts_of_one_design",
+    # 1.8-1.9 s of CPU each, measured alone (24 Dec 2026, loaded machine: CPU, not wall)
+    "test_capture.py::test_reshoot_retakes_a_quarantined_region_and_the_manifest_uses_the_retake",
+    "test_capture.py::test_sigterm_finishes_the_step_in_flight_then_stops_resumably",
+    "test_cli_core.py::test_register_model_option_is_honoured",
 }
 
 
