@@ -85,3 +85,30 @@ def test_cluster_two_workers_vs_one(benchmark, shots_workspace, tmp_path):
     })
     print(f"\ndask cluster, {N_SHOTS} full-size shots: 1 worker {N_SHOTS / one:.2f} shots/s, 2 workers {N_SHOTS / two:.2f} shots/s: "
           f"{one / two:.2f}x; 2 dask workers take {dask_two / local_two:.2f}x the local pool's 2 workers")
+
+
+@pytest.mark.parametrize("kind", ["refused", "silent"])
+def test_an_unanswered_scheduler_is_told_within_the_connect_bound(benchmark, kind):
+    """`--scheduler` at a port that refuses, or accepts and never speaks: the time to the one-line error
+    (in-process, dask not yet imported by the probe), as a ratio to the connect bound
+    (`cluster.CONNECT_TIMEOUT_S`). Issue 27 asked for the user-facing error within 10 s, start-up included."""
+    import socket
+    import time
+
+    from imgpipe.dataset import cluster
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        if kind == "silent":
+            s.listen(8)
+
+        def attempt() -> None:
+            with pytest.raises(cluster.ClusterError):
+                cluster.get_cluster(f"tcp://127.0.0.1:{port}")
+
+        t0 = time.perf_counter()
+        benchmark.pedantic(attempt, rounds=3, iterations=1)
+        took = (time.perf_counter() - t0) / 3
+    benchmark.extra_info["ratio_to_connect_bound"] = round(took / cluster.CONNECT_TIMEOUT_S, 3)
+    print(f"\n{kind}: {took:.2f} s to the error, {took / cluster.CONNECT_TIMEOUT_S:.2f} x the connect bound")

@@ -201,13 +201,11 @@ def test_a_scheduler_that_does_not_answer_is_one_line_and_exit_2(tmp_path, kind)
         listener.bind(("127.0.0.1", port))
         listener.listen(8)
     try:
-        t0 = time.monotonic()
         r = subprocess.run(
             [sys.executable, "-m", "imgpipe", "process", str(ROOT / "fixtures" / "workspace" / "capture" / "part_1" / "fixture"),
              "--out", str(tmp_path / "out"), "--scheduler", f"tcp://127.0.0.1:{port}"],
             env={**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "80"}, capture_output=True, text=True, timeout=60, cwd=ROOT,
         )
-        took = time.monotonic() - t0
     finally:
         if listener:
             listener.close()
@@ -215,7 +213,10 @@ def test_a_scheduler_that_does_not_answer_is_one_line_and_exit_2(tmp_path, kind)
     errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "Traceback" not in r.stderr, r.stderr
     assert f"tcp://127.0.0.1:{port}" in errors[0] and "no dask scheduler answered" in errors[0], errors
-    assert took < 10, took  # the bound for the user-facing error, start-up included
+    # the probe's reason, not a clock (bench_cluster times it): refused at once, silent at the connect bound
+    why = ("(connection refused)" if kind == "refused"
+           else f"within {cluster.CONNECT_TIMEOUT_S:g} s (connected, but no dask handshake)")
+    assert why in errors[0], errors
     assert not (tmp_path / "out" / "part_1").exists() or not any((tmp_path / "out" / "part_1").rglob("*.png"))
 
 
