@@ -29,7 +29,8 @@ from imgpipe.geometry.camera import CameraModel
 from imgpipe.geometry.mesh import edge_twins, half_edges
 from imgpipe.plan.sample import Samples
 
-__all__ = ["Plane", "Box", "Scene", "coverage_matrix", "coverage_fraction", "coverage_curve"]
+__all__ = ["Plane", "Box", "Scene", "coverage_matrix", "coverage_fraction", "coverage_curve", "footprint_support", "SUPPORT_INCIDENCE_DEG",
+           "MASK_DEPTH_MARGIN", "mask_depth_band"]
 
 _RAY_BATCH = 400_000
 
@@ -38,6 +39,18 @@ _RAY_BATCH = 400_000
 #: few the views: 6x at 20 views; 159 views on 50k check samples: 2.2 against 4.3 ms).
 _BALL_MAX_VIEWS = 150
 _BALL_SAMPLES_PER_VIEW = 20
+
+#: How far beyond the depth of field a region's mask reaches, in depths of field (each side): there the
+#: blur is at most about twice the circle of confusion, ~11 px at full resolution, 1.4 px of a 500x500
+#: output of a 98 mm footprint, well under an 11 px defect. Beyond it the surface has no texture the pose
+#: warp can follow (its parallax is then not measured: the shot would be quarantined).
+MASK_DEPTH_MARGIN = 1.0
+
+
+def mask_depth_band(camera: CameraModel) -> tuple[float, float]:
+    """(near, far) mm along the optical axis that a region's mask keeps: the depth of field
+    widened by :data:`MASK_DEPTH_MARGIN` depths of field on each side."""
+    return (camera.near_mm - MASK_DEPTH_MARGIN * camera.dof_mm, camera.far_mm + MASK_DEPTH_MARGIN * camera.dof_mm)
 
 
 @dataclass(frozen=True)
@@ -298,6 +311,71 @@ def coverage_matrix(
     indptr = np.zeros(m + 1, np.int64)
     np.cumsum(np.bincount(vi, minlength=m), out=indptr[1:])
     return sp.csr_matrix((np.ones(len(si), bool), si, indptr), shape=(m, n))
+
+
+#: The surface that carries registration texture: seen at most this obliquely (deg). Beyond it the texture is
+#: foreshortened more than 2:1 and spans the depth band, and the pose warp's patches do not follow it.
+SUPPORT_INCIDENCE_DEG = 60.0
+
+
+def footprint_support(samples: Samples, positions: np.ndarray, directions: np.ndarray, camera: CameraModel, *,
+                      tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """What each view's footprint holds to register on: the surface inside the footprint cone and the region
+    mask's depth band (:func:`mask_depth_band`) seen at most :data:`SUPPORT_INCIDENCE_DEG` obliquely.
+
+    Returns ``(share, minor_mm)`` per view: ``share`` its projected area (sample area x cos incidence x
+    (standoff / depth)^2) over the footprint's area at the standoff (0..~1); ``minor_mm`` the spread (1-sigma,
+    mm at the standoff) of that area across its narrowest direction in the image. A thin edge or a
+    silhouette's rim has little of either: too little texture, or texture along a strip that does not pin the
+    pose warp down. Occlusion and glare are left out, so both err high.
+
+    Parameters
+    ----------
+    samples : surface samples (mesh frame, mm).
+    positions, directions : (m, 3) camera centres (mm) and unit optical axes, camera toward the surface.
+    camera : the footprint cone, the depth band, the standoff.
+    tree : a cKDTree over ``samples.points`` to reuse.
+    """
+    positions = np.asarray(positions, float).reshape(-1, 3)
+    directions = np.asarray(directions, float).reshape(-1, 3)
+    m = len(positions)
+    share, minor = np.zeros(m), np.zeros(m)
+    if m == 0 or len(samples) == 0:
+        return share, minor
+    near, far = mask_depth_band(camera)
+    near = max(near, 1e-3)
+    s, tan_a = camera.focus_mm, camera.tan_half_angle
+    rq = max(math.hypot(far - s, far * tan_a), math.hypot(s - near, near * tan_a)) + 1e-6
+    tree = tree or cKDTree(samples.points, balanced_tree=False)
+    vi, si = _pairs_within(positions + s * directions, tree, rq)
+    if len(vi) == 0:
+        return share, minor
+    d = directions[vi]
+    v = samples.points[si] - positions[vi]
+    z = np.einsum("ij,ij->i", v, d)
+    r2 = np.einsum("ij,ij->i", v, v)
+    cos_inc = -np.einsum("ij,ij->i", samples.normals[si], v) / np.sqrt(np.maximum(r2, 1e-12))
+    keep = (z >= near) & (z <= far) & (r2 - z * z <= (z * tan_a) ** 2)
+    keep &= cos_inc >= math.cos(math.radians(SUPPORT_INCIDENCE_DEG))
+    vi, v, z, d = vi[keep], v[keep], z[keep], d[keep]
+    # The footprint grows with depth like the image's circle: a sample's image area is its area x (s / z)^2.
+    w = cos_inc[keep] * (s / z) ** 2
+    W = np.bincount(vi, w, minlength=m)
+    share[:] = W * samples.area_per_sample_mm2 / camera.usable_area_mm2
+    # Image-plane coordinates (mm at the standoff) in a basis perpendicular to each view's axis.
+    ref = np.where(np.abs(d[:, 2:3]) < 0.9, np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
+    u = np.cross(d, ref)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    x = np.einsum("ij,ij->i", v, u) * s / z
+    y = np.einsum("ij,ij->i", v, np.cross(d, u)) * s / z
+    Wn = np.maximum(W, 1e-12)
+    mx, my = np.bincount(vi, w * x, minlength=m) / Wn, np.bincount(vi, w * y, minlength=m) / Wn
+    cxx = np.bincount(vi, w * x * x, minlength=m) / Wn - mx * mx
+    cyy = np.bincount(vi, w * y * y, minlength=m) / Wn - my * my
+    cxy = np.bincount(vi, w * x * y, minlength=m) / Wn - mx * my
+    lo = 0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+    minor[:] = np.sqrt(np.maximum(lo, 0.0))
+    return share, minor
 
 
 def _pairs_within(targets: np.ndarray, tree: cKDTree, r: float) -> tuple[np.ndarray, np.ndarray]:

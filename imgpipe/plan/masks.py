@@ -16,6 +16,7 @@ through that command's library function. Planned and taught waypoints are treate
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Optional, Sequence
 
 import cv2
@@ -27,16 +28,12 @@ from imgpipe.config import CellGeometry, ConfigError, Part, edit_toml
 from imgpipe.imageio import atomic_write_bytes, encode_png
 from imgpipe.geometry.mesh import load_mesh
 from imgpipe.geometry.camera import CameraModel
-from imgpipe.workspace import mask_name
+from imgpipe.plan.coverage import MASK_DEPTH_MARGIN, mask_depth_band
+from imgpipe.workspace import mask_name, parse_shot_name
 
 __all__ = ["MASK_DEPTH_MARGIN", "GLARE_MARGIN_DEG", "mask_depth_band", "predicted_glare", "region_mask", "RegionMask", "write_region_masks", "MaskReport",
            "view_transform", "view_render_light"]
 
-#: How far beyond the depth of field a region's mask reaches, in depths of field (each side): there the
-#: blur is at most about twice the circle of confusion, ~11 px at full resolution, 1.4 px of a 500x500
-#: output of a 98 mm footprint, well under an 11 px defect. Beyond it the surface has no texture the pose
-#: warp can follow (its parallax is then not measured: the shot would be quarantined).
-MASK_DEPTH_MARGIN = 1.0
 #: A mask keeping less than this share of its footprint circle shows too little of the part to register.
 MIN_MASK_SHARE = 0.02
 #: Predicted glare is widened by this much (deg, on the panel's angular radius and soft edge): the mirror
@@ -46,12 +43,6 @@ GLARE_MARGIN_DEG = 2.0
 #: ... and dilated by this share of the image width (the blur of an out-of-focus highlight, and the
 #: coarser grid the prediction is made on).
 GLARE_DILATE = 0.006
-
-
-def mask_depth_band(camera: CameraModel) -> tuple[float, float]:
-    """(near, far) mm along the optical axis that a region's mask keeps: the depth of field
-    widened by :data:`MASK_DEPTH_MARGIN` depths of field on each side."""
-    return (camera.near_mm - MASK_DEPTH_MARGIN * camera.dof_mm, camera.far_mm + MASK_DEPTH_MARGIN * camera.dof_mm)
 
 
 @dataclass(frozen=True)
@@ -160,6 +151,8 @@ class MaskReport:
     #: region -> indices (into the ``samples`` given) of the points that land inside its mask.
     inside: dict[int, np.ndarray] = field(default_factory=dict)
     note: str = ""
+    #: Mask images deleted as no region names them any more (a shorter re-plan's dropped regions).
+    removed: list[str] = field(default_factory=list)
 
 
 def _inside(mask: np.ndarray, points_mm: np.ndarray, T_camera_part: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -229,4 +222,29 @@ def write_region_masks(part: Part, geometry: CellGeometry, camera: CameraModel, 
                     it = tomlkit.inline_table()
                     it["circle"] = spec["circle"]
                     t["mask"] = it
+    rep.removed = _remove_stale_masks(part, specs)
     return rep
+
+
+def _remove_stale_masks(part: Part, specs: dict[int, Any]) -> list[str]:
+    """Delete the planner's mask images (``region_<kk>.png``) in the part's masks folder that no region names
+    any more: those of regions a shorter re-plan dropped, and of regions whose mask became the circle. Other
+    files (a user's own masks) are left alone. Returns the names deleted."""
+    d = part.masks_dir
+    if not d.is_dir():
+        return []
+    named = set()
+    for r in part.regions:
+        spec = specs.get(r.id)
+        if isinstance(spec, str):
+            named.add(spec)
+        elif spec is None and r.mask is not None and getattr(r.mask, "path", None) is not None:
+            named.add(Path(r.mask.path).name)
+    gone = []
+    for f in sorted(d.glob("region_*.png")):
+        k = parse_shot_name(f.name)
+        if k is None or f.name != mask_name(k[0]) or f.name in named:
+            continue
+        f.unlink()
+        gone.append(f.name)
+    return gone

@@ -286,7 +286,7 @@ def plan_mesh(
             banned=banned_views,
         )
         info = {"candidates": views.n_candidates, "rejected_candidates": views.n_rejected,
-                "unreachable_candidates": views.n_unreachable}
+                "unreachable_candidates": views.n_unreachable, "thin_edge_candidates": views.n_thin}
     else:
         say("selection", 0.05)
         views, info = plan_thesis(samples if surface is None else samples.subset(target), camera, scene, seed=seed)

@@ -20,6 +20,8 @@ class ViewSet:
     #: Candidates refused by the scene (below the table, in a fixture) / by the robot cell (unreachable).
     n_rejected: int = 0
     n_unreachable: int = 0
+    #: Candidates refused as thin-edge views (too little surface in the footprint to register, ``min_support_share``).
+    n_thin: int = 0
     #: How the views were chosen (``greedy``, ``ilp (optimal)``, ``ilp (time limit)``, ...).
     selection: str = ""
     #: LP relaxation of the covering problem on the candidate pool (views); NaN when not solved.

@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from imgpipe.plan.banned import BannedViews
-from imgpipe.plan.coverage import Scene
+from imgpipe.plan.coverage import Scene, footprint_support
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan.reach import ReachConfig, camera_frames, check_reach, part_pose_matrix
 from imgpipe.robot.kinematics import as_matrix, ik
@@ -25,18 +25,35 @@ class _Admit:
     Dropping unreachable candidates before selection keeps the chosen set complete: trimming
     redundancy away (ILP, neighbourhood search) cannot leave a hole that only an unreachable view
     covered. ``banned`` (:class:`imgpipe.plan.banned.BannedViews`): views a rehearsal predicted to
-    fail, refused like the scene's. Counts what it refuses."""
+    fail, refused like the scene's. ``support``: (samples, camera, tree, min share, min spread mm): views whose
+    footprint holds less textured surface, or spread narrower (:func:`imgpipe.plan.coverage.footprint_support`),
+    are refused too, as thin-edge views that would not register. Counts what it refuses."""
 
-    def __init__(self, scene: Scene, reach: ReachConfig | None, part_points_mm: np.ndarray, banned: BannedViews | None = None):
+    def __init__(self, scene: Scene, reach: ReachConfig | None, part_points_mm: np.ndarray, banned: BannedViews | None = None,
+                 support: tuple | None = None):
         self.scene, self.reach, self.part_points = scene, reach, part_points_mm
         self.banned = banned if banned is not None and len(banned) else None
+        self.support = support
         self.rejected = 0  # by the scene (table, fixtures)
         self.unreachable = 0  # by the robot cell
         self.n_banned = 0
+        self.thin = 0  # by the support check
+
+    @property
+    def active(self) -> bool:
+        """Refuses more than the scene's and the robot's: banned views or thin-edge views."""
+        return self.banned is not None or self.support is not None
 
     def mask(self, p: np.ndarray, d: np.ndarray) -> np.ndarray:
         ok = np.array([r is None for r in self.scene.view_rejections(p)], bool)
         self.rejected += int((~ok).sum())
+        if self.support is not None and ok.any():
+            samples, camera, tree, bar, bar_mm = self.support
+            k = np.flatnonzero(ok)
+            share, minor = footprint_support(samples, p[k], d[k], camera, tree=tree)
+            thin = k[(share < bar) | (minor < bar_mm)]
+            ok[thin] = False
+            self.thin += len(thin)
         if self.banned is not None and ok.any():
             b = ok & self.banned.mask(p, d)
             ok &= ~b

@@ -75,7 +75,7 @@ def _plan_budget(pb: _Problem):
         lp, ld, ls = allowed(*lattice_views(samples, camera, n, seed=seed, iters=params.lloyd_iters, subset=target, tree=tree))
         # One more start: the thesis's K-means clustering with k = n (swaps can only improve on it).
         kv, _ = plan_thesis(samples, camera, scene, seed=seed, k=n)
-        if pb.reach is not None or pb.admit.banned is not None:
+        if pb.reach is not None or pb.admit.active:
             ok = pb.admit.mask(kv.positions, kv.directions)
             kv = ViewSet(kv.positions[ok], kv.directions[ok], kv.patch[ok])
     _, kn = tree.query(kv.positions + camera.focus_mm * kv.directions) if len(kv.positions) else (None, np.zeros(0, np.int64))
@@ -124,7 +124,7 @@ def _plan_budget(pb: _Problem):
         scored.append((int((hit & target).sum()), -len(rows), rows))
     rows = np.asarray(max(scored, key=lambda t: (t[0], t[1]))[2], dtype=np.int64)
     views = ViewSet(P[rows], D[rows], L[rows], n_candidates=C.shape[0], n_rejected=pb.admit.rejected,
-                    n_unreachable=pb.admit.unreachable, seen=pb.coverable | ~target,
+                    n_unreachable=pb.admit.unreachable, n_thin=pb.admit.thin, seen=pb.coverable | ~target,
                     pool_positions=P, pool_directions=D)
     return views, C[rows]
 
@@ -168,7 +168,7 @@ def plan_cover(
     target = scene.inspectable(samples.points)
     if surface is not None:
         target &= surface[samples.faces]
-    allowed = _Admit(scene, reach, samples.points, banned)
+    allowed = _Admit(scene, reach, samples.points, banned, support=_support(samples, camera, params, tree, target))
 
     def covm(p, d):
         return coverage_matrix(samples, p, d, camera, scene, max_incidence_deg=max_incidence_deg, tree=tree)
@@ -210,9 +210,20 @@ def plan_cover(
     if allowed.unreachable:
         how += f"; {allowed.unreachable} unreachable candidates left out"
     views = ViewSet(P[rows], D[rows], lab[S[rows]], n_candidates=C.shape[0], n_rejected=allowed.rejected,
-                    n_unreachable=allowed.unreachable, selection=how, lp_bound=lpb[0], lp_bound_checked=lpb[1], seen=coverable | ~target,
+                    n_unreachable=allowed.unreachable, n_thin=allowed.thin, selection=how, lp_bound=lpb[0], lp_bound_checked=lpb[1], seen=coverable | ~target,
                     pool_positions=P, pool_directions=D)
     return views, C[rows]
+
+
+def _support(samples, camera, params, tree, target):
+    """The thin-edge check's (samples, camera, tree, share bar, spread bar mm) for :class:`_Admit` (None: off). On a
+    part too small for them the bars are half the part's mean projected share and a quarter of its size."""
+    if params.min_support_share <= 0 and params.min_support_minor_mm <= 0:
+        return None
+    area = float(target.sum()) * samples.area_per_sample_mm2
+    small = 0.5 * area / 4.0 / camera.usable_area_mm2
+    size = 0.25 * math.sqrt(area / 4.0)
+    return samples, camera, tree, min(params.min_support_share, small), min(params.min_support_minor_mm, size)
 
 
 def _candidate_pool(samples, camera, params, seed, tree, target, allowed, covm):
