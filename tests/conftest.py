@@ -17,7 +17,7 @@ FIXTURE_WORKSPACE = Path(__file__).resolve().parent.parent / "fixtures" / "works
 #: The fast loop (``pytest -m "not slow"``) leaves these out; the README's full run keeps them.
 #: Modules whose tests are end to end: the twin's runs, the browser, the cluster, the docs build.
 SLOW_MODULES = {"test_docs.py", "test_inspect_live.py", "test_inspect_twin.py", "test_twin_cad.py", "test_plan_methods.py", "test_plan_select.py",
-                "test_plan_large.py",
+                "test_plan_large.py", "test_plan_support.py", "test_plan_masks.py",
                 "test_ui_page.py", "test_cluster.py", "test_demo_twin.py", "test_ui_security_page.py", "test_ui_capture_page.py"}
 #: And each test elsewhere that took 1.5 s or more (``pytest --durations=0``, 24 Dec 2026, this machine).
 SLOW_TESTS = {
