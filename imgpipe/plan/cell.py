@@ -17,6 +17,7 @@ workbench and both demos call these two functions; there is no other planning pa
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Optional
@@ -27,14 +28,18 @@ from imgpipe.config import CellGeometry, ConfigError, load_part
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.geometry.light import camera_in_base, view_light
 from imgpipe.plan.planner import PlanResult, load_for_plan, plan_mesh
-from imgpipe.plan.reach import ReachConfig
-from imgpipe.plan.coverage import coverage_fraction
-from imgpipe.plan.gripper import grip_poses, gripper_table
+from imgpipe.plan.banned import BannedViews
+from imgpipe.plan.cover import CoverParams
+from imgpipe.plan.coverage import coverage_fraction, footprint_support
+from imgpipe.plan.gripper import GLARE_MARGIN_DEG, grip_poses, gripper_table
+from imgpipe.plan.reach import ReachConfig, camera_frames, part_pose_matrix
 from imgpipe.plan.regions import PlannedRegion, arm_regions, write_part_regions
 from imgpipe.plan.setups import SetupsPlan, candidate_setups, plan_setups
 
-__all__ = ["CellPlan", "plan_for_cell", "plan_setups_for_cell", "write_cell_plan", "reach_config", "SHOT_S"]
+__all__ = ["CellPlan", "plan_for_cell", "thin_in_light", "GLARE_REPLANS", "plan_setups_for_cell", "write_cell_plan", "reach_config", "SHOT_S"]
 
+#: At most this many re-plans replace views the cell's light leaves too thin to register (:func:`thin_in_light`).
+GLARE_REPLANS = 3
 #: Time per view after the arm has settled, s: exposure and download (with the cell's settle_s, the route's dwell).
 SHOT_S = 1.0
 
@@ -86,7 +91,73 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
     fixtures, selection, params, progress...). The camera's image size is the cell's
     (``geometry.image_px``) unless ``camera`` says otherwise. ``check_reach=False`` plans
     camera-on-arm views without the robot (no regions can then be written).
+
+    A region whose view the cell's light leaves too little glare-free surface to register
+    (:func:`thin_in_light`) has its view banned and the part is planned again, at most
+    :data:`GLARE_REPLANS` times; the plan's notes say how many views that replaced.
     """
+    banned = plan_kw.pop("banned_views", None) or BannedViews()
+    replaced = 0
+    for k in range(GLARE_REPLANS + 1):
+        cp = _plan_once(mesh, geometry, check_reach=check_reach, table_z_m=table_z_m, banned_views=banned, **plan_kw)
+        thin = thin_in_light(cp, plan_kw.get("params") or CoverParams()) if plan_kw.get("method", "cover") == "cover" else []
+        if not thin or k == GLARE_REPLANS:
+            break
+        res = cp.result
+        vi = np.array([cp.regions[i].view for i in thin], dtype=np.int64)
+        banned = banned.add(res.views.positions[vi], res.views.directions[vi], res.camera.focus_mm,
+                            ["predicted glare leaves too little surface to register"] * len(vi))
+        replaced += len(vi)
+    if replaced:
+        cp.result.notes.append(f"{replaced} view(s) re-planned: the cell's light would leave too little glare-free "
+                               f"surface in them to register" + (f" ({len(thin)} left)" if thin else ""))
+    return cp
+
+
+def thin_in_light(plan: CellPlan, params: CoverParams = CoverParams()) -> list[int]:
+    """The regions (indices into ``plan.regions``) whose view, once the surface predicted to mirror the
+    cell's light is left out (as the region mask leaves it out), holds too little to register: below
+    ``params.min_support_share`` or ``min_support_minor_mm`` (:func:`imgpipe.plan.coverage.footprint_support`).
+    Empty when the plan has no regions or no light model applies."""
+    res, geo = plan.result, plan.geometry
+    if not plan.regions or geo.light is None or (params.min_support_share <= 0 and params.min_support_minor_mm <= 0):
+        return []
+    m = len(plan.regions)
+    L, cos = np.zeros((m, 3)), np.full(m, 2.0)  # cos 2: no glare
+    if geo.gripper:
+        seen = view_light(geo.light, camera_in_base("part_in_gripper", (), camera_pose_mm=geo.camera_pose), res.camera.focus_mm)
+    elif geo.part_pose is not None:
+        R_bp = part_pose_matrix(*geo.part_pose)[:3, :3]
+    else:
+        return []
+    for k, r in enumerate(plan.regions):
+        if geo.gripper:
+            T = camera_frames(res.views.positions[r.view : r.view + 1], res.views.directions[r.view : r.view + 1],
+                              np.array([r.roll_rad]))[0]
+            if seen is not None:
+                L[k], cos[k] = T[:3, :3] @ np.asarray(seen[0], float), _glare_cos(seen[1])
+        else:
+            T_bc = camera_in_base("camera_on_arm", r.tcp_pose)
+            s = view_light(geo.light, T_bc, res.camera.focus_mm)
+            if s is not None:
+                L[k], cos[k] = R_bp.T @ (T_bc[:3, :3] @ np.asarray(s[0], float)), _glare_cos(s[1])
+    views = np.array([r.view for r in plan.regions], dtype=np.int64)
+    share, minor = footprint_support(res.samples, res.views.positions[views], res.views.directions[views], res.camera,
+                                     light_dirs=L, light_cos=cos)
+    area = float(res.inspectable.sum()) * res.samples.area_per_sample_mm2  # a part too small for the bars: as the planner's
+    bar = min(params.min_support_share, 0.5 * area / 4.0 / res.camera.usable_area_mm2)
+    bar_mm = min(params.min_support_minor_mm, 0.25 * math.sqrt(area / 4.0))
+    return [int(i) for i in np.flatnonzero((share < bar) | (minor < bar_mm))]
+
+
+def _glare_cos(half_angle_deg: float) -> float:
+    """The cosine of the glare cone: the panel's angular radius widened as the masks widen it."""
+    return math.cos(math.radians(min(half_angle_deg + GLARE_MARGIN_DEG, 89.0)))
+
+
+def _plan_once(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, table_z_m: float = 0.0,
+               **plan_kw: Any) -> CellPlan:
+    """One plan of :func:`plan_for_cell` (its arguments), without the glare re-plans."""
     plan_kw.setdefault("camera", CameraModel(image_px=geometry.image_px))
     if geometry.gripper:
         if geometry.camera_pose is None or geometry.grip_offset is None:

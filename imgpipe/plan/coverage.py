@@ -319,7 +319,8 @@ SUPPORT_INCIDENCE_DEG = 60.0
 
 
 def footprint_support(samples: Samples, positions: np.ndarray, directions: np.ndarray, camera: CameraModel, *,
-                      tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      tree: cKDTree | None = None, light_dirs: np.ndarray | None = None,
+                      light_cos: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """What each view's footprint holds to register on: the surface inside the footprint cone and the region
     mask's depth band (:func:`mask_depth_band`) seen at most :data:`SUPPORT_INCIDENCE_DEG` obliquely.
 
@@ -335,6 +336,9 @@ def footprint_support(samples: Samples, positions: np.ndarray, directions: np.nd
     positions, directions : (m, 3) camera centres (mm) and unit optical axes, camera toward the surface.
     camera : the footprint cone, the depth band, the standoff.
     tree : a cKDTree over ``samples.points`` to reuse.
+    light_dirs, light_cos : per view, the unit direction toward the light's panel (mesh frame) and the cosine
+        of its angular radius: samples whose mirror direction falls inside are left out, as the region mask
+        leaves out predicted glare (None: no glare).
     """
     positions = np.asarray(positions, float).reshape(-1, 3)
     directions = np.asarray(directions, float).reshape(-1, 3)
@@ -357,6 +361,11 @@ def footprint_support(samples: Samples, positions: np.ndarray, directions: np.nd
     cos_inc = -np.einsum("ij,ij->i", samples.normals[si], v) / np.sqrt(np.maximum(r2, 1e-12))
     keep = (z >= near) & (z <= far) & (r2 - z * z <= (z * tan_a) ** 2)
     keep &= cos_inc >= math.cos(math.radians(SUPPORT_INCIDENCE_DEG))
+    if light_dirs is not None:
+        L = np.asarray(light_dirs, float).reshape(-1, 3)[vi]
+        n, toward = samples.normals[si], -v / np.sqrt(np.maximum(r2, 1e-12))[:, None]
+        mirror = 2 * np.einsum("ij,ij->i", n, toward)[:, None] * n - toward
+        keep &= np.einsum("ij,ij->i", mirror, L) < np.asarray(light_cos, float)[vi]
     vi, v, z, d = vi[keep], v[keep], z[keep], d[keep]
     # The footprint grows with depth like the image's circle: a sample's image area is its area x (s / z)^2.
     w = cos_inc[keep] * (s / z) ** 2

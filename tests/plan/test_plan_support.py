@@ -70,3 +70,20 @@ def test_no_planned_view_looks_at_a_thin_edge_alone(mesh):
     assert not _thin(on).any()
     assert on.views.n_thin > 0 and on.info["thin_edge_candidates"] == on.views.n_thin
     assert on.coverage >= off.coverage - 0.01
+
+
+def test_footprint_support_leaves_out_what_mirrors_the_light():
+    s = _plate_samples()
+    p, d = np.array([[0.0, 0.0, 5.0 + CAM.focus_mm]]), np.array([[0.0, 0.0, -1.0]])
+    # A panel straight behind the camera, 5 deg in radius: the plate mirrors it where the ray to the camera
+    # is within 5 deg of the plate's normal, a disc of radius standoff x tan(5 deg).
+    share, _ = footprint_support(s, p, d, CAM, light_dirs=np.array([[0.0, 0.0, 1.0]]), light_cos=np.array([math.cos(math.radians(5))]))
+    r_glare = CAM.focus_mm * math.tan(math.radians(5))
+    assert share[0] == pytest.approx(1.0 - (r_glare / CAM.usable_radius_mm) ** 2, abs=0.05)
+    # The panel at 60 deg off the axis: no sample mirrors it.
+    off = np.array([[math.sin(math.radians(60)), 0.0, math.cos(math.radians(60))]])
+    share, _ = footprint_support(s, p, d, CAM, light_dirs=off, light_cos=np.array([math.cos(math.radians(10))]))
+    assert share[0] == pytest.approx(1.0, abs=0.05)
+    # A panel filling the hemisphere: nothing left.
+    share, minor = footprint_support(s, p, d, CAM, light_dirs=np.array([[0.0, 0.0, 1.0]]), light_cos=np.array([0.0]))
+    assert share[0] == 0.0 and minor[0] == 0.0
