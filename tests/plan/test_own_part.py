@@ -30,7 +30,7 @@ from imgpipe.imageio import read_image  # noqa: E402
 from imgpipe.plan import CameraModel  # noqa: E402
 import shapes  # noqa: E402
 from imgpipe.plan.cell import plan_for_cell  # noqa: E402
-from imgpipe.plan.masks import mask_depth_band  # noqa: E402
+from imgpipe.plan.masks import mask_depth_band, predicted_glare, view_render_light, view_transform  # noqa: E402
 
 from simcell import gripper_cell_toml  # noqa: E402
 
@@ -151,6 +151,7 @@ def test_cli_writes_masks_of_the_part_in_focus(tmp_path, cell_text):
     near, far = mask_depth_band(cam)
     K = sim.intrinsics(cam, SIZE)
     cx, cy, rad = cam.mask_circle_px()
+    surface = sim.surface_mesh(mesh)
     rng = np.random.default_rng(0)
     checked = 0
     for reg in part.regions:
@@ -165,6 +166,11 @@ def test_cli_writes_masks_of_the_part_in_focus(tmp_path, cell_text):
         outer = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 3) > 6
         circ = np.hypot(*np.meshgrid(np.arange(SIZE[0]) - cx, np.arange(SIZE[1]) - cy)) < rad - 6
         Tpc = _camera_in_part(geo, reg.tcp_pose)
+        # The mask also leaves out the predicted glare (part in focus, but mirroring the panel): not a miss.
+        light = view_render_light(geo, reg.tcp_pose, cam)
+        if light is not None:
+            glare = predicted_glare(surface, view_transform(geo, reg.tcp_pose), cam, light).astype(np.uint8)
+            outer &= cv2.distanceTransform(1 - glare, cv2.DIST_L2, 3) > 6
         for sel, want in ((inner, True), (outer & circ, False)):
             yy, xx = np.nonzero(sel)
             if not len(xx):
