@@ -29,7 +29,7 @@ from imgpipe.geometry.camera import CameraModel
 from imgpipe.geometry.light import camera_in_base, view_light
 from imgpipe.plan.planner import PlanResult, load_for_plan, plan_mesh
 from imgpipe.plan.banned import BannedViews
-from imgpipe.plan.cover import CoverParams
+from imgpipe.plan.cover import THIN_EDGE_BARS, CoverParams
 from imgpipe.plan.coverage import coverage_fraction, footprint_support
 from imgpipe.plan.gripper import GLARE_MARGIN_DEG, grip_poses, gripper_table
 from imgpipe.plan.reach import ReachConfig, camera_frames, part_pose_matrix
@@ -84,7 +84,7 @@ def reach_config(geometry: CellGeometry, *, table_z_m: float = 0.0) -> Optional[
 
 
 def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, table_z_m: float = 0.0,
-                  **plan_kw: Any) -> CellPlan:
+                  thin_edge: bool = True, **plan_kw: Any) -> CellPlan:
     """Plan ``mesh`` (a path or a trimesh, mm unless ``units``) for the cell ``geometry`` describes.
 
     ``plan_kw`` go to :func:`imgpipe.plan.plan_mesh` (camera, seed, area per sample, table,
@@ -92,10 +92,13 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
     (``geometry.image_px``) unless ``camera`` says otherwise. ``check_reach=False`` plans
     camera-on-arm views without the robot (no regions can then be written).
 
-    A region whose view the cell's light leaves too little glare-free surface to register
-    (:func:`thin_in_light`) has its view banned and the part is planned again, at most
-    :data:`GLARE_REPLANS` times; the plan's notes say how many views that replaced.
+    ``thin_edge``: refuse thin-edge views (too little surface in the footprint to register), at
+    :data:`~imgpipe.plan.cover.THIN_EDGE_BARS` unless ``params`` sets its own bars. A region whose view
+    the cell's light leaves too little glare-free surface to register (:func:`thin_in_light`) has its
+    view banned and the part is planned again, at most :data:`GLARE_REPLANS` times; the plan's notes
+    say how many views that replaced.
     """
+    _thin_edge_bars(plan_kw, thin_edge)
     banned = plan_kw.pop("banned_views", None) or BannedViews()
     replaced = 0
     for k in range(GLARE_REPLANS + 1):
@@ -112,6 +115,13 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
         cp.result.notes.append(f"{replaced} view(s) re-planned: the cell's light would leave too little glare-free "
                                f"surface in them to register" + (f" ({len(thin)} left)" if thin else ""))
     return cp
+
+
+def _thin_edge_bars(plan_kw: dict, thin_edge: bool) -> None:
+    """A cell's plan refuses thin-edge views at THIN_EDGE_BARS unless its ``params`` set their own bars."""
+    params = plan_kw.get("params") or CoverParams()
+    if thin_edge and params.min_support_share <= 0 and params.min_support_minor_mm <= 0:
+        plan_kw["params"] = replace(params, min_support_share=THIN_EDGE_BARS[0], min_support_minor_mm=THIN_EDGE_BARS[1])
 
 
 def thin_in_light(plan: CellPlan, params: CoverParams = CoverParams()) -> list[int]:
@@ -184,12 +194,12 @@ def _plan_once(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, t
 
 
 def plan_setups_for_cell(mesh: Any, geometry: CellGeometry, k: int, *, given=(), check_reach: bool = True,
-                         table_z_m: float = 0.0, **plan_kw: Any) -> CellPlan:
+                         table_z_m: float = 0.0, thin_edge: bool = True, **plan_kw: Any) -> CellPlan:
     """Plan ``mesh`` over up to ``k`` fixture set-ups (:mod:`imgpipe.plan.setups`) for a camera-on-arm cell
     (or no cell): ``given`` are the ``[[part.setup]]`` poses ((position_mm, rotvec_rad), base frame), else
     the part's own pose and its stable resting poses are the candidates. Each set-up is planned with a
     table through the part's lowest point and, with reach, that set-up's part pose. Regions carry their
-    set-up's number (1-based, in ``[[part.setup]]``).
+    set-up's number (1-based, in ``[[part.setup]]``). ``thin_edge``: as :func:`plan_for_cell`.
 
     Raises
     ------
@@ -203,6 +213,7 @@ def plan_setups_for_cell(mesh: Any, geometry: CellGeometry, k: int, *, given=(),
         raise ConfigError("--setups: each set-up rests the part on its own table plane; leave out --table and --fixture")
     plan_kw.pop("table", None)
     plan_kw.pop("fixtures", None)
+    _thin_edge_bars(plan_kw, thin_edge)
     plan_kw.setdefault("camera", CameraModel(image_px=geometry.image_px))
     m, _source, notes, surface = load_for_plan(mesh, units=plan_kw.pop("units", "mm"), select=plan_kw.pop("select", None),
                                                exclude=plan_kw.pop("exclude", None))

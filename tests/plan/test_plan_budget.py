@@ -82,9 +82,7 @@ def test_bound_hit_as_selection_starts_leaves_the_lattices_out_and_still_verifie
     cut = res.time_limit["cut_short"]
     assert {"stage": "selection", "what": "CVT lattices"} in cut
     assert {"stage": "exact selection", "what": "the exact solves (greedy plans only)"} in cut
-    # Greedy alone, without the dense check's completion: the plate's 4 mm rim is covered by tilted views only
-    # (the thin-edge check refuses views of the rim alone, CoverParams.min_support_share), 98.45 % verified.
-    assert res.coverage >= 0.995 and res.verified_samples >= 20_000 and res.verified >= 0.98
+    assert res.coverage >= 0.995 and res.verified_samples >= 20_000 and res.verified >= 0.99
 
 
 def test_bound_hit_at_ordering_keeps_the_tsp_order_and_checks_its_moves():

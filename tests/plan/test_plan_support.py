@@ -13,12 +13,12 @@ import trimesh
 
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.plan import plan_mesh
-from imgpipe.plan.cover import CoverParams
+from imgpipe.plan.cover import THIN_EDGE_BARS, CoverParams
 from imgpipe.plan.coverage import footprint_support, mask_depth_band
 from imgpipe.plan.sample import poisson_disk
 
 CAM = CameraModel()
-BAR, BAR_MM = CoverParams().min_support_share, CoverParams().min_support_minor_mm
+BAR, BAR_MM = THIN_EDGE_BARS  # what a cell's plan refuses below (plan_for_cell)
 
 
 def _thin(res):

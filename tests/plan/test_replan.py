@@ -115,7 +115,10 @@ def _thin_plate(tmp_path):
 
 
 @pytest.mark.timeout(1200)  # four plan + rehearsal rounds and one more: ~2.5 min on a quiet 2-core machine
-def test_rehearse_replans_the_edge_on_views_away_and_every_region_is_predicted_ok(tmp_path):
+def test_rehearse_replans_the_edge_on_views_away_and_every_region_is_predicted_ok(tmp_path, monkeypatch):
+    # The planner's thin-edge check refuses the rim views before any rehearsal (test_plan_support); switched
+    # off here, they reach the twin, which is what the loop must catch for failures the check cannot predict.
+    monkeypatch.setattr("imgpipe.plan.cell.THIN_EDGE_BARS", (0.0, 0.0))
     stl = _thin_plate(tmp_path)
     r = runner.invoke(app, ["plan", str(stl), "--part", "3", "--rehearse", "--runs", "1", "--sample-area", "50",
                             "--json", "-w", str(tmp_path)], terminal_width=200)

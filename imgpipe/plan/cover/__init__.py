@@ -32,10 +32,10 @@ neighbourhood search), ``_plan`` (:func:`plan_cover`, which runs them); options 
 from imgpipe.plan.cover._candidates import candidates
 from imgpipe.plan.cover._greedy import greedy_cover
 from imgpipe.plan.cover._lattice import lattice_views, planar_lattice_views
-from imgpipe.plan.cover._params import CoverParams
+from imgpipe.plan.cover._params import THIN_EDGE_BARS, CoverParams
 from imgpipe.plan.cover._patches import patches
 from imgpipe.plan.cover._plan import plan_cover
 from imgpipe.plan.views import ViewSet
 
-__all__ = ["CoverParams", "ViewSet", "patches", "candidates", "greedy_cover", "plan_cover", "lattice_views",
+__all__ = ["CoverParams", "THIN_EDGE_BARS", "ViewSet", "patches", "candidates", "greedy_cover", "plan_cover", "lattice_views",
            "planar_lattice_views"]

@@ -5,6 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 
+#: The thin-edge bars a cell's plan uses (``min_support_share``, ``min_support_minor_mm`` mm). Measured on the
+#: demo vane's manual cell (robot seed 1, true error from the twin): the quarantined views (true p95 2.5-27 px;
+#: leading edge, tip) had 0.011-0.100 and 0.0-5.2 mm; every view that registered ok had >= 0.116 and >= 6.5 mm.
+THIN_EDGE_BARS: tuple[float, float] = (0.105, 5.8)
+
+
 @dataclass(frozen=True)
 class CoverParams:
     #: Seed spacing over the usable footprint radius.
@@ -15,12 +21,11 @@ class CoverParams:
     #: Thin-edge views are refused: candidates whose footprint holds less textured surface than this share of it,
     #: or spread less than ``min_support_minor_mm`` across its narrowest direction
     #: (:func:`imgpipe.plan.coverage.footprint_support`): too little texture to register, or a strip that does not
-    #: pin the pose warp down. Measured on the demo vane's manual cell (robot seed 1, true error from the twin):
-    #: the quarantined views (true p95 2.5-27 px; leading edge, tip) had 0.011-0.100 and 0.0-5.2 mm; every view
-    #: that registered ok had >= 0.116 and >= 6.5 mm. On a part too small to fill that share of any footprint
-    #: the share's bar is half its mean projected share (area / 4 over the footprint's area). 0: no check.
-    min_support_share: float = 0.105
-    min_support_minor_mm: float = 5.8
+    #: pin the pose warp down. On a part too small to fill that share of any footprint the share's bar is half
+    #: its mean projected share (area / 4 over the footprint's area). 0 (the geometric planner's default): no
+    #: check; planning for a cell (:func:`imgpipe.plan.cell.plan_for_cell`) sets :data:`THIN_EDGE_BARS`.
+    min_support_share: float = 0.0
+    min_support_minor_mm: float = 0.0
     #: A seed is an "edge" seed when some neighbour's normal differs by more than this.
     edge_angle_deg: float = 25.0
     #: Normals differing by less than this stay in one patch.
