@@ -92,3 +92,17 @@ rotvec_rad = [3.1415927, 0.0, 0.0]
 position_mm = [0.0, 0.0, 40.0]
 rotvec_rad = [0.0, 0.0, 0.0]
 """
+
+
+def twin_renderer():
+    """``imgpipe.sim`` with its renderer working, else the calling test is skipped (no moderngl, no EGL)."""
+    import pytest
+
+    pytest.importorskip("moderngl")
+    from imgpipe import sim
+
+    try:
+        sim.renderer_info()
+    except sim.RendererUnavailable as e:
+        pytest.skip(str(e))
+    return sim

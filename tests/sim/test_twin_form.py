@@ -15,6 +15,7 @@ from imgpipe.camera.sim import SimCamera, variation
 from imgpipe.config import CameraSettings, ConfigError, SimCameraOptions, load_cell, load_workspace_cell
 from imgpipe.core import true_error
 from imgpipe.robot import kinematics as kin
+from simcell import twin_renderer
 
 W, H = 480, 320
 EYE, TARGET = np.array([-40.0, -304.0, 85.0]), np.array([0.0, 0.0, 80.0])  # part frame, mm
@@ -23,13 +24,7 @@ TOL = 0.05
 
 @pytest.fixture(scope="module")
 def twin():
-    pytest.importorskip("moderngl")
-    from imgpipe import sim
-
-    try:
-        sim.renderer_info()
-    except sim.RendererUnavailable as e:
-        pytest.skip(str(e))
+    sim = twin_renderer()
     surf = sim.surface_mesh(sim.make_vane(sim.VaneParams(n_chord=48, n_span=24)))
     return sim, surf
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from simcell import flat_ws
+from simcell import flat_ws, twin_renderer
 
 from imgpipe.camera import ShotView
 from imgpipe.camera.sim import SimCamera, variation
@@ -170,14 +170,7 @@ def test_the_variation_keys_are_range_checked_by_name(tmp_path, key, value):
 
 @pytest.fixture(scope="module")
 def twin():
-    pytest.importorskip("moderngl")
-    from imgpipe import sim
-
-    try:
-        sim.renderer_info()
-    except sim.RendererUnavailable as e:
-        pytest.skip(str(e))
-    return sim
+    return twin_renderer()
 
 
 W, H = 480, 320
