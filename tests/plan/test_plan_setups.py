@@ -12,6 +12,7 @@ from imgpipe.cli import app
 from imgpipe.config import CellGeometry, ConfigError, load_part, read_part_setups
 from imgpipe.plan import plan_mesh
 from imgpipe.plan.cell import plan_setups_for_cell
+from imgpipe.plan.cover import THIN_EDGE_BARS, CoverParams
 from imgpipe.plan.coverage import Plane
 from imgpipe.plan.regions import PlannedRegion, write_part_regions
 from imgpipe.plan.setups import Setup, table_plane
@@ -47,8 +48,10 @@ def test_a_box_bottom_face_is_covered_only_by_a_second_setup():
 def test_a_rooted_vane_needs_two_setups_and_one_is_todays_plan():
     m = shapes.rooted_vane()
     one = plan_setups_for_cell(m, CellGeometry(), 1, check_reach=False).setups
-    # With one set-up, the plan of today with the table under the root block: byte for byte.
-    today = plan_mesh(m, table=Plane((-80.0, -60.0, -30.0), (0.0, 0.0, 1.0)))
+    # With one set-up, the plan of today with the table under the root block, and a cell's thin-edge check:
+    # byte for byte.
+    cell_bars = CoverParams(min_support_share=THIN_EDGE_BARS[0], min_support_minor_mm=THIN_EDGE_BARS[1])
+    today = plan_mesh(m, table=Plane((-80.0, -60.0, -30.0), (0.0, 0.0, 1.0)), params=cell_bars)
     assert one.setups[0].result.to_json() == today.to_json()
     assert 0.55 < one.verified < 0.65  # the plate's underside and the root's bottom face the table
     two = plan_setups_for_cell(m, CellGeometry(), 2, check_reach=False).setups
