@@ -106,3 +106,49 @@ def twin_renderer():
     except sim.RendererUnavailable as e:
         pytest.skip(str(e))
     return sim
+
+
+def sim_devices(ws: Workspace):
+    """The workspace's cell, with its sim robot connected and its sim camera open: (cell, robot, camera)."""
+    from imgpipe.camera.sim import SimCamera
+    from imgpipe.config import load_workspace_cell
+
+    cell = load_workspace_cell(ws)
+    robot = SimRobot(cell.sim_robot)
+    robot.connect()
+    cam = SimCamera(cell.sim_camera)
+    cam.open()
+    return cell, robot, cam
+
+
+def one_view_twin_ws(root: Path, sim, eye, target, part_pos_mm, size: tuple[int, int], **sim_camera) -> tuple[Workspace, list]:
+    """A camera-on-arm twin workspace with one region: the demo-like vane (coarse mesh) at ``part_pos_mm``
+    (base frame), its camera at ``eye`` looking at ``target`` (part frame, mm), no tool offset, ``size`` px,
+    no defects; ``sim_camera`` adds [sim_camera] keys. Returns the workspace and the region's TCP pose
+    (m, rotation vector rad)."""
+    import json
+
+    import numpy as np
+
+    from imgpipe.robot import kinematics
+
+    W, H = size
+    part = root / "calibration" / "part_1"
+    part.mkdir(parents=True, exist_ok=True)
+    stl = part / "vane.stl"
+    if not stl.exists():
+        stl.write_bytes(sim.make_vane(sim.VaneParams(n_chord=48, n_span=24)).export(file_type="stl"))
+    T = np.eye(4)
+    T[:3, 3] = part_pos_mm
+    M = T @ np.linalg.inv(sim.look_at(np.asarray(eye, float), np.asarray(target, float)))
+    M[:3, 3] /= 1000.0
+    tcp = [float(x) for x in kinematics.matrix_to_pose(M)]
+    (part / "part.toml").write_text(
+        f'[part]\nid = 1\nmesh = "vane.stl"\npose = {{ position_mm = {json.dumps([float(v) for v in part_pos_mm])} }}\n\n'
+        f'[[region]]\nid = 1\ncalibration = "region_01.jpg"\nmask = {{ rect = [0, 0, {W}, {H}] }}\n'
+        f"tcp_pose = {json.dumps(tcp)}\n")
+    extra = "".join(f"{k} = {v}\n" for k, v in sim_camera.items())
+    (root / "cell.toml").write_text('camera = "sim"\nrobot = "sim"\nmount = "camera_on_arm"\n'
+                                    '[motion]\ntcp_offset = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n[sim_camera]\n'
+                                    f'scene = "mesh"\nwidth = {W}\nheight = {H}\ndefects = 0\n{extra}')
+    return Workspace(root), tcp

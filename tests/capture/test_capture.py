@@ -22,18 +22,11 @@ from imgpipe.capture.journal import Journal
 from imgpipe.workspace import set_latest
 from imgpipe.robot import kinematics as K
 from imgpipe.robot.sim import SimRobot
-from imgpipe.config import load_workspace_part, load_workspace_cell
+from imgpipe.config import load_workspace_part
 
-from simcell import SIZE, tiny_ws  # noqa: E402
+from simcell import SIZE, sim_devices, tiny_ws  # noqa: E402
 
 
-def devices(ws):
-    cell = load_workspace_cell(ws)
-    robot = SimRobot(cell.sim_robot)
-    robot.connect()
-    cam = SimCamera(cell.sim_camera)
-    cam.open()
-    return cell, robot, cam
 
 
 def engine(plan, robot, cam, *, ws=None, processor=None, reshoot=1, progress=None, **options):
@@ -97,7 +90,7 @@ def test_run_names_sort_by_time_and_latest_points_at_the_run(tmp_path, monkeypat
 
 def test_capture_records_the_actual_pose_at_each_shot(tmp_path):
     ws = tiny_ws(tmp_path, 3)
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     spy = Spy(robot)
     plan = cap.plan_capture(ws, 1, cell=cell, run="r1")
     res = run(plan, spy, cam)
@@ -129,7 +122,7 @@ def test_capture_records_the_actual_pose_at_each_shot(tmp_path):
 
 def test_protective_stop_keeps_shots_and_resume_shoots_only_the_missing(tmp_path):
     ws = tiny_ws(tmp_path, 4, faults={"protective_stop": [2]})
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="f")
     res = run(plan, robot, cam)
     assert res.fault["kind"] == "protective_stop" and res.fault["region"] == 3
@@ -143,7 +136,7 @@ def test_protective_stop_keeps_shots_and_resume_shoots_only_the_missing(tmp_path
     # The operator clears the cause; a fresh robot connection without the fault.
     with edit_toml(ws.cell_toml) as doc:
         doc["sim_robot"]["faults"] = {}
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan2 = cap.plan_capture(ws, 1, cell=cell, resume="latest")
     assert plan2.run == "f" and plan2.regions == [3, 4] and plan2.done == [1, 2]
     spy = Spy(robot)
@@ -157,7 +150,7 @@ def test_protective_stop_keeps_shots_and_resume_shoots_only_the_missing(tmp_path
 
 def test_a_wrong_exposure_stops_the_run_and_the_shot_is_not_used(tmp_path):
     ws = tiny_ws(tmp_path, 3)
-    cell, robot, _ = devices(ws)
+    cell, robot, _ = sim_devices(ws)
     # The body silently shoots region 2 at ISO 6400 (mode dial off M): the EXIF check must catch it.
     cam = SimCamera(cell.sim_camera.model_copy(update={"faults": {"wrong_exposure": [1]}}))
     cam.open()
@@ -173,7 +166,7 @@ def test_a_wrong_exposure_stops_the_run_and_the_shot_is_not_used(tmp_path):
 
 def test_arrival_is_checked_against_the_joint_tolerance(tmp_path):
     ws = tiny_ws(tmp_path, 2)
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     tol = cell.motion.joint_tol_rad
     spy = Spy(robot, joint_offset=1.5 * tol)  # the arm stopped short of every waypoint
     plan = cap.plan_capture(ws, 1, cell=cell)
@@ -184,7 +177,7 @@ def test_arrival_is_checked_against_the_joint_tolerance(tmp_path):
 
 def test_a_real_robot_moves_only_after_confirmation(tmp_path, monkeypatch):
     ws = tiny_ws(tmp_path, 2)
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell)
     real = Spy(robot, is_real=True)
     with pytest.raises(cap.NotConfirmed):
@@ -260,7 +253,7 @@ class FakeProcessor:
 
 def test_reshoot_retakes_a_quarantined_region_and_the_manifest_uses_the_retake(tmp_path):
     ws = tiny_ws(tmp_path, 3)
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     spy = Spy(robot)
     plan = cap.plan_capture(ws, 1, cell=cell, run="rs")
     proc = FakeProcessor({(2, 1)})
@@ -275,7 +268,7 @@ def test_reshoot_retakes_a_quarantined_region_and_the_manifest_uses_the_retake(t
 
 def test_reshoot_gives_up_after_k_attempts(tmp_path):
     ws = tiny_ws(tmp_path, 2)
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell)
     proc = FakeProcessor({(1, a) for a in range(1, 5)})
     res = run(plan, robot, cam, ws=ws, processor=proc, reshoot=2)
@@ -311,7 +304,7 @@ def test_sigterm_finishes_the_step_in_flight_then_stops_resumably(tmp_path):
     import signal
 
     ws = tiny_ws(tmp_path, 4)
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="t")
 
     def progress(ev):
@@ -334,7 +327,7 @@ def test_sigterm_finishes_the_step_in_flight_then_stops_resumably(tmp_path):
     assert [r["region"] for r in recs if r["event"] == "shot"] == [1, 2]  # region 2 was finished, not cut off
     assert any(r["event"] == "fault" and r["kind"] == "interrupted" for r in recs)
     assert res.missing == [3, 4]
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     res2 = run(cap.plan_capture(ws, 1, cell=cell, resume="t"), robot, cam)
     assert res2.ok and [m["region"] for m in res2.manifest["shots"]] == [1, 2, 3, 4]
 
@@ -345,7 +338,7 @@ def test_sigterm_during_a_huge_settle_stops_at_the_deadline_without_shooting(tmp
     import time
 
     ws = tiny_ws(tmp_path, 2)
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="long")
     plan.motion = plan.motion.model_copy(update={"settle_s": 3600.0})  # an hour's settle: a typo in cell.toml
 
@@ -370,7 +363,7 @@ def test_sigterm_during_a_huge_settle_stops_at_the_deadline_without_shooting(tmp
 
 def test_in_process_camera_retries_are_journaled_like_the_daemons(tmp_path):
     ws = tiny_ws(tmp_path, 3)
-    cell, robot, _ = devices(ws)
+    cell, robot, _ = sim_devices(ws)
     # shot indices: 0 busy (retried), 1 ok, 2 ok, then 3 4 5 time out: region 3 fails after 2 retries
     cam = SimCamera(cell.sim_camera.model_copy(update={"faults": {"busy": [0], "timeout": [3, 4, 5]}}))
     cam.open()
@@ -475,13 +468,13 @@ def test_capture_and_calibrate_show_a_progress_bar(tmp_path):
 
 def test_request_stop_pauses_after_the_step_in_flight_and_the_run_resumes(tmp_path):
     ws = tiny_ws(tmp_path, 3)
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="pz")
     e = engine(plan, robot, cam)
     e.subscribe(lambda ev: e.request_stop("operator pause") if isinstance(ev, Moving) and ev.region == 2 else None)
     res = e.run()
     assert res.fault["kind"] == "interrupted" and res.fault["message"].startswith("operator pause")
     assert [r["region"] for r in Journal(plan.run_dir).records("shot")] == [1, 2] and res.missing == [3]
-    cell, robot, cam = devices(ws)
+    cell, robot, cam = sim_devices(ws)
     res2 = run(cap.plan_capture(ws, 1, cell=cell, resume="pz"), robot, cam)
     assert res2.ok and [m["region"] for m in res2.manifest["shots"]] == [1, 2, 3]

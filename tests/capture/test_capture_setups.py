@@ -15,10 +15,9 @@ from imgpipe.capture.events import Moving
 from imgpipe.capture.journal import Journal, SetupRecord, decode, encode
 from imgpipe.capture.shots import ShotService
 from imgpipe.config import edit_toml, load_workspace_cell, load_workspace_part
-from imgpipe.robot.sim import SimRobot
 from imgpipe.workspace import Workspace
 
-from simcell import tiny_ws  # noqa: E402
+from simcell import sim_devices, tiny_ws  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 POSES = [((-500.0, -130.0, 50.0), (0.0, 0.0, 0.0)), ((-480.0, -120.0, 60.0), (3.141593, 0.0, 0.0))]
@@ -40,13 +39,6 @@ def _with_setups(ws: Workspace, part_id: int, setups: dict[int, int]) -> None:
                 r["setup"] = setups[r["id"]]
 
 
-def _devices(ws):
-    cell = load_workspace_cell(ws)
-    robot = SimRobot(cell.sim_robot)
-    robot.connect()
-    cam = SimCamera(cell.sim_camera)
-    cam.open()
-    return cell, robot, cam
 
 
 def _run(plan, robot, cam, log, **options):
@@ -58,7 +50,7 @@ def _run(plan, robot, cam, log, **options):
 def test_regions_are_shot_setup_by_setup_with_a_prompt_between(tmp_path):
     ws = tiny_ws(tmp_path, 4)
     _with_setups(ws, 1, {1: 1, 2: 2, 3: 1, 4: 2})
-    cell, robot, cam = _devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="s")
     assert plan.regions == [1, 3, 2, 4] and [s.setup for s in plan.steps] == [1, 1, 2, 2]
     log: list = []
@@ -82,7 +74,7 @@ def test_regions_are_shot_setup_by_setup_with_a_prompt_between(tmp_path):
 def test_an_unanswered_turn_stops_the_run_and_resume_with_yes_goes_on(tmp_path):
     ws = tiny_ws(tmp_path, 4)
     _with_setups(ws, 1, {1: 1, 2: 1, 3: 2, 4: 2})
-    cell, robot, cam = _devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="t")
     log: list = []
     res = _run(plan, robot, cam, log)  # nobody to ask, no --yes
@@ -103,7 +95,7 @@ def test_a_reshoot_pass_starts_in_the_setup_the_part_is_in(tmp_path):
 
     ws = tiny_ws(tmp_path, 4)
     _with_setups(ws, 1, {1: 1, 2: 1, 3: 2, 4: 2})
-    cell, robot, cam = _devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="r")
     e = cap.CaptureEngine(plan, robot=robot, shooter=ShotService(cam), options=cap.RunOptions(yes=True))
     log: list = []
@@ -123,7 +115,7 @@ def test_a_reshoot_pass_starts_in_the_setup_the_part_is_in(tmp_path):
 
 def test_a_part_without_setups_is_captured_as_before(tmp_path):
     ws = tiny_ws(tmp_path, 3)
-    cell, robot, cam = _devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="u")
     log: list = []
     assert _run(plan, robot, cam, log).ok and [m for _, m in log] == [1, 2, 3]
@@ -168,7 +160,7 @@ def test_the_arm_goes_home_before_the_part_is_turned(tmp_path):
 
     ws = tiny_ws(tmp_path, 4)
     _with_setups(ws, 1, {1: 1, 2: 1, 3: 2, 4: 2})
-    cell, robot, cam = _devices(ws)
+    cell, robot, cam = sim_devices(ws)
     plan = cap.plan_capture(ws, 1, cell=cell, run="h")
     last = np.asarray(plan.step_for(2, 0).waypoint, float)
     assert np.abs(last - np.asarray(HOME_Q)).max() > 0.05  # the last waypoint of set-up 1 is not home

@@ -14,8 +14,7 @@ from imgpipe.camera import ShotView
 from imgpipe.camera.sim import SimCamera, variation
 from imgpipe.config import CameraSettings, ConfigError, SimCameraOptions, load_cell, load_workspace_cell
 from imgpipe.core import true_error
-from imgpipe.robot import kinematics as kin
-from simcell import twin_renderer
+from simcell import one_view_twin_ws, twin_renderer
 
 W, H = 480, 320
 EYE, TARGET = np.array([-40.0, -304.0, 85.0]), np.array([0.0, 0.0, 80.0])  # part frame, mm
@@ -150,21 +149,7 @@ def test_the_sim_camera_renders_each_runs_form_and_replays_it(twin, tmp_path):
     fresh camera; another run's part has another form, so its depth (its truth's surface) moves."""
     sim, _ = twin
     root = tmp_path / "ws"
-    (root / "calibration" / "part_1").mkdir(parents=True)
-    (root / "calibration" / "part_1" / "vane.stl").write_bytes(
-        sim.make_vane(sim.VaneParams(n_chord=48, n_span=24)).export(file_type="stl"))
-    Tm = np.eye(4)
-    Tm[:3, 3] = [500.0, 0.0, 0.0]
-    M = Tm @ np.linalg.inv(sim.look_at(EYE, TARGET))
-    M[:3, 3] /= 1000.0
-    tcp = [float(x) for x in kin.matrix_to_pose(M)]
-    (root / "calibration" / "part_1" / "part.toml").write_text(
-        f'[part]\nid = 1\nmesh = "vane.stl"\npose = {{ position_mm = [500.0, 0.0, 0.0] }}\n\n'
-        f'[[region]]\nid = 1\ncalibration = "region_01.jpg"\nmask = {{ rect = [0, 0, {W}, {H}] }}\n'
-        f"tcp_pose = {json.dumps(tcp)}\n")
-    (root / "cell.toml").write_text('camera = "sim"\nrobot = "sim"\nmount = "camera_on_arm"\n'
-                                    '[motion]\ntcp_offset = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n[sim_camera]\n'
-                                    f'scene = "mesh"\nwidth = {W}\nheight = {H}\ndefects = 0\n')
+    _, tcp = one_view_twin_ws(root, sim, EYE, TARGET, [500.0, 0.0, 0.0], (W, H))
     from imgpipe.workspace import Workspace
 
     def camera():

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from simcell import flat_ws, twin_renderer
+from simcell import flat_ws, one_view_twin_ws, twin_renderer
 
 from imgpipe.camera import ShotView
 from imgpipe.camera.sim import SimCamera, variation
@@ -179,26 +179,7 @@ PART_POS = [500.0, 0.0, 0.0]
 
 
 def _mesh_camera(sim, root, **sim_camera):
-    (root / "calibration" / "part_1").mkdir(parents=True, exist_ok=True)
-    stl = root / "calibration" / "part_1" / "vane.stl"
-    if not stl.exists():
-        stl.write_bytes(sim.make_vane(sim.VaneParams(n_chord=48, n_span=24)).export(file_type="stl"))
-    T = np.eye(4)
-    T[:3, 3] = PART_POS
-    M = T @ np.linalg.inv(sim.look_at(EYE, TARGET))
-    M[:3, 3] /= 1000.0
-    tcp = [float(x) for x in kin.matrix_to_pose(M)]
-    (root / "calibration" / "part_1" / "part.toml").write_text(
-        f'[part]\nid = 1\nmesh = "vane.stl"\npose = {{ position_mm = {json.dumps(PART_POS)} }}\n\n'
-        f'[[region]]\nid = 1\ncalibration = "region_01.jpg"\nmask = {{ rect = [0, 0, {W}, {H}] }}\n'
-        f"tcp_pose = {json.dumps(tcp)}\n")
-    extra = "".join(f"{k} = {v}\n" for k, v in sim_camera.items())
-    (root / "cell.toml").write_text('camera = "sim"\nrobot = "sim"\nmount = "camera_on_arm"\n'
-                                    '[motion]\ntcp_offset = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n[sim_camera]\n'
-                                    f'scene = "mesh"\nwidth = {W}\nheight = {H}\ndefects = 0\n{extra}')
-    from imgpipe.workspace import Workspace
-
-    ws = Workspace(root)
+    ws, tcp = one_view_twin_ws(root, sim, EYE, TARGET, PART_POS, (W, H), **sim_camera)
     cell = load_workspace_cell(ws)
     cam = SimCamera(cell.sim_camera, cell=cell, workspace=ws)
     cam.open()
