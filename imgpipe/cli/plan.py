@@ -99,11 +99,10 @@ def plan_cmd(
     part_pose: Optional[str] = typer.Option(
         None, "--part-pose", help="Part pose in the robot base frame: x,y,z (mm), rx,ry,rz (rotation vector, rad). Default: [part.pose] in part.toml, else [part_pose] in cell.toml."
     ),
-    tool: Optional[str] = typer.Option(
-        None, "--tool", help="tool0 -> camera optical centre: x,y,z (m), rx,ry,rz (rad). Default: cell.toml [motion] tcp_offset (a camera-on-arm cell must set it)."
-    ),
+    tool: Optional[str] = typer.Option(None, "--tool", help="tool0 -> camera optical centre: x,y,z (m), rx,ry,rz (rad). Default: cell.toml [motion] tcp_offset (a camera-on-arm cell must set it)."),
     table_z: float = typer.Option(0.0, "--robot-table-z", help="Table height in the robot base frame, m."),
     no_reach: bool = typer.Option(False, "--no-reach", help="Skip the UR5e reachability check even with a part pose."),
+    thin_edge: bool = typer.Option(True, "--thin-edge/--no-thin-edge", help="Refuse views whose footprint holds too little surface to register (a thin edge or tip; imgpipe.plan.cover.THIN_EDGE_BARS). --no-thin-edge keeps them: often fewer views, and a small part keeps surface the check drops, but such views may be quarantined after capture."),
     setups: Optional[int] = typer.Option(
         None, "--setups", min=1, max=8, help="Plan over up to K fixture set-ups (the part turned over and fixed again): chosen from part.toml [[part.setup]], else the part's pose and its stable resting poses, each adding the most of the surface still uncovered. Not in a part_in_gripper cell."
     ),
@@ -160,7 +159,7 @@ def plan_cmd(
     kw = dict(check_reach=not no_reach, table_z_m=table_z, method=method.value, camera=cam, seed=seed, units=units.value,
               area_per_sample_mm2=sample_area, fixtures=tuple(boxes), clearance_mm=clearance, select=select, exclude=exclude,
               params=CoverParams(target_coverage=target, max_views=max_views, selection="ilp" if time_limit > 0 else "greedy"),
-              time_limit_s=time_limit if time_limit > 0 else None)
+              time_limit_s=time_limit if time_limit > 0 else None, thin_edge=thin_edge)
     if setups is not None:
         _plan_setups_cmd(mesh, geo, setups, toml_path=toml_path, part=part, force=force, as_json=as_json, json_out=json_out,
                          figure=figure, kw={**kw, "table": tbl})

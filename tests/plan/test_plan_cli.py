@@ -201,3 +201,23 @@ def test_selection_files_are_bounded_regular_files(disc_stl, tmp_path):
 
     sel, exc = read_selection(ok, n_faces)
     assert len(sel) == n_faces and list(exc) == [0]
+
+
+def test_no_thin_edge_keeps_the_views_a_cell_plan_refuses(tmp_path):
+    """``imgpipe plan`` is a cell plan: it refuses thin-edge views by default; --no-thin-edge keeps them."""
+    import shapes
+
+    mesh = tmp_path / "rim.stl"
+    shapes.disc(thickness_mm=2.0, radius_mm=60.0, sections=64).export(mesh)
+    docs = {}
+    for flag in ("--thin-edge", "--no-thin-edge"):
+        out = tmp_path / f"{flag}.json"
+        r = runner.invoke(app, ["plan", str(mesh), flag, "--sample-area", "25", "--json-out", str(out), "-w", str(tmp_path)])
+        assert r.exit_code in (0, 1), r.output
+        docs[flag] = json.loads(out.read_text())
+    on, off = docs["--thin-edge"], docs["--no-thin-edge"]
+    assert on["info"]["thin_edge_candidates"] > 0
+    assert off["info"]["thin_edge_candidates"] == 0
+    # The rim views it refused cover the rim in fewer views; both plans cover the part.
+    assert off["views"] < on["views"] and off["lp_bound"] < on["lp_bound"]
+    assert min(on["verified_coverage"], off["verified_coverage"]) >= 0.99
