@@ -149,10 +149,11 @@ def test_target_coverage_parameter_trades_views():
 
 def test_view_budget_beats_thesis_on_thin_twisted_part():
     vane = shapes.twisted_plate()
-    full = plan_mesh(vane, seed=0, order=False)
+    area = 200.0  # mm^2 per sample: the same margins as at 100 (0.90 vs 0.75 at half the views), in a fifth of the time
+    full = plan_mesh(vane, seed=0, order=False, area_per_sample_mm2=area)
     s, cam, sc = full.samples, full.camera, Scene(vane)
     for k in (full.n_views // 2, full.n_views):
-        res = plan_mesh(vane, seed=0, order=False, params=CoverParams(max_views=k))
+        res = plan_mesh(vane, seed=0, order=False, params=CoverParams(max_views=k), area_per_sample_mm2=area)
         assert res.n_views <= k
         views, _ = plan_thesis(s, cam, sc, seed=0, k=k)
         thesis_cov = coverage_fraction(coverage_matrix(s, views.positions, views.directions, cam, sc))
