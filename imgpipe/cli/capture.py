@@ -536,6 +536,10 @@ def _distribution_rows(t: Table, dist: dict) -> None:
     if m and w:
         t.add_row("true error over the runs", f"mean median {m['median']} / worst {m['worst']} px; worst p95 median "
                                              f"{w['median']} / worst {w['worst']} px")
+    g = dist.get("gates")
+    if g:
+        t.add_row("gates (shots: passed / refused)", "; ".join(f"true {name} px {c['passed']} / {c['refused']}"
+                                                              for name, c in g.items()))
 
 
 def _demo_cad(ws: Any, yes: bool, as_json: bool, runs: int = 1) -> None:

@@ -25,7 +25,11 @@ from imgpipe.inspect.run import EvalResult, Models, evaluate_runs
 from imgpipe.workspace import RunRef, Workspace, parse_shot_name
 
 __all__ = ["run_summary", "distribution", "true_error_summary", "ground_truth_errors", "inspection_summary",
-           "add_inspection", "INSPECTION_FIGURES"]
+           "add_inspection", "gate_confusion", "INSPECTION_FIGURES", "GATE_CLASSES"]
+
+#: The true-error classes of the registration gates' target (issue 24): a shot with a true p95 of at
+#: most 1 px should pass, one above 1.5 px be refused (full-resolution px; between: either).
+GATE_CLASSES = (("p95<=1", 1.0), ("1<p95<=1.5", 1.5), ("p95>1.5", float("inf")))
 
 #: The detector's figures of a run (:func:`inspection_summary`) and which way is worse: "min" (a
 #: lower value is worse) or "max".
@@ -45,12 +49,27 @@ def run_summary(records: Sequence[Any]) -> dict[str, Any]:
         counts[r.status.value] = counts.get(r.status.value, 0) + 1
     return {"counts": counts, "regions": len(regions),
             "first_shot_yield": round(len(first_ok) / len(regions), 4) if regions else None,
-            "true_error_px": true_error_summary(te)}
+            "true_error_px": true_error_summary(te), "gates": gate_confusion(records)}
+
+
+def gate_confusion(records: Sequence[Any]) -> dict[str, dict[str, int]]:
+    """The registration gates' confusion table over shots (first shots and re-shoots alike) whose true
+    error was measured: per :data:`GATE_CLASSES` class of the true p95, how many ``passed`` (ok or
+    flagged: written) and how many were ``refused`` (quarantined). A shot SIFT could not fit has no
+    true error and is not counted."""
+    out = {name: {"passed": 0, "refused": 0} for name, _ in GATE_CLASSES}
+    for r in records:
+        if r.true_err_p95_px is None or r.status.value not in ("ok", "flagged", "quarantined"):
+            continue
+        name = next(n for n, top in GATE_CLASSES if r.true_err_p95_px <= top)
+        out[name]["refused" if r.status.value == "quarantined" else "passed"] += 1
+    return out
 
 
 def distribution(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Median and worst over the runs of :func:`run_summary`'s figures: the first-shot yield (worst =
-    lowest), the mean true error and the worst p95 (worst = highest), px."""
+    lowest), the mean true error and the worst p95 (worst = highest), px; and the gates' confusion
+    table (:func:`gate_confusion`) summed over the runs."""
     def stat(vals: list, worst) -> Optional[dict[str, float]]:
         vals = [v for v in vals if v is not None]
         return {"median": round(float(np.median(vals)), 4), "worst": round(float(worst(vals)), 4)} if vals else None
@@ -58,7 +77,9 @@ def distribution(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     out = {"runs": len(runs),
            "first_shot_yield": stat([r["first_shot_yield"] for r in runs], min),
            "true_error_mean_px": stat([r["true_error_px"]["mean"] for r in runs], max),
-           "true_error_p95_worst_px": stat([r["true_error_px"]["p95_worst"] for r in runs], max)}
+           "true_error_p95_worst_px": stat([r["true_error_px"]["p95_worst"] for r in runs], max),
+           "gates": {name: {k: sum(r.get("gates", {}).get(name, {}).get(k, 0) for r in runs) for k in ("passed", "refused")}
+                     for name, _ in GATE_CLASSES}}
     scored = [r["inspection"] for r in runs if r.get("inspection") and "error" not in r["inspection"]]
     if scored:
         out["inspection"] = {"runs": len(scored), **{k: stat([r.get(k) for r in scored], min if w == "min" else max)

@@ -35,3 +35,21 @@ def test_distribution_reports_median_and_worst_in_the_bad_direction():
     assert d["first_shot_yield"] == {"median": 0.75, "worst": 0.5}  # worst yield is the lowest
     assert d["true_error_mean_px"] == {"median": 0.2, "worst": 0.3}
     assert d["true_error_p95_worst_px"] == {"median": 0.8, "worst": 1.2}
+
+
+def test_the_gates_confusion_table_counts_each_measured_shot_by_its_true_p95():
+    recs = [
+        _rec(1, "r/region_01.jpg", "ok", 0.2, 0.6),
+        _rec(2, "r/region_02.jpg", "quarantined", 0.4, 1.0),  # at the 1 px edge: the lower class
+        _rec(3, "r/region_03.jpg", "flagged", 0.5, 1.2),
+        _rec(4, "r/region_04.jpg", "ok", 0.9, 2.4),  # let through
+        _rec(5, "r/region_05.jpg", "quarantined", 1.5, 3.0),
+        _rec(6, "r/region_06.jpg", "quarantined"),  # SIFT refused it: no true error, not counted
+        _rec(7, "r/region_07.jpg", "skipped", 0.3, 0.5),  # superseded: no verdict of its own
+    ]
+    s = run_summary(recs)
+    assert s["gates"] == {"p95<=1": {"passed": 1, "refused": 1}, "1<p95<=1.5": {"passed": 1, "refused": 0},
+                          "p95>1.5": {"passed": 1, "refused": 1}}
+    d = distribution([s, s, {**s, "gates": {"p95>1.5": {"passed": 0, "refused": 4}}}])
+    assert d["gates"] == {"p95<=1": {"passed": 2, "refused": 2}, "1<p95<=1.5": {"passed": 2, "refused": 0},
+                          "p95>1.5": {"passed": 2, "refused": 6}}
