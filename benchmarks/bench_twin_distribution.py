@@ -79,3 +79,28 @@ def test_distribution_over_runs(benchmark):
     print(json.dumps(out, indent=1), flush=True)
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)
     benchmark.extra_info.update({**out, "runs": list(runs.values())})
+
+
+@pytest.mark.parametrize("part", [1, 2])
+def test_the_demos_over_runs_at_full_size(benchmark, tmp_path, part):
+    """``imgpipe demo [--part 2] --runs N --json`` as a user runs it, at full size (6240x4160), in a new copy of
+    the shipped demo workspace: the distribution over N runs, each a new part on a new visit (``IMGPIPE_DEMO_RUNS``,
+    default 20; about 11 min for part 1 and 18 min for part 2 on the 2-core dev machine)."""
+    import shutil
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parent.parent
+    ws = tmp_path / "repo"
+    shutil.copytree(root, ws, ignore=shutil.ignore_patterns(".git", ".venv", "dataset", "*.egg-info", "__pycache__"))
+    n = int(os.environ.get("IMGPIPE_DEMO_RUNS", "20"))
+    argv = [sys.executable, "-m", "imgpipe", "demo", "--runs", str(n), "--json", "-y"] + (["--part", "2"] if part == 2 else [])
+
+    def run():
+        r = subprocess.run(argv, cwd=ws, capture_output=True, text=True)
+        assert r.returncode in (0, 1), r.stderr[-2000:]
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+    doc = benchmark.pedantic(run, rounds=1, iterations=1)
+    benchmark.extra_info["distribution"] = doc["distribution"]
+    print(json.dumps(doc["distribution"], indent=1))
