@@ -53,3 +53,23 @@ def test_the_gates_confusion_table_counts_each_measured_shot_by_its_true_p95():
     d = distribution([s, s, {**s, "gates": {"p95>1.5": {"passed": 0, "refused": 4}}}])
     assert d["gates"] == {"p95<=1": {"passed": 2, "refused": 2}, "1<p95<=1.5": {"passed": 2, "refused": 0},
                           "p95>1.5": {"passed": 2, "refused": 6}}
+
+
+def test_the_demo_table_shows_the_gates_confusion_at_80_columns():
+    from rich.console import Console
+    from rich.table import Table
+
+    from imgpipe.cli.capture import _distribution_rows
+
+    recs = [_rec(1, "r/region_01.jpg", "ok", 0.2, 0.6), _rec(2, "r/region_02.jpg", "ok", 0.9, 2.4),
+            _rec(3, "r/region_03.jpg", "quarantined", 1.5, 3.0)]
+    t = Table(show_header=False)
+    t.add_column("what")
+    t.add_column("value", overflow="fold")
+    _distribution_rows(t, distribution([run_summary(recs)] * 2))
+    con = Console(width=80, record=True, color_system=None)
+    con.print(t)
+    out = con.export_text()
+    text = " ".join(out.split())
+    assert max(len(line) for line in out.splitlines()) <= 80
+    assert "true p95<=1 px 2 / 0" in text and "true p95>1.5 px 2 / 2" in text and "1<p95<=1.5 px 0 / 0" in text
