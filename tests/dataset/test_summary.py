@@ -70,6 +70,7 @@ def test_the_demo_table_shows_the_gates_confusion_at_80_columns():
     con = Console(width=80, record=True, color_system=None)
     con.print(t)
     out = con.export_text()
-    text = " ".join(out.split())
     assert max(len(line) for line in out.splitlines()) <= 80
+    # the value column, its wrapped lines joined
+    text = " ".join(" ".join(line.split("│")[2].split()) for line in out.splitlines() if line.count("│") == 3)
     assert "true p95<=1 px 2 / 0" in text and "true p95>1.5 px 2 / 2" in text and "1<p95<=1.5 px 0 / 0" in text
