@@ -26,6 +26,7 @@ from imgpipe.core import residual
 from imgpipe.dataset import twin
 from imgpipe.dataset.records import input_path, read_dataset_manifest, run_info
 from imgpipe.dataset.regions import load_region
+from imgpipe.dataset.summary import GATE_CLASSES
 from imgpipe.imageio import read_image
 from imgpipe.workspace import Workspace
 
@@ -59,11 +60,11 @@ def gate_rows(ws: Workspace, pid: int) -> list[dict]:
 def confusion(rows: list[dict], options: residual.ResidualOptions) -> dict[str, tuple[int, int]]:
     """(passed, refused) by the residual gates at ``options``, per true-p95 class, over the rows with figures.
     A shot QA refused counts as refused here only if the gates refuse it too (QA judges the output, not the fit)."""
-    out = {"p95<=1": [0, 0], "1<p95<=1.5": [0, 0], "p95>1.5": [0, 0]}
+    out = {name: [0, 0] for name, _ in GATE_CLASSES}
     for r in rows:
         if "field" not in r:
             continue
-        cls = "p95<=1" if r["true_p95"] <= 1 else "1<p95<=1.5" if r["true_p95"] <= 1.5 else "p95>1.5"
+        cls = next(n for n, top in GATE_CLASSES if r["true_p95"] <= top)
         out[cls][residual.residual_problem(r["field"], options) is not None] += 1
     return {k: tuple(v) for k, v in out.items()}
 
