@@ -21,13 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from imgpipe.config import load_workspace_part
 from imgpipe.core import residual
 from imgpipe.dataset import twin
-from imgpipe.dataset.records import input_path, read_dataset_manifest, run_info
-from imgpipe.dataset.regions import load_region
+from imgpipe.dataset.records import read_dataset_manifest
 from imgpipe.dataset.summary import GATE_CLASSES
-from imgpipe.imageio import read_image
+from imgpipe.dataset.truth_labels import TruthLabels
 from imgpipe.workspace import Workspace
 
 LIMITS = (0.2, 0.25, 0.3, 0.35, 0.4, 0.5)
@@ -36,20 +34,14 @@ LIMITS = (0.2, 0.25, 0.3, 0.35, 0.4, 0.5)
 def gate_rows(ws: Workspace, pid: int) -> list[dict]:
     """One row per measured shot of part ``pid``'s processed runs: its run, region, status, true p95 (px)
     and the pose warp's gate figures (None without an accepted SIFT fit)."""
-    part = load_workspace_part(ws, pid)
-    poses: dict[int, object] = {}
+    shots = TruthLabels(ws)
     rows = []
     for d in sorted(p for p in ws.dataset_dir(pid, "_").parent.iterdir() if (p / "manifest.csv").is_file()):
-        info = run_info(d, part=pid, workspace=ws.root)
         for rec in read_dataset_manifest(d):
             row = {"run": d.name, "file": rec.file, "region": rec.region, "status": rec.status.value,
                    "true_p95": rec.true_err_p95_px, "reason": rec.reason}
             if rec.matrix is not None and rec.true_err_p95_px is not None:
-                ctx = load_region(part, rec.region, cache_dir=ws.feature_cache)
-                dec = read_image(input_path(rec, info), reduction=ctx.reduction)
-                if rec.region not in poses:
-                    poses[rec.region] = twin.calibration_pose(part, rec.region, workspace=ws)
-                tw = twin.twin_region(part, rec.region, ctx, poses[rec.region])
+                ctx, dec, tw = shots.warp_inputs(pid, d.name, rec)
                 f, _ = twin.correct(dec.image, ctx.reduction, np.asarray(rec.matrix, float), tw)
                 row.update(support=f.support, roughness_px=f.roughness_px, extrapolation_px=f.extrapolation_px,
                            p99_px=f.p99_px, field=f)

@@ -157,12 +157,19 @@ class TruthLabels:
         (:func:`defect_labels`)."""
         if not truth.get("defects"):
             return None, {}
+        ctx, dec, tw = self.warp_inputs(pid, run, rec)
+        return defect_labels(self.sim, self._surfaces[pid], truth, dec.image, ctx.reduction, rec.matrix, ctx, tw)
+
+    def warp_inputs(self, pid: int, run: str, rec):
+        """What processing warped a record's shot with: the region's context (:func:`load_region`), the shot
+        decoded at its reduction (:func:`read_image`) and the region's twin geometry (:func:`twin.twin_region`,
+        None without a calibration pose); ``twin.correct(dec.image, ctx.reduction, rec.matrix, tw)`` then
+        recomputes the pose warp exactly."""
         part = self.part(pid)
         ctx = load_region(part, rec.region, cache_dir=self.ws.feature_cache)
         shot = input_path(rec, run_info(self.ws.dataset_dir(pid, run), part=pid, workspace=self.ws.root))
         dec = read_image(shot, reduction=ctx.reduction)
-        tw = twin.twin_region(part, rec.region, ctx, self.pose(pid, rec.region))
-        return defect_labels(self.sim, self._surfaces[pid], truth, dec.image, ctx.reduction, rec.matrix, ctx, tw)
+        return ctx, dec, twin.twin_region(part, rec.region, ctx, self.pose(pid, rec.region))
 
     def mask(self, pid: int, run: str, rec, truth: dict) -> tuple[Optional[np.ndarray], dict[str, int]]:
         """(uint8 0/255 output-px defect mask or None, output px per defect kind) of an ok record."""
