@@ -74,3 +74,27 @@ def test_the_demo_table_shows_the_gates_confusion_at_80_columns():
     # the value column, its wrapped lines joined
     text = " ".join(" ".join(line.split("│")[2].split()) for line in out.splitlines() if line.count("│") == 3)
     assert "true p95<=1 px 2 / 0" in text and "true p95>1.5 px 2 / 2" in text and "1<p95<=1.5 px 0 / 0" in text
+
+
+def test_the_demo_table_shows_the_detectors_figures_over_the_runs_at_80_columns():
+    from rich.console import Console
+    from rich.table import Table
+
+    from imgpipe.cli.capture import _distribution_rows
+
+    recs = [_rec(1, "r/region_01.jpg", "ok", 0.2, 0.6)]
+    runs = [{**run_summary(recs), "inspection": {"image_auroc": None, "pixel_auroc": pa, "aupro_30": ap, "detection_rate": dr,
+                                                 "false_alarms_per_image": fa}}
+            for pa, ap, dr, fa in ((0.9, 0.8, 0.5, 0.0), (0.8, 0.7, 0.25, 0.5), (0.85, 0.75, 0.75, 0.25))]
+    t = Table(show_header=False)
+    t.add_column("what")
+    t.add_column("value", overflow="fold")
+    _distribution_rows(t, distribution(runs))
+    con = Console(width=80, record=True, color_system=None)
+    con.print(t)
+    out = con.export_text()
+    assert max(len(line) for line in out.splitlines()) <= 80
+    text = " ".join(" ".join(line.split("│")[2].split()) for line in out.splitlines() if line.count("│") == 3)
+    # median and worst, each in its bad direction; an undefined figure is a dash
+    assert "image AUROC -" in text and "pixel AUROC 0.850 / 0.800" in text and "AUPRO 0.750 / 0.700" in text
+    assert "found 50% / 25%" in text and "false alarms/image 0.250 / 0.500" in text
