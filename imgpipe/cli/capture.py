@@ -538,8 +538,8 @@ def _distribution_rows(t: Table, dist: dict) -> None:
                                              f"{w['median']} / worst {w['worst']} px")
     g = dist.get("gates")
     if g:
-        t.add_row("gates (shots: passed / refused)", "; ".join(f"true {name} px {c['passed']} / {c['refused']}"
-                                                              for name, c in g.items()))
+        t.add_row("gates: passed / refused",
+                  "shots at " + "; ".join(f"true {name} px {c['passed']} / {c['refused']}" for name, c in g.items()))
     ins = dist.get("inspection")
     if ins:
         def fig(key: str, label: str, pct: bool = False) -> str:
@@ -549,9 +549,9 @@ def _distribution_rows(t: Table, dist: dict) -> None:
             f = (lambda x: f"{100 * x:.0f}%") if pct else (lambda x: f"{x:.3f}")
             return f"{label} {f(v['median'])} / {f(v['worst'])}"
 
-        t.add_row(f"defect check over {ins['runs']} runs (median / worst)",
-                  "; ".join((fig("image_auroc", "image AUROC"), fig("pixel_auroc", "pixel AUROC"), fig("aupro_30", "AUPRO"),
-                             fig("detection_rate", "found", pct=True), fig("false_alarms_per_image", "false alarms/image"))))
+        figs = (fig("image_auroc", "image AUROC"), fig("pixel_auroc", "pixel AUROC"), fig("aupro_30", "AUPRO"),
+                fig("detection_rate", "found", pct=True), fig("false_alarms_per_image", "false alarms/image"))
+        t.add_row(f"defect check, {ins['runs']} runs", "median / worst: " + "; ".join(figs))
 
 
 def _demo_cad(ws: Any, yes: bool, as_json: bool, runs: int = 1) -> None:
