@@ -55,46 +55,38 @@ def test_the_gates_confusion_table_counts_each_measured_shot_by_its_true_p95():
                           "p95>1.5": {"passed": 2, "refused": 6}}
 
 
-def test_the_demo_table_shows_the_gates_confusion_at_80_columns():
+def _value_column(dist) -> str:
+    """The demo table's distribution rows as a person reads them at 80 columns: the value column, its wrapped
+    lines joined (and no line wider than 80)."""
     from rich.console import Console
     from rich.table import Table
 
     from imgpipe.cli.capture import _distribution_rows
 
-    recs = [_rec(1, "r/region_01.jpg", "ok", 0.2, 0.6), _rec(2, "r/region_02.jpg", "ok", 0.9, 2.4),
-            _rec(3, "r/region_03.jpg", "quarantined", 1.5, 3.0)]
     t = Table(show_header=False)
     t.add_column("what")
     t.add_column("value", overflow="fold")
-    _distribution_rows(t, distribution([run_summary(recs)] * 2))
+    _distribution_rows(t, dist)
     con = Console(width=80, record=True, color_system=None)
     con.print(t)
     out = con.export_text()
     assert max(len(line) for line in out.splitlines()) <= 80
-    # the value column, its wrapped lines joined
-    text = " ".join(" ".join(line.split("│")[2].split()) for line in out.splitlines() if line.count("│") == 3)
+    return " ".join(" ".join(line.split("│")[2].split()) for line in out.splitlines() if line.count("│") == 3)
+
+
+def test_the_demo_table_shows_the_gates_confusion_at_80_columns():
+    recs = [_rec(1, "r/region_01.jpg", "ok", 0.2, 0.6), _rec(2, "r/region_02.jpg", "ok", 0.9, 2.4),
+            _rec(3, "r/region_03.jpg", "quarantined", 1.5, 3.0)]
+    text = _value_column(distribution([run_summary(recs)] * 2))
     assert "true p95<=1 px 2 / 0" in text and "true p95>1.5 px 2 / 2" in text and "1<p95<=1.5 px 0 / 0" in text
 
 
 def test_the_demo_table_shows_the_detectors_figures_over_the_runs_at_80_columns():
-    from rich.console import Console
-    from rich.table import Table
-
-    from imgpipe.cli.capture import _distribution_rows
-
     recs = [_rec(1, "r/region_01.jpg", "ok", 0.2, 0.6)]
     runs = [{**run_summary(recs), "inspection": {"image_auroc": None, "pixel_auroc": pa, "aupro_30": ap, "detection_rate": dr,
                                                  "false_alarms_per_image": fa}}
             for pa, ap, dr, fa in ((0.9, 0.8, 0.5, 0.0), (0.8, 0.7, 0.25, 0.5), (0.85, 0.75, 0.75, 0.25))]
-    t = Table(show_header=False)
-    t.add_column("what")
-    t.add_column("value", overflow="fold")
-    _distribution_rows(t, distribution(runs))
-    con = Console(width=80, record=True, color_system=None)
-    con.print(t)
-    out = con.export_text()
-    assert max(len(line) for line in out.splitlines()) <= 80
-    text = " ".join(" ".join(line.split("│")[2].split()) for line in out.splitlines() if line.count("│") == 3)
+    text = _value_column(distribution(runs))
     # median and worst, each in its bad direction; an undefined figure is a dash
     assert "image AUROC -" in text and "pixel AUROC 0.850 / 0.800" in text and "AUPRO 0.750 / 0.700" in text
     assert "found 50% / 25%" in text and "false alarms/image 0.250 / 0.500" in text
