@@ -65,6 +65,11 @@ def test_missing_ur_rtde_names_the_robot_extra(monkeypatch, attr, module):
 
 
 def test_missing_trimesh_names_the_plan_extra(monkeypatch):
+    import imgpipe
+
+    # The fresh import below rebinds the package's `plan` attribute too: put it back with sys.modules, or a later
+    # test's "imgpipe.plan.cell..." resolves through the broken module.
+    monkeypatch.setattr(imgpipe, "plan", importlib.import_module("imgpipe.plan"))
     for name in [m for m in sys.modules if m == "imgpipe.plan" or m.startswith("imgpipe.plan.")]:
         monkeypatch.delitem(sys.modules, name)
     monkeypatch.setitem(sys.modules, "trimesh", None)
