@@ -495,21 +495,21 @@ class CaptureEngine:
             return
         part, prev = self.plan.part, self._setup
         pose = part.setup[step.setup - 1]
-        if prev is not None:
+        if prev is None:
+            how = "run start"
+        else:
             # Out of the operator's way while the part is turned: the arm waits at home, not at its last waypoint.
             m = self.plan.motion
             self.robot.move_joints(waypoints.HOME_Q, speed=m.speed_rad_s, accel=m.accel_rad_s2, blend=0.0)
-        if prev is None:
-            how = "run start"
-        elif self.options.yes:
-            how = "--yes"
-        elif self.options.turn is not None and self.options.turn(self.plan, step.setup, prev, pose):
-            how = "operator"
-        else:
-            raise RobotFault("setup_not_confirmed",
-                             f"region {step.region} is in set-up {step.setup} and the part is in set-up {prev}: nobody "
-                             f"confirmed the part was turned and fixed; turn it to set-up {step.setup} "
-                             f"([[part.setup]] {step.setup} in {part.source}), then resume (or pass --yes)")
+            if self.options.yes:
+                how = "--yes"
+            elif self.options.turn is not None and self.options.turn(self.plan, step.setup, prev, pose):
+                how = "operator"
+            else:
+                raise RobotFault("setup_not_confirmed",
+                                 f"region {step.region} is in set-up {step.setup} and the part is in set-up {prev}: "
+                                 f"nobody confirmed the part was turned and fixed; turn it to set-up {step.setup} "
+                                 f"([[part.setup]] {step.setup} in {part.source}), then resume (or pass --yes)")
         self._setup = step.setup
         self._record(SetupRecord(region=step.region, setup=step.setup, previous=prev, position_mm=list(pose.position_mm),
                                  rotvec_rad=list(pose.rotvec_rad), confirmed_by=how))
