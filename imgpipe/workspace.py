@@ -361,6 +361,16 @@ class Workspace:
         return RunRef(self, part, check_run_name(name))
 
     # -- listing
+    def free_run_names(self, part: int, prefix: str, count: int) -> list[str]:
+        """The first ``count`` names ``<prefix><k>`` (k = 1, 2, ...) that no capture run of ``part`` has yet."""
+        out: list[str] = []
+        k = 0
+        while len(out) < count:
+            k += 1
+            if not (self.capture_dir(part) / check_run_name(f"{prefix}{k}")).exists():
+                out.append(f"{prefix}{k}")
+        return out
+
     def parts(self) -> list[int]:
         """Part numbers N with a ``calibration/part_<N>/part.toml``, ascending.
 

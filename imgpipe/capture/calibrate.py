@@ -31,7 +31,7 @@ from imgpipe.capture.shots import ShotService
 from imgpipe.config import Cell, ConfigError, check_planned_for, edit_toml, load_workspace_cell, load_workspace_part
 from imgpipe.core.qa import no_part_reason
 from imgpipe.imageio import ImageError, read_image
-from imgpipe.workspace import Workspace, attempt_stem, pose_record_path
+from imgpipe.workspace import Workspace, attempt_stem, check_run_name, pose_record_path
 
 __all__ = ["CalibrationResult", "plan_calibration", "run_calibration", "missing_calibration", "install"]
 
@@ -79,11 +79,13 @@ def plan_calibration(
     cell: Optional[Cell] = None,
     only_missing: bool = False,
     regions: Optional[Sequence[int]] = None,
+    run: Optional[str] = None,
 ) -> Optional[Plan]:
     """Plan a calibration run; None when there is nothing to do.
 
     An unfinished calibration (a staging folder) is resumed: its regions already
-    shot are not shot again.
+    shot are not shot again. ``run``: the new run's name (default the time, UTC); the twin draws a
+    visit from it, so a fixed name and the same seeds give the same calibration images.
     """
     cell = cell or load_workspace_cell(ws)
     part = load_workspace_part(ws, part_id)
@@ -106,7 +108,7 @@ def plan_calibration(
     else:
         if not wanted:
             return None
-        run_dir = ws.part_dir(part_id) / f"{_STAGING}{default_run_name()}"
+        run_dir = ws.part_dir(part_id) / f"{_STAGING}{default_run_name() if run is None else check_run_name(run)}"
         state, resume = {}, False
     steps, done = [], []
     for i in wanted:
@@ -141,15 +143,16 @@ def run_calibration(
     yes: bool = False,
     plan: Optional[Plan] = None,
     turn: Optional[Callable[..., bool]] = None,
+    run: Optional[str] = None,
 ) -> Optional[CalibrationResult]:
     """Shoot the calibration images of part ``part_id`` and install them.
 
     Returns None when ``only_missing`` and every calibration image exists.
     On a fault the staging folder stays; the next call resumes it. ``turn``: asked between fixture
-    set-ups (:class:`imgpipe.capture.engine.RunOptions`).
+    set-ups (:class:`imgpipe.capture.engine.RunOptions`). ``run``: as :func:`plan_calibration`.
     """
     cell = cell or load_workspace_cell(ws)
-    plan = plan or plan_calibration(ws, part_id, cell=cell, only_missing=only_missing, regions=regions)
+    plan = plan or plan_calibration(ws, part_id, cell=cell, only_missing=only_missing, regions=regions, run=run)
     if plan is None:
         return None
     own_camera = None

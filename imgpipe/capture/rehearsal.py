@@ -15,7 +15,7 @@ Nothing here touches the cell's own devices or files: the scratch workspace is r
 from __future__ import annotations
 
 import shutil
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Callable, Optional
 
 import tomlkit
@@ -132,11 +132,8 @@ def rehearse(ws: Workspace, part_id: int, *, runs: int = 2, seed: int = 0,
     sw = _scratch(ws, part_id, cell, seed)
     scell = load_workspace_cell(sw)
     out = Rehearsal(part_id, sw)
-    cplan = calibrate.plan_calibration(sw, part_id, cell=scell)
-    if cplan is not None:
-        # A fixed name, not the time's: the twin draws a run's noise and light from its name (same seeds, same forecast).
-        cplan = replace(cplan, run=CALIBRATION_RUN, run_dir=cplan.run_dir.with_name(
-            cplan.run_dir.name[: len(cplan.run_dir.name) - len(cplan.run)] + CALIBRATION_RUN))
+    # A fixed name, not the time's: the twin draws a run's noise and light from its name (same seeds, same forecast).
+    cplan = calibrate.plan_calibration(sw, part_id, cell=scell, run=CALIBRATION_RUN)
     with devices(scell, sw, use_daemon=False) as dev:
         cal = calibrate.run_calibration(sw, part_id, robot=dev.robot, camera=dev.camera, cell=scell, progress=progress,
                                         yes=True, plan=cplan)

@@ -27,7 +27,7 @@ from imgpipe.config import cell_geometry, cell_toml_text, load_workspace_cell, p
 from imgpipe.config.geometry import CANON_IMAGE_PX
 from imgpipe.dataset.summary import add_inspection
 from imgpipe.dataset.truth_labels import defects_in_outputs
-from imgpipe.demo.manual import MESH_NAME, DemoResult, capture_runs
+from imgpipe.demo.manual import DEMO_CALIBRATION_RUN, MESH_NAME, DemoResult, capture_runs
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.plan import Plane
 from imgpipe.plan.cell import plan_for_cell, write_cell_plan
@@ -125,7 +125,8 @@ def run_cad_demo(
     t1 = time.perf_counter()
     with devices(cell, ws, on_open=(lambda d: on_open(cell, d)) if on_open else None) as dev:
         res.calibration = calibrate.run_calibration(ws, CAD_PART, robot=dev.robot, camera=dev.camera, daemon=dev.daemon,
-                                                    cell=cell, only_missing=True, progress=progress, confirm=confirm, yes=yes)
+                                                    cell=cell, only_missing=True, progress=progress, confirm=confirm, yes=yes,
+                                                    run=DEMO_CALIBRATION_RUN)
         t2 = time.perf_counter()
         res.seconds["calibrate"] = t2 - t1
         if res.calibration is not None and res.calibration.fault:

@@ -163,15 +163,19 @@ class DemoResult:
     cpu_seconds: float = 0.0
 
 
+DEMO_RUN_PREFIX, DEMO_CALIBRATION_RUN = "demo-", "demo-calibration"  # the runs' names: demo-<k>; the calibration's
+
+
 def capture_runs(ws: Workspace, part: int, cell: Any, dev: Any, summaries: list, *, runs: int = 1, reshoot: int = 1,
                  run: Optional[str] = None, progress: Optional[Callable[[Any], None]] = None,
                  confirm: Optional[Callable[[Any], bool]] = None, yes: bool = False) -> tuple[Any, Any, Any]:
     """``runs`` captures of ``part`` with live processing (as ``imgpipe capture --process``), each a
     new run (``run``: the one run's name); each run's :func:`run_summary` is appended to
-    ``summaries``. Stops at a faulted run. Returns the last run's (plan, capture result, processed)."""
-    stamp = capture.default_run_name()
-    for k in range(max(1, runs)):
-        name = run if runs <= 1 else f"{stamp}-{k + 1}"
+    ``summaries``. Stops at a faulted run. Returns the last run's (plan, capture result, processed).
+    Default names ``demo-<k>`` (the first free k), not the time: the twin draws each visit from the
+    run's name, so a new demo workspace and the same seeds give the same statuses, run after run."""
+    names = [run] if run is not None and runs <= 1 else ws.free_run_names(part, DEMO_RUN_PREFIX, max(1, runs))
+    for name in names:
         plan = capture.plan_capture(ws, part, cell=cell, run=name)
         done = capture_live(ws, plan, dev=dev, options=capture.RunOptions(yes=yes, confirm=confirm),
                             subscribers=(progress,), reshoot=reshoot)
@@ -199,8 +203,8 @@ def run_demo(
     An empty (or new) workspace folder gets the demo workspace written first. ``runs`` > 1 captures
     that many runs, each a new part on a new visit (the twin's runs differ), and keeps one summary
     per run in ``runs`` (:func:`imgpipe.dataset.summary.distribution`: their median and worst); the others
-    describe the last run. ``run``: the one run's name (default the time): the same name and
-    seeds give the same visit.
+    describe the last run. ``run``: the one run's name (default ``demo-<k>``, see :func:`capture_runs`):
+    the same name and seeds give the same visit.
     """
     created = False
     if not ws.cell_toml.exists():
@@ -218,7 +222,7 @@ def run_demo(
     with devices(cell, ws, on_open=(lambda d: on_open(cell, d)) if on_open else None) as dev:
         res.calibration = calibrate.run_calibration(
             ws, part, robot=dev.robot, camera=dev.camera, daemon=dev.daemon, cell=cell, only_missing=True,
-            progress=progress, confirm=confirm, yes=yes,
+            progress=progress, confirm=confirm, yes=yes, run=DEMO_CALIBRATION_RUN,
         )
         t1 = time.perf_counter()
         res.seconds["calibrate"] = t1 - t0

@@ -160,6 +160,10 @@ def thin_in_light(plan: CellPlan, params: CoverParams = CoverParams()) -> list[i
     return [int(i) for i in np.flatnonzero((share < bar) | (minor < bar_mm))]
 
 
+#: A larger share of the surface on the gripper's side is more likely a mesh origin in the wrong place.
+GRIPPER_SIDE_WARN = 1.0 / 3.0
+
+
 def _glare_cos(half_angle_deg: float) -> float:
     """The cosine of the glare cone: the panel's angular radius widened as the masks widen it."""
     return math.cos(math.radians(min(half_angle_deg + GLARE_MARGIN_DEG, 89.0)))
@@ -175,6 +179,11 @@ def _plan_once(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, t
         kw = dict(plan_kw)
         kw.setdefault("table", gripper_table(geometry.grip_offset))
         res = plan_mesh(mesh, order=False, **kw)
+        held = float((kw["table"].signed_distance(res.samples.points) <= 0.5).mean())  # Scene.contact_mm
+        if held > GRIPPER_SIDE_WARN:
+            res.notes.append(f"warning: {held:.0%} of the part's surface lies on the gripper's side (below the part "
+                             "frame's x-y plane, along the TCP's +z) and is not planned; a gripper seldom holds that "
+                             "much: put the mesh's origin where the gripper holds the part, or correct [grip_offset]")
         regions, cov = [], 0.0
         if check_reach:
             seen = view_light(geometry.light, camera_in_base("part_in_gripper", (), camera_pose_mm=geometry.camera_pose),

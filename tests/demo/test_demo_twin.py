@@ -88,12 +88,32 @@ def demo_run(tmp_path_factory):
     ws = demo.write_workspace(tmp_path_factory.mktemp("demo"), scene="mesh", size=SIZE, regions=[1, 2, 3],
                               vane=VANE, area_per_sample_mm2=200.0)
     # Across parts (the default individual_share: the calibration part and this run's part have their own
-    # grain). Pinned to one visit: the run's name seeds its landing errors and noise, and the calibration's
-    # light is held (its run is named by the time), so every run of this test sees the same capture.
-    with edit_toml(ws.cell_toml) as doc:
-        doc["sim_camera"]["light_drift"] = 0.0
-    res = demo.run_demo(ws, yes=True, reshoot=0, run="twin-test")
-    return ws, res
+    # grain). The demo names its runs (demo-1, demo-calibration), and the names seed the visits, so every
+    # run of this test sees the same capture.
+    return ws, demo.run_demo(ws, yes=True, reshoot=0)
+
+
+def _sha(path):
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def test_a_new_demo_workspace_and_the_same_seeds_give_the_same_shots_and_statuses(demo_run, tmp_path):
+    ws, res = demo_run
+    again = demo.write_workspace(tmp_path / "again", scene="mesh", size=SIZE, regions=[1, 2, 3], vane=VANE,
+                                 area_per_sample_mm2=200.0)
+    res2 = demo.run_demo(again, yes=True, reshoot=0)
+    assert res.capture.plan.run == res2.capture.plan.run == "demo-1"
+    part, part2 = load_workspace_part(ws, 1), load_workspace_part(again, 1)
+    assert [_sha(part.calibration_target(r.id)) for r in part.regions] == \
+        [_sha(part2.calibration_target(r.id)) for r in part2.regions]
+    shots = sorted(p.name for p in res.capture.run_dir.glob("region_*.jpg"))
+    assert shots and shots == sorted(p.name for p in res2.capture.run_dir.glob("region_*.jpg"))
+    assert [_sha(res.capture.run_dir / f) for f in shots] == [_sha(res2.capture.run_dir / f) for f in shots]
+    rows = [(r.region, r.status, r.reason, r.true_err_p95_px) for r in read_dataset_manifest(ws.dataset_dir(1, "demo-1"))]
+    assert rows == [(r.region, r.status, r.reason, r.true_err_p95_px)
+                    for r in read_dataset_manifest(again.dataset_dir(1, "demo-1"))]
+    # A second demo in the same workspace is the next visit, not a copy of the first.
+    assert again.free_run_names(1, "demo-", 2) == ["demo-2", "demo-3"]
 
 
 def test_part_1s_demo_renders_the_vane_and_measures_itself_against_the_truth(demo_run):
@@ -212,7 +232,7 @@ def test_a_mesh_part_without_the_twin_extras_is_announced_not_silent(monkeypatch
 
 def _copied_run(ws, name):
     """The demo's capture run copied under another name (its shot list renamed too), to process again."""
-    src = ws.capture_dir(1) / "twin-test"
+    src = ws.capture_dir(1) / "demo-1"
     dst = ws.capture_dir(1) / name
     shutil.copytree(src, dst)
     man = json.loads((dst / "manifest.json").read_text())

@@ -311,3 +311,20 @@ def test_grip_poses_dodge_glare_by_their_roll(tmp_path):
     assert set(gb) >= set(ga)  # still every reachable view
     assert all(gb[v] <= ga[v] for v in ga)
     assert sum(gb.values()) < 0.5 * sum(ga.values()), (ga, gb)
+
+
+def test_a_mesh_whose_origin_leaves_half_of_it_to_the_gripper_is_warned_about(tmp_path):
+    """The gripper's side is what lies below the part frame's x-y plane: a box centred on its origin
+    gives half its surface to the gripper (warned), the same box standing on its origin a sixth."""
+    (tmp_path / "cell.toml").write_text(GRIPPER_CELL)
+    geo = cell_geometry(load_cell(tmp_path / "cell.toml"))
+    box = trimesh.creation.box(extents=(60.0, 40.0, 30.0))
+    centred = plan_for_cell(box, geo, check_reach=False, seed=0, area_per_sample_mm2=20.0)
+    warned = [n for n in centred.result.notes if n.startswith("warning:") and "gripper's side" in n]
+    assert len(warned) == 1 and re.search(r"\b(4[5-9]|5[0-5])%", warned[0]), centred.result.notes
+    box.apply_translation((0.0, 0.0, 15.0))
+    standing = plan_for_cell(box, geo, check_reach=False, seed=0, area_per_sample_mm2=20.0)
+    assert not [n for n in standing.result.notes if "gripper's side" in n], standing.result.notes
+    # and the plan leaves out what the note says: the bottom face only (60x40 of 10,800 mm^2 = 22 %)
+    held = 1.0 - standing.result.inspectable.mean()
+    assert 0.18 < held < 0.27, held
