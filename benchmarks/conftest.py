@@ -13,7 +13,7 @@ import pytest
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_cmdline_main(config):
-    """Benchmarks run in one process: the suite's ``-n 2`` (pyproject.toml addopts) would make
+    """Benchmarks run in one process: the suite's ``-n 3`` (pyproject.toml addopts) would make
     pytest-benchmark disable itself and ``-s`` print nothing. (Before xdist's own hook: a conftest's runs first.)"""
     if hasattr(config.option, "numprocesses"):
         config.option.numprocesses = 0

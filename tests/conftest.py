@@ -127,8 +127,17 @@ SLOW_TESTS = {
 }
 
 
+#: The modules that take longest, started first (xdist's scheduler then fills the workers' tails with short
+#: files; addopts keep this order with --no-loadscope-reorder). Longest first, as measured on 25 Dec.
+RUN_FIRST = ("test_docs.py", "test_inspect_twin.py", "test_twin_cad.py", "test_ui_page.py", "test_ui_capture_page.py",
+             "test_plan_surface.py", "test_own_part.py", "test_process.py", "test_plan_select.py")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Mark :data:`SLOW_MODULES` and :data:`SLOW_TESTS` slow; a listed test that no longer exists is an error."""
+    """Mark :data:`SLOW_MODULES` and :data:`SLOW_TESTS` slow; a listed test that no longer exists is an error.
+    Put the :data:`RUN_FIRST` modules first, in that order (the rest keep theirs)."""
+    rank = {m: i for i, m in enumerate(RUN_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(RUN_FIRST)))
     seen = set()
     for item in items:
         name = f"{item.path.name}::{getattr(item, 'originalname', item.name)}"

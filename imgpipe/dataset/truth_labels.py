@@ -77,10 +77,14 @@ def defect_labels(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H
     field = twin.correct(shot, r, H, tw)[0] if tw is not None else None
     out_lab: Optional[np.ndarray] = None
     per_id: dict[int, int] = {}
-    for i in present:
-        m = (labels == i).astype(np.uint8) * 255
-        out = (render_output(m, H, ctx.geometry, reduction=r) if field is None
-               else residual.render_output_residual(m, H, field, ctx.geometry, reduction=r)) >= 128
+    covered = []
+    for j in range(0, len(present), 4):  # up to 4 masks as the channels of one warp (OpenCV's remap: same px as one by one)
+        ids = present[j:j + 4]
+        m = np.squeeze(np.stack([labels == i for i in ids], -1), -1 if len(ids) == 1 else ()).astype(np.uint8) * 255
+        o = (render_output(m, H, ctx.geometry, reduction=r) if field is None
+             else residual.render_output_residual(m, H, field, ctx.geometry, reduction=r)) >= 128
+        covered.extend(o.reshape(o.shape[:2] + (-1,)).transpose(2, 0, 1))
+    for i, out in zip(present, covered):
         if out.any():
             if out_lab is None:
                 out_lab = np.zeros(out.shape, np.int32)
