@@ -31,7 +31,8 @@ from imgpipe.plan.planner import PlanResult, load_for_plan, plan_mesh
 from imgpipe.plan.banned import BannedViews
 from imgpipe.plan.cover import THIN_EDGE_BARS, CoverParams
 from imgpipe.plan.coverage import coverage_fraction, footprint_support
-from imgpipe.plan.gripper import GLARE_MARGIN_DEG, grip_poses, gripper_table
+from imgpipe.plan.gripper import GLARE_MARGIN_DEG, HOME_Q, grip_poses, gripper_table
+from imgpipe.plan.order import route_stats
 from imgpipe.plan.reach import ReachConfig, camera_frames, part_pose_matrix
 from imgpipe.plan.regions import PlannedRegion, arm_regions, write_part_regions
 from imgpipe.plan.setups import SetupsPlan, candidate_setups, plan_setups
@@ -64,6 +65,17 @@ class CellPlan:
     #: The ``[[part.setup]]`` poses to write (set-ups taken from stable poses), in their numbering.
     setup_poses: tuple = ()
 
+    def cycle_s(self) -> float:
+        """The regions' cycle estimate, s: moveJ home -> each region's waypoint in order -> home at the cell's
+        ``[motion]`` speed and acceleration, plus ``settle_s`` + :data:`SHOT_S` at each view
+        (:func:`imgpipe.plan.order.route_stats`, as the planner's own route); 0 without regions."""
+        if not self.regions:
+            return 0.0
+        m = self.geometry.motion
+        home = HOME_Q if self.geometry.gripper else ReachConfig().q_home
+        q = np.array([r.q for r in self.regions], float)
+        return float(route_stats(q, np.asarray(home, float), m.speed_rad_s, m.accel_rad_s2, m.settle_s + SHOT_S)["cycle_s"])
+
 
 def reach_config(geometry: CellGeometry, *, table_z_m: float = 0.0) -> Optional[ReachConfig]:
     """The planner's reach check for a camera-on-arm geometry; None without a part pose.
@@ -84,7 +96,7 @@ def reach_config(geometry: CellGeometry, *, table_z_m: float = 0.0) -> Optional[
 
 
 def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, table_z_m: float = 0.0,
-                  thin_edge: bool = True, **plan_kw: Any) -> CellPlan:
+                  thin_edge: bool = True, light_aware: bool = True, **plan_kw: Any) -> CellPlan:
     """Plan ``mesh`` (a path or a trimesh, mm unless ``units``) for the cell ``geometry`` describes.
 
     ``plan_kw`` go to :func:`imgpipe.plan.plan_mesh` (camera, seed, area per sample, table,
@@ -97,13 +109,22 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
     the cell's light leaves too little glare-free surface to register (:func:`thin_in_light`) has its
     view banned and the part is planned again, at most :data:`GLARE_REPLANS` times; the plan's notes
     say how many views that replaced.
+
+    ``light_aware=False`` plans as if the cell had no light model: no glare re-plans (no view banned for
+    :func:`thin_in_light`) and, in the gripper cell, each view's grip roll is the first reachable one
+    instead of the one mirroring the panel on the fewest samples (:func:`~imgpipe.plan.gripper.grip_poses`
+    without ``light``). Everything else is the same, including ``banned_views`` given by the caller; the
+    region masks written later (:func:`write_cell_plan`) still leave out the predicted glare. The light-blind
+    plan is the reference for what the light costs in views and cycle time.
     """
     _thin_edge_bars(plan_kw, thin_edge)
     banned = plan_kw.pop("banned_views", None) or BannedViews()
     replaced = 0
     for k in range(GLARE_REPLANS + 1):
-        cp = _plan_once(mesh, geometry, check_reach=check_reach, table_z_m=table_z_m, banned_views=banned, **plan_kw)
-        thin = thin_in_light(cp, plan_kw.get("params") or CoverParams()) if plan_kw.get("method", "cover") == "cover" else []
+        cp = _plan_once(mesh, geometry, check_reach=check_reach, table_z_m=table_z_m, banned_views=banned,
+                        light_aware=light_aware, **plan_kw)
+        thin = (thin_in_light(cp, plan_kw.get("params") or CoverParams())
+                if light_aware and plan_kw.get("method", "cover") == "cover" else [])
         if not thin or k == GLARE_REPLANS:
             break
         res = cp.result
@@ -170,7 +191,7 @@ def _glare_cos(half_angle_deg: float) -> float:
 
 
 def _plan_once(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, table_z_m: float = 0.0,
-               **plan_kw: Any) -> CellPlan:
+               light_aware: bool = True, **plan_kw: Any) -> CellPlan:
     """One plan of :func:`plan_for_cell` (its arguments), without the glare re-plans."""
     plan_kw.setdefault("camera", CameraModel(image_px=geometry.image_px))
     if geometry.gripper:
@@ -187,7 +208,7 @@ def _plan_once(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, t
         regions, cov = [], 0.0
         if check_reach:
             seen = view_light(geometry.light, camera_in_base("part_in_gripper", (), camera_pose_mm=geometry.camera_pose),
-                              res.camera.focus_mm)
+                              res.camera.focus_mm) if light_aware else None
             poses, cov = grip_poses(res, camera_pose_mm=geometry.camera_pose, grip_offset_mm=geometry.grip_offset,
                                     light=seen)
             regions = [PlannedRegion(p.view, p.roll_rad, p.q, p.tcp_pose, int(res.views.patch[p.view])) for p in poses]
