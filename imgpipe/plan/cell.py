@@ -74,7 +74,8 @@ class CellPlan:
         m = self.geometry.motion
         home = HOME_Q if self.geometry.gripper else ReachConfig().q_home
         q = np.array([r.q for r in self.regions], float)
-        return float(route_stats(q, np.asarray(home, float), m.speed_rad_s, m.accel_rad_s2, m.settle_s + SHOT_S)["cycle_s"])
+        route = route_stats(q, np.asarray(home, float), m.speed_rad_s, m.accel_rad_s2, m.settle_s + SHOT_S)
+        return float(route["cycle_s"])
 
 
 def reach_config(geometry: CellGeometry, *, table_z_m: float = 0.0) -> Optional[ReachConfig]:

@@ -74,7 +74,8 @@ def test_light_blind_grip_rolls_ignore_the_glare_the_light_aware_ones_dodge(tmp_
 
     ga, gb = glare(aware), glare(blind)
     assert set(ga) == set(gb)
-    rolled = [v for v in ga if {r.view: r.roll_rad for r in aware.regions}[v] != {r.view: r.roll_rad for r in blind.regions}[v]]
+    roll_a, roll_b = ({r.view: r.roll_rad for r in p.regions} for p in (aware, blind))
+    rolled = [v for v in ga if roll_a[v] != roll_b[v]]
     assert rolled, "the light-aware plan re-rolled no view: nothing to compare"
     # Each re-rolled view mirrors the panel on fewer samples in the light-aware plan; no view on more.
     assert all(ga[v] < gb[v] for v in rolled) and all(ga[v] <= gb[v] for v in ga)
