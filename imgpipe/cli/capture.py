@@ -500,6 +500,8 @@ def demo_cmd(
     if te["regions"]:
         t.add_row("true registration error", f"mean {te['mean']} px, p95 median {te['p95_median']} / worst "
                                              f"{te['p95_worst']} px over {te['regions']} regions (vs the twin's truth)")
+    if res.scene == "mesh":
+        t.add_row("usable coverage", escape(_usable_text(res.usable)))
     dist = distribution(res.runs) if len(res.runs) > 1 else None
     if dist is not None:
         _distribution_rows(t, dist)
@@ -521,10 +523,20 @@ def demo_cmd(
             "gt_error_px": {str(k): round(v, 3) for k, v in res.gt_error_px.items()},
             "true_error_px": {str(k): [round(v[0], 3), round(v[1], 3)] for k, v in sorted(res.true_error_px.items())},
             "seconds": {k: round(v, 2) for k, v in res.seconds.items()},
+            "usable_coverage": res.usable.to_dict() if res.scene == "mesh" else None,
             "runs": res.runs,
             "distribution": dist,
         })
     raise typer.Exit(code)
+
+
+def _usable_text(u: Any) -> str:
+    """The demo table's usable coverage (:class:`imgpipe.dataset.usable_coverage.UsableCoverage`): measured on the
+    last run's truth and predicted by part.toml, of the selected surface; the reason when not measured."""
+    if u.fraction is None:
+        return f"- ({u.reason})"
+    pred = "" if u.predicted is None else f", predicted {100 * u.predicted:.1f}%"
+    return f"measured {100 * u.fraction:.1f}%{pred} of the selected surface ({u.samples} samples)"
 
 
 def _distribution_rows(t: Table, dist: dict) -> None:
@@ -533,6 +545,9 @@ def _distribution_rows(t: Table, dist: dict) -> None:
     if y:
         t.add_row(f"over {dist['runs']} runs (new parts)", f"first-shot yield median {100 * y['median']:.0f}%, worst "
                                                           f"{100 * y['worst']:.0f}%")
+    u = dist.get("usable_coverage")
+    if u:
+        t.add_row("usable coverage, runs", f"measured median {100 * u['median']:.1f}%, worst {100 * u['worst']:.1f}%")
     if m and w:
         t.add_row("true error over the runs", f"mean median {m['median']} / worst {m['worst']} px; worst p95 median "
                                              f"{w['median']} / worst {w['worst']} px")
@@ -575,6 +590,7 @@ def _demo_cad(ws: Any, yes: bool, as_json: bool, runs: int = 1) -> None:
                  ("true registration error", f"mean {te['mean']} px, p95 median {te['p95_median']} / worst {te['p95_worst']} px "
                                              f"over {te['regions']} regions" if te["regions"] else "-"),
                  ("defects in ok outputs", f"{s['defects_in_ok_outputs']} of {s['defects_seen']} seen"),
+                 ("usable coverage", _usable_text(res.usable)),
                  ("dataset", s["dataset"] or "-"),
                  ("time", ", ".join(f"{k} {v:.1f} s" for k, v in s["seconds"].items()) + f"; CPU {s['cpu_seconds']:.1f} s (this process)")):
         t.add_row(k, escape(str(v)))
@@ -600,6 +616,7 @@ def _cad_summary(res: Any) -> dict[str, Any]:
         "true_error_px": true_error_summary(res.true_error_px),
         "defects_in_ok_outputs": res.defects_ok,
         "defects_seen": res.defects_seen,
+        "usable_coverage": res.usable.to_dict(),
         "seconds": {k: round(v, 1) for k, v in res.seconds.items()},
         "cpu_seconds": round(res.cpu_seconds, 1),
         "runs": list(res.runs),

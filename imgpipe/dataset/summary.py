@@ -24,7 +24,7 @@ from imgpipe.imageio import image_size
 from imgpipe.inspect.run import EvalResult, Models, evaluate_runs
 from imgpipe.workspace import RunRef, Workspace, parse_shot_name
 
-__all__ = ["run_summary", "distribution", "true_error_summary", "ground_truth_errors", "inspection_summary",
+__all__ = ["run_summary", "status_counts", "distribution", "true_error_summary", "ground_truth_errors", "inspection_summary",
            "add_inspection", "gate_confusion", "INSPECTION_FIGURES", "GATE_CLASSES"]
 
 #: The true-error classes of the registration gates' target (issue 24): a shot with a true p95 of at
@@ -52,6 +52,15 @@ def run_summary(records: Sequence[Any]) -> dict[str, Any]:
             "true_error_px": true_error_summary(te), "gates": gate_confusion(records)}
 
 
+def status_counts(records: Sequence[Any]) -> tuple[dict[str, int], dict[int, tuple[float, float]]]:
+    """(shots per status, region -> (mean, p95) true registration error px, full res) of a run's dataset
+    records: the last run's figures both demos keep."""
+    counts: dict[str, int] = {}
+    for r in records:
+        counts[r.status.value] = counts.get(r.status.value, 0) + 1
+    return counts, {r.region: (r.true_err_mean_px, r.true_err_p95_px) for r in records if r.true_err_mean_px is not None}
+
+
 def gate_confusion(records: Sequence[Any]) -> dict[str, dict[str, int]]:
     """The registration gates' confusion table over shots (first shots and re-shoots alike) whose true
     error was measured: per :data:`GATE_CLASSES` class of the true p95, how many ``passed`` (ok or
@@ -68,8 +77,9 @@ def gate_confusion(records: Sequence[Any]) -> dict[str, dict[str, int]]:
 
 def distribution(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Median and worst over the runs of :func:`run_summary`'s figures: the first-shot yield (worst =
-    lowest), the mean true error and the worst p95 (worst = highest), px; and the gates' confusion
-    table (:func:`gate_confusion`) summed over the runs."""
+    lowest), the mean true error and the worst p95 (worst = highest), px; the gates' confusion
+    table (:func:`gate_confusion`) summed over the runs; and, where the runs carry it
+    (:func:`imgpipe.dataset.usable_coverage.add_usable_coverage`), the measured usable coverage (worst = lowest)."""
     def stat(vals: list, worst) -> Optional[dict[str, float]]:
         vals = [v for v in vals if v is not None]
         return {"median": round(float(np.median(vals)), 4), "worst": round(float(worst(vals)), 4)} if vals else None
@@ -80,6 +90,9 @@ def distribution(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
            "true_error_p95_worst_px": stat([r["true_error_px"]["p95_worst"] for r in runs], max),
            "gates": {name: {k: sum(r.get("gates", {}).get(name, {}).get(k, 0) for r in runs) for k in ("passed", "refused")}
                      for name, _ in GATE_CLASSES}}
+    usable = stat([r.get("usable_coverage") for r in runs], min)
+    if usable:
+        out["usable_coverage"] = usable
     scored = [r["inspection"] for r in runs if r.get("inspection") and "error" not in r["inspection"]]
     if scored:
         out["inspection"] = {"runs": len(scored), **{k: stat([r.get(k) for r in scored], min if w == "min" else max)

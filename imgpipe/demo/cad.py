@@ -9,8 +9,8 @@ first use from :mod:`imgpipe.config.template`; everything it writes stays inside
 :func:`run_cad_demo` plans views from the mesh and writes them with their masks as part 2's
 regions, through the library functions of ``imgpipe plan --part 2`` (``imgpipe.plan.cell``), calibrates,
 captures with live processing, and summarises: coverage, views, registration's true error
-(``manifest.csv``'s ``true_err_*`` columns) and how many of the run's defects landed in ok
-outputs (:func:`imgpipe.dataset.truth_labels.defects_in_outputs`, from the truth beside each shot).
+(``true_err_*``), the defects in ok outputs (:func:`imgpipe.dataset.truth_labels.defects_in_outputs`)
+and the usable coverage, predicted and measured (:mod:`imgpipe.dataset.usable_coverage`), by the truth.
 """
 
 from __future__ import annotations
@@ -25,8 +25,9 @@ from imgpipe.capture import calibrate
 from imgpipe.capture.devices import devices
 from imgpipe.config import cell_geometry, cell_toml_text, load_workspace_cell, part_toml_header
 from imgpipe.config.geometry import CANON_IMAGE_PX
-from imgpipe.dataset.summary import add_inspection
+from imgpipe.dataset.summary import add_inspection, status_counts
 from imgpipe.dataset.truth_labels import defects_in_outputs
+from imgpipe.dataset.usable_coverage import add_usable_coverage
 from imgpipe.demo.manual import DEMO_CALIBRATION_RUN, MESH_NAME, DemoResult, capture_runs
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.plan import Plane
@@ -136,12 +137,10 @@ def run_cad_demo(
         res.seconds["capture"] = time.perf_counter() - t2
     res.dataset_dir = ws.dataset_dir(CAD_PART, plan.run)
     if res.processed is not None:
-        for r in res.processed.records:
-            res.counts[r.status.value] = res.counts.get(r.status.value, 0) + 1
-            if r.true_err_mean_px is not None:
-                res.true_error_px[r.region] = (r.true_err_mean_px, r.true_err_p95_px)
+        res.counts, res.true_error_px = status_counts(res.processed.records)
     res.defects_ok, res.defects_seen = defects_in_outputs(ws, CAD_PART, plan.run)
     add_inspection(ws, CAD_PART, res.runs)
+    res.usable = add_usable_coverage(ws, CAD_PART, res.runs)
     res.seconds["total"] = time.perf_counter() - t0
     res.cpu_seconds = time.process_time() - cpu0
     return res

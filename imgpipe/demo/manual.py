@@ -27,7 +27,8 @@ from imgpipe.capture.devices import devices
 from imgpipe.capture.live import capture_live
 from imgpipe.config import ConfigError, cell_geometry, cell_toml_text, load_workspace_cell, part_toml_header
 from imgpipe.config.geometry import CANON_IMAGE_PX
-from imgpipe.dataset.summary import add_inspection, ground_truth_errors, run_summary
+from imgpipe.dataset.summary import add_inspection, ground_truth_errors, run_summary, status_counts
+from imgpipe.dataset.usable_coverage import UsableCoverage, add_usable_coverage
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.plan.cell import plan_for_cell, write_cell_plan
 from imgpipe.sim import flat
@@ -161,6 +162,8 @@ class DemoResult:
     defects_ok: int = 0
     defects_seen: int = 0
     cpu_seconds: float = 0.0
+    #: Mesh scene: the usable coverage, measured on the last run and predicted by part.toml (per run in ``runs``).
+    usable: UsableCoverage = field(default_factory=lambda: UsableCoverage(None, reason="not measured"))
 
 
 DEMO_RUN_PREFIX, DEMO_CALIBRATION_RUN = "demo-", "demo-calibration"  # the runs' names: demo-<k>; the calibration's
@@ -233,12 +236,10 @@ def run_demo(
         res.seconds["capture"] = time.perf_counter() - t1
     add_inspection(ws, part, res.runs)  # with stored detector models: each run's figures against the truth
     res.dataset_dir = ws.dataset_dir(part, plan.run)
-    processed = res.processed
-    if processed is not None:
-        for r in processed.records:
-            res.counts[r.status.value] = res.counts.get(r.status.value, 0) + 1
-            if r.true_err_mean_px is not None:
-                res.true_error_px[r.region] = (r.true_err_mean_px, r.true_err_p95_px)
+    if res.processed is not None:
+        res.counts, res.true_error_px = status_counts(res.processed.records)
+    if res.scene == "mesh":
+        res.usable = add_usable_coverage(ws, part, res.runs)
     if cell.camera == "sim" and res.scene == "flat":
         res.gt_error_px = ground_truth_errors(ws, part, plan.run)
     res.seconds["total"] = time.perf_counter() - t0

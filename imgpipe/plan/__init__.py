@@ -20,7 +20,8 @@ __getattr__, __dir__ = attach(__name__, {
     "imgpipe.plan.sample": ("Samples", "poisson_disk"),
     "imgpipe.plan.surface": ("SelectionError", "parse_faces", "read_faces", "read_selection", "surface_faces"),
     "imgpipe.plan.thesis": ("plan_thesis",),
-    "imgpipe.plan.verify": ("VERIFY_DENSITY", "VERIFY_MIN_SAMPLES", "fresh_coverage", "fresh_count"),
+    "imgpipe.plan.verify": ("VERIFY_DENSITY", "VERIFY_MIN_SAMPLES", "fresh_coverage", "fresh_count", "uniform_samples"),
+    "imgpipe.plan.gripper": ("gripper_table",),
     "imgpipe.plan.choices": ("METHODS",),
 })
 

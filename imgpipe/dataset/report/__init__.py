@@ -9,7 +9,9 @@
   the shot by the inverse of the registration (calibration -> shot px), the
   transform (shift px, rotation deg, scale), inliers and RMSE, QA metrics;
 - plots: registration shift/rotation per region over the sibling runs of the
-  same part (drift of gripper or stage), and QA metrics against thresholds.
+  same part (drift of gripper or stage), and QA metrics against thresholds;
+- a simulated run (a truth beside its shots): the usable coverage measured on the twin and
+  predicted by part.toml (:func:`imgpipe.dataset.usable_coverage.measure_usable_coverage`).
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ from imgpipe.dataset.report.thumbs import (
 from imgpipe.dataset.report.html import ReportData, Shot, render
 from imgpipe.config import load_workspace_part
 from imgpipe.dataset.scores import read_inspect_csv
+from imgpipe.dataset.usable_coverage import measure_usable_coverage
+from imgpipe.errors import ImgpipeError
 from imgpipe.workspace import INSPECT_NAME, REPORT_NAME, Workspace, anomaly_name, part_folder
 
 __all__ = ["REPORT", "write_report", "build_report", "mask_outline_in_shot"]
@@ -162,6 +166,22 @@ def _defect_thumb(rec: ShotRecord, row: Optional[dict], out_dir: Path) -> Option
         return None
 
 
+def _usable(info: RunInfo, notes: list[str]) -> Optional[dict]:
+    """The usable coverage of a simulated run (:meth:`UsableCoverage.to_dict`), None for a real run (no truth
+    beside its shots) or one whose part is unknown; a failure to measure it is a note."""
+    if info.workspace is None or info.part is None:
+        return None
+    ws = Workspace(info.workspace)
+    if not any((ws.capture_dir(info.part) / info.run).glob("*.truth.json")):
+        return None
+    try:
+        u = measure_usable_coverage(ws, info.part, info.run, predicted=True)
+    except ImgpipeError as e:
+        notes.append(f"usable coverage not measured: {e}")
+        return None
+    return u.to_dict() if u.fraction is not None else None
+
+
 #: ``progress(done, total, what)``: the report's steps (one per shot, then one per plot).
 ReportProgress = Callable[[int, int, str], None]
 
@@ -225,6 +245,7 @@ def build_report(run_out_dir: Path | str, *, workspace: Path | str | None = None
         notes=notes,
         runs=[n for n, _ in runs],
         trends=plots.drift_trends(runs),
+        usable=_usable(info, notes),
     )
 
 

@@ -51,6 +51,8 @@ class ReportData:
     runs: list[str] = field(default_factory=list)
     #: Per-region drift trends (see :func:`imgpipe.dataset.report.plots.drift_trends`).
     trends: list[dict] = field(default_factory=list)
+    #: A simulated run's usable coverage (:meth:`imgpipe.dataset.usable_coverage.UsableCoverage.to_dict`), else None.
+    usable: Optional[dict] = None
 
 
 _CSS = """
@@ -231,6 +233,12 @@ def render(d: ReportData) -> str:
     notes = "".join(f"<li>{_e(n)}</li>" for n in d.notes)
     thr = ", ".join(f"{_e(k)} = {_e(v)}" for k, v in d.thresholds.items())
     part = f"part {d.part}" if d.part is not None else "part ?"
+    usable = ""
+    if d.usable is not None:
+        pred = "" if d.usable.get("predicted") is None else f"; predicted by part.toml {100 * d.usable['predicted']:.1f}%"
+        usable = (f'<p class="usable" id="usable-coverage"><b>Usable coverage {100 * d.usable["measured"]:.1f}%</b> of the '
+                  f"selected surface: inside an ok output's mask, glare-free and in focus, by the twin's truth "
+                  f"({d.usable['samples']} samples{pred})</p>")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
@@ -239,6 +247,7 @@ def render(d: ReportData) -> str:
 <h1>{_e(d.title)}</h1>
 <div class="meta">{_e(part)} &middot; run {_e(d.run)} &middot; {len(d.shots)} shot(s) &middot; generated {_e(d.generated)}</div>
 <p class="counts">{count_html}</p>
+{usable}
 {f'<ul class="meta">{notes}</ul>' if notes else ''}
 <h2>Contact sheet</h2>
 {_sheet(d.shots)}
