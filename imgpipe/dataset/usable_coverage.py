@@ -143,8 +143,11 @@ class _Surface:
         dist = np.linalg.norm(to_eye, axis=1)
         ok = (p[:, 2] >= cam.near_mm) & (p[:, 2] <= cam.far_mm)
         ok &= np.einsum("ij,ij->i", self.normals, to_eye) >= math.cos(math.radians(max_incidence_deg)) * dist
+        uv = np.zeros((len(P), 2))
+        uv[ok] = p[ok, :2] / p[ok, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]  # full-res px, centres at integers
+        ok &= (uv[:, 0] >= -0.5) & (uv[:, 0] < size[0] - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < size[1] - 0.5)  # in the shot
         idx = np.flatnonzero(ok)
-        uv = p[idx, :2] / p[idx, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]  # full-res px, centres at integers
+        uv = uv[idx]
         q = np.c_[uv, np.ones(len(uv))] @ (np.eye(3) if H is None else np.asarray(H, float)).T
         q = np.rint(q[:, :2] / q[:, 2:3])
         m = self.mask(region, size)
