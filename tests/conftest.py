@@ -21,6 +21,8 @@ SLOW_MODULES = {"test_docs.py", "test_inspect_live.py", "test_inspect_twin.py", 
                 "test_ui_page.py", "test_cluster.py", "test_demo_twin.py", "test_ui_security_page.py", "test_ui_capture_page.py"}
 #: And each test elsewhere that took 1.5 s or more (``pytest --durations=0``, 24 Dec 2026, this machine).
 SLOW_TESTS = {
+    "test_usable_coverage.py::test_the_twins_measured_coverage_agrees_with_the_plans_prediction",
+    "test_usable_coverage.py::test_the_demo_command_shows_the_usable_coverage_at_80_columns_and_in_its_json",
     "test_cli_core.py::test_register_rejected_fit_exits_1_with_null_matrix",
     "test_flow.py::test_capture_through_the_daemon_then_process",
     "test_regress.py::test_compare_measures_against_ground_truth",

@@ -90,3 +90,39 @@ def test_the_demo_table_shows_the_detectors_figures_over_the_runs_at_80_columns(
     # median and worst, each in its bad direction; an undefined figure is a dash
     assert "image AUROC -" in text and "pixel AUROC 0.850 / 0.800" in text and "AUPRO 0.750 / 0.700" in text
     assert "found 50% / 25%" in text and "false alarms/image 0.250 / 0.500" in text
+
+
+def test_the_measured_usable_coverage_over_the_runs_is_its_median_and_lowest_at_80_columns():
+    recs = [_rec(1, "r/region_01.jpg", "ok", 0.2, 0.6)]
+    runs = [{**run_summary(recs), "usable_coverage": u} for u in (0.95, 0.991, 0.97, None)]  # None: a real run
+    d = distribution(runs)
+    assert d["usable_coverage"] == {"median": 0.97, "worst": 0.95}
+    assert "usable coverage, runs measured median 97.0%, worst 95.0%" in " ".join(
+        [_value_column_with_label(d)])
+    assert "usable_coverage" not in distribution([run_summary(recs)] * 2)  # not measured: no figure
+
+
+def _value_column_with_label(dist) -> str:
+    """The demo table's distribution rows at 80 columns, label and value of each row joined."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from imgpipe.cli.capture import _distribution_rows
+
+    t = Table(show_header=False)
+    t.add_column("what")
+    t.add_column("value", overflow="fold")
+    _distribution_rows(t, dist)
+    con = Console(width=80, record=True, color_system=None)
+    con.print(t)
+    out = con.export_text()
+    assert max(len(line) for line in out.splitlines()) <= 80
+    return " ".join(" ".join(line.replace("│", " ").split()) for line in out.splitlines() if line.count("│") == 3)
+
+
+def test_status_counts_are_the_shots_per_status_and_the_true_error_per_region():
+    from imgpipe.dataset.summary import status_counts
+
+    recs = [_rec(1, "r/region_01.jpg", "ok", 0.2, 0.6), _rec(2, "r/region_02.jpg", "quarantined"),
+            _rec(2, "r/region_02_a2.jpg", "ok", 0.3, 0.7)]
+    assert status_counts(recs) == ({"ok": 2, "quarantined": 1}, {1: (0.2, 0.6), 2: (0.3, 0.7)})

@@ -196,3 +196,71 @@ def test_the_report_of_a_simulated_run_shows_its_usable_coverage(tmp_path):
     assert f"Usable coverage {100 * u.fraction:.1f}%</b> of the selected surface" in render(d)
     rows = read_dataset_manifest(ws.dataset_dir(PART, RUN))
     assert [r.status for r in rows] == [Status.OK]
+
+
+@pytest.fixture(scope="module")
+def vane_demo(tmp_path_factory):
+    """The demo's manual cell on the twin (the vane in the gripper, regions 1-3 at 624 x 416 px): planned here
+    with the library functions the demo calls (to keep the plan's own prediction), captured by the demo."""
+    from tests.simcell import twin_renderer
+
+    twin_renderer()
+    from imgpipe import demo
+    from imgpipe.config import cell_geometry, load_workspace_cell
+    from imgpipe.plan.cell import plan_for_cell, write_cell_plan
+
+    vane = sim.VaneParams(n_chord=64, n_span=32)
+    ws = demo.write_workspace(tmp_path_factory.mktemp("vane"), scene="mesh", size=SIZE, regions=[1, 2, 3], vane=vane,
+                              area_per_sample_mm2=200.0)
+    cp = plan_for_cell(ws.part_dir(1) / demo.MESH_NAME, cell_geometry(load_workspace_cell(ws), part_toml=ws.part_toml(1)),
+                       seed=0, area_per_sample_mm2=200.0)
+    cp.regions = cp.regions[:3]
+    info = write_cell_plan(cp, ws.part_toml(1), 1, force=True)  # the demo's plan again (seeded): the same regions
+    return ws, cp, info, demo.run_demo(ws, yes=True, reshoot=0)
+
+
+def test_the_twins_measured_coverage_agrees_with_the_plans_prediction(vane_demo):
+    from imgpipe.plan.replan import usable_coverage as planned_usable
+
+    ws, cp, info, res = vane_demo
+    run = res.capture.plan.run
+    rows = read_dataset_manifest(ws.dataset_dir(1, run))
+    ok = sorted(r.region for r in rows if r.status == Status.OK)
+    assert ok, [(r.region, r.status, r.reason) for r in rows]
+    # On the plan's own samples (its inspectable ones), of the regions that came out ok: the plan's figure.
+    plan_pred = planned_usable(cp, info, ok)
+    if ok == [1, 2, 3]:
+        assert plan_pred == pytest.approx(info["usable_coverage"])
+    res_ = cp.result
+    on_plan = measure_usable_coverage(ws, 1, run, samples=res_.samples.subset(res_.inspectable))
+    n = int(res_.inspectable.sum())
+    # The robot's repeatability moves each view from the pose its mask was drawn for: a sample or two per region
+    # near a mask's edge may change sides (1 sample = 100 / n %).
+    assert abs(on_plan.fraction - plan_pred) <= 2.5 * len(ok) / n + 1e-9, (on_plan.fraction, plan_pred, n)
+    # On fresh samples: the demo's figure, next to part.toml's prediction on the same samples.
+    u = res.usable
+    assert u.fraction is not None and u.predicted is not None and u.samples > 10_000
+    assert res.runs[-1]["usable_coverage"] == round(u.fraction, 4)
+    assert abs(u.fraction - u.predicted) < 0.015, (u.fraction, u.predicted)
+    assert sorted(k for k, r in u.regions.items() if r.status == "ok") == ok
+    assert u.to_dict() == measure_usable_coverage(ws, 1, run, predicted=True).to_dict()  # deterministic
+
+
+def test_the_demo_command_shows_the_usable_coverage_at_80_columns_and_in_its_json(vane_demo):
+    from typer.testing import CliRunner
+
+    from imgpipe.cli import app
+
+    ws = vane_demo[0]
+    r = CliRunner().invoke(app, ["demo", "--yes", "--json", "-w", str(ws.root)], terminal_width=80)
+    assert r.exit_code in (0, 1), r.output
+    j = json.loads(r.stdout.strip().splitlines()[-1])
+    u = j["usable_coverage"]
+    assert 0 < u["measured"] <= 1 and 0 < u["predicted"] <= 1 and u["samples"] > 10_000
+    assert j["runs"][-1]["usable_coverage"] == u["measured"]
+    lines = r.output.splitlines()  # the table goes to stderr with --json
+    table = [line for line in lines[next(i for i, line in enumerate(lines) if "where everything is" in line):]
+             if not line.startswith("{")]
+    assert max(len(line) for line in table) <= 80, "\n".join(table)
+    flat = " ".join(" ".join(line.replace("│", " ").split()) for line in table)
+    assert f"usable coverage measured {100 * u['measured']:.1f}%, predicted {100 * u['predicted']:.1f}%" in flat, flat

@@ -50,7 +50,7 @@ from imgpipe.dataset.report.thumbs import (
 from imgpipe.dataset.report.html import ReportData, Shot, render
 from imgpipe.config import load_workspace_part
 from imgpipe.dataset.scores import read_inspect_csv
-from imgpipe.dataset.usable_coverage import measure_usable_coverage
+import imgpipe.dataset as dataset_face
 from imgpipe.errors import ImgpipeError
 from imgpipe.workspace import INSPECT_NAME, REPORT_NAME, Workspace, anomaly_name, part_folder
 
@@ -175,7 +175,7 @@ def _usable(info: RunInfo, notes: list[str]) -> Optional[dict]:
     if not any((ws.capture_dir(info.part) / info.run).glob("*.truth.json")):
         return None
     try:
-        u = measure_usable_coverage(ws, info.part, info.run, predicted=True)
+        u = dataset_face.measure_usable_coverage(ws, info.part, info.run, predicted=True)
     except ImgpipeError as e:
         notes.append(f"usable coverage not measured: {e}")
         return None
