@@ -23,6 +23,8 @@ SLOW_MODULES = {"test_docs.py", "test_inspect_live.py", "test_inspect_twin.py", 
 SLOW_TESTS = {
     "test_light_blind.py::test_light_blind_grip_rolls_ignore_the_glare_the_light_aware_ones_dodge",
     "test_light_blind.py::test_light_blind_plan_keeps_the_view_the_light_aware_plan_replans",
+    "test_usable_coverage.py::test_the_twins_measured_coverage_agrees_with_the_plans_prediction",
+    "test_usable_coverage.py::test_the_demo_command_shows_the_usable_coverage_at_80_columns_and_in_its_json",
     "test_cli_core.py::test_register_rejected_fit_exits_1_with_null_matrix",
     "test_flow.py::test_capture_through_the_daemon_then_process",
     "test_regress.py::test_compare_measures_against_ground_truth",
