@@ -14,6 +14,9 @@ fi
 # regression goldens) on the Python it was frozen with; other versions resolve freely.
 # IMGPIPE_EXTRAS=all (or camera,robot,...) installs a cell PC without the test tools.
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[${IMGPIPE_EXTRAS:-dev}]"
+# An editable install is not byte-compiled (pip compiles only what it copies): compile it here, so that no
+# process (every `imgpipe` command, every pool worker) compiles the package again where PYTHONDONTWRITEBYTECODE is set.
+.venv/bin/python -m compileall -q imgpipe >/dev/null
 pinned=$(.venv/bin/python -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')
 if ! grep -q "python_version == \"$pinned\"" constraints.txt; then
   echo "setup: note: constraints.txt has no pins for Python $pinned; dependencies resolved unpinned (goldens may differ)"

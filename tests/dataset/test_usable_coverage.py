@@ -25,7 +25,7 @@ from imgpipe.robot import kinematics  # noqa: E402
 from imgpipe.status import Status  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
 
-from tests.shapes import l_bracket  # noqa: E402
+from shapes import l_bracket  # noqa: E402
 
 SIZE = (624, 416)
 PART, RUN = 3, "r1"
@@ -202,7 +202,7 @@ def test_the_report_of_a_simulated_run_shows_its_usable_coverage(tmp_path):
 def vane_demo(tmp_path_factory):
     """The demo's manual cell on the twin (the vane in the gripper, regions 1-3 at 624 x 416 px): planned here
     with the library functions the demo calls (to keep the plan's own prediction), captured by the demo."""
-    from tests.simcell import twin_renderer
+    from simcell import twin_renderer
 
     twin_renderer()
     from imgpipe import demo
