@@ -28,7 +28,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.conftest import report
+from benchmarks.conftest import median_seconds, report
 from imgpipe.plan import plan_mesh
 from tests import shapes
 
@@ -196,3 +196,42 @@ def test_time_limit_holds(benchmark, name, share):
                                  "verified": res.verified, "cut_short": cut, "target_ratio": 1.10})
     print(f"{name}: bound {limit:.2f} s ({share:g} x unbounded {t_free:.2f} s): {out['s']:.2f} s = {ratio:.2f} x the bound, "
           f"{res.n_views} views (unbounded {free.n_views}), verified {100 * res.verified:.2f}%, cut short: {cut}")
+
+
+def test_region_masks_at_full_size(benchmark):
+    """One region mask of the shipped demo vane at 6240x4160 as ``imgpipe plan --part`` writes it: the silhouette
+    in the depth band, minus the predicted glare, encoded as the region's PNG; against the silhouette alone
+    (the one render a mask cannot do without), in the same run. Five regions, median of 3 rounds each."""
+    pytest.importorskip("moderngl")
+    from imgpipe import sim
+    from imgpipe.config import cell_geometry, load_workspace_cell, load_workspace_part
+    from imgpipe.geometry.camera import CameraModel
+    from imgpipe.geometry.mesh import load_mesh
+    from imgpipe.imageio import encode_png
+    from imgpipe.plan.masks import mask_depth_band, region_mask, view_render_light, view_transform
+    from imgpipe.workspace import Workspace
+
+    try:
+        sim.renderer_info()
+    except sim.RendererUnavailable as e:
+        pytest.skip(str(e))
+    ws = Workspace(Path(__file__).resolve().parent.parent)
+    part = load_workspace_part(ws, 1)
+    geo = cell_geometry(load_workspace_cell(ws))
+    cam = CameraModel()  # the Canon's 6240 x 4160
+    surface = sim.surface_mesh(load_mesh(part.mesh).mesh)
+    views = [(view_transform(geo, r.tcp_pose), view_render_light(geo, r.tcp_pose, cam)) for r in part.regions[:5]]
+    K = sim.intrinsics(cam, cam.image_px)
+
+    def masks():
+        for T, light in views:
+            encode_png(region_mask(surface, T, cam, light=light).image, bilevel=True)
+
+    def silhouettes():
+        for T, _ in views:
+            sim.silhouette(surface, K, T, cam.image_px, depth_mm=mask_depth_band(cam))
+
+    t_mask = median_seconds(masks, repeat=3) / len(views)
+    t_sil = median_seconds(silhouettes, repeat=3) / len(views)
+    benchmark.pedantic(silhouettes, rounds=1, iterations=1)
+    report(benchmark, "region mask (silhouette, glare, PNG)", t_mask, t_sil, "silhouette alone")

@@ -642,10 +642,13 @@ def sha256_file(path: Path | str, *, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def encode_png(image: np.ndarray, *, compression: int = 1) -> bytes:
+def encode_png(image: np.ndarray, *, compression: int = 1, bilevel: bool = False) -> bytes:
+    """PNG bytes of ``image``. ``bilevel``: a 1-bit PNG of a 0/255 mask (every non-zero px white): a tenth of the
+    time and a quarter of the bytes of an 8-bit one; decoders (OpenCV, browsers) read it back as 0/255."""
     import cv2  # heavy (~0.1 s): only decoding and encoding need OpenCV; `imgpipe plan` imports this module for its writes
 
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    params = [cv2.IMWRITE_PNG_COMPRESSION, compression] + ([cv2.IMWRITE_PNG_BILEVEL, 1] if bilevel else [])
+    ok, buf = cv2.imencode(".png", image, params)
     if not ok:
         raise ValueError("PNG encoding failed")
     return buf.tobytes()

@@ -63,11 +63,13 @@ class RegionMask:
 
 
 def predicted_glare(surface: Any, T_camera_part: np.ndarray, camera: CameraModel, light: "sim.RenderOptions", *,
-                    step: int = 4, margin_deg: float = GLARE_MARGIN_DEG) -> np.ndarray:
+                    step: int = 8, margin_deg: float = GLARE_MARGIN_DEG) -> np.ndarray:
     """Where a view mirrors the tent's bright panel (bool (h, w), calibration px): the twin's
     family-of-angles condition (:func:`imgpipe.sim.glare_condition`) with the panel's radius and
     soft edge widened by ``margin_deg``, on a grid ``step`` x coarser, dilated by
-    :data:`GLARE_DILATE` of the width. ``light``: the render options whose light the cell shows."""
+    :data:`GLARE_DILATE` of the width. ``light``: the render options whose light the cell shows.
+    The grid is twice as coarse as a mask's silhouette: the dilation (37 px at full size) is wider
+    than its cells, and the prediction then costs a quarter."""
     w, h = camera.image_px
     gw, gh = -(-w // step), -(-h // step)
     K = sim.intrinsics(camera, (gw, gh))
@@ -107,7 +109,7 @@ def region_mask(surface: Any, T_camera_part: np.ndarray, camera: CameraModel, *,
     n_band = int(np.count_nonzero(m))
     glare = 0.0
     if light is not None and n_band:
-        m[predicted_glare(surface, T_camera_part, camera, light, step=step)] = 0
+        m[predicted_glare(surface, T_camera_part, camera, light)] = 0
         glare = 1.0 - np.count_nonzero(m) / n_band
     n_c = max(int(np.count_nonzero(c)), 1)
     return RegionMask(m, float(np.count_nonzero(m)) / n_c, tuple(float(v) for v in circle), float(glare))
@@ -205,7 +207,7 @@ def write_region_masks(part: Part, geometry: CellGeometry, camera: CameraModel, 
                 specs[r.id] = {"circle": circle}
             else:
                 part.masks_dir.mkdir(parents=True, exist_ok=True)
-                atomic_write_bytes(part.masks_dir / mask_name(r.id), encode_png(m.image))
+                atomic_write_bytes(part.masks_dir / mask_name(r.id), encode_png(m.image, bilevel=True))
                 rep.images.append(r.id)
                 specs[r.id] = mask_name(r.id)
     except sim.RendererUnavailable as e:
