@@ -34,7 +34,6 @@ pytest.importorskip("moderngl")
 from imgpipe import sim  # noqa: E402
 from imgpipe.capture.rehearsal import rehearse  # noqa: E402
 from imgpipe.config import cell_geometry, load_cell, load_part, load_workspace_cell  # noqa: E402
-from imgpipe.demo.cad import LIGHT_CENTRE_MM  # noqa: E402
 from imgpipe.geometry.light import camera_in_base, view_light  # noqa: E402
 from imgpipe.geometry.mesh import load_mesh  # noqa: E402
 from imgpipe.plan.cell import plan_for_cell, thin_in_light, write_cell_plan  # noqa: E402
@@ -44,35 +43,11 @@ from imgpipe.plan.masks import view_render_light, view_transform  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
 
 from tests import shapes  # noqa: E402
-from tests.simcell import gripper_cell_toml  # noqa: E402
+from tests.simcell import arm_cell_toml, gripper_cell_toml  # noqa: E402
 
 SIZE = (624, 416)
 AREA_MM2 = 100.0  # the demos' area per sample
 BARS = CoverParams(min_support_share=THIN_EDGE_BARS[0], min_support_minor_mm=THIN_EDGE_BARS[1])
-
-
-def arm_cell_toml(size: tuple[int, int]) -> str:
-    """The tutorials' camera-on-arm cell at ``size`` px with the CAD demo's panel above the part."""
-    return f"""camera = "sim"
-robot = "sim"
-mount = "camera_on_arm"
-
-[sim_camera]
-scene = "mesh"
-width = {size[0]}
-height = {size[1]}
-defects = 0
-
-[motion]
-tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
-
-[part_pose]
-position_mm = [450.0, 0.0, 0.0]
-rotvec_rad = [0.0, 0.0, 0.0]
-
-[light]
-centre_mm = [{', '.join(str(v) for v in LIGHT_CENTRE_MM)}]
-"""
 
 
 CELLS = {"gripper": gripper_cell_toml, "arm": arm_cell_toml}

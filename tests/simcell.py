@@ -94,6 +94,33 @@ rotvec_rad = [0.0, 0.0, 0.0]
 """
 
 
+def arm_cell_toml(size: tuple[int, int]) -> str:
+    """cell.toml of the tutorials' twin camera-on-arm cell at ``size`` px, no defects, with the CAD demo's
+    panel above the part (:data:`imgpipe.demo.cad.LIGHT_CENTRE_MM`)."""
+    from imgpipe.demo.cad import LIGHT_CENTRE_MM
+
+    return f"""camera = "sim"
+robot = "sim"
+mount = "camera_on_arm"
+
+[sim_camera]
+scene = "mesh"
+width = {size[0]}
+height = {size[1]}
+defects = 0
+
+[motion]
+tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
+
+[part_pose]
+position_mm = [450.0, 0.0, 0.0]
+rotvec_rad = [0.0, 0.0, 0.0]
+
+[light]
+centre_mm = [{', '.join(str(v) for v in LIGHT_CENTRE_MM)}]
+"""
+
+
 def twin_renderer():
     """``imgpipe.sim`` with its renderer working, else the calling test is skipped (no moderngl, no EGL)."""
     import pytest

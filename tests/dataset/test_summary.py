@@ -55,9 +55,9 @@ def test_the_gates_confusion_table_counts_each_measured_shot_by_its_true_p95():
                           "p95>1.5": {"passed": 2, "refused": 6}}
 
 
-def _value_column(dist) -> str:
-    """The demo table's distribution rows as a person reads them at 80 columns: the value column, its wrapped
-    lines joined (and no line wider than 80)."""
+def _value_column(dist, *, with_label: bool = False) -> str:
+    """The demo table's distribution rows as a person reads them at 80 columns: the value column (with its label
+    column when ``with_label``), its wrapped lines joined (and no line wider than 80)."""
     from rich.console import Console
     from rich.table import Table
 
@@ -71,7 +71,8 @@ def _value_column(dist) -> str:
     con.print(t)
     out = con.export_text()
     assert max(len(line) for line in out.splitlines()) <= 80
-    return " ".join(" ".join(line.split("│")[2].split()) for line in out.splitlines() if line.count("│") == 3)
+    rows = [line for line in out.splitlines() if line.count("│") == 3]
+    return " ".join(" ".join((line.replace("│", " ") if with_label else line.split("│")[2]).split()) for line in rows)
 
 
 def test_the_demo_table_shows_the_gates_confusion_at_80_columns():
@@ -104,20 +105,7 @@ def test_the_measured_usable_coverage_over_the_runs_is_its_median_and_lowest_at_
 
 def _value_column_with_label(dist) -> str:
     """The demo table's distribution rows at 80 columns, label and value of each row joined."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from imgpipe.cli.capture import _distribution_rows
-
-    t = Table(show_header=False)
-    t.add_column("what")
-    t.add_column("value", overflow="fold")
-    _distribution_rows(t, dist)
-    con = Console(width=80, record=True, color_system=None)
-    con.print(t)
-    out = con.export_text()
-    assert max(len(line) for line in out.splitlines()) <= 80
-    return " ".join(" ".join(line.replace("│", " ").split()) for line in out.splitlines() if line.count("│") == 3)
+    return _value_column(dist, with_label=True)
 
 
 def test_status_counts_are_the_shots_per_status_and_the_true_error_per_region():

@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("trimesh")
 
-from simcell import gripper_cell_toml  # noqa: E402
+from simcell import arm_cell_toml, gripper_cell_toml  # noqa: E402
 
 from imgpipe import sim  # noqa: E402
 from imgpipe.config import cell_geometry, load_cell  # noqa: E402
@@ -24,27 +24,7 @@ from imgpipe.plan.gripper import glare_samples, grip_poses  # noqa: E402
 
 SIZE = (624, 416)
 
-#: The camera-on-arm cell of the tutorials with the CAD demo's panel above the part (imgpipe.demo.cad).
-ARM_CELL = f"""camera = "sim"
-robot = "sim"
-mount = "camera_on_arm"
-
-[sim_camera]
-scene = "mesh"
-width = {SIZE[0]}
-height = {SIZE[1]}
-defects = 0
-
-[motion]
-tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
-
-[part_pose]
-position_mm = [450.0, 0.0, 0.0]
-rotvec_rad = [0.0, 0.0, 0.0]
-
-[light]
-centre_mm = [450.0, 450.1, 943.0]
-"""
+ARM_CELL = arm_cell_toml(SIZE)
 
 
 def _geometry(tmp_path, text):

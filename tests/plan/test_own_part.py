@@ -32,33 +32,14 @@ import shapes  # noqa: E402
 from imgpipe.plan.cell import plan_for_cell  # noqa: E402
 from imgpipe.plan.masks import mask_depth_band, predicted_glare, view_render_light, view_transform  # noqa: E402
 
-from simcell import gripper_cell_toml  # noqa: E402
+from simcell import arm_cell_toml, gripper_cell_toml  # noqa: E402
 
 runner = CliRunner()
 SIZE = (624, 416)
 
 GRIPPER_CELL = gripper_cell_toml(SIZE)
 
-ARM_CELL = f"""camera = "sim"
-robot = "sim"
-mount = "camera_on_arm"
-
-[sim_camera]
-scene = "mesh"
-width = {SIZE[0]}
-height = {SIZE[1]}
-defects = 0
-
-[motion]
-tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
-
-[part_pose]
-position_mm = [450.0, 0.0, 0.0]
-rotvec_rad = [0.0, 0.0, 0.0]
-
-[light]
-centre_mm = [450.0, 450.1, 943.0]
-"""
+ARM_CELL = arm_cell_toml(SIZE)
 
 
 def _bracket() -> trimesh.Trimesh:
