@@ -72,18 +72,23 @@ def real_looking_robots(monkeypatch) -> list:
     return made
 
 
-def gripper_cell_toml(size: tuple[int, int]) -> str:
-    """cell.toml of a twin manual cell (the part in the gripper under the fixed camera) at ``size`` px, no defects."""
+def _twin_cell_head(mount: str, size: tuple[int, int]) -> str:
+    """The start of a twin cell.toml: sim camera (mesh scene, ``size`` px, no defects) and sim robot on ``mount``."""
     return f"""camera = "sim"
 robot = "sim"
-mount = "part_in_gripper"
+mount = "{mount}"
 
 [sim_camera]
 scene = "mesh"
 width = {size[0]}
 height = {size[1]}
 defects = 0
+"""
 
+
+def gripper_cell_toml(size: tuple[int, int]) -> str:
+    """cell.toml of a twin manual cell (the part in the gripper under the fixed camera) at ``size`` px, no defects."""
+    return _twin_cell_head("part_in_gripper", size) + """
 [camera_pose]
 position_mm = [-450.0, -130.0, 650.0]
 rotvec_rad = [3.1415927, 0.0, 0.0]
@@ -99,16 +104,7 @@ def arm_cell_toml(size: tuple[int, int]) -> str:
     panel above the part (:data:`imgpipe.demo.cad.LIGHT_CENTRE_MM`)."""
     from imgpipe.demo.cad import LIGHT_CENTRE_MM
 
-    return f"""camera = "sim"
-robot = "sim"
-mount = "camera_on_arm"
-
-[sim_camera]
-scene = "mesh"
-width = {size[0]}
-height = {size[1]}
-defects = 0
-
+    return _twin_cell_head("camera_on_arm", size) + f"""
 [motion]
 tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
 
