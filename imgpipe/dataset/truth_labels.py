@@ -77,18 +77,18 @@ def defect_labels(sim, surface, truth: dict, shot: np.ndarray, reduction: int, H
     field = twin.correct(shot, r, H, tw)[0] if tw is not None else None
     out_lab: Optional[np.ndarray] = None
     per_id: dict[int, int] = {}
-    covered = []
-    for j in range(0, len(present), 4):  # up to 4 masks as the channels of one warp (OpenCV's remap: same px as one by one)
+    for j in range(0, len(present), 4):  # up to 4 masks as the channels of one warp (OpenCV: the same px as one by one)
         ids = present[j:j + 4]
-        m = np.squeeze(np.stack([labels == i for i in ids], -1), -1 if len(ids) == 1 else ()).astype(np.uint8) * 255
+        m = np.stack([labels == i for i in ids], -1).astype(np.uint8) * 255
+        m = m if len(ids) > 1 else m[..., 0]  # OpenCV drops a lone channel
         o = (render_output(m, H, ctx.geometry, reduction=r) if field is None
-             else residual.render_output_residual(m, H, field, ctx.geometry, reduction=r)) >= 128
-        covered.extend(o.reshape(o.shape[:2] + (-1,)).transpose(2, 0, 1))
-    for i, out in zip(present, covered):
-        if out.any():
-            if out_lab is None:
-                out_lab = np.zeros(out.shape, np.int32)
-            out_lab[out] = i
+             else residual.render_output_residual(m, H, field, ctx.geometry, reduction=r))
+        o = o.reshape(o.shape[:2] + (-1,)) >= 128
+        for c, i in enumerate(ids):
+            if o[..., c].any():
+                if out_lab is None:
+                    out_lab = np.zeros(o.shape[:2], np.int32)
+                out_lab[o[..., c]] = i
     if out_lab is not None:
         ids, counts = np.unique(out_lab[out_lab > 0], return_counts=True)
         per_id = {int(i): int(c) for i, c in zip(ids, counts)}
