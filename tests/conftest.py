@@ -11,6 +11,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 # Keep tests on one BLAS/OpenCV thread unless a test asks otherwise: 2 cores, noisy machines.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# OpenCV's own pool and Mesa's llvmpipe (the twin's renderer) spin up a thread per core in every process; with
+# three test workers and their subprocesses on 2 cores that oversubscribes: about 10 % more CPU for the same work.
+os.environ.setdefault("OPENCV_FOR_THREADS_NUM", "1")
+os.environ.setdefault("LP_NUM_THREADS", "1")
 
 FIXTURE_WORKSPACE = Path(__file__).resolve().parent.parent / "fixtures" / "workspace"
 

@@ -20,8 +20,11 @@ from typing import Optional
 
 __all__ = ["get_pool", "close_pool", "warm_up", "worker_init", "PRELOAD"]
 
-#: Modules the forkserver imports once, so that a new worker starts warm.
-PRELOAD = ["imgpipe.dataset.shot", "imgpipe.core.register"]
+#: Modules the forkserver imports once, so that a new worker starts warm. The twin (``imgpipe.sim``: trimesh,
+#: moderngl) is among them: a simulated shot's worker needs it for the truth, ~0.5 s of CPU per worker otherwise, paid
+#: once here instead (in the background, on the other core). Where its extras are missing the forkserver skips it,
+#: as it skips any preload module that does not import.
+PRELOAD = ["imgpipe.dataset.shot", "imgpipe.core.register", "imgpipe.sim"]
 
 _pool: Optional[ProcessPoolExecutor] = None
 _pool_size = 0
@@ -58,7 +61,7 @@ def _context() -> mp.context.BaseContext:
 
 
 def warm_up() -> None:
-    """Start the forkserver now, without waiting for it: it imports :data:`PRELOAD` (~0.3 s) on another core
+    """Start the forkserver now, without waiting for it: it imports :data:`PRELOAD` (~0.8 s) on another core
     while this process goes on importing and reading the part, so the first :func:`get_pool` finds it ready.
     Without forkserver support (spawn), nothing to do."""
     ctx = _context()

@@ -66,18 +66,28 @@ def _cli(*args):
     return CliRunner().invoke(app, list(args), prog_name="imgpipe")
 
 
-def test_blobs_sit_on_the_truths_defects_in_the_part_frame(cad):
-    ws = cad
-    r = _cli("inspect", "train", "--part", "2", *GOOD, "-w", str(ws.root), "--json")
+@pytest.fixture(scope="module")
+def trained(cad):
+    """``imgpipe inspect train --part 2 g1..g5 --json`` once for the module: its JSON line."""
+    r = _cli("inspect", "train", "--part", "2", *GOOD, "-w", str(cad.root), "--json")
     assert r.exit_code == 0, r.output
-    j = json.loads(r.stdout.strip().splitlines()[-1])
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def scored(cad, trained):
+    """``imgpipe inspect d1 --part 2 --json`` on the trained models, once for the module: its rows."""
+    r = _cli("inspect", "d1", "--part", "2", "-w", str(cad.root), "--json")
+    assert r.exit_code in (0, 1), r.output
+    return json.loads(r.stdout.strip().splitlines()[-1])["runs"][0]["rows"]
+
+
+def test_blobs_sit_on_the_truths_defects_in_the_part_frame(cad, trained, scored):
+    ws, j, rows = cad, trained, scored
     ok = {run: {rec.region for rec in read_dataset_manifest(ws.dataset_dir(2, run)) if rec.status == Status.OK} for run in GOOD}
     everywhere = set.intersection(*ok.values())
     assert everywhere and sorted(map(int, j["trained"])) == sorted(everywhere)  # 5 good parts: exactly the minimum
     assert {int(k) for k in j["too_few"]} == set.union(*ok.values()) - everywhere
-    r = _cli("inspect", "d1", "--part", "2", "-w", str(ws.root), "--json")
-    assert r.exit_code in (0, 1), r.output
-    rows = json.loads(r.stdout.strip().splitlines()[-1])["runs"][0]["rows"]
     assert (ws.dataset_dir(2, "d1") / INSPECT_NAME).is_file()
     near, located, blobs = 0, 0, 0
     for row in rows:
@@ -92,9 +102,8 @@ def test_blobs_sit_on_the_truths_defects_in_the_part_frame(cad):
     assert blobs > 0 and located >= 0.9 * blobs and near >= 0.8 * blobs, (near, located, blobs)
 
 
-def test_evaluate_counts_the_defects_the_truth_puts_in_the_outputs(cad):
+def test_evaluate_counts_the_defects_the_truth_puts_in_the_outputs(cad, trained):
     ws = cad
-    assert _cli("inspect", "train", "--part", "2", *GOOD, "-w", str(ws.root)).exit_code == 0
     r = _cli("inspect", "evaluate", "--part", "2", "d1", "-w", str(ws.root), "--json")
     assert r.exit_code in (0, 1), r.output
     j = json.loads(r.stdout.strip().splitlines()[-1])
@@ -154,7 +163,7 @@ def test_folder_and_anomalib_exports_take_labels_from_the_truth(cad, tmp_path):
     assert (tmp_path / "a" / "folder_datamodule.yaml").is_file() and not res.warnings
 
 
-def test_the_workbench_marks_a_scored_runs_blobs_on_the_part(cad, tmp_path):
+def test_the_workbench_marks_a_scored_runs_blobs_on_the_part(cad, scored, tmp_path):
     """The real path to the workbench's defect marks: train, score the defect run, open the page, pick the run:
     one mark per blob whose centre_mm inspect.csv gives, at that centre (the part's mesh frame, mm)."""
     import shutil
@@ -169,8 +178,6 @@ def test_the_workbench_marks_a_scored_runs_blobs_on_the_part(cad, tmp_path):
     from imgpipe.ui.server import background_server
 
     ws = cad
-    assert _cli("inspect", "train", "--part", "2", *GOOD, "-w", str(ws.root)).exit_code == 0
-    assert _cli("inspect", "d1", "--part", "2", "-w", str(ws.root)).exit_code in (0, 1)
     rows = read_inspect_csv(ws.dataset_dir(2, "d1") / INSPECT_NAME)
     located = [b["centre_mm"] for row in rows for b in row["defects"] if b["centre_mm"] is not None]
     assert located
