@@ -39,10 +39,10 @@ from imgpipe.dataset.mvtec import export_mvtec  # noqa: E402
 from imgpipe.dataset.records import Status, read_dataset_manifest  # noqa: E402
 from imgpipe.dataset.truth_labels import defects_in_outputs  # noqa: E402
 
-# Six CAD runs in the fixture: about 4 min on a quiet 2-core machine, several times that under load.
+# Six CAD runs in the fixture: about 80 s of CPU on a quiet 2-core machine, several times the wall under load.
 pytestmark = pytest.mark.timeout(1800)
 
-SIZE = (936, 624)
+SIZE = (624, 416)
 GOOD = [f"g{i}" for i in range(1, 6)]
 AREA = 300.0  # the planner's mm^2 per sample: fewer, larger views than the demo's, to keep six runs short
 

@@ -24,7 +24,7 @@ except sim.RendererUnavailable as _e:
 
 from imgpipe import demo  # noqa: E402  (needs the twin's extras, checked above)
 
-SIZE = (936, 624)
+SIZE = (624, 416)
 
 
 @pytest.fixture(scope="module")
