@@ -65,3 +65,26 @@ def test_workers_and_helpers_exit_when_the_command_is_killed(tmp_path):
                 os.kill(p, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+WARM = textwrap.dedent("""
+    import sys
+    if __name__ == "__main__":
+        from imgpipe.dataset import pool
+        here = "imgpipe.sim" in sys.modules
+        check = "[m in __import__('sys').modules for m in ('imgpipe.dataset.shot', 'imgpipe.sim', 'trimesh')]"
+        print(here, pool.get_pool(2).submit(eval, check).result(timeout=120))
+""")
+
+
+def test_a_new_worker_starts_with_the_shot_path_and_the_twin_already_imported(tmp_path):
+    """The forkserver imports them once (``pool.PRELOAD``): a worker forked from it needs no import of its own for a
+    simulated shot's truth (the twin, trimesh), though the command that owns the pool never imported them."""
+    pytest.importorskip("moderngl")
+    pytest.importorskip("trimesh")
+    script = tmp_path / "warm.py"
+    script.write_text(WARM)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=180, cwd=tmp_path,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False", "[True,", "True,", "True]"], r.stdout
