@@ -20,10 +20,10 @@ from typing import Optional
 
 __all__ = ["get_pool", "close_pool", "warm_up", "worker_init", "PRELOAD"]
 
-#: Modules the forkserver imports once, so that a new worker starts warm. The twin (``imgpipe.sim``: trimesh,
-#: moderngl) is among them: a simulated shot's worker needs it for the truth, ~0.5 s of CPU per worker otherwise, paid
-#: once here instead (in the background, on the other core). Where its extras are missing the forkserver skips it,
-#: as it skips any preload module that does not import.
+#: Modules the forkserver imports once, so that a new worker starts warm. The twin (``imgpipe.sim``, with trimesh)
+#: is among them: a worker needs it for any shot of a part with a mesh (the pose warp), ~0.5 s of CPU per worker
+#: otherwise, paid once here instead (in the background, on the other core). Where its extras are missing the
+#: forkserver skips it, as it skips any preload module that does not import.
 PRELOAD = ["imgpipe.dataset.shot", "imgpipe.core.register", "imgpipe.sim"]
 
 _pool: Optional[ProcessPoolExecutor] = None
