@@ -24,30 +24,20 @@ def client(ws):
         yield c
 
 
-@pytest.fixture(scope="session")
-def _chromium():
-    """One headless Chromium (Playwright) for the session's page tests; skips where either is missing."""
+@pytest.fixture
+def browser(tmp_path):
+    """A headless Chromium context (Playwright) with its own profile; skips where either is missing."""
     sync_api = pytest.importorskip("playwright.sync_api")
     exe = chromium()
     if exe is None:
         pytest.skip("chromium not installed (apt-get install chromium)")
     with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, args=ARGS, headless=True)
+        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=exe, args=ARGS, headless=True,
+                                                   viewport=VIEWPORT)
         try:
-            yield b
+            yield ctx
         finally:
-            b.close()
-
-
-@pytest.fixture
-def browser(_chromium):
-    """A new browser context for each test (its own cookies, storage and cache, as a fresh profile), in the session's
-    Chromium: a launch costs about 1 s of CPU, a context a fraction of that."""
-    ctx = _chromium.new_context(viewport=VIEWPORT)
-    try:
-        yield ctx
-    finally:
-        ctx.close()
+            ctx.close()
 
 
 @pytest.fixture
