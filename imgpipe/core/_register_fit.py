@@ -9,6 +9,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from imgpipe.core.homography import apply_homography
+
 
 Robust = Literal["magsac", "ransac"]
 
@@ -23,17 +25,10 @@ def _corners(size: tuple[int, int]) -> np.ndarray:
     return np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float64)
 
 
-def _apply(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    p = np.asarray(pts, np.float64).reshape(-1, 2)
-    q = p @ H[:2, :2].T + H[:2, 2]
-    z = p @ H[2, :2] + H[2, 2]
-    return q / z[:, None]
-
-
 def corner_error(H_est: np.ndarray, H_true: np.ndarray, size: tuple[int, int]) -> float:
     """Mean distance, px, between the 4 image corners mapped by ``H_est`` and by ``H_true``."""
     c = _corners(size)
-    return float(np.linalg.norm(_apply(np.asarray(H_est, float), c) - _apply(np.asarray(H_true, float), c), axis=1).mean())
+    return float(np.linalg.norm(apply_homography(np.asarray(H_est, float), c) - apply_homography(np.asarray(H_true, float), c), axis=1).mean())
 
 
 def decompose(H: np.ndarray, size: tuple[int, int]) -> dict[str, float]:
@@ -55,21 +50,21 @@ def decompose(H: np.ndarray, size: tuple[int, int]) -> dict[str, float]:
     H = np.asarray(H, np.float64)
     w, h = size
     c = np.array([(w - 1) / 2, (h - 1) / 2])
-    cm = _apply(H, c[None])[0]
+    cm = apply_homography(H, c[None])[0]
     # Jacobian at the centre by central differences (exact enough for a homography)
     e = 1.0
-    J = np.column_stack([(_apply(H, (c + [e, 0])[None])[0] - _apply(H, (c - [e, 0])[None])[0]) / (2 * e),
-                         (_apply(H, (c + [0, e])[None])[0] - _apply(H, (c - [0, e])[None])[0]) / (2 * e)])
+    J = np.column_stack([(apply_homography(H, (c + [e, 0])[None])[0] - apply_homography(H, (c - [e, 0])[None])[0]) / (2 * e),
+                         (apply_homography(H, (c + [0, e])[None])[0] - apply_homography(H, (c - [0, e])[None])[0]) / (2 * e)])
     rot = math.degrees(math.atan2(J[1, 0] - J[0, 1], J[0, 0] + J[1, 1]))
     det = float(np.linalg.det(J))
     scale = math.sqrt(det) if det > 0 else float("nan")
     gx, gy = np.meshgrid(np.linspace(0, w - 1, 5), np.linspace(0, h - 1, 5))
     g = np.column_stack([gx.ravel(), gy.ravel()])
-    gh = _apply(H, g)
+    gh = apply_homography(H, g)
     X = np.column_stack([g, np.ones(len(g))])
     A, *_ = np.linalg.lstsq(X, gh, rcond=None)
     cc = _corners(size)
-    nonaff = float(np.linalg.norm(np.column_stack([cc, np.ones(4)]) @ A - _apply(H, cc), axis=1).max())
+    nonaff = float(np.linalg.norm(np.column_stack([cc, np.ones(4)]) @ A - apply_homography(H, cc), axis=1).max())
     return {"shift_x_px": float(cm[0] - c[0]), "shift_y_px": float(cm[1] - c[1]), "rotation_deg": rot,
             "scale": scale, "nonaffine_px": nonaff}
 
@@ -100,7 +95,7 @@ def _robust(model: str, src: np.ndarray, dst: np.ndarray, thr: float, robust: st
 
 
 def _residuals(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(_apply(H, src) - np.asarray(dst, np.float64).reshape(-1, 2), axis=1)
+    return np.linalg.norm(apply_homography(H, src) - np.asarray(dst, np.float64).reshape(-1, 2), axis=1)
 
 
 def _normaliser(p: np.ndarray) -> np.ndarray:
@@ -119,8 +114,8 @@ def _fit_weighted(model: str, src: np.ndarray, dst: np.ndarray, W: np.ndarray, H
     """
     Ts, Td = _normaliser(src), _normaliser(dst)
     k = Td[0, 0]
-    s = _apply(Ts, src)
-    d = _apply(Td, dst)
+    s = apply_homography(Ts, src)
+    d = apply_homography(Td, dst)
     Wn = W / (k * k)
     n = len(s)
     x, y = s[:, 0], s[:, 1]
@@ -169,7 +164,7 @@ def _fit_weighted(model: str, src: np.ndarray, dst: np.ndarray, W: np.ndarray, H
 
 def _wres(H: np.ndarray, src: np.ndarray, dst: np.ndarray, W: np.ndarray) -> np.ndarray:
     """Per-point r^T W r."""
-    r = _apply(H, src) - dst
+    r = apply_homography(H, src) - dst
     return (r * (W @ r[:, :, None])[:, :, 0]).sum(axis=1)
 
 
@@ -218,7 +213,7 @@ def _choose_auto(src: np.ndarray, dst: np.ndarray, W: np.ndarray, to_full: float
     F = ((rss_s - rss_h) / 4.0) / max(rss_h / dof, 1e-12)
     p = _f_survival_4(dof, F) if F > 0 else 1.0
     c = _corners(size_level)
-    gap = float(np.linalg.norm(_apply(Hs, c) - _apply(Hh, c), axis=1).max()) * to_full
+    gap = float(np.linalg.norm(apply_homography(Hs, c) - apply_homography(Hh, c), axis=1).max()) * to_full
     why = f"F={F:.1f} p={p:.1e} corner gap {gap:.2f} px"
     if p < _AUTO_P and gap > _AUTO_CORNER_PX:
         return "homography", Hh, why

@@ -9,7 +9,8 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from imgpipe.core._register_fit import _apply, _scale_matrix
+from imgpipe.core._register_fit import _scale_matrix
+from imgpipe.core.homography import apply_homography
 from imgpipe.core.options import Limits
 
 if TYPE_CHECKING:  # an annotation only: imgpipe.core.register imports this module
@@ -141,13 +142,13 @@ def _match(ref: Reference, kp: np.ndarray, desc: np.ndarray, scale: tuple[float,
     idx, dist = ref._flann(fine).knnSearch(np.ascontiguousarray(desc, np.float32), k, params={"checks": 48})
     dist = np.sqrt(np.maximum(dist, 0))  # FLANN L2 returns squared distances
     Dinv = np.linalg.inv(_scale_matrix(*scale))
-    full = _apply(Dinv, kp)
+    full = apply_homography(Dinv, kp)
     if guide is None:
         win = _window_px(full, ref.full_size, limits) * max(scale)
         pred = kp
     else:
         rscale = ref.fine_scale if fine else ref.feat_scale
-        pred = _apply(_scale_matrix(*rscale) @ guide, full)
+        pred = apply_homography(_scale_matrix(*rscale) @ guide, full)
         win = np.full(len(kp), guide_px * max(rscale))
     disp = np.linalg.norm(ref_kp[idx] - pred[:, None, :], axis=2)
     inside = disp <= win[:, None]
@@ -187,7 +188,7 @@ def _refine(shot_r: np.ndarray, ref_img: np.ndarray, patches: np.ndarray, H_r: n
     hs, ws = shot_r.shape
     nbhd, peaks, ref_pts = [], [], []
     centres = np.round(np.asarray(patches, np.float64).reshape(-1, 2))
-    sc = _apply(Hinv, centres)
+    sc = apply_homography(Hinv, centres)
     lo = h_ + m
     inside = (sc[:, 0] > lo) & (sc[:, 0] < ws - lo - 1) & (sc[:, 1] > lo) & (sc[:, 1] < hs - lo - 1)
     for cx, cy in centres[inside]:  # patches whose neighbourhood the shot contains
@@ -221,4 +222,4 @@ def _refine(shot_r: np.ndarray, ref_img: np.ndarray, patches: np.ndarray, H_r: n
     ok = (ev[:, 1] > 1e-4) & (np.abs(d).max(axis=1) <= 1.0)
     # the feature at ref (cx, cy) appears at peak + d in the warped shot: its shot position is H_r^-1(that)
     found = np.array(peaks, np.float64)[ok] + d[ok]
-    return _apply(Hinv, found), np.array(ref_pts, np.float64)[ok], W[ok]
+    return apply_homography(Hinv, found), np.array(ref_pts, np.float64)[ok], W[ok]

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from imgpipe.core.homography import apply_homography
 from imgpipe.core.masks import bounding_box
 from imgpipe.core.options import ASPECTS, Aspect
 
@@ -106,11 +107,6 @@ def choose_reduction(geometry: OutputGeometry, *, max_reduction: int = 4) -> int
     return r
 
 
-def _apply(p: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    q = np.c_[pts, np.ones(len(pts))] @ p.T
-    return q[:, :2] / q[:, 2:3]
-
-
 def render_output(
     shot: np.ndarray,
     matrix: np.ndarray,
@@ -147,9 +143,10 @@ def render_output(
     p = scale_matrix(reduction) @ np.linalg.inv(matrix) @ geometry.output_to_calibration() @ up
     ox, oy, cw, ch = (v * k for v in geometry.content)
     corners = np.array([[ox, oy], [ox + cw - 1, oy], [ox + cw - 1, oy + ch - 1], [ox, oy + ch - 1]], float)
-    src = _apply(p, corners)
+    src = apply_homography(p, corners)
     c = np.array([[ox + cw / 2, oy + ch / 2]])
-    jac = np.stack([_apply(p, c + [[1.0, 0]])[0] - _apply(p, c - [[1.0, 0]])[0], _apply(p, c + [[0, 1.0]])[0] - _apply(p, c - [[0, 1.0]])[0]], axis=1) / 2
+    e = apply_homography(p, c + [[1.0, 0], [-1.0, 0], [0, 1.0], [0, -1.0]])  # central differences
+    jac = np.stack([e[0] - e[1], e[2] - e[3]], axis=1) / 2
     # shot px per (oversampled) output px along each axis; rotations are small, so the axes stay apart
     step_x, step_y = float(np.hypot(*jac[:, 0])), float(np.hypot(*jac[:, 1]))
     img = shot

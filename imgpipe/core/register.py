@@ -51,8 +51,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from imgpipe.core._register_fit import (Robust, _apply, _choose_auto, _fit_weighted, _residuals, _robust, _scale_matrix,
+from imgpipe.core._register_fit import (Robust, _choose_auto, _fit_weighted, _residuals, _robust, _scale_matrix,
                                         _strong_residual, _weighted_rmse, _wres, corner_error, decompose)
+from imgpipe.core.homography import apply_homography
 from imgpipe.core._register_match import _gray, _image_scale, _level, _match, _refine, _select_patches, _sift
 from imgpipe.core.options import MODEL_NAMES, Limits, ModelName
 from imgpipe.core.limits_text import shown_past
@@ -184,7 +185,7 @@ class Reference:
             s = (self.refine_scale[0] * sz[0] / self.refine_image.shape[1],
                  self.refine_scale[1] * sz[1] / self.refine_image.shape[0])
             M = _scale_matrix(*s) @ np.linalg.inv(_scale_matrix(*self.refine_scale))
-            pts = _apply(M, self.patches).astype(np.float32) if len(self.patches) else self.patches
+            pts = apply_homography(M, self.patches).astype(np.float32) if len(self.patches) else self.patches
             self._levels[key] = (img, pts, s)
         return self._levels[key]
 
@@ -339,7 +340,7 @@ def _patch_fit(gray: np.ndarray, have: tuple[float, float], full: tuple[int, int
     # SIFT inliers in refine px: they constrain what patches on streaks cannot (along the streak)
     M_s = _scale_matrix(*ssc) @ np.linalg.inv(_scale_matrix(*c["ls"]))
     M_r = _scale_matrix(*rsc) @ np.linalg.inv(_scale_matrix(*c["rs"]))
-    sift_src, sift_dst = _apply(M_s, c["src"]), _apply(M_r, c["dst"])
+    sift_src, sift_dst = apply_homography(M_s, c["src"]), apply_homography(M_r, c["dst"])
     sift_thr = _COARSE_THR * rsc[0] / c["rs"][0]
     for _ in range(2):  # second pass: warp with the refined fit, smaller residual motion
         s_pts, r_pts, W = _refine(shot_r, ref_img, patches, H_r)

@@ -31,6 +31,7 @@ from typing import Any, Optional
 import cv2
 import numpy as np
 
+from imgpipe.core.homography import apply_homography
 from imgpipe.core.output import OutputGeometry
 from imgpipe.core.limits_text import shown_past
 
@@ -164,7 +165,7 @@ def _measure(shot, calibration, matrix, mask, shot_scale, calibration_scale, opt
         Sc, Ss = np.linalg.inv(_scale_matrix(*cs)), _scale_matrix(*ss)
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
         c = np.stack([xs * Sc[0, 0] + Sc[0, 2], ys * Sc[1, 1] + Sc[1, 2]], -1).reshape(-1, 2) + prior.flow.reshape(-1, 2)
-        q = _apply_h(Ss @ np.linalg.inv(H), c).reshape(h, w, 2).astype(np.float32)
+        q = apply_homography(Ss @ np.linalg.inv(H), c).reshape(h, w, 2).astype(np.float32)
         warped = cv2.remap(sh, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         inside = cv2.remap(np.full(sh.shape, 255, np.uint8), q[..., 0], q[..., 1], cv2.INTER_NEAREST,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
@@ -232,9 +233,14 @@ def scaled_intrinsics(K: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
     return _scale_matrix(*map(float, scale)) @ np.asarray(K, float)
 
 
-def _project(K: np.ndarray, T: np.ndarray, P: np.ndarray) -> np.ndarray:
-    pc = P @ T[:3, :3].T + T[:3, 3]
-    uv = pc @ K.T
+def _project_h(H: np.ndarray, K: np.ndarray, T: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``H(project(K, T, P))``, (n, 2) px, for part-frame points ``P`` (n, 3) mm: the pinhole and the
+    homography are one 3 x 4 matrix, applied in one pass (OpenCV, double precision)."""
+    M = np.asarray(H, np.float64) @ np.asarray(K, np.float64) @ np.asarray(T, np.float64)[:3, :4]
+    P = np.ascontiguousarray(P, np.float64).reshape(-1, 1, 3)
+    if not len(P):
+        return np.zeros((0, 2))
+    uv = cv2.transform(P, M).reshape(-1, 3)
     with np.errstate(divide="ignore", invalid="ignore"):
         return uv[:, :2] / uv[:, 2:3]
 
@@ -341,7 +347,7 @@ def residual_from_pose(
     gy, gx = np.nonzero(have)
     cg = np.c_[gx, gy].astype(float) @ S_inv[:2, :2].T + S_inv[:2, 2]
     fld = np.zeros((h, w, 2), np.float32)
-    fld[gy, gx] = _apply_h(H, _project(K, T, P[gy, gx])) - cg
+    fld[gy, gx] = _project_h(H, K, T, P[gy, gx]) - cg
     if (~have & mask).any():  # off the surface: the nearby field (the output's edge pixels)
         wgt = have.astype(np.float32)
         sig = max(2.0, options.erode_px * min(cs))
@@ -386,13 +392,13 @@ def _pose_map(H, K, T, P, have, S_inv, shape) -> np.ndarray:
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
     q = np.stack([xs * S_inv[0, 0] + S_inv[0, 2], ys * S_inv[1, 1] + S_inv[1, 2]], -1)
     if T is not None:
-        q[have] = _apply_h(H, _project(K, T, P[have]))
+        q[have] = _project_h(H, K, T, P[have])
     return q.astype(np.float32)
 
 
 def _warp_grid(shot_gray, H, q, shot_scale) -> np.ndarray:
     """The shot on the calibration grid: grid px c takes shot px ``H^-1(q(c))``; 0 outside the shot."""
-    s = _apply_h(_scale_matrix(*shot_scale) @ np.linalg.inv(H), q.reshape(-1, 2).astype(np.float64))
+    s = apply_homography(_scale_matrix(*shot_scale) @ np.linalg.inv(H), q.reshape(-1, 2).astype(np.float64))
     s = s.reshape(q.shape).astype(np.float32)
     return cv2.remap(shot_gray, s[..., 0], s[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
@@ -449,7 +455,7 @@ def _pose_jacobian(K, H, T, P):
     rvec = cv2.Rodrigues(T[:3, :3])[0]
     uv, J = cv2.projectPoints(np.ascontiguousarray(P, np.float64), rvec, T[:3, 3].reshape(3, 1).copy(), K, None)
     uv = uv.reshape(-1, 2)
-    return _apply_h(H, uv), np.einsum("nij,njk->nik", _h_jacobian(H, uv), J[:, :6].reshape(-1, 2, 6))
+    return apply_homography(H, uv), np.einsum("nij,njk->nik", _h_jacobian(H, uv), J[:, :6].reshape(-1, 2, 6))
 
 
 def _fit_pose(K, H, T0, P, target, W, *, passes: int = 10, huber: float = 2.0) -> dict:
@@ -510,12 +516,6 @@ def pose_uncertainty_px(K: np.ndarray, H: np.ndarray, T: np.ndarray, region_part
     return float(np.percentile(sd, quantile))
 
 
-def _apply_h(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    q = pts @ H[:2, :2].T + H[:2, 2]
-    z = pts @ H[2, :2] + H[2, 2]
-    return q / z[:, None]
-
-
 def residual_problem(f: ResidualField, options: ResidualOptions = ResidualOptions()) -> Optional[str]:
     """Why a residual field cannot be used (a quarantine reason), or None."""
     if not f.support >= options.min_support:
@@ -565,10 +565,7 @@ def render_output_residual(
     xs, ys = np.meshgrid(np.arange(W * k, dtype=np.float64), np.arange(H * k, dtype=np.float64))
     c = np.stack([xs * A[0, 0] + A[0, 2], ys * A[1, 1] + A[1, 2]], -1).reshape(-1, 2)
     c = c + residual.at(c)
-    Hi = np.linalg.inv(np.asarray(matrix, float))
-    q = c @ Hi[:2, :2].T + Hi[:2, 2]
-    z = c @ Hi[2, :2] + Hi[2, 2]
-    s_full = q / z[:, None]
+    s_full = apply_homography(np.linalg.inv(np.asarray(matrix, float)), c)
     r = float(reduction)
     sx = (s_full[:, 0] + 0.5) / r - 0.5
     sy = (s_full[:, 1] + 0.5) / r - 0.5

@@ -23,6 +23,8 @@ from typing import Optional
 
 import numpy as np
 
+from imgpipe.core.homography import apply_homography
+
 __all__ = ["TrueError", "true_correspondence", "true_error", "grid_intrinsics", "grid_points"]
 
 
@@ -41,12 +43,6 @@ class TrueError:
     n: int
     errors: np.ndarray = field(repr=False)
     points: np.ndarray = field(repr=False)
-
-
-def _homog_apply(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    q = pts @ H[:2, :2].T + H[:2, 2]
-    z = pts @ H[2, :2] + H[2, 2]
-    return q / z[:, None]
 
 
 def true_correspondence(
@@ -134,7 +130,7 @@ def true_error(
             raise ValueError(f"residual_px must have one row per calibration px; got {len(f)} for {len(c)}")
         pred = pred + f
         valid &= np.isfinite(f).all(axis=1)
-    c_true = _homog_apply(H, s[valid])
+    c_true = apply_homography(H, s[valid])
     e = np.linalg.norm(c_true - pred[valid], axis=1)
     if len(e) == 0:
         nan = float("nan")
