@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import queue
+import re
+import subprocess
+import threading
+
 import pytest
 
 from workbench import ARGS, VIEWPORT, HeldPlanner, chromium, make_workspace, page_client
@@ -24,20 +29,54 @@ def client(ws):
         yield c
 
 
-@pytest.fixture
-def browser(tmp_path):
-    """A headless Chromium context (Playwright) with its own profile; skips where either is missing."""
-    sync_api = pytest.importorskip("playwright.sync_api")
+@pytest.fixture(scope="session")
+def chromium_endpoint(tmp_path_factory):
+    """One headless Chromium for this test process, started at its first page test and driven over CDP: each
+    test then connects its own Playwright (a Playwright kept across tests leaves its event loop marked running,
+    and a later ``asyncio.run`` or ``sync_playwright`` in the same process fails). Skips where either is missing."""
+    pytest.importorskip("playwright.sync_api")
     exe = chromium()
     if exe is None:
         pytest.skip("chromium not installed (apt-get install chromium)")
+    profile = tmp_path_factory.mktemp("chromium-profile")
+    proc = subprocess.Popen([exe, *ARGS, "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0",
+                             f"--user-data-dir={profile}", "about:blank"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    found: queue.Queue = queue.Queue()
+
+    def read() -> None:  # Chromium prints its endpoint on stderr once it listens; the pipe stays drained
+        for line in proc.stderr:
+            m = re.search(r"DevTools listening on ws://([^/\s]+)/", line)
+            if m:
+                found.put(f"http://{m.group(1)}")
+        found.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    try:
+        url = found.get(timeout=60)
+        assert url, f"chromium exited ({proc.poll()}) without a DevTools endpoint"
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@pytest.fixture
+def browser(chromium_endpoint):
+    """A new, empty browser context (its own cookies and storage) in the test process's Chromium."""
+    from playwright import sync_api
+
     with sync_api.sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=exe, args=ARGS, headless=True,
-                                                   viewport=VIEWPORT)
+        b = p.chromium.connect_over_cdp(chromium_endpoint)
+        ctx = b.new_context(viewport=VIEWPORT)
         try:
             yield ctx
         finally:
             ctx.close()
+            b.close()  # over CDP: disconnects, the browser stays for the next test
 
 
 @pytest.fixture

@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 pytest.importorskip("fastapi")
 
 from simcell import flat_ws  # noqa: E402
-from workbench import ARGS, VIEWPORT, Gate, chromium, sse_events  # noqa: E402
+from workbench import Gate, chromium, sse_events  # noqa: E402
 
 from imgpipe.capture import engine as cap  # noqa: E402
 from imgpipe.capture.journal import Journal  # noqa: E402
@@ -118,8 +118,7 @@ def test_events_stream_carries_results(client, ws):
 
 @pytest.mark.browser
 @pytest.mark.skipif(chromium() is None, reason="chromium not installed (apt-get install chromium)")
-def test_page_follows_a_capture_with_live_processing(tmp_path):
-    sync_api = pytest.importorskip("playwright.sync_api")
+def test_page_follows_a_capture_with_live_processing(tmp_path, browser):
     ws = flat_ws(tmp_path / "cell", [1, 2, 3])
     r = CliRunner().invoke(app, ["calibrate", "--part", "1", "-w", str(ws.root)])
     assert r.exit_code == 0, r.output
@@ -144,11 +143,9 @@ def test_page_follows_a_capture_with_live_processing(tmp_path):
             result["error"] = e
 
     errors: list = []
-    with background_server(ws) as url, sync_api.sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=chromium(), args=ARGS, headless=True,
-                                                   viewport=VIEWPORT)
+    with background_server(ws) as url:
+        pg = browser.new_page()
         try:
-            pg = ctx.new_page()
             pg.on("pageerror", lambda e: errors.append(str(e)))
             pg.goto(f"{url}/?part=1")
             pg.wait_for_function("window.wb && window.wb.ready", timeout=30000)
@@ -175,7 +172,7 @@ def test_page_follows_a_capture_with_live_processing(tmp_path):
             shown = pg.evaluate("Object.fromEntries(Object.values(wb.live.shots).map(s => [s.file, {status: s.status, reason: s.reason, seen: s.seen}]))")
             texts = pg.evaluate("Object.fromEntries(Array.from(document.querySelectorAll('#live li[data-file]')).map(li => [li.dataset.file, [li.textContent, li.title]]))")
         finally:
-            ctx.close()
+            pg.close()
     assert not ended_then and set(during) == {"region_01.jpg", "region_02.jpg", "region_03.jpg"}
     # What the page showed mid-run is what live processing had saved by then (manifest.csv, as each result landed).
     for f in ("region_01.jpg", "region_02.jpg"):
