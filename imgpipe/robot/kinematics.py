@@ -285,21 +285,29 @@ def jacobian(q: ArrayLike, dh: DH = UR5E_DH) -> np.ndarray:
     return J
 
 
-def _polish(q: np.ndarray, T06: np.ndarray, dh: DH, iters: int = 6) -> np.ndarray:
-    # Gauss-Newton on the closed-form result: removes round-off near singular poses
-    # (min-norm steps, so a free joint pair at the wrist singularity stays put).
+def _polish(Q: np.ndarray, T06: np.ndarray, dh: DH, iters: int = 6) -> np.ndarray:
+    # Gauss-Newton on the closed-form results (k, 6), all branches at once: removes round-off near
+    # singular poses (min-norm steps, so a free joint pair at the wrist singularity stays put). A
+    # branch stops when its error is below 1e-14 or its step is not finite or larger than 0.1 rad.
+    Q = np.array(Q, dtype=float).reshape(-1, 6)
+    live = np.arange(len(Q))
     for _ in range(iters):
-        Tc = fk(q, dh=dh)
-        dp = T06[:3, 3] - Tc[:3, 3]
-        dw = Rotation.from_matrix(T06[:3, :3] @ Tc[:3, :3].T).as_rotvec()
-        e = np.concatenate([dp, dw])
-        if np.max(np.abs(e)) < 1e-14:
+        if not len(live):
             break
-        dq = np.linalg.lstsq(jacobian(q, dh), e, rcond=1e-10)[0]
-        if not np.all(np.isfinite(dq)) or np.max(np.abs(dq)) > 0.1:
-            break
-        q = q + dq
-    return q
+        F = link_frames(Q[live], dh)
+        Tc = F[:, 6]
+        dp = T06[:3, 3] - Tc[:, :3, 3]
+        dw = Rotation.from_matrix(T06[:3, :3] @ Tc[:, :3, :3].transpose(0, 2, 1)).as_rotvec()
+        e = np.concatenate([dp, dw], axis=1)
+        todo = np.abs(e).max(axis=1) >= 1e-14
+        J = np.empty((len(live), 6, 6))
+        J[:, :3] = np.cross(F[:, :6, :3, 2], Tc[:, None, :3, 3] - F[:, :6, :3, 3]).transpose(0, 2, 1)
+        J[:, 3:] = F[:, :6, :3, 2].transpose(0, 2, 1)
+        dq = np.einsum("nij,nj->ni", np.linalg.pinv(J, rcond=1e-10), e)
+        todo &= np.isfinite(dq).all(axis=1) & (np.abs(dq).max(axis=1) <= 0.1)
+        Q[live[todo]] += dq[todo]
+        live = live[todo]
+    return Q
 
 
 def ik(
@@ -385,7 +393,7 @@ def ik(
 
     if not sols:
         return np.zeros((0, 6))
-    Q = _wrap_pi(np.array([_polish(np.array(s), T06, dh) for s in sols]))
+    Q = _wrap_pi(_polish(np.array(sols), T06, dh))
     # Keep only exact solutions (rejects spurious branches at singular poses).
     err = np.abs(fk(Q, dh=dh) - T06).reshape(len(Q), -1).max(axis=1)
     Q = Q[err < tol]
