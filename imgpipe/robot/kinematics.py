@@ -95,9 +95,13 @@ def dh_transform(theta: ArrayLike, d: float, a: float, alpha: float) -> np.ndarr
     -------
     np.ndarray, shape ``S + (4, 4)``.
     """
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    if isinstance(theta, (float, int)):  # one joint (the closed-form IK): Python floats, ~4x numpy's path
+        ct, st = math.cos(theta), math.sin(theta)
+        return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0.0, sa, ca, d],
+                         [0.0, 0.0, 0.0, 1.0]])
     th = np.asarray(theta, dtype=float)
     ct, st = np.cos(th), np.sin(th)
-    ca, sa = math.cos(alpha), math.sin(alpha)
     T = np.zeros(th.shape + (4, 4))
     T[..., 0, 0] = ct
     T[..., 0, 1] = -st * ca
@@ -397,12 +401,13 @@ def ik(
     # Keep only exact solutions (rejects spurious branches at singular poses).
     err = np.abs(fk(Q, dh=dh) - T06).reshape(len(Q), -1).max(axis=1)
     Q = Q[err < tol]
-    # Drop duplicates (coincident branches at boundary poses).
-    uniq: list[np.ndarray] = []
-    for s in Q:
-        if not any(np.max(np.abs(_wrap_pi(s - u))) < 1e-9 for u in uniq):
-            uniq.append(s)
-    Q = np.array(uniq).reshape(-1, 6)
+    # Drop duplicates (coincident branches at boundary poses): a branch within 1e-9 rad of a kept one.
+    same = np.abs(_wrap_pi(Q[:, None] - Q[None])).max(axis=2) < 1e-9
+    keep: list[int] = []
+    for i in range(len(Q)):
+        if not same[i, keep].any():
+            keep.append(i)
+    Q = Q[keep].reshape(-1, 6)
     if q_near is not None:
         Q = wrap_near(Q, q_near, limits)
     Q = Q[within_limits(Q, limits)]
