@@ -28,7 +28,7 @@ def _corners(size: tuple[int, int]) -> np.ndarray:
 def corner_error(H_est: np.ndarray, H_true: np.ndarray, size: tuple[int, int]) -> float:
     """Mean distance, px, between the 4 image corners mapped by ``H_est`` and by ``H_true``."""
     c = _corners(size)
-    return float(np.linalg.norm(apply_homography(np.asarray(H_est, float), c) - apply_homography(np.asarray(H_true, float), c), axis=1).mean())
+    return float(np.linalg.norm(apply_homography(H_est, c) - apply_homography(H_true, c), axis=1).mean())
 
 
 def decompose(H: np.ndarray, size: tuple[int, int]) -> dict[str, float]:
@@ -53,8 +53,8 @@ def decompose(H: np.ndarray, size: tuple[int, int]) -> dict[str, float]:
     cm = apply_homography(H, c[None])[0]
     # Jacobian at the centre by central differences (exact enough for a homography)
     e = 1.0
-    J = np.column_stack([(apply_homography(H, (c + [e, 0])[None])[0] - apply_homography(H, (c - [e, 0])[None])[0]) / (2 * e),
-                         (apply_homography(H, (c + [0, e])[None])[0] - apply_homography(H, (c - [0, e])[None])[0]) / (2 * e)])
+    d = apply_homography(H, c + np.array([[e, 0], [-e, 0], [0, e], [0, -e]]))
+    J = np.column_stack([(d[0] - d[1]) / (2 * e), (d[2] - d[3]) / (2 * e)])
     rot = math.degrees(math.atan2(J[1, 0] - J[0, 1], J[0, 0] + J[1, 1]))
     det = float(np.linalg.det(J))
     scale = math.sqrt(det) if det > 0 else float("nan")
