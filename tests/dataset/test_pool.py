@@ -88,3 +88,27 @@ def test_a_new_worker_starts_with_the_shot_path_and_the_twin_already_imported(tm
                        env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["False", "[True,", "True,", "True]"], r.stdout
+
+
+THREADS = textwrap.dedent("""
+    import os
+    if __name__ == "__main__":
+        from imgpipe.dataset import pool
+        p = pool.get_pool(1)
+        names = ["OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS"]
+        print(*[p.submit(os.getenv, k).result() for k in names], *[os.getenv(k) for k in names])
+""")
+
+
+def test_a_worker_runs_blas_and_the_renderer_on_one_thread_and_keeps_what_the_user_set(tmp_path):
+    """Where the user set none, the workers get 1 (numpy and Mesa read them in the forkserver as they load) and the
+    command itself is left as it was; a value the user set reaches the workers unchanged."""
+    script = tmp_path / "threads.py"
+    script.write_text(THREADS)
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                                                           "LP_NUM_THREADS")}
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=180, cwd=tmp_path,
+                       env={**env, "PYTHONPATH": str(ROOT), "MKL_NUM_THREADS": "3"})
+    assert r.returncode == 0, r.stderr
+    # workers: OPENBLAS OMP MKL LP, then the command's own
+    assert r.stdout.split() == ["1", "1", "3", "1", "None", "None", "3", "None"], r.stdout
