@@ -132,3 +132,17 @@ def test_check_geometry_agrees_with_rasterize_near_the_border():
         assert said == keeps, spec
         verdicts[keeps] += 1
     assert min(verdicts.values()) > 50  # both verdicts are exercised, near the border
+
+
+def test_a_mask_image_keeps_every_pixel_with_any_channel_set_whatever_its_type():
+
+    rng = np.random.default_rng(5)
+    for dtype in (np.uint8, np.uint16, np.int16, np.float32):
+        img = (rng.integers(0, 3, (40, 60, 3)) * (rng.random((40, 60, 3)) < 0.3)).astype(dtype)
+        img[0, 0], img[0, 1], img[0, 2] = (0, 0, 1), (1, 0, 0), (0, 0, 0)  # only the last / first channel, none
+        got = mask_from_image(img)
+        assert got.dtype == bool and got.shape == (40, 60)
+        np.testing.assert_array_equal(got, (img != 0).any(axis=2))
+        assert got[0, 0] and got[0, 1] and not got[0, 2]
+    assert mask_from_image(np.zeros((3, 4, 4), np.uint8)).shape == (3, 4)  # BGRA
+    np.testing.assert_array_equal(mask_from_image(np.array([[0, 7], [255, 0]], np.uint8)), [[False, True], [True, False]])
