@@ -135,7 +135,6 @@ def test_check_geometry_agrees_with_rasterize_near_the_border():
 
 
 def test_a_mask_image_keeps_every_pixel_with_any_channel_set_whatever_its_type():
-
     rng = np.random.default_rng(5)
     for dtype in (np.uint8, np.uint16, np.int16, np.float32):
         img = (rng.integers(0, 3, (40, 60, 3)) * (rng.random((40, 60, 3)) < 0.3)).astype(dtype)
