@@ -279,13 +279,16 @@ def _acos(x: float) -> Optional[float]:
 
 def jacobian(q: ArrayLike, dh: DH = UR5E_DH) -> np.ndarray:
     """Geometric Jacobian (6, 6) of tool0 in the base frame: rows vx, vy, vz (m/rad), wx, wy, wz (rad/rad)."""
-    F = link_frames(q, dh)
-    pe = F[6, :3, 3]
-    J = np.empty((6, 6))
-    for i in range(6):
-        z, p = F[i, :3, 2], F[i, :3, 3]
-        J[:3, i] = np.cross(z, pe - p)
-        J[3:, i] = z
+    return _frames_jacobian(link_frames(q, dh))
+
+
+def _frames_jacobian(F: np.ndarray) -> np.ndarray:
+    """:func:`jacobian` from :func:`link_frames` ``F`` (..., 7, 4, 4): (..., 6, 6). Joint i turns about z of frame i."""
+    z, p = F[..., :6, :3, 2], F[..., :6, :3, 3]
+    pe = F[..., 6:7, :3, 3]
+    J = np.empty(F.shape[:-3] + (6, 6))
+    J[..., :3, :] = np.swapaxes(np.cross(z, pe - p), -1, -2)
+    J[..., 3:, :] = np.swapaxes(z, -1, -2)
     return J
 
 
@@ -304,10 +307,7 @@ def _polish(Q: np.ndarray, T06: np.ndarray, dh: DH, iters: int = 6) -> np.ndarra
         dw = Rotation.from_matrix(T06[:3, :3] @ Tc[:, :3, :3].transpose(0, 2, 1)).as_rotvec()
         e = np.concatenate([dp, dw], axis=1)
         todo = np.abs(e).max(axis=1) >= 1e-14
-        J = np.empty((len(live), 6, 6))
-        J[:, :3] = np.cross(F[:, :6, :3, 2], Tc[:, None, :3, 3] - F[:, :6, :3, 3]).transpose(0, 2, 1)
-        J[:, 3:] = F[:, :6, :3, 2].transpose(0, 2, 1)
-        dq = np.einsum("nij,nj->ni", np.linalg.pinv(J, rcond=1e-10), e)
+        dq = np.einsum("nij,nj->ni", np.linalg.pinv(_frames_jacobian(F), rcond=1e-10), e)
         todo &= np.isfinite(dq).all(axis=1) & (np.abs(dq).max(axis=1) <= 0.1)
         Q[live[todo]] += dq[todo]
         live = live[todo]
