@@ -16,8 +16,8 @@ re-shoot. Reported per share (``extra_info[share]``), over all the runs' shots:
 - ``inliers_median``, and the reasons shots were refused, counted;
 - ``detector``: ``imgpipe inspect``'s detector trained on the good runs (the regions with ok outputs
   in at least 5 of them) and evaluated on the test runs against the truth: ``image_auroc``,
-  ``pixel_auroc``, ``aupro_30``, ``detection_rate``, ``false_alarms_per_image`` (None where too few
-  good parts had an ok output to train any region).
+  ``pixel_auroc``, ``aupro_30``, ``detection_rate``, ``false_alarms_per_image`` (``{"error": ...}``,
+  the one-line reason, where too few good parts had an ok output to train any region).
 
 Run: ``pytest benchmarks/bench_twin_variation.py -s`` (about 5 min on 2 cores);
 ``IMGPIPE_SWEEP_GOOD`` / ``IMGPIPE_SWEEP_TEST`` set the good and defect runs per share (default 5
@@ -101,8 +101,9 @@ def _sweep_one(root, share: float) -> dict:
     }
 
 
-def _detector(ws, good: list[str], test: list[str]) -> dict | None:
-    """``imgpipe inspect``'s figures: trained on ``good``, evaluated on ``test`` (None: no region trainable)."""
+def _detector(ws, good: list[str], test: list[str]) -> dict:
+    """``imgpipe inspect``'s figures: trained on ``good``, evaluated on ``test`` (``{"error": reason}`` when no
+    region is trainable or no output scorable)."""
     from imgpipe.config import ConfigError
     from imgpipe.inspect.run import evaluate_items, resolve_runs, train_part, truth_items
 
