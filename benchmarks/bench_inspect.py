@@ -97,7 +97,8 @@ def test_quality_on_the_twin(benchmark):
 
 
 #: The options measured beside the defaults (train_part's TrainOptions).
-GRID = [{"tolerance_px": 0}, {"tolerance_px": 1}, {"tolerance_px": 3}, {"margin": 0.9}, {"margin": 1.25},
+GRID = [{"highpass_px": 0.0}, {"highpass_px": 2.0}, {"highpass_px": 8.0}, {"highpass_px": 0.0, "tolerance_px": 2},
+        {"tolerance_px": 0}, {"tolerance_px": 2}, {"margin": 0.9}, {"margin": 1.25}, {"false_alarm_p": 0.05},
         {"smooth_px": 1}, {"smooth_px": 5}, {"noise_floor": 1.0}, {"noise_floor": 4.0}, {"normalise_gain": False},
         {"channels": "colour"}]
 

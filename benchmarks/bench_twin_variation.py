@@ -59,14 +59,14 @@ def _reason(text: str) -> str:
     return re.sub(r"[\d.]+", "#", why.split(";")[0].split(" (")[0])[:60]
 
 
-def _sweep_one(root, share: float) -> dict:
+def make_runs(root, share: float):
+    """Part 1's demo workspace at ``root`` with ``GOOD`` good runs ``g00..`` (``defects = 0``) and ``TEST``
+    runs ``d00..`` with ``DEFECTS`` defects at ``individual_share`` ``share``, each captured and processed
+    live (no re-shoot); returns (workspace, the runs' shot records)."""
     ws = demo.write_workspace(root, scene="mesh", size=SIZE, regions=REGIONS,
                               vane=sim.VaneParams(n_chord=64, n_span=32), area_per_sample_mm2=200.0)
     with edit_toml(ws.cell_toml) as doc:
         doc["sim_camera"]["individual_share"] = share
-    cell = load_workspace_cell(ws)
-    part = load_workspace_part(ws, 1)
-    need = {r.id: part.limits_for(r.id).min_inliers for r in part.regions}
     rows = []
     runs = [(f"g{k:02d}", 0) for k in range(GOOD)] + [(f"d{k:02d}", DEFECTS) for k in range(TEST)]
     for defects in (0, DEFECTS):  # the camera reads its defects when it opens
@@ -84,6 +84,14 @@ def _sweep_one(root, share: float) -> dict:
                 live = live_processing.attach(engine, workspace=ws, reshoot=0, report=False)
                 engine.run()
                 rows += live.processed.records
+    return ws, rows
+
+
+def _sweep_one(root, share: float) -> dict:
+    ws, rows = make_runs(root, share)
+    part = load_workspace_part(ws, 1)
+    need = {r.id: part.limits_for(r.id).min_inliers for r in part.regions}
+    runs = [(f"g{k:02d}", 0) for k in range(GOOD)] + [(f"d{k:02d}", DEFECTS) for k in range(TEST)]
     passed = [r for r in rows if r.status.value in ("ok", "flagged")]
     p95 = [r.true_err_p95_px for r in passed if r.true_err_p95_px is not None]
     n = len(rows)

@@ -89,14 +89,16 @@ def train_cmd(
     runs: List[str] = RunsArg,
     part: int = typer.Option(..., "--part", **PART_RANGE, help="Part number N: the models go to models/part_<N>/."),
     channels: str = typer.Option("grey", "--channels", help="grey (luma) or colour (the largest of the B, G, R scores)."),
-    tolerance_px: int = typer.Option(2, "--tolerance", min=0, max=5, help="Residual misalignment tolerated, output px."),
-    margin: float = typer.Option(1.0, "--margin", min=0.5, max=5.0, help="Threshold over the largest cross-fitted good score (below 1 some training parts alarm)."),
+    tolerance_px: int = typer.Option(1, "--tolerance", min=0, max=5, help="Residual misalignment tolerated, output px."),
+    shading_px: float = typer.Option(4.0, "--shading", min=0.0, max=100.0,
+                                     help="Sigma of the shading taken off each output before scoring, output px (0: keep it)."),
+    margin: float = typer.Option(1.0, "--margin", min=0.5, max=5.0, help="Threshold over the cross-fitted good scores' 99 % quantile (below 1 more good parts alarm)."),
     as_json: bool = typer.Option(False, "--json", help="Print the trained regions as one JSON object on stdout."),
     ws: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Train one defect model per region from the ok outputs of good parts' runs (one run = one part).
 
-    Each model keeps the median and MAD spread of every output px, tolerates the given misalignment,
+    Each output's shading is taken off; each model then keeps the median and MAD spread of every output px, tolerates the given misalignment,
     and sets its threshold by cross-fitting on the training parts. It stores the params fingerprint
     (manifest.csv) of its outputs: outputs made with other masks, output size or aspect are refused.
     Exit 0 ok, 2 bad input (too few good parts: the message says how many are needed).
@@ -113,7 +115,8 @@ def train_cmd(
         def progress(done: int, total: int, what: str) -> None:
             bar.update(task, completed=done, total=total, description=escape(what))
 
-        res = train_part(w, part, refs, options=TrainOptions(channels=channels, tolerance_px=tolerance_px, margin=margin),
+        res = train_part(w, part, refs, options=TrainOptions(channels=channels, tolerance_px=tolerance_px, highpass_px=shading_px,
+                                                                 margin=margin),
                          progress=progress)
     for k, (n, thr, path) in sorted(res.trained.items()):
         console.print(f"region {k}: {n} good parts, threshold {thr:.2f} robust z -> {escape(str(path))}", soft_wrap=True)

@@ -18,7 +18,13 @@ variation model (``train_variation_model`` / ``compare_variation_model``), made 
 
 Before any of this each output is divided by its gain to the per-pixel median (the median ratio
 over the lit support px; ``normalise_gain``): part-to-part albedo and run-to-run light move every
-pixel alike and would otherwise widen every spread.
+pixel alike and would otherwise widen every spread. Then its shading is taken off (``highpass_px``):
+the output minus its Gaussian blur of that sigma over the support (a normalised convolution, so the
+mask's edge is not a step). Each part's own coarse grain and the light's slow changes across a view
+vary from part to part by tens of grey levels; left in, they set the spread, and a pit or a scratch
+(a few px across) hides under it. On the twin's vane at full size, 20 good parts: defects found
+37 → 51 of 54, image AUROC 0.81 → 0.94 (docs: inspect). A dent, a slow change of shading itself, is
+what this gives up (pixel AUROC on dents 0.91, against 0.998 on pits and scratches).
 
 The threshold is chosen by cross-fitting on the training parts: each fold's outputs are scored
 against a model of the other folds, a Gumbel (the law of a maximum: an image score is the largest
@@ -26,8 +32,9 @@ of many pixels' scores) is fitted to those held-out good scores, and the thresho
 times its ``1 - false_alarm_p`` quantile (at least ``min_threshold_z``): the score a new good part
 exceeds with probability ``false_alarm_p`` if it differs from the training parts as they differ
 from one another. It does not grow with the number of parts, as the largest held-out score (the
-rule until 24 Dec 2026) did: the largest of n grows as ln n. The defaults (tolerance 2 px, 3 px box, floor 2 grey levels, margin 1.0, grey,
-gain normalised) were chosen on the twin: README, "Finding defects".
+rule until 24 Dec 2026) did: the largest of n grows as ln n. The defaults (shading off at 4 px, tolerance 1 px,
+3 px box, floor 2 grey levels, margin 1.0, false-alarm share 0.01, grey, gain normalised) were chosen on
+the twin (25 Dec 2026; before: no shading removal, tolerance 2 px): docs/concepts/inspect.md.
 
 Frames: everything is in output px (the region's 500x500 output, pixel centres at integers).
 """
@@ -67,6 +74,7 @@ class VariationModel:
     meta : free-form provenance (part, region, params fingerprint, output size, runs...).
     false_alarm_p : the threshold's share of good outputs above it, by the Gumbel fit (0: the
         largest held-out score, the old rule).
+    highpass_px : sigma of the shading removed from each output (:func:`remove_shading`), output px; 0: none.
     """
 
     lo: np.ndarray
@@ -87,6 +95,9 @@ class VariationModel:
     #: Divide each output by its gain to the centre before scoring (part-to-part albedo, run-to-run light).
     normalise_gain: bool = False
     false_alarm_p: float = 0.0
+    #: Sigma (output px) of the shading taken off each output before scoring; 0: none (a model trained
+    #: before 25 Dec 2026).
+    highpass_px: float = 0.0
 
     @property
     def size(self) -> tuple[int, int]:
@@ -154,6 +165,23 @@ def _gain(planes: np.ndarray, centre: np.ndarray, support: np.ndarray) -> float:
     return g if 0.2 < g < 5 else 1.0
 
 
+def remove_shading(planes: np.ndarray, support: np.ndarray, sigma_px: float) -> np.ndarray:
+    """``planes`` (H, W[, C]) float32 minus their Gaussian blur of ``sigma_px`` (output px) over ``support``
+    (a normalised convolution: pixels outside the support neither count nor are counted), 0 outside it.
+    ``sigma_px`` 0: ``planes`` unchanged."""
+    if sigma_px <= 0:
+        return planes
+    w = support.astype(np.float32)
+    wc = w if planes.ndim == 2 else w[..., None]
+    den = cv2.GaussianBlur(w, (0, 0), float(sigma_px))
+    num = cv2.GaussianBlur(planes * wc, (0, 0), float(sigma_px))
+    if planes.ndim == 3:
+        den = den[..., None]
+    out = planes - num / np.maximum(den, np.float32(1e-3))
+    out *= wc
+    return out
+
+
 def _window(r: int) -> Optional[np.ndarray]:
     return None if r <= 0 else np.ones((2 * r + 1, 2 * r + 1), np.uint8)
 
@@ -201,6 +229,8 @@ def _z(planes: np.ndarray, lo, hi, spread, support, smooth_px: int) -> np.ndarra
 #: The threshold's default share of good outputs above it (:func:`train_model`), chosen on the twin
 #: (docs: inspect).
 FALSE_ALARM_P = 0.01
+#: The default sigma (output px) of the shading taken off each output (:func:`remove_shading`), chosen on the twin.
+HIGHPASS_PX = 4.0
 #: Euler-Mascheroni: the mean of a standard Gumbel.
 _EULER = 0.5772156649
 
@@ -228,7 +258,7 @@ def train_model(
     *,
     weights: Optional[np.ndarray] = None,
     channels: str = "grey",
-    tolerance_px: int = 2,
+    tolerance_px: int = 1,
     smooth_px: int = 3,
     noise_floor: float = 2.0,
     margin: float = 1.0,
@@ -237,6 +267,7 @@ def train_model(
     min_train: int = 5,
     normalise_gain: bool = True,
     false_alarm_p: float = FALSE_ALARM_P,
+    highpass_px: float = HIGHPASS_PX,
     meta: Optional[dict] = None,
 ) -> VariationModel:
     """Learn a region's variation model from good parts' outputs.
@@ -256,6 +287,8 @@ def train_model(
     min_train : fewest outputs a model is made from.
     normalise_gain : divide each output by its gain to the per-pixel median first (part-to-part
         albedo and run-to-run light change every pixel alike; without it they widen every spread).
+    highpass_px : then take off each output's shading, its Gaussian blur of this sigma (output px;
+        :func:`remove_shading`); 0: keep it.
 
     Raises
     ------
@@ -265,9 +298,10 @@ def train_model(
     n = len(images)
     if n < min_train:
         raise ValueError(f"{n} good part(s) to train on; the model needs at least {min_train}")
-    if tolerance_px < 0 or smooth_px < 1 or noise_floor <= 0 or margin <= 0 or folds < 2 or not 0 <= false_alarm_p < 1:
+    if tolerance_px < 0 or smooth_px < 1 or noise_floor <= 0 or margin <= 0 or folds < 2 or not 0 <= false_alarm_p < 1 \
+            or not 0 <= highpass_px <= 100:
         raise ValueError("expected tolerance_px >= 0, smooth_px >= 1, noise_floor > 0, margin > 0, folds >= 2, "
-                         "0 <= false_alarm_p < 1")
+                         "0 <= false_alarm_p < 1, 0 <= highpass_px <= 100")
     planes = [_planes(im, channels) for im in images]
     shape = planes[0].shape
     if any(p.shape != shape for p in planes):
@@ -288,6 +322,10 @@ def train_model(
         stack /= gains.reshape((n,) + (1,) * (stack.ndim - 1))
         cols = np.ascontiguousarray(stack.reshape(n, -1).T)
         centre = _median_rows(cols).reshape(shape).astype(np.float32)
+    if highpass_px > 0:
+        for i in range(n):
+            stack[i] = remove_shading(stack[i], support, highpass_px)
+        cols = np.ascontiguousarray(stack.reshape(n, -1).T)
     lo, hi, spread = _centre_and_spread(cols, shape, tolerance_px=tolerance_px, noise_floor=noise_floor)
     # Cross-fitting: each output scored by a model that never saw it.
     k = min(folds, n)
@@ -306,7 +344,7 @@ def train_model(
                           tolerance_px=int(tolerance_px), smooth_px=int(smooth_px), noise_floor=float(noise_floor),
                           margin=float(margin), n_train=n, held_out_scores=tuple(float(v) for v in held),
                           meta=dict(meta or {}), centre=centre, normalise_gain=bool(normalise_gain),
-                          false_alarm_p=float(false_alarm_p))
+                          false_alarm_p=float(false_alarm_p), highpass_px=float(highpass_px))
 
 
 def score_map(model: VariationModel, image: np.ndarray) -> np.ndarray:
@@ -322,6 +360,7 @@ def score_map(model: VariationModel, image: np.ndarray) -> np.ndarray:
                          f"{model.size[0]}x{model.size[1]} px outputs")
     if model.normalise_gain and model.centre is not None:
         planes /= np.float32(_gain(planes, model.centre, model.support))
+    planes = remove_shading(planes, model.support, model.highpass_px)
     z = _z(planes, model.lo, model.hi, model.spread, model.support, model.smooth_px)
     z *= np.float32(1.0 / model.threshold_z)
     return z
@@ -395,4 +434,5 @@ def anomaly_image(score: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(s * ANOMALY_LEVELS_PER_THRESHOLD), 0, 255).astype(np.uint8)
 
 
-__all__ += ["blobs_of", "anomaly_image", "ANOMALY_LEVELS_PER_THRESHOLD", "gumbel_quantile", "FALSE_ALARM_P"]
+__all__ += ["blobs_of", "anomaly_image", "ANOMALY_LEVELS_PER_THRESHOLD", "gumbel_quantile", "FALSE_ALARM_P", "HIGHPASS_PX",
+            "remove_shading"]

@@ -7,7 +7,8 @@ One ``.npz`` (NumPy's zip of arrays), written atomically:
 - ``support``: bool (H, W); ``held_out_scores``: float64 (N,), robust z;
 - ``meta``: a 0-d unicode array holding one JSON object: ``version`` (1), ``threshold_z``,
   ``channels``, ``tolerance_px``, ``smooth_px``, ``noise_floor``, ``margin``, ``n_train``,
-  ``normalise_gain``, ``false_alarm_p`` (absent in a model trained before it: 0, the largest held-out score), and the
+  ``normalise_gain``, ``false_alarm_p`` (absent in a model trained before it: 0, the largest held-out score),
+  ``highpass_px`` (absent before 25 Dec 2026: 0, no shading removed), and the
   provenance: ``part``, ``region``, ``params`` (manifest.csv's fingerprint of the outputs trained
   on), ``output_size`` [w, h] px, ``aspect``, ``runs`` (the training runs), ``trained_utc``.
 """
@@ -29,7 +30,7 @@ __all__ = ["MODEL_VERSION", "save_model", "load_model"]
 
 MODEL_VERSION = 1
 _OPTIONS = ("threshold_z", "channels", "tolerance_px", "smooth_px", "noise_floor", "margin", "n_train", "normalise_gain",
-            "false_alarm_p")
+            "false_alarm_p", "highpass_px")
 
 
 def save_model(path: Path | str, model: VariationModel) -> Path:

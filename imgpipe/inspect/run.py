@@ -44,7 +44,7 @@ from imgpipe.dataset.truth_labels import TruthLabels
 from imgpipe.errors import ConfigError
 from imgpipe.imageio import ImageError, atomic_write_bytes, read_image
 from imgpipe.inspect import _metrics
-from imgpipe.inspect._model import FALSE_ALARM_P, Blob, VariationModel, anomaly_image, score_output, train_model
+from imgpipe.inspect._model import FALSE_ALARM_P, HIGHPASS_PX, Blob, VariationModel, anomaly_image, score_output, train_model
 from imgpipe.inspect._store import load_model, save_model
 from imgpipe.workspace import DATASET_MANIFEST_NAME, INSPECT_NAME, REPORT_NAME, RunRef, Workspace, anomaly_name, parse_part_folder
 
@@ -63,7 +63,7 @@ class TrainOptions:
     """:func:`imgpipe.inspect.train_model`'s options (see there; px are output px)."""
 
     channels: str = "grey"
-    tolerance_px: int = 2
+    tolerance_px: int = 1
     smooth_px: int = 3
     noise_floor: float = 2.0
     margin: float = 1.0
@@ -71,6 +71,7 @@ class TrainOptions:
     min_train: int = MIN_GOOD_PARTS
     normalise_gain: bool = True
     false_alarm_p: float = FALSE_ALARM_P
+    highpass_px: float = HIGHPASS_PX
 
 
 def resolve_runs(ws: Workspace, runs: Sequence[str], part: Optional[int] = None) -> list[RunRef]:
@@ -216,7 +217,8 @@ def train_part(ws: Workspace, part: int, runs: Sequence[RunRef], *, options: Tra
             model = train_model(images, weights=weights, channels=options.channels, tolerance_px=options.tolerance_px,
                                 smooth_px=options.smooth_px, noise_floor=options.noise_floor, margin=options.margin,
                                 min_threshold_z=options.min_threshold_z, min_train=options.min_train,
-                                normalise_gain=options.normalise_gain, false_alarm_p=options.false_alarm_p, meta=meta)
+                                normalise_gain=options.normalise_gain, false_alarm_p=options.false_alarm_p,
+                                highpass_px=options.highpass_px, meta=meta)
         except ValueError as e:
             raise ConfigError(f"part {part}: region {k}: {e}") from None
         path = save_model(ws.model_path(part, k), model) if save else ws.model_path(part, k)

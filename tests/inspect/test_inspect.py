@@ -122,13 +122,44 @@ def test_colour_scores_a_defect_that_luma_cannot_see():
 def test_gain_normalisation_absorbs_a_brighter_part_but_not_a_defect(data):
     train, good, bad, centres = data
     brighter = np.clip(good[0].astype(np.float32) * 1.2, 0, 255).astype(np.uint8)  # albedo and light: +20 %
-    plain, normalised = train_model(train, normalise_gain=False), train_model(train)
+    # the shading removal (a high-pass) takes a gain's mean off too: compare without it
+    plain, normalised = train_model(train, normalise_gain=False, highpass_px=0), train_model(train, highpass_px=0)
     assert score_output(plain, brighter).verdict == "defect"  # every bright pixel is 'out of range'
     assert score_output(normalised, brighter).verdict == "good"
+    assert score_output(train_model(train), brighter).verdict == "good"  # the defaults
     dim_bad = np.clip(bad[0].astype(np.float32) * 0.93, 0, 255).astype(np.uint8)
     s = score_output(normalised, dim_bad)
     assert s.verdict == "defect" and len(s.blobs) == 1
     assert abs(s.blobs[0].centre_px[0] - centres[0][0]) <= 1.5
+
+
+def test_removing_each_parts_own_shading_finds_small_defects_the_shading_hides(tmp_path):
+    """Each part has its own slow shading (coarse grain, light across the view: +-25 grey levels over
+    ~15 px), as the twin's parts do. Left in, it sets every pixel's spread and a small pit hides under
+    it; taken off (``highpass_px``), the spread is the noise's and the pit stands out."""
+    base = _base(4)
+    rng = np.random.default_rng(11)
+
+    def shaded(img: np.ndarray) -> np.ndarray:
+        field = cv2.GaussianBlur(rng.normal(0, 1, (SIZE, SIZE)).astype(np.float32), (0, 0), 15.0)
+        field *= 25.0 / max(1e-6, float(np.abs(field).max()))
+        return np.clip(img.astype(np.float32) + field, 0, 255).astype(np.uint8)
+
+    train = [shaded(_part(base, rng)) for _ in range(20)]
+    good = [shaded(_part(base, rng)) for _ in range(10)]
+    centres = [(int(x), int(y)) for x, y in rng.integers(12, SIZE - 12, (10, 2))]
+    bad = [shaded(_part(base, rng, defect=c, contrast=25.0)) for c in centres]
+    flat, default = train_model(train, highpass_px=0), train_model(train)
+    assert default.highpass_px == 4.0
+    assert load_model(save_model(tmp_path / "m.npz", default)).highpass_px == 4.0
+    assert default.threshold_z < flat.threshold_z or np.median(default.spread) < 0.5 * np.median(flat.spread)
+    found_flat = sum(score_output(flat, b).verdict == "defect" for b in bad)
+    assert found_flat <= 5  # the shading's spread hides most of them
+    for img, (x, y) in zip(bad, centres):
+        s = score_output(default, img)
+        assert s.verdict == "defect", (x, y)
+        assert abs(s.blobs[0].centre_px[0] - x) <= 1.5 and abs(s.blobs[0].centre_px[1] - y) <= 1.5
+    assert all(score_output(default, g).verdict == "good" for g in good)
 
 
 def test_too_few_parts_says_how_many_are_needed():
@@ -143,9 +174,12 @@ def test_scores_are_in_threshold_units_and_the_png_scale_is_linear(data):
     train, _, bad, _ = data
     m = train_model(train, normalise_gain=False)
     z = score_map(m, bad[0])
-    # one per-pixel score, recomputed by hand at the peak: distance outside [lo, hi] over the spread, box-averaged
+    # one per-pixel score, recomputed by hand at the peak: the output less its shading (a 4 px Gaussian;
+    # the support is the whole output here), its distance outside [lo, hi] over the spread, box-averaged
+    assert m.support.all() and m.highpass_px == 4.0
     y, x = np.unravel_index(np.argmax(z), z.shape)
     g = bad[0].astype(np.float32)
+    g = g - cv2.GaussianBlur(g, (0, 0), 4.0)
     dev = np.maximum(np.maximum(g - m.hi, m.lo - g), 0) / m.spread
     assert z[y, x] == pytest.approx(dev[y - 1:y + 2, x - 1:x + 2].mean() / m.threshold_z, rel=1e-5)
     assert list(anomaly_image(np.array([0.0, 0.5, 1.0, 2.0, 3.98, 4.0, 50.0]))) == [0, 32, 64, 128, 255, 255, 255]
