@@ -299,6 +299,13 @@ def test_train_then_score_writes_the_contract_files(ws):
     model = load_model(w.model_path(7, 1))
     assert model.meta["params"] == "p1" and model.meta["runs"] == [f"good{i}" for i in range(6)]
     assert w.model_path(7, 1) == w.root / "models" / "part_7" / "region_01.npz"
+    assert (model.highpass_px, model.tolerance_px) == (4.0, 1)  # the defaults
+    r = _run("inspect", "train", "--part", "7", *[f"good{i}" for i in range(6)], "-w", str(w.root), "--shading", "0",
+             "--tolerance", "2")
+    assert r.exit_code == 0, r.output
+    assert (load_model(w.model_path(7, 1)).highpass_px, load_model(w.model_path(7, 1)).tolerance_px) == (0.0, 2)
+    r = _run("inspect", "train", "--part", "7", *[f"good{i}" for i in range(6)], "-w", str(w.root))
+    assert r.exit_code == 0, r.output
 
     r = _run("inspect", str(w.dataset_dir(7, "test")), "-w", str(w.root), "--json")
     assert r.exit_code == 1, r.output  # a defect was found
