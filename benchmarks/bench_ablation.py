@@ -13,14 +13,14 @@ twin's truth) on outputs of the same shots made three ways:
 Each output's truth is its shot's defect labels taken through that output's own warp
 (:func:`imgpipe.dataset.truth_labels.defect_labels`), so each recipe is scored against where the
 defects land in its own outputs. The shots are those processing found ok (the same for the three);
-a shot the plain recipe cannot fit is counted in ``plain_failed`` and left out of its figures.
+a shot the plain recipe cannot fit is counted in ``failed_fits`` and left out of its figures.
 
 The workspace: part 1's demo made by ``bench_twin_variation``'s runs (``g00..`` good, ``d00..``
 defective), at ``IMGPIPE_SWEEP_SIZE`` with ``IMGPIPE_SWEEP_GOOD`` / ``IMGPIPE_SWEEP_TEST`` runs and
 ``individual_share`` 0.1; ``IMGPIPE_ABLATION_WS`` names a workspace made before, to reuse it.
 
-Run: ``pytest benchmarks/bench_ablation.py -s --benchmark-only --timeout 0`` (about 4 min at
-624×416 with 20 + 20 runs on 2 cores).
+Run: ``pytest benchmarks/bench_ablation.py -s --benchmark-only --timeout 0``. On 2 cores, with a
+workspace of 20 + 20 runs made before: about 5 min at 624×416, 10 min at full size.
 """
 
 from __future__ import annotations

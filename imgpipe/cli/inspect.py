@@ -98,8 +98,9 @@ def train_cmd(
 ) -> None:
     """Train one defect model per region from the ok outputs of good parts' runs (one run = one part).
 
-    Each output's shading is taken off; each model then keeps the median and MAD spread of every output px, tolerates the given misalignment,
-    and sets its threshold by cross-fitting on the training parts. It stores the params fingerprint
+    Each output's shading is taken off; each model then keeps the median and MAD spread of every
+    output px, tolerates the given misalignment, and sets its threshold by cross-fitting on the
+    training parts. It stores the params fingerprint
     (manifest.csv) of its outputs: outputs made with other masks, output size or aspect are refused.
     Exit 0 ok, 2 bad input (too few good parts: the message says how many are needed).
     """
@@ -115,9 +116,8 @@ def train_cmd(
         def progress(done: int, total: int, what: str) -> None:
             bar.update(task, completed=done, total=total, description=escape(what))
 
-        res = train_part(w, part, refs, options=TrainOptions(channels=channels, tolerance_px=tolerance_px, highpass_px=shading_px,
-                                                                 margin=margin),
-                         progress=progress)
+        opts = TrainOptions(channels=channels, tolerance_px=tolerance_px, highpass_px=shading_px, margin=margin)
+        res = train_part(w, part, refs, options=opts, progress=progress)
     for k, (n, thr, path) in sorted(res.trained.items()):
         console.print(f"region {k}: {n} good parts, threshold {thr:.2f} robust z -> {escape(str(path))}", soft_wrap=True)
     for k, n in sorted(res.too_few.items()):
