@@ -20,7 +20,8 @@ defective), at ``IMGPIPE_SWEEP_SIZE`` with ``IMGPIPE_SWEEP_GOOD`` / ``IMGPIPE_SW
 ``individual_share`` 0.1; ``IMGPIPE_ABLATION_WS`` names a workspace made before, to reuse it.
 
 Run: ``pytest benchmarks/bench_ablation.py -s --benchmark-only --timeout 0``. On 2 cores, with a
-workspace of 20 + 20 runs made before: about 5 min at 624×416, 10 min at full size.
+workspace of 20 + 20 runs made before: about 2.5 min at 624×416, 10 min at full size (measured
+before each shot stopped being decoded twice).
 """
 
 from __future__ import annotations
@@ -87,20 +88,19 @@ def recipe_items(ws, runs: list[str], recipe: str, *, part: int = 1) -> tuple[li
             truth = tl.truth(part, ref.name, rec)
             kinds = {int(d["id"]): str(d["kind"]) for d in truth.get("defects", [])}
             ctx, dec, tw = tl.warp_inputs(part, ref.name, rec)
-            if recipe == "imgpipe":
-                lab = tl.labels(part, ref.name, rec, truth)[0]
-                out.append((ref.name, rec.region, _read_output(path), lab, kinds, ctx.geometry.weights))
-                continue
-            if recipe == "plain":
-                shot = input_path(rec, run_info(ws.dataset_dir(part, ref.name), part=part, workspace=ws.root))
-                H = plain_matrix(shot, p.region(rec.region).calibration, int(truth["size"][0]), int(ctx.size[0]))
-                if H is None:
-                    failed += 1
-                    continue
+            if recipe == "imgpipe":  # the output as written, its truth through processing's own warp
+                H, img = rec.matrix, _read_output(path)
             else:
-                H = np.eye(3)
-            img = render_output(dec.image, H, ctx.geometry, reduction=ctx.reduction)
-            lab = defect_labels(tl.sim, tl.surface(part), truth, dec.image, ctx.reduction, H, ctx, None)[0] \
+                if recipe == "plain":
+                    shot = input_path(rec, run_info(ws.dataset_dir(part, ref.name), part=part, workspace=ws.root))
+                    H = plain_matrix(shot, p.region(rec.region).calibration, int(truth["size"][0]), int(ctx.size[0]))
+                    if H is None:
+                        failed += 1
+                        continue
+                else:
+                    H = np.eye(3)
+                img, tw = render_output(dec.image, H, ctx.geometry, reduction=ctx.reduction), None
+            lab = defect_labels(tl.sim, tl.surface(part), truth, dec.image, ctx.reduction, H, ctx, tw)[0] \
                 if truth.get("defects") else None
             out.append((ref.name, rec.region, img, lab, kinds, ctx.geometry.weights))
     return out, failed
