@@ -98,6 +98,12 @@ class VariationModel:
     #: Sigma (output px) of the shading taken off each output before scoring; 0: none (a model trained
     #: before 25 Dec 2026).
     highpass_px: float = 0.0
+    #: The support's Gaussian blur at ``highpass_px`` (:func:`support_blur`), made once here: every score reuses it.
+    _support_blur: Optional[np.ndarray] = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.highpass_px > 0:
+            object.__setattr__(self, "_support_blur", support_blur(self.support, self.highpass_px))
 
     @property
     def size(self) -> tuple[int, int]:
@@ -165,15 +171,23 @@ def _gain(planes: np.ndarray, centre: np.ndarray, support: np.ndarray) -> float:
     return g if 0.2 < g < 5 else 1.0
 
 
-def remove_shading(planes: np.ndarray, support: np.ndarray, sigma_px: float) -> np.ndarray:
+def support_blur(support: np.ndarray, sigma_px: float) -> np.ndarray:
+    """(H, W) float32: the Gaussian blur (sigma ``sigma_px``, output px) of ``support`` as 0/1, the
+    normalisation of :func:`remove_shading` (the same for every output of a region)."""
+    return cv2.GaussianBlur(support.astype(np.float32), (0, 0), float(sigma_px))
+
+
+def remove_shading(planes: np.ndarray, support: np.ndarray, sigma_px: float, *,
+                   blurred_support: Optional[np.ndarray] = None) -> np.ndarray:
     """``planes`` (H, W[, C]) float32 minus their Gaussian blur of ``sigma_px`` (output px) over ``support``
     (a normalised convolution: pixels outside the support neither count nor are counted), 0 outside it.
-    ``sigma_px`` 0: ``planes`` unchanged."""
+    ``sigma_px`` 0: ``planes`` unchanged. ``blurred_support``: :func:`support_blur` of the same support and
+    sigma, when the caller has it (computed here otherwise)."""
     if sigma_px <= 0:
         return planes
     w = support.astype(np.float32)
     wc = w if planes.ndim == 2 else w[..., None]
-    den = cv2.GaussianBlur(w, (0, 0), float(sigma_px))
+    den = support_blur(support, sigma_px) if blurred_support is None else blurred_support
     num = cv2.GaussianBlur(planes * wc, (0, 0), float(sigma_px))
     if planes.ndim == 3:
         den = den[..., None]
@@ -323,8 +337,9 @@ def train_model(
         cols = np.ascontiguousarray(stack.reshape(n, -1).T)
         centre = _median_rows(cols).reshape(shape).astype(np.float32)
     if highpass_px > 0:
+        den = support_blur(support, highpass_px)
         for i in range(n):
-            stack[i] = remove_shading(stack[i], support, highpass_px)
+            stack[i] = remove_shading(stack[i], support, highpass_px, blurred_support=den)
         cols = np.ascontiguousarray(stack.reshape(n, -1).T)
     lo, hi, spread = _centre_and_spread(cols, shape, tolerance_px=tolerance_px, noise_floor=noise_floor)
     # Cross-fitting: each output scored by a model that never saw it.
@@ -360,7 +375,7 @@ def score_map(model: VariationModel, image: np.ndarray) -> np.ndarray:
                          f"{model.size[0]}x{model.size[1]} px outputs")
     if model.normalise_gain and model.centre is not None:
         planes /= np.float32(_gain(planes, model.centre, model.support))
-    planes = remove_shading(planes, model.support, model.highpass_px)
+    planes = remove_shading(planes, model.support, model.highpass_px, blurred_support=model._support_blur)
     z = _z(planes, model.lo, model.hi, model.spread, model.support, model.smooth_px)
     z *= np.float32(1.0 / model.threshold_z)
     return z
@@ -435,4 +450,4 @@ def anomaly_image(score: np.ndarray) -> np.ndarray:
 
 
 __all__ += ["blobs_of", "anomaly_image", "ANOMALY_LEVELS_PER_THRESHOLD", "gumbel_quantile", "FALSE_ALARM_P", "HIGHPASS_PX",
-            "remove_shading"]
+            "remove_shading", "support_blur"]
