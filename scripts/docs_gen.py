@@ -429,8 +429,8 @@ def _rst_to_md(text: str) -> str:
 
 
 def formats_reference() -> str:
-    from imgpipe.capture import journal
-    from imgpipe.dataset import records
+    from imgpipe.capture import forecast, journal
+    from imgpipe.dataset import records, scores
     from imgpipe.sim import truth
 
     out = [BANNER, "# File formats\n\n",
@@ -467,8 +467,15 @@ def formats_reference() -> str:
     out.append("## IMG.truth.json\n\n")
     out.append(f"Beside every simulated image (`imgpipe.sim.truth`, version {truth.TRUTH_VERSION}).\n\n")
     out.append(_rst_to_md(inspect.getdoc(truth).split("\n\n", 1)[1]) + "\n\n")
-    out.append("## inspect.csv\n\n*Coming*: the defect check (`imgpipe inspect`) does not exist yet; "
-               "its output format will be listed here from its codec.\n")
+    out.append("## inspect.csv\n\n`dataset/part_<N>/<run>/inspect.csv`, beside manifest.csv. Columns in file order: "
+               + ", ".join(f"`{c}`" for c in scores.INSPECT_COLUMNS) + ". "
+               + _rst_to_md(" ".join(inspect.getdoc(scores).split("\n\n", 1)[1].split())) + "\n\n"
+               "Each column and the anomaly maps beside it: [the defect check](../concepts/inspect.md).\n\n")
+    out.append("## rehearsal.json\n\n`calibration/part_<N>/rehearsal.json`, beside part.toml: "
+               f"`{', '.join(forecast.__all__)}` in `imgpipe.capture.forecast`. "
+               + _rst_to_md(" ".join(inspect.getdoc(forecast).split("\n\n", 1)[1].split())) + " Keys: `part`, "
+               "`inputs_sha256`, `ok`, `runs`, and `regions`: one object per region with `region`, `status`, `reason`, "
+               "`statuses` (one per rehearsal run) and `true_p95_px` (px, null where unmeasured).\n")
     return "".join(out)
 
 

@@ -125,6 +125,12 @@ def test_every_manifest_column_and_journal_event_is_described():
     for ev in journal.EVENTS:
         assert f"### `{ev}`" in page
     assert "T_camera_part" in page and "centre_px" in page
+    # inspect.csv and rehearsal.json, from their codecs (each section up to the next)
+    from imgpipe.dataset.scores import INSPECT_COLUMNS
+
+    sections = dict(re.findall(r"^## (\S+)\n\n(.*?)(?=^## |\Z)", page, re.M | re.S))
+    assert "Coming" not in sections["inspect.csv"] and all(f"`{c}`" in sections["inspect.csv"] for c in INSPECT_COLUMNS)
+    assert all(f"`{k}`" in sections["rehearsal.json"] for k in ("inputs_sha256", "regions", "status", "true_p95_px"))
 
 
 def test_every_error_raised_in_the_code_is_listed():

@@ -10,6 +10,8 @@ without re-shoots, each run a new visit. A region is predicted ``ok`` when every
 of it came out ok; otherwise the worst status and its reason are its prediction.
 
 Nothing here touches the cell's own devices or files: the scratch workspace is rewritten each time.
+The forecast alone is kept beside part.toml (:mod:`imgpipe.capture.forecast`), with a hash of the
+part's inputs, so that the workbench shows each region's prediction and says when the part changed after it.
 """
 
 from __future__ import annotations
@@ -23,12 +25,14 @@ import tomlkit
 from imgpipe.capture import calibrate
 from imgpipe.capture.devices import devices
 from imgpipe.capture.engine import RunOptions, plan_capture
+from imgpipe.capture.forecast import inputs_sha256, write_forecast
 from imgpipe.capture.live import capture_live
 from imgpipe.config import Cell, ConfigError, cell_geometry, jsonable, load_workspace_cell, load_workspace_part
 from imgpipe.imageio import atomic_write_bytes
 from imgpipe.workspace import Workspace
 
 __all__ = ["RegionForecast", "Rehearsal", "rehearse", "rehearsal_cell"]
+
 
 #: The rehearsal's calibration run.
 CALIBRATION_RUN = "rehearsal-calibration"
@@ -62,6 +66,8 @@ class Rehearsal:
     regions: dict[int, RegionForecast] = field(default_factory=dict)
     #: The calibration run's problem (a fault, or images refused as showing no part), if any.
     calibration_problem: str = ""
+    #: :func:`inputs_sha256` of the part as rehearsed.
+    inputs_sha256: str = ""
 
     @property
     def ok(self) -> bool:
@@ -74,8 +80,12 @@ class Rehearsal:
         return sum(s == "ok" for s in st) / len(st) if st else 0.0
 
     def to_dict(self) -> dict[str, Any]:
-        return {"part": self.part, "workspace": str(self.workspace.root), "runs": list(self.runs), "ok": self.ok,
-                "yield_first_shot": round(self.yield_first_shot, 4), "calibration_problem": self.calibration_problem,
+        return {"part": self.part, "workspace": str(self.workspace.root), **self.forecast()}
+
+    def forecast(self) -> dict[str, Any]:
+        """What ``rehearsal.json`` keeps of it: no paths, so the same rehearsal writes the same bytes."""
+        return {"runs": list(self.runs), "ok": self.ok, "yield_first_shot": round(self.yield_first_shot, 4),
+                "calibration_problem": self.calibration_problem, "inputs_sha256": self.inputs_sha256,
                 "regions": [self.regions[k].to_dict() for k in sorted(self.regions)]}
 
 
@@ -120,7 +130,8 @@ def _scratch(ws: Workspace, part_id: int, cell: Cell, seed: int) -> Workspace:
 def rehearse(ws: Workspace, part_id: int, *, runs: int = 2, seed: int = 0,
              progress: Optional[Callable[[Any], None]] = None) -> Rehearsal:
     """Rehearse part ``part_id``'s capture on the twin: calibrate, then ``runs`` captures processed
-    live, in a scratch workspace (see the module). Returns each region's forecast.
+    live, in a scratch workspace (see the module). Returns each region's forecast, also written to
+    ``rehearsal.json`` beside part.toml (:func:`imgpipe.capture.forecast.write_forecast`; on a calibration fault too).
 
     Raises
     ------
@@ -131,7 +142,7 @@ def rehearse(ws: Workspace, part_id: int, *, runs: int = 2, seed: int = 0,
     cell = load_workspace_cell(ws)
     sw = _scratch(ws, part_id, cell, seed)
     scell = load_workspace_cell(sw)
-    out = Rehearsal(part_id, sw)
+    out = Rehearsal(part_id, sw, inputs_sha256=inputs_sha256(ws, part_id))
     # A fixed name, not the time's: the twin draws a run's noise and light from its name (same seeds, same forecast).
     cplan = calibrate.plan_calibration(sw, part_id, cell=scell, run=CALIBRATION_RUN)
     with devices(scell, sw, use_daemon=False) as dev:
@@ -144,6 +155,7 @@ def rehearse(ws: Workspace, part_id: int, *, runs: int = 2, seed: int = 0,
             for k in cal.refused:
                 out.regions[k] = RegionForecast(k, "quarantined", f"calibration image refused: {cal.refused[k][1]}")
             if cal.fault:
+                write_forecast(ws, part_id, out.forecast())
                 return out
         for k in range(runs):
             plan = plan_capture(sw, part_id, cell=scell, run=f"rehearsal-{k + 1}")
@@ -159,4 +171,5 @@ def rehearse(ws: Workspace, part_id: int, *, runs: int = 2, seed: int = 0,
                     why = r.reason or ""
                     # The scratch shot's path says nothing to the user: keep what is wrong.
                     fc.status, fc.reason = st, why.split(": ", 1)[-1] if why.startswith(str(sw.root)) else why
+    write_forecast(ws, part_id, out.forecast())
     return out

@@ -633,7 +633,8 @@ def rehearse_cmd(
 ) -> None:
     """Rehearse part N's capture on the digital twin before the robot moves: calibrate and capture
     in a scratch workspace (.imgpipe-cache/rehearsal/part_N/) with the twin's robot and camera, and
-    predict each region's status. Exit 0 every region ok, 1 some region predicted to fail, 2 bad input."""
+    predict each region's status (kept in rehearsal.json beside part.toml, which the workbench shows).
+    Exit 0 every region ok, 1 some region predicted to fail, 2 bad input."""
     from imgpipe.capture.rehearsal import rehearse
 
     ws = workspace(ws_path)

@@ -19,24 +19,20 @@ same rounds: the planner and the twin are seeded.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable, Optional
 
 import numpy as np
 
+from imgpipe.capture.forecast import SIDECAR, write_forecast
 from imgpipe.capture.rehearsal import Rehearsal, RegionForecast, rehearse
 from imgpipe.config import CellGeometry
-from imgpipe.imageio import atomic_write_bytes
 from imgpipe.plan.banned import BannedViews
 from imgpipe.plan.cell import CellPlan, plan_for_cell, write_cell_plan
 from imgpipe.workspace import Workspace
 
 __all__ = ["ReplanRound", "Replan", "replan", "usable_coverage", "SIDECAR", "MAX_ROUNDS", "GIVE_UP_AFTER"]
 
-#: The per-region predictions, beside part.toml.
-SIDECAR = "rehearsal.json"
 #: Default round limit (plan + rehearsal each).
 MAX_ROUNDS = 4
 #: A sample that only failed views covered in this many rounds is lost; so is a face with half its samples lost.
@@ -201,6 +197,5 @@ def replan(ws: Workspace, part_id: int, mesh: Any, geometry: CellGeometry, *, ru
         vi = np.array([views[i - 1] for i in bad], dtype=np.int64)
         banned = banned.add(res.views.positions[vi], res.views.directions[vi], res.camera.focus_mm, why)
     out = Replan(cp, info, reh, rounds, banned, runs, seed)
-    atomic_write_bytes(Path(part_toml).parent / SIDECAR,
-                       (json.dumps({"part": part_id, **out.to_dict()}, sort_keys=True, indent=1) + "\n").encode("utf-8"))
+    write_forecast(ws, part_id, {**out.to_dict(), "inputs_sha256": reh.inputs_sha256})
     return out

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 import tomlkit
 
+from imgpipe.capture.forecast import read_forecast
 from imgpipe.config import CameraSettings, ConfigError, MaskSpec, Part, edit_toml, load_cell, load_part, part_toml_header
 from imgpipe.geometry.camera import CameraModel
 from imgpipe.robot import kinematics
@@ -186,7 +187,10 @@ def part_state(ws: Workspace, part_id: int) -> dict[str, Any]:
     when it does not validate, so a half-built part can still be edited.
     Each region has ``image`` (its calibration image file name, or None:
     "no image yet"), ``has_image`` (the file exists), ``size`` ([w, h] px or
-    None), ``mask`` as written in part.toml and ``setup`` (its fixture set-up N, or None).
+    None), ``mask`` as written in part.toml, ``setup`` (its fixture set-up N, or None) and ``forecast``:
+    the last rehearsal's prediction (:func:`imgpipe.capture.forecast.read_forecast`: status, reason,
+    per-run statuses and true p95 px, and ``stale`` when the part changed since), or None.
+    ``forecast_problem``: one line when the rehearsal's file is there but unreadable.
     """
     path = existing_part(ws, part_id)
     etag = file_etag(path)
@@ -200,6 +204,7 @@ def part_state(ws: Workspace, part_id: int) -> dict[str, Any]:
     error = error or raw_err
     raw = raw or {}
     head = raw.get("part", {}) if isinstance(raw.get("part"), dict) else {}
+    forecast, stale, forecast_problem = read_forecast(ws, part_id)
     regions = []
     for r in raw.get("region", []) if isinstance(raw.get("region"), list) else []:
         if not isinstance(r, dict):
@@ -221,6 +226,8 @@ def part_state(ws: Workspace, part_id: int) -> dict[str, Any]:
                 "mask": r.get("mask"),
                 "waypoint": r.get("waypoint") is not None,
                 "setup": r.get("setup") if isinstance(r.get("setup"), int) and not isinstance(r.get("setup"), bool) else None,
+                "forecast": ({**forecast[r["id"]], "stale": stale} if isinstance(r.get("id"), int) and r["id"] in forecast
+                             else None),
             }
         )
     mesh = head.get("mesh") if isinstance(head.get("mesh"), str) else None
@@ -232,6 +239,7 @@ def part_state(ws: Workspace, part_id: int) -> dict[str, Any]:
         "selection": head.get("selection") if isinstance(head.get("selection"), str) else None,
         "has_pose": isinstance(head.get("pose"), dict),
         "regions": regions,
+        "forecast_problem": forecast_problem,
         "error": error,
         "etag": etag,
     }

@@ -93,6 +93,7 @@ from typer.testing import CliRunner  # noqa: E402
 
 from imgpipe.cli import app  # noqa: E402
 from imgpipe.config import cell_geometry, load_workspace_cell, load_part  # noqa: E402
+from imgpipe.capture.forecast import read_forecast  # noqa: E402
 from imgpipe.plan.replan import SIDECAR, replan  # noqa: E402
 from imgpipe.workspace import Workspace  # noqa: E402
 
@@ -138,6 +139,9 @@ def test_rehearse_replans_the_edge_on_views_away_and_every_region_is_predicted_o
     assert len(part.regions) == last["regions"]
     side = json.loads((tmp_path / "calibration" / "part_3" / SIDECAR).read_text())
     assert side["regions"] == pv["regions"] and side["part"] == 3
+    # ... and it is of the part as written (the workbench shows it as current, not as older than part.toml).
+    got, stale, problem = read_forecast(Workspace(tmp_path), 3)
+    assert (stale, problem) == (False, "") and [got[k]["status"] for k in sorted(got)] == ["ok"] * last["regions"]
     # No written region looks along a banned view (within the ban's radius), checked by hand.
     views = {w["view"]: (np.array(w["position"]), np.array(w["direction"])) for w in doc["waypoints"]}
     f = doc["camera"]["focus_mm"]

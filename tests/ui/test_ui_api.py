@@ -434,3 +434,25 @@ def test_defects_of_a_run_not_scored_or_with_a_bad_inspect_csv_are_one_line_erro
     (ws.dataset_dir(1, "bad") / "inspect.csv").write_text("region,file\n1,a.png\n")
     r = client.get("/api/parts/1/runs/bad/defects")
     assert r.status_code == 400 and "inspect.csv" in r.json()["error"]
+
+
+def test_each_region_carries_the_last_rehearsals_forecast_and_says_when_the_part_changed_since(client, ws):
+    from imgpipe.capture.forecast import SIDECAR, inputs_sha256, write_forecast
+
+    assert [x["forecast"] for x in client.get("/api/parts/2").json()["regions"]] == [None, None]
+    write_forecast(ws, 2, {"inputs_sha256": inputs_sha256(ws, 2), "regions": [
+        {"region": 2, "status": "quarantined", "reason": "only 12% of the mask measurable", "statuses": ["quarantined"],
+         "true_p95_px": [None]}]})
+    st = client.get("/api/parts/2").json()
+    assert st["forecast_problem"] == ""
+    assert [x["forecast"] for x in st["regions"]] == [None, {"status": "quarantined", "reason": "only 12% of the mask measurable",
+                                                            "statuses": ["quarantined"], "true_p95_px": [None], "stale": False}]
+    # A mask saved through the page changes part.toml: the forecast is then marked stale, not dropped.
+    etag = st["etag"]
+    r = client.put("/api/parts/2/regions/1/mask", json={"mask": {"rect": [12, 10, 100, 80]}}, headers={"If-Match": etag})
+    assert r.status_code == 200, r.text
+    assert client.get("/api/parts/2").json()["regions"][1]["forecast"]["stale"] is True
+    # A file that is not a forecast is one line naming it; the regions are still listed.
+    (ws.part_dir(2) / SIDECAR).write_text("{")
+    st = client.get("/api/parts/2").json()
+    assert str(ws.part_dir(2) / SIDECAR) in st["forecast_problem"] and [x["forecast"] for x in st["regions"]] == [None, None]

@@ -282,6 +282,33 @@ def test_validation_error_shows_and_stale_tab_reloads(ws, browser):
     assert errors == []
 
 
+def test_each_region_shows_the_rehearsals_prediction_and_a_later_edit_marks_it_stale(ws, browser):
+    """What `imgpipe rehearse` predicted per region (rehearsal.json beside part.toml), as the region list shows it."""
+    from imgpipe.capture.forecast import inputs_sha256, write_forecast
+
+    write_forecast(ws, 2, {"inputs_sha256": inputs_sha256(ws, 2), "regions": [
+        {"region": 1, "status": "ok", "reason": "", "statuses": ["ok", "ok"], "true_p95_px": [0.41, 0.5]},
+        {"region": 2, "status": "quarantined", "reason": "pose warp not pinned down by the patches",
+         "statuses": ["ok", "quarantined"], "true_p95_px": [0.8, None]}]})
+    errors: list = []
+    with background_server(ws) as url:
+        pg = _open(browser, f"{url}/?part=2", errors)
+        items = pg.locator("#regions li")
+        assert items.count() == 2
+        one, two = items.nth(0), items.nth(1)
+        assert "predicted ok (true p95 0.41, 0.50 px)" in one.inner_text()
+        assert "predicted quarantined: pose warp not pinned down by the patches (true p95 0.80 px)" in two.inner_text()
+        colours = [i.locator(".forecast").evaluate("e => getComputedStyle(e).color") for i in (one, two)]
+        assert colours[0] != colours[1]  # ok and not ok are told apart at a glance
+        assert "2 run(s)" in two.locator(".forecast").get_attribute("title")
+        # Another editor changes the part: after a reload the prediction is still shown, marked as older.
+        ws.part_toml(2).write_text(ws.part_toml(2).read_text() + "# touched by an editor\n")
+        pg.reload()
+        pg.wait_for_function("window.wb && window.wb.ready", timeout=30000)
+        assert "rehearsed before the part last changed" in pg.locator("#regions li").nth(1).inner_text()
+    assert errors == []
+
+
 def test_page_with_a_token(ws, browser):
     errors: list = []
     with background_server(ws, token="t0k3n") as url:

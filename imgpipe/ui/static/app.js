@@ -104,6 +104,7 @@ async function refreshState() {
     const li = document.createElement('li');
     const mask = r.mask == null ? 'no mask yet' : (typeof r.mask === 'string' ? r.mask : Object.keys(r.mask)[0]);
     li.innerHTML = `region ${r.id}` + (r.setup != null ? ` (set-up ${r.setup})` : '') + ': ' + (r.has_image ? `${r.image}` : `<span class="noimage">no image yet</span>`) + `, ${mask}`;
+    if (r.forecast) li.appendChild(forecastMark(r.forecast));
     li.onclick = () => { sel.value = String(r.id); showTab('mask'); guarded(openRegion); };
     ul.appendChild(li);
     const o = document.createElement('option');
@@ -112,8 +113,26 @@ async function refreshState() {
     sel.appendChild(o);
   }
   if (!st.regions.length) ul.innerHTML = '<li class="noimage">no regions yet</li>';
+  if (st.forecast_problem) {
+    const li = document.createElement('li');
+    li.className = 'forecast-problem';
+    li.textContent = st.forecast_problem;
+    ul.appendChild(li);
+  }
   if (keep && [...sel.options].some((o) => o.value === keep)) sel.value = keep;
   return st;
+}
+
+// The last rehearsal's prediction for a region (rehearsal.json beside part.toml): its status, the reason,
+// the true p95 per rehearsal run; marked when the part changed after that rehearsal.
+function forecastMark(f) {
+  const span = document.createElement('span');
+  span.className = 'forecast ' + (f.status === 'ok' ? 'ok' : 'bad') + (f.stale ? ' stale' : '');
+  const p95 = f.true_p95_px.filter((v) => v != null).map((v) => v.toFixed(2));
+  span.textContent = ` — predicted ${f.status}` + (f.reason ? `: ${f.reason}` : '')
+    + (p95.length ? ` (true p95 ${p95.join(', ')} px)` : '') + (f.stale ? ' (rehearsed before the part last changed)' : '');
+  span.title = `imgpipe rehearse: ${f.statuses.join(', ')} over ${f.statuses.length} run(s)`;
+  return span;
 }
 
 async function openPart(id) {
