@@ -22,7 +22,9 @@ re-shoot. Reported per share (``extra_info[share]``), over all the runs' shots:
 Run: ``pytest benchmarks/bench_twin_variation.py -s`` (about 5 min on 2 cores);
 ``IMGPIPE_SWEEP_GOOD`` / ``IMGPIPE_SWEEP_TEST`` set the good and defect runs per share (default 5
 and 4), ``IMGPIPE_SWEEP_SIZE`` the image width (default 624; the height is 2/3 of it),
-``IMGPIPE_SWEEP_SHARES`` the shares (default "0 0.05 0.1 0.2 0.3 0.5 1").
+``IMGPIPE_SWEEP_SHARES`` the shares (default "0 0.05 0.1 0.2 0.3 0.5 1"),
+``IMGPIPE_SWEEP_REPEATABILITY`` a factor on the cell's ``[sim_robot]`` repeatability, translation and
+rotation alike (default 1; issue 26's robustness figure is at 3).
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ GOOD = int(os.environ.get("IMGPIPE_SWEEP_GOOD", "5"))
 TEST = int(os.environ.get("IMGPIPE_SWEEP_TEST", "4"))
 DEFECTS = 8
 WIDTH = int(os.environ.get("IMGPIPE_SWEEP_SIZE", "624"))
+REPEATABILITY = float(os.environ.get("IMGPIPE_SWEEP_REPEATABILITY", "1"))
 SIZE = (WIDTH, WIDTH * 2 // 3)
 REGIONS = [1, 2, 3, 4, 5, 6]
 
@@ -61,12 +64,15 @@ def _reason(text: str) -> str:
 
 def make_runs(root, share: float):
     """Part 1's demo workspace at ``root`` with ``GOOD`` good runs ``g00..`` (``defects = 0``) and ``TEST``
-    runs ``d00..`` with ``DEFECTS`` defects at ``individual_share`` ``share``, each captured and processed
+    runs ``d00..`` with ``DEFECTS`` defects at ``individual_share`` ``share`` and ``REPEATABILITY`` times the
+    cell's repeatability, each captured and processed
     live (no re-shoot); returns (workspace, the runs' shot records)."""
     ws = demo.write_workspace(root, scene="mesh", size=SIZE, regions=REGIONS,
                               vane=sim.VaneParams(n_chord=64, n_span=32), area_per_sample_mm2=200.0)
     with edit_toml(ws.cell_toml) as doc:
         doc["sim_camera"]["individual_share"] = share
+        for key in ("repeatability_mm", "repeatability_deg"):
+            doc["sim_robot"][key] = [REPEATABILITY * float(v) for v in doc["sim_robot"][key]]
     rows = []
     runs = [(f"g{k:02d}", 0) for k in range(GOOD)] + [(f"d{k:02d}", DEFECTS) for k in range(TEST)]
     for defects in (0, DEFECTS):  # the camera reads its defects when it opens
@@ -134,8 +140,9 @@ def test_individual_share_sweep(benchmark, tmp_path):
 
     benchmark.pedantic(sweep, rounds=1, iterations=1)
     benchmark.extra_info.update({"size": list(SIZE), "good_runs": GOOD, "test_runs": TEST, "defects": DEFECTS,
-                                 "regions": REGIONS, **out})
-    print(f"\nindividual_share sweep, {SIZE[0]}x{SIZE[1]} px, {GOOD} good + {TEST} defect runs x {len(REGIONS)} regions per share")
+                                 "regions": REGIONS, "repeatability_factor": REPEATABILITY, **out})
+    print(f"\nindividual_share sweep, {SIZE[0]}x{SIZE[1]} px, {GOOD} good + {TEST} defect runs x {len(REGIONS)} regions per share, "
+          f"{REPEATABILITY:g}x the cell's repeatability")
     print("share  registered  passed  first-shot ok  true p95 median / worst px  inliers  refused")
     for s, m in out.items():
         print(f"{s:>5}  {m['registration_success']:>10.2f}  {m['passed']:>6.2f}  {m['first_shot_yield']:>13.2f}  "

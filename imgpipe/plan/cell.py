@@ -37,10 +37,12 @@ from imgpipe.plan.reach import ReachConfig, camera_frames, part_pose_matrix
 from imgpipe.plan.regions import PlannedRegion, arm_regions, write_part_regions
 from imgpipe.plan.setups import SetupsPlan, candidate_setups, plan_setups
 
-__all__ = ["CellPlan", "plan_for_cell", "thin_in_light", "GLARE_REPLANS", "plan_setups_for_cell", "write_cell_plan", "reach_config", "SHOT_S"]
+__all__ = ["CellPlan", "plan_for_cell", "thin_in_light", "REPLANS", "plan_setups_for_cell", "write_cell_plan", "reach_config", "SHOT_S"]
 
-#: At most this many re-plans replace views the cell's light leaves too thin to register (:func:`thin_in_light`).
-GLARE_REPLANS = 3
+#: At most this many re-plans replace views the cell's light leaves too thin to register (:func:`thin_in_light`)
+#: and, in the gripper cell, views no grip pose reaches. The L-bracket of the part-from-CAD tutorial needs 6
+#: for its grips (13 views replaced; 3 left 2 of 16 views unreachable); each re-plan is one plan of the part.
+REPLANS = 8
 #: Time per view after the arm has settled, s: exposure and download (with the cell's settle_s, the route's dwell).
 SHOT_S = 1.0
 
@@ -108,8 +110,10 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
     ``thin_edge``: refuse thin-edge views (too little surface in the footprint to register), at
     :data:`~imgpipe.plan.cover.THIN_EDGE_BARS` unless ``params`` sets its own bars. A region whose view
     the cell's light leaves too little glare-free surface to register (:func:`thin_in_light`) has its
-    view banned and the part is planned again, at most :data:`GLARE_REPLANS` times; the plan's notes
-    say how many views that replaced.
+    view banned and the part is planned again, at most :data:`REPLANS` times; the plan's notes
+    say how many views that replaced. In the gripper cell a view no grip pose reaches (the arm's limits,
+    the table, the camera's line of sight: :func:`~imgpipe.plan.gripper.grip_poses`) is banned and
+    re-planned the same way, so that what it covered is covered by views the arm can show.
 
     ``light_aware=False`` plans as if the cell had no light model: no glare re-plans (no view banned for
     :func:`thin_in_light`) and, in the gripper cell, each view's grip roll is the first reachable one
@@ -120,22 +124,29 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
     """
     _thin_edge_bars(plan_kw, thin_edge)
     banned = plan_kw.pop("banned_views", None) or BannedViews()
-    replaced = 0
-    for k in range(GLARE_REPLANS + 1):
+    cover = plan_kw.get("method", "cover") == "cover"
+    replaced, moved = 0, 0
+    for k in range(REPLANS + 1):
         cp = _plan_once(mesh, geometry, check_reach=check_reach, table_z_m=table_z_m, banned_views=banned,
                         light_aware=light_aware, **plan_kw)
-        thin = (thin_in_light(cp, plan_kw.get("params") or CoverParams())
-                if light_aware and plan_kw.get("method", "cover") == "cover" else [])
-        if not thin or k == GLARE_REPLANS:
+        thin = thin_in_light(cp, plan_kw.get("params") or CoverParams()) if light_aware and cover else []
+        # The grip poses are found after the views are chosen: a view no grip shows the fixed camera is planned again.
+        held = set(r.view for r in cp.regions)
+        away = [v for v in range(cp.result.n_views) if v not in held] if geometry.gripper and cp.reach_checked and cover else []
+        if not (thin or away) or k == REPLANS:
             break
         res = cp.result
-        vi = np.array([cp.regions[i].view for i in thin], dtype=np.int64)
+        vi = np.array([cp.regions[i].view for i in thin] + away, dtype=np.int64)
         banned = banned.add(res.views.positions[vi], res.views.directions[vi], res.camera.focus_mm,
-                            ["predicted glare leaves too little surface to register"] * len(vi))
-        replaced += len(vi)
+                            ["predicted glare leaves too little surface to register"] * len(thin)
+                            + ["no grip pose shows it to the fixed camera"] * len(away))
+        replaced, moved = replaced + len(thin), moved + len(away)
     if replaced:
         cp.result.notes.append(f"{replaced} view(s) re-planned: the cell's light would leave too little glare-free "
                                f"surface in them to register" + (f" ({len(thin)} left)" if thin else ""))
+    if moved:
+        cp.result.notes.append(f"{moved} view(s) re-planned: no grip pose within the arm's reach showed them to the "
+                               f"fixed camera" + (f" ({len(away)} left)" if away else ""))
     return cp
 
 

@@ -59,7 +59,7 @@ def test_light_blind_grip_rolls_ignore_the_glare_the_light_aware_ones_dodge(tmp_
     assert rolled, "the light-aware plan re-rolled no view: nothing to compare"
     # Each re-rolled view mirrors the panel on fewer samples in the light-aware plan; no view on more.
     assert all(ga[v] < gb[v] for v in rolled) and all(ga[v] <= gb[v] for v in ga)
-    assert not any("re-planned" in n for n in blind.result.notes)
+    assert not any("re-planned" in n and "light" in n for n in blind.result.notes)
 
 
 def test_light_blind_plan_keeps_the_view_the_light_aware_plan_replans(tmp_path):
@@ -73,8 +73,8 @@ def test_light_blind_plan_keeps_the_view_the_light_aware_plan_replans(tmp_path):
     bars = CoverParams(min_support_share=THIN_EDGE_BARS[0], min_support_minor_mm=THIN_EDGE_BARS[1])
     thin = thin_in_light(blind, bars)
     assert thin, "the light leaves no view of the light-blind plan too thin: nothing to compare"
-    assert any("re-planned" in n for n in aware.result.notes)
-    assert not any("re-planned" in n for n in blind.result.notes)
+    assert any("re-planned" in n and "light" in n for n in aware.result.notes)
+    assert not any("re-planned" in n and "light" in n for n in blind.result.notes)
     # The thin views stay in the light-blind plan; the light-aware plan has none of them.
     P = aware.result.views.positions[[r.view for r in aware.regions]]
     for i in thin:

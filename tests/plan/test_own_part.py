@@ -12,6 +12,7 @@ import json
 import math
 import re
 from dataclasses import replace
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -24,12 +25,16 @@ import trimesh  # noqa: E402
 from typer.testing import CliRunner  # noqa: E402
 
 from imgpipe import sim  # noqa: E402
+from imgpipe.capture.forecast import read_forecast  # noqa: E402
 from imgpipe.cli import app  # noqa: E402
 from imgpipe.config import ConfigError, cell_geometry, load_cell, load_part  # noqa: E402
 from imgpipe.imageio import read_image  # noqa: E402
 from imgpipe.plan import CameraModel  # noqa: E402
 import shapes  # noqa: E402
+from imgpipe.plan import cell as cell_mod  # noqa: E402
 from imgpipe.plan.cell import plan_for_cell  # noqa: E402
+from imgpipe.plan.coverage import coverage_fraction  # noqa: E402
+from imgpipe.workspace import Workspace  # noqa: E402
 from imgpipe.plan.masks import mask_depth_band, predicted_glare, view_render_light, view_transform  # noqa: E402
 
 from simcell import arm_cell_toml, gripper_cell_toml  # noqa: E402
@@ -103,6 +108,26 @@ def test_waypoints_show_the_planned_views_in_either_mount(tmp_path, cell_text, m
         assert np.linalg.norm(Tpc[:3, 3] - P[r.view]) < 0.05, (r.view, Tpc[:3, 3], P[r.view])
         d = D[r.view] / np.linalg.norm(D[r.view])
         assert float(Tpc[:3, 2] @ d) > math.cos(math.radians(0.01))
+
+
+@pytest.mark.parametrize("make", [_bracket, _shell], ids=["bracket", "shell"])
+def test_gripper_cell_plans_again_the_views_no_grip_pose_shows_the_camera(tmp_path, monkeypatch, make):
+    """Grip poses are found after the views are chosen; a view the arm cannot show the fixed camera is banned
+    and planned again, so every view is written and the regions cover what the plan covers."""
+    stl = _workspace(tmp_path, GRIPPER_CELL, make())
+    geo = cell_geometry(load_cell(tmp_path / "cell.toml"))
+    res = {}
+    for name, rounds in (("once", 0), ("re-planned", cell_mod.REPLANS)):
+        monkeypatch.setattr(cell_mod, "REPLANS", rounds)
+        res[name] = plan_for_cell(stl, geo, seed=0, area_per_sample_mm2=100.0)
+    once, cp = res["once"], res["re-planned"]
+    assert len(cp.regions) == cp.result.n_views and cp.unreachable == 0, cp.result.notes
+    # The regions' views cover what the whole plan covers, by the planner's own coverage matrix.
+    assert cp.coverage == pytest.approx(coverage_fraction(cp.result.cov, cp.result.inspectable), abs=1e-9)
+    assert cp.coverage >= 0.99
+    if once.unreachable:  # the bracket: 12 of 15 views under the camera in one plan
+        assert cp.coverage > once.coverage
+        assert any("no grip pose within the arm's reach" in n for n in cp.result.notes)
 
 
 def _ray_depths(mesh: trimesh.Trimesh, Tpc: np.ndarray, K: np.ndarray, px: np.ndarray) -> np.ndarray:
@@ -245,7 +270,8 @@ def test_masks_leave_out_the_glare_the_twin_renders(tmp_path):
 def test_rehearsal_predicts_each_region_before_the_robot_moves(tmp_path):
     """The twin rehearses the part's capture in a scratch workspace: a region taught off the part is
     predicted to fail (its calibration image shows no part), the others come out with their status
-    and true error, and nothing of the cell's own workspace is written outside the scratch folder."""
+    and true error, and nothing of the cell's own workspace is written outside the scratch folder but the
+    forecast beside part.toml, which the workbench reads."""
     stl = _workspace(tmp_path, GRIPPER_CELL, _bracket())
     assert runner.invoke(app, ["plan", str(stl), "--part", "5", "-w", str(tmp_path)]).exit_code in (0, 1)
     toml = tmp_path / "calibration" / "part_5" / "part.toml"
@@ -270,7 +296,12 @@ def test_rehearsal_predicts_each_region_before_the_robot_moves(tmp_path):
     assert all(d["reason"] for d in others if d["status"] != "ok")  # a failure says why
     after = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
     new = [p for p in after if p not in before]
-    assert new and all(p.parts[:3] == (".imgpipe-cache", "rehearsal", "part_5") for p in new), new[:5]
+    outside = [p for p in new if p.parts[:3] != (".imgpipe-cache", "rehearsal", "part_5")]
+    assert len(new) > 1 and outside == [Path("calibration/part_5/rehearsal.json")], outside
+    assert toml.read_text() == "[[region]]".join(blocks)  # part.toml itself is left as it was
+    side, stale, problem = read_forecast(Workspace(tmp_path), 5)
+    assert (stale, problem) == (False, "") and side[1]["status"] == "quarantined"
+    assert {k: d["status"] for k, d in side.items()} == {d["region"]: d["status"] for d in doc["regions"]}
 
 
 def test_grip_poses_dodge_glare_by_their_roll(tmp_path):
