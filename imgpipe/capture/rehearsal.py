@@ -33,7 +33,6 @@ from imgpipe.workspace import Workspace
 
 __all__ = ["RegionForecast", "Rehearsal", "rehearse", "rehearsal_cell"]
 
-
 #: The rehearsal's calibration run.
 CALIBRATION_RUN = "rehearsal-calibration"
 #: Worse first: a region's prediction is the worst status any of its rehearsal shots got.

@@ -24,6 +24,7 @@ from imgpipe.inspect._model import (
     anomaly_image,
     blobs_of,
     gumbel_quantile,
+    imaged,
     remove_shading,
     score_map,
     score_output,
@@ -34,6 +35,6 @@ from imgpipe.inspect._store import MODEL_VERSION, load_model, save_model
 __all__ = [
     "aupro", "image_auroc", "pixel_auroc", "pro_curve", "trapezoid",
     "ANOMALY_LEVELS_PER_THRESHOLD", "CHANNELS", "FALSE_ALARM_P", "HIGHPASS_PX", "MAD_TO_SIGMA", "Blob", "Scored", "VariationModel", "anomaly_image",
-    "blobs_of", "gumbel_quantile", "remove_shading", "score_map", "score_output", "train_model",
+    "blobs_of", "gumbel_quantile", "imaged", "remove_shading", "score_map", "score_output", "train_model",
     "MODEL_VERSION", "load_model", "save_model",
 ]

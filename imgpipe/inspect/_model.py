@@ -155,6 +155,30 @@ def _planes(image: np.ndarray, channels: str) -> np.ndarray:
     return img.astype(np.float32)
 
 
+#: An output's exact-0 patches at least this wide (output px) are outside the shot, not dark surface: the
+#: output warp fills what the shot does not cover with 0 (a dark pit is a few px and rarely exactly 0).
+_UNIMAGED_MIN_PX = 7
+#: ... widened by this (output px): the warp's interpolation blends the fill into the frame's edge.
+_UNIMAGED_GROW_PX = 2
+
+
+def imaged(image: np.ndarray, support: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the output px the shot covered. The output warp fills the rest with 0 (a region
+    near the frame's edge, with a landing error that moves the view): runs of exact 0 in every channel
+    inside ``support`` (the model's scored px; outside it the mask's 0 are expected) at least
+    :data:`_UNIMAGED_MIN_PX` wide, widened by :data:`_UNIMAGED_GROW_PX`, are left out. Such px say
+    nothing of the surface, and scored they read as the largest anomaly of the output."""
+    img = np.asarray(image)
+    zero = (img == 0) if img.ndim == 2 else (img == 0).all(axis=2)
+    if not (zero & support).any():
+        return np.ones(zero.shape, bool)
+    # The fill runs on from the mask's own 0 outside the support: open the whole image's 0, keep what is inside.
+    k = np.ones((_UNIMAGED_MIN_PX, _UNIMAGED_MIN_PX), np.uint8)
+    out = cv2.morphologyEx(zero.astype(np.uint8), cv2.MORPH_OPEN, k)
+    g = 2 * _UNIMAGED_GROW_PX + 1
+    return ~((cv2.dilate(out, np.ones((g, g), np.uint8)) > 0) & support & cv2.dilate((zero & support).astype(np.uint8), np.ones((g, g), np.uint8)).astype(bool))
+
+
 #: Pixels darker than this in the centre (grey levels) carry no gain information (background, shadow).
 _GAIN_MIN_LEVEL = 16.0
 
@@ -321,7 +345,6 @@ def train_model(
     if any(p.shape != shape for p in planes):
         raise ValueError(f"training images must be one size; got {sorted({p.shape for p in planes})}")
     stack = np.stack(planes)
-    cols = np.ascontiguousarray(stack.reshape(n, -1).T)  # (P, N): per-pixel medians sort along contiguous rows
     if weights is not None:
         w = np.asarray(weights, np.float32)
         if w.shape != shape[:2]:
@@ -330,16 +353,26 @@ def train_model(
     else:
         raw = stack if stack.ndim == 3 else stack.max(axis=3)
         support = (raw > 0).all(axis=0)
+    seen = [imaged(im, support) for im in images]
+    cols = np.ascontiguousarray(stack.reshape(n, -1).T)  # (P, N): per-pixel medians sort along contiguous rows
     centre = _median_rows(cols).reshape(shape).astype(np.float32)
+    if not all(v.all() for v in seen):
+        # What a shot did not cover takes the others' median: it adds no spread and no score.
+        for i in range(n):
+            if not seen[i].all():
+                stack[i][~seen[i]] = centre[~seen[i]]
+        cols = np.ascontiguousarray(stack.reshape(n, -1).T)
+        centre = _median_rows(cols).reshape(shape).astype(np.float32)
     if normalise_gain:
-        gains = np.array([_gain(stack[i], centre, support) for i in range(n)], np.float32)
+        gains = np.array([_gain(stack[i], centre, support & seen[i]) for i in range(n)], np.float32)
         stack /= gains.reshape((n,) + (1,) * (stack.ndim - 1))
         cols = np.ascontiguousarray(stack.reshape(n, -1).T)
         centre = _median_rows(cols).reshape(shape).astype(np.float32)
     if highpass_px > 0:
         den = support_blur(support, highpass_px)
         for i in range(n):
-            stack[i] = remove_shading(stack[i], support, highpass_px, blurred_support=den)
+            own = support & seen[i]
+            stack[i] = remove_shading(stack[i], own, highpass_px, blurred_support=den if seen[i].all() else None)
         cols = np.ascontiguousarray(stack.reshape(n, -1).T)
     lo, hi, spread = _centre_and_spread(cols, shape, tolerance_px=tolerance_px, noise_floor=noise_floor)
     # Cross-fitting: each output scored by a model that never saw it.
@@ -352,7 +385,7 @@ def train_model(
         flo, fhi, fsp = _centre_and_spread(np.ascontiguousarray(cols[:, train]), shape, tolerance_px=tolerance_px,
                                            noise_floor=noise_floor)
         for i in test:
-            held[i] = float(_z(stack[i], flo, fhi, fsp, support, smooth_px).max())
+            held[i] = float(_z(stack[i], flo, fhi, fsp, support & seen[i], smooth_px).max())
     tail = gumbel_quantile(held, false_alarm_p) if false_alarm_p > 0 else float(held.max())
     thr = max(min_threshold_z, margin * tail)
     return VariationModel(lo=lo, hi=hi, spread=spread, support=support, threshold_z=thr, channels=channels,
@@ -363,7 +396,8 @@ def train_model(
 
 
 def score_map(model: VariationModel, image: np.ndarray) -> np.ndarray:
-    """(H, W) float32 per-pixel score of an output in threshold units (1.0 = the threshold).
+    """(H, W) float32 per-pixel score of an output in threshold units (1.0 = the threshold); 0 outside the
+    model's support and where the shot did not cover the output (:func:`imaged`).
 
     Raises
     ------
@@ -373,10 +407,12 @@ def score_map(model: VariationModel, image: np.ndarray) -> np.ndarray:
     if planes.shape[:2] != model.support.shape:
         raise ValueError(f"output is {planes.shape[1]}x{planes.shape[0]} px; the model scores "
                          f"{model.size[0]}x{model.size[1]} px outputs")
+    seen = imaged(image, model.support)
+    support, blur = (model.support, model._support_blur) if seen.all() else (model.support & seen, None)
     if model.normalise_gain and model.centre is not None:
-        planes /= np.float32(_gain(planes, model.centre, model.support))
-    planes = remove_shading(planes, model.support, model.highpass_px, blurred_support=model._support_blur)
-    z = _z(planes, model.lo, model.hi, model.spread, model.support, model.smooth_px)
+        planes /= np.float32(_gain(planes, model.centre, support))
+    planes = remove_shading(planes, support, model.highpass_px, blurred_support=blur)
+    z = _z(planes, model.lo, model.hi, model.spread, support, model.smooth_px)
     z *= np.float32(1.0 / model.threshold_z)
     return z
 
@@ -450,4 +486,4 @@ def anomaly_image(score: np.ndarray) -> np.ndarray:
 
 
 __all__ += ["blobs_of", "anomaly_image", "ANOMALY_LEVELS_PER_THRESHOLD", "gumbel_quantile", "FALSE_ALARM_P", "HIGHPASS_PX",
-            "remove_shading", "support_blur"]
+            "remove_shading", "support_blur", "imaged"]

@@ -162,6 +162,46 @@ def test_removing_each_parts_own_shading_finds_small_defects_the_shading_hides(t
     assert all(score_output(default, g).verdict == "good" for g in good)
 
 
+def _uncovered(img: np.ndarray, width: int) -> np.ndarray:
+    """The output as the warp writes it where the shot did not cover its right ``width`` columns: 0 there."""
+    out = img.copy()
+    out[:, SIZE - width:] = 0
+    return out
+
+
+def test_what_the_shot_did_not_cover_is_not_scored_and_does_not_raise_the_threshold(data):
+    """A landing error can move a region's view off the frame's edge: the output warp fills that part
+    with 0. Scored, it reads as the largest anomaly of the output; it says nothing of the surface."""
+    from imgpipe.inspect import imaged
+
+    train, good, bad, centres = data
+    support = np.ones((SIZE, SIZE), bool)
+    cut = _uncovered(good[0], 12)
+    seen = imaged(cut, support)
+    assert not seen[:, SIZE - 12:].any() and seen[:, : SIZE - 12 - 2].all()  # the band, widened by 2 px only
+    assert imaged(good[0], support).all()
+    # A dark pit that reaches 0 is surface, not an uncovered band: it stays scored.
+    pit = good[0].copy()
+    pit[40:44, 40:44] = 0
+    assert imaged(pit, support).all()
+    m = train_model(train)
+    assert score_output(m, cut).verdict == "good"
+    assert score_output(m, pit).verdict == "defect"
+    # A defect beside the uncovered band is still found, where it is.
+    x, y = centres[0]
+    if x < SIZE - 20:
+        s = score_output(m, _uncovered(bad[0], 12))
+        assert s.verdict == "defect" and abs(s.blobs[0].centre_px[0] - x) <= 1.5
+    # Training outputs with such bands, inside the region's mask (train_part gives the mask's weights): the
+    # threshold stays the one of fully covered outputs (scored, the bands put it at 25 robust z here).
+    w = np.ones((SIZE, SIZE), np.float32)
+    cut_train = [_uncovered(t, 10 + 2 * (k % 3)) if k % 4 == 0 else t for k, t in enumerate(train)]
+    full, part = train_model(train, weights=w), train_model(cut_train, weights=w)
+    assert part.threshold_z == pytest.approx(full.threshold_z, rel=0.15)
+    assert all(score_output(part, g).verdict == "good" for g in good[:5])
+    assert all(score_output(part, b).verdict == "defect" for b in bad[:5])
+
+
 def test_too_few_parts_says_how_many_are_needed():
     imgs = [np.full((16, 16), 100, np.uint8)] * 4
     with pytest.raises(ValueError, match=r"^4 good part\(s\) to train on; the model needs at least 5$"):
