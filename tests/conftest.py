@@ -93,6 +93,7 @@ SLOW_TESTS = {
     "test_own_part.py::test_grip_poses_dodge_glare_by_their_roll",
     "test_own_part.py::test_masks_leave_out_the_glare_the_twin_renders",
     "test_own_part.py::test_rehearsal_predicts_each_region_before_the_robot_moves",
+    "test_own_part.py::test_gripper_cell_plans_again_the_views_no_grip_pose_shows_the_camera",
     "test_plan_cell_pose.py::test_cell_pose_and_tool_are_used_and_recorded",
     "test_plan_budget.py::test_bound_hit_at_ordering_keeps_the_tsp_order_and_checks_its_moves",
     "test_plan_cli.py::test_part_toml_regions_written_loadable_and_protected",
