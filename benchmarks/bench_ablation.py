@@ -134,8 +134,8 @@ def test_what_registration_buys(benchmark, tmp_path):
         ws = Workspace(Path(given))
     else:
         ws, _ = variation.make_runs(tmp_path / "ablation", 0.1)
-    good = [f"g{k:02d}" for k in range(variation.GOOD)]
-    test = [f"d{k:02d}" for k in range(variation.TEST)]
+    good = [n for n, defects in variation.run_names() if not defects]
+    test = [n for n, defects in variation.run_names() if defects]
     out: dict[str, dict] = {}
     benchmark.pedantic(lambda: out.update({r: evaluate_recipe(ws, good, test, r) for r in RECIPES}),
                        rounds=1, iterations=1)

@@ -62,6 +62,11 @@ def _reason(text: str) -> str:
     return re.sub(r"[\d.]+", "#", why.split(";")[0].split(" (")[0])[:60]
 
 
+def run_names() -> list[tuple[str, int]]:
+    """(run name, seeded defects) of each run: ``GOOD`` good ``g00..``, then ``TEST`` with defects ``d00..``."""
+    return [(f"g{k:02d}", 0) for k in range(GOOD)] + [(f"d{k:02d}", DEFECTS) for k in range(TEST)]
+
+
 def make_runs(root, share: float):
     """Part 1's demo workspace at ``root`` with ``GOOD`` good runs ``g00..`` (``defects = 0``) and ``TEST``
     runs ``d00..`` with ``DEFECTS`` defects at ``individual_share`` ``share`` and ``REPEATABILITY`` times the
@@ -74,7 +79,7 @@ def make_runs(root, share: float):
         for key in ("repeatability_mm", "repeatability_deg"):
             doc["sim_robot"][key] = [REPEATABILITY * float(v) for v in doc["sim_robot"][key]]
     rows = []
-    runs = [(f"g{k:02d}", 0) for k in range(GOOD)] + [(f"d{k:02d}", DEFECTS) for k in range(TEST)]
+    runs = run_names()
     for defects in (0, DEFECTS):  # the camera reads its defects when it opens
         with edit_toml(ws.cell_toml) as doc:
             doc["sim_camera"]["defects"] = defects
@@ -97,7 +102,7 @@ def _sweep_one(root, share: float) -> dict:
     ws, rows = make_runs(root, share)
     part = load_workspace_part(ws, 1)
     need = {r.id: part.limits_for(r.id).min_inliers for r in part.regions}
-    runs = [(f"g{k:02d}", 0) for k in range(GOOD)] + [(f"d{k:02d}", DEFECTS) for k in range(TEST)]
+    runs = run_names()
     passed = [r for r in rows if r.status.value in ("ok", "flagged")]
     p95 = [r.true_err_p95_px for r in passed if r.true_err_p95_px is not None]
     n = len(rows)

@@ -47,6 +47,8 @@ from typing import Optional, Sequence
 import cv2
 import numpy as np
 
+from imgpipe.core.masks import mask_from_image
+
 __all__ = ["VariationModel", "Blob", "Scored", "train_model", "score_output", "score_map", "MAD_TO_SIGMA",
            "CHANNELS"]
 
@@ -168,15 +170,16 @@ def imaged(image: np.ndarray, support: np.ndarray) -> np.ndarray:
     inside ``support`` (the model's scored px; outside it the mask's 0 are expected) at least
     :data:`_UNIMAGED_MIN_PX` wide, widened by :data:`_UNIMAGED_GROW_PX`, are left out. Such px say
     nothing of the surface, and scored they read as the largest anomaly of the output."""
-    img = np.asarray(image)
-    zero = (img == 0) if img.ndim == 2 else (img == 0).all(axis=2)
-    if not (zero & support).any():
+    zero = ~mask_from_image(np.asarray(image))
+    inside = zero & support
+    if not inside.any():
         return np.ones(zero.shape, bool)
-    # The fill runs on from the mask's own 0 outside the support: open the whole image's 0, keep what is inside.
-    k = np.ones((_UNIMAGED_MIN_PX, _UNIMAGED_MIN_PX), np.uint8)
-    out = cv2.morphologyEx(zero.astype(np.uint8), cv2.MORPH_OPEN, k)
-    g = 2 * _UNIMAGED_GROW_PX + 1
-    return ~((cv2.dilate(out, np.ones((g, g), np.uint8)) > 0) & support & cv2.dilate((zero & support).astype(np.uint8), np.ones((g, g), np.uint8)).astype(bool))
+    # The fill runs on from the mask's own 0 outside the support: open the whole image's 0, keep what is
+    # inside, near a 0 that is inside (the mask's 0 alone, widened, must not eat the support's edge).
+    runs = cv2.morphologyEx(zero.astype(np.uint8), cv2.MORPH_OPEN, np.ones((_UNIMAGED_MIN_PX,) * 2, np.uint8))
+    grow = np.ones((2 * _UNIMAGED_GROW_PX + 1,) * 2, np.uint8)
+    unseen = (cv2.dilate(runs, grow) > 0) & (cv2.dilate(inside.astype(np.uint8), grow) > 0) & support
+    return ~unseen
 
 
 #: Pixels darker than this in the centre (grey levels) carry no gain information (background, shadow).
@@ -353,26 +356,30 @@ def train_model(
     else:
         raw = stack if stack.ndim == 3 else stack.max(axis=3)
         support = (raw > 0).all(axis=0)
-    seen = [imaged(im, support) for im in images]
+    # Each output's scored px: the support, less what its shot did not cover (the same array when it covered all).
+    own = []
+    for im in images:
+        seen = imaged(im, support)
+        own.append(support if seen.all() else support & seen)
     cols = np.ascontiguousarray(stack.reshape(n, -1).T)  # (P, N): per-pixel medians sort along contiguous rows
     centre = _median_rows(cols).reshape(shape).astype(np.float32)
-    if not all(v.all() for v in seen):
+    cut = [i for i in range(n) if own[i] is not support]
+    if cut:
         # What a shot did not cover takes the others' median: it adds no spread and no score.
-        for i in range(n):
-            if not seen[i].all():
-                stack[i][~seen[i]] = centre[~seen[i]]
+        for i in cut:
+            gap = support & ~own[i]
+            stack[i][gap] = centre[gap]
         cols = np.ascontiguousarray(stack.reshape(n, -1).T)
         centre = _median_rows(cols).reshape(shape).astype(np.float32)
     if normalise_gain:
-        gains = np.array([_gain(stack[i], centre, support & seen[i]) for i in range(n)], np.float32)
+        gains = np.array([_gain(stack[i], centre, own[i]) for i in range(n)], np.float32)
         stack /= gains.reshape((n,) + (1,) * (stack.ndim - 1))
         cols = np.ascontiguousarray(stack.reshape(n, -1).T)
         centre = _median_rows(cols).reshape(shape).astype(np.float32)
     if highpass_px > 0:
         den = support_blur(support, highpass_px)
         for i in range(n):
-            own = support & seen[i]
-            stack[i] = remove_shading(stack[i], own, highpass_px, blurred_support=den if seen[i].all() else None)
+            stack[i] = remove_shading(stack[i], own[i], highpass_px, blurred_support=den if own[i] is support else None)
         cols = np.ascontiguousarray(stack.reshape(n, -1).T)
     lo, hi, spread = _centre_and_spread(cols, shape, tolerance_px=tolerance_px, noise_floor=noise_floor)
     # Cross-fitting: each output scored by a model that never saw it.
@@ -385,7 +392,7 @@ def train_model(
         flo, fhi, fsp = _centre_and_spread(np.ascontiguousarray(cols[:, train]), shape, tolerance_px=tolerance_px,
                                            noise_floor=noise_floor)
         for i in test:
-            held[i] = float(_z(stack[i], flo, fhi, fsp, support & seen[i], smooth_px).max())
+            held[i] = float(_z(stack[i], flo, fhi, fsp, own[i], smooth_px).max())
     tail = gumbel_quantile(held, false_alarm_p) if false_alarm_p > 0 else float(held.max())
     thr = max(min_threshold_z, margin * tail)
     return VariationModel(lo=lo, hi=hi, spread=spread, support=support, threshold_z=thr, channels=channels,
