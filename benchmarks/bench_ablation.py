@@ -58,6 +58,7 @@ def _at_width(path, full_width: int) -> tuple[np.ndarray, float]:
 def plain_matrix(shot_path, calibration_path, shot_width: int, calibration_width: int) -> np.ndarray | None:
     """The seed's homography (:func:`imgpipe.core.register.plain_recipe` at :data:`PLAIN_WIDTH`),
     full-resolution shot px -> calibration px, or None (no fit)."""
+    from imgpipe.core.homography import pixel_scale
     from imgpipe.core.register import plain_recipe
 
     a, sa = _at_width(shot_path, shot_width)
@@ -65,10 +66,7 @@ def plain_matrix(shot_path, calibration_path, shot_width: int, calibration_width
     H, _, _ = plain_recipe(a, b)
     if H is None:
         return None
-    # px centres: x_small = s (x + 0.5) - 0.5
-    A = np.array([[sa, 0, 0.5 * sa - 0.5], [0, sa, 0.5 * sa - 0.5], [0, 0, 1.0]])
-    B = np.array([[sb, 0, 0.5 * sb - 0.5], [0, sb, 0.5 * sb - 0.5], [0, 0, 1.0]])
-    M = np.linalg.inv(B) @ H @ A
+    M = np.linalg.inv(pixel_scale(sb, sb)) @ H @ pixel_scale(sa, sa)
     return M / M[2, 2]
 
 

@@ -15,11 +15,6 @@ from imgpipe.core.homography import apply_homography
 Robust = Literal["magsac", "ransac"]
 
 
-def _scale_matrix(sx: float, sy: float) -> np.ndarray:
-    """Full-res px -> px of an image at scale (sx, sy)."""
-    return np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
-
-
 def _corners(size: tuple[int, int]) -> np.ndarray:
     w, h = size
     return np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float64)

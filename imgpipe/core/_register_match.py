@@ -9,8 +9,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from imgpipe.core._register_fit import _scale_matrix
-from imgpipe.core.homography import apply_homography
+from imgpipe.core.homography import apply_homography, pixel_scale
 from imgpipe.core.options import Limits
 
 if TYPE_CHECKING:  # an annotation only: imgpipe.core.register imports this module
@@ -141,14 +140,14 @@ def _match(ref: Reference, kp: np.ndarray, desc: np.ndarray, scale: tuple[float,
     k = min(_KNN, len(ref_kp))
     idx, dist = ref._flann(fine).knnSearch(np.ascontiguousarray(desc, np.float32), k, params={"checks": 48})
     dist = np.sqrt(np.maximum(dist, 0))  # FLANN L2 returns squared distances
-    Dinv = np.linalg.inv(_scale_matrix(*scale))
+    Dinv = np.linalg.inv(pixel_scale(*scale))
     full = apply_homography(Dinv, kp)
     if guide is None:
         win = _window_px(full, ref.full_size, limits) * max(scale)
         pred = kp
     else:
         rscale = ref.fine_scale if fine else ref.feat_scale
-        pred = apply_homography(_scale_matrix(*rscale) @ guide, full)
+        pred = apply_homography(pixel_scale(*rscale) @ guide, full)
         win = np.full(len(kp), guide_px * max(rscale))
     disp = np.linalg.norm(ref_kp[idx] - pred[:, None, :], axis=2)
     inside = disp <= win[:, None]

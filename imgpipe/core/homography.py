@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["apply_homography"]
+__all__ = ["apply_homography", "pixel_scale"]
 
 
 def apply_homography(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -25,3 +25,9 @@ def apply_homography(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             out[zero] = (q @ H[:2, :2].T + H[:2, 2]) / (q @ H[2, :2] + H[2, 2])[:, None]
     return out
+
+
+def pixel_scale(sx: float, sy: float) -> np.ndarray:
+    """3x3 map from full-resolution px to px of the same image at scale (sx, sy) (px per full-res px),
+    pixel centres at integers (OpenCV): ``x_s = sx (x + 0.5) - 0.5``."""
+    return np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from imgpipe.core.homography import apply_homography
+from imgpipe.core.homography import apply_homography, pixel_scale
 from imgpipe.core.masks import bounding_box
 from imgpipe.core.options import ASPECTS, Aspect
 
@@ -95,7 +95,7 @@ def output_geometry(mask: np.ndarray, *, size: tuple[int, int] = (500, 500), asp
 def scale_matrix(reduction: float) -> np.ndarray:
     """3x3 map from full-resolution px to px of an image decoded at ``1/reduction``."""
     r = float(reduction)
-    return np.array([[1 / r, 0, 0.5 / r - 0.5], [0, 1 / r, 0.5 / r - 0.5], [0, 0, 1.0]])
+    return pixel_scale(1 / r, 1 / r)
 
 
 def choose_reduction(geometry: OutputGeometry, *, max_reduction: int = 4) -> int:

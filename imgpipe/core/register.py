@@ -51,9 +51,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from imgpipe.core._register_fit import (Robust, _choose_auto, _fit_weighted, _residuals, _robust, _scale_matrix,
+from imgpipe.core._register_fit import (Robust, _choose_auto, _fit_weighted, _residuals, _robust,
                                         _strong_residual, _weighted_rmse, _wres, corner_error, decompose)
-from imgpipe.core.homography import apply_homography
+from imgpipe.core.homography import apply_homography, pixel_scale
 from imgpipe.core._register_match import _gray, _image_scale, _level, _match, _refine, _select_patches, _sift
 from imgpipe.core.options import MODEL_NAMES, Limits, ModelName
 from imgpipe.core.limits_text import shown_past
@@ -184,7 +184,7 @@ class Reference:
             img = cv2.resize(self.refine_image, sz, interpolation=cv2.INTER_AREA)
             s = (self.refine_scale[0] * sz[0] / self.refine_image.shape[1],
                  self.refine_scale[1] * sz[1] / self.refine_image.shape[0])
-            M = _scale_matrix(*s) @ np.linalg.inv(_scale_matrix(*self.refine_scale))
+            M = pixel_scale(*s) @ np.linalg.inv(pixel_scale(*self.refine_scale))
             pts = apply_homography(M, self.patches).astype(np.float32) if len(self.patches) else self.patches
             self._levels[key] = (img, pts, s)
         return self._levels[key]
@@ -304,7 +304,7 @@ def _features_fit(gray: np.ndarray, have: tuple[float, float], full: tuple[int, 
             H, inl = _robust("similarity", src, dst, thr, robust)
         n_in = int(inl.sum())
         # to full res: D_ref^-1 H D_shot
-        Hf = None if H is None else np.linalg.inv(_scale_matrix(*ref_scale)) @ H @ _scale_matrix(*ls)
+        Hf = None if H is None else np.linalg.inv(pixel_scale(*ref_scale)) @ H @ pixel_scale(*ls)
         cand = dict(H=Hf, features=len(kp), src=src, dst=dst, inl=inl, n_in=n_in, ls=ls, rs=ref_scale,
                     stage="fine" if fine else "coarse")
         if best is None or n_in > best["n_in"]:
@@ -334,12 +334,12 @@ def _patch_fit(gray: np.ndarray, have: tuple[float, float], full: tuple[int, int
     if shot_r.shape != ref_img.shape:
         ssc = (ssc[0] * ref_img.shape[1] / shot_r.shape[1], ssc[1] * ref_img.shape[0] / shot_r.shape[0])
         shot_r = cv2.resize(shot_r, (ref_img.shape[1], ref_img.shape[0]), interpolation=cv2.INTER_AREA)
-    Dr, Ds = _scale_matrix(*rsc), _scale_matrix(*ssc)
+    Dr, Ds = pixel_scale(*rsc), pixel_scale(*ssc)
     H_r = Dr @ Hf @ np.linalg.inv(Ds)
     fit = "homography" if model == "auto" else model
     # SIFT inliers in refine px: they constrain what patches on streaks cannot (along the streak)
-    M_s = _scale_matrix(*ssc) @ np.linalg.inv(_scale_matrix(*c["ls"]))
-    M_r = _scale_matrix(*rsc) @ np.linalg.inv(_scale_matrix(*c["rs"]))
+    M_s = pixel_scale(*ssc) @ np.linalg.inv(pixel_scale(*c["ls"]))
+    M_r = pixel_scale(*rsc) @ np.linalg.inv(pixel_scale(*c["rs"]))
     sift_src, sift_dst = apply_homography(M_s, c["src"]), apply_homography(M_r, c["dst"])
     sift_thr = _COARSE_THR * rsc[0] / c["rs"][0]
     for _ in range(2):  # second pass: warp with the refined fit, smaller residual motion
@@ -449,7 +449,7 @@ def register(
         # coarse fit only: model choice and residuals on SIFT inliers (isotropic weights)
         src, dst = c["src"][c["inl"]], c["dst"][c["inl"]]
         fit_W = np.tile(np.eye(2), (len(src), 1, 1))
-        Dr, Ds = _scale_matrix(*c["rs"]), _scale_matrix(*c["ls"])
+        Dr, Ds = pixel_scale(*c["rs"]), pixel_scale(*c["ls"])
         to_full = 1.0 / c["ls"][0]
         H_l = Dr @ Hf @ np.linalg.inv(Ds)
         if len(src) >= 4:
@@ -463,11 +463,11 @@ def register(
         fit_scale = c["ls"]
     Hf = Hf / Hf[2, 2]
     # residuals of the fit, full-res px (both point sets at the same level scale)
-    D = _scale_matrix(*fit_scale)
+    D = pixel_scale(*fit_scale)
     H_lvl = D @ Hf @ np.linalg.inv(D)
     rmse = _weighted_rmse(H_lvl, fit_src, fit_dst, fit_W) / fit_scale[0] if len(fit_src) else float("nan")
     # SIFT inliers of the final fit
-    Hm = _scale_matrix(*c["rs"]) @ Hf @ np.linalg.inv(_scale_matrix(*c["ls"]))
+    Hm = pixel_scale(*c["rs"]) @ Hf @ np.linalg.inv(pixel_scale(*c["ls"]))
     n_in = int((_residuals(Hm, c["src"], c["dst"]) < _COARSE_THR).sum()) if len(c["src"]) else 0
     ratio = n_in / len(c["src"]) if len(c["src"]) else 0.0
     g = decompose(Hf, full)

@@ -31,7 +31,7 @@ from typing import Any, Optional
 import cv2
 import numpy as np
 
-from imgpipe.core.homography import apply_homography
+from imgpipe.core.homography import apply_homography, pixel_scale
 from imgpipe.core.output import OutputGeometry
 from imgpipe.core.limits_text import shown_past
 
@@ -120,11 +120,6 @@ class ResidualField:
         return out.reshape(-1, 2)[:n].astype(np.float64)
 
 
-def _scale_matrix(sx: float, sy: float) -> np.ndarray:
-    """Full-res px -> px of an image at scale (sx, sy)."""
-    return np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
-
-
 def _checked_pair(calibration: np.ndarray, shot: np.ndarray, mask: np.ndarray, matrix: Any) -> tuple:
     """(calibration gray, shot gray, the 3x3 as float); ValueError for a mask of another shape or a bad matrix."""
     cal = _gray(calibration)
@@ -155,14 +150,14 @@ def _measure(shot, calibration, matrix, mask, shot_scale, calibration_scale, opt
     cs, ss = tuple(map(float, calibration_scale)), tuple(map(float, shot_scale))
     h, w = cal.shape
     # calibration grid px -> full calib px -> full shot px -> shot image px
-    P = _scale_matrix(*ss) @ np.linalg.inv(H) @ np.linalg.inv(_scale_matrix(*cs))
+    P = pixel_scale(*ss) @ np.linalg.inv(H) @ np.linalg.inv(pixel_scale(*cs))
     if prior is None:
         warped = cv2.warpPerspective(sh, P, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         inside = cv2.warpPerspective(np.full(sh.shape, 255, np.uint8), P, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                      borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
     else:
-        Sc, Ss = np.linalg.inv(_scale_matrix(*cs)), _scale_matrix(*ss)
+        Sc, Ss = np.linalg.inv(pixel_scale(*cs)), pixel_scale(*ss)
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
         c = np.stack([xs * Sc[0, 0] + Sc[0, 2], ys * Sc[1, 1] + Sc[1, 2]], -1).reshape(-1, 2) + prior.flow.reshape(-1, 2)
         q = apply_homography(Ss @ np.linalg.inv(H), c).reshape(h, w, 2).astype(np.float32)
@@ -230,7 +225,7 @@ def estimate_residual(
 def scaled_intrinsics(K: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
     """Intrinsics of an image at ``scale`` (image px per full-res px): a render with these sees,
     at its pixel i, the ray of full-res px ``(i + 0.5) / s - 0.5`` (the grid of :func:`estimate_residual`)."""
-    return _scale_matrix(*map(float, scale)) @ np.asarray(K, float)
+    return pixel_scale(*map(float, scale)) @ np.asarray(K, float)
 
 
 def _project_h(H: np.ndarray, K: np.ndarray, T: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -323,7 +318,7 @@ def residual_from_pose(
     centres = _patch_centres(ok, max(1, int(max_points)))
     if len(centres) < 12:  # no room for patches: nothing this warp can measure
         return replace(nothing, support=0.0), T0
-    S_inv = np.linalg.inv(_scale_matrix(*cs))
+    S_inv = np.linalg.inv(pixel_scale(*cs))
     T, fitted, found = T0, None, 0.0
     for k in range(max(1, int(iterations))):
         # where each calibration grid px is seen, in H's calibration frame: c itself (pass 1), then the pose's
@@ -398,7 +393,7 @@ def _pose_map(H, K, T, P, have, S_inv, shape) -> np.ndarray:
 
 def _warp_grid(shot_gray, H, q, shot_scale) -> np.ndarray:
     """The shot on the calibration grid: grid px c takes shot px ``H^-1(q(c))``; 0 outside the shot."""
-    s = apply_homography(_scale_matrix(*shot_scale) @ np.linalg.inv(H), q.reshape(-1, 2).astype(np.float64))
+    s = apply_homography(pixel_scale(*shot_scale) @ np.linalg.inv(H), q.reshape(-1, 2).astype(np.float64))
     s = s.reshape(q.shape).astype(np.float32)
     return cv2.remap(shot_gray, s[..., 0], s[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
