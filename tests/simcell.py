@@ -99,22 +99,24 @@ rotvec_rad = [0.0, 0.0, 0.0]
 """
 
 
-def arm_cell_toml(size: tuple[int, int]) -> str:
+def arm_cell_toml(size: tuple[int, int], *, cad_light: bool = True) -> str:
     """cell.toml of the tutorials' twin camera-on-arm cell at ``size`` px, no defects, with the CAD demo's
-    panel above the part (:data:`imgpipe.demo.cad.LIGHT_CENTRE_MM`)."""
+    panel above the part (:data:`imgpipe.demo.cad.LIGHT_CENTRE_MM`), or ``cad_light=False`` the default
+    ``[light]`` (the tutorial's cell.toml as written)."""
     from imgpipe.demo.cad import LIGHT_CENTRE_MM
 
-    return _twin_cell_head("camera_on_arm", size) + f"""
+    light = f"""
+[light]
+centre_mm = [{', '.join(str(v) for v in LIGHT_CENTRE_MM)}]
+""" if cad_light else ""
+    return _twin_cell_head("camera_on_arm", size) + """
 [motion]
 tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
 
 [part_pose]
 position_mm = [450.0, 0.0, 0.0]
 rotvec_rad = [0.0, 0.0, 0.0]
-
-[light]
-centre_mm = [{', '.join(str(v) for v in LIGHT_CENTRE_MM)}]
-"""
+""" + light
 
 
 def twin_renderer():

@@ -15,13 +15,78 @@ Frames: base frame mm; the camera's optical frame (x right, y down, z forward).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, Optional, Sequence
 
 import numpy as np
 
 from imgpipe.robot import kinematics
 
-__all__ = ["view_light", "camera_in_base"]
+__all__ = ["view_light", "camera_in_base", "Panel", "GLARE_MARGIN_DEG", "glare_cos", "mirrors"]
+
+#: Predicted glare is widened by this much (deg, on the panel's angular radius): the mirror direction moves
+#: by twice the surface's tilt, and the cell's repeatability (0.8 deg of roll, 0.05 deg of tilt, 1.5 mm at
+#: 300 mm) tilts the surface against the camera by up to about 1 deg. The masks, the grip rolls and the
+#: planner's coverage all widen it by this one margin.
+GLARE_MARGIN_DEG = 2.0
+
+
+def glare_cos(half_angle_deg, margin_deg: float = GLARE_MARGIN_DEG):
+    """The cosine of the glare cone: the panel's angular radius (deg, scalar or array) widened by
+    ``margin_deg``, capped at 89 deg. A mirror direction whose cosine to the panel is at least this glares."""
+    return np.cos(np.radians(np.minimum(np.asarray(half_angle_deg, float) + margin_deg, 89.0)))
+
+
+def mirrors(points_mm: np.ndarray, normals: np.ndarray, eyes_mm: np.ndarray, light_dirs: np.ndarray,
+            cos_glare) -> np.ndarray:
+    """The family-of-angles condition on points: bool per point, True where the ray from the eye, mirrored
+    about the point's normal, leaves within the glare cone (``cos_glare``, :func:`glare_cos`) of the
+    direction toward the light. All (n, 3) (or broadcast) in one frame, mm; ``normals`` and ``light_dirs``
+    unit; a normal facing away from the eye is flipped, as the twin's renderer does."""
+    v = np.asarray(eyes_mm, float) - np.asarray(points_mm, float)
+    v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+    n = np.asarray(normals, float)
+    c = np.einsum("...i,...i->...", n, v)
+    r = 2 * c[..., None] * n - v  # reflect(v, n): the sign of n drops out
+    return np.einsum("...i,...i->...", r, np.asarray(light_dirs, float)) >= cos_glare
+
+
+@dataclass(frozen=True)
+class Panel:
+    """The tent's bright panel as an area light in one frame: its centre (mm), the direction it faces
+    (toward the part; unit) and its size [w, h] (mm). From cell.toml's ``[light]`` with :meth:`of`."""
+
+    centre_mm: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    size_mm: tuple[float, float]
+
+    @classmethod
+    def of(cls, light: Any, T_frame_base_mm: Optional[np.ndarray] = None) -> Optional["Panel"]:
+        """``light`` (:class:`imgpipe.config.schema.LightOptions`) in the frame ``T_frame_base_mm`` maps base
+        coordinates to (4x4, mm; None: the base frame). None for a light on the tool, which no frame but
+        the camera's holds fixed."""
+        if light is None or light.kind != "panel":
+            return None
+        c, n = np.asarray(light.centre_mm, float), np.asarray(light.normal, float)
+        n = n / np.linalg.norm(n)
+        if T_frame_base_mm is not None:
+            T = np.asarray(T_frame_base_mm, float)
+            c, n = T[:3, :3] @ c + T[:3, 3], T[:3, :3] @ n
+        return cls(tuple(float(v) for v in c), tuple(float(v) for v in n), tuple(float(v) for v in light.size_mm))
+
+    def seen_from(self, points_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The panel from each of ``points_mm`` ((m, 3), this panel's frame): (unit directions toward its
+        centre (m, 3), angular radius deg (m,)), the radius that of a disc of the panel's area
+        foreshortened by its tilt (``atan(r sqrt(cos) / distance)``, r = sqrt(w h / pi)); NaN where the
+        panel faces away from the point (no glare from there)."""
+        to = np.asarray(self.centre_mm, float) - np.asarray(points_mm, float).reshape(-1, 3)
+        dist = np.linalg.norm(to, axis=1)
+        u = to / np.maximum(dist, 1e-12)[:, None]
+        facing = -(u @ np.asarray(self.normal, float))
+        r = math.sqrt(self.size_mm[0] * self.size_mm[1] / math.pi) * np.sqrt(np.maximum(facing, 0.0))
+        half = np.degrees(np.arctan2(r, dist))
+        half[(facing <= 0) | ~(dist > 0)] = np.nan
+        return u, half
 
 
 def camera_in_base(mount: str, tcp_pose: Sequence[float], *, camera_pose_mm=None) -> np.ndarray:

@@ -26,12 +26,12 @@ import numpy as np
 
 from imgpipe.config import CellGeometry, ConfigError, load_part
 from imgpipe.geometry.camera import CameraModel
-from imgpipe.geometry.light import camera_in_base, view_light
+from imgpipe.geometry.light import Panel, camera_in_base, glare_cos, view_light
 from imgpipe.plan.planner import PlanResult, load_for_plan, plan_mesh
 from imgpipe.plan.banned import BannedViews
 from imgpipe.plan.cover import THIN_EDGE_BARS, CoverParams
 from imgpipe.plan.coverage import coverage_fraction, footprint_support
-from imgpipe.plan.gripper import GLARE_MARGIN_DEG, HOME_Q, grip_poses, gripper_table
+from imgpipe.plan.gripper import HOME_Q, grip_poses, gripper_table
 from imgpipe.plan.order import route_stats
 from imgpipe.plan.reach import ReachConfig, camera_frames, part_pose_matrix
 from imgpipe.plan.regions import PlannedRegion, arm_regions, write_part_regions
@@ -178,12 +178,12 @@ def thin_in_light(plan: CellPlan, params: CoverParams = CoverParams()) -> list[i
             T = camera_frames(res.views.positions[r.view : r.view + 1], res.views.directions[r.view : r.view + 1],
                               np.array([r.roll_rad]))[0]
             if seen is not None:
-                L[k], cos[k] = T[:3, :3] @ np.asarray(seen[0], float), _glare_cos(seen[1])
+                L[k], cos[k] = T[:3, :3] @ np.asarray(seen[0], float), float(glare_cos(seen[1]))
         else:
             T_bc = camera_in_base("camera_on_arm", r.tcp_pose)
             s = view_light(geo.light, T_bc, res.camera.focus_mm)
             if s is not None:
-                L[k], cos[k] = R_bp.T @ (T_bc[:3, :3] @ np.asarray(s[0], float)), _glare_cos(s[1])
+                L[k], cos[k] = R_bp.T @ (T_bc[:3, :3] @ np.asarray(s[0], float)), float(glare_cos(s[1]))
     views = np.array([r.view for r in plan.regions], dtype=np.int64)
     share, minor = footprint_support(res.samples, res.views.positions[views], res.views.directions[views], res.camera,
                                      light_dirs=L, light_cos=cos)
@@ -197,9 +197,15 @@ def thin_in_light(plan: CellPlan, params: CoverParams = CoverParams()) -> list[i
 GRIPPER_SIDE_WARN = 1.0 / 3.0
 
 
-def _glare_cos(half_angle_deg: float) -> float:
-    """The cosine of the glare cone: the panel's angular radius widened as the masks widen it."""
-    return math.cos(math.radians(min(half_angle_deg + GLARE_MARGIN_DEG, 89.0)))
+def part_light(geometry: CellGeometry) -> Optional[Panel]:
+    """The cell's panel in the part (mesh) frame, where a camera-on-arm cell holds it fixed relative to the
+    part (its ``part_pose``); None in the gripper cell (the part turns under the light), for a light on
+    the tool, or without a part pose."""
+    if geometry.gripper or geometry.part_pose is None or geometry.light is None:
+        return None
+    T = part_pose_matrix(*geometry.part_pose)
+    T[:3, 3] *= 1000.0
+    return Panel.of(geometry.light, np.linalg.inv(T))
 
 
 def _plan_once(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, table_z_m: float = 0.0,
@@ -226,6 +232,8 @@ def _plan_once(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, t
             regions = [PlannedRegion(p.view, p.roll_rad, p.q, p.tcp_pose, int(res.views.patch[p.view])) for p in poses]
         return CellPlan(res, geometry, regions, cov, res.n_views - len(regions), reach_checked=check_reach)
     reach = reach_config(geometry, table_z_m=table_z_m) if check_reach else None
+    if light_aware:
+        plan_kw.setdefault("light", part_light(geometry))
     res = plan_mesh(mesh, reach=reach, **plan_kw)
     if reach is None:
         return CellPlan(res, geometry, [], res.coverage, 0, reach_checked=False)
@@ -268,8 +276,10 @@ def plan_setups_for_cell(mesh: Any, geometry: CellGeometry, k: int, *, given=(),
         sel = faces if faces is not None else surface
         if faces is not None and surface is not None:
             sel = faces & surface
-        reach = reach_config(replace(geometry, part_pose=s.pose()), table_z_m=table_z_m) if reach_on else None
-        return plan_mesh(m, table=table, reach=reach, select=None if sel is None else np.flatnonzero(sel), **plan_kw)
+        here = replace(geometry, part_pose=s.pose())
+        reach = reach_config(here, table_z_m=table_z_m) if reach_on else None
+        return plan_mesh(m, table=table, reach=reach, select=None if sel is None else np.flatnonzero(sel),
+                         light=part_light(here), **plan_kw)
 
     sp = plan_setups(m, cands, k, one, fixed_first=fixed, surface=surface, seed=plan_kw.get("seed", 0),
                      max_incidence_deg=plan_kw.get("max_incidence_deg", 45.0), clearance_mm=plan_kw.get("clearance_mm", 50.0))
@@ -333,18 +343,35 @@ def write_cell_plan(plan: CellPlan, part_toml: Path, part_id: int, *, force: boo
         elif plan.setups is not None:
             report = _setup_masks(plan, part_toml, part, info, MaskReport, write_region_masks)
         else:
-            res = plan.result
-            cov = res.cov.tocsr()
-            seen = {k: cov[r.view].indices for k, r in enumerate(plan.regions, start=1)}
-            report = write_region_masks(part, plan.geometry, res.camera,
-                                        samples={k: res.samples.points[i] for k, i in seen.items()})
-            usable = np.zeros(len(res.samples.points), bool)
-            for k, idx in report.inside.items():
-                usable[seen[k][idx]] = True
-            n = int(res.inspectable.sum())
-            info["usable_coverage"] = float((usable & res.inspectable).sum() / n) if n else 0.0
+            report, info["usable_coverage"] = _masks_and_usable(plan, part, write_region_masks)
     info["masks"] = report
     return info
+
+
+def _masks_and_usable(plan: CellPlan, part, write_region_masks):
+    """Write the region masks and measure the usable coverage: on the plan's fresh verification samples
+    (4x denser than the planning samples, at least 20,000) where the plan has them, else on its planning
+    samples. The report's ``inside`` stays on the planning samples (the re-plans' bookkeeping)."""
+    res = plan.result
+    cov = res.cov.tocsr()
+    seen = {k: cov[r.view].indices for k, r in enumerate(plan.regions, start=1)}
+    fresh = res.fresh if res.fresh is not None and res.fresh.samples is not None and res.fresh.counted else None
+    fseen = {k: fresh.cov[r.view].indices for k, r in enumerate(plan.regions, start=1)} if fresh is not None else {}
+    pts = {k: np.vstack([res.samples.points[i]] + ([fresh.samples.points[fseen[k]]] if fresh is not None else []))
+           for k, i in seen.items()}
+    report = write_region_masks(part, plan.geometry, res.camera, samples=pts)
+    usable = np.zeros(len(res.samples.points), bool)
+    fusable = np.zeros(len(fresh.samples) if fresh is not None else 0, bool)
+    for k, idx in report.inside.items():
+        n_plan = len(seen[k])
+        usable[seen[k][idx[idx < n_plan]]] = True
+        if fresh is not None:
+            fusable[fseen[k][idx[idx >= n_plan] - n_plan]] = True
+        report.inside[k] = idx[idx < n_plan]
+    if fresh is not None:
+        return report, float((fusable & fresh.counted_mask).sum() / fresh.counted)
+    n = int(res.inspectable.sum())
+    return report, float((usable & res.inspectable).sum() / n) if n else 0.0
 
 
 def _setup_masks(plan: CellPlan, part_toml: Path, part, info: dict, MaskReport, write_region_masks):

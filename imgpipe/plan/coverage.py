@@ -9,7 +9,10 @@ A sample counts as covered by a view when all of these hold (mesh frame, mm):
 * incidence: the angle between its outward normal and the ray to the camera is
   at most ``max_incidence_deg`` (45 deg);
 * occlusion: the segment from it to the camera hits neither the mesh nor a
-  fixture (ray casting with embree through trimesh).
+  fixture (ray casting with embree through trimesh);
+* glare, when the scene has a light fixed in the mesh frame (the camera-on-arm
+  cell's panel): its mirror direction misses the panel, widened by the margin
+  the region masks leave (:func:`imgpipe.geometry.light.mirrors`).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from imgpipe.geometry.camera import CameraModel
+from imgpipe.geometry.light import Panel, glare_cos, mirrors
 from imgpipe.geometry.mesh import edge_twins, half_edges
 from imgpipe.plan.sample import Samples
 
@@ -96,6 +100,8 @@ class Scene:
         are not inspectable.
     fixtures : boxes that occlude views; cameras inside are not allowed and
         samples inside are not inspectable.
+    light : the cell's bright panel in the mesh frame, where it stays fixed relative to the part
+        (a camera-on-arm cell's tent): a sample mirroring it into a view is not covered by it.
     """
 
     mesh: trimesh.Trimesh
@@ -103,6 +109,7 @@ class Scene:
     fixtures: tuple[Box, ...] = ()
     clearance_mm: float = 50.0
     contact_mm: float = 0.5
+    light: Panel | None = None
     _rays: object = field(default=None, init=False, repr=False)
     ray_engine: str = field(default="", init=False)
 
@@ -284,6 +291,8 @@ def coverage_matrix(
     keep &= r2 - z * z <= (z * tan_a) ** 2
     cos_inc = -(N[0][si] * vx + N[1][si] * vy + N[2][si] * vz) / np.sqrt(r2)
     keep &= cos_inc >= math.cos(math.radians(max_incidence_deg))
+    if scene.light is not None and keep.any():
+        keep[keep] = ~_glare(scene.light, samples, si[keep], positions, vi[keep], targets)
     vi, si = vi[keep], si[keep]
     if len(si):
         p0, fn, scale = scene.face_frame()
@@ -311,6 +320,21 @@ def coverage_matrix(
     indptr = np.zeros(m + 1, np.int64)
     np.cumsum(np.bincount(vi, minlength=m), out=indptr[1:])
     return sp.csr_matrix((np.ones(len(si), bool), si, indptr), shape=(m, n))
+
+
+def _glare(light: Panel, samples: Samples, si: np.ndarray, positions: np.ndarray, vi: np.ndarray,
+           targets: np.ndarray) -> np.ndarray:
+    """Per (view, sample) pair: the sample mirrors ``light`` into the view. The panel is seen from each
+    view's focus point (``targets``), as the region masks see it (:func:`imgpipe.geometry.light.view_light`)."""
+    L, half = light.seen_from(targets)
+    lit = np.isfinite(half)
+    out = np.zeros(len(si), bool)
+    on = lit[vi]
+    if on.any():
+        cos = glare_cos(np.where(lit, half, 0.0))
+        v, s = vi[on], si[on]
+        out[on] = mirrors(samples.points[s], samples.normals[s], positions[v], L[v], cos[v])
+    return out
 
 
 #: The surface that carries registration texture: seen at most this obliquely (deg). Beyond it the texture is

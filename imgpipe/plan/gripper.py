@@ -20,6 +20,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from imgpipe.geometry.light import GLARE_MARGIN_DEG, glare_cos, mirrors
 from imgpipe.plan.coverage import Plane, coverage_fraction
 from imgpipe.plan.order import order_views
 from imgpipe.plan.reach import ReachConfig, camera_frames
@@ -88,10 +89,6 @@ def _states(T_part_cam: np.ndarray, target_m: np.ndarray, T_base_cam: np.ndarray
     return out
 
 
-#: Glare is predicted on the planner's samples with the panel's radius widened by this, deg (as the masks).
-GLARE_MARGIN_DEG = 2.0
-
-
 def glare_samples(res, view: int, roll_rad: float, light_dir_camera, half_angle_deg: float,
                   margin_deg: float = GLARE_MARGIN_DEG) -> np.ndarray:
     """Which of the samples view ``view`` covers would mirror the panel at roll ``roll_rad``: bool per
@@ -101,11 +98,7 @@ def glare_samples(res, view: int, roll_rad: float, light_dir_camera, half_angle_
     idx = res.cov.tocsr()[view].indices
     T = camera_frames(res.views.positions[view : view + 1], res.views.directions[view : view + 1], np.array([roll_rad]))[0]
     L = T[:3, :3] @ np.asarray(light_dir_camera, float)  # toward the panel, part frame
-    x, n = res.samples.points[idx], res.samples.normals[idx]
-    v = T[:3, 3] * 1000.0 - x
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    r = 2 * np.sum(n * v, axis=1, keepdims=True) * n - v
-    return r @ L >= math.cos(math.radians(min(half_angle_deg + margin_deg, 89.0)))
+    return mirrors(res.samples.points[idx], res.samples.normals[idx], T[:3, 3] * 1000.0, L, glare_cos(half_angle_deg, margin_deg))
 
 
 def grip_poses(res, *, camera_pose_mm, grip_offset_mm, rolls_rad: Sequence[float] = ROLLS_RAD,

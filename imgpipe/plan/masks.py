@@ -28,19 +28,17 @@ from imgpipe.config import CellGeometry, ConfigError, Part, edit_toml
 from imgpipe.imageio import atomic_write_bytes, encode_png
 from imgpipe.geometry.mesh import load_mesh
 from imgpipe.geometry.camera import CameraModel
+from imgpipe.geometry.light import GLARE_MARGIN_DEG
 from imgpipe.plan.coverage import MASK_DEPTH_MARGIN, mask_depth_band
 from imgpipe.workspace import mask_name, parse_shot_name
 
-__all__ = ["MASK_DEPTH_MARGIN", "GLARE_MARGIN_DEG", "mask_depth_band", "predicted_glare", "region_mask", "RegionMask", "write_region_masks", "MaskReport",
+__all__ = ["MASK_DEPTH_MARGIN", "mask_depth_band", "predicted_glare", "region_mask", "RegionMask", "write_region_masks", "MaskReport",
            "view_transform", "view_render_light"]
 
 #: A mask keeping less than this share of its footprint circle shows too little of the part to register.
 MIN_MASK_SHARE = 0.02
-#: Predicted glare is widened by this much (deg, on the panel's angular radius and soft edge): the mirror
-#: direction moves by twice the surface's tilt, and the cell's repeatability (0.8 deg of roll, 0.05 deg of
-#: tilt, 1.5 mm at 300 mm) tilts the surface against the camera by up to about 1 deg.
-GLARE_MARGIN_DEG = 2.0
-#: ... and dilated by this share of the image width (the blur of an out-of-focus highlight, and the
+#: Predicted glare is widened by :data:`~imgpipe.geometry.light.GLARE_MARGIN_DEG` (on the panel's angular
+#: radius and soft edge) and dilated by this share of the image width (the blur of an out-of-focus highlight, and the
 #: coarser grid the prediction is made on).
 GLARE_DILATE = 0.006
 

@@ -27,6 +27,7 @@ except ImportError as _e:  # the 'plan' extra is not installed
     raise missing_extra("plan", _e, what="imgpipe plan (views from a CAD mesh)") from None
 
 from imgpipe.geometry.camera import CameraModel
+from imgpipe.geometry.light import Panel
 from imgpipe.plan.banned import BannedViews
 from imgpipe.plan.budget import ORDER_SHARE, Budget
 from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover
@@ -37,7 +38,7 @@ from imgpipe.plan.reach import MoveCheck, ReachConfig, ViewReach, check_moves, c
 from imgpipe.plan.sample import Samples, poisson_disk
 from imgpipe.plan.surface import SelectionError, parse_faces, read_faces, read_selection, surface_faces
 from imgpipe.plan.thesis import plan_thesis
-from imgpipe.plan.verify import fresh_coverage, fresh_count
+from imgpipe.plan.verify import Fresh, fresh_coverage, fresh_count
 from imgpipe.plan.choices import METHODS
 
 __all__ = ["PlanResult", "plan_mesh", "plan_views", "load_for_plan", "MAX_SAMPLES"]
@@ -80,6 +81,8 @@ class PlanResult:
     #: The plan's time bound: None when nothing was cut short, else ``{"limit_s", "cut_short": [{"stage", "what"}]}``
     #: (:meth:`imgpipe.plan.budget.Budget.report`).
     time_limit: Optional[dict] = None
+    #: The verification's fresh samples and the views' coverage of them (:class:`imgpipe.plan.verify.Fresh`).
+    fresh: Optional[Fresh] = None
 
     @property
     def n_views(self) -> int:
@@ -220,6 +223,7 @@ def plan_mesh(
     progress: Callable[[str, float], None] | None = None,
     time_limit_s: float | Budget | None = None,
     banned_views: BannedViews | None = None,
+    light: Panel | None = None,
 ) -> PlanResult:
     """Plan inspection views for a mesh.
 
@@ -247,6 +251,9 @@ def plan_mesh(
         :class:`~imgpipe.plan.budget.Budget` (with a clock of its own: tests) stands in for the number.
     banned_views : views no candidate may come near (:class:`imgpipe.plan.banned.BannedViews`, mesh
         frame): the ones a rehearsal predicted to fail (:mod:`imgpipe.plan.replan`). Cover only.
+    light : the cell's bright panel in the mesh frame, when it stays fixed relative to the part (a
+        camera-on-arm cell): a sample a view would see mirroring it is not covered by that view
+        (:class:`Scene`), so the plan chooses views for glare-free surface.
 
     Returns
     -------
@@ -265,7 +272,7 @@ def plan_mesh(
     t = time.perf_counter()
     samples = poisson_disk(m, area_per_sample_mm2, seed=seed)
     tree = cKDTree(samples.points)
-    scene = Scene(m, table=table, fixtures=tuple(fixtures), clearance_mm=clearance_mm)
+    scene = Scene(m, table=table, fixtures=tuple(fixtures), clearance_mm=clearance_mm, light=light)
     tm["sample_s"] = time.perf_counter() - t
     surface = _surface(m, source, notes, select, exclude)
     target = scene.inspectable(samples.points)
@@ -354,7 +361,7 @@ def _verify(res: PlanResult, scene: Scene, pool: Any, max_incidence_deg: float) 
         scene, views.positions, views.directions, res.camera, n_chk, seed=res.seed, max_incidence_deg=max_incidence_deg,
         faces=None if surface is None else np.flatnonzero(surface), pool=pool,
     )
-    res.verified, res.verified_samples = fresh.fraction, fresh.counted
+    res.verified, res.verified_samples, res.fresh = fresh.fraction, fresh.counted, fresh
     res.unseen_within_mm2 = fresh.unseen * fresh.area_per_sample_mm2
     if fresh.unseen:
         res.notes.append(f"about {res.unseen_within_mm2:.0f} mm^2 of the other faces ({fresh.unseen} of "

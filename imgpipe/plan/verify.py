@@ -10,9 +10,10 @@ estimates the covered area fraction without bias.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
+import scipy.sparse as sp
 import trimesh
 
 from imgpipe.plan.coverage import Scene, coverage_matrix
@@ -76,6 +77,11 @@ class Fresh(NamedTuple):
     unseen: int
     #: Surface area each fresh sample stands for, mm^2.
     area_per_sample_mm2: float
+    #: The inspectable fresh samples, the views' coverage of them (views x samples) and which of them are
+    #: counted (not unseen): what the plan's usable coverage is measured on (:func:`imgpipe.plan.cell.write_cell_plan`).
+    samples: Optional[Samples] = None
+    cov: Optional[sp.csr_matrix] = None
+    counted_mask: Optional[np.ndarray] = None
 
 
 def fresh_coverage(
@@ -101,17 +107,19 @@ def fresh_coverage(
     s = s.subset(ok)
     if len(s) == 0:
         return Fresh(1.0, 0, 0, 0, s.area_per_sample_mm2)
-    hit = _hit(coverage_matrix(s, positions, directions, camera, scene, max_incidence_deg=max_incidence_deg), len(s))
-    unseen = 0
+    cov = coverage_matrix(s, positions, directions, camera, scene, max_incidence_deg=max_incidence_deg)
+    hit = _hit(cov, len(s))
+    unseen, mask = 0, np.ones(len(s), bool)
     if pool is not None and not hit.all():
         # The views are pool views: only the samples they miss can be unseen by the whole pool
         # (the pool against every sample cost 0.7 s on a small part with 20,000 samples).
         miss = np.flatnonzero(~hit)
         vis = _hit(coverage_matrix(s.subset(miss), pool[0], pool[1], camera, scene, max_incidence_deg=max_incidence_deg), len(miss))
         unseen = int((~vis).sum())
+        mask[miss[~vis]] = False
     counted = len(s) - unseen
     covered = int(hit.sum())
-    return Fresh(covered / counted if counted else 1.0, covered, counted, unseen, s.area_per_sample_mm2)
+    return Fresh(covered / counted if counted else 1.0, covered, counted, unseen, s.area_per_sample_mm2, s, cov, mask)
 
 
 def _hit(cov, n: int) -> np.ndarray:

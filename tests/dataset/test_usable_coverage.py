@@ -229,8 +229,11 @@ def test_the_twins_measured_coverage_agrees_with_the_plans_prediction(vane_demo)
     assert ok, [(r.region, r.status, r.reason) for r in rows]
     # On the plan's own samples (its inspectable ones), of the regions that came out ok: the plan's figure.
     plan_pred = planned_usable(cp, info, ok)
-    if ok == [1, 2, 3]:
-        assert plan_pred == pytest.approx(info["usable_coverage"])
+    # The plan's headline is the same figure on its fresh verification samples (more of them, drawn apart).
+    on_all = planned_usable(cp, info, [1, 2, 3])
+    n_fresh = cp.result.fresh.counted
+    assert n_fresh >= 10_000
+    assert abs(info["usable_coverage"] - on_all) <= 3 * math.sqrt(on_all * (1 - on_all) / int(cp.result.inspectable.sum())) + 0.005
     res_ = cp.result
     on_plan = measure_usable_coverage(ws, 1, run, samples=res_.samples.subset(res_.inspectable))
     n = int(res_.inspectable.sum())

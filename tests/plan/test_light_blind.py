@@ -1,7 +1,8 @@
 """The light-blind plan (``plan_for_cell(..., light_aware=False)``): the reference for what the cell's light costs.
 
-It must leave out exactly the two things the light changes: the gripper cell's grip rolls chosen to dodge
-glare, and the camera-on-arm re-plans of views the light leaves too thin to register. Checked on the shipped
+It must leave out exactly what the light changes: the gripper cell's grip rolls chosen to dodge
+glare, and in the camera-on-arm cell the coverage counted on glare-free surface only and the re-plans of
+views the light leaves too thin to register. Checked on the shipped
 vane, where the light-aware plan does both, against the glare each kept view would show (the planner's
 samples mirrored against the cell's panel).
 """
@@ -73,7 +74,9 @@ def test_light_blind_plan_keeps_the_view_the_light_aware_plan_replans(tmp_path):
     bars = CoverParams(min_support_share=THIN_EDGE_BARS[0], min_support_minor_mm=THIN_EDGE_BARS[1])
     thin = thin_in_light(blind, bars)
     assert thin, "the light leaves no view of the light-blind plan too thin: nothing to compare"
-    assert any("re-planned" in n and "light" in n for n in aware.result.notes)
+    # The light-aware plan chose its views for glare-free surface (and re-planned any the light still left
+    # thin): none of its views is thin in the light.
+    assert not thin_in_light(aware, bars)
     assert not any("re-planned" in n and "light" in n for n in blind.result.notes)
     # The thin views stay in the light-blind plan; the light-aware plan has none of them.
     P = aware.result.views.positions[[r.view for r in aware.regions]]

@@ -65,13 +65,17 @@ def test_fresh_coverage_of_one_square_on_view_is_the_circle_over_the_plate():
     top = np.flatnonzero(plate.face_normals[:, 2] > 0.99)
     pos = np.array([[0.0, 0.0, 0.5 + cam.focus_mm]])
     d = np.array([[0.0, 0.0, -1.0]])
-    frac, hit, n, unseen, a = fresh_coverage(Scene(plate), pos, d, cam, 40000, seed=0, faces=top)
+    fr = fresh_coverage(Scene(plate), pos, d, cam, 40000, seed=0, faces=top)
+    frac, hit, n, unseen, a = fr[:5]
+    # What the usable coverage is measured on: the counted samples and the views' coverage of them.
+    assert len(fr.samples) == n and fr.counted_mask.all() and fr.cov.shape == (1, n) and fr.cov.nnz == hit
     assert n == 40000 and unseen == 0 and a == pytest.approx(400**2 / 40000)
     assert frac == pytest.approx(math.pi * cam.usable_radius_mm**2 / 400**2, abs=0.01)
     # With a pool that holds only this view, what it cannot see is set apart, not missed: the
     # plan covers all it could, and the rest is the plate minus the circle, in area.
     got = fresh_coverage(Scene(plate), pos, d, cam, 40000, seed=0, faces=top, pool=(pos, d))
     assert got.fraction == 1.0 and got.counted == hit and got.counted + got.unseen == 40000
+    assert int(got.counted_mask.sum()) == got.counted and len(got.samples) == 40000
     assert got.unseen * got.area_per_sample_mm2 == pytest.approx(400**2 - math.pi * cam.usable_radius_mm**2, rel=0.01)
 
 
