@@ -22,7 +22,7 @@ import numpy as np
 
 from imgpipe.robot import kinematics
 
-__all__ = ["view_light", "camera_in_base", "Panel", "GLARE_MARGIN_DEG", "glare_cos", "mirrors"]
+__all__ = ["view_light", "camera_in_base", "Panel", "CameraLight", "GLARE_MARGIN_DEG", "PANEL_SOFT_DEG", "glare_cos", "mirrors"]
 
 #: Predicted glare is widened by this much (deg, on the panel's angular radius): the mirror direction moves
 #: by twice the surface's tilt, and the cell's repeatability (0.8 deg of roll, 0.05 deg of tilt, 1.5 mm at
@@ -31,10 +31,17 @@ __all__ = ["view_light", "camera_in_base", "Panel", "GLARE_MARGIN_DEG", "glare_c
 GLARE_MARGIN_DEG = 2.0
 
 
-def glare_cos(half_angle_deg, margin_deg: float = GLARE_MARGIN_DEG):
-    """The cosine of the glare cone: the panel's angular radius (deg, scalar or array) widened by
-    ``margin_deg``, capped at 89 deg. A mirror direction whose cosine to the panel is at least this glares."""
-    return np.cos(np.radians(np.minimum(np.asarray(half_angle_deg, float) + margin_deg, 89.0)))
+#: The panel's soft edge, deg beyond its angular radius: the twin renders its brightness falling off over
+#: it (:class:`imgpipe.sim.RenderOptions` ``light_soft_deg``), bright enough there to clip, so every glare
+#: prediction counts it as the panel.
+PANEL_SOFT_DEG = 1.5
+
+
+def glare_cos(half_angle_deg, margin_deg: float = GLARE_MARGIN_DEG, soft_deg: float = PANEL_SOFT_DEG):
+    """The cosine of the glare cone: the panel's angular radius (deg, scalar or array) with its soft edge
+    ``soft_deg`` and widened by ``margin_deg``, capped at 89 deg: the cone the region masks leave out. A
+    mirror direction whose cosine to the panel is at least this glares."""
+    return np.cos(np.radians(np.minimum(np.asarray(half_angle_deg, float) + soft_deg + margin_deg, 89.0)))
 
 
 def mirrors(points_mm: np.ndarray, normals: np.ndarray, eyes_mm: np.ndarray, light_dirs: np.ndarray,
@@ -87,6 +94,20 @@ class Panel:
         half = np.degrees(np.arctan2(r, dist))
         half[(facing <= 0) | ~(dist > 0)] = np.nan
         return u, half
+
+
+@dataclass(frozen=True)
+class CameraLight:
+    """A light fixed in the camera's optical frame (x right, y down, z forward): the manual cell's tent seen by
+    its fixed camera (:func:`view_light`, the same for every view) or a light on the tool. ``direction``
+    unit, toward the light; ``half_angle_deg`` its angular radius. Turning the view about its optical axis
+    moves the light's mirror image over the part, so a view is judged at the roll of ``rolls_rad`` (rad)
+    under which it mirrors the light on the fewest samples, as the grip poses choose it
+    (:func:`imgpipe.plan.gripper.grip_poses`)."""
+
+    direction: tuple[float, float, float]
+    half_angle_deg: float
+    rolls_rad: tuple[float, ...] = (0.0,)
 
 
 def camera_in_base(mount: str, tcp_pose: Sequence[float], *, camera_pose_mm=None) -> np.ndarray:

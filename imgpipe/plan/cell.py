@@ -26,12 +26,12 @@ import numpy as np
 
 from imgpipe.config import CellGeometry, ConfigError, load_part
 from imgpipe.geometry.camera import CameraModel
-from imgpipe.geometry.light import Panel, camera_in_base, glare_cos, view_light
+from imgpipe.geometry.light import CameraLight, Panel, camera_in_base, glare_cos, view_light
 from imgpipe.plan.planner import PlanResult, load_for_plan, plan_mesh
 from imgpipe.plan.banned import BannedViews
 from imgpipe.plan.cover import THIN_EDGE_BARS, CoverParams
 from imgpipe.plan.coverage import coverage_fraction, footprint_support
-from imgpipe.plan.gripper import HOME_Q, grip_poses, gripper_table
+from imgpipe.plan.gripper import HOME_Q, ROLLS_RAD, grip_poses, gripper_table
 from imgpipe.plan.order import route_stats
 from imgpipe.plan.reach import ReachConfig, camera_frames, part_pose_matrix
 from imgpipe.plan.regions import PlannedRegion, arm_regions, write_part_regions
@@ -115,8 +115,11 @@ def plan_for_cell(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True
     the table, the camera's line of sight: :func:`~imgpipe.plan.gripper.grip_poses`) is banned and
     re-planned the same way, so that what it covered is covered by views the arm can show.
 
-    ``light_aware=False`` plans as if the cell had no light model: no glare re-plans (no view banned for
-    :func:`thin_in_light`) and, in the gripper cell, each view's grip roll is the first reachable one
+    With the light (the default), the coverage model counts only glare-free surface
+    (:class:`~imgpipe.plan.coverage.Scene` ``light``): in a camera-on-arm cell the panel in the part frame
+    (:func:`part_light`), in the gripper cell the panel as the fixed camera sees it, each view judged at its
+    best grip roll. ``light_aware=False`` plans as if the cell had no light model: no light in the coverage,
+    no glare re-plans (no view banned for :func:`thin_in_light`) and, in the gripper cell, each view's grip roll is the first reachable one
     instead of the one mirroring the panel on the fewest samples (:func:`~imgpipe.plan.gripper.grip_poses`
     without ``light``). Everything else is the same, including ``banned_views`` given by the caller; the
     region masks written later (:func:`write_cell_plan`) still leave out the predicted glare. The light-blind
@@ -217,6 +220,10 @@ def _plan_once(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, t
             raise ConfigError("mount = 'part_in_gripper' needs [camera_pose] and [grip_offset] in cell.toml")
         kw = dict(plan_kw)
         kw.setdefault("table", gripper_table(geometry.grip_offset))
+        seen = view_light(geometry.light, camera_in_base("part_in_gripper", (), camera_pose_mm=geometry.camera_pose),
+                          plan_kw["camera"].focus_mm) if light_aware else None
+        if seen is not None:  # the tent is fixed to the camera here: each view counted at its best grip roll
+            kw.setdefault("light", CameraLight(seen[0], seen[1], ROLLS_RAD))
         res = plan_mesh(mesh, order=False, **kw)
         held = float((kw["table"].signed_distance(res.samples.points) <= 0.5).mean())  # Scene.contact_mm
         if held > GRIPPER_SIDE_WARN:
@@ -225,8 +232,6 @@ def _plan_once(mesh: Any, geometry: CellGeometry, *, check_reach: bool = True, t
                              "much: put the mesh's origin where the gripper holds the part, or correct [grip_offset]")
         regions, cov = [], 0.0
         if check_reach:
-            seen = view_light(geometry.light, camera_in_base("part_in_gripper", (), camera_pose_mm=geometry.camera_pose),
-                              res.camera.focus_mm) if light_aware else None
             poses, cov = grip_poses(res, camera_pose_mm=geometry.camera_pose, grip_offset_mm=geometry.grip_offset,
                                     light=seen)
             regions = [PlannedRegion(p.view, p.roll_rad, p.q, p.tcp_pose, int(res.views.patch[p.view])) for p in poses]

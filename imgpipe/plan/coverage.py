@@ -29,8 +29,9 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from imgpipe.geometry.camera import CameraModel
-from imgpipe.geometry.light import Panel, glare_cos, mirrors
+from imgpipe.geometry.light import CameraLight, Panel, glare_cos, mirrors
 from imgpipe.geometry.mesh import edge_twins, half_edges
+from imgpipe.plan.reach import camera_frames
 from imgpipe.plan.sample import Samples
 
 __all__ = ["Plane", "Box", "Scene", "coverage_matrix", "coverage_fraction", "coverage_curve", "footprint_support", "SUPPORT_INCIDENCE_DEG",
@@ -101,7 +102,9 @@ class Scene:
     fixtures : boxes that occlude views; cameras inside are not allowed and
         samples inside are not inspectable.
     light : the cell's bright panel in the mesh frame, where it stays fixed relative to the part
-        (a camera-on-arm cell's tent): a sample mirroring it into a view is not covered by it.
+        (a camera-on-arm cell's tent), or a :class:`~imgpipe.geometry.light.CameraLight` fixed in the
+        camera's frame (the manual cell's fixed camera and tent), judged at each view's best roll: a
+        sample mirroring it into a view is not covered by it.
     """
 
     mesh: trimesh.Trimesh
@@ -109,7 +112,7 @@ class Scene:
     fixtures: tuple[Box, ...] = ()
     clearance_mm: float = 50.0
     contact_mm: float = 0.5
-    light: Panel | None = None
+    light: Panel | CameraLight | None = None
     _rays: object = field(default=None, init=False, repr=False)
     ray_engine: str = field(default="", init=False)
 
@@ -292,7 +295,11 @@ def coverage_matrix(
     cos_inc = -(N[0][si] * vx + N[1][si] * vy + N[2][si] * vz) / np.sqrt(r2)
     keep &= cos_inc >= math.cos(math.radians(max_incidence_deg))
     if scene.light is not None and keep.any():
-        keep[keep] = ~_glare(scene.light, samples, si[keep], positions, vi[keep], targets)
+        k = np.flatnonzero(keep)
+        if isinstance(scene.light, CameraLight):
+            keep[k[_glare_rolled(scene.light, samples, si[k], positions, directions, vi[k])]] = False
+        else:
+            keep[k[_glare(scene.light, samples, si[k], positions, vi[k], targets)]] = False
     vi, si = vi[keep], si[keep]
     if len(si):
         p0, fn, scale = scene.face_frame()
@@ -335,6 +342,27 @@ def _glare(light: Panel, samples: Samples, si: np.ndarray, positions: np.ndarray
         v, s = vi[on], si[on]
         out[on] = mirrors(samples.points[s], samples.normals[s], positions[v], L[v], cos[v])
     return out
+
+
+def _glare_rolled(light: CameraLight, samples: Samples, si: np.ndarray, positions: np.ndarray, directions: np.ndarray,
+                  vi: np.ndarray) -> np.ndarray:
+    """Per (view, sample) pair: the sample mirrors ``light`` (fixed in the camera frame) into the view at the
+    view's best roll: of ``light.rolls_rad``, the first that mirrors it on the fewest of the view's pairs."""
+    m = len(positions)
+    F = camera_frames(positions, directions, np.zeros(m))[:, :3, :3]  # roll 0; roll r is F @ Rz(r)
+    d = np.asarray(light.direction, float)
+    rolls = np.asarray(light.rolls_rad, float)
+    cos = float(glare_cos(light.half_angle_deg))
+    v = positions[vi] - samples.points[si]
+    v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+    n = samples.normals[si]
+    r = 2 * np.einsum("ij,ij->i", n, v)[:, None] * n - v
+    G = np.zeros((len(si), len(rolls)), bool)
+    for k, a in enumerate(rolls):
+        L = F @ np.array([math.cos(a) * d[0] - math.sin(a) * d[1], math.sin(a) * d[0] + math.cos(a) * d[1], d[2]])
+        G[:, k] = np.einsum("ij,ij->i", r, L[vi]) >= cos
+    counts = np.stack([np.bincount(vi, G[:, k], minlength=m) for k in range(len(rolls))], 1)
+    return G[np.arange(len(si)), np.argmin(counts, axis=1)[vi]]
 
 
 #: The surface that carries registration texture: seen at most this obliquely (deg). Beyond it the texture is

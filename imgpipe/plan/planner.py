@@ -27,7 +27,7 @@ except ImportError as _e:  # the 'plan' extra is not installed
     raise missing_extra("plan", _e, what="imgpipe plan (views from a CAD mesh)") from None
 
 from imgpipe.geometry.camera import CameraModel
-from imgpipe.geometry.light import Panel
+from imgpipe.geometry.light import CameraLight, Panel
 from imgpipe.plan.banned import BannedViews
 from imgpipe.plan.budget import ORDER_SHARE, Budget
 from imgpipe.plan.cover import CoverParams, ViewSet, patches, plan_cover
@@ -223,7 +223,7 @@ def plan_mesh(
     progress: Callable[[str, float], None] | None = None,
     time_limit_s: float | Budget | None = None,
     banned_views: BannedViews | None = None,
-    light: Panel | None = None,
+    light: Panel | CameraLight | None = None,
 ) -> PlanResult:
     """Plan inspection views for a mesh.
 
@@ -252,8 +252,9 @@ def plan_mesh(
     banned_views : views no candidate may come near (:class:`imgpipe.plan.banned.BannedViews`, mesh
         frame): the ones a rehearsal predicted to fail (:mod:`imgpipe.plan.replan`). Cover only.
     light : the cell's bright panel in the mesh frame, when it stays fixed relative to the part (a
-        camera-on-arm cell): a sample a view would see mirroring it is not covered by that view
-        (:class:`Scene`), so the plan chooses views for glare-free surface.
+        camera-on-arm cell), or a light fixed in the camera frame judged at each view's best roll (the
+        manual cell's fixed camera and tent): a sample a view would see mirroring it is not covered by
+        that view (:class:`Scene`), so the plan chooses views for glare-free surface.
 
     Returns
     -------

@@ -26,6 +26,7 @@ from scipy.ndimage import gaussian_filter
 
 from imgpipe.errors import ImgpipeError
 from imgpipe.geometry.camera import CameraModel
+from imgpipe.geometry.light import PANEL_SOFT_DEG
 from imgpipe.sim import _shaders
 from imgpipe.sim._scene import Defect, SurfaceMesh, camera_centre_in_part, project
 
@@ -93,7 +94,7 @@ class RenderOptions:
     ambient: float = 0.2
     light_dir: tuple[float, float, float] = (0.0, -0.45, -0.893)
     light_half_angle_deg: float = 10.0
-    light_soft_deg: float = 1.5
+    light_soft_deg: float = PANEL_SOFT_DEG
     specular: float = 700.0
     background: float = 14.0
     tint: tuple[float, float, float] = (0.97, 1.0, 1.04)

@@ -1,5 +1,6 @@
 """Planning for glare-free surface (issue 24 item 4): in a camera-on-arm cell the tent's panel stays fixed
-relative to the part, so a sample that would mirror it into a view is not covered by that view.
+relative to the part, in the manual cell it stays fixed to the camera and the grip's roll moves its mirror
+image; either way a sample that would mirror it into a view is not covered by that view.
 
 Checked against geometry worked out here (a flat plate's mirror directions, the panel seen from a point),
 against the twin's own light model (:func:`imgpipe.geometry.light.view_light` at each written TCP pose),
@@ -19,10 +20,10 @@ import trimesh  # noqa: E402
 
 from imgpipe.config import cell_geometry, load_cell, load_part  # noqa: E402
 from imgpipe.geometry.camera import CameraModel  # noqa: E402
-from imgpipe.geometry.light import GLARE_MARGIN_DEG, Panel, camera_in_base, glare_cos, mirrors, view_light  # noqa: E402
+from imgpipe.geometry.light import GLARE_MARGIN_DEG, PANEL_SOFT_DEG, CameraLight, Panel, camera_in_base, glare_cos, mirrors, view_light  # noqa: E402
 from imgpipe.plan.cell import part_light, plan_for_cell, write_cell_plan  # noqa: E402
 from imgpipe.plan.coverage import Scene, coverage_matrix  # noqa: E402
-from imgpipe.plan.reach import part_pose_matrix  # noqa: E402
+from imgpipe.plan.reach import camera_frames, part_pose_matrix  # noqa: E402
 from imgpipe.plan.sample import poisson_disk  # noqa: E402
 from imgpipe.plan.verify import VERIFY_MIN_SAMPLES  # noqa: E402
 from imgpipe.robot import kinematics  # noqa: E402
@@ -75,12 +76,12 @@ def test_mirrors_is_the_family_of_angles_condition():
     n = np.tile([0.0, 0.0, 1.0], (len(x), 1))
     eye = np.array([0.0, 0.0, 300.0])
     L = np.array([math.sin(math.radians(10.0)), 0.0, math.cos(math.radians(10.0))])  # 10 deg toward +x
-    hit = mirrors(pts, n, eye, L, glare_cos(5.0, 0.0))
+    hit = mirrors(pts, n, eye, L, glare_cos(5.0, 0.0, 0.0))
     angle = np.degrees(np.arctan2(x, 300.0))  # where the mirrored ray leaves
     assert np.array_equal(hit, np.abs(angle - 10.0) <= 5.0)
     # A normal facing away from the eye is flipped (as the renderer does): the same answer.
-    assert np.array_equal(mirrors(pts, -n, eye, L, glare_cos(5.0, 0.0)), hit)
-    assert glare_cos(5.0) == pytest.approx(math.cos(math.radians(5.0 + GLARE_MARGIN_DEG)))
+    assert np.array_equal(mirrors(pts, -n, eye, L, glare_cos(5.0, 0.0, 0.0)), hit)
+    assert glare_cos(5.0) == pytest.approx(math.cos(math.radians(5.0 + PANEL_SOFT_DEG + GLARE_MARGIN_DEG)))
     assert glare_cos(88.5) == pytest.approx(math.cos(math.radians(89.0)))  # capped
 
 
@@ -98,16 +99,63 @@ def test_a_view_does_not_cover_the_samples_that_mirror_a_panel_fixed_to_the_part
     blind = coverage_matrix(samples, pos, d, cam, Scene(plate)).toarray()[0]
     lit = coverage_matrix(samples, pos, d, cam, Scene(plate, light=panel)).toarray()[0]
     # By hand: seen from the focus point (the origin) the panel is at 8 deg from +z with radius
-    # atan(sqrt(300*300/pi) / 1000); a top-face sample glares when its mirrored ray is within that + margin.
+    # atan(sqrt(300*300/pi) / 1000); a top-face sample glares when its mirrored ray is within that + soft edge + margin.
     half = math.degrees(math.atan(math.sqrt(300.0 * 300.0 / math.pi) / 1000.0))
     u = np.array([math.sin(t), 0.0, math.cos(t)])
     top = samples.normals[:, 2] > 0.5
     v = pos[0] - samples.points
     v /= np.linalg.norm(v, axis=1, keepdims=True)
     r = v * np.array([-1.0, -1.0, 1.0])  # mirrored about +z
-    want_glare = top & (np.degrees(np.arccos(np.clip(r @ u, -1, 1))) <= half + GLARE_MARGIN_DEG)
+    want_glare = top & (np.degrees(np.arccos(np.clip(r @ u, -1, 1))) <= half + PANEL_SOFT_DEG + GLARE_MARGIN_DEG)
     assert want_glare.sum() > 20 and (blind & ~want_glare).sum() > 100
     assert np.array_equal(lit, blind & ~want_glare)
+
+
+def test_a_light_fixed_to_the_camera_is_judged_at_each_views_best_roll():
+    """The manual cell: the tent is fixed to the camera, the part turns under it with its grip. A tilted plate
+    seen from above mirrors the light at some rolls and not at others; the coverage drops exactly the samples
+    that glare at the roll (of those allowed) with the fewest glaring samples, worked out here by hand."""
+    plate = trimesh.creation.box(extents=[200.0, 200.0, 2.0])
+    plate.apply_translation([0, 0, -1.0])
+    samples = poisson_disk(plate, 4.0, seed=0)
+    cam = CameraModel(image_px=SIZE)
+    s = cam.focus_mm
+    # The second view near the plate's edge: its glare spot (about 42 mm off centre) falls off the plate at some rolls.
+    pos = np.array([[0.0, 0.0, s], [85.0, 0.0, s]])
+    d = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0]])
+    # The light 8 deg off the optical axis toward the camera's -x (camera frame: z forward, toward the part).
+    t = math.radians(8.0)
+    light_cam = (-math.sin(t), 0.0, -math.cos(t))
+    rolls = (0.0, math.pi / 2, math.pi)
+    light = CameraLight(light_cam, 4.0, rolls)
+    blind = coverage_matrix(samples, pos, d, cam, Scene(plate)).toarray()
+    lit = coverage_matrix(samples, pos, d, cam, Scene(plate, light=light)).toarray()
+    cos = math.cos(math.radians(4.0 + PANEL_SOFT_DEG + GLARE_MARGIN_DEG))
+    for j in range(2):
+        # Camera frame at roll r (camera_frames): x = cos r X + sin r Y of the roll-0 frame, z = d.
+        F = camera_frames(pos[j : j + 1], d[j : j + 1], np.zeros(1))[0][:3, :3]
+        seen = np.flatnonzero(blind[j])
+        v = pos[j] - samples.points[seen]
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+        n = samples.normals[seen]
+        r = 2 * np.sum(n * v, axis=1, keepdims=True) * n - v
+        glare = []
+        for a in rolls:
+            Rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1.0]])
+            glare.append(r @ (F @ Rz @ np.asarray(light_cam)) >= cos)
+        counts = [int(g.sum()) for g in glare]
+        best = int(np.argmin(counts))
+        want = blind[j].copy()
+        want[seen[glare[best]]] = False
+        assert np.array_equal(lit[j], want), (j, counts)
+        assert max(counts) > 10, counts  # some roll glares
+        if j == 1:
+            assert min(counts) < max(counts) and best != 0, counts  # and the roll chosen matters
+    # A light straight down the optical axis glares at the view's centre whatever the roll.
+    on_axis = coverage_matrix(samples, pos[:1], d[:1], cam, Scene(plate, light=CameraLight((0.0, 0.0, -1.0), 4.0, rolls)))
+    centre = np.linalg.norm(samples.points[:, :2], axis=1) < 5.0
+    assert blind[0][centre & (samples.normals[:, 2] > 0.5)].all()
+    assert not on_axis.toarray()[0][centre & (samples.normals[:, 2] > 0.5)].any()
 
 
 def test_the_arm_cell_plans_views_for_glare_free_surface(tmp_path):
