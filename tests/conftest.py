@@ -26,6 +26,7 @@ SLOW_MODULES = {"test_docs.py", "test_inspect_live.py", "test_inspect_twin.py", 
 #: And each test elsewhere that took 1.5 s or more (``pytest --durations=0``, 24 Dec 2026, this machine).
 SLOW_TESTS = {
     "test_light_blind.py::test_light_blind_grip_rolls_ignore_the_glare_the_light_aware_ones_dodge",
+    "test_plan_glare.py::test_the_arm_cell_plans_views_for_glare_free_surface",
     "test_light_blind.py::test_light_blind_plan_keeps_the_view_the_light_aware_plan_replans",
     "test_usable_coverage.py::test_the_twins_measured_coverage_agrees_with_the_plans_prediction",
     "test_usable_coverage.py::test_the_demo_command_shows_the_usable_coverage_at_80_columns_and_in_its_json",

@@ -240,13 +240,15 @@ def test_calibration_refuses_an_image_that_shows_no_part(tmp_path):
 def test_masks_leave_out_the_glare_the_twin_renders(tmp_path):
     """Rendered at each region's pose with the cell's light, the masked pixels hold no glare, while
     the part in focus inside the footprint does (on the demo vane's flat faces, the camera on the
-    arm under a panel fixed in the cell): the masks removed it."""
+    arm under a panel fixed in the cell, light-blind views): the masks removed it."""
     from imgpipe.plan.masks import region_mask, view_render_light, view_transform
     from imgpipe.sim import make_vane
 
     stl = _workspace(tmp_path, ARM_CELL, make_vane())
     geo = cell_geometry(load_cell(tmp_path / "cell.toml"))
-    cp = plan_for_cell(stl, geo, seed=0, area_per_sample_mm2=100.0)
+    # Light-blind views, which show glare (the light-aware plan picks views that show almost none: 4 clipped
+    # px against 50 and more), so that the masks have glare to leave out.
+    cp = plan_for_cell(stl, geo, seed=0, area_per_sample_mm2=100.0, light_aware=False)
     cam = CameraModel(image_px=SIZE)
     surface = sim.surface_mesh(trimesh.load(stl))
     K = sim.intrinsics(cam, SIZE)
@@ -264,6 +266,15 @@ def test_masks_leave_out_the_glare_the_twin_renders(tmp_path):
         after += int((clipped & masked).sum())
     assert before > 50  # there is glare to remove on this part in this light
     assert after <= 0.02 * before, (before, after)
+    # The light-aware plan's views show far less of it, masks or no masks: they were chosen for glare-free surface.
+    aware = plan_for_cell(stl, geo, seed=0, area_per_sample_mm2=100.0)
+    shown = 0
+    for r in aware.regions:
+        T = view_transform(geo, r.tcp_pose)
+        light = view_render_light(geo, r.tcp_pose, cam)
+        shot = sim.render(surface, K, T, SIZE, options=replace(light, noise_seed=1, dof=False)).image
+        shown += int(((shot.max(axis=2) >= 252) & (region_mask(surface, T, cam).image > 0)).sum())
+    assert shown < 0.25 * before, (shown, before)
 
 
 @pytest.mark.slow
