@@ -68,8 +68,7 @@ def test_the_cad_demo_runs_and_measures_itself_against_the_truth(cad):
     ok_regions = {r.region for r in r1.processed.records if r.status == Status.OK}
     assert ok_regions <= set(r1.true_error_px)  # every ok simulated shot carries its true error
     p95 = [r1.true_error_px[k][1] for k in ok_regions]
-    # 0.46 px with the light-blind plan's 19 views, 0.56 with the 18 chosen for glare-free surface (25 Dec 2026).
-    assert np.median(p95) < 0.65, r1.true_error_px
+    assert np.median(p95) < 0.5, r1.true_error_px
     # The defects-in-ok count is what the truth says.
     landed = _defects_by_label_masks(ws, "r1")
     assert r1.defects_ok == len(landed) and r1.defects_ok > 0
