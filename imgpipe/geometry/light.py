@@ -22,7 +22,7 @@ import numpy as np
 
 from imgpipe.robot import kinematics
 
-__all__ = ["view_light", "camera_in_base", "Panel", "CameraLight", "GLARE_MARGIN_DEG", "PANEL_SOFT_DEG", "glare_cos", "mirrors"]
+__all__ = ["view_light", "camera_in_base", "Panel", "CameraLight", "GLARE_MARGIN_DEG", "PANEL_SOFT_DEG", "glare_cos", "mirrors", "mirror_dirs"]
 
 #: Predicted glare is widened by this much (deg, on the panel's angular radius): the mirror direction moves
 #: by twice the surface's tilt, and the cell's repeatability (0.8 deg of roll, 0.05 deg of tilt, 1.5 mm at
@@ -50,12 +50,17 @@ def mirrors(points_mm: np.ndarray, normals: np.ndarray, eyes_mm: np.ndarray, lig
     about the point's normal, leaves within the glare cone (``cos_glare``, :func:`glare_cos`) of the
     direction toward the light. All (n, 3) (or broadcast) in one frame, mm; ``normals`` and ``light_dirs``
     unit; a normal facing away from the eye is flipped, as the twin's renderer does."""
+    r = mirror_dirs(points_mm, normals, eyes_mm)
+    return np.einsum("...i,...i->...", r, np.asarray(light_dirs, float)) >= cos_glare
+
+
+def mirror_dirs(points_mm: np.ndarray, normals: np.ndarray, eyes_mm: np.ndarray) -> np.ndarray:
+    """Unit directions (n, 3) in which the ray from the eye leaves each point, mirrored about its (unit)
+    normal; the normal's sign drops out. One frame, mm."""
     v = np.asarray(eyes_mm, float) - np.asarray(points_mm, float)
     v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
     n = np.asarray(normals, float)
-    c = np.einsum("...i,...i->...", n, v)
-    r = 2 * c[..., None] * n - v  # reflect(v, n): the sign of n drops out
-    return np.einsum("...i,...i->...", r, np.asarray(light_dirs, float)) >= cos_glare
+    return 2 * np.einsum("...i,...i->...", n, v)[..., None] * n - v
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from imgpipe.geometry.camera import CameraModel
-from imgpipe.geometry.light import CameraLight, Panel, glare_cos, mirrors
+from imgpipe.geometry.light import CameraLight, Panel, glare_cos, mirror_dirs, mirrors
 from imgpipe.geometry.mesh import edge_twins, half_edges
 from imgpipe.plan.reach import camera_frames
 from imgpipe.plan.sample import Samples
@@ -353,10 +353,7 @@ def _glare_rolled(light: CameraLight, samples: Samples, si: np.ndarray, position
     d = np.asarray(light.direction, float)
     rolls = np.asarray(light.rolls_rad, float)
     cos = float(glare_cos(light.half_angle_deg))
-    v = positions[vi] - samples.points[si]
-    v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
-    n = samples.normals[si]
-    r = 2 * np.einsum("ij,ij->i", n, v)[:, None] * n - v
+    r = mirror_dirs(samples.points[si], samples.normals[si], positions[vi])
     G = np.zeros((len(si), len(rolls)), bool)
     for k, a in enumerate(rolls):
         L = F @ np.array([math.cos(a) * d[0] - math.sin(a) * d[1], math.sin(a) * d[0] + math.cos(a) * d[1], d[2]])
@@ -415,9 +412,7 @@ def footprint_support(samples: Samples, positions: np.ndarray, directions: np.nd
     keep &= cos_inc >= math.cos(math.radians(SUPPORT_INCIDENCE_DEG))
     if light_dirs is not None:
         L = np.asarray(light_dirs, float).reshape(-1, 3)[vi]
-        n, toward = samples.normals[si], -v / np.sqrt(np.maximum(r2, 1e-12))[:, None]
-        mirror = 2 * np.einsum("ij,ij->i", n, toward)[:, None] * n - toward
-        keep &= np.einsum("ij,ij->i", mirror, L) < np.asarray(light_cos, float)[vi]
+        keep &= ~mirrors(samples.points[si], samples.normals[si], positions[vi], L, np.asarray(light_cos, float)[vi])
     vi, v, z, d = vi[keep], v[keep], z[keep], d[keep]
     # The footprint grows with depth like the image's circle: a sample's image area is its area x (s / z)^2.
     w = cos_inc[keep] * (s / z) ** 2

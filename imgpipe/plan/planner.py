@@ -251,10 +251,8 @@ def plan_mesh(
         :class:`~imgpipe.plan.budget.Budget` (with a clock of its own: tests) stands in for the number.
     banned_views : views no candidate may come near (:class:`imgpipe.plan.banned.BannedViews`, mesh
         frame): the ones a rehearsal predicted to fail (:mod:`imgpipe.plan.replan`). Cover only.
-    light : the cell's bright panel in the mesh frame, when it stays fixed relative to the part (a
-        camera-on-arm cell), or a light fixed in the camera frame judged at each view's best roll (the
-        manual cell's fixed camera and tent): a sample a view would see mirroring it is not covered by
-        that view (:class:`Scene`), so the plan chooses views for glare-free surface.
+    light : the cell's light as :class:`Scene` takes it: a sample a view would see mirroring it is not
+        covered by that view, so the plan chooses views for glare-free surface.
 
     Returns
     -------

@@ -53,31 +53,8 @@ def _bracket() -> trimesh.Trimesh:
 
 
 def _shell() -> trimesh.Trimesh:
-    """A thin curved shell: a 100 x 60 mm strip of a 120 mm radius cylinder, 2 mm thick, on z >= 0."""
-    ang = np.linspace(-0.4, 0.4, 40)
-    y = np.linspace(-30.0, 30.0, 12)
-    A, Y = np.meshgrid(ang, y, indexing="ij")
-    outer = np.stack([120 * np.sin(A), Y, 120 * np.cos(A) - 120 * math.cos(0.4) + 2], -1).reshape(-1, 3)
-    inner = np.stack([118 * np.sin(A), Y, 118 * np.cos(A) - 120 * math.cos(0.4) + 2], -1).reshape(-1, 3)
-    return _slab(outer, inner, len(ang), len(y))
-
-
-def _slab(outer: np.ndarray, inner: np.ndarray, na: int, ny: int) -> trimesh.Trimesh:
-    """A closed shell from two (na x ny) grids of points: the top, the bottom and the four rims."""
-    n = na * ny
-    idx = np.arange(n).reshape(na, ny)
-    faces = []
-    for i in range(na - 1):
-        for j in range(ny - 1):
-            a, b, c, d = idx[i, j], idx[i + 1, j], idx[i + 1, j + 1], idx[i, j + 1]
-            faces += [[a, b, c], [a, c, d], [n + a, n + c, n + b], [n + a, n + d, n + c]]
-    rim = list(idx[:, 0]) + list(idx[-1, 1:]) + list(idx[::-1, -1][1:]) + list(idx[0, ::-1][1:-1])
-    for k in range(len(rim)):
-        a, b = rim[k], rim[(k + 1) % len(rim)]
-        faces += [[a, n + b, b], [a, n + a, n + b]]
-    m = trimesh.Trimesh(np.vstack([outer, inner]), np.array(faces), process=True)
-    m.fix_normals()
-    return m
+    """A thin curved shell (:func:`shapes.thin_shell`)."""
+    return shapes.thin_shell()
 
 
 def _workspace(tmp_path, cell_text: str, mesh: trimesh.Trimesh):

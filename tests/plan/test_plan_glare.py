@@ -28,6 +28,7 @@ from imgpipe.plan.sample import poisson_disk  # noqa: E402
 from imgpipe.plan.verify import VERIFY_MIN_SAMPLES  # noqa: E402
 from imgpipe.robot import kinematics  # noqa: E402
 
+import shapes  # noqa: E402
 from simcell import arm_cell_toml, twin_renderer  # noqa: E402
 
 SIZE = (624, 416)
@@ -159,15 +160,13 @@ def test_a_light_fixed_to_the_camera_is_judged_at_each_views_best_roll():
 
 
 def test_the_arm_cell_plans_views_for_glare_free_surface(tmp_path):
-    """The thin shell of test_own_part under the tutorials' default panel: its crown mirrors the panel in the
+    """The thin shell (:func:`shapes.thin_shell`) under the tutorials' default panel: its crown mirrors the panel in the
     light-blind plan's views. The light-aware plan counts only glare-free surface, and its usable coverage
     (masks without the predicted glare, on the verification's fresh samples) reaches what the plan covers."""
     twin_renderer()
-    from test_own_part import _shell
-
     (tmp_path / "cell.toml").write_text(arm_cell_toml(SIZE, cad_light=False))
     shell = tmp_path / "shell.stl"
-    _shell().export(shell)
+    shapes.thin_shell().export(shell)
     out = {}
     for name, aware in (("aware", True), ("blind", False)):
         d = tmp_path / name
